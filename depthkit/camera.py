@@ -1,0 +1,194 @@
+"""Pinhole intrinsics and the projection maths every stage shares.
+
+Convention: pixel (u, v) — column u, row v, 0-based — has its centre at image
+coordinate (u, v). A point (X, Y, Z) in camera coordinates (metres, +Z forward)
+projects to u = fx·X/Z + cx, v = fy·Y/Z + cy. This is OpenCV's convention and the
+one `open3d.geometry.PointCloud.create_from_depth_image` uses. Open3D's
+`RaycastingScene.create_rays_pinhole` shoots rays through (u+0.5, v+0.5)
+instead, so `raycast_intrinsic_matrix` shifts the principal point by +0.5.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from depthkit.errors import DataError
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole camera: focal lengths and principal point in pixels, image size in pixels."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    def __post_init__(self) -> None:
+        for name in ("fx", "fy", "cx", "cy"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise DataError(f"intrinsics.{name}: expected a finite number, got {value!r}")
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value <= 0:
+                raise DataError(f"intrinsics.{name}: expected a positive integer, got {value!r}")
+        if self.fx <= 0 or self.fy <= 0:
+            raise DataError(f"intrinsics: focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
+        if not (0.0 <= self.cx <= self.width and 0.0 <= self.cy <= self.height):
+            raise DataError(
+                f"intrinsics: principal point ({self.cx}, {self.cy}) lies outside the "
+                f"{self.width}x{self.height} image"
+            )
+
+    # -- matrices -------------------------------------------------------------
+    @property
+    def matrix(self) -> np.ndarray:
+        """3×3 float64 camera matrix K."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def raycast_intrinsic_matrix(self) -> np.ndarray:
+        """K for `RaycastingScene.create_rays_pinhole`, whose rays pass through pixel corners +0.5."""
+        k = self.matrix
+        k[0, 2] += 0.5
+        k[1, 2] += 0.5
+        return k
+
+    def scaled(self, factor: float) -> "Intrinsics":
+        """Intrinsics of the image resized by `factor` (pixel-centre convention kept)."""
+        return Intrinsics(
+            fx=self.fx * factor,
+            fy=self.fy * factor,
+            cx=(self.cx + 0.5) * factor - 0.5,
+            cy=(self.cy + 0.5) * factor - 0.5,
+            width=int(round(self.width * factor)),
+            height=int(round(self.height * factor)),
+        )
+
+    def cropped(self, x0: int, y0: int, width: int, height: int) -> "Intrinsics":
+        """Intrinsics of the crop whose top-left pixel is (x0, y0)."""
+        return Intrinsics(self.fx, self.fy, self.cx - x0, self.cy - y0, int(width), int(height))
+
+    # -- Open3D ---------------------------------------------------------------
+    def to_open3d(self):
+        """`open3d.camera.PinholeCameraIntrinsic` with the same values."""
+        import open3d as o3d
+
+        return o3d.camera.PinholeCameraIntrinsic(self.width, self.height, self.fx, self.fy, self.cx, self.cy)
+
+    @classmethod
+    def from_open3d(cls, intrinsic) -> "Intrinsics":
+        k = np.asarray(intrinsic.intrinsic_matrix, dtype=float)
+        return cls(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]), int(intrinsic.width), int(intrinsic.height))
+
+    # -- JSON -----------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy, "width": self.width, "height": self.height}
+
+    def to_open3d_json(self) -> dict[str, Any]:
+        """Open3D's intrinsic JSON: column-major `intrinsic_matrix`, `width`, `height`."""
+        return {"width": self.width, "height": self.height, "intrinsic_matrix": self.matrix.T.reshape(-1).tolist()}
+
+    @classmethod
+    def from_dict(cls, data: Any, source: str = "intrinsics") -> "Intrinsics":
+        """Read a plain {fx, fy, cx, cy, width, height} mapping or Open3D's intrinsic JSON."""
+        if not isinstance(data, dict):
+            raise DataError(f"{source}: expected a JSON object with fx, fy, cx, cy, width, height")
+        try:
+            if "intrinsic_matrix" in data:
+                m = data["intrinsic_matrix"]
+                if not isinstance(m, list) or len(m) != 9:
+                    raise DataError(f"{source}: intrinsic_matrix must be a list of 9 numbers (column-major)")
+                k = np.asarray(m, dtype=float).reshape(3, 3).T
+                return cls(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]),
+                           _as_int(data.get("width"), source, "width"), _as_int(data.get("height"), source, "height"))
+            missing = [k for k in ("fx", "fy", "cx", "cy", "width", "height") if k not in data]
+            if missing:
+                raise DataError(f"{source}: missing field(s) {', '.join(missing)} (expected fx, fy, cx, cy, width, height)")
+            return cls(
+                _as_float(data["fx"], source, "fx"), _as_float(data["fy"], source, "fy"),
+                _as_float(data["cx"], source, "cx"), _as_float(data["cy"], source, "cy"),
+                _as_int(data["width"], source, "width"), _as_int(data["height"], source, "height"),
+            )
+        except DataError as err:
+            msg = str(err)
+            if not msg.startswith(source):
+                msg = f"{source}: {msg}"
+            raise DataError(msg) from None
+
+    @classmethod
+    def from_json(cls, path: str | Path) -> "Intrinsics":
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise DataError(f"{path}: intrinsics file not found") from None
+        except (OSError, UnicodeDecodeError) as err:
+            raise DataError(f"{path}: cannot read intrinsics ({err.__class__.__name__})") from None
+        except json.JSONDecodeError as err:
+            raise DataError(f"{path}: not valid JSON ({err.msg} at line {err.lineno})") from None
+        return cls.from_dict(data, source=str(path))
+
+
+def _as_float(value: Any, source: str, field: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise DataError(f"{source}: field '{field}' must be a number, got {value!r}")
+    return float(value)
+
+
+def _as_int(value: Any, source: str, field: str) -> int:
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise DataError(f"{source}: field '{field}' must be an integer, got {value!r}")
+    return value
+
+
+# -- projection ---------------------------------------------------------------
+def pixel_grid(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Integer pixel coordinates (u, v), each H×W int64."""
+    v, u = np.mgrid[0:height, 0:width]
+    return u, v
+
+
+def backproject(depth: np.ndarray, intrinsics: Intrinsics, u: np.ndarray | None = None, v: np.ndarray | None = None) -> np.ndarray:
+    """Camera-frame points (metres) of pixels with z-depth `depth`.
+
+    With `u`, `v` given (same shape as `depth`), those pixel coordinates are used;
+    otherwise `depth` must be H×W and the full pixel grid is used. Returns
+    `depth.shape + (3,)` float64.
+
+    >>> k = Intrinsics(100.0, 100.0, 1.0, 1.0, 3, 3)
+    >>> backproject(np.full((3, 3), 2.0), k)[2, 2].tolist()
+    [0.02, 0.02, 2.0]
+    """
+    z = np.asarray(depth, dtype=np.float64)
+    if u is None or v is None:
+        if z.shape != (intrinsics.height, intrinsics.width):
+            raise DataError(f"depth: shape {z.shape} does not match intrinsics {intrinsics.height}x{intrinsics.width}")
+        u, v = pixel_grid(*z.shape)
+    x = (np.asarray(u, dtype=np.float64) - intrinsics.cx) / intrinsics.fx * z
+    y = (np.asarray(v, dtype=np.float64) - intrinsics.cy) / intrinsics.fy * z
+    return np.stack([x, y, z], axis=-1)
+
+
+def project(points: np.ndarray, intrinsics: Intrinsics) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Project N×3 camera-frame points to continuous pixel coordinates (u, v) and depth z.
+
+    >>> k = Intrinsics(100.0, 100.0, 1.0, 1.0, 3, 3)
+    >>> [float(a[0]) for a in project(np.array([[0.02, 0.02, 2.0]]), k)]
+    [2.0, 2.0, 2.0]
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    z = p[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = intrinsics.fx * p[:, 0] / z + intrinsics.cx
+        v = intrinsics.fy * p[:, 1] / z + intrinsics.cy
+    return u, v, z

@@ -1,0 +1,165 @@
+"""The `Frame`: everything one image carries through the stages.
+
+Fields (H×W is the image size, depths in metres, 0 = no value):
+
+| field             | type                                  | written by          |
+|-------------------|---------------------------------------|---------------------|
+| `rgb`             | H×W×3 uint8                           | input               |
+| `sparse`          | H×W float32, 0 = no sample            | input               |
+| `intrinsics`      | `Intrinsics`                          | input               |
+| `gt`              | H×W float32 ground truth (optional)   | input               |
+| `gt_labels`       | H×W int32 reference labels (optional) | input (datasets)    |
+| `labels`          | H×W int32, 0 = no object              | segment             |
+| `label_names`     | {label id: class name}                | segment             |
+| `edges`           | H×W bool semantic edges               | edge                |
+| `depth_pred`      | H×W float32 dense prediction          | predict             |
+| `clouds`          | {object id: o3d PointCloud}           | project             |
+| `meshes`          | {object id: o3d TriangleMesh}         | triangulate         |
+| `meshes_deformed` | {object id: o3d TriangleMesh}         | deform              |
+| `depth`           | H×W float32 final depth               | rasterize           |
+| `object_ids`      | H×W int32 object hit per pixel, 0 none| rasterize           |
+
+`aux` holds what plugins pass along that has no field of its own (for example
+each object's pixel indices or its sample anchors); `log` holds timing and
+statistics that end up in `metrics.json`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from depthkit.camera import Intrinsics
+from depthkit.errors import DataError
+
+#: Names a plugin may list in `requires` / `provides`.
+FRAME_FIELDS: tuple[str, ...] = (
+    "rgb", "sparse", "intrinsics", "gt", "gt_labels", "labels", "label_names", "edges",
+    "depth_pred", "clouds", "meshes", "meshes_deformed", "depth", "object_ids",
+)
+
+
+def check_depth(array: Any, field_name: str, shape: tuple[int, int] | None = None, allow_zero: bool = True) -> np.ndarray:
+    """Validate a depth map (metres): 2-D, finite, non-negative; returns float32 H×W.
+
+    >>> check_depth(np.ones((2, 3)), "sparse").dtype
+    dtype('float32')
+    """
+    a = np.asarray(array)
+    if a.ndim != 2:
+        raise DataError(f"{field_name}: expected an H×W depth map, got shape {a.shape}")
+    if not np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.complexfloating):
+        raise DataError(f"{field_name}: expected numeric depth, got dtype {a.dtype}")
+    if shape is not None and a.shape != tuple(shape):
+        raise DataError(f"{field_name}: size {a.shape[1]}x{a.shape[0]} does not match the image size {shape[1]}x{shape[0]}")
+    a = a.astype(np.float32, copy=False)
+    if not np.all(np.isfinite(a)):
+        raise DataError(f"{field_name}: contains {int(np.count_nonzero(~np.isfinite(a)))} NaN or infinite value(s)")
+    if np.any(a < 0):
+        raise DataError(f"{field_name}: contains {int(np.count_nonzero(a < 0))} negative depth value(s)")
+    if not allow_zero and np.any(a == 0):
+        raise DataError(f"{field_name}: contains zero (invalid) depth where a value is required")
+    return a
+
+
+def check_rgb(array: Any, field_name: str = "rgb") -> np.ndarray:
+    """Validate an RGB image: H×W×3 uint8."""
+    a = np.asarray(array)
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise DataError(f"{field_name}: expected an H×W×3 colour image, got shape {a.shape}")
+    if a.dtype != np.uint8:
+        raise DataError(f"{field_name}: expected uint8 colour values, got dtype {a.dtype}")
+    return a
+
+
+def check_labels(array: Any, field_name: str, shape: tuple[int, int]) -> np.ndarray:
+    """Validate a label image: H×W integers ≥ 0; returns int32."""
+    a = np.asarray(array)
+    if a.ndim != 2:
+        raise DataError(f"{field_name}: expected an H×W label image, got shape {a.shape}")
+    if not np.issubdtype(a.dtype, np.integer):
+        raise DataError(f"{field_name}: expected integer labels, got dtype {a.dtype}")
+    if a.shape != tuple(shape):
+        raise DataError(f"{field_name}: size {a.shape[1]}x{a.shape[0]} does not match the image size {shape[1]}x{shape[0]}")
+    if a.size and a.min() < 0:
+        raise DataError(f"{field_name}: labels must be ≥ 0 (0 = no object)")
+    return a.astype(np.int32, copy=False)
+
+
+@dataclass
+class Frame:
+    """One RGB image with its sparse depth and everything the stages derive from it."""
+
+    rgb: np.ndarray
+    sparse: np.ndarray
+    intrinsics: Intrinsics
+    gt: np.ndarray | None = None
+    gt_labels: np.ndarray | None = None
+    name: str = "frame"
+    labels: np.ndarray | None = None
+    label_names: dict[int, str] = field(default_factory=dict)
+    edges: np.ndarray | None = None
+    depth_pred: np.ndarray | None = None
+    clouds: dict[int, Any] = field(default_factory=dict)
+    meshes: dict[int, Any] = field(default_factory=dict)
+    meshes_deformed: dict[int, Any] = field(default_factory=dict)
+    depth: np.ndarray | None = None
+    object_ids: np.ndarray | None = None
+    aux: dict[str, Any] = field(default_factory=dict)
+    log: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.rgb = check_rgb(self.rgb)
+        shape = self.rgb.shape[:2]
+        if not isinstance(self.intrinsics, Intrinsics):
+            raise DataError("intrinsics: expected a depthkit.camera.Intrinsics")
+        if (self.intrinsics.height, self.intrinsics.width) != shape:
+            raise DataError(
+                f"intrinsics: image size {self.intrinsics.width}x{self.intrinsics.height} does not match "
+                f"the RGB image {shape[1]}x{shape[0]}"
+            )
+        self.sparse = check_depth(self.sparse, "sparse", shape)
+        if not np.any(self.sparse > 0):
+            raise DataError("sparse: no depth samples (every pixel is 0)")
+        if self.gt is not None:
+            self.gt = check_depth(self.gt, "gt", shape)
+        if self.gt_labels is not None:
+            self.gt_labels = check_labels(self.gt_labels, "gt_labels", shape)
+        if self.labels is not None:
+            self.labels = check_labels(self.labels, "labels", shape)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(height, width) in pixels."""
+        return self.rgb.shape[0], self.rgb.shape[1]
+
+    @property
+    def sample_pixels(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(u, v, depth) of the sparse samples, each N-long, in row-major pixel order."""
+        v, u = np.nonzero(self.sparse > 0)
+        return u, v, self.sparse[v, u]
+
+    def has(self, name: str) -> bool:
+        """True when field `name` holds a value (a non-empty dict for the mesh fields)."""
+        value = getattr(self, name, None)
+        if isinstance(value, dict):
+            return len(value) > 0
+        return value is not None
+
+    def available(self) -> set[str]:
+        """Names of the fields that currently hold a value."""
+        return {name for name in FRAME_FIELDS if self.has(name)} | {"rgb", "sparse", "intrinsics"}
+
+    def result_depth(self) -> np.ndarray | None:
+        """The most finished depth map: `depth`, else `depth_pred`."""
+        return self.depth if self.depth is not None else self.depth_pred
+
+    def set_depth_pred(self, depth: np.ndarray) -> None:
+        """Store a prediction after checking it (H×W, finite, ≥ 0)."""
+        self.depth_pred = check_depth(depth, "depth_pred", self.shape)
+
+    def set_labels(self, labels: np.ndarray, names: dict[int, str] | None = None) -> None:
+        """Store a segmentation after checking it (H×W integers, 0 = no object)."""
+        self.labels = check_labels(labels, "labels", self.shape)
+        self.label_names = dict(names or {})

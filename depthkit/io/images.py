@@ -1,0 +1,171 @@
+"""Reading and writing RGB images, depth maps (PNG with a scale, or .npy metres) and label images."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from depthkit.errors import DataError
+from depthkit.io.atomic import write_atomic
+
+#: Named depth PNG scales: stored value / scale = metres.
+DEPTH_SCALES: dict[str, float] = {"nyu": 1000.0, "mm": 1000.0, "tum": 5000.0, "kitti": 256.0}
+
+
+def _check_file(path: Path, what: str) -> None:
+    if not path.exists():
+        raise DataError(f"{path}: {what} file not found")
+    if not path.is_file():
+        raise DataError(f"{path}: {what} path is not a file")
+
+
+def read_rgb(path: str | Path) -> np.ndarray:
+    """H×W×3 uint8 RGB from a PNG/JPEG (grey images are expanded, alpha dropped)."""
+    import cv2
+
+    path = Path(path)
+    _check_file(path, "RGB image")
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise DataError(f"{path}: not a readable image (expected PNG or JPEG)")
+    if img.dtype != np.uint8:
+        if img.dtype == np.uint16:
+            img = (img // 257).astype(np.uint8)
+        else:
+            raise DataError(f"{path}: RGB image must be 8-bit, got dtype {img.dtype}")
+    if img.ndim == 2:
+        img = np.repeat(img[:, :, None], 3, axis=2)
+    elif img.shape[2] == 4:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+    elif img.shape[2] == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    else:
+        raise DataError(f"{path}: expected 1, 3 or 4 colour channels, got {img.shape[2]}")
+    return np.ascontiguousarray(img)
+
+
+def parse_scale(scale: float | str | None, default: float = 1000.0) -> float:
+    """A depth PNG scale from a number or a name (nyu/mm 1000, tum 5000, kitti 256)."""
+    if scale is None:
+        return default
+    if isinstance(scale, str):
+        key = scale.strip().lower()
+        if key in DEPTH_SCALES:
+            return DEPTH_SCALES[key]
+        try:
+            scale = float(key)
+        except ValueError:
+            raise DataError(f"depth scale: expected a number or one of {', '.join(DEPTH_SCALES)}, got {scale!r}") from None
+    if not np.isfinite(scale) or scale <= 0:
+        raise DataError(f"depth scale: must be a positive number, got {scale}")
+    return float(scale)
+
+
+def read_depth(path: str | Path, scale: float | str | None = None, what: str = "depth") -> np.ndarray:
+    """H×W float32 metres from a uint16 PNG (value / scale; 0 = invalid) or a float .npy (metres).
+
+    NaN in a .npy is refused; use 0 for "no value".
+    """
+    import cv2
+
+    path = Path(path)
+    _check_file(path, what)
+    if path.suffix.lower() == ".npy":
+        try:
+            arr = np.load(path, allow_pickle=False)
+        except (ValueError, OSError) as err:
+            raise DataError(f"{path}: not a readable .npy array ({err.__class__.__name__})") from None
+        if arr.ndim != 2:
+            raise DataError(f"{path}: {what} .npy must be H×W, got shape {arr.shape}")
+        if not np.issubdtype(arr.dtype, np.floating) and not np.issubdtype(arr.dtype, np.integer):
+            raise DataError(f"{path}: {what} .npy must hold numbers, got dtype {arr.dtype}")
+        arr = arr.astype(np.float32)
+        if not np.all(np.isfinite(arr)):
+            raise DataError(f"{path}: {what} contains NaN or infinite values (use 0 for 'no value')")
+        if np.any(arr < 0):
+            raise DataError(f"{path}: {what} contains negative depth values")
+        return arr
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise DataError(f"{path}: not a readable {what} image (expected a 16-bit PNG or .npy)")
+    if img.ndim != 2:
+        raise DataError(f"{path}: {what} PNG must be single-channel, got {img.shape[2]} channels")
+    if img.dtype != np.uint16:
+        raise DataError(f"{path}: {what} PNG must be uint16 (value/scale = metres), got {img.dtype}")
+    return img.astype(np.float32) / np.float32(parse_scale(scale))
+
+
+def read_labels(path: str | Path) -> np.ndarray:
+    """H×W int32 label image from an 8- or 16-bit single-channel PNG (0 = no object)."""
+    import cv2
+
+    path = Path(path)
+    _check_file(path, "label")
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise DataError(f"{path}: not a readable label image (expected an 8/16-bit PNG)")
+    if img.ndim != 2:
+        raise DataError(f"{path}: label image must be single-channel, got shape {img.shape}")
+    if img.dtype not in (np.uint8, np.uint16):
+        raise DataError(f"{path}: label image must be 8- or 16-bit integers, got {img.dtype}")
+    return img.astype(np.int32)
+
+
+def write_png(path: str | Path, image: np.ndarray) -> Path:
+    """Write a uint8/uint16 image (RGB order for 3 channels) atomically."""
+    import cv2
+
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+    return write_atomic(path, lambda p: cv2.imwrite(str(p), img))
+
+
+def write_depth_png(path: str | Path, depth: np.ndarray, scale: float = 1000.0) -> Path:
+    """uint16 PNG of `depth` (metres) × scale, clipped to 65535; invalid (≤0, NaN) → 0."""
+    d = np.nan_to_num(np.asarray(depth, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    d = np.clip(np.round(d * scale), 0, 65535).astype(np.uint16)
+    return write_png(path, d)
+
+
+def write_npy(path: str | Path, array: np.ndarray) -> Path:
+    def _save(p: Path) -> None:
+        with open(p, "wb") as fh:
+            np.save(fh, np.asarray(array))
+
+    return write_atomic(path, _save)
+
+
+def colorize_depth(depth: np.ndarray, vmin: float | None = None, vmax: float | None = None) -> np.ndarray:
+    """H×W×3 uint8 turbo colour map of depth (near = blue … far = red); invalid pixels black."""
+    import cv2
+
+    d = np.asarray(depth, dtype=np.float64)
+    valid = np.isfinite(d) & (d > 0)
+    out = np.zeros(d.shape + (3,), dtype=np.uint8)
+    if not valid.any():
+        return out
+    lo = float(np.percentile(d[valid], 1)) if vmin is None else vmin
+    hi = float(np.percentile(d[valid], 99)) if vmax is None else vmax
+    hi = max(hi, lo + 1e-6)
+    t = np.clip((d - lo) / (hi - lo), 0, 1)
+    t8 = (t * 255).astype(np.uint8)
+    colored = cv2.applyColorMap(t8, cv2.COLORMAP_TURBO)[:, :, ::-1]
+    out[valid] = colored[valid]
+    return out
+
+
+def colorize_error(error: np.ndarray, valid: np.ndarray, vmax: float | None = None) -> np.ndarray:
+    """H×W×3 uint8 map of absolute error (m): black 0 → bright at `vmax` (99th percentile default)."""
+    import cv2
+
+    e = np.abs(np.asarray(error, dtype=np.float64))
+    out = np.zeros(e.shape + (3,), dtype=np.uint8)
+    if not valid.any():
+        return out
+    hi = float(np.percentile(e[valid], 99)) if vmax is None else vmax
+    hi = max(hi, 1e-6)
+    t8 = (np.clip(e / hi, 0, 1) * 255).astype(np.uint8)
+    colored = cv2.applyColorMap(t8, cv2.COLORMAP_INFERNO)[:, :, ::-1]
+    out[valid] = colored[valid]
+    return out

@@ -1,0 +1,57 @@
+"""PLY export of Open3D meshes and point clouds (binary, checked, atomic)."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from depthkit.errors import DataError
+from depthkit.io.atomic import atomic_path
+
+
+def object_filename(object_id: int, label: str | None = None, suffix: str = "") -> str:
+    """`object_<id>[_<label>]<suffix>.ply` with the label reduced to [a-z0-9-].
+
+    >>> object_filename(3, "TV stand")
+    'object_3_tv-stand.ply'
+    """
+    name = f"object_{int(object_id)}"
+    if label:
+        slug = re.sub(r"[^a-z0-9]+", "-", str(label).lower()).strip("-")
+        if slug:
+            name += f"_{slug}"
+    return f"{name}{suffix}.ply"
+
+
+def write_mesh(path: str | Path, mesh) -> Path:
+    """Write an `open3d.geometry.TriangleMesh` as binary PLY; Open3D's False return is an error."""
+    import open3d as o3d
+
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        ok = o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=False, compressed=False,
+                                        write_vertex_normals=mesh.has_vertex_normals(),
+                                        write_vertex_colors=mesh.has_vertex_colors(), print_progress=False)
+        if not ok:
+            raise DataError(f"{path}: Open3D could not write the mesh")
+    return path
+
+
+def write_point_cloud(path: str | Path, cloud) -> Path:
+    """Write an `open3d.geometry.PointCloud` as binary PLY; Open3D's False return is an error."""
+    import open3d as o3d
+
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        if not o3d.io.write_point_cloud(str(tmp), cloud, write_ascii=False, compressed=False, print_progress=False):
+            raise DataError(f"{path}: Open3D could not write the point cloud")
+    return path
+
+
+def merge_meshes(meshes) -> "object":
+    """One `TriangleMesh` holding every mesh in `meshes` (vertex colours kept)."""
+    import open3d as o3d
+
+    scene = o3d.geometry.TriangleMesh()
+    for mesh in meshes:
+        scene += mesh
+    return scene

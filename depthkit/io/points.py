@@ -1,0 +1,122 @@
+"""Sparse depth input: a depth image, or a CSV/JSON list of (u, v, depth) points as SLAM emits."""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from depthkit.errors import DataError
+from depthkit.io.images import read_depth
+
+
+def points_to_sparse(points: np.ndarray, shape: tuple[int, int], source: str = "sparse") -> np.ndarray:
+    """H×W float32 map from N×3 (u, v, depth metres); u, v are rounded to the nearest pixel.
+
+    Points outside the image or with depth ≤ 0 are errors; two points on one
+    pixel keep the last one (as a SLAM system's latest observation).
+    """
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    h, w = shape
+    if pts.shape[0] == 0:
+        raise DataError(f"{source}: no sparse points")
+    if not np.all(np.isfinite(pts)):
+        raise DataError(f"{source}: points contain NaN or infinite values")
+    u = np.rint(pts[:, 0]).astype(np.int64)
+    v = np.rint(pts[:, 1]).astype(np.int64)
+    d = pts[:, 2]
+    outside = (u < 0) | (u >= w) | (v < 0) | (v >= h)
+    if outside.any():
+        i = int(np.flatnonzero(outside)[0])
+        raise DataError(f"{source}: point {i + 1} at (u={pts[i, 0]:g}, v={pts[i, 1]:g}) lies outside the {w}x{h} image")
+    if np.any(d <= 0):
+        i = int(np.flatnonzero(d <= 0)[0])
+        raise DataError(f"{source}: point {i + 1} has depth {d[i]:g}; depths must be positive metres")
+    out = np.zeros((h, w), dtype=np.float32)
+    out[v, u] = d
+    return out
+
+
+def read_points(path: str | Path) -> np.ndarray:
+    """N×3 float64 (u, v, depth) from CSV (header `u,v,depth` optional) or JSON.
+
+    JSON may be a list of [u, v, depth] triples, a list of {"u","v","depth"} objects,
+    or {"points": ...} holding either.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: sparse point file not found")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as err:
+        raise DataError(f"{path}: cannot read sparse points ({err.__class__.__name__})") from None
+    if path.suffix.lower() == ".json":
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise DataError(f"{path}: not valid JSON ({err.msg} at line {err.lineno})") from None
+        if isinstance(data, dict):
+            data = data.get("points")
+        if not isinstance(data, list):
+            raise DataError(f"{path}: expected a list of [u, v, depth] points (or {{\"points\": [...]}})")
+        rows = []
+        for i, item in enumerate(data, start=1):
+            if isinstance(item, dict):
+                try:
+                    item = [item["u"], item["v"], item.get("depth", item.get("z"))]
+                except KeyError:
+                    raise DataError(f"{path}: point {i} needs keys u, v, depth") from None
+            if not isinstance(item, (list, tuple)) or len(item) != 3 or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in item):
+                raise DataError(f"{path}: point {i} must be three numbers [u, v, depth], got {item!r}")
+            rows.append(item)
+        return np.asarray(rows, dtype=np.float64).reshape(-1, 3)
+    rows = []
+    reader = csv.reader(line for line in text.splitlines() if line.strip() and not line.lstrip().startswith("#"))
+    for i, row in enumerate(reader, start=1):
+        cells = [c.strip() for c in row if c.strip() != ""]
+        if i == 1 and cells and not _is_number(cells[0]):
+            names = [c.lower() for c in cells]
+            if names[:3] not in (["u", "v", "depth"], ["u", "v", "z"], ["x", "y", "depth"]):
+                raise DataError(f"{path}: header must be u,v,depth, got {','.join(cells)}")
+            continue
+        if len(cells) != 3 or not all(_is_number(c) for c in cells):
+            raise DataError(f"{path}: line {i} must hold three numbers u,v,depth, got {','.join(row)!r}")
+        rows.append([float(c) for c in cells])
+    return np.asarray(rows, dtype=np.float64).reshape(-1, 3)
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
+
+
+def read_sparse(path: str | Path, shape: tuple[int, int], scale: float | str | None = None) -> np.ndarray:
+    """Sparse depth (H×W float32 metres) from a depth PNG/.npy or a CSV/JSON point list."""
+    path = Path(path)
+    if path.suffix.lower() in (".csv", ".json", ".txt"):
+        sparse = points_to_sparse(read_points(path), shape, source=str(path))
+    else:
+        sparse = read_depth(path, scale, what="sparse depth")
+        if sparse.shape != tuple(shape):
+            raise DataError(f"{path}: sparse depth size {sparse.shape[1]}x{sparse.shape[0]} does not match the RGB image {shape[1]}x{shape[0]}")
+    if not np.any(sparse > 0):
+        raise DataError(f"{path}: holds no sparse depth samples (every value is 0)")
+    return sparse
+
+
+def sparse_to_points(sparse: np.ndarray) -> np.ndarray:
+    """N×3 (u, v, depth) of the non-zero pixels of a sparse map, row-major order."""
+    v, u = np.nonzero(sparse > 0)
+    return np.stack([u, v, sparse[v, u]], axis=1).astype(np.float64)
+
+
+def write_points_csv(path: str | Path, sparse: np.ndarray) -> Path:
+    from depthkit.io.atomic import write_text_atomic
+
+    pts = sparse_to_points(sparse)
+    lines = ["u,v,depth"] + [f"{int(u)},{int(v)},{d:.4f}" for u, v, d in pts]
+    return write_text_atomic(path, "\n".join(lines) + "\n")

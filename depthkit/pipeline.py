@@ -1,0 +1,226 @@
+"""Pipelines: an ordered list of `{stage, plugin, params}` read from YAML or JSON.
+
+File forms accepted::
+
+    # a plain list
+    - {stage: segment, plugin: felzenszwalb, params: {scale: 200}}
+    - {type: predict.linear}            # PDAL-style shorthand
+    # or a mapping with optional inputs (paths relative to the file)
+    inputs: {rgb: room/rgb.png, sparse: room/sparse.csv, intrinsics: room/intrinsics.json}
+    stages:
+      - {stage: segment, plugin: labels}
+
+`Pipeline.validate()` checks, before any work, that every plugin exists, its
+parameters are known and well typed, and each stage's required frame fields are
+provided by the inputs or an earlier stage.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+from depthkit.errors import DataError, UsageError
+from depthkit.frame import FRAME_FIELDS, Frame
+from depthkit.plugin import Plugin
+from depthkit.registry import STAGES, get, registry
+
+#: Fields every frame starts with.
+BASE_FIELDS: frozenset[str] = frozenset({"rgb", "sparse", "intrinsics"})
+INPUT_KEYS = ("rgb", "sparse", "intrinsics", "gt", "labels", "depth_scale", "sparse_scale", "gt_scale")
+
+
+@dataclass
+class StageSpec:
+    """One pipeline entry: which stage kind, which plugin, with which parameters."""
+
+    stage: str
+    plugin: str
+    params: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def key(self) -> str:
+        return f"{self.stage}.{self.plugin}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"stage": self.stage, "plugin": self.plugin, "params": dict(self.params)}
+
+
+@dataclass
+class Pipeline:
+    """An ordered chain of stage specs, plus optional default inputs."""
+
+    stages: list[StageSpec]
+    inputs: dict[str, str] = field(default_factory=dict)
+    source: str = "<pipeline>"
+
+    # -- reading --------------------------------------------------------------
+    @classmethod
+    def from_file(cls, path: str | Path) -> "Pipeline":
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except FileNotFoundError:
+            raise UsageError(f"{path}: pipeline file not found") from None
+        except (OSError, UnicodeDecodeError) as err:
+            raise UsageError(f"{path}: cannot read pipeline file ({err.__class__.__name__})") from None
+        data = _parse(text, path)
+        pipe = cls.from_data(data, source=str(path))
+        base = path.parent
+        pipe.inputs = {k: (v if k.endswith("_scale") else str((base / v).resolve()) if not Path(v).is_absolute() else v)
+                       for k, v in pipe.inputs.items()}
+        return pipe
+
+    @classmethod
+    def from_data(cls, data: Any, source: str = "<pipeline>") -> "Pipeline":
+        inputs: dict[str, Any] = {}
+        if isinstance(data, dict):
+            unknown = set(data) - {"stages", "inputs", "name", "description"}
+            if unknown:
+                raise UsageError(f"{source}: unknown top-level key(s) {', '.join(sorted(unknown))} (expected stages, inputs)")
+            inputs = data.get("inputs") or {}
+            if not isinstance(inputs, dict):
+                raise UsageError(f"{source}: 'inputs' must be a mapping of {', '.join(INPUT_KEYS)}")
+            bad = set(inputs) - set(INPUT_KEYS)
+            if bad:
+                raise UsageError(f"{source}: unknown input(s) {', '.join(sorted(bad))} (expected {', '.join(INPUT_KEYS)})")
+            data = data.get("stages")
+        if not isinstance(data, list) or not data:
+            raise UsageError(f"{source}: expected a non-empty list of stages ({{stage, plugin, params}} entries)")
+        stages = [_stage_from_entry(entry, i, source) for i, entry in enumerate(data, start=1)]
+        return cls(stages=stages, inputs={k: v for k, v in inputs.items()}, source=source)
+
+    def to_data(self) -> list[dict[str, Any]]:
+        return [s.to_dict() for s in self.stages]
+
+    # -- overrides ------------------------------------------------------------
+    def apply_overrides(self, overrides: Iterable[str]) -> None:
+        """Apply `stage.param=value` (or `stage.plugin.param=value`, or `stage=plugin`) strings.
+
+        Values are parsed as YAML scalars, so `20`, `0.5`, `true` and `smoothed` all work.
+        """
+        import yaml
+
+        for text in overrides:
+            if "=" not in text:
+                raise UsageError(f"--set {text!r}: expected STAGE.PARAM=VALUE (e.g. deform.iterations=20) or STAGE=PLUGIN")
+            key, raw = text.split("=", 1)
+            parts = key.strip().split(".")
+            try:
+                value = yaml.safe_load(raw) if raw.strip() else ""
+            except yaml.YAMLError:
+                value = raw
+            if len(parts) == 1:
+                matches = [s for s in self.stages if s.stage == parts[0]]
+                if not matches:
+                    raise UsageError(f"--set {text!r}: the pipeline has no '{parts[0]}' stage (stages: {', '.join(s.stage for s in self.stages)})")
+                for s in matches:
+                    s.plugin, s.params = str(value), {}
+                continue
+            if len(parts) == 2:
+                stage, param, plugin = parts[0], parts[1], None
+            elif len(parts) == 3:
+                stage, plugin, param = parts
+            else:
+                raise UsageError(f"--set {text!r}: expected STAGE.PARAM=VALUE")
+            matches = [s for s in self.stages if s.stage == stage and (plugin is None or s.plugin == plugin)]
+            if not matches:
+                raise UsageError(f"--set {text!r}: the pipeline has no '{stage if plugin is None else stage + '.' + plugin}' stage (stages: {', '.join(s.key for s in self.stages)})")
+            for s in matches:
+                s.params[param] = value
+
+    # -- validation -----------------------------------------------------------
+    def build(self, available: Iterable[str] = BASE_FIELDS) -> list[Plugin]:
+        """Instantiate every plugin after checking names, parameters and field flow."""
+        have = set(available) | BASE_FIELDS
+        plugins: list[Plugin] = []
+        for i, spec in enumerate(self.stages, start=1):
+            cls = get(spec.stage, spec.plugin)
+            plugin = cls(**spec.params)
+            missing = [f for f in cls.requires if f not in have]
+            if missing:
+                providers = _providers_of(missing)
+                hint = f" (add a stage that provides it, e.g. {providers})" if providers else ""
+                raise UsageError(
+                    f"{self.source}: stage {i} ({spec.key}) requires {', '.join(missing)}, "
+                    f"which no earlier stage or input provides{hint}"
+                )
+            have.update(cls.provides)
+            plugins.append(plugin)
+        return plugins
+
+    def validate(self, available: Iterable[str] = BASE_FIELDS) -> list[Plugin]:
+        return self.build(available)
+
+    # -- running --------------------------------------------------------------
+    def run(self, frame: Frame, plugins: list[Plugin] | None = None, progress: bool = False) -> Frame:
+        """Run every stage on `frame` in order; per-stage seconds go to `frame.log["seconds"]`."""
+        if plugins is None:
+            plugins = self.build(frame.available())
+        timings = frame.log.setdefault("seconds", {})
+        for plugin in plugins:
+            t0 = time.perf_counter()
+            if progress:
+                print(f"depthkit: {frame.name}: {plugin.qualified_name()} ...", file=sys.stderr, flush=True)
+            plugin(frame)
+            timings[plugin.qualified_name()] = round(time.perf_counter() - t0, 4)
+        return frame
+
+
+def _parse(text: str, path: Path) -> Any:
+    if path.suffix.lower() == ".json":
+        try:
+            return json.loads(text)
+        except json.JSONDecodeError as err:
+            raise UsageError(f"{path}: not valid JSON ({err.msg} at line {err.lineno})") from None
+    import yaml
+
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise UsageError(f"{path}: not valid YAML{where}") from None
+
+
+def _stage_from_entry(entry: Any, index: int, source: str) -> StageSpec:
+    where = f"{source}: stage {index}"
+    if not isinstance(entry, dict):
+        raise UsageError(f"{where}: expected a mapping with 'stage' and 'plugin', got {type(entry).__name__}")
+    entry = dict(entry)
+    if "type" in entry:
+        kind = entry.pop("type")
+        if not isinstance(kind, str) or "." not in kind:
+            raise UsageError(f"{where}: 'type' must look like 'stage.plugin', got {kind!r}")
+        entry.setdefault("stage", kind.split(".", 1)[0])
+        entry.setdefault("plugin", kind.split(".", 1)[1])
+    stage, plugin = entry.pop("stage", None), entry.pop("plugin", None)
+    if not isinstance(stage, str) or not stage:
+        raise UsageError(f"{where}: missing 'stage' (one of {', '.join(STAGES)})")
+    registry(stage)  # unknown stage kind -> helpful UsageError
+    if not isinstance(plugin, str) or not plugin:
+        raise UsageError(f"{where} ({stage}): missing 'plugin'")
+    params = entry.pop("params", None) or {}
+    if not isinstance(params, dict):
+        raise UsageError(f"{where} ({stage}.{plugin}): 'params' must be a mapping")
+    # PDAL style: parameters may sit beside stage/plugin
+    for key in list(entry):
+        params[key] = entry.pop(key)
+    return StageSpec(stage=stage, plugin=plugin, params=params)
+
+
+def _providers_of(fields: list[str]) -> str:
+    from depthkit.registry import list_plugins
+
+    names = [p.qualified_name() for p in list_plugins() if set(fields) & set(p.provides)]
+    return ", ".join(names[:3])
+
+
+def check_field_names(names: Iterable[str], where: str) -> None:
+    """Plugin authors' guard: every requires/provides entry must be a Frame field."""
+    bad = [n for n in names if n not in FRAME_FIELDS]
+    if bad:
+        raise DataError(f"{where}: unknown frame field(s) {', '.join(bad)}")

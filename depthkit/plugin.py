@@ -1,0 +1,146 @@
+"""What a stage plugin is: a class with declared fields and typed parameters.
+
+A plugin subclasses `Plugin`, sets `name`, `requires`, `provides` and `params`,
+registers with `@register("stage")` (see `depthkit.registry`) and implements
+`run(frame)`, which reads the fields it requires from the frame and writes the
+fields it provides.
+
+>>> class Twice(Plugin):
+...     stage, name = "predict", "twice"
+...     params = (Param("gain", float, 2.0, "multiplier"),)
+>>> Twice(gain="3").params_values["gain"]
+3.0
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar, Sequence
+
+from depthkit.errors import UsageError
+from depthkit.frame import Frame
+
+_TYPE_NAMES = {int: "int", float: "float", bool: "bool", str: "str", list: "list", dict: "dict"}
+
+
+@dataclass(frozen=True)
+class Param:
+    """One plugin parameter: name, Python type, default, one-line doc, optional choices / bounds."""
+
+    name: str
+    type: type
+    default: Any
+    doc: str
+    choices: Sequence[Any] | None = None
+    minimum: float | None = None
+    maximum: float | None = None
+    optional: bool = False  # True: None is allowed (e.g. "no file given")
+
+    @property
+    def type_name(self) -> str:
+        return _TYPE_NAMES.get(self.type, self.type.__name__)
+
+    def coerce(self, value: Any, where: str) -> Any:
+        """Convert `value` to this parameter's type or raise `UsageError` naming `where`."""
+        if value is None:
+            if self.optional:
+                return None
+            raise UsageError(f"{where}: parameter '{self.name}' needs a {self.type_name}, got null")
+        t = self.type
+        try:
+            if t is bool:
+                if isinstance(value, str) and value.lower() in ("true", "yes", "on", "1", "false", "no", "off", "0"):
+                    out = value.lower() in ("true", "yes", "on", "1")
+                elif isinstance(value, bool):
+                    out = value
+                else:
+                    raise ValueError
+            elif t is int:
+                if isinstance(value, bool):
+                    raise ValueError
+                if isinstance(value, float):
+                    if not value.is_integer():
+                        raise ValueError
+                    out = int(value)
+                else:
+                    out = int(value)
+            elif t is float:
+                if isinstance(value, bool):
+                    raise ValueError
+                out = float(value)
+            elif t is str:
+                if not isinstance(value, (str, int, float)) or isinstance(value, bool):
+                    raise ValueError
+                out = str(value)
+            elif t is list:
+                if not isinstance(value, (list, tuple)):
+                    raise ValueError
+                out = list(value)
+            elif t is dict:
+                if not isinstance(value, dict):
+                    raise ValueError
+                out = dict(value)
+            else:
+                out = t(value)
+        except (TypeError, ValueError):
+            raise UsageError(f"{where}: parameter '{self.name}' must be a {self.type_name}, got {value!r}") from None
+        if self.choices is not None and out not in self.choices:
+            raise UsageError(f"{where}: parameter '{self.name}' must be one of {', '.join(map(str, self.choices))}; got {out!r}")
+        if self.minimum is not None and out < self.minimum:
+            raise UsageError(f"{where}: parameter '{self.name}' must be ≥ {self.minimum}, got {out!r}")
+        if self.maximum is not None and out > self.maximum:
+            raise UsageError(f"{where}: parameter '{self.name}' must be ≤ {self.maximum}, got {out!r}")
+        return out
+
+
+class Plugin:
+    """Base class of every stage plugin."""
+
+    stage: ClassVar[str] = ""
+    name: ClassVar[str] = ""
+    #: Frame fields this plugin reads (must be provided by the input or an earlier stage).
+    requires: ClassVar[tuple[str, ...]] = ()
+    #: Frame fields this plugin writes.
+    provides: ClassVar[tuple[str, ...]] = ()
+    params: ClassVar[tuple[Param, ...]] = ()
+
+    def __init__(self, **params: Any) -> None:
+        self.params_values = self.validate_params(params)
+
+    @classmethod
+    def qualified_name(cls) -> str:
+        return f"{cls.stage}.{cls.name}"
+
+    @classmethod
+    def summary(cls) -> str:
+        """First line of the class docstring."""
+        doc = (cls.__doc__ or "").strip()
+        return doc.splitlines()[0] if doc else ""
+
+    @classmethod
+    def validate_params(cls, params: dict[str, Any]) -> dict[str, Any]:
+        """Defaults filled in, names and types checked; raises `UsageError` naming the plugin."""
+        import difflib
+
+        where = cls.qualified_name()
+        known = {p.name: p for p in cls.params}
+        out: dict[str, Any] = {}
+        for key, value in params.items():
+            if key not in known:
+                close = difflib.get_close_matches(key, list(known), n=1)
+                hint = f"; did you mean '{close[0]}'?" if close else ""
+                accepted = ", ".join(known) or "none"
+                raise UsageError(f"{where}: unknown parameter '{key}' (accepted: {accepted}){hint}")
+            out[key] = known[key].coerce(value, where)
+        for p in cls.params:
+            out.setdefault(p.name, p.default)
+        return out
+
+    def __getitem__(self, key: str) -> Any:
+        return self.params_values[key]
+
+    def run(self, frame: Frame) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError(f"{self.qualified_name()} does not implement run()")
+
+    def __call__(self, frame: Frame) -> Frame:
+        self.run(frame)
+        return frame
