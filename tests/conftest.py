@@ -1,0 +1,58 @@
+"""Shared fixtures: the real-data folder (DEPTHKIT_DATA, default ../shared/data) and small frames."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = Path(os.environ.get("DEPTHKIT_DATA", REPO.parent / "shared" / "data"))
+
+
+def data_dir(name: str) -> Path:
+    """Path of one dataset folder under DEPTHKIT_DATA, or skip the test with the reason."""
+    path = DATA / name
+    if not path.is_dir():
+        pytest.skip(f"real data folder {path} is absent (set DEPTHKIT_DATA to the folder holding {name}/)")
+    return path
+
+
+@pytest.fixture
+def nyu_dir() -> Path:
+    return data_dir("nyu_depth_v2")
+
+
+@pytest.fixture
+def nyu_train_dir() -> Path:
+    return data_dir("nyu_depth_v2_train")
+
+
+@pytest.fixture
+def kitti_dir() -> Path:
+    return data_dir("kitti_depth_annotated")
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(0)
+
+
+@pytest.fixture
+def samples_dir() -> Path:
+    return REPO / "samples"
+
+
+@pytest.fixture(autouse=True)
+def _quiet_torch_threads():
+    """Keep torch to one thread in tests: the machine has 2 cores and tests run beside other work."""
+    try:
+        import torch
+    except ImportError:  # pragma: no cover
+        yield
+        return
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
