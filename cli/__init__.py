@@ -1,0 +1,1 @@
+"""The `depthkit` command line (installed as `depthkit.cli`). Nothing imports it."""

@@ -1,0 +1,83 @@
+"""Chained subcommands: `depthkit load --rgb … segment --plugin felzenszwalb predict … export --out DIR`.
+
+Each stage subcommand takes `--plugin NAME` and `-p/--param KEY=VALUE` (repeatable);
+`export --out DIR` ends the chain. The chain is validated as a whole before the
+frame is read.
+"""
+from __future__ import annotations
+
+import click
+
+from depthkit.cli.errors import CommandError, reports_errors
+from depthkit.cli.options import input_options
+from depthkit.registry import STAGES
+
+
+@click.group("load", chain=True, invoke_without_command=True)
+@input_options()
+@click.pass_context
+def load_group(ctx: click.Context, **inputs) -> None:
+    """Load a frame, then chain stage subcommands and end with `export --out DIR`."""
+    ctx.ensure_object(dict)
+    ctx.obj["inputs"] = inputs
+
+
+def _stage_command(stage: str) -> click.Command:
+    @click.command(stage, help=f"Add a {stage} stage: --plugin NAME, -p KEY=VALUE.")
+    @click.option("--plugin", "plugin", required=True, help=f"{stage} plugin name (see 'depthkit plugins list {stage}.*').")
+    @click.option("-p", "--param", "params", multiple=True, metavar="KEY=VALUE", help="Plugin parameter (YAML value). Repeatable.")
+    def command(plugin: str, params: tuple[str, ...]):
+        return ("stage", stage, plugin, params)
+
+    return command
+
+
+for _stage in STAGES:
+    load_group.add_command(_stage_command(_stage))
+
+
+@load_group.command("export")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=str), help="Output folder.")
+@click.option("--no-meshes", is_flag=True, help="Do not write PLY files.")
+def export_command(out_dir: str, no_meshes: bool):
+    """End the chain: write depth maps, per-object PLYs and metrics.json to --out."""
+    return ("export", out_dir, no_meshes)
+
+
+@load_group.result_callback()
+@click.pass_context
+@reports_errors
+def _run_chain(ctx: click.Context, steps: list, **_inputs) -> None:
+    import yaml
+
+    from depthkit.cli.run import run_frame
+    from depthkit.pipeline import Pipeline, StageSpec
+
+    if not steps:
+        raise CommandError("empty chain: add stages, e.g. 'predict --plugin linear export --out out/'", 2)
+    exports = [s for s in steps if s[0] == "export"]
+    if len(exports) != 1 or steps[-1][0] != "export":
+        raise CommandError("the chain must end with exactly one 'export --out DIR'", 2)
+    specs = []
+    for kind, stage, plugin, params in (s for s in steps if s[0] == "stage"):
+        values = {}
+        for text in params:
+            if "=" not in text:
+                raise CommandError(f"{stage} -p {text!r}: expected KEY=VALUE", 2)
+            key, raw = text.split("=", 1)
+            try:
+                values[key.strip()] = yaml.safe_load(raw) if raw.strip() else ""
+            except yaml.YAMLError:
+                values[key.strip()] = raw
+        specs.append(StageSpec(stage, plugin, values))
+    if not specs:
+        raise CommandError("the chain has no stages before 'export'", 2)
+    _, out_dir, no_meshes = exports[0]
+    root = ctx.find_root()
+    quiet = bool(root.obj and root.obj.get("quiet"))
+    inputs = ctx.obj["inputs"]
+    written, frame = run_frame(Pipeline(specs, source="command line"), inputs, out_dir, quiet, meshes=not no_meshes)
+    if not quiet:
+        click.echo(f"depthkit: wrote {len(written)} files to {out_dir}", err=True)
+    for path in written:
+        click.echo(str(path))

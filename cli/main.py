@@ -1,0 +1,84 @@
+"""`depthkit` entry point: a click group whose subcommands are imported only when used."""
+from __future__ import annotations
+
+import importlib
+import logging
+import sys
+
+import click
+
+from depthkit import __version__
+
+#: subcommand -> "module:attribute", imported lazily so `depthkit --help` stays fast.
+COMMANDS: dict[str, str] = {
+    "run": "depthkit.cli.run:run_command",
+    "validate": "depthkit.cli.run:validate_command",
+    "plugins": "depthkit.cli.plugins:plugins_group",
+    "load": "depthkit.cli.chain:load_group",
+    "evaluate": "depthkit.cli.evaluate:evaluate_command",
+    "batch": "depthkit.cli.evaluate:batch_command",
+    "train": "depthkit.cli.train:train_command",
+}
+HELP = {
+    "run": "Run a pipeline file on one frame and write depth maps, PLYs and metrics.",
+    "validate": "Check a pipeline file (plugins, parameters, field flow) without running it.",
+    "plugins": "List installed plugins or show one plugin's parameters.",
+    "load": "Start a chain typed on the command line: load … segment … predict … export --out DIR.",
+    "evaluate": "Run a pipeline over a dataset and report metrics (CSV, Markdown, CDF PNG, JSON).",
+    "batch": "Run a pipeline over every frame of a dataset folder, writing outputs per frame.",
+    "train": "Train EDNet or the Ma et al. baseline from a YAML config.",
+}
+
+
+class LazyGroup(click.Group):
+    """A group that imports a subcommand's module only when that subcommand runs."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return list(COMMANDS)
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        target = COMMANDS.get(name)
+        if target is None:
+            return None
+        module, attr = target.split(":")
+        try:
+            return getattr(importlib.import_module(module), attr)
+        except ImportError as err:
+            raise click.ClickException(f"command '{name}' is unavailable: {err}") from None
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        rows = [(name, HELP.get(name, "")) for name in COMMANDS]
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
+
+    def resolve_command(self, ctx: click.Context, args: list[str]):
+        name = args[0] if args else ""
+        if name and name not in COMMANDS and not name.startswith("-"):
+            import difflib
+
+            close = difflib.get_close_matches(name, list(COMMANDS), n=1)
+            hint = f" Did you mean '{close[0]}'?" if close else ""
+            ctx.fail(f"No such command '{name}'.{hint} Commands: {', '.join(COMMANDS)}.")
+        return super().resolve_command(ctx, args)
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="depthkit")
+@click.option("-v", "--verbose", count=True, help="More messages on stderr (repeatable).")
+@click.option("-q", "--quiet", is_flag=True, help="Only errors on stderr; no progress.")
+@click.pass_context
+def main(ctx: click.Context, verbose: int, quiet: bool) -> None:
+    """depthkit: RGB + sparse depth -> dense metric depth and per-object 3-D meshes.
+
+    Stages (segment, edge, predict, project, triangulate, deform, rasterize) are
+    plugins chained by a pipeline file or on the command line.
+    """
+    level = logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
+    logging.basicConfig(level=level, format="depthkit: %(message)s", stream=sys.stderr)
+    ctx.ensure_object(dict)
+    ctx.obj["quiet"] = quiet
+    ctx.obj["verbose"] = verbose
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

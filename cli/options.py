@@ -1,0 +1,42 @@
+"""Options shared by several commands (inputs, overrides, output folder)."""
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import click
+
+_path = click.Path(dir_okay=False, path_type=str)
+
+
+def input_options(required: bool = False) -> Callable[[Callable], Callable]:
+    """--rgb/--sparse/--intrinsics/--gt/--labels plus depth PNG scales."""
+
+    def decorate(fn: Callable) -> Callable:
+        opts = [
+            click.option("--rgb", type=_path, help="RGB image (PNG/JPEG)."),
+            click.option("--sparse", type=_path, help="Sparse depth: uint16 PNG (see --sparse-scale), .npy metres, or CSV/JSON list of u,v,depth points."),
+            click.option("--intrinsics", type=_path, help="Intrinsics JSON: {fx, fy, cx, cy, width, height} or Open3D's format."),
+            click.option("--gt", type=_path, default=None, help="Optional ground-truth depth (PNG/.npy) for metrics and an error map."),
+            click.option("--labels", type=_path, default=None, help="Optional reference label PNG (frame.gt_labels; used by segment.labels)."),
+            click.option("--sparse-scale", default=None, help="Depth PNG scale of --sparse: number or nyu|tum|kitti (default 1000 = mm)."),
+            click.option("--gt-scale", default=None, help="Depth PNG scale of --gt (default 1000 = mm)."),
+        ]
+        for opt in reversed(opts):
+            fn = opt(fn)
+        return fn
+
+    return decorate
+
+
+set_option = click.option(
+    "--set", "overrides", multiple=True, metavar="STAGE.PARAM=VALUE",
+    help="Override a parameter (e.g. deform.iterations=20) or swap a plugin (e.g. predict=nearest). Repeatable.",
+)
+
+out_option = click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=str), help="Output folder.")
+
+
+def merged_inputs(cli_values: dict[str, Any], defaults: dict[str, Any]) -> dict[str, Any]:
+    """Command-line inputs win over a pipeline file's `inputs` section."""
+    keys = ("rgb", "sparse", "intrinsics", "gt", "labels", "sparse_scale", "gt_scale")
+    return {k: cli_values.get(k) if cli_values.get(k) is not None else defaults.get(k) for k in keys}

@@ -1,0 +1,76 @@
+"""`depthkit plugins list [PATTERN]` and `depthkit plugins show NAME`."""
+from __future__ import annotations
+
+import click
+
+from depthkit.cli.errors import CommandError, reports_errors
+
+
+@click.group("plugins")
+def plugins_group() -> None:
+    """Installed stage plugins (built-in and third-party, via the `depthkit.plugins` entry points)."""
+
+
+@plugins_group.command("list")
+@click.argument("pattern", required=False)
+@reports_errors
+def list_command(pattern: str | None) -> None:
+    """List plugins as stage.name; PATTERN is a wildcard such as 'deform.*' or '*linear*'."""
+    from depthkit.registry import FAILED, list_plugins
+
+    found = list_plugins(pattern)
+    if not found and pattern:
+        raise CommandError(f"no plugin matches '{pattern}' (try 'depthkit plugins list' for all)", 1)
+    width = max((len(p.qualified_name()) for p in found), default=10)
+    for cls in found:
+        click.echo(f"{cls.qualified_name():<{width}}  {cls.summary()}")
+    for key, reason in sorted(FAILED.items()):
+        click.echo(f"failed to import {key}: {reason}", err=True)
+
+
+def find_plugin(name: str):
+    """Resolve `stage.name` or a bare `name` (must be unique across stages)."""
+    from depthkit.registry import STAGES, get, list_plugins
+
+    if "." in name:
+        stage, plugin = name.split(".", 1)
+        if stage in STAGES:
+            return get(stage, plugin)
+    matches = [p for p in list_plugins() if p.name == name]
+    if len(matches) == 1:
+        return matches[0]
+    if len(matches) > 1:
+        raise CommandError(f"'{name}' is ambiguous: {', '.join(p.qualified_name() for p in matches)}; give stage.name", 2)
+    import difflib
+
+    names = [p.qualified_name() for p in list_plugins()]
+    close = difflib.get_close_matches(name, names + [n.split('.', 1)[1] for n in names], n=1, cutoff=0.5)
+    hint = f"; did you mean '{close[0]}'?" if close else ""
+    raise CommandError(f"unknown plugin '{name}'; installed: {', '.join(names)}{hint}", 2)
+
+
+@plugins_group.command("show")
+@click.argument("name")
+@reports_errors
+def show_command(name: str) -> None:
+    """Show one plugin (NAME as stage.name, or a unique name): docs, fields, parameters."""
+    cls = find_plugin(name)
+    click.echo(f"{cls.qualified_name()}  ({cls.__module__}.{cls.__name__})")
+    doc = (cls.__doc__ or "").strip()
+    if doc:
+        click.echo("")
+        click.echo(doc)
+    click.echo("")
+    click.echo(f"requires: {', '.join(cls.requires) or '-'}")
+    click.echo(f"provides: {', '.join(cls.provides) or '-'}")
+    click.echo("parameters:" if cls.params else "parameters: none")
+    for p in cls.params:
+        extra = []
+        if p.choices is not None:
+            extra.append("one of " + "|".join(map(str, p.choices)))
+        if p.minimum is not None:
+            extra.append(f"≥ {p.minimum}")
+        if p.maximum is not None:
+            extra.append(f"≤ {p.maximum}")
+        more = f" ({'; '.join(extra)})" if extra else ""
+        click.echo(f"  {p.name} ({p.type_name}, default {p.default!r}): {p.doc}{more}")

@@ -1,0 +1,88 @@
+"""`depthkit run` and `depthkit validate`."""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import click
+
+from depthkit.cli.errors import CommandError, reports_errors
+from depthkit.cli.options import input_options, merged_inputs, out_option, set_option
+
+
+def load_pipeline(path: str, overrides: tuple[str, ...] = ()):
+    from depthkit.pipeline import Pipeline
+
+    pipe = Pipeline.from_file(path)
+    pipe.apply_overrides(overrides)
+    return pipe
+
+
+def available_fields(inputs: dict) -> set[str]:
+    have = {"rgb", "sparse", "intrinsics"}
+    if inputs.get("gt"):
+        have.add("gt")
+    if inputs.get("labels"):
+        have.add("gt_labels")
+    return have
+
+
+def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True) -> list[Path]:
+    """Validate, load, run and write one frame; nothing is written unless every step succeeds."""
+    from depthkit.io.frames import load_frame
+    from depthkit.io.outputs import write_outputs
+
+    missing = [k for k in ("rgb", "sparse", "intrinsics") if not inputs.get(k)]
+    if missing:
+        raise CommandError(f"missing input(s): {', '.join('--' + m for m in missing)} (give them on the command line or in the pipeline's 'inputs')", 2)
+    plugins = pipe.build(available_fields(inputs))
+    frame = load_frame(inputs["rgb"], inputs["sparse"], inputs["intrinsics"], gt=inputs.get("gt"),
+                       labels=inputs.get("labels"), sparse_scale=inputs.get("sparse_scale"), gt_scale=inputs.get("gt_scale"))
+    t0 = time.perf_counter()
+    pipe.run(frame, plugins, progress=not quiet)
+    frame.log["seconds_total"] = round(time.perf_counter() - t0, 4)
+    return write_outputs(frame, out_dir, meshes=meshes), frame
+
+
+@click.command("run")
+@click.argument("pipeline", type=click.Path(dir_okay=False, path_type=str))
+@input_options()
+@set_option
+@out_option
+@click.option("--no-meshes", is_flag=True, help="Do not write PLY files.")
+@click.pass_context
+@reports_errors
+def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], out_dir: str, no_meshes: bool, **inputs) -> None:
+    """Run PIPELINE (YAML/JSON) on one frame and write the results to --out."""
+    quiet = bool(ctx.obj and ctx.obj.get("quiet"))
+    pipe = load_pipeline(pipeline, overrides)
+    merged = merged_inputs(inputs, pipe.inputs)
+    written, frame = run_frame(pipe, merged, out_dir, quiet, meshes=not no_meshes)
+    if not quiet:
+        from depthkit.io.outputs import frame_metrics
+
+        m = frame_metrics(frame).get("final")
+        extra = f"; MAE {m['mae']:.4f} m, RMSE {m['rmse']:.4f} m" if m else ""
+        click.echo(f"depthkit: wrote {len(written)} files to {out_dir} in {frame.log['seconds_total']:.2f} s{extra}", err=True)
+    for path in written:
+        click.echo(str(path))
+
+
+@click.command("validate")
+@click.argument("pipeline", type=click.Path(dir_okay=False, path_type=str))
+@set_option
+@click.option("--with", "extra", multiple=True, type=click.Choice(["gt", "labels"]), help="Validate as if this input were given too.")
+@reports_errors
+def validate_command(pipeline: str, overrides: tuple[str, ...], extra: tuple[str, ...]) -> None:
+    """Check PIPELINE without running it: plugins exist, parameters are known and typed, every stage's needs are met."""
+    pipe = load_pipeline(pipeline, overrides)
+    inputs = dict(pipe.inputs)
+    for name in extra:
+        inputs[name] = True
+    plugins = pipe.build(available_fields(inputs))
+    for i, plugin in enumerate(plugins, start=1):
+        params = ", ".join(f"{k}={v!r}" for k, v in plugin.params_values.items())
+        click.echo(f"{i}. {plugin.qualified_name()}({params})")
+    click.echo(f"{pipeline}: valid ({len(plugins)} stages)", err=True)
+    sys.stdout.flush()
