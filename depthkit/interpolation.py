@@ -1,0 +1,68 @@
+"""Scattered-sample interpolation on the pixel grid (nearest, linear, per-mask).
+
+Samples are given as (u, v, z): column, row (0-based pixels) and depth (metres).
+Results are H×W float32 depth maps in metres.
+
+>>> nearest_fill(np.array([0, 2]), np.array([0, 0]), np.array([1.0, 3.0]), (1, 3)).tolist()
+[[1.0, 1.0, 3.0]]
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from depthkit.errors import DataError
+
+
+def nearest_fill(u: np.ndarray, v: np.ndarray, z: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """H×W float32: every pixel takes the depth of its Euclidean-nearest sample.
+
+    Ties are broken by `scipy.ndimage.distance_transform_edt` (deterministic).
+    """
+    from scipy import ndimage
+
+    if len(z) == 0:
+        raise DataError("interpolation: no sparse samples to fill from")
+    h, w = shape
+    grid = np.zeros((h, w), dtype=np.float32)
+    grid[v, u] = z
+    holes = np.ones((h, w), dtype=bool)
+    holes[v, u] = False
+    _, (iv, iu) = ndimage.distance_transform_edt(holes, return_indices=True)
+    return grid[iv, iu].astype(np.float32)
+
+
+def linear_fill(u: np.ndarray, v: np.ndarray, z: np.ndarray, shape: tuple[int, int],
+                mask: np.ndarray | None = None) -> np.ndarray:
+    """H×W float32 Delaunay-linear interpolation of (u, v, z); nearest sample outside the hull.
+
+    With `mask` (H×W bool) only pixels inside it are computed; the rest are 0.
+    Fewer than 3 samples, or collinear ones, give the nearest-sample fill.
+
+    >>> d = linear_fill(np.array([0, 2, 0, 2]), np.array([0, 0, 2, 2]), np.array([1., 1., 3., 3.]), (3, 3))
+    >>> d[1].tolist()
+    [2.0, 2.0, 2.0]
+    """
+    from scipy.interpolate import LinearNDInterpolator
+    from scipy.spatial import cKDTree
+
+    if len(z) == 0:
+        raise DataError("interpolation: no sparse samples to interpolate")
+    h, w = shape
+    if mask is None:
+        qv, qu = np.mgrid[0:h, 0:w]
+        qv, qu = qv.ravel(), qu.ravel()
+    else:
+        qv, qu = np.nonzero(mask)
+    pts = np.stack([u, v], axis=1).astype(np.float64)
+    query = np.stack([qu, qv], axis=1).astype(np.float64)
+    z = np.asarray(z, dtype=np.float64)
+    vals = np.full(len(query), np.nan)
+    if len(z) >= 3 and np.linalg.matrix_rank(pts - pts.mean(0)) == 2:
+        vals = LinearNDInterpolator(pts, z)(query)
+    miss = np.isnan(vals)
+    if miss.any():
+        _, idx = cKDTree(pts).query(query[miss])
+        vals[miss] = z[idx]
+    out = np.zeros((h, w), dtype=np.float32)
+    out[qv, qu] = vals
+    return out

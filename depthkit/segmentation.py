@@ -1,0 +1,114 @@
+"""Label-image maths shared by the segment, edge and predict stages.
+
+Label images are H×W int32, 0 = no object, every positive value one object.
+
+>>> lab = np.array([[1, 1, 2], [1, 0, 2]], dtype=np.int32)
+>>> label_boundaries(lab).astype(int).tolist()
+[[0, 1, 1], [1, 1, 1]]
+>>> split_components(np.array([[1, 0, 1]]))[0].tolist()
+[[1, 0, 2]]
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def relabel_sequential(labels: np.ndarray) -> np.ndarray:
+    """Renumber positive labels to 1..K in order of first appearance (row-major); 0 stays 0."""
+    labels = np.asarray(labels)
+    flat = labels.ravel()
+    values, first = np.unique(flat, return_index=True)
+    order = values[np.argsort(first)]
+    order = order[order > 0]
+    lut = {int(v): i + 1 for i, v in enumerate(order)}
+    out = np.zeros(flat.shape, dtype=np.int32)
+    if order.size:
+        keys = np.array(sorted(lut), dtype=np.int64)
+        idx = np.searchsorted(keys, flat)
+        idx = np.clip(idx, 0, len(keys) - 1)
+        hit = (keys[idx] == flat) & (flat > 0)
+        vals = np.array([lut[int(k)] for k in keys], dtype=np.int32)
+        out[hit] = vals[idx[hit]]
+    return out.reshape(labels.shape)
+
+
+def split_components(labels: np.ndarray, connectivity: int = 1, min_size: int = 1) -> tuple[np.ndarray, dict[int, int]]:
+    """Split every class of `labels` into its connected components.
+
+    Returns (objects, parent): `objects` H×W int32 with one id (1..K) per component,
+    components smaller than `min_size` pixels set to 0; `parent` maps object id ->
+    the class value it came from. `connectivity` 1 = 4-neighbours, 2 = 8-neighbours.
+    """
+    from scipy import ndimage
+
+    labels = np.asarray(labels)
+    out = np.zeros(labels.shape, dtype=np.int32)
+    parent: dict[int, int] = {}
+    structure = ndimage.generate_binary_structure(2, connectivity)
+    next_id = 1
+    for cls in np.unique(labels):
+        if cls <= 0:
+            continue
+        comp, n = ndimage.label(labels == cls, structure=structure)
+        if n == 0:
+            continue
+        sizes = np.bincount(comp.ravel(), minlength=n + 1)
+        keep = np.flatnonzero(sizes >= min_size)
+        keep = keep[keep > 0]
+        lut = np.zeros(n + 1, dtype=np.int32)
+        lut[keep] = np.arange(next_id, next_id + keep.size, dtype=np.int32)
+        mask = comp > 0
+        out[mask] = lut[comp[mask]]
+        for k in range(keep.size):
+            parent[next_id + k] = int(cls)
+        next_id += keep.size
+    return out, parent
+
+
+def label_boundaries(labels: np.ndarray, width: int = 1) -> np.ndarray:
+    """H×W bool: pixels whose 4-neighbour carries another label, grown to `width` pixels.
+
+    Width 1 marks the pixels on both sides of each change (a 2-pixel-wide band
+    split evenly); every extra unit of width dilates the band by one pixel.
+    """
+    from scipy import ndimage
+
+    lab = np.asarray(labels)
+    edge = np.zeros(lab.shape, dtype=bool)
+    dv = lab[1:, :] != lab[:-1, :]
+    du = lab[:, 1:] != lab[:, :-1]
+    edge[1:, :] |= dv
+    edge[:-1, :] |= dv
+    edge[:, 1:] |= du
+    edge[:, :-1] |= du
+    if width > 1:
+        edge = ndimage.binary_dilation(edge, iterations=width - 1)
+    return edge
+
+
+def merge_small(labels: np.ndarray, min_size: int) -> np.ndarray:
+    """Give every object smaller than `min_size` pixels the label of its most common neighbour.
+
+    Objects without any labelled neighbour keep their id. Returns a sequentially
+    relabelled H×W int32 image.
+    """
+    from scipy import ndimage
+
+    lab = relabel_sequential(labels)
+    for _ in range(4):
+        sizes = np.bincount(lab.ravel())
+        small = [i for i in np.flatnonzero((sizes < min_size) & (sizes > 0)) if i > 0]
+        if not small:
+            break
+        changed = False
+        for i in small:
+            mask = lab == i
+            ring = ndimage.binary_dilation(mask) & ~mask
+            nb = lab[ring]
+            nb = nb[nb > 0]
+            if nb.size:
+                lab[mask] = np.bincount(nb).argmax()
+                changed = True
+        if not changed:
+            break
+    return relabel_sequential(lab)
