@@ -1,0 +1,218 @@
+"""`Sample`, the lazy `Dataset` sequence, `sample_seed` and `open_dataset` (layout detection).
+
+A dataset is a list of *records* (one per frame, cheap: file paths and names)
+and a loader that turns one record into a `Sample` when it is indexed, so
+opening a 1000-frame folder reads no image.
+"""
+from __future__ import annotations
+
+import zlib
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, overload
+
+import numpy as np
+
+from depthkit.camera import Intrinsics
+from depthkit.errors import DataError, UsageError
+
+#: Values accepted by `open_dataset(protocol=...)`.
+PROTOCOLS: tuple[str, ...] = ("auto", "ma", "none")
+
+
+def sample_seed(seed: int, name: str) -> int:
+    """Stable per-frame seed: crc32 of the frame name, started from `seed` (0 ≤ result < 2**32).
+
+    The same (seed, name) gives the same value on every machine and Python run.
+
+    >>> sample_seed(0, "0001") == sample_seed(0, "0001"), sample_seed(0, "0001") != sample_seed(1, "0001")
+    (True, True)
+    """
+    return zlib.crc32(str(name).encode("utf-8"), int(seed) & 0xFFFFFFFF) & 0xFFFFFFFF
+
+
+@dataclass
+class Sample:
+    """One frame of a dataset, loaded from disk.
+
+    `rgb` H×W×3 uint8; `gt` H×W float32 metres (0 = invalid); `intrinsics` for
+    this (possibly cropped) image; `gt_labels` H×W int32 class ids (0 =
+    unlabelled) or None; `label_names` class id -> name; `sparse` a given sparse
+    input (H×W float32 metres, 0 = none, e.g. KITTI velodyne_raw) or None;
+    `scene` the scene id when known; `source` the file(s) it came from.
+    """
+
+    name: str
+    rgb: np.ndarray
+    gt: np.ndarray
+    intrinsics: Intrinsics
+    scene: str | None = None
+    gt_labels: np.ndarray | None = None
+    label_names: dict[int, str] = field(default_factory=dict)
+    sparse: np.ndarray | None = None
+    source: str = ""
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(height, width) in pixels."""
+        return self.rgb.shape[0], self.rgb.shape[1]
+
+    def to_frame(self, samples: int | None = 200, seed: int = 0):
+        """A `depthkit.frame.Frame` with `samples` sparse depths drawn from gt > 0.
+
+        The draw uses `sample_sparse(gt, samples, seed=sample_seed(seed, name))`:
+        exactly `samples` pixels, the same ones for the same (seed, name).
+        `samples=None` uses the given `sparse` input instead. `Frame.gt` and
+        `Frame.gt_labels` are set from the sample; the class names of
+        `gt_labels` go to `frame.aux["gt_label_names"]`.
+        """
+        from depthkit.frame import Frame
+        from depthkit.sampling import sample_sparse
+
+        if samples is None:
+            if self.sparse is None:
+                raise DataError(f"{self.name}: this dataset gives no sparse input; pass a number of samples to draw from gt")
+            sparse = self.sparse
+        else:
+            if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)):
+                raise UsageError(f"samples: expected a positive integer or None, got {samples!r}")
+            sparse = sample_sparse(self.gt, int(samples), seed=sample_seed(seed, self.name))
+        frame = Frame(rgb=self.rgb, sparse=sparse, intrinsics=self.intrinsics, gt=self.gt,
+                      gt_labels=self.gt_labels, name=self.name)
+        if self.label_names:
+            frame.aux["gt_label_names"] = dict(self.label_names)
+        if self.scene is not None:
+            frame.aux["scene"] = self.scene
+        return frame
+
+
+class Dataset(Sequence):
+    """A lazy, sequence-like dataset: `len(ds)`, `ds[i]` (a `Sample`), `ds[a:b]` (a `Dataset`), iteration.
+
+    `records` are cheap per-frame descriptions (each has `.name` and `.scene`);
+    `load(record)` reads one `Sample` from disk.
+    """
+
+    def __init__(self, root: str | Path, kind: str, records: Sequence[Any], load: Callable[[Any], Sample], protocol: str = "none"):
+        self.root = Path(root)
+        self.kind = kind
+        self.protocol = protocol
+        self._records = list(records)
+        self._load = load
+
+    def __len__(self) -> int:
+        return len(self._records)
+
+    @overload
+    def __getitem__(self, index: int) -> Sample: ...
+    @overload
+    def __getitem__(self, index: slice) -> "Dataset": ...
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            return self.subset(range(len(self))[index])
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
+            raise TypeError(f"dataset indices must be integers or slices, not {type(index).__name__}")
+        n = len(self._records)
+        i = int(index)
+        if not -n <= i < n:
+            raise IndexError(f"frame index {i} out of range for a dataset of {n} frames")
+        return self._load(self._records[i])
+
+    def __iter__(self) -> Iterator[Sample]:
+        for record in self._records:
+            yield self._load(record)
+
+    def __repr__(self) -> str:
+        return f"Dataset({str(self.root)!r}, kind={self.kind!r}, protocol={self.protocol!r}, frames={len(self)})"
+
+    # -- metadata without loading images ---------------------------------------
+    @property
+    def names(self) -> list[str]:
+        """Frame names in order."""
+        return [r.name for r in self._records]
+
+    @property
+    def scenes(self) -> list[str | None]:
+        """Scene id of each frame in order (None when unknown)."""
+        return [r.scene for r in self._records]
+
+    def subset(self, indices) -> "Dataset":
+        """A dataset holding the frames at `indices` (in that order)."""
+        return Dataset(self.root, self.kind, [self._records[int(i)] for i in indices], self._load, self.protocol)
+
+    def by_scene(self, scenes) -> "Dataset":
+        """The frames whose scene is in `scenes` (for scene-wise train/validation splits)."""
+        wanted = set(scenes)
+        return self.subset([i for i, r in enumerate(self._records) if r.scene in wanted])
+
+    def index(self, name: str) -> int:  # type: ignore[override]
+        """Position of the frame called `name`."""
+        for i, r in enumerate(self._records):
+            if r.name == name:
+                return i
+        raise DataError(f"{self.root}: no frame named {name!r}")
+
+
+def check_protocol(protocol: str) -> str:
+    if protocol not in PROTOCOLS:
+        raise UsageError(f"protocol: expected one of {', '.join(PROTOCOLS)}, got {protocol!r}")
+    return protocol
+
+
+def apply_limit(records: list, limit: int | None) -> list:
+    """The first `limit` records (all when None)."""
+    if limit is None:
+        return records
+    if isinstance(limit, bool) or not isinstance(limit, (int, np.integer)) or limit <= 0:
+        raise UsageError(f"limit: expected a positive integer or None, got {limit!r}")
+    return records[: int(limit)]
+
+
+LAYOUTS = (
+    "rgb/ and depth/ (NYU-style or generic frame folder), *.h5 files (Ma et al. NYU), "
+    "image/ or rgb/ + groundtruth/ (KITTI depth completion)"
+)
+
+
+def detect_layout(path: Path) -> str:
+    """'folder', 'kitti' or 'nyu_h5' for a dataset path; DataError naming the folder otherwise."""
+    if not path.exists():
+        raise DataError(f"{path}: dataset folder not found")
+    if path.is_file():
+        if path.suffix.lower() in (".h5", ".hdf5"):
+            return "nyu_h5"
+        raise DataError(f"{path}: not a dataset: expected a folder ({LAYOUTS}) or one .h5 file")
+    has = {p.name for p in path.iterdir() if p.is_dir()}
+    if ({"image", "rgb"} & has) and ({"groundtruth", "groundtruth_depth"} & has):
+        return "kitti"
+    if "rgb" in has and ({"depth", "depth_raw"} & has):
+        return "folder"
+    if next(path.rglob("*.h5"), None) is not None:
+        return "nyu_h5"
+    raise DataError(f"{path}: not a dataset folder: expected {LAYOUTS}")
+
+
+def open_dataset(path: str | Path, protocol: str = "auto", limit: int | None = None) -> Dataset:
+    """Open a dataset folder (or one .h5 file), detecting its layout; nothing is loaded yet.
+
+    `protocol`: "auto" applies the Ma et al. NYU transform to 640×480 NYU frames
+    (and the 304×228 centre crop to 320×240 NYU frames), "ma" forces it on every
+    frame, "none" leaves images as stored. `limit` keeps the first N frames
+    (sorted by name).
+    """
+    check_protocol(protocol)
+    path = Path(path)
+    layout = detect_layout(path)
+    if layout == "kitti":
+        from depthkit.datasets.kitti import open_kitti
+
+        return open_kitti(path, protocol=protocol, limit=limit)
+    if layout == "nyu_h5":
+        from depthkit.datasets.nyu_h5 import open_nyu_h5
+
+        return open_nyu_h5(path, protocol=protocol, limit=limit)
+    from depthkit.datasets.folder import open_folder
+
+    return open_folder(path, protocol=protocol, limit=limit)

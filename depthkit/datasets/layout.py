@@ -1,0 +1,111 @@
+"""Helpers the folder readers share: intrinsics.json, frames.csv, listing and matching files by stem."""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+from depthkit.camera import Intrinsics
+from depthkit.errors import DataError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+def read_meta(root: Path, required: bool = True) -> dict[str, Any]:
+    """The parsed `intrinsics.json` of a dataset folder ({} when absent and not required)."""
+    path = root / "intrinsics.json"
+    if not path.is_file():
+        if required:
+            raise DataError(f"{root}: intrinsics.json not found (expected fx, fy, cx, cy, width, height, optional depth_scale)")
+        return {}
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as err:
+        raise DataError(f"{path}: cannot read intrinsics ({err.__class__.__name__})") from None
+    except json.JSONDecodeError as err:
+        raise DataError(f"{path}: not valid JSON ({err.msg} at line {err.lineno})") from None
+    if not isinstance(data, dict):
+        raise DataError(f"{path}: expected a JSON object with fx, fy, cx, cy, width, height")
+    return data
+
+
+def depth_scale(meta: dict[str, Any], root: Path, default: float = 1000.0) -> float:
+    """`depth_scale` of intrinsics.json (stored value / scale = metres)."""
+    scale = meta.get("depth_scale", default)
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not scale > 0:
+        raise DataError(f"{root / 'intrinsics.json'}: depth_scale must be a positive number, got {scale!r}")
+    return float(scale)
+
+
+def has_intrinsics(data: dict[str, Any]) -> bool:
+    return all(k in data for k in ("fx", "fy", "cx", "cy")) or "intrinsic_matrix" in data
+
+
+def frame_intrinsics(meta: dict[str, Any], name: str, root: Path) -> tuple[Intrinsics, bool]:
+    """Intrinsics of frame `name`: `frames[name]` when present, else the top-level values.
+
+    Returns (intrinsics, per_frame) where per_frame tells whether a per-frame entry was used.
+    """
+    source = str(root / "intrinsics.json")
+    frames = meta.get("frames")
+    if isinstance(frames, dict) and name in frames:
+        return Intrinsics.from_dict(frames[name], source=f"{source} frames.{name}"), True
+    if not has_intrinsics(meta):
+        raise DataError(f"{source}: no intrinsics for frame {name!r} (expected fx, fy, cx, cy, width, height, or frames.{name})")
+    return Intrinsics.from_dict(meta, source=source), False
+
+
+def optional_intrinsics(meta: dict[str, Any], key: str, root: Path) -> Intrinsics | None:
+    """An extra intrinsics block such as `ma_et_al_eval`, or None when absent."""
+    block = meta.get(key)
+    if not isinstance(block, dict):
+        return None
+    return Intrinsics.from_dict(block, source=f"{root / 'intrinsics.json'} {key}")
+
+
+def list_files(folder: Path, suffixes: tuple[str, ...] = IMAGE_SUFFIXES) -> dict[str, Path]:
+    """{stem: path} of the files in `folder` with one of `suffixes` (case-insensitive), sorted by stem."""
+    found: dict[str, Path] = {}
+    for p in sorted(folder.iterdir()):
+        if p.is_file() and p.suffix.lower() in suffixes and not p.name.startswith("."):
+            if p.stem in found:
+                raise DataError(f"{p}: two files share the stem {p.stem!r} ({found[p.stem].name} and {p.name})")
+            found[p.stem] = p
+    return found
+
+
+def match_stems(rgb: dict[str, Path], depth: dict[str, Path], folder: Path) -> list[str]:
+    """Stems present in both; a file in only one of them is a DataError naming the first such file."""
+    only_rgb = sorted(set(rgb) - set(depth))
+    only_depth = sorted(set(depth) - set(rgb))
+    if only_rgb or only_depth:
+        first = rgb[only_rgb[0]] if only_rgb else depth[only_depth[0]]
+        n = len(only_rgb) + len(only_depth)
+        other = "depth" if only_rgb else "RGB"
+        raise DataError(f"{first}: has no matching {other} file with the same name in {folder} ({n} unmatched file(s))")
+    if not rgb:
+        raise DataError(f"{folder}: no images found in rgb/ (expected .png or .jpg files)")
+    return sorted(rgb)
+
+
+def read_scenes(root: Path) -> dict[str, str]:
+    """{frame name: scene} from frames.csv's `frame` and `scene` columns ({} when absent)."""
+    path = root / "frames.csv"
+    if not path.is_file():
+        return {}
+    try:
+        with open(path, newline="") as fh:
+            reader = csv.DictReader(fh)
+            if not reader.fieldnames or "frame" not in reader.fieldnames or "scene" not in reader.fieldnames:
+                return {}
+            return {row["frame"]: row["scene"] for row in reader if row.get("frame") and row.get("scene")}
+    except (OSError, UnicodeDecodeError, csv.Error) as err:
+        raise DataError(f"{path}: cannot read frames.csv ({err.__class__.__name__})") from None
+
+
+def check_size(path: Path, shape: tuple[int, ...], k: Intrinsics, what: str) -> None:
+    """DataError when an image of `shape` does not match the intrinsics' size."""
+    h, w = shape[:2]
+    if (w, h) != (k.width, k.height):
+        raise DataError(f"{path}: {what} is {w}x{h} but the intrinsics are for {k.width}x{k.height}")
