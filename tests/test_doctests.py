@@ -1,0 +1,20 @@
+"""Run the doctests of the core modules (examples in docstrings must stay true)."""
+from __future__ import annotations
+
+import doctest
+import importlib
+
+import pytest
+
+MODULES = [
+    "depthkit.camera", "depthkit.frame", "depthkit.metrics", "depthkit.sampling", "depthkit.plugin",
+    "depthkit.registry", "depthkit.io.meshes", "depthkit.plugins.predict.linear",
+]
+
+
+@pytest.mark.parametrize("name", MODULES)
+def test_doctests(name: str) -> None:
+    module = importlib.import_module(name)
+    result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0, f"{name} has no doctest"
+    assert result.failed == 0
