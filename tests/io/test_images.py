@@ -1,0 +1,56 @@
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from depthkit.errors import DataError
+from depthkit.io.images import colorize_depth, parse_scale, read_depth, read_labels, read_rgb, write_depth_png, write_png
+
+
+def test_depth_png_scales_round_trip(tmp_path) -> None:
+    depth = np.array([[0.0, 1.234], [2.5, 10.0]], np.float32)
+    for scale, name in ((1000.0, "nyu"), (5000.0, "tum"), (256.0, "kitti")):
+        path = tmp_path / f"d_{name}.png"
+        write_depth_png(path, depth, scale)
+        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        assert raw.dtype == np.uint16 and raw[0, 1] == round(1.234 * scale)
+        assert np.allclose(read_depth(path, name), depth, atol=0.5 / scale + 1e-6)
+
+
+def test_npy_depth_and_checks(tmp_path) -> None:
+    path = tmp_path / "d.npy"
+    np.save(path, np.ones((3, 4), np.float64) * 2)
+    assert read_depth(path).dtype == np.float32
+    np.save(path, np.ones((3, 4, 2)))
+    with pytest.raises(DataError, match="H×W"):
+        read_depth(path)
+    with pytest.raises(DataError, match="depth scale"):
+        parse_scale("furlongs")
+
+
+def test_rgb_png_and_jpeg(tmp_path) -> None:
+    rgb = np.zeros((8, 9, 3), np.uint8)
+    rgb[..., 0] = 250  # red
+    write_png(tmp_path / "a.png", rgb)
+    assert np.array_equal(read_rgb(tmp_path / "a.png"), rgb)
+    cv2.imwrite(str(tmp_path / "a.jpg"), rgb[..., ::-1])
+    back = read_rgb(tmp_path / "a.jpg")
+    assert back.shape == (8, 9, 3) and back[..., 0].mean() > 200 and back[..., 2].mean() < 40
+
+
+def test_labels(tmp_path) -> None:
+    lab = np.array([[0, 1], [13, 2]], np.uint16)
+    cv2.imwrite(str(tmp_path / "l.png"), lab)
+    out = read_labels(tmp_path / "l.png")
+    assert out.dtype == np.int32 and out.tolist() == [[0, 1], [13, 2]]
+    cv2.imwrite(str(tmp_path / "c.png"), np.zeros((2, 2, 3), np.uint8))
+    with pytest.raises(DataError, match="single-channel"):
+        read_labels(tmp_path / "c.png")
+
+
+def test_colour_map_invalid_black() -> None:
+    d = np.array([[0.0, 1.0], [2.0, 3.0]])
+    img = colorize_depth(d)
+    assert img.shape == (2, 2, 3) and img.dtype == np.uint8
+    assert img[0, 0].tolist() == [0, 0, 0] and img[1, 1].sum() > 0

@@ -1,0 +1,62 @@
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from depthkit.camera import Intrinsics
+from depthkit.errors import DataError
+from depthkit.frame import Frame
+from depthkit.io.atomic import write_atomic
+from depthkit.io.outputs import write_outputs
+
+
+def frame_with_meshes() -> Frame:
+    rgb = np.full((12, 16, 3), 100, np.uint8)
+    sparse = np.zeros((12, 16), np.float32)
+    sparse[3, 4] = 2.0
+    f = Frame(rgb=rgb, sparse=sparse, intrinsics=Intrinsics(20.0, 20.0, 7.5, 5.5, 16, 12), gt=np.full((12, 16), 2.0, np.float32))
+    f.depth_pred = np.full((12, 16), 2.1, np.float32)
+    f.depth = np.full((12, 16), 2.0, np.float32)
+    box = o3d.geometry.TriangleMesh.create_box()
+    box.paint_uniform_color([1.0, 0.0, 0.0])
+    f.meshes = {1: box, 2: o3d.geometry.TriangleMesh.create_sphere(resolution=6)}
+    f.meshes_deformed = {1: box, 2: o3d.geometry.TriangleMesh.create_sphere(resolution=6)}
+    f.label_names = {1: "TV stand"}
+    return f
+
+
+def test_writes_everything(tmp_path) -> None:
+    out = tmp_path / "out"
+    written = write_outputs(frame_with_meshes(), out)
+    names = {p.relative_to(out).as_posix() for p in written}
+    assert {"depth.png", "depth.npy", "depth_color.png", "depth_pred.png", "error.png", "metrics.json", "scene.ply",
+            "objects/object_1_tv-stand.ply", "objects/object_2.ply", "objects_original/object_1_tv-stand.ply"} <= names
+    mesh = o3d.io.read_triangle_mesh(str(out / "objects/object_1_tv-stand.ply"))
+    assert len(mesh.vertices) == 8 and np.allclose(np.asarray(mesh.vertex_colors), [1, 0, 0])
+    report = json.loads((out / "metrics.json").read_text())
+    assert report["metrics"]["final"]["mae"] == pytest.approx(0.0, abs=1e-6)
+    assert report["metrics"]["prediction"]["mae"] == pytest.approx(0.1, abs=1e-5)
+    assert (out / "scene.ply").read_bytes()[:3] == b"ply" and b"binary_little_endian" in (out / "scene.ply").read_bytes()[:200]
+
+
+def test_failure_leaves_no_partial_output(tmp_path, monkeypatch) -> None:
+    import depthkit.io.outputs as outputs
+
+    def failing(path, mesh):
+        raise DataError(f"{path}: Open3D could not write the mesh")
+
+    monkeypatch.setattr(outputs, "write_mesh", failing)  # simulate the disk failing half-way
+    out = tmp_path / "out"
+    with pytest.raises(DataError):
+        write_outputs(frame_with_meshes(), out)
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_atomic_write_false_return(tmp_path) -> None:
+    with pytest.raises(DataError, match="reported failure"):
+        write_atomic(tmp_path / "x.bin", lambda p: False)
+    assert list(tmp_path.iterdir()) == []
