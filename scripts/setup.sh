@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Set up depthkit on a fresh Debian/Ubuntu machine: the system libraries Open3D
+# needs, a virtual environment in .venv, and depthkit installed editable with its
+# test dependencies. Safe to run again.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+SYSTEM_PACKAGES=(libusb-1.0-0 libgl1 libegl1 libgomp1)
+missing=()
+for pkg in "${SYSTEM_PACKAGES[@]}"; do
+    dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
+done
+if [ "${#missing[@]}" -gt 0 ]; then
+    echo "setup: installing system packages: ${missing[*]}" >&2
+    SUDO=""
+    if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
+    $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}"
+fi
+
+PYTHON="${PYTHON:-python3}"
+if [ ! -x .venv/bin/python ]; then
+    echo "setup: creating .venv with $($PYTHON --version)" >&2
+    "$PYTHON" -m venv .venv
+fi
+.venv/bin/python -m pip install -q --upgrade pip
+# torch is pinned to the CPU build 2.13.0 in pyproject.toml (a looser pin pulls a multi-GB CUDA build)
+.venv/bin/python -m pip install -q -e '.[test]'
+.venv/bin/python -c "import open3d, torch, depthkit; print(f'setup: depthkit {depthkit.__version__}, open3d {open3d.__version__}, torch {torch.__version__}')" >&2
