@@ -1,0 +1,106 @@
+"""The commands a user types: plugins, validate, the chained form, evaluate, batch."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+from click.testing import CliRunner
+
+from depthkit.cli.main import main
+
+
+def invoke(args: list[str]):
+    return CliRunner().invoke(main, args, catch_exceptions=False)
+
+
+def test_version_and_help() -> None:
+    import depthkit
+
+    assert depthkit.__version__ in invoke(["--version"]).output
+    result = invoke(["--help"])
+    assert result.exit_code == 0 and "evaluate" in result.output and "plugins" in result.output
+
+
+def test_plugins_list_pattern_and_show() -> None:
+    result = invoke(["plugins", "list", "predict.*"])
+    assert result.exit_code == 0
+    lines = result.output.strip().splitlines()
+    assert lines and all(line.startswith("predict.") for line in lines)
+    shown = invoke(["plugins", "show", "segment.felzenszwalb"])
+    assert shown.exit_code == 0
+    assert "requires: rgb" in shown.output and "provides: labels" in shown.output and "scale (" in shown.output
+    none = invoke(["plugins", "list", "nothing-like-this*"])
+    assert none.exit_code == 1 and "no plugin matches" in none.stderr
+
+
+def test_validate_prints_resolved_parameters(tmp_path) -> None:
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text("- {stage: segment, plugin: felzenszwalb}\n- {type: edge.canny}\n- {stage: predict, plugin: linear}\n")
+    result = invoke(["validate", str(pipe), "--set", "segment.scale=123"])
+    assert result.exit_code == 0, result.output
+    assert "1. segment.felzenszwalb(" in result.stdout and "scale=123" in result.stdout
+    assert "valid (3 stages)" in result.stderr
+
+
+def test_chained_subcommands_match_pipeline_run(tmp_path, plane_frame, linear_pipeline) -> None:
+    common = ["--rgb", str(plane_frame["rgb"]), "--sparse", str(plane_frame["sparse"]), "--intrinsics", str(plane_frame["intrinsics"])]
+    chained = invoke(["load", *common, "segment", "--plugin", "felzenszwalb", "-p", "scale=50",
+                      "predict", "--plugin", "linear", "export", "--out", str(tmp_path / "a"), "--no-meshes"])
+    assert chained.exit_code == 0, chained.output
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text("- {stage: segment, plugin: felzenszwalb, params: {scale: 50}}\n- {stage: predict, plugin: linear}\n")
+    run = invoke(["run", str(pipe), *common, "--out", str(tmp_path / "b"), "--no-meshes"])
+    assert run.exit_code == 0, run.output
+    assert np.array_equal(np.load(tmp_path / "a" / "depth.npy"), np.load(tmp_path / "b" / "depth.npy"))
+    assert (tmp_path / "a" / "labels.png").is_file()
+
+
+def test_chain_errors(tmp_path, plane_frame) -> None:
+    common = ["--rgb", str(plane_frame["rgb"]), "--sparse", str(plane_frame["sparse"]), "--intrinsics", str(plane_frame["intrinsics"])]
+    no_export = invoke(["load", *common, "predict", "--plugin", "linear"])
+    assert no_export.exit_code == 2 and "export --out" in no_export.stderr
+    bad = invoke(["load", *common, "edge", "--plugin", "canny", "export", "--out", str(tmp_path / "o")])
+    assert bad.exit_code == 2 and "requires labels" in bad.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_evaluate_on_real_nyu_frames(tmp_path, nyu_dir) -> None:
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text("- {stage: predict, plugin: linear}\n")
+    out = tmp_path / "eval"
+    result = invoke(["-q", "evaluate", str(pipe), "--dataset", str(nyu_dir), "--samples", "200", "--seed", "0", "--limit", "3", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("frames", "samples", "seed", "seconds_per_frame", "mae", "rmse", "rel", "delta1", "delta2", "delta3", "pooled"):
+        assert key in summary, key
+    assert summary["frames"] == 3 and summary["samples"] == 200 and summary["seed"] == 0
+    # linear interpolation of 200 NYU samples: errors of about a decimetre, nowhere near 0 or metres
+    assert 0.02 < summary["mae"] < 0.3 and summary["rmse"] >= summary["mae"]
+    assert set(summary["pooled"]) >= {"mae", "rmse", "rel", "delta1"}
+    rows = (out / "per_frame.csv").read_text().splitlines()
+    assert rows[0].startswith("frame,rmse,mae") and len(rows) == 4
+    assert (out / "cdf.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "per-image mean" in (out / "summary.md").read_text()
+    again = invoke(["-q", "evaluate", str(pipe), "--dataset", str(nyu_dir), "--limit", "3", "--out", str(tmp_path / "e2")])
+    assert json.loads((tmp_path / "e2" / "summary.json").read_text())["mae"] == summary["mae"]
+
+
+def test_evaluate_bad_dataset(tmp_path) -> None:
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text("- {stage: predict, plugin: linear}\n")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    result = invoke(["evaluate", str(pipe), "--dataset", str(empty), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 1 and str(empty) in result.stderr
+    assert len([l for l in result.stderr.splitlines() if l.strip()]) == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_batch_writes_per_frame_folders(tmp_path, nyu_dir) -> None:
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text("- {stage: predict, plugin: linear}\n")
+    out = tmp_path / "batch"
+    result = invoke(["-q", "batch", str(pipe), "--dataset", str(nyu_dir), "--samples", "100", "--limit", "2", "--out", str(out), "--no-meshes"])
+    assert result.exit_code == 0, result.output
+    folders = sorted(p.name for p in out.iterdir())
+    assert len(folders) == 2 and all((out / f / "depth.png").is_file() for f in folders)
