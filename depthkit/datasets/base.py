@@ -22,14 +22,17 @@ PROTOCOLS: tuple[str, ...] = ("auto", "ma", "none")
 
 
 def sample_seed(seed: int, name: str) -> int:
-    """Stable per-frame seed: crc32 of the frame name, started from `seed` (0 ≤ result < 2**32).
+    """Stable per-frame seed (0 ≤ result < 2**32): crc32 of the frame name mixed with `seed`.
 
-    The same (seed, name) gives the same value on every machine and Python run.
+    The mix is `numpy.random.SeedSequence([crc32(name), seed])`, a documented, stable
+    hash, so the same (seed, name) gives the same value on every machine and run,
+    and nearby seeds/names do not collide.
 
     >>> sample_seed(0, "0001") == sample_seed(0, "0001"), sample_seed(0, "0001") != sample_seed(1, "0001")
     (True, True)
     """
-    return zlib.crc32(str(name).encode("utf-8"), int(seed) & 0xFFFFFFFF) & 0xFFFFFFFF
+    crc = zlib.crc32(str(name).encode("utf-8"))
+    return int(np.random.SeedSequence([crc, int(seed) & 0xFFFFFFFFFFFFFFFF]).generate_state(1)[0])
 
 
 @dataclass
@@ -161,13 +164,15 @@ def check_protocol(protocol: str) -> str:
     return protocol
 
 
+def check_limit(limit: int | None) -> int | None:
+    if limit is not None and (isinstance(limit, bool) or not isinstance(limit, (int, np.integer)) or limit <= 0):
+        raise UsageError(f"limit: expected a positive integer or None, got {limit!r}")
+    return limit
+
+
 def apply_limit(records: list, limit: int | None) -> list:
     """The first `limit` records (all when None)."""
-    if limit is None:
-        return records
-    if isinstance(limit, bool) or not isinstance(limit, (int, np.integer)) or limit <= 0:
-        raise UsageError(f"limit: expected a positive integer or None, got {limit!r}")
-    return records[: int(limit)]
+    return records if check_limit(limit) is None else records[: int(limit)]
 
 
 LAYOUTS = (
@@ -203,6 +208,7 @@ def open_dataset(path: str | Path, protocol: str = "auto", limit: int | None = N
     (sorted by name).
     """
     check_protocol(protocol)
+    check_limit(limit)
     path = Path(path)
     layout = detect_layout(path)
     if layout == "kitti":
