@@ -1,0 +1,28 @@
+"""`rasterize.vertices`: the paper's regeneration — each deformed vertex's depth written to its own pixel.
+
+Reads `meshes_deformed` with `frame.aux["deformed_mesh_pixels"]` (else the undeformed
+vertices are projected to find each vertex's pixel) and `depth_pred` for the fallback;
+writes `depth` (the deformed vertex's z, metres) and `object_ids`. Pixels without a
+vertex take `fallback`: "prediction" (default) or "zero".
+"""
+from __future__ import annotations
+
+from depthkit.frame import Frame
+from depthkit.geometry import deformed_pixels, splat_vertices, store_depth
+from depthkit.plugin import Param, Plugin
+from depthkit.registry import register
+
+
+@register("rasterize")
+class VertexRasterizer(Plugin):
+    """Depth from each deformed vertex at its own pixel (the paper's path); no vertex -> fallback."""
+
+    name = "vertices"
+    requires = ("meshes_deformed",)
+    provides = ("depth", "object_ids")
+    params = (Param("fallback", str, "prediction", "pixels without a vertex: prediction or zero",
+                    choices=("prediction", "zero")),)
+
+    def run(self, frame: Frame) -> None:
+        depth, ids = splat_vertices(frame.meshes_deformed, deformed_pixels(frame), frame.shape)
+        store_depth(frame, depth, ids, depth > 0, self["fallback"])
