@@ -60,3 +60,17 @@ def test_atomic_write_false_return(tmp_path) -> None:
     with pytest.raises(DataError, match="reported failure"):
         write_atomic(tmp_path / "x.bin", lambda p: False)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_atomic_files_get_normal_permissions(tmp_path) -> None:
+    import os
+    import stat
+
+    from depthkit.io.atomic import write_text_atomic
+
+    umask = os.umask(0o022)
+    try:
+        path = write_text_atomic(tmp_path / "a.txt", "x")
+    finally:
+        os.umask(umask)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644
