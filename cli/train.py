@@ -1,0 +1,46 @@
+"""`depthkit train CONFIG.yaml`: train EDNet or the Ma et al. baseline (see depthkit.training.config).
+
+Multi-process: `torchrun --nproc_per_node N -m depthkit.training CONFIG.yaml` (gloo on CPU).
+"""
+from __future__ import annotations
+
+import click
+
+from depthkit.cli.errors import reports_errors
+
+
+def _parse_override(text: str) -> tuple[str, object]:
+    import yaml
+
+    from depthkit.errors import UsageError
+
+    if "=" not in text:
+        raise UsageError(f"--set: expected KEY=VALUE, got {text!r}")
+    key, value = text.split("=", 1)
+    return key.strip(), yaml.safe_load(value)
+
+
+@click.command("train", context_settings={"help_option_names": ["-h", "--help"]})
+@click.argument("config", type=click.Path(dir_okay=False, path_type=str))
+@click.option("--resume", is_flag=True, help="Continue from OUT_DIR/last.pt (optimiser, schedule and epoch included).")
+@click.option("--resume-from", type=click.Path(dir_okay=False), default=None, help="Continue from this checkpoint instead.")
+@click.option("--out", "out_dir", default=None, help="Output folder (overrides out_dir in the config).")
+@click.option("--device", default=None, help="auto, cpu, cuda or cuda:N (overrides the config).")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override a config key (YAML value), repeatable.")
+@reports_errors
+def train_command(config: str, resume: bool, resume_from: str | None, out_dir: str | None, device: str | None,
+                  overrides: tuple[str, ...]) -> None:
+    """Train a depth-completion network from the YAML file CONFIG; writes checkpoints and metrics."""
+    from depthkit.training.config import load_config
+    from depthkit.training.trainer import train
+
+    values = dict(_parse_override(o) for o in overrides)
+    if out_dir is not None:
+        values["out_dir"] = out_dir
+    if device is not None:
+        values["device"] = device
+    cfg = load_config(config, values)
+    result = train(cfg, resume=resume_from or resume)
+    best = result.get("best") or {}
+    shown = ", ".join(f"{k} {best[k]:.4f}" for k in ("val_mae", "val_rmse") if k in best)
+    click.echo(f"trained {result['last_epoch']} epoch(s); best {shown or 'n/a'}; checkpoints in {result['out_dir']}")

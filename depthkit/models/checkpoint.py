@@ -1,0 +1,95 @@
+"""Self-describing checkpoints: the architecture spec (with its normalisation) travels with the weights.
+
+A checkpoint is a `torch.save`d dict, loadable with `weights_only=True` (no pickled code):
+```
+{"format": "depthkit-checkpoint", "format_version": 1, "depthkit_version": "0.1.0",
+ "spec": {...normalised model spec...}, "state_dict": {...}, "epoch": int, "metrics": {...},
+ "config": {...training config...}, "training_state": {...optimiser/scheduler/RNG, optional}}
+```
+Checkpoints load within the same depthkit minor version (0.1.x reads 0.1.y); anything else —
+a missing or corrupt file, another format, another version, another architecture than the one
+asked for, weights that do not fit the spec — is a one-line `DataError` naming the file.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from depthkit.errors import DataError
+
+FORMAT = "depthkit-checkpoint"
+FORMAT_VERSION = 1
+
+
+def _minor(version: str) -> tuple[str, ...]:
+    return tuple(str(version).split(".")[:2])
+
+
+def save_checkpoint(path: str | Path, model: Any, *, epoch: int = 0, metrics: dict | None = None,
+                    config: dict | None = None, training_state: dict | None = None) -> Path:
+    """Write `model` (a `DepthCompletionNet`, or DDP around one) atomically to `path`."""
+    import torch
+
+    from depthkit import __version__
+    from depthkit.io.atomic import atomic_path
+
+    net = getattr(model, "module", model)
+    payload = {
+        "format": FORMAT, "format_version": FORMAT_VERSION, "depthkit_version": __version__,
+        "spec": net.spec, "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()},
+        "epoch": int(epoch), "metrics": dict(metrics or {}), "config": dict(config or {}),
+    }
+    if training_state is not None:
+        payload["training_state"] = training_state
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
+    return Path(path)
+
+
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """The checkpoint dict after checking format and version; raises `DataError` naming `path`."""
+    import torch
+
+    from depthkit import __version__
+
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"checkpoint {path}: no such file")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises many kinds on a damaged file
+        reason = f"{err.__class__.__name__}: {err}".splitlines()[0][:160]
+        raise DataError(f"checkpoint {path}: unreadable or corrupt ({reason})") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise DataError(f"checkpoint {path}: not a depthkit checkpoint (no '{FORMAT}' header)")
+    if data.get("format_version") != FORMAT_VERSION:
+        raise DataError(f"checkpoint {path}: format version {data.get('format_version')!r}, this depthkit reads version {FORMAT_VERSION}")
+    written = str(data.get("depthkit_version", "?"))
+    if _minor(written) != _minor(__version__):
+        raise DataError(f"checkpoint {path}: written by depthkit {written}, this is depthkit {__version__} "
+                        f"(checkpoints load within the same minor version); retrain or use depthkit {'.'.join(_minor(written))}")
+    if not isinstance(data.get("spec"), dict) or not isinstance(data.get("state_dict"), dict):
+        raise DataError(f"checkpoint {path}: missing 'spec' or 'state_dict'")
+    return data
+
+
+def load_model(path: str | Path, expect: str | None = None, device: str = "cpu") -> tuple[Any, dict[str, Any]]:
+    """(model in eval mode on `device`, checkpoint dict without weights); `expect` = "ednet" / "ma" / None."""
+    from depthkit.errors import UsageError
+    from depthkit.models.net import DepthCompletionNet
+
+    data = read_checkpoint(path)
+    name = data["spec"].get("name")
+    if expect is not None and name != expect:
+        raise DataError(f"checkpoint {path}: holds a '{name}' model, not '{expect}' (use predict.{name} for it)")
+    try:
+        model = DepthCompletionNet(data["spec"])
+    except UsageError as err:
+        raise DataError(f"checkpoint {path}: invalid model spec ({err})") from None
+    try:
+        model.load_state_dict(data["state_dict"], strict=True)
+    except RuntimeError as err:
+        first = str(err).splitlines()[0][:160]
+        raise DataError(f"checkpoint {path}: weights do not fit its '{name}' architecture ({first})") from None
+    info = {k: v for k, v in data.items() if k not in ("state_dict", "training_state")}
+    return model.to(device).eval(), info

@@ -1,0 +1,77 @@
+"""Running a trained checkpoint on one frame, and the shared body of the `ednet` / `ma` predict plugins.
+
+Loaded models are cached per (file, modification time, device), so a pipeline over many
+frames reads the checkpoint once.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from depthkit.errors import DataError
+from depthkit.frame import Frame
+from depthkit.plugin import Param, Plugin
+
+_CACHE: dict[tuple[str, float, str, str | None], tuple[Any, dict[str, Any]]] = {}
+#: The model shipped with the repository (used when `checkpoint` is empty and the file exists).
+SHIPPED_EDNET = Path(__file__).resolve().parents[2] / "samples" / "models" / "ednet32-nyu-small.pt"
+
+
+def cached_model(path: str | Path, expect: str | None, device: str) -> tuple[Any, dict[str, Any]]:
+    """`load_model` once per (file, mtime, device)."""
+    from depthkit.models.checkpoint import load_model
+
+    p = Path(path)
+    if not p.is_file():
+        raise DataError(f"checkpoint {p}: no such file")
+    key = (str(p.resolve()), p.stat().st_mtime, device, expect)
+    if key not in _CACHE:
+        _CACHE[key] = load_model(p, expect, device)
+    return _CACHE[key]
+
+
+def predict_depth(model: Any, rgb: np.ndarray, sparse: np.ndarray, device: str = "cpu") -> np.ndarray:
+    """H×W float32 metres (≥ 0) from H×W×3 uint8 RGB and H×W sparse metres; any image size."""
+    import torch
+
+    prior = None
+    if getattr(model, "uses_prior", False):
+        from depthkit.models.prior import dense_prior
+
+        prior = torch.from_numpy(dense_prior(sparse))[None, None].to(device)
+    x = torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))).float()[None].to(device) / 255.0
+    s = torch.from_numpy(np.ascontiguousarray(sparse, np.float32))[None, None].to(device)
+    with torch.no_grad():
+        out = model(x, s, prior).clamp(min=0)
+    return out[0, 0].float().cpu().numpy()
+
+
+class CheckpointPredictor(Plugin):
+    """Base of the checkpoint-driven predict plugins; subclasses set `name` and `architecture`."""
+
+    architecture: ClassVar[str] = ""
+    requires = ("rgb", "sparse")
+    provides = ("depth_pred",)
+    params = (
+        Param("checkpoint", str, "", "checkpoint file written by `depthkit train` (architecture and normalisation inside)"),
+        Param("device", str, "auto", "auto, cpu, cuda or cuda:N"),
+    )
+
+    def checkpoint_path(self) -> Path:
+        if self["checkpoint"]:
+            return Path(self["checkpoint"])
+        from depthkit.errors import UsageError
+
+        raise UsageError(f"{self.qualified_name()}: parameter 'checkpoint' is required (a file written by depthkit train)")
+
+    def run(self, frame: Frame) -> None:
+        from depthkit.training.trainer import resolve_device
+
+        device = resolve_device(self["device"])
+        path = self.checkpoint_path()
+        model, info = cached_model(path, self.architecture, device)
+        frame.set_depth_pred(predict_depth(model, frame.rgb, frame.sparse, device))
+        frame.log[f"{self.name}_checkpoint"] = str(path)
+        frame.log[f"{self.name}_epoch"] = int(info.get("epoch", 0))

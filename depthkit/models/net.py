@@ -1,0 +1,134 @@
+"""`DepthCompletionNet`: a network plus its input normalisation, built from a spec dict.
+
+The spec (stored in every checkpoint, so a checkpoint alone rebuilds the model):
+```
+{"name": "ednet", "variant": 32, "phi": 0.0, "base_width": 32, "alpha": 1.2, "beta": 1.1, "gamma": 1.15,
+ "in_channels": 4, "residual": False,
+ "normalisation": {"rgb_mean": [...], "rgb_std": [...], "depth_scale": 10.0}}
+{"name": "ma", "layers": 18, "in_channels": 4, ...}
+```
+Inputs: RGB B×3×H×W in [0, 1], sparse depth B×1×H×W metres (0 = no sample), with
+`in_channels = 5` also a dense prior B×1×H×W metres (e.g. linear interpolation of the
+samples). The network sees (RGB − mean)/std, depth / depth_scale. Output B×1×H×W metres;
+with `residual` the network predicts a correction added to the prior (its last layer
+starts at zero, so an untrained model returns the prior).
+"""
+from __future__ import annotations
+
+import copy
+import difflib
+from typing import Any
+
+import torch
+from torch import nn
+
+from depthkit.errors import UsageError
+
+DEFAULT_NORMALISATION: dict[str, Any] = {
+    "rgb_mean": [0.485, 0.456, 0.406],  # ImageNet statistics (what torchvision weights expect)
+    "rgb_std": [0.229, 0.224, 0.225],
+    "depth_scale": 10.0,  # metres -> network units
+}
+COMMON_DEFAULTS: dict[str, Any] = {"in_channels": 4, "residual": False, "normalisation": DEFAULT_NORMALISATION}
+ARCH_DEFAULTS: dict[str, dict[str, Any]] = {
+    "ednet": {"variant": 32, "phi": 0.0, "base_width": 32, "alpha": 1.2, "beta": 1.1, "gamma": 1.15},
+    "ma": {"layers": 18},
+}
+
+
+def _unknown(key: str, accepted: list[str], where: str) -> UsageError:
+    close = difflib.get_close_matches(key, accepted, n=1)
+    hint = f"; did you mean '{close[0]}'?" if close else ""
+    return UsageError(f"{where}: unknown key '{key}' (accepted: {', '.join(accepted)}){hint}")
+
+
+def normalise_spec(spec: dict[str, Any], where: str = "model") -> dict[str, Any]:
+    """The full spec with defaults filled in; unknown keys or bad values raise `UsageError` naming them.
+
+    >>> normalise_spec({"name": "ma"})["layers"]
+    18
+    """
+    if not isinstance(spec, dict):
+        raise UsageError(f"{where}: expected a mapping with at least 'name', got {spec!r}")
+    name = spec.get("name", "ednet")
+    if name not in ARCH_DEFAULTS:
+        raise UsageError(f"{where}: unknown architecture '{name}' (accepted: {', '.join(ARCH_DEFAULTS)})")
+    out: dict[str, Any] = {"name": name, **copy.deepcopy(COMMON_DEFAULTS), **ARCH_DEFAULTS[name]}
+    accepted = list(out)
+    for key, value in spec.items():
+        if key not in out:
+            raise _unknown(key, accepted, where)
+        if key == "normalisation":
+            norm = dict(DEFAULT_NORMALISATION)
+            for k, v in (value or {}).items():
+                if k not in norm:
+                    raise _unknown(k, list(norm), f"{where}.normalisation")
+                norm[k] = v
+            value = norm
+        out[key] = value
+    if out["in_channels"] not in (4, 5):
+        raise UsageError(f"{where}: in_channels must be 4 (RGB + sparse) or 5 (+ dense prior), got {out['in_channels']!r}")
+    if out["residual"] and out["in_channels"] != 5:
+        raise UsageError(f"{where}: residual: true needs in_channels: 5 (the prior it corrects)")
+    if name == "ednet":
+        from depthkit.models.ednet import EDNET_BLOCKS
+
+        if out["variant"] not in EDNET_BLOCKS:
+            raise UsageError(f"{where}: variant must be one of {', '.join(map(str, EDNET_BLOCKS))}, got {out['variant']!r}")
+        if float(out["phi"]) < 0 or int(out["base_width"]) < 1:
+            raise UsageError(f"{where}: phi must be ≥ 0 and base_width ≥ 1")
+    if name == "ma" and out["layers"] not in (18, 34, 50):
+        raise UsageError(f"{where}: layers must be 18, 34 or 50, got {out['layers']!r}")
+    return out
+
+
+def build_network(spec: dict[str, Any]) -> nn.Module:
+    """The bare network of a normalised spec: B×C×H×W (normalised) → B×1×H×W."""
+    if spec["name"] == "ednet":
+        from depthkit.models.ednet import EDNet
+
+        return EDNet(int(spec["variant"]), float(spec["phi"]), int(spec["in_channels"]), int(spec["base_width"]),
+                     float(spec["alpha"]), float(spec["beta"]), float(spec["gamma"]))
+    from depthkit.models.ma import MaResNet
+
+    return MaResNet(int(spec["layers"]), int(spec["in_channels"]))
+
+
+def _last_conv(net: nn.Module) -> nn.Conv2d:
+    convs = [m for m in net.modules() if isinstance(m, nn.Conv2d)]
+    return convs[-1]
+
+
+class DepthCompletionNet(nn.Module):
+    """Normalisation + network + (optional) residual over the prior; metres in, metres out."""
+
+    def __init__(self, spec: dict[str, Any]) -> None:
+        super().__init__()
+        self.spec = normalise_spec(spec)
+        self.net = build_network(self.spec)
+        norm = self.spec["normalisation"]
+        self.register_buffer("rgb_mean", torch.tensor(norm["rgb_mean"], dtype=torch.float32).view(1, 3, 1, 1))
+        self.register_buffer("rgb_std", torch.tensor(norm["rgb_std"], dtype=torch.float32).view(1, 3, 1, 1))
+        self.depth_scale = float(norm["depth_scale"])
+        self.residual = bool(self.spec["residual"])
+        self.uses_prior = int(self.spec["in_channels"]) == 5
+        if self.residual:
+            last = _last_conv(self.net)
+            nn.init.zeros_(last.weight)
+            if last.bias is not None:
+                nn.init.zeros_(last.bias)
+
+    def forward(self, rgb: torch.Tensor, sparse: torch.Tensor, prior: torch.Tensor | None = None) -> torch.Tensor:
+        """rgb B×3×H×W in [0, 1]; sparse, prior B×1×H×W metres → B×1×H×W metres."""
+        parts = [(rgb - self.rgb_mean) / self.rgb_std, sparse / self.depth_scale]
+        if self.uses_prior:
+            if prior is None:
+                raise ValueError("this model takes a dense prior (in_channels = 5)")
+            parts.append(prior / self.depth_scale)
+        out = self.net(torch.cat(parts, dim=1)) * self.depth_scale
+        return out + prior if self.residual else out
+
+
+def count_parameters(model: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)

@@ -1,0 +1,132 @@
+"""The training configuration: a YAML mapping whose keys are the fields of `TrainConfig`.
+
+Unknown keys (at the top level, in `model`, `augment` or `edges`) are a one-line
+`UsageError` naming the key and the file. Defaults follow the paper / Ma et al.:
+SGD, lr 0.01 cut by 20 % every 5 epochs, batch 16, 15 epochs, 200 samples, 304×228 crops.
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from depthkit.errors import UsageError
+
+
+@dataclass
+class TrainConfig:
+    """Everything one training run needs (paths relative to the config file's folder)."""
+
+    data: str | None = None              # dataset folder (read with depthkit.datasets.open_dataset)
+    protocol: str = "none"               # open_dataset protocol; "none" keeps 320×240 frames for random crops
+    limit: int | None = None             # use only the first N frames
+    val_scenes: list[str] = field(default_factory=list)  # scenes held out for validation (scene-wise split)
+    val_fraction: float = 0.2            # when val_scenes is empty: hold out whole scenes, last first, ≥ this share
+    val_limit: int | None = None         # validate on at most N frames (evenly spaced)
+    out_dir: str = "runs/train"
+    model: dict[str, Any] = field(default_factory=lambda: {"name": "ednet"})
+    loss: str = "edge_l1"                # l1 | l2 | edge_l1
+    alpha: float = 100.0                 # edge weight of edge_l1
+    edges: dict[str, Any] | None = field(default_factory=lambda: {"segment": "felzenszwalb", "edge": "canny"})
+    samples: int | list[int] = 200       # sparse samples per frame, or [min, max] drawn per iteration
+    crop: list[int] = field(default_factory=lambda: [304, 228])  # network input (width, height), pixels
+    augment: bool | dict[str, Any] = True
+    optimizer: str = "sgd"               # sgd | adam
+    lr: float = 0.01
+    momentum: float = 0.9
+    weight_decay: float = 1e-4
+    lr_step: int = 5                     # epochs between learning-rate cuts
+    lr_gamma: float = 0.8                # factor at each cut (0.8 = cut by 20 %)
+    batch_size: int = 16
+    epochs: int = 15
+    max_batches: int | None = None       # cap on batches per epoch (smoke runs)
+    max_minutes: float | None = None     # stop after the epoch that would overrun this wall-clock budget
+    seed: int = 0
+    device: str = "auto"                 # auto | cpu | cuda | cuda:N
+    amp: bool = True                     # mixed precision (CUDA only)
+    threads: int | None = None           # torch.set_num_threads
+    workers: int = 0                     # DataLoader worker processes
+    progress: bool = True                # progress bar on stderr
+    val_metric: str = "mae"              # lower is better: picks best.pt
+
+    @property
+    def out_path(self) -> Path:
+        return Path(self.out_dir)
+
+
+_EDGE_KEYS = ("segment", "segment_params", "edge", "edge_params")
+_CHOICES = {"loss": ("l1", "l2", "edge_l1"), "optimizer": ("sgd", "adam"), "val_metric": ("mae", "rmse", "rel")}
+
+
+def _check_keys(given: dict, accepted: list[str], where: str) -> None:
+    for key in given:
+        if key not in accepted:
+            close = difflib.get_close_matches(str(key), accepted, n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            raise UsageError(f"{where}: unknown key '{key}'{hint}")
+
+
+def config_from_dict(values: dict[str, Any], where: str = "config", base: Path | None = None) -> TrainConfig:
+    """A validated `TrainConfig`; `where` names the source in errors, `base` resolves relative paths."""
+    from depthkit.models.net import normalise_spec
+    from depthkit.training.augment import AugmentConfig
+
+    if not isinstance(values, dict):
+        raise UsageError(f"{where}: expected a mapping of training settings, got {type(values).__name__}")
+    names = [f.name for f in dataclasses.fields(TrainConfig)]
+    _check_keys(values, names, where)
+    cfg = TrainConfig(**values)
+    for key, choices in _CHOICES.items():
+        if getattr(cfg, key) not in choices:
+            raise UsageError(f"{where}: {key} must be one of {', '.join(choices)}, got {getattr(cfg, key)!r}")
+    cfg.model = normalise_spec(cfg.model, f"{where}: model")
+    if isinstance(cfg.augment, dict):
+        _check_keys(cfg.augment, [f.name for f in dataclasses.fields(AugmentConfig)], f"{where}: augment")
+    elif not isinstance(cfg.augment, bool):
+        raise UsageError(f"{where}: augment must be true, false or a mapping of ranges")
+    if cfg.edges is not None:
+        if not isinstance(cfg.edges, dict):
+            raise UsageError(f"{where}: edges must be a mapping (segment, edge, *_params) or null")
+        _check_keys(cfg.edges, list(_EDGE_KEYS), f"{where}: edges")
+    if cfg.loss == "edge_l1" and cfg.edges is None:
+        raise UsageError(f"{where}: loss edge_l1 needs 'edges' (segment and edge plugins)")
+    s = cfg.samples
+    if isinstance(s, bool) or not (isinstance(s, int) and s > 0 or isinstance(s, list) and len(s) == 2 and all(isinstance(x, int) and x > 0 for x in s) and s[0] <= s[1]):
+        raise UsageError(f"{where}: samples must be a positive integer or [min, max], got {s!r}")
+    if not (isinstance(cfg.crop, list) and len(cfg.crop) == 2 and all(isinstance(x, int) and x >= 8 for x in cfg.crop)):
+        raise UsageError(f"{where}: crop must be [width, height] in pixels (each ≥ 8), got {cfg.crop!r}")
+    for key in ("batch_size", "epochs", "lr_step"):
+        if not isinstance(getattr(cfg, key), int) or getattr(cfg, key) < 1:
+            raise UsageError(f"{where}: {key} must be a positive integer, got {getattr(cfg, key)!r}")
+    if not (0.0 <= float(cfg.val_fraction) < 1.0):
+        raise UsageError(f"{where}: val_fraction must be in [0, 1), got {cfg.val_fraction!r}")
+    if base is not None:
+        if cfg.data and not Path(cfg.data).is_absolute():
+            cfg.data = str((base / cfg.data).resolve()) if (base / cfg.data).exists() else cfg.data
+    return cfg
+
+
+def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> TrainConfig:
+    """Read a YAML training config; `overrides` (e.g. from the command line) win over the file."""
+    import yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise UsageError(f"{path}: no such training config file")
+    try:
+        values = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        at = f" (line {mark.line + 1})" if mark is not None else ""
+        raise UsageError(f"{path}: not valid YAML{at}") from None
+    if not isinstance(values, dict):
+        raise UsageError(f"{path}: expected a mapping of training settings")
+    values.update(overrides or {})
+    return config_from_dict(values, str(path), base=path.parent)
+
+
+def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:
+    """Plain dict of the config (stored in checkpoints and metrics.json)."""
+    return dataclasses.asdict(cfg)

@@ -1,0 +1,175 @@
+"""From a dataset to training batches: scene-wise split, cached semantic edges, augmentation, sampling.
+
+`source` is any sequence of `depthkit.datasets.Sample`-like items (name, scene, rgb, gt,
+intrinsics, sparse). Per item and epoch a generator seeded with (seed, epoch, index)
+draws the augmentation and the sparse samples, so runs repeat and every DDP rank draws
+the same thing for the same frame. Validation items are centre crops with samples drawn
+as `Sample.to_frame` does (`sample_sparse(gt, n, sample_seed(seed, name))`).
+
+A batch is a dict of float32 tensors: `rgb` B×3×H×W in [0, 1], `sparse`, `gt`, `edges`
+and, for 5-channel models, `prior` (each B×1×H×W, metres / 0-1).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from depthkit.errors import DataError, UsageError
+
+
+def item_keys(source: Sequence[Any]) -> list[tuple[str, str | None]]:
+    """(name, scene) per item, read from `source.records` when there is one (no image is loaded)."""
+    records = getattr(source, "records", None)
+    if records is not None:
+        return [(str(r.name), getattr(r, "scene", None)) for r in records]
+    out = []
+    for i in range(len(source)):
+        s = source[i]
+        out.append((str(s.name), s.scene))
+    return out
+
+
+def split_by_scene(keys: list[tuple[str, str | None]], val_scenes: Sequence[str], val_fraction: float) -> tuple[list[int], list[int]]:
+    """(train indices, validation indices), never splitting a scene.
+
+    Frames without a scene id count as a scene of their own. With `val_scenes` empty,
+    whole scenes are held out from the end of the sorted scene list until at least
+    `val_fraction` of the frames are held out (never all scenes).
+
+    >>> split_by_scene([("a", "s1"), ("b", "s1"), ("c", "s2")], [], 0.3)
+    ([0, 1], [2])
+    """
+    scenes = [scene if scene is not None else f"frame:{name}" for name, scene in keys]
+    if val_scenes:
+        unknown = sorted(set(val_scenes) - set(scenes))
+        if unknown:
+            raise UsageError(f"val_scenes: scene(s) {', '.join(unknown)} not in the dataset (scenes: {', '.join(sorted(set(scenes)))})")
+        held = set(val_scenes)
+    else:
+        held, count = set(), 0
+        order = sorted(set(scenes))
+        for scene in reversed(order[1:]) if val_fraction > 0 else []:
+            if count >= val_fraction * len(keys):
+                break
+            held.add(scene)
+            count += scenes.count(scene)
+    train = [i for i, s in enumerate(scenes) if s not in held]
+    val = [i for i, s in enumerate(scenes) if s in held]
+    if not train:
+        raise UsageError("val_scenes: every scene is held out for validation; nothing is left to train on")
+    return train, val
+
+
+class EdgeCache:
+    """Semantic edges per frame from the configured segment and edge plugins, computed once.
+
+    Kept in memory and, with `folder`, as packed-bit `.npy` files keyed by the frame name and
+    the plugin settings (so resumed and repeated runs reuse them).
+    """
+
+    def __init__(self, settings: dict[str, Any], folder: str | Path | None = None) -> None:
+        from depthkit.registry import get
+
+        self.segment = get("segment", settings.get("segment", "felzenszwalb"))(**(settings.get("segment_params") or {}))
+        self.edge = get("edge", settings.get("edge", "canny"))(**(settings.get("edge_params") or {}))
+        tag = hashlib.sha1(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:10]
+        self.folder = Path(folder) / tag if folder else None
+        self.memory: dict[str, tuple[np.ndarray, tuple[int, int]]] = {}
+
+    def edges(self, sample: Any) -> np.ndarray:
+        """H×W bool semantic edges of `sample` (its RGB → segment → edge)."""
+        hit = self.memory.get(sample.name)
+        if hit is None and self.folder is not None:
+            path = self.folder / f"{sample.name}.npy"
+            if path.is_file():
+                hit = (np.load(path), sample.gt.shape)
+        if hit is not None:
+            packed, shape = hit
+            return np.unpackbits(packed)[: shape[0] * shape[1]].reshape(shape).astype(bool)
+        edges = self.compute(sample)
+        packed = np.packbits(edges.ravel())
+        self.memory[sample.name] = (packed, edges.shape)
+        if self.folder is not None:
+            from depthkit.io.atomic import atomic_path
+
+            self.folder.mkdir(parents=True, exist_ok=True)
+            with atomic_path(self.folder / f"{sample.name}.npy") as tmp:
+                np.save(tmp, packed)
+        return edges
+
+    def compute(self, sample: Any) -> np.ndarray:
+        from depthkit.frame import Frame
+
+        gt = np.asarray(sample.gt, np.float32)
+        frame = Frame(rgb=sample.rgb, sparse=gt if np.any(gt > 0) else np.ones_like(gt), intrinsics=sample.intrinsics, name=sample.name)
+        self.segment.run(frame)
+        self.edge.run(frame)
+        if frame.edges is None:
+            raise DataError(f"{sample.name}: edge plugin {self.edge.qualified_name()} produced no edges")
+        return np.asarray(frame.edges, dtype=bool)
+
+
+def _draw_count(samples: int | list[int], rng: np.random.Generator) -> int:
+    if isinstance(samples, int):
+        return samples
+    return int(rng.integers(samples[0], samples[1] + 1))
+
+
+class FrameBatches:
+    """Indexable training (or validation) items for a torch DataLoader; call `set_epoch` each epoch."""
+
+    def __init__(self, source: Sequence[Any], indices: Sequence[int], cfg: Any, train: bool,
+                 edge_cache: EdgeCache | None, uses_prior: bool) -> None:
+        from depthkit.training.augment import AugmentConfig
+
+        self.source, self.indices, self.cfg, self.train = source, list(indices), cfg, train
+        self.edge_cache, self.uses_prior, self.epoch = edge_cache, uses_prior, 0
+        if not train or cfg.augment is False:
+            self.augment = AugmentConfig(enabled=False)
+        elif isinstance(cfg.augment, dict):
+            self.augment = AugmentConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.augment.items()})
+        else:
+            self.augment = AugmentConfig()
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        import torch
+
+        from depthkit.datasets import sample_seed
+        from depthkit.sampling import sample_sparse
+        from depthkit.training.augment import augment
+
+        index = self.indices[i]
+        sample = self.source[index]
+        rng = np.random.default_rng([self.cfg.seed, self.epoch if self.train else 0, index])
+        edges = self.edge_cache.edges(sample) if self.edge_cache is not None else None
+        aug = augment(sample.rgb, np.asarray(sample.gt, np.float32), tuple(self.cfg.crop), rng, self.augment,
+                      edges=edges, sparse=getattr(sample, "sparse", None))
+        if aug.sparse is not None:
+            sparse = aug.sparse
+        else:
+            n = min(_draw_count(self.cfg.samples, rng), int(np.count_nonzero(aug.gt > 0)))
+            if n == 0:
+                raise DataError(f"{sample.name}: no valid ground truth inside the {self.cfg.crop[0]}x{self.cfg.crop[1]} crop")
+            seed = int(rng.integers(2**31)) if self.train else sample_seed(self.cfg.seed, sample.name)
+            sparse = sample_sparse(aug.gt, n, seed=seed)
+        out = {
+            "rgb": torch.from_numpy(np.ascontiguousarray(aug.rgb.transpose(2, 0, 1))).float() / 255.0,
+            "sparse": torch.from_numpy(sparse)[None],
+            "gt": torch.from_numpy(aug.gt)[None],
+            "edges": torch.from_numpy(aug.edges.astype(np.float32))[None] if aug.edges is not None else torch.zeros(1, *aug.gt.shape),
+        }
+        if self.uses_prior:
+            from depthkit.models.prior import dense_prior
+
+            out["prior"] = torch.from_numpy(dense_prior(sparse))[None]
+        return out

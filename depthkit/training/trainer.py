@@ -1,0 +1,258 @@
+"""The training loop: `train(config)` — the Python API behind `depthkit train CONFIG.yaml`.
+
+Writes into `out_dir`: `last.pt` (every epoch, with optimiser/scheduler/RNG state, for
+`resume`), `best.pt` (lowest validation `val_metric`), `metrics.csv` and `metrics.json`
+(one row per epoch), and `edge_cache/` (the semantic edges, computed once per frame).
+Validation metrics are per-image means (depthkit.metrics) on the held-out scenes.
+Under `torchrun` every rank trains on its shard of each epoch (DistributedDataParallel,
+gloo on CPU) and rank 0 validates and writes.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from depthkit.errors import DataError, UsageError
+from depthkit.training.config import TrainConfig, config_from_dict, config_to_dict, load_config
+
+METRIC_COLUMNS = ("epoch", "train_loss", "val_mae", "val_rmse", "val_rel", "val_delta1", "lr", "epoch_seconds", "elapsed_seconds")
+
+
+def resolve_device(name: str) -> str:
+    """'auto' → 'cuda' when available else 'cpu'; a CUDA request without CUDA is a `UsageError`."""
+    import torch
+
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cpu":
+        return "cpu"
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise UsageError(f"device: '{name}' requested but CUDA is not available (torch {torch.__version__}); use device: cpu")
+        return name
+    raise UsageError(f"device: expected auto, cpu, cuda or cuda:N, got {name!r}")
+
+
+def _as_config(config: TrainConfig | dict | str | Path) -> TrainConfig:
+    if isinstance(config, TrainConfig):
+        return config
+    if isinstance(config, dict):
+        return config_from_dict(dict(config))
+    return load_config(config)
+
+
+def _open_source(cfg: TrainConfig, dataset: Any) -> Any:
+    if dataset is not None:
+        return dataset
+    if not cfg.data:
+        raise UsageError("config: 'data' (a dataset folder) is required")
+    from depthkit.datasets import open_dataset
+
+    return open_dataset(cfg.data, protocol=cfg.protocol, limit=cfg.limit)
+
+
+def _evenly(indices: list[int], limit: int | None) -> list[int]:
+    if limit is None or len(indices) <= limit:
+        return indices
+    pick = np.linspace(0, len(indices) - 1, limit).round().astype(int)
+    return [indices[i] for i in pick]
+
+
+def weights_checksum(model: Any) -> float:
+    """Sum of all parameters (float64): equal on every DDP rank after a step."""
+    net = getattr(model, "module", model)
+    return float(sum(p.detach().double().sum().item() for p in net.parameters()))
+
+
+def evaluate_batches(model: Any, loader: Any, device: str) -> dict[str, float]:
+    """Per-image mean metrics (depthkit.metrics) of `model` over a loader of batches."""
+    import torch
+
+    from depthkit.metrics import compute_metrics, mean_metrics
+
+    rows = []
+    net = getattr(model, "module", model)
+    net.eval()
+    with torch.no_grad():
+        for batch in loader:
+            pred = net(batch["rgb"].to(device), batch["sparse"].to(device),
+                       batch["prior"].to(device) if "prior" in batch else None).clamp(min=0).cpu().numpy()
+            gt = batch["gt"].numpy()
+            rows += [compute_metrics(p[0], g[0]) for p, g in zip(pred, gt) if np.any(g[0] > 0)]
+    return mean_metrics(rows) if rows else {}
+
+
+class _MetricsLog:
+    """metrics.csv + metrics.json in `out`, rewritten atomically after every epoch."""
+
+    def __init__(self, out: Path, rows: list[dict[str, Any]]) -> None:
+        self.out, self.rows = out, rows
+
+    def add(self, row: dict[str, Any], summary: dict[str, Any]) -> None:
+        import io
+
+        from depthkit.io.atomic import write_text_atomic
+
+        self.rows.append(row)
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=list(METRIC_COLUMNS), extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(self.rows)
+        write_text_atomic(self.out / "metrics.csv", buf.getvalue())
+        write_text_atomic(self.out / "metrics.json", json.dumps({**summary, "epochs": self.rows}, indent=2, default=str))
+
+
+def _resume_state(path: Path, spec: dict[str, Any]) -> dict[str, Any]:
+    from depthkit.models.checkpoint import read_checkpoint
+
+    data = read_checkpoint(path)
+    if data["spec"] != spec:
+        raise DataError(f"checkpoint {path}: its model spec differs from the config's 'model' (resume needs the same architecture)")
+    if "training_state" not in data:
+        raise DataError(f"checkpoint {path}: holds no training state (an exported model); cannot resume from it")
+    return data
+
+
+def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: bool | str | Path = False) -> dict[str, Any]:
+    """Train; returns {"best": metrics, "last_epoch", "out_dir", "best_path", "last_path", "weights_checksum", ...}.
+
+    `dataset` (a sequence of Sample-like items) replaces `config.data`; `resume=True`
+    continues from `out_dir/last.pt`, a path continues from that checkpoint.
+    """
+    import torch
+
+    from depthkit.models.checkpoint import save_checkpoint
+    from depthkit.models.net import DepthCompletionNet, count_parameters
+    from depthkit.training.data import EdgeCache, FrameBatches, item_keys, split_by_scene
+    from depthkit.training.ddp import barrier, broadcast_flag, init_from_env, shutdown
+    from depthkit.training.losses import make_loss
+    from depthkit.training.progress import Progress
+
+    cfg = _as_config(config)
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))
+    device = resolve_device(cfg.device)
+    dist = init_from_env(device.startswith("cuda"))
+    if dist.active and device.startswith("cuda"):
+        device = f"cuda:{dist.local_rank}"
+    torch.manual_seed(cfg.seed)
+    out = cfg.out_path
+    out.mkdir(parents=True, exist_ok=True)
+    source = _open_source(cfg, dataset)
+    if len(source) == 0:
+        raise DataError(f"{cfg.data}: the dataset has no frames")
+    train_idx, val_idx = split_by_scene(item_keys(source), cfg.val_scenes, cfg.val_fraction)
+    val_idx = _evenly(val_idx, cfg.val_limit)
+    needs_edges = cfg.loss == "edge_l1"
+    edge_cache = EdgeCache(cfg.edges, out / "edge_cache") if needs_edges else None
+
+    model = DepthCompletionNet(cfg.model).to(device)
+    uses_prior = model.uses_prior
+    train_set = FrameBatches(source, train_idx, cfg, True, edge_cache, uses_prior)
+    val_set = FrameBatches(source, val_idx, cfg, False, None, uses_prior)
+    if cfg.optimizer == "sgd":
+        opt = torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+    else:
+        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma)
+    loss_fn = make_loss(cfg.loss, cfg.alpha)
+    use_amp = bool(cfg.amp) and device.startswith("cuda")
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+
+    start_epoch, best, rows, elapsed0 = 0, math.inf, [], 0.0
+    if resume:
+        path = out / "last.pt" if resume is True else Path(resume)
+        state = _resume_state(path, model.spec)
+        model.load_state_dict(state["state_dict"])
+        ts = state["training_state"]
+        opt.load_state_dict(ts["optimizer"])
+        sched.load_state_dict(ts["scheduler"])
+        torch.set_rng_state(ts["torch_rng"])
+        start_epoch, best, rows = int(state["epoch"]), float(ts["best"]), list(ts["rows"])
+        elapsed0 = float(ts.get("elapsed_seconds", 0.0))
+    if dist.active:
+        from torch.nn.parallel import DistributedDataParallel
+
+        model = DistributedDataParallel(model, device_ids=[dist.local_rank] if device.startswith("cuda") else None)
+
+    def loader(ds: Any, batches: list[list[int]]) -> Any:
+        return torch.utils.data.DataLoader(ds, batch_sampler=batches, num_workers=cfg.workers)
+
+    summary = {"config": config_to_dict(cfg), "model_parameters": count_parameters(model), "world_size": dist.world_size,
+               "device": device, "train_frames": len(train_idx), "val_frames": len(val_idx)}
+    log = _MetricsLog(out, rows)
+    verbose = cfg.progress and dist.main
+    if verbose:
+        print(f"depthkit train: {summary['model_parameters']:,} parameters, {len(train_idx)} training / {len(val_idx)} "
+              f"validation frames, {dist.world_size} process(es) on {device}", file=sys.stderr)
+    started = time.perf_counter() - elapsed0
+    last_epoch_seconds = 0.0
+    result: dict[str, Any] = {"out_dir": str(out), "best_path": str(out / "best.pt"), "last_path": str(out / "last.pt")}
+    epoch = start_epoch
+    for epoch in range(start_epoch, cfg.epochs):
+        if cfg.max_minutes is not None and epoch > start_epoch:
+            over = (time.perf_counter() - started + last_epoch_seconds) / 60.0 > cfg.max_minutes
+            if broadcast_flag(dist, over):
+                if verbose:
+                    print(f"depthkit train: stopping before epoch {epoch + 1}: another epoch would pass max_minutes {cfg.max_minutes}", file=sys.stderr)
+                epoch -= 1
+                break
+        t0 = time.perf_counter()
+        train_set.set_epoch(epoch)
+        perm = np.random.default_rng([cfg.seed, epoch]).permutation(len(train_idx))
+        per_rank = len(perm) // dist.world_size
+        mine = perm[dist.rank * per_rank:(dist.rank + 1) * per_rank].tolist()
+        batches = [mine[i:i + cfg.batch_size] for i in range(0, len(mine), cfg.batch_size)]
+        batches = [b for b in batches if len(b) > 1 or len(batches) == 1]
+        if cfg.max_batches:
+            batches = batches[: cfg.max_batches]
+        model.train()
+        total, count = 0.0, 0
+        with Progress(len(batches), f"epoch {epoch + 1}/{cfg.epochs}", verbose) as bar:
+            for batch in loader(train_set, batches):
+                rgb, sparse, gt = batch["rgb"].to(device), batch["sparse"].to(device), batch["gt"].to(device)
+                prior = batch["prior"].to(device) if "prior" in batch else None
+                opt.zero_grad(set_to_none=True)
+                with torch.autocast("cuda", enabled=use_amp):
+                    pred = model(rgb, sparse, prior)
+                loss = loss_fn(pred.float(), gt, batch["edges"].to(device))
+                if not torch.isfinite(loss):
+                    raise DataError(f"training diverged at epoch {epoch + 1} (loss {loss.item()}); lower lr")
+                scaler.scale(loss).backward()
+                scaler.step(opt)
+                scaler.update()
+                total += float(loss.item())
+                count += 1
+                bar.update(loss=total / count)
+        sched.step()
+        last_epoch_seconds = time.perf_counter() - t0
+        if dist.main:
+            val = evaluate_batches(model, loader(val_set, [[i] for i in range(len(val_set))]), device) if val_idx else {}
+            row = {"epoch": epoch + 1, "train_loss": total / max(count, 1), "lr": opt.param_groups[0]["lr"],
+                   **{f"val_{k}": v for k, v in val.items()},
+                   "epoch_seconds": round(time.perf_counter() - t0, 2), "elapsed_seconds": round(time.perf_counter() - started, 2)}
+            score = val.get(cfg.val_metric, row["train_loss"])
+            state = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state(),
+                     "best": min(best, score), "rows": rows + [row], "elapsed_seconds": row["elapsed_seconds"]}
+            save_checkpoint(out / "last.pt", model, epoch=epoch + 1, metrics=row, config=config_to_dict(cfg), training_state=state)
+            if score < best:
+                best = score
+                save_checkpoint(out / "best.pt", model, epoch=epoch + 1, metrics=row, config=config_to_dict(cfg))
+                result["best"] = row
+            log.add(row, summary)
+            if verbose:
+                shown = " ".join(f"{k} {row[k]:.4f}" for k in ("train_loss", "val_mae", "val_rmse") if k in row)
+                print(f"depthkit train: epoch {epoch + 1}/{cfg.epochs} {shown} ({row['epoch_seconds']:.0f} s)", file=sys.stderr)
+        barrier(dist)
+    result.update({"last_epoch": epoch + 1 if cfg.epochs > start_epoch else start_epoch, "rows": log.rows,
+                   "weights_checksum": weights_checksum(model), "world_size": dist.world_size})
+    result.setdefault("best", next((r for r in log.rows if r.get(f"val_{cfg.val_metric}", r["train_loss"]) == best), None) if log.rows else None)
+    shutdown(dist)
+    return result

@@ -1,0 +1,85 @@
+"""Self-describing checkpoints: round trip, and each bad file is a one-line DataError naming it."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+import depthkit
+from depthkit.errors import DataError
+from depthkit.models.checkpoint import load_model, read_checkpoint, save_checkpoint
+from depthkit.models.net import DepthCompletionNet
+
+SPEC = {"name": "ednet", "variant": 32, "base_width": 4, "in_channels": 5, "residual": True,
+        "normalisation": {"depth_scale": 8.0}}
+
+
+@pytest.fixture
+def saved(tmp_path):
+    torch.manual_seed(0)
+    model = DepthCompletionNet(SPEC)
+    for p in model.parameters():
+        p.data.normal_()
+    path = save_checkpoint(tmp_path / "m.pt", model, epoch=3, metrics={"val_mae": 0.5})
+    return model, path
+
+
+def test_round_trip_restores_architecture_normalisation_and_weights(saved):
+    model, path = saved
+    loaded, info = load_model(path, expect="ednet")
+    assert info["epoch"] == 3 and info["depthkit_version"] == depthkit.__version__
+    assert loaded.spec == model.spec and loaded.depth_scale == 8.0 and loaded.uses_prior
+    x, s, p = torch.rand(1, 3, 20, 30), torch.zeros(1, 1, 20, 30), torch.ones(1, 1, 20, 30)
+    with torch.no_grad():
+        assert torch.equal(model.eval()(x, s, p), loaded(x, s, p))
+
+
+def _one_line_naming(err, path):
+    msg = str(err.value)
+    assert str(path) in msg and "\n" not in msg
+    return msg
+
+
+def test_wrong_architecture(saved):
+    _, path = saved
+    with pytest.raises(DataError) as err:
+        load_model(path, expect="ma")
+    assert "'ednet'" in _one_line_naming(err, path)
+
+
+def test_corrupt_file(saved, tmp_path):
+    _, path = saved
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(path.read_bytes()[:1000])
+    with pytest.raises(DataError) as err:
+        read_checkpoint(bad)
+    assert "corrupt" in _one_line_naming(err, bad)
+
+
+def test_other_version_and_foreign_files(saved, tmp_path):
+    _, path = saved
+    data = torch.load(path, weights_only=True)
+    data["depthkit_version"] = "9.3.0"
+    old = tmp_path / "old.pt"
+    torch.save(data, old)
+    with pytest.raises(DataError) as err:
+        read_checkpoint(old)
+    assert "9.3.0" in _one_line_naming(err, old)
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weights": torch.zeros(2)}, foreign)
+    with pytest.raises(DataError) as err:
+        read_checkpoint(foreign)
+    assert "not a depthkit checkpoint" in _one_line_naming(err, foreign)
+    with pytest.raises(DataError) as err:
+        read_checkpoint(tmp_path / "missing.pt")
+    _one_line_naming(err, tmp_path / "missing.pt")
+
+
+def test_weights_that_do_not_fit_the_spec(saved, tmp_path):
+    _, path = saved
+    data = torch.load(path, weights_only=True)
+    data["spec"]["base_width"] = 8
+    odd = tmp_path / "odd.pt"
+    torch.save(data, odd)
+    with pytest.raises(DataError) as err:
+        load_model(odd)
+    assert "do not fit" in _one_line_naming(err, odd)

@@ -1,0 +1,71 @@
+"""predict.ednet / predict.ma: a checkpoint alone is enough; wrong checkpoints are one-line errors."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from depthkit.camera import Intrinsics
+from depthkit.errors import DataError
+from depthkit.frame import Frame
+from depthkit.metrics import compute_metrics
+from depthkit.models.checkpoint import save_checkpoint
+from depthkit.models.inference import SHIPPED_EDNET
+from depthkit.models.net import DepthCompletionNet
+from depthkit.registry import get
+
+
+def _frame(h=45, w=61, seed=0):
+    rng = np.random.default_rng(seed)
+    gt = np.linspace(1.0, 4.0, h * w, dtype=np.float32).reshape(h, w)
+    sparse = np.zeros_like(gt)
+    idx = rng.choice(h * w, 40, replace=False)
+    sparse.flat[idx] = gt.flat[idx]
+    rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    return Frame(rgb=rgb, sparse=sparse, intrinsics=Intrinsics(50.0, 50.0, w / 2, h / 2, w, h), gt=gt)
+
+
+@pytest.fixture
+def checkpoints(tmp_path):
+    torch.manual_seed(0)
+    ed = save_checkpoint(tmp_path / "ed.pt", DepthCompletionNet({"name": "ednet", "base_width": 4, "in_channels": 5, "residual": True}))
+    ma = save_checkpoint(tmp_path / "ma.pt", DepthCompletionNet({"name": "ma", "layers": 18}))
+    return ed, ma
+
+
+def test_ednet_plugin_runs_any_size_from_checkpoint_alone(checkpoints):
+    ed, _ = checkpoints
+    frame = _frame()
+    get("predict", "ednet")(checkpoint=str(ed), device="cpu")(frame)
+    assert frame.depth_pred.shape == (45, 61) and frame.depth_pred.dtype == np.float32
+    # an untrained residual model returns its linear-interpolation prior: exact at the samples
+    u, v, z = frame.sample_pixels
+    assert np.allclose(frame.depth_pred[v, u], z, atol=1e-5)
+    assert frame.log["ednet_checkpoint"] == str(ed)
+
+
+def test_ma_plugin_and_wrong_architecture(checkpoints):
+    ed, ma = checkpoints
+    frame = _frame(seed=1)
+    get("predict", "ma")(checkpoint=str(ma), device="cpu")(frame)
+    assert frame.depth_pred.shape == (45, 61) and np.all(frame.depth_pred >= 0)
+    with pytest.raises(DataError) as err:
+        get("predict", "ma")(checkpoint=str(ed), device="cpu")(_frame())
+    assert str(ed) in str(err.value) and "predict.ednet" in str(err.value)
+
+
+def test_missing_checkpoint_names_the_file(tmp_path):
+    with pytest.raises(DataError, match="nope.pt"):
+        get("predict", "ednet")(checkpoint=str(tmp_path / "nope.pt"))(_frame())
+
+
+@pytest.mark.data
+@pytest.mark.skipif(not SHIPPED_EDNET.is_file(), reason="the shipped model is not in this checkout")
+def test_shipped_model_beats_the_sample_mean_on_a_real_frame(nyu_dir):
+    from depthkit.datasets import open_dataset
+
+    frame = open_dataset(nyu_dir, limit=1)[0].to_frame(samples=200, seed=0)
+    get("predict", "ednet")(device="cpu")(frame)
+    _, _, z = frame.sample_pixels
+    constant = np.full_like(frame.gt, z.mean())
+    assert compute_metrics(frame.depth_pred, frame.gt)["mae"] < compute_metrics(constant, frame.gt)["mae"]

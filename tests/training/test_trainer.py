@@ -1,0 +1,100 @@
+"""The trainer: overfitting 4 frames, save/load/resume, metrics files, config and device errors."""
+from __future__ import annotations
+
+import csv
+import json
+import time
+
+import pytest
+import torch
+
+from depthkit.errors import DataError, UsageError
+from depthkit.models.checkpoint import load_model
+from depthkit.training.config import load_config
+from depthkit.training.synthetic import SyntheticDataset
+from depthkit.training.trainer import resolve_device, train
+
+TINY = {"name": "ednet", "variant": 32, "base_width": 4}
+
+
+def _cfg(tmp_path, **kw):
+    cfg = {"out_dir": str(tmp_path / "run"), "model": TINY, "loss": "l1", "edges": None, "crop": [48, 32],
+           "samples": 30, "batch_size": 4, "epochs": 2, "optimizer": "adam", "lr": 3e-3, "device": "cpu",
+           "progress": False, "seed": 0}
+    cfg.update(kw)
+    return cfg
+
+
+@pytest.mark.slow
+def test_overfits_four_frames(tmp_path):
+    data = SyntheticDataset(4, width=48, height=32, scenes=1)
+    cfg = _cfg(tmp_path, epochs=150, batch_size=4, augment=False, val_fraction=0.0, lr=1e-2, lr_step=50, lr_gamma=0.5)
+    t0 = time.perf_counter()
+    result = train(cfg, dataset=data)
+    seconds = time.perf_counter() - t0
+    losses = [r["train_loss"] for r in result["rows"]]
+    assert seconds < 120
+    assert losses[-1] < losses[0] / 5, losses[::10]
+
+
+def test_save_load_resume_and_metrics_files(tmp_path, capsys):
+    data = SyntheticDataset(8, width=56, height=40)
+    first = train(_cfg(tmp_path, epochs=2), dataset=data)
+    run = tmp_path / "run"
+    assert (run / "last.pt").is_file() and (run / "best.pt").is_file()
+    rows = list(csv.DictReader((run / "metrics.csv").open()))
+    assert [int(r["epoch"]) for r in rows] == [1, 2] and float(rows[0]["val_mae"]) > 0
+    meta = json.loads((run / "metrics.json").read_text())
+    assert meta["train_frames"] == 4 and meta["val_frames"] == 4 and len(meta["epochs"]) == 2  # scene-wise split
+    model, info = load_model(run / "last.pt", expect="ednet")
+    assert info["epoch"] == 2 and model.spec["base_width"] == 4
+
+    resumed = train(_cfg(tmp_path, epochs=3), dataset=data, resume=True)
+    assert [r["epoch"] for r in resumed["rows"]] == [1, 2, 3]
+    assert resumed["rows"][:2] == first["rows"]
+    # resuming reproduces an uninterrupted run exactly (same RNG, optimiser and schedule state)
+    straight = train(_cfg(tmp_path, epochs=3, out_dir=str(tmp_path / "straight")), dataset=data)
+    assert straight["weights_checksum"] == pytest.approx(resumed["weights_checksum"], rel=1e-6)
+
+    with pytest.raises(DataError, match="differs"):
+        train(_cfg(tmp_path, epochs=4, model={**TINY, "base_width": 8}), dataset=data, resume=True)
+
+
+def test_edge_loss_five_channels_and_sample_range(tmp_path):
+    data = SyntheticDataset(4, width=56, height=40)
+    cfg = _cfg(tmp_path, epochs=1, loss="edge_l1", alpha=100.0, edges={"segment": "felzenszwalb", "edge": "canny"},
+               samples=[10, 40], model={**TINY, "in_channels": 5, "residual": True})
+    result = train(cfg, dataset=data)
+    assert result["rows"][0]["train_loss"] > 0
+    assert any((tmp_path / "run" / "edge_cache").rglob("*.npy"))
+    model, _ = load_model(tmp_path / "run" / "best.pt")
+    assert model.uses_prior and model.residual
+
+
+def test_unknown_config_key_names_key_and_file(tmp_path):
+    path = tmp_path / "cfg.yaml"
+    path.write_text("epochs: 2\nlearning_rate: 0.1\n")
+    with pytest.raises(UsageError) as err:
+        load_config(path)
+    msg = str(err.value)
+    assert "learning_rate" in msg and str(path) in msg and "\n" not in msg
+    path.write_text("model: {name: ednet, phii: 1}\n")
+    with pytest.raises(UsageError, match="phii"):
+        load_config(path)
+    path.write_text("augment: {scale: [1, 2], rotate: 3}\n")
+    with pytest.raises(UsageError, match="rotate"):
+        load_config(path)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the error on a machine without CUDA")
+def test_cuda_without_cuda_is_a_one_line_error(tmp_path):
+    with pytest.raises(UsageError) as err:
+        resolve_device("cuda")
+    assert "CUDA is not available" in str(err.value) and "\n" not in str(err.value)
+    with pytest.raises(UsageError, match="cuda"):
+        train(_cfg(tmp_path, device="cuda"), dataset=SyntheticDataset(4))
+
+
+def test_data_key_required_without_a_dataset(tmp_path):
+    with pytest.raises(UsageError, match="data"):
+        train(_cfg(tmp_path))
