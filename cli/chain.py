@@ -79,5 +79,6 @@ def _run_chain(ctx: click.Context, steps: list, **_inputs) -> None:
     written, frame = run_frame(Pipeline(specs, source="command line"), inputs, out_dir, quiet, meshes=not no_meshes)
     if not quiet:
         click.echo(f"depthkit: wrote {len(written)} files to {out_dir}", err=True)
-    for path in written:
-        click.echo(str(path))
+    if root.obj and root.obj.get("verbose"):
+        for path in written:
+            click.echo(str(path))

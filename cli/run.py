@@ -65,8 +65,9 @@ def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], o
         m = frame_metrics(frame).get("final")
         extra = f"; MAE {m['mae']:.4f} m, RMSE {m['rmse']:.4f} m" if m else ""
         click.echo(f"depthkit: wrote {len(written)} files to {out_dir} in {frame.log['seconds_total']:.2f} s{extra}", err=True)
-    for path in written:
-        click.echo(str(path))
+    if ctx.obj and ctx.obj.get("verbose"):
+        for path in written:
+            click.echo(str(path))
 
 
 @click.command("validate")
