@@ -1,0 +1,183 @@
+"""Edge-aware propagation of sparse depth samples (colour-guided local plane fits).
+
+The main entry point, `guided_plane_fit`, fills an H×W depth map from N sparse
+samples by fitting, at every pixel, a plane z = a + b·u + c·v to the samples
+weighted by an *edge-aware* kernel: the weight of sample s at pixel p decays
+as exp(-√2·g(p, s)/σ_s), where g is the domain-transform geodesic distance of
+Gastal & Oliveira (SIGGRAPH 2011) — pixel steps plus colour change (and,
+optionally, segment boundaries) along separable row/column paths. The weighted
+moments are accumulated with two-sided recursive filters (O(H·W) per pass,
+no sample count dependence), then a 3×3 normal system is solved per pixel.
+This is normalised convolution (Knutsson & Westin 1993) of first order with a
+geodesic kernel: planes are reproduced exactly, and samples across a colour
+or segment edge barely count.
+
+Defaults are principled rather than tuned thresholds:
+- σ_s (pixels) = `spacing` × the mean sample spacing √(H·W/N);
+- colour steps are measured in units of the image's own mean neighbour step
+  (so contrast and exposure do not change the behaviour), `sigma_r` of them
+  count as σ_s pixels of distance;
+- the plane slopes get a small ridge (`ridge` × the weight mass, in units of
+  σ_s) so a pixel that sees only one sample takes a flat estimate;
+- results are clamped to the sample range and (with `exact`) corrected by the
+  linear interpolation of the residuals, so the map passes through every sample.
+
+>>> rgb = np.zeros((20, 30, 3), np.uint8)
+>>> sp = np.zeros((20, 30), np.float32)
+>>> sp[2, 3], sp[15, 4], sp[3, 25], sp[17, 27] = 1.0 + 0.02 * np.array([3, 4, 25, 27])
+>>> d = guided_plane_fit(rgb, sp, ridge=0.0, clamp=False)
+>>> bool(np.allclose(d[10], 1.0 + 0.02 * np.arange(30), atol=1e-4))
+True
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from depthkit.errors import DataError
+
+
+def neighbour_steps(guide: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """L1 colour change between horizontal (H×(W-1)) and vertical ((H-1)×W) neighbours.
+
+    `guide` is H×W or H×W×C (any units).
+    """
+    g = np.asarray(guide, dtype=np.float64)
+    if g.ndim == 2:
+        g = g[..., None]
+    return np.abs(np.diff(g, axis=1)).sum(-1), np.abs(np.diff(g, axis=0)).sum(-1)
+
+
+def barrier_steps(labels: np.ndarray | None = None, edges: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+    """1.0 where a neighbour pair crosses a label change or touches an edge pixel, else 0.
+
+    Returns (horizontal H×(W-1), vertical (H-1)×W) or None when neither is given.
+    """
+    if labels is None and edges is None:
+        return None
+    bh = bv = None
+    if labels is not None:
+        lab = np.asarray(labels)
+        bh = (lab[:, 1:] != lab[:, :-1]).astype(np.float64)
+        bv = (lab[1:, :] != lab[:-1, :]).astype(np.float64)
+    if edges is not None:
+        e = np.asarray(edges, dtype=bool)
+        eh = (e[:, 1:] | e[:, :-1]).astype(np.float64)
+        ev = (e[1:, :] | e[:-1, :]).astype(np.float64)
+        bh = eh if bh is None else np.maximum(bh, eh)
+        bv = ev if bv is None else np.maximum(bv, ev)
+    return bh, bv
+
+
+def recursive_sum(x: np.ndarray, decay: np.ndarray, axis: int) -> np.ndarray:
+    """Two-sided geodesic sum along `axis`: out[i] = Σ_j x[j]·Π(decay between i and j).
+
+    `x` is H×W×C; `decay` holds the factor between neighbours i and i+1 along
+    `axis` (shape H×(W-1) for axis 1, (H-1)×W for axis 0), each in (0, 1].
+    """
+    if axis == 1:
+        x = x.transpose(1, 0, 2)
+        decay = decay.T
+    n = x.shape[0]
+    fwd = x.copy()
+    bwd = x.copy()
+    for i in range(1, n):
+        fwd[i] += decay[i - 1][:, None] * fwd[i - 1]
+    for i in range(n - 2, -1, -1):
+        bwd[i] += decay[i][:, None] * bwd[i + 1]
+    out = fwd + bwd - x
+    return out.transpose(1, 0, 2) if axis == 1 else out
+
+
+def geodesic_filter(x: np.ndarray, step_h: np.ndarray, step_v: np.ndarray, sigma_s: float, iterations: int = 2) -> np.ndarray:
+    """Filter H×W×C `x` with the domain-transform kernel exp(-√2·g/σ_s), rows then columns, repeated.
+
+    `step_h`/`step_v` are the extra geodesic lengths (in units of σ_s) of each
+    neighbour step on top of one pixel.
+    """
+    a = np.exp(-np.sqrt(2.0) / sigma_s)
+    dh = a ** (1.0 + sigma_s * step_h)
+    dv = a ** (1.0 + sigma_s * step_v)
+    for _ in range(iterations):
+        x = recursive_sum(x, dh, 1)
+        x = recursive_sum(x, dv, 0)
+    return x
+
+
+def _plane_moments(mask: np.ndarray, z: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    m = mask.astype(np.float64)
+    mz = m * z
+    return np.stack([m, m * u, m * v, m * u * u, m * u * v, m * v * v, mz, mz * u, mz * v], -1)
+
+
+def _solve_planes(s: np.ndarray, u: np.ndarray, v: np.ndarray, ridge: float) -> np.ndarray:
+    """Value at each pixel of the weighted least-squares plane, from filtered moments H×W×9."""
+    s0, su, sv, suu, suv, svv, sz, suz, svz = np.moveaxis(s, -1, 0)
+    # moments about the pixel itself: plane z = a + b(u - u_p) + c(v - v_p), a is the answer
+    m01 = su - u * s0
+    m02 = sv - v * s0
+    m11 = suu - 2 * u * su + u * u * s0 + ridge * s0
+    m12 = suv - u * sv - v * su + u * v * s0
+    m22 = svv - 2 * v * sv + v * v * s0 + ridge * s0
+    r0, r1, r2 = sz, suz - u * sz, svz - v * sz
+    # Cramer's rule for a = first unknown of the symmetric 3×3 system
+    c00 = m11 * m22 - m12 * m12
+    c01 = m02 * m12 - m01 * m22
+    c02 = m01 * m12 - m02 * m11
+    det = s0 * c00 + m01 * c01 + m02 * c02
+    tiny = det <= 1e-12 * np.maximum(s0, 1e-300) ** 3
+    a = (r0 * c00 + r1 * c01 + r2 * c02) / np.where(tiny, 1.0, det)
+    flat = sz / np.maximum(s0, 1e-300)
+    return np.where(tiny, flat, a)
+
+
+def guided_plane_fit(
+    rgb: np.ndarray,
+    sparse: np.ndarray,
+    *,
+    spacing: float = 1.0,
+    sigma_r: float = 5.0,
+    ridge: float = 0.05,
+    iterations: int = 2,
+    labels: np.ndarray | None = None,
+    edges: np.ndarray | None = None,
+    barrier: float = 3.0,
+    exact: bool = True,
+    clamp: bool = True,
+) -> np.ndarray:
+    """H×W float32 depth (metres) from `sparse` (H×W, 0 = no sample) guided by `rgb` (H×W×3 uint8).
+
+    `labels` (H×W ints) / `edges` (H×W bool) add `barrier` colour units
+    (i.e. `barrier`·σ_r mean colour steps) to every neighbour step that crosses
+    a label change or touches an edge pixel. See the module docstring.
+    """
+    from depthkit.interpolation import linear_fill
+
+    sp = np.asarray(sparse, dtype=np.float64)
+    h, w = sp.shape
+    mask = sp > 0
+    n = int(mask.sum())
+    if n == 0:
+        raise DataError("guided: no sparse samples to propagate")
+    sigma_s = spacing * np.sqrt(h * w / n)
+    sh, sv = neighbour_steps(np.asarray(rgb, dtype=np.float64) / 255.0)
+    unit = 0.5 * (sh.mean() + sv.mean())
+    scale = sigma_r * unit if unit > 0 else 1.0
+    sh, sv = sh / scale, sv / scale
+    bars = barrier_steps(labels, edges)
+    if bars is not None:
+        sh = sh + barrier * bars[0]
+        sv = sv + barrier * bars[1]
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
+    uu = (uu - w / 2) / sigma_s
+    vv = (vv - h / 2) / sigma_s
+    moments = geodesic_filter(_plane_moments(mask, sp, uu, vv), sh, sv, sigma_s, iterations)
+    pred = _solve_planes(moments, uu, vv, ridge)
+    z = sp[mask]
+    if clamp:
+        pred = np.clip(pred, z.min(), z.max())
+    if exact:
+        v, u = np.nonzero(mask)
+        pred = pred + linear_fill(u, v, z - pred[v, u], (h, w))
+        if clamp:
+            pred = np.clip(pred, z.min(), z.max())
+    return pred.astype(np.float32)

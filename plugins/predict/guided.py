@@ -1,0 +1,65 @@
+"""`predict.guided`: colour- and segment-aware local plane fits of the samples (weight-free).
+
+Every pixel gets the value of a weighted least-squares plane through the
+samples, the weights decaying with an edge-aware geodesic distance (pixels +
+colour change + crossed segment boundaries); see `depthkit.propagation`.
+With `use: auto` the segment stage's `labels` act as barriers when present,
+else the edge stage's `edges`, else colour alone guides.
+Logs `frame.log["guided"]` = {"sigma_s": pixels, "barriers": what was used}.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from depthkit.frame import Frame
+from depthkit.plugin import Param, Plugin
+from depthkit.registry import register
+
+
+@register("predict")
+class GuidedPredictor(Plugin):
+    """Edge-aware local plane fits of the samples (domain-transform normalised convolution, RGB + segments)."""
+
+    name = "guided"
+    requires = ("rgb", "sparse")
+    provides = ("depth_pred",)
+    params = (
+        Param("spacing", float, 1.0, "kernel size σ_s in units of the mean sample spacing √(H·W/N)", minimum=0.05),
+        Param("sigma_r", float, None, "colour tolerance in mean neighbour steps (default 12 with barriers, 5 without)",
+              minimum=1e-3, optional=True),
+        Param("barrier", float, 1.5, "extra cost of crossing a segment boundary / edge, in units of σ_r", minimum=0.0),
+        Param("use", str, "auto", "barriers: auto (labels, else edges), labels, edges, none",
+              choices=("auto", "labels", "edges", "none")),
+        Param("ridge", float, 0.05, "slope damping (0 = pure planes, large = weighted mean)", minimum=0.0),
+        Param("iterations", int, 2, "row+column filter passes", minimum=1, maximum=10),
+        Param("exact", bool, True, "add the linear interpolation of the residuals so samples are honoured"),
+        Param("clamp", bool, True, "clamp to the range of the samples"),
+    )
+
+    def run(self, frame: Frame) -> None:
+        from depthkit.propagation import guided_plane_fit
+
+        use = self["use"]
+        labels = frame.labels if use in ("auto", "labels") else None
+        edges = frame.edges if (use == "edges" or (use == "auto" and labels is None)) else None
+        if use == "labels" and labels is None:
+            from depthkit.errors import DataError
+
+            raise DataError("predict.guided: use=labels but the frame has no labels (add a segment stage)")
+        if use == "edges" and edges is None:
+            from depthkit.errors import DataError
+
+            raise DataError("predict.guided: use=edges but the frame has no edges (add an edge stage)")
+        barriers = labels is not None or edges is not None
+        sigma_r = self["sigma_r"] if self["sigma_r"] is not None else (12.0 if barriers else 5.0)
+        pred = guided_plane_fit(
+            frame.rgb, frame.sparse, spacing=self["spacing"], sigma_r=sigma_r, ridge=self["ridge"],
+            iterations=self["iterations"], labels=labels, edges=edges, barrier=self["barrier"],
+            exact=self["exact"], clamp=self["clamp"],
+        )
+        frame.set_depth_pred(pred)
+        n = int(np.count_nonzero(frame.sparse))
+        frame.log["guided"] = {
+            "sigma_s": round(float(self["spacing"] * np.sqrt(frame.sparse.size / n)), 2),
+            "barriers": "labels" if labels is not None else "edges" if edges is not None else "none",
+        }

@@ -1,0 +1,79 @@
+import numpy as np
+import pytest
+
+from depthkit.errors import DataError
+from depthkit.propagation import barrier_steps, geodesic_filter, guided_plane_fit, recursive_sum
+
+
+def test_recursive_sum_matches_brute_force(rng):
+    x = rng.normal(size=(3, 7, 2))
+    decay = rng.uniform(0.2, 0.9, size=(3, 6))
+    out = recursive_sum(x, decay, axis=1)
+    for r in range(3):
+        for i in range(7):
+            ref = sum(x[r, j] * np.prod(decay[r, min(i, j):max(i, j)]) for j in range(7))
+            assert np.allclose(out[r, i], ref)
+
+
+def test_planes_are_reproduced_without_ridge(rng):
+    h, w = 40, 50
+    vv, uu = np.mgrid[0:h, 0:w]
+    plane = 2.0 + 0.01 * uu - 0.015 * vv
+    sp = np.zeros((h, w), np.float32)
+    idx = rng.choice(h * w, 30, replace=False)
+    sp.flat[idx] = plane.flat[idx]
+    rgb = rng.integers(0, 255, size=(h, w, 3), dtype=np.uint8)   # texture must not matter for a plane
+    d = guided_plane_fit(rgb, sp, ridge=0.0, clamp=False, exact=False)
+    assert np.abs(d - plane).max() < 1e-3
+
+
+def test_colour_edge_keeps_two_depths_apart():
+    h, w = 30, 60
+    rgb = np.zeros((h, w, 3), np.uint8)
+    rgb[:, 30:] = 220
+    rgb[:, :30] = 30
+    sp = np.zeros((h, w), np.float32)
+    sp[5::10, 5:26:10] = 1.0      # near object on the dark side
+    sp[5::10, 35:56:10] = 4.0     # far wall on the bright side
+    d = guided_plane_fit(rgb, sp)
+    assert np.abs(d[:, :29] - 1.0).max() < 0.05
+    assert np.abs(d[:, 31:] - 4.0).max() < 0.05
+
+
+def test_label_barrier_separates_identical_colours():
+    h, w = 30, 60
+    rgb = np.full((h, w, 3), 128, np.uint8)
+    labels = np.ones((h, w), np.int32)
+    labels[:, 30:] = 2
+    sp = np.zeros((h, w), np.float32)
+    sp[5::10, 5:26:10] = 1.0
+    sp[5::10, 35:56:10] = 4.0
+    no_bar = guided_plane_fit(rgb, sp, ridge=1.0)
+    bar = guided_plane_fit(rgb, sp, ridge=1.0, labels=labels, barrier=5.0)
+    err = lambda d: np.abs(d[:, 27:29] - 1.0).mean() + np.abs(d[:, 31:33] - 4.0).mean()
+    assert err(bar) < 0.5 * err(no_bar)
+
+
+def test_uniform_image_single_sample_and_exactness():
+    rgb = np.zeros((10, 12, 3), np.uint8)       # no colour steps at all
+    sp = np.zeros((10, 12), np.float32)
+    sp[4, 5] = 2.5
+    assert np.allclose(guided_plane_fit(rgb, sp), 2.5)
+    sp[8, 1], sp[1, 10] = 1.0, 3.0
+    d = guided_plane_fit(rgb, sp)
+    assert np.allclose(d[sp > 0], sp[sp > 0], atol=1e-5)
+    assert d.min() >= 1.0 and d.max() <= 3.0
+
+
+def test_no_samples_is_a_data_error():
+    with pytest.raises(DataError):
+        guided_plane_fit(np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4)))
+
+
+def test_barrier_steps_shapes():
+    lab = np.array([[1, 1, 2], [1, 1, 2]])
+    bh, bv = barrier_steps(labels=lab)
+    assert bh.tolist() == [[0, 1], [0, 1]] and bv.tolist() == [[0, 0, 0]]
+    assert barrier_steps() is None
+    x = np.ones((2, 3, 1))
+    assert geodesic_filter(x, bh, bv, sigma_s=5.0).shape == (2, 3, 1)
