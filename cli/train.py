@@ -41,6 +41,8 @@ def train_command(config: str, resume: bool, resume_from: str | None, out_dir: s
         values["device"] = device
     cfg = load_config(config, values)
     result = train(cfg, resume=resume_from or resume)
+    if result.get("rank", 0) != 0:  # under torchrun only rank 0 reports
+        return
     best = result.get("best") or {}
     shown = ", ".join(f"{k} {best[k]:.4f}" for k in ("val_mae", "val_rmse") if k in best)
     click.echo(f"trained {result['last_epoch']} epoch(s); best {shown or 'n/a'}; checkpoints in {result['out_dir']}")

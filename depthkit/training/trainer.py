@@ -252,7 +252,7 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
                 print(f"depthkit train: epoch {epoch + 1}/{cfg.epochs} {shown} ({row['epoch_seconds']:.0f} s)", file=sys.stderr)
         barrier(dist)
     result.update({"last_epoch": epoch + 1 if cfg.epochs > start_epoch else start_epoch, "rows": log.rows,
-                   "weights_checksum": weights_checksum(model), "world_size": dist.world_size})
+                   "weights_checksum": weights_checksum(model), "world_size": dist.world_size, "rank": dist.rank})
     result.setdefault("best", next((r for r in log.rows if r.get(f"val_{cfg.val_metric}", r["train_loss"]) == best), None) if log.rows else None)
     shutdown(dist)
     return result

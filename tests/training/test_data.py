@@ -1,0 +1,40 @@
+"""Scene-wise split and the batches the trainer sees."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from depthkit.errors import UsageError
+from depthkit.training.config import config_from_dict
+from depthkit.training.data import FrameBatches, item_keys, split_by_scene
+from depthkit.training.synthetic import SyntheticDataset
+
+KEYS = [("a1", "a"), ("a2", "a"), ("b1", "b"), ("c1", "c"), ("c2", "c"), ("x", None)]
+
+
+def test_split_never_cuts_a_scene():
+    train, val = split_by_scene(KEYS, [], 0.3)
+    scenes = lambda idx: {KEYS[i][1] for i in idx}  # noqa: E731
+    assert not scenes(train) & scenes(val) and len(val) >= 0.3 * len(KEYS)
+    train, val = split_by_scene(KEYS, ["b"], 0.9)
+    assert val == [2] and train == [0, 1, 3, 4, 5]
+    assert split_by_scene(KEYS, [], 0.0)[1] == []
+    with pytest.raises(UsageError, match="zzz"):
+        split_by_scene(KEYS, ["zzz"], 0.2)
+    with pytest.raises(UsageError, match="nothing is left"):
+        split_by_scene(KEYS[:2], ["a"], 0.2)
+
+
+def test_batches_draw_exact_samples_and_repeat_per_epoch():
+    ds = SyntheticDataset(4, width=60, height=40)
+    cfg = config_from_dict({"crop": [48, 32], "samples": [10, 20], "loss": "l1", "edges": None,
+                            "model": {"name": "ednet", "in_channels": 5, "residual": True}})
+    fb = FrameBatches(ds, [0, 1], cfg, True, None, uses_prior=True)
+    a = fb[0]
+    assert a["rgb"].shape == (3, 32, 48) and a["prior"].shape == (1, 32, 48)
+    n = int((a["sparse"] > 0).sum())
+    assert 10 <= n <= 20
+    assert np.array_equal(fb[0]["sparse"].numpy(), a["sparse"].numpy())  # same epoch, same draw
+    fb.set_epoch(1)
+    assert not np.array_equal(fb[0]["sparse"].numpy(), a["sparse"].numpy())  # a new draw each epoch
+    assert item_keys(ds)[1] == ("syn0001", "synthetic_1")
