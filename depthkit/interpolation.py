@@ -66,3 +66,34 @@ def linear_fill(u: np.ndarray, v: np.ndarray, z: np.ndarray, shape: tuple[int, i
     out = np.zeros((h, w), dtype=np.float32)
     out[qv, qu] = vals
     return out
+
+
+def per_mask_fill(u: np.ndarray, v: np.ndarray, z: np.ndarray, labels: np.ndarray, fallback: np.ndarray,
+                  min_samples: int = 3, method: str = "linear") -> tuple[np.ndarray, dict[str, int]]:
+    """Interpolate the samples of each object only inside that object.
+
+    `labels` H×W ints (0 = no object); `fallback` H×W depth used for unlabelled
+    pixels and for objects holding fewer than `min_samples` samples. `method`
+    is "linear" (Delaunay inside the object, nearest object sample outside its
+    hull) or "nearest". Returns (depth H×W float32, counts of objects filled /
+    falling back).
+    """
+    labels = np.asarray(labels)
+    out = np.asarray(fallback, dtype=np.float32).copy()
+    sample_obj = labels[v, u]
+    filled = fell_back = 0
+    for oid in np.unique(labels):
+        if oid <= 0:
+            continue
+        sel = sample_obj == oid
+        if int(sel.sum()) < max(min_samples, 1):
+            fell_back += 1
+            continue
+        mask = labels == oid
+        if method == "nearest":
+            vals = nearest_fill(u[sel], v[sel], z[sel], labels.shape)
+        else:
+            vals = linear_fill(u[sel], v[sel], z[sel], labels.shape, mask=mask)
+        out[mask] = vals[mask]
+        filled += 1
+    return out, {"objects_filled": filled, "objects_fallback": fell_back}

@@ -75,17 +75,22 @@ def recursive_sum(x: np.ndarray, decay: np.ndarray, axis: int) -> np.ndarray:
     `axis` (shape H×(W-1) for axis 1, (H-1)×W for axis 0), each in (0, 1].
     """
     if axis == 1:
-        x = x.transpose(1, 0, 2)
+        x = np.ascontiguousarray(x.transpose(1, 0, 2))
         decay = decay.T
+    d = np.ascontiguousarray(decay)[..., None]
     n = x.shape[0]
     fwd = x.copy()
     bwd = x.copy()
+    tmp = np.empty_like(x[0])
     for i in range(1, n):
-        fwd[i] += decay[i - 1][:, None] * fwd[i - 1]
-    for i in range(n - 2, -1, -1):
-        bwd[i] += decay[i][:, None] * bwd[i + 1]
-    out = fwd + bwd - x
-    return out.transpose(1, 0, 2) if axis == 1 else out
+        np.multiply(d[i - 1], fwd[i - 1], out=tmp)
+        fwd[i] += tmp
+        j = n - 1 - i
+        np.multiply(d[j], bwd[j + 1], out=tmp)
+        bwd[j] += tmp
+    fwd += bwd
+    fwd -= x
+    return fwd.transpose(1, 0, 2) if axis == 1 else fwd
 
 
 def geodesic_filter(x: np.ndarray, step_h: np.ndarray, step_v: np.ndarray, sigma_s: float, iterations: int = 2) -> np.ndarray:

@@ -112,3 +112,65 @@ def merge_small(labels: np.ndarray, min_size: int) -> np.ndarray:
         if not changed:
             break
     return relabel_sequential(lab)
+
+
+def parse_label_names(names: dict | None = None, names_file: str | None = None, where: str = "labels") -> dict[int, str]:
+    """Class id -> name from a mapping and/or a JSON file (the mapping wins on conflicts).
+
+    The JSON file may be `{"1": "bed", ...}`, `{"classes": {...}}`, or an object
+    with one entry holding `classes` (as NYU's intrinsics.json `label13`).
+    Raises `UsageError` naming `where` for malformed input.
+    """
+    import json
+    from pathlib import Path
+
+    from depthkit.errors import DataError, UsageError
+
+    out: dict[int, str] = {}
+    if names_file:
+        path = Path(names_file)
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise DataError(f"{where}: label-name file {path} not found") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise DataError(f"{where}: {path} is not a readable JSON file ({err.__class__.__name__})") from None
+        if isinstance(data, dict) and isinstance(data.get("classes"), dict):
+            data = data["classes"]
+        elif isinstance(data, dict):
+            nested = [v["classes"] for v in data.values() if isinstance(v, dict) and isinstance(v.get("classes"), dict)]
+            if len(nested) == 1:
+                data = nested[0]
+        out.update(_int_keys(data, f"{where}: {path}"))
+    if names:
+        out.update(_int_keys(names, f"{where}: names"))
+    return out
+
+
+def _int_keys(data, where: str) -> dict[int, str]:
+    from depthkit.errors import UsageError
+
+    if not isinstance(data, dict):
+        raise UsageError(f"{where}: expected a mapping of class id -> name")
+    out: dict[int, str] = {}
+    for key, value in data.items():
+        try:
+            out[int(key)] = str(value)
+        except (TypeError, ValueError):
+            raise UsageError(f"{where}: class id {key!r} is not an integer") from None
+    return out
+
+
+def objects_from_classes(classes: np.ndarray, class_names: dict[int, str], components: bool,
+                         min_size: int = 1) -> tuple[np.ndarray, dict[int, str]]:
+    """Object ids and their names from a class image (0 = none).
+
+    Without `components` every class is one object (its id is the class id);
+    with it every connected component of a class is its own object.
+    """
+    classes = np.asarray(classes, dtype=np.int32)
+    if not components:
+        present = [int(c) for c in np.unique(classes) if c > 0]
+        return classes, {c: class_names[c] for c in present if c in class_names}
+    objects, parent = split_components(classes, connectivity=1, min_size=min_size)
+    return objects, {oid: class_names[c] for oid, c in parent.items() if c in class_names}

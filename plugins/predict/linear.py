@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from depthkit.errors import DataError
 from depthkit.frame import Frame
 from depthkit.plugin import Plugin
 from depthkit.registry import register
@@ -12,25 +11,15 @@ from depthkit.registry import register
 def interpolate_linear(u: np.ndarray, v: np.ndarray, z: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """H×W float32: Delaunay-linear interpolation of samples (u, v, z), nearest sample outside the hull.
 
+    Kept for callers of this module; the maths lives in `depthkit.interpolation.linear_fill`.
+
     >>> d = interpolate_linear(np.array([0, 2, 0, 2]), np.array([0, 0, 2, 2]), np.array([1., 1., 3., 3.]), (3, 3))
     >>> d[1].tolist()
     [2.0, 2.0, 2.0]
     """
-    from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator
+    from depthkit.interpolation import linear_fill
 
-    h, w = shape
-    pts = np.stack([u, v], axis=1).astype(np.float64)
-    if len(z) == 0:
-        raise DataError("predict.linear: no sparse samples to interpolate")
-    gv, gu = np.mgrid[0:h, 0:w]
-    query = np.stack([gu.ravel(), gv.ravel()], axis=1).astype(np.float64)
-    nearest = NearestNDInterpolator(pts, z)(query)
-    if len(z) >= 3 and np.linalg.matrix_rank(pts - pts.mean(0)) == 2:
-        lin = LinearNDInterpolator(pts, z)(query)
-        out = np.where(np.isnan(lin), nearest, lin)
-    else:
-        out = nearest
-    return out.reshape(h, w).astype(np.float32)
+    return linear_fill(u, v, z, shape)
 
 
 @register("predict")

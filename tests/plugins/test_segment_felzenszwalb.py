@@ -1,22 +1,14 @@
 import numpy as np
+from stage_frames import make_frame
 
-from depthkit.camera import Intrinsics
-from depthkit.frame import Frame
 from depthkit.registry import get
-
-
-def _frame(rgb: np.ndarray) -> Frame:
-    h, w = rgb.shape[:2]
-    sparse = np.zeros((h, w), np.float32)
-    sparse[h // 2, w // 2] = 1.0
-    return Frame(rgb=rgb, sparse=sparse, intrinsics=Intrinsics(100.0, 100.0, w / 2, h / 2, w, h))
 
 
 def test_two_colour_halves_give_two_objects():
     rgb = np.zeros((40, 60, 3), np.uint8)
     rgb[:, 30:] = (200, 40, 40)
     rgb[:, :30] = (20, 180, 60)
-    f = _frame(rgb)
+    f = make_frame(rgb=rgb)
     get("segment", "felzenszwalb")(scale=100, min_size=50)(f)
     assert f.labels.dtype == np.int32 and f.labels.min() >= 1
     assert len(np.unique(f.labels[:, :26])) == 1 and len(np.unique(f.labels[:, 34:])) == 1
@@ -24,6 +16,6 @@ def test_two_colour_halves_give_two_objects():
 
 
 def test_uniform_image_is_one_object():
-    f = _frame(np.full((30, 30, 3), 128, np.uint8))
+    f = make_frame(rgb=np.full((30, 30, 3), 128, np.uint8))
     get("segment", "felzenszwalb")()(f)
     assert np.unique(f.labels).tolist() == [1]
