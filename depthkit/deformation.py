@@ -14,7 +14,12 @@ Optional steps, each measured in `benchmarks/smd.py`:
 - `fit_alignment`: a per-object depth scale (and offset) fitted to the anchors and
   applied along the rays before ARAP (ARAP keeps local shape, so it cannot fix scale);
 - a correction field (`ratio_field`: interpolated sample/prediction ratios, or a
-  whole-frame GMD result) applied to vertices that no anchor can reach.
+  whole-frame GMD result) applied to vertices that no anchor can reach;
+- `on_rays` (on by default in the plugins): each deformed vertex is put back on its own
+  pixel's ray at its new depth. ARAP keeps metric size, so an object moved 6 % deeper
+  keeps its old extent and slides sideways off its pixels; raycasting that mesh then
+  reads neighbours' depths at the borders. On the NYU benchmark this cut GMD's MAE from
+  0.073 to 0.054 m (6 frames) and SMD's from 0.070 to 0.063 m.
 """
 from __future__ import annotations
 
@@ -35,12 +40,14 @@ ARAP_PARAMS = (
     Param("smoothed_alpha", float, 0.01, "regularisation weight of the smoothed energy", minimum=0.0),
     Param("align", str, "none", "fit each mesh's depth to its anchors before ARAP: none, scale or scale_offset",
           choices=ALIGN_MODES),
+    Param("on_rays", bool, True, "after ARAP, put every vertex back on its own pixel's ray at its new depth "
+          "(the paper's re-projection; keeps image alignment); false keeps Open3D's output as is"),
 )
 
 
 def arap_options(plugin) -> dict:
     """The shared ARAP keyword arguments of a deform plugin's parameters."""
-    return {k: plugin[k] for k in ("iterations", "energy", "smoothed_alpha", "align")}
+    return {k: plugin[k] for k in ("iterations", "energy", "smoothed_alpha", "align", "on_rays")}
 
 
 @dataclass
@@ -237,13 +244,17 @@ def arap_by_component(vertices: np.ndarray, triangles: np.ndarray, anchor_idx: n
 def deform_vertices(vertices: np.ndarray, triangles: np.ndarray, pixels: np.ndarray, sparse_flat: np.ndarray,
                     iterations: int = 10, energy: str = "spokes", smoothed_alpha: float = 0.01,
                     align: str = "none", fallback_ratio: np.ndarray | None = None,
-                    stats: DeformStats | None = None) -> tuple[np.ndarray, bool]:
+                    stats: DeformStats | None = None, on_rays: bool = False,
+                    min_anchors: int = 1) -> tuple[np.ndarray, bool]:
     """Deform one mesh onto the sparse samples that fall on its vertices.
 
     `pixels` (V,) flat pixel index per vertex (−1 none), `sparse_flat` (H·W,) sample depths
     (0 = none). `align` in ALIGN_MODES fits the mesh's depth to its anchors first.
     `fallback_ratio` (H·W,) scales (along the rays) the vertices no anchor reaches
     (a mesh without samples, or anchor-less components); None keeps them unchanged.
+    With `on_rays`, each vertex ends on its input ray (X · z_new / z) at its new depth.
+    A mesh with fewer than `min_anchors` anchors is treated as one without samples when a
+    `fallback_ratio` is given (its few samples then only feed that field).
     Returns (new V×3 vertices, whether the mesh had any anchor).
     """
     stats = stats if stats is not None else DeformStats()
@@ -254,7 +265,7 @@ def deform_vertices(vertices: np.ndarray, triangles: np.ndarray, pixels: np.ndar
     sample = np.zeros(len(pixels))
     sample[inside] = sparse_flat[pixels[inside]]
     k = np.flatnonzero((sample > 0) & (vertices[:, 2] > 0))
-    if k.size == 0:
+    if k.size == 0 or (fallback_ratio is not None and k.size < min_anchors):
         if fallback_ratio is None:
             return vertices.copy(), False
         r = np.ones(len(pixels))
@@ -266,6 +277,8 @@ def deform_vertices(vertices: np.ndarray, triangles: np.ndarray, pixels: np.ndar
     start = apply_alignment(vertices, s, t) if (s, t) != (1.0, 0.0) else vertices
     targets = start[k] * (sample[k] / start[k, 2])[:, None]
     out, moved = arap_by_component(start, triangles, k, targets, iterations, energy, smoothed_alpha, stats)
+    if on_rays:
+        out = vertices * (out[:, 2] / np.where(vertices[:, 2] > 0, vertices[:, 2], 1.0))[:, None]
     if fallback_ratio is not None and not moved.all():
         rest = ~moved & inside
         out[rest] = vertices[rest] * fallback_ratio[pixels[rest]][:, None]
@@ -280,7 +293,7 @@ def sample_ratio_field(depth_pred: np.ndarray, sparse: np.ndarray) -> np.ndarray
 
 def gmd_vertices(depth_pred: np.ndarray, sparse: np.ndarray, intrinsics, iterations: int = 10,
                  energy: str = "spokes", smoothed_alpha: float = 0.01, align: str = "none",
-                 stats: DeformStats | None = None):
+                 stats: DeformStats | None = None, on_rays: bool = False):
     """Global mesh deformation: one lattice mesh over every pixel with depth_pred > 0, ARAP onto the samples.
 
     Returns (MeshArrays of the whole-frame mesh, V×3 vertices before, V×3 after).
@@ -292,7 +305,7 @@ def gmd_vertices(depth_pred: np.ndarray, sparse: np.ndarray, intrinsics, iterati
         0, MeshArrays(np.zeros(0, np.int64), np.zeros((0, 3), np.int64)))
     before = backproject(depth_pred, intrinsics).reshape(-1, 3)[arrays.pixels]
     after, _ = deform_vertices(before, arrays.triangles, arrays.pixels, np.asarray(sparse).ravel(), iterations,
-                               energy, smoothed_alpha, align, None, stats)
+                               energy, smoothed_alpha, align, None, stats, on_rays)
     return arrays, before, after
 
 

@@ -94,7 +94,7 @@ def splat_vertices(meshes: dict, pixels: dict, shape: tuple[int, int]) -> tuple[
     return depth.reshape(h, w), ids.reshape(h, w)
 
 
-FALLBACKS = ("prediction", "zero", "vertices")
+FALLBACKS = ("vertices", "prediction", "zero")
 
 
 def deformed_pixels(frame) -> dict:
@@ -105,8 +105,13 @@ def deformed_pixels(frame) -> dict:
 
 def fill_missing(frame, depth: np.ndarray, ids: np.ndarray, have: np.ndarray, mode: str,
                  splat: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
-    """Fill pixels where `have` is False in place: "vertices" (a deformed vertex at that pixel, then the
-    prediction), "prediction" (depth_pred, 0 without one) or "zero". Returns pixel counts for the log."""
+    """Fill pixels where `have` is False, in place. Returns pixel counts for the log.
+
+    "vertices": the depth of the deformed vertex at that pixel, else depth_pred × the
+    deform stage's `frame.aux["correction_ratio"]` (H×W, when it left one), else depth_pred;
+    "prediction": depth_pred as is (the paper's fallback); "zero": 0. Without depth_pred,
+    what is left stays 0.
+    """
     counts = {"pixels": int(have.size), "covered": int(have.sum())}
     missing = ~have
     if mode == "vertices":
@@ -119,17 +124,23 @@ def fill_missing(frame, depth: np.ndarray, ids: np.ndarray, have: np.ndarray, mo
         counts["from_vertices"] = int(use.sum())
         missing &= ~use
     if mode in ("vertices", "prediction") and frame.depth_pred is not None:
-        depth[missing] = frame.depth_pred[missing]
-        counts["from_prediction"] = int(np.count_nonzero(missing & (frame.depth_pred > 0)))
+        ratio = frame.aux.get("correction_ratio") if mode == "vertices" else None
+        if ratio is not None and np.shape(ratio) == depth.shape:
+            depth[missing] = (frame.depth_pred * ratio)[missing]
+            counts["from_corrected_prediction"] = int(np.count_nonzero(missing & (frame.depth_pred > 0)))
+        else:
+            depth[missing] = frame.depth_pred[missing]
+            counts["from_prediction"] = int(np.count_nonzero(missing & (frame.depth_pred > 0)))
     else:
         depth[missing] = 0.0
     counts["empty"] = int(np.count_nonzero(depth <= 0))
     return counts
 
 
-def store_depth(frame, depth: np.ndarray, ids: np.ndarray, have: np.ndarray, mode: str) -> None:
+def store_depth(frame, depth: np.ndarray, ids: np.ndarray, have: np.ndarray, mode: str,
+                splat: tuple[np.ndarray, np.ndarray] | None = None) -> None:
     """Fill the pixels `have` leaves out (`fill_missing`), then write `depth`, `object_ids` and the log."""
-    counts = fill_missing(frame, depth, ids, have, mode)
+    counts = fill_missing(frame, depth, ids, have, mode, splat)
     frame.depth = depth
     frame.object_ids = ids
     frame.log["rasterize"] = counts

@@ -3,7 +3,9 @@
 Reads `meshes` (+ `frame.aux["mesh_pixels"]`, else vertices are projected to find their
 pixels), `sparse`, and `depth_pred` when a correction field is asked for; writes
 `meshes_deformed` (same vertex order and triangles as `meshes`) and
-`frame.aux["deformed_mesh_pixels"]` (= the input's vertex pixels).
+`frame.aux["deformed_mesh_pixels"]` (= the input's vertex pixels) and, with a correction
+field, `frame.aux["correction_ratio"]` (H×W deformed/predicted depth ratio that
+`rasterize.*` with `fallback: vertices` applies to pixels no vertex covers).
 
 Each connected component of a mesh is deformed (Open3D ARAP, cotangent weights) only if
 it holds an anchor; the others are kept — Open3D would collapse them silently. With
@@ -40,6 +42,8 @@ class SemanticMeshDeformation(Plugin):
     params = ARAP_PARAMS + (
         Param("sampleless", str, "keep", "vertices no sample reaches: keep (paper), field (interpolated "
               "sample ratios) or gmd (ratio of a whole-frame ARAP)", choices=("keep", "field", "gmd")),
+        Param("min_anchors", int, 1, "with sampleless field/gmd, meshes with fewer anchors than this take the "
+              "field too instead of ARAP", minimum=1),
     )
 
     def run(self, frame: Frame) -> None:
@@ -61,7 +65,8 @@ class SemanticMeshDeformation(Plugin):
             mesh = frame.meshes[oid]
             pix = mesh_pixels(frame, oid, mesh)
             new, anchored = deform_vertices(np.asarray(mesh.vertices), np.asarray(mesh.triangles), pix, sparse,
-                                            fallback_ratio=ratio, stats=stats, **opts)
+                                            fallback_ratio=ratio, stats=stats, min_anchors=self["min_anchors"],
+                                            **opts)
             result = copy_mesh(mesh)
             if anchored or ratio is not None:
                 import open3d as o3d
@@ -73,6 +78,10 @@ class SemanticMeshDeformation(Plugin):
             pixels_out[oid] = pix
         frame.meshes_deformed = out
         frame.aux["deformed_mesh_pixels"] = pixels_out
+        if ratio is not None:
+            frame.aux["correction_ratio"] = ratio.reshape(frame.shape).astype(np.float32)
+        else:
+            frame.aux.pop("correction_ratio", None)
         log = stats.to_dict()
         log["meshes_unchanged"] = untouched
         log["field_seconds"] = round(t_field, 4)

@@ -3,7 +3,8 @@
 Reads `meshes_deformed` with `frame.aux["deformed_mesh_pixels"]` (else the undeformed
 vertices are projected to find each vertex's pixel) and `depth_pred` for the fallback;
 writes `depth` (the deformed vertex's z, metres) and `object_ids`. Pixels without a
-vertex take `fallback`: "prediction" (default) or "zero".
+vertex take `fallback`: "corrected" (default: the prediction × the deform stage's
+`frame.aux["correction_ratio"]` when it left one, else the prediction), "prediction" or "zero".
 """
 from __future__ import annotations
 
@@ -20,9 +21,10 @@ class VertexRasterizer(Plugin):
     name = "vertices"
     requires = ("meshes_deformed",)
     provides = ("depth", "object_ids")
-    params = (Param("fallback", str, "prediction", "pixels without a vertex: prediction or zero",
-                    choices=("prediction", "zero")),)
+    params = (Param("fallback", str, "corrected", "pixels without a vertex: corrected (prediction x the "
+                    "deform stage's correction ratio), prediction or zero", choices=("corrected", "prediction", "zero")),)
 
     def run(self, frame: Frame) -> None:
         depth, ids = splat_vertices(frame.meshes_deformed, deformed_pixels(frame), frame.shape)
-        store_depth(frame, depth, ids, depth > 0, self["fallback"])
+        mode = "vertices" if self["fallback"] == "corrected" else self["fallback"]
+        store_depth(frame, depth, ids, depth > 0, mode, splat=(depth.copy(), ids.copy()))

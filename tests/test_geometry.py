@@ -1,0 +1,183 @@
+"""Core geometry: lattice/Delaunay triangulation, guarded ARAP, raycasting and vertex splatting."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from depthkit.camera import Intrinsics, backproject
+from depthkit.deformation import (apply_alignment, arap_by_component, collapsed, fit_alignment, ratio_field,
+                                  vertex_components)
+from depthkit.geometry import raycast_depth, splat_vertices
+from depthkit.meshing import delaunay_triangles, grid_triangles, object_map, to_open3d_mesh
+
+K = Intrinsics(50.0, 50.0, 15.3, 11.7, 32, 24)
+
+
+def plane_depth(k: Intrinsics = K) -> np.ndarray:
+    v, u = np.mgrid[0:k.height, 0:k.width]
+    return (2.0 + 0.05 * u + 0.03 * v).astype(np.float64)
+
+
+def mesh_of(depth: np.ndarray, objects: np.ndarray, oid: int = 0, k: Intrinsics = K):
+    arr = grid_triangles(objects, depth)[oid]
+    pts = backproject(depth, k).reshape(-1, 3)[arr.pixels]
+    return to_open3d_mesh(pts, arr.triangles), arr
+
+
+def test_grid_full_mask_counts_orientation_and_clean():
+    depth = plane_depth()
+    arr = grid_triangles(np.zeros(depth.shape, int), depth)[0]
+    h, w = depth.shape
+    assert arr.n_vertices == h * w
+    assert len(arr.triangles) == 2 * (h - 1) * (w - 1)
+    mesh, _ = mesh_of(depth, np.zeros(depth.shape, int))
+    mesh.compute_triangle_normals()
+    assert np.all(np.asarray(mesh.triangle_normals)[:, 2] < 0)  # facing the camera
+    n = len(mesh.vertices)
+    mesh.remove_duplicated_vertices()
+    mesh.remove_degenerate_triangles()
+    mesh.remove_unreferenced_vertices()
+    assert len(mesh.vertices) == n and len(mesh.triangles) == 2 * (h - 1) * (w - 1)
+
+
+def test_grid_three_corner_blocks_and_isolated_pixels():
+    objects = -np.ones((3, 3), int)
+    objects[0, 0] = objects[0, 1] = objects[1, 0] = 4  # an L of three pixels: one triangle
+    objects[2, 2] = 5  # isolated pixel: no triangle, no vertex
+    out = grid_triangles(objects, np.ones((3, 3)))
+    assert set(out) == {4}
+    assert out[4].n_vertices == 3 and len(out[4].triangles) == 1
+
+
+def test_grid_max_jump_drops_triangles_across_a_step():
+    depth = np.ones((4, 6))
+    depth[:, 3:] = 2.0
+    objects = np.zeros((4, 6), int)
+    kept = grid_triangles(objects, depth, max_jump=0.1)[0]
+    assert len(kept.triangles) == 2 * 3 * 4  # the two 3-pixel-wide halves, nothing across the step
+    assert len(grid_triangles(objects, depth)[0].triangles) == 2 * 3 * 5
+
+
+def test_delaunay_matches_grid_on_a_full_mask_and_skips_holes_and_concavities():
+    depth = plane_depth()
+    h, w = depth.shape
+    full = delaunay_triangles(np.zeros((h, w), int), depth)[0]
+    assert len(full.triangles) == 2 * (h - 1) * (w - 1)
+    objects = np.zeros((h, w), int)
+    objects[8:14, 10:20] = -1  # a hole
+    objects[:12, 25:] = -1  # a concavity at the top right
+    tri = delaunay_triangles(objects, depth)[0]
+    grid = grid_triangles(objects, depth)[0]
+    assert len(tri.triangles) == len(grid.triangles)
+    u = tri.pixels[tri.triangles] % w
+    v = tri.pixels[tri.triangles] // w
+    assert (np.ptp(u, axis=1).max(), np.ptp(v, axis=1).max()) == (1, 1)
+
+
+def test_object_map_background_and_invalid_depth():
+    labels = np.array([[0, 1], [2, 2]])
+    depth = np.array([[1.0, 0.0], [1.0, 1.0]])
+    assert object_map(labels, depth).tolist() == [[0, -1], [2, 2]]
+    assert object_map(labels, depth, background=False).tolist() == [[-1, -1], [2, 2]]
+    assert object_map(None, depth, background=False).tolist() == [[0, -1], [0, 0]]
+
+
+def test_raycast_returns_the_depth_of_a_backprojected_plane_at_pixel_centres():
+    depth = plane_depth()
+    mesh, _ = mesh_of(depth, np.zeros(depth.shape, int))
+    out, ids, hit = raycast_depth({7: mesh}, K)
+    inner = np.s_[1:-1, 1:-1]
+    assert hit[inner].all()
+    assert np.abs(out[inner] - depth[inner]).max() < 1e-4
+    assert set(np.unique(ids[hit])) == {7}
+    # without the +0.5 principal-point shift the same rays are half a pixel off: a systematic error
+    shifted = Intrinsics(K.fx, K.fy, K.cx - 0.5, K.cy - 0.5, K.width, K.height)
+    off, _, hit2 = raycast_depth({7: mesh}, shifted)
+    both = hit2 & hit
+    assert np.abs(off[both] - depth[both]).mean() > 1e-3
+
+
+def test_raycast_maps_geometry_ids_to_object_ids_and_misses_to_zero():
+    depth = plane_depth()
+    objects = -np.ones(depth.shape, int)
+    objects[2:10, 2:12] = 3
+    objects[12:20, 15:30] = 11
+    meshes = {}
+    for oid in (3, 11):
+        meshes[oid], _ = mesh_of(depth, objects, oid)
+    out, ids, hit = raycast_depth(meshes, K)
+    assert np.all(ids[3:9, 3:11] == 3) and np.all(ids[13:19, 16:29] == 11)
+    assert not hit[0, 0] and out[0, 0] == 0 and ids[0, 0] == 0
+    empty_depth, empty_ids, empty_hit = raycast_depth({}, K)
+    assert not empty_hit.any() and not empty_depth.any() and not empty_ids.any()
+
+
+def test_splat_vertices_nearest_wins():
+    depth = plane_depth()
+    far, arr = mesh_of(depth + 1.0, np.zeros(depth.shape, int))
+    near, _ = mesh_of(depth, np.zeros(depth.shape, int))
+    out, ids = splat_vertices({1: far, 2: near}, {1: arr.pixels, 2: arr.pixels}, depth.shape)
+    assert np.allclose(out, depth, atol=1e-6) and np.all(ids == 2)
+
+
+def test_vertex_components_and_collapse_detection():
+    tri = np.array([[0, 1, 2], [3, 4, 5]])
+    assert vertex_components(7, tri).tolist() == [0, 0, 0, 1, 1, 1, 2]
+    before = np.array([[0, 0, 2.0], [0, 0, 2.0], [0, 0, 2.0]])
+    after = np.array([[0, 0, 2.1], [0, 0, 0.01], [np.nan, 0, 2.0]])
+    assert collapsed(before, after).tolist() == [False, True, True]
+
+
+def two_patches():
+    depth = plane_depth()
+    objects = -np.ones(depth.shape, int)
+    objects[:, :12] = 0
+    objects[:, 18:] = 0  # one object, two disconnected components
+    mesh, arr = mesh_of(depth, objects)
+    return np.asarray(mesh.vertices), arr.triangles, arr.pixels
+
+
+def test_open3d_collapses_an_anchorless_component_and_the_guard_keeps_it():
+    verts, tris, pix = two_patches()
+    left = np.flatnonzero(pix % K.width < 12)
+    anchors = left[:: max(1, left.size // 5)]
+    targets = verts[anchors] * 1.1
+    import open3d as o3d
+
+    raw = to_open3d_mesh(verts, tris).deform_as_rigid_as_possible(
+        o3d.utility.IntVector(anchors.tolist()), o3d.utility.Vector3dVector(targets), 5)
+    right = np.flatnonzero(pix % K.width >= 18)
+    assert collapsed(verts[right], np.asarray(raw.vertices)[right]).any()  # the silent failure exists
+    out, moved = arap_by_component(verts, tris, anchors, targets, iterations=5)
+    assert np.array_equal(out[right], verts[right]) and not moved[right].any()
+    assert moved[left].all()
+    assert np.abs(out[anchors] - targets).max() < 1e-6
+    assert not collapsed(verts, out).any()
+
+
+def test_duplicate_anchor_last_target_wins():
+    verts, tris, pix = two_patches()
+    a = np.array([0, 0, 5])
+    pos = np.stack([verts[0] * 1.5, verts[0] * 1.1, verts[5] * 1.1])
+    out, _ = arap_by_component(verts, tris, a, pos, iterations=3)
+    assert np.allclose(out[0], verts[0] * 1.1, atol=1e-6)
+
+
+def test_alignment_fits_scale_and_offset():
+    z = np.array([1.0, 2.0, 3.0, 4.0])
+    s, t = fit_alignment(z, 1.05 * z + 0.2, "scale_offset")
+    assert s == pytest.approx(1.05) and t == pytest.approx(0.2)
+    assert fit_alignment(z[:2], 1.05 * z[:2] + 0.2, "scale_offset")[1] == 0.0  # too few anchors: scale only
+    assert fit_alignment(z, 3 * z, "scale") == (2.0, 0.0)  # clipped
+    assert fit_alignment(z, z, "none") == (1.0, 0.0)
+    pts = backproject(np.array([2.0, 4.0]), K, np.array([3.0, 20.0]), np.array([5.0, 9.0]))
+    moved = apply_alignment(pts, 1.05, 0.2)
+    assert np.allclose(moved[:, 2], [2.3, 4.4])
+    assert np.allclose(np.cross(moved, pts), 0)  # along the rays
+
+
+def test_ratio_field_passes_near_samples_and_is_one_without_any():
+    f = ratio_field(np.array([2, 20]), np.array([3, 10]), np.array([1.1, 0.9]), (24, 32))
+    assert f[3, 2] == pytest.approx(1.1, abs=1e-3) and f[10, 20] == pytest.approx(0.9, abs=1e-3)
+    assert 0.9 <= f.min() and f.max() <= 1.1
+    assert np.all(ratio_field(np.array([]), np.array([]), np.array([]), (4, 4)) == 1)
