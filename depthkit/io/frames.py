@@ -37,4 +37,16 @@ def load_frame(
         lab = read_labels(labels)
         if lab.shape != (h, w):
             raise DataError(f"{labels}: label size {lab.shape[1]}x{lab.shape[0]} does not match the RGB image {w}x{h}")
-    return Frame(rgb=image, sparse=sp, intrinsics=k, gt=gt_arr, gt_labels=lab, name=name or Path(rgb).stem)
+    return Frame(rgb=image, sparse=sp, intrinsics=k, gt=gt_arr, gt_labels=lab, name=name or frame_name(rgb))
+
+
+def frame_name(rgb: str | Path) -> str:
+    """A readable frame name: the RGB file's stem, or its folder's name for generic stems like `rgb`.
+
+    >>> frame_name("samples/room/rgb.png"), frame_name("nyu/rgb/0001.png")
+    ('room', '0001')
+    """
+    path = Path(rgb)
+    if path.stem.lower() in ("rgb", "image", "color", "colour", "img") and path.parent.name:
+        return path.parent.name
+    return path.stem
