@@ -174,3 +174,101 @@ def objects_from_classes(classes: np.ndarray, class_names: dict[int, str], compo
         return classes, {c: class_names[c] for c in present if c in class_names}
     objects, parent = split_components(classes, connectivity=1, min_size=min_size)
     return objects, {oid: class_names[c] for oid, c in parent.items() if c in class_names}
+
+
+def _neighbour_pairs(labels: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(label a, label b, value at a, value at b) of every 4-neighbour pixel pair, right then down."""
+    a = np.r_[labels[:, :-1].ravel(), labels[:-1, :].ravel()]
+    b = np.r_[labels[:, 1:].ravel(), labels[1:, :].ravel()]
+    va = np.r_[values[:, :-1].ravel(), values[:-1, :].ravel()]
+    vb = np.r_[values[:, 1:].ravel(), values[1:, :].ravel()]
+    return a, b, va, vb
+
+
+def segment_planes(labels: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares plane of every label's 3-D points: (unit normals K×3, centroids K×3), K = max label + 1.
+
+    `points` is H×W×3 (metres, camera frame); the normal is the eigenvector of the
+    smallest eigenvalue of each label's point covariance.
+    """
+    lab = np.asarray(labels, dtype=np.int64).ravel()
+    k = int(lab.max()) + 1
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    cnt = np.maximum(np.bincount(lab, minlength=k).astype(np.float64), 1.0)
+    mu = np.stack([np.bincount(lab, p[:, i], k) for i in range(3)], 1) / cnt[:, None]
+    cov = np.zeros((k, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            cov[:, i, j] = cov[:, j, i] = np.bincount(lab, p[:, i] * p[:, j], k) / cnt - mu[:, i] * mu[:, j]
+    _, vecs = np.linalg.eigh(cov)
+    return vecs[:, :, 0], mu
+
+
+def merge_coplanar(labels: np.ndarray, depth: np.ndarray, points: np.ndarray, jump: float = 0.03,
+                   angle: float = 15.0) -> np.ndarray:
+    """Merge adjacent segments that continue each other in 3-D.
+
+    Two neighbours merge when the mean relative depth step across their shared
+    boundary is below `jump` and their plane normals differ by less than `angle`
+    degrees. `depth` is H×W metres (> 0), `points` its H×W×3 back-projection.
+    Returns sequential H×W int32 labels.
+    """
+    lab = np.asarray(labels, dtype=np.int64)
+    k = int(lab.max()) + 1
+    normals, _ = segment_planes(lab, points)
+    a, b, da, db = _neighbour_pairs(lab, np.asarray(depth, dtype=np.float64))
+    cross = a != b
+    a, b, da, db = a[cross], b[cross], da[cross], db[cross]
+    if a.size == 0:
+        return relabel_sequential(lab)
+    rel = np.abs(da - db) / np.maximum(np.minimum(da, db), 1e-6)
+    key = np.minimum(a, b) * k + np.maximum(a, b)
+    pairs, inv = np.unique(key, return_inverse=True)
+    mean_jump = np.bincount(inv, rel) / np.bincount(inv)
+    pa, pb = pairs // k, pairs % k
+    cos = np.abs((normals[pa] * normals[pb]).sum(1))
+    ok = (mean_jump < jump) & (cos > np.cos(np.radians(angle))) & (pa > 0) & (pb > 0)
+    parent = np.arange(k)
+
+    def find(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for x, y in zip(pa[ok], pb[ok]):
+        rx, ry = find(int(x)), find(int(y))
+        if rx != ry:
+            parent[max(rx, ry)] = min(rx, ry)
+    root = np.array([find(i) for i in range(k)])
+    return relabel_sequential(root[lab])
+
+
+def split_at_jumps(labels: np.ndarray, depth: np.ndarray, jump: float = 0.05, min_size: int = 20) -> np.ndarray:
+    """Split segments along depth discontinuities (relative 4-neighbour step > `jump`).
+
+    Pixels next to a discontinuity are cut out, each segment's remaining pixels are
+    split into connected components, and the cut pixels join their nearest piece.
+    Pieces smaller than `min_size` pixels are merged back into a neighbour.
+    """
+    from scipy import ndimage
+
+    lab = np.asarray(labels, dtype=np.int64)
+    d = np.asarray(depth, dtype=np.float64)
+    big = np.zeros(lab.shape, dtype=bool)
+    rel_h = np.abs(np.diff(d, axis=1)) / np.maximum(np.minimum(d[:, 1:], d[:, :-1]), 1e-6) > jump
+    rel_v = np.abs(np.diff(d, axis=0)) / np.maximum(np.minimum(d[1:, :], d[:-1, :]), 1e-6) > jump
+    big[:, 1:] |= rel_h
+    big[:, :-1] |= rel_h
+    big[1:, :] |= rel_v
+    big[:-1, :] |= rel_v
+    if not big.any():
+        return relabel_sequential(lab)
+    kept = np.where(big, 0, lab)
+    pieces, _ = split_components(kept, connectivity=1)
+    if pieces.max() == 0:
+        return relabel_sequential(lab)
+    _, (iv, iu) = ndimage.distance_transform_edt(pieces == 0, return_indices=True)
+    filled = pieces[iv, iu]
+    filled = np.where(lab > 0, filled, 0)
+    return merge_small(filled, min_size)
