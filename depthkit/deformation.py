@@ -209,6 +209,11 @@ def arap_by_component(vertices: np.ndarray, triangles: np.ndarray, anchor_idx: n
         local[vsel] = np.arange(vsel.size)
         a_sel = anchor_comp == c
         a_idx, a_pos = local[anchor_idx[a_sel]], anchor_pos[a_sel]
+        if np.abs(a_pos - vertices[vsel[a_idx]]).max() <= 1e-7:
+            # every anchor already met: ARAP's energy is zero at the input, which is the solution
+            moved[vsel] = True
+            stats.components_deformed += 1
+            continue
         if tsel.size == 0:  # an isolated vertex: move it onto its anchor
             out[vsel[a_idx]] = a_pos
             moved[vsel[a_idx]] = True

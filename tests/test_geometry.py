@@ -181,3 +181,12 @@ def test_ratio_field_passes_near_samples_and_is_one_without_any():
     assert f[3, 2] == pytest.approx(1.1, abs=1e-3) and f[10, 20] == pytest.approx(0.9, abs=1e-3)
     assert 0.9 <= f.min() and f.max() <= 1.1
     assert np.all(ratio_field(np.array([]), np.array([]), np.array([]), (4, 4)) == 1)
+
+
+@pytest.mark.parametrize("name", ["depthkit.meshing", "depthkit.deformation"])
+def test_doctests_of_the_mesh_modules(name):
+    import doctest
+    import importlib
+
+    result = doctest.testmod(importlib.import_module(name), optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0 and result.failed == 0

@@ -13,7 +13,10 @@ it holds an anchor; the others are kept — Open3D would collapse them silently.
 identical copy of the input. `sampleless: field` scales such vertices along their rays by
 an inverse-distance interpolation of the sample/prediction ratios; `sampleless: gmd` by
 the ratio of a whole-frame ARAP (GMD) result (one more ARAP solve, slower).
-`align` fits each object's depth scale (and offset) to its anchors before ARAP.
+`min_anchors` (with field/gmd) sends meshes with fewer anchors than that to the field too:
+one or two samples on a small object are a noisy estimate of its placement.
+`align` fits each object's depth scale (and offset) to its anchors before ARAP;
+`on_rays` (default) puts each deformed vertex back on its own pixel's ray.
 `frame.log["deform"]`: counts of meshes, components, anchors, failures, collapsed
 vertices (reverted) and the seconds spent inside Open3D's ARAP.
 """
