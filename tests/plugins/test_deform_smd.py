@@ -237,3 +237,15 @@ def test_real_nyu_frame_misplaced_is_corrected_and_linear_is_not_worsened(nyu_di
         after = compute_metrics(frame.depth, frame.gt)["mae"]
         assert after <= max_ratio * before, (pred, before, after)
         assert frame.log["deform"]["components_failed"] == 0
+
+
+def test_duplicate_samples_at_one_pixel_keep_the_last():
+    from depthkit.io.points import points_to_sparse
+
+    frame, depth, _ = scene(scale=1.05)
+    pts = [(u, v, depth[v, u]) for v in range(2, H - 2, 5) for u in range(2, W - 2, 5)]
+    pts += [(12, 12, 1.0), (12, 12, float(depth[12, 12]))]  # the same pixel twice: the last one counts
+    frame.sparse = points_to_sparse(np.array(pts), (H, W))
+    run(frame, *CHAIN)
+    check_meshes(frame)
+    assert frame.depth[12, 12] == pytest.approx(depth[12, 12], abs=1e-4)
