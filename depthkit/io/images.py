@@ -19,15 +19,23 @@ def _check_file(path: Path, what: str) -> None:
         raise DataError(f"{path}: {what} path is not a file")
 
 
+def _imread(path: Path, what: str, expected: str) -> np.ndarray:
+    """OpenCV's imread (channels as stored) with one-line errors for missing or unreadable files."""
+    import cv2
+
+    _check_file(path, what)
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise DataError(f"{path}: not a readable {what} (expected {expected})")
+    return img
+
+
 def read_rgb(path: str | Path) -> np.ndarray:
     """H×W×3 uint8 RGB from a PNG/JPEG (grey images are expanded, alpha dropped)."""
     import cv2
 
     path = Path(path)
-    _check_file(path, "RGB image")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise DataError(f"{path}: not a readable image (expected PNG or JPEG)")
+    img = _imread(path, "RGB image", "PNG or JPEG")
     if img.dtype != np.uint8:
         if img.dtype == np.uint16:
             img = (img // 257).astype(np.uint8)
@@ -66,8 +74,6 @@ def read_depth(path: str | Path, scale: float | str | None = None, what: str = "
 
     NaN in a .npy is refused; use 0 for "no value".
     """
-    import cv2
-
     path = Path(path)
     _check_file(path, what)
     if path.suffix.lower() == ".npy":
@@ -85,9 +91,7 @@ def read_depth(path: str | Path, scale: float | str | None = None, what: str = "
         if np.any(arr < 0):
             raise DataError(f"{path}: {what} contains negative depth values")
         return arr
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise DataError(f"{path}: not a readable {what} image (expected a 16-bit PNG or .npy)")
+    img = _imread(path, f"{what} image", "a 16-bit PNG or .npy")
     if img.ndim != 2:
         raise DataError(f"{path}: {what} PNG must be single-channel, got {img.shape[2]} channels")
     if img.dtype != np.uint16:
@@ -97,13 +101,8 @@ def read_depth(path: str | Path, scale: float | str | None = None, what: str = "
 
 def read_labels(path: str | Path) -> np.ndarray:
     """H×W int32 label image from an 8- or 16-bit single-channel PNG (0 = no object)."""
-    import cv2
-
     path = Path(path)
-    _check_file(path, "label")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise DataError(f"{path}: not a readable label image (expected an 8/16-bit PNG)")
+    img = _imread(path, "label image", "an 8/16-bit PNG")
     if img.ndim != 2:
         raise DataError(f"{path}: label image must be single-channel, got shape {img.shape}")
     if img.dtype not in (np.uint8, np.uint16):
