@@ -58,7 +58,7 @@ def test_unreadable_rgb(tmp_path, plane_frame, linear_pipeline) -> None:
     bad = tmp_path / "bad.png"
     bad.write_bytes(b"not a png at all")
     out = tmp_path / "out"
-    assert_one_line_error(invoke(run_args(linear_pipeline, plane_frame, out, rgb=bad)), 1, str(bad), "not a readable image")
+    assert_one_line_error(invoke(run_args(linear_pipeline, plane_frame, out, rgb=bad)), 1, str(bad), "not a readable RGB image")
     assert not out.exists()
 
 
