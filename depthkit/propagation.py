@@ -73,24 +73,26 @@ def recursive_sum(x: np.ndarray, decay: np.ndarray, axis: int) -> np.ndarray:
 
     `x` is H×W×C; `decay` holds the factor between neighbours i and i+1 along
     `axis` (shape H×(W-1) for axis 1, (H-1)×W for axis 0), each in (0, 1].
+    The causal and anti-causal sweeps run in one loop (the anti-causal one on
+    the reversed lines, stacked beside the causal ones). Computed in x's dtype.
     """
     if axis == 1:
-        x = np.ascontiguousarray(x.transpose(1, 0, 2))
+        x = x.transpose(1, 0, 2)
         decay = decay.T
-    d = np.ascontiguousarray(decay)[..., None]
-    n = x.shape[0]
-    fwd = x.copy()
-    bwd = x.copy()
-    tmp = np.empty_like(x[0])
+    n, m = x.shape[:2]
+    y = np.empty((n, 2 * m, x.shape[2]), dtype=x.dtype)
+    y[:, :m] = x
+    y[:, m:] = x[::-1]
+    d = np.empty((max(n - 1, 0), 2 * m, 1), dtype=x.dtype)
+    d[:, :m, 0] = decay
+    d[:, m:, 0] = decay[::-1]
+    tmp = np.empty_like(y[0])
     for i in range(1, n):
-        np.multiply(d[i - 1], fwd[i - 1], out=tmp)
-        fwd[i] += tmp
-        j = n - 1 - i
-        np.multiply(d[j], bwd[j + 1], out=tmp)
-        bwd[j] += tmp
-    fwd += bwd
-    fwd -= x
-    return fwd.transpose(1, 0, 2) if axis == 1 else fwd
+        np.multiply(d[i - 1], y[i - 1], out=tmp)
+        y[i] += tmp
+    out = y[:, :m] + y[::-1, m:]
+    out -= x
+    return out.transpose(1, 0, 2) if axis == 1 else out
 
 
 def geodesic_filter(x: np.ndarray, step_h: np.ndarray, step_v: np.ndarray, sigma_s: float, iterations: int = 2) -> np.ndarray:
@@ -100,8 +102,8 @@ def geodesic_filter(x: np.ndarray, step_h: np.ndarray, step_v: np.ndarray, sigma
     neighbour step on top of one pixel.
     """
     a = np.exp(-np.sqrt(2.0) / sigma_s)
-    dh = a ** (1.0 + sigma_s * step_h)
-    dv = a ** (1.0 + sigma_s * step_v)
+    dh = (a ** (1.0 + sigma_s * step_h)).astype(x.dtype)
+    dv = (a ** (1.0 + sigma_s * step_v)).astype(x.dtype)
     for _ in range(iterations):
         x = recursive_sum(x, dh, 1)
         x = recursive_sum(x, dv, 0)
@@ -140,12 +142,12 @@ def guided_plane_fit(
     sparse: np.ndarray,
     *,
     spacing: float = 1.0,
-    sigma_r: float = 5.0,
+    sigma_r: float | None = None,
     ridge: float = 0.05,
     iterations: int = 2,
     labels: np.ndarray | None = None,
     edges: np.ndarray | None = None,
-    barrier: float = 3.0,
+    barrier: float = 1.5,
     exact: bool = True,
     clamp: bool = True,
 ) -> np.ndarray:
@@ -153,7 +155,9 @@ def guided_plane_fit(
 
     `labels` (H×W ints) / `edges` (H×W bool) add `barrier` colour units
     (i.e. `barrier`·σ_r mean colour steps) to every neighbour step that crosses
-    a label change or touches an edge pixel. See the module docstring.
+    a label change or touches an edge pixel. `sigma_r` defaults to 12 with
+    barriers (the segments do the edge work, colour only helps) and 5 without.
+    See the module docstring.
     """
     from depthkit.interpolation import linear_fill
 
@@ -164,18 +168,22 @@ def guided_plane_fit(
     if n == 0:
         raise DataError("guided: no sparse samples to propagate")
     sigma_s = spacing * np.sqrt(h * w / n)
+    bars = barrier_steps(labels, edges)
+    if sigma_r is None:
+        sigma_r = 12.0 if bars is not None else 5.0
     sh, sv = neighbour_steps(np.asarray(rgb, dtype=np.float64) / 255.0)
     unit = 0.5 * (sh.mean() + sv.mean())
     scale = sigma_r * unit if unit > 0 else 1.0
     sh, sv = sh / scale, sv / scale
-    bars = barrier_steps(labels, edges)
     if bars is not None:
         sh = sh + barrier * bars[0]
         sv = sv + barrier * bars[1]
     vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
     uu = (uu - w / 2) / sigma_s
     vv = (vv - h / 2) / sigma_s
-    moments = geodesic_filter(_plane_moments(mask, sp, uu, vv), sh, sv, sigma_s, iterations)
+    # float32 filtering (moments are O(1..100) in σ_s units; 1e-7 relative error), float64 solve
+    moments = geodesic_filter(_plane_moments(mask, sp, uu, vv).astype(np.float32), sh, sv, sigma_s, iterations)
+    moments = moments.astype(np.float64)
     pred = _solve_planes(moments, uu, vv, ridge)
     z = sp[mask]
     if clamp:

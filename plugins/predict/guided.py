@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from depthkit.errors import DataError
 from depthkit.frame import Frame
 from depthkit.plugin import Param, Plugin
 from depthkit.registry import register
@@ -42,18 +43,11 @@ class GuidedPredictor(Plugin):
         use = self["use"]
         labels = frame.labels if use in ("auto", "labels") else None
         edges = frame.edges if (use == "edges" or (use == "auto" and labels is None)) else None
-        if use == "labels" and labels is None:
-            from depthkit.errors import DataError
-
-            raise DataError("predict.guided: use=labels but the frame has no labels (add a segment stage)")
-        if use == "edges" and edges is None:
-            from depthkit.errors import DataError
-
-            raise DataError("predict.guided: use=edges but the frame has no edges (add an edge stage)")
-        barriers = labels is not None or edges is not None
-        sigma_r = self["sigma_r"] if self["sigma_r"] is not None else (12.0 if barriers else 5.0)
+        for wanted, have, stage in (("labels", labels, "segment"), ("edges", edges, "edge")):
+            if use == wanted and have is None:
+                raise DataError(f"predict.guided: use={wanted} but the frame has no {wanted} (add a {stage} stage)")
         pred = guided_plane_fit(
-            frame.rgb, frame.sparse, spacing=self["spacing"], sigma_r=sigma_r, ridge=self["ridge"],
+            frame.rgb, frame.sparse, spacing=self["spacing"], sigma_r=self["sigma_r"], ridge=self["ridge"],
             iterations=self["iterations"], labels=labels, edges=edges, barrier=self["barrier"],
             exact=self["exact"], clamp=self["clamp"],
         )

@@ -34,7 +34,7 @@ class PerObjectPredictor(Plugin):
         if self["fallback"] == "guided":
             from depthkit.propagation import guided_plane_fit
 
-            base = guided_plane_fit(frame.rgb, frame.sparse, labels=frame.labels, sigma_r=12.0)
+            base = guided_plane_fit(frame.rgb, frame.sparse, labels=frame.labels)
         elif self["fallback"] == "nearest":
             base = nearest_fill(u, v, z, frame.shape)
         else:

@@ -54,7 +54,7 @@ class GeometricSegmenter(Plugin):
         else:
             from depthkit.propagation import guided_plane_fit
 
-            depth = guided_plane_fit(frame.rgb, frame.sparse, labels=labels, sigma_r=12.0)
+            depth = guided_plane_fit(frame.rgb, frame.sparse, labels=labels)
         depth = np.maximum(depth.astype(np.float64), 1e-3)
         n_colour = int(labels.max())
         if self["split"] > 0:
