@@ -211,6 +211,7 @@ def test_per_object_plys_read_back_with_vertex_counts_and_colours(tmp_path):
 
 
 @pytest.mark.data
+@pytest.mark.slow
 def test_real_nyu_frame_misplaced_is_corrected_and_linear_is_not_worsened(nyu_dir):
     from scipy import ndimage
 
