@@ -9,7 +9,7 @@ from __future__ import annotations
 import click
 
 from depthkit.cli.errors import CommandError, reports_errors
-from depthkit.cli.options import input_options
+from depthkit.cli.options import input_options, mesh_options, simplify_settings
 from depthkit.registry import STAGES
 
 
@@ -38,10 +38,10 @@ for _stage in STAGES:
 
 @load_group.command("export")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=str), help="Output folder.")
-@click.option("--no-meshes", is_flag=True, help="Do not write PLY files.")
-def export_command(out_dir: str, no_meshes: bool):
+@mesh_options
+def export_command(out_dir: str, no_meshes: bool, simplify_ratio, target_faces, min_piece_faces):
     """End the chain: write depth maps, per-object PLYs and metrics.json to --out."""
-    return ("export", out_dir, no_meshes)
+    return ("export", out_dir, no_meshes, simplify_settings(simplify_ratio, target_faces, min_piece_faces))
 
 
 @load_group.result_callback()
@@ -72,11 +72,12 @@ def _run_chain(ctx: click.Context, steps: list, **_inputs) -> None:
         specs.append(StageSpec(stage, plugin, values))
     if not specs:
         raise CommandError("the chain has no stages before 'export'", 2)
-    _, out_dir, no_meshes = exports[0]
+    _, out_dir, no_meshes, simplify = exports[0]
     root = ctx.find_root()
     quiet = bool(root.obj and root.obj.get("quiet"))
     inputs = ctx.obj["inputs"]
-    written, frame = run_frame(Pipeline(specs, source="command line"), inputs, out_dir, quiet, meshes=not no_meshes)
+    written, frame = run_frame(Pipeline(specs, source="command line"), inputs, out_dir, quiet,
+                               meshes=not no_meshes, simplify=simplify)
     if not quiet:
         click.echo(f"depthkit: wrote {len(written)} files to {out_dir}", err=True)
     if root.obj and root.obj.get("verbose"):

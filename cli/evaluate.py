@@ -6,7 +6,7 @@ from pathlib import Path
 import click
 
 from depthkit.cli.errors import reports_errors
-from depthkit.cli.options import out_option, set_option
+from depthkit.cli.options import mesh_options, out_option, set_option, simplify_settings
 
 _dataset = click.option("--dataset", required=True, type=click.Path(path_type=str), help="Dataset folder (NYU-style, Ma .h5, KITTI) or .h5 file.")
 _protocol = click.option("--protocol", type=click.Choice(["auto", "ma", "none"]), default="auto", show_default=True,
@@ -49,10 +49,11 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, protocol, limit, ove
 @_limit
 @set_option
 @out_option
-@click.option("--no-meshes", is_flag=True, help="Do not write PLY files.")
+@mesh_options
 @click.pass_context
 @reports_errors
-def batch_command(ctx, pipeline, dataset, samples, seed, protocol, limit, overrides, out_dir, no_meshes) -> None:
+def batch_command(ctx, pipeline, dataset, samples, seed, protocol, limit, overrides, out_dir, no_meshes,
+                  simplify_ratio, target_faces, min_piece_faces) -> None:
     """Run PIPELINE on every frame of --dataset; each frame's outputs go to --out/<frame>/."""
     from depthkit.cli.run import load_pipeline
     from depthkit.datasets import open_dataset
@@ -60,6 +61,7 @@ def batch_command(ctx, pipeline, dataset, samples, seed, protocol, limit, overri
     from depthkit.progress import Progress
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
+    simplify = simplify_settings(simplify_ratio, target_faces, min_piece_faces)
     pipe = load_pipeline(pipeline, overrides)
     ds = open_dataset(dataset, protocol=protocol, limit=limit)
     bar = Progress(len(ds), "batch", enabled=not quiet)
@@ -69,6 +71,6 @@ def batch_command(ctx, pipeline, dataset, samples, seed, protocol, limit, overri
         if plugins is None:
             plugins = pipe.build(frame.available())
         pipe.run(frame, plugins)
-        write_outputs(frame, Path(out_dir) / frame.name, meshes=not no_meshes)
+        write_outputs(frame, Path(out_dir) / frame.name, meshes=not no_meshes, simplify=simplify)
         bar.step(frame.name)
     click.echo(str(out_dir))

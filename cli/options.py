@@ -40,3 +40,27 @@ def merged_inputs(cli_values: dict[str, Any], defaults: dict[str, Any]) -> dict[
     """Command-line inputs win over a pipeline file's `inputs` section."""
     keys = ("rgb", "sparse", "intrinsics", "gt", "labels", "sparse_scale", "gt_scale")
     return {k: cli_values.get(k) if cli_values.get(k) is not None else defaults.get(k) for k in keys}
+
+
+def mesh_options(fn: Callable) -> Callable:
+    """--no-meshes and the pymeshlab clean-up/decimation of exported meshes."""
+    opts = [
+        click.option("--no-meshes", is_flag=True, help="Do not write PLY files."),
+        click.option("--simplify", "simplify_ratio", type=click.FloatRange(0, 1, min_open=True), default=None,
+                     help="Decimate exported meshes to this fraction of their faces (quadric edge collapse)."),
+        click.option("--target-faces", type=click.IntRange(min=1), default=None, help="Decimate each exported mesh to N faces."),
+        click.option("--min-piece-faces", type=click.IntRange(min=0), default=0,
+                     help="Remove isolated mesh pieces with fewer faces than this before export."),
+    ]
+    for opt in reversed(opts):
+        fn = opt(fn)
+    return fn
+
+
+def simplify_settings(simplify_ratio: float | None, target_faces: int | None, min_piece_faces: int) -> dict[str, Any] | None:
+    """The `simplify` argument of `write_outputs`, or None when nothing was asked for."""
+    if simplify_ratio is not None and target_faces is not None:
+        raise click.UsageError("give --simplify or --target-faces, not both")
+    if simplify_ratio is None and target_faces is None and not min_piece_faces:
+        return None
+    return {"ratio": simplify_ratio, "target_faces": target_faces, "min_component_faces": min_piece_faces}

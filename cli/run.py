@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from depthkit.cli.errors import CommandError, reports_errors
-from depthkit.cli.options import input_options, merged_inputs, out_option, set_option
+from depthkit.cli.options import input_options, merged_inputs, mesh_options, out_option, set_option, simplify_settings
 
 
 def load_pipeline(path: str, overrides: tuple[str, ...] = ()):
@@ -28,7 +28,7 @@ def available_fields(inputs: dict) -> set[str]:
     return have
 
 
-def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True) -> list[Path]:
+def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True, simplify: dict | None = None):
     """Validate, load, run and write one frame; nothing is written unless every step succeeds."""
     from depthkit.io.frames import load_frame
     from depthkit.io.outputs import write_outputs
@@ -42,7 +42,7 @@ def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True
     t0 = time.perf_counter()
     pipe.run(frame, plugins, progress=not quiet)
     frame.log["seconds_total"] = round(time.perf_counter() - t0, 4)
-    return write_outputs(frame, out_dir, meshes=meshes), frame
+    return write_outputs(frame, out_dir, meshes=meshes, simplify=simplify), frame
 
 
 @click.command("run")
@@ -50,21 +50,27 @@ def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True
 @input_options()
 @set_option
 @out_option
-@click.option("--no-meshes", is_flag=True, help="Do not write PLY files.")
+@mesh_options
 @click.pass_context
 @reports_errors
-def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], out_dir: str, no_meshes: bool, **inputs) -> None:
+def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], out_dir: str, no_meshes: bool,
+                simplify_ratio: float | None, target_faces: int | None, min_piece_faces: int, **inputs) -> None:
     """Run PIPELINE (YAML/JSON) on one frame and write the results to --out."""
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
+    simplify = simplify_settings(simplify_ratio, target_faces, min_piece_faces)
     pipe = load_pipeline(pipeline, overrides)
     merged = merged_inputs(inputs, pipe.inputs)
-    written, frame = run_frame(pipe, merged, out_dir, quiet, meshes=not no_meshes)
+    written, frame = run_frame(pipe, merged, out_dir, quiet, meshes=not no_meshes, simplify=simplify)
     if not quiet:
         from depthkit.io.outputs import frame_metrics
 
         m = frame_metrics(frame).get("final")
         extra = f"; MAE {m['mae']:.4f} m, RMSE {m['rmse']:.4f} m" if m else ""
         click.echo(f"depthkit: wrote {len(written)} files to {out_dir} in {frame.log['seconds_total']:.2f} s{extra}", err=True)
+        simp = frame.log.get("mesh_simplification")
+        if simp:
+            click.echo(f"depthkit: meshes {simp['faces_before']} -> {simp['faces_after']} faces, "
+                       f"Hausdorff max {simp['hausdorff_max'] * 1000:.1f} mm", err=True)
     if ctx.obj and ctx.obj.get("verbose"):
         for path in written:
             click.echo(str(path))

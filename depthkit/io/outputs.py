@@ -52,7 +52,27 @@ def frame_metrics(frame: Frame) -> dict[str, Any]:
     return out
 
 
-def write_outputs(frame: Frame, out_dir: str | Path, meshes: bool = True) -> list[Path]:
+def simplify_final_meshes(frame: Frame, simplify: dict[str, Any]) -> dict[str, Any]:
+    """Clean/decimate the exported meshes with pymeshlab (see `depthkit.io.meshclean`); returns the report.
+
+    `simplify` holds any of `ratio`, `target_faces`, `min_component_faces`. The
+    frame's final meshes (`meshes_deformed`, else `meshes`) are replaced.
+    """
+    from depthkit.io.meshclean import simplify_meshes
+
+    field = "meshes_deformed" if frame.meshes_deformed else "meshes"
+    meshes, reports = simplify_meshes(getattr(frame, field), simplify.get("target_faces"), simplify.get("ratio"),
+                                      int(simplify.get("min_component_faces") or 0))
+    setattr(frame, field, meshes)
+    before = sum(r["faces_before"] for r in reports.values())
+    after = sum(r["faces_after"] for r in reports.values())
+    h = [r["hausdorff_max"] for r in reports.values() if np.isfinite(r["hausdorff_max"])]
+    summary = {"faces_before": before, "faces_after": after, "hausdorff_max": max(h) if h else 0.0, "objects": reports}
+    frame.log["mesh_simplification"] = summary
+    return summary
+
+
+def write_outputs(frame: Frame, out_dir: str | Path, meshes: bool = True, simplify: dict[str, Any] | None = None) -> list[Path]:
     """Write every output of `frame` under `out_dir`; returns the paths written.
 
     Everything is first written to a hidden staging folder beside `out_dir` and
@@ -64,6 +84,8 @@ def write_outputs(frame: Frame, out_dir: str | Path, meshes: bool = True) -> lis
     import tempfile
 
     out = Path(out_dir)
+    if meshes and simplify and any(v for v in simplify.values()):
+        simplify_final_meshes(frame, simplify)
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.staging-", dir=out.parent))
     created = not out.exists()

@@ -104,3 +104,21 @@ def test_batch_writes_per_frame_folders(tmp_path, nyu_dir) -> None:
     assert result.exit_code == 0, result.output
     folders = sorted(p.name for p in out.iterdir())
     assert len(folders) == 2 and all((out / f / "depth.png").is_file() for f in folders)
+
+
+def test_run_simplifies_exported_meshes(tmp_path, samples_dir) -> None:
+    import open3d as o3d
+
+    out = tmp_path / "room"
+    result = invoke(["run", str(samples_dir / "room.yaml"), "--set", "deform.iterations=2", "--simplify", "0.1", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    report = json.loads((out / "metrics.json").read_text())["log"]["mesh_simplification"]
+    assert report["faces_after"] <= 0.12 * report["faces_before"]
+    assert 0 < report["hausdorff_max"] < 0.05  # a decimated room stays within a few centimetres
+    for oid, rep in report["objects"].items():
+        assert rep["faces_after"] < rep["faces_before"]
+    ply = next((out / "objects").glob("object_1_*.ply"))
+    mesh = o3d.io.read_triangle_mesh(str(ply))
+    assert len(mesh.triangles) == report["objects"]["1"]["faces_after"] and mesh.has_vertex_colors()
+    both = invoke(["run", str(samples_dir / "room.yaml"), "--simplify", "0.5", "--target-faces", "100", "--out", str(tmp_path / "x")])
+    assert both.exit_code == 2 and "not both" in both.stderr and not (tmp_path / "x").exists()
