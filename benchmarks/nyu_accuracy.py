@@ -16,7 +16,8 @@ over `predict.linear`'s in the same run. Timings are wall-clock on a shared CPU:
 Default grid (about 5–10 minutes on 2 shared cores): at every sample count, nearest,
 linear, per-object (Felzenszwalb) and the default pipeline; at 200 samples also
 predict.guided with every mask source (none, ground-truth label components, SLIC,
-geometric), per-object on ground-truth components, and linear / default + SMD.
+geometric), per-object on ground-truth components, Levin colorization, and linear /
+default + SMD.
 `--all`: seeds 0–2, every predictor with every mask source, each with and without SMD
 (hours: SMD costs ~2–3 s per frame).
 Prints a Markdown table on stdout, progress on stderr; `--json PATH` writes every row.
@@ -49,6 +50,7 @@ PREDICTORS: dict[str, dict] = {
     "linear": {"stage": "predict", "plugin": "linear"},
     "per-object": {"stage": "predict", "plugin": "per-object"},
     "guided": {"stage": "predict", "plugin": "guided"},
+    "colorization": {"stage": "predict", "plugin": "colorization"},
 }
 SMD_CHAIN = [
     {"stage": "project", "plugin": "pinhole"},
@@ -94,8 +96,8 @@ def grid(samples: int, full: bool) -> list[tuple[str, Pipeline]]:
         out.append((name, Pipeline.from_data(stages)))
     out.append(default_pipeline(False))
     if samples == 200:
-        for pred, seg in (("guided", "none"), ("guided", "gt"), ("guided", "slic"), ("guided", "geometric"),
-                          ("per-object", "gt")):
+        for pred, seg in (("colorization", "none"), ("guided", "none"), ("guided", "gt"), ("guided", "slic"),
+                          ("guided", "geometric"), ("per-object", "gt")):
             name, stages = config(pred, seg, False)
             out.append((name, Pipeline.from_data(stages)))
         name, stages = config("linear", "none", True)
