@@ -17,8 +17,11 @@ Defaults are principled rather than tuned thresholds:
 - colour steps are measured in units of the image's own mean neighbour step
   (so contrast and exposure do not change the behaviour), `sigma_r` of them
   count as σ_s pixels of distance;
-- the plane slopes get a small ridge (`ridge` × the weight mass, in units of
-  σ_s) so a pixel that sees only one sample takes a flat estimate;
+- the plane slopes get a ridge (`ridge` × the weight mass, in units of σ_s) so
+  a pixel that sees only one sample takes a flat estimate; by default its
+  strength is chosen per frame among `RIDGE_CANDIDATES` by 2-fold
+  cross-validation on the samples (indoor frames mostly pick 0.01–0.2, a KITTI
+  road scene picks 0: flatness is a prior that depends on the scene);
 - results are clamped to the sample range and (with `exact`) corrected by the
   linear interpolation of the residuals, so the map passes through every sample.
 
@@ -116,8 +119,13 @@ def _plane_moments(mask: np.ndarray, z: np.ndarray, u: np.ndarray, v: np.ndarray
     return np.stack([m, m * u, m * v, m * u * u, m * u * v, m * v * v, mz, mz * u, mz * v], -1)
 
 
-def _solve_planes(s: np.ndarray, u: np.ndarray, v: np.ndarray, ridge: float) -> np.ndarray:
-    """Value at each pixel of the weighted least-squares plane, from filtered moments H×W×9."""
+def _solve_planes(s: np.ndarray, u: np.ndarray, v: np.ndarray, ridge: float,
+                  prior: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Value at each pixel of the weighted least-squares plane, from filtered moments H×W×9.
+
+    The slopes are pulled towards `prior` (H×W slopes per σ_s along u and v; zero when None)
+    with weight `ridge` × the weight mass.
+    """
     s0, su, sv, suu, suv, svv, sz, suz, svz = np.moveaxis(s, -1, 0)
     # moments about the pixel itself: plane z = a + b(u - u_p) + c(v - v_p), a is the answer
     m01 = su - u * s0
@@ -126,6 +134,9 @@ def _solve_planes(s: np.ndarray, u: np.ndarray, v: np.ndarray, ridge: float) -> 
     m12 = suv - u * sv - v * su + u * v * s0
     m22 = svv - 2 * v * sv + v * v * s0 + ridge * s0
     r0, r1, r2 = sz, suz - u * sz, svz - v * sz
+    if prior is not None:
+        r1 = r1 + ridge * s0 * prior[0]
+        r2 = r2 + ridge * s0 * prior[1]
     # Cramer's rule for a = first unknown of the symmetric 3×3 system
     c00 = m11 * m22 - m12 * m12
     c01 = m02 * m12 - m01 * m22
@@ -137,19 +148,68 @@ def _solve_planes(s: np.ndarray, u: np.ndarray, v: np.ndarray, ridge: float) -> 
     return np.where(tiny, flat, a)
 
 
+#: Slope-damping candidates `guided_plane_fit(ridge=None)` chooses from.
+RIDGE_CANDIDATES: tuple[float, ...] = (0.0, 0.01, 0.05, 0.2)
+
+
+def _pool2(a: np.ndarray) -> np.ndarray:
+    """Sum over 2×2 blocks of the first two axes (odd last row/column dropped)."""
+    h, w = (a.shape[0] // 2) * 2, (a.shape[1] // 2) * 2
+    a = a[:h, :w]
+    return a[0::2, 0::2] + a[1::2, 0::2] + a[0::2, 1::2] + a[1::2, 1::2]
+
+
+def choose_ridge(mask: np.ndarray, sp: np.ndarray, uu: np.ndarray, vv: np.ndarray, step_h: np.ndarray,
+                 step_v: np.ndarray, sigma_s: float, iterations: int = 2,
+                 candidates: tuple[float, ...] = RIDGE_CANDIDATES, seed: int = 0) -> float:
+    """The slope damping with the least 2-fold cross-validated absolute error at the samples.
+
+    The samples are split in two seeded halves; each half's plane fits predict the
+    other half's depths. The filtering runs at half resolution (moments summed over
+    2×2 blocks, geodesic steps of the fine grid summed along each coarse step), so
+    the choice costs about half a full-resolution fit. Fewer than 8 samples: the
+    middle candidate.
+    """
+    v, u = np.nonzero(mask)
+    z = sp[mask]
+    h2, w2 = mask.shape[0] // 2, mask.shape[1] // 2
+    inside = (v < 2 * h2) & (u < 2 * w2)
+    if inside.sum() < 8 or h2 < 2 or w2 < 2:
+        return float(candidates[len(candidates) // 2])
+    fold = np.random.default_rng(seed).permutation(len(z)) % 2 == 0
+    fold_a = np.zeros(mask.shape, dtype=bool)
+    fold_a[v[fold], u[fold]] = True
+    both = np.concatenate([_plane_moments(fold_a, sp, uu, vv), _plane_moments(mask & ~fold_a, sp, uu, vv)], -1)
+    coarse = _pool2(both).astype(np.float32)
+    ch = 0.5 * (step_h[0:2 * h2:2, 0:2 * w2 - 2:2] + step_h[0:2 * h2:2, 1:2 * w2 - 1:2]
+                + step_h[1:2 * h2:2, 0:2 * w2 - 2:2] + step_h[1:2 * h2:2, 1:2 * w2 - 1:2])
+    cv = 0.5 * (step_v[0:2 * h2 - 2:2, 0:2 * w2:2] + step_v[1:2 * h2 - 1:2, 0:2 * w2:2]
+                + step_v[0:2 * h2 - 2:2, 1:2 * w2:2] + step_v[1:2 * h2 - 1:2, 1:2 * w2:2])
+    filt = geodesic_filter(coarse, ch, cv, sigma_s / 2.0, iterations).astype(np.float64)
+    keep = inside
+    cu, cvv = u[keep] // 2, v[keep] // 2
+    other = np.where(fold[keep], 9, 0)  # a sample of fold A is predicted from fold B's moments, and back
+    m = np.stack([filt[cvv, cu, other + k] for k in range(9)], -1)
+    pu, pv, pz = uu[v[keep], u[keep]], vv[v[keep], u[keep]], z[keep]
+    lo, hi = z.min(), z.max()
+    errors = [np.abs(np.clip(_solve_planes(m[None], pu[None], pv[None], r)[0], lo, hi) - pz).sum() for r in candidates]
+    return float(candidates[int(np.argmin(errors))])
+
+
 def guided_plane_fit(
     rgb: np.ndarray,
     sparse: np.ndarray,
     *,
     spacing: float = 1.0,
     sigma_r: float | None = None,
-    ridge: float = 0.05,
+    ridge: float | None = None,
     iterations: int = 2,
     labels: np.ndarray | None = None,
     edges: np.ndarray | None = None,
     barrier: float = 1.5,
     exact: bool = True,
     clamp: bool = True,
+    info: dict | None = None,
 ) -> np.ndarray:
     """H×W float32 depth (metres) from `sparse` (H×W, 0 = no sample) guided by `rgb` (H×W×3 uint8).
 
@@ -157,6 +217,8 @@ def guided_plane_fit(
     (i.e. `barrier`·σ_r mean colour steps) to every neighbour step that crosses
     a label change or touches an edge pixel. `sigma_r` defaults to 12 with
     barriers (the segments do the edge work, colour only helps) and 5 without.
+    `ridge` None chooses the slope damping per frame by cross-validation
+    (`choose_ridge`); `info`, when given a dict, receives sigma_s and ridge.
     See the module docstring.
     """
     from depthkit.interpolation import linear_fill
@@ -184,6 +246,10 @@ def guided_plane_fit(
     # float32 filtering (moments are O(1..100) in σ_s units; 1e-7 relative error), float64 solve
     moments = geodesic_filter(_plane_moments(mask, sp, uu, vv).astype(np.float32), sh, sv, sigma_s, iterations)
     moments = moments.astype(np.float64)
+    if ridge is None:
+        ridge = choose_ridge(mask, sp, uu, vv, sh, sv, sigma_s, iterations)
+    if info is not None:
+        info.update(sigma_s=float(sigma_s), ridge=float(ridge))
     pred = _solve_planes(moments, uu, vv, ridge)
     z = sp[mask]
     if clamp:

@@ -77,3 +77,20 @@ def test_barrier_steps_shapes():
     assert barrier_steps() is None
     x = np.ones((2, 3, 1))
     assert geodesic_filter(x, bh, bv, sigma_s=5.0).shape == (2, 3, 1)
+
+
+def test_cross_validated_ridge_keeps_steep_planes(rng):
+    from depthkit.propagation import RIDGE_CANDIDATES, choose_ridge  # noqa: F401
+
+    h, w = 60, 80
+    vv, uu = np.mgrid[0:h, 0:w]
+    steep = 1.0 + 0.08 * vv          # a floor seen at a grazing angle: 1 m .. 5.7 m
+    sp = np.zeros((h, w), np.float32)
+    idx = rng.choice(h * w, 60, replace=False)
+    sp.flat[idx] = steep.flat[idx]
+    info: dict = {}
+    d = guided_plane_fit(np.zeros((h, w, 3), np.uint8), sp, info=info)
+    assert info["ridge"] == 0.0
+    assert np.abs(d - steep)[5:-5, 5:-5].max() < 0.05
+    damped = guided_plane_fit(np.zeros((h, w, 3), np.uint8), sp, ridge=0.2, exact=False, clamp=False)
+    assert np.abs(damped - steep).mean() > np.abs(d - steep).mean()

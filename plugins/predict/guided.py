@@ -5,11 +5,11 @@ samples, the weights decaying with an edge-aware geodesic distance (pixels +
 colour change + crossed segment boundaries); see `depthkit.propagation`.
 With `use: auto` the segment stage's `labels` act as barriers when present,
 else the edge stage's `edges`, else colour alone guides.
-Logs `frame.log["guided"]` = {"sigma_s": pixels, "barriers": what was used}.
+Logs `frame.log["guided"]` = {"sigma_s": pixels, "ridge": the slope damping used,
+"barriers": what was used}.
 """
 from __future__ import annotations
 
-import numpy as np
 
 from depthkit.errors import DataError
 from depthkit.frame import Frame
@@ -31,7 +31,8 @@ class GuidedPredictor(Plugin):
         Param("barrier", float, 1.5, "extra cost of crossing a segment boundary / edge, in units of σ_r", minimum=0.0),
         Param("use", str, "auto", "barriers: auto (labels, else edges), labels, edges, none",
               choices=("auto", "labels", "edges", "none")),
-        Param("ridge", float, 0.05, "slope damping (0 = pure planes, large = weighted mean)", minimum=0.0),
+        Param("ridge", float, None, "slope damping (0 = pure planes, large = weighted mean); default: chosen per "
+              "frame by 2-fold cross-validation on the samples", minimum=0.0, optional=True),
         Param("iterations", int, 2, "row+column filter passes", minimum=1, maximum=10),
         Param("exact", bool, True, "add the linear interpolation of the residuals so samples are honoured"),
         Param("clamp", bool, True, "clamp to the range of the samples"),
@@ -46,14 +47,14 @@ class GuidedPredictor(Plugin):
         for wanted, have, stage in (("labels", labels, "segment"), ("edges", edges, "edge")):
             if use == wanted and have is None:
                 raise DataError(f"predict.guided: use={wanted} but the frame has no {wanted} (add a {stage} stage)")
+        info: dict = {}
         pred = guided_plane_fit(
             frame.rgb, frame.sparse, spacing=self["spacing"], sigma_r=self["sigma_r"], ridge=self["ridge"],
             iterations=self["iterations"], labels=labels, edges=edges, barrier=self["barrier"],
-            exact=self["exact"], clamp=self["clamp"],
+            exact=self["exact"], clamp=self["clamp"], info=info,
         )
         frame.set_depth_pred(pred)
-        n = int(np.count_nonzero(frame.sparse))
         frame.log["guided"] = {
-            "sigma_s": round(float(self["spacing"] * np.sqrt(frame.sparse.size / n)), 2),
+            "sigma_s": round(info["sigma_s"], 2), "ridge": info["ridge"],
             "barriers": "labels" if labels is not None else "edges" if edges is not None else "none",
         }
