@@ -10,7 +10,6 @@ Logs `frame.log["guided"]` = {"sigma_s": pixels, "ridge": the slope damping used
 """
 from __future__ import annotations
 
-
 from depthkit.errors import DataError
 from depthkit.frame import Frame
 from depthkit.plugin import Param, Plugin
