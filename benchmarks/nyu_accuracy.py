@@ -30,11 +30,10 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+import depthkit  # noqa: E402,F401  (first: it keeps OpenBLAS single-threaded before numpy loads)
 from depthkit.metrics import PooledMetrics, compute_metrics, mean_metrics  # noqa: E402
 from depthkit.pipeline import Pipeline  # noqa: E402
 

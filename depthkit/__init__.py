@@ -6,6 +6,15 @@ segment → edge → predict → project → triangulate → deform → rasteriz
 """
 from __future__ import annotations
 
+import os as _os
+
+# OpenBLAS (numpy's and scipy's) wakes its thread pool on small LAPACK calls, e.g. inside
+# scipy's Delaunay.find_simplex, and the spinning workers cost 3-8x the CPU of the call on a
+# small shared machine (measured: linear interpolation of 200 samples at 304x228, 34 ms CPU
+# threaded vs 6.6 ms single-threaded). depthkit's maths is single-threaded by design; set the
+# variable yourself before importing depthkit to override. Must run before numpy is imported.
+_os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 __version__ = "0.1.0"
 
 from depthkit.camera import Intrinsics

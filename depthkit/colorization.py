@@ -58,7 +58,8 @@ def colorize_fill(rgb: np.ndarray, sparse: np.ndarray, alpha: float = 1.0) -> np
     mask = sp > 0
     if not mask.any():
         raise DataError("colorization: no sparse samples to propagate")
-    grey = (np.asarray(rgb, dtype=np.float64) @ np.array([0.299, 0.587, 0.114])) / 255.0
+    c = np.asarray(rgb, dtype=np.float64) / 255.0
+    grey = 0.299 * c[..., 0] + 0.587 * c[..., 1] + 0.114 * c[..., 2]
     h, w = sp.shape
     n = h * w
     wt, valid = toolbox_weights(grey)

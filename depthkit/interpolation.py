@@ -31,6 +31,14 @@ def nearest_fill(u: np.ndarray, v: np.ndarray, z: np.ndarray, shape: tuple[int, 
     return grid[iv, iu].astype(np.float32)
 
 
+def _spans_plane(pts: np.ndarray) -> bool:
+    """True when N×2 points are not all on one line (no BLAS call: a LAPACK SVD here would wake
+    OpenBLAS's thread pool, whose spinning threads cost more CPU than the interpolation)."""
+    c = pts - pts.mean(0)
+    suu, svv, suv = float((c[:, 0] ** 2).sum()), float((c[:, 1] ** 2).sum()), float((c[:, 0] * c[:, 1]).sum())
+    return suu * svv - suv * suv > 1e-9 * max(suu * svv, 1e-300)
+
+
 def linear_fill(u: np.ndarray, v: np.ndarray, z: np.ndarray, shape: tuple[int, int],
                 mask: np.ndarray | None = None) -> np.ndarray:
     """H×W float32 Delaunay-linear interpolation of (u, v, z); nearest sample outside the hull.
@@ -57,7 +65,7 @@ def linear_fill(u: np.ndarray, v: np.ndarray, z: np.ndarray, shape: tuple[int, i
     query = np.stack([qu, qv], axis=1).astype(np.float64)
     z = np.asarray(z, dtype=np.float64)
     vals = np.full(len(query), np.nan)
-    if len(z) >= 3 and np.linalg.matrix_rank(pts - pts.mean(0)) == 2:
+    if len(z) >= 3 and _spans_plane(pts):
         vals = LinearNDInterpolator(pts, z)(query)
     miss = np.isnan(vals)
     if miss.any():
