@@ -11,7 +11,8 @@ Every configuration is a `depthkit.pipeline.Pipeline` (segment? + predict [+ the
 chain project.pinhole → triangulate.grid → deform.smd → rasterize.raycast]); `default`
 is `samples/nyu.yaml` read from disk. All configurations run frame by frame side by side,
 so their timings share the machine's load; `x linear` is each one's segment+predict time
-over `predict.linear`'s in the same run. Timings are wall-clock on a shared CPU: noisy.
+over `predict.linear`'s in the same run. Seconds are wall-clock on a shared CPU (noisy);
+the CPU column (this process's CPU time per frame, whole pipeline) is less load-dependent.
 
 Default grid (about 5–10 minutes on 2 shared cores): at every sample count, nearest,
 linear, per-object (Felzenszwalb) and the default pipeline; at 200 samples also
@@ -111,6 +112,7 @@ def run_grid(dataset, samples: int, seed: int, configs: list[tuple[str, Pipeline
     pooled = {name: PooledMetrics() for name, _ in configs}
     seg_pred = {name: 0.0 for name, _ in configs}
     total = {name: 0.0 for name, _ in configs}
+    cpu = {name: 0.0 for name, _ in configs}
     built: dict[str, list] = {}
     for name, pipe in configs:  # warm-up on the first frame (imports, caches): not timed, not scored
         frame = dataset[0].to_frame(samples=samples, seed=seed)
@@ -120,9 +122,10 @@ def run_grid(dataset, samples: int, seed: int, configs: list[tuple[str, Pipeline
     for i, item in enumerate(dataset):
         for name, pipe in configs:
             frame = item.to_frame(samples=samples, seed=seed)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             pipe.run(frame, built[name])
             total[name] += time.perf_counter() - t0
+            cpu[name] += time.process_time() - c0
             seg_pred[name] += sum(s for k, s in frame.log["seconds"].items() if k.split(".")[0] in ("segment", "edge", "predict"))
             pred = frame.result_depth()
             m = compute_metrics(pred, frame.gt)
@@ -139,7 +142,7 @@ def run_grid(dataset, samples: int, seed: int, configs: list[tuple[str, Pipeline
             "config": name, "samples": samples, "seed": seed, "frames": n, "pipeline": pipe.to_data(),
             **{k: mean[k] for k in ("mae", "rmse", "rel", "delta1")},
             "pooled": {k: v for k, v in pooled[name].result().items() if k in ("mae", "rmse", "rel", "delta1")},
-            "seg_pred_seconds": seg_pred[name] / n, "seconds": total[name] / n,
+            "seg_pred_seconds": seg_pred[name] / n, "seconds": total[name] / n, "cpu_seconds": cpu[name] / n,
             "per_frame_mae": [m["mae"] for m in per[name]],
         })
     if lin_name in seg_pred and seg_pred[lin_name] > 0:
@@ -149,15 +152,15 @@ def run_grid(dataset, samples: int, seed: int, configs: list[tuple[str, Pipeline
 
 
 def markdown(rows: list[dict]) -> str:
-    head = ("| config | N | seed | MAE | RMSE | REL | δ1 | pooled MAE | pooled RMSE | seg+pred s/frame | x linear | total s/frame |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|---|")
+    head = ("| config | N | seed | MAE | RMSE | REL | δ1 | pooled MAE | pooled RMSE | seg+pred s/frame | x linear | total s/frame | total CPU s/frame |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         p = r["pooled"]
         ratio = f"{r['x_linear']:.1f}" if "x_linear" in r else ""
         lines.append(f"| {r['config']} | {r['samples']} | {r['seed']} | {r['mae']:.4f} | {r['rmse']:.4f} | {r['rel']:.4f} | "
                      f"{r['delta1']:.4f} | {p['mae']:.4f} | {p['rmse']:.4f} | {r['seg_pred_seconds']:.3f} | {ratio} | "
-                     f"{r['seconds']:.3f} |")
+                     f"{r['seconds']:.3f} | {r['cpu_seconds']:.3f} |")
     return "\n".join(lines)
 
 
