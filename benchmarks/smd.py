@@ -14,8 +14,12 @@ Prints Markdown tables (per-image mean MAE / RMSE, boundary and elsewhere MAE) a
 `--json`, writes the keys asked for in issue 3 (`smd_mae_reduction`, `gmd_mae_reduction`,
 `smd_boundary_mae`, `gmd_boundary_mae`, `linear_worst_frame_change`, `collapsed_vertices`,
 `smd_seconds_per_frame`) plus every variant's figures. `--options` adds the option study
-(alignment, sample-less objects, fallbacks, background, Delaunay, vertex rasterizer).
-Progress on stderr. Timings are wall-clock on a shared CPU: noisy.
+(lattice step, alignment, sample-less objects, fallbacks, snapping, background, Delaunay,
+vertex rasterizer). Variants: `smd` = the shipped defaults, `smd_field` = every object
+started from the whole-frame ratio field, `smd_prev` = the earlier defaults (full-resolution
+grid, no alignment, sample-less objects keep the prediction). Progress on stderr. Timings
+are wall-clock on a shared CPU (noisy; the 1-minute load average is recorded) with the
+process CPU time beside them; "ARAP" is the time spent inside Open3D's solver.
 """
 from __future__ import annotations
 
@@ -79,26 +83,33 @@ class MisplacedPredictor(Plugin):
 
 
 # variant name -> (project params, triangulate (plugin, params), deform (plugin, params), rasterize (plugin, params))
-BEST = {"align": "scale_offset", "sampleless": "field", "min_anchors": 6}
+# "smd" is the shipped default chain (grid step 2, align auto, sampleless field); "smd_field" the same with the
+# whole-frame ratio field as every object's start; "smd_prev" the earlier defaults (full-resolution grid, no
+# alignment, sample-less objects keep the prediction, rays' z as depth).
+PREV_TRI = ("grid", {"step": 1})
+PREV = {"align": "none", "sampleless": "keep", "snap_radius": 0.0}
 CORE = {
     "gmd": ({}, ("grid", {}), ("gmd", {}), ("raycast", {})),
     "smd": ({}, ("grid", {}), ("smd", {}), ("raycast", {})),
-    "smd_best": ({}, ("grid", {}), ("smd", BEST), ("raycast", {})),
+    "smd_field": ({}, ("grid", {}), ("smd", {"align": "field"}), ("raycast", {})),
+    "smd_prev": ({}, PREV_TRI, ("smd", PREV), ("raycast", {"detail": "mesh"})),
 }
-LINEAR = {"smd": CORE["smd"], "smd_best": CORE["smd_best"]}
-SEGMENTER = {"gmd": CORE["gmd"], "smd": CORE["smd"], "smd_best": CORE["smd_best"]}
+LINEAR = {"smd": CORE["smd"], "smd_field": CORE["smd_field"]}
+SEGMENTER = dict(CORE)
 PAPER = {"on_rays": False}
 OPTIONS = {
     "gmd_raw_arap": ({}, ("grid", {}), ("gmd", PAPER), ("raycast", {})),
-    "gmd_raw_arap_fb_prediction": ({}, ("grid", {}), ("gmd", PAPER), ("raycast", {"fallback": "prediction"})),
-    "smd_paper": ({}, ("grid", {}), ("smd", PAPER), ("raycast", {"fallback": "prediction"})),
-    "smd_raw_arap": ({}, ("grid", {}), ("smd", PAPER), ("raycast", {})),
+    "smd_paper": ({}, PREV_TRI, ("smd", {**PREV, **PAPER}), ("raycast", {"fallback": "prediction", "detail": "mesh"})),
+    "smd_step1": ({}, PREV_TRI, ("smd", {}), ("raycast", {})),
+    "smd_step3": ({}, ("grid", {"step": 3}), ("smd", {}), ("raycast", {})),
+    "smd_detail_mesh": ({}, ("grid", {}), ("smd", {}), ("raycast", {"detail": "mesh"})),
     "smd_fb_prediction": ({}, ("grid", {}), ("smd", {}), ("raycast", {"fallback": "prediction"})),
-    "smd_align_scale": ({}, ("grid", {}), ("smd", {"align": "scale"}), ("raycast", {})),
+    "smd_align_own_field": ({}, ("grid", {}), ("smd", {"align": "own_field"}), ("raycast", {})),
     "smd_align_scale_offset": ({}, ("grid", {}), ("smd", {"align": "scale_offset"}), ("raycast", {})),
-    "smd_sampleless_field": ({}, ("grid", {}), ("smd", {"sampleless": "field"}), ("raycast", {})),
+    "smd_align_none": ({}, ("grid", {}), ("smd", {"align": "none"}), ("raycast", {})),
+    "smd_sampleless_keep": ({}, ("grid", {}), ("smd", {"sampleless": "keep"}), ("raycast", {})),
     "smd_sampleless_gmd": ({}, ("grid", {}), ("smd", {"sampleless": "gmd"}), ("raycast", {})),
-    "smd_field_min3": ({}, ("grid", {}), ("smd", {"sampleless": "field", "min_anchors": 3}), ("raycast", {})),
+    "smd_no_snap": ({}, ("grid", {}), ("smd", {"snap_radius": 0.0}), ("raycast", {})),
     "smd_background_none": ({"background": "none"}, ("grid", {}), ("smd", {}), ("raycast", {})),
     "smd_delaunay": ({}, ("delaunay", {}), ("smd", {}), ("raycast", {})),
     "smd_raster_vertices": ({}, ("grid", {}), ("smd", {}), ("vertices", {})),
@@ -110,9 +121,14 @@ def log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+CPU: dict[int, float] = {}  # id(frame) -> process CPU seconds of its last run_stage
+
+
 def run_stage(frame: Frame, stage: str, plugin: str, params: dict) -> float:
-    t0 = time.perf_counter()
+    """Run one stage; returns wall seconds (CPU seconds of this process are left in CPU[id(frame)])."""
+    t0, c0 = time.perf_counter(), time.process_time()
     get(stage, plugin)(**params)(frame)
+    CPU[id(frame)] = time.process_time() - c0
     return time.perf_counter() - t0
 
 
@@ -132,14 +148,24 @@ def mesh_health(frame: Frame) -> int:
 
 
 def sampleless_identical(frame: Frame) -> bool:
-    """True when every input mesh whose vertices hold no sample came out bit-identical."""
+    """True when the mesh of every object with no sample in its mask came out bit-identical.
+
+    An object's samples are those on pixels it owns (`project.pinhole`'s `aux["object_map"]`),
+    else those on its vertices' pixels.
+    """
     from depthkit.geometry import mesh_pixels
 
     sparse = frame.sparse.ravel()
+    owner = frame.aux.get("object_map")
+    with_samples = set(np.unique(owner.ravel()[sparse > 0]).tolist()) if owner is not None else None
     for oid, mesh in frame.meshes.items():
-        pix = mesh_pixels(frame, oid, mesh)
-        if np.any(sparse[pix[pix >= 0]] > 0):
-            continue
+        if with_samples is not None:
+            if oid in with_samples:
+                continue
+        else:
+            pix = mesh_pixels(frame, oid, mesh)
+            if np.any(sparse[pix[pix >= 0]] > 0):
+                continue
         out = frame.meshes_deformed[oid]
         if not (np.array_equal(np.asarray(out.vertices), np.asarray(mesh.vertices))
                 and np.array_equal(np.asarray(out.triangles), np.asarray(mesh.triangles))):
@@ -169,7 +195,9 @@ def run_variants(base: Frame, variants: dict, rows: dict, timing: dict, health: 
         frame = copy.copy(base)
         frame.aux, frame.log = {}, {}
         t_proj = run_stage(frame, "project", "pinhole", proj)
+        c_pre = CPU[id(frame)]
         t_tri = run_stage(frame, "triangulate", tri[0], tri[1])
+        c_pre += CPU[id(frame)]
         for name in names:
             dplug, dparams = variants[name][2]
             rplug, rparams = variants[name][3]
@@ -184,10 +212,13 @@ def run_variants(base: Frame, variants: dict, rows: dict, timing: dict, health: 
             if dplug == "gmd":
                 f.meshes = {}
             t_def = run_stage(f, "deform", dplug, dparams)
+            c_run = CPU[id(f)]
             t_ras = run_stage(f, "rasterize", rplug, rparams)
+            c_run += CPU[id(f)]
             arap = f.log.get("deform", {}).get("arap_seconds", 0.0)
             secs = {"project": t_proj, "triangulate": t_tri, "deform": t_def, "rasterize": t_ras, "arap": arap,
-                    "total": (t_def + t_ras) if dplug == "gmd" else (t_proj + t_tri + t_def + t_ras)}
+                    "total": (t_def + t_ras) if dplug == "gmd" else (t_proj + t_tri + t_def + t_ras),
+                    "cpu": c_run if dplug == "gmd" else (c_pre + c_run)}
             if dplug == "gmd":
                 gmd_cache[json.dumps([dparams, rparams], sort_keys=True)] = (f.depth, secs)
             rows.setdefault(name, []).append(score(f.depth, base.gt, boundary))
@@ -197,7 +228,7 @@ def run_variants(base: Frame, variants: dict, rows: dict, timing: dict, health: 
             h["collapsed_vertices"] += mesh_health(f)
             h["nan_depth_frames"] += int(not np.all(np.isfinite(f.depth)))
             h["components_failed"] += int(f.log.get("deform", {}).get("components_failed", 0))
-            if dplug == "smd" and dparams.get("sampleless", "keep") == "keep":
+            if dplug == "smd":
                 h["sampleless_changed"] += int(not sampleless_identical(f))
 
 
@@ -206,14 +237,15 @@ def mean(rows: list[dict], key: str) -> float:
 
 
 def table(title: str, rows: dict, timing: dict) -> str:
-    lines = [f"### {title}", "", "| variant | MAE | RMSE | MAE ≤3 px of a boundary | MAE elsewhere | s/frame | ARAP s/frame |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [f"### {title}", "", "| variant | MAE | RMSE | MAE ≤3 px of a boundary | MAE elsewhere | s/frame | "
+             "CPU s/frame | ARAP s/frame |", "|---|---|---|---|---|---|---|---|"]
     for name, r in rows.items():
         t = timing.get(name)
         tt = f"{np.mean([x['total'] for x in t]):.2f}" if t else "-"
         ta = f"{np.mean([x['arap'] for x in t]):.2f}" if t else "-"
+        tc = f"{np.mean([x['cpu'] for x in t]):.2f}" if t else "-"
         lines.append(f"| {name} | {mean(r, 'mae'):.4f} | {mean(r, 'rmse'):.4f} | {mean(r, 'boundary_mae'):.4f} | "
-                     f"{mean(r, 'elsewhere_mae'):.4f} | {tt} | {ta} |")
+                     f"{mean(r, 'elsewhere_mae'):.4f} | {tt} | {tc} | {ta} |")
     return "\n".join(lines)
 
 
@@ -290,25 +322,31 @@ def main(argv: list[str] | None = None) -> int:
         "gmd_mae_reduction": float(1 - mean(mis["gmd"], "mae") / inp.mean()),
         "smd_boundary_mae": mean(mis["smd"], "boundary_mae"), "gmd_boundary_mae": mean(mis["gmd"], "boundary_mae"),
         "input_boundary_mae": mean(mis["input"], "boundary_mae"),
-        "smd_best_params": BEST,
-        "smd_best_mae_reduction": float(1 - mean(mis["smd_best"], "mae") / inp.mean()),
-        "smd_best_boundary_mae": mean(mis["smd_best"], "boundary_mae"),
+        "smd_field_mae_reduction": float(1 - mean(mis["smd_field"], "mae") / inp.mean()),
+        "smd_field_boundary_mae": mean(mis["smd_field"], "boundary_mae"),
+        "smd_prev_params": {"triangulate": PREV_TRI[1], "deform": PREV},
+        "smd_prev_mae_reduction": float(1 - mean(mis["smd_prev"], "mae") / inp.mean()),
+        "smd_prev_boundary_mae": mean(mis["smd_prev"], "boundary_mae"),
         "smd_elsewhere_mae": mean(mis["smd"], "elsewhere_mae"), "gmd_elsewhere_mae": mean(mis["gmd"], "elsewhere_mae"),
-        "smd_best_elsewhere_mae": mean(mis["smd_best"], "elsewhere_mae"),
         f"smd_{args.segmenter}_mae_reduction": float(1 - mean(seg_rows["smd"], "mae") / inp.mean()),
-        f"smd_best_{args.segmenter}_mae_reduction": float(1 - mean(seg_rows["smd_best"], "mae") / inp.mean()),
+        f"gmd_{args.segmenter}_mae_reduction": float(1 - mean(seg_rows["gmd"], "mae") / inp.mean()),
         f"smd_{args.segmenter}_boundary_mae": mean(seg_rows["smd"], "boundary_mae"),
-        f"smd_best_{args.segmenter}_boundary_mae": mean(seg_rows["smd_best"], "boundary_mae"),
+        f"gmd_{args.segmenter}_boundary_mae": mean(seg_rows["gmd"], "boundary_mae"),
         "linear_worst_frame_change": float(np.max(lin_out / lin_in - 1.0)),
-        "linear_best_worst_frame_change": float(np.max(np.array([r["mae"] for r in lin["smd_best"]]) / lin_in - 1.0)),
+        "linear_field_worst_frame_change": float(np.max(np.array([r["mae"] for r in lin["smd_field"]]) / lin_in
+                                                        - 1.0)),
         "linear_mean_change": float(np.mean(lin_out / lin_in - 1.0)),
         "collapsed_vertices": int(sum(h["collapsed_vertices"] for h in health.values())),
         "nan_depth_frames": int(sum(h["nan_depth_frames"] for h in health.values())),
         "sampleless_meshes_changed_frames": int(sum(h["sampleless_changed"] for h in health.values())),
         "smd_seconds_per_frame": float(np.mean([t["total"] for t in smd_t])),
+        "smd_cpu_seconds_per_frame": float(np.mean([t["cpu"] for t in smd_t])),
         "smd_deform_seconds_per_frame": float(np.mean([t["deform"] for t in smd_t])),
         "arap_seconds_per_frame": float(np.mean([t["arap"] for t in smd_t])),
         "gmd_seconds_per_frame": float(np.mean([t["total"] for t in timing["misplaced_gt/gt_components"]["gmd"]])),
+        "smd_prev_seconds_per_frame": float(np.mean([t["total"] for t in
+                                                     timing["misplaced_gt/gt_components"]["smd_prev"]])),
+        "load_average_1min": float(__import__("os").getloadavg()[0]),
         "variants": {f"{p}/{m}/{v}": {k: mean(r, k) for k in ("mae", "rmse", "boundary_mae", "elsewhere_mae")}
                      for p, bm in results.items() for m, rows in bm.items() for v, r in rows.items()},
         "health": health,
@@ -316,7 +354,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     out_md += ["### summary", "", "| key | value |", "|---|---|"]
     out_md += [f"| {k} | {v:.4f} |" if isinstance(v, float) else f"| {k} | {v} |"
-               for k, v in summary.items() if not isinstance(v, dict) or k == "smd_best_params"]
+               for k, v in summary.items() if not isinstance(v, dict) or k == "smd_prev_params"]
     print("\n".join(out_md))
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=2) + "\n")

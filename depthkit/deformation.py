@@ -11,10 +11,16 @@ Anchors are vertices whose pixel holds a sparse sample; the anchor target is the
 vertex moved along its own camera ray to the sample depth (X · z_sample / z).
 
 Optional steps, each measured in `benchmarks/smd.py`:
-- `fit_alignment`: a per-object depth scale (and offset) fitted to the anchors and
-  applied along the rays before ARAP (ARAP keeps local shape, so it cannot fix scale);
+- a start for ARAP (`align`; ARAP keeps local shape, so it cannot fix scale): a per-object
+  depth scale (and offset) fitted to the anchors (`fit_alignment`), or a per-pixel ratio
+  field — of every sample in the frame (`sample_ratio_field`) or of the object's own
+  samples (`ratio_at`); `context_agrees` tells per object which of the two predicts its
+  samples better (`deform.smd`'s `align: auto`);
 - a correction field (`ratio_field`: interpolated sample/prediction ratios, or a
-  whole-frame GMD result) applied to vertices that no anchor can reach;
+  whole-frame GMD result) for what no anchor can reach (applied by the rasterizers to
+  the depth, the meshes stay as they were);
+- `snap_samples`: samples that fall between the vertices of a coarse lattice anchor the
+  nearest vertex of their own object at their own ratio;
 - `on_rays` (on by default in the plugins): each deformed vertex is put back on its own
   pixel's ray at its new depth. ARAP keeps metric size, so an object moved 6 % deeper
   keeps its old extent and slides sideways off its pixels; raycasting that mesh then
@@ -31,15 +37,16 @@ import numpy as np
 from depthkit.plugin import Param
 
 ENERGIES = ("spokes", "smoothed")
-ALIGN_MODES = ("none", "scale", "scale_offset")
+ALIGN_MODES = ("none", "scale", "scale_offset", "field", "own_field", "auto")
 
 #: Parameters every ARAP-based deform plugin shares (`deform.smd`, `deform.gmd`).
 ARAP_PARAMS = (
     Param("iterations", int, 10, "ARAP iterations", minimum=1, maximum=1000),
     Param("energy", str, "spokes", "ARAP energy: spokes or smoothed", choices=ENERGIES),
     Param("smoothed_alpha", float, 0.01, "regularisation weight of the smoothed energy", minimum=0.0),
-    Param("align", str, "none", "fit each mesh's depth to its anchors before ARAP: none, scale or scale_offset",
-          choices=ALIGN_MODES),
+    Param("align", str, "none", "move each mesh towards its anchors before ARAP: none, scale, scale_offset, "
+          "field (ratio field of every sample), own_field (of the mesh's own samples) or auto (deform.smd: "
+          "field or own_field per object, whichever predicts the object's samples better)", choices=ALIGN_MODES),
     Param("on_rays", bool, True, "after ARAP, put every vertex back on its own pixel's ray at its new depth "
           "(the paper's re-projection; keeps image alignment); false keeps Open3D's output as is"),
 )
@@ -146,22 +153,63 @@ def ratio_field(u: np.ndarray, v: np.ndarray, ratio: np.ndarray, shape: tuple[in
     over the `neighbours` nearest samples (weights 1/d²), so it is 1 where nothing is known
     only when no sample exists at all.
     """
+    h, w = shape
+    gv, gu = np.mgrid[0:h, 0:w]
+    query = np.stack([gu.ravel(), gv.ravel()], axis=1)
+    return ratio_at(np.stack([u, v], axis=1), ratio, query, neighbours).reshape(h, w)
+
+
+def ratio_at(points: np.ndarray, ratio: np.ndarray, query: np.ndarray, neighbours: int = 8) -> np.ndarray:
+    """(Q,) inverse-distance (1/d², d ≥ 0.5 px) weighted geometric mean of `ratio` at N×2 `points`, at Q×2 `query`.
+
+    1 everywhere when there is no point.
+    """
     from scipy.spatial import cKDTree
 
-    h, w = shape
     ratio = np.asarray(ratio, dtype=np.float64)
     if ratio.size == 0:
-        return np.ones(shape)
+        return np.ones(len(query))
     k = min(neighbours, ratio.size)
-    gv, gu = np.mgrid[0:h, 0:w]
-    query = np.stack([gu.ravel(), gv.ravel()], axis=1).astype(np.float64)
-    tree = cKDTree(np.stack([u, v], axis=1).astype(np.float64))
-    d, i = tree.query(query, k=k)
+    tree = cKDTree(np.asarray(points, dtype=np.float64))
+    d, i = tree.query(np.asarray(query, dtype=np.float64), k=k)
     if k == 1:
         d, i = d[:, None], i[:, None]
     wgt = 1.0 / np.maximum(d, 0.5) ** 2
-    logr = np.log(ratio)[i]
-    return np.exp((wgt * logr).sum(1) / wgt.sum(1)).reshape(h, w)
+    return np.exp((wgt * np.log(ratio)[i]).sum(1) / wgt.sum(1))
+
+
+def context_agrees(points: np.ndarray, ratio: np.ndarray, owner: np.ndarray, neighbours: int = 8) -> dict:
+    """{object id: bool} — do the samples around an object predict its own samples as well as they do each other?
+
+    For each object with samples: e_ctx = median |log ratio error| of its samples predicted
+    from every *other* object's samples (`ratio_at`), e_own = the same predicted from its own
+    other samples (leave one out; +inf with a single sample). True when e_ctx ≤ e_own: the
+    object moves with its surroundings, so the whole-frame field is the better start; False:
+    it is misplaced on its own, so only its own samples should shape its correction.
+    """
+    from scipy.spatial import cKDTree
+
+    points = np.asarray(points, dtype=np.float64)
+    logr = np.log(np.asarray(ratio, dtype=np.float64))
+    out = {}
+    for oid in np.unique(owner).tolist():
+        own = owner == oid
+        if own.all():
+            out[oid] = False
+            continue
+        e_ctx = np.median(np.abs(np.log(ratio_at(points[~own], np.exp(logr[~own]), points[own], neighbours))
+                                 - logr[own]))
+        e_own = np.inf
+        n = int(own.sum())
+        if n >= 2:
+            k = min(neighbours + 1, n)
+            d, i = cKDTree(points[own]).query(points[own], k=k)
+            d, i = d[:, 1:], i[:, 1:]  # drop each sample itself
+            wgt = 1.0 / np.maximum(d, 0.5) ** 2
+            pred = (wgt * logr[own][i]).sum(1) / wgt.sum(1)
+            e_own = np.median(np.abs(pred - logr[own]))
+        out[oid] = bool(e_ctx <= e_own)
+    return out
 
 
 def _energy(name: str):
@@ -248,19 +296,22 @@ def arap_by_component(vertices: np.ndarray, triangles: np.ndarray, anchor_idx: n
 
 def deform_vertices(vertices: np.ndarray, triangles: np.ndarray, pixels: np.ndarray, sparse_flat: np.ndarray,
                     iterations: int = 10, energy: str = "spokes", smoothed_alpha: float = 0.01,
-                    align: str = "none", fallback_ratio: np.ndarray | None = None,
-                    stats: DeformStats | None = None, on_rays: bool = False,
-                    min_anchors: int = 1) -> tuple[np.ndarray, bool]:
+                    align: str = "none", stats: DeformStats | None = None, on_rays: bool = False,
+                    min_anchors: int = 1, align_ratio: np.ndarray | None = None,
+                    width: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Deform one mesh onto the sparse samples that fall on its vertices.
 
     `pixels` (V,) flat pixel index per vertex (−1 none), `sparse_flat` (H·W,) sample depths
-    (0 = none). `align` in ALIGN_MODES fits the mesh's depth to its anchors first.
-    `fallback_ratio` (H·W,) scales (along the rays) the vertices no anchor reaches
-    (a mesh without samples, or anchor-less components); None keeps them unchanged.
+    (0 = none). `align` moves the mesh towards its anchors before ARAP: "scale" /
+    "scale_offset" a fitted depth scale (and offset); "field" the per-pixel ratio
+    `align_ratio` (H·W, e.g. `sample_ratio_field` of every sample in the frame);
+    "own_field" the same interpolation of this mesh's own anchor ratios only (`ratio_at`,
+    needs the image `width`); ARAP then deforms that start (rest shape included) onto the
+    anchors. ("auto" is resolved per object by `deform.smd`; here it acts as "none".)
     With `on_rays`, each vertex ends on its input ray (X · z_new / z) at its new depth.
-    A mesh with fewer than `min_anchors` anchors is treated as one without samples when a
-    `fallback_ratio` is given (its few samples then only feed that field).
-    Returns (new V×3 vertices, whether the mesh had any anchor).
+    A mesh with fewer than `min_anchors` anchors is left as it is. Vertices of components
+    without an anchor come back exactly as they went in.
+    Returns (new V×3 vertices, (V,) bool: moved by ARAP, i.e. in an anchored component).
     """
     stats = stats if stats is not None else DeformStats()
     stats.meshes += 1
@@ -270,24 +321,68 @@ def deform_vertices(vertices: np.ndarray, triangles: np.ndarray, pixels: np.ndar
     sample = np.zeros(len(pixels))
     sample[inside] = sparse_flat[pixels[inside]]
     k = np.flatnonzero((sample > 0) & (vertices[:, 2] > 0))
-    if k.size == 0 or (fallback_ratio is not None and k.size < min_anchors):
-        if fallback_ratio is None:
-            return vertices.copy(), False
-        r = np.ones(len(pixels))
-        r[inside] = fallback_ratio[pixels[inside]]
-        return vertices * r[:, None], False
+    if k.size == 0 or k.size < min_anchors:
+        return vertices.copy(), np.zeros(len(vertices), dtype=bool)
     stats.meshes_with_anchors += 1
     stats.anchors += int(k.size)
-    s, t = fit_alignment(vertices[k, 2], sample[k], align)
-    start = apply_alignment(vertices, s, t) if (s, t) != (1.0, 0.0) else vertices
+    start = vertices
+    if align in ("field", "own_field"):
+        r = np.ones(len(pixels))
+        if align == "field" and align_ratio is not None:
+            r[inside] = align_ratio[pixels[inside]]
+        elif align == "own_field" and width:
+            xy = np.stack([pixels % width, pixels // width], axis=1)
+            r[inside] = ratio_at(xy[k], sample[k] / vertices[k, 2], xy[inside])
+        start = vertices * r[:, None]
+    elif align != "none":
+        s, t = fit_alignment(vertices[k, 2], sample[k], align)
+        start = apply_alignment(vertices, s, t) if (s, t) != (1.0, 0.0) else vertices
     targets = start[k] * (sample[k] / start[k, 2])[:, None]
     out, moved = arap_by_component(start, triangles, k, targets, iterations, energy, smoothed_alpha, stats)
     if on_rays:
         out = vertices * (out[:, 2] / np.where(vertices[:, 2] > 0, vertices[:, 2], 1.0))[:, None]
-    if fallback_ratio is not None and not moved.all():
-        rest = ~moved & inside
-        out[rest] = vertices[rest] * fallback_ratio[pixels[rest]][:, None]
-    return out, True
+    out[~moved] = vertices[~moved]  # components without an anchor (or whose solve failed): as they came in
+    return out, moved
+
+
+def snap_samples(sparse: np.ndarray, depth_pred: np.ndarray, owner: np.ndarray, vertex_pixels: dict,
+                 radius: float = 2.0) -> np.ndarray:
+    """H·W sample map moved onto mesh vertices: each sample anchors the nearest vertex of its own object.
+
+    `owner` H×W object id per pixel (−1 none, as `project.pinhole`'s `aux["object_map"]`),
+    `vertex_pixels` {object id: (V,) flat pixel per vertex}. A sample at pixel p of object o
+    moves to o's nearest vertex pixel q (within `radius` px; else it is dropped) and keeps
+    its ratio: the value written at q is depth_pred[q] · sparse[p] / depth_pred[p] (several
+    samples on one vertex: their mean ratio). A sample on a vertex stays as it is, so with
+    a full-resolution lattice this changes nothing but the samples of pixels without a vertex.
+    """
+    from scipy.spatial import cKDTree
+
+    h, w = sparse.shape
+    pred = np.asarray(depth_pred, dtype=np.float64).ravel()
+    sp = np.flatnonzero((np.asarray(sparse).ravel() > 0) & (pred > 0))
+    ratio = np.asarray(sparse, dtype=np.float64).ravel()[sp] / pred[sp]
+    own = np.asarray(owner).ravel()[sp]
+    num = np.zeros(h * w)
+    cnt = np.zeros(h * w)
+    for oid, vp in vertex_pixels.items():
+        sel = own == oid
+        vp = np.asarray(vp, dtype=np.int64)
+        vp = vp[vp >= 0]
+        if not sel.any() or vp.size == 0:
+            continue
+        tree = cKDTree(np.stack([vp % w, vp // w], axis=1).astype(np.float64))
+        d, j = tree.query(np.stack([sp[sel] % w, sp[sel] // w], axis=1).astype(np.float64))
+        ok = d <= radius
+        np.add.at(num, vp[j[ok]], ratio[sel][ok])
+        np.add.at(cnt, vp[j[ok]], 1.0)
+    out = np.zeros(h * w)
+    has = cnt > 0
+    out[has] = pred[has] * num[has] / cnt[has]
+    # a sample exactly on a vertex keeps its value bit for bit when it is that vertex's only sample
+    exact = sp[np.isin(sp, np.flatnonzero(cnt == 1))]
+    out[exact] = np.asarray(sparse, dtype=np.float64).ravel()[exact]
+    return out
 
 
 def sample_ratio_field(depth_pred: np.ndarray, sparse: np.ndarray) -> np.ndarray:
@@ -309,8 +404,11 @@ def gmd_vertices(depth_pred: np.ndarray, sparse: np.ndarray, intrinsics, iterati
     arrays = grid_triangles(object_map(None, depth_pred), depth_pred).get(
         0, MeshArrays(np.zeros(0, np.int64), np.zeros((0, 3), np.int64)))
     before = backproject(depth_pred, intrinsics).reshape(-1, 3)[arrays.pixels]
+    # one mesh for the whole frame: its own samples are every sample, so all field modes are "field"
+    field = align in ("field", "own_field", "auto")
     after, _ = deform_vertices(before, arrays.triangles, arrays.pixels, np.asarray(sparse).ravel(), iterations,
-                               energy, smoothed_alpha, align, None, stats, on_rays)
+                               energy, smoothed_alpha, "field" if field else align, stats, on_rays,
+                               align_ratio=sample_ratio_field(depth_pred, sparse).ravel() if field else None)
     return arrays, before, after
 
 

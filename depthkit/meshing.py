@@ -66,8 +66,13 @@ def _split_by_object(tri: np.ndarray, owner: np.ndarray) -> dict[int, MeshArrays
     return out
 
 
-def grid_triangles(objects: np.ndarray, depth: np.ndarray, max_jump: float = 0.0) -> dict[int, MeshArrays]:
+def grid_triangles(objects: np.ndarray, depth: np.ndarray, max_jump: float = 0.0,
+                   step: int = 1) -> dict[int, MeshArrays]:
     """Image-lattice triangulation of every object of `objects` (H×W ids, −1 = no vertex) at once.
+
+    With `step` > 1 the lattice keeps every `step`-th pixel in u and v (rows and columns
+    0, step, 2·step, ...): about step² times fewer vertices; a strip of up to step − 1
+    pixels along each mask border is then left without triangles.
 
     Each 2×2 pixel block whose four pixels belong to one object gives two triangles
     (split along the diagonal with the smaller depth difference); a block with exactly
@@ -80,6 +85,13 @@ def grid_triangles(objects: np.ndarray, depth: np.ndarray, max_jump: float = 0.0
     (6, 4)
     """
     objects = np.asarray(objects)
+    if step > 1:
+        h, w = objects.shape
+        coarse = grid_triangles(objects[::step, ::step], np.asarray(depth)[::step, ::step], max_jump)
+        wc = (w + step - 1) // step
+        for arr in coarse.values():
+            arr.pixels = (arr.pixels // wc) * step * w + (arr.pixels % wc) * step
+        return coarse
     h, w = objects.shape
     if h < 2 or w < 2:
         return {}
@@ -211,13 +223,13 @@ def cloud_pixel_index(points: np.ndarray, intrinsics) -> np.ndarray:
 
 
 def triangulate_clouds(clouds: dict, cloud_pixels: dict | None, intrinsics, method: str = "grid",
-                       max_jump: float = 0.0, max_edge: float = 1.5) -> tuple[dict, dict]:
+                       max_jump: float = 0.0, max_edge: float = 1.5, step: int = 1) -> tuple[dict, dict]:
     """Per-object Open3D meshes from per-object point clouds on the image lattice.
 
     `cloud_pixels` gives each cloud point's flat pixel index (as `project.pinhole` writes
     it); for a cloud without it, points are projected with `intrinsics` (a pixel claimed
     twice keeps the first point). `method` is "grid" (`grid_triangles`) or "delaunay"
-    (`delaunay_triangles`). Returns ({object id: TriangleMesh with the clouds' colours},
+    (`delaunay_triangles`); `step` is the grid's lattice spacing in pixels. Returns ({object id: TriangleMesh with the clouds' colours},
     {object id: (V,) int64 flat pixel index per vertex}); objects whose points make no
     triangle (one-pixel objects, lines) get no mesh.
     """
@@ -244,7 +256,7 @@ def triangulate_clouds(clouds: dict, cloud_pixels: dict | None, intrinsics, meth
     objects = owner.reshape(h, w)
     z = depth.reshape(h, w)
     if method == "grid":
-        arrays = grid_triangles(objects, z, max_jump=max_jump)
+        arrays = grid_triangles(objects, z, max_jump=max_jump, step=step)
     elif method == "delaunay":
         arrays = delaunay_triangles(objects, z, max_edge=max_edge, max_jump=max_jump)
     else:

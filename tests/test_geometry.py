@@ -190,3 +190,61 @@ def test_doctests_of_the_mesh_modules(name):
 
     result = doctest.testmod(importlib.import_module(name), optionflags=doctest.ELLIPSIS)
     assert result.attempted > 0 and result.failed == 0
+
+
+def test_grid_step_keeps_every_other_pixel_and_their_flat_indices():
+    depth = plane_depth()
+    h, w = depth.shape
+    arr = grid_triangles(np.zeros(depth.shape, int), depth, step=2)[0]
+    u, v = arr.pixels % w, arr.pixels // w
+    assert np.all(u % 2 == 0) and np.all(v % 2 == 0)
+    assert arr.n_vertices == ((h + 1) // 2) * ((w + 1) // 2)
+    assert len(arr.triangles) == 2 * ((h + 1) // 2 - 1) * ((w + 1) // 2 - 1)
+    # the coarse mesh is the backprojection of those pixels: raycasting it returns the plane's depth
+    mesh = to_open3d_mesh(backproject(depth, K).reshape(-1, 3)[arr.pixels], arr.triangles)
+    out, _, hit = raycast_depth({0: mesh}, K)
+    # rays through lattice pixels meet vertices and edges exactly: Open3D misses some (the rasterizers fill them)
+    assert hit[: h - 2, : w - 2].mean() > 0.6
+    # depth is linear in the pixel coordinates here, but the mesh interpolates 3-D points: close, not exact
+    assert np.abs(out[hit] - depth[hit]).max() < 2e-3
+
+
+def test_snap_samples_moves_a_sample_to_its_own_objects_nearest_vertex_at_its_ratio():
+    from depthkit.deformation import snap_samples
+
+    h, w = 6, 8
+    pred = np.full((h, w), 2.0)
+    owner = np.zeros((h, w), int)
+    owner[:, 4:] = 1
+    vertices = {0: np.array([0 * w + 0, 2 * w + 2]), 1: np.array([2 * w + 4, 2 * w + 6])}
+    sparse = np.zeros((h, w))
+    sparse[2, 2] = 2.2   # on a vertex of object 0: unchanged
+    sparse[3, 3] = 2.4   # object 0, next to its vertex (2, 2) and to object 1's (2, 4): goes to its own
+    sparse[2, 5] = 1.8   # object 1, between its two vertices: the first (equal distances) gets it
+    out = snap_samples(sparse, pred, owner, vertices, radius=2.0).reshape(h, w)
+    assert out[2, 2] == pytest.approx(2.0 * (1.1 + 1.2) / 2)  # two samples on one vertex: mean ratio
+    assert out[2, 4] + out[2, 6] == pytest.approx(1.8)
+    assert np.count_nonzero(out) == 2
+    alone = np.zeros((h, w))
+    alone[2, 2] = 2.2
+    assert snap_samples(alone, pred, owner, vertices).reshape(h, w)[2, 2] == 2.2  # bit for bit
+    far = np.zeros((h, w))
+    far[5, 0] = 2.2  # 3 px from object 0's vertices: dropped with radius 2
+    assert not snap_samples(far, pred, owner, vertices, radius=2.0).any()
+
+
+def test_context_agrees_tells_an_object_misplaced_on_its_own():
+    from depthkit.deformation import context_agrees
+
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(0, 60, size=(160, 2))
+    owner = (pts[:, 0] > 30).astype(int) + 2 * (pts[:, 1] > 30)
+    ratio = np.full(len(pts), 1.05)
+    # object 0: its samples scatter by 3 % around its surroundings' ratio (e.g. blur at its borders)
+    ratio[owner == 0] *= np.exp(0.03 * rng.standard_normal(int((owner == 0).sum())))
+    # object 3: 10 % off on its own, with the same scatter
+    ratio[owner == 3] *= 1.1 * np.exp(0.03 * rng.standard_normal(int((owner == 3).sum())))
+    agree = context_agrees(pts, ratio, owner)
+    assert agree[0] is True   # the surroundings predict its samples better than its own scatter does
+    assert agree[3] is False  # the surroundings are 10 % off for it
+    assert context_agrees(pts[:1], ratio[:1], owner[:1]) == {int(owner[0]): False}  # nothing around it

@@ -1,24 +1,39 @@
 """`deform.smd`: semantic mesh deformation — ARAP of each object's mesh onto its own samples.
 
 Reads `meshes` (+ `frame.aux["mesh_pixels"]`, else vertices are projected to find their
-pixels), `sparse`, and `depth_pred` when a correction field is asked for; writes
-`meshes_deformed` (same vertex order and triangles as `meshes`) and
-`frame.aux["deformed_mesh_pixels"]` (= the input's vertex pixels) and, with a correction
-field, `frame.aux["correction_ratio"]` (H×W deformed/predicted depth ratio that
-`rasterize.*` with `fallback: vertices` applies to pixels no vertex covers).
+pixels), `sparse`, `depth_pred` and `frame.aux["object_map"]` (from `project.pinhole`:
+which object owns each sample); writes `meshes_deformed` (same vertex order and triangles
+as `meshes`), `frame.aux["deformed_mesh_pixels"]` (= the input's vertex pixels) and, when
+a correction field was computed, `frame.aux["correction_ratio"]` (H×W, the interpolated
+sample/prediction ratio of every sample, `depthkit.deformation.sample_ratio_field`, or the
+GMD ratio) and `frame.aux["kept_vertices"]` ({object id: (V,) bool}, vertices ARAP did not
+move; only with `sampleless` field/gmd).
 
-Each connected component of a mesh is deformed (Open3D ARAP, cotangent weights) only if
-it holds an anchor; the others are kept — Open3D would collapse them silently. With
-`sampleless: keep` (the paper's choice, default) a mesh without any sample is an
-identical copy of the input. `sampleless: field` scales such vertices along their rays by
-an inverse-distance interpolation of the sample/prediction ratios; `sampleless: gmd` by
-the ratio of a whole-frame ARAP (GMD) result (one more ARAP solve, slower).
-`min_anchors` (with field/gmd) sends meshes with fewer anchors than that to the field too:
-one or two samples on a small object are a noisy estimate of its placement.
-`align` fits each object's depth scale (and offset) to its anchors before ARAP;
+What each output carries:
+- `meshes_deformed`: the ARAP result. Each connected component of a mesh is deformed
+  (Open3D ARAP, cotangent weights) only if it holds an anchor; every other component, and
+  every mesh of an object without a sample, is an identical copy of the input (Open3D would
+  collapse them silently; the paper leaves them unchanged).
+- the depth map (`rasterize.*`): the deformed meshes, and for the parts marked in
+  `kept_vertices` (`sampleless: field`, the default) the prediction-relative correction of
+  the surrounding samples: their depth × `correction_ratio`. `sampleless: keep` is the
+  paper's behaviour (their depth stays the prediction).
+
+Before ARAP each mesh is moved towards its anchors (`align`; ARAP keeps local shape and
+metric size, so it cannot fix scale by itself). `auto` (default) chooses per object between
+two starts: `field`, the ratio field of every sample in the frame, when the other objects'
+samples predict this object's samples at least as well as its own samples predict each
+other (leave one out; `depthkit.deformation.context_agrees`): the object moves with its
+surroundings; else `own_field`, the same interpolation of the object's own samples only:
+the object is misplaced on its own. ARAP then meets every anchor exactly. The paper:
+`align: none, sampleless: keep` (and `triangulate.grid` `step: 1`).
+
+A sample with no vertex at its pixel (a coarse `triangulate.grid` lattice, a mask border)
+anchors the nearest vertex of its own object within `snap_radius` pixels, at its own
+sample/prediction ratio (`depthkit.deformation.snap_samples`).
 `on_rays` (default) puts each deformed vertex back on its own pixel's ray.
 `frame.log["deform"]`: counts of meshes, components, anchors, failures, collapsed
-vertices (reverted) and the seconds spent inside Open3D's ARAP.
+vertices (reverted), objects per chosen start, and the seconds spent inside Open3D's ARAP.
 """
 from __future__ import annotations
 
@@ -26,14 +41,15 @@ import time
 
 import numpy as np
 
-from depthkit.deformation import (ARAP_PARAMS, DeformStats, arap_options, deform_vertices, gmd_ratio,
-                                  sample_ratio_field)
+from depthkit.deformation import (ALIGN_MODES, ARAP_PARAMS, DeformStats, arap_options, context_agrees,
+                                  deform_vertices, gmd_ratio, sample_ratio_field, snap_samples)
 from depthkit.errors import DataError
 from depthkit.frame import Frame
 from depthkit.geometry import mesh_pixels
 from depthkit.meshing import copy_mesh
 from depthkit.plugin import Param, Plugin
 from depthkit.registry import register
+
 
 @register("deform")
 class SemanticMeshDeformation(Plugin):
@@ -42,50 +58,86 @@ class SemanticMeshDeformation(Plugin):
     name = "smd"
     requires = ("meshes",)
     provides = ("meshes_deformed",)
-    params = ARAP_PARAMS + (
-        Param("sampleless", str, "keep", "vertices no sample reaches: keep (paper), field (interpolated "
-              "sample ratios) or gmd (ratio of a whole-frame ARAP)", choices=("keep", "field", "gmd")),
-        Param("min_anchors", int, 1, "with sampleless field/gmd, meshes with fewer anchors than this take the "
-              "field too instead of ARAP", minimum=1),
+    params = tuple(p for p in ARAP_PARAMS if p.name != "align") + (
+        Param("align", str, "auto", "start of each object's ARAP: auto (field or own_field, whichever predicts "
+              "the object's samples better), field (ratio field of every sample), own_field (of the object's own "
+              "samples), scale, scale_offset or none (the paper)", choices=ALIGN_MODES),
+        Param("sampleless", str, "field", "depth of what no anchor reaches (meshes stay identical either way): "
+              "field (x the interpolated sample ratios), gmd (x the ratio of a whole-frame ARAP) or keep (the "
+              "prediction, the paper)", choices=("keep", "field", "gmd")),
+        Param("min_anchors", int, 1, "meshes with fewer anchors than this are not deformed (treated as "
+              "sample-less)", minimum=1),
+        Param("snap_radius", float, 2.0, "a sample with no vertex at its pixel anchors the nearest vertex of its "
+              "own object within this many pixels, at its own depth ratio; 0 = only samples on a vertex",
+              minimum=0.0),
     )
 
     def run(self, frame: Frame) -> None:
         opts = arap_options(self)
-        ratio = None
+        align, sampleless = self["align"], self["sampleless"]
+        needs_field = sampleless != "keep" or align in ("field", "auto")
+        if (needs_field or align == "own_field") and frame.depth_pred is None:
+            raise DataError(f"deform.smd: align={align}, sampleless={sampleless} needs depth_pred "
+                            "(add a predict stage)")
         t0 = time.perf_counter()
-        if self["sampleless"] != "keep":
-            if frame.depth_pred is None:
-                raise DataError(f"deform.smd: sampleless={self['sampleless']} needs depth_pred (add a predict stage)")
-            if self["sampleless"] == "field":
-                ratio = sample_ratio_field(frame.depth_pred, frame.sparse).ravel()
-            else:
+        ratio = None
+        if needs_field:
+            if sampleless == "gmd":
                 ratio = gmd_ratio(frame.depth_pred, frame.sparse, frame.intrinsics, **opts).ravel()
+            else:
+                ratio = sample_ratio_field(frame.depth_pred, frame.sparse).ravel()
+        owner = frame.aux.get("object_map")
+        modes = self._starts(frame, owner) if align == "auto" else {}
         t_field = time.perf_counter() - t0
+        pixels = {oid: mesh_pixels(frame, oid, m) for oid, m in frame.meshes.items()}
+        if self["snap_radius"] > 0 and owner is not None and frame.depth_pred is not None:
+            sparse = snap_samples(frame.sparse, frame.depth_pred, owner, pixels, self["snap_radius"])
+        else:
+            sparse = frame.sparse.ravel()
         stats = DeformStats()
-        sparse = frame.sparse.ravel()
-        out, pixels_out, untouched = {}, {}, 0
+        out, kept, untouched = {}, {}, 0
         for oid in sorted(frame.meshes):
             mesh = frame.meshes[oid]
-            pix = mesh_pixels(frame, oid, mesh)
-            new, anchored = deform_vertices(np.asarray(mesh.vertices), np.asarray(mesh.triangles), pix, sparse,
-                                            fallback_ratio=ratio, stats=stats, min_anchors=self["min_anchors"],
-                                            **opts)
+            new, moved = deform_vertices(np.asarray(mesh.vertices), np.asarray(mesh.triangles), pixels[oid], sparse,
+                                         align_ratio=ratio, stats=stats, min_anchors=self["min_anchors"],
+                                         width=frame.shape[1], **{**opts, "align": modes.get(oid, align)})
             result = copy_mesh(mesh)
-            if anchored or ratio is not None:
+            if moved.any():
                 import open3d as o3d
 
                 result.vertices = o3d.utility.Vector3dVector(new)
             else:
                 untouched += 1
+            if not moved.all():
+                kept[oid] = ~moved
             out[oid] = result
-            pixels_out[oid] = pix
         frame.meshes_deformed = out
-        frame.aux["deformed_mesh_pixels"] = pixels_out
+        frame.aux["deformed_mesh_pixels"] = pixels
         if ratio is not None:
             frame.aux["correction_ratio"] = ratio.reshape(frame.shape).astype(np.float32)
         else:
             frame.aux.pop("correction_ratio", None)
+        if sampleless != "keep":
+            frame.aux["kept_vertices"] = kept
+        else:
+            frame.aux.pop("kept_vertices", None)
         log = stats.to_dict()
         log["meshes_unchanged"] = untouched
         log["field_seconds"] = round(t_field, 4)
+        if modes:
+            log["starts"] = {m: sum(1 for v in modes.values() if v == m) for m in ("field", "own_field")}
         frame.log["deform"] = log
+
+    @staticmethod
+    def _starts(frame: Frame, owner) -> dict[int, str]:
+        """{object id: "field" or "own_field"} for `align: auto` (objects absent: "field")."""
+        if owner is None:
+            return {}
+        flat_sparse, flat_pred = frame.sparse.ravel(), frame.depth_pred.ravel()
+        sp = np.flatnonzero((flat_sparse > 0) & (flat_pred > 0) & (owner.ravel() >= 0))
+        if sp.size == 0:
+            return {}
+        w = frame.shape[1]
+        agree = context_agrees(np.stack([sp % w, sp // w], axis=1), flat_sparse[sp] / flat_pred[sp],
+                               owner.ravel()[sp])
+        return {oid: "field" if a else "own_field" for oid, a in agree.items()}

@@ -11,12 +11,20 @@ pixel's own deformed vertex; else the prediction × the deform stage's
 prediction as is, the paper's choice) or "zero". On the NYU benchmark (`benchmarks/smd.py`)
 "vertices" beats "prediction" clearly at object boundaries, where about 7 % of the pixels
 sit on mesh borders that rays graze and miss.
+Pixels whose ray hits a part of a mesh that the deform stage kept as it was and marked
+(`frame.aux["kept_vertices"]`, `deform.smd` with `sampleless: field`) take the
+prediction-relative correction: their depth × `frame.aux["correction_ratio"]`.
+With `detail: prediction` (default) a hit's depth is the prediction × the hit triangle's
+interpolated deformed/input depth ratio (needs `meshes`, the undeformed meshes in the same
+vertex order): on a coarse lattice (`triangulate.grid` `step` > 1) the prediction's detail
+between vertices is kept, and where nothing was corrected the depth is the prediction
+exactly; `detail: mesh` is the ray's z on the deformed mesh.
 `frame.log["rasterize"]`: pixel counts (covered, from_vertices, from_prediction, empty).
 """
 from __future__ import annotations
 
 from depthkit.frame import Frame
-from depthkit.geometry import FALLBACKS, raycast_depth, store_depth
+from depthkit.geometry import FALLBACKS, kept_vertices, raycast_flagged, store_depth
 from depthkit.plugin import Param, Plugin
 from depthkit.registry import register
 
@@ -29,8 +37,18 @@ class RaycastRasterizer(Plugin):
     requires = ("meshes_deformed",)
     provides = ("depth", "object_ids")
     params = (Param("fallback", str, "vertices", "pixels no ray hits: vertices (own deformed vertex, then "
-                    "corrected prediction), prediction or zero", choices=FALLBACKS),)
+                    "corrected prediction), prediction or zero", choices=FALLBACKS),
+              Param("detail", str, "prediction", "depth of a hit: prediction (the prediction x the hit triangle's "
+                    "interpolated deformed/input depth ratio: keeps the prediction's detail between vertices) "
+                    "or mesh (the ray's z on the deformed mesh)", choices=("prediction", "mesh")))
 
     def run(self, frame: Frame) -> None:
-        depth, ids, hit = raycast_depth(frame.meshes_deformed, frame.intrinsics)
-        store_depth(frame, depth, ids, hit, self["fallback"])
+        import numpy as np
+
+        kept = kept_vertices(frame)
+        depth, ids, hit, flagged = raycast_flagged(frame.meshes_deformed, frame.intrinsics, kept)
+        if self["detail"] == "prediction" and frame.depth_pred is not None and frame.meshes:
+            ratio, _, _, _ = raycast_flagged(frame.meshes_deformed, frame.intrinsics, None, frame.meshes)
+            use = hit & (ratio > 0) & (frame.depth_pred > 0)
+            depth[use] = (frame.depth_pred[use] * ratio[use]).astype(np.float32)
+        store_depth(frame, depth, ids, hit, self["fallback"], flagged=flagged)

@@ -5,11 +5,13 @@ vertices are projected to find each vertex's pixel) and `depth_pred` for the fal
 writes `depth` (the deformed vertex's z, metres) and `object_ids`. Pixels without a
 vertex take `fallback`: "corrected" (default: the prediction × the deform stage's
 `frame.aux["correction_ratio"]` when it left one, else the prediction), "prediction" or "zero".
+Vertices the deform stage kept and marked (`frame.aux["kept_vertices"]`) have their depth
+multiplied by that ratio too.
 """
 from __future__ import annotations
 
 from depthkit.frame import Frame
-from depthkit.geometry import deformed_pixels, splat_vertices, store_depth
+from depthkit.geometry import deformed_pixels, kept_vertices, splat_vertices, store_depth
 from depthkit.plugin import Param, Plugin
 from depthkit.registry import register
 
@@ -25,6 +27,7 @@ class VertexRasterizer(Plugin):
                     "deform stage's correction ratio), prediction or zero", choices=("corrected", "prediction", "zero")),)
 
     def run(self, frame: Frame) -> None:
-        depth, ids = splat_vertices(frame.meshes_deformed, deformed_pixels(frame), frame.shape)
+        depth, ids, flagged = splat_vertices(frame.meshes_deformed, deformed_pixels(frame), frame.shape,
+                                             kept_vertices(frame) or {})
         mode = "vertices" if self["fallback"] == "corrected" else self["fallback"]
-        store_depth(frame, depth, ids, depth > 0, mode, splat=(depth.copy(), ids.copy()))
+        store_depth(frame, depth, ids, depth > 0, mode, splat=(depth.copy(), ids.copy()), flagged=flagged)

@@ -6,6 +6,12 @@ the points); writes `meshes` {object id: TriangleMesh with vertex colours} and
 Each 2×2 pixel block inside one mask gives two triangles, a block with three mask
 pixels one; only referenced pixels become vertices (isolated pixels and one-pixel
 objects get none). Far cheaper than Delaunay and the same topology for full masks.
+
+`step` (default 2) keeps a vertex every `step` pixels in u and v: about step² fewer vertices
+and ARAP unknowns. `deform.smd` snaps samples to the nearest vertex of their object and
+`rasterize.raycast` still gives every pixel a depth (the prediction × the interpolated
+correction), so on `benchmarks/smd.py` step 2 was as accurate as step 1 at a third of the
+time; `step: 1` is the paper's per-pixel mesh.
 """
 from __future__ import annotations
 
@@ -25,9 +31,11 @@ class GridTriangulator(Plugin):
     params = (
         Param("max_jump", float, 0.0, "drop triangles whose corner depths differ by more than this fraction "
               "(max/min - 1); 0 keeps all", minimum=0.0),
+        Param("step", int, 2, "lattice spacing in pixels: a vertex every `step` pixels in u and v (about "
+              "step^2 fewer vertices; rasterize.raycast still gives every pixel a depth)", minimum=1, maximum=64),
     )
 
     def run(self, frame: Frame) -> None:
         meshes, pixels = triangulate_clouds(frame.clouds, frame.aux.get("cloud_pixels"), frame.intrinsics,
-                                            method="grid", max_jump=self["max_jump"])
+                                            method="grid", max_jump=self["max_jump"], step=self["step"])
         store_meshes(frame, meshes, pixels, "grid")

@@ -8,7 +8,7 @@ from smd_scene import run, scene
 
 def test_copies_are_identical_and_independent():
     frame, _, _ = scene()
-    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {}), ("deform", "none", {}))
+    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {"step": 1}), ("deform", "none", {}))
     assert frame.meshes_deformed.keys() == frame.meshes.keys()
     for oid, mesh in frame.meshes.items():
         copy = frame.meshes_deformed[oid]

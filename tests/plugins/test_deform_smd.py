@@ -49,8 +49,12 @@ def test_objects_without_samples_are_identical_copies():
     assert np.array_equal(np.asarray(a.vertex_colors), np.asarray(b.vertex_colors))
     assert frame.log["deform"]["meshes_unchanged"] == 1
     ring = labels == 2
-    assert np.allclose(frame.depth[ring & (frame.object_ids == 2)], frame.depth_pred[ring & (frame.object_ids == 2)],
-                       atol=1e-4)
+    # the default corrects the depth of the ring (sampleless: field); the paper's keep leaves the prediction
+    assert frame.log["rasterize"]["kept_vertices_corrected"] > 0
+    paper, _, _ = scene(sample_pixels=pix)
+    run(paper, *SMD(sampleless="keep"))
+    hit = ring & (paper.object_ids == 2)
+    assert hit.any() and np.allclose(paper.depth[hit], paper.depth_pred[hit], atol=1e-4)
 
 
 def test_anchorless_component_of_an_object_is_kept():
@@ -90,11 +94,14 @@ def test_sampleless_objects_can_take_the_surrounding_correction(mode, gain):
     pix = [(u, v) for v in range(0, H, 3) for u in range(0, W, 3) if labels[v, u] != 2]
     ring = labels == 2
     keep, _, _ = scene(scale=1.08, sample_pixels=pix)
-    run(keep, *SMD())
+    run(keep, *SMD(sampleless="keep"))
     frame, _, _ = scene(scale=1.08, sample_pixels=pix)
     run(frame, *SMD(sampleless=mode))
     assert mae(frame, depth, ring) < gain * mae(keep, depth, ring)
-    assert frame.log["deform"]["meshes_unchanged"] == 0
+    # the sample-less mesh itself stays an identical copy: only the depth map takes the correction
+    assert np.array_equal(np.asarray(frame.meshes_deformed[2].vertices), np.asarray(frame.meshes[2].vertices))
+    assert frame.log["deform"]["meshes_unchanged"] == 1
+    assert frame.log["rasterize"]["kept_vertices_corrected"] > 0
 
 
 def test_on_rays_keeps_vertices_on_their_pixel_rays():
@@ -250,3 +257,30 @@ def test_duplicate_samples_at_one_pixel_keep_the_last():
     run(frame, *CHAIN)
     check_meshes(frame)
     assert frame.depth[12, 12] == pytest.approx(depth[12, 12], abs=1e-4)
+
+
+def test_auto_start_gives_an_object_misplaced_on_its_own_its_own_correction():
+    _, depth, labels = scene()
+    pix = [(u, v) for v in range(1, H, 3) for u in range(1, W, 3)]
+    errs = {}
+    for align in ("auto", "field"):
+        frame, _, _ = scene(scale=1.0, sample_pixels=pix)
+        pred = depth * np.where(labels == 1, 1.1, 1.0)  # only the box is misplaced
+        frame.set_depth_pred(pred.astype(np.float32))
+        run(frame, *SMD(align=align))
+        check_meshes(frame)
+        errs[align] = mae(frame, depth, labels == 1)
+        if align == "auto":
+            assert frame.log["deform"]["starts"]["own_field"] >= 1
+            assert mae(frame, depth, labels == 0) < 1e-3  # the background is not pulled by the box
+    assert errs["auto"] < 0.01 and errs["auto"] <= errs["field"]
+
+
+def test_coarse_lattice_anchors_off_lattice_samples_by_snapping():
+    frame, depth, _ = scene(scale=1.08)
+    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {"step": 2}), ("deform", "smd", {"snap_radius": 0}))
+    no_snap = frame.log["deform"]["anchors"]
+    frame2, _, _ = scene(scale=1.08)
+    run(frame2, *CHAIN)
+    assert frame2.log["deform"]["anchors"] > no_snap
+    assert mae(frame2, depth) < 0.3 * float(np.abs(frame2.depth_pred - depth).mean())

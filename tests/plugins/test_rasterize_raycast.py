@@ -6,7 +6,7 @@ import pytest
 
 from smd_scene import run, scene
 
-UNDEFORMED = (("project", "pinhole", {}), ("triangulate", "grid", {}), ("deform", "none", {}))
+UNDEFORMED = (("project", "pinhole", {}), ("triangulate", "grid", {"step": 1}), ("deform", "none", {}))
 
 
 def test_undeformed_meshes_give_back_the_prediction_and_the_labels():
@@ -26,7 +26,7 @@ def test_fallbacks_fill_every_pixel_with_valid_prediction(fallback):
     assert np.all(frame.depth > 0)
     assert np.allclose(frame.depth, frame.depth_pred, atol=1e-4)
     if fallback == "vertices":
-        assert frame.log["rasterize"]["from_vertices"] > 0
+        assert frame.log["rasterize"]["from_own_vertex"] > 0
         assert np.array_equal(frame.object_ids, labels)  # every pixel has its own vertex here
 
 
@@ -46,7 +46,7 @@ def test_pixels_without_vertex_take_the_deform_stages_correction():
     lab = labels.copy()
     lab[25, 5] = 7  # a one-pixel object: no triangle, no vertex
     frame.set_labels(lab)
-    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {}), ("deform", "smd", {"sampleless": "field"}),
+    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {"step": 1}), ("deform", "smd", {"sampleless": "field"}),
         ("rasterize", "raycast", {}))
     ratio = frame.aux["correction_ratio"]
     assert frame.depth[25, 5] == pytest.approx(frame.depth_pred[25, 5] * ratio[25, 5], rel=1e-5)

@@ -8,7 +8,7 @@ from smd_scene import W, run, scene
 
 def test_vertex_depths_land_on_their_own_pixels():
     frame, depth, labels = scene(scale=1.08)
-    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {}), ("deform", "smd", {}),
+    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {"step": 1}), ("deform", "smd", {"sampleless": "keep"}),
         ("rasterize", "vertices", {"fallback": "zero"}))
     for oid, mesh in frame.meshes_deformed.items():
         pix = frame.aux["deformed_mesh_pixels"][oid]
@@ -21,7 +21,7 @@ def test_vertex_depths_land_on_their_own_pixels():
 
 def test_missing_pixel_map_is_recovered_by_projection():
     frame, _, _ = scene()
-    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {}), ("deform", "none", {}))
+    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {"step": 1}), ("deform", "none", {}))
     frame.aux.pop("deformed_mesh_pixels")
     frame.aux.pop("mesh_pixels")
     run(frame, ("rasterize", "vertices", {}))

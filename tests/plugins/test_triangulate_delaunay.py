@@ -11,7 +11,7 @@ def test_same_topology_as_grid_on_these_masks():
     run(frame, ("project", "pinhole", {}), ("triangulate", "delaunay", {}))
     tri_d = {k: len(m.triangles) for k, m in frame.meshes.items()}
     frame2, _, _ = scene()
-    run(frame2, ("project", "pinhole", {}), ("triangulate", "grid", {}))
+    run(frame2, ("project", "pinhole", {}), ("triangulate", "grid", {"step": 1}))
     tri_g = {k: len(m.triangles) for k, m in frame2.meshes.items()}
     assert tri_d == tri_g
     assert frame.log["triangulate"]["method"] == "delaunay"

@@ -8,7 +8,7 @@ from smd_scene import W, run, scene
 
 def test_meshes_per_object_with_colours_and_vertex_pixels():
     frame, _, labels = scene()
-    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {}))
+    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {"step": 1}))
     assert set(frame.meshes) == {0, 1, 2}
     for oid, mesh in frame.meshes.items():
         pix = frame.aux["mesh_pixels"][oid]
@@ -25,7 +25,7 @@ def test_meshes_per_object_with_colours_and_vertex_pixels():
 
 def test_ring_mask_keeps_its_hole():
     frame, _, _ = scene()
-    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {}))
+    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {"step": 1}))
     pix = frame.aux["mesh_pixels"][2]
     tri = pix[np.asarray(frame.meshes[2].triangles)]
     u, v = tri % W, tri // W
@@ -38,7 +38,7 @@ def test_one_pixel_objects_and_isolated_pixels_get_no_mesh():
     lab = labels.copy()
     lab[25, 5] = 7  # a one-pixel object
     frame.set_labels(lab)
-    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {}))
+    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {"step": 1}))
     assert 7 in frame.clouds and 7 not in frame.meshes
     assert frame.log["triangulate"]["points_without_vertex"] >= 1
 
@@ -48,7 +48,7 @@ def test_max_jump_splits_a_mesh_across_a_depth_step():
     pred = frame.depth_pred.copy()
     pred[:, 20:][labels[:, 20:] == 0] += 1.0  # a 1 m step inside the background object
     frame.set_depth_pred(pred)
-    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {"max_jump": 0.1}))
+    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {"max_jump": 0.1, "step": 1}))
     pix = frame.aux["mesh_pixels"][0]
     tri = pix[np.asarray(frame.meshes[0].triangles)]
     u = tri % W
