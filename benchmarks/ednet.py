@@ -44,27 +44,35 @@ SPEED_SPECS = [
 
 
 def speed_table(repeats: int = 5) -> list[dict]:
-    """Parameters and median CPU ms per 304×228 frame (batch 1, one thread, no grad)."""
+    """Parameters and median CPU ms per 304×228 frame (batch 1, one thread, no grad).
+
+    Two warm-up passes per model, then the models take turns (round robin) so that load
+    changes on a shared machine spread over all of them.
+    """
     import torch
 
     from depthkit.models.net import DepthCompletionNet, count_parameters
 
     torch.set_num_threads(1)
-    rows = []
+    rgb, sparse, ones = torch.rand(1, 3, 228, 304), torch.zeros(1, 1, 228, 304), torch.ones(1, 1, 228, 304)
+    models, times = [], {}
     for label, spec in SPEED_SPECS:
         torch.manual_seed(0)
         model = DepthCompletionNet(spec).eval()
-        rgb, sparse = torch.rand(1, 3, 228, 304), torch.zeros(1, 1, 228, 304)
-        prior = torch.ones(1, 1, 228, 304) if model.uses_prior else None
-        times = []
-        with torch.no_grad():
-            model(rgb, sparse, prior)
-            for _ in range(repeats):
+        models.append((label, model, ones if model.uses_prior else None))
+    with torch.no_grad():
+        for label, model, prior in models:
+            for _ in range(2):
+                model(rgb, sparse, prior)
+        for _ in range(repeats):
+            for label, model, prior in models:
                 t0 = time.perf_counter()
                 model(rgb, sparse, prior)
-                times.append(1000 * (time.perf_counter() - t0))
-        rows.append({"model": label, "spec": model.spec, "parameters": count_parameters(model), "cpu_ms": statistics.median(times)})
-        print(f"speed: {label}: {rows[-1]['parameters']:,} parameters, {rows[-1]['cpu_ms']:.0f} ms", file=sys.stderr)
+                times.setdefault(label, []).append(1000 * (time.perf_counter() - t0))
+    rows = [{"model": label, "spec": model.spec, "parameters": count_parameters(model), "cpu_ms": statistics.median(times[label])}
+            for label, model, _ in models]
+    for r in rows:
+        print(f"speed: {r['model']}: {r['parameters']:,} parameters, {r['cpu_ms']:.0f} ms", file=sys.stderr)
     return rows
 
 
@@ -101,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     out: dict = {"data": args.data, "samples": args.samples, "seed": args.seed, "rows": []}
     predictors = [("linear interpolation", {"stage": "predict", "plugin": "linear"})]
     for item in args.checkpoint:
-        label, _, path = item.partition("=")
+        label, _, path = item.rpartition("=")
         predictors.append((label, predict_stage(path)))
     ds = open_dataset(args.data, protocol="auto", limit=args.limit)
     for label, stage in predictors:

@@ -232,7 +232,6 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
                 count += 1
                 bar.update(loss=total / count)
         sched.step()
-        last_epoch_seconds = time.perf_counter() - t0
         if dist.main:
             val = evaluate_batches(model, loader(val_set, [[i] for i in range(len(val_set))]), device) if val_idx else {}
             row = {"epoch": epoch + 1, "train_loss": total / max(count, 1), "lr": opt.param_groups[0]["lr"],
@@ -251,6 +250,7 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
                 shown = " ".join(f"{k} {row[k]:.4f}" for k in ("train_loss", "val_mae", "val_rmse") if k in row)
                 print(f"depthkit train: epoch {epoch + 1}/{cfg.epochs} {shown} ({row['epoch_seconds']:.0f} s)", file=sys.stderr)
         barrier(dist)
+        last_epoch_seconds = time.perf_counter() - t0  # training + validation + writing
     result.update({"last_epoch": epoch + 1 if cfg.epochs > start_epoch else start_epoch, "rows": log.rows,
                    "weights_checksum": weights_checksum(model), "world_size": dist.world_size, "rank": dist.rank})
     result.setdefault("best", next((r for r in log.rows if r.get(f"val_{cfg.val_metric}", r["train_loss"]) == best), None) if log.rows else None)

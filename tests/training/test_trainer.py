@@ -98,3 +98,8 @@ def test_cuda_without_cuda_is_a_one_line_error(tmp_path):
 def test_data_key_required_without_a_dataset(tmp_path):
     with pytest.raises(UsageError, match="data"):
         train(_cfg(tmp_path))
+
+
+def test_max_minutes_stops_between_epochs(tmp_path):
+    result = train(_cfg(tmp_path, epochs=5, max_minutes=1e-6), dataset=SyntheticDataset(8, width=56, height=40))
+    assert result["last_epoch"] == 1 and len(result["rows"]) == 1
