@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
-from depthkit.errors import DataError, UsageError
-from depthkit.frame import FRAME_FIELDS, Frame
+from depthkit.errors import UsageError
+from depthkit.frame import Frame
 from depthkit.plugin import Plugin
 from depthkit.registry import STAGES, get, registry
 
@@ -217,10 +217,3 @@ def _providers_of(fields: list[str]) -> str:
 
     names = [p.qualified_name() for p in list_plugins() if set(fields) & set(p.provides)]
     return ", ".join(names[:3])
-
-
-def check_field_names(names: Iterable[str], where: str) -> None:
-    """Plugin authors' guard: every requires/provides entry must be a Frame field."""
-    bad = [n for n in names if n not in FRAME_FIELDS]
-    if bad:
-        raise DataError(f"{where}: unknown frame field(s) {', '.join(bad)}")

@@ -37,6 +37,11 @@ class Registry:
             raise TypeError(f"{cls!r} is not a depthkit Plugin subclass")
         if not cls.name:
             raise TypeError(f"{cls.__name__}: a plugin needs a non-empty `name`")
+        from depthkit.frame import FRAME_FIELDS
+
+        bad = [f for f in (*cls.requires, *cls.provides) if f not in FRAME_FIELDS]
+        if bad:  # a typo here would otherwise surface as "requires X, which nothing provides"
+            raise TypeError(f"{cls.__name__}: unknown frame field(s) {', '.join(bad)} in requires/provides")
         cls.stage = self.stage
         existing = self._plugins.get(cls.name)
         if existing is not None and existing is not cls and (existing.__module__, existing.__qualname__) != (cls.__module__, cls.__qualname__):

@@ -47,6 +47,13 @@ def test_register_decorator_and_duplicate_names() -> None:
         reg.register(B)
     with pytest.raises(TypeError):
         reg.register(object)  # type: ignore[arg-type]
+
+    class C(Plugin):
+        name = "c"
+        requires = ("labls",)
+
+    with pytest.raises(TypeError, match="unknown frame field"):
+        reg.register(C)
     with pytest.raises(ValueError, match="unknown stage kind"):
         register("nope")
 
