@@ -58,8 +58,8 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises many kinds on a damaged file
-        reason = f"{err.__class__.__name__}: {err}".splitlines()[0][:160]
-        raise DataError(f"checkpoint {path}: unreadable or corrupt ({reason})") from None
+        # torch's own messages run to paragraphs; the exception type is what helps here
+        raise DataError(f"checkpoint {path}: unreadable or corrupt, not a depthkit checkpoint ({err.__class__.__name__})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise DataError(f"checkpoint {path}: not a depthkit checkpoint (no '{FORMAT}' header)")
     if data.get("format_version") != FORMAT_VERSION:
