@@ -12,6 +12,9 @@ Input B×C×H×W (C = 4: RGB + sparse depth, or 5: + a dense prior), any H, W.
   output stride 32, widths `base_width`·(1, 2, 4, 8)·w.
 - Decoder: four 3×3 transposed convolutions (×2 each, halving the channels, BN, ReLU),
   a 3×3 conv to one channel, and a final bilinear upsampling to H×W.
+- `skips=True` (not in the paper; off by default) adds each encoder stage's output, through
+  a 1×1 convolution, to the decoder feature of the same resolution (U-Net-style, additive),
+  so detail finer than the 1/32 bottleneck reaches the output.
 - EDNet-N counts weight layers as ResNet names do: N = 1 (stem) + 2·blocks + 4
   (deconvolutions) + 1 (head), so at φ=0 EDNet-32/38/44 have 13/16/19 blocks
   (per stage 2-3-5-3, 3-4-6-3, 3-5-7-4).
@@ -63,7 +66,7 @@ class EDNet(nn.Module):
     """EDNet-`variant` scaled by φ; input B×`in_channels`×H×W → B×1×H×W."""
 
     def __init__(self, variant: int = 32, phi: float = 0.0, in_channels: int = 4, base_width: int = 32,
-                 alpha: float = 1.2, beta: float = 1.1, gamma: float = 1.15) -> None:
+                 alpha: float = 1.2, beta: float = 1.1, gamma: float = 1.15, skips: bool = False) -> None:
         super().__init__()
         if variant not in EDNET_BLOCKS:
             raise ValueError(f"EDNet variant must be one of {sorted(EDNET_BLOCKS)}, got {variant}")
@@ -84,6 +87,10 @@ class EDNet(nn.Module):
             stages.append(stage)
         self.stages = nn.Sequential(*stages)
         self.decoder = DeconvDecoder(cin)
+        self.skips: nn.ModuleList | None = None
+        if skips:  # decoder layer i (1/16, 1/8, 1/4, 1/2) <- stage 3, 2, 1 output, stem output
+            sources = [self.widths[2], self.widths[1], self.widths[0], stem_width]
+            self.skips = nn.ModuleList(nn.Conv2d(c, cin >> (i + 1), kernel_size=1, bias=False) for i, c in enumerate(sources))
         self.head = nn.Conv2d(self.decoder.out_channels, 1, kernel_size=3, padding=1)
         init_weights(self)
 
@@ -102,5 +109,16 @@ class EDNet(nn.Module):
         return torch.cat([smooth[:, :3], sparse, smooth[:, 4:]], dim=1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.stages(self.stem(self.rescale_input(x)))
-        return upsample_to(self.head(self.decoder(y)), x.shape[-2:])
+        if self.skips is None:
+            y = self.stages(self.stem(self.rescale_input(x)))
+            return upsample_to(self.head(self.decoder(y)), x.shape[-2:])
+        feats = [self.stem(self.rescale_input(x))]
+        for stage in self.stages:
+            feats.append(stage(feats[-1]))
+        y = feats[-1]
+        for layer, skip, feat in zip(self.decoder.layers, self.skips, (feats[3], feats[2], feats[1], feats[0])):
+            y = layer(y)
+            if y.shape[-2:] != feat.shape[-2:]:  # odd sizes: the ×2 deconvolution overshoots by a pixel
+                y = y[..., : feat.shape[-2], : feat.shape[-1]]
+            y = y + skip(feat)
+        return upsample_to(self.head(y), x.shape[-2:])

@@ -31,7 +31,7 @@ DEFAULT_NORMALISATION: dict[str, Any] = {
 }
 COMMON_DEFAULTS: dict[str, Any] = {"in_channels": 4, "residual": False, "normalisation": DEFAULT_NORMALISATION}
 ARCH_DEFAULTS: dict[str, dict[str, Any]] = {
-    "ednet": {"variant": 32, "phi": 0.0, "base_width": 32, "alpha": 1.2, "beta": 1.1, "gamma": 1.15},
+    "ednet": {"variant": 32, "phi": 0.0, "base_width": 32, "alpha": 1.2, "beta": 1.1, "gamma": 1.15, "skips": False},
     "ma": {"layers": 18},
 }
 
@@ -88,7 +88,7 @@ def build_network(spec: dict[str, Any]) -> nn.Module:
         from depthkit.models.ednet import EDNet
 
         return EDNet(int(spec["variant"]), float(spec["phi"]), int(spec["in_channels"]), int(spec["base_width"]),
-                     float(spec["alpha"]), float(spec["beta"]), float(spec["gamma"]))
+                     float(spec["alpha"]), float(spec["beta"]), float(spec["gamma"]), bool(spec.get("skips", False)))
     from depthkit.models.ma import MaResNet
 
     return MaResNet(int(spec["layers"]), int(spec["in_channels"]))

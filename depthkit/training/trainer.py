@@ -111,9 +111,10 @@ class _MetricsLog:
 
 def _resume_state(path: Path, spec: dict[str, Any]) -> dict[str, Any]:
     from depthkit.models.checkpoint import read_checkpoint
+    from depthkit.models.net import normalise_spec
 
     data = read_checkpoint(path)
-    if data["spec"] != spec:
+    if normalise_spec(data["spec"]) != spec:  # normalised: keys added since the checkpoint take their defaults
         raise DataError(f"checkpoint {path}: its model spec differs from the config's 'model' (resume needs the same architecture)")
     if "training_state" not in data:
         raise DataError(f"checkpoint {path}: holds no training state (an exported model); cannot resume from it")

@@ -61,6 +61,18 @@ def test_resnet_encoder_matches_torchvision_layout():
     assert "layer1.0.bn1.running_mean" in keys
 
 
+@pytest.mark.parametrize("size", [(228, 304), (37, 53), (31, 33)])
+def test_ednet_skips_keep_the_output_shape_and_reach_the_encoder(size):
+    torch.manual_seed(0)
+    net = EDNet(32, phi=0.5, in_channels=4, base_width=8, skips=True)
+    x = torch.rand(2, 4, *size)
+    net(x).sum().backward()
+    assert net(x).shape == (2, 1, *size)
+    assert all(s.weight.grad is not None and s.weight.grad.abs().sum() > 0 for s in net.skips)
+    assert count_parameters(net) > count_parameters(EDNet(32, phi=0.5, in_channels=4, base_width=8))
+    assert normalise_spec({"name": "ednet"})["skips"] is False  # the paper's decoder by default
+
+
 def test_residual_model_starts_at_the_prior():
     model = DepthCompletionNet({"name": "ednet", "base_width": 8, "in_channels": 5, "residual": True}).eval()
     prior = torch.rand(1, 1, 40, 50) * 3 + 1

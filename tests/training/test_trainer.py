@@ -60,6 +60,17 @@ def test_save_load_resume_and_metrics_files(tmp_path, capsys):
         train(_cfg(tmp_path, epochs=4, model={**TINY, "base_width": 8}), dataset=data, resume=True)
 
 
+def test_resume_from_a_checkpoint_written_before_a_spec_key_existed(tmp_path):
+    data = SyntheticDataset(4, width=48, height=32)
+    train(_cfg(tmp_path, epochs=1), dataset=data)
+    path = tmp_path / "run" / "last.pt"
+    raw = torch.load(path, weights_only=False)
+    del raw["spec"]["skips"]  # as written by depthkit before EDNet's `skips` option
+    torch.save(raw, path)
+    resumed = train(_cfg(tmp_path, epochs=2), dataset=data, resume=True)
+    assert [r["epoch"] for r in resumed["rows"]] == [1, 2]
+
+
 def test_edge_loss_five_channels_and_sample_range(tmp_path):
     data = SyntheticDataset(4, width=56, height=40)
     cfg = _cfg(tmp_path, epochs=1, loss="edge_l1", alpha=100.0, edges={"segment": "felzenszwalb", "edge": "canny"},
@@ -103,3 +114,40 @@ def test_data_key_required_without_a_dataset(tmp_path):
 def test_max_minutes_stops_between_epochs(tmp_path):
     result = train(_cfg(tmp_path, epochs=5, max_minutes=1e-6), dataset=SyntheticDataset(8, width=56, height=40))
     assert result["last_epoch"] == 1 and len(result["rows"]) == 1
+
+
+
+@pytest.mark.data
+@pytest.mark.slow
+def test_residual_model_fits_real_frames_at_the_shipped_lr(nyu_train_dir):
+    """5 channels, residual over the linear prior, Adam 3e-4 (the shipped config) fits 4 real frames.
+
+    Regression test: at lr 1e-3 the zero-initialised head (output gain = depth_scale, 10 m)
+    oscillated and the network stayed within a millimetre of its prior for 9 epochs.
+    Samples are fixed here (validation-style draws); with samples redrawn every step the
+    same network does not get below its prior in 160 steps (see the model card).
+    """
+    from depthkit.datasets import open_dataset
+    from depthkit.models.net import DepthCompletionNet
+    from depthkit.training.config import config_from_dict
+    from depthkit.training.data import FrameBatches
+    from depthkit.training.losses import masked_l1
+
+    source = open_dataset(nyu_train_dir, protocol="none")
+    spec = {"name": "ednet", "variant": 32, "base_width": 16, "in_channels": 5, "residual": True}
+    cfg = config_from_dict({"data": "unused", "model": spec, "crop": [152, 112], "samples": 100, "augment": False})
+    items = FrameBatches(source, [0, 200, 400, 600], cfg, False, None, True)
+    batch = {k: torch.stack([items[i][k] for i in range(4)]) for k in ("rgb", "sparse", "gt", "prior")}
+    torch.manual_seed(0)
+    model = DepthCompletionNet(spec)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-4)
+    prior_loss = float(masked_l1(batch["prior"], batch["gt"]))
+    for _ in range(150):
+        opt.zero_grad()
+        loss = masked_l1(model(batch["rgb"], batch["sparse"], batch["prior"]), batch["gt"])
+        loss.backward()
+        opt.step()
+    model.eval()
+    with torch.no_grad():
+        fitted = float(masked_l1(model(batch["rgb"], batch["sparse"], batch["prior"]), batch["gt"]))
+    assert fitted < 0.6 * prior_loss, (fitted, prior_loss)
