@@ -1,10 +1,12 @@
-# Training config of the shipped model samples/models/ednet32-nyu-small.pt (CPU, 2 cores, ~35 min).
+# Training config of the shipped model samples/models/ednet32-nyu-small.pt (CPU, one thread, <= 55 min).
 # Run from the repository root:  depthkit train samples/nyu-ednet-train.yaml
+# The paper's alpha = 100 run beside it (lower validation score, so not shipped):
+#   depthkit train samples/nyu-ednet-train.yaml --set alpha=100 --out runs/ednet32-a100
 data: ../shared/data/nyu_depth_v2_train   # 1048 frames, 4 training scenes, 320x240 (research use only)
 protocol: none                            # keep 320x240: the augmentation crops 304x228 itself
 val_fraction: 0.2                         # holds out the last scene (office_0011, 243 frames)
 val_limit: 60
-out_dir: runs/ednet32-small
+out_dir: runs/ednet32-a1
 model:
   name: ednet
   variant: 32
@@ -13,18 +15,18 @@ model:
   in_channels: 5          # RGB + sparse + linear-interpolation prior
   residual: true          # predict a correction to the prior
 loss: edge_l1
-alpha: 100
+alpha: 1                  # edge weight; 1 = plain L1. Chosen over 100 on validation MAE (model card)
 edges: {segment: felzenszwalb, edge: canny}
 samples: 200
 crop: [304, 228]
 optimizer: adam
-lr: 0.001
+lr: 0.0003                # 1e-3 makes the x10-gain residual head oscillate (see the model card)
 weight_decay: 0.0001
 lr_step: 5
 lr_gamma: 0.8
 batch_size: 16
 epochs: 40
-max_minutes: 35
+max_minutes: 55
 seed: 0
 device: cpu
 threads: 1

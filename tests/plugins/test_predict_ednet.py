@@ -69,3 +69,17 @@ def test_shipped_model_beats_the_sample_mean_on_a_real_frame(nyu_dir):
     _, _, z = frame.sample_pixels
     constant = np.full_like(frame.gt, z.mean())
     assert compute_metrics(frame.depth_pred, frame.gt)["mae"] < compute_metrics(constant, frame.gt)["mae"]
+
+
+@pytest.mark.skipif(not SHIPPED_EDNET.is_file(), reason="the shipped model is not in this checkout")
+def test_shipped_model_was_trained_by_the_shipped_config():
+    """samples/nyu-ednet-train.yaml reproduces the shipped checkpoint's architecture and loss."""
+    from depthkit.models.checkpoint import read_checkpoint
+    from depthkit.models.net import normalise_spec
+    from depthkit.training.config import load_config
+
+    cfg = load_config(SHIPPED_EDNET.parents[1] / "nyu-ednet-train.yaml")
+    stored = read_checkpoint(SHIPPED_EDNET)
+    assert normalise_spec(cfg.model) == normalise_spec(stored["spec"])
+    for key in ("loss", "alpha", "lr", "optimizer", "samples", "batch_size", "seed"):
+        assert stored["config"][key] == getattr(cfg, key), key
