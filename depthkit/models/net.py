@@ -11,7 +11,10 @@ Inputs: RGB B×3×H×W in [0, 1], sparse depth B×1×H×W metres (0 = no sample)
 `in_channels = 5` also a dense prior B×1×H×W metres (e.g. linear interpolation of the
 samples). The network sees (RGB − mean)/std, depth / depth_scale. Output B×1×H×W metres;
 with `residual` the network predicts a correction added to the prior (its last layer
-starts at zero, so an untrained model returns the prior).
+starts at zero, so an untrained model returns the prior). `depth_scale: "median"` divides
+each image's depths by the median of its own samples instead (and multiplies the output
+back), so the network works in relative depth: scaling a scene's depths by k scales the
+output by k.
 """
 from __future__ import annotations
 
@@ -27,7 +30,7 @@ from depthkit.errors import UsageError
 DEFAULT_NORMALISATION: dict[str, Any] = {
     "rgb_mean": [0.485, 0.456, 0.406],  # ImageNet statistics (what torchvision weights expect)
     "rgb_std": [0.229, 0.224, 0.225],
-    "depth_scale": 10.0,  # metres -> network units
+    "depth_scale": 10.0,  # metres -> network units; or "median" (per image, of its samples)
 }
 COMMON_DEFAULTS: dict[str, Any] = {"in_channels": 4, "residual": False, "normalisation": DEFAULT_NORMALISATION}
 ARCH_DEFAULTS: dict[str, dict[str, Any]] = {
@@ -66,6 +69,9 @@ def normalise_spec(spec: dict[str, Any], where: str = "model") -> dict[str, Any]
                 norm[k] = v
             value = norm
         out[key] = value
+    scale = out["normalisation"]["depth_scale"]
+    if scale != "median" and (isinstance(scale, bool) or not isinstance(scale, (int, float)) or scale <= 0):
+        raise UsageError(f"{where}.normalisation: depth_scale must be a positive number of metres or 'median', got {scale!r}")
     if out["in_channels"] not in (4, 5):
         raise UsageError(f"{where}: in_channels must be 4 (RGB + sparse) or 5 (+ dense prior), got {out['in_channels']!r}")
     if out["residual"] and out["in_channels"] != 5:
@@ -109,7 +115,8 @@ class DepthCompletionNet(nn.Module):
         norm = self.spec["normalisation"]
         self.register_buffer("rgb_mean", torch.tensor(norm["rgb_mean"], dtype=torch.float32).view(1, 3, 1, 1))
         self.register_buffer("rgb_std", torch.tensor(norm["rgb_std"], dtype=torch.float32).view(1, 3, 1, 1))
-        self.depth_scale = float(norm["depth_scale"])
+        self.relative = norm["depth_scale"] == "median"
+        self.depth_scale = 1.0 if self.relative else float(norm["depth_scale"])
         self.residual = bool(self.spec["residual"])
         self.uses_prior = int(self.spec["in_channels"]) == 5
         if self.residual:
@@ -120,13 +127,29 @@ class DepthCompletionNet(nn.Module):
 
     def forward(self, rgb: torch.Tensor, sparse: torch.Tensor, prior: torch.Tensor | None = None) -> torch.Tensor:
         """rgb B×3×H×W in [0, 1]; sparse, prior B×1×H×W metres → B×1×H×W metres."""
-        parts = [(rgb - self.rgb_mean) / self.rgb_std, sparse / self.depth_scale]
+        scale = sample_median(sparse) if self.relative else self.depth_scale
+        parts = [(rgb - self.rgb_mean) / self.rgb_std, sparse / scale]
         if self.uses_prior:
             if prior is None:
                 raise ValueError("this model takes a dense prior (in_channels = 5)")
-            parts.append(prior / self.depth_scale)
-        out = self.net(torch.cat(parts, dim=1)) * self.depth_scale
+            parts.append(prior / scale)
+        out = self.net(torch.cat(parts, dim=1)) * scale
         return out + prior if self.residual else out
+
+
+def sample_median(sparse: torch.Tensor) -> torch.Tensor:
+    """B×1×1×1 median of each image's samples (sparse > 0), metres; 1 for an image without samples.
+
+    >>> s = torch.zeros(2, 1, 2, 2); s[0, 0, 0, :] = torch.tensor([2.0, 4.0]); s[0, 0, 1, 0] = 3.0
+    >>> sample_median(s).flatten().tolist()
+    [3.0, 1.0]
+    """
+    out = torch.ones(sparse.shape[0], 1, 1, 1, dtype=sparse.dtype, device=sparse.device)
+    for i in range(sparse.shape[0]):
+        values = sparse[i][sparse[i] > 0]
+        if values.numel():
+            out[i] = values.median()
+    return out
 
 
 def count_parameters(model: nn.Module) -> int:

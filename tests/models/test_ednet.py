@@ -81,6 +81,23 @@ def test_residual_model_starts_at_the_prior():
     assert torch.allclose(out, prior)
 
 
+def test_median_normalisation_makes_the_model_scale_equivariant():
+    """depth_scale: median — multiplying every depth by k multiplies the output by k."""
+    torch.manual_seed(0)
+    spec = {"name": "ednet", "base_width": 8, "in_channels": 5, "residual": True, "normalisation": {"depth_scale": "median"}}
+    model = DepthCompletionNet(spec).eval()
+    torch.nn.init.normal_(model.net.head.weight, std=0.01)  # a non-trivial correction
+    rgb, sparse, prior = torch.rand(2, 3, 40, 50), torch.zeros(2, 1, 40, 50), torch.rand(2, 1, 40, 50) * 3 + 1
+    sparse[:, :, ::7, ::9] = torch.rand(2, 1, 6, 6) * 3 + 1
+    with torch.no_grad():
+        out = model(rgb, sparse, prior)
+        scaled = model(rgb, 2.5 * sparse, 2.5 * prior)
+    assert not torch.allclose(out, prior)
+    assert torch.allclose(scaled, 2.5 * out, rtol=1e-4, atol=1e-5)
+    with pytest.raises(UsageError, match="depth_scale"):
+        normalise_spec({"name": "ednet", "normalisation": {"depth_scale": "mean"}})
+
+
 @pytest.mark.parametrize("spec,word", [
     ({"name": "ednet", "widht": 3}, "widht"),
     ({"name": "ednet", "variant": 33}, "variant"),
