@@ -134,7 +134,7 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
     from depthkit.training.data import EdgeCache, FrameBatches, item_keys, split_by_scene
     from depthkit.training.ddp import barrier, broadcast_flag, init_from_env, shutdown
     from depthkit.training.losses import make_loss
-    from depthkit.training.progress import Progress
+    from depthkit.progress import Progress
 
     cfg = _as_config(config)
     if cfg.threads:
@@ -216,7 +216,7 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
             batches = batches[: cfg.max_batches]
         model.train()
         total, count = 0.0, 0
-        with Progress(len(batches), f"epoch {epoch + 1}/{cfg.epochs}", verbose) as bar:
+        with Progress(len(batches), f"epoch {epoch + 1}/{cfg.epochs}", verbose, unit="it", log_quarters=True) as bar:
             for batch in loader(train_set, batches):
                 rgb, sparse, gt = batch["rgb"].to(device), batch["sparse"].to(device), batch["gt"].to(device)
                 prior = batch["prior"].to(device) if "prior" in batch else None
@@ -231,7 +231,7 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
                 scaler.update()
                 total += float(loss.item())
                 count += 1
-                bar.update(loss=total / count)
+                bar.step(loss=total / count)
         sched.step()
         if dist.main:
             val = evaluate_batches(model, loader(val_set, [[i] for i in range(len(val_set))]), device) if val_idx else {}
