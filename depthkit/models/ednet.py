@@ -109,16 +109,13 @@ class EDNet(nn.Module):
         return torch.cat([smooth[:, :3], sparse, smooth[:, 4:]], dim=1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.skips is None:
-            y = self.stages(self.stem(self.rescale_input(x)))
-            return upsample_to(self.head(self.decoder(y)), x.shape[-2:])
         feats = [self.stem(self.rescale_input(x))]
         for stage in self.stages:
             feats.append(stage(feats[-1]))
         y = feats[-1]
-        for layer, skip, feat in zip(self.decoder.layers, self.skips, (feats[3], feats[2], feats[1], feats[0])):
+        for i, layer in enumerate(self.decoder.layers):
             y = layer(y)
-            if y.shape[-2:] != feat.shape[-2:]:  # odd sizes: the ×2 deconvolution overshoots by a pixel
-                y = y[..., : feat.shape[-2], : feat.shape[-1]]
-            y = y + skip(feat)
+            if self.skips is not None:  # decoder layer i meets encoder output 3 - i (stem output for i = 3)
+                feat = feats[3 - i]
+                y = y[..., : feat.shape[-2], : feat.shape[-1]] + self.skips[i](feat)  # odd sizes: deconv overshoots by 1 px
         return upsample_to(self.head(y), x.shape[-2:])
