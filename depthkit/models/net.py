@@ -94,7 +94,7 @@ def build_network(spec: dict[str, Any]) -> nn.Module:
         from depthkit.models.ednet import EDNet
 
         return EDNet(int(spec["variant"]), float(spec["phi"]), int(spec["in_channels"]), int(spec["base_width"]),
-                     float(spec["alpha"]), float(spec["beta"]), float(spec["gamma"]), bool(spec.get("skips", False)))
+                     float(spec["alpha"]), float(spec["beta"]), float(spec["gamma"]), bool(spec["skips"]))
     from depthkit.models.ma import MaResNet
 
     return MaResNet(int(spec["layers"]), int(spec["in_channels"]))
@@ -144,12 +144,8 @@ def sample_median(sparse: torch.Tensor) -> torch.Tensor:
     >>> sample_median(s).flatten().tolist()
     [3.0, 1.0]
     """
-    out = torch.ones(sparse.shape[0], 1, 1, 1, dtype=sparse.dtype, device=sparse.device)
-    for i in range(sparse.shape[0]):
-        values = sparse[i][sparse[i] > 0]
-        if values.numel():
-            out[i] = values.median()
-    return out
+    values = torch.where(sparse > 0, sparse, torch.full_like(sparse, float("nan"))).flatten(1)
+    return values.nanmedian(dim=1).values.nan_to_num(nan=1.0).view(-1, 1, 1, 1)
 
 
 def count_parameters(model: nn.Module) -> int:
