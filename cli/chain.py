@@ -48,10 +48,8 @@ def export_command(out_dir: str, no_meshes: bool, simplify_ratio, target_faces, 
 @click.pass_context
 @reports_errors
 def _run_chain(ctx: click.Context, steps: list, **_inputs) -> None:
-    import yaml
-
     from depthkit.cli.run import run_frame
-    from depthkit.pipeline import Pipeline, StageSpec
+    from depthkit.pipeline import Pipeline, StageSpec, parse_value
 
     if not steps:
         raise CommandError("empty chain: add stages, e.g. 'predict --plugin linear export --out out/'", 2)
@@ -65,10 +63,7 @@ def _run_chain(ctx: click.Context, steps: list, **_inputs) -> None:
             if "=" not in text:
                 raise CommandError(f"{stage} -p {text!r}: expected KEY=VALUE", 2)
             key, raw = text.split("=", 1)
-            try:
-                values[key.strip()] = yaml.safe_load(raw) if raw.strip() else ""
-            except yaml.YAMLError:
-                values[key.strip()] = raw
+            values[key.strip()] = parse_value(raw)
         specs.append(StageSpec(stage, plugin, values))
     if not specs:
         raise CommandError("the chain has no stages before 'export'", 2)

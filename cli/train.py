@@ -10,14 +10,13 @@ from depthkit.cli.errors import reports_errors
 
 
 def _parse_override(text: str) -> tuple[str, object]:
-    import yaml
-
     from depthkit.errors import UsageError
+    from depthkit.pipeline import parse_value
 
     if "=" not in text:
         raise UsageError(f"--set: expected KEY=VALUE, got {text!r}")
     key, value = text.split("=", 1)
-    return key.strip(), yaml.safe_load(value)
+    return key.strip(), parse_value(value)
 
 
 @click.command("train", context_settings={"help_option_names": ["-h", "--help"]})

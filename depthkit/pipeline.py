@@ -49,6 +49,22 @@ class StageSpec:
         return {"stage": self.stage, "plugin": self.plugin, "params": dict(self.params)}
 
 
+def parse_value(raw: str) -> Any:
+    """A command-line `KEY=VALUE` value as YAML (`20`, `0.5`, `true`, `{a: 1}`); text that is not YAML stays text.
+
+    >>> parse_value("0.5"), parse_value("{bad"), parse_value("")
+    (0.5, '{bad', '')
+    """
+    import yaml
+
+    if not raw.strip():
+        return ""
+    try:
+        return yaml.safe_load(raw)
+    except yaml.YAMLError:
+        return raw
+
+
 @dataclass
 class Pipeline:
     """An ordered chain of stage specs, plus optional default inputs."""
@@ -102,17 +118,12 @@ class Pipeline:
 
         Values are parsed as YAML scalars, so `20`, `0.5`, `true` and `smoothed` all work.
         """
-        import yaml
-
         for text in overrides:
             if "=" not in text:
                 raise UsageError(f"--set {text!r}: expected STAGE.PARAM=VALUE (e.g. deform.iterations=20) or STAGE=PLUGIN")
             key, raw = text.split("=", 1)
             parts = key.strip().split(".")
-            try:
-                value = yaml.safe_load(raw) if raw.strip() else ""
-            except yaml.YAMLError:
-                value = raw
+            value = parse_value(raw)
             if len(parts) == 1:
                 matches = [s for s in self.stages if s.stage == parts[0]]
                 if not matches:

@@ -23,6 +23,15 @@ def test_unknown_key_is_one_line_exit_2(tmp_path):
     assert "unknown key 'epoch'" in r.output and "did you mean 'epochs'" in r.output and len(r.output.strip().splitlines()) == 1
 
 
+def test_override_that_is_not_yaml_is_one_line_exit_2(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("data: x\n")
+    r = _run([str(cfg), "--set", "model={name: ednet", "--out", str(tmp_path / "run")])
+    assert r.exit_code == 2, r.output
+    assert "model:" in r.output and len(r.output.strip().splitlines()) == 1
+    assert not (tmp_path / "run").exists()
+
+
 def test_cuda_request_without_cuda(tmp_path):
     import torch
 
