@@ -15,8 +15,12 @@ smallest eigenvalue of Σ_N⊥ nnᵀ − Σ_N∥ nnᵀ, repeated with shrinking 
 - the ceiling: likewise the highest, with nothing above it;
 - walls: vertical planes found one after another by seeded RANSAC over the pixels with
   horizontal normals, each large, reaching above the camera (walls are taller than the
-  camera height, or leave the view at the top), and with at most `wall_outside_fraction`
-  of the image behind them (only doors and windows open a wall).
+  camera height, or leave the view at the top), with at most `wall_outside_fraction`
+  of the image behind them (only doors and windows open a wall), counted through the
+  wall's own lateral extent (a wall that ends leaves the room beyond its end in view),
+  holding `min_samples` of the measured samples, and without measured points just behind
+  it (within `front_depth`) beyond `front_samples` of its own: those mark the front of a
+  cupboard or shelf standing before a wall.
 
 Heights are measured along g: metres below the camera centre (positive = below).
 Distances to a plane count as "on it" within max(`plane_margin`, `plane_tolerance`·z).
@@ -127,21 +131,40 @@ def _tolerance(z: np.ndarray, criteria) -> np.ndarray:
     return np.maximum(criteria.plane_margin, criteria.plane_tolerance * z)
 
 
-def _beyond(points: np.ndarray, plane: Plane, criteria) -> float:
-    """Fraction of `points` (N×3) more than twice the tolerance behind `plane`.
+def _beyond(points: np.ndarray, plane: Plane, criteria, span: tuple[float, float] | None = None,
+            down: np.ndarray | None = None, within: float = np.inf) -> float:
+    """Fraction of `points` (N×3) more than twice the tolerance (and less than `within` metres) behind `plane`.
 
     Twice: depth interpolated across a junction strays a little beyond the true surface;
-    what really lies behind a floor, ceiling or wall lies far beyond it.
+    what really lies behind a floor, ceiling or wall lies far beyond it. With `span` (a
+    vertical plane's lateral extent along normal × `down`, metres, see `_lateral_span`),
+    only points whose ray crosses the plane inside that extent count: a wall that ends
+    leaves the room beyond its end in view, which is not "behind" it.
     """
     d = plane.distance(points)
-    return float(np.count_nonzero(d < -2.0 * _tolerance(points[:, 2], criteria))) / max(len(points), 1)
+    behind = (d < -2.0 * _tolerance(points[:, 2], criteria)) & (d > -within)
+    if span is not None and down is not None and behind.any():
+        q = points[behind]
+        offset = float(plane.normal @ plane.origin)
+        # where each ray meets the plane (the camera is on the plane's front side: q·n < offset < 0)
+        cross = q * (offset / np.minimum(q @ plane.normal, -1e-9))[:, None]
+        t = cross @ np.cross(plane.normal, down)
+        behind[np.flatnonzero(behind)[(t < span[0]) | (t > span[1])]] = False
+    return float(np.count_nonzero(behind)) / max(len(points), 1)
+
+
+def _lateral_span(inliers: np.ndarray, normal: np.ndarray, down: np.ndarray) -> tuple[float, float]:
+    """(2nd, 98th) percentile of the N×3 `inliers`' coordinate along normal × down (metres): a wall's extent."""
+    t = inliers @ np.cross(normal, down)
+    return float(np.percentile(t, 2)), float(np.percentile(t, 98))
 
 
 def find_layout(points: np.ndarray, normals: np.ndarray, valid: np.ndarray, n_samples: int, criteria,
-                seed: int = 0) -> Layout:
+                seed: int = 0, samples: np.ndarray | None = None) -> Layout:
     """Gravity and structural planes (see the module docstring) of H×W×3 `points` with pixel `normals`.
 
-    `valid` H×W marks pixels whose normal counts; `criteria` is a `depthkit.objects.ObjectCriteria`.
+    `valid` H×W marks pixels whose normal counts; `criteria` is a `depthkit.objects.ObjectCriteria`;
+    `samples` (M×3 metres, optional) are the measured points, which walls must agree with.
     """
     c = criteria
     h, w = valid.shape
@@ -200,18 +223,22 @@ def find_layout(points: np.ndarray, normals: np.ndarray, valid: np.ndarray, n_sa
                 info[f"{name}_height_m"] = round(level, 3)
                 planes.append(plane)
             break
-    planes += _find_walls(pts, nrm, pts_all, border, down, min_px, c, seed, info)
+    planes += _find_walls(pts, nrm, pts_all, border, down, min_px, c, seed, info,
+                          samples=None if samples is None else np.asarray(samples, dtype=np.float64).reshape(-1, 3))
     return Layout(down, planes, "", info)
 
 
 def _find_walls(pts: np.ndarray, nrm: np.ndarray, pts_all: np.ndarray, border: np.ndarray, down: np.ndarray,
                 min_px: float, c, seed: int, info: dict, hypotheses: int = 128,
-                max_walls: int = 6) -> list[Plane]:
+                max_walls: int = 6, max_rejected: int = 6, samples: np.ndarray | None = None) -> list[Plane]:
     """Vertical planes by sequential seeded RANSAC over pixels with horizontal normals.
 
-    A plane is kept as a wall when at most `wall_outside_fraction` of the image lies behind it
-    and it is tall: it reaches above the camera, or its highest point lies on the image border
-    (the wall continues out of view).
+    A plane is kept as a wall when it is tall (it reaches above the camera, or its highest
+    point lies on the image border: the wall continues out of view), at most
+    `wall_outside_fraction` of the image lies behind it within its lateral extent, and, with
+    `samples` (M×3 measured points) given, it holds `min_samples` of them and the samples
+    just behind it (within `front_depth`, inside its extent) number at most `front_samples`
+    times those on it. The search stops after `max_rejected` rejected planes.
     """
     rng = np.random.default_rng(seed)
     sin_v = np.sin(np.radians(c.vertical_deg))
@@ -226,7 +253,7 @@ def _find_walls(pts: np.ndarray, nrm: np.ndarray, pts_all: np.ndarray, border: n
     p32, n32, tol32 = p.astype(np.float32), n.astype(np.float32), tol.astype(np.float32)
     walls: list[Plane] = []
     rejected = 0
-    while alive.sum() >= min_px and len(walls) < max_walls and rejected < 3:
+    while alive.sum() >= min_px and len(walls) < max_walls and rejected < max_rejected:
         idx = np.flatnonzero(alive)
         picks = rng.choice(idx, size=min(hypotheses, idx.size), replace=False)
         hn = n[picks].astype(np.float32)               # K×3 candidate normals
@@ -248,10 +275,16 @@ def _find_walls(pts: np.ndarray, nrm: np.ndarray, pts_all: np.ndarray, border: n
         inl_mask = alive & (d <= tol) & ((n @ plane.normal) >= cos_a)
         inl_mask[inl] = True
         alive &= ~inl_mask
-        frac = _beyond(pts_all, plane, c)
+        span = _lateral_span(p[inl_mask], plane.normal, down)
+        frac = _beyond(pts_all, plane, c, span, down)
         top = np.flatnonzero(inl_mask)[np.argmin(height[inl_mask])]
         tall = bool(height[top] < 0 or on_border[top])
-        if frac <= c.wall_outside_fraction and tall:
+        measured = True
+        if samples is not None:
+            on = np.count_nonzero(np.abs(plane.distance(samples)) <= _tolerance(samples[:, 2], c))
+            front = _beyond(samples, plane, c, span, down, within=c.front_depth) * len(samples)
+            measured = on >= c.min_samples and front <= c.front_samples * on
+        if frac <= c.wall_outside_fraction and tall and measured:
             walls.append(plane)
         else:
             rejected += 1

@@ -75,8 +75,14 @@ CRITERIA: dict[str, tuple] = {
     "plane_margin": (0.05, "... or within this many metres", 0.0, None),
     "min_camera_height": (1.0, "metres: the floor is at least this far below a hand-held camera", 0.0, None),
     "outside_fraction": (0.02, "fraction of the image that may lie below the floor / above the ceiling", 0.0, 1.0),
-    "wall_outside_fraction": (0.2, "fraction of the image that may lie behind a wall (doors and windows "
-                              "are openings)", 0.0, 1.0),
+    "wall_outside_fraction": (0.2, "fraction of the image that may lie behind a wall, seen through its extent "
+                              "(doors and windows are openings)", 0.0, 1.0),
+    "front_depth": (0.8, "metres: measured points this close behind a vertical plane (and inside its extent) "
+                    "are a wall behind the front of furniture", 0.0, None),
+    "front_samples": (0.2, "largest number of samples just behind a wall (within front_depth), as a fraction "
+                      "of the samples on it", 0.0, None),
+    "structure_vote": (0.67, "a region with min_samples samples belongs to the structural plane that holds this "
+                       "fraction of them (samples are measured; the prediction between them is not)", 0.0, 1.0),
     "min_gravity_samples": (20, "fewer depth samples: no gravity estimate, every segment is 'object'", 0, None),
 }
 
@@ -219,7 +225,9 @@ def segment_objects(rgb: np.ndarray, sparse: np.ndarray, intrinsics: Intrinsics,
     # sample (elsewhere the depth is extrapolated from other surfaces)
     held = np.bincount(seg0.ravel(), (sparse > 0).ravel().astype(np.float64))
     measured = (held >= 1)[seg0]
-    layout = find_layout(points, normals, valid & measured, n_samples, c)
+    vs, us = np.nonzero(sparse > 0)
+    sample_points = backproject(np.asarray(sparse, dtype=np.float64), intrinsics)[vs, us]
+    layout = find_layout(points, normals, valid & measured, n_samples, c, samples=sample_points)
     info.update(layout.info)
     structure = structure_pixels(points, normals, valid, layout, c)
     if layout.planes:  # colour regions that straddle two planes (a white wall under a white ceiling) are cut
@@ -235,7 +243,7 @@ def segment_objects(rgb: np.ndarray, sparse: np.ndarray, intrinsics: Intrinsics,
         notes.append(f"{layout.reason}; every segment is named 'object'")
         info["unnamed_because"] = layout.reason
     else:
-        plane_of = _assign_structures(graph, seg0, structure, layout, c)
+        plane_of = _assign_structures(graph, seg0, structure, layout, c, sample_points, vs * w + us)
         names.update({r: layout.planes[j].name for r, j in plane_of.items()})
         info["structure_regions"] = len(plane_of)
         info["merged_structure"] = _merge_structures(graph, plane_of)
@@ -295,13 +303,17 @@ def structure_pixels(points: np.ndarray, normals: np.ndarray, valid: np.ndarray,
 
 
 def _assign_structures(graph: RegionGraph, labels: np.ndarray, structure: np.ndarray, layout,
-                       c: ObjectCriteria) -> dict[int, int]:
+                       c: ObjectCriteria, sample_points: np.ndarray | None = None,
+                       sample_pixels: np.ndarray | None = None) -> dict[int, int]:
     """{region: index of its structural plane in `layout.planes`} for the regions on one.
 
     A region belongs to the plane that holds most of its pixels (`structure_pixels`) when that
-    is at least half of them. A wall region must be smooth (`wall_texture`); a region without
-    `min_samples` samples has extrapolated depth, so it also needs a colour within
-    `surface_colour` (ΔE) of the measured part of that structure.
+    is at least half of them, or, when it holds `min_samples` of the measured samples
+    (`sample_points` M×3 metres at flat pixel indices `sample_pixels`), to the plane that holds
+    `structure_vote` of them: the samples are measured, the prediction between them is not
+    (a white wall under a white ceiling can be predicted askew). A wall region must be smooth
+    (`wall_texture`); a region without `min_samples` samples has extrapolated depth, so it
+    also needs a colour within `surface_colour` (ΔE) of the measured part of that structure.
     """
     if not layout.planes:
         return {}
@@ -313,6 +325,17 @@ def _assign_structures(graph: RegionGraph, labels: np.ndarray, structure: np.nda
         fracs[j] = np.bincount(roots, (st == j).astype(np.float64), k) / np.maximum(graph.n, 1.0)
     best = fracs.argmax(0)
     chosen = (fracs.max(0) >= 0.5) & graph.alive
+    if sample_points is not None and len(sample_points):
+        from depthkit.gravity import _tolerance
+
+        at = roots[sample_pixels]
+        held = np.bincount(at, minlength=k).astype(np.float64)
+        tol = _tolerance(sample_points[:, 2], c)
+        votes = np.stack([np.bincount(at, (np.abs(p.distance(sample_points)) <= tol).astype(np.float64), k)
+                          for p in layout.planes])
+        sure = graph.alive & (held >= c.min_samples) & (votes.max(0) >= c.structure_vote * held)
+        best = np.where(sure, votes.argmax(0), best)
+        chosen |= sure
     texture = graph.texture / np.maximum(graph.interior, 1.0)
     walls = np.array([p.name == "wall" for p in layout.planes])
     chosen &= ~(walls[best] & (texture > c.wall_texture))  # painted walls are smooth
