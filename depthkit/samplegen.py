@@ -297,8 +297,19 @@ def camera_rotation_xyz(pitch_deg: float, roll_deg: float = 0.0) -> np.ndarray:
     return roll @ camera_rotation(pitch_deg)
 
 
-def object_room_meshes(wall_distance: float = 4.0) -> dict[int, Any]:
-    """{id: o3d TriangleMesh} of `OBJECT_ROOM` in world coordinates (metres, y down, camera at the origin).
+#: Optional additions to `object_room_meshes` (extras=...): name -> (instance id, name, base RGB colour).
+#: "cupboard": a tall cupboard as white as the back wall, 0.5 m deep, standing against it (its front is a
+#: vertical plane that is no wall); "alcove": the back wall ends 0.3 m left of the camera and the room
+#: continues 2 m deeper beyond its end (a wall that ends is still a wall, though the alcove lies behind its plane).
+OBJECT_ROOM_EXTRAS: dict[str, tuple[int, str, tuple[float, float, float]]] = {
+    "cupboard": (6, "cupboard", (0.85, 0.84, 0.78)),
+    "alcove": (7, "wall", (0.75, 0.80, 0.70)),
+}
+
+
+def object_room_meshes(wall_distance: float = 4.0, extras: tuple[str, ...] = ()) -> dict[int, Any]:
+    """{id: o3d TriangleMesh} of `OBJECT_ROOM` (and `OBJECT_ROOM_EXTRAS` named in `extras`) in world
+    coordinates (metres, y down, camera at the origin).
 
     The back wall stands `wall_distance` ahead, the side wall 1.8 m to the left; the boxes stand
     on the floor (world y = CAMERA_HEIGHT) in front of the back wall.
@@ -306,26 +317,35 @@ def object_room_meshes(wall_distance: float = 4.0) -> dict[int, Any]:
     import open3d as o3d
 
     h, back, left, right, top = CAMERA_HEIGHT, wall_distance, -1.8, 4.0, -1.7
-    return {
+    end, deep = (-0.3, back + 2.0) if "alcove" in extras else (right, back)
+    meshes = {
         1: _quad([[left, h, 0.0], [right, h, 0.0], [right, h, back], [left, h, back]]),
-        2: _quad([[left, top, back], [right, top, back], [right, h, back], [left, h, back]]),
+        2: _quad([[left, top, back], [end, top, back], [end, h, back], [left, h, back]]),
         3: _quad([[left, top, 0.0], [left, top, back], [left, h, back], [left, h, 0.0]]),
         4: _on_floor(o3d.geometry.TriangleMesh.create_box(0.8, 0.7, 0.6), 0.5, back - 1.2, 20.0),
         5: _on_floor(o3d.geometry.TriangleMesh.create_box(0.5, 1.0, 0.5), -0.8, back - 0.9, -15.0),
     }
+    if "alcove" in extras:
+        meshes[1] += _quad([[end, h, back], [right, h, back], [right, h, deep], [end, h, deep]])
+        meshes[7] = _quad([[end, top, deep], [right, top, deep], [right, h, deep], [end, h, deep]])
+    if "cupboard" in extras:
+        meshes[6] = _on_floor(o3d.geometry.TriangleMesh.create_box(1.3, 1.9, 0.5), 1.9, back - 0.25)
+    return meshes
 
 
 def render_object_room(intrinsics: Intrinsics, pitch_deg: float = CAMERA_PITCH_DEG, roll_deg: float = 0.0,
-                       wall_distance: float = 4.0, seed: int = 0) -> dict[str, Any]:
-    """Cast `OBJECT_ROOM` from a camera pitched by `pitch_deg` and rolled by `roll_deg` (degrees).
+                       wall_distance: float = 4.0, seed: int = 0, extras: tuple[str, ...] = ()) -> dict[str, Any]:
+    """Cast `OBJECT_ROOM` (plus the `OBJECT_ROOM_EXTRAS` named in `extras`) from a camera pitched by
+    `pitch_deg` and rolled by `roll_deg` (degrees).
 
     Returns {"depth": H×W float32 m (0 = miss), "labels": H×W int32 ids of OBJECT_ROOM,
     "rgb": H×W×3 uint8, "names": {id: name}, "rotation": world→camera 3×3,
     "down": the gravity direction in the camera frame}.
     """
     rot = camera_rotation_xyz(pitch_deg, roll_deg)
-    cast = cast_scene(object_room_meshes(wall_distance), rot, intrinsics)
+    cast = cast_scene(object_room_meshes(wall_distance, extras), rot, intrinsics)
     depth, labels = cast["depth"], cast["labels"]
-    rgb = shade(labels, cast["normals"], cast["directions"], seed, {i: col for i, _, col in OBJECT_ROOM})
-    return {"depth": depth, "labels": labels, "rgb": rgb, "names": {i: n for i, n, _ in OBJECT_ROOM},
+    parts = list(OBJECT_ROOM) + [OBJECT_ROOM_EXTRAS[e] for e in extras]
+    rgb = shade(labels, cast["normals"], cast["directions"], seed, {i: col for i, _, col in parts})
+    return {"depth": depth, "labels": labels, "rgb": rgb, "names": {i: n for i, n, _ in parts},
             "rotation": rot, "down": rot @ np.array([0.0, 1.0, 0.0])}

@@ -42,3 +42,18 @@ def test_layout_of_the_synthetic_room():
     assert names == ["floor", "wall", "wall"], layout.info
     assert abs(layout.info["floor_height_m"] - 1.3) < 0.05
     assert find_layout(points, normals, valid, 5, OBJECT_DEFAULTS).down is None
+
+
+def test_beyond_a_wall_counts_only_through_its_extent():
+    from depthkit.gravity import Plane, _beyond, _lateral_span
+
+    down = np.array([0.0, 1.0, 0.0])
+    wall = Plane("wall", np.array([0.0, 0.0, -1.0]), np.array([0.0, 0.0, 3.0]))  # facing the camera, 3 m ahead
+    on = np.stack([np.linspace(-1.0, 0.5, 50), np.zeros(50), np.full(50, 3.0)], 1)  # it spans x -1 .. 0.5 m
+    beside = np.array([[1.5, 0.0, 5.0], [2.0, 0.3, 6.0]])      # beyond its end: seen past it
+    through = np.array([[-0.5, 0.0, 5.0]])                     # seen through it: an opening
+    points = np.vstack([on, beside, through])
+    span = _lateral_span(on, wall.normal, down)
+    assert _beyond(points, wall, OBJECT_DEFAULTS) * len(points) == 3
+    assert _beyond(points, wall, OBJECT_DEFAULTS, span, down) * len(points) == 1
+    assert _beyond(points, wall, OBJECT_DEFAULTS, span, down, within=1.0) == 0.0  # the opening is 2 m deep

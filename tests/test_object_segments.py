@@ -74,6 +74,43 @@ def test_no_floor_in_view_names_none() -> None:
     assert box[1] > 0.8 and res.names[box[0]] == "object"  # the box top is no floor: it has the box below it
 
 
+def test_a_cupboard_front_before_a_wall_is_no_wall() -> None:
+    room = render_object_room(K, 18.0, extras=("cupboard",))  # as white as the wall, 0.5 m before it
+    res = segment_objects(room["rgb"], sample_sparse(room["depth"], 300, seed=0), K)
+    match = _match(res.labels, room["labels"])
+    seg, iou = match[6]
+    assert iou > 0.8 and res.names[seg] == "object"
+    assert res.names[match[2][0]] == "wall" and match[2][1] > 0.9
+    names = list(res.names.values())
+    assert names.count("wall") == 2 and names.count("floor") == 1, res.names  # the back and the side wall
+    on_cupboard = [s for s in res.names if np.mean(room["labels"][res.labels == s] == 6) > 0.5]
+    assert all(res.names[s] == "object" for s in on_cupboard)  # its side's top (2 samples) may be a piece of its own
+
+
+def test_a_wall_that_ends_is_still_a_wall() -> None:
+    room = render_object_room(K, 18.0, extras=("alcove",))  # the room continues 2 m deeper beyond the back wall
+    res = segment_objects(room["rgb"], sample_sparse(room["depth"], 300, seed=0), K)
+    match = _match(res.labels, room["labels"])
+    for t in (2, 3, 7):
+        seg, iou = match[t]
+        assert iou > 0.9 and res.names[seg] == "wall", (t, iou, res.names[seg])
+
+
+def test_samples_outvote_an_askew_prediction(room_result) -> None:
+    room, _ = room_result
+    sparse = sample_sparse(room["depth"], 300, seed=0)
+    pred = room["depth"].astype(np.float64)
+    u = np.arange(pred.shape[1])[None, :].repeat(pred.shape[0], 0)
+    bend = (room["labels"] == 2) & (u > 0.55 * pred.shape[1])
+    pred[bend] *= 1.0 + 0.004 * (u[bend] - 0.55 * pred.shape[1])  # the back wall's right part predicted askew
+    res = segment_objects(room["rgb"], sparse, K, depth=pred)
+    back = _match(res.labels, room["labels"])[2][0]
+    assert res.names[back] == "wall" and np.mean(res.labels[bend] == back) > 0.95  # one wall, as its samples say
+    assert sorted(res.names.values()) == ["floor", "object", "object", "wall", "wall"]
+    split = segment_objects(room["rgb"], sparse, K, depth=pred, criteria=criteria_from(structure_vote=1.0 + 1e-9))
+    assert len(split.names) > len(res.names)  # without the vote the askew part is a wall of its own
+
+
 def test_depth_prediction_is_used_when_given(room_result) -> None:
     room, _ = room_result
     sparse = sample_sparse(room["depth"], 300, seed=1)
