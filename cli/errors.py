@@ -30,11 +30,15 @@ class CommandError(click.ClickException):
 
 
 class Stopped(BaseException):
-    """SIGINT/SIGTERM on its way out of a command (not a KeyboardInterrupt, so click passes it on quietly)."""
+    """SIGINT/SIGTERM on its way out of a command (not a KeyboardInterrupt, so click passes it on quietly).
 
-    def __init__(self, signum: int) -> None:
+    `note`: what the command left in its output folder (set by the runner), for the one line.
+    """
+
+    def __init__(self, signum: int, note: str = "") -> None:
         super().__init__(signum)
         self.signum = signum
+        self.note = note
 
 
 def reports_errors(fn: Callable) -> Callable:
@@ -90,7 +94,7 @@ def run_guarded(invoke: Callable[[], Any]) -> int:
             _flush_stdout()
             return rv if isinstance(rv, int) and not isinstance(rv, bool) else 0
         except (signals.Interrupted, Stopped) as err:
-            return interrupted(err.signum)
+            return interrupted(err.signum, getattr(err, "note", ""))
         except click.Abort as err:  # click turns KeyboardInterrupt/EOFError into Abort
             cause = err.__cause__ or err.__context__
             if isinstance(cause, signals.Interrupted):
@@ -140,13 +144,16 @@ def run_guarded(invoke: Callable[[], Any]) -> int:
             return 1
 
 
-def interrupted(signum: int) -> int:
+def interrupted(signum: int, note: str = "") -> int:
+    """Print the one line of an interruption (`note`: what stays in the output folder) and return 128 + signum."""
     import signal
 
     from depthkit.io.outfolder import COMMITTED
 
     name = signal.Signals(signum).name if signum in {s.value for s in signal.Signals} else str(signum)
-    if COMMITTED:
+    if note:
+        print_error(f"interrupted by {name}; {note}")
+    elif COMMITTED:
         print_error(f"interrupted by {name} after {COMMITTED[-1]} was written in full")
     else:
         print_error(f"interrupted by {name}; unfinished outputs were discarded, existing ones left as they were")

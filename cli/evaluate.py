@@ -61,21 +61,19 @@ def _check_backend(backend: str, ray_address: str | None) -> None:
 
 
 def interrupts_cleanly(fn: Callable) -> Callable:
-    """SIGINT/SIGTERM anywhere in the command: one line saying what stays in --out, exit 130/143."""
+    """`--on-error stop`: the one line also says what stays in --out (the runner's `note`).
+
+    SIGINT/SIGTERM need nothing here: `depthkit.cli.errors.run_guarded` prints the
+    interruption with the same note (exit 130/143).
+    """
     import functools
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         from depthkit.errors import DepthkitError
-        from depthkit.runner import Interrupted
-        from depthkit.runner.signals import interruptible
 
         try:
-            with interruptible():
-                return fn(*args, **kwargs)
-        except Interrupted as err:
-            note = getattr(err, "note", "") or "nothing was written"
-            raise CommandError(f"interrupted by {err.name}; {note}", err.exit_code) from None
+            return fn(*args, **kwargs)
         except DepthkitError as err:
             note = getattr(err, "note", "")
             if note and "stopped" in str(err):

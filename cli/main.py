@@ -67,7 +67,7 @@ class LazyGroup(click.Group):
         except KeyboardInterrupt as err:  # past click's handler, which would print a blank line first
             from depthkit.cli.errors import Stopped
 
-            raise Stopped(getattr(err, "signum", 2)) from None
+            raise Stopped(getattr(err, "signum", 2), getattr(err, "note", "")) from None
 
     def __call__(self, *args, **kwargs):
         """The program's entry: a signal at any moment after this point ends in one line, never a traceback."""

@@ -152,7 +152,7 @@ def write_csv(path: Path, fields: list[str], rows: list[dict[str, Any]]) -> Path
 
 def write_report(summary: dict[str, Any], records: list[dict[str, Any]], out: Path) -> list[Path]:
     """per_frame.csv, summary.md, cdf.png (CDF of absolute errors) and summary.json under `out`."""
-    from depthkit.runner.records import write_json
+    from depthkit.io.atomic import write_json
 
     out.mkdir(parents=True, exist_ok=True)
     rows = [{**r, **{f"kitti_{k}": v for k, v in (r.get("kitti") or {}).items()}} for r in summary["per_frame"]]

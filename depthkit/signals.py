@@ -1,11 +1,28 @@
 """SIGINT and SIGTERM as a clean unwind: both raise `Interrupted`, so `finally` blocks run.
 
 Python raises `KeyboardInterrupt` for SIGINT by default, but SIGTERM kills the
-process on the spot and leaves half-written staging folders behind. With
-`handle_signals()` active, either signal raises `Interrupted` (a
-`KeyboardInterrupt`) in the main thread; `signals_blocked()` defers them (whatever
-handler is in force) around a short critical section (swapping an output folder into place, removing a
-staging folder) so that it is never cut in half.
+process on the spot and leaves half-written staging folders behind. Inside
+`handle_signals()` either signal raises `Interrupted` (a `KeyboardInterrupt`, so no
+`except Exception` swallows it) in the main thread, once: later signals are then
+ignored until the outermost block ends, so a second Ctrl-C cannot cut the clean-up
+short. `signals_blocked()` defers them (whatever handler is in force) around a short
+critical section (swapping an output folder into place, removing a staging folder) so
+that it is never cut in half.
+
+A signal whose exception is lost on the way still stops the work:
+- Python runs handlers between bytecodes, also inside a Python function that C code
+  calls back (numba's LLVM object cache via ctypes, a `__del__`, a weakref callback):
+  there the exception cannot propagate and Python would print "Exception ignored …".
+  The `sys.unraisablehook` of the block says nothing and sends the signal again 10 ms
+  later, when control is most likely back in ordinary code;
+- an interrupted native `import` turns it into an ImportError: code that handles errors
+  calls `check()` at safe points (after each frame, before a swap), and the CLI asks
+  `received()` before it reports an error.
+
+The blocks nest (the CLI's, a command's, the runner's): only the outermost one installs
+and restores the handlers. A signal ignored on entry (nohup, `cmd &` in a
+non-interactive shell) stays ignored. Outside the main thread (where Python cannot
+install handlers) the blocks do nothing.
 """
 from __future__ import annotations
 
@@ -14,10 +31,11 @@ import os
 import signal
 import sys
 import threading
-from typing import Iterator
+from typing import Any, Iterator
 
 CAUGHT = (signal.SIGINT, signal.SIGTERM)
-_received: list[int] = []
+#: Seconds after which a signal swallowed by native code is sent again.
+REDELIVER_SECONDS = 0.01
 
 
 class Interrupted(KeyboardInterrupt):
@@ -36,60 +54,83 @@ class Interrupted(KeyboardInterrupt):
         return 128 + self.signum
 
 
-def _raise(signum: int, _frame) -> None:
-    _received.append(signum)
+class _State:
+    depth = 0  # nesting of handle_signals blocks in the main thread
+    signum: int | None = None  # the signal the current (or last) outermost block saw
+    raised = False  # its Interrupted is on the way up: later signals are ignored
+
+
+_state = _State()
+
+
+def _raise(signum: int, _frame: Any) -> None:
+    _state.signum = signum
+    if _state.raised:
+        return
+    _state.raised = True
     raise Interrupted(signum)
 
 
 def received() -> int | None:
-    """The last signal a handler of `handle_signals` saw (None when none), e.g. to tell an
-    ImportError that a Ctrl-C caused inside a native module's import from a real one."""
-    return _received[-1] if _received else None
+    """The signal the current (or the last) outermost `handle_signals` block saw, or None.
+
+    E.g. to tell an ImportError that a Ctrl-C caused inside a native module's import from a real one.
+    """
+    return _state.signum
+
+
+def check() -> None:
+    """Raise `Interrupted` again if a signal came inside the block but its exception was lost on the way."""
+    if _state.depth and _state.signum is not None:
+        raise Interrupted(_state.signum)
 
 
 @contextlib.contextmanager
 def handle_signals() -> Iterator[None]:
-    """SIGINT and SIGTERM raise `Interrupted` inside the block; the old handlers come back after it.
-
-    A signal ignored on entry stays ignored. Outside the main thread (where Python
-    cannot install handlers) this does nothing.
-    """
+    """SIGINT and SIGTERM raise `Interrupted` (once) inside the block; the old handlers come back after it."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    _state.depth += 1
+    if _state.depth > 1:  # an enclosing block has the handlers in
+        try:
+            yield
+        finally:
+            _state.depth -= 1
+        return
+    _state.signum, _state.raised = None, False
     old = {s: signal.getsignal(s) for s in CAUGHT}
-    for s in CAUGHT:
-        if old[s] is not signal.SIG_IGN:  # an ignored signal stays ignored (nohup, `cmd &` in a script)
-            signal.signal(s, _raise)
     old_hook = sys.unraisablehook
-    sys.unraisablehook = _redeliver(old_hook)
     try:
+        for s in CAUGHT:
+            if old[s] is not signal.SIG_IGN:  # an ignored signal stays ignored
+                signal.signal(s, _raise)
+        sys.unraisablehook = _redeliver(old_hook)
         yield
     finally:
+        _state.depth -= 1
         sys.unraisablehook = old_hook
         for s, handler in old.items():
             signal.signal(s, handler if handler is not None else signal.SIG_DFL)
 
 
-def _redeliver(previous):
-    """An `unraisablehook` for an `Interrupted` that native code swallowed.
-
-    Python runs signal handlers between bytecodes, also inside a Python function that C
-    code calls back (numba's LLVM object cache via ctypes, a `__del__`): there the
-    exception ends the callback but cannot propagate; Python would print "Exception
-    ignored …" with a traceback and carry on as if no signal had come. Instead, say
-    nothing and send the signal again 10 ms later, when control is most likely back in
-    ordinary code (if not, this repeats).
-    """
-    def hook(unraisable) -> None:
+def _redeliver(previous: Any) -> Any:
+    """An `unraisablehook` for an `Interrupted` that native code swallowed: quiet, and the signal again soon."""
+    def hook(unraisable: Any) -> None:
         err = unraisable.exc_value
         if isinstance(err, Interrupted):
-            timer = threading.Timer(0.01, os.kill, (os.getpid(), err.signum))
+            _state.raised = False  # it never got out: the next delivery raises again
+            timer = threading.Timer(REDELIVER_SECONDS, _send_again, (err.signum,))
             timer.daemon = True
             timer.start()
             return
         previous(unraisable)
     return hook
+
+
+def _send_again(signum: int) -> None:
+    if _state.depth and not _state.raised:  # the block is still open and nothing is on its way up
+        os.kill(os.getpid(), signum)
 
 
 @contextlib.contextmanager
@@ -107,7 +148,8 @@ def signals_blocked() -> Iterator[None]:
     pending: list[int] = []
     old = {s: signal.getsignal(s) for s in CAUGHT}
     for s in CAUGHT:
-        signal.signal(s, lambda signum, _frame: pending.append(signum))
+        if old[s] is not signal.SIG_IGN:
+            signal.signal(s, lambda signum, _frame: pending.append(signum))
     try:
         yield
     finally:
@@ -117,7 +159,7 @@ def signals_blocked() -> Iterator[None]:
             _deliver(pending[0], old[pending[0]])
 
 
-def _deliver(signum: int, handler) -> None:
+def _deliver(signum: int, handler: Any) -> None:
     """Act on a signal that arrived during `signals_blocked` as the handler in force would have."""
     if handler is signal.SIG_IGN:
         return

@@ -1,4 +1,9 @@
-"""SIGTERM and SIGINT unwind like an exception inside `handle_signals`, and wait inside `signals_blocked`."""
+"""SIGTERM and SIGINT unwind like an exception inside `handle_signals`, and wait inside `signals_blocked`.
+
+Each test sets up the dispositions it tests (Python's own SIGINT handler, SIGTERM's default):
+a `pytest` started in the background of a non-interactive shell (`cmd &`, nohup, some CI
+runners) inherits SIGINT ignored, and `handle_signals` rightly leaves an ignored signal ignored.
+"""
 from __future__ import annotations
 
 import os
@@ -6,7 +11,23 @@ import signal
 
 import pytest
 
-from depthkit.signals import Interrupted, handle_signals, received, signals_blocked
+from depthkit.signals import Interrupted, check, handle_signals, received, signals_blocked
+
+
+@pytest.fixture(autouse=True)
+def default_dispositions():
+    """SIGINT -> KeyboardInterrupt and SIGTERM -> default for the test, whatever this process inherited."""
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    yield
+    for s, handler in old.items():
+        signal.signal(s, handler)
+
+
+def spin() -> None:
+    for _ in range(10**6):  # the handler runs between bytecodes
+        pass
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
@@ -16,8 +37,7 @@ def test_signal_raises_interrupted_and_finally_runs(signum) -> None:
         with handle_signals():
             try:
                 os.kill(os.getpid(), signum)
-                for _ in range(10**6):  # the handler runs between bytecodes
-                    pass
+                spin()
             finally:
                 cleaned.append(True)
     assert cleaned == [True] and info.value.signum == signum and info.value.exit_code == 128 + signum
@@ -66,3 +86,56 @@ def test_a_signal_swallowed_by_a_native_callback_is_sent_again(capfd) -> None:
             while time.perf_counter() < deadline:  # the signal comes back after qsort returned
                 time.sleep(0.001)
     assert "Exception ignored" not in capfd.readouterr().err  # and the interruption still came
+
+
+def test_a_second_signal_during_the_clean_up_is_ignored() -> None:
+    cleaned = []
+    with pytest.raises(Interrupted) as info:
+        with handle_signals():
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+                spin()
+            finally:
+                os.kill(os.getpid(), signal.SIGTERM)  # e.g. a second Ctrl-C, or a supervisor's SIGTERM
+                spin()
+                cleaned.append(True)
+    assert cleaned == [True] and info.value.signum == signal.SIGINT
+
+
+def test_blocks_nest_and_only_the_outermost_restores_the_handlers() -> None:
+    before = signal.getsignal(signal.SIGTERM)
+    with handle_signals():
+        mine = signal.getsignal(signal.SIGTERM)
+        assert mine is not before
+        with handle_signals():
+            assert signal.getsignal(signal.SIGTERM) is mine
+        assert signal.getsignal(signal.SIGTERM) is mine  # the inner block left the outer's handler in
+        with pytest.raises(Interrupted):
+            os.kill(os.getpid(), signal.SIGTERM)
+            spin()
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_check_raises_for_a_signal_whose_exception_was_lost() -> None:
+    with handle_signals():
+        check()  # nothing came: no-op
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            spin()
+        except Interrupted:
+            pass  # e.g. an interrupted native import that became an ImportError someone handled
+        with pytest.raises(Interrupted):
+            check()
+    check()  # outside a block it never raises
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_ignored_on_entry_stays_ignored(signum) -> None:
+    signal.signal(signum, signal.SIG_IGN)  # as nohup / `cmd &` leave it
+    with handle_signals():
+        assert signal.getsignal(signum) is signal.SIG_IGN
+        with signals_blocked():
+            os.kill(os.getpid(), signum)
+        os.kill(os.getpid(), signum)
+        spin()
+    assert signal.getsignal(signum) is signal.SIG_IGN and received() is None

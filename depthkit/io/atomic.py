@@ -5,7 +5,7 @@ import contextlib
 import os
 import tempfile
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Any, Callable, Iterator
 
 from depthkit.errors import DataError
 
@@ -50,3 +50,10 @@ def write_text_atomic(path: str | Path, text: str) -> Path:
 
 def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
     return write_atomic(path, lambda p: p.write_bytes(data))
+
+
+def write_json(path: str | Path, data: Any, indent: int = 2) -> Path:
+    """Stable JSON text (keys in insertion order, trailing newline), written atomically."""
+    import json
+
+    return write_text_atomic(path, json.dumps(data, indent=indent) + "\n")

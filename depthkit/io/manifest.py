@@ -12,6 +12,12 @@ Format (keys sorted, so two identical runs give byte-identical manifests)::
 therefore differs between otherwise identical runs. A folder with a valid
 manifest is "written by depthkit" (see `depthkit.io.outfolder`); a file is
 depthkit's when the manifest of its folder or of any enclosing folder lists it.
+
+The folder of a multi-frame run (`batch`, `evaluate`; see `depthkit.runner.folder`) is
+filled frame by frame: each frame folder has its own manifest, and the run's manifest
+(`write_run_manifest`) lists the run's own files plus each frame's `manifest.json`
+(so a 654-frame run is not hashed twice) and adds `"complete"`, false while the run
+is still filling the folder. `is_current` is the `--resume` test of one frame folder.
 """
 from __future__ import annotations
 
@@ -50,18 +56,64 @@ def input_key(path: str | Path) -> str:
     return os.path.abspath(os.fspath(path))
 
 
-def list_files(folder: str | Path) -> list[str]:
-    """Relative POSIX paths of every regular file under `folder`, sorted (symlinks are not followed)."""
+def list_files(folder: str | Path, skip_dirs: Iterable[str] = ()) -> list[str]:
+    """Relative POSIX paths of every regular file under `folder`, sorted (symlinks are not followed).
+
+    `skip_dirs`: top-level sub-folders not to descend into (e.g. the frame folders of a run).
+    """
     root = Path(folder)
+    skip = set(skip_dirs)
     out: list[str] = []
     for dirpath, dirnames, filenames in os.walk(root):
-        dirnames.sort()
         rel = Path(dirpath).relative_to(root)
+        dirnames[:] = sorted(d for d in dirnames if not (rel == Path(".") and d in skip))
         for name in filenames:
             p = Path(dirpath) / name
             if p.is_file() and not p.is_symlink():
                 out.append((rel / name).as_posix())
     return sorted(out)
+
+
+def file_entries(folder: str | Path, skip_dirs: Iterable[str] = ()) -> dict[str, dict[str, Any]]:
+    """`{relpath: {"sha256", "bytes"}}` of the files a manifest of `folder` lists (all but manifest.json and
+    timings.json at its top; `skip_dirs` as in `list_files`)."""
+    root = Path(folder)
+    return {rel: file_entry(root / rel) for rel in list_files(root, skip_dirs) if rel not in UNHASHED}
+
+
+def input_entries(paths: Iterable[str | Path | None]) -> dict[str, dict[str, int]]:
+    """`{input_key: {"bytes", "mtime_ns"}}` of the input files among `paths` that exist, sorted."""
+    return dict(sorted((input_key(p), input_entry(p)) for p in paths if p is not None and os.path.isfile(p)))
+
+
+def plain(value: Any) -> Any:
+    """JSON-ready copy of a config (tuples → lists, numpy scalars → numbers, keys → str), as a manifest records it."""
+    if isinstance(value, Mapping):
+        return {str(k): plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    if hasattr(value, "item") and callable(value.item) and getattr(value, "shape", None) == ():
+        return value.item()
+    if isinstance(value, Path):
+        return os.fspath(value)
+    if isinstance(value, (str, int, float, bool)) or value is None:
+        return value
+    return str(value)
+
+
+def make_manifest(kind: str, files: Mapping[str, Any], inputs: Mapping[str, Any], config: Mapping[str, Any] | None,
+                  complete: bool | None = None, version: str | None = None) -> dict[str, Any]:
+    """A manifest from its parts; `complete` (run folders only) is left out when None."""
+    if kind not in KINDS:
+        raise ValueError(f"manifest kind must be one of {', '.join(KINDS)}, got {kind!r}")
+    if version is None:
+        from depthkit import __version__ as version
+    data: dict[str, Any] = {"depthkit": version, "kind": kind}
+    if complete is not None:
+        data["complete"] = bool(complete)
+    data.update(files=dict(sorted(files.items())), inputs={str(k): dict(v) for k, v in inputs.items()},
+                config=plain(config or {}))
+    return data
 
 
 def build_manifest(folder: str | Path, kind: str, inputs: Iterable[str | Path] | Mapping[str, Any] = (),
@@ -71,17 +123,8 @@ def build_manifest(folder: str | Path, kind: str, inputs: Iterable[str | Path] |
     `inputs` is a list of input files (their size and mtime are recorded) or an
     already built `{path: entry}` mapping (e.g. carried over from frame manifests).
     """
-    if kind not in KINDS:
-        raise ValueError(f"manifest kind must be one of {', '.join(KINDS)}, got {kind!r}")
-    if version is None:
-        from depthkit import __version__ as version
-    root = Path(folder)
-    files = {rel: file_entry(root / rel) for rel in list_files(root) if rel not in UNHASHED}
-    if isinstance(inputs, Mapping):
-        recorded = {str(k): dict(v) for k, v in inputs.items()}
-    else:
-        recorded = {input_key(p): input_entry(p) for p in inputs if p is not None and os.path.isfile(p)}
-    return {"depthkit": version, "kind": kind, "files": files, "inputs": recorded, "config": _plain(config or {})}
+    recorded = inputs if isinstance(inputs, Mapping) else input_entries(inputs)
+    return make_manifest(kind, file_entries(folder), recorded, config, version=version)
 
 
 def dumps(manifest: Mapping[str, Any]) -> str:
@@ -89,13 +132,34 @@ def dumps(manifest: Mapping[str, Any]) -> str:
     return json.dumps(manifest, indent=1, sort_keys=True, ensure_ascii=True) + "\n"
 
 
+def write_manifest_data(folder: str | Path, manifest: Mapping[str, Any]) -> Path:
+    """Write `manifest` as `folder/manifest.json` atomically (canonical text); returns its path."""
+    from depthkit.io.atomic import write_text_atomic
+
+    return write_text_atomic(Path(folder) / MANIFEST, dumps(manifest))
+
+
 def write_manifest(folder: str | Path, kind: str, inputs: Iterable[str | Path] | Mapping[str, Any] = (),
                    config: Mapping[str, Any] | None = None) -> Path:
     """Hash `folder` and write its `manifest.json` atomically; returns the manifest's path."""
-    from depthkit.io.atomic import write_text_atomic
+    return write_manifest_data(folder, build_manifest(folder, kind, inputs, config))
 
-    manifest = build_manifest(folder, kind, inputs, config)
-    return write_text_atomic(Path(folder) / MANIFEST, dumps(manifest))
+
+def write_run_manifest(folder: str | Path, kind: str, inputs: Mapping[str, Any], config: Mapping[str, Any],
+                       frame_dirs: Iterable[str] = (), complete: bool = True, skip_dirs: Iterable[str] = ()) -> Path:
+    """The manifest of a multi-frame run's folder: its own files, plus `NAME/manifest.json` of each frame folder.
+
+    `frame_dirs` are relative frame folders (`0001`, `frames/0001`); their top-level
+    parts and `skip_dirs` are not hashed file by file. `complete=False` marks a folder
+    that a run is still filling (a killed run leaves it so, for `--resume`).
+    """
+    root = Path(folder)
+    frame_dirs = list(frame_dirs)
+    files = file_entries(root, {*skip_dirs, *(Path(n).parts[0] for n in frame_dirs)})
+    for name in frame_dirs:
+        if (root / name / MANIFEST).is_file():
+            files[f"{name}/{MANIFEST}"] = file_entry(root / name / MANIFEST)
+    return write_manifest_data(root, make_manifest(kind, files, inputs, config, complete=complete))
 
 
 def read_manifest(folder: str | Path) -> dict[str, Any] | None:
@@ -117,15 +181,13 @@ def add_files(folder: str | Path, rels: Iterable[str]) -> bool:
     Hashes each `rel` (relative to `folder`) into the folder's manifest and rewrites it
     atomically; returns False (and changes nothing) when `folder` has no valid manifest.
     """
-    from depthkit.io.atomic import write_text_atomic
-
     manifest = read_manifest(folder)
     if manifest is None:
         return False
     for rel in rels:
         manifest["files"][Path(rel).as_posix()] = file_entry(Path(folder) / rel)
     manifest["files"] = dict(sorted(manifest["files"].items()))
-    write_text_atomic(Path(folder) / MANIFEST, dumps(manifest))
+    write_manifest_data(folder, manifest)
     return True
 
 
@@ -150,22 +212,31 @@ def changed_files(folder: str | Path, manifest: Mapping[str, Any] | None = None)
     return out
 
 
-def inputs_changed(manifest: Mapping[str, Any], inputs: Iterable[str | Path]) -> list[str]:
-    """Inputs whose size or mtime differ from what `manifest` recorded (or that it did not record)."""
+def inputs_changed(manifest: Mapping[str, Any], inputs: Iterable[str | Path | None]) -> list[str]:
+    """Inputs whose size or mtime differ from what `manifest` recorded, that it did not record, or that it
+    recorded but are no longer among `inputs` (or no longer exist); [] = the same inputs."""
     recorded = manifest.get("inputs", {})
-    out = []
-    for p in inputs:
-        if p is None:
-            continue
-        key = input_key(p)
+    now = input_entries(inputs)
+    return sorted(k for k in set(recorded) | set(now) if recorded.get(k) != now.get(k))
+
+
+def files_present(folder: str | Path, files: Mapping[str, Mapping[str, Any]]) -> bool:
+    """True when every listed file exists with its recorded size (the cheap completeness check; no hashing)."""
+    for rel, entry in files.items():
         try:
-            now = input_entry(p)
+            if (Path(folder) / rel).stat().st_size != entry.get("bytes"):
+                return False
         except OSError:
-            out.append(key)
-            continue
-        if recorded.get(key) != now:
-            out.append(key)
-    return out
+            return False
+    return True
+
+
+def is_current(folder: str | Path, kind: str, config: Mapping[str, Any], inputs: Iterable[str | Path | None]) -> bool:
+    """True when `folder` holds a complete folder of `kind` made with `config` from `inputs` as they are now
+    (the `--resume` test: sizes, not hashes, of the outputs; size and mtime of the inputs)."""
+    man = read_manifest(folder)
+    return (man is not None and man.get("kind") == kind and man.get("config") == plain(config)
+            and not inputs_changed(man, inputs) and files_present(folder, man["files"]))
 
 
 def unknown_files(folder: str | Path) -> list[str]:
@@ -193,18 +264,3 @@ def unknown_files(folder: str | Path) -> list[str]:
             if rel not in known:
                 unknown.append(rel)
     return unknown
-
-
-def _plain(value: Any) -> Any:
-    """JSON-ready copy of a config (tuples → lists, numpy scalars → numbers, keys → str)."""
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if hasattr(value, "item") and callable(value.item) and getattr(value, "shape", None) == ():
-        return value.item()
-    if isinstance(value, Path):
-        return os.fspath(value)
-    if isinstance(value, (str, int, float, bool)) or value is None:
-        return value
-    return str(value)

@@ -124,7 +124,8 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
 
 
 # -- stale folders of killed runs -----------------------------------------------
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """True while a process `pid` exists (on this machine)."""
     if pid <= 0:
         return False
     try:
@@ -160,13 +161,13 @@ def recover_stale(target: str | os.PathLike) -> list[Path]:
     for entry in entries:
         path = parent / entry
         if entry.startswith(f".{name}{STAGING_TAG}"):
-            if not _STALE.match(entry[len(name) + 1:]) or _pid_alive(_tag_pid(entry, STAGING_TAG)) \
+            if not _STALE.match(entry[len(name) + 1:]) or pid_alive(_tag_pid(entry, STAGING_TAG)) \
                     or not os.path.isdir(path):
                 continue
             shutil.rmtree(path, ignore_errors=True)
             done.append(path)
         elif entry.startswith(f".{name}{OLD_TAG}"):
-            if not _STALE.match(entry[len(name) + 1:]) or _pid_alive(_tag_pid(entry, OLD_TAG)) \
+            if not _STALE.match(entry[len(name) + 1:]) or pid_alive(_tag_pid(entry, OLD_TAG)) \
                     or not os.path.isdir(path):
                 continue
             if not os.path.lexists(target):

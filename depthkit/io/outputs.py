@@ -22,7 +22,6 @@ Files:
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +29,7 @@ import numpy as np
 
 from depthkit.errors import DataError
 from depthkit.frame import Frame
-from depthkit.io.atomic import write_text_atomic
+from depthkit.io.atomic import write_json
 from depthkit.io.images import write_npy, write_png
 from depthkit.io.meshes import merge_meshes, object_filename, write_mesh
 from depthkit.metrics import compute_metrics
@@ -187,7 +186,7 @@ def write_frame_files(frame: Frame, folder: str | Path, meshes: bool = True, sim
         simplify_final_meshes(frame, simplify)
     folder = Path(folder)
     written = _write_all(frame, folder, meshes, depth_png_scale, color_max, point_clouds, preview)
-    written.append(write_text_atomic(folder / "timings.json", json.dumps(_jsonable(timings_report(frame)), indent=2) + "\n"))
+    written.append(write_json(folder / "timings.json", _jsonable(timings_report(frame))))
     return written
 
 
@@ -207,7 +206,7 @@ def _write_all(frame: Frame, out: Path, meshes: bool, png_scale: float | None = 
         written.append(write_png(out / name, image))
     if frame.labels is not None:
         written.append(write_png(out / "labels.png", np.clip(frame.labels, 0, 65535).astype(np.uint16)))
-        written.append(write_text_atomic(out / "labels.json", json.dumps(label_names_json(frame), indent=1) + "\n"))
+        written.append(write_json(out / "labels.json", label_names_json(frame), indent=1))
     written.append(exports.write_intrinsics_json(out, frame))
     written.append(exports.write_rgb(out, frame))
     written.append(exports.write_sparse_csv(out, frame))
@@ -242,7 +241,7 @@ def _write_all(frame: Frame, out: Path, meshes: bool, png_scale: float | None = 
     }
     if "sampling" in frame.aux:
         report["sampling"] = frame.aux["sampling"]
-    written.append(write_text_atomic(out / "metrics.json", json.dumps(_jsonable(report), indent=2) + "\n"))
+    written.append(write_json(out / "metrics.json", _jsonable(report)))
     return written
 
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from depthkit.errors import DataError
 
@@ -28,3 +29,13 @@ def read_text(path: str | Path, what: str, error: type[Exception] = DataError) -
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as err:
         raise error(f"{path}: {what} file is not UTF-8 text (byte {err.start})") from None
+
+
+def read_json(path: str | Path) -> Any | None:
+    """The JSON in `path`, or None when it is missing or unreadable (for files depthkit wrote itself)."""
+    import json
+
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None

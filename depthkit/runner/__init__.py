@@ -12,7 +12,7 @@ from __future__ import annotations
 from depthkit.runner.collect import FrameResult, iter_frames
 from depthkit.runner.local import cpu_count, parse_jobs
 from depthkit.runner.run import BACKENDS, ON_ERROR, FrameFailed, RunReport, execute, make_backend
-from depthkit.runner.signals import Interrupted
+from depthkit.signals import Interrupted
 from depthkit.runner.spec import RunSpec
 from depthkit.runner.worker import FrameOutcome, FrameWorker
 

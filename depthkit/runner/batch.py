@@ -12,11 +12,12 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from depthkit.errors import DataError
+from depthkit.io.atomic import write_json
+from depthkit.io.manifest import TIMINGS, input_entries
 from depthkit.runner.folder import RunFolder
-from depthkit.runner.records import TIMINGS, input_entries, write_json
 from depthkit.runner.run import RunReport, execute, frame_dir
-from depthkit.runner.signals import check, interruptible
 from depthkit.runner.spec import RunSpec
+from depthkit.signals import check, handle_signals
 
 Reporter = Callable[[Path | None, RunReport, dict[str, Any]], dict[str, Any]]
 
@@ -81,7 +82,7 @@ def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = 
                        protected_trees=[root] if root else [])
     config = run_config(spec)
     inputs = input_entries([Path(root) / "intrinsics.json"]) if root else {}
-    with interruptible():
+    with handle_signals():
         try:
             folder.open(config, inputs)
             report = execute(spec, folder, backend=backend, jobs=jobs, ray_address=ray_address, on_error=on_error,

@@ -112,7 +112,7 @@ def iter_frames(spec: RunSpec, backend: str = "local", jobs: int = 1, ray_addres
     """Yield a `FrameResult` per frame of `spec.dataset`, in dataset order (see the module docstring)."""
     from depthkit.progress import RunProgress
     from depthkit.runner.run import make_backend
-    from depthkit.runner.signals import interruptible
+    from depthkit.signals import handle_signals
 
     if spec.task != "collect":
         spec = RunSpec(**{**spec.__dict__, "task": "collect"})
@@ -120,7 +120,7 @@ def iter_frames(spec: RunSpec, backend: str = "local", jobs: int = 1, ray_addres
     engine = None
     bar = RunProgress(len(names), label, enabled=progress)
     try:
-        with interruptible():
+        with handle_signals():
             engine = make_backend(spec, None, backend, jobs, ray_address, retries)
             window = window or max(2 * engine.jobs, 2)
             buffer: dict[int, Any] = {}

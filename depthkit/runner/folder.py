@@ -16,16 +16,18 @@ The refusals (empty `--out`, an input's folder, a foreign folder) are `check_out
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 from depthkit.errors import DataError, UsageError
-from depthkit.runner.records import (
-    MANIFEST, file_entries, files_present, input_entries, manifest, read_json, read_manifest, write_run_manifest,
+from depthkit.io.manifest import (
+    MANIFEST, make_manifest, read_manifest, write_manifest, write_manifest_data, write_run_manifest,
 )
+from depthkit.io.text import read_json
 from depthkit.runner.worker import WORK_DIR
 
 OWNER = ".depthkit-owner"
@@ -41,13 +43,12 @@ def batch_row(metrics: dict[str, Any]) -> dict[str, Any]:
 
 def assemble_frame(frame: Any, folder: Path, spec: Any, inputs: Iterable[Path]) -> dict[str, Any]:
     """Write `frame`'s outputs (and timings.json) and then its manifest into `folder`; returns its batch row."""
-    from depthkit.io.manifest import write_manifest
     from depthkit.io.outputs import write_frame_files
 
     folder.mkdir(parents=True, exist_ok=True)
     write_frame_files(frame, folder, meshes=spec.meshes, simplify=spec.simplify, **getattr(spec, "outputs", {}))
     metrics = read_json(folder / "metrics.json") or {}
-    write_manifest(folder, "frame", input_entries(inputs), spec.frame_config())
+    write_manifest(folder, "frame", inputs, spec.frame_config())
     return batch_row(metrics)
 
 
@@ -60,6 +61,25 @@ def commit_frame(folder: Path, final: Path) -> None:
     os.rename(folder, final)
 
 
+@contextlib.contextmanager
+def assembling(root: Path | None, name: str) -> Iterator[Path]:
+    """A fresh private path where frame `name` is assembled, removed afterwards (whatever is left in it).
+
+    `ROOT/.depthkit-work/NAME.PID.XXXX/frame` (so a run's leftovers stay inside its own folder
+    and name the process that made them), or under the system's temporary folder when `root` is None.
+    """
+    if root is None:
+        tmp = Path(tempfile.mkdtemp(prefix=f"depthkit-{name}.{os.getpid()}."))
+    else:
+        work = Path(root) / WORK_DIR
+        work.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f"{name}.{os.getpid()}.", dir=work))
+    try:
+        yield tmp / "frame"
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def pack_folder(folder: Path) -> dict[str, bytes]:
     """Every file under `folder` as `{relpath: bytes}` (for workers that hand outputs to the driver)."""
     return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
@@ -67,45 +87,15 @@ def pack_folder(folder: Path) -> dict[str, bytes]:
 
 def unpack_frame(files: dict[str, bytes], root: Path, name: str) -> None:
     """Write a packed frame folder under `root/.depthkit-work/` and commit it to `root/name`."""
-    work = root / WORK_DIR
-    work.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f"{name}.{os.getpid()}.", dir=work))
-    try:
-        folder = tmp / "frame"
+    with assembling(root, name) as folder:
         for rel, data in files.items():
             path = folder / rel
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_bytes(data)
         commit_frame(folder, root / name)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
-def frame_is_current(folder: Path, config: dict[str, Any], inputs: Iterable[Path]) -> bool:
-    """True when `folder` holds a complete frame made with `config` from `inputs` as they are now."""
-    import json
-
-    man = read_manifest(folder)
-    if man is None or man.get("kind") != "frame" or man.get("config") != json.loads(json.dumps(config)):
-        return False
-    if man.get("inputs") != input_entries(inputs):
-        return False
-    return files_present(folder, man["files"])
 
 
 # -- the run's folder --------------------------------------------------------------
-def _pid_alive(pid: int) -> bool:
-    if pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def _owner_pid(folder: Path) -> int:
     try:
         return int((folder / OWNER).read_text().split()[0])
@@ -141,15 +131,15 @@ class RunFolder:
 
     # -- opening ---------------------------------------------------------------------
     def open(self, config: dict[str, Any], inputs: dict[str, Any]) -> Path:
-        from depthkit.io.outfolder import StagedFolder, check_output_folder, recover_stale
+        from depthkit.io.outfolder import StagedFolder, check_output_folder, pid_alive, recover_stale
 
         out = self.out
         recover_stale(out)
         work = out / WORK_DIR
-        if work.is_dir() and not _pid_alive(_owner_pid(work)):
+        if work.is_dir() and not pid_alive(_owner_pid(work)):
             shutil.rmtree(work, ignore_errors=True)  # a killed run's half-assembled frames
         busy = _owner_pid(work)
-        if busy != os.getpid() and _pid_alive(busy):
+        if busy != os.getpid() and pid_alive(busy):
             raise UsageError(f"--out {self.given}: another depthkit process (pid {busy}) is writing this folder")
         check_output_folder(self.given, self.files, self.trees, overwrite=self.overwrite)
         man = read_manifest(out) if out.is_dir() else None
@@ -172,7 +162,7 @@ class RunFolder:
                 self.work = out
             (self.work / WORK_DIR).mkdir(exist_ok=True)
             (self.work / WORK_DIR / OWNER).write_text(f"{os.getpid()}\n")
-            write_run_manifest(self.work, manifest(self.kind, {}, inputs, config, complete=False))
+            write_manifest_data(self.work, make_manifest(self.kind, {}, inputs, config, complete=False))
         except OSError as err:
             self.abort()
             raise DataError(f"--out {self.given}: cannot write there ({err.strerror or err})") from None
@@ -181,17 +171,11 @@ class RunFolder:
     # -- closing ---------------------------------------------------------------------
     def finish(self, config: dict[str, Any], inputs: dict[str, Any], frame_dirs: Iterable[str]) -> None:
         """Write the complete manifest (last) and, for a staged run, swap the folder in."""
-        from depthkit.io.manifest import file_entry
         from depthkit.signals import signals_blocked
 
         shutil.rmtree(self.work / WORK_DIR, ignore_errors=True)
-        frame_dirs = list(frame_dirs)
-        files = file_entries(self.work, skip_dirs={Path(n).parts[0] for n in frame_dirs})
-        for name in frame_dirs:
-            if (self.work / name / MANIFEST).is_file():
-                files[f"{name}/{MANIFEST}"] = file_entry(self.work / name / MANIFEST)
         with signals_blocked():
-            write_run_manifest(self.work, manifest(self.kind, dict(sorted(files.items())), inputs, config))
+            write_run_manifest(self.work, self.kind, inputs, config, frame_dirs)
             if self.staged is not None:
                 self.staged.commit()
                 self.work = self.out

@@ -5,22 +5,19 @@ streaming form for commands that need the frames themselves (e.g. `fuse`).
 """
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
 from depthkit.errors import DataError, UsageError
-from depthkit.runner.folder import (
-    RunFolder, batch_row, commit_frame, frame_is_current, unpack_frame,
-)
-from depthkit.runner.records import TIMINGS, input_entries, read_json, write_json
-from depthkit.runner.signals import Interrupted, check, interruptible
+from depthkit.io.atomic import write_json
+from depthkit.io.manifest import TIMINGS, is_current, write_manifest
+from depthkit.io.text import read_json
+from depthkit.runner.folder import RunFolder, assembling, batch_row, commit_frame, unpack_frame
 from depthkit.runner.spec import RunSpec
-from depthkit.runner.worker import WORK_DIR, FrameOutcome
+from depthkit.runner.worker import FrameOutcome
+from depthkit.signals import Interrupted, check, handle_signals
 
 BACKENDS: tuple[str, ...] = ("local", "ray")
 ON_ERROR: tuple[str, ...] = ("skip", "stop")
@@ -74,7 +71,7 @@ def frame_dir(task: str, name: str) -> str:
 def _read_back(spec: RunSpec, folder: Path, index: int, name: str) -> FrameOutcome | None:
     """A skipped (resumed) frame's outcome, read from its folder; None when it must run again."""
     path = folder / frame_dir(spec.task, name)
-    if not frame_is_current(path, spec.frame_config(), spec.dataset.files(index)):
+    if not is_current(path, "frame", spec.frame_config(), spec.dataset.files(index)):
         return None
     if spec.task == "batch":
         metrics = read_json(path / "metrics.json")
@@ -88,25 +85,17 @@ def _read_back(spec: RunSpec, folder: Path, index: int, name: str) -> FrameOutco
 
 def _write_record(spec: RunSpec, root: Path, out: FrameOutcome) -> None:
     """Evaluate: the frame's record.json, timings.json and manifest, committed as frames/NAME/ in one rename."""
-    work = root / WORK_DIR
-    work.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f"{out.name}.{os.getpid()}.", dir=work))
-    try:
-        folder = tmp / "frame"
+    with assembling(root, out.name) as folder:
         folder.mkdir()
         write_json(folder / "record.json", out.record)
         for name, data in (out.files or {}).items():  # evaluate --save-images
             (folder / name).write_bytes(data)
         out.files = None
         write_json(folder / TIMINGS, out.timings)
-        from depthkit.io.manifest import write_manifest
-
-        write_manifest(folder, "frame", input_entries(spec.dataset.files(out.index)), spec.frame_config())
+        write_manifest(folder, "frame", spec.dataset.files(out.index), spec.frame_config())
         final = root / frame_dir(spec.task, out.name)
         final.parent.mkdir(parents=True, exist_ok=True)
         commit_frame(folder, final)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "local", jobs: int = 1,
@@ -117,7 +106,7 @@ def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "loca
     `on_error`: "skip" records a failed frame and goes on, "stop" raises `FrameFailed` at the
     first one. `write_from`: "workers" (they write batch frames into the folder, which must
     then be on a filesystem every worker sees) or "driver" (workers return the files).
-    SIGINT/SIGTERM raise `depthkit.runner.signals.Interrupted` after the workers are stopped.
+    SIGINT/SIGTERM raise `depthkit.signals.Interrupted` after the workers are stopped.
     """
     from depthkit.progress import RunProgress
 
@@ -143,7 +132,7 @@ def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "loca
     engine = None
     startup = 0.0
     try:
-        with interruptible():
+        with handle_signals():
             if todo:
                 engine = make_backend(spec, worker_out, backend, jobs, ray_address, retries)
                 startup = engine.startup_seconds

@@ -8,11 +8,10 @@ exception; only a dying process loses a frame (the backends retry those).
 """
 from __future__ import annotations
 
+import contextlib
 import os
-import shutil
 import socket
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -112,6 +111,7 @@ class FrameWorker:
         pin_threads()
         self.startup_seconds = time.perf_counter() - t0
         self.id = worker_id()
+        self._frame_dir: Path | None = None  # where the batch frame in progress is assembled
 
     def process(self, index: int) -> FrameOutcome:
         """Run frame `index` of the spec's dataset; failures come back as a failed outcome."""
@@ -120,25 +120,26 @@ class FrameWorker:
         name = self.spec.dataset.names[index]
         out = FrameOutcome(index=index, name=name, worker=self.id)
         stage = "load"
-        self._tmp = self._frame_tmp(name) if self.spec.task == "batch" else None
         try:
-            frame = self.spec.dataset[index].to_frame(**self.spec.sampling)
-            for plugin in self.plugins:
-                stage = plugin.qualified_name()
-                self.pipeline.run(frame, [plugin])
-            stage = self.spec.task
-            self._finish(frame, out)
+            with contextlib.ExitStack() as stack:
+                if self.spec.task == "batch":
+                    from depthkit.runner.folder import assembling
+
+                    self._frame_dir = stack.enter_context(assembling(self.out_dir, name))
+                frame = self.spec.dataset[index].to_frame(**self.spec.sampling)
+                for plugin in self.plugins:
+                    stage = plugin.qualified_name()
+                    self.pipeline.run(frame, [plugin])
+                stage = self.spec.task
+                self._finish(frame, out)
         except MemoryError:
             out.status, out.stage, out.reason = "failed", stage, "out of memory"
         except Exception as err:  # a frame's failure in code: recorded, the run goes on
-            from depthkit.runner.signals import check
+            from depthkit.signals import check
 
             check()  # an import cut by Ctrl-C shows up as an ImportError: that is the signal, not the frame
             out.status, out.stage, out.reason = "failed", stage, one_line(err)
             out.record, out.files, out.result = None, None, None
-        finally:
-            if self._tmp is not None:
-                shutil.rmtree(self._tmp, ignore_errors=True)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         out.timings.update({"wall": round(wall, 4), "cpu": round(cpu, 4)})
         out.peak_rss_mb = round(peak_rss_mb(), 1)
@@ -168,18 +169,10 @@ class FrameWorker:
 
             out.result = collect_fields(frame, self.spec.collect)
 
-    def _frame_tmp(self, name: str) -> Path:
-        """A private folder where a batch frame is assembled: `OUT/.depthkit-work/NAME.PID.XXXX` (or in /tmp)."""
-        if self.out_dir is None:
-            return Path(tempfile.mkdtemp(prefix=f"depthkit-{name}.{os.getpid()}."))
-        work = self.out_dir / WORK_DIR
-        work.mkdir(parents=True, exist_ok=True)
-        return Path(tempfile.mkdtemp(prefix=f"{name}.{os.getpid()}.", dir=work))
-
     def _write_batch_frame(self, frame: Any, out: FrameOutcome) -> tuple[dict[str, Any], dict[str, bytes] | None]:
         from depthkit.runner.folder import assemble_frame, commit_frame, pack_folder
 
-        folder = self._tmp / "frame"
+        folder = self._frame_dir
         row = assemble_frame(frame, folder, self.spec, self.spec.dataset.files(out.index))
         if self.out_dir is None:
             return row, pack_folder(folder)
