@@ -67,3 +67,23 @@ def _quiet_torch_threads():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(old)
+
+
+@pytest.fixture(scope="module")
+def sigint_default():
+    """Children started by the test get SIGINT at its default, even when pytest itself inherited it ignored.
+
+    A pytest started in the background of a non-interactive shell (`pytest &`, nohup, some CI
+    runners) has SIGINT ignored, and `exec` passes an ignored signal on to every child, where
+    depthkit rightly leaves it ignored; a test that sends SIGINT to a child would then test
+    nothing. A caught signal is reset to its default by `exec`, so catching it here (with
+    Python's own handler) for the module's duration is enough (it must be set from the main
+    thread, so not in the threads that start the children).
+    """
+    import signal
+
+    old = signal.getsignal(signal.SIGINT)
+    if old is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)

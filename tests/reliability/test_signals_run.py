@@ -26,7 +26,7 @@ from cases import Env, child_env, run_args, tree_hash, write_frame
 from depthkit.io.manifest import changed_files, read_manifest
 
 TRIALS = 20
-pytestmark = [pytest.mark.slow,
+pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("sigint_default"),
               pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux /proc to see the handlers")]
 
 

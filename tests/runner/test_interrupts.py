@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 DEPTHKIT = [sys.executable, "-m", "depthkit.cli.main"]
+pytestmark = pytest.mark.usefixtures("sigint_default")  # the children must not inherit an ignored SIGINT
 
 
 def tree(folder: Path, skip: tuple[str, ...] = ()) -> dict[str, str]:
@@ -32,7 +33,8 @@ def staging(out: Path) -> list[Path]:
 
 
 def one_trial(args: tuple[int, str, Path, Path, Path, dict[str, str], dict[str, str], float]) -> str:
-    """Rerun into a finished folder, signal it at a random moment; '' when everything held, else what broke."""
+    """Rerun into a finished folder, signal it at a random moment; '' when everything held, else what broke
+    ('stopped' when the signal stopped the run and the old folder is untouched)."""
     seed, sig, pipe, data, root, before, clean, window = args
     rng = random.Random(seed)
     out = root / f"out{seed}"
@@ -51,7 +53,7 @@ def one_trial(args: tuple[int, str, Path, Path, Path, dict[str, str], dict[str, 
         return f"trial {seed} {sig}: staging left: {staging(out)}"
     if tree(out) == before:  # stopped in time: the old folder is untouched and the exit code says why
         expected = 130 if sig == "INT" else 143
-        return "" if proc.returncode == expected else f"trial {seed} {sig}: exit code {proc.returncode}, stderr {err!r}"
+        return "stopped" if proc.returncode == expected else f"trial {seed} {sig}: exit code {proc.returncode}, stderr {err!r}"
     if tree(out, ("timings.json",)) == clean:  # the swap had happened: the new run is whole
         return "" if proc.returncode in (0, 130, 143, -2, -15) else f"trial {seed}: exit code {proc.returncode}"
     now = tree(out)
@@ -75,8 +77,12 @@ def test_signals_at_random_moments_leave_the_previous_folder_as_it_was(tmp_path,
         subprocess.run(["cp", "-a", str(ref), str(out)], check=True)
         trials.append((seed, sig, pipe, nyu_dir, tmp_path, tree(out), clean, window))
     with ThreadPoolExecutor(2) as pool:
-        problems = [p for p in pool.map(one_trial, trials) if p]
+        outcomes = list(pool.map(one_trial, trials))
+    problems = [p for p in outcomes if p not in ("", "stopped")]
     assert not problems, problems
+    stopped = outcomes.count("stopped")
+    print(f"SIG{sig}: {stopped} of {len(trials)} runs stopped with the old folder intact, the rest finished first")
+    assert stopped >= len(trials) // 4, f"only {stopped} of {len(trials)} signals came before the run ended"
 
 
 @pytest.mark.slow
