@@ -103,7 +103,11 @@ def handle_signals() -> Iterator[None]:
     old_hook = sys.unraisablehook
     try:
         for s in CAUGHT:
-            if old[s] is not signal.SIG_IGN:  # an ignored signal stays ignored
+            # An ignored signal stays ignored, on purpose: a shell starts `depthkit batch … &` (in a
+            # script) or `nohup depthkit …` with SIGINT ignored so that a Ctrl-C in the terminal does
+            # not reach the background job, and like other Unix tools depthkit honours that. (Tests
+            # that send SIGINT to a child must give it SIGINT at its default: tests/conftest.py.)
+            if old[s] is not signal.SIG_IGN:
                 signal.signal(s, _raise)
         sys.unraisablehook = _redeliver(old_hook)
         yield
