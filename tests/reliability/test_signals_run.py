@@ -1,9 +1,9 @@
 """SIGINT and SIGTERM at random moments of `depthkit run`: one line, no traceback, no staging folder,
 and `--out` either exactly as before or the complete new run (a signal after the atomic swap).
 
-Timing: one calibration run measures how long `run` takes once its signal handlers are in (the
-moment is read from /proc/PID/status, so interpreter start-up, which no Python program can
-guard, is not mistaken for depthkit). The 20 moments per signal are stratified over that span
+Timing: calibration (two runs side by side, as the trials run; the shorter) measures how long
+`run` takes once its signal handlers are in (the moment is read from /proc/PID/status, so
+interpreter start-up, which no Python program can guard, is not mistaken for depthkit). The 20 moments per signal are stratified over that span
 (one random moment in each twentieth, seeded), so start-up, loading, the lazy `import open3d`,
 every stage, the PLY writes and the swap are all hit; SIGINT and SIGTERM trials of one stratum
 run side by side.
@@ -73,10 +73,17 @@ def setup(tmp_path_factory):
     done = subprocess.run([sys.executable, "-m", "depthkit.cli.main", "-q", *run_args(Env(root), out=str(before))],
                           capture_output=True, env=child_env())
     assert done.returncode == 0, done.stderr
-    t0 = time.perf_counter()
-    code, err, ready = launch(command(root, root / "calibration"), None, None)
-    span = time.perf_counter() - t0 - ready
-    assert code == 0, err
+
+    def calibrate(name: str) -> float:
+        t0 = time.perf_counter()
+        code, err, ready = launch(command(root, root / name), None, None)
+        assert code == 0, err
+        return time.perf_counter() - t0 - ready
+
+    # Two side by side, as the trials run, and the shorter: a burst of load on the shared machine
+    # during one calibration run would otherwise stretch every moment past the end of the run.
+    with ThreadPoolExecutor(2) as pool:
+        span = min(pool.map(calibrate, ["calibration", "calibration2"]))
     return root, before, span
 
 
@@ -97,6 +104,7 @@ def test_sigint_and_sigterm_at_random_moments(setup) -> None:
         return k, signum, delay, code, err, old, tree_hash(folder), folder
 
     interrupted = {signal.SIGINT: 0, signal.SIGTERM: 0}
+    finished: list[str] = []  # the trials whose run ended before (or regardless of) the signal
     with ThreadPoolExecutor(2) as pool:
         for k, signum, delay, code, err, old, new, folder in pool.map(trial, enumerate(plan)):
             where = f"trial {k} ({signal.Signals(signum).name} at +{delay:.2f} s): exit {code}, stderr {err[-800:]!r}"
@@ -110,11 +118,12 @@ def test_sigint_and_sigterm_at_random_moments(setup) -> None:
                 assert read_manifest(folder / "out")["files"] == expected_new, where
                 assert changed_files(folder / "out") == [], where
                 assert code == 0 or (code == 128 + signum and "written in full" in lines[0]), where
+                finished.append(f"{signal.Signals(signum).name} at +{delay:.2f} s: exit {code}")
     print(f"interrupted with the previous contents intact: {interrupted[signal.SIGINT]} SIGINT, "
           f"{interrupted[signal.SIGTERM]} SIGTERM of {TRIALS} each; span {span:.2f} s")
     assert tree_hash(root / "in") == inputs_before
     # the moments must mostly land inside the run, or the test says nothing
-    assert min(interrupted.values()) >= TRIALS // 2, interrupted
+    assert min(interrupted.values()) >= TRIALS // 2, (interrupted, finished)
 
 
 def test_kill_9_leaves_the_old_folder_and_the_next_run_clears_its_staging(setup) -> None:
