@@ -26,7 +26,9 @@
      colours differ by less than `weak_colour`;
 6. regions smaller than `min_area` (fraction of the image) join their most similar neighbour;
 7. more than `max_segments` regions: the most similar neighbours merge until the cap holds;
-8. shapes are regularised (`regularise_shapes`, `shape_radius`): strands thinner than 2r+1 pixels go to
+8. a floor or ceiling segment whose samples mostly lie off its level (`structure_samples`) is renamed
+   `object`: merging can grow a small ceiling region across a pillar or a wall panel;
+9. shapes are regularised (`regularise_shapes`, `shape_radius`): strands thinner than 2r+1 pixels go to
    the nearest segment and every segment is one connected piece, so its lattice mesh is one piece.
 
 Without enough depth to estimate gravity (fewer than `min_gravity_samples` samples, or too
@@ -83,6 +85,9 @@ CRITERIA: dict[str, tuple] = {
                       "of the samples on it", 0.0, None),
     "structure_vote": (0.67, "a region with min_samples samples belongs to the structural plane that holds this "
                        "fraction of them (samples are measured; the prediction between them is not)", 0.0, 1.0),
+    "structure_samples": (0.5, "a floor or ceiling segment holding min_samples samples keeps its name only when "
+                          "this fraction of them lies on its plane (after merging: a region grown across a pillar "
+                          "or a wall panel is measured off the level)", 0.0, 1.0),
     "min_gravity_samples": (20, "fewer depth samples: no gravity estimate, every segment is 'object'", 0, None),
 }
 
@@ -95,6 +100,9 @@ ObjectCriteria.__doc__ = "Thresholds of `segment_objects`; see `CRITERIA` for ea
 ObjectCriteria.__module__ = __name__
 
 OBJECT_DEFAULTS = ObjectCriteria()
+
+#: The structures `unname_off_plane` checks: one height each, so a region spanning heights is none of them.
+LEVEL_NAMES = ("floor", "ceiling")
 
 
 @dataclass
@@ -264,6 +272,8 @@ def segment_objects(rgb: np.ndarray, sparse: np.ndarray, intrinsics: Intrinsics,
         graph.merge_greedy(costs.any, limit=np.inf, why="cap", max_merges=len(regions) - c.max_segments)
         _inherit_names(graph.history[start:], names)
     labels, out_names = _final_labels(graph, seg0, names)
+    if layout.planes:
+        info["unnamed_off_plane"] = unname_off_plane(labels, out_names, layout.planes, sample_points, vs * w + us, c)
     if c.shape_radius > 0:
         smooth, smooth_names = regularise_shapes(labels, out_names, c.shape_radius, max(1, int(c.min_area * h * w)))
         if smooth.max() <= c.max_segments:  # a split piece must not break the cap
@@ -354,6 +364,39 @@ def _assign_structures(graph: RegionGraph, labels: np.ndarray, structure: np.nda
                 continue
         plane_of[int(r)] = j
     return plane_of
+
+
+def unname_off_plane(labels: np.ndarray, names: dict[int, str], planes: list, sample_points: np.ndarray,
+                     sample_pixels: np.ndarray, c: ObjectCriteria) -> int:
+    """Rename `object` (in `names`, in place) the floor/ceiling segments whose samples lie off their level.
+
+    A segment named floor or ceiling (`LEVEL_NAMES`) holding at least `min_samples` samples
+    (`sample_points` M×3 metres at flat pixel indices `sample_pixels`) keeps its name only when
+    `structure_samples` of them lie (within the plane tolerance) on its plane in `planes`: the
+    samples are measured, the prediction between them and the merges built on it are not. Walls
+    are not checked: on the 12 tuned frames that cost wall recall 0.74 -> 0.66 for +0.01 precision.
+    Returns the number renamed.
+    """
+    from depthkit.gravity import _tolerance
+
+    if not len(sample_points):
+        return 0
+    at = labels.ravel()[sample_pixels]
+    tol = _tolerance(sample_points[:, 2], c)
+    on = {j: np.abs(p.distance(sample_points)) <= tol for j, p in enumerate(planes)}
+    renamed = 0
+    for sid, name in list(names.items()):
+        if name not in LEVEL_NAMES:
+            continue
+        mine = at == sid
+        held = int(np.count_nonzero(mine))
+        if held < c.min_samples:
+            continue
+        best = max((np.count_nonzero(on[j] & mine) for j, p in enumerate(planes) if p.name == name), default=0)
+        if best < c.structure_samples * held:
+            names[sid] = "object"
+            renamed += 1
+    return renamed
 
 
 def _merge_structures(graph: RegionGraph, plane_of: dict[int, int]) -> int:

@@ -192,3 +192,21 @@ def test_shapes_lose_thin_strands_and_are_one_piece_each() -> None:
     assert out[10, 10] != out[10, 40] and names[int(out[10, 10])] == names[int(out[10, 40])] == "object"
     assert out[24, 10] == out[0, 0] and names[int(out[0, 0])] == "wall"
     assert sorted(names.values()) == ["object", "object", "wall"]
+
+
+def test_a_ceiling_whose_samples_lie_off_its_level_is_renamed() -> None:
+    from depthkit.gravity import Plane
+    from depthkit.objects import OBJECT_DEFAULTS, unname_off_plane
+
+    ceiling = Plane("ceiling", np.array([0.0, 1.0, 0.0]), np.array([0.0, -1.2, 0.0]))  # 1.2 m above the camera
+    labels = np.repeat(np.array([[1, 2, 3]], dtype=np.int32), 4, axis=0)  # three segments, one column each
+    heights = {1: [-1.2, -1.2, -1.21, -0.6], 2: [-1.2, -0.6, 0.0, 0.5], 3: [0.0, 0.5, 0.5, 0.5]}
+    pixels, points = [], []
+    for sid, ys in heights.items():
+        rows = range(len(ys)) if sid != 3 else range(2)  # segment 3 holds only 2 samples: not checked
+        for r in rows:
+            pixels.append(r * 3 + sid - 1)
+            points.append([0.3, ys[r], 3.0])
+    names = {1: "ceiling", 2: "ceiling", 3: "ceiling"}
+    renamed = unname_off_plane(labels, names, [ceiling], np.array(points), np.array(pixels), OBJECT_DEFAULTS)
+    assert renamed == 1 and names == {1: "ceiling", 2: "object", 3: "ceiling"}
