@@ -19,7 +19,7 @@ def data_dir(name: str) -> Path:
     return path
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")  # a path (or a skip): module fixtures may share it
 def nyu_dir() -> Path:
     return data_dir("nyu_depth_v2")
 

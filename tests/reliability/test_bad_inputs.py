@@ -1,7 +1,8 @@
 """Every bad input through the real CLI in a subprocess: exit code, one stderr line, no traceback, nothing changed.
 
 The cases live in `cases.py` (which also prints the issue's before -> now table). They all
-run once, two at a time, when the first test asks for them; each test then checks one.
+run once, two at a time, when the first test asks for them (the refused ones, then the accepted
+ones); each test then checks one.
 """
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
-from cases import CASES, GOOD_CASES, Result, make_template, prepare, run_args, run_case, tree_hash
+from cases import CASES, GOOD_CASES, Env, Result, make_template, prepare, run_args, run_case, tree_hash
 
 BY_ID = {c.id: c for c in CASES}
 pytestmark = pytest.mark.slow  # ~110 subprocesses: about 30 CPU-seconds in all
@@ -56,11 +57,23 @@ def test_bad_input(results, case_id: str) -> None:
     assert r.changed == [], f"changed on disk: {r.changed[:8]}"
 
 
+@pytest.fixture(scope="session")
+def accepted(template, tmp_path_factory) -> dict[str, tuple[Env, dict[str, str], Result]]:
+    """Every accepted case run once, two at a time: `{id: (its folders, inputs' hashes before, result)}`."""
+    root = tmp_path_factory.mktemp("accepted")
+
+    def one(case):
+        env = prepare(root / case.id, template, case)
+        inputs = tree_hash(env.inp)
+        return case.id, (env, inputs, run_case(case, env))
+
+    with ThreadPoolExecutor(2) as pool:
+        return dict(pool.map(one, [c for c, _ in GOOD_CASES]))
+
+
 @pytest.mark.parametrize("case,check", GOOD_CASES, ids=[c.id for c, _ in GOOD_CASES])
-def test_now_accepted(template, tmp_path, case, check) -> None:
-    env = prepare(tmp_path / case.id, template, case)
-    inputs = tree_hash(env.inp)
-    r = run_case(case, env)
+def test_now_accepted(accepted, case, check) -> None:
+    env, inputs, r = accepted[case.id]
     assert r.code == 0, r.stderr[-3000:]
     assert "Traceback" not in r.stderr and case.needle in r.stderr, r.stderr
     assert tree_hash(env.inp) == inputs

@@ -61,15 +61,23 @@ def one_trial(args: tuple[int, str, Path, Path, Path, dict[str, str], dict[str, 
     return f"trial {seed} {sig}: --out is neither the old folder nor the new run (rc {proc.returncode}, {err!r}, differs: {diff[:6]})"
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("sig", ["INT", "TERM"])
-def test_signals_at_random_moments_leave_the_previous_folder_as_it_was(tmp_path, nyu_dir, sig) -> None:
-    pipe = tmp_path / "linear.yaml"
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory, nyu_dir):
+    """One finished 2-frame batch folder (shared by the SIGINT and SIGTERM trials) and how long it took."""
+    root = tmp_path_factory.mktemp("batch-signals")
+    pipe = root / "linear.yaml"
     pipe.write_text("- {stage: predict, plugin: linear}\n")
-    ref = tmp_path / "ref"
+    ref = root / "ref"
     t0 = time.monotonic()
     subprocess.run(batch_cmd(pipe, nyu_dir, ref), check=True, capture_output=True)
-    window = max(0.5, (time.monotonic() - t0) * 0.8)  # past the run's end too: some trials finish first
+    return pipe, ref, time.monotonic() - t0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", ["INT", "TERM"])
+def test_signals_at_random_moments_leave_the_previous_folder_as_it_was(tmp_path, nyu_dir, finished_run, sig) -> None:
+    pipe, ref, seconds = finished_run
+    window = max(0.5, seconds * 0.8)  # past the run's end too: some trials finish first
     clean = tree(ref, ("timings.json",))
     trials = []
     for seed in range(20):
