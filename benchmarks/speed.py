@@ -503,6 +503,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plot", type=Path, default=None, help="growth plot PNG (default beside --json, else out/)")
     ap.add_argument("--only", default=None, help="comma-separated pipelines (default: all four)")
     ap.add_argument("--skip-large", action="store_true", help="no 640×480 section")
+    ap.add_argument("--kernels", choices=("compiled", "numpy", "auto"), default="compiled",
+                    help="depthkit.kernels in this process: compiled (default, as batch/evaluate run), "
+                         "numpy twins, or auto (as a single `depthkit run`)")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.worker:
@@ -512,6 +515,9 @@ def main(argv: list[str] | None = None) -> int:
     import depthkit  # noqa: F401
     import torch
 
+    from depthkit import kernels
+
+    kernels.use_compiled({"compiled": True, "numpy": False, "auto": None}[args.kernels])
     torch.set_num_threads(1)
     from depthkit.datasets import open_dataset
     from depthkit.models.inference import SHIPPED_EDNET
@@ -522,7 +528,7 @@ def main(argv: list[str] | None = None) -> int:
     old = None if args.baseline == "none" else OldCode(args.baseline)
     t_start = time.perf_counter()
     report: dict = {"baseline": args.baseline, "ednet_checkpoint": str(SHIPPED_EDNET.relative_to(REPO)),
-                    "pipelines": pipes, "load_average_start": os.getloadavg()[0]}
+                    "pipelines": pipes, "kernels": args.kernels, "load_average_start": os.getloadavg()[0]}
     md = ["## depthkit speed (benchmarks/speed.py)", ""]
     try:
         small = open_dataset(args.data, protocol="auto", limit=args.limit)

@@ -1,254 +1,253 @@
-"""Compiled (numba) inner loops for the per-pixel work that numpy cannot vectorise well.
+"""Inner loops of the per-pixel work, in two implementations that give bit-identical results.
 
-Imported only where used (numba costs ~0.3 s to import; compiled code is cached on disk
-beside this file, so a process pays the compilation once per machine, not per run).
-Every kernel is single-threaded and deterministic; each has a pure-Python reference in
-the tests (`tests/test_kernels.py`).
+Each kernel has a numpy/scipy twin here and a compiled (numba) version in
+`depthkit.kernels_numba`. The compiled one is faster per call, but a process pays
+`import numba` (~0.35 s) plus loading its cached machine code (~0.6–1.2 s), and a fresh
+machine compiles it first (5–10 s): that only pays over many frames or on large ones. So:
+
+- `use_compiled(True)` switches this process to the compiled kernels (the runner's
+  `FrameWorker` does so once per process for multi-frame commands: batch, evaluate, fuse);
+- by default ("auto") a call takes the compiled kernel when its frame holds at least
+  `COMPILED_PIXELS` pixels, or once this process has loaded the compiled kernels anyway;
+  a single small `depthkit run` never imports numba.
+
+Both give the same bits (same operations in the same order; tested with `np.array_equal`
+in `tests/test_kernels.py`), so which one ran never shows in any output.
 
 - `idw_log_field`: the inverse-distance weighted geometric mean of the `k` nearest scattered
-  values at every pixel of an H×W grid, exact (a bucket grid with a ring search), about
-  20× faster than a `scipy.spatial.cKDTree` query of every pixel plus the numpy weighting.
-- `recursive_sum_lines`: the two-sided recursive (domain-transform) sum along the rows
-  of a 3-D array, in place of a Python loop over rows.
+  values at every pixel of an H×W grid (exact k nearest, ties to the lower point index).
+- `recursive_sum_lines`: the recursive (domain-transform) sum along the rows of a 3-D array.
+- `triangle_components`: connected components of a triangle list.
+- `nearest_on_lattice`: nearest point of the same group on an integer pixel lattice.
 """
 from __future__ import annotations
 
+import math
+import sys
+
 import numpy as np
-from numba import njit
+
+#: Frames of at least this many pixels (0.4 MP) take the compiled kernels in "auto" mode. Measured
+#: (one `nyu+mesh` frame in a fresh process, cached kernels): 640×480 costs the same either way
+#: (2.17 s numpy, 2.20 s compiled), 1280×960 8.6 s numpy, 7.0 s compiled.
+COMPILED_PIXELS = 400_000
+
+_MODULE = "depthkit.kernels_numba"
+_forced: bool | None = None
+_unavailable = False
 
 
-@njit(cache=True)
-def _insert(best_d, best_i, count, k, d2, idx):
-    """Insert (d2, idx) into the sorted top-k arrays (ordered by distance, then index)."""
-    if count == k:
-        last_d, last_i = best_d[k - 1], best_i[k - 1]
-        if d2 > last_d or (d2 == last_d and idx > last_i):
-            return count
-        pos = k - 1
-    else:
-        pos = count
-        count += 1
-    while pos > 0 and (best_d[pos - 1] > d2 or (best_d[pos - 1] == d2 and best_i[pos - 1] > idx)):
-        best_d[pos] = best_d[pos - 1]
-        best_i[pos] = best_i[pos - 1]
-        pos -= 1
-    best_d[pos] = d2
-    best_i[pos] = idx
-    return count
+def use_compiled(on: bool | None = True) -> None:
+    """Process-wide choice: True the compiled kernels, False the numpy twins, None "auto" (the default)."""
+    global _forced
+    _forced = on
 
 
-@njit(cache=True)
-def _bucket(pu, pv, height, width, cell):
-    """Points sorted into a grid of square cells: (start offsets per cell + 1, point order, columns, rows)."""
-    n = pu.shape[0]
-    gw = int(width / cell) + 1
-    gh = int(height / cell) + 1
-    starts = np.zeros(gw * gh + 1, dtype=np.int64)
-    cells = np.empty(n, dtype=np.int64)
-    for i in range(n):
-        a = min(max(int(pu[i] / cell), 0), gw - 1)
-        b = min(max(int(pv[i] / cell), 0), gh - 1)
-        cells[i] = b * gw + a
-        starts[cells[i] + 1] += 1
-    for c in range(gw * gh):
-        starts[c + 1] += starts[c]
-    order = np.empty(n, dtype=np.int64)
-    fill = starts[:-1].copy()
-    for i in range(n):  # ascending point index within each cell
-        order[fill[cells[i]]] = i
-        fill[cells[i]] += 1
-    return starts, order, gw, gh
+def compiled_for(pixels: int) -> bool:
+    """Whether a call on a frame of `pixels` pixels takes the compiled kernel in this process."""
+    if _forced is not None:
+        return _forced and _compiled() is not None
+    return (pixels >= COMPILED_PIXELS or _MODULE in sys.modules) and _compiled() is not None
 
 
-@njit(cache=True)
-def _kth_distance(pu, pv, starts, order, gw, gh, cell, x, y, k, best_d, best_i):
-    """Squared distance from (x, y) to its k-th nearest point (ring search over the cells)."""
-    bx = min(max(int(x / cell), 0), gw - 1)
-    by = min(max(int(y / cell), 0), gh - 1)
-    count = 0
-    ring = 0
-    max_ring = max(gw, gh)
-    while ring <= max_ring:
-        for gy in range(max(by - ring, 0), min(by + ring, gh - 1) + 1):
-            edge = gy == by - ring or gy == by + ring
-            gx = bx - ring
-            while gx <= bx + ring:
-                if 0 <= gx < gw:
-                    c = gy * gw + gx
-                    for j in range(starts[c], starts[c + 1]):
-                        i = order[j]
-                        du = pu[i] - x
-                        dv = pv[i] - y
-                        count = _insert(best_d, best_i, count, k, du * du + dv * dv, i)
-                gx += 1 if (edge or ring == 0) else 2 * ring
-        # every point not seen yet lies in a cell `ring` + 1 away, farther than ring * cell from (x, y)
-        # (less the distance of (x, y) outside its own cell when it lies beyond the grid's edge)
-        reach = ring * cell - max(x - (bx + 1) * cell, by * cell - y, bx * cell - x, y - (by + 1) * cell, 0.0)
-        if count == k and reach > 0 and best_d[k - 1] < reach * reach:
-            break
-        ring += 1
-    return best_d[k - 1]
+def _compiled():
+    """`depthkit.kernels_numba`, or None where numba cannot be imported (the twins give the same bits)."""
+    global _unavailable
+    if _unavailable:
+        return None
+    try:
+        import importlib
+
+        return importlib.import_module(_MODULE)
+    except ImportError:
+        _unavailable = True
+        return None
 
 
-@njit(cache=True)
-def idw_log_field(pu, pv, logr, height, width, k, min_dist):
+# --- idw_log_field ------------------------------------------------------------------------------
+
+def idw_log_field(pu: np.ndarray, pv: np.ndarray, logr: np.ndarray, height: int, width: int, k: int,
+                  min_dist: float) -> np.ndarray:
     """H×W float64 exp(Σ w·logr / Σ w) over the `k` nearest points, w = 1 / max(d, min_dist)².
 
     `pu`, `pv`: (N,) float64 point coordinates (pixels, column and row); `logr`: (N,) values.
-    The k nearest are exact (ties at equal distance: the lower point index first). N ≥ 1,
-    1 ≤ k ≤ N. Pixels are taken in blocks of about half the mean point spacing: the k-th neighbour distance d of a block's
-    centre bounds every pixel's k nearest to the points within d + 2·(half diagonal) of the
-    centre, so each pixel looks at a dozen candidates.
+    The k nearest are exact (ties at equal distance: the lower point index first), summed
+    nearest first. N ≥ 1, 1 ≤ k ≤ N.
     """
-    n = pu.shape[0]
-    out = np.empty((height, width), dtype=np.float64)
-    cell = max(4.0, np.sqrt(height * width / max(n, 1) * 2.0))
-    starts, order, gw, gh = _bucket(pu, pv, height, width, cell)
-    best_d = np.empty(k, dtype=np.float64)
-    best_i = np.empty(k, dtype=np.int64)
-    cand = np.empty(n, dtype=np.int64)
-    md2 = min_dist * min_dist
-    # blocks about half the mean point spacing: a block's candidates stay about 2-3 k
-    block = min(max(int(np.sqrt(height * width / max(n, 1)) / 2.0), 2), 16)
-    for y0 in range(0, height, block):
-        bh = min(block, height - y0)
-        for x0 in range(0, width, block):
-            bw = min(block, width - x0)
-            cx = x0 + (bw - 1) / 2.0
-            cy = y0 + (bh - 1) / 2.0
-            half = np.sqrt(((bw - 1) / 2.0) ** 2 + ((bh - 1) / 2.0) ** 2)
-            dk = np.sqrt(_kth_distance(pu, pv, starts, order, gw, gh, cell, cx, cy, k, best_d, best_i))
-            reach = dk + 2.0 * half + 1e-9
-            r2 = reach * reach
-            nc = 0
-            for gy in range(max(int((cy - reach) / cell), 0), min(int((cy + reach) / cell), gh - 1) + 1):
-                for gx in range(max(int((cx - reach) / cell), 0), min(int((cx + reach) / cell), gw - 1) + 1):
-                    c = gy * gw + gx
-                    for j in range(starts[c], starts[c + 1]):
-                        i = order[j]
-                        du = pu[i] - cx
-                        dv = pv[i] - cy
-                        if du * du + dv * dv <= r2:
-                            cand[nc] = i
-                            nc += 1
-            for y in range(y0, y0 + bh):
-                for x in range(x0, x0 + bw):
-                    count = 0
-                    for j in range(nc):
-                        i = cand[j]
-                        du = pu[i] - x
-                        dv = pv[i] - y
-                        d2 = du * du + dv * dv
-                        # insert (d2, i) into the sorted top k (inline: a call here costs 3x the loop)
-                        if count == k:
-                            if d2 > best_d[k - 1] or (d2 == best_d[k - 1] and i > best_i[k - 1]):
-                                continue
-                            pos = k - 1
-                        else:
-                            pos = count
-                            count += 1
-                        while pos > 0 and (best_d[pos - 1] > d2 or (best_d[pos - 1] == d2 and best_i[pos - 1] > i)):
-                            best_d[pos] = best_d[pos - 1]
-                            best_i[pos] = best_i[pos - 1]
-                            pos -= 1
-                        best_d[pos] = d2
-                        best_i[pos] = i
-                    num = 0.0
-                    den = 0.0
-                    for j in range(count):
-                        wgt = 1.0 / max(best_d[j], md2)
-                        num += wgt * logr[best_i[j]]
-                        den += wgt
-                    out[y, x] = np.exp(num / den)
-    return out
+    if compiled_for(height * width):
+        return _compiled().idw_log_field(pu, pv, logr, height, width, k, min_dist)
+    return idw_log_field_numpy(pu, pv, logr, height, width, k, min_dist)
 
 
-@njit(cache=True)
-def recursive_sum_lines(y, d):
-    """In place: y[i] += d[i-1] * y[i-1] for i = 1..n-1 (y: n×m×c, d: (n-1)×m×1), same order as numpy."""
-    n, m, c = y.shape
-    for i in range(1, n):
-        for j in range(m):
-            f = d[i - 1, j, 0]
-            for ch in range(c):
-                y[i, j, ch] += f * y[i - 1, j, ch]
+def _candidates(tree, pu: np.ndarray, pv: np.ndarray, x: np.ndarray, y: np.ndarray, kk: int,
+                integer: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(Q×kk squared distances, Q×kk indices) of the k-d tree's `kk` nearest points, sorted by (d², index).
+
+    Squared distances are the compiled kernel's du·du + dv·dv: recomputed, or with `integer`
+    coordinates (every d² an integer below 2**50) the tree's distance squared and rounded,
+    which is exact. A list not strictly increasing in d² (ties) is sorted again by (d², index).
+    """
+    d, j = tree.query(np.column_stack([x, y]), k=kk)
+    d, j = d.reshape(x.size, kk), np.asarray(j, dtype=np.int64).reshape(x.size, kk)
+    if integer:
+        dd = np.rint(d * d)
+    else:
+        du, dv = pu[j] - x[:, None], pv[j] - y[:, None]
+        dd = du * du + dv * dv
+    tie = np.flatnonzero(~(dd[:, 1:] > dd[:, :-1]).all(axis=1))
+    if tie.size:
+        jt = np.sort(j[tie], axis=1)
+        du, dv = pu[jt] - x[tie, None], pv[jt] - y[tie, None]
+        dt = du * du + dv * dv
+        order = np.argsort(dt, axis=1, kind="stable")  # by distance, then index
+        dd[tie], j[tie] = np.take_along_axis(dt, order, 1), np.take_along_axis(jt, order, 1)
+    return dd, j
 
 
-@njit(cache=True)
-def _root(parent, i):
-    while parent[i] != i:
-        parent[i] = parent[parent[i]]
-        i = parent[i]
-    return i
+def _k_nearest(pu: np.ndarray, pv: np.ndarray, x: np.ndarray, y: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """(Q×k squared distances, Q×k point indices) of the k nearest points of each query, by (d², index).
+
+    A k-d tree proposes k + 1 candidates; a query whose k-th distance equals the last
+    candidate's (a tie that may reach past the list) asks again for twice as many, up to all N.
+    """
+    from scipy.spatial import cKDTree
+
+    n = pu.size
+    tree = cKDTree(np.column_stack([pu, pv]))
+    span = max(np.ptp(pu) + np.ptp(x), np.ptp(pv) + np.ptp(y)) if x.size else 0.0
+    integer = bool(span < 2.0 ** 24 and all(np.array_equal(a, np.rint(a)) for a in (pu, pv, x, y)))
+    kk = min(n, k + 1)
+    dd, j = _candidates(tree, pu, pv, x, y, kk, integer)
+    d2, idx = dd[:, :k], j[:, :k]
+    todo = np.flatnonzero(dd[:, k - 1] == dd[:, -1]) if kk < n else np.zeros(0, dtype=np.int64)
+    while todo.size:
+        kk = min(n, 2 * kk)
+        dd, j = _candidates(tree, pu, pv, x[todo], y[todo], kk, integer)
+        d2[todo], idx[todo] = dd[:, :k], j[:, :k]
+        todo = todo[dd[:, k - 1] == dd[:, -1]] if kk < n else todo[:0]
+    return d2, idx
 
 
-@njit(cache=True)
-def triangle_components(n_vertices, triangles):
+def idw_log_field_numpy(pu: np.ndarray, pv: np.ndarray, logr: np.ndarray, height: int, width: int, k: int,
+                        min_dist: float) -> np.ndarray:
+    """The numpy/scipy twin of `kernels_numba.idw_log_field` (same bits): see `idw_log_field`."""
+    pu, pv, logr = (np.asarray(a, dtype=np.float64) for a in (pu, pv, logr))
+    if height * width == 0:
+        return np.empty((height, width))
+    gv, gu = np.mgrid[0:height, 0:width]
+    d2, idx = _k_nearest(pu, pv, gu.ravel().astype(np.float64), gv.ravel().astype(np.float64), k)
+    wgt = 1.0 / np.maximum(np.ascontiguousarray(d2.T), min_dist * min_dist)  # k×Q
+    term = wgt * logr[np.ascontiguousarray(idx.T)]
+    num = np.zeros(wgt.shape[1])
+    den = np.zeros(wgt.shape[1])
+    for j in range(k):  # nearest first, one term at a time from 0.0: the compiled loop's order
+        num += term[j]
+        den += wgt[j]
+    # math.exp (the C library's exp, as compiled code calls it), not numpy's own SIMD exp
+    out = np.fromiter(map(math.exp, (num / den).tolist()), dtype=np.float64, count=num.size)
+    return out.reshape(height, width)
+
+
+# --- recursive_sum_lines ------------------------------------------------------------------------
+
+def recursive_sum_lines(y: np.ndarray, d: np.ndarray) -> None:
+    """In place: y[i] += d[i-1] * y[i-1] for i = 1..n-1 (y: n×m×c, d: (n-1)×m×1), row after row.
+
+    A frame of H×W pixels arrives as n×2m lines (both directions side by side), so n·m is its size.
+    """
+    if compiled_for(y.shape[0] * y.shape[1] // 2):
+        _compiled().recursive_sum_lines(y, d)
+    else:
+        recursive_sum_lines_numpy(y, d)
+
+
+def recursive_sum_lines_numpy(y: np.ndarray, d: np.ndarray) -> None:
+    """The numpy twin of `kernels_numba.recursive_sum_lines` (same bits: one product, one sum per element)."""
+    tmp = np.empty_like(y[0])
+    for i in range(1, y.shape[0]):
+        np.multiply(d[i - 1], y[i - 1], out=tmp)
+        y[i] += tmp
+
+
+# --- triangle_components ------------------------------------------------------------------------
+
+def triangle_components(n_vertices: int, triangles: np.ndarray) -> np.ndarray:
     """(V,) int64 connected-component label per vertex of a triangle list (T×3 int64).
 
     Labels are numbered in the order of each component's lowest vertex index (isolated
-    vertices are components of their own), as `scipy.sparse.csgraph.connected_components` does.
+    vertices are components of their own).
     """
-    parent = np.arange(n_vertices)
-    for t in range(triangles.shape[0]):
-        a = _root(parent, triangles[t, 0])
-        for c in range(1, 3):
-            b = _root(parent, triangles[t, c])
-            if a != b:
-                if a < b:
-                    parent[b] = a
-                else:
-                    parent[a] = b
-                    a = b
-    label = np.full(n_vertices, -1, dtype=np.int64)
-    out = np.empty(n_vertices, dtype=np.int64)
-    nxt = 0
-    for i in range(n_vertices):
-        r = _root(parent, i)
-        if label[r] < 0:
-            label[r] = nxt
-            nxt += 1
-        out[i] = label[r]
-    return out
+    if compiled_for(n_vertices):
+        return _compiled().triangle_components(n_vertices, triangles)
+    return triangle_components_numpy(n_vertices, triangles)
 
 
-@njit(cache=True)
-def nearest_on_lattice(pu, pv, pgroup, qu, qv, qgroup, radius, width, height):
+def triangle_components_numpy(n_vertices: int, triangles: np.ndarray) -> np.ndarray:
+    """The scipy twin of `kernels_numba.triangle_components`: `connected_components` labels the same way."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    if n_vertices == 0:
+        return np.zeros(0, dtype=np.int64)
+    t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    rows = np.concatenate([t[:, 0], t[:, 1], t[:, 2]])
+    cols = np.concatenate([t[:, 1], t[:, 2], t[:, 0]])
+    graph = coo_matrix((np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(n_vertices, n_vertices))
+    return connected_components(graph, directed=False)[1].astype(np.int64)
+
+
+# --- nearest_on_lattice -------------------------------------------------------------------------
+
+def nearest_on_lattice(pu: np.ndarray, pv: np.ndarray, pgroup: np.ndarray, qu: np.ndarray, qv: np.ndarray,
+                       qgroup: np.ndarray, radius: float, width: int, height: int) -> np.ndarray:
     """For each query pixel, the nearest point pixel of the same group within `radius` (ties: lower index).
 
-    Points (pu, pv) and queries (qu, qv) are integer pixel coordinates inside width × height,
-    at most one point per pixel (else returns None-like: a first element of -2 for the
-    caller to fall back). Returns (Q,) int64 point index, −1 where none is within `radius`.
+    Points (pu, pv) and queries (qu, qv) are int64 pixel coordinates inside width × height,
+    at most one point per pixel (else every element is −2, for the caller to fall back).
+    Returns (Q,) int64 point index, −1 where none is within `radius`.
     """
-    n = pu.shape[0]
-    at = np.full(width * height, -1, dtype=np.int64)
+    if compiled_for(width * height):
+        return _compiled().nearest_on_lattice(pu, pv, pgroup, qu, qv, qgroup, radius, width, height)
+    return nearest_on_lattice_numpy(pu, pv, pgroup, qu, qv, qgroup, radius, width, height)
+
+
+def nearest_on_lattice_numpy(pu: np.ndarray, pv: np.ndarray, pgroup: np.ndarray, qu: np.ndarray, qv: np.ndarray,
+                             qgroup: np.ndarray, radius: float, width: int, height: int) -> np.ndarray:
+    """The numpy twin of `kernels_numba.nearest_on_lattice`: the pixel offsets ring by ring (by d²).
+
+    At each squared distance the queries still open look at every offset of that distance
+    and take the lowest matching point index; the nearest ring with a match settles a query.
+    """
+    pu, pv, pgroup, qu, qv, qgroup = (np.asarray(a, dtype=np.int64) for a in (pu, pv, pgroup, qu, qv, qgroup))
     out = np.full(qu.shape[0], -1, dtype=np.int64)
-    for i in range(n):
-        c = pv[i] * width + pu[i]
-        if at[c] >= 0:
-            out[:] = -2
-            return out
-        at[c] = i
+    cell = pv * width + pu
+    at = np.full(width * height, -1, dtype=np.int64)
+    at[cell] = np.arange(cell.size)
+    if np.count_nonzero(at >= 0) != cell.size:  # two points on one pixel
+        out[:] = -2
+        return out
     r = int(np.floor(radius))
-    r2 = radius * radius
-    for q in range(qu.shape[0]):
-        best = -1
-        best_d = 0.0
-        x0, y0, g = qu[q], qv[q], qgroup[q]
-        for dy in range(-r, r + 1):
-            y = y0 + dy
-            if y < 0 or y >= height:
-                continue
-            for dx in range(-r, r + 1):
-                x = x0 + dx
-                d2 = dx * dx + dy * dy
-                if x < 0 or x >= width or d2 > r2:
-                    continue
-                i = at[y * width + x]
-                if i < 0 or pgroup[i] != g:
-                    continue
-                if best < 0 or d2 < best_d or (d2 == best_d and i < best):
-                    best = i
-                    best_d = d2
-        out[q] = best
+    if r < 0 or qu.size == 0:
+        return out
+    dy, dx = (a.ravel() for a in np.mgrid[-r:r + 1, -r:r + 1])
+    dd = dx * dx + dy * dy
+    keep = dd <= radius * radius
+    dx, dy, dd = dx[keep], dy[keep], dd[keep]
+    none = np.iinfo(np.int64).max
+    todo = np.arange(qu.size)
+    for level in np.unique(dd).tolist():
+        best = np.full(todo.size, none, dtype=np.int64)
+        x0, y0, g = qu[todo], qv[todo], qgroup[todo]
+        for ox, oy in zip(dx[dd == level].tolist(), dy[dd == level].tolist()):
+            x, y = x0 + ox, y0 + oy
+            inside = (x >= 0) & (x < width) & (y >= 0) & (y < height)
+            i = np.where(inside, at[np.where(inside, y * width + x, 0)], -1)
+            hit = i >= 0
+            hit[hit] = pgroup[i[hit]] == g[hit]
+            best = np.where(hit, np.minimum(best, i), best)
+        found = best != none
+        out[todo[found]] = best[found]
+        todo = todo[~found]
+        if todo.size == 0:
+            break
     return out

@@ -1,10 +1,14 @@
-"""depthkit.kernels: the compiled loops against plain numpy / scipy references."""
+"""depthkit.kernels: the numpy twins and the compiled loops give the same bits, and both match plain references."""
 from __future__ import annotations
+
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from depthkit import kernels
+from depthkit import kernels_numba as compiled
 
 
 def idw_reference(pu, pv, logr, h, w, k, min_dist=0.5):
@@ -17,29 +21,65 @@ def idw_reference(pu, pv, logr, h, w, k, min_dist=0.5):
     return np.exp((wgt * logr[order]).sum(1) / wgt.sum(1)).reshape(h, w)
 
 
-@pytest.mark.parametrize("h, w, n, k, integer", [(23, 31, 40, 8, True), (23, 31, 40, 8, False), (17, 9, 5, 5, True),
-                                                 (40, 12, 1, 1, False), (30, 30, 300, 8, True)])
-def test_idw_log_field_is_the_exact_k_nearest_weighted_mean(h, w, n, k, integer):
-    rng = np.random.default_rng(n + k)
-    if integer:  # pixel positions: many equal distances, the lower index wins
+def idw_points(rng, h, w, n, kind):
+    """n points on an h×w frame: distinct pixels, anywhere (also outside), or a coarse lattice with repeats (ties)."""
+    if kind == "pixels":  # many equal distances: the lower index wins
         idx = rng.choice(h * w, n, replace=False)
-        pu, pv = (idx % w).astype(float), (idx // w).astype(float)
-    else:
-        pu, pv = rng.uniform(0, w - 1, n), rng.uniform(0, h - 1, n)
+        return (idx % w).astype(float), (idx // w).astype(float)
+    if kind == "float":
+        return rng.uniform(-3, w + 3, n), rng.uniform(-3, h + 3, n)
+    return rng.integers(0, 5, n).astype(float) * 3, rng.integers(0, 4, n).astype(float) * 3  # repeated points
+
+
+@pytest.mark.parametrize("h, w, n, k, kind", [(23, 31, 40, 8, "pixels"), (23, 31, 40, 8, "float"), (17, 9, 5, 5, "pixels"),
+                                              (40, 12, 1, 1, "float"), (30, 30, 300, 8, "pixels"),
+                                              (20, 25, 30, 8, "lattice"), (1, 1, 1, 1, "pixels")])
+def test_idw_log_field_is_the_exact_k_nearest_weighted_mean(h, w, n, k, kind):
+    rng = np.random.default_rng(n + k)
+    pu, pv = idw_points(rng, h, w, n, kind)
     logr = rng.normal(0, 0.1, n)
-    got = kernels.idw_log_field(pu, pv, logr, h, w, k, 0.5)
-    assert np.allclose(got, idw_reference(pu, pv, logr, h, w, k), rtol=1e-12, atol=0)
+    ref = idw_reference(pu, pv, logr, h, w, k)
+    got = compiled.idw_log_field(pu, pv, logr, h, w, k, 0.5)
+    assert np.allclose(got, ref, rtol=1e-12, atol=0)  # the reference sums pairwise: not the same bits
+    assert np.array_equal(kernels.idw_log_field_numpy(pu, pv, logr, h, w, k, 0.5), got)
+
+
+def test_idw_log_field_twins_agree_bit_for_bit_on_random_frames():
+    rng = np.random.default_rng(7)
+    for trial in range(40):
+        h, w = (int(a) for a in rng.integers(1, 50, 2))
+        n = int(min(rng.integers(1, 150), h * w))
+        k = int(rng.integers(1, min(n, 12) + 1))
+        pu, pv = idw_points(rng, h, w, n, ("pixels", "float", "lattice")[trial % 3])
+        logr = rng.normal(0, 0.3, n)
+        logr[rng.random(n) < 0.1] = 0.0  # exact ratios of 1
+        a = compiled.idw_log_field(pu, pv, logr, h, w, k, 0.5)
+        b = kernels.idw_log_field_numpy(pu, pv, logr, h, w, k, 0.5)
+        assert np.array_equal(a, b), (trial, h, w, n, k)
+
+
+def test_idw_log_field_twins_agree_on_a_sample_sized_frame():
+    """320×240 with 300 samples on pixels (the shipped room's size): many boundary ties, one re-query round."""
+    rng = np.random.default_rng(3)
+    pu, pv = idw_points(rng, 240, 320, 300, "pixels")
+    logr = rng.normal(0, 0.1, 300)
+    assert np.array_equal(kernels.idw_log_field_numpy(pu, pv, logr, 240, 320, 8, 0.5),
+                          compiled.idw_log_field(pu, pv, logr, 240, 320, 8, 0.5))
 
 
 def test_recursive_sum_lines_matches_the_numpy_loop_bit_for_bit():
     rng = np.random.default_rng(1)
-    y = rng.random((13, 7, 3)).astype(np.float32)
-    d = rng.uniform(0.2, 1.0, (12, 7, 1)).astype(np.float32)
-    ref = y.copy()
-    for i in range(1, ref.shape[0]):
-        ref[i] += d[i - 1] * ref[i - 1]
-    kernels.recursive_sum_lines(y, d)
-    assert np.array_equal(y, ref)
+    for shape, dtype in (((13, 7, 3), np.float32), ((40, 22, 9), np.float32), ((9, 4, 2), np.float64),
+                         ((1, 5, 3), np.float32)):
+        y = rng.random(shape).astype(dtype)
+        d = rng.uniform(0.2, 1.0, (shape[0] - 1, shape[1], 1)).astype(dtype)
+        ref = y.copy()
+        for i in range(1, ref.shape[0]):
+            ref[i] += d[i - 1] * ref[i - 1]
+        a, b = y.copy(), y.copy()
+        compiled.recursive_sum_lines(a, d)
+        kernels.recursive_sum_lines_numpy(b, d)
+        assert np.array_equal(a, ref) and np.array_equal(b, ref)
 
 
 def test_triangle_components_numbers_like_scipy():
@@ -52,4 +92,73 @@ def test_triangle_components_numbers_like_scipy():
         rows = np.concatenate([tri[:, 0], tri[:, 1], tri[:, 2]])
         cols = np.concatenate([tri[:, 1], tri[:, 2], tri[:, 0]])
         ref = connected_components(coo_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n)), directed=False)[1]
-        assert np.array_equal(kernels.triangle_components(n, tri.reshape(-1, 3)), ref)
+        got = compiled.triangle_components(n, tri.reshape(-1, 3))
+        assert np.array_equal(got, ref)
+        twin = kernels.triangle_components_numpy(n, tri)
+        assert twin.dtype == got.dtype and np.array_equal(twin, got)
+    assert kernels.triangle_components_numpy(0, np.zeros((0, 3), np.int64)).shape == (0,)
+
+
+def lattice_reference(pu, pv, pg, qu, qv, qg, radius):
+    """Brute force over all points: nearest same-group point within radius, ties to the lower index."""
+    out = np.full(qu.size, -1, dtype=np.int64)
+    for q in range(qu.size if radius >= 0 else 0):
+        d2 = (pu - qu[q]) ** 2 + (pv - qv[q]) ** 2
+        ok = np.flatnonzero((pg == qg[q]) & (d2 <= radius * radius))
+        if ok.size:
+            out[q] = ok[np.lexsort((ok, d2[ok]))[0]]
+    return out
+
+
+def test_nearest_on_lattice_twins_agree_with_brute_force():
+    rng = np.random.default_rng(5)
+    for trial in range(120):
+        w, h = (int(a) for a in rng.integers(1, 30, 2))
+        n = int(rng.integers(0, w * h + 1))
+        cells = rng.choice(w * h, n, replace=False)
+        pu, pv = (cells % w).astype(np.int64), (cells // w).astype(np.int64)
+        pg = rng.integers(0, 3, n).astype(np.int64)
+        q = int(rng.integers(0, 200))
+        qc = rng.integers(0, w * h, q)
+        qu, qv, qg = (qc % w).astype(np.int64), (qc // w).astype(np.int64), rng.integers(0, 3, q).astype(np.int64)
+        radius = float(rng.choice([0.0, 1.0, 1.5, 2.0, 3.0, 4.2, 5.0, 8.0, 16.0, -1.0]))
+        a = compiled.nearest_on_lattice(pu, pv, pg, qu, qv, qg, radius, w, h)
+        b = kernels.nearest_on_lattice_numpy(pu, pv, pg, qu, qv, qg, radius, w, h)
+        assert np.array_equal(a, b), trial
+        assert np.array_equal(b, lattice_reference(pu, pv, pg, qu, qv, qg, radius)), trial
+
+
+def test_nearest_on_lattice_two_points_on_one_pixel_ask_the_caller_to_fall_back():
+    p = np.array([2, 2], dtype=np.int64)
+    args = (p, p, np.zeros(2, np.int64), np.array([0, 1], np.int64), np.array([0, 1], np.int64), np.zeros(2, np.int64),
+            3.0, 5, 5)
+    assert compiled.nearest_on_lattice(*args).tolist() == kernels.nearest_on_lattice_numpy(*args).tolist() == [-2, -2]
+
+
+def test_choice_of_kernel(monkeypatch):
+    monkeypatch.setattr(kernels, "_forced", None)
+    big = kernels.COMPILED_PIXELS
+    assert kernels.compiled_for(big) and kernels.compiled_for(10)  # this test module has loaded the compiled ones
+    kernels.use_compiled(False)
+    assert not kernels.compiled_for(big)
+    kernels.use_compiled(True)
+    assert kernels.compiled_for(10)
+    monkeypatch.setattr(kernels, "_unavailable", True)  # numba missing: the twins, whatever was asked
+    assert not kernels.compiled_for(big)
+
+
+def test_a_small_frame_never_imports_numba_and_a_large_one_does():
+    code = (
+        "import sys, numpy as np\n"
+        "from depthkit import kernels\n"
+        "rng = np.random.default_rng(0)\n"
+        "pu, pv = rng.uniform(0, 99, 50), rng.uniform(0, 79, 50)\n"
+        "kernels.idw_log_field(pu, pv, rng.normal(0, .1, 50), 80, 100, 8, 0.5)\n"
+        "y = np.ones((80, 200, 3), np.float32); kernels.recursive_sum_lines(y, np.full((79, 200, 1), .5, np.float32))\n"
+        "small = 'numba' in sys.modules\n"
+        "kernels.idw_log_field(pu, pv, rng.normal(0, .1, 50), 640, 640, 8, 0.5)\n"
+        "print(small, 'numba' in sys.modules)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["False", "True"]

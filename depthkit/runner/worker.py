@@ -103,6 +103,10 @@ class FrameWorker:
         from depthkit.pipeline import Pipeline
 
         pin_threads()
+        if len(spec.dataset.names) > 1:
+            from depthkit import kernels
+
+            kernels.use_compiled(True)  # many frames: loading the compiled kernels once pays (same bits)
         t0 = time.perf_counter()
         self.spec = spec
         self.out_dir = Path(out_dir) if out_dir is not None else None
