@@ -170,5 +170,10 @@ class Plugin:
         raise NotImplementedError(f"{self.qualified_name()} does not implement run()")
 
     def __call__(self, frame: Frame) -> Frame:
+        """Run, then record in `frame.aux["provenance"]` which stage (with which parameters) wrote each provided field."""
         self.run(frame)
+        record = {"stage": self.stage, "plugin": self.name, "params": dict(self.params_values)}
+        provenance = frame.aux.setdefault("provenance", {})
+        for name in self.provides:
+            provenance[name] = record
         return frame

@@ -63,10 +63,11 @@ def compound_scale(phi: float, alpha: float = 1.2, beta: float = 1.1, gamma: flo
 
 
 class EDNet(nn.Module):
-    """EDNet-`variant` scaled by φ; input B×`in_channels`×H×W → B×1×H×W."""
+    """EDNet-`variant` scaled by φ; input B×`in_channels`×H×W → B×`out_channels`×H×W."""
 
     def __init__(self, variant: int = 32, phi: float = 0.0, in_channels: int = 4, base_width: int = 32,
-                 alpha: float = 1.2, beta: float = 1.1, gamma: float = 1.15, skips: bool = False) -> None:
+                 alpha: float = 1.2, beta: float = 1.1, gamma: float = 1.15, skips: bool = False,
+                 out_channels: int = 1) -> None:
         super().__init__()
         if variant not in EDNET_BLOCKS:
             raise ValueError(f"EDNet variant must be one of {sorted(EDNET_BLOCKS)}, got {variant}")
@@ -91,7 +92,7 @@ class EDNet(nn.Module):
         if skips:  # decoder layer i (1/16, 1/8, 1/4, 1/2) <- stage 3, 2, 1 output, stem output
             sources = [self.widths[2], self.widths[1], self.widths[0], stem_width]
             self.skips = nn.ModuleList(nn.Conv2d(c, cin >> (i + 1), kernel_size=1, bias=False) for i, c in enumerate(sources))
-        self.head = nn.Conv2d(self.decoder.out_channels, 1, kernel_size=3, padding=1)
+        self.head = nn.Conv2d(self.decoder.out_channels, out_channels, kernel_size=3, padding=1)
         init_weights(self)
 
     @property

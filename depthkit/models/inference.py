@@ -1,5 +1,9 @@
 """Running a trained checkpoint on one frame, and the shared body of the `ednet` / `ma` predict plugins.
 
+A prior-fed model takes its prior from the frame when an earlier pipeline stage predicted
+one (it must be the prior the model was trained with: `depthkit.models.prior.check_prior_source`),
+else it computes that prior itself.
+
 Loaded models are cached per (file, modification time, device), so a pipeline over many
 frames reads the checkpoint once.
 """
@@ -34,20 +38,36 @@ def cached_model(path: str | Path, expect: str | None, device: str) -> tuple[Any
     return _CACHE[key]
 
 
-def predict_depth(model: Any, rgb: np.ndarray, sparse: np.ndarray, device: str = "cpu") -> np.ndarray:
-    """H×W float32 metres (≥ 0) from H×W×3 uint8 RGB and H×W sparse metres; any image size."""
+def predict_depth(model: Any, rgb: np.ndarray, sparse: np.ndarray, device: str = "cpu",
+                  prior: np.ndarray | None = None) -> np.ndarray:
+    """H×W float32 metres (≥ 0) from H×W×3 uint8 RGB and H×W sparse metres; any image size.
+
+    Prior-fed models take `prior` (H×W metres, the output of the model's prior stages);
+    when it is None it is computed here with `depthkit.models.prior.compute_prior`.
+    """
+    return predict_parts(model, rgb, sparse, device, prior)["depth"]
+
+
+def predict_parts(model: Any, rgb: np.ndarray, sparse: np.ndarray, device: str = "cpu",
+                  prior: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """{"depth"} and, for confidence models, {"confidence"}: H×W float32 arrays (see `predict_depth`)."""
     import torch
 
-    prior = None
+    prior_t = None
     if getattr(model, "uses_prior", False):
-        from depthkit.models.prior import dense_prior
+        if prior is None:
+            from depthkit.models.prior import build_prior, compute_prior
 
-        prior = torch.from_numpy(dense_prior(sparse))[None, None].to(device)
+            prior = compute_prior(build_prior(model.prior), rgb, sparse)
+        prior_t = torch.from_numpy(np.ascontiguousarray(prior, np.float32))[None, None].to(device)
     x = torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))).float()[None].to(device) / 255.0
     s = torch.from_numpy(np.ascontiguousarray(sparse, np.float32))[None, None].to(device)
     with torch.no_grad():
-        out = model(x, s, prior).clamp(min=0)
-    return out[0, 0].float().cpu().numpy()
+        parts = model.forward_parts(x, s, prior_t)
+    out = {"depth": parts["depth"].clamp(min=0)[0, 0].float().cpu().numpy()}
+    if "confidence" in parts:
+        out["confidence"] = parts["confidence"][0, 0].float().cpu().numpy()
+    return out
 
 
 class CheckpointPredictor(Plugin):
@@ -74,6 +94,15 @@ class CheckpointPredictor(Plugin):
         device = resolve_device(self["device"])
         path = self.checkpoint_path()
         model, info = cached_model(path, self.architecture, device)
-        frame.set_depth_pred(predict_depth(model, frame.rgb, frame.sparse, device))
+        prior = None
+        if model.uses_prior and frame.depth_pred is not None:  # fed by an earlier stage: must be the trained prior
+            from depthkit.models.prior import check_prior_source
+
+            check_prior_source(frame, model.prior, f"{self.qualified_name()}: checkpoint {path}")
+            prior = frame.depth_pred
+        parts = predict_parts(model, frame.rgb, frame.sparse, device, prior)
+        frame.set_depth_pred(parts["depth"])
+        if "confidence" in parts:
+            frame.aux[f"{self.name}_confidence"] = parts["confidence"]
         frame.log[f"{self.name}_checkpoint"] = str(path)
         frame.log[f"{self.name}_epoch"] = int(info.get("epoch", 0))

@@ -49,16 +49,16 @@ def upsample_to(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
 
 
 class MaResNet(nn.Module):
-    """ResNet-`layers` encoder-decoder; input B×C×H×W (any H, W) → B×1×H×W."""
+    """ResNet-`layers` encoder-decoder; input B×C×H×W (any H, W) → B×`out_channels`×H×W."""
 
-    def __init__(self, layers: int = 18, in_channels: int = 4) -> None:
+    def __init__(self, layers: int = 18, in_channels: int = 4, out_channels: int = 1) -> None:
         super().__init__()
         self.encoder = ResNetEncoder(layers, in_channels)
         c = self.encoder.out_channels
         self.conv2 = nn.Conv2d(c, c // 2, kernel_size=1, bias=False)
         self.bn2 = nn.BatchNorm2d(c // 2)
         self.decoder = DeconvDecoder(c // 2)
-        self.conv3 = nn.Conv2d(self.decoder.out_channels, 1, kernel_size=3, padding=1, bias=False)
+        self.conv3 = nn.Conv2d(self.decoder.out_channels, out_channels, kernel_size=3, padding=1, bias=False)
         for m in (self.conv2, self.bn2, self.decoder, self.conv3):
             init_weights(m)
 

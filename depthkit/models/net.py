@@ -8,10 +8,14 @@ The spec (stored in every checkpoint, so a checkpoint alone rebuilds the model):
 {"name": "ma", "layers": 18, "in_channels": 4, ...}
 ```
 Inputs: RGB B×3×H×W in [0, 1], sparse depth B×1×H×W metres (0 = no sample), with
-`in_channels = 5` also a dense prior B×1×H×W metres (e.g. linear interpolation of the
-samples). The network sees (RGB − mean)/std, depth / depth_scale. Output B×1×H×W metres;
-with `residual` the network predicts a correction added to the prior (its last layer
-starts at zero, so an untrained model returns the prior). `depth_scale: "median"` divides
+`in_channels = 5` also a dense prior B×1×H×W metres: the output of the weight-free stages
+named in `prior` (default `[predict.linear]`; e.g. `segment.felzenszwalb` → `predict.guided`),
+stored with every parameter resolved so a pipeline that feeds another prior is refused
+(`depthkit.models.prior`). The network sees (RGB − mean)/std, depth / depth_scale. Output
+B×1×H×W metres; with `residual` the network predicts a correction added to the prior (its
+last layer starts at zero, so an untrained model returns the prior). With `confidence` it
+also outputs a per-pixel confidence w ∈ (0, 1) and the output is the blend
+prior + w·correction, so where the network is unsure the prior is kept. `depth_scale: "median"` divides
 each image's depths by the median of its own samples instead (and multiplies the output
 back), so the network works in relative depth: scaling a scene's depths by k scales the
 output by k.
@@ -32,7 +36,8 @@ DEFAULT_NORMALISATION: dict[str, Any] = {
     "rgb_std": [0.229, 0.224, 0.225],
     "depth_scale": 10.0,  # metres -> network units; or "median" (per image, of its samples)
 }
-COMMON_DEFAULTS: dict[str, Any] = {"in_channels": 4, "residual": False, "normalisation": DEFAULT_NORMALISATION}
+COMMON_DEFAULTS: dict[str, Any] = {"in_channels": 4, "residual": False, "confidence": False, "prior": None,
+                                   "normalisation": DEFAULT_NORMALISATION}
 ARCH_DEFAULTS: dict[str, dict[str, Any]] = {
     "ednet": {"variant": 32, "phi": 0.0, "base_width": 32, "alpha": 1.2, "beta": 1.1, "gamma": 1.15, "skips": False},
     "ma": {"layers": 18},
@@ -76,6 +81,14 @@ def normalise_spec(spec: dict[str, Any], where: str = "model") -> dict[str, Any]
         raise UsageError(f"{where}: in_channels must be 4 (RGB + sparse) or 5 (+ dense prior), got {out['in_channels']!r}")
     if out["residual"] and out["in_channels"] != 5:
         raise UsageError(f"{where}: residual: true needs in_channels: 5 (the prior it corrects)")
+    if out["confidence"] and not out["residual"]:
+        raise UsageError(f"{where}: confidence: true needs residual: true (it blends the correction into the prior)")
+    if out["in_channels"] == 5:
+        from depthkit.models.prior import LINEAR_PRIOR, resolve_prior
+
+        out["prior"] = resolve_prior(LINEAR_PRIOR if out["prior"] is None else out["prior"], f"{where}.prior")
+    elif out["prior"] is not None:
+        raise UsageError(f"{where}: prior needs in_channels: 5 (the prior is the fifth input channel)")
     if name == "ednet":
         from depthkit.models.ednet import EDNET_BLOCKS
 
@@ -89,15 +102,16 @@ def normalise_spec(spec: dict[str, Any], where: str = "model") -> dict[str, Any]
 
 
 def build_network(spec: dict[str, Any]) -> nn.Module:
-    """The bare network of a normalised spec: B×C×H×W (normalised) → B×1×H×W."""
+    """The bare network of a normalised spec: B×C×H×W (normalised) → B×1×H×W (B×2×H×W with `confidence`)."""
+    outputs = 2 if spec["confidence"] else 1
     if spec["name"] == "ednet":
         from depthkit.models.ednet import EDNet
 
         return EDNet(int(spec["variant"]), float(spec["phi"]), int(spec["in_channels"]), int(spec["base_width"]),
-                     float(spec["alpha"]), float(spec["beta"]), float(spec["gamma"]), bool(spec["skips"]))
+                     float(spec["alpha"]), float(spec["beta"]), float(spec["gamma"]), bool(spec["skips"]), outputs)
     from depthkit.models.ma import MaResNet
 
-    return MaResNet(int(spec["layers"]), int(spec["in_channels"]))
+    return MaResNet(int(spec["layers"]), int(spec["in_channels"]), outputs)
 
 
 def _last_conv(net: nn.Module) -> nn.Conv2d:
@@ -118,23 +132,41 @@ class DepthCompletionNet(nn.Module):
         self.relative = norm["depth_scale"] == "median"
         self.depth_scale = 1.0 if self.relative else float(norm["depth_scale"])
         self.residual = bool(self.spec["residual"])
+        self.confidence = bool(self.spec["confidence"])
         self.uses_prior = int(self.spec["in_channels"]) == 5
+        self.prior = self.spec["prior"]
         if self.residual:
             last = _last_conv(self.net)
             nn.init.zeros_(last.weight)
             if last.bias is not None:
                 nn.init.zeros_(last.bias)
 
-    def forward(self, rgb: torch.Tensor, sparse: torch.Tensor, prior: torch.Tensor | None = None) -> torch.Tensor:
-        """rgb B×3×H×W in [0, 1]; sparse, prior B×1×H×W metres → B×1×H×W metres."""
+    def forward(self, rgb: torch.Tensor, sparse: torch.Tensor, prior: torch.Tensor | None = None,
+                parts: bool = False) -> Any:
+        """rgb B×3×H×W in [0, 1]; sparse, prior B×1×H×W metres → B×1×H×W metres (`parts`: `forward_parts`' dict)."""
+        out = self.forward_parts(rgb, sparse, prior)
+        return out if parts else out["depth"]
+
+    def forward_parts(self, rgb: torch.Tensor, sparse: torch.Tensor, prior: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """{"depth", "scale"} and, for residual models, "correction" (metres) and "confidence" (0-1, with `confidence`).
+
+        `scale` (B×1×1×1 or a float) is what depths were divided by: the per-image sample
+        median for relative models, else `depth_scale`.
+        """
         scale = sample_median(sparse) if self.relative else self.depth_scale
         parts = [(rgb - self.rgb_mean) / self.rgb_std, sparse / scale]
         if self.uses_prior:
             if prior is None:
                 raise ValueError("this model takes a dense prior (in_channels = 5)")
             parts.append(prior / scale)
-        out = self.net(torch.cat(parts, dim=1)) * scale
-        return out + prior if self.residual else out
+        y = self.net(torch.cat(parts, dim=1))
+        if not self.residual:
+            return {"depth": y * scale, "scale": scale}
+        correction = y[:, :1] * scale
+        if not self.confidence:
+            return {"depth": prior + correction, "correction": correction, "scale": scale}
+        weight = torch.sigmoid(y[:, 1:2])
+        return {"depth": prior + weight * correction, "correction": correction, "confidence": weight, "scale": scale}
 
 
 def sample_median(sparse: torch.Tensor) -> torch.Tensor:

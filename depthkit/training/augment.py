@@ -91,26 +91,47 @@ def move_samples(sparse: np.ndarray, m: np.ndarray, dst_size: tuple[int, int], s
     return out
 
 
+@dataclass(frozen=True)
+class Draw:
+    """One augmentation draw: scale s, rotation (degrees), horizontal flip, colour factors (b, c, s)."""
+
+    scale: float = 1.0
+    angle_deg: float = 0.0
+    flip: bool = False
+    jitter: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+
+def draw_augmentation(rng: np.random.Generator, config: AugmentConfig = AugmentConfig()) -> Draw:
+    """Draw scale, rotation, flip and colour factors from `rng` (in that order); the identity when disabled."""
+    if not config.enabled:
+        return Draw()
+    s = float(rng.uniform(*config.scale))
+    angle = float(rng.uniform(-config.rotation_deg, config.rotation_deg))
+    flip = bool(rng.random() < config.flip_p)
+    jitter = tuple(float(rng.uniform(1 - r, 1 + r)) for r in (config.brightness, config.contrast, config.saturation))
+    return Draw(s, angle, flip, jitter)  # type: ignore[arg-type]
+
+
+def apply_augmentation(rgb: np.ndarray, gt: np.ndarray, out_size: tuple[int, int], draw: Draw,
+                       edges: np.ndarray | None = None, sparse: np.ndarray | None = None) -> Augmented:
+    """Apply one draw; `out_size` is (width, height) in pixels."""
+    import cv2
+
+    h, w = gt.shape
+    s = draw.scale
+    m = affine_matrix((w, h), out_size, s, draw.angle_deg, draw.flip)
+    warp = lambda a, interp: cv2.warpAffine(a, m, out_size, flags=interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)  # noqa: E731
+    out_rgb = warp(np.ascontiguousarray(rgb), cv2.INTER_LINEAR)
+    if tuple(draw.jitter) != (1.0, 1.0, 1.0):
+        out_rgb = colour_jitter(out_rgb, *draw.jitter)
+    out_gt = warp(np.ascontiguousarray(gt, np.float32), cv2.INTER_NEAREST) / np.float32(s)
+    out_edges = None if edges is None else warp(edges.astype(np.uint8), cv2.INTER_NEAREST).astype(bool)
+    out_sparse = None if sparse is None else move_samples(sparse, m, out_size, s)
+    return Augmented(out_rgb, out_gt.astype(np.float32), out_edges, out_sparse, s, draw.angle_deg, draw.flip, m)
+
+
 def augment(rgb: np.ndarray, gt: np.ndarray, out_size: tuple[int, int], rng: np.random.Generator,
             config: AugmentConfig = AugmentConfig(), edges: np.ndarray | None = None,
             sparse: np.ndarray | None = None) -> Augmented:
     """Draw one augmentation from `rng` and apply it; `out_size` is (width, height) in pixels."""
-    import cv2
-
-    h, w = gt.shape
-    if config.enabled:
-        s = float(rng.uniform(*config.scale))
-        angle = float(rng.uniform(-config.rotation_deg, config.rotation_deg))
-        flip = bool(rng.random() < config.flip_p)
-        jitter = [float(rng.uniform(1 - r, 1 + r)) for r in (config.brightness, config.contrast, config.saturation)]
-    else:
-        s, angle, flip, jitter = 1.0, 0.0, False, [1.0, 1.0, 1.0]
-    m = affine_matrix((w, h), out_size, s, angle, flip)
-    warp = lambda a, interp: cv2.warpAffine(a, m, out_size, flags=interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)  # noqa: E731
-    out_rgb = warp(np.ascontiguousarray(rgb), cv2.INTER_LINEAR)
-    if jitter != [1.0, 1.0, 1.0]:
-        out_rgb = colour_jitter(out_rgb, *jitter)
-    out_gt = warp(np.ascontiguousarray(gt, np.float32), cv2.INTER_NEAREST) / np.float32(s)
-    out_edges = None if edges is None else warp(edges.astype(np.uint8), cv2.INTER_NEAREST).astype(bool)
-    out_sparse = None if sparse is None else move_samples(sparse, m, out_size, s)
-    return Augmented(out_rgb, out_gt.astype(np.float32), out_edges, out_sparse, s, angle, flip, m)
+    return apply_augmentation(rgb, gt, out_size, draw_augmentation(rng, config), edges, sparse)

@@ -29,9 +29,16 @@ class TrainConfig:
     model: dict[str, Any] = field(default_factory=lambda: {"name": "ednet"})
     loss: str = "edge_l1"                # l1 | l2 | edge_l1
     alpha: float = 100.0                 # edge weight of edge_l1
+    loss_space: str = "depth"            # depth: loss on metres; relative: on depth / the frame's depth scale (the correction in network units)
+    confidence_weight: float = 0.0       # confidence models: weight of a BCE term teaching the confidence where the correction helps
     edges: dict[str, Any] | None = field(default_factory=lambda: {"segment": "felzenszwalb", "edge": "canny"})
     samples: int | list[int] = 200       # sparse samples per frame, or [min, max] drawn per iteration
     sampler: str | dict[str, Any] = "random"  # random | keypoints | lidar | dataset, or {sampler: lidar, beams: 32, ...}
+    samples_dist: str = "uniform"        # how a count is drawn from [min, max]: uniform | log (log-uniform)
+    samplers: dict[str, float] = field(default_factory=lambda: {"random": 1.0})  # sampler -> share of draws
+    val_samples: int = 200               # samples per validation frame (drawn as Sample.to_frame does)
+    prior_draws: int = 8                 # prior-fed models: K cached draws per training frame; 0 = recompute every iteration
+    prior_cache: str | None = None       # folder of the prior cache (default out_dir/prior_cache; share it between runs)
     crop: list[int] = field(default_factory=lambda: [304, 228])  # network input (width, height), pixels
     augment: bool | dict[str, Any] = True
     optimizer: str = "sgd"               # sgd | adam
@@ -58,7 +65,8 @@ class TrainConfig:
 
 
 _EDGE_KEYS = ("segment", "segment_params", "edge", "edge_params")
-_CHOICES = {"loss": ("l1", "l2", "edge_l1"), "optimizer": ("sgd", "adam"), "val_metric": ("mae", "rmse", "rel")}
+_CHOICES = {"loss": ("l1", "l2", "edge_l1"), "optimizer": ("sgd", "adam"), "val_metric": ("mae", "rmse", "rel"),
+            "samples_dist": ("uniform", "log"), "loss_space": ("depth", "relative")}
 
 
 def _check_keys(given: dict, accepted: list[str], where: str) -> None:
@@ -97,6 +105,24 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
     if isinstance(s, bool) or not (isinstance(s, int) and s > 0 or isinstance(s, list) and len(s) == 2 and all(isinstance(x, int) and x > 0 for x in s) and s[0] <= s[1]):
         raise UsageError(f"{where}: samples must be a positive integer or [min, max], got {s!r}")
     cfg.sampler = sampler_spec(cfg.sampler, where)
+    if isinstance(cfg.val_samples, bool) or not isinstance(cfg.val_samples, int) or cfg.val_samples < 1:
+        raise UsageError(f"{where}: val_samples must be a positive integer, got {cfg.val_samples!r}")
+    if isinstance(cfg.prior_draws, bool) or not isinstance(cfg.prior_draws, int) or cfg.prior_draws < 0:
+        raise UsageError(f"{where}: prior_draws must be an integer ≥ 0 (0 = no cache), got {cfg.prior_draws!r}")
+    if not isinstance(cfg.samplers, dict) or not cfg.samplers or any(
+            isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0 for v in cfg.samplers.values()) \
+            or sum(cfg.samplers.values()) <= 0:
+        raise UsageError(f"{where}: samplers must map sampler names to non-negative shares, got {cfg.samplers!r}")
+    for name in cfg.samplers:
+        if name != "random":
+            raise UsageError(f"{where}: samplers: unknown sampler '{name}' (available: random)")
+    if cfg.sampler["sampler"] != "random" and cfg.model.get("in_channels") == 5 and cfg.prior_draws > 0:
+        raise UsageError(f"{where}: sampler '{cfg.sampler['sampler']}' is not drawn by the prior cache yet; "
+                         "use prior_draws: 0 (prior computed per item) or the random sampler")
+    if isinstance(cfg.confidence_weight, bool) or not isinstance(cfg.confidence_weight, (int, float)) or cfg.confidence_weight < 0:
+        raise UsageError(f"{where}: confidence_weight must be a number ≥ 0, got {cfg.confidence_weight!r}")
+    if cfg.confidence_weight > 0 and not cfg.model.get("confidence"):
+        raise UsageError(f"{where}: confidence_weight needs a model with confidence: true")
     if not (isinstance(cfg.crop, list) and len(cfg.crop) == 2 and all(isinstance(x, int) and x >= 8 for x in cfg.crop)):
         raise UsageError(f"{where}: crop must be [width, height] in pixels (each ≥ 8), got {cfg.crop!r}")
     for key in ("batch_size", "epochs", "lr_step"):

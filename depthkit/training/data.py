@@ -7,7 +7,8 @@ the same thing for the same frame. Validation items are centre crops with sample
 as `Sample.to_frame` does (`sample_sparse(gt, n, sample_seed(seed, name))`).
 
 A batch is a dict of float32 tensors: `rgb` B×3×H×W in [0, 1], `sparse`, `gt`, `edges`
-and, for 5-channel models, `prior` (each B×1×H×W, metres / 0-1).
+and, for 5-channel models, `prior` (each B×1×H×W, metres / 0-1). Priors come from the
+prior cache (`depthkit.training.priors`).
 """
 from __future__ import annotations
 
@@ -113,27 +114,29 @@ class EdgeCache:
         return np.asarray(frame.edges, dtype=bool)
 
 
-def _draw_count(samples: int | list[int], rng: np.random.Generator) -> int:
-    if isinstance(samples, int):
-        return samples
-    return int(rng.integers(samples[0], samples[1] + 1))
-
-
 class FrameBatches:
-    """Indexable training (or validation) items for a torch DataLoader; call `set_epoch` each epoch."""
+    """Indexable training (or validation) items for a torch DataLoader; call `set_epoch` each epoch.
+
+    Prior-fed models read their prior (and the geometry and samples it was computed with)
+    from `prior_cache` (`depthkit.training.priors.PriorCache`): a training item picks one of
+    the frame's K cached draws per epoch and adds a fresh flip and colour jitter. Without a
+    cache the prior stages run on every item (slow; `prior_draws: 0`).
+    """
 
     def __init__(self, source: Sequence[Any], indices: Sequence[int], cfg: Any, train: bool,
-                 edge_cache: EdgeCache | None, uses_prior: bool) -> None:
+                 edge_cache: EdgeCache | None, uses_prior: bool, prior_cache: Any = None,
+                 prior_stages: list[dict[str, Any]] | None = None) -> None:
         from depthkit.training.augment import AugmentConfig
 
         self.source, self.indices, self.cfg, self.train = source, list(indices), cfg, train
         self.edge_cache, self.uses_prior, self.epoch = edge_cache, uses_prior, 0
-        if not train or cfg.augment is False:
-            self.augment = AugmentConfig(enabled=False)
-        elif isinstance(cfg.augment, dict):
-            self.augment = AugmentConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.augment.items()})
-        else:
-            self.augment = AugmentConfig()
+        self.prior_cache = prior_cache if uses_prior else None
+        self._prior_plugins = None
+        if uses_prior and prior_cache is None:
+            from depthkit.models.prior import LINEAR_PRIOR, build_prior
+
+            self._prior_plugins = build_prior(prior_stages or LINEAR_PRIOR)
+        self.augment = augment_config(cfg) if train else AugmentConfig(enabled=False)
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
@@ -147,6 +150,7 @@ class FrameBatches:
         moves the samples point by point, as it moves a dataset's own)."""
         from depthkit.datasets import sample_seed
         from depthkit.sampling import draw_samples
+        from depthkit.training.priors import draw_count
 
         spec = dict(getattr(self.cfg, "sampler", None) or {"sampler": "random"})
         name = spec.pop("sampler", "random")
@@ -155,7 +159,7 @@ class FrameBatches:
             return given
         count = spec.pop("samples", None)
         if name == "keypoints" and count is None:
-            count = _draw_count(self.cfg.samples, rng)
+            count = draw_count(self.cfg.samples, rng, self.cfg.samples_dist)
         seed = int(rng.integers(2**31)) if self.train else sample_seed(self.cfg.seed, sample.name)
         return draw_samples(name, np.asarray(sample.gt, np.float32), rgb=sample.rgb, intrinsics=sample.intrinsics,
                             given=given, samples=count, seed=seed, source=sample.name, **spec)
@@ -164,32 +168,60 @@ class FrameBatches:
         import torch
 
         from depthkit.datasets import sample_seed
-        from depthkit.sampling import sample_sparse
-        from depthkit.training.augment import augment
+        from depthkit.training.augment import Draw, apply_augmentation, draw_augmentation
+        from depthkit.training.priors import compute_prior_for, draw_count
 
         index = self.indices[i]
         sample = self.source[index]
         rng = np.random.default_rng([self.cfg.seed, self.epoch if self.train else 0, index])
         edges = self.edge_cache.edges(sample) if self.edge_cache is not None else None
-        given = self._sampled(sample, rng)
-        aug = augment(sample.rgb, np.asarray(sample.gt, np.float32), tuple(self.cfg.crop), rng, self.augment,
-                      edges=edges, sparse=given)
-        if aug.sparse is not None:
-            sparse = aug.sparse
+        gt = np.asarray(sample.gt, np.float32)
+        prior = None
+        if self.prior_cache is not None:
+            if self.train:
+                cached = self.prior_cache.entry(sample, int(rng.integers(self.prior_cache.draws)))
+                d = draw_augmentation(rng, self.augment)  # flip and colour jitter: fresh every epoch
+                draw = Draw(cached.scale, cached.angle_deg, d.flip, d.jitter)
+            else:
+                cached, draw = self.prior_cache.entry(sample, None), Draw()
+            aug = apply_augmentation(sample.rgb, gt, tuple(self.cfg.crop), draw, edges=edges)
+            sparse, prior = cached.sparse, cached.prior
+            if draw.flip:
+                sparse, prior = sparse[:, ::-1], prior[:, ::-1]
         else:
-            n = min(_draw_count(self.cfg.samples, rng), int(np.count_nonzero(aug.gt > 0)))
-            if n == 0:
-                raise DataError(f"{sample.name}: no valid ground truth inside the {self.cfg.crop[0]}x{self.cfg.crop[1]} crop")
-            seed = int(rng.integers(2**31)) if self.train else sample_seed(self.cfg.seed, sample.name)
-            sparse = sample_sparse(aug.gt, n, seed=seed)
+            given = self._sampled(sample, rng)
+            aug = apply_augmentation(sample.rgb, gt, tuple(self.cfg.crop), draw_augmentation(rng, self.augment),
+                                     edges=edges, sparse=given)
+            if aug.sparse is not None:
+                sparse = aug.sparse
+            else:
+                n = draw_count(self.cfg.samples, rng, self.cfg.samples_dist) if self.train else self.cfg.val_samples
+                n = min(n, int(np.count_nonzero(aug.gt > 0)))
+                if n == 0:
+                    raise DataError(f"{sample.name}: no valid ground truth inside the {self.cfg.crop[0]}x{self.cfg.crop[1]} crop")
+                seed = int(rng.integers(2**31)) if self.train else sample_seed(self.cfg.seed, sample.name)
+                from depthkit.sampling import sample_sparse
+
+                sparse = sample_sparse(aug.gt, n, seed=seed)
+            if self.uses_prior:
+                prior = compute_prior_for(self._prior_plugins, aug.rgb, sparse, sample)
         out = {
             "rgb": torch.from_numpy(np.ascontiguousarray(aug.rgb.transpose(2, 0, 1))).float() / 255.0,
-            "sparse": torch.from_numpy(sparse)[None],
+            "sparse": torch.from_numpy(np.ascontiguousarray(sparse, np.float32))[None],
             "gt": torch.from_numpy(aug.gt)[None],
             "edges": torch.from_numpy(aug.edges.astype(np.float32))[None] if aug.edges is not None else torch.zeros(1, *aug.gt.shape),
         }
-        if self.uses_prior:
-            from depthkit.models.prior import dense_prior
-
-            out["prior"] = torch.from_numpy(dense_prior(sparse))[None]
+        if prior is not None:
+            out["prior"] = torch.from_numpy(np.ascontiguousarray(prior, np.float32))[None]
         return out
+
+
+def augment_config(cfg: Any) -> Any:
+    """The training augmentation of a config (`augment`: true, false or a mapping of ranges)."""
+    from depthkit.training.augment import AugmentConfig
+
+    if cfg.augment is False:
+        return AugmentConfig(enabled=False)
+    if isinstance(cfg.augment, dict):
+        return AugmentConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.augment.items()})
+    return AugmentConfig()

@@ -59,3 +59,39 @@ def make_loss(name: str, alpha: float = 100.0) -> Callable[[torch.Tensor, torch.
             return edge_weighted_l1(p, g, e, alpha)
         return loss
     raise UsageError(f"loss: unknown loss '{name}' (accepted: {', '.join(LOSSES)})")
+
+
+def confidence_bce(confidence: torch.Tensor, correction: torch.Tensor, prior: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """Mean over gt > 0 of the binary cross-entropy of `confidence` against "the full correction helps here".
+
+    The target is 1 where |prior + correction − gt| < |prior − gt| (the correction, detached,
+    moves the pixel closer to the truth), else 0: the confidence learns where to trust the
+    network and where to keep the prior.
+    """
+    mask, n = _valid(gt)
+    with torch.no_grad():
+        helps = ((prior + correction - gt).abs() < (prior - gt).abs()).to(confidence.dtype)
+    c = confidence.clamp(1e-6, 1 - 1e-6)
+    bce = -(helps * torch.log(c) + (1 - helps) * torch.log(1 - c))
+    return (bce * mask).sum() / n
+
+
+def training_loss(parts: dict[str, torch.Tensor], gt: torch.Tensor, edges: torch.Tensor | None,
+                  loss_fn: Callable[..., torch.Tensor], prior: torch.Tensor | None = None,
+                  loss_space: str = "depth", confidence_weight: float = 0.0) -> torch.Tensor:
+    """The trainer's loss on a model's `forward_parts` output.
+
+    `loss_space` "depth" applies `loss_fn` to metres; "relative" to depth / the frame's depth
+    scale (`parts["scale"]`, the sample median for relative models), so each frame counts the
+    same whatever its depth range: for a residual model that is the loss on the correction in
+    the network's own units. With `confidence_weight` > 0, `confidence_bce` is added.
+    """
+    pred = parts["depth"].float()
+    if loss_space == "relative":
+        scale = parts["scale"]
+        pred, gt = pred / scale, gt / scale
+    loss = loss_fn(pred, gt, edges)
+    if confidence_weight > 0 and "confidence" in parts and prior is not None:
+        loss = loss + confidence_weight * confidence_bce(parts["confidence"].float(), parts["correction"].float(), prior,
+                                                         gt * (parts["scale"] if loss_space == "relative" else 1.0))
+    return loss

@@ -133,7 +133,7 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
     from depthkit.models.net import DepthCompletionNet, count_parameters
     from depthkit.training.data import EdgeCache, FrameBatches, item_keys, split_by_scene
     from depthkit.training.ddp import barrier, broadcast_flag, init_from_env, shutdown
-    from depthkit.training.losses import make_loss
+    from depthkit.training.losses import make_loss, training_loss
     from depthkit.progress import Progress
 
     cfg = _as_config(config)
@@ -156,14 +156,23 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
 
     model = DepthCompletionNet(cfg.model).to(device)
     uses_prior = model.uses_prior
-    train_set = FrameBatches(source, train_idx, cfg, True, edge_cache, uses_prior)
-    val_set = FrameBatches(source, val_idx, cfg, False, None, uses_prior)
+    prior_cache = None
+    if uses_prior and cfg.prior_draws > 0:
+        from depthkit.training.priors import cache_for_config
+
+        prior_cache = cache_for_config(cfg, model.prior)
+        if dist.main:  # rank 0 fills the cache; the others wait, then read it
+            prior_cache.build(source, train_idx, val_idx, progress=cfg.progress)
+        barrier(dist)
+    train_set = FrameBatches(source, train_idx, cfg, True, edge_cache, uses_prior, prior_cache, model.prior)
+    val_set = FrameBatches(source, val_idx, cfg, False, None, uses_prior, prior_cache, model.prior)
     if cfg.optimizer == "sgd":
         opt = torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
     else:
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma)
     loss_fn = make_loss(cfg.loss, cfg.alpha)
+    net_of = lambda m: getattr(m, "module", m)  # noqa: E731
     use_amp = bool(cfg.amp) and device.startswith("cuda")
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
 
@@ -187,7 +196,8 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
         return torch.utils.data.DataLoader(ds, batch_sampler=batches, num_workers=cfg.workers)
 
     summary = {"config": config_to_dict(cfg), "model_parameters": count_parameters(model), "world_size": dist.world_size,
-               "device": device, "train_frames": len(train_idx), "val_frames": len(val_idx)}
+               "device": device, "train_frames": len(train_idx), "val_frames": len(val_idx),
+               "prior": net_of(model).prior, "prior_cache": prior_cache.describe() if prior_cache is not None else None}
     log = _MetricsLog(out, rows)
     verbose = cfg.progress and dist.main
     if verbose:
@@ -222,8 +232,8 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
                 prior = batch["prior"].to(device) if "prior" in batch else None
                 opt.zero_grad(set_to_none=True)
                 with torch.autocast("cuda", enabled=use_amp):
-                    pred = model(rgb, sparse, prior)
-                loss = loss_fn(pred.float(), gt, batch["edges"].to(device))
+                    parts = model(rgb, sparse, prior, parts=True)  # through DDP's forward when distributed
+                loss = training_loss(parts, gt, batch["edges"].to(device), loss_fn, prior, cfg.loss_space, cfg.confidence_weight)
                 if not torch.isfinite(loss):
                     raise DataError(f"training diverged at epoch {epoch + 1} (loss {loss.item()}); lower lr")
                 scaler.scale(loss).backward()

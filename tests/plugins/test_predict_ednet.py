@@ -83,3 +83,64 @@ def test_shipped_model_was_trained_by_the_shipped_config():
     assert normalise_spec(cfg.model) == normalise_spec(stored["spec"])
     for key in ("loss", "alpha", "lr", "optimizer", "samples", "batch_size", "seed"):
         assert stored["config"][key] == getattr(cfg, key), key
+
+
+GUIDED_PRIOR = [{"stage": "segment", "plugin": "felzenszwalb"}, {"stage": "predict", "plugin": "guided", "params": {"use": "labels"}}]
+
+
+@pytest.fixture
+def guided_checkpoint(tmp_path):
+    torch.manual_seed(0)
+    spec = {"name": "ednet", "base_width": 4, "in_channels": 5, "residual": True, "confidence": True, "prior": GUIDED_PRIOR}
+    return save_checkpoint(tmp_path / "guided.pt", DepthCompletionNet(spec))
+
+
+def _pipeline(*stages):
+    from depthkit.pipeline import Pipeline
+
+    return Pipeline.from_data(list(stages))
+
+
+def test_a_model_takes_the_prior_the_pipeline_feeds_it_and_refuses_another(guided_checkpoint):
+    ed = {"stage": "predict", "plugin": "ednet", "params": {"checkpoint": str(guided_checkpoint), "device": "cpu"}}
+    seg, guided = {"stage": "segment", "plugin": "felzenszwalb"}, {"stage": "predict", "plugin": "guided", "params": {"use": "labels"}}
+    fed = _pipeline(seg, guided, ed).run(_frame())
+    alone = _pipeline(seg, guided).run(_frame())
+    # an untrained residual model returns its prior: the guided prediction the pipeline fed it
+    assert np.allclose(fed.depth_pred, alone.depth_pred, atol=1e-5)
+    assert fed.aux["ednet_confidence"].shape == (45, 61)
+    # with no predictor before it, the model computes the prior it was trained with itself
+    own = _pipeline(ed).run(_frame())
+    assert np.allclose(own.depth_pred, alone.depth_pred, atol=1e-5)
+    # another predictor, or the same one with other parameters: one line naming both
+    for feeding in ({"stage": "predict", "plugin": "linear"},
+                    {"stage": "predict", "plugin": "guided", "params": {"use": "labels", "spacing": 2.0}}):
+        with pytest.raises(DataError) as err:
+            _pipeline(seg, feeding, ed).run(_frame())
+        msg = str(err.value)
+        assert "\n" not in msg and str(guided_checkpoint) in msg
+        assert "trained on the prior segment.felzenszwalb(" in msg and "predict.guided(" in msg
+        assert f"feeds it predict.{feeding['plugin']}(" in msg
+    # the right predictor fed labels from another segmenter setting: refused too, naming the segmenter
+    with pytest.raises(DataError, match=r"labels from segment.felzenszwalb\(min_size=50, scale=100"):
+        _pipeline({"stage": "segment", "plugin": "felzenszwalb", "params": {"scale": 100}}, guided, ed).run(_frame())
+
+
+def test_checkpoints_without_a_prior_key_keep_the_linear_prior(checkpoints):
+    from depthkit.models.checkpoint import read_checkpoint
+
+    ed, _ = checkpoints
+    raw = torch.load(ed, weights_only=False)
+    del raw["spec"]["prior"], raw["spec"]["confidence"]  # as written before the prior key existed
+    torch.save(raw, ed)
+    model, _ = load_model_fresh(ed)
+    assert model.prior == [{"stage": "predict", "plugin": "linear", "params": {}}]
+    frame = _pipeline({"stage": "predict", "plugin": "linear"}, {"stage": "predict", "plugin": "ednet",
+                       "params": {"checkpoint": str(ed), "device": "cpu"}}).run(_frame())
+    assert frame.depth_pred.shape == (45, 61) and read_checkpoint(ed)["spec"].get("prior") is None
+
+
+def load_model_fresh(path):
+    from depthkit.models.checkpoint import load_model
+
+    return load_model(path)
