@@ -151,3 +151,33 @@ def test_residual_model_fits_real_frames_at_the_shipped_lr(nyu_train_dir):
     with torch.no_grad():
         fitted = float(masked_l1(model(batch["rgb"], batch["sparse"], batch["prior"]), batch["gt"]))
     assert fitted < 0.6 * prior_loss, (fitted, prior_loss)
+
+
+def test_guided_prior_confidence_model_trains_from_the_shared_prior_cache(tmp_path):
+    """A prior-fed model fills the cache once (K draws per frame + validation) and a second run reuses it."""
+    prior = [{"stage": "segment", "plugin": "felzenszwalb"}, {"stage": "predict", "plugin": "guided", "params": {"use": "labels"}}]
+    model = {**TINY, "in_channels": 5, "residual": True, "confidence": True, "prior": prior, "normalisation": {"depth_scale": "median"}}
+    data = SyntheticDataset(6, width=56, height=40)
+    cfg = _cfg(tmp_path, epochs=2, model=model, samples=[10, 40], samples_dist="log", prior_draws=2,
+               prior_cache=str(tmp_path / "cache"), loss_space="relative", confidence_weight=0.1, lr=1e-3)
+    result = train(cfg, dataset=data)
+    meta = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    folder = meta["prior_cache"]["folder"]
+    assert meta["prior"][-1]["plugin"] == "guided" and len(list((tmp_path / "cache").rglob("*.d*.npz"))) == 3 * 2
+    assert len(list((tmp_path / "cache").rglob("*.val.npz"))) == 3
+    assert all(r["train_loss"] > 0 and r["val_mae"] > 0 for r in result["rows"])
+    loaded, _ = load_model(tmp_path / "run" / "best.pt")
+    assert loaded.prior == meta["prior"] and loaded.confidence
+    again = train({**cfg, "out_dir": str(tmp_path / "again"), "epochs": 1}, dataset=data)
+    assert json.loads((tmp_path / "again" / "metrics.json").read_text())["prior_cache"]["folder"] == folder
+    assert again["rows"][0]["train_loss"] == pytest.approx(result["rows"][0]["train_loss"])
+
+
+def test_bad_prior_and_sampling_settings_are_one_line_errors(tmp_path):
+    for bad, match in (({"prior_draws": -1}, "prior_draws"), ({"samples_dist": "normal"}, "samples_dist"),
+                       ({"samplers": {"sonar": 1}}, "sonar"), ({"confidence_weight": 0.1}, "confidence"),
+                       ({"model": {**TINY, "prior": ["predict.guided"]}}, "in_channels: 5"),
+                       ({"model": {**TINY, "in_channels": 5, "residual": True, "prior": ["predict.nope"]}}, "nope")):
+        with pytest.raises(UsageError, match=match) as err:
+            train(_cfg(tmp_path, **bad), dataset=SyntheticDataset(4))
+        assert "\n" not in str(err.value)
