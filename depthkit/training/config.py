@@ -39,7 +39,9 @@ class TrainConfig:
     val_samples: int = 200               # samples per validation frame (drawn as Sample.to_frame does)
     prior_draws: int = 8                 # prior-fed models: K cached draws per training frame; 0 = recompute every iteration
     prior_cache: str | None = None       # folder of the prior cache (default out_dir/prior_cache; share it between runs)
+    edge_cache: str | None = None        # folder of the semantic-edge cache (default out_dir/edge_cache; share it between runs)
     crop: list[int] = field(default_factory=lambda: [304, 228])  # network input (width, height), pixels
+    patch: list[int] | None = None       # train on a random [width, height] window of each crop (CPU budgets); validation sees the whole crop
     augment: bool | dict[str, Any] = True
     optimizer: str = "sgd"               # sgd | adam
     lr: float = 0.01
@@ -125,6 +127,9 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
         raise UsageError(f"{where}: confidence_weight needs a model with confidence: true")
     if not (isinstance(cfg.crop, list) and len(cfg.crop) == 2 and all(isinstance(x, int) and x >= 8 for x in cfg.crop)):
         raise UsageError(f"{where}: crop must be [width, height] in pixels (each ≥ 8), got {cfg.crop!r}")
+    if cfg.patch is not None and not (isinstance(cfg.patch, list) and len(cfg.patch) == 2 and all(
+            isinstance(x, int) and 8 <= x for x in cfg.patch) and cfg.patch[0] <= cfg.crop[0] and cfg.patch[1] <= cfg.crop[1]):
+        raise UsageError(f"{where}: patch must be null or [width, height] within the crop {cfg.crop!r}, got {cfg.patch!r}")
     for key in ("batch_size", "epochs", "lr_step"):
         if not isinstance(getattr(cfg, key), int) or getattr(cfg, key) < 1:
             raise UsageError(f"{where}: {key} must be a positive integer, got {getattr(cfg, key)!r}")

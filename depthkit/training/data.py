@@ -213,6 +213,11 @@ class FrameBatches:
         }
         if prior is not None:
             out["prior"] = torch.from_numpy(np.ascontiguousarray(prior, np.float32))[None]
+        if self.train and self.cfg.patch:
+            pw, ph = self.cfg.patch
+            h, w = aug.gt.shape
+            y0, x0 = int(rng.integers(0, h - ph + 1)), int(rng.integers(0, w - pw + 1))
+            out = {k: v[..., y0:y0 + ph, x0:x0 + pw].contiguous() for k, v in out.items()}
         return out
 
 

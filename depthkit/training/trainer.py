@@ -151,8 +151,8 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
         raise DataError(f"{cfg.data}: the dataset has no frames")
     train_idx, val_idx = split_by_scene(item_keys(source), cfg.val_scenes, cfg.val_fraction)
     val_idx = _evenly(val_idx, cfg.val_limit)
-    needs_edges = cfg.loss == "edge_l1"
-    edge_cache = EdgeCache(cfg.edges, out / "edge_cache") if needs_edges else None
+    needs_edges = cfg.loss == "edge_l1" and float(cfg.alpha) != 1.0  # α = 1 is plain L1: no edges needed
+    edge_cache = EdgeCache(cfg.edges, Path(cfg.edge_cache) if cfg.edge_cache else out / "edge_cache") if needs_edges else None
 
     model = DepthCompletionNet(cfg.model).to(device)
     uses_prior = model.uses_prior
