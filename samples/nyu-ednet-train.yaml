@@ -25,11 +25,13 @@ edges: {segment: felzenszwalb, edge: canny}
 samples: [50, 500]        # sample counts mixed per draw, log-uniform
 samples_dist: log
 val_samples: 200
-prior_draws: 8            # K cached (geometry, samples, prior) draws per training frame
+prior_draws: 4            # K cached (geometry, samples, prior) draws per training frame
 prior_cache: runs/prior_cache
+edge_cache: runs/edge_cache
 crop: [304, 228]
+patch: [160, 128]         # train on a random 160x128 window of each 304x228 draw (CPU budget); validate on whole crops
 optimizer: adam
-lr: 0.0003                # 1e-3 makes the x10-gain residual head oscillate (see depthkit/models/README.md)
+lr: 0.001                 # relative models (gain = median, not 10 m) fit at 1e-3 without oscillating (models/README.md)
 weight_decay: 0.0001
 lr_step: 5
 lr_gamma: 0.8
