@@ -1,5 +1,6 @@
 # Training config of the shipped model samples/models/ednet32-nyu-small.pt (CPU, one thread, <= 60 min).
-# Run from the repository root:  depthkit train samples/nyu-ednet-train.yaml
+# The shipped model: depthkit train samples/nyu-ednet-train.yaml --set epochs=8 --set out_dir=runs/ablation/ednet-a1
+# (best validation at epoch 2; 30 epochs, as below, never beat it: benchmarks/ednet_training/ednet-a1-30ep.csv).
 # EDNet-32 learns a correction to the weight-free default prediction (felzenszwalb -> guided, as in
 # samples/nyu.yaml) and a per-pixel confidence that blends it in; see samples/models/README.md.
 data: ../shared/data/nyu_depth_v2_train   # 1048 frames, 4 training scenes, 320x240 (research use only)
