@@ -125,13 +125,13 @@ def test_residual_model_fits_real_frames_at_the_shipped_lr(nyu_train_dir):
     Regression test: at lr 1e-3 the zero-initialised head (output gain = depth_scale, 10 m)
     oscillated and the network stayed within a millimetre of its prior for 9 epochs.
     Samples are fixed here (validation-style draws); with samples redrawn every step the
-    same network does not get below its prior in 160 steps (see the model card).
+    same network does not get below its prior in 160 steps (benchmarks/ednet_diagnosis.md).
     """
     from depthkit.datasets import open_dataset
     from depthkit.models.net import DepthCompletionNet
     from depthkit.training.config import config_from_dict
     from depthkit.training.data import FrameBatches
-    from depthkit.training.losses import masked_l1
+    from depthkit.training.overfit import fit_fixed_batch
 
     source = open_dataset(nyu_train_dir, protocol="none")
     spec = {"name": "ednet", "variant": 32, "base_width": 16, "in_channels": 5, "residual": True}
@@ -139,17 +139,7 @@ def test_residual_model_fits_real_frames_at_the_shipped_lr(nyu_train_dir):
     items = FrameBatches(source, [0, 200, 400, 600], cfg, False, None, True)
     batch = {k: torch.stack([items[i][k] for i in range(4)]) for k in ("rgb", "sparse", "gt", "prior")}
     torch.manual_seed(0)
-    model = DepthCompletionNet(spec)
-    opt = torch.optim.Adam(model.parameters(), lr=3e-4)
-    prior_loss = float(masked_l1(batch["prior"], batch["gt"]))
-    for _ in range(150):
-        opt.zero_grad()
-        loss = masked_l1(model(batch["rgb"], batch["sparse"], batch["prior"]), batch["gt"])
-        loss.backward()
-        opt.step()
-    model.eval()
-    with torch.no_grad():
-        fitted = float(masked_l1(model(batch["rgb"], batch["sparse"], batch["prior"]), batch["gt"]))
+    prior_loss, fitted = fit_fixed_batch(DepthCompletionNet(spec), batch, steps=150, lr=3e-4)
     assert fitted < 0.6 * prior_loss, (fitted, prior_loss)
 
 
