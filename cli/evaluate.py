@@ -60,7 +60,7 @@ def _check_backend(backend: str, ray_address: str | None) -> None:
         import_ray()
 
 
-def interrupts_cleanly(fn: Callable) -> Callable:
+def says_what_stays(fn: Callable) -> Callable:
     """`--on-error stop`: the one line also says what stays in --out (the runner's `note`).
 
     SIGINT/SIGTERM need nothing here: `depthkit.cli.errors.run_guarded` prints the
@@ -84,8 +84,8 @@ def interrupts_cleanly(fn: Callable) -> Callable:
 
 
 def _run(ctx: click.Context, fn: Callable[[], Any], out_dir: str) -> Any:
-    """Call `fn` with the interrupt handling of `batch`/`evaluate` (one line, exit 130/143); used by `fuse`."""
-    return interrupts_cleanly(fn)()
+    """Call `fn` with the error note of `batch`/`evaluate` (what stays in --out); used by `fuse`."""
+    return says_what_stays(fn)()
 
 
 def _report_failures(failed: list[str], total: int, out_dir: str) -> None:
@@ -111,7 +111,7 @@ def _report_failures(failed: list[str], total: int, out_dir: str) -> None:
 @output_options(point_clouds=False)
 @click.pass_context
 @reports_errors
-@interrupts_cleanly
+@says_what_stays
 def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevation, detector, protocol, limit,
                      overrides, out_dir, jobs, backend, ray_address, on_error, resume, overwrite, save_images,
                      depth_png_scale, color_max) -> None:
@@ -161,7 +161,7 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
               help="Who writes the frame folders: the workers (--out on a shared filesystem) or the driver (workers send the files back).")
 @click.pass_context
 @reports_errors
-@interrupts_cleanly
+@says_what_stays
 def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevation, detector, protocol, limit,
                   overrides, out_dir, no_meshes, simplify_ratio, target_faces, min_piece_faces, depth_png_scale,
                   color_max, point_clouds, jobs, backend, ray_address, on_error, resume, overwrite, write_from) -> None:
