@@ -6,7 +6,9 @@ Timing: calibration (two runs side by side, as the trials run; the shorter) meas
 interpreter start-up, which no Python program can guard, is not mistaken for depthkit). The 20 moments per signal are stratified over that span
 (one random moment in each twentieth, seeded), so start-up, loading, the lazy `import open3d`,
 every stage, the PLY writes and the swap are all hit; SIGINT and SIGTERM trials of one stratum
-run side by side.
+run side by side. The machine is shared and its load changes by the minute: a trial whose run
+ended before its moment came (quicker than the calibration) is run again with the moment at the
+same fraction of that run's own length (at most twice).
 """
 from __future__ import annotations
 
@@ -48,21 +50,28 @@ def command(root: Path, out: Path) -> list[str]:
             *run_args(env, str(root / "in" / "mesh.yaml"), out=str(out), labels=str(root / "in" / "labels.png"))]
 
 
-def launch(cmd: list[str], delay: float | None, signum: int | None) -> tuple[int, str, float]:
-    """Run `cmd`; `delay` s after its handlers are in, send `signum`. Returns (exit code, stderr, seconds to ready)."""
+def launch(cmd: list[str], delay: float | None, signum: int | None) -> tuple[int, str, float, float | None]:
+    """Run `cmd`; `delay` s after its handlers are in, send `signum`.
+
+    Returns (exit code, stderr, seconds to ready, seconds from ready to exit when the run ended
+    before the signal was sent, else None).
+    """
     t0 = time.perf_counter()
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=child_env())
     while p.poll() is None and not handlers_installed(p.pid):
         time.sleep(0.001)
     ready = time.perf_counter() - t0
+    ended_first = None
     if delay is not None:
         end = time.perf_counter() + delay
         while p.poll() is None and time.perf_counter() < end:
             time.sleep(0.002)
         if p.poll() is None:
             os.kill(p.pid, signum)
+        else:
+            ended_first = time.perf_counter() - t0 - ready
     _, err = p.communicate(timeout=120)
-    return p.returncode, err.decode("utf-8", "replace"), ready
+    return p.returncode, err.decode("utf-8", "replace"), ready, ended_first
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +85,7 @@ def setup(tmp_path_factory):
 
     def calibrate(name: str) -> float:
         t0 = time.perf_counter()
-        code, err, ready = launch(command(root, root / name), None, None)
+        code, err, ready, _ = launch(command(root, root / name), None, None)
         assert code == 0, err
         return time.perf_counter() - t0 - ready
 
@@ -92,15 +101,26 @@ def test_sigint_and_sigterm_at_random_moments(setup) -> None:
     inputs_before = tree_hash(root / "in")
     expected_new = read_manifest(root / "calibration")["files"]
     rng = random.Random(20261215)
-    plan = [(signum, (i + rng.random()) / TRIALS * span * 1.1) for i in range(TRIALS)
+    # moments as fractions of the run (past its end too: a signal after the swap)
+    plan = [(signum, (i + rng.random()) / TRIALS * 1.1) for i in range(TRIALS)
             for signum in (signal.SIGINT, signal.SIGTERM)]
 
     def trial(k_plan):
-        k, (signum, delay) = k_plan
+        k, (signum, fraction) = k_plan
         folder = root / f"trial{k:02d}"
-        shutil.copytree(previous, folder / "out")
-        old = tree_hash(folder)
-        code, err, _ = launch(command(root, folder / "out"), delay, signum)
+        length = span
+        for _ in range(3):
+            delay = fraction * length
+            shutil.rmtree(folder, ignore_errors=True)
+            shutil.copytree(previous, folder / "out")
+            old = tree_hash(folder)
+            code, err, _, ended_first = launch(command(root, folder / "out"), delay, signum)
+            if ended_first is None or fraction >= 1.0 or code != 0:
+                break
+            # The machine is shared: this run was quicker than the calibration, and ended before its
+            # moment. Check the finished run below only if this was the last try; else again, with the
+            # moment at the same fraction of the length this run actually had.
+            length = ended_first
         return k, signum, delay, code, err, old, tree_hash(folder), folder
 
     interrupted = {signal.SIGINT: 0, signal.SIGTERM: 0}
@@ -140,6 +160,6 @@ def test_kill_9_leaves_the_old_folder_and_the_next_run_clears_its_staging(setup)
     assert p.returncode == -signal.SIGKILL
     assert [e for e in os.listdir(folder) if ".depthkit-staging-" in e], "no staging folder seen before the kill"
     assert tree_hash(folder / "out") == old
-    code, err, _ = launch(command(root, folder / "out"), None, None)
+    code, err, _, _ = launch(command(root, folder / "out"), None, None)
     assert code == 0, err
     assert sorted(os.listdir(folder)) == ["out"] and changed_files(folder / "out") == []
