@@ -24,8 +24,9 @@ Sections:
    commit before issue 13's work), extracted with `git archive` into a temporary folder and
    run in a worker process that takes the same frames in turn with this one (interleaved:
    each frame goes to both before the next). Reported: old vs new CPU seconds, MAE, and the
-   largest per-pixel depth difference between the two outputs. The worker uses this tree's
-   EDNet checkpoint, so both sides run the same model.
+   largest per-pixel depth difference between the two outputs. For `ednet`, `paper` and
+   `objects` the old code cannot run the first stages (the shipped EDNet takes the guided prior;
+   no `segment.objects`), so this code runs them and the old code gets the frame for the mesh stages.
 3. Growth of the cost (new code): 50 → 5,000 samples at 640×480, and 0.25 → 4 megapixels
    (the NYU frames resized; 500 samples), on the first `--growth-frames` frames: a table,
    log-log slopes per stage and a log-log plot PNG (`--plot`). The paper path stops at 0.5 MP
@@ -82,7 +83,7 @@ def pipelines(checkpoint: str | None) -> dict[str, list[dict]]:
     ednet = read_stages(REPO / "samples" / "nyu-ednet.yaml")
     if checkpoint:
         for s in ednet:
-            if s["stage"] == "predict":
+            if s["stage"] == "predict" and s["plugin"] in ("ednet", "ma"):
                 s["params"] = {**s.get("params", {}), "checkpoint": checkpoint}
     paper = []
     for s in ednet:
@@ -101,8 +102,10 @@ def pipelines(checkpoint: str | None) -> dict[str, list[dict]]:
 
 
 #: pipelines whose first stages the old code lacks: those run here, the old code gets the frame after them
-#: (labels, prediction) and runs the rest, so the comparison is of the mesh stages
-SHARED_FRONT = {"objects": 2}
+#: (labels, prediction) and runs the rest, so the comparison is of the mesh stages. The old code has no
+#: `segment.objects`, and cannot load the shipped EDNet since it takes the guided prior (issue 14):
+#: segment + guided + ednet run here for `ednet` and `paper`.
+SHARED_FRONT = {"objects": 2, "ednet": 3, "paper": 3}
 
 
 
