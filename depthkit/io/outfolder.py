@@ -275,6 +275,9 @@ class StagedFolder:
         except OSError as err:
             self.discard()
             raise DataError(f"{_show(self.target)}: cannot finish the output folder ({err.strerror or err})") from None
+        except BaseException:  # SIGINT/SIGTERM (Interrupted) while the manifest hashes the files
+            self.discard()
+            raise
         with signals_blocked():
             try:
                 old = self._swap(staging)

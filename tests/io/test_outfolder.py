@@ -248,3 +248,27 @@ def test_staged_folder_path_needs_open(tmp_path) -> None:
     with pytest.raises(RuntimeError):
         StagedFolder(tmp_path / "x").path
     assert json.loads((write_run(tmp_path / "y", {}) / MANIFEST).read_text())["files"] == {}
+
+
+def test_a_signal_while_the_manifest_hashes_the_files_discards_the_staging(tmp_path) -> None:
+    """SIGTERM during commit's manifest (sha256 of every file, before the swap): no staging left, old folder kept."""
+    import signal
+    import threading
+
+    from depthkit.signals import Interrupted, handle_signals
+
+    out = tmp_path / "out"
+    write_run(out, {"a.txt": "old"})
+    before = tree_hash(tmp_path)
+    previous = signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        with pytest.raises(Interrupted):
+            with handle_signals():
+                with prepare_output(out) as staged:
+                    with open(staged.path / "big.bin", "wb") as fh:
+                        fh.truncate(256 * 2**20)  # sparse: no disk, but hashing reads 256 MiB of zeros
+                    threading.Timer(0.05, os.kill, (os.getpid(), signal.SIGTERM)).start()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert staging_left(tmp_path) == []
+    assert tree_hash(tmp_path) == before
