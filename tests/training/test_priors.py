@@ -96,3 +96,15 @@ def test_bad_prior_specs_are_one_line_errors(stages):
     with pytest.raises(UsageError) as err:
         resolve_prior(stages)
     assert "\n" not in str(err.value)
+
+
+def test_a_non_random_sampler_with_the_prior_cache_is_refused_in_one_line():
+    """The prior cache draws random samples only; `sampler: lidar` with cached priors is refused, and works uncached."""
+    from depthkit.errors import UsageError
+
+    base = {"crop": [48, 32], "loss": "l1", "edges": None, "sampler": {"sampler": "lidar", "beams": 8},
+            "model": {"name": "ednet", "in_channels": 5, "residual": True}}
+    with pytest.raises(UsageError, match="prior_draws: 0") as err:
+        config_from_dict({**base, "prior_draws": 4})
+    assert "\n" not in str(err.value) and "lidar" in str(err.value)
+    assert config_from_dict({**base, "prior_draws": 0}).sampler["sampler"] == "lidar"
