@@ -21,7 +21,7 @@ Seeds: `sample_seed(0, frame)` per frame (as `depthkit evaluate`). Prints a Mark
 on stdout and progress on stderr; `--json PATH` writes every row. `--limit N` uses the
 first N frames of each dataset. The CPU column is this process's CPU seconds per frame
 for the whole pipeline (less load-dependent than wall time on the shared machine), after
-one untimed warm-up pass over the first frame (numba compiles the propagation kernels).
+one untimed warm-up pass over the first frame (lazy imports; compiled kernels load there when a frame is large enough to use them).
 """
 from __future__ import annotations
 

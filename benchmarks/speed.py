@@ -104,8 +104,8 @@ def pipelines(checkpoint: str | None) -> dict[str, list[dict]]:
 #: pipelines whose first stages the old code lacks: those run here, the old code gets the frame after them
 #: (labels, prediction) and runs the rest, so the comparison is of the mesh stages. The old code has no
 #: `segment.objects`, and cannot load the shipped EDNet since it takes the guided prior (issue 14):
-#: segment + guided + ednet run here for `ednet` and `paper`.
-SHARED_FRONT = {"objects": 2, "ednet": 3, "paper": 3}
+#: segment + guided + ednet run here for `ednet` and `paper`; felzenszwalb + guided + objects for `objects`.
+SHARED_FRONT = {"objects": 3, "ednet": 3, "paper": 3}
 
 
 

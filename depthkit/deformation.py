@@ -302,6 +302,8 @@ def _arap_solve(vertices: np.ndarray, triangles: np.ndarray, a_idx: np.ndarray, 
 
 #: A component is deformed on a coarse sub-lattice only when it has more vertices than this.
 COARSE_MIN_VERTICES = 64
+#: Small components (spokes energy) are solved together, up to this many vertices per Open3D call.
+BATCH_MAX_VERTICES = 4000
 
 
 def _coarse_arap(vertices: np.ndarray, comp: np.ndarray, comps: np.ndarray, anchor_idx: np.ndarray,
@@ -501,6 +503,33 @@ def arap_by_component(vertices: np.ndarray, triangles: np.ndarray, anchor_idx: n
             stats.components_deformed += int(good.sum())
             stats.components_failed += int(failed.sum())
             todo = todo[~handled[todo]]
+    group: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+    group_vertices = 0
+
+    def solve(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]) -> None:
+        """ARAP of several components in one Open3D call (disjoint: the system is block-diagonal, so
+        each block is the component's own solution); a failed or collapsed batch is solved one by one."""
+        if len(parts) > 1:
+            batch_stats = DeformStats()
+            offsets = np.cumsum([0] + [p[0].size for p in parts])
+            new = _arap_solve(np.concatenate([vertices[p[0]] for p in parts]),
+                              np.concatenate([p[1] + o for p, o in zip(parts, offsets)]),
+                              np.concatenate([p[2] + o for p, o in zip(parts, offsets)]),
+                              np.concatenate([p[3] for p in parts]), iterations, energy, smoothed_alpha, batch_stats)
+            stats.arap_seconds += batch_stats.arap_seconds
+            if new is not None:
+                for (vsel, _, _, _), o in zip(parts, offsets):
+                    out[vsel] = new[o:o + vsel.size]
+                    moved[vsel] = True
+                stats.components_deformed += len(parts)
+                return
+        for vsel, tri, a_idx, a_pos in parts:
+            new = _arap_solve(vertices[vsel], tri, a_idx, a_pos, iterations, energy, smoothed_alpha, stats)
+            if new is not None:
+                out[vsel] = new
+                moved[vsel] = True
+                stats.components_deformed += 1
+
     for c in todo.tolist():
         vsel = vorder[vbounds[c]:vbounds[c + 1]]
         asel = aorder[abounds[c]:abounds[c + 1]]
@@ -512,12 +541,17 @@ def arap_by_component(vertices: np.ndarray, triangles: np.ndarray, anchor_idx: n
             moved[vsel[a_idx]] = True
             stats.components_deformed += 1
             continue
-        new = _arap_solve(vertices[vsel], local[tsel], a_idx, a_pos, iterations, energy, smoothed_alpha, stats)
-        if new is None:
+        part = (vsel, local[tsel], a_idx, a_pos)
+        if energy != "spokes" or vsel.size > BATCH_MAX_VERTICES:  # "smoothed" scales by the mesh's area
+            solve([part])
             continue
-        out[vsel] = new
-        moved[vsel] = True
-        stats.components_deformed += 1
+        if group_vertices + vsel.size > BATCH_MAX_VERTICES:
+            solve(group)
+            group, group_vertices = [], 0
+        group.append(part)
+        group_vertices += vsel.size
+    if group:
+        solve(group)
     return out, moved
 
 

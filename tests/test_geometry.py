@@ -395,7 +395,8 @@ def test_deform_packed_equals_deform_vertices_mesh_by_mesh():
                                          pixels[oid], sparse, iterations=4, align=modes[oid], on_rays=True,
                                          align_ratio=ratio, width=K.width)
         a, b = packed.vstart[m], packed.vstart[m + 1]
-        assert np.array_equal(new[a:b], ref) and np.array_equal(moved[a:b], ref_moved)
+        # equal up to rounding: small components of several objects share one ARAP call (block-diagonal system)
+        assert np.abs(new[a:b] - ref).max() < 1e-9 and np.array_equal(moved[a:b], ref_moved)
     assert not moved[packed.vstart[1]:packed.vstart[2]].any()
 
 
@@ -412,3 +413,19 @@ def test_nearest_own_on_a_lattice_gives_the_k_d_tree_answer():
         fast = nearest_own(pts, group, query, qgroup, radius)
         tree = nearest_own(pts.astype(float), group, query.astype(float), qgroup, radius)
         assert np.array_equal(fast[1], tree[1]) and np.array_equal(fast[0][fast[1]], tree[0][tree[1]])
+
+
+def test_small_components_solved_in_one_call_equal_one_by_one(monkeypatch):
+    """Batched ARAP of disjoint components (one Open3D call) gives each component its own solution."""
+    from depthkit import deformation
+
+    verts, tris, pix = two_patches()
+    rng = np.random.default_rng(0)
+    anchors = np.sort(rng.choice(len(verts), 12, replace=False))
+    targets = verts[anchors] * rng.uniform(0.95, 1.05, (12, 1))
+    batched = arap_by_component(verts, tris, anchors, targets, iterations=5)
+    monkeypatch.setattr(deformation, "BATCH_MAX_VERTICES", 0)  # every component on its own
+    alone = arap_by_component(verts, tris, anchors, targets, iterations=5)
+    assert np.array_equal(batched[1], alone[1]) and batched[1].all()
+    assert np.abs(batched[0] - alone[0]).max() < 1e-9
+    assert np.abs(batched[0][anchors] - targets).max() < 1e-6
