@@ -64,6 +64,24 @@ def _compiled():
         return None
 
 
+def warm_up() -> bool:
+    """Load the compiled kernels now when this process was switched to them (`use_compiled(True)`).
+
+    One tiny call of each (both float dtypes of the recursive sum): numba's import and the loading of
+    its cached machine code (~1 s) are then paid at a worker's start-up instead of inside its first
+    frame. Returns whether the compiled kernels are loaded.
+    """
+    if _forced is not True or _compiled() is None:
+        return False
+    idw_log_field(np.array([0.0, 1.0]), np.array([0.0, 1.0]), np.zeros(2), 2, 2, 1, 0.5)
+    for dtype in (np.float32, np.float64):
+        recursive_sum_lines(np.zeros((2, 2, 1), dtype=dtype), np.ones((1, 2, 1), dtype=dtype))
+    triangle_components(3, np.array([[0, 1, 2]], dtype=np.int64))
+    one = np.zeros(1, dtype=np.int64)
+    nearest_on_lattice(one, one, one, one + 1, one + 1, one, 2.0, 2, 2)
+    return True
+
+
 # --- idw_log_field ------------------------------------------------------------------------------
 
 def idw_log_field(pu: np.ndarray, pv: np.ndarray, logr: np.ndarray, height: int, width: int, k: int,

@@ -113,6 +113,9 @@ class Plugin:
     #: Frame fields this plugin writes.
     provides: ClassVar[tuple[str, ...]] = ()
     params: ClassVar[tuple[Param, ...]] = ()
+    #: Heavy modules `run` imports on first use (Open3D, torch, scikit-image, ...). `warm_up` imports
+    #: them; a long-running worker calls it once at start-up, so no frame pays them.
+    lazy_imports: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, **params: Any) -> None:
         self.params_values = self.validate_params(params)
@@ -165,6 +168,13 @@ class Plugin:
 
     def __getitem__(self, key: str) -> Any:
         return self.params_values[key]
+
+    def warm_up(self) -> None:
+        """Import `lazy_imports` now (results never depend on it; only where the time is spent)."""
+        import importlib
+
+        for module in self.lazy_imports:
+            importlib.import_module(module)
 
     def run(self, frame: Frame) -> None:  # pragma: no cover - abstract
         raise NotImplementedError(f"{self.qualified_name()} does not implement run()")

@@ -88,6 +88,12 @@ class CheckpointPredictor(Plugin):
 
         raise UsageError(f"{self.qualified_name()}: parameter 'checkpoint' is required (a file written by depthkit train)")
 
+    def warm_up(self) -> None:
+        """Import torch and load the checkpoint (cached per process), so the first frame does not pay them."""
+        from depthkit.training.trainer import resolve_device
+
+        cached_model(self.checkpoint_path(), self.architecture, resolve_device(self["device"]))
+
     def run(self, frame: Frame) -> None:
         from depthkit.training.trainer import resolve_device
 

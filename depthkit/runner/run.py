@@ -153,6 +153,8 @@ def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "loca
         bar.close()
         if engine is not None:
             engine.close()
+    from depthkit.runner.local import SerialBackend
+
     ordered = [outcomes[i] for i in range(len(names))]
     ran = [o for o in ordered if o.status != "skipped"]
     execution = {
@@ -164,7 +166,9 @@ def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "loca
         "run_seconds": round(run_seconds, 4),
         "frames_per_second": round(len(ran) / run_seconds, 4) if ran and run_seconds > 0 else None,
         "seconds_per_frame": round(sum(o.timings.get("wall", 0.0) for o in ran) / len(ran), 4) if ran else None,
-        "cpu_seconds": round(sum(o.timings.get("cpu", 0.0) for o in ran) + time.process_time() - c_start, 4),
+        # the driver's own CPU, plus the workers' (in-process frames are in the driver's already)
+        "cpu_seconds": round(time.process_time() - c_start + (0.0 if isinstance(engine, SerialBackend) else
+                                                               sum(o.timings.get("cpu", 0.0) for o in ran)), 4),
         "ran": len(ran),
         "skipped": len(ordered) - len(ran),
         "retried": sum(1 for o in ran if o.attempts > 1),

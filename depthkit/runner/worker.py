@@ -100,18 +100,24 @@ class FrameWorker:
     """
 
     def __init__(self, spec: RunSpec, out_dir: str | Path | None = None) -> None:
+        from depthkit import kernels
         from depthkit.pipeline import Pipeline
 
         pin_threads()
         if len(spec.dataset.names) > 1:
-            from depthkit import kernels
-
             kernels.use_compiled(True)  # many frames: loading the compiled kernels once pays (same bits)
         t0 = time.perf_counter()
         self.spec = spec
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self.pipeline = Pipeline.from_data(spec.pipeline, source="<run>")
         self.plugins = self.pipeline.build(spec.available)
+        for plugin in self.plugins:  # lazy imports (Open3D, torch, a model) now, not in the first frame
+            try:
+                plugin.warm_up()
+            except Exception:  # noqa: BLE001 - only an optimisation: the same error surfaces in the frame,
+                pass           # where it is recorded like any failure (a bad checkpoint, a missing module)
+        if len(spec.dataset.names) > 1:
+            kernels.warm_up()
         pin_threads()
         self.startup_seconds = time.perf_counter() - t0
         self.id = worker_id()

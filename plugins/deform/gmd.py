@@ -29,6 +29,7 @@ class GlobalMeshDeformation(Plugin):
     name = "gmd"
     requires = ("depth_pred",)
     provides = ("meshes", "meshes_deformed")
+    lazy_imports = ("open3d", "depthkit.deformation", "depthkit.meshing")
     params = ARAP_PARAMS
 
     def run(self, frame: Frame) -> None:

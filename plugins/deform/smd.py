@@ -66,6 +66,7 @@ class SemanticMeshDeformation(Plugin):
     name = "smd"
     requires = ("meshes",)
     provides = ("meshes_deformed",)
+    lazy_imports = ("open3d", "depthkit.deformation", "depthkit.meshing")
     params = tuple(p for p in ARAP_PARAMS if p.name != "align") + (
         Param("align", str, "auto", "start of each object's ARAP: auto (field or own_field, whichever predicts "
               "the object's samples better), field (ratio field of every sample), own_field (of the object's own "

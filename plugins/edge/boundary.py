@@ -13,6 +13,7 @@ class LabelBoundary(Plugin):
     name = "boundary"
     requires = ("labels",)
     provides = ("edges",)
+    lazy_imports = ("depthkit.segmentation",)
     params = (Param("width", int, 1, "1 = the pixels on both sides of each change; each extra unit dilates by a pixel",
                     minimum=1, maximum=50),)
 

@@ -33,6 +33,7 @@ class SemanticCanny(Plugin):
     name = "canny"
     requires = ("labels",)
     provides = ("edges",)
+    lazy_imports = ("skimage.feature",)
     params = (Param("sigma", float, 1.0, "Gaussian smoothing before Canny (pixels)", minimum=0.0),)
 
     def run(self, frame: Frame) -> None:

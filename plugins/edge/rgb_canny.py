@@ -20,6 +20,7 @@ class RGBCanny(Plugin):
     name = "rgb-canny"
     requires = ("rgb",)
     provides = ("edges",)
+    lazy_imports = ("cv2",)
     params = (
         Param("low", float, 0.7, "low threshold (a quantile in [0,1] when relative, else 8-bit units)", minimum=0.0),
         Param("high", float, 0.9, "high threshold (same units as low)", minimum=0.0),

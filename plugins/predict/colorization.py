@@ -13,6 +13,7 @@ class ColorizationPredictor(Plugin):
     name = "colorization"
     requires = ("rgb", "sparse")
     provides = ("depth_pred",)
+    lazy_imports = ("depthkit.colorization",)
     params = (Param("alpha", float, 100.0, "weight of the samples (toolbox: 1 = soft; large = pinned)", minimum=1e-6),)
 
     def run(self, frame: Frame) -> None:

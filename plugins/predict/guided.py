@@ -23,6 +23,7 @@ class GuidedPredictor(Plugin):
     name = "guided"
     requires = ("rgb", "sparse")
     provides = ("depth_pred",)
+    lazy_imports = ("depthkit.propagation", "depthkit.interpolation", "scipy.interpolate", "scipy.ndimage")
     params = (
         Param("spacing", float, 1.0, "kernel size σ_s in units of the mean sample spacing √(H·W/N)", minimum=0.05),
         Param("sigma_r", float, None, "colour tolerance in mean neighbour steps (default 12 with barriers, 5 without)",

@@ -29,6 +29,7 @@ class LinearPredictor(Plugin):
     name = "linear"
     requires = ("sparse",)
     provides = ("depth_pred",)
+    lazy_imports = ("depthkit.interpolation", "scipy.interpolate", "scipy.ndimage")
 
     def run(self, frame: Frame) -> None:
         u, v, z = frame.sample_pixels

@@ -13,6 +13,7 @@ class NearestPredictor(Plugin):
     name = "nearest"
     requires = ("sparse",)
     provides = ("depth_pred",)
+    lazy_imports = ("depthkit.interpolation", "scipy.ndimage")
 
     def run(self, frame: Frame) -> None:
         from depthkit.interpolation import nearest_fill

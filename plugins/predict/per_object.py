@@ -20,6 +20,7 @@ class PerObjectPredictor(Plugin):
     name = "per-object"
     requires = ("rgb", "sparse", "labels")
     provides = ("depth_pred",)
+    lazy_imports = ("depthkit.propagation", "depthkit.interpolation")
     params = (
         Param("method", str, "linear", "inside each object: linear or nearest", choices=("linear", "nearest")),
         Param("min_samples", int, 3, "objects with fewer samples take the fallback", minimum=1),

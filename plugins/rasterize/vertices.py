@@ -23,6 +23,7 @@ class VertexRasterizer(Plugin):
     name = "vertices"
     requires = ("meshes_deformed",)
     provides = ("depth", "object_ids")
+    lazy_imports = ("depthkit.geometry",)
     params = (Param("fallback", str, "corrected", "pixels without a vertex: corrected (prediction x the "
                     "deform stage's correction ratio), prediction or zero", choices=("corrected", "prediction", "zero")),)
 

@@ -15,6 +15,7 @@ class Felzenszwalb(Plugin):
     name = "felzenszwalb"
     requires = ("rgb",)
     provides = ("labels",)
+    lazy_imports = ("skimage.segmentation", "depthkit.segmentation")
     params = (
         Param("scale", float, 200.0, "larger = larger segments (scikit-image `scale`)", minimum=1e-6),
         Param("sigma", float, 0.8, "Gaussian pre-smoothing (pixels)", minimum=0.0),

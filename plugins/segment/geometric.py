@@ -30,6 +30,7 @@ class GeometricSegmenter(Plugin):
     name = "geometric"
     requires = ("rgb", "sparse", "intrinsics")
     provides = ("labels",)
+    lazy_imports = ("skimage.segmentation", "depthkit.segmentation", "depthkit.propagation")
     params = (
         Param("scale", float, 200.0, "Felzenszwalb scale of the colour over-segmentation", minimum=1e-6),
         Param("sigma", float, 0.8, "Felzenszwalb pre-smoothing (pixels)", minimum=0.0),

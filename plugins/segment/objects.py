@@ -43,6 +43,7 @@ class ObjectSegmenter(Plugin):
     name = "objects"
     requires = ("rgb", "sparse", "intrinsics")
     provides = ("labels", "label_names")
+    lazy_imports = ("depthkit.objects",)
     params = (
         Param("depth", str, "auto", "geometry from: auto (depth_pred when present, else guided), guided",
               choices=("auto", "guided")),

@@ -15,6 +15,7 @@ class Slic(Plugin):
     name = "slic"
     requires = ("rgb",)
     provides = ("labels",)
+    lazy_imports = ("skimage.segmentation", "depthkit.segmentation")
     params = (
         Param("n_segments", int, 300, "approximate number of superpixels", minimum=1),
         Param("compactness", float, 10.0, "colour vs space trade-off (larger = squarer)", minimum=1e-6),

@@ -140,6 +140,7 @@ class TorchModel(Plugin):
     name = "torch-model"
     requires = ("rgb",)
     provides = ("labels",)
+    lazy_imports = ("torch",)
     params = (
         Param("path", str, "", "TorchScript file, or a state_dict file when 'arch' is given"),
         Param("arch", str, None, "torchvision.models.segmentation builder (e.g. deeplabv3_resnet50)", optional=True),

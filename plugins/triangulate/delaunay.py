@@ -20,6 +20,7 @@ class DelaunayTriangulator(Plugin):
     name = "delaunay"
     requires = ("clouds",)
     provides = ("meshes",)
+    lazy_imports = ("depthkit.meshing",)
     params = (
         Param("max_edge", float, 1.5, "longest 2-D triangle edge kept, pixels", minimum=1.0),
         Param("max_jump", float, 0.0, "drop triangles whose corner depths differ by more than this fraction "

@@ -28,6 +28,7 @@ class GridTriangulator(Plugin):
     name = "grid"
     requires = ("clouds",)
     provides = ("meshes",)
+    lazy_imports = ("depthkit.meshing",)
     params = (
         Param("max_jump", float, 0.0, "drop triangles whose corner depths differ by more than this fraction "
               "(max/min - 1); 0 keeps all", minimum=0.0),
