@@ -117,6 +117,10 @@ def run_evaluation(pipeline: Pipeline, dataset: Sequence[Any], sampling: dict[st
 
     def report(folder: Path | None, rep: Any, provenance: dict[str, Any]) -> dict[str, Any]:
         records = [o.record for o in rep.ok]
+        if not records and rep.failed:  # nothing is kept: say why here, there is no failures.csv to read
+            first = rep.failed[0]
+            raise DataError(f"evaluate: no frame ran ({len(rep.failed)} failed; frame {first.name} at "
+                            f"{first.stage}: {first.reason})")
         summary = summarise(records, [o.name for o in rep.failed], provenance)
         if folder is not None:
             write_report(summary, records, folder)

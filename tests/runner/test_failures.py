@@ -159,3 +159,19 @@ def test_ray_missing_names_the_install_command(linear, tmp_path, nyu_dir) -> Non
                            "--out", str(tmp_path / "o"), "--backend", "ray"], capture_output=True, text=True, env=env)
     assert proc.returncode == 2 and "pip install 'depthkit[ray]'" in one_line(proc.stderr)
     assert not (tmp_path / "o").exists()
+
+
+def test_evaluate_where_every_frame_fails_names_the_first_reason(tmp_path, nyu_dir) -> None:
+    """Nothing ran, so nothing is kept: the one line says which frame failed where and why."""
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    pipe = tmp_path / "ednet.yaml"
+    pipe.write_text(f"- {{stage: predict, plugin: ednet, params: {{checkpoint: {bad}}}}}\n")
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "depthkit.cli.main", "evaluate", str(pipe), "--dataset", str(nyu_dir),
+                           "--limit", "2", "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1
+    line = [x for x in proc.stderr.splitlines() if x.startswith("depthkit: error:")]
+    assert len(line) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert "no frame ran (2 failed; frame 0001 at predict.ednet" in line[0] and "bad.pt" in line[0], line[0]
+    assert not out.exists()
