@@ -51,10 +51,15 @@ def is_kitti(frame: Any) -> bool:
     return frame.aux.get("dataset") == "kitti"
 
 
-def summarise(records: list[dict[str, Any]], failed: list[str], provenance: dict[str, Any]) -> dict[str, Any]:
-    """The summary (summary.json) of the records of the frames that ran, in dataset order."""
+def summarise(records: list[dict[str, Any]], failed: list[str], provenance: dict[str, Any],
+              first_failure: str = "") -> dict[str, Any]:
+    """The summary (summary.json) of the records of the frames that ran, in dataset order.
+
+    With no record nothing is kept (so no failures.csv either): the error names `first_failure`
+    ("frame NAME at STAGE: reason").
+    """
     if not records:
-        raise DataError(f"evaluate: no frame ran ({len(failed)} failed; see failures.csv)")
+        raise DataError(f"evaluate: no frame ran ({len(failed)} failed" + (f"; {first_failure})" if first_failure else ")"))
     rows = [r["row"] for r in records]
     pooled = PooledMetrics()
     for r in records:
@@ -117,11 +122,9 @@ def run_evaluation(pipeline: Pipeline, dataset: Sequence[Any], sampling: dict[st
 
     def report(folder: Path | None, rep: Any, provenance: dict[str, Any]) -> dict[str, Any]:
         records = [o.record for o in rep.ok]
-        if not records and rep.failed:  # nothing is kept: say why here, there is no failures.csv to read
-            first = rep.failed[0]
-            raise DataError(f"evaluate: no frame ran ({len(rep.failed)} failed; frame {first.name} at "
-                            f"{first.stage}: {first.reason})")
-        summary = summarise(records, [o.name for o in rep.failed], provenance)
+        first = rep.failed[0] if rep.failed else None
+        summary = summarise(records, [o.name for o in rep.failed], provenance,
+                            f"frame {first.name} at {first.stage}: {first.reason}" if first else "")
         if folder is not None:
             write_report(summary, records, folder)
         return summary

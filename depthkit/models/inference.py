@@ -88,18 +88,21 @@ class CheckpointPredictor(Plugin):
 
         raise UsageError(f"{self.qualified_name()}: parameter 'checkpoint' is required (a file written by depthkit train)")
 
-    def warm_up(self) -> None:
-        """Import torch and load the checkpoint (cached per process), so the first frame does not pay them."""
-        from depthkit.training.trainer import resolve_device
-
-        cached_model(self.checkpoint_path(), self.architecture, resolve_device(self["device"]))
-
-    def run(self, frame: Frame) -> None:
+    def _model(self) -> tuple[Any, dict[str, Any], str, Path]:
+        """(model, checkpoint info, device, checkpoint path): loaded once per process (`cached_model`)."""
         from depthkit.training.trainer import resolve_device
 
         device = resolve_device(self["device"])
         path = self.checkpoint_path()
         model, info = cached_model(path, self.architecture, device)
+        return model, info, device, path
+
+    def warm_up(self) -> None:
+        """Import torch and load the checkpoint now, so the first frame does not pay them."""
+        self._model()
+
+    def run(self, frame: Frame) -> None:
+        model, info, device, path = self._model()
         prior = None
         if model.uses_prior and frame.depth_pred is not None:  # fed by an earlier stage: must be the trained prior
             from depthkit.models.prior import check_prior_source

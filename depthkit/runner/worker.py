@@ -116,8 +116,7 @@ class FrameWorker:
                 plugin.warm_up()
             except Exception:  # noqa: BLE001 - only an optimisation: the same error surfaces in the frame,
                 pass           # where it is recorded like any failure (a bad checkpoint, a missing module)
-        if len(spec.dataset.names) > 1:
-            kernels.warm_up()
+        kernels.warm_up()  # loads them only where use_compiled(True) switched this process to them
         pin_threads()
         self.startup_seconds = time.perf_counter() - t0
         self.id = worker_id()
