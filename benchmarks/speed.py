@@ -104,8 +104,18 @@ def pipelines(checkpoint: str | None) -> dict[str, list[dict]]:
 #: pipelines whose first stages the old code lacks: those run here, the old code gets the frame after them
 #: (labels, prediction) and runs the rest, so the comparison is of the mesh stages. The old code has no
 #: `segment.objects`, and cannot load the shipped EDNet since it takes the guided prior (issue 14):
-#: segment + guided + ednet run here for `ednet` and `paper`; felzenszwalb + guided + objects for `objects`.
-SHARED_FRONT = {"objects": 3, "ednet": 3, "paper": 3}
+#: segment + guided + ednet run here for `ednet` and `paper`; felzenszwalb + guided + objects for `objects`:
+#: every stage before the first mesh stage (`shared_front`).
+SHARED_FRONT = ("objects", "ednet", "paper")
+#: pipelines left out of the growth section (the object segmenter's own growth is benchmarks/objects.py's)
+GROWTH_SKIP = ("objects",)
+
+
+def shared_front(name: str, stages: list[dict]) -> int:
+    """How many leading stages this code runs for the old code: those before `project` (0 if none shared)."""
+    if name not in SHARED_FRONT:
+        return 0
+    return next((i for i, s in enumerate(stages) if s["stage"] == "project"), 0)
 
 
 
@@ -262,7 +272,7 @@ def compare_run(dataset, samples: int, pipes: dict, old: OldCode | None, label: 
         run_frame(dataset[0].to_frame(samples=samples, seed=0), built[name])
         if old is not None:
             frame = dataset[0].to_frame(samples=samples, seed=0)
-            front = SHARED_FRONT.get(name, 0)
+            front = shared_front(name, stages)
             run_frame(frame, built[name][:front])
             old.run(name, stages[front:], frame)
     t0 = time.perf_counter()
@@ -272,10 +282,10 @@ def compare_run(dataset, samples: int, pipes: dict, old: OldCode | None, label: 
                 if side == "old" and old is None:
                     continue
                 frame = item.to_frame(samples=samples, seed=0)
+                front = shared_front(name, stages)
                 if side == "new":
                     res = run_frame(frame, built[name])
-                elif name in SHARED_FRONT:
-                    front = SHARED_FRONT[name]
+                elif front:
                     head = run_frame(frame, built[name][:front])
                     res = old.run(name, stages[front:], frame)
                     if "error" not in res:
@@ -419,7 +429,7 @@ def growth(dataset, pipes: dict, frames: int) -> dict:
     for axis, values in (("samples", GROWTH_SAMPLES), ("megapixels", GROWTH_MP)):
         for value in values:
             for name, stages in pipes.items():
-                if name in SHARED_FRONT or (axis == "megapixels" and name == "paper" and value > PAPER_MAX_MP):
+                if name in GROWTH_SKIP or (axis == "megapixels" and name == "paper" and value > PAPER_MAX_MP):
                     continue
                 acc = {"cpu": 0.0, "wall": 0.0, "stages": {}}
                 for item in items:
