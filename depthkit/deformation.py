@@ -165,6 +165,63 @@ def ratio_field(u: np.ndarray, v: np.ndarray, ratio: np.ndarray, shape: tuple[in
                          np.log(ratio), int(h), int(w), int(min(neighbours, ratio.size)), 0.5)
 
 
+class RatioField:
+    """`ratio_field` computed only at the pixels asked for, each once (the rest of the frame is never computed).
+
+    `at(flat)` gives the values at (n,) flat pixel indices (v·W + u) in `dtype`;
+    `np.asarray(field)` the whole H×W map; `astype(np.float32)` a view of the same cache that
+    rounds to float32. Values are bit for bit those of `ratio_field` (the same kernel on a mask).
+    """
+
+    def __init__(self, u: np.ndarray, v: np.ndarray, ratio: np.ndarray, shape: tuple[int, int],
+                 neighbours: int = 8, dtype=np.float64, _cache: dict | None = None):
+        self.shape = (int(shape[0]), int(shape[1]))
+        self.dtype = np.dtype(dtype)
+        self._inputs = (np.asarray(u, dtype=np.float64).ravel(), np.asarray(v, dtype=np.float64).ravel(),
+                        np.asarray(ratio, dtype=np.float64).ravel(), int(neighbours))
+        # shared by every astype view: the values computed so far (NaN = not yet)
+        self._cache = _cache if _cache is not None else {"values": None}
+
+    @property
+    def ndim(self) -> int:
+        return 2
+
+    def astype(self, dtype) -> "RatioField":
+        u, v, ratio, k = self._inputs
+        return RatioField(u, v, ratio, self.shape, k, dtype, self._cache)
+
+    def at(self, flat: np.ndarray) -> np.ndarray:
+        """(n,) field values at the flat pixel indices `flat`, in `self.dtype`."""
+        flat = np.asarray(flat, dtype=np.int64).ravel()
+        h, w = self.shape
+        u, v, ratio, k = self._inputs
+        if ratio.size == 0:
+            return np.ones(flat.size, dtype=self.dtype)
+        values = self._cache["values"]
+        if values is None:
+            values = self._cache["values"] = np.full(h * w, np.nan)
+        todo = flat[np.isnan(values[flat])]
+        if todo.size:
+            from depthkit.kernels import idw_log_field
+
+            mask = np.zeros(h * w, dtype=bool)
+            mask[todo] = True
+            new = idw_log_field(u, v, np.log(ratio), h, w, int(min(k, ratio.size)), 0.5, mask.reshape(h, w)).ravel()
+            values[todo] = new[todo]
+        return values[flat].astype(self.dtype)
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        out = self.at(np.arange(self.shape[0] * self.shape[1])).reshape(self.shape)
+        return out if dtype is None else out.astype(dtype)
+
+
+def field_values(field, flat: np.ndarray) -> np.ndarray:
+    """Values of an H×W (or H·W) array or a `RatioField` at the flat pixel indices `flat`."""
+    if isinstance(field, RatioField):
+        return field.at(flat)
+    return np.asarray(field).ravel()[flat]
+
+
 def ratio_at(points: np.ndarray, ratio: np.ndarray, query: np.ndarray, neighbours: int = 8) -> np.ndarray:
     """(Q,) inverse-distance (1/d², d ≥ 0.5 px) weighted geometric mean of `ratio` at N×2 `points`, at Q×2 `query`.
 
@@ -588,7 +645,7 @@ def deform_packed(packed, pixels: np.ndarray, sparse_flat: np.ndarray, align: li
     field = active & (mode_arr == "field")
     if field.any() and align_ratio is not None:
         sel = np.flatnonzero(field[vm] & inside)
-        start[sel] = vertices[sel] * np.asarray(align_ratio)[pixels[sel]][:, None]
+        start[sel] = vertices[sel] * field_values(align_ratio, pixels[sel])[:, None]
     for m in np.flatnonzero(active & (mode_arr != "field") & (mode_arr != "none") & (mode_arr != "auto")).tolist():
         a, b = int(packed.vstart[m]), int(packed.vstart[m + 1])
         vv, pp, ss = vertices[a:b], pixels[a:b], sample[a:b]
@@ -665,7 +722,7 @@ def snap_samples(sparse: np.ndarray, depth_pred: np.ndarray, owner: np.ndarray, 
     a full-resolution lattice this changes nothing but the samples of pixels without a vertex.
     Equidistant vertices: the first in mesh order (`depthkit.geometry.nearest_own`).
     """
-    from depthkit.geometry import nearest_own
+    from depthkit.geometry import nearest_own_pixels
 
     h, w = sparse.shape
     pred = np.asarray(depth_pred, dtype=np.float64).ravel()
@@ -684,8 +741,7 @@ def snap_samples(sparse: np.ndarray, depth_pred: np.ndarray, owner: np.ndarray, 
     if ids.size and sp.size:
         m = np.clip(np.searchsorted(ids, own), 0, ids.size - 1)
         q = np.flatnonzero(ids[m] == own)
-        j, near = nearest_own(np.stack([vp % w, vp // w], axis=1), vmesh, np.stack([sp[q] % w, sp[q] // w], axis=1),
-                              m[q], radius)
+        j, near = nearest_own_pixels(vp, vmesh, sp[q], m[q], radius, (h, w))
         target = vp[j[near]]
         num = np.bincount(target, ratio[q[near]], minlength=h * w).astype(np.float64)
         cnt = np.bincount(target, minlength=h * w).astype(np.float64)
@@ -698,9 +754,14 @@ def snap_samples(sparse: np.ndarray, depth_pred: np.ndarray, owner: np.ndarray, 
     return out
 
 
-def sample_ratio_field(depth_pred: np.ndarray, sparse: np.ndarray) -> np.ndarray:
-    """H×W correction field from the samples that fall on valid prediction (`ratio_field`)."""
+def sample_ratio_field(depth_pred: np.ndarray, sparse: np.ndarray, lazy: bool = False):
+    """H×W correction field from the samples that fall on valid prediction (`ratio_field`).
+
+    `lazy`: a `RatioField` that computes only the pixels asked for, instead of the whole array.
+    """
     v, u = np.nonzero((sparse > 0) & (depth_pred > 0))
+    if lazy:
+        return RatioField(u, v, sparse[v, u] / depth_pred[v, u], sparse.shape)
     return ratio_field(u, v, sparse[v, u] / depth_pred[v, u], sparse.shape)
 
 

@@ -53,6 +53,28 @@ class RaycastHits:
     ratio: np.ndarray | None = None
 
 
+_RAYS: dict = {}
+
+
+def pixel_rays(intrinsics: Intrinsics):
+    """Open3D (H, W, 6) float32 tensor of every pixel centre's ray (identity extrinsic), kept for the last 4 cameras.
+
+    Consecutive frames of a dataset share their camera, so the rays are made once, not per frame.
+    """
+    import open3d as o3d
+
+    key = (intrinsics.raycast_intrinsic_matrix().tobytes(), intrinsics.width, intrinsics.height)
+    rays = _RAYS.get(key)
+    if rays is None:
+        rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
+            o3d.core.Tensor(intrinsics.raycast_intrinsic_matrix()), o3d.core.Tensor(np.eye(4)),
+            intrinsics.width, intrinsics.height)
+        while len(_RAYS) >= 4:
+            _RAYS.pop(next(iter(_RAYS)))
+        _RAYS[key] = rays
+    return rays
+
+
 def cast_meshes(meshes: dict, intrinsics: Intrinsics, vertex_flags: dict | None = None,
                 reference: dict | None = None, packed=None) -> RaycastHits:
     """Cast every pixel's ray once into one merged mesh of all `meshes` (triangle → object id by index).
@@ -80,26 +102,26 @@ def cast_meshes(meshes: dict, intrinsics: Intrinsics, vertex_flags: dict | None 
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(packed.vertices.astype(np.float32)),
                         o3d.core.Tensor(packed.triangles.astype(np.uint32)))
-    rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-        o3d.core.Tensor(intrinsics.raycast_intrinsic_matrix()), o3d.core.Tensor(np.eye(4)), w, h)
-    ans = scene.cast_rays(rays, nthreads=1)
-    t = ans["t_hit"].numpy().reshape(h, w)
+    ans = scene.cast_rays(pixel_rays(intrinsics), nthreads=1)
+    t = ans["t_hit"].numpy().ravel()
     hit = np.isfinite(t) & (t > 0)
-    depth[hit] = t[hit]
-    prim = ans["primitive_ids"].numpy().reshape(h, w)[hit].astype(np.int64)
-    ids[hit] = packed.ids[packed.triangle_mesh[prim]].astype(np.int32)
-    corners = packed.triangles[prim]
+    at = np.flatnonzero(hit)  # flat indices of the pixels whose ray hit (row gathers beat 2-D boolean masks)
+    depth.ravel()[at] = t[at]
+    prim = ans["primitive_ids"].numpy().ravel()[at].astype(np.int64)
+    ids.ravel()[at] = packed.ids[packed.triangle_mesh[prim]].astype(np.int32)
+    tri = packed.triangles
     if vertex_flags:
-        flagged[hit] = packed.gather(vertex_flags, False, bool)[corners[:, 0]]
+        flagged.ravel()[at] = packed.gather(vertex_flags, False, bool)[tri[:, 0]][prim]
     if reference is not None:
         z0 = packed.gather({oid: np.asarray(ref.vertices)[:, 2] for oid, ref in reference.items()
                             if oid in meshes and len(ref.vertices) == len(meshes[oid].vertices)}, 0.0, np.float64)
         z1 = packed.vertices[:, 2]
         r = np.where(z0 > 0, z1 / np.where(z0 > 0, z0, 1.0), 0.0)
-        uv = ans["primitive_uvs"].numpy().reshape(h, w, 2)[hit]
+        rc = r[tri][prim]  # the hit triangle's three corner ratios
+        uv = ans["primitive_uvs"].numpy().reshape(-1, 2)[at]
         a, b = uv[:, 0], uv[:, 1]
-        ratio[hit] = (1 - a - b) * r[corners[:, 0]] + a * r[corners[:, 1]] + b * r[corners[:, 2]]
-    return RaycastHits(depth, ids, hit, flagged, ratio)
+        ratio.ravel()[at] = (1 - a - b) * rc[:, 0] + a * rc[:, 1] + b * rc[:, 2]
+    return RaycastHits(depth, ids, hit.reshape(h, w), flagged, ratio)
 
 
 def raycast_flagged(meshes: dict, intrinsics: Intrinsics, vertex_flags: dict | None = None,
@@ -118,13 +140,15 @@ def raycast_flagged(meshes: dict, intrinsics: Intrinsics, vertex_flags: dict | N
 
 
 def splat_vertices(meshes: dict, pixels: dict, shape: tuple[int, int],
-                   vertex_flags: dict | None = None, packed=None) -> tuple[np.ndarray, ...]:
+                   vertex_flags: dict | None = None, packed=None,
+                   only: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
     """Depth of each vertex written to its own pixel (the paper's regeneration).
 
     `pixels[oid]` is the (V,) flat pixel index of each vertex of `meshes[oid]`. Where
     several vertices share a pixel the nearest wins (equal depths: the lower object id).
     Returns (H×W float32 depth, 0 = none; H×W int32 object id, 0 = none), and with
     `vertex_flags` ({object id: (V,) bool}) a third H×W bool map: the winning vertex is flagged.
+    `only` (H×W bool): splat just those pixels (the others stay 0); a pixel's winner is the same.
     """
     from depthkit.meshing import pack_meshes
 
@@ -136,6 +160,8 @@ def splat_vertices(meshes: dict, pixels: dict, shape: tuple[int, int],
     pix = packed.gather(pixels, -1, np.int64)
     z = packed.vertices[:, 2]
     ok = np.flatnonzero((pix >= 0) & (pix < h * w) & np.isfinite(z) & (z > 0))
+    if only is not None:
+        ok = ok[np.asarray(only, dtype=bool).ravel()[pix[ok]]]
     if ok.size:
         vm = packed.vertex_mesh[ok]
         order = ok[np.lexsort((vm, z[ok], pix[ok]))]  # by pixel, then depth, then object
@@ -199,6 +225,25 @@ def nearest_own(points: np.ndarray, point_group: np.ndarray, query: np.ndarray, 
     return np.where(found, best, 0), found
 
 
+def nearest_own_pixels(points: np.ndarray, point_group: np.ndarray, query: np.ndarray, query_group: np.ndarray,
+                       radius: float, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """`nearest_own` for (N,) / (Q,) flat pixel indices (v·W + u, all ≥ 0) of an H×W frame: the same answer.
+
+    The compiled lattice search gets the frame's columns and rows directly (no coordinate stacks or bounds).
+    """
+    h, w = shape
+    points, query = np.asarray(points, dtype=np.int64), np.asarray(query, dtype=np.int64)
+    if len(points) and len(query) and radius <= 16:
+        from depthkit.kernels import nearest_on_lattice
+
+        j = nearest_on_lattice(points % w, points // w, np.asarray(point_group, np.int64), query % w, query // w,
+                               np.asarray(query_group, np.int64), float(radius), int(w), int(h))
+        if not (j.size and j[0] == -2):
+            return np.maximum(j, 0), j >= 0
+    return nearest_own(np.stack([points % w, points // w], axis=1), point_group,
+                       np.stack([query % w, query // w], axis=1), query_group, radius)
+
+
 def nearest_vertex_fill(frame, missing: np.ndarray, kept: dict | None, radius: float = 3.0, packed=None):
     """Depth for `missing` pixels from the nearest deformed vertex of the object that owns the pixel.
 
@@ -239,8 +284,7 @@ def nearest_vertex_fill(frame, missing: np.ndarray, kept: dict | None, radius: f
     want, m = want[mine], m[mine]
     if want.size == 0:
         return depth.reshape(h, w).astype(np.float32), ids.reshape(h, w), flagged.reshape(h, w)
-    j, near = nearest_own(np.stack([pix[ok] % w, pix[ok] // w], axis=1), packed.vertex_mesh[ok],
-                          np.stack([want % w, want // w], axis=1), m, radius)
+    j, near = nearest_own_pixels(pix[ok], packed.vertex_mesh[ok], want, m, radius, (h, w))
     q, j = want[near], ok[j[near]]
     depth[q] = pred[q] * z1[j] / z0[j]
     ids[q] = packed.ids[packed.vertex_mesh[j]]
@@ -300,7 +344,8 @@ def fill_missing(frame, depth: np.ndarray, ids: np.ndarray, have: np.ndarray, mo
             missing &= ~use
         missing &= ~have  # re-filled hits that found no own vertex keep their hit
         if splat is None:
-            splat = splat_vertices(frame.meshes_deformed, deformed_pixels(frame), frame.shape, kept, packed=packed)
+            splat = splat_vertices(frame.meshes_deformed, deformed_pixels(frame), frame.shape, kept, packed=packed,
+                                   only=missing)  # only the pixels still missing read it
         sdepth, sids = splat[0], splat[1]
         use = missing & (sdepth > 0)
         depth[use] = sdepth[use]
@@ -309,13 +354,15 @@ def fill_missing(frame, depth: np.ndarray, ids: np.ndarray, have: np.ndarray, mo
             corrected |= use & splat[2]
         counts["from_vertices"] = int(use.sum())
         missing &= ~use
+    if ratio is not None and kept is not None:
+        _ratio_at(ratio, corrected | missing)  # a lazy field computes both sets below in one pass
     if kept is not None and corrected.any():
-        r = np.asarray(frame.aux["correction_ratio"], dtype=np.float64)
-        depth[corrected] = (depth[corrected] * r[corrected]).astype(depth.dtype)
+        r = _ratio_at(frame.aux["correction_ratio"], corrected).astype(np.float64)
+        depth[corrected] = (depth[corrected] * r).astype(depth.dtype)
         counts["kept_vertices_corrected"] = int(corrected.sum())
     if mode in ("vertices", "prediction") and frame.depth_pred is not None:
         if ratio is not None:
-            depth[missing] = (frame.depth_pred * ratio)[missing]
+            depth[missing] = frame.depth_pred[missing] * _ratio_at(ratio, missing)
             counts["from_corrected_prediction"] = int(np.count_nonzero(missing & (frame.depth_pred > 0)))
         else:
             depth[missing] = frame.depth_pred[missing]
@@ -324,6 +371,13 @@ def fill_missing(frame, depth: np.ndarray, ids: np.ndarray, have: np.ndarray, mo
         depth[missing] = 0.0
     counts["empty"] = int(np.count_nonzero(depth <= 0))
     return counts
+
+
+def _ratio_at(ratio, mask: np.ndarray) -> np.ndarray:
+    """The deform stage's correction ratio (H×W array or lazy `RatioField`) at the pixels of the H×W bool `mask`."""
+    from depthkit.deformation import field_values
+
+    return field_values(ratio, np.flatnonzero(mask.ravel()))
 
 
 def store_depth(frame, depth: np.ndarray, ids: np.ndarray, have: np.ndarray, mode: str,

@@ -73,7 +73,7 @@ def warm_up() -> bool:
     """
     if _forced is not True or _compiled() is None:
         return False
-    idw_log_field(np.array([0.0, 1.0]), np.array([0.0, 1.0]), np.zeros(2), 2, 2, 1, 0.5)
+    idw_log_field(np.array([0.0, 1.0]), np.array([0.0, 1.0]), np.zeros(2), 2, 2, 1, 0.5, np.eye(2, dtype=bool))
     for dtype in (np.float32, np.float64):
         recursive_sum_lines(np.zeros((2, 2, 1), dtype=dtype), np.ones((1, 2, 1), dtype=dtype))
     triangle_components(3, np.array([[0, 1, 2]], dtype=np.int64))
@@ -85,16 +85,18 @@ def warm_up() -> bool:
 # --- idw_log_field ------------------------------------------------------------------------------
 
 def idw_log_field(pu: np.ndarray, pv: np.ndarray, logr: np.ndarray, height: int, width: int, k: int,
-                  min_dist: float) -> np.ndarray:
+                  min_dist: float, mask: np.ndarray | None = None) -> np.ndarray:
     """H×W float64 exp(Σ w·logr / Σ w) over the `k` nearest points, w = 1 / max(d, min_dist)².
 
     `pu`, `pv`: (N,) float64 point coordinates (pixels, column and row); `logr`: (N,) values.
     The k nearest are exact (ties at equal distance: the lower point index first), summed
-    nearest first. N ≥ 1, 1 ≤ k ≤ N.
+    nearest first. N ≥ 1, 1 ≤ k ≤ N. With `mask` (H×W bool) only those pixels are computed
+    (NaN elsewhere), each to the same bits as the whole field.
     """
     if compiled_for(height * width):
-        return _compiled().idw_log_field(pu, pv, logr, height, width, k, min_dist)
-    return idw_log_field_numpy(pu, pv, logr, height, width, k, min_dist)
+        full = np.ones((height, width), dtype=bool) if mask is None else np.ascontiguousarray(mask, dtype=bool)
+        return _compiled().idw_log_field(pu, pv, logr, height, width, k, min_dist, full)
+    return idw_log_field_numpy(pu, pv, logr, height, width, k, min_dist, mask)
 
 
 def _candidates(tree, pu: np.ndarray, pv: np.ndarray, x: np.ndarray, y: np.ndarray, kk: int,
@@ -147,13 +149,27 @@ def _k_nearest(pu: np.ndarray, pv: np.ndarray, x: np.ndarray, y: np.ndarray, k: 
 
 
 def idw_log_field_numpy(pu: np.ndarray, pv: np.ndarray, logr: np.ndarray, height: int, width: int, k: int,
-                        min_dist: float) -> np.ndarray:
+                        min_dist: float, mask: np.ndarray | None = None) -> np.ndarray:
     """The numpy/scipy twin of `kernels_numba.idw_log_field` (same bits): see `idw_log_field`."""
     pu, pv, logr = (np.asarray(a, dtype=np.float64) for a in (pu, pv, logr))
     if height * width == 0:
         return np.empty((height, width))
+    if mask is not None:
+        flat = np.flatnonzero(np.asarray(mask, dtype=bool).ravel())
+        out = np.full(height * width, np.nan)
+        if flat.size:
+            out[flat] = _idw_at(pu, pv, logr, (flat % width).astype(np.float64), (flat // width).astype(np.float64),
+                                k, min_dist)
+        return out.reshape(height, width)
     gv, gu = np.mgrid[0:height, 0:width]
-    d2, idx = _k_nearest(pu, pv, gu.ravel().astype(np.float64), gv.ravel().astype(np.float64), k)
+    return _idw_at(pu, pv, logr, gu.ravel().astype(np.float64), gv.ravel().astype(np.float64), k,
+                   min_dist).reshape(height, width)
+
+
+def _idw_at(pu: np.ndarray, pv: np.ndarray, logr: np.ndarray, x: np.ndarray, y: np.ndarray, k: int,
+            min_dist: float) -> np.ndarray:
+    """(Q,) `idw_log_field` values at the query pixels (x, y) (Q,) each."""
+    d2, idx = _k_nearest(pu, pv, x, y, k)
     wgt = 1.0 / np.maximum(np.ascontiguousarray(d2.T), min_dist * min_dist)  # k×Q
     term = wgt * logr[np.ascontiguousarray(idx.T)]
     num = np.zeros(wgt.shape[1])
@@ -162,8 +178,7 @@ def idw_log_field_numpy(pu: np.ndarray, pv: np.ndarray, logr: np.ndarray, height
         num += term[j]
         den += wgt[j]
     # math.exp (the C library's exp, as compiled code calls it), not numpy's own SIMD exp
-    out = np.fromiter(map(math.exp, (num / den).tolist()), dtype=np.float64, count=num.size)
-    return out.reshape(height, width)
+    return np.fromiter(map(math.exp, (num / den).tolist()), dtype=np.float64, count=num.size)
 
 
 # --- recursive_sum_lines ------------------------------------------------------------------------

@@ -93,8 +93,11 @@ def _kth_distance(pu, pv, starts, order, gw, gh, cell, x, y, k, best_d, best_i):
 
 
 @njit(cache=True)
-def idw_log_field(pu, pv, logr, height, width, k, min_dist):
+def idw_log_field(pu, pv, logr, height, width, k, min_dist, mask):
     """H×W float64 exp(Σ w·logr / Σ w) over the `k` nearest points, w = 1 / max(d, min_dist)².
+
+    Only the pixels where the H×W bool `mask` is True are computed (NaN elsewhere); each has the
+    value the whole field has there.
 
     `pu`, `pv`: (N,) float64 point coordinates (pixels, column and row); `logr`: (N,) values.
     The k nearest are exact (ties at equal distance: the lower point index first). N ≥ 1,
@@ -103,7 +106,7 @@ def idw_log_field(pu, pv, logr, height, width, k, min_dist):
     centre, so each pixel looks at a dozen candidates.
     """
     n = pu.shape[0]
-    out = np.empty((height, width), dtype=np.float64)
+    out = np.full((height, width), np.nan, dtype=np.float64)
     cell = max(4.0, np.sqrt(height * width / max(n, 1) * 2.0))
     starts, order, gw, gh = _bucket(pu, pv, height, width, cell)
     best_d = np.empty(k, dtype=np.float64)
@@ -116,6 +119,16 @@ def idw_log_field(pu, pv, logr, height, width, k, min_dist):
         bh = min(block, height - y0)
         for x0 in range(0, width, block):
             bw = min(block, width - x0)
+            wanted = False
+            for y in range(y0, y0 + bh):
+                for x in range(x0, x0 + bw):
+                    if mask[y, x]:
+                        wanted = True
+                        break
+                if wanted:
+                    break
+            if not wanted:
+                continue
             cx = x0 + (bw - 1) / 2.0
             cy = y0 + (bh - 1) / 2.0
             half = np.sqrt(((bw - 1) / 2.0) ** 2 + ((bh - 1) / 2.0) ** 2)
@@ -135,6 +148,8 @@ def idw_log_field(pu, pv, logr, height, width, k, min_dist):
                             nc += 1
             for y in range(y0, y0 + bh):
                 for x in range(x0, x0 + bw):
+                    if not mask[y, x]:
+                        continue
                     count = 0
                     for j in range(nc):
                         i = cand[j]

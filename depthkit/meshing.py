@@ -108,6 +108,20 @@ def _jump_ok(tri: np.ndarray, depth_flat: np.ndarray, max_jump: float) -> np.nda
     return z.max(axis=1) <= (1.0 + max_jump) * z.min(axis=1)
 
 
+def stable_order(values: np.ndarray) -> np.ndarray:
+    """`np.argsort(values, kind="stable")` of a 1-D integer array, sorted as int32 when the values fit (radix sort: faster).
+
+    >>> stable_order(np.array([3, 1, 3, 0])).tolist()
+    [3, 1, 0, 2]
+    """
+    values = np.asarray(values)
+    if values.size and values.dtype.itemsize > 4 and np.issubdtype(values.dtype, np.integer):
+        lo, hi = int(values.min()), int(values.max())
+        if -2**31 <= lo and hi < 2**31:
+            values = values.astype(np.int32)
+    return np.argsort(values, kind="stable")
+
+
 def _split_by_object(tri: np.ndarray, owner: np.ndarray) -> dict[int, MeshArrays]:
     """Group global-pixel triangles by owning object and re-index them locally.
 
@@ -119,7 +133,7 @@ def _split_by_object(tri: np.ndarray, owner: np.ndarray) -> dict[int, MeshArrays
     out: dict[int, MeshArrays] = {}
     if tri.size == 0:
         return out
-    order = np.argsort(owner, kind="stable")
+    order = stable_order(owner)
     tri, owner = tri[order], owner[order]
     ids, starts = np.unique(owner, return_index=True)
     flat = tri.ravel()
@@ -129,7 +143,7 @@ def _split_by_object(tri: np.ndarray, owner: np.ndarray) -> dict[int, MeshArrays
     pix_owner[flat] = corner_owner
     if np.array_equal(pix_owner[flat], corner_owner):
         vp = np.flatnonzero(pix_owner >= 0)
-        vp = vp[np.argsort(pix_owner[vp], kind="stable")]  # by object, ascending pixel within each
+        vp = vp[stable_order(pix_owner[vp])]  # by object, ascending pixel within each
         vstart = np.searchsorted(pix_owner[vp], ids)
         lut = np.zeros(n, dtype=np.int64)
         lut[vp] = np.arange(vp.size) - np.repeat(vstart, np.diff(np.append(vstart, vp.size)))
@@ -165,14 +179,18 @@ def grid_triangles(objects: np.ndarray, depth: np.ndarray, max_jump: float = 0.0
     objects = np.asarray(objects)
     if step > 1:
         h, w = objects.shape
-        coarse = grid_triangles(objects[::step, ::step], np.asarray(depth)[::step, ::step], max_jump)
+        tri, owner = _lattice_triangles(objects[::step, ::step], np.asarray(depth)[::step, ::step], max_jump)
         wc = (w + step - 1) // step
-        for arr in coarse.values():
-            arr.pixels = (arr.pixels // wc) * step * w + (arr.pixels % wc) * step
-        return coarse
+        # coarse pixel index -> full-frame pixel index (increasing, so each mesh's vertex order is kept)
+        return _split_by_object((tri // wc) * (step * w) + (tri % wc) * step, owner)
+    return _split_by_object(*_lattice_triangles(objects, depth, max_jump))
+
+
+def _lattice_triangles(objects: np.ndarray, depth: np.ndarray, max_jump: float) -> tuple[np.ndarray, np.ndarray]:
+    """`grid_triangles` at step 1 before the split: (T×3 int64 flat pixel triangles facing the camera, (T,) owner)."""
     h, w = objects.shape
     if h < 2 or w < 2:
-        return {}
+        return np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
     z = np.asarray(depth, dtype=np.float64).ravel()
     idx = np.arange(h * w, dtype=np.int64).reshape(h, w)
     a, b, c, d = objects[:-1, :-1], objects[:-1, 1:], objects[1:, :-1], objects[1:, 1:]
@@ -183,16 +201,17 @@ def grid_triangles(objects: np.ndarray, depth: np.ndarray, max_jump: float = 0.0
     if full.any():
         pa, pb, pc, pd = ia[full], ib[full], ic[full], id_[full]
         use_ad = np.abs(z[pa] - z[pd]) <= np.abs(z[pb] - z[pc])
-        t1 = np.where(use_ad[:, None], np.stack([pa, pb, pd], 1), np.stack([pa, pb, pc], 1))
-        t2 = np.where(use_ad[:, None], np.stack([pa, pd, pc], 1), np.stack([pb, pd, pc], 1))
+        # corners listed so that the normal faces the camera (−z): u right, v down, counter-clockwise in the image
+        t1 = np.where(use_ad[:, None], np.stack([pa, pd, pb], 1), np.stack([pa, pc, pb], 1))
+        t2 = np.where(use_ad[:, None], np.stack([pa, pc, pd], 1), np.stack([pb, pc, pd], 1))
         tris += [t1, t2]
         owners += [a[full], a[full]]
     # exactly three of the four corners in one object: one triangle (the odd corner left out)
     for keep, odd, corners in (
-        ((b, c, d), a, (ib, id_, ic)),
-        ((a, c, d), b, (ia, id_, ic)),
-        ((a, b, d), c, (ia, ib, id_)),
-        ((a, b, c), d, (ia, ib, ic)),
+        ((b, c, d), a, (ib, ic, id_)),
+        ((a, c, d), b, (ia, ic, id_)),
+        ((a, b, d), c, (ia, id_, ib)),
+        ((a, b, c), d, (ia, ic, ib)),
     ):
         k0, k1, k2 = keep
         sel = (k0 >= 0) & (k0 == k1) & (k0 == k2) & (odd != k0)
@@ -200,11 +219,11 @@ def grid_triangles(objects: np.ndarray, depth: np.ndarray, max_jump: float = 0.0
             tris.append(np.stack([corners[0][sel], corners[1][sel], corners[2][sel]], 1))
             owners.append(k0[sel])
     if not tris:
-        return {}
+        return np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
     tri = np.concatenate(tris).astype(np.int64)
     owner = np.concatenate(owners)
     ok = _jump_ok(tri, z, max_jump)
-    return _split_by_object(_orient(tri[ok], w), owner[ok])
+    return tri[ok], owner[ok]  # already facing the camera: no `_orient` pass
 
 
 def delaunay_triangles(objects: np.ndarray, depth: np.ndarray, max_edge: float = 1.5,
@@ -315,25 +334,10 @@ def triangulate_clouds(clouds: dict, cloud_pixels: dict | None, intrinsics, meth
     owner = np.full(h * w, -1, dtype=np.int64)
     point_of = np.full(h * w, -1, dtype=np.int64)
     depth = np.zeros(h * w, dtype=np.float64)
-    points, colors = {}, {}
-    for oid, cloud in clouds.items():
-        pts = np.asarray(cloud.points)
-        points[oid] = pts
-        colors[oid] = np.asarray(cloud.colors) if cloud.has_colors() else None
-        pix = None if cloud_pixels is None else cloud_pixels.get(oid)
-        if pix is None or len(pix) != len(pts):
-            pix = cloud_pixel_index(pts, intrinsics)
-        pix = np.asarray(pix, dtype=np.int64)
-        idx = np.arange(len(pts))
-        ok = (pix >= 0) & (pts[:, 2] > 0) & np.isfinite(pts).all(axis=1)
-        if not ok.all():
-            pix, idx = pix[ok], idx[ok]
-        if pix.size > 1 and not np.all(pix[1:] > pix[:-1]):  # project.pinhole's pixels are unique and ascending
-            pix, first = np.unique(pix, return_index=True)
-            idx = idx[first]
-        owner[pix] = oid
-        point_of[pix] = idx
-        depth[pix] = pts[idx, 2]
+    points = {oid: np.asarray(cloud.points) for oid, cloud in clouds.items()}
+    colors = {oid: np.asarray(cloud.colors) if cloud.has_colors() else None for oid, cloud in clouds.items()}
+    if not _fill_lattice_maps(points, cloud_pixels, owner, point_of, depth):
+        _fill_lattice_maps_per_cloud(points, cloud_pixels, intrinsics, owner, point_of, depth)
     objects = owner.reshape(h, w)
     z = depth.reshape(h, w)
     if method == "grid":
@@ -349,6 +353,59 @@ def triangulate_clouds(clouds: dict, cloud_pixels: dict | None, intrinsics, meth
         meshes[oid] = to_open3d_mesh(points[oid][sel], arr.triangles, col)
         mesh_pixels[oid] = arr.pixels
     return meshes, mesh_pixels
+
+
+def _fill_lattice_maps(points: dict, cloud_pixels: dict | None, owner: np.ndarray, point_of: np.ndarray,
+                       depth: np.ndarray) -> bool:
+    """All clouds at once, when every point has its own pixel (as `project.pinhole` writes them); else False.
+
+    Fills the flat (H·W,) maps `owner` (object id), `point_of` (index in its cloud) and `depth` (z, metres)
+    in place, as `_fill_lattice_maps_per_cloud` would: each pixel valid, claimed once, every cloud's pixels
+    ascending and every point in front of the camera and finite.
+    """
+    if cloud_pixels is None or not points:
+        return False
+    pix_list = [cloud_pixels.get(oid) for oid in points]
+    if any(p is None or len(p) != len(pts) for p, pts in zip(pix_list, points.values())):
+        return False
+    pix = np.concatenate([np.asarray(p, dtype=np.int64) for p in pix_list])
+    pts = np.concatenate([pts.reshape(-1, 3) for pts in points.values()]) if pix.size else np.zeros((0, 3))
+    if pix.size == 0:
+        return True
+    counts = np.array([len(p) for p in pix_list], dtype=np.int64)
+    first = np.zeros(pix.size, dtype=bool)
+    first[np.cumsum(counts)[:-1][counts[1:] > 0]] = True  # each cloud's first point (after the first cloud)
+    rising = np.ones(pix.size, dtype=bool)
+    rising[1:] = (pix[1:] > pix[:-1]) | first[1:]
+    with np.errstate(invalid="ignore"):
+        valid = (pix >= 0) & (pix < owner.size) & (pts[:, 2] > 0) & np.isfinite(pts).all(axis=1)
+    if not (valid.all() and rising.all()) or np.bincount(pix, minlength=owner.size).max() > 1:
+        return False
+    owner[pix] = np.repeat(np.fromiter(points, dtype=np.int64, count=len(points)), counts)
+    point_of[pix] = np.arange(pix.size) - np.repeat(np.cumsum(counts) - counts, counts)
+    depth[pix] = pts[:, 2]
+    return True
+
+
+def _fill_lattice_maps_per_cloud(points: dict, cloud_pixels: dict | None, intrinsics, owner: np.ndarray,
+                                 point_of: np.ndarray, depth: np.ndarray) -> None:
+    """`_fill_lattice_maps` cloud by cloud: points projected where their pixels are not given, a pixel claimed
+    twice within a cloud keeps the first point, later clouds overwrite earlier ones."""
+    for oid, pts in points.items():
+        pix = None if cloud_pixels is None else cloud_pixels.get(oid)
+        if pix is None or len(pix) != len(pts):
+            pix = cloud_pixel_index(pts, intrinsics)
+        pix = np.asarray(pix, dtype=np.int64)
+        idx = np.arange(len(pts))
+        ok = (pix >= 0) & (pts[:, 2] > 0) & np.isfinite(pts).all(axis=1)
+        if not ok.all():
+            pix, idx = pix[ok], idx[ok]
+        if pix.size > 1 and not np.all(pix[1:] > pix[:-1]):  # project.pinhole's pixels are unique and ascending
+            pix, first = np.unique(pix, return_index=True)
+            idx = idx[first]
+        owner[pix] = oid
+        point_of[pix] = idx
+        depth[pix] = pts[idx, 2]
 
 
 def store_meshes(frame, meshes: dict, mesh_pixels: dict, method: str) -> None:

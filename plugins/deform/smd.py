@@ -49,7 +49,7 @@ import time
 
 import numpy as np
 
-from depthkit.deformation import (ALIGN_MODES, ARAP_PARAMS, DeformStats, arap_options, context_agrees,
+from depthkit.deformation import (ALIGN_MODES, ARAP_PARAMS, DeformStats, RatioField, arap_options, context_agrees,
                                   deform_packed, gmd_ratio, sample_ratio_field, snap_samples)
 from depthkit.errors import DataError
 from depthkit.frame import Frame
@@ -97,7 +97,7 @@ class SemanticMeshDeformation(Plugin):
             if sampleless == "gmd":
                 ratio = gmd_ratio(frame.depth_pred, frame.sparse, frame.intrinsics, **opts).ravel()
             else:
-                ratio = sample_ratio_field(frame.depth_pred, frame.sparse).ravel()
+                ratio = sample_ratio_field(frame.depth_pred, frame.sparse, lazy=True)  # computed where read
         owner = frame.aux.get("object_map")
         modes = self._starts(frame, owner) if align == "auto" else {}
         t_field = time.perf_counter() - t0
@@ -130,7 +130,8 @@ class SemanticMeshDeformation(Plugin):
         frame.meshes_deformed = out
         frame.aux["deformed_mesh_pixels"] = pixels
         if ratio is not None:
-            frame.aux["correction_ratio"] = ratio.reshape(frame.shape).astype(np.float32)
+            frame.aux["correction_ratio"] = (ratio.astype(np.float32) if isinstance(ratio, RatioField)
+                                             else ratio.reshape(frame.shape).astype(np.float32))
         else:
             frame.aux.pop("correction_ratio", None)
         if sampleless != "keep":

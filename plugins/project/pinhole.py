@@ -29,7 +29,7 @@ import numpy as np
 from depthkit.camera import backproject
 from depthkit.errors import DataError
 from depthkit.frame import Frame
-from depthkit.meshing import object_map
+from depthkit.meshing import object_map, stable_order
 from depthkit.plugin import Param, Plugin
 from depthkit.registry import register
 
@@ -58,12 +58,15 @@ class PinholeProjector(Plugin):
         h, w = frame.shape
         sparse = frame.sparse.ravel()
         valid = np.flatnonzero(flat >= 0)
-        valid = valid[np.argsort(flat[valid], kind="stable")]
+        valid = valid[stable_order(flat[valid])]
         ids, starts = np.unique(flat[valid], return_index=True)
         bounds = np.append(starts, valid.size)
         # every object's points are one contiguous run of these arrays (sorted by object, pixel order kept)
         points = backproject(depth.ravel()[valid], frame.intrinsics, valid % w, valid // w)
-        colors = frame.rgb.reshape(-1, 3)[valid].astype(np.float64) / 255.0
+        colors = frame.rgb.reshape(-1, 3)[valid].astype(np.float64)
+        colors /= 255.0
+        sampled = np.flatnonzero(sparse[valid] > 0)  # positions (into `valid`) of the points with a sample
+        cut = np.searchsorted(sampled, bounds)
         clouds, cloud_pixels, anchors = {}, {}, {}
         for i, oid in enumerate(ids.tolist()):
             a, b = int(bounds[i]), int(bounds[i + 1])
@@ -73,7 +76,7 @@ class PinholeProjector(Plugin):
             cloud.colors = o3d.utility.Vector3dVector(colors[a:b])
             clouds[oid] = cloud
             cloud_pixels[oid] = pix
-            k = np.flatnonzero(sparse[pix] > 0)
+            k = sampled[cut[i]:cut[i + 1]] - a
             anchors[oid] = (k.astype(np.int64), sparse[pix[k]].astype(np.float32))
         n_samples = int(np.count_nonzero(sparse > 0))
         assigned = int(sum(len(a[0]) for a in anchors.values()))

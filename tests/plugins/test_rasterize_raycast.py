@@ -48,7 +48,7 @@ def test_pixels_without_vertex_take_the_deform_stages_correction():
     frame.set_labels(lab)
     run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {"step": 1}), ("deform", "smd", {"sampleless": "field"}),
         ("rasterize", "raycast", {}))
-    ratio = frame.aux["correction_ratio"]
+    ratio = np.asarray(frame.aux["correction_ratio"])
     assert frame.depth[25, 5] == pytest.approx(frame.depth_pred[25, 5] * ratio[25, 5], rel=1e-5)
     assert abs(frame.depth[25, 5] - depth[25, 5]) < 0.5 * abs(frame.depth_pred[25, 5] - depth[25, 5])
     assert frame.log["rasterize"]["from_corrected_prediction"] >= 1
