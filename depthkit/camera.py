@@ -197,6 +197,28 @@ def backproject(depth: np.ndarray, intrinsics: Intrinsics, u: np.ndarray | None 
     return np.stack([x, y, z], axis=-1)
 
 
+def backproject_pixels(depth: np.ndarray, intrinsics: Intrinsics, flat: np.ndarray) -> np.ndarray:
+    """`backproject` of the pixels at (N,) flat indices `flat` (v·W + u) with z-depths `depth` (N,): N×3 float64.
+
+    The same bits as `backproject(depth, intrinsics, flat % W, flat // W)`, from per-column and
+    per-row factors (u − cx) / fx and (v − cy) / fy looked up instead of recomputed per pixel.
+
+    >>> k = Intrinsics(100.0, 100.0, 1.0, 1.0, 3, 3)
+    >>> backproject_pixels(np.array([2.0]), k, np.array([8])).tolist()
+    [[0.02, 0.02, 2.0]]
+    """
+    z = np.asarray(depth, dtype=np.float64)
+    flat = np.asarray(flat, dtype=np.int64)
+    cols = (np.arange(intrinsics.width, dtype=np.float64) - intrinsics.cx) / intrinsics.fx
+    rows = (np.arange(intrinsics.height, dtype=np.float64) - intrinsics.cy) / intrinsics.fy
+    out = np.empty(z.shape + (3,))
+    v, u = np.divmod(flat, intrinsics.width)
+    np.multiply(cols[u], z, out=out[..., 0])
+    np.multiply(rows[v], z, out=out[..., 1])
+    out[..., 2] = z
+    return out
+
+
 def project(points: np.ndarray, intrinsics: Intrinsics) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Project N×3 camera-frame points to continuous pixel coordinates (u, v) and depth z.
 

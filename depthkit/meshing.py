@@ -378,8 +378,9 @@ def _fill_lattice_maps(points: dict, cloud_pixels: dict | None, owner: np.ndarra
     rising = np.ones(pix.size, dtype=bool)
     rising[1:] = (pix[1:] > pix[:-1]) | first[1:]
     with np.errstate(invalid="ignore"):
-        valid = (pix >= 0) & (pix < owner.size) & (pts[:, 2] > 0) & np.isfinite(pts).all(axis=1)
-    if not (valid.all() and rising.all()) or np.bincount(pix, minlength=owner.size).max() > 1:
+        valid = (pix.min() >= 0 and pix.max() < owner.size and bool(np.isfinite(pts).all())
+                 and bool((pts[:, 2] > 0).all()))
+    if not (valid and rising.all()) or np.bincount(pix, minlength=owner.size).max() > 1:
         return False
     owner[pix] = np.repeat(np.fromiter(points, dtype=np.int64, count=len(points)), counts)
     point_of[pix] = np.arange(pix.size) - np.repeat(np.cumsum(counts) - counts, counts)

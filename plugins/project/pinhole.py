@@ -26,12 +26,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from depthkit.camera import backproject
+from depthkit.camera import backproject_pixels
 from depthkit.errors import DataError
 from depthkit.frame import Frame
 from depthkit.meshing import object_map, stable_order
 from depthkit.plugin import Param, Plugin
 from depthkit.registry import register
+
+
+#: uint8 colour value -> float64 in [0, 1] (value / 255.0; a table look-up beats the conversion and division)
+_UNIT_COLOUR = np.arange(256, dtype=np.float64) / 255.0
 
 
 @register("project")
@@ -59,12 +63,13 @@ class PinholeProjector(Plugin):
         sparse = frame.sparse.ravel()
         valid = np.flatnonzero(flat >= 0)
         valid = valid[stable_order(flat[valid])]
-        ids, starts = np.unique(flat[valid], return_index=True)
+        owners = flat[valid]
+        starts = np.flatnonzero(np.diff(owners, prepend=owners[:1] - 1)) if owners.size else np.zeros(0, np.int64)
+        ids = owners[starts]
         bounds = np.append(starts, valid.size)
         # every object's points are one contiguous run of these arrays (sorted by object, pixel order kept)
-        points = backproject(depth.ravel()[valid], frame.intrinsics, valid % w, valid // w)
-        colors = frame.rgb.reshape(-1, 3)[valid].astype(np.float64)
-        colors /= 255.0
+        points = backproject_pixels(depth.ravel()[valid], frame.intrinsics, valid)
+        colors = _UNIT_COLOUR[frame.rgb.reshape(-1, 3)[valid]]  # = value / 255.0, as float64
         sampled = np.flatnonzero(sparse[valid] > 0)  # positions (into `valid`) of the points with a sample
         cut = np.searchsorted(sampled, bounds)
         clouds, cloud_pixels, anchors = {}, {}, {}
