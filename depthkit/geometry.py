@@ -117,10 +117,10 @@ def cast_meshes(meshes: dict, intrinsics: Intrinsics, vertex_flags: dict | None 
                             if oid in meshes and len(ref.vertices) == len(meshes[oid].vertices)}, 0.0, np.float64)
         z1 = packed.vertices[:, 2]
         r = np.where(z0 > 0, z1 / np.where(z0 > 0, z0, 1.0), 0.0)
-        rc = r[tri][prim]  # the hit triangle's three corner ratios
+        r0, r1, r2 = (r[tri[:, c]][prim] for c in range(3))  # the hit triangle's corner ratios (contiguous)
         uv = ans["primitive_uvs"].numpy().reshape(-1, 2)[at]
-        a, b = uv[:, 0], uv[:, 1]
-        ratio.ravel()[at] = (1 - a - b) * rc[:, 0] + a * rc[:, 1] + b * rc[:, 2]
+        a, b = uv[:, 0].copy(), uv[:, 1].copy()
+        ratio.ravel()[at] = (1 - a - b) * r0 + a * r1 + b * r2
     return RaycastHits(depth, ids, hit.reshape(h, w), flagged, ratio)
 
 
