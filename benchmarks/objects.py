@@ -59,6 +59,10 @@ SEGMENTERS: dict[str, list[dict]] = {
     "objects on nyu.yaml's depth": [{"stage": "segment", "plugin": "felzenszwalb"},
                                     {"stage": "predict", "plugin": "guided", "params": {"use": "labels"}},
                                     {"stage": "segment", "plugin": "objects"}],
+    "objects on nyu.yaml's depth, merge_named 10": [
+        {"stage": "segment", "plugin": "felzenszwalb"},
+        {"stage": "predict", "plugin": "guided", "params": {"use": "labels"}},
+        {"stage": "segment", "plugin": "objects", "params": {"merge_named": 10.0}}],
     "ground truth": [{"stage": "segment", "plugin": "labels", "params": {"components": True, "min_size": MIN_PIXELS}}],
 }
 
@@ -129,11 +133,42 @@ def run_interleaved(dataset, pipes: dict[str, Pipeline], samples: int, seed: int
     return rows
 
 
+#: The segmenter whose floor/ceiling normals are diagnosed (what samples/nyu-objects.yaml runs).
+DIAGNOSED = "objects on nyu.yaml's depth"
+LOGGED = ("tilt_deg", "names", "floor_height_m", "ceiling_height_m", "floor_beyond", "ceiling_beyond", "walls")
+
+
+def structure_normals(frame, horizontal_deg: float = 30.0) -> dict:
+    """Why floor/ceiling are (not) found: for the label13 floor and ceiling pixels, the share whose normal
+    lies within `horizontal_deg` of the frame's gravity, on the predicted depth and on the ground truth."""
+    from depthkit.camera import backproject
+    from depthkit.gravity import pixel_normals
+    from depthkit.regions import discontinuity_step
+
+    down = frame.aux.get("gravity")
+    if down is None or frame.depth_pred is None:
+        return {}
+    down = np.asarray(down, dtype=np.float64)
+    jump = discontinuity_step(0.5 * (frame.intrinsics.fx + frame.intrinsics.fy))
+    cos_h = np.cos(np.radians(horizontal_deg))
+    out = {}
+    for which, depth in (("pred", frame.depth_pred), ("gt", frame.gt)):
+        normals, valid = pixel_normals(backproject(np.asarray(depth, dtype=np.float64), frame.intrinsics), jump)
+        up = np.abs(normals @ down) >= cos_h
+        for name in ("floor", "ceiling"):
+            ref = frame.gt_labels == STRUCTURE[name]
+            out[f"{name}_pixels"] = int(np.count_nonzero(ref))
+            out[f"{name}_horizontal_{which}"] = float(np.count_nonzero(ref & valid & up)) / max(int(ref.sum()), 1)
+    return out
+
+
 def run_segmenters(dataset, samples: int, seed: int) -> dict[str, list[dict]]:
     def score(name: str, frame) -> dict:
         row = score_segmentation(frame)
         if name.startswith("objects"):
-            row["log"] = {k: v for k, v in frame.log.get("objects", {}).items() if k in ("tilt_deg", "names")}
+            row["log"] = {k: v for k, v in frame.log.get("objects", {}).items() if k in LOGGED}
+        if name == DIAGNOSED:
+            row["normals"] = structure_normals(frame)
         return row
 
     pipes = {name: Pipeline.from_data(stages, source=name) for name, stages in SEGMENTERS.items()}
@@ -252,6 +287,24 @@ def draw_figure(item, samples: int, seed: int, path: Path) -> None:
     plt.close(fig)
 
 
+def markdown_normals(rows: list[dict]) -> str:
+    """Per frame with label13 floor or ceiling of at least 1% of the image: found, recall, horizontal normals."""
+    lines = ["| frame | set | structure | pixels | recall | level found (m) | horizontal normals, prediction | "
+             "horizontal normals, ground truth |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        n = r.get("normals") or {}
+        for name in ("floor", "ceiling"):
+            px = n.get(f"{name}_pixels", 0)
+            if px < 0.01 * 304 * 228:
+                continue
+            tp, _, ref = r["names"][name]
+            level = r.get("log", {}).get(f"{name}_height_m")
+            lines.append(f"| {r['frame']} | {'tuned' if r['frame'] in TUNED_ON else 'held-out'} | {name} | {px} | "
+                         f"{tp / max(ref, 1):.2f} | {'–' if level is None else f'{level:.2f}'} | "
+                         f"{n[f'{name}_horizontal_pred']:.2f} | {n[f'{name}_horizontal_gt']:.2f} |")
+    return "\n".join(lines)
+
+
 def _pct(x) -> str:
     return "–" if x is None else ("n/a" if x != x else f"{x:.2f}")
 
@@ -333,6 +386,8 @@ def main(argv: list[str] | None = None) -> int:
                 name: summarise(rs, named=name != "felzenszwalb" and name != "geometric") for name, rs in part.items()}
     print(f"## Segments against label13 objects ({len(dataset)} frames, {args.samples} samples, seed {args.seed})")
     print(markdown_segments(summary))
+    print(f"\n## Floor and ceiling normals ({DIAGNOSED})\n")
+    print(markdown_normals(seg_rows[DIAGNOSED]))
     if depth_rows:
         print(f"\n## Depth and meshes ({len(dataset)} frames, per-image means)\n")
         print(markdown_depth(depth_rows))

@@ -88,6 +88,10 @@ CRITERIA: dict[str, tuple] = {
     "structure_samples": (0.5, "a floor or ceiling segment holding min_samples samples keeps its name only when "
                           "this fraction of them lies on its plane (after merging: a region grown across a pillar "
                           "or a wall panel is measured off the level)", 0.0, 1.0),
+    "merge_named": (0.0, "CIELAB ΔE: touching segments of one structural name (two walls meeting in a corner, "
+                    "floor pieces) whose shared boundary is depth-continuous merge into one object when their colours "
+                    "differ by less than this; 0 = off (measured: it costs covering against label13, see "
+                    "benchmarks/objects.md)", 0.0, None),
     "min_gravity_samples": (20, "fewer depth samples: no gravity estimate, every segment is 'object'", 0, None),
 }
 
@@ -274,6 +278,9 @@ def segment_objects(rgb: np.ndarray, sparse: np.ndarray, intrinsics: Intrinsics,
     labels, out_names = _final_labels(graph, seg0, names)
     if layout.planes:
         info["unnamed_off_plane"] = unname_off_plane(labels, out_names, layout.planes, sample_points, vs * w + us, c)
+        if c.merge_named > 0:
+            labels, out_names, info["merged_named"] = merge_named_neighbours(
+                labels, out_names, colour_lab(rgb), points, sparse > 0, jump, c.merge_named)
     if c.shape_radius > 0:
         smooth, smooth_names = regularise_shapes(labels, out_names, c.shape_radius, max(1, int(c.min_area * h * w)))
         if smooth.max() <= c.max_segments:  # a split piece must not break the cap
@@ -397,6 +404,34 @@ def unname_off_plane(labels: np.ndarray, names: dict[int, str], planes: list, sa
             names[sid] = "object"
             renamed += 1
     return renamed
+
+
+def merge_named_neighbours(labels: np.ndarray, names: dict[int, str], lab: np.ndarray, points: np.ndarray,
+                           sample_mask: np.ndarray, jump: float, max_colour: float,
+                           which: tuple[str, ...] = ("wall",) + LEVEL_NAMES) -> tuple[np.ndarray, dict[int, str], int]:
+    """Touching segments of one structural name merged: (H×W labels 1..K, names, merges).
+
+    Two segments named alike (`which`) merge, most similar first, when at most half of their
+    shared boundary's pixel pairs step in depth by more than `jump` (relative) and their mean
+    colours (`lab` H×W×3 CIELAB) differ by less than `max_colour` (ΔE): the room's wall as one
+    object, also across a corner. `points` H×W×3 metres, `sample_mask` H×W bool.
+    """
+    graph = RegionGraph.build(labels, lab, points, sample_mask, jump)
+    named = dict(names)
+
+    def cost(g: RegionGraph, a: int, b: int) -> float:
+        na = named.get(a)
+        if na not in which or named.get(b) != na:
+            return np.inf
+        e = g.edges[a][b]
+        if e[E_JUMP] > 0.5 * e[E_LEN]:
+            return np.inf
+        return g.colour_distance(a, b) / max_colour
+
+    merges = graph.merge_greedy(cost, why="named")
+    _inherit_names(graph.history, named)
+    out, out_names = _final_labels(graph, labels, named)
+    return out, out_names, merges
 
 
 def _merge_structures(graph: RegionGraph, plane_of: dict[int, int]) -> int:

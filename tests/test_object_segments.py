@@ -210,3 +210,39 @@ def test_a_ceiling_whose_samples_lie_off_its_level_is_renamed() -> None:
     names = {1: "ceiling", 2: "ceiling", 3: "ceiling"}
     renamed = unname_off_plane(labels, names, [ceiling], np.array(points), np.array(pixels), OBJECT_DEFAULTS)
     assert renamed == 1 and names == {1: "ceiling", 2: "object", 3: "ceiling"}
+
+
+def test_merge_named_makes_the_two_walls_one_object(room_result) -> None:
+    room, res = room_result
+    sparse = sample_sparse(room["depth"], 300, seed=0)
+    merged = segment_objects(room["rgb"], sparse, K, criteria=criteria_from(merge_named=40.0))
+    assert merged.info["merged_named"] == 1
+    assert sorted(merged.names.values()) == ["floor", "object", "object", "wall"]
+    walls = np.isin(room["labels"], [2, 3])
+    wall = [s for s, n in merged.names.items() if n == "wall"][0]
+    assert np.mean(merged.labels[walls] == wall) > 0.95  # the corner joined, one segment
+    from skimage.measure import label as connected
+
+    assert connected(merged.labels == wall, connectivity=1).max() == 1  # one piece: its lattice mesh is one piece
+    for t in (1, 4, 5):  # floor and boxes unchanged
+        assert _match(merged.labels, room["labels"])[t][1] > 0.9
+    apart = segment_objects(room["rgb"], sparse, K, criteria=criteria_from(merge_named=1.0))
+    assert sorted(apart.names.values()) == sorted(res.names.values())  # walls of different colours stay two
+
+
+def test_merge_named_keeps_a_depth_step_apart() -> None:
+    from depthkit.objects import merge_named_neighbours
+
+    labels = np.repeat(np.array([[1] * 10 + [2] * 10], dtype=np.int32), 8, axis=0)
+    lab = np.zeros((8, 20, 3))
+    points = np.zeros((8, 20, 3))
+    points[..., 2] = 2.0
+    names = {1: "wall", 2: "wall"}
+    out, out_names, n = merge_named_neighbours(labels, names, lab, points, np.zeros((8, 20), bool), 0.044, 10.0)
+    assert n == 1 and out.max() == 1 and out_names == {1: "wall"}
+    points[:, 10:, 2] = 3.0  # the second wall stands a metre behind: an occlusion edge, not a corner
+    out, out_names, n = merge_named_neighbours(labels, names, lab, points, np.zeros((8, 20), bool), 0.044, 10.0)
+    assert n == 0 and out.max() == 2
+    out, out_names, n = merge_named_neighbours(labels, {1: "wall", 2: "object"}, lab, points * 0 + 2.0,
+                                               np.zeros((8, 20), bool), 0.044, 10.0)
+    assert n == 0 and out_names == {1: "wall", 2: "object"}
