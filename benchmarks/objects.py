@@ -22,8 +22,15 @@ Depth: `samples/nyu.yaml` against `samples/nyu-objects.yaml` (guided keeps the F
 segment.objects runs on its prediction) and the variant with the object segments as guided's
 barriers (segment.objects first, on its internal guided pass), per-image mean MAE / RMSE,
 plus the mesh quality of the per-object meshes of nyu-objects.yaml: objects with a mesh,
-the share of image-connected objects whose mesh is one piece, and triangles spanning a
-depth discontinuity (corner depths stepping more than a surface at 85° to the ray can).
+the share of image-connected objects whose mesh is one piece, those with a second piece of
+more than SLIVER_FACES faces (a real second piece, not a sliver at a max_jump cut), and
+triangles spanning a depth discontinuity (corner depths stepping more than a surface at 85° to
+the ray can).
+Diagnostic rows: "merge_named 10" (touching segments of one structural name merged, e.g. two
+walls across a corner), "objects on the true depth (oracle)" (segment.objects measuring its
+geometry on the ground-truth depth: how much of the gap is the prediction's), and a per-frame
+table of the label13 floor/ceiling pixels whose normal is horizontal on the prediction and on
+the ground truth (why floors and ceilings are missed).
 Prints Markdown on stdout, progress on stderr; `--json PATH` writes every number;
 `--figure PNG` draws one frame's per-object export (RGB, named masks, mesh preview).
 """
@@ -162,6 +169,22 @@ def structure_normals(frame, horizontal_deg: float = 30.0) -> dict:
     return out
 
 
+class OnTrueDepth:
+    """segment.objects measuring its geometry on the ground-truth depth (an oracle row, like "ground truth"):
+    how much of the gap is the predicted depth's. Pipeline-like: `build(available)` and `run(frame, built)`."""
+
+    def __init__(self) -> None:
+        self.pipe = Pipeline.from_data([{"stage": "segment", "plugin": "objects"}], source="objects on true depth")
+
+    def build(self, available):
+        return self.pipe.build(set(available) | {"depth_pred"})
+
+    def run(self, frame, built):
+        gt = np.asarray(frame.gt, dtype=np.float32)
+        frame.depth_pred = np.where(gt > 0, gt, np.float32(np.median(gt[gt > 0])))  # holes (none in NYU) at the median
+        return self.pipe.run(frame, built)
+
+
 def run_segmenters(dataset, samples: int, seed: int) -> dict[str, list[dict]]:
     def score(name: str, frame) -> dict:
         row = score_segmentation(frame)
@@ -172,6 +195,8 @@ def run_segmenters(dataset, samples: int, seed: int) -> dict[str, list[dict]]:
         return row
 
     pipes = {name: Pipeline.from_data(stages, source=name) for name, stages in SEGMENTERS.items()}
+    pipes = {**{k: v for k, v in pipes.items() if k != "ground truth"}, "objects on the true depth (oracle)": OnTrueDepth(),
+             "ground truth": pipes["ground truth"]}
     return run_interleaved(dataset, pipes, samples, seed, score, "segmenters")
 
 
@@ -188,7 +213,7 @@ def mesh_quality(frame) -> dict:
     jump = discontinuity_step(0.5 * (frame.intrinsics.fx + frame.intrinsics.fy))
     comps, parent = split_components(frame.labels, connectivity=1)
     pieces_in_image = np.bincount(list(parent.values()), minlength=int(frame.labels.max()) + 1)
-    connected = one_piece = tris = bad = 0
+    connected = one_piece = split = tris = bad = 0
     for oid, mesh in meshes.items():
         n = len(mesh.triangles)
         tris += n
@@ -196,8 +221,22 @@ def mesh_quality(frame) -> dict:
         if 0 < oid < len(pieces_in_image) and pieces_in_image[oid] == 1:
             connected += 1
             one_piece += mesh_pieces(mesh) == 1
+            split += second_piece_faces(mesh) > SLIVER_FACES
     return {"meshes": len(meshes), "connected_objects": connected, "one_piece": one_piece,
-            "triangles": tris, "discontinuity_triangles": bad}
+            "split_objects": split, "triangles": tris, "discontinuity_triangles": bad}
+
+
+#: Faces of a mesh piece that counts as a real second piece (smaller ones are slivers at a max_jump cut).
+SLIVER_FACES = 50
+
+
+def second_piece_faces(mesh) -> int:
+    """Faces of the second-largest connected piece of an Open3D TriangleMesh (0 when it is one piece)."""
+    if len(mesh.triangles) == 0:
+        return 0
+    _, counts, _ = mesh.cluster_connected_triangles()
+    counts = np.sort(np.asarray(counts))[::-1]
+    return int(counts[1]) if len(counts) > 1 else 0
 
 
 def run_depth(dataset, samples: int, seed: int) -> dict[str, list[dict]]:
@@ -325,8 +364,9 @@ def markdown_segments(summary: dict[str, dict[str, dict]]) -> str:
 
 
 def markdown_depth(rows: dict[str, list[dict]]) -> str:
-    lines = ["| pipeline | MAE (m) | RMSE (m) | s/frame | meshes/frame | one-piece objects | discontinuity triangles |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| pipeline | MAE (m) | RMSE (m) | s/frame | meshes/frame | one-piece objects | "
+             f"objects with a second piece > {SLIVER_FACES} faces | discontinuity triangles |",
+             "|---|---|---|---|---|---|---|---|"]
     for name, rs in rows.items():
         mae = np.mean([r["mae"] for r in rs])
         rmse = np.mean([r["rmse"] for r in rs])
@@ -337,10 +377,11 @@ def markdown_depth(rows: dict[str, list[dict]]) -> str:
             one = sum(x["one_piece"] for x in m)
             tris = sum(x["triangles"] for x in m)
             bad = sum(x["discontinuity_triangles"] for x in m)
+            split = sum(x["split_objects"] for x in m)
             extra = (f"{np.mean([x['meshes'] for x in m]):.1f} | {one}/{conn} ({one / max(conn, 1):.1%}) | "
-                     f"{bad}/{tris} ({bad / max(tris, 1):.2%})")
+                     f"{split}/{conn} | {bad}/{tris} ({bad / max(tris, 1):.2%})")
         else:
-            extra = "– | – | –"
+            extra = "– | – | – | –"
         lines.append(f"| {name} | {mae:.4f} | {rmse:.4f} | {sec:.2f} | {extra} |")
     return "\n".join(lines)
 

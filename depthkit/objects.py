@@ -29,7 +29,12 @@
 8. a floor or ceiling segment whose samples mostly lie off its level (`structure_samples`) is renamed
    `object`: merging can grow a small ceiling region across a pillar or a wall panel;
 9. shapes are regularised (`regularise_shapes`, `shape_radius`): strands thinner than 2r+1 pixels go to
-   the nearest segment and every segment is one connected piece, so its lattice mesh is one piece.
+   the nearest segment and every segment is one connected piece, so its lattice mesh is one piece;
+10. a segment whose depth steps inside it (4-neighbours stepping more than `split_jump` × the
+   discontinuity step, a chair merged with the wall behind it) is cut into its depth-continuous
+   pieces, each with its name (`split_discontinuous`; pieces under `min_area` join the nearest
+   piece), and shapes are regularised again: a mesh drops triangles across such a step, so the
+   uncut segment's mesh would be several pieces.
 
 Without enough depth to estimate gravity (fewer than `min_gravity_samples` samples, or too
 little horizontal/vertical surface) nothing is named: every segment is `object`, and
@@ -88,6 +93,8 @@ CRITERIA: dict[str, tuple] = {
     "structure_samples": (0.5, "a floor or ceiling segment holding min_samples samples keeps its name only when "
                           "this fraction of them lies on its plane (after merging: a region grown across a pillar "
                           "or a wall panel is measured off the level)", 0.0, 1.0),
+    "split_jump": (1.0, "segments are cut where their depth steps (4-neighbours) by more than this many times the "
+                   "discontinuity step of grazing_deg, so each one's mesh is one piece; 0 = off", 0.0, None),
     "merge_named": (0.0, "CIELAB ΔE: touching segments of one structural name (two walls meeting in a corner, "
                     "floor pieces) whose shared boundary is depth-continuous merge into one object when their colours "
                     "differ by less than this; 0 = off (measured: it costs covering against label13, see "
@@ -285,6 +292,14 @@ def segment_objects(rgb: np.ndarray, sparse: np.ndarray, intrinsics: Intrinsics,
         smooth, smooth_names = regularise_shapes(labels, out_names, c.shape_radius, max(1, int(c.min_area * h * w)))
         if smooth.max() <= c.max_segments:  # a split piece must not break the cap
             labels, out_names = smooth, smooth_names
+    if c.split_jump > 0:
+        pieces, piece_names = split_discontinuous(labels, out_names, depth, c.split_jump * jump,
+                                                  max(1, int(c.min_area * h * w)))
+        if c.shape_radius > 0:
+            pieces, piece_names = regularise_shapes(pieces, piece_names, c.shape_radius, max(1, int(c.min_area * h * w)))
+        if pieces.max() <= c.max_segments:
+            info["split_at_steps"] = [int(labels.max()), int(pieces.max())]  # segments before, after
+            labels, out_names = pieces, piece_names
     info["segments"] = int(labels.max())
     if notes:
         info["notes"] = notes
@@ -522,6 +537,45 @@ def regularise_shapes(labels: np.ndarray, names: dict[int, str], radius: int, mi
         pieces = fill(big, pieces)
         lab = fill(big, lab)
     out = relabel_sequential(pieces)
+    flat_o, flat_l = out.ravel(), lab.ravel()
+    _, first = np.unique(flat_o, return_index=True)
+    out_names = {int(flat_o[i]): names.get(int(flat_l[i]), "object") for i in first if flat_o[i] > 0}
+    return out.astype(np.int32), out_names
+
+
+def split_discontinuous(labels: np.ndarray, names: dict[int, str], depth: np.ndarray, jump: float,
+                        min_px: int) -> tuple[np.ndarray, dict[int, str]]:
+    """Segments cut where their depth steps: (H×W labels 1..K, names).
+
+    Pixels of one segment stay together when a chain of 4-neighbours joins them whose relative
+    depth steps are at most `jump` (`regions.discontinuity_step`): a segment that spans an
+    occlusion edge (a chair before the wall it was merged with) becomes one segment per side,
+    each with the segment's name, so its mesh (which drops triangles across the step) is one
+    piece. Pieces under `min_px` pixels join the nearest larger piece.
+    """
+    from scipy import ndimage
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from depthkit.regions import neighbour_pairs
+    from depthkit.segmentation import relabel_sequential
+
+    lab = np.asarray(labels, dtype=np.int64)
+    h, w = lab.shape
+    z = np.asarray(depth, dtype=np.float64).ravel()
+    lf = lab.ravel()
+    a, b = neighbour_pairs(lab)
+    keep = (lf[a] == lf[b]) & (np.abs(z[a] - z[b]) <= jump * np.minimum(z[a], z[b]))
+    graph = coo_matrix((np.ones(int(keep.sum())), (a[keep], b[keep])), shape=(h * w, h * w))
+    _, comp = connected_components(graph, directed=False)
+    comp = comp.reshape(h, w) + 1
+    sizes = np.bincount(comp.ravel())
+    big = sizes[comp] >= min_px
+    if big.any() and not big.all():
+        _, (iv, iu) = ndimage.distance_transform_edt(~big, return_indices=True)
+        comp = np.where(big, comp, comp[iv, iu])
+        lab = np.where(big, lab, lab[iv, iu])
+    out = relabel_sequential(comp)
     flat_o, flat_l = out.ravel(), lab.ravel()
     _, first = np.unique(flat_o, return_index=True)
     out_names = {int(flat_o[i]): names.get(int(flat_l[i]), "object") for i in first if flat_o[i] > 0}

@@ -246,3 +246,21 @@ def test_merge_named_keeps_a_depth_step_apart() -> None:
     out, out_names, n = merge_named_neighbours(labels, {1: "wall", 2: "object"}, lab, points * 0 + 2.0,
                                                np.zeros((8, 20), bool), 0.044, 10.0)
     assert n == 0 and out_names == {1: "wall", 2: "object"}
+
+
+def test_a_segment_across_a_depth_step_is_cut_in_two() -> None:
+    from depthkit.objects import split_discontinuous
+
+    labels = np.ones((20, 40), np.int32)
+    labels[:, 30:] = 2
+    depth = np.full((20, 40), 2.0)
+    depth[:, :30] += np.linspace(0.0, 0.4, 30)[None, :]  # a continuous slope: 0.7% of depth per pixel
+    depth[:, 15:30] += 1.0                              # then a 1 m step inside segment 1
+    out, names = split_discontinuous(labels, {1: "object", 2: "wall"}, depth, 0.044, min_px=20)
+    assert out.max() == 3 and sorted(names.values()) == ["object", "object", "wall"]
+    assert out[0, 0] == out[19, 14] != out[0, 15] == out[19, 29]  # the slope stays together, the step cuts
+    assert names[int(out[0, 35])] == "wall"
+    depth[:, 15:30] -= 1.0
+    depth[3, 20] += 1.0  # a single stray pixel is too small to be a piece of its own
+    out, names = split_discontinuous(labels, {1: "object", 2: "wall"}, depth, 0.044, min_px=20)
+    assert out.max() == 2 and out[3, 20] == out[0, 0]
