@@ -496,6 +496,10 @@ def _coarse_arap(vertices: np.ndarray, comp: np.ndarray, comps: np.ndarray, anch
     return out, handled, failed
 
 
+#: An anchor within this many float32 steps (units in the last place) of its depth counts as met.
+MET_ULPS = 4.0
+
+
 def arap_by_component(vertices: np.ndarray, triangles: np.ndarray, anchor_idx: np.ndarray, anchor_pos: np.ndarray,
                       iterations: int = 10, energy: str = "spokes", smoothed_alpha: float = 0.01,
                       stats: DeformStats | None = None, pixels: np.ndarray | None = None, width: int | None = None,
@@ -506,7 +510,7 @@ def arap_by_component(vertices: np.ndarray, triangles: np.ndarray, anchor_idx: n
     (a repeated index keeps its last target, as Open3D does). Returns (new V×3 vertices,
     (V,) bool "moved by ARAP"). A component whose solve fails or leaves a collapsed/NaN
     vertex is returned unchanged (counted in `stats`). A component whose anchors are all met
-    already (≤ 1e-7 m) is not solved: the input is ARAP's solution. With `pixels` ((V,)
+    already (within `MET_ULPS` float32 steps of its depth, at least 1e-7 m) is not solved: the input is ARAP's solution. With `pixels` ((V,)
     flat pixel per vertex), `width` and `coarse_pixels` > 0, a lattice component of more
     than `COARSE_MIN_VERTICES` vertices is deformed on a sub-lattice of spacing up to
     `coarse_pixels` px and its displacement carried to every vertex (`_coarse_arap`).
@@ -529,11 +533,14 @@ def arap_by_component(vertices: np.ndarray, triangles: np.ndarray, anchor_idx: n
     stats.components_without_anchor += n_comp - anchored.size
     if anchored.size == 0:
         return out, moved
-    # every anchor already met: ARAP's energy is zero at the input, which is the solution
+    # every anchor already met: ARAP's energy is zero at the input, which is the solution. "Met" is within
+    # the float32 resolution of the depths the anchors come from (samples and predictions are float32 maps):
+    # MET_ULPS units in the last place of the anchor's depth, at least 1e-7 m
     err = np.zeros(n_comp)
-    np.maximum.at(err, anchor_comp, np.abs(anchor_pos - vertices[anchor_idx]).max(axis=1))
+    tol = np.maximum(1e-7, MET_ULPS * np.finfo(np.float32).eps * np.abs(anchor_pos[:, 2]))
+    np.maximum.at(err, anchor_comp, np.abs(anchor_pos - vertices[anchor_idx]).max(axis=1) / tol)
     met = np.zeros(n_comp, dtype=bool)
-    met[anchored] = err[anchored] <= 1e-7
+    met[anchored] = err[anchored] <= 1.0
     moved[met[comp]] = True
     stats.components_deformed += int(met.sum())
     todo = anchored[~met[anchored]]

@@ -155,6 +155,24 @@ def test_open3d_collapses_an_anchorless_component_and_the_guard_keeps_it():
     assert not collapsed(verts, out).any()
 
 
+def test_anchors_met_within_float32_resolution_skip_arap():
+    """Targets one float32 step off their vertex (a float32 depth map's own rounding) leave the component as it is;
+    targets 0.1 % off are solved."""
+    from depthkit.deformation import DeformStats
+
+    verts, tris, pix = two_patches()
+    left = np.flatnonzero(pix % K.width < 12)
+    anchors = left[:: max(1, left.size // 5)]
+    z = verts[anchors, 2]
+    rounded = np.nextafter(z.astype(np.float32), np.float32(np.inf)).astype(np.float64)  # one float32 step up
+    stats = DeformStats()
+    out, moved = arap_by_component(verts, tris, anchors, verts[anchors] * (rounded / z)[:, None], iterations=5,
+                                   stats=stats)
+    assert np.array_equal(out, verts) and moved[left].all() and stats.arap_seconds == 0.0
+    out, moved = arap_by_component(verts, tris, anchors, verts[anchors] * 1.001, iterations=5, stats=stats)
+    assert np.abs(out[anchors] - verts[anchors] * 1.001).max() < 1e-6 and stats.arap_seconds > 0.0
+
+
 def test_duplicate_anchor_last_target_wins():
     verts, tris, pix = two_patches()
     a = np.array([0, 0, 5])
