@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
             valid = gt > 0
             preds = {"prior alone": prior_np}
             for label, model in models:
-                preds[label] = model(rgb, sparse, prior)[0, 0].clamp(min=0).numpy()
+                preds[label] = model(rgb, sparse, prior, aux=model.aux_for(sparse))[0, 0].clamp(min=0).numpy()
             for label, pred in preds.items():
                 e = pred[valid] - gt[valid]
                 per.setdefault((split, label), []).append((float(np.abs(e).mean()), float(np.sqrt((e * e).mean()))))

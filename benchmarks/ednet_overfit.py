@@ -15,7 +15,10 @@ itself (`depthkit.training.train`, `--config`, default `samples/nyu-ednet-train.
 N frames, `--steps` epochs of one step, no lr decay, no validation) twice: with the config's
 augmentation (K cached draws, flip, colour jitter, scale, rotation, 160×128 patches) and with one
 fixed draw per frame (`augment: false`, `patch: null`, `prior_draws: 1`), scoring each on the frames'
-cached draw 0. Markdown tables; `--json PATH` writes every figure.
+cached draw 0. `--isolate` fits instead one variant per augmentation component: the fixed draw plus
+one component at a time (K = 4 draws that differ only in their samples; flip; colour jitter; scale and
+rotation; 160×128 patches), and the config's full augmentation. Markdown tables; `--json PATH` writes
+every figure.
 """
 from __future__ import annotations
 
@@ -43,6 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", default=str(REPO / "samples" / "nyu-ednet-train.yaml"), help="config for --trainer-frames")
     ap.add_argument("--out", default="runs/overfit-trainer", help="out_dir prefix for --trainer-frames")
     ap.add_argument("--skip-direct", action="store_true", help="only the --trainer-frames fit")
+    ap.add_argument("--isolate", action="store_true", help="--trainer-frames: one variant per augmentation component")
+    ap.add_argument("--variant", default="", help="--isolate: only the variants whose name contains this text")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
@@ -98,13 +103,32 @@ def through_trainer(args: argparse.Namespace) -> list[dict]:
     pick = [train_idx[i] for i in np.linspace(0, len(train_idx) - 1, args.trainer_frames).round().astype(int)]
     sub = ds.subset(pick)
     n = args.trainer_frames
+    if args.isolate:
+        return [_fit_through_trainer(args, sub, n, None, name, extra) for name, extra in ISOLATE.items()
+                if args.variant in name]
     rows = []
     for augmented in (True, False):
         rows.append(_fit_through_trainer(args, sub, n, augmented))
     return rows
 
 
-def _fit_through_trainer(args: argparse.Namespace, sub, n: int, augmented: bool) -> dict:
+_NO_AUG = {"scale": [1.0, 1.0], "rotation_deg": 0.0, "brightness": 0.0, "contrast": 0.0, "saturation": 0.0, "flip_p": 0.0}
+#: --isolate: the fixed draw (no augmentation, whole crops, one cached draw) plus one component at a time.
+ISOLATE: dict[str, dict] = {
+    "fixed (augment: false, patch: null, prior_draws: 1)": {"augment": False, "patch": None, "prior_draws": 1},
+    "fixed + K = 4 draws (samples only)": {"augment": _NO_AUG, "patch": None, "prior_draws": 4},
+    "fixed + flip": {"augment": {**_NO_AUG, "flip_p": 0.5}, "patch": None, "prior_draws": 1},
+    "fixed + colour jitter": {"augment": {**_NO_AUG, "brightness": 0.4, "contrast": 0.4, "saturation": 0.4},
+                              "patch": None, "prior_draws": 1},
+    "fixed + scale and rotation (one draw)": {"augment": {**_NO_AUG, "scale": [1.0, 1.5], "rotation_deg": 5.0},
+                                              "patch": None, "prior_draws": 1},
+    "fixed + 160x128 patches": {"augment": False, "prior_draws": 1},
+    "the config's augmentation (all of it)": {},
+}
+
+
+def _fit_through_trainer(args: argparse.Namespace, sub, n: int, augmented: bool | None,
+                         name: str | None = None, extra: dict | None = None) -> dict:
     import numpy as np
     import torch
 
@@ -118,7 +142,9 @@ def _fit_through_trainer(args: argparse.Namespace, sub, n: int, augmented: bool)
     overrides = {"val_fraction": 0.0, "val_limit": None, "epochs": args.steps, "batch_size": n,
                  "lr_step": 10 * args.steps, "max_minutes": None, "progress": False,
                  "out_dir": f"{args.out}-{'augmented' if augmented else 'fixed'}"}
-    if not augmented:  # one fixed draw per frame: no flip, jitter, scale, rotation or patch
+    if extra is not None:  # --isolate: one named variant
+        overrides.update({**extra, "out_dir": f"{args.out}-iso{list(ISOLATE).index(name)}"})
+    elif not augmented:  # one fixed draw per frame: no flip, jitter, scale, rotation or patch
         overrides.update({"augment": False, "patch": None, "prior_draws": 1})
     cfg = load_config(args.config, overrides)
     result = train(cfg, dataset=sub)
@@ -129,12 +155,12 @@ def _fit_through_trainer(args: argparse.Namespace, sub, n: int, augmented: bool)
         for sample in sub:
             rgb, sparse, prior, gt, prior_np = cached_inputs(cache, sample, cfg.crop, 0)
             valid = gt > 0
-            pred = model(rgb, sparse, prior)[0, 0].clamp(min=0).numpy()
+            pred = model(rgb, sparse, prior, aux=model.aux_for(sparse))[0, 0].clamp(min=0).numpy()
             prior_e.append(float(np.abs(prior_np[valid] - gt[valid]).mean()))
             model_e.append(float(np.abs(pred[valid] - gt[valid]).mean()))
     p, f = float(np.mean(prior_e)), float(np.mean(model_e))
-    what = "augmented (the config's flip, jitter, scale, rotation, K draws, patches)" if augmented else \
-        "fixed (augment: false, patch: null, prior_draws: 1)"
+    what = name if name is not None else "augmented (the config's flip, jitter, scale, rotation, K draws, patches)" \
+        if augmented else "fixed (augment: false, patch: null, prior_draws: 1)"
     return {"model": f"{Path(args.config).name}, {what}", "frames": n, "steps": args.steps,
             "prior_mae": p, "fitted_mae": f, "ratio": f / p}
 

@@ -63,7 +63,7 @@ def predict_parts(model: Any, rgb: np.ndarray, sparse: np.ndarray, device: str =
     x = torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))).float()[None].to(device) / 255.0
     s = torch.from_numpy(np.ascontiguousarray(sparse, np.float32))[None, None].to(device)
     with torch.no_grad():
-        parts = model.forward_parts(x, s, prior_t)
+        parts = model.forward_parts(x, s, prior_t, model.aux_for(s))
     out = {"depth": parts["depth"].clamp(min=0)[0, 0].float().cpu().numpy()}
     if "confidence" in parts:
         out["confidence"] = parts["confidence"][0, 0].float().cpu().numpy()

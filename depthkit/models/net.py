@@ -19,6 +19,13 @@ prior + w·correction, so where the network is unsure the prior is kept. `depth_
 each image's depths by the median of its own samples instead (and multiplies the output
 back), so the network works in relative depth: scaling a scene's depths by k scales the
 output by k.
+
+`aux_inputs` (prior-fed models; a subset of `linear`, `nearest`, `distance`) adds channels the
+model computes from its own samples (`depthkit.models.prior.aux_inputs`): the other weight-free
+predictions and the normalised distance to the nearest sample, B×C×H×W after the prior.
+`head: blend` (residual models, no confidence) outputs a per-pixel softmax blend of the prior
+and the depth-valued aux inputs plus a correction: depth = Σ_k w_k·candidate_k + correction,
+with the prior's logit fixed at 0 and the others starting at `BLEND_INIT` (w_prior ≈ 0.96 at start).
 """
 from __future__ import annotations
 
@@ -37,7 +44,9 @@ DEFAULT_NORMALISATION: dict[str, Any] = {
     "depth_scale": 10.0,  # metres -> network units; or "median" (per image, of its samples)
 }
 COMMON_DEFAULTS: dict[str, Any] = {"in_channels": 4, "residual": False, "confidence": False, "prior": None,
-                                   "normalisation": DEFAULT_NORMALISATION}
+                                   "aux_inputs": [], "head": "residual", "normalisation": DEFAULT_NORMALISATION}
+#: Start logit of each non-prior candidate of a `blend` head (the prior's is 0).
+BLEND_INIT = -4.0
 ARCH_DEFAULTS: dict[str, dict[str, Any]] = {
     "ednet": {"variant": 32, "phi": 0.0, "base_width": 32, "alpha": 1.2, "beta": 1.1, "gamma": 1.15, "skips": False},
     "ma": {"layers": 18},
@@ -83,6 +92,18 @@ def normalise_spec(spec: dict[str, Any], where: str = "model") -> dict[str, Any]
         raise UsageError(f"{where}: residual: true needs in_channels: 5 (the prior it corrects)")
     if out["confidence"] and not out["residual"]:
         raise UsageError(f"{where}: confidence: true needs residual: true (it blends the correction into the prior)")
+    from depthkit.models.prior import AUX_DEPTHS, AUX_INPUTS
+
+    aux = out["aux_inputs"]
+    if not isinstance(aux, list) or len(set(map(str, aux))) != len(aux) or any(a not in AUX_INPUTS for a in aux):
+        raise UsageError(f"{where}: aux_inputs must be a list of distinct names among {', '.join(AUX_INPUTS)}, got {aux!r}")
+    if aux and out["in_channels"] != 5:
+        raise UsageError(f"{where}: aux_inputs need in_channels: 5 (they come after the prior)")
+    if out["head"] not in ("residual", "blend"):
+        raise UsageError(f"{where}: head must be residual or blend, got {out['head']!r}")
+    if out["head"] == "blend" and (not out["residual"] or out["confidence"] or not any(a in AUX_DEPTHS for a in aux)):
+        raise UsageError(f"{where}: head: blend needs residual: true, confidence: false and at least one of "
+                         f"{', '.join(AUX_DEPTHS)} in aux_inputs (the candidates it blends with the prior)")
     if out["in_channels"] == 5:
         from depthkit.models.prior import LINEAR_PRIOR, resolve_prior
 
@@ -103,15 +124,25 @@ def normalise_spec(spec: dict[str, Any], where: str = "model") -> dict[str, Any]
 
 def build_network(spec: dict[str, Any]) -> nn.Module:
     """The bare network of a normalised spec: B×C×H×W (normalised) → B×1×H×W (B×2×H×W with `confidence`)."""
-    outputs = 2 if spec["confidence"] else 1
+    outputs = 1 + (1 if spec["confidence"] else 0) + len(blend_candidates(spec))
+    channels = int(spec["in_channels"]) + len(spec["aux_inputs"])
     if spec["name"] == "ednet":
         from depthkit.models.ednet import EDNet
 
-        return EDNet(int(spec["variant"]), float(spec["phi"]), int(spec["in_channels"]), int(spec["base_width"]),
+        return EDNet(int(spec["variant"]), float(spec["phi"]), channels, int(spec["base_width"]),
                      float(spec["alpha"]), float(spec["beta"]), float(spec["gamma"]), bool(spec["skips"]), outputs)
     from depthkit.models.ma import MaResNet
 
-    return MaResNet(int(spec["layers"]), int(spec["in_channels"]), outputs)
+    return MaResNet(int(spec["layers"]), channels, outputs)
+
+
+def blend_candidates(spec: dict[str, Any]) -> list[int]:
+    """Indices into `aux_inputs` of the depth-valued candidates a `blend` head weighs against the prior."""
+    from depthkit.models.prior import AUX_DEPTHS
+
+    if spec.get("head") != "blend":
+        return []
+    return [i for i, a in enumerate(spec["aux_inputs"]) if a in AUX_DEPTHS]
 
 
 def _last_conv(net: nn.Module) -> nn.Conv2d:
@@ -135,20 +166,39 @@ class DepthCompletionNet(nn.Module):
         self.confidence = bool(self.spec["confidence"])
         self.uses_prior = int(self.spec["in_channels"]) == 5
         self.prior = self.spec["prior"]
+        self.aux_inputs = list(self.spec["aux_inputs"])
+        self.candidates = blend_candidates(self.spec)
         if self.residual:
             last = _last_conv(self.net)
             nn.init.zeros_(last.weight)
             if last.bias is not None:
                 nn.init.zeros_(last.bias)
+                if self.candidates:
+                    with torch.no_grad():
+                        last.bias[1:] = BLEND_INIT
+
+    def aux_for(self, sparse: torch.Tensor) -> torch.Tensor | None:
+        """B×C×H×W aux inputs of B×1×H×W sparse metres (`depthkit.models.prior.aux_inputs` per image); None without."""
+        if not self.aux_inputs:
+            return None
+        from depthkit.models.prior import aux_inputs
+
+        images = sparse.detach().float().cpu().numpy()[:, 0]
+        return torch.stack([torch.from_numpy(aux_inputs(s, self.aux_inputs)) for s in images]).to(sparse.device)
 
     def forward(self, rgb: torch.Tensor, sparse: torch.Tensor, prior: torch.Tensor | None = None,
-                parts: bool = False) -> Any:
-        """rgb B×3×H×W in [0, 1]; sparse, prior B×1×H×W metres → B×1×H×W metres (`parts`: `forward_parts`' dict)."""
-        out = self.forward_parts(rgb, sparse, prior)
+                parts: bool = False, aux: torch.Tensor | None = None) -> Any:
+        """rgb B×3×H×W in [0, 1]; sparse, prior B×1×H×W metres → B×1×H×W metres (`parts`: `forward_parts`' dict).
+
+        `aux` B×C×H×W: `depthkit.models.prior.aux_inputs` of the samples, for models with `aux_inputs`.
+        """
+        out = self.forward_parts(rgb, sparse, prior, aux)
         return out if parts else out["depth"]
 
-    def forward_parts(self, rgb: torch.Tensor, sparse: torch.Tensor, prior: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-        """{"depth", "scale"} and, for residual models, "correction" (metres) and "confidence" (0-1, with `confidence`).
+    def forward_parts(self, rgb: torch.Tensor, sparse: torch.Tensor, prior: torch.Tensor | None = None,
+                      aux: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """{"depth", "scale"} and, for residual models, "correction" (metres) and "confidence" (0-1, with `confidence`)
+        or "blend" (B×K×H×W weights of the prior and the candidates, with `head: blend`).
 
         `scale` (B×1×1×1 or a float) is what depths were divided by: the per-image sample
         median for relative models, else `depth_scale`.
@@ -159,10 +209,21 @@ class DepthCompletionNet(nn.Module):
             if prior is None:
                 raise ValueError("this model takes a dense prior (in_channels = 5)")
             parts.append(prior / scale)
+        if self.aux_inputs:
+            if aux is None or aux.shape[1] != len(self.aux_inputs):
+                raise ValueError(f"this model takes aux inputs {self.aux_inputs} (B×{len(self.aux_inputs)}×H×W)")
+            from depthkit.models.prior import AUX_DEPTHS
+
+            parts += [aux[:, i:i + 1] / scale if a in AUX_DEPTHS else aux[:, i:i + 1] for i, a in enumerate(self.aux_inputs)]
         y = self.net(torch.cat(parts, dim=1))
         if not self.residual:
             return {"depth": y * scale, "scale": scale}
         correction = y[:, :1] * scale
+        if self.candidates:
+            cands = torch.cat([prior] + [aux[:, i:i + 1] for i in self.candidates], dim=1)
+            weights = torch.softmax(torch.cat([torch.zeros_like(y[:, :1]), y[:, 1:]], dim=1), dim=1)
+            return {"depth": (weights * cands).sum(dim=1, keepdim=True) + correction, "correction": correction,
+                    "blend": weights, "scale": scale}
         if not self.confidence:
             return {"depth": prior + correction, "correction": correction, "scale": scale}
         weight = torch.sigmoid(y[:, 1:2])

@@ -39,6 +39,46 @@ def dense_prior(sparse: np.ndarray) -> np.ndarray:
     return linear_fill(u, v, sparse[v, u], sparse.shape)
 
 
+#: Extra input channels a prior-fed model can compute from its own samples (`aux_inputs` in its spec):
+#: the other weight-free predictions (metres) and the distance to the nearest sample.
+AUX_INPUTS: tuple[str, ...] = ("linear", "nearest", "distance")
+#: The aux inputs that are depths (divided by the model's depth scale; candidates of a `blend` head).
+AUX_DEPTHS: tuple[str, ...] = ("linear", "nearest")
+
+
+def aux_inputs(sparse: np.ndarray, names: list[str] | tuple[str, ...]) -> np.ndarray:
+    """C×H×W float32 extra channels from the samples (sparse > 0, metres), one per name of `AUX_INPUTS`.
+
+    `linear`: `dense_prior` (Delaunay-linear, nearest outside the hull), metres; `nearest`: the
+    nearest sample's depth, metres; `distance`: pixels to the nearest sample divided by the mean
+    sample spacing sqrt(H·W / N) (so ~1 between samples whatever N is).
+
+    >>> s = np.zeros((3, 4), np.float32); s[0, 0] = 1; s[2, 3] = 3
+    >>> a = aux_inputs(s, ["nearest", "distance"]); a.shape, a[0, 0, 1], a[0, 2, 2]
+    ((2, 3, 4), 1.0, 3.0)
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    sparse = np.asarray(sparse, np.float32)
+    mask = sparse > 0
+    if not mask.any():
+        raise DataError("aux inputs: no sparse samples")
+    out = []
+    if "nearest" in names or "distance" in names:
+        dist, (iv, iu) = distance_transform_edt(~mask, return_indices=True)
+    for name in names:
+        if name == "linear":
+            out.append(dense_prior(sparse))
+        elif name == "nearest":
+            out.append(sparse[iv, iu])
+        elif name == "distance":
+            spacing = np.sqrt(sparse.size / float(np.count_nonzero(mask)))
+            out.append((dist / spacing).astype(np.float32))
+        else:
+            raise ValueError(f"unknown aux input {name!r} (accepted: {', '.join(AUX_INPUTS)})")
+    return np.stack(out).astype(np.float32, copy=False)
+
+
 def resolve_prior(stages: Any, where: str = "model.prior") -> list[dict[str, Any]]:
     """The prior's stages with every plugin parameter resolved (defaults filled, types checked).
 

@@ -7,7 +7,9 @@ the same thing for the same frame. Validation items are centre crops with sample
 as `Sample.to_frame` does (`sample_sparse(gt, n, sample_seed(seed, name))`).
 
 A batch is a dict of float32 tensors: `rgb` B×3×H×W in [0, 1], `sparse`, `gt`, `edges`
-and, for 5-channel models, `prior` (each B×1×H×W, metres / 0-1). Priors come from the
+and, for 5-channel models, `prior` (each B×1×H×W, metres / 0-1); for models with
+`aux_inputs`, `aux` B×C×H×W (`depthkit.models.prior.aux_inputs` of the item's samples,
+computed on the whole crop before any patch is cut). Priors come from the
 prior cache (`depthkit.training.priors`).
 """
 from __future__ import annotations
@@ -213,6 +215,11 @@ class FrameBatches:
         }
         if prior is not None:
             out["prior"] = torch.from_numpy(np.ascontiguousarray(prior, np.float32))[None]
+        names = list((getattr(self.cfg, "model", None) or {}).get("aux_inputs") or [])
+        if names and self.uses_prior:
+            from depthkit.models.prior import aux_inputs
+
+            out["aux"] = torch.from_numpy(aux_inputs(np.ascontiguousarray(sparse, np.float32), names))
         if self.train and self.cfg.patch:
             pw, ph = self.cfg.patch
             h, w = aug.gt.shape

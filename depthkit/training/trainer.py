@@ -83,7 +83,8 @@ def evaluate_batches(model: Any, loader: Any, device: str) -> dict[str, float]:
     with torch.no_grad():
         for batch in loader:
             pred = net(batch["rgb"].to(device), batch["sparse"].to(device),
-                       batch["prior"].to(device) if "prior" in batch else None).clamp(min=0).cpu().numpy()
+                       batch["prior"].to(device) if "prior" in batch else None,
+                       aux=batch["aux"].to(device) if "aux" in batch else None).clamp(min=0).cpu().numpy()
             gt = batch["gt"].numpy()
             rows += [compute_metrics(p[0], g[0]) for p, g in zip(pred, gt) if np.any(g[0] > 0)]
     return mean_metrics(rows) if rows else {}
@@ -230,9 +231,10 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
             for batch in loader(train_set, batches):
                 rgb, sparse, gt = batch["rgb"].to(device), batch["sparse"].to(device), batch["gt"].to(device)
                 prior = batch["prior"].to(device) if "prior" in batch else None
+                aux = batch["aux"].to(device) if "aux" in batch else None
                 opt.zero_grad(set_to_none=True)
                 with torch.autocast("cuda", enabled=use_amp):
-                    parts = model(rgb, sparse, prior, parts=True)  # through DDP's forward when distributed
+                    parts = model(rgb, sparse, prior, parts=True, aux=aux)  # through DDP's forward when distributed
                 loss = training_loss(parts, gt, batch["edges"].to(device), loss_fn, prior, cfg.loss_space, cfg.confidence_weight)
                 if not torch.isfinite(loss):
                     raise DataError(f"training diverged at epoch {epoch + 1} (loss {loss.item()}); lower lr")

@@ -171,3 +171,35 @@ def test_bad_prior_and_sampling_settings_are_one_line_errors(tmp_path):
         with pytest.raises(UsageError, match=match) as err:
             train(_cfg(tmp_path, **bad), dataset=SyntheticDataset(4))
         assert "\n" not in str(err.value)
+
+
+@pytest.mark.slow
+def test_blend_model_with_aux_inputs_trains_and_predicts_from_its_checkpoint(tmp_path):
+    """aux_inputs reach the batches (whole-crop channels cut with the patch), the checkpoint and predict_depth."""
+    import numpy as np
+
+    from depthkit.models.inference import predict_depth
+    from depthkit.models.prior import aux_inputs
+
+    model = {**TINY, "in_channels": 5, "residual": True, "prior": ["predict.guided"], "head": "blend",
+             "aux_inputs": ["linear", "nearest", "distance"], "normalisation": {"depth_scale": "median"}}
+    data = SyntheticDataset(6, width=56, height=40)
+    cfg = _cfg(tmp_path, epochs=1, model=model, samples=[10, 40], prior_draws=2, patch=[32, 24],
+               prior_cache=str(tmp_path / "cache"), lr=1e-3)
+    result = train(cfg, dataset=data)
+    assert result["rows"][0]["val_mae"] > 0
+    loaded, _ = load_model(tmp_path / "run" / "best.pt")
+    assert loaded.aux_inputs == ["linear", "nearest", "distance"] and loaded.candidates == [0, 1]
+    sample = data[0]
+    frame = sample.to_frame(samples=30, seed=0)
+    depth = predict_depth(loaded, frame.rgb, frame.sparse)
+    assert depth.shape == frame.sparse.shape and np.all(np.isfinite(depth))
+    # a training item's aux channels are those of its whole-crop samples, cut with the same patch as the rest
+    from depthkit.training.config import config_from_dict
+    from depthkit.training.data import FrameBatches
+    from depthkit.training.priors import cache_for_config
+
+    full = config_from_dict({**cfg, "patch": None})
+    items = FrameBatches(data, [0, 1], full, True, None, True, cache_for_config(full, loaded.prior))
+    item = items[0]
+    np.testing.assert_array_equal(item["aux"].numpy(), aux_inputs(item["sparse"][0].numpy(), model["aux_inputs"]))
