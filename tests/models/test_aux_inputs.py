@@ -29,7 +29,7 @@ def test_aux_inputs_are_linear_nearest_and_normalised_distance():
     np.testing.assert_array_equal(aux[1][at], sparse[at])  # nearest and distance at a sample: itself, 0
     assert np.all(aux[2][at] == 0) and np.all(aux[2][~at] > 0)
     assert set(np.unique(aux[1])) <= set(np.unique(sparse[at]))
-    # distance is in units of the mean spacing: the same layout with 4x the pixels per sample gives the same values
+    # distance is in units of the mean sample spacing sqrt(H·W/N): about 0.5 on average for random samples
     assert 0.2 < float(aux[2].mean()) < 1.0
 
 
