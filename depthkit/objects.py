@@ -23,8 +23,11 @@
    - the connection is convex (LCCP/CPC) and their intensity-normalised colours agree within
      `object_chroma` (faces of one object differ by shading); or
    - one of them has fewer than `min_samples` samples (its geometry is extrapolated) and the
-     colours differ by less than `weak_colour`;
-6. regions smaller than `min_area` (fraction of the image) join their most similar neighbour;
+     colours differ by less than `weak_colour`; an unnamed region joins a structure this way only
+     when its predicted plane faces as the structure does (nearer horizontal than vertical for a
+     floor or ceiling, nearer vertical for a wall);
+6. regions smaller than `min_area` (fraction of the image) join their most similar neighbour
+   (across a discontinuity, or into a structure they do not face as, last);
 7. more than `max_segments` regions: the most similar neighbours merge until the cap holds;
 8. a floor or ceiling segment whose samples mostly lie off its level (`structure_samples`) is renamed
    `object`: merging can grow a small ceiling region across a pillar or a wall panel;
@@ -151,9 +154,11 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
 class _Costs:
     """Merge costs over a `RegionGraph` (1.0 = the merge limit)."""
 
-    def __init__(self, graph: RegionGraph, c: ObjectCriteria, names: dict[int, str] | None = None):
+    def __init__(self, graph: RegionGraph, c: ObjectCriteria, names: dict[int, str] | None = None,
+                 down: np.ndarray | None = None):
         self.g, self.c = graph, c
         self.names = {} if names is None else names
+        self.down = down
 
     def colour(self, a: int, b: int) -> float:
         return self.g.colour_distance(a, b)
@@ -170,6 +175,20 @@ class _Costs:
             return False
         _, mu, res = g.union_plane(a, b)
         return res <= c.coplanar_residual * max(abs(mu[2]), 1e-3)
+
+    def oriented(self, a: int, b: int) -> bool:
+        """Whether the unnamed one of a, b faces as the named one's structure does.
+
+        Its plane (fitted to its predicted points) must be nearer horizontal than vertical for a
+        floor or ceiling (normal within 45° of gravity), nearer vertical for a wall: a white wall
+        without samples below a white ceiling is no part of it. True without gravity.
+        """
+        if self.down is None:
+            return True
+        name = self.names.get(a) or self.names.get(b)
+        normal, _, _ = self.g.plane(b if self.names.get(a) else a)
+        up = abs(float(normal @ self.down)) >= np.sqrt(0.5)  # cos 45°
+        return up != (name == "wall")
 
     def convex(self, a: int, b: int) -> bool:
         """LCCP/CPC convexity of the connection a–b (Stein et al. 2014, Schoeler et al. 2015).
@@ -200,6 +219,8 @@ class _Costs:
         d = self.colour(a, b)
         measured = g.samples[a] >= c.min_samples and g.samples[b] >= c.min_samples
         if not measured:
+            if (na is None) != (nb is None) and not self.oriented(a, b):
+                return np.inf  # an unmeasured region joins a structure only when it faces as the structure does
             return d / c.weak_colour
         if self.coplanar(a, b):
             if "wall" in (na, nb) and g.mean_texture(b if na == "wall" else a) > c.wall_texture:
@@ -212,6 +233,8 @@ class _Costs:
     def any(self, g: RegionGraph, a: int, b: int) -> float:
         """Cost of the size and cap passes: colour difference, discontinuities last."""
         d = self.colour(a, b) / 100.0
+        if (self.names.get(a) is None) != (self.names.get(b) is None) and not self.oriented(a, b):
+            d += 1.0  # joining a structure it does not face as: last, like a discontinuity
         return d if self.continuous(a, b) else 1.0 + d
 
 
@@ -266,7 +289,7 @@ def segment_objects(rgb: np.ndarray, sparse: np.ndarray, intrinsics: Intrinsics,
         names.update({r: layout.planes[j].name for r, j in plane_of.items()})
         info["structure_regions"] = len(plane_of)
         info["merged_structure"] = _merge_structures(graph, plane_of)
-    costs = _Costs(graph, c, names)
+    costs = _Costs(graph, c, names, layout.down)
     start = len(graph.history)
     info["merged_geometry"] = graph.merge_greedy(costs.merge, why="geometry")
     _inherit_names(graph.history[start:], names, named_wins=True)

@@ -264,3 +264,26 @@ def test_a_segment_across_a_depth_step_is_cut_in_two() -> None:
     depth[3, 20] += 1.0  # a single stray pixel is too small to be a piece of its own
     out, names = split_discontinuous(labels, {1: "object", 2: "wall"}, depth, 0.044, min_px=20)
     assert out.max() == 2 and out[3, 20] == out[0, 0]
+
+
+def test_an_unmeasured_region_joins_a_structure_only_when_it_faces_as_it_does() -> None:
+    from depthkit.camera import backproject
+    from depthkit.objects import OBJECT_DEFAULTS, _Costs
+    from depthkit.regions import RegionGraph
+
+    k = default_intrinsics(40, 30)
+    points = backproject(np.full((30, 40), 3.0), k)          # region 2: a wall facing the camera
+    points[:15, :, 1] = -1.2                                 # region 1 (top half): the ceiling plane y = -1.2 m
+    points[:15, :, 2] = np.linspace(6.0, 3.0, 15)[:, None]
+    labels = np.ones((30, 40), np.int32)
+    labels[15:] = 2
+    lab = np.full((30, 40, 3), 90.0)                         # both white
+    samples = np.zeros((30, 40), bool)
+    samples[2:12:3, 5:35:8] = True                           # the ceiling is measured, the wall is not
+    graph = RegionGraph.build(labels, lab, points, samples, 0.05)
+    down = np.array([0.0, 1.0, 0.0])
+    costs = _Costs(graph, OBJECT_DEFAULTS, {1: "ceiling"}, down)
+    assert not costs.oriented(1, 2) and costs.merge(graph, 1, 2) == np.inf
+    assert costs.any(graph, 1, 2) >= 1.0                     # the size pass takes it last
+    assert _Costs(graph, OBJECT_DEFAULTS, {1: "wall"}, down).oriented(1, 2)  # a vertical region may join a wall
+    assert _Costs(graph, OBJECT_DEFAULTS, {1: "ceiling"}, None).oriented(1, 2)  # no gravity: no test
