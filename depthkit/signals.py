@@ -13,8 +13,9 @@ A signal whose exception is lost on the way still stops the work:
 - Python runs handlers between bytecodes, also inside a Python function that C code
   calls back (numba's LLVM object cache via ctypes, a `__del__`, a weakref callback):
   there the exception cannot propagate and Python would print "Exception ignored …".
-  The `sys.unraisablehook` of the block says nothing and sends the signal again 10 ms
-  later, when control is most likely back in ordinary code;
+  The `sys.unraisablehook` (and `sys.excepthook`, which C code's `PyErr_Print` calls) of the block
+  says nothing and sends the signal again 10 ms later, when control is most likely back in ordinary
+  code; so for an exception raised while the `Interrupted` was on its way (an import it cut short);
 - an interrupted native `import` turns it into an ImportError: code that handles errors
   calls `check()` at safe points (after each frame, before a swap), and the CLI asks
   `received()` before it reports an error.
@@ -100,7 +101,7 @@ def handle_signals() -> Iterator[None]:
         return
     _state.signum, _state.raised = None, False
     old = {s: signal.getsignal(s) for s in CAUGHT}
-    old_hook = sys.unraisablehook
+    old_hook, old_excepthook = sys.unraisablehook, sys.excepthook
     try:
         for s in CAUGHT:
             # An ignored signal stays ignored, on purpose: a shell starts `depthkit batch … &` (in a
@@ -110,25 +111,53 @@ def handle_signals() -> Iterator[None]:
             if old[s] is not signal.SIG_IGN:
                 signal.signal(s, _raise)
         sys.unraisablehook = _redeliver(old_hook)
+        sys.excepthook = _redeliver_printed(old_excepthook)
         yield
     finally:
         _state.depth -= 1
-        sys.unraisablehook = old_hook
+        sys.unraisablehook, sys.excepthook = old_hook, old_excepthook
         for s, handler in old.items():
             signal.signal(s, handler if handler is not None else signal.SIG_DFL)
+
+
+def _signal_of(err: BaseException | None) -> int | None:
+    """The signal number when `err` is an `Interrupted`, or was raised while one was on its way (an
+    import the signal cut short turns into an ImportError whose context is the `Interrupted`); else None."""
+    for _ in range(32):  # a chain of causes/contexts, never a cycle for long
+        if err is None:
+            return None
+        if isinstance(err, Interrupted):
+            return err.signum
+        err = err.__cause__ or err.__context__
+    return None
+
+
+def _swallowed(err: BaseException | None) -> bool:
+    """Native code reported an exception the signal caused instead of raising it: say nothing, signal again soon."""
+    signum = _signal_of(err)
+    if signum is None:
+        return False
+    _state.raised = False  # it never got out: the next delivery raises again
+    timer = threading.Timer(REDELIVER_SECONDS, _send_again, (signum,))
+    timer.daemon = True
+    timer.start()
+    return True
 
 
 def _redeliver(previous: Any) -> Any:
     """An `unraisablehook` for an `Interrupted` that native code swallowed: quiet, and the signal again soon."""
     def hook(unraisable: Any) -> None:
-        err = unraisable.exc_value
-        if isinstance(err, Interrupted):
-            _state.raised = False  # it never got out: the next delivery raises again
-            timer = threading.Timer(REDELIVER_SECONDS, _send_again, (err.signum,))
-            timer.daemon = True
-            timer.start()
-            return
-        previous(unraisable)
+        if not _swallowed(unraisable.exc_value):
+            previous(unraisable)
+    return hook
+
+
+def _redeliver_printed(previous: Any) -> Any:
+    """The same for native code that prints an exception (`PyErr_Print`, through `sys.excepthook`): an
+    `Interrupted` that an import inside C code reported this way would otherwise print a traceback."""
+    def hook(kind: Any, value: BaseException, tb: Any) -> None:
+        if not _swallowed(value):
+            previous(kind, value, tb)
     return hook
 
 

@@ -88,6 +88,35 @@ def test_a_signal_swallowed_by_a_native_callback_is_sent_again(capfd) -> None:
     assert "Exception ignored" not in capfd.readouterr().err  # and the interruption still came
 
 
+@pytest.mark.parametrize("report", ["printed", "unraisable"])
+def test_an_import_error_the_signal_caused_and_native_code_reported_is_quiet(capfd, report) -> None:
+    """C code that imports a module and reports its failure itself (PyErr_Print -> sys.excepthook, or the
+    unraisable hook): an ImportError raised while the Interrupted was on its way stays quiet, and the
+    signal comes again."""
+    import sys
+    import time
+    from types import SimpleNamespace
+
+    with pytest.raises(Interrupted) as info:
+        with handle_signals():
+            try:
+                try:
+                    raise Interrupted(signal.SIGTERM)
+                except Interrupted:
+                    raise ImportError("partially initialised module")  # noqa: B904 (the context is the point)
+            except ImportError as err:
+                if report == "printed":
+                    sys.excepthook(type(err), err, err.__traceback__)
+                else:
+                    sys.unraisablehook(SimpleNamespace(exc_type=type(err), exc_value=err,
+                                                       exc_traceback=err.__traceback__, err_msg=None, object=None))
+            deadline = time.perf_counter() + 5
+            while time.perf_counter() < deadline:
+                time.sleep(0.001)
+    assert info.value.signum == signal.SIGTERM
+    assert capfd.readouterr().err == ""
+
+
 def test_a_second_signal_during_the_clean_up_is_ignored() -> None:
     cleaned = []
     with pytest.raises(Interrupted) as info:
