@@ -145,9 +145,14 @@ def _swallowed(err: BaseException | None) -> bool:
 
 
 def _redeliver(previous: Any) -> Any:
-    """An `unraisablehook` for an `Interrupted` that native code swallowed: quiet, and the signal again soon."""
+    """An `unraisablehook` for an `Interrupted` that native code swallowed: quiet, and the signal again soon.
+
+    After a signal, any other "Exception ignored" report is quiet too: it is the interruption's own
+    debris (a `__del__` of an object whose `__init__` the signal cut short, e.g. llvmlite's object
+    cache while numba loads its cached kernels), and the run is ending with its one line anyway.
+    """
     def hook(unraisable: Any) -> None:
-        if not _swallowed(unraisable.exc_value):
+        if not _swallowed(unraisable.exc_value) and _state.signum is None:
             previous(unraisable)
     return hook
 
@@ -156,7 +161,7 @@ def _redeliver_printed(previous: Any) -> Any:
     """The same for native code that prints an exception (`PyErr_Print`, through `sys.excepthook`): an
     `Interrupted` that an import inside C code reported this way would otherwise print a traceback."""
     def hook(kind: Any, value: BaseException, tb: Any) -> None:
-        if not _swallowed(value):
+        if not _swallowed(value) and _state.signum is None:
             previous(kind, value, tb)
     return hook
 

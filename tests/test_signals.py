@@ -117,6 +117,30 @@ def test_an_import_error_the_signal_caused_and_native_code_reported_is_quiet(cap
     assert capfd.readouterr().err == ""
 
 
+def test_debris_of_an_interruption_reported_by_native_code_is_quiet(monkeypatch) -> None:
+    """A `__del__` of an object the signal cut short in its `__init__` fails later ("Exception ignored ...",
+    e.g. llvmlite's object cache): after a signal that report says nothing; before one it is reported."""
+    import sys
+    from types import SimpleNamespace
+
+    reported = []
+    monkeypatch.setattr(sys, "unraisablehook", lambda u: reported.append(str(u.exc_value)))
+
+    def report(err):
+        sys.unraisablehook(SimpleNamespace(exc_type=type(err), exc_value=err, exc_traceback=None,
+                                           err_msg="Exception ignored in", object=None))
+
+    with pytest.raises(Interrupted):
+        with handle_signals():
+            report(AttributeError("before any signal"))
+            try:
+                os.kill(os.getpid(), signal.SIGTERM)
+                spin()
+            finally:
+                report(AttributeError("'_ObjectCacheRef' object has no attribute '_ptr'"))
+    assert reported == ["before any signal"]
+
+
 def test_a_second_signal_during_the_clean_up_is_ignored() -> None:
     cleaned = []
     with pytest.raises(Interrupted) as info:
