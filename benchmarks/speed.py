@@ -199,6 +199,13 @@ def worker(root: str) -> int:
     """Serve (command, ...) requests pickled on stdin with the code at `root`; answers pickled on stdout."""
     _isolate(Path(root))
     import depthkit  # noqa: F401  (OpenBLAS single-threaded before numpy does work)
+    import importlib.util
+
+    mode = os.environ.get("DEPTHKIT_SPEED_KERNELS", "auto")
+    if importlib.util.find_spec("depthkit.kernels") is not None:  # old code with compiled kernels: the same mode
+        from depthkit import kernels
+
+        kernels.use_compiled({"compiled": True, "numpy": False, "auto": None}[mode])
     try:
         import torch
 
@@ -230,12 +237,13 @@ def worker(root: str) -> int:
 class OldCode:
     """The baseline worker process (None-safe: `.run` returns None when there is none)."""
 
-    def __init__(self, ref: str):
+    def __init__(self, ref: str, kernels_mode: str = "auto"):
+        """`kernels_mode`: compiled, numpy or auto, for old code that has `depthkit.kernels` (as this process)."""
         self.ref = ref
         self.tmp = tempfile.TemporaryDirectory(prefix="depthkit-baseline-")
         tar = subprocess.run(["git", "-C", str(REPO), "archive", ref], capture_output=True, check=True).stdout
         subprocess.run(["tar", "-x", "-C", self.tmp.name], input=tar, check=True)
-        env = dict(os.environ, OMP_NUM_THREADS="1")
+        env = dict(os.environ, OMP_NUM_THREADS="1", DEPTHKIT_SPEED_KERNELS=kernels_mode)
         self.proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--worker", self.tmp.name],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
         info = self.ask("info", "", None)
@@ -538,7 +546,7 @@ def main(argv: list[str] | None = None) -> int:
     pipes = pipelines(str(SHIPPED_EDNET))
     if args.only:
         pipes = {k: v for k, v in pipes.items() if k in args.only.split(",")}
-    old = None if args.baseline == "none" else OldCode(args.baseline)
+    old = None if args.baseline == "none" else OldCode(args.baseline, args.kernels)
     t_start = time.perf_counter()
     report: dict = {"baseline": args.baseline, "ednet_checkpoint": str(SHIPPED_EDNET.relative_to(REPO)),
                     "pipelines": pipes, "kernels": args.kernels, "load_average_start": os.getloadavg()[0]}
