@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/speed.py [--data ../shared/data/nyu_depth_v2] [--limit N] [--limit-large N]
                                          [--baseline REF|none] [--growth-frames N] [--no-growth]
-                                         [--json PATH] [--plot PATH]
+                                         [--repeat-large N] [--json PATH] [--plot PATH]
 
 Pipelines (built from the shipped files, so the benchmark follows them):
 - `nyu`: `samples/nyu.yaml` (felzenszwalb + guided, no meshes);
@@ -19,7 +19,10 @@ Sections:
 1. Per-stage CPU seconds per frame and accuracy (per-image mean MAE / RMSE over gt > 0) on
    the curated NYU frames: at 304×228 (Ma et al. protocol, 200 samples, seed 0) and at
    640×480 (`protocol none`, 500 samples). Frame after frame, every pipeline runs in turn,
-   so they share the machine's load; ratios come from the same run.
+   so they share the machine's load; ratios come from the same run. At 640×480 (8 frames) each
+   (frame, pipeline, code) runs `--repeat-large` times (default 2) back to back and the least
+   CPU time counts, as `timeit` takes the minimum (runs over 3 s, the paper path, once): on 8 frames one disturbed run moved a
+   pipeline's mean by up to 10 % (two identical segment + predict fronts measured 0.593 and 0.655 s).
 2. Before/after: the same pipelines on the *old code* (`--baseline REF`, default the main
    commit before issue 13's work), extracted with `git archive` into a temporary folder and
    run in a worker process that takes the same frames in turn with this one (interleaved:
@@ -268,8 +271,17 @@ def stage_kind(qualified: str) -> str:
     return qualified.split(".")[0]
 
 
-def compare_run(dataset, samples: int, pipes: dict, old: OldCode | None, label: str) -> dict:
-    """Every pipeline (new, and old when given) on every frame in turn; per-pipeline summaries."""
+#: A (frame, pipeline, code) whose first run takes longer than this (CPU seconds) is not repeated.
+REPEAT_MAX_SECONDS = 3.0
+
+
+def compare_run(dataset, samples: int, pipes: dict, old: OldCode | None, label: str, repeat: int = 1) -> dict:
+    """Every pipeline (new, and old when given) on every frame in turn; per-pipeline summaries.
+
+    With `repeat` > 1 each (frame, pipeline, code) is run that many times back to back and the run
+    with the least CPU time counts (its per-stage times with it): the least disturbed by the rest of
+    the machine, as `timeit` takes the minimum. The depth is the same every time.
+    """
     from depthkit.metrics import compute_metrics
 
     rows: dict[str, dict] = {}
@@ -289,19 +301,28 @@ def compare_run(dataset, samples: int, pipes: dict, old: OldCode | None, label: 
             for side in ("new", "old"):
                 if side == "old" and old is None:
                     continue
-                frame = item.to_frame(samples=samples, seed=0)
                 front = shared_front(name, stages)
-                if side == "new":
-                    res = run_frame(frame, built[name])
-                elif front:
-                    head = run_frame(frame, built[name][:front])
-                    res = old.run(name, stages[front:], frame)
-                    if "error" not in res:
-                        res["stages"] = {**head["stages"], **res["stages"]}
-                        res["cpu"] += head["cpu"]
-                        res["wall"] += head["wall"]
-                else:
-                    res = old.run(name, stages, frame)
+                best = None
+                for _ in range(max(1, repeat)):
+                    frame = item.to_frame(samples=samples, seed=0)
+                    if side == "new":
+                        res = run_frame(frame, built[name])
+                    elif front:
+                        head = run_frame(frame, built[name][:front])
+                        res = old.run(name, stages[front:], frame)
+                        if "error" not in res:
+                            res["stages"] = {**head["stages"], **res["stages"]}
+                            res["cpu"] += head["cpu"]
+                            res["wall"] += head["wall"]
+                    else:
+                        res = old.run(name, stages, frame)
+                    if "error" in res:
+                        break
+                    if best is None or res["cpu"] < best["cpu"]:
+                        best = res
+                    if res["cpu"] > REPEAT_MAX_SECONDS:  # a long run is one sample already (the paper path)
+                        break
+                res = res if "error" in res else best
                 row = rows.setdefault(f"{name}/{side}", {"frames": 0, "stages": {}, "cpu": 0.0, "wall": 0.0,
                                                          "mae": [], "rmse": [], "arap": 0.0, "error": None})
                 if "error" in res:
@@ -524,6 +545,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plot", type=Path, default=None, help="growth plot PNG (default beside --json, else out/)")
     ap.add_argument("--only", default=None, help="comma-separated pipelines (default: all four)")
     ap.add_argument("--skip-large", action="store_true", help="no 640×480 section")
+    ap.add_argument("--repeat-large", type=int, default=2,
+                    help="runs of each 640×480 (frame, pipeline, code); the least CPU counts (default 2)")
     ap.add_argument("--kernels", choices=("compiled", "numpy", "auto"), default="compiled",
                     help="depthkit.kernels in this process: compiled (default, as batch/evaluate run), "
                          "numpy twins, or auto (as a single `depthkit run`)")
@@ -558,8 +581,9 @@ def main(argv: list[str] | None = None) -> int:
         if not args.skip_large:
             n_large = min(args.limit_large, args.limit) if args.limit else args.limit_large
             large = open_dataset(args.data, protocol="none", limit=n_large)
-            res_l = compare_run(large, 500, pipes, old, "640x480")
-            report["640x480"] = {"samples": 500, "frames": len(large), "results": res_l, "ratios": ratios(res_l)}
+            res_l = compare_run(large, 500, pipes, old, "640x480", repeat=args.repeat_large)
+            report["640x480"] = {"samples": 500, "frames": len(large), "repeat": args.repeat_large, "results": res_l,
+                                 "ratios": ratios(res_l)}
     finally:
         if old is not None:
             old.close()
@@ -567,7 +591,8 @@ def main(argv: list[str] | None = None) -> int:
         if key not in report:
             continue
         part = report[key]
-        md += [stage_table(f"{key.replace('x', '×')}, {part['samples']} samples, {part['frames']} frames",
+        best = f", the least CPU of {part['repeat']} runs each" if part.get("repeat", 1) > 1 else ""
+        md += [stage_table(f"{key.replace('x', '×')}, {part['samples']} samples, {part['frames']} frames{best}",
                            part["results"]), ""]
         if old is not None:
             md += [before_after_table(f"Before/after at {key.replace('x', '×')} (old code = {args.baseline})",
