@@ -76,7 +76,8 @@ CRITERIA: dict[str, tuple] = {
     "shape_radius": (2, "segments lose strands thinner than 2·radius+1 pixels and are made one piece each "
                      "(so a lattice mesh of a segment is one piece); 0 = off", 0, 10),
     "max_segments": (255, "cap on the number of objects (more are merged down, with a warning)", 1, 65535),
-    "horizontal_deg": (30.0, "floor/ceiling normals lie within this of gravity (degrees)", 0.0, 90.0),
+    "horizontal_deg": (45.0, "floor/ceiling normals lie within this of gravity (degrees): nearer horizontal than "
+                       "vertical (the prediction tilts sparsely sampled floors)", 0.0, 90.0),
     "vertical_deg": (20.0, "wall normals lie within this of horizontal (degrees)", 0.0, 90.0),
     "wall_texture": (2.0, "largest mean lightness gradient inside a wall region (CIELAB L per pixel): "
                      "painted walls are smooth", 0.0, None),
