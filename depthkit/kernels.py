@@ -19,6 +19,7 @@ in `tests/test_kernels.py`), so which one ran never shows in any output.
 - `recursive_sum_lines`: the recursive (domain-transform) sum along the rows of a 3-D array.
 - `triangle_components`: connected components of a triangle list.
 - `nearest_on_lattice`: nearest point of the same group on an integer pixel lattice.
+- `stable_order`: the stable sort order of integer ids (a counting sort where they are small).
 """
 from __future__ import annotations
 
@@ -79,6 +80,7 @@ def warm_up() -> bool:
     triangle_components(3, np.array([[0, 1, 2]], dtype=np.int64))
     one = np.zeros(1, dtype=np.int64)
     nearest_on_lattice(one, one, one, one + 1, one + 1, one, 2.0, 2, 2)
+    _compiled().counting_order(one, 1)
     return True
 
 
@@ -284,3 +286,34 @@ def nearest_on_lattice_numpy(pu: np.ndarray, pv: np.ndarray, pgroup: np.ndarray,
         if todo.size == 0:
             break
     return out
+
+
+# --- stable_order -------------------------------------------------------------------------------
+
+def stable_order(values: np.ndarray) -> np.ndarray:
+    """`np.argsort(values, kind="stable")` of a 1-D integer array (the same indices from either twin).
+
+    The compiled twin is a counting sort, taken for non-negative ids below 4× the array's length
+    (segment and object ids); the numpy twin sorts int32 where the values fit (radix sort).
+
+    >>> stable_order(np.array([3, 1, 3, 0])).tolist()
+    [3, 1, 0, 2]
+    """
+    values = np.asarray(values)
+    if values.size == 0 or not np.issubdtype(values.dtype, np.integer):
+        return np.argsort(values, kind="stable")
+    lo, hi = int(values.min()), int(values.max())
+    if lo >= 0 and hi < 4 * values.size + 64 and compiled_for(values.size):
+        return _compiled().counting_order(values.astype(np.int64, copy=False), hi + 1)
+    return stable_order_numpy(values, lo, hi)
+
+
+def stable_order_numpy(values: np.ndarray, lo: int | None = None, hi: int | None = None) -> np.ndarray:
+    """The numpy twin of `kernels_numba.counting_order`: a stable argsort, on int32 when the values fit."""
+    values = np.asarray(values)
+    if values.size and values.dtype.itemsize > 4:
+        lo = int(values.min()) if lo is None else lo
+        hi = int(values.max()) if hi is None else hi
+        if -2**31 <= lo and hi < 2**31:
+            values = values.astype(np.int32)
+    return np.argsort(values, kind="stable")

@@ -12,6 +12,7 @@ single-threaded and deterministic.
   of a 3-D array, in place of a Python loop over rows.
 - `triangle_components`: union-find over a triangle list.
 - `nearest_on_lattice`: a search of the pixels within a radius on an integer lattice.
+- `counting_order`: a stable counting sort of small non-negative integers (segment and object ids).
 """
 from __future__ import annotations
 
@@ -268,4 +269,20 @@ def nearest_on_lattice(pu, pv, pgroup, qu, qv, qgroup, radius, width, height):
                     best = i
                     best_d = d2
         out[q] = best
+    return out
+
+
+@njit(cache=True)
+def counting_order(values, n_values):
+    """(N,) int64 indices that sort `values` (N,) int64 in [0, n_values) stably: `np.argsort(kind="stable")`."""
+    starts = np.zeros(n_values + 1, dtype=np.int64)
+    for i in range(values.shape[0]):
+        starts[values[i] + 1] += 1
+    for c in range(n_values):
+        starts[c + 1] += starts[c]
+    out = np.empty(values.shape[0], dtype=np.int64)
+    for i in range(values.shape[0]):
+        v = values[i]
+        out[starts[v]] = i
+        starts[v] += 1
     return out

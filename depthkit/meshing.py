@@ -21,6 +21,8 @@ from functools import cached_property
 
 import numpy as np
 
+from depthkit.kernels import stable_order
+
 
 @dataclass
 class MeshArrays:
@@ -106,20 +108,6 @@ def _jump_ok(tri: np.ndarray, depth_flat: np.ndarray, max_jump: float) -> np.nda
         return np.ones(len(tri), dtype=bool)
     z = depth_flat[tri]
     return z.max(axis=1) <= (1.0 + max_jump) * z.min(axis=1)
-
-
-def stable_order(values: np.ndarray) -> np.ndarray:
-    """`np.argsort(values, kind="stable")` of a 1-D integer array, sorted as int32 when the values fit (radix sort: faster).
-
-    >>> stable_order(np.array([3, 1, 3, 0])).tolist()
-    [3, 1, 0, 2]
-    """
-    values = np.asarray(values)
-    if values.size and values.dtype.itemsize > 4 and np.issubdtype(values.dtype, np.integer):
-        lo, hi = int(values.min()), int(values.max())
-        if -2**31 <= lo and hi < 2**31:
-            values = values.astype(np.int32)
-    return np.argsort(values, kind="stable")
 
 
 def _split_by_object(tri: np.ndarray, owner: np.ndarray) -> dict[int, MeshArrays]:

@@ -178,3 +178,16 @@ def test_a_small_frame_never_imports_numba_and_a_large_one_does():
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["False", "True"]
+
+
+def test_stable_order_twins_give_numpys_stable_argsort():
+    rng = np.random.default_rng(5)
+    for trial in range(30):
+        n = int(rng.integers(0, 400))
+        values = rng.integers(0, int(rng.integers(1, 50)), n) * int(rng.choice([1, 7]))
+        ref = np.argsort(values, kind="stable")
+        assert np.array_equal(compiled.counting_order(values.astype(np.int64), int(values.max(initial=0)) + 1), ref)
+        assert np.array_equal(kernels.stable_order_numpy(values), ref)
+        assert np.array_equal(kernels.stable_order(values), ref)
+    wide = np.array([5, -3, 2**40, 5])  # negative and huge ids: the numpy sort
+    assert np.array_equal(kernels.stable_order(wide), np.argsort(wide, kind="stable"))

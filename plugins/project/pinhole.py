@@ -29,7 +29,8 @@ import numpy as np
 from depthkit.camera import backproject_pixels
 from depthkit.errors import DataError
 from depthkit.frame import Frame
-from depthkit.meshing import object_map, stable_order
+from depthkit.kernels import stable_order
+from depthkit.meshing import object_map
 from depthkit.plugin import Param, Plugin
 from depthkit.registry import register
 
