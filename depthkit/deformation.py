@@ -155,14 +155,7 @@ def ratio_field(u: np.ndarray, v: np.ndarray, ratio: np.ndarray, shape: tuple[in
     pixel, computed by the compiled `depthkit.kernels.idw_log_field`), so it is 1 where
     nothing is known only when no sample exists at all.
     """
-    h, w = shape
-    ratio = np.asarray(ratio, dtype=np.float64).ravel()
-    if ratio.size == 0:
-        return np.ones((h, w))
-    from depthkit.kernels import idw_log_field
-
-    return idw_log_field(np.asarray(u, dtype=np.float64).ravel(), np.asarray(v, dtype=np.float64).ravel(),
-                         np.log(ratio), int(h), int(w), int(min(neighbours, ratio.size)), 0.5)
+    return np.asarray(RatioField(u, v, ratio, shape, neighbours))
 
 
 class RatioField:
@@ -510,7 +503,8 @@ def arap_by_component(vertices: np.ndarray, triangles: np.ndarray, anchor_idx: n
     (a repeated index keeps its last target, as Open3D does). Returns (new V×3 vertices,
     (V,) bool "moved by ARAP"). A component whose solve fails or leaves a collapsed/NaN
     vertex is returned unchanged (counted in `stats`). A component whose anchors are all met
-    already (within `MET_ULPS` float32 steps of its depth, at least 1e-7 m) is not solved: the input is ARAP's solution. With `pixels` ((V,)
+    already (within `MET_ULPS` float32 steps of their depth, at least 1e-7 m) is not solved:
+    the input is ARAP's solution. With `pixels` ((V,)
     flat pixel per vertex), `width` and `coarse_pixels` > 0, a lattice component of more
     than `COARSE_MIN_VERTICES` vertices is deformed on a sub-lattice of spacing up to
     `coarse_pixels` px and its displacement carried to every vertex (`_coarse_arap`).
