@@ -227,13 +227,15 @@ def nearest_own(points: np.ndarray, point_group: np.ndarray, query: np.ndarray, 
 
 def nearest_own_pixels(points: np.ndarray, point_group: np.ndarray, query: np.ndarray, query_group: np.ndarray,
                        radius: float, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """`nearest_own` for (N,) / (Q,) flat pixel indices (v·W + u, all ≥ 0) of an H×W frame: the same answer.
+    """`nearest_own` for (N,) / (Q,) flat pixel indices (v·W + u) of an H×W frame: the same answer.
 
-    The compiled lattice search gets the frame's columns and rows directly (no coordinate stacks or bounds).
+    The compiled lattice search gets the frame's columns and rows directly (no coordinate stacks or
+    bounds); indices outside the frame go to `nearest_own`, which takes any coordinates.
     """
     h, w = shape
     points, query = np.asarray(points, dtype=np.int64), np.asarray(query, dtype=np.int64)
-    if len(points) and len(query) and radius <= 16:
+    inside = all(a.size == 0 or (int(a.min()) >= 0 and int(a.max()) < h * w) for a in (points, query))
+    if len(points) and len(query) and radius <= 16 and inside:  # the compiled search indexes the frame's pixels
         from depthkit.kernels import nearest_on_lattice
 
         j = nearest_on_lattice(points % w, points // w, np.asarray(point_group, np.int64), query % w, query // w,

@@ -447,3 +447,21 @@ def test_small_components_solved_in_one_call_equal_one_by_one(monkeypatch):
     assert np.array_equal(batched[1], alone[1]) and batched[1].all()
     assert np.abs(batched[0] - alone[0]).max() < 1e-9
     assert np.abs(batched[0][anchors] - targets).max() < 1e-6
+
+
+def test_nearest_own_pixels_matches_nearest_own_and_takes_indices_outside_the_frame():
+    from depthkit.geometry import nearest_own, nearest_own_pixels
+
+    rng = np.random.default_rng(4)
+    h, w = 30, 40
+    pts = rng.choice(h * w, 200, replace=False)
+    group = rng.integers(0, 3, pts.size)
+    query = rng.integers(0, h * w, 150)
+    qgroup = rng.integers(0, 3, query.size)
+    xy = lambda f: np.stack([f % w, f // w], axis=1)  # noqa: E731
+    ref = nearest_own(xy(pts), group, xy(query), qgroup, 3.0)
+    got = nearest_own_pixels(pts, group, query, qgroup, 3.0, (h, w))
+    assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
+    far = np.append(pts, h * w + 5)  # a vertex index past the frame (e.g. stale pixels): no out-of-bounds read
+    got = nearest_own_pixels(far, np.append(group, 99), query, qgroup, 3.0, (h, w))  # a group no query has
+    assert np.array_equal(got[1], ref[1])
