@@ -175,10 +175,6 @@ class RatioField:
         # shared by every astype view: the values computed so far (NaN = not yet)
         self._cache = _cache if _cache is not None else {"values": None}
 
-    @property
-    def ndim(self) -> int:
-        return 2
-
     def astype(self, dtype) -> "RatioField":
         u, v, ratio, k = self._inputs
         return RatioField(u, v, ratio, self.shape, k, dtype, self._cache)

@@ -63,12 +63,12 @@ def pixel_rays(intrinsics: Intrinsics):
     """
     import open3d as o3d
 
-    key = (intrinsics.raycast_intrinsic_matrix().tobytes(), intrinsics.width, intrinsics.height)
+    k = intrinsics.raycast_intrinsic_matrix()
+    key = (k.tobytes(), intrinsics.width, intrinsics.height)
     rays = _RAYS.get(key)
     if rays is None:
         rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-            o3d.core.Tensor(intrinsics.raycast_intrinsic_matrix()), o3d.core.Tensor(np.eye(4)),
-            intrinsics.width, intrinsics.height)
+            o3d.core.Tensor(k), o3d.core.Tensor(np.eye(4)), intrinsics.width, intrinsics.height)
         while len(_RAYS) >= 4:
             _RAYS.pop(next(iter(_RAYS)))
         _RAYS[key] = rays

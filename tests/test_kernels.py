@@ -39,23 +39,33 @@ def test_idw_log_field_is_the_exact_k_nearest_weighted_mean(h, w, n, k, kind):
     pu, pv = idw_points(rng, h, w, n, kind)
     logr = rng.normal(0, 0.1, n)
     ref = idw_reference(pu, pv, logr, h, w, k)
-    got = compiled.idw_log_field(pu, pv, logr, h, w, k, 0.5, np.ones((h, w), bool))
+    got = whole_field(pu, pv, logr, h, w, k)
     assert np.allclose(got, ref, rtol=1e-12, atol=0)  # the reference sums pairwise: not the same bits
     assert np.array_equal(kernels.idw_log_field_numpy(pu, pv, logr, h, w, k, 0.5), got)
+
+
+def random_field(rng, trial: int, side: int, points: int, neighbours: int):
+    """(h, w, k, pu, pv, logr) of a random frame of up to `side` pixels a side and `points` points, kinds in turn."""
+    h, w = (int(a) for a in rng.integers(1, side, 2))
+    n = int(min(rng.integers(1, points), h * w))
+    k = int(rng.integers(1, min(n, neighbours) + 1))
+    pu, pv = idw_points(rng, h, w, n, ("pixels", "float", "lattice")[trial % 3])
+    return h, w, k, pu, pv, rng.normal(0, 0.3, n)
+
+
+def whole_field(pu, pv, logr, h, w, k):
+    """The compiled kernel over every pixel (an all-True mask)."""
+    return compiled.idw_log_field(pu, pv, logr, h, w, k, 0.5, np.ones((h, w), bool))
 
 
 def test_idw_log_field_twins_agree_bit_for_bit_on_random_frames():
     rng = np.random.default_rng(7)
     for trial in range(40):
-        h, w = (int(a) for a in rng.integers(1, 50, 2))
-        n = int(min(rng.integers(1, 150), h * w))
-        k = int(rng.integers(1, min(n, 12) + 1))
-        pu, pv = idw_points(rng, h, w, n, ("pixels", "float", "lattice")[trial % 3])
-        logr = rng.normal(0, 0.3, n)
-        logr[rng.random(n) < 0.1] = 0.0  # exact ratios of 1
-        a = compiled.idw_log_field(pu, pv, logr, h, w, k, 0.5, np.ones((h, w), bool))
+        h, w, k, pu, pv, logr = random_field(rng, trial, 50, 150, 12)
+        logr[rng.random(logr.size) < 0.1] = 0.0  # exact ratios of 1
+        a = whole_field(pu, pv, logr, h, w, k)
         b = kernels.idw_log_field_numpy(pu, pv, logr, h, w, k, 0.5)
-        assert np.array_equal(a, b), (trial, h, w, n, k)
+        assert np.array_equal(a, b), (trial, h, w, logr.size, k)
 
 
 def test_idw_log_field_twins_agree_on_a_sample_sized_frame():
@@ -64,19 +74,15 @@ def test_idw_log_field_twins_agree_on_a_sample_sized_frame():
     pu, pv = idw_points(rng, 240, 320, 300, "pixels")
     logr = rng.normal(0, 0.1, 300)
     assert np.array_equal(kernels.idw_log_field_numpy(pu, pv, logr, 240, 320, 8, 0.5),
-                          compiled.idw_log_field(pu, pv, logr, 240, 320, 8, 0.5, np.ones((240, 320), bool)))
+                          whole_field(pu, pv, logr, 240, 320, 8))
 
 
 def test_idw_log_field_on_a_mask_gives_the_whole_fields_bits_there():
     rng = np.random.default_rng(11)
     for trial in range(12):
-        h, w = (int(a) for a in rng.integers(1, 60, 2))
-        n = int(min(rng.integers(1, 120), h * w))
-        k = int(rng.integers(1, min(n, 9) + 1))
-        pu, pv = idw_points(rng, h, w, n, ("pixels", "float", "lattice")[trial % 3])
-        logr = rng.normal(0, 0.3, n)
+        h, w, k, pu, pv, logr = random_field(rng, trial, 60, 120, 9)
         mask = rng.random((h, w)) < (0.02, 0.3, 0.9)[trial % 3]
-        whole = compiled.idw_log_field(pu, pv, logr, h, w, k, 0.5, np.ones((h, w), bool))
+        whole = whole_field(pu, pv, logr, h, w, k)
         for part in (compiled.idw_log_field(pu, pv, logr, h, w, k, 0.5, mask),
                      kernels.idw_log_field_numpy(pu, pv, logr, h, w, k, 0.5, mask)):
             assert np.array_equal(part[mask], whole[mask]), trial
