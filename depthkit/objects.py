@@ -30,7 +30,9 @@
    (across a discontinuity, or into a structure they do not face as, last);
 7. more than `max_segments` regions: the most similar neighbours merge until the cap holds;
 8. a floor or ceiling segment whose samples mostly lie off its level (`structure_samples`) is renamed
-   `object`: merging can grow a small ceiling region across a pillar or a wall panel;
+   `object`: merging can grow a small ceiling region across a pillar or a wall panel; an `object`
+   segment whose samples mostly lie on the floor or the ceiling (`structure_vote`) takes that name
+   (`level_names_from_samples`);
 9. shapes are regularised (`regularise_shapes`, `shape_radius`): strands thinner than 2r+1 pixels go to
    the nearest segment and every segment is one connected piece, so its lattice mesh is one piece;
 10. a segment whose depth steps inside it (4-neighbours stepping more than `split_jump` × the
@@ -116,7 +118,7 @@ ObjectCriteria.__module__ = __name__
 
 OBJECT_DEFAULTS = ObjectCriteria()
 
-#: The structures `unname_off_plane` checks: one height each, so a region spanning heights is none of them.
+#: The structures `level_names_from_samples` checks: one height each, so a region spanning heights is none of them.
 LEVEL_NAMES = ("floor", "ceiling")
 
 
@@ -308,7 +310,8 @@ def segment_objects(rgb: np.ndarray, sparse: np.ndarray, intrinsics: Intrinsics,
         _inherit_names(graph.history[start:], names)
     labels, out_names = _final_labels(graph, seg0, names)
     if layout.planes:
-        info["unnamed_off_plane"] = unname_off_plane(labels, out_names, layout.planes, sample_points, vs * w + us, c)
+        info["unnamed_off_plane"], info["named_on_plane"] = level_names_from_samples(
+            labels, out_names, layout.planes, sample_points, vs * w + us, c)
         if c.merge_named > 0:
             labels, out_names, info["merged_named"] = merge_named_neighbours(
                 labels, out_names, colour_lab(rgb), points, sparse > 0, jump, c.merge_named)
@@ -412,37 +415,50 @@ def _assign_structures(graph: RegionGraph, labels: np.ndarray, structure: np.nda
     return plane_of
 
 
-def unname_off_plane(labels: np.ndarray, names: dict[int, str], planes: list, sample_points: np.ndarray,
-                     sample_pixels: np.ndarray, c: ObjectCriteria) -> int:
-    """Rename `object` (in `names`, in place) the floor/ceiling segments whose samples lie off their level.
+def level_names_from_samples(labels: np.ndarray, names: dict[int, str], planes: list, sample_points: np.ndarray,
+                             sample_pixels: np.ndarray, c: ObjectCriteria) -> tuple[int, int]:
+    """Floor/ceiling names (`LEVEL_NAMES`) checked against the measured samples; `names` is updated in place.
 
-    A segment named floor or ceiling (`LEVEL_NAMES`) holding at least `min_samples` samples
-    (`sample_points` M×3 metres at flat pixel indices `sample_pixels`) keeps its name only when
-    `structure_samples` of them lie (within the plane tolerance) on its plane in `planes`: the
-    samples are measured, the prediction between them and the merges built on it are not. Walls
-    are not checked: on the 12 tuned frames that cost wall recall 0.74 -> 0.66 for +0.01 precision.
-    Returns the number renamed.
+    Only segments holding at least `min_samples` samples (`sample_points` M×3 metres at flat pixel
+    indices `sample_pixels`) are checked; the samples are measured, the prediction between them
+    and the merges built on it are not. Returns (renamed, named):
+    - a segment named floor or ceiling keeps its name only when `structure_samples` of its samples
+      lie (within the plane tolerance) on its plane in `planes`, else it becomes `object`: merging
+      can grow a small ceiling region across a pillar or a wall panel;
+    - an `object` segment takes the name of the floor or ceiling plane that holds `structure_vote`
+      of its samples (the rule `_assign_structures` applies to colour regions, applied again after
+      the merges): a ceiling region whose prediction tilts away from the level, or that grew out
+      of regions with too few samples each, is ceiling by its samples.
+    Walls are neither unnamed nor named this way: unnaming on the 12 tuned frames cost wall recall
+    0.74 -> 0.66 for +0.01 precision, and naming cost 0.02 precision (0.57 -> 0.55) on all 34 frames.
     """
     from depthkit.gravity import _tolerance
 
-    if not len(sample_points):
-        return 0
+    levels = [(j, p) for j, p in enumerate(planes) if p.name in LEVEL_NAMES]
+    if not len(sample_points) or not levels:
+        return 0, 0
     at = labels.ravel()[sample_pixels]
     tol = _tolerance(sample_points[:, 2], c)
-    on = {j: np.abs(p.distance(sample_points)) <= tol for j, p in enumerate(planes)}
-    renamed = 0
+    on = {j: np.abs(p.distance(sample_points)) <= tol for j, p in levels}
+    renamed = named = 0
     for sid, name in list(names.items()):
-        if name not in LEVEL_NAMES:
+        if name not in LEVEL_NAMES and name != "object":
             continue
         mine = at == sid
         held = int(np.count_nonzero(mine))
         if held < c.min_samples:
             continue
-        best = max((np.count_nonzero(on[j] & mine) for j, p in enumerate(planes) if p.name == name), default=0)
-        if best < c.structure_samples * held:
-            names[sid] = "object"
-            renamed += 1
-    return renamed
+        votes = {j: int(np.count_nonzero(on[j] & mine)) for j, _ in levels}
+        if name in LEVEL_NAMES:
+            if max((votes[j] for j, p in levels if p.name == name), default=0) < c.structure_samples * held:
+                names[sid] = "object"
+                renamed += 1
+        else:
+            j = max(votes, key=votes.get)
+            if votes[j] >= c.structure_vote * held:
+                names[sid] = planes[j].name
+                named += 1
+    return renamed, named
 
 
 def merge_named_neighbours(labels: np.ndarray, names: dict[int, str], lab: np.ndarray, points: np.ndarray,

@@ -196,7 +196,7 @@ def test_shapes_lose_thin_strands_and_are_one_piece_each() -> None:
 
 def test_a_ceiling_whose_samples_lie_off_its_level_is_renamed() -> None:
     from depthkit.gravity import Plane
-    from depthkit.objects import OBJECT_DEFAULTS, unname_off_plane
+    from depthkit.objects import OBJECT_DEFAULTS, level_names_from_samples
 
     ceiling = Plane("ceiling", np.array([0.0, 1.0, 0.0]), np.array([0.0, -1.2, 0.0]))  # 1.2 m above the camera
     labels = np.repeat(np.array([[1, 2, 3]], dtype=np.int32), 4, axis=0)  # three segments, one column each
@@ -208,8 +208,34 @@ def test_a_ceiling_whose_samples_lie_off_its_level_is_renamed() -> None:
             pixels.append(r * 3 + sid - 1)
             points.append([0.3, ys[r], 3.0])
     names = {1: "ceiling", 2: "ceiling", 3: "ceiling"}
-    renamed = unname_off_plane(labels, names, [ceiling], np.array(points), np.array(pixels), OBJECT_DEFAULTS)
-    assert renamed == 1 and names == {1: "ceiling", 2: "object", 3: "ceiling"}
+    counts = level_names_from_samples(labels, names, [ceiling], np.array(points), np.array(pixels), OBJECT_DEFAULTS)
+    assert counts == (1, 0) and names == {1: "ceiling", 2: "object", 3: "ceiling"}
+
+
+def test_an_object_whose_samples_lie_on_a_level_takes_its_name() -> None:
+    from depthkit.gravity import Plane
+    from depthkit.objects import OBJECT_DEFAULTS, level_names_from_samples
+
+    down = np.array([0.0, 1.0, 0.0])
+    floor = Plane("floor", -down, np.array([0.0, 1.3, 0.0]))      # 1.3 m below the camera
+    ceiling = Plane("ceiling", down, np.array([0.0, -1.2, 0.0]))  # 1.2 m above it
+    wall = Plane("wall", np.array([0.0, 0.0, -1.0]), np.array([0.0, 0.0, 3.0]))
+    labels = np.repeat(np.array([[1, 2, 3, 4, 5]], dtype=np.int32), 4, axis=0)  # five segments, one column each
+    heights = {1: [-1.2, -1.2, -1.21, -0.6],  # 3 of 4 samples on the ceiling: ceiling
+               2: [1.3, 1.31, 1.3],           # all on the floor: floor
+               3: [-1.2, -1.2, 0.0, 0.5],     # half on the ceiling: stays an object
+               4: [1.3, 1.3],                 # too few samples to decide: stays an object
+               5: [0.0, 0.3, 0.6, 0.9]}       # on the wall plane (z = 3 m), which this pass does not name
+    pixels, points = [], []
+    for sid, ys in heights.items():
+        for r, y in enumerate(ys):
+            pixels.append(r * 5 + sid - 1)
+            points.append([0.3, y, 3.0])
+    names = {k: "object" for k in heights}
+    counts = level_names_from_samples(labels, names, [floor, ceiling, wall], np.array(points), np.array(pixels),
+                                      OBJECT_DEFAULTS)
+    assert counts == (0, 2)
+    assert names == {1: "ceiling", 2: "floor", 3: "object", 4: "object", 5: "object"}
 
 
 def test_merge_named_makes_the_two_walls_one_object(room_result) -> None:
