@@ -42,6 +42,8 @@ class TrainConfig:
     edge_cache: str | None = None        # folder of the semantic-edge cache (default out_dir/edge_cache; share it between runs)
     crop: list[int] = field(default_factory=lambda: [304, 228])  # network input (width, height), pixels
     patch: list[int] | None = None       # train on a random [width, height] window of each crop (CPU budgets); validation sees the whole crop
+    bn_recalibrate: int = 0              # before each validation, BatchNorm statistics recomputed on N whole training crops
+                                         # (depthkit.training.batchnorm; for patch-trained models); 0 = keep the running ones
     augment: bool | dict[str, Any] = True
     optimizer: str = "sgd"               # sgd | adam
     lr: float = 0.01
@@ -130,6 +132,8 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
     if cfg.patch is not None and not (isinstance(cfg.patch, list) and len(cfg.patch) == 2 and all(
             isinstance(x, int) and 8 <= x for x in cfg.patch) and cfg.patch[0] <= cfg.crop[0] and cfg.patch[1] <= cfg.crop[1]):
         raise UsageError(f"{where}: patch must be null or [width, height] within the crop {cfg.crop!r}, got {cfg.patch!r}")
+    if isinstance(cfg.bn_recalibrate, bool) or not isinstance(cfg.bn_recalibrate, int) or cfg.bn_recalibrate < 0:
+        raise UsageError(f"{where}: bn_recalibrate must be an integer ≥ 0 (training frames; 0 = off), got {cfg.bn_recalibrate!r}")
     for key in ("batch_size", "epochs", "lr_step"):
         if not isinstance(getattr(cfg, key), int) or getattr(cfg, key) < 1:
             raise UsageError(f"{where}: {key} must be a positive integer, got {getattr(cfg, key)!r}")

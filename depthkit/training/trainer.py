@@ -167,6 +167,12 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
         barrier(dist)
     train_set = FrameBatches(source, train_idx, cfg, True, edge_cache, uses_prior, prior_cache, model.prior)
     val_set = FrameBatches(source, val_idx, cfg, False, None, uses_prior, prior_cache, model.prior)
+    calib_set = None
+    if cfg.bn_recalibrate:  # whole crops of training frames, augmented as in training (no patch)
+        import dataclasses
+
+        calib_set = FrameBatches(source, _evenly(train_idx, cfg.bn_recalibrate), dataclasses.replace(cfg, patch=None),
+                                 True, None, uses_prior, prior_cache, model.prior)
     if cfg.optimizer == "sgd":
         opt = torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
     else:
@@ -245,6 +251,13 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
                 count += 1
                 bar.step(loss=total / count)
         sched.step()
+        if calib_set is not None:  # every rank: the weights (and so the statistics) stay equal across ranks
+            from depthkit.training.batchnorm import recalibrate_batchnorm
+
+            calib_set.set_epoch(epoch)
+            n = len(calib_set)
+            recalibrate_batchnorm(model, loader(calib_set, [list(range(i, min(i + cfg.batch_size, n)))
+                                                            for i in range(0, n, cfg.batch_size)]), device)
         if dist.main:
             val = evaluate_batches(model, loader(val_set, [[i] for i in range(len(val_set))]), device) if val_idx else {}
             row = {"epoch": epoch + 1, "train_loss": total / max(count, 1), "lr": opt.param_groups[0]["lr"],
