@@ -1,7 +1,7 @@
 """Is there a correction of the guided prior to learn from 3 training scenes? A per-pixel boosted-tree probe (issue 14).
 
     .venv/bin/python -m pip install scikit-learn   # this probe only; not a depthkit dependency
-    .venv/bin/python benchmarks/ednet_boosted.py CONFIG [--draws 2] [--pixels 1000] [--limit N] [--json PATH] [--no-test]
+    .venv/bin/python benchmarks/ednet_boosted.py CONFIG [--draws 2] [--pixels 1000] [--limit N] [--json PATH] [--no-test] [--by-scenes]
 
 CONFIG is a training config (`samples/nyu-ednet-aux-train.yaml`): its data, scene-wise split,
 validation frames and prior cache (felzenszwalb → guided, K cached draws per training frame) are used.
@@ -17,7 +17,9 @@ loss; the output is guided · exp(prediction).
 3. the same features and target for a per-pixel MLP in PyTorch (2×64 hidden units, Adam), scored
    on validation after every epoch: the network's counterpart of the trees;
 4. unless `--no-test`, the chosen tree model scored once on the curated NYU test frames, applied to
-   `samples/nyu.yaml`'s prediction (200 samples, seed 0).
+   `samples/nyu.yaml`'s prediction (200 samples, seed 0);
+5. with `--by-scenes`, the chosen setting refitted on every subset of the training scenes with the same
+   number of rows (the smallest subset's), scored on validation: does the gain grow with the scene count?
 Prints Markdown tables on stdout, progress on stderr; `--json PATH` writes every figure.
 """
 from __future__ import annotations
@@ -123,6 +125,30 @@ def mlp_curve(x: np.ndarray, y: np.ndarray, val: list[tuple], epochs: int, seed:
     return out
 
 
+def by_scenes(x: np.ndarray, y: np.ndarray, row_scenes: np.ndarray, val: list[tuple], setting: dict,
+              seed: int) -> list[dict]:
+    """Validation scores of `setting` fitted on every subset of the training scenes, each on the same number of rows."""
+    import itertools
+
+    from sklearn.ensemble import HistGradientBoostingRegressor
+
+    scenes = sorted(set(row_scenes.tolist()))
+    subsets = [c for k in range(1, len(scenes) + 1) for c in itertools.combinations(scenes, k)]
+    rows = min(int(np.isin(row_scenes, c).sum()) for c in subsets)
+    rng = np.random.default_rng(seed)
+    out = []
+    for subset in subsets:
+        pick = rng.choice(np.flatnonzero(np.isin(row_scenes, subset)), rows, replace=False)
+        model = HistGradientBoostingRegressor(loss="absolute_error", learning_rate=setting["learning_rate"],
+                                              max_iter=setting["trees"], max_leaf_nodes=setting["leaves"],
+                                              min_samples_leaf=setting["min_leaf"], random_state=seed)
+        model.fit(x[pick], y[pick])
+        out.append({"scenes": list(subset), "rows": rows, **scores(model.predict, val)})
+        print(f"ednet_boosted: {len(subset)} scene(s) {', '.join(subset)}: validation MAE ×{out[-1]['mae_ratio']:.4f}",
+              file=sys.stderr, flush=True)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("config", help="training config: data, scene-wise split, validation frames and prior cache")
@@ -132,6 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--limit", type=int, default=None, help="at most N training and N validation frames (evenly spaced)")
     ap.add_argument("--test-data", default=None, help="curated NYU frames (default $DEPTHKIT_DATA/nyu_depth_v2)")
     ap.add_argument("--no-test", action="store_true", help="validation only")
+    ap.add_argument("--by-scenes", action="store_true", help="refit on every subset of the training scenes (equal rows)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     try:
@@ -164,7 +191,8 @@ def main(argv: list[str] | None = None) -> int:
 
     rng = np.random.default_rng(cfg.seed)
     t0 = time.perf_counter()
-    xs, ys = [], []
+    xs, ys, row_scenes = [], [], []
+    scene_of = dict(zip(range(len(source)), (scene for _, scene in item_keys(source))))
     for n, index in enumerate(train_idx):
         for draw in range(min(args.draws, cache.draws)):
             rgb, sparse, prior, gt = cached(index, draw)
@@ -172,6 +200,7 @@ def main(argv: list[str] | None = None) -> int:
             valid = np.flatnonzero(gt.ravel() > 0)
             pick = rng.choice(valid, min(args.pixels, len(valid)), replace=False)
             xs.append(feats[pick])
+            row_scenes += [str(scene_of[index])] * len(pick)
             ys.append(np.log(gt.ravel()[pick] / np.maximum(prior.ravel()[pick], 1e-3)))
         if (n + 1) % 100 == 0 or n + 1 == len(train_idx):
             print(f"ednet_boosted: features of {n + 1}/{len(train_idx)} training frames {time.perf_counter() - t0:.0f} s",
@@ -197,6 +226,8 @@ def main(argv: list[str] | None = None) -> int:
             best, best_model = row, model
     result["chosen"] = {k: best[k] for k in ("learning_rate", "trees", "leaves", "min_leaf")}
     result["mlp"] = mlp_curve(x, y, val, args.mlp_epochs, cfg.seed)
+    if args.by_scenes:
+        result["by_scenes"] = by_scenes(x, y, np.array(row_scenes), val, best, cfg.seed)
     if not args.no_test:
         import os
 
@@ -223,6 +254,15 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['mae']:.5f} ({r['mae_ratio']:.4f}) | {r['rmse']:.4f} ({r['rmse_ratio']:.4f}) |")
     for r in result["mlp"]:
         print(f"| MLP, epoch {r['epoch']} | {r['mae']:.5f} ({r['mae_ratio']:.4f}) | {r['rmse']:.4f} ({r['rmse_ratio']:.4f}) |")
+    if "by_scenes" in result:
+        print(f"\n| training scenes ({result['by_scenes'][0]['rows']:,} rows each) | validation MAE (× prior) | "
+              "validation RMSE (× prior) |\n|---|---|---|")
+        for r in result["by_scenes"]:
+            print(f"| {', '.join(r['scenes'])} | {r['mae']:.5f} ({r['mae_ratio']:.4f}) | {r['rmse']:.4f} ({r['rmse_ratio']:.4f}) |")
+        for k in sorted({len(r["scenes"]) for r in result["by_scenes"]}):
+            mean = np.mean([r["mae_ratio"] for r in result["by_scenes"] if len(r["scenes"]) == k])
+            print(f"\n{k} scene(s): mean validation MAE ×{mean:.4f}", end="")
+        print()
     if "test" in result:
         r = result["test"]
         print(f"\nChosen on validation: {result['chosen']}. Once on the {r['frames']} curated test frames, applied to "

@@ -42,6 +42,8 @@ class TrainConfig:
     edge_cache: str | None = None        # folder of the semantic-edge cache (default out_dir/edge_cache; share it between runs)
     crop: list[int] = field(default_factory=lambda: [304, 228])  # network input (width, height), pixels
     patch: list[int] | None = None       # train on a random [width, height] window of each crop (CPU budgets); validation sees the whole crop
+    init: str | None = None              # start from this checkpoint's weights (same model spec) with a fresh optimiser
+                                         # and schedule: fine-tuning after pre-training (resume continues a run instead)
     bn_recalibrate: int = 0              # before each validation, BatchNorm statistics recomputed on N whole training crops
                                          # (depthkit.training.batchnorm; for patch-trained models); 0 = keep the running ones
     augment: bool | dict[str, Any] = True
@@ -139,7 +141,11 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
             raise UsageError(f"{where}: {key} must be a positive integer, got {getattr(cfg, key)!r}")
     if not (0.0 <= float(cfg.val_fraction) < 1.0):
         raise UsageError(f"{where}: val_fraction must be in [0, 1), got {cfg.val_fraction!r}")
+    if cfg.init is not None and not isinstance(cfg.init, str):
+        raise UsageError(f"{where}: init must be the path of a checkpoint or null, got {cfg.init!r}")
     if base is not None:
+        if cfg.init and not Path(cfg.init).is_absolute() and (base / cfg.init).exists():
+            cfg.init = str((base / cfg.init).resolve())
         if cfg.data and not Path(cfg.data).is_absolute():
             cfg.data = str((base / cfg.data).resolve()) if (base / cfg.data).exists() else cfg.data
     return cfg

@@ -122,6 +122,17 @@ def _resume_state(path: Path, spec: dict[str, Any]) -> dict[str, Any]:
     return data
 
 
+def _init_state(path: Path, spec: dict[str, Any]) -> dict[str, Any]:
+    """The weights of checkpoint `path` for a model of `spec` (the `init` key); one-line errors otherwise."""
+    from depthkit.models.checkpoint import read_checkpoint
+    from depthkit.models.net import normalise_spec
+
+    data = read_checkpoint(path)  # names the file when it is missing or damaged
+    if normalise_spec(data["spec"]) != spec:
+        raise DataError(f"init: checkpoint {path}: its model spec differs from the config's 'model' (init needs the same architecture)")
+    return data["state_dict"]
+
+
 def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: bool | str | Path = False) -> dict[str, Any]:
     """Train; returns {"best": metrics, "last_epoch", "out_dir", "best_path", "last_path", "weights_checksum", ...}.
 
@@ -184,6 +195,8 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
 
     start_epoch, best, rows, elapsed0 = 0, math.inf, [], 0.0
+    if cfg.init and not resume:
+        model.load_state_dict(_init_state(Path(cfg.init), model.spec))
     if resume:
         path = out / "last.pt" if resume is True else Path(resume)
         state = _resume_state(path, model.spec)

@@ -203,3 +203,23 @@ def test_blend_model_with_aux_inputs_trains_and_predicts_from_its_checkpoint(tmp
     items = FrameBatches(data, [0, 1], full, True, None, True, cache_for_config(full, loaded.prior))
     item = items[0]
     np.testing.assert_array_equal(item["aux"].numpy(), aux_inputs(item["sparse"][0].numpy(), model["aux_inputs"]))
+
+
+def test_init_starts_from_a_checkpoint_with_a_fresh_optimiser(tmp_path):
+    data = SyntheticDataset(8, width=56, height=40)
+    first = train(_cfg(tmp_path, epochs=1), dataset=data)
+    init = str(tmp_path / "run" / "best.pt")
+    # epoch 1 of a run started from the checkpoint begins where that checkpoint ended, so its first
+    # validation differs from a run from scratch, and its own epoch count starts at 1
+    tuned = train(_cfg(tmp_path, epochs=1, out_dir=str(tmp_path / "tuned"), init=init), dataset=data)
+    scratch = train(_cfg(tmp_path, epochs=1, out_dir=str(tmp_path / "scratch")), dataset=data)
+    assert [r["epoch"] for r in tuned["rows"]] == [1]
+    assert scratch["weights_checksum"] == pytest.approx(first["weights_checksum"], rel=1e-9)
+    assert tuned["weights_checksum"] != pytest.approx(scratch["weights_checksum"], rel=1e-9)
+    with pytest.raises(DataError, match="init needs the same architecture") as err:
+        train(_cfg(tmp_path, out_dir=str(tmp_path / "other"), init=init, model={**TINY, "base_width": 8}), dataset=data)
+    assert "\n" not in str(err.value)
+    with pytest.raises(DataError, match="nope.pt"):
+        train(_cfg(tmp_path, out_dir=str(tmp_path / "missing"), init=str(tmp_path / "nope.pt")), dataset=data)
+    with pytest.raises(UsageError, match="init"):
+        train(_cfg(tmp_path, init=3), dataset=data)
