@@ -110,27 +110,22 @@ class _MetricsLog:
         write_text_atomic(self.out / "metrics.json", json.dumps({**summary, "epochs": self.rows}, indent=2, default=str))
 
 
-def _resume_state(path: Path, spec: dict[str, Any]) -> dict[str, Any]:
-    from depthkit.models.checkpoint import read_checkpoint
-    from depthkit.models.net import normalise_spec
-
-    data = read_checkpoint(path)
-    if normalise_spec(data["spec"]) != spec:  # normalised: keys added since the checkpoint take their defaults
-        raise DataError(f"checkpoint {path}: its model spec differs from the config's 'model' (resume needs the same architecture)")
-    if "training_state" not in data:
-        raise DataError(f"checkpoint {path}: holds no training state (an exported model); cannot resume from it")
-    return data
-
-
-def _init_state(path: Path, spec: dict[str, Any]) -> dict[str, Any]:
-    """The weights of checkpoint `path` for a model of `spec` (the `init` key); one-line errors otherwise."""
+def _matching_checkpoint(path: Path, spec: dict[str, Any], use: str) -> dict[str, Any]:
+    """Checkpoint `path` when its model spec is `spec` (`use`: resume or init, named in the one-line error)."""
     from depthkit.models.checkpoint import read_checkpoint
     from depthkit.models.net import normalise_spec
 
     data = read_checkpoint(path)  # names the file when it is missing or damaged
-    if normalise_spec(data["spec"]) != spec:
-        raise DataError(f"init: checkpoint {path}: its model spec differs from the config's 'model' (init needs the same architecture)")
-    return data["state_dict"]
+    if normalise_spec(data["spec"]) != spec:  # normalised: keys added since the checkpoint take their defaults
+        raise DataError(f"checkpoint {path}: its model spec differs from the config's 'model' ({use} needs the same architecture)")
+    return data
+
+
+def _resume_state(path: Path, spec: dict[str, Any]) -> dict[str, Any]:
+    data = _matching_checkpoint(path, spec, "resume")
+    if "training_state" not in data:
+        raise DataError(f"checkpoint {path}: holds no training state (an exported model); cannot resume from it")
+    return data
 
 
 def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: bool | str | Path = False) -> dict[str, Any]:
@@ -196,7 +191,7 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
 
     start_epoch, best, rows, elapsed0 = 0, math.inf, [], 0.0
     if cfg.init and not resume:
-        model.load_state_dict(_init_state(Path(cfg.init), model.spec))
+        model.load_state_dict(_matching_checkpoint(Path(cfg.init), model.spec, "init")["state_dict"])
     if resume:
         path = out / "last.pt" if resume is True else Path(resume)
         state = _resume_state(path, model.spec)
