@@ -4,7 +4,7 @@ A network trained on small patches (`patch`, for CPU budgets) keeps running Batc
 statistics of patches, and the exponential average weighs the last few batches most. In
 eval mode on whole frames those statistics do not match: measured on EDNet-32 trained on
 160×128 patches, its correction in eval mode was about 10× its train-mode correction on the
-same 16 training frames (benchmarks/ednet_diagnosis.md §8). `recalibrate_batchnorm` replaces
+same 16 training frames (benchmarks/ednet_diagnosis.md §7). `recalibrate_batchnorm` replaces
 the running mean and variance of every BatchNorm layer by their plain average over a set of
 whole-crop batches (a forward pass in train mode, no gradients, weights untouched).
 """
@@ -30,6 +30,8 @@ def recalibrate_batchnorm(model: Any, batches: Iterable[dict[str, Any]], device:
     """
     import torch
 
+    from depthkit.training.data import batch_inputs
+
     layers = batchnorm_layers(model)
     if not layers:
         return 0
@@ -43,9 +45,8 @@ def recalibrate_batchnorm(model: Any, batches: Iterable[dict[str, Any]], device:
     net.train()
     with torch.no_grad():
         for batch in batches:
-            net(batch["rgb"].to(device), batch["sparse"].to(device),
-                batch["prior"].to(device) if "prior" in batch else None,
-                aux=batch["aux"].to(device) if "aux" in batch else None)
+            rgb, sparse, prior, aux = batch_inputs(batch, device)
+            net(rgb, sparse, prior, aux=aux)
             count += 1
     for m, (momentum, mean, var, tracked) in zip(layers, saved):
         m.momentum = momentum

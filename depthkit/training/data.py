@@ -228,6 +228,14 @@ class FrameBatches:
         return out
 
 
+def batch_inputs(batch: dict[str, Any], device: str) -> tuple[Any, Any, Any, Any]:
+    """(rgb, sparse, prior, aux) of a `FrameBatches` batch on `device`, the network's inputs
+    (`prior`, `aux` None when the batch has none)."""
+    return (batch["rgb"].to(device), batch["sparse"].to(device),
+            batch["prior"].to(device) if "prior" in batch else None,
+            batch["aux"].to(device) if "aux" in batch else None)
+
+
 def augment_config(cfg: Any) -> Any:
     """The training augmentation of a config (`augment`: true, false or a mapping of ranges)."""
     from depthkit.training.augment import AugmentConfig

@@ -37,7 +37,7 @@ def _box(size: tuple[float, float, float], centre: tuple[float, float, float], y
 
 def room_frame(rng: np.random.Generator, width: int, height: int) -> dict:
     """One random room seen from a random camera: {"rgb" H×W×3 uint8, "depth" H×W float32 m, "labels", "intrinsics"}."""
-    from depthkit.samplegen import _quad, cast_scene, default_intrinsics, shade
+    from depthkit.samplegen import _quad, camera_rotation_xyz, cast_scene, default_intrinsics, shade
 
     cam_h = rng.uniform(1.0, 1.6)                      # camera height above the floor (world y down: floor at +cam_h)
     top = cam_h - rng.uniform(2.4, 3.2)                # ceiling (negative: above the camera)
@@ -82,12 +82,10 @@ def room_frame(rng: np.random.Generator, width: int, height: int) -> dict:
     for mesh in meshes.values():
         mesh.translate((-cx, 0.0, 0.0))
     yaw = math.radians(rng.uniform(-35, 35))
-    pitch, roll = math.radians(rng.uniform(0, 30)), math.radians(rng.uniform(-5, 5))
+    pitch_deg, roll_deg = rng.uniform(0, 30), rng.uniform(-5, 5)
     r_yaw = np.array([[math.cos(yaw), 0, -math.sin(yaw)], [0, 1, 0], [math.sin(yaw), 0, math.cos(yaw)]])
-    r_pitch = np.array([[1, 0, 0], [0, math.cos(pitch), -math.sin(pitch)], [0, math.sin(pitch), math.cos(pitch)]])
-    r_roll = np.array([[math.cos(roll), -math.sin(roll), 0], [math.sin(roll), math.cos(roll), 0], [0, 0, 1]])
     k = default_intrinsics(width, height)
-    cast = cast_scene(meshes, r_roll @ r_pitch @ r_yaw, k)
+    cast = cast_scene(meshes, camera_rotation_xyz(pitch_deg, roll_deg) @ r_yaw, k)
     # muted indoor colours: a brightness 0.2–0.9, tinted by at most half of a random hue
     colours = {i: tuple(rng.uniform(0.2, 0.9) * (1.0 - rng.uniform(0.0, 0.5) * rng.uniform(0.0, 1.0, 3))) for i in meshes}
     rgb = shade(cast["labels"], cast["normals"], cast["directions"], int(rng.integers(2**31)), colours)
@@ -111,6 +109,5 @@ class SyntheticRooms:
             depth = frame["depth"]
             if np.all(depth > 0) and np.mean(depth < 0.4) < 0.05:
                 break
-        depth = np.where(depth > 0, depth, 0.0).astype(np.float32)
-        return Sample(name=f"room{i:04d}", rgb=frame["rgb"], gt=depth, intrinsics=frame["intrinsics"],
+        return Sample(name=f"room{i:04d}", rgb=frame["rgb"], gt=depth.astype(np.float32), intrinsics=frame["intrinsics"],
                       scene=f"room_{i:04d}", gt_labels=frame["labels"])

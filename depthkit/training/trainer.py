@@ -76,15 +76,15 @@ def evaluate_batches(model: Any, loader: Any, device: str) -> dict[str, float]:
     import torch
 
     from depthkit.metrics import compute_metrics, mean_metrics
+    from depthkit.training.data import batch_inputs
 
     rows = []
     net = getattr(model, "module", model)
     net.eval()
     with torch.no_grad():
         for batch in loader:
-            pred = net(batch["rgb"].to(device), batch["sparse"].to(device),
-                       batch["prior"].to(device) if "prior" in batch else None,
-                       aux=batch["aux"].to(device) if "aux" in batch else None).clamp(min=0).cpu().numpy()
+            rgb, sparse, prior, aux = batch_inputs(batch, device)
+            pred = net(rgb, sparse, prior, aux=aux).clamp(min=0).cpu().numpy()
             gt = batch["gt"].numpy()
             rows += [compute_metrics(p[0], g[0]) for p, g in zip(pred, gt) if np.any(g[0] > 0)]
     return mean_metrics(rows) if rows else {}
@@ -138,7 +138,7 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
 
     from depthkit.models.checkpoint import save_checkpoint
     from depthkit.models.net import DepthCompletionNet, count_parameters
-    from depthkit.training.data import EdgeCache, FrameBatches, item_keys, split_by_scene
+    from depthkit.training.data import EdgeCache, FrameBatches, batch_inputs, item_keys, split_by_scene
     from depthkit.training.ddp import barrier, broadcast_flag, init_from_env, shutdown
     from depthkit.training.losses import make_loss, training_loss
     from depthkit.progress import Progress
@@ -243,9 +243,8 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
         total, count = 0.0, 0
         with Progress(len(batches), f"epoch {epoch + 1}/{cfg.epochs}", verbose, unit="it", log_quarters=True) as bar:
             for batch in loader(train_set, batches):
-                rgb, sparse, gt = batch["rgb"].to(device), batch["sparse"].to(device), batch["gt"].to(device)
-                prior = batch["prior"].to(device) if "prior" in batch else None
-                aux = batch["aux"].to(device) if "aux" in batch else None
+                rgb, sparse, prior, aux = batch_inputs(batch, device)
+                gt = batch["gt"].to(device)
                 opt.zero_grad(set_to_none=True)
                 with torch.autocast("cuda", enabled=use_amp):
                     parts = model(rgb, sparse, prior, parts=True, aux=aux)  # through DDP's forward when distributed
