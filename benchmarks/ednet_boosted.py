@@ -162,11 +162,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     try:
-        from sklearn.ensemble import HistGradientBoostingRegressor
+        import sklearn  # noqa: F401
     except ImportError:
         print("ednet_boosted: needs scikit-learn, which depthkit does not depend on: "
               ".venv/bin/python -m pip install scikit-learn", file=sys.stderr)
         return 2
+
+    from depthkit.errors import DepthkitError
+
+    try:
+        return _run(args)
+    except DepthkitError as err:  # a missing dataset, a bad config: one line
+        print(f"ednet_boosted: error: {err}", file=sys.stderr)
+        return err.exit_code
+
+
+def _run(args: argparse.Namespace) -> int:
+    """The probe (see the module docstring) for parsed `args`; returns the exit code."""
+    from sklearn.ensemble import HistGradientBoostingRegressor
 
     from depthkit.models.net import DepthCompletionNet
     from depthkit.training.augment import Draw, apply_augmentation
@@ -177,7 +190,8 @@ def main(argv: list[str] | None = None) -> int:
 
     cfg = load_config(args.config)
     source = _open_source(cfg, None)
-    train_idx, val_idx = split_by_scene(item_keys(source), cfg.val_scenes, cfg.val_fraction)
+    keys = item_keys(source)  # (name, scene) per frame
+    train_idx, val_idx = split_by_scene(keys, cfg.val_scenes, cfg.val_fraction)
     val_idx = _evenly(val_idx, cfg.val_limit if args.limit is None else min(args.limit, cfg.val_limit or args.limit))
     train_idx = _evenly(train_idx, args.limit)
     cache = cache_for_config(cfg, DepthCompletionNet(cfg.model).prior)  # the prior stages as a model resolves them
@@ -192,7 +206,6 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(cfg.seed)
     t0 = time.perf_counter()
     xs, ys, row_scenes = [], [], []
-    scene_of = dict(zip(range(len(source)), (scene for _, scene in item_keys(source))))
     for n, index in enumerate(train_idx):
         for draw in range(min(args.draws, cache.draws)):
             rgb, sparse, prior, gt = cached(index, draw)
@@ -200,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
             valid = np.flatnonzero(gt.ravel() > 0)
             pick = rng.choice(valid, min(args.pixels, len(valid)), replace=False)
             xs.append(feats[pick])
-            row_scenes += [str(scene_of[index])] * len(pick)
+            row_scenes += [str(keys[index][1])] * len(pick)
             ys.append(np.log(gt.ravel()[pick] / np.maximum(prior.ravel()[pick], 1e-3)))
         if (n + 1) % 100 == 0 or n + 1 == len(train_idx):
             print(f"ednet_boosted: features of {n + 1}/{len(train_idx)} training frames {time.perf_counter() - t0:.0f} s",

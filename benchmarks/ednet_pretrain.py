@@ -63,6 +63,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
+    from depthkit.errors import DepthkitError
+
+    try:
+        return _run(args)
+    except DepthkitError as err:  # a missing dataset, a bad config: one line
+        print(f"ednet_pretrain: error: {err}", file=sys.stderr)
+        return err.exit_code
+
+
+def _run(args: argparse.Namespace) -> int:
+    """Pre-train, fine-tune and the baseline (see the module docstring) for parsed `args`; returns the exit code."""
     from depthkit.training.config import config_to_dict, load_config
     from depthkit.training.synthetic_rooms import SyntheticRooms
     from depthkit.training.trainer import train
