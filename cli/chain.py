@@ -9,7 +9,14 @@ from __future__ import annotations
 import click
 
 from depthkit.cli.errors import CommandError, one_line, reports_errors
-from depthkit.cli.options import input_options, mesh_options, output_options, output_settings, overwrite_option, simplify_settings
+from depthkit.cli.options import (
+    input_options,
+    mesh_options,
+    output_options,
+    output_settings,
+    overwrite_option,
+    simplify_settings,
+)
 from depthkit.registry import STAGES
 
 

@@ -5,14 +5,21 @@ run folder, resumes and records failures.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import click
 
 from depthkit.cli.errors import CommandError, reports_errors
 from depthkit.cli.options import (
-    mesh_options, out_option, output_options, output_settings, sampler_options, sampling_settings, set_option,
+    mesh_options,
+    out_option,
+    output_options,
+    output_settings,
+    sampler_options,
+    sampling_settings,
+    set_option,
     simplify_settings,
 )
 

@@ -9,6 +9,7 @@ import click
 
 from depthkit import __version__
 
+
 def _flush() -> None:
     for stream in (sys.stdout, sys.stderr):
         try:

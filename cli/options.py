@@ -1,7 +1,8 @@
 """Options shared by several commands (inputs, overrides, output folder)."""
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import click
 

@@ -3,14 +3,23 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
 
 import click
 
 from depthkit.cli.errors import CommandError, one_line, reports_errors
 from depthkit.cli.options import (
-    LIMIT_KEYS, input_options, merged_inputs, mesh_options, out_option, output_options, output_settings,
-    overwrite_option, sampler_options, sampling_settings, set_option, simplify_settings,
+    LIMIT_KEYS,
+    input_options,
+    merged_inputs,
+    mesh_options,
+    out_option,
+    output_options,
+    output_settings,
+    overwrite_option,
+    sampler_options,
+    sampling_settings,
+    set_option,
+    simplify_settings,
 )
 
 

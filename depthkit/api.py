@@ -85,7 +85,7 @@ def as_rgb(rgb: Any) -> np.ndarray:
     a = np.asarray(rgb)
     if a.ndim == 3 and a.shape[2] == 4:
         a = a[:, :, :3]
-    if np.issubdtype(a.dtype, np.floating) and a.size and 0.0 <= float(np.nanmin(a)) and float(np.nanmax(a)) <= 1.0:
+    if np.issubdtype(a.dtype, np.floating) and a.size and float(np.nanmin(a)) >= 0.0 and float(np.nanmax(a)) <= 1.0:
         a = np.round(a * 255.0).astype(np.uint8)
     return np.ascontiguousarray(a)
 

@@ -61,7 +61,7 @@ class Intrinsics:
         k[1, 2] += 0.5
         return k
 
-    def scaled(self, factor: float) -> "Intrinsics":
+    def scaled(self, factor: float) -> Intrinsics:
         """Intrinsics of the image resized by `factor` (pixel-centre convention kept)."""
         return Intrinsics(
             fx=self.fx * factor,
@@ -72,7 +72,7 @@ class Intrinsics:
             height=int(round(self.height * factor)),
         )
 
-    def cropped(self, x0: int, y0: int, width: int, height: int) -> "Intrinsics":
+    def cropped(self, x0: int, y0: int, width: int, height: int) -> Intrinsics:
         """Intrinsics of the crop whose top-left pixel is (x0, y0)."""
         return Intrinsics(self.fx, self.fy, self.cx - x0, self.cy - y0, int(width), int(height))
 
@@ -84,7 +84,7 @@ class Intrinsics:
         return o3d.camera.PinholeCameraIntrinsic(self.width, self.height, self.fx, self.fy, self.cx, self.cy)
 
     @classmethod
-    def from_open3d(cls, intrinsic) -> "Intrinsics":
+    def from_open3d(cls, intrinsic) -> Intrinsics:
         k = np.asarray(intrinsic.intrinsic_matrix, dtype=float)
         return cls(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]), int(intrinsic.width), int(intrinsic.height))
 
@@ -97,7 +97,7 @@ class Intrinsics:
         return {"width": self.width, "height": self.height, "intrinsic_matrix": self.matrix.T.reshape(-1).tolist()}
 
     @classmethod
-    def from_dict(cls, data: Any, source: str = "intrinsics") -> "Intrinsics":
+    def from_dict(cls, data: Any, source: str = "intrinsics") -> Intrinsics:
         """Read a plain {fx, fy, cx, cy, width, height} mapping or Open3D's intrinsic JSON."""
         if not isinstance(data, dict):
             raise DataError(f"{source}: expected a JSON object with fx, fy, cx, cy, width, height")
@@ -121,7 +121,7 @@ class Intrinsics:
             raise DataError(msg) from None
 
     @classmethod
-    def from_json(cls, path: str | Path) -> "Intrinsics":
+    def from_json(cls, path: str | Path) -> Intrinsics:
         from depthkit.io.text import read_text
 
         path = Path(path)

@@ -73,7 +73,7 @@ class DeformStats:
     arap_seconds: float = 0.0
     notes: list[str] = field(default_factory=list)
 
-    def add(self, other: "DeformStats") -> None:
+    def add(self, other: DeformStats) -> None:
         for name in ("meshes", "meshes_with_anchors", "components", "components_deformed",
                      "components_without_anchor", "components_failed", "components_coarse", "collapsed_vertices",
                      "anchors", "arap_seconds"):
@@ -175,7 +175,7 @@ class RatioField:
         # shared by every astype view: the values computed so far (NaN = not yet)
         self._cache = _cache if _cache is not None else {"values": None}
 
-    def astype(self, dtype) -> "RatioField":
+    def astype(self, dtype) -> RatioField:
         u, v, ratio, k = self._inputs
         return RatioField(u, v, ratio, self.shape, k, dtype, self._cache)
 

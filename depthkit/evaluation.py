@@ -10,16 +10,25 @@ from __future__ import annotations
 
 import csv
 import io
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
 from depthkit.errors import DataError
 from depthkit.io.atomic import write_atomic, write_text_atomic
 from depthkit.metrics import (
-    KITTI_METRIC_NAMES, METRIC_NAMES, PooledMetrics, absolute_errors, kitti_markdown, kitti_metrics, mean_kitti, mean_metrics,
-    metrics_from_sums, pixel_sums,
+    KITTI_METRIC_NAMES,
+    METRIC_NAMES,
+    PooledMetrics,
+    absolute_errors,
+    kitti_markdown,
+    kitti_metrics,
+    mean_kitti,
+    mean_metrics,
+    metrics_from_sums,
+    pixel_sums,
 )
 from depthkit.pipeline import Pipeline
 

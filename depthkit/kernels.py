@@ -314,6 +314,6 @@ def stable_order_numpy(values: np.ndarray, lo: int | None = None, hi: int | None
     if values.size and values.dtype.itemsize > 4:
         lo = int(values.min()) if lo is None else lo
         hi = int(values.max()) if hi is None else hi
-        if -2**31 <= lo and hi < 2**31:
+        if lo >= -2**31 and hi < 2**31:
             values = values.astype(np.int32)
     return np.argsort(values, kind="stable")

@@ -10,7 +10,7 @@ figure over all pixels of all images.
 """
 from __future__ import annotations
 
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 

@@ -56,8 +56,6 @@ import numpy as np
 from depthkit.camera import Intrinsics, backproject
 from depthkit.regions import E_JUMP, E_LEN, RegionGraph, discontinuity_step
 
-
-
 #: Every criterion of `segment_objects`: name -> (default, one-line doc, minimum, maximum).
 #: Physical units throughout; "tuned" marks the values chosen by inspecting frames (see README).
 CRITERIA: dict[str, tuple] = {

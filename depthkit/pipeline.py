@@ -19,9 +19,10 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from depthkit.errors import UsageError
 from depthkit.frame import Frame
@@ -75,7 +76,7 @@ class Pipeline:
 
     # -- reading --------------------------------------------------------------
     @classmethod
-    def from_file(cls, path: str | Path) -> "Pipeline":
+    def from_file(cls, path: str | Path) -> Pipeline:
         """Read a pipeline file, or a shipped pipeline by name (`nyu`, `room`, …; see `depthkit.shipped`)."""
         path = Path(path)
         if not path.exists():
@@ -100,7 +101,7 @@ class Pipeline:
         return pipe
 
     @classmethod
-    def from_data(cls, data: Any, source: str = "<pipeline>") -> "Pipeline":
+    def from_data(cls, data: Any, source: str = "<pipeline>") -> Pipeline:
         inputs: dict[str, Any] = {}
         if isinstance(data, dict):
             unknown = set(data) - {"stages", "inputs", "name", "description"}

@@ -24,7 +24,7 @@ class Progress:
         self._tty = sys.stderr.isatty()
         self._last_quarter = -1
 
-    def __enter__(self) -> "Progress":
+    def __enter__(self) -> Progress:
         return self
 
     def __exit__(self, *exc: object) -> None:

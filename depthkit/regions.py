@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -100,7 +100,7 @@ class RegionGraph:
     # -- construction ------------------------------------------------------
     @classmethod
     def build(cls, labels: np.ndarray, lab: np.ndarray, points: np.ndarray, sample_mask: np.ndarray,
-              jump: float, rgb: np.ndarray | None = None) -> "RegionGraph":
+              jump: float, rgb: np.ndarray | None = None) -> RegionGraph:
         """Graph of `labels` (H×W, 1..K, every pixel labelled) with colours `lab` (H×W×3 CIELAB),
         `points` (H×W×3 metres) and `sample_mask` (H×W bool). A boundary pixel pair is a
         discontinuity when its relative depth step exceeds `jump`.
@@ -234,7 +234,7 @@ class RegionGraph:
         self.history.append((a, b, why, larger))
         return a
 
-    def merge_greedy(self, cost: Callable[["RegionGraph", int, int], float], limit: float = 1.0,
+    def merge_greedy(self, cost: Callable[[RegionGraph, int, int], float], limit: float = 1.0,
                      why: str = "", max_merges: int | None = None) -> int:
         """Merge adjacent pairs cheapest first while their `cost(graph, a, b)` is below `limit`.
 
@@ -268,7 +268,7 @@ class RegionGraph:
                     heapq.heappush(heap, (cd, min(keep, d), max(keep, d)))
         return merges
 
-    def absorb_small(self, min_pixels: float, cost: Callable[["RegionGraph", int, int], float], why: str = "") -> int:
+    def absorb_small(self, min_pixels: float, cost: Callable[[RegionGraph, int, int], float], why: str = "") -> int:
         """Merge every region under `min_pixels` pixels into its cheapest neighbour, smallest first.
 
         A merged region still under the size is handled again. Returns the number of merges.

@@ -12,8 +12,9 @@ from __future__ import annotations
 import difflib
 import fnmatch
 import sys
+from collections.abc import Callable
 from importlib import metadata
-from typing import Callable, TypeVar
+from typing import TypeVar
 
 from depthkit.errors import UsageError
 from depthkit.plugin import Plugin

@@ -16,7 +16,8 @@ out the panels that `depthkit view` and `depthkit run` write.
 from __future__ import annotations
 
 import math
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 

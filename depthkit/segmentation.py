@@ -126,7 +126,7 @@ def parse_label_names(names: dict | None = None, names_file: str | None = None, 
     import json
     from pathlib import Path
 
-    from depthkit.errors import DataError, UsageError
+    from depthkit.errors import DataError
 
     out: dict[int, str] = {}
     if names_file:

@@ -32,7 +32,8 @@ import os
 import signal
 import sys
 import threading
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
 CAUGHT = (signal.SIGINT, signal.SIGTERM)
 #: Seconds after which a signal swallowed by native code is sent again.

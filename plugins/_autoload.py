@@ -4,7 +4,7 @@ from __future__ import annotations
 import importlib
 import pkgutil
 import sys
-from typing import Iterable
+from collections.abc import Iterable
 
 
 def import_submodules(package: str, path: Iterable[str]) -> None:

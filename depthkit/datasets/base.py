@@ -17,6 +17,7 @@ import numpy as np
 from depthkit.camera import Intrinsics
 from depthkit.errors import DataError, UsageError
 
+
 class _DefaultSamples(int):
     """The default of `Sample.to_frame(samples=...)`: 200 for random/keypoints, no cap for lidar/dataset."""
 
@@ -149,7 +150,7 @@ class Dataset(Sequence):
     @overload
     def __getitem__(self, index: int) -> Sample: ...
     @overload
-    def __getitem__(self, index: slice) -> "Dataset": ...
+    def __getitem__(self, index: slice) -> Dataset: ...
 
     def __getitem__(self, index):
         if isinstance(index, slice):
@@ -200,11 +201,11 @@ class Dataset(Sequence):
         meta = self.root / "intrinsics.json"
         return paths + ([meta] if self.root.is_dir() and meta.is_file() else [])
 
-    def subset(self, indices) -> "Dataset":
+    def subset(self, indices) -> Dataset:
         """A dataset holding the frames at `indices` (in that order)."""
         return Dataset(self.root, self.kind, [self._records[int(i)] for i in indices], self._load, self.protocol)
 
-    def by_scene(self, scenes) -> "Dataset":
+    def by_scene(self, scenes) -> Dataset:
         """The frames whose scene is in `scenes` (for scene-wise train/validation splits)."""
         wanted = set(scenes)
         return self.subset([i for i, r in enumerate(self._records) if r.scene in wanted])
@@ -217,7 +218,7 @@ class Dataset(Sequence):
         raise DataError(f"{self.root}: no frame named {name!r}")
 
 
-def check_sampler_input(dataset: "Dataset", sampling: dict[str, Any]) -> None:
+def check_sampler_input(dataset: Dataset, sampling: dict[str, Any]) -> None:
     """A DataError before any work when the sampling needs the dataset's own sparse input and it has none.
 
     That is `sampler: dataset`, or "random" without a number of samples (batch's default).

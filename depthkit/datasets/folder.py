@@ -40,7 +40,14 @@ import numpy as np
 
 from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol
 from depthkit.datasets.layout import (
-    check_size, depth_scale, frame_intrinsics, list_files, match_stems, optional_intrinsics, read_json_object, read_meta,
+    check_size,
+    depth_scale,
+    frame_intrinsics,
+    list_files,
+    match_stems,
+    optional_intrinsics,
+    read_json_object,
+    read_meta,
     read_scenes,
 )
 from depthkit.datasets.transforms import apply_protocol, protocol_sparse

@@ -41,7 +41,15 @@ import numpy as np
 
 from depthkit.camera import Intrinsics
 from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol
-from depthkit.datasets.layout import check_size, depth_scale, has_intrinsics, list_files, match_stems, read_meta, read_scenes
+from depthkit.datasets.layout import (
+    check_size,
+    depth_scale,
+    has_intrinsics,
+    list_files,
+    match_stems,
+    read_meta,
+    read_scenes,
+)
 from depthkit.errors import DataError
 
 #: KITTI's depth PNG convention: metres = value / 256 (0 = invalid).

@@ -12,7 +12,7 @@ F = 2PR / (P + R) (Knapitsch et al., Tanks and Temples).
 """
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

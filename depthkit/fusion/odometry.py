@@ -37,7 +37,7 @@ process pruning of wrong loops) then adjusts every pose.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np

@@ -43,7 +43,7 @@ class TSDFSettings:
     max_blocks: int = DEFAULT_MAX_BLOCKS
     min_views: int = 2
 
-    def check(self) -> "TSDFSettings":
+    def check(self) -> TSDFSettings:
         from depthkit.errors import UsageError
 
         if not (np.isfinite(self.voxel) and self.voxel > 0):

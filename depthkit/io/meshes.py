@@ -58,7 +58,7 @@ def chatter_line(chatter) -> str:
     return "empty mesh or disk full" if not chatter.text.strip() else chatter.first_line()[:120]
 
 
-def merge_meshes(meshes) -> "object":
+def merge_meshes(meshes) -> object:
     """One `TriangleMesh` holding every mesh in `meshes` (vertex colours kept)."""
     import open3d as o3d
 

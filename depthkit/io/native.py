@@ -14,7 +14,7 @@ import os
 import re
 import sys
 import tempfile
-from typing import Iterator
+from collections.abc import Iterator
 
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
 

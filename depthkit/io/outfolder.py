@@ -29,8 +29,9 @@ import os
 import re
 import secrets
 import shutil
+from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 from depthkit.errors import DataError, UsageError
 from depthkit.signals import signals_blocked
@@ -238,7 +239,7 @@ class StagedFolder:
             raise RuntimeError("StagedFolder.path used before open()")
         return self._path
 
-    def open(self) -> "StagedFolder":
+    def open(self) -> StagedFolder:
         """Create missing parents and the staging folder (raises DataError when that fails)."""
         if self._path is not None:
             return self
@@ -323,7 +324,7 @@ class StagedFolder:
                 break
         self._created = []
 
-    def __enter__(self) -> "StagedFolder":
+    def __enter__(self) -> StagedFolder:
         return self.open()
 
     def __exit__(self, exc_type, exc, tb) -> None:

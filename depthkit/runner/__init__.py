@@ -12,9 +12,9 @@ from __future__ import annotations
 from depthkit.runner.collect import FrameResult, iter_frames
 from depthkit.runner.local import cpu_count, parse_jobs
 from depthkit.runner.run import BACKENDS, ON_ERROR, FrameFailed, RunReport, execute, make_backend
-from depthkit.signals import Interrupted
 from depthkit.runner.spec import RunSpec
 from depthkit.runner.worker import FrameOutcome, FrameWorker
+from depthkit.signals import Interrupted
 
 __all__ = ["RunSpec", "execute", "iter_frames", "FrameResult", "FrameOutcome", "FrameWorker", "RunReport",
            "FrameFailed", "Interrupted", "make_backend", "parse_jobs", "cpu_count", "BACKENDS", "ON_ERROR"]

@@ -8,8 +8,9 @@ CPU, start-up, per frame and stage, peak RSS per worker) and `manifest.json` (wr
 """
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 from depthkit.errors import DataError
 from depthkit.io.atomic import write_json
@@ -93,7 +94,7 @@ def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = 
             folder.finish(config, inputs, [frame_dir(spec.task, o.name) for o in report.ok])
         except BaseException as err:
             folder.abort()
-            setattr(err, "note", _kept(folder, out_dir))
+            err.note = _kept(folder, out_dir)
             raise
     return summary, report
 

@@ -22,8 +22,9 @@ for) come back as `{object id: o3d.geometry.TriangleMesh}`.
 """
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 
@@ -62,9 +63,7 @@ def _plain_aux(aux: dict[str, Any]) -> dict[str, Any]:
     """Aux entries that pickle cheaply (numbers, strings, small arrays); Open3D objects are left out."""
     out: dict[str, Any] = {}
     for k, v in aux.items():
-        if v is None or isinstance(v, (int, float, str, bool, np.ndarray, np.generic)):
-            out[k] = v
-        elif isinstance(v, (dict, list, tuple)) and all(
+        if v is None or isinstance(v, (int, float, str, bool, np.ndarray, np.generic)) or isinstance(v, (dict, list, tuple)) and all(
                 isinstance(x, (int, float, str, bool, np.generic)) for x in (v.values() if isinstance(v, dict) else v)):
             out[k] = v
     return out

@@ -20,12 +20,18 @@ import contextlib
 import os
 import shutil
 import tempfile
+from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any
 
 from depthkit.errors import DataError, UsageError
 from depthkit.io.manifest import (
-    MANIFEST, make_manifest, read_manifest, write_manifest, write_manifest_data, write_run_manifest,
+    MANIFEST,
+    make_manifest,
+    read_manifest,
+    write_manifest,
+    write_manifest_data,
+    write_run_manifest,
 )
 from depthkit.io.text import read_json
 from depthkit.runner.worker import WORK_DIR

@@ -12,8 +12,9 @@ from __future__ import annotations
 import os
 import time
 from collections import deque
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 from depthkit.errors import UsageError
 from depthkit.runner.spec import RunSpec

@@ -19,8 +19,9 @@ import os
 import socket
 import time
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 from depthkit.errors import DataError, UsageError
 from depthkit.runner.spec import RunSpec

@@ -6,9 +6,10 @@ streaming form for commands that need the frames themselves (e.g. `fuse`).
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 from depthkit.errors import DataError, UsageError
 from depthkit.io.atomic import write_json

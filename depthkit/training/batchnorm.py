@@ -10,7 +10,8 @@ whole-crop batches (a forward pass in train mode, no gradients, weights untouche
 """
 from __future__ import annotations
 
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
 
 def batchnorm_layers(model: Any) -> list[Any]:

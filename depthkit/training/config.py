@@ -132,7 +132,7 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
     if not (isinstance(cfg.crop, list) and len(cfg.crop) == 2 and all(isinstance(x, int) and x >= 8 for x in cfg.crop)):
         raise UsageError(f"{where}: crop must be [width, height] in pixels (each ≥ 8), got {cfg.crop!r}")
     if cfg.patch is not None and not (isinstance(cfg.patch, list) and len(cfg.patch) == 2 and all(
-            isinstance(x, int) and 8 <= x for x in cfg.patch) and cfg.patch[0] <= cfg.crop[0] and cfg.patch[1] <= cfg.crop[1]):
+            isinstance(x, int) and x >= 8 for x in cfg.patch) and cfg.patch[0] <= cfg.crop[0] and cfg.patch[1] <= cfg.crop[1]):
         raise UsageError(f"{where}: patch must be null or [width, height] within the crop {cfg.crop!r}, got {cfg.patch!r}")
     if isinstance(cfg.bn_recalibrate, bool) or not isinstance(cfg.bn_recalibrate, int) or cfg.bn_recalibrate < 0:
         raise UsageError(f"{where}: bn_recalibrate must be an integer ≥ 0 (training frames; 0 = off), got {cfg.bn_recalibrate!r}")

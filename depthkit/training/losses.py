@@ -12,7 +12,7 @@ semantic-edge map, α the edge weight (the paper's best: 100).
 """
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 

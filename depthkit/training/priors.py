@@ -24,9 +24,10 @@ import hashlib
 import json
 import sys
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -171,11 +172,10 @@ class PriorCache:
         out = self.compute(sample, draw)
         self._write_info()
         index = np.flatnonzero(out.sparse > 0).astype(np.int32)
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, key=np.array(key), prior=out.prior.astype(np.float32), index=index,
-                         depth=out.sparse.flat[index].astype(np.float32), scale=np.float64(out.scale),
-                         angle=np.float64(out.angle_deg))
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, key=np.array(key), prior=out.prior.astype(np.float32), index=index,
+                     depth=out.sparse.flat[index].astype(np.float32), scale=np.float64(out.scale),
+                     angle=np.float64(out.angle_deg))
         return out
 
     def build(self, source: Sequence[Any], train_idx: Sequence[int], val_idx: Sequence[int] = (),

@@ -138,10 +138,10 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
 
     from depthkit.models.checkpoint import save_checkpoint
     from depthkit.models.net import DepthCompletionNet, count_parameters
+    from depthkit.progress import Progress
     from depthkit.training.data import EdgeCache, FrameBatches, batch_inputs, item_keys, split_by_scene
     from depthkit.training.ddp import barrier, broadcast_flag, init_from_env, shutdown
     from depthkit.training.losses import make_loss, training_loss
-    from depthkit.progress import Progress
 
     cfg = _as_config(config)
     if cfg.threads:

@@ -49,8 +49,18 @@ import time
 
 import numpy as np
 
-from depthkit.deformation import (ALIGN_MODES, ARAP_PARAMS, DeformStats, RatioField, arap_options, context_agrees,
-                                  deform_packed, gmd_ratio, sample_ratio_field, snap_samples)
+from depthkit.deformation import (
+    ALIGN_MODES,
+    ARAP_PARAMS,
+    DeformStats,
+    RatioField,
+    arap_options,
+    context_agrees,
+    deform_packed,
+    gmd_ratio,
+    sample_ratio_field,
+    snap_samples,
+)
 from depthkit.errors import DataError
 from depthkit.frame import Frame
 from depthkit.geometry import mesh_pixels

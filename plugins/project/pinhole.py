@@ -34,7 +34,6 @@ from depthkit.meshing import object_map
 from depthkit.plugin import Param, Plugin
 from depthkit.registry import register
 
-
 #: uint8 colour value -> float64 in [0, 1] (value / 255.0; a table look-up beats the conversion and division)
 _UNIT_COLOUR = np.arange(256, dtype=np.float64) / 255.0
 
