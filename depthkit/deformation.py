@@ -566,13 +566,14 @@ def arap_by_component(vertices: np.ndarray, triangles: np.ndarray, anchor_idx: n
         if len(parts) > 1:
             batch_stats = DeformStats()
             offsets = np.cumsum([0] + [p[0].size for p in parts])
+            # offsets holds one more entry than parts (the total): strict=False drops it on purpose
             new = _arap_solve(np.concatenate([vertices[p[0]] for p in parts]),
-                              np.concatenate([p[1] + o for p, o in zip(parts, offsets)]),
-                              np.concatenate([p[2] + o for p, o in zip(parts, offsets)]),
+                              np.concatenate([p[1] + o for p, o in zip(parts, offsets, strict=False)]),
+                              np.concatenate([p[2] + o for p, o in zip(parts, offsets, strict=False)]),
                               np.concatenate([p[3] for p in parts]), iterations, energy, smoothed_alpha, batch_stats)
             stats.arap_seconds += batch_stats.arap_seconds
             if new is not None:
-                for (vsel, _, _, _), o in zip(parts, offsets):
+                for (vsel, _, _, _), o in zip(parts, offsets, strict=False):
                     out[vsel] = new[o:o + vsel.size]
                     moved[vsel] = True
                 stats.components_deformed += len(parts)

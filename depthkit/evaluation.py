@@ -202,7 +202,7 @@ def pooled_cdf(errors: list[dict[str, Any]], points: int = 2000) -> tuple[np.nda
     p = np.linspace(0.0, 1.0, qs[0].size)
     top = max(float(q[-1]) for q in qs)
     fine = np.linspace(0.0, max(top, 1e-3), 8 * points)
-    f_fine = sum(n * np.interp(fine, q, p) for n, q in zip(ns, qs)) / ns.sum()
+    f_fine = sum(n * np.interp(fine, q, p) for n, q in zip(ns, qs, strict=True)) / ns.sum()
     x_max = max(float(fine[min(np.searchsorted(f_fine, 0.99), fine.size - 1)]), 1e-3)
     x = np.linspace(0.0, x_max, points)
     return x, np.interp(x, fine, f_fine)

@@ -273,7 +273,7 @@ def nearest_on_lattice_numpy(pu: np.ndarray, pv: np.ndarray, pgroup: np.ndarray,
     for level in np.unique(dd).tolist():
         best = np.full(todo.size, none, dtype=np.int64)
         x0, y0, g = qu[todo], qv[todo], qgroup[todo]
-        for ox, oy in zip(dx[dd == level].tolist(), dy[dd == level].tolist()):
+        for ox, oy in zip(dx[dd == level].tolist(), dy[dd == level].tolist(), strict=True):
             x, y = x0 + ox, y0 + oy
             inside = (x >= 0) & (x < width) & (y >= 0) & (y < height)
             i = np.where(inside, at[np.where(inside, y * width + x, 0)], -1)

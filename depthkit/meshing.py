@@ -140,7 +140,7 @@ def _split_by_object(tri: np.ndarray, owner: np.ndarray) -> dict[int, MeshArrays
         for m, oid in enumerate(ids.tolist()):
             out[int(oid)] = MeshArrays(vp[vb[m]:vb[m + 1]].astype(np.int64), local[tb[m]:tb[m + 1]])
         return out
-    for oid, part in zip(ids.tolist(), np.split(tri, starts[1:])):
+    for oid, part in zip(ids.tolist(), np.split(tri, starts[1:]), strict=True):
         pixels, local = np.unique(part.ravel(), return_inverse=True)
         out[int(oid)] = MeshArrays(pixels.astype(np.int64), local.reshape(-1, 3).astype(np.int64))
     return out
@@ -235,7 +235,7 @@ def delaunay_triangles(objects: np.ndarray, depth: np.ndarray, max_edge: float =
     valid = valid[order]
     ids, starts = np.unique(flat[valid], return_index=True)
     tris, owners = [], []
-    for oid, pix in zip(ids.tolist(), np.split(valid, starts[1:])):
+    for oid, pix in zip(ids.tolist(), np.split(valid, starts[1:]), strict=True):
         if pix.size < 3:
             continue
         pts = np.stack([pix % w, pix // w], axis=1).astype(np.float64)
@@ -354,7 +354,7 @@ def _fill_lattice_maps(points: dict, cloud_pixels: dict | None, owner: np.ndarra
     if cloud_pixels is None or not points:
         return False
     pix_list = [cloud_pixels.get(oid) for oid in points]
-    if any(p is None or len(p) != len(pts) for p, pts in zip(pix_list, points.values())):
+    if any(p is None or len(p) != len(pts) for p, pts in zip(pix_list, points.values(), strict=True)):
         return False
     pix = np.concatenate([np.asarray(p, dtype=np.int64) for p in pix_list])
     pts = np.concatenate([pts.reshape(-1, 3) for pts in points.values()]) if pix.size else np.zeros((0, 3))

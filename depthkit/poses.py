@@ -207,7 +207,7 @@ def tum_lines(trajectory: Trajectory) -> list[str]:
     """TUM lines (timestamp 6 decimals, translation 6, quaternion 9); missing timestamps become the index."""
     stamps = trajectory.timestamps if trajectory.timestamps is not None else np.arange(len(trajectory), dtype=float)
     lines = []
-    for t, pose in zip(stamps, trajectory.poses):
+    for t, pose in zip(stamps, trajectory.poses, strict=True):
         q = matrix_to_quaternion(pose[:3, :3])
         x, y, z = pose[:3, 3]
         lines.append(f"{t:.6f} {x:.6f} {y:.6f} {z:.6f} {q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}")

@@ -144,7 +144,7 @@ class RegionGraph:
         stats[:, E_STEP] = np.bincount(inv, rel, len(pairs))
         stats[:, E_JUMP] = np.bincount(inv, (rel > jump).astype(np.float64), len(pairs))
         edges: dict[int, dict[int, np.ndarray]] = {i: {} for i in range(1, k)}
-        for (a, b), row in zip(zip((pairs // k).tolist(), (pairs % k).tolist()), stats):
+        for (a, b), row in zip(zip((pairs // k).tolist(), (pairs % k).tolist(), strict=True), stats, strict=True):
             edges[a][b] = edges[b][a] = row
         alive = n > 0
         alive[0] = False

@@ -238,7 +238,7 @@ def merge_coplanar(labels: np.ndarray, depth: np.ndarray, points: np.ndarray, ju
             x = parent[x]
         return x
 
-    for x, y in zip(pa[ok], pb[ok]):
+    for x, y in zip(pa[ok], pb[ok], strict=True):
         rx, ry = find(int(x)), find(int(y))
         if rx != ry:
             parent[max(rx, ry)] = min(rx, ry)

@@ -221,7 +221,7 @@ def _pair_in_order(color: dict[str, Path], depth: dict[str, Path], root: Path) -
     if set(color) != set(depth) and len(color) == len(depth) and color:
         names = sorted(color)
         depth_sorted = [depth[s] for s in sorted(depth)]
-        return names, color, dict(zip(names, depth_sorted))
+        return names, color, dict(zip(names, depth_sorted, strict=True))
     return match_stems(color, depth, root), color, depth
 
 

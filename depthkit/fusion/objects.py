@@ -151,7 +151,7 @@ class ObjectTracker:
         coarse_labels, _ = self.coarse.lookup(points)
         mapping: dict[int, int] = {}
         ids, counts = np.unique(local[local > 0], return_counts=True)
-        for lid, n in zip(ids.tolist(), counts.tolist()):
+        for lid, n in zip(ids.tolist(), counts.tolist(), strict=True):
             if n < self.min_points:
                 continue
             g = coarse_labels[local == lid]

@@ -106,7 +106,7 @@ def given_poses(poses: str | Path, dataset: Any) -> list[np.ndarray | None] | No
         if not any(p is not None for p in found):
             raise UsageError(f"--poses dataset: {dataset.root} holds no camera poses (e.g. a TUM groundtruth.txt); "
                              f"use --poses estimate or --poses FILE")
-        return [None if p is None else check_rigid(p, f"{dataset.root}: pose of frame {n}") for p, n in zip(found, dataset.names)]
+        return [None if p is None else check_rigid(p, f"{dataset.root}: pose of frame {n}") for p, n in zip(found, dataset.names, strict=True)]
     traj = read_trajectory(poses)
     stamps = list(dataset.timestamps)
     by_time = traj.timestamps is not None and all(t is not None for t in stamps) and Path(poses).suffix.lower() != ".log"
@@ -228,7 +228,7 @@ def fuse_stream(frames: Iterable[FrameInput | dict[str, str]], poses: list[np.nd
             t0 = time.perf_counter()
             poses_arr = tracker.optimise() if tracker is not None else poses_arr
             optimise_s = time.perf_counter() - t0
-            for item, pose in zip(cached, poses_arr):
+            for item, pose in zip(cached, poses_arr, strict=True):
                 t0 = time.perf_counter()
                 fusion.add(item.depth, item.rgb, item.intrinsics, pose, item.labels, item.label_names, item.name)
                 frame_times[item.name]["integrate_s"] = round(time.perf_counter() - t0, 4)
@@ -348,8 +348,8 @@ def add_pose_error(result: FuseResult, dataset: Any, compare: bool) -> None:
 
     if not compare:
         return
-    truth = dict(zip(dataset.names, dataset.poses))
-    pairs = [(p, truth[n]) for n, p in zip(result.names, result.poses) if truth.get(n) is not None]
+    truth = dict(zip(dataset.names, dataset.poses, strict=True))
+    pairs = [(p, truth[n]) for n, p in zip(result.names, result.poses, strict=True) if truth.get(n) is not None]
     if len(pairs) < 2:
         return
     est = np.array([p for p, _ in pairs])

@@ -99,7 +99,7 @@ def write_sparse_csv(out: Path, frame: Frame) -> Path:
     """`sparse.csv`: `u,v,depth` of every sample used (pixels, metres to 0.1 µm)."""
     v, u = np.nonzero(frame.sparse > 0)
     d = frame.sparse[v, u]
-    lines = ["u,v,depth"] + [f"{a},{b},{c:.7f}" for a, b, c in zip(u.tolist(), v.tolist(), d.astype(np.float64).tolist())]
+    lines = ["u,v,depth"] + [f"{a},{b},{c:.7f}" for a, b, c in zip(u.tolist(), v.tolist(), d.astype(np.float64).tolist(), strict=True)]
     return write_text_atomic(out / "sparse.csv", "\n".join(lines) + "\n")
 
 

@@ -83,7 +83,7 @@ class EDNet(nn.Module):
             nn.ReLU(inplace=True),
         )
         stages, cin = [], stem_width
-        for blocks, width in zip(self.stage_blocks, self.widths):
+        for blocks, width in zip(self.stage_blocks, self.widths, strict=True):
             stage, cin = make_stage(BasicBlock, cin, width, blocks, stride=2)
             stages.append(stage)
         self.stages = nn.Sequential(*stages)

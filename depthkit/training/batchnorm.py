@@ -49,7 +49,7 @@ def recalibrate_batchnorm(model: Any, batches: Iterable[dict[str, Any]], device:
             rgb, sparse, prior, aux = batch_inputs(batch, device)
             net(rgb, sparse, prior, aux=aux)
             count += 1
-    for m, (momentum, mean, var, tracked) in zip(layers, saved):
+    for m, (momentum, mean, var, tracked) in zip(layers, saved, strict=True):
         m.momentum = momentum
         if count == 0:  # nothing seen: keep the old statistics
             m.running_mean.copy_(mean)

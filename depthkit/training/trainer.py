@@ -86,7 +86,7 @@ def evaluate_batches(model: Any, loader: Any, device: str) -> dict[str, float]:
             rgb, sparse, prior, aux = batch_inputs(batch, device)
             pred = net(rgb, sparse, prior, aux=aux).clamp(min=0).cpu().numpy()
             gt = batch["gt"].numpy()
-            rows += [compute_metrics(p[0], g[0]) for p, g in zip(pred, gt) if np.any(g[0] > 0)]
+            rows += [compute_metrics(p[0], g[0]) for p, g in zip(pred, gt, strict=True) if np.any(g[0] > 0)]
     return mean_metrics(rows) if rows else {}
 
 

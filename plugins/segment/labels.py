@@ -65,4 +65,4 @@ class LabelImage(Plugin):
 def _classes_of(objects: np.ndarray, classes: np.ndarray) -> dict[int, int]:
     """Object id -> the class id under it (objects are subsets of one class)."""
     ids, first = np.unique(objects.ravel(), return_index=True)
-    return {int(i): int(classes.ravel()[f]) for i, f in zip(ids, first) if i > 0}
+    return {int(i): int(classes.ravel()[f]) for i, f in zip(ids, first, strict=True) if i > 0}
