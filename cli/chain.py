@@ -68,7 +68,7 @@ def _run_chain(ctx: click.Context, steps: list, **_inputs) -> None:
     if len(exports) != 1 or steps[-1][0] != "export":
         raise CommandError("the chain must end with exactly one 'export --out DIR'", 2)
     specs = []
-    for kind, stage, plugin, params in (s for s in steps if s[0] == "stage"):
+    for _kind, stage, plugin, params in (s for s in steps if s[0] == "stage"):
         values = {}
         for text in params:
             if "=" not in text:

@@ -1,6 +1,7 @@
 """`depthkit` entry point: a click group whose subcommands are imported only when used."""
 from __future__ import annotations
 
+import contextlib
 import importlib
 import logging
 import sys
@@ -12,10 +13,8 @@ from depthkit import __version__
 
 def _flush() -> None:
     for stream in (sys.stdout, sys.stderr):
-        try:
+        with contextlib.suppress(OSError, ValueError):
             stream.flush()
-        except (OSError, ValueError):
-            pass
 
 
 #: subcommand -> "module:attribute", imported lazily so `depthkit --help` stays fast.

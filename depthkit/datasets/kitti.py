@@ -304,7 +304,7 @@ def open_kitti_tree(path: str | Path, protocol: str = "auto", limit: int | None 
         raise DataError(f"{root}: no frames found under {', '.join(str(t) for t in trees.values())} "
                         "(expected <drive>/proj_depth/<groundtruth|velodyne_raw>/image_0X/<frame>.png)")
     if "groundtruth" in trees and "velodyne_raw" in trees:
-        for key, files in frames.items():
+        for files in frames.values():
             if "groundtruth" in files and "velodyne_raw" not in files:
                 raise DataError(f"{files['groundtruth']}: has no matching velodyne_raw file in {trees['velodyne_raw']}")
         frames = {k: v for k, v in frames.items() if "groundtruth" in v}

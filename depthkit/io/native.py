@@ -50,10 +50,8 @@ class Captured:
 
 def _flush() -> None:
     for stream in (sys.stdout, sys.stderr):
-        try:
+        with contextlib.suppress(OSError, ValueError, AttributeError):  # pragma: no cover
             stream.flush()
-        except (OSError, ValueError, AttributeError):  # pragma: no cover
-            pass
 
 
 @contextlib.contextmanager
@@ -69,7 +67,7 @@ def native_stderr(fds: tuple[int, ...] = (1, 2)) -> Iterator[Captured]:
                 saved[fd] = os.dup(fd)
             except OSError:  # pragma: no cover - fd closed
                 continue
-            files[fd] = tempfile.TemporaryFile()
+            files[fd] = tempfile.TemporaryFile()  # noqa: SIM115 - open past the yield, closed in the finally
             os.dup2(files[fd].fileno(), fd)
         yield box
     finally:

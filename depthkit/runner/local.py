@@ -9,6 +9,7 @@ the frame is recorded as failed at stage "worker" and the run goes on.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from collections import deque
@@ -222,7 +223,5 @@ class PoolBackend:
             if p.process.is_alive():
                 p.process.kill()
                 p.process.join(timeout=2.0)
-            try:
+            with contextlib.suppress(OSError):
                 p.conn.close()
-            except OSError:
-                pass

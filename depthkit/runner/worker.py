@@ -112,10 +112,10 @@ class FrameWorker:
         self.pipeline = Pipeline.from_data(spec.pipeline, source="<run>")
         self.plugins = self.pipeline.build(spec.available)
         for plugin in self.plugins:  # lazy imports (Open3D, torch, a model) now, not in the first frame
-            try:
+            # only an optimisation: the same error surfaces in the frame, where it is recorded like any
+            # failure (a bad checkpoint, a missing module)
+            with contextlib.suppress(Exception):
                 plugin.warm_up()
-            except Exception:  # noqa: BLE001 - only an optimisation: the same error surfaces in the frame,
-                pass           # where it is recorded like any failure (a bad checkpoint, a missing module)
         kernels.warm_up()  # loads them only where use_compiled(True) switched this process to them
         pin_threads()
         self.startup_seconds = time.perf_counter() - t0
