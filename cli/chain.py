@@ -31,8 +31,10 @@ def load_group(ctx: click.Context, **inputs) -> None:
 
 def _stage_command(stage: str) -> click.Command:
     @click.command(stage, help=f"Add a {stage} stage: --plugin NAME, -p KEY=VALUE.")
-    @click.option("--plugin", "plugin", required=True, help=f"{stage} plugin name (see 'depthkit plugins list {stage}.*').")
-    @click.option("-p", "--param", "params", multiple=True, metavar="KEY=VALUE", help="Plugin parameter (YAML value). Repeatable.")
+    @click.option("--plugin", "plugin", required=True,
+                  help=f"{stage} plugin name (see 'depthkit plugins list {stage}.*').")
+    @click.option("-p", "--param", "params", multiple=True, metavar="KEY=VALUE",
+                  help="Plugin parameter (YAML value). Repeatable.")
     def command(plugin: str, params: tuple[str, ...]):
         return ("stage", stage, plugin, params)
 

@@ -24,8 +24,10 @@ from depthkit.cli.options import (
 )
 
 _dataset = click.option("--dataset", required=True, type=click.Path(path_type=str),
-                        help="Dataset folder (NYU-style, Open3D, TUM, Ma .h5, KITTI val_selection_cropped or the official trees) or .h5 file.")
-_protocol = click.option("--protocol", type=click.Choice(["auto", "ma", "kitti", "none"]), default="auto", show_default=True,
+                        help="Dataset folder (NYU-style, Open3D, TUM, Ma .h5, KITTI val_selection_cropped or the "
+                             "official trees) or .h5 file.")
+_protocol = click.option("--protocol", type=click.Choice(["auto", "ma", "kitti", "none"]), default="auto",
+                         show_default=True,
                          help="ma: Ma et al. NYU crop to 304x228 (auto applies it to 640x480 and 320x240 NYU frames); "
                               "kitti: the KITTI benchmark's bottom-centre 1216x352 crop; none: as stored.")
 _limit = click.option("--limit", type=click.IntRange(min=1), default=None, help="Use only the first N frames.")
@@ -44,7 +46,8 @@ def run_options(fn: Callable) -> Callable:
                           "Multi-node batch runs need --out on a filesystem every node sees."),
         click.option("--on-error", type=click.Choice(["skip", "stop"]), default="skip", show_default=True,
                      help="A frame that fails: record it in failures.csv and go on (exit 1 at the end), or stop."),
-        click.option("--resume", is_flag=True, help="Continue in --out: skip frames already complete with the same inputs, pipeline and sampling."),
+        click.option("--resume", is_flag=True, help="Continue in --out: skip frames already complete with the same "
+                                                    "inputs, pipeline and sampling."),
         click.option("--overwrite", is_flag=True, help="Replace a non-empty --out that depthkit did not write."),
     ]
     for opt in reversed(opts):
@@ -105,8 +108,8 @@ def _report_failures(failed: list[str], total: int, out_dir: str) -> None:
 @click.argument("pipeline", type=click.Path(dir_okay=False, path_type=str))
 @_dataset
 @click.option("--samples", type=int, default=None,
-              help="Sparse samples per frame: drawn from valid ground truth (random, keypoints: default 200) or the most "
-                   "to keep (lidar, dataset: default all).")
+              help="Sparse samples per frame: drawn from valid ground truth (random, keypoints: default 200) or the "
+                   "most to keep (lidar, dataset: default all).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Sampling seed.")
 @sampler_options()
 @_protocol
@@ -114,7 +117,8 @@ def _report_failures(failed: list[str], total: int, out_dir: str) -> None:
 @set_option
 @out_option
 @run_options
-@click.option("--save-images", is_flag=True, help="Also write each frame's depth, error and RGB+depth overlay PNGs to --out/frames/<frame>/.")
+@click.option("--save-images", is_flag=True,
+              help="Also write each frame's depth, error and RGB+depth overlay PNGs to --out/frames/<frame>/.")
 @output_options(point_clouds=False)
 @click.pass_context
 @reports_errors
@@ -165,7 +169,8 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
 @output_options()
 @run_options
 @click.option("--write-from", type=click.Choice(["workers", "driver"]), default="workers", show_default=True,
-              help="Who writes the frame folders: the workers (--out on a shared filesystem) or the driver (workers send the files back).")
+              help="Who writes the frame folders: the workers (--out on a shared filesystem) or the driver (workers "
+                   "send the files back).")
 @click.pass_context
 @reports_errors
 @says_what_stays

@@ -16,15 +16,18 @@ from depthkit.cli.options import out_option, sampler_options, sampling_settings,
               help="A sequence: TUM RGB-D folder (rgb.txt, depth.txt, groundtruth.txt) or an ordered frame folder.")
 @click.option("--every", type=int, default=1, show_default=True, help="Fuse every K-th frame.")
 @click.option("--voxel", type=float, default=0.01, show_default=True, help="TSDF voxel size (metres).")
-@click.option("--depth-max", type=float, default=3.0, show_default=True, help="Fuse depth up to this distance (metres).")
+@click.option("--depth-max", type=float, default=3.0, show_default=True,
+              help="Fuse depth up to this distance (metres).")
 @click.option("--poses", default="dataset", show_default=True, metavar="dataset|estimate|FILE",
               help="Camera poses: the dataset's own (TUM groundtruth.txt), estimated by RGB-D odometry on the "
                    "completed frames, or a trajectory file (TUM .txt, Open3D .log or PinholeCameraTrajectory .json).")
 @click.option("--loop-closure/--no-loop-closure", default=True, show_default=True,
               help="With --poses estimate: key frames, loop closures and a pose graph (else frame to frame only).")
 @sampler_options(with_count=True)
-@click.option("--scene", default=None, help="Use only the frames of this scene (frames.csv 'scene', e.g. an NYU training scene).")
-@click.option("--limit", type=click.IntRange(min=1), default=None, help="Use only the first N frames (of --scene when given; before --every).")
+@click.option("--scene", default=None,
+              help="Use only the frames of this scene (frames.csv 'scene', e.g. an NYU training scene).")
+@click.option("--limit", type=click.IntRange(min=1), default=None,
+              help="Use only the first N frames (of --scene when given; before --every).")
 @click.option("--intrinsics", type=click.Path(dir_okay=False, path_type=str), default=None,
               help="Intrinsics JSON overriding a TUM sequence's published camera.")
 @click.option("--max-blocks", type=int, default=200_000, show_default=True,
@@ -34,8 +37,10 @@ from depthkit.cli.options import out_option, sampler_options, sampling_settings,
 @click.option("--min-views", type=int, default=2, show_default=True,
               help="Keep surfaces seen in at least this many fused frames (capped by the frames fused).")
 @click.option("--no-objects", is_flag=True, help="Fuse the scene only, no per-object meshes.")
-@click.option("--jobs", default="1", show_default=True, metavar="N|auto", help="Frames completed in parallel (local processes).")
-@click.option("--backend", type=click.Choice(["local", "ray"]), default="local", show_default=True, help="Where frames are completed.")
+@click.option("--jobs", default="1", show_default=True, metavar="N|auto",
+              help="Frames completed in parallel (local processes).")
+@click.option("--backend", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+              help="Where frames are completed.")
 @click.option("--ray-address", default=None, metavar="HOST:PORT", help="A running Ray cluster (with --backend ray).")
 @click.option("--overwrite", is_flag=True, help="Replace a non-empty --out that depthkit did not write.")
 @set_option
@@ -43,9 +48,11 @@ from depthkit.cli.options import out_option, sampler_options, sampling_settings,
 @click.pass_context
 @reports_errors
 def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_closure, sampler, beams, elevation,
-                 detector, samples, seed, scene, limit, intrinsics, max_blocks, max_angle, min_views, no_objects, jobs, backend,
+                 detector, samples, seed, scene, limit, intrinsics, max_blocks, max_angle, min_views, no_objects, jobs,
+                 backend,
                  ray_address, overwrite, overrides, out_dir) -> None:
-    """Complete every K-th frame of --dataset with PIPELINE and fuse them: scene.ply, objects/, trajectory.txt, metrics.json."""
+    """Complete every K-th frame of --dataset with PIPELINE and fuse them: scene.ply, objects/, trajectory.txt,
+    metrics.json."""
     from depthkit.cli.run import load_pipeline
     from depthkit.datasets import open_dataset
     from depthkit.errors import UsageError

@@ -58,7 +58,8 @@ class LazyGroup(click.Group):
         from depthkit.cli.errors import run_guarded
 
         parent = super()
-        code = run_guarded(lambda: parent.main(args, prog_name or "depthkit", complete_var, standalone_mode=False, **extra))
+        code = run_guarded(lambda: parent.main(args, prog_name or "depthkit", complete_var, standalone_mode=False,
+                                               **extra))
         sys.exit(code)
 
     def invoke(self, ctx: click.Context):

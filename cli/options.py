@@ -18,11 +18,16 @@ def input_options(required: bool = False) -> Callable[[Callable], Callable]:
     def decorate(fn: Callable) -> Callable:
         opts = [
             click.option("--rgb", type=_path, help="RGB image (PNG/JPEG)."),
-            click.option("--sparse", type=_path, help="Sparse depth: uint16 PNG (see --sparse-scale), .npy metres, or CSV/JSON list of u,v,depth points."),
-            click.option("--intrinsics", type=_path, help="Intrinsics JSON: {fx, fy, cx, cy, width, height} or Open3D's format."),
-            click.option("--gt", type=_path, default=None, help="Optional ground-truth depth (PNG/.npy) for metrics and an error map."),
-            click.option("--labels", type=_path, default=None, help="Optional reference label PNG (frame.gt_labels; used by segment.labels)."),
-            click.option("--sparse-scale", default=None, help="Depth PNG scale of --sparse: number or nyu|tum|kitti (default 1000 = mm)."),
+            click.option("--sparse", type=_path, help="Sparse depth: uint16 PNG (see --sparse-scale), .npy metres, or "
+                                                      "CSV/JSON list of u,v,depth points."),
+            click.option("--intrinsics", type=_path,
+                         help="Intrinsics JSON: {fx, fy, cx, cy, width, height} or Open3D's format."),
+            click.option("--gt", type=_path, default=None,
+                         help="Optional ground-truth depth (PNG/.npy) for metrics and an error map."),
+            click.option("--labels", type=_path, default=None,
+                         help="Optional reference label PNG (frame.gt_labels; used by segment.labels)."),
+            click.option("--sparse-scale", default=None,
+                         help="Depth PNG scale of --sparse: number or nyu|tum|kitti (default 1000 = mm)."),
             click.option("--gt-scale", default=None, help="Depth PNG scale of --gt (default 1000 = mm)."),
             click.option("--max-depth", type=float, default=DEFAULT_MAX_DEPTH, show_default=True,
                          help="Refuse sparse / ground-truth depths above this many metres (a wrong scale, usually)."),
@@ -43,11 +48,13 @@ set_option = click.option(
     help="Override a parameter (e.g. deform.iterations=20) or swap a plugin (e.g. predict=nearest). Repeatable.",
 )
 
-out_option = click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=str), help="Output folder.")
+out_option = click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=str),
+                          help="Output folder.")
 
 overwrite_option = click.option(
     "--overwrite", is_flag=True,
-    help="Replace --out even when it holds files depthkit did not write (a depthkit output folder is always replaced as a whole).",
+    help="Replace --out even when it holds files depthkit did not write (a depthkit output folder is always replaced "
+         "as a whole).",
 )
 
 
@@ -69,7 +76,8 @@ def mesh_options(fn: Callable) -> Callable:
         click.option("--no-meshes", is_flag=True, help="Do not write PLY files."),
         click.option("--simplify", "simplify_ratio", type=click.FloatRange(0, 1, min_open=True), default=None,
                      help="Decimate exported meshes to this fraction of their faces (quadric edge collapse)."),
-        click.option("--target-faces", type=click.IntRange(min=1), default=None, help="Decimate each exported mesh to N faces."),
+        click.option("--target-faces", type=click.IntRange(min=1), default=None,
+                     help="Decimate each exported mesh to N faces."),
         click.option("--min-piece-faces", type=click.IntRange(min=0), default=0,
                      help="Remove isolated mesh pieces with fewer faces than this before export."),
     ]
@@ -78,7 +86,8 @@ def mesh_options(fn: Callable) -> Callable:
     return fn
 
 
-def simplify_settings(simplify_ratio: float | None, target_faces: int | None, min_piece_faces: int) -> dict[str, Any] | None:
+def simplify_settings(simplify_ratio: float | None, target_faces: int | None,
+                      min_piece_faces: int) -> dict[str, Any] | None:
     """The `simplify` argument of `write_outputs`, or None when nothing was asked for."""
     if simplify_ratio is not None and target_faces is not None:
         raise click.UsageError("give --simplify or --target-faces, not both")
@@ -97,17 +106,20 @@ def sampler_options(with_count: bool = False) -> Callable[[Callable], Callable]:
     def decorate(fn: Callable) -> Callable:
         opts = [
             click.option("--sampler", type=click.Choice(["random", "dataset", "lidar", "keypoints"]), default=None,
-                         help="Where the sparse input comes from: random ground-truth pixels (default), the dataset's own "
-                              "(KITTI velodyne_raw, sparse/), a simulated spinning LiDAR, or image corners (FAST/ORB)."),
+                         help="Where the sparse input comes from: random ground-truth pixels (default), the dataset's "
+                              "own (KITTI velodyne_raw, sparse/), a simulated spinning LiDAR, or image corners "
+                              "(FAST/ORB)."),
             click.option("--beams", type=int, default=None, help="lidar: number of beams (default 64)."),
             click.option("--elevation", default=None, metavar="LOW,HIGH",
                          help="lidar: elevation span of the beams in degrees (default -24.9,2 as KITTI's HDL-64E)."),
-            click.option("--detector", type=click.Choice(["fast", "orb"]), default=None, help="keypoints: corner detector (default fast)."),
+            click.option("--detector", type=click.Choice(["fast", "orb"]), default=None,
+                         help="keypoints: corner detector (default fast)."),
         ]
         if with_count:
             opts += [
                 click.option("--samples", type=int, default=None,
-                             help="Samples to draw (random/keypoints, default 200) or the most to keep (lidar/dataset)."),
+                             help="Samples to draw (random/keypoints, default 200) or the most to keep "
+                                  "(lidar/dataset)."),
                 click.option("--seed", type=int, default=0, show_default=True, help="Sampling seed."),
             ]
         for opt in reversed(opts):
@@ -131,7 +143,8 @@ def sampling_settings(sampler: str | None, beams: int | None = None, elevation: 
         raise UsageError(f"--beams: expected a positive number of LiDAR beams, got {beams}")
     if samples is not None and samples <= 0:
         raise UsageError(f"--samples: expected a positive number of samples, got {samples}")
-    for flag, value, owner in (("--beams", beams, "lidar"), ("--elevation", elevation, "lidar"), ("--detector", detector, "keypoints")):
+    for flag, value, owner in (("--beams", beams, "lidar"), ("--elevation", elevation, "lidar"),
+                               ("--detector", detector, "keypoints")):
         if value is not None and name != owner:
             raise UsageError(f"{flag}: only applies to --sampler {owner} (the sampler is {name})")
     out: dict[str, Any] = {"sampler": name, "samples": samples, "seed": seed}
@@ -164,15 +177,18 @@ def output_options(preview: bool = False, point_clouds: bool = True) -> Callable
     def decorate(fn: Callable) -> Callable:
         opts = [
             click.option("--depth-png-scale", type=float, default=None,
-                         help="depth.png = metres x SCALE (default: the dataset's convention, KITTI 256, TUM 5000, else 1000 = mm)."),
+                         help="depth.png = metres x SCALE (default: the dataset's convention, KITTI 256, TUM 5000, "
+                              "else 1000 = mm)."),
             click.option("--color-max", type=float, default=None,
-                         help="Depth colour maps span 0..M metres (default: NYU 10, KITTI 80, else the 99th percentile)."),
+                         help="Depth colour maps span 0..M metres (default: NYU 10, KITTI 80, else the 99th "
+                              "percentile)."),
         ]
         if point_clouds:
             opts.append(click.option("--point-clouds", is_flag=True,
                                      help="Also write points/object_<id>.ply: per-object coloured point clouds."))
         if preview:
-            opts.append(click.option("--no-preview", is_flag=True, help="Do not draw preview.png (a software render of the meshes)."))
+            opts.append(click.option("--no-preview", is_flag=True,
+                                     help="Do not draw preview.png (a software render of the meshes)."))
         for opt in reversed(opts):
             fn = opt(fn)
         return fn

@@ -40,7 +40,8 @@ def find_plugin(name: str):
     if len(matches) == 1:
         return matches[0]
     if len(matches) > 1:
-        raise CommandError(f"'{name}' is ambiguous: {', '.join(p.qualified_name() for p in matches)}; give stage.name", 2)
+        raise CommandError(f"'{name}' is ambiguous: {', '.join(p.qualified_name() for p in matches)}; give stage.name",
+                           2)
     import difflib
 
     names = [p.qualified_name() for p in list_plugins()]

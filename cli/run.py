@@ -77,7 +77,8 @@ def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True
     needed = ("rgb", "intrinsics") if drawn else ("rgb", "sparse", "intrinsics")
     missing = [k for k in needed if not inputs.get(k)]
     if missing:
-        raise CommandError(f"missing input(s): {', '.join('--' + m for m in missing)} (give them on the command line or in the pipeline's 'inputs')", 2)
+        raise CommandError(f"missing input(s): {', '.join('--' + m for m in missing)} (give them on the command line "
+                           "or in the pipeline's 'inputs')", 2)
     plugins = pipe.build(available_fields(inputs))
     resolved = pipe.resolved_data()
     files = input_files(inputs, resolved, pipeline_file)
@@ -93,7 +94,8 @@ def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True
     }
     with prepare_output(out_dir, kind="run", inputs=list(files.values()), overwrite=overwrite, config=config) as staged:
         limits = {k: inputs[k] for k in LIMIT_KEYS if k in inputs}
-        frame = load_frame(inputs["rgb"], None if drawn else inputs["sparse"], inputs["intrinsics"], gt=inputs.get("gt"),
+        frame = load_frame(inputs["rgb"], None if drawn else inputs["sparse"], inputs["intrinsics"],
+                           gt=inputs.get("gt"),
                            labels=inputs.get("labels"), sparse_scale=inputs.get("sparse_scale"),
                            gt_scale=inputs.get("gt_scale"), sampling=sampling, **limits)
         t0 = time.perf_counter()
@@ -116,7 +118,8 @@ def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True
 @output_options(preview=True)
 @click.pass_context
 @reports_errors
-def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], out_dir: str, overwrite: bool, no_meshes: bool,
+def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], out_dir: str, overwrite: bool,
+                no_meshes: bool,
                 simplify_ratio: float | None, target_faces: int | None, min_piece_faces: int,
                 sampler: str | None, beams: int | None, elevation: str | None, detector: str | None,
                 samples: int | None, seed: int, depth_png_scale: float | None, color_max: float | None,
@@ -139,7 +142,8 @@ def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], o
 
         m = frame_metrics(frame).get("final")
         extra = f"; MAE {m['mae']:.4f} m, RMSE {m['rmse']:.4f} m" if m else ""
-        click.echo(f"depthkit: wrote {len(written)} files to {one_line(out_dir)} in {frame.log['seconds_total']:.2f} s{extra}", err=True)
+        click.echo(f"depthkit: wrote {len(written)} files to {one_line(out_dir)} in {frame.log['seconds_total']:.2f} "
+                   f"s{extra}", err=True)
         simp = frame.log.get("mesh_simplification")
         if simp:
             click.echo(f"depthkit: meshes {simp['faces_before']} -> {simp['faces_after']} faces, "
@@ -152,7 +156,8 @@ def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], o
 @click.command("validate")
 @click.argument("pipeline", type=click.Path(dir_okay=False, path_type=str))
 @set_option
-@click.option("--with", "extra", multiple=True, type=click.Choice(["gt", "labels"]), help="Validate as if this input were given too.")
+@click.option("--with", "extra", multiple=True, type=click.Choice(["gt", "labels"]),
+              help="Validate as if this input were given too.")
 @reports_errors
 def validate_command(pipeline: str, overrides: tuple[str, ...], extra: tuple[str, ...]) -> None:
     """Check PIPELINE without running it: plugins exist, parameters are known and typed, every stage's needs are met."""

@@ -51,10 +51,12 @@ def _remove_if_empty(folders: list[Path]) -> None:
 @click.command("train", context_settings={"help_option_names": ["-h", "--help"]})
 @click.argument("config", type=click.Path(dir_okay=False, path_type=str))
 @click.option("--resume", is_flag=True, help="Continue from OUT_DIR/last.pt (optimiser, schedule and epoch included).")
-@click.option("--resume-from", type=click.Path(dir_okay=False), default=None, help="Continue from this checkpoint instead.")
+@click.option("--resume-from", type=click.Path(dir_okay=False), default=None,
+              help="Continue from this checkpoint instead.")
 @click.option("--out", "out_dir", default=None, help="Output folder (overrides out_dir in the config).")
 @click.option("--device", default=None, help="auto, cpu, cuda or cuda:N (overrides the config).")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override a config key (YAML value), repeatable.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Override a config key (YAML value), repeatable.")
 @sampler_options()
 @reports_errors
 def train_command(config: str, resume: bool, resume_from: str | None, out_dir: str | None, device: str | None,

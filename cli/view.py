@@ -1,4 +1,5 @@
-"""`depthkit view OUT`: an Open3D window with the per-object meshes (toggled by object), or preview.png without a display."""
+"""`depthkit view OUT`: an Open3D window with the per-object meshes (toggled by object), or preview.png without a
+display."""
 from __future__ import annotations
 
 import subprocess

@@ -19,7 +19,8 @@ class EDNetPredictor(CheckpointPredictor):
     name = "ednet"
     architecture = "ednet"
     params = (
-        Param("checkpoint", str, "", "checkpoint written by `depthkit train`; empty = samples/models/ednet32-nyu-small.pt"),
+        Param("checkpoint", str, "",
+              "checkpoint written by `depthkit train`; empty = samples/models/ednet32-nyu-small.pt"),
         Param("device", str, "auto", "auto, cpu, cuda or cuda:N"),
     )
 

@@ -25,7 +25,8 @@ class VertexRasterizer(Plugin):
     provides = ("depth", "object_ids")
     lazy_imports = ("depthkit.geometry",)
     params = (Param("fallback", str, "corrected", "pixels without a vertex: corrected (prediction x the "
-                    "deform stage's correction ratio), prediction or zero", choices=("corrected", "prediction", "zero")),)
+                    "deform stage's correction ratio), prediction or zero",
+                    choices=("corrected", "prediction", "zero")),)
 
     def run(self, frame: Frame) -> None:
         depth, ids, flagged = splat_vertices(frame.meshes_deformed, deformed_pixels(frame), frame.shape,

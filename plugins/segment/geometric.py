@@ -38,7 +38,8 @@ class GeometricSegmenter(Plugin):
         Param("jump", float, 0.03, "merge: largest mean relative depth step across a shared boundary", minimum=0.0),
         Param("angle", float, 15.0, "merge: largest angle between the two planes' normals (degrees)",
               minimum=0.0, maximum=90.0),
-        Param("split", float, 0.0, "split at relative depth steps above this (0 = never; meant for a network depth_pred)",
+        Param("split", float, 0.0,
+              "split at relative depth steps above this (0 = never; meant for a network depth_pred)",
               minimum=0.0),
     )
 
