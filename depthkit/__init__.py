@@ -24,7 +24,8 @@ _LAZY = {
     "UsageError": "depthkit.errors", "Frame": "depthkit.frame", "Pipeline": "depthkit.pipeline",
     "StageSpec": "depthkit.pipeline", "Param": "depthkit.plugin", "Plugin": "depthkit.plugin",
     "STAGES": "depthkit.registry", "get": "depthkit.registry", "list_plugins": "depthkit.registry",
-    "register": "depthkit.registry", "fuse": "depthkit.fusion.sequence", "complete": "depthkit.api", "Completion": "depthkit.api",
+    "register": "depthkit.registry", "fuse": "depthkit.fusion.sequence", "complete": "depthkit.api",
+    "Completion": "depthkit.api",
     "open_dataset": "depthkit.datasets",
 }
 

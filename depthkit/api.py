@@ -91,7 +91,8 @@ def as_rgb(rgb: Any) -> np.ndarray:
 
 
 def as_intrinsics(intrinsics: Any, size: tuple[int, int]) -> Intrinsics:
-    """`Intrinsics` from itself, an Open3D PinholeCameraIntrinsic, a JSON path, a dict, or a 3×3 K (with `size` = (W, H))."""
+    """`Intrinsics` from itself, an Open3D PinholeCameraIntrinsic, a JSON path, a dict, or a 3×3 K (with `size` =
+    (W, H))."""
     if isinstance(intrinsics, Intrinsics):
         return intrinsics
     if isinstance(intrinsics, (str, Path)):
@@ -123,8 +124,8 @@ def as_sparse(sparse: Any, shape: tuple[int, int], scale: float | str | None = N
         from depthkit.io.points import points_to_sparse
 
         return points_to_sparse(a, shape, source="sparse")
-    raise UsageError(f"sparse: expected an H×W map of {shape[1]}x{shape[0]} metres, an N×3 (u, v, depth) array or a file, "
-                     f"got shape {a.shape}")
+    raise UsageError(f"sparse: expected an H×W map of {shape[1]}x{shape[0]} metres, an N×3 (u, v, depth) array or a "
+                     f"file, got shape {a.shape}")
 
 
 def as_pipeline(pipeline: Any, overrides: dict[str, Any]):
@@ -148,7 +149,8 @@ def as_pipeline(pipeline: Any, overrides: dict[str, Any]):
         elif isinstance(value, str):
             texts.append(f"{stage}={value}")
         else:
-            raise UsageError(f"{stage}=: expected a plugin name (str) or a dict of parameters, got {type(value).__name__}")
+            raise UsageError(f"{stage}=: expected a plugin name (str) or a dict of parameters, got "
+                             f"{type(value).__name__}")
     pipe.apply_overrides(texts)
     return pipe
 

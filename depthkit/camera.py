@@ -86,7 +86,8 @@ class Intrinsics:
     @classmethod
     def from_open3d(cls, intrinsic) -> Intrinsics:
         k = np.asarray(intrinsic.intrinsic_matrix, dtype=float)
-        return cls(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]), int(intrinsic.width), int(intrinsic.height))
+        return cls(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]), int(intrinsic.width),
+                   int(intrinsic.height))
 
     # -- JSON -----------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -108,7 +109,8 @@ class Intrinsics:
                            _as_int(data.get("width"), source, "width"), _as_int(data.get("height"), source, "height"))
             missing = [k for k in ("fx", "fy", "cx", "cy", "width", "height") if k not in data]
             if missing:
-                raise DataError(f"{source}: missing field(s) {', '.join(missing)} (expected fx, fy, cx, cy, width, height)")
+                raise DataError(f"{source}: missing field(s) {', '.join(missing)} (expected fx, fy, cx, cy, width, "
+                                "height)")
             return cls(
                 _as_float(data["fx"], source, "fx"), _as_float(data["fy"], source, "fy"),
                 _as_float(data["cx"], source, "cx"), _as_float(data["cy"], source, "cy"),
@@ -176,7 +178,8 @@ def pixel_grid(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
     return u, v
 
 
-def backproject(depth: np.ndarray, intrinsics: Intrinsics, u: np.ndarray | None = None, v: np.ndarray | None = None) -> np.ndarray:
+def backproject(depth: np.ndarray, intrinsics: Intrinsics, u: np.ndarray | None = None,
+                v: np.ndarray | None = None) -> np.ndarray:
     """Camera-frame points (metres) of pixels with z-depth `depth`.
 
     With `u`, `v` given (same shape as `depth`), those pixel coordinates are used;

@@ -361,7 +361,8 @@ def _coarse_arap(vertices: np.ndarray, comp: np.ndarray, comps: np.ndarray, anch
     s is the gcd of their vertex pixel coordinates; the coarse lattice keeps the vertices at
     multiples of F = s·f (f = ⌊coarse_pixels / s⌋ ≥ 2), triangulated per component like
     `triangulate.grid`. Each anchor moves the nearest coarse vertex of its component (≤ 2F px
-    away: a strip along a mask or image border has none of its own) by its own displacement (several: their mean); after ARAP (Open3D, per coarse
+    away: a strip along a mask or image border has none of its own) by its own displacement
+    (several: their mean); after ARAP (Open3D, per coarse
     component) each vertex takes the bilinear interpolation of the displacements of its
     coarse cell's corners in its component (else its nearest coarse vertex's), and the
     anchors are set exactly onto their targets. Returns (V×3 vertices with those components

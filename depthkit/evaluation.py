@@ -68,7 +68,8 @@ def summarise(records: list[dict[str, Any]], failed: list[str], provenance: dict
     ("frame NAME at STAGE: reason").
     """
     if not records:
-        raise DataError(f"evaluate: no frame ran ({len(failed)} failed" + (f"; {first_failure})" if first_failure else ")"))
+        raise DataError(f"evaluate: no frame ran ({len(failed)} failed"
+                        + (f"; {first_failure})" if first_failure else ")"))
     rows = [r["row"] for r in records]
     pooled = PooledMetrics()
     for r in records:
@@ -179,7 +180,8 @@ def write_report(summary: dict[str, Any], records: list[dict[str, Any]], out: Pa
     sampling = summary.get("sampling") or {}
     how = ", ".join(f"{k} {v}" for k, v in sampling.items() if k not in ("samples", "seed") and v is not None)
     units = "; the KITTI devkit table in its own units (mm, 1/km)" if summary.get("kitti") else ""
-    md = (f"# depthkit evaluation\n\n{summary['frames']} frames{failed}, {summary['samples']} samples, seed {summary['seed']}"
+    md = (f"# depthkit evaluation\n\n{summary['frames']} frames{failed}, {summary['samples']} samples, seed "
+          f"{summary['seed']}"
           f"{' (' + how + ')' if how else ''}\n\n"
           f"Pipeline: {stages}\n\n{markdown_table(summary)}\n\nDepths in metres; irmse/imae in 1/km{units}; "
           f"timings in timings.json.\n")
@@ -223,7 +225,8 @@ def write_cdf_png(path: Path, errors: list[dict[str, Any]], summary: dict[str, A
     ax.set_xlabel("absolute error |pred − gt| (m)")
     ax.set_ylabel("fraction of pixels")
     ax.grid(alpha=0.3)
-    ax.set_title(f"{summary['frames']} frames, {summary['samples']} samples: MAE {summary['mae']:.3f} m, RMSE {summary['rmse']:.3f} m", fontsize=8)
+    ax.set_title(f"{summary['frames']} frames, {summary['samples']} samples: MAE {summary['mae']:.3f} m, RMSE "
+                 f"{summary['rmse']:.3f} m", fontsize=8)
     fig.tight_layout()
 
     def _save(p: Path) -> None:

@@ -40,7 +40,8 @@ FRAME_FIELDS: tuple[str, ...] = (
 )
 
 
-def check_depth(array: Any, field_name: str, shape: tuple[int, int] | None = None, allow_zero: bool = True) -> np.ndarray:
+def check_depth(array: Any, field_name: str, shape: tuple[int, int] | None = None,
+                allow_zero: bool = True) -> np.ndarray:
     """Validate a depth map (metres): 2-D, finite, non-negative; returns float32 H×W.
 
     >>> check_depth(np.ones((2, 3)), "sparse").dtype
@@ -52,7 +53,8 @@ def check_depth(array: Any, field_name: str, shape: tuple[int, int] | None = Non
     if not np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.complexfloating):
         raise DataError(f"{field_name}: expected numeric depth, got dtype {a.dtype}")
     if shape is not None and a.shape != tuple(shape):
-        raise DataError(f"{field_name}: size {a.shape[1]}x{a.shape[0]} does not match the image size {shape[1]}x{shape[0]}")
+        raise DataError(f"{field_name}: size {a.shape[1]}x{a.shape[0]} does not match the image size "
+                        f"{shape[1]}x{shape[0]}")
     a = a.astype(np.float32, copy=False)
     if not np.all(np.isfinite(a)):
         raise DataError(f"{field_name}: contains {int(np.count_nonzero(~np.isfinite(a)))} NaN or infinite value(s)")
@@ -81,7 +83,8 @@ def check_labels(array: Any, field_name: str, shape: tuple[int, int]) -> np.ndar
     if not np.issubdtype(a.dtype, np.integer):
         raise DataError(f"{field_name}: expected integer labels, got dtype {a.dtype}")
     if a.shape != tuple(shape):
-        raise DataError(f"{field_name}: size {a.shape[1]}x{a.shape[0]} does not match the image size {shape[1]}x{shape[0]}")
+        raise DataError(f"{field_name}: size {a.shape[1]}x{a.shape[0]} does not match the image size "
+                        f"{shape[1]}x{shape[0]}")
     if a.size and a.min() < 0:
         raise DataError(f"{field_name}: labels must be ≥ 0 (0 = no object)")
     return a.astype(np.int32, copy=False)

@@ -193,7 +193,8 @@ def nearest_own(points: np.ndarray, point_group: np.ndarray, query: np.ndarray, 
 
     `points` N×2 and `query` Q×2 pixel coordinates, `point_group` (N,) / `query_group` (Q,)
     ints (e.g. mesh index). Equidistant points: the lowest point index (within 3 px a pixel
-    lattice has at most 8 points at one distance, so the 8 nearest are asked for). Returns ((Q,) point index, (Q,) bool found).
+    lattice has at most 8 points at one distance, so the 8 nearest are asked for). Returns ((Q,) point index,
+    (Q,) bool found).
     """
     from scipy.spatial import cKDTree
 

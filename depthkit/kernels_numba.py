@@ -102,7 +102,8 @@ def idw_log_field(pu, pv, logr, height, width, k, min_dist, mask):
 
     `pu`, `pv`: (N,) float64 point coordinates (pixels, column and row); `logr`: (N,) values.
     The k nearest are exact (ties at equal distance: the lower point index first). N ≥ 1,
-    1 ≤ k ≤ N. Pixels are taken in blocks of about half the mean point spacing: the k-th neighbour distance d of a block's
+    1 ≤ k ≤ N. Pixels are taken in blocks of about half the mean point spacing: the k-th neighbour
+    distance d of a block's
     centre bounds every pixel's k nearest to the points within d + 2·(half diagonal) of the
     centre, so each pixel looks at a dozen candidates.
     """

@@ -62,7 +62,8 @@ class PackedMeshes:
         return np.repeat(np.arange(self.ids.size), np.diff(self.tstart))
 
     def gather(self, values: dict | None, default, dtype) -> np.ndarray:
-        """(V,) array of per-vertex `values` ({object id: (V_m,) array}); meshes absent or of another length: default."""
+        """(V,) array of per-vertex `values` ({object id: (V_m,) array}); meshes absent or of another length:
+        default."""
         out = np.full(int(self.vstart[-1]), default, dtype=dtype)
         for m, oid in enumerate(self.ids.tolist()):
             val = None if values is None else values.get(oid)
@@ -314,7 +315,8 @@ def triangulate_clouds(clouds: dict, cloud_pixels: dict | None, intrinsics, meth
     `cloud_pixels` gives each cloud point's flat pixel index (as `project.pinhole` writes
     it); for a cloud without it, points are projected with `intrinsics` (a pixel claimed
     twice keeps the first point). `method` is "grid" (`grid_triangles`) or "delaunay"
-    (`delaunay_triangles`); `step` is the grid's lattice spacing in pixels. Returns ({object id: TriangleMesh with the clouds' colours},
+    (`delaunay_triangles`); `step` is the grid's lattice spacing in pixels. Returns ({object id:
+    TriangleMesh with the clouds' colours},
     {object id: (V,) int64 flat pixel index per vertex}); objects whose points make no
     triangle (one-pixel objects, lines) get no mesh.
     """

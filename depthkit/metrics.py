@@ -133,7 +133,8 @@ def absolute_errors(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
 
 # -- the KITTI depth-completion devkit ---------------------------------------------------------------
 #: KITTI devkit metrics in the units the benchmark reports.
-KITTI_METRIC_NAMES: tuple[str, ...] = ("mae_mm", "rmse_mm", "imae_1km", "irmse_1km", "silog", "log_rmse", "abs_rel", "sq_rel")
+KITTI_METRIC_NAMES: tuple[str, ...] = ("mae_mm", "rmse_mm", "imae_1km", "irmse_1km", "silog", "log_rmse", "abs_rel",
+                                       "sq_rel")
 KITTI_UNITS: dict[str, str] = {"mae_mm": "mm", "rmse_mm": "mm", "imae_1km": "1/km", "irmse_1km": "1/km",
                                "silog": "100·log(m)", "log_rmse": "log(m)", "abs_rel": "", "sq_rel": ""}
 
@@ -221,7 +222,9 @@ def mean_kitti(per_image: Iterable[dict[str, float]]) -> dict[str, float]:
 
 def kitti_markdown(block: dict[str, float]) -> str:
     """A two-row Markdown table of a `kitti` block (devkit units in the header)."""
-    head = "| KITTI devkit | " + " | ".join(f"{k} ({KITTI_UNITS[k]})" if KITTI_UNITS[k] else k for k in KITTI_METRIC_NAMES) + " |"
+    head = "| KITTI devkit | " + " | ".join(f"{k} ({KITTI_UNITS[k]})" if KITTI_UNITS[k] else k
+                                            for k in KITTI_METRIC_NAMES) + " |"
     sep = "|" + "---|" * (len(KITTI_METRIC_NAMES) + 1)
-    row = "| per-image mean | " + " | ".join(f"{block[k]:.4f}" if block[k] < 10 else f"{block[k]:.1f}" for k in KITTI_METRIC_NAMES) + " |"
+    row = "| per-image mean | " + " | ".join(f"{block[k]:.4f}" if block[k] < 10 else f"{block[k]:.1f}"
+                                             for k in KITTI_METRIC_NAMES) + " |"
     return "\n".join([head, sep, row])

@@ -321,7 +321,8 @@ def segment_objects(rgb: np.ndarray, sparse: np.ndarray, intrinsics: Intrinsics,
         pieces, piece_names = split_discontinuous(labels, out_names, depth, c.split_jump * jump,
                                                   max(1, int(c.min_area * h * w)))
         if c.shape_radius > 0:
-            pieces, piece_names = regularise_shapes(pieces, piece_names, c.shape_radius, max(1, int(c.min_area * h * w)))
+            pieces, piece_names = regularise_shapes(pieces, piece_names, c.shape_radius,
+                                                    max(1, int(c.min_area * h * w)))
         if pieces.max() <= c.max_segments:
             info["split_at_steps"] = [int(labels.max()), int(pieces.max())]  # segments before, after
             labels, out_names = pieces, piece_names
@@ -538,7 +539,8 @@ def _final_labels(graph: RegionGraph, seg0: np.ndarray, names: dict[int, str]) -
     return labels.astype(np.int32), out
 
 
-def regularise_shapes(labels: np.ndarray, names: dict[int, str], radius: int, min_px: int) -> tuple[np.ndarray, dict[int, str]]:
+def regularise_shapes(labels: np.ndarray, names: dict[int, str], radius: int,
+                      min_px: int) -> tuple[np.ndarray, dict[int, str]]:
     """Segments without strands thinner than 2·`radius`+1 pixels, each one connected piece.
 
     Every segment is opened with a (2r+1)² square; the pixels that removes join the nearest

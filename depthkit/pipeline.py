@@ -106,13 +106,15 @@ class Pipeline:
         if isinstance(data, dict):
             unknown = set(data) - {"stages", "inputs", "name", "description"}
             if unknown:
-                raise UsageError(f"{source}: unknown top-level key(s) {', '.join(sorted(unknown))} (expected stages, inputs)")
+                raise UsageError(f"{source}: unknown top-level key(s) {', '.join(sorted(unknown))} (expected stages, "
+                                 "inputs)")
             inputs = data.get("inputs") or {}
             if not isinstance(inputs, dict):
                 raise UsageError(f"{source}: 'inputs' must be a mapping of {', '.join(INPUT_KEYS)}")
             bad = set(inputs) - set(INPUT_KEYS)
             if bad:
-                raise UsageError(f"{source}: unknown input(s) {', '.join(sorted(bad))} (expected {', '.join(INPUT_KEYS)})")
+                raise UsageError(f"{source}: unknown input(s) {', '.join(sorted(bad))} (expected "
+                                 f"{', '.join(INPUT_KEYS)})")
             data = data.get("stages")
         if not isinstance(data, list) or not data:
             raise UsageError(f"{source}: expected a non-empty list of stages ({{stage, plugin, params}} entries)")
@@ -145,14 +147,16 @@ class Pipeline:
         """
         for text in overrides:
             if "=" not in text:
-                raise UsageError(f"--set {text!r}: expected STAGE.PARAM=VALUE (e.g. deform.iterations=20) or STAGE=PLUGIN")
+                raise UsageError(f"--set {text!r}: expected STAGE.PARAM=VALUE (e.g. deform.iterations=20) or "
+                                 "STAGE=PLUGIN")
             key, raw = text.split("=", 1)
             parts = key.strip().split(".")
             value = parse_value(raw)
             if len(parts) == 1:
                 matches = [s for s in self.stages if s.stage == parts[0]]
                 if not matches:
-                    raise UsageError(f"--set {text!r}: the pipeline has no '{parts[0]}' stage (stages: {', '.join(s.stage for s in self.stages)})")
+                    raise UsageError(f"--set {text!r}: the pipeline has no '{parts[0]}' stage (stages: "
+                                     f"{', '.join(s.stage for s in self.stages)})")
                 for s in matches:
                     s.plugin, s.params = str(value), {}
                 continue
@@ -164,7 +168,9 @@ class Pipeline:
                 raise UsageError(f"--set {text!r}: expected STAGE.PARAM=VALUE")
             matches = [s for s in self.stages if s.stage == stage and (plugin is None or s.plugin == plugin)]
             if not matches:
-                raise UsageError(f"--set {text!r}: the pipeline has no '{stage if plugin is None else stage + '.' + plugin}' stage (stages: {', '.join(s.key for s in self.stages)})")
+                raise UsageError(f"--set {text!r}: the pipeline has no "
+                                 f"'{stage if plugin is None else stage + '.' + plugin}' stage (stages: "
+                                 f"{', '.join(s.key for s in self.stages)})")
             for s in matches:
                 s.params[param] = value
 

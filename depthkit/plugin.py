@@ -89,7 +89,8 @@ class Param:
         except (TypeError, ValueError, OverflowError):
             raise UsageError(f"{where}: parameter '{self.name}' must be a {self.type_name}, got {value!r}") from None
         if self.choices is not None and out not in self.choices:
-            raise UsageError(f"{where}: parameter '{self.name}' must be one of {', '.join(map(str, self.choices))}; got {out!r}")
+            raise UsageError(f"{where}: parameter '{self.name}' must be one of {', '.join(map(str, self.choices))}; "
+                             f"got {out!r}")
         if self.minimum is not None and out < self.minimum:
             raise UsageError(f"{where}: parameter '{self.name}' must be ≥ {self.minimum}, got {out!r}")
         if self.maximum is not None and out > self.maximum:
@@ -181,7 +182,8 @@ class Plugin:
         raise NotImplementedError(f"{self.qualified_name()} does not implement run()")
 
     def __call__(self, frame: Frame) -> Frame:
-        """Run, then record in `frame.aux["provenance"]` which stage (with which parameters) wrote each provided field."""
+        """Run, then record in `frame.aux["provenance"]` which stage (with which parameters) wrote each provided
+        field."""
         self.run(frame)
         record = {"stage": self.stage, "plugin": self.name, "params": dict(self.params_values)}
         provenance = frame.aux.setdefault("provenance", {})

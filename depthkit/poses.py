@@ -9,9 +9,9 @@ File formats (read and written):
 
 | format | suffix | content |
 |---|---|---|
-| TUM RGB-D | `.txt`, `.tum` | one line per pose `timestamp tx ty tz qx qy qz qw` (camera-to-world, unit quaternion), `#` comments |
-| Open3D log | `.log` | per pose a line `id id frame` then the 4×4 camera-to-world matrix in 4 rows (Open3D's `read_pinhole_camera_trajectory`) |
-| Open3D JSON | `.json` | `PinholeCameraTrajectory`: `parameters[i].extrinsic` world-to-camera, 16 numbers column-major, plus an intrinsic |
+| TUM RGB-D | `.txt`, `.tum` | `timestamp tx ty tz qx qy qz qw` lines (camera-to-world, unit quaternion), `#` comments |
+| Open3D log | `.log` | per pose `id id frame`, then the 4×4 camera-to-world matrix in 4 rows |
+| Open3D JSON | `.json` | `PinholeCameraTrajectory`: `parameters[i].extrinsic` world-to-camera, 16 column-major |
 
 `associate` pairs two timestamp lists as TUM's `associate.py` does (every pair
 closer than `max_difference`, 20 ms by default, taken greedily from the closest,
@@ -83,7 +83,8 @@ def check_rigid(matrix: Any, where: str = "pose", tolerance: float = RIGID_TOLER
     if not np.all(np.isfinite(m)):
         raise DataError(f"{where}: pose holds NaN or infinite values")
     if np.max(np.abs(m[3] - [0.0, 0.0, 0.0, 1.0])) > 1e-6:
-        raise DataError(f"{where}: not a rigid transform: last row is {np.round(m[3], 6).tolist()}, expected [0, 0, 0, 1]")
+        raise DataError(f"{where}: not a rigid transform: last row is {np.round(m[3], 6).tolist()}, "
+                        "expected [0, 0, 0, 1]")
     r = m[:3, :3]
     dev = float(np.max(np.abs(r.T @ r - np.eye(3))))
     det = float(np.linalg.det(r))
@@ -240,7 +241,8 @@ def read_log(path: str | Path) -> Trajectory:
     for i in range(0, len(rows), 5):
         n0, meta = rows[i]
         if len(meta) != 3:
-            raise DataError(f"{path}:{n0}: expected a metadata line of 3 integers 'id id frame', got {len(meta)} field(s)")
+            raise DataError(f"{path}:{n0}: expected a metadata line of 3 integers 'id id frame', got {len(meta)} "
+                            "field(s)")
         _floats(meta, f"{path}:{n0}", "3 integers 'id id frame'")
         m = []
         for n, fields in rows[i + 1:i + 5]:
@@ -290,7 +292,8 @@ def read_o3d_json(path: str | Path) -> Trajectory:
 
 
 def write_o3d_json(path: str | Path, trajectory: Trajectory, intrinsics=None) -> Path:
-    """Write Open3D's `PinholeCameraTrajectory` JSON; `intrinsics` (a `depthkit.camera.Intrinsics`) is stored per pose."""
+    """Write Open3D's `PinholeCameraTrajectory` JSON; `intrinsics` (a `depthkit.camera.Intrinsics`) is stored per
+    pose."""
     from depthkit.io.atomic import write_text_atomic
 
     if intrinsics is not None:
@@ -371,7 +374,8 @@ def associate(first: Iterable[float], second: Iterable[float], max_difference: f
 
 
 def nearest(stamps: Iterable[float], reference: np.ndarray, max_difference: float = MAX_TIME_DIFFERENCE) -> np.ndarray:
-    """For each stamp the index of the closest `reference` stamp (sorted), or −1 when none is within `max_difference`."""
+    """For each stamp the index of the closest `reference` stamp (sorted), or −1 when none is within
+    `max_difference`."""
     s = np.asarray(list(stamps), dtype=np.float64)
     ref = np.asarray(reference, dtype=np.float64)
     if ref.size == 0:
@@ -399,7 +403,8 @@ def poses_for_frames(trajectory: Trajectory, frame_names: Sequence[str], timesta
         if missing.size:
             i = int(missing[0])
             raise DataError(f"{trajectory.source}: no pose within {max_difference * 1000:.0f} ms of frame "
-                            f"{frame_names[i]} (t = {float(timestamps[i]):.6f}); {missing.size} of {n} frame(s) unmatched")  # type: ignore[index]
+                            f"{frame_names[i]} (t = {float(timestamps[i]):.6f}); {missing.size} of {n} frame(s) "
+                            "unmatched")  # type: ignore[index]
         return trajectory.poses[idx]
     if len(trajectory) < n:
         raise DataError(f"{trajectory.source}: {len(trajectory)} pose(s) for {n} frames "

@@ -81,7 +81,8 @@ class RunProgress:
             return
         finished = sum(self.counts.values())
         now = time.perf_counter()
-        if finished < self.total and ((self._tty and now - self._last < 0.1) or (not self._tty and status == "skipped")):
+        if finished < self.total and ((self._tty and now - self._last < 0.1)
+                                      or (not self._tty and status == "skipped")):
             return
         self._last = now
         ran = self.counts["done"] + self.counts["failed"]
@@ -91,7 +92,8 @@ class RunProgress:
         filled = int(width * finished / max(self.total, 1))
         c = self.counts
         line = (f"{self.label}: [{'#' * filled}{'-' * (width - filled)}] {finished}/{self.total}  "
-                f"done {c['done']}, failed {c['failed']}, skipped {c['skipped']}  {rate:.2f} frames/s, {eta}  {name}").rstrip()
+                f"done {c['done']}, failed {c['failed']}, skipped {c['skipped']}  {rate:.2f} frames/s, {eta}  "
+                f"{name}").rstrip()
         if self._tty:
             print("\r" + line + "\033[K", end="\n" if finished >= self.total else "", file=sys.stderr, flush=True)
         else:

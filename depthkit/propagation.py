@@ -50,7 +50,8 @@ def neighbour_steps(guide: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.abs(np.diff(g, axis=1)).sum(-1), np.abs(np.diff(g, axis=0)).sum(-1)
 
 
-def barrier_steps(labels: np.ndarray | None = None, edges: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+def barrier_steps(labels: np.ndarray | None = None,
+                  edges: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
     """1.0 where a neighbour pair crosses a label change or touches an edge pixel, else 0.
 
     Returns (horizontal H×(W-1), vertical (H-1)×W) or None when neither is given.
@@ -97,7 +98,8 @@ def recursive_sum(x: np.ndarray, decay: np.ndarray, axis: int) -> np.ndarray:
     return out.transpose(1, 0, 2) if axis == 1 else out
 
 
-def geodesic_filter(x: np.ndarray, step_h: np.ndarray, step_v: np.ndarray, sigma_s: float, iterations: int = 2) -> np.ndarray:
+def geodesic_filter(x: np.ndarray, step_h: np.ndarray, step_v: np.ndarray, sigma_s: float,
+                    iterations: int = 2) -> np.ndarray:
     """Filter H×W×C `x` with the domain-transform kernel exp(-√2·g/σ_s), rows then columns, repeated.
 
     `step_h`/`step_v` are the extra geodesic lengths (in units of σ_s) of each

@@ -45,8 +45,10 @@ class Registry:
             raise TypeError(f"{cls.__name__}: unknown frame field(s) {', '.join(bad)} in requires/provides")
         cls.stage = self.stage
         existing = self._plugins.get(cls.name)
-        if existing is not None and existing is not cls and (existing.__module__, existing.__qualname__) != (cls.__module__, cls.__qualname__):
-            raise ValueError(f"{self.stage} plugin '{cls.name}' is registered twice ({existing.__module__} and {cls.__module__})")
+        if (existing is not None and existing is not cls
+                and (existing.__module__, existing.__qualname__) != (cls.__module__, cls.__qualname__)):
+            raise ValueError(f"{self.stage} plugin '{cls.name}' is registered twice ({existing.__module__} and "
+                             f"{cls.__module__})")
         self._plugins[cls.name] = cls
         return cls
 
@@ -66,7 +68,8 @@ class Registry:
     def names(self, pattern: str | None = None) -> list[str]:
         load_plugins()
         names = sorted(self._plugins)
-        return [n for n in names if pattern is None or fnmatch.fnmatch(n, pattern) or fnmatch.fnmatch(f"{self.stage}.{n}", pattern)]
+        return [n for n in names if pattern is None or fnmatch.fnmatch(n, pattern)
+                or fnmatch.fnmatch(f"{self.stage}.{n}", pattern)]
 
     def __contains__(self, name: str) -> bool:
         load_plugins()

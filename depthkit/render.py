@@ -7,7 +7,8 @@ camera moves right) and tilted (`pitch`, + = seen from above), projected with a
 pinhole camera fitted to the panel, and the vertices and triangle centroids are
 splatted as small squares (sized from the projected edge length) into a z-buffer:
 about 10x cheaper in numpy than scan-converting every triangle, and alike at preview
-size; triangles larger than a splat get a barycentric lattice of samples. Colour is the vertex colour under a head light (Lambert, 35 % ambient).
+size; triangles larger than a splat get a barycentric lattice of samples. Colour is the vertex colour
+under a head light (Lambert, 35 % ambient).
 
 `render_meshes(meshes, width, height)` → H×W×3 uint8; `grid_mesh(depth, rgb, intrinsics)`
 turns a depth map into a mesh for outputs that have no meshes; `preview_image` lays
@@ -103,7 +104,8 @@ class Scene:
         u, w_ = f * v[:, 0] / z, f * v[:, 1] / z
         lo_u, hi_u, lo_v, hi_v = u[front].min(), u[front].max(), w_[front].min(), w_[front].max()
         s = 0.9 * min(width / max(hi_u - lo_u, 1e-9), height / max(hi_v - lo_v, 1e-9))
-        xy = np.stack([(u - (lo_u + hi_u) / 2) * s + width / 2 - 0.5, (w_ - (lo_v + hi_v) / 2) * s + height / 2 - 0.5], axis=1)
+        xy = np.stack([(u - (lo_u + hi_u) / 2) * s + width / 2 - 0.5, (w_ - (lo_v + hi_v) / 2) * s + height / 2 - 0.5],
+                      axis=1)
         # samples: the vertices and the triangle centroids, shaded by their triangle's Lambert term (head light)
         a, b, c = v[tris[:, 0]], v[tris[:, 1]], v[tris[:, 2]]
         n = np.cross(b - a, c - a)
@@ -132,7 +134,8 @@ class Scene:
                 w = np.stack([i[keep], j[keep], k - i[keep] - j[keep]], axis=1).astype(np.float64) / k  # P×3
                 parts.append((np.einsum("pk,mkd->mpd", w, t2[sel]).reshape(-1, 2),
                               np.einsum("pk,mk->mp", w, v[tris[sel], 2]).reshape(-1),
-                              (np.einsum("pk,mkd->mpd", w, self.cols[tris[sel]]) * lam[sel, None, None]).reshape(-1, 3)))
+                              (np.einsum("pk,mkd->mpd", w, self.cols[tris[sel]]) * lam[sel, None, None])
+                               .reshape(-1, 3)))
         img, _ = splat(np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
                        np.concatenate([p[2] for p in parts]), size, width, height, background)
         return img
@@ -165,7 +168,8 @@ def grid_mesh(depth: np.ndarray, rgb: np.ndarray, intrinsics: Intrinsics, step: 
     good = ok[tris].all(1)
     with np.errstate(divide="ignore", invalid="ignore"):
         good &= (zt.max(1) / zt.min(1)) < 1.0 + max_jump
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(pts), o3d.utility.Vector3iVector(tris[good].astype(np.int32)))
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(pts),
+                                     o3d.utility.Vector3iVector(tris[good].astype(np.int32)))
     mesh.vertex_colors = o3d.utility.Vector3dVector(col)
     return mesh
 

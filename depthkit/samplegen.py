@@ -175,7 +175,8 @@ def floor_plane_camera(rotation: np.ndarray) -> tuple[list[float], float]:
     return n.tolist(), float(CAMERA_HEIGHT)
 
 
-def make_room_scene(out_dir: str | Path, width: int = 320, height: int = 240, n_samples: int = 300, seed: int = 0) -> Path:
+def make_room_scene(out_dir: str | Path, width: int = 320, height: int = 240, n_samples: int = 300,
+                    seed: int = 0) -> Path:
     """Render the room and write its files (see the module docstring) into `out_dir`; returns the folder."""
     from depthkit.io.atomic import write_text_atomic
     from depthkit.io.images import read_depth, write_depth_png, write_png
@@ -243,7 +244,8 @@ def orbit_poses(n_frames: int = 8, span_deg: float = 50.0, radius: float = 2.6,
 
 
 def render_view(pose: np.ndarray, intrinsics: Intrinsics, seed: int = 0) -> dict[str, Any]:
-    """Cast the room (world coordinates) from camera-to-world `pose`: depth (z, metres), labels, rgb, as `render_room`."""
+    """Cast the room (world coordinates) from camera-to-world `pose`: depth (z, metres), labels, rgb, as
+    `render_room`."""
     import open3d as o3d
 
     scene = o3d.t.geometry.RaycastingScene()

@@ -86,7 +86,8 @@ def sample_sparse(gt: np.ndarray, n: int, seed: int = 0, valid: np.ndarray | Non
     return _sparse_at(gt, chosen)
 
 
-def sample_dataset(sparse: np.ndarray | None, samples: int | None = None, seed: int = 0, source: str = "dataset") -> np.ndarray:
+def sample_dataset(sparse: np.ndarray | None, samples: int | None = None, seed: int = 0,
+                   source: str = "dataset") -> np.ndarray:
     """The dataset's own sparse input (H×W metres), or `samples` of its points drawn at random (seeded).
 
     `sparse` None (the dataset has no sparse input) is a DataError naming `source`.
@@ -186,7 +187,8 @@ def _suppress_non_maxima(x: np.ndarray, y: np.ndarray, resp: np.ndarray, shape: 
     return np.flatnonzero(score[yi, xi].astype(np.float32) >= peak[yi, xi])
 
 
-def detect_corners(gray: np.ndarray, detector: str = "fast", threshold: int = 20) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def detect_corners(gray: np.ndarray, detector: str = "fast",
+                   threshold: int = 20) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(x, y, response) of the corners OpenCV's FAST-9 or ORB finds in a uint8 image.
 
     Coordinates are in pixels (float; FAST gives integers). FAST corners are
@@ -198,7 +200,8 @@ def detect_corners(gray: np.ndarray, detector: str = "fast", threshold: int = 20
     if detector == "fast":
         det = cv2.FastFeatureDetector_create(threshold=int(threshold), nonmaxSuppression=False)
     elif detector == "orb":
-        det = cv2.ORB_create(nfeatures=max(500, gray.size // 16), fastThreshold=int(threshold), edgeThreshold=15, patchSize=15)
+        det = cv2.ORB_create(nfeatures=max(500, gray.size // 16), fastThreshold=int(threshold), edgeThreshold=15,
+                             patchSize=15)
     else:
         raise UsageError(f"detector: expected one of {', '.join(DETECTORS)}, got {detector!r}")
     kps = det.detect(gray, None)
@@ -238,7 +241,8 @@ def sample_keypoints(
     gt = _check_gt(gt)
     rgb = np.asarray(rgb)
     if rgb.shape[:2] != gt.shape:
-        raise DataError(f"sampling: RGB {rgb.shape[1]}x{rgb.shape[0]} and ground truth {gt.shape[1]}x{gt.shape[0]} differ in size")
+        raise DataError(f"sampling: RGB {rgb.shape[1]}x{rgb.shape[0]} and ground truth {gt.shape[1]}x{gt.shape[0]} "
+                        "differ in size")
     n = _check_count(samples)
     if detector not in DETECTORS:
         raise UsageError(f"detector: expected one of {', '.join(DETECTORS)}, got {detector!r}")
@@ -289,12 +293,14 @@ def draw_samples(
     sparse input (for `dataset`). `options`: `beams`, `elevation`, `azimuth_step`
     (lidar), `detector` (keypoints). An option another sampler takes is a UsageError.
     """
-    allowed = {"random": set(), "dataset": set(), "lidar": {"beams", "elevation", "azimuth_step"}, "keypoints": {"detector"}}
+    allowed = {"random": set(), "dataset": set(), "lidar": {"beams", "elevation", "azimuth_step"},
+               "keypoints": {"detector"}}
     if sampler not in allowed:
         raise UsageError(f"--sampler: expected one of {', '.join(SAMPLERS)}, got {sampler!r}")
     extra = {k for k, v in options.items() if v is not None} - allowed[sampler]
     if extra:
-        raise UsageError(f"--sampler {sampler}: does not take {', '.join('--' + e.replace('_', '-') for e in sorted(extra))}")
+        raise UsageError(f"--sampler {sampler}: does not take "
+                         f"{', '.join('--' + e.replace('_', '-') for e in sorted(extra))}")
     opts = {k: v for k, v in options.items() if v is not None}
     if sampler == "random":
         return sample_sparse(gt, 200 if samples is None else _check_count(samples), seed=seed)
@@ -309,7 +315,8 @@ def draw_samples(
     return sample_keypoints(rgb, gt, 200 if samples is None else samples, seed=seed, **opts)
 
 
-def sampling_record(sampler: str = "random", samples: int | None = None, seed: int = 0, **options: Any) -> dict[str, Any]:
+def sampling_record(sampler: str = "random", samples: int | None = None, seed: int = 0,
+                    **options: Any) -> dict[str, Any]:
     """The `sampling` block recorded in summary.json / metrics.json: sampler, samples, seed and the options set."""
     out: dict[str, Any] = {"sampler": sampler, "samples": samples, "seed": seed}
     out.update({k: (list(v) if isinstance(v, tuple) else v) for k, v in options.items() if v is not None})

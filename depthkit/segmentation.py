@@ -116,7 +116,8 @@ def merge_small(labels: np.ndarray, min_size: int) -> np.ndarray:
     return relabel_sequential(lab)
 
 
-def parse_label_names(names: dict | None = None, names_file: str | None = None, where: str = "labels") -> dict[int, str]:
+def parse_label_names(names: dict | None = None, names_file: str | None = None,
+                      where: str = "labels") -> dict[int, str]:
     """Class id -> name from a mapping and/or a JSON file (the mapping wins on conflicts).
 
     The JSON file may be `{"1": "bed", ...}`, `{"classes": {...}}`, or an object

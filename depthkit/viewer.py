@@ -63,13 +63,15 @@ def folder_geometries(out: str | Path) -> list[tuple[str, Any]]:
 
         if is_depthkit_folder(out):
             return []  # depthkit wrote it and it holds nothing to draw (e.g. a fusion that produced no surface)
-        raise UsageError(f"{out}: not a depthkit output folder (expected objects/*.ply, or depth.npy, rgb.png and intrinsics.json)")
+        raise UsageError(f"{out}: not a depthkit output folder (expected objects/*.ply, or depth.npy, rgb.png and "
+                         "intrinsics.json)")
     from depthkit.io.images import read_depth, read_rgb
     from depthkit.render import grid_mesh
 
     depth, rgb = read_depth(depth_path), read_rgb(rgb_path)
     if depth.shape != rgb.shape[:2] or (k.width, k.height) != (depth.shape[1], depth.shape[0]):
-        raise DataError(f"{depth_path}: size {depth.shape[1]}x{depth.shape[0]} does not match rgb.png / intrinsics.json")
+        raise DataError(f"{depth_path}: size {depth.shape[1]}x{depth.shape[0]} does not match rgb.png / "
+                        "intrinsics.json")
     return [("depth", grid_mesh(depth, rgb, k, step=max(1, depth.shape[1] // 320)))]
 
 
@@ -107,7 +109,8 @@ def points_as_mesh(cloud):
     pts = np.asarray(cloud.points)
     n = pts.shape[0]
     mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(pts),
-                                     o3d.utility.Vector3iVector(np.repeat(np.arange(n, dtype=np.int32)[:, None], 3, axis=1)))
+                                     o3d.utility.Vector3iVector(
+                                         np.repeat(np.arange(n, dtype=np.int32)[:, None], 3, axis=1)))
     if cloud.has_colors():
         mesh.vertex_colors = cloud.colors
     return mesh
@@ -121,7 +124,8 @@ def has_display() -> bool:
 
 
 def show_window(out: str | Path) -> None:
-    """Open Open3D's viewer on `out`: one named geometry per object, toggled in the scene panel (blocks until closed)."""
+    """Open Open3D's viewer on `out`: one named geometry per object, toggled in the scene panel (blocks until
+    closed)."""
     import open3d as o3d
 
     items = [{"name": name, "geometry": geom} for name, geom in folder_geometries(out)]

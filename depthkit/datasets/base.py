@@ -80,7 +80,8 @@ class Sample:
         """(height, width) in pixels."""
         return self.rgb.shape[0], self.rgb.shape[1]
 
-    def to_frame(self, samples: int | None = DEFAULT_SAMPLES, seed: int = 0, sampler: str = "random",  # type: ignore[assignment]
+    def to_frame(self, samples: int | None = DEFAULT_SAMPLES, seed: int = 0,
+                 sampler: str = "random",  # type: ignore[assignment]
                  **sampler_options: Any):
         """A `depthkit.frame.Frame` whose sparse input comes from `sampler` (see `depthkit.sampling`).
 
@@ -107,7 +108,8 @@ class Sample:
             raise UsageError(f"samples: expected a positive integer or None, got {samples!r}")
         if sampler == "random" and samples is None:
             if self.sparse is None:
-                raise DataError(f"{self.name}: this dataset gives no sparse input; pass a number of samples to draw from gt")
+                raise DataError(f"{self.name}: this dataset gives no sparse input; pass a number of samples to draw "
+                                "from gt")
             sampler = "dataset"
         sparse = draw_samples(sampler, self.gt, rgb=self.rgb, intrinsics=self.intrinsics, given=self.sparse,
                               samples=None if samples is None else int(samples), seed=sample_seed(seed, self.name),
@@ -122,7 +124,8 @@ class Sample:
             frame.aux["pose"] = np.array(self.pose, dtype=np.float64)
         if self.timestamp is not None:
             frame.aux["timestamp"] = float(self.timestamp)
-        frame.aux["sampling"] = sampling_record(sampler, None if samples is None else int(samples), seed, **sampler_options)
+        frame.aux["sampling"] = sampling_record(sampler, None if samples is None else int(samples), seed,
+                                                **sampler_options)
         if self.dataset:
             frame.aux["dataset"] = self.dataset
         if self.depth_png_scale:
@@ -137,7 +140,8 @@ class Dataset(Sequence):
     `load(record)` reads one `Sample` from disk.
     """
 
-    def __init__(self, root: str | Path, kind: str, records: Sequence[Any], load: Callable[[Any], Sample], protocol: str = "none"):
+    def __init__(self, root: str | Path, kind: str, records: Sequence[Any], load: Callable[[Any], Sample],
+                 protocol: str = "none"):
         self.root = Path(root)
         self.kind = kind
         self.protocol = protocol
@@ -257,7 +261,8 @@ LAYOUTS = (
 
 
 def detect_layout(path: Path) -> str:
-    """'tum', 'folder', 'open3d', 'kitti', 'kitti_tree' or 'nyu_h5' for a dataset path; DataError naming the folder otherwise."""
+    """'tum', 'folder', 'open3d', 'kitti', 'kitti_tree' or 'nyu_h5' for a dataset path; DataError naming the folder
+    otherwise."""
     if not path.exists():
         raise DataError(f"{path}: dataset folder not found")
     if path.is_file():

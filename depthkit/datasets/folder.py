@@ -57,8 +57,9 @@ from depthkit.errors import DataError
 NYU40_CLASSES: tuple[str, ...] = (
     "wall", "floor", "cabinet", "bed", "chair", "sofa", "table", "door", "window", "bookshelf",
     "picture", "counter", "blinds", "desk", "shelves", "curtain", "dresser", "pillow", "mirror", "floor mat",
-    "clothes", "ceiling", "books", "refrigerator", "television", "paper", "towel", "shower curtain", "box", "whiteboard",
-    "person", "night stand", "toilet", "sink", "lamp", "bathtub", "bag", "otherstructure", "otherfurniture", "otherprop",
+    "clothes", "ceiling", "books", "refrigerator", "television", "paper", "towel", "shower curtain",
+    "box", "whiteboard", "person", "night stand", "toilet", "sink", "lamp", "bathtub", "bag", "otherstructure",
+    "otherfurniture", "otherprop",
 )
 
 #: Label folders in order of preference.
@@ -149,7 +150,8 @@ class FolderLoader:
         sparse = self.read_sparse(rec, k)
         # published 304×228 intrinsics belong to the top-level camera only
         eval_k, crop_k = (None, None) if per_frame else (self.eval_k, self.crop_k)
-        rgb, gt, labels, k = apply_protocol(self.protocol, self.nyu_like, rgb, gt, labels, k, eval_k, crop_k, str(rec.rgb))
+        rgb, gt, labels, k = apply_protocol(self.protocol, self.nyu_like, rgb, gt, labels, k, eval_k, crop_k,
+                                            str(rec.rgb))
         sparse = protocol_sparse(self.protocol, self.nyu_like, sparse)
         return Sample(name=rec.name, rgb=rgb, gt=gt, intrinsics=k, scene=rec.scene, gt_labels=labels,
                       label_names=dict(self.names) if labels is not None else {}, source=str(rec.rgb),
@@ -167,7 +169,8 @@ def _sparse_files(root: Path, stems: list[str]) -> dict[str, Path]:
     return found
 
 
-def open_folder(path: str | Path, protocol: str = "auto", limit: int | None = None, depth_dir: str | None = None) -> Dataset:
+def open_folder(path: str | Path, protocol: str = "auto", limit: int | None = None,
+                depth_dir: str | None = None) -> Dataset:
     """Open an rgb/ + depth/ frame folder (see the module docstring); `depth_dir` picks another depth folder."""
     check_protocol(protocol)
     root = Path(path)
@@ -203,20 +206,24 @@ def open3d_meta(root: Path) -> tuple[dict[str, Any], float]:
     if "intrinsic_matrix" not in data:
         raise DataError(f"{path}: expected {expected}")
     m = data["intrinsic_matrix"]
-    if not isinstance(m, list) or len(m) != 9 or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in m):
-        raise DataError(f"{path}: intrinsic_matrix must be a flat list of 9 numbers (column-major 3x3), got {json.dumps(m)[:60]}")
+    if not isinstance(m, list) or len(m) != 9 or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                         for x in m):
+        raise DataError(f"{path}: intrinsic_matrix must be a flat list of 9 numbers (column-major 3x3), got "
+                        f"{json.dumps(m)[:60]}")
     k = Intrinsics.from_dict(data, source=str(path))
     scale_src: tuple[dict[str, Any], Path] | None = (data, path) if "depth_scale" in data else None
     config = root / "config.json"
     if scale_src is None and config.is_file():
-        cfg = read_json_object(config, "the reconstruction config", "Open3D reconstruction settings such as depth_scale")
+        cfg = read_json_object(config, "the reconstruction config",
+                               "Open3D reconstruction settings such as depth_scale")
         if "depth_scale" in cfg:
             scale_src = (cfg, config)
     scale = OPEN3D_DEPTH_SCALE if scale_src is None else depth_scale(scale_src[0], root, source=scale_src[1])
     return k.to_dict(), scale
 
 
-def _pair_in_order(color: dict[str, Path], depth: dict[str, Path], root: Path) -> tuple[list[str], dict[str, Path], dict[str, Path]]:
+def _pair_in_order(color: dict[str, Path], depth: dict[str, Path],
+                   root: Path) -> tuple[list[str], dict[str, Path], dict[str, Path]]:
     """Stems shared by color/ and depth/; when none match but the counts agree, pair them in sorted order."""
     if set(color) != set(depth) and len(color) == len(depth) and color:
         names = sorted(color)
@@ -226,16 +233,20 @@ def _pair_in_order(color: dict[str, Path], depth: dict[str, Path], root: Path) -
 
 
 def open_open3d(path: str | Path, protocol: str = "auto", limit: int | None = None) -> Dataset:
-    """Open an Open3D reconstruction-dataset folder: color/, depth/, camera_intrinsic.json (see the module docstring)."""
+    """Open an Open3D reconstruction-dataset folder: color/, depth/, camera_intrinsic.json (see the module
+    docstring)."""
     check_protocol(protocol)
     root = Path(path)
     for name in ("color", "depth"):
         if not (root / name).is_dir():
-            raise DataError(f"{root}: not an Open3D dataset folder: {name}/ is missing (expected color/, depth/, camera_intrinsic.json)")
+            raise DataError(f"{root}: not an Open3D dataset folder: {name}/ is missing (expected color/, depth/, "
+                            "camera_intrinsic.json)")
     if not (root / "camera_intrinsic.json").is_file():
-        raise DataError(f"{root}: camera_intrinsic.json not found (Open3D layout: color/, depth/, camera_intrinsic.json)")
+        raise DataError(f"{root}: camera_intrinsic.json not found (Open3D layout: color/, depth/, "
+                        "camera_intrinsic.json)")
     meta, scale = open3d_meta(root)
     color, depth = list_files(root / "color"), list_files(root / "depth", (".png",))
     stems, color, depth = _pair_in_order(color, depth, root)
     records = [FolderRecord(s, None, color[s], depth[s], None) for s in stems]
-    return Dataset(root, "open3d", apply_limit(records, limit), FolderLoader(root, meta, protocol, None, scale=scale, kind="open3d"), protocol)
+    return Dataset(root, "open3d", apply_limit(records, limit),
+                   FolderLoader(root, meta, protocol, None, scale=scale, kind="open3d"), protocol)

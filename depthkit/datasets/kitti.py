@@ -129,7 +129,8 @@ class KittiLoader:
             return Intrinsics.from_dict(data, source=str(self.root / "intrinsics.json"))
         if rec.calib is not None:
             return read_calib_txt(rec.calib, width, height)
-        raise DataError(f"{self.root}: no intrinsics for frame {rec.name!r} (expected intrinsics.json or intrinsics/<frame>.txt)")
+        raise DataError(f"{self.root}: no intrinsics for frame {rec.name!r} (expected intrinsics.json or "
+                        "intrinsics/<frame>.txt)")
 
     def __call__(self, rec: KittiRecord) -> Sample:
         from depthkit.io.images import read_depth, read_rgb
@@ -231,7 +232,8 @@ def read_cam_to_cam(path: Path, camera: str, width: int, height: int) -> Intrins
             except ValueError:
                 values = []
             if len(values) != 12:
-                raise DataError(f"{path}: {key} must hold 12 numbers (3x4 row-major), got {line.split(':', 1)[1].strip()[:60]!r}")
+                raise DataError(f"{path}: {key} must hold 12 numbers (3x4 row-major), got "
+                                f"{line.split(':', 1)[1].strip()[:60]!r}")
             m = np.asarray(values).reshape(3, 4)
             return Intrinsics(float(m[0, 0]), float(m[1, 1]), float(m[0, 2]), float(m[1, 2]), width, height)
     raise DataError(f"{path}: no {key} line (expected KITTI's calib_cam_to_cam.txt)")
@@ -272,20 +274,23 @@ class KittiTreeLoader:
         return kitti_sample(rec, rgb, gt, sparse, k, self.protocol)
 
 
-def open_kitti_tree(path: str | Path, protocol: str = "auto", limit: int | None = None, split: str | None = None) -> Dataset:
+def open_kitti_tree(path: str | Path, protocol: str = "auto", limit: int | None = None,
+                    split: str | None = None) -> Dataset:
     """Open the official KITTI depth-completion trees (see the module docstring)."""
     check_protocol(protocol)
     root = Path(path)
     if protocol == "ma":
         raise DataError(f"{root}: protocol 'ma' is the NYU transform; KITTI frames take 'auto', 'kitti' or 'none'")
     if _split_drives(root) is not None:  # a split folder of one tree
-        kind = "velodyne_raw" if any((d / "proj_depth" / "velodyne_raw").is_dir() for d in _split_drives(root) or []) else "groundtruth"
+        kind = ("velodyne_raw" if any((d / "proj_depth" / "velodyne_raw").is_dir() for d in _split_drives(root) or [])
+                else "groundtruth")
         trees = {kind: root}
         base = root.parent.parent
     else:
         splits = [s for s in ((split,) if split else SPLITS) if any((root / t / s).is_dir() for t in TREES)]
         if not splits:
-            raise DataError(f"{root}: no {'/'.join(split and (split,) or SPLITS)} split in {' or '.join(t + '/' for t in TREES)}")
+            raise DataError(f"{root}: no {'/'.join(split and (split,) or SPLITS)} split in "
+                            f"{' or '.join(t + '/' for t in TREES)}")
         chosen = splits[0]
         trees = {}
         if (root / "data_depth_annotated" / chosen).is_dir():
@@ -315,13 +320,16 @@ def open_kitti_tree(path: str | Path, protocol: str = "auto", limit: int | None 
             raw_cache[(drive, camera)] = _find_raw(base, list(trees.values()), drive, camera)
         image_dir, calib = raw_cache[(drive, camera)]
         if image_dir is None:
-            raise DataError(f"{base}: no colour images for drive {drive} (expected {drive[:10]}/{drive}/image_{camera}/data/ "
+            raise DataError(f"{base}: no colour images for drive {drive} (expected "
+                            f"{drive[:10]}/{drive}/image_{camera}/data/ "
                             f"under {' or '.join(repr(r or '.') for r in RAW_DIRS[:3])}, the KITTI raw data)")
         if calib is None:
-            raise DataError(f"{base}: no calib_cam_to_cam.txt for drive {drive} (expected {drive[:10]}/calib_cam_to_cam.txt beside the raw data)")
+            raise DataError(f"{base}: no calib_cam_to_cam.txt for drive {drive} (expected "
+                            f"{drive[:10]}/calib_cam_to_cam.txt beside the raw data)")
         rgb = image_dir / f"{stem}.png"
         if not rgb.is_file():
-            raise DataError(f"{rgb}: colour image not found for {files.get('groundtruth') or files.get('velodyne_raw')}")
+            raise DataError(f"{rgb}: colour image not found for "
+                            f"{files.get('groundtruth') or files.get('velodyne_raw')}")
         records.append(KittiTreeRecord(f"{drive}_{stem}_image_{camera}", drive, rgb, files.get("groundtruth"),
                                        files.get("velodyne_raw"), calib, camera))
     return Dataset(root, "kitti", apply_limit(records, limit), KittiTreeLoader(protocol), protocol)

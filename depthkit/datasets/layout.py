@@ -17,7 +17,8 @@ def read_meta(root: Path, required: bool = True) -> dict[str, Any]:
     path = root / "intrinsics.json"
     if not path.is_file():
         if required:
-            raise DataError(f"{root}: intrinsics.json not found (expected fx, fy, cx, cy, width, height, optional depth_scale)")
+            raise DataError(f"{root}: intrinsics.json not found (expected fx, fy, cx, cy, width, height, optional "
+                            "depth_scale)")
         return {}
     return read_json_object(path, "intrinsics", "fx, fy, cx, cy, width, height")
 
@@ -68,7 +69,8 @@ def frame_intrinsics(meta: dict[str, Any], name: str, root: Path) -> tuple[Intri
     if isinstance(frames, dict) and name in frames:
         return Intrinsics.from_dict(frames[name], source=f"{source} frames.{name}"), True
     if not has_intrinsics(meta):
-        raise DataError(f"{source}: no intrinsics for frame {name!r} (expected fx, fy, cx, cy, width, height, or frames.{name})")
+        raise DataError(f"{source}: no intrinsics for frame {name!r} (expected fx, fy, cx, cy, width, height, or "
+                        f"frames.{name})")
     return Intrinsics.from_dict(meta, source=source), False
 
 

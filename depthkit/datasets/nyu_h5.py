@@ -41,7 +41,8 @@ def read_h5_frame(path: Path) -> tuple[np.ndarray, np.ndarray]:
         with h5py.File(path, "r") as fh:
             missing = [k for k in ("rgb", "depth") if k not in fh]
             if missing:
-                raise DataError(f"{path}: missing dataset(s) {', '.join(missing)} (expected rgb 3x480x640 uint8, depth 480x640 float32)")
+                raise DataError(f"{path}: missing dataset(s) {', '.join(missing)} (expected rgb 3x480x640 uint8, depth "
+                                "480x640 float32)")
             rgb = np.asarray(fh["rgb"])
             depth = np.asarray(fh["depth"])
     except OSError as err:
@@ -53,7 +54,8 @@ def read_h5_frame(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if rgb.dtype != np.uint8:
         raise DataError(f"{path}: rgb must be uint8, got {rgb.dtype}")
     if depth.ndim != 2 or depth.shape != rgb.shape[:2]:
-        raise DataError(f"{path}: depth must be HxW matching rgb {rgb.shape[1]}x{rgb.shape[0]}, got shape {depth.shape}")
+        raise DataError(f"{path}: depth must be HxW matching rgb {rgb.shape[1]}x{rgb.shape[0]}, got shape "
+                        f"{depth.shape}")
     depth = depth.astype(np.float32)
     depth[~np.isfinite(depth) | (depth < 0)] = 0.0
     return np.ascontiguousarray(rgb), depth

@@ -73,7 +73,8 @@ def center_crop(
     k = intrinsics.cropped(x0, y0, width, height) if crop_intrinsics is None else crop_intrinsics
     if (k.width, k.height) != (width, height):
         raise DataError(f"crop intrinsics: size {k.width}x{k.height} does not match the crop {width}x{height}")
-    return _crop(rgb, x0, y0, width, height), _crop(depth, x0, y0, width, height), _crop(labels, x0, y0, width, height), k
+    return (_crop(rgb, x0, y0, width, height), _crop(depth, x0, y0, width, height),
+            _crop(labels, x0, y0, width, height), k)
 
 
 def resize_nearest_half(a: np.ndarray | None) -> np.ndarray | None:
@@ -94,9 +95,11 @@ def ma_intrinsics(intrinsics: Intrinsics) -> Intrinsics:
     """
     if (intrinsics.width, intrinsics.height) != MA_INPUT_SIZE:
         raise DataError(
-            f"intrinsics: the Ma et al. NYU transform needs 640x480 intrinsics, got {intrinsics.width}x{intrinsics.height}"
+            "intrinsics: the Ma et al. NYU transform needs 640x480 intrinsics, got "
+            f"{intrinsics.width}x{intrinsics.height}"
         )
-    half = Intrinsics(intrinsics.fx * 0.5, intrinsics.fy * 0.5, intrinsics.cx * 0.5, intrinsics.cy * 0.5, *MA_RESIZED_SIZE)
+    half = Intrinsics(intrinsics.fx * 0.5, intrinsics.fy * 0.5, intrinsics.cx * 0.5, intrinsics.cy * 0.5,
+                      *MA_RESIZED_SIZE)
     return half.cropped(*MA_CROP_OFFSET, *MA_CROP_SIZE)
 
 
@@ -148,7 +151,8 @@ def kitti_crop(
     h, w = rgb.shape[:2]
     x0, y0 = kitti_crop_offset(w, h)
     cw, ch = KITTI_CROP_SIZE
-    return _crop(rgb, x0, y0, cw, ch), _crop(depth, x0, y0, cw, ch), _crop(labels, x0, y0, cw, ch), intrinsics.cropped(x0, y0, cw, ch)
+    return (_crop(rgb, x0, y0, cw, ch), _crop(depth, x0, y0, cw, ch), _crop(labels, x0, y0, cw, ch),
+            intrinsics.cropped(x0, y0, cw, ch))
 
 
 def protocol_sparse(protocol: str, nyu_like: bool, sparse: np.ndarray | None) -> np.ndarray | None:

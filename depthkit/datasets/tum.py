@@ -38,8 +38,10 @@ log = logging.getLogger("depthkit")
 
 #: Published colour-camera calibration (fx, fy, cx, cy at 640×480; d0..d4), vision.in.tum.de intrinsic_calibration.
 TUM_CAMERAS: dict[str, dict[str, Any]] = {
-    "freiburg1": {"fx": 517.3, "fy": 516.5, "cx": 318.6, "cy": 255.3, "distortion": [0.2624, -0.9531, -0.0054, 0.0026, 1.1633]},
-    "freiburg2": {"fx": 520.9, "fy": 521.0, "cx": 325.1, "cy": 249.7, "distortion": [0.2312, -0.7849, -0.0033, -0.0001, 0.9172]},
+    "freiburg1": {"fx": 517.3, "fy": 516.5, "cx": 318.6, "cy": 255.3,
+                  "distortion": [0.2624, -0.9531, -0.0054, 0.0026, 1.1633]},
+    "freiburg2": {"fx": 520.9, "fy": 521.0, "cx": 325.1, "cy": 249.7,
+                  "distortion": [0.2312, -0.7849, -0.0033, -0.0001, 0.9172]},
     "freiburg3": {"fx": 535.4, "fy": 539.2, "cx": 320.1, "cy": 247.6, "distortion": [0.0, 0.0, 0.0, 0.0, 0.0]},
 }
 #: TUM's depth PNG factor: metres = value / 5000.
@@ -141,7 +143,8 @@ class TumLoader:
                       depth_png_scale=self.scale)
 
 
-def _resolve_intrinsics(root: Path, header: list[str], intrinsics: Intrinsics | str | Path | None) -> tuple[Intrinsics, float]:
+def _resolve_intrinsics(root: Path, header: list[str],
+                        intrinsics: Intrinsics | str | Path | None) -> tuple[Intrinsics, float]:
     meta = read_meta(root, required=False)
     scale = depth_scale(meta, root, default=TUM_DEPTH_SCALE)
     if isinstance(intrinsics, Intrinsics):
@@ -185,7 +188,8 @@ def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
         idx = nearest(stamps, traj.timestamps, max_difference)
         if not np.any(idx >= 0):
             raise DataError(f"{gt_path}: no pose lies within {max_difference * 1000:.0f} ms of any frame "
-                            f"(frames {stamps[0]:.3f}..{stamps[-1]:.3f} s, poses {traj.timestamps[0]:.3f}..{traj.timestamps[-1]:.3f} s)")
+                            f"(frames {stamps[0]:.3f}..{stamps[-1]:.3f} s, poses "
+                            f"{traj.timestamps[0]:.3f}..{traj.timestamps[-1]:.3f} s)")
         missing = int(np.count_nonzero(idx < 0))
         if missing:
             log.warning("%s: %d of %d frames have no ground-truth pose within %.0f ms", gt_path, missing, len(idx),

@@ -46,7 +46,8 @@ def _pack(keys: np.ndarray) -> np.ndarray:
 
 def _unpack(packed: np.ndarray) -> np.ndarray:
     mask = (1 << _BITS) - 1
-    return np.stack([(packed >> (2 * _BITS)) & mask, (packed >> _BITS) & mask, packed & mask], axis=1).astype(np.int64) - _OFF
+    return np.stack([(packed >> (2 * _BITS)) & mask, (packed >> _BITS) & mask, packed & mask],
+                    axis=1).astype(np.int64) - _OFF
 
 
 def majority_per_key(keys: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -171,9 +171,11 @@ class RGBDOdometry:
         z = src.kp_depth[[m.queryIdx for m in good]].astype(np.float64)
         ok = (z > 0) & (z <= s.depth_max)
         if ok.sum() < s.min_inliers:
-            return StepResult(False, np.eye(4), "features", reason=f"{int(ok.sum())} matches with depth (< {s.min_inliers})")
+            return StepResult(False, np.eye(4), "features",
+                              reason=f"{int(ok.sum())} matches with depth (< {s.min_inliers})")
         k = self.k
-        pts3 = np.stack([(p_src[ok, 0] - k[0, 2]) / k[0, 0] * z[ok], (p_src[ok, 1] - k[1, 2]) / k[1, 1] * z[ok], z[ok]], 1)
+        pts3 = np.stack([(p_src[ok, 0] - k[0, 2]) / k[0, 0] * z[ok], (p_src[ok, 1] - k[1, 2]) / k[1, 1] * z[ok], z[ok]],
+                        1)
         pts2 = p_dst[ok]
         found, rvec, tvec, inl = cv2.solvePnPRansac(pts3, pts2, k, None, iterationsCount=500,
                                                     reprojectionError=s.reprojection_px, confidence=0.999,
@@ -252,7 +254,8 @@ class RGBDOdometry:
             info = np.eye(6)
         return np.asarray(info, dtype=np.float64)
 
-    def register(self, src: TrackedFrame, dst: TrackedFrame, guess: np.ndarray, require_features: bool = False) -> StepResult:
+    def register(self, src: TrackedFrame, dst: TrackedFrame, guess: np.ndarray,
+                 require_features: bool = False) -> StepResult:
         """Source-to-target transform of two frames (feature start, dense refinement, agreement check)."""
         s = self.settings
         feat = self._pnp(src, dst) if s.features else StepResult(False, guess, "features", reason="features off")

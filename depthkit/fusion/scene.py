@@ -98,7 +98,8 @@ class SceneFusion:
         """Fuse a completed `depthkit.frame.Frame` (its final depth, colour and labels)."""
         depth = frame.result_depth()
         if depth is None:
-            raise DataError(f"frame {frame.name}: the pipeline produced no depth map (add a predict or rasterize stage)")
+            raise DataError(f"frame {frame.name}: the pipeline produced no depth map (add a predict or rasterize "
+                            "stage)")
         return self.add(depth, frame.rgb, frame.intrinsics, pose, frame.labels, frame.label_names, frame.name)
 
     # -- results ----------------------------------------------------------------------------------

@@ -27,7 +27,7 @@ Output folder (`save`, kind "fuse" in manifest.json):
 | `metrics.json` | frames fused and skipped (with reasons), pose error against ground truth, volume and object figures |
 | `timings.json` | seconds per frame (completion, odometry, integration), totals, frames/s |
 | `pipeline.yaml` | the resolved pipeline |
-| `preview.png` | the scene and its objects, software-rendered from beside the first camera (what `depthkit view` shows) |
+| `preview.png` | the scene and its objects, rendered in software from beside the first camera (`depthkit view`) |
 """
 from __future__ import annotations
 
@@ -106,10 +106,12 @@ def given_poses(poses: str | Path, dataset: Any) -> list[np.ndarray | None] | No
         if not any(p is not None for p in found):
             raise UsageError(f"--poses dataset: {dataset.root} holds no camera poses (e.g. a TUM groundtruth.txt); "
                              f"use --poses estimate or --poses FILE")
-        return [None if p is None else check_rigid(p, f"{dataset.root}: pose of frame {n}") for p, n in zip(found, dataset.names, strict=True)]
+        return [None if p is None else check_rigid(p, f"{dataset.root}: pose of frame {n}")
+                for p, n in zip(found, dataset.names, strict=True)]
     traj = read_trajectory(poses)
     stamps = list(dataset.timestamps)
-    by_time = traj.timestamps is not None and all(t is not None for t in stamps) and Path(poses).suffix.lower() != ".log"
+    by_time = (traj.timestamps is not None and all(t is not None for t in stamps)
+               and Path(poses).suffix.lower() != ".log")
     return list(poses_for_frames(traj, dataset.names, stamps if by_time else None))
 
 
@@ -135,8 +137,9 @@ class FrameCache:
             labels = np.asarray(labels)
             labels = labels.astype(np.uint16) if labels.max(initial=0) < 65536 else labels.astype(np.int32)
         np.savez(path, depth=d, rgb=item.rgb, **({} if labels is None else {"labels": labels}))
+        # samples not needed after tracking
         self.items.append((FrameInput(item.name, np.zeros(0), np.zeros(0), item.intrinsics, None, item.label_names,
-                                      item.timestamp, item.index, item.seconds), path))  # samples not needed after tracking
+                                      item.timestamp, item.index, item.seconds), path))
 
     def __iter__(self) -> Iterator[FrameInput]:
         for meta, path in self.items:
@@ -260,7 +263,8 @@ def fuse_stream(frames: Iterable[FrameInput | dict[str, str]], poses: list[np.nd
 
 # -- completion through the runner ------------------------------------------------------------------------
 def completed_frames(pipeline: Any, dataset: Any, sampling: dict[str, Any] | None = None, backend: str = "local",
-                     jobs: int = 1, ray_address: str | None = None, progress: bool = False) -> Iterator[FrameInput | dict[str, str]]:
+                     jobs: int = 1, ray_address: str | None = None,
+                     progress: bool = False) -> Iterator[FrameInput | dict[str, str]]:
     """Each frame of `dataset` completed by `pipeline` (via `depthkit.runner.iter_frames`), in order."""
     from depthkit.runner import RunSpec, iter_frames
     from depthkit.runner.batch import available_fields
@@ -323,7 +327,8 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
     staged = None
     if out_dir is not None:
         inputs = [p for p in [*protected, poses if pose_list is not None and poses not in POSE_MODES else None] if p]
-        staged = prepare_output(out_dir, kind="fuse", inputs=inputs, trees=[ds.root], overwrite=overwrite, config=config)
+        staged = prepare_output(out_dir, kind="fuse", inputs=inputs, trees=[ds.root], overwrite=overwrite,
+                                config=config)
         staged.open()
     try:
         stream = completed_frames(pipe, sel, samp, backend, jobs, ray_address, progress)
@@ -354,10 +359,12 @@ def add_pose_error(result: FuseResult, dataset: Any, compare: bool) -> None:
         return
     est = np.array([p for p, _ in pairs])
     ref = np.array([g for _, g in pairs])
-    rot = [rotation_angle_deg(invert(invert(ref[i]) @ ref[i + 1]) @ (invert(est[i]) @ est[i + 1])) for i in range(len(est) - 1)]
+    rot = [rotation_angle_deg(invert(invert(ref[i]) @ ref[i + 1]) @ (invert(est[i]) @ est[i + 1]))
+           for i in range(len(est) - 1)]
     still = ate(np.tile(np.eye(4), (len(ref), 1, 1)), ref)
     result.metrics["pose_error"] = {"ate_m": ate(est, ref), "ate_of_a_still_camera_m": still["rmse"],
-                                    "relative_rotation_deg": {"mean": float(np.mean(rot)), "median": float(np.median(rot)),
+                                    "relative_rotation_deg": {"mean": float(np.mean(rot)),
+                                                              "median": float(np.median(rot)),
                                                               "max": float(np.max(rot))},
                                     "frames_compared": len(pairs)}
 
@@ -427,13 +434,15 @@ def write_fused(result: FuseResult, folder: str | Path) -> list[Path]:
         written.append(write_png(out / "preview.png", fused_preview(result.scene, result.objects, result.poses)))
     for gid, (name, mesh) in result.objects.items():
         written.append(write_mesh(out / "objects" / object_filename(gid, name), mesh))
-    written.append(write_text_atomic(out / "labels.json", json.dumps({str(k): v for k, (v, _) in result.objects.items()},
+    written.append(write_text_atomic(out / "labels.json",
+                                     json.dumps({str(k): v for k, (v, _) in result.objects.items()},
                                                                      indent=1) + "\n"))
     written.append(write_tum(out / "trajectory.txt", Trajectory(result.poses, np.asarray(result.timestamps)),
                              comment="depthkit fuse: camera-to-world poses of the fused frames"))
     written.append(write_text_atomic(out / "metrics.json", json.dumps(_jsonable(result.metrics), indent=2) + "\n"))
     written.append(write_text_atomic(out / "timings.json", json.dumps(_jsonable(result.timings), indent=2) + "\n"))
     if result.pipeline is not None:
-        written.append(write_text_atomic(out / "pipeline.yaml", "# resolved pipeline (every parameter, defaults included)\n"
+        written.append(write_text_atomic(out / "pipeline.yaml",
+                                         "# resolved pipeline (every parameter, defaults included)\n"
                                          + yaml.safe_dump({"stages": result.pipeline}, sort_keys=False)))
     return written

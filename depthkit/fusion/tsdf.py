@@ -54,7 +54,8 @@ class TSDFSettings:
             raise UsageError(f"trunc_voxels: expected a positive number of voxels, got {self.trunc_voxels!r}")
         if self.block_resolution not in (4, 8, 16, 32):
             raise UsageError(f"block_resolution: expected 4, 8, 16 or 32, got {self.block_resolution!r}")
-        if isinstance(self.max_blocks, bool) or not isinstance(self.max_blocks, (int, np.integer)) or self.max_blocks < 1:
+        if (isinstance(self.max_blocks, bool) or not isinstance(self.max_blocks, (int, np.integer))
+                or self.max_blocks < 1):
             raise UsageError(f"max-blocks: expected a positive integer, got {self.max_blocks!r}")
         if isinstance(self.min_views, bool) or not isinstance(self.min_views, (int, np.integer)) or self.min_views < 1:
             raise UsageError(f"min-views: expected a positive integer, got {self.min_views!r}")
@@ -89,7 +90,8 @@ def canonical_mesh(mesh):
     shift = np.argmin(t, axis=1)  # rotate each triangle to start at its smallest index: same winding
     t = np.take_along_axis(t, (shift[:, None] + np.arange(3)) % 3, axis=1)
     t = t[np.lexsort((t[:, 2], t[:, 1], t[:, 0]))]
-    out = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v[order]), o3d.utility.Vector3iVector(t.astype(np.int32)))
+    out = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v[order]),
+                                    o3d.utility.Vector3iVector(t.astype(np.int32)))
     if mesh.has_vertex_colors():
         out.vertex_colors = o3d.utility.Vector3dVector(np.asarray(mesh.vertex_colors)[order])
     if mesh.has_vertex_normals():

@@ -33,8 +33,10 @@ UINT16_MAX = 65535
 
 def check_png_scale(scale: Any, option: str = "--depth-png-scale") -> float:
     """A positive, finite depth-PNG scale (stored value = metres × scale); a one-line UsageError otherwise."""
-    if isinstance(scale, bool) or not isinstance(scale, (int, float, np.floating, np.integer)) or not np.isfinite(scale) or scale <= 0:
-        raise UsageError(f"{option}: expected a positive number (stored value = metres x scale; 1000 = mm, 256 = KITTI, 5000 = TUM), got {scale!r}")
+    if (isinstance(scale, bool) or not isinstance(scale, (int, float, np.floating, np.integer))
+            or not np.isfinite(scale) or scale <= 0):
+        raise UsageError(f"{option}: expected a positive number (stored value = metres x scale; 1000 = mm, 256 = "
+                         f"KITTI, 5000 = TUM), got {scale!r}")
     return float(scale)
 
 
@@ -99,12 +101,14 @@ def write_sparse_csv(out: Path, frame: Frame) -> Path:
     """`sparse.csv`: `u,v,depth` of every sample used (pixels, metres to 0.1 µm)."""
     v, u = np.nonzero(frame.sparse > 0)
     d = frame.sparse[v, u]
-    lines = ["u,v,depth"] + [f"{a},{b},{c:.7f}" for a, b, c in zip(u.tolist(), v.tolist(), d.astype(np.float64).tolist(), strict=True)]
+    lines = ["u,v,depth"] + [f"{a},{b},{c:.7f}"
+                             for a, b, c in zip(u.tolist(), v.tolist(), d.astype(np.float64).tolist(), strict=True)]
     return write_text_atomic(out / "sparse.csv", "\n".join(lines) + "\n")
 
 
 def write_pipeline_yaml(out: Path, frame: Frame) -> Path | None:
-    """`pipeline.yaml`: the resolved pipeline `Pipeline.run` left in `frame.aux["pipeline"]`, inputs = this folder's files."""
+    """`pipeline.yaml`: the resolved pipeline `Pipeline.run` left in `frame.aux["pipeline"]`, inputs = this folder's
+    files."""
     import yaml
 
     stages = frame.aux.get("pipeline")
@@ -112,7 +116,8 @@ def write_pipeline_yaml(out: Path, frame: Frame) -> Path | None:
         return None
     data = {"inputs": {"rgb": "rgb.png", "sparse": "sparse.csv", "intrinsics": "intrinsics.json"}, "stages": stages}
     head = (f"# depthkit: the resolved pipeline of frame {frame.name} (every parameter, defaults included).\n"
-            "# Inputs are this folder's rgb.png, sparse.csv and intrinsics.json: depthkit run pipeline.yaml --out OTHER\n")
+            "# Inputs are this folder's rgb.png, sparse.csv and intrinsics.json: depthkit run pipeline.yaml --out "
+            "OTHER\n")
     return write_text_atomic(out / "pipeline.yaml", head + yaml.safe_dump(data, sort_keys=False, allow_unicode=True))
 
 

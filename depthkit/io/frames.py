@@ -70,12 +70,14 @@ def load_frame(
     if gt is not None:
         gt_arr = read_depth(gt, gt_scale, what="ground-truth depth", max_depth=max_depth, scale_flag="--gt-scale")
         if gt_arr.shape != (h0, w0):
-            raise DataError(f"{gt}: ground-truth size {gt_arr.shape[1]}x{gt_arr.shape[0]} does not match the RGB image {w0}x{h0}")
+            raise DataError(f"{gt}: ground-truth size {gt_arr.shape[1]}x{gt_arr.shape[0]} does not match the RGB image "
+                            f"{w0}x{h0}")
     lab = None
     if labels is not None:
         lab = read_labels(labels)
         if lab.shape != (h0, w0):
-            raise DataError(f"{labels}: label size {lab.shape[1]}x{lab.shape[0]} does not match the RGB image {w0}x{h0}")
+            raise DataError(f"{labels}: label size {lab.shape[1]}x{lab.shape[0]} does not match the RGB image "
+                            f"{w0}x{h0}")
     samples, seed = settings.pop("samples", None), int(settings.pop("seed", 0) or 0)
     if sampler != "dataset" or samples is not None:
         sp = draw_samples(sampler, gt_arr if gt_arr is not None else sp, rgb=image, intrinsics=k,

@@ -37,7 +37,8 @@ def _imread(path: Path, what: str, expected: str) -> np.ndarray:
     try:
         buf = np.fromfile(path, dtype=np.uint8)
     except (OSError, ValueError) as err:
-        raise DataError(f"{path}: cannot read the {what} ({getattr(err, 'strerror', None) or err.__class__.__name__})") from None
+        raise DataError(f"{path}: cannot read the {what} "
+                        f"({getattr(err, 'strerror', None) or err.__class__.__name__})") from None
     if buf.size == 0:
         raise DataError(f"{path}: the {what} file is empty (expected {expected})")
     img = None
@@ -85,7 +86,8 @@ def parse_scale(scale: float | str | None, default: float = 1000.0) -> float:
         try:
             scale = float(key)
         except ValueError:
-            raise DataError(f"depth scale: expected a number or one of {', '.join(DEPTH_SCALES)}, got {scale!r}") from None
+            raise DataError(f"depth scale: expected a number or one of {', '.join(DEPTH_SCALES)}, got "
+                            f"{scale!r}") from None
     if not np.isfinite(scale) or scale <= 0:
         raise DataError(f"depth scale: must be a positive number, got {scale}")
     return float(scale)
@@ -185,7 +187,8 @@ def write_png(path: str | Path, image: np.ndarray) -> Path:
 
 
 def write_depth_png(path: str | Path, depth: np.ndarray, scale: float = 1000.0) -> Path:
-    """uint16 PNG of `depth` (metres) × scale; invalid (≤0, NaN) → 0. A value that does not fit is a DataError, never clipped."""
+    """uint16 PNG of `depth` (metres) × scale; invalid (≤0, NaN) → 0. A value that does not fit is a DataError,
+    never clipped."""
     d = np.nan_to_num(np.asarray(depth, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
     d = np.round(np.maximum(d, 0.0) * scale)
     if d.size and d.max() > 65535:

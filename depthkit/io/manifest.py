@@ -208,7 +208,8 @@ def changed_files(folder: str | Path, manifest: Mapping[str, Any] | None = None)
     out = sorted(present - set(listed))
     for rel, entry in sorted(listed.items()):
         p = root / rel
-        if rel not in present or p.stat().st_size != entry.get("bytes") or file_entry(p)["sha256"] != entry.get("sha256"):
+        if (rel not in present or p.stat().st_size != entry.get("bytes")
+                or file_entry(p)["sha256"] != entry.get("sha256")):
             out.append(rel)
     return out
 

@@ -115,7 +115,8 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
             unknown = unknown_files(text)
             if unknown:
                 more = f" and {len(unknown) - 1} more" if len(unknown) > 1 else ""
-                raise UsageError(f"{option} {shown}: folder holds files depthkit did not write ({_show(unknown[0])}{more}); "
+                raise UsageError(f"{option} {shown}: folder holds files depthkit did not write "
+                                 f"({_show(unknown[0])}{more}); "
                                  f"pass --overwrite to replace it, or choose another folder")
         for dirpath, dirnames, _files in os.walk(text):
             dirnames[:] = [d for d in dirnames if not os.path.islink(os.path.join(dirpath, d))]
@@ -148,7 +149,8 @@ def _tag_pid(name: str, tag: str) -> int:
 def recover_stale(target: str | os.PathLike) -> list[Path]:
     """Clear what a killed run left beside `target`; returns the paths removed or restored.
 
-    A staging folder (`.<name>.depthkit-staging-<pid>-<8 hex>`) of a process that no longer runs is removed. A superseded folder
+    A staging folder (`.<name>.depthkit-staging-<pid>-<8 hex>`) of a process that no longer runs is removed.
+    A superseded folder
     (`.<name>.depthkit-old-<pid>-…`, left only when a run died between the two
     renames of the fallback swap) is put back when `target` is missing, else removed.
     """
@@ -284,7 +286,8 @@ class StagedFolder:
                 old = self._swap(staging)
             except OSError as err:
                 self._discard_now()
-                raise DataError(f"{_show(self.target)}: cannot move the new outputs into place ({err.strerror or err})") from None
+                raise DataError(f"{_show(self.target)}: cannot move the new outputs into place "
+                                f"({err.strerror or err})") from None
             self.committed = True
             COMMITTED.append(self.target)
             self._created = []

@@ -82,7 +82,9 @@ def read_points(path: str | Path) -> np.ndarray:
                     item = [item["u"], item["v"], item.get("depth", item.get("z"))]
                 except KeyError:
                     raise DataError(f"{path}: point {i} needs keys u, v, depth") from None
-            if not isinstance(item, (list, tuple)) or len(item) != 3 or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in item):
+            if not isinstance(item, (list, tuple)) or len(item) != 3 or not all(isinstance(x, (int, float))
+                                                                                and not isinstance(x, bool)
+                                                                                for x in item):
                 raise DataError(f"{path}: point {i} must be three numbers [u, v, depth], got {item!r}")
             try:
                 rows.append([float(x) for x in item])
@@ -133,7 +135,8 @@ def read_sparse(path: str | Path, shape: tuple[int, int], scale: float | str | N
     else:
         sparse = read_depth(path, scale, what="sparse depth", max_depth=max_depth, scale_flag="--sparse-scale")
         if sparse.shape != tuple(shape):
-            raise DataError(f"{path}: sparse depth size {sparse.shape[1]}x{sparse.shape[0]} does not match the RGB image {shape[1]}x{shape[0]}")
+            raise DataError(f"{path}: sparse depth size {sparse.shape[1]}x{sparse.shape[0]} does not match the RGB "
+                            f"image {shape[1]}x{shape[0]}")
     if not np.any(sparse > 0):
         raise DataError(f"{path}: holds no sparse depth samples (every value is 0)")
     return sparse

@@ -59,15 +59,18 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises many kinds on a damaged file
         # torch's own messages run to paragraphs; the exception type is what helps here
-        raise DataError(f"checkpoint {path}: unreadable or corrupt, not a depthkit checkpoint ({err.__class__.__name__})") from None
+        raise DataError(f"checkpoint {path}: unreadable or corrupt, not a depthkit checkpoint "
+                        f"({err.__class__.__name__})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise DataError(f"checkpoint {path}: not a depthkit checkpoint (no '{FORMAT}' header)")
     if data.get("format_version") != FORMAT_VERSION:
-        raise DataError(f"checkpoint {path}: format version {data.get('format_version')!r}, this depthkit reads version {FORMAT_VERSION}")
+        raise DataError(f"checkpoint {path}: format version {data.get('format_version')!r}, this depthkit reads "
+                        f"version {FORMAT_VERSION}")
     written = str(data.get("depthkit_version", "?"))
     if _minor(written) != _minor(__version__):
         raise DataError(f"checkpoint {path}: written by depthkit {written}, this is depthkit {__version__} "
-                        f"(checkpoints load within the same minor version); retrain or use depthkit {'.'.join(_minor(written))}")
+                        "(checkpoints load within the same minor version); retrain or use depthkit "
+                        f"{'.'.join(_minor(written))}")
     if not isinstance(data.get("spec"), dict) or not isinstance(data.get("state_dict"), dict):
         raise DataError(f"checkpoint {path}: missing 'spec' or 'state_dict'")
     return data

@@ -53,7 +53,8 @@ def round_width(channels: float, divisor: int = 4) -> int:
     return out
 
 
-def compound_scale(phi: float, alpha: float = 1.2, beta: float = 1.1, gamma: float = 1.15) -> tuple[float, float, float]:
+def compound_scale(phi: float, alpha: float = 1.2, beta: float = 1.1,
+                   gamma: float = 1.15) -> tuple[float, float, float]:
     """(depth, width, resolution) multipliers α^φ, β^φ, γ^φ.
 
     >>> [round(v, 4) for v in compound_scale(1)]
@@ -91,7 +92,8 @@ class EDNet(nn.Module):
         self.skips: nn.ModuleList | None = None
         if skips:  # decoder layer i (1/16, 1/8, 1/4, 1/2) <- stage 3, 2, 1 output, stem output
             sources = [self.widths[2], self.widths[1], self.widths[0], stem_width]
-            self.skips = nn.ModuleList(nn.Conv2d(c, cin >> (i + 1), kernel_size=1, bias=False) for i, c in enumerate(sources))
+            self.skips = nn.ModuleList(nn.Conv2d(c, cin >> (i + 1), kernel_size=1, bias=False)
+                                       for i, c in enumerate(sources))
         self.head = nn.Conv2d(self.decoder.out_channels, out_channels, kernel_size=3, padding=1)
         init_weights(self)
 
@@ -118,5 +120,6 @@ class EDNet(nn.Module):
             y = layer(y)
             if self.skips is not None:  # decoder layer i meets encoder output 3 - i (stem output for i = 3)
                 feat = feats[3 - i]
-                y = y[..., : feat.shape[-2], : feat.shape[-1]] + self.skips[i](feat)  # odd sizes: deconv overshoots by 1 px
+                # odd sizes: deconv overshoots by 1 px
+                y = y[..., : feat.shape[-2], : feat.shape[-1]] + self.skips[i](feat)
         return upsample_to(self.head(y), x.shape[-2:])

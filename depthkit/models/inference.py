@@ -77,7 +77,8 @@ class CheckpointPredictor(Plugin):
     requires = ("rgb", "sparse")
     provides = ("depth_pred",)
     params = (
-        Param("checkpoint", str, "", "checkpoint file written by `depthkit train` (architecture and normalisation inside)"),
+        Param("checkpoint", str, "",
+              "checkpoint file written by `depthkit train` (architecture and normalisation inside)"),
         Param("device", str, "auto", "auto, cpu, cuda or cuda:N"),
     )
 
@@ -86,7 +87,8 @@ class CheckpointPredictor(Plugin):
             return Path(self["checkpoint"])
         from depthkit.errors import UsageError
 
-        raise UsageError(f"{self.qualified_name()}: parameter 'checkpoint' is required (a file written by depthkit train)")
+        raise UsageError(f"{self.qualified_name()}: parameter 'checkpoint' is required (a file written by depthkit "
+                         "train)")
 
     def _model(self) -> tuple[Any, dict[str, Any], str, Path]:
         """(model, checkpoint info, device, checkpoint path): loaded once per process (`cached_model`)."""

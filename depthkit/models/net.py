@@ -85,9 +85,11 @@ def normalise_spec(spec: dict[str, Any], where: str = "model") -> dict[str, Any]
         out[key] = value
     scale = out["normalisation"]["depth_scale"]
     if scale != "median" and (isinstance(scale, bool) or not isinstance(scale, (int, float)) or scale <= 0):
-        raise UsageError(f"{where}.normalisation: depth_scale must be a positive number of metres or 'median', got {scale!r}")
+        raise UsageError(f"{where}.normalisation: depth_scale must be a positive number of metres or 'median', got "
+                         f"{scale!r}")
     if out["in_channels"] not in (4, 5):
-        raise UsageError(f"{where}: in_channels must be 4 (RGB + sparse) or 5 (+ dense prior), got {out['in_channels']!r}")
+        raise UsageError(f"{where}: in_channels must be 4 (RGB + sparse) or 5 (+ dense prior), got "
+                         f"{out['in_channels']!r}")
     if out["residual"] and out["in_channels"] != 5:
         raise UsageError(f"{where}: residual: true needs in_channels: 5 (the prior it corrects)")
     if out["confidence"] and not out["residual"]:
@@ -96,7 +98,8 @@ def normalise_spec(spec: dict[str, Any], where: str = "model") -> dict[str, Any]
 
     aux = out["aux_inputs"]
     if not isinstance(aux, list) or len(set(map(str, aux))) != len(aux) or any(a not in AUX_INPUTS for a in aux):
-        raise UsageError(f"{where}: aux_inputs must be a list of distinct names among {', '.join(AUX_INPUTS)}, got {aux!r}")
+        raise UsageError(f"{where}: aux_inputs must be a list of distinct names among {', '.join(AUX_INPUTS)}, got "
+                         f"{aux!r}")
     if aux and out["in_channels"] != 5:
         raise UsageError(f"{where}: aux_inputs need in_channels: 5 (they come after the prior)")
     if out["head"] not in ("residual", "blend"):
@@ -114,7 +117,8 @@ def normalise_spec(spec: dict[str, Any], where: str = "model") -> dict[str, Any]
         from depthkit.models.ednet import EDNET_BLOCKS
 
         if out["variant"] not in EDNET_BLOCKS:
-            raise UsageError(f"{where}: variant must be one of {', '.join(map(str, EDNET_BLOCKS))}, got {out['variant']!r}")
+            raise UsageError(f"{where}: variant must be one of {', '.join(map(str, EDNET_BLOCKS))}, got "
+                             f"{out['variant']!r}")
         if float(out["phi"]) < 0 or int(out["base_width"]) < 1:
             raise UsageError(f"{where}: phi must be ≥ 0 and base_width ≥ 1")
     if name == "ma" and out["layers"] not in (18, 34, 50):
@@ -214,7 +218,8 @@ class DepthCompletionNet(nn.Module):
                 raise ValueError(f"this model takes aux inputs {self.aux_inputs} (B×{len(self.aux_inputs)}×H×W)")
             from depthkit.models.prior import AUX_DEPTHS
 
-            parts += [aux[:, i:i + 1] / scale if a in AUX_DEPTHS else aux[:, i:i + 1] for i, a in enumerate(self.aux_inputs)]
+            parts += [aux[:, i:i + 1] / scale if a in AUX_DEPTHS else aux[:, i:i + 1]
+                      for i, a in enumerate(self.aux_inputs)]
         y = self.net(torch.cat(parts, dim=1))
         if not self.residual:
             return {"depth": y * scale, "scale": scale}

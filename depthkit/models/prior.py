@@ -98,16 +98,20 @@ def resolve_prior(stages: Any, where: str = "model.prior") -> list[dict[str, Any
     for i, entry in enumerate(stages, start=1):
         if isinstance(entry, str) and "." in entry:
             entry = {"stage": entry.split(".", 1)[0], "plugin": entry.split(".", 1)[1]}
-        if not isinstance(entry, dict) or not {"stage", "plugin"} <= set(entry) or set(entry) - {"stage", "plugin", "params"}:
-            raise UsageError(f"{where}: stage {i} must be a mapping with stage, plugin and optional params, got {entry!r}")
+        if (not isinstance(entry, dict) or not {"stage", "plugin"} <= set(entry)
+                or set(entry) - {"stage", "plugin", "params"}):
+            raise UsageError(f"{where}: stage {i} must be a mapping with stage, plugin and optional params, got "
+                             f"{entry!r}")
         stage, plugin = str(entry["stage"]), str(entry["plugin"])
         if stage not in ("segment", "edge", "predict"):
-            raise UsageError(f"{where}: stage {i} is a {stage} stage; a prior is built from segment, edge and predict stages only")
+            raise UsageError(f"{where}: stage {i} is a {stage} stage; a prior is built from segment, edge and predict "
+                             "stages only")
         cls = get(stage, plugin)
         params = cls.validate_params(dict(entry.get("params") or {}))
         out.append({"stage": stage, "plugin": plugin, "params": params})
     if out[-1]["stage"] != "predict":
-        raise UsageError(f"{where}: the last stage must be a predictor (it gives the prior), got {out[-1]['stage']}.{out[-1]['plugin']}")
+        raise UsageError(f"{where}: the last stage must be a predictor (it gives the prior), got "
+                         f"{out[-1]['stage']}.{out[-1]['plugin']}")
     return out
 
 
@@ -166,9 +170,10 @@ def check_prior_source(frame: Any, stages: list[dict[str, Any]], where: str) -> 
     for entry in stages:
         for name in _fields_of(entry):
             got = provenance.get(name)
-            if got is None or got["stage"] != entry["stage"] or got["plugin"] != entry["plugin"] or got["params"] != entry["params"]:
+            if (got is None or got["stage"] != entry["stage"] or got["plugin"] != entry["plugin"]
+                    or got["params"] != entry["params"]):
                 fed = describe(provenance.get("depth_pred"))
                 if got is not None and name != "depth_pred":
                     fed = f"{fed} with {name} from {describe(got)}"
-                raise DataError(f"{where}: was trained on the prior {describe_prior(stages)}, but the pipeline feeds it "
-                                f"{fed}; use the prior it was trained with or retrain")
+                raise DataError(f"{where}: was trained on the prior {describe_prior(stages)}, but the pipeline feeds "
+                                f"it {fed}; use the prior it was trained with or retrain")

@@ -63,7 +63,8 @@ def _plain_aux(aux: dict[str, Any]) -> dict[str, Any]:
     """Aux entries that pickle cheaply (numbers, strings, small arrays); Open3D objects are left out."""
     out: dict[str, Any] = {}
     for k, v in aux.items():
-        if v is None or isinstance(v, (int, float, str, bool, np.ndarray, np.generic)) or isinstance(v, (dict, list, tuple)) and all(
+        if v is None or isinstance(v, (int, float, str, bool, np.ndarray, np.generic)) or isinstance(
+                v, (dict, list, tuple)) and all(
                 isinstance(x, (int, float, str, bool, np.generic)) for x in (v.values() if isinstance(v, dict) else v)):
             out[k] = v
     return out

@@ -5,7 +5,8 @@ The model (documented in the README):
   assembled in `OUT/.depthkit-work/` and renamed into place whole, and `OUT/manifest.json`
   says `"complete": false` until the end, so a killed run leaves a folder `--resume` continues;
 - a **rerun** into a folder depthkit wrote (it has a manifest), without `--resume`, is staged
-  beside it (`.OUT.depthkit-staging-PID-XXXX`, `depthkit.io.outfolder.StagedFolder`) and swapped in whole at the end; an error, Ctrl-C or
+  beside it (`.OUT.depthkit-staging-PID-XXXX`, `depthkit.io.outfolder.StagedFolder`) and swapped in whole at
+  the end; an error, Ctrl-C or
   SIGTERM removes the staging and leaves the old folder byte-identical;
 - **`--resume`** continues in place: frames whose folder is complete and whose manifest records
   the same inputs and configuration are skipped and not rewritten;

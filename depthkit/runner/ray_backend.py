@@ -98,7 +98,8 @@ class RayBackend:
                 try:
                     ray.init(address=address, **kwargs)
                 except (ConnectionError, RuntimeError, TimeoutError, ValueError) as err:
-                    raise DataError(f"--ray-address {address}: cannot connect to a Ray cluster there ({str(err).splitlines()[0][:160]})") from None
+                    raise DataError(f"--ray-address {address}: cannot connect to a Ray cluster there "
+                                    f"({str(err).splitlines()[0][:160]})") from None
             else:
                 ray.init(num_cpus=num_cpus or os.cpu_count() or 1, **kwargs)
             self.owns_session = True
@@ -140,7 +141,8 @@ class RayBackend:
                     out = ray.get(ref)
                 except ray.exceptions.RayError as err:
                     text = str(err).strip().splitlines()
-                    out = FrameOutcome(index=index, name=self.spec.dataset.names[index], status="failed", stage="worker",
+                    out = FrameOutcome(index=index, name=self.spec.dataset.names[index], status="failed",
+                                       stage="worker",
                                        reason=f"{type(err).__name__}: {text[0][:200] if text else ''}")
                 self.peak_rss_mb[out.worker] = max(self.peak_rss_mb.get(out.worker, 0.0), out.peak_rss_mb)
                 yield out

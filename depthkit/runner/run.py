@@ -147,7 +147,8 @@ def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "loca
                 outcomes[out.index] = out
                 bar.step(out.status, out.name)
                 if out.status == "failed" and on_error == "stop":
-                    raise FrameFailed(f"frame {out.name} failed at {out.stage}: {out.reason} (stopped: --on-error stop)")
+                    raise FrameFailed(f"frame {out.name} failed at {out.stage}: {out.reason} (stopped: --on-error "
+                                      "stop)")
             run_seconds = time.perf_counter() - t_run
             check()
     finally:
@@ -175,7 +176,8 @@ def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "loca
         "retried": sum(1 for o in ran if o.attempts > 1),
         "worker_restarts": getattr(engine, "restarts", 0),
         "peak_rss_mb": dict(sorted(getattr(engine, "peak_rss_mb", {}).items())),
-        "frames": {o.name: {**o.timings, "status": o.status, "attempts": o.attempts, "worker": o.worker} for o in ordered},
+        "frames": {o.name: {**o.timings, "status": o.status, "attempts": o.attempts, "worker": o.worker}
+                   for o in ordered},
     }
     return RunReport(ordered, execution)
 

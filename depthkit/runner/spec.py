@@ -70,7 +70,8 @@ class RunSpec:
         self.sampling = normalise_sampling(self.sampling)
         bad = set(self.collect) - set(COLLECT_FIELDS)
         if bad:
-            raise UsageError(f"collect: unknown field(s) {', '.join(sorted(bad))} (expected {', '.join(COLLECT_FIELDS)})")
+            raise UsageError(f"collect: unknown field(s) {', '.join(sorted(bad))} (expected "
+                             f"{', '.join(COLLECT_FIELDS)})")
 
     @property
     def names(self) -> list[str]:

@@ -47,7 +47,8 @@ class Augmented:
     matrix: np.ndarray  # 2×3 affine: destination pixel = matrix @ [u, v, 1]
 
 
-def affine_matrix(src_size: tuple[int, int], dst_size: tuple[int, int], scale: float, angle_deg: float, flip: bool) -> np.ndarray:
+def affine_matrix(src_size: tuple[int, int], dst_size: tuple[int, int], scale: float, angle_deg: float,
+                  flip: bool) -> np.ndarray:
     """2×3 map of source pixel (u, v) to output pixel: scale and rotate about the centre, crop, flip.
 
     >>> bool(np.allclose(affine_matrix((10, 8), (10, 8), 1.0, 0.0, False), [[1, 0, 0], [0, 1, 0]]))
@@ -120,7 +121,8 @@ def apply_augmentation(rgb: np.ndarray, gt: np.ndarray, out_size: tuple[int, int
     h, w = gt.shape
     s = draw.scale
     m = affine_matrix((w, h), out_size, s, draw.angle_deg, draw.flip)
-    warp = lambda a, interp: cv2.warpAffine(a, m, out_size, flags=interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)  # noqa: E731
+    warp = lambda a, interp: cv2.warpAffine(a, m, out_size, flags=interp,  # noqa: E731
+                                            borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     out_rgb = warp(np.ascontiguousarray(rgb), cv2.INTER_LINEAR)
     if tuple(draw.jitter) != (1.0, 1.0, 1.0):
         out_rgb = colour_jitter(out_rgb, *draw.jitter)

@@ -29,23 +29,31 @@ class TrainConfig:
     model: dict[str, Any] = field(default_factory=lambda: {"name": "ednet"})
     loss: str = "edge_l1"                # l1 | l2 | edge_l1
     alpha: float = 100.0                 # edge weight of edge_l1
-    loss_space: str = "depth"            # depth: loss on metres; relative: on depth / the frame's depth scale (the correction in network units)
-    confidence_weight: float = 0.0       # confidence models: weight of a BCE term teaching the confidence where the correction helps
+    loss_space: str = "depth"            # depth: loss on metres; relative: on depth / the frame's depth scale (the
+                                         # correction in network units)
+    confidence_weight: float = 0.0       # confidence models: weight of a BCE term teaching the confidence where the
+                                         # correction helps
     edges: dict[str, Any] | None = field(default_factory=lambda: {"segment": "felzenszwalb", "edge": "canny"})
     samples: int | list[int] = 200       # sparse samples per frame, or [min, max] drawn per iteration
-    sampler: str | dict[str, Any] = "random"  # random | keypoints | lidar | dataset, or {sampler: lidar, beams: 32, ...}
+    sampler: str | dict[str, Any] = "random"  # random | keypoints | lidar | dataset,
+                                              # or {sampler: lidar, beams: 32, ...}
     samples_dist: str = "uniform"        # how a count is drawn from [min, max]: uniform | log (log-uniform)
     samplers: dict[str, float] = field(default_factory=lambda: {"random": 1.0})  # sampler -> share of draws
     val_samples: int = 200               # samples per validation frame (drawn as Sample.to_frame does)
-    prior_draws: int = 8                 # prior-fed models: K cached draws per training frame; 0 = recompute every iteration
-    prior_cache: str | None = None       # folder of the prior cache (default out_dir/prior_cache; share it between runs)
-    edge_cache: str | None = None        # folder of the semantic-edge cache (default out_dir/edge_cache; share it between runs)
+    prior_draws: int = 8                 # prior-fed models: K cached draws per training frame; 0 = recompute every
+                                         # iteration
+    prior_cache: str | None = None       # folder of the prior cache (default out_dir/prior_cache; share it between
+                                         # runs)
+    edge_cache: str | None = None        # folder of the semantic-edge cache (default out_dir/edge_cache; share it
+                                         # between runs)
     crop: list[int] = field(default_factory=lambda: [304, 228])  # network input (width, height), pixels
-    patch: list[int] | None = None       # train on a random [width, height] window of each crop (CPU budgets); validation sees the whole crop
+    patch: list[int] | None = None       # train on a random [width, height] window of each crop (CPU budgets);
+                                         # validation sees the whole crop
     init: str | None = None              # start from this checkpoint's weights (same model spec) with a fresh optimiser
                                          # and schedule: fine-tuning after pre-training (resume continues a run instead)
-    bn_recalibrate: int = 0              # before each validation, BatchNorm statistics recomputed on N whole training crops
-                                         # (depthkit.training.batchnorm; for patch-trained models); 0 = keep the running ones
+    bn_recalibrate: int = 0              # before each validation, BatchNorm statistics recomputed on N whole training
+                                         # crops (depthkit.training.batchnorm; for patch-trained models); 0 = keep the
+                                         # running ones
     augment: bool | dict[str, Any] = True
     optimizer: str = "sgd"               # sgd | adam
     lr: float = 0.01
@@ -108,7 +116,8 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
     if cfg.loss == "edge_l1" and cfg.edges is None:
         raise UsageError(f"{where}: loss edge_l1 needs 'edges' (segment and edge plugins)")
     s = cfg.samples
-    if isinstance(s, bool) or not (isinstance(s, int) and s > 0 or isinstance(s, list) and len(s) == 2 and all(isinstance(x, int) and x > 0 for x in s) and s[0] <= s[1]):
+    if isinstance(s, bool) or not (isinstance(s, int) and s > 0 or isinstance(s, list) and len(s) == 2
+                                   and all(isinstance(x, int) and x > 0 for x in s) and s[0] <= s[1]):
         raise UsageError(f"{where}: samples must be a positive integer or [min, max], got {s!r}")
     cfg.sampler = sampler_spec(cfg.sampler, where)
     if isinstance(cfg.val_samples, bool) or not isinstance(cfg.val_samples, int) or cfg.val_samples < 1:
@@ -125,17 +134,21 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
     if cfg.sampler["sampler"] != "random" and cfg.model.get("in_channels") == 5 and cfg.prior_draws > 0:
         raise UsageError(f"{where}: sampler '{cfg.sampler['sampler']}' is not drawn by the prior cache yet; "
                          "use prior_draws: 0 (prior computed per item) or the random sampler")
-    if isinstance(cfg.confidence_weight, bool) or not isinstance(cfg.confidence_weight, (int, float)) or cfg.confidence_weight < 0:
+    if (isinstance(cfg.confidence_weight, bool) or not isinstance(cfg.confidence_weight, (int, float))
+            or cfg.confidence_weight < 0):
         raise UsageError(f"{where}: confidence_weight must be a number ≥ 0, got {cfg.confidence_weight!r}")
     if cfg.confidence_weight > 0 and not cfg.model.get("confidence"):
         raise UsageError(f"{where}: confidence_weight needs a model with confidence: true")
     if not (isinstance(cfg.crop, list) and len(cfg.crop) == 2 and all(isinstance(x, int) and x >= 8 for x in cfg.crop)):
         raise UsageError(f"{where}: crop must be [width, height] in pixels (each ≥ 8), got {cfg.crop!r}")
-    if cfg.patch is not None and not (isinstance(cfg.patch, list) and len(cfg.patch) == 2 and all(
-            isinstance(x, int) and x >= 8 for x in cfg.patch) and cfg.patch[0] <= cfg.crop[0] and cfg.patch[1] <= cfg.crop[1]):
-        raise UsageError(f"{where}: patch must be null or [width, height] within the crop {cfg.crop!r}, got {cfg.patch!r}")
+    if cfg.patch is not None and not (isinstance(cfg.patch, list) and len(cfg.patch) == 2
+                                      and all(isinstance(x, int) and x >= 8 for x in cfg.patch)
+                                      and cfg.patch[0] <= cfg.crop[0] and cfg.patch[1] <= cfg.crop[1]):
+        raise UsageError(f"{where}: patch must be null or [width, height] within the crop {cfg.crop!r}, got "
+                         f"{cfg.patch!r}")
     if isinstance(cfg.bn_recalibrate, bool) or not isinstance(cfg.bn_recalibrate, int) or cfg.bn_recalibrate < 0:
-        raise UsageError(f"{where}: bn_recalibrate must be an integer ≥ 0 (training frames; 0 = off), got {cfg.bn_recalibrate!r}")
+        raise UsageError(f"{where}: bn_recalibrate must be an integer ≥ 0 (training frames; 0 = off), got "
+                         f"{cfg.bn_recalibrate!r}")
     for key in ("batch_size", "epochs", "lr_step"):
         if not isinstance(getattr(cfg, key), int) or getattr(cfg, key) < 1:
             raise UsageError(f"{where}: {key} must be a positive integer, got {getattr(cfg, key)!r}")
@@ -161,7 +174,8 @@ def sampler_spec(value: Any, where: str = "config") -> dict[str, Any]:
 
     spec = {"sampler": value} if isinstance(value, str) else dict(value) if isinstance(value, dict) else None
     if spec is None or spec.get("sampler", "random") not in SAMPLERS:
-        raise UsageError(f"{where}: sampler must be one of {', '.join(SAMPLERS)} or a mapping with 'sampler', got {value!r}")
+        raise UsageError(f"{where}: sampler must be one of {', '.join(SAMPLERS)} or a mapping with 'sampler', got "
+                         f"{value!r}")
     spec.setdefault("sampler", "random")
     _check_keys(spec, ["sampler", "beams", "elevation", "azimuth_step", "detector", "samples"], f"{where}: sampler")
     return spec

@@ -37,7 +37,8 @@ def item_keys(source: Sequence[Any]) -> list[tuple[str, str | None]]:
     return out
 
 
-def split_by_scene(keys: list[tuple[str, str | None]], val_scenes: Sequence[str], val_fraction: float) -> tuple[list[int], list[int]]:
+def split_by_scene(keys: list[tuple[str, str | None]], val_scenes: Sequence[str],
+                   val_fraction: float) -> tuple[list[int], list[int]]:
     """(train indices, validation indices), never splitting a scene.
 
     Frames without a scene id count as a scene of their own. With `val_scenes` empty,
@@ -51,7 +52,8 @@ def split_by_scene(keys: list[tuple[str, str | None]], val_scenes: Sequence[str]
     if val_scenes:
         unknown = sorted(set(val_scenes) - set(scenes))
         if unknown:
-            raise UsageError(f"val_scenes: scene(s) {', '.join(unknown)} not in the dataset (scenes: {', '.join(sorted(set(scenes)))})")
+            raise UsageError(f"val_scenes: scene(s) {', '.join(unknown)} not in the dataset (scenes: "
+                             f"{', '.join(sorted(set(scenes)))})")
         held = set(val_scenes)
     else:
         held, count = set(), 0
@@ -109,7 +111,8 @@ class EdgeCache:
         from depthkit.frame import Frame
 
         gt = np.asarray(sample.gt, np.float32)
-        frame = Frame(rgb=sample.rgb, sparse=gt if np.any(gt > 0) else np.ones_like(gt), intrinsics=sample.intrinsics, name=sample.name)
+        frame = Frame(rgb=sample.rgb, sparse=gt if np.any(gt > 0) else np.ones_like(gt), intrinsics=sample.intrinsics,
+                      name=sample.name)
         self.segment.run(frame)
         self.edge.run(frame)
         if frame.edges is None:
@@ -201,7 +204,8 @@ class FrameBatches:
                 n = draw_count(self.cfg.samples, rng, self.cfg.samples_dist) if self.train else self.cfg.val_samples
                 n = min(n, int(np.count_nonzero(aug.gt > 0)))
                 if n == 0:
-                    raise DataError(f"{sample.name}: no valid ground truth inside the {self.cfg.crop[0]}x{self.cfg.crop[1]} crop")
+                    raise DataError(f"{sample.name}: no valid ground truth inside the "
+                                    f"{self.cfg.crop[0]}x{self.cfg.crop[1]} crop")
                 seed = int(rng.integers(2**31)) if self.train else sample_seed(self.cfg.seed, sample.name)
                 from depthkit.sampling import sample_sparse
 
@@ -212,7 +216,8 @@ class FrameBatches:
             "rgb": torch.from_numpy(np.ascontiguousarray(aug.rgb.transpose(2, 0, 1))).float() / 255.0,
             "sparse": torch.from_numpy(np.ascontiguousarray(sparse, np.float32))[None],
             "gt": torch.from_numpy(aug.gt)[None],
-            "edges": torch.from_numpy(aug.edges.astype(np.float32))[None] if aug.edges is not None else torch.zeros(1, *aug.gt.shape),
+            "edges": (torch.from_numpy(aug.edges.astype(np.float32))[None] if aug.edges is not None
+                      else torch.zeros(1, *aug.gt.shape)),
         }
         if prior is not None:
             out["prior"] = torch.from_numpy(np.ascontiguousarray(prior, np.float32))[None]

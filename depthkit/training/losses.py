@@ -46,7 +46,8 @@ def edge_weighted_l1(pred: torch.Tensor, gt: torch.Tensor, edges: torch.Tensor, 
     return (weight * (pred - gt).abs() * mask).sum() / n
 
 
-def make_loss(name: str, alpha: float = 100.0) -> Callable[[torch.Tensor, torch.Tensor, torch.Tensor | None], torch.Tensor]:
+def make_loss(name: str,
+              alpha: float = 100.0) -> Callable[[torch.Tensor, torch.Tensor, torch.Tensor | None], torch.Tensor]:
     """loss(pred, gt, edges) for `name` in `LOSSES`; `edge_l1` needs edges, the others ignore them."""
     if name == "l1":
         return lambda p, g, e=None: masked_l1(p, g)
@@ -61,7 +62,8 @@ def make_loss(name: str, alpha: float = 100.0) -> Callable[[torch.Tensor, torch.
     raise UsageError(f"loss: unknown loss '{name}' (accepted: {', '.join(LOSSES)})")
 
 
-def confidence_bce(confidence: torch.Tensor, correction: torch.Tensor, prior: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+def confidence_bce(confidence: torch.Tensor, correction: torch.Tensor, prior: torch.Tensor,
+                   gt: torch.Tensor) -> torch.Tensor:
     """Mean over gt > 0 of the binary cross-entropy of `confidence` against "the full correction helps here".
 
     The target is 1 where |prior + correction − gt| < |prior − gt| (the correction, detached,
@@ -92,6 +94,7 @@ def training_loss(parts: dict[str, torch.Tensor], gt: torch.Tensor, edges: torch
         pred, gt = pred / scale, gt / scale
     loss = loss_fn(pred, gt, edges)
     if confidence_weight > 0 and "confidence" in parts and prior is not None:
-        loss = loss + confidence_weight * confidence_bce(parts["confidence"].float(), parts["correction"].float(), prior,
+        loss = loss + confidence_weight * confidence_bce(parts["confidence"].float(), parts["correction"].float(),
+                                                         prior,
                                                          gt * (parts["scale"] if loss_space == "relative" else 1.0))
     return loss

@@ -82,7 +82,8 @@ class PriorCache:
         self.stages, self.draws = stages, int(draws)
         self.crop = (int(crop[0]), int(crop[1]))
         self.augment = augment
-        self.samples, self.samples_dist, self.val_samples, self.seed = samples, samples_dist, int(val_samples), int(seed)
+        self.samples, self.samples_dist, self.val_samples, self.seed = (samples, samples_dist, int(val_samples),
+                                                                        int(seed))
         self.samplers = dict(samplers or {"random": 1.0})
         geometry = {"enabled": augment.enabled, "scale": list(augment.scale), "rotation_deg": augment.rotation_deg}
         self.params = {"version": CACHE_VERSION, "prior": stages, "crop": list(self.crop), "geometry": geometry,
@@ -198,7 +199,8 @@ class PriorCache:
         return self.computed - before
 
     def describe(self) -> dict[str, Any]:
-        return {"folder": str(self.folder), "draws": self.draws, **{k: v for k, v in self.params.items() if k != "version"}}
+        return {"folder": str(self.folder), "draws": self.draws,
+                **{k: v for k, v in self.params.items() if k != "version"}}
 
 
 def cache_for_config(cfg: Any, stages: list[dict[str, Any]]) -> PriorCache:

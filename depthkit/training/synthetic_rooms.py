@@ -74,7 +74,8 @@ def room_frame(rng: np.random.Generator, width: int, height: int) -> dict:
         next_id += 1
     for _ in range(int(rng.integers(0, 3))):           # lamps under the ceiling
         size = (rng.uniform(0.2, 0.8), rng.uniform(0.1, 0.4), rng.uniform(0.2, 0.8))
-        centre = (rng.uniform(x0 + 0.5, x1 - 0.5), top + size[1] / 2 + rng.uniform(0.0, 0.5), rng.uniform(z0 + 0.5, z1 - 0.5))
+        centre = (rng.uniform(x0 + 0.5, x1 - 0.5), top + size[1] / 2 + rng.uniform(0.0, 0.5),
+                  rng.uniform(z0 + 0.5, z1 - 0.5))
         meshes[next_id] = _box(size, centre, rng.uniform(-45, 45))
         next_id += 1
     # the camera near the near wall, looking into the room (the furniture stands 1 m ahead and beyond)
@@ -87,7 +88,8 @@ def room_frame(rng: np.random.Generator, width: int, height: int) -> dict:
     k = default_intrinsics(width, height)
     cast = cast_scene(meshes, camera_rotation_xyz(pitch_deg, roll_deg) @ r_yaw, k)
     # muted indoor colours: a brightness 0.2–0.9, tinted by at most half of a random hue
-    colours = {i: tuple(rng.uniform(0.2, 0.9) * (1.0 - rng.uniform(0.0, 0.5) * rng.uniform(0.0, 1.0, 3))) for i in meshes}
+    colours = {i: tuple(rng.uniform(0.2, 0.9) * (1.0 - rng.uniform(0.0, 0.5) * rng.uniform(0.0, 1.0, 3)))
+               for i in meshes}
     rgb = shade(cast["labels"], cast["normals"], cast["directions"], int(rng.integers(2**31)), colours)
     return {"rgb": rgb, "depth": cast["depth"], "labels": cast["labels"], "intrinsics": k}
 
@@ -109,5 +111,6 @@ class SyntheticRooms:
             depth = frame["depth"]
             if np.all(depth > 0) and np.mean(depth < 0.4) < 0.05:
                 break
-        return Sample(name=f"room{i:04d}", rgb=frame["rgb"], gt=depth.astype(np.float32), intrinsics=frame["intrinsics"],
+        return Sample(name=f"room{i:04d}", rgb=frame["rgb"], gt=depth.astype(np.float32),
+                      intrinsics=frame["intrinsics"],
                       scene=f"room_{i:04d}", gt_labels=frame["labels"])

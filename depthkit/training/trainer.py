@@ -22,7 +22,8 @@ import numpy as np
 from depthkit.errors import DataError, UsageError
 from depthkit.training.config import TrainConfig, config_from_dict, config_to_dict, load_config
 
-METRIC_COLUMNS = ("epoch", "train_loss", "val_mae", "val_rmse", "val_rel", "val_delta1", "lr", "epoch_seconds", "elapsed_seconds")
+METRIC_COLUMNS = ("epoch", "train_loss", "val_mae", "val_rmse", "val_rel", "val_delta1", "lr", "epoch_seconds",
+                  "elapsed_seconds")
 
 
 def resolve_device(name: str) -> str:
@@ -35,7 +36,8 @@ def resolve_device(name: str) -> str:
         return "cpu"
     if name.startswith("cuda"):
         if not torch.cuda.is_available():
-            raise UsageError(f"device: '{name}' requested but CUDA is not available (torch {torch.__version__}); use device: cpu")
+            raise UsageError(f"device: '{name}' requested but CUDA is not available (torch {torch.__version__}); use "
+                             "device: cpu")
         return name
     raise UsageError(f"device: expected auto, cpu, cuda or cuda:N, got {name!r}")
 
@@ -107,7 +109,8 @@ class _MetricsLog:
         writer.writeheader()
         writer.writerows(self.rows)
         write_text_atomic(self.out / "metrics.csv", buf.getvalue())
-        write_text_atomic(self.out / "metrics.json", json.dumps({**summary, "epochs": self.rows}, indent=2, default=str))
+        write_text_atomic(self.out / "metrics.json",
+                          json.dumps({**summary, "epochs": self.rows}, indent=2, default=str))
 
 
 def _matching_checkpoint(path: Path, spec: dict[str, Any], use: str) -> dict[str, Any]:
@@ -117,7 +120,8 @@ def _matching_checkpoint(path: Path, spec: dict[str, Any], use: str) -> dict[str
 
     data = read_checkpoint(path)  # names the file when it is missing or damaged
     if normalise_spec(data["spec"]) != spec:  # normalised: keys added since the checkpoint take their defaults
-        raise DataError(f"checkpoint {path}: its model spec differs from the config's 'model' ({use} needs the same architecture)")
+        raise DataError(f"checkpoint {path}: its model spec differs from the config's 'model' ({use} needs the same "
+                        "architecture)")
     return data
 
 
@@ -128,7 +132,8 @@ def _resume_state(path: Path, spec: dict[str, Any]) -> dict[str, Any]:
     return data
 
 
-def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: bool | str | Path = False) -> dict[str, Any]:
+def train(config: TrainConfig | dict | str | Path, dataset: Any = None,
+          resume: bool | str | Path = False) -> dict[str, Any]:
     """Train; returns {"best": metrics, "last_epoch", "out_dir", "best_path", "last_path", "weights_checksum", ...}.
 
     `dataset` (a sequence of Sample-like items) replaces `config.data`; `resume=True`
@@ -159,7 +164,8 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
     train_idx, val_idx = split_by_scene(item_keys(source), cfg.val_scenes, cfg.val_fraction)
     val_idx = _evenly(val_idx, cfg.val_limit)
     needs_edges = cfg.loss == "edge_l1" and float(cfg.alpha) != 1.0  # α = 1 is plain L1: no edges needed
-    edge_cache = EdgeCache(cfg.edges, Path(cfg.edge_cache) if cfg.edge_cache else out / "edge_cache") if needs_edges else None
+    edge_cache = EdgeCache(cfg.edges,
+                           Path(cfg.edge_cache) if cfg.edge_cache else out / "edge_cache") if needs_edges else None
 
     model = DepthCompletionNet(cfg.model).to(device)
     uses_prior = model.uses_prior
@@ -210,7 +216,8 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
     def loader(ds: Any, batches: list[list[int]]) -> Any:
         return torch.utils.data.DataLoader(ds, batch_sampler=batches, num_workers=cfg.workers)
 
-    summary = {"config": config_to_dict(cfg), "model_parameters": count_parameters(model), "world_size": dist.world_size,
+    summary = {"config": config_to_dict(cfg), "model_parameters": count_parameters(model),
+               "world_size": dist.world_size,
                "device": device, "train_frames": len(train_idx), "val_frames": len(val_idx),
                "prior": net_of(model).prior, "prior_cache": prior_cache.describe() if prior_cache is not None else None}
     log = _MetricsLog(out, rows)
@@ -227,7 +234,8 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
             over = (time.perf_counter() - started + last_epoch_seconds) / 60.0 > cfg.max_minutes
             if broadcast_flag(dist, over):
                 if verbose:
-                    print(f"depthkit train: stopping before epoch {epoch + 1}: another epoch would pass max_minutes {cfg.max_minutes}", file=sys.stderr)
+                    print(f"depthkit train: stopping before epoch {epoch + 1}: another epoch would pass max_minutes "
+                          f"{cfg.max_minutes}", file=sys.stderr)
                 epoch -= 1
                 break
         t0 = time.perf_counter()
@@ -248,7 +256,8 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
                 opt.zero_grad(set_to_none=True)
                 with torch.autocast("cuda", enabled=use_amp):
                     parts = model(rgb, sparse, prior, parts=True, aux=aux)  # through DDP's forward when distributed
-                loss = training_loss(parts, gt, batch["edges"].to(device), loss_fn, prior, cfg.loss_space, cfg.confidence_weight)
+                loss = training_loss(parts, gt, batch["edges"].to(device), loss_fn, prior, cfg.loss_space,
+                                     cfg.confidence_weight)
                 if not torch.isfinite(loss):
                     raise DataError(f"training diverged at epoch {epoch + 1} (loss {loss.item()}); lower lr")
                 scaler.scale(loss).backward()
@@ -266,14 +275,17 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
             recalibrate_batchnorm(model, loader(calib_set, [list(range(i, min(i + cfg.batch_size, n)))
                                                             for i in range(0, n, cfg.batch_size)]), device)
         if dist.main:
-            val = evaluate_batches(model, loader(val_set, [[i] for i in range(len(val_set))]), device) if val_idx else {}
+            val = evaluate_batches(model, loader(val_set, [[i] for i in range(len(val_set))]),
+                                   device) if val_idx else {}
             row = {"epoch": epoch + 1, "train_loss": total / max(count, 1), "lr": opt.param_groups[0]["lr"],
                    **{f"val_{k}": v for k, v in val.items()},
-                   "epoch_seconds": round(time.perf_counter() - t0, 2), "elapsed_seconds": round(time.perf_counter() - started, 2)}
+                   "epoch_seconds": round(time.perf_counter() - t0, 2),
+                   "elapsed_seconds": round(time.perf_counter() - started, 2)}
             score = val.get(cfg.val_metric, row["train_loss"])
             state = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state(),
                      "best": min(best, score), "rows": rows + [row], "elapsed_seconds": row["elapsed_seconds"]}
-            save_checkpoint(out / "last.pt", model, epoch=epoch + 1, metrics=row, config=config_to_dict(cfg), training_state=state)
+            save_checkpoint(out / "last.pt", model, epoch=epoch + 1, metrics=row, config=config_to_dict(cfg),
+                            training_state=state)
             if score < best:
                 best = score
                 save_checkpoint(out / "best.pt", model, epoch=epoch + 1, metrics=row, config=config_to_dict(cfg))
@@ -281,11 +293,13 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
             log.add(row, summary)
             if verbose:
                 shown = " ".join(f"{k} {row[k]:.4f}" for k in ("train_loss", "val_mae", "val_rmse") if k in row)
-                print(f"depthkit train: epoch {epoch + 1}/{cfg.epochs} {shown} ({row['epoch_seconds']:.0f} s)", file=sys.stderr)
+                print(f"depthkit train: epoch {epoch + 1}/{cfg.epochs} {shown} ({row['epoch_seconds']:.0f} s)",
+                      file=sys.stderr)
         barrier(dist)
         last_epoch_seconds = time.perf_counter() - t0  # training + validation + writing
     result.update({"last_epoch": epoch + 1 if cfg.epochs > start_epoch else start_epoch, "rows": log.rows,
                    "weights_checksum": weights_checksum(model), "world_size": dist.world_size, "rank": dist.rank})
-    result.setdefault("best", next((r for r in log.rows if r.get(f"val_{cfg.val_metric}", r["train_loss"]) == best), None) if log.rows else None)
+    result.setdefault("best", next((r for r in log.rows if r.get(f"val_{cfg.val_metric}", r["train_loss"]) == best),
+                                   None) if log.rows else None)
     shutdown(dist)
     return result
