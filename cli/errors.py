@@ -25,7 +25,8 @@ class CommandError(click.ClickException):
 
     def __init__(self, message: str, exit_code: int = 1) -> None:
         super().__init__(message)
-        self.exit_code = exit_code
+        # click types exit_code as a ClassVar; an instance setting its own is what click.exceptions.Exit does too
+        self.exit_code = exit_code  # type: ignore[misc]
 
     def show(self, file: Any = None) -> None:
         print_error(self.format_message())
@@ -110,13 +111,13 @@ def run_guarded(invoke: Callable[[], Any]) -> int:
         except click.exceptions.Exit as err:
             return err.exit_code
         except click.UsageError as err:
-            if signals.received():
-                return interrupted(signals.received())
+            if signum := signals.received():
+                return interrupted(signum)
             print_error(err.format_message().rstrip(".") + _usage_hint(err))
             return 2
         except click.ClickException as err:
-            if signals.received() and not isinstance(err, CommandError):
-                return interrupted(signals.received())
+            if (signum := signals.received()) and not isinstance(err, CommandError):
+                return interrupted(signum)
             print_error(err.format_message())
             return err.exit_code
         except DepthkitError as err:
@@ -131,8 +132,8 @@ def run_guarded(invoke: Callable[[], Any]) -> int:
             print_error("out of memory (try a smaller image, --max-side, or fewer frames)")
             return 1
         except BaseException as err:  # noqa: BLE001 - the promise is one line, never a traceback
-            if signals.received():  # e.g. ImportError of a native module cut by Ctrl-C
-                return interrupted(signals.received())
+            if signum := signals.received():  # e.g. ImportError of a native module cut by Ctrl-C
+                return interrupted(signum)
             if isinstance(err, OSError):
                 where = f"{err.filename}: " if err.filename else ""
                 print_error(f"{where}{err.strerror or err}")

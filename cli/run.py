@@ -73,7 +73,7 @@ def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True
     from depthkit.io.outfolder import prepare_output
     from depthkit.io.outputs import write_frame_files
 
-    drawn = bool(sampling) and sampling.get("sampler") not in (None, "dataset")
+    drawn = sampling is not None and bool(sampling) and sampling.get("sampler") not in (None, "dataset")
     needed = ("rgb", "intrinsics") if drawn else ("rgb", "sparse", "intrinsics")
     missing = [k for k in needed if not inputs.get(k)]
     if missing:

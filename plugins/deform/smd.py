@@ -104,6 +104,7 @@ class SemanticMeshDeformation(Plugin):
         t0 = time.perf_counter()
         ratio = None
         if needs_field:
+            assert frame.depth_pred is not None  # checked above
             if sampleless == "gmd":
                 ratio = gmd_ratio(frame.depth_pred, frame.sparse, frame.intrinsics, **opts).ravel()
             else:
@@ -160,6 +161,7 @@ class SemanticMeshDeformation(Plugin):
         """{object id: "field" or "own_field"} for `align: auto` (objects absent: "field")."""
         if owner is None:
             return {}
+        assert frame.sparse is not None and frame.depth_pred is not None  # align auto: depth_pred checked in run
         flat_sparse, flat_pred = frame.sparse.ravel(), frame.depth_pred.ravel()
         sp = np.flatnonzero((flat_sparse > 0) & (flat_pred > 0) & (owner.ravel() >= 0))
         if sp.size == 0:

@@ -20,5 +20,6 @@ class LabelBoundary(Plugin):
     def run(self, frame: Frame) -> None:
         from depthkit.segmentation import label_boundaries
 
+        assert frame.labels is not None  # a required field: the pipeline checks it is there
         frame.edges = label_boundaries(frame.labels, self["width"])
         frame.log["edge_pixels"] = int(frame.edges.sum())

@@ -37,5 +37,6 @@ class SemanticCanny(Plugin):
     params = (Param("sigma", float, 1.0, "Gaussian smoothing before Canny (pixels)", minimum=0.0),)
 
     def run(self, frame: Frame) -> None:
+        assert frame.labels is not None  # a required field: the pipeline checks it is there
         frame.edges = semantic_canny(frame.labels, self["sigma"])
         frame.log["edge_pixels"] = int(frame.edges.sum())

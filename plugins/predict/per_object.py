@@ -40,6 +40,7 @@ class PerObjectPredictor(Plugin):
             base = nearest_fill(u, v, z, frame.shape)
         else:
             base = linear_fill(u, v, z, frame.shape)
+        assert frame.labels is not None  # a required field: the pipeline checks it is there
         pred, counts = per_mask_fill(u, v, z, frame.labels, base, self["min_samples"], self["method"])
         frame.set_depth_pred(pred)
         frame.log["per_object"] = counts

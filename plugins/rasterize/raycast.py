@@ -54,7 +54,7 @@ class RaycastRasterizer(Plugin):
         packed = pack_meshes(frame.meshes_deformed)
         hits = cast_meshes(frame.meshes_deformed, frame.intrinsics, kept, frame.meshes if detail else None, packed)
         depth = hits.depth
-        if detail:
+        if detail and frame.depth_pred is not None and hits.ratio is not None:
             use = hits.hit & (hits.ratio > 0) & (frame.depth_pred > 0)
             depth[use] = (frame.depth_pred[use] * hits.ratio[use]).astype(np.float32)
         store_depth(frame, depth, hits.ids, hits.hit, self["fallback"], flagged=hits.flagged, packed=packed)
