@@ -198,10 +198,12 @@ def detect_corners(gray: np.ndarray, detector: str = "fast",
     import cv2
 
     if detector == "fast":
-        det = cv2.FastFeatureDetector_create(threshold=int(threshold), nonmaxSuppression=False)
+        # OpenCV's stubs list only FastFeatureDetector.create / ORB.create; the module functions exist as well
+        det = cv2.FastFeatureDetector_create(  # type: ignore[attr-defined]
+            threshold=int(threshold), nonmaxSuppression=False)
     elif detector == "orb":
-        det = cv2.ORB_create(nfeatures=max(500, gray.size // 16), fastThreshold=int(threshold), edgeThreshold=15,
-                             patchSize=15)
+        det = cv2.ORB_create(  # type: ignore[attr-defined]
+            nfeatures=max(500, gray.size // 16), fastThreshold=int(threshold), edgeThreshold=15, patchSize=15)
     else:
         raise UsageError(f"detector: expected one of {', '.join(DETECTORS)}, got {detector!r}")
     kps = det.detect(gray, None)
@@ -276,7 +278,7 @@ def sample_keypoints(
 
 def draw_samples(
     sampler: str,
-    gt: np.ndarray,
+    gt: np.ndarray | None,
     *,
     rgb: np.ndarray | None = None,
     intrinsics: Any = None,
@@ -302,10 +304,12 @@ def draw_samples(
         raise UsageError(f"--sampler {sampler}: does not take "
                          f"{', '.join('--' + e.replace('_', '-') for e in sorted(extra))}")
     opts = {k: v for k, v in options.items() if v is not None}
-    if sampler == "random":
-        return sample_sparse(gt, 200 if samples is None else _check_count(samples), seed=seed)
     if sampler == "dataset":
         return sample_dataset(given, samples, seed=seed, source=source)
+    if gt is None:
+        raise UsageError(f"--sampler {sampler}: needs ground-truth depth (the samples are drawn from it)")
+    if sampler == "random":
+        return sample_sparse(gt, 200 if samples is None else _check_count(samples), seed=seed)
     if sampler == "lidar":
         if intrinsics is None:
             raise UsageError("--sampler lidar: needs the camera intrinsics")

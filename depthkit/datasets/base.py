@@ -63,7 +63,7 @@ class Sample:
 
     name: str
     rgb: np.ndarray
-    gt: np.ndarray
+    gt: np.ndarray | None
     intrinsics: Intrinsics
     scene: str | None = None
     gt_labels: np.ndarray | None = None
@@ -81,7 +81,7 @@ class Sample:
         return self.rgb.shape[0], self.rgb.shape[1]
 
     def to_frame(self, samples: int | None = DEFAULT_SAMPLES, seed: int = 0,
-                 sampler: str = "random",  # type: ignore[assignment]
+                 sampler: str = "random",
                  **sampler_options: Any):
         """A `depthkit.frame.Frame` whose sparse input comes from `sampler` (see `depthkit.sampling`).
 
@@ -250,7 +250,8 @@ def check_limit(limit: int | None) -> int | None:
 
 def apply_limit(records: list, limit: int | None) -> list:
     """The first `limit` records (all when None)."""
-    return records if check_limit(limit) is None else records[: int(limit)]
+    limit = check_limit(limit)
+    return records if limit is None else records[: int(limit)]
 
 
 LAYOUTS = (
