@@ -354,7 +354,8 @@ BATCH_MAX_VERTICES = 4000
 
 def _coarse_arap(vertices: np.ndarray, comp: np.ndarray, comps: np.ndarray, anchor_idx: np.ndarray,
                  anchor_pos: np.ndarray, pixels: np.ndarray, width: int, coarse_pixels: float, iterations: int,
-                 energy: str, smoothed_alpha: float, stats: DeformStats) -> tuple[np.ndarray, np.ndarray]:
+                 energy: str, smoothed_alpha: float,
+                 stats: DeformStats) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """ARAP of lattice components on their every-f-th vertex, the displacement carried to all their vertices.
 
     `comp` (V,) component label per vertex, `comps` the components to try. The lattice step
@@ -402,18 +403,18 @@ def _coarse_arap(vertices: np.ndarray, comp: np.ndarray, comps: np.ndarray, anch
     vertex_at[slot] = keep
     # the coarse mesh of every suitable component, one after another
     a_comp = comp[anchor_idx]
-    cverts, ctris, ccomp, offset = [], [], [], 0
+    vert_parts, tri_parts, comp_parts, offset = [], [], [], 0
     for c in comps.tolist():
         lat = lattices.get(c)
         if lat is None or lat.n_vertices < 9:
             continue
-        cverts.append(vertex_at[lat.pixels])
-        ctris.append(lat.triangles + offset)
-        ccomp.append(np.full(lat.n_vertices, c))
+        vert_parts.append(vertex_at[lat.pixels])
+        tri_parts.append(lat.triangles + offset)
+        comp_parts.append(np.full(lat.n_vertices, c))
         offset += lat.n_vertices
-    if not cverts:
+    if not vert_parts:
         return none
-    cverts, ctris, ccomp = np.concatenate(cverts), np.concatenate(ctris), np.concatenate(ccomp)
+    cverts, ctris, ccomp = np.concatenate(vert_parts), np.concatenate(tri_parts), np.concatenate(comp_parts)
     present = np.zeros(handled.size, dtype=bool)
     present[ccomp] = True
     mine = np.flatnonzero(present[a_comp])
@@ -434,7 +435,8 @@ def _coarse_arap(vertices: np.ndarray, comp: np.ndarray, comps: np.ndarray, anch
     delta = anchor_pos[mine] - vertices[anchor_idx[mine]]
     cnt = np.bincount(j, minlength=cverts.size)
     has = np.flatnonzero(cnt > 0)
-    mean_delta = np.stack([np.bincount(j, delta[:, i], minlength=cverts.size) for i in range(3)], 1)[has]
+    # float: bincount with weights (numpy's stub types every bincount as integer)
+    mean_delta: np.ndarray = np.stack([np.bincount(j, delta[:, i], minlength=cverts.size) for i in range(3)], 1)[has]
     mean_delta /= cnt[has, None]
     start = vertices[cverts]
     inner = DeformStats()
@@ -730,9 +732,9 @@ def snap_samples(sparse: np.ndarray, depth_pred: np.ndarray, owner: np.ndarray, 
     ratio = flat[sp] / pred[sp]
     own = np.asarray(owner).ravel()[sp]
     ids = np.array(sorted(vertex_pixels), dtype=np.int64)
-    vp = [np.asarray(vertex_pixels[o], dtype=np.int64).ravel() for o in ids.tolist()]
-    vmesh = np.repeat(np.arange(ids.size), [len(p) for p in vp])
-    vp = np.concatenate(vp) if vp else np.zeros(0, dtype=np.int64)
+    vp_parts = [np.asarray(vertex_pixels[o], dtype=np.int64).ravel() for o in ids.tolist()]
+    vmesh = np.repeat(np.arange(ids.size), [len(p) for p in vp_parts])
+    vp = np.concatenate(vp_parts) if vp_parts else np.zeros(0, dtype=np.int64)
     keep = vp >= 0
     vp, vmesh = vp[keep], vmesh[keep]
     num = np.zeros(h * w)

@@ -205,7 +205,7 @@ def pooled_cdf(errors: list[dict[str, Any]], points: int = 2000) -> tuple[np.nda
     top = max(float(q[-1]) for q in qs)
     fine = np.linspace(0.0, max(top, 1e-3), 8 * points)
     f_fine = sum(n * np.interp(fine, q, p) for n, q in zip(ns, qs, strict=True)) / ns.sum()
-    x_max = max(float(fine[min(np.searchsorted(f_fine, 0.99), fine.size - 1)]), 1e-3)
+    x_max = max(float(fine[min(int(np.searchsorted(f_fine, 0.99)), fine.size - 1)]), 1e-3)
     x = np.linspace(0.0, x_max, points)
     return x, np.interp(x, fine, f_fine)
 

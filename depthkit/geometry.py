@@ -120,6 +120,7 @@ def cast_meshes(meshes: dict, intrinsics: Intrinsics, vertex_flags: dict | None 
         r0, r1, r2 = (r[tri[:, c]][prim] for c in range(3))  # the hit triangle's corner ratios (contiguous)
         uv = ans["primitive_uvs"].numpy().reshape(-1, 2)[at]
         a, b = uv[:, 0].copy(), uv[:, 1].copy()
+        assert ratio is not None  # made above when reference is given
         ratio.ravel()[at] = (1 - a - b) * r0 + a * r1 + b * r2
     return RaycastHits(depth, ids, hit.reshape(h, w), flagged, ratio)
 

@@ -339,7 +339,7 @@ def triangulate_clouds(clouds: dict, cloud_pixels: dict | None, intrinsics, meth
     meshes, mesh_pixels = {}, {}
     for oid, arr in arrays.items():
         sel = point_of[arr.pixels]
-        col = None if colors[oid] is None else colors[oid][sel]
+        col = None if (c := colors[oid]) is None else c[sel]
         meshes[oid] = to_open3d_mesh(points[oid][sel], arr.triangles, col)
         mesh_pixels[oid] = arr.pixels
     return meshes, mesh_pixels
@@ -362,7 +362,7 @@ def _fill_lattice_maps(points: dict, cloud_pixels: dict | None, owner: np.ndarra
     pts = np.concatenate([pts.reshape(-1, 3) for pts in points.values()]) if pix.size else np.zeros((0, 3))
     if pix.size == 0:
         return True
-    counts = np.array([len(p) for p in pix_list], dtype=np.int64)
+    counts = np.array([len(p) for p in pix_list if p is not None], dtype=np.int64)  # none is None (checked above)
     first = np.zeros(pix.size, dtype=bool)
     first[np.cumsum(counts)[:-1][counts[1:] > 0]] = True  # each cloud's first point (after the first cloud)
     rising = np.ones(pix.size, dtype=bool)

@@ -167,7 +167,7 @@ def interpolate_background(pred: np.ndarray) -> np.ndarray:
         valid[v] = True
     if not valid.all():  # whole rows without a value: nearest filled row per column
         filled = np.flatnonzero(valid.all(axis=1))
-        for v in np.flatnonzero(~valid.all(axis=1)):
+        for v in np.flatnonzero(~valid.all(axis=1)).tolist():
             d[v] = d[filled[np.argmin(np.abs(filled - v))]]
     return d
 

@@ -50,6 +50,7 @@ of depth, metres, fractions of the image, colour differences); `CRITERIA` lists 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields, make_dataclass, replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -109,8 +110,11 @@ CRITERIA: dict[str, tuple] = {
 #: name -> (doc, minimum, maximum), for the plugin's parameters.
 CRITERIA_DOCS: dict[str, tuple] = {k: v[1:] for k, v in CRITERIA.items()}
 
-ObjectCriteria = make_dataclass(
-    "ObjectCriteria", [(k, type(v[0]), field(default=v[0])) for k, v in CRITERIA.items()], frozen=True)
+if TYPE_CHECKING:  # a dataclass made from CRITERIA at run time: mypy cannot see its fields
+    ObjectCriteria = Any
+else:
+    ObjectCriteria = make_dataclass(
+        "ObjectCriteria", [(k, type(v[0]), field(default=v[0])) for k, v in CRITERIA.items()], frozen=True)
 ObjectCriteria.__doc__ = "Thresholds of `segment_objects`; see `CRITERIA` for each one's meaning and unit."
 ObjectCriteria.__module__ = __name__
 
@@ -453,7 +457,7 @@ def level_names_from_samples(labels: np.ndarray, names: dict[int, str], planes: 
                 names[sid] = "object"
                 renamed += 1
         else:
-            j = max(votes, key=votes.get)
+            j = max(votes, key=lambda i: votes[i])
             if votes[j] >= c.structure_vote * held:
                 names[sid] = planes[j].name
                 named += 1

@@ -49,6 +49,7 @@ class Param:
                 return None
             raise UsageError(f"{where}: parameter '{self.name}' needs a {self.type_name}, got null")
         t = self.type
+        out: Any
         try:
             if t is bool:
                 if isinstance(value, str) and value.lower() in ("true", "yes", "on", "1", "false", "no", "off", "0"):

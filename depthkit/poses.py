@@ -98,7 +98,7 @@ def check_rigid(matrix: Any, where: str = "pose", tolerance: float = RIGID_TOLER
     return out
 
 
-def quaternion_to_matrix(q: Sequence[float], where: str = "quaternion") -> np.ndarray:
+def quaternion_to_matrix(q: Sequence[float] | np.ndarray, where: str = "quaternion") -> np.ndarray:
     """3×3 rotation of a quaternion (qx, qy, qz, qw); normalised; DataError if ‖q‖ is far from 1."""
     q = np.asarray(q, dtype=np.float64)
     norm = float(np.linalg.norm(q))
@@ -120,6 +120,7 @@ def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
     """
     m = np.asarray(r, dtype=np.float64)
     tr = float(np.trace(m))
+    q: list[float] | np.ndarray
     if tr > 0:
         s = math.sqrt(tr + 1.0) * 2
         q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
@@ -397,14 +398,14 @@ def poses_for_frames(trajectory: Trajectory, frame_names: Sequence[str], timesta
     """
     n = len(frame_names)
     have_stamps = timestamps is not None and all(t is not None for t in timestamps)
-    if trajectory.timestamps is not None and have_stamps:
-        idx = nearest([float(t) for t in timestamps], trajectory.timestamps, max_difference)  # type: ignore[arg-type]
+    if trajectory.timestamps is not None and timestamps is not None and have_stamps:
+        stamps = [float(t) for t in timestamps if t is not None]  # all given (have_stamps)
+        idx = nearest(stamps, trajectory.timestamps, max_difference)
         missing = np.flatnonzero(idx < 0)
         if missing.size:
             i = int(missing[0])
             raise DataError(f"{trajectory.source}: no pose within {max_difference * 1000:.0f} ms of frame "
-                            f"{frame_names[i]} (t = {float(timestamps[i]):.6f}); {missing.size} of {n} frame(s) "
-                            "unmatched")  # type: ignore[index]
+                            f"{frame_names[i]} (t = {stamps[i]:.6f}); {missing.size} of {n} frame(s) unmatched")
         return trajectory.poses[idx]
     if len(trajectory) < n:
         raise DataError(f"{trajectory.source}: {len(trajectory)} pose(s) for {n} frames "

@@ -69,6 +69,7 @@ def barrier_steps(labels: np.ndarray | None = None,
         ev = (e[1:, :] | e[:-1, :]).astype(np.float64)
         bh = eh if bh is None else np.maximum(bh, eh)
         bv = ev if bv is None else np.maximum(bv, ev)
+    assert bh is not None and bv is not None  # labels or edges was given
     return bh, bv
 
 

@@ -195,7 +195,7 @@ def signals_blocked() -> Iterator[None]:
         for s, handler in old.items():
             signal.signal(s, handler if handler is not None else signal.SIG_DFL)
         if pending:
-            _deliver(pending[0], old[pending[0]])
+            _deliver(pending[0], old[signal.Signals(pending[0])])
 
 
 def _deliver(signum: int, handler: Any) -> None:

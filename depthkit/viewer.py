@@ -143,7 +143,8 @@ def folder_summary(out: str | Path) -> str:
         return str(out)
     if not isinstance(m, dict):
         return str(out)
-    name = m.get("frame") if isinstance(m.get("frame"), str) else str(out)
+    frame = m.get("frame")
+    name = frame if isinstance(frame, str) else str(out)
     size, objects = m.get("size"), m.get("objects")
     parts = []
     if isinstance(size, dict) and size.get("width"):

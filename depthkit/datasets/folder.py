@@ -139,6 +139,7 @@ class FolderLoader:
         k, per_frame = frame_intrinsics(self.meta, rec.name, self.root)
         rgb = read_rgb(rec.rgb)
         check_size(rec.rgb, rgb.shape, k, "RGB image")
+        gt: np.ndarray | None
         gt = read_depth(rec.depth, self.scale)
         check_size(rec.depth, gt.shape, k, "depth image")
         labels = None

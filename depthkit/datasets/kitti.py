@@ -300,11 +300,11 @@ def open_kitti_tree(path: str | Path, protocol: str = "auto", limit: int | None 
         base = root
     frames: dict[tuple[str, str, str], dict[str, Path]] = {}
     for kind, tree in trees.items():
-        for drive in _split_drives(tree) or []:
-            for cam_dir in sorted((drive / "proj_depth" / kind).glob("image_0[23]")):
+        for drive_dir in _split_drives(tree) or []:
+            for cam_dir in sorted((drive_dir / "proj_depth" / kind).glob("image_0[23]")):
                 for f in sorted(cam_dir.iterdir()):
                     if _FRAME_FILE.match(f.name):
-                        frames.setdefault((drive.name, cam_dir.name[-2:], f.stem), {})[kind] = f
+                        frames.setdefault((drive_dir.name, cam_dir.name[-2:], f.stem), {})[kind] = f
     if not frames:
         raise DataError(f"{root}: no frames found under {', '.join(str(t) for t in trees.values())} "
                         "(expected <drive>/proj_depth/<groundtruth|velodyne_raw>/image_0X/<frame>.png)")

@@ -69,6 +69,7 @@ class H5Loader:
         self.intrinsics = intrinsics
 
     def __call__(self, rec: H5Record) -> Sample:
+        depth: np.ndarray | None
         rgb, depth = read_h5_frame(rec.path)
         k = self.intrinsics
         if (rgb.shape[1], rgb.shape[0]) != (k.width, k.height):

@@ -26,6 +26,8 @@ otherwise derives them the same simple way. The sub-pixel offset this implies
 """
 from __future__ import annotations
 
+from typing import overload
+
 import numpy as np
 
 from depthkit.camera import Intrinsics
@@ -50,6 +52,10 @@ def crop_offset(width: int, height: int, out_width: int, out_height: int) -> tup
     return int(round((width - out_width) / 2.0)), int(round((height - out_height) / 2.0))
 
 
+@overload
+def _crop(a: np.ndarray, x0: int, y0: int, w: int, h: int) -> np.ndarray: ...
+@overload
+def _crop(a: np.ndarray | None, x0: int, y0: int, w: int, h: int) -> np.ndarray | None: ...
 def _crop(a: np.ndarray | None, x0: int, y0: int, w: int, h: int) -> np.ndarray | None:
     return None if a is None else np.ascontiguousarray(a[y0:y0 + h, x0:x0 + w])
 
@@ -129,6 +135,7 @@ def ma_nyu_transform(
     if (k.width, k.height) != MA_CROP_SIZE:
         raise DataError(f"ma_et_al_eval intrinsics: size {k.width}x{k.height}, expected 304x228")
     r, d, lab = (_crop(a, x0, y0, cw, ch) for a in small)
+    assert r is not None  # the RGB image is never None
     return r, d, lab, k
 
 

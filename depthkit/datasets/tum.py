@@ -185,6 +185,7 @@ def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
     gt_path = root / "groundtruth.txt"
     if gt_path.is_file():
         traj = read_tum(gt_path)
+        assert traj.timestamps is not None  # a TUM trajectory always has them
         idx = nearest(stamps, traj.timestamps, max_difference)
         if not np.any(idx >= 0):
             raise DataError(f"{gt_path}: no pose lies within {max_difference * 1000:.0f} ms of any frame "

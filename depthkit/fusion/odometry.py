@@ -138,7 +138,8 @@ class RGBDOdometry:
         self.settings = settings or OdometrySettings()
         self.intrinsics = intrinsics
         self.k = intrinsics.matrix
-        self._orb = cv2.ORB_create(self.settings.n_features)
+        # OpenCV's stubs list only ORB.create; the module function exists as well
+        self._orb = cv2.ORB_create(self.settings.n_features)  # type: ignore[attr-defined]
         self.last: TrackedFrame | None = None
         self.velocity = np.eye(4)
         self.frames: list[TrackedFrame] = []     # tracked frames (for the pose graph: key frames only keep images)
@@ -168,6 +169,7 @@ class RGBDOdometry:
             return StepResult(False, np.eye(4), "features", reason=f"{len(good)} feature matches (< {s.min_inliers})")
         p_src = src.keypoints[[m.queryIdx for m in good]]
         p_dst = dst.keypoints[[m.trainIdx for m in good]]
+        assert src.kp_depth is not None  # dropped only together with the descriptors (checked above)
         z = src.kp_depth[[m.queryIdx for m in good]].astype(np.float64)
         ok = (z > 0) & (z <= s.depth_max)
         if ok.sum() < s.min_inliers:
@@ -183,7 +185,7 @@ class RGBDOdometry:
         n_inl = 0 if inl is None else len(inl)
         if not found or n_inl < s.min_inliers:
             return StepResult(False, np.eye(4), "features", n_inl, reason=f"{n_inl} PnP inliers (< {s.min_inliers})")
-        idx = inl[:, 0]
+        idx = inl[:, 0].astype(np.intp)  # OpenCV returns int32 indices; its stubs allow floats
         rvec, tvec = cv2.solvePnPRefineLM(pts3[idx], pts2[idx], k, None, rvec, tvec)
         t = np.eye(4)
         t[:3, :3] = cv2.Rodrigues(rvec)[0]
@@ -298,7 +300,7 @@ class RGBDOdometry:
             cur.anchors = backproject(sparse[v, u], self.intrinsics, u, v)
         if self.last is None:
             self._accept(cur, None)
-            info = {"frame": name, "status": "tracked", "method": "first frame"}
+            info: dict[str, Any] = {"frame": name, "status": "tracked", "method": "first frame"}
             self.log.append(info)
             return cur.pose.copy(), info
         step = self._check_anchors(cur, self.last, self.register(cur, self.last, self.velocity))
@@ -325,6 +327,7 @@ class RGBDOdometry:
 
     def _relocalise(self, cur: TrackedFrame, failed: StepResult) -> tuple[TrackedFrame, StepResult]:
         """After a failure against the last frame: features against up to `relocalise` earlier frames, newest first."""
+        assert self.last is not None  # relocalising follows a failure against the last frame
         kept = [f for f in self.frames[-self.settings.relocalise - 1:-1] if f.descriptors is not None]
         for old in reversed(kept):
             step = self._check_anchors(cur, old, self.register(cur, old, invert(old.pose) @ self.last.pose))

@@ -136,7 +136,8 @@ class FrameCache:
         if labels is not None:
             labels = np.asarray(labels)
             labels = labels.astype(np.uint16) if labels.max(initial=0) < 65536 else labels.astype(np.int32)
-        np.savez(path, depth=d, rgb=item.rgb, **({} if labels is None else {"labels": labels}))
+        # numpy's stub lets the **arrays fill allow_pickle (a bool), so mypy rejects any ndarray given that way
+        np.savez(path, depth=d, rgb=item.rgb, **({} if labels is None else {"labels": labels}))  # type: ignore[arg-type]
         # samples not needed after tracking
         self.items.append((FrameInput(item.name, np.zeros(0), np.zeros(0), item.intrinsics, None, item.label_names,
                                       item.timestamp, item.index, item.seconds), path))
@@ -279,6 +280,7 @@ def completed_frames(pipeline: Any, dataset: Any, sampling: dict[str, Any] | Non
         if res.depth is None:
             yield {"name": res.name, "reason": "the pipeline produced no depth map"}
             continue
+        assert res.rgb is not None  # collected with every completed frame
         yield FrameInput(res.name, res.depth, res.rgb, res.intrinsics, res.labels, dict(res.label_names or {}),
                          res.aux.get("timestamp"), i, float(res.timings.get("wall", 0.0)), res.sparse)
 
@@ -409,7 +411,7 @@ def fused_preview(scene, objects: dict[int, tuple[str, Any]], poses: np.ndarray,
         m = o3d.geometry.TriangleMesh(mesh).transform(view)
         m.paint_uniform_color(rng.uniform(0.15, 0.95, 3))
         parts.append(m)
-    kw = dict(width=width, height=height, yaw=20.0, pitch=15.0)
+    kw: dict[str, Any] = dict(width=width, height=height, yaw=20.0, pitch=15.0)
     return np.concatenate([render_meshes([left], **kw), render_meshes(parts or [left], **kw)], axis=1)
 
 

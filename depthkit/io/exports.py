@@ -191,7 +191,7 @@ def map_images(frame: Frame, depth: np.ndarray, png_scale: float | None = None, 
     scale = depth_png_scale(frame, png_scale)
     with_pred = prediction and frame.depth is not None and frame.depth_pred is not None
     check_fits(depth, scale, frame.name, "depth.png")
-    if with_pred:
+    if with_pred and frame.depth_pred is not None:
         check_fits(frame.depth_pred, scale, frame.name, "depth_pred.png")
     images: dict[str, np.ndarray] = {"depth.png": depth_png_array(depth, scale)}
     hi, source = color_range(frame, depth, color_max)
@@ -201,7 +201,7 @@ def map_images(frame: Frame, depth: np.ndarray, png_scale: float | None = None, 
     images["depth_colorbar.png"] = colorbar_image(0.0, hi, "turbo", "depth (m)")
     maps: dict[str, Any] = {"depth_color.png": {"colormap": "turbo", "min_m": 0.0, "max_m": hi, "range": source,
                                                 "legend": "depth_colorbar.png"}}
-    if with_pred:
+    if with_pred and frame.depth_pred is not None:
         images["depth_pred.png"] = depth_png_array(frame.depth_pred, scale)
         images["depth_pred_color.png"] = colorize_depth(frame.depth_pred, 0.0, hi)
         maps["depth_pred_color.png"] = dict(maps["depth_color.png"])

@@ -21,7 +21,7 @@ BASE_GB, GB_PER_MEGAPIXEL = 0.35, 0.43
 
 def load_frame(
     rgb: str | Path,
-    sparse: str | Path,
+    sparse: str | Path | None,
     intrinsics: str | Path,
     gt: str | Path | None = None,
     labels: str | Path | None = None,
@@ -80,9 +80,12 @@ def load_frame(
                             f"{w0}x{h0}")
     samples, seed = settings.pop("samples", None), int(settings.pop("seed", 0) or 0)
     if sampler != "dataset" or samples is not None:
-        sp = draw_samples(sampler, gt_arr if gt_arr is not None else sp, rgb=image, intrinsics=k,
+        drawn_from = gt_arr if gt_arr is not None else sp
+        assert drawn_from is not None  # --gt was read, or --sparse for the dataset sampler
+        sp = draw_samples(sampler, drawn_from, rgb=image, intrinsics=k,
                           given=sp if sampler == "dataset" else None, samples=samples, seed=seed,
                           source=str(sparse or gt), **settings)
+    assert sp is not None  # read from --sparse or drawn above
     log: dict = {}
     if factor is not None:
         image, sp, gt_arr, lab, k = resize_inputs(image, sp, gt_arr, lab, k, (h, w), source=str(sparse))

@@ -180,7 +180,7 @@ def write_png(path: str | Path, image: np.ndarray) -> Path:
             ok, buf = cv2.imencode(".png", img)
         except cv2.error:
             ok, buf = False, None
-    if not ok:
+    if not ok or buf is None:
         raise DataError(f"{path}: OpenCV could not encode a {img.dtype} image of shape {img.shape} as PNG")
     chatter.replay()
     return write_bytes_atomic(path, buf.tobytes())

@@ -15,6 +15,7 @@ import re
 import sys
 import tempfile
 from collections.abc import Iterator
+from typing import IO
 
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
 
@@ -60,7 +61,7 @@ def native_stderr(fds: tuple[int, ...] = (1, 2)) -> Iterator[Captured]:
     box = Captured()
     _flush()
     saved: dict[int, int] = {}
-    files: dict[int, object] = {}
+    files: dict[int, IO[bytes]] = {}
     try:
         for fd in fds:
             try:

@@ -154,7 +154,8 @@ def timings_report(frame: Frame) -> dict[str, Any]:
 
 
 def write_outputs(frame: Frame, out_dir: str | Path, meshes: bool = True, simplify: dict[str, Any] | None = None,
-                  overwrite: bool = False, kind: str = "frame", inputs: list[Any] | dict[str, Any] = (),
+                  overwrite: bool = False, kind: str = "frame",
+                  inputs: list[Any] | tuple[Any, ...] | dict[str, Any] = (),
                   config: dict[str, Any] | None = None, **files: Any) -> list[Path]:
     """Write every output of `frame` to the folder `out_dir` as a whole; returns the paths written.
 

@@ -41,7 +41,7 @@ class DeconvDecoder(nn.Module):
         return self.layers(x)
 
 
-def upsample_to(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+def upsample_to(x: torch.Tensor, size: tuple[int, ...]) -> torch.Tensor:
     """Bilinear resize to (H, W) with align_corners=True (Ma et al.'s final layer)."""
     if tuple(x.shape[-2:]) == tuple(size):
         return x

@@ -157,6 +157,9 @@ def _last_conv(net: nn.Module) -> nn.Conv2d:
 class DepthCompletionNet(nn.Module):
     """Normalisation + network + (optional) residual over the prior; metres in, metres out."""
 
+    rgb_mean: torch.Tensor  # buffers (register_buffer), 1×3×1×1
+    rgb_std: torch.Tensor
+
     def __init__(self, spec: dict[str, Any]) -> None:
         super().__init__()
         self.spec = normalise_spec(spec)
@@ -225,6 +228,7 @@ class DepthCompletionNet(nn.Module):
             return {"depth": y * scale, "scale": scale}
         correction = y[:, :1] * scale
         if self.candidates:
+            assert prior is not None and aux is not None  # blend heads take both (normalise_spec)
             cands = torch.cat([prior] + [aux[:, i:i + 1] for i in self.candidates], dim=1)
             weights = torch.softmax(torch.cat([torch.zeros_like(y[:, :1]), y[:, 1:]], dim=1), dim=1)
             return {"depth": (weights * cands).sum(dim=1, keepdim=True) + correction, "correction": correction,

@@ -71,14 +71,15 @@ class Bottleneck(nn.Module):
 
 
 #: depth -> (block type, blocks per stage), as in torchvision.
-RESNET_SPECS: dict[int, tuple[type[nn.Module], tuple[int, int, int, int]]] = {
+RESNET_SPECS: dict[int, tuple[type[BasicBlock] | type[Bottleneck], tuple[int, int, int, int]]] = {
     18: (BasicBlock, (2, 2, 2, 2)),
     34: (BasicBlock, (3, 4, 6, 3)),
     50: (Bottleneck, (3, 4, 6, 3)),
 }
 
 
-def make_stage(block: type[nn.Module], cin: int, planes: int, blocks: int, stride: int) -> tuple[nn.Sequential, int]:
+def make_stage(block: type[BasicBlock] | type[Bottleneck], cin: int, planes: int, blocks: int,
+               stride: int) -> tuple[nn.Sequential, int]:
     """One ResNet stage (`layerN`); returns it and its output channel count."""
     cout = planes * block.expansion
     downsample = None

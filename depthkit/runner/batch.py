@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from depthkit.errors import DataError
 from depthkit.io.atomic import write_json
@@ -94,7 +94,8 @@ def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = 
             folder.finish(config, inputs, [frame_dir(spec.task, o.name) for o in report.ok])
         except BaseException as err:
             folder.abort()
-            err.note = _kept(folder, out_dir)
+            # a dynamic attribute, read with getattr(err, "note", ...) where the error is reported
+            err.note = _kept(folder, out_dir)  # type: ignore[attr-defined]
             raise
     return summary, report
 
@@ -114,7 +115,7 @@ def batch_reporter(spec: RunSpec) -> Reporter:
     from depthkit.metrics import METRIC_NAMES, mean_metrics
 
     def report(folder: Path | None, rep: RunReport, prov: dict[str, Any]) -> dict[str, Any]:
-        rows = [o.record for o in rep.ok]
+        rows = cast("list[dict[str, Any]]", [o.record for o in rep.ok])  # every completed frame has its record
         measured = [r for r in rows if all(k in r for k in METRIC_NAMES)]
         summary = {**prov, "frames": len(spec.names), "completed": len(rows), "failed": [o.name for o in rep.failed],
                    "meshes": spec.meshes, "simplify": spec.simplify,

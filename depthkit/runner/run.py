@@ -121,7 +121,8 @@ def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "loca
     todo: list[int] = []
     root = folder.work if folder is not None else None
     for i, name in enumerate(names):
-        skipped = _read_back(spec, root, i, name) if folder is not None and folder.mode == "resume" else None
+        resuming = root is not None and folder is not None and folder.mode == "resume"
+        skipped = _read_back(spec, root, i, name) if resuming and root is not None else None
         if skipped is not None:
             outcomes[i] = skipped
         else:
@@ -142,7 +143,7 @@ def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "loca
             stream = engine.outcomes(todo) if engine is not None else iter(())
             for out in stream:
                 check()
-                if root is not None:
+                if root is not None and folder is not None:
                     _store(spec, folder, out)
                 outcomes[out.index] = out
                 bar.step(out.status, out.name)

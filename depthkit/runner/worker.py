@@ -182,6 +182,7 @@ class FrameWorker:
         from depthkit.runner.folder import assemble_frame, commit_frame, pack_folder
 
         folder = self._frame_dir
+        assert folder is not None  # set by the batch frame's `assembling` block
         row = assemble_frame(frame, folder, self.spec, self.spec.dataset.files(out.index))
         if self.out_dir is None:
             return row, pack_folder(folder)

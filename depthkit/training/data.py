@@ -211,6 +211,7 @@ class FrameBatches:
 
                 sparse = sample_sparse(aug.gt, n, seed=seed)
             if self.uses_prior:
+                assert self._prior_plugins is not None  # built in __init__ when the model uses a prior
                 prior = compute_prior_for(self._prior_plugins, aug.rgb, sparse, sample)
         out = {
             "rgb": torch.from_numpy(np.ascontiguousarray(aug.rgb.transpose(2, 0, 1))).float() / 255.0,
@@ -249,5 +250,6 @@ def augment_config(cfg: Any) -> Any:
     if cfg.augment is False:
         return AugmentConfig(enabled=False)
     if isinstance(cfg.augment, dict):
-        return AugmentConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.augment.items()})
+        ranges: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in cfg.augment.items()}
+        return AugmentConfig(**ranges)
     return AugmentConfig()

@@ -50,9 +50,13 @@ def make_loss(name: str,
               alpha: float = 100.0) -> Callable[[torch.Tensor, torch.Tensor, torch.Tensor | None], torch.Tensor]:
     """loss(pred, gt, edges) for `name` in `LOSSES`; `edge_l1` needs edges, the others ignore them."""
     if name == "l1":
-        return lambda p, g, e=None: masked_l1(p, g)
+        def l1(p: torch.Tensor, g: torch.Tensor, e: torch.Tensor | None = None) -> torch.Tensor:
+            return masked_l1(p, g)
+        return l1
     if name == "l2":
-        return lambda p, g, e=None: masked_l2(p, g)
+        def l2(p: torch.Tensor, g: torch.Tensor, e: torch.Tensor | None = None) -> torch.Tensor:
+            return masked_l2(p, g)
+        return l2
     if name == "edge_l1":
         def loss(p: torch.Tensor, g: torch.Tensor, e: torch.Tensor | None = None) -> torch.Tensor:
             if e is None:

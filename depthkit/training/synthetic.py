@@ -42,6 +42,6 @@ class SyntheticDataset:
             gt[y0:y0 + bh, x0:x0 + bw] = rng.uniform(1.0, 2.5)
             rgb[y0:y0 + bh, x0:x0 + bw] = rng.integers(0, 256, size=3)
             labels[y0:y0 + bh, x0:x0 + bw] = k + 1
-        k = Intrinsics(fx=0.8 * w, fy=0.8 * w, cx=w / 2, cy=h / 2, width=w, height=h)
-        return Sample(name=f"syn{i:04d}", rgb=rgb.astype(np.uint8), gt=gt.astype(np.float32), intrinsics=k,
+        intr = Intrinsics(fx=0.8 * w, fy=0.8 * w, cx=w / 2, cy=h / 2, width=w, height=h)
+        return Sample(name=f"syn{i:04d}", rgb=rgb.astype(np.uint8), gt=gt.astype(np.float32), intrinsics=intr,
                                scene=f"synthetic_{i % self.scenes}", gt_labels=labels)

@@ -164,10 +164,10 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None,
     train_idx, val_idx = split_by_scene(item_keys(source), cfg.val_scenes, cfg.val_fraction)
     val_idx = _evenly(val_idx, cfg.val_limit)
     needs_edges = cfg.loss == "edge_l1" and float(cfg.alpha) != 1.0  # α = 1 is plain L1: no edges needed
-    edge_cache = EdgeCache(cfg.edges,
-                           Path(cfg.edge_cache) if cfg.edge_cache else out / "edge_cache") if needs_edges else None
+    edge_cache = (EdgeCache(cfg.edges, Path(cfg.edge_cache) if cfg.edge_cache else out / "edge_cache")
+                  if needs_edges and cfg.edges is not None else None)  # edge_l1 configs have edges (config_from_dict)
 
-    model = DepthCompletionNet(cfg.model).to(device)
+    model: Any = DepthCompletionNet(cfg.model).to(device)  # the net, or DistributedDataParallel around it
     uses_prior = model.uses_prior
     prior_cache = None
     if uses_prior and cfg.prior_draws > 0:
@@ -185,13 +185,15 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None,
 
         calib_set = FrameBatches(source, _evenly(train_idx, cfg.bn_recalibrate), dataclasses.replace(cfg, patch=None),
                                  True, None, uses_prior, prior_cache, model.prior)
+    opt: torch.optim.Optimizer
     if cfg.optimizer == "sgd":
         opt = torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
     else:
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma)
     loss_fn = make_loss(cfg.loss, cfg.alpha)
-    net_of = lambda m: getattr(m, "module", m)  # noqa: E731
+    def net_of(m: Any) -> Any:
+        return getattr(m, "module", m)
     use_amp = bool(cfg.amp) and device.startswith("cuda")
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
 
