@@ -83,6 +83,7 @@ def test_evaluate_on_real_nyu_frames(tmp_path, nyu_dir) -> None:
     assert (out / "cdf.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "per-image mean" in (out / "summary.md").read_text()
     again = invoke(["-q", "evaluate", str(pipe), "--dataset", str(nyu_dir), "--limit", "3", "--out", str(tmp_path / "e2")])
+    assert again.exit_code == 0, again.stderr
     assert json.loads((tmp_path / "e2" / "summary.json").read_text())["mae"] == summary["mae"]
 
 

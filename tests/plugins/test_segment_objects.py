@@ -1,7 +1,6 @@
 import numpy as np
 from stage_frames import make_frame
 
-from depthkit.camera import Intrinsics
 from depthkit.frame import Frame
 from depthkit.pipeline import Pipeline
 from depthkit.registry import get
