@@ -26,8 +26,9 @@ def input_options(required: bool = False) -> Callable[[Callable], Callable]:
             click.option("--gt-scale", default=None, help="Depth PNG scale of --gt (default 1000 = mm)."),
             click.option("--max-depth", type=float, default=DEFAULT_MAX_DEPTH, show_default=True,
                          help="Refuse sparse / ground-truth depths above this many metres (a wrong scale, usually)."),
-            click.option("--max-pixels", type=click.IntRange(min=1), default=DEFAULT_MAX_PIXELS, show_default=True,
-                         help="Refuse larger images before any work (memory and time grow with the pixels)."),
+            click.option("--max-pixels", type=click.IntRange(min=4), default=DEFAULT_MAX_PIXELS, show_default=True,
+                         help="Refuse larger images before any work (memory and time grow with the pixels; "
+                              "at least 4 = 2x2)."),
             click.option("--max-side", type=click.IntRange(min=2), default=None,
                          help="Shrink every input so the longer image side is at most this many pixels."),
         ]

@@ -20,6 +20,10 @@ import numpy as np
 from depthkit.errors import DataError
 
 
+#: Focal lengths must lie within 1/FOCAL_RATIO .. FOCAL_RATIO times the image's longer side (pixels).
+FOCAL_RATIO = 1000
+
+
 @dataclass(frozen=True)
 class Intrinsics:
     """Pinhole camera: focal lengths and principal point in pixels, image size in pixels."""
@@ -42,6 +46,14 @@ class Intrinsics:
                 raise DataError(f"intrinsics.{name}: expected a positive integer, got {value!r}")
         if self.fx <= 0 or self.fy <= 0:
             raise DataError(f"intrinsics: focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
+        side = max(self.width, self.height)
+        low, high = side / FOCAL_RATIO, side * FOCAL_RATIO
+        for name in ("fx", "fy"):
+            value = getattr(self, name)
+            if not low <= value <= high:
+                raise DataError(f"intrinsics: focal length {name}={value:g} px is outside the sane range "
+                                f"{low:.3g}..{high:.3g} px for a {self.width}x{self.height} image (1/{FOCAL_RATIO} to "
+                                f"{FOCAL_RATIO} times its longer side: a field of view between 0.06 and 179.8 degrees)")
         if not (0.0 <= self.cx <= self.width and 0.0 <= self.cy <= self.height):
             raise DataError(
                 f"intrinsics: principal point ({self.cx}, {self.cy}) lies outside the "
@@ -103,6 +115,10 @@ class Intrinsics:
             raise DataError(f"{source}: expected a JSON object with fx, fy, cx, cy, width, height")
         try:
             if "intrinsic_matrix" in data:
+                missing = [k for k in ("width", "height") if k not in data]
+                if missing:
+                    raise DataError(f"{source}: missing field(s) {', '.join(missing)} (Open3D's intrinsics JSON "
+                                    f"holds width, height and intrinsic_matrix)")
                 k = _open3d_matrix(data["intrinsic_matrix"], source)
                 return cls(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]),
                            _as_int(data.get("width"), source, "width"), _as_int(data.get("height"), source, "height"))

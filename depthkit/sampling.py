@@ -230,8 +230,10 @@ def sample_keypoints(
     does (ORB-SLAM's grid): the image is cut into about `samples` square cells
     and corners are taken by rank within their cell (every cell's strongest
     first, then every cell's second, …), strongest first within a rank; the seed
-    breaks ties. A textureless image gives fewer than `samples` points; none at
-    all is a DataError.
+    breaks ties. As with `sample_sparse`, asking for more samples than the ground truth
+    has valid pixels is a DataError; a textureless image that gives fewer corners than
+    `samples` gives what it has, with one warning line (the count is what the sparse
+    map holds: `metrics.json` `samples`); none at all is a DataError.
     """
     import cv2
 
@@ -245,6 +247,8 @@ def sample_keypoints(
     gray = rgb if rgb.ndim == 2 else cv2.cvtColor(np.ascontiguousarray(rgb, dtype=np.uint8), cv2.COLOR_RGB2GRAY)
     h, w = gt.shape
     ok = _valid(gt, valid)
+    if int(ok.sum()) < n:
+        raise DataError(f"sampling: asked for {n} samples but the ground truth has only {int(ok.sum())} valid pixels")
     x = y = resp = np.zeros(0)
     for threshold in (20, 10, 5, 2):
         x, y, resp = detect_corners(gray, detector, threshold)
@@ -267,6 +271,11 @@ def sample_keypoints(
     starts = np.r_[0, np.flatnonzero(np.diff(sorted_cells)) + 1]
     rank = np.arange(order.size) - np.repeat(starts, np.diff(np.r_[starts, order.size]))
     pick = order[np.lexsort((tie[order], -resp[order], rank))][:n]
+    if pick.size < n:
+        import logging
+
+        logging.getLogger("depthkit").warning("sampling: only %d %s corners have valid depth; using %d of the %d "
+                                              "samples asked for", pick.size, detector.upper(), pick.size, n)
     return _sparse_at(gt, np.sort(flat[pick]))
 
 

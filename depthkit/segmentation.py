@@ -157,9 +157,13 @@ def _int_keys(data, where: str) -> dict[int, str]:
     out: dict[int, str] = {}
     for key, value in data.items():
         try:
-            out[int(key)] = str(value)
+            cid = int(key)
         except (TypeError, ValueError):
             raise UsageError(f"{where}: class id {key!r} is not an integer") from None
+        if isinstance(value, bool) or not isinstance(value, (str, int, float)) \
+                or (isinstance(value, str) and not value.strip()):
+            raise UsageError(f"{where}: the name of class {cid} must be text, got {value!r}")
+        out[cid] = str(value)
     return out
 
 

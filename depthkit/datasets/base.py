@@ -266,6 +266,12 @@ def detect_layout(path: Path) -> str:
         raise DataError(f"{path}: not a dataset: expected a folder ({LAYOUTS}) or one .h5 file")
     if (path / "rgb.txt").is_file() and (path / "depth.txt").is_file():
         return "tum"
+    lists = [name for name in ("rgb.txt", "depth.txt") if (path / name).is_file()]
+    if lists and not any((path / meta).is_file() for meta in ("intrinsics.json", "camera_intrinsic.json")):
+        # half a TUM sequence, and no other layout's metadata: say what is missing, not "intrinsics.json not found"
+        other = "depth.txt" if lists == ["rgb.txt"] else "rgb.txt"
+        raise DataError(f"{path}: looks like a TUM RGB-D sequence ({lists[0]}) but {other} is missing "
+                        f"(a TUM sequence needs rgb.txt and depth.txt)")
     has = {p.name for p in path.iterdir() if p.is_dir()}
     if ({"image", "rgb"} & has) and ({"groundtruth", "groundtruth_depth"} & has):
         return "kitti"

@@ -18,8 +18,11 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     On an exception the temporary file is removed and `path` is left untouched.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    except OSError as err:  # name the file asked for, not the hidden temporary one
+        raise DataError(f"{path}: cannot write it ({err.strerror or err.__class__.__name__})") from None
     os.close(fd)
     umask = os.umask(0)
     os.umask(umask)

@@ -44,8 +44,11 @@ def load_frame(
     full input size; sampler "dataset" keeps `sparse` (capped at `samples`). The
     settings go to `frame.aux["sampling"]`.
     """
+    from depthkit.io.images import parse_scale
     from depthkit.sampling import draw_samples, sampling_record
 
+    for value, option in ((sparse_scale, "--sparse-scale"), (gt_scale, "--gt-scale")):
+        parse_scale(value, option=option)  # a bad setting is a usage error, before any file is read
     image = read_rgb(rgb)
     h0, w0 = image.shape[:2]
     if min(h0, w0) < 2:
@@ -91,8 +94,6 @@ def load_frame(
     frame.log.update(log)
     png_scale = gt_scale if gt is not None and gt_scale is not None else sparse_scale
     if png_scale is not None:  # outputs keep the inputs' depth-PNG convention
-        from depthkit.io.images import parse_scale
-
         frame.aux["depth_png_scale"] = parse_scale(png_scale)
     if sampling:
         frame.aux["sampling"] = sampling_record(sampler, samples, seed, **settings)
@@ -121,11 +122,30 @@ def check_image_size(shape: tuple[int, int], source: str, max_pixels: int | None
         return
     mp = n / 1e6
     gb = BASE_GB + GB_PER_MEGAPIXEL * mp
-    side = int((max_pixels / n) ** 0.5 * max(h, w))
+    side = fitting_side(shape, max_pixels)
     what = "after --max-side " if resized else ""
+    shrink = f"pass --max-side {side} to shrink the inputs, or" if side is not None else \
+        f"no --max-side fits {max_pixels} pixels (the smallest image is 2x2); pass"
     raise DataError(f"{source}: {what}{w}x{h} is {mp:.3g} megapixels, above --max-pixels {max_pixels} (a mesh "
-                    f"pipeline needs about {gb:.1f} GB of memory and ~10 s per megapixel); pass --max-side {side} "
-                    f"to shrink the inputs, or --max-pixels {n} to run it as it is")
+                    f"pipeline needs about {gb:.1f} GB of memory and ~10 s per megapixel); {shrink} "
+                    f"--max-pixels {n} to run it as it is")
+
+
+def fitting_side(shape: tuple[int, int], max_pixels: int) -> int | None:
+    """The largest `--max-side` (≥ 2) that brings an H×W image to at most `max_pixels` pixels; None when none does.
+
+    >>> fitting_side((3000, 4000), 4_000_000), fitting_side((36, 48), 3)
+    (2309, None)
+    """
+    h, w = shape
+    longest = max(h, w)
+    side = min(longest, int((max_pixels / (h * w)) ** 0.5 * longest) + 1)
+    while side >= 2:
+        f = side / longest
+        if max(2, round(h * f)) * max(2, round(w * f)) <= max_pixels:
+            return side
+        side -= 1
+    return None
 
 
 def resize_inputs(rgb: np.ndarray, sparse: np.ndarray, gt: np.ndarray | None, labels: np.ndarray | None,

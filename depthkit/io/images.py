@@ -16,10 +16,13 @@ DEPTH_SCALES: dict[str, float] = {"nyu": 1000.0, "mm": 1000.0, "tum": 5000.0, "k
 
 
 def _check_file(path: Path, what: str) -> None:
-    if not path.exists():
-        raise DataError(f"{path}: {what} file not found")
-    if not path.is_file():
+    from depthkit.io.paths import describe_missing, file_problem
+
+    problem = file_problem(path)
+    if problem == "is a folder, not a file":
         raise DataError(f"{path}: {what} path is not a file")
+    if problem is not None:
+        raise DataError(describe_missing(path, what))
 
 
 def _imread(path: Path, what: str, expected: str) -> np.ndarray:
@@ -74,21 +77,29 @@ def read_rgb(path: str | Path) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
-def parse_scale(scale: float | str | None, default: float = 1000.0) -> float:
-    """A depth PNG scale from a number or a name (nyu/mm 1000, tum 5000, kitti 256)."""
+def parse_scale(scale: float | str | None, default: float = 1000.0, option: str = "depth PNG") -> float:
+    """A depth PNG scale from a number or a name (nyu/mm 1000, tum 5000, kitti 256).
+
+    A bad value is the user's setting (an option, a pipeline input or parameter): a one-line
+    `UsageError` (exit 2) naming `option`.
+    """
     if scale is None:
         return default
+    names = ", ".join(DEPTH_SCALES)
+    expected = f"expected a depth scale: a positive number or one of {names} (stored value / scale = metres)"
+    value = scale
     if isinstance(scale, str):
         key = scale.strip().lower()
         if key in DEPTH_SCALES:
             return DEPTH_SCALES[key]
         try:
-            scale = float(key)
+            value = float(key)
         except ValueError:
-            raise DataError(f"depth scale: expected a number or one of {', '.join(DEPTH_SCALES)}, got {scale!r}") from None
-    if not np.isfinite(scale) or scale <= 0:
-        raise DataError(f"depth scale: must be a positive number, got {scale}")
-    return float(scale)
+            raise UsageError(f"{option}: {expected}, got {scale!r}") from None
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+            or not np.isfinite(value) or value <= 0:
+        raise UsageError(f"{option}: {expected}, got {scale!r}")
+    return float(value)
 
 
 def check_depth_range(depth: np.ndarray, source: str, max_depth: float | None, unit: str) -> None:
@@ -128,7 +139,7 @@ def read_depth(path: str | Path, scale: float | str | None = None, what: str = "
             if scale is None:
                 raise DataError(f"{path}: {what} .npy holds integers ({arr.dtype}): give their scale, e.g. "
                                  f"{scale_flag} 1000 for millimetres (a float .npy is read as metres)")
-            s = parse_scale(scale)
+            s = parse_scale(scale, option=scale_flag)
             metres = arr.astype(np.float64) / s
             unit = f"read as {arr.dtype} value / {s:g}, see {scale_flag}"
         else:
@@ -145,17 +156,38 @@ def read_depth(path: str | Path, scale: float | str | None = None, what: str = "
         raise DataError(f"{path}: {what} PNG must be single-channel, got {img.shape[2]} channels")
     if img.dtype != np.uint16:
         raise DataError(f"{path}: {what} PNG must be uint16 (value/scale = metres), got {img.dtype}")
-    s = parse_scale(scale)
+    s = parse_scale(scale, option=scale_flag)
     with np.errstate(over="ignore"):
         metres = img.astype(np.float32) / np.float32(s)
     check_depth_range(metres, str(path), max_depth, f"read as PNG value / {s:g}, see {scale_flag}")
     return metres
 
 
+#: File signatures of the image formats OpenCV decodes, for messages (`_format_of`).
+_SIGNATURES: tuple[tuple[bytes, str], ...] = (
+    (b"\x89PNG\r\n\x1a\n", "PNG"), (b"\xff\xd8\xff", "a JPEG"), (b"RIFF", "a WebP"), (b"II*\x00", "a TIFF"),
+    (b"MM\x00*", "a TIFF"), (b"BM", "a BMP"), (b"\x00\x00\x00\x0cjP", "a JPEG 2000"), (b"\xffO\xffQ", "a JPEG 2000"),
+)
+
+
+def _format_of(path: Path) -> str:
+    """'PNG', 'a JPEG', … from the first bytes of an image file ('another format' when unknown)."""
+    with open(path, "rb") as fh:
+        head = fh.read(12)
+    return next((name for magic, name in _SIGNATURES if head.startswith(magic)), "another format")
+
+
 def read_labels(path: str | Path) -> np.ndarray:
-    """H×W int32 label image from an 8- or 16-bit single-channel PNG (0 = no object)."""
+    """H×W int32 label image from an 8- or 16-bit single-channel PNG (0 = no object).
+
+    Any other format is refused (a JPEG's ringing makes extra objects at every border).
+    """
     path = Path(path)
     img = _imread(path, "label image", "an 8/16-bit PNG")
+    kind = _format_of(path)
+    if kind != "PNG":
+        raise DataError(f"{path}: label image must be a PNG (lossless), got {kind}: lossy or resampled labels "
+                        f"invent ids at object borders; save the labels as an 8/16-bit PNG")
     if img.ndim != 2:
         raise DataError(f"{path}: label image must be single-channel, got shape {img.shape}")
     if img.dtype not in (np.uint8, np.uint16):

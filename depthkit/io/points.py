@@ -78,10 +78,11 @@ def read_points(path: str | Path) -> np.ndarray:
         rows = []
         for i, item in enumerate(data, start=1):
             if isinstance(item, dict):
-                try:
-                    item = [item["u"], item["v"], item.get("depth", item.get("z"))]
-                except KeyError:
-                    raise DataError(f"{path}: point {i} needs keys u, v, depth") from None
+                missing = [k for k in ("u", "v") if k not in item]
+                missing += [] if "depth" in item or "z" in item else ["depth"]
+                if missing:
+                    raise DataError(f"{path}: point {i} needs keys u, v, depth (or z); it has no {', '.join(missing)}")
+                item = [item["u"], item["v"], item["depth"] if "depth" in item else item["z"]]
             if not isinstance(item, (list, tuple)) or len(item) != 3 or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in item):
                 raise DataError(f"{path}: point {i} must be three numbers [u, v, depth], got {item!r}")
             try:

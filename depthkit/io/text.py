@@ -20,10 +20,18 @@ def read_text(path: str | Path, what: str, error: type[Exception] = DataError) -
     try:
         data = path.read_bytes()
     except FileNotFoundError:
-        raise error(f"{path}: {what} file not found") from None
+        from depthkit.io.paths import describe_missing
+
+        raise error(describe_missing(path, what)) from None
     except IsADirectoryError:
         raise error(f"{path}: {what} path is a folder, not a file") from None
     except OSError as err:
+        import errno
+
+        if err.errno == errno.ELOOP:
+            from depthkit.io.paths import describe_missing
+
+            raise error(describe_missing(path, what)) from None
         raise error(f"{path}: cannot read the {what} file ({err.strerror or err.__class__.__name__})") from None
     try:
         return data.decode("utf-8-sig")

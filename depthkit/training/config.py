@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,7 +18,12 @@ from depthkit.errors import UsageError
 
 @dataclass
 class TrainConfig:
-    """Everything one training run needs (paths relative to the config file's folder)."""
+    """Everything one training run needs.
+
+    Input paths (`data`, `init`) are relative to the config file's folder (the current folder
+    when nothing is there); output paths (`out_dir`, `prior_cache`, `edge_cache`) are relative
+    to the current folder, as every `--out` is, so a shipped config never writes into the package.
+    """
 
     data: str | None = None              # dataset folder (read with depthkit.datasets.open_dataset)
     protocol: str = "none"               # open_dataset protocol; "none" keeps 320×240 frames for random crops
@@ -136,6 +142,18 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
         raise UsageError(f"{where}: patch must be null or [width, height] within the crop {cfg.crop!r}, got {cfg.patch!r}")
     if isinstance(cfg.bn_recalibrate, bool) or not isinstance(cfg.bn_recalibrate, int) or cfg.bn_recalibrate < 0:
         raise UsageError(f"{where}: bn_recalibrate must be an integer ≥ 0 (training frames; 0 = off), got {cfg.bn_recalibrate!r}")
+    for key, low, high, closed in (("lr", 0.0, math.inf, False), ("momentum", 0.0, 1.0, True),
+                                   ("weight_decay", 0.0, math.inf, True), ("lr_gamma", 0.0, 1.0, False),
+                                   ("alpha", 0.0, math.inf, True)):
+        value = getattr(cfg, key)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                or not (low <= value if closed else low < value) or value > high:
+            bound = f"{'≥' if closed else '>'} {low:g}" + (f" and ≤ {high:g}" if math.isfinite(high) else "")
+            raise UsageError(f"{where}: {key} must be a finite number {bound}, got {value!r}")
+    minutes = cfg.max_minutes
+    if minutes is not None and (isinstance(minutes, bool) or not isinstance(minutes, (int, float))
+                                or not math.isfinite(minutes) or minutes <= 0):
+        raise UsageError(f"{where}: max_minutes must be a positive number of minutes or null, got {cfg.max_minutes!r}")
     for key in ("batch_size", "epochs", "lr_step"):
         if not isinstance(getattr(cfg, key), int) or getattr(cfg, key) < 1:
             raise UsageError(f"{where}: {key} must be a positive integer, got {getattr(cfg, key)!r}")
@@ -171,9 +189,13 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Tr
     """Read a YAML training config; `overrides` (e.g. from the command line) win over the file."""
     import yaml
 
+    from depthkit.io.paths import file_problem
+
     path = Path(path)
-    if not path.is_file():
-        raise UsageError(f"{path}: no such training config file")
+    problem = file_problem(path)
+    if problem is not None:
+        raise UsageError(f"{path}: no such training config file" if problem == "not found"
+                         else f"{path}: training config file {problem}")
     try:
         values = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as err:

@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from depthkit.errors import DataError
+from depthkit.errors import DataError, UsageError
 from depthkit.io.images import colorize_depth, parse_scale, read_depth, read_labels, read_rgb, write_depth_png, write_png
 
 
@@ -25,8 +25,8 @@ def test_npy_depth_and_checks(tmp_path) -> None:
     np.save(path, np.ones((3, 4, 2)))
     with pytest.raises(DataError, match="H×W"):
         read_depth(path)
-    with pytest.raises(DataError, match="depth scale"):
-        parse_scale("furlongs")
+    with pytest.raises(UsageError, match="--gt-scale: expected a depth scale: a positive number"):  # a setting: exit 2
+        parse_scale("furlongs", option="--gt-scale")
 
 
 def test_rgb_png_and_jpeg(tmp_path) -> None:
