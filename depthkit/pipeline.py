@@ -11,12 +11,16 @@ File forms accepted::
       - {stage: segment, plugin: labels}
 
 `Pipeline.validate()` checks, before any work, that every plugin exists, its
-parameters are known and well typed, and each stage's required frame fields are
-provided by the inputs or an earlier stage.
+parameters are known and well typed (and pass the plugin's own data-free `check`),
+each stage's required frame fields are provided by the inputs or an earlier stage,
+and some stage produces a depth map. `depthkit validate` and every command that
+runs a pipeline (run, load … export, batch, evaluate, fuse) call it, so what
+`validate` passes they do not refuse for the pipeline itself.
 """
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from collections.abc import Iterable
@@ -31,6 +35,8 @@ from depthkit.registry import STAGES, get, registry
 
 #: Fields every frame starts with.
 BASE_FIELDS: frozenset[str] = frozenset({"rgb", "sparse", "intrinsics"})
+#: Fields holding a depth map (`Frame.result_depth`): a pipeline must produce one of them.
+DEPTH_FIELDS: frozenset[str] = frozenset({"depth", "depth_pred"})
 INPUT_KEYS = ("rgb", "sparse", "intrinsics", "gt", "labels", "depth_scale", "sparse_scale", "gt_scale")
 
 
@@ -79,6 +85,10 @@ class Pipeline:
     def from_file(cls, path: str | Path) -> Pipeline:
         """Read a pipeline file, or a shipped pipeline by name (`nyu`, `room`, …; see `depthkit.shipped`)."""
         path = Path(path)
+        if not path.exists() and os.path.lexists(path):  # a broken or looping symbolic link: say so
+            from depthkit.io.paths import describe_missing
+
+            raise UsageError(describe_missing(path, "pipeline"))
         if not path.exists():
             from depthkit.shipped import find_shipped, shipped_pipelines
 
@@ -190,7 +200,13 @@ class Pipeline:
         return plugins
 
     def validate(self, available: Iterable[str] = BASE_FIELDS) -> list[Plugin]:
-        return self.build(available)
+        """`build`, plus what every run that writes a result needs: a stage that produces a depth map."""
+        plugins = self.build(available)
+        if not any(set(p.provides) & DEPTH_FIELDS for p in plugins):
+            stages = ", ".join(s.key for s in self.stages)
+            raise UsageError(f"{self.source}: no stage produces a depth map (stages: {stages}); add a predict "
+                             f"stage (e.g. predict.linear) or a rasterize stage")
+        return plugins
 
     # -- running --------------------------------------------------------------
     def run(self, frame: Frame, plugins: list[Plugin] | None = None, progress: bool = False) -> Frame:

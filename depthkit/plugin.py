@@ -166,6 +166,16 @@ class Plugin:
                 continue
             if not os.path.exists(value):
                 raise UsageError(f"{where}: parameter '{key}': file {value} not found")
+        cls.check_params(params)
+
+    @classmethod
+    def check_params(cls, params: dict[str, Any]) -> None:
+        """Conditions on the resolved parameters alone (no file, no frame field); raise `UsageError`.
+
+        `check` runs it (so `depthkit validate` and every command refuse a bad value before any
+        work), and so does every call of the plugin, so a plugin used on its own refuses it too.
+        Override it for conditions such as "low must not exceed high"; the default accepts all.
+        """
 
     def __getitem__(self, key: str) -> Any:
         return self.params_values[key]
@@ -181,7 +191,9 @@ class Plugin:
         raise NotImplementedError(f"{self.qualified_name()} does not implement run()")
 
     def __call__(self, frame: Frame) -> Frame:
-        """Run, then record in `frame.aux["provenance"]` which stage (with which parameters) wrote each provided field."""
+        """`check_params`, run, then record in `frame.aux["provenance"]` which stage (with which parameters) wrote
+        each provided field."""
+        type(self).check_params(self.params_values)
         self.run(frame)
         record = {"stage": self.stage, "plugin": self.name, "params": dict(self.params_values)}
         provenance = frame.aux.setdefault("provenance", {})

@@ -138,7 +138,7 @@ def available_fields(pipeline: Any, dataset: Any) -> tuple[str, ...]:
     have = {"rgb", "sparse", "intrinsics", "gt"}
     if getattr(dataset[0], "gt_labels", None) is not None:
         have.add("gt_labels")
-    pipeline.build(have)
+    pipeline.validate(have)
     return tuple(sorted(have))
 
 

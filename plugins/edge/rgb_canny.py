@@ -28,20 +28,24 @@ class RGBCanny(Plugin):
         Param("blur", float, 1.0, "Gaussian blur sigma before Canny (pixels, 0 = none)", minimum=0.0),
     )
 
+    @classmethod
+    def check_params(cls, params) -> None:
+        from depthkit.errors import UsageError
+
+        low, high = params["low"], params["high"]
+        if low > high:
+            raise UsageError(f"{cls.qualified_name()}: low ({low}) must not exceed high ({high})")
+        if params["relative"] and (low > 1 or high > 1):
+            raise UsageError(f"{cls.qualified_name()}: relative thresholds are quantiles in [0, 1]")
+
     def run(self, frame: Frame) -> None:
         import cv2
 
-        from depthkit.errors import UsageError
-
         low, high = self["low"], self["high"]
-        if low > high:
-            raise UsageError(f"{self.qualified_name()}: low ({low}) must not exceed high ({high})")
         grey = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
         if self["blur"] > 0:
             grey = cv2.GaussianBlur(grey, (0, 0), self["blur"])
         if self["relative"]:
-            if low > 1 or high > 1:
-                raise UsageError(f"{self.qualified_name()}: relative thresholds are quantiles in [0, 1]")
             gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0)
             gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1)
             mag = np.abs(gx) + np.abs(gy)  # OpenCV's L1 gradient, the scale Canny thresholds use

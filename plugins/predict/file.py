@@ -29,13 +29,20 @@ class FilePredictor(Plugin):
         Param("fill", bool, False, "fill zero (invalid) pixels from the nearest valid pixel"),
     )
 
-    def run(self, frame: Frame) -> None:
+    @classmethod
+    def check_params(cls, params) -> None:
         from depthkit.errors import UsageError
+        from depthkit.io.images import parse_scale
+
+        where = cls.qualified_name()
+        if not params.get("path"):
+            raise UsageError(f"{where}: parameter 'path' is required (a .npy or depth PNG file)")
+        parse_scale(params.get("scale"), option=f"{where}: parameter 'scale'")
+
+    def run(self, frame: Frame) -> None:
         from depthkit.io.images import read_depth
 
         where = self.qualified_name()
-        if not self["path"]:
-            raise UsageError(f"{where}: parameter 'path' is required (a .npy or depth PNG file)")
         path = self["path"].replace("{name}", frame.name)
         depth = read_depth(path, scale=self["scale"], what="prediction")
         if depth.shape != frame.shape:

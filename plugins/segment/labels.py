@@ -33,6 +33,12 @@ class LabelImage(Plugin):
     )
 
     @classmethod
+    def check_params(cls, params) -> None:
+        from depthkit.segmentation import parse_label_names
+
+        parse_label_names(params.get("names"), None, cls.qualified_name())
+
+    @classmethod
     def check(cls, params, available) -> None:
         super().check(params, available)
         if params.get("path") is None and "gt_labels" not in available:

@@ -155,15 +155,23 @@ class TorchModel(Plugin):
         Param("device", str, "cpu", "torch device: cpu, cuda, cuda:N or auto"),
     )
 
+    @classmethod
+    def check_params(cls, params) -> None:
+        from depthkit.segmentation import parse_label_names
+
+        where = cls.qualified_name()
+        if not params.get("path"):
+            raise UsageError(f"{where}: parameter 'path' is required (a TorchScript or weights file)")
+        cls._norm(params, where)
+        parse_label_names(params.get("names"), None, where)
+
     def run(self, frame: Frame) -> None:
         import torch
 
         from depthkit.segmentation import objects_from_classes, parse_label_names
 
         where = self.qualified_name()
-        if not self["path"]:
-            raise UsageError(f"{where}: parameter 'path' is required (a TorchScript or weights file)")
-        mean, std = self._norm(where)
+        mean, std = self._norm(self.params_values, where)
         device = self["device"]
         if device == "auto":
             device = "cuda" if torch.cuda.is_available() else "cpu"
@@ -192,10 +200,11 @@ class TorchModel(Plugin):
         frame.aux["label_classes"] = first
         frame.log["objects"] = len(first)
 
-    def _norm(self, where: str) -> tuple[list[float], list[float]]:
+    @staticmethod
+    def _norm(params: dict, where: str) -> tuple[list[float], list[float]]:
         out = []
         for key in ("mean", "std"):
-            vals = self[key]
+            vals = params[key]
             try:
                 vals = [float(x) for x in vals]
             except (TypeError, ValueError):
