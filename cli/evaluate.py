@@ -153,8 +153,9 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
 @click.argument("pipeline", type=click.Path(dir_okay=False, path_type=str))
 @_dataset
 @click.option("--samples", type=int, default=None,
-              help="Draw N samples from ground truth (default: the dataset's own sparse input; with --sampler, "
-                   "random/keypoints default 200, lidar/dataset keep all unless given).")
+              help="Draw N samples from ground truth (default: the dataset's own sparse input, or 200 random "
+                   "samples when it has none; with --sampler, random/keypoints default 200, lidar/dataset keep all "
+                   "unless given).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @sampler_options()
 @_protocol
@@ -186,6 +187,13 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
     ds = open_dataset(Path(dataset).absolute(), protocol=protocol, limit=limit)
     if samples is None and sampler in ("random", "keypoints"):
         samples = 200
+    if samples is None and sampler is None and len(ds) and ds[0].sparse is None:
+        import logging
+
+        samples = 200  # as evaluate: a dataset without its own sparse input gets 200 random ground-truth samples
+        logging.getLogger("depthkit").warning("%s has no sparse input of its own: drawing 200 random samples per frame "
+                                              "from its ground truth (--samples N to choose, --sampler for another "
+                                              "pattern)", dataset)
     sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed)
     check_sampler_input(ds, sampling)
     outputs = output_settings(depth_png_scale, color_max, point_clouds)

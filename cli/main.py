@@ -45,6 +45,23 @@ HELP = {
 }
 
 
+#: The group's own flags, accepted after the subcommand too (see `LazyGroup.hoist_global_flags`).
+GLOBAL_FLAGS = frozenset({"-q", "--quiet", "-v", "--verbose"})
+
+
+def _value_options(command: click.Command | None) -> set[str]:
+    """Option names of `command` (and of a chain group's subcommands) that take a value."""
+    if command is None:
+        return set()
+    names: set[str] = set()
+    commands = [command] + (list(command.commands.values()) if isinstance(command, click.Group) else [])
+    for cmd in commands:
+        for p in cmd.params:
+            if isinstance(p, click.Option) and not p.is_flag and not p.count:
+                names.update(p.opts + p.secondary_opts)
+    return names
+
+
 class LazyGroup(click.Group):
     """A group that imports a subcommand's module only when that subcommand runs.
 
@@ -115,6 +132,36 @@ class LazyGroup(click.Group):
         rows = [(name, HELP.get(name, "")) for name in COMMANDS]
         with formatter.section("Commands"):
             formatter.write_dl(rows)
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        return super().parse_args(ctx, self.hoist_global_flags(ctx, list(args)))
+
+    def hoist_global_flags(self, ctx: click.Context, args: list[str]) -> list[str]:
+        """`depthkit run … -q` as `depthkit -q run …`: -q/-v/-vv/--quiet/--verbose after the subcommand move before it.
+
+        A token that is the value of one of the subcommand's options (`--out -q`) or follows `--` stays.
+        """
+        i = next((n for n, a in enumerate(args) if not a.startswith("-")), None)
+        if i is None or args[i] not in COMMANDS:
+            return args
+        try:
+            takes_value = _value_options(self.get_command(ctx, args[i]))
+        except click.ClickException:
+            return args
+        hoisted, kept, skip = [], args[: i + 1], False
+        for n, token in enumerate(args[i + 1:], start=i + 1):
+            if token == "--":
+                kept += args[n:]
+                break
+            if skip:
+                skip = False
+            elif token in takes_value:
+                skip = True
+            elif token in GLOBAL_FLAGS or (token.startswith("-v") and set(token[1:]) == {"v"}):
+                hoisted.append(token)
+                continue
+            kept.append(token)
+        return hoisted + kept
 
     def resolve_command(self, ctx: click.Context, args: list[str]):
         name = args[0] if args else ""

@@ -67,6 +67,7 @@ def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True
     input from --gt (see `load_frame`); `outputs` are the extra `write_frame_files`
     settings (depth PNG scale, colour range, point clouds, preview).
     """
+    from depthkit.io.exports import check_scale_before_run
     from depthkit.io.frames import load_frame
     from depthkit.io.manifest import input_key
     from depthkit.io.native import native_stderr
@@ -78,7 +79,7 @@ def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True
     missing = [k for k in needed if not inputs.get(k)]
     if missing:
         raise CommandError(f"missing input(s): {', '.join('--' + m for m in missing)} (give them on the command line or in the pipeline's 'inputs')", 2)
-    plugins = pipe.build(available_fields(inputs))
+    plugins = pipe.validate(available_fields(inputs))
     resolved = pipe.resolved_data()
     files = input_files(inputs, resolved, pipeline_file)
     config = {
@@ -96,6 +97,7 @@ def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True
         frame = load_frame(inputs["rgb"], None if drawn else inputs["sparse"], inputs["intrinsics"], gt=inputs.get("gt"),
                            labels=inputs.get("labels"), sparse_scale=inputs.get("sparse_scale"),
                            gt_scale=inputs.get("gt_scale"), sampling=sampling, **limits)
+        check_scale_before_run(frame, (outputs or {}).get("depth_png_scale"))  # not after the whole pipeline
         t0 = time.perf_counter()
         with native_stderr(fds=(1,)) as chatter:  # Open3D warns on stdout: shown on success, dropped on an error
             pipe.run(frame, plugins, progress=not quiet)
@@ -123,12 +125,20 @@ def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], o
                 point_clouds: bool, no_preview: bool, **inputs) -> None:
     """Run PIPELINE (YAML/JSON) on one frame and write the results to --out.
 
-    With --sampler random|lidar|keypoints the sparse input is drawn from --gt.
+    With --sampler random|lidar|keypoints (or --samples alone: random) the sparse input is drawn
+    from --gt, in place of the pipeline file's sparse input; with an explicit --sparse that is a
+    usage error. --sampler dataset --samples N keeps at most N of the --sparse samples.
     """
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
     simplify = simplify_settings(simplify_ratio, target_faces, min_piece_faces)
     chosen = any(v is not None for v in (sampler, beams, elevation, detector, samples))
     sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed) if chosen else None
+    if sampling and sampling["sampler"] != "dataset" and inputs.get("sparse"):
+        from depthkit.errors import UsageError
+
+        given = f"--sampler {sampler}" if sampler else "--samples"
+        raise UsageError(f"--sparse {inputs['sparse']} and {given} both set the sparse input ({given} draws it from "
+                         f"--gt); drop one, or use --sampler dataset --samples N to keep at most N of --sparse")
     outputs = output_settings(depth_png_scale, color_max, point_clouds, no_preview)
     pipe = load_pipeline(pipeline, overrides)
     merged = merged_inputs(inputs, pipe.inputs)
@@ -153,24 +163,26 @@ def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], o
 @click.argument("pipeline", type=click.Path(dir_okay=False, path_type=str))
 @set_option
 @click.option("--with", "extra", multiple=True, type=click.Choice(["gt", "labels"]), help="Validate as if this input were given too.")
+@click.pass_context
 @reports_errors
-def validate_command(pipeline: str, overrides: tuple[str, ...], extra: tuple[str, ...]) -> None:
+def validate_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], extra: tuple[str, ...]) -> None:
     """Check PIPELINE without running it: plugins exist, parameters are known and typed, every stage's needs are met."""
-    import os
-
     from depthkit.errors import DataError
+    from depthkit.io.paths import file_problem
 
     pipe = load_pipeline(pipeline, overrides)
     inputs = dict(pipe.inputs)
     for role in INPUT_ROLES:
         path = inputs.get(role)
-        if path and not os.path.isfile(path):
-            raise DataError(f"{pipeline}: input '{role}': {path} not found")
+        problem = file_problem(path) if path else None
+        if problem:
+            raise DataError(f"{pipeline}: input '{role}': {path} {problem}")
     for name in extra:
         inputs[name] = True
-    plugins = pipe.build(available_fields(inputs))
+    plugins = pipe.validate(available_fields(inputs))
     for i, plugin in enumerate(plugins, start=1):
         params = ", ".join(f"{k}={v!r}" for k, v in plugin.params_values.items())
         click.echo(f"{i}. {plugin.qualified_name()}({params})")
-    click.echo(f"{pipeline}: valid ({len(plugins)} stages)", err=True)
+    if not (ctx.obj and ctx.obj.get("quiet")):
+        click.echo(f"{pipeline}: valid ({len(plugins)} stages)", err=True)
     sys.stdout.flush()

@@ -52,21 +52,23 @@ def _remove_if_empty(folders: list[Path]) -> None:
 @click.argument("config", type=click.Path(dir_okay=False, path_type=str))
 @click.option("--resume", is_flag=True, help="Continue from OUT_DIR/last.pt (optimiser, schedule and epoch included).")
 @click.option("--resume-from", type=click.Path(dir_okay=False), default=None, help="Continue from this checkpoint instead.")
+@click.option("--overwrite", is_flag=True,
+              help="Replace the previous run in OUT_DIR (without it or --resume, such a folder is refused).")
 @click.option("--out", "out_dir", default=None, help="Output folder (overrides out_dir in the config).")
 @click.option("--device", default=None, help="auto, cpu, cuda or cuda:N (overrides the config).")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override a config key (YAML value), repeatable.")
 @sampler_options()
 @reports_errors
-def train_command(config: str, resume: bool, resume_from: str | None, out_dir: str | None, device: str | None,
-                  overrides: tuple[str, ...], sampler: str | None, beams: int | None, elevation: str | None,
-                  detector: str | None) -> None:
+def train_command(config: str, resume: bool, resume_from: str | None, overwrite: bool, out_dir: str | None,
+                  device: str | None, overrides: tuple[str, ...], sampler: str | None, beams: int | None,
+                  elevation: str | None, detector: str | None) -> None:
     """Train a depth-completion network from the YAML file CONFIG; writes checkpoints and metrics.
 
     --sampler (with --beams/--elevation/--detector) sets the config's `sampler`: the sparse
     input of training and validation frames (the config's `samples` is the keypoint count).
     """
     from depthkit.training.config import load_config
-    from depthkit.training.trainer import train
+    from depthkit.training.trainer import check_previous_run, train
 
     values = dict(_parse_override(o) for o in overrides)
     if any(v is not None for v in (sampler, beams, elevation, detector)):
@@ -77,13 +79,19 @@ def train_command(config: str, resume: bool, resume_from: str | None, out_dir: s
     if device is not None:
         values["device"] = device
     cfg = load_config(config, values)
+    check_previous_run(cfg.out_path, resume_from or resume, overwrite)  # before torch is imported
     made = _missing_folders(cfg.out_path)
     try:
-        result = train(cfg, resume=resume_from or resume)
+        result = train(cfg, resume=resume_from or resume, overwrite=overwrite)
     except BaseException:
         _remove_if_empty(made)  # a config/data error (or Ctrl-C) before any checkpoint leaves nothing behind
         raise
     if result.get("rank", 0) != 0:  # under torchrun only rank 0 reports
+        return
+    if result.get("finished_before"):
+        done = result["last_epoch"]
+        click.echo(f"depthkit: {result['out_dir']}: the run had already trained all {done} epoch(s) of the config; "
+                   f"nothing to do (raise epochs, e.g. --set epochs={done + 5}, to train on)", err=True)
         return
     best = result.get("best") or {}
     shown = ", ".join(f"{k} {best[k]:.4f}" for k in ("val_mae", "val_rmse") if k in best)

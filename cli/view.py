@@ -10,6 +10,24 @@ import click
 from depthkit.cli.errors import reports_errors
 
 
+def check_save_target(save: str) -> None:
+    """A one-line UsageError before any drawing when --save names a folder, or a place that cannot be written."""
+    import os
+
+    from depthkit.errors import UsageError
+
+    target = Path(save)
+    if target.is_dir():
+        raise UsageError(f"--save {save}: is a folder; give the PNG file to write")
+    folder = target.parent if str(target.parent) else Path(".")
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        raise UsageError(f"--save {save}: {folder} is a file, not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise UsageError(f"--save {save}: cannot write in {folder} (permission denied)")
+
+
 @click.command("view")
 @click.argument("out", type=click.Path(file_okay=False, path_type=str))
 @click.option("--save", "save", type=click.Path(dir_okay=False, path_type=str), default=None,
@@ -30,8 +48,16 @@ def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool
         raise UsageError(f"--size: expected WxH in pixels (e.g. 400x300), got {size!r}") from None
     if not (16 <= width <= 4096 and 16 <= height <= 4096):
         raise UsageError(f"--size: each side must be 16..4096 pixels, got {size!r}")
+    from depthkit.viewer import frame_folders
+
+    if save is not None:
+        check_save_target(save)
     names = [name for name, _ in folder_geometries(out)]  # checks the folder first, in one line
     if not names:
+        frames = frame_folders(out)
+        if frames:
+            raise UsageError(f"{out}: is a run folder with one folder per frame, not a frame's output; view a frame: "
+                             f"depthkit view {frames[0]}")
         click.echo(f"depthkit: {folder_summary(out)}: no mesh, point cloud or depth map to show", err=True)
         return
     if has_display() and not no_window and save is None:

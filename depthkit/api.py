@@ -36,6 +36,7 @@ class Completion:
 
     frame: Frame
     pipeline: Any
+    inputs: list[str] = field(default_factory=list)  # the files `complete` read: `save` never replaces their folder
     depth: np.ndarray = field(init=False)
     labels: np.ndarray | None = field(init=False)
     label_names: dict[int, str] = field(init=False)
@@ -69,15 +70,30 @@ class Completion:
         """Write the output folder `depthkit run` writes (depth PNG/NPY, colour maps, PLYs, intrinsics.json, …).
 
         `files`: `depth_png_scale`, `color_max`, `point_clouds`, `preview` (see `depthkit.io.outputs`).
+        A folder holding files depthkit did not write needs `overwrite=True`; the folder of an input
+        file (or one above it) is refused even then.
         """
         from depthkit.io.outputs import write_outputs
 
-        return write_outputs(self.frame, out_dir, meshes=meshes, overwrite=overwrite, kind="run",
+        return write_outputs(self.frame, out_dir, meshes=meshes, overwrite=overwrite, kind="run", inputs=self.inputs,
                              config={"pipeline": self.pipeline.resolved_data(), "api": "depthkit.complete"}, **files)
+
+
+def _required(value: Any, name: str, expected: str) -> None:
+    """A one-line UsageError for a missing (None) or non-numeric argument, before any conversion."""
+    if value is None:
+        raise UsageError(f"{name}: required: {expected}, got None")
+    if isinstance(value, (str, Path, Intrinsics, dict, tuple, list)) or hasattr(value, "intrinsic_matrix"):
+        return
+    if not isinstance(value, np.ndarray) and not hasattr(value, "__array__"):
+        raise UsageError(f"{name}: expected {expected}, got {type(value).__name__}")
+    if np.asarray(value).dtype.kind not in "biuf":
+        raise UsageError(f"{name}: expected {expected} of numbers, got an array of dtype {np.asarray(value).dtype}")
 
 
 def as_rgb(rgb: Any) -> np.ndarray:
     """H×W×3 uint8 from an array (uint8, or float in 0..1) or an image path."""
+    _required(rgb, "rgb", "an H×W×3 colour image array or an image path")
     if isinstance(rgb, (str, Path)):
         from depthkit.io.images import read_rgb
 
@@ -92,6 +108,8 @@ def as_rgb(rgb: Any) -> np.ndarray:
 
 def as_intrinsics(intrinsics: Any, size: tuple[int, int]) -> Intrinsics:
     """`Intrinsics` from itself, an Open3D PinholeCameraIntrinsic, a JSON path, a dict, or a 3×3 K (with `size` = (W, H))."""
+    _required(intrinsics, "intrinsics",
+              "an Intrinsics, an Open3D PinholeCameraIntrinsic, a JSON path, a dict or a 3x3 K")
     if isinstance(intrinsics, Intrinsics):
         return intrinsics
     if isinstance(intrinsics, (str, Path)):
@@ -112,6 +130,7 @@ def as_intrinsics(intrinsics: Any, size: tuple[int, int]) -> Intrinsics:
 
 def as_sparse(sparse: Any, shape: tuple[int, int], scale: float | str | None = None) -> np.ndarray:
     """H×W float32 metres from an H×W array, an N×3 (u, v, depth) array, or a file (PNG at `scale`, .npy, CSV/JSON)."""
+    _required(sparse, "sparse", "an H×W map of metres, an N×3 (u, v, depth) array or a file")
     if isinstance(sparse, (str, Path)):
         from depthkit.io.points import read_sparse
 
@@ -139,8 +158,17 @@ def as_pipeline(pipeline: Any, overrides: dict[str, Any]):
         pipe = Pipeline.from_file(pipeline)
     else:
         pipe = Pipeline.from_data(pipeline, source="pipeline")
+    from depthkit.registry import STAGES
+
     texts = []
     for stage, value in overrides.items():
+        if stage not in STAGES:
+            import difflib
+
+            close = difflib.get_close_matches(stage, [*COMPLETE_KEYWORDS, *STAGES], n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise UsageError(f"complete: unknown keyword argument {stage!r}{hint} (keywords: "
+                             f"{', '.join(COMPLETE_KEYWORDS)}; a stage name overrides that stage: {', '.join(STAGES)})")
         if isinstance(value, dict):
             import json
 
@@ -151,6 +179,10 @@ def as_pipeline(pipeline: Any, overrides: dict[str, Any]):
             raise UsageError(f"{stage}=: expected a plugin name (str) or a dict of parameters, got {type(value).__name__}")
     pipe.apply_overrides(texts)
     return pipe
+
+
+#: The keyword arguments of `complete` other than stage overrides (named in the message for a mistyped one).
+COMPLETE_KEYWORDS = ("pipeline", "gt", "labels", "sparse_scale", "gt_scale", "name", "progress")
 
 
 def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, gt: Any = None, labels: Any = None,
@@ -167,8 +199,10 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
     - `overrides`: `STAGE="plugin"` swaps a plugin, `STAGE={"param": value}` sets parameters;
     - `gt`, `labels`: optional ground truth (metrics in `result.frame`) and reference labels (for `segment.labels`).
 
-    Returns a `Completion` with `depth`, `labels`, `meshes` and `save(dir)`.
+    Returns a `Completion` with `depth`, `labels`, `meshes` and `save(dir)`. A keyword that is
+    neither an argument above nor a stage name is a UsageError (before any file is read).
     """
+    pipe = as_pipeline(pipeline, overrides)
     image = as_rgb(rgb)
     if image.ndim != 3:
         raise UsageError(f"rgb: expected an H×W×3 colour image or a path, got shape {image.shape}")
@@ -192,6 +226,6 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
         else:
             lab = np.asarray(labels)
     frame = Frame(rgb=image, sparse=sp, intrinsics=k, gt=gt_arr, gt_labels=lab, name=name)
-    pipe = as_pipeline(pipeline, overrides)
     pipe.run(frame, progress=progress)
-    return Completion(frame, pipe)
+    files = [str(v) for v in (rgb, sparse, intrinsics, gt, labels, pipe.source) if isinstance(v, (str, Path))]
+    return Completion(frame, pipe, inputs=[f for f in files if Path(f).is_file()])

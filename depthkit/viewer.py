@@ -128,6 +128,27 @@ def show_window(out: str | Path) -> None:
     o3d.visualization.draw(items, title=f"depthkit view {out}", show_ui=True)
 
 
+def frame_folders(out: str | Path, limit: int = 3) -> list[Path]:
+    """Up to `limit` frame folders inside a run folder (`batch`: OUT/<frame>/, `evaluate --save-images`:
+    OUT/frames/<frame>/), sorted; [] for any other folder."""
+    from depthkit.io.manifest import read_manifest
+
+    root = Path(out)
+    manifest = read_manifest(root)
+    if manifest is None or manifest.get("kind") not in ("batch", "evaluate"):
+        return []
+    found: list[Path] = []
+    for parent in (root, root / "frames"):
+        if not parent.is_dir():
+            continue
+        for sub in sorted(p for p in parent.iterdir() if p.is_dir() and not p.name.startswith(".")):
+            if (sub / "depth.npy").is_file() or (sub / "objects").is_dir() or (sub / "depth.png").is_file():
+                found.append(sub)
+                if len(found) >= limit:
+                    return found
+    return found
+
+
 def folder_summary(out: str | Path) -> str:
     """One line about the folder: frame name, size and objects (from metrics.json when present)."""
     path = Path(out) / "metrics.json"

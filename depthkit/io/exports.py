@@ -3,9 +3,12 @@
 - `intrinsics.json`: Open3D's `PinholeCameraIntrinsic` JSON for the image the depth belongs to
   (after any crop): `o3d.io.read_pinhole_camera_intrinsic` reads it;
 - `rgb.png`: the colour image exactly as the pipeline used it (same size as the depth);
-- `sparse.csv`: the samples used, `u,v,depth` (pixels, metres);
+- `sparse.csv`: the samples used, `u,v,depth` (pixels, metres; float32 values round-trip exactly);
+- `gt.npy` / `gt_labels.png`: the ground truth (float32 metres) and the reference label image the run
+  was given, as it used them (after any crop or `--max-side`), when it had them;
 - `pipeline.yaml`: the resolved pipeline (every parameter, defaults included) with `inputs`
-  pointing at the three files above, so `depthkit run OUT/pipeline.yaml --out OTHER` repeats the run;
+  pointing at the files above in this folder (and a plugin's file parameters made absolute), so
+  `depthkit run OUT/pipeline.yaml --out OTHER` repeats the run: the same depth, meshes and metrics;
 - depth PNG scale: the dataset's convention (KITTI 256, TUM 5000, else 1000) or the one asked
   for; a depth that does not fit in uint16 at that scale is an error naming the frame;
 - colour maps: a fixed depth range (`color_max`, else per dataset: NYU 10 m, KITTI 80 m, else the
@@ -52,10 +55,38 @@ def check_fits(depth: np.ndarray, scale: float, frame_name: str, what: str = "de
     top = float(finite.max()) if finite.size else 0.0
     if np.rint(top * scale) > UINT16_MAX:
         n = int(np.count_nonzero(np.rint(d * scale) > UINT16_MAX))
-        fit = UINT16_MAX / top
-        hint = "256 (KITTI, up to 256 m)" if fit >= 256 else f"{np.floor(fit * 10) / 10:g} or less"
         raise DataError(f"frame {frame_name}: {what}: {n} pixel(s) up to {top:.3f} m do not fit a uint16 PNG at scale "
-                        f"{scale:g} (max {UINT16_MAX / scale:.3f} m); pass --depth-png-scale {hint}")
+                        f"{scale:g} (max {UINT16_MAX / scale:.3f} m); pass --depth-png-scale {fitting_scale(top)}")
+
+
+def fitting_scale(top: float) -> str:
+    """The depth-PNG scale to suggest for depths up to `top` metres: the usual 1000 (mm) when it fits, else
+    KITTI's 256, else the largest scale with one decimal that does.
+
+    >>> fitting_scale(3.2), fitting_scale(100.0), fitting_scale(1000.0)
+    ('1000 (mm, up to 65.5 m)', '256 (KITTI, up to 256 m)', '65.5 or less')
+    """
+    fit = UINT16_MAX / top if top > 0 else float("inf")
+    if fit >= 1000:
+        return "1000 (mm, up to 65.5 m)"
+    if fit >= 256:
+        return "256 (KITTI, up to 256 m)"
+    return f"{np.floor(fit * 10) / 10:g} or less"
+
+
+def check_scale_before_run(frame: Frame, requested: float | None = None) -> None:
+    """Before the pipeline runs: the frame's samples (which the completed depth passes through) must fit
+    `depth.png` at its scale; a `--depth-png-scale` that cannot hold them is a UsageError naming it."""
+    scale = depth_png_scale(frame, requested)
+    valid = frame.sparse[np.isfinite(frame.sparse) & (frame.sparse > 0)]
+    top = float(valid.max()) if valid.size else 0.0
+    if np.rint(top * scale) <= UINT16_MAX:
+        return
+    where = f"--depth-png-scale {scale:g}" if requested is not None else \
+        f"frame {frame.name}: depth PNG scale {scale:g}"
+    error = UsageError if requested is not None else DataError
+    raise error(f"{where}: depth.png holds at most {UINT16_MAX / scale:.4g} m at this scale, but the samples reach "
+                f"{top:.3f} m; pass --depth-png-scale {fitting_scale(top)}")
 
 
 def color_range(frame: Frame, depth: np.ndarray, color_max: float | None = None) -> tuple[float, str]:
@@ -96,11 +127,56 @@ def write_rgb(out: Path, frame: Frame) -> Path:
 
 
 def write_sparse_csv(out: Path, frame: Frame) -> Path:
-    """`sparse.csv`: `u,v,depth` of every sample used (pixels, metres to 0.1 µm)."""
+    """`sparse.csv`: `u,v,depth` of every sample used (pixels, metres with 9 significant digits, so that
+    reading the file back gives the same float32 values)."""
     v, u = np.nonzero(frame.sparse > 0)
-    d = frame.sparse[v, u]
-    lines = ["u,v,depth"] + [f"{a},{b},{c:.7f}" for a, b, c in zip(u.tolist(), v.tolist(), d.astype(np.float64).tolist())]
+    d = frame.sparse[v, u].astype(np.float32)
+    lines = ["u,v,depth"] + [f"{a},{b},{c:.9g}" for a, b, c in zip(u.tolist(), v.tolist(), d.tolist(), strict=True)]
     return write_text_atomic(out / "sparse.csv", "\n".join(lines) + "\n")
+
+
+def write_reference_inputs(out: Path, frame: Frame) -> list[Path]:
+    """`gt.npy` (float32 metres) and `gt_labels.png` (uint16): the ground truth and reference labels, as used."""
+    from depthkit.io.images import write_npy, write_png
+
+    written = []
+    if frame.gt is not None:
+        written.append(write_npy(out / "gt.npy", np.asarray(frame.gt, dtype=np.float32)))
+    if frame.gt_labels is not None:
+        written.append(write_png(out / "gt_labels.png", np.clip(frame.gt_labels, 0, 65535).astype(np.uint16)))
+    return written
+
+
+def rerun_inputs(frame: Frame) -> dict[str, Any]:
+    """The `inputs` of an output folder's `pipeline.yaml`: this folder's files, and the depth-PNG convention.
+
+    `gt_scale` (or `sparse_scale` without ground truth) carries the frame's depth-PNG scale: the files
+    here are metres (`.npy`, CSV), so the scale only sets the convention `depth.png` is written in.
+    """
+    inputs: dict[str, Any] = {"rgb": "rgb.png", "sparse": "sparse.csv", "intrinsics": "intrinsics.json"}
+    if frame.gt is not None:
+        inputs["gt"] = "gt.npy"
+    if frame.gt_labels is not None:
+        inputs["labels"] = "gt_labels.png"
+    scale = frame.aux.get("depth_png_scale")
+    if scale and float(scale) != DEFAULT_PNG_SCALE:
+        inputs["gt_scale" if frame.gt is not None else "sparse_scale"] = float(scale)
+    return inputs
+
+
+def absolute_file_params(stages: list[dict[str, Any]], name: str) -> list[dict[str, Any]]:
+    """`stages` with every parameter naming an existing file made absolute (the rerun may start elsewhere);
+    a `{name}` template that names an existing file for frame `name` becomes that file (the rerun's frame is
+    named after its folder)."""
+    import os
+
+    def file_of(value: Any) -> Any:
+        if not isinstance(value, str) or not value:
+            return value
+        path = value.replace("{name}", name)
+        return os.path.abspath(path) if os.path.isfile(path) else value
+
+    return [{**stage, "params": {k: file_of(v) for k, v in stage.get("params", {}).items()}} for stage in stages]
 
 
 def write_pipeline_yaml(out: Path, frame: Frame) -> Path | None:
@@ -110,9 +186,11 @@ def write_pipeline_yaml(out: Path, frame: Frame) -> Path | None:
     stages = frame.aux.get("pipeline")
     if not stages:
         return None
-    data = {"inputs": {"rgb": "rgb.png", "sparse": "sparse.csv", "intrinsics": "intrinsics.json"}, "stages": stages}
+    inputs = rerun_inputs(frame)
+    data = {"inputs": inputs, "stages": absolute_file_params(stages, frame.name)}
+    names = ", ".join(v for k, v in inputs.items() if not k.endswith("_scale"))
     head = (f"# depthkit: the resolved pipeline of frame {frame.name} (every parameter, defaults included).\n"
-            "# Inputs are this folder's rgb.png, sparse.csv and intrinsics.json: depthkit run pipeline.yaml --out OTHER\n")
+            f"# Inputs are this folder's {names}: depthkit run pipeline.yaml --out OTHER repeats the run\n")
     return write_text_atomic(out / "pipeline.yaml", head + yaml.safe_dump(data, sort_keys=False, allow_unicode=True))
 
 

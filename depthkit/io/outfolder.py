@@ -7,7 +7,8 @@
     # here `out` holds exactly the new files plus manifest.json; nothing stale
 
 `prepare_output` refuses (UsageError, exit 2) an empty `--out`, one that equals or
-contains the folder of an input (or lies inside an input tree such as a dataset),
+contains the folder of an input or an input tree such as a dataset (inside one, a folder
+depthkit did not write),
 an existing file, a non-empty folder with files no depthkit manifest lists unless
 `overwrite`, and a place that cannot be written. It also clears what a `kill -9`
 left behind (stale staging folders of dead processes).
@@ -68,10 +69,13 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
                         option: str = "--out") -> Path:
     """Refuse an output folder that could lose or change a user's data; returns it as a Path.
 
-    `inputs` are files the run reads: `out` may not equal or contain the folder of
-    any of them. `trees` are folders the run reads as a whole (a dataset): `out` may
-    neither contain them nor lie inside them. `out` may not be (or hold) the current folder, nor be the
-    home folder or `/`, even with `overwrite`. Raises `UsageError` naming `option`.
+    One rule for every command: `out` may lie inside an input's folder, but may not be or
+    contain an input. `inputs` are files the run reads: `out` may not equal or contain the
+    folder of any of them. `trees` are folders the run reads as a whole (a dataset): `out`
+    may not equal or contain them; inside one it must be new, or a folder depthkit wrote
+    (a folder there holding other files may be the dataset's: refused even with
+    `overwrite`). `out` may not be (or hold) the current folder, nor be the home folder or
+    `/`, even with `overwrite`. Raises `UsageError` naming `option`.
     """
     text = "" if out is None else os.fspath(out)
     if not text.strip():
@@ -85,13 +89,15 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
         if _inside(folder, real_out) or _inside(_real(f), real_out):
             raise UsageError(f"{option} {shown}: would replace the folder holding the input {_show(f)}; "
                              f"write to another folder")
+    inside_tree = None
     for t in trees:
         if t is None or os.fspath(t) == "":
             continue
         real_t = _real(t)
-        if _inside(real_t, real_out) or _inside(real_out, real_t):
-            where = "lies inside" if real_out != real_t and _inside(real_out, real_t) else "would replace"
-            raise UsageError(f"{option} {shown}: {where} the input folder {_show(t)}; write to a folder outside it")
+        if _inside(real_t, real_out):
+            raise UsageError(f"{option} {shown}: would replace the input folder {_show(t)}; write to another folder")
+        if _inside(real_out, real_t):
+            inside_tree = t
     cwd = _real(os.getcwd()) if os.path.isdir(".") else None
     if cwd is not None and _inside(cwd, real_out):
         raise UsageError(f"{option} {shown}: is the current folder or holds it, and would be replaced as a whole; "
@@ -111,12 +117,19 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
     if os.path.isdir(text):
         from depthkit.io.manifest import unknown_files
 
+        if inside_tree is not None:  # inside a dataset a foreign folder may be the dataset's own: never replaced
+            unknown = unknown_files(text)
+            if unknown:
+                raise UsageError(f"{option} {shown}: lies inside the input folder {_show(inside_tree)} and holds files "
+                                 f"depthkit did not write ({_show(unknown[0])}), which may be the input's; even "
+                                 f"--overwrite does not replace it there: write to a new folder")
         if not overwrite:
             unknown = unknown_files(text)
             if unknown:
                 more = f" and {len(unknown) - 1} more" if len(unknown) > 1 else ""
+                flag = "--overwrite" if option.startswith("--") else "overwrite=True"
                 raise UsageError(f"{option} {shown}: folder holds files depthkit did not write ({_show(unknown[0])}{more}); "
-                                 f"pass --overwrite to replace it, or choose another folder")
+                                 f"pass {flag} to replace it, or choose another folder")
         for dirpath, dirnames, _files in os.walk(text):
             dirnames[:] = [d for d in dirnames if not os.path.islink(os.path.join(dirpath, d))]
             if not os.access(dirpath, os.W_OK | os.X_OK | os.R_OK):

@@ -161,12 +161,15 @@ def write_outputs(frame: Frame, out_dir: str | Path, meshes: bool = True, simpli
     The files are staged beside `out_dir` and swapped in together with a
     `manifest.json` (see `depthkit.io.outfolder`): a failure leaves `out_dir` as it
     was. A non-empty `out_dir` that depthkit did not write is refused unless
-    `overwrite`. `files`: `write_frame_files`'s depth_png_scale, color_max,
+    `overwrite`, and so is one that is or holds the folder of an input file (`inputs`).
+    `files`: `write_frame_files`'s depth_png_scale, color_max,
     point_clouds and preview.
     """
     from depthkit.io.outfolder import StagedFolder, check_output_folder
 
-    out = check_output_folder(out_dir, overwrite=overwrite, option="output folder")
+    given = inputs.keys() if isinstance(inputs, dict) else inputs
+    input_paths = [str(v) for v in given if isinstance(v, (str, Path))]
+    out = check_output_folder(out_dir, inputs=input_paths, overwrite=overwrite, option="output folder")
     with StagedFolder(out, kind=kind, inputs=inputs, config=config) as staged:
         written = write_frame_files(frame, staged.path, meshes=meshes, simplify=simplify, **files)
     return [staged.target / p.relative_to(staged.path) for p in written]
@@ -210,6 +213,7 @@ def _write_all(frame: Frame, out: Path, meshes: bool, png_scale: float | None = 
     written.append(exports.write_intrinsics_json(out, frame))
     written.append(exports.write_rgb(out, frame))
     written.append(exports.write_sparse_csv(out, frame))
+    written.extend(exports.write_reference_inputs(out, frame))
     pipeline_yaml = exports.write_pipeline_yaml(out, frame)
     if pipeline_yaml is not None:
         written.append(pipeline_yaml)

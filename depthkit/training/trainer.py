@@ -128,11 +128,29 @@ def _resume_state(path: Path, spec: dict[str, Any]) -> dict[str, Any]:
     return data
 
 
-def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: bool | str | Path = False) -> dict[str, Any]:
+#: The files of a training run in its `out_dir` (what `check_previous_run` looks for).
+RUN_FILES = ("last.pt", "best.pt", "metrics.csv", "metrics.json")
+
+
+def check_previous_run(out: Path, resume: bool | str | Path, overwrite: bool) -> None:
+    """A `UsageError` when `out` holds a previous run and neither `resume` nor `overwrite` says what to do with it."""
+    if resume and overwrite:
+        raise UsageError("--resume and --overwrite: choose one (continue the run in the folder, or replace it)")
+    found = [name for name in RUN_FILES if (out / name).is_file()]
+    if found and not resume and not overwrite:
+        raise UsageError(f"{out}: holds a previous training run ({', '.join(found)}); continue it with --resume, "
+                         f"replace it with --overwrite, or write to another --out")
+
+
+def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: bool | str | Path = False,
+          overwrite: bool = False) -> dict[str, Any]:
     """Train; returns {"best": metrics, "last_epoch", "out_dir", "best_path", "last_path", "weights_checksum", ...}.
 
     `dataset` (a sequence of Sample-like items) replaces `config.data`; `resume=True`
-    continues from `out_dir/last.pt`, a path continues from that checkpoint.
+    continues from `out_dir/last.pt`, a path continues from that checkpoint. An `out_dir`
+    holding a previous run (`RUN_FILES`) is refused unless `resume` or `overwrite` (its files
+    are then replaced epoch by epoch; caches are kept). A resumed run that had already trained
+    every epoch trains nothing and returns `"finished_before": True`.
     """
     import torch
 
@@ -152,6 +170,7 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
         device = f"cuda:{dist.local_rank}"
     torch.manual_seed(cfg.seed)
     out = cfg.out_path
+    check_previous_run(out, resume, overwrite)
     out.mkdir(parents=True, exist_ok=True)
     source = _open_source(cfg, dataset)
     if len(source) == 0:
@@ -284,6 +303,7 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
                 print(f"depthkit train: epoch {epoch + 1}/{cfg.epochs} {shown} ({row['epoch_seconds']:.0f} s)", file=sys.stderr)
         barrier(dist)
         last_epoch_seconds = time.perf_counter() - t0  # training + validation + writing
+    result["finished_before"] = bool(resume) and start_epoch >= cfg.epochs
     result.update({"last_epoch": epoch + 1 if cfg.epochs > start_epoch else start_epoch, "rows": log.rows,
                    "weights_checksum": weights_checksum(model), "world_size": dist.world_size, "rank": dist.rank})
     result.setdefault("best", next((r for r in log.rows if r.get(f"val_{cfg.val_metric}", r["train_loss"]) == best), None) if log.rows else None)

@@ -36,12 +36,20 @@ def test_run_draws_lidar_samples_from_gt(tmp_path, plane_frame, linear_pipeline)
     (["--sampler", "lidar", "--beams", "0"], 2, ["--beams", "positive number of LiDAR beams, got 0"]),
     (["--depth-png-scale", "0"], 2, ["--depth-png-scale", "positive number"]),
     (["--beams", "8"], 2, ["--beams: only applies to --sampler lidar"]),
-    (["--sampler", "keypoints"], 2, ["--sampler keypoints: needs --gt"]),
+    (["--sampler", "keypoints"], 2, ["--sparse", "and --sampler keypoints both set the sparse input"]),
     (["--elevation", "5,-5", "--sampler", "lidar"], 2, ["--elevation", "LOW < HIGH"]),
 ])
 def test_run_bad_sampler_and_output_options(tmp_path, plane_frame, linear_pipeline, extra, code, needles) -> None:
     out = tmp_path / "out"
     assert_one_line_error(invoke(run_args(linear_pipeline, plane_frame, out) + extra), code, *needles)
+    assert not out.exists()
+
+
+def test_drawn_sampler_needs_ground_truth(tmp_path, plane_frame, linear_pipeline) -> None:
+    out = tmp_path / "out"
+    args = ["run", str(linear_pipeline), "--rgb", str(plane_frame["rgb"]),
+            "--intrinsics", str(plane_frame["intrinsics"]), "--sampler", "keypoints", "--out", str(out)]
+    assert_one_line_error(invoke(args), 2, "--sampler keypoints: needs --gt")
     assert not out.exists()
 
 

@@ -125,14 +125,19 @@ def test_refuses_out_holding_an_input(tmp_path) -> None:
     check_output_folder(frame / "out", inputs=[rgb])  # a folder below the inputs is fine
 
 
-def test_refuses_out_inside_or_around_an_input_tree(tmp_path) -> None:
+def test_out_inside_an_input_tree_must_be_new_or_depthkit_s(tmp_path) -> None:
+    """The rule of `run` for an input's folder holds for a dataset too: inside is fine, being or holding it is not;
+    inside a dataset a folder with other files may be the dataset's own, so --overwrite does not replace it."""
     data = tmp_path / "data"
-    data.mkdir()
-    with pytest.raises(UsageError, match="lies inside the input folder"):
-        check_output_folder(data / "results", trees=[data])
-    with pytest.raises(UsageError, match="would replace the input folder"):
-        check_output_folder(tmp_path, trees=[data])
+    (data / "rgb").mkdir(parents=True)
+    (data / "rgb" / "0001.png").write_bytes(b"png")
+    check_output_folder(data / "results", trees=[data])
     check_output_folder(tmp_path / "results", trees=[data])
+    for out in (data, tmp_path):
+        with pytest.raises(UsageError, match="would replace the input folder"):
+            check_output_folder(out, trees=[data], overwrite=True)
+    with pytest.raises(UsageError, match="lies inside the input folder .* even --overwrite"):
+        check_output_folder(data / "rgb", trees=[data], overwrite=True)
 
 
 def test_refuses_the_current_folder_and_home_even_with_overwrite(tmp_path, monkeypatch) -> None:

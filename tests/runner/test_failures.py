@@ -123,8 +123,11 @@ def test_rerun_replaces_the_folder_whole_and_refuses_foreign_folders(small_nyu, 
     refused = invoke(args[:-1] + [str(foreign)])
     assert refused.exit_code == 2 and "--overwrite" in one_line(refused.stderr)
     assert (foreign / "notes.txt").read_text() == "keep me" and len(list(foreign.iterdir())) == 1
-    inside = invoke(args[:-1] + [str(small_nyu / "out")])
-    assert inside.exit_code == 2 and "input" in one_line(inside.stderr) and not (small_nyu / "out").exists()
+    own = invoke(args[:-1] + [str(small_nyu / "rgb"), "--overwrite"])  # inside the dataset: its own folder stays
+    assert own.exit_code == 2 and "even --overwrite" in one_line(own.stderr)
+    assert (small_nyu / "rgb" / "0009.png").is_file()
+    inside = invoke(args[:-1] + [str(small_nyu / "out"), "--limit", "1"])  # a new folder inside it: as run allows
+    assert inside.exit_code == 0 and (small_nyu / "out" / "0001" / "depth.png").is_file()
 
 
 @pytest.mark.parametrize("jobs", ["0", "-2", "many", "1.5"])
