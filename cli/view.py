@@ -39,7 +39,7 @@ def check_save_target(save: str) -> None:
 def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool, size: str) -> None:
     """Look at the output folder OUT (written by depthkit run or batch)."""
     from depthkit.errors import UsageError
-    from depthkit.viewer import folder_geometries, folder_summary, has_display, write_preview
+    from depthkit.viewer import folder_geometries, folder_summary, frame_folders, has_display, write_preview
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
     try:
@@ -48,8 +48,6 @@ def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool
         raise UsageError(f"--size: expected WxH in pixels (e.g. 400x300), got {size!r}") from None
     if not (16 <= width <= 4096 and 16 <= height <= 4096):
         raise UsageError(f"--size: each side must be 16..4096 pixels, got {size!r}")
-    from depthkit.viewer import frame_folders
-
     if save is not None:
         check_save_target(save)
     names = [name for name, _ in folder_geometries(out)]  # checks the folder first, in one line

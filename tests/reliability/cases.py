@@ -1,11 +1,14 @@
 """Bad inputs through the real command line, one subprocess each (see test_bad_inputs.py).
 
-Every case runs in its own folder holding a small frame (`in/`), a pipeline file, and the
-output of an earlier successful run (`out/`, a depthkit folder with a manifest). A case's
-`setup` writes its bad file into `in/`, its `args` build the command after `depthkit`.
-The test asserts the exit code, exactly one stderr line starting `depthkit: error:` that
-contains `needle`, no traceback, and that every byte under the case folder (inputs, the
-earlier output, everything beside them) is unchanged.
+Every case runs in its own folder holding a small frame (`in/`), a pipeline file, a tiny
+dataset folder with a training config (`in/data/`, `in/t.yaml`), and the output of an
+earlier successful run (`out/`, a depthkit folder with a manifest). A case's `setup`
+writes its bad file into `in/`, its `prelude` (optional) runs an earlier depthkit command
+with the same interpreter (a previous training run, a batch), its `args` build the
+command after `depthkit`. The test asserts the exit code, exactly one stderr line
+starting `depthkit: error:` that contains `needle`, no traceback, and that every byte
+under the case folder (inputs, the earlier outputs, everything beside them) is unchanged
+by the command.
 
 Run as a script to print the Markdown table "before → now" of the issue note, e.g.
     python tests/reliability/cases.py --before /path/to/old/venv/bin/python --json out/cases.json
@@ -70,6 +73,8 @@ def write_frame(folder: Path) -> None:
     (folder / "k.json").write_text(json.dumps({"fx": 40.0, "fy": 40.0, "cx": W / 2 - 0.5, "cy": H / 2 - 0.5,
                                                "width": W, "height": H}))
     (folder / "linear.yaml").write_text(LINEAR)
+    write_dataset(folder / "data")
+    (folder / "t.yaml").write_text(TRAIN_CONFIG)
     (folder / "mesh.yaml").write_text(
         "- {stage: segment, plugin: labels}\n- {stage: predict, plugin: linear}\n- {type: project.pinhole}\n"
         "- {stage: triangulate, plugin: grid}\n- {stage: deform, plugin: smd, params: {iterations: 2}}\n"
@@ -88,16 +93,39 @@ def run_args(env: Env, pipeline: str | None = None, out: str | None = None, **ov
 
 
 def tree_hash(root: Path) -> dict[str, str]:
-    """{relative path: sha256 or '/'} of everything under `root`, hidden entries included."""
+    """{relative path: sha256, '/' or 'link:TARGET'} of everything under `root`, hidden entries included."""
     out: dict[str, str] = {}
     for dirpath, dirnames, filenames in os.walk(root):
         for name in dirnames:
             out[os.path.relpath(os.path.join(dirpath, name), root)] = "/"
         for name in filenames:
             p = os.path.join(dirpath, name)
+            if os.path.islink(p):
+                out[os.path.relpath(p, root)] = "link:" + os.readlink(p)
+                continue
             with open(p, "rb") as fh:
                 out[os.path.relpath(p, root)] = hashlib.sha256(fh.read()).hexdigest()
     return out
+
+
+def write_dataset(folder: Path, frames: int = 4) -> None:
+    """A frame-folder dataset (rgb/, depth/ in mm, intrinsics.json; no sparse input of its own) of tilted planes."""
+    from depthkit.io.images import write_depth_png, write_png
+
+    (folder / "rgb").mkdir(parents=True, exist_ok=True)
+    (folder / "depth").mkdir(exist_ok=True)
+    v, u = np.mgrid[0:H, 0:W]
+    for i in range(frames):
+        write_png(folder / "rgb" / f"{i:04d}.png", np.dstack([u * 5 % 256, v * 7 % 256, np.full_like(u, 40 * i)]).astype(np.uint8))
+        write_depth_png(folder / "depth" / f"{i:04d}.png", (2.0 + 0.01 * u + 0.005 * v + 0.1 * i).astype(np.float32))
+    (folder / "intrinsics.json").write_text(json.dumps({"fx": 40.0, "fy": 40.0, "cx": W / 2 - 0.5, "cy": H / 2 - 0.5,
+                                                        "width": W, "height": H, "depth_scale": 1000}))
+
+
+#: A training run of a few seconds on `in/data` (one batch, no validation); `data` is relative to the config.
+TRAIN_CONFIG = ("data: data\nmodel: {name: ednet, base_width: 4}\nloss: l1\nedges: null\ncrop: [32, 24]\nbatch_size: 2\n"
+                "epochs: 1\nmax_batches: 1\nval_fraction: 0.0\nprogress: false\ndevice: cpu\nsamples: 20\n"
+                "val_samples: 20\naugment: false\n")
 
 
 # -- helpers that write bad files ----------------------------------------------------------
@@ -214,6 +242,10 @@ class Case:
     what: str = ""  # for the table: the bad input in words
     cwd: str = "in"  # where the command runs, relative to the case folder ("" = the case folder itself)
     teardown: Callable[[Env], None] | None = field(default=None, repr=False)
+    #: an earlier depthkit command (run by the same interpreter, in `cwd`, before the case folder is hashed)
+    prelude: Callable[[Env], list[str]] | None = field(default=None, repr=False)
+    #: accepted cases: the command must leave every byte under the case folder as it was
+    unchanged: bool = False
 
 
 def R(**kw) -> Callable[[Env], list[str]]:
@@ -267,9 +299,9 @@ CASES: list[Case] = [
     Case("png-zero", R(sparse="@z.png"), 1, "no sparse depth samples", png("z.png", np.zeros((H, W), np.uint16)), "sparse PNG all zero"),
     Case("png-rgb", R(sparse="@c.png"), 1, "single-channel", png("c.png", np.zeros((H, W, 3), np.uint8)), "sparse PNG colour"),
     Case("scale-tiny", R(sparse="@sparse.png", sparse_scale="1e-30"), 1, "--max-depth", what="--sparse-scale 1e-30"),
-    Case("scale-zero", R(sparse="@sparse.png", sparse_scale="0"), 1, "positive", what="--sparse-scale 0"),
-    Case("scale-word", R(sparse="@sparse.png", sparse_scale="metres"), 1, "depth scale", what="--sparse-scale metres"),
-    Case("scale-nan", R(sparse="@sparse.png", sparse_scale="nan"), 1, "positive", what="--sparse-scale nan"),
+    Case("scale-zero", R(sparse="@sparse.png", sparse_scale="0"), 2, "positive", what="--sparse-scale 0"),
+    Case("scale-word", R(sparse="@sparse.png", sparse_scale="metres"), 2, "--sparse-scale: expected a depth scale", what="--sparse-scale metres"),
+    Case("scale-nan", R(sparse="@sparse.png", sparse_scale="nan"), 2, "positive", what="--sparse-scale nan"),
     Case("npy-nan", R(sparse="@bad.npy"), 1, "NaN", npy("bad.npy", sparse_depths(np.nan)), ".npy with NaN"),
     Case("npy-negative", R(sparse="@bad.npy"), 1, "negative", npy("bad.npy", sparse_depths(-1.0)), ".npy with a negative depth"),
     Case("npy-3d", R(sparse="@bad.npy"), 1, "H×W", npy("bad.npy", np.ones((H, W, 2), np.float32)), ".npy of shape HxWx2"),
@@ -374,7 +406,7 @@ def nonutf8_out_and_inputs(env: Env) -> None:
 
 
 def _out_is(expected_absent: tuple[str, ...] = (), expected_present: tuple[str, ...] = ("depth.png",), out=None):
-    def check(env: Env) -> None:
+    def check(env: Env, result: Result | None = None) -> None:
         from depthkit.io.manifest import changed_files, read_manifest
 
         folder = env.out if out is None else out(env)
@@ -387,8 +419,9 @@ def _out_is(expected_absent: tuple[str, ...] = (), expected_present: tuple[str, 
 
 
 #: Inputs the issue found refused, crashing or harmful that are now accepted and run: exit 0, the
-#: output complete (its manifest verifies), the inputs unchanged, no staging folder left.
-GOOD_CASES: list[tuple[Case, Callable[[Env], None]]] = [
+#: output complete (its manifest verifies), the inputs unchanged, no staging folder left. The check
+#: gets the case folder and the command's `Result`.
+GOOD_CASES: list[tuple[Case, Callable[..., None]]] = [
     (Case("ok-csv-bom", R(sparse=S), 0, "", text("bad.csv", b"\xef\xbb\xbfu,v,depth\r\n5,5,2.0\r\n20,10,2.5\r\n30,25,2.4\r\n"),
           "CSV with a UTF-8 BOM"), _out_is()),
     (Case("ok-duplicates", R(sparse=S), 0, "averaged", text("bad.csv", "u,v,depth\n5,5,2.0\n5.2,4.9,2.2\n20,10,2.5\n30,25,2.4\n"),
@@ -405,6 +438,13 @@ GOOD_CASES: list[tuple[Case, Callable[[Env], None]]] = [
 ]
 
 
+def every_case() -> tuple[list[Case], list[tuple[Case, Callable[..., None]]]]:
+    """(refused cases, accepted cases) of both rounds: these and `cases_cli`'s (issue 23's CLI half)."""
+    from cases_cli import CLI_CASES, CLI_GOOD_CASES
+
+    return CASES + CLI_CASES, GOOD_CASES + CLI_GOOD_CASES
+
+
 def prepare(root: Path, template: Path, case: Case) -> Env:
     """Copy the template (frame + earlier output) to `root` and apply the case's setup."""
     shutil.copytree(template, root, symlinks=True)
@@ -415,13 +455,19 @@ def prepare(root: Path, template: Path, case: Case) -> Env:
 
 
 def make_template(root: Path, python: str = sys.executable) -> Path:
-    """in/ with the frame, out/ with a real earlier run of the mesh pipeline (a depthkit folder)."""
+    """in/ with the frame, the dataset and the training config; real earlier runs: out/ of the mesh pipeline
+    (a depthkit folder), runs/t/ of the training config (one epoch), b/ of a two-frame batch of in/data."""
     write_frame(root / "in")
-    done = subprocess.run([python, "-m", "depthkit.cli.main", "-q", *run_args(Env(root), str(root / "in" / "mesh.yaml"),
-                                                                              labels=str(root / "in" / "labels.png"))],
-                          capture_output=True, env=child_env(), timeout=120)
-    if done.returncode != 0:
-        raise RuntimeError(f"the template run failed: {done.stderr.decode(errors='replace')[-2000:]}")
+    env = Env(root)
+    earlier = [run_args(env, str(root / "in" / "mesh.yaml"), labels=str(root / "in" / "labels.png")),
+               ["train", env.p("t.yaml"), "--out", str(root / "runs" / "t")],
+               ["batch", env.p("linear.yaml"), "--dataset", env.p("data"), "--samples", "20", "--limit", "2", "--no-meshes",
+                "--out", str(root / "b")]]
+    for args in earlier:
+        done = subprocess.run([python, "-m", "depthkit.cli.main", "-q", *args], capture_output=True, env=child_env(),
+                              timeout=120, cwd=root)
+        if done.returncode != 0:
+            raise RuntimeError(f"the template run {args[0]} failed: {done.stderr.decode(errors='replace')[-2000:]}")
     return root
 
 
@@ -439,6 +485,7 @@ class Result:
     stdout: str
     changed: list[str]
     seconds: float
+    prelude_failed: bool = False
 
     @property
     def lines(self) -> list[str]:
@@ -448,9 +495,14 @@ class Result:
 def run_case(case: Case, env: Env, python: str = sys.executable, timeout: float = 60) -> Result:
     import time
 
+    cwd = env.root / case.cwd
+    if case.prelude is not None:
+        done = subprocess.run([python, "-m", "depthkit.cli.main", "-q", *case.prelude(env)], capture_output=True, cwd=cwd,
+                              env=child_env(), timeout=timeout)
+        if done.returncode != 0:
+            return Result(done.returncode, "prelude failed: " + done.stderr.decode("utf-8", "replace"), "", [], 0.0, True)
     before = tree_hash(env.root)
     t0 = time.perf_counter()
-    cwd = env.root / case.cwd
     try:
         done = subprocess.run([python, "-m", "depthkit.cli.main", *case.args(env)], capture_output=True, cwd=cwd,
                               env=child_env(), timeout=timeout)
@@ -469,6 +521,8 @@ def describe(r: Result, timeout: float) -> str:
     """A table cell: exit code, stderr lines, traceback, what changed on disk."""
     if r.code is None:
         return f"still running after {timeout:.0f} s (killed)"
+    if r.prelude_failed:
+        return f"the earlier command failed (exit {r.code})"
     code = {-11: "SIGSEGV (139)", -6: "SIGABRT (134)"}.get(r.code, str(r.code))
     bits = [f"exit {code}", f"{len(r.lines)} stderr line{'s' if len(r.lines) != 1 else ''}"]
     if "Traceback" in r.stderr:
@@ -489,10 +543,13 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--json", help="write the results here")
     a = ap.parse_args()
+    from cases_cli import API_CASES, describe_api, run_api
+
     pythons = {"now": sys.executable}
     if a.before:
         pythons = {"before": a.before, **pythons}
-    every = CASES + [c for c, _ in GOOD_CASES]
+    refused, accepted = every_case()
+    every = refused + [c for c, _ in accepted]
     rows: dict[str, dict[str, str]] = {c.id: {} for c in every}
     raw: dict[str, dict] = {c.id: {} for c in every}
     with tempfile.TemporaryDirectory() as tmp:
@@ -516,13 +573,21 @@ def main() -> None:
                     raw[case.id][label] = {"code": r.code, "lines": len(r.lines), "traceback": "Traceback" in r.stderr,
                                            "changed": r.changed[:10], "first_line": first, "seconds": round(r.seconds, 2)}
                     print(f"{label} {case.id}: {rows[case.id][label]}", file=sys.stderr)
+        for label, python in pythons.items():
+            for i, (cid, _what, statement, _) in enumerate(API_CASES):
+                env = prepare(Path(tmp) / f"{label}-api-{i}", template, Case(cid, lambda e: [], 0))
+                r = run_api(statement, env, python, a.timeout)
+                rows[cid] = {**rows.get(cid, {}), label: describe_api(r), label + "_line": r.stdout.strip()[-300:]}
+                raw.setdefault(cid, {})[label] = {"code": r.code, "stdout": r.stdout[-300:], "changed": r.changed[:10]}
+                print(f"{label} {cid}: {rows[cid][label]}", file=sys.stderr)
     cols = list(pythons)
-    print("| case | bad input | " + " | ".join(cols) + " | message now |")
-    print("|---|---|" + "---|" * len(cols) + "---|")
-    for case in every:
-        cells = [rows[case.id].get(c, "") for c in cols]
-        msg = rows[case.id].get("now_line", "").replace("|", "\\|")
-        print(f"| {case.id} | {case.what or case.id} | " + " | ".join(cells) + f" | {msg} |")
+    said = [c for c in cols if c != "now"] + ["now"]
+    print("| case | bad input | " + " | ".join(cols) + " | " + " | ".join(f"message {c}" for c in said) + " |")
+    print("|---|---|" + "---|" * (len(cols) + len(said)))
+    whats = [(c.id, c.what or c.id) for c in every] + [(cid, f"API: {what}") for cid, what, _, _ in API_CASES]
+    for cid, what in whats:
+        cells = [rows[cid].get(c, "") for c in cols] + [rows[cid].get(c + "_line", "").replace("|", "\\|") for c in said]
+        print(f"| {cid} | {what} | " + " | ".join(cells) + " |")
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(raw, indent=1) + "\n")

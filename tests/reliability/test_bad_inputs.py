@@ -13,8 +13,10 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
-from cases import CASES, GOOD_CASES, Env, Result, make_template, prepare, run_args, run_case, tree_hash
+from cases import Case, Env, Result, every_case, make_template, prepare, run_args, run_case, tree_hash
+from cases_cli import API_CASES, run_api
 
+CASES, GOOD_CASES = every_case()
 BY_ID = {c.id: c for c in CASES}
 pytestmark = pytest.mark.slow  # ~110 subprocesses: about 30 CPU-seconds in all
 
@@ -78,7 +80,17 @@ def test_now_accepted(accepted, case, check) -> None:
     assert "Traceback" not in r.stderr and case.needle in r.stderr, r.stderr
     assert tree_hash(env.inp) == inputs
     assert not [p for p in tree_hash(env.root) if ".depthkit-staging-" in p or ".depthkit-old-" in p]
-    check(env)
+    if case.unchanged:
+        assert r.changed == [], f"changed on disk: {r.changed[:8]}"
+    check(env, r)
+
+
+@pytest.mark.parametrize("statement,needle", [(s, n) for _, _, s, n in API_CASES], ids=[c for c, *_ in API_CASES])
+def test_api_call_is_one_usage_error(template, tmp_path, statement: str, needle: str) -> None:
+    """The Python API in a real interpreter: one UsageError naming what was expected; no file changes."""
+    r = run_api(statement, prepare(tmp_path / "case", template, Case("api", lambda e: [], 0)))
+    assert r.code == 3 and r.stdout.startswith("UsageError: ") and needle in r.stdout, r.stdout + r.stderr[-2000:]
+    assert len(r.stdout.strip().splitlines()) == 1 and "Traceback" not in r.stderr and r.changed == [], r.changed
 
 
 def test_error_path_does_not_import_open3d_or_torch(template, tmp_path) -> None:
