@@ -22,6 +22,7 @@ from depthkit.cli.options import (
     set_option,
     simplify_settings,
 )
+from depthkit.cli.sources import check_source_sampling, open_source_dataset, sparse_source_options
 
 _dataset = click.option("--dataset", required=True, type=click.Path(path_type=str),
                         help="Dataset folder (NYU-style, Open3D, TUM, Ma .h5, KITTI val_selection_cropped or the official trees) or .h5 file.")
@@ -116,15 +117,15 @@ def _report_failures(failed: list[str], total: int, out_dir: str) -> None:
 @run_options
 @click.option("--save-images", is_flag=True, help="Also write each frame's depth, error and RGB+depth overlay PNGs to --out/frames/<frame>/.")
 @output_options(point_clouds=False)
+@sparse_source_options()
 @click.pass_context
 @reports_errors
 @says_what_stays
 def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevation, detector, protocol, limit,
                      overrides, out_dir, jobs, backend, ray_address, on_error, resume, overwrite, save_images,
-                     depth_png_scale, color_max) -> None:
+                     depth_png_scale, color_max, **source) -> None:
     """Run PIPELINE over --dataset; write per_frame.csv, summary.md, cdf.png and summary.json to --out."""
     from depthkit.cli.run import load_pipeline
-    from depthkit.datasets import open_dataset
     from depthkit.datasets.base import check_sampler_input
     from depthkit.evaluation import markdown_table, run_evaluation
 
@@ -132,10 +133,11 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
     n_jobs = _jobs(jobs)
     _check_backend(backend, ray_address)
     pipe = load_pipeline(pipeline, overrides)
-    ds = open_dataset(Path(dataset).absolute(), protocol=protocol, limit=limit)
+    ds = open_source_dataset(dataset, protocol=protocol, limit=limit, **source)
     if samples is None and (sampler or "random") in ("random", "keypoints"):
         samples = 200
     sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed)
+    check_source_sampling(ds, sampling)
     check_sampler_input(ds, sampling)
     outputs = output_settings(depth_png_scale, color_max)
     outputs.pop("point_clouds")
@@ -166,15 +168,16 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
 @run_options
 @click.option("--write-from", type=click.Choice(["workers", "driver"]), default="workers", show_default=True,
               help="Who writes the frame folders: the workers (--out on a shared filesystem) or the driver (workers send the files back).")
+@sparse_source_options()
 @click.pass_context
 @reports_errors
 @says_what_stays
 def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevation, detector, protocol, limit,
                   overrides, out_dir, no_meshes, simplify_ratio, target_faces, min_piece_faces, depth_png_scale,
-                  color_max, point_clouds, jobs, backend, ray_address, on_error, resume, overwrite, write_from) -> None:
+                  color_max, point_clouds, jobs, backend, ray_address, on_error, resume, overwrite, write_from,
+                  **source) -> None:
     """Run PIPELINE on every frame of --dataset; each frame's outputs go to --out/<frame>/."""
     from depthkit.cli.run import load_pipeline
-    from depthkit.datasets import open_dataset
     from depthkit.datasets.base import check_sampler_input
     from depthkit.runner.batch import run_batch
 
@@ -183,10 +186,11 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
     _check_backend(backend, ray_address)
     simplify = simplify_settings(simplify_ratio, target_faces, min_piece_faces)
     pipe = load_pipeline(pipeline, overrides)
-    ds = open_dataset(Path(dataset).absolute(), protocol=protocol, limit=limit)
+    ds = open_source_dataset(dataset, protocol=protocol, limit=limit, **source)
     if samples is None and sampler in ("random", "keypoints"):
         samples = 200
     sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed)
+    check_source_sampling(ds, sampling)
     check_sampler_input(ds, sampling)
     outputs = output_settings(depth_png_scale, color_max, point_clouds)
     summary, _ = run_batch(

@@ -8,6 +8,7 @@ import click
 from depthkit.cli.errors import reports_errors
 from depthkit.cli.evaluate import _check_backend, _jobs, _run
 from depthkit.cli.options import out_option, sampler_options, sampling_settings, set_option
+from depthkit.cli.sources import check_source_sampling, open_source_dataset, sparse_source_options
 
 
 @click.command("fuse")
@@ -40,14 +41,14 @@ from depthkit.cli.options import out_option, sampler_options, sampling_settings,
 @click.option("--overwrite", is_flag=True, help="Replace a non-empty --out that depthkit did not write.")
 @set_option
 @out_option
+@sparse_source_options(poses=False)
 @click.pass_context
 @reports_errors
 def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_closure, sampler, beams, elevation,
                  detector, samples, seed, scene, limit, intrinsics, max_blocks, max_angle, min_views, no_objects, jobs, backend,
-                 ray_address, overwrite, overrides, out_dir) -> None:
+                 ray_address, overwrite, overrides, out_dir, **source) -> None:
     """Complete every K-th frame of --dataset with PIPELINE and fuse them: scene.ply, objects/, trajectory.txt, metrics.json."""
     from depthkit.cli.run import load_pipeline
-    from depthkit.datasets import open_dataset
     from depthkit.errors import UsageError
     from depthkit.fusion import FusionSettings, fuse
     from depthkit.fusion.odometry import OdometrySettings
@@ -64,7 +65,10 @@ def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_cl
     n_jobs = _jobs(jobs)
     _check_backend(backend, ray_address)
     pipe = load_pipeline(pipeline, overrides)
-    ds = open_dataset(Path(dataset).absolute(), limit=None if scene else limit, intrinsics=intrinsics)
+    if source.get("sparse_map") and poses not in ("dataset", "estimate"):
+        source["map_poses"], poses = poses, "dataset"  # the map's trajectory, scaled with the map
+    ds = open_source_dataset(dataset, limit=None if scene else limit, intrinsics=intrinsics, **source)
+    check_source_sampling(ds, sampling)
     if scene is not None:
         ds = ds.by_scene([scene])
         if len(ds) == 0:

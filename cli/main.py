@@ -30,6 +30,7 @@ COMMANDS: dict[str, str] = {
     "fuse": "depthkit.cli.fuse:fuse_command",
     "pipelines": "depthkit.cli.pipelines:pipelines_group",
     "view": "depthkit.cli.view:view_command",
+    "sfm": "depthkit.cli.sfm:sfm_command",
 }
 HELP = {
     "run": "Run a pipeline file on one frame and write depth maps, PLYs and metrics.",
@@ -42,6 +43,7 @@ HELP = {
     "fuse": "Complete a sequence (every K-th frame) and fuse it: one scene PLY, per-object PLYs, trajectory.",
     "pipelines": "List the shipped pipelines (usable by name: depthkit run nyu ...).",
     "view": "Look at an output folder: an Open3D window, or preview.png without a display.",
+    "sfm": "Structure from motion (pycolmap, CPU): photos or video frames -> a COLMAP sparse model.",
 }
 
 

@@ -48,6 +48,8 @@ def frame_record(frame: Any, keep_errors: bool = True) -> dict[str, Any]:
     if is_kitti(frame):
         row["kitti"] = kitti_metrics(pred, frame.gt)
     record: dict[str, Any] = {"row": row, "sums": sums}
+    if "scale" in frame.aux:  # a sparse model's units (depthkit.scale)
+        record["scale"] = frame.aux["scale"]
     if keep_errors:
         e = absolute_errors(pred, frame.gt)
         q = np.quantile(e.astype(np.float64), np.linspace(0.0, 1.0, QUANTILES))

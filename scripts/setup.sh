@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Set up depthkit on a fresh Debian/Ubuntu machine: the system libraries Open3D
 # needs, a virtual environment in .venv, and depthkit installed editable with its
-# test dependencies and the Ray extra. Safe to run again.
+# test dependencies and the Ray and COLMAP (pycolmap) extras. Safe to run again.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -25,5 +25,5 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install -q --upgrade pip
 # torch is pinned to the CPU build 2.13.0 in pyproject.toml (a looser pin pulls a multi-GB CUDA build)
-.venv/bin/python -m pip install -q -e '.[test,ray]'   # ray: the optional --backend ray extra, installed so CI tests it
+.venv/bin/python -m pip install -q -e '.[test,ray,colmap]'   # ray, colmap: the optional extras, installed so CI tests them
 .venv/bin/python -c "import open3d, torch, depthkit; print(f'setup: depthkit {depthkit.__version__}, open3d {open3d.__version__}, torch {torch.__version__}')" >&2

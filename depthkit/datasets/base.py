@@ -59,6 +59,12 @@ class Sample:
     `dataset` the kind of dataset ("nyu", "kitti", "tum", "open3d", "folder", …);
     `depth_png_scale` its depth-PNG convention (stored value / scale = metres),
     which outputs reuse.
+
+    `sparse_hints` are per-sample reliability hints of the given `sparse` input, each an H×W
+    float32 array (0 where there is no sample), from a COLMAP model (`depthkit.datasets.colmap`):
+    `track_length` (number of images that observe the sample's 3-D point) and
+    `reprojection_error` (that point's mean reprojection error, pixels). `scale` says which scale
+    the depths and pose are in (`depthkit.scale`: mode and factor), or None for a metric sensor.
     """
 
     name: str
@@ -74,6 +80,8 @@ class Sample:
     timestamp: float | None = None
     dataset: str = ""
     depth_png_scale: float | None = None
+    sparse_hints: dict[str, np.ndarray] = field(default_factory=dict)
+    scale: dict[str, Any] | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -96,7 +104,9 @@ class Sample:
         `frame.aux["gt_label_names"]`, the sampler settings to `frame.aux["sampling"]`,
         the dataset kind and its depth-PNG scale to `frame.aux["dataset"]` and
         `frame.aux["depth_png_scale"]`; `pose` and `timestamp` (when known) to
-        `frame.aux["pose"]` and `frame.aux["timestamp"]`.
+        `frame.aux["pose"]` and `frame.aux["timestamp"]`. When the samples are the dataset's own
+        ("dataset"), its `sparse_hints` go to `frame.aux["sparse_hints"]`, each masked to the
+        samples kept (0 elsewhere); `scale` goes to `frame.aux["scale"]`.
         """
         from depthkit.frame import Frame
         from depthkit.sampling import draw_samples, sampling_record
@@ -127,6 +137,12 @@ class Sample:
             frame.aux["dataset"] = self.dataset
         if self.depth_png_scale:
             frame.aux["depth_png_scale"] = float(self.depth_png_scale)
+        if sampler == "dataset" and self.sparse_hints:
+            kept = sparse > 0
+            frame.aux["sparse_hints"] = {k: np.where(kept, v, 0.0).astype(np.float32)
+                                         for k, v in self.sparse_hints.items()}
+        if self.scale is not None:
+            frame.aux["scale"] = dict(self.scale)
         return frame
 
 
@@ -137,12 +153,16 @@ class Dataset(Sequence):
     `load(record)` reads one `Sample` from disk.
     """
 
-    def __init__(self, root: str | Path, kind: str, records: Sequence[Any], load: Callable[[Any], Sample], protocol: str = "none"):
+    def __init__(self, root: str | Path, kind: str, records: Sequence[Any], load: Callable[[Any], Sample],
+                 protocol: str = "none", meta: dict[str, Any] | None = None):
         self.root = Path(root)
         self.kind = kind
         self.protocol = protocol
         self._records = list(records)
         self._load = load
+        #: What a reader wants recorded about the whole dataset (JSON data: e.g. a COLMAP model's scale,
+        #: its unregistered images); summary.json's `dataset` block and the resume key carry it.
+        self.meta: dict[str, Any] = dict(meta or {})
 
     def __len__(self) -> int:
         return len(self._records)
@@ -196,14 +216,17 @@ class Dataset(Sequence):
         import dataclasses
 
         rec = self._records[int(index)]
-        paths = [v for v in (getattr(rec, f.name) for f in dataclasses.fields(rec)) if isinstance(v, Path)] \
-            if dataclasses.is_dataclass(rec) else []
+        paths: list[Path] = []
+        while dataclasses.is_dataclass(rec):  # a wrapping record (e.g. a point map's) holds the reader's as `inner`
+            paths += [v for v in (getattr(rec, f.name) for f in dataclasses.fields(rec)) if isinstance(v, Path)]
+            rec = getattr(rec, "inner", None)
         meta = self.root / "intrinsics.json"
         return paths + ([meta] if self.root.is_dir() and meta.is_file() else [])
 
     def subset(self, indices) -> Dataset:
         """A dataset holding the frames at `indices` (in that order)."""
-        return Dataset(self.root, self.kind, [self._records[int(i)] for i in indices], self._load, self.protocol)
+        records = [self._records[int(i)] for i in indices]
+        return Dataset(self.root, self.kind, records, self._load, self.protocol, self.meta)
 
     def by_scene(self, scenes) -> Dataset:
         """The frames whose scene is in `scenes` (for scene-wise train/validation splits)."""
@@ -226,10 +249,21 @@ def check_sampler_input(dataset: Dataset, sampling: dict[str, Any]) -> None:
     """
     sampler = sampling.get("sampler") or "random"
     wants = sampler == "dataset" or (sampler == "random" and sampling.get("samples", 200) is None)
-    if wants and len(dataset) and dataset[0].sparse is None:
+    if wants and len(dataset) and first_sample(dataset).sparse is None:
         raise DataError(f"--sampler dataset: {dataset.root} has no sparse input of its own (expected velodyne_raw/ or "
                         "sparse/; batch uses it unless --samples is given); use --samples N or --sampler random, lidar "
                         "or keypoints")
+
+
+def first_sample(dataset: Dataset) -> Sample:
+    """The first frame that loads (one that fails is the runner's to record); the first error when none does."""
+    first: DataError | None = None
+    for i in range(len(dataset)):
+        try:
+            return dataset[i]
+        except DataError as err:
+            first = first or err
+    raise first if first is not None else DataError(f"{dataset.root}: the dataset holds no frames")
 
 
 def check_protocol(protocol: str) -> str:
@@ -252,12 +286,16 @@ def apply_limit(records: list, limit: int | None) -> list:
 LAYOUTS = (
     "rgb.txt + depth.txt (TUM RGB-D sequence), rgb/ and depth/ (NYU-style or generic frame folder), "
     "color/ and depth/ (Open3D), *.h5 files (Ma et al. NYU), "
-    "image/ or rgb/ + groundtruth/ (KITTI val_selection_cropped), data_depth_annotated/ (official KITTI trees)"
+    "image/ or rgb/ + groundtruth/ (KITTI val_selection_cropped), data_depth_annotated/ (official KITTI trees), "
+    "images/ + sparse/0/ (a COLMAP model)"
 )
 
 
 def detect_layout(path: Path) -> str:
-    """'tum', 'folder', 'open3d', 'kitti', 'kitti_tree' or 'nyu_h5' for a dataset path; DataError naming the folder otherwise."""
+    """'tum', 'folder', 'open3d', 'kitti', 'kitti_tree', 'nyu_h5' or 'colmap' for a dataset path.
+
+    A path that is none of them is a DataError naming the folder.
+    """
     if not path.exists():
         raise DataError(f"{path}: dataset folder not found")
     if path.is_file():
@@ -266,6 +304,10 @@ def detect_layout(path: Path) -> str:
         raise DataError(f"{path}: not a dataset: expected a folder ({LAYOUTS}) or one .h5 file")
     if (path / "rgb.txt").is_file() and (path / "depth.txt").is_file():
         return "tum"
+    from depthkit.datasets.colmap import is_colmap
+
+    if is_colmap(path):
+        return "colmap"
     has = {p.name for p in path.iterdir() if p.is_dir()}
     if ({"image", "rgb"} & has) and ({"groundtruth", "groundtruth_depth"} & has):
         return "kitti"
@@ -283,7 +325,7 @@ def detect_layout(path: Path) -> str:
 
 
 def open_dataset(path: str | Path, protocol: str = "auto", limit: int | None = None,
-                 intrinsics: Intrinsics | str | Path | None = None) -> Dataset:
+                 intrinsics: Intrinsics | str | Path | None = None, **colmap: Any) -> Dataset:
     """Open a dataset folder (or one .h5 file), detecting its layout; nothing is loaded yet.
 
     `protocol`: "auto" applies the Ma et al. NYU transform to 640×480 NYU frames
@@ -291,12 +333,21 @@ def open_dataset(path: str | Path, protocol: str = "auto", limit: int | None = N
     frame, "kitti" gives every frame KITTI's bottom-centre 1216×352 crop, "none"
     leaves images as stored. `limit` keeps the first N frames
     (sorted by name; in time order for a TUM sequence). `intrinsics` (an
-    `Intrinsics` or a JSON path) overrides a TUM sequence's published camera.
+    `Intrinsics` or a JSON path) overrides a TUM sequence's published camera. `colmap` keywords
+    (`gt`, `gt_scale`, `scale`, `all_points`, `splat_radius`) go to `depthkit.datasets.colmap.open_colmap`.
     """
     check_protocol(protocol)
     check_limit(limit)
     path = Path(path)
     layout = detect_layout(path)
+    if layout == "colmap":
+        from depthkit.datasets.colmap import open_colmap
+
+        if intrinsics is not None:
+            raise UsageError(f"intrinsics: {path} is a COLMAP model; its cameras give the intrinsics")
+        return open_colmap(path, protocol=protocol, limit=limit, **colmap)
+    if colmap:
+        raise UsageError(f"{', '.join(sorted(colmap))}: only apply to a COLMAP model; {path} is a {layout} dataset")
     if layout == "tum":
         from depthkit.datasets.tum import open_tum
 

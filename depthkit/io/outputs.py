@@ -241,6 +241,8 @@ def _write_all(frame: Frame, out: Path, meshes: bool, png_scale: float | None = 
     }
     if "sampling" in frame.aux:
         report["sampling"] = frame.aux["sampling"]
+    if "scale" in frame.aux:  # a sparse model's units (depthkit.scale)
+        report["scale"] = frame.aux["scale"]
     written.append(write_json(out / "metrics.json", _jsonable(report)))
     return written
 

@@ -33,7 +33,7 @@ def provenance(spec: RunSpec, report: RunReport) -> dict[str, Any]:
         "depthkit": __version__,
         "command": spec.task,
         "dataset": {"path": str(getattr(ds, "root", "")), "kind": getattr(ds, "kind", None),
-                    "protocol": getattr(ds, "protocol", None), "frames": len(ds)},
+                    "protocol": getattr(ds, "protocol", None), "frames": len(ds), **getattr(ds, "meta", {})},
         "pipeline": spec.pipeline,
         "sampling": spec.sampling,
         "backend": ex.get("backend"),
@@ -135,8 +135,10 @@ def available_fields(pipeline: Any, dataset: Any) -> tuple[str, ...]:
 
     A pipeline whose stages need a field the frames lack fails here, in one line, before any work.
     """
+    from depthkit.datasets.base import first_sample
+
     have = {"rgb", "sparse", "intrinsics", "gt"}
-    if getattr(dataset[0], "gt_labels", None) is not None:
+    if getattr(first_sample(dataset), "gt_labels", None) is not None:
         have.add("gt_labels")
     pipeline.build(have)
     return tuple(sorted(have))

@@ -90,6 +90,8 @@ class RunSpec:
             "sampling": self.sampling,
             "protocol": getattr(self.dataset, "protocol", None),
         }
+        if getattr(self.dataset, "meta", None):  # e.g. a COLMAP model's scale: other depths, other results
+            cfg["dataset"] = self.dataset.meta
         if self.task == "batch":
             cfg["meshes"] = self.meshes
             cfg["simplify"] = self.simplify

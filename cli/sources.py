@@ -1,0 +1,120 @@
+"""Options of a sparse model as input (a COLMAP model, a SLAM point map) for the commands that take --dataset.
+
+`sparse_source_options()` adds them; the command hands them (as `**source`) to
+`open_source_dataset`, which opens the dataset (`depthkit.open_dataset`) and wraps it with a point
+map when `--sparse-map` is given.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import click
+
+from depthkit.pointmap import SPLAT_RADIUS
+
+SOURCE_KEYS = ("gt", "gt_scale", "scale", "scale_from", "all_points", "sparse_map", "splat_radius", "map_poses")
+
+
+class GreedyScaleFrom(click.Option):
+    """`--scale-from gt` or `--scale-from poses FILE`: the word `poses` takes the next argument along."""
+
+    def add_to_parser(self, parser: Any, ctx: click.Context) -> None:
+        super().add_to_parser(parser, ctx)
+        for name in self.opts:
+            opt = parser._long_opt.get(name)  # noqa: SLF001 - click has no public hook for a two-token value
+            if opt is None:
+                continue
+            original = opt.process
+
+            def process(value: Any, state: Any, original: Callable = original) -> None:
+                if value == "poses" and state.rargs and not str(state.rargs[0]).startswith("--"):
+                    value = ("poses", state.rargs.pop(0))
+                original(value, state)
+
+            opt.process = process
+
+
+def sparse_source_options(poses: bool = True) -> Callable[[Callable], Callable]:
+    """--gt, --gt-scale, --scale, --scale-from, --all-points, --sparse-map, --splat-radius (and --poses for the map)."""
+
+    def decorate(fn: Callable) -> Callable:
+        opts = [
+            click.option("--gt", "gt", type=click.Path(file_okay=False, path_type=str), default=None,
+                         help="COLMAP model: folder of ground-truth depth images named as the images "
+                              "(default ROOT/depth/)."),
+            click.option("--gt-scale", default=None,
+                         help="COLMAP model: depth PNG scale of the ground truth (a number, or mm = 1000, "
+                              "tum = 5000)."),
+            click.option("--scale", "scale", type=float, default=None,
+                         help="Sparse model (COLMAP, point map): metres per model unit (default: model units)."),
+            click.option("--scale-from", "scale_from", cls=GreedyScaleFrom, type=click.UNPROCESSED, default=None,
+                         metavar="gt|poses FILE",
+                         help="Sparse model: scale from the ground truth at the samples (evaluation), or from a Sim(3) "
+                              "fit of the camera centres to a metric trajectory FILE."),
+            click.option("--all-points", is_flag=True,
+                         help="COLMAP model: samples from every model point that passes the visibility test, not only "
+                              "the image's own observations."),
+            click.option("--sparse-map", type=click.Path(dir_okay=False, path_type=str), default=None,
+                         help="A SLAM map: world point cloud (PLY) projected into every frame (with its trajectory)."),
+            click.option("--splat-radius", type=int, default=SPLAT_RADIUS, show_default=True,
+                         help="Point map / --all-points: z-buffer splat radius in pixels of the visibility test."),
+        ]
+        if poses:
+            opts.append(click.option("--poses", "map_poses", default=None, metavar="FILE|dataset",
+                                     help="With --sparse-map: the map's trajectory (TUM .txt, Open3D .log/.json, a "
+                                          "COLMAP model) or 'dataset' (the sequence's own poses)."))
+        for opt in reversed(opts):
+            fn = opt(fn)
+        return fn
+
+    return decorate
+
+
+def open_source_dataset(dataset: str, protocol: str = "auto", limit: int | None = None, intrinsics: str | None = None,
+                        gt: str | None = None, gt_scale: str | None = None, scale: float | None = None,
+                        scale_from: Any = None, all_points: bool = False, sparse_map: str | None = None,
+                        splat_radius: int = SPLAT_RADIUS, map_poses: str | None = None) -> Any:
+    """`depthkit.open_dataset` with the sparse-model options (one-line UsageErrors for misplaced ones)."""
+    from depthkit.datasets import open_dataset
+    from depthkit.errors import UsageError
+    from depthkit.scale import ScaleSpec
+
+    path = Path(dataset).absolute()
+    spec = ScaleSpec.parse(scale, scale_from)
+    if isinstance(splat_radius, bool) or not 0 <= splat_radius <= 64:
+        raise UsageError(f"--splat-radius: expected an integer number of pixels in 0..64, got {splat_radius!r}")
+    if map_poses is not None and sparse_map is None:
+        raise UsageError("--poses: gives the trajectory of a --sparse-map; no --sparse-map was given")
+    colmap: dict[str, Any] = {k: v for k, v in (("gt", gt), ("gt_scale", gt_scale)) if v is not None}
+    if all_points:
+        colmap["all_points"] = True
+        colmap["splat_radius"] = splat_radius
+    if sparse_map is None and spec.mode != "model":
+        colmap["scale"] = spec
+    from depthkit.datasets.base import detect_layout
+
+    is_colmap = detect_layout(path) == "colmap"
+    if not is_colmap and sparse_map is None and (colmap or spec.mode != "model"):
+        flags = [f"--{k.replace('_', '-')}" for k in colmap] or ["--scale"]
+        raise UsageError(f"{', '.join(flags)}: for a COLMAP model or a --sparse-map only; {path} is not a COLMAP model")
+    ds = open_dataset(path, protocol=protocol, limit=limit, intrinsics=intrinsics, **(colmap if is_colmap else {}))
+    if sparse_map is not None:
+        from depthkit.datasets.pointmap import with_point_map
+
+        ds = with_point_map(ds, sparse_map, map_poses or "dataset", spec, splat_radius)
+    return ds
+
+
+def check_source_sampling(ds: Any, sampling: dict[str, Any]) -> None:
+    """A sparse model without ground truth gives only its own samples: a hint instead of 'no valid pixels'."""
+    from depthkit.datasets.base import first_sample
+    from depthkit.errors import UsageError
+
+    if ds.kind != "colmap" and "sparse_source" not in ds.meta:
+        return
+    drawn = sampling.get("sampler") in (None, "random", "keypoints", "lidar") and sampling.get("samples") is not None
+    if drawn and not (first_sample(ds).gt > 0).any():
+        raise UsageError(f"--sampler {sampling.get('sampler') or 'random'}: {ds.root} has no ground-truth depth to "
+                         f"draw samples from; use --sampler dataset (the model's or map's points)")

@@ -1,0 +1,233 @@
+"""COLMAP sparse models: find one, read it (through pycolmap) into numpy, write one as text.
+
+A model folder holds `cameras`, `images` and `points3D`, each as `.bin` or `.txt`
+(COLMAP 4 adds `rigs` and `frames`; a model without them is read with one camera per
+image, as COLMAP does). COLMAP's layout puts it at `ROOT/sparse/0/` beside `ROOT/images/`.
+
+`read_model(folder)` turns a model into a `ColmapModel`: plain numpy arrays, so a dataset
+built on it is small and picklable and workers need no pycolmap object. Conventions:
+
+- COLMAP's image coordinates put the centre of the top-left pixel at (0.5, 0.5);
+  depthkit's (`depthkit.camera`) put it at (0, 0). `CameraInfo.params` are COLMAP's own;
+  `pinhole_intrinsics` converts (cx − 0.5, cy − 0.5).
+- `ImageInfo.cam_from_world` is COLMAP's world-to-camera 4×4 (x right, y down, z forward,
+  as depthkit's); its inverse is depthkit's camera-to-world pose.
+
+pycolmap is the optional extra `depthkit[colmap]`; without it `require_pycolmap` is a one-line
+UsageError with the install hint. `write_text_model` needs no pycolmap.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from depthkit.camera import Intrinsics
+from depthkit.errors import DataError, UsageError
+
+#: The three files of a model (each `.bin` or `.txt`).
+MODEL_FILES = ("cameras", "images", "points3D")
+#: Camera models that are a pinhole camera as they are.
+PINHOLE_MODELS = ("PINHOLE", "SIMPLE_PINHOLE")
+INSTALL_HINT = "pip install 'depthkit[colmap]'"
+
+
+def require_pycolmap(what: str = "reading a COLMAP model") -> Any:
+    """The pycolmap module, or a one-line UsageError (exit 2) naming the extra that installs it."""
+    try:
+        import pycolmap
+    except ImportError:
+        raise UsageError(f"{what} needs pycolmap, which is not installed: {INSTALL_HINT}") from None
+    return pycolmap
+
+
+@dataclass(frozen=True)
+class CameraInfo:
+    """One COLMAP camera: `model` name (e.g. "PINHOLE"), image size in pixels, COLMAP's `params`."""
+
+    id: int
+    model: str
+    width: int
+    height: int
+    params: tuple[float, ...]
+
+    @property
+    def is_pinhole(self) -> bool:
+        return self.model in PINHOLE_MODELS
+
+
+@dataclass
+class ImageInfo:
+    """One image of a model: `cam_from_world` 4×4 float64 (None when not registered), observed point ids."""
+
+    id: int
+    name: str
+    camera_id: int
+    cam_from_world: np.ndarray | None
+    point_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+
+    @property
+    def registered(self) -> bool:
+        return self.cam_from_world is not None
+
+
+@dataclass
+class ColmapModel:
+    """A sparse model as arrays: `xyz` N×3 float64 world points, `track_length` N int32 (images that
+    observe each point), `error` N float32 (mean reprojection error, pixels), `rgb` N×3 uint8, and the
+    COLMAP ids `point_ids` N int64 that `ImageInfo.point_ids` refer to."""
+
+    folder: Path
+    cameras: dict[int, CameraInfo]
+    images: list[ImageInfo]
+    point_ids: np.ndarray
+    xyz: np.ndarray
+    track_length: np.ndarray
+    error: np.ndarray
+    rgb: np.ndarray
+
+    def rows(self, ids: np.ndarray) -> np.ndarray:
+        """Row index in `xyz` of each COLMAP point id (ids must exist)."""
+        order = np.argsort(self.point_ids, kind="stable")
+        pos = np.searchsorted(self.point_ids[order], ids)
+        return order[np.clip(pos, 0, max(len(order) - 1, 0))]
+
+
+# -- locating a model ------------------------------------------------------------------------------
+def _has(folder: Path, stem: str) -> Path | None:
+    for suffix in (".bin", ".txt"):
+        p = folder / f"{stem}{suffix}"
+        if p.is_file():
+            return p
+    return None
+
+
+def is_model_folder(folder: Path) -> bool:
+    """True for a folder holding COLMAP `cameras` and `images` files (`.bin` or `.txt`)."""
+    return folder.is_dir() and _has(folder, "cameras") is not None and _has(folder, "images") is not None
+
+
+def model_folder(root: Path) -> Path | None:
+    """The model of a COLMAP layout: `root` itself, `root/sparse/0`, `root/sparse`, or None."""
+    for cand in (root, root / "sparse" / "0", root / "sparse"):
+        if is_model_folder(cand):
+            return cand
+    return None
+
+
+def image_folder(root: Path, model: Path) -> Path | None:
+    """The image folder of a layout: `images/` of the root (COLMAP's layout), else beside the model."""
+    for cand in (root / "images", model / "images", model.parent / "images", model.parent.parent / "images"):
+        if cand.is_dir():
+            return cand
+    return None
+
+
+def points_file(model: Path) -> Path:
+    """`points3D.bin` / `.txt` of a model folder, or a DataError naming the folder."""
+    found = _has(model, "points3D")
+    if found is None:
+        raise DataError(f"{model}: COLMAP model without points3D.bin or points3D.txt (the sparse points are the "
+                        f"samples; export the whole model)")
+    return found
+
+
+# -- reading ---------------------------------------------------------------------------------------
+def read_model(folder: str | Path) -> ColmapModel:
+    """Read a COLMAP model folder (binary or text) into a `ColmapModel`; one-line errors for bad input."""
+    folder = Path(folder)
+    points_file(folder)
+    pycolmap = require_pycolmap()
+    try:
+        rec = pycolmap.Reconstruction()
+        rec.read(str(folder))
+    except Exception as err:  # noqa: BLE001 - pycolmap raises RuntimeError/ValueError with a C++ message
+        text = str(err).strip().splitlines()[-1] if str(err).strip() else type(err).__name__
+        raise DataError(f"{folder}: cannot read the COLMAP model ({text[:200]})") from None
+    cameras = {int(cid): CameraInfo(int(cid), str(c.model_name), int(c.width), int(c.height),
+                                    tuple(float(p) for p in c.params)) for cid, c in rec.cameras.items()}
+    n = rec.num_points3D()
+    ids = np.zeros(n, np.int64)
+    xyz = np.zeros((n, 3), np.float64)
+    track = np.zeros(n, np.int32)
+    error = np.zeros(n, np.float32)
+    rgb = np.zeros((n, 3), np.uint8)
+    for i, (pid, p) in enumerate(sorted(rec.points3D.items())):
+        ids[i], xyz[i], track[i], error[i], rgb[i] = pid, p.xyz, p.track.length(), p.error, p.color
+    images = []
+    for iid, im in sorted(rec.images.items()):
+        pose = None
+        if im.has_pose:
+            pose = np.eye(4)
+            pose[:3, :] = np.asarray(im.cam_from_world().matrix(), dtype=np.float64)
+        obs = np.array([p.point3D_id for p in im.points2D if p.has_point3D()], dtype=np.int64)
+        images.append(ImageInfo(int(iid), str(im.name), int(im.camera_id), pose, obs))
+    return ColmapModel(folder, cameras, images, ids, xyz, track, error, rgb)
+
+
+def pinhole_intrinsics(camera: CameraInfo) -> Intrinsics:
+    """depthkit intrinsics of a PINHOLE / SIMPLE_PINHOLE camera (principal point moved by −0.5 px)."""
+    p = camera.params
+    if camera.model == "SIMPLE_PINHOLE":
+        fx = fy = p[0]
+        cx, cy = p[1], p[2]
+    elif camera.model == "PINHOLE":
+        fx, fy, cx, cy = p[:4]
+    else:
+        raise DataError(f"camera {camera.id}: model {camera.model} is not a pinhole camera")
+    return Intrinsics(float(fx), float(fy), float(cx) - 0.5, float(cy) - 0.5, camera.width, camera.height)
+
+
+# -- writing (text) ----------------------------------------------------------------------------------
+def write_text_model(folder: str | Path, cameras: Sequence[CameraInfo], images: Sequence[ImageInfo],
+                     xyz: np.ndarray, observations: Sequence[np.ndarray], error: np.ndarray | None = None,
+                     rgb: np.ndarray | None = None) -> Path:
+    """Write a COLMAP text model (cameras.txt, images.txt, points3D.txt) into `folder`.
+
+    `images[i].cam_from_world` is world-to-camera (4×4); `observations[i]` is a K×3 array of
+    (x, y, point index) in COLMAP's image coordinates (pixel centres at +0.5), the point index
+    a row of `xyz` (N×3 world points). Point ids are the row + 1; `error` (N, pixels) and `rgb`
+    (N×3 uint8) default to 0 and grey. Tracks are derived from the observations.
+    """
+    from depthkit.io.atomic import write_text_atomic
+    from depthkit.poses import matrix_to_quaternion
+
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+    error = np.zeros(len(xyz)) if error is None else np.asarray(error, dtype=np.float64)
+    rgb = np.full((len(xyz), 3), 128, np.uint8) if rgb is None else np.asarray(rgb, dtype=np.uint8)
+    lines = ["# Camera list with one line of data per camera:", "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]"]
+    lines += [f"{c.id} {c.model} {c.width} {c.height} " + " ".join(repr(float(p)) for p in c.params) for c in cameras]
+    write_text_atomic(out / "cameras.txt", "\n".join(lines) + "\n")
+    tracks: list[list[str]] = [[] for _ in range(len(xyz))]
+    lines = ["# Image list with two lines of data per image:",
+             "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME", "#   POINTS2D[] as (X, Y, POINT3D_ID)"]
+    for im, obs in zip(images, observations, strict=True):
+        m = np.asarray(im.cam_from_world, dtype=np.float64)
+        qx, qy, qz, qw = matrix_to_quaternion(m[:3, :3])
+        t = m[:3, 3]
+        pose = " ".join(repr(float(v)) for v in (qw, qx, qy, qz, *t))
+        lines.append(f"{im.id} {pose} {im.camera_id} {im.name}")
+        obs = np.asarray(obs, dtype=np.float64).reshape(-1, 3)
+        parts = []
+        for k, (x, y, row) in enumerate(obs):
+            r = int(row)
+            parts.append(f"{float(x)!r} {float(y)!r} {r + 1 if r >= 0 else -1}")
+            if r >= 0:
+                tracks[r].append(f"{im.id} {k}")
+        lines.append(" ".join(parts))
+    write_text_atomic(out / "images.txt", "\n".join(lines) + "\n")
+    lines = ["# 3D point list with one line of data per point:",
+             "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)"]
+    for i, p in enumerate(xyz):
+        if tracks[i]:
+            c = rgb[i]
+            x, y, z = (repr(float(v)) for v in p)
+            lines.append(f"{i + 1} {x} {y} {z} {int(c[0])} {int(c[1])} {int(c[2])} {float(error[i])!r} "
+                         + " ".join(tracks[i]))
+    write_text_atomic(out / "points3D.txt", "\n".join(lines) + "\n")
+    return out

@@ -1,0 +1,358 @@
+"""A COLMAP sparse model as a dataset: every registered image is a frame, its SfM points its samples.
+
+    ROOT/images/...            the images the model was made from (COLMAP's layout)
+    ROOT/sparse/0/             cameras, images, points3D (.bin or .txt); ROOT may also be the model folder itself
+    ROOT/depth/<stem>.png|npy  optional ground truth, paired with the images by file stem (or `gt=DIR`)
+    ROOT/depthkit-sfm.json     optional, written by `depthkit sfm`: time stamps, the depth PNG scale
+
+Each registered image becomes a `Sample`:
+- intrinsics from its camera: PINHOLE and SIMPLE_PINHOLE as they are (COLMAP's principal point
+  − 0.5 px, depthkit's pixel-centre convention); every other perspective model (SIMPLE_RADIAL,
+  OPENCV, fisheye models, …) is undistorted through pycolmap (`undistort_camera`: the pinhole
+  camera COLMAP's own undistorter makes, image and ground truth resampled onto it); a model that
+  cannot be (a spherical camera) is refused in one line;
+- `pose`: the inverse of COLMAP's `cam_from_world` (camera-to-world), in the chosen scale;
+- `sparse`: the z-depth of every 3-D point the image observes, at its projection (one per pixel,
+  the nearest), or with `all_points` every point of the model that passes the z-buffer visibility
+  test of `depthkit.pointmap` (splat radius `splat_radius` pixels);
+- `sparse_hints`: `track_length` and `reprojection_error` of each sample's point;
+- `gt`: the paired depth image (0 where there is none), for `evaluate`.
+
+Images of `images/` that the model did not register are listed in a warning and in
+`Dataset.meta["unregistered"]`, and skipped. An image the model lists that is missing on disk
+stays a frame that fails to load, so `batch`/`evaluate` record it in failures.csv and go on.
+Depths and poses are in model units unless `scale` (`depthkit.scale.ScaleSpec`) says otherwise;
+`Dataset.meta["scale"]` and every sample's `scale` record which.
+"""
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from depthkit.camera import Intrinsics
+from depthkit.colmap_model import (
+    CameraInfo,
+    ColmapModel,
+    image_folder,
+    model_folder,
+    pinhole_intrinsics,
+    points_file,
+    read_model,
+)
+from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol
+from depthkit.datasets.layout import IMAGE_SUFFIXES, list_files
+from depthkit.errors import DataError
+from depthkit.pointmap import SPLAT_RADIUS, TOLERANCE, project_world, rasterize_samples, visible
+from depthkit.scale import ScaleSpec, Similarity, fit_trajectory, match_poses, read_poses, scale_from_gt
+
+log = logging.getLogger("depthkit")
+
+#: The file `depthkit sfm` writes beside images/ and sparse/.
+SFM_META = "depthkit-sfm.json"
+#: Suffixes of ground-truth depth files.
+DEPTH_SUFFIXES = (".png", ".npy")
+
+
+def is_colmap(path: Path) -> bool:
+    """True for a COLMAP layout (ROOT with sparse/0 or sparse/) or a model folder itself."""
+    return path.is_dir() and model_folder(path) is not None
+
+
+@dataclass(frozen=True)
+class CameraSetup:
+    """How a COLMAP camera becomes a pinhole frame: depthkit `intrinsics`, and the distorted camera (None: pinhole)."""
+
+    intrinsics: Intrinsics
+    distorted: CameraInfo | None = None
+    undistorted: tuple[float, ...] = ()  # COLMAP PINHOLE params of the undistorted camera
+
+
+@dataclass(frozen=True)
+class ColmapRecord:
+    name: str
+    scene: str | None
+    rgb: Path
+    depth: Path | None
+    points: Path
+    camera_id: int
+    pose: np.ndarray
+    timestamp: float | None
+    observed: np.ndarray  # K×4 float64: u, v (depthkit pixels), z (model units), row in the model's points
+
+
+class ColmapLoader:
+    """Reads a `ColmapRecord` into a `Sample` (picklable: arrays and camera parameters, no pycolmap object)."""
+
+    def __init__(self, cameras: dict[int, CameraSetup], track: np.ndarray, error: np.ndarray, depth_scale: float | None,
+                 similarity: Similarity, points: np.ndarray | None = None, splat_radius: int = SPLAT_RADIUS,
+                 tolerance: float = TOLERANCE):
+        self.cameras = cameras
+        self.track = track
+        self.error = error
+        self.depth_scale = depth_scale
+        self.similarity = similarity
+        self.points = points  # every model point in the output world: all_points mode
+        self.splat_radius = splat_radius
+        self.tolerance = tolerance
+        self._maps: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_maps"] = {}
+        return state
+
+    # -- undistortion -------------------------------------------------------------------------
+    def _remap(self, camera_id: int) -> tuple[np.ndarray, np.ndarray] | None:
+        setup = self.cameras[camera_id]
+        if setup.distorted is None:
+            return None
+        if camera_id not in self._maps:
+            self._maps[camera_id] = undistortion_maps(setup)
+        return self._maps[camera_id]
+
+    def _warp(self, image: np.ndarray, camera_id: int, nearest: bool) -> np.ndarray:
+        import cv2
+
+        maps = self._remap(camera_id)
+        if maps is None:
+            return image
+        interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+        return cv2.remap(image, maps[0], maps[1], interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    def _size_check(self, path: Path, shape: tuple[int, ...], rec: ColmapRecord, what: str) -> None:
+        setup = self.cameras[rec.camera_id]
+        w, h = (setup.distorted.width, setup.distorted.height) if setup.distorted else (setup.intrinsics.width,
+                                                                                          setup.intrinsics.height)
+        if (shape[1], shape[0]) != (w, h):
+            raise DataError(f"{path}: {what} is {shape[1]}x{shape[0]} but its COLMAP camera {rec.camera_id} is {w}x{h}")
+
+    def read_gt(self, rec: ColmapRecord) -> np.ndarray:
+        """H×W float32 metres of the frame's ground truth in the (undistorted) camera; zeros without one."""
+        from depthkit.io.images import read_depth
+
+        k = self.cameras[rec.camera_id].intrinsics
+        if rec.depth is None:
+            return np.zeros((k.height, k.width), np.float32)
+        if rec.depth.suffix.lower() != ".npy" and self.depth_scale is None:
+            raise DataError(f"{rec.depth}: no depth PNG scale for the ground truth (stored value / scale = metres): "
+                            f"give --gt-scale (1000 = mm, tum = 5000) or a depth_scale in {SFM_META}")
+        gt = read_depth(rec.depth, self.depth_scale, what="ground-truth depth", scale_flag="--gt-scale")
+        self._size_check(rec.depth, gt.shape, rec, "ground-truth depth")
+        return self._warp(gt, rec.camera_id, nearest=True).astype(np.float32)
+
+    def samples(self, rec: ColmapRecord) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """(sparse H×W float32, hints) of a frame: its own observations, or every visible model point."""
+        k = self.cameras[rec.camera_id].intrinsics
+        shape = (k.height, k.width)
+        if self.points is not None:
+            u, v, z = project_world(self.points, rec.pose, k)
+            keep = visible(u, v, z, shape, self.splat_radius, self.tolerance)
+            rows = np.flatnonzero(keep)
+            u, v, z = u[keep], v[keep], z[keep]
+        else:
+            u, v = rec.observed[:, 0], rec.observed[:, 1]
+            z = rec.observed[:, 2] * self.similarity.s
+            rows = rec.observed[:, 3].astype(np.int64)
+        hints = {"track_length": self.track[rows], "reprojection_error": self.error[rows]}
+        return rasterize_samples(u, v, z, shape, hints)
+
+    def __call__(self, rec: ColmapRecord) -> Sample:
+        from depthkit.io.images import read_rgb
+
+        if not rec.rgb.is_file():
+            raise DataError(f"{rec.rgb}: listed in the COLMAP model {rec.points.parent} but not found on disk")
+        rgb = read_rgb(rec.rgb)
+        self._size_check(rec.rgb, rgb.shape, rec, "the image")
+        rgb = self._warp(rgb, rec.camera_id, nearest=False)
+        sparse, hints = self.samples(rec)
+        return Sample(name=rec.name, rgb=rgb, gt=self.read_gt(rec), intrinsics=self.cameras[rec.camera_id].intrinsics,
+                      scene=rec.scene, sparse=sparse, source=str(rec.rgb), pose=rec.pose.copy(),
+                      timestamp=rec.timestamp, dataset="colmap", depth_png_scale=self.depth_scale,
+                      sparse_hints=hints, scale=dict(self.similarity.record))
+
+
+def camera_setup(camera: CameraInfo, model: Path) -> CameraSetup:
+    """A PINHOLE / SIMPLE_PINHOLE camera as it is, any other perspective model undistorted (pycolmap)."""
+    if camera.is_pinhole:
+        return CameraSetup(pinhole_intrinsics(camera))
+    from depthkit.colmap_model import require_pycolmap
+
+    pycolmap = require_pycolmap(f"undistorting COLMAP camera {camera.id} ({camera.model})")
+    try:
+        cam = _pycolmap_camera(pycolmap, camera)
+        out = pycolmap.undistort_camera(pycolmap.UndistortCameraOptions(), cam)
+        if str(out.model_name) != "PINHOLE":
+            raise ValueError(f"undistorted to {out.model_name}")
+    except Exception as err:  # noqa: BLE001 - pycolmap's checks raise ValueError/RuntimeError with a C++ line
+        text = str(err).strip().splitlines()[-1] if str(err).strip() else type(err).__name__
+        raise DataError(f"{model}: camera {camera.id} ({camera.model}) cannot be undistorted to a pinhole camera "
+                        f"({text[:160]}); depthkit needs a perspective camera") from None
+    params = tuple(float(p) for p in out.params)
+    info = CameraInfo(camera.id, "PINHOLE", int(out.width), int(out.height), params)
+    return CameraSetup(pinhole_intrinsics(info), camera, params)
+
+
+def _pycolmap_camera(pycolmap: Any, camera: CameraInfo) -> Any:
+    cam = pycolmap.Camera.create_from_model_name(camera.id, camera.model, 1.0, camera.width, camera.height)
+    cam.params = list(camera.params)
+    return cam
+
+
+def undistortion_maps(setup: CameraSetup) -> tuple[np.ndarray, np.ndarray]:
+    """cv2.remap maps (x, y, float32 H'×W') from the undistorted pinhole camera's pixels into the distorted image."""
+    from depthkit.colmap_model import require_pycolmap
+
+    pycolmap = require_pycolmap("undistorting a COLMAP camera")
+    assert setup.distorted is not None
+    cam = _pycolmap_camera(pycolmap, setup.distorted)
+    k = setup.intrinsics
+    fx, fy, cx, cy = setup.undistorted[:4]
+    u, v = np.meshgrid(np.arange(k.width, dtype=np.float64) + 0.5, np.arange(k.height, dtype=np.float64) + 0.5)
+    rays = np.stack([(u.ravel() - cx) / fx, (v.ravel() - cy) / fy, np.ones(u.size)], axis=1)
+    xy = np.asarray(cam.img_from_cam(rays), dtype=np.float64) - 0.5  # COLMAP pixel centres at +0.5
+    xy = np.where(np.isfinite(xy), xy, -1e6)
+    shape = (k.height, k.width)
+    return xy[:, 0].reshape(shape).astype(np.float32), xy[:, 1].reshape(shape).astype(np.float32)
+
+
+# -- opening ------------------------------------------------------------------------------------------
+def _read_sfm_meta(root: Path) -> dict[str, Any]:
+    path = root / SFM_META
+    if not path.is_file():
+        return {}
+    from depthkit.datasets.layout import read_json_object
+
+    return read_json_object(path, "depthkit sfm metadata", "images, depth_scale")
+
+
+def frame_name(image_name: str) -> str:
+    """A frame name from a COLMAP image name: the path without its suffix, sub-folders joined by '_'."""
+    p = Path(image_name)
+    return p.with_suffix("").as_posix().replace("/", "_")
+
+
+def _gt_files(gt: Path | None) -> dict[str, Path]:
+    if gt is None or not gt.is_dir():
+        return {}
+    return list_files(gt, DEPTH_SUFFIXES)
+
+
+def _unregistered(images_dir: Path, model: ColmapModel) -> list[str]:
+    registered = {im.name for im in model.images if im.registered}
+    on_disk = sorted(p.relative_to(images_dir).as_posix() for p in images_dir.rglob("*")
+                     if p.suffix.lower() in IMAGE_SUFFIXES and (p.is_file() or p.is_symlink()))
+    listed_only = [im.name for im in model.images if not im.registered]
+    return sorted(set(listed_only) | {n for n in on_disk if n not in registered})
+
+
+def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = None, gt: str | Path | None = None,
+                gt_scale: float | str | None = None, scale: ScaleSpec | None = None, all_points: bool = False,
+                splat_radius: int = SPLAT_RADIUS) -> Dataset:
+    """Open a COLMAP model (see the module docstring); the model is read now, no image yet."""
+    from depthkit.io.images import parse_scale
+
+    check_protocol(protocol)
+    root = Path(path)
+    if protocol in ("ma", "kitti"):
+        raise DataError(f"{root}: protocol {protocol!r} crops NYU/KITTI frames; a COLMAP model's images are used as "
+                        f"stored (use auto or none)")
+    folder = model_folder(root)
+    if folder is None:
+        raise DataError(f"{root}: not a COLMAP model (expected sparse/0/ or cameras, images, points3D .bin/.txt)")
+    pts = points_file(folder)
+    images_dir = image_folder(root, folder)
+    if images_dir is None:
+        raise DataError(f"{root}: no images/ folder beside the COLMAP model {folder} (COLMAP's layout: "
+                        f"ROOT/images and ROOT/sparse/0)")
+    base = images_dir.parent
+    meta = _read_sfm_meta(base)
+    model = read_model(folder)
+    cameras = {cid: camera_setup(cam, folder) for cid, cam in model.cameras.items()
+               if any(im.camera_id == cid and im.registered for im in model.images)}
+    gt_dir = Path(gt) if gt is not None else base / "depth"
+    if gt is not None and not gt_dir.is_dir():
+        raise DataError(f"{gt_dir}: ground-truth folder not found (--gt expects a folder of depth images named as "
+                        f"the images)")
+    depth_files = _gt_files(gt_dir)
+    depth_scale = parse_scale(gt_scale) if gt_scale is not None else (
+        float(meta["depth_scale"]) if isinstance(meta.get("depth_scale"), (int, float)) else None)
+    stamps = {e.get("name"): e.get("timestamp") for e in meta.get("images", []) if isinstance(e, dict)}
+    records = []
+    for im in sorted((im for im in model.images if im.registered), key=lambda im: im.name):
+        name = frame_name(im.name)
+        k = cameras[im.camera_id].intrinsics
+        rows = model.rows(im.point_ids)
+        cam = model.xyz[rows] @ im.cam_from_world[:3, :3].T + im.cam_from_world[:3, 3]
+        from depthkit.camera import project
+
+        u, v, z = project(cam, k)
+        observed = np.stack([u, v, z, rows.astype(np.float64)], axis=1)
+        stamp = stamps.get(im.name)
+        from depthkit.poses import invert
+
+        records.append(ColmapRecord(name, None, images_dir / im.name, depth_files.get(Path(im.name).stem), pts,
+                                    im.camera_id, invert(im.cam_from_world),
+                                    float(stamp) if stamp is not None else None, observed))
+    if not records:
+        raise DataError(f"{folder}: the COLMAP model has no registered image")
+    names = [r.name for r in records]
+    if len(set(names)) != len(names):
+        raise DataError(f"{folder}: two images give the same frame name (names must differ by more than the suffix)")
+    skipped = _unregistered(images_dir, model)
+    if skipped:
+        shown = ", ".join(skipped[:5]) + (", ..." if len(skipped) > 5 else "")
+        log.warning("%s: %d image(s) not registered in the COLMAP model are skipped: %s", folder, len(skipped), shown)
+    loader = ColmapLoader(cameras, model.track_length.astype(np.float32), model.error.astype(np.float32), depth_scale,
+                          Similarity())
+    sim = resolve_scale(scale or ScaleSpec(), records, loader, str(root))
+    records = [_scaled(r, sim) for r in records]
+    loader.similarity = sim
+    if all_points:
+        loader.points = sim.points(model.xyz)
+        loader.splat_radius = int(splat_radius)
+    ds_meta = {"model": str(folder), "registered": len(records), "unregistered": skipped,
+               "sparse_source": f"all points, z-buffer splat {int(splat_radius)} px" if all_points else "observations",
+               "scale": sim.record}
+    return Dataset(base, "colmap", apply_limit(records, limit), loader, protocol, ds_meta)
+
+
+def _scaled(rec: ColmapRecord, sim: Similarity) -> ColmapRecord:
+    from dataclasses import replace
+
+    return replace(rec, pose=sim.pose(rec.pose))
+
+
+def resolve_scale(spec: ScaleSpec, records: list[ColmapRecord], loader: ColmapLoader, source: str) -> Similarity:
+    """The `Similarity` a `ScaleSpec` asks for, measured on the model-unit records."""
+    if spec.mode == "model":
+        return Similarity()
+    if spec.mode == "given":
+        return Similarity(float(spec.factor), record={"mode": "given", "factor": float(spec.factor)})  # type: ignore[arg-type]
+    if spec.mode == "gt":
+        model_d, gt_d = [], []
+        for rec in records:
+            if rec.depth is None or not rec.depth.is_file():
+                continue
+            sparse, _ = loader.samples(rec)
+            model_d.append(sparse)
+            gt_d.append(loader.read_gt(rec))
+        return scale_from_gt(model_d, gt_d, source)
+    idx = match_poses([r.name for r in records], [r.timestamp for r in records], spec.trajectory)  # type: ignore[arg-type]
+    traj, _ = read_poses(spec.trajectory)  # type: ignore[arg-type]
+    ok = np.flatnonzero(idx >= 0)
+    centres = np.array([records[i].pose[:3, 3] for i in ok])
+    metric = traj.poses[idx[ok], :3, 3]
+    depth = float(np.median(np.concatenate([r.observed[:, 2] for r in records]))) if records else 0.0
+    return fit_trajectory(centres, metric, depth, str(spec.trajectory))
+
+
+def write_sfm_meta(root: Path, data: dict[str, Any]) -> Path:
+    """Write `depthkit-sfm.json` (atomically)."""
+    from depthkit.io.atomic import write_text_atomic
+
+    return write_text_atomic(root / SFM_META, json.dumps(data, indent=1) + "\n")

@@ -1,0 +1,123 @@
+"""A SLAM map as the sparse input of any sequence: a world point cloud + a trajectory -> samples by projection.
+
+    ds = with_point_map(open_dataset("../shared/data/rgbd_dataset_freiburg1_rpy"), "map.ply", "trajectory.txt")
+
+Each frame of the wrapped dataset keeps its image, intrinsics and ground truth; its `sparse`
+input becomes the map points that its camera sees (`depthkit.pointmap`: projection with the
+frame's pose, a z-buffer of `splat_radius`-pixel splats drops the points behind nearer ones,
+one sample per pixel) and its `pose` the trajectory's. The trajectory (`poses`) is a TUM
+`.txt`, an Open3D `.log` / `.json`, a COLMAP model folder (matched by image name), or
+"dataset" (the sequence's own poses); it is matched to the frames by time stamp when both have
+them (≤ 20 ms), else in order. A frame without a pose fails to load (recorded as such); a
+trajectory that matches no frame is refused before any work. The map and the trajectory are
+in the map's units, scaled by `scale` (`depthkit.scale`) like a COLMAP model.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from depthkit.datasets.base import Dataset, Sample
+from depthkit.errors import DataError, UsageError
+from depthkit.pointmap import SPLAT_RADIUS, TOLERANCE, project_world, rasterize_samples, read_point_map, visible
+from depthkit.scale import ScaleSpec, Similarity, fit_trajectory, match_poses, read_poses, scale_from_gt
+
+
+@dataclass(frozen=True)
+class MapRecord:
+    """A wrapped frame: the reader's own record (`inner`) and the pose the map's trajectory gives it (or None)."""
+
+    name: str
+    scene: str | None
+    timestamp: float | None
+    pose: np.ndarray | None
+    map_file: Path
+    inner: Any
+
+
+class MapLoader:
+    """Loads the inner sample and replaces its sparse input and pose (picklable)."""
+
+    def __init__(self, inner: Any, xyz: np.ndarray, trajectory: str, similarity: Similarity,
+                 splat_radius: int = SPLAT_RADIUS, tolerance: float = TOLERANCE):
+        self.inner = inner
+        self.xyz = xyz
+        self.trajectory = trajectory
+        self.similarity = similarity
+        self.splat_radius = splat_radius
+        self.tolerance = tolerance
+
+    def samples(self, sample: Sample, pose: np.ndarray) -> np.ndarray:
+        """H×W float32: the visible map points' depths in this frame (output units)."""
+        shape = sample.shape
+        u, v, z = project_world(self.xyz, pose, sample.intrinsics)
+        keep = visible(u, v, z, shape, self.splat_radius, self.tolerance)
+        sparse, _ = rasterize_samples(u[keep], v[keep], z[keep], shape)
+        return sparse
+
+    def __call__(self, rec: MapRecord) -> Sample:
+        if rec.pose is None:
+            raise DataError(f"{self.trajectory}: no pose for frame {rec.name}")
+        sample = self.inner(rec.inner)
+        return dataclasses.replace(sample, sparse=self.samples(sample, rec.pose), pose=rec.pose.copy(), sparse_hints={},
+                                   scale=dict(self.similarity.record))
+
+
+def with_point_map(dataset: Dataset, map_path: str | Path, poses: str | Path = "dataset",
+                   scale: ScaleSpec | None = None, splat_radius: int = SPLAT_RADIUS) -> Dataset:
+    """`dataset` with its sparse input projected from a point map (see the module docstring)."""
+    if dataset.kind == "colmap":
+        raise UsageError(f"--sparse-map: {dataset.root} is a COLMAP model; use --all-points to project all its points")
+    if isinstance(splat_radius, bool) or not isinstance(splat_radius, int) or not 0 <= splat_radius <= 64:
+        raise UsageError(f"--splat-radius: expected an integer number of pixels in 0..64, got {splat_radius!r}")
+    map_path = Path(map_path)
+    xyz = read_point_map(map_path)
+    names, stamps = dataset.names, dataset.timestamps
+    if str(poses) == "dataset":
+        found = dataset.poses
+        if not any(p is not None for p in found):
+            raise UsageError(f"--sparse-map: {dataset.root} holds no camera poses; give the map's trajectory "
+                             f"with --poses FILE")
+        given = [None if p is None else np.asarray(p, np.float64) for p in found]
+        source = f"{dataset.root} (its own poses)"
+    else:
+        idx = match_poses(names, stamps, poses)
+        traj, _ = read_poses(poses)
+        given = [traj.poses[i] if i >= 0 else None for i in idx]
+        source = str(poses)
+    loader = MapLoader(dataset._load, xyz, source, Similarity(), int(splat_radius))
+    records = [MapRecord(n, r.scene, getattr(r, "timestamp", None), p, map_path, r)
+               for n, r, p in zip(names, dataset._records, given, strict=True)]
+    sim = _resolve(scale or ScaleSpec(), records, loader, dataset, source)
+    loader.xyz = sim.points(xyz)
+    loader.similarity = sim
+    records = [dataclasses.replace(r, pose=None if r.pose is None else sim.pose(r.pose)) for r in records]
+    meta = {**dataset.meta, "sparse_source": f"point map {map_path} ({len(xyz)} points), z-buffer splat "
+            f"{int(splat_radius)} px", "trajectory": source, "scale": sim.record}
+    return Dataset(dataset.root, dataset.kind, records, loader, dataset.protocol, meta)
+
+
+def _resolve(spec: ScaleSpec, records: list[MapRecord], loader: MapLoader, dataset: Dataset, source: str) -> Similarity:
+    if spec.mode == "model":
+        return Similarity()
+    if spec.mode == "given":
+        return Similarity(float(spec.factor), record={"mode": "given", "factor": float(spec.factor)})  # type: ignore[arg-type]
+    posed = [r for r in records if r.pose is not None]
+    if spec.mode == "gt":
+        model_d, gt_d = [], []
+        for rec in posed:
+            sample = loader.inner(rec.inner)
+            model_d.append(loader.samples(sample, rec.pose))  # type: ignore[arg-type]
+            gt_d.append(sample.gt)
+        return scale_from_gt(model_d, gt_d, str(dataset.root))
+    idx = match_poses([r.name for r in posed], [r.timestamp for r in posed], spec.trajectory)  # type: ignore[arg-type]
+    traj, _ = read_poses(spec.trajectory)  # type: ignore[arg-type]
+    ok = np.flatnonzero(idx >= 0)
+    centres = np.array([posed[i].pose[:3, 3] for i in ok])  # type: ignore[index]
+    metric = traj.poses[idx[ok], :3, 3]
+    depth = float(np.median(np.linalg.norm(loader.xyz - np.median(centres, axis=0), axis=1))) if len(ok) else 0.0
+    return fit_trajectory(centres, metric, depth, str(spec.trajectory))

@@ -1,0 +1,484 @@
+"""`depthkit sfm`: photos or video frames -> a COLMAP sparse model (pycolmap, CPU), in COLMAP's own layout.
+
+    from depthkit.sfm import list_source, run_sfm
+    source = list_source("../shared/data/rgbd_dataset_freiburg1_rpy", every=3)
+    report = run_sfm(source, "out/rpy-model")
+
+Input (`list_source`): a plain image folder (PNG/JPEG, sorted by name), a TUM RGB-D sequence
+(`rgb.txt`; its depth paired by time stamp, its published camera), or a frame folder
+(`rgb/` + `frames.csv`, `--scene` picks one scene; `intrinsics.json` gives the camera and
+`depth_scale`). `every`/`limit` thin the list (the first `limit` frames, then every K-th).
+
+Phases, each reported on stderr with its seconds:
+1. **prepare**: `OUT/images/` holds a symbolic link per image to the original (no copy), and
+   `OUT/depth/` one per paired depth image (TUM, frame folders), named after the image;
+2. **extract**: SIFT features into `OUT/database.db` (`pycolmap.extract_features`, CPU, in chunks
+   so progress shows); one shared camera for a sequence (or known intrinsics: `camera`), one per
+   image size for a plain folder;
+3. **match**: `sequential` (each frame against its next 10 and 2^k-th neighbours: video frames) or
+   `exhaustive` (every pair: the default for a small unordered photo set);
+4. **map**: incremental mapping (`pycolmap.incremental_mapping`, seeded); the model with the most
+   registered images is written to `OUT/sparse/0/` (binary), other models are counted in the report.
+
+`OUT` is then what COLMAP writes (`images/`, `sparse/0/`, `database.db`): its GUI opens it
+(File > Import model: `sparse/0`, image path `images`), and `depthkit --dataset OUT` reads it
+(`depthkit.datasets.colmap`). `OUT/depthkit-sfm.json` holds the state, the input list (with
+time stamps and depth files), the depth PNG scale and the report.
+
+Resuming: the state file records the last finished phase. A run cut short (Ctrl-C, SIGTERM, a
+crash) leaves `OUT` marked half-written; `resume=True` continues after the last finished phase
+(with the same input list and options), otherwise it is refused in one line. A finished model is
+replaced only with `overwrite=True`; a non-empty folder depthkit did not write is never touched.
+A run that fails on its data (mapping registers nothing) removes what it wrote.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from depthkit.errors import DataError, UsageError
+
+log = logging.getLogger("depthkit")
+
+MATCHERS = ("sequential", "exhaustive")
+#: Up to this many images are matched exhaustively by default (every pair; sequential beyond). On TUM fr1/rpy
+#: (every 3rd frame, 34 images) exhaustive registered 34/34 in 37 s, sequential 25/34 in 16 s.
+EXHAUSTIVE_UP_TO = 60
+#: Camera models `--camera` accepts, with their parameter names (depthkit's pixel convention for cx, cy).
+CAMERA_MODELS: dict[str, tuple[str, ...]] = {
+    "SIMPLE_PINHOLE": ("f", "cx", "cy"),
+    "PINHOLE": ("fx", "fy", "cx", "cy"),
+    "SIMPLE_RADIAL": ("f", "cx", "cy", "k"),
+    "RADIAL": ("f", "cx", "cy", "k1", "k2"),
+    "OPENCV": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"),
+    "FULL_OPENCV": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"),
+}
+PHASES = ("prepare", "extract", "match", "map", "done")
+STATE_FILE = "depthkit-sfm.json"
+#: Images per `extract_features` call (the progress step).
+EXTRACT_CHUNK = 8
+
+
+@dataclass(frozen=True)
+class SourceImage:
+    """One input image: `name` in OUT/images/, its `path`, time stamp (seconds) and paired depth file."""
+
+    name: str
+    path: str
+    timestamp: float | None = None
+    depth: str | None = None
+
+
+@dataclass
+class SfmSource:
+    """What `list_source` found: the images, the camera they come with (or None) and the depth PNG scale."""
+
+    root: Path
+    kind: str  # "images", "tum" or "frames"
+    images: list[SourceImage]
+    camera: str | None = None  # "PINHOLE:fx,fy,cx,cy" in depthkit's pixel convention
+    depth_scale: float | None = None
+    sequence: bool = False
+
+
+@dataclass
+class CameraSpec:
+    """A COLMAP camera model and its parameters in COLMAP's convention (pixel centres at +0.5); no params: estimated."""
+
+    model: str
+    params: tuple[float, ...] = ()
+
+    @classmethod
+    def parse(cls, text: str) -> CameraSpec:
+        """`MODEL[:p1,p2,...]` with depthkit's principal point (pixel centre at 0, as intrinsics.json)."""
+        model, _, rest = str(text).partition(":")
+        model = model.strip().upper()
+        if model not in CAMERA_MODELS:
+            raise UsageError(f"--camera: expected MODEL[:PARAMS] with MODEL one of {', '.join(CAMERA_MODELS)}, "
+                             f"got {text!r}")
+        names = CAMERA_MODELS[model]
+        if not rest.strip():
+            return cls(model)
+        try:
+            values = [float(v) for v in rest.split(",")]
+        except ValueError:
+            raise UsageError(f"--camera: {model} parameters must be numbers ({','.join(names)}), "
+                             f"got {rest!r}") from None
+        if len(values) != len(names) or not all(v == v and abs(v) != float("inf") for v in values):
+            raise UsageError(f"--camera: {model} takes {len(names)} finite numbers ({','.join(names)}), got {rest!r}")
+        focal = [v for n, v in zip(names, values, strict=True) if n in ("f", "fx", "fy")]
+        if any(f <= 0 for f in focal):
+            raise UsageError(f"--camera: focal lengths must be positive, got {rest!r}")
+        colmap = [v + 0.5 if n in ("cx", "cy") else v for n, v in zip(names, values, strict=True)]
+        return cls(model, tuple(colmap))
+
+    def reader_params(self) -> str:
+        return ",".join(repr(float(p)) for p in self.params)
+
+
+@dataclass
+class SfmReport:
+    """The outcome of `run_sfm` (also the `report` block of depthkit-sfm.json)."""
+
+    out: Path
+    images: int
+    registered: int
+    points: int
+    seconds: dict[str, float] = field(default_factory=dict)
+    models: list[dict[str, int]] = field(default_factory=list)
+    unregistered: list[str] = field(default_factory=list)
+    observations_per_image: float = 0.0
+    mean_track_length: float = 0.0
+    mean_reprojection_error: float = 0.0
+    matcher: str = ""
+    camera: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["out"] = str(self.out)
+        return d
+
+
+# -- the input --------------------------------------------------------------------------------------
+def _thin(items: list, every: int, limit: int | None) -> list:
+    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+        raise UsageError(f"--every: expected a positive integer, got {every!r}")
+    if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 1):
+        raise UsageError(f"--limit: expected a positive integer, got {limit!r}")
+    return items[:limit][::every]
+
+
+def list_source(path: str | Path, every: int = 1, limit: int | None = None, scene: str | None = None) -> SfmSource:
+    """The images of a plain folder, a TUM sequence or a frame folder (see the module docstring)."""
+    from depthkit.datasets.layout import IMAGE_SUFFIXES, list_files
+
+    root = Path(path)
+    if not root.is_dir():
+        raise DataError(f"{root}: image folder not found")
+    if (root / "rgb.txt").is_file():
+        if scene is not None:
+            raise UsageError(f"--scene: {root} is a TUM sequence (one scene)")
+        return _tum_source(root, every, limit)
+    if (root / "frames.csv").is_file() and (root / "rgb").is_dir():
+        return _frames_source(root, every, limit, scene)
+    if scene is not None:
+        raise UsageError(f"--scene: {root} has no frames.csv to take scenes from")
+    files = list_files(root, IMAGE_SUFFIXES)
+    images = [SourceImage(p.name, str(p.absolute())) for p in files.values()]
+    return SfmSource(root, "images", _thin(images, every, limit))
+
+
+def _tum_source(root: Path, every: int, limit: int | None) -> SfmSource:
+    from depthkit.datasets.tum import TUM_DEPTH_SCALE, _resolve_intrinsics, read_list
+    from depthkit.poses import associate
+
+    stamps, names, files, header = read_list(root / "rgb.txt")
+    depth_for: dict[int, str] = {}
+    if (root / "depth.txt").is_file():
+        d_stamps, _, d_files, _ = read_list(root / "depth.txt")
+        depth_for = {i: str(d_files[j].absolute()) for i, j in associate(stamps, d_stamps)}
+    k, scale = _resolve_intrinsics(root, header, None)
+    images = [SourceImage(f.name, str(f.absolute()), float(t), depth_for.get(i))
+              for i, (t, f) in enumerate(zip(stamps, files, strict=True))]
+    camera = f"PINHOLE:{k.fx},{k.fy},{k.cx},{k.cy}"
+    return SfmSource(root, "tum", _thin(images, every, limit), camera, scale if depth_for else TUM_DEPTH_SCALE,
+                     sequence=True)
+
+
+def _frames_source(root: Path, every: int, limit: int | None, scene: str | None) -> SfmSource:
+    from depthkit.datasets.layout import depth_scale, list_files, read_meta, read_scenes
+
+    rgb = list_files(root / "rgb")
+    depth = list_files(root / "depth", (".png", ".npy")) if (root / "depth").is_dir() else {}
+    scenes = read_scenes(root)
+    stems = sorted(rgb)
+    if scene is not None:
+        stems = [s for s in stems if scenes.get(s) == scene]
+        if not stems:
+            raise UsageError(f"--scene: {root / 'frames.csv'} lists no frame of scene {scene!r}")
+    meta = read_meta(root, required=False)
+    camera = None
+    if all(k in meta for k in ("fx", "fy", "cx", "cy")):
+        camera = f"PINHOLE:{meta['fx']},{meta['fy']},{meta['cx']},{meta['cy']}"
+    scale = depth_scale(meta, root) if depth and meta.get("depth_scale") is not None else None
+    images = [SourceImage(rgb[s].name, str(rgb[s].absolute()), None,
+                          str(depth[s].absolute()) if s in depth else None) for s in stems]
+    return SfmSource(root, "frames", _thin(images, every, limit), camera, scale, sequence=True)
+
+
+def choose_matcher(source: SfmSource, matcher: str | None) -> str:
+    """`matcher`, or the default: sequential for a sequence or a large folder, exhaustive for a small photo set."""
+    if matcher is not None:
+        if matcher not in MATCHERS:
+            raise UsageError(f"--matcher: expected one of {', '.join(MATCHERS)}, got {matcher!r}")
+        return matcher
+    return "sequential" if len(source.images) > EXHAUSTIVE_UP_TO else "exhaustive"
+
+
+# -- the output folder ---------------------------------------------------------------------------------
+def read_state(out: Path) -> dict[str, Any] | None:
+    path = out / STATE_FILE
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _write_state(out: Path, data: dict[str, Any]) -> None:
+    from depthkit.io.atomic import write_text_atomic
+
+    write_text_atomic(out / STATE_FILE, json.dumps(data, indent=1) + "\n")
+
+
+OWN_ENTRIES = ("images", "depth", "sparse", "database.db", "database.db-shm", "database.db-wal", ".depthkit-sfm-models",
+               STATE_FILE)
+
+
+def _clear(out: Path) -> None:
+    for name in OWN_ENTRIES:
+        p = out / name
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        elif p.exists() or p.is_symlink():
+            p.unlink()
+
+
+def check_out(out: Path, source: SfmSource, config: dict[str, Any], resume: bool, overwrite: bool) -> str:
+    """The phase to start from ("prepare" for a fresh run); a one-line UsageError for a folder it must not touch."""
+    src = source.root.absolute()
+    o = out.absolute()
+    if o == src or src in o.parents:
+        raise UsageError(f"--out: {out} lies inside the input folder {source.root}; choose a folder outside it")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out: {out} is a file, not a folder")
+    if not out.exists() or not any(out.iterdir()):
+        return "prepare"
+    state = read_state(out)
+    if state is None or not set(p.name for p in out.iterdir()) <= set(OWN_ENTRIES):
+        raise UsageError(f"--out: {out} is not empty and holds files depthkit sfm did not write; choose an empty or "
+                         f"new folder")
+    phase = state.get("phase")
+    if overwrite:
+        _clear(out)
+        return "prepare"
+    if phase == "done" and resume and state.get("config") == config:
+        return "done"
+    if phase == "done":
+        done = state.get("report", {}).get("registered")
+        raise UsageError(f"--out: {out} already holds a finished SfM model ({done} images registered); pass "
+                         f"--overwrite to make it again, or another --out")
+    if not resume:
+        raise UsageError(f"--out: {out} holds a half-written sfm run (last finished phase: {phase}); rerun with "
+                         f"--resume to continue it, or --overwrite to start again")
+    if state.get("config") != config:
+        raise UsageError(f"--resume: {out} was started with other images or options; use --overwrite to start again")
+    return PHASES[PHASES.index(phase) + 1] if phase in PHASES[:-1] else "prepare"
+
+
+# -- running pycolmap -------------------------------------------------------------------------------------
+def _call(pycolmap: Any, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    """`fn(*args, cancellation_token=…, **kwargs)` in a thread, so Ctrl-C/SIGTERM cancel it and still unwind here."""
+    token = pycolmap.CancellationToken()
+    box: dict[str, Any] = {}
+
+    def target() -> None:
+        try:
+            box["value"] = fn(*args, cancellation_token=token, **kwargs)
+        except BaseException as err:  # noqa: BLE001 - handed to the main thread
+            box["error"] = err
+
+    thread = threading.Thread(target=target, name="depthkit-sfm", daemon=True)
+    thread.start()
+    try:
+        while thread.is_alive():
+            thread.join(0.2)
+    except BaseException:
+        token.cancel()
+        thread.join()
+        raise
+    if "error" in box:
+        raise box["error"]
+    return box.get("value")
+
+
+def _say(progress: bool, text: str) -> None:
+    if progress:
+        import sys
+
+        print(f"sfm: {text}", file=sys.stderr, flush=True)
+
+
+def _prepare(out: Path, source: SfmSource) -> None:
+    (out / "images").mkdir(parents=True, exist_ok=True)
+    for im in source.images:
+        link = out / "images" / im.name
+        if not link.is_symlink() and not link.exists():
+            os.symlink(im.path, link)
+        if im.depth is not None:
+            (out / "depth").mkdir(exist_ok=True)
+            d = out / "depth" / (Path(im.name).stem + Path(im.depth).suffix)
+            if not d.is_symlink() and not d.exists():
+                os.symlink(im.depth, d)
+
+
+def _extract(pycolmap: Any, out: Path, source: SfmSource, camera: CameraSpec | None, threads: int,
+             progress: bool) -> None:
+    reader = pycolmap.ImageReaderOptions()
+    if camera is not None:
+        reader.camera_model = camera.model
+        if camera.params:
+            reader.camera_params = camera.reader_params()
+    options = pycolmap.FeatureExtractionOptions()
+    options.num_threads = threads
+    mode = pycolmap.CameraMode.SINGLE if (source.sequence or camera is not None) else pycolmap.CameraMode.AUTO
+    names = [im.name for im in source.images]
+    t0 = time.perf_counter()
+    step = EXTRACT_CHUNK if mode == pycolmap.CameraMode.SINGLE else len(names)  # AUTO: one call, one camera per size
+    for i in range(0, len(names), step):
+        chunk = names[i:i + step]
+        _call(pycolmap, pycolmap.extract_features, str(out / "database.db"), str(out / "images"), image_names=chunk,
+              camera_mode=mode, reader_options=reader, extraction_options=options, device=pycolmap.Device.cpu)
+        if i == 0 and mode == pycolmap.CameraMode.SINGLE:
+            reader.existing_camera_id = 1  # later chunks share the first chunk's camera
+        done = min(i + step, len(names))
+        _say(progress, f"extract {done}/{len(names)} images ({time.perf_counter() - t0:.1f} s)")
+
+
+def _match(pycolmap: Any, out: Path, matcher: str, threads: int) -> None:
+    options = pycolmap.FeatureMatchingOptions()
+    options.num_threads = threads
+    db = str(out / "database.db")
+    if matcher == "sequential":
+        pairing = pycolmap.SequentialPairingOptions()
+        pairing.overlap = 10
+        pairing.quadratic_overlap = True
+        pairing.loop_detection = False  # needs a vocabulary tree file
+        _call(pycolmap, pycolmap.match_sequential, db, matching_options=options, pairing_options=pairing,
+              device=pycolmap.Device.cpu)
+    else:
+        _call(pycolmap, pycolmap.match_exhaustive, db, matching_options=options, device=pycolmap.Device.cpu)
+
+
+def _map(pycolmap: Any, out: Path, n_images: int, camera: CameraSpec | None, threads: int, progress: bool):
+    options = pycolmap.IncrementalPipelineOptions()
+    options.random_seed = 0
+    options.num_threads = threads
+    options.min_model_size = max(2, min(10, n_images // 2))
+    if camera is not None and camera.params:  # known intrinsics stay as given
+        options.ba_refine_focal_length = False
+        options.ba_refine_principal_point = False
+        options.ba_refine_extra_params = False
+    work = out / ".depthkit-sfm-models"
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir()
+    count = [2]
+    t0 = time.perf_counter()
+
+    def next_image() -> None:
+        count[0] += 1
+        if count[0] % 5 == 0:
+            _say(progress, f"map: {count[0]} images registered ({time.perf_counter() - t0:.1f} s)")
+
+    models = _call(pycolmap, pycolmap.incremental_mapping, str(out / "database.db"), str(out / "images"), str(work),
+                   options, next_image_callback=next_image)
+    shutil.rmtree(work, ignore_errors=True)
+    return models or {}
+
+
+def run_sfm(source: SfmSource, out: str | Path, matcher: str | None = None, camera: str | None = None,
+            resume: bool = False, overwrite: bool = False, progress: bool = True, threads: int | None = None,
+            colmap_log: bool = False) -> SfmReport:
+    """Run the four phases into `out` (see the module docstring); returns the report."""
+    from depthkit.colmap_model import require_pycolmap
+    from depthkit.signals import handle_signals
+
+    pycolmap = require_pycolmap("depthkit sfm")
+    out = Path(out)
+    if len(source.images) < 2:
+        raise DataError(f"{source.root}: sfm needs at least 2 images, found {len(source.images)} "
+                        f"(PNG/JPEG files, or the frames of rgb.txt / frames.csv after --every/--limit)")
+    cam_text = camera or source.camera
+    cam = CameraSpec.parse(cam_text) if cam_text else None
+    how = choose_matcher(source, matcher)
+    config = {"source": str(source.root.absolute()), "kind": source.kind, "images": [asdict(i) for i in source.images],
+              "matcher": how, "camera": cam_text}
+    start = check_out(out, source, config, resume, overwrite)
+    if start == "done":
+        stored = dict(read_state(out)["report"])  # type: ignore[index]
+        stored["out"] = out
+        _say(progress, f"{out} already holds this model ({stored['registered']}/{stored['images']} images registered)")
+        return SfmReport(**stored)
+    fresh = start == "prepare" and not out.exists()
+    threads = threads or len(os.sched_getaffinity(0))
+    pycolmap.logging.minloglevel = 0 if colmap_log else 3
+    state = read_state(out) or {}
+    seconds: dict[str, float] = dict(state.get("seconds", {}))
+    n = len(source.images)
+    with handle_signals():
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            for phase in PHASES[PHASES.index(start):-1]:
+                t0 = time.perf_counter()
+                if phase == "prepare":
+                    _prepare(out, source)
+                elif phase == "extract":
+                    _say(progress, f"extract: SIFT features of {n} images (camera {cam_text or 'estimated'})")
+                    _extract(pycolmap, out, source, cam, threads, progress)
+                elif phase == "match":
+                    _say(progress, f"match: {how}")
+                    _match(pycolmap, out, how, threads)
+                else:
+                    _say(progress, "map: incremental mapping")
+                    models = _map(pycolmap, out, n, cam, threads, progress)
+                    report = _finish(out, models, source, how, cam_text, seconds)
+                seconds[phase] = round(time.perf_counter() - t0, 3)
+                if phase != "map":
+                    _say(progress, f"{phase} done ({seconds[phase]:.1f} s)")
+                _write_state(out, {"phase": phase, "config": config, "seconds": seconds,
+                                   "depth_scale": source.depth_scale, "images": config["images"]})
+        except DataError:
+            if fresh:
+                shutil.rmtree(out, ignore_errors=True)
+            else:
+                _clear(out)
+            raise
+    report.seconds = seconds
+    _write_state(out, {"phase": "done", "config": config, "seconds": seconds, "depth_scale": source.depth_scale,
+                       "images": config["images"], "report": report.to_dict()})
+    _say(progress, f"registered {report.registered}/{report.images} images, {report.points} points, "
+                   f"{report.observations_per_image:.0f} observations per image -> {out / 'sparse' / '0'}")
+    return report
+
+
+def _finish(out: Path, models: dict[int, Any], source: SfmSource, matcher: str, camera: str | None,
+            seconds: dict[str, float]) -> SfmReport:
+    if not models:
+        hint = ("the images may overlap too little or be too blurred; try more frames (a smaller --every), "
+                "--matcher exhaustive" + ("" if camera else ", or known intrinsics with --camera PINHOLE:fx,fy,cx,cy"))
+        raise DataError(f"sfm: mapping registered no image (phase map: {len(source.images)} images, no initial pair "
+                        f"with enough matches and parallax); {hint}")
+    sizes = sorted(((int(r.num_reg_images()), int(r.num_points3D()), k) for k, r in models.items()), reverse=True)
+    best = models[sizes[0][2]]
+    target = out / "sparse" / "0"
+    shutil.rmtree(out / "sparse", ignore_errors=True)
+    target.mkdir(parents=True)
+    best.write(str(target))
+    registered = {best.images[i].name for i in best.reg_image_ids()}
+    return SfmReport(out=out, images=len(source.images), registered=len(registered), points=int(best.num_points3D()),
+                     seconds=seconds, models=[{"registered": s[0], "points": s[1]} for s in sizes],
+                     unregistered=[im.name for im in source.images if im.name not in registered],
+                     observations_per_image=float(best.compute_mean_observations_per_reg_image()),
+                     mean_track_length=float(best.compute_mean_track_length()),
+                     mean_reprojection_error=float(best.compute_mean_reprojection_error()),
+                     matcher=matcher, camera=camera or "estimated")
