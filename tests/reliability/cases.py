@@ -366,6 +366,117 @@ CASES: list[Case] = [
 ]
 
 
+# -- sparse models (COLMAP, point maps) and sfm ---------------------------------------------------
+CAMERA_PINHOLE = f"1 PINHOLE {W} {H} 40 40 {W / 2} {H / 2}"
+
+
+def colmap_model(camera: str = CAMERA_PINHOLE, points: bool = True, images: tuple[str, ...] = ("a.png", "b.png"),
+                 listed: tuple[str, ...] = ("a.png", "b.png")) -> Callable[[Env], None]:
+    """in/model/: images/ (copies of rgb.png) and a two-image COLMAP text model in sparse/0/."""
+    def setup(env: Env) -> None:
+        root = env.inp / "model"
+        (root / "images").mkdir(parents=True)
+        for name in images:
+            shutil.copy2(env.inp / "rgb.png", root / "images" / name)
+        model = root / "sparse" / "0"
+        model.mkdir(parents=True)
+        (model / "cameras.txt").write_text(camera + "\n")
+        lines = []
+        for i, name in enumerate(listed, 1):
+            lines += [f"{i} 1 0 0 0 {-0.1 * (i - 1)} 0 0 1 {name}", "20.5 15.5 1 30.5 20.5 2"]
+        (model / "images.txt").write_text("\n".join(lines) + "\n")
+        if points:
+            track = " ".join(f"{i} 0" for i in range(1, len(listed) + 1))
+            track2 = " ".join(f"{i} 1" for i in range(1, len(listed) + 1))
+            (model / "points3D.txt").write_text(f"1 -0.2 -0.1 2.0 200 60 40 0.5 {track}\n"
+                                                f"2 0.3 0.12 2.4 40 90 210 0.7 {track2}\n")
+    return setup
+
+
+def frame_sequence(env: Env) -> None:
+    """in/seq/: a two-frame TUM sequence (rgb.txt, depth.txt, intrinsics.json) of the case frame."""
+    seq = env.inp / "seq"
+    for sub in ("rgb", "depth"):
+        (seq / sub).mkdir(parents=True)
+    for t in ("1.000000", "2.000000"):
+        shutil.copy2(env.inp / "rgb.png", seq / "rgb" / f"{t}.png")
+        shutil.copy2(env.inp / "gt.png", seq / "depth" / f"{t}.png")
+    (seq / "rgb.txt").write_text("# color\n1.000000 rgb/1.000000.png\n2.000000 rgb/2.000000.png\n")
+    (seq / "depth.txt").write_text("# depth\n1.000000 depth/1.000000.png\n2.000000 depth/2.000000.png\n")
+    (seq / "intrinsics.json").write_text(k_json(depth_scale=1000.0))
+    (env.inp / "traj.txt").write_text("1.0 0 0 0 0 0 0 1\n2.0 0.1 0 0 0 0 0 1\n")
+    (env.inp / "far.txt").write_text("500.0 0 0 0 0 0 0 1\n600.0 0.1 0 0 0 0 0 1\n")
+    (env.inp / "map.ply").write_text("ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
+                                     "property float z\nend_header\n0 0 2\n0.1 0.1 2.2\n")
+    (env.inp / "empty.ply").write_text("ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
+                                       "property float z\nend_header\n")
+
+
+def both(*setups: Callable[[Env], None]) -> Callable[[Env], None]:
+    def setup(env: Env) -> None:
+        for s in setups:
+            s(env)
+    return setup
+
+
+def one_image(env: Env) -> None:
+    (env.inp / "one").mkdir()
+    shutil.copy2(env.inp / "rgb.png", env.inp / "one" / "a.png")
+
+
+def flat_images(env: Env) -> None:
+    (env.inp / "flat").mkdir()
+    for name in ("a.png", "b.png", "c.png"):
+        shutil.copy2(env.inp / "rgb.png", env.inp / "flat" / name)
+
+
+def half_written_sfm(env: Env) -> None:
+    flat_images(env)
+    out = env.root / "model"
+    (out / "images").mkdir(parents=True)
+    (out / "depthkit-sfm.json").write_text(json.dumps({"phase": "extract", "config": {}}))
+
+
+def EV(dataset: str, *extra: str) -> Callable[[Env], list[str]]:
+    """`-q evaluate linear.yaml --dataset in/DATASET --sampler dataset --out NEW EXTRA...`."""
+    return lambda e: ["-q", "evaluate", e.p("linear.yaml"), "--dataset", e.p(dataset), "--sampler", "dataset",
+                      "--out", str(e.root / "new"), *(e.p(x[1:]) if x.startswith("@") else x for x in extra)]
+
+
+SPARSE_CASES: list[Case] = [
+    Case("colmap-no-points3D", EV("model"), 1, "without points3D", colmap_model(points=False),
+         "COLMAP model folder without points3D"),
+    Case("colmap-spherical", EV("model"), 1, "cannot be undistorted",
+         colmap_model(camera=f"1 EQUIRECTANGULAR {W} {H} {W} {H}"), "a camera model that cannot be undistorted"),
+    Case("colmap-scale-zero", EV("model", "--scale", "0"), 2, "--scale: expected a positive number", colmap_model(),
+         "--scale 0"),
+    Case("colmap-scale-nan", EV("model", "--scale", "nan"), 2, "--scale: expected a positive number", colmap_model(),
+         "--scale NaN"),
+    Case("colmap-scale-negative", EV("model", "--scale=-2"), 2, "--scale: expected a positive number", colmap_model(),
+         "--scale -2"),
+    Case("colmap-scale-from-word", EV("model", "--scale-from", "sky"), 2, "--scale-from: expected", colmap_model(),
+         "--scale-from with an unknown source"),
+    Case("colmap-scale-from-gt-none", EV("model", "--scale-from", "gt"), 2, "no ground-truth depth", colmap_model(),
+         "--scale-from gt on a model without depth"),
+    Case("map-empty-ply", EV("seq", "--sparse-map", "@empty.ply"), 1, "holds no points", frame_sequence,
+         "a PLY with no points"),
+    Case("map-trajectory-no-match", EV("seq", "--sparse-map", "@map.ply", "--poses", "@far.txt"), 1, "matches no frame",
+         frame_sequence, "a trajectory that matches no frame"),
+    Case("scale-on-plain-dataset", EV("seq", "--scale", "2"), 2, "COLMAP model", frame_sequence,
+         "--scale on a dataset that is no sparse model"),
+    Case("sfm-one-image", lambda e: ["-q", "sfm", e.p("one"), "--out", str(e.root / "new")], 1, "at least 2 images",
+         one_image, "sfm on a folder with 1 image"),
+    Case("sfm-nothing-registered", lambda e: ["-q", "sfm", e.p("flat"), "--out", str(e.root / "new")], 1,
+         "registered no image (phase map", flat_images, "sfm where mapping registers nothing"),
+    Case("sfm-half-written", lambda e: ["-q", "sfm", e.p("flat"), "--out", str(e.root / "model")], 2, "half-written",
+         half_written_sfm, "sfm into a half-written --out"),
+    Case("sfm-bad-camera", lambda e: ["-q", "sfm", e.p("flat"), "--camera", "PINHOLE:1,2", "--out", str(e.root / "new")],
+         2, "--camera: PINHOLE takes 4", flat_images, "sfm --camera with the wrong count"),
+]
+
+CASES += SPARSE_CASES
+
+
 def nonutf8_out_and_inputs(env: Env) -> None:
     folder = env.inp / NONUTF8
     folder.mkdir()

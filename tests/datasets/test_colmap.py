@@ -1,0 +1,170 @@
+"""A COLMAP text model written from the synthetic room (known cameras and points) read back as a dataset."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pycolmap")
+
+from depthkit.camera import backproject_pixels  # noqa: E402
+from depthkit.colmap_model import CameraInfo, ImageInfo, write_text_model  # noqa: E402
+from depthkit.datasets import open_dataset  # noqa: E402
+from depthkit.errors import DataError, UsageError  # noqa: E402
+from depthkit.poses import Trajectory, invert, write_tum  # noqa: E402
+from depthkit.scale import ScaleSpec, fit_trajectory  # noqa: E402
+
+
+def room_model(root, unit: float = 1.0, n_frames: int = 4, per_frame: int = 60, seed: int = 0):
+    """images/, depth/ (.npy metres) and sparse/0 (text) of the room orbit; the model in units of `unit` metres.
+
+    Returns (frames, world points in metres, observations per frame as lists of point rows).
+    """
+    from depthkit.io.images import write_png
+    from depthkit.samplegen import render_orbit
+
+    frames = render_orbit(n_frames, 160, 120)
+    k = frames[0]["intrinsics"]
+    rng = np.random.default_rng(seed)
+    pts = []
+    for f in frames:
+        flat = rng.choice(np.flatnonzero(f["depth"] > 0), per_frame, replace=False)
+        cam = backproject_pixels(f["depth"].ravel()[flat], k, flat)
+        pts.append(cam @ f["pose"][:3, :3].T + f["pose"][:3, 3])
+    xyz = np.concatenate(pts)
+    (root / "images").mkdir(parents=True)
+    (root / "depth").mkdir()
+    images, observations, seen = [], [], []
+    for i, f in enumerate(frames):
+        write_png(root / "images" / f"f{i}.png", f["rgb"])
+        np.save(root / "depth" / f"f{i}.npy", f["depth"].astype(np.float32))
+        w2c = invert(f["pose"])
+        cam = xyz @ w2c[:3, :3].T + w2c[:3, 3]
+        u = k.fx * cam[:, 0] / cam[:, 2] + k.cx
+        v = k.fy * cam[:, 1] / cam[:, 2] + k.cy
+        ui, vi = np.rint(u).astype(int), np.rint(v).astype(int)
+        inside = (cam[:, 2] > 0) & (ui >= 0) & (ui < k.width) & (vi >= 0) & (vi < k.height)
+        rows = [r for r in np.flatnonzero(inside) if abs(f["depth"][vi[r], ui[r]] - cam[r, 2]) < 0.01 * cam[r, 2]]
+        seen.append(rows)
+        observations.append(np.array([[u[r] + 0.5, v[r] + 0.5, r] for r in rows]))
+        m = w2c.copy()
+        m[:3, 3] /= unit
+        images.append(ImageInfo(i + 1, f"f{i}.png", 1, m))
+    cam = CameraInfo(1, "PINHOLE", k.width, k.height, (k.fx, k.fy, k.cx + 0.5, k.cy + 0.5))
+    error = np.linspace(0.1, 1.5, len(xyz))
+    write_text_model(root / "sparse" / "0", [cam], images, xyz / unit, observations, error=error)
+    return frames, xyz, seen, error
+
+
+def expected_samples(frame, xyz, rows, unit=1.0):
+    """(pixel -> depth in model units) of the observed points, the nearest per pixel."""
+    k = frame["intrinsics"]
+    w2c = invert(frame["pose"])
+    out: dict[tuple[int, int], float] = {}
+    for r in rows:
+        c = w2c[:3, :3] @ xyz[r] + w2c[:3, 3]
+        key = (int(np.rint(k.fy * c[1] / c[2] + k.cy)), int(np.rint(k.fx * c[0] / c[2] + k.cx)))
+        out[key] = min(out.get(key, np.inf), c[2] / unit)
+    return out
+
+
+def test_text_model_round_trips_intrinsics_poses_and_sample_depths(tmp_path):
+    frames, xyz, seen, error = room_model(tmp_path)
+    ds = open_dataset(tmp_path)
+    assert ds.kind == "colmap" and ds.names == ["f0", "f1", "f2", "f3"]
+    assert ds.meta["scale"] == {"mode": "model", "factor": 1.0} and ds.meta["unregistered"] == []
+    tracks = np.zeros(len(xyz))
+    for rows in seen:
+        tracks[rows] += 1
+    for f, rows, s in zip(frames, seen, ds, strict=True):
+        k = f["intrinsics"]
+        assert (s.intrinsics.fx, s.intrinsics.fy, s.intrinsics.cx, s.intrinsics.cy) == pytest.approx(
+            (k.fx, k.fy, k.cx, k.cy), abs=1e-12)
+        assert np.allclose(s.pose, f["pose"], atol=1e-9)
+        np.testing.assert_array_equal(s.gt, f["depth"])
+        want = expected_samples(f, xyz, rows)
+        assert int(np.count_nonzero(s.sparse)) == len(want)
+        for (y, x), z in want.items():
+            assert s.sparse[y, x] == np.float32(z)
+        hinted = s.sparse_hints["track_length"][s.sparse > 0]
+        assert set(np.unique(hinted)) <= set(np.unique(tracks[tracks > 0]))
+        assert np.all(s.sparse_hints["reprojection_error"][s.sparse > 0] >= 0.1 - 1e-6)
+        assert not np.any(s.sparse_hints["track_length"][s.sparse == 0])
+    # the points a frame was made from sit at their own pixel with the rendered depth
+    f, s = frames[0], ds[0]
+    own = expected_samples(f, xyz, [r for r in seen[0] if r < 60])  # rows 0..59 were drawn from frame 0
+    assert len(own) > 50
+    exact = [abs(s.sparse[y, x] - f["depth"][y, x]) <= 1e-5 * f["depth"][y, x] for y, x in own]
+    assert np.mean(exact) > 0.9  # the rest share a pixel with a nearer point of another frame (nearest wins)
+
+
+def test_sampler_caps_samples_and_masks_the_hints(tmp_path):
+    room_model(tmp_path)
+    frame = open_dataset(tmp_path)[1].to_frame(sampler="dataset", samples=10)
+    kept = frame.sparse > 0
+    assert kept.sum() == 10
+    for key in ("track_length", "reprojection_error"):
+        hint = frame.aux["sparse_hints"][key]
+        assert hint.shape == frame.sparse.shape and hint.dtype == np.float32
+        assert np.all(hint[kept] > 0) and not np.any(hint[~kept])
+    assert frame.aux["scale"]["mode"] == "model"
+    assert "sparse_hints" not in open_dataset(tmp_path)[1].to_frame(sampler="random", samples=10).aux
+
+
+def test_scale_given_gt_and_poses(tmp_path):
+    frames, xyz, seen, _ = room_model(tmp_path, unit=2.0)  # a model unit is 2 m: depths and centres are halved
+    model = open_dataset(tmp_path)
+    s0 = model[0]
+    given = open_dataset(tmp_path, scale=ScaleSpec.parse(2.0))
+    np.testing.assert_allclose(given[0].sparse, s0.sparse * 2, rtol=1e-6)
+    assert np.allclose(given[0].pose[:3, 3], frames[0]["pose"][:3, 3], atol=1e-9)
+    assert given.meta["scale"] == {"mode": "given", "factor": 2.0} and given[0].scale["factor"] == 2.0
+    gt = open_dataset(tmp_path, scale=ScaleSpec.parse(None, "gt"))
+    assert gt.meta["scale"]["mode"] == "gt" and gt.meta["scale"]["factor"] == pytest.approx(2.0, rel=1e-4)
+    traj = tmp_path / "metric.txt"
+    write_tum(traj, Trajectory(np.array([f["pose"] for f in frames])))  # no time stamps on the frames: in order
+    poses = open_dataset(tmp_path, scale=ScaleSpec.parse(None, ["poses", str(traj)]))
+    rec = poses.meta["scale"]
+    assert rec["mode"] == "poses" and rec["factor"] == pytest.approx(2.0, rel=1e-6) and rec["conditioning"] == "ok"
+    assert np.allclose(poses[2].pose, frames[2]["pose"], atol=1e-6)
+
+
+def test_sim3_on_a_rotating_camera_says_ill_conditioned():
+    rng = np.random.default_rng(0)
+    centres = rng.normal(scale=0.002, size=(20, 3))  # a camera that turns in place (2 mm jitter)
+    metric = 3.0 * centres + rng.normal(scale=0.002, size=(20, 3))
+    sim = fit_trajectory(centres, metric, scene_depth=2.5, source="gt.txt")
+    assert sim.record["conditioning"].startswith("ill-conditioned")
+    with pytest.raises(DataError, match="at least 3"):
+        fit_trajectory(centres[:2], metric[:2], 2.5, "gt.txt")
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf")])
+def test_scale_must_be_positive(bad):
+    with pytest.raises(UsageError, match="--scale"):
+        ScaleSpec.parse(bad)
+
+
+def test_all_points_adds_visible_points_of_other_frames(tmp_path):
+    room_model(tmp_path)
+    own = open_dataset(tmp_path)[0]
+    every = open_dataset(tmp_path, all_points=True)[0]
+    assert np.count_nonzero(every.sparse) >= np.count_nonzero(own.sparse)
+    both = (own.sparse > 0) & (every.sparse > 0)
+    assert np.abs(every.sparse[both] - own.sparse[both]).max() < 0.05 * own.sparse[both].max()
+    ok = (every.sparse > 0) & (every.gt > 0)  # what the z-buffer keeps lies on the visible surface
+    assert np.median(np.abs(every.sparse[ok] - every.gt[ok]) / every.gt[ok]) < 0.01
+
+
+def test_unregistered_images_are_listed_and_missing_images_fail_to_load(tmp_path):
+    room_model(tmp_path)
+    from depthkit.io.images import write_png
+
+    write_png(tmp_path / "images" / "extra.png", np.zeros((120, 160, 3), np.uint8))
+    (tmp_path / "images" / "f2.png").unlink()
+    ds = open_dataset(tmp_path)
+    assert ds.meta["unregistered"] == ["extra.png"] and len(ds) == 4
+    with pytest.raises(DataError, match="listed in the COLMAP model .* but not found on disk"):
+        ds[2]
+    from depthkit.datasets.base import first_sample
+
+    assert first_sample(ds).name == "f0"

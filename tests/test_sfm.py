@@ -1,0 +1,114 @@
+"""`depthkit sfm` for real (pycolmap, CPU) on six small TUM frames, then the model as a dataset: registers, completes, fuses."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+pytest.importorskip("pycolmap")
+
+from depthkit.cli.main import main  # noqa: E402
+from depthkit.datasets import open_dataset  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = Path(os.environ.get("DEPTHKIT_DATA", REPO.parent / "shared" / "data"))
+
+LINEAR = "- {stage: predict, plugin: linear}\n"
+
+
+def invoke(args):
+    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+
+
+@pytest.fixture(scope="module")
+def small_frames(tmp_path_factory):
+    """A frame folder (rgb/, depth/ .npy metres, intrinsics.json, frames.csv) of 6 TUM frames at 320×240."""
+    import cv2
+
+    from depthkit.datasets.tum import open_tum
+    from depthkit.io.images import write_png
+
+    if not (DATA / "rgbd_dataset_freiburg1_rpy").is_dir():
+        pytest.skip(f"real data folder {DATA / 'rgbd_dataset_freiburg1_rpy'} is absent (set DEPTHKIT_DATA)")
+    tum = open_tum(DATA / "rgbd_dataset_freiburg1_rpy")
+    root = tmp_path_factory.mktemp("frames")
+    (root / "rgb").mkdir()
+    (root / "depth").mkdir()
+    names = []
+    for i in range(60, 78, 3):
+        s = tum[i]
+        name = f"f{i:03d}"
+        write_png(root / "rgb" / f"{name}.png", cv2.resize(s.rgb, (320, 240), interpolation=cv2.INTER_AREA))
+        np.save(root / "depth" / f"{name}.npy", cv2.resize(s.gt, (320, 240), interpolation=cv2.INTER_NEAREST))
+        names.append(name)
+    k = tum[0].intrinsics
+    (root / "intrinsics.json").write_text(json.dumps({"fx": k.fx / 2, "fy": k.fy / 2, "cx": (k.cx + 0.5) / 2 - 0.5,
+                                                      "cy": (k.cy + 0.5) / 2 - 0.5, "width": 320, "height": 240,
+                                                      "depth_scale": 5000.0}))
+    (root / "frames.csv").write_text("frame,scene\n" + "".join(f"{n},rpy\n" for n in names))
+    return root
+
+
+@pytest.fixture(scope="module")
+def model(small_frames, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sfm") / "model"
+    r = invoke(["sfm", small_frames, "--out", out])
+    assert r.exit_code == 0, r.output
+    assert "registered 6/6 images" in r.stdout
+    return out
+
+
+def test_sfm_writes_colmaps_layout(model):
+    assert (model / "sparse" / "0" / "cameras.bin").is_file() and (model / "database.db").is_file()
+    assert sorted(p.name for p in (model / "images").iterdir())[0] == "f060.png"
+    assert (model / "images" / "f060.png").is_symlink() and (model / "depth" / "f060.npy").is_symlink()
+    state = json.loads((model / "depthkit-sfm.json").read_text())
+    assert state["phase"] == "done" and state["report"]["registered"] == 6 and state["report"]["matcher"] == "exhaustive"
+    assert set(state["seconds"]) == {"prepare", "extract", "match", "map"}
+    ds = open_dataset(model)
+    assert len(ds) == 6 and ds[0].intrinsics.fx == pytest.approx(517.3 / 2)
+    assert np.count_nonzero(ds[0].sparse) > 30
+
+
+def test_rerun_refused_and_resume_is_a_no_op(model, small_frames):
+    r = invoke(["sfm", small_frames, "--out", model])
+    assert r.exit_code == 2 and "already holds a finished SfM model" in r.stderr
+    r = invoke(["sfm", small_frames, "--out", model, "--resume"])
+    assert r.exit_code == 0 and "registered 6/6" in r.stdout
+
+
+def test_evaluate_and_fuse_from_the_model(model, tmp_path):
+    (tmp_path / "linear.yaml").write_text(LINEAR)
+    r = invoke(["-q", "evaluate", tmp_path / "linear.yaml", "--dataset", model, "--sampler", "dataset", "--scale-from",
+                "gt", "--out", tmp_path / "ev"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads((tmp_path / "ev" / "summary.json").read_text())
+    assert summary["dataset"]["kind"] == "colmap" and summary["dataset"]["scale"]["mode"] == "gt"
+    assert 1e-3 < summary["dataset"]["scale"]["factor"] < 1e3 and summary["frames"] == 6 and summary["mae"] < 1.0
+    record = json.loads(next((tmp_path / "ev" / "frames").glob("*/record.json")).read_text())
+    assert record["scale"]["mode"] == "gt"
+    factor = summary["dataset"]["scale"]["factor"]
+    r = invoke(["-q", "fuse", tmp_path / "linear.yaml", "--dataset", model, "--sampler", "dataset", "--poses", "dataset",
+                "--scale", factor, "--voxel", "0.03", "--min-views", "1", "--out", tmp_path / "fused"])
+    assert r.exit_code == 0, r.output
+    metrics = json.loads((tmp_path / "fused" / "metrics.json").read_text())
+    assert metrics["frames"]["fused"] == 6 and metrics["scene"]["triangles"] > 1000
+    assert (tmp_path / "fused" / "trajectory.txt").is_file() and (tmp_path / "fused" / "scene.ply").is_file()
+
+
+def test_without_pycolmap_one_line_hint(small_frames, tmp_path):
+    (tmp_path / "fake").mkdir()
+    (tmp_path / "fake" / "pycolmap.py").write_text("raise ImportError('no pycolmap here')\n")
+    env = {"PYTHONPATH": str(tmp_path / "fake"), "PATH": "/usr/bin:/bin"}
+    done = subprocess.run([sys.executable, "-m", "depthkit.cli.main", "sfm", str(small_frames), "--out",
+                           str(tmp_path / "m")], capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 2
+    lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
+    assert lines == ["depthkit: error: depthkit sfm needs pycolmap, which is not installed: pip install 'depthkit[colmap]'"]
+    assert not (tmp_path / "m").exists()
