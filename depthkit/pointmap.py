@@ -17,6 +17,7 @@ Pixel convention: depthkit's (`depthkit.camera`): pixel (u, v) has its centre at
 """
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -119,12 +120,17 @@ def read_point_map(path: str | Path) -> np.ndarray:
         raise DataError(f"{p}: point map not found (expected a PLY point cloud of world points)")
     try:
         with p.open("rb") as fh:
-            head = fh.read(4)
+            head = fh.read(4096)
     except OSError as err:
         raise DataError(f"{p}: cannot read the point map ({err.__class__.__name__})") from None
-    if p.suffix.lower() == ".ply" and head[:3] != b"ply":
-        raise DataError(f"{p}: not a PLY file (it does not start with 'ply')")
-    cloud = o3d.io.read_point_cloud(str(p))
+    if p.suffix.lower() == ".ply":
+        if head[:3] != b"ply":
+            raise DataError(f"{p}: not a PLY file (it does not start with 'ply')")
+        m = re.search(rb"element\s+vertex\s+(\d+)", head)
+        if m is not None and int(m.group(1)) == 0:
+            raise DataError(f"{p}: the point map holds no points (its PLY header declares 0 vertices)")
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):  # no warnings on stdout
+        cloud = o3d.io.read_point_cloud(str(p))
     xyz = np.asarray(cloud.points, dtype=np.float64)
     if len(xyz) == 0:
         raise DataError(f"{p}: the point map holds no points (expected a PLY point cloud with vertices)")

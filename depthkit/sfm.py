@@ -20,6 +20,11 @@ Phases, each reported on stderr with its seconds:
 4. **map**: incremental mapping (`pycolmap.incremental_mapping`, seeded); the model with the most
    registered images is written to `OUT/sparse/0/` (binary), other models are counted in the report.
 
+Quality: extraction uses DSP-SIFT (`domain_size_pooling`) and matching a guided second pass, COLMAP's own
+quality options. On the 34 TUM fr1/rpy frames (every 3rd) they registered 34/34 images with 584 observations
+per image in 117 s, against 31/34, 220 per image and 39 s with plain SIFT (one run each: the model is not
+bit-reproducible, see `_match`).
+
 `OUT` is then what COLMAP writes (`images/`, `sparse/0/`, `database.db`): its GUI opens it
 (File > Import model: `sparse/0`, image path `images`), and `depthkit --dataset OUT` reads it
 (`depthkit.datasets.colmap`). `OUT/depthkit-sfm.json` holds the state, the input list (with
@@ -341,6 +346,7 @@ def _extract(pycolmap: Any, out: Path, source: SfmSource, camera: CameraSpec | N
             reader.camera_params = camera.reader_params()
     options = pycolmap.FeatureExtractionOptions()
     options.num_threads = threads
+    options.sift.domain_size_pooling = True  # DSP-SIFT, COLMAP's quality option (see QUALITY in the module docstring)
     mode = pycolmap.CameraMode.SINGLE if (source.sequence or camera is not None) else pycolmap.CameraMode.AUTO
     names = [im.name for im in source.images]
     t0 = time.perf_counter()
@@ -358,6 +364,11 @@ def _extract(pycolmap: Any, out: Path, source: SfmSource, camera: CameraSpec | N
 def _match(pycolmap: Any, out: Path, matcher: str, threads: int) -> None:
     options = pycolmap.FeatureMatchingOptions()
     options.num_threads = threads
+    options.guided_matching = True  # a second, epipolar-guided pass (COLMAP's quality option)
+    verification = pycolmap.TwoViewGeometryOptions()
+    # seeded, yet pycolmap 4.2.1's verification still differs by about 1 inlier in 35,000 between runs, and on a
+    # rotation-heavy sequence that changes the model (TUM rpy, 34 images: 28 to 34 registered over 6 runs)
+    verification.ransac.random_seed = 0
     db = str(out / "database.db")
     if matcher == "sequential":
         pairing = pycolmap.SequentialPairingOptions()
@@ -365,14 +376,16 @@ def _match(pycolmap: Any, out: Path, matcher: str, threads: int) -> None:
         pairing.quadratic_overlap = True
         pairing.loop_detection = False  # needs a vocabulary tree file
         _call(pycolmap, pycolmap.match_sequential, db, matching_options=options, pairing_options=pairing,
-              device=pycolmap.Device.cpu)
+              verification_options=verification, device=pycolmap.Device.cpu)
     else:
-        _call(pycolmap, pycolmap.match_exhaustive, db, matching_options=options, device=pycolmap.Device.cpu)
+        _call(pycolmap, pycolmap.match_exhaustive, db, matching_options=options, verification_options=verification,
+              device=pycolmap.Device.cpu)
 
 
 def _map(pycolmap: Any, out: Path, n_images: int, camera: CameraSpec | None, threads: int, progress: bool):
     options = pycolmap.IncrementalPipelineOptions()
     options.random_seed = 0
+    options.mapper.random_seed = 0
     options.num_threads = threads
     options.min_model_size = max(2, min(10, n_images // 2))
     if camera is not None and camera.params:  # known intrinsics stay as given

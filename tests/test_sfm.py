@@ -99,6 +99,7 @@ def test_evaluate_and_fuse_from_the_model(model, tmp_path):
     assert r.exit_code == 0, r.output
     metrics = json.loads((tmp_path / "fused" / "metrics.json").read_text())
     assert metrics["frames"]["fused"] == 6 and metrics["scene"]["triangles"] > 1000
+    assert metrics["config"]["scale"] == {"mode": "given", "factor": factor}
     assert (tmp_path / "fused" / "trajectory.txt").is_file() and (tmp_path / "fused" / "scene.ply").is_file()
 
 

@@ -320,6 +320,8 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
     config = {"pipeline": pipe.resolved_data(), "dataset": str(Path(str(ds.root)).absolute()), "every": every,
               "poses": str(poses), "sampling": samp, "fusion": settings.to_dict(),
               "odometry": (odometry or OdometrySettings()).to_dict() if pose_list is None else None}
+    if getattr(ds, "meta", {}).get("scale"):  # a sparse model's units (depthkit.scale): the meshes are in them
+        config["scale"] = ds.meta["scale"]
     staged = None
     if out_dir is not None:
         inputs = [p for p in [*protected, poses if pose_list is not None and poses not in POSE_MODES else None] if p]
