@@ -284,8 +284,9 @@ def check_out(out: Path, source: SfmSource, config: dict[str, Any], resume: bool
         raise UsageError(f"--out: {out} already holds a finished SfM model ({done} images registered); pass "
                          f"--overwrite to make it again, or another --out")
     if not resume:
-        raise UsageError(f"--out: {out} holds a half-written sfm run (last finished phase: {phase}); rerun with "
-                         f"--resume to continue it, or --overwrite to start again")
+        last = "none" if phase in (None, "started") else phase
+        raise UsageError(f"--out: {out} holds a half-written sfm run (last finished phase: {last}); "
+                         f"rerun with --resume to continue it, or --overwrite to start again")
     if state.get("config") != config:
         raise UsageError(f"--resume: {out} was started with other images or options; use --overwrite to start again")
     return PHASES[PHASES.index(phase) + 1] if phase in PHASES[:-1] else "prepare"
@@ -367,7 +368,7 @@ def _match(pycolmap: Any, out: Path, matcher: str, threads: int) -> None:
     options.guided_matching = True  # a second, epipolar-guided pass (COLMAP's quality option)
     verification = pycolmap.TwoViewGeometryOptions()
     # seeded, yet pycolmap 4.2.1's verification still differs by about 1 inlier in 35,000 between runs, and on a
-    # rotation-heavy sequence that changes the model (TUM rpy, 34 images: 28 to 34 registered over 6 runs)
+    # rotation-heavy sequence that changes the model (TUM rpy, 34 images: 28 to 34 registered over 8 runs)
     verification.ransac.random_seed = 0
     db = str(out / "database.db")
     if matcher == "sequential":
@@ -441,6 +442,8 @@ def run_sfm(source: SfmSource, out: str | Path, matcher: str | None = None, came
     with handle_signals():
         try:
             out.mkdir(parents=True, exist_ok=True)
+            if start == "prepare":  # from now on the folder is a (half-written) sfm run: --resume finds it
+                _write_state(out, {"phase": "started", "config": config, "seconds": {}})
             for phase in PHASES[PHASES.index(start):-1]:
                 t0 = time.perf_counter()
                 if phase == "prepare":

@@ -83,6 +83,25 @@ def test_rerun_refused_and_resume_is_a_no_op(model, small_frames):
     assert r.exit_code == 0 and "registered 6/6" in r.stdout
 
 
+def test_resume_continues_after_the_last_finished_phase(model, small_frames, tmp_path):
+    import shutil
+
+    copy = tmp_path / "model"
+    shutil.copytree(model, copy, symlinks=True)
+    state = json.loads((copy / "depthkit-sfm.json").read_text())
+    state["phase"] = "match"  # as a run stopped while mapping leaves it
+    state.pop("report")
+    shutil.rmtree(copy / "sparse")
+    (copy / "depthkit-sfm.json").write_text(json.dumps(state))
+    r = invoke(["sfm", small_frames, "--out", copy])
+    assert r.exit_code == 2 and "half-written sfm run (last finished phase: match)" in r.stderr
+    r = invoke(["sfm", small_frames, "--out", copy, "--resume"])
+    assert r.exit_code == 0, r.output
+    assert "extract" not in r.stderr and "map: incremental mapping" in r.stderr
+    assert (copy / "sparse" / "0" / "points3D.bin").is_file()
+    assert json.loads((copy / "depthkit-sfm.json").read_text())["phase"] == "done"
+
+
 def test_evaluate_and_fuse_from_the_model(model, tmp_path):
     (tmp_path / "linear.yaml").write_text(LINEAR)
     r = invoke(["-q", "evaluate", tmp_path / "linear.yaml", "--dataset", model, "--sampler", "dataset", "--scale-from",
