@@ -125,7 +125,7 @@ def _report_failures(failed: list[str], total: int, out_dir: str) -> None:
 @click.pass_context
 @reports_errors
 @says_what_stays
-def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevation, detector, protocol, limit,
+def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevation, detector, noise, protocol, limit,
                      overrides, out_dir, jobs, backend, ray_address, on_error, resume, overwrite, save_images,
                      depth_png_scale, color_max, **source) -> None:
     """Run PIPELINE over --dataset; write per_frame.csv, summary.md, cdf.png and summary.json to --out."""
@@ -140,7 +140,7 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
     ds = open_source_dataset(dataset, protocol=protocol, limit=limit, **source)
     if samples is None and (sampler or "random") in ("random", "keypoints"):
         samples = 200
-    sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed)
+    sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed, noise)
     check_source_sampling(ds, sampling)
     check_sampler_input(ds, sampling)
     outputs = output_settings(depth_png_scale, color_max)
@@ -178,7 +178,7 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
 @click.pass_context
 @reports_errors
 @says_what_stays
-def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevation, detector, protocol, limit,
+def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevation, detector, noise, protocol, limit,
                   overrides, out_dir, no_meshes, simplify_ratio, target_faces, min_piece_faces, depth_png_scale,
                   color_max, point_clouds, jobs, backend, ray_address, on_error, resume, overwrite, write_from,
                   **source) -> None:
@@ -202,7 +202,7 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
         logging.getLogger("depthkit").warning("%s has no sparse input of its own: drawing 200 random samples per frame "
                                               "from its ground truth (--samples N to choose, --sampler for another "
                                               "pattern)", dataset)
-    sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed)
+    sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed, noise)
     check_source_sampling(ds, sampling)
     check_sampler_input(ds, sampling)
     outputs = output_settings(depth_png_scale, color_max, point_clouds)

@@ -50,8 +50,8 @@ from depthkit.cli.sources import check_source_sampling, open_source_dataset, spa
 @click.pass_context
 @reports_errors
 def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_closure, sampler, beams, elevation,
-                 detector, samples, seed, scene, limit, intrinsics, max_blocks, max_angle, min_views, no_objects, jobs,
-                 backend, ray_address, overwrite, overrides, out_dir, **source) -> None:
+                 detector, noise, samples, seed, scene, limit, intrinsics, max_blocks, max_angle, min_views, no_objects,
+                 jobs, backend, ray_address, overwrite, overrides, out_dir, **source) -> None:
     """Complete every K-th frame of --dataset with PIPELINE and fuse them: scene.ply, objects/, trajectory.txt,
     metrics.json."""
     from depthkit.cli.run import load_pipeline
@@ -65,7 +65,7 @@ def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_cl
     for name, value in (("--voxel", voxel), ("--depth-max", depth_max)):
         if not value > 0:
             raise UsageError(f"{name}: expected a positive number of metres, got {value}")
-    sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed)
+    sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed, noise)
     if sampling["samples"] is None and sampling["sampler"] in ("random", "keypoints"):
         sampling["samples"] = 200
     n_jobs = _jobs(jobs)

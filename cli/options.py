@@ -115,6 +115,10 @@ def sampler_options(with_count: bool = False) -> Callable[[Callable], Callable]:
                          help="lidar: elevation span of the beams in degrees (default -24.9,2 as KITTI's HDL-64E)."),
             click.option("--detector", type=click.Choice(["fast", "orb"]), default=None,
                          help="keypoints: corner detector (default fast)."),
+            click.option("--noise", default=None, metavar="MODEL[:P],...",
+                         help="Perturb the samples after the sampler, seeded: relative:S, stereo:C, outliers:P, "
+                              "quantize:Q, parallax:H (or DX:DY:DZ), comma-separated and applied in order "
+                              "(e.g. relative:0.05,outliers:0.05; see depthkit.noise)."),
         ]
         if with_count:
             opts += [
@@ -131,7 +135,8 @@ def sampler_options(with_count: bool = False) -> Callable[[Callable], Callable]:
 
 
 def sampling_settings(sampler: str | None, beams: int | None = None, elevation: str | None = None,
-                      detector: str | None = None, samples: int | None = None, seed: int = 0) -> dict[str, Any]:
+                      detector: str | None = None, samples: int | None = None, seed: int = 0,
+                      noise: str | None = None) -> dict[str, Any]:
     """The `sampling` dict for `Sample.to_frame(**sampling)` / `draw_samples`; bad values are one-line UsageErrors.
 
     >>> sampling_settings("lidar", beams=32, samples=None)
@@ -155,6 +160,18 @@ def sampling_settings(sampler: str | None, beams: int | None = None, elevation: 
             out["elevation"] = list(parse_elevation(elevation))
     if name == "keypoints" and detector is not None:
         out["detector"] = detector
+    if noise is not None:
+        from depthkit.noise import parse_noise
+
+        spec = parse_noise(noise)
+        if spec:
+            out["noise"] = spec.text
+            if name == "dataset":
+                import logging
+
+                logging.getLogger("depthkit").warning(
+                    "--noise %s on --sampler dataset: the samples are the data's own (real sensor input, or "
+                    "--sparse); the noise is added on top of theirs", spec.text)
     return out
 
 

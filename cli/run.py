@@ -124,18 +124,21 @@ def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], o
                 no_meshes: bool,
                 simplify_ratio: float | None, target_faces: int | None, min_piece_faces: int,
                 sampler: str | None, beams: int | None, elevation: str | None, detector: str | None,
-                samples: int | None, seed: int, depth_png_scale: float | None, color_max: float | None,
-                point_clouds: bool, no_preview: bool, **inputs) -> None:
+                noise: str | None, samples: int | None, seed: int, depth_png_scale: float | None,
+                color_max: float | None, point_clouds: bool, no_preview: bool, **inputs) -> None:
     """Run PIPELINE (YAML/JSON) on one frame and write the results to --out.
 
     With --sampler random|lidar|keypoints (or --samples alone: random) the sparse input is drawn
     from --gt, in place of the pipeline file's sparse input; with an explicit --sparse that is a
-    usage error. --sampler dataset --samples N keeps at most N of the --sparse samples.
+    usage error. --sampler dataset --samples N keeps at most N of the --sparse samples. --noise
+    perturbs the samples after that (seeded by --seed; parallax needs --gt).
     """
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
     simplify = simplify_settings(simplify_ratio, target_faces, min_piece_faces)
     chosen = any(v is not None for v in (sampler, beams, elevation, detector, samples))
-    sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed) if chosen else None
+    sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed, noise) if chosen else None
+    if noise is not None and not chosen:  # noise on the given --sparse (or the pipeline's sparse input)
+        sampling = sampling_settings("dataset", seed=seed, noise=noise)
     if sampling and sampling["sampler"] != "dataset" and inputs.get("sparse"):
         from depthkit.errors import UsageError
 

@@ -63,11 +63,12 @@ def _remove_if_empty(folders: list[Path]) -> None:
 @reports_errors
 def train_command(config: str, resume: bool, resume_from: str | None, overwrite: bool, out_dir: str | None,
                   device: str | None, overrides: tuple[str, ...], sampler: str | None, beams: int | None,
-                  elevation: str | None, detector: str | None) -> None:
+                  elevation: str | None, detector: str | None, noise: str | None) -> None:
     """Train a depth-completion network from the YAML file CONFIG; writes checkpoints and metrics.
 
     --sampler (with --beams/--elevation/--detector) sets the config's `sampler`: the sparse
     input of training and validation frames (the config's `samples` is the keypoint count).
+    --noise sets the config's `noise` (depthkit.noise models applied to every frame's samples).
     """
     from depthkit.training.config import load_config
     from depthkit.training.trainer import check_previous_run, train
@@ -76,6 +77,10 @@ def train_command(config: str, resume: bool, resume_from: str | None, overwrite:
     if any(v is not None for v in (sampler, beams, elevation, detector)):
         chosen = sampling_settings(sampler, beams, elevation, detector)
         values["sampler"] = {k: v for k, v in chosen.items() if k not in ("samples", "seed")}
+    if noise is not None:
+        from depthkit.noise import parse_noise
+
+        values["noise"] = parse_noise(noise).text or None
     if out_dir is not None:
         values["out_dir"] = out_dir
     if device is not None:

@@ -9,10 +9,12 @@ Fields (H×W is the image size, depths in metres, 0 = no value):
 | `intrinsics`      | `Intrinsics`                          | input               |
 | `gt`              | H×W float32 ground truth (optional)   | input               |
 | `gt_labels`       | H×W int32 reference labels (optional) | input (datasets)    |
+| `sample_weight`   | H×W float32 sample reliability, 0..1  | predict (robust)    |
 | `labels`          | H×W int32, 0 = no object              | segment             |
 | `label_names`     | {label id: class name}                | segment             |
 | `edges`           | H×W bool semantic edges               | edge                |
 | `depth_pred`      | H×W float32 dense prediction          | predict             |
+| `confidence`      | H×W float32 expected abs. error, m    | pipeline (end)      |
 | `clouds`          | {object id: o3d PointCloud}           | project             |
 | `meshes`          | {object id: o3d TriangleMesh}         | triangulate         |
 | `meshes_deformed` | {object id: o3d TriangleMesh}         | deform              |
@@ -35,8 +37,8 @@ from depthkit.errors import DataError
 
 #: Names a plugin may list in `requires` / `provides`.
 FRAME_FIELDS: tuple[str, ...] = (
-    "rgb", "sparse", "intrinsics", "gt", "gt_labels", "labels", "label_names", "edges",
-    "depth_pred", "clouds", "meshes", "meshes_deformed", "depth", "object_ids",
+    "rgb", "sparse", "intrinsics", "gt", "gt_labels", "labels", "label_names", "edges", "sample_weight",
+    "depth_pred", "confidence", "clouds", "meshes", "meshes_deformed", "depth", "object_ids",
 )
 
 
@@ -103,7 +105,9 @@ class Frame:
     labels: np.ndarray | None = None
     label_names: dict[int, str] = field(default_factory=dict)
     edges: np.ndarray | None = None
+    sample_weight: np.ndarray | None = None
     depth_pred: np.ndarray | None = None
+    confidence: np.ndarray | None = None
     clouds: dict[int, Any] = field(default_factory=dict)
     meshes: dict[int, Any] = field(default_factory=dict)
     meshes_deformed: dict[int, Any] = field(default_factory=dict)
@@ -142,6 +146,36 @@ class Frame:
         """(u, v, depth) of the sparse samples, each N-long, in row-major pixel order."""
         v, u = np.nonzero(self.sparse > 0)
         return u, v, self.sparse[v, u]
+
+    @property
+    def trusted_pixels(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(u, v, depth) of the samples whose `sample_weight` is ≥ 0.5 (all samples when none is set)."""
+        u, v, z = self.sample_pixels
+        if self.sample_weight is None:
+            return u, v, z
+        keep = self.sample_weight[v, u] >= 0.5
+        return u[keep], v[keep], z[keep]
+
+    @property
+    def trusted_sparse(self) -> np.ndarray:
+        """H×W float32: `sparse` with the untrusted samples (`sample_weight` < 0.5) set to 0."""
+        if self.sample_weight is None:
+            return self.sparse
+        return np.where(self.sample_weight >= 0.5, self.sparse, 0.0).astype(np.float32)
+
+    def set_sample_weight(self, weight: np.ndarray) -> None:
+        """Store per-sample reliabilities (H×W in [0, 1]; only sample pixels count) after checking them."""
+        w = np.asarray(weight, dtype=np.float32)
+        if w.shape != self.shape:
+            raise DataError(f"sample_weight: size {w.shape[1]}x{w.shape[0]} does not match the image size "
+                            f"{self.shape[1]}x{self.shape[0]}")
+        if not np.all(np.isfinite(w)) or w.min() < 0 or w.max() > 1:
+            raise DataError("sample_weight: expected values in [0, 1]")
+        self.sample_weight = np.where(self.sparse > 0, w, 0.0).astype(np.float32)
+
+    def set_confidence(self, expected_error: np.ndarray) -> None:
+        """Store the per-pixel expected absolute error (H×W metres, finite, ≥ 0) of the prediction."""
+        self.confidence = check_depth(expected_error, "confidence", self.shape)
 
     def has(self, name: str) -> bool:
         """True when field `name` holds a value (a non-empty dict for the mesh fields)."""

@@ -76,6 +76,31 @@ def linear_fill(u: np.ndarray, v: np.ndarray, z: np.ndarray, shape: tuple[int, i
     return out
 
 
+def linear_fill_at(u: np.ndarray, v: np.ndarray, z: np.ndarray, qu: np.ndarray, qv: np.ndarray) -> np.ndarray:
+    """`linear_fill` of (u, v, z) evaluated at the M query pixels (qu, qv) only: M float64.
+
+    >>> linear_fill_at(np.array([0, 2, 0, 2]), np.array([0, 0, 2, 2]), np.array([1., 1., 3., 3.]),
+    ...                np.array([1, 5]), np.array([1, 0])).tolist()
+    [2.0, 1.0]
+    """
+    from scipy.interpolate import LinearNDInterpolator
+    from scipy.spatial import cKDTree
+
+    if len(z) == 0:
+        raise DataError("interpolation: no sparse samples to interpolate")
+    pts = np.stack([u, v], axis=1).astype(np.float64)
+    query = np.stack([qu, qv], axis=1).astype(np.float64)
+    z = np.asarray(z, dtype=np.float64)
+    vals = np.full(len(query), np.nan)
+    if len(z) >= 3 and _spans_plane(pts):
+        vals = LinearNDInterpolator(pts, z)(query)
+    miss = np.isnan(vals)
+    if miss.any():
+        _, idx = cKDTree(pts).query(query[miss])
+        vals[miss] = z[idx]
+    return vals
+
+
 def per_mask_fill(u: np.ndarray, v: np.ndarray, z: np.ndarray, labels: np.ndarray, fallback: np.ndarray,
                   min_samples: int = 3, method: str = "linear") -> tuple[np.ndarray, dict[str, int]]:
     """Interpolate the samples of each object only inside that object.

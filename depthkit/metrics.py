@@ -228,3 +228,51 @@ def kitti_markdown(block: dict[str, float]) -> str:
     row = "| per-image mean | " + " | ".join(f"{block[k]:.4f}" if block[k] < 10 else f"{block[k]:.1f}"
                                              for k in KITTI_METRIC_NAMES) + " |"
     return "\n".join([head, sep, row])
+
+
+def sparsification_curve(pred: np.ndarray, gt: np.ndarray, uncertainty: np.ndarray,
+                         steps: int = 100, metric: str = "mae") -> tuple[np.ndarray, np.ndarray]:
+    """(curve, oracle): the metric left after removing the least trusted pixels, relative to all pixels.
+
+    Pixels with gt > 0 are sorted by `uncertainty` (H×W, larger = less trusted; e.g. a
+    completion's expected error) and by their true absolute error (the oracle); entry i
+    of each `steps`-long curve is the MAE (or RMSE with `metric="rmse"`) of the pixels
+    left after removing the first i/steps of them, divided by the metric of all pixels.
+    Ties are broken by pixel order. (Ilg et al. 2018; PNCNN, Eldesokey et al. 2020.)
+
+    >>> gt = np.ones((1, 4)); pred = np.array([[1.0, 1.0, 1.0, 5.0]])
+    >>> c, o = sparsification_curve(pred, gt, np.array([[0.0, 0, 0, 1]]), steps=4)
+    >>> c.tolist() == o.tolist() == [1.0, 0.0, 0.0, 0.0]
+    True
+    """
+    if metric not in ("mae", "rmse"):
+        raise ValueError(f"sparsification: metric must be mae or rmse, got {metric!r}")
+    valid = np.asarray(gt) > 0
+    err = np.abs(np.asarray(pred, np.float64)[valid] - np.asarray(gt, np.float64)[valid])
+    unc = np.asarray(uncertainty, np.float64)[valid]
+    if err.size == 0:
+        raise DataError("metrics: no valid ground-truth pixels (gt > 0)")
+    values = err if metric == "mae" else err * err
+    curves = []
+    for key in (unc, err):
+        order = np.argsort(-key, kind="stable")
+        tail = np.cumsum(values[order][::-1])[::-1]                         # sum over the pixels kept
+        kept = np.arange(err.size, 0, -1, dtype=np.float64)
+        start = (np.arange(steps) * err.size) // steps
+        m = tail[start] / kept[start]
+        m = m if metric == "mae" else np.sqrt(m)
+        curves.append(m / m[0] if m[0] > 0 else np.zeros_like(m))
+    return curves[0], curves[1]
+
+
+def ause(pred: np.ndarray, gt: np.ndarray, uncertainty: np.ndarray, steps: int = 100,
+         metric: str = "mae") -> dict[str, float]:
+    """Area under the sparsification error (curve − oracle, mean over the steps) and what removing 10 % does.
+
+    Returns {"ause": …, "cut10": share of the metric removed with the 10 % least trusted pixels,
+    "oracle_cut10": the same for the oracle}.
+    """
+    curve, oracle = sparsification_curve(pred, gt, uncertainty, steps, metric)
+    i10 = steps // 10
+    return {"ause": float(np.mean(curve - oracle)), "cut10": float(1.0 - curve[i10]),
+            "oracle_cut10": float(1.0 - oracle[i10])}

@@ -216,7 +216,10 @@ class Pipeline:
 
     # -- running --------------------------------------------------------------
     def run(self, frame: Frame, plugins: list[Plugin] | None = None, progress: bool = False) -> Frame:
-        """Run every stage on `frame` in order; per-stage seconds go to `frame.log["seconds"]`."""
+        """Run every stage on `frame` in order, then its confidence (`depthkit.confidence.frame_confidence`).
+
+        Per-stage seconds go to `frame.log["seconds"]`.
+        """
         if plugins is None:
             plugins = self.build(frame.available())
         timings = frame.log.setdefault("seconds", {})
@@ -227,6 +230,12 @@ class Pipeline:
                 print(f"depthkit: {frame.name}: {plugin.qualified_name()} ...", file=sys.stderr, flush=True)
             plugin(frame)
             timings[plugin.qualified_name()] = round(time.perf_counter() - t0, 4)
+        if frame.result_depth() is not None:
+            from depthkit.confidence import frame_confidence
+
+            t0 = time.perf_counter()
+            frame_confidence(frame)
+            timings["confidence"] = round(time.perf_counter() - t0, 4)
         return frame
 
 

@@ -34,6 +34,8 @@ True
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from depthkit.errors import DataError
@@ -113,6 +115,111 @@ def geodesic_filter(x: np.ndarray, step_h: np.ndarray, step_v: np.ndarray, sigma
         x = recursive_sum(x, dh, 1)
         x = recursive_sum(x, dv, 0)
     return x
+
+
+@dataclass
+class GeodesicKernel:
+    """The edge-aware kernel of one frame: geodesic neighbour steps, σ_s and pixel coordinates.
+
+    `step_h` H×(W-1) and `step_v` (H-1)×W are the extra geodesic lengths (units of σ_s) of
+    each neighbour step on top of one pixel; `uu`/`vv` are H×W pixel coordinates relative to
+    the image centre in units of σ_s (the plane-fit frame). Built by `for_image`.
+    """
+
+    step_h: np.ndarray
+    step_v: np.ndarray
+    sigma_s: float
+    iterations: int
+    uu: np.ndarray
+    vv: np.ndarray
+
+    @classmethod
+    def for_image(cls, rgb: np.ndarray, shape: tuple[int, int], n_samples: int, *, spacing: float = 1.0,
+                  sigma_r: float | None = None, labels: np.ndarray | None = None, edges: np.ndarray | None = None,
+                  barrier: float = 1.5, iterations: int = 2) -> GeodesicKernel:
+        """The kernel `guided_plane_fit` uses for an H×W×3 uint8 `rgb` holding `n_samples` samples."""
+        h, w = shape
+        sigma_s = spacing * np.sqrt(h * w / max(n_samples, 1))
+        bars = barrier_steps(labels, edges)
+        if sigma_r is None:
+            sigma_r = 12.0 if bars is not None else 5.0
+        sh, sv = neighbour_steps(np.asarray(rgb, dtype=np.float64) / 255.0)
+        unit = 0.5 * (sh.mean() + sv.mean()) if sh.size and sv.size else 0.0
+        scale = sigma_r * unit if unit > 0 else 1.0
+        sh, sv = sh / scale, sv / scale
+        if bars is not None:
+            sh = sh + barrier * bars[0]
+            sv = sv + barrier * bars[1]
+        vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
+        return cls(sh, sv, float(sigma_s), int(iterations), (uu - w / 2) / sigma_s, (vv - h / 2) / sigma_s)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        h, w = self.uu.shape
+        return h, w
+
+    def filter(self, x: np.ndarray) -> np.ndarray:
+        """H×W×C `x` filtered with this kernel (in x's dtype)."""
+        return geodesic_filter(x, self.step_h, self.step_v, self.sigma_s, self.iterations)
+
+    def moments(self, weights: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """Filtered plane moments H×W×9 (float64) of the samples: `weights` H×W (0 = none), `depth` H×W metres."""
+        m = _plane_moments(weights, depth, self.uu, self.vv).astype(np.float32)
+        return self.filter(m).astype(np.float64)
+
+    def coarse(self) -> GeodesicKernel:
+        """The same kernel on the image pooled 2×2 (odd last row/column dropped): a quarter of the work.
+
+        A coarse step spans two fine ones, so its geodesic length is their sum (averaged over
+        the block's two rows or columns); σ_s halves in coarse pixels and the coordinates are the
+        blocks' mean positions, in the same σ_s units, so plane moments carry over unchanged.
+        """
+        h2, w2 = self.shape[0] // 2, self.shape[1] // 2
+        sh, sv = self.step_h, self.step_v
+        ch = 0.5 * (sh[0:2 * h2:2, 0:2 * w2 - 2:2] + sh[0:2 * h2:2, 1:2 * w2 - 1:2]
+                    + sh[1:2 * h2:2, 0:2 * w2 - 2:2] + sh[1:2 * h2:2, 1:2 * w2 - 1:2])
+        cv = 0.5 * (sv[0:2 * h2 - 2:2, 0:2 * w2:2] + sv[1:2 * h2 - 1:2, 0:2 * w2:2]
+                    + sv[0:2 * h2 - 2:2, 1:2 * w2:2] + sv[1:2 * h2 - 1:2, 1:2 * w2:2])
+        return GeodesicKernel(ch, cv, self.sigma_s / 2.0, self.iterations, 0.25 * _pool2(self.uu[..., None])[..., 0],
+                              0.25 * _pool2(self.vv[..., None])[..., 0])
+
+    def self_weights(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """K(s, s) for pixels (rows, cols): the weight a sample has at its own pixel, N float64.
+
+        The filter is (C·R)^n (a row pass R then a column pass C, n = `iterations`); one pass
+        gives every pixel weight 1 at itself, so n = 1 gives 1. For n = 2,
+        K(p, p) = Σ_q (C·R)(p, q)·(C·R)(q, p) is a sum over the rectangles with a corner at p
+        whose four legs are geodesic decays along rows and columns; terms further than 2.5 σ_s
+        from p (below e^-7 of the largest) are left out. For n > 2 the n = 2 value stands in
+        (an approximation). Used to take a sample out of its own fit (leave-one-out).
+        """
+        rows = np.asarray(rows, dtype=np.int64)
+        cols = np.asarray(cols, dtype=np.int64)
+        if self.iterations <= 1 or rows.size == 0:
+            return np.ones(rows.size)
+        h, w = self.shape
+        log_a = np.sqrt(2.0) / self.sigma_s
+        lh = np.zeros((h, w))
+        lh[:, 1:] = np.cumsum(log_a * (1.0 + self.sigma_s * self.step_h), axis=1)
+        lv = np.zeros((h, w))
+        lv[1:, :] = np.cumsum(log_a * (1.0 + self.sigma_s * self.step_v), axis=0)
+        radius = int(np.ceil(2.5 * self.sigma_s))
+        off = np.arange(-radius, radius + 1)
+        out = np.empty(rows.size)
+        chunk = max(1, 2_000_000 // (off.size * off.size))
+        for a in range(0, rows.size, chunk):
+            r0, c0 = rows[a:a + chunk, None], cols[a:a + chunk, None]
+            r, c = r0 + off[None, :], c0 + off[None, :]          # n×k window rows / columns
+            r_in, c_in = (r >= 0) & (r < h), (c >= 0) & (c < w)
+            r, c = np.clip(r, 0, h - 1), np.clip(c, 0, w - 1)
+            leg_a = np.exp(-np.abs(lv[r, c0] - lv[r0, c0]))      # p down its column to row r
+            leg_b = np.exp(-np.abs(lh[r0, c] - lh[r0, c0]))      # p along its row to column c
+            rr, cc = r[:, :, None], c[:, None, :]
+            legs_c = np.exp(-np.abs(lh[rr, cc] - lh[rr, c0[:, :, None]])
+                            - np.abs(lv[r0[:, :, None], cc] - lv[rr, cc]))  # the far corner's two legs
+            inside = r_in[:, :, None] & c_in[:, None, :]
+            out[a:a + chunk] = np.einsum("nk,nl,nkl->n", leg_a, leg_b, np.where(inside, legs_c, 0.0))
+        return out
 
 
 def _plane_moments(mask: np.ndarray, z: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -198,6 +305,55 @@ def choose_ridge(mask: np.ndarray, sp: np.ndarray, uu: np.ndarray, vv: np.ndarra
     return float(candidates[int(np.argmin(errors))])
 
 
+#: Factors on the exact correction that `residual_share` chooses from.
+SHARE_CANDIDATES: tuple[float, ...] = tuple(np.round(np.linspace(0.0, 1.0, 11), 2))
+
+
+def residual_share(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth: np.ndarray,
+                   weight: np.ndarray, ridge: float, seed: int = 0) -> float:
+    """How much of the samples' residuals is signal, in [0, 1]: the factor λ on the exact correction.
+
+    The correction adds the linear interpolation of the residuals r = z − fit(z) of the samples.
+    Whether that helps is measured by 2-fold cross-validation: the samples are split into two
+    seeded halves, each half is fitted and corrected on its own, and predicts the other half;
+    λ is the candidate of `SHARE_CANDIDATES` with the least absolute error. Exact samples give
+    residual fields that vary smoothly (λ near 1); noisy ones give residuals that say nothing
+    about their neighbours (λ near 0), so the map is not pulled through the noise. Of the
+    candidates whose error is within one standard error (of the difference to the full
+    correction) of the least, the largest is taken: exact input keeps its exact correction
+    unless the samples clearly say otherwise. Fewer than 16 samples: 1.
+    """
+    from depthkit.interpolation import linear_fill_at
+
+    n = depth.size
+    if n < 16:
+        return 1.0
+    h, w = kernel.shape
+    fold = np.random.default_rng(seed).permutation(n) % 2 == 0
+    img = np.zeros((h, w, 18), np.float32)
+    u, v = kernel.uu[rows, cols], kernel.vv[rows, cols]
+    for k, sel in enumerate((fold, ~fold)):
+        img[rows[sel], cols[sel], 9 * k:9 * k + 9] = _plane_moments(
+            weight[sel][:, None], depth[sel][:, None], u[sel][:, None], v[sel][:, None])[:, 0]
+    f = kernel.filter(img).astype(np.float64)[rows, cols]
+    errors = []
+    for k, (fit_sel, test_sel) in enumerate(((fold, ~fold), (~fold, fold))):
+        m = f[:, 9 * k:9 * k + 9]
+        plane = _solve_planes(m[None], u[None], v[None], ridge)[0]
+        r = depth[fit_sel] - plane[fit_sel]
+        c = linear_fill_at(cols[fit_sel], rows[fit_sel], r, cols[test_sel], rows[test_sel])
+        e = depth[test_sel] - plane[test_sel]
+        wt = weight[test_sel]
+        errors.append(np.stack([wt * np.abs(e - lam * c) for lam in SHARE_CANDIDATES], 1))
+    err = np.concatenate(errors)                                   # N × candidates
+    mean = err.mean(0)
+    best = int(np.argmin(mean))
+    # one-standard-error rule: the fullest correction whose error is within one standard error of the best
+    se = float(np.std(err[:, best] - err[:, -1]) / np.sqrt(len(err)))
+    ok = np.flatnonzero(mean <= mean[best] + se)
+    return float(SHARE_CANDIDATES[int(ok.max())])
+
+
 def guided_plane_fit(
     rgb: np.ndarray,
     sparse: np.ndarray,
@@ -211,6 +367,9 @@ def guided_plane_fit(
     barrier: float = 1.5,
     exact: bool = True,
     clamp: bool = True,
+    weights: np.ndarray | None = None,
+    shrink: bool = False,
+    spread: bool = False,
     info: dict | None = None,
 ) -> np.ndarray:
     """H×W float32 depth (metres) from `sparse` (H×W, 0 = no sample) guided by `rgb` (H×W×3 uint8).
@@ -220,7 +379,16 @@ def guided_plane_fit(
     a label change or touches an edge pixel. `sigma_r` defaults to 12 with
     barriers (the segments do the edge work, colour only helps) and 5 without.
     `ridge` None chooses the slope damping per frame by cross-validation
-    (`choose_ridge`); `info`, when given a dict, receives sigma_s and ridge.
+    (`choose_ridge`).
+
+    `weights` (H×W in [0, 1], e.g. `depthkit.robust.Reliability.weight_map`) weight each
+    sample in the fits; samples under 0.5 are not trusted: they set neither the clamp range
+    nor the exact correction, which interpolates the trusted samples' residuals (so the map
+    passes through every trusted sample). `shrink` scales that correction by
+    `residual_share` (1 for exact samples, towards 0 for noisy ones). `info`, when given a
+    dict, receives sigma_s, ridge and shrink, and with `spread` the H×W spread σ of the
+    samples about each pixel's plane (`depthkit.confidence.spread_from_moments`) as
+    `plane_spread`.
     See the module docstring.
     """
     from depthkit.interpolation import linear_fill
@@ -231,34 +399,44 @@ def guided_plane_fit(
     n = int(mask.sum())
     if n == 0:
         raise DataError("guided: no sparse samples to propagate")
-    sigma_s = spacing * np.sqrt(h * w / n)
-    bars = barrier_steps(labels, edges)
-    if sigma_r is None:
-        sigma_r = 12.0 if bars is not None else 5.0
-    sh, sv = neighbour_steps(np.asarray(rgb, dtype=np.float64) / 255.0)
-    unit = 0.5 * (sh.mean() + sv.mean())
-    scale = sigma_r * unit if unit > 0 else 1.0
-    sh, sv = sh / scale, sv / scale
-    if bars is not None:
-        sh = sh + barrier * bars[0]
-        sv = sv + barrier * bars[1]
-    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
-    uu = (uu - w / 2) / sigma_s
-    vv = (vv - h / 2) / sigma_s
+    kernel = GeodesicKernel.for_image(rgb, (h, w), n, spacing=spacing, sigma_r=sigma_r, labels=labels,
+                                      edges=edges, barrier=barrier, iterations=iterations)
+    rows, cols = np.nonzero(mask)
+    z = sp[rows, cols]
+    wz = np.ones(n) if weights is None else np.clip(np.asarray(weights, dtype=np.float64)[rows, cols], 0.0, 1.0)
+    trusted = wz >= 0.5
+    if not trusted.any():
+        raise DataError("guided: no trusted sparse samples to propagate")
+    wmap = np.zeros((h, w))
+    wmap[rows, cols] = wz
     # float32 filtering (moments are O(1..100) in σ_s units; 1e-7 relative error), float64 solve
-    moments = geodesic_filter(_plane_moments(mask, sp, uu, vv).astype(np.float32), sh, sv, sigma_s, iterations)
-    moments = moments.astype(np.float64)
+    used = wmap if weights is not None else mask.astype(np.float64)
+    m = _plane_moments(used, sp, kernel.uu, kernel.vv)
+    if spread:
+        m = np.concatenate([m, (used * sp * sp)[..., None]], -1)
+    moments = kernel.filter(m.astype(np.float32)).astype(np.float64)
+    full, moments = moments, moments[..., :9]
     if ridge is None:
-        ridge = choose_ridge(mask, sp, uu, vv, sh, sv, sigma_s, iterations)
-    if info is not None:
-        info.update(sigma_s=float(sigma_s), ridge=float(ridge))
-    pred = _solve_planes(moments, uu, vv, ridge)
-    z = sp[mask]
+        keep = mask if weights is None else (wmap >= 0.5)
+        ridge = choose_ridge(keep, sp * keep, kernel.uu, kernel.vv, kernel.step_h, kernel.step_v, kernel.sigma_s,
+                             iterations)
+    pred = _solve_planes(moments, kernel.uu, kernel.vv, ridge)
+    lo, hi = float(z[trusted].min()), float(z[trusted].max())
     if clamp:
-        pred = np.clip(pred, z.min(), z.max())
+        pred = np.clip(pred, lo, hi)
+    share = 1.0
     if exact:
-        v, u = np.nonzero(mask)
-        pred = pred + linear_fill(u, v, z - pred[v, u], (h, w))
+        if shrink:
+            t = trusted
+            share = residual_share(kernel, rows[t], cols[t], z[t], wz[t], ridge)
+        t = trusted
+        pred = pred + linear_fill(cols[t], rows[t], share * (z[t] - pred[rows[t], cols[t]]), (h, w))
         if clamp:
-            pred = np.clip(pred, z.min(), z.max())
+            pred = np.clip(pred, lo, hi)
+    if info is not None:
+        info.update(sigma_s=float(kernel.sigma_s), ridge=float(ridge), shrink=round(share, 4))
+        if spread:
+            from depthkit.confidence import spread_from_moments
+
+            info["plane_spread"] = spread_from_moments(full, kernel.uu, kernel.vv, ridge)
     return pred.astype(np.float32)

@@ -112,6 +112,7 @@ class Sample:
         from depthkit.frame import Frame
         from depthkit.sampling import draw_samples, sampling_record
 
+        noise = sampler_options.pop("noise", None)
         if samples is DEFAULT_SAMPLES:
             samples = 200 if sampler in ("random", "keypoints") else None
         if samples is not None and (isinstance(samples, bool) or not isinstance(samples, (int, np.integer))):
@@ -124,8 +125,21 @@ class Sample:
         sparse = draw_samples(sampler, self.gt, rgb=self.rgb, intrinsics=self.intrinsics, given=self.sparse,
                               samples=None if samples is None else int(samples), seed=sample_seed(seed, self.name),
                               source=self.source or self.name, **sampler_options)
+        noise_info: dict[str, Any] = {}
+        if noise:
+            from depthkit.noise import apply_noise, parse_noise
+
+            spec = parse_noise(noise)
+            noise = spec.text or None
+            if spec:
+                sparse = apply_noise(sparse, spec, seed=sample_seed(seed, self.name), gt=self.gt,
+                                     intrinsics=self.intrinsics, info=noise_info)
+                if not np.any(sparse > 0):
+                    raise DataError(f"{self.name}: --noise {spec.text} left no sample")
         frame = Frame(rgb=self.rgb, sparse=sparse, intrinsics=self.intrinsics, gt=self.gt,
                       gt_labels=self.gt_labels, name=self.name)
+        if noise_info:
+            frame.aux["noise_outliers"] = noise_info["outliers"]
         if self.label_names:
             frame.aux["gt_label_names"] = dict(self.label_names)
         if self.scene is not None:
@@ -135,7 +149,7 @@ class Sample:
         if self.timestamp is not None:
             frame.aux["timestamp"] = float(self.timestamp)
         frame.aux["sampling"] = sampling_record(sampler, None if samples is None else int(samples), seed,
-                                                **sampler_options)
+                                                **sampler_options, noise=noise)
         if self.dataset:
             frame.aux["dataset"] = self.dataset
         if self.depth_png_scale:

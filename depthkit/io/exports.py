@@ -259,7 +259,8 @@ def map_images(frame: Frame, depth: np.ndarray, png_scale: float | None = None, 
     Names: `depth.png` (uint16), `depth_color.png` + `depth_colorbar.png`, with
     `prediction` `depth_pred.png` + `depth_pred_color.png` when a prediction sits beside
     the final depth, `error.png` + `error_colorbar.png` with ground truth, and with
-    `overlay` `overlay.png` (the RGB image half-blended with the depth colours).
+    `overlay` `overlay.png` (the RGB image half-blended with the depth colours), and
+    `confidence.png` + `confidence_colorbar.png` (expected absolute error) when the frame has one.
     A depth that does not fit the PNG scale is a DataError naming the frame.
     """
     from depthkit.io.images import colorize_depth, colorize_error
@@ -288,6 +289,16 @@ def map_images(frame: Frame, depth: np.ndarray, png_scale: float | None = None, 
         images["error_colorbar.png"] = colorbar_image(0.0, emax, "inferno", "|error| (m)")
         maps["error.png"] = {"colormap": "inferno", "min_m": 0.0, "max_m": emax, "range": "99th percentile of |error|",
                              "legend": "error_colorbar.png"}
+    if frame.confidence is not None:
+        conf = frame.confidence
+        if "error.png" in maps:  # the same scale as the error map, so the two can be compared by eye
+            cmax, how = maps["error.png"]["max_m"], "error.png's range (99th percentile of |error|)"
+        else:
+            cmax, how = round(error_range(conf, np.ones(conf.shape, dtype=bool)), 5), "99th percentile"
+        images["confidence.png"] = colorize_error(conf, np.ones(conf.shape, dtype=bool), cmax)
+        images["confidence_colorbar.png"] = colorbar_image(0.0, cmax, "inferno", "expected |error| (m)")
+        maps["confidence.png"] = {"colormap": "inferno", "min_m": 0.0, "max_m": cmax, "range": how,
+                                  "legend": "confidence_colorbar.png"}
     if overlay:
         has = (np.isfinite(depth) & (depth > 0))[..., None]
         blend = (0.5 * frame.rgb.astype(np.float32) + 0.5 * colored.astype(np.float32)).astype(np.uint8)

@@ -82,6 +82,7 @@ def load_frame(
             raise DataError(f"{labels}: label size {lab.shape[1]}x{lab.shape[0]} does not match the RGB image "
                             f"{w0}x{h0}")
     samples, seed = settings.pop("samples", None), int(settings.pop("seed", 0) or 0)
+    noise = settings.pop("noise", None)
     if sampler != "dataset" or samples is not None:
         drawn_from = gt_arr if gt_arr is not None else sp
         assert drawn_from is not None  # --gt was read, or --sparse for the dataset sampler
@@ -90,6 +91,13 @@ def load_frame(
                           source=str(sparse or gt), **settings)
     assert sp is not None  # read from --sparse or drawn above
     log: dict = {}
+    noise_info: dict = {}
+    if noise:
+        from depthkit.noise import apply_noise
+
+        sp = apply_noise(sp, noise, seed=seed, gt=gt_arr, intrinsics=k, info=noise_info)
+        if not np.any(sp > 0):
+            raise DataError(f"--noise {noise}: no sample is left")
     if factor is not None:
         image, sp, gt_arr, lab, k = resize_inputs(image, sp, gt_arr, lab, k, (h, w), source=str(sparse))
         log["resized"] = {"from": [w0, h0], "to": [w, h]}
@@ -97,11 +105,13 @@ def load_frame(
         log["sparse_duplicates_averaged"] = stats["duplicates"]
     frame = Frame(rgb=image, sparse=sp, intrinsics=k, gt=gt_arr, gt_labels=lab, name=name or frame_name(rgb))
     frame.log.update(log)
+    if noise_info and factor is None:
+        frame.aux["noise_outliers"] = noise_info["outliers"]
     png_scale = gt_scale if gt is not None and gt_scale is not None else sparse_scale
     if png_scale is not None:  # outputs keep the inputs' depth-PNG convention
         frame.aux["depth_png_scale"] = parse_scale(png_scale)
     if sampling:
-        frame.aux["sampling"] = sampling_record(sampler, samples, seed, **settings)
+        frame.aux["sampling"] = sampling_record(sampler, samples, seed, **settings, noise=noise)
     return frame
 
 

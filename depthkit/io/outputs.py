@@ -7,6 +7,8 @@ Files:
   legend `depth_colorbar.png`;
 - `depth_pred.png` / `depth_pred_color.png` when a prediction exists beside a final depth;
 - `error.png` (absolute error, inferno, 0..99th percentile) and `error_colorbar.png` when ground truth is given;
+- `confidence.npy` (float32: each pixel's expected absolute error in metres, `depthkit.confidence`),
+  `confidence.png` (inferno, over error.png's range when there is one) and `confidence_colorbar.png`;
 - `intrinsics.json` (Open3D format, for this image), `rgb.png` (as used), `sparse.csv` (the samples used),
   `pipeline.yaml` (resolved), see `depthkit.io.exports`; `points/…ply` with `point_clouds`;
   `preview.png` (a software render of the meshes from a turned viewpoint) with `preview`;
@@ -206,6 +208,8 @@ def _write_all(frame: Frame, out: Path, meshes: bool, png_scale: float | None = 
     out.mkdir(parents=True, exist_ok=True)
     written.append(write_png(out / "depth.png", images.pop("depth.png")))
     written.append(write_npy(out / "depth.npy", final.astype(np.float32)))
+    if frame.confidence is not None:
+        written.append(write_npy(out / "confidence.npy", frame.confidence.astype(np.float32)))
     for name, image in images.items():
         written.append(write_png(out / name, image))
     if frame.labels is not None:
@@ -237,6 +241,7 @@ def _write_all(frame: Frame, out: Path, meshes: bool, png_scale: float | None = 
         "frame": frame.name,
         "size": {"width": frame.shape[1], "height": frame.shape[0]},
         "samples": int(np.count_nonzero(frame.sparse > 0)),
+        "samples_rejected": sample_counts(frame)["rejected"],
         "objects": len(frame.meshes_deformed or frame.meshes),
         "object_list": object_list(frame, meshes),
         "metrics": frame_metrics(frame),
@@ -250,6 +255,13 @@ def _write_all(frame: Frame, out: Path, meshes: bool, png_scale: float | None = 
         report["scale"] = frame.aux["scale"]
     written.append(write_json(out / "metrics.json", _jsonable(report)))
     return written
+
+
+def sample_counts(frame: Frame) -> dict[str, int]:
+    """{"samples", "rejected"}: the frame's samples and how many `frame.sample_weight` does not trust (< 0.5)."""
+    n = int(np.count_nonzero(frame.sparse > 0))
+    u, _, _ = frame.trusted_pixels
+    return {"samples": n, "rejected": n - int(u.size)}
 
 
 def write_preview(path: Path, frame: Frame, depth: np.ndarray) -> Path:

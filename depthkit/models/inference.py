@@ -111,7 +111,8 @@ class CheckpointPredictor(Plugin):
 
             check_prior_source(frame, model.prior, f"{self.qualified_name()}: checkpoint {path}")
             prior = frame.depth_pred
-        parts = predict_parts(model, frame.rgb, frame.sparse, device, prior)
+        # the trusted samples only, when an earlier (robust) stage weighed them (frame.sample_weight)
+        parts = predict_parts(model, frame.rgb, frame.trusted_sparse, device, prior)
         frame.set_depth_pred(parts["depth"])
         if "confidence" in parts:
             frame.aux[f"{self.name}_confidence"] = parts["confidence"]

@@ -46,6 +46,7 @@ class TrainConfig:
     samples_dist: str = "uniform"        # how a count is drawn from [min, max]: uniform | log (log-uniform)
     samplers: dict[str, float] = field(default_factory=lambda: {"random": 1.0})  # sampler -> share of draws
     val_samples: int = 200               # samples per validation frame (drawn as Sample.to_frame does)
+    noise: str | None = None             # depthkit.noise models applied to every frame's samples (train and val)
     prior_draws: int = 8                 # prior-fed models: K cached draws per training frame; 0 = recompute every
                                          # iteration
     prior_cache: str | None = None       # folder of the prior cache (default out_dir/prior_cache; share it between
@@ -128,6 +129,13 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
     cfg.sampler = sampler_spec(cfg.sampler, where)
     if isinstance(cfg.val_samples, bool) or not isinstance(cfg.val_samples, int) or cfg.val_samples < 1:
         raise UsageError(f"{where}: val_samples must be a positive integer, got {cfg.val_samples!r}")
+    if cfg.noise is not None:
+        from depthkit.noise import parse_noise
+
+        try:
+            cfg.noise = parse_noise(cfg.noise).text or None
+        except UsageError as err:
+            raise UsageError(f"{where}: noise: {err}") from None
     if isinstance(cfg.prior_draws, bool) or not isinstance(cfg.prior_draws, int) or cfg.prior_draws < 0:
         raise UsageError(f"{where}: prior_draws must be an integer ≥ 0 (0 = no cache), got {cfg.prior_draws!r}")
     if not isinstance(cfg.samplers, dict) or not cfg.samplers or any(

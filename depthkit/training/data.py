@@ -210,6 +210,11 @@ class FrameBatches:
                 from depthkit.sampling import sample_sparse
 
                 sparse = sample_sparse(aug.gt, n, seed=seed)
+            if self.cfg.noise:
+                from depthkit.noise import apply_noise
+
+                seed = int(rng.integers(2**31)) if self.train else sample_seed(self.cfg.seed, sample.name)
+                sparse = apply_noise(sparse, self.cfg.noise, seed=seed, gt=aug.gt)
             if self.uses_prior:
                 assert self._prior_plugins is not None  # built in __init__ when the model uses a prior
                 prior = compute_prior_for(self._prior_plugins, aug.rgb, sparse, sample)

@@ -76,7 +76,7 @@ class PriorCache:
 
     def __init__(self, stages: list[dict[str, Any]], folder: str | Path, *, crop: Sequence[int], augment: Any,
                  samples: int | list[int], samples_dist: str = "uniform", val_samples: int = 200, seed: int = 0,
-                 draws: int = 8, samplers: dict[str, float] | None = None) -> None:
+                 draws: int = 8, samplers: dict[str, float] | None = None, noise: str | None = None) -> None:
         from depthkit.models.prior import build_prior
 
         self.stages, self.draws = stages, int(draws)
@@ -85,10 +85,13 @@ class PriorCache:
         self.samples, self.samples_dist, self.val_samples, self.seed = (samples, samples_dist, int(val_samples),
                                                                         int(seed))
         self.samplers = dict(samplers or {"random": 1.0})
+        self.noise = noise
         geometry = {"enabled": augment.enabled, "scale": list(augment.scale), "rotation_deg": augment.rotation_deg}
         self.params = {"version": CACHE_VERSION, "prior": stages, "crop": list(self.crop), "geometry": geometry,
                        "samples": samples, "samples_dist": samples_dist, "val_samples": self.val_samples,
                        "seed": self.seed, "samplers": self.samplers}
+        if noise:  # only when set, so the caches of noise-free configs keep their keys
+            self.params["noise"] = noise
         self.tag = hashlib.sha1(json.dumps(self.params, sort_keys=True, default=str).encode()).hexdigest()[:12]
         self.folder = Path(folder) / self.tag
         self._plugins = build_prior(stages)
@@ -157,6 +160,10 @@ class PriorCache:
             if n == 0:
                 raise DataError(f"{sample.name}: no valid ground truth inside the {self.crop[0]}x{self.crop[1]} crop")
             sparse = draw_sparse(aug.gt, n, seed, sampler)
+        if self.noise:
+            from depthkit.noise import apply_noise
+
+            sparse = apply_noise(sparse, self.noise, seed=seed, gt=aug.gt)
         prior = compute_prior_for(self._plugins, aug.rgb, sparse, sample)
         self.computed += 1
         return CachedDraw(geo.scale, geo.angle_deg, sparse, prior)
@@ -210,7 +217,7 @@ def cache_for_config(cfg: Any, stages: list[dict[str, Any]]) -> PriorCache:
     folder = Path(cfg.prior_cache) if cfg.prior_cache else Path(cfg.out_dir) / "prior_cache"
     return PriorCache(stages, folder, crop=cfg.crop, augment=augment_config(cfg), samples=cfg.samples,
                       samples_dist=cfg.samples_dist, val_samples=cfg.val_samples, seed=cfg.seed,
-                      draws=cfg.prior_draws, samplers=cfg.samplers)
+                      draws=cfg.prior_draws, samplers=cfg.samplers, noise=cfg.noise)
 
 
 def compute_prior_for(plugins: list[Any], rgb: np.ndarray, sparse: np.ndarray, sample: Any) -> np.ndarray:

@@ -18,7 +18,7 @@ from depthkit.deformation import ARAP_PARAMS, DeformStats, arap_options, gmd_ver
 from depthkit.errors import DataError
 from depthkit.frame import Frame
 from depthkit.meshing import cut_by_labels, to_open3d_mesh
-from depthkit.plugin import Plugin
+from depthkit.plugin import Param, Plugin
 from depthkit.registry import register
 
 
@@ -30,13 +30,21 @@ class GlobalMeshDeformation(Plugin):
     requires = ("depth_pred",)
     provides = ("meshes", "meshes_deformed")
     lazy_imports = ("open3d", "depthkit.deformation", "depthkit.meshing")
-    params = ARAP_PARAMS
+    params = ARAP_PARAMS + (
+        Param("robust", bool, True, "anchor only on trusted samples (frame.sample_weight ≥ 0.5, estimated by "
+              "depthkit.robust when no earlier stage did)"),
+    )
 
     def run(self, frame: Frame) -> None:
         if frame.depth_pred is None:
             raise DataError("deform.gmd: the frame has no depth_pred (add a predict stage first)")
+        if self["robust"]:
+            from depthkit.robust import ensure_reliability
+
+            ensure_reliability(frame, barriers=False)  # the depth must not depend on the labels
+        samples = frame.trusted_sparse if self["robust"] else frame.sparse
         stats = DeformStats()
-        arrays, before, after = gmd_vertices(frame.depth_pred, frame.sparse, frame.intrinsics, stats=stats,
+        arrays, before, after = gmd_vertices(frame.depth_pred, samples, frame.intrinsics, stats=stats,
                                              **arap_options(self))
         # vertex positions by pixel, so every piece reads the same deformed position for a shared pixel
         n = frame.depth_pred.size

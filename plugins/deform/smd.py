@@ -92,11 +92,19 @@ class SemanticMeshDeformation(Plugin):
         Param("coarse", float, 0.25, "coarse-to-fine ARAP: a component of more than 64 vertices is deformed on a "
               "sub-lattice spaced up to this fraction of the mean sample spacing sqrt(H*W/N) and its displacement "
               "carried to every vertex (bilinear; anchors met exactly); 0 = every vertex (the paper)", minimum=0.0),
+        Param("robust", bool, True, "anchor only on trusted samples (frame.sample_weight ≥ 0.5, estimated by "
+              "depthkit.robust when no earlier stage did): ARAP never pulls a mesh onto a sample the others "
+              "contradict"),
     )
 
     def run(self, frame: Frame) -> None:
         opts = arap_options(self)
         align, sampleless = self["align"], self["sampleless"]
+        if self["robust"]:
+            from depthkit.robust import ensure_reliability
+
+            ensure_reliability(frame)
+        samples = frame.trusted_sparse if self["robust"] else frame.sparse
         needs_field = sampleless != "keep" or align in ("field", "auto")
         if (needs_field or align == "own_field") and frame.depth_pred is None:
             raise DataError(f"deform.smd: align={align}, sampleless={sampleless} needs depth_pred "
@@ -106,21 +114,21 @@ class SemanticMeshDeformation(Plugin):
         if needs_field:
             assert frame.depth_pred is not None  # checked above
             if sampleless == "gmd":
-                ratio = gmd_ratio(frame.depth_pred, frame.sparse, frame.intrinsics, **opts).ravel()
+                ratio = gmd_ratio(frame.depth_pred, samples, frame.intrinsics, **opts).ravel()
             else:
-                ratio = sample_ratio_field(frame.depth_pred, frame.sparse, lazy=True)  # computed where read
+                ratio = sample_ratio_field(frame.depth_pred, samples, lazy=True)  # computed where read
         owner = frame.aux.get("object_map")
-        modes = self._starts(frame, owner) if align == "auto" else {}
+        modes = self._starts(frame, owner, samples) if align == "auto" else {}
         t_field = time.perf_counter() - t0
         pixels = {oid: mesh_pixels(frame, oid, m) for oid, m in frame.meshes.items()}
         if self["snap_radius"] > 0 and owner is not None and frame.depth_pred is not None:
-            sparse = snap_samples(frame.sparse, frame.depth_pred, owner, pixels, self["snap_radius"])
+            sparse = snap_samples(samples, frame.depth_pred, owner, pixels, self["snap_radius"])
         else:
-            sparse = frame.sparse.ravel()
+            sparse = samples.ravel()
         stats = DeformStats()
         packed = pack_meshes(frame.meshes)
-        n_samples = int(np.count_nonzero(frame.sparse > 0))
-        coarse = self["coarse"] * float(np.sqrt(frame.sparse.size / n_samples)) if n_samples else 0.0
+        n_samples = int(np.count_nonzero(samples > 0))
+        coarse = self["coarse"] * float(np.sqrt(samples.size / n_samples)) if n_samples else 0.0
         new, moved = deform_packed(packed, packed.gather(pixels, -1, np.int64), sparse,
                                    [modes.get(oid, align) for oid in packed.ids.tolist()], stats=stats,
                                    min_anchors=self["min_anchors"], align_ratio=ratio, width=frame.shape[1],
@@ -157,12 +165,12 @@ class SemanticMeshDeformation(Plugin):
         frame.log["deform"] = log
 
     @staticmethod
-    def _starts(frame: Frame, owner) -> dict[int, str]:
+    def _starts(frame: Frame, owner, samples: np.ndarray) -> dict[int, str]:
         """{object id: "field" or "own_field"} for `align: auto` (objects absent: "field")."""
         if owner is None:
             return {}
-        assert frame.sparse is not None and frame.depth_pred is not None  # align auto: depth_pred checked in run
-        flat_sparse, flat_pred = frame.sparse.ravel(), frame.depth_pred.ravel()
+        assert frame.depth_pred is not None  # align auto: depth_pred checked in run
+        flat_sparse, flat_pred = samples.ravel(), frame.depth_pred.ravel()
         sp = np.flatnonzero((flat_sparse > 0) & (flat_pred > 0) & (owner.ravel() >= 0))
         if sp.size == 0:
             return {}

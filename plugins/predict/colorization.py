@@ -12,11 +12,18 @@ class ColorizationPredictor(Plugin):
 
     name = "colorization"
     requires = ("rgb", "sparse")
-    provides = ("depth_pred",)
-    lazy_imports = ("depthkit.colorization",)
-    params = (Param("alpha", float, 100.0, "weight of the samples (toolbox: 1 = soft; large = pinned)", minimum=1e-6),)
+    provides = ("depth_pred", "sample_weight")
+    lazy_imports = ("depthkit.colorization", "depthkit.robust")
+    params = (Param("alpha", float, 100.0, "weight of the samples (toolbox: 1 = soft; large = pinned)", minimum=1e-6),
+              Param("robust", bool, True, "estimate each sample's reliability (depthkit.robust) and pin only the "
+                    "trusted samples"))
 
     def run(self, frame: Frame) -> None:
         from depthkit.colorization import colorize_fill
 
-        frame.set_depth_pred(colorize_fill(frame.rgb, frame.sparse, self["alpha"]))
+        if self["robust"]:
+            from depthkit.robust import ensure_reliability
+
+            ensure_reliability(frame)
+        sparse = frame.trusted_sparse if self["robust"] else frame.sparse
+        frame.set_depth_pred(colorize_fill(frame.rgb, sparse, self["alpha"]))

@@ -1,12 +1,20 @@
-"""`predict.guided`: colour- and segment-aware local plane fits of the samples (weight-free).
+"""`predict.guided`: colour- and segment-aware local plane fits of the samples (weight-free, robust).
 
 Every pixel gets the value of a weighted least-squares plane through the
 samples, the weights decaying with an edge-aware geodesic distance (pixels +
 colour change + crossed segment boundaries); see `depthkit.propagation`.
 With `use: auto` the segment stage's `labels` act as barriers when present,
 else the edge stage's `edges`, else colour alone guides.
+
+With `robust` (the default) every sample's reliability is estimated first
+(`depthkit.robust`: leave-one-out residuals against the others' edge-aware fit, a
+two-class mixture and local consensus); the fit weights the samples by it, the map
+passes only through trusted samples, and `frame.sample_weight` carries the weights
+to later stages (SMD anchors only on trusted samples). With `shrink` the exact
+correction is scaled by how much of the residuals cross-validation finds to be
+signal, so noisy samples are smoothed, not interpolated.
 Logs `frame.log["guided"]` = {"sigma_s": pixels, "ridge": the slope damping used,
-"barriers": what was used}.
+"shrink": the correction factor, "barriers": what was used} and `frame.log["samples"]`.
 """
 from __future__ import annotations
 
@@ -22,8 +30,9 @@ class GuidedPredictor(Plugin):
 
     name = "guided"
     requires = ("rgb", "sparse")
-    provides = ("depth_pred",)
-    lazy_imports = ("depthkit.propagation", "depthkit.interpolation", "scipy.interpolate", "scipy.ndimage")
+    provides = ("depth_pred", "sample_weight")
+    lazy_imports = ("depthkit.propagation", "depthkit.robust", "depthkit.interpolation", "scipy.interpolate",
+                    "scipy.ndimage")
     params = (
         Param("spacing", float, 1.0, "kernel size σ_s in units of the mean sample spacing √(H·W/N)", minimum=0.05),
         Param("sigma_r", float, None, "colour tolerance in mean neighbour steps (default 12 with barriers, 5 without)",
@@ -34,12 +43,16 @@ class GuidedPredictor(Plugin):
         Param("ridge", float, None, "slope damping (0 = pure planes, large = weighted mean); default: chosen per "
               "frame by 2-fold cross-validation on the samples", minimum=0.0, optional=True),
         Param("iterations", int, 2, "row+column filter passes", minimum=1, maximum=10),
-        Param("exact", bool, True, "add the linear interpolation of the residuals so samples are honoured"),
-        Param("clamp", bool, True, "clamp to the range of the samples"),
+        Param("exact", bool, True, "add the linear interpolation of the trusted samples' residuals"),
+        Param("clamp", bool, True, "clamp to the range of the trusted samples"),
+        Param("robust", bool, True, "estimate each sample's reliability and do not follow the untrusted ones"),
+        Param("shrink", bool, True, "scale the exact correction by the cross-validated share of signal in the "
+              "residuals (noisy samples are smoothed, exact ones still passed through)"),
     )
 
     def run(self, frame: Frame) -> None:
         from depthkit.propagation import guided_plane_fit
+        from depthkit.robust import frame_reliability
 
         use = self["use"]
         labels = frame.labels if use in ("auto", "labels") else None
@@ -47,14 +60,18 @@ class GuidedPredictor(Plugin):
         for wanted, have, stage in (("labels", labels, "segment"), ("edges", edges, "edge")):
             if use == wanted and have is None:
                 raise DataError(f"predict.guided: use={wanted} but the frame has no {wanted} (add a {stage} stage)")
+        shape = dict(spacing=self["spacing"], sigma_r=self["sigma_r"], iterations=self["iterations"], labels=labels,
+                     edges=edges, barrier=self["barrier"])
+        if self["robust"]:
+            frame_reliability(frame, **shape)
         info: dict = {}
         pred = guided_plane_fit(
-            frame.rgb, frame.sparse, spacing=self["spacing"], sigma_r=self["sigma_r"], ridge=self["ridge"],
-            iterations=self["iterations"], labels=labels, edges=edges, barrier=self["barrier"],
-            exact=self["exact"], clamp=self["clamp"], info=info,
+            frame.rgb, frame.sparse, ridge=self["ridge"], exact=self["exact"], clamp=self["clamp"],
+            weights=frame.sample_weight, shrink=self["shrink"], spread=True, info=info, **shape,
         )
         frame.set_depth_pred(pred)
+        frame.aux["plane_spread"] = info.pop("plane_spread")
         frame.log["guided"] = {
-            "sigma_s": round(info["sigma_s"], 2), "ridge": info["ridge"],
+            "sigma_s": round(info["sigma_s"], 2), "ridge": info["ridge"], "shrink": info["shrink"],
             "barriers": "labels" if labels is not None else "edges" if edges is not None else "none",
         }

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from depthkit.frame import Frame
-from depthkit.plugin import Plugin
+from depthkit.plugin import Param, Plugin
 from depthkit.registry import register
 
 
@@ -28,9 +28,15 @@ class LinearPredictor(Plugin):
 
     name = "linear"
     requires = ("sparse",)
-    provides = ("depth_pred",)
-    lazy_imports = ("depthkit.interpolation", "scipy.interpolate", "scipy.ndimage")
+    provides = ("depth_pred", "sample_weight")
+    lazy_imports = ("depthkit.interpolation", "depthkit.robust", "scipy.interpolate", "scipy.ndimage")
+    params = (Param("robust", bool, True, "estimate each sample's reliability (depthkit.robust) and interpolate "
+                    "only the trusted samples"),)
 
     def run(self, frame: Frame) -> None:
-        u, v, z = frame.sample_pixels
+        if self["robust"]:
+            from depthkit.robust import ensure_reliability
+
+            ensure_reliability(frame)
+        u, v, z = frame.trusted_pixels if self["robust"] else frame.sample_pixels
         frame.set_depth_pred(interpolate_linear(u, v, z, frame.shape))

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from depthkit.frame import Frame
-from depthkit.plugin import Plugin
+from depthkit.plugin import Param, Plugin
 from depthkit.registry import register
 
 
@@ -12,11 +12,17 @@ class NearestPredictor(Plugin):
 
     name = "nearest"
     requires = ("sparse",)
-    provides = ("depth_pred",)
-    lazy_imports = ("depthkit.interpolation", "scipy.ndimage")
+    provides = ("depth_pred", "sample_weight")
+    lazy_imports = ("depthkit.interpolation", "depthkit.robust", "scipy.ndimage")
+    params = (Param("robust", bool, True, "estimate each sample's reliability (depthkit.robust) and fill from the "
+                    "trusted samples only"),)
 
     def run(self, frame: Frame) -> None:
         from depthkit.interpolation import nearest_fill
 
-        u, v, z = frame.sample_pixels
+        if self["robust"]:
+            from depthkit.robust import ensure_reliability
+
+            ensure_reliability(frame)
+        u, v, z = frame.trusted_pixels if self["robust"] else frame.sample_pixels
         frame.set_depth_pred(nearest_fill(u, v, z, frame.shape))

@@ -19,23 +19,30 @@ class PerObjectPredictor(Plugin):
 
     name = "per-object"
     requires = ("rgb", "sparse", "labels")
-    provides = ("depth_pred",)
-    lazy_imports = ("depthkit.propagation", "depthkit.interpolation")
+    provides = ("depth_pred", "sample_weight")
+    lazy_imports = ("depthkit.propagation", "depthkit.interpolation", "depthkit.robust")
     params = (
         Param("method", str, "linear", "inside each object: linear or nearest", choices=("linear", "nearest")),
         Param("min_samples", int, 3, "objects with fewer samples take the fallback", minimum=1),
         Param("fallback", str, "linear", "for sample-poor objects and unlabelled pixels",
               choices=("linear", "nearest", "guided")),
+        Param("robust", bool, True, "estimate each sample's reliability (depthkit.robust) and use only the trusted "
+              "samples"),
     )
 
     def run(self, frame: Frame) -> None:
         from depthkit.interpolation import linear_fill, nearest_fill, per_mask_fill
 
-        u, v, z = frame.sample_pixels
+        if self["robust"]:
+            from depthkit.robust import ensure_reliability
+
+            ensure_reliability(frame)
+        u, v, z = frame.trusted_pixels if self["robust"] else frame.sample_pixels
         if self["fallback"] == "guided":
             from depthkit.propagation import guided_plane_fit
 
-            base = guided_plane_fit(frame.rgb, frame.sparse, labels=frame.labels)
+            weights = frame.sample_weight if self["robust"] else None
+            base = guided_plane_fit(frame.rgb, frame.sparse, labels=frame.labels, weights=weights, shrink=True)
         elif self["fallback"] == "nearest":
             base = nearest_fill(u, v, z, frame.shape)
         else:

@@ -60,7 +60,7 @@ class PinholeProjector(Plugin):
         objects = object_map(frame.labels, depth, background=self["background"] == "object")
         flat = objects.ravel()
         h, w = frame.shape
-        sparse = frame.sparse.ravel()
+        sparse = frame.trusted_sparse.ravel()  # untrusted samples (frame.sample_weight < 0.5) anchor nothing
         valid = np.flatnonzero(flat >= 0)
         valid = valid[stable_order(flat[valid])]
         owners = flat[valid]

@@ -38,9 +38,14 @@ def test_ednet_plugin_runs_any_size_from_checkpoint_alone(checkpoints):
     frame = _frame()
     get("predict", "ednet")(checkpoint=str(ed), device="cpu")(frame)
     assert frame.depth_pred.shape == (45, 61) and frame.depth_pred.dtype == np.float32
-    # an untrained residual model returns its linear-interpolation prior: exact at the samples
+    # an untrained residual model returns its prior (robust linear interpolation): exact at the trusted samples
+    from depthkit.models.prior import build_prior, compute_prior
+
+    model, _ = load_model_fresh(ed)
+    prior = compute_prior(build_prior(model.prior), frame.rgb, frame.sparse, frame.intrinsics)
+    assert np.allclose(frame.depth_pred, prior, atol=1e-5)
     u, v, z = frame.sample_pixels
-    assert np.allclose(frame.depth_pred[v, u], z, atol=1e-5)
+    assert np.count_nonzero(np.isclose(frame.depth_pred[v, u], z, atol=1e-5)) >= 0.9 * z.size
     assert frame.log["ednet_checkpoint"] == str(ed)
 
 
@@ -134,7 +139,8 @@ def test_checkpoints_without_a_prior_key_keep_the_linear_prior(checkpoints):
     del raw["spec"]["prior"], raw["spec"]["confidence"]  # as written before the prior key existed
     torch.save(raw, ed)
     model, _ = load_model_fresh(ed)
-    assert model.prior == [{"stage": "predict", "plugin": "linear", "params": {}}]
+    # the linear prior, resolved with today's defaults (robust: untrusted samples are not interpolated)
+    assert model.prior == [{"stage": "predict", "plugin": "linear", "params": {"robust": True}}]
     frame = _pipeline({"stage": "predict", "plugin": "linear"}, {"stage": "predict", "plugin": "ednet",
                        "params": {"checkpoint": str(ed), "device": "cpu"}}).run(_frame())
     assert frame.depth_pred.shape == (45, 61) and read_checkpoint(ed)["spec"].get("prior") is None

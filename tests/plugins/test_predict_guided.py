@@ -16,7 +16,10 @@ def test_guided_beats_linear_on_a_real_frame(nyu_dir):
     ours = compute_metrics(frame.depth_pred, frame.gt)
     assert ours["mae"] < lin["mae"] and ours["rmse"] < lin["rmse"]
     assert frame.log["guided"]["barriers"] == "labels"
-    assert np.allclose(frame.depth_pred[frame.sparse > 0], z, atol=1e-4)
+    assert frame.log["guided"]["shrink"] == 1.0  # exact samples: the residuals are signal, passed through in full
+    tu, tv, tz = frame.trusted_pixels
+    assert tz.size >= 0.97 * z.size  # nearly every exact sample is trusted
+    assert np.allclose(frame.depth_pred[tv, tu], tz, atol=1e-4)  # and the map passes through each trusted one
 
 
 def test_guided_without_segments_and_with_edges(rng):

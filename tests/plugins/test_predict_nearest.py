@@ -11,7 +11,7 @@ def test_voronoi_fill_matches_brute_force(rng):
     idx = rng.choice(h * w, 25, replace=False)
     sparse.flat[idx] = rng.uniform(0.5, 5.0, 25).astype(np.float32)
     f = Frame(rgb=np.zeros((h, w, 3), np.uint8), sparse=sparse, intrinsics=Intrinsics(50.0, 50.0, 20, 15, w, h))
-    get("predict", "nearest")()(f)
+    get("predict", "nearest")(robust=False)(f)  # random depths: every sample kept, whatever it looks like
     v, u = np.divmod(idx, w)
     gv, gu = np.mgrid[0:h, 0:w]
     d2 = (gu[..., None] - u) ** 2 + (gv[..., None] - v) ** 2

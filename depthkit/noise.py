@@ -1,0 +1,342 @@
+"""Realistic sparse input: seeded noise models applied to a sparse depth map after any sampler.
+
+A noise specification is a comma-separated list of models applied in the order written,
+each `name` or `name:p1[:p2…]` (`--noise relative:0.05,outliers:0.05`). With d a sample's
+depth in metres, ε ~ N(0, 1) and U a uniform draw, each model does:
+
+- `relative:σ` (σ ≥ 0, default 0.05): d' = d·(1 + σ·ε), an error proportional to depth
+  (time of flight, structured light);
+- `stereo:c` (c ≥ 0 in 1/m, default 0.01): d' = d + c·d²·ε, triangulation (a disparity noise σ_δ
+  pixels with focal f pixels and baseline b metres gives c = σ_δ/(f·b));
+- `outliers:p` (0 ≤ p < 1, default 0.05): max(1, round(p·N)) of the N samples, drawn at random,
+  get d' = d·F with F drawn uniformly from `OUTLIER_FACTORS` (a wrong match, a multipath return);
+- `quantize:q` (q > 0 in metres, default 0.01): d' = q·round(d/q), a sensor's depth step;
+- `parallax:h` (metres, default 0.1) or `parallax:dx:dy:dz`: the samples are what a range sensor
+  h metres above the camera, or at O = (dx, dy, dz) in the camera frame (x right, y down,
+  z forward), sees: background bleeds onto the foreground beside occlusion edges, as KITTI's
+  LiDAR does.
+
+The parallax model needs the scene: the dense ground truth and the intrinsics. It builds a
+two-layer scene from the ground truth (the visible surface, and behind it the hidden
+background, extended under the foreground within `HIDDEN_BAND` pixels of a depth step of
+more than `HIDDEN_STEP` relative depth by the largest depth nearby), z-buffers both layers
+from O with a one-pixel splat, and takes, at every sample pixel of the sensor's pattern, the
+point the sensor sees there; that point goes back into the camera at its own pixel and
+depth, without a visibility test (the sensor does not know what the camera sees). Points of
+the hidden layer so land on foreground pixels with a background depth.
+
+Depths never turn non-positive: d' is clipped to at least `MIN_FRACTION`·d. Every model draws
+from its own generator, seeded by (seed, the model's position in the list), so adding a model
+at the end leaves the earlier draws alone, and the same (sparse, spec, seed) always gives the
+same result.
+
+>>> spec = parse_noise("relative:0.05,outliers:0.1")
+>>> spec.text
+'relative:0.05,outliers:0.1'
+>>> sp = np.zeros((8, 8), np.float32); sp[::2, ::2] = 2.0
+>>> noisy = apply_noise(sp, spec, seed=0)
+>>> bool(np.all((noisy > 0) == (sp > 0)))
+True
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from depthkit.errors import DataError, UsageError
+
+#: Factors an outlier sample is multiplied by (drawn uniformly): a wrong match lands well off the surface.
+OUTLIER_FACTORS: tuple[float, ...] = (0.5, 0.6, 0.7, 1.4, 1.6, 1.8)
+#: A noisy depth is at least this fraction of the true one (the Gaussian tail never makes it ≤ 0).
+MIN_FRACTION: float = 0.05
+#: Parallax: a depth step of more than this fraction between neighbours is an occlusion edge.
+HIDDEN_STEP: float = 0.05
+#: Parallax: how far (pixels) the hidden background layer reaches under the foreground from an edge.
+HIDDEN_BAND: int = 12
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """One model of a noise specification: its name and parameters."""
+
+    name: str
+    params: tuple[float, ...]
+
+    @property
+    def text(self) -> str:
+        return self.name + "".join(f":{_fmt(p)}" for p in self.params)
+
+
+@dataclass(frozen=True)
+class NoiseSpec:
+    """A parsed `--noise` value: models applied in order. Empty = exact samples."""
+
+    models: tuple[NoiseModel, ...] = ()
+
+    @property
+    def text(self) -> str:
+        """The canonical specification (what summaries, manifests and the resume key record)."""
+        return ",".join(m.text for m in self.models)
+
+    @property
+    def needs_scene(self) -> bool:
+        """True when a model needs the dense ground truth and the intrinsics (parallax)."""
+        return any(m.name == "parallax" for m in self.models)
+
+    def __bool__(self) -> bool:
+        return bool(self.models)
+
+    def record(self) -> list[dict[str, Any]]:
+        """JSON-ready list of {model, params} in order."""
+        return [{"model": m.name, "params": list(m.params)} for m in self.models]
+
+
+def _fmt(x: float) -> str:
+    return f"{x:g}"
+
+
+def _check(name: str, value: float, ok: Callable[[float], bool], expected: str) -> float:
+    if not (math.isfinite(value) and ok(value)):
+        raise UsageError(f"--noise {name}: expected {expected}, got {_fmt(value)}")
+    return value
+
+
+def _parse_model(part: str) -> NoiseModel:
+    name, *raw = part.strip().split(":")
+    name = name.strip().lower()
+    if name not in MODELS:
+        raise UsageError(f"--noise: unknown model {name!r} "
+                         f"(expected {', '.join(MODELS)}, e.g. relative:0.05,outliers:0.05)")
+    try:
+        values = [float(r) for r in raw]
+    except ValueError:
+        raise UsageError(f"--noise {name}: parameters must be numbers, got {':'.join(raw)!r}") from None
+    n_ok, default, checks = _SIGNATURES[name]
+    if len(values) not in n_ok:
+        want = " or ".join(str(n) for n in n_ok)
+        raise UsageError(f"--noise {name}: takes {want} parameter(s), got {len(values)} ({part.strip()!r})")
+    if not values:
+        values = list(default)
+    for v in values:
+        checks(name, v)
+    if name == "parallax" and len(values) == 1:
+        values = [0.0, -values[0], 0.0]  # h metres above the camera (camera y points down)
+    return NoiseModel(name, tuple(values))
+
+
+def parse_noise(spec: str | NoiseSpec | None) -> NoiseSpec:
+    """Parse `"relative:0.05,outliers:0.05"` into a `NoiseSpec` (None or "" or "none": no noise).
+
+    A bad model name or parameter (negative, NaN, an outlier fraction ≥ 1, a zero step) is a
+    one-line `UsageError`.
+
+    >>> parse_noise("parallax:0.08").text
+    'parallax:0:-0.08:0'
+    >>> parse_noise(None).text
+    ''
+    """
+    if isinstance(spec, NoiseSpec):
+        return spec
+    if spec is None:
+        return NoiseSpec()
+    if not isinstance(spec, str):
+        raise UsageError(f"--noise: expected a text such as relative:0.05,outliers:0.05, got {spec!r}")
+    text = spec.strip()
+    if text.lower() in ("", "none", "exact"):
+        return NoiseSpec()
+    parts = [p for p in text.split(",")]
+    if any(not p.strip() for p in parts):
+        raise UsageError(f"--noise: empty model in {spec!r} (models are separated by single commas)")
+    return NoiseSpec(tuple(_parse_model(p) for p in parts))
+
+
+def _model_rng(seed: int, index: int) -> np.random.Generator:
+    return np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x6E6F6973, index])  # "nois"
+
+
+def _floor(d: np.ndarray, noisy: np.ndarray) -> np.ndarray:
+    return np.maximum(noisy, MIN_FRACTION * d)
+
+
+def add_relative(d: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """d·(1 + σ·ε) for N depths `d` (metres)."""
+    return _floor(d, d * (1.0 + sigma * rng.standard_normal(d.shape)))
+
+
+def add_stereo(d: np.ndarray, c: float, rng: np.random.Generator) -> np.ndarray:
+    """d + c·d²·ε for N depths `d` (metres; c in 1/m)."""
+    return _floor(d, d + c * d * d * rng.standard_normal(d.shape))
+
+
+def add_outliers(d: np.ndarray, fraction: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(depths, outlier mask): max(1, round(fraction·N)) of the N depths multiplied by a factor of `OUTLIER_FACTORS`."""
+    n = d.size
+    out = d.copy()
+    bad = np.zeros(n, dtype=bool)
+    if n == 0 or fraction <= 0:
+        return out, bad
+    k = min(n, max(1, int(round(fraction * n))))
+    idx = rng.choice(n, size=k, replace=False)
+    out[idx] = d[idx] * rng.choice(np.asarray(OUTLIER_FACTORS), size=k)
+    bad[idx] = True
+    return out, bad
+
+
+def quantize(d: np.ndarray, step: float) -> np.ndarray:
+    """q·round(d/q), never below one step."""
+    return np.maximum(step * np.round(d / step), step)
+
+
+def hidden_layer(gt: np.ndarray, band: int = HIDDEN_BAND, step: float = HIDDEN_STEP) -> np.ndarray:
+    """H×W depth of the background hidden behind the foreground near occlusion edges, 0 elsewhere.
+
+    A pixel within `band` pixels of a depth step of more than `step` relative depth gets the
+    largest valid depth in its (2·band+1)² neighbourhood when that lies more than `step`
+    behind it: the background surface continued under the occluder (a crude, local guess).
+    """
+    from scipy import ndimage
+
+    g = np.where(gt > 0, gt, 0.0).astype(np.float32)
+    back = ndimage.maximum_filter(g, size=2 * band + 1, mode="nearest")
+    hidden = (gt > 0) & (back > g * (1.0 + step))
+    return np.where(hidden, back, 0.0).astype(np.float32)
+
+
+def parallax_samples(sparse: np.ndarray, gt: np.ndarray, intrinsics: Any,
+                     offset: tuple[float, float, float]) -> np.ndarray:
+    """The samples a range sensor at camera-frame `offset` (metres) returns at the pixels of `sparse` (H×W).
+
+    See the module docstring. A sample pixel where the sensor sees nothing (its ray leaves
+    the scene) returns nothing.
+    """
+    h, w = gt.shape
+    fx, fy, cx, cy = intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy
+    layers = [np.where(gt > 0, gt, 0.0).astype(np.float64), hidden_layer(gt).astype(np.float64)]
+    vv, uu = np.mgrid[0:h, 0:w]
+    pts, src = [], []
+    for depth in layers:
+        ok = depth > 0
+        z = depth[ok]
+        x = (uu[ok] - cx) / fx * z
+        y = (vv[ok] - cy) / fy * z
+        pts.append(np.stack([x, y, z], -1))
+        src.append(np.stack([uu[ok], vv[ok]], -1))
+    p = np.concatenate(pts)
+    o = np.asarray(offset, dtype=np.float64)
+    q = p - o                                  # the sensor looks along +z like the camera
+    front = q[:, 2] > 1e-6
+    p, q = p[front], q[front]
+    su = np.rint(fx * q[:, 0] / q[:, 2] + cx).astype(np.int64)
+    sv = np.rint(fy * q[:, 1] / q[:, 2] + cy).astype(np.int64)
+    # z-buffer with a one-pixel splat (each point also covers its 4-neighbours, so a layer's
+    # lattice has no pinholes from the sensor's slightly different view): the nearest point wins
+    owner = np.full(h * w, -1, dtype=np.int64)
+    cand_pix, cand_z, cand_idx = [], [], []
+    idx = np.arange(len(q))
+    for du, dv in ((0, 0), (1, 0), (-1, 0), (0, 1), (0, -1)):
+        uu2, vv2 = su + du, sv + dv
+        inside = (uu2 >= 0) & (uu2 < w) & (vv2 >= 0) & (vv2 < h)
+        cand_pix.append(vv2[inside] * w + uu2[inside])
+        cand_z.append(q[inside, 2])
+        cand_idx.append(idx[inside])
+    pix, zq, who = np.concatenate(cand_pix), np.concatenate(cand_z), np.concatenate(cand_idx)
+    key = np.lexsort((who, zq, pix))
+    pix, who = pix[key], who[key]
+    first = np.r_[True, pix[1:] != pix[:-1]]
+    owner[pix[first]] = who[first]
+    out = np.zeros((h, w), np.float32)
+    sv_idx, su_idx = np.nonzero(sparse > 0)
+    hit = owner[sv_idx * w + su_idx]
+    hit = hit[hit >= 0]
+    if hit.size == 0:
+        return out
+    seen = p[hit]
+    cu = np.rint(fx * seen[:, 0] / seen[:, 2] + cx).astype(np.int64)
+    cv = np.rint(fy * seen[:, 1] / seen[:, 2] + cy).astype(np.int64)
+    keep = (cu >= 0) & (cu < w) & (cv >= 0) & (cv < h)
+    cu, cv, cz = cu[keep], cv[keep], seen[keep, 2]
+    # several returns on one camera pixel: the nearest is kept
+    order2 = np.argsort(-cz, kind="stable")
+    out[cv[order2], cu[order2]] = cz[order2].astype(np.float32)
+    return out
+
+
+def apply_noise(
+    sparse: np.ndarray,
+    spec: str | NoiseSpec | None,
+    seed: int = 0,
+    gt: np.ndarray | None = None,
+    intrinsics: Any = None,
+    info: dict | None = None,
+) -> np.ndarray:
+    """`sparse` (H×W metres, 0 = no sample) with the models of `spec` applied in order; H×W float32.
+
+    `gt` and `intrinsics` are needed by `parallax` only (a `UsageError` without them).
+    `info`, when given a dict, receives `outliers` (H×W bool: the samples an outlier model
+    changed, in the output's pixels) and the count of samples before and after.
+    """
+    spec = parse_noise(spec)
+    out = np.asarray(sparse, dtype=np.float32).copy()
+    bad = np.zeros(out.shape, dtype=bool)
+    n_in = int(np.count_nonzero(out > 0))
+    for index, model in enumerate(spec.models):
+        rng = _model_rng(seed, index)
+        if model.name == "parallax":
+            if gt is None or intrinsics is None:
+                raise UsageError("--noise parallax: needs the dense ground truth and the intrinsics "
+                                 "(--gt, or a dataset with depth)")
+            gt_arr = np.asarray(gt, dtype=np.float32)
+            if gt_arr.shape != out.shape:
+                raise DataError(f"--noise parallax: ground truth {gt_arr.shape[1]}x{gt_arr.shape[0]} and sparse "
+                                f"{out.shape[1]}x{out.shape[0]} differ in size")
+            out = parallax_samples(out, gt_arr, intrinsics, model.params)  # type: ignore[arg-type]
+            bad = bad & (out > 0)
+            continue
+        mask = out > 0
+        d = out[mask].astype(np.float64)
+        if model.name == "relative":
+            d = add_relative(d, model.params[0], rng)
+        elif model.name == "stereo":
+            d = add_stereo(d, model.params[0], rng)
+        elif model.name == "outliers":
+            d, hit = add_outliers(d, model.params[0], rng)
+            flat = np.flatnonzero(mask)
+            bad.flat[flat[hit]] = True
+        elif model.name == "quantize":
+            d = quantize(d, model.params[0])
+        out[mask] = d.astype(np.float32)
+    if info is not None:
+        info.update(outliers=bad, samples_in=n_in, samples_out=int(np.count_nonzero(out > 0)))
+    return out
+
+
+def _nonneg(name: str, v: float) -> float:
+    return _check(name, v, lambda x: x >= 0, "a number ≥ 0")
+
+
+def _fraction(name: str, v: float) -> float:
+    return _check(name, v, lambda x: 0 <= x < 1, "a fraction in [0, 1)")
+
+
+def _positive(name: str, v: float) -> float:
+    return _check(name, v, lambda x: x > 0, "a number > 0")
+
+
+def _offset(name: str, v: float) -> float:
+    return _check(name, v, lambda x: abs(x) <= 10, "an offset in metres within ±10")
+
+
+#: model name -> (accepted parameter counts, defaults, check of one parameter)
+_SIGNATURES: dict[str, tuple[tuple[int, ...], tuple[float, ...], Callable[[str, float], float]]] = {
+    "relative": ((0, 1), (0.05,), _nonneg),
+    "stereo": ((0, 1), (0.01,), _nonneg),
+    "outliers": ((0, 1), (0.05,), _fraction),
+    "quantize": ((0, 1), (0.01,), _positive),
+    "parallax": ((0, 1, 3), (0.1,), _offset),
+}
+#: The noise models `parse_noise` accepts.
+MODELS: tuple[str, ...] = tuple(_SIGNATURES)
