@@ -29,6 +29,7 @@ class Completion:
     """What `complete` returns: the finished frame and its main results.
 
     `depth` H×W float32 metres (the rasterized depth, else the prediction);
+    `confidence` H×W float32 metres, each pixel's expected absolute error (`depthkit.confidence`);
     `labels` H×W int32 object ids or None; `label_names` {id: name}; `meshes`
     {object id: Open3D TriangleMesh} (deformed when a deform stage ran; {} for
     pipelines without mesh stages); `frame` everything the stages produced.
@@ -41,6 +42,7 @@ class Completion:
     labels: np.ndarray | None = field(init=False)
     label_names: dict[int, str] = field(init=False)
     meshes: dict[int, Any] = field(init=False)
+    confidence: np.ndarray | None = field(init=False)
 
     def __post_init__(self) -> None:
         depth = self.frame.result_depth()
@@ -50,6 +52,7 @@ class Completion:
         self.labels = self.frame.labels
         self.label_names = dict(self.frame.label_names)
         self.meshes = dict(self.frame.meshes_deformed or self.frame.meshes)
+        self.confidence = self.frame.confidence
 
     @property
     def intrinsics(self) -> Intrinsics:
@@ -184,12 +187,12 @@ def as_pipeline(pipeline: Any, overrides: dict[str, Any]):
 
 
 #: The keyword arguments of `complete` other than stage overrides (named in the message for a mistyped one).
-COMPLETE_KEYWORDS = ("pipeline", "gt", "labels", "sparse_scale", "gt_scale", "name", "progress")
+COMPLETE_KEYWORDS = ("pipeline", "gt", "labels", "sparse_scale", "gt_scale", "name", "noise", "seed", "progress")
 
 
 def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, gt: Any = None, labels: Any = None,
              sparse_scale: float | str | None = None, gt_scale: float | str | None = None, name: str = "frame",
-             progress: bool = False, **overrides: Any) -> Completion:
+             noise: str | None = None, seed: int = 0, progress: bool = False, **overrides: Any) -> Completion:
     """Complete one frame: dense metric depth (and per-object meshes) from RGB + sparse depth + a camera.
 
     - `rgb`: H×W×3 uint8 array (float 0..1 accepted) or an image path;
@@ -199,9 +202,12 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
       from `rgb`; or pass `(K, (width, height))`), a dict, or a JSON path;
     - `pipeline`: a shipped name (`nyu`, `nyu-ednet`, `room`), a file, a `Pipeline` or a list of stages;
     - `overrides`: `STAGE="plugin"` swaps a plugin, `STAGE={"param": value}` sets parameters;
-    - `gt`, `labels`: optional ground truth (metrics in `result.frame`) and reference labels (for `segment.labels`).
+    - `gt`, `labels`: optional ground truth (metrics in `result.frame`) and reference labels (for `segment.labels`);
+    - `noise`: `depthkit.noise` models applied to the samples first, seeded by `seed` (e.g.
+      `"outliers:0.05"`; `parallax` needs `gt`), as `--noise` does.
 
-    Returns a `Completion` with `depth`, `labels`, `meshes` and `save(dir)`. A keyword that is
+    Returns a `Completion` with `depth`, `confidence` (expected absolute error, metres), `labels`,
+    `meshes` and `save(dir)`. A keyword that is
     neither an argument above nor a stage name is a UsageError (before any file is read).
     """
     pipe = as_pipeline(pipeline, overrides)
@@ -227,7 +233,16 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
             lab = read_labels(labels)
         else:
             lab = np.asarray(labels)
+    if noise is not None:
+        from depthkit.noise import apply_noise, parse_noise
+
+        spec = parse_noise(noise)
+        if spec:
+            sp = apply_noise(sp, spec, seed=int(seed), gt=gt_arr, intrinsics=k)
     frame = Frame(rgb=image, sparse=sp, intrinsics=k, gt=gt_arr, gt_labels=lab, name=name)
+    if noise is not None and parse_noise(noise):
+        frame.aux["sampling"] = {"sampler": "dataset", "samples": None, "seed": int(seed),
+                                 "noise": parse_noise(noise).text}
     pipe.run(frame, progress=progress)
     files = [str(v) for v in (rgb, sparse, intrinsics, gt, labels, pipe.source) if isinstance(v, (str, Path))]
     return Completion(frame, pipe, inputs=[f for f in files if Path(f).is_file()])

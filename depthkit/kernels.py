@@ -16,7 +16,7 @@ in `tests/test_kernels.py`), so which one ran never shows in any output.
 
 - `idw_log_field`: the inverse-distance weighted geometric mean of the `k` nearest scattered
   values at every pixel of an H×W grid (exact k nearest, ties to the lower point index).
-- `recursive_sum_lines`: the recursive (domain-transform) sum along the rows of a 3-D array.
+- `two_sided_sum`: the two-sided recursive (domain-transform) sum along one axis of an H×W×C array.
 - `triangle_components`: connected components of a triangle list.
 - `nearest_on_lattice`: nearest point of the same group on an integer pixel lattice.
 - `stable_order`: the stable sort order of integer ids (a counting sort where they are small).
@@ -76,7 +76,8 @@ def warm_up() -> bool:
         return False
     idw_log_field(np.array([0.0, 1.0]), np.array([0.0, 1.0]), np.zeros(2), 2, 2, 1, 0.5, np.eye(2, dtype=bool))
     for dtype in (np.float32, np.float64):
-        recursive_sum_lines(np.zeros((2, 2, 1), dtype=dtype), np.ones((1, 2, 1), dtype=dtype))
+        for axis in (0, 1):
+            _compiled().two_sided_sum(np.zeros((2, 2, 1), dtype=dtype), np.ones((2, 2), dtype=dtype), axis)
     triangle_components(3, np.array([[0, 1, 2]], dtype=np.int64))
     one = np.zeros(1, dtype=np.int64)
     nearest_on_lattice(one, one, one, one + 1, one + 1, one, 2.0, 2, 2)
@@ -183,25 +184,39 @@ def _idw_at(pu: np.ndarray, pv: np.ndarray, logr: np.ndarray, x: np.ndarray, y: 
     return np.fromiter(map(math.exp, (num / den).tolist()), dtype=np.float64, count=num.size)
 
 
-# --- recursive_sum_lines ------------------------------------------------------------------------
+# --- two_sided_sum ------------------------------------------------------------------------------
 
-def recursive_sum_lines(y: np.ndarray, d: np.ndarray) -> None:
-    """In place: y[i] += d[i-1] * y[i-1] for i = 1..n-1 (y: n×m×c, d: (n-1)×m×1), row after row.
+def two_sided_sum(x: np.ndarray, decay: np.ndarray, axis: int) -> np.ndarray:
+    """out[i] = Σ_j x[j]·Π(decay between i and j) along `axis` (0 or 1) of H×W×C `x`; a new array.
 
-    A frame of H×W pixels arrives as n×2m lines (both directions side by side), so n·m is its size.
+    `decay` holds the factor between neighbours i and i+1 along `axis` ((H-1)×W for axis 0,
+    H×(W-1) for axis 1). The causal sum f, the anti-causal sum b, then out = (f + b) − x, each
+    element with one product and one sum per step: the bits of the stacked-lines form (both
+    directions side by side as lines of one array), without its copies and transposes.
     """
-    if compiled_for(y.shape[0] * y.shape[1] // 2):
-        _compiled().recursive_sum_lines(y, d)
-    else:
-        recursive_sum_lines_numpy(y, d)
+    if compiled_for(x.shape[0] * x.shape[1]):
+        return _compiled().two_sided_sum(x, decay, axis)
+    return two_sided_sum_numpy(x, decay, axis)
 
 
-def recursive_sum_lines_numpy(y: np.ndarray, d: np.ndarray) -> None:
-    """The numpy twin of `kernels_numba.recursive_sum_lines` (same bits: one product, one sum per element)."""
-    tmp = np.empty_like(y[0])
-    for i in range(1, y.shape[0]):
-        np.multiply(d[i - 1], y[i - 1], out=tmp)
-        y[i] += tmp
+def two_sided_sum_numpy(x: np.ndarray, decay: np.ndarray, axis: int) -> np.ndarray:
+    """The numpy twin of `kernels_numba.two_sided_sum` (same bits)."""
+    if axis == 1:  # along rows: the same sums on the transposed (contiguous) array
+        xt = np.ascontiguousarray(x.transpose(1, 0, 2))
+        return two_sided_sum_numpy(xt, np.ascontiguousarray(decay.T), 0).transpose(1, 0, 2)
+    d = decay.astype(x.dtype, copy=False)
+    f = x.copy()
+    b = x.copy()
+    tmp = np.empty_like(x[0])
+    for i in range(1, x.shape[0]):
+        np.multiply(d[i - 1][:, None], f[i - 1], out=tmp)
+        f[i] += tmp
+    for i in range(x.shape[0] - 2, -1, -1):
+        np.multiply(d[i][:, None], b[i + 1], out=tmp)
+        b[i] += tmp
+    f += b
+    f -= x
+    return f
 
 
 # --- triangle_components ------------------------------------------------------------------------

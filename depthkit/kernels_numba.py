@@ -8,8 +8,8 @@ single-threaded and deterministic.
 - `idw_log_field`: the inverse-distance weighted geometric mean of the `k` nearest scattered
   values at every pixel of an H×W grid, exact (a bucket grid with a ring search), about
   20× faster than a `scipy.spatial.cKDTree` query of every pixel plus the numpy weighting.
-- `recursive_sum_lines`: the two-sided recursive (domain-transform) sum along the rows
-  of a 3-D array, in place of a Python loop over rows.
+- `two_sided_sum`: the two-sided recursive (domain-transform) sum along one axis of a 3-D
+  array, in place of a Python loop over its lines.
 - `triangle_components`: union-find over a triangle list.
 - `nearest_on_lattice`: a search of the pixels within a radius on an integer lattice.
 - `counting_order`: a stable counting sort of small non-negative integers (segment and object ids).
@@ -183,14 +183,37 @@ def idw_log_field(pu, pv, logr, height, width, k, min_dist, mask):
 
 
 @njit(cache=True)
-def recursive_sum_lines(y, d):
-    """In place: y[i] += d[i-1] * y[i-1] for i = 1..n-1 (y: n×m×c, d: (n-1)×m×1), same order as numpy."""
-    n, m, c = y.shape
-    for i in range(1, n):
-        for j in range(m):
-            f = d[i - 1, j, 0]
+def two_sided_sum(x, decay, axis):
+    """out = causal + anti-causal recursive sums − x along `axis` of an H×W×C array (see kernels.two_sided_sum)."""
+    h, w, c = x.shape
+    f = x.copy()
+    b = x.copy()
+    if axis == 0:
+        for i in range(1, h):
+            for j in range(w):
+                g = decay[i - 1, j]
+                for ch in range(c):
+                    f[i, j, ch] += g * f[i - 1, j, ch]
+        for i in range(h - 2, -1, -1):
+            for j in range(w):
+                g = decay[i, j]
+                for ch in range(c):
+                    b[i, j, ch] += g * b[i + 1, j, ch]
+    else:
+        for i in range(h):
+            for j in range(1, w):
+                g = decay[i, j - 1]
+                for ch in range(c):
+                    f[i, j, ch] += g * f[i, j - 1, ch]
+            for j in range(w - 2, -1, -1):
+                g = decay[i, j]
+                for ch in range(c):
+                    b[i, j, ch] += g * b[i, j + 1, ch]
+    for i in range(h):
+        for j in range(w):
             for ch in range(c):
-                y[i, j, ch] += f * y[i - 1, j, ch]
+                f[i, j, ch] = (f[i, j, ch] + b[i, j, ch]) - x[i, j, ch]
+    return f
 
 
 @njit(cache=True)

@@ -80,25 +80,11 @@ def recursive_sum(x: np.ndarray, decay: np.ndarray, axis: int) -> np.ndarray:
 
     `x` is H×W×C; `decay` holds the factor between neighbours i and i+1 along
     `axis` (shape H×(W-1) for axis 1, (H-1)×W for axis 0), each in (0, 1].
-    The causal and anti-causal sweeps run in one loop (the anti-causal one on
-    the reversed lines, stacked beside the causal ones). Computed in x's dtype.
+    Computed in x's dtype by `depthkit.kernels.two_sided_sum` (compiled, or its numpy twin).
     """
-    if axis == 1:
-        x = x.transpose(1, 0, 2)
-        decay = decay.T
-    n, m = x.shape[:2]
-    y = np.empty((n, 2 * m, x.shape[2]), dtype=x.dtype)
-    y[:, :m] = x
-    y[:, m:] = x[::-1]
-    d = np.empty((max(n - 1, 0), 2 * m, 1), dtype=x.dtype)
-    d[:, :m, 0] = decay
-    d[:, m:, 0] = decay[::-1]
-    from depthkit.kernels import recursive_sum_lines
+    from depthkit.kernels import two_sided_sum
 
-    recursive_sum_lines(y, d)  # y[i] += d[i-1]·y[i-1], row after row (compiled)
-    out = y[:, :m] + y[::-1, m:]
-    out -= x
-    return out.transpose(1, 0, 2) if axis == 1 else out
+    return two_sided_sum(np.ascontiguousarray(x), np.ascontiguousarray(decay, dtype=x.dtype), axis)
 
 
 def geodesic_filter(x: np.ndarray, step_h: np.ndarray, step_v: np.ndarray, sigma_s: float,
@@ -189,9 +175,10 @@ class GeodesicKernel:
         The filter is (C·R)^n (a row pass R then a column pass C, n = `iterations`); one pass
         gives every pixel weight 1 at itself, so n = 1 gives 1. For n = 2,
         K(p, p) = Σ_q (C·R)(p, q)·(C·R)(q, p) is a sum over the rectangles with a corner at p
-        whose four legs are geodesic decays along rows and columns; terms further than 2.5 σ_s
-        from p (below e^-7 of the largest) are left out. For n > 2 the n = 2 value stands in
-        (an approximation). Used to take a sample out of its own fit (leave-one-out).
+        whose four legs are geodesic decays along rows and columns; terms further than 2 σ_s
+        from p (each below e^-5.6 of the largest; 0.1 % of the sum) are left out. For n > 2
+        the n = 2 value stands in (an approximation). Used to take a sample out of its own fit
+        (leave-one-out).
         """
         rows = np.asarray(rows, dtype=np.int64)
         cols = np.asarray(cols, dtype=np.int64)
@@ -203,7 +190,7 @@ class GeodesicKernel:
         lh[:, 1:] = np.cumsum(log_a * (1.0 + self.sigma_s * self.step_h), axis=1)
         lv = np.zeros((h, w))
         lv[1:, :] = np.cumsum(log_a * (1.0 + self.sigma_s * self.step_v), axis=0)
-        radius = int(np.ceil(2.5 * self.sigma_s))
+        radius = int(np.ceil(2.0 * self.sigma_s))
         off = np.arange(-radius, radius + 1)
         out = np.empty(rows.size)
         chunk = max(1, 2_000_000 // (off.size * off.size))

@@ -74,6 +74,8 @@ ROUNDS = 4
 LONE_RIGHT = 0.003
 #: Share of wrong samples that end up so (curated NYU frames, 5 % and 10 % outliers).
 LONE_WRONG = 0.10
+#: A frame whose samples scatter by more than this (log depth, robust) about their neighbours' fit gets a warning.
+SCATTER_WARN = 0.2
 #: Range of the estimated share of wrong samples.
 OUTLIER_SHARE_RANGE = (1e-3, 0.5)
 
@@ -313,6 +315,7 @@ def sample_reliability(
         right = (1.0 - eps) * LONE_RIGHT
         w = np.where(lone, np.maximum(w, right / (right + eps * LONE_WRONG) * p), w)
     return Reliability(rows, cols, z, w, pred, resid, scale, eps, {"rounds": max(1, rounds), "lone": int(lone.sum()),
+                                                                    "spread": round(mad, 4),
                                                                     "hidden": int(hidden.sum())})
 
 
@@ -321,9 +324,11 @@ def frame_reliability(frame: Any, *, labels: np.ndarray | None = None, edges: np
                       iterations: int = 2, prior: np.ndarray | None = None) -> Reliability:
     """`sample_reliability` of a `Frame`'s samples, stored as `frame.sample_weight` and logged.
 
-    `frame.log["samples"]` gets the counts (`rejected`, `outlier_share`, `lone_kept`); when more
-    than half the samples are rejected a warning line says so, and the frame completes from the
-    rest. An earlier stage's `frame.sample_weight` is used as the prior.
+    `frame.log["samples"]` gets the counts (`rejected`, `outlier_share`, `hidden`, `lone_kept`)
+    and `spread` (the robust scale of the leave-one-out residuals); when more than half the
+    samples are rejected, or they scatter by more than `SCATTER_WARN` (so that nothing can be
+    told apart), one warning line says so, and the frame completes from what is trusted. An
+    earlier stage's `frame.sample_weight` is used as the prior.
     """
     import logging
 
@@ -335,10 +340,17 @@ def frame_reliability(frame: Any, *, labels: np.ndarray | None = None, edges: np
     n = int(rel.depth.size)
     frame.log["samples"] = {"count": n, "rejected": rel.rejected, "outlier_share": round(rel.outlier_share, 4),
                             "hidden": int(rel.info.get("hidden", 0)), "lone_kept": int(rel.info.get("lone", 0))}
+    spread = float(rel.info.get("spread", 0.0))
+    frame.log["samples"]["spread"] = round(spread, 4)
     if rel.rejected * 2 > n:
         logging.getLogger("depthkit").warning(
             "%s: %d of %d sparse samples disagree with the others and are not trusted; completing from the %d "
             "left (check the sensor or its depth scale)", frame.name, rel.rejected, n, n - rel.rejected)
+    elif spread > SCATTER_WARN:
+        logging.getLogger("depthkit").warning(
+            "%s: the sparse samples scatter by %.0f %% about their neighbours' fit (robust scale; exact input: ~1 %%), "
+            "too much to tell right from wrong ones; the depth is a smoothed fit of all %d (check the sensor or its "
+            "depth scale)", frame.name, 100 * spread, n)
     return rel
 
 

@@ -89,19 +89,31 @@ def test_idw_log_field_on_a_mask_gives_the_whole_fields_bits_there():
             assert np.isnan(part[~mask]).all()
 
 
-def test_recursive_sum_lines_matches_the_numpy_loop_bit_for_bit():
+def _stacked_lines(x, decay, axis):
+    """The reference: both directions side by side as lines, y[i] += d[i-1]·y[i-1], then causal + anti-causal − x."""
+    if axis == 1:
+        x, decay = x.transpose(1, 0, 2), decay.T
+    n, m = x.shape[:2]
+    y = np.concatenate([x, x[::-1]], axis=1)
+    d = np.concatenate([decay, decay[::-1]], axis=1)[..., None]
+    for i in range(1, n):
+        y[i] += d[i - 1] * y[i - 1]
+    out = y[:, :m] + y[::-1, m:]
+    out -= x
+    return out.transpose(1, 0, 2) if axis == 1 else out
+
+
+def test_two_sided_sum_twins_match_the_stacked_lines_form_bit_for_bit():
     rng = np.random.default_rng(1)
     for shape, dtype in (((13, 7, 3), np.float32), ((40, 22, 9), np.float32), ((9, 4, 2), np.float64),
-                         ((1, 5, 3), np.float32)):
-        y = rng.random(shape).astype(dtype)
-        d = rng.uniform(0.2, 1.0, (shape[0] - 1, shape[1], 1)).astype(dtype)
-        ref = y.copy()
-        for i in range(1, ref.shape[0]):
-            ref[i] += d[i - 1] * ref[i - 1]
-        a, b = y.copy(), y.copy()
-        compiled.recursive_sum_lines(a, d)
-        kernels.recursive_sum_lines_numpy(b, d)
-        assert np.array_equal(a, ref) and np.array_equal(b, ref)
+                         ((1, 5, 3), np.float32), ((6, 1, 1), np.float64)):
+        x = rng.random(shape).astype(dtype)
+        for axis in (0, 1):
+            dshape = (shape[0] - 1, shape[1]) if axis == 0 else (shape[0], shape[1] - 1)
+            d = rng.uniform(0.2, 1.0, dshape).astype(dtype)
+            ref = _stacked_lines(x, d, axis)
+            assert np.array_equal(compiled.two_sided_sum(x, d, axis), ref), (shape, axis)
+            assert np.array_equal(kernels.two_sided_sum_numpy(x, d, axis), ref), (shape, axis)
 
 
 def test_triangle_components_numbers_like_scipy():
@@ -176,7 +188,7 @@ def test_a_small_frame_never_imports_numba_and_a_large_one_does():
         "rng = np.random.default_rng(0)\n"
         "pu, pv = rng.uniform(0, 99, 50), rng.uniform(0, 79, 50)\n"
         "kernels.idw_log_field(pu, pv, rng.normal(0, .1, 50), 80, 100, 8, 0.5)\n"
-        "y = np.ones((80, 200, 3), np.float32); kernels.recursive_sum_lines(y, np.full((79, 200, 1), .5, np.float32))\n"
+        "y = np.ones((80, 200, 3), np.float32); kernels.two_sided_sum(y, np.full((79, 200), .5, np.float32), 0)\n"
         "small = 'numba' in sys.modules\n"
         "kernels.idw_log_field(pu, pv, rng.normal(0, .1, 50), 640, 640, 8, 0.5)\n"
         "print(small, 'numba' in sys.modules)\n"

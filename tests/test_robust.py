@@ -1,0 +1,156 @@
+"""depthkit.robust and the robust default: wrong samples are found and not followed; exact input loses nothing."""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+import depthkit
+from depthkit.io.images import read_depth
+from depthkit.propagation import GeodesicKernel
+from depthkit.robust import occluded_samples, sample_reliability
+from depthkit.shipped import shipped_root
+
+ROOM = shipped_root() / "room"
+
+
+@pytest.fixture(scope="module")
+def room():
+    exact = depthkit.complete(ROOM / "rgb.png", ROOM / "sparse.csv", ROOM / "intrinsics.json", pipeline="room",
+                              labels=ROOM / "labels.png")
+    return exact, read_depth(ROOM / "depth.png", "mm")
+
+
+def _plant(sparse: np.ndarray, every: int = 30) -> tuple[np.ndarray, np.ndarray]:
+    """Every `every`-th sample ×1.6 or ×0.6 in turn: (sparse, planted mask)."""
+    out = sparse.copy()
+    v, u = np.nonzero(sparse > 0)
+    pick = np.arange(0, len(v), every)
+    out[v[pick], u[pick]] *= np.where(np.arange(len(pick)) % 2 == 0, 1.6, 0.6).astype(np.float32)
+    planted = np.zeros(sparse.shape, bool)
+    planted[v[pick], u[pick]] = True
+    return out, planted
+
+
+def test_self_weights_match_the_filters_impulse_response(room):
+    exact, _ = room
+    f = exact.frame
+    k = GeodesicKernel.for_image(f.rgb, f.shape, int((f.sparse > 0).sum()), labels=f.labels)
+    v, u = np.nonzero(f.sparse > 0)
+    v, u = v[:6], u[:6]
+    img = np.zeros(f.shape + (6,))
+    img[v, u, np.arange(6)] = 1.0
+    ref = k.filter(img)[v, u, np.arange(6)]
+    assert np.allclose(k.self_weights(v, u), ref, rtol=1e-3)
+
+
+def test_planted_outliers_in_the_room_are_rejected_and_the_depth_there_is_right(room):
+    exact, gt = room
+    f = exact.frame
+    noisy, planted = _plant(f.sparse)
+    res = depthkit.complete(f.rgb, noisy, f.intrinsics, pipeline="room", labels=f.labels)
+    w = res.frame.sample_weight
+    assert np.all(w[planted] < 0.5)                                  # every planted outlier is rejected
+    kept = (noisy > 0) & ~planted
+    assert np.count_nonzero(w[kept] < 0.5) <= 0.02 * kept.sum()      # and almost no right sample
+    near = np.zeros(f.shape, bool)
+    for y, x in zip(*np.nonzero(planted), strict=True):
+        near[max(0, y - 3):y + 4, max(0, x - 3):x + 4] = True
+    near &= gt > 0
+    plain = depthkit.complete(f.rgb, noisy, f.intrinsics, pipeline="room", labels=f.labels,
+                              predict={"robust": False, "shrink": False}, deform={"robust": False})
+    err_robust = np.abs(res.depth - gt)[near].mean()
+    err_plain = np.abs(plain.depth - gt)[near].mean()
+    err_outliers = np.abs(noisy - gt)[planted].mean()        # what following them would cost
+    assert err_robust < 0.1 * err_outliers and err_robust < 0.2 * err_plain
+    assert res.frame.log["samples"]["rejected"] == int(np.count_nonzero(w[noisy > 0] < 0.5))
+    # SMD anchored nothing on them: the deformed meshes stay where the right samples put them
+    assert np.abs(res.depth - res.frame.depth_pred)[near].mean() < 0.02
+
+
+def test_exact_input_loses_nothing(room):
+    exact, gt = room
+    f = exact.frame
+    plain = depthkit.complete(f.rgb, f.sparse, f.intrinsics, pipeline="room", labels=f.labels,
+                              predict={"robust": False, "shrink": False}, deform={"robust": False})
+    assert exact.frame.log["samples"]["rejected"] == 0 and exact.frame.log["guided"]["shrink"] == 1.0
+    m = gt > 0
+    mae_robust = np.abs(exact.depth - gt)[m].mean()
+    mae_plain = np.abs(plain.depth - gt)[m].mean()
+    assert mae_robust <= 1.01 * mae_plain
+    u, v, z = exact.frame.sample_pixels
+    assert np.allclose(exact.frame.depth_pred[v, u], z, atol=1e-4)   # the prediction still passes through them
+
+
+def test_half_the_samples_wrong_degrades_gracefully_and_says_so_in_one_line(room, caplog):
+    exact, gt = room
+    f = exact.frame
+    noisy, planted = _plant(f.sparse, every=1)                       # every sample off by x1.6 or x0.6 ...
+    v, u = np.nonzero(f.sparse > 0)
+    keep = np.arange(len(v)) % 9 < 4                                 # ... but 4 of every 9 put back: 56 % wrong
+    noisy[v[keep], u[keep]] = f.sparse[v[keep], u[keep]]
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        res = depthkit.complete(f.rgb, noisy, f.intrinsics, pipeline="room", labels=f.labels)
+    lines = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(lines) == 1 and "\n" not in lines[0] and "scatter by" in lines[0]  # too many to tell apart: it says so
+    assert np.all(np.isfinite(res.depth)) and res.depth.min() > 0
+    m = gt > 0
+    plain = depthkit.complete(f.rgb, noisy, f.intrinsics, pipeline="room", labels=f.labels,
+                              predict={"robust": False, "shrink": False}, deform={"robust": False})
+    assert np.abs(res.depth - gt)[m].mean() < np.abs(plain.depth - gt)[m].mean()  # a smoothed fit, not worse
+
+
+def test_most_samples_rejected_completes_from_the_rest_with_one_warning(room, caplog):
+    exact, gt = room
+    f = exact.frame
+    prior = np.where(np.arange(f.sparse.size).reshape(f.shape) % 3 == 0, 1.0, 0.0)  # 2 of 3 known bad
+    from depthkit.frame import Frame
+    from depthkit.robust import frame_reliability
+
+    frame = Frame(rgb=f.rgb, sparse=f.sparse, intrinsics=f.intrinsics, name="room")
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        frame_reliability(frame, labels=f.labels, prior=prior)
+    lines = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(lines) == 1 and "disagree with the others" in lines[0] and "completing from the" in lines[0]
+    assert frame.log["samples"]["rejected"] * 2 > int((f.sparse > 0).sum())
+
+
+def test_confidence_grows_with_the_error(room):
+    exact, gt = room
+    conf, err = exact.frame.confidence, np.abs(exact.depth - gt)
+    m = gt > 0
+    bins = np.quantile(conf[m], np.linspace(0, 1, 6))
+    which = np.clip(np.searchsorted(bins, conf[m], side="right") - 1, 0, 4)
+    mean_err = [err[m][which == b].mean() for b in range(5)]
+    assert all(a <= b for a, b in zip(mean_err, mean_err[1:], strict=False))  # monotone over the quintiles
+    assert mean_err[-1] > 5 * mean_err[0]
+    assert np.all(conf >= 0) and conf.dtype == np.float32 and conf.shape == exact.depth.shape
+
+
+def test_a_sample_inside_a_nearer_lattice_is_hidden_but_not_one_beside_it():
+    # a LiDAR-dense lattice: a near box (2 m) in front of a far wall (8 m); one wall point bleeds into the box
+    rows, cols = np.mgrid[0:40:2, 0:60:2]
+    depth = np.where((cols >= 20) & (cols < 40), 2.0, 8.0).astype(np.float64)
+    rows, cols, depth = rows.ravel(), cols.ravel(), depth.ravel()
+    bleed = np.flatnonzero((rows == 20) & (cols == 30))
+    depth[bleed] = 8.0
+    hidden = occluded_samples(rows, cols, depth)
+    assert hidden[bleed].all() and hidden.sum() == 1                # wall samples beside the box are kept
+    # the same scene sampled sparsely (spacing over 4 px) proves nothing: nobody is hidden
+    sparse = (rows % 8 == 0) & (cols % 8 == 0)
+    sparse[bleed] = True
+    assert not occluded_samples(rows[sparse] * 3, cols[sparse] * 3, depth[sparse]).any()
+
+
+def test_prior_weights_multiply_in_and_few_samples_are_all_trusted():
+    rgb = np.full((30, 40, 3), 128, np.uint8)
+    sp = np.zeros((30, 40), np.float32)
+    sp[2::6, 3::6] = 2.0
+    prior = np.ones_like(sp)
+    prior[2, 3] = 0.0
+    rel = sample_reliability(rgb, sp, prior=prior)
+    assert rel.weight[(rel.rows == 2) & (rel.cols == 3)][0] == 0.0 and rel.rejected == 1
+    few = np.zeros_like(sp)
+    few[5, 5], few[20, 30], few[10, 12] = 1.0, 9.0, 3.0
+    assert sample_reliability(rgb, few).rejected == 0
