@@ -112,14 +112,19 @@ class LabelVoxels:
         keys, lab, cnt = majority_per_key(voxel_keys(np.asarray(points)[keep], self.voxel), labels[keep])
         if len(keys) == 0:
             return
-        buf, found = self.map.find(o3c.Tensor(keys))
-        buf, found = buf.numpy().astype(np.int64), found.numpy().astype(bool)
+        query = o3c.Tensor(np.ascontiguousarray(keys))
+        _, found = self.map.find(query)
+        found = found.numpy().astype(bool)
         if np.any(~found):
             new = ~found
             self.map.insert(o3c.Tensor(np.ascontiguousarray(keys[new])),
                             [o3c.Tensor(lab[new].reshape(-1, 1).astype(np.int32)),
                              o3c.Tensor(cnt[new].reshape(-1, 1).astype(np.float32))])
-        if np.any(found):  # the buffers may have moved on a rehash: fetch them after inserting
+        if np.any(found):
+            # An insert that grows the map rehashes it: every entry gets a new buffer index (in the
+            # order of Open3D's parallel rehash), so indices found before the insert point at other
+            # voxels. Find the keys again after inserting, and fetch the buffers then too.
+            buf = self.map.find(query)[0].numpy().astype(np.int64)
             lab_buf = self.map.value_tensor(0).numpy()
             wt_buf = self.map.value_tensor(1).numpy()
             b = buf[found]

@@ -24,6 +24,40 @@ def test_label_votes_flip_only_when_outvoted():
     assert store.lookup(np.array([[5.0, 5.0, 5.0]]))[0].tolist() == [0]
 
 
+def _reference_votes(frames, voxel):
+    """The Boyer-Moore votes of `LabelVoxels`, kept in a plain dict: {voxel key: [label, weight]}."""
+    from depthkit.fusion.objects import voxel_keys
+
+    store: dict[tuple[int, int, int], list] = {}
+    for points, labels in frames:
+        keys, lab, cnt = majority_per_key(voxel_keys(points, voxel), labels)
+        for key, la, c in zip(map(tuple, keys.tolist()), lab.tolist(), cnt.tolist(), strict=True):
+            label, weight = store.get(key, [la, 0.0])
+            weight = weight + c if label == la else weight - c
+            store[key] = [la if weight < 0 else label, abs(weight)]
+    return store
+
+
+def test_label_votes_survive_the_maps_growth():
+    """Votes that land after the hash map grew (and was rehashed) go to their own voxels.
+
+    A map that starts small is rehashed several times; before the fix, votes for voxels already
+    present went to the buffer slots found before the rehash, i.e. to other voxels (issue 23:
+    objects changed from run to run).
+    """
+    rng = np.random.default_rng(0)
+    frames = [(rng.uniform(0, 2, (20000, 3)), rng.integers(1, 4, 20000)) for _ in range(6)]
+    store = LabelVoxels(0.02, capacity=1024)
+    for points, labels in frames:
+        store.vote(points, labels)
+    ref = _reference_votes(frames, 0.02)
+    keys = np.array(list(ref), dtype=np.int32)
+    labels, weights = store.lookup_keys(keys)
+    want = np.array([lab if w > 0 else 0 for lab, w in ref.values()])
+    assert len(store) == len(ref) > 1024
+    assert np.array_equal(labels, want) and np.allclose(weights[want > 0], [w for _, w in ref.values() if w > 0])
+
+
 def test_split_mesh_by_triangle_majority():
     import open3d as o3d
 
