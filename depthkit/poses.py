@@ -291,7 +291,7 @@ def read_o3d_json(path: str | Path) -> Trajectory:
 
 def write_o3d_json(path: str | Path, trajectory: Trajectory, intrinsics=None) -> Path:
     """Write Open3D's `PinholeCameraTrajectory` JSON; `intrinsics` (a `depthkit.camera.Intrinsics`) is stored per pose."""
-    from depthkit.io.atomic import write_text_atomic
+    from depthkit.io.atomic import write_json
 
     if intrinsics is not None:
         intr = intrinsics.to_open3d_json()
@@ -300,7 +300,7 @@ def write_o3d_json(path: str | Path, trajectory: Trajectory, intrinsics=None) ->
     params = [{"class_name": "PinholeCameraParameters", "extrinsic": invert(p).T.reshape(-1).tolist(),
                "intrinsic": intr, "version_major": 1, "version_minor": 0} for p in trajectory.poses]
     data = {"class_name": "PinholeCameraTrajectory", "parameters": params, "version_major": 1, "version_minor": 0}
-    return write_text_atomic(path, json.dumps(data, indent=1) + "\n")
+    return write_json(path, data, indent=1)
 
 
 # -- any format ----------------------------------------------------------------------------

@@ -177,7 +177,7 @@ def floor_plane_camera(rotation: np.ndarray) -> tuple[list[float], float]:
 
 def make_room_scene(out_dir: str | Path, width: int = 320, height: int = 240, n_samples: int = 300, seed: int = 0) -> Path:
     """Render the room and write its files (see the module docstring) into `out_dir`; returns the folder."""
-    from depthkit.io.atomic import write_text_atomic
+    from depthkit.io.atomic import write_json
     from depthkit.io.images import read_depth, write_depth_png, write_png
     from depthkit.io.points import write_points_csv
     from depthkit.sampling import sample_sparse
@@ -194,8 +194,8 @@ def make_room_scene(out_dir: str | Path, width: int = 320, height: int = 240, n_
     write_points_csv(out / "sparse.csv", sparse)
     write_depth_png(out / "sparse.png", sparse, 1000.0)
     names = {str(i): name for i, name, _ in OBJECTS}
-    write_text_atomic(out / "labels.json", json.dumps(names, indent=1) + "\n")
-    write_text_atomic(out / "intrinsics.json", json.dumps(k.to_dict(), indent=1) + "\n")
+    write_json(out / "labels.json", names, indent=1)
+    write_json(out / "intrinsics.json", k.to_dict(), indent=1)
     normal, offset = floor_plane_camera(r["rotation"])
     scene = {
         "generator": "depthkit.samplegen.make_room_scene",
@@ -207,7 +207,7 @@ def make_room_scene(out_dir: str | Path, width: int = 320, height: int = 240, n_
         "objects": {str(i): name for i, name, _ in OBJECTS},
         "depth_scale": 1000.0,
     }
-    write_text_atomic(out / "scene.json", json.dumps(scene, indent=1) + "\n")
+    write_json(out / "scene.json", scene, indent=1)
     return out
 
 

@@ -54,7 +54,10 @@ def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
 
 
 def write_json(path: str | Path, data: Any, indent: int = 2) -> Path:
-    """Stable JSON text (keys in insertion order, trailing newline), written atomically."""
-    import json
+    """Stable strict JSON text (keys in insertion order, trailing newline), written atomically.
 
-    return write_text_atomic(path, json.dumps(data, indent=indent) + "\n")
+    NaN/inf become null and non-UTF-8 strings are escaped (`depthkit.io.jsonio`, depthkit's one JSON writer).
+    """
+    from depthkit.io.jsonio import dumps
+
+    return write_text_atomic(path, dumps(data, indent=indent) + "\n")

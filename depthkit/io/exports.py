@@ -81,11 +81,11 @@ def error_range(error: np.ndarray, valid: np.ndarray) -> float:
 
 def write_intrinsics_json(out: Path, frame: Frame) -> Path:
     """`intrinsics.json` in Open3D's format (width, height, column-major intrinsic_matrix) plus fx, fy, cx, cy."""
-    import json
+    from depthkit.io.atomic import write_json
 
     k = frame.intrinsics
     data = {**k.to_open3d_json(), "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy}
-    return write_text_atomic(out / "intrinsics.json", json.dumps(data, indent=1) + "\n")
+    return write_json(out / "intrinsics.json", data, indent=1)
 
 
 def write_rgb(out: Path, frame: Frame) -> Path:

@@ -22,7 +22,6 @@ is still filling the folder. `is_current` is the `--resume` test of one frame fo
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -129,8 +128,10 @@ def build_manifest(folder: str | Path, kind: str, inputs: Iterable[str | Path] |
 
 
 def dumps(manifest: Mapping[str, Any]) -> str:
-    """Canonical text of a manifest (sorted keys, 1-space indent, final newline)."""
-    return json.dumps(manifest, indent=1, sort_keys=True, ensure_ascii=True) + "\n"
+    """Canonical text of a manifest (sorted keys, 1-space indent, final newline; strict JSON, `depthkit.io.jsonio`)."""
+    from depthkit.io.jsonio import dumps as strict_dumps
+
+    return strict_dumps(manifest, indent=1, sort_keys=True) + "\n"
 
 
 def write_manifest_data(folder: str | Path, manifest: Mapping[str, Any]) -> Path:
@@ -165,9 +166,11 @@ def write_run_manifest(folder: str | Path, kind: str, inputs: Mapping[str, Any],
 
 def read_manifest(folder: str | Path) -> dict[str, Any] | None:
     """The parsed manifest of `folder`, or None when it is absent or not a valid depthkit manifest."""
+    from depthkit.io.jsonio import loads
+
     path = Path(folder) / MANIFEST
     try:
-        data = json.loads(path.read_bytes())
+        data = loads(path.read_bytes())
     except (OSError, ValueError):
         return None
     if not (isinstance(data, dict) and isinstance(data.get("depthkit"), str) and data.get("kind") in KINDS

@@ -32,10 +32,11 @@ def read_text(path: str | Path, what: str, error: type[Exception] = DataError) -
 
 
 def read_json(path: str | Path) -> Any | None:
-    """The JSON in `path`, or None when it is missing or unreadable (for files depthkit wrote itself)."""
-    import json
+    """The JSON in `path`, or None when it is missing or unreadable (for files depthkit wrote itself:
+    `depthkit.io.jsonio.loads` undoes the writer's escapes)."""
+    from depthkit.io.jsonio import loads
 
     try:
-        return json.loads(Path(path).read_text())
+        return loads(Path(path).read_bytes())
     except (OSError, ValueError, UnicodeDecodeError):
         return None

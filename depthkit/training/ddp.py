@@ -75,7 +75,9 @@ def _worker(rank: int, world: int, port: int, config: dict[str, Any], dataset: A
 
     result = train(config, dataset=dataset)
     out = Path(config["out_dir"]) / f"ddp_rank{rank}.json"
-    out.write_text(json.dumps({"rank": rank, "world_size": world, "weights_checksum": result["weights_checksum"]}))
+    from depthkit.io.atomic import write_json
+
+    write_json(out, {"rank": rank, "world_size": world, "weights_checksum": result["weights_checksum"]})
 
 
 def free_port() -> int:

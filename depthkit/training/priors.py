@@ -108,9 +108,10 @@ class PriorCache:
         info = self.folder / "cache.json"
         if not info.is_file():
             from depthkit.io.atomic import write_text_atomic
+            from depthkit.io.jsonio import dumps
 
             self.folder.mkdir(parents=True, exist_ok=True)
-            write_text_atomic(info, json.dumps(self.params, indent=2, default=str) + "\n")
+            write_text_atomic(info, dumps(self.params, indent=2, default=str) + "\n")
 
     def _read(self, path: Path, key: str) -> CachedDraw | None:
         if not path.is_file():

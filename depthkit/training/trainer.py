@@ -100,6 +100,7 @@ class _MetricsLog:
         import io
 
         from depthkit.io.atomic import write_text_atomic
+        from depthkit.io.jsonio import dumps
 
         self.rows.append(row)
         buf = io.StringIO()
@@ -107,7 +108,7 @@ class _MetricsLog:
         writer.writeheader()
         writer.writerows(self.rows)
         write_text_atomic(self.out / "metrics.csv", buf.getvalue())
-        write_text_atomic(self.out / "metrics.json", json.dumps({**summary, "epochs": self.rows}, indent=2, default=str))
+        write_text_atomic(self.out / "metrics.json", dumps({**summary, "epochs": self.rows}, indent=2, default=str))
 
 
 def _matching_checkpoint(path: Path, spec: dict[str, Any], use: str) -> dict[str, Any]:
