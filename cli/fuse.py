@@ -15,7 +15,7 @@ from depthkit.cli.options import out_option, sampler_options, sampling_settings,
 @click.option("--dataset", required=True, type=click.Path(path_type=str),
               help="A sequence: TUM RGB-D folder (rgb.txt, depth.txt, groundtruth.txt) or an ordered frame folder.")
 @click.option("--every", type=int, default=1, show_default=True, help="Fuse every K-th frame.")
-@click.option("--voxel", type=float, default=0.01, show_default=True, help="TSDF voxel size (metres).")
+@click.option("--voxel", type=float, default=0.01, show_default=True, help="TSDF voxel size (metres, 0.001 to 1).")
 @click.option("--depth-max", type=float, default=3.0, show_default=True, help="Fuse depth up to this distance (metres).")
 @click.option("--poses", default="dataset", show_default=True, metavar="dataset|estimate|FILE",
               help="Camera poses: the dataset's own (TUM groundtruth.txt), estimated by RGB-D odometry on the "
@@ -30,7 +30,8 @@ from depthkit.cli.options import out_option, sampler_options, sampling_settings,
 @click.option("--max-blocks", type=int, default=200_000, show_default=True,
               help="Voxel-block budget of the TSDF (8^3 voxels, 6 KiB each): more is an error.")
 @click.option("--max-angle", type=float, default=75.0, show_default=True,
-              help="Fuse only pixels whose surface is seen within this angle of the viewing ray (degrees; 90 = all).")
+              help="Fuse only pixels whose surface is seen within this angle of the viewing ray (degrees, above 0 "
+                   "and at most 90; 90 = all).")
 @click.option("--min-views", type=int, default=2, show_default=True,
               help="Keep surfaces seen in at least this many fused frames (capped by the frames fused).")
 @click.option("--no-objects", is_flag=True, help="Fuse the scene only, no per-object meshes.")
@@ -50,14 +51,16 @@ def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_cl
     from depthkit.datasets import open_dataset
     from depthkit.errors import UsageError
     from depthkit.fusion import FusionSettings, fuse
+    from depthkit.fusion.confidence import check_max_angle
     from depthkit.fusion.odometry import OdometrySettings
     from depthkit.fusion.sequence import check_every
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
     check_every(every)
-    for name, value in (("--voxel", voxel), ("--depth-max", depth_max)):
-        if not value > 0:
-            raise UsageError(f"{name}: expected a positive number of metres, got {value}")
+    check_max_angle(max_angle)  # before the mapping of 90 to None: a NaN or 200 is refused, not read as "all"
+    settings = FusionSettings(voxel=voxel, depth_max=depth_max, max_blocks=max_blocks,
+                              max_angle_deg=None if max_angle >= 90 else max_angle, min_views=min_views,
+                              objects=not no_objects).check()
     sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed)
     if sampling["samples"] is None and sampling["sampler"] in ("random", "keypoints"):
         sampling["samples"] = 200
@@ -70,9 +73,6 @@ def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_cl
         if len(ds) == 0:
             raise UsageError(f"--scene: {dataset} has no frames of scene {scene!r}")
         ds = ds[:limit] if limit else ds
-    settings = FusionSettings(voxel=voxel, depth_max=depth_max, max_blocks=max_blocks,
-                              max_angle_deg=None if max_angle >= 90 else max_angle, min_views=min_views,
-                              objects=not no_objects)
     odometry = OdometrySettings(loop_closure=loop_closure)
     result = _run(ctx, lambda: fuse(pipe, ds, out_dir, every=every, poses=poses, sampling=sampling,
                                     settings=settings, odometry=odometry, backend=backend, jobs=n_jobs,

@@ -18,6 +18,22 @@ from depthkit.camera import Intrinsics, backproject
 MAX_ANGLE_DEG = 75.0
 
 
+def check_max_angle(value: float | None) -> float | None:
+    """`value` if it is None (no filter) or an angle in degrees, 0 < value ≤ 90 (90 = every pixel); else UsageError.
+
+    0 would fuse no pixel at all, and an angle between a normal and a ray is never above 90.
+    """
+    from depthkit.errors import UsageError
+
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+            or not (np.isfinite(value) and 0 < value <= 90):
+        raise UsageError(f"--max-angle: expected an angle in degrees above 0 and at most 90 (90 = every pixel), "
+                         f"got {value!r}")
+    return float(value)
+
+
 def view_angle_cosine(depth: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
     """H×W |cos| of the angle between the depth map's surface normal and the viewing ray (0 where undefined)."""
     p = backproject(depth, intrinsics)

@@ -18,7 +18,7 @@ import numpy as np
 
 from depthkit.camera import Intrinsics, backproject
 from depthkit.errors import DataError
-from depthkit.fusion.confidence import MAX_ANGLE_DEG, fusion_depth
+from depthkit.fusion.confidence import MAX_ANGLE_DEG, check_max_angle, fusion_depth
 from depthkit.fusion.tsdf import TSDFSettings, TSDFVolume
 
 
@@ -42,6 +42,12 @@ class FusionSettings:
         return TSDFSettings(self.voxel, self.depth_max, self.trunc_voxels, self.block_resolution, self.max_blocks,
                             self.min_views)
 
+    def check(self) -> FusionSettings:
+        """UsageError naming the first setting out of range (the TSDF's, then `max_angle_deg`)."""
+        self.tsdf().check()
+        check_max_angle(self.max_angle_deg)
+        return self
+
     def to_dict(self) -> dict[str, Any]:
         from dataclasses import asdict
 
@@ -63,7 +69,7 @@ class SceneFusion:
     def __init__(self, settings: FusionSettings | None = None):
         from depthkit.fusion.objects import ObjectTracker
 
-        self.settings = settings or FusionSettings()
+        self.settings = (settings or FusionSettings()).check()
         self.volume = TSDFVolume(self.settings.tsdf())
         self.tracker = ObjectTracker(self.settings.voxel) if self.settings.objects else None
         self.reports: list[FrameReport] = []

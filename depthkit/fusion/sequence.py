@@ -4,6 +4,7 @@
     result = depthkit.fuse("nyu", "../shared/data/rgbd_dataset_freiburg1_rpy", every=4, poses="dataset")
     result.scene                  # o3d.geometry.TriangleMesh, world frame, coloured
     result.objects                # {id: (name, mesh)}
+    result.report                 # {"metrics": what metrics.json holds, "timings": what timings.json holds}
     result.save("out/fused")      # scene.ply, objects/, trajectory.txt, metrics.json, timings.json, ...
 
 Poses (`poses=`):
@@ -13,8 +14,10 @@ Poses (`poses=`):
   both sides poses are matched by time (≤ 20 ms), otherwise in order to the fused frames.
 
 The frames are completed by `depthkit.runner.iter_frames` (in-process, a local pool or Ray) and come
-back in dataset order. A frame whose completion or odometry fails is skipped; its reason is logged and
-recorded in metrics.json, never hidden.
+back in dataset order, and are integrated in that order (so the fused objects and their ids are the same
+whatever `jobs` or `backend`). A frame whose completion or odometry fails is skipped; its reason is logged
+and recorded in metrics.json, never hidden. A fusion that leaves no surface (every pixel beyond
+`depth_max`, or seen in fewer than `min_views` frames) is a DataError, never an empty success.
 
 Output folder (`save`, kind "fuse" in manifest.json):
 
@@ -78,6 +81,12 @@ class FuseResult:
     metrics: dict[str, Any]
     timings: dict[str, Any]
     pipeline: list[dict[str, Any]] | None = None
+
+    @property
+    def report(self) -> dict[str, Any]:
+        """What the fusion did, as `metrics.json` and `timings.json` hold it: `{"metrics": …, "timings": …}`
+        (frames fused and skipped with their reasons, pose error, volume, objects; seconds)."""
+        return {"metrics": self.metrics, "timings": self.timings}
 
     def save(self, out_dir: str | Path, overwrite: bool = False) -> Path:
         """Write the output folder (staged and swapped in whole; see `depthkit.io.outfolder`)."""
@@ -236,6 +245,13 @@ def fuse_stream(frames: Iterable[FrameInput | dict[str, str]], poses: list[np.nd
             cached.close()
     t0 = time.perf_counter()
     scene = fusion.scene_mesh()
+    if len(scene.triangles) == 0:
+        s = settings
+        angle = f" and within {s.max_angle_deg:g}° of the viewing ray" if s.max_angle_deg is not None else ""
+        views = min(s.min_views, len(used_names))
+        raise DataError(f"fuse: the fused scene is empty: no surface was seen in {views} of "
+                        f"the {len(used_names)} fused frames within --depth-max {s.depth_max:g} m{angle} "
+                        f"(at --voxel {s.voxel:g} m)")
     objects = fusion.object_meshes(scene)
     extract_s = time.perf_counter() - t0
     wall = time.perf_counter() - t_start
@@ -260,7 +276,8 @@ def fuse_stream(frames: Iterable[FrameInput | dict[str, str]], poses: list[np.nd
 
 # -- completion through the runner ------------------------------------------------------------------------
 def completed_frames(pipeline: Any, dataset: Any, sampling: dict[str, Any] | None = None, backend: str = "local",
-                     jobs: int = 1, ray_address: str | None = None, progress: bool = False) -> Iterator[FrameInput | dict[str, str]]:
+                     jobs: int | str = 1, ray_address: str | None = None,
+                     progress: bool = False) -> Iterator[FrameInput | dict[str, str]]:
     """Each frame of `dataset` completed by `pipeline` (via `depthkit.runner.iter_frames`), in order."""
     from depthkit.runner import RunSpec, iter_frames
     from depthkit.runner.batch import available_fields
@@ -293,7 +310,7 @@ def _load_pipeline(pipeline: Any):
 def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, every: int = 1,
          poses: str | Path = "dataset", voxel: float = 0.01, depth_max: float = 3.0, samples: int | None = 200,
          seed: int = 0, sampling: dict[str, Any] | None = None, settings: FusionSettings | None = None,
-         odometry: OdometrySettings | None = None, backend: str = "local", jobs: int = 1,
+         odometry: OdometrySettings | None = None, backend: str = "local", jobs: int | str = 1,
          ray_address: str | None = None, progress: bool = False, overwrite: bool = False,
          protected: Sequence[str | Path] = ()) -> FuseResult:
     """Complete every `every`-th frame of `dataset` with `pipeline` and fuse them (see the module docstring).
@@ -305,8 +322,12 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
     """
     from depthkit.datasets import open_dataset
     from depthkit.io.outfolder import prepare_output
+    from depthkit.runner.local import parse_jobs
+    from depthkit.runner.run import check_backend
 
     every = check_every(every)
+    jobs = parse_jobs(jobs)  # refused as the command line refuses them, before any work
+    check_backend(backend, ray_address)
     pipe = _load_pipeline(pipeline)
     ds = dataset if hasattr(dataset, "subset") else open_dataset(dataset)
     if len(ds) == 0:
@@ -314,7 +335,7 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
     sel = ds.subset(range(0, len(ds), every))
     if settings is None:
         settings = FusionSettings(voxel=voxel, depth_max=depth_max)
-    settings.tsdf().check()
+    settings.check()
     pose_list = given_poses(poses, sel)
     samp = {"samples": samples, "seed": seed, **(sampling or {})}
     config = {"pipeline": pipe.resolved_data(), "dataset": str(Path(str(ds.root)).absolute()), "every": every,
@@ -408,11 +429,9 @@ def fused_preview(scene, objects: dict[int, tuple[str, Any]], poses: np.ndarray,
 
 def write_fused(result: FuseResult, folder: str | Path) -> list[Path]:
     """Write a `FuseResult` into `folder` (the staging folder of an output)."""
-    import json
-
     import yaml
 
-    from depthkit.io.atomic import write_text_atomic
+    from depthkit.io.atomic import write_json, write_text_atomic
     from depthkit.io.meshes import object_filename, write_mesh
     from depthkit.io.outputs import _jsonable
     from depthkit.poses import Trajectory, write_tum
@@ -427,12 +446,11 @@ def write_fused(result: FuseResult, folder: str | Path) -> list[Path]:
         written.append(write_png(out / "preview.png", fused_preview(result.scene, result.objects, result.poses)))
     for gid, (name, mesh) in result.objects.items():
         written.append(write_mesh(out / "objects" / object_filename(gid, name), mesh))
-    written.append(write_text_atomic(out / "labels.json", json.dumps({str(k): v for k, (v, _) in result.objects.items()},
-                                                                     indent=1) + "\n"))
+    written.append(write_json(out / "labels.json", {str(k): v for k, (v, _) in result.objects.items()}, indent=1))
     written.append(write_tum(out / "trajectory.txt", Trajectory(result.poses, np.asarray(result.timestamps)),
                              comment="depthkit fuse: camera-to-world poses of the fused frames"))
-    written.append(write_text_atomic(out / "metrics.json", json.dumps(_jsonable(result.metrics), indent=2) + "\n"))
-    written.append(write_text_atomic(out / "timings.json", json.dumps(_jsonable(result.timings), indent=2) + "\n"))
+    written.append(write_json(out / "metrics.json", _jsonable(result.metrics)))
+    written.append(write_json(out / "timings.json", _jsonable(result.timings)))
     if result.pipeline is not None:
         written.append(write_text_atomic(out / "pipeline.yaml", "# resolved pipeline (every parameter, defaults included)\n"
                                          + yaml.safe_dump({"stages": result.pipeline}, sort_keys=False)))

@@ -30,6 +30,9 @@ from depthkit.poses import invert
 VOXEL_BYTES = 4 + 2 + 3 * 2
 #: Default voxel-block budget: 200,000 blocks of 8³ voxels = 1.23 GB.
 DEFAULT_MAX_BLOCKS = 200_000
+#: Voxel sizes accepted (metres): below 1 mm is finer than any depth sensor or completion resolves (and its
+#: truncation band, 8 voxels, thinner than their noise: nothing survives fusion), above 1 m no room shows.
+VOXEL_RANGE = (0.001, 1.0)
 
 
 @dataclass(frozen=True)
@@ -46,18 +49,19 @@ class TSDFSettings:
     def check(self) -> TSDFSettings:
         from depthkit.errors import UsageError
 
-        if not (np.isfinite(self.voxel) and self.voxel > 0):
-            raise UsageError(f"voxel: expected a positive size in metres, got {self.voxel!r}")
+        lo, hi = VOXEL_RANGE
+        if not (np.isfinite(self.voxel) and lo <= self.voxel <= hi):
+            raise UsageError(f"--voxel: expected a voxel size from {lo:g} to {hi:g} metres, got {self.voxel!r}")
         if not (np.isfinite(self.depth_max) and self.depth_max > 0):
-            raise UsageError(f"depth-max: expected a positive depth in metres, got {self.depth_max!r}")
+            raise UsageError(f"--depth-max: expected a positive depth in metres, got {self.depth_max!r}")
         if not self.trunc_voxels > 0:
             raise UsageError(f"trunc_voxels: expected a positive number of voxels, got {self.trunc_voxels!r}")
         if self.block_resolution not in (4, 8, 16, 32):
             raise UsageError(f"block_resolution: expected 4, 8, 16 or 32, got {self.block_resolution!r}")
         if isinstance(self.max_blocks, bool) or not isinstance(self.max_blocks, (int, np.integer)) or self.max_blocks < 1:
-            raise UsageError(f"max-blocks: expected a positive integer, got {self.max_blocks!r}")
+            raise UsageError(f"--max-blocks: expected a positive integer, got {self.max_blocks!r}")
         if isinstance(self.min_views, bool) or not isinstance(self.min_views, (int, np.integer)) or self.min_views < 1:
-            raise UsageError(f"min-views: expected a positive integer, got {self.min_views!r}")
+            raise UsageError(f"--min-views: expected a positive integer, got {self.min_views!r}")
         return self
 
     @property
