@@ -5,6 +5,8 @@ Every run folder holds, besides the frames: `per_frame.csv` (dataset order), `fa
 pipeline, dataset, protocol, sampling, backend and jobs, failed frames), `pipeline.yaml`
 (the resolved pipeline, runnable with `depthkit run`), `timings.json` (every second: wall,
 CPU, start-up, per frame and stage, peak RSS per worker) and `manifest.json` (written last).
+A fresh or resumed folder that `--on-error stop` stopped holds them too, for the frames that ran
+(its manifest says `"complete": false`, so `--resume` continues it).
 """
 from __future__ import annotations
 
@@ -16,7 +18,8 @@ from depthkit.errors import DataError
 from depthkit.io.atomic import write_json
 from depthkit.io.manifest import TIMINGS, input_entries
 from depthkit.runner.folder import RunFolder
-from depthkit.runner.run import RunReport, execute, frame_dir
+from depthkit.runner.run import FrameFailed, RunReport, execute, frame_dir
+from depthkit.runner.worker import WORK_DIR
 from depthkit.runner.spec import RunSpec
 from depthkit.signals import check, handle_signals
 
@@ -64,7 +67,7 @@ def run_config(spec: RunSpec) -> dict[str, Any]:
 
 
 def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = None, backend: str = "local",
-                jobs: int = 1, ray_address: str | None = None, on_error: str = "skip", resume: bool = False,
+                jobs: int | str = 1, ray_address: str | None = None, on_error: str = "skip", resume: bool = False,
                 overwrite: bool = False, protected: Sequence[str | Path] = (), progress: bool = True,
                 label: str = "run", write_from: str = "workers") -> tuple[dict[str, Any], RunReport]:
     """Run `spec` (into `out_dir` when given) and write the report; returns `(summary, report)`.
@@ -74,6 +77,12 @@ def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = 
     was); a fresh or resumed folder keeps its finished frames, marked partial, for `--resume`.
     The exception then carries `note` (what was kept) for the one-line message.
     """
+    from depthkit.runner.local import parse_jobs
+    from depthkit.runner.run import check_backend, check_options
+
+    check_options(on_error, write_from)  # all before anything is written to out_dir
+    jobs = parse_jobs(jobs)
+    check_backend(backend, ray_address)
     if out_dir is None:
         report = execute(spec, None, backend=backend, jobs=jobs, ray_address=ray_address, on_error=on_error,
                          progress=progress, label=label, write_from=write_from)
@@ -86,8 +95,13 @@ def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = 
     with handle_signals():
         try:
             folder.open(config, inputs)
-            report = execute(spec, folder, backend=backend, jobs=jobs, ray_address=ray_address, on_error=on_error,
-                             progress=progress, label=label, write_from=write_from)
+            try:
+                report = execute(spec, folder, backend=backend, jobs=jobs, ray_address=ray_address, on_error=on_error,
+                                 progress=progress, label=label, write_from=write_from)
+            except FrameFailed as err:
+                if folder.mode in ("fresh", "resume") and err.report is not None:
+                    write_stopped(folder, spec, err.report, reporter, config, inputs)
+                raise
             summary = reporter(folder.work, report, provenance(spec, report))
             write_common(folder.work, spec, report)
             check()
@@ -97,6 +111,24 @@ def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = 
             err.note = _kept(folder, out_dir)
             raise
     return summary, report
+
+
+def write_stopped(folder: RunFolder, spec: RunSpec, report: RunReport, reporter: Reporter, config: dict[str, Any],
+                  inputs: dict[str, Any]) -> None:
+    """`--on-error stop` in a fresh or resumed folder: the report files of the frames that ran, and a manifest
+    that lists them and says `"complete": false` (so `--resume` continues and a rerun may replace it)."""
+    from depthkit.io.manifest import write_run_manifest
+
+    prov = provenance(spec, report)
+    try:
+        reporter(folder.work, report, prov)
+    except DataError:  # nothing finished to summarise (evaluate): say what ran and what failed
+        write_json(folder.work / "summary.json", {**prov, "frames": len(spec.names), "completed": 0,
+                                                  "failed": [o.name for o in report.failed], "metrics": None,
+                                                  "timings": TIMINGS})
+    write_common(folder.work, spec, report)
+    write_run_manifest(folder.work, spec.task, inputs, config, [frame_dir(spec.task, o.name) for o in report.ok],
+                       complete=False, skip_dirs=[WORK_DIR])
 
 
 def _kept(folder: RunFolder, out_dir: str | Path) -> str:

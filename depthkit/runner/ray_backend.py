@@ -7,8 +7,11 @@ A frame that fails in code comes back as a failed outcome (never retried); a tas
 still dies after its retries is recorded as failed at stage "worker".
 
 `address=None` starts a local Ray (all cores, or `num_cpus`); an address (`HOST:PORT` of a
-running cluster's head, `ray://HOST:PORT`, or `auto`) connects to it after a TCP probe of at
-most `CONNECT_TIMEOUT` seconds, so an unreachable address fails in one line instead of hanging.
+running cluster's head, `ray://HOST:PORT`, or `auto`) is probed first (`probe_address`: an HTTP/2
+greeting, then Ray's own GCS client in a child process killed at the deadline; at most
+`CONNECT_TIMEOUT` seconds in all), so an address where no Ray GCS answers, whether nothing listens
+there or another server does, fails in one line instead of hanging. The runner probes before it
+writes anything to `--out` (`depthkit.runner.run.check_backend`).
 If Ray is already initialised in this process (tests, notebooks), that session is used and
 left running.
 """
@@ -27,11 +30,35 @@ from depthkit.errors import DataError, UsageError
 from depthkit.runner.spec import RunSpec
 from depthkit.runner.worker import THREAD_VARS, FrameOutcome, FrameWorker
 
-#: Seconds the TCP probe of `--ray-address` waits before giving up.
+#: Seconds the probe of `--ray-address` may take in all before it gives up (the README's promise).
 CONNECT_TIMEOUT = 10.0
+#: Seconds a server has to answer the HTTP/2 greeting (a Ray GCS answers within milliseconds).
+HANDSHAKE_TIMEOUT = 4.0
+#: The HTTP/2 client connection preface and an empty SETTINGS frame (RFC 9113, section 3.4).
+_H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
+#: Run in a child process by `gcs_answers`: Ray's GCS client asks the GCS for its session name.
+_GCS_CHECK = """
+import sys
+address, timeout = sys.argv[1], float(sys.argv[2])
+try:
+    from ray._private.services import canonicalize_bootstrap_address
+    from ray._raylet import GcsClient
+    if address == "auto":
+        address = canonicalize_bootstrap_address("auto")
+        if not address:
+            print("no running Ray cluster found on this machine")
+            sys.exit(1)
+    GcsClient(address=address).internal_kv_get(b"session_name", b"session", timeout=timeout)
+except Exception as err:
+    text = str(err).strip()
+    print(f"the Ray GCS client failed: {type(err).__name__}: {text.splitlines()[0][:120] if text else ''}")
+    sys.exit(1)
+print("ray-gcs-ok")
+"""
 INSTALL_HINT = "--backend ray needs Ray: pip install 'depthkit[ray]' (or: pip install 'ray>=2.9')"
 
 _WORKERS: dict[str, FrameWorker] = {}
+_PROBED: set[str] = set()
 
 
 def import_ray() -> Any:
@@ -61,21 +88,84 @@ def _run(token: str, box: list, out_dir: str | None, index: int) -> FrameOutcome
     return _worker(token, box, out_dir).process(index)
 
 
-def probe_address(address: str, timeout: float = CONNECT_TIMEOUT) -> None:
-    """DataError naming `address` when nothing accepts a TCP connection there within `timeout` s."""
-    if address == "auto":
-        return
-    text = address.split("://", 1)[-1]
+def parse_address(address: str) -> tuple[str, str, int]:
+    """`(scheme, host, port)` of `HOST:PORT` or `ray://HOST:PORT` (scheme "" or "ray"); UsageError otherwise."""
+    scheme, _, text = address.rpartition("://")
     host, sep, port = text.rpartition(":")
-    if not sep or not port.isdigit() or not host:
+    host = host.strip("[]")
+    if scheme not in ("", "ray") or not sep or not port.isdigit() or not host or not 0 < int(port) < 65536:
         raise UsageError(f"--ray-address {address}: expected HOST:PORT, ray://HOST:PORT or auto")
+    return scheme, host, int(port)
+
+
+def http2_greeting(host: str, port: int, timeout: float) -> str | None:
+    """None when the server at `host:port` answers an HTTP/2 connection preface with its SETTINGS frame
+    (as every gRPC server, and so Ray's GCS, does at once); else why not, in a few words."""
+    deadline = time.monotonic() + timeout
+    head = b""
     try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
-            pass
+        with socket.create_connection((host, port), timeout=timeout) as sock:
+            sock.sendall(_H2_PREFACE)
+            while len(head) < 9:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError
+                sock.settimeout(left)
+                chunk = sock.recv(9 - len(head))
+                if not chunk:
+                    return "it closed the connection at once"
+                head += chunk
     except OSError as err:
-        reason = "timed out" if isinstance(err, socket.timeout) else (err.strerror or type(err).__name__)
-        raise DataError(f"--ray-address {address}: cannot reach a Ray cluster there ({reason}; "
-                        f"gave up after at most {timeout:.0f} s)") from None
+        if isinstance(err, TimeoutError):
+            return f"nothing answered there within {timeout:.0f} s" if not head else "it stopped answering"
+        return err.strerror or type(err).__name__
+    if head[3] == 0x04 and head[4] & 0x01 == 0 and head[5:9] == b"\0\0\0\0":
+        return None
+    if head[:5] == b"HTTP/" or head[:1] == b"<":
+        return "it answers in HTTP/1, as a web server does, not as a Ray GCS"
+    return "it does not speak HTTP/2, as a Ray GCS (a gRPC server) does"
+
+
+def gcs_answers(address: str, timeout: float) -> str | None:
+    """None when Ray's own GCS client gets an answer from `address` (or, for "auto", the cluster Ray finds)
+    within `timeout` s; else why not. Runs in a child process, killed at the deadline (Ray's client
+    retries for minutes against a server that is not a GCS)."""
+    import subprocess
+    import sys
+
+    env = {**os.environ, "RAY_BACKEND_LOG_LEVEL": "fatal"}
+    try:
+        done = subprocess.run([sys.executable, "-c", _GCS_CHECK, address, f"{max(0.5, timeout - 1.0):.1f}"],
+                              capture_output=True, timeout=timeout, env=env, stdin=subprocess.DEVNULL)
+    except subprocess.TimeoutExpired:
+        return f"no Ray GCS answered within {timeout:.0f} s"
+    out = done.stdout.decode("utf-8", "replace").strip().splitlines()
+    if done.returncode == 0 and out and out[-1] == "ray-gcs-ok":
+        return None
+    return out[-1][:160] if out else f"the Ray GCS check failed (exit code {done.returncode})"
+
+
+def probe_address(address: str, timeout: float = CONNECT_TIMEOUT) -> None:
+    """DataError naming `address` unless a Ray GCS answers there, all within `timeout` seconds.
+
+    First a plain HTTP/2 greeting (at most `HANDSHAKE_TIMEOUT` s: a web server, a silent port or a
+    closed one fail here at once), then Ray's own GCS client in a child process (a `ray://` Ray
+    Client address gets the greeting only). An address that passed once in this process is not probed again.
+    """
+    if address in _PROBED:
+        return
+    t0 = time.monotonic()
+    if address != "auto":
+        scheme, host, port = parse_address(address)
+        reason = http2_greeting(host, port, min(HANDSHAKE_TIMEOUT, timeout))
+        if reason is None and scheme == "":
+            reason = gcs_answers(f"{host}:{port}", timeout - (time.monotonic() - t0))
+    else:
+        reason = gcs_answers("auto", timeout)
+    if reason is not None:
+        raise DataError(f"--ray-address {address}: no Ray cluster there ({reason}; "
+                        f"gave up after {time.monotonic() - t0:.1f} s of at most {timeout:.0f} s)")
+    _PROBED.add(address)
 
 
 class RayBackend:
@@ -84,7 +174,7 @@ class RayBackend:
     name = "ray"
 
     def __init__(self, spec: RunSpec, out_dir: Path | None, address: str | None = None, num_cpus: int | None = None,
-                 retries: int = 2) -> None:
+                 retries: int = 2, max_jobs: int | None = None) -> None:
         ray = import_ray()
         self.ray = ray
         t0 = time.perf_counter()
@@ -105,6 +195,8 @@ class RayBackend:
         self.address = address or "local"
         self.init_seconds = time.perf_counter() - t0
         self.jobs = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        if max_jobs is not None:  # no more warm workers than frames
+            self.jobs = max(1, min(self.jobs, int(max_jobs)))
         self.token = uuid.uuid4().hex
         self.box = [ray.put(spec)]
         self.out_dir = str(out_dir) if out_dir is not None else None

@@ -5,6 +5,7 @@ streaming form for commands that need the frames themselves (e.g. `fuse`).
 """
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -20,12 +21,16 @@ from depthkit.runner.spec import RunSpec
 from depthkit.runner.worker import FrameOutcome
 from depthkit.signals import Interrupted, check, handle_signals
 
+log = logging.getLogger("depthkit")
+
 BACKENDS: tuple[str, ...] = ("local", "ray")
 ON_ERROR: tuple[str, ...] = ("skip", "stop")
 
 
 class FrameFailed(DataError):
-    """`--on-error stop`: a frame failed, the run stopped."""
+    """`--on-error stop`: a frame failed, the run stopped; `report` holds the frames that ran until then."""
+
+    report: RunReport | None = None
 
 
 @dataclass
@@ -44,17 +49,63 @@ class RunReport:
         return [o for o in self.outcomes if o.status != "failed"]
 
 
-def make_backend(spec: RunSpec, out_dir: Path | None, backend: str = "local", jobs: int = 1,
-                 ray_address: str | None = None, retries: int = 2) -> Any:
-    """Start the workers of `backend` ("local": in-process for jobs=1, else a process pool; "ray")."""
+def check_backend(backend: str = "local", ray_address: str | None = None) -> None:
+    """Refuse an unknown backend or a stray `--ray-address`; probe a Ray address (see `ray_backend.probe_address`).
+
+    Called before anything is written to `--out`: an address where no Ray GCS answers is one
+    line (DataError) within `ray_backend.CONNECT_TIMEOUT` seconds and leaves no trace.
+    """
     if backend not in BACKENDS:
         raise UsageError(f"--backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
+    if ray_address and backend != "ray":
+        raise UsageError("--ray-address needs --backend ray")
+    if backend == "ray":
+        from depthkit.runner.ray_backend import import_ray, probe_address
+
+        import_ray()
+        if ray_address:
+            probe_address(ray_address)
+
+
+def usable_jobs(jobs: int, frames: int, cores: int | None = None) -> int:
+    """`min(jobs, frames, usable cores)`, at least 1; one log line when that is fewer than asked for.
+
+    More workers than frames would only start and stop, and more than the cores this process may
+    use (`depthkit.runner.local.cpu_count`) only share them: both cost start-up and memory, never time.
+    """
+    from depthkit.runner.local import cpu_count
+
+    cores = cpu_count() if cores is None else cores
+    n = max(1, min(jobs, frames, cores))
+    if n < jobs:
+        log.warning("--jobs %d: running %d worker%s (%d frame%s to run, %d usable core%s)", jobs, n, _s(n),
+                    frames, _s(frames), cores, _s(cores))
+    return n
+
+
+def _s(n: int) -> str:
+    return "" if n == 1 else "s"
+
+
+def make_backend(spec: RunSpec, out_dir: Path | None, backend: str = "local", jobs: int | str = 1,
+                 ray_address: str | None = None, retries: int = 2, frames: int | None = None) -> Any:
+    """Start the workers of `backend` ("local": in-process for jobs=1, else a process pool; "ray").
+
+    `jobs` is capped by `usable_jobs` at the `frames` to run (default: all of the spec's) and the
+    usable cores; a local Ray (no `ray_address`) gets that many CPUs (`jobs=1`: as many as that cap
+    allows), a running cluster all of its own, with no more warm workers than frames.
+    """
+    from depthkit.runner.local import cpu_count, parse_jobs
+
+    jobs = parse_jobs(jobs)
+    check_backend(backend, ray_address)
+    frames = len(spec.names) if frames is None else frames
     if backend == "ray":
         from depthkit.runner.ray_backend import RayBackend
 
-        return RayBackend(spec, out_dir, address=ray_address, num_cpus=jobs if jobs > 1 else None, retries=retries)
-    if ray_address:
-        raise UsageError("--ray-address needs --backend ray")
+        cpus = usable_jobs(jobs, frames) if jobs > 1 else max(1, min(cpu_count(), frames))
+        return RayBackend(spec, out_dir, address=ray_address, num_cpus=cpus, retries=retries, max_jobs=frames)
+    jobs = usable_jobs(jobs, frames)
     if jobs <= 1:
         from depthkit.runner.local import SerialBackend
 
@@ -99,7 +150,15 @@ def _write_record(spec: RunSpec, root: Path, out: FrameOutcome) -> None:
         commit_frame(folder, final)
 
 
-def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "local", jobs: int = 1,
+def check_options(on_error: str = "skip", write_from: str = "workers") -> None:
+    """UsageError for an `on_error` or `write_from` that is not one of the choices."""
+    if on_error not in ON_ERROR:
+        raise UsageError(f"--on-error: expected one of {', '.join(ON_ERROR)}, got {on_error!r}")
+    if write_from not in ("workers", "driver"):
+        raise UsageError(f"write_from: expected workers or driver, got {write_from!r}")
+
+
+def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "local", jobs: int | str = 1,
             ray_address: str | None = None, on_error: str = "skip", retries: int = 2, progress: bool = True,
             label: str = "run", write_from: str = "workers") -> RunReport:
     """Run every frame of `spec`; with `folder` (already opened), frames are written into `folder.work`.
@@ -110,11 +169,10 @@ def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "loca
     SIGINT/SIGTERM raise `depthkit.signals.Interrupted` after the workers are stopped.
     """
     from depthkit.progress import RunProgress
+    from depthkit.runner.local import parse_jobs
 
-    if on_error not in ON_ERROR:
-        raise UsageError(f"--on-error: expected one of {', '.join(ON_ERROR)}, got {on_error!r}")
-    if write_from not in ("workers", "driver"):
-        raise UsageError(f"write_from: expected workers or driver, got {write_from!r}")
+    check_options(on_error, write_from)
+    jobs = parse_jobs(jobs)
     names = spec.names
     t_start, c_start = time.perf_counter(), time.process_time()
     outcomes: dict[int, FrameOutcome] = {}
@@ -132,10 +190,12 @@ def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "loca
     worker_out = root if (root is not None and spec.task == "batch" and write_from == "workers") else None
     engine = None
     startup = 0.0
+    stopped: FrameOutcome | None = None
+    t_run = time.perf_counter()
     try:
         with handle_signals():
             if todo:
-                engine = make_backend(spec, worker_out, backend, jobs, ray_address, retries)
+                engine = make_backend(spec, worker_out, backend, jobs, ray_address, retries, frames=len(todo))
                 startup = engine.startup_seconds
             bar.start()
             t_run = time.perf_counter()
@@ -147,16 +207,29 @@ def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "loca
                 outcomes[out.index] = out
                 bar.step(out.status, out.name)
                 if out.status == "failed" and on_error == "stop":
-                    raise FrameFailed(f"frame {out.name} failed at {out.stage}: {out.reason} (stopped: --on-error stop)")
+                    stopped = out
+                    break
             run_seconds = time.perf_counter() - t_run
             check()
     finally:
         bar.close()
         if engine is not None:
             engine.close()
+    report = _report(spec, backend, jobs, engine, outcomes, startup, run_seconds, t_start, c_start)
+    if stopped is not None:
+        err = FrameFailed(f"frame {stopped.name} failed at {stopped.stage}: {stopped.reason} "
+                          f"(stopped: --on-error stop)")
+        err.report = report  # the frames that ran before the stop, for the run folder's report files
+        raise err
+    return report
+
+
+def _report(spec: RunSpec, backend: str, jobs: int, engine: Any, outcomes: dict[int, FrameOutcome], startup: float,
+            run_seconds: float, t_start: float, c_start: float) -> RunReport:
+    """The `RunReport` of the frames that have an outcome (all of them, unless the run stopped), in dataset order."""
     from depthkit.runner.local import SerialBackend
 
-    ordered = [outcomes[i] for i in range(len(names))]
+    ordered = [outcomes[i] for i in sorted(outcomes)]
     ran = [o for o in ordered if o.status != "skipped"]
     execution = {
         "backend": backend,
@@ -172,6 +245,7 @@ def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "loca
                                                                sum(o.timings.get("cpu", 0.0) for o in ran)), 4),
         "ran": len(ran),
         "skipped": len(ordered) - len(ran),
+        "not_run": len(spec.names) - len(ordered),
         "retried": sum(1 for o in ran if o.attempts > 1),
         "worker_restarts": getattr(engine, "restarts", 0),
         "peak_rss_mb": dict(sorted(getattr(engine, "peak_rss_mb", {}).items())),
