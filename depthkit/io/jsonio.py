@@ -15,8 +15,9 @@ after two documented, reversible rewrites:
   happens to start with that prefix is encoded the same way, so the rule is unambiguous;
   keys are encoded like values.
 
-`loads` reverses both (`depthkit.io.text.read_json` and `depthkit.io.manifest.read_manifest` read
-depthkit's own files with it), so a round trip gives the original data back:
+`depthkit.io.atomic.write_json` writes a file with it; `loads` reverses both rewrites
+(`depthkit.io.text.read_json` and `depthkit.io.manifest.read_manifest` read depthkit's own files with
+it), so a round trip gives the original data back:
 
 >>> import math, os
 >>> data = {"path": os.fsdecode(b"caf\\xe9"), "rmse": float("nan"), "ok": [1.0, float("inf")]}
@@ -164,11 +165,3 @@ def loads(text: str | bytes) -> Any:
         for pointer, spelling in data.pop(NOT_FINITE_KEY).items():
             _put(data, pointer, spelling)
     return data
-
-
-def write_json(path: str | os.PathLike, data: Any, indent: int | None = 2, sort_keys: bool = False,
-               default: Callable[[Any], Any] | None = None) -> Any:
-    """`dumps(data)` + a newline, written atomically (`depthkit.io.atomic.write_text_atomic`); returns the path."""
-    from depthkit.io.atomic import write_text_atomic
-
-    return write_text_atomic(path, dumps(data, indent=indent, sort_keys=sort_keys, default=default) + "\n")

@@ -10,7 +10,9 @@ earlier output, everything beside them) is unchanged.
 Run as a script to print the Markdown table "before → now" of the issue note, e.g.
     python tests/reliability/cases.py --before /path/to/old/venv/bin/python --json out/cases.json
 (`--before` is any interpreter with an older depthkit installed; cases it runs for more
-than `--timeout` seconds are reported as such).
+than `--timeout` seconds are reported as such). The table also holds the runner, fuse and JSON
+cases of `runner_cases.py` (Ray address probe, fused objects, --jobs cap, --on-error stop, strict
+JSON), the scenarios among them as one verdict per interpreter.
 """
 from __future__ import annotations
 
@@ -465,6 +467,27 @@ def run_case(case: Case, env: Env, python: str = sys.executable, timeout: float 
     return Result(code, err.decode("utf-8", "replace"), out.decode("utf-8", "replace"), changed, seconds)
 
 
+def assert_refused(case: Case, r: Result) -> None:
+    """A refused input: the case's exit code, one `depthkit: error:` line holding its needle, no traceback,
+    nothing on stdout, nothing changed on disk."""
+    assert r.code == case.code, (r.code, r.stderr[-2000:])
+    assert len(r.lines) == 1, r.stderr[-3000:]
+    assert "Traceback" not in r.stderr and r.stdout == ""
+    assert r.lines[0].startswith("depthkit: error: "), r.lines[0]
+    assert case.needle in r.lines[0], (case.needle, r.lines[0])
+    assert r.changed == [], f"changed on disk: {r.changed[:8]}"
+
+
+def assert_accepted(case: Case, check: Callable[[Env], None], env: Env, inputs: dict[str, str], r: Result) -> None:
+    """An accepted input: exit 0, the case's needle on stderr, no traceback, the inputs (hashed as `inputs`
+    before the run) unchanged, no staging folder left, and the case's own `check` of its output."""
+    assert r.code == 0, r.stderr[-3000:]
+    assert "Traceback" not in r.stderr and case.needle in r.stderr, r.stderr
+    assert tree_hash(env.inp) == inputs
+    assert not [p for p in tree_hash(env.root) if ".depthkit-staging-" in p or ".depthkit-old-" in p]
+    check(env)
+
+
 def describe(r: Result, timeout: float) -> str:
     """A table cell: exit code, stderr lines, traceback, what changed on disk."""
     if r.code is None:
@@ -488,13 +511,23 @@ def main() -> None:
     ap.add_argument("--timeout", type=float, default=30.0)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--json", help="write the results here")
+    ap.add_argument("--only", default="", help="only the cases whose id starts with one of these (comma-separated)")
     a = ap.parse_args()
+    import runner_cases  # the runner, fuse and JSON cases (imports this module: loaded only here)
+
     pythons = {"now": sys.executable}
     if a.before:
         pythons = {"before": a.before, **pythons}
-    every = CASES + [c for c, _ in GOOD_CASES]
+    every = CASES + runner_cases.BAD_CASES + [c for c, _ in GOOD_CASES + runner_cases.GOOD_CASES]
+    scenarios = runner_cases.SCENARIOS
+    if a.only:
+        prefixes = tuple(p.strip() for p in a.only.split(",") if p.strip())
+        every = [c for c in every if c.id.startswith(prefixes)]
+        scenarios = [sc for sc in scenarios if sc.id.startswith(prefixes)]
     rows: dict[str, dict[str, str]] = {c.id: {} for c in every}
     raw: dict[str, dict] = {c.id: {} for c in every}
+    for sc in scenarios:
+        rows[sc.id], raw[sc.id] = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
         template = make_template(Path(tmp) / "template")
         for label, python in pythons.items():
@@ -516,6 +549,13 @@ def main() -> None:
                     raw[case.id][label] = {"code": r.code, "lines": len(r.lines), "traceback": "Traceback" in r.stderr,
                                            "changed": r.changed[:10], "first_line": first, "seconds": round(r.seconds, 2)}
                     print(f"{label} {case.id}: {rows[case.id][label]}", file=sys.stderr)
+            runner_cases.Listener.stop_all()
+            for sc in scenarios:  # one at a time: each runs its own commands side by side
+                (Path(tmp) / f"{label}-{sc.id}").mkdir()
+                verdict = sc.run(Path(tmp) / f"{label}-{sc.id}", python, a.timeout * 4)
+                rows[sc.id][label] = ("ok: " if verdict.ok else "FAILS: ") + verdict.text.replace("|", "\\|")
+                raw[sc.id][label] = {"ok": verdict.ok, "verdict": verdict.text}
+                print(f"{label} {sc.id}: {rows[sc.id][label]}", file=sys.stderr)
     cols = list(pythons)
     print("| case | bad input | " + " | ".join(cols) + " | message now |")
     print("|---|---|" + "---|" * len(cols) + "---|")
@@ -523,6 +563,8 @@ def main() -> None:
         cells = [rows[case.id].get(c, "") for c in cols]
         msg = rows[case.id].get("now_line", "").replace("|", "\\|")
         print(f"| {case.id} | {case.what or case.id} | " + " | ".join(cells) + f" | {msg} |")
+    for sc in scenarios:
+        print(f"| {sc.id} | {sc.what} | " + " | ".join(rows[sc.id].get(c, "") for c in cols) + " | |")
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(raw, indent=1) + "\n")

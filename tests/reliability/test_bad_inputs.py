@@ -13,7 +13,19 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
-from cases import CASES, GOOD_CASES, Env, Result, make_template, prepare, run_args, run_case, tree_hash
+from cases import (
+    CASES,
+    GOOD_CASES,
+    Env,
+    Result,
+    assert_accepted,
+    assert_refused,
+    make_template,
+    prepare,
+    run_args,
+    run_case,
+    tree_hash,
+)
 
 BY_ID = {c.id: c for c in CASES}
 pytestmark = pytest.mark.slow  # ~110 subprocesses: about 30 CPU-seconds in all
@@ -49,12 +61,7 @@ def test_bad_input(results, case_id: str) -> None:
     r = results[case_id]
     if isinstance(r, str):
         pytest.skip(r)
-    assert r.code == case.code, (r.code, r.stderr[-2000:])
-    assert len(r.lines) == 1, r.stderr[-3000:]
-    assert "Traceback" not in r.stderr and r.stdout == ""
-    assert r.lines[0].startswith("depthkit: error: "), r.lines[0]
-    assert case.needle in r.lines[0], (case.needle, r.lines[0])
-    assert r.changed == [], f"changed on disk: {r.changed[:8]}"
+    assert_refused(case, r)
 
 
 @pytest.fixture(scope="session")
@@ -73,12 +80,7 @@ def accepted(template, tmp_path_factory) -> dict[str, tuple[Env, dict[str, str],
 
 @pytest.mark.parametrize("case,check", GOOD_CASES, ids=[c.id for c, _ in GOOD_CASES])
 def test_now_accepted(accepted, case, check) -> None:
-    env, inputs, r = accepted[case.id]
-    assert r.code == 0, r.stderr[-3000:]
-    assert "Traceback" not in r.stderr and case.needle in r.stderr, r.stderr
-    assert tree_hash(env.inp) == inputs
-    assert not [p for p in tree_hash(env.root) if ".depthkit-staging-" in p or ".depthkit-old-" in p]
-    check(env)
+    assert_accepted(case, check, *accepted[case.id])
 
 
 def test_error_path_does_not_import_open3d_or_torch(template, tmp_path) -> None:
