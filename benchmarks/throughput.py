@@ -11,6 +11,14 @@ are ready; lazy imports and model loads in each worker's first frame count here)
 seconds (worker processes up and plugins built; for Ray the Ray start is reported once, apart,
 and Ray keeps its worker processes between runs as a long-lived cluster does), peak RSS of the busiest worker (MiB), speed-up over `--jobs 1`, and
 whether every frame's metrics equal `--jobs 1`'s (they must: results are backend-independent).
+
+    .venv/bin/python benchmarks/throughput.py --startup --limit 16 --json benchmarks/throughput_startup.json
+
+`--startup` measures what a user waits for instead: the whole `depthkit evaluate samples/nyu.yaml` command
+(a fresh process each time, `--jobs 1`, `--jobs 2`, `--backend ray` starting its own local Ray), taken
+in turns `--repeats` times. Start-up = the command's wall time minus the seconds its frames ran
+(`timings.json` `run_seconds`): interpreter and imports, the dataset, worker processes or the Ray start,
+plugin builds, and the report files; the runner's own share (workers or Ray up) is `startup_seconds`.
 """
 from __future__ import annotations
 
@@ -45,7 +53,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", default="", help="run only pipelines whose name contains this text")
     ap.add_argument("--no-ray", action="store_true", help="skip the Ray column")
     ap.add_argument("--json", default=None, help="write every figure to this JSON file")
+    ap.add_argument("--startup", action="store_true",
+                    help="measure whole commands' start-up (jobs 1, jobs 2, Ray) instead of the steady frames/s")
+    ap.add_argument("--repeats", type=int, default=3, help="with --startup: runs of each command, taken in turns")
     args = ap.parse_args(argv)
+    if args.startup:
+        return startup_table(args)
 
     from depthkit.datasets import open_dataset
     from depthkit.evaluation import run_evaluation
@@ -107,6 +120,55 @@ def main(argv: list[str] | None = None) -> int:
         Path(args.json).write_text(json.dumps({"limit": args.limit, "samples": args.samples, "ray_init_seconds": ray_init,
                                                "load_average_end": load, "rows": rows}, indent=2) + "\n")
     return 0 if all(r["identical_to_jobs_1"] for r in rows) else 1
+
+
+def run_command(jobs: str, backend: str, args: argparse.Namespace, out: Path) -> dict:
+    """One `depthkit evaluate samples/nyu.yaml` in a fresh process: its wall seconds and timings.json figures."""
+    import shutil
+    import subprocess
+
+    shutil.rmtree(out, ignore_errors=True)
+    cmd = [sys.executable, "-m", "depthkit.cli.main", "-q", "evaluate", str(REPO / "samples" / "nyu.yaml"),
+           "--dataset", args.data, "--limit", str(args.limit), "--samples", str(args.samples), "--jobs", jobs,
+           "--backend", backend, "--out", str(out)]
+    t0 = time.perf_counter()
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if done.returncode != 0:
+        raise SystemExit(f"throughput: {' '.join(cmd[3:])} failed: {done.stderr.strip()[-300:]}")
+    ex = json.loads((out / "timings.json").read_text())
+    return {"wall_seconds": wall, "run_seconds": ex["run_seconds"], "runner_startup_seconds": ex["startup_seconds"],
+            "startup_seconds": wall - ex["run_seconds"], "frames_per_second": ex["frames_per_second"], "jobs": ex["jobs"]}
+
+
+def startup_table(args: argparse.Namespace) -> int:
+    """`--startup`: whole commands of jobs 1, jobs 2 and Ray, `--repeats` times in turns; medians in a table."""
+    import statistics
+    import tempfile
+
+    configs = [("jobs 1", "1", "local"), ("jobs 2", "2", "local"), ("ray 2 CPUs", "2", "ray")]
+    runs: dict[str, list[dict]] = {label: [] for label, _, _ in configs}
+    with tempfile.TemporaryDirectory(prefix="depthkit-startup-") as tmp:
+        for r in range(args.repeats):
+            for label, jobs, backend in configs:
+                print(f"throughput: start-up, {label}, run {r + 1}/{args.repeats}", file=sys.stderr, flush=True)
+                runs[label].append(run_command(jobs, backend, args, Path(tmp) / "out"))
+    keys = ("wall_seconds", "startup_seconds", "runner_startup_seconds", "run_seconds", "frames_per_second")
+    rows = [{"config": label, "runs": runs[label], **{k: statistics.median(x[k] for x in runs[label]) for k in keys}}
+            for label, _, _ in configs]
+    base = rows[0]["wall_seconds"]
+    load = os.getloadavg()
+    print(f"\n`depthkit evaluate samples/nyu.yaml`, {args.limit} NYU frames, {args.samples} samples; medians of "
+          f"{args.repeats} runs in turns; machine: {os.cpu_count()} cores, load average {load[0]:.1f} at the end\n")
+    print("| command | whole command s | start-up s | of it workers / Ray up s | frames s | frames/s | wall × jobs 1 |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['config']} | {r['wall_seconds']:.1f} | {r['startup_seconds']:.1f} | {r['runner_startup_seconds']:.1f} | "
+              f"{r['run_seconds']:.1f} | {r['frames_per_second']:.2f} | {base / r['wall_seconds']:.2f} |")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"limit": args.limit, "samples": args.samples, "repeats": args.repeats,
+                                               "load_average_end": load, "rows": rows}, indent=2) + "\n")
+    return 0
 
 
 if __name__ == "__main__":

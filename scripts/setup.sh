@@ -27,3 +27,7 @@ fi
 # torch is pinned to the CPU build 2.13.0 in pyproject.toml (a looser pin pulls a multi-GB CUDA build)
 .venv/bin/python -m pip install -q -e '.[test,ray]'   # ray: the optional --backend ray extra, installed so CI tests it
 .venv/bin/python -c "import open3d, torch, depthkit; print(f'setup: depthkit {depthkit.__version__}, open3d {open3d.__version__}, torch {torch.__version__}')" >&2
+# First-run cost: byte-compile the sources and compile the numba kernels now (both are cached beside the
+# sources), so that a fresh clone's first multi-frame run does not compile them in every worker at once.
+.venv/bin/python -m compileall -q depthkit plugins cli
+.venv/bin/python -c "from depthkit import kernels; kernels.use_compiled(True); assert kernels.warm_up(), 'numba kernels unavailable'; print('setup: numba kernels compiled and cached')" >&2
