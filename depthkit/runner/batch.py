@@ -19,8 +19,8 @@ from depthkit.io.atomic import write_json
 from depthkit.io.manifest import TIMINGS, input_entries
 from depthkit.runner.folder import RunFolder
 from depthkit.runner.run import FrameFailed, RunReport, execute, frame_dir
-from depthkit.runner.worker import WORK_DIR
 from depthkit.runner.spec import RunSpec
+from depthkit.runner.worker import WORK_DIR
 from depthkit.signals import check, handle_signals
 
 Reporter = Callable[[Path | None, RunReport, dict[str, Any]], dict[str, Any]]

@@ -379,8 +379,11 @@ def _out_is(expected_absent: tuple[str, ...] = (), expected_present: tuple[str, 
     def check(env: Env) -> None:
         from depthkit.io.manifest import changed_files, read_manifest
 
+        from runner_cases import strict_json_problems
+
         folder = env.out if out is None else out(env)
         assert read_manifest(folder) is not None and changed_files(folder) == [], "the new output is not complete"
+        assert strict_json_problems(folder) == [], f"not strict JSON: {strict_json_problems(folder)}"
         for name in expected_present:
             assert (folder / name).exists(), name
         for name in expected_absent:
@@ -501,6 +504,19 @@ def describe(r: Result, timeout: float) -> str:
     return ", ".join(bits)
 
 
+def check_output(check: Callable[[Env], None] | None, env: Env, r: Result) -> str:
+    """The table's note on an accepted case's output: its check passed or why not ("" for a refused case)."""
+    if check is None or r.code != 0:
+        return ""
+    try:
+        check(env)
+    except AssertionError as err:
+        return f"; output check FAILS: {str(err).splitlines()[0][:100] if str(err).strip() else 'assertion'}"
+    except Exception as err:  # noqa: BLE001 - the old output may not even be readable
+        return f"; output check FAILS: {type(err).__name__}"
+    return "; output check passes"
+
+
 def main() -> None:
     import argparse
     import tempfile
@@ -524,6 +540,7 @@ def main() -> None:
         prefixes = tuple(p.strip() for p in a.only.split(",") if p.strip())
         every = [c for c in every if c.id.startswith(prefixes)]
         scenarios = [sc for sc in scenarios if sc.id.startswith(prefixes)]
+    checks = {c.id: check for c, check in GOOD_CASES + runner_cases.GOOD_CASES}  # an accepted case's check of its output
     rows: dict[str, dict[str, str]] = {c.id: {} for c in every}
     raw: dict[str, dict] = {c.id: {} for c in every}
     for sc in scenarios:
@@ -537,14 +554,15 @@ def main() -> None:
                     env = prepare(Path(tmp) / f"{label}-{i}", template, case)
                 except NotImplementedError as err:
                     return case, None, str(err)
-                return case, run_case(case, env, python, a.timeout), ""
+                r = run_case(case, env, python, a.timeout)
+                return case, r, check_output(checks.get(case.id), env, r)
             with ThreadPoolExecutor(a.jobs) as pool:
-                for case, r, skipped in pool.map(one, enumerate(every)):
+                for case, r, note in pool.map(one, enumerate(every)):
                     if r is None:
-                        rows[case.id][label] = f"skipped: {skipped}"
+                        rows[case.id][label] = f"skipped: {note}"
                         continue
                     first = r.lines[0] if r.lines else ""
-                    rows[case.id][label] = describe(r, a.timeout)
+                    rows[case.id][label] = describe(r, a.timeout) + note
                     rows[case.id][label + "_line"] = first
                     raw[case.id][label] = {"code": r.code, "lines": len(r.lines), "traceback": "Traceback" in r.stderr,
                                            "changed": r.changed[:10], "first_line": first, "seconds": round(r.seconds, 2)}
@@ -565,6 +583,7 @@ def main() -> None:
         print(f"| {case.id} | {case.what or case.id} | " + " | ".join(cells) + f" | {msg} |")
     for sc in scenarios:
         print(f"| {sc.id} | {sc.what} | " + " | ".join(rows[sc.id].get(c, "") for c in cols) + " | |")
+    sys.stdout.flush()  # now: a redirected stdout was seen lost at exit after the full run (a native library's exit?)
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(raw, indent=1) + "\n")

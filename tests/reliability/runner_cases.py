@@ -268,11 +268,12 @@ def on_frames(command: str, *extra: str) -> Callable[[Env], list[str]]:
     return lambda e: [command, e.p("linear.yaml"), "--dataset", e.p("frames"), *extra, "--out", str(e.root / "capped")]
 
 
+#: --jobs 12, not the issue's 100: the code before the cap starts every worker asked for (about 200 MiB each).
 GOOD_CASES: list[tuple[Case, Callable[[Env], None]]] = [
-    (Case("ok-jobs-capped-evaluate", on_frames("evaluate", "--jobs", "100"), 0, "--jobs 100: running", data("frames"),
-          "evaluate --jobs 100 on 4 frames"), capped(4)),
-    (Case("ok-jobs-capped-batch", on_frames("batch", "--samples", "20", "--jobs", "100"), 0, "--jobs 100: running",
-          data("frames"), "batch --jobs 100 on 4 frames"), capped(4)),
+    (Case("ok-jobs-capped-evaluate", on_frames("evaluate", "--jobs", "12"), 0, "--jobs 12: running", data("frames"),
+          "evaluate --jobs 12 on 4 frames"), capped(4)),
+    (Case("ok-jobs-capped-batch", on_frames("batch", "--samples", "20", "--jobs", "12"), 0, "--jobs 12: running",
+          data("frames"), "batch --jobs 12 on 4 frames"), capped(4)),
     (Case("ok-json-nonutf8", lambda e: ["evaluate", e.p("linear.yaml"), "--dataset", str(e.inp / NONUTF8),
                                         "--out", str(e.root / NONUTF8)], 0, "", nonutf8_dataset,
           "evaluate: dataset and --out on non-UTF-8 paths (strict JSON)"), nonutf8_paths_round_trip),
