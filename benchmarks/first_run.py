@@ -44,7 +44,8 @@ def evaluate(clone: Path, python: str, data: str, limit: int, out: Path) -> dict
     shutil.rmtree(out, ignore_errors=True)
     t0 = time.perf_counter()
     subprocess.run([python, "-m", "depthkit.cli.main", "-q", "evaluate", "samples/nyu.yaml", "--dataset", data,
-                    "--limit", str(limit), "--jobs", "2", "--out", str(out)], cwd=clone, check=True, capture_output=True)
+                    "--limit", str(limit), "--jobs", "2", "--out", str(out)],
+                   cwd=clone, check=True, capture_output=True)
     wall = time.perf_counter() - t0
     ex = json.loads((out / "timings.json").read_text())
     return {"wall_seconds": round(wall, 2), "startup_seconds": ex["startup_seconds"], "run_seconds": ex["run_seconds"]}
@@ -74,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
                              "load_average": os.getloadavg()[0]})
     print(f"\n`depthkit evaluate samples/nyu.yaml --limit {args.limit} --jobs 2` in a fresh clone; "
           f"{os.cpu_count()} cores\n")
-    print("| trial | caches | compile step s | first run s | second run s | first ÷ second | start-up s first / second | load |")
+    print("| trial | caches | compile step s | first run s | second run s | first ÷ second | "
+          "start-up s first / second | load |")
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         step = f"{r['compile_step_seconds']:.1f}" if r["compile_step_seconds"] is not None else "–"

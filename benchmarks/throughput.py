@@ -138,7 +138,8 @@ def run_command(jobs: str, backend: str, args: argparse.Namespace, out: Path) ->
         raise SystemExit(f"throughput: {' '.join(cmd[3:])} failed: {done.stderr.strip()[-300:]}")
     ex = json.loads((out / "timings.json").read_text())
     return {"wall_seconds": wall, "run_seconds": ex["run_seconds"], "runner_startup_seconds": ex["startup_seconds"],
-            "startup_seconds": wall - ex["run_seconds"], "frames_per_second": ex["frames_per_second"], "jobs": ex["jobs"]}
+            "startup_seconds": wall - ex["run_seconds"], "frames_per_second": ex["frames_per_second"],
+            "jobs": ex["jobs"]}
 
 
 def startup_table(args: argparse.Namespace) -> int:
@@ -163,7 +164,8 @@ def startup_table(args: argparse.Namespace) -> int:
     print("| command | whole command s | start-up s | of it workers / Ray up s | frames s | frames/s | wall × jobs 1 |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['config']} | {r['wall_seconds']:.1f} | {r['startup_seconds']:.1f} | {r['runner_startup_seconds']:.1f} | "
+        print(f"| {r['config']} | {r['wall_seconds']:.1f} | {r['startup_seconds']:.1f} | "
+              f"{r['runner_startup_seconds']:.1f} | "
               f"{r['run_seconds']:.1f} | {r['frames_per_second']:.2f} | {base / r['wall_seconds']:.2f} |")
     if args.json:
         Path(args.json).write_text(json.dumps({"limit": args.limit, "samples": args.samples, "repeats": args.repeats,

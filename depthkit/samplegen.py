@@ -25,7 +25,6 @@ principal point by +0.5 so that pixel (u, v)'s ray passes through the point
 """
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any

@@ -105,10 +105,13 @@ def _to_result(out: Any) -> FrameResult:
     return res
 
 
-def iter_frames(spec: RunSpec, backend: str = "local", jobs: int = 1, ray_address: str | None = None,
+def iter_frames(spec: RunSpec, backend: str = "local", jobs: int | str = 1, ray_address: str | None = None,
                 retries: int = 2, window: int | None = None, progress: bool = False,
                 label: str = "frames") -> Iterator[FrameResult]:
-    """Yield a `FrameResult` per frame of `spec.dataset`, in dataset order (see the module docstring)."""
+    """Yield a `FrameResult` per frame of `spec.dataset`, in dataset order (see the module docstring).
+
+    `jobs` is capped at the frames and the usable cores (`depthkit.runner.run.make_backend`).
+    """
     from depthkit.progress import RunProgress
     from depthkit.runner.run import make_backend
     from depthkit.signals import handle_signals

@@ -10,7 +10,6 @@ gloo on CPU) and rank 0 validates and writes.
 from __future__ import annotations
 
 import csv
-import json
 import math
 import sys
 import time
