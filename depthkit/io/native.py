@@ -14,9 +14,14 @@ import os
 import re
 import sys
 import tempfile
+import threading
 from collections.abc import Iterator
 
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
+#: File descriptors are the process's, not a thread's: two threads swapping them at once would each
+#: restore the other's temporary file, leaving fds 1 and 2 pointing at deleted files (seen in a
+#: threaded test harness: everything printed afterwards was lost). One capture at a time.
+_SWAP = threading.RLock()
 
 
 class Captured:
@@ -59,6 +64,12 @@ def _flush() -> None:
 @contextlib.contextmanager
 def native_stderr(fds: tuple[int, ...] = (1, 2)) -> Iterator[Captured]:
     """Capture `fds` (default stdout and stderr) during the block; `Captured.out`/`.err` hold what was written."""
+    with _SWAP, _swapped(fds) as box:
+        yield box
+
+
+@contextlib.contextmanager
+def _swapped(fds: tuple[int, ...]) -> Iterator[Captured]:
     box = Captured()
     _flush()
     saved: dict[int, int] = {}
