@@ -583,7 +583,7 @@ def main() -> None:
         print(f"| {case.id} | {case.what or case.id} | " + " | ".join(cells) + f" | {msg} |")
     for sc in scenarios:
         print(f"| {sc.id} | {sc.what} | " + " | ".join(rows[sc.id].get(c, "") for c in cols) + " | |")
-    sys.stdout.flush()  # now: a redirected stdout was seen lost at exit after the full run (a native library's exit?)
+    sys.stdout.flush()
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(raw, indent=1) + "\n")
