@@ -86,6 +86,7 @@ def cached(name: str) -> Path:
     """The data folder `name` ("frames", "broken" or "seq"), built once per process."""
     if name not in _CACHE:
         root = Path(tempfile.mkdtemp(prefix="depthkit-rel-data-"))
+        atexit.register(shutil.rmtree, root, True)  # ignore_errors
         build = {"frames": lambda p: write_frames(p), "broken": lambda p: write_frames(p, broken=(2,)),
                  "seq": lambda p: write_sequence(p)}[name]
         _CACHE[name] = build(root / name)
