@@ -13,7 +13,9 @@ by the command.
 Run as a script to print the Markdown table "before → now" of the issue note, e.g.
     python tests/reliability/cases.py --before /path/to/old/venv/bin/python --json out/cases.json
 (`--before` is any interpreter with an older depthkit installed; cases it runs for more
-than `--timeout` seconds are reported as such).
+than `--timeout` seconds are reported as such). The table also holds the runner, fuse and JSON
+cases of `runner_cases.py` (Ray address probe, fused objects, --jobs cap, --on-error stop, strict
+JSON), the scenarios among them as one verdict per interpreter.
 """
 from __future__ import annotations
 
@@ -528,8 +530,11 @@ def _out_is(expected_absent: tuple[str, ...] = (), expected_present: tuple[str, 
     def check(env: Env, result: Result | None = None) -> None:
         from depthkit.io.manifest import changed_files, read_manifest
 
+        from runner_cases import strict_json_problems
+
         folder = env.out if out is None else out(env)
         assert read_manifest(folder) is not None and changed_files(folder) == [], "the new output is not complete"
+        assert strict_json_problems(folder) == [], f"not strict JSON: {strict_json_problems(folder)}"
         for name in expected_present:
             assert (folder / name).exists(), name
         for name in expected_absent:
@@ -636,6 +641,39 @@ def run_case(case: Case, env: Env, python: str = sys.executable, timeout: float 
     return Result(code, err.decode("utf-8", "replace"), out.decode("utf-8", "replace"), changed, seconds)
 
 
+def assert_refused(case: Case, r: Result) -> None:
+    """A refused input: the case's exit code, one `depthkit: error:` line holding its needle, no traceback,
+    nothing on stdout, nothing changed on disk."""
+    assert r.code == case.code, (r.code, r.stderr[-2000:])
+    assert len(r.lines) == 1, r.stderr[-3000:]
+    assert "Traceback" not in r.stderr and r.stdout == ""
+    assert r.lines[0].startswith("depthkit: error: "), r.lines[0]
+    assert case.needle in r.lines[0], (case.needle, r.lines[0])
+    assert r.changed == [], f"changed on disk: {r.changed[:8]}"
+
+
+def call_check(check: Callable[..., None], env: Env, r: Result) -> None:
+    """An accepted case's check: `check(env, result)`, or `check(env)` for checks that need no result."""
+    import inspect
+
+    if len(inspect.signature(check).parameters) >= 2:
+        check(env, r)
+    else:
+        check(env)
+
+
+def assert_accepted(case: Case, check: Callable[..., None], env: Env, inputs: dict[str, str], r: Result) -> None:
+    """An accepted input: exit 0, the case's needle on stderr, no traceback, the inputs (hashed as `inputs`
+    before the run) unchanged, no staging folder left, and the case's own `check` of its output."""
+    assert r.code == 0, r.stderr[-3000:]
+    assert "Traceback" not in r.stderr and case.needle in r.stderr, r.stderr
+    assert tree_hash(env.inp) == inputs
+    assert not [p for p in tree_hash(env.root) if ".depthkit-staging-" in p or ".depthkit-old-" in p]
+    if case.unchanged:
+        assert r.changed == [], f"changed on disk: {r.changed[:8]}"
+    call_check(check, env, r)
+
+
 def describe(r: Result, timeout: float) -> str:
     """A table cell: exit code, stderr lines, traceback, what changed on disk."""
     if r.code is None:
@@ -651,6 +689,19 @@ def describe(r: Result, timeout: float) -> str:
     return ", ".join(bits)
 
 
+def check_output(check: Callable[[Env], None] | None, env: Env, r: Result) -> str:
+    """The table's note on an accepted case's output: its check passed or why not ("" for a refused case)."""
+    if check is None or r.code != 0:
+        return ""
+    try:
+        call_check(check, env, r)
+    except AssertionError as err:
+        return f"; output check FAILS: {str(err).splitlines()[0][:100] if str(err).strip() else 'assertion'}"
+    except Exception as err:  # noqa: BLE001 - the old output may not even be readable
+        return f"; output check FAILS: {type(err).__name__}"
+    return "; output check passes"
+
+
 def main() -> None:
     import argparse
     import tempfile
@@ -661,16 +712,28 @@ def main() -> None:
     ap.add_argument("--timeout", type=float, default=30.0)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--json", help="write the results here")
+    ap.add_argument("--only", default="", help="only the cases whose id starts with one of these (comma-separated)")
     a = ap.parse_args()
     from cases_cli import API_CASES, describe_api, run_api
+    import runner_cases  # the runner, fuse and JSON cases (imports this module: loaded only here)
 
     pythons = {"now": sys.executable}
     if a.before:
         pythons = {"before": a.before, **pythons}
     refused, accepted = every_case()
-    every = refused + [c for c, _ in accepted]
+    every = refused + runner_cases.BAD_CASES + [c for c, _ in accepted + runner_cases.GOOD_CASES]
+    scenarios = runner_cases.SCENARIOS
+    api_cases = API_CASES
+    if a.only:
+        prefixes = tuple(p.strip() for p in a.only.split(",") if p.strip())
+        every = [c for c in every if c.id.startswith(prefixes)]
+        scenarios = [sc for sc in scenarios if sc.id.startswith(prefixes)]
+        api_cases = [c for c in api_cases if c[0].startswith(prefixes)]
+    checks = {c.id: check for c, check in accepted + runner_cases.GOOD_CASES}  # an accepted case's check of its output
     rows: dict[str, dict[str, str]] = {c.id: {} for c in every}
     raw: dict[str, dict] = {c.id: {} for c in every}
+    for sc in scenarios:
+        rows[sc.id], raw[sc.id] = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
         template = make_template(Path(tmp) / "template")
         for label, python in pythons.items():
@@ -680,20 +743,27 @@ def main() -> None:
                     env = prepare(Path(tmp) / f"{label}-{i}", template, case)
                 except NotImplementedError as err:
                     return case, None, str(err)
-                return case, run_case(case, env, python, a.timeout), ""
+                r = run_case(case, env, python, a.timeout)
+                return case, r, check_output(checks.get(case.id), env, r)
             with ThreadPoolExecutor(a.jobs) as pool:
-                for case, r, skipped in pool.map(one, enumerate(every)):
+                for case, r, note in pool.map(one, enumerate(every)):
                     if r is None:
-                        rows[case.id][label] = f"skipped: {skipped}"
+                        rows[case.id][label] = f"skipped: {note}"
                         continue
                     first = r.lines[0] if r.lines else ""
-                    rows[case.id][label] = describe(r, a.timeout)
+                    rows[case.id][label] = describe(r, a.timeout) + note
                     rows[case.id][label + "_line"] = first
                     raw[case.id][label] = {"code": r.code, "lines": len(r.lines), "traceback": "Traceback" in r.stderr,
                                            "changed": r.changed[:10], "first_line": first, "seconds": round(r.seconds, 2)}
                     print(f"{label} {case.id}: {rows[case.id][label]}", file=sys.stderr)
-        for label, python in pythons.items():
-            for i, (cid, _what, statement, _) in enumerate(API_CASES):
+            runner_cases.Listener.stop_all()
+            for sc in scenarios:  # one at a time: each runs its own commands side by side
+                (Path(tmp) / f"{label}-{sc.id}").mkdir()
+                verdict = sc.run(Path(tmp) / f"{label}-{sc.id}", python, a.timeout * 4)
+                rows[sc.id][label] = ("ok: " if verdict.ok else "FAILS: ") + verdict.text.replace("|", "\\|")
+                raw[sc.id][label] = {"ok": verdict.ok, "verdict": verdict.text}
+                print(f"{label} {sc.id}: {rows[sc.id][label]}", file=sys.stderr)
+            for i, (cid, _what, statement, _) in enumerate(api_cases):
                 env = prepare(Path(tmp) / f"{label}-api-{i}", template, Case(cid, lambda e: [], 0))
                 r = run_api(statement, env, python, a.timeout)
                 rows[cid] = {**rows.get(cid, {}), label: describe_api(r), label + "_line": r.stdout.strip()[-300:]}
@@ -703,10 +773,13 @@ def main() -> None:
     said = [c for c in cols if c != "now"] + ["now"]
     print("| case | bad input | " + " | ".join(cols) + " | " + " | ".join(f"message {c}" for c in said) + " |")
     print("|---|---|" + "---|" * (len(cols) + len(said)))
-    whats = [(c.id, c.what or c.id) for c in every] + [(cid, f"API: {what}") for cid, what, _, _ in API_CASES]
+    whats = [(c.id, c.what or c.id) for c in every] + [(cid, f"API: {what}") for cid, what, _, _ in api_cases]
     for cid, what in whats:
         cells = [rows[cid].get(c, "") for c in cols] + [rows[cid].get(c + "_line", "").replace("|", "\\|") for c in said]
         print(f"| {cid} | {what} | " + " | ".join(cells) + " |")
+    for sc in scenarios:
+        print(f"| {sc.id} | {sc.what} | " + " | ".join(rows[sc.id].get(c, "") for c in cols) + " |" + " |" * len(said))
+    sys.stdout.flush()
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(raw, indent=1) + "\n")
