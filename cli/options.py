@@ -166,12 +166,6 @@ def sampling_settings(sampler: str | None, beams: int | None = None, elevation: 
         spec = parse_noise(noise)
         if spec:
             out["noise"] = spec.text
-            if name == "dataset":
-                import logging
-
-                logging.getLogger("depthkit").warning(
-                    "--noise %s on --sampler dataset: the samples are the data's own (real sensor input, or "
-                    "--sparse); the noise is added on top of theirs", spec.text)
     return out
 
 

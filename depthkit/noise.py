@@ -314,6 +314,21 @@ def apply_noise(
     return out
 
 
+_NOTED: set[str] = set()
+
+
+def note_real_input(spec: str | NoiseSpec) -> None:
+    """Say once per process, in the log, that noise is added to samples that are real sensor input already."""
+    import logging
+
+    text = parse_noise(spec).text
+    if text and text not in _NOTED:
+        _NOTED.add(text)
+        logging.getLogger("depthkit").warning(
+            "--noise %s on the data's own samples (--sampler dataset, or --sparse): they are real sensor input "
+            "already; the noise is added on top of theirs", text)
+
+
 def _nonneg(name: str, v: float) -> float:
     return _check(name, v, lambda x: x >= 0, "a number ≥ 0")
 

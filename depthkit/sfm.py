@@ -241,9 +241,9 @@ def read_state(out: Path) -> dict[str, Any] | None:
 
 
 def _write_state(out: Path, data: dict[str, Any]) -> None:
-    from depthkit.io.atomic import write_text_atomic
+    from depthkit.io.atomic import write_json
 
-    write_text_atomic(out / STATE_FILE, json.dumps(data, indent=1) + "\n")
+    write_json(out / STATE_FILE, data, indent=1)
 
 
 OWN_ENTRIES = ("images", "depth", "sparse", "database.db", "database.db-shm", "database.db-wal", ".depthkit-sfm-models",

@@ -136,6 +136,10 @@ class Sample:
                                      intrinsics=self.intrinsics, info=noise_info)
                 if not np.any(sparse > 0):
                     raise DataError(f"{self.name}: --noise {spec.text} left no sample")
+                if sampler == "dataset":
+                    from depthkit.noise import note_real_input
+
+                    note_real_input(spec)
         frame = Frame(rgb=self.rgb, sparse=sparse, intrinsics=self.intrinsics, gt=self.gt,
                       gt_labels=self.gt_labels, name=self.name)
         if noise_info:

@@ -26,7 +26,6 @@ Depths and poses are in model units unless `scale` (`depthkit.scale.ScaleSpec`) 
 """
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -353,6 +352,6 @@ def resolve_scale(spec: ScaleSpec, records: list[ColmapRecord], loader: ColmapLo
 
 def write_sfm_meta(root: Path, data: dict[str, Any]) -> Path:
     """Write `depthkit-sfm.json` (atomically)."""
-    from depthkit.io.atomic import write_text_atomic
+    from depthkit.io.atomic import write_json
 
-    return write_text_atomic(root / SFM_META, json.dumps(data, indent=1) + "\n")
+    return write_json(root / SFM_META, data, indent=1)

@@ -98,6 +98,10 @@ def load_frame(
         sp = apply_noise(sp, noise, seed=seed, gt=gt_arr, intrinsics=k, info=noise_info)
         if not np.any(sp > 0):
             raise DataError(f"--noise {noise}: no sample is left")
+        if sampler == "dataset":
+            from depthkit.noise import note_real_input
+
+            note_real_input(noise)
     if factor is not None:
         image, sp, gt_arr, lab, k = resize_inputs(image, sp, gt_arr, lab, k, (h, w), source=str(sparse))
         log["resized"] = {"from": [w0, h0], "to": [w, h]}
