@@ -1,7 +1,8 @@
 """Fusion of completed frames against the fusion of the sensor's depth (issue 15's benchmark).
 
     .venv/bin/python benchmarks/fusion.py [--tum DIR] [--nyu DIR --nyu-scene office_0011] [--frames 100]
-        [--every 4] [--samples 200] [--rows linear,default,smd,ednet] [--ablation] [--preview PNG] [--json PATH]
+        [--every 4] [--samples 200] [--rows linear,default,smd,ednet] [--noise SPEC] [--ablation] [--preview PNG]
+        [--json PATH]
 
 Protocol:
 - **TUM** (`rgbd_dataset_freiburg1_rpy`, the first `--frames` frames, every `--every`-th fused):
@@ -25,6 +26,9 @@ Protocol:
 
 Rows: `linear` (predict.linear), `default` (samples/nyu.yaml), `smd` (default + project.pinhole →
 triangulate.grid → deform.smd → rasterize.raycast), `ednet` (samples/nyu-ednet.yaml).
+`--noise SPEC` (`depthkit.noise`, e.g. outliers:0.05): every row again from noisy samples (the same
+seeds), with ground-truth / reference poses. Completed frames are fused with their confidence as the
+integration weight (`depthkit.fusion.confidence.integration_weights`), as `depthkit fuse` does.
 `--ablation`: the default pipeline with ground-truth / reference poses under other fusion
 settings (depth limit, view-angle filter, views a surface needs), on both datasets.
 Prints Markdown on stdout, progress on stderr; `--json PATH` writes every row.
@@ -81,7 +85,7 @@ def fuse_with(frames: list[FrameInput], poses, settings: FusionSettings):
     t0 = time.perf_counter()
     for f, p in zip(frames, poses):
         if p is not None:
-            fusion.add(f.depth, f.rgb, f.intrinsics, p, f.labels, f.label_names, f.name)
+            fusion.add(f.depth, f.rgb, f.intrinsics, p, f.labels, f.label_names, f.name, confidence=f.confidence)
     return fusion, (time.perf_counter() - t0) / max(1, len(frames))
 
 
@@ -127,9 +131,10 @@ def sensor_frames(ds, which: str = "gt") -> list[FrameInput]:
     return out
 
 
-def complete(stages, ds, samples: int) -> tuple[list[FrameInput], float]:
+def complete(stages, ds, samples: int, noise: str | None = None) -> tuple[list[FrameInput], float]:
     pipe = Pipeline.from_data(stages)
-    frames = [f for f in completed_frames(pipe, ds, {"samples": samples, "seed": 0}) if isinstance(f, FrameInput)]
+    sampling = {"samples": samples, "seed": 0, **({"noise": noise} if noise else {})}
+    frames = [f for f in completed_frames(pipe, ds, sampling) if isinstance(f, FrameInput)]
     if len(frames) != len(ds):
         raise SystemExit(f"completion failed on {len(ds) - len(frames)} frames")
     return frames, float(np.mean([f.seconds for f in frames]))
@@ -137,7 +142,8 @@ def complete(stages, ds, samples: int) -> tuple[list[FrameInput], float]:
 
 # -- one dataset ----------------------------------------------------------------------------------------
 def run_dataset(label: str, ds, ref_poses, rows: list[str], samples: int, settings: FusionSettings,
-                with_estimate: bool, nyu: bool, ablation: bool, preview: Path | None) -> list[dict]:
+                with_estimate: bool, nyu: bool, ablation: bool, preview: Path | None,
+                noise: str | None = None) -> list[dict]:
     results: list[dict] = []
     sensor = sensor_frames(ds)
     if ref_poses is None:  # NYU: reference poses from the dataset depth
@@ -184,6 +190,16 @@ def run_dataset(label: str, ds, ref_poses, rows: list[str], samples: int, settin
                                 "score": score(fu2.scene_mesh(), ref_mesh), **fig, "ate_still_m": still,
                                 "complete_s": c_s, "fuse_s": o_s + f2_s, "loop_edges": summ["loop_edges"]})
                 say(f"[{label}] {name} / estimate loop={loop}: ATE {fig['ate_m']:.4f} F@5 {results[-1]['score']['5cm']['fscore']:.3f}")
+    if noise:  # the same rows from noisy samples (same seeds), ground-truth / reference poses
+        for name in rows:
+            say(f"[{label}] completing {len(ds)} frames with {name}, --noise {noise}")
+            frames, c_s = complete(pipelines()[name], ds, samples, noise)
+            fu, f_s = fuse_with(frames, gt_list, settings)
+            mesh = fu.scene_mesh()
+            results.append({"dataset": label, "pipeline": f"{name}, noise {noise}",
+                            "poses": "reference" if nyu else "ground truth", "score": score(mesh, ref_mesh),
+                            "complete_s": c_s, "fuse_s": f_s, "objects": len(fu.object_meshes(mesh))})
+            say(f"[{label}] {name} + noise {noise}: F@5 {results[-1]['score']['5cm']['fscore']:.3f}")
     if ablation and "default" in cached:
         from dataclasses import replace
 
@@ -272,6 +288,7 @@ def main() -> None:
     ap.add_argument("--rows", default="linear,default,smd,ednet")
     ap.add_argument("--skip", default="", help="comma list of datasets to skip: tum,nyu")
     ap.add_argument("--no-estimate", action="store_true", help="ground-truth / reference poses only")
+    ap.add_argument("--noise", default=None, help="also every row from samples with this depthkit.noise spec")
     ap.add_argument("--ablation", action="store_true")
     ap.add_argument("--preview", type=Path, default=None, help="PNG of the fused TUM scene and objects (default pipeline)")
     ap.add_argument("--json", type=Path, default=None)
@@ -311,12 +328,12 @@ def main() -> None:
         ds = open_dataset(args.tum, limit=args.frames)
         ds = ds.subset(range(0, len(ds), args.every))
         results += run_dataset("TUM fr1/rpy", ds, np.array(ds.poses), rows, args.samples, settings,
-                               not args.no_estimate, False, args.ablation, args.preview)
+                               not args.no_estimate, False, args.ablation, args.preview, args.noise)
     if "nyu" not in skip:
         ds = open_dataset(args.nyu).by_scene([args.nyu_scene])[: args.frames]
         ds = ds.subset(range(0, len(ds), args.every))
         results += run_dataset(f"NYU {args.nyu_scene}", ds, None, rows, args.samples, settings,
-                               not args.no_estimate, True, args.ablation, None)
+                               not args.no_estimate, True, args.ablation, None, args.noise)
     md = markdown(results)
     print(f"# Fusion benchmark ({args.frames} frames, every {args.every}th, {args.samples} samples, "
           f"{time.perf_counter() - t0:.0f} s)\n\n{md}")

@@ -18,7 +18,13 @@ import numpy as np
 
 from depthkit.camera import Intrinsics, backproject
 from depthkit.errors import DataError
-from depthkit.fusion.confidence import MAX_ANGLE_DEG, check_max_angle, fusion_depth
+from depthkit.fusion.confidence import (
+    MAX_ANGLE_DEG,
+    VIEW_WEIGHT,
+    check_max_angle,
+    fusion_depth,
+    integration_weights,
+)
 from depthkit.fusion.tsdf import TSDFSettings, TSDFVolume
 
 
@@ -37,6 +43,7 @@ class FusionSettings:
     objects: bool = True
     object_stride: int = 2
     min_object_triangles: int = 200
+    confidence_weight: bool = True
 
     def tsdf(self) -> TSDFSettings:
         return TSDFSettings(self.voxel, self.depth_max, self.trunc_voxels, self.block_resolution, self.max_blocks,
@@ -76,8 +83,12 @@ class SceneFusion:
 
     def add(self, depth: np.ndarray, rgb: np.ndarray, intrinsics: Intrinsics, pose: np.ndarray,
             labels: np.ndarray | None = None, label_names: dict[int, str] | None = None,
-            name: str = "frame") -> FrameReport:
-        """Fuse one frame: depth H×W metres, rgb H×W×3 uint8, labels H×W ids (0 = none) or None."""
+            name: str = "frame", confidence: np.ndarray | None = None) -> FrameReport:
+        """Fuse one frame: depth H×W metres, rgb H×W×3 uint8, labels H×W ids (0 = none) or None.
+
+        `confidence` (H×W expected absolute error in metres, `depthkit.confidence`) sets each pixel's
+        integration weight (`integration_weights`) when the settings say so (`confidence_weight`).
+        """
         from depthkit.poses import check_rigid
 
         pose = check_rigid(pose, f"frame {name}: pose")
@@ -86,7 +97,10 @@ class SceneFusion:
                             f"{intrinsics.width}x{intrinsics.height}")
         s = self.settings
         d = fusion_depth(depth, intrinsics, s.depth_max, s.max_angle_deg)
-        self.volume.integrate(d, rgb, intrinsics, pose, name)
+        weights = None
+        if confidence is not None and s.confidence_weight:
+            weights = integration_weights(confidence, self.volume.settings.truncation)
+        self.volume.integrate(d, rgb, intrinsics, pose, name, weights=weights, full_weight=VIEW_WEIGHT)
         report = FrameReport(name, int(np.count_nonzero(d)))
         if self.tracker is not None and labels is not None:
             st = max(1, int(s.object_stride))

@@ -66,6 +66,7 @@ class FrameInput:
     index: int = 0
     seconds: float = 0.0
     sparse: np.ndarray | None = None
+    confidence: np.ndarray | None = None  # H×W expected absolute error (metres) of `depth`, or None
 
 
 @dataclass
@@ -145,8 +146,11 @@ class FrameCache:
         if labels is not None:
             labels = np.asarray(labels)
             labels = labels.astype(np.uint16) if labels.max(initial=0) < 65536 else labels.astype(np.int32)
+        extra = {} if labels is None else {"labels": labels}
+        if item.confidence is not None:
+            extra["confidence"] = np.asarray(item.confidence, dtype=np.float16)  # millimetre steps near 0, plenty
         # numpy's stub lets the **arrays fill allow_pickle (a bool), so mypy rejects any ndarray given that way
-        np.savez(path, depth=d, rgb=item.rgb, **({} if labels is None else {"labels": labels}))  # type: ignore[arg-type]
+        np.savez(path, depth=d, rgb=item.rgb, **extra)  # type: ignore[arg-type]
         # samples not needed after tracking
         self.items.append((FrameInput(item.name, np.zeros(0), np.zeros(0), item.intrinsics, None, item.label_names,
                                       item.timestamp, item.index, item.seconds), path))
@@ -157,8 +161,9 @@ class FrameCache:
                 d = data["depth"]
                 depth = d.astype(np.float32) / 5000.0 if d.dtype == np.uint16 else d
                 labels = data["labels"].astype(np.int32) if "labels" in data.files else None
+                conf = data["confidence"].astype(np.float32) if "confidence" in data.files else None
                 yield FrameInput(meta.name, depth, data["rgb"], meta.intrinsics, labels, meta.label_names,
-                                 meta.timestamp, meta.index, meta.seconds)
+                                 meta.timestamp, meta.index, meta.seconds, confidence=conf)
 
     def close(self) -> None:
         self._dir.cleanup()
@@ -225,7 +230,8 @@ def fuse_stream(frames: Iterable[FrameInput | dict[str, str]], poses: list[np.nd
             cached.add(item)  # integrated after the pose graph is optimised
         else:
             t0 = time.perf_counter()
-            fusion.add(item.depth, item.rgb, item.intrinsics, pose, item.labels, item.label_names, item.name)
+            fusion.add(item.depth, item.rgb, item.intrinsics, pose, item.labels, item.label_names, item.name,
+                       confidence=item.confidence)
             times["integrate_s"] = round(time.perf_counter() - t0, 4)
         frame_times[item.name] = times
         bar.step(item.name)
@@ -243,7 +249,8 @@ def fuse_stream(frames: Iterable[FrameInput | dict[str, str]], poses: list[np.nd
             optimise_s = time.perf_counter() - t0
             for item, pose in zip(cached, poses_arr, strict=True):
                 t0 = time.perf_counter()
-                fusion.add(item.depth, item.rgb, item.intrinsics, pose, item.labels, item.label_names, item.name)
+                fusion.add(item.depth, item.rgb, item.intrinsics, pose, item.labels, item.label_names, item.name,
+                       confidence=item.confidence)
                 frame_times[item.name]["integrate_s"] = round(time.perf_counter() - t0, 4)
         finally:
             cached.close()
@@ -287,7 +294,8 @@ def completed_frames(pipeline: Any, dataset: Any, sampling: dict[str, Any] | Non
     from depthkit.runner.batch import available_fields
 
     spec = RunSpec(dataset, pipeline.resolved_data(), sampling or {}, available=available_fields(pipeline, dataset),
-                   task="collect", collect=("depth", "rgb", "sparse", "labels", "label_names", "intrinsics", "aux"))
+                   task="collect", collect=("depth", "rgb", "sparse", "confidence", "labels", "label_names",
+                                            "intrinsics", "aux"))
     for i, res in enumerate(iter_frames(spec, backend=backend, jobs=jobs, ray_address=ray_address, progress=progress,
                                         label="complete")):
         if not res.ok:
@@ -298,7 +306,7 @@ def completed_frames(pipeline: Any, dataset: Any, sampling: dict[str, Any] | Non
             continue
         assert res.rgb is not None  # collected with every completed frame
         yield FrameInput(res.name, res.depth, res.rgb, res.intrinsics, res.labels, dict(res.label_names or {}),
-                         res.aux.get("timestamp"), i, float(res.timings.get("wall", 0.0)), res.sparse)
+                         res.aux.get("timestamp"), i, float(res.timings.get("wall", 0.0)), res.sparse, res.confidence)
 
 
 def _load_pipeline(pipeline: Any):

@@ -66,6 +66,11 @@ class TSDFSettings:
         return self
 
     @property
+    def truncation(self) -> float:
+        """The truncation distance of the signed distances, metres."""
+        return float(self.trunc_voxels * self.voxel)
+
+    @property
     def block_bytes(self) -> int:
         return VOXEL_BYTES * self.block_resolution ** 3
 
@@ -119,6 +124,7 @@ class TSDFVolume:
             attr_channels=((1), (1), (3)), voxel_size=float(s.voxel), block_resolution=int(s.block_resolution),
             block_count=int(min(s.max_blocks, 1024)), device=self.device)
         self.frames = 0
+        self.view_weight = 1  # the weight one frame's pixel of full confidence adds (weighted integration: more)
 
     # -- bookkeeping ----------------------------------------------------------------------------
     @property
@@ -151,13 +157,35 @@ class TSDFVolume:
 
     # -- integration ----------------------------------------------------------------------------
     def integrate(self, depth: np.ndarray, rgb: np.ndarray, intrinsics: Intrinsics, pose: np.ndarray,
-                  name: str = "frame") -> None:
-        """Fuse one frame: `depth` H×W float32 metres (0 = skip), `rgb` H×W×3 uint8, camera-to-world `pose`."""
+                  name: str = "frame", weights: np.ndarray | None = None, full_weight: int = 1) -> None:
+        """Fuse one frame: `depth` H×W float32 metres (0 = skip), `rgb` H×W×3 uint8, camera-to-world `pose`.
+
+        `weights` (H×W integers 0..L, e.g. `depthkit.fusion.confidence.integration_weights`) make a
+        pixel count w times in the running averages of distance and colour: Open3D's integration
+        adds weight 1 per pixel, so the frame is integrated L times, the k-th time with the pixels
+        of weight ≥ k. A voxel's weight is then the summed weight of the frames that saw it, and
+        the extraction threshold counts views of `full_weight` (the weight of a view of typical
+        confidence; `weight_threshold`). A frame with nothing to fuse is not counted.
+        """
+        if weights is None:
+            if self._integrate_once(depth, rgb, intrinsics, pose, name):
+                self.frames += 1
+            return
+        w = np.asarray(weights)
+        self.view_weight = max(self.view_weight, int(full_weight))
+        done = False
+        for k in range(1, int(w.max(initial=0)) + 1):
+            done |= self._integrate_once(np.where(w >= k, depth, 0.0), rgb, intrinsics, pose, name)
+        if done:
+            self.frames += 1
+
+    def _integrate_once(self, depth: np.ndarray, rgb: np.ndarray, intrinsics: Intrinsics, pose: np.ndarray,
+                        name: str) -> bool:
         o3d, o3c = self._o3d, self._o3c
         s = self.settings
         depth = np.ascontiguousarray(depth, dtype=np.float32)
         if not np.any((depth > 0) & (depth <= s.depth_max)):
-            return
+            return False
         d = o3d.t.geometry.Image(o3c.Tensor(depth))
         c = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb, dtype=np.float32) / 255.0))
         k = o3c.Tensor(intrinsics.matrix)
@@ -165,13 +193,18 @@ class TSDFVolume:
         blocks = self.grid.compute_unique_block_coordinates(d, k, ext, 1.0, float(s.depth_max), float(s.trunc_voxels))
         self._reserve(blocks, name)
         self.grid.integrate(blocks, d, c, k, k, ext, 1.0, float(s.depth_max), float(s.trunc_voxels))
-        self.frames += 1
+        return True
 
     # -- extraction -----------------------------------------------------------------------------
     def weight_threshold(self, min_views: int | None = None) -> float:
-        """Open3D's extraction threshold for "seen in at least min(min_views, frames fused) frames"."""
+        """Open3D's extraction threshold for "seen in at least min(min_views, frames fused) frames".
+
+        With weighted integration a view counts its weight, so the threshold is that many views of
+        typical weight, less half a view: a surface needs min_views views of typical confidence,
+        fewer surer ones or more less sure ones.
+        """
         views = self.settings.min_views if min_views is None else int(min_views)
-        return max(1, min(views, self.frames)) - 0.5
+        return (max(1, min(views, self.frames)) - 0.5) * self.view_weight
 
     def extract_mesh(self, min_views: int | None = None):
         """Legacy `o3d.geometry.TriangleMesh` of the zero crossing (world frame, vertex colours 0..1)."""

@@ -50,6 +50,7 @@ class FrameResult:
     depth_pred: np.ndarray | None = None
     rgb: np.ndarray | None = None
     sparse: np.ndarray | None = None
+    confidence: np.ndarray | None = None
     gt: np.ndarray | None = None
     labels: np.ndarray | None = None
     label_names: dict[int, str] = field(default_factory=dict)

@@ -17,7 +17,7 @@ from depthkit.errors import UsageError
 TASKS: tuple[str, ...] = ("evaluate", "batch", "collect")
 
 #: Frame fields "collect" can hand back.
-COLLECT_FIELDS: tuple[str, ...] = ("depth", "depth_pred", "rgb", "sparse", "gt", "labels", "label_names",
+COLLECT_FIELDS: tuple[str, ...] = ("depth", "depth_pred", "rgb", "sparse", "confidence", "gt", "labels", "label_names",
                                    "intrinsics", "aux", "meshes")
 DEFAULT_COLLECT: tuple[str, ...] = ("depth", "rgb", "labels", "label_names", "intrinsics", "aux")
 
