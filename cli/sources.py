@@ -11,10 +11,13 @@ from pathlib import Path
 from typing import Any
 
 import click
+import numpy as np
 
+from depthkit.datasets.colmap import MIN_TRACK_LENGTH, MIN_TRI_ANGLE
 from depthkit.pointmap import SPLAT_RADIUS
 
-SOURCE_KEYS = ("gt", "gt_scale", "scale", "scale_from", "all_points", "sparse_map", "splat_radius", "map_poses")
+SOURCE_KEYS = ("gt", "gt_scale", "scale", "scale_from", "all_points", "sparse_map", "splat_radius", "map_poses",
+               "min_track_length", "min_tri_angle", "max_reprojection_error")
 
 
 class GreedyScaleFrom(click.Option):
@@ -37,7 +40,8 @@ class GreedyScaleFrom(click.Option):
 
 
 def sparse_source_options(poses: bool = True) -> Callable[[Callable], Callable]:
-    """--gt, --gt-scale, --scale, --scale-from, --all-points, --sparse-map, --splat-radius (and --poses for the map)."""
+    """--gt, --gt-scale, --scale, --scale-from, --all-points, --min-track-length, --min-tri-angle,
+    --max-reprojection-error, --sparse-map, --splat-radius (and --poses for the map)."""
 
     def decorate(fn: Callable) -> Callable:
         opts = [
@@ -56,6 +60,14 @@ def sparse_source_options(poses: bool = True) -> Callable[[Callable], Callable]:
             click.option("--all-points", is_flag=True,
                          help="COLMAP model: samples from every model point that passes the visibility test, not only "
                               "the image's own observations."),
+            click.option("--min-track-length", type=int, default=None, metavar="N",
+                         help=f"COLMAP model: only points seen by at least N images become samples (default "
+                              f"{MIN_TRACK_LENGTH}, at most half the registered images; 0: every point)."),
+            click.option("--min-tri-angle", type=float, default=MIN_TRI_ANGLE, show_default=True, metavar="DEG",
+                         help="COLMAP model: only points triangulated under at least DEG degrees become samples."),
+            click.option("--max-reprojection-error", type=float, default=None, metavar="PX",
+                         help="COLMAP model: only points with a mean reprojection error of at most PX pixels "
+                              "(default: any)."),
             click.option("--sparse-map", type=click.Path(dir_okay=False, path_type=str), default=None,
                          help="A SLAM map: world point cloud (PLY) projected into every frame (with its trajectory)."),
             click.option("--splat-radius", type=int, default=SPLAT_RADIUS, show_default=True,
@@ -75,9 +87,12 @@ def sparse_source_options(poses: bool = True) -> Callable[[Callable], Callable]:
 def open_source_dataset(dataset: str, protocol: str = "auto", limit: int | None = None, intrinsics: str | None = None,
                         gt: str | None = None, gt_scale: str | None = None, scale: float | None = None,
                         scale_from: Any = None, all_points: bool = False, sparse_map: str | None = None,
-                        splat_radius: int = SPLAT_RADIUS, map_poses: str | None = None) -> Any:
+                        splat_radius: int = SPLAT_RADIUS, map_poses: str | None = None,
+                        min_track_length: int | None = None, min_tri_angle: float = MIN_TRI_ANGLE,
+                        max_reprojection_error: float | None = None) -> Any:
     """`depthkit.open_dataset` with the sparse-model options (one-line UsageErrors for misplaced ones)."""
     from depthkit.datasets import open_dataset
+    from depthkit.datasets.colmap import PointFilter
     from depthkit.errors import UsageError
     from depthkit.scale import ScaleSpec
 
@@ -93,11 +108,17 @@ def open_source_dataset(dataset: str, protocol: str = "auto", limit: int | None 
         colmap["splat_radius"] = splat_radius
     if sparse_map is None and spec.mode != "model":
         colmap["scale"] = spec
+    points = PointFilter(min_track_length, min_tri_angle, max_reprojection_error)
+    points.check()
+    if points != PointFilter():
+        colmap["points"] = points
     from depthkit.datasets.base import detect_layout
 
     is_colmap = detect_layout(path) == "colmap"
     if not is_colmap and sparse_map is None and (colmap or spec.mode != "model"):
-        flags = [f"--{k.replace('_', '-')}" for k in colmap] or ["--scale"]
+        flags = [f"--{k.replace('_', '-')}" for k in colmap if k != "points"] or ["--scale"]
+        if "points" in colmap:
+            flags.append("--min-track-length/--min-tri-angle/--max-reprojection-error")
         raise UsageError(f"{', '.join(flags)}: for a COLMAP model or a --sparse-map only; {path} is not a COLMAP model")
     ds = open_dataset(path, protocol=protocol, limit=limit, intrinsics=intrinsics, **(colmap if is_colmap else {}))
     if sparse_map is not None:
@@ -115,6 +136,7 @@ def check_source_sampling(ds: Any, sampling: dict[str, Any]) -> None:
     if ds.kind != "colmap" and "sparse_source" not in ds.meta:
         return
     drawn = sampling.get("sampler") in (None, "random", "keypoints", "lidar") and sampling.get("samples") is not None
-    if drawn and not (first_sample(ds).gt > 0).any():
+    gt = first_sample(ds).gt
+    if drawn and (gt is None or not np.any(gt > 0)):
         raise UsageError(f"--sampler {sampling.get('sampler') or 'random'}: {ds.root} has no ground-truth depth to "
                          f"draw samples from; use --sampler dataset (the model's or map's points)")

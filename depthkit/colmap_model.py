@@ -77,8 +77,9 @@ class ImageInfo:
 @dataclass
 class ColmapModel:
     """A sparse model as arrays: `xyz` N×3 float64 world points, `track_length` N int32 (images that
-    observe each point), `error` N float32 (mean reprojection error, pixels), `rgb` N×3 uint8, and the
-    COLMAP ids `point_ids` N int64 that `ImageInfo.point_ids` refer to."""
+    observe each point), `error` N float32 (mean reprojection error, pixels), `rgb` N×3 uint8, the
+    COLMAP ids `point_ids` N int64 that `ImageInfo.point_ids` refer to, and `tri_angle` N float32
+    (degrees, `triangulation_angles`: the largest angle between two of the point's viewing rays)."""
 
     folder: Path
     cameras: dict[int, CameraInfo]
@@ -88,6 +89,7 @@ class ColmapModel:
     track_length: np.ndarray
     error: np.ndarray
     rgb: np.ndarray
+    tri_angle: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))
 
     def rows(self, ids: np.ndarray) -> np.ndarray:
         """Row index in `xyz` of each COLMAP point id (ids must exist)."""
@@ -155,8 +157,10 @@ def read_model(folder: str | Path) -> ColmapModel:
     track = np.zeros(n, np.int32)
     error = np.zeros(n, np.float32)
     rgb = np.zeros((n, 3), np.uint8)
+    viewers: list[np.ndarray] = []
     for i, (pid, p) in enumerate(sorted(rec.points3D.items())):
         ids[i], xyz[i], track[i], error[i], rgb[i] = pid, p.xyz, p.track.length(), p.error, p.color
+        viewers.append(np.array([e.image_id for e in p.track.elements], dtype=np.int64))
     images = []
     for iid, im in sorted(rec.images.items()):
         pose = None
@@ -165,7 +169,40 @@ def read_model(folder: str | Path) -> ColmapModel:
             pose[:3, :] = np.asarray(im.cam_from_world().matrix(), dtype=np.float64)
         obs = np.array([p.point3D_id for p in im.points2D if p.has_point3D()], dtype=np.int64)
         images.append(ImageInfo(int(iid), str(im.name), int(im.camera_id), pose, obs))
-    return ColmapModel(folder, cameras, images, ids, xyz, track, error, rgb)
+    centres = {im.id: camera_centre(im.cam_from_world) for im in images if im.cam_from_world is not None}
+    return ColmapModel(folder, cameras, images, ids, xyz, track, error, rgb,
+                       triangulation_angles(xyz, viewers, centres))
+
+
+def camera_centre(cam_from_world: np.ndarray) -> np.ndarray:
+    """World position (3,) of a camera from its world-to-camera 4×4 (−Rᵀt)."""
+    m = np.asarray(cam_from_world, dtype=np.float64)
+    return -m[:3, :3].T @ m[:3, 3]
+
+
+def triangulation_angles(xyz: np.ndarray, viewers: Sequence[np.ndarray], centres: dict[int, np.ndarray]) -> np.ndarray:
+    """N float32 degrees: for each point the largest angle between the rays to it from two of its `viewers`.
+
+    COLMAP's convention (its `filter_min_tri_angle` keeps a point when any pair of its track's
+    cameras sees it under at least that angle): the maximum over the track's image pairs.
+    `viewers[i]` are the image ids observing point i (ids without a centre, unregistered, are
+    skipped); a point with fewer than two distinct centres gets 0.
+    """
+    out = np.zeros(len(xyz), np.float32)
+    by_length: dict[int, list[int]] = {}
+    rays_of: list[np.ndarray] = []
+    for i, ids in enumerate(viewers):
+        c = np.array([centres[j] for j in dict.fromkeys(ids.tolist()) if j in centres]).reshape(-1, 3)
+        rays_of.append(c)
+        by_length.setdefault(len(c), []).append(i)
+    for n, rows in by_length.items():
+        if n < 2:
+            continue
+        rays = np.asarray(xyz, np.float64)[rows][:, None, :] - np.stack([rays_of[i] for i in rows])  # P×n×3
+        rays /= np.maximum(np.linalg.norm(rays, axis=2, keepdims=True), 1e-300)
+        cos = np.einsum("pik,pjk->pij", rays, rays).reshape(len(rows), -1).min(axis=1)
+        out[rows] = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return out
 
 
 def pinhole_intrinsics(camera: CameraInfo) -> Intrinsics:

@@ -191,11 +191,12 @@ def read_poses(path: str | Path) -> tuple[Any, list[str] | None]:
         from depthkit.datasets.colmap import frame_name
 
         model = read_model(folder)
-        reg = sorted((im for im in model.images if im.registered), key=lambda im: im.name)
+        reg = sorted(((im.name, im.cam_from_world) for im in model.images if im.cam_from_world is not None),
+                     key=lambda pair: pair[0])
         if not reg:
             raise DataError(f"{folder}: the COLMAP model has no registered image")
-        traj = Trajectory(np.array([invert(im.cam_from_world) for im in reg]), None, str(folder))
-        return traj, [frame_name(im.name) for im in reg]
+        traj = Trajectory(np.array([invert(w2c) for _, w2c in reg]), None, str(folder))
+        return traj, [frame_name(name) for name, _ in reg]
     return read_trajectory(p), None
 
 

@@ -193,9 +193,28 @@ def _tum_source(root: Path, every: int, limit: int | None) -> SfmSource:
     k, scale = _resolve_intrinsics(root, header, None)
     images = [SourceImage(f.name, str(f.absolute()), float(t), depth_for.get(i))
               for i, (t, f) in enumerate(zip(stamps, files, strict=True))]
-    camera = f"PINHOLE:{k.fx},{k.fy},{k.cx},{k.cy}"
+    camera = tum_camera(root, header, k)
     return SfmSource(root, "tum", _thin(images, every, limit), camera, scale if depth_for else TUM_DEPTH_SCALE,
                      sequence=True)
+
+
+def tum_camera(root: Path, header: list[str], k: Any) -> str:
+    """The `--camera` text of a TUM sequence: its published calibration with the lens distortion (FULL_OPENCV,
+    OpenCV's k1, k2, p1, p2, k3) when the camera has one and no intrinsics.json overrides it, else PINHOLE.
+
+    fr1/fr2 images are not undistorted, and fr1's distortion is strong (about 24 px at the corners). Ignoring it
+    (the plain pinhole) made mapping fold far walls to a fifth of their depth on 6 of the 34 frames of TUM fr1/rpy
+    (every 3rd frame: per-frame depth ratios up to 5.1×; with the distortion at most 2.7×, benchmarks/sfm.md).
+    """
+    from depthkit.datasets.layout import read_meta
+    from depthkit.datasets.tum import TUM_CAMERAS, camera_name
+
+    pinhole = f"PINHOLE:{k.fx},{k.fy},{k.cx},{k.cy}"
+    name = camera_name(root, header)
+    if read_meta(root, required=False) or name is None or not any(TUM_CAMERAS[name]["distortion"]):
+        return pinhole
+    k1, k2, p1, p2, k3 = TUM_CAMERAS[name]["distortion"]
+    return f"FULL_OPENCV:{k.fx},{k.fy},{k.cx},{k.cy},{k1},{k2},{p1},{p2},{k3},0,0,0"
 
 
 def _frames_source(root: Path, every: int, limit: int | None, scene: str | None) -> SfmSource:
@@ -393,6 +412,10 @@ def _map(pycolmap: Any, out: Path, n_images: int, camera: CameraSpec | None, thr
         options.ba_refine_focal_length = False
         options.ba_refine_principal_point = False
         options.ba_refine_extra_params = False
+        # COLMAP rejects a camera whose distortion parameters exceed max_extra_param (1.0) as diverged; a given
+        # calibration is not estimated, so it must not be judged so (TUM fr1's k3 is 1.16)
+        bound = max([1.0] + [abs(p) * 2 for p in camera.params[4:]])
+        options.max_extra_param = options.mapper.max_extra_param = options.triangulation.max_extra_param = bound
     work = out / ".depthkit-sfm-models"
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir()

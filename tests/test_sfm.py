@@ -132,3 +132,24 @@ def test_without_pycolmap_one_line_hint(small_frames, tmp_path):
     lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
     assert lines == ["depthkit: error: depthkit sfm needs pycolmap, which is not installed: pip install 'depthkit[colmap]'"]
     assert not (tmp_path / "m").exists()
+
+
+def test_tum_source_brings_the_published_distortion(tmp_path):
+    """fr1's images are not undistorted: `sfm` gives COLMAP its FULL_OPENCV calibration; fr3 (none) and an
+    intrinsics.json stay PINHOLE. The k3 of 1.16 is over COLMAP's max_extra_param, which `_map` raises."""
+    from depthkit.sfm import CameraSpec, list_source
+
+    for name, want in (("rgbd_dataset_freiburg1_x", "FULL_OPENCV:517.3,516.5,318.6,255.3,0.2624,-0.9531,-0.0054,"
+                                                    "0.0026,1.1633,0,0,0"),
+                       ("rgbd_dataset_freiburg3_x", "PINHOLE:535.4,539.2,320.1,247.6")):
+        root = tmp_path / name
+        (root / "rgb").mkdir(parents=True)
+        (root / "rgb.txt").write_text("# color\n1.0 rgb/1.0.png\n2.0 rgb/2.0.png\n")
+        for t in ("1.0", "2.0"):
+            (root / "rgb" / f"{t}.png").write_bytes(b"")  # listed files must exist; nothing is decoded
+        assert list_source(root).camera == want
+    spec = CameraSpec.parse(list_source(tmp_path / "rgbd_dataset_freiburg1_x").camera)
+    assert spec.model == "FULL_OPENCV" and spec.params[2:4] == (319.1, 255.8) and spec.params[8] == 1.1633
+    (tmp_path / "rgbd_dataset_freiburg1_x" / "intrinsics.json").write_text(
+        '{"fx": 500, "fy": 500, "cx": 320, "cy": 240, "width": 640, "height": 480}')
+    assert list_source(tmp_path / "rgbd_dataset_freiburg1_x").camera == "PINHOLE:500.0,500.0,320.0,240.0"

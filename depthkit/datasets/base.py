@@ -62,8 +62,10 @@ class Sample:
 
     `sparse_hints` are per-sample reliability hints of the given `sparse` input, each an H×W
     float32 array (0 where there is no sample), from a COLMAP model (`depthkit.datasets.colmap`):
-    `track_length` (number of images that observe the sample's 3-D point) and
-    `reprojection_error` (that point's mean reprojection error, pixels). `scale` says which scale
+    `track_length` (number of images that observe the sample's 3-D point),
+    `reprojection_error` (that point's mean reprojection error, pixels) and `triangulation_angle`
+    (degrees: the largest angle between two of its viewing rays, COLMAP's convention);
+    `depthkit.hints.prior_weights` turns them into one weight per sample. `scale` says which scale
     the depths and pose are in (`depthkit.scale`: mode and factor), or None for a metric sensor.
     """
 
@@ -344,7 +346,8 @@ def open_dataset(path: str | Path, protocol: str = "auto", limit: int | None = N
     leaves images as stored. `limit` keeps the first N frames
     (sorted by name; in time order for a TUM sequence). `intrinsics` (an
     `Intrinsics` or a JSON path) overrides a TUM sequence's published camera. `colmap` keywords
-    (`gt`, `gt_scale`, `scale`, `all_points`, `splat_radius`) go to `depthkit.datasets.colmap.open_colmap`.
+    (`gt`, `gt_scale`, `scale`, `all_points`, `splat_radius`, `points`) go to
+    `depthkit.datasets.colmap.open_colmap`.
     """
     check_protocol(protocol)
     check_limit(limit)

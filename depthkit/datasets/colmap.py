@@ -15,7 +15,12 @@ Each registered image becomes a `Sample`:
 - `sparse`: the z-depth of every 3-D point the image observes, at its projection (one per pixel,
   the nearest), or with `all_points` every point of the model that passes the z-buffer visibility
   test of `depthkit.pointmap` (splat radius `splat_radius` pixels);
-- `sparse_hints`: `track_length` and `reprojection_error` of each sample's point;
+- `sparse_hints`: `track_length`, `reprojection_error` (pixels) and `triangulation_angle` (degrees,
+  the largest angle between two of the point's viewing rays, COLMAP's convention) of each sample's point;
+- only points that pass `PointFilter` become samples: by default those seen by at least
+  `MIN_TRACK_LENGTH` images (fewer in a small model) under COLMAP's minimum angle; short tracks
+  were the worst points on a camera that mostly rotates (`benchmarks/sfm.md`). `depthkit.hints`
+  turns the hints into a per-sample prior weight;
 - `gt`: the paired depth image (0 where there is none), for `evaluate`.
 
 Images of `images/` that the model did not register are listed in a warning and in
@@ -56,6 +61,63 @@ log = logging.getLogger("depthkit")
 SFM_META = "depthkit-sfm.json"
 #: Suffixes of ground-truth depth files.
 DEPTH_SUFFIXES = (".png", ".npy")
+#: Default point filter (see `PointFilter`), measured on TUM fr1/rpy (every 3rd frame, published distortion) and NYU
+#: office_0011 (benchmarks/sfm.md): points seen by 2-4 images were 16-27 % off in median on TUM (5+ images: 9-12 %),
+#: and dropping them took the TUM completion MAE from 0.635 to 0.518 m (NYU: unchanged, 0.811).
+MIN_TRACK_LENGTH = 5
+#: COLMAP's own minimum triangulation angle (degrees; its mapper keeps no point below it).
+MIN_TRI_ANGLE = 1.5
+
+
+@dataclass(frozen=True)
+class PointFilter:
+    """Which model points become samples: seen by at least `min_track_length` images (None: `MIN_TRACK_LENGTH`,
+    at most half the registered images and at least 2, so a small model keeps its points), under a
+    triangulation angle of at least `min_tri_angle` degrees, with a mean reprojection error of at most
+    `max_reprojection_error` pixels (None: any)."""
+
+    min_track_length: int | None = None
+    min_tri_angle: float = MIN_TRI_ANGLE
+    max_reprojection_error: float | None = None
+
+    @classmethod
+    def none(cls) -> PointFilter:
+        """Every point of the model."""
+        return cls(0, 0.0, None)
+
+    def check(self) -> None:
+        """One-line UsageErrors for values that are not numbers in range."""
+        from depthkit.errors import UsageError
+
+        n = self.min_track_length
+        if n is not None and (isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0):
+            raise UsageError(f"--min-track-length: expected an integer >= 0 (images), got {n!r}")
+        a = self.min_tri_angle
+        if isinstance(a, bool) or not isinstance(a, (int, float)) or not 0 <= a < 180:
+            raise UsageError(f"--min-tri-angle: expected degrees in [0, 180), got {a!r}")
+        e = self.max_reprojection_error
+        if e is not None and (isinstance(e, bool) or not isinstance(e, (int, float)) or not 0 < e < float("inf")):
+            raise UsageError(f"--max-reprojection-error: expected a positive number of pixels, got {e!r}")
+
+    def track_length(self, registered: int) -> int:
+        """The minimum track length used for a model of `registered` images."""
+        if self.min_track_length is not None:
+            return int(self.min_track_length)
+        return min(MIN_TRACK_LENGTH, max(2, registered // 2))
+
+    def mask(self, model: ColmapModel) -> np.ndarray:
+        """N bool: the model's points that pass."""
+        registered = sum(im.registered for im in model.images)
+        keep = model.track_length >= self.track_length(registered)
+        keep &= model.tri_angle >= np.float32(self.min_tri_angle)
+        if self.max_reprojection_error is not None:
+            keep &= model.error <= self.max_reprojection_error
+        return keep
+
+    def record(self, registered: int) -> dict[str, Any]:
+        """The filter as JSON data (the track length in effect for `registered` images)."""
+        return {"min_track_length": self.track_length(registered), "min_tri_angle": float(self.min_tri_angle),
+                "max_reprojection_error": self.max_reprojection_error}
 
 
 def is_colmap(path: Path) -> bool:
@@ -88,15 +150,15 @@ class ColmapRecord:
 class ColmapLoader:
     """Reads a `ColmapRecord` into a `Sample` (picklable: arrays and camera parameters, no pycolmap object)."""
 
-    def __init__(self, cameras: dict[int, CameraSetup], track: np.ndarray, error: np.ndarray, depth_scale: float | None,
+    def __init__(self, cameras: dict[int, CameraSetup], hints: dict[str, np.ndarray], depth_scale: float | None,
                  similarity: Similarity, points: np.ndarray | None = None, splat_radius: int = SPLAT_RADIUS,
-                 tolerance: float = TOLERANCE):
+                 tolerance: float = TOLERANCE, point_rows: np.ndarray | None = None):
         self.cameras = cameras
-        self.track = track
-        self.error = error
+        self.hints = hints  # per model point (N float32 each): the `sparse_hints` keys
         self.depth_scale = depth_scale
         self.similarity = similarity
-        self.points = points  # every model point in the output world: all_points mode
+        self.points = points  # the kept model points in the output world: all_points mode
+        self.point_rows = point_rows  # their rows in the model
         self.splat_radius = splat_radius
         self.tolerance = tolerance
         self._maps: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -152,14 +214,13 @@ class ColmapLoader:
         if self.points is not None:
             u, v, z = project_world(self.points, rec.pose, k)
             keep = visible(u, v, z, shape, self.splat_radius, self.tolerance)
-            rows = np.flatnonzero(keep)
+            rows = np.flatnonzero(keep) if self.point_rows is None else self.point_rows[keep]
             u, v, z = u[keep], v[keep], z[keep]
         else:
             u, v = rec.observed[:, 0], rec.observed[:, 1]
             z = rec.observed[:, 2] * self.similarity.s
             rows = rec.observed[:, 3].astype(np.int64)
-        hints = {"track_length": self.track[rows], "reprojection_error": self.error[rows]}
-        return rasterize_samples(u, v, z, shape, hints)
+        return rasterize_samples(u, v, z, shape, {key: h[rows] for key, h in self.hints.items()})
 
     def __call__(self, rec: ColmapRecord) -> Sample:
         from depthkit.io.images import read_rgb
@@ -252,11 +313,15 @@ def _unregistered(images_dir: Path, model: ColmapModel) -> list[str]:
 
 def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = None, gt: str | Path | None = None,
                 gt_scale: float | str | None = None, scale: ScaleSpec | None = None, all_points: bool = False,
-                splat_radius: int = SPLAT_RADIUS) -> Dataset:
+                splat_radius: int = SPLAT_RADIUS, points: PointFilter | None = None) -> Dataset:
     """Open a COLMAP model (see the module docstring); the model is read now, no image yet."""
+    from depthkit.camera import project
     from depthkit.io.images import parse_scale
+    from depthkit.poses import invert
 
     check_protocol(protocol)
+    points = PointFilter() if points is None else points
+    points.check()
     root = Path(path)
     if protocol in ("ma", "kitti"):
         raise DataError(f"{root}: protocol {protocol!r} crops NYU/KITTI frames; a COLMAP model's images are used as "
@@ -282,21 +347,19 @@ def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = No
     depth_scale = parse_scale(gt_scale) if gt_scale is not None else (
         float(meta["depth_scale"]) if isinstance(meta.get("depth_scale"), (int, float)) else None)
     stamps = {e.get("name"): e.get("timestamp") for e in meta.get("images", []) if isinstance(e, dict)}
+    kept = points.mask(model)
     records = []
     for im in sorted((im for im in model.images if im.registered), key=lambda im: im.name):
-        name = frame_name(im.name)
+        w2c = im.cam_from_world
+        assert w2c is not None  # registered
         k = cameras[im.camera_id].intrinsics
         rows = model.rows(im.point_ids)
-        cam = model.xyz[rows] @ im.cam_from_world[:3, :3].T + im.cam_from_world[:3, 3]
-        from depthkit.camera import project
-
-        u, v, z = project(cam, k)
+        rows = rows[kept[rows]]
+        u, v, z = project(model.xyz[rows] @ w2c[:3, :3].T + w2c[:3, 3], k)
         observed = np.stack([u, v, z, rows.astype(np.float64)], axis=1)
         stamp = stamps.get(im.name)
-        from depthkit.poses import invert
-
-        records.append(ColmapRecord(name, None, images_dir / im.name, depth_files.get(Path(im.name).stem), pts,
-                                    im.camera_id, invert(im.cam_from_world),
+        records.append(ColmapRecord(frame_name(im.name), None, images_dir / im.name,
+                                    depth_files.get(Path(im.name).stem), pts, im.camera_id, invert(w2c),
                                     float(stamp) if stamp is not None else None, observed))
     if not records:
         raise DataError(f"{folder}: the COLMAP model has no registered image")
@@ -307,17 +370,24 @@ def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = No
     if skipped:
         shown = ", ".join(skipped[:5]) + (", ..." if len(skipped) > 5 else "")
         log.warning("%s: %d image(s) not registered in the COLMAP model are skipped: %s", folder, len(skipped), shown)
-    loader = ColmapLoader(cameras, model.track_length.astype(np.float32), model.error.astype(np.float32), depth_scale,
-                          Similarity())
+    hints = {"track_length": model.track_length.astype(np.float32),
+             "reprojection_error": model.error.astype(np.float32),
+             "triangulation_angle": model.tri_angle.astype(np.float32)}
+    loader = ColmapLoader(cameras, hints, depth_scale, Similarity())
     sim = resolve_scale(scale or ScaleSpec(), records, loader, str(root))
     records = [_scaled(r, sim) for r in records]
     loader.similarity = sim
     if all_points:
-        loader.points = sim.points(model.xyz)
+        loader.point_rows = np.flatnonzero(kept)
+        loader.points = sim.points(model.xyz[loader.point_rows])
         loader.splat_radius = int(splat_radius)
+    n_reg = len(records)
+    if len(model.xyz) and not kept.any():
+        log.warning("%s: no point of the model passes the point filter %s; the frames have no samples", folder,
+                    points.record(n_reg))
     ds_meta = {"model": str(folder), "registered": len(records), "unregistered": skipped,
                "sparse_source": f"all points, z-buffer splat {int(splat_radius)} px" if all_points else "observations",
-               "scale": sim.record}
+               "scale": sim.record, "points": {**points.record(n_reg), "kept": int(kept.sum()), "of": int(len(kept))}}
     return Dataset(base, "colmap", apply_limit(records, limit), loader, protocol, ds_meta)
 
 
@@ -332,7 +402,8 @@ def resolve_scale(spec: ScaleSpec, records: list[ColmapRecord], loader: ColmapLo
     if spec.mode == "model":
         return Similarity()
     if spec.mode == "given":
-        return Similarity(float(spec.factor), record={"mode": "given", "factor": float(spec.factor)})  # type: ignore[arg-type]
+        assert spec.factor is not None  # mode "given" (ScaleSpec.parse)
+        return Similarity(float(spec.factor), record={"mode": "given", "factor": float(spec.factor)})
     if spec.mode == "gt":
         model_d, gt_d = [], []
         for rec in records:
@@ -342,12 +413,14 @@ def resolve_scale(spec: ScaleSpec, records: list[ColmapRecord], loader: ColmapLo
             model_d.append(sparse)
             gt_d.append(loader.read_gt(rec))
         return scale_from_gt(model_d, gt_d, source)
-    idx = match_poses([r.name for r in records], [r.timestamp for r in records], spec.trajectory)  # type: ignore[arg-type]
-    traj, _ = read_poses(spec.trajectory)  # type: ignore[arg-type]
+    assert spec.trajectory is not None  # mode "poses" (ScaleSpec.parse)
+    idx = match_poses([r.name for r in records], [r.timestamp for r in records], spec.trajectory)
+    traj, _ = read_poses(spec.trajectory)
     ok = np.flatnonzero(idx >= 0)
     centres = np.array([records[i].pose[:3, 3] for i in ok])
     metric = traj.poses[idx[ok], :3, 3]
-    depth = float(np.median(np.concatenate([r.observed[:, 2] for r in records]))) if records else 0.0
+    depths = np.concatenate([r.observed[:, 2] for r in records]) if records else np.zeros(0)
+    depth = float(np.median(depths)) if depths.size else 0.0
     return fit_trajectory(centres, metric, depth, str(spec.trajectory))
 
 

@@ -9,6 +9,7 @@ pytest.importorskip("pycolmap")
 from depthkit.camera import backproject_pixels  # noqa: E402
 from depthkit.colmap_model import CameraInfo, ImageInfo, write_text_model  # noqa: E402
 from depthkit.datasets import open_dataset  # noqa: E402
+from depthkit.datasets.colmap import PointFilter  # noqa: E402
 from depthkit.errors import DataError, UsageError  # noqa: E402
 from depthkit.poses import Trajectory, invert, write_tum  # noqa: E402
 from depthkit.scale import ScaleSpec, fit_trajectory  # noqa: E402
@@ -67,9 +68,25 @@ def expected_samples(frame, xyz, rows, unit=1.0):
     return out
 
 
+def expected_angles(frames, xyz, seen):
+    """Per point: the largest angle (degrees) between the rays from two frames that observe it (nan: fewer than 2)."""
+    viewers: list[list[int]] = [[] for _ in range(len(xyz))]
+    for i, rows in enumerate(seen):
+        for r in rows:
+            viewers[r].append(i)
+    out = np.full(len(xyz), np.nan)
+    for r, ids in enumerate(viewers):
+        rays = [xyz[r] - frames[i]["pose"][:3, 3] for i in ids]
+        pairs = [(a, b) for k, a in enumerate(rays) for b in rays[k + 1:]]
+        if pairs:
+            out[r] = max(np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))
+                         for a, b in pairs)
+    return out, np.array([len(v) for v in viewers])
+
+
 def test_text_model_round_trips_intrinsics_poses_and_sample_depths(tmp_path):
     frames, xyz, seen, error = room_model(tmp_path)
-    ds = open_dataset(tmp_path)
+    ds = open_dataset(tmp_path, points=PointFilter.none())
     assert ds.kind == "colmap" and ds.names == ["f0", "f1", "f2", "f3"]
     assert ds.meta["scale"] == {"mode": "model", "factor": 1.0} and ds.meta["unregistered"] == []
     tracks = np.zeros(len(xyz))
@@ -87,6 +104,7 @@ def test_text_model_round_trips_intrinsics_poses_and_sample_depths(tmp_path):
             assert s.sparse[y, x] == np.float32(z)
         hinted = s.sparse_hints["track_length"][s.sparse > 0]
         assert set(np.unique(hinted)) <= set(np.unique(tracks[tracks > 0]))
+        assert set(s.sparse_hints) == {"track_length", "reprojection_error", "triangulation_angle"}
         assert np.all(s.sparse_hints["reprojection_error"][s.sparse > 0] >= 0.1 - 1e-6)
         assert not np.any(s.sparse_hints["track_length"][s.sparse == 0])
     # the points a frame was made from sit at their own pixel with the rendered depth
@@ -97,12 +115,62 @@ def test_text_model_round_trips_intrinsics_poses_and_sample_depths(tmp_path):
     assert np.mean(exact) > 0.9  # the rest share a pixel with a nearer point of another frame (nearest wins)
 
 
+def test_triangulation_angle_hint_is_the_largest_angle_over_the_track(tmp_path):
+    frames, xyz, seen, _ = room_model(tmp_path)
+    angles, tracks = expected_angles(frames, xyz, seen)
+    s = open_dataset(tmp_path, points=PointFilter.none())[0]
+    k, w2c = frames[0]["intrinsics"], invert(frames[0]["pose"])
+    checked = 0
+    for r in seen[0]:
+        c = w2c[:3, :3] @ xyz[r] + w2c[:3, 3]
+        y, x = int(np.rint(k.fy * c[1] / c[2] + k.cy)), int(np.rint(k.fx * c[0] / c[2] + k.cx))
+        if abs(s.sparse[y, x] - c[2]) > 1e-6 * c[2]:
+            continue  # another point is nearer at this pixel
+        assert s.sparse_hints["track_length"][y, x] == tracks[r]
+        want = 0.0 if np.isnan(angles[r]) else angles[r]
+        assert s.sparse_hints["triangulation_angle"][y, x] == pytest.approx(want, abs=1e-4)
+        checked += 1
+    assert checked > 100 and np.nanmax(angles) > 5  # the orbit gives real parallax
+
+
+def test_point_filter_drops_short_tracks_small_angles_and_large_errors(tmp_path):
+    frames, xyz, seen, error = room_model(tmp_path)
+    angles, tracks = expected_angles(frames, xyz, seen)
+    everything = open_dataset(tmp_path, points=PointFilter.none())
+    default = open_dataset(tmp_path)  # 4 images: tracks of at least 2 (half the images), angles of at least 1.5°
+    assert default.meta["points"] == {"min_track_length": 2, "min_tri_angle": 1.5, "max_reprojection_error": None,
+                                      "kept": int(np.sum((tracks >= 2) & (np.nan_to_num(angles) >= 1.5))),
+                                      "of": int(np.sum(tracks > 0))}
+    strict = open_dataset(tmp_path, points=PointFilter(3, 6.0, 1.0))
+    for a, d, st in zip(everything, default, strict, strict=True):
+        assert np.all(d.sparse_hints["track_length"][d.sparse > 0] >= 2)
+        assert np.all(d.sparse_hints["triangulation_angle"][d.sparse > 0] >= 1.5)
+        h = st.sparse_hints
+        ok = st.sparse > 0
+        assert np.all(h["track_length"][ok] >= 3) and np.all(h["triangulation_angle"][ok] >= 6.0 - 1e-4)
+        assert np.all(h["reprojection_error"][ok] <= 1.0 + 1e-6)
+        assert 0 < np.count_nonzero(st.sparse) < np.count_nonzero(d.sparse) < np.count_nonzero(a.sparse)
+        assert np.all(a.sparse[ok] > 0) and np.all(st.sparse[ok] >= a.sparse[ok])  # a dropped point may be nearer
+        assert np.mean(st.sparse[ok] == a.sparse[ok]) > 0.9
+    assert PointFilter().track_length(40) == 5 and PointFilter().track_length(3) == 2
+
+
+@pytest.mark.parametrize("bad, flag", [(PointFilter(-1), "--min-track-length"),
+                                       (PointFilter(None, -2.0), "--min-tri-angle"),
+                                       (PointFilter(None, 1.5, 0.0), "--max-reprojection-error"),
+                                       (PointFilter(None, 1.5, float("nan")), "--max-reprojection-error")])
+def test_point_filter_rejects_bad_values(tmp_path, bad, flag):
+    room_model(tmp_path)
+    with pytest.raises(UsageError, match=flag):
+        open_dataset(tmp_path, points=bad)
+
+
 def test_sampler_caps_samples_and_masks_the_hints(tmp_path):
     room_model(tmp_path)
     frame = open_dataset(tmp_path)[1].to_frame(sampler="dataset", samples=10)
     kept = frame.sparse > 0
     assert kept.sum() == 10
-    for key in ("track_length", "reprojection_error"):
+    for key in ("track_length", "reprojection_error", "triangulation_angle"):
         hint = frame.aux["sparse_hints"][key]
         assert hint.shape == frame.sparse.shape and hint.dtype == np.float32
         assert np.all(hint[kept] > 0) and not np.any(hint[~kept])
