@@ -15,13 +15,15 @@ The rule is a product of one factor per hint that is present (a missing hint cou
   A point seen twice has one pair of rays and no check; each further image is one.
 - **reprojection error** e (pixels, the point's mean): 1 / (1 + (e / `ERROR_HALF`)²).
 
-Tuned on the two models `benchmarks/sfm.py` builds (TUM fr1/rpy every 3rd frame with its
-published distortion, 19,047 observations with sensor depth; NYU office_0011, 16,886): the
-constants maximise the mean over both of the ROC AUC with which the weight separates points
-within 10 % of the sensor depth from the others (TUM 0.72, NYU 0.60; angle alone 0.70 / 0.55),
-rounded. On those data the share of points within 10 % was, by angle, 12 % under 2°, 20–25 %
-at 2–3° and 57–66 % above 3° (TUM); by track length 21 % for L = 2 up to 54 % for L ≥ 8 (TUM),
-34 % to 52 % (NYU); by error 71 % under 0.5 px and 40 % over 1.5 px (NYU). See `benchmarks/sfm.md`.
+Tuned on two models `benchmarks/sfm.py` builds (TUM fr1/rpy every 3rd frame with its published
+distortion, 19,047 observations with sensor depth; NYU office_0011, 16,886): a grid over the four
+constants for the mean over both of the ROC AUC with which the weight separates points within
+10 % of the sensor depth from the others; the surface is flat (best 0.694, these rounded values
+0.687), and the values chosen keep most good TUM points near 1. In the benchmark run the AUC is
+0.76 (TUM every 3rd), 0.60 (TUM's last 40 frames, not tuned on), 0.62 (NYU); the angle factor
+alone 0.71 / 0.60 / 0.54. On the tuning data the share of points within 10 % was, by angle, 12 %
+under 2°, 20–25 % at 2–3° and 57–66 % above 3° (TUM); by track length 21 % for L = 2 up to 54 %
+for L ≥ 8 (TUM), 34 % to 52 % (NYU); by error 71 % under 0.5 px and 40 % over 1.5 px (NYU).
 
 >>> import numpy as np
 >>> hints = {"track_length": np.array([[0, 2, 6]], np.float32),

@@ -5,7 +5,8 @@
     report = run_sfm(source, "out/rpy-model")
 
 Input (`list_source`): a plain image folder (PNG/JPEG, sorted by name), a TUM RGB-D sequence
-(`rgb.txt`; its depth paired by time stamp, its published camera), or a frame folder
+(`rgb.txt`; its depth paired by time stamp, its published camera with its lens distortion,
+`tum_camera`), or a frame folder
 (`rgb/` + `frames.csv`, `--scene` picks one scene; `intrinsics.json` gives the camera and
 `depth_scale`). `every`/`limit` thin the list (the first `limit` frames, then every K-th).
 
@@ -23,7 +24,8 @@ Phases, each reported on stderr with its seconds:
 Quality: extraction uses DSP-SIFT (`domain_size_pooling`) and matching a guided second pass, COLMAP's own
 quality options. On the 34 TUM fr1/rpy frames (every 3rd) they registered 34/34 images with 584 observations
 per image in 117 s, against 31/34, 220 per image and 39 s with plain SIFT (one run each: the model is not
-bit-reproducible, see `_match`).
+bit-reproducible, see `_match`). A given camera stays fixed in bundle adjustment, distortion included (COLMAP's
+check that distortion parameters stay under `max_extra_param` is for estimated ones and is widened for it).
 
 `OUT` is then what COLMAP writes (`images/`, `sparse/0/`, `database.db`): its GUI opens it
 (File > Import model: `sparse/0`, image path `images`), and `depthkit --dataset OUT` reads it
