@@ -5,7 +5,8 @@
     report = run_sfm(source, "out/rpy-model")
 
 Input (`list_source`): a plain image folder (PNG/JPEG, sorted by name), a TUM RGB-D sequence
-(`rgb.txt`; its depth paired by time stamp, its published camera), or a frame folder
+(`rgb.txt`; its depth paired by time stamp, its published camera with its lens distortion,
+`tum_camera`), or a frame folder
 (`rgb/` + `frames.csv`, `--scene` picks one scene; `intrinsics.json` gives the camera and
 `depth_scale`). `every`/`limit` thin the list (the first `limit` frames, then every K-th).
 
@@ -23,7 +24,8 @@ Phases, each reported on stderr with its seconds:
 Quality: extraction uses DSP-SIFT (`domain_size_pooling`) and matching a guided second pass, COLMAP's own
 quality options. On the 34 TUM fr1/rpy frames (every 3rd) they registered 34/34 images with 584 observations
 per image in 117 s, against 31/34, 220 per image and 39 s with plain SIFT (one run each: the model is not
-bit-reproducible, see `_match`).
+bit-reproducible, see `_match`). A given camera stays fixed in bundle adjustment, distortion included (COLMAP's
+check that distortion parameters stay under `max_extra_param` is for estimated ones and is widened for it).
 
 `OUT` is then what COLMAP writes (`images/`, `sparse/0/`, `database.db`): its GUI opens it
 (File > Import model: `sparse/0`, image path `images`), and `depthkit --dataset OUT` reads it
@@ -193,9 +195,28 @@ def _tum_source(root: Path, every: int, limit: int | None) -> SfmSource:
     k, scale = _resolve_intrinsics(root, header, None)
     images = [SourceImage(f.name, str(f.absolute()), float(t), depth_for.get(i))
               for i, (t, f) in enumerate(zip(stamps, files, strict=True))]
-    camera = f"PINHOLE:{k.fx},{k.fy},{k.cx},{k.cy}"
+    camera = tum_camera(root, header, k)
     return SfmSource(root, "tum", _thin(images, every, limit), camera, scale if depth_for else TUM_DEPTH_SCALE,
                      sequence=True)
+
+
+def tum_camera(root: Path, header: list[str], k: Any) -> str:
+    """The `--camera` text of a TUM sequence: its published calibration with the lens distortion (FULL_OPENCV,
+    OpenCV's k1, k2, p1, p2, k3) when the camera has one and no intrinsics.json overrides it, else PINHOLE.
+
+    fr1/fr2 images are not undistorted, and fr1's distortion is strong (about 24 px at the corners). Ignoring it
+    (the plain pinhole) made mapping fold far walls to a fifth of their depth on 6 of the 34 frames of TUM fr1/rpy
+    (every 3rd frame: per-frame depth ratios up to 5.1×; with the distortion at most 2.7×, benchmarks/sfm.md).
+    """
+    from depthkit.datasets.layout import read_meta
+    from depthkit.datasets.tum import TUM_CAMERAS, camera_name
+
+    pinhole = f"PINHOLE:{k.fx},{k.fy},{k.cx},{k.cy}"
+    name = camera_name(root, header)
+    if read_meta(root, required=False) or name is None or not any(TUM_CAMERAS[name]["distortion"]):
+        return pinhole
+    k1, k2, p1, p2, k3 = TUM_CAMERAS[name]["distortion"]
+    return f"FULL_OPENCV:{k.fx},{k.fy},{k.cx},{k.cy},{k1},{k2},{p1},{p2},{k3},0,0,0"
 
 
 def _frames_source(root: Path, every: int, limit: int | None, scene: str | None) -> SfmSource:
@@ -393,6 +414,10 @@ def _map(pycolmap: Any, out: Path, n_images: int, camera: CameraSpec | None, thr
         options.ba_refine_focal_length = False
         options.ba_refine_principal_point = False
         options.ba_refine_extra_params = False
+        # COLMAP rejects a camera whose distortion parameters exceed max_extra_param (1.0) as diverged; a given
+        # calibration is not estimated, so it must not be judged so (TUM fr1's k3 is 1.16)
+        bound = max([1.0] + [abs(p) * 2 for p in camera.params[4:]])
+        options.max_extra_param = options.mapper.max_extra_param = options.triangulation.max_extra_param = bound
     work = out / ".depthkit-sfm-models"
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir()
