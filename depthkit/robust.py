@@ -26,7 +26,10 @@ seen behind a foreground object. `sample_reliability` gives every sample a weigh
    on, c = the share of its leave-one-out kernel mass held by trusted samples within
    `CONSENSUS_TAU` in log depth (soft depth bins filtered like the moments), and
    w = max(w, c / (c + `CONSENSUS_HALF`)).
-5. Steps 1–4 repeat `ROUNDS` times; prior weights (e.g. from SfM track lengths) multiply in.
+5. Steps 1–4 repeat `ROUNDS` times. A per-sample prior p (e.g. `depthkit.hints.prior_weights`
+   from SfM track lengths and triangulation angles) scales a sample's prior odds of being
+   right, (1−ε)·p: a weakly triangulated point must agree with its neighbours to be trusted,
+   one with p = 0 never is.
 6. **Lone samples.** With segment labels, an untrusted sample whose segment holds no trusted
    sample is the only witness of that segment's depth; nothing inside the segment contradicts
    it. Its weight becomes at least the posterior (1−ε)·a / ((1−ε)·a + ε·b), with a =
@@ -255,8 +258,8 @@ def sample_reliability(
     """Reliability of the samples of `sparse` (H×W metres, 0 = none) in `rgb` (H×W×3 uint8).
 
     `labels`/`edges`, `spacing`, `sigma_r`, `barrier` and `iterations` shape the edge-aware
-    kernel as in `guided_plane_fit` (or pass a ready `kernel`); `prior` H×W in [0, 1] multiplies
-    the weights (0 = known bad). With `visibility`, samples hidden behind nearer ones
+    kernel as in `guided_plane_fit` (or pass a ready `kernel`); `prior` H×W in [0, 1] scales each
+    sample's prior probability of being right (0 = known bad). With `visibility`, samples hidden behind nearer ones
     (`occluded_samples`) get weight 0 first. `coarse` estimates on the image pooled 2×2 (a
     quarter of the work; on the curated NYU frames MAE 0.0907 against 0.0898 at 5 % outliers).
     Fewer than 8 samples are all trusted (nothing to compare with).
@@ -300,20 +303,22 @@ def sample_reliability(
         ref = float(np.median(support))
         gap = np.maximum(0.0, np.log(max(ref, 1e-12) / np.maximum(support, 1e-12)))
         scale = mad * (1.0 + SUPPORT_BETA * gap)
-        inlier = (1.0 - eps) * np.exp(-0.5 * (resid / scale) ** 2) / (np.sqrt(2.0 * np.pi) * scale)
-        w_new = inlier / (inlier + eps / log_range)
+        right = (1.0 - eps) * p  # the prior odds of each sample: the frame's share, times its own prior
+        inlier = right * np.exp(-0.5 * (resid / scale) ** 2) / (np.sqrt(2.0 * np.pi) * scale)
+        w_new = inlier / (inlier + (1.0 - right) / log_range)
         if it > 0:
             c = consensus_share(work, at, z, w)
-            w_new = np.maximum(w_new, c / (c + CONSENSUS_HALF))
-        w = w_new * p
+            w_new = np.maximum(w_new, np.where(p > 0, c / (c + CONSENSUS_HALF), 0.0))
+        w = w_new
         live = p > 0  # known-bad samples (hidden, prior 0) say nothing about the others
         eps = float(np.clip(np.mean(1.0 - w_new[live]) if live.any() else hi_eps, lo_eps, hi_eps))
     lone = np.zeros(n, dtype=bool)
     if labels is not None:
         seg = np.asarray(labels)[rows, cols]
         lone = (w < 0.5) & ~np.isin(seg, np.unique(seg[w >= 0.5]))
-        right = (1.0 - eps) * LONE_RIGHT
-        w = np.where(lone, np.maximum(w, right / (right + eps * LONE_WRONG) * p), w)
+        lone &= p > 0
+        right = (1.0 - eps) * LONE_RIGHT * p
+        w = np.where(lone, np.maximum(w, right / (right + (1.0 - (1.0 - eps) * p) * LONE_WRONG)), w)
     return Reliability(rows, cols, z, w, pred, resid, scale, eps, {"rounds": max(1, rounds), "lone": int(lone.sum()),
                                                                     "spread": round(mad, 4),
                                                                     "hidden": int(hidden.sum())})
@@ -328,12 +333,18 @@ def frame_reliability(frame: Any, *, labels: np.ndarray | None = None, edges: np
     and `spread` (the robust scale of the leave-one-out residuals); when more than half the
     samples are rejected, or they scatter by more than `SCATTER_WARN` (so that nothing can be
     told apart), one warning line says so, and the frame completes from what is trusted. An
-    earlier stage's `frame.sample_weight` is used as the prior.
+    earlier stage's `frame.sample_weight` is used as the prior, else the dataset's
+    `frame.aux["sparse_hints"]` through `depthkit.hints.prior_weights` (SfM models).
     """
     import logging
 
     if prior is None and frame.sample_weight is not None:
         prior = frame.sample_weight
+    hints = frame.aux.get("sparse_hints")
+    if prior is None and hints:
+        from depthkit.hints import prior_weights
+
+        prior = prior_weights(hints, frame.shape)
     rel = sample_reliability(frame.rgb, frame.sparse, labels=labels, edges=edges, prior=prior, spacing=spacing,
                              sigma_r=sigma_r, barrier=barrier, iterations=iterations)
     frame.set_sample_weight(rel.weight_map(frame.shape))
