@@ -40,6 +40,8 @@ from depthkit.cli.sources import check_source_sampling, open_source_dataset, spa
 @click.option("--min-views", type=int, default=2, show_default=True,
               help="Keep surfaces seen in at least this many fused frames (capped by the frames fused).")
 @click.option("--no-objects", is_flag=True, help="Fuse the scene only, no per-object meshes.")
+@click.option("--no-confidence-weight", is_flag=True,
+              help="Integrate every fused pixel once, not by its confidence (expected error).")
 @click.option("--jobs", default="1", show_default=True, metavar="N|auto",
               help="Frames completed in parallel (local processes).")
 @click.option("--backend", type=click.Choice(["local", "ray"]), default="local", show_default=True,
@@ -53,6 +55,7 @@ from depthkit.cli.sources import check_source_sampling, open_source_dataset, spa
 @reports_errors
 def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_closure, sampler, beams, elevation,
                  detector, noise, samples, seed, scene, limit, intrinsics, max_blocks, max_angle, min_views, no_objects,
+                 no_confidence_weight,
                  jobs, backend, ray_address, overwrite, overrides, out_dir, **source) -> None:
     """Complete every K-th frame of --dataset with PIPELINE and fuse them: scene.ply, objects/, trajectory.txt,
     metrics.json."""
@@ -68,7 +71,7 @@ def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_cl
     check_max_angle(max_angle)  # before the mapping of 90 to None: a NaN or 200 is refused, not read as "all"
     settings = FusionSettings(voxel=voxel, depth_max=depth_max, max_blocks=max_blocks,
                               max_angle_deg=None if max_angle >= 90 else max_angle, min_views=min_views,
-                              objects=not no_objects).check()
+                              objects=not no_objects, confidence_weight=not no_confidence_weight).check()
     sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed, noise)
     if sampling["samples"] is None and sampling["sampler"] in ("random", "keypoints"):
         sampling["samples"] = 200
