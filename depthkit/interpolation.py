@@ -50,29 +50,14 @@ def linear_fill(u: np.ndarray, v: np.ndarray, z: np.ndarray, shape: tuple[int, i
     >>> d[1].tolist()
     [2.0, 2.0, 2.0]
     """
-    from scipy.interpolate import LinearNDInterpolator
-    from scipy.spatial import cKDTree
-
-    if len(z) == 0:
-        raise DataError("interpolation: no sparse samples to interpolate")
     h, w = shape
     if mask is None:
         qv, qu = np.mgrid[0:h, 0:w]
         qv, qu = qv.ravel(), qu.ravel()
     else:
         qv, qu = np.nonzero(mask)
-    pts = np.stack([u, v], axis=1).astype(np.float64)
-    query = np.stack([qu, qv], axis=1).astype(np.float64)
-    z = np.asarray(z, dtype=np.float64)
-    vals = np.full(len(query), np.nan)
-    if len(z) >= 3 and _spans_plane(pts):
-        vals = LinearNDInterpolator(pts, z)(query)
-    miss = np.isnan(vals)
-    if miss.any():
-        _, idx = cKDTree(pts).query(query[miss])
-        vals[miss] = z[idx]
     out = np.zeros((h, w), dtype=np.float32)
-    out[qv, qu] = vals
+    out[qv, qu] = linear_fill_at(u, v, z, qu, qv)
     return out
 
 

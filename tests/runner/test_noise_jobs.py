@@ -3,7 +3,6 @@ knows the noise."""
 from __future__ import annotations
 
 import hashlib
-import os
 from pathlib import Path
 
 import pytest
@@ -12,7 +11,8 @@ from depthkit.datasets import open_dataset
 from depthkit.pipeline import Pipeline
 from depthkit.runner.batch import run_batch
 
-STAGES = [{"stage": "segment", "plugin": "felzenszwalb"}, {"stage": "predict", "plugin": "guided", "params": {"use": "labels"}}]
+STAGES = [{"stage": "segment", "plugin": "felzenszwalb"},
+          {"stage": "predict", "plugin": "guided", "params": {"use": "labels"}}]
 NOISY = {"samples": 200, "seed": 0, "noise": "relative:0.02,outliers:0.1"}
 
 
@@ -22,13 +22,9 @@ def _tree(folder: Path) -> dict[str, str]:
                                                                                   "manifest.json")}
 
 
-@pytest.fixture(scope="module")
-def three():
-    repo = Path(__file__).resolve().parents[2]
-    nyu = Path(os.environ.get("DEPTHKIT_DATA", repo.parent / "shared" / "data")) / "nyu_depth_v2"
-    if not nyu.is_dir():
-        pytest.skip(f"real data folder {nyu} is absent (set DEPTHKIT_DATA)")
-    return open_dataset(nyu, limit=3)
+@pytest.fixture
+def three(nyu_dir):
+    return open_dataset(nyu_dir, limit=3)
 
 
 @pytest.mark.slow
