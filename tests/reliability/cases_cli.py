@@ -142,7 +142,9 @@ def replaced(folder: str) -> Callable[[Env, Result | None], None]:
     """The run in `folder` was trained again from scratch: its checkpoints are new files."""
     def check(env: Env, result: Result | None = None) -> None:
         checkpoints_in(folder)(env, result)
-        assert result is not None and {f"{folder}/last.pt", f"{folder}/metrics.csv"} <= set(result.changed), result.changed
+        # the checkpoint is a new file; metrics.csv is rewritten too, but a deterministic one-epoch run may write
+        # the very same bytes (its seconds are rounded), so only its presence is checked (checkpoints_in)
+        assert result is not None and f"{folder}/last.pt" in result.changed, result.changed
     return check
 
 
