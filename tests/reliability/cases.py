@@ -12,7 +12,7 @@ by the command.
 
 Run as a script to print the Markdown table "before → now" of the issue note, e.g.
     python tests/reliability/cases.py --before /path/to/old/venv/bin/python --json out/cases.json
-(`--before` is any interpreter with an older depthkit installed; cases it runs for more
+(see `before_now.md` for the committed table; `--before` is any interpreter with an older depthkit installed; cases it runs for more
 than `--timeout` seconds are reported as such). The table also holds the runner, fuse and JSON
 cases of `runner_cases.py` (Ray address probe, fused objects, --jobs cap, --on-error stop, strict
 JSON), the scenarios among them as one verdict per interpreter.
