@@ -34,6 +34,7 @@ True
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -294,27 +295,21 @@ def choose_ridge(mask: np.ndarray, sp: np.ndarray, uu: np.ndarray, vv: np.ndarra
 
 #: Factors on the exact correction that `residual_share` chooses from.
 SHARE_CANDIDATES: tuple[float, ...] = tuple(np.round(np.linspace(0.0, 1.0, 11), 2))
+#: Smoother kernels tried when the samples look noisy (share < 1): (σ_s factor, σ_r factor) on the frame's kernel.
+SMOOTH_CANDIDATES: tuple[tuple[float, float], ...] = ((2.0, 3.0), (3.0, 3.0), (4.0, 6.0))
 
 
-def residual_share(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth: np.ndarray,
-                   weight: np.ndarray, ridge: float, seed: int = 0) -> float:
-    """How much of the samples' residuals is signal, in [0, 1]: the factor λ on the exact correction.
+def correction_errors(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth: np.ndarray,
+                      weight: np.ndarray, ridge: float, seed: int = 0) -> np.ndarray:
+    """N × len(`SHARE_CANDIDATES`): each sample's 2-fold cross-validated absolute error (metres, times its weight).
 
-    The correction adds the linear interpolation of the residuals r = z − fit(z) of the samples.
-    Whether that helps is measured by 2-fold cross-validation: the samples are split into two
-    seeded halves, each half is fitted and corrected on its own, and predicts the other half;
-    λ is the candidate of `SHARE_CANDIDATES` with the least absolute error. Exact samples give
-    residual fields that vary smoothly (λ near 1); noisy ones give residuals that say nothing
-    about their neighbours (λ near 0), so the map is not pulled through the noise. Of the
-    candidates whose error is within one standard error (of the difference to the full
-    correction) of the least, the largest is taken: exact input keeps its exact correction
-    unless the samples clearly say otherwise. Fewer than 16 samples: 1.
+    The samples are split into two seeded halves; each half is fitted with `kernel` and
+    corrected by λ times the linear interpolation of its residuals r = z − fit(z), and
+    predicts the other half, for every λ of `SHARE_CANDIDATES`.
     """
     from depthkit.interpolation import linear_fill_at
 
     n = depth.size
-    if n < 16:
-        return 1.0
     h, w = kernel.shape
     fold = np.random.default_rng(seed).permutation(n) % 2 == 0
     img = np.zeros((h, w, 18), np.float32)
@@ -332,13 +327,66 @@ def residual_share(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, d
         e = depth[test_sel] - plane[test_sel]
         wt = weight[test_sel]
         errors.append(np.stack([wt * np.abs(e - lam * c) for lam in SHARE_CANDIDATES], 1))
-    err = np.concatenate(errors)                                   # N × candidates
+    return np.concatenate(errors)
+
+
+def share_from_errors(err: np.ndarray) -> tuple[float, float, float]:
+    """(λ, mean error, standard error) from `correction_errors`: the one-standard-error choice of λ.
+
+    Of the candidates whose mean error is within one standard error (of the difference to the
+    full correction) of the least, the largest λ is taken.
+    """
     mean = err.mean(0)
     best = int(np.argmin(mean))
-    # one-standard-error rule: the fullest correction whose error is within one standard error of the best
     se = float(np.std(err[:, best] - err[:, -1]) / np.sqrt(len(err)))
-    ok = np.flatnonzero(mean <= mean[best] + se)
-    return float(SHARE_CANDIDATES[int(ok.max())])
+    pick = int(np.flatnonzero(mean <= mean[best] + se).max())
+    return float(SHARE_CANDIDATES[pick]), float(mean[pick]), se
+
+
+def residual_share(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth: np.ndarray,
+                   weight: np.ndarray, ridge: float, seed: int = 0) -> float:
+    """How much of the samples' residuals is signal, in [0, 1]: the factor λ on the exact correction.
+
+    The correction adds the linear interpolation of the residuals r = z − fit(z) of the samples.
+    Whether that helps is measured by 2-fold cross-validation (`correction_errors`); λ is the
+    candidate of `SHARE_CANDIDATES` with the least absolute error. Exact samples give
+    residual fields that vary smoothly (λ near 1); noisy ones give residuals that say nothing
+    about their neighbours (λ near 0), so the map is not pulled through the noise. Of the
+    candidates whose error is within one standard error (of the difference to the full
+    correction) of the least, the largest is taken: exact input keeps its exact correction
+    unless the samples clearly say otherwise. Fewer than 16 samples: 1.
+    """
+    if depth.size < 16:
+        return 1.0
+    return share_from_errors(correction_errors(kernel, rows, cols, depth, weight, ridge, seed))[0]
+
+
+def choose_smoothing(kernels: list[Callable[[], GeodesicKernel]], rows: np.ndarray, cols: np.ndarray,
+                     depth: np.ndarray, weight: np.ndarray, ridge: float) -> tuple[int, GeodesicKernel, float]:
+    """(index, kernel, λ): the kernel and correction share with the least 2-fold cross-validated error.
+
+    `kernels[0]()` is the frame's own kernel, the others smoother ones (built only when the
+    first's share is below 1, i.e. its samples look noisy). A smoother kernel is taken only
+    when its error is lower by more than the first's standard error, so exact input keeps the
+    frame's own kernel; its share is then the least-error λ (no preference for the exact
+    correction once the samples are known to be noisy). Noisy samples' held-out errors are
+    the true error plus the noise, so the comparison needs no noise level.
+    Fewer than 16 samples: the first kernel, λ = 1.
+    """
+    first = kernels[0]()
+    if depth.size < 16:
+        return 0, first, 1.0
+    share, err, se = share_from_errors(correction_errors(first, rows, cols, depth, weight, ridge))
+    best = (0, first, share, err - se)
+    if share < 1.0:
+        for i, make in enumerate(kernels[1:], 1):
+            k = make()
+            mean_i = correction_errors(k, rows, cols, depth, weight, ridge).mean(0)
+            j = int(np.argmin(mean_i))
+            s_i, e_i = float(SHARE_CANDIDATES[j]), float(mean_i[j])
+            if e_i < best[3]:
+                best = (i, k, s_i, e_i)
+    return best[0], best[1], best[2]
 
 
 def guided_plane_fit(
@@ -356,6 +404,7 @@ def guided_plane_fit(
     clamp: bool = True,
     weights: np.ndarray | None = None,
     shrink: bool = False,
+    smooth: bool = False,
     spread: bool = False,
     info: dict | None = None,
 ) -> np.ndarray:
@@ -372,10 +421,13 @@ def guided_plane_fit(
     sample in the fits; samples under 0.5 are not trusted: they set neither the clamp range
     nor the exact correction, which interpolates the trusted samples' residuals (so the map
     passes through every trusted sample). `shrink` scales that correction by
-    `residual_share` (1 for exact samples, towards 0 for noisy ones). `info`, when given a
-    dict, receives sigma_s, ridge and shrink, and with `spread` the H×W spread σ of the
-    samples about each pixel's plane (`depthkit.confidence.spread_from_moments`) as
-    `plane_spread`.
+    `residual_share` (1 for exact samples, towards 0 for noisy ones). With `shrink` and
+    `smooth`, samples that look noisy (share < 1) also try the smoother kernels of
+    `SMOOTH_CANDIDATES` (`choose_smoothing`: more samples averaged per pixel, chosen by the
+    same cross-validation). `info`, when given a dict, receives sigma_s, ridge, shrink and
+    smoothing (the index into `SMOOTH_CANDIDATES` plus one; 0 = the frame's own kernel), and
+    with `spread` the H×W spread σ of the samples about each pixel's plane
+    (`depthkit.confidence.spread_from_moments`) as `plane_spread`.
     See the module docstring.
     """
     from depthkit.interpolation import linear_fill
@@ -386,8 +438,12 @@ def guided_plane_fit(
     n = int(mask.sum())
     if n == 0:
         raise DataError("guided: no sparse samples to propagate")
-    kernel = GeodesicKernel.for_image(rgb, (h, w), n, spacing=spacing, sigma_r=sigma_r, labels=labels,
-                                      edges=edges, barrier=barrier, iterations=iterations)
+    def kernel_for(fs: float = 1.0, fr: float = 1.0) -> GeodesicKernel:
+        base_r = sigma_r if sigma_r is not None else (12.0 if labels is not None or edges is not None else 5.0)
+        return GeodesicKernel.for_image(rgb, (h, w), n, spacing=spacing * fs, sigma_r=base_r * fr, labels=labels,
+                                        edges=edges, barrier=barrier, iterations=iterations)
+
+    kernel = kernel_for()
     rows, cols = np.nonzero(mask)
     z = sp[rows, cols]
     wz = np.ones(n) if weights is None else np.clip(np.asarray(weights, dtype=np.float64)[rows, cols], 0.0, 1.0)
@@ -398,30 +454,35 @@ def guided_plane_fit(
     wmap[rows, cols] = wz
     # float32 filtering (moments are O(1..100) in σ_s units; 1e-7 relative error), float64 solve
     used = wmap if weights is not None else mask.astype(np.float64)
-    m = _plane_moments(used, sp, kernel.uu, kernel.vv)
-    if spread:
-        m = np.concatenate([m, (used * sp * sp)[..., None]], -1)
-    moments = kernel.filter(m.astype(np.float32)).astype(np.float64)
-    full, moments = moments, moments[..., :9]
+
+    def filtered_moments(k: GeodesicKernel) -> np.ndarray:
+        m = _plane_moments(used, sp, k.uu, k.vv)
+        if spread:
+            m = np.concatenate([m, (used * sp * sp)[..., None]], -1)
+        return k.filter(m.astype(np.float32)).astype(np.float64)
+
     if ridge is None:
         keep = mask if weights is None else (wmap >= 0.5)
         ridge = choose_ridge(keep, sp * keep, kernel.uu, kernel.vv, kernel.step_h, kernel.step_v, kernel.sigma_s,
                              iterations)
-    pred = _solve_planes(moments, kernel.uu, kernel.vv, ridge)
+    share, smoothing = 1.0, 0
+    t = trusted
+    if exact and shrink:
+        makers: list[Callable[[], GeodesicKernel]] = [lambda: kernel]
+        if smooth:
+            makers += [lambda fs=fs, fr=fr: kernel_for(fs, fr) for fs, fr in SMOOTH_CANDIDATES]
+        smoothing, kernel, share = choose_smoothing(makers, rows[t], cols[t], z[t], wz[t], ridge)
+    full = filtered_moments(kernel)
+    pred = _solve_planes(full[..., :9], kernel.uu, kernel.vv, ridge)
     lo, hi = float(z[trusted].min()), float(z[trusted].max())
     if clamp:
         pred = np.clip(pred, lo, hi)
-    share = 1.0
     if exact:
-        if shrink:
-            t = trusted
-            share = residual_share(kernel, rows[t], cols[t], z[t], wz[t], ridge)
-        t = trusted
         pred = pred + linear_fill(cols[t], rows[t], share * (z[t] - pred[rows[t], cols[t]]), (h, w))
         if clamp:
             pred = np.clip(pred, lo, hi)
     if info is not None:
-        info.update(sigma_s=float(kernel.sigma_s), ridge=float(ridge), shrink=round(share, 4))
+        info.update(sigma_s=float(kernel.sigma_s), ridge=float(ridge), shrink=round(share, 4), smoothing=smoothing)
         if spread:
             from depthkit.confidence import spread_from_moments
 

@@ -94,3 +94,35 @@ def test_cross_validated_ridge_keeps_steep_planes(rng):
     assert np.abs(d - steep)[5:-5, 5:-5].max() < 0.05
     damped = guided_plane_fit(np.zeros((h, w, 3), np.uint8), sp, ridge=0.2, exact=False, clamp=False)
     assert np.abs(damped - steep).mean() > np.abs(d - steep).mean()
+
+
+def _two_planes(rng, n: int = 400):
+    """A 60×80 two-segment frame (a tilted floor below a wall): rgb, labels, depth, sample rows/cols."""
+    h, w = 60, 80
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
+    depth = np.where(vv < 30, 4.0 + 0.01 * uu, 1.5 + 0.05 * (60 - vv))
+    labels = np.where(vv < 30, 1, 2).astype(np.int32)
+    rgb = np.where(labels[..., None] == 1, 180, 60).astype(np.uint8).repeat(3, -1)
+    idx = rng.choice(h * w, n, replace=False)
+    return rgb, labels, depth, idx
+
+
+def test_noisy_samples_choose_a_smoother_kernel_exact_ones_keep_theirs():
+    rng = np.random.default_rng(3)
+    rgb, labels, depth, idx = _two_planes(rng)
+    exact = np.zeros(depth.shape, np.float32)
+    exact.flat[idx] = depth.flat[idx]
+    info_plain: dict = {}
+    info_smooth: dict = {}
+    plain = guided_plane_fit(rgb, exact, labels=labels, shrink=True, info=info_plain)
+    smooth = guided_plane_fit(rgb, exact, labels=labels, shrink=True, smooth=True, info=info_smooth)
+    assert info_smooth["smoothing"] == 0 and np.array_equal(plain, smooth)   # exact input: nothing changes
+    noisy = exact.copy()
+    noisy.flat[idx] *= (1.0 + 0.1 * rng.standard_normal(idx.size)).astype(np.float32)
+    info_plain, info_smooth = {}, {}
+    plain = guided_plane_fit(rgb, noisy, labels=labels, shrink=True, info=info_plain)
+    smooth = guided_plane_fit(rgb, noisy, labels=labels, shrink=True, smooth=True, info=info_smooth)
+    assert info_plain["shrink"] < 1.0 and info_smooth["smoothing"] > 0
+    err_plain, err_smooth = np.abs(plain - depth).mean(), np.abs(smooth - depth).mean()
+    raw = np.abs(noisy.flat[idx] - depth.flat[idx]).mean()
+    assert err_smooth < 0.8 * err_plain and err_smooth < 0.5 * raw

@@ -12,9 +12,12 @@ two-class mixture and local consensus); the fit weights the samples by it, the m
 passes only through trusted samples, and `frame.sample_weight` carries the weights
 to later stages (SMD anchors only on trusted samples). With `shrink` the exact
 correction is scaled by how much of the residuals cross-validation finds to be
-signal, so noisy samples are smoothed, not interpolated.
+signal, so noisy samples are smoothed, not interpolated; with `smooth` too, such
+frames also try wider kernels (`depthkit.propagation.choose_smoothing`), chosen by the
+same cross-validation, so that each pixel averages more of the noisy samples.
 Logs `frame.log["guided"]` = {"sigma_s": pixels, "ridge": the slope damping used,
-"shrink": the correction factor, "barriers": what was used} and `frame.log["samples"]`.
+"shrink": the correction factor, "smoothing": 0 = the frame's kernel, k = the k-th of
+`SMOOTH_CANDIDATES`, "barriers": what was used} and `frame.log["samples"]`.
 """
 from __future__ import annotations
 
@@ -48,6 +51,8 @@ class GuidedPredictor(Plugin):
         Param("robust", bool, True, "estimate each sample's reliability and do not follow the untrusted ones"),
         Param("shrink", bool, True, "scale the exact correction by the cross-validated share of signal in the "
               "residuals (noisy samples are smoothed, exact ones still passed through)"),
+        Param("smooth", bool, True, "with shrink, frames whose samples look noisy also try wider kernels, chosen "
+              "by the same cross-validation"),
     )
 
     def run(self, frame: Frame) -> None:
@@ -67,11 +72,12 @@ class GuidedPredictor(Plugin):
         info: dict = {}
         pred = guided_plane_fit(
             frame.rgb, frame.sparse, ridge=self["ridge"], exact=self["exact"], clamp=self["clamp"],
-            weights=frame.sample_weight, shrink=self["shrink"], spread=True, info=info, **shape,
+            weights=frame.sample_weight, shrink=self["shrink"], smooth=self["smooth"], spread=True, info=info, **shape,
         )
         frame.set_depth_pred(pred)
         frame.aux["plane_spread"] = info.pop("plane_spread")
         frame.log["guided"] = {
             "sigma_s": round(info["sigma_s"], 2), "ridge": info["ridge"], "shrink": info["shrink"],
+            "smoothing": info["smoothing"],
             "barriers": "labels" if labels is not None else "edges" if edges is not None else "none",
         }
