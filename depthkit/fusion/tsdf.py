@@ -35,6 +35,12 @@ DEFAULT_MAX_BLOCKS = 200_000
 VOXEL_RANGE = (0.001, 1.0)
 
 
+#: Open3D 0.20's `compute_unique_block_coordinates` looks at every 4th pixel in each direction and aborts
+#: with "No block is touched in TSDF volume" when none of those holds depth (measured: one valid pixel at
+#: (0, 0) or (4, 4) integrates, at (1, 1) or (2, 3) it raises). A sparse confidence pass can be such a frame.
+TOUCH_STRIDE = 4
+
+
 @dataclass(frozen=True)
 class TSDFSettings:
     """Voxel size and truncation in metres; `depth_max` metres; `min_views` frames a surface must be seen in."""
@@ -184,8 +190,9 @@ class TSDFVolume:
         o3d, o3c = self._o3d, self._o3c
         s = self.settings
         depth = np.ascontiguousarray(depth, dtype=np.float32)
-        if not np.any((depth > 0) & (depth <= s.depth_max)):
-            return False
+        valid = (depth > 0) & (depth <= s.depth_max)
+        if not valid[::TOUCH_STRIDE, ::TOUCH_STRIDE].any():
+            return False  # Open3D would abort ("No block is touched"): these pixels allocate no block
         d = o3d.t.geometry.Image(o3c.Tensor(depth))
         c = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb, dtype=np.float32) / 255.0))
         k = o3c.Tensor(intrinsics.matrix)
