@@ -64,7 +64,7 @@ START_OUTLIERS = 0.05
 #: Two samples agree when their log depths differ by about this much (a soft depth bin's width).
 CONSENSUS_TAU = 0.2
 #: Consensus share at which a sample's consensus weight is 1/2.
-CONSENSUS_HALF = 0.05
+CONSENSUS_HALF = 0.2
 #: Visibility: a sample nearer by more than this fraction is in front (not the same surface).
 VISIBILITY_GAP = 0.1
 #: Visibility: the local sample spacing is the distance to this many-th nearest sample.
