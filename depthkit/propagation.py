@@ -34,8 +34,9 @@ True
 """
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -104,6 +105,12 @@ def geodesic_filter(x: np.ndarray, step_h: np.ndarray, step_v: np.ndarray, sigma
     return x
 
 
+def default_sigma_r(barriers: bool) -> float:
+    """σ_r when none is given, in mean neighbour colour steps: 12 with segment/edge barriers (they do the
+    edge work, colour only helps), 5 with colour alone."""
+    return 12.0 if barriers else 5.0
+
+
 @dataclass
 class GeodesicKernel:
     """The edge-aware kernel of one frame: geodesic neighbour steps, σ_s and pixel coordinates.
@@ -129,7 +136,7 @@ class GeodesicKernel:
         sigma_s = spacing * np.sqrt(h * w / max(n_samples, 1))
         bars = barrier_steps(labels, edges)
         if sigma_r is None:
-            sigma_r = 12.0 if bars is not None else 5.0
+            sigma_r = default_sigma_r(bars is not None)
         sh, sv = neighbour_steps(np.asarray(rgb, dtype=np.float64) / 255.0)
         unit = 0.5 * (sh.mean() + sv.mean()) if sh.size and sv.size else 0.0
         scale = sigma_r * unit if unit > 0 else 1.0
@@ -293,7 +300,7 @@ def choose_ridge(mask: np.ndarray, sp: np.ndarray, uu: np.ndarray, vv: np.ndarra
     return float(candidates[int(np.argmin(errors))])
 
 
-#: Factors on the exact correction that `residual_share` chooses from.
+#: Factors on the exact correction that `share_from_errors` chooses from.
 SHARE_CANDIDATES: tuple[float, ...] = tuple(np.round(np.linspace(0.0, 1.0, 11), 2))
 #: Smoother kernels tried when the samples look noisy (share < 1): (σ_s factor, σ_r factor) on the frame's kernel.
 SMOOTH_CANDIDATES: tuple[tuple[float, float], ...] = ((2.0, 3.0), (3.0, 3.0), (4.0, 6.0))
@@ -331,10 +338,13 @@ def correction_errors(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray
 
 
 def share_from_errors(err: np.ndarray) -> tuple[float, float, float]:
-    """(λ, mean error, standard error) from `correction_errors`: the one-standard-error choice of λ.
+    """(λ, mean error, standard error) from `correction_errors`: how much of the residuals is signal.
 
-    Of the candidates whose mean error is within one standard error (of the difference to the
-    full correction) of the least, the largest λ is taken.
+    Exact samples give residual fields that vary smoothly (λ near 1); noisy ones give residuals
+    that say nothing about their neighbours (λ near 0), so the map is not pulled through the
+    noise. Of the candidates whose mean error is within one standard error (of the difference
+    to the full correction) of the least, the largest λ is taken: exact input keeps its exact
+    correction unless the samples clearly say otherwise.
     """
     mean = err.mean(0)
     best = int(np.argmin(mean))
@@ -343,50 +353,31 @@ def share_from_errors(err: np.ndarray) -> tuple[float, float, float]:
     return float(SHARE_CANDIDATES[pick]), float(mean[pick]), se
 
 
-def residual_share(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth: np.ndarray,
-                   weight: np.ndarray, ridge: float, seed: int = 0) -> float:
-    """How much of the samples' residuals is signal, in [0, 1]: the factor λ on the exact correction.
+def choose_smoothing(kernel: GeodesicKernel, smoother: Sequence[Callable[[], GeodesicKernel]], rows: np.ndarray,
+                     cols: np.ndarray, depth: np.ndarray, weight: np.ndarray,
+                     ridge: float) -> tuple[int, GeodesicKernel, float]:
+    """(index, kernel, λ): the kernel and correction share λ with the least 2-fold cross-validated error.
 
-    The correction adds the linear interpolation of the residuals r = z − fit(z) of the samples.
-    Whether that helps is measured by 2-fold cross-validation (`correction_errors`); λ is the
-    candidate of `SHARE_CANDIDATES` with the least absolute error. Exact samples give
-    residual fields that vary smoothly (λ near 1); noisy ones give residuals that say nothing
-    about their neighbours (λ near 0), so the map is not pulled through the noise. Of the
-    candidates whose error is within one standard error (of the difference to the full
-    correction) of the least, the largest is taken: exact input keeps its exact correction
-    unless the samples clearly say otherwise. Fewer than 16 samples: 1.
+    `kernel` is the frame's own kernel (index 0) and λ its `share_from_errors`; the `smoother`
+    kernels (index 1, 2, …) are built and tried only when that λ is below 1, i.e. the samples
+    look noisy. One is taken only when its error is lower by more than the first's standard
+    error, so exact input keeps the frame's own kernel; its λ is then the least-error one (no
+    preference for the exact correction once the samples are known to be noisy). Noisy
+    samples' held-out errors are the true error plus the noise, so the comparison needs no
+    noise level. Fewer than 16 samples: the frame's kernel, λ = 1.
     """
     if depth.size < 16:
-        return 1.0
-    return share_from_errors(correction_errors(kernel, rows, cols, depth, weight, ridge, seed))[0]
-
-
-def choose_smoothing(kernels: list[Callable[[], GeodesicKernel]], rows: np.ndarray, cols: np.ndarray,
-                     depth: np.ndarray, weight: np.ndarray, ridge: float) -> tuple[int, GeodesicKernel, float]:
-    """(index, kernel, λ): the kernel and correction share with the least 2-fold cross-validated error.
-
-    `kernels[0]()` is the frame's own kernel, the others smoother ones (built only when the
-    first's share is below 1, i.e. its samples look noisy). A smoother kernel is taken only
-    when its error is lower by more than the first's standard error, so exact input keeps the
-    frame's own kernel; its share is then the least-error λ (no preference for the exact
-    correction once the samples are known to be noisy). Noisy samples' held-out errors are
-    the true error plus the noise, so the comparison needs no noise level.
-    Fewer than 16 samples: the first kernel, λ = 1.
-    """
-    first = kernels[0]()
-    if depth.size < 16:
-        return 0, first, 1.0
-    share, err, se = share_from_errors(correction_errors(first, rows, cols, depth, weight, ridge))
-    best = (0, first, share, err - se)
+        return 0, kernel, 1.0
+    share, err, se = share_from_errors(correction_errors(kernel, rows, cols, depth, weight, ridge))
+    best, bound = (0, kernel, share), err - se
     if share < 1.0:
-        for i, make in enumerate(kernels[1:], 1):
+        for i, make in enumerate(smoother, 1):
             k = make()
-            mean_i = correction_errors(k, rows, cols, depth, weight, ridge).mean(0)
-            j = int(np.argmin(mean_i))
-            s_i, e_i = float(SHARE_CANDIDATES[j]), float(mean_i[j])
-            if e_i < best[3]:
-                best = (i, k, s_i, e_i)
-    return best[0], best[1], best[2]
+            mean = correction_errors(k, rows, cols, depth, weight, ridge).mean(0)
+            j = int(np.argmin(mean))
+            if mean[j] < bound:
+                best, bound = (i, k, float(SHARE_CANDIDATES[j])), float(mean[j])
+    return best
 
 
 def guided_plane_fit(
@@ -421,7 +412,8 @@ def guided_plane_fit(
     sample in the fits; samples under 0.5 are not trusted: they set neither the clamp range
     nor the exact correction, which interpolates the trusted samples' residuals (so the map
     passes through every trusted sample). `shrink` scales that correction by
-    `residual_share` (1 for exact samples, towards 0 for noisy ones). With `shrink` and
+    the cross-validated share of signal in the residuals (`share_from_errors`: 1 for exact
+    samples, towards 0 for noisy ones). With `shrink` and
     `smooth`, samples that look noisy (share < 1) also try the smoother kernels of
     `SMOOTH_CANDIDATES` (`choose_smoothing`: more samples averaged per pixel, chosen by the
     same cross-validation). `info`, when given a dict, receives sigma_s, ridge, shrink and
@@ -438,8 +430,9 @@ def guided_plane_fit(
     n = int(mask.sum())
     if n == 0:
         raise DataError("guided: no sparse samples to propagate")
+    base_r = sigma_r if sigma_r is not None else default_sigma_r(labels is not None or edges is not None)
+
     def kernel_for(fs: float = 1.0, fr: float = 1.0) -> GeodesicKernel:
-        base_r = sigma_r if sigma_r is not None else (12.0 if labels is not None or edges is not None else 5.0)
         return GeodesicKernel.for_image(rgb, (h, w), n, spacing=spacing * fs, sigma_r=base_r * fr, labels=labels,
                                         edges=edges, barrier=barrier, iterations=iterations)
 
@@ -468,10 +461,8 @@ def guided_plane_fit(
     share, smoothing = 1.0, 0
     t = trusted
     if exact and shrink:
-        makers: list[Callable[[], GeodesicKernel]] = [lambda: kernel]
-        if smooth:
-            makers += [lambda fs=fs, fr=fr: kernel_for(fs, fr) for fs, fr in SMOOTH_CANDIDATES]
-        smoothing, kernel, share = choose_smoothing(makers, rows[t], cols[t], z[t], wz[t], ridge)
+        smoother = [partial(kernel_for, fs, fr) for fs, fr in SMOOTH_CANDIDATES] if smooth else []
+        smoothing, kernel, share = choose_smoothing(kernel, smoother, rows[t], cols[t], z[t], wz[t], ridge)
     full = filtered_moments(kernel)
     pred = _solve_planes(full[..., :9], kernel.uu, kernel.vv, ridge)
     lo, hi = float(z[trusted].min()), float(z[trusted].max())
