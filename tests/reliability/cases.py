@@ -25,6 +25,7 @@ import os
 import shutil
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -678,6 +679,18 @@ def assert_accepted(case: Case, check: Callable[..., None], env: Env, inputs: di
     if case.unchanged:
         assert r.changed == [], f"changed on disk: {r.changed[:8]}"
     call_check(check, env, r)
+
+
+def run_accepted(cases: list[tuple[Case, Callable[..., None]]], template: Path,
+                 root: Path) -> dict[str, tuple[Env, dict[str, str], Result]]:
+    """Every accepted case run once, two at a time: `{id: (its folders, inputs' hashes before, result)}`."""
+    def one(case: Case) -> tuple[str, tuple[Env, dict[str, str], Result]]:
+        env = prepare(root / case.id, template, case)
+        inputs = tree_hash(env.inp)
+        return case.id, (env, inputs, run_case(case, env))
+
+    with ThreadPoolExecutor(2) as pool:
+        return dict(pool.map(one, [c for c, _ in cases]))
 
 
 def describe(r: Result, timeout: float) -> str:

@@ -23,8 +23,8 @@ from cases import (
     make_template,
     prepare,
     run_args,
+    run_accepted,
     run_case,
-    tree_hash,
 )
 from cases_cli import API_CASES, run_api
 
@@ -68,16 +68,7 @@ def test_bad_input(results, case_id: str) -> None:
 
 @pytest.fixture(scope="session")
 def accepted(template, tmp_path_factory) -> dict[str, tuple[Env, dict[str, str], Result]]:
-    """Every accepted case run once, two at a time: `{id: (its folders, inputs' hashes before, result)}`."""
-    root = tmp_path_factory.mktemp("accepted")
-
-    def one(case):
-        env = prepare(root / case.id, template, case)
-        inputs = tree_hash(env.inp)
-        return case.id, (env, inputs, run_case(case, env))
-
-    with ThreadPoolExecutor(2) as pool:
-        return dict(pool.map(one, [c for c, _ in GOOD_CASES]))
+    return run_accepted(GOOD_CASES, template, tmp_path_factory.mktemp("accepted"))
 
 
 @pytest.mark.parametrize("case,check", GOOD_CASES, ids=[c.id for c, _ in GOOD_CASES])

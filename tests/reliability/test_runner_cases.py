@@ -10,7 +10,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
-from cases import assert_accepted, assert_refused, make_template, prepare, run_case, tree_hash
+from cases import Env, Result, assert_accepted, assert_refused, make_template, prepare, run_accepted, run_case
 from runner_cases import BAD_CASES, GOOD_CASES, SCENARIOS, Listener
 
 pytestmark = pytest.mark.slow  # about 20 subprocesses, one of them a local Ray cluster
@@ -48,16 +48,8 @@ def test_refused(refused, case) -> None:
 
 
 @pytest.fixture(scope="module")
-def accepted(template, tmp_path_factory):
-    root = tmp_path_factory.mktemp("accepted")
-
-    def one(case):
-        env = prepare(root / case.id, template, case)
-        inputs = tree_hash(env.inp)
-        return case.id, (env, inputs, run_case(case, env))
-
-    with ThreadPoolExecutor(2) as pool:
-        return dict(pool.map(one, [c for c, _ in GOOD_CASES]))
+def accepted(template, tmp_path_factory) -> dict[str, tuple[Env, dict[str, str], Result]]:
+    return run_accepted(GOOD_CASES, template, tmp_path_factory.mktemp("accepted"))
 
 
 @pytest.mark.parametrize("case,check", GOOD_CASES, ids=[c.id for c, _ in GOOD_CASES])
