@@ -35,7 +35,7 @@ True
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 
 import numpy as np
@@ -306,16 +306,26 @@ SHARE_CANDIDATES: tuple[float, ...] = tuple(np.round(np.linspace(0.0, 1.0, 11), 
 SMOOTH_CANDIDATES: tuple[tuple[float, float], ...] = ((2.0, 3.0), (3.0, 3.0), (4.0, 6.0))
 
 
+#: Alternatives every frame tries with `adapt`, as (σ_s factor, inverse): planes in inverse depth on the frame's
+#: kernel (a scene plane is linear in 1/z across the image, not in z), and a kernel half as wide in depth and in
+#: inverse depth (dense samples resolve finer structure than the mean spacing).
+ADAPT_CANDIDATES: tuple[tuple[float, bool], ...] = ((1.0, True), (0.5, False), (0.5, True))
+
+
 def correction_errors(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth: np.ndarray,
-                      weight: np.ndarray, ridge: float, seed: int = 0) -> np.ndarray:
+                      weight: np.ndarray, ridge: float, seed: int = 0, inverse: bool = False) -> np.ndarray:
     """N × len(`SHARE_CANDIDATES`): each sample's 2-fold cross-validated absolute error (metres, times its weight).
 
     The samples are split into two seeded halves; each half is fitted with `kernel` and
     corrected by λ times the linear interpolation of its residuals r = z − fit(z), and
-    predicts the other half, for every λ of `SHARE_CANDIDATES`.
+    predicts the other half, for every λ of `SHARE_CANDIDATES`. With `inverse` the planes and
+    the correction are fitted to 1/z; the errors are still in metres.
     """
     from depthkit.interpolation import linear_fill_at
 
+    truth = depth
+    if inverse:
+        depth = 1.0 / depth
     n = depth.size
     h, w = kernel.shape
     fold = np.random.default_rng(seed).permutation(n) % 2 == 0
@@ -331,8 +341,12 @@ def correction_errors(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray
         plane = _solve_planes(m[None], u[None], v[None], ridge)[0]
         r = depth[fit_sel] - plane[fit_sel]
         c = linear_fill_at(cols[fit_sel], rows[fit_sel], r, cols[test_sel], rows[test_sel])
-        e = depth[test_sel] - plane[test_sel]
         wt = weight[test_sel]
+        if inverse:
+            fits = [1.0 / np.maximum(plane[test_sel] + lam * c, 1e-9) for lam in SHARE_CANDIDATES]
+            errors.append(np.stack([wt * np.abs(truth[test_sel] - q) for q in fits], 1))
+            continue
+        e = depth[test_sel] - plane[test_sel]
         errors.append(np.stack([wt * np.abs(e - lam * c) for lam in SHARE_CANDIDATES], 1))
     return np.concatenate(errors)
 
@@ -353,30 +367,57 @@ def share_from_errors(err: np.ndarray) -> tuple[float, float, float]:
     return float(SHARE_CANDIDATES[pick]), float(mean[pick]), se
 
 
-def choose_smoothing(kernel: GeodesicKernel, smoother: Sequence[Callable[[], GeodesicKernel]], rows: np.ndarray,
-                     cols: np.ndarray, depth: np.ndarray, weight: np.ndarray,
-                     ridge: float) -> tuple[int, GeodesicKernel, float]:
-    """(index, kernel, λ): the kernel and correction share λ with the least 2-fold cross-validated error.
+@dataclass(frozen=True)
+class FitChoice:
+    """What `choose_fit` picked: `kernel`, correction share λ, `inverse` (planes in 1/z), `smoothing`
+    (0 = not one of `SMOOTH_CANDIDATES`, k = its k-th) and `spacing` (σ_s factor on the frame's kernel)."""
 
-    `kernel` is the frame's own kernel (index 0) and λ its `share_from_errors`; the `smoother`
-    kernels (index 1, 2, …) are built and tried only when that λ is below 1, i.e. the samples
-    look noisy. One is taken only when its error is lower by more than the first's standard
-    error, so exact input keeps the frame's own kernel; its λ is then the least-error one (no
-    preference for the exact correction once the samples are known to be noisy). Noisy
-    samples' held-out errors are the true error plus the noise, so the comparison needs no
-    noise level. Fewer than 16 samples: the frame's kernel, λ = 1.
+    kernel: GeodesicKernel
+    share: float
+    inverse: bool = False
+    smoothing: int = 0
+    spacing: float = 1.0
+
+
+def choose_fit(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth: np.ndarray, weight: np.ndarray,
+               ridge: float, smoother: Sequence[Callable[[], GeodesicKernel]] = (),
+               alternatives: Sequence[tuple[float, bool, Callable[[], GeodesicKernel]]] = ()) -> FitChoice:
+    """The fit with the least 2-fold cross-validated error at the samples (`correction_errors`).
+
+    The frame's own `kernel` in depth, with its `share_from_errors` λ, is the default. The
+    `alternatives` ((σ_s factor, inverse, kernel maker), e.g. from `ADAPT_CANDIDATES`) are tried on
+    every frame and one replaces the default only when its error is lower by more than the
+    standard error of the per-sample difference, so that a choice among several does not
+    follow noise (sparse indoor frames mostly keep the default; dense LiDAR takes the sharper
+    kernel in inverse depth). The `smoother` kernels are built and tried only when the default's
+    λ is below 1, i.e. the samples look noisy, in the representation chosen so far; one is taken
+    only when its error is lower by more than the first's standard error, so exact input keeps
+    the frame's own kernel; its λ is then the least-error one (no preference for the exact
+    correction once the samples are known to be noisy). Noisy samples' held-out errors are the
+    true error plus the noise, so the comparison needs no noise level. Fewer than 16 samples:
+    the frame's kernel, λ = 1.
     """
     if depth.size < 16:
-        return 0, kernel, 1.0
-    share, err, se = share_from_errors(correction_errors(kernel, rows, cols, depth, weight, ridge))
-    best, bound = (0, kernel, share), err - se
+        return FitChoice(kernel, 1.0)
+    errs = correction_errors(kernel, rows, cols, depth, weight, ridge)
+    share, err, se = share_from_errors(errs)
+    base = errs[:, SHARE_CANDIDATES.index(share)]
+    best, bound = FitChoice(kernel, share), err
+    for factor, inverse, make in alternatives:
+        k = kernel if factor == 1.0 else make()
+        e = correction_errors(k, rows, cols, depth, weight, ridge, inverse=inverse)
+        j = int(np.argmin(e.mean(0)))
+        mean = float(e[:, j].mean())
+        if mean < min(bound, err - float(np.std(e[:, j] - base)) / np.sqrt(len(base))):
+            best, bound = FitChoice(k, float(SHARE_CANDIDATES[j]), inverse, 0, factor), mean
+    bound = min(bound, err - se)
     if share < 1.0:
         for i, make in enumerate(smoother, 1):
             k = make()
-            mean = correction_errors(k, rows, cols, depth, weight, ridge).mean(0)
-            j = int(np.argmin(mean))
-            if mean[j] < bound:
-                best, bound = (i, k, float(SHARE_CANDIDATES[j])), float(mean[j])
+            mean_all = correction_errors(k, rows, cols, depth, weight, ridge).mean(0)
+            j = int(np.argmin(mean_all))
+            if mean_all[j] < bound:
+                best, bound = FitChoice(k, float(SHARE_CANDIDATES[j]), False, i), float(mean_all[j])
     return best
 
 
@@ -396,6 +437,8 @@ def guided_plane_fit(
     weights: np.ndarray | None = None,
     shrink: bool = False,
     smooth: bool = False,
+    adapt: bool = False,
+    edge_fill: float = 0.0,
     spread: bool = False,
     info: dict | None = None,
 ) -> np.ndarray:
@@ -415,9 +458,16 @@ def guided_plane_fit(
     the cross-validated share of signal in the residuals (`share_from_errors`: 1 for exact
     samples, towards 0 for noisy ones). With `shrink` and
     `smooth`, samples that look noisy (share < 1) also try the smoother kernels of
-    `SMOOTH_CANDIDATES` (`choose_smoothing`: more samples averaged per pixel, chosen by the
-    same cross-validation). `info`, when given a dict, receives sigma_s, ridge, shrink and
-    smoothing (the index into `SMOOTH_CANDIDATES` plus one; 0 = the frame's own kernel), and
+    `SMOOTH_CANDIDATES` (`choose_fit`: more samples averaged per pixel, chosen by the
+    same cross-validation). With `shrink` and `adapt`, every frame also tries the fits of
+    `ADAPT_CANDIDATES` (planes in inverse depth, a kernel half as wide), kept only where that
+    cross-validation finds them better by more than a standard error (`choose_fit`). With
+    `edge_fill` > 0 the exact correction first spreads the residuals by normalised convolution
+    with the kernel narrowed to `edge_fill` × σ_s (edge-aware: a residual does not cross a
+    depth edge the way a Delaunay triangle does), then interpolates what is left at the
+    samples linearly, so the map still passes through every trusted sample. `info`,
+    when given a dict, receives sigma_s, ridge, shrink, smoothing (the index into
+    `SMOOTH_CANDIDATES` plus one; 0 = none of them) and inverse (planes fitted to 1/z), and
     with `spread` the H×W spread σ of the samples about each pixel's plane
     (`depthkit.confidence.spread_from_moments`) as `plane_spread`.
     See the module docstring.
@@ -448,34 +498,53 @@ def guided_plane_fit(
     # float32 filtering (moments are O(1..100) in σ_s units; 1e-7 relative error), float64 solve
     used = wmap if weights is not None else mask.astype(np.float64)
 
-    def filtered_moments(k: GeodesicKernel) -> np.ndarray:
-        m = _plane_moments(used, sp, k.uu, k.vv)
+    def filtered_moments(k: GeodesicKernel, values: np.ndarray) -> np.ndarray:
+        m = _plane_moments(used, values, k.uu, k.vv)
         if spread:
-            m = np.concatenate([m, (used * sp * sp)[..., None]], -1)
+            m = np.concatenate([m, (used * values * values)[..., None]], -1)
         return k.filter(m.astype(np.float32)).astype(np.float64)
 
     if ridge is None:
         keep = mask if weights is None else (wmap >= 0.5)
         ridge = choose_ridge(keep, sp * keep, kernel.uu, kernel.vv, kernel.step_h, kernel.step_v, kernel.sigma_s,
                              iterations)
-    share, smoothing = 1.0, 0
     t = trusted
+    choice = FitChoice(kernel, 1.0)
     if exact and shrink:
         smoother = [partial(kernel_for, fs, fr) for fs, fr in SMOOTH_CANDIDATES] if smooth else []
-        smoothing, kernel, share = choose_smoothing(kernel, smoother, rows[t], cols[t], z[t], wz[t], ridge)
-    full = filtered_moments(kernel)
+        alternatives = [(fs, inv, partial(kernel_for, fs)) for fs, inv in ADAPT_CANDIDATES] if adapt else []
+        choice = choose_fit(kernel, rows[t], cols[t], z[t], wz[t], ridge, smoother, alternatives)
+    kernel, share = choice.kernel, choice.share
+    # with `inverse` the planes, the clamp and the correction live in 1/z; the map is turned back at the end
+    values, zt = (np.where(mask, 1.0 / np.where(mask, sp, 1.0), 0.0), 1.0 / z[t]) if choice.inverse else (sp, z[t])
+    full = filtered_moments(kernel, values)
     pred = _solve_planes(full[..., :9], kernel.uu, kernel.vv, ridge)
-    lo, hi = float(z[trusted].min()), float(z[trusted].max())
+    lo, hi = float(zt.min()), float(zt.max())
     if clamp:
         pred = np.clip(pred, lo, hi)
     if exact:
-        pred = pred + linear_fill(cols[t], rows[t], share * (z[t] - pred[rows[t], cols[t]]), (h, w))
+        resid = share * (zt - pred[rows[t], cols[t]])
+        if edge_fill:
+            near = replace(kernel, sigma_s=kernel.sigma_s * edge_fill)
+            img = np.zeros((h, w, 2), np.float32)
+            img[rows[t], cols[t], 0] = wz[t] * resid
+            img[rows[t], cols[t], 1] = wz[t]
+            f = near.filter(img).astype(np.float64)
+            spread_r = f[..., 0] / np.maximum(f[..., 1], 1e-12)
+            pred = pred + spread_r
+            resid = resid - spread_r[rows[t], cols[t]]
+        pred = pred + linear_fill(cols[t], rows[t], resid, (h, w))
         if clamp:
             pred = np.clip(pred, lo, hi)
+    if choice.inverse:
+        pred = 1.0 / np.maximum(pred, 1e-9)
     if info is not None:
-        info.update(sigma_s=float(kernel.sigma_s), ridge=float(ridge), shrink=round(share, 4), smoothing=smoothing)
+        info.update(sigma_s=float(kernel.sigma_s), ridge=float(ridge), shrink=round(share, 4),
+                    smoothing=choice.smoothing, inverse=choice.inverse)
         if spread:
             from depthkit.confidence import spread_from_moments
 
-            info["plane_spread"] = spread_from_moments(full, kernel.uu, kernel.vv, ridge)
+            sigma = spread_from_moments(full, kernel.uu, kernel.vv, ridge)
+            # σ of 1/z to σ of z: dz = z²·d(1/z)
+            info["plane_spread"] = (sigma * pred * pred).astype(np.float32) if choice.inverse else sigma
     return pred.astype(np.float32)

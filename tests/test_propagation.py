@@ -126,3 +126,70 @@ def test_noisy_samples_choose_a_smoother_kernel_exact_ones_keep_theirs():
     err_plain, err_smooth = np.abs(plain - depth).mean(), np.abs(smooth - depth).mean()
     raw = np.abs(noisy.flat[idx] - depth.flat[idx]).mean()
     assert err_smooth < 0.8 * err_plain and err_smooth < 0.5 * raw
+
+
+def _ground_plane(h: int = 60, w: int = 120, f: float = 100.0, height: float = 1.5):
+    """Depth (H×W metres) of a camera-height-`height` ground plane below a horizon at row 0: z = f·h / (v + 3).
+
+    A scene plane is linear in 1/z across the image, not in z: far rows are strongly convex in z.
+    """
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
+    return f * height / (vv + 3.0)
+
+
+def test_inverse_depth_cross_validation_sees_perspective():
+    from depthkit.propagation import GeodesicKernel, correction_errors
+
+    rng = np.random.default_rng(5)
+    depth = _ground_plane()
+    idx = rng.choice(depth.size, 900, replace=False)
+    rows, cols = np.unravel_index(idx, depth.shape)
+    z = depth[rows, cols]
+    kernel = GeodesicKernel.for_image(np.zeros(depth.shape + (3,), np.uint8), depth.shape, idx.size)
+    in_depth = correction_errors(kernel, rows, cols, z, np.ones(z.size), 0.0)
+    inverse = correction_errors(kernel, rows, cols, z, np.ones(z.size), 0.0, inverse=True)
+    assert in_depth.shape == inverse.shape == (z.size, 11)
+    # a plane in 1/z is reproduced exactly by an inverse-depth plane fit: held-out errors (metres) vanish
+    assert inverse.mean(0).min() < 1e-4 < 0.01 * in_depth.mean(0).min()   # float32 filtering: ~1e-6 relative
+
+
+def test_adapt_takes_inverse_depth_on_a_perspective_plane_and_stays_exact():
+    rng = np.random.default_rng(6)
+    depth = _ground_plane()
+    sp = np.zeros(depth.shape, np.float32)
+    idx = rng.choice(depth.size, 900, replace=False)
+    sp.flat[idx] = depth.flat[idx]
+    rgb = np.full(depth.shape + (3,), 90, np.uint8)
+    info_plain: dict = {}
+    info_adapt: dict = {}
+    plain = guided_plane_fit(rgb, sp, shrink=True, smooth=True, info=info_plain)
+    adapted = guided_plane_fit(rgb, sp, shrink=True, smooth=True, adapt=True, edge_fill=0.5, info=info_adapt,
+                               spread=True)
+    assert not info_plain["inverse"] and info_adapt["inverse"]
+    assert np.abs(adapted - depth).mean() < 0.2 * np.abs(plain - depth).mean()
+    assert np.allclose(adapted.flat[idx], sp.flat[idx], rtol=1e-4)        # still through every sample
+    assert info_adapt["plane_spread"].shape == depth.shape and np.isfinite(info_adapt["plane_spread"]).all()
+
+
+def test_adapt_keeps_the_default_fit_on_sparse_indoor_like_input():
+    rng = np.random.default_rng(3)
+    rgb, labels, depth, idx = _two_planes(rng, n=120)
+    sp = np.zeros(depth.shape, np.float32)
+    sp.flat[idx] = depth.flat[idx]
+    info: dict = {}
+    guided_plane_fit(rgb, sp, labels=labels, shrink=True, smooth=True, adapt=True, info=info)
+    # depth planes are exact here (planes in z across the image): no alternative beats them by a standard error
+    assert not info["inverse"] and info["smoothing"] == 0
+
+
+def test_edge_fill_keeps_residuals_on_their_side_of_a_segment_edge():
+    rng = np.random.default_rng(4)
+    rgb, labels, depth, idx = _two_planes(rng, n=300)
+    bumpy = depth + np.where(labels == 1, 0.3 * np.sin(np.arange(depth.shape[1]) / 4.0)[None, :], 0.0)
+    sp = np.zeros(depth.shape, np.float32)
+    sp.flat[idx] = bumpy.flat[idx]
+    linear = guided_plane_fit(rgb, sp, labels=labels, shrink=True)
+    edge = guided_plane_fit(rgb, sp, labels=labels, shrink=True, edge_fill=0.5)
+    assert np.allclose(edge.flat[idx], sp.flat[idx], atol=1e-4)
+    floor = labels == 2
+    assert np.abs(edge - bumpy)[floor].mean() <= np.abs(linear - bumpy)[floor].mean()

@@ -13,11 +13,14 @@ passes only through trusted samples, and `frame.sample_weight` carries the weigh
 to later stages (SMD anchors only on trusted samples). With `shrink` the exact
 correction is scaled by how much of the residuals cross-validation finds to be
 signal, so noisy samples are smoothed, not interpolated; with `smooth` too, such
-frames also try wider kernels (`depthkit.propagation.choose_smoothing`), chosen by the
-same cross-validation, so that each pixel averages more of the noisy samples.
+frames also try wider kernels (`depthkit.propagation.choose_fit`), chosen by the
+same cross-validation, so that each pixel averages more of the noisy samples. With
+`adapt` every frame also tries planes in inverse depth (a scene plane is linear in 1/z
+across the image) and a kernel half as wide, kept only where the cross-validation finds
+them better by more than a standard error (dense LiDAR does; sparse indoor frames mostly not).
 Logs `frame.log["guided"]` = {"sigma_s": pixels, "ridge": the slope damping used,
-"shrink": the correction factor, "smoothing": 0 = the frame's kernel, k = the k-th of
-`SMOOTH_CANDIDATES`, "barriers": what was used} and `frame.log["samples"]`.
+"shrink": the correction factor, "smoothing": 0 = none of `SMOOTH_CANDIDATES`, k = its k-th,
+"inverse": planes fitted to 1/z, "barriers": what was used} and `frame.log["samples"]`.
 """
 from __future__ import annotations
 
@@ -53,6 +56,11 @@ class GuidedPredictor(Plugin):
               "residuals (noisy samples are smoothed, exact ones still passed through)"),
         Param("smooth", bool, True, "with shrink, frames whose samples look noisy also try wider kernels, chosen "
               "by the same cross-validation"),
+        Param("adapt", bool, True, "with shrink, every frame also tries inverse-depth planes and a kernel half as "
+              "wide, kept where cross-validation finds them better by more than a standard error"),
+        Param("edge_fill", float, 0.5, "the exact correction first spreads the residuals edge-aware with the kernel "
+              "narrowed by this factor, then interpolates what is left linearly (0 = linear only)", minimum=0.0,
+              maximum=1.0),
     )
 
     def run(self, frame: Frame) -> None:
@@ -72,12 +80,13 @@ class GuidedPredictor(Plugin):
         info: dict = {}
         pred = guided_plane_fit(
             frame.rgb, frame.sparse, ridge=self["ridge"], exact=self["exact"], clamp=self["clamp"],
-            weights=frame.sample_weight, shrink=self["shrink"], smooth=self["smooth"], spread=True, info=info, **shape,
+            weights=frame.sample_weight, shrink=self["shrink"], smooth=self["smooth"], adapt=self["adapt"],
+            edge_fill=self["edge_fill"], spread=True, info=info, **shape,
         )
         frame.set_depth_pred(pred)
         frame.aux["plane_spread"] = info.pop("plane_spread")
         frame.log["guided"] = {
             "sigma_s": round(info["sigma_s"], 2), "ridge": info["ridge"], "shrink": info["shrink"],
-            "smoothing": info["smoothing"],
+            "smoothing": info["smoothing"], "inverse": info["inverse"],
             "barriers": "labels" if labels is not None else "edges" if edges is not None else "none",
         }
