@@ -9,8 +9,10 @@ of the samples × a factor of {0.5, 0.6, 0.7, 1.4, 1.6, 1.8}), LiDAR–camera pa
 200 FAST keypoints with exact depth. Every pipeline sees the same samples:
 
 - `default`: `samples/nyu.yaml` (felzenszwalb + robust guided, the default);
-- `default, robust off`: the same with `predict.robust=false, predict.shrink=false` (what
-  the default did before issue 21: it passes through every sample);
+- `default, adapt off`: the same with `predict.adapt=false, predict.edge_fill=0` (the default
+  before inverse-depth planes, the half-width kernel and the edge-aware correction);
+- `default, robust off`: the same with `predict.robust=false, predict.shrink=false,
+  predict.edge_fill=0` (what the default did before issue 21: it passes through every sample);
 - `linear`: robust linear interpolation (`predict.linear`, trusted samples only);
 - `nyu-ednet`: `samples/nyu-ednet.yaml` (the shipped small EDNet on the guided prior + SMD);
 - PNCNN (Eldesokey et al. 2020, NYU-trained): quoted from issue 21 (run there as a peer on
@@ -53,7 +55,8 @@ from depthkit.progress import Progress  # noqa: E402
 NYU_YAML = str(REPO / "samples" / "nyu.yaml")
 PIPELINES: dict[str, tuple[str | list, list[str]]] = {
     "default": (NYU_YAML, []),
-    "default, robust off": (NYU_YAML, ["predict.robust=false", "predict.shrink=false"]),
+    "default, adapt off": (NYU_YAML, ["predict.adapt=false", "predict.edge_fill=0"]),
+    "default, robust off": (NYU_YAML, ["predict.robust=false", "predict.shrink=false", "predict.edge_fill=0"]),
     "linear": ([{"stage": "predict", "plugin": "linear"}], []),
     "nyu-ednet": (str(REPO / "samples" / "nyu-ednet.yaml"), []),
 }
