@@ -161,6 +161,11 @@ class GeodesicKernel:
         m = _plane_moments(weights, depth, self.uu, self.vv).astype(np.float32)
         return self.filter(m).astype(np.float64)
 
+    def scaled(self, factor: float) -> GeodesicKernel:
+        """The same kernel with σ_s × `factor` (the geodesic steps do not depend on σ_s, so this equals
+        `for_image(..., spacing=spacing × factor)` without recomputing them)."""
+        return replace(self, sigma_s=self.sigma_s * factor, uu=self.uu / factor, vv=self.vv / factor)
+
     def coarse(self) -> GeodesicKernel:
         """The same kernel on the image pooled 2×2 (odd last row/column dropped): a quarter of the work.
 
@@ -369,28 +374,28 @@ def share_from_errors(err: np.ndarray) -> tuple[float, float, float]:
 
 @dataclass(frozen=True)
 class FitChoice:
-    """What `choose_fit` picked: `kernel`, correction share λ, `inverse` (planes in 1/z), `smoothing`
-    (0 = not one of `SMOOTH_CANDIDATES`, k = its k-th) and `spacing` (σ_s factor on the frame's kernel)."""
+    """What `choose_fit` picked: `kernel`, correction share λ, `inverse` (planes in 1/z) and `smoothing`
+    (0 = not one of `SMOOTH_CANDIDATES`, k = its k-th)."""
 
     kernel: GeodesicKernel
     share: float
     inverse: bool = False
     smoothing: int = 0
-    spacing: float = 1.0
 
 
 def choose_fit(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth: np.ndarray, weight: np.ndarray,
                ridge: float, smoother: Sequence[Callable[[], GeodesicKernel]] = (),
-               alternatives: Sequence[tuple[float, bool, Callable[[], GeodesicKernel]]] = ()) -> FitChoice:
+               alternatives: Sequence[tuple[GeodesicKernel, bool]] = ()) -> FitChoice:
     """The fit with the least 2-fold cross-validated error at the samples (`correction_errors`).
 
     The frame's own `kernel` in depth, with its `share_from_errors` λ, is the default. The
-    `alternatives` ((σ_s factor, inverse, kernel maker), e.g. from `ADAPT_CANDIDATES`) are tried on
-    every frame and one replaces the default only when its error is lower by more than the
-    standard error of the per-sample difference, so that a choice among several does not
-    follow noise (sparse indoor frames mostly keep the default; dense LiDAR takes the sharper
-    kernel in inverse depth). The `smoother` kernels are built and tried only when the default's
-    λ is below 1, i.e. the samples look noisy, in the representation chosen so far; one is taken
+    `alternatives` ((kernel, inverse), e.g. from `ADAPT_CANDIDATES`) are tried on every frame and
+    one replaces the default only when its error is lower by more than the standard error of
+    the per-sample difference, so that a choice among several does not follow noise (sparse
+    indoor frames mostly keep the default; dense LiDAR takes the half-width kernel). The
+    `smoother` kernels are built and tried only when the default's λ is below 1, i.e. the
+    samples look noisy, with planes in depth (in inverse depth they did worse on relative
+    noise: averaging 1/z of noisy samples is biased); one is taken
     only when its error is lower by more than the first's standard error, so exact input keeps
     the frame's own kernel; its λ is then the least-error one (no preference for the exact
     correction once the samples are known to be noisy). Noisy samples' held-out errors are the
@@ -403,13 +408,12 @@ def choose_fit(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth
     share, err, se = share_from_errors(errs)
     base = errs[:, SHARE_CANDIDATES.index(share)]
     best, bound = FitChoice(kernel, share), err
-    for factor, inverse, make in alternatives:
-        k = kernel if factor == 1.0 else make()
+    for k, inverse in alternatives:
         e = correction_errors(k, rows, cols, depth, weight, ridge, inverse=inverse)
         j = int(np.argmin(e.mean(0)))
         mean = float(e[:, j].mean())
         if mean < min(bound, err - float(np.std(e[:, j] - base)) / np.sqrt(len(base))):
-            best, bound = FitChoice(k, float(SHARE_CANDIDATES[j]), inverse, 0, factor), mean
+            best, bound = FitChoice(k, float(SHARE_CANDIDATES[j]), inverse), mean
     bound = min(bound, err - se)
     if share < 1.0:
         for i, make in enumerate(smoother, 1):
@@ -512,7 +516,8 @@ def guided_plane_fit(
     choice = FitChoice(kernel, 1.0)
     if exact and shrink:
         smoother = [partial(kernel_for, fs, fr) for fs, fr in SMOOTH_CANDIDATES] if smooth else []
-        alternatives = [(fs, inv, partial(kernel_for, fs)) for fs, inv in ADAPT_CANDIDATES] if adapt else []
+        alternatives = [(kernel if fs == 1.0 else kernel.scaled(fs), inv)
+                        for fs, inv in (ADAPT_CANDIDATES if adapt else ())]
         choice = choose_fit(kernel, rows[t], cols[t], z[t], wz[t], ridge, smoother, alternatives)
     kernel, share = choice.kernel, choice.share
     # with `inverse` the planes, the clamp and the correction live in 1/z; the map is turned back at the end
@@ -525,7 +530,7 @@ def guided_plane_fit(
     if exact:
         resid = share * (zt - pred[rows[t], cols[t]])
         if edge_fill:
-            near = replace(kernel, sigma_s=kernel.sigma_s * edge_fill)
+            near = kernel.scaled(edge_fill)
             img = np.zeros((h, w, 2), np.float32)
             img[rows[t], cols[t], 0] = wz[t] * resid
             img[rows[t], cols[t], 1] = wz[t]

@@ -193,3 +193,16 @@ def test_edge_fill_keeps_residuals_on_their_side_of_a_segment_edge():
     assert np.allclose(edge.flat[idx], sp.flat[idx], atol=1e-4)
     floor = labels == 2
     assert np.abs(edge - bumpy)[floor].mean() <= np.abs(linear - bumpy)[floor].mean()
+
+
+def test_scaled_kernel_equals_the_rebuilt_one(rng):
+    from depthkit.propagation import GeodesicKernel
+
+    rgb = rng.integers(0, 255, size=(30, 40, 3), dtype=np.uint8)
+    labels = (np.arange(40)[None, :] // 10).repeat(30, 0)
+    built = GeodesicKernel.for_image(rgb, (30, 40), 50, spacing=0.5, labels=labels)
+    scaled = GeodesicKernel.for_image(rgb, (30, 40), 50, labels=labels).scaled(0.5)
+    assert scaled.sigma_s == pytest.approx(built.sigma_s)
+    assert np.array_equal(scaled.step_h, built.step_h) and np.allclose(scaled.uu, built.uu)
+    x = rng.normal(size=(30, 40, 2)).astype(np.float32)
+    assert np.allclose(scaled.filter(x), built.filter(x), atol=1e-5)
