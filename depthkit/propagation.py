@@ -346,13 +346,10 @@ def correction_errors(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray
         plane = _solve_planes(m[None], u[None], v[None], ridge)[0]
         r = depth[fit_sel] - plane[fit_sel]
         c = linear_fill_at(cols[fit_sel], rows[fit_sel], r, cols[test_sel], rows[test_sel])
-        wt = weight[test_sel]
+        fits = [plane[test_sel] + lam * c for lam in SHARE_CANDIDATES]
         if inverse:
-            fits = [1.0 / np.maximum(plane[test_sel] + lam * c, 1e-9) for lam in SHARE_CANDIDATES]
-            errors.append(np.stack([wt * np.abs(truth[test_sel] - q) for q in fits], 1))
-            continue
-        e = depth[test_sel] - plane[test_sel]
-        errors.append(np.stack([wt * np.abs(e - lam * c) for lam in SHARE_CANDIDATES], 1))
+            fits = [1.0 / np.maximum(q, 1e-9) for q in fits]
+        errors.append(np.stack([weight[test_sel] * np.abs(truth[test_sel] - q) for q in fits], 1))
     return np.concatenate(errors)
 
 
@@ -423,6 +420,18 @@ def choose_fit(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth
             if mean_all[j] < bound:
                 best, bound = FitChoice(k, float(SHARE_CANDIDATES[j]), False, i), float(mean_all[j])
     return best
+
+
+def weighted_mean_fill(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, values: np.ndarray,
+                       weight: np.ndarray) -> np.ndarray:
+    """H×W float64 kernel-weighted mean of N `values` at pixels (rows, cols) with weights `weight` N:
+    normalised convolution of order 0 (edge-aware: a value barely crosses a colour or segment edge)."""
+    h, w = kernel.shape
+    img = np.zeros((h, w, 2), np.float32)
+    img[rows, cols, 0] = weight * values
+    img[rows, cols, 1] = weight
+    f = kernel.filter(img).astype(np.float64)
+    return f[..., 0] / np.maximum(f[..., 1], 1e-12)
 
 
 def guided_plane_fit(
@@ -530,12 +539,7 @@ def guided_plane_fit(
     if exact:
         resid = share * (zt - pred[rows[t], cols[t]])
         if edge_fill:
-            near = kernel.scaled(edge_fill)
-            img = np.zeros((h, w, 2), np.float32)
-            img[rows[t], cols[t], 0] = wz[t] * resid
-            img[rows[t], cols[t], 1] = wz[t]
-            f = near.filter(img).astype(np.float64)
-            spread_r = f[..., 0] / np.maximum(f[..., 1], 1e-12)
+            spread_r = weighted_mean_fill(kernel.scaled(edge_fill), rows[t], cols[t], resid, wz[t])
             pred = pred + spread_r
             resid = resid - spread_r[rows[t], cols[t]]
         pred = pred + linear_fill(cols[t], rows[t], resid, (h, w))

@@ -206,3 +206,14 @@ def test_scaled_kernel_equals_the_rebuilt_one(rng):
     assert np.array_equal(scaled.step_h, built.step_h) and np.allclose(scaled.uu, built.uu)
     x = rng.normal(size=(30, 40, 2)).astype(np.float32)
     assert np.allclose(scaled.filter(x), built.filter(x), atol=1e-5)
+
+
+def test_weighted_mean_fill_is_a_kernel_mean_that_stays_inside_its_segment():
+    from depthkit.propagation import GeodesicKernel, weighted_mean_fill
+
+    labels = np.where(np.arange(40)[None, :] < 20, 1, 2).repeat(30, 0)
+    kernel = GeodesicKernel.for_image(np.zeros((30, 40, 3), np.uint8), (30, 40), 4, labels=labels, barrier=20.0)
+    rows, cols = np.array([10, 20, 10, 20]), np.array([5, 12, 28, 35])
+    out = weighted_mean_fill(kernel, rows, cols, np.array([1.0, 1.0, 3.0, 3.0]), np.ones(4))
+    assert out.shape == (30, 40)
+    assert np.allclose(out[:, :18], 1.0, atol=0.05) and np.allclose(out[:, 22:], 3.0, atol=0.05)
