@@ -130,7 +130,7 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
                      depth_png_scale, color_max, **source) -> None:
     """Run PIPELINE over --dataset; write per_frame.csv, summary.md, cdf.png and summary.json to --out."""
     from depthkit.cli.run import load_pipeline
-    from depthkit.datasets.base import check_sampler_input
+    from depthkit.datasets.base import check_ground_truth, check_sampler_input
     from depthkit.evaluation import markdown_table, run_evaluation
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
@@ -143,6 +143,7 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
     sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed, noise)
     check_source_sampling(ds, sampling)
     check_sampler_input(ds, sampling)
+    check_ground_truth(ds)
     outputs = output_settings(depth_png_scale, color_max)
     outputs.pop("point_clouds")
     summary, report = run_evaluation(

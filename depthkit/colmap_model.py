@@ -148,7 +148,9 @@ def read_model(folder: str | Path) -> ColmapModel:
         rec.read(str(folder))
     except Exception as err:  # noqa: BLE001 - pycolmap raises RuntimeError/ValueError with a C++ message
         text = str(err).strip().splitlines()[-1] if str(err).strip() else type(err).__name__
-        raise DataError(f"{folder}: cannot read the COLMAP model ({text[:200]})") from None
+        files = ", ".join(f.name for f in (_has(folder, stem) for stem in ("cameras", "images", "points3D")) if f)
+        raise DataError(f"{folder}: cannot read the COLMAP model ({files}: {text[:160]}); expected the files as COLMAP "
+                        f"writes them (one cut short or edited by hand?)") from None
     cameras = {int(cid): CameraInfo(int(cid), str(c.model_name), int(c.width), int(c.height),
                                     tuple(float(p) for p in c.params)) for cid, c in rec.cameras.items()}
     n = rec.num_points3D()

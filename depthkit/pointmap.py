@@ -24,6 +24,7 @@ import numpy as np
 
 from depthkit.camera import Intrinsics
 from depthkit.errors import DataError
+from depthkit.io.native import native_stderr
 
 #: Default splat radius (pixels) and relative depth tolerance of the visibility test.
 SPLAT_RADIUS = 4
@@ -123,17 +124,23 @@ def read_point_map(path: str | Path) -> np.ndarray:
             head = fh.read(4096)
     except OSError as err:
         raise DataError(f"{p}: cannot read the point map ({err.__class__.__name__})") from None
-    if p.suffix.lower() == ".ply":
-        if head[:3] != b"ply":
-            raise DataError(f"{p}: not a PLY file (it does not start with 'ply')")
-        m = re.search(rb"element\s+vertex\s+(\d+)", head)
-        if m is not None and int(m.group(1)) == 0:
-            raise DataError(f"{p}: the point map holds no points (its PLY header declares 0 vertices)")
-    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):  # no warnings on stdout
+    if p.suffix.lower() == ".ply" and head[:3] != b"ply":
+        raise DataError(f"{p}: not a PLY file (it does not start with 'ply')")
+    m = re.search(rb"element\s+vertex\s+(\d+)", head) if p.suffix.lower() == ".ply" else None
+    declared = None if m is None else int(m.group(1))
+    if declared == 0:
+        raise DataError(f"{p}: the point map holds no points (its PLY header declares 0 vertices)")
+    with native_stderr() as chatter, o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         cloud = o3d.io.read_point_cloud(str(p))
     xyz = np.asarray(cloud.points, dtype=np.float64)
+    # RPly stops at the first value it cannot parse (a truncated file, a word, 'inf') and says so on stderr
+    problem = "RPly" in chatter.text or (declared is not None and len(xyz) != declared)
+    if problem and declared is not None:
+        raise DataError(f"{p}: truncated or malformed PLY: its header declares {declared} vertices, "
+                        f"{chatter.first_line() or f'{len(xyz)} could be read'}")
     if len(xyz) == 0:
         raise DataError(f"{p}: the point map holds no points (expected a PLY point cloud with vertices)")
+    chatter.replay()
     finite = np.all(np.isfinite(xyz), axis=1)
     if not np.all(finite):
         raise DataError(f"{p}: {int((~finite).sum())} point(s) with NaN or infinite coordinates")

@@ -262,7 +262,7 @@ def sample_reliability(
     sample's prior probability of being right (0 = known bad). With `visibility`, samples hidden behind nearer ones
     (`occluded_samples`) get weight 0 first. `coarse` estimates on the image pooled 2×2 (a
     quarter of the work; on the curated NYU frames MAE 0.0907 against 0.0898 at 5 % outliers).
-    Fewer than 8 samples are all trusted (nothing to compare with).
+    Fewer than 8 samples are all trusted (nothing to compare with) unless hidden or of prior 0.
     See the module docstring.
     """
     from depthkit.propagation import GeodesicKernel
@@ -277,9 +277,9 @@ def sample_reliability(
     p = np.ones(n) if prior is None else np.clip(np.asarray(prior, dtype=np.float64)[rows, cols], 0.0, 1.0)
     hidden = occluded_samples(rows, cols, z) if visibility else np.zeros(n, dtype=bool)
     p = np.where(hidden, 0.0, p)
-    if n < 8:
-        return Reliability(rows, cols, z, p.copy(), z.copy(), np.zeros(n), np.full(n, MIN_SCALE), 0.0,
-                           {"rounds": 0, "hidden": 0})
+    if n < 8:  # nothing to compare with: a low prior alone (a short SfM track) does not reject; 0 (known bad) does
+        return Reliability(rows, cols, z, np.where(p > 0, np.maximum(p, 0.5), 0.0), z.copy(), np.zeros(n),
+                           np.full(n, MIN_SCALE), 0.0, {"rounds": 0, "hidden": int(hidden.sum())})
     if kernel is None:
         kernel = GeodesicKernel.for_image(rgb, sp.shape, n, spacing=spacing, sigma_r=sigma_r, labels=labels,
                                           edges=edges, barrier=barrier, iterations=iterations)

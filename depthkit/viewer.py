@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from depthkit.errors import DataError, UsageError
+from depthkit.io.native import native_stderr
 
 
 def folder_intrinsics(out: Path):
@@ -45,9 +46,13 @@ def folder_geometries(out: str | Path) -> list[tuple[str, Any]]:
         to_camera = first_camera_from_world(out)
         found = []
         for path in meshes:
-            mesh = o3d.io.read_triangle_mesh(str(path))
+            with native_stderr() as chatter:  # RPly and Open3D say why on fds 2 and 1: one line of ours instead
+                mesh = o3d.io.read_triangle_mesh(str(path))
             if len(mesh.triangles) == 0:
-                raise DataError(f"{path}: not a readable triangle mesh (Open3D read no triangles)")
+                why = chatter.first_line()
+                raise DataError(f"{path}: not a readable triangle mesh (Open3D read no triangles"
+                                f"{': ' + why[:100] if why else ''})")
+            chatter.replay()
             if to_camera is not None:
                 mesh.transform(to_camera)
             mesh.compute_vertex_normals()
@@ -55,7 +60,17 @@ def folder_geometries(out: str | Path) -> list[tuple[str, Any]]:
         return found
     clouds = sorted((out / "points").glob("*.ply")) if (out / "points").is_dir() else []
     if clouds:
-        return [(p.stem, o3d.io.read_point_cloud(str(p))) for p in clouds]
+        read = []
+        for p in clouds:
+            with native_stderr() as chatter:
+                cloud = o3d.io.read_point_cloud(str(p))
+            if len(cloud.points) == 0:
+                why = chatter.first_line()
+                raise DataError(f"{p}: not a readable point cloud (Open3D read no points"
+                                f"{': ' + why[:100] if why else ''})")
+            chatter.replay()
+            read.append((p.stem, cloud))
+        return read
     depth_path, rgb_path = out / "depth.npy", out / "rgb.png"
     k = folder_intrinsics(out)
     if not depth_path.is_file() or not rgb_path.is_file() or k is None:

@@ -154,3 +154,15 @@ def test_prior_weights_multiply_in_and_few_samples_are_all_trusted():
     few = np.zeros_like(sp)
     few[5, 5], few[20, 30], few[10, 12] = 1.0, 9.0, 3.0
     assert sample_reliability(rgb, few).rejected == 0
+
+
+def test_fewer_than_eight_samples_are_trusted_whatever_their_prior_but_zero():
+    """Too few samples to compare: a low prior (a two-view SfM point) alone does not reject; prior 0 does."""
+    rgb = np.full((30, 40, 3), 90, np.uint8)
+    sp = np.zeros((30, 40), np.float32)
+    sp[5, 5], sp[20, 30], sp[12, 18] = 2.0, 2.4, 2.2
+    prior = np.zeros((30, 40), np.float32)
+    prior[5, 5], prior[20, 30], prior[12, 18] = 0.1, 0.06, 0.0
+    rel = sample_reliability(rgb, sp, prior=prior)
+    trusted = dict(zip(zip(rel.rows.tolist(), rel.cols.tolist()), rel.trusted.tolist()))
+    assert trusted == {(5, 5): True, (12, 18): False, (20, 30): True}

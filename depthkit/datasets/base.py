@@ -278,6 +278,26 @@ def check_sampler_input(dataset: Dataset, sampling: dict[str, Any]) -> None:
                         "or keypoints")
 
 
+def check_ground_truth(dataset: Dataset) -> None:
+    """A DataError before any work when no frame of `dataset` has ground-truth depth (`evaluate` scores against it).
+
+    The first frame that loads stands for the dataset; only when it has none are the others looked at.
+    """
+    def scored(sample: Sample) -> bool:
+        return sample.gt is not None and bool(np.any(sample.gt > 0))
+
+    if not len(dataset) or scored(first_sample(dataset)):
+        return
+    for i in range(len(dataset)):
+        try:
+            if scored(dataset[i]):
+                return
+        except DataError:
+            continue
+    raise DataError(f"evaluate: {dataset.root} has no ground-truth depth to score against (a COLMAP model: a depth/ "
+                    f"folder beside images/, or --gt DIR); `depthkit batch` completes it without scoring")
+
+
 def first_sample(dataset: Dataset) -> Sample:
     """The first frame that loads (one that fails is the runner's to record); the first error when none does."""
     first: DataError | None = None

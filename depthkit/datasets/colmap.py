@@ -336,6 +336,9 @@ def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = No
     base = images_dir.parent
     meta = _read_sfm_meta(base)
     model = read_model(folder)
+    if len(model.xyz) == 0:
+        raise DataError(f"{pts}: the COLMAP model holds no 3-D points, so no image has depth samples (expected "
+                        f"a model after mapping, with points3D)")
     cameras = {cid: camera_setup(cam, folder) for cid, cam in model.cameras.items()
                if any(im.camera_id == cid and im.registered for im in model.images)}
     gt_dir = Path(gt) if gt is not None else base / "depth"

@@ -480,6 +480,25 @@ def half_written_sfm(env: Env) -> None:
     (out / "depthkit-sfm.json").write_text(json.dumps({"phase": "extract", "config": {}}))
 
 
+def empty_points3d(env: Env) -> None:
+    """in/model/ as `colmap_model()`, with a points3D.txt that holds no point."""
+    colmap_model()(env)
+    (env.inp / "model" / "sparse" / "0" / "points3D.txt").write_text("# 3D point list with one line of data per point:\n")
+
+
+def truncated_map(env: Env) -> None:
+    """in/seq/ as `frame_sequence`, and in/cut.ply: a PLY whose header declares 5 vertices and holds 1."""
+    frame_sequence(env)
+    (env.inp / "cut.ply").write_text("ply\nformat ascii 1.0\nelement vertex 5\nproperty float x\nproperty float y\n"
+                                     "property float z\nend_header\n0 0 2\n")
+
+
+def garbage_object_ply(env: Env) -> None:
+    """in/res/: an output folder whose one object PLY is not a PLY."""
+    (env.inp / "res" / "objects").mkdir(parents=True)
+    (env.inp / "res" / "objects" / "object_1.ply").write_bytes(b"junk, not a mesh")
+
+
 def EV(dataset: str, *extra: str) -> Callable[[Env], list[str]]:
     """`-q evaluate linear.yaml --dataset in/DATASET --sampler dataset --out NEW EXTRA...`."""
     return lambda e: ["-q", "evaluate", e.p("linear.yaml"), "--dataset", e.p(dataset), "--sampler", "dataset",
@@ -509,6 +528,15 @@ SPARSE_CASES: list[Case] = [
          "a point filter on a dataset that is no sparse model"),
     Case("map-empty-ply", EV("seq", "--sparse-map", "@empty.ply"), 1, "holds no points", frame_sequence,
          "a PLY with no points"),
+    # found by a hostile sweep: RPly stopped at the cut and the run went on with the points before it
+    Case("map-truncated-ply", EV("seq", "--sparse-map", "@cut.ply", "--poses", "@traj.txt"), 1,
+         "truncated or malformed PLY", truncated_map, "a PLY cut short of its declared vertices"),
+    Case("colmap-empty-points3D", EV("model"), 1, "holds no 3-D points", empty_points3d,
+         "a COLMAP model whose points3D holds no point"),
+    Case("colmap-no-ground-truth", EV("model"), 1, "no ground-truth depth", colmap_model(),
+         "evaluate on a COLMAP model without depth images"),
+    Case("view-garbage-object", lambda e: ["view", e.p("res"), "--no-window"], 1, "not a readable triangle mesh",
+         garbage_object_ply, "view of a folder whose object PLY is garbage"),
     Case("map-trajectory-no-match", EV("seq", "--sparse-map", "@map.ply", "--poses", "@far.txt"), 1, "matches no frame",
          frame_sequence, "a trajectory that matches no frame"),
     Case("scale-on-plain-dataset", EV("seq", "--scale", "2"), 2, "COLMAP model", frame_sequence,
