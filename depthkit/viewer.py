@@ -29,6 +29,18 @@ def folder_intrinsics(out: Path):
     return Intrinsics.from_json(path) if path.is_file() else None
 
 
+def _read_ply(path: Path, reader: Any, part: str, what: str) -> Any:
+    """`reader(path)` (an Open3D reader) with RPly's and Open3D's own lines (fds 2 and 1) turned into one
+    DataError when the geometry has no `part` ("triangles", "points"); passed on otherwise."""
+    with native_stderr() as chatter:
+        geometry = reader(str(path))
+    if len(getattr(geometry, part)) == 0:
+        why = chatter.first_line()
+        raise DataError(f"{path}: not a readable {what} (Open3D read no {part}{': ' + why[:100] if why else ''})")
+    chatter.replay()
+    return geometry
+
+
 def folder_geometries(out: str | Path) -> list[tuple[str, Any]]:
     """[(name, Open3D geometry)] of an output folder, objects in file order (see the module docstring).
 
@@ -46,13 +58,7 @@ def folder_geometries(out: str | Path) -> list[tuple[str, Any]]:
         to_camera = first_camera_from_world(out)
         found = []
         for path in meshes:
-            with native_stderr() as chatter:  # RPly and Open3D say why on fds 2 and 1: one line of ours instead
-                mesh = o3d.io.read_triangle_mesh(str(path))
-            if len(mesh.triangles) == 0:
-                why = chatter.first_line()
-                raise DataError(f"{path}: not a readable triangle mesh (Open3D read no triangles"
-                                f"{': ' + why[:100] if why else ''})")
-            chatter.replay()
+            mesh = _read_ply(path, o3d.io.read_triangle_mesh, "triangles", "triangle mesh")
             if to_camera is not None:
                 mesh.transform(to_camera)
             mesh.compute_vertex_normals()
@@ -60,17 +66,7 @@ def folder_geometries(out: str | Path) -> list[tuple[str, Any]]:
         return found
     clouds = sorted((out / "points").glob("*.ply")) if (out / "points").is_dir() else []
     if clouds:
-        read = []
-        for p in clouds:
-            with native_stderr() as chatter:
-                cloud = o3d.io.read_point_cloud(str(p))
-            if len(cloud.points) == 0:
-                why = chatter.first_line()
-                raise DataError(f"{p}: not a readable point cloud (Open3D read no points"
-                                f"{': ' + why[:100] if why else ''})")
-            chatter.replay()
-            read.append((p.stem, cloud))
-        return read
+        return [(p.stem, _read_ply(p, o3d.io.read_point_cloud, "points", "point cloud")) for p in clouds]
     depth_path, rgb_path = out / "depth.npy", out / "rgb.png"
     k = folder_intrinsics(out)
     if not depth_path.is_file() or not rgb_path.is_file() or k is None:
