@@ -99,8 +99,13 @@ def read_list(path: Path) -> tuple[list[float], list[str], list[Path], list[str]
 
 
 def camera_name(root: Path, header: list[str]) -> str | None:
-    """'freiburg1'/'freiburg2'/'freiburg3' from the folder name or the rgb.txt header, else None."""
-    for text in [root.name, *header]:
+    """'freiburg1'/'freiburg2'/'freiburg3' from the folder name (as given, or the folder a symbolic link
+    points to) or the rgb.txt header, else None."""
+    try:
+        real = root.resolve().name
+    except (OSError, RuntimeError):
+        real = root.name
+    for text in [root.name, real, *header]:
         m = _CAMERA.search(text.lower())
         if m:
             return f"freiburg{m.group(1)}"

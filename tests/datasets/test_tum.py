@@ -59,6 +59,15 @@ def test_camera_from_header_or_override(tum_dir, nyu_dir, tmp_path):
         open_dataset(nyu_dir, intrinsics=k)
 
 
+def test_camera_from_the_folder_a_symbolic_link_points_to(tum_dir, tmp_path):
+    seq = _copy(tum_dir, tmp_path)
+    for lst in ("rgb.txt", "depth.txt"):  # no header: only the folder's own name says freiburg1
+        p = seq / lst
+        p.write_text("\n".join(ln for ln in p.read_text().splitlines() if not ln.startswith("#")) + "\n")
+    (tmp_path / "short").symlink_to(seq.name)
+    assert open_dataset(tmp_path / "short")[0].intrinsics.fx == 517.3
+
+
 def test_broken_rgb_txt_names_file_and_line(tum_dir, tmp_path):
     seq = _copy(tum_dir, tmp_path)
     lines = (seq / "rgb.txt").read_text().splitlines()
