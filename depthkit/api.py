@@ -104,8 +104,11 @@ def as_rgb(rgb: Any) -> np.ndarray:
     a = np.asarray(rgb)
     if a.ndim == 3 and a.shape[2] == 4:
         a = a[:, :, :3]
-    if np.issubdtype(a.dtype, np.floating) and a.size and float(np.nanmin(a)) >= 0.0 and float(np.nanmax(a)) <= 1.0:
-        a = np.round(a * 255.0).astype(np.uint8)
+    if np.issubdtype(a.dtype, np.floating) and a.size:
+        if not np.all(np.isfinite(a)):
+            raise DataError(f"rgb: holds {int(np.count_nonzero(~np.isfinite(a)))} NaN or infinite value(s)")
+        if float(a.min()) >= 0.0 and float(a.max()) <= 1.0:
+            a = np.round(a * 255.0).astype(np.uint8)
     return np.ascontiguousarray(a)
 
 
@@ -210,6 +213,8 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
     `meshes` and `save(dir)`. A keyword that is
     neither an argument above nor a stage name is a UsageError (before any file is read).
     """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise UsageError(f"seed: expected an integer, got {seed!r}")
     pipe = as_pipeline(pipeline, overrides)
     image = as_rgb(rgb)
     if image.ndim != 3:
@@ -233,6 +238,9 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
             lab = read_labels(labels)
         else:
             lab = np.asarray(labels)
+        from depthkit.frame import check_labels
+
+        lab = check_labels(lab, "labels", (h, w))  # named as the caller's argument, not the frame's field
     if noise is not None:
         from depthkit.noise import apply_noise, parse_noise
 

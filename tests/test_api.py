@@ -9,7 +9,7 @@ import pytest
 
 import depthkit
 from depthkit.camera import Intrinsics
-from depthkit.errors import UsageError
+from depthkit.errors import DataError, UsageError
 from depthkit.io.images import write_depth_png, write_png
 
 K = Intrinsics(40.0, 40.0, 15.5, 11.5, 32, 24)
@@ -66,4 +66,10 @@ def test_bad_arguments_name_what_was_expected() -> None:
         depthkit.complete(rgb, np.array([[1, 1, 2.0]]), np.eye(4))
     with pytest.raises(UsageError, match="expected a plugin name"):
         depthkit.complete(rgb, np.array([[1, 1, 2.0]]), K, predict=3)
+    with pytest.raises(UsageError, match="seed: expected an integer, got 'a'"):  # was int()'s ValueError
+        depthkit.complete(rgb, np.array([[1, 1, 2.0]]), K, noise="relative:0.05", seed="a")
+    with pytest.raises(DataError, match="rgb: holds 2304 NaN"):  # was numpy's All-NaN warning, then a dtype message
+        depthkit.complete(np.full((24, 32, 3), np.nan), np.array([[1, 1, 2.0]]), K)
+    with pytest.raises(DataError, match="^labels: size 3x3"):  # the argument's name, not the frame's field
+        depthkit.complete(rgb, np.array([[1, 1, 2.0]]), K, labels=np.ones((3, 3), int))
     assert "complete" in dir(depthkit)
