@@ -59,6 +59,9 @@ overwrite_option = click.option(
 )
 
 
+#: Most LiDAR beams `--beams` accepts (scanners have 16 to 128; more rows than any image has is a typo).
+MAX_BEAMS = 4096
+
 #: Input limits: command-line only (a pipeline file's `inputs` cannot set them).
 LIMIT_KEYS = ("max_depth", "max_pixels", "max_side")
 
@@ -77,9 +80,9 @@ def mesh_options(fn: Callable) -> Callable:
         click.option("--no-meshes", is_flag=True, help="Do not write PLY files."),
         click.option("--simplify", "simplify_ratio", type=click.FloatRange(0, 1, min_open=True), default=None,
                      help="Decimate exported meshes to this fraction of their faces (quadric edge collapse)."),
-        click.option("--target-faces", type=click.IntRange(min=1), default=None,
+        click.option("--target-faces", type=click.IntRange(min=1, max=2**31 - 1), default=None,
                      help="Decimate each exported mesh to N faces."),
-        click.option("--min-piece-faces", type=click.IntRange(min=0), default=0,
+        click.option("--min-piece-faces", type=click.IntRange(min=0, max=2**31 - 1), default=0,
                      help="Remove isolated mesh pieces with fewer faces than this before export."),
     ]
     for opt in reversed(opts):
@@ -145,8 +148,8 @@ def sampling_settings(sampler: str | None, beams: int | None = None, elevation: 
     from depthkit.errors import UsageError
 
     name = sampler or "random"
-    if beams is not None and beams <= 0:
-        raise UsageError(f"--beams: expected a positive number of LiDAR beams, got {beams}")
+    if beams is not None and not 0 < beams <= MAX_BEAMS:
+        raise UsageError(f"--beams: expected a number of LiDAR beams in 1..{MAX_BEAMS}, got {beams}")
     if samples is not None and samples <= 0:
         raise UsageError(f"--samples: expected a positive number of samples, got {samples}")
     for flag, value, owner in (("--beams", beams, "lidar"), ("--elevation", elevation, "lidar"),

@@ -61,8 +61,8 @@ from depthkit.regions import E_JUMP, E_LEN, RegionGraph, discontinuity_step
 #: Physical units throughout; "tuned" marks the values chosen by inspecting frames (see README).
 CRITERIA: dict[str, tuple] = {
     "scale": (100.0, "Felzenszwalb scale of the colour over-segmentation (larger = fewer regions)", 1e-6, None),
-    "sigma": (0.8, "Felzenszwalb pre-smoothing (pixels)", 0.0, None),
-    "min_size": (30, "smallest colour region (pixels)", 1, None),
+    "sigma": (0.8, "Felzenszwalb pre-smoothing (pixels)", 0.0, 100.0),
+    "min_size": (30, "smallest colour region (pixels)", 1, 10**9),
     "grazing_deg": (85.0, "a depth step no surface seen at less than this angle to its normal makes "
                     "is a discontinuity (degrees)", 45.0, 89.9),
     "coplanar_deg": (15.0, "largest angle between the normals of one surface (degrees)", 0.0, 90.0),
@@ -71,7 +71,7 @@ CRITERIA: dict[str, tuple] = {
     "surface_colour": (25.0, "largest colour difference (CIELAB ΔE) of regions of one plane that merge", 0.0, None),
     "object_chroma": (5.0, "largest difference (×100) of the intensity-normalised colours (r, g, b)/(r+g+b) of "
                       "convexly connected regions that merge: faces of one object differ by shading", 0.0, None),
-    "weak_colour": (8.0, "largest ΔE of regions whose geometry is not measured (too few samples)", 0.0, None),
+    "weak_colour": (8.0, "largest ΔE of regions whose geometry is not measured (too few samples)", 1e-3, None),
     "min_samples": (3, "depth samples a region needs for its own plane to count", 1, None),
     "min_area": (0.005, "smallest object, fraction of the image; smaller regions join a neighbour", 0.0, 1.0),
     "shape_radius": (2, "segments lose strands thinner than 2·radius+1 pixels and are made one piece each "
@@ -82,9 +82,9 @@ CRITERIA: dict[str, tuple] = {
     "vertical_deg": (20.0, "wall normals lie within this of horizontal (degrees)", 0.0, 90.0),
     "wall_texture": (2.0, "largest mean lightness gradient inside a wall region (CIELAB L per pixel): "
                      "painted walls are smooth", 0.0, None),
-    "structure_area": (0.01, "smallest floor, ceiling or wall plane, fraction of the image", 0.0, 1.0),
+    "structure_area": (0.01, "smallest floor, ceiling or wall plane, fraction of the image", 1e-4, 1.0),
     "plane_tolerance": (0.03, "a pixel lies on a structural plane within this fraction of its depth", 0.0, None),
-    "plane_margin": (0.05, "... or within this many metres", 0.0, None),
+    "plane_margin": (0.05, "... or within this many metres", 1e-3, 10.0),
     "min_camera_height": (1.0, "metres: the floor is at least this far below a hand-held camera", 0.0, None),
     "outside_fraction": (0.02, "fraction of the image that may lie below the floor / above the ceiling", 0.0, 1.0),
     "wall_outside_fraction": (0.2, "fraction of the image that may lie behind a wall, seen through its extent "

@@ -85,6 +85,10 @@ class TrainConfig:
         return Path(self.out_dir)
 
 
+#: Largest training crop side (pixels): above the largest frames of any supported dataset, below what one batch can
+#: allocate (a crop of 99999×99999 was an OpenCV out-of-memory error).
+MAX_CROP = 4096
+
 _EDGE_KEYS = ("segment", "segment_params", "edge", "edge_params")
 _CHOICES = {"loss": ("l1", "l2", "edge_l1"), "optimizer": ("sgd", "adam"), "val_metric": ("mae", "rmse", "rel"),
             "samples_dist": ("uniform", "log"), "loss_space": ("depth", "relative")}
@@ -153,8 +157,11 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
         raise UsageError(f"{where}: confidence_weight must be a number ≥ 0, got {cfg.confidence_weight!r}")
     if cfg.confidence_weight > 0 and not cfg.model.get("confidence"):
         raise UsageError(f"{where}: confidence_weight needs a model with confidence: true")
-    if not (isinstance(cfg.crop, list) and len(cfg.crop) == 2 and all(isinstance(x, int) and x >= 8 for x in cfg.crop)):
-        raise UsageError(f"{where}: crop must be [width, height] in pixels (each ≥ 8), got {cfg.crop!r}")
+    if not (isinstance(cfg.crop, list) and len(cfg.crop) == 2
+            and all(isinstance(x, int) and not isinstance(x, bool) and 8 <= x <= MAX_CROP for x in cfg.crop)):
+        raise UsageError(f"{where}: crop must be [width, height] in pixels (each 8..{MAX_CROP}), got {cfg.crop!r}")
+    if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int):
+        raise UsageError(f"{where}: seed must be an integer, got {cfg.seed!r}")
     if cfg.patch is not None and not (isinstance(cfg.patch, list) and len(cfg.patch) == 2
                                       and all(isinstance(x, int) and x >= 8 for x in cfg.patch)
                                       and cfg.patch[0] <= cfg.crop[0] and cfg.patch[1] <= cfg.crop[1]):

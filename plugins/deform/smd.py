@@ -88,7 +88,7 @@ class SemanticMeshDeformation(Plugin):
               "sample-less)", minimum=1),
         Param("snap_radius", float, 2.0, "a sample with no vertex at its pixel anchors the nearest vertex of its "
               "own object within this many pixels, at its own depth ratio; 0 = only samples on a vertex",
-              minimum=0.0),
+              minimum=0.0, maximum=1000.0),
         Param("coarse", float, 0.25, "coarse-to-fine ARAP: a component of more than 64 vertices is deformed on a "
               "sub-lattice spaced up to this fraction of the mean sample spacing sqrt(H*W/N) and its displacement "
               "carried to every vertex (bilinear; anchors met exactly); 0 = every vertex (the paper)", minimum=0.0),

@@ -34,7 +34,7 @@ class SemanticCanny(Plugin):
     requires = ("labels",)
     provides = ("edges",)
     lazy_imports = ("skimage.feature",)
-    params = (Param("sigma", float, 1.0, "Gaussian smoothing before Canny (pixels)", minimum=0.0),)
+    params = (Param("sigma", float, 1.0, "Gaussian smoothing before Canny (pixels)", minimum=0.0, maximum=100.0),)
 
     def run(self, frame: Frame) -> None:
         assert frame.labels is not None  # a required field: the pipeline checks it is there

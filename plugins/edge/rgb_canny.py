@@ -25,7 +25,8 @@ class RGBCanny(Plugin):
         Param("low", float, 0.7, "low threshold (a quantile in [0,1] when relative, else 8-bit units)", minimum=0.0),
         Param("high", float, 0.9, "high threshold (same units as low)", minimum=0.0),
         Param("relative", bool, True, "thresholds are quantiles of the gradient magnitude"),
-        Param("blur", float, 1.0, "Gaussian blur sigma before Canny (pixels, 0 = none)", minimum=0.0),
+        Param("blur", float, 1.0, "Gaussian blur sigma before Canny (pixels, 0 = none)", minimum=0.0,
+              maximum=100.0),
     )
 
     @classmethod

@@ -40,14 +40,15 @@ class GuidedPredictor(Plugin):
     lazy_imports = ("depthkit.propagation", "depthkit.robust", "depthkit.interpolation", "scipy.interpolate",
                     "scipy.ndimage")
     params = (
-        Param("spacing", float, 1.0, "kernel size σ_s in units of the mean sample spacing √(H·W/N)", minimum=0.05),
+        Param("spacing", float, 1.0, "kernel size σ_s in units of the mean sample spacing √(H·W/N)", minimum=0.05,
+              maximum=10.0),
         Param("sigma_r", float, None, "colour tolerance in mean neighbour steps (default 12 with barriers, 5 without)",
               minimum=1e-3, optional=True),
         Param("barrier", float, 1.5, "extra cost of crossing a segment boundary / edge, in units of σ_r", minimum=0.0),
         Param("use", str, "auto", "barriers: auto (labels, else edges), labels, edges, none",
               choices=("auto", "labels", "edges", "none")),
         Param("ridge", float, None, "slope damping (0 = pure planes, large = weighted mean); default: chosen per "
-              "frame by 2-fold cross-validation on the samples", minimum=0.0, optional=True),
+              "frame by 2-fold cross-validation on the samples", minimum=0.0, maximum=1e6, optional=True),
         Param("iterations", int, 2, "row+column filter passes", minimum=1, maximum=10),
         Param("exact", bool, True, "add the linear interpolation of the trusted samples' residuals"),
         Param("clamp", bool, True, "clamp to the range of the trusted samples"),

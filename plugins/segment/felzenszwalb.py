@@ -18,8 +18,9 @@ class Felzenszwalb(Plugin):
     lazy_imports = ("skimage.segmentation", "depthkit.segmentation")
     params = (
         Param("scale", float, 200.0, "larger = larger segments (scikit-image `scale`)", minimum=1e-6),
-        Param("sigma", float, 0.8, "Gaussian pre-smoothing (pixels)", minimum=0.0),
-        Param("min_size", int, 50, "segments smaller than this (pixels) are merged into a neighbour", minimum=1),
+        Param("sigma", float, 0.8, "Gaussian pre-smoothing (pixels)", minimum=0.0, maximum=100.0),
+        Param("min_size", int, 50, "segments smaller than this (pixels) are merged into a neighbour", minimum=1,
+              maximum=10**9),
     )
 
     def run(self, frame: Frame) -> None:

@@ -33,8 +33,8 @@ class GeometricSegmenter(Plugin):
     lazy_imports = ("skimage.segmentation", "depthkit.segmentation", "depthkit.propagation")
     params = (
         Param("scale", float, 200.0, "Felzenszwalb scale of the colour over-segmentation", minimum=1e-6),
-        Param("sigma", float, 0.8, "Felzenszwalb pre-smoothing (pixels)", minimum=0.0),
-        Param("min_size", int, 50, "smallest segment (pixels)", minimum=1),
+        Param("sigma", float, 0.8, "Felzenszwalb pre-smoothing (pixels)", minimum=0.0, maximum=100.0),
+        Param("min_size", int, 50, "smallest segment (pixels)", minimum=1, maximum=10**9),
         Param("jump", float, 0.03, "merge: largest mean relative depth step across a shared boundary", minimum=0.0),
         Param("angle", float, 15.0, "merge: largest angle between the two planes' normals (degrees)",
               minimum=0.0, maximum=90.0),

@@ -27,7 +27,8 @@ class LabelImage(Plugin):
     params = (
         Param("path", str, None, "label PNG (8/16-bit, 0 = unlabelled); default: the frame's gt_labels", optional=True),
         Param("components", bool, False, "split each class into connected components (one object each)"),
-        Param("min_size", int, 1, "with components: drop components smaller than this (pixels)", minimum=1),
+        Param("min_size", int, 1, "with components: drop components smaller than this (pixels)", minimum=1,
+              maximum=10**9),
         Param("names", dict, None, "class id -> name", optional=True),
         Param("names_file", str, None, "JSON file of class id -> name (or with a 'classes' mapping)", optional=True),
     )

@@ -19,7 +19,7 @@ class Slic(Plugin):
     params = (
         Param("n_segments", int, 300, "approximate number of superpixels", minimum=1),
         Param("compactness", float, 10.0, "colour vs space trade-off (larger = squarer)", minimum=1e-6),
-        Param("sigma", float, 1.0, "Gaussian pre-smoothing (pixels)", minimum=0.0),
+        Param("sigma", float, 1.0, "Gaussian pre-smoothing (pixels)", minimum=0.0, maximum=100.0),
     )
 
     def run(self, frame: Frame) -> None:

@@ -33,7 +33,8 @@ def test_run_draws_lidar_samples_from_gt(tmp_path, plane_frame, linear_pipeline)
 
 
 @pytest.mark.parametrize("extra, code, needles", [
-    (["--sampler", "lidar", "--beams", "0"], 2, ["--beams", "positive number of LiDAR beams, got 0"]),
+    (["--sampler", "lidar", "--beams", "0"], 2, ["--beams", "LiDAR beams in 1..4096, got 0"]),
+    (["--sampler", "lidar", "--beams", "99999999"], 2, ["--beams", "LiDAR beams in 1..4096, got 99999999"]),
     (["--depth-png-scale", "0"], 2, ["--depth-png-scale", "positive number"]),
     (["--beams", "8"], 2, ["--beams: only applies to --sampler lidar"]),
     (["--sampler", "keypoints"], 2, ["--sparse", "and --sampler keypoints both set the sparse input"]),

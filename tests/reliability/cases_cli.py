@@ -205,6 +205,12 @@ CLI_CASES: list[Case] = [
     Case("rgb-symlink-loop", R(rgb="@loop.png"), 1, "symbolic link loop", symlink_loop, "RGB path a symlink loop"),
     Case("train-lr-nan", lambda e: ["train", e.p("tnan.yaml"), "--out", str(e.root / "runs" / "n")], 2, "lr must be a finite",
          config("tnan.yaml", "lr: .nan\n"), "train: lr .nan", cwd=""),
+    # found by a sweep of the training keys: int()'s ValueError, and OpenCV's out-of-memory error
+    Case("train-seed-word", lambda e: ["train", e.p("t.yaml"), "--set", "seed=abc", "--out", str(e.root / "runs" / "s")], 2,
+         "seed must be an integer", None, "train --set seed=abc", cwd=""),
+    Case("train-crop-huge", lambda e: ["train", e.p("t.yaml"), "--set", "crop=[99999,99999]", "--out",
+                                       str(e.root / "runs" / "c")], 2, "each 8..4096", None, "train: crop 99999×99999",
+         cwd=""),
     Case("k-o3d-no-width", R(intrinsics="@bad.json"), 1, "missing field(s) width",
          text("bad.json", json.dumps({"height": H, "intrinsic_matrix": [40, 0, 0, 0, 40, 0, 23.5, 17.5, 1]})), "Open3D intrinsics without width"),
     Case("json-no-depth", R(sparse="@bad.json"), 1, "has no depth", text("bad.json", '[{"u": 209, "v": 0}]'), "JSON point without depth"),
