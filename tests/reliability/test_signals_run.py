@@ -3,8 +3,8 @@ and `--out` either exactly as before or the complete new run (a signal after the
 
 Timing: calibration (two runs side by side, as the trials run; the shorter) measures how long
 `run` takes once its signal handlers are in (the moment is read from /proc/PID/status, so
-interpreter start-up, which no Python program can guard, is not mistaken for depthkit). The 20 moments per signal are stratified over that span
-(one random moment in each twentieth, seeded), so start-up, loading, the lazy `import open3d`,
+interpreter start-up, which no Python program can guard, is not mistaken for depthkit). The 12 moments per signal are stratified over that span
+(one random moment in each twelfth, seeded; 20 until the suite neared 10 minutes on 2 cores), so start-up, loading, the lazy `import open3d`,
 every stage, the PLY writes and the swap are all hit; SIGINT and SIGTERM trials of one stratum
 run side by side. The machine is shared and its load changes by the minute: a trial whose run
 ended before its moment came (quicker than the calibration) is run again with the moment at the
@@ -27,7 +27,7 @@ import pytest
 from cases import Env, child_env, run_args, tree_hash, write_frame
 from depthkit.io.manifest import changed_files, read_manifest
 
-TRIALS = 20
+TRIALS = 12
 pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("sigint_default"),
               pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux /proc to see the handlers")]
 

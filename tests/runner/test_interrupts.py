@@ -79,7 +79,7 @@ def test_signals_at_random_moments_leave_the_previous_folder_as_it_was(tmp_path,
     window = max(0.5, seconds * 0.8)  # past the run's end too: some trials finish first
     clean = tree(ref, ("timings.json",))
     trials = []
-    for seed in range(20):
+    for seed in range(12):  # 20 until the suite neared 10 minutes on 2 cores
         out = tmp_path / f"out{seed}"
         subprocess.run(["cp", "-a", str(ref), str(out)], check=True)
         trials.append((seed, sig, pipe, nyu_dir, tmp_path, tree(out), clean, window))
