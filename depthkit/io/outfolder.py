@@ -54,6 +54,21 @@ def _real(path: str | os.PathLike) -> str:
     return os.path.realpath(os.path.abspath(os.fspath(path)))
 
 
+def _broken_manifest(folder: str) -> Path | None:
+    """The first manifest.json in `folder` or one level below that exists but does not parse as depthkit's."""
+    from depthkit.io.manifest import MANIFEST, read_manifest
+
+    root = Path(folder)
+    try:
+        subdirs = sorted(p for p in root.iterdir() if p.is_dir() and not p.is_symlink())
+    except OSError:
+        return None
+    for d in (root, *subdirs):
+        if (d / MANIFEST).is_file() and read_manifest(d) is None:
+            return d / MANIFEST
+    return None
+
+
 def _inside(child: str, parent: str) -> bool:
     """child == parent or child lies below parent (both real, absolute)."""
     return child == parent or child.startswith(parent.rstrip(os.sep) + os.sep)
@@ -128,8 +143,11 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
             if unknown:
                 more = f" and {len(unknown) - 1} more" if len(unknown) > 1 else ""
                 flag = "--overwrite" if option.startswith("--") else "overwrite=True"
+                broken = _broken_manifest(text)
+                why = (f"; {_show(broken)} is not a valid depthkit manifest, so they cannot be told from yours"
+                       if broken is not None else "")
                 raise UsageError(f"{option} {shown}: folder holds files depthkit did not write "
-                                 f"({_show(unknown[0])}{more}); "
+                                 f"({_show(unknown[0])}{more}){why}; "
                                  f"pass {flag} to replace it, or choose another folder")
         for dirpath, dirnames, _files in os.walk(text):
             dirnames[:] = [d for d in dirnames if not os.path.islink(os.path.join(dirpath, d))]
