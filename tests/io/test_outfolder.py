@@ -88,7 +88,7 @@ def test_refuses_a_folder_depthkit_did_not_write(tmp_path) -> None:
 def test_a_broken_manifest_is_named_as_the_reason(tmp_path) -> None:
     out = write_run(tmp_path / "out", {"depth.png": "d"})
     (out / MANIFEST).write_text("{cut sho")
-    with pytest.raises(UsageError, match=r"depth.png\); .*manifest.json is not a valid depthkit manifest"):
+    with pytest.raises(UsageError, match=r"depth.png and 1 more\); .*manifest.json is not a valid depthkit manifest"):
         prepare_output(out)
     assert (out / "depth.png").read_text() == "d"
 
