@@ -20,6 +20,19 @@ def check_save_target(save: str) -> None:
     target = Path(save)
     if target.is_dir():
         raise UsageError(f"--save {save}: is a folder; give the PNG file to write")
+    if target.suffix.lower() != ".png":
+        raise UsageError(f"--save {save}: expected a file name ending in .png (the preview is a PNG)")
+    if os.path.lexists(target) and not (target.is_file() or target.is_symlink()):
+        # the preview is written beside it and renamed over it: a device or a FIFO would be replaced by a file
+        raise UsageError(f"--save {save}: exists and is not a regular file (a device, FIFO or socket); "
+                         f"give a PNG file to write")
+    if target.is_file() and target.name != "preview.png":
+        from depthkit.io.manifest import read_manifest
+
+        manifest = read_manifest(target.parent)
+        if manifest is not None and target.name in manifest["files"]:
+            raise UsageError(f"--save {save}: is an output of the depthkit run in {target.parent}; writing the "
+                             f"preview over it would break that run; give another file")
     folder = target.parent if str(target.parent) else Path(".")
     while not folder.exists() and folder != folder.parent:
         folder = folder.parent
@@ -75,7 +88,8 @@ def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool
                        "(--save PATH draws another)", err=True)
         return
     write_preview(out, target, width, height)
-    if save is None:  # the folder stays "written by depthkit": its manifest lists the new file
+    if save is None or target.resolve() == (Path(out) / "preview.png").resolve():
+        # the folder stays "written by depthkit": its manifest lists the new file
         from depthkit.io.manifest import add_files
 
         add_files(out, ["preview.png"])

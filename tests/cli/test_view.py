@@ -56,3 +56,25 @@ def test_view_bad_folder_is_one_line(tmp_path) -> None:
     assert not (tmp_path / "fused" / "preview.png").exists()
     result = CliRunner().invoke(main, ["view", str(tmp_path / "empty"), "--size", "big"])
     assert result.exit_code == 2 and "--size" in result.stderr
+
+
+def test_save_never_replaces_a_run_output_a_device_or_a_fifo(tmp_path, plane_frame) -> None:
+    """--save writes beside the target and renames over it: a run's own output, a device node (as root,
+    /dev/full became a PNG file) or a FIFO would be replaced. Each is one line and nothing changes."""
+    import os
+
+    out = tmp_path / "out"
+    (tmp_path / "lin.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    args = ["-q", "run", str(tmp_path / "lin.yaml"), "--rgb", str(plane_frame["rgb"]), "--sparse",
+            str(plane_frame["sparse"]), "--intrinsics", str(plane_frame["intrinsics"]), "--out", str(out)]
+    assert CliRunner().invoke(main, args).exit_code == 0
+    os.mkfifo(tmp_path / "pipe.png")
+    for target, needle in ((out / "depth.png", "is an output of the depthkit run"),
+                           (out / "depth.npy", "ending in .png"), (tmp_path / "p.jpg", "ending in .png"),
+                           (tmp_path / "pipe.png", "not a regular file")):
+        before = target.read_bytes() if target.is_file() else None
+        result = CliRunner().invoke(main, ["-q", "view", str(out), "--no-window", "--save", str(target)])
+        assert result.exit_code == 2 and needle in result.stderr and result.stderr.count("\n") == 1, result.stderr
+        assert (target.read_bytes() if target.is_file() else None) == before
+    assert CliRunner().invoke(main, ["-q", "view", str(out), "--no-window", "--save", str(out / "preview.png")]).exit_code == 0
+    assert changed_files(out) == []  # saved over its own preview.png: still listed in the manifest
