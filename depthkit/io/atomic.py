@@ -15,9 +15,13 @@ from depthkit.errors import DataError
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path with the same suffix as `path`; on success it replaces `path`.
 
-    On an exception the temporary file is removed and `path` is left untouched.
+    On an exception the temporary file is removed and `path` is left untouched. An existing `path` that is not
+    a regular file (or a link) is a DataError before anything is written.
     """
     path = Path(path)
+    if os.path.lexists(path) and not (path.is_symlink() or path.is_file()):
+        # the rename below would replace a device node, a FIFO or a socket with a plain file
+        raise DataError(f"{path}: exists and is not a regular file (a device, FIFO, socket or folder); not replaced")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)

@@ -111,3 +111,19 @@ def test_output_folder_alone_rebuilds_the_meshes(samples_dir, tmp_path):
     assert checked >= 0.999 * k.width * k.height  # (nearly) every pixel is one object's vertex
     colors = np.asarray(cloud.colors).reshape(k.height, k.width, 3)
     assert np.allclose(colors * 255, cv2.imread(str(out / "rgb.png"))[:, :, ::-1], atol=0.5)
+
+
+def test_an_atomic_write_never_replaces_a_fifo_or_a_folder(tmp_path) -> None:
+    """The temporary file is renamed over the target: a FIFO (or, as root, a device node) would become a file."""
+    import os
+
+    from depthkit.errors import DataError
+    from depthkit.io.atomic import atomic_path
+
+    os.mkfifo(tmp_path / "pipe.png")
+    (tmp_path / "dir.png").mkdir()
+    for target in (tmp_path / "pipe.png", tmp_path / "dir.png"):
+        with pytest.raises(DataError, match="exists and is not a regular file"), atomic_path(target) as tmp:
+            tmp.write_bytes(b"x")
+    assert not (tmp_path / "pipe.png").is_file() and (tmp_path / "dir.png").is_dir()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dir.png", "pipe.png"]  # no temporary left behind
