@@ -16,14 +16,14 @@ def check_save_target(save: str) -> None:
     import os
 
     from depthkit.errors import UsageError
+    from depthkit.io.atomic import replaceable
 
     target = Path(save)
     if target.is_dir():
         raise UsageError(f"--save {save}: is a folder; give the PNG file to write")
     if target.suffix.lower() != ".png":
         raise UsageError(f"--save {save}: expected a file name ending in .png (the preview is a PNG)")
-    if os.path.lexists(target) and not (target.is_file() or target.is_symlink()):
-        # the preview is written beside it and renamed over it: a device or a FIFO would be replaced by a file
+    if not replaceable(target):  # checked before drawing; the write itself checks again
         raise UsageError(f"--save {save}: exists and is not a regular file (a device, FIFO or socket); "
                          f"give a PNG file to write")
     if target.is_file() and target.name != "preview.png":

@@ -21,7 +21,7 @@ import numpy as np
 
 from depthkit.camera import Intrinsics
 from depthkit.errors import DataError, UsageError
-from depthkit.frame import Frame
+from depthkit.frame import Frame, check_labels
 
 
 @dataclass
@@ -238,8 +238,6 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
             lab = read_labels(labels)
         else:
             lab = np.asarray(labels)
-        from depthkit.frame import check_labels
-
         lab = check_labels(lab, "labels", (h, w))  # named as the caller's argument, not the frame's field
     if noise is not None:
         from depthkit.noise import apply_noise, parse_noise

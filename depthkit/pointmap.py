@@ -124,9 +124,10 @@ def read_point_map(path: str | Path) -> np.ndarray:
             head = fh.read(4096)
     except OSError as err:
         raise DataError(f"{p}: cannot read the point map ({err.__class__.__name__})") from None
-    if p.suffix.lower() == ".ply" and head[:3] != b"ply":
+    is_ply = p.suffix.lower() == ".ply"
+    if is_ply and head[:3] != b"ply":
         raise DataError(f"{p}: not a PLY file (it does not start with 'ply')")
-    m = re.search(rb"element\s+vertex\s+(\d+)", head) if p.suffix.lower() == ".ply" else None
+    m = re.search(rb"element\s+vertex\s+(\d+)", head) if is_ply else None
     declared = None if m is None else int(m.group(1))
     if declared == 0:
         raise DataError(f"{p}: the point map holds no points (its PLY header declares 0 vertices)")
@@ -134,14 +135,13 @@ def read_point_map(path: str | Path) -> np.ndarray:
         cloud = o3d.io.read_point_cloud(str(p))
     xyz = np.asarray(cloud.points, dtype=np.float64)
     # RPly stops at the first value it cannot parse (a truncated file, a word, 'inf') and says so on stderr
-    problem = "RPly" in chatter.text or (declared is not None and len(xyz) != declared)
-    if problem and declared is not None:
+    if declared is not None and ("RPly" in chatter.text or len(xyz) != declared):
         raise DataError(f"{p}: truncated or malformed PLY: its header declares {declared} vertices, "
                         f"{chatter.first_line() or f'{len(xyz)} could be read'}")
     if len(xyz) == 0:
         raise DataError(f"{p}: the point map holds no points (expected a PLY point cloud with vertices)")
-    chatter.replay()
     finite = np.all(np.isfinite(xyz), axis=1)
     if not np.all(finite):
         raise DataError(f"{p}: {int((~finite).sum())} point(s) with NaN or infinite coordinates")
+    chatter.replay()  # only on success: an error is our one line, without Open3D's
     return xyz

@@ -281,19 +281,19 @@ def check_sampler_input(dataset: Dataset, sampling: dict[str, Any]) -> None:
 def check_ground_truth(dataset: Dataset) -> None:
     """A DataError before any work when no frame of `dataset` has ground-truth depth (`evaluate` scores against it).
 
-    The first frame that loads stands for the dataset; only when it has none are the others looked at.
+    Frames are loaded in order until one has some; usually that is the first (frames that fail to
+    load are the runner's to record; when none loads, the first one's error).
     """
-    def scored(sample: Sample) -> bool:
-        return sample.gt is not None and bool(np.any(sample.gt > 0))
-
-    if not len(dataset) or scored(first_sample(dataset)):
+    if not len(dataset):
         return
     for i in range(len(dataset)):
         try:
-            if scored(dataset[i]):
-                return
+            gt = dataset[i].gt
         except DataError:
             continue
+        if gt is not None and np.any(gt > 0):
+            return
+    first_sample(dataset)  # raises the first load error when no frame loads at all
     raise DataError(f"evaluate: {dataset.root} has no ground-truth depth to score against (a COLMAP model: a depth/ "
                     f"folder beside images/, or --gt DIR); `depthkit batch` completes it without scoring")
 

@@ -11,6 +11,13 @@ from typing import Any
 from depthkit.errors import DataError
 
 
+def replaceable(path: str | Path) -> bool:
+    """True when `path` is absent, a regular file or a link: what `atomic_path` may rename a new file over (a
+    device node, a FIFO, a socket or a folder would be replaced by a plain file)."""
+    path = Path(path)
+    return not os.path.lexists(path) or path.is_symlink() or path.is_file()
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path with the same suffix as `path`; on success it replaces `path`.
@@ -19,8 +26,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     a regular file (or a link) is a DataError before anything is written.
     """
     path = Path(path)
-    if os.path.lexists(path) and not (path.is_symlink() or path.is_file()):
-        # the rename below would replace a device node, a FIFO or a socket with a plain file
+    if not replaceable(path):
         raise DataError(f"{path}: exists and is not a regular file (a device, FIFO, socket or folder); not replaced")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
