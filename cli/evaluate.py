@@ -81,13 +81,13 @@ def says_what_stays(fn: Callable) -> Callable:
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        from depthkit.errors import DepthkitError
+        from depthkit.errors import DepthkitError, NoSpaceError
 
         try:
             return fn(*args, **kwargs)
         except DepthkitError as err:
             note = getattr(err, "note", "")
-            if note and "stopped" in str(err):
+            if note and ("stopped" in str(err) or isinstance(err, NoSpaceError)):
                 raise CommandError(f"{err}; {note}", err.exit_code) from None
             raise
 

@@ -36,11 +36,25 @@ INSTALL_HINT = "pip install 'depthkit[colmap]'"
 
 
 def require_pycolmap(what: str = "reading a COLMAP model") -> Any:
-    """The pycolmap module, or a one-line UsageError (exit 2) naming the extra that installs it."""
+    """The pycolmap module, or a one-line UsageError (exit 2) naming the extra that installs it.
+
+    Importing pycolmap installs glog's failure handlers for SIGTERM and SIGINT (among others), which print a
+    native stack trace and kill the process; depthkit's own handlers (`depthkit.signals`) or the defaults are
+    put back, so Ctrl-C and SIGTERM still end in one line and exit 130/143.
+    """
+    import signal
+    import threading
+
+    main = threading.current_thread() is threading.main_thread()
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
     try:
         import pycolmap
     except ImportError:
         raise UsageError(f"{what} needs pycolmap, which is not installed: {INSTALL_HINT}") from None
+    finally:
+        for sig, handler in before.items():
+            if handler is not None:
+                signal.signal(sig, handler)
     return pycolmap
 
 

@@ -23,3 +23,9 @@ class DataError(DepthkitError):
     """An input file or array is missing, unreadable or invalid (exit code 1)."""
 
     exit_code = 1
+
+
+class NoSpaceError(DataError):
+    """Writing an output failed because its file system is full (exit code 1): later writes would fail too."""
+
+    exit_code = 1

@@ -24,8 +24,10 @@ Phases, each reported on stderr with its seconds:
 Quality: extraction uses DSP-SIFT (`domain_size_pooling`) and matching a guided second pass, COLMAP's own
 quality options. On the 34 TUM fr1/rpy frames (every 3rd) they registered 34/34 images with 584 observations
 per image in 117 s, against 31/34, 220 per image and 39 s with plain SIFT (one run each: the model is not
-bit-reproducible, see `_match`). A given camera stays fixed in bundle adjustment, distortion included (COLMAP's
-check that distortion parameters stay under `max_extra_param` is for estimated ones and is widened for it).
+bit-reproducible, see `depthkit.colmap_process._match`). A given camera stays fixed in bundle adjustment,
+distortion included (COLMAP's check that distortion parameters stay under `max_extra_param` is for estimated
+ones and is widened for it). Each pycolmap phase runs in a child process (`depthkit.colmap_process`): COLMAP
+ends its process when one of its checks fails, and there that is one line, not a native stack trace.
 
 `OUT` is then what COLMAP writes (`images/`, `sparse/0/`, `database.db`): its GUI opens it
 (File > Import model: `sparse/0`, image path `images`), and `depthkit --dataset OUT` reads it
@@ -36,7 +38,8 @@ Resuming: the state file records the last finished phase. A run cut short (Ctrl-
 crash) leaves `OUT` marked half-written; `resume=True` continues after the last finished phase
 (with the same input list and options), otherwise it is refused in one line. A finished model is
 replaced only with `overwrite=True`; a non-empty folder depthkit did not write is never touched.
-A run that fails on its data (mapping registers nothing) removes what it wrote.
+A run that fails on its data (mapping registers nothing, or no point) removes what it wrote, and so does
+one whose disk fills up; a disk that cannot hold the database (`space_needed`) is refused before any write.
 """
 from __future__ import annotations
 
@@ -44,9 +47,7 @@ import json
 import logging
 import os
 import shutil
-import threading
 import time
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -72,6 +73,14 @@ PHASES = ("prepare", "extract", "match", "map", "done")
 STATE_FILE = "depthkit-sfm.json"
 #: Images per `extract_features` call (the progress step).
 EXTRACT_CHUNK = 8
+#: Bytes `database.db` and the model may take, set from COLMAP's limits rather than measured use, so a
+#: disk that cannot hold them is refused before COLMAP fills it (it aborts the process, glog's CHECK, on
+#: a failed database write): up to 8192 SIFT features of 152 bytes (descriptor + keypoint) per image at
+#: 1 megapixel or more, fewer pro rata below; matches and two-view geometry per image pair; and a margin.
+#: (34 TUM frames of 640×480, exhaustive: 8.4 MB database + 1.5 MB model, against 32 MB asked here.)
+FEATURE_BYTES = 8192 * 152
+PAIR_BYTES = 16 << 10
+SPACE_MARGIN = 8 << 20
 
 
 @dataclass(frozen=True)
@@ -314,29 +323,30 @@ def check_out(out: Path, source: SfmSource, config: dict[str, Any], resume: bool
 
 
 # -- running pycolmap -------------------------------------------------------------------------------------
-def _call(pycolmap: Any, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
-    """`fn(*args, cancellation_token=…, **kwargs)` in a thread, so Ctrl-C/SIGTERM cancel it and still unwind here."""
-    token = pycolmap.CancellationToken()
-    box: dict[str, Any] = {}
+def space_needed(n_images: int, pixels: int, matcher: str) -> int:
+    """Bytes `run_sfm` asks to find free for `n_images` of `pixels` each (see `FEATURE_BYTES`)."""
+    per_image = int(FEATURE_BYTES * min(1.0, pixels / 1e6)) + (64 << 10)
+    pairs = n_images * (n_images - 1) // 2 if matcher == "exhaustive" else n_images * 14  # overlap 10 + 2^k
+    return n_images * per_image + pairs * PAIR_BYTES + SPACE_MARGIN
 
-    def target() -> None:
-        try:
-            box["value"] = fn(*args, cancellation_token=token, **kwargs)
-        except BaseException as err:  # noqa: BLE001 - handed to the main thread
-            box["error"] = err
 
-    thread = threading.Thread(target=target, name="depthkit-sfm", daemon=True)
-    thread.start()
-    try:
-        while thread.is_alive():
-            thread.join(0.2)
-    except BaseException:
-        token.cancel()
-        thread.join()
-        raise
-    if "error" in box:
-        raise box["error"]
-    return box.get("value")
+def check_space(out: Path, source: SfmSource, matcher: str) -> None:
+    """A one-line DataError when the file system of `out` holds less than `space_needed` (before any write)."""
+    import cv2
+
+    from depthkit.io.outfolder import free_bytes
+
+    where = out
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    free = free_bytes(where)
+    first = cv2.imread(source.images[0].path, cv2.IMREAD_UNCHANGED) if source.images else None
+    pixels = int(first.shape[0] * first.shape[1]) if first is not None and first.ndim >= 2 else 1 << 20
+    need = space_needed(len(source.images), pixels, matcher)
+    if free is not None and free < need:
+        raise DataError(f"--out {out}: about {need / 2**20:.0f} MiB may be needed for the features and matches of "
+                        f"{len(source.images)} images, {free / 2**20:.1f} MiB are free there; free some space or "
+                        f"choose another --out")
 
 
 def _say(progress: bool, text: str) -> None:
@@ -359,80 +369,42 @@ def _prepare(out: Path, source: SfmSource) -> None:
                 os.symlink(im.depth, d)
 
 
-def _extract(pycolmap: Any, out: Path, source: SfmSource, camera: CameraSpec | None, threads: int,
-             progress: bool) -> None:
-    reader = pycolmap.ImageReaderOptions()
-    if camera is not None:
-        reader.camera_model = camera.model
-        if camera.params:
-            reader.camera_params = camera.reader_params()
-    options = pycolmap.FeatureExtractionOptions()
-    options.num_threads = threads
-    options.sift.domain_size_pooling = True  # DSP-SIFT, COLMAP's quality option (see QUALITY in the module docstring)
-    mode = pycolmap.CameraMode.SINGLE if (source.sequence or camera is not None) else pycolmap.CameraMode.AUTO
-    names = [im.name for im in source.images]
-    t0 = time.perf_counter()
-    step = EXTRACT_CHUNK if mode == pycolmap.CameraMode.SINGLE else len(names)  # AUTO: one call, one camera per size
-    for i in range(0, len(names), step):
-        chunk = names[i:i + step]
-        _call(pycolmap, pycolmap.extract_features, str(out / "database.db"), str(out / "images"), image_names=chunk,
-              camera_mode=mode, reader_options=reader, extraction_options=options, device=pycolmap.Device.cpu)
-        if i == 0 and mode == pycolmap.CameraMode.SINGLE:
-            reader.existing_camera_id = 1  # later chunks share the first chunk's camera
-        done = min(i + step, len(names))
-        _say(progress, f"extract {done}/{len(names)} images ({time.perf_counter() - t0:.1f} s)")
+def _extract(out: Path, source: SfmSource, camera: CameraSpec | None, threads: int, progress: bool,
+             colmap_log: bool) -> None:
+    from depthkit.colmap_process import run_phase
+
+    job = {"database": str(out / "database.db"), "images": str(out / "images"), "threads": threads,
+           "names": [im.name for im in source.images], "chunk": EXTRACT_CHUNK,
+           "single_camera": bool(source.sequence or camera is not None),
+           "camera_model": camera.model if camera is not None else None,
+           "camera_params": camera.reader_params() if camera is not None and camera.params else None}
+    run_phase("extract", job, lambda text: _say(progress, text), colmap_log)
 
 
-def _match(pycolmap: Any, out: Path, matcher: str, threads: int) -> None:
-    options = pycolmap.FeatureMatchingOptions()
-    options.num_threads = threads
-    options.guided_matching = True  # a second, epipolar-guided pass (COLMAP's quality option)
-    verification = pycolmap.TwoViewGeometryOptions()
-    # seeded, yet pycolmap 4.2.1's verification still differs by about 1 inlier in 35,000 between runs, and on a
-    # rotation-heavy sequence that changes the model (TUM rpy, 34 images: 28 to 34 registered over 8 runs)
-    verification.ransac.random_seed = 0
-    db = str(out / "database.db")
-    if matcher == "sequential":
-        pairing = pycolmap.SequentialPairingOptions()
-        pairing.overlap = 10
-        pairing.quadratic_overlap = True
-        pairing.loop_detection = False  # needs a vocabulary tree file
-        _call(pycolmap, pycolmap.match_sequential, db, matching_options=options, pairing_options=pairing,
-              verification_options=verification, device=pycolmap.Device.cpu)
-    else:
-        _call(pycolmap, pycolmap.match_exhaustive, db, matching_options=options, verification_options=verification,
-              device=pycolmap.Device.cpu)
+def _match(out: Path, matcher: str, threads: int, progress: bool, colmap_log: bool) -> None:
+    from depthkit.colmap_process import run_phase
+
+    job = {"database": str(out / "database.db"), "matcher": matcher, "threads": threads}
+    run_phase("match", job, lambda text: _say(progress, text), colmap_log)
 
 
-def _map(pycolmap: Any, out: Path, n_images: int, camera: CameraSpec | None, threads: int, progress: bool):
-    options = pycolmap.IncrementalPipelineOptions()
-    options.random_seed = 0
-    options.mapper.random_seed = 0
-    options.num_threads = threads
-    options.min_model_size = max(2, min(10, n_images // 2))
-    if camera is not None and camera.params:  # known intrinsics stay as given
-        options.ba_refine_focal_length = False
-        options.ba_refine_principal_point = False
-        options.ba_refine_extra_params = False
-        # COLMAP rejects a camera whose distortion parameters exceed max_extra_param (1.0) as diverged; a given
-        # calibration is not estimated, so it must not be judged so (TUM fr1's k3 is 1.16)
-        bound = max([1.0] + [abs(p) * 2 for p in camera.params[4:]])
-        options.max_extra_param = options.mapper.max_extra_param = options.triangulation.max_extra_param = bound
+def _map(pycolmap: Any, out: Path, n_images: int, camera: CameraSpec | None, threads: int, progress: bool,
+         colmap_log: bool) -> dict[int, Any]:
+    """The models mapping found, by COLMAP's index (read back from the child's output folder)."""
+    from depthkit.colmap_process import run_phase
+
     work = out / ".depthkit-sfm-models"
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir()
-    count = [2]
-    t0 = time.perf_counter()
-
-    def next_image() -> None:
-        count[0] += 1
-        if count[0] % 5 == 0:
-            _say(progress, f"map: {count[0]} images registered ({time.perf_counter() - t0:.1f} s)")
-
-    models = _call(pycolmap, pycolmap.incremental_mapping, str(out / "database.db"), str(out / "images"), str(work),
-                   options, next_image_callback=next_image)
+    job: dict[str, Any] = {"database": str(out / "database.db"), "images": str(out / "images"), "models": str(work),
+                           "threads": threads, "n_images": n_images, "fixed_camera": False}
+    if camera is not None and camera.params:
+        job.update(fixed_camera=True, max_extra_param=max([1.0] + [abs(p) * 2 for p in camera.params[4:]]))
+    run_phase("map", job, lambda text: _say(progress, text), colmap_log)
+    models = {int(d.name): pycolmap.Reconstruction(str(d)) for d in sorted(work.iterdir())
+              if d.is_dir() and d.name.isdigit()}
     shutil.rmtree(work, ignore_errors=True)
-    return models or {}
+    return models
 
 
 def run_sfm(source: SfmSource, out: str | Path, matcher: str | None = None, camera: str | None = None,
@@ -440,6 +412,7 @@ def run_sfm(source: SfmSource, out: str | Path, matcher: str | None = None, came
             colmap_log: bool = False) -> SfmReport:
     """Run the four phases into `out` (see the module docstring); returns the report."""
     from depthkit.colmap_model import require_pycolmap
+    from depthkit.colmap_process import ColmapStopped
     from depthkit.signals import handle_signals
 
     pycolmap = require_pycolmap("depthkit sfm")
@@ -464,6 +437,9 @@ def run_sfm(source: SfmSource, out: str | Path, matcher: str | None = None, came
     state = read_state(out) or {}
     seconds: dict[str, float] = dict(state.get("seconds", {}))
     n = len(source.images)
+    if start in ("prepare", "extract", "match"):
+        check_space(out, source, how)
+    phase = start
     with handle_signals():
         try:
             out.mkdir(parents=True, exist_ok=True)
@@ -475,24 +451,40 @@ def run_sfm(source: SfmSource, out: str | Path, matcher: str | None = None, came
                     _prepare(out, source)
                 elif phase == "extract":
                     _say(progress, f"extract: SIFT features of {n} images (camera {cam_text or 'estimated'})")
-                    _extract(pycolmap, out, source, cam, threads, progress)
+                    _extract(out, source, cam, threads, progress, colmap_log)
                 elif phase == "match":
                     _say(progress, f"match: {how}")
-                    _match(pycolmap, out, how, threads)
+                    _match(out, how, threads, progress, colmap_log)
                 else:
                     _say(progress, "map: incremental mapping")
-                    models = _map(pycolmap, out, n, cam, threads, progress)
+                    models = _map(pycolmap, out, n, cam, threads, progress, colmap_log)
                     report = _finish(out, models, source, how, cam_text, seconds)
                 seconds[phase] = round(time.perf_counter() - t0, 3)
                 if phase != "map":
                     _say(progress, f"{phase} done ({seconds[phase]:.1f} s)")
                 _write_state(out, {"phase": phase, "config": config, "seconds": seconds,
                                    "depth_scale": source.depth_scale, "images": config["images"]})
-        except DataError:
+        except (DataError, OSError, RuntimeError, ColmapStopped) as err:
+            from depthkit.io.outfolder import out_of_space
+
+            full = out_of_space(err if isinstance(err, (DataError, OSError)) else DataError(str(err)), out)
+            if full is None and isinstance(err, ColmapStopped):
+                raise ColmapStopped(f"{err}; {out} stays half-written: --resume runs the phase again") from None
+            if full is None and not isinstance(err, DataError):
+                raise  # a bug: the folder stays marked half-written for --resume
             if fresh:
                 shutil.rmtree(out, ignore_errors=True)
             else:
                 _clear(out)
+            if full is not None:
+                what = f"COLMAP: {err.reason}" if isinstance(err, ColmapStopped) else full
+                raise DataError(f"--out {out}: no space left on the device in phase {phase}" +
+                                (f" ({what})" if what else "") + "; nothing was kept there") from None
+            raise
+        except KeyboardInterrupt as err:  # Ctrl-C / SIGTERM (depthkit.signals.Interrupted): say what stays
+            last = (read_state(out) or {}).get("phase")
+            err.note = (f"{out} stays half-written (last finished phase: "  # type: ignore[attr-defined]
+                        f"{'none' if last in (None, 'started') else last}); rerun with --resume to continue it")
             raise
     report.seconds = seconds
     _write_state(out, {"phase": "done", "config": config, "seconds": seconds, "depth_scale": source.depth_scale,
@@ -511,6 +503,10 @@ def _finish(out: Path, models: dict[int, Any], source: SfmSource, matcher: str, 
                         f"with enough matches and parallax); {hint}")
     sizes = sorted(((int(r.num_reg_images()), int(r.num_points3D()), k) for k, r in models.items()), reverse=True)
     best = models[sizes[0][2]]
+    if not sizes[0][1]:  # registered images but no point survived the triangulation-angle filter
+        raise DataError(f"sfm: mapping registered {sizes[0][0]} of {len(source.images)} images but kept no 3-D point "
+                        f"(phase map: too little parallax between the images); try images further apart "
+                        f"(a larger --every) or more of them")
     target = out / "sparse" / "0"
     shutil.rmtree(out / "sparse", ignore_errors=True)
     target.mkdir(parents=True)

@@ -122,6 +122,45 @@ def test_evaluate_and_fuse_from_the_model(model, tmp_path):
     assert (tmp_path / "fused" / "trajectory.txt").is_file() and (tmp_path / "fused" / "scene.ply").is_file()
 
 
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_a_signal_mid_phase_stops_colmap_and_says_what_stays(small_frames, tmp_path, sig):
+    """Importing pycolmap installs glog's handlers (a stack trace, death by the signal): depthkit's own are put
+    back, so the line, the exit code and the half-written folder are as for any other command."""
+    import signal
+    import time
+
+    out = tmp_path / "m"
+    proc = subprocess.Popen([sys.executable, "-m", "depthkit.cli.main", "sfm", str(small_frames), "--out", str(out)],
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    seen = []
+    for line in proc.stderr:  # wait for the extraction child
+        seen.append(line)
+        if line.startswith("sfm: extract:"):
+            break
+    children: list[str] = []
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and not any("multiprocessing.spawn" in c for c in children):
+        kids = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+        children = [Path(f"/proc/{k}/cmdline").read_bytes().decode(errors="replace") for k in kids
+                    if Path(f"/proc/{k}/cmdline").exists()]
+        time.sleep(0.05)
+    colmap = [int(k) for k in Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+              if "multiprocessing.spawn" in Path(f"/proc/{k}/cmdline").read_bytes().decode(errors="replace")]
+    assert colmap, seen
+    number = getattr(signal, sig)
+    if sig == "SIGINT":
+        os.killpg(proc.pid, number)  # Ctrl-C reaches the whole process group
+    else:
+        proc.send_signal(number)
+    err = proc.communicate(timeout=60)[1]
+    assert proc.returncode == 128 + number, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and f"interrupted by {sig}" in lines[0], err
+    assert "half-written (last finished phase: prepare); rerun with --resume" in lines[0]
+    time.sleep(0.5)
+    assert not Path(f"/proc/{colmap[0]}").exists() or "Z" in Path(f"/proc/{colmap[0]}/stat").read_text().split()[2]
+
+
 def test_without_pycolmap_one_line_hint(small_frames, tmp_path):
     (tmp_path / "fake").mkdir()
     (tmp_path / "fake" / "pycolmap.py").write_text("raise ImportError('no pycolmap here')\n")

@@ -371,9 +371,9 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
         if staged is not None:
             write_fused(result, staged.path)
             staged.commit()
-    except BaseException:
+    except BaseException as err:
         if staged is not None:
-            staged.discard()
+            staged.abandon(err)
         raise
     return result
 

@@ -22,8 +22,9 @@ def replaceable(path: str | Path) -> bool:
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path with the same suffix as `path`; on success it replaces `path`.
 
-    On an exception the temporary file is removed and `path` is left untouched. An existing `path` that is not
-    a regular file (or a link) is a DataError before anything is written.
+    On an exception the temporary file is removed and `path` is left untouched (an OSError becomes a DataError
+    that names `path`, raised from it). An existing `path` that is not a regular file (or a link) is a
+    DataError before anything is written.
     """
     path = Path(path)
     if not replaceable(path):
@@ -43,6 +44,8 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         if not tmp_path.exists() or tmp_path.stat().st_size == 0:
             raise DataError(f"{path}: writing produced no data")
         os.replace(tmp_path, path)
+    except OSError as err:  # e.g. ENOSPC at write or close, which names no file; chained for the errno
+        raise DataError(f"{path}: cannot write it ({err.strerror or err})") from err
     finally:
         if tmp_path.exists():
             tmp_path.unlink()

@@ -33,7 +33,7 @@ def write_mesh(path: str | Path, mesh) -> Path:
             ok = o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=False, compressed=False,
                                             write_vertex_normals=mesh.has_vertex_normals(),
                                             write_vertex_colors=mesh.has_vertex_colors(), print_progress=False)
-        if not ok:
+        if not ok or write_failed(chatter):
             raise DataError(f"{path}: Open3D could not write the mesh ({chatter_line(chatter)})")
     chatter.replay()
     return path
@@ -47,10 +47,16 @@ def write_point_cloud(path: str | Path, cloud) -> Path:
     with atomic_path(path) as tmp:
         with native_stderr() as chatter:
             ok = o3d.io.write_point_cloud(str(tmp), cloud, write_ascii=False, compressed=False, print_progress=False)
-        if not ok:
+        if not ok or write_failed(chatter):
             raise DataError(f"{path}: Open3D could not write the point cloud ({chatter_line(chatter)})")
     chatter.replay()
     return path
+
+
+def write_failed(chatter) -> bool:
+    """True when RPly reported a failed write: Open3D 0.20 still returns True then (a disk that filled up
+    mid-file), and the PLY is cut short."""
+    return any(line.startswith("RPly:") for line in chatter.text.splitlines())
 
 
 def chatter_line(chatter) -> str:

@@ -34,7 +34,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from depthkit.errors import DataError, UsageError
+from depthkit.errors import DataError, NoSpaceError, UsageError
 from depthkit.signals import signals_blocked
 
 STAGING_TAG = ".depthkit-staging-"
@@ -237,6 +237,49 @@ def _exchange(a: Path, b: Path) -> bool:
     raise OSError(err, os.strerror(err), os.fspath(b))
 
 
+#: Bytes left on a file system under which a failed write is taken for a full disk (writers without an errno).
+NEAR_FULL = 1 << 20
+
+
+def free_bytes(path: str | os.PathLike) -> int | None:
+    """Bytes an unprivileged writer may still use on the file system holding `path` (None when unknown)."""
+    try:
+        st = os.statvfs(path)
+    except OSError:
+        return None
+    return st.f_bavail * st.f_frsize
+
+
+def _no_space(exc: BaseException | None) -> bool:
+    """True when `exc` or an exception it was raised from is ENOSPC (no space) or EDQUOT (quota)."""
+    seen = 0
+    while exc is not None and seen < 16:
+        if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            return True
+        exc = exc.__cause__ or exc.__context__
+        seen += 1
+    return False
+
+
+def out_of_space(exc: BaseException, folder: str | os.PathLike) -> str | None:
+    """The failed write's own words ("" when they add nothing) when `exc` failed for want of space on
+    `folder`'s file system, else None.
+
+    Call it before the partial output is removed. ENOSPC/EDQUOT anywhere in the chain counts; so does an
+    OSError or DataError without an errno (numpy's "N requested and M written", Open3D's False return,
+    RPly's failed write) with under `NEAR_FULL` bytes left there.
+    """
+    if isinstance(exc, NoSpaceError):
+        return str(exc)
+    if _no_space(exc):
+        return "" if isinstance(exc, OSError) and not exc.filename else str(exc)  # "" : nothing to add
+    if isinstance(exc, (OSError, DataError)):
+        free = free_bytes(folder)
+        if free is not None and free < NEAR_FULL:
+            return str(exc)
+    return None
+
+
 def _default_dir_mode() -> int:
     umask = os.umask(0)
     os.umask(umask)
@@ -365,7 +408,34 @@ class StagedFolder:
         if exc_type is None:
             self.commit()
         else:
-            self.discard()
+            self.abandon(exc)
+
+    def abandon(self, exc: BaseException) -> None:
+        """Discard after `exc`; raises the clearer error `_explain` gives for it, else returns (re-raise `exc`)."""
+        replacement = self._explain(exc) if isinstance(exc, Exception) else None
+        self.discard()
+        if replacement is not None:
+            raise replacement from None
+
+    def _explain(self, exc: Exception) -> DataError | None:
+        """A one-line DataError for a write that failed inside the staging folder, or None to let `exc` through.
+
+        A full file system is said as such (`out_of_space`); a DataError that names the hidden staging folder
+        names the output folder instead.
+        """
+        if self._path is None:
+            return None
+        staging = str(self._path)
+        full = out_of_space(exc, self._path)
+        if full is not None:
+            what = f" ({full.replace(staging, _show(self.target))})" if full else ""
+            return NoSpaceError(f"{_show(self.target)}: no space left on the device while writing it{what}; "
+                                f"nothing was written there")
+        if isinstance(exc, DataError) and staging in str(exc):
+            err = DataError(str(exc).replace(staging, _show(self.target)))
+            err.exit_code = exc.exit_code
+            return err
+        return None
 
 
 def prepare_output(out: str | os.PathLike | None, kind: str = "run", inputs: Iterable[Any] = (),

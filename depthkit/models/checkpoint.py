@@ -42,7 +42,14 @@ def save_checkpoint(path: str | Path, model: Any, *, epoch: int = 0, metrics: di
     if training_state is not None:
         payload["training_state"] = training_state
     with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
+        try:
+            torch.save(payload, tmp)
+        except RuntimeError as err:  # torch's zip writer on a short write: "[enforce fail …] unexpected pos"
+            from depthkit.io.outfolder import out_of_space
+
+            full = out_of_space(DataError(str(err)), Path(tmp).parent)
+            why = "no space left on the device" if full is not None else str(err).splitlines()[0][:160]
+            raise DataError(f"{path}: cannot write the checkpoint ({why})") from err
     return Path(path)
 
 

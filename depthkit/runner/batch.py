@@ -107,9 +107,12 @@ def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = 
             check()
             folder.finish(config, inputs, [frame_dir(spec.task, o.name) for o in report.ok])
         except BaseException as err:
+            clearer = folder.explain(err)
             folder.abort()
             # a dynamic attribute, read with getattr(err, "note", ...) where the error is reported
-            err.note = _kept(folder, out_dir)  # type: ignore[attr-defined]
+            (clearer or err).note = _kept(folder, out_dir)  # type: ignore[attr-defined]
+            if clearer is not None:
+                raise clearer from None
             raise
     return summary, report
 

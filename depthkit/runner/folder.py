@@ -25,7 +25,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-from depthkit.errors import DataError, UsageError
+from depthkit.errors import DataError, NoSpaceError, UsageError
 from depthkit.io.manifest import (
     MANIFEST,
     make_manifest,
@@ -83,6 +83,15 @@ def assembling(root: Path | None, name: str) -> Iterator[Path]:
         tmp = Path(tempfile.mkdtemp(prefix=f"{name}.{os.getpid()}.", dir=work))
     try:
         yield tmp / "frame"
+    except Exception as err:
+        from depthkit.io.outfolder import out_of_space
+
+        full = out_of_space(err, tmp)  # before the partial frame is removed and frees the space again
+        if full is None or isinstance(err, NoSpaceError):
+            raise
+        shown = str(Path(root) / name) if root is not None else name
+        what = f" ({full.replace(str(tmp / 'frame'), shown)})" if full else ""
+        raise NoSpaceError(f"{shown}: no space left on the device while writing it{what}") from None
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -187,6 +196,19 @@ class RunFolder:
                 self.staged.commit()
                 self.work = self.out
             self.mode = "done"
+
+    def explain(self, exc: BaseException) -> NoSpaceError | None:
+        """A one-line error for a run-level write that failed for want of space (call before `abort`), else None."""
+        from depthkit.io.outfolder import out_of_space
+        from depthkit.runner.run import FrameFailed
+
+        if not isinstance(exc, Exception) or isinstance(exc, (NoSpaceError, FrameFailed)):
+            return None  # a failed frame's line already says why
+        full = out_of_space(exc, self.work)
+        if full is None:
+            return None
+        what = f" ({full.replace(str(self.work), str(self.given))})" if full else ""
+        return NoSpaceError(f"--out {self.given}: no space left on the device while writing it{what}")
 
     def abort(self) -> None:
         """After an error or a signal: drop a staging folder; a fresh/resumed folder stays partial."""

@@ -207,7 +207,7 @@ def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "loca
                     _store(spec, folder, out)
                 outcomes[out.index] = out
                 bar.step(out.status, out.name)
-                if out.status == "failed" and on_error == "stop":
+                if out.status == "failed" and (on_error == "stop" or out.no_space):
                     stopped = out
                     break
             run_seconds = time.perf_counter() - t_run
@@ -218,8 +218,9 @@ def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "loca
             engine.close()
     report = _report(spec, backend, jobs, engine, outcomes, startup, run_seconds, t_start, c_start)
     if stopped is not None:
-        err = FrameFailed(f"frame {stopped.name} failed at {stopped.stage}: {stopped.reason} "
-                          f"(stopped: --on-error stop)")
+        why = "stopped: every later frame would fail too; free some space" if stopped.no_space else \
+            "stopped: --on-error stop"
+        err = FrameFailed(f"frame {stopped.name} failed at {stopped.stage}: {stopped.reason} ({why})")
         err.report = report  # the frames that ran before the stop, for the run folder's report files
         raise err
     return report

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from depthkit.errors import NoSpaceError
 from depthkit.runner.spec import RunSpec
 
 #: Thread-count variables set to 1 in every worker (parallelism is across frames, never inside one).
@@ -90,6 +91,8 @@ class FrameOutcome:
     files: dict[str, bytes] | None = None
     result: Any = None
     attempts: int = 1
+    #: the frame failed because the output's file system is full: every later frame would fail too
+    no_space: bool = False
 
 
 class FrameWorker:
@@ -149,6 +152,7 @@ class FrameWorker:
             check()  # an import cut by Ctrl-C shows up as an ImportError: that is the signal, not the frame
             out.status, out.stage, out.reason = "failed", stage, one_line(err)
             out.record, out.files, out.result = None, None, None
+            out.no_space = isinstance(err, NoSpaceError)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         out.timings.update({"wall": round(wall, 4), "cpu": round(cpu, 4)})
         out.peak_rss_mb = round(peak_rss_mb(), 1)
