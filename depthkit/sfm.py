@@ -81,6 +81,8 @@ EXTRACT_CHUNK = 8
 FEATURE_BYTES = 8192 * 152
 PAIR_BYTES = 16 << 10
 SPACE_MARGIN = 8 << 20
+#: The smallest image side passed to COLMAP (its SIFT extraction ends the process on a 1×1 image).
+MIN_IMAGE_SIDE = 32
 
 
 @dataclass(frozen=True)
@@ -138,6 +140,13 @@ class CameraSpec:
 
     def reader_params(self) -> str:
         return ",".join(repr(float(p)) for p in self.params)
+
+    def principal_point(self) -> tuple[float, float] | None:
+        """(cx, cy) in COLMAP's convention (pixel centres at +0.5), or None when the camera is estimated."""
+        if not self.params:
+            return None
+        names = CAMERA_MODELS[self.model]
+        return self.params[names.index("cx")], self.params[names.index("cy")]
 
 
 @dataclass
@@ -330,22 +339,51 @@ def space_needed(n_images: int, pixels: int, matcher: str) -> int:
     return n_images * per_image + pairs * PAIR_BYTES + SPACE_MARGIN
 
 
-def check_space(out: Path, source: SfmSource, matcher: str) -> None:
-    """A one-line DataError when the file system of `out` holds less than `space_needed` (before any write)."""
-    import cv2
+def check_images(source: SfmSource, camera: CameraSpec | None) -> int:
+    """Read every image once; returns the largest image's pixel count.
 
+    A one-line DataError names an image that cannot be read or is under `MIN_IMAGE_SIDE` (COLMAP would skip
+    the first without a word, and crash, SIGSEGV, on the second); a `--camera` whose principal point lies
+    outside the images is a UsageError.
+    """
+    from depthkit.io.images import read_rgb
+
+    bad: list[str] = []
+    sizes: set[tuple[int, int]] = set()
+    for im in source.images:
+        try:
+            h, w = read_rgb(im.path).shape[:2]
+        except DataError as err:
+            bad.append(str(err))
+            continue
+        if min(h, w) < MIN_IMAGE_SIDE:
+            bad.append(f"{im.path}: {w}x{h} pixels, under the {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE} that SIFT needs")
+        sizes.add((w, h))
+    if bad:
+        more = f"; and {len(bad) - 1} more" if len(bad) > 1 else ""
+        raise DataError(f"sfm: {len(bad)} of {len(source.images)} images cannot be used ({bad[0]}{more}); "
+                        f"remove or replace them, or leave them out with --limit/--every")
+    pp = camera.principal_point() if camera is not None else None
+    if pp is not None:
+        for w, h in sorted(sizes):
+            if not (0.0 <= pp[0] <= w and 0.0 <= pp[1] <= h):
+                raise UsageError(f"--camera: the principal point ({pp[0] - 0.5:g}, {pp[1] - 0.5:g}) lies outside the "
+                                 f"{w}x{h} images (cx, cy are pixels from the top-left pixel's centre)")
+    return max((w * h for w, h in sizes), default=1 << 20)
+
+
+def check_space(out: Path, n_images: int, pixels: int, matcher: str) -> None:
+    """A one-line DataError when the file system of `out` holds less than `space_needed` (before any write)."""
     from depthkit.io.outfolder import free_bytes
 
     where = out
     while not where.exists() and where != where.parent:
         where = where.parent
     free = free_bytes(where)
-    first = cv2.imread(source.images[0].path, cv2.IMREAD_UNCHANGED) if source.images else None
-    pixels = int(first.shape[0] * first.shape[1]) if first is not None and first.ndim >= 2 else 1 << 20
-    need = space_needed(len(source.images), pixels, matcher)
+    need = space_needed(n_images, pixels, matcher)
     if free is not None and free < need:
         raise DataError(f"--out {out}: about {need / 2**20:.0f} MiB may be needed for the features and matches of "
-                        f"{len(source.images)} images, {free / 2**20:.1f} MiB are free there; free some space or "
+                        f"{n_images} images, {free / 2**20:.1f} MiB are free there; free some space or "
                         f"choose another --out")
 
 
@@ -438,7 +476,7 @@ def run_sfm(source: SfmSource, out: str | Path, matcher: str | None = None, came
     seconds: dict[str, float] = dict(state.get("seconds", {}))
     n = len(source.images)
     if start in ("prepare", "extract", "match"):
-        check_space(out, source, how)
+        check_space(out, n, check_images(source, cam), how)
     phase = start
     with handle_signals():
         try:

@@ -161,6 +161,29 @@ def test_a_signal_mid_phase_stops_colmap_and_says_what_stays(small_frames, tmp_p
     assert not Path(f"/proc/{colmap[0]}").exists() or "Z" in Path(f"/proc/{colmap[0]}/stat").read_text().split()[2]
 
 
+def test_images_colmap_cannot_use_are_named_before_it_runs(small_frames, tmp_path):
+    """A garbage file (COLMAP skips it without a word), a 1×1 image (its SIFT ends the process), a --camera whose
+    principal point lies outside the images: one line each, nothing written."""
+    import shutil
+
+    for name, data in [("garbage", b"not a png"), ("tiny", None)]:
+        folder = tmp_path / name
+        shutil.copytree(small_frames / "rgb", folder)
+        bad = folder / "zz.png"
+        if data is None:
+            from depthkit.io.images import write_png
+
+            write_png(bad, np.zeros((1, 1, 3), np.uint8))
+        else:
+            bad.write_bytes(data)
+        r = invoke(["sfm", folder, "--out", tmp_path / f"m_{name}"])
+        assert r.exit_code == 1 and "sfm: 1 of 7 images cannot be used" in r.stderr and str(bad) in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / f"m_{name}").exists()
+    r = invoke(["sfm", small_frames / "rgb", "--camera", "PINHOLE:258,258,500,120", "--out", tmp_path / "m_pp"])
+    assert r.exit_code == 2 and "principal point (500, 120) lies outside the 320x240 images" in r.stderr, r.stderr
+    assert not (tmp_path / "m_pp").exists()
+
+
 def test_without_pycolmap_one_line_hint(small_frames, tmp_path):
     (tmp_path / "fake").mkdir()
     (tmp_path / "fake" / "pycolmap.py").write_text("raise ImportError('no pycolmap here')\n")

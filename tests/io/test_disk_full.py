@@ -90,15 +90,13 @@ def test_a_checkpoint_the_disk_cannot_hold_is_named(small_disk, tmp_path: Path) 
 
 
 def test_sfm_refuses_a_disk_too_small_for_its_database(small_disk, tmp_path: Path) -> None:
-    from depthkit.sfm import SfmSource, SourceImage, check_space, space_needed
+    from depthkit.sfm import check_space, space_needed
 
-    rgb = str(REPO / "samples" / "room" / "rgb.png")
-    source = SfmSource(root=REPO / "samples", kind="images", images=[SourceImage(f"{i}.png", rgb) for i in range(5)])
-    check_space(tmp_path / "model", source, "exhaustive")  # a roomy disk
+    check_space(tmp_path / "model", 5, 640 * 480, "exhaustive")  # a roomy disk
     assert space_needed(34, 640 * 480, "exhaustive") < 40 << 20  # what 34 TUM frames may take, 8.4 MB measured
     disk = small_disk("3m")
     with pytest.raises(DataError, match=r"--out .*model: about \d+ MiB may be needed .* 5 images, 3\.0 MiB are free"):
-        check_space(disk / "model", source, "exhaustive")
+        check_space(disk / "model", 5, 640 * 480, "exhaustive")
     assert not list(disk.iterdir())
 
 
