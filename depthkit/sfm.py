@@ -306,6 +306,9 @@ def check_out(out: Path, source: SfmSource, config: dict[str, Any], resume: bool
         raise UsageError(f"--out: {out} lies inside the input folder {source.root}; choose a folder outside it")
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} is a file, not a folder")
+    from depthkit.io.outfolder import check_writable_place
+
+    check_writable_place(out)
     if not out.exists() or not any(out.iterdir()):
         return "prepare"
     state = read_state(out)

@@ -93,14 +93,16 @@ def sigint_default():
 
 @pytest.fixture
 def small_disk(tmp_path: Path) -> Iterator[Callable[[str], Path]]:
-    """`small_disk("300k")`: an empty tmpfs of that size, unmounted afterwards."""
+    """`small_disk("300k")`: an empty tmpfs of that size (`read_only=True`: mounted read-only), unmounted
+    afterwards."""
     mounted: list[Path] = []
 
-    def make(size: str) -> Path:
+    def make(size: str, read_only: bool = False) -> Path:
         where = tmp_path / f"disk{len(mounted)}"
         where.mkdir()
+        options = f"size={size}" + (",ro" if read_only else "")
         try:
-            done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
+            done = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(where)],
                                   capture_output=True, text=True)
         except OSError as err:  # no mount(8) here
             pytest.skip(f"cannot mount a small tmpfs here: {err}")

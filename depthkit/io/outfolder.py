@@ -79,6 +79,31 @@ def _show(path: str | os.PathLike) -> str:
     return os.fsencode(path).decode("utf-8", "backslashreplace")
 
 
+def _read_only(path: str | os.PathLike) -> bool:
+    try:
+        return bool(os.statvfs(path).f_flag & os.ST_RDONLY)
+    except OSError:
+        return False
+
+
+def check_writable_place(out: str | os.PathLike, option: str = "--out") -> None:
+    """A one-line UsageError when `out` exists and is not a folder, or the folder it would be made in (its
+    nearest existing parent) is not a folder or cannot be written (permissions, a read-only file system)."""
+    text = os.fspath(out)
+    shown = _show(text)
+    if os.path.lexists(text) and not os.path.isdir(text):
+        raise UsageError(f"{option} {shown}: exists and is not a folder")
+    ancestor = Path(os.path.abspath(text)).parent
+    while not os.path.lexists(ancestor) and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not os.path.isdir(ancestor):
+        raise UsageError(f"{option} {shown}: {_show(ancestor)} is a file, not a folder")
+    if _read_only(ancestor):
+        raise UsageError(f"{option} {shown}: cannot write in {_show(ancestor)} (a read-only file system)")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise UsageError(f"{option} {shown}: cannot write in {_show(ancestor)} (permission denied)")
+
+
 def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os.PathLike | None] = (),
                         trees: Iterable[str | os.PathLike | None] = (), overwrite: bool = False,
                         option: str = "--out") -> Path:
@@ -120,15 +145,7 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
     if real_out in (_real(os.path.expanduser("~")), os.path.abspath(os.sep)):
         raise UsageError(f"{option} {shown}: refusing to replace {'your home folder' if real_out != os.sep else '/'}")
     path = Path(text)
-    if os.path.lexists(text) and not os.path.isdir(text):
-        raise UsageError(f"{option} {shown}: exists and is not a folder")
-    ancestor = Path(os.path.abspath(text)).parent
-    while not os.path.lexists(ancestor) and ancestor != ancestor.parent:
-        ancestor = ancestor.parent
-    if not os.path.isdir(ancestor):
-        raise UsageError(f"{option} {shown}: {_show(ancestor)} is a file, not a folder")
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise UsageError(f"{option} {shown}: cannot write in {_show(ancestor)} (permission denied)")
+    check_writable_place(text, option)
     if os.path.isdir(text):
         from depthkit.io.manifest import unknown_files
 

@@ -100,5 +100,15 @@ def test_sfm_refuses_a_disk_too_small_for_its_database(small_disk, tmp_path: Pat
     assert not list(disk.iterdir())
 
 
+def test_a_read_only_file_system_is_refused_before_any_work(small_disk) -> None:
+    from depthkit.errors import UsageError
+    from depthkit.io.outfolder import check_output_folder, check_writable_place
+
+    disk = small_disk("1m", read_only=True)
+    for check in (check_output_folder, check_writable_place):
+        with pytest.raises(UsageError, match=r"cannot write in .*disk0 \(a read-only file system\)"):
+            check(disk / "out")
+
+
 def test_no_space_error_is_a_data_error() -> None:
     assert issubclass(NoSpaceError, DataError) and NoSpaceError.exit_code == 1
