@@ -306,7 +306,7 @@ def check_out(out: Path, source: SfmSource, config: dict[str, Any], resume: bool
         raise UsageError(f"--out: {out} lies inside the input folder {source.root}; choose a folder outside it")
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} is a file, not a folder")
-    from depthkit.io.outfolder import check_writable_place
+    from depthkit.io.outfolder import check_writable_place, pid_alive
 
     check_writable_place(out)
     if not out.exists() or not any(out.iterdir()):
@@ -316,6 +316,10 @@ def check_out(out: Path, source: SfmSource, config: dict[str, Any], resume: bool
         raise UsageError(f"--out: {out} is not empty and holds files depthkit sfm did not write; choose an empty or "
                          f"new folder")
     phase = state.get("phase")
+    busy = state.get("pid")  # the run writing it (a killed run's pid is gone: --resume may take over)
+    if phase != "done" and isinstance(busy, int) and busy != os.getpid() and pid_alive(busy):
+        raise UsageError(f"--out: another depthkit sfm (pid {busy}) is writing {out}; wait for it to finish, or "
+                         f"choose another --out")
     if overwrite:
         _clear(out)
         return "prepare"
@@ -485,7 +489,7 @@ def run_sfm(source: SfmSource, out: str | Path, matcher: str | None = None, came
         try:
             out.mkdir(parents=True, exist_ok=True)
             if start == "prepare":  # from now on the folder is a (half-written) sfm run: --resume finds it
-                _write_state(out, {"phase": "started", "config": config, "seconds": {}})
+                _write_state(out, {"phase": "started", "config": config, "seconds": {}, "pid": os.getpid()})
             for phase in PHASES[PHASES.index(start):-1]:
                 t0 = time.perf_counter()
                 if phase == "prepare":
@@ -503,7 +507,7 @@ def run_sfm(source: SfmSource, out: str | Path, matcher: str | None = None, came
                 seconds[phase] = round(time.perf_counter() - t0, 3)
                 if phase != "map":
                     _say(progress, f"{phase} done ({seconds[phase]:.1f} s)")
-                _write_state(out, {"phase": phase, "config": config, "seconds": seconds,
+                _write_state(out, {"phase": phase, "config": config, "seconds": seconds, "pid": os.getpid(),
                                    "depth_scale": source.depth_scale, "images": config["images"]})
         except (DataError, OSError, RuntimeError, ColmapStopped) as err:
             from depthkit.io.outfolder import out_of_space

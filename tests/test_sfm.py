@@ -102,6 +102,29 @@ def test_resume_continues_after_the_last_finished_phase(model, small_frames, tmp
     assert json.loads((copy / "depthkit-sfm.json").read_text())["phase"] == "done"
 
 
+def test_a_folder_another_sfm_is_writing_is_refused_even_with_resume_or_overwrite(model, small_frames, tmp_path):
+    import shutil
+
+    copy = tmp_path / "model"
+    shutil.copytree(model, copy, symlinks=True)
+    state = json.loads((copy / "depthkit-sfm.json").read_text())
+    state["phase"] = "extract"
+    state.pop("report")
+    writer = subprocess.Popen(["sleep", "60"])  # a live process in the writer's place
+    try:
+        state["pid"] = writer.pid
+        (copy / "depthkit-sfm.json").write_text(json.dumps(state))
+        for flag in ("--resume", "--overwrite"):
+            r = invoke(["sfm", small_frames, "--out", copy, flag])
+            assert r.exit_code == 2 and f"another depthkit sfm (pid {writer.pid}) is writing" in r.stderr, r.stderr
+        assert (copy / "database.db").is_file()  # untouched
+    finally:
+        writer.kill()
+        writer.wait()
+    r = invoke(["sfm", small_frames, "--out", copy])  # the writer is gone: an ordinary half-written run
+    assert r.exit_code == 2 and "half-written sfm run (last finished phase: extract)" in r.stderr
+
+
 def test_evaluate_and_fuse_from_the_model(model, tmp_path):
     (tmp_path / "linear.yaml").write_text(LINEAR)
     r = invoke(["-q", "evaluate", tmp_path / "linear.yaml", "--dataset", model, "--sampler", "dataset", "--scale-from",
