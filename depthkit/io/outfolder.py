@@ -24,13 +24,14 @@ For a run folder that is filled piece by piece (a batch that can be resumed),
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import errno
 import os
 import re
 import secrets
 import shutil
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -185,6 +186,34 @@ def pid_alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
+
+
+LOCK_NAME = ".depthkit-lock"
+
+
+@contextlib.contextmanager
+def folder_lock(folder: str | os.PathLike, what: str) -> Iterator[None]:
+    """Hold an exclusive lock on `folder` (flock on `folder/.depthkit-lock`, released when the process ends,
+    however it ends) for the block; a second holder is a one-line UsageError naming `what` is writing there.
+    The lock file is removed afterwards."""
+    import fcntl
+
+    path = Path(folder) / LOCK_NAME
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise UsageError(f"{_show(folder)}: another {what} is writing this folder (it holds {LOCK_NAME}); wait for "
+                         f"it to finish, or choose another folder") from None
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            path.unlink()
+        os.close(fd)
 
 
 def _tag_pid(name: str, tag: str) -> int:

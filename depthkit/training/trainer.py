@@ -155,6 +155,21 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
     are then replaced epoch by epoch; caches are kept). A resumed run that had already trained
     every epoch trains nothing and returns `"finished_before": True`.
     """
+    import os
+
+    from depthkit.io.outfolder import folder_lock
+
+    cfg = _as_config(config)
+    out = cfg.out_path
+    check_previous_run(out, resume, overwrite)
+    if int(os.environ.get("RANK", "0")) != 0:  # under torchrun rank 0 holds the folder for all ranks
+        return _train(cfg, dataset, resume, overwrite)
+    out.mkdir(parents=True, exist_ok=True)
+    with folder_lock(out, "depthkit train"):  # two runs in one folder would interleave their checkpoints
+        return _train(cfg, dataset, resume, overwrite)
+
+
+def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite: bool) -> dict[str, Any]:
     import torch
 
     from depthkit.models.checkpoint import save_checkpoint
@@ -164,7 +179,6 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
     from depthkit.training.ddp import barrier, broadcast_flag, init_from_env, shutdown
     from depthkit.training.losses import make_loss, training_loss
 
-    cfg = _as_config(config)
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
     device = resolve_device(cfg.device)

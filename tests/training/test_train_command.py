@@ -71,3 +71,22 @@ def test_two_batches_on_real_training_frames(nyu_train_dir, tmp_path):
     assert r.exit_code == 0, r.output
     meta = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert meta["val_frames"] == 2 and meta["epochs"][0]["val_mae"] > 0
+
+
+def test_a_run_folder_another_train_is_writing_is_refused(tmp_path):
+    """Two trainings in one folder would interleave their checkpoints: the second is refused while the first
+    holds the folder's lock (flock: released however the holder ends), and the lock file goes with it."""
+    from depthkit.io.outfolder import LOCK_NAME, folder_lock
+
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("data: x\n")
+    run = tmp_path / "run"
+    run.mkdir()
+    with folder_lock(run, "depthkit train"):
+        for extra in ([], ["--resume"], ["--overwrite"]):
+            r = _run([str(cfg), "--out", str(run), *extra])
+            assert r.exit_code == 2 and "another depthkit train is writing this folder" in r.output, r.output
+            assert len(r.output.strip().splitlines()) == 1
+    assert not (run / LOCK_NAME).exists()
+    r = _run([str(cfg), "--out", str(run)])  # the lock is free: on to the next check (no such data)
+    assert r.exit_code != 0 and "another" not in r.output and not (run / LOCK_NAME).exists()
