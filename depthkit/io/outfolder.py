@@ -395,11 +395,14 @@ class StagedFolder:
                 from depthkit.io.manifest import write_manifest
 
                 write_manifest(staging, self.kind, self.inputs, self.config)
-        except OSError as err:
+        except BaseException as err:  # also SIGINT/SIGTERM (Interrupted) while the manifest hashes the files
+            clearer = self._explain(err) if isinstance(err, Exception) else None
             self.discard()
-            raise DataError(f"{_show(self.target)}: cannot finish the output folder ({err.strerror or err})") from None
-        except BaseException:  # SIGINT/SIGTERM (Interrupted) while the manifest hashes the files
-            self.discard()
+            if clearer is not None:
+                raise clearer from None
+            if isinstance(err, OSError):
+                raise DataError(f"{_show(self.target)}: cannot finish the output folder "
+                                f"({err.strerror or err})") from None
             raise
         with signals_blocked():
             try:

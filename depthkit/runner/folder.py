@@ -179,9 +179,11 @@ class RunFolder:
             (self.work / WORK_DIR).mkdir(exist_ok=True)
             (self.work / WORK_DIR / OWNER).write_text(f"{os.getpid()}\n")
             write_manifest_data(self.work, make_manifest(self.kind, {}, inputs, config, complete=False))
-        except OSError as err:
+        except (OSError, DataError) as err:  # atomic writes raise DataError (naming their file) from the OSError
             self.abort()
-            raise DataError(f"--out {self.given}: cannot write there ({err.strerror or err})") from None
+            cause = err if isinstance(err, OSError) else err.__cause__
+            why = (cause.strerror or str(cause)) if isinstance(cause, OSError) else str(err)
+            raise DataError(f"--out {self.given}: cannot write there ({why})") from None
         return self.work
 
     # -- closing ---------------------------------------------------------------------
