@@ -512,7 +512,7 @@ def run_sfm(source: SfmSource, out: str | Path, matcher: str | None = None, came
         except (DataError, OSError, RuntimeError, ColmapStopped) as err:
             from depthkit.io.outfolder import out_of_space
 
-            full = out_of_space(err if isinstance(err, (DataError, OSError)) else DataError(str(err)), out)
+            full = out_of_space(err if isinstance(err, (DataError, OSError)) else OSError(str(err)), out)  # no errno
             if full is None and isinstance(err, ColmapStopped):
                 raise ColmapStopped(f"{err}; {out} stays half-written: --resume runs the phase again") from None
             if full is None and not isinstance(err, DataError):

@@ -311,19 +311,31 @@ def out_of_space(exc: BaseException, folder: str | os.PathLike) -> str | None:
     """The failed write's own words ("" when they add nothing) when `exc` failed for want of space on
     `folder`'s file system, else None.
 
-    Call it before the partial output is removed. ENOSPC/EDQUOT anywhere in the chain counts; so does an
-    OSError or DataError without an errno (numpy's "N requested and M written", Open3D's False return,
-    RPly's failed write) with under `NEAR_FULL` bytes left there.
+    Call it before the partial output is removed. ENOSPC/EDQUOT anywhere in the chain counts; so does a
+    failed write without an errno (`WRITE_FAILURES`: numpy's "N requested and M written", Open3D's False
+    return, RPly's failed write) with under `NEAR_FULL` bytes left there.
     """
     if isinstance(exc, NoSpaceError):
         return str(exc)
     if _no_space(exc):
         return "" if isinstance(exc, OSError) and not exc.filename else str(exc)  # "" : nothing to add
-    if isinstance(exc, (OSError, DataError)):
+    if _write_failure(exc):
         free = free_bytes(folder)
         if free is not None and free < NEAR_FULL:
             return str(exc)
     return None
+
+
+#: How depthkit's writers (and numpy's short write) say a write failed without an errno.
+WRITE_FAILURES = ("requested and", "writing produced no data", "could not write", "cannot write",
+                  "the writer reported failure")
+
+
+def _write_failure(exc: BaseException) -> bool:
+    """True for a failed write that carries no errno (so a data error on a nearly full disk stays itself)."""
+    if isinstance(exc, OSError) and exc.errno is None:
+        return True
+    return isinstance(exc, DataError) and any(phrase in str(exc) for phrase in WRITE_FAILURES)
 
 
 def _default_dir_mode() -> int:

@@ -47,7 +47,7 @@ def save_checkpoint(path: str | Path, model: Any, *, epoch: int = 0, metrics: di
         except RuntimeError as err:  # torch's zip writer on a short write: "[enforce fail …] unexpected pos"
             from depthkit.io.outfolder import out_of_space
 
-            full = out_of_space(DataError(str(err)), Path(tmp).parent)
+            full = out_of_space(OSError(str(err)), Path(tmp).parent)  # a short write, no errno
             why = "no space left on the device" if full is not None else str(err).splitlines()[0][:160]
             raise DataError(f"{path}: cannot write the checkpoint ({why})") from err
     return Path(path)

@@ -62,6 +62,14 @@ def test_out_of_space_reads_the_errno_through_the_chain_and_the_free_space(tmp_p
     assert out_of_space(ValueError("a bug"), tmp_path) is None
 
 
+def test_a_data_error_on_a_nearly_full_disk_stays_itself(small_disk) -> None:
+    disk = small_disk("64k")
+    assert free_bytes(disk) < 1 << 20
+    assert out_of_space(DataError("rgb.png: not a readable RGB image"), disk) is None  # not a write
+    assert out_of_space(DataError("depth.png: cannot write it (…)"), disk) == "depth.png: cannot write it (…)"
+    assert out_of_space(OSError("69312 requested and 5088 written"), disk) == "69312 requested and 5088 written"
+
+
 @pytest.mark.parametrize("size,writer", [("300k", "requested and"), ("2m", "RPly")])
 def test_run_into_a_full_disk_says_so_and_leaves_nothing(small_disk, size: str, writer: str) -> None:
     disk = small_disk(size)
