@@ -1,18 +1,21 @@
 """Run one pycolmap phase of `depthkit sfm` in a child process, so that COLMAP cannot take depthkit down with it.
 
 COLMAP ends the whole process when one of its checks fails (glog's `CHECK`, e.g. a database write on a
-full disk): SIGABRT and a native stack trace on stderr, past any Python handler. In a child (spawned, so no
-thread state is inherited) that becomes `ColmapStopped`, one line with COLMAP's own reason; the child's
-stdout/stderr go to a log file unless the user asked for COLMAP's log. Progress comes back over a pipe.
-Ctrl-C or SIGTERM in the parent stops the child (it ignores SIGINT itself) and is raised as usual.
+full disk): SIGABRT and a native stack trace on stderr, past any Python handler. In a child (a fresh
+interpreter, `python -m depthkit.colmap_process`) that becomes `ColmapStopped`, one line with COLMAP's own
+reason; the child's stdout/stderr go to a log file unless the user asked for COLMAP's log. Progress comes
+back over a pipe. The child has its own session, so a Ctrl-C at the terminal reaches depthkit only;
+depthkit's Ctrl-C or SIGTERM stops the child and is raised as usual.
 
     run_phase("match", {"database": "OUT/database.db", "matcher": "exhaustive", "threads": 2}, say=print)
 """
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
+import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -37,39 +40,49 @@ class ColmapStopped(DepthkitError):
 
 
 def run_phase(phase: str, job: dict[str, Any], say: Callable[[str], None], colmap_log: bool = False) -> None:
-    """Run `phase` ("extract", "match" or "map", see `PHASES`) with `job` in a child; raise what it raised."""
-    import multiprocessing as mp
+    """Run `phase` ("extract", "match" or "map", see `PHASES`) with `job` in a child; raise what it raised.
 
-    ctx = mp.get_context("spawn")
-    receive, send = ctx.Pipe(duplex=False)
+    The child (`python -m depthkit.colmap_process`) gets the job as JSON on stdin and answers with JSON lines
+    on a pipe of its own. It runs in its own session, so a Ctrl-C at the terminal reaches only depthkit, which
+    then stops it; it also ends with depthkit (PR_SET_PDEATHSIG) if depthkit is killed.
+    """
+    import subprocess
+
     fd, log_path = tempfile.mkstemp(prefix=f"depthkit-sfm-{phase}.", suffix=".log")  # the system's temp, not OUT
     os.close(fd)
-    proc = ctx.Process(target=_child, args=(phase, job, send, None if colmap_log else log_path), daemon=True,
-                       name=f"depthkit-sfm-{phase}")
-    error: tuple[str, str, int | None] | None = None
+    read_end, write_end = os.pipe()
+    request = {"phase": phase, "job": job, "answers": write_end, "log": None if colmap_log else log_path}
+    error: list[Any] | None = None
     finished = False
+    proc: Any = None
     try:
-        proc.start()
-        send.close()
-        while True:
-            if receive.poll(0.2):
-                try:
-                    kind, value = receive.recv()
-                except EOFError:
-                    break
+        proc = subprocess.Popen([sys.executable, "-m", "depthkit.colmap_process"], stdin=subprocess.PIPE,
+                                pass_fds=(write_end,), start_new_session=True)
+        os.close(write_end)
+        write_end = -1
+        assert proc.stdin is not None
+        proc.stdin.write(json.dumps(request).encode())
+        proc.stdin.close()
+        with os.fdopen(read_end, "rb") as answers:
+            read_end = -1
+            for raw in answers:  # a signal handler's exception (depthkit.signals) interrupts the read
+                kind, value = json.loads(raw)
                 if kind == "say":
                     say(value)
                 elif kind == "error":
                     error = value
                 elif kind == "done":
                     finished = True
-            elif not proc.is_alive() and not receive.poll(0):
-                break
-        proc.join()
+        proc.wait()
     except BaseException:  # Ctrl-C / SIGTERM: stop COLMAP too, then let the signal unwind as everywhere else
-        _stop(proc)
+        if proc is not None:
+            _stop(proc)
         _remove(log_path)
         raise
+    finally:
+        for end in (read_end, write_end):
+            if end >= 0:
+                os.close(end)
     log = _tail(log_path)
     _remove(log_path)
     if error is not None:
@@ -77,8 +90,8 @@ def run_phase(phase: str, job: dict[str, Any], say: Callable[[str], None], colma
         if errno_ is not None:
             raise OSError(errno_, text)
         raise RuntimeError(f"{name}: {text}" if name != "RuntimeError" else text)
-    if not finished or proc.exitcode != 0:
-        code = proc.exitcode
+    if not finished or proc.returncode != 0:
+        code = proc.returncode
         how = f"signal {signal.Signals(-code).name}" if code is not None and code < 0 else f"exit code {code}"
         reason = _reason(log)
         raise ColmapStopped(f"sfm: COLMAP ended its process in phase {phase} ({how}" +
@@ -87,12 +100,13 @@ def run_phase(phase: str, job: dict[str, Any], say: Callable[[str], None], colma
 
 def _stop(proc: Any) -> None:
     with contextlib.suppress(Exception):
-        if proc.is_alive():
+        if proc.poll() is None:
             proc.terminate()
-            proc.join(STOP_GRACE)
-        if proc.is_alive():
-            proc.kill()
-        proc.join()
+            try:
+                proc.wait(STOP_GRACE)
+            except Exception:  # noqa: BLE001 - a timeout: make sure it ends
+                proc.kill()
+        proc.wait()
 
 
 def _tail(path: str, limit: int = 20000) -> str:
@@ -125,8 +139,16 @@ def _reason(log: str) -> str:
 
 
 # -- the child ------------------------------------------------------------------------------------------
-def _child(phase: str, job: dict[str, Any], send: Any, log_path: str | None) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides; SIGTERM ends the child
+def _child_main() -> None:
+    """`python -m depthkit.colmap_process`: read the request from stdin, run the phase, answer on its pipe."""
+    request = json.loads(sys.stdin.buffer.read())
+    answers = os.fdopen(request["answers"], "w", buffering=1)
+    _die_with_parent()
+
+    def send(kind: str, value: Any) -> None:
+        answers.write(json.dumps([kind, value]) + "\n")
+
+    log_path = request["log"]
     if log_path is not None:
         fd = os.open(log_path, os.O_WRONLY | os.O_APPEND)
         os.dup2(fd, 1)
@@ -136,12 +158,22 @@ def _child(phase: str, job: dict[str, Any], send: Any, log_path: str | None) -> 
         import pycolmap
 
         pycolmap.logging.minloglevel = 0 if log_path is None else 1  # warnings and errors land in the log
-        PHASES[phase](pycolmap, job, lambda text: send.send(("say", text)))
-        send.send(("done", None))
+        PHASES[request["phase"]](pycolmap, request["job"], lambda text: send("say", text))
+        send("done", None)
     except BaseException as err:  # noqa: BLE001 - handed to the parent
-        send.send(("error", (type(err).__name__, str(err), getattr(err, "errno", None))))
+        send("error", [type(err).__name__, str(err), getattr(err, "errno", None)])
     finally:
-        send.close()
+        answers.close()
+
+
+def _die_with_parent() -> None:
+    """SIGTERM this process when its parent ends (Linux prctl; elsewhere the closed pipe stops it later)."""
+    import ctypes
+
+    with contextlib.suppress(Exception):
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    if os.getppid() == 1:  # the parent was gone before the call
+        os._exit(1)
 
 
 def _extract(pycolmap: Any, job: dict[str, Any], say: Callable[[str], None]) -> None:
@@ -223,3 +255,7 @@ def _map(pycolmap: Any, job: dict[str, Any], say: Callable[[str], None]) -> None
 
 PHASES: dict[str, Callable[[Any, dict[str, Any], Callable[[str], None]], None]] = {
     "extract": _extract, "match": _match, "map": _map}
+
+
+if __name__ == "__main__":  # the child process of `run_phase`
+    _child_main()

@@ -162,13 +162,13 @@ def test_a_signal_mid_phase_stops_colmap_and_says_what_stays(small_frames, tmp_p
             break
     children: list[str] = []
     deadline = time.monotonic() + 30
-    while time.monotonic() < deadline and not any("multiprocessing.spawn" in c for c in children):
+    while time.monotonic() < deadline and not any("depthkit.colmap_process" in c for c in children):
         kids = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
         children = [Path(f"/proc/{k}/cmdline").read_bytes().decode(errors="replace") for k in kids
                     if Path(f"/proc/{k}/cmdline").exists()]
         time.sleep(0.05)
     colmap = [int(k) for k in Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
-              if "multiprocessing.spawn" in Path(f"/proc/{k}/cmdline").read_bytes().decode(errors="replace")]
+              if "depthkit.colmap_process" in Path(f"/proc/{k}/cmdline").read_bytes().decode(errors="replace")]
     assert colmap, seen
     number = getattr(signal, sig)
     if sig == "SIGINT":
