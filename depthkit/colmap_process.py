@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from depthkit.errors import DepthkitError
+from depthkit.io.jsonio import dumps
 
 #: Seconds a stopped child gets to end after SIGTERM before SIGKILL.
 STOP_GRACE = 5.0
@@ -61,7 +62,7 @@ def run_phase(phase: str, job: dict[str, Any], say: Callable[[str], None], colma
         os.close(write_end)
         write_end = -1
         assert proc.stdin is not None
-        proc.stdin.write(json.dumps(request).encode())
+        proc.stdin.write(dumps(request, indent=None).encode())
         proc.stdin.close()
         with os.fdopen(read_end, "rb") as answers:
             read_end = -1
@@ -146,7 +147,7 @@ def _child_main() -> None:
     _die_with_parent()
 
     def send(kind: str, value: Any) -> None:
-        answers.write(json.dumps([kind, value]) + "\n")
+        answers.write(dumps([kind, value], indent=None) + "\n")
 
     log_path = request["log"]
     if log_path is not None:

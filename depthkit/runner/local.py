@@ -1,7 +1,8 @@
 """Local backends: in-process (`--jobs 1`) and a pool of worker processes (`--jobs N`).
 
-The pool starts N spawned processes; each builds the plugins once (a model is loaded once
-per worker), pins itself to one BLAS/torch thread, ignores SIGINT (the driver stops it)
+The pool starts N worker processes (`depthkit.runner.child`: prepared as spawned ones, in a session of
+their own, so a Ctrl-C at the terminal reaches the driver only); each builds the plugins once (a model
+is loaded once per worker), pins itself to one BLAS/torch thread, ignores SIGINT (the driver stops it)
 and runs the frames the driver hands it, one at a time, over its own pipe. The driver
 knows which frame each worker holds, so a worker that dies (killed, out of memory, a
 native crash) has its frame **re-run** on a fresh worker, up to `retries` times; after that
@@ -9,7 +10,6 @@ the frame is recorded as failed at stage "worker" and the run goes on.
 """
 from __future__ import annotations
 
-import contextlib
 import os
 import time
 from collections import deque
@@ -109,12 +109,11 @@ def _die_with_parent() -> None:
 
 
 class _Proc:
-    def __init__(self, ctx: Any, spec: RunSpec, out_dir: Path | None) -> None:
-        parent, child = ctx.Pipe()
-        self.conn = parent
-        self.process = ctx.Process(target=_pool_main, args=(child, spec, out_dir), daemon=True)
-        self.process.start()
-        child.close()
+    def __init__(self, spec: RunSpec, out_dir: Path | None) -> None:
+        from depthkit.runner.child import ChildProcess
+
+        self.process = ChildProcess("depthkit.runner.local:_pool_main", spec, out_dir)  # a session of its own
+        self.conn = self.process.conn
         self.index: int | None = None
         self.attempt = 0
         self.ready = False
@@ -126,14 +125,11 @@ class PoolBackend:
     name = "local"
 
     def __init__(self, spec: RunSpec, out_dir: Path | None, jobs: int, retries: int = 2) -> None:
-        import multiprocessing as mp
-
         self.spec, self.out_dir, self.jobs, self.retries = spec, out_dir, jobs, retries
-        self.ctx = mp.get_context("spawn")
         self.peak_rss_mb: dict[str, float] = {}
         self.restarts = 0
         t0 = time.perf_counter()
-        self.procs = [_Proc(self.ctx, spec, out_dir) for _ in range(jobs)]
+        self.procs = [_Proc(spec, out_dir) for _ in range(jobs)]
         try:
             for p in self.procs:
                 self._wait_ready(p)
@@ -198,8 +194,8 @@ class PoolBackend:
     def _replace(self, p: _Proc) -> None:
         """Start a fresh worker in place of a dead one."""
         self.restarts += 1
-        p.conn.close()
-        fresh = _Proc(self.ctx, self.spec, self.out_dir)
+        p.process.close()
+        fresh = _Proc(self.spec, self.out_dir)
         self._wait_ready(fresh)
         self.procs[self.procs.index(p)] = fresh
 
@@ -223,5 +219,4 @@ class PoolBackend:
             if p.process.is_alive():
                 p.process.kill()
                 p.process.join(timeout=2.0)
-            with contextlib.suppress(OSError):
-                p.conn.close()
+            p.process.close()

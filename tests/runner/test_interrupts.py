@@ -114,3 +114,30 @@ def test_kill_9_then_resume_equals_a_clean_run(tmp_path, nyu_dir) -> None:
     assert not staging(out) and not (out / ".depthkit-work").exists()
     for name, mtime in done_before.items():  # skipped frames are not rewritten
         assert (out / name / "manifest.json").stat().st_mtime_ns == mtime, name
+
+
+def test_ctrl_c_while_the_workers_start_is_one_line(tmp_path, nyu_dir, finished_run) -> None:
+    """A Ctrl-C reaches the terminal's whole process group. The pool's workers have a session of their own
+    (depthkit.runner.child), so one still importing cannot print a KeyboardInterrupt traceback; the driver
+    stops them."""
+    import os
+
+    pipe = finished_run[0]
+    proc = subprocess.Popen(batch_cmd(pipe, nyu_dir, tmp_path / "out", "--jobs", "2"), stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+    workers: list[int] = []
+    deadline = time.monotonic() + 60
+    while not workers and time.monotonic() < deadline and proc.poll() is None:
+        workers = [int(k) for k in children.read_text().split()
+                   if b"depthkit.runner.child" in Path(f"/proc/{k}/cmdline").read_bytes()]
+    assert workers, "no worker started"
+    assert os.getsid(workers[0]) != os.getsid(proc.pid)
+    os.killpg(proc.pid, signal.SIGINT)  # as the terminal does: the driver's group
+    err = proc.communicate(timeout=60)[1]
+    assert proc.returncode == 130, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "interrupted by SIGINT" in lines[0], err
+    time.sleep(0.5)
+    assert not any(Path(f"/proc/{w}").exists() and "Z" not in Path(f"/proc/{w}/stat").read_text().split()[2]
+                   for w in workers)
