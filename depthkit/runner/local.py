@@ -120,7 +120,7 @@ class _Proc:
 
 
 class PoolBackend:
-    """N local worker processes (spawned), frames handed out one at a time."""
+    """N local worker processes (`depthkit.runner.child`), frames handed out one at a time."""
 
     name = "local"
 
