@@ -31,7 +31,8 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         raise DataError(f"{path}: exists and is not a regular file (a device, FIFO, socket or folder); not replaced")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+        # the hidden name is `.<stem>.<8 random>` + suffix: a long stem is cut so that a valid name stays valid
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem[:120]}.", suffix=path.suffix, dir=path.parent)
     except OSError as err:  # name the file asked for, not the hidden temporary one
         raise DataError(f"{path}: cannot write it ({err.strerror or err.__class__.__name__})") from None
     os.close(fd)

@@ -45,6 +45,32 @@ COMMITTED: list[Path] = []
 _STALE = re.compile(r"^\.depthkit-(staging|old)-\d+-[0-9a-f]{8}$")
 
 
+#: The longest `<pid>-<8 hex>` after a tag (pid_max is at most 2^22: 7 digits).
+_SUFFIX_MAX = len("4194304-") + 8
+_NAME_MAX = 255
+
+
+def hidden_stem(name: str) -> str:
+    """What stands for `name` in its hidden siblings (`.<stem>.depthkit-staging-<pid>-<hex>`): `name` itself
+    when that fits a file name (255 bytes), else its head and a digest of the whole, so a valid `--out` of
+    up to 255 bytes can still be staged, and `recover_stale` finds its leftovers by the same stem.
+
+    >>> hidden_stem("out")
+    'out'
+    >>> len(hidden_stem("o" * 250).encode()) + len(".") + len(OLD_TAG) + 16 <= 255
+    True
+    """
+    room = _NAME_MAX - 1 - max(len(STAGING_TAG), len(OLD_TAG)) - _SUFFIX_MAX
+    raw = os.fsencode(name)
+    if len(raw) <= room:
+        return name
+    import hashlib
+
+    digest = hashlib.sha1(raw).hexdigest()[:12]
+    head = raw[:room - len(digest) - 1].decode("utf-8", "ignore")  # whole characters only
+    return os.fsdecode(os.fsencode(head)) + "~" + digest
+
+
 def is_staging_name(name: str) -> bool:
     """True for the hidden names depthkit gives staging / superseded folders (`.<out>.depthkit-staging-…`)."""
     return name.startswith(".") and (STAGING_TAG in name or OLD_TAG in name)
@@ -232,7 +258,7 @@ def recover_stale(target: str | os.PathLike) -> list[Path]:
     renames of the fallback swap) is put back when `target` is missing, else removed.
     """
     target = Path(os.path.abspath(os.fspath(target)))
-    parent, name = target.parent, target.name
+    parent, name = target.parent, hidden_stem(target.name)
     done: list[Path] = []
     try:
         entries = sorted(os.listdir(parent))
@@ -386,7 +412,7 @@ class StagedFolder:
             for d in reversed(missing):
                 d.mkdir()
                 self._created.append(d)
-            name = f".{self.target.name}{STAGING_TAG}{os.getpid()}-{secrets.token_hex(4)}"
+            name = f".{hidden_stem(self.target.name)}{STAGING_TAG}{os.getpid()}-{secrets.token_hex(4)}"
             staging = self.target.parent / name
             staging.mkdir()
             self._path = staging
@@ -438,7 +464,7 @@ class StagedFolder:
             return None
         if _exchange(staging, target):
             return staging
-        old = target.parent / f".{target.name}{OLD_TAG}{os.getpid()}-{secrets.token_hex(4)}"
+        old = target.parent / f".{hidden_stem(target.name)}{OLD_TAG}{os.getpid()}-{secrets.token_hex(4)}"
         os.rename(target, old)
         try:
             os.rename(staging, target)

@@ -233,6 +233,25 @@ def test_stale_folders_of_a_killed_run_are_cleared(tmp_path) -> None:
     assert (out / "a.txt").read_text() == "2"
 
 
+def test_a_long_valid_out_name_is_staged_and_its_leftovers_found(tmp_path) -> None:
+    """A 250-byte name is a valid folder name, but `.<name>.depthkit-staging-<pid>-<hex>` is not: the hidden
+    siblings use `hidden_stem` (head + digest), and `recover_stale` looks for the same stem."""
+    from depthkit.io.outfolder import STAGING_TAG, hidden_stem
+
+    name = "o" * 250
+    assert hidden_stem("out") == "out" and hidden_stem(name) == hidden_stem(name) != name
+    assert len(f".{hidden_stem(name)}{STAGING_TAG}{2 ** 22}-0123abcd".encode()) <= 255
+    out = write_run(tmp_path / name, {"a.txt": "1"})
+    dead = 2 ** 22 + 12345
+    stale = tmp_path / f".{hidden_stem(name)}{STAGING_TAG}{dead}-0123abcd"
+    stale.mkdir()
+    write_run(out, {"a.txt": "2"})  # a rerun: staged beside it, swapped in
+    assert (out / "a.txt").read_text() == "2" and not stale.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name]
+    wide = "é" * 127  # 254 bytes: the head is cut at a character, not inside one
+    assert hidden_stem(wide).encode().decode() == hidden_stem(wide) and hidden_stem(wide).startswith("é")
+
+
 def test_subfolder_is_written_atomically_inside_a_run_folder(tmp_path) -> None:
     run = tmp_path / "batch"
     run.mkdir()
