@@ -34,6 +34,7 @@ from depthkit.io.manifest import (
     write_manifest_data,
     write_run_manifest,
 )
+from depthkit.io.outfolder import hidden_stem
 from depthkit.io.text import read_json
 from depthkit.runner.worker import WORK_DIR
 
@@ -76,11 +77,11 @@ def assembling(root: Path | None, name: str) -> Iterator[Path]:
     and name the process that made them), or under the system's temporary folder when `root` is None.
     """
     if root is None:
-        tmp = Path(tempfile.mkdtemp(prefix=f"depthkit-{name}.{os.getpid()}."))
+        tmp = Path(tempfile.mkdtemp(prefix=f"depthkit-{hidden_stem(name)}.{os.getpid()}."))
     else:
         work = Path(root) / WORK_DIR
         work.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f"{name}.{os.getpid()}.", dir=work))
+        tmp = Path(tempfile.mkdtemp(prefix=f"{hidden_stem(name)}.{os.getpid()}.", dir=work))  # ≤ 255 bytes
     try:
         yield tmp / "frame"
     except Exception as err:

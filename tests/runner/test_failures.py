@@ -178,3 +178,19 @@ def test_evaluate_where_every_frame_fails_names_the_first_reason(tmp_path, nyu_d
     assert len(line) == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert "no frame ran (2 failed; frame 0001 at predict.ednet" in line[0] and "bad.pt" in line[0], line[0]
     assert not out.exists()
+
+
+def test_a_frame_with_a_250_byte_name_is_written(tmp_path, nyu_dir, linear) -> None:
+    """The frame's folder name is valid; the private folder it is assembled in (`NAME.PID.XXXXXXXX`) used to
+    pass 255 bytes, and the frame failed with "File name too long"."""
+    name = "n" * 250
+    ds = tmp_path / "long"
+    for sub in ("rgb", "depth"):
+        (ds / sub).mkdir(parents=True)
+        shutil.copy(nyu_dir / sub / "0001.png", ds / sub / f"{name}.png")
+    shutil.copy(nyu_dir / "intrinsics.json", ds / "intrinsics.json")
+    out = tmp_path / "b"
+    result = invoke(["-q", "batch", str(linear), "--dataset", str(ds), "--samples", "50", "--no-meshes",
+                     "--out", str(out)])
+    assert result.exit_code == 0, result.stderr
+    assert (out / name / "depth.npy").is_file() and not (out / ".depthkit-work").exists()
