@@ -13,7 +13,6 @@ from depthkit.cli.errors import reports_errors
 
 def check_save_target(save: str) -> None:
     """A one-line UsageError before any drawing when --save names a folder, or a place that cannot be written."""
-    import os
 
     from depthkit.errors import UsageError
     from depthkit.io.atomic import replaceable
@@ -33,13 +32,9 @@ def check_save_target(save: str) -> None:
         if manifest is not None and target.name in manifest["files"]:
             raise UsageError(f"--save {save}: is an output of the depthkit run in {target.parent}; writing the "
                              f"preview over it would break that run; give another file")
-    folder = target.parent if str(target.parent) else Path(".")
-    while not folder.exists() and folder != folder.parent:
-        folder = folder.parent
-    if not folder.is_dir():
-        raise UsageError(f"--save {save}: {folder} is a file, not a folder")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise UsageError(f"--save {save}: cannot write in {folder} (permission denied)")
+    from depthkit.io.outfolder import check_writable_parent
+
+    check_writable_parent(save, "--save")
 
 
 @click.command("view")

@@ -117,10 +117,20 @@ def check_writable_place(out: str | os.PathLike, option: str = "--out") -> None:
     """A one-line UsageError when `out` exists and is not a folder, or the folder it would be made in (its
     nearest existing parent) is not a folder or cannot be written (permissions, a read-only file system)."""
     text = os.fspath(out)
-    shown = _show(text)
     if os.path.lexists(text) and not os.path.isdir(text):
-        raise UsageError(f"{option} {shown}: exists and is not a folder")
-    ancestor = Path(os.path.abspath(text)).parent
+        raise UsageError(f"{option} {_show(text)}: exists and is not a folder")
+    check_writable_parent(text, option)
+
+
+def check_writable_parent(path: str | os.PathLike, option: str, inside: bool = False) -> None:
+    """A one-line UsageError when the folder `path` would be made in (its nearest existing parent; with
+    `inside`, an existing folder `path` itself, for a run that writes into it) is not a folder or cannot be
+    written (permissions, a read-only file system). For files and folders alike."""
+    text = os.fspath(path)
+    shown = _show(text)
+    ancestor = Path(os.path.abspath(text))
+    if not (inside and ancestor.is_dir()):
+        ancestor = ancestor.parent
     while not os.path.lexists(ancestor) and ancestor != ancestor.parent:
         ancestor = ancestor.parent
     if not os.path.isdir(ancestor):

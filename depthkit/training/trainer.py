@@ -139,6 +139,11 @@ def check_previous_run(out: Path, resume: bool | str | Path, overwrite: bool) ->
     """A `UsageError` when `out` holds a previous run and neither `resume` nor `overwrite` says what to do with it."""
     if resume and overwrite:
         raise UsageError("--resume and --overwrite: choose one (continue the run in the folder, or replace it)")
+    from depthkit.io.outfolder import check_writable_parent
+
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"out_dir {out}: exists and is not a folder")
+    check_writable_parent(out, "out_dir", inside=True)  # the checkpoints go into it
     found = [name for name in RUN_FILES if (out / name).is_file()]
     if found and not resume and not overwrite:
         raise UsageError(f"{out}: holds a previous training run ({', '.join(found)}); continue it with --resume, "

@@ -116,6 +116,14 @@ def test_a_read_only_file_system_is_refused_before_any_work(small_disk) -> None:
     for check in (check_output_folder, check_writable_place):
         with pytest.raises(UsageError, match=r"cannot write in .*disk0 \(a read-only file system\)"):
             check(disk / "out")
+    from depthkit.training.trainer import check_previous_run
+
+    with pytest.raises(UsageError, match=r"out_dir .*disk0/t: cannot write in .*disk0 \(a read-only file system\)"):
+        check_previous_run(disk / "t", False, False)  # train checks before torch is imported
+    with pytest.raises(UsageError, match=r"out_dir .*disk0: cannot write in .*disk0 \(a read-only"):
+        check_previous_run(disk, True, False)  # an existing run folder is written into
+    done = depthkit("view", str(REPO / "samples" / "room"), "--no-window", "--save", str(disk / "p.png"))
+    assert done.returncode == 2 and "--save" in done.stderr and "(a read-only file system)" in done.stderr, done.stderr
 
 
 def test_no_space_error_is_a_data_error() -> None:
