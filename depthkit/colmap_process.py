@@ -144,7 +144,9 @@ def _child_main() -> None:
     """`python -m depthkit.colmap_process`: read the request from stdin, run the phase, answer on its pipe."""
     request = json.loads(sys.stdin.buffer.read())
     answers = os.fdopen(request["answers"], "w", buffering=1)
-    _die_with_parent()
+    from depthkit.runner.child import die_with_parent
+
+    die_with_parent(signal.SIGTERM)  # COLMAP ends with depthkit
 
     def send(kind: str, value: Any) -> None:
         answers.write(dumps([kind, value], indent=None) + "\n")
@@ -165,16 +167,6 @@ def _child_main() -> None:
         send("error", [type(err).__name__, str(err), getattr(err, "errno", None)])
     finally:
         answers.close()
-
-
-def _die_with_parent() -> None:
-    """SIGTERM this process when its parent ends (Linux prctl; elsewhere the closed pipe stops it later)."""
-    import ctypes
-
-    with contextlib.suppress(Exception):
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    if os.getppid() == 1:  # the parent was gone before the call
-        os._exit(1)
 
 
 def _extract(pycolmap: Any, job: dict[str, Any], say: Callable[[str], None]) -> None:

@@ -381,12 +381,9 @@ def check_images(source: SfmSource, camera: CameraSpec | None) -> int:
 
 def check_space(out: Path, n_images: int, pixels: int, matcher: str) -> None:
     """A one-line DataError when the file system of `out` holds less than `space_needed` (before any write)."""
-    from depthkit.io.outfolder import free_bytes
+    from depthkit.io.outfolder import free_bytes, nearest_existing
 
-    where = out
-    while not where.exists() and where != where.parent:
-        where = where.parent
-    free = free_bytes(where)
+    free = free_bytes(nearest_existing(out))
     need = space_needed(n_images, pixels, matcher)
     if free is not None and free < need:
         raise DataError(f"--out {out}: about {need / 2**20:.0f} MiB may be needed for the features and matches of "

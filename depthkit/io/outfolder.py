@@ -67,8 +67,7 @@ def hidden_stem(name: str) -> str:
     import hashlib
 
     digest = hashlib.sha1(raw).hexdigest()[:12]
-    head = raw[:room - len(digest) - 1].decode("utf-8", "ignore")  # whole characters only
-    return os.fsdecode(os.fsencode(head)) + "~" + digest
+    return raw[:room - len(digest) - 1].decode("utf-8", "ignore") + "~" + digest  # whole characters only
 
 
 def is_staging_name(name: str) -> bool:
@@ -113,6 +112,14 @@ def _read_only(path: str | os.PathLike) -> bool:
         return False
 
 
+def nearest_existing(path: str | os.PathLike) -> Path:
+    """`path` (absolute) or its nearest ancestor that exists: where a folder for it would be made."""
+    here = Path(os.path.abspath(os.fspath(path)))
+    while not os.path.lexists(here) and here != here.parent:
+        here = here.parent
+    return here
+
+
 def check_writable_place(out: str | os.PathLike, option: str = "--out") -> None:
     """A one-line UsageError when `out` exists and is not a folder, or the folder it would be made in (its
     nearest existing parent) is not a folder or cannot be written (permissions, a read-only file system)."""
@@ -128,11 +135,8 @@ def check_writable_parent(path: str | os.PathLike, option: str, inside: bool = F
     written (permissions, a read-only file system). For files and folders alike."""
     text = os.fspath(path)
     shown = _show(text)
-    ancestor = Path(os.path.abspath(text))
-    if not (inside and ancestor.is_dir()):
-        ancestor = ancestor.parent
-    while not os.path.lexists(ancestor) and ancestor != ancestor.parent:
-        ancestor = ancestor.parent
+    here = Path(os.path.abspath(text))
+    ancestor = nearest_existing(here if inside and here.is_dir() else here.parent)
     if not os.path.isdir(ancestor):
         raise UsageError(f"{option} {shown}: {_show(ancestor)} is a file, not a folder")
     if _read_only(ancestor):

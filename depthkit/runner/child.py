@@ -82,6 +82,20 @@ class ChildProcess:
             os.close(self.sentinel)
 
 
+def die_with_parent(signum: int) -> None:
+    """Linux: this process gets `signum` when the process that started it ends (even by kill -9), so no
+    orphan writes on; a parent already gone ends it now. Elsewhere a no-op (its closed pipe stops it later)."""
+    parent = os.getppid()
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signum)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        return
+    if os.getppid() != parent:  # it ended between the two calls (a parent may itself be pid 1, in a container)
+        os._exit(1)
+
+
 def main() -> None:
     """The child: prepare as a spawned child would, then run the target it is sent. A start-up failure is
     sent to the driver as `("error", text)`; a driver gone before that ends the child without a word."""

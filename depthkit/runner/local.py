@@ -77,8 +77,10 @@ def _pool_main(conn: Any, spec: RunSpec, out_dir: Path | None) -> None:
     """A pool worker: build once, then run each index received until None or EOF."""
     import signal
 
+    from depthkit.runner.child import die_with_parent
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _die_with_parent()
+    die_with_parent(signal.SIGKILL)
     try:
         worker = FrameWorker(spec, out_dir)
     except BaseException as err:  # noqa: BLE001 - reported to the driver in one line
@@ -95,17 +97,6 @@ def _pool_main(conn: Any, spec: RunSpec, out_dir: Path | None) -> None:
         if index is None:
             return
         conn.send(("outcome", worker.process(index)))
-
-
-def _die_with_parent() -> None:
-    """Linux: this worker gets SIGKILL when the driver dies (even by kill -9), so no orphan writes on."""
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, 9)  # PR_SET_PDEATHSIG, SIGKILL
-    except (OSError, AttributeError):  # pragma: no cover - not Linux
-        pass
 
 
 class _Proc:
