@@ -8,7 +8,6 @@
 """
 from __future__ import annotations
 
-import contextlib
 import functools
 import os
 import sys
@@ -17,6 +16,7 @@ from typing import Any
 
 import click
 
+from depthkit.cli.streams import flush_stdout, stdout_failure
 from depthkit.errors import DepthkitError
 
 
@@ -94,7 +94,9 @@ def run_guarded(invoke: Callable[[], Any]) -> int:
     with warnings.catch_warnings(), signals.handle_signals():
         try:
             rv = invoke()
-            _flush_stdout()
+            if failure := flush_stdout():
+                print_error(failure)
+                return 1
             return rv if isinstance(rv, int) and not isinstance(rv, bool) else 0
         except (signals.Interrupted, Stopped) as err:
             return interrupted(err.signum, getattr(err, "note", ""))
@@ -134,6 +136,9 @@ def run_guarded(invoke: Callable[[], Any]) -> int:
         except BaseException as err:  # noqa: BLE001 - the promise is one line, never a traceback
             if signum := signals.received():  # e.g. ImportError of a native module cut by Ctrl-C
                 return interrupted(signum)
+            if isinstance(err, OSError) and (failure := stdout_failure(err)):
+                print_error(failure)
+                return 1
             if isinstance(err, OSError):
                 where = f"{err.filename}: " if err.filename else ""
                 print_error(f"{where}{err.strerror or err}")
@@ -161,8 +166,3 @@ def interrupted(signum: int, note: str = "") -> int:
     else:
         print_error(f"interrupted by {name}; unfinished outputs were discarded, existing ones left as they were")
     return 128 + signum
-
-
-def _flush_stdout() -> None:
-    with contextlib.suppress(OSError, ValueError):
-        sys.stdout.flush()

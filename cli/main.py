@@ -13,7 +13,7 @@ from depthkit import __version__
 
 def _flush() -> None:
     for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(OSError, ValueError):
+        with contextlib.suppress(OSError, ValueError, AttributeError):  # AttributeError: a stream set to None
             stream.flush()
 
 
@@ -94,8 +94,11 @@ class LazyGroup(click.Group):
         import os
         import signal
 
+        from depthkit.cli.streams import attach_missing, name_stdout_failures
         from depthkit.signals import handle_signals
 
+        attach_missing()
+        name_stdout_failures()
         code = 0
         try:
             with handle_signals():  # as early as possible: before this there is only interpreter start-up

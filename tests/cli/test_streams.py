@@ -1,0 +1,65 @@
+"""Standard streams that are closed, full or gone: one line and the right exit code, outputs unchanged."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "reliability"))
+from cases import child_env, tree_hash  # noqa: E402
+
+CLI = [sys.executable, "-m", "depthkit.cli.main"]
+
+
+def closing(*fds: int):
+    """A preexec_fn that closes the child's standard descriptors `fds`, as `cmd >&- 2>&-` does."""
+    def close() -> None:
+        for fd in fds:
+            os.close(fd)
+    return close
+
+
+def test_a_run_with_stdout_and_stderr_closed_writes_the_same_outputs(tmp_path, samples_dir) -> None:
+    """Closed descriptors 1 and 2 get /dev/null first: no file the run opens can take their place."""
+    def run(name: str, fds: tuple[int, ...]) -> dict[str, str]:
+        out = tmp_path / name
+        done = subprocess.run([*CLI, "run", str(samples_dir / "room.yaml"), "--out", str(out)],
+                              stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              preexec_fn=closing(*fds), env=child_env())
+        assert done.returncode == 0, done
+        return tree_hash(out)
+
+    with ThreadPoolExecutor(2) as pool:
+        plain, closed = pool.map(run, ("plain", "closed"), ((), (0, 1, 2)))
+    assert set(plain) == set(closed) and any(p.endswith(".ply") for p in plain)
+    assert sorted(p for p in plain if plain[p] != closed[p]) == ["timings.json"]
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="no /dev/full on this system")
+@pytest.mark.parametrize("args", [["pipelines", "list"], ["--help"], ["--version"]])
+def test_stdout_on_a_full_device_is_one_line(args) -> None:
+    with open("/dev/full", "w") as full:
+        done = subprocess.run([*CLI, *args], stdout=full, stderr=subprocess.PIPE, text=True, env=child_env())
+    assert done.returncode == 1
+    assert done.stderr == "depthkit: error: cannot write to standard output (No space left on device)\n"
+
+
+def test_a_closed_stdout_pipe_is_a_quiet_exit() -> None:
+    """`depthkit plugins list | head -0`: the reader went away; no message, no traceback."""
+    child = subprocess.Popen([*CLI, "plugins", "list"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             env=child_env())
+    assert child.stdout is not None and child.stderr is not None
+    child.stdout.close()
+    err = child.stderr.read().decode()
+    assert child.wait(timeout=60) in (0, 1) and "Traceback" not in err and err.count("\n") <= 1, err
+
+
+def test_bad_input_with_stderr_closed_still_exits_1_and_writes_nothing(tmp_path, samples_dir) -> None:
+    out = tmp_path / "out"
+    done = subprocess.run([*CLI, "run", str(samples_dir / "room.yaml"), "--rgb", str(tmp_path / "nope.png"),
+                           "--out", str(out)], stdout=subprocess.PIPE, preexec_fn=closing(2), env=child_env())
+    assert done.returncode == 1 and not out.exists() and done.stdout == b""
