@@ -16,7 +16,7 @@ from typing import Any
 
 import click
 
-from depthkit.cli.streams import flush_stdout, stdout_failure
+from depthkit.cli.streams import cwd_failure, flush_stdout, stdout_failure
 from depthkit.errors import DepthkitError
 
 
@@ -136,7 +136,7 @@ def run_guarded(invoke: Callable[[], Any]) -> int:
         except BaseException as err:  # noqa: BLE001 - the promise is one line, never a traceback
             if signum := signals.received():  # e.g. ImportError of a native module cut by Ctrl-C
                 return interrupted(signum)
-            if isinstance(err, OSError) and (failure := stdout_failure(err)):
+            if isinstance(err, OSError) and (failure := stdout_failure(err) or cwd_failure(err)):
                 print_error(failure)
                 return 1
             if isinstance(err, OSError):

@@ -96,3 +96,19 @@ def flush_stdout() -> str | None:
     except ValueError:
         return None
     return None
+
+
+def cwd_failure(err: BaseException) -> str | None:
+    """The one line for an OSError that a removed current folder caused, or None.
+
+    A relative path cannot be resolved once the folder the command was started in is gone:
+    the OSError names no file (`os.getcwd()` failed).
+    """
+    if not isinstance(err, FileNotFoundError) or err.filename is not None:
+        return None
+    try:
+        os.getcwd()
+    except OSError:
+        return "the current folder no longer exists (it was removed after this shell entered it); cd to a folder " \
+               "that exists and run the command again"
+    return None

@@ -28,8 +28,8 @@ def test_a_run_with_stdout_and_stderr_closed_writes_the_same_outputs(tmp_path, s
     def run(name: str, fds: tuple[int, ...]) -> dict[str, str]:
         out = tmp_path / name
         done = subprocess.run([*CLI, "run", str(samples_dir / "room.yaml"), "--out", str(out)],
-                              stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              preexec_fn=closing(*fds), env=child_env())
+                              stdin=subprocess.DEVNULL, capture_output=True, preexec_fn=closing(*fds),
+                              env=child_env())
         assert done.returncode == 0, done
         return tree_hash(out)
 
@@ -63,3 +63,18 @@ def test_bad_input_with_stderr_closed_still_exits_1_and_writes_nothing(tmp_path,
     done = subprocess.run([*CLI, "run", str(samples_dir / "room.yaml"), "--rgb", str(tmp_path / "nope.png"),
                            "--out", str(out)], stdout=subprocess.PIPE, preexec_fn=closing(2), env=child_env())
     assert done.returncode == 1 and not out.exists() and done.stdout == b""
+
+
+def test_a_removed_current_folder_is_named(tmp_path, samples_dir) -> None:
+    gone = tmp_path / "gone"
+    gone.mkdir()
+
+    def enter_and_remove() -> None:
+        os.chdir(gone)
+        os.rmdir(gone)
+
+    done = subprocess.run([*CLI, "run", str(samples_dir / "room.yaml"), "--out", "out"], capture_output=True,
+                          text=True, preexec_fn=enter_and_remove, env=child_env())
+    assert done.returncode == 1
+    assert done.stderr.startswith("depthkit: error: the current folder no longer exists")
+    assert done.stderr.count("\n") == 1
