@@ -49,15 +49,18 @@ def load_frame(
 
     for value, option in ((sparse_scale, "--sparse-scale"), (gt_scale, "--gt-scale")):
         parse_scale(value, option=option)  # a bad setting is a usage error, before any file is read
-    image = read_rgb(rgb)
+    def refuse_too_large(shape: tuple[int, int]) -> None:  # before decoding: a huge image fails in a second
+        resized, f = resized_shape(shape, max_side)
+        check_image_size(resized, str(rgb), max_pixels, resized=f is not None)
+
+    image = read_rgb(rgb, refuse_too_large)
     h0, w0 = image.shape[:2]
     if min(h0, w0) < 2:
         raise DataError(f"{rgb}: image is {w0}x{h0}; depth completion needs at least 2x2 pixels")
     k = Intrinsics.from_json(intrinsics)
     if (k.width, k.height) != (w0, h0):
         raise DataError(f"{intrinsics}: intrinsics are for {k.width}x{k.height} but the RGB image {rgb} is {w0}x{h0}")
-    factor = resize_factor((h0, w0), max_side)
-    h, w = (h0, w0) if factor is None else (max(2, round(h0 * factor)), max(2, round(w0 * factor)))
+    (h, w), factor = resized_shape((h0, w0), max_side)
     check_image_size((h, w), str(rgb), max_pixels, resized=factor is not None)
     stats: dict = {}
     settings = dict(sampling or {})
@@ -127,6 +130,14 @@ def resize_factor(shape: tuple[int, int], max_side: int | None) -> float | None:
         raise UsageError(f"--max-side: must be an integer of at least 2 pixels, got {max_side!r}")
     longest = max(shape)
     return None if longest <= max_side else max_side / longest
+
+
+def resized_shape(shape: tuple[int, int], max_side: int | None) -> tuple[tuple[int, int], float | None]:
+    """(H, W) after `--max-side` (each side at least 2 px) and the scale used (None: unchanged)."""
+    factor = resize_factor(shape, max_side)
+    if factor is None:
+        return shape, None
+    return (max(2, round(shape[0] * factor)), max(2, round(shape[1] * factor))), factor
 
 
 def check_image_size(shape: tuple[int, int], source: str, max_pixels: int | None, resized: bool = False) -> None:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -25,15 +26,23 @@ def _check_file(path: Path, what: str) -> None:
         raise DataError(describe_missing(path, what))
 
 
-def _imread(path: Path, what: str, expected: str) -> np.ndarray:
+#: OpenCV's own decoding limit (CV_IO_MAX_IMAGE_PIXELS): a larger image decodes to nothing.
+OPENCV_MAX_PIXELS = 1 << 30
+
+
+def _imread(path: Path, what: str, expected: str,
+            check_size: Callable[[tuple[int, int]], None] | None = None) -> np.ndarray:
     """Decode an image file (channels as stored) with one-line errors for missing or unreadable files.
 
     The bytes are read by Python (`np.fromfile`) and decoded by `cv2.imdecode`, so
     any path works (OpenCV's own `imread` crashes on a path that is not valid
     UTF-8); libpng/libjpeg messages of a failed decode never reach stderr.
+    `check_size((h, w))` sees the size the PNG/JPEG header states before anything is
+    decoded (it raises to refuse an image too large to work on).
     """
     import cv2
 
+    from depthkit.io.image_header import header_size
     from depthkit.io.native import native_stderr
 
     _check_file(path, what)
@@ -44,6 +53,14 @@ def _imread(path: Path, what: str, expected: str) -> np.ndarray:
                         f"({getattr(err, 'strerror', None) or err.__class__.__name__})") from None
     if buf.size == 0:
         raise DataError(f"{path}: the {what} file is empty (expected {expected})")
+    size = header_size(buf.data)
+    if size is not None:
+        w, h = size
+        if check_size is not None and w > 0 and h > 0:
+            check_size((h, w))
+        if w * h > OPENCV_MAX_PIXELS:
+            raise DataError(f"{path}: the {what} is {w}x{h} ({w * h / 1e6:.0f} megapixels), above the "
+                            f"{OPENCV_MAX_PIXELS / 1e6:.0f} megapixels OpenCV decodes; shrink it first")
     img = None
     with native_stderr() as chatter:
         try:
@@ -56,12 +73,15 @@ def _imread(path: Path, what: str, expected: str) -> np.ndarray:
     return img
 
 
-def read_rgb(path: str | Path) -> np.ndarray:
-    """H×W×3 uint8 RGB from a PNG/JPEG (grey images are expanded, alpha dropped)."""
+def read_rgb(path: str | Path, check_size: Callable[[tuple[int, int]], None] | None = None) -> np.ndarray:
+    """H×W×3 uint8 RGB from a PNG/JPEG (grey images are expanded, alpha dropped).
+
+    `check_size((h, w))`: called with the header's size before decoding (see `_imread`).
+    """
     import cv2
 
     path = Path(path)
-    img = _imread(path, "RGB image", "PNG or JPEG")
+    img = _imread(path, "RGB image", "PNG or JPEG", check_size)
     if img.dtype != np.uint8:
         if img.dtype == np.uint16:
             img = (img // 257).astype(np.uint8)
