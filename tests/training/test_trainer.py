@@ -139,7 +139,7 @@ def test_residual_model_fits_real_frames_at_the_shipped_lr(nyu_train_dir):
     items = FrameBatches(source, [0, 200, 400, 600], cfg, False, None, True)
     batch = {k: torch.stack([items[i][k] for i in range(4)]) for k in ("rgb", "sparse", "gt", "prior")}
     torch.manual_seed(0)
-    prior_loss, fitted = fit_fixed_batch(DepthCompletionNet(spec), batch, steps=150, lr=3e-4)
+    prior_loss, fitted = fit_fixed_batch(DepthCompletionNet(spec), batch, steps=90, lr=3e-4)  # 0.38x at 90
     assert fitted < 0.6 * prior_loss, (fitted, prior_loss)
 
 
