@@ -38,6 +38,9 @@ from depthkit.errors import DataError
 RIGID_TOLERANCE = 1e-3
 #: Largest |‖q‖ − 1| accepted for a quaternion before it counts as not a rotation.
 QUATERNION_TOLERANCE = 1e-2
+#: Largest camera distance from the world origin accepted (metres): 10,000 km holds any Earth-fixed frame (ECEF, UTM);
+#: beyond it a pose is a wrong unit or garbage, and float precision breaks the fusion grid.
+MAX_TRANSLATION = 1e7
 #: TUM's associate.py default: 0.02 s.
 MAX_TIME_DIFFERENCE = 0.02
 #: Suffixes of each trajectory format.
@@ -91,11 +94,20 @@ def check_rigid(matrix: Any, where: str = "pose", tolerance: float = RIGID_TOLER
     if dev > tolerance or det < 0:
         raise DataError(f"{where}: not a rigid transform: the rotation is not orthonormal "
                         f"(max |RᵀR − I| = {dev:.3g}, det = {det:.4g})")
+    check_translation(m[:3, 3], where)
     u, _, vt = np.linalg.svd(r)
     out = m.copy()
     out[:3, :3] = u @ vt
     out[3] = [0.0, 0.0, 0.0, 1.0]
     return out
+
+
+def check_translation(t: Sequence[float] | np.ndarray, where: str = "pose") -> None:
+    """DataError naming `where` when a translation (metres) lies farther than `MAX_TRANSLATION` from the origin."""
+    dist = float(np.linalg.norm(np.asarray(t, dtype=np.float64)))
+    if not dist <= MAX_TRANSLATION:
+        raise DataError(f"{where}: translation {dist:.3g} m from the origin is beyond {MAX_TRANSLATION:.0e} m "
+                        "(10,000 km, more than any Earth-fixed frame): a wrong unit or a corrupt pose")
 
 
 def quaternion_to_matrix(q: Sequence[float] | np.ndarray, where: str = "quaternion") -> np.ndarray:
@@ -142,6 +154,7 @@ def pose_from_tum(values: Sequence[float], where: str = "pose") -> np.ndarray:
     """4×4 camera-to-world pose of TUM's `tx ty tz qx qy qz qw`."""
     m = np.eye(4)
     m[:3, :3] = quaternion_to_matrix(values[3:7], where)
+    check_translation(values[:3], where)
     m[:3, 3] = values[:3]
     return m
 
@@ -162,7 +175,7 @@ def _read_text(path: Path, what: str) -> str:
     if not path.is_file():
         raise DataError(f"{path}: {what} path is not a file")
     try:
-        return path.read_text()
+        return path.read_bytes().decode("utf-8-sig")  # a UTF-8 byte-order mark is fine, as for every text input
     except (OSError, UnicodeDecodeError) as err:
         raise DataError(f"{path}: cannot read {what} ({err.__class__.__name__})") from None
 
@@ -189,6 +202,7 @@ def read_tum(path: str | Path) -> Trajectory:
     text = _read_text(path, "trajectory file")
     stamps: list[float] = []
     poses: list[np.ndarray] = []
+    lines: list[int] = []
     for lineno, line in enumerate(text.splitlines(), 1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
@@ -199,10 +213,20 @@ def read_tum(path: str | Path) -> Trajectory:
         v = _floats(fields, where, "8 numbers 'timestamp tx ty tz qx qy qz qw'")
         stamps.append(v[0])
         poses.append(pose_from_tum(v[1:], where))
+        lines.append(lineno)
     if not poses:
         raise DataError(f"{path}: no poses found (expected lines 'timestamp tx ty tz qx qy qz qw')")
     order = np.argsort(np.asarray(stamps), kind="stable")
-    return Trajectory(np.asarray(poses)[order], np.asarray(stamps)[order], str(path))
+    t, m = np.asarray(stamps)[order], np.asarray(poses)[order]
+    same = np.flatnonzero(t[1:] == t[:-1])
+    differ = [k for k in same if np.max(np.abs(m[k + 1] - m[k])) > 1e-9]
+    if differ:  # which of two poses at one time is the camera's? refuse rather than pick one
+        k = differ[0]
+        raise DataError(f"{path}:{lines[order[k + 1]]}: time stamp {t[k]:.6f} also on line {lines[order[k]]} with "
+                        f"another pose; a trajectory needs one pose per time stamp")
+    keep = np.ones(len(t), bool)
+    keep[same + 1] = False  # exact repeats of a line: one is enough
+    return Trajectory(m[keep], t[keep], str(path))
 
 
 def tum_lines(trajectory: Trajectory) -> list[str]:
@@ -275,6 +299,8 @@ def read_o3d_json(path: str | Path) -> Trajectory:
         data = json.loads(text)
     except json.JSONDecodeError as err:
         raise DataError(f"{path}:{err.lineno}: not valid JSON ({err.msg})") from None
+    except RecursionError:
+        raise DataError(f"{path}: JSON nested too deeply") from None
     params = data.get("parameters") if isinstance(data, dict) else None
     if not isinstance(params, list) or not params:
         raise DataError(f"{path}: expected an Open3D PinholeCameraTrajectory with a non-empty 'parameters' list")
@@ -282,12 +308,13 @@ def read_o3d_json(path: str | Path) -> Trajectory:
     for i, p in enumerate(params):
         where = f"{path}: parameters[{i}].extrinsic"
         ext = p.get("extrinsic") if isinstance(p, dict) else None
-        if not isinstance(ext, list) or len(ext) != 16:
+        numbers = isinstance(ext, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in ext)
+        if not numbers or len(ext) != 16:
             raise DataError(f"{where}: expected 16 numbers (4x4 column-major)")
         try:
             e = np.asarray(ext, dtype=np.float64).reshape(4, 4).T
-        except (TypeError, ValueError):
-            raise DataError(f"{where}: expected 16 numbers (4x4 column-major)") from None
+        except OverflowError:
+            raise DataError(f"{where}: holds a number too large for a pose") from None
         poses.append(invert(check_rigid(e, where)))
     return Trajectory(np.asarray(poses), None, str(path))
 

@@ -124,3 +124,52 @@ def test_ate_is_invariant_to_a_rigid_change_of_world():
     noisy = moved.copy()
     noisy[:, :3, 3] += np.random.default_rng(0).normal(0, 0.01, size=(10, 3))
     assert 0.004 < P.ate(noisy, poses)["rmse"] < 0.02
+
+
+def test_hostile_json_trajectories_are_one_line(tmp_path):
+    f = tmp_path / "t.json"
+    cases = {
+        '{"parameters": [{"extrinsic": [1' + "0" * 400 + ', 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]}]}':
+            "too large for a pose",  # an integer beyond float: was an OverflowError traceback
+        "[" * 100000 + "]" * 100000: "nested too deeply",  # was a RecursionError traceback
+        '{"parameters": [{"extrinsic": ["1", "0", "0", "0", "0", "1", "0", "0", "0", "0", "1", "0", "0", "0", "0", "1"]}]}':
+            "expected 16 numbers",  # strings were parsed as numbers
+        '{"parameters": [{"extrinsic": [true, false, false, false, false, true, false, false, false, false, true, '
+        'false, false, false, false, true]}]}': "expected 16 numbers",  # booleans were the identity
+    }
+    for text, needle in cases.items():
+        f.write_text(text)
+        with pytest.raises(DataError, match=needle) as err:
+            P.read_trajectory(f)
+        assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("suffix", [".txt", ".log", ".json"])
+def test_a_byte_order_mark_is_fine(tmp_path, suffix):
+    poses = _random_poses(3)
+    path = P.write_trajectory(tmp_path / f"t{suffix}", P.Trajectory(poses, np.arange(3.0)))
+    path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
+    assert np.abs(P.read_trajectory(path).poses - poses).max() < 1e-5
+
+
+def test_duplicate_time_stamps(tmp_path):
+    f = tmp_path / "gt.txt"
+    f.write_text("1.0 0 0 0 0 0 0 1\n2.0 1 0 0 0 0 0 1\n1.0 0 0 0 0 0 0 1\n")  # an exact repeat: kept once
+    traj = P.read_tum(f)
+    assert traj.timestamps.tolist() == [1.0, 2.0] and traj.poses[1][0, 3] == 1.0
+    f.write_text("1.0 0 0 0 0 0 0 1\n2.0 1 0 0 0 0 0 1\n1.0 5 0 0 0 0 0 1\n")  # which is the camera's? refused
+    with pytest.raises(DataError, match=r"gt\.txt:3: time stamp 1\.000000 also on line 1 with another pose"):
+        P.read_tum(f)
+
+
+def test_a_translation_beyond_any_earth_frame_is_refused(tmp_path):
+    f = tmp_path / "gt.txt"
+    f.write_text("1.0 1e30 0 0 0 0 0 1\n")
+    with pytest.raises(DataError, match=r"gt\.txt:1: translation 1e\+30 m from the origin is beyond 1e\+07 m"):
+        P.read_tum(f)
+    far = np.eye(4)
+    far[2, 3] = 5e6  # UTM northing: fine
+    assert P.check_rigid(far)[2, 3] == 5e6
+    far[2, 3] = 2e7
+    with pytest.raises(DataError, match="x: translation 2e\\+07 m"):
+        P.check_rigid(far, "x")
