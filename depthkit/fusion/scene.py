@@ -27,6 +27,11 @@ from depthkit.fusion.confidence import (
 )
 from depthkit.fusion.tsdf import TSDFSettings, TSDFVolume
 
+#: Metres from the world origin beyond which the fusion works about the first camera's centre (rounded to a metre):
+#: the TSDF's float32 voxel coordinates lose whole voxels far out (a trajectory in UTM metres, 5e6 m, fused to a
+#: fifth of its surface, and the label map holds only ±10 km); the meshes are moved back into the world after.
+RECENTRE_BEYOND = 1000.0
+
 
 @dataclass(frozen=True)
 class FusionSettings:
@@ -80,6 +85,16 @@ class SceneFusion:
         self.volume = TSDFVolume(self.settings.tsdf())
         self.tracker = ObjectTracker(self.settings.voxel) if self.settings.objects else None
         self.reports: list[FrameReport] = []
+        self.origin: np.ndarray | None = None  # world position of the fusion's own origin (set by the first frame)
+
+    def _local(self, pose: np.ndarray) -> np.ndarray:
+        """`pose` about the fusion's origin (see `RECENTRE_BEYOND`)."""
+        if self.origin is None:
+            t = pose[:3, 3]
+            self.origin = np.round(t) if float(np.linalg.norm(t)) > RECENTRE_BEYOND else np.zeros(3)
+        out = pose.copy()
+        out[:3, 3] -= self.origin
+        return out
 
     def add(self, depth: np.ndarray, rgb: np.ndarray, intrinsics: Intrinsics, pose: np.ndarray,
             labels: np.ndarray | None = None, label_names: dict[int, str] | None = None,
@@ -91,7 +106,7 @@ class SceneFusion:
         """
         from depthkit.poses import check_rigid
 
-        pose = check_rigid(pose, f"frame {name}: pose")
+        pose = self._local(check_rigid(pose, f"frame {name}: pose"))
         if depth.shape != (intrinsics.height, intrinsics.width):
             raise DataError(f"frame {name}: depth is {depth.shape[1]}x{depth.shape[0]} but the intrinsics are "
                             f"{intrinsics.width}x{intrinsics.height}")
@@ -125,7 +140,10 @@ class SceneFusion:
     # -- results ----------------------------------------------------------------------------------
     def scene_mesh(self):
         """The fused surface: legacy `o3d.geometry.TriangleMesh`, world frame, vertex colours."""
-        return self.volume.extract_mesh()
+        mesh = self.volume.extract_mesh()
+        if self.origin is not None and np.any(self.origin):
+            mesh.translate(self.origin)
+        return mesh
 
     def object_meshes(self, mesh=None) -> dict[int, tuple[str, Any]]:
         """{fused object id: (name, mesh)} cut out of the scene mesh by the voxel labels."""
@@ -136,7 +154,8 @@ class SceneFusion:
         mesh = self.scene_mesh() if mesh is None else mesh
         if len(mesh.vertices) == 0:
             return {}
-        labels = self.tracker.vertex_labels(np.asarray(mesh.vertices))
+        origin = np.zeros(3) if self.origin is None else self.origin
+        labels = self.tracker.vertex_labels(np.asarray(mesh.vertices) - origin)
         parts = split_mesh(mesh, labels, self.settings.min_object_triangles)
         return {gid: (self.tracker.name(gid), part) for gid, part in sorted(parts.items())}
 

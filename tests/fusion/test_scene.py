@@ -88,3 +88,27 @@ def test_non_rigid_pose_is_refused(orbit):
     pose[:3, :3] *= 1.1
     with pytest.raises(DataError, match="frame f0: pose: not a rigid transform"):
         fusion.add(f["depth"], f["rgb"], f["intrinsics"], pose, name="f0")
+
+
+def test_a_trajectory_far_from_the_origin_fuses_as_at_the_origin(orbit, orbit_names):
+    """UTM-like coordinates (5,000 km): the TSDF works about the first camera, so the surface and the objects are the
+    ones fused at the origin, moved (before: float32 voxel coordinates left 2 % of the surface, the label map none)."""
+    offset = np.array([5e6, 3e5, 0.0])
+
+    def run(shift):
+        fusion = SceneFusion(FusionSettings(voxel=0.05, depth_max=6.0))
+        for i, f in enumerate(orbit[:3]):
+            pose = f["pose"].copy()
+            pose[:3, 3] += shift
+            fusion.add(f["depth"], f["rgb"], f["intrinsics"], pose, f["labels"], orbit_names, f"f{i}")
+        mesh = fusion.scene_mesh()
+        return mesh, fusion.object_meshes(mesh)
+
+    (near, near_objects), (far, far_objects) = run(np.zeros(3)), run(offset)
+    assert abs(len(far.triangles) - len(near.triangles)) < 0.01 * len(near.triangles) and len(near.triangles) > 1000
+    d = surface_distances(np.asarray(far.vertices) - offset, near)  # the grid starts at another metre: resampled
+    assert np.median(d) < 0.005 and np.mean(d < 0.05) > 0.99  # (a few border voxels come and go)
+    names = sorted(n for n, _ in near_objects.values())
+    assert sorted(n for n, _ in far_objects.values()) == names and len(names) >= 3
+    for (n, m), (n2, m2) in zip(near_objects.values(), far_objects.values(), strict=True):
+        assert n == n2 and abs(len(m.triangles) - len(m2.triangles)) <= 0.05 * len(m.triangles) + 10
