@@ -41,6 +41,20 @@ VOXEL_RANGE = (0.001, 1.0)
 TOUCH_STRIDE = 4
 
 
+def physical_memory() -> int | None:
+    """Bytes of memory of this machine (None where the system does not say)."""
+    import os
+
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _gib(n: float) -> str:
+    return f"{n / 2**30:,.1f} GiB"
+
+
 @dataclass(frozen=True)
 class TSDFSettings:
     """Voxel size and truncation in metres; `depth_max` metres; `min_views` frames a surface must be seen in."""
@@ -60,6 +74,9 @@ class TSDFSettings:
             raise UsageError(f"--voxel: expected a voxel size from {lo:g} to {hi:g} metres, got {self.voxel!r}")
         if not (np.isfinite(self.depth_max) and self.depth_max > 0):
             raise UsageError(f"--depth-max: expected a positive depth in metres, got {self.depth_max!r}")
+        if self.depth_max < self.voxel:  # nothing nearer than one voxel can be fused: a run that ends in nothing
+            raise UsageError(f"--depth-max {self.depth_max:g}: less than one --voxel ({self.voxel:g}); no surface "
+                             f"could be fused (give a --depth-max of metres, e.g. 3)")
         if not self.trunc_voxels > 0:
             raise UsageError(f"trunc_voxels: expected a positive number of voxels, got {self.trunc_voxels!r}")
         if self.block_resolution not in (4, 8, 16, 32):
@@ -67,6 +84,11 @@ class TSDFSettings:
         if (isinstance(self.max_blocks, bool) or not isinstance(self.max_blocks, (int, np.integer))
                 or self.max_blocks < 1):
             raise UsageError(f"--max-blocks: expected a positive integer, got {self.max_blocks!r}")
+        memory = physical_memory()
+        if memory is not None and self.budget_bytes > memory:  # the budget is what keeps fusion from an OOM kill
+            raise UsageError(f"--max-blocks {self.max_blocks}: a budget of {_gib(self.budget_bytes)} of voxel blocks "
+                             f"({self.block_bytes // 1024} KiB each) is more than this machine's {_gib(memory)} of "
+                             f"memory; give at most {memory // self.block_bytes} blocks")
         if isinstance(self.min_views, bool) or not isinstance(self.min_views, (int, np.integer)) or self.min_views < 1:
             raise UsageError(f"--min-views: expected a positive integer, got {self.min_views!r}")
         return self

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from depthkit.camera import Intrinsics
 from depthkit.fusion.tsdf import TSDFSettings, TSDFVolume
@@ -29,3 +30,15 @@ def test_a_sparse_confidence_pass_off_the_grid_does_not_abort_the_frame():
     weights[1, 1] = 3                    # the third pass holds one pixel, off the grid
     vol.integrate(depth, RGB, K, np.eye(4), "frame", weights=weights, full_weight=2)
     assert vol.frames == 1 and vol.blocks > 0
+
+
+def test_settings_that_cannot_work_are_refused_before_any_work():
+    from depthkit.errors import UsageError
+    from depthkit.fusion.tsdf import TSDFSettings, physical_memory
+
+    assert physical_memory() and physical_memory() > 2**30
+    with pytest.raises(UsageError, match=r"--max-blocks 1000000000000: a budget of [\d,.]+ GiB of voxel blocks \(6 KiB "
+                                         r"each\) is more than this machine's [\d,.]+ GiB of memory; give at most \d+"):
+        TSDFSettings(max_blocks=10**12).check()  # was accepted: the budget that prevents an OOM kill did not
+    with pytest.raises(UsageError, match=r"--depth-max 0.005: less than one --voxel \(0.01\)"):
+        TSDFSettings(voxel=0.01, depth_max=0.005).check()  # fused nothing, after completing every frame
