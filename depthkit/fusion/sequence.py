@@ -105,24 +105,49 @@ def check_every(every: Any) -> int:
     return int(every)
 
 
-def given_poses(poses: str | Path, dataset: Any) -> list[np.ndarray | None] | None:
-    """Per selected frame: the pose to use (None = none known), or None for "estimate"."""
+def given_poses(poses: str | Path, dataset: Any, every: int = 1) -> list[np.ndarray | None] | None:
+    """Per fused frame (every `every`-th of `dataset`): the pose to use (None = none known), or None for "estimate".
+
+    A trajectory file is matched by time stamp when it and the frames have them (not a `.log`),
+    else in order: one pose per frame of `dataset` (frame i takes pose i, whichever frames are
+    fused) or, when it holds exactly one per fused frame, one per fused frame; a count between the
+    two (with `every` > 1) is ambiguous and refused, fewer than the fused frames too. A folder (a COLMAP model: model units) is refused.
+    """
     from depthkit.poses import check_rigid, poses_for_frames, read_trajectory
 
+    every = check_every(every)
+    positions = list(range(0, len(dataset), every))
+    sel = dataset.subset(positions) if every > 1 else dataset
     if isinstance(poses, str) and poses == "estimate":
         return None
     if isinstance(poses, str) and poses == "dataset":
-        found = list(dataset.poses)
+        found = list(sel.poses)
         if not any(p is not None for p in found):
             raise UsageError(f"--poses dataset: {dataset.root} holds no camera poses (e.g. a TUM groundtruth.txt); "
                              f"use --poses estimate or --poses FILE")
         return [None if p is None else check_rigid(p, f"{dataset.root}: pose of frame {n}")
-                for p, n in zip(found, dataset.names, strict=True)]
+                for p, n in zip(found, sel.names, strict=True)]
+    if not str(poses).strip():
+        raise UsageError("--poses: empty path; give dataset, estimate or a trajectory file")
+    if Path(poses).is_dir():
+        from depthkit.colmap_model import model_folder
+
+        what = "is a COLMAP model, in model units" if model_folder(Path(poses)) is not None else "is a folder"
+        raise UsageError(f"--poses {poses}: {what}; give a trajectory file (TUM .txt, Open3D .log or .json), or fuse "
+                         f"the model itself (--dataset MODEL --poses dataset --scale S | --scale-from gt), or use "
+                         f"the model as a --sparse-map's trajectory")
     traj = read_trajectory(poses)
-    stamps = list(dataset.timestamps)
+    stamps = list(sel.timestamps)
     by_time = (traj.timestamps is not None and all(t is not None for t in stamps)
                and Path(poses).suffix.lower() != ".log")
-    return list(poses_for_frames(traj, dataset.names, stamps if by_time else None))
+    if by_time:
+        return list(poses_for_frames(traj, sel.names, stamps))
+    if every > 1 and len(traj) >= len(dataset):  # one pose per frame of the sequence: take the fused frames' own
+        return list(traj.poses[positions])
+    if every > 1 and len(traj) > len(sel):
+        raise DataError(f"{traj.source}: {len(traj)} pose(s), matched in order: expected one per frame of the "
+                        f"sequence ({len(dataset)}) or one per fused frame ({len(sel)} with --every {every})")
+    return list(poses_for_frames(traj, sel.names, None))
 
 
 class FrameCache:
@@ -349,7 +374,7 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
     if settings is None:
         settings = FusionSettings(voxel=voxel, depth_max=depth_max)
     settings.check()
-    pose_list = given_poses(poses, sel)
+    pose_list = given_poses(poses, ds, every)
     samp = {"samples": samples, "seed": seed, **(sampling or {})}
     config = {"pipeline": pipe.resolved_data(), "dataset": str(Path(str(ds.root)).absolute()), "every": every,
               "poses": str(poses), "sampling": samp, "fusion": settings.to_dict(),
@@ -358,8 +383,10 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
         config["scale"] = ds.meta["scale"]
     staged = None
     if out_dir is not None:
-        inputs = [p for p in [*protected, poses if pose_list is not None and poses not in POSE_MODES else None] if p]
-        staged = prepare_output(out_dir, kind="fuse", inputs=inputs, trees=[ds.root], overwrite=overwrite,
+        files, trees = ds.input_paths if hasattr(ds, "input_paths") else ([], [])
+        inputs = [p for p in [*protected, *files, poses if pose_list is not None and poses not in POSE_MODES else None]
+                  if p]
+        staged = prepare_output(out_dir, kind="fuse", inputs=inputs, trees=[ds.root, *trees], overwrite=overwrite,
                                 config=config)
         staged.open()
     try:
