@@ -246,6 +246,13 @@ class Dataset(Sequence):
         meta = self.root / "intrinsics.json"
         return paths + ([meta] if self.root.is_dir() and meta.is_file() else [])
 
+    @property
+    def input_paths(self) -> tuple[list[str], list[str]]:
+        """(files, folders) besides `root` the dataset was opened from (a point map, a trajectory, a ground-truth
+        folder: `meta["inputs"]`); an output folder may not hold them."""
+        paths = [str(p) for p in self.meta.get("inputs", [])]
+        return [p for p in paths if not Path(p).is_dir()], [p for p in paths if Path(p).is_dir()]
+
     def subset(self, indices) -> Dataset:
         """A dataset holding the frames at `indices` (in that order)."""
         records = [self._records[int(i)] for i in indices]

@@ -389,7 +389,8 @@ def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = No
                     points.record(n_reg))
     ds_meta = {"model": str(folder), "registered": len(records), "unregistered": skipped,
                "sparse_source": f"all points, z-buffer splat {int(splat_radius)} px" if all_points else "observations",
-               "scale": sim.record, "points": {**points.record(n_reg), "kept": int(kept.sum()), "of": int(len(kept))}}
+               "scale": sim.record, "points": {**points.record(n_reg), "kept": int(kept.sum()), "of": int(len(kept))},
+               "inputs": [str(p) for p in (gt, scale.trajectory if scale is not None else None) if p is not None]}
     return Dataset(base, "colmap", apply_limit(records, limit), loader, protocol, ds_meta)
 
 

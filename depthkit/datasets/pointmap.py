@@ -96,8 +96,11 @@ def with_point_map(dataset: Dataset, map_path: str | Path, poses: str | Path = "
     loader.xyz = sim.points(xyz)
     loader.similarity = sim
     records = [dataclasses.replace(r, pose=None if r.pose is None else sim.pose(r.pose)) for r in records]
+    spec = scale or ScaleSpec()
+    inputs = [*dataset.meta.get("inputs", []), str(map_path), *([] if str(poses) == "dataset" else [str(poses)]),
+              *([str(spec.trajectory)] if spec.trajectory else [])]
     meta = {**dataset.meta, "sparse_source": f"point map {map_path} ({len(xyz)} points), z-buffer splat "
-            f"{int(splat_radius)} px", "trajectory": source, "scale": sim.record}
+            f"{int(splat_radius)} px", "trajectory": source, "scale": sim.record, "inputs": inputs}
     return Dataset(dataset.root, dataset.kind, records, loader, dataset.protocol, meta)
 
 

@@ -88,8 +88,9 @@ def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = 
                          progress=progress, label=label, write_from=write_from)
         return reporter(None, report, provenance(spec, report)), report
     root = getattr(spec.dataset, "root", None)
-    folder = RunFolder(out_dir, spec.task, resume=resume, overwrite=overwrite, protected_files=protected,
-                       protected_trees=[root] if root else [])
+    files, trees = getattr(spec.dataset, "input_paths", ([], []))  # a point map, its trajectory, a --gt folder
+    folder = RunFolder(out_dir, spec.task, resume=resume, overwrite=overwrite, protected_files=[*protected, *files],
+                       protected_trees=([root] if root else []) + trees)
     config = run_config(spec)
     inputs = input_entries([Path(root) / "intrinsics.json"]) if root else {}
     with handle_signals():
