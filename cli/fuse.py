@@ -68,6 +68,10 @@ def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_cl
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
     check_every(every)
+    if poses != "estimate" and ctx.get_parameter_source("loop_closure") is click.core.ParameterSource.COMMANDLINE:
+        flag = "--loop-closure" if loop_closure else "--no-loop-closure"
+        raise UsageError(f"{flag}: for --poses estimate only (the odometry's pose graph); with --poses {poses} the "
+                         f"poses are given, not estimated")
     check_max_angle(max_angle)  # before the mapping of 90 to None: a NaN or 200 is refused, not read as "all"
     settings = FusionSettings(voxel=voxel, depth_max=depth_max, max_blocks=max_blocks,
                               max_angle_deg=None if max_angle >= 90 else max_angle, min_views=min_views,

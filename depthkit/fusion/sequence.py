@@ -111,7 +111,8 @@ def given_poses(poses: str | Path, dataset: Any, every: int = 1) -> list[np.ndar
     A trajectory file is matched by time stamp when it and the frames have them (not a `.log`),
     else in order: one pose per frame of `dataset` (frame i takes pose i, whichever frames are
     fused) or, when it holds exactly one per fused frame, one per fused frame; a count between the
-    two (with `every` > 1) is ambiguous and refused, fewer than the fused frames too. A folder (a COLMAP model: model units) is refused.
+    two (with `every` > 1) is ambiguous and refused, fewer than the fused frames too. A folder (a
+    COLMAP model: model units) is refused.
     """
     from depthkit.poses import check_rigid, poses_for_frames, read_trajectory
 
