@@ -76,6 +76,9 @@ def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool
         if not quiet:
             click.echo("depthkit: no Open3D window on this display; drawing preview.png instead", err=True)
     target = Path(save) if save is not None else Path(out) / "preview.png"
+    if save is None and target.exists() and not target.is_file():
+        raise UsageError(f"{target}: is not a file (a folder?), so it is no preview to show and cannot be drawn "
+                         f"over; give --save PATH to draw the preview elsewhere")
     if save is None and target.exists():
         click.echo(str(target))
         if not quiet:

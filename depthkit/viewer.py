@@ -32,13 +32,33 @@ def folder_intrinsics(out: Path):
 def _read_ply(path: Path, reader: Any, part: str, what: str) -> Any:
     """`reader(path)` (an Open3D reader) with RPly's and Open3D's own lines (fds 2 and 1) turned into one
     DataError when the geometry has no `part` ("triangles", "points"); passed on otherwise."""
+    if path.is_dir():
+        raise DataError(f"{path}: is a folder, not a {what} (PLY file)")
     with native_stderr() as chatter:
         geometry = reader(str(path))
     if len(getattr(geometry, part)) == 0:
         why = chatter.first_line()
         raise DataError(f"{path}: not a readable {what} (Open3D read no {part}{': ' + why[:100] if why else ''})")
+    check_geometry(geometry, path)
     chatter.replay()
     return geometry
+
+
+def check_geometry(geometry: Any, path: Path) -> None:
+    """DataError when a mesh or point cloud read from `path` holds NaN/infinite coordinates or a face naming a
+    vertex it does not have (Open3D reads such a face and then crashes on it: SIGSEGV in compute_vertex_normals)."""
+    xyz = np.asarray(geometry.points if hasattr(geometry, "points") else geometry.vertices)
+    bad = ~np.all(np.isfinite(xyz), axis=1)
+    if bad.any():
+        raise DataError(f"{path}: {int(bad.sum())} of {len(xyz)} vertices hold NaN or infinite coordinates "
+                        f"(a corrupt PLY)")
+    if hasattr(geometry, "triangles"):
+        tri = np.asarray(geometry.triangles)
+        out = (tri < 0) | (tri >= len(xyz))
+        if out.any():
+            k = int(np.flatnonzero(out.any(axis=1))[0])
+            raise DataError(f"{path}: face {k} names vertex {int(tri[k][out[k]][0])}, but the mesh has vertices "
+                            f"0..{len(xyz) - 1} (a corrupt PLY)")
 
 
 def folder_geometries(out: str | Path) -> list[tuple[str, Any]]:
@@ -73,6 +93,11 @@ def folder_geometries(out: str | Path) -> list[tuple[str, Any]]:
         from depthkit.io.manifest import is_depthkit_folder
 
         if is_depthkit_folder(out):
+            lost = _lost_geometry(out)
+            if lost is not None:
+                now = "a folder" if lost.is_dir() else "missing"
+                raise DataError(f"{lost}: listed in {out / 'manifest.json'} but {now} now: the folder was changed "
+                                "after depthkit wrote it; rerun the command that made it")
             return []  # depthkit wrote it and it holds nothing to draw (e.g. a fusion that produced no surface)
         raise UsageError(f"{out}: not a depthkit output folder (expected objects/*.ply, or depth.npy, rgb.png and "
                          "intrinsics.json)")
@@ -84,6 +109,18 @@ def folder_geometries(out: str | Path) -> list[tuple[str, Any]]:
         raise DataError(f"{depth_path}: size {depth.shape[1]}x{depth.shape[0]} does not match rgb.png / "
                         "intrinsics.json")
     return [("depth", grid_mesh(depth, rgb, k, step=max(1, depth.shape[1] // 320)))]
+
+
+def _lost_geometry(out: Path) -> Path | None:
+    """The first geometry file (a mesh, point cloud or depth map) `out`'s manifest lists that is no longer a file."""
+    from depthkit.io.manifest import read_manifest
+
+    manifest = read_manifest(out) or {}
+    for rel in manifest.get("files", {}):
+        drawn = rel in ("scene.ply", "depth.npy") or (rel.startswith(("objects/", "points/")) and rel.endswith(".ply"))
+        if drawn and not (out / rel).is_file():
+            return out / rel
+    return None
 
 
 def first_camera_from_world(out: Path) -> np.ndarray | None:

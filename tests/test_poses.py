@@ -132,7 +132,8 @@ def test_hostile_json_trajectories_are_one_line(tmp_path):
         '{"parameters": [{"extrinsic": [1' + "0" * 400 + ', 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]}]}':
             "too large for a pose",  # an integer beyond float: was an OverflowError traceback
         "[" * 100000 + "]" * 100000: "nested too deeply",  # was a RecursionError traceback
-        '{"parameters": [{"extrinsic": ["1", "0", "0", "0", "0", "1", "0", "0", "0", "0", "1", "0", "0", "0", "0", "1"]}]}':
+        '{"parameters": [{"extrinsic": ["1", "0", "0", "0", "0", "1", "0", "0", "0", "0", "1", "0", "0", "0", "0", '
+        '"1"]}]}':
             "expected 16 numbers",  # strings were parsed as numbers
         '{"parameters": [{"extrinsic": [true, false, false, false, false, true, false, false, false, false, true, '
         'false, false, false, false, true]}]}': "expected 16 numbers",  # booleans were the identity
