@@ -23,6 +23,7 @@ import numpy as np
 
 from depthkit.datasets.base import Dataset, Sample
 from depthkit.errors import DataError, UsageError
+from depthkit.io.images import DEFAULT_MAX_DEPTH
 from depthkit.pointmap import SPLAT_RADIUS, TOLERANCE, project_world, rasterize_samples, read_point_map, visible
 from depthkit.scale import ScaleSpec, Similarity, fit_trajectory, match_poses, read_poses, scale_from_gt
 
@@ -63,7 +64,16 @@ class MapLoader:
         if rec.pose is None:
             raise DataError(f"{self.trajectory}: no pose for frame {rec.name}")
         sample = self.inner(rec.inner)
-        return dataclasses.replace(sample, sparse=self.samples(sample, rec.pose), pose=rec.pose.copy(), sparse_hints={},
+        sparse = self.samples(sample, rec.pose)
+        far = ~np.isfinite(sparse) | (sparse > DEFAULT_MAX_DEPTH)
+        if far.any():  # a wrong unit or --scale: refused here, as every sparse reader does, not deep in the outputs
+            v, u = (int(a[0]) for a in np.nonzero(far))
+            z = float(sparse[v, u])
+            depth = f"{z:.4g} m" if np.isfinite(z) else "beyond 3.4e38 m"
+            raise DataError(f"{rec.map_file}: a map point seen by frame {rec.name} lies at depth {depth} (pixel u={u}, "
+                            f"v={v}), above {DEFAULT_MAX_DEPTH:g} m (map units x scale {self.similarity.s:.4g}); check "
+                            "the map's units or --scale")
+        return dataclasses.replace(sample, sparse=sparse, pose=rec.pose.copy(), sparse_hints={},
                                    scale=dict(self.similarity.record))
 
 

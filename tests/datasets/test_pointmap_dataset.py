@@ -80,3 +80,14 @@ def test_batch_with_a_sparse_map(orbit, tmp_path):
     assert summary["metrics"]["mae"] < 0.2  # linear interpolation of the room from its map points
     metrics = json.loads((tmp_path / "b" / "000" / "metrics.json").read_text())
     assert metrics["scale"]["mode"] == "given" and metrics["samples"] > 100
+
+
+def test_map_points_beyond_the_depth_range_are_refused_naming_the_map(orbit):
+    """A map in the wrong unit (or --scale 1e12) gave samples of 2e12 m that ran the whole pipeline into 'pass
+    --depth-png-scale 0 or less'; a double 1e300 point became an infinite sample."""
+    root, _ = orbit
+    ds = with_point_map(open_dataset(root / "seq"), root / "map.ply", root / "traj.log", scale=ScaleSpec.parse(1e12))
+    with pytest.raises(DataError, match=r"map.ply: a map point seen by frame 000 lies at depth [\d.e+]+ m \(pixel "
+                                        r"u=\d+, v=\d+\), above 1000 m \(map units x scale 1e\+12\)"):
+        ds[0]
+    assert ds.input_paths == ([str(root / "map.ply"), str(root / "traj.log")], [])
