@@ -308,8 +308,8 @@ def read_o3d_json(path: str | Path) -> Trajectory:
     for i, p in enumerate(params):
         where = f"{path}: parameters[{i}].extrinsic"
         ext = p.get("extrinsic") if isinstance(p, dict) else None
-        numbers = isinstance(ext, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in ext)
-        if not numbers or len(ext) != 16:
+        if not isinstance(ext, list) or len(ext) != 16 or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in ext):
             raise DataError(f"{where}: expected 16 numbers (4x4 column-major)")
         try:
             e = np.asarray(ext, dtype=np.float64).reshape(4, 4).T
