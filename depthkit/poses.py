@@ -162,7 +162,7 @@ def _read_text(path: Path, what: str) -> str:
     if not path.is_file():
         raise DataError(f"{path}: {what} path is not a file")
     try:
-        return path.read_text()
+        return path.read_text(encoding="utf-8-sig")  # a byte-order mark is not part of the first line
     except (OSError, UnicodeDecodeError) as err:
         raise DataError(f"{path}: cannot read {what} ({err.__class__.__name__})") from None
 

@@ -246,6 +246,31 @@ class Dataset(Sequence):
         meta = self.root / "intrinsics.json"
         return paths + ([meta] if self.root.is_dir() and meta.is_file() else [])
 
+    def outside_files(self) -> list[Path]:
+        """One file of each folder outside `root` (real paths) that frames are read from, for --out's protection.
+
+        A TUM list may name `../x.png` or an absolute path, and a sub-folder may be a symbolic link to
+        elsewhere: those folders are inputs too, which an `--out ... --overwrite` must not replace.
+        """
+        import os
+
+        root = os.path.realpath(self.root)
+        real_dirs: dict[str, str] = {}
+        found: dict[str, Path] = {}
+        for i in range(len(self)):
+            for f in self.files(i):
+                text = os.path.abspath(f)
+                folder = os.path.dirname(text)
+                if os.path.islink(text):
+                    real = os.path.realpath(text)
+                    folder = os.path.dirname(real)
+                else:
+                    folder = real_dirs.setdefault(folder, os.path.realpath(folder))
+                    real = os.path.join(folder, os.path.basename(text))
+                if folder != root and not folder.startswith(root.rstrip(os.sep) + os.sep) and real != root:
+                    found.setdefault(folder, Path(real))
+        return list(found.values())
+
     def subset(self, indices) -> Dataset:
         """A dataset holding the frames at `indices` (in that order)."""
         records = [self._records[int(i)] for i in indices]
@@ -369,7 +394,9 @@ def detect_layout(path: Path) -> str:
 
     if is_kitti_tree(path):
         return "kitti_tree"
-    if next(path.rglob("*.h5"), None) is not None:
+    from depthkit.datasets.nyu_h5 import h5_files
+
+    if h5_files(path, first=True):
         return "nyu_h5"
     raise DataError(f"{path}: not a dataset folder: expected {LAYOUTS}")
 
@@ -389,7 +416,26 @@ def open_dataset(path: str | Path, protocol: str = "auto", limit: int | None = N
     """
     check_protocol(protocol)
     check_limit(limit)
-    path = Path(path)
+    return check_unique_names(_open_layout(Path(path), protocol, limit, intrinsics, colmap))
+
+
+def check_unique_names(dataset: Dataset) -> Dataset:
+    """`dataset`, or a DataError naming two frames with one name (each frame's outputs and results go by its name).
+
+    E.g. `a_b/c.h5` and `a/b_c.h5` (both `a_b_c`), or two rgb.txt lines with one time stamp.
+    """
+    seen: dict[str, int] = {}
+    for i, name in enumerate(dataset.names):
+        j = seen.setdefault(name, i)
+        if j != i:
+            first, second = ((dataset.files(k) or [f'frame {k}'])[0] for k in (j, i))
+            raise DataError(f"{dataset.root}: two frames are named {name!r} ({first} and {second}); frame names must "
+                            "be unique, as each names the frame's output folder and results row")
+    return dataset
+
+
+def _open_layout(path: Path, protocol: str, limit: int | None, intrinsics: Intrinsics | str | Path | None,
+                 colmap: dict[str, Any]) -> Dataset:
     layout = detect_layout(path)
     if layout == "colmap":
         from depthkit.datasets.colmap import open_colmap

@@ -40,6 +40,7 @@ import numpy as np
 
 from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol
 from depthkit.datasets.layout import (
+    check_dataset_depth,
     check_size,
     depth_scale,
     frame_intrinsics,
@@ -88,7 +89,11 @@ def _names_from(classes: Any, source: str) -> dict[int, str]:
 def label_names(root: Path, meta: dict[str, Any], label_dir: str | None) -> dict[int, str]:
     """Class names for the label folder in use."""
     if label_dir == "label13":
-        return _names_from((meta.get("label13") or {}).get("classes"), f"{root / 'intrinsics.json'} label13.classes")
+        block = meta.get("label13")
+        if block is not None and not isinstance(block, dict):
+            raise DataError(f"{root / 'intrinsics.json'}: label13 must be an object with 'classes' ({{\"1\": \"bed\", "
+                            f"...}}), got {type(block).__name__}")
+        return _names_from((block or {}).get("classes"), f"{root / 'intrinsics.json'} label13.classes")
     if label_dir == "label40":
         return {i + 1: n for i, n in enumerate(NYU40_CLASSES)}
     if label_dir == "labels":
@@ -113,11 +118,12 @@ class FolderLoader:
     """Reads one `FolderRecord` into a `Sample` (picklable, for DataLoader workers)."""
 
     def __init__(self, root: Path, meta: dict[str, Any], protocol: str, label_dir: str | None,
-                 scale: float | None = None, kind: str | None = None):
+                 scale: float | None = None, kind: str | None = None, scale_source: str | None = None):
         self.root = root
         self.meta = meta
         self.protocol = protocol
         self.scale = depth_scale(meta, root) if scale is None else scale
+        self.scale_source = scale_source or str(root / "intrinsics.json")
         self.names = label_names(root, meta, label_dir)
         self.label40 = label_dir == "label40"
         self.nyu_like = is_nyu_like(root, meta)
@@ -140,7 +146,7 @@ class FolderLoader:
         rgb = read_rgb(rec.rgb)
         check_size(rec.rgb, rgb.shape, k, "RGB image")
         gt: np.ndarray | None
-        gt = read_depth(rec.depth, self.scale)
+        gt = check_dataset_depth(read_depth(rec.depth, self.scale), rec.depth, self.scale, self.scale_source)
         check_size(rec.depth, gt.shape, k, "depth image")
         labels = None
         if rec.labels is not None:
@@ -249,5 +255,6 @@ def open_open3d(path: str | Path, protocol: str = "auto", limit: int | None = No
     color, depth = list_files(root / "color"), list_files(root / "depth", (".png",))
     stems, color, depth = _pair_in_order(color, depth, root)
     records = [FolderRecord(s, None, color[s], depth[s], None) for s in stems]
+    source = f"{root / 'camera_intrinsic.json'} or config.json (Open3D: 1000)"
     return Dataset(root, "open3d", apply_limit(records, limit),
-                   FolderLoader(root, meta, protocol, None, scale=scale, kind="open3d"), protocol)
+                   FolderLoader(root, meta, protocol, None, scale=scale, kind="open3d", scale_source=source), protocol)

@@ -42,6 +42,7 @@ import numpy as np
 from depthkit.camera import Intrinsics
 from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol
 from depthkit.datasets.layout import (
+    check_dataset_depth,
     check_size,
     depth_scale,
     has_intrinsics,
@@ -50,7 +51,7 @@ from depthkit.datasets.layout import (
     read_meta,
     read_scenes,
 )
-from depthkit.errors import DataError
+from depthkit.errors import DataError, UsageError
 
 #: KITTI's depth PNG convention: metres = value / 256 (0 = invalid).
 KITTI_DEPTH_SCALE = 256.0
@@ -75,7 +76,7 @@ def _by_key(files: dict[str, Path]) -> dict[str, Path]:
 def read_calib_txt(path: Path, width: int, height: int) -> Intrinsics:
     """Intrinsics from a KITTI DC calibration text file: 9 numbers (K) or 12 (P_rect), row-major."""
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as err:
         raise DataError(f"{path}: cannot read calibration ({err.__class__.__name__})") from None
     text = re.sub(r"^[A-Za-z_0-9]+:", " ", text, flags=re.M)  # drop "P_rect_02:"-style prefixes
@@ -85,8 +86,14 @@ def read_calib_txt(path: Path, width: int, height: int) -> Intrinsics:
         raise DataError(f"{path}: calibration must be 9 (K) or 12 (P_rect) numbers") from None
     if len(values) not in (9, 12):
         raise DataError(f"{path}: calibration must be 9 (K) or 12 (P_rect) numbers, got {len(values)}")
+    return _camera_matrix(values, width, height, str(path))
+
+
+def _camera_matrix(values: list[float], width: int, height: int, source: str) -> Intrinsics:
+    """Intrinsics from a row-major 3x3 K or 3x4 P; bad values (NaN, fx <= 0, ...) are DataErrors naming `source`."""
     m = np.asarray(values).reshape(3, -1)
-    return Intrinsics(float(m[0, 0]), float(m[1, 1]), float(m[0, 2]), float(m[1, 2]), width, height)
+    return Intrinsics.from_dict({"fx": float(m[0, 0]), "fy": float(m[1, 1]), "cx": float(m[0, 2]), "cy": float(m[1, 2]),
+                                 "width": width, "height": height}, source=source)
 
 
 @dataclass(frozen=True)
@@ -138,11 +145,13 @@ class KittiLoader:
         rgb = read_rgb(rec.rgb)
         k = self.intrinsics(rec, rgb.shape[1], rgb.shape[0])
         check_size(rec.rgb, rgb.shape, k, "RGB image")
-        gt = read_depth(rec.gt, self.scale, what="ground truth")
+        source = str(self.root / "intrinsics.json") if "depth_scale" in self.meta else "KITTI (256)"
+        gt = check_dataset_depth(read_depth(rec.gt, self.scale, what="ground truth"), rec.gt, self.scale, source)
         check_size(rec.gt, gt.shape, k, "ground truth")
         sparse = None
         if rec.sparse is not None:
-            sparse = read_depth(rec.sparse, self.scale, what="velodyne_raw")
+            sparse = check_dataset_depth(read_depth(rec.sparse, self.scale, what="velodyne_raw"), rec.sparse,
+                                         self.scale, source)
             check_size(rec.sparse, sparse.shape, k, "velodyne_raw")
         return kitti_sample(rec, rgb, gt, sparse, k, self.protocol, self.scale)
 
@@ -156,7 +165,7 @@ def open_kitti(path: str | Path, protocol: str = "auto", limit: int | None = Non
     check_protocol(protocol)
     root = Path(path)
     if protocol == "ma":
-        raise DataError(f"{root}: protocol 'ma' is the NYU transform; KITTI frames take 'auto' or 'none'")
+        raise UsageError(f"{root}: protocol 'ma' is the NYU transform; KITTI frames take 'auto', 'kitti' or 'none'")
     rgb_dir = _first_dir(root, ("image", "rgb"))
     gt_dir = _first_dir(root, ("groundtruth", "groundtruth_depth"))
     if rgb_dir is None or gt_dir is None:
@@ -222,10 +231,10 @@ def read_cam_to_cam(path: Path, camera: str, width: int, height: int) -> Intrins
     """Intrinsics of camera `camera` ("02" or "03") from KITTI's calib_cam_to_cam.txt (its P_rect_0X row)."""
     key = f"P_rect_{camera}"
     try:
-        lines = path.read_text().splitlines()
+        lines = path.read_text(encoding="utf-8-sig").splitlines()
     except (OSError, UnicodeDecodeError) as err:
         raise DataError(f"{path}: cannot read calibration ({err.__class__.__name__})") from None
-    for line in lines:
+    for line in (raw.strip() for raw in lines):
         if line.startswith(key + ":"):
             try:
                 values = [float(x) for x in line.split(":", 1)[1].split()]
@@ -234,8 +243,7 @@ def read_cam_to_cam(path: Path, camera: str, width: int, height: int) -> Intrins
             if len(values) != 12:
                 raise DataError(f"{path}: {key} must hold 12 numbers (3x4 row-major), got "
                                 f"{line.split(':', 1)[1].strip()[:60]!r}")
-            m = np.asarray(values).reshape(3, 4)
-            return Intrinsics(float(m[0, 0]), float(m[1, 1]), float(m[0, 2]), float(m[1, 2]), width, height)
+            return _camera_matrix(values, width, height, f"{path} {key}")
     raise DataError(f"{path}: no {key} line (expected KITTI's calib_cam_to_cam.txt)")
 
 
@@ -280,7 +288,7 @@ def open_kitti_tree(path: str | Path, protocol: str = "auto", limit: int | None 
     check_protocol(protocol)
     root = Path(path)
     if protocol == "ma":
-        raise DataError(f"{root}: protocol 'ma' is the NYU transform; KITTI frames take 'auto', 'kitti' or 'none'")
+        raise UsageError(f"{root}: protocol 'ma' is the NYU transform; KITTI frames take 'auto', 'kitti' or 'none'")
     if _split_drives(root) is not None:  # a split folder of one tree
         kind = ("velodyne_raw" if any((d / "proj_depth" / "velodyne_raw").is_dir() for d in _split_drives(root) or [])
                 else "groundtruth")

@@ -6,6 +6,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from depthkit.camera import Intrinsics
 from depthkit.errors import DataError
 
@@ -26,7 +28,7 @@ def read_meta(root: Path, required: bool = True) -> dict[str, Any]:
 def read_json_object(path: Path, what: str, expected: str) -> dict[str, Any]:
     """A JSON object from `path`; one-line DataErrors naming the file for unreadable, invalid or non-object JSON."""
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(path.read_text(encoding="utf-8-sig"))  # a BOM (Windows editors) is not JSON's
     except (OSError, UnicodeDecodeError) as err:
         raise DataError(f"{path}: cannot read {what} ({err.__class__.__name__})") from None
     except json.JSONDecodeError as err:
@@ -108,18 +110,49 @@ def match_stems(rgb: dict[str, Path], depth: dict[str, Path], folder: Path) -> l
 
 
 def read_scenes(root: Path) -> dict[str, str]:
-    """{frame name: scene} from frames.csv's `frame` and `scene` columns ({} when absent)."""
+    """{frame name: scene} from frames.csv's `frame` and `scene` columns ({} when absent).
+
+    A UTF-8 byte-order mark, CRLF line ends, spaces around the cells and a tab-separated
+    file (a header with tabs and no comma) are read as the plain CSV they stand for.
+    """
     path = root / "frames.csv"
     if not path.is_file():
         return {}
     try:
-        with open(path, newline="") as fh:
-            reader = csv.DictReader(fh)
-            if not reader.fieldnames or "frame" not in reader.fieldnames or "scene" not in reader.fieldnames:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            header = fh.readline()
+            fh.seek(0)
+            delimiter = "\t" if "\t" in header and "," not in header else ","
+            reader = csv.reader(fh, delimiter=delimiter)
+            fields = [f.strip() for f in next(reader, [])]
+            if "frame" not in fields or "scene" not in fields:
                 return {}
-            return {row["frame"]: row["scene"] for row in reader if row.get("frame") and row.get("scene")}
+            i, j = fields.index("frame"), fields.index("scene")
+            scenes: dict[str, str] = {}
+            for row in reader:
+                frame = row[i].strip() if i < len(row) else ""
+                scene = row[j].strip() if j < len(row) else ""
+                if frame and scene:
+                    scenes[frame] = scene
+            return scenes
     except (OSError, UnicodeDecodeError, csv.Error) as err:
         raise DataError(f"{path}: cannot read frames.csv ({err.__class__.__name__})") from None
+
+
+#: Deepest ground truth a dataset may hold (metres, as `depthkit run --max-depth`): beyond it the depth scale is wrong.
+MAX_DATASET_DEPTH = 1000.0
+
+
+def check_dataset_depth(depth: np.ndarray, path: Path, scale: float | None, scale_source: str) -> np.ndarray:
+    """`depth` (H×W metres) unless a value lies above `MAX_DATASET_DEPTH`: then a DataError naming the file, the
+    pixel and where the scale came from (`scale_source`; `scale` None for float metres, e.g. an .h5 file)."""
+    if depth.size == 0 or not float(np.max(depth)) > MAX_DATASET_DEPTH:
+        return depth
+    v, u = np.unravel_index(int(np.argmax(depth)), depth.shape)
+    how = (f"stored value / {scale:g}, the depth_scale of {scale_source}; the scale is wrong (1000 for millimetres, "
+           "5000 for TUM, 256 for KITTI)") if scale else f"{scale_source} must hold metres"
+    raise DataError(f"{path}: depth {float(depth[v, u]):.6g} m at pixel (u={u}, v={v}) is above "
+                    f"{MAX_DATASET_DEPTH:g} m ({how})")
 
 
 def check_size(path: Path, shape: tuple[int, ...], k: Intrinsics, what: str) -> None:

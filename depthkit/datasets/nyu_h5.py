@@ -19,11 +19,43 @@ import numpy as np
 
 from depthkit.camera import Intrinsics
 from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol
+from depthkit.datasets.layout import check_dataset_depth
 from depthkit.datasets.transforms import apply_protocol
 from depthkit.errors import DataError
 
 #: NYU-Depth-v2 Kinect colour camera at 640×480 (NYU toolbox camera_params.m).
 NYU_INTRINSICS = Intrinsics(518.8579011745019, 519.4696111212749, 325.58244941119034, 253.73616633400465, 640, 480)
+
+
+#: How deep below a folder .h5 files are looked for: Ma et al.'s `nyudepthv2/val/official/00001.h5` is 3 levels
+#: below `nyudepthv2/`; 4 allows its parent. A bound, so that `--dataset ~` does not walk a whole disk.
+MAX_H5_DEPTH = 4
+
+
+def h5_files(root: Path, first: bool = False) -> list[Path]:
+    """The .h5 files in `root` and up to `MAX_H5_DEPTH` folder levels below it (symbolic links followed, hidden
+    folders skipped), sorted by path; with `first`, at most one (for layout detection)."""
+    import os
+
+    found: list[Path] = []
+    base = len(root.parts)
+    seen: set[str] = set()
+    for dirpath, dirnames, filenames in os.walk(root, followlinks=True):
+        here = Path(dirpath)
+        real = os.path.realpath(here)
+        if real in seen:  # a folder reached twice through a symbolic link (a loop, or two links to one folder)
+            dirnames[:] = []
+            continue
+        seen.add(real)
+        if len(here.parts) - base >= MAX_H5_DEPTH:
+            dirnames[:] = []
+        dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
+        for name in sorted(filenames):
+            if name.lower().endswith(".h5") and not name.startswith(".") and (here / name).is_file():
+                found.append(here / name)
+                if first:
+                    return found
+    return sorted(found)
 
 
 @dataclass(frozen=True)
@@ -56,9 +88,11 @@ def read_h5_frame(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if depth.ndim != 2 or depth.shape != rgb.shape[:2]:
         raise DataError(f"{path}: depth must be HxW matching rgb {rgb.shape[1]}x{rgb.shape[0]}, got shape "
                         f"{depth.shape}")
+    if not np.issubdtype(depth.dtype, np.floating):  # e.g. uint16 millimetres: read as metres they are 1000x off
+        raise DataError(f"{path}: depth must be float metres (Ma et al.'s files hold float32), got {depth.dtype}")
     depth = depth.astype(np.float32)
     depth[~np.isfinite(depth) | (depth < 0)] = 0.0
-    return np.ascontiguousarray(rgb), depth
+    return np.ascontiguousarray(rgb), check_dataset_depth(depth, path, None, "an .h5 depth")
 
 
 class H5Loader:
@@ -86,7 +120,7 @@ def open_nyu_h5(path: str | Path, protocol: str = "auto", limit: int | None = No
     if root.is_file():
         files, base = [root], root.parent
     elif root.is_dir():
-        files, base = sorted(p for p in root.rglob("*.h5") if p.is_file()), root
+        files, base = h5_files(root), root
     else:
         raise DataError(f"{root}: .h5 file or folder not found")
     if not files:

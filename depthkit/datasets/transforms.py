@@ -209,6 +209,10 @@ def apply_protocol(
     KITTI bottom-centre 1216×352 crop (`kitti_crop`).
     """
     if protocol == "kitti":
+        h, w = rgb.shape[:2]
+        if w < KITTI_CROP_SIZE[0] or h < KITTI_CROP_SIZE[1]:  # the frame's file in the message, not only "crop"
+            raise DataError(f"{name}: protocol 'kitti': the KITTI {KITTI_CROP_SIZE[0]}x{KITTI_CROP_SIZE[1]} crop does "
+                            f"not fit in a {w}x{h} image")
         return kitti_crop(rgb, depth, labels, intrinsics)
     if protocol == "none" or (protocol == "auto" and not nyu_like):
         return rgb, depth, labels, intrinsics

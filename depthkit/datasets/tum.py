@@ -6,7 +6,8 @@
     groundtruth.txt          optional `timestamp tx ty tz qx qy qz qw` (camera-to-world, metres)
 
 Each RGB frame is paired with a depth frame by time stamp as TUM's
-`associate.py` does (closest first, each used once, ≤ 20 ms); RGB frames
+`associate.py` does (closest first, each used once, ≤ 20 ms), in time order
+whatever the order of the lists; RGB frames
 without a depth partner are dropped with a warning. With a `groundtruth.txt`
 every frame gets the pose closest in time (≤ 20 ms, `Sample.pose`), or None
 when the motion capture has none there. The frame name is the RGB time stamp
@@ -31,8 +32,8 @@ import numpy as np
 
 from depthkit.camera import Intrinsics
 from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol
-from depthkit.datasets.layout import check_size, depth_scale, read_meta
-from depthkit.errors import DataError
+from depthkit.datasets.layout import check_dataset_depth, check_size, depth_scale, read_meta
+from depthkit.errors import DataError, UsageError
 
 log = logging.getLogger("depthkit")
 
@@ -64,7 +65,7 @@ def read_list(path: Path) -> tuple[list[float], list[str], list[Path], list[str]
     exist, is a DataError naming the file and line.
     """
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is not part of the first line
     except (OSError, UnicodeDecodeError) as err:
         raise DataError(f"{path}: cannot read the TUM list ({err.__class__.__name__})") from None
     stamps: list[float] = []
@@ -131,16 +132,17 @@ class TumRecord:
 class TumLoader:
     """Reads one `TumRecord` into a `Sample` (picklable)."""
 
-    def __init__(self, intrinsics: Intrinsics, scale: float):
+    def __init__(self, intrinsics: Intrinsics, scale: float, scale_source: str = "TUM (5000)"):
         self.intrinsics = intrinsics
         self.scale = scale
+        self.scale_source = scale_source
 
     def __call__(self, rec: TumRecord) -> Sample:
         from depthkit.io.images import read_depth, read_rgb
 
         rgb = read_rgb(rec.rgb)
         check_size(rec.rgb, rgb.shape, self.intrinsics, "RGB image")
-        gt = read_depth(rec.depth, self.scale)
+        gt = check_dataset_depth(read_depth(rec.depth, self.scale), rec.depth, self.scale, self.scale_source)
         check_size(rec.depth, gt.shape, self.intrinsics, "depth image")
         pose = None if rec.pose is None else rec.pose.copy()
         return Sample(name=rec.name, rgb=rgb, gt=gt, intrinsics=self.intrinsics, scene=rec.scene,
@@ -173,7 +175,8 @@ def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
     check_protocol(protocol)
     root = Path(path)
     if protocol == "ma":
-        raise DataError(f"{root}: protocol 'ma' is for NYU frames; TUM sequences are used as stored (use auto or none)")
+        raise UsageError(f"{root}: protocol 'ma' is for NYU frames; TUM sequences are used as stored (use auto or "
+                         "none)")
     rgb_txt, depth_txt = root / "rgb.txt", root / "depth.txt"
     rgb_t, rgb_names, rgb_files, header = read_list(rgb_txt)
     depth_t, _, depth_files, _ = read_list(depth_txt)
@@ -185,6 +188,7 @@ def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
     if len(pairs) < len(rgb_t):
         log.warning("%s: %d of %d RGB frames have no depth within %.0f ms and are skipped",
                     rgb_txt, len(rgb_t) - len(pairs), len(rgb_t), max_difference * 1000)
+    pairs.sort(key=lambda pair: rgb_t[pair[0]])  # time order, as the docstring promises, even for an unsorted rgb.txt
     stamps = [rgb_t[i] for i, _ in pairs]
     poses: list[np.ndarray | None] = [None] * len(pairs)
     gt_path = root / "groundtruth.txt"
@@ -205,4 +209,5 @@ def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
     records = [TumRecord(rgb_names[i], scene, rgb_files[i], depth_files[j], rgb_t[i], poses[n])
                for n, (i, j) in enumerate(pairs)]
     records = apply_limit(records, limit)
-    return Dataset(root, "tum", records, TumLoader(k, scale), protocol)
+    source = "TUM (5000)" if scale == TUM_DEPTH_SCALE else str(root / "intrinsics.json")
+    return Dataset(root, "tum", records, TumLoader(k, scale, source), protocol)

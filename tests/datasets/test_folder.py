@@ -163,3 +163,30 @@ def test_missing_intrinsics_json(tmp_path):
     (tmp_path / "intrinsics.json").unlink()
     with pytest.raises(DataError, match="intrinsics.json"):
         open_dataset(tmp_path)
+
+
+@pytest.mark.parametrize("text", [
+    b"\xef\xbb\xbfframe,scene\r\na,kitchen\r\nb,bath\r\n",  # a spreadsheet's BOM and CRLF
+    b"frame, scene, note\na, kitchen, x\nb , bath\n",  # spaces around the cells, a short row
+    b"frame\tscene\na\tkitchen\nb\tbath\n",  # tab-separated
+])
+def test_frames_csv_scenes_from_odd_but_readable_files(tmp_path, text):
+    _generic(tmp_path)
+    (tmp_path / "frames.csv").write_bytes(text)
+    assert open_dataset(tmp_path).scenes == ["kitchen", "bath"]
+
+
+def test_odd_intrinsics_json(tmp_path):
+    _generic(tmp_path)
+    meta = tmp_path / "intrinsics.json"
+    k = json.loads(meta.read_text())
+    meta.write_bytes(b"\xef\xbb\xbf" + json.dumps(k).encode())  # a BOM is read past
+    assert open_dataset(tmp_path)[0].intrinsics.fx == 30.0
+    meta.write_text(json.dumps({**k, "depth_scale": 1}))  # millimetres read as metres: kilometres of depth
+    with pytest.raises(DataError, match=r"depth/a\.png: depth \d+ m at pixel .* above 1000 m \(stored value / 1, the "
+                                        r"depth_scale of .*intrinsics\.json"):
+        open_dataset(tmp_path)[0]
+    (tmp_path / "label13").mkdir()
+    meta.write_text(json.dumps({**k, "label13": ["bed", "chair"]}))
+    with pytest.raises(DataError, match=r"intrinsics\.json: label13 must be an object with 'classes'"):
+        open_dataset(tmp_path)

@@ -9,7 +9,7 @@ import pytest
 
 from depthkit.camera import Intrinsics
 from depthkit.datasets import open_dataset
-from depthkit.errors import DataError
+from depthkit.errors import DataError, UsageError
 
 
 def test_real_kitti_depth_is_value_over_256(kitti_dir):
@@ -61,7 +61,7 @@ def test_dc_layout_missing_velodyne_file(tmp_path):
 
 def test_kitti_refuses_the_nyu_protocol(tmp_path):
     _dc_layout(tmp_path)
-    with pytest.raises(DataError, match="protocol 'ma'"):
+    with pytest.raises(UsageError, match="protocol 'ma'"):  # an option that does not fit the dataset: exit 2
         open_dataset(tmp_path, protocol="ma")
 
 
@@ -153,3 +153,19 @@ def test_official_trees_bad_input(tmp_path):
     (other / "raw" / drive[:10] / "calib_cam_to_cam.txt").write_text(CAM_TO_CAM)
     with pytest.raises(DataError, match="--sampler dataset: .* has no sparse input"):
         open_dataset(other)[0].to_frame(sampler="dataset")
+
+
+def test_calibration_bad_values_name_the_file_and_bom_or_indent_is_read(tmp_path):
+    _dc_layout(tmp_path)
+    calib = next((tmp_path / "intrinsics").iterdir())
+    calib.write_text("nan 0 30.5 0 51.0 10.25 0 0 1\n")
+    with pytest.raises(DataError, match=rf"{calib.name}: intrinsics\.fx: expected a finite number"):
+        open_dataset(tmp_path)[0]
+    tree = tmp_path / "tree"
+    drive, _ = _official_tree(tree, velodyne=False, frames=("0000000005",), cameras=("02",))
+    cam = tree / "raw" / drive[:10] / "calib_cam_to_cam.txt"
+    cam.write_bytes(b"\xef\xbb\xbf" + "".join("  " + ln + "\n" for ln in CAM_TO_CAM.splitlines()).encode())
+    assert open_dataset(tree)[0].intrinsics.fx == 72.15377  # a byte-order mark and indented lines: still KITTI's file
+    cam.write_text(CAM_TO_CAM.replace("P_rect_02: 7.215377e+01", "P_rect_02: 0"))
+    with pytest.raises(DataError, match=r"calib_cam_to_cam\.txt P_rect_02: intrinsics: focal lengths must be positive"):
+        open_dataset(tree)[0]

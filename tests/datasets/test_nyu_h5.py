@@ -68,3 +68,26 @@ def test_bad_h5_files(tmp_path):
     (tmp_path / "x.h5").write_bytes(b"not hdf5")
     with pytest.raises(DataError, match="x.h5"):
         open_dataset(tmp_path)[0]
+
+
+def test_depth_not_in_metres_is_refused(tmp_path):
+    millimetres = (np.full((480, 640), 2500)).astype(np.uint16)
+    with pytest.raises(DataError, match=r"x\.h5: depth must be float metres .* got uint16"):
+        open_dataset(_write(tmp_path / "x.h5", depth=millimetres))[0]
+    with pytest.raises(DataError, match=r"y\.h5: depth 2500 m at pixel .* above 1000 m"):
+        open_dataset(_write(tmp_path / "y.h5", depth=millimetres.astype(np.float32)))[0]
+
+
+def test_file_names_that_flatten_to_one_frame_name_and_a_bounded_search(tmp_path):
+    for rel in ("a_b/c.h5", "a/b_c.h5"):  # both would be frame a_b_c: one frame's outputs would replace the other's
+        (tmp_path / "clash" / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / "clash" / rel).write_bytes(b"")  # opening reads no file
+    with pytest.raises(DataError, match=r"two frames are named 'a_b_c' .*b_c\.h5 and .*c\.h5"):
+        open_dataset(tmp_path / "clash")
+    root = tmp_path / "tree"
+    (root / "1" / "2" / "3" / "4" / "5").mkdir(parents=True)
+    for rel in ("1/2/3/4/x.h5", "1/2/3/4/5/too_deep.h5", ".hidden/y.h5"):
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_bytes(b"")
+    (root / "1" / "loop").symlink_to("..")  # followed once, not round and round
+    assert open_dataset(root).names == ["1_2_3_4_x"]

@@ -92,3 +92,36 @@ def test_unassociable_timestamps(tum_dir, tmp_path):
     (seq2 / "groundtruth.txt").write_text("# gt\n1.0 0 0 0 0 0 0 1\n2.0 0 0 0 0 0 0 1\n")
     with pytest.raises(DataError, match=r"groundtruth\.txt: no pose lies within 20 ms"):
         open_dataset(seq2)
+
+
+def test_byte_order_marks_and_unsorted_lists(tum_dir, tmp_path):
+    seq = _copy(tum_dir, tmp_path)
+    expected = open_dataset(seq).names
+    for lst in ("rgb.txt", "depth.txt"):  # an editor's BOM, and the frame lines written in reverse
+        lines = (seq / lst).read_text().splitlines()
+        head, body = [ln for ln in lines if ln.startswith("#")], [ln for ln in lines if not ln.startswith("#")]
+        (seq / lst).write_bytes(b"\xef\xbb\xbf" + "\n".join(head + body[::-1]).encode() + b"\n")
+    (seq / "groundtruth.txt").write_bytes(b"\xef\xbb\xbf" + (tum_dir / "groundtruth.txt").read_bytes())
+    ds = open_dataset(seq)
+    assert ds.names == expected and ds.timestamps == sorted(ds.timestamps)  # time order, whatever the list order
+    assert open_dataset(seq, limit=1).names == expected[:1] and all(p is not None for p in ds.poses)
+    with pytest.raises(UsageError, match="protocol 'ma'"):  # an option that does not fit the dataset: exit 2
+        open_dataset(seq, protocol="ma")
+
+
+def test_two_frames_with_one_time_stamp_and_files_outside_the_folder(tum_dir, tmp_path):
+    seq = _copy(tum_dir, tmp_path)
+    rgb = [ln for ln in (seq / "rgb.txt").read_text().splitlines() if not ln.startswith("#")]
+    depth = [ln for ln in (seq / "depth.txt").read_text().splitlines() if not ln.startswith("#")]
+    stamp, name = rgb[-1].split()
+    shutil.copy(seq / name, seq / "rgb" / "copy.png")
+    (seq / "rgb.txt").write_text("\n".join(rgb + [f"{stamp} rgb/copy.png"]) + "\n")
+    (seq / "depth.txt").write_text("\n".join(depth + [f"{float(depth[-1].split()[0]) + 0.001:.6f} {depth[-1].split()[1]}"])
+                                   + "\n")
+    with pytest.raises(DataError, match=rf"two frames are named '{stamp}' .*copy\.png"):
+        open_dataset(seq)
+    (tmp_path / "elsewhere").mkdir()
+    shutil.copy(seq / name, tmp_path / "elsewhere" / "x.png")
+    (seq / "rgb.txt").write_text("\n".join(rgb[:-1] + [f"{stamp} ../elsewhere/x.png"]) + "\n")
+    ds = open_dataset(seq)  # read as listed, but its folder is an input too (not to be replaced by --out)
+    assert ds.outside_files() == [(tmp_path / "elsewhere" / "x.png").resolve()]
