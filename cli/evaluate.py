@@ -185,7 +185,7 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
                   **source) -> None:
     """Run PIPELINE on every frame of --dataset; each frame's outputs go to --out/<frame>/."""
     from depthkit.cli.run import load_pipeline
-    from depthkit.datasets.base import check_sampler_input
+    from depthkit.datasets.base import check_sampler_input, first_sample
     from depthkit.runner.batch import run_batch
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
@@ -196,7 +196,8 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
     ds = open_source_dataset(dataset, protocol=protocol, limit=limit, **source)
     if samples is None and sampler in ("random", "keypoints"):
         samples = 200
-    if samples is None and sampler is None and len(ds) and ds[0].sparse is None:
+    # the first frame that loads stands for the dataset: a broken frame 0 is recorded in failures.csv, as any other
+    if samples is None and sampler is None and len(ds) and first_sample(ds).sparse is None:
         import logging
 
         samples = 200  # as evaluate: a dataset without its own sparse input gets 200 random ground-truth samples

@@ -359,6 +359,7 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
     staged = None
     if out_dir is not None:
         inputs = [p for p in [*protected, poses if pose_list is not None and poses not in POSE_MODES else None] if p]
+        inputs += sel.outside_files() if hasattr(sel, "outside_files") else []  # frames read from outside ds.root
         staged = prepare_output(out_dir, kind="fuse", inputs=inputs, trees=[ds.root], overwrite=overwrite,
                                 config=config)
         staged.open()

@@ -88,7 +88,8 @@ def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = 
                          progress=progress, label=label, write_from=write_from)
         return reporter(None, report, provenance(spec, report)), report
     root = getattr(spec.dataset, "root", None)
-    folder = RunFolder(out_dir, spec.task, resume=resume, overwrite=overwrite, protected_files=protected,
+    outside = spec.dataset.outside_files() if hasattr(spec.dataset, "outside_files") else []  # e.g. a TUM list's ../
+    folder = RunFolder(out_dir, spec.task, resume=resume, overwrite=overwrite, protected_files=[*protected, *outside],
                        protected_trees=[root] if root else [])
     config = run_config(spec)
     inputs = input_entries([Path(root) / "intrinsics.json"]) if root else {}
