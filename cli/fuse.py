@@ -60,6 +60,7 @@ def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_cl
     """Complete every K-th frame of --dataset with PIPELINE and fuse them: scene.ply, objects/, trajectory.txt,
     metrics.json."""
     from depthkit.cli.run import load_pipeline
+    from depthkit.datasets.base import check_sample_count
     from depthkit.errors import UsageError
     from depthkit.fusion import FusionSettings, fuse
     from depthkit.fusion.confidence import check_max_angle
@@ -83,10 +84,16 @@ def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_cl
     ds = open_source_dataset(dataset, limit=None if scene else limit, intrinsics=intrinsics, **source)
     check_source_sampling(ds, sampling)
     if scene is not None:
+        known = sorted({s for s in ds.scenes if s is not None})
         ds = ds.by_scene([scene])
+        if len(ds) == 0 and not known:
+            raise UsageError(f"--scene: {dataset} gives its frames no scene (expected a frames.csv with 'frame' and "
+                             f"'scene' columns, or a layout with scenes: TUM, KITTI, NYU .h5)")
         if len(ds) == 0:
-            raise UsageError(f"--scene: {dataset} has no frames of scene {scene!r}")
+            shown = ", ".join(known[:5]) + (", ..." if len(known) > 5 else "")
+            raise UsageError(f"--scene: {dataset} has no frames of scene {scene!r} (its scenes: {shown})")
         ds = ds[:limit] if limit else ds
+    check_sample_count(ds, sampling)  # more random samples than a frame has pixels: every frame would fail
     odometry = OdometrySettings(loop_closure=loop_closure)
     result = _run(ctx, lambda: fuse(pipe, ds, out_dir, every=every, poses=poses, sampling=sampling,
                                     settings=settings, odometry=odometry, backend=backend, jobs=n_jobs,

@@ -297,10 +297,30 @@ def check_sampler_input(dataset: Dataset, sampling: dict[str, Any]) -> None:
     """
     sampler = sampling.get("sampler") or "random"
     wants = sampler == "dataset" or (sampler == "random" and sampling.get("samples", 200) is None)
+    check_sample_count(dataset, sampling)
     if wants and len(dataset) and first_sample(dataset).sparse is None:
         raise DataError(f"--sampler dataset: {dataset.root} has no sparse input of its own (expected velodyne_raw/ or "
                         "sparse/; batch uses it unless --samples is given); use --samples N or --sampler random, lidar "
                         "or keypoints")
+
+
+def check_sample_count(dataset: Dataset, sampling: dict[str, Any]) -> None:
+    """A UsageError before any work when "random"/"keypoints" would draw more samples than a frame has pixels.
+
+    Every frame would fail ("asked for N samples but ..."); the first frame that loads stands for the
+    dataset's size. "lidar" and "dataset" only cap at `samples`, so any count is fine there.
+    """
+    samples = sampling.get("samples")
+    if (sampling.get("sampler") or "random") not in ("random", "keypoints") or not isinstance(samples, int):
+        return
+    if not len(dataset):
+        return
+    sample = first_sample(dataset)
+    h, w = sample.shape
+    if samples > h * w:
+        raise UsageError(f"--samples {samples}: more than the {w}x{h} = {w * h} pixels of a frame ({sample.name} of "
+                         f"{dataset.root}); {sampling.get('sampler') or 'random'} samples are that many distinct "
+                         "pixels with valid ground truth")
 
 
 def check_ground_truth(dataset: Dataset) -> None:

@@ -50,7 +50,7 @@ from depthkit.colmap_model import (
 )
 from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol
 from depthkit.datasets.layout import IMAGE_SUFFIXES, list_files
-from depthkit.errors import DataError
+from depthkit.errors import DataError, UsageError
 from depthkit.pointmap import SPLAT_RADIUS, TOLERANCE, project_world, rasterize_samples, visible
 from depthkit.scale import ScaleSpec, Similarity, fit_trajectory, match_poses, read_poses, scale_from_gt
 
@@ -323,7 +323,7 @@ def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = No
     points.check()
     root = Path(path)
     if protocol in ("ma", "kitti"):
-        raise DataError(f"{root}: protocol {protocol!r} crops NYU/KITTI frames; a COLMAP model's images are used as "
+        raise UsageError(f"{root}: protocol {protocol!r} crops NYU/KITTI frames; a COLMAP model's images are used as "
                         f"stored (use auto or none)")
     folder = model_folder(root)
     if folder is None:

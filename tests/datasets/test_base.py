@@ -102,3 +102,24 @@ def test_to_frame_rejects_bad_sample_counts():
     with pytest.raises(DataError, match="16 valid"):
         s.to_frame(samples=17)
     assert (s.to_frame(samples=16).sparse > 0).sum() == 16
+
+
+def test_more_random_samples_than_pixels_is_refused_before_any_work():
+    from depthkit.datasets.base import check_sampler_input
+
+    ds = _toy_dataset(2)  # 4x4 frames
+    with pytest.raises(UsageError, match=r"--samples 17: more than the 4x4 = 16 pixels of a frame \(f0"):
+        check_sampler_input(ds, {"sampler": "random", "samples": 17})
+    with pytest.raises(UsageError, match="keypoints samples"):
+        check_sampler_input(ds, {"sampler": "keypoints", "samples": 10**20})
+    check_sampler_input(ds, {"sampler": "random", "samples": 16})
+    check_sampler_input(ds, {"sampler": "lidar", "samples": 10**6})  # lidar and dataset only cap: any count
+
+
+def test_two_frames_with_one_name_are_refused():
+    from depthkit.datasets.base import check_unique_names
+
+    toy = _toy_dataset(2)
+    toy._records[1].name = "f0"
+    with pytest.raises(DataError, match="two frames are named 'f0' .frame 0 and frame 1."):
+        check_unique_names(toy)

@@ -55,3 +55,16 @@ def test_out_may_not_replace_a_folder_a_tum_list_reads_from(tmp_path):
     assert result.exit_code == 2 and len(lines) == 1 and "would replace the folder holding the input" in lines[0]
     assert (tmp_path / "mine" / "photo.png").read_bytes() == before and sorted((tmp_path / "mine").iterdir()) == [
         tmp_path / "mine" / "photo.png"]
+
+
+def test_fuse_scene_says_which_scenes_there_are(tmp_path):
+    data = _folder(tmp_path / "data", n=3)
+    (tmp_path / "p.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    args = ["fuse", tmp_path / "p.yaml", "--dataset", data, "--out", tmp_path / "out", "--poses", "estimate",
+            "--scene", "garage"]
+    result = _invoke(args)
+    assert result.exit_code == 2 and "gives its frames no scene (expected a frames.csv" in result.stderr
+    (data / "frames.csv").write_bytes(b"\xef\xbb\xbfframe,scene\r\n0000,kitchen\r\n0001,bath\r\n")
+    result = _invoke(args)
+    assert result.exit_code == 2 and "no frames of scene 'garage' (its scenes: bath, kitchen)" in result.stderr
+    assert not (tmp_path / "out").exists()
