@@ -380,10 +380,17 @@ LAYOUTS = (
 )
 
 
-def detect_layout(path: Path) -> str:
+#: What each layout `detect_layout` returns is, in messages.
+LAYOUT_NAMES = {"tum": "TUM RGB-D sequence", "folder": "frame folder", "open3d": "Open3D dataset",
+                "kitti": "KITTI depth-completion folder", "kitti_tree": "official KITTI tree",
+                "nyu_h5": "NYU .h5 folder", "colmap": "COLMAP model"}
+
+
+def detect_layout(path: Path, search_h5: bool = True) -> str:
     """'tum', 'folder', 'open3d', 'kitti', 'kitti_tree', 'nyu_h5' or 'colmap' for a dataset path.
 
-    A path that is none of them is a DataError naming the folder.
+    A path that is none of them is a DataError naming the folder (and the dataset it lies in, for a
+    sub-folder such as `rgb/` of a frame folder). `search_h5` False skips the search for .h5 files.
     """
     if not path.exists():
         raise DataError(f"{path}: dataset folder not found")
@@ -416,8 +423,16 @@ def detect_layout(path: Path) -> str:
         return "kitti_tree"
     from depthkit.datasets.nyu_h5 import h5_files
 
-    if h5_files(path, first=True):
+    if search_h5 and h5_files(path, first=True):
         return "nyu_h5"
+    if search_h5:  # a sub-folder of a dataset (its rgb/, a KITTI drive): name the dataset to give instead
+        for parent in list(path.absolute().parents)[:4]:
+            try:
+                kind = detect_layout(parent, search_h5=False)
+            except (DataError, OSError):
+                continue
+            raise DataError(f"{path}: not a dataset folder but a folder inside the {LAYOUT_NAMES[kind]} {parent}; "
+                            f"give that folder as the dataset")
     raise DataError(f"{path}: not a dataset folder: expected {LAYOUTS}")
 
 

@@ -123,3 +123,11 @@ def test_two_frames_with_one_name_are_refused():
     toy._records[1].name = "f0"
     with pytest.raises(DataError, match="two frames are named 'f0' .frame 0 and frame 1."):
         check_unique_names(toy)
+
+
+def test_a_sub_folder_of_a_dataset_names_the_dataset(tmp_path):
+    for d in ("rgb", "depth"):
+        (tmp_path / "ds" / d).mkdir(parents=True)
+    with pytest.raises(DataError, match=r"ds/rgb: not a dataset folder but a folder inside the frame folder .*ds; "
+                                        "give that folder"):
+        open_dataset(tmp_path / "ds" / "rgb")
