@@ -229,6 +229,12 @@ class KittiTreeRecord:
 
 def read_cam_to_cam(path: Path, camera: str, width: int, height: int) -> Intrinsics:
     """Intrinsics of camera `camera` ("02" or "03") from KITTI's calib_cam_to_cam.txt (its P_rect_0X row)."""
+    return _camera_matrix(p_rect(path, camera), width, height, f"{path} P_rect_{camera}")
+
+
+def p_rect(path: Path, camera: str) -> list[float]:
+    """The 12 numbers of the P_rect_0X row of calib_cam_to_cam.txt; DataErrors naming the file and the row for a
+    missing row, other than 12 numbers, or NaN / non-positive focal lengths."""
     key = f"P_rect_{camera}"
     try:
         lines = path.read_text(encoding="utf-8-sig").splitlines()
@@ -243,7 +249,10 @@ def read_cam_to_cam(path: Path, camera: str, width: int, height: int) -> Intrins
             if len(values) != 12:
                 raise DataError(f"{path}: {key} must hold 12 numbers (3x4 row-major), got "
                                 f"{line.split(':', 1)[1].strip()[:60]!r}")
-            return _camera_matrix(values, width, height, f"{path} {key}")
+            if not all(np.isfinite(values)) or not (values[0] > 0 and values[5] > 0):
+                raise DataError(f"{path}: {key} must be a camera matrix with finite numbers and positive focal "
+                                f"lengths (entries 1 and 6), got {line.split(':', 1)[1].strip()[:60]!r}")
+            return values
     raise DataError(f"{path}: no {key} line (expected KITTI's calib_cam_to_cam.txt)")
 
 
@@ -323,6 +332,7 @@ def open_kitti_tree(path: str | Path, protocol: str = "auto", limit: int | None 
         frames = {k: v for k, v in frames.items() if "groundtruth" in v}
     records = []
     raw_cache: dict[tuple[str, str], tuple[Path | None, Path | None]] = {}
+    checked: set[tuple[Path, str]] = set()
     for (drive, camera, stem), files in sorted(frames.items()):
         if (drive, camera) not in raw_cache:
             raw_cache[(drive, camera)] = _find_raw(base, list(trees.values()), drive, camera)
@@ -334,6 +344,9 @@ def open_kitti_tree(path: str | Path, protocol: str = "auto", limit: int | None 
         if calib is None:
             raise DataError(f"{base}: no calib_cam_to_cam.txt for drive {drive} (expected "
                             f"{drive[:10]}/calib_cam_to_cam.txt beside the raw data)")
+        if (calib, camera) not in checked:  # a broken calibration breaks every frame of the camera: say so now
+            p_rect(calib, camera)
+            checked.add((calib, camera))
         rgb = image_dir / f"{stem}.png"
         if not rgb.is_file():
             raise DataError(f"{rgb}: colour image not found for "

@@ -167,5 +167,6 @@ def test_calibration_bad_values_name_the_file_and_bom_or_indent_is_read(tmp_path
     cam.write_bytes(b"\xef\xbb\xbf" + "".join("  " + ln + "\n" for ln in CAM_TO_CAM.splitlines()).encode())
     assert open_dataset(tree)[0].intrinsics.fx == 72.15377  # a byte-order mark and indented lines: still KITTI's file
     cam.write_text(CAM_TO_CAM.replace("P_rect_02: 7.215377e+01", "P_rect_02: 0"))
-    with pytest.raises(DataError, match=r"calib_cam_to_cam\.txt P_rect_02: intrinsics: focal lengths must be positive"):
-        open_dataset(tree)[0]
+    with pytest.raises(DataError, match=r"calib_cam_to_cam\.txt: P_rect_02 must be a camera matrix with finite "
+                                        "numbers and positive focal lengths"):
+        open_dataset(tree)  # at open: a broken calibration breaks every frame of the camera
