@@ -359,7 +359,8 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
     staged = None
     if out_dir is not None:
         inputs = [p for p in [*protected, poses if pose_list is not None and poses not in POSE_MODES else None] if p]
-        inputs += sel.outside_files() if hasattr(sel, "outside_files") else []  # frames read from outside ds.root
+        if hasattr(sel, "outside_files") and Path(out_dir).exists():  # frames read from outside ds.root
+            inputs += sel.outside_files()
         staged = prepare_output(out_dir, kind="fuse", inputs=inputs, trees=[ds.root], overwrite=overwrite,
                                 config=config)
         staged.open()

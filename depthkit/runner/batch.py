@@ -88,7 +88,8 @@ def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = 
                          progress=progress, label=label, write_from=write_from)
         return reporter(None, report, provenance(spec, report)), report
     root = getattr(spec.dataset, "root", None)
-    outside = spec.dataset.outside_files() if hasattr(spec.dataset, "outside_files") else []  # e.g. a TUM list's ../
+    # folders frames are read from outside the dataset (a TUM list's ../): only an existing --out can replace them
+    outside = spec.dataset.outside_files() if hasattr(spec.dataset, "outside_files") and Path(out_dir).exists() else []
     folder = RunFolder(out_dir, spec.task, resume=resume, overwrite=overwrite, protected_files=[*protected, *outside],
                        protected_trees=[root] if root else [])
     config = run_config(spec)
