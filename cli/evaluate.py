@@ -23,6 +23,7 @@ from depthkit.cli.options import (
     simplify_settings,
 )
 from depthkit.cli.sources import check_source_sampling, open_source_dataset, sparse_source_options
+from depthkit.io.frames import DEFAULT_MAX_PIXELS
 
 _dataset = click.option("--dataset", required=True, type=click.Path(path_type=str),
                         help="Dataset folder (NYU-style, Open3D, TUM, Ma .h5, KITTI val_selection_cropped or the "
@@ -32,6 +33,9 @@ _protocol = click.option("--protocol", type=click.Choice(["auto", "ma", "kitti",
                          help="ma: Ma et al. NYU crop to 304x228 (auto applies it to 640x480 and 320x240 NYU frames); "
                               "kitti: the KITTI benchmark's bottom-centre 1216x352 crop; none: as stored.")
 _limit = click.option("--limit", type=click.IntRange(min=1), default=None, help="Use only the first N frames.")
+max_pixels_option = click.option(
+    "--max-pixels", type=click.IntRange(min=4), default=DEFAULT_MAX_PIXELS, show_default=True,
+    help="Refuse a dataset whose frames are larger, before any work (memory and time grow with the pixels).")
 
 
 def run_options(fn: Callable) -> Callable:
@@ -115,6 +119,7 @@ def _report_failures(failed: list[str], total: int, out_dir: str) -> None:
 @sampler_options()
 @_protocol
 @_limit
+@max_pixels_option
 @set_option
 @out_option
 @run_options
@@ -126,11 +131,11 @@ def _report_failures(failed: list[str], total: int, out_dir: str) -> None:
 @reports_errors
 @says_what_stays
 def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevation, detector, noise, protocol, limit,
-                     overrides, out_dir, jobs, backend, ray_address, on_error, resume, overwrite, save_images,
-                     depth_png_scale, color_max, **source) -> None:
+                     max_pixels, overrides, out_dir, jobs, backend, ray_address, on_error, resume, overwrite,
+                     save_images, depth_png_scale, color_max, **source) -> None:
     """Run PIPELINE over --dataset; write per_frame.csv, summary.md, cdf.png and summary.json to --out."""
     from depthkit.cli.run import load_pipeline
-    from depthkit.datasets.base import check_ground_truth, check_sampler_input
+    from depthkit.datasets.base import check_frame_size, check_ground_truth, check_sampler_input
     from depthkit.evaluation import markdown_table, run_evaluation
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
@@ -138,6 +143,7 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
     _check_backend(backend, ray_address)
     pipe = load_pipeline(pipeline, overrides)
     ds = open_source_dataset(dataset, protocol=protocol, limit=limit, **source)
+    check_frame_size(ds, max_pixels)
     if samples is None and (sampler or "random") in ("random", "keypoints"):
         samples = 200
     sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed, noise)
@@ -167,6 +173,7 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
 @sampler_options()
 @_protocol
 @_limit
+@max_pixels_option
 @set_option
 @out_option
 @mesh_options
@@ -180,12 +187,12 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
 @reports_errors
 @says_what_stays
 def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevation, detector, noise, protocol, limit,
-                  overrides, out_dir, no_meshes, simplify_ratio, target_faces, min_piece_faces, depth_png_scale,
-                  color_max, point_clouds, jobs, backend, ray_address, on_error, resume, overwrite, write_from,
-                  **source) -> None:
+                  max_pixels, overrides, out_dir, no_meshes, simplify_ratio, target_faces, min_piece_faces,
+                  depth_png_scale, color_max, point_clouds, jobs, backend, ray_address, on_error, resume, overwrite,
+                  write_from, **source) -> None:
     """Run PIPELINE on every frame of --dataset; each frame's outputs go to --out/<frame>/."""
     from depthkit.cli.run import load_pipeline
-    from depthkit.datasets.base import check_sampler_input, first_sample
+    from depthkit.datasets.base import check_frame_size, check_sampler_input, first_sample
     from depthkit.runner.batch import run_batch
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
@@ -194,6 +201,7 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
     simplify = simplify_settings(simplify_ratio, target_faces, min_piece_faces)
     pipe = load_pipeline(pipeline, overrides)
     ds = open_source_dataset(dataset, protocol=protocol, limit=limit, **source)
+    check_frame_size(ds, max_pixels)
     if samples is None and sampler in ("random", "keypoints"):
         samples = 200
     # the first frame that loads stands for the dataset: a broken frame 0 is recorded in failures.csv, as any other

@@ -6,7 +6,7 @@ from pathlib import Path
 import click
 
 from depthkit.cli.errors import reports_errors
-from depthkit.cli.evaluate import _check_backend, _jobs, _run
+from depthkit.cli.evaluate import _check_backend, _jobs, _run, max_pixels_option
 from depthkit.cli.options import out_option, sampler_options, sampling_settings, set_option
 from depthkit.cli.sources import check_source_sampling, open_source_dataset, sparse_source_options
 
@@ -32,6 +32,7 @@ from depthkit.cli.sources import check_source_sampling, open_source_dataset, spa
               help="Use only the first N frames (of --scene when given; before --every).")
 @click.option("--intrinsics", type=click.Path(dir_okay=False, path_type=str), default=None,
               help="Intrinsics JSON overriding a TUM sequence's published camera.")
+@max_pixels_option
 @click.option("--max-blocks", type=int, default=200_000, show_default=True,
               help="Voxel-block budget of the TSDF (8^3 voxels, 6 KiB each): more is an error.")
 @click.option("--max-angle", type=float, default=75.0, show_default=True,
@@ -54,13 +55,13 @@ from depthkit.cli.sources import check_source_sampling, open_source_dataset, spa
 @click.pass_context
 @reports_errors
 def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_closure, sampler, beams, elevation,
-                 detector, noise, samples, seed, scene, limit, intrinsics, max_blocks, max_angle, min_views, no_objects,
-                 no_confidence_weight,
+                 detector, noise, samples, seed, scene, limit, intrinsics, max_pixels, max_blocks, max_angle, min_views,
+                 no_objects, no_confidence_weight,
                  jobs, backend, ray_address, overwrite, overrides, out_dir, **source) -> None:
     """Complete every K-th frame of --dataset with PIPELINE and fuse them: scene.ply, objects/, trajectory.txt,
     metrics.json."""
     from depthkit.cli.run import load_pipeline
-    from depthkit.datasets.base import check_sample_count
+    from depthkit.datasets.base import check_frame_size, check_sample_count
     from depthkit.errors import UsageError
     from depthkit.fusion import FusionSettings, fuse
     from depthkit.fusion.confidence import check_max_angle
@@ -93,6 +94,7 @@ def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_cl
             shown = ", ".join(known[:5]) + (", ..." if len(known) > 5 else "")
             raise UsageError(f"--scene: {dataset} has no frames of scene {scene!r} (its scenes: {shown})")
         ds = ds[:limit] if limit else ds
+    check_frame_size(ds, max_pixels)
     check_sample_count(ds, sampling)  # more random samples than a frame has pixels: every frame would fail
     odometry = OdometrySettings(loop_closure=loop_closure)
     result = _run(ctx, lambda: fuse(pipe, ds, out_dir, every=every, poses=poses, sampling=sampling,

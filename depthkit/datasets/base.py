@@ -323,6 +323,29 @@ def check_sample_count(dataset: Dataset, sampling: dict[str, Any]) -> None:
                          "pixels with valid ground truth")
 
 
+def check_frame_size(dataset: Dataset, max_pixels: int | None) -> None:
+    """A DataError before any work when a frame has more than `max_pixels` pixels (as `depthkit run --max-pixels`).
+
+    The first frame that loads stands for the dataset's size; memory and time grow with the pixels of every
+    frame (a mesh pipeline about `depthkit.io.frames.GB_PER_MEGAPIXEL` GB per megapixel and worker).
+    """
+    from depthkit.io.frames import BASE_GB, GB_PER_MEGAPIXEL
+
+    if max_pixels is None or not len(dataset):
+        return
+    if isinstance(max_pixels, bool) or not isinstance(max_pixels, (int, np.integer)) or max_pixels < 4:
+        raise UsageError(f"--max-pixels: must be an integer of at least 4 (2x2), got {max_pixels!r}")
+    sample = first_sample(dataset)
+    h, w = sample.shape
+    if h * w <= max_pixels:
+        return
+    mp = h * w / 1e6
+    raise DataError(f"{sample.source or sample.name}: the frames are {w}x{h} = {mp:.3g} megapixels, above --max-pixels "
+                    f"{max_pixels} (a mesh pipeline needs about {BASE_GB + GB_PER_MEGAPIXEL * mp:.1f} GB of memory "
+                    f"and ~10 s per megapixel, per frame and worker); pass --max-pixels {h * w} to run them as they "
+                    f"are")
+
+
 def check_ground_truth(dataset: Dataset) -> None:
     """A DataError before any work when no frame of `dataset` has ground-truth depth (`evaluate` scores against it).
 

@@ -131,3 +131,13 @@ def test_a_sub_folder_of_a_dataset_names_the_dataset(tmp_path):
     with pytest.raises(DataError, match=r"ds/rgb: not a dataset folder but a folder inside the frame folder .*ds; "
                                         "give that folder"):
         open_dataset(tmp_path / "ds" / "rgb")
+
+
+def test_frames_above_max_pixels_are_refused_before_any_work():
+    from depthkit.datasets.base import check_frame_size
+
+    ds = _toy_dataset(2)  # 4x4 frames
+    check_frame_size(ds, 16)
+    with pytest.raises(DataError, match=r"f0: the frames are 4x4 = 1.6e-05 megapixels, above --max-pixels 15 .*pass "
+                                        r"--max-pixels 16"):
+        check_frame_size(ds, 15)
