@@ -486,7 +486,7 @@ def check_unique_names(dataset: Dataset) -> Dataset:
     for i, name in enumerate(dataset.names):
         j = seen.setdefault(name, i)
         if j != i:
-            first, second = ((dataset.files(k) or [f'frame {k}'])[0] for k in (j, i))
+            first, second = (str(dataset.files(k)[0]) if dataset.files(k) else f"frame {k}" for k in (j, i))
             raise DataError(f"{dataset.root}: two frames are named {name!r} ({first} and {second}); frame names must "
                             "be unique, as each names the frame's output folder and results row")
     return dataset
