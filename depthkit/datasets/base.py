@@ -416,10 +416,13 @@ def detect_layout(path: Path, search_h5: bool = True) -> str:
     sub-folder such as `rgb/` of a frame folder). `search_h5` False skips the search for .h5 files.
     """
     if not path.exists():
-        raise DataError(f"{path}: dataset folder not found")
+        tilde = " (a '~' in quotes is not your home folder: write the path without quotes)" \
+            if any(part.startswith("~") for part in path.parts) else ""
+        raise DataError(f"{path}: dataset folder not found{tilde}")
     if path.is_file():
         if path.suffix.lower() in (".h5", ".hdf5"):
             return "nyu_h5"
+        _refuse_inside_dataset(path, "a file")
         raise DataError(f"{path}: not a dataset: expected a folder ({LAYOUTS}) or one .h5 file")
     if (path / "rgb.txt").is_file() and (path / "depth.txt").is_file():
         return "tum"
@@ -449,14 +452,19 @@ def detect_layout(path: Path, search_h5: bool = True) -> str:
     if search_h5 and h5_files(path, first=True):
         return "nyu_h5"
     if search_h5:  # a sub-folder of a dataset (its rgb/, a KITTI drive): name the dataset to give instead
-        for parent in list(path.absolute().parents)[:4]:
-            try:
-                kind = detect_layout(parent, search_h5=False)
-            except (DataError, OSError):
-                continue
-            raise DataError(f"{path}: not a dataset folder but a folder inside the {LAYOUT_NAMES[kind]} {parent}; "
-                            f"give that folder as the dataset")
+        _refuse_inside_dataset(path, "a folder")
     raise DataError(f"{path}: not a dataset folder: expected {LAYOUTS}")
+
+
+def _refuse_inside_dataset(path: Path, what: str) -> None:
+    """A DataError naming the dataset that `path` (a file or folder that is no dataset) lies in, if any."""
+    for parent in list(path.absolute().parents)[:4]:
+        try:
+            kind = detect_layout(parent, search_h5=False)
+        except (DataError, OSError):
+            continue
+        raise DataError(f"{path}: not a dataset but {what} inside the {LAYOUT_NAMES[kind]} {parent}; give that "
+                        f"folder as the dataset")
 
 
 def open_dataset(path: str | Path, protocol: str = "auto", limit: int | None = None,

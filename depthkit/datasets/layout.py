@@ -113,7 +113,8 @@ def read_scenes(root: Path) -> dict[str, str]:
     """{frame name: scene} from frames.csv's `frame` and `scene` columns ({} when absent).
 
     A UTF-8 byte-order mark, CRLF line ends, spaces around the cells and a tab-separated
-    file (a header with tabs and no comma) are read as the plain CSV they stand for.
+    file (a header with tabs and no comma) are read as the plain CSV they stand for; a frame
+    given as an image file name (`0001.png`) is the frame of that stem.
     """
     path = root / "frames.csv"
     if not path.is_file():
@@ -132,6 +133,8 @@ def read_scenes(root: Path) -> dict[str, str]:
             for row in reader:
                 frame = row[i].strip() if i < len(row) else ""
                 scene = row[j].strip() if j < len(row) else ""
+                if Path(frame).suffix.lower() in IMAGE_SUFFIXES:  # "0001.png" names frame 0001
+                    frame = Path(frame).stem
                 if frame and scene:
                     scenes[frame] = scene
             return scenes

@@ -89,6 +89,8 @@ def read_list(path: Path) -> tuple[list[float], list[str], list[Path], list[str]
         except ValueError:
             raise DataError(f"{path}:{lineno}: expected 'timestamp filename', got {stripped[:60]!r}") from None
         file = path.parent / fields[1]
+        if not file.is_file() and "\\" in fields[1]:  # a list written on Windows: rgb\\1.png is rgb/1.png
+            file = path.parent / fields[1].replace("\\", "/")
         if not file.is_file():
             raise DataError(f"{file}: listed in {path}:{lineno} but not found")
         stamps.append(t)

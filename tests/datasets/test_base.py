@@ -128,7 +128,7 @@ def test_two_frames_with_one_name_are_refused():
 def test_a_sub_folder_of_a_dataset_names_the_dataset(tmp_path):
     for d in ("rgb", "depth"):
         (tmp_path / "ds" / d).mkdir(parents=True)
-    with pytest.raises(DataError, match=r"ds/rgb: not a dataset folder but a folder inside the frame folder .*ds; "
+    with pytest.raises(DataError, match=r"ds/rgb: not a dataset but a folder inside the frame folder .*ds; "
                                         "give that folder"):
         open_dataset(tmp_path / "ds" / "rgb")
 
@@ -141,3 +141,13 @@ def test_frames_above_max_pixels_are_refused_before_any_work():
     with pytest.raises(DataError, match=r"f0: the frames are 4x4 = 1.6e-05 megapixels, above --max-pixels 15 .*pass "
                                         r"--max-pixels 16"):
         check_frame_size(ds, 15)
+
+
+def test_a_file_of_a_dataset_or_a_quoted_tilde(tmp_path):
+    for d in ("rgb", "depth"):
+        (tmp_path / "ds" / d).mkdir(parents=True)
+    (tmp_path / "ds" / "intrinsics.json").write_text("{}")
+    with pytest.raises(DataError, match=r"intrinsics\.json: not a dataset but a file inside the frame folder"):
+        open_dataset(tmp_path / "ds" / "intrinsics.json")
+    with pytest.raises(DataError, match=r"a '~' in quotes is not your home folder"):
+        open_dataset(tmp_path / "~" / "data")

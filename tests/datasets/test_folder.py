@@ -190,3 +190,9 @@ def test_odd_intrinsics_json(tmp_path):
     meta.write_text(json.dumps({**k, "label13": ["bed", "chair"]}))
     with pytest.raises(DataError, match=r"intrinsics\.json: label13 must be an object with 'classes'"):
         open_dataset(tmp_path)
+
+
+def test_frames_csv_frame_given_as_a_file_name(tmp_path):
+    _generic(tmp_path)
+    (tmp_path / "frames.csv").write_text("frame,scene\na.png,kitchen\nb.jpg,bath\n")
+    assert open_dataset(tmp_path).scenes == ["kitchen", "bath"]

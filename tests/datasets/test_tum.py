@@ -125,3 +125,5 @@ def test_two_frames_with_one_time_stamp_and_files_outside_the_folder(tum_dir, tm
     (seq / "rgb.txt").write_text("\n".join(rgb[:-1] + [f"{stamp} ../elsewhere/x.png"]) + "\n")
     ds = open_dataset(seq)  # read as listed, but its folder is an input too (not to be replaced by --out)
     assert ds.outside_files() == [(tmp_path / "elsewhere" / "x.png").resolve()]
+    (seq / "rgb.txt").write_text("\n".join(rgb[:-1] + [f"{stamp} {name.replace('/', chr(92))}"]) + "\n")
+    assert open_dataset(seq).files(len(rgb) - 1)[0] == seq / name  # a list written on Windows: rgb\\x.png
