@@ -253,6 +253,31 @@ class Dataset(Sequence):
         paths = [str(p) for p in self.meta.get("inputs", [])]
         return [p for p in paths if not Path(p).is_dir()], [p for p in paths if Path(p).is_dir()]
 
+    def outside_files(self) -> list[Path]:
+        """One file of each folder outside `root` (real paths) that frames are read from, for --out's protection.
+
+        A TUM list may name `../x.png` or an absolute path, and a sub-folder may be a symbolic link to
+        elsewhere: those folders are inputs too, which an `--out ... --overwrite` must not replace.
+        """
+        import os
+
+        root = os.path.realpath(self.root)
+        real_dirs: dict[str, str] = {}
+        found: dict[str, Path] = {}
+        for i in range(len(self)):
+            for f in self.files(i):
+                text = os.path.abspath(f)
+                folder = os.path.dirname(text)
+                if os.path.islink(text):
+                    real = os.path.realpath(text)
+                    folder = os.path.dirname(real)
+                else:
+                    folder = real_dirs.setdefault(folder, os.path.realpath(folder))
+                    real = os.path.join(folder, os.path.basename(text))
+                if folder != root and not folder.startswith(root.rstrip(os.sep) + os.sep) and real != root:
+                    found.setdefault(folder, Path(real))
+        return list(found.values())
+
     def subset(self, indices) -> Dataset:
         """A dataset holding the frames at `indices` (in that order)."""
         records = [self._records[int(i)] for i in indices]
@@ -279,10 +304,53 @@ def check_sampler_input(dataset: Dataset, sampling: dict[str, Any]) -> None:
     """
     sampler = sampling.get("sampler") or "random"
     wants = sampler == "dataset" or (sampler == "random" and sampling.get("samples", 200) is None)
+    check_sample_count(dataset, sampling)
     if wants and len(dataset) and first_sample(dataset).sparse is None:
         raise DataError(f"--sampler dataset: {dataset.root} has no sparse input of its own (expected velodyne_raw/ or "
                         "sparse/; batch uses it unless --samples is given); use --samples N or --sampler random, lidar "
                         "or keypoints")
+
+
+def check_sample_count(dataset: Dataset, sampling: dict[str, Any]) -> None:
+    """A UsageError before any work when "random"/"keypoints" would draw more samples than a frame has pixels.
+
+    Every frame would fail ("asked for N samples but ..."); the first frame that loads stands for the
+    dataset's size. "lidar" and "dataset" only cap at `samples`, so any count is fine there.
+    """
+    samples = sampling.get("samples")
+    if (sampling.get("sampler") or "random") not in ("random", "keypoints") or not isinstance(samples, int):
+        return
+    if not len(dataset):
+        return
+    sample = first_sample(dataset)
+    h, w = sample.shape
+    if samples > h * w:
+        raise UsageError(f"--samples {samples}: more than the {w}x{h} = {w * h} pixels of a frame ({sample.name} of "
+                         f"{dataset.root}); {sampling.get('sampler') or 'random'} samples are that many distinct "
+                         "pixels with valid ground truth")
+
+
+def check_frame_size(dataset: Dataset, max_pixels: int | None) -> None:
+    """A DataError before any work when a frame has more than `max_pixels` pixels (as `depthkit run --max-pixels`).
+
+    The first frame that loads stands for the dataset's size; memory and time grow with the pixels of every
+    frame (a mesh pipeline about `depthkit.io.frames.GB_PER_MEGAPIXEL` GB per megapixel and worker).
+    """
+    from depthkit.io.frames import BASE_GB, GB_PER_MEGAPIXEL
+
+    if max_pixels is None or not len(dataset):
+        return
+    if isinstance(max_pixels, bool) or not isinstance(max_pixels, (int, np.integer)) or max_pixels < 4:
+        raise UsageError(f"--max-pixels: must be an integer of at least 4 (2x2), got {max_pixels!r}")
+    sample = first_sample(dataset)
+    h, w = sample.shape
+    if h * w <= max_pixels:
+        return
+    mp = h * w / 1e6
+    raise DataError(f"{sample.source or sample.name}: the frames are {w}x{h} = {mp:.3g} megapixels, above --max-pixels "
+                    f"{max_pixels} (a mesh pipeline needs about {BASE_GB + GB_PER_MEGAPIXEL * mp:.1f} GB of memory "
+                    f"and ~10 s per megapixel, per frame and worker); pass --max-pixels {h * w} to run them as they "
+                    f"are")
 
 
 def check_ground_truth(dataset: Dataset) -> None:
@@ -342,16 +410,26 @@ LAYOUTS = (
 )
 
 
-def detect_layout(path: Path) -> str:
+#: What each layout `detect_layout` returns is, in messages.
+LAYOUT_NAMES = {"tum": "TUM RGB-D sequence", "folder": "frame folder", "open3d": "Open3D dataset",
+                "kitti": "KITTI depth-completion folder", "kitti_tree": "official KITTI tree",
+                "nyu_h5": "NYU .h5 folder", "colmap": "COLMAP model"}
+
+
+def detect_layout(path: Path, search_h5: bool = True) -> str:
     """'tum', 'folder', 'open3d', 'kitti', 'kitti_tree', 'nyu_h5' or 'colmap' for a dataset path.
 
-    A path that is none of them is a DataError naming the folder.
+    A path that is none of them is a DataError naming the folder (and the dataset it lies in, for a
+    sub-folder such as `rgb/` of a frame folder). `search_h5` False skips the search for .h5 files.
     """
     if not path.exists():
-        raise DataError(f"{path}: dataset folder not found")
+        tilde = " (a '~' in quotes is not your home folder: write the path without quotes)" \
+            if any(part.startswith("~") for part in path.parts) else ""
+        raise DataError(f"{path}: dataset folder not found{tilde}")
     if path.is_file():
         if path.suffix.lower() in (".h5", ".hdf5"):
             return "nyu_h5"
+        _refuse_inside_dataset(path, "a file")
         raise DataError(f"{path}: not a dataset: expected a folder ({LAYOUTS}) or one .h5 file")
     if (path / "rgb.txt").is_file() and (path / "depth.txt").is_file():
         return "tum"
@@ -376,9 +454,24 @@ def detect_layout(path: Path) -> str:
 
     if is_kitti_tree(path):
         return "kitti_tree"
-    if next(path.rglob("*.h5"), None) is not None:
+    from depthkit.datasets.nyu_h5 import h5_files
+
+    if search_h5 and h5_files(path, first=True):
         return "nyu_h5"
+    if search_h5:  # a sub-folder of a dataset (its rgb/, a KITTI drive): name the dataset to give instead
+        _refuse_inside_dataset(path, "a folder")
     raise DataError(f"{path}: not a dataset folder: expected {LAYOUTS}")
+
+
+def _refuse_inside_dataset(path: Path, what: str) -> None:
+    """A DataError naming the dataset that `path` (a file or folder that is no dataset) lies in, if any."""
+    for parent in list(path.absolute().parents)[:4]:
+        try:
+            kind = detect_layout(parent, search_h5=False)
+        except (DataError, OSError):
+            continue
+        raise DataError(f"{path}: not a dataset but {what} inside the {LAYOUT_NAMES[kind]} {parent}; give that "
+                        f"folder as the dataset")
 
 
 def open_dataset(path: str | Path, protocol: str = "auto", limit: int | None = None,
@@ -396,7 +489,26 @@ def open_dataset(path: str | Path, protocol: str = "auto", limit: int | None = N
     """
     check_protocol(protocol)
     check_limit(limit)
-    path = Path(path)
+    return check_unique_names(_open_layout(Path(path), protocol, limit, intrinsics, colmap))
+
+
+def check_unique_names(dataset: Dataset) -> Dataset:
+    """`dataset`, or a DataError naming two frames with one name (each frame's outputs and results go by its name).
+
+    E.g. `a_b/c.h5` and `a/b_c.h5` (both `a_b_c`), or two rgb.txt lines with one time stamp.
+    """
+    seen: dict[str, int] = {}
+    for i, name in enumerate(dataset.names):
+        j = seen.setdefault(name, i)
+        if j != i:
+            first, second = (str(dataset.files(k)[0]) if dataset.files(k) else f"frame {k}" for k in (j, i))
+            raise DataError(f"{dataset.root}: two frames are named {name!r} ({first} and {second}); frame names must "
+                            "be unique, as each names the frame's output folder and results row")
+    return dataset
+
+
+def _open_layout(path: Path, protocol: str, limit: int | None, intrinsics: Intrinsics | str | Path | None,
+                 colmap: dict[str, Any]) -> Dataset:
     layout = detect_layout(path)
     if layout == "colmap":
         from depthkit.datasets.colmap import open_colmap

@@ -387,6 +387,8 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
         files, trees = ds.input_paths if hasattr(ds, "input_paths") else ([], [])
         inputs = [p for p in [*protected, *files, poses if pose_list is not None and poses not in POSE_MODES else None]
                   if p]
+        if hasattr(sel, "outside_files") and Path(out_dir).exists():  # frames read from outside ds.root
+            inputs += sel.outside_files()
         staged = prepare_output(out_dir, kind="fuse", inputs=inputs, trees=[ds.root, *trees], overwrite=overwrite,
                                 config=config)
         staged.open()

@@ -102,3 +102,52 @@ def test_to_frame_rejects_bad_sample_counts():
     with pytest.raises(DataError, match="16 valid"):
         s.to_frame(samples=17)
     assert (s.to_frame(samples=16).sparse > 0).sum() == 16
+
+
+def test_more_random_samples_than_pixels_is_refused_before_any_work():
+    from depthkit.datasets.base import check_sampler_input
+
+    ds = _toy_dataset(2)  # 4x4 frames
+    with pytest.raises(UsageError, match=r"--samples 17: more than the 4x4 = 16 pixels of a frame \(f0"):
+        check_sampler_input(ds, {"sampler": "random", "samples": 17})
+    with pytest.raises(UsageError, match="keypoints samples"):
+        check_sampler_input(ds, {"sampler": "keypoints", "samples": 10**20})
+    check_sampler_input(ds, {"sampler": "random", "samples": 16})
+    check_sampler_input(ds, {"sampler": "lidar", "samples": 10**6})  # lidar and dataset only cap: any count
+
+
+def test_two_frames_with_one_name_are_refused():
+    from depthkit.datasets.base import check_unique_names
+
+    toy = _toy_dataset(2)
+    toy._records[1].name = "f0"
+    with pytest.raises(DataError, match="two frames are named 'f0' .frame 0 and frame 1."):
+        check_unique_names(toy)
+
+
+def test_a_sub_folder_of_a_dataset_names_the_dataset(tmp_path):
+    for d in ("rgb", "depth"):
+        (tmp_path / "ds" / d).mkdir(parents=True)
+    with pytest.raises(DataError, match=r"ds/rgb: not a dataset but a folder inside the frame folder .*ds; "
+                                        "give that folder"):
+        open_dataset(tmp_path / "ds" / "rgb")
+
+
+def test_frames_above_max_pixels_are_refused_before_any_work():
+    from depthkit.datasets.base import check_frame_size
+
+    ds = _toy_dataset(2)  # 4x4 frames
+    check_frame_size(ds, 16)
+    with pytest.raises(DataError, match=r"f0: the frames are 4x4 = 1.6e-05 megapixels, above --max-pixels 15 .*pass "
+                                        r"--max-pixels 16"):
+        check_frame_size(ds, 15)
+
+
+def test_a_file_of_a_dataset_or_a_quoted_tilde(tmp_path):
+    for d in ("rgb", "depth"):
+        (tmp_path / "ds" / d).mkdir(parents=True)
+    (tmp_path / "ds" / "intrinsics.json").write_text("{}")
+    with pytest.raises(DataError, match=r"intrinsics\.json: not a dataset but a file inside the frame folder"):
+        open_dataset(tmp_path / "ds" / "intrinsics.json")
+    with pytest.raises(DataError, match=r"a '~' in quotes is not your home folder"):
+        open_dataset(tmp_path / "~" / "data")
