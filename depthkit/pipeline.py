@@ -19,7 +19,6 @@ runs a pipeline (run, load … export, batch, evaluate, fuse) call it, so what
 """
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -64,12 +63,16 @@ def parse_value(raw: str) -> Any:
     """
     import yaml
 
+    from depthkit.io.configfile import check_expansion
+
     if not raw.strip():
         return ""
     try:
-        return yaml.safe_load(raw)
-    except yaml.YAMLError:
+        value = yaml.safe_load(raw)
+    except (yaml.YAMLError, RecursionError, ValueError):
         return raw
+    check_expansion(value, f"--set value {raw[:40]!r}")
+    return value
 
 
 @dataclass
@@ -97,13 +100,9 @@ class Pipeline:
                 names = ", ".join(shipped_pipelines())
                 raise UsageError(f"{path}: pipeline file not found (nor a shipped pipeline: {names})")
             path = found
-        try:
-            text = path.read_text()
-        except FileNotFoundError:
-            raise UsageError(f"{path}: pipeline file not found") from None
-        except (OSError, UnicodeDecodeError) as err:
-            raise UsageError(f"{path}: cannot read pipeline file ({err.__class__.__name__})") from None
-        data = _parse(text, path)
+        from depthkit.io.configfile import read_config_text
+
+        data = _parse(read_config_text(path, "pipeline"), path)
         pipe = cls.from_data(data, source=str(path))
         base = path.parent
         pipe.inputs = {k: (v if k.endswith("_scale") else str((base / v).resolve()) if not Path(v).is_absolute() else v)
@@ -125,6 +124,8 @@ class Pipeline:
             if bad:
                 raise UsageError(f"{source}: unknown input(s) {', '.join(sorted(bad))} (expected "
                                  f"{', '.join(INPUT_KEYS)})")
+            for key, value in inputs.items():
+                _check_input(key, value, source)
             data = data.get("stages")
         if not isinstance(data, list) or not data:
             raise UsageError(f"{source}: expected a non-empty list of stages ({{stage, plugin, params}} entries)")
@@ -216,7 +217,8 @@ class Pipeline:
 
     # -- running --------------------------------------------------------------
     def run(self, frame: Frame, plugins: list[Plugin] | None = None, progress: bool = False) -> Frame:
-        """Run every stage on `frame` in order, then its confidence (`depthkit.confidence.frame_confidence`).
+        """Run every stage on `frame` in order (after every stage's `check_frame`), then its confidence
+        (`depthkit.confidence.frame_confidence`).
 
         Per-stage seconds go to `frame.log["seconds"]`.
         """
@@ -224,6 +226,8 @@ class Pipeline:
             plugins = self.build(frame.available())
         timings = frame.log.setdefault("seconds", {})
         frame.aux["pipeline"] = self.resolved_data()
+        for plugin in plugins:  # every stage's files and frame conditions before the first stage runs
+            plugin.check_frame(frame)
         for plugin in plugins:
             t0 = time.perf_counter()
             if progress:
@@ -254,19 +258,9 @@ def _plain(value: Any) -> Any:
 
 
 def _parse(text: str, path: Path) -> Any:
-    if path.suffix.lower() == ".json":
-        try:
-            return json.loads(text)
-        except json.JSONDecodeError as err:
-            raise UsageError(f"{path}: not valid JSON ({err.msg} at line {err.lineno})") from None
-    import yaml
+    from depthkit.io.configfile import load_json, load_yaml
 
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise UsageError(f"{path}: not valid YAML{where}") from None
+    return load_json(text, str(path)) if path.suffix.lower() == ".json" else load_yaml(text, str(path))
 
 
 def _stage_from_entry(entry: Any, index: int, source: str) -> StageSpec:
@@ -277,10 +271,17 @@ def _stage_from_entry(entry: Any, index: int, source: str) -> StageSpec:
     if "type" in entry:
         kind = entry.pop("type")
         if not isinstance(kind, str) or "." not in kind:
-            raise UsageError(f"{where}: 'type' must look like 'stage.plugin', got {kind!r}")
+            from depthkit.io.configfile import brief
+
+            raise UsageError(f"{where}: 'type' must look like 'stage.plugin', got {brief(kind)}")
         entry.setdefault("stage", kind.split(".", 1)[0])
         entry.setdefault("plugin", kind.split(".", 1)[1])
     stage, plugin = entry.pop("stage", None), entry.pop("plugin", None)
+    for key, value in (("stage", stage), ("plugin", plugin)):
+        if value is not None and not isinstance(value, str):
+            from depthkit.io.configfile import brief
+
+            raise UsageError(f"{where}: '{key}' must be a name (text), got {brief(value)}")
     if not isinstance(stage, str) or not stage:
         raise UsageError(f"{where}: missing 'stage' (one of {', '.join(STAGES)})")
     registry(stage)  # unknown stage kind -> helpful UsageError
@@ -289,10 +290,29 @@ def _stage_from_entry(entry: Any, index: int, source: str) -> StageSpec:
     params = entry.pop("params", None) or {}
     if not isinstance(params, dict):
         raise UsageError(f"{where} ({stage}.{plugin}): 'params' must be a mapping")
+    params = dict(params)
     # PDAL style: parameters may sit beside stage/plugin
     for key in list(entry):
         params[key] = entry.pop(key)
+    for key in params:
+        if not isinstance(key, str):
+            from depthkit.io.configfile import brief
+
+            raise UsageError(f"{where} ({stage}.{plugin}): parameter names are text, got {brief(key)} (a number, "
+                             "true/false or null as a key)")
     return StageSpec(stage=stage, plugin=plugin, params=params)
+
+
+def _check_input(key: str, value: Any, source: str) -> None:
+    """A pipeline's `inputs` entry: a file path (text) for a file role, a number or a name for a `*_scale`."""
+    from depthkit.io.configfile import brief
+
+    if key.endswith("_scale"):
+        if isinstance(value, bool) or not isinstance(value, (str, int, float)):
+            raise UsageError(f"{source}: input '{key}' must be a number or a scale name (nyu, mm, tum, kitti), got "
+                             f"{brief(value)}")
+    elif not isinstance(value, str) or not value.strip():
+        raise UsageError(f"{source}: input '{key}' must be a file path (text), got {brief(value)}")
 
 
 def _providers_of(fields: list[str]) -> str:

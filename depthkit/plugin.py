@@ -48,6 +48,8 @@ class Param:
             if self.optional:
                 return None
             raise UsageError(f"{where}: parameter '{self.name}' needs a {self.type_name}, got null")
+        from depthkit.io.configfile import brief
+
         t = self.type
         out: Any
         try:
@@ -72,7 +74,7 @@ class Param:
                     raise ValueError
                 out = float(value)
                 if not math.isfinite(out):
-                    raise UsageError(f"{where}: parameter '{self.name}' must be a finite number, got {value!r}")
+                    raise UsageError(f"{where}: parameter '{self.name}' must be a finite number, got {brief(value)}")
             elif t is str:
                 if not isinstance(value, (str, int, float)) or isinstance(value, bool):
                     raise ValueError
@@ -88,14 +90,15 @@ class Param:
             else:
                 out = t(value)
         except (TypeError, ValueError, OverflowError):
-            raise UsageError(f"{where}: parameter '{self.name}' must be a {self.type_name}, got {value!r}") from None
+            shown = brief(value)
+            raise UsageError(f"{where}: parameter '{self.name}' must be a {self.type_name}, got {shown}") from None
         if self.choices is not None and out not in self.choices:
             raise UsageError(f"{where}: parameter '{self.name}' must be one of {', '.join(map(str, self.choices))}; "
-                             f"got {out!r}")
+                             f"got {brief(out)}")
         if self.minimum is not None and out < self.minimum:
-            raise UsageError(f"{where}: parameter '{self.name}' must be ≥ {self.minimum}, got {out!r}")
+            raise UsageError(f"{where}: parameter '{self.name}' must be ≥ {self.minimum}, got {brief(out)}")
         if self.maximum is not None and out > self.maximum:
-            raise UsageError(f"{where}: parameter '{self.name}' must be ≤ {self.maximum}, got {out!r}")
+            raise UsageError(f"{where}: parameter '{self.name}' must be ≤ {self.maximum}, got {brief(out)}")
         return out
 
 
@@ -146,7 +149,10 @@ class Plugin:
                 close = difflib.get_close_matches(key, list(known), n=1)
                 hint = f"; did you mean '{close[0]}'?" if close else ""
                 accepted = ", ".join(known) or "none"
-                raise UsageError(f"{where}: unknown parameter '{key}' (accepted: {accepted}){hint}")
+                from depthkit.io.configfile import brief
+
+                shown = key if isinstance(key, str) and len(key) <= 60 else brief(key)
+                raise UsageError(f"{where}: unknown parameter '{shown}' (accepted: {accepted}){hint}")
             out[key] = known[key].coerce(value, where)
         for p in cls.params:
             out.setdefault(p.name, p.default)
@@ -159,7 +165,7 @@ class Plugin:
         `params` are the resolved parameter values, `available` the frame fields the
         inputs and earlier stages provide. The default refuses a file parameter
         (named `path`, `checkpoint`, `model`, `weights` or ending in `_file`/`_path`)
-        whose file does not exist; values holding `{…}` templates are left to `run`.
+        whose file does not exist or is a folder; values holding `{…}` templates are left to `run`.
         Override (and call super) to add a plugin's own conditions; raise `UsageError`.
         """
         where = cls.qualified_name()
@@ -168,6 +174,8 @@ class Plugin:
                 continue
             if not os.path.exists(value):
                 raise UsageError(f"{where}: parameter '{key}': file {value} not found")
+            if os.path.isdir(value):
+                raise UsageError(f"{where}: parameter '{key}': {value} is a folder, not a file")
         cls.check_params(params)
 
     @classmethod
@@ -177,6 +185,14 @@ class Plugin:
         `check` runs it (so `depthkit validate` and every command refuse a bad value before any
         work), and so does every call of the plugin, so a plugin used on its own refuses it too.
         Override it for conditions such as "low must not exceed high"; the default accepts all.
+        """
+
+    def check_frame(self, frame: Frame) -> None:
+        """Conditions on the frame's inputs and the plugin's own files (a checkpoint, a label image): `Pipeline.run`
+        calls it for every stage before the first stage runs, so a bad file is refused before any work.
+
+        Override it to read and check what `run` will read; raise `DataError` (a file's content) or `UsageError`.
+        The default checks nothing.
         """
 
     def __getitem__(self, key: str) -> Any:

@@ -61,8 +61,9 @@ class Registry:
             close = difflib.get_close_matches(name, installed, n=1, cutoff=0.5)
             hint = f"; did you mean '{close[0]}'?" if close else ""
             extra = f" ({len(FAILED)} plugin module(s) failed to import: {', '.join(sorted(FAILED))})" if FAILED else ""
+            shown = name if len(name) <= 60 else name[:59] + "…"
             raise UsageError(
-                f"unknown {self.stage} plugin '{name}'; installed: {', '.join(installed) or 'none'}{hint}{extra}"
+                f"unknown {self.stage} plugin '{shown}'; installed: {', '.join(installed) or 'none'}{hint}{extra}"
             ) from None
 
     def names(self, pattern: str | None = None) -> list[str]:
@@ -96,7 +97,8 @@ def registry(stage: str) -> Registry:
     except KeyError:
         close = difflib.get_close_matches(stage, STAGES, n=1)
         hint = f"; did you mean '{close[0]}'?" if close else ""
-        raise UsageError(f"unknown stage '{stage}'; stages: {', '.join(STAGES)}{hint}") from None
+        shown = stage if len(stage) <= 60 else stage[:59] + "…"
+        raise UsageError(f"unknown stage '{shown}'; stages: {', '.join(STAGES)}{hint}") from None
 
 
 def get(stage: str, name: str) -> type[Plugin]:

@@ -156,14 +156,20 @@ def _int_keys(data, where: str) -> dict[int, str]:
     if not isinstance(data, dict):
         raise UsageError(f"{where}: expected a mapping of class id -> name")
     out: dict[int, str] = {}
+    from depthkit.io.configfile import brief
+
     for key, value in data.items():
         try:
+            if isinstance(key, bool) or (isinstance(key, float) and not key.is_integer()):
+                raise ValueError
             cid = int(key)
-        except (TypeError, ValueError):
-            raise UsageError(f"{where}: class id {key!r} is not an integer") from None
+        except (TypeError, ValueError, OverflowError):
+            raise UsageError(f"{where}: class id {brief(key)} is not an integer") from None
+        if cid < 0:
+            raise UsageError(f"{where}: class id {cid} is negative (class ids and label values are ≥ 0)")
         if isinstance(value, bool) or not isinstance(value, (str, int, float)) \
                 or (isinstance(value, str) and not value.strip()):
-            raise UsageError(f"{where}: the name of class {cid} must be text, got {value!r}")
+            raise UsageError(f"{where}: the name of class {cid} must be text, got {brief(value)}")
         out[cid] = str(value)
     return out
 

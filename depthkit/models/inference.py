@@ -30,6 +30,8 @@ def cached_model(path: str | Path, expect: str | None, device: str) -> tuple[Any
     from depthkit.models.checkpoint import load_model
 
     p = Path(path)
+    if p.is_dir():
+        raise DataError(f"checkpoint {p}: is a folder, not a checkpoint file")
     if not p.is_file():
         raise DataError(f"checkpoint {p}: no such file")
     key = (str(p.resolve()), p.stat().st_mtime, device, expect)
@@ -90,11 +92,21 @@ class CheckpointPredictor(Plugin):
         raise UsageError(f"{self.qualified_name()}: parameter 'checkpoint' is required (a file written by depthkit "
                          "train)")
 
+    @classmethod
+    def check_params(cls, params: dict[str, Any]) -> None:
+        from depthkit.models.device import check_device_name
+
+        check_device_name(params.get("device"), f"{cls.qualified_name()}: parameter 'device'")
+
+    def check_frame(self, frame: Frame) -> None:
+        """Load the checkpoint (once per process) before any stage runs: a bad file is refused before any work."""
+        self._model()
+
     def _model(self) -> tuple[Any, dict[str, Any], str, Path]:
         """(model, checkpoint info, device, checkpoint path): loaded once per process (`cached_model`)."""
-        from depthkit.training.trainer import resolve_device
+        from depthkit.models.device import resolve_device
 
-        device = resolve_device(self["device"])
+        device = resolve_device(self["device"], f"{self.qualified_name()}: parameter 'device'")
         path = self.checkpoint_path()
         model, info = cached_model(path, self.architecture, device)
         return model, info, device, path

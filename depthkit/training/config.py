@@ -140,7 +140,7 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
             cfg.noise = parse_noise(cfg.noise).text or None
         except UsageError as err:
             raise UsageError(f"{where}: noise: {err}") from None
-    if isinstance(cfg.prior_draws, bool) or not isinstance(cfg.prior_draws, int) or cfg.prior_draws < 0:
+    if not _whole(cfg.prior_draws, 0):
         raise UsageError(f"{where}: prior_draws must be an integer ≥ 0 (0 = no cache), got {cfg.prior_draws!r}")
     if not isinstance(cfg.samplers, dict) or not cfg.samplers or any(
             isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0 for v in cfg.samplers.values()) \
@@ -183,10 +183,9 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
                                 or not math.isfinite(minutes) or minutes <= 0):
         raise UsageError(f"{where}: max_minutes must be a positive number of minutes or null, got {cfg.max_minutes!r}")
     for key in ("batch_size", "epochs", "lr_step"):
-        if not isinstance(getattr(cfg, key), int) or getattr(cfg, key) < 1:
+        if not _whole(getattr(cfg, key), 1):
             raise UsageError(f"{where}: {key} must be a positive integer, got {getattr(cfg, key)!r}")
-    if not (0.0 <= float(cfg.val_fraction) < 1.0):
-        raise UsageError(f"{where}: val_fraction must be in [0, 1), got {cfg.val_fraction!r}")
+    _check_plain_fields(cfg, where)
     if cfg.init is not None and not isinstance(cfg.init, str):
         raise UsageError(f"{where}: init must be the path of a checkpoint or null, got {cfg.init!r}")
     if base is not None:
@@ -195,6 +194,62 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
         if cfg.data and not Path(cfg.data).is_absolute():
             cfg.data = str((base / cfg.data).resolve()) if (base / cfg.data).exists() else cfg.data
     return cfg
+
+
+#: Most DataLoader worker processes (each imports torch: hundreds would exhaust memory and the process table).
+MAX_WORKERS = 64
+#: Most torch threads a config may ask for.
+MAX_THREADS = 1024
+#: Most cached prior draws per training frame (each is a full-size depth map on disk).
+MAX_PRIOR_DRAWS = 1000
+#: Most sparse samples per frame (above any image size training uses: 4096×4096 crops are 16.8 M pixels).
+MAX_SAMPLES = MAX_CROP * MAX_CROP
+
+
+def _whole(value: Any, low: int, high: int | None = None) -> bool:
+    """True for an int (not a bool) in [low, high]."""
+    return (isinstance(value, int) and not isinstance(value, bool) and value >= low
+            and (high is None or value <= high))
+
+
+def _check_plain_fields(cfg: TrainConfig, where: str) -> None:
+    """Types and ranges of the fields `config_from_dict` does not check on its own: one `UsageError` each."""
+    frac = cfg.val_fraction
+    if isinstance(frac, bool) or not isinstance(frac, (int, float)) or not 0.0 <= frac < 1.0:
+        raise UsageError(f"{where}: val_fraction must be a number in [0, 1), got {frac!r}")
+    for key in ("limit", "val_limit", "max_batches"):
+        value = getattr(cfg, key)
+        if value is not None and not _whole(value, 1):
+            raise UsageError(f"{where}: {key} must be a positive integer or null, got {value!r}")
+    if cfg.threads is not None and not _whole(cfg.threads, 1, MAX_THREADS):
+        raise UsageError(f"{where}: threads must be an integer from 1 to {MAX_THREADS} or null, got {cfg.threads!r}")
+    if not _whole(cfg.workers, 0, MAX_WORKERS):
+        raise UsageError(f"{where}: workers must be an integer from 0 to {MAX_WORKERS} (DataLoader processes; 0 = "
+                         f"load in the training process), got {cfg.workers!r}")
+    if not _whole(cfg.prior_draws, 0, MAX_PRIOR_DRAWS):
+        raise UsageError(f"{where}: prior_draws must be an integer from 0 to {MAX_PRIOR_DRAWS}, got "
+                         f"{cfg.prior_draws!r}")
+    for key in ("amp", "progress"):
+        if not isinstance(getattr(cfg, key), bool):
+            raise UsageError(f"{where}: {key} must be true or false, got {getattr(cfg, key)!r}")
+    if not isinstance(cfg.val_scenes, list) or not all(isinstance(x, (str, int)) and not isinstance(x, bool)
+                                                        for x in cfg.val_scenes):
+        raise UsageError(f"{where}: val_scenes must be a list of scene names, got {cfg.val_scenes!r}")
+    cfg.val_scenes = [str(x) for x in cfg.val_scenes]
+    for key, optional in (("data", True), ("out_dir", False), ("prior_cache", True), ("edge_cache", True),
+                          ("protocol", False), ("device", False)):
+        value = getattr(cfg, key)
+        if (value is None and not optional) or (value is not None and (not isinstance(value, str) or not value)):
+            kind = "a folder path" if key not in ("protocol", "device") else "a name"
+            raise UsageError(f"{where}: {key} must be {kind} (text){' or null' if optional else ''}, got {value!r}")
+    from depthkit.models.device import check_device_name
+
+    check_device_name(cfg.device, f"{where}: device")
+    for key in ("samples", "val_samples"):
+        counts = getattr(cfg, key)
+        if any(c > MAX_SAMPLES for c in (counts if isinstance(counts, list) else [counts])):
+            raise UsageError(f"{where}: {key} must be at most {MAX_SAMPLES} (a sample per pixel of the largest "
+                             f"crop), got {counts!r}")
 
 
 def sampler_spec(value: Any, where: str = "config") -> dict[str, Any]:
@@ -216,8 +271,7 @@ def sampler_spec(value: Any, where: str = "config") -> dict[str, Any]:
 
 def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> TrainConfig:
     """Read a YAML training config; `overrides` (e.g. from the command line) win over the file."""
-    import yaml
-
+    from depthkit.io.configfile import load_yaml, read_config_text
     from depthkit.io.paths import file_problem
 
     path = Path(path)
@@ -225,12 +279,7 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Tr
     if problem is not None:
         raise UsageError(f"{path}: no such training config file" if problem == "not found"
                          else f"{path}: training config file {problem}")
-    try:
-        values = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        at = f" (line {mark.line + 1})" if mark is not None else ""
-        raise UsageError(f"{path}: not valid YAML{at}") from None
+    values = load_yaml(read_config_text(path, "training config"), str(path)) or {}
     if not isinstance(values, dict):
         raise UsageError(f"{path}: expected a mapping of training settings")
     values.update(overrides or {})

@@ -26,19 +26,11 @@ METRIC_COLUMNS = ("epoch", "train_loss", "val_mae", "val_rmse", "val_rel", "val_
 
 
 def resolve_device(name: str) -> str:
-    """'auto' → 'cuda' when available else 'cpu'; a CUDA request without CUDA is a `UsageError`."""
-    import torch
+    """'auto' → 'cuda' when available else 'cpu'; a CUDA request without CUDA is a `UsageError`
+    (see `depthkit.models.device`)."""
+    from depthkit.models.device import resolve_device as resolve
 
-    if name == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if name == "cpu":
-        return "cpu"
-    if name.startswith("cuda"):
-        if not torch.cuda.is_available():
-            raise UsageError(f"device: '{name}' requested but CUDA is not available (torch {torch.__version__}); use "
-                             "device: cpu")
-        return name
-    raise UsageError(f"device: expected auto, cpu, cuda or cuda:N, got {name!r}")
+    return resolve(name)
 
 
 def _as_config(config: TrainConfig | dict | str | Path) -> TrainConfig:

@@ -64,6 +64,16 @@ class GuidedPredictor(Plugin):
               maximum=1.0),
     )
 
+    @classmethod
+    def check(cls, params, available) -> None:
+        super().check(params, available)
+        from depthkit.errors import UsageError
+
+        for wanted, stage in (("labels", "segment"), ("edges", "edge")):
+            if params["use"] == wanted and wanted not in available:
+                raise UsageError(f"{cls.qualified_name()}: use={wanted} needs {wanted}, which no earlier stage "
+                                 f"provides (add a {stage} stage before it, or use: auto)")
+
     def run(self, frame: Frame) -> None:
         from depthkit.propagation import guided_plane_fit
         from depthkit.robust import frame_reliability

@@ -19,6 +19,7 @@ object id -> class index.
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +30,8 @@ from depthkit.plugin import Param, Plugin
 from depthkit.registry import register
 
 _CACHE: dict[tuple, object] = {}
+#: Most classes a network may have: object ids are class + 1 and a label PNG holds up to 65535.
+MAX_CLASSES = 65535
 
 
 def _one_line(err: BaseException) -> str:
@@ -41,16 +44,28 @@ def load_network(path: str, arch: str | None, num_classes: int, device: str, whe
     import torch
 
     p = Path(path)
+    if p.is_dir():
+        raise DataError(f"{where}: network file {p} is a folder, not a file")
     if not p.is_file():
         raise DataError(f"{where}: network file {p} not found")
     key = (str(p.resolve()), p.stat().st_mtime, arch, num_classes, device)
     if key in _CACHE:
         return _CACHE[key]
     if arch is None and p.suffix.lower() == ".pt2":
+        import logging
+        import zipfile
+
+        if not zipfile.is_zipfile(p):  # torch.export.load would log a whole traceback before raising
+            raise DataError(f"{where}: {p} is not a torch.export program (not a .pt2 zip archive)")
+        export_log = logging.getLogger("torch.export")
+        level = export_log.level
+        export_log.setLevel(logging.CRITICAL)
         try:
             net = torch.export.load(str(p)).module().to(device)
         except Exception as err:
             raise DataError(f"{where}: {p} is not a torch.export program [{_one_line(err)}]") from None
+        finally:
+            export_log.setLevel(level)
         _CACHE.clear()
         _CACHE[key] = net
         return net
@@ -144,10 +159,11 @@ class TorchModel(Plugin):
     params = (
         Param("path", str, "", "TorchScript file, or a state_dict file when 'arch' is given"),
         Param("arch", str, None, "torchvision.models.segmentation builder (e.g. deeplabv3_resnet50)", optional=True),
-        Param("num_classes", int, 21, "classes of the architecture (with arch)", minimum=1),
+        Param("num_classes", int, 21, "classes of the architecture (with arch)", minimum=1, maximum=MAX_CLASSES),
         Param("names", dict, None, "class index -> name", optional=True),
         Param("names_file", str, None, "JSON file of class index -> name", optional=True),
-        Param("background", int, None, "class index that means 'no object' (label 0)", optional=True),
+        Param("background", int, None, "class index that means 'no object' (label 0)", optional=True, minimum=0,
+              maximum=MAX_CLASSES),
         Param("components", bool, False, "split each class into connected components (one object each)"),
         Param("min_size", int, 1, "with components: drop components smaller than this (pixels)", minimum=1,
               maximum=10**9),
@@ -165,6 +181,20 @@ class TorchModel(Plugin):
             raise UsageError(f"{where}: parameter 'path' is required (a TorchScript or weights file)")
         cls._norm(params, where)
         parse_label_names(params.get("names"), None, where)
+        from depthkit.models.device import check_device_name
+
+        check_device_name(params.get("device"), f"{where}: parameter 'device'")
+
+    def check_frame(self, frame: Frame) -> None:
+        """Load the network (once per process) before any stage runs: a bad file is refused before any work."""
+        self._network()
+
+    def _network(self):
+        from depthkit.models.device import resolve_device
+
+        where = self.qualified_name()
+        device = resolve_device(self["device"], f"{where}: parameter 'device'")
+        return load_network(self["path"], self["arch"], self["num_classes"], device, where), device
 
     def run(self, frame: Frame) -> None:
         import torch
@@ -173,10 +203,7 @@ class TorchModel(Plugin):
 
         where = self.qualified_name()
         mean, std = self._norm(self.params_values, where)
-        device = self["device"]
-        if device == "auto":
-            device = "cuda" if torch.cuda.is_available() else "cpu"
-        net = load_network(self["path"], self["arch"], self["num_classes"], device, where)
+        net, device = self._network()
         x = torch.from_numpy(np.ascontiguousarray(frame.rgb)).to(device).permute(2, 0, 1)[None].float() / 255.0
         x = (x - torch.tensor(mean, device=device).view(1, 3, 1, 1)) / torch.tensor(std, device=device).view(1, 3, 1, 1)
         try:
@@ -207,9 +234,13 @@ class TorchModel(Plugin):
         for key in ("mean", "std"):
             vals = params[key]
             try:
+                if isinstance(vals, str) or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in vals):
+                    raise TypeError
                 vals = [float(x) for x in vals]
             except (TypeError, ValueError):
                 raise UsageError(f"{where}: '{key}' must be three numbers") from None
+            if not all(math.isfinite(x) for x in vals):
+                raise UsageError(f"{where}: '{key}' must be three finite numbers, got {vals}")
             if len(vals) != 3 or (key == "std" and min(vals) <= 0):
                 raise UsageError(f"{where}: '{key}' must be three numbers{' > 0' if key == 'std' else ''}")
             out.append(vals)

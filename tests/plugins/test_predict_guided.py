@@ -49,5 +49,13 @@ def test_use_labels_without_labels_is_one_line_error(rng):
     sp = np.zeros((8, 8), np.float32)
     sp[2, 2] = 1.0
     f = Frame(rgb=np.zeros((8, 8, 3), np.uint8), sparse=sp, intrinsics=Intrinsics(8.0, 8.0, 4, 4, 8, 8))
-    with pytest.raises(DataError, match="no labels"):
+    from depthkit.errors import UsageError
+    from depthkit.registry import get
+
+    with pytest.raises(DataError, match="no labels"):  # the plugin called on its own
+        get("predict", "guided")(use="labels")(f)
+    with pytest.raises(UsageError, match="use=labels needs labels, which no earlier stage provides"):
         Pipeline.from_data([{"stage": "predict", "plugin": "guided", "params": {"use": "labels"}}]).run(f)
+    with pytest.raises(UsageError, match="use=edges needs edges"):  # refused before any stage runs (validate too)
+        Pipeline.from_data([{"stage": "segment", "plugin": "felzenszwalb"},
+                            {"stage": "predict", "plugin": "guided", "params": {"use": "edges"}}]).build()

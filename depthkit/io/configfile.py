@@ -1,0 +1,188 @@
+"""Reading a pipeline or training config (YAML/JSON): bounded, and refusing what only a hostile file holds.
+
+`read_config_text` reads at most `MAX_BYTES` (a named pipe with nothing writing to it is refused,
+not waited on; a UTF-8 byte-order mark is dropped). `load_yaml` / `load_json` parse with one-line
+`UsageError`s for a duplicate key (YAML and JSON would silently keep the last), aliases that expand
+to more than `MAX_VALUES` values (a "billion laughs" file parses in microseconds and then takes
+minutes and gigabytes to walk or print), a structure that contains itself, nesting deeper than
+Python's recursion limit, and an integer of more digits than Python converts.
+
+>>> load_yaml("a: 1\\nb: [x, y]\\n", "p.yaml")
+{'a': 1, 'b': ['x', 'y']}
+>>> load_yaml("a: 1\\na: 2\\n", "p.yaml")
+Traceback (most recent call last):
+...
+depthkit.errors.UsageError: p.yaml: duplicate key 'a' at line 2 (each key may appear once)
+"""
+from __future__ import annotations
+
+import os
+import stat
+from pathlib import Path
+from typing import Any
+
+from depthkit.errors import UsageError
+
+#: Largest config file read (bytes): a pipeline or training config is a few kB.
+MAX_BYTES = 4 * 1024 * 1024
+#: Most values (scalars and containers, aliases counted as often as they are used) a config may expand to.
+MAX_VALUES = 100_000
+
+
+def read_config_text(path: str | Path, what: str) -> str:
+    """The text of the config file `path` (UTF-8, BOM dropped); a one-line `UsageError` naming `what` otherwise."""
+    path = Path(path)
+    try:
+        mode = os.stat(path).st_mode
+        flags = os.O_RDONLY | (os.O_NONBLOCK if stat.S_ISFIFO(mode) else 0)
+        fd = os.open(path, flags)
+    except FileNotFoundError:
+        raise UsageError(f"{path}: {what} file not found") from None
+    except IsADirectoryError:
+        raise UsageError(f"{path}: {what} file is a folder, not a file") from None
+    except OSError as err:
+        raise UsageError(f"{path}: cannot read the {what} file ({err.strerror or err.__class__.__name__})") from None
+    if stat.S_ISDIR(mode):
+        os.close(fd)
+        raise UsageError(f"{path}: {what} file is a folder, not a file")
+    try:
+        if stat.S_ISFIFO(mode):  # opened without waiting for a writer; now read as usual (EOF when none writes)
+            os.set_blocking(fd, True)
+        with os.fdopen(fd, "rb") as fh:
+            data = fh.read(MAX_BYTES + 1)
+    except OSError as err:
+        raise UsageError(f"{path}: cannot read the {what} file ({err.strerror or err.__class__.__name__})") from None
+    if stat.S_ISFIFO(mode) and not data:
+        raise UsageError(f"{path}: {what} file is a named pipe (FIFO) that nothing writes to")
+    if len(data) > MAX_BYTES:
+        raise UsageError(f"{path}: {what} file is larger than {MAX_BYTES // (1024 * 1024)} MB; a {what} file is a "
+                         "few kB of YAML or JSON")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        raise UsageError(f"{path}: {what} file is not UTF-8 text (byte {err.start})") from None
+
+
+def _loader(where: str):
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        """SafeLoader that refuses a duplicate key (PyYAML keeps the last one silently)."""
+
+        def construct_mapping(self, node, deep=False):
+            if isinstance(node, yaml.MappingNode):
+                self.flatten_mapping(node)
+                seen: set = set()
+                for key_node, _ in node.value:
+                    key = self.construct_object(key_node, deep=True)
+                    try:
+                        duplicate = key in seen
+                        seen.add(key)
+                    except TypeError:  # an unhashable key: the base constructor says so
+                        continue
+                    if duplicate:
+                        raise UsageError(f"{where}: duplicate key {brief(key)} at line "
+                                         f"{key_node.start_mark.line + 1} (each key may appear once)")
+            return super().construct_mapping(node, deep)
+
+    return Loader
+
+
+def load_yaml(text: str, where: str) -> Any:
+    """`text` parsed as one YAML document with the checks of this module; `where` names it in errors."""
+    import yaml
+
+    try:
+        data = yaml.load(text, Loader=_loader(where))  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        at = f" at line {mark.line + 1}" if mark is not None else ""
+        raise UsageError(f"{where}: not valid YAML{at}") from None
+    except RecursionError:
+        raise UsageError(f"{where}: nested too deeply") from None
+    except ValueError as err:  # int() of thousands of digits
+        raise UsageError(_value_error(err, where)) from None
+    check_expansion(data, where)
+    return data
+
+
+def _value_error(err: ValueError, where: str) -> str:
+    import sys
+
+    if "digits" in str(err):
+        return f"{where}: holds an integer too long to read (more than {sys.get_int_max_str_digits()} digits)"
+    return f"{where}: {str(err).splitlines()[0][:120]}"
+
+
+def load_json(text: str, where: str) -> Any:
+    """`text` parsed as JSON, refusing duplicate keys and too-deep nesting in one line."""
+    import json
+
+    def pairs(items: list) -> dict:
+        out: dict = {}
+        for key, value in items:
+            if key in out:
+                raise UsageError(f"{where}: duplicate key {brief(key)} (each key may appear once)")
+            out[key] = value
+        return out
+
+    try:
+        data = json.loads(text, object_pairs_hook=pairs)
+    except json.JSONDecodeError as err:
+        raise UsageError(f"{where}: not valid JSON ({err.msg} at line {err.lineno})") from None
+    except RecursionError:
+        raise UsageError(f"{where}: nested too deeply") from None
+    except ValueError as err:
+        raise UsageError(_value_error(err, where)) from None
+    check_expansion(data, where)
+    return data
+
+
+def check_expansion(data: Any, where: str, limit: int = MAX_VALUES) -> None:
+    """`UsageError` when `data` (lists and dicts, shared by YAML aliases) expands to more than `limit` values, or
+    contains itself. Counts each shared container once per use without walking it again (linear in the file)."""
+    sizes: dict[int, int] = {}
+    active: set[int] = set()
+
+    def size(value: Any) -> int:
+        if not isinstance(value, (list, dict)):
+            return 1
+        key = id(value)
+        if key in sizes:
+            return sizes[key]
+        if key in active:
+            raise UsageError(f"{where}: a value contains itself (a YAML alias to an enclosing anchor)")
+        active.add(key)
+        items = [*value.keys(), *value.values()] if isinstance(value, dict) else value
+        total = 1
+        for item in items:
+            total += size(item)
+            if total > limit:
+                break
+        active.discard(key)
+        sizes[key] = total
+        return total
+
+    try:
+        total = size(data)
+    except RecursionError:
+        raise UsageError(f"{where}: nested too deeply") from None
+    if total > limit:
+        raise UsageError(f"{where}: expands to more than {limit} values (YAML aliases used over and over, as an "
+                         "alias bomb does); a config is a few hundred values")
+
+
+def brief(value: Any, limit: int = 60) -> str:
+    """`repr(value)` cut to about `limit` characters (for error messages about values of any size).
+
+    >>> brief(list(range(1000)))
+    '[0, 1, 2, 3, ...]'
+    """
+    import reprlib
+
+    r = reprlib.Repr()
+    r.maxlist = r.maxdict = r.maxtuple = r.maxset = 4
+    r.maxstring = r.maxother = limit
+    r.maxlevel = 2
+    text = r.repr(value)
+    return text if len(text) <= limit else text[:limit - 1] + "…"
