@@ -94,14 +94,18 @@ def _required(value: Any, name: str, expected: str) -> None:
         raise UsageError(f"{name}: expected {expected} of numbers, got an array of dtype {np.asarray(value).dtype}")
 
 
-def as_rgb(rgb: Any) -> np.ndarray:
-    """H×W×3 uint8 from an array (uint8, or float in 0..1) or an image path."""
+def as_rgb(rgb: Any, max_pixels: int | None = None) -> np.ndarray:
+    """H×W×3 uint8 from an array (uint8, or float in 0..1) or an image path; an image of more than `max_pixels`
+    pixels is a `DataError` before it is copied."""
     _required(rgb, "rgb", "an H×W×3 colour image array or an image path")
     if isinstance(rgb, (str, Path)):
         from depthkit.io.images import read_rgb
 
-        return read_rgb(rgb)
+        image = read_rgb(rgb)
+        _check_pixels(image.shape, max_pixels)
+        return image
     a = np.asarray(rgb)
+    _check_pixels(a.shape, max_pixels)
     if a.ndim == 3 and a.shape[2] == 4:
         a = a[:, :, :3]
     if np.issubdtype(a.dtype, np.floating) and a.size:
@@ -110,6 +114,30 @@ def as_rgb(rgb: Any) -> np.ndarray:
         if float(a.min()) >= 0.0 and float(a.max()) <= 1.0:
             a = np.round(a * 255.0).astype(np.uint8)
     return np.ascontiguousarray(a)
+
+
+def _check_pixels(shape: tuple[int, ...], max_pixels: int | None) -> None:
+    if max_pixels is None or len(shape) < 2:
+        return
+    if isinstance(max_pixels, bool) or not isinstance(max_pixels, (int, np.integer)) or max_pixels < 4:
+        raise UsageError(f"max_pixels: expected an integer ≥ 4 or None, got {max_pixels!r}")
+    h, w = int(shape[0]), int(shape[1])
+    if h * w > max_pixels:
+        raise DataError(f"rgb: {w}x{h} is {h * w / 1e6:.3g} megapixels, above max_pixels={max_pixels} (memory and "
+                        f"time grow with the pixels); shrink the image, or pass max_pixels={h * w} to run it as it is")
+
+
+def _check_max_depth(values: np.ndarray, name: str, max_depth: float | None) -> None:
+    """DataError for a finite depth above `max_depth` metres (a wrong unit, usually), before any float32 cast."""
+    if max_depth is None:
+        return
+    if isinstance(max_depth, bool) or not isinstance(max_depth, (int, float)) or not np.isfinite(max_depth) \
+            or max_depth <= 0:
+        raise UsageError(f"max_depth: expected a positive number of metres or None, got {max_depth!r}")
+    finite = values[np.isfinite(values)]
+    if finite.size and float(finite.max()) > max_depth:
+        raise DataError(f"{name}: depth {float(finite.max()):.6g} m is above max_depth={max_depth:g} m (array values "
+                        "are metres); check the unit, or pass a larger max_depth")
 
 
 def as_intrinsics(intrinsics: Any, size: tuple[int, int]) -> Intrinsics:
@@ -127,25 +155,38 @@ def as_intrinsics(intrinsics: Any, size: tuple[int, int]) -> Intrinsics:
     if hasattr(intrinsics, "intrinsic_matrix") and hasattr(intrinsics, "width"):
         return Intrinsics.from_open3d(intrinsics)
     if isinstance(intrinsics, tuple) and len(intrinsics) == 2 and np.asarray(intrinsics[0]).shape == (3, 3):
-        intrinsics, size = intrinsics[0], tuple(intrinsics[1])
-    k = np.asarray(intrinsics, dtype=float)
+        intrinsics, size = intrinsics[0], intrinsics[1]
+        if (not isinstance(size, (tuple, list)) or len(size) != 2
+                or any(isinstance(x, bool) or not isinstance(x, (int, np.integer)) for x in size)):
+            raise UsageError(f"intrinsics: the image size of (K, size) must be (width, height) in whole pixels, got "
+                             f"{size!r}")
+    try:
+        k = np.asarray(intrinsics, dtype=float)
+    except (TypeError, ValueError):
+        raise UsageError(f"intrinsics: a 3x3 K must hold numbers, got {type(intrinsics).__name__}") from None
     if k.shape != (3, 3):
         raise UsageError(f"intrinsics: expected an Intrinsics, an Open3D PinholeCameraIntrinsic, a JSON path, "
                          f"or a 3x3 K (with the image size), got {type(intrinsics).__name__} of shape {k.shape}")
     return Intrinsics(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]), int(size[0]), int(size[1]))
 
 
-def as_sparse(sparse: Any, shape: tuple[int, int], scale: float | str | None = None) -> np.ndarray:
-    """H×W float32 metres from an H×W array, an N×3 (u, v, depth) array, or a file (PNG at `scale`, .npy, CSV/JSON)."""
+def as_sparse(sparse: Any, shape: tuple[int, int], scale: float | str | None = None,
+              max_depth: float | None = None) -> np.ndarray:
+    """H×W float32 metres from an H×W array, an N×3 (u, v, depth) array, or a file (PNG at `scale`, .npy, CSV/JSON);
+    a depth above `max_depth` metres is a `DataError`."""
     _required(sparse, "sparse", "an H×W map of metres, an N×3 (u, v, depth) array or a file")
     if isinstance(sparse, (str, Path)):
         from depthkit.io.points import read_sparse
 
-        return read_sparse(sparse, shape, scale)
+        out = read_sparse(sparse, shape, scale)
+        _check_max_depth(out, "sparse", max_depth)
+        return out
     a = np.asarray(sparse, dtype=np.float64)
     if a.ndim == 2 and a.shape == tuple(shape):
+        _check_max_depth(a, "sparse", max_depth)
         return a.astype(np.float32)
     if a.ndim == 2 and a.shape[1] == 3:
+        _check_max_depth(a[:, 2], "sparse", max_depth)
         from depthkit.io.points import points_to_sparse
 
         return points_to_sparse(a, shape, source="sparse")
@@ -179,7 +220,13 @@ def as_pipeline(pipeline: Any, overrides: dict[str, Any]):
         if isinstance(value, dict):
             import json
 
-            texts += [f"{stage}.{k}={json.dumps(v)}" for k, v in value.items()]
+            def plain(o: Any, stage: str = stage) -> Any:
+                if isinstance(o, np.generic):  # numpy scalars as Python numbers
+                    return o.item()
+                raise UsageError(f"{stage}=: parameter values must be numbers, text, true/false, lists or mappings, "
+                                 f"got {type(o).__name__}")
+
+            texts += [f"{stage}.{k}={json.dumps(v, default=plain)}" for k, v in value.items()]
         elif isinstance(value, str):
             texts.append(f"{stage}={value}")
         else:
@@ -190,12 +237,14 @@ def as_pipeline(pipeline: Any, overrides: dict[str, Any]):
 
 
 #: The keyword arguments of `complete` other than stage overrides (named in the message for a mistyped one).
-COMPLETE_KEYWORDS = ("pipeline", "gt", "labels", "sparse_scale", "gt_scale", "name", "noise", "seed", "progress")
+COMPLETE_KEYWORDS = ("pipeline", "gt", "labels", "sparse_scale", "gt_scale", "name", "noise", "seed", "progress",
+                     "max_depth", "max_pixels")
 
 
 def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, gt: Any = None, labels: Any = None,
              sparse_scale: float | str | None = None, gt_scale: float | str | None = None, name: str = "frame",
-             noise: str | None = None, seed: int = 0, progress: bool = False, **overrides: Any) -> Completion:
+             noise: str | None = None, seed: int = 0, progress: bool = False, max_depth: float | None = 1000.0,
+             max_pixels: int | None = 4_000_000, **overrides: Any) -> Completion:
     """Complete one frame: dense metric depth (and per-object meshes) from RGB + sparse depth + a camera.
 
     - `rgb`: H×W×3 uint8 array (float 0..1 accepted) or an image path;
@@ -207,7 +256,9 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
     - `overrides`: `STAGE="plugin"` swaps a plugin, `STAGE={"param": value}` sets parameters;
     - `gt`, `labels`: optional ground truth (metrics in `result.frame`) and reference labels (for `segment.labels`);
     - `noise`: `depthkit.noise` models applied to the samples first, seeded by `seed` (e.g.
-      `"outliers:0.05"`; `parallax` needs `gt`), as `--noise` does.
+      `"outliers:0.05"`; `parallax` needs `gt`), as `--noise` does;
+    - `max_depth` (metres) and `max_pixels`: as `--max-depth` and `--max-pixels`, a deeper sample or
+      ground-truth value (a wrong unit, usually) and a larger image are refused before any work (None: no limit).
 
     Returns a `Completion` with `depth`, `confidence` (expected absolute error, metres), `labels`,
     `meshes` and `save(dir)`. A keyword that is
@@ -216,12 +267,12 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise UsageError(f"seed: expected an integer, got {seed!r}")
     pipe = as_pipeline(pipeline, overrides)
-    image = as_rgb(rgb)
+    image = as_rgb(rgb, max_pixels)
     if image.ndim != 3:
         raise UsageError(f"rgb: expected an H×W×3 colour image or a path, got shape {image.shape}")
     h, w = image.shape[:2]
     k = as_intrinsics(intrinsics, (w, h))
-    sp = as_sparse(sparse, (h, w), sparse_scale)
+    sp = as_sparse(sparse, (h, w), sparse_scale, max_depth)
     gt_arr = None
     if gt is not None:
         if isinstance(gt, (str, Path)):
@@ -229,7 +280,15 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
 
             gt_arr = read_depth(gt, gt_scale, what="ground-truth depth")
         else:
-            gt_arr = np.asarray(gt, dtype=np.float32)
+            _required(gt, "gt", "an H×W depth map of metres or a file")
+            try:
+                gt64 = np.asarray(gt, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise UsageError(f"gt: expected an H×W depth map of metres or a file, got "
+                                 f"{type(gt).__name__}") from None
+            _check_max_depth(gt64, "gt", max_depth)
+            gt_arr = gt64.astype(np.float32)
+        _check_max_depth(gt_arr, "gt", max_depth)
     lab = None
     if labels is not None:
         if isinstance(labels, (str, Path)):

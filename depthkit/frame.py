@@ -89,6 +89,9 @@ def check_labels(array: Any, field_name: str, shape: tuple[int, int]) -> np.ndar
                         f"{shape[1]}x{shape[0]}")
     if a.size and a.min() < 0:
         raise DataError(f"{field_name}: labels must be ≥ 0 (0 = no object)")
+    if a.size and int(a.max()) > np.iinfo(np.int32).max:  # int64/uint64 ids would wrap round in int32
+        raise DataError(f"{field_name}: label {int(a.max())} is above {np.iinfo(np.int32).max} (labels are int32 "
+                        "object ids)")
     return a.astype(np.int32, copy=False)
 
 

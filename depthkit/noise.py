@@ -149,6 +149,8 @@ def parse_noise(spec: str | NoiseSpec | None) -> NoiseSpec:
     if text.lower() in ("", "none", "exact"):
         return NoiseSpec()
     parts = [p for p in text.split(",")]
+    if len(parts) > MAX_MODELS:
+        raise UsageError(f"--noise: {len(parts)} models, at most {MAX_MODELS} (each is applied in turn)")
     if any(not p.strip() for p in parts):
         raise UsageError(f"--noise: empty model in {spec!r} (models are separated by single commas)")
     return NoiseSpec(tuple(_parse_model(p) for p in parts))
@@ -330,7 +332,7 @@ def note_real_input(spec: str | NoiseSpec) -> None:
 
 
 def _nonneg(name: str, v: float) -> float:
-    return _check(name, v, lambda x: x >= 0, "a number ≥ 0")
+    return _check(name, v, lambda x: 0 <= x <= MAX_SIGMA, f"a number ≥ 0 and at most {MAX_SIGMA:g}")
 
 
 def _fraction(name: str, v: float) -> float:
@@ -338,13 +340,20 @@ def _fraction(name: str, v: float) -> float:
 
 
 def _positive(name: str, v: float) -> float:
-    return _check(name, v, lambda x: x > 0, "a number > 0")
+    return _check(name, v, lambda x: MIN_STEP <= x <= MAX_STEP,
+                  f"a number > 0 (a step in metres from {MIN_STEP:g} to {MAX_STEP:g})")
 
 
 def _offset(name: str, v: float) -> float:
     return _check(name, v, lambda x: abs(x) <= 10, "an offset in metres within ±10")
 
 
+#: Most models in one specification.
+MAX_MODELS = 32
+#: Largest `relative` σ and `stereo` c: beyond, every noisy depth is far off scale (1e300 overflowed to inf).
+MAX_SIGMA = 10.0
+#: `quantize` step range (metres): a micrometre to 100 m (1e-320 divided depths into inf; 1e300 rounded them to it).
+MIN_STEP, MAX_STEP = 1e-6, 100.0
 #: model name -> (accepted parameter counts, defaults, check of one parameter)
 _SIGNATURES: dict[str, tuple[tuple[int, ...], tuple[float, ...], Callable[[str, float], float]]] = {
     "relative": ((0, 1), (0.05,), _nonneg),

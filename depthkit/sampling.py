@@ -103,6 +103,10 @@ def sample_dataset(sparse: np.ndarray | None, samples: int | None = None, seed: 
     return _sparse_at(sparse, _keep_at_most(idx, cap, np.random.default_rng(seed)))
 
 
+#: Most LiDAR beams (scanners have 16 to 128; more rows than any image has is a typo, and a billion hangs).
+MAX_BEAMS = 4096
+
+
 def lidar_beam_angles(beams: int, elevation: tuple[float, float] = HDL64_ELEVATION_DEG) -> np.ndarray:
     """Elevation of each beam (radians, +up), evenly spaced over `elevation` = (lowest, highest) degrees, top first.
 
@@ -110,6 +114,8 @@ def lidar_beam_angles(beams: int, elevation: tuple[float, float] = HDL64_ELEVATI
     [0.0, -10.0, -20.0]
     """
     beams = _check_count(beams, "beams")
+    if beams > MAX_BEAMS:
+        raise UsageError(f"beams: expected a number of LiDAR beams in 1..{MAX_BEAMS}, got {beams}")
     lo, hi = (float(elevation[0]), float(elevation[1]))
     if not (math.isfinite(lo) and math.isfinite(hi)) or not -90.0 < lo < hi < 90.0:
         raise UsageError(f"elevation: expected LOW,HIGH degrees with -90 < LOW < HIGH < 90, got {elevation!r}")

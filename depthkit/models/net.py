@@ -53,6 +53,10 @@ ARCH_DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 
+#: Widest EDNet stem (channels): the shipped model has 32; 100000 asked torch for 40 GB.
+MAX_BASE_WIDTH = 1024
+
+
 def _unknown(key: str, accepted: list[str], where: str) -> UsageError:
     close = difflib.get_close_matches(key, accepted, n=1)
     hint = f"; did you mean '{close[0]}'?" if close else ""
@@ -87,7 +91,10 @@ def normalise_spec(spec: dict[str, Any], where: str = "model") -> dict[str, Any]
     if scale != "median" and (isinstance(scale, bool) or not isinstance(scale, (int, float)) or scale <= 0):
         raise UsageError(f"{where}.normalisation: depth_scale must be a positive number of metres or 'median', got "
                          f"{scale!r}")
-    if out["in_channels"] not in (4, 5):
+    for key in ("residual", "confidence"):
+        if not isinstance(out[key], bool):
+            raise UsageError(f"{where}: {key} must be true or false, got {out[key]!r}")
+    if isinstance(out["in_channels"], bool) or out["in_channels"] not in (4, 5):
         raise UsageError(f"{where}: in_channels must be 4 (RGB + sparse) or 5 (+ dense prior), got "
                          f"{out['in_channels']!r}")
     if out["residual"] and out["in_channels"] != 5:
@@ -119,8 +126,20 @@ def normalise_spec(spec: dict[str, Any], where: str = "model") -> dict[str, Any]
         if out["variant"] not in EDNET_BLOCKS:
             raise UsageError(f"{where}: variant must be one of {', '.join(map(str, EDNET_BLOCKS))}, got "
                              f"{out['variant']!r}")
-        if float(out["phi"]) < 0 or int(out["base_width"]) < 1:
-            raise UsageError(f"{where}: phi must be ≥ 0 and base_width ≥ 1")
+        width = out["base_width"]
+        if isinstance(width, bool) or not isinstance(width, int) or not 1 <= width <= MAX_BASE_WIDTH:
+            raise UsageError(f"{where}: base_width must be an integer from 1 to {MAX_BASE_WIDTH}, got {width!r}")
+        for key, low, high in (("phi", 0.0, 8.0), ("alpha", 1.0, 4.0), ("beta", 1.0, 4.0), ("gamma", 1.0, 4.0)):
+            value = out[key]
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
+                raise UsageError(f"{where}: {key} must be a number from {low:g} to {high:g}, got {value!r}")
+        depth, widen, resolution = (out[k] ** out["phi"] for k in ("alpha", "beta", "gamma"))
+        if width * widen > MAX_BASE_WIDTH or depth > 16 or resolution > 16:
+            raise UsageError(f"{where}: the compound scaling makes the network too large (base_width × beta^phi = "
+                             f"{width * widen:.0f} channels, at most {MAX_BASE_WIDTH}; alpha^phi = {depth:.3g} and "
+                             f"gamma^phi = {resolution:.3g}, at most 16)")
+        if not isinstance(out["skips"], bool):
+            raise UsageError(f"{where}: skips must be true or false, got {out['skips']!r}")
     if name == "ma" and out["layers"] not in (18, 34, 50):
         raise UsageError(f"{where}: layers must be 18, 34 or 50, got {out['layers']!r}")
     return out

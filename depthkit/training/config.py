@@ -118,12 +118,19 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
     cfg.model = normalise_spec(cfg.model, f"{where}: model")
     if isinstance(cfg.augment, dict):
         _check_keys(cfg.augment, [f.name for f in dataclasses.fields(AugmentConfig)], f"{where}: augment")
+        _check_augment(cfg.augment, f"{where}: augment")
     elif not isinstance(cfg.augment, bool):
         raise UsageError(f"{where}: augment must be true, false or a mapping of ranges")
     if cfg.edges is not None:
         if not isinstance(cfg.edges, dict):
             raise UsageError(f"{where}: edges must be a mapping (segment, edge, *_params) or null")
         _check_keys(cfg.edges, list(_EDGE_KEYS), f"{where}: edges")
+        for key in ("segment_params", "edge_params"):
+            if cfg.edges.get(key) is not None and not isinstance(cfg.edges[key], dict):
+                raise UsageError(f"{where}: edges: {key} must be a mapping of parameters, got {cfg.edges[key]!r}")
+        for key in ("segment", "edge"):
+            if cfg.edges.get(key) is not None and not isinstance(cfg.edges[key], str):
+                raise UsageError(f"{where}: edges: {key} must be a plugin name, got {cfg.edges[key]!r}")
     if cfg.loss == "edge_l1" and cfg.edges is None:
         raise UsageError(f"{where}: loss edge_l1 needs 'edges' (segment and edge plugins)")
     s = cfg.samples
@@ -206,6 +213,28 @@ MAX_PRIOR_DRAWS = 1000
 MAX_SAMPLES = MAX_CROP * MAX_CROP
 
 
+def _check_augment(ranges: dict[str, Any], where: str) -> None:
+    """The values of an `augment` mapping: enabled true/false, scale [low, high] with 0 < low ≤ high ≤ 4,
+    rotation_deg in [0, 180], brightness/contrast/saturation in [0, 1], flip_p in [0, 1]."""
+    def number(x: Any) -> bool:
+        return not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x)
+
+    for key, value in ranges.items():
+        if key == "enabled":
+            ok = isinstance(value, bool)
+            expected = "true or false"
+        elif key == "scale":
+            ok = (isinstance(value, (list, tuple)) and len(value) == 2 and all(number(x) for x in value)
+                  and 0 < value[0] <= value[1] <= 4)
+            expected = "[low, high] with 0 < low ≤ high ≤ 4"
+        elif key == "rotation_deg":
+            ok, expected = number(value) and 0 <= value <= 180, "degrees in [0, 180]"
+        else:
+            ok, expected = number(value) and 0 <= value <= 1, "a number in [0, 1]"
+        if not ok:
+            raise UsageError(f"{where}: {key} must be {expected}, got {value!r}")
+
+
 def _whole(value: Any, low: int, high: int | None = None) -> bool:
     """True for an int (not a bool) in [low, high]."""
     return (isinstance(value, int) and not isinstance(value, bool) and value >= low
@@ -266,6 +295,20 @@ def sampler_spec(value: Any, where: str = "config") -> dict[str, Any]:
                          f"{value!r}")
     spec.setdefault("sampler", "random")
     _check_keys(spec, ["sampler", "beams", "elevation", "azimuth_step", "detector", "samples"], f"{where}: sampler")
+    if "beams" in spec or "elevation" in spec:  # data-free: refused here, not after the first epoch started
+        from depthkit.sampling import HDL64_ELEVATION_DEG, lidar_beam_angles
+
+        try:
+            elevation = spec.get("elevation", HDL64_ELEVATION_DEG)
+            if isinstance(elevation, str) or len(elevation) != 2:
+                raise TypeError
+            beams: Any = spec.get("beams", 64)
+            lidar_beam_angles(beams, tuple(elevation))
+        except UsageError as err:
+            raise UsageError(f"{where}: sampler: {err}") from None
+        except (TypeError, ValueError):
+            raise UsageError(f"{where}: sampler: elevation must be [low, high] degrees, got "
+                             f"{spec.get('elevation')!r}") from None
     return spec
 
 

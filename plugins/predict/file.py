@@ -39,15 +39,33 @@ class FilePredictor(Plugin):
             raise UsageError(f"{where}: parameter 'path' is required (a .npy or depth PNG file)")
         parse_scale(params.get("scale"), option=f"{where}: parameter 'scale'")
 
-    def run(self, frame: Frame) -> None:
+    _held: tuple | None = None  # ((path, id(frame)), depth) read by check_frame for run
+
+    def check_frame(self, frame: Frame) -> None:
+        """Read and check the frame's prediction file before any stage runs (`run` uses what was read)."""
+        self._held = None
+        self._read(frame)
+
+    def _read(self, frame: Frame) -> tuple[str, np.ndarray]:
         from depthkit.io.images import read_depth
 
-        where = self.qualified_name()
         path = self["path"].replace("{name}", frame.name)
+        held = getattr(self, "_held", None)
+        if held is not None and held[0] == (path, id(frame)):
+            return path, held[1]
         depth = read_depth(path, scale=self["scale"], what="prediction")
         if depth.shape != frame.shape:
-            raise DataError(f"{where}: {path} is {depth.shape[1]}x{depth.shape[0]}, "
+            raise DataError(f"{self.qualified_name()}: {path} is {depth.shape[1]}x{depth.shape[0]}, "
                             f"the image is {frame.shape[1]}x{frame.shape[0]}")
+        if self["fill"] and not (depth > 0).any():
+            raise DataError(f"{self.qualified_name()}: {path} holds no valid (non-zero) depth to fill from")
+        self._held = ((path, id(frame)), depth)
+        return path, depth
+
+    def run(self, frame: Frame) -> None:
+        where = self.qualified_name()
+        path, depth = self._read(frame)
+        self._held = None
         if self["fill"]:
             valid = depth > 0
             if not valid.any():

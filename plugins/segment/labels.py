@@ -46,12 +46,22 @@ class LabelImage(Plugin):
             raise UsageError(f"{cls.qualified_name()}: needs a label image: give --labels (or 'labels' in the "
                              f"pipeline's inputs), or set its 'path' parameter")
 
-    def run(self, frame: Frame) -> None:
-        from depthkit.segmentation import objects_from_classes, parse_label_names
+    _held: tuple | None = None  # (id(frame), names, classes) read by check_frame for run
 
+    def check_frame(self, frame: Frame) -> None:
+        """Read the label names and the label image before any stage runs (`run` uses what was read)."""
+        self._held = None
+        self._read(frame)
+
+    def _read(self, frame: Frame) -> tuple[dict[int, str], np.ndarray | None]:
+        from depthkit.segmentation import parse_label_names
+
+        held = getattr(self, "_held", None)
+        if held is not None and held[0] == id(frame):
+            return held[1], held[2]
         where = self.qualified_name()
-        names = dict(frame.aux.get("gt_label_names", {})) if self["path"] is None else {}
-        names.update(parse_label_names(self["names"], self["names_file"], where))
+        names = parse_label_names(self["names"], self["names_file"], where)
+        classes = None
         if self["path"] is not None:
             from depthkit.io.images import read_labels
 
@@ -59,6 +69,19 @@ class LabelImage(Plugin):
             if classes.shape != frame.shape:
                 raise DataError(f"{where}: {self['path']} is {classes.shape[1]}x{classes.shape[0]}, "
                                 f"the image is {frame.shape[1]}x{frame.shape[0]}")
+        self._held = (id(frame), names, classes)
+        return names, classes
+
+    def run(self, frame: Frame) -> None:
+        from depthkit.segmentation import objects_from_classes
+
+        where = self.qualified_name()
+        names = dict(frame.aux.get("gt_label_names", {})) if self["path"] is None else {}
+        given, read = self._read(frame)
+        self._held = None
+        names.update(given)
+        if read is not None:
+            classes = read
         elif frame.gt_labels is not None:
             classes = frame.gt_labels
         else:
