@@ -71,7 +71,7 @@ def parse_value(raw: str) -> Any:
         value = yaml.safe_load(raw)
     except (yaml.YAMLError, RecursionError, ValueError):
         return raw
-    check_expansion(value, f"--set value {raw[:40]!r}")
+    check_expansion(value, f"value {raw[:40]!r}")
     return value
 
 

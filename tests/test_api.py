@@ -73,3 +73,29 @@ def test_bad_arguments_name_what_was_expected() -> None:
     with pytest.raises(DataError, match="^labels: size 3x3"):  # the argument's name, not the frame's field
         depthkit.complete(rgb, np.array([[1, 1, 2.0]]), K, labels=np.ones((3, 3), int))
     assert "complete" in dir(depthkit)
+
+
+def test_hostile_arrays_are_one_error_before_any_work() -> None:
+    rgb = np.zeros((24, 32, 3), np.uint8)
+    sp = np.zeros((24, 32), np.float32)
+    sp[::5, ::6] = 2.0
+    lin = [{"stage": "predict", "plugin": "linear"}]
+    huge = np.broadcast_to(np.uint8(5), (40000, 40000, 3))  # no memory; copying it was 4.8 GB and a hang
+    with pytest.raises(DataError, match="above max_pixels=4000000"):
+        depthkit.complete(huge, sp, K, lin)
+    with pytest.raises(DataError, match="sparse: depth 2e\\+30 m is above max_depth=1000 m"):  # ran with overflows
+        depthkit.complete(rgb, sp * 1e30, K, lin)
+    with pytest.raises(DataError, match="gt: depth 1e\\+300 m is above max_depth"):  # was an inf after the cast
+        depthkit.complete(rgb, sp, K, lin, gt=np.full((24, 32), 1e300))
+    assert depthkit.complete(rgb, sp * 2000, K, lin, max_depth=None).depth.max() == pytest.approx(4000)
+    with pytest.raises(UsageError, match="gt: expected an H×W depth map"):  # was float()'s TypeError
+        depthkit.complete(rgb, sp, K, lin, gt={})
+    with pytest.raises(UsageError, match="must be \\(width, height\\) in whole pixels"):  # was int('a')
+        depthkit.complete(rgb, sp, (np.array([[40, 0, 15.5], [0, 40, 11.5], [0, 0, 1]]), "ab"), lin)
+    labels = [{"stage": "segment", "plugin": "labels"}, {"stage": "predict", "plugin": "per-object"}]
+    with pytest.raises(DataError, match="label 4294967297 is above 2147483647"):  # wrapped round to label 1
+        depthkit.complete(rgb, sp, K, labels, labels=np.full((24, 32), 2**32 + 1, np.int64))
+    with pytest.raises(UsageError, match="parameter values must be numbers"):  # was json's TypeError
+        depthkit.complete(rgb, sp, K, lin, predict={"robust": object()})
+    guided = [{"stage": "predict", "plugin": "guided"}]
+    assert depthkit.complete(rgb, sp, K, guided, predict={"iterations": np.int64(1)}).depth.shape == (24, 32)

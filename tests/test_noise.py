@@ -110,3 +110,14 @@ def test_parallax_bleeds_background_onto_the_foreground_beside_an_edge():
     assert np.allclose(out[inner & (out > 0)], 2.0)
     with pytest.raises(UsageError, match="parallax: needs the dense ground truth"):
         apply_noise(sp, "parallax:0.3", seed=0)
+
+
+@pytest.mark.parametrize("spec,needle", [
+    ("relative:1e300", "at most 10"), ("stereo:1e300", "at most 10"), ("quantize:1e300", "from 1e-06 to 100"),
+    ("quantize:1e-320", "number > 0"), (",".join(["relative:0.01"] * 33), "33 models, at most 32"),
+])
+def test_parameters_past_their_bounds_are_refused(spec, needle):
+    """1e300 turned every sample into inf (refused later as 'sparse: contains NaN'); 1e-320 divided into inf."""
+    with pytest.raises(UsageError, match=needle):
+        parse_noise(spec)
+    assert parse_noise("relative:10,stereo:10,quantize:100,quantize:1e-6").text

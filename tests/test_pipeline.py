@@ -80,3 +80,62 @@ def test_data_free_plugin_checks_run_at_build(tmp_path) -> None:
     missing = Pipeline.from_data([{"stage": "segment", "plugin": "labels", "params": {"path": str(tmp_path / "no.png")}}])
     with pytest.raises(UsageError, match="parameter 'path': file .*no.png not found"):
         missing.build()
+
+
+@pytest.mark.parametrize("text,needle", [
+    ("inputs: {rgb: 5}\nstages: [{type: predict.linear}]\n", "input 'rgb' must be a file path \\(text\\), got 5"),
+    ("inputs: {gt: null}\nstages: [{type: predict.linear}]\n", "input 'gt' must be a file path"),
+    ("inputs: {sparse_scale: [1]}\nstages: [{type: predict.linear}]\n", "input 'sparse_scale' must be a number"),
+    ("- {stage: predict, plugin: linear, params: {1: 2}}\n", "parameter names are text, got 1"),
+    ("- {stage: predict, plugin: linear, params: {null: 2}}\n", "parameter names are text, got None"),
+    ("- {stage: 5, plugin: linear}\n", "'stage' must be a name \\(text\\), got 5"),
+    ("- {stage: predict, plugin: guided, params: {spacing: 1.0, spacing: 5.0}}\n", "duplicate key 'spacing'"),
+    ("- {stage: predict, plugin: linear, robust: [" + ",".join(["x"] * 5000) + "]}\n",
+     "must be a bool, got \\['x', 'x', 'x', 'x', ...\\]$"),
+])
+def test_malformed_pipeline_entries_are_one_usage_error(tmp_path, text, needle) -> None:
+    """These were TypeErrors ('internal error'), a silently kept last duplicate, or a 5000-item message."""
+    path = tmp_path / "p.yaml"
+    path.write_text(text)
+    with pytest.raises(UsageError, match=needle):
+        Pipeline.from_file(path).validate()
+
+
+def test_bom_json_pipeline_and_alias_bomb_in_a_parameter(tmp_path) -> None:
+    bom = tmp_path / "p.json"
+    bom.write_bytes(b'\xef\xbb\xbf[{"stage": "predict", "plugin": "linear"}]')  # was "Unexpected UTF-8 BOM"
+    assert Pipeline.from_file(bom).to_data()[0]["plugin"] == "linear"
+    bomb = tmp_path / "bomb.yaml"
+    bomb.write_text("name:\n  - &a [x,x,x,x,x,x,x,x,x]\n" + "".join(
+        f"  - &{c} [" + ",".join([f"*{p}"] * 9) + "]\n" for p, c in zip("abcdefgh", "bcdefghi", strict=True))
+        + "stages: [{stage: predict, plugin: linear, robust: *i}]\n")
+    with pytest.raises(UsageError, match="expands to more than"):  # printing the value never finished
+        Pipeline.from_file(bomb)
+    pipe = Pipeline.from_data([{"stage": "predict", "plugin": "linear"}])
+    with pytest.raises(UsageError, match="expands to more than"):
+        pipe.apply_overrides(["predict.robust=[&a [1,1,1,1,1,1,1,1,1,1], &b [*a,*a,*a,*a,*a,*a,*a,*a,*a,*a], "
+                              "&c [*b,*b,*b,*b,*b,*b,*b,*b,*b,*b], &d [*c,*c,*c,*c,*c,*c,*c,*c,*c,*c], "
+                              "&e [*d,*d,*d,*d,*d,*d,*d,*d,*d,*d]]"])
+
+
+def test_a_file_parameter_that_is_a_folder_is_refused_at_validate(tmp_path) -> None:
+    with pytest.raises(UsageError, match="parameter 'path': .* is a folder, not a file"):
+        Pipeline.from_data([{"stage": "predict", "plugin": "file", "params": {"path": str(tmp_path)}}]).build()
+
+
+def test_a_stage_file_is_checked_before_the_first_stage_runs(tmp_path) -> None:
+    """predict.file with a wrongly sized prediction fails before segment.felzenszwalb ran (no progress line, no
+    work): `Plugin.check_frame` of every stage runs first."""
+    np.save(tmp_path / "small.npy", np.ones((3, 3), np.float32))
+    pipe = Pipeline.from_data([{"stage": "segment", "plugin": "felzenszwalb"},
+                               {"stage": "predict", "plugin": "file", "params": {"path": str(tmp_path / "small.npy")}}])
+    f = small_frame()
+    from depthkit.errors import DataError
+
+    with pytest.raises(DataError, match="small.npy is 3x3, the image is 30x20"):
+        pipe.run(f)
+    assert f.labels is None and not f.log.get("seconds")
+    good = tmp_path / "good.npy"
+    np.save(good, np.full((20, 30), 2.0, np.float32))
+    out = Pipeline.from_data([{"stage": "predict", "plugin": "file", "params": {"path": str(good)}}]).run(small_frame())
+    assert float(out.depth_pred.mean()) == pytest.approx(2.0)

@@ -150,3 +150,34 @@ def load_model_fresh(path):
     from depthkit.models.checkpoint import load_model
 
     return load_model(path)
+
+
+def test_bad_checkpoint_files_and_devices_are_refused_before_any_stage(tmp_path):
+    import pickle
+
+    from depthkit.errors import UsageError
+    from depthkit.pipeline import Pipeline
+
+    class Evil:
+        def __reduce__(self):
+            return (open, (str(tmp_path / "PWNED"), "w"))
+
+    (tmp_path / "evil.pt").write_bytes(pickle.dumps(Evil(), protocol=2))
+    (tmp_path / "empty.pt").write_bytes(b"")
+    rng = np.random.default_rng(0)
+    sp = np.zeros((24, 32), np.float32)
+    sp[rng.integers(0, 24, 30), rng.integers(0, 32, 30)] = 2.0
+
+    def run(**params):
+        f = Frame(rgb=np.zeros((24, 32, 3), np.uint8), sparse=sp, intrinsics=Intrinsics(30, 30, 15.5, 11.5, 32, 24))
+        Pipeline.from_data([{"stage": "segment", "plugin": "felzenszwalb"},
+                            {"stage": "predict", "plugin": "ednet", "params": params}]).run(f)
+    for name, needle in (("evil.pt", "unreadable or corrupt"), ("empty.pt", "unreadable or corrupt")):
+        with pytest.raises(DataError, match=needle):
+            run(checkpoint=str(tmp_path / name), device="cpu")
+    assert not (tmp_path / "PWNED").exists()  # weights_only: the pickle's code never ran
+    with pytest.raises(UsageError, match="is a folder, not a file"):
+        run(checkpoint=str(tmp_path), device="cpu")
+    for device in ("cudaX", "gpu", "0"):  # cudaX passed the 'startswith cuda' check on a CUDA machine
+        with pytest.raises(UsageError, match="expected auto, cpu, cuda or cuda:N"):
+            run(device=device)

@@ -65,3 +65,31 @@ def test_real_nyu_label_file(nyu_dir):
     get("segment", "labels")(components=True, min_size=20)(f)
     assert f.labels.shape == (228, 304) and f.labels.max() > 5
     assert set(f.label_names.values()) <= set(s.label_names.values())
+
+
+@pytest.mark.parametrize("names,needle", [({True: "floor"}, "class id True is not an integer"),
+                                          ({1.5: "floor"}, "class id 1.5 is not an integer"),
+                                          ({-1: "floor"}, "class id -1 is negative")])
+def test_label_name_ids_that_are_no_class_are_refused(names, needle):
+    """true was class 1, 1.5 was class 1 and -1 a name no label can have: all silently accepted before."""
+    from depthkit.pipeline import Pipeline
+
+    with pytest.raises(UsageError, match=needle):
+        Pipeline.from_data([{"stage": "segment", "plugin": "labels", "params": {"names": names}},
+                            {"stage": "predict", "plugin": "per-object"}]).build({"gt_labels"})
+
+
+def test_a_bad_names_file_or_label_image_is_refused_before_any_stage(tmp_path):
+    from depthkit.pipeline import Pipeline
+
+    bad = tmp_path / "names.json"
+    bad.write_text("{not json")
+    ok = write_png(tmp_path / "ok.png", _classes())
+    for params, needle in (({"path": str(ok), "names_file": str(bad)}, "not a readable JSON file"),
+                           ({"path": str(tmp_path / "names.json")}, "not a readable label image")):
+        f = make_frame((20, 30))
+        with pytest.raises(DataError, match=needle):
+            Pipeline.from_data([{"stage": "segment", "plugin": "felzenszwalb"},
+                                {"stage": "segment", "plugin": "labels", "params": params},
+                                {"stage": "predict", "plugin": "per-object"}]).run(f)
+        assert f.labels is None  # the first stage never ran

@@ -102,3 +102,38 @@ def test_exported_program(tmp_path, rng):
     with torch.no_grad():
         ref = torch.nn.functional.interpolate(net(example)["out"], size=(24, 32), mode="bilinear")[0].argmax(0) + 1
     assert np.array_equal(g.labels, ref.numpy())
+
+
+def test_hostile_parameters_and_files_are_one_line_errors_before_any_stage(tmp_path, capsys):
+    """A folder, a garbage .pt2 (torch logged a whole traceback first), a bad device (reported as 'not a
+    TorchScript network'), NaN / true in mean, 1e9 classes: one line each, from Pipeline.run before any stage."""
+    from depthkit.pipeline import Pipeline
+
+    def run(**params):
+        stages = [{"stage": "segment", "plugin": "felzenszwalb"},
+                  {"stage": "segment", "plugin": "torch-model", "params": params},
+                  {"stage": "predict", "plugin": "per-object"}]
+        f = make_frame()
+        try:
+            Pipeline.from_data(stages).run(f)
+        finally:
+            assert f.labels is None  # felzenszwalb, the first stage, never ran
+    ok = _script(tmp_path, TinySeg(), "ok.pt")
+    with pytest.raises(UsageError, match="is a folder, not a file"):
+        run(path=str(tmp_path))
+    (tmp_path / "g.pt2").write_bytes(b"garbage")
+    with pytest.raises(DataError, match="not a .pt2 zip archive"):
+        run(path=str(tmp_path / "g.pt2"))
+    assert "Traceback" not in capsys.readouterr().err
+    with pytest.raises(UsageError, match="parameter 'device': expected auto, cpu, cuda or cuda:N, got 'garbage'"):
+        run(path=str(ok), device="garbage")
+    with pytest.raises(UsageError, match="'mean' must be three finite numbers"):
+        run(path=str(ok), mean=[float("nan"), 0, 0])
+    with pytest.raises(UsageError, match="'mean' must be three numbers"):
+        run(path=str(ok), mean=[True, False, True])
+    with pytest.raises(UsageError, match="num_classes' must be ≤ 65535"):
+        run(path=str(ok), arch="deeplabv3_resnet50", num_classes=10**9)
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a network at all")
+    with pytest.raises(DataError, match="not a TorchScript network"):
+        run(path=str(junk))
