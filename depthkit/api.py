@@ -226,7 +226,11 @@ def as_pipeline(pipeline: Any, overrides: dict[str, Any]):
                 raise UsageError(f"{stage}=: parameter values must be numbers, text, true/false, lists or mappings, "
                                  f"got {type(o).__name__}")
 
-            texts += [f"{stage}.{k}={json.dumps(v, default=plain)}" for k, v in value.items()]
+            for k, v in value.items():
+                try:
+                    texts.append(f"{stage}.{k}={json.dumps(v, default=plain)}")
+                except ValueError:  # a list or dict that contains itself
+                    raise UsageError(f"{stage}=: parameter {k!r} holds a value that contains itself") from None
         elif isinstance(value, str):
             texts.append(f"{stage}={value}")
         else:

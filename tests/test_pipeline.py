@@ -109,13 +109,14 @@ def test_bom_json_pipeline_and_alias_bomb_in_a_parameter(tmp_path) -> None:
     bomb.write_text("name:\n  - &a [x,x,x,x,x,x,x,x,x]\n" + "".join(
         f"  - &{c} [" + ",".join([f"*{p}"] * 9) + "]\n" for p, c in zip("abcdefgh", "bcdefghi", strict=True))
         + "stages: [{stage: predict, plugin: linear, robust: *i}]\n")
-    with pytest.raises(UsageError, match="expands to more than"):  # printing the value never finished
+    with pytest.raises(UsageError, match="holds more than 1000000 values"):  # printing the value never finished
         Pipeline.from_file(bomb)
     pipe = Pipeline.from_data([{"stage": "predict", "plugin": "linear"}])
-    with pytest.raises(UsageError, match="expands to more than"):
+    with pytest.raises(UsageError, match="holds more than 1000000 values"):
         pipe.apply_overrides(["predict.robust=[&a [1,1,1,1,1,1,1,1,1,1], &b [*a,*a,*a,*a,*a,*a,*a,*a,*a,*a], "
                               "&c [*b,*b,*b,*b,*b,*b,*b,*b,*b,*b], &d [*c,*c,*c,*c,*c,*c,*c,*c,*c,*c], "
-                              "&e [*d,*d,*d,*d,*d,*d,*d,*d,*d,*d]]"])
+                              "&e [*d,*d,*d,*d,*d,*d,*d,*d,*d,*d], &f [*e,*e,*e,*e,*e,*e,*e,*e,*e,*e], "
+                              "&g [*f,*f,*f,*f,*f,*f,*f,*f,*f,*f]]"])
 
 
 def test_a_file_parameter_that_is_a_folder_is_refused_at_validate(tmp_path) -> None:

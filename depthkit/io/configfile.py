@@ -3,7 +3,7 @@
 `read_config_text` reads at most `MAX_BYTES` (a named pipe with nothing writing to it is refused,
 not waited on; a UTF-8 byte-order mark is dropped). `load_yaml` / `load_json` parse with one-line
 `UsageError`s for a duplicate key (YAML and JSON would silently keep the last), aliases that expand
-to more than `MAX_VALUES` values (a "billion laughs" file parses in microseconds and then takes
+to more than `MAX_VALUES` values in all (a "billion laughs" file parses in microseconds and then takes
 minutes and gigabytes to walk or print), a structure that contains itself, nesting deeper than
 Python's recursion limit, and an integer of more digits than Python converts.
 
@@ -26,7 +26,7 @@ from depthkit.errors import UsageError
 #: Largest config file read (bytes): a pipeline or training config is a few kB.
 MAX_BYTES = 4 * 1024 * 1024
 #: Most values (scalars and containers, aliases counted as often as they are used) a config may expand to.
-MAX_VALUES = 100_000
+MAX_VALUES = 1_000_000
 
 
 def read_config_text(path: str | Path, what: str) -> str:
@@ -168,8 +168,8 @@ def check_expansion(data: Any, where: str, limit: int = MAX_VALUES) -> None:
     except RecursionError:
         raise UsageError(f"{where}: nested too deeply") from None
     if total > limit:
-        raise UsageError(f"{where}: expands to more than {limit} values (YAML aliases used over and over, as an "
-                         "alias bomb does); a config is a few hundred values")
+        raise UsageError(f"{where}: holds more than {limit} values (each use of a YAML alias counted: an alias bomb "
+                         "expands so); a config is a few hundred values")
 
 
 def brief(value: Any, limit: int = 60) -> str:

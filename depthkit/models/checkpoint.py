@@ -60,6 +60,8 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     from depthkit import __version__
 
     path = Path(path)
+    if path.is_dir():
+        raise DataError(f"checkpoint {path}: is a folder, not a checkpoint file")
     if not path.is_file():
         raise DataError(f"checkpoint {path}: no such file")
     try:

@@ -18,7 +18,7 @@ def alias_bomb(levels: int = 9, width: int = 9) -> str:
 
 
 @pytest.mark.parametrize("text,needle", [
-    (alias_bomb(), "expands to more than 100000 values"),
+    (alias_bomb(), "holds more than 1000000 values"),
     ("a: &a [1, *a]\n", "contains itself"),
     ("a: 1\nb: {c: 1, c: 2}\n", "duplicate key 'c' at line 2"),
     ("[" * 5000 + "]" * 5000, "nested too deeply"),

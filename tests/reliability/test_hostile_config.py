@@ -36,7 +36,7 @@ def one_line(result, code: int, needle: str) -> None:
 
 
 @pytest.mark.parametrize("text,code,needle", [
-    (BOMB + "stages: [{stage: predict, plugin: guided, spacing: *i}]\n", 2, "expands to more than 100000 values"),
+    (BOMB + "stages: [{stage: predict, plugin: guided, spacing: *i}]\n", 2, "holds more than 1000000 values"),
     ("- {stage: predict, plugin: linear, params: {1: 2}}\n", 2, "parameter names are text"),
     ("inputs: {gt: true}\nstages: [{type: predict.linear}]\n", 2, "input 'gt' must be a file path"),
     ("- {stage: segment, plugin: felzenszwalb}\n- {stage: predict, plugin: ednet, checkpoint: BAD, device: cpu}\n",
