@@ -187,6 +187,13 @@ class Plugin:
         Override it for conditions such as "low must not exceed high"; the default accepts all.
         """
 
+    def check_files(self) -> None:
+        """Read and check the plugin's own files that no frame changes (a checkpoint, a network, a names file, a
+        path without a `{name}` template). A run over a dataset calls it once before its first frame (see
+        `depthkit.runner.batch.available_fields`), so a bad file is one line, not one failure per frame.
+        The default checks nothing; raise `DataError` or `UsageError`.
+        """
+
     def check_frame(self, frame: Frame) -> None:
         """Conditions on the frame's inputs and the plugin's own files (a checkpoint, a label image): `Pipeline.run`
         calls it for every stage before the first stage runs, so a bad file is refused before any work.

@@ -98,8 +98,11 @@ class CheckpointPredictor(Plugin):
 
         check_device_name(params.get("device"), f"{cls.qualified_name()}: parameter 'device'")
 
+    def check_files(self) -> None:
+        """Load the checkpoint (once per process): a bad file is refused before any work."""
+        self._model()
+
     def check_frame(self, frame: Frame) -> None:
-        """Load the checkpoint (once per process) before any stage runs: a bad file is refused before any work."""
         self._model()
 
     def _model(self) -> tuple[Any, dict[str, Any], str, Path]:

@@ -169,14 +169,16 @@ def batch_reporter(spec: RunSpec) -> Reporter:
 def available_fields(pipeline: Any, dataset: Any) -> tuple[str, ...]:
     """The fields the dataset's frames give (judged from the first frame), checked against the pipeline.
 
-    A pipeline whose stages need a field the frames lack fails here, in one line, before any work.
+    A pipeline whose stages need a field the frames lack, or whose own files (a checkpoint, a label-name file:
+    `Plugin.check_files`) are bad, fails here, in one line, before any work.
     """
     from depthkit.datasets.base import first_sample
 
     have = {"rgb", "sparse", "intrinsics", "gt"}
     if getattr(first_sample(dataset), "gt_labels", None) is not None:
         have.add("gt_labels")
-    pipeline.validate(have)
+    for plugin in pipeline.validate(have):
+        plugin.check_files()
     return tuple(sorted(have))
 
 

@@ -41,6 +41,13 @@ class FilePredictor(Plugin):
 
     _held: tuple | None = None  # ((path, id(frame)), depth) read by check_frame for run
 
+    def check_files(self) -> None:
+        """A path without `{name}` is one file for every frame: read it once before a dataset run."""
+        if "{name}" not in self["path"]:
+            from depthkit.io.images import read_depth
+
+            read_depth(self["path"], scale=self["scale"], what="prediction")
+
     def check_frame(self, frame: Frame) -> None:
         """Read and check the frame's prediction file before any stage runs (`run` uses what was read)."""
         self._held = None

@@ -48,6 +48,16 @@ class LabelImage(Plugin):
 
     _held: tuple | None = None  # (id(frame), names, classes) read by check_frame for run
 
+    def check_files(self) -> None:
+        """The names file and the label image, read once before a dataset run (their size is checked per frame)."""
+        from depthkit.segmentation import parse_label_names
+
+        parse_label_names(self["names"], self["names_file"], self.qualified_name())
+        if self["path"] is not None:
+            from depthkit.io.images import read_labels
+
+            read_labels(self["path"])
+
     def check_frame(self, frame: Frame) -> None:
         """Read the label names and the label image before any stage runs (`run` uses what was read)."""
         self._held = None

@@ -185,8 +185,11 @@ class TorchModel(Plugin):
 
         check_device_name(params.get("device"), f"{where}: parameter 'device'")
 
+    def check_files(self) -> None:
+        """Load the network (once per process): a bad file is refused before any work."""
+        self._network()
+
     def check_frame(self, frame: Frame) -> None:
-        """Load the network (once per process) before any stage runs: a bad file is refused before any work."""
         self._network()
 
     def _network(self):

@@ -69,3 +69,15 @@ def test_train_refuses_100000_workers_before_reading_data(frame, tmp_path) -> No
     out = tmp_path / "run"
     one_line(CliRunner().invoke(main, ["train", str(config), "--out", str(out)]), 2, "workers must be an integer")
     assert not out.exists()
+
+
+def test_evaluate_reads_a_bad_checkpoint_once_before_any_frame(frame, tmp_path) -> None:
+    """Was a progress line and a failure for every frame, then 'no frame ran'."""
+    bad = tmp_path / "g.pt"
+    bad.write_bytes(b"garbage" * 10)
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text(f"- {{stage: predict, plugin: ednet, checkpoint: {bad}, device: cpu}}\n")
+    out = tmp_path / "ev"
+    result = CliRunner().invoke(main, ["evaluate", str(pipe), "--dataset", str(frame / "data"), "--out", str(out)])
+    one_line(result, 1, "unreadable or corrupt, not a depthkit checkpoint")
+    assert not out.exists()
