@@ -200,6 +200,12 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
             cfg.init = str((base / cfg.init).resolve())
         if cfg.data and not Path(cfg.data).is_absolute():
             cfg.data = str((base / cfg.data).resolve()) if (base / cfg.data).exists() else cfg.data
+    if cfg.data:
+        data, out = Path(cfg.data).resolve(), Path(cfg.out_dir).resolve()
+        if out == data or out in data.parents:
+            raise UsageError(f"{where}: out_dir {cfg.out_dir} {'is' if out == data else 'holds'} the dataset folder "
+                             f"{cfg.data}: checkpoints and caches would be written among the data; write the run "
+                             "to another folder")
     return cfg
 
 

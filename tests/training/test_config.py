@@ -67,3 +67,13 @@ def test_hostile_yaml_in_a_training_config(tmp_path) -> None:
     path.write_text("[" * 3000 + "]" * 3000)
     with pytest.raises(UsageError, match="nested too deeply"):  # was a RecursionError
         load_config(path)
+
+
+def test_out_dir_that_is_or_holds_the_dataset_is_refused(tmp_path) -> None:
+    """Checkpoints were written into the dataset folder itself, beside rgb/ and depth/."""
+    data = tmp_path / "data"
+    data.mkdir()
+    for out, word in ((data, "is"), (tmp_path, "holds")):
+        with pytest.raises(UsageError, match=f"out_dir {out} {word} the dataset folder"):
+            config_from_dict({**BASE, "data": str(data), "out_dir": str(out)}, "t.yaml")
+    assert config_from_dict({**BASE, "data": str(data), "out_dir": str(data / "runs")}, "t.yaml")
