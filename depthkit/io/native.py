@@ -83,6 +83,7 @@ def _swapped(fds: tuple[int, ...]) -> Iterator[Captured]:
             os.dup2(files[fd].fileno(), fd)
         yield box
     finally:
+        _flush()  # what the block wrote through Python's streams (Open3D's warnings do) belongs to it too
         for fd, keep in saved.items():
             os.dup2(keep, fd)
             os.close(keep)

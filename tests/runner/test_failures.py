@@ -164,8 +164,27 @@ def test_ray_missing_names_the_install_command(linear, tmp_path, nyu_dir) -> Non
     assert not (tmp_path / "o").exists()
 
 
-def test_evaluate_where_every_frame_fails_names_the_first_reason(tmp_path, nyu_dir) -> None:
+def test_evaluate_where_every_frame_fails_names_the_first_reason(tmp_path, nyu_dir, linear) -> None:
     """Nothing ran, so nothing is kept: the one line says which frame failed where and why."""
+    data = tmp_path / "data"
+    for sub in ("rgb", "depth"):
+        (data / sub).mkdir(parents=True)
+    shutil.copy(nyu_dir / "intrinsics.json", data)
+    for name in ("0001", "0002"):
+        shutil.copy(nyu_dir / "depth" / f"{name}.png", data / "depth")
+        (data / "rgb" / f"{name}.png").write_bytes(b"not an image")
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "depthkit.cli.main", "evaluate", str(linear), "--dataset", str(data),
+                           "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1
+    line = [x for x in proc.stderr.splitlines() if x.startswith("depthkit: error:")]
+    assert len(line) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert "0001.png: not a readable RGB image" in line[0], line[0]
+    assert not out.exists()
+
+
+def test_a_broken_checkpoint_is_refused_before_any_frame(tmp_path, nyu_dir) -> None:
+    """The pipeline's own files are read once, up front: one line naming the file, not one failure per frame."""
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
     pipe = tmp_path / "ednet.yaml"
@@ -176,7 +195,7 @@ def test_evaluate_where_every_frame_fails_names_the_first_reason(tmp_path, nyu_d
     assert proc.returncode == 1
     line = [x for x in proc.stderr.splitlines() if x.startswith("depthkit: error:")]
     assert len(line) == 1 and "Traceback" not in proc.stderr, proc.stderr
-    assert "no frame ran (2 failed; frame 0001 at predict.ednet" in line[0] and "bad.pt" in line[0], line[0]
+    assert "bad.pt" in line[0] and "not a depthkit checkpoint" in line[0], line[0]
     assert not out.exists()
 
 
