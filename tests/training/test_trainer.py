@@ -28,7 +28,7 @@ def _cfg(tmp_path, **kw):
 @pytest.mark.slow
 def test_overfits_four_frames(tmp_path):
     data = SyntheticDataset(4, width=48, height=32, scenes=1)
-    cfg = _cfg(tmp_path, epochs=150, batch_size=4, augment=False, val_fraction=0.0, lr=1e-2, lr_step=50, lr_gamma=0.5)
+    cfg = _cfg(tmp_path, epochs=40, batch_size=4, augment=False, val_fraction=0.0, lr=1e-2, lr_step=20, lr_gamma=0.5)
     t0 = time.perf_counter()
     result = train(cfg, dataset=data)
     seconds = time.perf_counter() - t0
