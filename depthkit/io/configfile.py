@@ -16,8 +16,6 @@ depthkit.errors.UsageError: p.yaml: duplicate key 'a' at line 2 (each key may ap
 """
 from __future__ import annotations
 
-import os
-import stat
 from pathlib import Path
 from typing import Any
 
@@ -30,37 +28,11 @@ MAX_VALUES = 1_000_000
 
 
 def read_config_text(path: str | Path, what: str) -> str:
-    """The text of the config file `path` (UTF-8, BOM dropped); a one-line `UsageError` naming `what` otherwise."""
-    path = Path(path)
-    try:
-        mode = os.stat(path).st_mode
-        flags = os.O_RDONLY | (os.O_NONBLOCK if stat.S_ISFIFO(mode) else 0)
-        fd = os.open(path, flags)
-    except FileNotFoundError:
-        raise UsageError(f"{path}: {what} file not found") from None
-    except IsADirectoryError:
-        raise UsageError(f"{path}: {what} file is a folder, not a file") from None
-    except OSError as err:
-        raise UsageError(f"{path}: cannot read the {what} file ({err.strerror or err.__class__.__name__})") from None
-    if stat.S_ISDIR(mode):
-        os.close(fd)
-        raise UsageError(f"{path}: {what} file is a folder, not a file")
-    try:
-        if stat.S_ISFIFO(mode):  # opened without waiting for a writer; now read as usual (EOF when none writes)
-            os.set_blocking(fd, True)
-        with os.fdopen(fd, "rb") as fh:
-            data = fh.read(MAX_BYTES + 1)
-    except OSError as err:
-        raise UsageError(f"{path}: cannot read the {what} file ({err.strerror or err.__class__.__name__})") from None
-    if stat.S_ISFIFO(mode) and not data:
-        raise UsageError(f"{path}: {what} file is a named pipe (FIFO) that nothing writes to")
-    if len(data) > MAX_BYTES:
-        raise UsageError(f"{path}: {what} file is larger than {MAX_BYTES // (1024 * 1024)} MB; a {what} file is a "
-                         "few kB of YAML or JSON")
-    try:
-        return data.decode("utf-8-sig")
-    except UnicodeDecodeError as err:
-        raise UsageError(f"{path}: {what} file is not UTF-8 text (byte {err.start})") from None
+    """The text of the config file `path` (UTF-8, BOM dropped, at most `MAX_BYTES`); a one-line `UsageError`
+    naming `what` otherwise."""
+    from depthkit.io.text import read_text
+
+    return read_text(path, what, UsageError, max_bytes=MAX_BYTES)
 
 
 def _loader(where: str):

@@ -1,14 +1,19 @@
 """Reading a small text input (CSV, JSON, YAML) with one-line errors; a UTF-8 byte-order mark is accepted."""
 from __future__ import annotations
 
+import os
+import stat
 from pathlib import Path
 from typing import Any
 
 from depthkit.errors import DataError
 
 
-def read_text(path: str | Path, what: str, error: type[Exception] = DataError) -> str:
+def read_text(path: str | Path, what: str, error: type[Exception] = DataError, max_bytes: int | None = None) -> str:
     """The text of `path` (UTF-8, optional BOM stripped); `error(one line)` when it cannot be read.
+
+    `max_bytes`: a longer file is refused (only that much is read). A named pipe is opened
+    without waiting for a writer; one nothing writes to is refused, not waited on.
 
     >>> import tempfile, os
     >>> p = os.path.join(tempfile.mkdtemp(), "a.csv")
@@ -18,7 +23,8 @@ def read_text(path: str | Path, what: str, error: type[Exception] = DataError) -
     """
     path = Path(path)
     try:
-        data = path.read_bytes()
+        fifo = stat.S_ISFIFO(os.stat(path).st_mode)
+        data = _read_bytes(path, fifo, max_bytes)
     except FileNotFoundError:
         from depthkit.io.paths import describe_missing
 
@@ -33,10 +39,23 @@ def read_text(path: str | Path, what: str, error: type[Exception] = DataError) -
 
             raise error(describe_missing(path, what)) from None
         raise error(f"{path}: cannot read the {what} file ({err.strerror or err.__class__.__name__})") from None
+    if fifo and not data:
+        raise error(f"{path}: {what} file is a named pipe (FIFO) that nothing writes to")
+    if max_bytes is not None and len(data) > max_bytes:
+        raise error(f"{path}: {what} file is larger than {max_bytes / 2**20:g} MB")
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as err:
         raise error(f"{path}: {what} file is not UTF-8 text (byte {err.start})") from None
+
+
+def _read_bytes(path: Path, fifo: bool, max_bytes: int | None) -> bytes:
+    """At most `max_bytes` + 1 bytes of `path` (all of it when None); a FIFO opened without blocking on a writer."""
+    fd = os.open(path, os.O_RDONLY | (os.O_NONBLOCK if fifo else 0))
+    if fifo:
+        os.set_blocking(fd, True)  # opened without waiting for a writer; now read as usual (EOF when none writes)
+    with os.fdopen(fd, "rb") as fh:
+        return fh.read() if max_bytes is None else fh.read(max_bytes + 1)
 
 
 def read_json(path: str | Path) -> Any | None:
