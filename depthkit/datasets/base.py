@@ -361,6 +361,9 @@ def check_ground_truth(dataset: Dataset) -> None:
     """
     if not len(dataset):
         return
+    gt = first_sample(dataset).gt  # the first load error when no frame loads at all
+    if gt is not None and np.any(gt > 0):
+        return
     for i in range(len(dataset)):
         try:
             gt = dataset[i].gt
@@ -368,19 +371,32 @@ def check_ground_truth(dataset: Dataset) -> None:
             continue
         if gt is not None and np.any(gt > 0):
             return
-    first_sample(dataset)  # raises the first load error when no frame loads at all
     raise DataError(f"evaluate: {dataset.root} has no ground-truth depth to score against (a COLMAP model: a depth/ "
                     f"folder beside images/, or --gt DIR); `depthkit batch` completes it without scoring")
 
 
+#: (dataset, its first sample) of the last `first_sample` call: the checks before a run each ask for it.
+_FIRST: tuple[Dataset, Sample] | None = None
+
+
 def first_sample(dataset: Dataset) -> Sample:
-    """The first frame that loads (one that fails is the runner's to record); the first error when none does."""
+    """The first frame that loads (one that fails is the runner's to record); the first error when none does.
+
+    The checks before a run (frame size, sample count, sampler input, fields) each ask: the last
+    dataset's answer is kept, so the frame is read once, not once per check.
+    """
+    global _FIRST
+    if _FIRST is not None and _FIRST[0] is dataset:
+        return _FIRST[1]
     first: DataError | None = None
     for i in range(len(dataset)):
         try:
-            return dataset[i]
+            sample = dataset[i]
         except DataError as err:
             first = first or err
+            continue
+        _FIRST = (dataset, sample)
+        return sample
     raise first if first is not None else DataError(f"{dataset.root}: the dataset holds no frames")
 
 
