@@ -330,6 +330,16 @@ def check_sample_count(dataset: Dataset, sampling: dict[str, Any]) -> None:
                          "pixels with valid ground truth")
 
 
+def protected_inputs(dataset: Any, out_dir: str | Path) -> tuple[list, list]:
+    """(files, folders) besides the dataset's root that an `--out` must not replace: its `input_paths` (a point
+    map, a trajectory, a --gt folder) and, when `out_dir` exists already, the folders frames are read from
+    outside the dataset (`outside_files`: a TUM list's `../`); a fresh `--out` cannot replace those."""
+    files, trees = getattr(dataset, "input_paths", ([], []))
+    if hasattr(dataset, "outside_files") and Path(out_dir).exists():
+        files = [*files, *dataset.outside_files()]
+    return list(files), list(trees)
+
+
 def check_frame_size(dataset: Dataset, max_pixels: int | None) -> None:
     """A DataError before any work when a frame has more than `max_pixels` pixels (as `depthkit run --max-pixels`).
 

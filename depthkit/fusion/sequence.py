@@ -360,6 +360,7 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
     before any work, swapped in whole at the end).
     """
     from depthkit.datasets import open_dataset
+    from depthkit.datasets.base import protected_inputs
     from depthkit.io.outfolder import prepare_output
     from depthkit.runner.local import parse_jobs
     from depthkit.runner.run import check_backend
@@ -384,11 +385,9 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
         config["scale"] = ds.meta["scale"]
     staged = None
     if out_dir is not None:
-        files, trees = ds.input_paths if hasattr(ds, "input_paths") else ([], [])
+        files, trees = protected_inputs(sel, out_dir)  # a subset keeps the dataset's meta (its input paths)
         inputs = [p for p in [*protected, *files, poses if pose_list is not None and poses not in POSE_MODES else None]
                   if p]
-        if hasattr(sel, "outside_files") and Path(out_dir).exists():  # frames read from outside ds.root
-            inputs += sel.outside_files()
         staged = prepare_output(out_dir, kind="fuse", inputs=inputs, trees=[ds.root, *trees], overwrite=overwrite,
                                 config=config)
         staged.open()

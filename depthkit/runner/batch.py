@@ -88,11 +88,11 @@ def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = 
                          progress=progress, label=label, write_from=write_from)
         return reporter(None, report, provenance(spec, report)), report
     root = getattr(spec.dataset, "root", None)
-    files, trees = getattr(spec.dataset, "input_paths", ([], []))  # a point map, its trajectory, a --gt folder
-    # folders frames are read from outside the dataset (a TUM list's ../): only an existing --out can replace them
-    outside = spec.dataset.outside_files() if hasattr(spec.dataset, "outside_files") and Path(out_dir).exists() else []
+    from depthkit.datasets.base import protected_inputs
+
+    files, trees = protected_inputs(spec.dataset, out_dir)
     folder = RunFolder(out_dir, spec.task, resume=resume, overwrite=overwrite,
-                       protected_files=[*protected, *files, *outside], protected_trees=([root] if root else []) + trees)
+                       protected_files=[*protected, *files], protected_trees=([root] if root else []) + trees)
     config = run_config(spec)
     inputs = input_entries([Path(root) / "intrinsics.json"]) if root else {}
     with handle_signals():
