@@ -98,7 +98,8 @@ def die_with_parent(signum: int) -> None:
 
 def main() -> None:
     """The child: prepare as a spawned child would, then run the target it is sent. A start-up failure is
-    sent to the driver as `("error", text)`; a driver gone before that ends the child without a word."""
+    sent to the driver as `("error", text)`; a driver gone, before that or while the target talks to it, ends
+    the child without a word."""
     from multiprocessing import spawn
     from multiprocessing.connection import Connection
 
@@ -114,7 +115,10 @@ def main() -> None:
         with contextlib.suppress(OSError):
             conn.send(("error", f"a worker could not start: {type(err).__name__}: {err}"))
         sys.exit(1)
-    run(conn, *args)
+    try:
+        run(conn, *args)
+    except (BrokenPipeError, ConnectionResetError, EOFError):  # the driver went away (Ctrl-C) mid-reply: no word
+        sys.exit(1)
 
 
 if __name__ == "__main__":
