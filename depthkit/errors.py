@@ -29,3 +29,24 @@ class NoSpaceError(DataError):
     """Writing an output failed because its file system is full (exit code 1): later writes would fail too."""
 
     exit_code = 1
+
+
+def cause_line(err: BaseException) -> str:
+    """`Type: message` of a library's exception on one line, for the end of a one-line report.
+
+    A multi-line message keeps the line that states the cause: its last `SomeError: ...` line
+    where it holds one (TorchScript and other interpreters put their own traceback first and
+    the error last), else its first line.
+
+    >>> cause_line(ValueError("bad shape"))
+    'ValueError: bad shape'
+    >>> cause_line(RuntimeError("The following operation failed.\\n  File x\\nRuntimeError: out of memory"))
+    'RuntimeError: out of memory'
+    """
+    import re
+
+    lines = [line.strip() for line in str(err).strip().splitlines() if line.strip()]
+    stated = [line for line in lines if re.match(r"^[A-Za-z_][\w.]*(Error|Exception): \S", line)]
+    if stated:
+        return stated[-1]
+    return f"{type(err).__name__}: {lines[0]}" if lines else type(err).__name__

@@ -60,11 +60,12 @@ def worker_id() -> str:
 
 def one_line(err: BaseException) -> str:
     """An exception as one short line (a depthkit error's own message; else `Type: message`)."""
-    from depthkit.errors import DepthkitError
+    from depthkit.errors import DepthkitError, cause_line
 
-    text = str(err).strip().splitlines()[0] if str(err).strip() else ""
-    if not isinstance(err, DepthkitError):
-        text = f"{type(err).__name__}: {text}" if text else type(err).__name__
+    if isinstance(err, DepthkitError):
+        text = str(err).strip().splitlines()[0] if str(err).strip() else ""
+    else:
+        text = cause_line(err)
     return text if len(text) <= 300 else text[:297] + "..."
 
 

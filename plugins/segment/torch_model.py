@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from depthkit.errors import DataError, UsageError
+from depthkit.errors import DataError, UsageError, cause_line
 from depthkit.frame import Frame
 from depthkit.plugin import Param, Plugin
 from depthkit.registry import register
@@ -35,8 +35,8 @@ MAX_CLASSES = 65535
 
 
 def _one_line(err: BaseException) -> str:
-    text = f"{err.__class__.__name__}: {err}".strip().splitlines()
-    return text[0][:200] if text else err.__class__.__name__
+    text = cause_line(err)
+    return text if len(text) <= 200 else text[:197] + "..."
 
 
 def load_network(path: str, arch: str | None, num_classes: int, device: str, where: str):

@@ -26,6 +26,11 @@ class BadShape(torch.nn.Module):
         return x.mean(dim=1)   # 1×H×W floats: not class scores
 
 
+class WrongMatmul(torch.nn.Module):
+    def forward(self, x):
+        return x @ x   # fails inside the TorchScript interpreter for a non-square image
+
+
 def _script(tmp_path, module, name="net.pt"):
     torch.manual_seed(0)
     path = tmp_path / name
@@ -64,6 +69,10 @@ def test_bad_networks_are_one_line_errors(tmp_path):
         get("segment", "torch-model")(path=str(bad))(make_frame())
     with pytest.raises(DataError, match="not found"):
         get("segment", "torch-model")(path=str(tmp_path / "missing.pt"))(make_frame())
+    failing = _script(tmp_path, WrongMatmul(), "matmul.pt")
+    with pytest.raises(DataError, match=r"image failed \[RuntimeError: Expected size") as err:
+        get("segment", "torch-model")(path=str(failing))(make_frame())   # the cause, not the interpreter's header
+    assert "\n" not in str(err.value) and "TorchScript interpreter" not in str(err.value)
     with pytest.raises(UsageError, match="required"):
         get("segment", "torch-model")()(make_frame())
     ok = _script(tmp_path, TinySeg(), "ok.pt")
