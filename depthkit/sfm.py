@@ -188,7 +188,9 @@ def list_source(path: str | Path, every: int = 1, limit: int | None = None, scen
     root = Path(path)
     if not root.is_dir():
         raise DataError(f"{root}: image folder not found")
-    if (root / "rgb.txt").is_file():
+    from depthkit.datasets.tum import association_file
+
+    if (root / "rgb.txt").is_file() or association_file(root) is not None:
         if scene is not None:
             raise UsageError(f"--scene: {root} is a TUM sequence (one scene)")
         return _tum_source(root, every, limit)
@@ -202,15 +204,31 @@ def list_source(path: str | Path, every: int = 1, limit: int | None = None, scen
 
 
 def _tum_source(root: Path, every: int, limit: int | None) -> SfmSource:
-    from depthkit.datasets.tum import TUM_DEPTH_SCALE, _resolve_intrinsics, read_list
+    from depthkit.datasets.tum import (
+        TUM_DEPTH_SCALE,
+        _resolve_intrinsics,
+        association_file,
+        read_associations,
+        read_list,
+    )
     from depthkit.poses import associate
 
-    stamps, names, files, header = read_list(root / "rgb.txt")
+    listed = association_file(root)
     depth_for: dict[int, str] = {}
-    if (root / "depth.txt").is_file():
-        d_stamps, _, d_files, _ = read_list(root / "depth.txt")
-        depth_for = {i: str(d_files[j].absolute()) for i, j in associate(stamps, d_stamps)}
-    k, scale = _resolve_intrinsics(root, header, None)
+    if (root / "rgb.txt").is_file() and ((root / "depth.txt").is_file() or listed is None):
+        listing = root / "rgb.txt"
+        stamps, names, files, header = read_list(listing)
+        if (root / "depth.txt").is_file():
+            d_stamps, _, d_files, _ = read_list(root / "depth.txt")
+            depth_for = {i: str(d_files[j].absolute()) for i, j in associate(stamps, d_stamps)}
+    else:
+        assert listed is not None
+        listing, header = listed, []
+        stamps, names, files, d_paths = read_associations(listed)
+        order = sorted(range(len(stamps)), key=stamps.__getitem__)
+        stamps, files, d_paths = [stamps[i] for i in order], [files[i] for i in order], [d_paths[i] for i in order]
+        depth_for = {i: str(d.absolute()) for i, d in enumerate(d_paths)}
+    k, scale = _resolve_intrinsics(root, header, None, listing)
     images = [SourceImage(f.name, str(f.absolute()), float(t), depth_for.get(i))
               for i, (t, f) in enumerate(zip(stamps, files, strict=True))]
     camera = tum_camera(root, header, k)

@@ -238,3 +238,21 @@ def test_tum_source_brings_the_published_distortion(tmp_path):
     (tmp_path / "rgbd_dataset_freiburg1_x" / "intrinsics.json").write_text(
         '{"fx": 500, "fy": 500, "cx": 320, "cy": 240, "width": 640, "height": 480}')
     assert list_source(tmp_path / "rgbd_dataset_freiburg1_x").camera == "PINHOLE:500.0,500.0,320.0,240.0"
+
+
+def test_tum_source_from_an_associations_list(tmp_path):
+    """A TUM copy with only associate.py's output: `sfm` lists its RGB frames in time order, each with its depth."""
+    from depthkit.sfm import list_source
+
+    root = tmp_path / "rgbd_dataset_freiburg1_x"
+    (root / "rgb").mkdir(parents=True)
+    (root / "depth").mkdir()
+    for t in ("1.0", "2.0", "3.0"):
+        (root / "rgb" / f"{t}.png").write_bytes(b"")
+        (root / "depth" / f"{t}1.png").write_bytes(b"")
+    (root / "associations.txt").write_text("2.0 rgb/2.0.png 2.01 depth/2.01.png\n1.0 rgb/1.0.png 1.01 depth/1.01.png\n"
+                                           "3.0 rgb/3.0.png 3.01 depth/3.01.png\n")
+    source = list_source(root, every=2)
+    assert source.kind == "tum" and [im.name for im in source.images] == ["1.0.png", "3.0.png"]
+    assert [Path(im.depth).name for im in source.images] == ["1.01.png", "3.01.png"]
+    assert source.camera.startswith("FULL_OPENCV:517.3")

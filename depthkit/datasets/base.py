@@ -457,12 +457,16 @@ def detect_layout(path: Path, search_h5: bool = True) -> str:
             return "nyu_h5"
         _refuse_inside_dataset(path, "a file")
         raise DataError(f"{path}: not a dataset: expected a folder ({LAYOUTS}) or one .h5 file")
+    from depthkit.datasets.tum import association_file
+
     if (path / "rgb.txt").is_file() and (path / "depth.txt").is_file():
         return "tum"
     from depthkit.datasets.colmap import is_colmap
 
     if is_colmap(path):
         return "colmap"
+    if association_file(path) is not None:
+        return "tum"
     lists = [name for name in ("rgb.txt", "depth.txt") if (path / name).is_file()]
     if lists and not any((path / meta).is_file() for meta in ("intrinsics.json", "camera_intrinsic.json")):
         # half a TUM sequence, and no other layout's metadata: say what is missing, not "intrinsics.json not found"

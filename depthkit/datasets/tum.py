@@ -5,6 +5,13 @@
     rgb.txt, depth.txt       `timestamp filename` per line, `#` comments (the header names the sequence)
     groundtruth.txt          optional `timestamp tx ty tz qx qy qz qw` (camera-to-world, metres)
 
+A folder without rgb.txt/depth.txt but with the `associations.txt` (or
+`associate.txt`) that TUM's `associate.py rgb.txt depth.txt` writes
+(`rgb_stamp rgb_file depth_stamp depth_file` per line, as ORB-SLAM and other
+SLAM tools take) is read from that list instead: its pairs are used as given
+(in time order), each depth file at most once. A list written as
+`associate.py depth.txt rgb.txt` (depth first) is recognised by its folders.
+
 Each RGB frame is paired with a depth frame by time stamp as TUM's
 `associate.py` does (closest first, each used once, ≤ 20 ms), in time order
 whatever the order of the lists; RGB frames
@@ -53,9 +60,82 @@ MAX_DIFFERENCE = 0.02
 _CAMERA = re.compile(r"(?:freiburg|fr)_?([123])(?![0-9])")
 
 
+#: File names of an `associate.py` output read when rgb.txt/depth.txt are not both there.
+ASSOCIATION_FILES = ("associations.txt", "associate.txt")
+
+
 def is_tum(path: Path) -> bool:
-    """True for a folder with TUM's rgb.txt and depth.txt lists."""
-    return (path / "rgb.txt").is_file() and (path / "depth.txt").is_file()
+    """True for a folder with TUM's rgb.txt and depth.txt lists, or an associations.txt."""
+    return ((path / "rgb.txt").is_file() and (path / "depth.txt").is_file()) or association_file(path) is not None
+
+
+def association_file(path: Path) -> Path | None:
+    """The folder's `associate.py` output (`ASSOCIATION_FILES`), or None."""
+    for name in ASSOCIATION_FILES:
+        if (path / name).is_file():
+            return path / name
+    return None
+
+
+def read_associations(path: Path) -> tuple[list[float], list[str], list[Path], list[Path]]:
+    """(RGB timestamps, their text, RGB files, depth files) of an `associate.py` list, one pair per line.
+
+    Lines are `rgb_stamp rgb_file depth_stamp depth_file`; when every line's first file lies in a
+    `depth` folder and its second in an `rgb` folder (`associate.py depth.txt rgb.txt`), the two are
+    swapped. A malformed line, a missing file or a depth file paired twice is a DataError naming the
+    file and line.
+    """
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as err:
+        raise DataError(f"{path}: cannot read the TUM association list ({err.__class__.__name__})") from None
+    rows: list[tuple[int, list[str]]] = []
+    for lineno, line in enumerate(text.splitlines(), 1):
+        stripped = line.strip()
+        if not stripped or stripped.startswith("#"):
+            continue
+        fields = re.split(r"[\s,]+", stripped)
+        try:
+            if len(fields) != 4 or not all(np.isfinite(float(fields[k])) for k in (0, 2)):
+                raise ValueError
+        except ValueError:
+            raise DataError(f"{path}:{lineno}: expected 'rgb_timestamp rgb_file depth_timestamp depth_file', "
+                            f"got {stripped[:60]!r}") from None
+        rows.append((lineno, fields))
+    if not rows:
+        raise DataError(f"{path}: lists no frames (expected lines 'rgb_timestamp rgb_file depth_timestamp "
+                        "depth_file')")
+
+    def folder(name: str) -> str:
+        parts = name.replace("\\", "/").split("/")
+        return parts[-2].lower() if len(parts) > 1 else ""
+
+    depth_first = all(folder(f[1]).startswith("depth") and folder(f[3]).startswith("rgb") for _, f in rows)
+    stamps: list[float] = []
+    names: list[str] = []
+    rgb_files: list[Path] = []
+    depth_files: list[Path] = []
+    used: dict[Path, int] = {}
+    for lineno, fields in rows:
+        if depth_first:
+            fields = fields[2:] + fields[:2]
+        files = []
+        for name in (fields[1], fields[3]):
+            file = path.parent / name
+            if not file.is_file() and "\\" in name:
+                file = path.parent / name.replace("\\", "/")
+            if not file.is_file():
+                raise DataError(f"{file}: listed in {path}:{lineno} but not found")
+            files.append(file)
+        first = used.setdefault(files[1], lineno)
+        if first != lineno:
+            raise DataError(f"{path}:{lineno}: depth file {fields[3]} is already paired on line {first} "
+                            "(associate.py pairs each depth frame once)")
+        stamps.append(float(fields[0]))
+        names.append(fields[0])
+        rgb_files.append(files[0])
+        depth_files.append(files[1])
+    return stamps, names, rgb_files, depth_files
 
 
 def read_list(path: Path) -> tuple[list[float], list[str], list[Path], list[str]]:
@@ -152,8 +232,8 @@ class TumLoader:
                       depth_png_scale=self.scale)
 
 
-def _resolve_intrinsics(root: Path, header: list[str],
-                        intrinsics: Intrinsics | str | Path | None) -> tuple[Intrinsics, float]:
+def _resolve_intrinsics(root: Path, header: list[str], intrinsics: Intrinsics | str | Path | None,
+                        listing: Path) -> tuple[Intrinsics, float]:
     meta = read_meta(root, required=False)
     scale = depth_scale(meta, root, default=TUM_DEPTH_SCALE)
     if isinstance(intrinsics, Intrinsics):
@@ -164,7 +244,7 @@ def _resolve_intrinsics(root: Path, header: list[str],
         return Intrinsics.from_dict(meta, source=str(root / "intrinsics.json")), scale
     camera = camera_name(root, header)
     if camera is None:
-        raise DataError(f"{root / 'rgb.txt'}: cannot tell the TUM camera: neither the folder name nor the header "
+        raise DataError(f"{listing}: cannot tell the TUM camera: neither the folder name nor the header "
                         f"names freiburg1/2/3; give the intrinsics (an intrinsics.json or --intrinsics)")
     return tum_intrinsics(camera), scale
 
@@ -180,16 +260,22 @@ def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
         raise UsageError(f"{root}: protocol 'ma' is for NYU frames; TUM sequences are used as stored (use auto or "
                          "none)")
     rgb_txt, depth_txt = root / "rgb.txt", root / "depth.txt"
-    rgb_t, rgb_names, rgb_files, header = read_list(rgb_txt)
-    depth_t, _, depth_files, _ = read_list(depth_txt)
-    k, scale = _resolve_intrinsics(root, header, intrinsics)
-    pairs = associate(rgb_t, depth_t, max_difference)
-    if not pairs:
-        raise DataError(f"{depth_txt}: no depth time stamp lies within {max_difference * 1000:.0f} ms of an RGB time "
-                        f"stamp of {rgb_txt} (first RGB {rgb_names[0]}, first depth {depth_t[0]:.6f})")
-    if len(pairs) < len(rgb_t):
-        log.warning("%s: %d of %d RGB frames have no depth within %.0f ms and are skipped",
-                    rgb_txt, len(rgb_t) - len(pairs), len(rgb_t), max_difference * 1000)
+    listed = association_file(root)
+    if (rgb_txt.is_file() and depth_txt.is_file()) or listed is None:
+        rgb_t, rgb_names, rgb_files, header = read_list(rgb_txt)
+        depth_t, _, depth_files, _ = read_list(depth_txt)
+        k, scale = _resolve_intrinsics(root, header, intrinsics, rgb_txt)
+        pairs = associate(rgb_t, depth_t, max_difference)
+        if not pairs:
+            raise DataError(f"{depth_txt}: no depth time stamp lies within {max_difference * 1000:.0f} ms of an RGB "
+                            f"time stamp of {rgb_txt} (first RGB {rgb_names[0]}, first depth {depth_t[0]:.6f})")
+        if len(pairs) < len(rgb_t):
+            log.warning("%s: %d of %d RGB frames have no depth within %.0f ms and are skipped",
+                        rgb_txt, len(rgb_t) - len(pairs), len(rgb_t), max_difference * 1000)
+    else:
+        rgb_t, rgb_names, rgb_files, depth_files = read_associations(listed)
+        k, scale = _resolve_intrinsics(root, [], intrinsics, listed)
+        pairs = [(i, i) for i in range(len(rgb_t))]
     pairs.sort(key=lambda pair: rgb_t[pair[0]])  # time order, as the docstring promises, even for an unsorted rgb.txt
     stamps = [rgb_t[i] for i, _ in pairs]
     poses: list[np.ndarray | None] = [None] * len(pairs)

@@ -127,3 +127,50 @@ def test_two_frames_with_one_time_stamp_and_files_outside_the_folder(tum_dir, tm
     assert ds.outside_files() == [(tmp_path / "elsewhere" / "x.png").resolve()]
     (seq / "rgb.txt").write_text("\n".join(rgb[:-1] + [f"{stamp} {name.replace('/', chr(92))}"]) + "\n")
     assert open_dataset(seq).files(len(rgb) - 1)[0] == seq / name  # a list written on Windows: rgb\\x.png
+
+
+def _associations_only(tum_dir, tmp_path, depth_first=False):
+    """A sequence copy whose rgb.txt/depth.txt are replaced by associate.py's output (as ORB-SLAM takes)."""
+    from depthkit.datasets.tum import read_list
+    from depthkit.poses import associate
+
+    seq = _copy(tum_dir, tmp_path, frames=4)
+    shutil.copy(tum_dir / "groundtruth.txt", seq / "groundtruth.txt")
+    rgb_t, rgb_n, rgb_f, _ = read_list(seq / "rgb.txt")
+    d_t, d_n, d_f, _ = read_list(seq / "depth.txt")
+    rows = [(f"{rgb_n[i]} rgb/{rgb_f[i].name}", f"{d_n[j]} depth/{d_f[j].name}") for i, j in associate(rgb_t, d_t)]
+    (seq / "associations.txt").write_text("".join(f"{b} {a}\n" if depth_first else f"{a} {b}\n"
+                                                  for a, b in rows[::-1]))
+    return seq
+
+
+@pytest.mark.parametrize("depth_first", [False, True])
+def test_an_associations_list_alone_reads_as_the_native_lists(tum_dir, tmp_path, depth_first):
+    native = _copy(tum_dir, tmp_path / "native", frames=4)
+    shutil.copy(tum_dir / "groundtruth.txt", native / "groundtruth.txt")
+    seq = _associations_only(tum_dir, tmp_path, depth_first)
+    (seq / "rgb.txt").unlink()
+    (seq / "depth.txt").unlink()
+    ds, ref = open_dataset(seq), open_dataset(native)
+    assert detect_layout(seq) == "tum" and ds.names == ref.names and ds.timestamps == sorted(ds.timestamps)
+    assert [f.name for f in ds.files(2)] == [f.name for f in ref.files(2)]
+    a, b = ds[2], ref[2]
+    assert np.array_equal(a.gt, b.gt) and np.array_equal(a.rgb, b.rgb) and np.allclose(a.pose, b.pose)
+    assert a.intrinsics.fx == 517.3  # freiburg1 from the folder name
+
+
+def test_a_broken_associations_list_names_the_file_and_line(tum_dir, tmp_path):
+    seq = _associations_only(tum_dir, tmp_path)
+    for lst in ("rgb.txt", "depth.txt"):
+        (seq / lst).unlink()
+    lines = (seq / "associations.txt").read_text().splitlines()
+    (seq / "associations.txt").write_text("\n".join(lines[:2] + [" ".join(lines[2].split()[:2])] + lines[3:]) + "\n")
+    with pytest.raises(DataError, match=r"associations\.txt:3: expected 'rgb_timestamp rgb_file depth_timestamp"):
+        open_dataset(seq)
+    twice = lines[:2] + [" ".join(lines[2].split()[:3] + [lines[1].split()[3]])] + lines[3:]
+    (seq / "associations.txt").write_text("\n".join(twice) + "\n")
+    with pytest.raises(DataError, match=r"associations\.txt:3: depth file .* already paired on line 2"):
+        open_dataset(seq)
+    (seq / "associations.txt").write_text("# nothing\n")
+    with pytest.raises(DataError, match="lists no frames"):
+        open_dataset(seq)
