@@ -14,7 +14,8 @@ from depthkit.cli.sources import check_source_sampling, open_source_dataset, spa
 @click.command("fuse")
 @click.argument("pipeline", type=click.Path(dir_okay=False, path_type=str))
 @click.option("--dataset", required=True, type=click.Path(path_type=str),
-              help="A sequence: TUM RGB-D folder (rgb.txt, depth.txt, groundtruth.txt) or an ordered frame folder.")
+              help="A sequence: TUM RGB-D folder (rgb.txt + depth.txt or associations.txt, groundtruth.txt) or an "
+                   "ordered frame folder.")
 @click.option("--every", type=int, default=1, show_default=True, help="Fuse every K-th frame.")
 @click.option("--voxel", type=float, default=0.01, show_default=True,
               help="TSDF voxel size (metres, 0.001 to 1).")

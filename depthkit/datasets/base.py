@@ -429,8 +429,8 @@ def apply_limit(records: list, limit: int | None) -> list:
 
 
 LAYOUTS = (
-    "rgb.txt + depth.txt (TUM RGB-D sequence), rgb/ and depth/ (NYU-style or generic frame folder), "
-    "color/ and depth/ (Open3D), *.h5 files (Ma et al. NYU), "
+    "rgb.txt + depth.txt or associations.txt (TUM RGB-D sequence), "
+    "rgb/ and depth/ (NYU-style or generic frame folder), color/ and depth/ (Open3D), *.h5 files (Ma et al. NYU), "
     "image/ or rgb/ + groundtruth/ (KITTI val_selection_cropped), data_depth_annotated/ (official KITTI trees), "
     "images/ + sparse/0/ (a COLMAP model)"
 )
