@@ -17,7 +17,7 @@ The folder of a multi-frame run (`batch`, `evaluate`; see `depthkit.runner.folde
 filled frame by frame: each frame folder has its own manifest, and the run's manifest
 (`write_run_manifest`) lists the run's own files plus each frame's `manifest.json`
 (so a 654-frame run is not hashed twice) and adds `"complete"`, false while the run
-is still filling the folder. `is_current` is the `--resume` test of one frame folder.
+is still filling the folder. `is_current` is the `--resume` test of one frame folder (sizes and hashes).
 """
 from __future__ import annotations
 
@@ -229,19 +229,36 @@ def files_present(folder: str | Path, files: Mapping[str, Mapping[str, Any]]) ->
     """True when every listed file exists with its recorded size (the cheap completeness check; no hashing)."""
     for rel, entry in files.items():
         try:
-            if (Path(folder) / rel).stat().st_size != entry.get("bytes"):
+            if not isinstance(entry, Mapping) or (Path(folder) / rel).stat().st_size != entry.get("bytes"):
                 return False
-        except OSError:
+        except (OSError, ValueError):
+            return False
+    return True
+
+
+def files_intact(folder: str | Path, files: Mapping[str, Mapping[str, Any]]) -> bool:
+    """True when every listed file is a regular file inside `folder` with its recorded size and sha256.
+
+    The sizes are checked first (a missing or cut file costs no hashing); then every file is hashed, so a
+    file changed in place at the same size (a flipped byte, an edited number) is found too.
+    """
+    root = Path(folder)
+    if not files_present(root, files):
+        return False
+    for rel, entry in files.items():
+        path = root / rel
+        if (Path(rel).is_absolute() or ".." in Path(rel).parts or path.is_symlink() or not path.is_file()
+                or file_entry(path)["sha256"] != entry.get("sha256")):
             return False
     return True
 
 
 def is_current(folder: str | Path, kind: str, config: Mapping[str, Any], inputs: Iterable[str | Path | None]) -> bool:
     """True when `folder` holds a complete folder of `kind` made with `config` from `inputs` as they are now
-    (the `--resume` test: sizes, not hashes, of the outputs; size and mtime of the inputs)."""
+    (the `--resume` test: every output at its recorded size and sha256; size and mtime of the inputs)."""
     man = read_manifest(folder)
     return (man is not None and man.get("kind") == kind and man.get("config") == plain(config)
-            and not inputs_changed(man, inputs) and files_present(folder, man["files"]))
+            and not inputs_changed(man, inputs) and files_intact(folder, man["files"]))
 
 
 def unknown_files(folder: str | Path) -> list[str]:

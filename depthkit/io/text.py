@@ -65,5 +65,5 @@ def read_json(path: str | Path) -> Any | None:
 
     try:
         return loads(Path(path).read_bytes())
-    except (OSError, ValueError, UnicodeDecodeError):
+    except (OSError, ValueError, UnicodeDecodeError, RecursionError):
         return None

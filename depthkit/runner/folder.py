@@ -193,6 +193,9 @@ class RunFolder:
         from depthkit.signals import signals_blocked
 
         shutil.rmtree(self.work / WORK_DIR, ignore_errors=True)
+        frame_dirs = list(frame_dirs)
+        if self.mode == "resume":
+            self.drop_stale_frames(frame_dirs)
         with signals_blocked():
             write_run_manifest(self.work, self.kind, inputs, config, frame_dirs)
             if self.staged is not None:
@@ -224,6 +227,23 @@ class RunFolder:
                 if self.created:
                     self.out.rmdir()
                 self.mode = "nothing"
+
+    def drop_stale_frames(self, frame_dirs: list[str]) -> None:
+        """A resumed run: remove the frame folders of frames this run no longer has (e.g. a smaller --limit),
+        so the folder holds what a clean run would write. Only folders with a frame manifest are removed."""
+        keep = set(frame_dirs)
+        parents = {str(Path(d).parent) for d in frame_dirs} or {"." if self.kind == "batch" else "frames"}
+        for parent in parents:
+            base = self.work / parent
+            if not base.is_dir():
+                continue
+            for entry in sorted(base.iterdir()):
+                rel = entry.relative_to(self.work).as_posix()
+                if rel in keep or entry.name.startswith(".") or not entry.is_dir() or entry.is_symlink():
+                    continue
+                man = read_manifest(entry)
+                if man is not None and man.get("kind") == "frame":
+                    shutil.rmtree(entry, ignore_errors=True)
 
     def remove_frame(self, name: str) -> None:
         """Drop an outdated frame folder (its frame failed in this run)."""
