@@ -11,7 +11,8 @@ running cluster's head, `ray://HOST:PORT`, or `auto`) is probed first (`probe_ad
 greeting, then Ray's own GCS client in a child process killed at the deadline; at most
 `CONNECT_TIMEOUT` seconds in all), so an address where no Ray GCS answers, whether nothing listens
 there or another server does, fails in one line instead of hanging. The runner probes before it
-writes anything to `--out` (`depthkit.runner.run.check_backend`).
+writes anything to `--out` (`depthkit.runner.run.check_backend`). Without an address, a `RAY_ADDRESS` in the
+environment (where `ray.init()` would connect) is that address, probed and named as such in messages.
 If Ray is already initialised in this process (tests, notebooks), that session is used and
 left running.
 """
@@ -66,7 +67,27 @@ def import_ray() -> Any:
         import ray
     except ImportError:
         raise UsageError(INSTALL_HINT) from None
+    except Exception as err:  # an installed Ray that breaks on import (a half-upgraded install, a bad plugin)
+        from depthkit.errors import cause_line
+
+        raise UsageError(f"--backend ray: Ray is installed but fails to import ({cause_line(err)[:160]}); "
+                         f"reinstall it: pip install --force-reinstall 'ray>=2.9'") from None
     return ray
+
+
+def env_address() -> str | None:
+    """The `RAY_ADDRESS` of the environment, or None when it is unset or blank.
+
+    `ray.init()` without an address connects there, so depthkit treats it as the address of a running
+    cluster when `--ray-address` is not given: probed first (`probe_address`), and no local Ray is started.
+    """
+    text = os.environ.get("RAY_ADDRESS", "").strip()
+    return text or None
+
+
+def shown_address(address: str, given: str | None) -> str:
+    """How an address is named in a message: the option, or the environment variable it came from."""
+    return f"--ray-address {address}" if given else f"RAY_ADDRESS={address} (the environment's Ray address)"
 
 
 def _worker(token: str, box: list, out_dir: str | None) -> FrameWorker:
@@ -88,13 +109,20 @@ def _run(token: str, box: list, out_dir: str | None, index: int) -> FrameOutcome
     return _worker(token, box, out_dir).process(index)
 
 
-def parse_address(address: str) -> tuple[str, str, int]:
-    """`(scheme, host, port)` of `HOST:PORT` or `ray://HOST:PORT` (scheme "" or "ray"); UsageError otherwise."""
+def parse_address(address: str, shown: str | None = None) -> tuple[str, str, int]:
+    """`(scheme, host, port)` of `HOST:PORT` or `ray://HOST:PORT` (scheme "" or "ray"); UsageError otherwise
+    (`shown`: how the address is named, default `--ray-address ADDRESS`)."""
     scheme, _, text = address.rpartition("://")
     host, sep, port = text.rpartition(":")
     host = host.strip("[]")
-    if scheme not in ("", "ray") or not sep or not port.isdigit() or not host or not 0 < int(port) < 65536:
-        raise UsageError(f"--ray-address {address}: expected HOST:PORT, ray://HOST:PORT or auto")
+    try:
+        host.encode("idna")  # a host name label over 63 characters, or an empty one ("a..b"), is no host
+        named = True
+    except UnicodeError:
+        named = False
+    if (scheme not in ("", "ray") or not sep or not port.isdigit() or not host or not named
+            or not 0 < int(port) < 65536):
+        raise UsageError(f"{shown or f'--ray-address {address}'}: expected HOST:PORT, ray://HOST:PORT or auto")
     return scheme, host, int(port)
 
 
@@ -145,7 +173,7 @@ def gcs_answers(address: str, timeout: float) -> str | None:
     return out[-1][:160] if out else f"the Ray GCS check failed (exit code {done.returncode})"
 
 
-def probe_address(address: str, timeout: float = CONNECT_TIMEOUT) -> None:
+def probe_address(address: str, timeout: float = CONNECT_TIMEOUT, shown: str | None = None) -> None:
     """DataError naming `address` unless a Ray GCS answers there, all within `timeout` seconds.
 
     First a plain HTTP/2 greeting (at most `HANDSHAKE_TIMEOUT` s: a web server, a silent port or a
@@ -154,16 +182,17 @@ def probe_address(address: str, timeout: float = CONNECT_TIMEOUT) -> None:
     """
     if address in _PROBED:
         return
+    shown = shown or f"--ray-address {address}"
     t0 = time.monotonic()
     if address != "auto":
-        scheme, host, port = parse_address(address)
+        scheme, host, port = parse_address(address, shown)
         reason = http2_greeting(host, port, min(HANDSHAKE_TIMEOUT, timeout))
         if reason is None and scheme == "":
             reason = gcs_answers(f"{host}:{port}", timeout - (time.monotonic() - t0))
     else:
         reason = gcs_answers("auto", timeout)
     if reason is not None:
-        raise DataError(f"--ray-address {address}: no Ray cluster there ({reason}; "
+        raise DataError(f"{shown}: no Ray cluster there ({reason}; "
                         f"gave up after {time.monotonic() - t0:.1f} s of at most {timeout:.0f} s)")
     _PROBED.add(address)
 
@@ -179,19 +208,22 @@ class RayBackend:
         self.ray = ray
         t0 = time.perf_counter()
         self.owns_session = False
+        given = address
+        address = address or env_address()
         if not ray.is_initialized():
             env = {"env_vars": {v: "1" for v in THREAD_VARS}}
             kwargs: dict[str, Any] = {"runtime_env": env, "log_to_driver": False, "logging_level": logging.ERROR,
                                       "configure_logging": True, "include_dashboard": False}
             if address:
-                probe_address(address)
+                probe_address(address, shown=shown_address(address, given))
                 try:
                     ray.init(address=address, **kwargs)
                 except (ConnectionError, RuntimeError, TimeoutError, ValueError) as err:
-                    raise DataError(f"--ray-address {address}: cannot connect to a Ray cluster there "
+                    raise DataError(f"{shown_address(address, given)}: cannot connect to a Ray cluster there "
                                     f"({str(err).splitlines()[0][:160]})") from None
             else:
-                ray.init(num_cpus=num_cpus or os.cpu_count() or 1, **kwargs)
+                # "local": a new local Ray, never a `ray start` cluster Ray would find on this machine by itself
+                ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 1, **kwargs)
             self.owns_session = True
         self.address = address or "local"
         self.init_seconds = time.perf_counter() - t0

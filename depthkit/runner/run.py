@@ -57,14 +57,17 @@ def check_backend(backend: str = "local", ray_address: str | None = None) -> Non
     """
     if backend not in BACKENDS:
         raise UsageError(f"--backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
+    if ray_address is not None and not ray_address.strip():
+        raise UsageError("--ray-address: empty; give HOST:PORT, ray://HOST:PORT or auto (leave it out for a local Ray)")
     if ray_address and backend != "ray":
         raise UsageError("--ray-address needs --backend ray")
     if backend == "ray":
-        from depthkit.runner.ray_backend import import_ray, probe_address
+        from depthkit.runner.ray_backend import env_address, import_ray, probe_address, shown_address
 
         import_ray()
-        if ray_address:
-            probe_address(ray_address)
+        address = ray_address or env_address()  # ray.init() would connect to RAY_ADDRESS: probe it as well
+        if address:
+            probe_address(address, shown=shown_address(address, ray_address))
 
 
 def usable_jobs(jobs: int, frames: int, cores: int | None = None) -> int:
@@ -125,14 +128,44 @@ def _read_back(spec: RunSpec, folder: Path, index: int, name: str) -> FrameOutco
     path = folder / frame_dir(spec.task, name)
     if not is_current(path, "frame", spec.frame_config(), spec.dataset.files(index)):
         return None
-    if spec.task == "batch":
+    if spec.task == "batch":  # a file that is not what a finished frame writes: run the frame again
         metrics = read_json(path / "metrics.json")
-        record = batch_row(metrics) if isinstance(metrics, dict) else None
+        record = batch_row(metrics) if _batch_metrics_ok(metrics) else None
     else:
         record = read_json(path / "record.json")
+        record = record if _record_ok(record, name) else None
     if record is None:
         return None
     return FrameOutcome(index=index, name=name, status="skipped", record=record)
+
+
+def _numbers(block: Any, keys: Any = None) -> bool:
+    """True when `block` is a non-empty dict whose values at `keys` (default: all) are real numbers."""
+    if not isinstance(block, dict) or not block:
+        return False
+    values = block.values() if keys is None else [block.get(k) for k in keys]
+    return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+
+
+def _batch_metrics_ok(metrics: Any) -> bool:
+    """A batch frame's metrics.json as a finished frame writes it (its `metrics.final` block, when any, of numbers)."""
+    if not isinstance(metrics, dict) or not isinstance(metrics.get("metrics") or {}, dict):
+        return False
+    final = (metrics.get("metrics") or {}).get("final")
+    return final is None or _numbers(final)
+
+
+def _record_ok(record: Any, name: str) -> bool:
+    """An evaluate frame's record.json as `depthkit.evaluation.frame_record` writes it: its row (every metric a
+    number), its pixel sums and, when kept, its error quantiles."""
+    from depthkit.metrics import METRIC_NAMES
+
+    if not (isinstance(record, dict) and _numbers(record.get("row"), METRIC_NAMES) and _numbers(record.get("sums"))
+            and record["row"].get("frame") == name):
+        return False
+    errors = record.get("errors")
+    return errors is None or (isinstance(errors, dict) and isinstance(errors.get("quantiles"), list)
+                              and _numbers(dict(enumerate(errors["quantiles"]))))
 
 
 def _write_record(spec: RunSpec, root: Path, out: FrameOutcome) -> None:
