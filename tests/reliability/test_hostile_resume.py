@@ -1,0 +1,141 @@
+"""Hostile resumes and Ray settings, in process (CliRunner): each case was a defect before.
+
+- a frame file changed in place at the same size was skipped by `--resume` and kept (a wrong result);
+- an evaluate frame's record.json that is not a record (with a manifest that agrees) was an internal error;
+- `--resume` with fewer frames than the earlier run left the other frames' folders beside the new summary;
+- RAY_ADDRESS in the environment, `--ray-address ''`, an over-long host name and a Ray that fails to import
+  with an error other than ImportError were internal errors or silently ignored.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from depthkit.cli.main import main
+from depthkit.errors import DataError, UsageError
+
+W, H = 48, 36
+
+
+@pytest.fixture(scope="module")
+def frames(tmp_path_factory) -> Path:
+    """Three frames of tilted planes (rgb/, depth/ in mm, intrinsics.json) and linear.yaml beside them."""
+    from depthkit.io.images import write_depth_png, write_png
+
+    root = tmp_path_factory.mktemp("hostile-resume")
+    ds = root / "frames"
+    (ds / "rgb").mkdir(parents=True)
+    (ds / "depth").mkdir()
+    v, u = np.mgrid[0:H, 0:W]
+    for i in range(3):
+        write_png(ds / "rgb" / f"{i:04d}.png",
+                  np.stack([(u * 5 + 40 * i) % 256, (v * 7) % 256, np.full_like(u, 90)], -1).astype(np.uint8))
+        write_depth_png(ds / "depth" / f"{i:04d}.png", (1.5 + 0.2 * i + 0.01 * u + 0.005 * v).astype(np.float32))
+    (ds / "intrinsics.json").write_text(json.dumps({"fx": 40.0, "fy": 40.0, "cx": W / 2 - 0.5, "cy": H / 2 - 0.5,
+                                                    "width": W, "height": H, "depth_scale": 1000.0}))
+    (root / "linear.yaml").write_text("stages:\n  - {stage: predict, plugin: linear}\n")
+    return ds
+
+
+def cli(*args: object) -> tuple[int, str]:
+    res = CliRunner().invoke(main, ["-q", *map(str, args)], catch_exceptions=False)
+    return res.exit_code, res.stderr
+
+
+def command(kind: str, frames: Path, out: Path, *extra: object) -> list[object]:
+    return [kind, frames.parent / "linear.yaml", "--dataset", frames, "--samples", 20, "--out", out, *extra]
+
+
+def digest(folder: Path) -> dict[str, str]:
+    """sha256 of every file under `folder` but timings.json (wall seconds) and summary.md (s/frame)."""
+    return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file() and p.name not in ("timings.json", "summary.md")}
+
+
+@pytest.fixture(scope="module")
+def clean(frames, tmp_path_factory) -> dict[str, Path]:
+    """A clean batch and evaluate run of the three frames."""
+    root = tmp_path_factory.mktemp("clean")
+    for kind in ("batch", "evaluate"):
+        assert cli(*command(kind, frames, root / kind))[0] == 0
+    return {"batch": root / "batch", "evaluate": root / "evaluate"}
+
+
+def copy_of(run: Path, tmp_path: Path) -> Path:
+    import shutil
+
+    shutil.copytree(run, tmp_path / "out")
+    return tmp_path / "out"
+
+
+@pytest.mark.parametrize("rel", ["0001/depth.npy", "0001/metrics.json"])
+def test_a_frame_file_changed_in_place_at_its_size_is_run_again(frames, clean, tmp_path, rel) -> None:
+    out = copy_of(clean["batch"], tmp_path)
+    data = bytearray((out / rel).read_bytes())
+    at = data.index(b"0.0") + 2 if rel.endswith(".json") else len(data) - 5  # a digit of a metric; a depth value
+    data[at] = data[at] ^ 0x01
+    (out / rel).write_bytes(bytes(data))
+    assert cli(*command("batch", frames, out, "--resume"))[0] == 0
+    assert digest(out) == digest(clean["batch"])
+
+
+@pytest.mark.parametrize("record", [[], "x", {}, {"row": {"frame": "0001", "mae": "zz"}, "sums": {"n": 1}}])
+def test_an_evaluate_record_that_is_not_a_record_is_run_again(frames, clean, tmp_path, record) -> None:
+    from depthkit.io.manifest import file_entry, read_manifest, write_manifest_data
+
+    out = copy_of(clean["evaluate"], tmp_path)
+    frame = out / "frames" / "0001"
+    (frame / "record.json").write_text(json.dumps(record))
+    man = read_manifest(frame)
+    man["files"]["record.json"] = file_entry(frame / "record.json")  # a manifest that agrees with it
+    write_manifest_data(frame, man)
+    code, err = cli(*command("evaluate", frames, out, "--resume"))
+    assert (code, err) == (0, "")
+    assert digest(out) == digest(clean["evaluate"])
+
+
+@pytest.mark.parametrize("kind", ["batch", "evaluate"])
+def test_resume_with_fewer_frames_equals_a_clean_run_of_them(frames, clean, tmp_path, kind) -> None:
+    out = copy_of(clean[kind], tmp_path)
+    assert cli(*command(kind, frames, out, "--limit", 2, "--resume"))[0] == 0
+    assert cli(*command(kind, frames, tmp_path / "two", "--limit", 2))[0] == 0
+    assert digest(out) == digest(tmp_path / "two")
+
+
+def test_ray_addresses_that_are_not_one(monkeypatch) -> None:
+    from depthkit.runner.ray_backend import parse_address
+    from depthkit.runner.run import check_backend
+
+    with pytest.raises(UsageError, match=r"^--ray-address: empty"):
+        check_backend("ray", "")
+    with pytest.raises(UsageError, match="expected HOST:PORT"):
+        parse_address("a" * 64 + ".example.org:6379")  # a label over 63 characters: idna refuses it
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:1")  # ray.init() would connect there: probed, and named
+    with pytest.raises(DataError, match=r"^RAY_ADDRESS=127\.0\.0\.1:1 \(the environment's Ray address\): no Ray"):
+        check_backend("ray", None)
+    monkeypatch.setenv("RAY_ADDRESS", "garbage")
+    with pytest.raises(UsageError, match=r"^RAY_ADDRESS=garbage .*expected HOST:PORT"):
+        check_backend("ray", None)
+
+
+def test_a_ray_that_fails_to_import_is_one_line(monkeypatch) -> None:
+    import importlib.abc
+
+    from depthkit.runner.ray_backend import import_ray
+
+    class Broken(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path=None, target=None):
+            if name == "ray":
+                raise RuntimeError("broken install")
+            return None
+
+    monkeypatch.delitem(sys.modules, "ray", raising=False)
+    monkeypatch.setattr(sys, "meta_path", [Broken(), *sys.meta_path])
+    with pytest.raises(UsageError, match=r"Ray is installed but fails to import \(RuntimeError: broken install\)"):
+        import_ray()
