@@ -63,6 +63,16 @@ def _compiled():
     except ImportError:
         _unavailable = True
         return None
+    except Exception as err:  # numba refuses its environment (e.g. NUMBA_NUM_THREADS=0): the twins, same bits
+        import logging
+
+        from depthkit.errors import cause_line
+
+        _unavailable = True
+        logging.getLogger("depthkit").warning(
+            "numba cannot be loaded (%s; check the NUMBA_* environment variables): using the numpy kernels "
+            "(the same results, slower)", cause_line(err)[:160])
+        return None
 
 
 def warm_up() -> bool:

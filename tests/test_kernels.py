@@ -209,3 +209,15 @@ def test_stable_order_twins_give_numpys_stable_argsort():
         assert np.array_equal(kernels.stable_order(values), ref)
     wide = np.array([5, -3, 2**40, 5])  # negative and huge ids: the numpy sort
     assert np.array_equal(kernels.stable_order(wide), np.argsort(wide, kind="stable"))
+
+
+def test_a_numba_that_refuses_its_environment_falls_back_to_the_twins() -> None:
+    """NUMBA_NUM_THREADS=0 makes `import numba` raise ValueError: one warning, the numpy twins, no internal error."""
+    import os
+
+    code = ("import logging, sys; logging.basicConfig(stream=sys.stderr, format='%(message)s')\n"
+            "from depthkit import kernels; print(kernels._compiled() is None)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "NUMBA_NUM_THREADS": "0"})
+    assert done.returncode == 0 and done.stdout.strip() == "True", done.stderr
+    assert "numba cannot be loaded (ValueError: Number of threads specified must be > 0." in done.stderr
