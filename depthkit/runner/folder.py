@@ -113,11 +113,31 @@ def unpack_frame(files: dict[str, bytes], root: Path, name: str) -> None:
 
 
 # -- the run's folder --------------------------------------------------------------
-def _owner_pid(folder: Path) -> int:
+def process_start(pid: int) -> str | None:
+    """When process `pid` started (clock ticks since boot, /proc/PID/stat field 22), or None where unknown."""
     try:
-        return int((folder / OWNER).read_text().split()[0])
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        return stat[stat.rindex(")") + 1:].split()[19]
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def owner_line() -> str:
+    """The text of this process's `.depthkit-owner`: its pid and start time (so a reused pid is not taken for it)."""
+    return f"{os.getpid()} {process_start(os.getpid()) or ''}".strip() + "\n"
+
+
+def _owner_pid(folder: Path) -> int:
+    """The pid in `folder/.depthkit-owner` while that process still runs, else -1 (none, unreadable, or the
+    pid now belongs to a process that started at another time: the writer was killed and its pid reused)."""
+    try:
+        fields = (folder / OWNER).read_text().split()
+        pid = int(fields[0])
     except (OSError, ValueError, IndexError):
         return -1
+    if len(fields) > 1 and process_start(pid) not in (None, fields[1]):
+        return -1
+    return pid
 
 
 class RunFolder:
@@ -178,7 +198,7 @@ class RunFolder:
                 out.mkdir(parents=True, exist_ok=True)
                 self.work = out
             (self.work / WORK_DIR).mkdir(exist_ok=True)
-            (self.work / WORK_DIR / OWNER).write_text(f"{os.getpid()}\n")
+            (self.work / WORK_DIR / OWNER).write_text(owner_line())
             write_manifest_data(self.work, make_manifest(self.kind, {}, inputs, config, complete=False))
         except (OSError, DataError) as err:  # atomic writes raise DataError (naming their file) from the OSError
             self.abort()

@@ -139,3 +139,18 @@ def test_a_ray_that_fails_to_import_is_one_line(monkeypatch) -> None:
     monkeypatch.setattr(sys, "meta_path", [Broken(), *sys.meta_path])
     with pytest.raises(UsageError, match=r"Ray is installed but fails to import \(RuntimeError: broken install\)"):
         import_ray()
+
+
+def test_a_dead_writers_pid_reused_by_another_process_does_not_lock_the_folder(frames, clean, tmp_path) -> None:
+    """`.depthkit-owner` holds the writer's pid and start time: pid 1 started at another time is not the writer."""
+    from depthkit.runner.folder import process_start
+
+    out = copy_of(clean["batch"], tmp_path)
+    (out / ".depthkit-work").mkdir()
+    owner = out / ".depthkit-work" / ".depthkit-owner"
+    owner.write_text(f"1 {process_start(1)}\n")  # pid 1 runs, and started then: a live writer
+    code, err = cli(*command("batch", frames, out, "--resume"))
+    assert code == 2 and "another depthkit process (pid 1) is writing this folder" in err
+    owner.write_text("1 1\n")  # pid 1 runs, but started at another time: the writer was killed, its pid reused
+    assert cli(*command("batch", frames, out, "--resume")) == (0, "")
+    assert digest(out) == digest(clean["batch"])
