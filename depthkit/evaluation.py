@@ -214,6 +214,11 @@ def pooled_cdf(errors: list[dict[str, Any]], points: int = 2000) -> tuple[np.nda
 
 def write_cdf_png(path: Path, errors: list[dict[str, Any]], summary: dict[str, Any]) -> Path:
     """PNG of the cumulative distribution of absolute errors (m) over all valid pixels."""
+    import os
+    import sys
+
+    if "matplotlib" not in sys.modules:  # a file is drawn: Agg, whatever MPLBACKEND says (an unknown one fails import)
+        os.environ["MPLBACKEND"] = "Agg"
     import matplotlib
 
     matplotlib.use("Agg")

@@ -154,3 +154,17 @@ def test_a_dead_writers_pid_reused_by_another_process_does_not_lock_the_folder(f
     owner.write_text("1 1\n")  # pid 1 runs, but started at another time: the writer was killed, its pid reused
     assert cli(*command("batch", frames, out, "--resume")) == (0, "")
     assert digest(out) == digest(clean["batch"])
+
+
+def test_evaluates_cdf_plot_ignores_an_unknown_mplbackend(tmp_path) -> None:
+    """MPLBACKEND=bogus made `import matplotlib` raise: evaluate was an internal error after every frame ran."""
+    import os
+    import subprocess
+
+    code = ("import sys; from pathlib import Path; from depthkit.evaluation import write_cdf_png\n"
+            "write_cdf_png(Path(sys.argv[1]), [{'count': 3, 'quantiles': [0.0, 0.1, 0.2]}],"
+            " {'frames': 1, 'samples': 20, 'mae': 0.1, 'rmse': 0.1})")
+    done = subprocess.run([sys.executable, "-c", code, str(tmp_path / "cdf.png")], capture_output=True, text=True,
+                          timeout=120, env={**os.environ, "MPLBACKEND": "bogus"})
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "cdf.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
