@@ -130,7 +130,7 @@ def _read_back(spec: RunSpec, folder: Path, index: int, name: str) -> FrameOutco
         return None
     if spec.task == "batch":  # a file that is not what a finished frame writes: run the frame again
         metrics = read_json(path / "metrics.json")
-        record = batch_row(metrics) if _batch_metrics_ok(metrics) else None
+        record = batch_row(metrics) if isinstance(metrics, dict) and _batch_metrics_ok(metrics) else None
     else:
         record = read_json(path / "record.json")
         record = record if _record_ok(record, name) else None
