@@ -47,8 +47,9 @@ def run_options(fn: Callable) -> Callable:
         click.option("--backend", type=click.Choice(["local", "ray"]), default="local", show_default=True,
                      help="local processes, or Ray tasks (pip install 'depthkit[ray]')."),
         click.option("--ray-address", default=None, metavar="HOST:PORT",
-                     help="A running Ray cluster (HOST:PORT, ray://HOST:PORT or auto); default: start a local Ray. "
-                          "Multi-node batch runs need --out on a filesystem every node sees."),
+                     help="A running Ray cluster (HOST:PORT, ray://HOST:PORT or auto); default: RAY_ADDRESS when "
+                          "set, else start a local Ray. Multi-node batch runs need --out on a filesystem every node "
+                          "sees."),
         click.option("--on-error", type=click.Choice(["skip", "stop"]), default="skip", show_default=True,
                      help="A frame that fails: record it in failures.csv and go on (exit 1 at the end), or stop."),
         click.option("--resume", is_flag=True, help="Continue in --out: skip frames already complete with the same "
