@@ -152,17 +152,32 @@ def points_file(model: Path) -> Path:
 
 
 # -- reading ---------------------------------------------------------------------------------------
+def model_format(folder: Path) -> str:
+    """"bin" or "txt": the files pycolmap reads (COLMAP: all three .bin, else all three .txt); a DataError for a mix."""
+    for suffix in ("bin", "txt"):
+        if all((folder / f"{stem}.{suffix}").is_file() for stem in MODEL_FILES):
+            return suffix
+    present = [p.name for stem in MODEL_FILES for p in (folder / f"{stem}.bin", folder / f"{stem}.txt") if p.is_file()]
+    raise DataError(f"{folder}: the COLMAP model mixes binary and text files ({', '.join(present)}); COLMAP reads "
+                    f"cameras, images and points3D all as .bin or all as .txt (convert with colmap model_converter)")
+
+
 def read_model(folder: str | Path) -> ColmapModel:
     """Read a COLMAP model folder (binary or text) into a `ColmapModel`; one-line errors for bad input."""
+    from depthkit.colmap_binary import check_binary_model
+
     folder = Path(folder)
     points_file(folder)
+    fmt = model_format(folder)
+    if fmt == "bin":
+        check_binary_model(folder)
     pycolmap = require_pycolmap()
     try:
         rec = pycolmap.Reconstruction()
         rec.read(str(folder))
     except Exception as err:  # noqa: BLE001 - pycolmap raises RuntimeError/ValueError with a C++ message
         text = str(err).strip().splitlines()[-1] if str(err).strip() else type(err).__name__
-        files = ", ".join(f.name for f in (_has(folder, stem) for stem in ("cameras", "images", "points3D")) if f)
+        files = ", ".join(f"{stem}.{fmt}" for stem in MODEL_FILES)
         raise DataError(f"{folder}: cannot read the COLMAP model ({files}: {text[:160]}); expected the files as COLMAP "
                         f"writes them (one cut short or edited by hand?)") from None
     cameras = {int(cid): CameraInfo(int(cid), str(c.model_name), int(c.width), int(c.height),
@@ -181,13 +196,36 @@ def read_model(folder: str | Path) -> ColmapModel:
     for iid, im in sorted(rec.images.items()):
         pose = None
         if im.has_pose:
-            pose = np.eye(4)
-            pose[:3, :] = np.asarray(im.cam_from_world().matrix(), dtype=np.float64)
+            pose = _cam_from_world(im.cam_from_world(), f"{folder / f'images.{fmt}'}: image {iid} ({im.name})")
         obs = np.array([p.point3D_id for p in im.points2D if p.has_point3D()], dtype=np.int64)
         images.append(ImageInfo(int(iid), str(im.name), int(im.camera_id), pose, obs))
+    bad = np.flatnonzero(~np.all(np.isfinite(xyz), axis=1))
+    if bad.size:
+        raise DataError(f"{folder / f'points3D.{fmt}'}: 3-D point {int(ids[bad[0]])} has NaN or infinite coordinates "
+                        f"({bad.size} such point(s))")
     centres = {im.id: camera_centre(im.cam_from_world) for im in images if im.cam_from_world is not None}
     return ColmapModel(folder, cameras, images, ids, xyz, track, error, rgb,
                        triangulation_angles(xyz, viewers, centres))
+
+
+def _cam_from_world(rigid: Any, where: str) -> np.ndarray:
+    """COLMAP's world-to-camera 4×4 of a pycolmap Rigid3d, its quaternion normalised as COLMAP's text reader does;
+    a DataError naming `where` for a quaternion of zero norm or a non-finite or absurd translation."""
+    from depthkit.poses import check_translation, quaternion_to_matrix
+
+    q = np.asarray(rigid.rotation.quat, dtype=np.float64)  # x, y, z, w
+    t = np.asarray(rigid.translation, dtype=np.float64)
+    norm = float(np.linalg.norm(q))
+    if not np.isfinite(norm) or norm < 1e-9:
+        raise DataError(f"{where}: the rotation quaternion (QW QX QY QZ) {q[[3, 0, 1, 2]].tolist()} has norm "
+                        f"{norm:.3g}; expected a unit quaternion")
+    if not np.all(np.isfinite(t)):
+        raise DataError(f"{where}: the translation (TX TY TZ) {t.tolist()} holds NaN or infinite values")
+    check_translation(t, where)
+    pose = np.eye(4)
+    pose[:3, :3] = quaternion_to_matrix(q / norm, where)
+    pose[:3, 3] = t
+    return pose
 
 
 def camera_centre(cam_from_world: np.ndarray) -> np.ndarray:

@@ -44,6 +44,7 @@ from depthkit.colmap_model import (
     ColmapModel,
     image_folder,
     model_folder,
+    model_format,
     pinhole_intrinsics,
     points_file,
     read_model,
@@ -236,8 +237,29 @@ class ColmapLoader:
                       sparse_hints=hints, scale=dict(self.similarity.record))
 
 
+#: The largest image side a COLMAP camera may have (pixels); COLMAP stores sizes as uint64, so a negative or
+#: garbage size reads as up to 1.8e19.
+MAX_CAMERA_SIDE = 1 << 16
+
+
 def camera_setup(camera: CameraInfo, model: Path) -> CameraSetup:
-    """A PINHOLE / SIMPLE_PINHOLE camera as it is, any other perspective model undistorted (pycolmap)."""
+    """A PINHOLE / SIMPLE_PINHOLE camera as it is, any other perspective model undistorted (pycolmap); a one-line
+    DataError naming the model's cameras file and the camera for a size or parameters no camera has."""
+    cameras = model / f"cameras.{model_format(model)}"
+    where = f"{cameras}: camera {camera.id} ({camera.model} {camera.width}x{camera.height})"
+    if not (1 <= camera.width <= MAX_CAMERA_SIDE and 1 <= camera.height <= MAX_CAMERA_SIDE):
+        raise DataError(f"{where}: image size {camera.width}x{camera.height} pixels; expected 1 to {MAX_CAMERA_SIDE} "
+                        f"pixels per side")
+    if not all(np.isfinite(camera.params)):
+        raise DataError(f"{where}: parameters {list(camera.params)} hold NaN or infinite values")
+    try:
+        return _camera_setup(camera, model)
+    except DataError as err:
+        text = str(err)
+        raise DataError(text if text.startswith(str(model)) else f"{where}: {text}") from None
+
+
+def _camera_setup(camera: CameraInfo, model: Path) -> CameraSetup:
     if camera.is_pinhole:
         return CameraSetup(pinhole_intrinsics(camera))
     from depthkit.colmap_model import require_pycolmap
@@ -254,7 +276,9 @@ def camera_setup(camera: CameraInfo, model: Path) -> CameraSetup:
                         f"({text[:160]}); depthkit needs a perspective camera") from None
     params = tuple(float(p) for p in out.params)
     info = CameraInfo(camera.id, "PINHOLE", int(out.width), int(out.height), params)
-    return CameraSetup(pinhole_intrinsics(info), camera, params)
+    setup = CameraSetup(pinhole_intrinsics(info), camera, params)
+    check_distortion(setup)
+    return setup
 
 
 def _pycolmap_camera(pycolmap: Any, camera: CameraInfo) -> Any:
@@ -263,31 +287,86 @@ def _pycolmap_camera(pycolmap: Any, camera: CameraInfo) -> Any:
     return cam
 
 
-def undistortion_maps(setup: CameraSetup) -> tuple[np.ndarray, np.ndarray]:
-    """cv2.remap maps (x, y, float32 H'×W') from the undistorted pinhole camera's pixels into the distorted image."""
+def _distorted_pixels(setup: CameraSetup, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """N×2 float64 distorted-image pixels (depthkit's convention) of the undistorted camera's pixels (u, v) (N each,
+    depthkit's convention); -1e6 where the camera model has no image point."""
     from depthkit.colmap_model import require_pycolmap
 
     pycolmap = require_pycolmap("undistorting a COLMAP camera")
     assert setup.distorted is not None
     cam = _pycolmap_camera(pycolmap, setup.distorted)
-    k = setup.intrinsics
     fx, fy, cx, cy = setup.undistorted[:4]
-    u, v = np.meshgrid(np.arange(k.width, dtype=np.float64) + 0.5, np.arange(k.height, dtype=np.float64) + 0.5)
-    rays = np.stack([(u.ravel() - cx) / fx, (v.ravel() - cy) / fy, np.ones(u.size)], axis=1)
+    rays = np.stack([(u + 0.5 - cx) / fx, (v + 0.5 - cy) / fy, np.ones(u.size)], axis=1)
     xy = np.asarray(cam.img_from_cam(rays), dtype=np.float64) - 0.5  # COLMAP pixel centres at +0.5
-    xy = np.where(np.isfinite(xy), xy, -1e6)
+    return np.where(np.isfinite(xy), xy, -1e6)
+
+
+def undistortion_maps(setup: CameraSetup) -> tuple[np.ndarray, np.ndarray]:
+    """cv2.remap maps (x, y, float32 H'×W') from the undistorted pinhole camera's pixels into the distorted image."""
+    k = setup.intrinsics
+    u, v = np.meshgrid(np.arange(k.width, dtype=np.float64), np.arange(k.height, dtype=np.float64))
+    xy = _distorted_pixels(setup, u.ravel(), v.ravel())
     shape = (k.height, k.width)
     return xy[:, 0].reshape(shape).astype(np.float32), xy[:, 1].reshape(shape).astype(np.float32)
 
 
+#: A distortion is refused when less than this share of the undistorted camera's view lands inside the distorted
+#: image, or when the undistortion warp runs backwards (the distortion folds over: not invertible) on more than
+#: 1 − this share of it (checked on a grid of `DISTORTION_GRID`² pixels). Real lenses stay near 1 on both: the
+#: published TUM fr1 distortion 1.0 and 1.0, a SIMPLE_RADIAL k = −0.5 at f = 0.9 × width 1.0 and 0.70; parameters
+#: of 10^6 keep 0.5 % of the view, k = −2 folds 77 % of it.
+MIN_DISTORTION_SHARE = 0.5
+DISTORTION_GRID = 64
+
+
+def check_distortion(setup: CameraSetup) -> None:
+    """A one-line DataError for distortion parameters no lens has (see `MIN_DISTORTION_SHARE`)."""
+    assert setup.distorted is not None
+    k, d = setup.intrinsics, setup.distorted
+    u, v = np.meshgrid(np.linspace(0, k.width - 1, DISTORTION_GRID), np.linspace(0, k.height - 1, DISTORTION_GRID))
+    xy = _distorted_pixels(setup, u.ravel(), v.ravel())
+    x, y = xy[:, 0].reshape(u.shape), xy[:, 1].reshape(u.shape)
+    inside = float(np.mean((x >= -0.5) & (x <= d.width - 0.5) & (y >= -0.5) & (y <= d.height - 0.5)))
+    forward = min(float(np.mean(np.diff(x, axis=1) > 0)), float(np.mean(np.diff(y, axis=0) > 0)))
+    if inside < MIN_DISTORTION_SHARE or forward < MIN_DISTORTION_SHARE:
+        why = (f"only {inside:.1%} of the undistorted view lands inside the image" if inside < MIN_DISTORTION_SHARE
+               else f"the distortion folds over {1 - forward:.0%} of the view (not invertible)")
+        raise DataError(f"parameters {list(d.params)} cannot be undistorted: {why}; check the camera's calibration")
+
+
 # -- opening ------------------------------------------------------------------------------------------
 def _read_sfm_meta(root: Path) -> dict[str, Any]:
+    """`depthkit-sfm.json` beside images/ ({} without one), its `images` and `depth_scale` checked (DataError)."""
+    import math
+
     path = root / SFM_META
     if not path.is_file():
         return {}
     from depthkit.datasets.layout import read_json_object
 
-    return read_json_object(path, "depthkit sfm metadata", "images, depth_scale")
+    meta = read_json_object(path, "depthkit sfm metadata", "images, depth_scale")
+    images = meta.get("images", [])
+    if not isinstance(images, list) or not all(isinstance(e, dict) for e in images):
+        raise DataError(f"{path}: 'images' must be a list of {{\"name\": ..., \"timestamp\": ...}} objects, "
+                        f"got {type(images).__name__}")
+    for i, e in enumerate(images):
+        t = e.get("timestamp")
+        if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t)):
+            raise DataError(f"{path}: images[{i}].timestamp must be a finite number of seconds or null, got {t!r}")
+    scale = meta.get("depth_scale")
+    if scale is not None and (isinstance(scale, bool) or not isinstance(scale, (int, float)) or
+                              not (math.isfinite(scale) and scale > 0)):
+        raise DataError(f"{path}: depth_scale must be a positive number (stored value / scale = metres) or null, "
+                        f"got {scale!r}")
+    return meta
+
+
+def _inside_folder(name: str) -> bool:
+    """True for an image name that stays inside the image folder (relative, no '..' above it)."""
+    import posixpath
+
+    norm = posixpath.normpath(name.replace("\\", "/"))
+    return not (posixpath.isabs(norm) or norm == ".." or norm.startswith("../") or (len(norm) > 1 and norm[1] == ":"))
 
 
 def frame_name(image_name: str) -> str:
@@ -347,9 +426,14 @@ def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = No
                         f"the images)")
     depth_files = _gt_files(gt_dir)
     depth_scale = parse_scale(gt_scale) if gt_scale is not None else (
-        float(meta["depth_scale"]) if isinstance(meta.get("depth_scale"), (int, float)) else None)
+        float(meta["depth_scale"]) if meta.get("depth_scale") is not None else None)
     stamps = {e.get("name"): e.get("timestamp") for e in meta.get("images", []) if isinstance(e, dict)}
     kept = points.mask(model)
+    escaping = [im for im in model.images if im.registered and not _inside_folder(im.name)]
+    if escaping:
+        im = escaping[0]
+        raise DataError(f"{folder}: image {im.id} is named {im.name!r}, a path outside the image folder {images_dir} "
+                        f"(COLMAP image names are relative to it); fix the names or the images/ folder")
     records = []
     for im in sorted((im for im in model.images if im.registered), key=lambda im: im.name):
         w2c = im.cam_from_world
