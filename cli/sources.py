@@ -120,6 +120,12 @@ def open_source_dataset(dataset: str, protocol: str = "auto", limit: int | None 
         if "points" in colmap:
             flags.append("--min-track-length/--min-tri-angle/--max-reprojection-error")
         raise UsageError(f"{', '.join(flags)}: for a COLMAP model or a --sparse-map only; {path} is not a COLMAP model")
+    if not is_colmap and sparse_map is not None and colmap:
+        flags = [f"--{k.replace('_', '-')}" for k in colmap if k not in ("points", "splat_radius")]
+        if "points" in colmap:
+            flags.append("--min-track-length/--min-tri-angle/--max-reprojection-error")
+        raise UsageError(f"{', '.join(flags)}: for a COLMAP model only; with --sparse-map the samples are the map's "
+                         f"visible points and the ground truth is {path}'s own")
     ds = open_dataset(path, protocol=protocol, limit=limit, intrinsics=intrinsics, **(colmap if is_colmap else {}))
     if sparse_map is not None:
         from depthkit.datasets.pointmap import with_point_map

@@ -112,6 +112,19 @@ def rasterize_samples(u: np.ndarray, v: np.ndarray, z: np.ndarray, shape: tuple[
     return sparse.reshape(h, w), hints
 
 
+def _declared_vertices(path: Path) -> int | None:
+    """The vertex count a PLY header declares (its `element vertex N` line, not a comment), or None without one."""
+    with path.open("rb") as fh:
+        for _ in range(100_000):  # header lines; a header without end_header is Open3D's to refuse
+            line = fh.readline(4096)
+            if not line or line.strip() == b"end_header":
+                return None
+            m = re.fullmatch(rb"element\s+vertex\s+(\d+)\s*", line)
+            if m:
+                return int(m.group(1))
+    return None
+
+
 def read_point_map(path: str | Path) -> np.ndarray:
     """N×3 float64 world points of a point-cloud file (PLY, PCD, XYZ: what Open3D reads); one-line errors."""
     import open3d as o3d
@@ -127,8 +140,7 @@ def read_point_map(path: str | Path) -> np.ndarray:
     is_ply = p.suffix.lower() == ".ply"
     if is_ply and head[:3] != b"ply":
         raise DataError(f"{p}: not a PLY file (it does not start with 'ply')")
-    m = re.search(rb"element\s+vertex\s+(\d+)", head) if is_ply else None
-    declared = None if m is None else int(m.group(1))
+    declared = _declared_vertices(p) if is_ply else None
     if declared == 0:
         raise DataError(f"{p}: the point map holds no points (its PLY header declares 0 vertices)")
     with native_stderr() as chatter, o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):

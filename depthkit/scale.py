@@ -126,6 +126,10 @@ def fit_trajectory(centres: np.ndarray, metric: np.ndarray, scene_depth: float, 
     moved = s * centres @ r.T + t
     residual = float(np.sqrt(np.mean(np.sum((moved - metric) ** 2, axis=1))))
     spread_metric = float(np.sqrt(np.mean(np.sum((metric - metric.mean(axis=0)) ** 2, axis=1))))
+    if not (math.isfinite(s) and s > 0) or spread_metric <= 1e-9:
+        raise DataError(f"--scale-from poses: {source}: its positions at the {len(centres)} matched cameras all "
+                        f"coincide (spread {spread_metric:.3g} m), so a Sim(3) fit gives no scale; use a trajectory "
+                        f"that moves, or --scale S")
     spread_model = float(np.sqrt(np.mean(np.sum((centres - centres.mean(axis=0)) ** 2, axis=1))))
     baseline = spread_model / scene_depth if scene_depth > 0 else 0.0
     why = []
@@ -142,6 +146,29 @@ def fit_trajectory(centres: np.ndarray, metric: np.ndarray, scene_depth: float, 
               "residual_m": residual, "metric_spread_m": spread_metric, "baseline_ratio": baseline,
               "conditioning": conditioning}
     return Similarity(s, r, t, record)
+
+
+#: The median sample depth (metres) a scale may give: a scene nearer than a millimetre or farther than
+#: `depthkit.io.images.DEFAULT_MAX_DEPTH` is a wrong unit or scale, not a scene.
+MIN_SCENE_DEPTH = 1e-3
+
+
+def check_scene_depth(median_model_depth: float, sim: Similarity, source: str) -> None:
+    """A one-line error when the samples' median depth `median_model_depth` (model units) times the scale is not a
+    scene: a UsageError for a given `--scale`, else a DataError (the scale came from the data)."""
+    from depthkit.io.images import DEFAULT_MAX_DEPTH
+
+    depth = float(median_model_depth) * sim.s
+    if not (math.isfinite(median_model_depth) and median_model_depth > 0) or (
+            MIN_SCENE_DEPTH <= depth <= DEFAULT_MAX_DEPTH):
+        return
+    mode = sim.record.get("mode")
+    how = {"model": "in model units (no --scale)", "given": f"at --scale {sim.s:g}",
+           "gt": f"at the scale {sim.s:.4g} of --scale-from gt",
+           "poses": f"at the scale {sim.s:.4g} fitted to {sim.record.get('trajectory')}"}.get(mode, "")
+    text = (f"{source}: the samples' median depth is {depth:.3g} m {how} ({median_model_depth:.4g} model units); "
+            f"expected a scene between {MIN_SCENE_DEPTH * 1000:g} mm and {DEFAULT_MAX_DEPTH:g} m: check the scale")
+    raise (UsageError if mode == "given" else DataError)(f"--scale: {text}" if mode == "given" else text)
 
 
 def match_poses(names: Sequence[str], stamps: Sequence[float | None], trajectory_path: str | Path) -> np.ndarray:

@@ -330,7 +330,14 @@ def check_out(out: Path, source: SfmSource, config: dict[str, Any], resume: bool
     if not out.exists() or not any(out.iterdir()):
         return "prepare"
     state = read_state(out)
-    if state is None or not set(p.name for p in out.iterdir()) <= set(OWN_ENTRIES):
+    own = set(p.name for p in out.iterdir()) <= set(OWN_ENTRIES)
+    if state is None and own and (out / STATE_FILE).is_file():  # the state file itself was damaged
+        if overwrite:
+            _clear(out)
+            return "prepare"
+        raise UsageError(f"--out: {out / STATE_FILE} is not a readable sfm state (damaged or edited?); pass "
+                         f"--overwrite to start again, or choose another --out")
+    if state is None or not own:
         raise UsageError(f"--out: {out} is not empty and holds files depthkit sfm did not write; choose an empty or "
                          f"new folder")
     phase = state.get("phase")
@@ -344,9 +351,11 @@ def check_out(out: Path, source: SfmSource, config: dict[str, Any], resume: bool
     if phase == "done" and resume and state.get("config") == config:
         return "done"
     if phase == "done":
-        done = state.get("report", {}).get("registered")
-        raise UsageError(f"--out: {out} already holds a finished SfM model ({done} images registered); pass "
-                         f"--overwrite to make it again, or another --out")
+        report = state.get("report")
+        done = report.get("registered") if isinstance(report, dict) else None
+        count = f" ({done} images registered)" if isinstance(done, int) else ""
+        raise UsageError(f"--out: {out} already holds a finished SfM model{count}; pass --overwrite to make it "
+                         f"again, or another --out")
     if not resume:
         last = "none" if phase in (None, "started") else phase
         raise UsageError(f"--out: {out} holds a half-written sfm run (last finished phase: {last}); "
@@ -388,6 +397,13 @@ def check_images(source: SfmSource, camera: CameraSpec | None) -> int:
         more = f"; and {len(bad) - 1} more" if len(bad) > 1 else ""
         raise DataError(f"sfm: {len(bad)} of {len(source.images)} images cannot be used ({bad[0]}{more}); "
                         f"remove or replace them, or leave them out with --limit/--every")
+    if len(sizes) > 1 and (camera is not None or source.sequence):
+        shown = ", ".join(f"{w}x{h}" for w, h in sorted(sizes)[:4]) + (", ..." if len(sizes) > 4 else "")
+        if source.sequence:
+            raise DataError(f"{source.root}: the sequence's images come in {len(sizes)} sizes ({shown}); its frames "
+                            f"share one camera, so they must have one size")
+        raise UsageError(f"--camera: the images come in {len(sizes)} sizes ({shown}); one camera describes images "
+                         f"of one size: resize them, or leave --camera out (a camera per size is then estimated)")
     pp = camera.principal_point() if camera is not None else None
     if pp is not None:
         for w, h in sorted(sizes):
@@ -487,10 +503,9 @@ def run_sfm(source: SfmSource, out: str | Path, matcher: str | None = None, came
               "matcher": how, "camera": cam_text}
     start = check_out(out, source, config, resume, overwrite)
     if start == "done":
-        stored = dict(read_state(out)["report"])  # type: ignore[index]
-        stored["out"] = out
-        _say(progress, f"{out} already holds this model ({stored['registered']}/{stored['images']} images registered)")
-        return SfmReport(**stored)
+        report = _stored_report(out)
+        _say(progress, f"{out} already holds this model ({report.registered}/{report.images} images registered)")
+        return report
     fresh = start == "prepare" and not out.exists()
     threads = threads or len(os.sched_getaffinity(0))
     pycolmap.logging.minloglevel = 0 if colmap_log else 3
@@ -551,6 +566,21 @@ def run_sfm(source: SfmSource, out: str | Path, matcher: str | None = None, came
                        "images": config["images"], "report": report.to_dict()})
     _say(progress, f"registered {report.registered}/{report.images} images, {report.points} points, "
                    f"{report.observations_per_image:.0f} observations per image -> {out / 'sparse' / '0'}")
+    return report
+
+
+def _stored_report(out: Path) -> SfmReport:
+    """The report of a finished run's state file; a one-line UsageError when it was damaged or edited."""
+    stored = (read_state(out) or {}).get("report")
+    try:
+        if not isinstance(stored, dict):
+            raise TypeError("no report")
+        report = SfmReport(**{**stored, "out": out})
+        if not all(isinstance(getattr(report, k), int) for k in ("images", "registered", "points")):
+            raise TypeError("counts are not integers")
+    except TypeError:
+        raise UsageError(f"--resume: {out / STATE_FILE} marks the model finished but holds no readable report "
+                         f"(edited or damaged?); pass --overwrite to make the model again") from None
     return report
 
 

@@ -53,7 +53,15 @@ from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol
 from depthkit.datasets.layout import IMAGE_SUFFIXES, list_files
 from depthkit.errors import DataError, UsageError
 from depthkit.pointmap import SPLAT_RADIUS, TOLERANCE, project_world, rasterize_samples, visible
-from depthkit.scale import ScaleSpec, Similarity, fit_trajectory, match_poses, read_poses, scale_from_gt
+from depthkit.scale import (
+    ScaleSpec,
+    Similarity,
+    check_scene_depth,
+    fit_trajectory,
+    match_poses,
+    read_poses,
+    scale_from_gt,
+)
 
 log = logging.getLogger("depthkit")
 
@@ -461,6 +469,9 @@ def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = No
              "triangulation_angle": model.tri_angle.astype(np.float32)}
     loader = ColmapLoader(cameras, hints, depth_scale, Similarity())
     sim = resolve_scale(scale or ScaleSpec(), records, loader, str(root))
+    depths = np.concatenate([r.observed[:, 2] for r in records])
+    depths = depths[depths > 0]
+    check_scene_depth(float(np.median(depths)) if depths.size else 0.0, sim, str(folder))
     records = [_scaled(r, sim) for r in records]
     loader.similarity = sim
     if all_points:

@@ -25,7 +25,15 @@ from depthkit.datasets.base import Dataset, Sample
 from depthkit.errors import DataError, UsageError
 from depthkit.io.images import DEFAULT_MAX_DEPTH
 from depthkit.pointmap import SPLAT_RADIUS, TOLERANCE, project_world, rasterize_samples, read_point_map, visible
-from depthkit.scale import ScaleSpec, Similarity, fit_trajectory, match_poses, read_poses, scale_from_gt
+from depthkit.scale import (
+    ScaleSpec,
+    Similarity,
+    check_scene_depth,
+    fit_trajectory,
+    match_poses,
+    read_poses,
+    scale_from_gt,
+)
 
 
 @dataclass(frozen=True)
@@ -103,6 +111,7 @@ def with_point_map(dataset: Dataset, map_path: str | Path, poses: str | Path = "
     records = [MapRecord(n, r.scene, getattr(r, "timestamp", None), p, map_path, r)
                for n, r, p in zip(names, dataset._records, given, strict=True)]
     sim = _resolve(scale or ScaleSpec(), records, loader, dataset, source)
+    check_scene_depth(_median_depth(xyz, [r.pose for r in records if r.pose is not None]), sim, str(map_path))
     loader.xyz = sim.points(xyz)
     loader.similarity = sim
     records = [dataclasses.replace(r, pose=None if r.pose is None else sim.pose(r.pose)) for r in records]
@@ -112,6 +121,14 @@ def with_point_map(dataset: Dataset, map_path: str | Path, poses: str | Path = "
     meta = {**dataset.meta, "sparse_source": f"point map {map_path} ({len(xyz)} points), z-buffer splat "
             f"{int(splat_radius)} px", "trajectory": source, "scale": sim.record, "inputs": inputs}
     return Dataset(dataset.root, dataset.kind, records, loader, dataset.protocol, meta)
+
+
+def _median_depth(xyz: np.ndarray, poses: list[np.ndarray], frames: int = 5) -> float:
+    """Median z-depth (map units) of the map points in front of the first `frames` posed cameras (0: none)."""
+    z = [((xyz - p[:3, 3]) @ p[:3, :3])[:, 2] for p in poses[:frames]]
+    z = [d[d > 0] for d in z]
+    alld = np.concatenate(z) if z else np.zeros(0)
+    return float(np.median(alld)) if alld.size else 0.0
 
 
 def _resolve(spec: ScaleSpec, records: list[MapRecord], loader: MapLoader, dataset: Dataset, source: str) -> Similarity:
