@@ -104,7 +104,9 @@ def check_rigid(matrix: Any, where: str = "pose", tolerance: float = RIGID_TOLER
 
 def check_translation(t: Sequence[float] | np.ndarray, where: str = "pose") -> None:
     """DataError naming `where` when a translation (metres) lies farther than `MAX_TRANSLATION` from the origin."""
-    dist = float(np.linalg.norm(np.asarray(t, dtype=np.float64)))
+    t = np.asarray(t, dtype=np.float64)
+    big = float(np.max(np.abs(t))) if t.size else 0.0
+    dist = float(np.linalg.norm(t)) if big < 1e150 else big  # no overflow warning for 1e300
     if not dist <= MAX_TRANSLATION:
         raise DataError(f"{where}: translation {dist:.3g} m from the origin is beyond {MAX_TRANSLATION:.0e} m "
                         "(10,000 km, more than any Earth-fixed frame): a wrong unit or a corrupt pose")

@@ -62,3 +62,11 @@ def test_read_point_map(tmp_path):
     (tmp_path / "x.ply").write_text("hello")
     with pytest.raises(DataError, match="not a PLY"):
         read_point_map(tmp_path / "x.ply")
+
+
+def test_the_vertex_count_is_read_from_the_element_line_not_a_comment(tmp_path):
+    """A header comment 'element vertex 0' made the map 'hold no points'."""
+    p = tmp_path / "c.ply"
+    p.write_text("ply\nformat ascii 1.0\ncomment element vertex 0\nelement vertex 2\nproperty float x\n"
+                 "property float y\nproperty float z\nend_header\n0 0 1\n1 2 3\n")
+    assert read_point_map(p).tolist() == [[0, 0, 1], [1, 2, 3]]

@@ -256,3 +256,43 @@ def test_tum_source_from_an_associations_list(tmp_path):
     assert source.kind == "tum" and [im.name for im in source.images] == ["1.0.png", "3.0.png"]
     assert [Path(im.depth).name for im in source.images] == ["1.01.png", "3.01.png"]
     assert source.camera.startswith("FULL_OPENCV:517.3")
+
+
+def _photos(root, sizes):
+    from depthkit.io.images import write_png
+
+    root.mkdir()
+    rng = np.random.default_rng(0)
+    for i, (w, h) in enumerate(sizes):
+        write_png(root / f"{i}.png", rng.integers(0, 255, (h, w, 3), dtype=np.uint8))
+    return root
+
+
+def test_a_damaged_state_file_is_one_line_and_overwrite_replaces_it(tmp_path):
+    from depthkit.errors import UsageError
+    from depthkit.sfm import STATE_FILE, _stored_report, check_out, list_source
+
+    source = list_source(_photos(tmp_path / "p", [(64, 48)] * 3))
+    out = tmp_path / "model"
+    (out / "images").mkdir(parents=True)
+    (out / STATE_FILE).write_text("{cut sho")
+    with pytest.raises(UsageError, match=r"depthkit-sfm.json is not a readable sfm state \(damaged or edited\?\); "
+                                         r"pass --overwrite"):
+        check_out(out, source, {}, resume=True, overwrite=False)
+    assert check_out(out, source, {}, resume=False, overwrite=True) == "prepare" and not any(out.iterdir())
+    (out / STATE_FILE).write_text(json.dumps({"phase": "done", "config": {"a": 1}, "report": {"registered": 3}}))
+    assert check_out(out, source, {"a": 1}, resume=True, overwrite=False) == "done"
+    with pytest.raises(UsageError, match=r"--resume: .*depthkit-sfm.json marks the model finished but holds no "
+                                         r"readable report"):
+        _stored_report(out)  # was an internal KeyError
+
+
+def test_one_camera_for_images_of_several_sizes_is_refused(tmp_path):
+    """Mapping registered nothing: COLMAP's shared camera fits one image size."""
+    from depthkit.errors import UsageError
+    from depthkit.sfm import CameraSpec, check_images, list_source
+
+    source = list_source(_photos(tmp_path / "p", [(64, 48), (64, 48), (80, 60)]))
+    with pytest.raises(UsageError, match=r"--camera: the images come in 2 sizes \(64x48, 80x60\); one camera"):
+        check_images(source, CameraSpec.parse("PINHOLE:50,50,31.5,23.5"))
+    assert check_images(source, None) == 80 * 60  # estimated: a camera per size

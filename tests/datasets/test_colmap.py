@@ -1,6 +1,8 @@
 """A COLMAP text model written from the synthetic room (known cameras and points) read back as a dataset."""
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -236,3 +238,84 @@ def test_unregistered_images_are_listed_and_missing_images_fail_to_load(tmp_path
     from depthkit.datasets.base import first_sample
 
     assert first_sample(ds).name == "f0"
+
+
+# -- hostile models (each was accepted with garbage output, hung, or said too little before) -----------------------
+def _edit(path, old, new):
+    text = path.read_text()
+    assert old in text
+    path.write_text(text.replace(old, new, 1))
+
+
+def _pose_line(root, image=0):
+    lines = (root / "sparse" / "0" / "images.txt").read_text().splitlines()
+    return [ln for ln in lines if ln and not ln.startswith("#")][2 * image]
+
+
+PINHOLE = "PINHOLE 160 120 140.0 140.0 80.0 60.0"
+
+
+@pytest.mark.parametrize("what, edit, message", [
+    ("zero quaternion", lambda r: _edit(r / "sparse/0/images.txt", " ".join(_pose_line(r).split()[:5]),
+                                        "1 0 0 0 0"),
+     r"sparse/0/images.txt: image 1 \(f0.png\): the rotation quaternion \(QW QX QY QZ\) \[0.0, 0.0, 0.0, 0.0\] has "
+     r"norm 0"),
+    ("translation 1e300", lambda r: _edit(r / "sparse/0/images.txt", _pose_line(r).split()[5], "1e300"),
+     r"images.txt: image 1 \(f0.png\): translation .* beyond 1e\+07"),
+    ("name above images/", lambda r: _edit(r / "sparse/0/images.txt", " f1.png", " ../../f1.png"),
+     r"image 2 is named '../../f1.png', a path outside the image folder"),
+    ("absolute name", lambda r: _edit(r / "sparse/0/images.txt", " f1.png", " /etc/f1.png"),
+     r"image 2 is named '/etc/f1.png', a path outside the image folder"),
+    ("width 0", lambda r: _edit(r / "sparse/0/cameras.txt", "160 120", "0 120"),
+     r"cameras.txt: camera 1 \(PINHOLE 0x120\): image size 0x120 pixels; expected 1 to 65536"),
+    ("negative focal", lambda r: _edit(r / "sparse/0/cameras.txt", "140.0 140.0", "-140.0 140.0"),
+     r"cameras.txt: camera 1 \(PINHOLE 160x120\): intrinsics: focal lengths must be positive"),
+    ("absurd distortion", lambda r: _edit(r / "sparse/0/cameras.txt", PINHOLE,
+                                          "OPENCV 160 120 140 140 80 60 1e6 -1e6 5 5"),
+     r"camera 1 \(OPENCV 160x120\): parameters .* cannot be undistorted: only 0.\d% of the undistorted view"),
+    ("folding distortion", lambda r: _edit(r / "sparse/0/cameras.txt", PINHOLE, "SIMPLE_RADIAL 160 120 140 80 60 -2"),
+     r"camera 1 \(SIMPLE_RADIAL 160x120\): parameters .* cannot be undistorted: the distortion folds over"),
+    ("mixed formats", lambda r: (r / "sparse/0/points3D.txt").rename(r / "sparse/0/points3D.bin"),
+     r"sparse/0: the COLMAP model mixes binary and text files \(cameras.txt, images.txt, points3D.bin\)"),
+    ("sfm meta images", lambda r: (r / "depthkit-sfm.json").write_text('{"images": 5}'),
+     r"depthkit-sfm.json: 'images' must be a list"),
+    ("sfm meta timestamp", lambda r: (r / "depthkit-sfm.json").write_text('{"images": [{"name": "f0.png", '
+                                                                            '"timestamp": "noon"}]}'),
+     r"depthkit-sfm.json: images\[0\].timestamp must be a finite number"),
+    ("sfm meta depth scale", lambda r: (r / "depthkit-sfm.json").write_text('{"depth_scale": -5}'),
+     r"depthkit-sfm.json: depth_scale must be a positive number"),
+])
+def test_a_hostile_model_is_one_line_naming_the_file(tmp_path, what, edit, message):
+    room_model(tmp_path)
+    edit(tmp_path)
+    with pytest.raises(DataError, match=message):
+        open_dataset(tmp_path)
+
+
+def test_a_mild_distortion_and_an_unnormalised_quaternion_are_fine(tmp_path):
+    room_model(tmp_path)
+    _edit(tmp_path / "sparse/0/cameras.txt", PINHOLE, "SIMPLE_RADIAL 160 120 140 80 60 0.01")
+    q = _pose_line(tmp_path).split()[1:5]
+    _edit(tmp_path / "sparse/0/images.txt", " ".join(q), " ".join(repr(2 * float(v)) for v in q))  # COLMAP normalises
+    ds = open_dataset(tmp_path, points=PointFilter.none())
+    assert np.count_nonzero(ds[0].sparse) > 20
+    assert np.allclose(ds[0].pose[:3, :3].T @ ds[0].pose[:3, :3], np.eye(3), atol=1e-9)
+
+
+@pytest.mark.parametrize("factor", [1e-300, 1e-6, 1e6])
+def test_a_scale_that_is_no_scene_is_refused_before_any_frame(tmp_path, factor):
+    """--scale 1e-300 said 'holds no samples' for every frame; 1e-6 fused a micrometre scene with exit 0."""
+    room_model(tmp_path)
+    with pytest.raises(UsageError, match=r"--scale: .*sparse/0: the samples' median depth is .* m at --scale "
+                                         + re.escape(f"{factor:g}") + r" \(.* model units\); expected a scene"):
+        open_dataset(tmp_path, scale=ScaleSpec.parse(factor))
+
+
+def test_a_trajectory_that_does_not_move_gives_no_scale(tmp_path):
+    frames, *_ = room_model(tmp_path)
+    traj = tmp_path / "still.txt"
+    still = np.array([np.eye(4) for _ in frames])
+    write_tum(traj, Trajectory(still))
+    with pytest.raises(DataError, match=r"--scale-from poses: .*still.txt: its positions at the 4 matched cameras "
+                                        r"all coincide \(spread 0 m\)"):
+        open_dataset(tmp_path, scale=ScaleSpec.parse(None, ["poses", str(traj)]))

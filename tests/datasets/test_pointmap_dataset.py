@@ -12,7 +12,7 @@ from depthkit.camera import backproject_pixels
 from depthkit.cli.main import main
 from depthkit.datasets import open_dataset
 from depthkit.datasets.pointmap import with_point_map
-from depthkit.errors import DataError
+from depthkit.errors import DataError, UsageError
 from depthkit.poses import Trajectory, write_log
 from depthkit.scale import ScaleSpec
 
@@ -82,12 +82,33 @@ def test_batch_with_a_sparse_map(orbit, tmp_path):
     assert metrics["scale"]["mode"] == "given" and metrics["samples"] > 100
 
 
-def test_map_points_beyond_the_depth_range_are_refused_naming_the_map(orbit):
+def test_map_points_beyond_the_depth_range_are_refused_naming_the_map(orbit, tmp_path):
     """A map in the wrong unit (or --scale 1e12) gave samples of 2e12 m that ran the whole pipeline into 'pass
-    --depth-png-scale 0 or less'; a double 1e300 point became an infinite sample."""
-    root, _ = orbit
-    ds = with_point_map(open_dataset(root / "seq"), root / "map.ply", root / "traj.log", scale=ScaleSpec.parse(1e12))
-    with pytest.raises(DataError, match=r"map.ply: a map point seen by frame 000 lies at depth [\d.e+]+ m \(pixel "
-                                        r"u=\d+, v=\d+\), above 1000 m \(map units x scale 1e\+12\)"):
+    --depth-png-scale 0 or less'; a double 1e300 point became an infinite sample. A scale that puts the whole scene
+    out of range is refused when the dataset opens; one far point when its frame loads."""
+    root, frames = orbit
+    with pytest.raises(UsageError, match=r"--scale: .*map.ply: the samples' median depth is 2.\d+e\+12 m at --scale "
+                                         r"1e\+12 \(2.\d+ model units\); expected a scene between 1 mm and 1000 m"):
+        with_point_map(open_dataset(root / "seq"), root / "map.ply", root / "traj.log", scale=ScaleSpec.parse(1e12))
+    far = frames[0]["pose"] @ np.array([0.0, 0.0, 5000.0, 1.0])
+    xyz = np.vstack([np.asarray(o3d.io.read_point_cloud(str(root / "map.ply")).points), far[:3]])
+    assert o3d.io.write_point_cloud(str(tmp_path / "far.ply"), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz)))
+    ds = with_point_map(open_dataset(root / "seq"), tmp_path / "far.ply", root / "traj.log", splat_radius=0)
+    with pytest.raises(DataError, match=r"far.ply: a map point seen by frame 000 lies at depth 5000 m \(pixel "
+                                        r"u=\d+, v=\d+\), above 1000 m \(map units x scale 1\)"):
         ds[0]
-    assert ds.input_paths == ([str(root / "map.ply"), str(root / "traj.log")], [])
+    assert ds.input_paths == ([str(tmp_path / "far.ply"), str(root / "traj.log")], [])
+
+
+@pytest.mark.parametrize("flag", [["--all-points"], ["--min-track-length", "3"], ["--gt", "depth"],
+                                  ["--gt-scale", "1000"], ["--max-reprojection-error", "2"]])
+def test_colmap_only_options_with_a_map_are_refused(orbit, tmp_path, flag):
+    """They were silently ignored on a frame folder with --sparse-map."""
+    root, _ = orbit
+    (tmp_path / "linear.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    r = CliRunner().invoke(main, ["-q", "evaluate", str(tmp_path / "linear.yaml"), "--dataset", str(root / "seq"),
+                                  "--sparse-map", str(root / "map.ply"), "--poses", str(root / "traj.log"),
+                                  "--sampler", "dataset", *flag, "--out", str(tmp_path / "e")])
+    lines = r.stderr.strip().splitlines()
+    assert r.exit_code == 2 and len(lines) == 1 and not (tmp_path / "e").exists(), r.output
+    assert lines[0].startswith("depthkit: error: --") and flag[0] in lines[0] and "for a COLMAP model only" in lines[0]
