@@ -162,7 +162,7 @@ def check_scene_depth(median_model_depth: float, sim: Similarity, source: str) -
     if not (math.isfinite(median_model_depth) and median_model_depth > 0) or (
             MIN_SCENE_DEPTH <= depth <= DEFAULT_MAX_DEPTH):
         return
-    mode = sim.record.get("mode")
+    mode = str(sim.record.get("mode"))
     how = {"model": "in model units (no --scale)", "given": f"at --scale {sim.s:g}",
            "gt": f"at the scale {sim.s:.4g} of --scale-from gt",
            "poses": f"at the scale {sim.s:.4g} fitted to {sim.record.get('trajectory')}"}.get(mode, "")
