@@ -70,8 +70,9 @@ def sparse_source_options(poses: bool = True) -> Callable[[Callable], Callable]:
                               "(default: any)."),
             click.option("--sparse-map", type=click.Path(dir_okay=False, path_type=str), default=None,
                          help="A SLAM map: world point cloud (PLY) projected into every frame (with its trajectory)."),
-            click.option("--splat-radius", type=int, default=SPLAT_RADIUS, show_default=True,
-                         help="Point map / --all-points: z-buffer splat radius in pixels of the visibility test."),
+            click.option("--splat-radius", type=int, default=None,
+                         help=f"Point map / --all-points: z-buffer splat radius in pixels of the visibility test "
+                              f"(default {SPLAT_RADIUS})."),
         ]
         if poses:
             opts.append(click.option("--poses", "map_poses", default=None, metavar="FILE|dataset",
@@ -87,7 +88,7 @@ def sparse_source_options(poses: bool = True) -> Callable[[Callable], Callable]:
 def open_source_dataset(dataset: str, protocol: str = "auto", limit: int | None = None, intrinsics: str | None = None,
                         gt: str | None = None, gt_scale: str | None = None, scale: float | None = None,
                         scale_from: Any = None, all_points: bool = False, sparse_map: str | None = None,
-                        splat_radius: int = SPLAT_RADIUS, map_poses: str | None = None,
+                        splat_radius: int | None = None, map_poses: str | None = None,
                         min_track_length: int | None = None, min_tri_angle: float = MIN_TRI_ANGLE,
                         max_reprojection_error: float | None = None) -> Any:
     """`depthkit.open_dataset` with the sparse-model options (one-line UsageErrors for misplaced ones)."""
@@ -98,6 +99,10 @@ def open_source_dataset(dataset: str, protocol: str = "auto", limit: int | None 
 
     path = Path(dataset).absolute()
     spec = ScaleSpec.parse(scale, scale_from)
+    if splat_radius is not None and not (all_points or sparse_map is not None):
+        raise UsageError("--splat-radius: sets the visibility test of --all-points (a COLMAP model) or --sparse-map; "
+                         "neither was given")
+    splat_radius = SPLAT_RADIUS if splat_radius is None else splat_radius
     if isinstance(splat_radius, bool) or not 0 <= splat_radius <= 64:
         raise UsageError(f"--splat-radius: expected an integer number of pixels in 0..64, got {splat_radius!r}")
     if map_poses is not None and sparse_map is None:

@@ -112,3 +112,14 @@ def test_colmap_only_options_with_a_map_are_refused(orbit, tmp_path, flag):
     lines = r.stderr.strip().splitlines()
     assert r.exit_code == 2 and len(lines) == 1 and not (tmp_path / "e").exists(), r.output
     assert lines[0].startswith("depthkit: error: --") and flag[0] in lines[0] and "for a COLMAP model only" in lines[0]
+
+
+def test_a_splat_radius_without_a_map_or_all_points_is_refused(orbit, tmp_path):
+    """It was silently ignored."""
+    root, _ = orbit
+    (tmp_path / "linear.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    r = CliRunner().invoke(main, ["-q", "evaluate", str(tmp_path / "linear.yaml"), "--dataset", str(root / "seq"),
+                                  "--splat-radius", "2", "--out", str(tmp_path / "e")])
+    assert r.exit_code == 2 and not (tmp_path / "e").exists(), r.output
+    assert r.stderr.strip() == ("depthkit: error: --splat-radius: sets the visibility test of --all-points (a COLMAP "
+                                "model) or --sparse-map; neither was given")
