@@ -17,7 +17,6 @@ Pixel convention: depthkit's (`depthkit.camera`): pixel (u, v) has its centre at
 """
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import numpy as np
@@ -112,17 +111,29 @@ def rasterize_samples(u: np.ndarray, v: np.ndarray, z: np.ndarray, shape: tuple[
     return sparse.reshape(h, w), hints
 
 
-def _declared_vertices(path: Path) -> int | None:
-    """The vertex count a PLY header declares (its `element vertex N` line, not a comment), or None without one."""
+def _vertex_header(path: Path) -> tuple[int | None, set[str]]:
+    """(the vertex count a PLY header declares, its vertex element's property names): read from its `element vertex N`
+    and `property TYPE NAME` lines, not from a comment; (None, set()) without a vertex element."""
+    count: int | None = None
+    props: set[str] = set()
+    current = None
     with path.open("rb") as fh:
         for _ in range(100_000):  # header lines; a header without end_header is Open3D's to refuse
             line = fh.readline(4096)
             if not line or line.strip() == b"end_header":
-                return None
-            m = re.fullmatch(rb"element\s+vertex\s+(\d+)\s*", line)
-            if m:
-                return int(m.group(1))
-    return None
+                break
+            words = line.split()
+            if len(words) == 3 and words[0] == b"element":
+                current = words[1]
+                if current == b"vertex" and words[2].isdigit():
+                    count = int(words[2])
+            elif len(words) >= 3 and words[0] == b"property" and current == b"vertex":
+                props.add(words[-1].decode("ascii", "replace"))
+    return count, props
+
+
+#: Point-cloud formats Open3D reads, by suffix.
+POINT_CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts")
 
 
 def read_point_map(path: str | Path) -> np.ndarray:
@@ -137,12 +148,18 @@ def read_point_map(path: str | Path) -> np.ndarray:
             head = fh.read(4096)
     except OSError as err:
         raise DataError(f"{p}: cannot read the point map ({err.__class__.__name__})") from None
+    if p.suffix.lower() not in POINT_CLOUD_SUFFIXES:
+        raise DataError(f"{p}: not a point-cloud file depthkit reads (expected {', '.join(POINT_CLOUD_SUFFIXES)})")
     is_ply = p.suffix.lower() == ".ply"
     if is_ply and head[:3] != b"ply":
         raise DataError(f"{p}: not a PLY file (it does not start with 'ply')")
-    declared = _declared_vertices(p) if is_ply else None
+    declared, props = _vertex_header(p) if is_ply else (None, set())
     if declared == 0:
         raise DataError(f"{p}: the point map holds no points (its PLY header declares 0 vertices)")
+    missing = [c for c in "xyz" if c not in props]
+    if declared is not None and missing:
+        raise DataError(f"{p}: its PLY vertices have no {', '.join(missing)} coordinate (properties: "
+                        f"{', '.join(sorted(props)) or 'none'}); expected world points with x, y, z")
     with native_stderr() as chatter, o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         cloud = o3d.io.read_point_cloud(str(p))
     xyz = np.asarray(cloud.points, dtype=np.float64)

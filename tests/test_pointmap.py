@@ -70,3 +70,22 @@ def test_the_vertex_count_is_read_from_the_element_line_not_a_comment(tmp_path):
     p.write_text("ply\nformat ascii 1.0\ncomment element vertex 0\nelement vertex 2\nproperty float x\n"
                  "property float y\nproperty float z\nend_header\n0 0 1\n1 2 3\n")
     assert read_point_map(p).tolist() == [[0, 0, 1], [1, 2, 3]]
+
+
+def test_a_ply_without_coordinates_or_an_unknown_format_is_named(tmp_path):
+    """x, y only read as points at z = 0 ('holds no samples' on every frame); a .bin map said 'holds no points'."""
+    import pytest
+
+    from depthkit.errors import DataError
+
+    p = tmp_path / "xy.ply"
+    p.write_text("ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nend_header\n1 2\n3 4\n")
+    with pytest.raises(DataError, match=r"xy.ply: its PLY vertices have no z coordinate \(properties: x, y\)"):
+        read_point_map(p)
+    p.write_text("ply\nformat ascii 1.0\nelement vertex 1\nproperty uchar red\nproperty uchar green\n"
+                 "property uchar blue\nend_header\n1 2 3\n")
+    with pytest.raises(DataError, match=r"have no x, y, z coordinate \(properties: blue, green, red\)"):
+        read_point_map(p)
+    (tmp_path / "map.bin").write_bytes(b"\0" * 24)
+    with pytest.raises(DataError, match=r"map.bin: not a point-cloud file depthkit reads \(expected .ply, .pcd"):
+        read_point_map(tmp_path / "map.bin")
