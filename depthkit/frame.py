@@ -203,3 +203,56 @@ class Frame:
         """Store a segmentation after checking it (H×W integers, 0 = no object)."""
         self.labels = check_labels(labels, "labels", self.shape)
         self.label_names = dict(names or {})
+
+
+#: Fields a stage that declares it provides them must leave holding a value.
+REQUIRED_OUTPUTS: frozenset[str] = frozenset({"labels", "edges", "depth_pred", "depth"})
+_DEPTH_OUTPUTS = ("depth_pred", "depth", "confidence")
+_MESH_OUTPUTS = ("clouds", "meshes", "meshes_deformed")
+
+
+def check_outputs(frame: Frame, fields: tuple[str, ...]) -> None:
+    """After a stage ran: each field it declares in `provides` holds a valid value, so a plugin's garbage (NaN or
+    negative depth, a map of the wrong size or dtype, an all-zero prediction, float labels) is one line naming the
+    field here, not a crash or a silent garbage map later. Lists become arrays and boolean masks int32 labels;
+    valid arrays are left as they are. Raises `DataError` naming the field.
+    """
+    shape = frame.shape
+    for name in fields:
+        value = getattr(frame, name, None)
+        if value is None:
+            if name in REQUIRED_OUTPUTS:
+                raise DataError(f"{name}: not written, though the stage declares that it provides it")
+            continue
+        if name in _DEPTH_OUTPUTS:
+            if not isinstance(value, np.ndarray):
+                value = np.asarray(value, dtype=np.float32) if isinstance(value, (list, tuple)) else value
+                setattr(frame, name, check_depth(value, name, shape))
+            else:
+                check_depth(value, name, shape)
+            if name != "confidence" and not np.any(np.asarray(value) > 0):
+                raise DataError(f"{name}: every pixel is 0 (no depth anywhere)")
+        elif name in ("labels", "object_ids", "gt_labels"):
+            a = np.asarray(value)
+            if a.dtype == np.bool_:
+                a = a.astype(np.int32)
+            setattr(frame, name, check_labels(a, name, shape))
+        elif name in ("edges", "sample_weight"):
+            a = np.asarray(value)
+            if a.ndim != 2 or a.shape != shape:
+                raise DataError(f"{name}: expected an H×W map of the image size {shape[1]}x{shape[0]}, got shape "
+                                f"{a.shape}")
+            if not (a.dtype == np.bool_ or np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
+                raise DataError(f"{name}: expected a boolean or numeric map, got dtype {a.dtype}")
+            if name == "sample_weight":
+                frame.set_sample_weight(a)
+        elif name == "label_names":
+            if not isinstance(value, dict) or not all(
+                    isinstance(k, (int, np.integer)) and not isinstance(k, bool) and isinstance(v, str)
+                    for k, v in value.items()):
+                raise DataError(f"label_names: expected a mapping of label id (int) to class name (text), got "
+                                f"{type(value).__name__}")
+        elif name in _MESH_OUTPUTS and (not isinstance(value, dict)
+                                        or not all(isinstance(k, (int, np.integer)) for k in value)):
+            raise DataError(f"{name}: expected a mapping of object id (int) to an Open3D geometry, got "
+                            f"{type(value).__name__}")

@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from depthkit.errors import UsageError
-from depthkit.frame import Frame
+from depthkit.errors import DataError, DepthkitError, UsageError, cause_line
+from depthkit.frame import Frame, check_outputs
 
 _TYPE_NAMES = {int: "int", float: "float", bool: "bool", str: "str", list: "list", dict: "dict"}
 
@@ -216,12 +217,49 @@ class Plugin:
         raise NotImplementedError(f"{self.qualified_name()} does not implement run()")
 
     def __call__(self, frame: Frame) -> Frame:
-        """`check_params`, run, then record in `frame.aux["provenance"]` which stage (with which parameters) wrote
-        each provided field."""
-        type(self).check_params(self.params_values)
-        self.run(frame)
+        """`check_params`, run, check what it wrote (`depthkit.frame.check_outputs`), then record in
+        `frame.aux["provenance"]` which stage (with which parameters) wrote each provided field."""
+        cls = type(self)
+        with plugin_code(cls, "check_params"):
+            cls.check_params(self.params_values)
+        with plugin_code(cls, "run"):
+            self.run(frame)
+        try:
+            check_outputs(frame, self.provides)
+        except DataError as err:
+            raise DataError(f"{describe(cls)}: {err}") from None
         record = {"stage": self.stage, "plugin": self.name, "params": dict(self.params_values)}
         provenance = frame.aux.setdefault("provenance", {})
         for name in self.provides:
             provenance[name] = record
         return frame
+
+
+def is_third_party(cls: type[Plugin]) -> bool:
+    """True for a plugin defined outside depthkit (an entry point of another package)."""
+    return not cls.__module__.startswith("depthkit.")
+
+
+def describe(cls: type[Plugin]) -> str:
+    """`stage.name`, with the defining module for a third-party plugin: `predict.mine (mypkg.plugins)`."""
+    return f"{cls.qualified_name()} ({cls.__module__})" if is_third_party(cls) else cls.qualified_name()
+
+
+@contextmanager
+def plugin_code(cls: type[Plugin], what: str) -> Iterator[None]:
+    """Around a call into a plugin's own code (`what`: run, check_frame, ...): a third-party plugin's exception that
+    is not a `DepthkitError` (a bug, `sys.exit`) becomes one `DataError` line naming the plugin and its module.
+
+    A built-in plugin's bug stays a bug (the CLI reports it as an internal error); running out of memory and
+    interrupts pass unchanged.
+    """
+    try:
+        yield
+    except (DepthkitError, MemoryError):
+        raise
+    except (Exception, SystemExit) as err:
+        if not is_third_party(cls):
+            raise
+        cause = f"SystemExit({err.code!r})" if isinstance(err, SystemExit) else cause_line(err)
+        raise DataError(f"{describe(cls)}: {what} failed ({cause}); the plugin is not part of depthkit: report it "
+                        "to its authors") from err

@@ -9,8 +9,10 @@ imported, registers its plugin classes with `@register("<stage>")`.
 """
 from __future__ import annotations
 
+import contextlib
 import difflib
 import fnmatch
+import re
 import sys
 from collections.abc import Callable
 from importlib import metadata
@@ -22,6 +24,8 @@ from depthkit.plugin import Plugin
 #: The stage kinds, in pipeline order.
 STAGES: tuple[str, ...] = ("segment", "edge", "predict", "project", "triangulate", "deform", "rasterize")
 ENTRY_POINT_GROUP = "depthkit.plugins"
+#: What a plugin's `name` may hold.
+PLUGIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
 
 P = TypeVar("P", bound=type[Plugin])
 
@@ -38,11 +42,19 @@ class Registry:
             raise TypeError(f"{cls!r} is not a depthkit Plugin subclass")
         if not cls.name:
             raise TypeError(f"{cls.__name__}: a plugin needs a non-empty `name`")
+        if not isinstance(cls.name, str) or not PLUGIN_NAME.fullmatch(cls.name):
+            raise TypeError(f"{cls.__name__}: plugin name {cls.name!r} must be letters, digits, '-' and '_' (it is "
+                            "typed as --plugin NAME and as stage.name)")
         from depthkit.frame import FRAME_FIELDS
 
+        for attr in ("requires", "provides"):
+            value = getattr(cls, attr)
+            if not isinstance(value, (tuple, list)) or not all(isinstance(f, str) for f in value):
+                raise TypeError(f"{cls.__name__}: `{attr}` must be a tuple of frame field names, got {value!r}")
         bad = [f for f in (*cls.requires, *cls.provides) if f not in FRAME_FIELDS]
         if bad:  # a typo here would otherwise surface as "requires X, which nothing provides"
             raise TypeError(f"{cls.__name__}: unknown frame field(s) {', '.join(bad)} in requires/provides")
+        _check_declared_params(cls, f"{self.stage}.{cls.name}")
         cls.stage = self.stage
         existing = self._plugins.get(cls.name)
         if (existing is not None and existing is not cls
@@ -60,7 +72,10 @@ class Registry:
             installed = sorted(self._plugins)
             close = difflib.get_close_matches(name, installed, n=1, cutoff=0.5)
             hint = f"; did you mean '{close[0]}'?" if close else ""
-            extra = f" ({len(FAILED)} plugin module(s) failed to import: {', '.join(sorted(FAILED))})" if FAILED else ""
+            elsewhere = [s for s in STAGES if s != self.stage and name in REGISTRIES[s]._plugins]
+            if elsewhere:
+                hint = f"; '{name}' is a {' and '.join(elsewhere)} plugin ({elsewhere[0]}.{name})"
+            extra = failed_note()
             shown = name if len(name) <= 60 else name[:59] + "…"
             raise UsageError(
                 f"unknown {self.stage} plugin '{shown}'; installed: {', '.join(installed) or 'none'}{hint}{extra}"
@@ -75,6 +90,31 @@ class Registry:
     def __contains__(self, name: str) -> bool:
         load_plugins()
         return name in self._plugins
+
+
+def _check_declared_params(cls: type[Plugin], where: str) -> None:
+    """A plugin's `params`: `Param`s with distinct identifier names, a type, and a default of that type."""
+    from depthkit.plugin import Param
+
+    if not isinstance(cls.params, (tuple, list)):
+        raise TypeError(f"{cls.__name__} ({where}): `params` must be a tuple of Param, got {cls.params!r}")
+    seen: set[str] = set()
+    for p in cls.params:
+        if not isinstance(p, Param):
+            raise TypeError(f"{cls.__name__} ({where}): `params` must hold depthkit.plugin.Param entries, got {p!r}")
+        if not isinstance(p.name, str) or not p.name.isidentifier() or p.name in seen:
+            raise TypeError(f"{cls.__name__} ({where}): parameter name {p.name!r} is not a distinct identifier")
+        seen.add(p.name)
+        if not isinstance(p.type, type):
+            raise TypeError(f"{cls.__name__} ({where}): parameter '{p.name}': type must be a Python type such as "
+                            f"float, got {p.type!r}")
+        if p.default is not None:
+            try:
+                p.coerce(p.default, where)
+            except UsageError as err:
+                why = str(err).removeprefix(f"{where}: parameter '{p.name}' ")
+                raise TypeError(f"{cls.__name__} ({where}): the default of parameter '{p.name}' is refused: "
+                                f"{why}") from None
 
 
 REGISTRIES: dict[str, Registry] = {stage: Registry(stage) for stage in STAGES}
@@ -109,23 +149,55 @@ def get(stage: str, name: str) -> type[Plugin]:
 def load_plugins(force: bool = False) -> dict[str, str]:
     """Import every module of the entry-point group once; returns the failures (name -> reason).
 
-    A module that fails to import is recorded in `FAILED`, reported once on stderr
-    and skipped; every other plugin keeps working.
+    depthkit's own modules come first, so a third-party plugin that reuses a built-in name is the one refused
+    (it never shadows the built-in). A module that fails to import (any exception, or `sys.exit`) is recorded in
+    `FAILED`, reported on one stderr warning line for all of them, and skipped; every other plugin keeps working.
+    What a module prints while it is imported goes to stderr: stdout carries only a command's results.
     """
     global _loaded
     if _loaded and not force:
         return FAILED
     _loaded = True
-    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+    points = sorted(metadata.entry_points(group=ENTRY_POINT_GROUP), key=lambda ep: not ep.value.startswith("depthkit."))
+    new: list[tuple[str, str]] = []
+    for ep in points:
         key = f"{ep.name} ({ep.value})"
         try:
-            ep.load()
-        except Exception as err:  # a broken third-party plugin must not break the others
-            reason = f"{err.__class__.__name__}: {err}".splitlines()[0]
+            with contextlib.redirect_stdout(sys.stderr):
+                ep.load()
+        except (Exception, SystemExit) as err:  # a broken third-party plugin must not break the others
+            reason = import_failure(err)
             if key not in FAILED:
-                print(f"depthkit: warning: plugin module {key} failed to import: {reason}", file=sys.stderr)
+                new.append((key, reason))
             FAILED[key] = reason
+    warn_failed(new)
     return FAILED
+
+
+def failed_note() -> str:
+    """' (plugin module X failed to import: why)' for an unknown-plugin message, or '' when every module loaded."""
+    if len(FAILED) == 1:
+        key, reason = next(iter(FAILED.items()))
+        return f" (plugin module {key} failed to import: {reason})"
+    return f" ({len(FAILED)} plugin modules failed to import: {', '.join(sorted(FAILED))})" if FAILED else ""
+
+
+def import_failure(err: BaseException) -> str:
+    """One line for why a plugin module failed to import."""
+    if isinstance(err, SystemExit):
+        return f"it called sys.exit({err.code!r})"
+    from depthkit.errors import cause_line
+
+    return cause_line(err)
+
+
+def warn_failed(reports: list[tuple[str, str]]) -> None:
+    """One stderr warning line for the plugin modules that failed to import (`reports`: (module, reason) pairs)."""
+    if len(reports) == 1:
+        print(f"depthkit: warning: plugin module {reports[0][0]} failed to import: {reports[0][1]}", file=sys.stderr)
+    elif reports:
+        shown = "; ".join(f"{key}: {reason if len(reason) <= 120 else reason[:119] + '…'}" for key, reason in reports)
+        print(f"depthkit: warning: {len(reports)} plugin modules failed to import: {shown}", file=sys.stderr)
 
 
 def list_plugins(pattern: str | None = None) -> list[type[Plugin]]:

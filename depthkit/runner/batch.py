@@ -176,12 +176,14 @@ def available_fields(pipeline: Any, dataset: Any) -> tuple[str, ...]:
     `Plugin.check_files`) are bad, fails here, in one line, before any work.
     """
     from depthkit.datasets.base import first_sample
+    from depthkit.plugin import plugin_code
 
     have = {"rgb", "sparse", "intrinsics", "gt"}
     if getattr(first_sample(dataset), "gt_labels", None) is not None:
         have.add("gt_labels")
     for plugin in pipeline.validate(have):
-        plugin.check_files()
+        with plugin_code(type(plugin), "check_files"):
+            plugin.check_files()
     return tuple(sorted(have))
 
 
