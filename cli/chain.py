@@ -76,7 +76,13 @@ def _run_chain(ctx: click.Context, steps: list, **_inputs) -> None:
             if "=" not in text:
                 raise CommandError(f"{stage} -p {text!r}: expected KEY=VALUE", 2)
             key, raw = text.split("=", 1)
-            values[key.strip()] = parse_value(raw)
+            key, value = key.strip(), parse_value(raw)
+            if not key:
+                raise CommandError(f"{stage} -p {text!r}: expected KEY=VALUE (the KEY is empty)", 2)
+            if key in values and values[key] != value:
+                raise CommandError(f"{stage} --plugin {plugin}: -p {key} is given twice ({values[key]!r} and "
+                                   f"{value!r}); give it once", 2)
+            values[key] = value
         specs.append(StageSpec(stage, plugin, values))
     if not specs:
         raise CommandError("the chain has no stages before 'export'", 2)

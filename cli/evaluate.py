@@ -17,6 +17,7 @@ from depthkit.cli.options import (
     out_option,
     output_options,
     output_settings,
+    pipeline_argument,
     sampler_options,
     sampling_settings,
     set_option,
@@ -110,7 +111,7 @@ def _report_failures(failed: list[str], total: int, out_dir: str) -> None:
 
 
 @click.command("evaluate")
-@click.argument("pipeline", type=click.Path(dir_okay=False, path_type=str))
+@pipeline_argument
 @_dataset
 @click.option("--samples", type=int, default=None,
               help="Sparse samples per frame: drawn from valid ground truth (random, keypoints: default 200) or the "
@@ -163,7 +164,7 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
 
 
 @click.command("batch")
-@click.argument("pipeline", type=click.Path(dir_okay=False, path_type=str))
+@pipeline_argument
 @_dataset
 @click.option("--samples", type=int, default=None,
               help="Draw N samples from ground truth (default: the dataset's own sparse input, or 200 random "

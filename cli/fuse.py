@@ -7,12 +7,12 @@ import click
 
 from depthkit.cli.errors import reports_errors
 from depthkit.cli.evaluate import _check_backend, _jobs, _run, max_pixels_option
-from depthkit.cli.options import out_option, sampler_options, sampling_settings, set_option
+from depthkit.cli.options import out_option, pipeline_argument, sampler_options, sampling_settings, set_option
 from depthkit.cli.sources import check_source_sampling, open_source_dataset, sparse_source_options
 
 
 @click.command("fuse")
-@click.argument("pipeline", type=click.Path(dir_okay=False, path_type=str))
+@pipeline_argument
 @click.option("--dataset", required=True, type=click.Path(path_type=str),
               help="A sequence: TUM RGB-D folder (rgb.txt, depth.txt, groundtruth.txt) or an ordered frame folder.")
 @click.option("--every", type=int, default=1, show_default=True, help="Fuse every K-th frame.")

@@ -44,6 +44,10 @@ def input_options(required: bool = False) -> Callable[[Callable], Callable]:
     return decorate
 
 
+#: The PIPELINE argument: a pipeline file or a shipped pipeline's name. A folder is allowed through (a folder called
+#: like a shipped pipeline, e.g. a dataset folder `nyu/`, must not hide it; `Pipeline.from_file` refuses other folders).
+pipeline_argument = click.argument("pipeline", type=click.Path(path_type=str))
+
 set_option = click.option(
     "--set", "overrides", multiple=True, metavar="STAGE.PARAM=VALUE",
     help="Override a parameter (e.g. deform.iterations=20) or swap a plugin (e.g. predict=nearest). Repeatable.",
@@ -95,6 +99,8 @@ def simplify_settings(simplify_ratio: float | None, target_faces: int | None,
     """The `simplify` argument of `write_outputs`, or None when nothing was asked for."""
     if simplify_ratio is not None and target_faces is not None:
         raise click.UsageError("give --simplify or --target-faces, not both")
+    if simplify_ratio is not None and simplify_ratio != simplify_ratio:  # NaN passes click's range check
+        raise click.UsageError(f"--simplify: expected a fraction of the faces in (0, 1], got {simplify_ratio}")
     if simplify_ratio is None and target_faces is None and not min_piece_faces:
         return None
     return {"ratio": simplify_ratio, "target_faces": target_faces, "min_component_faces": min_piece_faces}

@@ -4,11 +4,18 @@ from __future__ import annotations
 import click
 
 from depthkit.cli.errors import CommandError, reports_errors
+from depthkit.cli.plugins import ShowByName
 
 
-@click.group("pipelines")
-def pipelines_group() -> None:
-    """The pipelines shipped with depthkit; use a name wherever a pipeline file goes (depthkit run nyu ...)."""
+@click.group("pipelines", cls=ShowByName, invoke_without_command=True)
+@click.pass_context
+def pipelines_group(ctx: click.Context) -> None:
+    """The pipelines shipped with depthkit; use a name wherever a pipeline file goes (depthkit run nyu ...).
+
+    `depthkit pipelines` lists them; `depthkit pipelines NAME` prints one.
+    """
+    if ctx.invoked_subcommand is None:
+        ctx.invoke(list_command)
 
 
 @pipelines_group.command("list")

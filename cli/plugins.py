@@ -6,9 +6,25 @@ import click
 from depthkit.cli.errors import CommandError, reports_errors
 
 
-@click.group("plugins")
-def plugins_group() -> None:
-    """Installed stage plugins (built-in and third-party, via the `depthkit.plugins` entry points)."""
+class ShowByName(click.Group):
+    """A group whose bare call lists (`depthkit plugins`) and whose `NAME` in place of a subcommand shows that
+    entry (`depthkit plugins linear` = `depthkit plugins show linear`)."""
+
+    def resolve_command(self, ctx: click.Context, args: list[str]):
+        if args and args[0] not in self.commands and not args[0].startswith("-"):
+            return "show", self.commands["show"], args
+        return super().resolve_command(ctx, args)
+
+
+@click.group("plugins", cls=ShowByName, invoke_without_command=True)
+@click.pass_context
+def plugins_group(ctx: click.Context) -> None:
+    """Installed stage plugins (built-in and third-party, via the `depthkit.plugins` entry points).
+
+    `depthkit plugins` lists them; `depthkit plugins NAME` shows one.
+    """
+    if ctx.invoked_subcommand is None:
+        ctx.invoke(list_command)
 
 
 @plugins_group.command("list")
@@ -47,7 +63,10 @@ def find_plugin(name: str):
     names = [p.qualified_name() for p in list_plugins()]
     close = difflib.get_close_matches(name, names + [n.split('.', 1)[1] for n in names], n=1, cutoff=0.5)
     hint = f"; did you mean '{close[0]}'?" if close else ""
-    raise CommandError(f"unknown plugin '{name}'; installed: {', '.join(names)}{hint}", 2)
+    from depthkit.registry import failed_note
+
+    shown = name if len(name) <= 60 else name[:59] + "…"
+    raise CommandError(f"unknown plugin '{shown}'; installed: {', '.join(names)}{hint}{failed_note()}", 2)
 
 
 @plugins_group.command("show")

@@ -16,6 +16,7 @@ from depthkit.cli.options import (
     output_options,
     output_settings,
     overwrite_option,
+    pipeline_argument,
     sampler_options,
     sampling_settings,
     set_option,
@@ -110,7 +111,7 @@ def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True
 
 
 @click.command("run")
-@click.argument("pipeline", type=click.Path(dir_okay=False, path_type=str))
+@pipeline_argument
 @input_options()
 @sampler_options(with_count=True)
 @set_option
@@ -167,7 +168,7 @@ def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], o
 
 
 @click.command("validate")
-@click.argument("pipeline", type=click.Path(dir_okay=False, path_type=str))
+@pipeline_argument
 @set_option
 @click.option("--with", "extra", multiple=True, type=click.Choice(["gt", "labels"]),
               help="Validate as if this input were given too.")

@@ -29,7 +29,7 @@ from typing import Any
 
 from depthkit.errors import UsageError
 from depthkit.frame import Frame
-from depthkit.plugin import Plugin
+from depthkit.plugin import Plugin, plugin_code
 from depthkit.registry import STAGES, get, registry
 
 #: Fields every frame starts with.
@@ -87,23 +87,34 @@ class Pipeline:
     @classmethod
     def from_file(cls, path: str | Path) -> Pipeline:
         """Read a pipeline file, or a shipped pipeline by name (`nyu`, `room`, …; see `depthkit.shipped`)."""
-        path = Path(path)
+        typed, path = str(path), Path(path)  # typed: './nyu' or 'nyu/' names a local path, never a shipped one
         if not path.exists() and os.path.lexists(path):  # a broken or looping symbolic link: say so
             from depthkit.io.paths import describe_missing
 
             raise UsageError(describe_missing(path, "pipeline"))
-        if not path.exists():
-            from depthkit.shipped import find_shipped, shipped_pipelines
+        from depthkit.shipped import find_shipped
 
-            found = find_shipped(path)
-            if found is None:
+        shipped = find_shipped(typed)
+        if not path.exists() or (path.is_dir() and shipped is not None):  # a folder nyu/ does not hide `nyu`
+            if shipped is None:
+                from depthkit.shipped import shipped_pipelines
+
                 names = ", ".join(shipped_pipelines())
                 raise UsageError(f"{path}: pipeline file not found (nor a shipped pipeline: {names})")
-            path = found
+            path, shipped = shipped, None
+        if path.is_dir():
+            raise UsageError(f"{path}: is a folder; expected a pipeline file (YAML or JSON list of stages) or a "
+                             "shipped pipeline's name (depthkit pipelines list)")
         from depthkit.io.configfile import read_config_text
 
-        data = _parse(read_config_text(path, "pipeline"), path)
-        pipe = cls.from_data(data, source=str(path))
+        try:
+            data = _parse(read_config_text(path, "pipeline"), path)
+            pipe = cls.from_data(data, source=str(path))
+        except UsageError as err:
+            if shipped is None:
+                raise
+            raise UsageError(f"{err} (this local file hides the shipped pipeline '{path}', which is {shipped})") \
+                from None
         base = path.parent
         pipe.inputs = {k: (v if k.endswith("_scale") else str((base / v).resolve()) if not Path(v).is_absolute() else v)
                        for k, v in pipe.inputs.items()}
@@ -156,6 +167,7 @@ class Pipeline:
 
         Values are parsed as YAML scalars, so `20`, `0.5`, `true` and `smoothed` all work.
         """
+        given: dict[str, tuple[str, Any]] = {}  # stage[.plugin].param -> (text, value): a conflicting repeat is refused
         for text in overrides:
             if "=" not in text:
                 raise UsageError(f"--set {text!r}: expected STAGE.PARAM=VALUE (e.g. deform.iterations=20) or "
@@ -170,6 +182,7 @@ class Pipeline:
                                      f"{', '.join(s.stage for s in self.stages)})")
                 for s in matches:
                     s.plugin, s.params = str(value), {}
+                given = {k: v for k, v in given.items() if k.split(".")[0] != parts[0]}  # a swap starts afresh
                 continue
             if len(parts) == 2:
                 stage, param, plugin = parts[0], parts[1], None
@@ -177,6 +190,11 @@ class Pipeline:
                 stage, plugin, param = parts
             else:
                 raise UsageError(f"--set {text!r}: expected STAGE.PARAM=VALUE")
+            target = key.strip()
+            if target in given and given[target][1] != value:
+                raise UsageError(f"--set {given[target][0]!r} and --set {text!r} set the same parameter to different "
+                                 "values; give it once")
+            given[target] = (text, value)
             matches = [s for s in self.stages if s.stage == stage and (plugin is None or s.plugin == plugin)]
             if not matches:
                 raise UsageError(f"--set {text!r}: the pipeline has no "
@@ -192,8 +210,10 @@ class Pipeline:
         plugins: list[Plugin] = []
         for i, spec in enumerate(self.stages, start=1):
             cls = get(spec.stage, spec.plugin)
-            plugin = cls(**spec.params)
-            cls.check(plugin.params_values, frozenset(have))
+            with plugin_code(cls, "__init__"):
+                plugin = cls(**spec.params)
+            with plugin_code(cls, "check"):
+                cls.check(plugin.params_values, frozenset(have))
             missing = [f for f in cls.requires if f not in have]
             if missing:
                 providers = _providers_of(missing)
@@ -227,7 +247,8 @@ class Pipeline:
         timings = frame.log.setdefault("seconds", {})
         frame.aux["pipeline"] = self.resolved_data()
         for plugin in plugins:  # every stage's files and frame conditions before the first stage runs
-            plugin.check_frame(frame)
+            with plugin_code(type(plugin), "check_frame"):
+                plugin.check_frame(frame)
         for plugin in plugins:
             t0 = time.perf_counter()
             if progress:

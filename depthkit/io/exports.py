@@ -65,15 +65,18 @@ def fitting_scale(top: float) -> str:
     """The depth-PNG scale to suggest for depths up to `top` metres: the usual 1000 (mm) when it fits, else
     KITTI's 256, else the largest scale with one decimal that does.
 
-    >>> fitting_scale(3.2), fitting_scale(100.0), fitting_scale(1000.0)
-    ('1000 (mm, up to 65.5 m)', '256 (KITTI, up to 256 m)', '65.5 or less')
+    >>> fitting_scale(3.2), fitting_scale(100.0), fitting_scale(1000.0), fitting_scale(1e30)
+    ('1000 (mm, up to 65.5 m)', '256 (KITTI, up to 256 m)', '65.5 or less', '6.5e-26 or less')
     """
     fit = UINT16_MAX / top if top > 0 else float("inf")
     if fit >= 1000:
         return "1000 (mm, up to 65.5 m)"
     if fit >= 256:
         return "256 (KITTI, up to 256 m)"
-    return f"{np.floor(fit * 10) / 10:g} or less"
+    if fit >= 0.1:
+        return f"{np.floor(fit * 10) / 10:g} or less"
+    step = 10.0 ** (np.floor(np.log10(fit)) - 1)  # two significant digits, rounded down: never "0 or less"
+    return f"{np.floor(fit / step) * step:.2g} or less"
 
 
 def check_scale_before_run(frame: Frame, requested: float | None = None) -> None:
