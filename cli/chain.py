@@ -31,12 +31,15 @@ def load_group(ctx: click.Context, **inputs) -> None:
 
 def _stage_command(stage: str) -> click.Command:
     @click.command(stage, help=f"Add a {stage} stage: --plugin NAME, -p KEY=VALUE.")
-    @click.option("--plugin", "plugin", required=True,
+    @click.option("--plugin", "plugins", required=True, multiple=True,
                   help=f"{stage} plugin name (see 'depthkit plugins list {stage}.*').")
     @click.option("-p", "--param", "params", multiple=True, metavar="KEY=VALUE",
-                  help="Plugin parameter (YAML value). Repeatable.")
-    def command(plugin: str, params: tuple[str, ...]):
-        return ("stage", stage, plugin, params)
+                  help="Plugin parameter (YAML value; text parameters keep the text as typed). Repeatable.")
+    def command(plugins: tuple[str, ...], params: tuple[str, ...]):
+        if len(set(plugins)) > 1:  # click would keep the last one silently
+            raise click.UsageError(f"{stage}: --plugin given {len(plugins)} times ({', '.join(plugins)}); one stage "
+                                   f"runs one plugin: add another '{stage} --plugin NAME' for a second one")
+        return ("stage", stage, plugins[0], params)
 
     return command
 
@@ -62,7 +65,7 @@ def export_command(out_dir: str, overwrite: bool, no_meshes: bool, simplify_rati
 @reports_errors
 def _run_chain(ctx: click.Context, steps: list, **_inputs) -> None:
     from depthkit.cli.run import run_frame
-    from depthkit.pipeline import Pipeline, StageSpec, parse_value
+    from depthkit.pipeline import Pipeline, StageSpec, parse_param
 
     if not steps:
         raise CommandError("empty chain: add stages, e.g. 'predict --plugin linear export --out out/'", 2)
@@ -76,7 +79,8 @@ def _run_chain(ctx: click.Context, steps: list, **_inputs) -> None:
             if "=" not in text:
                 raise CommandError(f"{stage} -p {text!r}: expected KEY=VALUE", 2)
             key, raw = text.split("=", 1)
-            key, value = key.strip(), parse_value(raw)
+            key = key.strip()
+            value = parse_param(stage, plugin, key, raw)
             if not key:
                 raise CommandError(f"{stage} -p {text!r}: expected KEY=VALUE (the KEY is empty)", 2)
             if key in values and values[key] != value:

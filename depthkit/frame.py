@@ -252,7 +252,22 @@ def check_outputs(frame: Frame, fields: tuple[str, ...]) -> None:
                     for k, v in value.items()):
                 raise DataError(f"label_names: expected a mapping of label id (int) to class name (text), got "
                                 f"{type(value).__name__}")
-        elif name in _MESH_OUTPUTS and (not isinstance(value, dict)
-                                        or not all(isinstance(k, (int, np.integer)) for k in value)):
-            raise DataError(f"{name}: expected a mapping of object id (int) to an Open3D geometry, got "
-                            f"{type(value).__name__}")
+        elif name in _MESH_OUTPUTS:
+            _check_geometries(name, value)
+
+
+def _check_geometries(name: str, value: Any) -> None:
+    """`clouds` / `meshes` / `meshes_deformed`: a mapping of object id (int) to an Open3D point cloud / mesh."""
+    kind = "PointCloud" if name == "clouds" else "TriangleMesh"
+    if not isinstance(value, dict) or not all(isinstance(k, (int, np.integer)) and not isinstance(k, bool)
+                                              for k in value):
+        raise DataError(f"{name}: expected a mapping of object id (int) to an Open3D {kind}, got "
+                        f"{type(value).__name__}")
+    if not value:
+        return
+    import open3d as o3d
+
+    expected = o3d.geometry.PointCloud if name == "clouds" else o3d.geometry.TriangleMesh
+    for key, geometry in value.items():
+        if not isinstance(geometry, expected):
+            raise DataError(f"{name}: object {key} is a {type(geometry).__name__}, expected an Open3D {kind}")

@@ -75,6 +75,20 @@ def parse_value(raw: str) -> Any:
     return value
 
 
+def parse_param(stage: str, plugin: str, key: str, raw: str) -> Any:
+    """`parse_value`, except that a text (`str`) parameter keeps the text as typed: YAML would turn `010` into 8,
+    `2020-01-01` into a date and `on` into true (`null` still means none)."""
+    value = parse_value(raw)
+    if isinstance(value, str) or value is None:
+        return value
+    try:
+        cls = get(stage, plugin)
+    except UsageError:  # reported, with its hints, when the pipeline is built
+        return value
+    declared = next((p for p in cls.params if p.name == key), None)
+    return raw.strip() if declared is not None and declared.type is str else value
+
+
 @dataclass
 class Pipeline:
     """An ordered chain of stage specs, plus optional default inputs."""
@@ -201,7 +215,7 @@ class Pipeline:
                                  f"'{stage if plugin is None else stage + '.' + plugin}' stage (stages: "
                                  f"{', '.join(s.key for s in self.stages)})")
             for s in matches:
-                s.params[param] = value
+                s.params[param] = parse_param(s.stage, s.plugin, param, raw)
 
     # -- validation -----------------------------------------------------------
     def build(self, available: Iterable[str] = BASE_FIELDS) -> list[Plugin]:

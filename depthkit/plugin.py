@@ -166,15 +166,16 @@ class Plugin:
         `params` are the resolved parameter values, `available` the frame fields the
         inputs and earlier stages provide. The default refuses a file parameter
         (named `path`, `checkpoint`, `model`, `weights` or ending in `_file`/`_path`)
-        whose file does not exist or is a folder; values holding `{…}` templates are left to `run`.
+        whose file does not exist or is a folder; values holding the `{name}` template are left to `run`.
         Override (and call super) to add a plugin's own conditions; raise `UsageError`.
         """
         where = cls.qualified_name()
         for key, value in params.items():
-            if not _is_file_param(key) or not isinstance(value, str) or not value or "{" in value:
+            if not _is_file_param(key) or not isinstance(value, str) or not value or "{name}" in value:
                 continue
             if not os.path.exists(value):
-                raise UsageError(f"{where}: parameter '{key}': file {value} not found")
+                hint = " (the only template in a path is {name}, the frame name)" if "{" in value else ""
+                raise UsageError(f"{where}: parameter '{key}': file {value} not found{hint}")
             if os.path.isdir(value):
                 raise UsageError(f"{where}: parameter '{key}': {value} is a folder, not a file")
         cls.check_params(params)

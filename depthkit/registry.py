@@ -146,13 +146,14 @@ def get(stage: str, name: str) -> type[Plugin]:
     return registry(stage).get(name)
 
 
-def load_plugins(force: bool = False) -> dict[str, str]:
+def load_plugins(force: bool = False, warn: bool = True) -> dict[str, str]:
     """Import every module of the entry-point group once; returns the failures (name -> reason).
 
     depthkit's own modules come first, so a third-party plugin that reuses a built-in name is the one refused
     (it never shadows the built-in). A module that fails to import (any exception, or `sys.exit`) is recorded in
     `FAILED`, reported on one stderr warning line for all of them, and skipped; every other plugin keeps working.
     What a module prints while it is imported goes to stderr: stdout carries only a command's results.
+    `warn=False` (a pool's worker process, whose driver has warned already) records the failures silently.
     """
     global _loaded
     if _loaded and not force:
@@ -170,7 +171,8 @@ def load_plugins(force: bool = False) -> dict[str, str]:
             if key not in FAILED:
                 new.append((key, reason))
             FAILED[key] = reason
-    warn_failed(new)
+    if warn:
+        warn_failed(new)
     return FAILED
 
 

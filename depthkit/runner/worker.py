@@ -106,6 +106,7 @@ class FrameWorker:
     def __init__(self, spec: RunSpec, out_dir: str | Path | None = None) -> None:
         from depthkit import kernels
         from depthkit.pipeline import Pipeline
+        from depthkit.registry import load_plugins
 
         pin_threads()
         if len(spec.dataset.names) > 1:
@@ -113,6 +114,7 @@ class FrameWorker:
         t0 = time.perf_counter()
         self.spec = spec
         self.out_dir = Path(out_dir) if out_dir is not None else None
+        load_plugins(warn=False)  # the driver has said which plugin modules failed to import: not once per worker
         self.pipeline = Pipeline.from_data(spec.pipeline, source="<run>")
         self.plugins = self.pipeline.build(spec.available)
         for plugin in self.plugins:  # lazy imports (Open3D, torch, a model) now, not in the first frame

@@ -110,6 +110,23 @@ def test_wrong_labels_from_a_plugin_are_refused_and_a_boolean_mask_accepted(fram
             REGISTRIES["segment"]._plugins.pop(cls.name)
 
 
+def test_a_plugin_writing_something_else_than_meshes_is_one_line(frame, tmp_path) -> None:
+    class NotMeshes(Plugin):
+        name, requires, provides = "not-meshes", ("clouds",), ("meshes",)
+
+        def run(self, f):
+            f.meshes = {1: "a mesh"}
+
+    REGISTRIES["triangulate"].register(NotMeshes)
+    try:
+        chain = ["load", *inputs(frame), "segment", "--plugin", "felzenszwalb", "predict", "--plugin", "linear",
+                 "project", "--plugin", "pinhole", "triangulate", "--plugin", "not-meshes", "deform", "--plugin",
+                 "none", "export", "--out", str(tmp_path / "o")]
+        one_line(invoke(chain), 1, "triangulate.not-meshes", "object 1 is a str, expected an Open3D TriangleMesh")
+    finally:
+        REGISTRIES["triangulate"]._plugins.pop("not-meshes")
+
+
 def test_registration_refuses_bad_declarations() -> None:
     reg = Registry("predict")
     bad = {
@@ -152,6 +169,8 @@ def test_builtins_load_first_and_a_broken_module_is_one_warning(monkeypatch, cap
     warnings = [line for line in captured.err.splitlines() if line.startswith("depthkit: warning")]
     assert len(warnings) == 1 and "2 plugin modules failed to import" in warnings[0], captured.err
     assert "sys.exit(3)" in warnings[0] and "needs libfoo" in warnings[0]
+    registry.load_plugins(force=True, warn=False)  # a pool worker: its driver has warned already
+    assert "warning" not in capsys.readouterr().err and len(registry.FAILED) == 2
 
 
 # -- the chain and the listing commands -----------------------------------------------------------------------------
@@ -160,6 +179,9 @@ def test_builtins_load_first_and_a_broken_module_is_one_warning(monkeypatch, cap
     (["predict", "--plugin", "linear", "-p", "=1"], 2, ("the KEY is empty",)),
     (["segment", "--plugin", "linear", "predict", "--plugin", "linear"], 2, ("'linear' is a predict plugin",)),
     (["predict", "--plugin", "linear", "export", "--simplify", "nan"], 2, ("--simplify",)),
+    (["predict", "--plugin", "linear", "--plugin", "nearest"], 2, ("--plugin given 2 times",)),
+    (["predict", "--plugin", "file", "-p", "path=010"], 2, ("file 010 not found",)),  # YAML would read 8
+    (["predict", "--plugin", "file", "-p", "path={nam}.npy"], 2, ("the only template in a path is {name}",)),
 ])
 def test_chain_mistakes(frame, tmp_path, args, code, needles) -> None:
     out = tmp_path / "out"
