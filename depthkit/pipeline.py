@@ -36,6 +36,9 @@ from depthkit.registry import STAGES, get, registry
 BASE_FIELDS: frozenset[str] = frozenset({"rgb", "sparse", "intrinsics"})
 #: Fields holding a depth map (`Frame.result_depth`): a pipeline must produce one of them.
 DEPTH_FIELDS: frozenset[str] = frozenset({"depth", "depth_pred"})
+#: Most stages a pipeline may have: real ones have up to ten; each stage costs milliseconds per frame even when it does
+#: nothing, so a generated 20000-stage file ran for minutes on a 320x240 frame.
+MAX_STAGES = 256
 INPUT_KEYS = ("rgb", "sparse", "intrinsics", "gt", "labels", "depth_scale", "sparse_scale", "gt_scale")
 
 
@@ -220,6 +223,9 @@ class Pipeline:
     # -- validation -----------------------------------------------------------
     def build(self, available: Iterable[str] = BASE_FIELDS) -> list[Plugin]:
         """Instantiate every plugin after checking names, parameters and field flow."""
+        if len(self.stages) > MAX_STAGES:
+            raise UsageError(f"{self.source}: {len(self.stages)} stages; a pipeline has at most {MAX_STAGES} (a stage "
+                             "repeated by mistake, or a generated file?)")
         have = set(available) | BASE_FIELDS
         plugins: list[Plugin] = []
         for i, spec in enumerate(self.stages, start=1):

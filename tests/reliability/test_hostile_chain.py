@@ -214,3 +214,12 @@ def test_a_local_folder_does_not_hide_a_shipped_pipeline(tmp_path, monkeypatch) 
     assert result.exit_code == 0, result.stderr
     one_line(invoke(["validate", "./nyu"]), 2, "is a folder")
     one_line(invoke(["validate", "room"]), 2, "this local file hides the shipped pipeline 'room'")
+
+
+def test_a_pipeline_of_thousands_of_stages_is_refused_before_any_work() -> None:
+    from depthkit.errors import UsageError
+    from depthkit.pipeline import MAX_STAGES, Pipeline
+
+    pipe = Pipeline.from_data([{"stage": "predict", "plugin": "nearest"}] * (MAX_STAGES + 1), source="p.yaml")
+    with pytest.raises(UsageError, match=f"p.yaml: {MAX_STAGES + 1} stages; a pipeline has at most {MAX_STAGES}"):
+        pipe.validate()
