@@ -19,6 +19,10 @@ import click
 from depthkit.cli.streams import cwd_failure, flush_stdout, stdout_failure
 from depthkit.errors import DepthkitError
 
+#: click >= 8.2 raises this for a bare group (`depthkit`) where older click printed the help and exited 0.
+NO_ARGS_IS_HELP: tuple[type[BaseException], ...] = tuple(
+    t for t in (getattr(click.exceptions, "NoArgsIsHelpError", None),) if t is not None)
+
 
 class CommandError(click.ClickException):
     """A one-line error: exit code 2 for usage mistakes, 1 for data problems."""
@@ -115,6 +119,9 @@ def run_guarded(invoke: Callable[[], Any]) -> int:
         except click.UsageError as err:
             if signum := signals.received():
                 return interrupted(signum)
+            if isinstance(err, NO_ARGS_IS_HELP) and err.ctx is not None:  # bare `depthkit` (click >= 8.2 raises)
+                click.echo(err.ctx.get_help())  # the help, as `depthkit --help` prints it (not squashed into an error)
+                return 0
             print_error(err.format_message().rstrip(".") + _usage_hint(err))
             return 2
         except click.ClickException as err:

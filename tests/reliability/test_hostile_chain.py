@@ -223,3 +223,9 @@ def test_a_pipeline_of_thousands_of_stages_is_refused_before_any_work() -> None:
     pipe = Pipeline.from_data([{"stage": "predict", "plugin": "nearest"}] * (MAX_STAGES + 1), source="p.yaml")
     with pytest.raises(UsageError, match=f"p.yaml: {MAX_STAGES + 1} stages; a pipeline has at most {MAX_STAGES}"):
         pipe.validate()
+
+
+def test_bare_depthkit_prints_its_help() -> None:
+    result = CliRunner().invoke(main, [])
+    assert result.exit_code == 0 and result.stdout.startswith("Usage: ") and "Commands:" in result.stdout
+    assert result.stderr == ""
