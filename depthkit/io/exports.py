@@ -85,6 +85,10 @@ def check_scale_before_run(frame: Frame, requested: float | None = None) -> None
     scale = depth_png_scale(frame, requested)
     valid = frame.sparse[np.isfinite(frame.sparse) & (frame.sparse > 0)]
     top = float(valid.max()) if valid.size else 0.0
+    if requested is not None and top > 0 and np.rint(top * scale) < 1:  # every depth.png value would round to 0
+        raise UsageError(f"--depth-png-scale {scale:g}: depth.png would hold 0 (no depth) at every pixel: a PNG step "
+                         f"is {1 / scale:.3g} m and the samples reach {top:.3f} m; pass --depth-png-scale "
+                         f"{fitting_scale(top)}")
     if np.rint(top * scale) <= UINT16_MAX:
         return
     where = f"--depth-png-scale {scale:g}" if requested is not None else \

@@ -109,8 +109,23 @@ def simplify_final_meshes(frame: Frame, simplify: dict[str, Any]) -> dict[str, A
     from depthkit.io.meshclean import simplify_meshes
 
     field = "meshes_deformed" if frame.meshes_deformed else "meshes"
+    min_faces = int(simplify.get("min_component_faces") or 0)
     meshes, reports = simplify_meshes(getattr(frame, field), simplify.get("target_faces"), simplify.get("ratio"),
-                                      int(simplify.get("min_component_faces") or 0))
+                                      min_faces)
+    emptied = sorted(oid for oid, mesh in meshes.items() if len(mesh.triangles) == 0 and reports[oid]["faces_before"])
+    if emptied and len(emptied) == len(meshes):
+        from depthkit.errors import UsageError
+
+        largest = max(r["faces_before"] for r in reports.values())
+        raise UsageError(f"--min-piece-faces {min_faces}: removes every piece of every mesh (the largest mesh has "
+                         f"{largest} faces); lower it, or pass --no-meshes")
+    if emptied:  # an object all of whose pieces are small has no mesh left: no PLY for it, said once
+        import logging
+
+        logging.getLogger("depthkit").warning(
+            f"--min-piece-faces {min_faces}: removed every piece of {len(emptied)} object(s) "
+            f"({', '.join(map(str, emptied[:10]))}{', …' if len(emptied) > 10 else ''}); they get no PLY")
+        meshes = {oid: mesh for oid, mesh in meshes.items() if oid not in emptied}
     setattr(frame, field, meshes)
     before = sum(r["faces_before"] for r in reports.values())
     after = sum(r["faces_after"] for r in reports.values())

@@ -229,3 +229,37 @@ def test_bare_depthkit_prints_its_help() -> None:
     result = CliRunner().invoke(main, [])
     assert result.exit_code == 0 and result.stdout.startswith("Usage: ") and "Commands:" in result.stdout
     assert result.stderr == ""
+
+
+def test_export_options_that_would_leave_nothing(frame, tmp_path) -> None:
+    base = ["load", *inputs(frame), "predict", "--plugin", "linear", "export", "--out", str(tmp_path / "o")]
+    one_line(invoke(base + ["--depth-png-scale", "1e-300"]), 2, "depth.png would hold 0 (no depth) at every pixel")
+    assert not (tmp_path / "o").exists()
+
+
+def test_min_piece_faces_drops_emptied_objects_and_refuses_emptying_all(caplog) -> None:
+    import open3d as o3d
+
+    from depthkit.camera import Intrinsics
+    from depthkit.errors import UsageError
+    from depthkit.frame import Frame
+    from depthkit.io.outputs import simplify_final_meshes
+
+    def strip(n: int):
+        """A connected strip of n triangles."""
+        v = [[i // 2, i % 2, 1.0] for i in range(n + 2)]
+        return o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.array(v, float)),
+                                         o3d.utility.Vector3iVector(np.array([[i, i + 1, i + 2] for i in range(n)])))
+
+    def make() -> Frame:
+        sparse = np.zeros((4, 4), np.float32)
+        sparse[1, 1] = 2.0
+        f = Frame(np.zeros((4, 4, 3), np.uint8), sparse, Intrinsics(4.0, 4.0, 1.5, 1.5, 4, 4))
+        f.meshes = {1: strip(20), 2: strip(2)}
+        return f
+
+    f = make()
+    simplify_final_meshes(f, {"min_component_faces": 5})
+    assert list(f.meshes) == [1] and "removed every piece of 1 object(s) (2)" in caplog.text
+    with pytest.raises(UsageError, match="--min-piece-faces 100: removes every piece of every mesh"):
+        simplify_final_meshes(make(), {"min_component_faces": 100})
