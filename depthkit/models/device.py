@@ -40,7 +40,7 @@ def resolve_device(name: str, where: str = "device") -> str:
         return "cuda" if torch.cuda.is_available() else "cpu"
     if not torch.cuda.is_available():
         raise UsageError(f"{where}: '{name}' requested but CUDA is not available (torch {torch.__version__}); use "
-                         f"{where}: cpu")
+                         "cpu, or auto (CUDA when there is one)")
     count = torch.cuda.device_count()
     index = int(name.split(":", 1)[1]) if ":" in name else 0
     if index >= count:
