@@ -6,6 +6,8 @@ frame is read.
 """
 from __future__ import annotations
 
+from typing import Any
+
 import click
 
 from depthkit.cli.errors import CommandError, one_line, reports_errors
@@ -74,7 +76,7 @@ def _run_chain(ctx: click.Context, steps: list, **_inputs) -> None:
         raise CommandError("the chain must end with exactly one 'export --out DIR'", 2)
     specs = []
     for _kind, stage, plugin, params in (s for s in steps if s[0] == "stage"):
-        values = {}
+        values: dict[str, Any] = {}
         for text in params:
             if "=" not in text:
                 raise CommandError(f"{stage} -p {text!r}: expected KEY=VALUE", 2)
