@@ -114,9 +114,14 @@ class Pipeline:
         shipped = find_shipped(typed)
         if not path.exists() or (path.is_dir() and shipped is not None):  # a folder nyu/ does not hide `nyu`
             if shipped is None:
-                from depthkit.shipped import shipped_pipelines
+                from depthkit.shipped import catalogue
 
-                names = ", ".join(shipped_pipelines())
+                entries = catalogue()
+                names = ", ".join(e["name"] for e in entries if e["kind"] == "pipeline")
+                stem = typed[:-5] if typed.endswith(".yaml") else typed
+                if any(e["kind"] == "training" and e["name"] == stem for e in entries):
+                    raise UsageError(f"{path}: is a shipped training config, not a pipeline: depthkit train {stem} "
+                                     f"(shipped pipelines: {names})")
                 raise UsageError(f"{path}: pipeline file not found (nor a shipped pipeline: {names})")
             path, shipped = shipped, None
         if path.is_dir():
@@ -143,8 +148,9 @@ class Pipeline:
         if isinstance(data, dict):
             unknown = set(data) - {"stages", "inputs", "name", "description"}
             if unknown:
+                hint = "; it looks like a training config: depthkit train FILE" if "model" in unknown else ""
                 raise UsageError(f"{source}: unknown top-level key(s) {', '.join(sorted(unknown))} (expected stages, "
-                                 "inputs)")
+                                 f"inputs){hint}")
             inputs = data.get("inputs") or {}
             if not isinstance(inputs, dict):
                 raise UsageError(f"{source}: 'inputs' must be a mapping of {', '.join(INPUT_KEYS)}")

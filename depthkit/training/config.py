@@ -318,6 +318,29 @@ def sampler_spec(value: Any, where: str = "config") -> dict[str, Any]:
     return spec
 
 
+def shipped_config(name: str) -> Path | None:
+    """The shipped training config called `name` (with or without .yaml; see `depthkit pipelines list --all`)."""
+    if "/" in name or "\\" in name:
+        return None
+    from depthkit.shipped import catalogue
+
+    stem = name[:-5] if name.endswith(".yaml") else name
+    return next((e["path"] for e in catalogue() if e["kind"] == "training" and e["name"] == stem), None)
+
+
+def shipped_hint(name: str) -> str:
+    """' (shipped training configs: …)' for a missing config, naming a shipped pipeline that was meant for run."""
+    from depthkit.shipped import catalogue
+
+    entries = catalogue()
+    stem = name[:-5] if name.endswith(".yaml") else name
+    pipelines = {e["name"] for e in entries if e["kind"] == "pipeline"}
+    configs = ", ".join(e["name"] for e in entries if e["kind"] == "training")
+    if stem in pipelines:
+        return f" ({stem} is a shipped pipeline: depthkit run {stem}; shipped training configs: {configs})"
+    return f" (nor a shipped training config: {configs})" if configs else ""
+
+
 def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> TrainConfig:
     """Read a YAML training config; `overrides` (e.g. from the command line) win over the file."""
     from depthkit.io.configfile import load_yaml, read_config_text
@@ -325,8 +348,10 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Tr
 
     path = Path(path)
     problem = file_problem(path)
+    if problem == "not found" and (shipped := shipped_config(str(path))) is not None:
+        path, problem = shipped, None  # `depthkit train nyu-ednet-train`, as `depthkit pipelines list --all` says
     if problem is not None:
-        raise UsageError(f"{path}: no such training config file" if problem == "not found"
+        raise UsageError(f"{path}: no such training config file{shipped_hint(str(path))}" if problem == "not found"
                          else f"{path}: training config file {problem}")
     values = load_yaml(read_config_text(path, "training config"), str(path)) or {}
     if not isinstance(values, dict):

@@ -263,3 +263,12 @@ def test_min_piece_faces_drops_emptied_objects_and_refuses_emptying_all(caplog) 
     assert list(f.meshes) == [1] and "removed every piece of 1 object(s) (2)" in caplog.text
     with pytest.raises(UsageError, match="--min-piece-faces 100: removes every piece of every mesh"):
         simplify_final_meshes(make(), {"min_component_faces": 100})
+
+
+def test_shipped_names_across_run_and_train(tmp_path) -> None:
+    from depthkit.training.config import load_config
+
+    one_line(invoke(["validate", "nyu-ednet-train"]), 2, "is a shipped training config, not a pipeline: depthkit train")
+    assert load_config("nyu-ednet-train").model["name"] == "ednet"  # as `depthkit pipelines list --all` offers it
+    one_line(invoke(["train", "nyu", "--out", str(tmp_path / "r")]), 2, "nyu is a shipped pipeline: depthkit run nyu")
+    assert not (tmp_path / "r").exists()
