@@ -29,7 +29,7 @@ from typing import Any
 
 from depthkit.errors import UsageError
 from depthkit.frame import Frame
-from depthkit.plugin import Plugin, plugin_code
+from depthkit.plugin import Plugin, is_file_param, plugin_code
 from depthkit.registry import STAGES, get, registry
 
 #: Fields every frame starts with.
@@ -140,6 +140,8 @@ class Pipeline:
         base = path.parent
         pipe.inputs = {k: (v if k.endswith("_scale") else str((base / v).resolve()) if not Path(v).is_absolute() else v)
                        for k, v in pipe.inputs.items()}
+        for spec in pipe.stages:
+            spec.params = {k: _beside(base, v) if is_file_param(k) else v for k, v in spec.params.items()}
         return pipe
 
     @classmethod
@@ -288,6 +290,21 @@ class Pipeline:
             frame_confidence(frame)
             timings["confidence"] = round(time.perf_counter() - t0, 4)
         return frame
+
+
+def _beside(base: Path, value: Any) -> Any:
+    """A relative file parameter of a pipeline file: as written (the current folder) when it is there, else the file
+    beside the pipeline file, as its `inputs` are (for a `{name}` template: the template's folder)."""
+    if not isinstance(value, str) or not value or Path(value).is_absolute():
+        return value
+    if "{name}" in value:
+        folder = Path(value).parent
+        if folder == Path(".") or folder.is_dir() or not (base / folder).is_dir():
+            return value
+        return str(base.resolve() / value)
+    if Path(value).exists() or not (base / value).exists():
+        return value
+    return str((base / value).resolve())
 
 
 def _plain(value: Any) -> Any:

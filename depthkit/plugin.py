@@ -106,7 +106,8 @@ class Param:
 FILE_PARAMS = frozenset({"path", "checkpoint", "model", "weights"})
 
 
-def _is_file_param(name: str) -> bool:
+def is_file_param(name: str) -> bool:
+    """True for a parameter naming a file: path, checkpoint, model, weights, or *_file / *_path."""
     return name in FILE_PARAMS or name.endswith(("_file", "_path"))
 
 
@@ -171,7 +172,7 @@ class Plugin:
         """
         where = cls.qualified_name()
         for key, value in params.items():
-            if not _is_file_param(key) or not isinstance(value, str) or not value or "{name}" in value:
+            if not is_file_param(key) or not isinstance(value, str) or not value or "{name}" in value:
                 continue
             if not os.path.exists(value):
                 hint = " (the only template in a path is {name}, the frame name)" if "{" in value else ""

@@ -272,3 +272,17 @@ def test_shipped_names_across_run_and_train(tmp_path) -> None:
     assert load_config("nyu-ednet-train").model["name"] == "ednet"  # as `depthkit pipelines list --all` offers it
     one_line(invoke(["train", "nyu", "--out", str(tmp_path / "r")]), 2, "nyu is a shipped pipeline: depthkit run nyu")
     assert not (tmp_path / "r").exists()
+
+
+def test_a_pipeline_files_relative_file_parameter_is_found_beside_it(tmp_path, monkeypatch) -> None:
+    from depthkit.pipeline import Pipeline
+
+    folder = tmp_path / "exp"
+    folder.mkdir()
+    np.save(folder / "pred.npy", np.full((4, 4), 2.0, np.float32))
+    (folder / "p.yaml").write_text("- {stage: predict, plugin: file, params: {path: pred.npy}}\n")
+    monkeypatch.chdir(tmp_path)  # before: "predict.file: parameter 'path': file pred.npy not found"
+    assert Pipeline.from_file("exp/p.yaml").stages[0].params["path"] == str((folder / "pred.npy").resolve())
+    assert invoke(["validate", "exp/p.yaml"]).exit_code == 0
+    (tmp_path / "pred.npy").write_bytes(b"")  # one in the current folder wins, as before
+    assert Pipeline.from_file("exp/p.yaml").stages[0].params["path"] == "pred.npy"
