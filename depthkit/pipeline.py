@@ -29,13 +29,16 @@ from typing import Any
 
 from depthkit.errors import UsageError
 from depthkit.frame import Frame
-from depthkit.plugin import Plugin
+from depthkit.plugin import Plugin, is_file_param, plugin_code
 from depthkit.registry import STAGES, get, registry
 
 #: Fields every frame starts with.
 BASE_FIELDS: frozenset[str] = frozenset({"rgb", "sparse", "intrinsics"})
 #: Fields holding a depth map (`Frame.result_depth`): a pipeline must produce one of them.
 DEPTH_FIELDS: frozenset[str] = frozenset({"depth", "depth_pred"})
+#: Most stages a pipeline may have: real ones have up to ten; each stage costs milliseconds per frame even when it does
+#: nothing, so a generated 20000-stage file ran for minutes on a 320x240 frame.
+MAX_STAGES = 256
 INPUT_KEYS = ("rgb", "sparse", "intrinsics", "gt", "labels", "depth_scale", "sparse_scale", "gt_scale")
 
 
@@ -75,6 +78,20 @@ def parse_value(raw: str) -> Any:
     return value
 
 
+def parse_param(stage: str, plugin: str, key: str, raw: str) -> Any:
+    """`parse_value`, except that a text (`str`) parameter keeps the text as typed: YAML would turn `010` into 8,
+    `2020-01-01` into a date and `on` into true (`null` still means none)."""
+    value = parse_value(raw)
+    if isinstance(value, str) or value is None:
+        return value
+    try:
+        cls = get(stage, plugin)
+    except UsageError:  # reported, with its hints, when the pipeline is built
+        return value
+    declared = next((p for p in cls.params if p.name == key), None)
+    return raw.strip() if declared is not None and declared.type is str else value
+
+
 @dataclass
 class Pipeline:
     """An ordered chain of stage specs, plus optional default inputs."""
@@ -87,26 +104,44 @@ class Pipeline:
     @classmethod
     def from_file(cls, path: str | Path) -> Pipeline:
         """Read a pipeline file, or a shipped pipeline by name (`nyu`, `room`, …; see `depthkit.shipped`)."""
-        path = Path(path)
+        typed, path = str(path), Path(path)  # typed: './nyu' or 'nyu/' names a local path, never a shipped one
         if not path.exists() and os.path.lexists(path):  # a broken or looping symbolic link: say so
             from depthkit.io.paths import describe_missing
 
             raise UsageError(describe_missing(path, "pipeline"))
-        if not path.exists():
-            from depthkit.shipped import find_shipped, shipped_pipelines
+        from depthkit.shipped import find_shipped
 
-            found = find_shipped(path)
-            if found is None:
-                names = ", ".join(shipped_pipelines())
+        shipped = find_shipped(typed)
+        if not path.exists() or (path.is_dir() and shipped is not None):  # a folder nyu/ does not hide `nyu`
+            if shipped is None:
+                from depthkit.shipped import catalogue
+
+                entries = catalogue()
+                names = ", ".join(e["name"] for e in entries if e["kind"] == "pipeline")
+                stem = typed[:-5] if typed.endswith(".yaml") else typed
+                if any(e["kind"] == "training" and e["name"] == stem for e in entries):
+                    raise UsageError(f"{path}: is a shipped training config, not a pipeline: depthkit train {stem} "
+                                     f"(shipped pipelines: {names})")
                 raise UsageError(f"{path}: pipeline file not found (nor a shipped pipeline: {names})")
-            path = found
+            path, shipped = shipped, None
+        if path.is_dir():
+            raise UsageError(f"{path}: is a folder; expected a pipeline file (YAML or JSON list of stages) or a "
+                             "shipped pipeline's name (depthkit pipelines list)")
         from depthkit.io.configfile import read_config_text
 
-        data = _parse(read_config_text(path, "pipeline"), path)
-        pipe = cls.from_data(data, source=str(path))
+        try:
+            data = _parse(read_config_text(path, "pipeline"), path)
+            pipe = cls.from_data(data, source=str(path))
+        except UsageError as err:
+            if shipped is None:
+                raise
+            raise UsageError(f"{err} (this local file hides the shipped pipeline '{path}', which is {shipped})") \
+                from None
         base = path.parent
         pipe.inputs = {k: (v if k.endswith("_scale") else str((base / v).resolve()) if not Path(v).is_absolute() else v)
                        for k, v in pipe.inputs.items()}
+        for spec in pipe.stages:
+            spec.params = {k: _beside(base, v) if is_file_param(k) else v for k, v in spec.params.items()}
         return pipe
 
     @classmethod
@@ -115,8 +150,9 @@ class Pipeline:
         if isinstance(data, dict):
             unknown = set(data) - {"stages", "inputs", "name", "description"}
             if unknown:
+                hint = "; it looks like a training config: depthkit train FILE" if "model" in unknown else ""
                 raise UsageError(f"{source}: unknown top-level key(s) {', '.join(sorted(unknown))} (expected stages, "
-                                 "inputs)")
+                                 f"inputs){hint}")
             inputs = data.get("inputs") or {}
             if not isinstance(inputs, dict):
                 raise UsageError(f"{source}: 'inputs' must be a mapping of {', '.join(INPUT_KEYS)}")
@@ -156,6 +192,7 @@ class Pipeline:
 
         Values are parsed as YAML scalars, so `20`, `0.5`, `true` and `smoothed` all work.
         """
+        given: dict[str, tuple[str, Any]] = {}  # stage[.plugin].param -> (text, value): a conflicting repeat is refused
         for text in overrides:
             if "=" not in text:
                 raise UsageError(f"--set {text!r}: expected STAGE.PARAM=VALUE (e.g. deform.iterations=20) or "
@@ -170,6 +207,7 @@ class Pipeline:
                                      f"{', '.join(s.stage for s in self.stages)})")
                 for s in matches:
                     s.plugin, s.params = str(value), {}
+                given = {k: v for k, v in given.items() if k.split(".")[0] != parts[0]}  # a swap starts afresh
                 continue
             if len(parts) == 2:
                 stage, param, plugin = parts[0], parts[1], None
@@ -177,23 +215,33 @@ class Pipeline:
                 stage, plugin, param = parts
             else:
                 raise UsageError(f"--set {text!r}: expected STAGE.PARAM=VALUE")
+            target = key.strip()
+            if target in given and given[target][1] != value:
+                raise UsageError(f"--set {given[target][0]!r} and --set {text!r} set the same parameter to different "
+                                 "values; give it once")
+            given[target] = (text, value)
             matches = [s for s in self.stages if s.stage == stage and (plugin is None or s.plugin == plugin)]
             if not matches:
                 raise UsageError(f"--set {text!r}: the pipeline has no "
                                  f"'{stage if plugin is None else stage + '.' + plugin}' stage (stages: "
                                  f"{', '.join(s.key for s in self.stages)})")
             for s in matches:
-                s.params[param] = value
+                s.params[param] = parse_param(s.stage, s.plugin, param, raw)
 
     # -- validation -----------------------------------------------------------
     def build(self, available: Iterable[str] = BASE_FIELDS) -> list[Plugin]:
         """Instantiate every plugin after checking names, parameters and field flow."""
+        if len(self.stages) > MAX_STAGES:
+            raise UsageError(f"{self.source}: {len(self.stages)} stages; a pipeline has at most {MAX_STAGES} (a stage "
+                             "repeated by mistake, or a generated file?)")
         have = set(available) | BASE_FIELDS
         plugins: list[Plugin] = []
         for i, spec in enumerate(self.stages, start=1):
             cls = get(spec.stage, spec.plugin)
-            plugin = cls(**spec.params)
-            cls.check(plugin.params_values, frozenset(have))
+            with plugin_code(cls, "__init__"):
+                plugin = cls(**spec.params)
+            with plugin_code(cls, "check"):
+                cls.check(plugin.params_values, frozenset(have))
             missing = [f for f in cls.requires if f not in have]
             if missing:
                 providers = _providers_of(missing)
@@ -227,7 +275,8 @@ class Pipeline:
         timings = frame.log.setdefault("seconds", {})
         frame.aux["pipeline"] = self.resolved_data()
         for plugin in plugins:  # every stage's files and frame conditions before the first stage runs
-            plugin.check_frame(frame)
+            with plugin_code(type(plugin), "check_frame"):
+                plugin.check_frame(frame)
         for plugin in plugins:
             t0 = time.perf_counter()
             if progress:
@@ -241,6 +290,21 @@ class Pipeline:
             frame_confidence(frame)
             timings["confidence"] = round(time.perf_counter() - t0, 4)
         return frame
+
+
+def _beside(base: Path, value: Any) -> Any:
+    """A relative file parameter of a pipeline file: as written (the current folder) when it is there, else the file
+    beside the pipeline file, as its `inputs` are (for a `{name}` template: the template's folder)."""
+    if not isinstance(value, str) or not value or Path(value).is_absolute():
+        return value
+    if "{name}" in value:
+        folder = Path(value).parent
+        if folder == Path(".") or folder.is_dir() or not (base / folder).is_dir():
+            return value
+        return str(base.resolve() / value)
+    if Path(value).exists() or not (base / value).exists():
+        return value
+    return str((base / value).resolve())
 
 
 def _plain(value: Any) -> Any:

@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from depthkit.errors import UsageError
-from depthkit.frame import Frame
+from depthkit.errors import DataError, DepthkitError, UsageError, cause_line
+from depthkit.frame import Frame, check_outputs
 
 _TYPE_NAMES = {int: "int", float: "float", bool: "bool", str: "str", list: "list", dict: "dict"}
 
@@ -105,7 +106,8 @@ class Param:
 FILE_PARAMS = frozenset({"path", "checkpoint", "model", "weights"})
 
 
-def _is_file_param(name: str) -> bool:
+def is_file_param(name: str) -> bool:
+    """True for a parameter naming a file: path, checkpoint, model, weights, or *_file / *_path."""
     return name in FILE_PARAMS or name.endswith(("_file", "_path"))
 
 
@@ -165,15 +167,16 @@ class Plugin:
         `params` are the resolved parameter values, `available` the frame fields the
         inputs and earlier stages provide. The default refuses a file parameter
         (named `path`, `checkpoint`, `model`, `weights` or ending in `_file`/`_path`)
-        whose file does not exist or is a folder; values holding `{…}` templates are left to `run`.
+        whose file does not exist or is a folder; values holding the `{name}` template are left to `run`.
         Override (and call super) to add a plugin's own conditions; raise `UsageError`.
         """
         where = cls.qualified_name()
         for key, value in params.items():
-            if not _is_file_param(key) or not isinstance(value, str) or not value or "{" in value:
+            if not is_file_param(key) or not isinstance(value, str) or not value or "{name}" in value:
                 continue
             if not os.path.exists(value):
-                raise UsageError(f"{where}: parameter '{key}': file {value} not found")
+                hint = " (the only template in a path is {name}, the frame name)" if "{" in value else ""
+                raise UsageError(f"{where}: parameter '{key}': file {value} not found{hint}")
             if os.path.isdir(value):
                 raise UsageError(f"{where}: parameter '{key}': {value} is a folder, not a file")
         cls.check_params(params)
@@ -216,12 +219,49 @@ class Plugin:
         raise NotImplementedError(f"{self.qualified_name()} does not implement run()")
 
     def __call__(self, frame: Frame) -> Frame:
-        """`check_params`, run, then record in `frame.aux["provenance"]` which stage (with which parameters) wrote
-        each provided field."""
-        type(self).check_params(self.params_values)
-        self.run(frame)
+        """`check_params`, run, check what it wrote (`depthkit.frame.check_outputs`), then record in
+        `frame.aux["provenance"]` which stage (with which parameters) wrote each provided field."""
+        cls = type(self)
+        with plugin_code(cls, "check_params"):
+            cls.check_params(self.params_values)
+        with plugin_code(cls, "run"):
+            self.run(frame)
+        try:
+            check_outputs(frame, self.provides)
+        except DataError as err:
+            raise DataError(f"{describe(cls)}: {err}") from None
         record = {"stage": self.stage, "plugin": self.name, "params": dict(self.params_values)}
         provenance = frame.aux.setdefault("provenance", {})
         for name in self.provides:
             provenance[name] = record
         return frame
+
+
+def is_third_party(cls: type[Plugin]) -> bool:
+    """True for a plugin defined outside depthkit (an entry point of another package)."""
+    return not cls.__module__.startswith("depthkit.")
+
+
+def describe(cls: type[Plugin]) -> str:
+    """`stage.name`, with the defining module for a third-party plugin: `predict.mine (mypkg.plugins)`."""
+    return f"{cls.qualified_name()} ({cls.__module__})" if is_third_party(cls) else cls.qualified_name()
+
+
+@contextmanager
+def plugin_code(cls: type[Plugin], what: str) -> Iterator[None]:
+    """Around a call into a plugin's own code (`what`: run, check_frame, ...): a third-party plugin's exception that
+    is not a `DepthkitError` (a bug, `sys.exit`) becomes one `DataError` line naming the plugin and its module.
+
+    A built-in plugin's bug stays a bug (the CLI reports it as an internal error); running out of memory and
+    interrupts pass unchanged.
+    """
+    try:
+        yield
+    except (DepthkitError, MemoryError):
+        raise
+    except (Exception, SystemExit) as err:
+        if not is_third_party(cls):
+            raise
+        cause = f"SystemExit({err.code!r})" if isinstance(err, SystemExit) else cause_line(err)
+        raise DataError(f"{describe(cls)}: {what} failed ({cause}); the plugin is not part of depthkit: report it "
+                        "to its authors") from err
