@@ -31,6 +31,7 @@ import os
 import re
 import secrets
 import shutil
+import time
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -384,6 +385,16 @@ def _default_dir_mode() -> int:
     return 0o777 & ~umask
 
 
+def remove_tree(path: Path, tries: int = 20) -> None:
+    """`shutil.rmtree`, again while something is left: a worker process stopping at that moment can add a file
+    after rmtree listed a folder, which then stays (about 1 s at most; errors are ignored as by rmtree)."""
+    for attempt in range(tries):
+        shutil.rmtree(path, ignore_errors=True)
+        if not os.path.lexists(path):
+            return
+        time.sleep(0.05 * min(attempt + 1, 4) / 4)
+
+
 class StagedFolder:
     """A hidden folder beside `target` that replaces `target` as a whole on `commit()`.
 
@@ -423,13 +434,14 @@ class StagedFolder:
             missing.append(p)
             p = p.parent
         try:
-            for d in reversed(missing):
-                d.mkdir()
-                self._created.append(d)
-            name = f".{hidden_stem(self.target.name)}{STAGING_TAG}{os.getpid()}-{secrets.token_hex(4)}"
-            staging = self.target.parent / name
-            staging.mkdir()
-            self._path = staging
+            with signals_blocked():  # a Ctrl-C between a mkdir and its record would leave the folder behind
+                for d in reversed(missing):
+                    d.mkdir()
+                    self._created.append(d)
+                name = f".{hidden_stem(self.target.name)}{STAGING_TAG}{os.getpid()}-{secrets.token_hex(4)}"
+                staging = self.target.parent / name
+                staging.mkdir()
+                self._path = staging
         except OSError as err:
             self.discard()
             raise DataError(f"{_show(self.target)}: cannot create the output folder ({err.strerror or err})") from None
@@ -494,7 +506,7 @@ class StagedFolder:
 
     def _discard_now(self) -> None:
         if self._path is not None and not self.committed:
-            shutil.rmtree(self._path, ignore_errors=True)
+            remove_tree(self._path)
         for d in sorted(self._created, key=lambda p: len(p.parts), reverse=True):
             try:
                 d.rmdir()

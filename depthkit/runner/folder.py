@@ -191,8 +191,8 @@ class RunFolder:
             self.mode = "fresh"
         try:
             if self.mode == "staged":
-                self.staged = StagedFolder(out, kind=self.kind, manifest=False).open()
-                self.work = self.staged.path
+                self.staged = StagedFolder(out, kind=self.kind, manifest=False)  # known to abort() before it exists
+                self.work = self.staged.open().path
             else:
                 self.created = not out.exists()
                 out.mkdir(parents=True, exist_ok=True)
