@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from depthkit.arrays import is_pil, plain_array
 from depthkit.camera import Intrinsics
 from depthkit.errors import DataError, UsageError
 from depthkit.frame import Frame, check_labels
@@ -88,37 +89,68 @@ def _required(value: Any, name: str, expected: str) -> None:
         raise UsageError(f"{name}: required: {expected}, got None")
     if isinstance(value, (str, Path, Intrinsics, dict, tuple, list)) or hasattr(value, "intrinsic_matrix"):
         return
+    if is_pil(value):
+        return
     if not isinstance(value, np.ndarray) and not hasattr(value, "__array__"):
         raise UsageError(f"{name}: expected {expected}, got {type(value).__name__}")
-    if np.asarray(value).dtype.kind not in "biuf":
-        raise UsageError(f"{name}: expected {expected} of numbers, got an array of dtype {np.asarray(value).dtype}")
+    dtype = plain_array(value, name, expected).dtype
+    if dtype.kind not in "biuf":
+        raise UsageError(f"{name}: expected {expected} of numbers, got an array of dtype {dtype}")
 
 
 def as_rgb(rgb: Any, max_pixels: int | None = None) -> np.ndarray:
-    """H×W×3 uint8 from an array (uint8, or float in 0..1) or an image path; an image of more than `max_pixels`
-    pixels is a `DataError` before it is copied."""
-    _required(rgb, "rgb", "an H×W×3 colour image array or an image path")
+    """H×W×3 uint8 from an array or an image path; an image of more than `max_pixels` pixels is a `DataError` before
+    it is copied.
+
+    Arrays (numpy, torch tensors, PIL images, nested lists) may be uint8 or another integer type with values 0..255,
+    uint16 (0..65535, scaled by 1/257 as 16-bit files are) or float in 0..1; H×W and H×W×1 grey images are expanded
+    to three channels and an alpha channel is dropped, as `read_rgb` does for files. Channels-first (3×H×W) and other
+    value ranges are refused in one line.
+    """
+    expected = "an H×W×3 colour image array or an image path"
+    _required(rgb, "rgb", expected)
     if isinstance(rgb, (str, Path)):
         from depthkit.io.images import read_rgb
 
         image = read_rgb(rgb)
         _check_pixels(image.shape, max_pixels)
         return image
-    a = np.asarray(rgb)
+    a = plain_array(rgb, "rgb", expected)
+    if a.ndim == 3 and a.shape[0] in (1, 3, 4) and a.shape[2] not in (1, 3, 4):
+        raise UsageError(f"rgb: expected channels last (H×W×3), got shape {a.shape}, channels first; pass "
+                         "np.moveaxis(rgb, 0, -1) (torch: rgb.permute(1, 2, 0))")
     _check_pixels(a.shape, max_pixels)
+    if a.ndim == 2 or (a.ndim == 3 and a.shape[2] in (1, 2)):  # grey (and grey + alpha), as read_rgb expands a file
+        a = np.repeat((a if a.ndim == 2 else a[:, :, :1]).reshape(a.shape[0], a.shape[1], 1), 3, axis=2)
     if a.ndim == 3 and a.shape[2] == 4:
         a = a[:, :, :3]
-    if np.issubdtype(a.dtype, np.floating) and a.size:
+    if a.ndim == 3 and 0 in a.shape:
+        raise UsageError(f"rgb: expected a non-empty H×W×3 colour image, got shape {a.shape}")
+    if a.dtype == np.bool_:
+        raise DataError("rgb: expected colour values (uint8 0..255 or float 0..1), got a boolean array")
+    if a.dtype.kind == "f" and a.size:
         if not np.all(np.isfinite(a)):
             raise DataError(f"rgb: holds {int(np.count_nonzero(~np.isfinite(a)))} NaN or infinite value(s)")
-        if float(a.min()) >= 0.0 and float(a.max()) <= 1.0:
-            a = np.round(a * 255.0).astype(np.uint8)
-    return np.ascontiguousarray(a)
+        lo, hi = float(a.min()), float(a.max())
+        if lo < 0.0 or hi > 1.0:
+            raise DataError(f"rgb: float colour values must lie in 0..1, got {lo:g}..{hi:g}; divide by 255 if they "
+                            "are 0..255, or pass a uint8 array")
+        a = np.round(a * 255.0).astype(np.uint8)
+    elif a.dtype == np.uint16:
+        a = (a // 257).astype(np.uint8)
+    elif a.dtype.kind in "iu" and a.dtype != np.uint8 and a.size:
+        lo, hi = int(a.min()), int(a.max())
+        if lo < 0 or hi > 255:
+            raise DataError(f"rgb: integer colour values must lie in 0..255 (or be a uint16 image), got {lo}..{hi}")
+        a = a.astype(np.uint8)
+    return np.array(a, order="C", copy=True)  # never the caller's own buffer: the frame and the result own theirs
 
 
 def _check_pixels(shape: tuple[int, ...], max_pixels: int | None) -> None:
     if max_pixels is None or len(shape) < 2:
         return
+    if isinstance(max_pixels, (float, np.floating)) and float(max_pixels).is_integer():
+        max_pixels = int(max_pixels)  # 1e7
     if isinstance(max_pixels, bool) or not isinstance(max_pixels, (int, np.integer)) or max_pixels < 4:
         raise UsageError(f"max_pixels: expected an integer ≥ 4 or None, got {max_pixels!r}")
     h, w = int(shape[0]), int(shape[1])
@@ -131,7 +163,8 @@ def _check_max_depth(values: np.ndarray, name: str, max_depth: float | None) -> 
     """DataError for a finite depth above `max_depth` metres (a wrong unit, usually), before any float32 cast."""
     if max_depth is None:
         return
-    if isinstance(max_depth, bool) or not isinstance(max_depth, (int, float)) or not np.isfinite(max_depth) \
+    if isinstance(max_depth, (bool, np.bool_)) or not isinstance(max_depth, (int, float, np.integer, np.floating)) \
+            or not np.isfinite(max_depth) \
             or max_depth <= 0:
         raise UsageError(f"max_depth: expected a positive number of metres or None, got {max_depth!r}")
     finite = values[np.isfinite(values)]
@@ -154,19 +187,23 @@ def as_intrinsics(intrinsics: Any, size: tuple[int, int]) -> Intrinsics:
         return Intrinsics.from_dict(data, source="intrinsics")
     if hasattr(intrinsics, "intrinsic_matrix") and hasattr(intrinsics, "width"):
         return Intrinsics.from_open3d(intrinsics)
-    if isinstance(intrinsics, tuple) and len(intrinsics) == 2 and np.asarray(intrinsics[0]).shape == (3, 3):
+    if (isinstance(intrinsics, tuple) and len(intrinsics) == 2
+            and np.shape(plain_array(intrinsics[0], "intrinsics", "a 3x3 K")) == (3, 3)):
         intrinsics, size = intrinsics[0], intrinsics[1]
         if (not isinstance(size, (tuple, list)) or len(size) != 2
                 or any(isinstance(x, bool) or not isinstance(x, (int, np.integer)) for x in size)):
             raise UsageError(f"intrinsics: the image size of (K, size) must be (width, height) in whole pixels, got "
                              f"{size!r}")
     try:
-        k = np.asarray(intrinsics, dtype=float)
+        k = np.asarray(plain_array(intrinsics, "intrinsics", "a 3x3 K"), dtype=float)
     except (TypeError, ValueError):
         raise UsageError(f"intrinsics: a 3x3 K must hold numbers, got {type(intrinsics).__name__}") from None
     if k.shape != (3, 3):
         raise UsageError(f"intrinsics: expected an Intrinsics, an Open3D PinholeCameraIntrinsic, a JSON path, "
                          f"or a 3x3 K (with the image size), got {type(intrinsics).__name__} of shape {k.shape}")
+    if np.all(np.isfinite(k)) and (k[1, 0] != 0 or not np.allclose(k[2], [0.0, 0.0, 1.0])):
+        raise DataError(f"intrinsics: a 3x3 K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got the last row "
+                        f"({k[2, 0]:g}, {k[2, 1]:g}, {k[2, 2]:g}) and K[1, 0] = {k[1, 0]:g} (a transposed K?)")
     return Intrinsics(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]), int(size[0]), int(size[1]))
 
 
@@ -181,7 +218,14 @@ def as_sparse(sparse: Any, shape: tuple[int, int], scale: float | str | None = N
         out = read_sparse(sparse, shape, scale)
         _check_max_depth(out, "sparse", max_depth)
         return out
-    a = np.asarray(sparse, dtype=np.float64)
+    expected = f"an H×W map of {shape[1]}x{shape[0]} metres, an N×3 (u, v, depth) array or a file"
+    masked = isinstance(sparse, np.ma.MaskedArray)
+    if masked and sparse.ndim == 2 and sparse.shape[1] == 3 and sparse.shape != tuple(shape):
+        sparse = sparse[~np.ma.getmaskarray(sparse).any(axis=1)]  # a masked point is no point
+    plain = plain_array(sparse, "sparse", expected, fill=0.0)  # a masked pixel is no sample
+    if plain.dtype.kind not in "iuf":
+        raise UsageError(f"sparse: expected {expected} (numbers), got an array of dtype {plain.dtype}")
+    a = plain.astype(np.float64)
     if a.ndim == 2 and a.shape == tuple(shape):
         _check_max_depth(a, "sparse", max_depth)
         return a.astype(np.float32)
@@ -251,7 +295,8 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
              max_pixels: int | None = 4_000_000, **overrides: Any) -> Completion:
     """Complete one frame: dense metric depth (and per-object meshes) from RGB + sparse depth + a camera.
 
-    - `rgb`: H×W×3 uint8 array (float 0..1 accepted) or an image path;
+    - `rgb`: H×W×3 uint8 array or an image path; float 0..1, other integers 0..255, uint16, grey H×W,
+      RGBA, torch tensors (channels last) and PIL images are accepted (see `as_rgb`);
     - `sparse`: H×W array in metres (0 = no sample), an N×3 `(u, v, depth)` array, or a path
       (depth PNG at `sparse_scale`, `.npy` metres, CSV/JSON points);
     - `intrinsics`: `Intrinsics`, an Open3D `PinholeCameraIntrinsic`, a 3×3 K (the size is taken
@@ -286,7 +331,10 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
         else:
             _required(gt, "gt", "an H×W depth map of metres or a file")
             try:
-                gt64 = np.asarray(gt, dtype=np.float64)
+                gt_plain = plain_array(gt, "gt", "an H×W depth map of metres or a file", fill=0.0)
+                if gt_plain.dtype == np.bool_:
+                    raise UsageError("gt: expected an H×W depth map of metres or a file, got a boolean array")
+                gt64 = gt_plain.astype(np.float64)
             except (TypeError, ValueError):
                 raise UsageError(f"gt: expected an H×W depth map of metres or a file, got "
                                  f"{type(gt).__name__}") from None
@@ -300,7 +348,10 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
 
             lab = read_labels(labels)
         else:
-            lab = np.asarray(labels)
+            _required(labels, "labels", "an H×W integer label map or a PNG path")
+            lab = plain_array(labels, "labels", "an H×W integer label map or a PNG path", fill=0)
+            if lab.dtype == np.bool_:  # a mask: object 1 where True
+                lab = lab.astype(np.int32)
         lab = check_labels(lab, "labels", (h, w))  # named as the caller's argument, not the frame's field
     if noise is not None:
         from depthkit.noise import apply_noise, parse_noise

@@ -43,11 +43,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from depthkit.arrays import plain_array
+from depthkit.camera import Intrinsics
 from depthkit.errors import DataError, UsageError
+from depthkit.frame import check_depth
 
 #: Factors an outlier sample is multiplied by (drawn uniformly): a wrong match lands well off the surface.
 OUTLIER_FACTORS: tuple[float, ...] = (0.5, 0.6, 0.7, 1.4, 1.6, 1.8)
@@ -282,7 +286,11 @@ def apply_noise(
     changed, in the output's pixels) and the count of samples before and after.
     """
     spec = parse_noise(spec)
-    out = np.asarray(sparse, dtype=np.float32).copy()
+    out = _sparse_input(sparse)
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise UsageError(f"seed: expected an integer, got {seed!r}")
+    if info is not None and not isinstance(info, dict):
+        raise UsageError(f"info: expected a dict (or None), got {type(info).__name__}")
     bad = np.zeros(out.shape, dtype=bool)
     n_in = int(np.count_nonzero(out > 0))
     for index, model in enumerate(spec.models):
@@ -291,10 +299,15 @@ def apply_noise(
             if gt is None or intrinsics is None:
                 raise UsageError("--noise parallax: needs the dense ground truth and the intrinsics "
                                  "(--gt, or a dataset with depth)")
-            gt_arr = np.asarray(gt, dtype=np.float32)
+            gt_arr = plain_array(gt, "gt", "an H×W depth map of metres", fill=0.0)
             if gt_arr.shape != out.shape:
                 raise DataError(f"--noise parallax: ground truth {gt_arr.shape[1]}x{gt_arr.shape[0]} and sparse "
                                 f"{out.shape[1]}x{out.shape[0]} differ in size")
+            gt_arr = check_depth(gt_arr, "gt")
+            if not isinstance(intrinsics, Intrinsics):
+                from depthkit.api import as_intrinsics
+
+                intrinsics = as_intrinsics(intrinsics, (out.shape[1], out.shape[0]))
             out = parallax_samples(out, gt_arr, intrinsics, model.params)  # type: ignore[arg-type]
             bad = bad & (out > 0)
             continue
@@ -317,6 +330,19 @@ def apply_noise(
 
 
 _NOTED: set[str] = set()
+
+
+def _sparse_input(sparse: Any) -> np.ndarray:
+    """A float32 copy of `sparse` (H×W metres, 0 = no sample; numpy, torch, masked arrays or nested lists), or one
+    UsageError/DataError naming `sparse`."""
+    expected = "an H×W array of metres (0 = no sample)"
+    if sparse is None or isinstance(sparse, (str, bytes, Path)):
+        raise UsageError(f"sparse: expected {expected}, got {type(sparse).__name__} (read a file with "
+                         "depthkit.io.points.read_sparse first)")
+    a = plain_array(sparse, "sparse", expected, fill=0.0)
+    if a.dtype == np.bool_:
+        raise DataError(f"sparse: expected {expected}, got a boolean array")
+    return check_depth(a, "sparse").copy()
 
 
 def note_real_input(spec: str | NoiseSpec) -> None:

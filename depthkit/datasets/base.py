@@ -115,6 +115,8 @@ class Sample:
         from depthkit.sampling import draw_samples, sampling_record
 
         noise = sampler_options.pop("noise", None)
+        if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+            raise UsageError(f"seed: expected an integer, got {seed!r}")
         if samples is DEFAULT_SAMPLES:
             samples = 200 if sampler in ("random", "keypoints") else None
         if samples is not None and (isinstance(samples, bool) or not isinstance(samples, (int, np.integer))):
@@ -519,7 +521,23 @@ def open_dataset(path: str | Path, protocol: str = "auto", limit: int | None = N
     """
     check_protocol(protocol)
     check_limit(limit)
+    if not isinstance(path, (str, Path)):
+        raise UsageError(f"path: expected a dataset folder or .h5 file (str or Path), got {type(path).__name__}")
+    intrinsics = _intrinsics_override(intrinsics)
     return check_unique_names(_open_layout(Path(path), protocol, limit, intrinsics, colmap))
+
+
+def _intrinsics_override(intrinsics: Any) -> Intrinsics | str | Path | None:
+    """`open_dataset`'s `intrinsics` as an `Intrinsics` or a JSON path: a dict (with width and height) and an Open3D
+    PinholeCameraIntrinsic are converted; any other kind is a UsageError."""
+    if intrinsics is None or isinstance(intrinsics, (Intrinsics, str, Path)):
+        return intrinsics
+    if isinstance(intrinsics, dict):
+        return Intrinsics.from_dict(intrinsics, source="intrinsics")
+    if hasattr(intrinsics, "intrinsic_matrix") and hasattr(intrinsics, "width"):
+        return Intrinsics.from_open3d(intrinsics)
+    raise UsageError(f"intrinsics: expected an Intrinsics, a dict (fx, fy, cx, cy, width, height), an Open3D "
+                     f"PinholeCameraIntrinsic or a JSON path, got {type(intrinsics).__name__}")
 
 
 def check_unique_names(dataset: Dataset) -> Dataset:

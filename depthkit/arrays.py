@@ -1,0 +1,36 @@
+"""Plain numpy arrays from what a Python caller passes: torch tensors, PIL images, masked arrays, nested lists."""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from depthkit.errors import UsageError
+
+
+def is_pil(value: Any) -> bool:
+    """Whether `value` is a PIL image (without importing PIL)."""
+    return type(value).__module__.startswith("PIL.") and hasattr(value, "getbands")
+
+
+def is_tensor(value: Any) -> bool:
+    """Whether `value` looks like a torch tensor (without importing torch)."""
+    return hasattr(value, "detach") and hasattr(value, "cpu") and hasattr(value, "numpy")
+
+
+def plain_array(value: Any, name: str, expected: str, fill: float | None = None) -> np.ndarray:
+    """`value` as a numpy array: a torch tensor detached and on the CPU (`requires_grad` or not), a PIL image as its
+    pixels (palette images as RGB/RGBA), a masked array with its masked entries set to `fill` (None: the data
+    underneath). A ragged nested list is a UsageError naming `name` and `expected`."""
+    if is_tensor(value):
+        value = value.detach().cpu().numpy()
+    if is_pil(value):
+        if value.mode in ("P", "PA", "CMYK", "YCbCr", "LAB", "HSV"):
+            value = value.convert("RGBA" if "A" in value.mode or "transparency" in value.info else "RGB")
+        value = np.asarray(value)
+    if isinstance(value, np.ma.MaskedArray):
+        value = value.filled(fill) if fill is not None else value.data
+    try:
+        return np.asarray(value)
+    except ValueError:  # nested lists of different lengths
+        raise UsageError(f"{name}: expected {expected}, got a ragged nested list (rows of different lengths)") from None

@@ -1,0 +1,122 @@
+"""The Python API with the array kinds a user really passes: torch tensors (with grad), PIL images, masked arrays,
+nested lists, odd dtypes and layouts. Each is either the same result as the plain array or one UsageError/DataError
+naming the argument (never a numpy/torch internal exception)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+import depthkit
+from depthkit.camera import Intrinsics
+from depthkit.datasets import open_dataset
+from depthkit.errors import DataError, UsageError
+from depthkit.noise import apply_noise
+
+H, W = 24, 32
+K = Intrinsics(40.0, 40.0, 15.5, 11.5, W, H)
+_V, _U = np.mgrid[0:H, 0:W]
+GT = (2.0 + 0.02 * _U + 0.01 * _V).astype(np.float32)
+RGB = np.dstack([_U * 8, _V * 10, np.full_like(_U, 90)]).astype(np.uint8)
+SP = np.zeros((H, W), np.float32)
+SP[::5, ::6] = GT[::5, ::6]
+LIN = [{"stage": "predict", "plugin": "linear"}]
+
+
+def _depth(rgb=RGB, sparse=SP, k=K, **kw) -> np.ndarray:
+    return depthkit.complete(rgb, sparse, k, LIN, **kw).depth
+
+
+@pytest.fixture(scope="module")
+def ref() -> np.ndarray:
+    return _depth()
+
+
+def test_array_likes_give_the_plain_arrays_result(ref) -> None:
+    grad_rgb = torch.tensor(RGB / 255.0, requires_grad=True)  # was torch's "Can't call numpy() ... requires grad"
+    grad_sp = torch.tensor(SP, requires_grad=True)
+    assert np.array_equal(_depth(grad_rgb, grad_sp, torch.tensor(K.matrix, requires_grad=True)), ref)
+    assert np.array_equal(_depth(Image.fromarray(RGB)), ref)  # was "got Image"
+    assert np.array_equal(_depth(Image.fromarray(RGB).convert("RGBA")), ref)
+    assert np.array_equal(_depth(RGB.tolist()), ref)  # int64 0..255: was "expected uint8 colour values"
+    assert np.array_equal(_depth(RGB.astype(np.uint16) * 257), ref)  # as a 16-bit PNG is read
+    grey = RGB[:, :, 1].copy()
+    expanded = _depth(np.repeat(grey[:, :, None], 3, axis=2))
+    for g in (grey, grey[:, :, None], Image.fromarray(grey)):  # as read_rgb expands a grey file
+        assert np.array_equal(_depth(g), expanded)
+
+
+def test_masked_samples_are_no_samples(ref) -> None:
+    assert np.array_equal(_depth(sparse=np.ma.masked_equal(SP, 0)), ref)
+    hidden = np.ma.array(SP.copy(), mask=np.zeros(SP.shape, bool))
+    hidden.mask[0, 0] = True  # was used: np.asarray drops the mask
+    without = SP.copy()
+    without[0, 0] = 0
+    assert np.array_equal(_depth(sparse=hidden), _depth(sparse=without))
+
+
+def test_results_do_not_alias_the_inputs() -> None:
+    rgb = RGB.copy()
+    r = depthkit.complete(rgb, SP, K, LIN)
+    r.frame.rgb[...] = 0  # was the caller's own array
+    assert np.array_equal(rgb, RGB)
+
+
+@pytest.mark.parametrize(("kw", "error", "match"), [
+    ({"sparse": [[1, 2, 3.0], [1, 2]]}, UsageError, "^sparse: .* got a ragged nested list"),
+    ({"rgb": [[[1, 2, 3]], [[1, 2]]]}, UsageError, "^rgb: .* got a ragged nested list"),
+    ({"rgb": torch.from_numpy(RGB.copy()).permute(2, 0, 1)}, UsageError, "^rgb: expected channels last"),
+    ({"rgb": RGB.astype(np.float32)}, DataError, "^rgb: float colour values must lie in 0..1, got 0..248"),
+    ({"rgb": RGB.astype(np.int16) - 100}, DataError, "^rgb: integer colour values must lie in 0..255"),
+    ({"rgb": np.zeros((0, 0, 3), np.uint8)}, UsageError, "^rgb: expected a non-empty"),
+    ({"k": K.matrix.T}, DataError, r"^intrinsics: a 3x3 K must be .* \(a transposed K\?\)"),  # was cx = cy = 0
+    ({"sparse": SP > 0}, UsageError, "^sparse: .* dtype bool"),
+    ({"gt": GT > 2}, UsageError, "^gt: .* boolean"),  # was 0/1 metres
+])
+def test_wrong_kinds_are_one_error_naming_the_argument(kw, error, match) -> None:
+    with pytest.raises(error, match=match):
+        _depth(**kw)
+
+
+def test_limits_accept_numpy_and_integral_float_values(ref) -> None:
+    assert np.array_equal(_depth(max_pixels=1e7, max_depth=np.float32(100)), ref)  # were UsageErrors
+    labelled = [{"stage": "segment", "plugin": "labels"}, {"stage": "predict", "plugin": "linear"}]
+    r = depthkit.complete(RGB, SP, K, labelled, labels=_U > 15)  # a boolean mask: was "expected integer labels"
+    assert r.labels is not None and set(np.unique(r.labels)) <= {0, 1}
+
+
+def test_apply_noise_checks_its_arguments() -> None:
+    expected = apply_noise(SP, "relative:0.1", seed=1)
+    assert np.array_equal(apply_noise(torch.tensor(SP, requires_grad=True), "relative:0.1", seed=1), expected)
+    assert np.array_equal(apply_noise(np.asfortranarray(SP), "relative:0.1", seed=1), expected)
+    for sparse, error, match in (("x.png", UsageError, "^sparse: expected an H×W array"),  # was float('x.png')
+                                 (None, UsageError, "^sparse: expected"), (np.array([object()]), DataError, "^sparse"),
+                                 (np.where(SP > 0, np.nan, 0), DataError, "^sparse: contains 30 NaN"),
+                                 (-SP, DataError, "^sparse: contains 30 negative"), (SP.ravel(), DataError, "^sparse")):
+        with pytest.raises(error, match=match):
+            apply_noise(sparse, "relative:0.1", seed=1)
+    with pytest.raises(UsageError, match="^seed: expected an integer, got 'a'"):  # was int()'s ValueError
+        apply_noise(SP, "relative:0.1", seed="a")
+    with pytest.raises(UsageError, match="^info: expected a dict"):
+        apply_noise(SP, "outliers:0.1", seed=1, info=[])
+    by_k = apply_noise(SP, "parallax:0.1", seed=1, gt=GT, intrinsics=K)  # a K or a dict: was AttributeError 'fx'
+    assert np.array_equal(apply_noise(SP, "parallax:0.1", seed=1, gt=GT, intrinsics=K.matrix), by_k)
+    assert np.array_equal(apply_noise(SP, "parallax:0.1", seed=1, gt=GT, intrinsics=K.to_dict()), by_k)
+    with pytest.raises(DataError, match="^gt: contains 768 NaN"):  # was an IndexError in parallax_samples
+        apply_noise(SP, "parallax:0.1", seed=1, gt=np.full((H, W), np.nan), intrinsics=K)
+
+
+def test_open_dataset_and_to_frame_argument_kinds(tmp_path) -> None:
+    with pytest.raises(UsageError, match="^path: expected a dataset folder"):  # was pathlib's TypeError
+        open_dataset(None)
+    with pytest.raises(UsageError, match="^intrinsics: expected an Intrinsics, a dict"):
+        open_dataset(tmp_path, intrinsics=5)
+    with pytest.raises(DataError, match="^intrinsics: missing field"):  # a dict is read, not passed to Path()
+        open_dataset(tmp_path, intrinsics={"fx": 1.0})
+    from depthkit.datasets.base import Sample
+
+    sample = Sample(name="f", rgb=RGB, gt=GT, intrinsics=K)
+    for seed in ("a", None, 1.5):  # were int()'s ValueError/TypeError, or 1.5 taken as 1
+        with pytest.raises(UsageError, match="^seed: expected an integer"):
+            sample.to_frame(seed=seed)
