@@ -79,8 +79,16 @@ class Completion:
         """
         from depthkit.io.outputs import write_outputs
 
+        unknown = sorted(set(files) - set(SAVE_FILES))
+        if unknown:
+            raise UsageError(f"save: unknown keyword argument {unknown[0]!r} (keywords: overwrite, meshes, "
+                             f"{', '.join(SAVE_FILES)})")
         return write_outputs(self.frame, out_dir, meshes=meshes, overwrite=overwrite, kind="run", inputs=self.inputs,
                              config={"pipeline": self.pipeline.resolved_data(), "api": "depthkit.complete"}, **files)
+
+
+#: The `files` keywords of `Completion.save` (`depthkit.io.outputs.write_frame_files`'s).
+SAVE_FILES = ("depth_png_scale", "color_max", "point_clouds", "preview", "simplify")
 
 
 def _required(value: Any, name: str, expected: str) -> None:
@@ -265,8 +273,8 @@ def as_pipeline(pipeline: Any, overrides: dict[str, Any]):
             import json
 
             def plain(o: Any, stage: str = stage) -> Any:
-                if isinstance(o, np.generic):  # numpy scalars as Python numbers
-                    return o.item()
+                if isinstance(o, (np.generic, np.ndarray)):  # numpy scalars and arrays as Python numbers and lists
+                    return o.tolist()
                 raise UsageError(f"{stage}=: parameter values must be numbers, text, true/false, lists or mappings, "
                                  f"got {type(o).__name__}")
 

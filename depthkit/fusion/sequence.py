@@ -368,6 +368,7 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
     every = check_every(every)
     jobs = parse_jobs(jobs)  # refused as the command line refuses them, before any work
     check_backend(backend, ray_address)
+    _check_kinds(out_dir, poses, sampling, settings, odometry)
     pipe = _load_pipeline(pipeline)
     ds = dataset if hasattr(dataset, "subset") else open_dataset(dataset)
     if len(ds) == 0:
@@ -405,6 +406,25 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
             staged.abandon(err)
         raise
     return result
+
+
+def _check_kinds(out_dir: Any, poses: Any, sampling: Any, settings: Any, odometry: Any) -> None:
+    """One UsageError naming the `fuse` argument of a wrong kind (a Python caller's), before any work."""
+    import os
+
+    if out_dir is not None and not isinstance(out_dir, (str, os.PathLike)):
+        raise UsageError(f"out_dir: expected a folder path (str or Path) or None, got {type(out_dir).__name__}")
+    if not isinstance(poses, (str, os.PathLike)):
+        raise UsageError(f"poses: expected {' or '.join(map(repr, POSE_MODES))} or a trajectory file path, got "
+                         f"{type(poses).__name__}")
+    if sampling is not None and not isinstance(sampling, dict):
+        raise UsageError(f"sampling: expected a dict of Sample.to_frame keywords or None, got "
+                         f"{type(sampling).__name__}")
+    if settings is not None and not isinstance(settings, FusionSettings):
+        raise UsageError(f"settings: expected a FusionSettings or None (voxel= and depth_max= set the usual ones), got "
+                         f"{type(settings).__name__}")
+    if odometry is not None and not isinstance(odometry, OdometrySettings):
+        raise UsageError(f"odometry: expected an OdometrySettings or None, got {type(odometry).__name__}")
 
 
 def add_pose_error(result: FuseResult, dataset: Any, compare: bool) -> None:

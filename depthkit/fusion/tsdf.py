@@ -70,6 +70,9 @@ class TSDFSettings:
         from depthkit.errors import UsageError
 
         lo, hi = VOXEL_RANGE
+        for name, value in (("--voxel", self.voxel), ("--depth-max", self.depth_max)):
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+                raise UsageError(f"{name}: expected a number of metres, got {value!r}")
         if not (np.isfinite(self.voxel) and lo <= self.voxel <= hi):
             raise UsageError(f"--voxel: expected a voxel size from {lo:g} to {hi:g} metres, got {self.voxel!r}")
         if not (np.isfinite(self.depth_max) and self.depth_max > 0):

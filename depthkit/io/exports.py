@@ -101,7 +101,8 @@ def check_scale_before_run(frame: Frame, requested: float | None = None) -> None
 def color_range(frame: Frame, depth: np.ndarray, color_max: float | None = None) -> tuple[float, str]:
     """(upper end of the depth colour map in metres, where it came from)."""
     if color_max is not None:
-        if isinstance(color_max, bool) or not np.isfinite(color_max) or color_max <= 0:
+        if (isinstance(color_max, (bool, np.bool_)) or not isinstance(color_max, (int, float, np.integer, np.floating))
+                or not np.isfinite(color_max) or color_max <= 0):
             raise UsageError(f"--color-max: expected a positive number of metres, got {color_max!r}")
         return float(color_max), "--color-max"
     kind = str(frame.aux.get("dataset") or "")

@@ -159,6 +159,8 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
     `overwrite`). `out` may not be (or hold) the current folder, nor be the home folder or
     `/`, even with `overwrite`. Raises `UsageError` naming `option`.
     """
+    if out is not None and not isinstance(out, (str, os.PathLike)):
+        raise UsageError(f"{option}: expected a folder path (str or Path), got {type(out).__name__}")
     text = "" if out is None else os.fspath(out)
     if not text.strip():
         raise UsageError(f"{option}: empty path; give the folder to write to")

@@ -120,3 +120,33 @@ def test_open_dataset_and_to_frame_argument_kinds(tmp_path) -> None:
     for seed in ("a", None, 1.5):  # were int()'s ValueError/TypeError, or 1.5 taken as 1
         with pytest.raises(UsageError, match="^seed: expected an integer"):
             sample.to_frame(seed=seed)
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"sampling": [1]}, "^sampling: expected a dict"),  # was "'list' object is not a mapping"
+    ({"poses": 3}, "^poses: expected 'dataset' or 'estimate' or a trajectory file path, got int"),  # pathlib's
+    ({"settings": {"voxel": 0.1}}, "^settings: expected a FusionSettings"),  # was AttributeError 'check'
+    ({"odometry": {"x": 1}}, "^odometry: expected an OdometrySettings"),
+    ({"out_dir": 5}, "^out_dir: expected a folder path"),
+])
+def test_fuse_argument_kinds(tmp_path, kw, match) -> None:
+    with pytest.raises(UsageError, match=match):
+        depthkit.fuse(LIN, tmp_path, **kw)
+
+
+def test_fusion_settings_refuse_text() -> None:
+    from depthkit.fusion.scene import FusionSettings
+
+    with pytest.raises(UsageError, match="^--voxel: expected a number of metres, got 'a'"):  # was isfinite's TypeError
+        FusionSettings(voxel="a").check()
+
+
+def test_save_argument_kinds(tmp_path) -> None:
+    r = depthkit.complete(RGB, SP, K, LIN, predict={"robust": np.array(False)})  # a 0-d array: was refused
+    with pytest.raises(UsageError, match="^output folder: expected a folder path"):  # was os.fspath's TypeError
+        r.save(5)
+    with pytest.raises(UsageError, match="^save: unknown keyword argument 'depth_png_scalee'"):  # was a TypeError
+        r.save(tmp_path / "o", depth_png_scalee=3)
+    with pytest.raises(UsageError, match="^--color-max: expected a positive number of metres, got 'a'"):
+        r.save(tmp_path / "o", color_max="a")
+    assert not (tmp_path / "o").exists()
