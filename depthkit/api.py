@@ -99,7 +99,7 @@ def _required(value: Any, name: str, expected: str) -> None:
         return
     if is_pil(value):
         return
-    if not isinstance(value, np.ndarray) and not hasattr(value, "__array__"):
+    if not isinstance(value, (np.ndarray, memoryview)) and not hasattr(value, "__array__"):
         raise UsageError(f"{name}: expected {expected}, got {type(value).__name__}")
     dtype = plain_array(value, name, expected).dtype
     if dtype.kind not in "biuf":

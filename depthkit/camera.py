@@ -37,12 +37,17 @@ class Intrinsics:
     def __post_init__(self) -> None:
         for name in ("fx", "fy", "cx", "cy"):
             value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value):
+            if (isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating))
+                    or not math.isfinite(value)):
                 raise DataError(f"intrinsics.{name}: expected a finite number, got {value!r}")
+            if isinstance(value, np.generic):  # a numpy scalar (e.g. read from a K matrix) as a Python float
+                object.__setattr__(self, name, float(value))
         for name in ("width", "height"):
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value <= 0:
                 raise DataError(f"intrinsics.{name}: expected a positive integer, got {value!r}")
+            if isinstance(value, np.integer):
+                object.__setattr__(self, name, int(value))
         if self.fx <= 0 or self.fy <= 0:
             raise DataError(f"intrinsics: focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
         side = max(self.width, self.height)

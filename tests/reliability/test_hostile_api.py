@@ -150,3 +150,12 @@ def test_save_argument_kinds(tmp_path) -> None:
     with pytest.raises(UsageError, match="^--color-max: expected a positive number of metres, got 'a'"):
         r.save(tmp_path / "o", color_max="a")
     assert not (tmp_path / "o").exists()
+
+
+def test_numpy_scalars_in_intrinsics_and_buffers(ref) -> None:
+    import json
+
+    k = Intrinsics(np.float32(40), np.float64(40), 15.5, 11.5, np.int64(W), H)  # was "expected a finite number"
+    assert type(k.fx) is float and type(k.width) is int and json.loads(json.dumps(k.to_dict()))["fx"] == 40
+    assert k == K
+    assert np.array_equal(_depth(memoryview(RGB), memoryview(SP)), ref)  # was "got memoryview"
