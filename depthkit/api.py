@@ -335,7 +335,7 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
         if isinstance(gt, (str, Path)):
             from depthkit.io.images import read_depth
 
-            gt_arr = read_depth(gt, gt_scale, what="ground-truth depth")
+            gt_arr = read_depth(gt, gt_scale, what="ground-truth depth", scale_flag="gt_scale")
         else:
             _required(gt, "gt", "an H×W depth map of metres or a file")
             try:

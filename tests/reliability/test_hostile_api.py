@@ -159,3 +159,11 @@ def test_numpy_scalars_in_intrinsics_and_buffers(ref) -> None:
     assert type(k.fx) is float and type(k.width) is int and json.loads(json.dumps(k.to_dict()))["fx"] == 40
     assert k == K
     assert np.array_equal(_depth(memoryview(RGB), memoryview(SP)), ref)  # was "got memoryview"
+
+
+def test_gt_scale_is_named_as_the_argument(tmp_path) -> None:
+    from depthkit.io.images import write_depth_png
+
+    write_depth_png(tmp_path / "gt.png", GT)
+    with pytest.raises(UsageError, match="^gt_scale: expected a depth scale"):  # was named --sparse-scale
+        _depth(gt=tmp_path / "gt.png", gt_scale="x")
