@@ -21,6 +21,8 @@ from depthkit.errors import DataError
 
 #: Focal lengths must lie within 1/FOCAL_RATIO .. FOCAL_RATIO times the image's longer side (pixels).
 FOCAL_RATIO = 1000
+#: Largest image width or height (pixels) intrinsics may state: OpenCV decodes at most 2^30 pixels.
+MAX_SIDE = 1 << 30
 
 
 @dataclass(frozen=True)
@@ -43,6 +45,10 @@ class Intrinsics:
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value <= 0:
                 raise DataError(f"intrinsics.{name}: expected a positive integer, got {value!r}")
+            if value > MAX_SIDE:
+                digits = int(int(value).bit_length() * 0.30103)
+                shown = value if value < 10**15 else f"a number of about {digits} digits"
+                raise DataError(f"intrinsics.{name}: expected at most {MAX_SIDE} pixels, got {shown}")
         if self.fx <= 0 or self.fy <= 0:
             raise DataError(f"intrinsics: focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
         side = max(self.width, self.height)
@@ -113,19 +119,36 @@ class Intrinsics:
         """Read a plain {fx, fy, cx, cy, width, height} mapping or Open3D's intrinsic JSON."""
         if not isinstance(data, dict):
             raise DataError(f"{source}: expected a JSON object with fx, fy, cx, cy, width, height")
+        if "intrinsic_matrix" not in data and "fx" not in data and isinstance(data.get("intrinsic"), dict):
+            data = data["intrinsic"]  # Open3D's PinholeCameraParameters: {"intrinsic": {...}, "extrinsic": [...]}
         try:
+            matrix_key = next((k for k in ("K", "camera_matrix") if k in data), None)
+            if matrix_key is not None and not any(k in data for k in ("fx", "fy", "cx", "cy")):
+                missing = [k for k in ("width", "height") if k not in data]
+                if missing:
+                    raise DataError(f"{source}: missing field(s) {', '.join(missing)} (a {matrix_key} camera matrix "
+                                    f"needs width and height beside it)")
+                k = _row_matrix(data[matrix_key], source, matrix_key)
+                return cls(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]),
+                           _as_int(data.get("width"), source, "width"), _as_int(data.get("height"), source, "height"))
             if "intrinsic_matrix" in data:
                 missing = [k for k in ("width", "height") if k not in data]
                 if missing:
                     raise DataError(f"{source}: missing field(s) {', '.join(missing)} (Open3D's intrinsics JSON "
                                     f"holds width, height and intrinsic_matrix)")
-                k = _open3d_matrix(data["intrinsic_matrix"], source)
+                m = data["intrinsic_matrix"]
+                nested = isinstance(m, list) and len(m) == 3 and all(isinstance(r, list) for r in m)
+                k = _row_matrix(m, source, "intrinsic_matrix") if nested else _open3d_matrix(m, source)
                 return cls(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]),
                            _as_int(data.get("width"), source, "width"), _as_int(data.get("height"), source, "height"))
             missing = [k for k in ("fx", "fy", "cx", "cy", "width", "height") if k not in data]
             if missing:
                 raise DataError(f"{source}: missing field(s) {', '.join(missing)} (expected fx, fy, cx, cy, width, "
                                 "height)")
+            skew = data.get("skew", 0)
+            if skew != 0:
+                raise DataError(f"{source}: field 'skew' must be 0 (depthkit's pinhole camera has no skew), "
+                                f"got {skew!r}")
             return cls(
                 _as_float(data["fx"], source, "fx"), _as_float(data["fy"], source, "fy"),
                 _as_float(data["cx"], source, "cx"), _as_float(data["cy"], source, "cy"),
@@ -147,9 +170,44 @@ class Intrinsics:
             data = json.loads(text)
         except json.JSONDecodeError as err:
             raise DataError(f"{path}: not valid JSON ({err.msg} at line {err.lineno})") from None
+        except ValueError:  # an integer of more than sys.get_int_max_str_digits() (4300) digits
+            raise DataError(f"{path}: holds a number too long to read (over 4300 digits)") from None
         except RecursionError:
             raise DataError(f"{path}: JSON nested too deeply") from None
         return cls.from_dict(data, source=str(path))
+
+
+def _finite(x: Any) -> bool:
+    """Whether `x` is a finite JSON number (an integer too large for a float is not)."""
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return False
+    try:
+        return math.isfinite(x)
+    except OverflowError:
+        return False
+
+
+def _check_camera_matrix(k: np.ndarray, source: str, key: str, skew_entries: str) -> None:
+    """DataError unless row-major 3×3 `k` is a pinhole camera matrix: last row (0, 0, 1), no skew."""
+    if k[2, 0] != 0 or k[2, 1] != 0 or k[2, 2] != 1:
+        raise DataError(f"{source}: {key} must have the last row (0, 0, 1) of a camera matrix, "
+                        f"got ({k[2, 0]:g}, {k[2, 1]:g}, {k[2, 2]:g})")
+    if k[1, 0] != 0 or k[0, 1] != 0:
+        raise DataError(f"{source}: {key} entries {skew_entries} (skew) must be 0, got {k[0, 1]:g} and {k[1, 0]:g}")
+
+
+def _row_matrix(m: Any, source: str, key: str) -> np.ndarray:
+    """K from a row-major camera matrix: 3 rows of 3 numbers, [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (or 9 numbers)."""
+    rows = m if isinstance(m, list) and len(m) == 3 and all(isinstance(r, list) for r in m) else None
+    flat = [x for r in rows for x in r] if rows is not None and all(len(r) == 3 for r in rows) else m
+    if not isinstance(flat, list) or len(flat) != 9:
+        raise DataError(f"{source}: {key} must be a 3x3 camera matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]")
+    for i, x in enumerate(flat):
+        if not _finite(x):
+            raise DataError(f"{source}: {key}[{i // 3}][{i % 3}] must be a finite number, got {x!r}")
+    k = np.asarray(flat, dtype=float).reshape(3, 3)
+    _check_camera_matrix(k, source, key, "[0][1] and [1][0]")
+    return k
 
 
 def _open3d_matrix(m: Any, source: str) -> np.ndarray:
@@ -158,7 +216,7 @@ def _open3d_matrix(m: Any, source: str) -> np.ndarray:
         raise DataError(f"{source}: intrinsic_matrix must be a list of 9 numbers (column-major), got "
                         f"{type(m).__name__ if not isinstance(m, list) else f'{len(m)} entries'}")
     for i, x in enumerate(m):
-        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+        if not _finite(x):
             raise DataError(f"{source}: intrinsic_matrix[{i}] must be a finite number, got {x!r}")
     k = np.asarray(m, dtype=float).reshape(3, 3).T
     if k[2, 0] != 0 or k[2, 1] != 0 or k[2, 2] != 1:
@@ -175,7 +233,11 @@ def _open3d_matrix(m: Any, source: str) -> np.ndarray:
 def _as_float(value: Any, source: str, field: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise DataError(f"{source}: field '{field}' must be a number, got {value!r}")
-    return float(value)
+    try:
+        return float(value)
+    except OverflowError:
+        digits = int(value.bit_length() * 0.30103)
+        raise DataError(f"{source}: field '{field}' is a number too large for pixels (about 10^{digits})") from None
 
 
 def _as_int(value: Any, source: str, field: str) -> int:

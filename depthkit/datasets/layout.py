@@ -33,6 +33,8 @@ def read_json_object(path: Path, what: str, expected: str) -> dict[str, Any]:
         raise DataError(f"{path}: cannot read {what} ({err.__class__.__name__})") from None
     except json.JSONDecodeError as err:
         raise DataError(f"{path}: not valid JSON ({err.msg} at line {err.lineno})") from None
+    except ValueError:  # an integer of more than sys.get_int_max_str_digits() (4300) digits
+        raise DataError(f"{path}: holds a number too long to read (over 4300 digits)") from None
     if not isinstance(data, dict):
         raise DataError(f"{path}: expected a JSON object with {expected}")
     return data

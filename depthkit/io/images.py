@@ -31,28 +31,29 @@ OPENCV_MAX_PIXELS = 1 << 30
 
 
 def _imread(path: Path, what: str, expected: str,
-            check_size: Callable[[tuple[int, int]], None] | None = None) -> np.ndarray:
+            check_size: Callable[[tuple[int, int]], None] | None = None,
+            on_bytes: Callable[[Path, memoryview], None] | None = None) -> np.ndarray:
     """Decode an image file (channels as stored) with one-line errors for missing or unreadable files.
 
-    The bytes are read by Python (`np.fromfile`) and decoded by `cv2.imdecode`, so
+    The bytes are read by Python (`read_bytes`) and decoded by `cv2.imdecode`, so
     any path works (OpenCV's own `imread` crashes on a path that is not valid
     UTF-8); libpng/libjpeg messages of a failed decode never reach stderr.
     `check_size((h, w))` sees the size the PNG/JPEG header states before anything is
-    decoded (it raises to refuse an image too large to work on).
+    decoded (it raises to refuse an image too large to work on). `on_bytes(path, data)` sees the
+    file's bytes before decoding.
     """
     import cv2
 
     from depthkit.io.image_header import header_size
     from depthkit.io.native import native_stderr
+    from depthkit.io.text import read_bytes
 
     _check_file(path, what)
-    try:
-        buf = np.fromfile(path, dtype=np.uint8)
-    except (OSError, ValueError) as err:
-        raise DataError(f"{path}: cannot read the {what} "
-                        f"({getattr(err, 'strerror', None) or err.__class__.__name__})") from None
+    buf = np.frombuffer(read_bytes(path, what), dtype=np.uint8)
     if buf.size == 0:
         raise DataError(f"{path}: the {what} file is empty (expected {expected})")
+    if on_bytes is not None:
+        on_bytes(path, buf.data)
     size = header_size(buf.data)
     if size is not None:
         w, h = size
@@ -73,6 +74,31 @@ def _imread(path: Path, what: str, expected: str,
     return img
 
 
+#: RGB paths whose EXIF orientation was already reported (a batch reports each file once).
+_EXIF_WARNED: set[str] = set()
+
+
+def _warn_exif_orientation(path: Path, data: memoryview) -> None:
+    """Log that a JPEG's EXIF orientation is not applied: depthkit works on the pixels as stored.
+
+    Cameras store the sensor's pixels and tag how a viewer should turn them. Intrinsics, sparse
+    samples, depth sensors and COLMAP all use the stored pixel grid, so depthkit does too (as
+    OpenCV's IMREAD_UNCHANGED does); the outputs are in that orientation.
+    """
+    import logging
+
+    from depthkit.io.image_header import EXIF_ORIENTATIONS, exif_orientation
+
+    orientation = exif_orientation(data)
+    if orientation is None or orientation == 1 or str(path) in _EXIF_WARNED:
+        return
+    _EXIF_WARNED.add(str(path))
+    logging.getLogger("depthkit").warning(
+        "%s: EXIF orientation %d (a photo viewer would %s) is not applied: depthkit uses the pixels as stored, "
+        "as the sensor, COLMAP and OpenCV do; give intrinsics and samples for the stored image", path, orientation,
+        EXIF_ORIENTATIONS[orientation])
+
+
 def read_rgb(path: str | Path, check_size: Callable[[tuple[int, int]], None] | None = None) -> np.ndarray:
     """H×W×3 uint8 RGB from a PNG/JPEG (grey images are expanded, alpha dropped).
 
@@ -81,7 +107,7 @@ def read_rgb(path: str | Path, check_size: Callable[[tuple[int, int]], None] | N
     import cv2
 
     path = Path(path)
-    img = _imread(path, "RGB image", "PNG or JPEG", check_size)
+    img = _imread(path, "RGB image", "PNG or JPEG", check_size, on_bytes=_warn_exif_orientation)
     if img.dtype != np.uint8:
         if img.dtype == np.uint16:
             img = (img // 257).astype(np.uint8)
@@ -148,12 +174,18 @@ def read_depth(path: str | Path, scale: float | str | None = None, what: str = "
     path = Path(path)
     _check_file(path, what)
     if path.suffix.lower() == ".npy":
+        import io
+
+        from depthkit.io.text import read_bytes
+
         try:
-            arr = np.load(path, allow_pickle=False)
+            arr = np.load(io.BytesIO(read_bytes(path, what)), allow_pickle=False)
         except (ValueError, OSError, EOFError) as err:
             raise DataError(f"{path}: not a readable .npy array ({err.__class__.__name__})") from None
-        if not isinstance(arr, np.ndarray) or arr.ndim != 2:
-            raise DataError(f"{path}: {what} .npy must be H×W, got shape {getattr(arr, 'shape', None)}")
+        if not isinstance(arr, np.ndarray):  # np.load gives an NpzFile for a zip archive
+            raise DataError(f"{path}: is a .npz archive (np.savez), not a .npy array; save the {what} with np.save")
+        if arr.ndim != 2:
+            raise DataError(f"{path}: {what} .npy must be H×W, got shape {arr.shape}")
         if arr.dtype == np.bool_ or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
             raise DataError(f"{path}: {what} .npy must hold numbers, got dtype {arr.dtype}")
         if np.issubdtype(arr.dtype, np.integer):

@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
 import logging
+import re
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +71,8 @@ def read_points(path: str | Path) -> np.ndarray:
             data = json.loads(text)
         except json.JSONDecodeError as err:
             raise DataError(f"{path}: not valid JSON ({err.msg} at line {err.lineno})") from None
+        except ValueError:  # an integer of more than sys.get_int_max_str_digits() (4300) digits
+            raise DataError(f"{path}: holds a number too long to read (over 4300 digits)") from None
         except RecursionError:
             raise DataError(f"{path}: JSON nested too deeply") from None
         if isinstance(data, dict):
@@ -91,6 +95,9 @@ def read_points(path: str | Path) -> np.ndarray:
             except OverflowError:
                 raise DataError(f"{path}: point {i} holds a number too large for a depth or pixel") from None
         return np.asarray(rows, dtype=np.float64).reshape(-1, 3)
+    fast = _plain_rows(text) if len(text) > FAST_CSV_BYTES else None
+    if fast is not None:
+        return fast
     rows = []
     header_allowed = True
     for lineno, line in enumerate(text.splitlines(), start=1):
@@ -100,7 +107,12 @@ def read_points(path: str | Path) -> np.ndarray:
             row = next(csv.reader([line]))
         except csv.Error as err:
             raise DataError(f"{path}: line {lineno} is not CSV ({err})") from None
-        cells = [c.strip() for c in row if c.strip() != ""]
+        cells = [c.strip() for c in row]
+        while cells and cells[-1] == "":  # a trailing comma
+            cells.pop()
+        if "" in cells:
+            raise DataError(f"{path}: line {lineno} has an empty cell; it must hold three numbers u,v,depth, "
+                            f"got {line.strip()[:80]!r}")
         if header_allowed and cells and not _is_number(cells[0]):
             names = [c.lower() for c in cells]
             if names[:3] not in (["u", "v", "depth"], ["u", "v", "z"], ["x", "y", "depth"]):
@@ -115,11 +127,50 @@ def read_points(path: str | Path) -> np.ndarray:
 
 
 def _is_number(text: str) -> bool:
+    """Whether `text` is a decimal number as a CSV writer spells it (Python's '1_000' is not one)."""
+    if "_" in text:
+        return False
     try:
         float(text)
         return True
     except ValueError:
         return False
+
+
+#: A CSV point list longer than this (characters) is parsed by numpy when it is plain numbers (`_plain_rows`).
+FAST_CSV_BYTES = 1 << 18
+#: The characters a CSV of plain decimal numbers is made of.
+_PLAIN_NUMBERS = re.compile(r"[0-9eE+\-.,\s]*")
+_HEADERS = (["u", "v", "depth"], ["u", "v", "z"], ["x", "y", "depth"])
+
+
+def _plain_rows(text: str) -> np.ndarray | None:
+    """N×3 float64 of a long CSV made only of an optional valid header and rows of three plain numbers.
+
+    None for anything else (comments, quotes, NaN, a malformed line, …): the line-by-line reader then
+    parses it and names the line that is wrong. Ten million rows take seconds here, not a minute.
+    """
+    start = 0
+    while start < len(text):  # skip blank lines before the header or first row
+        end = text.find("\n", start)
+        end = len(text) if end < 0 else end
+        if text[start:end].strip():
+            break
+        start = end + 1
+    first = text[start:end]
+    cells = [c.strip().lower() for c in first.split(",")]
+    if not _is_number(cells[0]):
+        if cells not in _HEADERS:
+            return None
+        start = end + 1
+    body = text[start:]
+    if not body.strip() or _PLAIN_NUMBERS.fullmatch(body) is None:
+        return None
+    try:
+        rows = np.loadtxt(io.StringIO(body), delimiter=",", dtype=np.float64, ndmin=2, comments=None)
+    except ValueError:
+        return None
+    return rows if rows.ndim == 2 and rows.shape[1] == 3 else None
 
 
 def read_sparse(path: str | Path, shape: tuple[int, int], scale: float | str | None = None,

@@ -22,8 +22,27 @@ def read_text(path: str | Path, what: str, error: type[Exception] = DataError, m
     'u,v,depth\\n'
     """
     path = Path(path)
+    data = read_bytes(path, what, error, max_bytes)
     try:
-        fifo = stat.S_ISFIFO(os.stat(path).st_mode)
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        raise error(f"{path}: {what} file is not UTF-8 text (byte {err.start})") from None
+
+
+def read_bytes(path: str | Path, what: str, error: type[Exception] = DataError, max_bytes: int | None = None) -> bytes:
+    """The bytes of `path`; `error(one line)` when it cannot be read.
+
+    A named pipe is opened without waiting for a writer (one nothing writes to is refused, not
+    waited on); a device (/dev/zero, a disk) is refused: reading it may never end.
+    `max_bytes`: a longer file is refused (only that much is read).
+    """
+    path = Path(path)
+    try:
+        mode = os.stat(path).st_mode
+        if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) or stat.S_ISSOCK(mode):
+            kind = "a socket" if stat.S_ISSOCK(mode) else "a device"
+            raise error(f"{path}: {what} path is {kind}, not a file")
+        fifo = stat.S_ISFIFO(mode)
         data = _read_bytes(path, fifo, max_bytes)
     except FileNotFoundError:
         from depthkit.io.paths import describe_missing
@@ -43,10 +62,7 @@ def read_text(path: str | Path, what: str, error: type[Exception] = DataError, m
         raise error(f"{path}: {what} file is a named pipe (FIFO) that nothing writes to")
     if max_bytes is not None and len(data) > max_bytes:
         raise error(f"{path}: {what} file is larger than {max_bytes / 2**20:g} MB")
-    try:
-        return data.decode("utf-8-sig")
-    except UnicodeDecodeError as err:
-        raise error(f"{path}: {what} file is not UTF-8 text (byte {err.start})") from None
+    return data
 
 
 def _read_bytes(path: Path, fifo: bool, max_bytes: int | None) -> bytes:
