@@ -9,7 +9,7 @@ import numpy as np
 from depthkit.camera import Intrinsics
 from depthkit.errors import DataError, UsageError
 from depthkit.frame import Frame
-from depthkit.io.images import DEFAULT_MAX_DEPTH, read_depth, read_labels, read_rgb
+from depthkit.io.images import DEFAULT_MAX_DEPTH, read_depth, read_labels, read_rgb, warn_exif_orientation
 from depthkit.io.points import points_to_sparse, read_sparse
 
 #: Default of `--max-pixels`: larger images are refused before any work (about 2560x1600).
@@ -53,7 +53,8 @@ def load_frame(
         resized, f = resized_shape(shape, max_side)
         check_image_size(resized, str(rgb), max_pixels, resized=f is not None)
 
-    image = read_rgb(rgb, refuse_too_large)
+    orientation: list[int | None] = []
+    image = read_rgb(rgb, refuse_too_large, orientation=orientation)
     h0, w0 = image.shape[:2]
     if min(h0, w0) < 2:
         raise DataError(f"{rgb}: image is {w0}x{h0}; depth completion needs at least 2x2 pixels")
@@ -119,6 +120,7 @@ def load_frame(
         frame.aux["depth_png_scale"] = parse_scale(png_scale)
     if sampling:
         frame.aux["sampling"] = sampling_record(sampler, samples, seed, **settings, noise=noise)
+    warn_exif_orientation(rgb, orientation[0] if orientation else None)  # only once every input is read
     return frame
 
 

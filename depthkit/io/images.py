@@ -74,12 +74,12 @@ def _imread(path: Path, what: str, expected: str,
     return img
 
 
-#: RGB paths whose EXIF orientation was already reported (a batch reports each file once).
-_EXIF_WARNED: set[str] = set()
+#: Whether an EXIF orientation was already reported in this process (a batch of photos says it once).
+_EXIF_WARNED: list[bool] = []
 
 
-def _warn_exif_orientation(path: Path, data: memoryview) -> None:
-    """Log that a JPEG's EXIF orientation is not applied: depthkit works on the pixels as stored.
+def warn_exif_orientation(path: str | Path, orientation: int | None) -> None:
+    """Log (once per process) that a JPEG's EXIF orientation is not applied: depthkit works on the pixels as stored.
 
     Cameras store the sensor's pixels and tag how a viewer should turn them. Intrinsics, sparse
     samples, depth sensors and COLMAP all use the stored pixel grid, so depthkit does too (as
@@ -87,27 +87,37 @@ def _warn_exif_orientation(path: Path, data: memoryview) -> None:
     """
     import logging
 
-    from depthkit.io.image_header import EXIF_ORIENTATIONS, exif_orientation
+    from depthkit.io.image_header import EXIF_ORIENTATIONS
 
-    orientation = exif_orientation(data)
-    if orientation is None or orientation == 1 or str(path) in _EXIF_WARNED:
+    if orientation is None or orientation == 1 or _EXIF_WARNED:
         return
-    _EXIF_WARNED.add(str(path))
+    _EXIF_WARNED.append(True)
     logging.getLogger("depthkit").warning(
         "%s: EXIF orientation %d (a photo viewer would %s) is not applied: depthkit uses the pixels as stored, "
-        "as the sensor, COLMAP and OpenCV do; give intrinsics and samples for the stored image", path, orientation,
-        EXIF_ORIENTATIONS[orientation])
+        "as the sensor, COLMAP and OpenCV do; give intrinsics and samples for the stored image (other such "
+        "images are not reported)", path, orientation, EXIF_ORIENTATIONS[orientation])
 
 
-def read_rgb(path: str | Path, check_size: Callable[[tuple[int, int]], None] | None = None) -> np.ndarray:
-    """H×W×3 uint8 RGB from a PNG/JPEG (grey images are expanded, alpha dropped).
+def read_rgb(path: str | Path, check_size: Callable[[tuple[int, int]], None] | None = None,
+             orientation: list[int | None] | None = None) -> np.ndarray:
+    """H×W×3 uint8 RGB from a PNG/JPEG (grey images are expanded, alpha dropped), pixels as stored.
 
-    `check_size((h, w))`: called with the header's size before decoding (see `_imread`).
+    `check_size((h, w))`: called with the header's size before decoding (see `_imread`). A JPEG's
+    EXIF orientation is not applied (see `warn_exif_orientation`); it is appended to `orientation`
+    when that list is given (the caller warns once its other inputs are read), else logged here.
     """
     import cv2
 
+    from depthkit.io.image_header import exif_orientation
+
+    def note_orientation(path: Path, data: memoryview) -> None:
+        if orientation is None:
+            warn_exif_orientation(path, exif_orientation(data))
+        else:
+            orientation.append(exif_orientation(data))
+
     path = Path(path)
-    img = _imread(path, "RGB image", "PNG or JPEG", check_size, on_bytes=_warn_exif_orientation)
+    img = _imread(path, "RGB image", "PNG or JPEG", check_size, on_bytes=note_orientation)
     if img.dtype != np.uint8:
         if img.dtype == np.uint16:
             img = (img // 257).astype(np.uint8)

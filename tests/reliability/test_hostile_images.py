@@ -76,7 +76,8 @@ def test_exif_orientation_is_read_from_the_jpeg_header():
     assert exif_orientation(b"\xff\xd8\xff\xe1\x00\x02") is None  # a cut segment
 
 
-def test_an_exif_rotated_jpeg_is_used_as_stored_with_one_warning(tmp_path, caplog):
+def test_an_exif_rotated_jpeg_is_used_as_stored_with_one_warning(tmp_path, caplog, monkeypatch):
+    monkeypatch.setattr("depthkit.io.images._EXIF_WARNED", [])
     path = tmp_path / "photo.jpg"
     path.write_bytes(_jpeg(6))
     with caplog.at_level(logging.WARNING, logger="depthkit"):
@@ -182,3 +183,17 @@ def test_rgb_formats_decode_to_the_same_pixels(tmp_path):
         params = [cv2.IMWRITE_WEBP_QUALITY, 101] if ext == ".webp" else []  # above 100: lossless
         (tmp_path / name).write_bytes(cv2.imencode(ext, img, params)[1].tobytes())
         assert np.array_equal(read_rgb(tmp_path / name), tex), name
+
+
+def test_a_failing_run_on_an_exif_rotated_jpeg_prints_only_its_error(tmp_path, monkeypatch):
+    monkeypatch.setattr("depthkit.io.images._EXIF_WARNED", [])
+    (tmp_path / "photo.jpg").write_bytes(_jpeg(8))
+    (tmp_path / "s.csv").write_text("u,v,depth\n3,3,nan\n")
+    (tmp_path / "k.json").write_text(json.dumps(K))
+    (tmp_path / "p.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    result = CliRunner().invoke(main, ["run", str(tmp_path / "p.yaml"), "--rgb", str(tmp_path / "photo.jpg"),
+                                       "--sparse", str(tmp_path / "s.csv"), "--intrinsics", str(tmp_path / "k.json"),
+                                       "--out", str(tmp_path / "out")], catch_exceptions=False)
+    assert result.exit_code == 1
+    assert result.stderr.strip().splitlines() == [f"depthkit: error: {tmp_path / 's.csv'}: point 1 holds NaN or "
+                                                  "infinite values"]
