@@ -252,6 +252,11 @@ def read_labels(path: str | Path) -> np.ndarray:
         raise DataError(f"{path}: label image must be a PNG (lossless), got {kind}: lossy or resampled labels "
                         f"invent ids at object borders; save the labels as an 8/16-bit PNG")
     if img.ndim != 2:
+        with open(path, "rb") as fh:
+            head = fh.read(26)
+        if len(head) == 26 and head[12:16] == b"IHDR" and head[25] == 3:  # PNG colour type 3: indexed
+            raise DataError(f"{path}: label image is a palette (indexed-colour) PNG, whose colours OpenCV reads, not "
+                            f"its indices; save the label ids as a single-channel 8/16-bit grey PNG")
         raise DataError(f"{path}: label image must be single-channel, got shape {img.shape}")
     if img.dtype not in (np.uint8, np.uint16):
         raise DataError(f"{path}: label image must be 8- or 16-bit integers, got {img.dtype}")

@@ -197,3 +197,15 @@ def test_a_failing_run_on_an_exif_rotated_jpeg_prints_only_its_error(tmp_path, m
     assert result.exit_code == 1
     assert result.stderr.strip().splitlines() == [f"depthkit: error: {tmp_path / 's.csv'}: point 1 holds NaN or "
                                                   "infinite values"]
+
+
+def test_a_palette_label_png_says_so(tmp_path):
+    from PIL import Image  # Pillow comes with matplotlib and scikit-image
+
+    from depthkit.io.images import read_labels
+
+    im = Image.fromarray(np.where(np.arange(W)[None, :] < W // 2, 1, 2).repeat(H, 0).astype(np.uint8), "P")
+    im.putpalette([0, 0, 0, 128, 0, 0, 0, 128, 0] + [0] * 759)
+    im.save(tmp_path / "l.png")
+    with pytest.raises(DataError, match=r"l\.png: label image is a palette \(indexed-colour\) PNG"):
+        read_labels(tmp_path / "l.png")
