@@ -60,7 +60,9 @@ def depth_scale(meta: dict[str, Any], root: Path, default: float | None = None, 
 
 
 def has_intrinsics(data: dict[str, Any]) -> bool:
-    return all(k in data for k in ("fx", "fy", "cx", "cy")) or "intrinsic_matrix" in data
+    """Whether `data` holds a camera in one of the forms `Intrinsics.from_dict` reads."""
+    return (all(k in data for k in ("fx", "fy", "cx", "cy")) or any(k in data for k in ("intrinsic_matrix", "K",
+            "camera_matrix")) or isinstance(data.get("intrinsic"), dict))
 
 
 def frame_intrinsics(meta: dict[str, Any], name: str, root: Path) -> tuple[Intrinsics, bool]:

@@ -209,3 +209,10 @@ def test_a_palette_label_png_says_so(tmp_path):
     im.save(tmp_path / "l.png")
     with pytest.raises(DataError, match=r"l\.png: label image is a palette \(indexed-colour\) PNG"):
         read_labels(tmp_path / "l.png")
+
+
+def test_a_dataset_intrinsics_file_may_hold_a_camera_matrix(tmp_path):
+    from depthkit.datasets.layout import frame_intrinsics
+
+    meta = {"K": KM, "width": W, "height": H, "depth_scale": 1000}
+    assert frame_intrinsics(meta, "0000", tmp_path) == (Intrinsics.from_dict(K), False)
