@@ -236,7 +236,7 @@ def _as_float(value: Any, source: str, field: str) -> float:
     try:
         return float(value)
     except OverflowError:
-        digits = int(value.bit_length() * 0.30103)
+        digits = int(int(value).bit_length() * 0.30103)
         raise DataError(f"{source}: field '{field}' is a number too large for pixels (about 10^{digits})") from None
 
 

@@ -122,7 +122,7 @@ def read_rgb(path: str | Path, check_size: Callable[[tuple[int, int]], None] | N
         if img.dtype == np.uint16:
             img = (img // 257).astype(np.uint8)
         else:
-            raise DataError(f"{path}: RGB image must be 8-bit, got dtype {img.dtype}")
+            raise DataError(f"{path}: RGB image must be 8- or 16-bit integers, got dtype {img.dtype}")
     if img.ndim == 2:
         img = np.repeat(img[:, :, None], 3, axis=2)
     elif img.shape[2] == 4:
