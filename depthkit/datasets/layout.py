@@ -33,6 +33,8 @@ def read_json_object(path: Path, what: str, expected: str) -> dict[str, Any]:
         raise DataError(f"{path}: cannot read {what} ({err.__class__.__name__})") from None
     except json.JSONDecodeError as err:
         raise DataError(f"{path}: not valid JSON ({err.msg} at line {err.lineno})") from None
+    except ValueError:  # an integer of more than sys.get_int_max_str_digits() (4300) digits
+        raise DataError(f"{path}: holds a number too long to read (over 4300 digits)") from None
     if not isinstance(data, dict):
         raise DataError(f"{path}: expected a JSON object with {expected}")
     return data
@@ -58,7 +60,9 @@ def depth_scale(meta: dict[str, Any], root: Path, default: float | None = None, 
 
 
 def has_intrinsics(data: dict[str, Any]) -> bool:
-    return all(k in data for k in ("fx", "fy", "cx", "cy")) or "intrinsic_matrix" in data
+    """Whether `data` holds a camera in one of the forms `Intrinsics.from_dict` reads."""
+    return (all(k in data for k in ("fx", "fy", "cx", "cy")) or any(k in data for k in ("intrinsic_matrix", "K",
+            "camera_matrix")) or isinstance(data.get("intrinsic"), dict))
 
 
 def frame_intrinsics(meta: dict[str, Any], name: str, root: Path) -> tuple[Intrinsics, bool]:

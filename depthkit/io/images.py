@@ -31,28 +31,29 @@ OPENCV_MAX_PIXELS = 1 << 30
 
 
 def _imread(path: Path, what: str, expected: str,
-            check_size: Callable[[tuple[int, int]], None] | None = None) -> np.ndarray:
+            check_size: Callable[[tuple[int, int]], None] | None = None,
+            on_bytes: Callable[[Path, memoryview], None] | None = None) -> np.ndarray:
     """Decode an image file (channels as stored) with one-line errors for missing or unreadable files.
 
-    The bytes are read by Python (`np.fromfile`) and decoded by `cv2.imdecode`, so
+    The bytes are read by Python (`read_bytes`) and decoded by `cv2.imdecode`, so
     any path works (OpenCV's own `imread` crashes on a path that is not valid
     UTF-8); libpng/libjpeg messages of a failed decode never reach stderr.
     `check_size((h, w))` sees the size the PNG/JPEG header states before anything is
-    decoded (it raises to refuse an image too large to work on).
+    decoded (it raises to refuse an image too large to work on). `on_bytes(path, data)` sees the
+    file's bytes before decoding.
     """
     import cv2
 
     from depthkit.io.image_header import header_size
     from depthkit.io.native import native_stderr
+    from depthkit.io.text import read_bytes
 
     _check_file(path, what)
-    try:
-        buf = np.fromfile(path, dtype=np.uint8)
-    except (OSError, ValueError) as err:
-        raise DataError(f"{path}: cannot read the {what} "
-                        f"({getattr(err, 'strerror', None) or err.__class__.__name__})") from None
+    buf = np.frombuffer(read_bytes(path, what), dtype=np.uint8)
     if buf.size == 0:
         raise DataError(f"{path}: the {what} file is empty (expected {expected})")
+    if on_bytes is not None:
+        on_bytes(path, buf.data)
     size = header_size(buf.data)
     if size is not None:
         w, h = size
@@ -73,20 +74,55 @@ def _imread(path: Path, what: str, expected: str,
     return img
 
 
-def read_rgb(path: str | Path, check_size: Callable[[tuple[int, int]], None] | None = None) -> np.ndarray:
-    """H×W×3 uint8 RGB from a PNG/JPEG (grey images are expanded, alpha dropped).
+#: Whether an EXIF orientation was already reported in this process (a batch of photos says it once).
+_EXIF_WARNED: list[bool] = []
 
-    `check_size((h, w))`: called with the header's size before decoding (see `_imread`).
+
+def warn_exif_orientation(path: str | Path, orientation: int | None) -> None:
+    """Log (once per process) that a JPEG's EXIF orientation is not applied: depthkit works on the pixels as stored.
+
+    Cameras store the sensor's pixels and tag how a viewer should turn them. Intrinsics, sparse
+    samples, depth sensors and COLMAP all use the stored pixel grid, so depthkit does too (as
+    OpenCV's IMREAD_UNCHANGED does); the outputs are in that orientation.
+    """
+    import logging
+
+    from depthkit.io.image_header import EXIF_ORIENTATIONS
+
+    if orientation is None or orientation == 1 or _EXIF_WARNED:
+        return
+    _EXIF_WARNED.append(True)
+    logging.getLogger("depthkit").warning(
+        "%s: EXIF orientation %d (a photo viewer would %s) is not applied: depthkit uses the pixels as stored, "
+        "as the sensor, COLMAP and OpenCV do; give intrinsics and samples for the stored image (other such "
+        "images are not reported)", path, orientation, EXIF_ORIENTATIONS[orientation])
+
+
+def read_rgb(path: str | Path, check_size: Callable[[tuple[int, int]], None] | None = None,
+             orientation: list[int | None] | None = None) -> np.ndarray:
+    """H×W×3 uint8 RGB from a PNG/JPEG (grey images are expanded, alpha dropped), pixels as stored.
+
+    `check_size((h, w))`: called with the header's size before decoding (see `_imread`). A JPEG's
+    EXIF orientation is not applied (see `warn_exif_orientation`); it is appended to `orientation`
+    when that list is given (the caller warns once its other inputs are read), else logged here.
     """
     import cv2
 
+    from depthkit.io.image_header import exif_orientation
+
+    def note_orientation(path: Path, data: memoryview) -> None:
+        if orientation is None:
+            warn_exif_orientation(path, exif_orientation(data))
+        else:
+            orientation.append(exif_orientation(data))
+
     path = Path(path)
-    img = _imread(path, "RGB image", "PNG or JPEG", check_size)
+    img = _imread(path, "RGB image", "PNG or JPEG", check_size, on_bytes=note_orientation)
     if img.dtype != np.uint8:
         if img.dtype == np.uint16:
             img = (img // 257).astype(np.uint8)
         else:
-            raise DataError(f"{path}: RGB image must be 8-bit, got dtype {img.dtype}")
+            raise DataError(f"{path}: RGB image must be 8- or 16-bit integers, got dtype {img.dtype}")
     if img.ndim == 2:
         img = np.repeat(img[:, :, None], 3, axis=2)
     elif img.shape[2] == 4:
@@ -148,12 +184,18 @@ def read_depth(path: str | Path, scale: float | str | None = None, what: str = "
     path = Path(path)
     _check_file(path, what)
     if path.suffix.lower() == ".npy":
+        import io
+
+        from depthkit.io.text import read_bytes
+
         try:
-            arr = np.load(path, allow_pickle=False)
+            arr = np.load(io.BytesIO(read_bytes(path, what)), allow_pickle=False)
         except (ValueError, OSError, EOFError) as err:
             raise DataError(f"{path}: not a readable .npy array ({err.__class__.__name__})") from None
-        if not isinstance(arr, np.ndarray) or arr.ndim != 2:
-            raise DataError(f"{path}: {what} .npy must be H×W, got shape {getattr(arr, 'shape', None)}")
+        if not isinstance(arr, np.ndarray):  # np.load gives an NpzFile for a zip archive
+            raise DataError(f"{path}: is a .npz archive (np.savez), not a .npy array; save the {what} with np.save")
+        if arr.ndim != 2:
+            raise DataError(f"{path}: {what} .npy must be H×W, got shape {arr.shape}")
         if arr.dtype == np.bool_ or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
             raise DataError(f"{path}: {what} .npy must hold numbers, got dtype {arr.dtype}")
         if np.issubdtype(arr.dtype, np.integer):
@@ -210,6 +252,11 @@ def read_labels(path: str | Path) -> np.ndarray:
         raise DataError(f"{path}: label image must be a PNG (lossless), got {kind}: lossy or resampled labels "
                         f"invent ids at object borders; save the labels as an 8/16-bit PNG")
     if img.ndim != 2:
+        with open(path, "rb") as fh:
+            head = fh.read(26)
+        if len(head) == 26 and head[12:16] == b"IHDR" and head[25] == 3:  # PNG colour type 3: indexed
+            raise DataError(f"{path}: label image is a palette (indexed-colour) PNG, whose colours OpenCV reads, not "
+                            f"its indices; save the label ids as a single-channel 8/16-bit grey PNG")
         raise DataError(f"{path}: label image must be single-channel, got shape {img.shape}")
     if img.dtype not in (np.uint8, np.uint16):
         raise DataError(f"{path}: label image must be 8- or 16-bit integers, got {img.dtype}")
