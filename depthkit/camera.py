@@ -39,6 +39,9 @@ class Intrinsics:
     def __post_init__(self) -> None:
         for name in ("fx", "fy", "cx", "cy"):
             value = getattr(self, name)
+            if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 10**300:
+                raise DataError(f"intrinsics.{name}: expected a finite number of pixels, got an integer of about "
+                                f"{int(abs(value).bit_length() * 0.30103)} digits")
             if (isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating))
                     or not math.isfinite(value)):
                 raise DataError(f"intrinsics.{name}: expected a finite number, got {value!r}")

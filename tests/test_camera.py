@@ -77,3 +77,14 @@ def test_scaled_and_cropped() -> None:
 def test_malformed_open3d_matrix(matrix, needle) -> None:
     with pytest.raises(DataError, match=needle):
         Intrinsics.from_dict({"width": 640, "height": 480, "intrinsic_matrix": matrix})
+
+
+def test_an_integer_too_large_for_a_float_is_one_data_error():
+    """`Intrinsics(10**400, …)` from Python: math.isfinite would raise OverflowError (an internal error)."""
+    import pytest
+
+    from depthkit.camera import Intrinsics
+    from depthkit.errors import DataError
+
+    with pytest.raises(DataError, match=r"intrinsics.fx: .* about 400 digits"):
+        Intrinsics(10**400, 40, 20, 15, 40, 30)
