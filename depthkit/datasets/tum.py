@@ -41,6 +41,7 @@ from depthkit.camera import Intrinsics
 from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol
 from depthkit.datasets.layout import check_dataset_depth, check_size, depth_scale, read_meta
 from depthkit.errors import DataError, UsageError
+from depthkit.io.text import read_text
 
 log = logging.getLogger("depthkit")
 
@@ -85,10 +86,7 @@ def read_associations(path: Path) -> tuple[list[float], list[str], list[Path], l
     swapped. A malformed line, a missing file or a depth file paired twice is a DataError naming the
     file and line.
     """
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as err:
-        raise DataError(f"{path}: cannot read the TUM association list ({err.__class__.__name__})") from None
+    text = read_text(path, "TUM association list")
     rows: list[tuple[int, list[str]]] = []
     for lineno, line in enumerate(text.splitlines(), 1):
         stripped = line.strip()
@@ -144,10 +142,7 @@ def read_list(path: Path) -> tuple[list[float], list[str], list[Path], list[str]
     A line that is not `timestamp filename`, or a listed file that does not
     exist, is a DataError naming the file and line.
     """
-    try:
-        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is not part of the first line
-    except (OSError, UnicodeDecodeError) as err:
-        raise DataError(f"{path}: cannot read the TUM list ({err.__class__.__name__})") from None
+    text = read_text(path, "TUM list")  # one reader for every text input: BOM, FIFO, folder, not UTF-8
     stamps: list[float] = []
     names: list[str] = []
     files: list[Path] = []
