@@ -25,6 +25,9 @@ from depthkit.errors import UsageError
 MAX_BYTES = 4 * 1024 * 1024
 #: Most values (scalars and containers, aliases counted as often as they are used) a config may expand to.
 MAX_VALUES = 1_000_000
+#: The deepest flow nesting ([ ] / { }) a config may have; PyYAML would recurse into the interpreter's limit
+#: (seconds of pure-Python work) before saying so. A pipeline or training config nests a few levels.
+MAX_FLOW_DEPTH = 100
 
 
 def read_config_text(path: str | Path, what: str) -> str:
@@ -64,6 +67,8 @@ def load_yaml(text: str, where: str) -> Any:
     """`text` parsed as one YAML document with the checks of this module; `where` names it in errors."""
     import yaml
 
+    if text.count("[") + text.count("{") > MAX_FLOW_DEPTH and flow_depth(text) > MAX_FLOW_DEPTH:
+        raise UsageError(f"{where}: nested too deeply (more than {MAX_FLOW_DEPTH} levels of [ ] or {{ }})")
     try:
         data = yaml.load(text, Loader=_loader(where))  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as err:
@@ -76,6 +81,25 @@ def load_yaml(text: str, where: str) -> Any:
         raise UsageError(_value_error(err, where)) from None
     check_expansion(data, where)
     return data
+
+
+def flow_depth(text: str) -> int:
+    """The deepest nesting of `[`/`{` in `text`, quoted strings and comments skipped (for the limit check).
+
+    >>> flow_depth("a: [1, {b: [2]}]  # [[[")
+    3
+    """
+    import re
+
+    depth = deepest = 0
+    for token in re.finditer(r"\"(?:[^\"\\\n]|\\.)*\"|'[^'\n]*'|#[^\n]*|[\[\]{}]", text):
+        char = token.group()
+        if char in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif char in "]}":
+            depth = max(depth - 1, 0)
+    return deepest
 
 
 def _value_error(err: ValueError, where: str) -> str:

@@ -32,6 +32,11 @@ def test_hostile_yaml_is_one_usage_error_within_seconds(text, needle) -> None:
     assert time.perf_counter() - t0 < 5.0 and "\n" not in str(err.value) and len(str(err.value)) < 300
 
 
+def test_brackets_in_quoted_strings_and_comments_are_not_nesting() -> None:
+    text = "a: '" + "[" * 500 + "'\nb: \"" + "{" * 500 + "\"  # " + "[" * 500 + "\nc: [[[1]]]\n"
+    assert load_yaml(text, "p.yaml") == {"a": "[" * 500, "b": "{" * 500, "c": [[[1]]]}
+
+
 @pytest.mark.parametrize("text,needle", [
     ('{"a": 1, "a": 2}', "duplicate key 'a'"), ("[" * 100000, "nested too deeply"),
     ("[" + "9" * 5000 + "]", "integer too long"),
