@@ -145,6 +145,7 @@ def test_evaluate_and_fuse_from_the_model(model, tmp_path):
     assert (tmp_path / "fused" / "trajectory.txt").is_file() and (tmp_path / "fused" / "scene.ply").is_file()
 
 
+@pytest.mark.usefixtures("sigint_default")
 @pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
 def test_a_signal_mid_phase_stops_colmap_and_says_what_stays(small_frames, tmp_path, sig):
     """Importing pycolmap installs glog's handlers (a stack trace, death by the signal): depthkit's own are put
