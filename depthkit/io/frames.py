@@ -73,18 +73,23 @@ def load_frame(
         sp = read_sparse(sparse, (h0, w0), sparse_scale, max_depth=max_depth, stats=stats)
     elif gt is None:
         raise UsageError(f"--sampler {sampler}: needs --gt (the samples are drawn from ground truth)")
+    def same_size(path: str | Path, what: str):  # checked on the header before decoding, and on the array
+        def check(found: tuple[int, int]) -> None:
+            if tuple(found) != (h0, w0):
+                raise DataError(f"{path}: {what} size {found[1]}x{found[0]} does not match the RGB image {w0}x{h0}")
+        return check
+
     gt_arr = None
     if gt is not None:
-        gt_arr = read_depth(gt, gt_scale, what="ground-truth depth", max_depth=max_depth, scale_flag="--gt-scale")
-        if gt_arr.shape != (h0, w0):
-            raise DataError(f"{gt}: ground-truth size {gt_arr.shape[1]}x{gt_arr.shape[0]} does not match the RGB image "
-                            f"{w0}x{h0}")
+        gt_same = same_size(gt, "ground-truth")
+        gt_arr = read_depth(gt, gt_scale, what="ground-truth depth", max_depth=max_depth, scale_flag="--gt-scale",
+                            check_size=gt_same)
+        gt_same(gt_arr.shape)
     lab = None
     if labels is not None:
-        lab = read_labels(labels)
-        if lab.shape != (h0, w0):
-            raise DataError(f"{labels}: label size {lab.shape[1]}x{lab.shape[0]} does not match the RGB image "
-                            f"{w0}x{h0}")
+        lab_same = same_size(labels, "label")
+        lab = read_labels(labels, check_size=lab_same)
+        lab_same(lab.shape)
     samples, seed = settings.pop("samples", None), int(settings.pop("seed", 0) or 0)
     noise = settings.pop("noise", None)
     if sampler != "dataset" or samples is not None:

@@ -1,4 +1,4 @@
-"""Width and height of a PNG or JPEG from its header, without decoding it.
+"""Width and height of a PNG, JPEG, WebP, TIFF, BMP, GIF or PNM image from its header, without decoding it.
 
 An image's header says how much memory its decoding takes: a 1 MB PNG of 20000×20000 zeros
 decodes to 1.2 GB. Reading the size first lets a too-large input be refused in a second,
@@ -11,8 +11,18 @@ before the decoder allocates it.
 >>> ok, jpg = cv2.imencode(".jpg", np.zeros((7, 9, 3), np.uint8))
 >>> header_size(jpg.tobytes())
 (9, 7)
+>>> ok, webp = cv2.imencode(".webp", np.zeros((4, 6, 3), np.uint8))
+>>> header_size(webp.tobytes())
+(6, 4)
+>>> ok, tif = cv2.imencode(".tiff", np.zeros((2, 8), np.uint16))
+>>> header_size(tif.tobytes())
+(8, 2)
 >>> header_size(b"not an image") is None
 True
+
+Only the first image of a multi-page TIFF, an animated WebP's canvas and an APNG's first
+frame (its IHDR) count: those are what OpenCV decodes. JPEG 2000 and the rarer formats OpenCV
+reads are not parsed (None); OpenCV's own limit of 2^30 pixels still applies to them.
 """
 from __future__ import annotations
 
@@ -33,7 +43,103 @@ def header_size(data: bytes | memoryview) -> tuple[int, int] | None:
         return int(w), int(h)
     if len(view) >= 4 and bytes(view[:2]) == b"\xff\xd8":
         return _jpeg_size(view)
+    head = bytes(view[:16])
+    if head[:4] == b"RIFF" and head[8:12] == b"WEBP":
+        return _webp_size(view)
+    if head[:4] in (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+"):
+        return _tiff_size(view)
+    if head[:2] == b"BM" and len(view) >= 26:
+        w, h = struct.unpack("<ii", view[18:26])
+        return abs(int(w)), abs(int(h))  # a negative height: rows stored top-down
+    if head[:6] in (b"GIF87a", b"GIF89a") and len(view) >= 10:
+        w, h = struct.unpack("<HH", view[6:10])
+        return int(w), int(h)
+    if len(head) >= 2 and head[0:1] == b"P" and head[1:2] in b"123456Ff":  # PBM/PGM/PPM, PFM
+        return _pnm_size(bytes(view[:4096]))
+    if head[:4] == b"\x59\xa6\x6a\x95" and len(view) >= 12:  # Sun raster
+        w, h = struct.unpack(">II", view[4:12])
+        return int(w), int(h)
+    if head[:2] == b"#?":  # Radiance HDR: header lines, a blank line, then "-Y H +X W"
+        return _hdr_size(bytes(view[:8192]))
     return None
+
+
+def _webp_size(view: memoryview) -> tuple[int, int] | None:
+    """The canvas of a WebP: its first chunk, VP8X (extended), VP8L (lossless) or VP8 (lossy)."""
+    if len(view) < 30:
+        return None
+    chunk, body = bytes(view[12:16]), view[20:]
+    if chunk == b"VP8X":
+        w = 1 + int.from_bytes(bytes(body[4:7]), "little")
+        h = 1 + int.from_bytes(bytes(body[7:10]), "little")
+        return w, h
+    if chunk == b"VP8L" and body[0] == 0x2F:
+        (bits,) = struct.unpack("<I", body[1:5])
+        return 1 + (bits & 0x3FFF), 1 + ((bits >> 14) & 0x3FFF)
+    if chunk == b"VP8 " and bytes(body[3:6]) == b"\x9d\x01\x2a":
+        w, h = struct.unpack("<HH", body[6:10])
+        return int(w) & 0x3FFF, int(h) & 0x3FFF
+    return None
+
+
+def _tiff_size(view: memoryview) -> tuple[int, int] | None:
+    """ImageWidth (tag 256) and ImageLength (257) of a TIFF's (or BigTIFF's) first image directory."""
+    order = "<" if bytes(view[:2]) == b"II" else ">"
+    big = view[2] == 0x2B or view[3] == 0x2B
+    n = len(view)
+    try:
+        if big:
+            (ifd,) = struct.unpack(order + "Q", view[8:16])
+            (count,) = struct.unpack(order + "Q", view[ifd:ifd + 8])
+            start, entry, value_at = ifd + 8, 20, 12
+        else:
+            (ifd,) = struct.unpack(order + "I", view[4:8])
+            (count,) = struct.unpack(order + "H", view[ifd:ifd + 2])
+            start, entry, value_at = ifd + 2, 12, 8
+    except struct.error:
+        return None
+    found: dict[int, int] = {}
+    for k in range(min(int(count), 4096)):
+        at = start + entry * k
+        if at + entry > n:
+            break
+        tag, kind = struct.unpack(order + "HH", view[at:at + 4])
+        if tag in (256, 257):
+            fmt = {3: "H", 4: "I", 16: "Q"}.get(int(kind)) if big else {3: "H", 4: "I"}.get(int(kind))
+            if fmt is None:
+                return None
+            (found[tag],) = struct.unpack_from(order + fmt, view, at + value_at)
+    if 256 in found and 257 in found:
+        return int(found[256]), int(found[257])
+    return None
+
+
+def _hdr_size(head: bytes) -> tuple[int, int] | None:
+    """Width and height of a Radiance HDR's resolution line (`-Y 480 +X 640`, either axis order)."""
+    end = head.find(b"\n\n")
+    if end < 0:
+        return None
+    fields = head[end + 2:].split(b"\n", 1)[0].split()
+    if len(fields) != 4:
+        return None
+    try:
+        sizes = {fields[0][1:2]: int(fields[1]), fields[2][1:2]: int(fields[3])}
+    except ValueError:
+        return None
+    return (sizes[b"X"], sizes[b"Y"]) if set(sizes) == {b"X", b"Y"} else None
+
+
+def _pnm_size(head: bytes) -> tuple[int, int] | None:
+    """Width and height of a PBM/PGM/PPM or PFM header (`P5 640 480 255`, comments allowed)."""
+    fields: list[bytes] = []
+    for line in head[2:].splitlines():
+        fields += line.split(b"#", 1)[0].split()
+        if len(fields) >= 2:
+            break
+    try:
+        return int(fields[0]), int(fields[1])
+    except (IndexError, ValueError):
+        return None
 
 
 def _jpeg_size(view: memoryview) -> tuple[int, int] | None:

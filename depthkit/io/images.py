@@ -173,13 +173,15 @@ def check_depth_range(depth: np.ndarray, source: str, max_depth: float | None, u
 
 
 def read_depth(path: str | Path, scale: float | str | None = None, what: str = "depth",
-               max_depth: float | None = None, scale_flag: str = "--sparse-scale") -> np.ndarray:
+               max_depth: float | None = None, scale_flag: str = "--sparse-scale",
+               check_size: Callable[[tuple[int, int]], None] | None = None) -> np.ndarray:
     """H×W float32 metres from a uint16 PNG (value / scale; 0 = invalid) or a .npy.
 
     A float .npy holds metres; an integer .npy needs an explicit `scale` (value /
     scale = metres). NaN in a .npy is refused; use 0 for "no value". With
     `max_depth` (metres), a larger depth is an error naming the value, pixel and
-    scale (`scale_flag` is the option named in messages).
+    scale (`scale_flag` is the option named in messages). `check_size((h, w))` sees an
+    image's header size before it is decoded (see `_imread`).
     """
     path = Path(path)
     _check_file(path, what)
@@ -214,7 +216,7 @@ def read_depth(path: str | Path, scale: float | str | None = None, what: str = "
             raise DataError(f"{path}: {what} contains negative depth values")
         check_depth_range(metres, str(path), max_depth, unit)
         return metres.astype(np.float32)
-    img = _imread(path, f"{what} image", "a 16-bit PNG or .npy")
+    img = _imread(path, f"{what} image", "a 16-bit PNG or .npy", check_size)
     if img.ndim != 2:
         raise DataError(f"{path}: {what} PNG must be single-channel, got {img.shape[2]} channels")
     if img.dtype != np.uint16:
@@ -240,13 +242,14 @@ def _format_of(path: Path) -> str:
     return next((name for magic, name in _SIGNATURES if head.startswith(magic)), "another format")
 
 
-def read_labels(path: str | Path) -> np.ndarray:
+def read_labels(path: str | Path, check_size: Callable[[tuple[int, int]], None] | None = None) -> np.ndarray:
     """H×W int32 label image from an 8- or 16-bit single-channel PNG (0 = no object).
 
     Any other format is refused (a JPEG's ringing makes extra objects at every border).
+    `check_size((h, w))` sees the header's size before decoding (see `_imread`).
     """
     path = Path(path)
-    img = _imread(path, "label image", "an 8/16-bit PNG")
+    img = _imread(path, "label image", "an 8/16-bit PNG", check_size)
     kind = _format_of(path)
     if kind != "PNG":
         raise DataError(f"{path}: label image must be a PNG (lossless), got {kind}: lossy or resampled labels "

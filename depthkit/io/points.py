@@ -184,10 +184,14 @@ def read_sparse(path: str | Path, shape: tuple[int, int], scale: float | str | N
         sparse = points_to_sparse(read_points(path), shape, source=str(path), stats=stats)
         check_depth_range(sparse, str(path), max_depth, "point depths are metres")
     else:
-        sparse = read_depth(path, scale, what="sparse depth", max_depth=max_depth, scale_flag="--sparse-scale")
-        if sparse.shape != tuple(shape):
-            raise DataError(f"{path}: sparse depth size {sparse.shape[1]}x{sparse.shape[0]} does not match the RGB "
-                            f"image {shape[1]}x{shape[0]}")
+        def same_size(found: tuple[int, int]) -> None:  # before decoding, and after (a .npy has no header)
+            if tuple(found) != tuple(shape):
+                raise DataError(f"{path}: sparse depth size {found[1]}x{found[0]} does not match the RGB "
+                                f"image {shape[1]}x{shape[0]}")
+
+        sparse = read_depth(path, scale, what="sparse depth", max_depth=max_depth, scale_flag="--sparse-scale",
+                            check_size=same_size)
+        same_size(sparse.shape)
     if not np.any(sparse > 0):
         raise DataError(f"{path}: holds no sparse depth samples (every value is 0)")
     return sparse
