@@ -181,18 +181,18 @@ def _check_max_depth(values: np.ndarray, name: str, max_depth: float | None) -> 
                         "are metres); check the unit, or pass a larger max_depth")
 
 
-def as_intrinsics(intrinsics: Any, size: tuple[int, int]) -> Intrinsics:
+def as_intrinsics(intrinsics: Any, size: tuple[int, int], distortion: list | None = None) -> Intrinsics:
     """`Intrinsics` from itself, an Open3D PinholeCameraIntrinsic, a JSON path, a dict, or a 3×3 K (with `size` =
-    (W, H))."""
+    (W, H)). A JSON file's or a dict's lens distortion: see `Intrinsics.from_dict` (`distortion`)."""
     _required(intrinsics, "intrinsics",
               "an Intrinsics, an Open3D PinholeCameraIntrinsic, a JSON path, a dict or a 3x3 K")
     if isinstance(intrinsics, Intrinsics):
         return intrinsics
     if isinstance(intrinsics, (str, Path)):
-        return Intrinsics.from_json(intrinsics)
+        return Intrinsics.from_json(intrinsics, distortion=distortion)
     if isinstance(intrinsics, dict):
         data = {"width": size[0], "height": size[1], **intrinsics}
-        return Intrinsics.from_dict(data, source="intrinsics")
+        return Intrinsics.from_dict(data, source="intrinsics", distortion=distortion)
     if hasattr(intrinsics, "intrinsic_matrix") and hasattr(intrinsics, "width"):
         return Intrinsics.from_open3d(intrinsics)
     if (isinstance(intrinsics, tuple) and len(intrinsics) == 2
@@ -328,7 +328,8 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
     if image.ndim != 3:
         raise UsageError(f"rgb: expected an H×W×3 colour image or a path, got shape {image.shape}")
     h, w = image.shape[:2]
-    k = as_intrinsics(intrinsics, (w, h))
+    lens: list = []  # a lens distortion the intrinsics file or dict gives: undone below, as `depthkit run` does
+    k = as_intrinsics(intrinsics, (w, h), distortion=lens)
     sp = as_sparse(sparse, (h, w), sparse_scale, max_depth)
     gt_arr = None
     if gt is not None:
@@ -361,6 +362,13 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
             if lab.dtype == np.bool_:  # a mask: object 1 where True
                 lab = lab.astype(np.int32)
         lab = check_labels(lab, "labels", (h, w))  # named as the caller's argument, not the frame's field
+    undistorted = None
+    if lens:
+        from depthkit.io.frames import undistort_inputs
+
+        source = str(intrinsics) if isinstance(intrinsics, (str, Path)) else "intrinsics"
+        Frame(rgb=image, sparse=sp, intrinsics=k, gt=gt_arr, gt_labels=lab, name=name)  # sizes checked before remap
+        image, sp, gt_arr, lab, undistorted = undistort_inputs(image, sp, gt_arr, lab, k, lens[0], source, "sparse")
     if noise is not None:
         from depthkit.noise import apply_noise, parse_noise
 
@@ -368,6 +376,8 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
         if spec:
             sp = apply_noise(sp, spec, seed=int(seed), gt=gt_arr, intrinsics=k)
     frame = Frame(rgb=image, sparse=sp, intrinsics=k, gt=gt_arr, gt_labels=lab, name=name)
+    if undistorted is not None:
+        frame.log["undistorted"] = undistorted
     if noise is not None and parse_noise(noise):
         frame.aux["sampling"] = {"sampler": "dataset", "samples": None, "seed": int(seed),
                                  "noise": parse_noise(noise).text}

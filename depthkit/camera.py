@@ -123,8 +123,27 @@ class Intrinsics:
         return {"width": self.width, "height": self.height, "intrinsic_matrix": self.matrix.T.reshape(-1).tolist()}
 
     @classmethod
-    def from_dict(cls, data: Any, source: str = "intrinsics") -> Intrinsics:
-        """Read a plain {fx, fy, cx, cy, width, height} mapping or Open3D's intrinsic JSON."""
+    def from_dict(cls, data: Any, source: str = "intrinsics", distortion: list | None = None) -> Intrinsics:
+        """Read a plain {fx, fy, cx, cy, width, height} mapping or Open3D's intrinsic JSON.
+
+        Lens distortion coefficients beside them (`depthkit.distortion.read_coefficients`; all zero is
+        a pinhole camera) are a one-line DataError, unless `distortion` is a list: then (field,
+        coefficients) is appended to it, for a caller that undistorts the frame.
+        """
+        from depthkit.distortion import read_coefficients, refuse
+
+        k = cls._pinhole_from_dict(data, source)
+        found = read_coefficients(data, source)
+        if found is None and isinstance(data.get("intrinsic"), dict):
+            found = read_coefficients(data["intrinsic"], source)
+        if found is not None:
+            if distortion is None:
+                raise refuse(source, *found, reader="this input")
+            distortion.append(found)
+        return k
+
+    @classmethod
+    def _pinhole_from_dict(cls, data: Any, source: str) -> Intrinsics:
         if not isinstance(data, dict):
             raise DataError(f"{source}: expected a JSON object with fx, fy, cx, cy, width, height")
         if "intrinsic_matrix" not in data and "fx" not in data and isinstance(data.get("intrinsic"), dict):
@@ -169,7 +188,8 @@ class Intrinsics:
             raise DataError(msg) from None
 
     @classmethod
-    def from_json(cls, path: str | Path) -> Intrinsics:
+    def from_json(cls, path: str | Path, distortion: list | None = None) -> Intrinsics:
+        """`from_dict` of a JSON file (`distortion`: see there)."""
         from depthkit.io.text import read_text
 
         path = Path(path)
@@ -182,7 +202,7 @@ class Intrinsics:
             raise DataError(f"{path}: holds a number too long to read (over 4300 digits)") from None
         except RecursionError:
             raise DataError(f"{path}: JSON nested too deeply") from None
-        return cls.from_dict(data, source=str(path))
+        return cls.from_dict(data, source=str(path), distortion=distortion)
 
 
 def _finite(x: Any) -> bool:

@@ -51,6 +51,7 @@ from depthkit.colmap_model import (
 )
 from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol
 from depthkit.datasets.layout import IMAGE_SUFFIXES, list_files
+from depthkit.distortion import DISTORTION_GRID, MIN_DISTORTION_SHARE
 from depthkit.errors import DataError, UsageError
 from depthkit.pointmap import SPLAT_RADIUS, TOLERANCE, project_world, rasterize_samples, visible
 from depthkit.scale import (
@@ -318,13 +319,12 @@ def undistortion_maps(setup: CameraSetup) -> tuple[np.ndarray, np.ndarray]:
     return xy[:, 0].reshape(shape).astype(np.float32), xy[:, 1].reshape(shape).astype(np.float32)
 
 
-#: A distortion is refused when less than this share of the undistorted camera's view lands inside the distorted
-#: image, or when the undistortion warp runs backwards (the distortion folds over: not invertible) on more than
-#: 1 − this share of it (checked on a grid of `DISTORTION_GRID`² pixels). Real lenses stay near 1 on both: the
-#: published TUM fr1 distortion 1.0 and 1.0, a SIMPLE_RADIAL k = −0.5 at f = 0.9 × width 1.0 and 0.70; parameters
-#: of 10^6 keep 0.5 % of the view, k = −2 folds 77 % of it.
-MIN_DISTORTION_SHARE = 0.5
-DISTORTION_GRID = 64
+#: A distortion is refused when less than `MIN_DISTORTION_SHARE` of the undistorted camera's view lands inside the
+#: distorted image, or when the undistortion warp runs backwards (the distortion folds over: not invertible) on more
+#: than 1 − that share of it (checked on a grid of `DISTORTION_GRID`² pixels; the bounds an intrinsics file's
+#: distortion gets too, `depthkit.distortion`). Real lenses stay near 1 on both: the published TUM fr1 distortion
+#: 1.0 and 1.0, a SIMPLE_RADIAL k = −0.5 at f = 0.9 × width 1.0 and 0.70; parameters of 10^6 keep 0.5 % of the
+#: view, k = −2 folds 77 % of it.
 
 
 def check_distortion(setup: CameraSetup) -> None:

@@ -58,7 +58,8 @@ def load_frame(
     h0, w0 = image.shape[:2]
     if min(h0, w0) < 2:
         raise DataError(f"{rgb}: image is {w0}x{h0}; depth completion needs at least 2x2 pixels")
-    k = Intrinsics.from_json(intrinsics)
+    lens: list = []  # (field, coefficients) of a lens distortion the intrinsics file gives
+    k = Intrinsics.from_json(intrinsics, distortion=lens)
     if (k.width, k.height) != (w0, h0):
         raise DataError(f"{intrinsics}: intrinsics are for {k.width}x{k.height} but the RGB image {rgb} is {w0}x{h0}")
     (h, w), factor = resized_shape((h0, w0), max_side)
@@ -90,6 +91,10 @@ def load_frame(
         lab_same = same_size(labels, "label")
         lab = read_labels(labels, check_size=lab_same)
         lab_same(lab.shape)
+    log: dict = {}
+    if lens:
+        image, sp, gt_arr, lab, log["undistorted"] = undistort_inputs(image, sp, gt_arr, lab, k, lens[0],
+                                                                      str(intrinsics), str(sparse))
     samples, seed = settings.pop("samples", None), int(settings.pop("seed", 0) or 0)
     noise = settings.pop("noise", None)
     if sampler != "dataset" or samples is not None:
@@ -99,7 +104,6 @@ def load_frame(
                           given=sp if sampler == "dataset" else None, samples=samples, seed=seed,
                           source=str(sparse or gt), **settings)
     assert sp is not None  # read from --sparse or drawn above
-    log: dict = {}
     noise_info: dict = {}
     if noise:
         from depthkit.noise import apply_noise
@@ -127,6 +131,35 @@ def load_frame(
         frame.aux["sampling"] = sampling_record(sampler, samples, seed, **settings, noise=noise)
     warn_exif_orientation(rgb, orientation[0] if orientation else None)  # only once every input is read
     return frame
+
+
+def undistort_inputs(rgb: np.ndarray, sparse: np.ndarray | None, gt: np.ndarray | None, labels: np.ndarray | None,
+                     k: Intrinsics, lens: tuple[str, np.ndarray], source: str, sparse_source: str):
+    """Every input moved onto the pinhole camera of the same `k` (see `depthkit.distortion`): (rgb, sparse, gt,
+    labels, record). `lens` is the (field, coefficients) of the intrinsics file `source`; a warning says so."""
+    import logging
+
+    from depthkit.distortion import check_coefficients, undistort_image, undistort_sparse, undistortion_maps
+
+    field, coeffs = lens
+    check_coefficients(k, coeffs, source, field)
+    maps = undistortion_maps(k, coeffs)
+    rgb = undistort_image(rgb, maps, nearest=False)
+    gt = None if gt is None else undistort_image(gt, maps, nearest=True)
+    labels = None if labels is None else undistort_image(labels, maps, nearest=True)
+    dropped = 0
+    if sparse is not None:
+        sparse, dropped = undistort_sparse(sparse, k, coeffs)
+        if not np.any(sparse > 0):
+            raise DataError(f"{sparse_source}: no sample lands inside the image once undistorted ({source} field "
+                            f"'{field}')")
+    note = f"; {dropped} sample(s) land outside the undistorted image and are dropped" if dropped else ""
+    logging.getLogger("depthkit").warning(
+        "%s: lens distortion '%s' (%s) is undone: the inputs are resampled onto the pinhole camera of the same "
+        "fx, fy, cx, cy, and every output is in that camera%s", source, field, ", ".join(f"{c:g}" for c in coeffs),
+        note)
+    return rgb, sparse, gt, labels, {"field": field, "coefficients": [float(c) for c in coeffs],
+                                     "samples_dropped": dropped}
 
 
 def resize_factor(shape: tuple[int, int], max_side: int | None) -> float | None:

@@ -196,3 +196,15 @@ def test_frames_csv_frame_given_as_a_file_name(tmp_path):
     _generic(tmp_path)
     (tmp_path / "frames.csv").write_text("frame,scene\na.png,kitchen\nb.jpg,bath\n")
     assert open_dataset(tmp_path).scenes == ["kitchen", "bath"]
+
+
+def test_a_lens_distortion_in_intrinsics_json_is_refused_in_one_line(tmp_path):
+    _generic(tmp_path)
+    meta = tmp_path / "intrinsics.json"
+    k = json.loads(meta.read_text())
+    meta.write_text(json.dumps({**k, "distortion_coefficients": [0, 0, 0, 0, 0]}))  # zeros: a pinhole camera
+    assert open_dataset(tmp_path)[0].intrinsics.fx == 30.0
+    meta.write_text(json.dumps({**k, "dist_coeffs": [-0.2, 0.05, 0, 0]}))
+    with pytest.raises(DataError, match=r"intrinsics\.json: field 'dist_coeffs' gives lens distortion \(-0.2, 0.05, "
+                                        r"0, 0\), but this input takes undistorted \(pinhole\) images only"):
+        open_dataset(tmp_path)[0]

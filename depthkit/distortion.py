@@ -1,0 +1,156 @@
+"""Lens distortion given beside pinhole intrinsics: read, checked, and undone with OpenCV.
+
+An intrinsics file may give OpenCV's distortion coefficients (k1, k2, p1, p2[, k3[, k4, k5, k6[, s1..s4[, τx, τy]]]],
+the radial-tangential "plumb_bob" / "rational_polynomial" model) as a list under one of `LIST_KEYS` or as
+separate `k1` … `k6`, `p1`, `p2` fields. All-zero coefficients are a pinhole camera. Otherwise the frame is
+undistorted onto the pinhole camera of the SAME fx, fy, cx, cy and size (OpenCV's `undistort` with
+newCameraMatrix = K): the RGB image is resampled bilinearly (`cv2.initUndistortRectifyMap` + `cv2.remap`),
+ground truth and labels by nearest neighbour (0 where the undistorted view leaves the image), and every
+sparse sample moves to its undistorted pixel (`cv2.undistortPoints`, its z-depth unchanged: the 3-D point
+is the same); samples that land outside the image are dropped. Every output (depth, meshes, the written
+intrinsics.json) is in that pinhole camera. The COLMAP dataset undistorts its cameras the same way
+through pycolmap (`depthkit.datasets.colmap`), with the same sanity check `MIN_DISTORTION_SHARE`.
+"""
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from depthkit.errors import DataError
+
+if TYPE_CHECKING:
+    from depthkit.camera import Intrinsics
+
+#: Fields that hold the coefficients as one list (OpenCV, ROS camera_info `D`, RealSense `coeffs`, …).
+LIST_KEYS = ("dist_coeffs", "distortion_coefficients", "distortion_coeffs", "distortion", "D", "coeffs")
+#: Fields that hold one coefficient each, in OpenCV's order.
+NAMED_KEYS = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+#: The numbers of coefficients OpenCV's distortion model takes.
+LENGTHS = (4, 5, 8, 12, 14)
+#: `distortion_model` names of OpenCV's radial-tangential model (ROS, Kalibr, RealSense spellings).
+OPENCV_MODELS = frozenset({"plumb_bob", "rational_polynomial", "radtan", "radial-tangential", "opencv", "brown",
+                           "brown_conrady", "brown conrady", "modified brown conrady", "none", "pinhole"})
+#: A distortion is refused when less than this share of the undistorted view lands inside the distorted image,
+#: or when the undistortion warp runs backwards (folds over) on more than 1 − this share of it (checked on a
+#: grid of `DISTORTION_GRID`² pixels); the COLMAP dataset uses the same bounds.
+MIN_DISTORTION_SHARE = 0.5
+DISTORTION_GRID = 64
+
+
+def read_coefficients(data: dict[str, Any], source: str) -> tuple[str, np.ndarray] | None:
+    """(field, float64 coefficients in OpenCV's order) of a camera mapping; None without any or all zero.
+
+    One-line DataErrors name `source` and the field for a non-number, a wrong count, or a model
+    other than OpenCV's radial-tangential one.
+    """
+    model = data.get("distortion_model")
+    if model is not None and (not isinstance(model, str) or model.strip().lower() not in OPENCV_MODELS):
+        raise DataError(f"{source}: field 'distortion_model' is {model!r}; depthkit undoes OpenCV's radial-tangential "
+                        f"model (plumb_bob, rational_polynomial) only: undistort the images first")
+    key = next((k for k in LIST_KEYS if k in data), None)
+    if key is not None:
+        values = data[key]
+        if isinstance(values, dict) and isinstance(values.get("data"), list):  # OpenCV FileStorage's matrix
+            values = values["data"]
+        if not isinstance(values, list) or len(values) not in LENGTHS:
+            got = f"{len(values)} numbers" if isinstance(values, list) else repr(values)[:40]
+            raise DataError(f"{source}: field '{key}' must be a list of 4, 5, 8, 12 or 14 distortion coefficients "
+                            f"(OpenCV's order k1, k2, p1, p2, k3, ...), got {got}")
+        names = [f"{key}[{i}]" for i in range(len(values))]
+    else:
+        present = [k for k in NAMED_KEYS if k in data]
+        if not present:
+            return None
+        count = 8 if any(k in data for k in ("k4", "k5", "k6")) else 5
+        names = list(NAMED_KEYS[:count])
+        values = [data.get(k, 0.0) for k in names]
+        key = present[0]
+    for name, x in zip(names, values, strict=True):
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not _finite(x):
+            raise DataError(f"{source}: field '{name}' must be a finite distortion coefficient, got {x!r}")
+    coeffs = np.asarray(values, dtype=np.float64)
+    return None if not np.any(coeffs) else (key, coeffs)
+
+
+def _finite(x: int | float) -> bool:
+    try:
+        return math.isfinite(x)
+    except OverflowError:  # an integer beyond a float
+        return False
+
+
+def refuse(source: str, field: str, coeffs: np.ndarray, reader: str) -> DataError:
+    """The one line for a reader (`reader`: e.g. 'a dataset folder') that takes undistorted images only."""
+    shown = ", ".join(f"{c:g}" for c in coeffs)
+    return DataError(f"{source}: field '{field}' gives lens distortion ({shown}), but {reader} takes undistorted "
+                     f"(pinhole) images only: undistort them first (cv2.undistort), or run the frame with "
+                     f"`depthkit run`, which undistorts")
+
+
+def undistortion_maps(k: Intrinsics, coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cv2.remap maps (x, y: float32 H×W): for each pixel of the undistorted camera (same K), its distorted pixel."""
+    import cv2
+
+    m = k.matrix
+    return cv2.initUndistortRectifyMap(m, coeffs, None, m, (k.width, k.height), cv2.CV_32FC1)
+
+
+def check_coefficients(k: Intrinsics, coeffs: np.ndarray, source: str, field: str) -> None:
+    """A one-line DataError for coefficients no lens has (see `MIN_DISTORTION_SHARE`)."""
+    import cv2
+
+    u, v = np.meshgrid(np.linspace(0, k.width - 1, DISTORTION_GRID), np.linspace(0, k.height - 1, DISTORTION_GRID))
+    rays = np.stack([(u.ravel() - k.cx) / k.fx, (v.ravel() - k.cy) / k.fy, np.ones(u.size)], axis=1)
+    with np.errstate(all="ignore"):
+        xy, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), k.matrix, coeffs)
+    xy = xy.reshape(-1, 2)
+    xy = np.where(np.isfinite(xy), xy, -1e6)
+    x, y = xy[:, 0].reshape(u.shape), xy[:, 1].reshape(u.shape)
+    inside = float(np.mean((x >= -0.5) & (x <= k.width - 0.5) & (y >= -0.5) & (y <= k.height - 0.5)))
+    forward = min(float(np.mean(np.diff(x, axis=1) > 0)), float(np.mean(np.diff(y, axis=0) > 0)))
+    if inside < MIN_DISTORTION_SHARE or forward < MIN_DISTORTION_SHARE:
+        why = (f"only {inside:.1%} of the undistorted view lands inside the image" if inside < MIN_DISTORTION_SHARE
+               else f"the distortion folds over {1 - forward:.0%} of the view (not invertible)")
+        raise DataError(f"{source}: field '{field}' ({', '.join(f'{c:g}' for c in coeffs)}) cannot be undistorted: "
+                        f"{why}; check the calibration")
+
+
+def undistort_image(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], nearest: bool) -> np.ndarray:
+    """`image` (H×W or H×W×C) resampled onto the undistorted camera; 0 where it leaves the distorted image."""
+    import cv2
+
+    interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+    src = image.astype(np.float32) if image.dtype == np.int32 else image  # remap takes no int32
+    out = cv2.remap(src, maps[0], maps[1], interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return out.astype(image.dtype)
+
+
+def undistort_pixels(uv: np.ndarray, k: Intrinsics, coeffs: np.ndarray) -> np.ndarray:
+    """N×2 float64 undistorted pixels (same K) of N×2 distorted pixels (`cv2.undistortPoints`, iterated to 1e-10)."""
+    import cv2
+
+    pts = np.asarray(uv, np.float64).reshape(-1, 1, 2)
+    if pts.shape[0] == 0:
+        return np.zeros((0, 2))
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
+    m = k.matrix
+    return cv2.undistortPoints(pts, m, coeffs, R=None, P=m, criteria=criteria).reshape(-1, 2).astype(np.float64)
+
+
+def undistort_sparse(sparse: np.ndarray, k: Intrinsics, coeffs: np.ndarray) -> tuple[np.ndarray, int]:
+    """(H×W float32 samples at their undistorted pixels, how many landed outside the image and were dropped).
+
+    Each sample keeps its z-depth; two that land on one pixel keep the nearer one.
+    """
+    from depthkit.pointmap import rasterize_samples
+
+    v, u = np.nonzero(sparse > 0)
+    moved = undistort_pixels(np.stack([u, v], axis=1), k, coeffs)
+    z = sparse[v, u].astype(np.float64)
+    shape = sparse.shape
+    ui, vi = np.rint(moved[:, 0]), np.rint(moved[:, 1])
+    inside = (ui >= 0) & (ui < shape[1]) & (vi >= 0) & (vi < shape[0])
+    out, _ = rasterize_samples(moved[:, 0], moved[:, 1], z, shape)
+    return out, int(np.count_nonzero(~inside))
