@@ -222,7 +222,8 @@ class ColmapLoader:
         shape = (k.height, k.width)
         if self.points is not None:
             u, v, z = project_world(self.points, rec.pose, k)
-            keep = visible(u, v, z, shape, self.splat_radius, self.tolerance)
+            lo, hi = scene_window()
+            keep = visible(u, v, z, shape, self.splat_radius, self.tolerance) & (z >= lo) & (z <= hi)
             rows = np.flatnonzero(keep) if self.point_rows is None else self.point_rows[keep]
             u, v, z = u[keep], v[keep], z[keep]
         else:
@@ -472,6 +473,7 @@ def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = No
     depths = np.concatenate([r.observed[:, 2] for r in records])
     depths = depths[depths > 0]
     check_scene_depth(float(np.median(depths)) if depths.size else 0.0, sim, str(folder))
+    records = drop_unscenic(records, sim, str(folder))
     records = [_scaled(r, sim) for r in records]
     loader.similarity = sim
     if all_points:
@@ -487,6 +489,36 @@ def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = No
                "scale": sim.record, "points": {**points.record(n_reg), "kept": int(kept.sum()), "of": int(len(kept))},
                "inputs": [str(p) for p in (gt, scale.trajectory if scale is not None else None) if p is not None]}
     return Dataset(base, "colmap", apply_limit(records, limit), loader, protocol, ds_meta)
+
+
+def scene_window() -> tuple[float, float]:
+    """The depths (metres) a sample may have: `depthkit.scale.MIN_SCENE_DEPTH` to `DEFAULT_MAX_DEPTH`."""
+    from depthkit.io.images import DEFAULT_MAX_DEPTH
+    from depthkit.scale import MIN_SCENE_DEPTH
+
+    return MIN_SCENE_DEPTH, DEFAULT_MAX_DEPTH
+
+
+def drop_unscenic(records: list[ColmapRecord], sim: Similarity, source: str) -> list[ColmapRecord]:
+    """The records without observations whose depth at the scale `sim` lies outside `scene_window` (a point the
+    model could not place: at the horizon, or on the camera), with one warning line saying how many went."""
+    from dataclasses import replace
+
+    lo, hi = scene_window()
+    out, far, near = [], 0, 0
+    for rec in records:
+        z = rec.observed[:, 2] * sim.s
+        front = z > 0  # behind the camera: never a sample (rasterize_samples drops it)
+        far += int(np.count_nonzero(front & (z > hi)))
+        near += int(np.count_nonzero(front & (z < lo)))
+        keep = ~front | ((z >= lo) & (z <= hi))
+        out.append(rec if keep.all() else replace(rec, observed=rec.observed[keep]))
+    if far or near:
+        what = " and ".join(part for part in (f"{far} sample(s) deeper than {hi:g} m" if far else "",
+                                              f"{near} nearer than {lo * 1000:g} mm" if near else "") if part)
+        log.warning("%s: %s (at the scale %s) are dropped: no scene lies there, the model could not place those "
+                    "points (the point filter keeps most of them out)", source, what, f"{sim.s:.4g}")
+    return out
 
 
 def _scaled(rec: ColmapRecord, sim: Similarity) -> ColmapRecord:

@@ -319,3 +319,21 @@ def test_a_trajectory_that_does_not_move_gives_no_scale(tmp_path):
     with pytest.raises(DataError, match=r"--scale-from poses: .*still.txt: its positions at the 4 matched cameras "
                                         r"all coincide \(spread 0 m\)"):
         open_dataset(tmp_path, scale=ScaleSpec.parse(None, ["poses", str(traj)]))
+
+
+def test_a_sample_beyond_the_scene_window_is_dropped_with_a_warning(tmp_path, caplog):
+    """A point 2000x farther along its ray (4 km) was kept as a sample with the point filter off."""
+    frames, xyz, seen, _ = room_model(tmp_path)
+    row = seen[0][0]
+    centre = frames[0]["pose"][:3, 3]
+    far = centre + (xyz[row] - centre) * 2000.0
+    lines = (tmp_path / "sparse/0/points3D.txt").read_text().splitlines()
+    at = next(i for i, line in enumerate(lines) if line.split()[:1] == [str(row + 1)])
+    fields = lines[at].split()
+    lines[at] = " ".join([fields[0], *(repr(float(x)) for x in far), *fields[4:]])
+    (tmp_path / "sparse/0/points3D.txt").write_text("\n".join(lines) + "\n")
+    for all_points in (False, True):
+        caplog.clear()
+        ds = open_dataset(tmp_path, points=PointFilter.none(), all_points=all_points)
+        assert re.search(r"sparse/0: \d sample\(s\) deeper than 1000 m \(at the scale 1\) are dropped", caplog.text)
+        assert 0 < ds[0].sparse.max() < 10
