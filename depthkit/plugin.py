@@ -20,6 +20,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+from depthkit import signals
 from depthkit.errors import DataError, DepthkitError, UsageError, cause_line
 from depthkit.frame import Frame, check_outputs
 
@@ -259,9 +260,10 @@ def plugin_code(cls: type[Plugin], what: str) -> Iterator[None]:
         yield
     except (DepthkitError, MemoryError):
         raise
-    except (Exception, SystemExit) as err:
-        if not is_third_party(cls):
+    except (Exception, SystemExit, KeyboardInterrupt) as err:
+        if not is_third_party(cls) or (isinstance(err, KeyboardInterrupt) and not signals.raised_by_code(err)):
             raise
-        cause = f"SystemExit({err.code!r})" if isinstance(err, SystemExit) else cause_line(err)
+        cause = (f"SystemExit({err.code!r})" if isinstance(err, SystemExit) else
+                 "KeyboardInterrupt, though no Ctrl-C came" if isinstance(err, KeyboardInterrupt) else cause_line(err))
         raise DataError(f"{describe(cls)}: {what} failed ({cause}); the plugin is not part of depthkit: report it "
                         "to its authors") from err

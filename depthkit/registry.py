@@ -18,6 +18,7 @@ from collections.abc import Callable
 from importlib import metadata
 from typing import TypeVar
 
+from depthkit import signals
 from depthkit.errors import UsageError
 from depthkit.plugin import Plugin
 
@@ -166,7 +167,9 @@ def load_plugins(force: bool = False, warn: bool = True) -> dict[str, str]:
         try:
             with contextlib.redirect_stdout(sys.stderr):
                 ep.load()
-        except (Exception, SystemExit) as err:  # a broken third-party plugin must not break the others
+        except (Exception, SystemExit, KeyboardInterrupt) as err:  # a broken third-party plugin breaks no other
+            if isinstance(err, KeyboardInterrupt) and not signals.raised_by_code(err):
+                raise  # a Ctrl-C (or, outside the CLI, one nobody can tell from it)
             reason = import_failure(err)
             if key not in FAILED:
                 new.append((key, reason))
@@ -188,6 +191,8 @@ def import_failure(err: BaseException) -> str:
     """One line for why a plugin module failed to import."""
     if isinstance(err, SystemExit):
         return f"it called sys.exit({err.code!r})"
+    if isinstance(err, KeyboardInterrupt):
+        return "it raised KeyboardInterrupt, though no Ctrl-C came"
     from depthkit.errors import cause_line
 
     return cause_line(err)

@@ -81,6 +81,18 @@ def received() -> int | None:
     return _state.signum
 
 
+def raised_by_code(err: BaseException) -> bool:
+    """Whether a `KeyboardInterrupt` came from code (a plugin's `raise KeyboardInterrupt`), not from a signal.
+
+    Inside a `handle_signals` block (main thread, SIGINT ours or ignored) a real Ctrl-C raises
+    `Interrupted` and is recorded in `received()`, so a plain `KeyboardInterrupt` while no signal
+    came is code's own. Outside a block nobody can tell them apart: False (treat it as a Ctrl-C).
+    """
+    return (isinstance(err, KeyboardInterrupt) and not isinstance(err, Interrupted) and _state.depth > 0
+            and _state.signum is None and threading.current_thread() is threading.main_thread()
+            and signal.getsignal(signal.SIGINT) in (_raise, signal.SIG_IGN))
+
+
 def check() -> None:
     """Raise `Interrupted` again if a signal came inside the block but its exception was lost on the way."""
     if _state.depth and _state.signum is not None:

@@ -192,3 +192,17 @@ def test_a_signal_ignored_on_entry_stays_ignored(signum) -> None:
         os.kill(os.getpid(), signum)
         spin()
     assert signal.getsignal(signum) is signal.SIG_IGN and received() is None
+
+
+def test_a_keyboard_interrupt_without_a_signal_is_codes_own() -> None:
+    from depthkit.signals import raised_by_code
+
+    assert not raised_by_code(KeyboardInterrupt())  # outside a block nobody can tell it from a Ctrl-C
+    with handle_signals():
+        assert raised_by_code(KeyboardInterrupt())
+        assert not raised_by_code(Interrupted(signal.SIGINT))
+        with pytest.raises(Interrupted):
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(100):  # the handler runs between bytecodes
+                pass
+        assert not raised_by_code(KeyboardInterrupt())  # a signal came: a plain one may be its echo

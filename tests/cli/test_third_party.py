@@ -87,3 +87,24 @@ def test_broken_third_party_plugin_is_reported_and_others_work(tmp_path: Path, p
     assert unknown.returncode == 2
     assert "unknown predict plugin 'median-fil'" in unknown.stderr and "linear" in unknown.stderr
     assert not (tmp_path / "o2").exists()
+
+
+KEYBOARD_INTERRUPT_IN_RUN = PLUGIN_SOURCE.replace('z = frame.sparse[frame.sparse > 0]', 'raise KeyboardInterrupt')
+
+
+def test_a_plugin_raising_keyboard_interrupt_is_no_ctrl_c(tmp_path: Path, plane_frame, linear_pipeline) -> None:
+    """`raise KeyboardInterrupt` in a plugin's import or run read as a Ctrl-C (exit 130, 'interrupted by SIGINT')."""
+    site = tmp_path / "site"
+    site.mkdir()
+    install_fake_distribution(site, "depthkit_ki", "depthkit_ki", "raise KeyboardInterrupt\n", "ki")
+    install_fake_distribution(site, "depthkit_ki_run", "depthkit_ki_run", KEYBOARD_INTERRUPT_IN_RUN, "median-fill")
+    out = tmp_path / "out"
+    inputs = ["--rgb", str(plane_frame["rgb"]), "--sparse", str(plane_frame["sparse"]),
+              "--intrinsics", str(plane_frame["intrinsics"])]
+    result = _depthkit(["run", str(linear_pipeline), *inputs, "--set", "predict=median-fill", "--out", str(out),
+                        "--no-meshes", "--quiet"], site, tmp_path)
+    lines = result.stderr.splitlines()
+    assert result.returncode == 1 and not out.exists(), result.stderr
+    assert "module ki (depthkit_ki) failed to import: it raised KeyboardInterrupt, though no Ctrl-C came" in lines[0]
+    assert lines[1] == ("depthkit: error: predict.median-fill (depthkit_ki_run): run failed (KeyboardInterrupt, though "
+                        "no Ctrl-C came); the plugin is not part of depthkit: report it to its authors")
