@@ -29,9 +29,14 @@ LIST_KEYS = ("dist_coeffs", "distortion_coefficients", "distortion_coeffs", "dis
 NAMED_KEYS = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
 #: The numbers of coefficients OpenCV's distortion model takes.
 LENGTHS = (4, 5, 8, 12, 14)
-#: `distortion_model` names of OpenCV's radial-tangential model (ROS, Kalibr, RealSense spellings).
-OPENCV_MODELS = frozenset({"plumb_bob", "rational_polynomial", "radtan", "radial-tangential", "opencv", "brown",
-                           "brown_conrady", "brown conrady", "modified brown conrady", "none", "pinhole"})
+#: Names of OpenCV's radial-tangential model (ROS, Kalibr, RealSense, COLMAP spellings), or of no distortion.
+OPENCV_MODELS = frozenset({"plumb_bob", "rational_polynomial", "radtan", "radial-tangential", "opencv", "full_opencv",
+                           "brown", "brown_conrady", "brown conrady", "modified brown conrady", "none", "pinhole",
+                           "simple_pinhole"})
+#: Fields that may name the camera or distortion model.
+MODEL_KEYS = ("distortion_model", "camera_model", "model")
+#: Words of models that are no pinhole camera even with zero coefficients.
+NOT_PINHOLE = ("fisheye", "equidistant", "kannala", "fov", "omni", "spherical", "equirect", "thin_prism", "division")
 #: A distortion is refused when less than this share of the undistorted view lands inside the distorted image,
 #: or when the undistortion warp runs backwards (folds over) on more than 1 − this share of it (checked on a
 #: grid of `DISTORTION_GRID`² pixels); the COLMAP dataset uses the same bounds.
@@ -45,11 +50,16 @@ def read_coefficients(data: dict[str, Any], source: str) -> tuple[str, np.ndarra
     One-line DataErrors name `source` and the field for a non-number, a wrong count, or a model
     other than OpenCV's radial-tangential one.
     """
-    model = data.get("distortion_model")
-    if model is not None and (not isinstance(model, str) or model.strip().lower() not in OPENCV_MODELS):
-        raise DataError(f"{source}: field 'distortion_model' is {model!r}; depthkit undoes OpenCV's radial-tangential "
-                        f"model (plumb_bob, rational_polynomial) only: undistort the images first")
     key = next((k for k in LIST_KEYS if k in data), None)
+    has_coefficients = key is not None or any(k in data for k in NAMED_KEYS)
+    for model_key in MODEL_KEYS:
+        model = data.get(model_key)
+        if model is None or (isinstance(model, str) and model.strip().lower() in OPENCV_MODELS):
+            continue
+        name = model.strip().lower() if isinstance(model, str) else ""
+        if model_key == "distortion_model" or has_coefficients or any(word in name for word in NOT_PINHOLE):
+            raise DataError(f"{source}: field '{model_key}' is {model!r}; depthkit undoes OpenCV's radial-tangential "
+                            f"distortion (plumb_bob, rational_polynomial) only: undistort the images first")
     if key is not None:
         values = data[key]
         if isinstance(values, dict) and isinstance(values.get("data"), list):  # OpenCV FileStorage's matrix

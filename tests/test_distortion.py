@@ -126,3 +126,15 @@ def test_the_api_undoes_a_lens_distortion_as_run_does(tmp_path) -> None:
     assert np.array_equal(done.frame.sparse, run.sparse) and np.array_equal(done.frame.rgb, run.rgb)
     with pytest.raises(DataError, match=r"^intrinsics: field 'k1' gives lens distortion"):
         as_intrinsics({"fx": 280.0, "fy": 280.0, "cx": 160, "cy": 120, "k1": 0.1}, (320, 240))  # other callers
+
+
+@pytest.mark.parametrize("data, field", [
+    ({"camera_model": "OPENCV_FISHEYE", "k1": 0.1, "k2": 0, "k3": 0, "k4": 0}, "camera_model"),  # nerfstudio's
+    ({"model": "Inverse Brown Conrady", "coeffs": [0, 0, 0, 0, 0]}, "model"),  # RealSense's inverse model
+    ({"camera_model": "equidistant"}, "camera_model"),  # no pinhole camera even without coefficients
+])
+def test_a_model_other_than_opencvs_is_refused(data, field) -> None:
+    with pytest.raises(DataError, match=rf"k.json: field '{field}' is .*; depthkit undoes OpenCV's radial-tangential"):
+        read_coefficients(data, "k.json")
+    assert read_coefficients({"model": "Kinect v2"}, "k.json") is None  # a device name beside a pinhole camera
+    assert read_coefficients({"camera_model": "OPENCV", "k1": 0.1}, "k.json")[1].tolist() == [0.1, 0, 0, 0, 0]
