@@ -44,6 +44,7 @@ from depthkit.datasets.layout import (
     check_size,
     depth_scale,
     frame_intrinsics,
+    header_check,
     list_files,
     match_stems,
     optional_intrinsics,
@@ -143,14 +144,15 @@ class FolderLoader:
         from depthkit.io.images import read_depth, read_labels, read_rgb
 
         k, per_frame = frame_intrinsics(self.meta, rec.name, self.root)
-        rgb = read_rgb(rec.rgb)
+        rgb = read_rgb(rec.rgb, header_check(rec.rgb, k, "RGB image"))
         check_size(rec.rgb, rgb.shape, k, "RGB image")
         gt: np.ndarray | None
-        gt = check_dataset_depth(read_depth(rec.depth, self.scale), rec.depth, self.scale, self.scale_source)
+        depth = read_depth(rec.depth, self.scale, check_size=header_check(rec.depth, k, "depth image"))
+        gt = check_dataset_depth(depth, rec.depth, self.scale, self.scale_source)
         check_size(rec.depth, gt.shape, k, "depth image")
         labels = None
         if rec.labels is not None:
-            labels = read_labels(rec.labels)
+            labels = read_labels(rec.labels, header_check(rec.labels, k, "label image"))
             check_size(rec.labels, labels.shape, k, "label image")
             if self.label40:
                 labels = np.where(labels == 255, 0, labels + 1).astype(np.int32)

@@ -167,3 +167,9 @@ def check_size(path: Path, shape: tuple[int, ...], k: Intrinsics, what: str) -> 
     h, w = shape[:2]
     if (w, h) != (k.width, k.height):
         raise DataError(f"{path}: {what} is {w}x{h} but the intrinsics are for {k.width}x{k.height}")
+
+
+def header_check(path: Path, k: Intrinsics, what: str):
+    """`check_size` of `path` as a reader's `check_size` callback: an image whose header states another size is
+    refused before it is decoded (a huge one costs no memory)."""
+    return lambda shape: check_size(path, shape, k, what)
