@@ -208,3 +208,13 @@ def test_a_lens_distortion_in_intrinsics_json_is_refused_in_one_line(tmp_path):
     with pytest.raises(DataError, match=r"intrinsics\.json: field 'dist_coeffs' gives lens distortion \(-0.2, 0.05, "
                                         r"0, 0\), but this input takes undistorted \(pinhole\) images only"):
         open_dataset(tmp_path)[0]
+
+
+def test_a_frame_whose_header_states_another_size_is_refused_before_decoding(tmp_path):
+    _generic(tmp_path)
+    ok, png = cv2.imencode(".png", np.zeros((2, 2, 3), np.uint8))
+    data = bytearray(png.tobytes())
+    data[16:24] = (20000).to_bytes(4, "big") * 2  # IHDR says 20000x20000 (1.2 GB decoded); the CRC no longer fits
+    (tmp_path / "rgb" / "a.png").write_bytes(bytes(data))
+    with pytest.raises(DataError, match=r"rgb/a\.png: RGB image is 20000x20000 but the intrinsics are for 40x30"):
+        open_dataset(tmp_path)[0]
