@@ -249,10 +249,33 @@ def tum_camera(root: Path, header: list[str], k: Any) -> str:
 
     pinhole = f"PINHOLE:{k.fx},{k.fy},{k.cx},{k.cy}"
     name = camera_name(root, header)
-    if read_meta(root, required=False) or name is None or not any(TUM_CAMERAS[name]["distortion"]):
+    meta = read_meta(root, required=False)
+    if meta:  # its camera overrides the published one; its own lens distortion comes with it
+        camera = meta_camera(meta, root)
+        return camera if camera is not None and camera.startswith("FULL_OPENCV") else pinhole
+    if name is None or not any(TUM_CAMERAS[name]["distortion"]):
         return pinhole
     k1, k2, p1, p2, k3 = TUM_CAMERAS[name]["distortion"]
     return f"FULL_OPENCV:{k.fx},{k.fy},{k.cx},{k.cy},{k1},{k2},{p1},{p2},{k3},0,0,0"
+
+
+def meta_camera(meta: dict[str, Any], root: Path) -> str | None:
+    """The `--camera` text of a folder's intrinsics.json: PINHOLE, or FULL_OPENCV with the lens distortion it gives
+    (`depthkit.distortion.read_coefficients`); None without fx, fy, cx, cy."""
+    from depthkit.distortion import read_coefficients
+
+    if not all(k in meta for k in ("fx", "fy", "cx", "cy")):
+        return None
+    k = f"{meta['fx']},{meta['fy']},{meta['cx']},{meta['cy']}"
+    found = read_coefficients(meta, str(root / "intrinsics.json"))
+    if found is None:
+        return f"PINHOLE:{k}"
+    field, coeffs = found
+    if len(coeffs) > 8 and any(coeffs[8:]):
+        raise DataError(f"{root / 'intrinsics.json'}: field '{field}' has thin-prism or tilt coefficients (entries "
+                        f"9-14), which COLMAP's FULL_OPENCV camera has not; undistort the images first")
+    full = [*coeffs[:8], *[0.0] * (8 - min(len(coeffs), 8))]
+    return f"FULL_OPENCV:{k}," + ",".join(f"{c!r}" for c in map(float, full))
 
 
 def _frames_source(root: Path, every: int, limit: int | None, scene: str | None) -> SfmSource:
@@ -267,9 +290,7 @@ def _frames_source(root: Path, every: int, limit: int | None, scene: str | None)
         if not stems:
             raise UsageError(f"--scene: {root / 'frames.csv'} lists no frame of scene {scene!r}")
     meta = read_meta(root, required=False)
-    camera = None
-    if all(k in meta for k in ("fx", "fy", "cx", "cy")):
-        camera = f"PINHOLE:{meta['fx']},{meta['fy']},{meta['cx']},{meta['cy']}"
+    camera = meta_camera(meta, root)
     scale = depth_scale(meta, root) if depth and meta.get("depth_scale") is not None else None
     images = [SourceImage(rgb[s].name, str(rgb[s].absolute()), None,
                           str(depth[s].absolute()) if s in depth else None) for s in stems]

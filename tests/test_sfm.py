@@ -15,6 +15,7 @@ pytest.importorskip("pycolmap")
 
 from depthkit.cli.main import main  # noqa: E402
 from depthkit.datasets import open_dataset  # noqa: E402
+from depthkit.errors import DataError  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("DEPTHKIT_DATA", REPO.parent / "shared" / "data"))
@@ -296,3 +297,22 @@ def test_one_camera_for_images_of_several_sizes_is_refused(tmp_path):
     with pytest.raises(UsageError, match=r"--camera: the images come in 2 sizes \(64x48, 80x60\); one camera"):
         check_images(source, CameraSpec.parse("PINHOLE:50,50,31.5,23.5"))
     assert check_images(source, None) == 80 * 60  # estimated: a camera per size
+
+
+def test_a_frame_folders_lens_distortion_goes_to_colmap(tmp_path):
+    """intrinsics.json's dist_coeffs were dropped: COLMAP got a PINHOLE camera for distorted images."""
+    from depthkit.sfm import CameraSpec, list_source
+
+    (tmp_path / "rgb").mkdir()
+    for n in ("a", "b"):
+        (tmp_path / "rgb" / f"{n}.png").write_bytes(b"")
+    (tmp_path / "frames.csv").write_text("frame\na\nb\n")
+    k = {"fx": 500, "fy": 500, "cx": 320, "cy": 240, "width": 640, "height": 480}
+    (tmp_path / "intrinsics.json").write_text(json.dumps({**k, "dist_coeffs": [-0.2, 0.05, 0.001, 0, 0]}))
+    spec = CameraSpec.parse(list_source(tmp_path).camera)
+    assert spec.model == "FULL_OPENCV" and spec.params[4:] == (-0.2, 0.05, 0.001, 0, 0, 0, 0, 0)
+    (tmp_path / "intrinsics.json").write_text(json.dumps({**k, "dist_coeffs": [0, 0, 0, 0]}))
+    assert list_source(tmp_path).camera == "PINHOLE:500,500,320,240"
+    (tmp_path / "intrinsics.json").write_text(json.dumps({**k, "dist_coeffs": [0.1] + [0] * 11 + [0.01, 0]}))
+    with pytest.raises(DataError, match=r"intrinsics.json: field 'dist_coeffs' has thin-prism or tilt coefficients"):
+        list_source(tmp_path)
