@@ -217,6 +217,11 @@ def read_depth(path: str | Path, scale: float | str | None = None, what: str = "
         check_depth_range(metres, str(path), max_depth, unit)
         return metres.astype(np.float32)
     img = _imread(path, f"{what} image", "a 16-bit PNG or .npy", check_size)
+    kind = _format_of(path)
+    if kind != "PNG" and (img.ndim != 2 or img.dtype != np.uint16):  # e.g. a float TIFF of metres
+        got = f"{img.shape[2]} channels of {img.dtype}" if img.ndim == 3 else f"{img.dtype}"
+        raise DataError(f"{path}: {what} image must be single-channel uint16 (value/scale = metres), got {kind} of "
+                        f"{got}; save float metres as a .npy (np.save)")
     if img.ndim != 2:
         raise DataError(f"{path}: {what} PNG must be single-channel, got {img.shape[2]} channels")
     if img.dtype != np.uint16:

@@ -80,3 +80,14 @@ def test_any_path_bytes_work_for_images(tmp_path) -> None:
     os.makedirs(folder)
     done = subprocess.run([sys.executable, "-c", code, folder], capture_output=True)
     assert done.returncode == 0, done.stderr[-500:]
+
+
+def test_a_float_tiff_depth_is_refused_naming_its_format(tmp_path) -> None:
+    ok, tif = cv2.imencode(".tiff", np.full((4, 6), 2.0, np.float32))
+    (tmp_path / "d.tiff").write_bytes(tif.tobytes())
+    with pytest.raises(DataError, match=r"d.tiff: ground-truth depth image must be single-channel uint16 \(value/scale "
+                                        r"= metres\), got a TIFF of float32; save float metres as a .npy"):
+        read_depth(tmp_path / "d.tiff", 1000, what="ground-truth depth")
+    ok, tif = cv2.imencode(".tiff", np.full((4, 6), 2000, np.uint16))
+    (tmp_path / "d16.tiff").write_bytes(tif.tobytes())
+    assert np.all(read_depth(tmp_path / "d16.tiff", 1000) == 2.0)  # a 16-bit TIFF reads as a 16-bit PNG does
