@@ -51,6 +51,7 @@ from depthkit.colmap_model import (
 )
 from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol
 from depthkit.datasets.layout import IMAGE_SUFFIXES, list_files
+from depthkit.distortion import DISTORTION_GRID, MIN_DISTORTION_SHARE
 from depthkit.errors import DataError, UsageError
 from depthkit.pointmap import SPLAT_RADIUS, TOLERANCE, project_world, rasterize_samples, visible
 from depthkit.scale import (
@@ -221,7 +222,8 @@ class ColmapLoader:
         shape = (k.height, k.width)
         if self.points is not None:
             u, v, z = project_world(self.points, rec.pose, k)
-            keep = visible(u, v, z, shape, self.splat_radius, self.tolerance)
+            lo, hi = scene_window()
+            keep = visible(u, v, z, shape, self.splat_radius, self.tolerance) & (z >= lo) & (z <= hi)
             rows = np.flatnonzero(keep) if self.point_rows is None else self.point_rows[keep]
             u, v, z = u[keep], v[keep], z[keep]
         else:
@@ -318,13 +320,12 @@ def undistortion_maps(setup: CameraSetup) -> tuple[np.ndarray, np.ndarray]:
     return xy[:, 0].reshape(shape).astype(np.float32), xy[:, 1].reshape(shape).astype(np.float32)
 
 
-#: A distortion is refused when less than this share of the undistorted camera's view lands inside the distorted
-#: image, or when the undistortion warp runs backwards (the distortion folds over: not invertible) on more than
-#: 1 − this share of it (checked on a grid of `DISTORTION_GRID`² pixels). Real lenses stay near 1 on both: the
-#: published TUM fr1 distortion 1.0 and 1.0, a SIMPLE_RADIAL k = −0.5 at f = 0.9 × width 1.0 and 0.70; parameters
-#: of 10^6 keep 0.5 % of the view, k = −2 folds 77 % of it.
-MIN_DISTORTION_SHARE = 0.5
-DISTORTION_GRID = 64
+#: A distortion is refused when less than `MIN_DISTORTION_SHARE` of the undistorted camera's view lands inside the
+#: distorted image, or when the undistortion warp runs backwards (the distortion folds over: not invertible) on more
+#: than 1 − that share of it (checked on a grid of `DISTORTION_GRID`² pixels; the bounds an intrinsics file's
+#: distortion gets too, `depthkit.distortion`). Real lenses stay near 1 on both: the published TUM fr1 distortion
+#: 1.0 and 1.0, a SIMPLE_RADIAL k = −0.5 at f = 0.9 × width 1.0 and 0.70; parameters of 10^6 keep 0.5 % of the
+#: view, k = −2 folds 77 % of it.
 
 
 def check_distortion(setup: CameraSetup) -> None:
@@ -472,6 +473,7 @@ def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = No
     depths = np.concatenate([r.observed[:, 2] for r in records])
     depths = depths[depths > 0]
     check_scene_depth(float(np.median(depths)) if depths.size else 0.0, sim, str(folder))
+    records = drop_unscenic(records, sim, str(folder))
     records = [_scaled(r, sim) for r in records]
     loader.similarity = sim
     if all_points:
@@ -487,6 +489,36 @@ def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = No
                "scale": sim.record, "points": {**points.record(n_reg), "kept": int(kept.sum()), "of": int(len(kept))},
                "inputs": [str(p) for p in (gt, scale.trajectory if scale is not None else None) if p is not None]}
     return Dataset(base, "colmap", apply_limit(records, limit), loader, protocol, ds_meta)
+
+
+def scene_window() -> tuple[float, float]:
+    """The depths (metres) a sample may have: `depthkit.scale.MIN_SCENE_DEPTH` to `DEFAULT_MAX_DEPTH`."""
+    from depthkit.io.images import DEFAULT_MAX_DEPTH
+    from depthkit.scale import MIN_SCENE_DEPTH
+
+    return MIN_SCENE_DEPTH, DEFAULT_MAX_DEPTH
+
+
+def drop_unscenic(records: list[ColmapRecord], sim: Similarity, source: str) -> list[ColmapRecord]:
+    """The records without observations whose depth at the scale `sim` lies outside `scene_window` (a point the
+    model could not place: at the horizon, or on the camera), with one warning line saying how many went."""
+    from dataclasses import replace
+
+    lo, hi = scene_window()
+    out, far, near = [], 0, 0
+    for rec in records:
+        z = rec.observed[:, 2] * sim.s
+        front = z > 0  # behind the camera: never a sample (rasterize_samples drops it)
+        far += int(np.count_nonzero(front & (z > hi)))
+        near += int(np.count_nonzero(front & (z < lo)))
+        keep = ~front | ((z >= lo) & (z <= hi))
+        out.append(rec if keep.all() else replace(rec, observed=rec.observed[keep]))
+    if far or near:
+        what = " and ".join(part for part in (f"{far} sample(s) deeper than {hi:g} m" if far else "",
+                                              f"{near} nearer than {lo * 1000:g} mm" if near else "") if part)
+        log.warning("%s: %s (at the scale %s) are dropped: no scene lies there, the model could not place those "
+                    "points (the point filter keeps most of them out)", source, what, f"{sim.s:.4g}")
+    return out
 
 
 def _scaled(rec: ColmapRecord, sim: Similarity) -> ColmapRecord:

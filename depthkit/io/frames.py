@@ -58,7 +58,8 @@ def load_frame(
     h0, w0 = image.shape[:2]
     if min(h0, w0) < 2:
         raise DataError(f"{rgb}: image is {w0}x{h0}; depth completion needs at least 2x2 pixels")
-    k = Intrinsics.from_json(intrinsics)
+    lens: list = []  # (field, coefficients) of a lens distortion the intrinsics file gives
+    k = Intrinsics.from_json(intrinsics, distortion=lens)
     if (k.width, k.height) != (w0, h0):
         raise DataError(f"{intrinsics}: intrinsics are for {k.width}x{k.height} but the RGB image {rgb} is {w0}x{h0}")
     (h, w), factor = resized_shape((h0, w0), max_side)
@@ -73,18 +74,27 @@ def load_frame(
         sp = read_sparse(sparse, (h0, w0), sparse_scale, max_depth=max_depth, stats=stats)
     elif gt is None:
         raise UsageError(f"--sampler {sampler}: needs --gt (the samples are drawn from ground truth)")
+    def same_size(path: str | Path, what: str):  # checked on the header before decoding, and on the array
+        def check(found: tuple[int, int]) -> None:
+            if tuple(found) != (h0, w0):
+                raise DataError(f"{path}: {what} size {found[1]}x{found[0]} does not match the RGB image {w0}x{h0}")
+        return check
+
     gt_arr = None
     if gt is not None:
-        gt_arr = read_depth(gt, gt_scale, what="ground-truth depth", max_depth=max_depth, scale_flag="--gt-scale")
-        if gt_arr.shape != (h0, w0):
-            raise DataError(f"{gt}: ground-truth size {gt_arr.shape[1]}x{gt_arr.shape[0]} does not match the RGB image "
-                            f"{w0}x{h0}")
+        gt_same = same_size(gt, "ground-truth")
+        gt_arr = read_depth(gt, gt_scale, what="ground-truth depth", max_depth=max_depth, scale_flag="--gt-scale",
+                            check_size=gt_same)
+        gt_same(gt_arr.shape)
     lab = None
     if labels is not None:
-        lab = read_labels(labels)
-        if lab.shape != (h0, w0):
-            raise DataError(f"{labels}: label size {lab.shape[1]}x{lab.shape[0]} does not match the RGB image "
-                            f"{w0}x{h0}")
+        lab_same = same_size(labels, "label")
+        lab = read_labels(labels, check_size=lab_same)
+        lab_same(lab.shape)
+    log: dict = {}
+    if lens:
+        image, sp, gt_arr, lab, log["undistorted"] = undistort_inputs(image, sp, gt_arr, lab, k, lens[0],
+                                                                      str(intrinsics), str(sparse))
     samples, seed = settings.pop("samples", None), int(settings.pop("seed", 0) or 0)
     noise = settings.pop("noise", None)
     if sampler != "dataset" or samples is not None:
@@ -94,7 +104,6 @@ def load_frame(
                           given=sp if sampler == "dataset" else None, samples=samples, seed=seed,
                           source=str(sparse or gt), **settings)
     assert sp is not None  # read from --sparse or drawn above
-    log: dict = {}
     noise_info: dict = {}
     if noise:
         from depthkit.noise import apply_noise
@@ -122,6 +131,35 @@ def load_frame(
         frame.aux["sampling"] = sampling_record(sampler, samples, seed, **settings, noise=noise)
     warn_exif_orientation(rgb, orientation[0] if orientation else None)  # only once every input is read
     return frame
+
+
+def undistort_inputs(rgb: np.ndarray, sparse: np.ndarray | None, gt: np.ndarray | None, labels: np.ndarray | None,
+                     k: Intrinsics, lens: tuple[str, np.ndarray], source: str, sparse_source: str):
+    """Every input moved onto the pinhole camera of the same `k` (see `depthkit.distortion`): (rgb, sparse, gt,
+    labels, record). `lens` is the (field, coefficients) of the intrinsics file `source`; a warning says so."""
+    import logging
+
+    from depthkit.distortion import check_coefficients, undistort_image, undistort_sparse, undistortion_maps
+
+    field, coeffs = lens
+    check_coefficients(k, coeffs, source, field)
+    maps = undistortion_maps(k, coeffs)
+    rgb = undistort_image(rgb, maps, nearest=False)
+    gt = None if gt is None else undistort_image(gt, maps, nearest=True)
+    labels = None if labels is None else undistort_image(labels, maps, nearest=True)
+    dropped = 0
+    if sparse is not None:
+        sparse, dropped = undistort_sparse(sparse, k, coeffs)
+        if not np.any(sparse > 0):
+            raise DataError(f"{sparse_source}: no sample lands inside the image once undistorted ({source} field "
+                            f"'{field}')")
+    note = f"; {dropped} sample(s) land outside the undistorted image and are dropped" if dropped else ""
+    logging.getLogger("depthkit").warning(
+        "%s: lens distortion '%s' (%s) is undone: the inputs are resampled onto the pinhole camera of the same "
+        "fx, fy, cx, cy, and every output is in that camera%s", source, field, ", ".join(f"{c:g}" for c in coeffs),
+        note)
+    return rgb, sparse, gt, labels, {"field": field, "coefficients": [float(c) for c in coeffs],
+                                     "samples_dropped": dropped}
 
 
 def resize_factor(shape: tuple[int, int], max_side: int | None) -> float | None:
