@@ -48,7 +48,14 @@ def check_save_target(save: str) -> None:
 def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool, size: str) -> None:
     """Look at the output folder OUT (written by depthkit run or batch)."""
     from depthkit.errors import UsageError
-    from depthkit.viewer import folder_geometries, folder_summary, frame_folders, has_display, write_preview
+    from depthkit.viewer import (
+        folder_geometries,
+        folder_summary,
+        frame_folders,
+        has_display,
+        images_only,
+        write_preview,
+    )
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
     try:
@@ -65,6 +72,10 @@ def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool
         if frames:
             raise UsageError(f"{out}: is a run folder with one folder per frame, not a frame's output; view a frame: "
                              f"depthkit view {frames[0]}")
+        if images_only(out):
+            raise UsageError(f"{out}: is an evaluate folder: metrics and (with --save-images) PNG images per frame, "
+                             "no mesh or depth map with its camera to draw; open the PNGs directly, or run depthkit "
+                             "batch to get frame folders to view")
         click.echo(f"depthkit: {folder_summary(out)}: no mesh, point cloud or depth map to show", err=True)
         return
     if has_display() and not no_window and save is None:

@@ -34,7 +34,7 @@ def compute_metrics(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = 
     """RMSE, MAE (m), REL, δ1–δ3 (fractions), iRMSE, iMAE (1/km) over pixels with gt > 0 (and `mask`).
 
     Predictions ≤ 0 count as errors against gt (their ratio is infinite for δ and
-    they are clamped to 1 mm for the inverse metrics).
+    they and ground truth below 1 mm are clamped to 1 mm for the inverse metrics).
     """
     p, g = _valid_pairs(pred, gt, mask)
     if g.size == 0:
@@ -47,7 +47,7 @@ def _sums(p: np.ndarray, g: np.ndarray) -> dict[str, float]:
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(p > 0, np.maximum(p / g, g / p), np.inf)
     ip = 1.0 / np.maximum(p, 1e-3)
-    ig = 1.0 / g
+    ig = 1.0 / np.maximum(g, 1e-3)  # the same 1 mm floor: a prediction equal to a sub-millimetre gt has no error
     ierr = (ip - ig) * 1000.0  # 1/km
     return {
         "n": float(g.size),

@@ -26,6 +26,8 @@ def folder_intrinsics(out: Path):
     from depthkit.camera import Intrinsics
 
     path = out / "intrinsics.json"
+    if path.exists() and not path.is_file():
+        raise DataError(f"{path}: is a folder (or another non-file), not the camera's intrinsics JSON depthkit writes")
     return Intrinsics.from_json(path) if path.is_file() else None
 
 
@@ -36,6 +38,12 @@ def _read_ply(path: Path, reader: Any, part: str, what: str) -> Any:
         raise DataError(f"{path}: is a folder, not a {what} (PLY file)")
     with native_stderr() as chatter:
         geometry = reader(str(path))
+    # RPly (on fd 2) stopped early, e.g. at a header that promises more than the file holds: Open3D keeps what it
+    # had read and warns "Read PLY failed" (through Python's stdout, which a test runner may hold instead of fd 1)
+    failed = any(line.startswith("RPly:") or "Read PLY failed" in line for line in chatter.lines())
+    if failed and len(getattr(geometry, part)) > 0:
+        raise DataError(f"{path}: a truncated or corrupt PLY (Open3D read {len(getattr(geometry, part))} {part} and "
+                        f"then failed: {chatter.first_line()[:100]})")
     if len(getattr(geometry, part)) == 0:
         why = chatter.first_line()
         raise DataError(f"{path}: not a readable {what} (Open3D read no {part}{': ' + why[:100] if why else ''})")
@@ -108,16 +116,21 @@ def folder_geometries(out: str | Path) -> list[tuple[str, Any]]:
     if depth.shape != rgb.shape[:2] or (k.width, k.height) != (depth.shape[1], depth.shape[0]):
         raise DataError(f"{depth_path}: size {depth.shape[1]}x{depth.shape[0]} does not match rgb.png / "
                         "intrinsics.json")
+    if not (depth > 0).any():
+        raise DataError(f"{depth_path}: holds no depth (every pixel is 0), so there is nothing to draw; depthkit "
+                        "never writes such a map: rerun the command that made the folder")
     return [("depth", grid_mesh(depth, rgb, k, step=max(1, depth.shape[1] // 320)))]
 
 
 def _lost_geometry(out: Path) -> Path | None:
-    """The first geometry file (a mesh, point cloud or depth map) `out`'s manifest lists that is no longer a file."""
+    """The first file to draw (a mesh, point cloud, depth map, its rgb.png or intrinsics.json) that `out`'s manifest
+    lists and that is no longer a file."""
     from depthkit.io.manifest import read_manifest
 
     manifest = read_manifest(out) or {}
     for rel in manifest.get("files", {}):
-        drawn = rel in ("scene.ply", "depth.npy") or (rel.startswith(("objects/", "points/")) and rel.endswith(".ply"))
+        drawn = rel in ("scene.ply", "depth.npy", "rgb.png", "intrinsics.json") or (
+            rel.startswith(("objects/", "points/")) and rel.endswith(".ply"))
         if drawn and not (out / rel).is_file():
             return out / rel
     return None
@@ -126,6 +139,8 @@ def _lost_geometry(out: Path) -> Path | None:
 def first_camera_from_world(out: Path) -> np.ndarray | None:
     """4×4 world-to-camera of the first pose in `out/trajectory.txt` (a fused folder), or None."""
     path = out / "trajectory.txt"
+    if path.exists() and not path.is_file():
+        raise DataError(f"{path}: is a folder (or another non-file), not the fused run's trajectory (TUM text)")
     if not path.is_file():
         return None
     from depthkit.poses import read_tum
@@ -194,11 +209,21 @@ def frame_folders(out: str | Path, limit: int = 3) -> list[Path]:
         if not parent.is_dir():
             continue
         for sub in sorted(p for p in parent.iterdir() if p.is_dir() and not p.name.startswith(".")):
-            if (sub / "depth.npy").is_file() or (sub / "objects").is_dir() or (sub / "depth.png").is_file():
+            if (sub / "depth.npy").is_file() or (sub / "objects").is_dir():  # a folder `view` can draw
                 found.append(sub)
                 if len(found) >= limit:
                     return found
     return found
+
+
+def images_only(out: str | Path) -> bool:
+    """True for a folder of `evaluate` (its root, or a `--save-images` frame folder): PNG images and metrics only,
+    nothing `view` can draw in 3-D."""
+    from depthkit.io.manifest import read_manifest
+
+    manifest = read_manifest(out) or {}
+    config = manifest.get("config")
+    return manifest.get("kind") == "evaluate" or (isinstance(config, dict) and config.get("task") == "evaluate")
 
 
 def folder_summary(out: str | Path) -> str:
@@ -208,7 +233,7 @@ def folder_summary(out: str | Path) -> str:
         return str(out)
     try:
         m = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
+    except (OSError, ValueError, RecursionError):  # ValueError: not JSON or not UTF-8; RecursionError: too deep
         return str(out)
     if not isinstance(m, dict):
         return str(out)

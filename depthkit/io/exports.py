@@ -63,11 +63,17 @@ def check_fits(depth: np.ndarray, scale: float, frame_name: str, what: str = "de
 
 def fitting_scale(top: float) -> str:
     """The depth-PNG scale to suggest for depths up to `top` metres: the usual 1000 (mm) when it fits, else
-    KITTI's 256, else the largest scale with one decimal that does.
+    KITTI's 256, else the largest scale with one decimal that does; for depths below half a millimetre (0 in
+    millimetres) a power of ten that gives the deepest one 1000 to 10000 steps.
 
     >>> fitting_scale(3.2), fitting_scale(100.0), fitting_scale(1000.0), fitting_scale(1e30)
     ('1000 (mm, up to 65.5 m)', '256 (KITTI, up to 256 m)', '65.5 or less', '6.5e-26 or less')
+    >>> fitting_scale(0.0004)
+    '1e+07 (steps of 1e-07 m)'
     """
+    if top > 0 and np.rint(top * 1000) < 1:
+        fine = float(10.0 ** np.ceil(np.log10(1000 / top)))
+        return f"{fine:g} (steps of {1 / fine:.2g} m)"
     fit = UINT16_MAX / top if top > 0 else float("inf")
     if fit >= 1000:
         return "1000 (mm, up to 65.5 m)"
@@ -85,10 +91,12 @@ def check_scale_before_run(frame: Frame, requested: float | None = None) -> None
     scale = depth_png_scale(frame, requested)
     valid = frame.sparse[np.isfinite(frame.sparse) & (frame.sparse > 0)]
     top = float(valid.max()) if valid.size else 0.0
-    if requested is not None and top > 0 and np.rint(top * scale) < 1:  # every depth.png value would round to 0
-        raise UsageError(f"--depth-png-scale {scale:g}: depth.png would hold 0 (no depth) at every pixel: a PNG step "
-                         f"is {1 / scale:.3g} m and the samples reach {top:.3f} m; pass --depth-png-scale "
-                         f"{fitting_scale(top)}")
+    if top > 0 and np.rint(top * scale) < 1:  # every depth.png value would round to 0 (= no depth)
+        where = f"--depth-png-scale {scale:g}" if requested is not None else \
+            f"frame {frame.name}: depth PNG scale {scale:g}"
+        error = UsageError if requested is not None else DataError
+        raise error(f"{where}: depth.png would hold 0 (no depth) at every pixel: a PNG step is {1 / scale:.3g} m and "
+                    f"the samples reach {top:.3g} m; pass --depth-png-scale {fitting_scale(top)}")
     if np.rint(top * scale) <= UINT16_MAX:
         return
     where = f"--depth-png-scale {scale:g}" if requested is not None else \

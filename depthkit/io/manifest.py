@@ -171,7 +171,7 @@ def read_manifest(folder: str | Path) -> dict[str, Any] | None:
     path = Path(folder) / MANIFEST
     try:
         data = loads(path.read_bytes())
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):  # RecursionError: JSON nested deeper than Python's stack
         return None
     if not (isinstance(data, dict) and isinstance(data.get("depthkit"), str) and data.get("kind") in KINDS
             and isinstance(data.get("files"), dict) and isinstance(data.get("inputs", {}), dict)):

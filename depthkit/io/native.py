@@ -46,6 +46,10 @@ class Captured:
                 except (OSError, ValueError):  # pragma: no cover - stream closed
                     pass
 
+    def lines(self) -> list[str]:
+        """The captured non-empty lines without colour codes."""
+        return [line.strip() for line in _ANSI.sub("", self.text).splitlines() if line.strip()]
+
     def first_line(self) -> str:
         """The first non-empty captured line without colour codes (for an error message's detail)."""
         for line in _ANSI.sub("", self.text).splitlines():

@@ -1,0 +1,141 @@
+"""Hostile output folders for `depthkit view` and extreme values for the writers: each refusal is one line
+naming the file, each accepted run writes a correct preview. The folders are written by hand (what
+`depthkit run` writes, then broken), so no pipeline runs here."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from depthkit.cli.main import main
+from depthkit.errors import DataError
+from depthkit.io.images import write_png
+from depthkit.io.manifest import read_manifest, write_manifest
+from depthkit.viewer import folder_geometries, folder_summary
+
+W, H = 24, 18
+
+
+def depth_folder(folder: Path, depth: np.ndarray | None = None, kind: str = "run") -> Path:
+    """A depth-map output folder as `depthkit run` writes it: depth.npy, rgb.png, intrinsics.json, manifest.json."""
+    folder.mkdir(parents=True)
+    v, u = np.mgrid[0:H, 0:W]
+    np.save(folder / "depth.npy", (2.0 + 0.01 * u + 0.0 * v).astype(np.float32) if depth is None else depth)
+    write_png(folder / "rgb.png", np.stack([u * 9, v * 12, np.full_like(u, 90)], axis=-1).astype(np.uint8))
+    (folder / "intrinsics.json").write_text(json.dumps({"fx": 20.0, "fy": 20.0, "cx": 11.5, "cy": 8.5,
+                                                        "width": W, "height": H}))
+    write_manifest(folder, kind)
+    return folder
+
+
+PLY = ("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+       "element face {faces}\nproperty list uchar int vertex_indices\nend_header\n0 0 1\n1 0 1\n0 1 1\n3 0 1 2\n")
+
+
+def mesh_folder(folder: Path, faces: int = 1) -> Path:
+    """A mesh output folder: objects/object_1.ply (one triangle, or a header that claims `faces`)."""
+    depth_folder(folder)
+    (folder / "objects").mkdir()
+    (folder / "objects" / "object_1.ply").write_text(PLY.format(faces=faces))
+    write_manifest(folder, "run")
+    return folder
+
+
+def view(*args: str):
+    return CliRunner().invoke(main, ["view", "--no-window", *args])
+
+
+def one_line(result, code: int, needle: str) -> None:
+    assert result.exit_code == code, result.output
+    assert needle in result.stderr and result.stderr.count("\n") == 1, result.stderr
+    assert "internal error" not in result.stderr
+
+
+def test_a_ply_that_promises_more_faces_than_it_holds_is_refused(tmp_path) -> None:
+    """RPly stops at the end of the file and Open3D keeps the faces it had read, with two warnings."""
+    out = mesh_folder(tmp_path / "out", faces=10**9)
+    with pytest.raises(DataError, match=r"object_1\.ply: a truncated or corrupt PLY \(Open3D read 1 triangles"):
+        folder_geometries(out)
+    one_line(view(str(out)), 1, "truncated or corrupt PLY")
+    assert not (out / "preview.png").exists()
+
+
+def test_a_depth_map_of_zeros_is_nothing_to_draw(tmp_path) -> None:
+    out = depth_folder(tmp_path / "out", np.zeros((H, W), np.float32))
+    one_line(view(str(out)), 1, "depth.npy: holds no depth (every pixel is 0)")
+    assert not (out / "preview.png").exists()
+
+
+@pytest.mark.parametrize("name", ["intrinsics.json", "rgb.png", "trajectory.txt"])
+def test_a_folder_in_place_of_a_file_view_reads_is_named(tmp_path, name) -> None:
+    """Was: intrinsics.json or rgb.png a folder -> exit 0, "nothing to show"; trajectory.txt a folder -> a
+    preview from the wrong viewpoint (the fused world frame). The meshes themselves are fine."""
+    ok = view(str(mesh_folder(tmp_path / "ok")))
+    assert ok.exit_code == 0 and (tmp_path / "ok" / "preview.png").is_file(), ok.output
+    out = depth_folder(tmp_path / "out") if name == "rgb.png" else mesh_folder(tmp_path / "out")
+    if name == "trajectory.txt":  # a fused folder's (its meshes are in world coordinates)
+        (out / name).mkdir()
+    else:
+        (out / name).unlink()
+        (out / name).mkdir()
+    one_line(view(str(out)), 1, f"{out / name}: ")
+    assert not (out / "preview.png").exists()
+
+
+def test_metrics_and_manifest_that_are_not_json_text_do_not_break_view(tmp_path) -> None:
+    """A metrics.json nested 100000 deep or not UTF-8 was an internal error (RecursionError,
+    UnicodeDecodeError); a manifest nested that deep was one in every command reading --out."""
+    out = depth_folder(tmp_path / "out")
+    (out / "metrics.json").write_bytes(b"\xff\xfe{")
+    assert folder_summary(out) == str(out)
+    (out / "metrics.json").write_text("[" * 100000 + "]" * 100000)
+    assert folder_summary(out) == str(out)
+    result = view(str(out))
+    assert result.exit_code == 0, result.output
+    assert (out / "preview.png").stat().st_size > 0
+    (out / "manifest.json").write_text("[" * 100000 + "]" * 100000)
+    assert read_manifest(out) is None
+
+
+def test_view_names_an_evaluate_folder_and_never_points_at_a_frame_it_cannot_draw(tmp_path) -> None:
+    """evaluate --save-images frames hold PNGs only: the root used to say "view a frame: .../frames/0000",
+    and viewing that frame exited 0 with "no mesh, point cloud or depth map to show"."""
+    root = tmp_path / "eval"
+    frame = root / "frames" / "0000"
+    frame.mkdir(parents=True)
+    write_png(frame / "depth.png", np.full((H, W), 2000, np.uint16))
+    write_manifest(frame, "frame", config={"task": "evaluate", "save_images": True})
+    (root / "summary.json").write_text("{}")
+    write_manifest(root, "evaluate")
+    for folder in (root, frame):
+        result = view(str(folder))
+        one_line(result, 2, f"{folder}: is an evaluate folder")
+        assert "view a frame" not in result.stderr
+        assert not (folder / "preview.png").exists()
+
+
+def test_depths_below_half_a_millimetre_never_make_an_empty_depth_png(tmp_path) -> None:
+    """At the default scale (mm) depth.png would have held 0 = "no depth" at every pixel, silently."""
+    from depthkit.camera import Intrinsics
+    from depthkit.frame import Frame
+    from depthkit.io.exports import check_scale_before_run
+
+    sparse = np.zeros((H, W), np.float32)
+    sparse[3, 4] = 0.0004
+    frame = Frame(name="tiny", rgb=np.zeros((H, W, 3), np.uint8), sparse=sparse,
+                  intrinsics=Intrinsics(20.0, 20.0, 11.5, 8.5, W, H))
+    with pytest.raises(DataError, match=r"frame tiny: depth PNG scale 1000: depth.png would hold 0 .* pass "
+                                        r"--depth-png-scale 1e\+07"):
+        check_scale_before_run(frame)
+    check_scale_before_run(frame, 1e7)  # 4000 steps: fits
+
+
+def test_inverse_metrics_of_an_exact_sub_millimetre_prediction_are_zero() -> None:
+    from depthkit.metrics import compute_metrics
+
+    gt = np.full((4, 4), 0.0004)
+    m = compute_metrics(gt.copy(), gt)
+    assert m["irmse"] == 0.0 and m["imae"] == 0.0 and m["mae"] == 0.0
