@@ -137,8 +137,9 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
                      save_images, depth_png_scale, color_max, **source) -> None:
     """Run PIPELINE over --dataset; write per_frame.csv, summary.md, cdf.png and summary.json to --out."""
     from depthkit.cli.run import load_pipeline
-    from depthkit.datasets.base import check_frame_size, check_ground_truth, check_sampler_input
+    from depthkit.datasets.base import check_frame_size, check_ground_truth, check_sampler_input, first_sample
     from depthkit.evaluation import markdown_table, run_evaluation
+    from depthkit.io.exports import check_scale_for_dataset
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
     n_jobs = _jobs(jobs)
@@ -153,6 +154,8 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
     check_sampler_input(ds, sampling)
     check_ground_truth(ds)
     outputs = output_settings(depth_png_scale, color_max)
+    if save_images and len(ds):
+        check_scale_for_dataset(first_sample(ds), depth_png_scale)
     outputs.pop("point_clouds")
     summary, report = run_evaluation(
         pipe, ds, sampling, out_dir=out_dir, progress=not quiet, backend=backend,
@@ -195,6 +198,7 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
     """Run PIPELINE on every frame of --dataset; each frame's outputs go to --out/<frame>/."""
     from depthkit.cli.run import load_pipeline
     from depthkit.datasets.base import check_frame_size, check_sampler_input, first_sample
+    from depthkit.io.exports import check_scale_for_dataset
     from depthkit.runner.batch import run_batch
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
@@ -218,6 +222,8 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
     check_source_sampling(ds, sampling)
     check_sampler_input(ds, sampling)
     outputs = output_settings(depth_png_scale, color_max, point_clouds)
+    if len(ds):
+        check_scale_for_dataset(first_sample(ds), depth_png_scale)
     summary, _ = run_batch(
         pipe, ds, sampling, out_dir, meshes=not no_meshes, simplify=simplify, outputs=outputs,
         progress=not quiet, backend=backend, jobs=n_jobs, ray_address=ray_address, on_error=on_error, resume=resume,

@@ -32,8 +32,9 @@ def check_save_target(save: str) -> None:
         if manifest is not None and target.name in manifest["files"]:
             raise UsageError(f"--save {save}: is an output of the depthkit run in {target.parent}; writing the "
                              f"preview over it would break that run; give another file")
-    from depthkit.io.outfolder import check_writable_parent
+    from depthkit.io.outfolder import check_name_lengths, check_writable_parent
 
+    check_name_lengths(save, "--save")
     check_writable_parent(save, "--save")
 
 

@@ -55,6 +55,10 @@ def check_fits(depth: np.ndarray, scale: float, frame_name: str, what: str = "de
     d = np.asarray(depth, dtype=np.float64)
     finite = d[np.isfinite(d)]
     top = float(finite.max()) if finite.size else 0.0
+    if top > 0 and np.rint(top * scale) < 1:  # 0 = "no depth" at every pixel: the PNG would say nothing
+        raise DataError(f"frame {frame_name}: {what}: every depth (up to {top:.3g} m) rounds to 0 = no depth at "
+                        f"scale {scale:g} (a PNG step of {1 / scale:.3g} m); pass --depth-png-scale "
+                        f"{fitting_scale(top)}")
     if np.rint(top * scale) > UINT16_MAX:
         n = int(np.count_nonzero(np.rint(d * scale) > UINT16_MAX))
         raise DataError(f"frame {frame_name}: {what}: {n} pixel(s) up to {top:.3f} m do not fit a uint16 PNG at scale "
@@ -104,6 +108,29 @@ def check_scale_before_run(frame: Frame, requested: float | None = None) -> None
     error = UsageError if requested is not None else DataError
     raise error(f"{where}: depth.png holds at most {UINT16_MAX / scale:.4g} m at this scale, but the samples reach "
                 f"{top:.3f} m; pass --depth-png-scale {fitting_scale(top)}")
+
+
+def check_scale_for_dataset(sample: Any, requested: float | None) -> None:
+    """Before `batch`/`evaluate` run: a `--depth-png-scale` at which the first frame's depths (its sparse input,
+    else its ground truth, metres) would all be 0 in depth.png, or none would fit it, is a UsageError (any other
+    frame that does not fit is that frame's failure, see `check_fits`)."""
+    if requested is None:
+        return
+    reference = sample.sparse if getattr(sample, "sparse", None) is not None else getattr(sample, "gt", None)
+    if reference is None:
+        return
+    scale = check_png_scale(requested)
+    d = np.asarray(reference, dtype=np.float64)
+    valid = d[np.isfinite(d) & (d > 0)]
+    top = float(valid.max()) if valid.size else 0.0
+    if top > 0 and np.rint(top * scale) < 1:
+        raise UsageError(f"--depth-png-scale {scale:g}: depth.png would hold 0 (no depth) at every pixel: a PNG step "
+                         f"is {1 / scale:.3g} m and the depths reach {top:.3g} m; pass --depth-png-scale "
+                         f"{fitting_scale(top)}")
+    if valid.size and np.rint(valid.min() * scale) > UINT16_MAX:  # even the nearest depth does not fit
+        raise UsageError(f"--depth-png-scale {scale:g}: depth.png holds at most {UINT16_MAX / scale:.4g} m at this "
+                         f"scale, but even the nearest depth is {valid.min():.3g} m; pass --depth-png-scale "
+                         f"{fitting_scale(top)}")
 
 
 def color_range(frame: Frame, depth: np.ndarray, color_max: float | None = None) -> tuple[float, str]:

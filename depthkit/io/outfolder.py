@@ -125,9 +125,30 @@ def check_writable_place(out: str | os.PathLike, option: str = "--out") -> None:
     """A one-line UsageError when `out` exists and is not a folder, or the folder it would be made in (its
     nearest existing parent) is not a folder or cannot be written (permissions, a read-only file system)."""
     text = os.fspath(out)
+    check_name_lengths(text, option)
     if os.path.lexists(text) and not os.path.isdir(text):
         raise UsageError(f"{option} {_show(text)}: exists and is not a folder")
     check_writable_parent(text, option)
+
+
+#: The longest path the outputs may need below the folder (objects_original/object_<id>_<name>.ply and more).
+_INSIDE_MAX = 255
+
+
+def check_name_lengths(path: str | os.PathLike, option: str) -> None:
+    """A one-line UsageError, before any work, when a name in `path` is longer than a file name may be (255
+    bytes), or the whole absolute path leaves no room for the files written inside it (PATH_MAX, 4096 bytes)."""
+    text = os.fspath(path)
+    for part in Path(text).parts:
+        size = len(os.fsencode(part))
+        if size > _NAME_MAX:
+            raise UsageError(f"{option} {_show(text)}: the name {_show(part[:24])}... is {size} bytes; a file or "
+                             f"folder name may be at most {_NAME_MAX}")
+    size = len(os.fsencode(os.path.abspath(text)))
+    limit = os.pathconf("/", "PC_PATH_MAX") if hasattr(os, "pathconf") else 4096
+    if size + _INSIDE_MAX >= limit:
+        raise UsageError(f"{option} {_show(text)[:80]}...: the path is {size} bytes long; with the files written "
+                         f"inside it, it would pass the system's limit of {limit} bytes: choose a shorter path")
 
 
 def check_writable_parent(path: str | os.PathLike, option: str, inside: bool = False) -> None:

@@ -139,3 +139,36 @@ def test_inverse_metrics_of_an_exact_sub_millimetre_prediction_are_zero() -> Non
     gt = np.full((4, 4), 0.0004)
     m = compute_metrics(gt.copy(), gt)
     assert m["irmse"] == 0.0 and m["imae"] == 0.0 and m["mae"] == 0.0
+
+
+def test_every_writer_refuses_a_depth_png_of_zeros_and_batch_evaluate_say_so_first(tmp_path) -> None:
+    """evaluate --save-images --depth-png-scale 1e-9 wrote frames/*/depth.png all 0 and exited 0; batch
+    --depth-png-scale 1e9 ran every frame to fail each one: both are a usage line before any work now."""
+    from types import SimpleNamespace
+
+    from depthkit.errors import UsageError
+    from depthkit.io.exports import check_fits, check_scale_for_dataset
+
+    depth = np.full((H, W), 2.0)
+    with pytest.raises(DataError, match=r"frame f: depth.png: every depth \(up to 2 m\) rounds to 0 = no depth"):
+        check_fits(depth, 1e-9, "f")
+    check_fits(depth, 1000.0, "f")
+    sample = SimpleNamespace(sparse=None, gt=depth)
+    with pytest.raises(UsageError, match=r"--depth-png-scale 1e-09: depth.png would hold 0"):
+        check_scale_for_dataset(sample, 1e-9)
+    with pytest.raises(UsageError, match=r"--depth-png-scale 1e\+09: .* even the nearest depth is 2 m"):
+        check_scale_for_dataset(sample, 1e9)
+    check_scale_for_dataset(sample, None)
+    check_scale_for_dataset(sample, 256.0)
+
+
+def test_an_out_name_no_file_system_takes_is_refused_before_the_run(tmp_path) -> None:
+    """A 300-byte --out name ran the whole pipeline, then failed renaming its staging folder."""
+    from depthkit.errors import UsageError
+    from depthkit.io.outfolder import check_output_folder
+
+    with pytest.raises(UsageError, match=r"--out .*: the name x{24}\.\.\. is 300 bytes; .* at most 255"):
+        check_output_folder(tmp_path / ("x" * 300))
+    with pytest.raises(UsageError, match=r"the path is \d+ bytes long; .* limit of 4096 bytes"):
+        check_output_folder(tmp_path.joinpath(*["d" * 200] * 21))
+    assert check_output_folder(tmp_path / ("y" * 255)) == tmp_path / ("y" * 255)
