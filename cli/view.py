@@ -16,7 +16,9 @@ def check_save_target(save: str) -> None:
 
     from depthkit.errors import UsageError
     from depthkit.io.atomic import replaceable
+    from depthkit.io.outfolder import check_name_lengths
 
+    check_name_lengths(save, "--save")  # first: a name that long makes every stat below an OSError
     target = Path(save)
     if target.is_dir():
         raise UsageError(f"--save {save}: is a folder; give the PNG file to write")
@@ -32,9 +34,8 @@ def check_save_target(save: str) -> None:
         if manifest is not None and target.name in manifest["files"]:
             raise UsageError(f"--save {save}: is an output of the depthkit run in {target.parent}; writing the "
                              f"preview over it would break that run; give another file")
-    from depthkit.io.outfolder import check_name_lengths, check_writable_parent
+    from depthkit.io.outfolder import check_writable_parent
 
-    check_name_lengths(save, "--save")
     check_writable_parent(save, "--save")
 
 

@@ -336,6 +336,9 @@ def protected_inputs(dataset: Any, out_dir: str | Path) -> tuple[list, list]:
     """(files, folders) besides the dataset's root that an `--out` must not replace: its `input_paths` (a point
     map, a trajectory, a --gt folder) and, when `out_dir` exists already, the folders frames are read from
     outside the dataset (`outside_files`: a TUM list's `../`); a fresh `--out` cannot replace those."""
+    from depthkit.io.outfolder import check_name_lengths
+
+    check_name_lengths(out_dir, "--out")  # first: a name no file system takes makes every stat of it an OSError
     files, trees = getattr(dataset, "input_paths", ([], []))
     if hasattr(dataset, "outside_files") and Path(out_dir).exists():
         files = [*files, *dataset.outside_files()]

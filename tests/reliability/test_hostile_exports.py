@@ -172,3 +172,14 @@ def test_an_out_name_no_file_system_takes_is_refused_before_the_run(tmp_path) ->
     with pytest.raises(UsageError, match=r"the path is \d+ bytes long; .* limit of 4096 bytes"):
         check_output_folder(tmp_path.joinpath(*["d" * 200] * 21))
     assert check_output_folder(tmp_path / ("y" * 255)) == tmp_path / ("y" * 255)
+
+
+def test_a_too_long_out_name_is_one_usage_line_for_the_dataset_commands(tmp_path) -> None:
+    """batch/evaluate/fuse stat --out before checking it: a 300-byte name was "File name too long" (no option)."""
+    from depthkit.datasets.base import protected_inputs
+    from depthkit.errors import UsageError
+
+    with pytest.raises(UsageError, match=r"^--out .*: the name x{24}\.\.\. is 300 bytes"):
+        protected_inputs(object(), tmp_path / ("x" * 300))
+    result = view(str(depth_folder(tmp_path / "out")), "--save", str(tmp_path / ("p" * 300 + ".png")))
+    one_line(result, 2, "--save ")
