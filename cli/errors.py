@@ -3,6 +3,8 @@
 - `DepthkitError`: `UsageError` exit 2, `DataError` exit 1 (`reports_errors` per command);
 - click's own usage errors (missing option, bad value): exit 2, one line, with a `--help` hint;
 - SIGINT / SIGTERM (`depthkit.signals`): exit 130 / 143, after unfinished outputs were discarded;
+- standard output or error whose reader went away (`depthkit plugins | head -1`): no message, exit 141
+  (128 + SIGPIPE, as a shell reports for any tool a closed pipe cut short; see `depthkit.cli.streams`);
 - an OSError nobody turned into a DataError, MemoryError, or a bug: exit 1, one line
   (`DEPTHKIT_DEBUG=1` prints the traceback of a bug).
 """
@@ -16,7 +18,14 @@ from typing import Any
 
 import click
 
-from depthkit.cli.streams import cwd_failure, flush_stdout, stdout_failure
+from depthkit.cli.streams import (
+    PIPE_GONE_EXIT,
+    cwd_failure,
+    flush_stdout,
+    is_pipe_gone,
+    silence_gone_streams,
+    stdout_failure,
+)
 from depthkit.errors import DepthkitError
 
 #: click >= 8.2 raises this for a bare group (`depthkit`) where older click printed the help and exited 0.
@@ -34,6 +43,15 @@ class CommandError(click.ClickException):
 
     def show(self, file: Any = None) -> None:
         print_error(self.format_message())
+
+
+class PipeError(BaseException):
+    """An EPIPE OSError carried past click, whose `main` turns any EPIPE, stdout's or a worker pipe's, into a
+    silent exit 1; `run_guarded` tells the two apart (`error`: the OSError)."""
+
+    def __init__(self, error: OSError) -> None:
+        super().__init__(error)
+        self.error = error
 
 
 class Stopped(BaseException):
@@ -135,7 +153,13 @@ def run_guarded(invoke: Callable[[], Any]) -> int:
         except SystemExit as err:
             code = err.code
             return code if isinstance(code, int) else (0 if code is None else 1)
-        except BrokenPipeError:
+        except (PipeError, BrokenPipeError, ConnectionResetError) as raised:
+            err = raised.error if isinstance(raised, PipeError) else raised
+            if is_pipe_gone(err):  # `depthkit plugins | head -1`: quiet, 128 + SIGPIPE (see cli/streams.py)
+                silence_gone_streams()
+                return PIPE_GONE_EXIT
+            where = f"{err.filename}: " if err.filename else ""
+            print_error(f"{where}{err.strerror or err}")  # a pipe of the command's own (a worker's), not stdout's
             return 1
         except MemoryError:
             print_error("out of memory (try a smaller image, --max-side, or fewer frames)")

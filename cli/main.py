@@ -46,6 +46,16 @@ HELP = {
 }
 
 
+def _past_click(err: OSError) -> BaseException:
+    """`err` as it should leave a command: an EPIPE wrapped in `PipeError` (click's `main` would make any EPIPE a
+    silent exit 1; `run_guarded` gives stdout's the quiet 141 and names any other), else itself."""
+    import errno
+
+    from depthkit.cli.errors import PipeError
+
+    return PipeError(err) if err.errno == errno.EPIPE else err
+
+
 #: The group's own flags, accepted after the subcommand too (see `LazyGroup.hoist_global_flags`).
 GLOBAL_FLAGS = frozenset({"-q", "--quiet", "-v", "--verbose"})
 
@@ -88,6 +98,15 @@ class LazyGroup(click.Group):
             from depthkit.cli.errors import Stopped
 
             raise Stopped(getattr(err, "signum", 2), getattr(err, "note", "")) from None
+        except OSError as err:
+            raise _past_click(err) from None
+
+    def make_context(self, info_name, args, parent=None, **extra):
+        """The group's own options (`--help`, `--version` print here) with an EPIPE carried past click too."""
+        try:
+            return super().make_context(info_name, args, parent=parent, **extra)
+        except OSError as err:
+            raise _past_click(err) from None
 
     def __call__(self, *args, **kwargs):
         """The program's entry: a signal at any moment after this point ends in one line, never a traceback."""

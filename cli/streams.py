@@ -16,6 +16,15 @@ import sys
 #: errnos that mean "the reader went away": the conventional quiet exit, no message.
 GONE = frozenset({errno.EPIPE, errno.ECONNRESET})
 
+#: The exit status of a command whose standard output's (or error's) reader went away: 128 + SIGPIPE, what a
+#: shell reports for any Unix tool a closed pipe cut short (`seq 1000000 | head -1`: 141), and depthkit's own
+#: 128 + signal number as for SIGINT (130) and SIGTERM (143). Python ignores SIGPIPE, so the write fails with
+#: BrokenPipeError instead of killing the process; as Python's documentation recommends, the descriptor is then
+#: pointed at /dev/null (the interpreter's last flush cannot fail again) and the command ends quietly, with its
+#: clean-up run (unfinished output folders discarded). SIGPIPE is never set back to SIG_DFL: a closed socket
+#: (Ray) would then kill the process silently.
+PIPE_GONE_EXIT = 128 + 13
+
 
 def attach_missing() -> None:
     """Open /dev/null on each of descriptors 0, 1 and 2 that is closed, and give Python a stream for it."""
@@ -35,12 +44,16 @@ class StdoutError(OSError):
     """Writing standard output failed (its OSError has no file name of its own)."""
 
 
+class StdoutGone(BrokenPipeError):
+    """Standard output's reader went away (EPIPE, ECONNRESET): the quiet exit `PIPE_GONE_EXIT`."""
+
+
 class _NamedFailures(io.TextIOWrapper):
     """Standard output whose write errors say that they are standard output's (a closed reader: BrokenPipeError)."""
 
     def _failed(self, err: OSError) -> OSError:
         if err.errno in GONE:
-            return BrokenPipeError(err.errno, err.strerror)
+            return StdoutGone(err.errno, err.strerror)
         return StdoutError(err.errno, err.strerror)
 
     def write(self, text: str) -> int:
@@ -71,6 +84,36 @@ def name_stdout_failures() -> None:
                                 write_through=False)
 
 
+def reader_gone(fd: int) -> bool:
+    """True when descriptor `fd` is a pipe or socket whose reading end has been closed (poll says POLLERR)."""
+    import select
+
+    try:
+        poller = select.poll()
+        poller.register(fd, select.POLLOUT)
+        return any(events & select.POLLERR for _, events in poller.poll(0))
+    except (OSError, ValueError, AttributeError):  # AttributeError: no poll on this platform
+        return False
+
+
+def is_pipe_gone(err: BaseException) -> bool:
+    """True when `err` (a BrokenPipeError/ConnectionResetError) came from standard output or error losing its
+    reader, not from a pipe or socket of the command's own (a worker's, Ray's)."""
+    if not isinstance(err, OSError) or err.errno not in GONE:
+        return False
+    return isinstance(err, StdoutGone) or reader_gone(1) or reader_gone(2)
+
+
+def silence_gone_streams() -> None:
+    """Point standard output and error at /dev/null where their reader went away, so nothing more fails."""
+    for fd in (1, 2):
+        if reader_gone(fd):
+            with contextlib.suppress(OSError):
+                null = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(null, fd)
+                os.close(null)
+
+
 def stdout_failure(err: BaseException) -> str | None:
     """The one line for an error that writing standard output raised, or None when it is not that."""
     if isinstance(err, StdoutError):
@@ -79,19 +122,16 @@ def stdout_failure(err: BaseException) -> str | None:
 
 
 def flush_stdout() -> str | None:
-    """Flush standard output at the end of a command: the one line when the text could not be written.
-
-    None when it was written, or the reader went away (a closed pipe is not the command's failure).
-    """
+    """Flush standard output at the end of a command: the one line when the text could not be written, None when
+    it was. Its reader having gone away raises `StdoutGone` (the quiet `PIPE_GONE_EXIT`, as a write that fails
+    earlier does)."""
     if sys.stdout is None:
         return None
     try:
         sys.stdout.flush()
     except OSError as err:
         if err.errno in GONE:
-            with contextlib.suppress(OSError):  # no second flush attempt at exit
-                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-            return None
+            raise StdoutGone(err.errno, err.strerror) from None
         return stdout_failure(err) or f"cannot write to standard output ({err.strerror or err})"
     except ValueError:
         return None

@@ -48,14 +48,31 @@ def test_stdout_on_a_full_device_is_one_line(args) -> None:
     assert done.stderr == "depthkit: error: cannot write to standard output (No space left on device)\n"
 
 
-def test_a_closed_stdout_pipe_is_a_quiet_exit() -> None:
-    """`depthkit plugins list | head -0`: the reader went away; no message, no traceback."""
-    child = subprocess.Popen([*CLI, "plugins", "list"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             env=child_env())
+@pytest.mark.parametrize("args", [["plugins", "list"], ["--help"], ["pipelines", "show", "nyu"]])
+def test_a_closed_stdout_pipe_is_a_quiet_exit_141(args) -> None:
+    """`depthkit plugins | head -0`: the reader went away; no message, and 128 + SIGPIPE as a shell reports for
+    any Unix tool a closed pipe cut short. Was: exit 1 (click's own EPIPE handling), or 0 when only the last
+    flush failed."""
+    child = subprocess.Popen([*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=child_env())
     assert child.stdout is not None and child.stderr is not None
     child.stdout.close()
     err = child.stderr.read().decode()
-    assert child.wait(timeout=60) in (0, 1) and "Traceback" not in err and err.count("\n") <= 1, err
+    assert child.wait(timeout=60) == 141, err
+    assert err == "" if args[0] != "pipelines" else err.endswith("nyu.yaml\n") and err.count("\n") == 1, err
+
+
+def test_a_broken_pipe_of_the_commands_own_is_named_not_silent(capsys) -> None:
+    """A BrokenPipeError from a worker's pipe (stdout and stderr fine) was a silent exit 1, as click makes any
+    EPIPE; it is one line now."""
+    import errno
+
+    from depthkit.cli.errors import PipeError, run_guarded
+
+    def worker_gone():
+        raise PipeError(BrokenPipeError(errno.EPIPE, "Broken pipe"))
+
+    assert run_guarded(worker_gone) == 1
+    assert capsys.readouterr().err == "depthkit: error: Broken pipe\n"
 
 
 def test_bad_input_with_stderr_closed_still_exits_1_and_writes_nothing(tmp_path, samples_dir) -> None:
