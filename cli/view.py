@@ -39,6 +39,26 @@ def check_save_target(save: str) -> None:
     check_writable_parent(save, "--save")
 
 
+def keeps_preview(out: str, target: Path, size: tuple[int, int] | None) -> bool:
+    """Whether an existing OUT/preview.png is the preview to show (True), or is to be drawn anew (False): it is
+    not a PNG, or not of the --size asked for (`size`, None when --size was not given). A preview.png the
+    folder's manifest does not list is never drawn over: a UsageError says why it is not shown."""
+    from depthkit.errors import UsageError
+    from depthkit.io.image_header import header_size
+    from depthkit.io.manifest import read_manifest
+
+    with open(target, "rb") as fh:
+        found = header_size(fh.read(64))
+    if found is not None and (size is None or found == size):
+        return True
+    ours = "preview.png" in ((read_manifest(out) or {}).get("files") or {})
+    if ours:
+        return False
+    why = "is not a PNG image" if found is None else f"is {found[0]}x{found[1]}, not the --size asked for"
+    raise UsageError(f"{target}: {why}, and depthkit did not write it (the folder's manifest does not list it), so "
+                     f"it is not drawn over; give --save PATH to draw the preview elsewhere")
+
+
 @click.command("view")
 @click.argument("out", type=click.Path(file_okay=False, path_type=str))
 @click.option("--save", "save", type=click.Path(dir_okay=False, path_type=str), default=None,
@@ -92,7 +112,8 @@ def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool
     if save is None and target.exists() and not target.is_file():
         raise UsageError(f"{target}: is not a file (a folder?), so it is no preview to show and cannot be drawn "
                          f"over; give --save PATH to draw the preview elsewhere")
-    if save is None and target.exists():
+    sized = ctx.get_parameter_source("size") is not click.core.ParameterSource.DEFAULT
+    if save is None and target.exists() and keeps_preview(out, target, (width, height) if sized else None):
         click.echo(str(target))
         if not quiet:
             click.echo(f"depthkit: {folder_summary(out)}; {len(names)} geometries; preview already in {target} "

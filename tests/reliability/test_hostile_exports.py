@@ -183,3 +183,24 @@ def test_a_too_long_out_name_is_one_usage_line_for_the_dataset_commands(tmp_path
         protected_inputs(object(), tmp_path / ("x" * 300))
     result = view(str(depth_folder(tmp_path / "out")), "--save", str(tmp_path / ("p" * 300 + ".png")))
     one_line(result, 2, "--save ")
+
+
+def test_view_draws_its_preview_again_at_a_new_size_or_when_it_is_no_png(tmp_path) -> None:
+    """`view OUT --size 200x100` answered "preview already in OUT/preview.png" (the run's 400x300); a corrupt
+    preview.png was "already there" too. One the manifest does not list is never drawn over."""
+    from depthkit.io.image_header import header_size
+    from depthkit.io.manifest import changed_files
+
+    out = depth_folder(tmp_path / "out")
+    assert view(str(out), "--size", "40x30").exit_code == 0
+    assert header_size((out / "preview.png").read_bytes()) == (40, 30)
+    assert view(str(out), "--size", "64x48").exit_code == 0
+    assert header_size((out / "preview.png").read_bytes()) == (64, 48)
+    (out / "preview.png").write_bytes(b"garbage")
+    assert view(str(out)).exit_code == 0
+    assert header_size((out / "preview.png").read_bytes()) == (400, 300) and changed_files(out) == []
+    (out / "manifest.json").unlink()
+    one_line(view(str(out), "--size", "40x30"), 2, "is 400x300, not the --size asked for")
+    (out / "preview.png").write_bytes(b"mine")
+    one_line(view(str(out)), 2, "is not a PNG image")
+    assert (out / "preview.png").read_bytes() == b"mine"
