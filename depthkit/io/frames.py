@@ -76,6 +76,8 @@ def load_frame(
     gt_arr = None
     if gt is not None:
         gt_arr = read_depth(gt, gt_scale, what="ground-truth depth", max_depth=max_depth, scale_flag="--gt-scale")
+        if not (gt_arr > 0).any():  # metrics, error.png and gt-drawn samples would all be silently missing
+            raise DataError(f"{gt}: holds no ground-truth depth (every value is 0, which means 'no value')")
         if gt_arr.shape != (h0, w0):
             raise DataError(f"{gt}: ground-truth size {gt_arr.shape[1]}x{gt_arr.shape[0]} does not match the RGB image "
                             f"{w0}x{h0}")

@@ -51,3 +51,11 @@ def test_tiny_image_is_refused(tmp_path) -> None:
     (tmp_path / "k.json").write_text(json.dumps({"fx": 1.0, "fy": 1.0, "cx": 0.5, "cy": 0.5, "width": 1, "height": 1}))
     with pytest.raises(DataError, match="at least 2x2"):
         load_frame(tmp_path / "one.png", tmp_path / "none.csv", tmp_path / "k.json")
+
+
+def test_ground_truth_without_a_valid_pixel_is_refused(tmp_path) -> None:
+    """An all-zero --gt ran and wrote metrics {} and no error.png, without a word."""
+    files = frame_files(tmp_path)
+    write_depth_png(files["gt"], np.zeros((30, 40), np.float32))
+    with pytest.raises(DataError, match=r"gt\.png: holds no ground-truth depth \(every value is 0"):
+        load_frame(**files)
