@@ -109,13 +109,22 @@ def folder_geometries(out: str | Path) -> list[tuple[str, Any]]:
             return []  # depthkit wrote it and it holds nothing to draw (e.g. a fusion that produced no surface)
         raise UsageError(f"{out}: not a depthkit output folder (expected objects/*.ply, or depth.npy, rgb.png and "
                          "intrinsics.json)")
+    from depthkit.io.image_header import header_size
     from depthkit.io.images import read_depth, read_rgb
     from depthkit.render import grid_mesh
 
-    depth, rgb = read_depth(depth_path), read_rgb(rgb_path)
-    if depth.shape != rgb.shape[:2] or (k.width, k.height) != (depth.shape[1], depth.shape[0]):
-        raise DataError(f"{depth_path}: size {depth.shape[1]}x{depth.shape[0]} does not match rgb.png / "
-                        "intrinsics.json")
+    depth = read_depth(depth_path)
+    if (k.width, k.height) != (depth.shape[1], depth.shape[0]):
+        raise DataError(f"{depth_path}: size {depth.shape[1]}x{depth.shape[0]} does not match intrinsics.json "
+                        f"({k.width}x{k.height})")
+    with open(rgb_path, "rb") as fh:  # the size first: a 1 MB PNG can decode to gigabytes
+        stored = header_size(fh.read(1 << 16))
+    if stored is not None and stored != (k.width, k.height):
+        raise DataError(f"{rgb_path}: size {stored[0]}x{stored[1]} does not match depth.npy / intrinsics.json "
+                        f"({k.width}x{k.height})")
+    rgb = read_rgb(rgb_path)
+    if depth.shape != rgb.shape[:2]:
+        raise DataError(f"{depth_path}: size {depth.shape[1]}x{depth.shape[0]} does not match rgb.png")
     if not (depth > 0).any():
         raise DataError(f"{depth_path}: holds no depth (every pixel is 0), so there is nothing to draw; depthkit "
                         "never writes such a map: rerun the command that made the folder")

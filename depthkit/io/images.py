@@ -172,6 +172,29 @@ def check_depth_range(depth: np.ndarray, source: str, max_depth: float | None, u
                     f"{max_depth:g} m ({unit}); check the scale, or raise --max-depth")
 
 
+def check_npy_size(data: bytes, path: str | Path) -> None:
+    """DataError when the header of the .npy bytes `data` promises more array bytes than follow it: np.load
+    would allocate what the header says first (a 36-byte header of shape (10**7, 10**5) is 4 TB: a
+    MemoryError) and find the data short only then. Bytes that are no .npy are left to np.load."""
+    import io
+
+    fmt = np.lib.format
+    fh = io.BytesIO(data)
+    try:
+        major, _ = fmt.read_magic(fh)
+        reader = fmt.read_array_header_1_0 if major == 1 else fmt.read_array_header_2_0
+        shape, _, dtype = reader(fh)
+    except (ValueError, OSError, EOFError, TypeError, SyntaxError):
+        return
+    if dtype.hasobject:
+        return
+    need = int(np.prod(shape, dtype=object)) * dtype.itemsize
+    have = len(data) - fh.tell()
+    if need > have:
+        raise DataError(f"{path}: a truncated or corrupt .npy: its header says shape {tuple(shape)} of {dtype} "
+                        f"({need:,} bytes), but {max(have, 0):,} bytes follow it")
+
+
 def read_depth(path: str | Path, scale: float | str | None = None, what: str = "depth",
                max_depth: float | None = None, scale_flag: str = "--sparse-scale") -> np.ndarray:
     """H×W float32 metres from a uint16 PNG (value / scale; 0 = invalid) or a .npy.
@@ -188,8 +211,10 @@ def read_depth(path: str | Path, scale: float | str | None = None, what: str = "
 
         from depthkit.io.text import read_bytes
 
+        data = read_bytes(path, what)
+        check_npy_size(data, path)
         try:
-            arr = np.load(io.BytesIO(read_bytes(path, what)), allow_pickle=False)
+            arr = np.load(io.BytesIO(data), allow_pickle=False)
         except (ValueError, OSError, EOFError) as err:
             raise DataError(f"{path}: not a readable .npy array ({err.__class__.__name__})") from None
         if not isinstance(arr, np.ndarray):  # np.load gives an NpzFile for a zip archive

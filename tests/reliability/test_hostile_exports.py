@@ -204,3 +204,29 @@ def test_view_draws_its_preview_again_at_a_new_size_or_when_it_is_no_png(tmp_pat
     (out / "preview.png").write_bytes(b"mine")
     one_line(view(str(out)), 2, "is not a PNG image")
     assert (out / "preview.png").read_bytes() == b"mine"
+
+
+def test_a_npy_header_that_promises_terabytes_is_refused_before_any_allocation(tmp_path) -> None:
+    """np.load allocates what the header says before it reads: shape (9999999, 99999) was "out of memory"."""
+    from depthkit.io.images import read_depth
+
+    import io
+
+    path = tmp_path / "depth.npy"
+    np.save(path, np.ones((H, W), np.float32))
+    data = path.read_bytes()
+    path.write_bytes(data[:len(data) // 2])
+    with pytest.raises(DataError, match=r"depth\.npy: a truncated or corrupt \.npy: its header says shape \(18, 24\)"):
+        read_depth(path)
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(header, {"descr": "<f4", "fortran_order": False, "shape": (9999999, 99999)})
+    path.write_bytes(header.getvalue() + data[-W * H * 4:])
+    with pytest.raises(DataError, match=r"says shape \(9999999, 99999\) of float32 \(3,999,959,600,004 bytes\)"):
+        read_depth(path)
+
+
+def test_view_checks_the_size_of_rgb_png_in_its_header_before_decoding_it(tmp_path) -> None:
+    """A 1.2 MB rgb.png of 20000x20000 took 17 s and 2.5 GB before "size does not match"."""
+    out = depth_folder(tmp_path / "out")
+    write_png(out / "rgb.png", np.zeros((300, 400, 3), np.uint8))
+    one_line(view(str(out)), 1, "rgb.png: size 400x300 does not match depth.npy / intrinsics.json (24x18)")
