@@ -208,9 +208,9 @@ def test_view_draws_its_preview_again_at_a_new_size_or_when_it_is_no_png(tmp_pat
 
 def test_a_npy_header_that_promises_terabytes_is_refused_before_any_allocation(tmp_path) -> None:
     """np.load allocates what the header says before it reads: shape (9999999, 99999) was "out of memory"."""
-    from depthkit.io.images import read_depth
-
     import io
+
+    from depthkit.io.images import read_depth
 
     path = tmp_path / "depth.npy"
     np.save(path, np.ones((H, W), np.float32))
