@@ -92,8 +92,10 @@ def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool
     if not names:
         frames = frame_folders(out)
         if frames:
+            import shlex
+
             raise UsageError(f"{out}: is a run folder with one folder per frame, not a frame's output; view a frame: "
-                             f"depthkit view {frames[0]}")
+                             f"depthkit view {shlex.quote(str(frames[0]))}")  # quoted: a frame 'a b' is one word
         if images_only(out):
             raise UsageError(f"{out}: is an evaluate folder: metrics and (with --save-images) PNG images per frame, "
                              "no mesh or depth map with its camera to draw; open the PNGs directly, or run depthkit "

@@ -230,3 +230,11 @@ def test_view_checks_the_size_of_rgb_png_in_its_header_before_decoding_it(tmp_pa
     out = depth_folder(tmp_path / "out")
     write_png(out / "rgb.png", np.zeros((300, 400, 3), np.uint8))
     one_line(view(str(out)), 1, "rgb.png: size 400x300 does not match depth.npy / intrinsics.json (24x18)")
+
+
+def test_the_frame_view_suggests_is_quoted_for_the_shell(tmp_path) -> None:
+    root = tmp_path / "batch"
+    depth_folder(root / "a b", kind="frame")
+    write_manifest(root, "batch")
+    result = view(str(root))
+    one_line(result, 2, f"view a frame: depthkit view '{root / 'a b'}'")
