@@ -8,16 +8,22 @@ from depthkit.errors import DataError
 from depthkit.io.atomic import atomic_path
 from depthkit.io.native import native_stderr
 
+#: The most characters of an object's label in its file name.
+SLUG_MAX = 64
+
 
 def object_filename(object_id: int, label: str | None = None, suffix: str = "") -> str:
-    """`object_<id>[_<label>]<suffix>.ply` with the label reduced to [a-z0-9-].
+    """`object_<id>[_<label>]<suffix>.ply` with the label reduced to [a-z0-9-] and cut to `SLUG_MAX` characters
+    (a file name may be 255 bytes; the id keeps names apart).
 
     >>> object_filename(3, "TV stand")
     'object_3_tv-stand.ply'
+    >>> len(object_filename(1, "a" * 300, "_original"))
+    86
     """
     name = f"object_{int(object_id)}"
     if label:
-        slug = re.sub(r"[^a-z0-9]+", "-", str(label).lower()).strip("-")
+        slug = re.sub(r"[^a-z0-9]+", "-", str(label).lower()).strip("-")[:SLUG_MAX].strip("-")
         if slug:
             name += f"_{slug}"
     return f"{name}{suffix}.ply"
