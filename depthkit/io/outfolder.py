@@ -127,8 +127,23 @@ def check_writable_place(out: str | os.PathLike, option: str = "--out") -> None:
     text = os.fspath(out)
     check_name_lengths(text, option)
     if os.path.lexists(text) and not os.path.isdir(text):
-        raise UsageError(f"{option} {_show(text)}: exists and is not a folder")
+        raise UsageError(f"{option} {_show(text)}: exists and is not a folder{_link_note(text)}")
     check_writable_parent(text, option)
+
+
+def _link_note(path: str | os.PathLike) -> str:
+    """" (a broken symbolic link, to X)" or " (a symbolic link that loops)" for such a link, else "": why a path
+    that exists is no folder."""
+    if not os.path.islink(path):
+        return ""
+    try:
+        os.stat(path)
+    except OSError as err:
+        import errno
+
+        return " (a symbolic link that loops)" if err.errno == errno.ELOOP else \
+            f" (a broken symbolic link, to {_show(os.readlink(path))})"
+    return ""
 
 
 #: The longest path the outputs may need below the folder (objects_original/object_<id>_<name>.ply and more).
@@ -160,7 +175,8 @@ def check_writable_parent(path: str | os.PathLike, option: str, inside: bool = F
     here = Path(os.path.abspath(text))
     ancestor = nearest_existing(here if inside and here.is_dir() else here.parent)
     if not os.path.isdir(ancestor):
-        raise UsageError(f"{option} {shown}: {_show(ancestor)} is a file, not a folder")
+        what = _link_note(ancestor).strip(" ()") or "a file"
+        raise UsageError(f"{option} {shown}: {_show(ancestor)} is {what}, not a folder")
     if _read_only(ancestor):
         raise UsageError(f"{option} {shown}: cannot write in {_show(ancestor)} (a read-only file system)")
     if not os.access(ancestor, os.W_OK | os.X_OK):

@@ -238,3 +238,18 @@ def test_the_frame_view_suggests_is_quoted_for_the_shell(tmp_path) -> None:
     write_manifest(root, "batch")
     result = view(str(root))
     one_line(result, 2, f"view a frame: depthkit view '{root / 'a b'}'")
+
+
+def test_an_out_through_a_broken_or_looping_link_says_so(tmp_path) -> None:
+    """Was: "--out L/x: L is a file, not a folder" for a dangling or looping symbolic link L."""
+    from depthkit.errors import UsageError
+    from depthkit.io.outfolder import check_output_folder
+
+    (tmp_path / "loop").symlink_to("loop")
+    (tmp_path / "dang").symlink_to("nowhere")
+    with pytest.raises(UsageError, match=r"loop is a symbolic link that loops, not a folder"):
+        check_output_folder(tmp_path / "loop" / "x")
+    with pytest.raises(UsageError, match=r"dang: exists and is not a folder \(a broken symbolic link, to nowhere\)"):
+        check_output_folder(tmp_path / "dang")
+    with pytest.raises(UsageError, match=r"dang is a broken symbolic link, to nowhere, not a folder"):
+        check_output_folder(tmp_path / "dang" / "x")
