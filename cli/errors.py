@@ -154,12 +154,12 @@ def run_guarded(invoke: Callable[[], Any]) -> int:
             code = err.code
             return code if isinstance(code, int) else (0 if code is None else 1)
         except (PipeError, BrokenPipeError, ConnectionResetError) as raised:
-            err = raised.error if isinstance(raised, PipeError) else raised
-            if is_pipe_gone(err):  # `depthkit plugins | head -1`: quiet, 128 + SIGPIPE (see cli/streams.py)
+            broken = raised.error if isinstance(raised, PipeError) else raised
+            if is_pipe_gone(broken):  # `depthkit plugins | head -1`: quiet, 128 + SIGPIPE (see cli/streams.py)
                 silence_gone_streams()
                 return PIPE_GONE_EXIT
-            where = f"{err.filename}: " if err.filename else ""
-            print_error(f"{where}{err.strerror or err}")  # a pipe of the command's own (a worker's), not stdout's
+            where = f"{broken.filename}: " if broken.filename else ""
+            print_error(f"{where}{broken.strerror or broken}")  # a pipe of the command's own (a worker's)
             return 1
         except MemoryError:
             print_error("out of memory (try a smaller image, --max-side, or fewer frames)")

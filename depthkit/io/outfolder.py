@@ -142,7 +142,7 @@ def _link_note(path: str | os.PathLike) -> str:
         import errno
 
         return " (a symbolic link that loops)" if err.errno == errno.ELOOP else \
-            f" (a broken symbolic link, to {_show(os.readlink(path))})"
+            f" (a broken symbolic link, to {_show(os.readlink(os.fspath(path)))})"
     return ""
 
 
