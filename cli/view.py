@@ -16,7 +16,9 @@ def check_save_target(save: str) -> None:
 
     from depthkit.errors import UsageError
     from depthkit.io.atomic import replaceable
+    from depthkit.io.outfolder import check_name_lengths
 
+    check_name_lengths(save, "--save")  # first: a name that long makes every stat below an OSError
     target = Path(save)
     if target.is_dir():
         raise UsageError(f"--save {save}: is a folder; give the PNG file to write")
@@ -37,6 +39,26 @@ def check_save_target(save: str) -> None:
     check_writable_parent(save, "--save")
 
 
+def keeps_preview(out: str, target: Path, size: tuple[int, int] | None) -> bool:
+    """Whether an existing OUT/preview.png is the preview to show (True), or is to be drawn anew (False): it is
+    not a PNG, or not of the --size asked for (`size`, None when --size was not given). A preview.png the
+    folder's manifest does not list is never drawn over: a UsageError says why it is not shown."""
+    from depthkit.errors import UsageError
+    from depthkit.io.image_header import header_size
+    from depthkit.io.manifest import read_manifest
+
+    with open(target, "rb") as fh:
+        found = header_size(fh.read(64))
+    if found is not None and (size is None or found == size):
+        return True
+    ours = "preview.png" in ((read_manifest(out) or {}).get("files") or {})
+    if ours:
+        return False
+    why = "is not a PNG image" if found is None else f"is {found[0]}x{found[1]}, not the --size asked for"
+    raise UsageError(f"{target}: {why}, and depthkit did not write it (the folder's manifest does not list it), so "
+                     f"it is not drawn over; give --save PATH to draw the preview elsewhere")
+
+
 @click.command("view")
 @click.argument("out", type=click.Path(file_okay=False, path_type=str))
 @click.option("--save", "save", type=click.Path(dir_okay=False, path_type=str), default=None,
@@ -48,7 +70,14 @@ def check_save_target(save: str) -> None:
 def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool, size: str) -> None:
     """Look at the output folder OUT (written by depthkit run or batch)."""
     from depthkit.errors import UsageError
-    from depthkit.viewer import folder_geometries, folder_summary, frame_folders, has_display, write_preview
+    from depthkit.viewer import (
+        folder_geometries,
+        folder_summary,
+        frame_folders,
+        has_display,
+        images_only,
+        write_preview,
+    )
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
     try:
@@ -63,8 +92,14 @@ def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool
     if not names:
         frames = frame_folders(out)
         if frames:
+            import shlex
+
             raise UsageError(f"{out}: is a run folder with one folder per frame, not a frame's output; view a frame: "
-                             f"depthkit view {frames[0]}")
+                             f"depthkit view {shlex.quote(str(frames[0]))}")  # quoted: a frame 'a b' is one word
+        if images_only(out):
+            raise UsageError(f"{out}: is an evaluate folder: metrics and (with --save-images) PNG images per frame, "
+                             "no mesh or depth map with its camera to draw; open the PNGs directly, or run depthkit "
+                             "batch to get frame folders to view")
         click.echo(f"depthkit: {folder_summary(out)}: no mesh, point cloud or depth map to show", err=True)
         return
     if has_display() and not no_window and save is None:
@@ -79,7 +114,8 @@ def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool
     if save is None and target.exists() and not target.is_file():
         raise UsageError(f"{target}: is not a file (a folder?), so it is no preview to show and cannot be drawn "
                          f"over; give --save PATH to draw the preview elsewhere")
-    if save is None and target.exists():
+    sized = ctx.get_parameter_source("size") is not click.core.ParameterSource.DEFAULT
+    if save is None and target.exists() and keeps_preview(out, target, (width, height) if sized else None):
         click.echo(str(target))
         if not quiet:
             click.echo(f"depthkit: {folder_summary(out)}; {len(names)} geometries; preview already in {target} "

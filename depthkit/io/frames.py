@@ -86,6 +86,8 @@ def load_frame(
         gt_arr = read_depth(gt, gt_scale, what="ground-truth depth", max_depth=max_depth, scale_flag="--gt-scale",
                             check_size=gt_same)
         gt_same(gt_arr.shape)
+        if not (gt_arr > 0).any():  # metrics, error.png and gt-drawn samples would all be silently missing
+            raise DataError(f"{gt}: holds no ground-truth depth (every value is 0, which means 'no value')")
     lab = None
     if labels is not None:
         lab_same = same_size(labels, "label")
