@@ -113,11 +113,12 @@ class LazyGroup(click.Group):
         import os
         import signal
 
-        from depthkit.cli.streams import attach_missing, name_stdout_failures
+        from depthkit.cli.streams import attach_missing, name_stdout_failures, tolerate_stderr_failures
         from depthkit.signals import handle_signals
 
         attach_missing()
         name_stdout_failures()
+        tolerate_stderr_failures()
         code = 0
         try:
             with handle_signals():  # as early as possible: before this there is only interpreter start-up

@@ -84,6 +84,54 @@ def name_stdout_failures() -> None:
                                 write_through=False)
 
 
+class _LosesFailedMessages(io.TextIOWrapper):
+    """Standard error that drops what it cannot write (a full disk, EIO) instead of failing the command.
+
+    A message that cannot be shown is not a reason to stop the work it reports on (`depthkit run … 2>/dev/full`
+    still writes its outputs and exits 0); there is nowhere left to say so. A reader going away (EPIPE) is
+    still raised: that is the quiet `PIPE_GONE_EXIT`.
+    """
+
+    def write(self, text: str) -> int:
+        try:
+            return super().write(text)
+        except OSError as err:
+            if err.errno in GONE:
+                raise
+            self._drop()
+            return len(text)
+
+    def flush(self) -> None:
+        try:
+            super().flush()
+        except OSError as err:
+            if err.errno in GONE:
+                raise
+            self._drop()
+
+    def _drop(self) -> None:
+        """Point descriptor 2 at /dev/null, so neither the buffered text nor later messages fail again."""
+        with contextlib.suppress(OSError, ValueError):
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, self.fileno())
+            os.close(null)
+
+
+def tolerate_stderr_failures() -> None:
+    """Replace the interpreter's standard error by one that drops messages it cannot write (see above).
+
+    Only the interpreter's own stream (a plain TextIOWrapper) is replaced, as in `name_stdout_failures`.
+    """
+    err = sys.stderr
+    if type(err) is not io.TextIOWrapper or err.closed:
+        return
+    with contextlib.suppress(OSError):
+        err.flush()
+    encoding, errors, line_buffering = err.encoding, err.errors, err.line_buffering
+    sys.stderr = _LosesFailedMessages(err.detach(), encoding=encoding, errors=errors, line_buffering=line_buffering,
+                                      write_through=True)
+
+
 def reader_gone(fd: int) -> bool:
     """True when descriptor `fd` is a pipe or socket whose reading end has been closed (poll says POLLERR)."""
     import select

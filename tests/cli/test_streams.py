@@ -23,20 +23,35 @@ def closing(*fds: int):
     return close
 
 
+def full_stderr() -> None:
+    """A preexec_fn that points the child's descriptor 2 at /dev/full (every write: ENOSPC), as `2>/dev/full` does."""
+    full = os.open("/dev/full", os.O_WRONLY)
+    os.dup2(full, 2)
+    os.close(full)
+
+
 def test_a_run_with_stdout_and_stderr_closed_writes_the_same_outputs(tmp_path, samples_dir) -> None:
-    """Closed descriptors 1 and 2 get /dev/null first: no file the run opens can take their place."""
-    def run(name: str, fds: tuple[int, ...]) -> dict[str, str]:
+    """Closed descriptors 1 and 2 get /dev/null first: no file the run opens can take their place. A standard
+    error that cannot be written (a full device) loses its messages, not the run."""
+    def run(name: str, prepare) -> dict[str, str]:
         out = tmp_path / name
         done = subprocess.run([*CLI, "run", str(samples_dir / "room.yaml"), "--out", str(out)],
-                              stdin=subprocess.DEVNULL, capture_output=True, preexec_fn=closing(*fds),
+                              stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                              stderr=None if prepare is full_stderr else subprocess.PIPE, preexec_fn=prepare,
                               env=child_env())
         assert done.returncode == 0, done
         return tree_hash(out)
 
+    runs = {"plain": closing(), "closed": closing(0, 1, 2)}
+    if os.path.exists("/dev/full"):
+        runs["stderr-full"] = full_stderr
     with ThreadPoolExecutor(2) as pool:
-        plain, closed = pool.map(run, ("plain", "closed"), ((), (0, 1, 2)))
-    assert set(plain) == set(closed) and any(p.endswith(".ply") for p in plain)
-    assert sorted(p for p in plain if plain[p] != closed[p]) == ["timings.json"]
+        found = dict(zip(runs, pool.map(run, runs, runs.values()), strict=True))
+    plain = found["plain"]
+    assert any(p.endswith(".ply") for p in plain)
+    for name, tree in found.items():
+        assert set(tree) == set(plain), name
+        assert sorted(p for p in plain if plain[p] != tree[p]) in ([], ["timings.json"]), name
 
 
 @pytest.mark.skipif(not os.path.exists("/dev/full"), reason="no /dev/full on this system")
