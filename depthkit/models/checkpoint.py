@@ -8,7 +8,8 @@ A checkpoint is a `torch.save`d dict, loadable with `weights_only=True` (no pick
 ```
 Checkpoints load within the same depthkit minor version (0.1.x reads 0.1.y); anything else —
 a missing or corrupt file, another format, another version, another architecture than the one
-asked for, weights that do not fit the spec — is a one-line `DataError` naming the file.
+asked for, weights that do not fit the spec (the first missing, unexpected or differently shaped
+tensor is named), NaN or infinite weights (a diverged run) — is a one-line `DataError` naming the file.
 """
 from __future__ import annotations
 
@@ -82,7 +83,53 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
                         f"{'.'.join(_minor(written))}")
     if not isinstance(data.get("spec"), dict) or not isinstance(data.get("state_dict"), dict):
         raise DataError(f"checkpoint {path}: missing 'spec' or 'state_dict'")
+    epoch = data.get("epoch", 0)
+    if isinstance(epoch, bool) or not isinstance(epoch, int) or epoch < 0:
+        raise DataError(f"checkpoint {path}: 'epoch' must be a whole number ≥ 0, got {str(epoch)[:40]!r}")
     return data
+
+
+def _shape(t: Any) -> str:
+    return "x".join(map(str, getattr(t, "shape", ()))) or "scalar"
+
+
+def load_weights(model: Any, state_dict: dict[str, Any], path: str | Path) -> None:
+    """Load `state_dict` into `model` (strict); a one-line `DataError` naming `path` and the first tensor that
+    is missing, unexpected, not a tensor, of another shape, or NaN / infinite."""
+    import torch
+
+    name = getattr(model, "spec", {}).get("name", "model")
+    own = model.state_dict()
+    problem = None
+    missing = [k for k in own if k not in state_dict]
+    unexpected = [k for k in state_dict if k not in own]
+    if missing:
+        problem = f"no weights for {missing[0]}" + (f" and {len(missing) - 1} more" if len(missing) > 1 else "")
+    elif unexpected:
+        problem = f"unexpected weights {unexpected[0]}" + (f" and {len(unexpected) - 1} more"
+                                                           if len(unexpected) > 1 else "")
+    else:
+        for key, mine in own.items():
+            theirs = state_dict[key]
+            if not isinstance(theirs, torch.Tensor):
+                problem = f"{key} is a {type(theirs).__name__}, not a tensor"
+            elif tuple(theirs.shape) != tuple(mine.shape):
+                problem = f"{key} is {_shape(theirs)} in the file, {_shape(mine)} in this architecture"
+            if problem:
+                break
+    if problem:
+        raise DataError(f"checkpoint {path}: weights do not fit its '{name}' architecture ({problem}; was it "
+                        "written for another model or width?)")
+    bad = next((k for k, v in state_dict.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())),
+               None)
+    if bad is not None:
+        raise DataError(f"checkpoint {path}: holds NaN or infinite weights ({bad}); it comes from a diverged "
+                        "training run")
+    try:
+        model.load_state_dict(state_dict, strict=True)
+    except (RuntimeError, TypeError, ValueError) as err:
+        first = str(err).splitlines()[0][:160]
+        raise DataError(f"checkpoint {path}: weights do not fit its '{name}' architecture ({first})") from None
 
 
 def load_model(path: str | Path, expect: str | None = None, device: str = "cpu") -> tuple[Any, dict[str, Any]]:
@@ -98,10 +145,6 @@ def load_model(path: str | Path, expect: str | None = None, device: str = "cpu")
         model = DepthCompletionNet(data["spec"])
     except UsageError as err:
         raise DataError(f"checkpoint {path}: invalid model spec ({err})") from None
-    try:
-        model.load_state_dict(data["state_dict"], strict=True)
-    except RuntimeError as err:
-        first = str(err).splitlines()[0][:160]
-        raise DataError(f"checkpoint {path}: weights do not fit its '{name}' architecture ({first})") from None
+    load_weights(model, data["state_dict"], path)
     info = {k: v for k, v in data.items() if k not in ("state_dict", "training_state")}
     return model.to(device).eval(), info

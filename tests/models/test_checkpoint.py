@@ -83,3 +83,44 @@ def test_weights_that_do_not_fit_the_spec(saved, tmp_path):
     with pytest.raises(DataError) as err:
         load_model(odd)
     assert "do not fit" in _one_line_naming(err, odd)
+
+
+def _edited(path, tmp_path, name, edit):
+    data = torch.load(path, weights_only=True)
+    edit(data)
+    out = tmp_path / name
+    torch.save(data, out)
+    return out
+
+
+def test_the_first_misfit_tensor_is_named(saved, tmp_path):
+    """Was torch's first line 'Error(s) in loading state_dict for DepthCompletionNet:', which names nothing."""
+    _, path = saved
+    wider = _edited(path, tmp_path, "wider.pt", lambda d: d["spec"].update(base_width=8))
+    with pytest.raises(DataError) as err:
+        load_model(wider)
+    msg = _one_line_naming(err, wider)
+    assert "net.stem.0.weight is 4x5x3x3 in the file, 8x5x3x3 in this architecture" in msg, msg
+    cut = _edited(path, tmp_path, "cut.pt", lambda d: d["state_dict"].pop("net.head.weight"))
+    with pytest.raises(DataError, match="no weights for net.head.weight"):
+        load_model(cut)
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_non_finite_weights_are_refused_naming_the_tensor(saved, tmp_path, value):
+    """Was a model loading fine and a pipeline failing later on 'depth_pred: contains N NaN or infinite value(s)'."""
+    _, path = saved
+    bad = _edited(path, tmp_path, "nan.pt", lambda d: d["state_dict"]["net.head.weight"].view(-1)[0].fill_(value))
+    with pytest.raises(DataError) as err:
+        load_model(bad)
+    assert "NaN or infinite weights (net.head.weight)" in _one_line_naming(err, bad)
+
+
+@pytest.mark.parametrize("epoch", ["x", -5, 2.5, None])
+def test_an_epoch_that_is_not_a_count_is_refused(saved, tmp_path, epoch):
+    """Was an internal error (int('x')) in predict.ednet after the model loaded."""
+    _, path = saved
+    bad = _edited(path, tmp_path, "epoch.pt", lambda d: d.update(epoch=epoch))
+    with pytest.raises(DataError) as err:
+        read_checkpoint(bad)
+    assert "'epoch' must be a whole number" in _one_line_naming(err, bad)
