@@ -367,6 +367,8 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
         spec = parse_noise(noise)
         if spec:
             sp = apply_noise(sp, spec, seed=int(seed), gt=gt_arr, intrinsics=k)
+            if not np.any(sp > 0):  # a parallax sensor that sees none of the sample pixels
+                raise DataError(f"noise={spec.text!r}: no sample is left")
     frame = Frame(rgb=image, sparse=sp, intrinsics=k, gt=gt_arr, gt_labels=lab, name=name)
     if noise is not None and parse_noise(noise):
         frame.aux["sampling"] = {"sampler": "dataset", "samples": None, "seed": int(seed),

@@ -10,7 +10,8 @@ depth in metres, ε ~ N(0, 1) and U a uniform draw, each model does:
   pixels with focal f pixels and baseline b metres gives c = σ_δ/(f·b));
 - `outliers:p` (0 ≤ p < 1, default 0.05): max(1, round(p·N)) of the N samples, drawn at random,
   get d' = d·F with F drawn uniformly from `OUTLIER_FACTORS` (a wrong match, a multipath return);
-- `quantize:q` (q > 0 in metres, default 0.01): d' = q·round(d/q), a sensor's depth step;
+- `quantize:q` (q > 0 in metres, default 0.01): d' = q·round(d/q), a sensor's depth step (never below
+  q; a step above every sample's depth, which would make them all q, is a `UsageError`);
 - `parallax:h` (metres, default 0.1) or `parallax:dx:dy:dz`: the samples are what a range sensor
   h metres above the camera, or at O = (dx, dy, dz) in the camera frame (x right, y down,
   z forward), sees: background bleeds onto the foreground beside occlusion edges, as KITTI's
@@ -250,11 +251,13 @@ def parallax_samples(sparse: np.ndarray, gt: np.ndarray, intrinsics: Any,
         cand_z.append(q[inside, 2])
         cand_idx.append(idx[inside])
     pix, zq, who = np.concatenate(cand_pix), np.concatenate(cand_z), np.concatenate(cand_idx)
+    out = np.zeros((h, w), np.float32)
+    if pix.size == 0:  # the sensor sees none of the scene inside its image (an offset far beyond it)
+        return out
     key = np.lexsort((who, zq, pix))
     pix, who = pix[key], who[key]
     first = np.r_[True, pix[1:] != pix[:-1]]
     owner[pix[first]] = who[first]
-    out = np.zeros((h, w), np.float32)
     sv_idx, su_idx = np.nonzero(sparse > 0)
     hit = owner[sv_idx * w + su_idx]
     hit = hit[hit >= 0]
@@ -322,6 +325,10 @@ def apply_noise(
             flat = np.flatnonzero(mask)
             bad.flat[flat[hit]] = True
         elif model.name == "quantize":
+            if d.size and model.params[0] > d.max():
+                raise UsageError(f"--noise {model.text}: the step is larger than every sample depth (at most "
+                                 f"{d.max():.3g} m), so every sample would become {_fmt(model.params[0])} m; use a "
+                                 "step below the scene's depths")
             d = quantize(d, model.params[0])
         out[mask] = d.astype(np.float32)
     if info is not None:
