@@ -97,7 +97,8 @@ def train_command(config: str, resume: bool, resume_from: str | None, overwrite:
         return
     if result.get("finished_before"):
         done = result["last_epoch"]
-        click.echo(f"depthkit: {result['out_dir']}: the run had already trained all {done} epoch(s) of the config; "
+        asked = f"all {done} epoch(s)" if cfg.epochs == done else f"{done} epoch(s), more than the {cfg.epochs}"
+        click.echo(f"depthkit: {result['out_dir']}: the run had already trained {asked} of the config; "
                    f"nothing to do (raise epochs, e.g. --set epochs={done + 5}, to train on)", err=True)
         return
     best = result.get("best") or {}

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -89,6 +90,24 @@ class TrainConfig:
 #: allocate (a crop of 99999×99999 was an OpenCV out-of-memory error).
 MAX_CROP = 4096
 
+#: Most epochs a config may ask for (the paper trains 15; 10**12 ran for ever, one checkpoint per epoch).
+MAX_EPOCHS = 10_000
+#: Fields read as numbers when written 1e-3 (see `_exponent_number`).
+_FLOAT_FIELDS = ("lr", "momentum", "weight_decay", "lr_gamma", "alpha", "val_fraction", "max_minutes",
+                 "confidence_weight")
+_EXPONENT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
+def _exponent_number(value: Any) -> Any:
+    """`value` as a float when it is text in exponent notation (`1e-3`, `5E4`), which PyYAML's YAML 1.1 reads as text;
+    anything else unchanged.
+
+    >>> _exponent_number("1e-3"), _exponent_number("abc"), _exponent_number(2)
+    (0.001, 'abc', 2)
+    """
+    return float(value) if isinstance(value, str) and _EXPONENT.fullmatch(value.strip()) else value
+
+
 _EDGE_KEYS = ("segment", "segment_params", "edge", "edge_params")
 _CHOICES = {"loss": ("l1", "l2", "edge_l1"), "optimizer": ("sgd", "adam"), "val_metric": ("mae", "rmse", "rel"),
             "samples_dist": ("uniform", "log"), "loss_space": ("depth", "relative")}
@@ -112,6 +131,8 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
     names = [f.name for f in dataclasses.fields(TrainConfig)]
     _check_keys(values, names, where)
     cfg = TrainConfig(**values)
+    for key in _FLOAT_FIELDS:  # YAML 1.1 (PyYAML) reads 1e-3 as text; YAML 1.2, JSON and plugin parameters as a number
+        setattr(cfg, key, _exponent_number(getattr(cfg, key)))
     for key, choices in _CHOICES.items():
         if getattr(cfg, key) not in choices:
             raise UsageError(f"{where}: {key} must be one of {', '.join(choices)}, got {getattr(cfg, key)!r}")
@@ -144,9 +165,14 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
         from depthkit.noise import parse_noise
 
         try:
-            cfg.noise = parse_noise(cfg.noise).text or None
+            parsed = parse_noise(cfg.noise)
         except UsageError as err:
             raise UsageError(f"{where}: noise: {err}") from None
+        if parsed.needs_scene:
+            raise UsageError(f"{where}: noise: parallax is not available in training (augmented crops are scaled "
+                             "and rotated: no camera to place the sensor with); use relative, stereo, outliers or "
+                             "quantize")
+        cfg.noise = parsed.text or None
     if not _whole(cfg.prior_draws, 0):
         raise UsageError(f"{where}: prior_draws must be an integer ≥ 0 (0 = no cache), got {cfg.prior_draws!r}")
     if not isinstance(cfg.samplers, dict) or not cfg.samplers or any(
@@ -192,6 +218,9 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
     for key in ("batch_size", "epochs", "lr_step"):
         if not _whole(getattr(cfg, key), 1):
             raise UsageError(f"{where}: {key} must be a positive integer, got {getattr(cfg, key)!r}")
+    if cfg.epochs > MAX_EPOCHS:
+        raise UsageError(f"{where}: epochs must be at most {MAX_EPOCHS} (each epoch validates and writes a "
+                         f"checkpoint), got {cfg.epochs}; to train for a time budget, set max_minutes")
     _check_plain_fields(cfg, where)
     if cfg.init is not None and not isinstance(cfg.init, str):
         raise UsageError(f"{where}: init must be the path of a checkpoint or null, got {cfg.init!r}")

@@ -2,7 +2,10 @@
 
 Writes into `out_dir`: `last.pt` (every epoch, with optimiser/scheduler/RNG state, for
 `resume`), `best.pt` (lowest validation `val_metric`), `metrics.csv` and `metrics.json`
-(one row per epoch), and `edge_cache/` (the semantic edges, computed once per frame).
+(one row per epoch; `finished` is false until the config's last epoch is written, so a run
+stopped by Ctrl-C or max_minutes does not look complete), and `edge_cache/` (the semantic
+edges, computed once per frame). A loss, weight or validation metric that turns NaN or
+infinite stops the run with one `DataError` naming the epoch and step; nothing non-finite is saved.
 Validation metrics are per-image means (depthkit.metrics) on the held-out scenes.
 Under `torchrun` every rank trains on its shard of each epoch (DistributedDataParallel,
 gloo on CPU) and rank 0 validates and writes.
@@ -120,7 +123,79 @@ def _resume_state(path: Path, spec: dict[str, Any]) -> dict[str, Any]:
     data = _matching_checkpoint(path, spec, "resume")
     if "training_state" not in data:
         raise DataError(f"checkpoint {path}: holds no training state (an exported model); cannot resume from it")
+    ts = data["training_state"]
+    problem = None
+    if not isinstance(ts, dict):
+        problem = f"is a {type(ts).__name__}, not a mapping"
+    else:
+        import torch
+
+        kinds = {"optimizer": dict, "scheduler": dict, "torch_rng": torch.Tensor, "rows": list}
+        problem = next((f"'{key}' is missing or not a {kind.__name__}" for key, kind in kinds.items()
+                        if not isinstance(ts.get(key), kind)), None)
+        best = ts.get("best")
+        if problem is None and (isinstance(best, bool) or not isinstance(best, (int, float)) or math.isnan(best)):
+            problem = f"'best' must be a number, got {str(best)[:40]!r}"
+        if problem is None and not all(isinstance(r, dict) and isinstance(r.get("train_loss"), (int, float))
+                                       for r in ts["rows"]):
+            problem = "'rows' must be the metrics rows of the epochs trained"
+        if problem is None and len(ts["rows"]) != int(data.get("epoch", 0)):
+            problem = f"{len(ts['rows'])} metrics row(s) for {data.get('epoch', 0)} epoch(s)"
+    if problem:
+        raise DataError(f"checkpoint {path}: damaged training state ({problem}); cannot resume from it (start "
+                        "again, or use it as init: to fine-tune)")
     return data
+
+
+def _restore(path: Path, what: str, load: Any, state: Any) -> None:
+    """`load(state)` (an optimiser's, scheduler's or RNG's state from checkpoint `path`), one `DataError` if it does
+    not fit."""
+    try:
+        load(state)
+    except (RuntimeError, ValueError, TypeError, KeyError, IndexError, AttributeError) as err:
+        first = str(err).splitlines()[0][:160] if str(err) else err.__class__.__name__
+        raise DataError(f"checkpoint {path}: its {what} state does not fit this run ({first}); cannot resume "
+                        "from it") from None
+
+
+def _non_finite_weight(model: Any) -> str | None:
+    """The name of the first parameter or buffer of `model` holding NaN or ±inf, else None."""
+    import torch
+
+    net = getattr(model, "module", model)
+    for name, t in net.state_dict().items():
+        if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            return str(name)
+    return None
+
+
+def _diverged(out: Path, saved: int | None, epoch: int, step: int, steps: int, what: str) -> DataError:
+    """The one-line error of a run whose loss or weights turned non-finite at `step` (1-based) of 0-based `epoch`."""
+    kept = (f"{out / 'last.pt'} keeps epoch {saved}, the last finite one" if saved else
+            "no checkpoint was written")
+    return DataError(f"training diverged at epoch {epoch + 1}, step {step} of {steps}: {what}; {kept}; lower lr")
+
+
+#: Optimiser and schedule settings a resumed run takes from the config when they differ from the checkpoint's.
+RESUME_SETTINGS = ("lr", "lr_step", "lr_gamma", "momentum", "weight_decay")
+
+
+def _resume_settings(opt: Any, sched: Any, cfg: TrainConfig, saved: dict[str, Any]) -> str:
+    """Apply the config's `RESUME_SETTINGS` to the restored optimiser and StepLR schedule (the learning rate where
+    the schedule stands now: lr · lr_gamma^(epochs // lr_step)); 'lr 0.001 (was 0.01), …' for those that changed."""
+    changed = [f"{k} {getattr(cfg, k):g} (was {saved[k]:g})" for k in RESUME_SETTINGS
+               if isinstance(saved.get(k), (int, float)) and saved[k] != getattr(cfg, k)]
+    if not changed:
+        return ""
+    sched.step_size, sched.gamma = cfg.lr_step, cfg.lr_gamma
+    sched.base_lrs = [cfg.lr for _ in opt.param_groups]
+    lr = cfg.lr * cfg.lr_gamma ** (sched.last_epoch // cfg.lr_step)
+    for group in opt.param_groups:
+        group.update(initial_lr=cfg.lr, lr=lr, weight_decay=cfg.weight_decay)
+        if "momentum" in group:
+            group["momentum"] = cfg.momentum
+    sched._last_lr = [lr for _ in opt.param_groups]
+    return ", ".join(changed)
 
 
 #: The files of a training run in its `out_dir` (what `check_previous_run` looks for).
@@ -169,7 +244,7 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
 def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite: bool) -> dict[str, Any]:
     import torch
 
-    from depthkit.models.checkpoint import save_checkpoint
+    from depthkit.models.checkpoint import load_weights, save_checkpoint
     from depthkit.models.net import DepthCompletionNet, count_parameters
     from depthkit.progress import Progress
     from depthkit.training.data import EdgeCache, FrameBatches, batch_inputs, item_keys, split_by_scene
@@ -227,15 +302,22 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
 
     start_epoch, best, rows, elapsed0 = 0, math.inf, [], 0.0
     if cfg.init and not resume:
-        model.load_state_dict(_matching_checkpoint(Path(cfg.init), model.spec, "init")["state_dict"])
+        load_weights(model, _matching_checkpoint(Path(cfg.init), model.spec, "init")["state_dict"], cfg.init)
     if resume:
         path = out / "last.pt" if resume is True else Path(resume)
         state = _resume_state(path, model.spec)
-        model.load_state_dict(state["state_dict"])
+        load_weights(model, state["state_dict"], path)
         ts = state["training_state"]
-        opt.load_state_dict(ts["optimizer"])
-        sched.load_state_dict(ts["scheduler"])
-        torch.set_rng_state(ts["torch_rng"])
+        was = (state.get("config") or {}).get("optimizer")
+        if was is not None and was != cfg.optimizer:
+            raise UsageError(f"optimizer: the run in {path} was trained with {was}; --resume continues it with {was} "
+                             f"(to fine-tune its weights with {cfg.optimizer}, set init: {path} without --resume)")
+        _restore(path, "optimiser", opt.load_state_dict, ts["optimizer"])
+        _restore(path, "learning-rate schedule", sched.load_state_dict, ts["scheduler"])
+        _restore(path, "random-generator", torch.set_rng_state, ts["torch_rng"])
+        changed = _resume_settings(opt, sched, cfg, state.get("config") or {})
+        if changed and cfg.progress and dist.main:
+            print(f"depthkit train: resuming with the config's {changed}", file=sys.stderr)
         start_epoch, best, rows = int(state["epoch"]), float(ts["best"]), list(ts["rows"])
         elapsed0 = float(ts.get("elapsed_seconds", 0.0))
     if dist.active:
@@ -259,6 +341,7 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
     last_epoch_seconds = 0.0
     result: dict[str, Any] = {"out_dir": str(out), "best_path": str(out / "best.pt"), "last_path": str(out / "last.pt")}
     epoch = start_epoch
+    saved = start_epoch if resume is True else None  # the epoch out/last.pt holds (None: not written by this run)
     for epoch in range(start_epoch, cfg.epochs):
         if cfg.max_minutes is not None and epoch > start_epoch:
             over = (time.perf_counter() - started + last_epoch_seconds) / 60.0 > cfg.max_minutes
@@ -280,7 +363,7 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
         model.train()
         total, count = 0.0, 0
         with Progress(len(batches), f"epoch {epoch + 1}/{cfg.epochs}", verbose, unit="it", log_quarters=True) as bar:
-            for batch in loader(train_set, batches):
+            for step, batch in enumerate(loader(train_set, batches), 1):
                 rgb, sparse, prior, aux = batch_inputs(batch, device)
                 gt = batch["gt"].to(device)
                 opt.zero_grad(set_to_none=True)
@@ -289,7 +372,7 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
                 loss = training_loss(parts, gt, batch["edges"].to(device), loss_fn, prior, cfg.loss_space,
                                      cfg.confidence_weight)
                 if not torch.isfinite(loss):
-                    raise DataError(f"training diverged at epoch {epoch + 1} (loss {loss.item()}); lower lr")
+                    raise _diverged(out, saved, epoch, step, len(batches), f"the loss is {loss.item()}")
                 scaler.scale(loss).backward()
                 scaler.step(opt)
                 scaler.update()
@@ -304,9 +387,16 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
             n = len(calib_set)
             recalibrate_batchnorm(model, loader(calib_set, [list(range(i, min(i + cfg.batch_size, n)))
                                                             for i in range(0, n, cfg.batch_size)]), device)
+        broken = _non_finite_weight(model)
+        if broken is not None:  # the last step's update overflowed: nothing non-finite is saved
+            raise _diverged(out, saved, epoch, len(batches), len(batches), f"weight {broken} is NaN or infinite")
         if dist.main:
             val = evaluate_batches(model, loader(val_set, [[i] for i in range(len(val_set))]),
                                    device) if val_idx else {}
+            if any(not math.isfinite(val[k]) for k in ("mae", "rmse") if k in val):
+                raise _diverged(out, saved, epoch, len(batches), len(batches),
+                                f"validation gives mae {val.get('mae')}, rmse {val.get('rmse')} (weights too large "
+                                "for float32)")
             row = {"epoch": epoch + 1, "train_loss": total / max(count, 1), "lr": opt.param_groups[0]["lr"],
                    **{f"val_{k}": v for k, v in val.items()},
                    "epoch_seconds": round(time.perf_counter() - t0, 2),
@@ -316,11 +406,12 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
                      "best": min(best, score), "rows": rows + [row], "elapsed_seconds": row["elapsed_seconds"]}
             save_checkpoint(out / "last.pt", model, epoch=epoch + 1, metrics=row, config=config_to_dict(cfg),
                             training_state=state)
+            saved = epoch + 1
             if score < best:
                 best = score
                 save_checkpoint(out / "best.pt", model, epoch=epoch + 1, metrics=row, config=config_to_dict(cfg))
                 result["best"] = row
-            log.add(row, summary)
+            log.add(row, {**summary, "epochs_done": epoch + 1, "finished": epoch + 1 >= cfg.epochs})
             if verbose:
                 shown = " ".join(f"{k} {row[k]:.4f}" for k in ("train_loss", "val_mae", "val_rmse") if k in row)
                 print(f"depthkit train: epoch {epoch + 1}/{cfg.epochs} {shown} ({row['epoch_seconds']:.0f} s)",
