@@ -134,7 +134,8 @@ def sampler_options(with_count: bool = False) -> Callable[[Callable], Callable]:
                 click.option("--samples", type=int, default=None,
                              help="Samples to draw (random/keypoints, default 200) or the most to keep "
                                   "(lidar/dataset)."),
-                click.option("--seed", type=int, default=0, show_default=True, help="Sampling seed."),
+                click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+                             help="Sampling seed (a whole number ≥ 0)."),
             ]
         for opt in reversed(opts):
             fn = opt(fn)

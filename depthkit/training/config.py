@@ -90,6 +90,8 @@ class TrainConfig:
 #: allocate (a crop of 99999×99999 was an OpenCV out-of-memory error).
 MAX_CROP = 4096
 
+#: Largest seed (numpy's generators refuse a negative one, torch.manual_seed one beyond 64 bits).
+MAX_SEED = 2**63 - 1
 #: Most epochs a config may ask for (the paper trains 15; 10**12 ran for ever, one checkpoint per epoch).
 MAX_EPOCHS = 10_000
 #: Fields read as numbers when written 1e-3 (see `_exponent_number`).
@@ -193,8 +195,8 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
     if not (isinstance(cfg.crop, list) and len(cfg.crop) == 2
             and all(isinstance(x, int) and not isinstance(x, bool) and 8 <= x <= MAX_CROP for x in cfg.crop)):
         raise UsageError(f"{where}: crop must be [width, height] in pixels (each 8..{MAX_CROP}), got {cfg.crop!r}")
-    if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int):
-        raise UsageError(f"{where}: seed must be an integer, got {cfg.seed!r}")
+    if not _whole(cfg.seed, 0, MAX_SEED):
+        raise UsageError(f"{where}: seed must be an integer from 0 to 2**63 - 1, got {cfg.seed!r}")
     if cfg.patch is not None and not (isinstance(cfg.patch, list) and len(cfg.patch) == 2
                                       and all(isinstance(x, int) and x >= 8 for x in cfg.patch)
                                       and cfg.patch[0] <= cfg.crop[0] and cfg.patch[1] <= cfg.crop[1]):

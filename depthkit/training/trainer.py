@@ -122,7 +122,8 @@ def _matching_checkpoint(path: Path, spec: dict[str, Any], use: str) -> dict[str
 def _resume_state(path: Path, spec: dict[str, Any]) -> dict[str, Any]:
     data = _matching_checkpoint(path, spec, "resume")
     if "training_state" not in data:
-        raise DataError(f"checkpoint {path}: holds no training state (an exported model); cannot resume from it")
+        raise DataError(f"checkpoint {path}: holds no training state (best.pt and exported models keep the weights "
+                        "only); resume from the run's last.pt, or start from these weights with init:")
     ts = data["training_state"]
     problem = None
     if not isinstance(ts, dict):
@@ -174,6 +175,31 @@ def _diverged(out: Path, saved: int | None, epoch: int, step: int, steps: int, w
     kept = (f"{out / 'last.pt'} keeps epoch {saved}, the last finite one" if saved else
             "no checkpoint was written")
     return DataError(f"training diverged at epoch {epoch + 1}, step {step} of {steps}: {what}; {kept}; lower lr")
+
+
+class _WorkerErrors:
+    """Iterates a DataLoader; a depthkit error raised in a worker process comes out as its own one-line message
+    (torch re-raises it with 'Caught DataError in DataLoader worker process 0.' and the worker's traceback)."""
+
+    def __init__(self, loader: Any) -> None:
+        self.loader = loader
+
+    def __iter__(self) -> Any:
+        from depthkit.errors import DepthkitError
+
+        it = iter(self.loader)
+        while True:
+            try:
+                batch = next(it)
+            except StopIteration:
+                return
+            except DepthkitError as err:
+                text = str(err)
+                if not text.startswith("Caught "):
+                    raise
+                last = next((line for line in reversed(text.splitlines()) if line.strip()), text)
+                raise type(err)(last.split(f"{type(err).__name__}: ", 1)[-1]) from None
+            yield batch
 
 
 #: Optimiser and schedule settings a resumed run takes from the config when they differ from the checkpoint's.
@@ -326,7 +352,7 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
         model = DistributedDataParallel(model, device_ids=[dist.local_rank] if device.startswith("cuda") else None)
 
     def loader(ds: Any, batches: list[list[int]]) -> Any:
-        return torch.utils.data.DataLoader(ds, batch_sampler=batches, num_workers=cfg.workers)
+        return _WorkerErrors(torch.utils.data.DataLoader(ds, batch_sampler=batches, num_workers=cfg.workers))
 
     summary = {"config": config_to_dict(cfg), "model_parameters": count_parameters(model),
                "world_size": dist.world_size,

@@ -7,7 +7,9 @@
   after a divergence did nothing); another optimiser was a KeyError;
 - `lr: 1e-3` (PyYAML's YAML 1.1 reads it as text) was refused as "got '1e-3'"; epochs 10**12 ran for ever;
   noise parallax passed the config check and failed on the first batch, saying the dataset had no depth;
-- metrics.json of a run stopped early (Ctrl-C, max_minutes) looked like a finished one.
+- metrics.json of a run stopped early (Ctrl-C, max_minutes) looked like a finished one;
+- a frame error in a DataLoader worker (workers: 1) came out as torch's "Caught DataError in DataLoader worker
+  process 0." and the worker's traceback; seed -1 (config) and run --seed -1 were internal errors.
 """
 from __future__ import annotations
 
@@ -80,6 +82,27 @@ def test_a_diverging_run_stops_naming_the_step_and_saves_nothing(config, tmp_pat
     assert "no checkpoint was written" in line and not out.exists()
 
 
+def test_a_frame_error_in_a_dataloader_worker_is_its_own_line(data, tmp_path) -> None:
+    import shutil
+
+    from depthkit.io.images import write_depth_png
+
+    zero = tmp_path / "zero"
+    shutil.copytree(data, zero)
+    for png in (zero / "depth").iterdir():
+        write_depth_png(png, np.zeros((H, W), np.float32))
+    cfg = tmp_path / "zero.yaml"
+    cfg.write_text(yaml.safe_dump({**CONFIG, "data": str(zero), "workers": 1}))
+    line = one_line(cli("train", cfg, "--out", tmp_path / "o"), 1, "no valid ground truth inside the 48x32 crop")
+    assert "Caught" not in line and "worker" not in line
+    assert not (tmp_path / "o").exists()
+
+
+def test_resume_from_best_pt_says_to_use_last_pt(run, config, tmp_path) -> None:
+    one_line(cli("train", config, "--resume-from", run / "best.pt", "--out", tmp_path / "o"), 1,
+             "resume from the run's last.pt")
+
+
 def _damaged(run: Path, tmp_path: Path, edit) -> Path:
     data = torch.load(run / "last.pt", weights_only=True)
     edit(data["training_state"])
@@ -126,6 +149,8 @@ def test_a_run_stopped_early_is_not_marked_finished(config, tmp_path) -> None:
     ("epochs=1000000000000", "epochs must be at most 10000"),
     ("noise=parallax:0.1", "noise: parallax is not available in training"),
     ("lr=1e-x", "lr must be a finite number > 0, got '1e-x'"),
+    ("seed=-1", "seed must be an integer from 0 to 2**63 - 1"),
+    ("seed=100000000000000000000000000", "seed must be an integer from 0"),
 ])
 def test_config_values_refused_before_any_work(config, tmp_path, override, needle) -> None:
     out = tmp_path / "o"
@@ -138,6 +163,15 @@ def test_exponent_notation_is_a_number() -> None:
 
     cfg = config_from_dict({**CONFIG, "lr": "1e-3", "weight_decay": "5E-4", "max_minutes": "1.5e+1"})
     assert (cfg.lr, cfg.weight_decay, cfg.max_minutes) == (1e-3, 5e-4, 15.0)
+
+
+def test_run_refuses_a_negative_seed(tmp_path) -> None:
+    room = Path(__file__).resolve().parents[2] / "samples" / "room"
+    pipe = tmp_path / "lin.yaml"
+    pipe.write_text("stages:\n  - {stage: predict, plugin: linear}\n")
+    one_line(cli("run", pipe, "--rgb", room / "rgb.png", "--gt", room / "depth.png", "--intrinsics",
+                 room / "intrinsics.json", "--samples", 50, "--seed", -1, "--out", tmp_path / "o"), 2, "--seed")
+    assert not (tmp_path / "o").exists()
 
 
 @pytest.mark.parametrize("noise,needle", [
