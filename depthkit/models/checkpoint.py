@@ -96,6 +96,17 @@ def _shape(t: Any) -> str:
 def load_weights(model: Any, state_dict: dict[str, Any], path: str | Path) -> None:
     """Load `state_dict` into `model` (strict); a one-line `DataError` naming `path` and the first tensor that
     is missing, unexpected, not a tensor, of another shape, or NaN / infinite."""
+    name = getattr(model, "spec", {}).get("name", "model")
+    check_weights(model, state_dict, path)
+    try:
+        model.load_state_dict(state_dict, strict=True)
+    except (RuntimeError, TypeError, ValueError) as err:
+        first = str(err).splitlines()[0][:160]
+        raise DataError(f"checkpoint {path}: weights do not fit its '{name}' architecture ({first})") from None
+
+
+def check_weights(model: Any, state_dict: dict[str, Any], path: str | Path) -> None:
+    """The checks of `load_weights` without loading; `model` may live on the meta device (shapes only)."""
     import torch
 
     name = getattr(model, "spec", {}).get("name", "model")
@@ -125,26 +136,25 @@ def load_weights(model: Any, state_dict: dict[str, Any], path: str | Path) -> No
     if bad is not None:
         raise DataError(f"checkpoint {path}: holds NaN or infinite weights ({bad}); it comes from a diverged "
                         "training run")
-    try:
-        model.load_state_dict(state_dict, strict=True)
-    except (RuntimeError, TypeError, ValueError) as err:
-        first = str(err).splitlines()[0][:160]
-        raise DataError(f"checkpoint {path}: weights do not fit its '{name}' architecture ({first})") from None
 
 
 def load_model(path: str | Path, expect: str | None = None, device: str = "cpu") -> tuple[Any, dict[str, Any]]:
     """(model in eval mode on `device`, checkpoint dict without weights); `expect` = "ednet" / "ma" / None."""
     from depthkit.errors import UsageError
-    from depthkit.models.net import DepthCompletionNet
+    from depthkit.models.net import DepthCompletionNet, meta_model
 
     data = read_checkpoint(path)
     name = data["spec"].get("name")
     if expect is not None and name != expect:
         raise DataError(f"checkpoint {path}: holds a '{name}' model, not '{expect}' (use predict.{name} for it)")
     try:
-        model = DepthCompletionNet(data["spec"])
+        shell = meta_model(data["spec"])
     except UsageError as err:
         raise DataError(f"checkpoint {path}: invalid model spec ({err})") from None
+    # the spec is checked against the stored weights before any memory is taken: a small file whose spec claims a
+    # 30 GB network was an out-of-memory kill
+    check_weights(shell, data["state_dict"], path)
+    model = DepthCompletionNet(data["spec"])
     load_weights(model, data["state_dict"], path)
     info = {k: v for k, v in data.items() if k not in ("state_dict", "training_state")}
     return model.to(device).eval(), info

@@ -272,3 +272,26 @@ def sample_median(sparse: torch.Tensor) -> torch.Tensor:
 def count_parameters(model: nn.Module) -> int:
     """Number of trainable parameters."""
     return sum(p.numel() for p in model.parameters() if p.requires_grad)
+
+
+#: Most parameters a training run builds: EDNet-44 at base_width 1024 has 7.4 G (30 GB of float32 weights before
+#: gradients and optimiser state), an out-of-memory kill; the shipped models have 0.1 to 32 M.
+MAX_TRAIN_PARAMETERS = 500_000_000
+
+
+def meta_model(spec: dict[str, Any]) -> DepthCompletionNet:
+    """The model of `spec` on torch's meta device: every parameter's shape, no memory (checks before building)."""
+    import torch
+
+    with torch.device("meta"):
+        return DepthCompletionNet(spec)
+
+
+def check_trainable_size(spec: dict[str, Any], where: str = "model") -> int:
+    """The parameter count of `spec`'s model; a `UsageError` above `MAX_TRAIN_PARAMETERS`."""
+    n = count_parameters(meta_model(spec))
+    if n > MAX_TRAIN_PARAMETERS:
+        raise UsageError(f"{where}: the network has {n / 1e6:,.0f} M parameters, above the "
+                         f"{MAX_TRAIN_PARAMETERS / 1e6:.0f} M a training run allows ({n * 16 / 1e9:,.0f} GB for its "
+                         "weights, gradients and optimiser state); lower base_width, variant or phi")
+    return n

@@ -256,10 +256,12 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
     import os
 
     from depthkit.io.outfolder import folder_lock
+    from depthkit.models.net import check_trainable_size
 
     cfg = _as_config(config)
     out = cfg.out_path
     check_previous_run(out, resume, overwrite)
+    check_trainable_size(cfg.model, "config: model")  # before any folder is made or memory taken
     if int(os.environ.get("RANK", "0")) != 0:  # under torchrun rank 0 holds the folder for all ranks
         return _train(cfg, dataset, resume, overwrite)
     out.mkdir(parents=True, exist_ok=True)

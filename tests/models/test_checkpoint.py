@@ -124,3 +124,16 @@ def test_an_epoch_that_is_not_a_count_is_refused(saved, tmp_path, epoch):
     with pytest.raises(DataError) as err:
         read_checkpoint(bad)
     assert "'epoch' must be a whole number" in _one_line_naming(err, bad)
+
+
+def test_a_spec_claiming_a_huge_network_is_refused_before_building_it(saved, tmp_path):
+    """A small file whose spec says base_width 512 (1.4 G parameters, 5 GB) was built in full before its weights
+    were found not to fit (base_width 1024, variant 44: 30 GB, an out-of-memory kill)."""
+    import resource
+
+    _, path = saved
+    liar = _edited(path, tmp_path, "liar.pt", lambda d: d["spec"].update(base_width=512))
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with pytest.raises(DataError, match="weights do not fit its 'ednet' architecture"):
+        load_model(liar)
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 500_000  # kB: nothing near 5 GB was taken
