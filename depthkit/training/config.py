@@ -92,6 +92,9 @@ MAX_CROP = 4096
 
 #: Largest seed (numpy's generators refuse a negative one, torch.manual_seed one beyond 64 bits).
 MAX_SEED = 2**63 - 1
+#: Most pixels in one training batch (batch_size × patch, or × crop): 16 crops of 4096×4096 (268 M) need ~40 GB of
+#: activations even for the smallest EDNet (about 150 bytes a pixel at base_width 4), an out-of-memory kill.
+MAX_BATCH_PIXELS = 32_000_000
 #: Most epochs a config may ask for (the paper trains 15; 10**12 ran for ever, one checkpoint per epoch).
 MAX_EPOCHS = 10_000
 #: Fields read as numbers when written 1e-3 (see `_exponent_number`).
@@ -220,6 +223,13 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
     for key in ("batch_size", "epochs", "lr_step"):
         if not _whole(getattr(cfg, key), 1):
             raise UsageError(f"{where}: {key} must be a positive integer, got {getattr(cfg, key)!r}")
+    pixels = cfg.batch_size * math.prod(cfg.patch or cfg.crop)
+    if pixels > MAX_BATCH_PIXELS:
+        side, sides = ("patch", "patches") if cfg.patch else ("crop", "crops")
+        size = "x".join(map(str, cfg.patch or cfg.crop))
+        raise UsageError(f"{where}: batch_size {cfg.batch_size} of {size} {sides} is {pixels / 1e6:,.0f} M pixels a "
+                         f"step, above {MAX_BATCH_PIXELS / 1e6:.0f} M (the activations would need tens of GB; the "
+                         f"paper's 16 x 304x228 is 1.1 M); lower batch_size or the {side}")
     if cfg.epochs > MAX_EPOCHS:
         raise UsageError(f"{where}: epochs must be at most {MAX_EPOCHS} (each epoch validates and writes a "
                          f"checkpoint), got {cfg.epochs}; to train for a time budget, set max_minutes")

@@ -10,7 +10,8 @@
 - metrics.json of a run stopped early (Ctrl-C, max_minutes) looked like a finished one;
 - a frame error in a DataLoader worker (workers: 1) came out as torch's "Caught DataError in DataLoader worker
   process 0." and the worker's traceback; seed -1 (config) and run --seed -1 were internal errors;
-- a model of billions of parameters (base_width 1024: 30 GB of weights) was built, and killed for memory.
+- a model of billions of parameters (base_width 1024: 30 GB of weights), or batches of 4096x4096 crops, were built
+  and killed for memory.
 """
 from __future__ import annotations
 
@@ -152,6 +153,7 @@ def test_a_run_stopped_early_is_not_marked_finished(config, tmp_path) -> None:
     ("lr=1e-x", "lr must be a finite number > 0, got '1e-x'"),
     ("seed=-1", "seed must be an integer from 0 to 2**63 - 1"),
     ("model={name: ednet, base_width: 512}", "parameters, above the 500 M a training run allows"),
+    ("crop=[4096, 4096]", "batch_size 2 of 4096x4096 crops is 34 M pixels a step, above 32 M"),
     ("seed=100000000000000000000000000", "seed must be an integer from 0"),
 ])
 def test_config_values_refused_before_any_work(config, tmp_path, override, needle) -> None:
