@@ -54,6 +54,22 @@ def save_checkpoint(path: str | Path, model: Any, *, epoch: int = 0, metrics: di
     return Path(path)
 
 
+def check_checkpoint_path(path: Path) -> None:
+    """A `DataError` naming `path` unless it is a regular file: a folder, a missing file, a broken link, or a named
+    pipe or device (torch.load would wait on a pipe for ever, or read /dev/zero until memory runs out)."""
+    from depthkit.io.paths import file_problem
+
+    problem = file_problem(path)
+    if problem == "is a folder, not a file":
+        problem = "is a folder, not a checkpoint file"
+    elif problem == "not found":
+        problem = "no such file"
+    elif problem is None and not path.is_file():
+        problem = "is not a regular file (a named pipe or a device); expected a checkpoint written by depthkit train"
+    if problem is not None:
+        raise DataError(f"checkpoint {path}: {problem}")
+
+
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
     """The checkpoint dict after checking format and version; raises `DataError` naming `path`."""
     import torch
@@ -61,10 +77,7 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     from depthkit import __version__
 
     path = Path(path)
-    if path.is_dir():
-        raise DataError(f"checkpoint {path}: is a folder, not a checkpoint file")
-    if not path.is_file():
-        raise DataError(f"checkpoint {path}: no such file")
+    check_checkpoint_path(path)
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises many kinds on a damaged file

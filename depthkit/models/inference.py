@@ -14,7 +14,6 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from depthkit.errors import DataError
 from depthkit.frame import Frame
 from depthkit.plugin import Param, Plugin
 from depthkit.shipped import shipped_root
@@ -27,13 +26,10 @@ SHIPPED_EDNET = shipped_root() / "models" / "ednet32-nyu-small.pt"
 
 def cached_model(path: str | Path, expect: str | None, device: str) -> tuple[Any, dict[str, Any]]:
     """`load_model` once per (file, mtime, device)."""
-    from depthkit.models.checkpoint import load_model
+    from depthkit.models.checkpoint import check_checkpoint_path, load_model
 
     p = Path(path)
-    if p.is_dir():
-        raise DataError(f"checkpoint {p}: is a folder, not a checkpoint file")
-    if not p.is_file():
-        raise DataError(f"checkpoint {p}: no such file")
+    check_checkpoint_path(p)
     key = (str(p.resolve()), p.stat().st_mtime, device, expect)
     if key not in _CACHE:
         _CACHE[key] = load_model(p, expect, device)

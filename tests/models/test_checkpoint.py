@@ -137,3 +137,14 @@ def test_a_spec_claiming_a_huge_network_is_refused_before_building_it(saved, tmp
     with pytest.raises(DataError, match="weights do not fit its 'ednet' architecture"):
         load_model(liar)
     assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 500_000  # kB: nothing near 5 GB was taken
+
+
+def test_a_named_pipe_is_refused_without_waiting_on_it(tmp_path):
+    """Was 'no such file' (it exists); torch.load on it would wait for a writer."""
+    import os
+
+    fifo = tmp_path / "m.pt"
+    os.mkfifo(fifo)
+    with pytest.raises(DataError) as err:
+        read_checkpoint(fifo)
+    assert "is not a regular file (a named pipe or a device)" in _one_line_naming(err, fifo)
