@@ -385,7 +385,8 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
         per_rank = len(perm) // dist.world_size
         mine = perm[dist.rank * per_rank:(dist.rank + 1) * per_rank].tolist()
         batches = [mine[i:i + cfg.batch_size] for i in range(0, len(mine), cfg.batch_size)]
-        batches = [b for b in batches if len(b) > 1 or len(batches) == 1]
+        # a last batch of one image is dropped (BatchNorm statistics of one image), unless every batch is one image
+        batches = [b for b in batches if len(b) > 1 or len(batches) == 1 or cfg.batch_size == 1]
         if cfg.max_batches:
             batches = batches[: cfg.max_batches]
         model.train()
@@ -396,7 +397,16 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
                 gt = batch["gt"].to(device)
                 opt.zero_grad(set_to_none=True)
                 with torch.autocast("cuda", enabled=use_amp):
-                    parts = model(rgb, sparse, prior, parts=True, aux=aux)  # through DDP's forward when distributed
+                    try:
+                        parts = model(rgb, sparse, prior, parts=True, aux=aux)  # through DDP's forward if distributed
+                    except ValueError as err:
+                        if "Expected more than 1 value per channel" not in str(err):
+                            raise
+                        size = "x".join(map(str, cfg.patch or cfg.crop))
+                        raise UsageError(f"a training batch of {len(rgb)} image(s) of {size} pixels: the network's "
+                                         "deepest feature map is 1x1, too small for BatchNorm to train on; use a "
+                                         "larger crop (or patch), or batch_size ≥ 2 with at least 2 training "
+                                         "frames") from None
                 loss = training_loss(parts, gt, batch["edges"].to(device), loss_fn, prior, cfg.loss_space,
                                      cfg.confidence_weight)
                 if not torch.isfinite(loss):

@@ -10,6 +10,8 @@
 - metrics.json of a run stopped early (Ctrl-C, max_minutes) looked like a finished one;
 - a frame error in a DataLoader worker (workers: 1) came out as torch's "Caught DataError in DataLoader worker
   process 0." and the worker's traceback; seed -1 (config) and run --seed -1 were internal errors;
+- batch_size 1 dropped every batch (the rule against a last batch of one image) and "trained" with loss 0; one
+  image of a crop whose deepest feature map is 1x1 was an internal error (BatchNorm's ValueError);
 - a model of billions of parameters (base_width 1024: 30 GB of weights), or batches of 4096x4096 crops, were built
   and killed for memory.
 """
@@ -103,6 +105,19 @@ def test_a_frame_error_in_a_dataloader_worker_is_its_own_line(data, tmp_path) ->
 def test_resume_from_best_pt_says_to_use_last_pt(run, config, tmp_path) -> None:
     one_line(cli("train", config, "--resume-from", run / "best.pt", "--out", tmp_path / "o"), 1,
              "resume from the run's last.pt")
+
+
+def test_batch_size_one_trains(config, tmp_path) -> None:
+    out = tmp_path / "b1"
+    assert cli("train", config, "--set", "batch_size=1", "--out", out)[0] == 0
+    assert json.loads((out / "metrics.json").read_text())["epochs"][0]["train_loss"] > 0
+
+
+def test_one_image_too_small_for_batchnorm_is_one_line(config, tmp_path) -> None:
+    out = tmp_path / "tiny"
+    one_line(cli("train", config, "--set", "batch_size=1", "--set", "crop=[8, 8]", "--out", out), 2,
+             "the network's deepest feature map is 1x1, too small for BatchNorm")
+    assert not out.exists()
 
 
 def _damaged(run: Path, tmp_path: Path, edit) -> Path:
