@@ -170,6 +170,16 @@ def _non_finite_weight(model: Any) -> str | None:
     return None
 
 
+def _too_small_for_batchnorm(err: ValueError, images: int, size: list[int], what: str) -> Exception:
+    """BatchNorm's 'Expected more than 1 value per channel' as one `UsageError`; any other `err` unchanged."""
+    if "Expected more than 1 value per channel" not in str(err):
+        return err
+    shown = "x".join(map(str, size))
+    return UsageError(f"a {what} batch of {images} image(s) of {shown} pixels: the network's deepest feature map is "
+                      "1x1, too small for BatchNorm statistics; use a larger crop (or patch), or batch_size ≥ 2 with "
+                      "at least 2 frames (bn_recalibrate: at least 2 and a multiple of batch_size)")
+
+
 def _diverged(out: Path, saved: int | None, epoch: int, step: int, steps: int, what: str) -> DataError:
     """The one-line error of a run whose loss or weights turned non-finite at `step` (1-based) of 0-based `epoch`."""
     kept = (f"{out / 'last.pt'} keeps epoch {saved}, the last finite one" if saved else
@@ -400,13 +410,7 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
                     try:
                         parts = model(rgb, sparse, prior, parts=True, aux=aux)  # through DDP's forward if distributed
                     except ValueError as err:
-                        if "Expected more than 1 value per channel" not in str(err):
-                            raise
-                        size = "x".join(map(str, cfg.patch or cfg.crop))
-                        raise UsageError(f"a training batch of {len(rgb)} image(s) of {size} pixels: the network's "
-                                         "deepest feature map is 1x1, too small for BatchNorm to train on; use a "
-                                         "larger crop (or patch), or batch_size ≥ 2 with at least 2 training "
-                                         "frames") from None
+                        raise _too_small_for_batchnorm(err, len(rgb), cfg.patch or cfg.crop, "training") from None
                 loss = training_loss(parts, gt, batch["edges"].to(device), loss_fn, prior, cfg.loss_space,
                                      cfg.confidence_weight)
                 if not torch.isfinite(loss):
@@ -423,8 +427,12 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
 
             calib_set.set_epoch(epoch)
             n = len(calib_set)
-            recalibrate_batchnorm(model, loader(calib_set, [list(range(i, min(i + cfg.batch_size, n)))
-                                                            for i in range(0, n, cfg.batch_size)]), device)
+            try:
+                recalibrate_batchnorm(model, loader(calib_set, [list(range(i, min(i + cfg.batch_size, n)))
+                                                                for i in range(0, n, cfg.batch_size)]), device)
+            except ValueError as err:
+                raise _too_small_for_batchnorm(err, n % cfg.batch_size or cfg.batch_size, cfg.crop,
+                                               "bn_recalibrate") from None
         broken = _non_finite_weight(model)
         if broken is not None:  # the last step's update overflowed: nothing non-finite is saved
             raise _diverged(out, saved, epoch, len(batches), len(batches), f"weight {broken} is NaN or infinite")

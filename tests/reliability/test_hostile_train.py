@@ -11,7 +11,8 @@
 - a frame error in a DataLoader worker (workers: 1) came out as torch's "Caught DataError in DataLoader worker
   process 0." and the worker's traceback; seed -1 (config) and run --seed -1 were internal errors;
 - batch_size 1 dropped every batch (the rule against a last batch of one image) and "trained" with loss 0; one
-  image of a crop whose deepest feature map is 1x1 was an internal error (BatchNorm's ValueError);
+  image of a crop whose deepest feature map is 1x1 (in training or bn_recalibrate) was an internal error
+  (BatchNorm's ValueError);
 - a model of billions of parameters (base_width 1024: 30 GB of weights), or batches of 4096x4096 crops, were built
   and killed for memory.
 """
@@ -113,9 +114,10 @@ def test_batch_size_one_trains(config, tmp_path) -> None:
     assert json.loads((out / "metrics.json").read_text())["epochs"][0]["train_loss"] > 0
 
 
-def test_one_image_too_small_for_batchnorm_is_one_line(config, tmp_path) -> None:
+@pytest.mark.parametrize("setting", ["batch_size=1", "bn_recalibrate=1"])
+def test_one_image_too_small_for_batchnorm_is_one_line(config, tmp_path, setting) -> None:
     out = tmp_path / "tiny"
-    one_line(cli("train", config, "--set", "batch_size=1", "--set", "crop=[8, 8]", "--out", out), 2,
+    one_line(cli("train", config, "--set", setting, "--set", "crop=[8, 8]", "--out", out), 2,
              "the network's deepest feature map is 1x1, too small for BatchNorm")
     assert not out.exists()
 
