@@ -253,6 +253,16 @@ def check_previous_run(out: Path, resume: bool | str | Path, overwrite: bool) ->
                          f"replace it with --overwrite, or write to another --out")
 
 
+def _make_folder(out: Path) -> None:
+    """Create `out` (and its parents); an `OSError` (a pseudo file system such as /proc, a full or vanished disk)
+    is one `UsageError` naming it."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        why = err.strerror or err.__class__.__name__
+        raise UsageError(f"out_dir {out}: cannot create the folder ({why})") from None
+
+
 def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: bool | str | Path = False,
           overwrite: bool = False) -> dict[str, Any]:
     """Train; returns {"best": metrics, "last_epoch", "out_dir", "best_path", "last_path", "weights_checksum", ...}.
@@ -274,7 +284,7 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
     check_trainable_size(cfg.model, "config: model")  # before any folder is made or memory taken
     if int(os.environ.get("RANK", "0")) != 0:  # under torchrun rank 0 holds the folder for all ranks
         return _train(cfg, dataset, resume, overwrite)
-    out.mkdir(parents=True, exist_ok=True)
+    _make_folder(out)
     with folder_lock(out, "depthkit train"):  # two runs in one folder would interleave their checkpoints
         return _train(cfg, dataset, resume, overwrite)
 
@@ -298,7 +308,7 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
     torch.manual_seed(cfg.seed)
     out = cfg.out_path
     check_previous_run(out, resume, overwrite)
-    out.mkdir(parents=True, exist_ok=True)
+    _make_folder(out)
     source = _open_source(cfg, dataset)
     if len(source) == 0:
         raise DataError(f"{cfg.data}: the dataset has no frames")

@@ -179,6 +179,13 @@ def test_config_values_refused_before_any_work(config, tmp_path, override, needl
     assert not out.exists()
 
 
+def test_an_out_dir_that_cannot_be_made_is_one_line(config) -> None:
+    """/proc passes the permission check (as root) but refuses mkdir: was 'depthkit: error: /proc/…: No such file or
+    directory' without naming out_dir."""
+    one_line(cli("train", config, "--out", "/proc/depthkit-test-run"), 2,
+             "out_dir /proc/depthkit-test-run: cannot")  # create the folder (root), or write in /proc
+
+
 def test_exponent_notation_is_a_number() -> None:
     from depthkit.training.config import config_from_dict
 
