@@ -253,6 +253,21 @@ def check_previous_run(out: Path, resume: bool | str | Path, overwrite: bool) ->
                          f"replace it with --overwrite, or write to another --out")
 
 
+def _check_cache_folders(cfg: TrainConfig) -> None:
+    """A `UsageError` naming `edge_cache` / `prior_cache` when the folder set there is a file or cannot be written
+    (it was the bare OSError of a sub-folder, 'X/073247a244: Not a directory', after the run had started)."""
+    from depthkit.io.outfolder import check_writable_parent
+
+    for key in ("edge_cache", "prior_cache"):
+        value = getattr(cfg, key)
+        if not value:
+            continue
+        folder = Path(value)
+        if folder.exists() and not folder.is_dir():
+            raise UsageError(f"{key} {folder}: exists and is not a folder")
+        check_writable_parent(folder, key, inside=True)
+
+
 def _make_folder(out: Path) -> None:
     """Create `out` (and its parents); an `OSError` (a pseudo file system such as /proc, a full or vanished disk)
     is one `UsageError` naming it."""
@@ -282,6 +297,7 @@ def train(config: TrainConfig | dict | str | Path, dataset: Any = None, resume: 
     out = cfg.out_path
     check_previous_run(out, resume, overwrite)
     check_trainable_size(cfg.model, "config: model")  # before any folder is made or memory taken
+    _check_cache_folders(cfg)
     if int(os.environ.get("RANK", "0")) != 0:  # under torchrun rank 0 holds the folder for all ranks
         return _train(cfg, dataset, resume, overwrite)
     _make_folder(out)

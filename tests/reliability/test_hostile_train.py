@@ -13,6 +13,7 @@
 - batch_size 1 dropped every batch (the rule against a last batch of one image) and "trained" with loss 0; one
   image of a crop whose deepest feature map is 1x1 (in training or bn_recalibrate) was an internal error
   (BatchNorm's ValueError);
+- an edge_cache / prior_cache that is a file, or an out_dir mkdir refuses (/proc), gave a bare OSError text;
 - a model of billions of parameters (base_width 1024: 30 GB of weights), or batches of 4096x4096 crops, were built
   and killed for memory.
 """
@@ -184,6 +185,15 @@ def test_an_out_dir_that_cannot_be_made_is_one_line(config) -> None:
     directory' without naming out_dir."""
     one_line(cli("train", config, "--out", "/proc/depthkit-test-run"), 2,
              "out_dir /proc/depthkit-test-run: cannot")  # create the folder (root), or write in /proc
+
+
+@pytest.mark.parametrize("key", ["edge_cache", "prior_cache"])
+def test_a_cache_folder_that_is_a_file_is_one_line(config, tmp_path, key) -> None:
+    """Was '…/073247a244: Not a directory' (a sub-folder's OSError, no field named) once the run had started."""
+    out = tmp_path / "o"
+    one_line(cli("train", config, "--set", f"{key}={config}", "--out", out), 2,
+             f"{key} {config}: exists and is not a folder")
+    assert not out.exists()
 
 
 def test_exponent_notation_is_a_number() -> None:
