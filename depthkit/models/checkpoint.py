@@ -8,7 +8,8 @@ A checkpoint is a `torch.save`d dict, loadable with `weights_only=True` (no pick
 ```
 Checkpoints load within the same depthkit minor version (0.1.x reads 0.1.y); anything else —
 a missing or corrupt file, another format, another version, another architecture than the one
-asked for, weights that do not fit the spec — is a one-line `DataError` naming the file.
+asked for, weights that do not fit the spec (the first missing, unexpected or differently shaped
+tensor is named), NaN or infinite weights (a diverged run) — is a one-line `DataError` naming the file.
 """
 from __future__ import annotations
 
@@ -53,6 +54,22 @@ def save_checkpoint(path: str | Path, model: Any, *, epoch: int = 0, metrics: di
     return Path(path)
 
 
+def check_checkpoint_path(path: Path) -> None:
+    """A `DataError` naming `path` unless it is a regular file: a folder, a missing file, a broken link, or a named
+    pipe or device (torch.load would wait on a pipe for ever, or read /dev/zero until memory runs out)."""
+    from depthkit.io.paths import file_problem
+
+    problem = file_problem(path)
+    if problem == "is a folder, not a file":
+        problem = "is a folder, not a checkpoint file"
+    elif problem == "not found":
+        problem = "no such file"
+    elif problem is None and not path.is_file():
+        problem = "is not a regular file (a named pipe or a device); expected a checkpoint written by depthkit train"
+    if problem is not None:
+        raise DataError(f"checkpoint {path}: {problem}")
+
+
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
     """The checkpoint dict after checking format and version; raises `DataError` naming `path`."""
     import torch
@@ -60,10 +77,7 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     from depthkit import __version__
 
     path = Path(path)
-    if path.is_dir():
-        raise DataError(f"checkpoint {path}: is a folder, not a checkpoint file")
-    if not path.is_file():
-        raise DataError(f"checkpoint {path}: no such file")
+    check_checkpoint_path(path)
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises many kinds on a damaged file
@@ -82,26 +96,78 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
                         f"{'.'.join(_minor(written))}")
     if not isinstance(data.get("spec"), dict) or not isinstance(data.get("state_dict"), dict):
         raise DataError(f"checkpoint {path}: missing 'spec' or 'state_dict'")
+    epoch = data.get("epoch", 0)
+    if isinstance(epoch, bool) or not isinstance(epoch, int) or epoch < 0:
+        raise DataError(f"checkpoint {path}: 'epoch' must be a whole number ≥ 0, got {str(epoch)[:40]!r}")
     return data
+
+
+def _shape(t: Any) -> str:
+    return "x".join(map(str, getattr(t, "shape", ()))) or "scalar"
+
+
+def load_weights(model: Any, state_dict: dict[str, Any], path: str | Path) -> None:
+    """Load `state_dict` into `model` (strict); a one-line `DataError` naming `path` and the first tensor that
+    is missing, unexpected, not a tensor, of another shape, or NaN / infinite."""
+    name = getattr(model, "spec", {}).get("name", "model")
+    check_weights(model, state_dict, path)
+    try:
+        model.load_state_dict(state_dict, strict=True)
+    except (RuntimeError, TypeError, ValueError) as err:
+        first = str(err).splitlines()[0][:160]
+        raise DataError(f"checkpoint {path}: weights do not fit its '{name}' architecture ({first})") from None
+
+
+def check_weights(model: Any, state_dict: dict[str, Any], path: str | Path) -> None:
+    """The checks of `load_weights` without loading; `model` may live on the meta device (shapes only)."""
+    import torch
+
+    name = getattr(model, "spec", {}).get("name", "model")
+    own = model.state_dict()
+    problem = None
+    missing = [k for k in own if k not in state_dict]
+    unexpected = [k for k in state_dict if k not in own]
+    if missing:
+        problem = f"no weights for {missing[0]}" + (f" and {len(missing) - 1} more" if len(missing) > 1 else "")
+    elif unexpected:
+        problem = f"unexpected weights {unexpected[0]}" + (f" and {len(unexpected) - 1} more"
+                                                           if len(unexpected) > 1 else "")
+    else:
+        for key, mine in own.items():
+            theirs = state_dict[key]
+            if not isinstance(theirs, torch.Tensor):
+                problem = f"{key} is a {type(theirs).__name__}, not a tensor"
+            elif tuple(theirs.shape) != tuple(mine.shape):
+                problem = f"{key} is {_shape(theirs)} in the file, {_shape(mine)} in this architecture"
+            if problem:
+                break
+    if problem:
+        raise DataError(f"checkpoint {path}: weights do not fit its '{name}' architecture ({problem}; was it "
+                        "written for another model or width?)")
+    bad = next((k for k, v in state_dict.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())),
+               None)
+    if bad is not None:
+        raise DataError(f"checkpoint {path}: holds NaN or infinite weights ({bad}); it comes from a diverged "
+                        "training run")
 
 
 def load_model(path: str | Path, expect: str | None = None, device: str = "cpu") -> tuple[Any, dict[str, Any]]:
     """(model in eval mode on `device`, checkpoint dict without weights); `expect` = "ednet" / "ma" / None."""
     from depthkit.errors import UsageError
-    from depthkit.models.net import DepthCompletionNet
+    from depthkit.models.net import DepthCompletionNet, meta_model
 
     data = read_checkpoint(path)
     name = data["spec"].get("name")
     if expect is not None and name != expect:
         raise DataError(f"checkpoint {path}: holds a '{name}' model, not '{expect}' (use predict.{name} for it)")
     try:
-        model = DepthCompletionNet(data["spec"])
+        shell = meta_model(data["spec"])
     except UsageError as err:
         raise DataError(f"checkpoint {path}: invalid model spec ({err})") from None
-    try:
-        model.load_state_dict(data["state_dict"], strict=True)
-    except RuntimeError as err:
-        first = str(err).splitlines()[0][:160]
-        raise DataError(f"checkpoint {path}: weights do not fit its '{name}' architecture ({first})") from None
+    # the spec is checked against the stored weights before any memory is taken: a small file whose spec claims a
+    # 30 GB network was an out-of-memory kill
+    check_weights(shell, data["state_dict"], path)
+    model = DepthCompletionNet(data["spec"])
+    load_weights(model, data["state_dict"], path)
     info = {k: v for k, v in data.items() if k not in ("state_dict", "training_state")}
     return model.to(device).eval(), info

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -89,6 +90,29 @@ class TrainConfig:
 #: allocate (a crop of 99999×99999 was an OpenCV out-of-memory error).
 MAX_CROP = 4096
 
+#: Largest seed (numpy's generators refuse a negative one, torch.manual_seed one beyond 64 bits).
+MAX_SEED = 2**63 - 1
+#: Most pixels in one training batch (batch_size × patch, or × crop): 16 crops of 4096×4096 (268 M) need ~40 GB of
+#: activations even for the smallest EDNet (about 150 bytes a pixel at base_width 4), an out-of-memory kill.
+MAX_BATCH_PIXELS = 32_000_000
+#: Most epochs a config may ask for (the paper trains 15; 10**12 ran for ever, one checkpoint per epoch).
+MAX_EPOCHS = 10_000
+#: Fields read as numbers when written 1e-3 (see `_exponent_number`).
+_FLOAT_FIELDS = ("lr", "momentum", "weight_decay", "lr_gamma", "alpha", "val_fraction", "max_minutes",
+                 "confidence_weight")
+_EXPONENT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
+def _exponent_number(value: Any) -> Any:
+    """`value` as a float when it is text in exponent notation (`1e-3`, `5E4`), which PyYAML's YAML 1.1 reads as text;
+    anything else unchanged.
+
+    >>> _exponent_number("1e-3"), _exponent_number("abc"), _exponent_number(2)
+    (0.001, 'abc', 2)
+    """
+    return float(value) if isinstance(value, str) and _EXPONENT.fullmatch(value.strip()) else value
+
+
 _EDGE_KEYS = ("segment", "segment_params", "edge", "edge_params")
 _CHOICES = {"loss": ("l1", "l2", "edge_l1"), "optimizer": ("sgd", "adam"), "val_metric": ("mae", "rmse", "rel"),
             "samples_dist": ("uniform", "log"), "loss_space": ("depth", "relative")}
@@ -112,6 +136,8 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
     names = [f.name for f in dataclasses.fields(TrainConfig)]
     _check_keys(values, names, where)
     cfg = TrainConfig(**values)
+    for key in _FLOAT_FIELDS:  # YAML 1.1 (PyYAML) reads 1e-3 as text; YAML 1.2, JSON and plugin parameters as a number
+        setattr(cfg, key, _exponent_number(getattr(cfg, key)))
     for key, choices in _CHOICES.items():
         if getattr(cfg, key) not in choices:
             raise UsageError(f"{where}: {key} must be one of {', '.join(choices)}, got {getattr(cfg, key)!r}")
@@ -144,9 +170,14 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
         from depthkit.noise import parse_noise
 
         try:
-            cfg.noise = parse_noise(cfg.noise).text or None
+            parsed = parse_noise(cfg.noise)
         except UsageError as err:
             raise UsageError(f"{where}: noise: {err}") from None
+        if parsed.needs_scene:
+            raise UsageError(f"{where}: noise: parallax is not available in training (augmented crops are scaled "
+                             "and rotated: no camera to place the sensor with); use relative, stereo, outliers or "
+                             "quantize")
+        cfg.noise = parsed.text or None
     if not _whole(cfg.prior_draws, 0):
         raise UsageError(f"{where}: prior_draws must be an integer ≥ 0 (0 = no cache), got {cfg.prior_draws!r}")
     if not isinstance(cfg.samplers, dict) or not cfg.samplers or any(
@@ -167,8 +198,8 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
     if not (isinstance(cfg.crop, list) and len(cfg.crop) == 2
             and all(isinstance(x, int) and not isinstance(x, bool) and 8 <= x <= MAX_CROP for x in cfg.crop)):
         raise UsageError(f"{where}: crop must be [width, height] in pixels (each 8..{MAX_CROP}), got {cfg.crop!r}")
-    if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int):
-        raise UsageError(f"{where}: seed must be an integer, got {cfg.seed!r}")
+    if not _whole(cfg.seed, 0, MAX_SEED):
+        raise UsageError(f"{where}: seed must be an integer from 0 to 2**63 - 1, got {cfg.seed!r}")
     if cfg.patch is not None and not (isinstance(cfg.patch, list) and len(cfg.patch) == 2
                                       and all(isinstance(x, int) and x >= 8 for x in cfg.patch)
                                       and cfg.patch[0] <= cfg.crop[0] and cfg.patch[1] <= cfg.crop[1]):
@@ -192,6 +223,16 @@ def config_from_dict(values: dict[str, Any], where: str = "config", base: Path |
     for key in ("batch_size", "epochs", "lr_step"):
         if not _whole(getattr(cfg, key), 1):
             raise UsageError(f"{where}: {key} must be a positive integer, got {getattr(cfg, key)!r}")
+    pixels = cfg.batch_size * math.prod(cfg.patch or cfg.crop)
+    if pixels > MAX_BATCH_PIXELS:
+        side, sides = ("patch", "patches") if cfg.patch else ("crop", "crops")
+        size = "x".join(map(str, cfg.patch or cfg.crop))
+        raise UsageError(f"{where}: batch_size {cfg.batch_size} of {size} {sides} is {pixels / 1e6:,.0f} M pixels a "
+                         f"step, above {MAX_BATCH_PIXELS / 1e6:.0f} M (the activations would need tens of GB; the "
+                         f"paper's 16 x 304x228 is 1.1 M); lower batch_size or the {side}")
+    if cfg.epochs > MAX_EPOCHS:
+        raise UsageError(f"{where}: epochs must be at most {MAX_EPOCHS} (each epoch validates and writes a "
+                         f"checkpoint), got {cfg.epochs}; to train for a time budget, set max_minutes")
     _check_plain_fields(cfg, where)
     if cfg.init is not None and not isinstance(cfg.init, str):
         raise UsageError(f"{where}: init must be the path of a checkpoint or null, got {cfg.init!r}")
