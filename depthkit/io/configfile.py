@@ -44,10 +44,10 @@ def _loader(where: str):
     class Loader(yaml.SafeLoader):
         """SafeLoader that refuses a duplicate key (PyYAML keeps the last one silently)."""
 
-        def construct_mapping(self, node, deep=False):
+        def construct_mapping(self, node: Any, deep: bool = False) -> Any:
             if isinstance(node, yaml.MappingNode):
                 self.flatten_mapping(node)
-                seen: set = set()
+                seen: set[Any] = set()
                 for key_node, _ in node.value:
                     key = self.construct_object(key_node, deep=True)
                     try:
