@@ -240,6 +240,12 @@ def _grouped_median(values: np.ndarray, group: np.ndarray, ids: np.ndarray) -> n
     return np.where(n % 2 == 1, lo, (lo + hi) / 2)
 
 
+#: `context_agrees` keeps its one neighbour list while it has at most this many entries (samples × neighbours);
+#: past it (thousands of samples in large objects) the list is short and rows it misses query trees of their own,
+#: so memory and time stay about linear in the samples (20,000 samples on 320×240: 6.5 GB and 91 s before).
+CONTEXT_MAX_ENTRIES = 4_000_000
+
+
 def context_agrees(points: np.ndarray, ratio: np.ndarray, owner: np.ndarray, neighbours: int = 8) -> dict:
     """{object id: bool} — do the samples around an object predict its own samples as well as they do each other?
 
@@ -264,9 +270,10 @@ def context_agrees(points: np.ndarray, ratio: np.ndarray, owner: np.ndarray, nei
         return out
     n_own = counts[inv]
     k = int(min(n_all, neighbours + 1 + counts.max()))
-    if n_all * k > 4_000_000:  # huge objects: one tree per object would be cheaper than this list
-        k = int(min(n_all, neighbours + 1 + np.sort(counts)[-2] if counts.size > 1 else n_all))
-    d, i = cKDTree(points).query(points, k=k)
+    if n_all * k > CONTEXT_MAX_ENTRIES:  # dense samples: a short list, and trees of their own for the rows it misses
+        k = int(min(n_all, 4 * (neighbours + 1)))
+    tree = cKDTree(points)
+    d, i = tree.query(points, k=k)
     d, i = d.reshape(n_all, k), i.reshape(n_all, k)
     same = owner[i] == owner[:, None]
 
@@ -280,6 +287,15 @@ def context_agrees(points: np.ndarray, ratio: np.ndarray, owner: np.ndarray, nei
 
     k_other = np.minimum(neighbours, n_all - n_own)
     pred_ctx, got_ctx = first(~same, k_other)
+    for m in np.unique(inv[got_ctx < k_other]).tolist():  # rows deep inside a large object (dense samples only)
+        sel = np.flatnonzero((inv == m) & (got_ctx < k_other))
+        rest = np.flatnonzero(inv != m)
+        kk = int(k_other[sel[0]])
+        d2, i2 = cKDTree(points[rest]).query(points[sel], k=kk)
+        d2, i2 = d2.reshape(sel.size, kk), rest[i2.reshape(sel.size, kk)]
+        wgt = 1.0 / np.maximum(d2, 0.5) ** 2
+        pred_ctx[sel] = (wgt * logr[i2]).sum(1) / wgt.sum(1)
+        got_ctx[sel] = kk
     k_self = np.minimum(neighbours, n_own - 1)
     pred_own, got_own = first(same, k_self, skip=1)  # the first own entry is the sample itself
     obj = inv

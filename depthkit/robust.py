@@ -79,6 +79,8 @@ LONE_RIGHT = 0.003
 LONE_WRONG = 0.10
 #: A frame whose samples scatter by more than this (log depth, robust) about their neighbours' fit gets a warning.
 SCATTER_WARN = 0.2
+#: Fewer samples than this are trusted as given (nothing to compare them with), with one warning line
+MIN_CHECKED = 8
 #: Range of the estimated share of wrong samples.
 OUTLIER_SHARE_RANGE = (1e-3, 0.5)
 
@@ -277,7 +279,7 @@ def sample_reliability(
     p = np.ones(n) if prior is None else np.clip(np.asarray(prior, dtype=np.float64)[rows, cols], 0.0, 1.0)
     hidden = occluded_samples(rows, cols, z) if visibility else np.zeros(n, dtype=bool)
     p = np.where(hidden, 0.0, p)
-    if n < 8:  # nothing to compare with: a low prior alone (a short SfM track) does not reject; 0 (known bad) does
+    if n < MIN_CHECKED:  # nothing to compare with: a low prior (a short SfM track) does not reject; 0 (known bad) does
         return Reliability(rows, cols, z, np.where(p > 0, np.maximum(p, 0.5), 0.0), z.copy(), np.zeros(n),
                            np.full(n, MIN_SCALE), 0.0, {"rounds": 0, "hidden": int(hidden.sum())})
     if kernel is None:
@@ -353,7 +355,12 @@ def frame_reliability(frame: Any, *, labels: np.ndarray | None = None, edges: np
                             "hidden": int(rel.info.get("hidden", 0)), "lone_kept": int(rel.info.get("lone", 0))}
     spread = float(rel.info.get("spread", 0.0))
     frame.log["samples"]["spread"] = round(spread, 4)
-    if rel.rejected * 2 > n:
+    if 0 < n < MIN_CHECKED:
+        logging.getLogger("depthkit").warning(
+            "%s: only %d sparse sample%s: too few to check one against the others (%d or more), so %s trusted as "
+            "given and the depth away from %s is a coarse extrapolation", frame.name, n, "" if n == 1 else "s",
+            MIN_CHECKED, "it is" if n == 1 else "all are", "it" if n == 1 else "them")
+    elif rel.rejected * 2 > n:
         logging.getLogger("depthkit").warning(
             "%s: %d of %d sparse samples disagree with the others and are not trusted; completing from the %d "
             "left (check the sensor or its depth scale)", frame.name, rel.rejected, n, n - rel.rejected)

@@ -465,3 +465,28 @@ def test_nearest_own_pixels_matches_nearest_own_and_takes_indices_outside_the_fr
     far = np.append(pts, h * w + 5)  # a vertex index past the frame (e.g. stale pixels): no out-of-bounds read
     got = nearest_own_pixels(far, np.append(group, 99), query, qgroup, 3.0, (h, w))  # a group no query has
     assert np.array_equal(got[1], ref[1])
+
+
+def test_context_agrees_short_list_gives_the_same_answers(monkeypatch):
+    """Past CONTEXT_MAX_ENTRIES the one neighbour list is short and deep rows query trees of their own: same result."""
+    import depthkit.deformation as deformation
+
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(0, 200, size=(3000, 2))
+    owner = (pts[:, 0] > 120).astype(int) + 2 * (pts[:, 1] > 150) + 4 * (np.hypot(*(pts - 60).T) < 15)
+    ratio = np.exp(0.02 * rng.standard_normal(len(pts))) * np.where(owner == 4, 1.08, 1.0)
+    full = deformation.context_agrees(pts, ratio, owner)
+    monkeypatch.setattr(deformation, "CONTEXT_MAX_ENTRIES", 0)
+    assert deformation.context_agrees(pts, ratio, owner) == full
+    assert full[4] is False  # the disc, 8 % off its surroundings
+
+
+def test_context_agrees_on_dense_samples_stays_small():
+    """40,000 samples in two large objects (a dense sensor as the sparse input): the short list, not 40,000 × 20,009."""
+    from depthkit.deformation import context_agrees
+
+    rng = np.random.default_rng(2)
+    pts = rng.uniform(0, 400, size=(40_000, 2))
+    owner = (pts[:, 0] > 200).astype(int)
+    ratio = np.exp(0.01 * rng.standard_normal(len(pts))) * np.where(owner == 1, 1.1, 1.0)
+    assert context_agrees(pts, ratio, owner) == {0: False, 1: False}  # each is off from the other by 10 %

@@ -116,6 +116,23 @@ def test_most_samples_rejected_completes_from_the_rest_with_one_warning(room, ca
     assert frame.log["samples"]["rejected"] * 2 > int((f.sparse > 0).sum())
 
 
+def test_too_few_samples_to_check_are_trusted_with_one_warning(room, caplog):
+    exact, _ = room
+    f = exact.frame
+    from depthkit.frame import Frame
+    from depthkit.robust import MIN_CHECKED, frame_reliability
+
+    v, u = np.nonzero(f.sparse > 0)
+    few = np.zeros_like(f.sparse)
+    few[v[:3], u[:3]] = f.sparse[v[:3], u[:3]] * np.array([1.0, 1.0, 1.8], np.float32)  # one of three wrong
+    frame = Frame(rgb=f.rgb, sparse=few, intrinsics=f.intrinsics, name="room")
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        rel = frame_reliability(frame, labels=f.labels)
+    lines = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(lines) == 1 and "only 3 sparse samples" in lines[0] and f"({MIN_CHECKED} or more)" in lines[0]
+    assert rel.rejected == 0 and frame.log["samples"]["count"] == 3
+
+
 def test_confidence_grows_with_the_error(room):
     exact, gt = room
     conf, err = exact.frame.confidence, np.abs(exact.depth - gt)
