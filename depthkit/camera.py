@@ -149,38 +149,35 @@ class Intrinsics:
         if "intrinsic_matrix" not in data and "fx" not in data and isinstance(data.get("intrinsic"), dict):
             data = data["intrinsic"]  # Open3D's PinholeCameraParameters: {"intrinsic": {...}, "extrinsic": [...]}
         try:
-            matrix_key = next((k for k in ("K", "camera_matrix") if k in data), None)
-            if matrix_key is not None and not any(k in data for k in ("fx", "fy", "cx", "cy")):
-                missing = [k for k in ("width", "height") if k not in data]
+            matrices = [key for key in ("intrinsic_matrix", "K", "camera_matrix") if key in data]
+            if not matrices:
+                missing = [k for k in ("fx", "fy", "cx", "cy", "width", "height") if k not in data]
                 if missing:
-                    raise DataError(f"{source}: missing field(s) {', '.join(missing)} (a {matrix_key} camera matrix "
-                                    f"needs width and height beside it)")
-                k = _row_matrix(data[matrix_key], source, matrix_key)
-                return cls(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]),
-                           _as_int(data.get("width"), source, "width"), _as_int(data.get("height"), source, "height"))
-            if "intrinsic_matrix" in data:
-                missing = [k for k in ("width", "height") if k not in data]
-                if missing:
-                    raise DataError(f"{source}: missing field(s) {', '.join(missing)} (Open3D's intrinsics JSON "
-                                    f"holds width, height and intrinsic_matrix)")
-                m = data["intrinsic_matrix"]
-                nested = isinstance(m, list) and len(m) == 3 and all(isinstance(r, list) for r in m)
-                k = _row_matrix(m, source, "intrinsic_matrix") if nested else _open3d_matrix(m, source)
-                return cls(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]),
-                           _as_int(data.get("width"), source, "width"), _as_int(data.get("height"), source, "height"))
-            missing = [k for k in ("fx", "fy", "cx", "cy", "width", "height") if k not in data]
-            if missing:
-                raise DataError(f"{source}: missing field(s) {', '.join(missing)} (expected fx, fy, cx, cy, width, "
-                                "height)")
+                    raise DataError(f"{source}: missing field(s) {', '.join(missing)} (expected fx, fy, cx, cy, width, "
+                                    "height)")
             skew = data.get("skew", 0)
             if skew != 0:
                 raise DataError(f"{source}: field 'skew' must be 0 (depthkit's pinhole camera has no skew), "
                                 f"got {skew!r}")
-            return cls(
-                _as_float(data["fx"], source, "fx"), _as_float(data["fy"], source, "fy"),
-                _as_float(data["cx"], source, "cx"), _as_float(data["cy"], source, "cy"),
-                _as_int(data["width"], source, "width"), _as_int(data["height"], source, "height"),
-            )
+            if not matrices:
+                return cls(
+                    _as_float(data["fx"], source, "fx"), _as_float(data["fy"], source, "fy"),
+                    _as_float(data["cx"], source, "cx"), _as_float(data["cy"], source, "cy"),
+                    _as_int(data["width"], source, "width"), _as_int(data["height"], source, "height"),
+                )
+            missing = [k for k in ("width", "height") if k not in data]
+            if missing:
+                holder = ("Open3D's intrinsics JSON holds width, height and intrinsic_matrix"
+                          if matrices[0] == "intrinsic_matrix" else f"a {matrices[0]} camera matrix needs width and "
+                          f"height beside it")
+                raise DataError(f"{source}: missing field(s) {', '.join(missing)} ({holder})")
+            given = [(key, _matrix_values(data[key], source, key)) for key in matrices]
+            given += [(f"field '{name}'", {name: _as_float(data[name], source, name)})
+                      for name in ("fx", "fy", "cx", "cy") if name in data]
+            _check_agree(given, source)
+            k = given[0][1]
+            return cls(k["fx"], k["fy"], k["cx"], k["cy"],
+                       _as_int(data.get("width"), source, "width"), _as_int(data.get("height"), source, "height"))
         except DataError as err:
             msg = str(err)
             if not msg.startswith(source):
@@ -213,6 +210,28 @@ def _finite(x: Any) -> bool:
         return math.isfinite(x)
     except OverflowError:
         return False
+
+
+#: Two statements of one intrinsic (a camera matrix and fx/fy/cx/cy beside it) agree when within this many pixels
+#: (or this share of the value): JSON rounding, not a different camera.
+AGREE_PX, AGREE_REL = 1e-3, 1e-6
+
+
+def _matrix_values(m: Any, source: str, key: str) -> dict[str, float]:
+    """fx, fy, cx, cy of a camera matrix under `key`: Open3D's flat column-major `intrinsic_matrix`, else row-major."""
+    nested = isinstance(m, list) and len(m) == 3 and all(isinstance(r, list) for r in m)
+    k = _open3d_matrix(m, source) if key == "intrinsic_matrix" and not nested else _row_matrix(m, source, key)
+    return {"fx": float(k[0, 0]), "fy": float(k[1, 1]), "cx": float(k[0, 2]), "cy": float(k[1, 2])}
+
+
+def _check_agree(given: list[tuple[str, dict[str, float]]], source: str) -> None:
+    """DataError naming both values when two statements of fx, fy, cx or cy (`given`: (where, values)) differ."""
+    first, values = given[0]
+    for where, other in given[1:]:
+        for name, value in other.items():
+            if not math.isclose(value, values[name], rel_tol=AGREE_REL, abs_tol=AGREE_PX):
+                raise DataError(f"{source}: {first} gives {name}={values[name]:.10g} but {where} gives "
+                                f"{name}={value:.10g}; keep one of them, or make them agree")
 
 
 def _check_camera_matrix(k: np.ndarray, source: str, key: str, skew_entries: str) -> None:

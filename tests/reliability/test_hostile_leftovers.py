@@ -1,0 +1,65 @@
+"""Leftovers of the hostile-input rounds: intrinsics given twice, sub-pixel samples under a lens, JPEG 2000 and
+tiled-TIFF headers, KITTI header checks, and depth in the wrong unit."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from depthkit.camera import Intrinsics
+from depthkit.cli.main import main
+from depthkit.errors import DataError
+
+W, H = 48, 36
+K = {"fx": 40.0, "fy": 40.0, "cx": 23.5, "cy": 17.5, "width": W, "height": H}
+O3D = [40.0, 0, 0, 0, 40.0, 0, 23.5, 17.5, 1]  # Open3D's column-major intrinsic_matrix of K
+KM = [[40.0, 0, 23.5], [0, 40.0, 17.5], [0, 0, 1]]
+
+
+def _run(tmp_path, *extra: str):
+    (tmp_path / "p.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    args = ["run", str(tmp_path / "p.yaml"), "--rgb", str(tmp_path / "rgb.png"), "--sparse", str(tmp_path / "s.csv"),
+            "--intrinsics", str(tmp_path / "k.json"), "--out", str(tmp_path / "out"), *extra]
+    return CliRunner().invoke(main, args, catch_exceptions=False)
+
+
+def _frame_files(tmp_path, intrinsics: dict) -> None:
+    from depthkit.io.images import write_png
+
+    write_png(tmp_path / "rgb.png", np.full((H, W, 3), 90, np.uint8))
+    (tmp_path / "s.csv").write_text("u,v,depth\n3,3,2\n40,30,2.5\n10,25,1.5\n")
+    (tmp_path / "k.json").write_text(json.dumps(intrinsics))
+
+
+# -- 1. intrinsics given as a camera matrix and as fx/fy/cx/cy --------------------------------------------------
+@pytest.mark.parametrize("data", [
+    dict(K, intrinsic_matrix=O3D),
+    dict(K, K=KM),
+    dict(K, camera_matrix=[x for row in KM for x in row], intrinsic_matrix=KM),
+    {"width": W, "height": H, "intrinsic_matrix": O3D, "fx": 40.0000001, "cy": 17.5},  # JSON rounding, some fields
+])
+def test_a_camera_matrix_beside_agreeing_fx_fy_cx_cy_is_accepted(data):
+    assert Intrinsics.from_dict(data, "k.json") == Intrinsics.from_dict(K, "k.json")
+
+
+@pytest.mark.parametrize("data, message", [
+    (dict(K, fx=50.0, intrinsic_matrix=O3D), "k.json: intrinsic_matrix gives fx=40 but field 'fx' gives fx=50"),
+    (dict(K, cy=18.5, K=KM), "k.json: K gives cy=17.5 but field 'cy' gives cy=18.5"),
+    ({"width": W, "height": H, "K": KM, "intrinsic_matrix": [41.0, 0, 0, 0, 40.0, 0, 23.5, 17.5, 1]},
+     "k.json: intrinsic_matrix gives fx=41 but K gives fx=40"),
+])
+def test_a_camera_matrix_and_fields_that_disagree_are_refused(data, message):
+    with pytest.raises(DataError, match=f"^{message}; keep one of them, or make them agree$"):
+        Intrinsics.from_dict(data, "k.json")
+
+
+def test_run_refuses_disagreeing_intrinsics_in_one_line_without_output(tmp_path):
+    _frame_files(tmp_path, dict(K, cx=20.0, intrinsic_matrix=O3D))
+    result = _run(tmp_path)
+    assert result.exit_code == 1, result.output
+    assert result.stderr.strip().splitlines() == [
+        f"depthkit: error: {tmp_path / 'k.json'}: intrinsic_matrix gives cx=23.5 but field 'cx' gives cx=20; "
+        "keep one of them, or make them agree"]
+    assert not (tmp_path / "out").exists()
