@@ -216,14 +216,15 @@ def as_intrinsics(intrinsics: Any, size: tuple[int, int], distortion: list | Non
 
 
 def as_sparse(sparse: Any, shape: tuple[int, int], scale: float | str | None = None,
-              max_depth: float | None = None) -> np.ndarray:
+              max_depth: float | None = None, points: list | None = None) -> np.ndarray:
     """H×W float32 metres from an H×W array, an N×3 (u, v, depth) array, or a file (PNG at `scale`, .npy, CSV/JSON);
-    a depth above `max_depth` metres is a `DataError`."""
+    a depth above `max_depth` metres is a `DataError`. With a `points` list, the sub-pixel N×3 points of an
+    array or point-list file are appended to it (see `depthkit.io.points.read_sparse`)."""
     _required(sparse, "sparse", "an H×W map of metres, an N×3 (u, v, depth) array or a file")
     if isinstance(sparse, (str, Path)):
         from depthkit.io.points import read_sparse
 
-        out = read_sparse(sparse, shape, scale)
+        out = read_sparse(sparse, shape, scale, points=points)
         _check_max_depth(out, "sparse", max_depth)
         return out
     expected = f"an H×W map of {shape[1]}x{shape[0]} metres, an N×3 (u, v, depth) array or a file"
@@ -241,7 +242,10 @@ def as_sparse(sparse: Any, shape: tuple[int, int], scale: float | str | None = N
         _check_max_depth(a[:, 2], "sparse", max_depth)
         from depthkit.io.points import points_to_sparse
 
-        return points_to_sparse(a, shape, source="sparse")
+        out = points_to_sparse(a, shape, source="sparse")
+        if points is not None:
+            points.append(a)
+        return out
     raise UsageError(f"sparse: expected an H×W map of {shape[1]}x{shape[0]} metres, an N×3 (u, v, depth) array or a "
                      f"file, got shape {a.shape}")
 
@@ -330,7 +334,8 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
     h, w = image.shape[:2]
     lens: list = []  # a lens distortion the intrinsics file or dict gives: undone below, as `depthkit run` does
     k = as_intrinsics(intrinsics, (w, h), distortion=lens)
-    sp = as_sparse(sparse, (h, w), sparse_scale, max_depth)
+    subpixel: list = []  # the sub-pixel points of a point list, undistorted before rounding
+    sp = as_sparse(sparse, (h, w), sparse_scale, max_depth, points=subpixel if lens else None)
     gt_arr = None
     if gt is not None:
         if isinstance(gt, (str, Path)):
@@ -368,7 +373,8 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
 
         source = str(intrinsics) if isinstance(intrinsics, (str, Path)) else "intrinsics"
         Frame(rgb=image, sparse=sp, intrinsics=k, gt=gt_arr, gt_labels=lab, name=name)  # sizes checked before remap
-        image, sp, gt_arr, lab, undistorted = undistort_inputs(image, sp, gt_arr, lab, k, lens[0], source, "sparse")
+        image, sp, gt_arr, lab, undistorted = undistort_inputs(image, sp, gt_arr, lab, k, lens[0], source, "sparse",
+                                                               points=subpixel[0] if subpixel else None)
     if noise is not None:
         from depthkit.noise import apply_noise, parse_noise
 

@@ -7,7 +7,8 @@ undistorted onto the pinhole camera of the SAME fx, fy, cx, cy and size (OpenCV'
 newCameraMatrix = K): the RGB image is resampled bilinearly (`cv2.initUndistortRectifyMap` + `cv2.remap`),
 ground truth and labels by nearest neighbour (0 where the undistorted view leaves the image), and every
 sparse sample moves to its undistorted pixel (`cv2.undistortPoints`, its z-depth unchanged: the 3-D point
-is the same); samples that land outside the image are dropped. Every output (depth, meshes, the written
+is the same; a point list's samples from their sub-pixel position, rounded only then); samples that land
+outside the image are dropped. Every output (depth, meshes, the written
 intrinsics.json) is in that pinhole camera. The COLMAP dataset undistorts its cameras the same way
 through pycolmap (`depthkit.datasets.colmap`), with the same sanity check `MIN_DISTORTION_SHARE`.
 """
@@ -149,17 +150,32 @@ def undistort_pixels(uv: np.ndarray, k: Intrinsics, coeffs: np.ndarray) -> np.nd
     return cv2.undistortPoints(pts, m, coeffs, R=None, P=m, criteria=criteria).reshape(-1, 2).astype(np.float64)
 
 
-def undistort_sparse(sparse: np.ndarray, k: Intrinsics, coeffs: np.ndarray) -> tuple[np.ndarray, int]:
+def undistort_sparse(sparse: np.ndarray, k: Intrinsics, coeffs: np.ndarray,
+                     points: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """(H×W float32 samples at their undistorted pixels, how many landed outside the image and were dropped).
 
-    Each sample keeps its z-depth; two that land on one pixel keep the nearer one.
+    Each sample keeps its z-depth; two that land on one pixel keep the nearer one. With `points` (N×3
+    u, v, depth of a point list, whose rounded pixels `sparse` holds), each point is undistorted from its
+    sub-pixel (u, v) and only then rounded to the nearest undistorted pixel; points that land on one pixel are
+    averaged, as a point list's are without a lens (`depthkit.io.points.points_to_sparse`).
     """
     from depthkit.pointmap import rasterize_samples
 
+    shape = sparse.shape
+    if points is not None:
+        from depthkit.io.points import points_to_sparse
+
+        pts = np.asarray(points, np.float64).reshape(-1, 3)
+        moved = undistort_pixels(pts[:, :2], k, coeffs)
+        ui, vi = np.rint(moved[:, 0]), np.rint(moved[:, 1])
+        inside = (ui >= 0) & (ui < shape[1]) & (vi >= 0) & (vi < shape[0])
+        if not inside.any():
+            return np.zeros(shape, np.float32), int(inside.size)
+        kept = np.column_stack([moved[inside], pts[inside, 2]])
+        return points_to_sparse(kept, shape, warn=False), int(np.count_nonzero(~inside))
     v, u = np.nonzero(sparse > 0)
     moved = undistort_pixels(np.stack([u, v], axis=1), k, coeffs)
     z = sparse[v, u].astype(np.float64)
-    shape = sparse.shape
     ui, vi = np.rint(moved[:, 0]), np.rint(moved[:, 1])
     inside = (ui >= 0) & (ui < shape[1]) & (vi >= 0) & (vi < shape[0])
     out, _ = rasterize_samples(moved[:, 0], moved[:, 1], z, shape)

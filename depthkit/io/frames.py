@@ -68,10 +68,12 @@ def load_frame(
     settings = dict(sampling or {})
     sampler = settings.pop("sampler", None) or "dataset"
     sp = None
+    subpixel: list = []  # a point list's sub-pixel (u, v, depth), undistorted before rounding
     if sampler == "dataset":
         if sparse is None:
             raise UsageError("missing input: --sparse (or --sampler random|lidar|keypoints with --gt to draw samples)")
-        sp = read_sparse(sparse, (h0, w0), sparse_scale, max_depth=max_depth, stats=stats)
+        sp = read_sparse(sparse, (h0, w0), sparse_scale, max_depth=max_depth, stats=stats,
+                         points=subpixel if lens else None)
     elif gt is None:
         raise UsageError(f"--sampler {sampler}: needs --gt (the samples are drawn from ground truth)")
     def same_size(path: str | Path, what: str):  # checked on the header before decoding, and on the array
@@ -96,7 +98,8 @@ def load_frame(
     log: dict = {}
     if lens:
         image, sp, gt_arr, lab, log["undistorted"] = undistort_inputs(image, sp, gt_arr, lab, k, lens[0],
-                                                                      str(intrinsics), str(sparse))
+                                                                      str(intrinsics), str(sparse),
+                                                                      points=subpixel[0] if subpixel else None)
     samples, seed = settings.pop("samples", None), int(settings.pop("seed", 0) or 0)
     noise = settings.pop("noise", None)
     if sampler != "dataset" or samples is not None:
@@ -136,9 +139,12 @@ def load_frame(
 
 
 def undistort_inputs(rgb: np.ndarray, sparse: np.ndarray | None, gt: np.ndarray | None, labels: np.ndarray | None,
-                     k: Intrinsics, lens: tuple[str, np.ndarray], source: str, sparse_source: str):
+                     k: Intrinsics, lens: tuple[str, np.ndarray], source: str, sparse_source: str,
+                     points: np.ndarray | None = None):
     """Every input moved onto the pinhole camera of the same `k` (see `depthkit.distortion`): (rgb, sparse, gt,
-    labels, record). `lens` is the (field, coefficients) of the intrinsics file `source`; a warning says so."""
+    labels, record). `lens` is the (field, coefficients) of the intrinsics file `source`; a warning says so.
+    `points`: the sub-pixel N×3 (u, v, depth) the samples of `sparse` were rounded from (a point list), undistorted
+    from there."""
     import logging
 
     from depthkit.distortion import check_coefficients, undistort_image, undistort_sparse, undistortion_maps
@@ -151,7 +157,7 @@ def undistort_inputs(rgb: np.ndarray, sparse: np.ndarray | None, gt: np.ndarray 
     labels = None if labels is None else undistort_image(labels, maps, nearest=True)
     dropped = 0
     if sparse is not None:
-        sparse, dropped = undistort_sparse(sparse, k, coeffs)
+        sparse, dropped = undistort_sparse(sparse, k, coeffs, points=points)
         if not np.any(sparse > 0):
             raise DataError(f"{sparse_source}: no sample lands inside the image once undistorted ({source} field "
                             f"'{field}')")

@@ -174,14 +174,20 @@ def _plain_rows(text: str) -> np.ndarray | None:
 
 
 def read_sparse(path: str | Path, shape: tuple[int, int], scale: float | str | None = None,
-                max_depth: float | None = None, stats: dict | None = None) -> np.ndarray:
+                max_depth: float | None = None, stats: dict | None = None,
+                points: list | None = None) -> np.ndarray:
     """Sparse depth (H×W float32 metres) from a depth PNG/.npy or a CSV/JSON point list.
 
-    `max_depth` (metres): a deeper sample is an error naming it (a wrong scale, usually).
+    `max_depth` (metres): a deeper sample is an error naming it (a wrong scale, usually). With a
+    `points` list, a point list's N×3 (u, v, depth) as read (sub-pixel u, v, checked) is appended to it,
+    for a caller that moves the samples before rounding them (lens undistortion).
     """
     path = Path(path)
     if path.suffix.lower() in (".csv", ".json", ".txt"):
-        sparse = points_to_sparse(read_points(path), shape, source=str(path), stats=stats)
+        pts = read_points(path)
+        sparse = points_to_sparse(pts, shape, source=str(path), stats=stats)
+        if points is not None:
+            points.append(pts)
         check_depth_range(sparse, str(path), max_depth, "point depths are metres")
     else:
         def same_size(found: tuple[int, int]) -> None:  # before decoding, and after (a .npy has no header)

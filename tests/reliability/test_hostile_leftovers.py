@@ -63,3 +63,32 @@ def test_run_refuses_disagreeing_intrinsics_in_one_line_without_output(tmp_path)
         f"depthkit: error: {tmp_path / 'k.json'}: intrinsic_matrix gives cx=23.5 but field 'cx' gives cx=20; "
         "keep one of them, or make them agree"]
     assert not (tmp_path / "out").exists()
+
+
+# -- 2. sub-pixel samples under a lens distortion -----------------------------------------------------------------
+LENS = [-0.25, 0.08, 0.001, -0.0005, 0.0]  # tests/test_distortion.py's barrel lens
+
+
+def test_sub_pixel_samples_are_undistorted_before_they_are_rounded(tmp_path):
+    """A point list at the sub-pixel positions where the lens shows each pinhole pixel: every sample lands on
+    its pinhole pixel (rounded first, 7 of the 60 landed on another pixel)."""
+    import cv2
+
+    from depthkit.io.frames import load_frame
+
+    rng = np.random.default_rng(0)
+    flat = rng.choice(H * W, 60, replace=False)
+    v, u = np.divmod(flat, W)
+    z = rng.uniform(1.0, 4.0, flat.size)
+    m = Intrinsics.from_dict(K).matrix
+    rays = np.stack([(u - K["cx"]) / K["fx"], (v - K["cy"]) / K["fy"], np.ones(flat.size)], 1)
+    seen = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), m, np.array(LENS))[0].reshape(-1, 2)
+    inside = np.all((np.rint(seen) >= 0) & (np.rint(seen) < [W, H]), axis=1)
+    _frame_files(tmp_path, dict(K, dist_coeffs=LENS))
+    (tmp_path / "s.csv").write_text("u,v,depth\n" + "".join(
+        f"{a:.4f},{b:.4f},{d:.4f}\n" for (a, b), d in zip(seen[inside], z[inside], strict=True)))
+    f = load_frame(tmp_path / "rgb.png", tmp_path / "s.csv", tmp_path / "k.json")
+    want = np.zeros((H, W), np.float32)
+    want[v[inside], u[inside]] = np.round(z[inside], 4)
+    assert f.log["undistorted"]["samples_dropped"] == 0
+    assert np.array_equal(f.sparse > 0, want > 0) and np.allclose(f.sparse, want, atol=1e-6)
