@@ -1,4 +1,4 @@
-"""Width and height of a PNG, JPEG, WebP, TIFF, BMP, GIF or PNM image from its header, without decoding it.
+"""Width and height of a PNG, JPEG, WebP, TIFF, BMP, GIF, PNM or JPEG 2000 image from its header, without decoding it.
 
 An image's header says how much memory its decoding takes: a 1 MB PNG of 20000×20000 zeros
 decodes to 1.2 GB. Reading the size first lets a too-large input be refused in a second,
@@ -17,12 +17,17 @@ before the decoder allocates it.
 >>> ok, tif = cv2.imencode(".tiff", np.zeros((2, 8), np.uint16))
 >>> header_size(tif.tobytes())
 (8, 2)
+>>> ok, jp2 = cv2.imencode(".jp2", np.zeros((48, 64), np.uint8))
+>>> header_size(jp2.tobytes())
+(64, 48)
 >>> header_size(b"not an image") is None
 True
 
 Only the first image of a multi-page TIFF, an animated WebP's canvas and an APNG's first
-frame (its IHDR) count: those are what OpenCV decodes. JPEG 2000 and the rarer formats OpenCV
-reads are not parsed (None); OpenCV's own limit of 2^30 pixels still applies to them.
+frame (its IHDR) count: those are what OpenCV decodes. A JPEG 2000 file (.jp2) counts its
+codestream's SIZ marker, as OpenJPEG does, else its `ihdr` box; a bare codestream (.j2k) its SIZ.
+The rarer formats OpenCV reads (EXR, …) are not parsed (None); OpenCV's own limit of 2^30
+pixels still applies to them.
 """
 from __future__ import annotations
 
@@ -33,6 +38,9 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 #: Markers that stand alone (no length field): TEM, RST0–7, SOI, EOI.
 JPEG_STANDALONE = frozenset({0x01, *range(0xD0, 0xDA)})
+#: The JPEG 2000 signature box that starts a .jp2 file, and the SOC + SIZ markers that start a codestream (.j2k).
+JP2_SIGNATURE = b"\x00\x00\x00\x0cjP  \r\n\x87\n"
+J2K_SOC_SIZ = b"\xff\x4f\xff\x51"
 
 
 def header_size(data: bytes | memoryview) -> tuple[int, int] | None:
@@ -61,7 +69,59 @@ def header_size(data: bytes | memoryview) -> tuple[int, int] | None:
         return int(w), int(h)
     if head[:2] == b"#?":  # Radiance HDR: header lines, a blank line, then "-Y H +X W"
         return _hdr_size(bytes(view[:8192]))
+    if head[:12] == JP2_SIGNATURE:
+        return _jp2_size(view)
+    if head[:4] == J2K_SOC_SIZ:
+        return _j2k_size(view)
     return None
+
+
+def _jp2_size(view: memoryview) -> tuple[int, int] | None:
+    """The size of a JP2 file: its codestream's SIZ (what OpenJPEG decodes), else its header box's `ihdr`.
+
+    Boxes are LBox (4 bytes, big-endian; 1: an 8-byte XLBox follows the type, 0: to the end), TBox (4 bytes),
+    contents. `jp2h` is a superbox that holds `ihdr` (HEIGHT, WIDTH: 4 bytes each); `jp2c` holds the codestream.
+    """
+    n = len(view)
+    ihdr: tuple[int, int] | None = None
+    stack = [(0, n)]  # (start, end) of the box sequences still to walk: the file, then jp2h's contents
+    for _ in range(4096):
+        if not stack:
+            break
+        at, end = stack.pop()
+        if at + 8 > end:
+            continue
+        length, kind = struct.unpack(">I4s", view[at:at + 8])
+        body = at + 8
+        if length == 1:
+            if at + 16 > end:
+                continue
+            (length,) = struct.unpack(">Q", view[at + 8:at + 16])
+            body = at + 16
+        box_end = end if length == 0 else min(end, at + length)
+        if length != 0 and at + length < body:  # a length shorter than its own header: a corrupt file
+            return ihdr
+        if kind == b"jp2c":
+            return _j2k_size(view[body:box_end]) or ihdr
+        if kind == b"jp2h":
+            stack.append((box_end, end))
+            stack.append((body, box_end))
+            continue
+        if kind == b"ihdr" and body + 8 <= box_end:
+            h, w = struct.unpack(">II", view[body:body + 8])
+            ihdr = (int(w), int(h))
+        stack.append((box_end, end))
+    return ihdr
+
+
+def _j2k_size(view: memoryview) -> tuple[int, int] | None:
+    """Width and height of a JPEG 2000 codestream from its SIZ marker: Xsiz − XOsiz by Ysiz − YOsiz."""
+    if len(view) < 4 + 2 + 2 + 16 or bytes(view[:4]) != J2K_SOC_SIZ:
+        return None
+    xsiz, ysiz, xo, yo = struct.unpack(">IIII", view[8:24])
+    if xo > xsiz or yo > ysiz:
+        return None
+    return int(xsiz - xo), int(ysiz - yo)
 
 
 def _webp_size(view: memoryview) -> tuple[int, int] | None:

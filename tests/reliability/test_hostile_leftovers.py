@@ -92,3 +92,65 @@ def test_sub_pixel_samples_are_undistorted_before_they_are_rounded(tmp_path):
     want[v[inside], u[inside]] = np.round(z[inside], 4)
     assert f.log["undistorted"]["samples_dropped"] == 0
     assert np.array_equal(f.sparse > 0, want > 0) and np.allclose(f.sparse, want, atol=1e-6)
+
+
+# -- 3. JPEG 2000 headers -------------------------------------------------------------------------------------------
+def _jp2(claim: tuple[int, int] | None = None, bare: bool = False) -> bytes:
+    """A 64x48 colour JPEG 2000 written by OpenCV; `claim` (w, h) patches its ihdr box and SIZ marker (and the SIZ
+    tile size, so OpenJPEG takes it as one tile) to state another size; `bare`: the codestream alone (.j2k)."""
+    import struct
+
+    import cv2
+
+    ok, enc = cv2.imencode(".jp2", np.random.default_rng(0).integers(0, 255, (48, 64, 3), dtype=np.uint8))
+    data = bytearray(enc.tobytes())
+    siz = data.find(b"\xff\x4f\xff\x51")
+    if claim is not None:
+        w, h = claim
+        struct.pack_into(">IIIIII", data, siz + 8, w, h, 0, 0, w, h)
+        struct.pack_into(">II", data, data.find(b"ihdr") + 4, h, w)
+    return bytes(data[siz:] if bare else data)
+
+
+def test_jpeg_2000_sizes_are_read_from_the_header():
+    from depthkit.io.image_header import header_size
+
+    assert header_size(_jp2()) == (64, 48) and header_size(_jp2(bare=True)) == (64, 48)
+    assert header_size(_jp2((100_000, 100_000))) == (100_000, 100_000)
+    data = _jp2()
+    for cut in range(0, 200, 7):  # a cut or corrupt file is None (left to the decoder), never an exception
+        assert header_size(data[:cut]) in (None, (64, 48))
+    assert header_size(data[:12] + b"\x00\x00\x00\x04jp2h" + data[20:]) is None  # a box shorter than its header
+
+
+def test_a_jpeg_2000_claiming_a_huge_size_is_refused_before_decoding(tmp_path):
+    from depthkit.io.images import read_rgb
+
+    (tmp_path / "ok.jp2").write_bytes(_jp2())
+    assert read_rgb(tmp_path / "ok.jp2").shape == (48, 64, 3)
+    for name, data in (("huge.jp2", _jp2((100_000, 100_000))), ("huge.j2k", _jp2((100_000, 100_000), bare=True))):
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(DataError, match=rf"{name}: the RGB image is 100000x100000 \(10000 megapixels\), above the "
+                                            r"1074 megapixels OpenCV decodes"):
+            read_rgb(tmp_path / name)
+    seen = []
+
+    def refuse(shape):
+        seen.append(shape)
+        raise DataError("too large")
+
+    (tmp_path / "big.jp2").write_bytes(_jp2((30_000, 30_000)))  # under OpenCV's cap: --max-pixels must see it first
+    with pytest.raises(DataError, match="too large"):
+        read_rgb(tmp_path / "big.jp2", refuse)
+    assert seen == [(30_000, 30_000)]
+
+
+def test_run_refuses_a_huge_jpeg_2000_by_its_header(tmp_path):
+    _frame_files(tmp_path, K)
+    (tmp_path / "rgb.png").write_bytes(_jp2((30_000, 30_000)))  # a JPEG 2000 named .png
+    result = _run(tmp_path)
+    assert result.exit_code == 1, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"depthkit: error: {tmp_path / 'rgb.png'}: 30000x30000 is 900 "
+                                                   "megapixels, above --max-pixels 4000000"), lines
+    assert not (tmp_path / "out").exists()
