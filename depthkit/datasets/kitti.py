@@ -33,6 +33,7 @@ split folder (`.../data_depth_annotated/val`) works too. Frames are named
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -46,6 +47,7 @@ from depthkit.datasets.layout import (
     check_size,
     depth_scale,
     has_intrinsics,
+    header_check,
     list_files,
     match_stems,
     read_meta,
@@ -96,6 +98,23 @@ def _camera_matrix(values: list[float], width: int, height: int, source: str) ->
                                  "width": width, "height": height}, source=source)
 
 
+def read_sized_rgb(path: Path, intrinsics_of: Callable[[int, int], Intrinsics]) -> tuple[np.ndarray, Intrinsics]:
+    """(RGB, intrinsics) of a frame whose intrinsics may take their size from the image (`intrinsics_of(w, h)`).
+
+    The intrinsics are made from the size the image's header states and checked against it before it is
+    decoded (a stated width/height that differs, or a calibration no camera of that size has, fails in a
+    second); the ground truth and LiDAR are then checked against them before they are decoded."""
+    from depthkit.io.images import read_rgb
+
+    def check(shape: tuple[int, int]) -> None:
+        check_size(path, shape, intrinsics_of(shape[1], shape[0]), "RGB image")
+
+    rgb = read_rgb(path, check)
+    k = intrinsics_of(rgb.shape[1], rgb.shape[0])
+    check_size(path, rgb.shape, k, "RGB image")
+    return rgb, k
+
+
 @dataclass(frozen=True)
 class KittiRecord:
     name: str
@@ -140,18 +159,18 @@ class KittiLoader:
                         "intrinsics/<frame>.txt)")
 
     def __call__(self, rec: KittiRecord) -> Sample:
-        from depthkit.io.images import read_depth, read_rgb
+        from depthkit.io.images import read_depth
 
-        rgb = read_rgb(rec.rgb)
-        k = self.intrinsics(rec, rgb.shape[1], rgb.shape[0])
-        check_size(rec.rgb, rgb.shape, k, "RGB image")
+        rgb, k = read_sized_rgb(rec.rgb, lambda w, h: self.intrinsics(rec, w, h))
         source = str(self.root / "intrinsics.json") if "depth_scale" in self.meta else "KITTI (256)"
-        gt = check_dataset_depth(read_depth(rec.gt, self.scale, what="ground truth"), rec.gt, self.scale, source)
+        gt = read_depth(rec.gt, self.scale, what="ground truth", check_size=header_check(rec.gt, k, "ground truth"))
+        gt = check_dataset_depth(gt, rec.gt, self.scale, source)
         check_size(rec.gt, gt.shape, k, "ground truth")
         sparse = None
         if rec.sparse is not None:
-            sparse = check_dataset_depth(read_depth(rec.sparse, self.scale, what="velodyne_raw"), rec.sparse,
-                                         self.scale, source)
+            sparse = read_depth(rec.sparse, self.scale, what="velodyne_raw",
+                                check_size=header_check(rec.sparse, k, "velodyne_raw"))
+            sparse = check_dataset_depth(sparse, rec.sparse, self.scale, source)
             check_size(rec.sparse, sparse.shape, k, "velodyne_raw")
         return kitti_sample(rec, rgb, gt, sparse, k, self.protocol, self.scale)
 
@@ -277,16 +296,17 @@ class KittiTreeLoader:
         self.protocol = protocol
 
     def __call__(self, rec: KittiTreeRecord) -> Sample:
-        from depthkit.io.images import read_depth, read_rgb
+        from depthkit.io.images import read_depth
 
-        rgb = read_rgb(rec.rgb)
-        k = read_cam_to_cam(rec.calib, rec.camera, rgb.shape[1], rgb.shape[0])
+        rgb, k = read_sized_rgb(rec.rgb, lambda w, h: read_cam_to_cam(rec.calib, rec.camera, w, h))
         gt = sparse = None
         if rec.gt is not None:
-            gt = read_depth(rec.gt, KITTI_DEPTH_SCALE, what="ground truth")
+            gt = read_depth(rec.gt, KITTI_DEPTH_SCALE, what="ground truth",
+                            check_size=header_check(rec.gt, k, "ground truth"))
             check_size(rec.gt, gt.shape, k, "ground truth")
         if rec.sparse is not None:
-            sparse = read_depth(rec.sparse, KITTI_DEPTH_SCALE, what="velodyne_raw")
+            sparse = read_depth(rec.sparse, KITTI_DEPTH_SCALE, what="velodyne_raw",
+                                check_size=header_check(rec.sparse, k, "velodyne_raw"))
             check_size(rec.sparse, sparse.shape, k, "velodyne_raw")
         return kitti_sample(rec, rgb, gt, sparse, k, self.protocol)
 

@@ -154,3 +154,56 @@ def test_run_refuses_a_huge_jpeg_2000_by_its_header(tmp_path):
     assert len(lines) == 1 and lines[0].startswith(f"depthkit: error: {tmp_path / 'rgb.png'}: 30000x30000 is 900 "
                                                    "megapixels, above --max-pixels 4000000"), lines
     assert not (tmp_path / "out").exists()
+
+
+# -- 4. KITTI loaders check image headers before decoding ----------------------------------------------------------
+def _png_claiming(w: int, h: int, dtype=np.uint16) -> bytes:
+    """A 4x4 PNG whose IHDR (CRC fixed) states w x h: only a header check can report that size."""
+    import struct
+    import zlib
+
+    import cv2
+
+    data = bytearray(cv2.imencode(".png", np.zeros((4, 4), dtype))[1].tobytes())
+    struct.pack_into(">II", data, 16, w, h)
+    struct.pack_into(">I", data, 29, zlib.crc32(bytes(data[12:29])))
+    return bytes(data)
+
+
+def _kitti_dc(root, intrinsics: dict) -> tuple:
+    import cv2
+
+    drive, frame = "2011_09_26_drive_0002_sync", "0000000005_image_02"
+    paths = []
+    for d, token, img in (("image", "image", np.full((H, W, 3), 80, np.uint8)),
+                          ("groundtruth_depth", "groundtruth_depth", np.full((H, W), 2560, np.uint16)),
+                          ("velodyne_raw", "velodyne_raw", np.where(np.eye(H, W) > 0, 2560, 0).astype(np.uint16))):
+        (root / d).mkdir()
+        paths.append(root / d / f"{drive}_{token}_{frame}.png")
+        paths[-1].write_bytes(cv2.imencode(".png", img)[1].tobytes())
+    (root / "intrinsics.json").write_text(json.dumps(intrinsics))
+    return tuple(paths)
+
+
+def test_kitti_depth_files_are_size_checked_on_their_headers(tmp_path):
+    from depthkit.datasets import open_dataset
+
+    rgb, gt, velo = _kitti_dc(tmp_path, {k: K[k] for k in ("fx", "fy", "cx", "cy")})
+    assert open_dataset(tmp_path)[0].gt.shape == (H, W)
+    good = gt.read_bytes()
+    gt.write_bytes(_png_claiming(100_000, 100_000))
+    with pytest.raises(DataError, match=rf"^{gt}: ground truth is 100000x100000 but the intrinsics are for {W}x{H}$"):
+        open_dataset(tmp_path)[0]
+    gt.write_bytes(good)
+    velo.write_bytes(_png_claiming(30_000, 20_000))
+    with pytest.raises(DataError, match=rf"^{velo}: velodyne_raw is 30000x20000 but the intrinsics are for {W}x{H}$"):
+        open_dataset(tmp_path)[0]
+
+
+def test_kitti_rgb_is_checked_against_a_stated_size_before_decoding(tmp_path):
+    from depthkit.datasets import open_dataset
+
+    rgb, gt, velo = _kitti_dc(tmp_path, K)  # intrinsics.json states width and height
+    rgb.write_bytes(_png_claiming(40_000, 30_000, np.uint8))
+    with pytest.raises(DataError, match=rf"^{rgb}: RGB image is 40000x30000 but the intrinsics are for {W}x{H}$"):
+        open_dataset(tmp_path)[0]
