@@ -26,6 +26,7 @@ True
 Only the first image of a multi-page TIFF, an animated WebP's canvas and an APNG's first
 frame (its IHDR) count: those are what OpenCV decodes. A JPEG 2000 file (.jp2) counts its
 codestream's SIZ marker, as OpenJPEG does, else its `ihdr` box; a bare codestream (.j2k) its SIZ.
+A tiled TIFF's tile size (`tiff_tile_size`) is read too: OpenCV decodes a whole tile at once.
 The rarer formats OpenCV reads (EXR, …) are not parsed (None); OpenCV's own limit of 2^30
 pixels still applies to them.
 """
@@ -144,6 +145,33 @@ def _webp_size(view: memoryview) -> tuple[int, int] | None:
 
 def _tiff_size(view: memoryview) -> tuple[int, int] | None:
     """ImageWidth (tag 256) and ImageLength (257) of a TIFF's (or BigTIFF's) first image directory."""
+    found = _tiff_tags(view, (256, 257))
+    if 256 in found and 257 in found:
+        return found[256], found[257]
+    return None
+
+
+def tiff_tile_size(data: bytes | memoryview) -> tuple[int, int] | None:
+    """(TileWidth, TileLength) (tags 322, 323) of a tiled TIFF's first image directory; None for a stripped TIFF
+    or anything else.
+
+    OpenCV decodes a tiled TIFF one tile at a time into a buffer of the tile's size (up to 1 GB), however small
+    the image: a 0.8 MB TIFF of 64x48 pixels in one 20480x20480 tile took 4.2 s and 0.89 GB to decode.
+
+    >>> tiff_tile_size(b"not a tiff") is None
+    True
+    """
+    view = memoryview(data)
+    if bytes(view[:4]) not in (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+"):
+        return None
+    found = _tiff_tags(view, (322, 323))
+    if 322 in found and 323 in found:
+        return found[322], found[323]
+    return None
+
+
+def _tiff_tags(view: memoryview, wanted: tuple[int, ...]) -> dict[int, int]:
+    """The `wanted` SHORT/LONG(/LONG8) tags of a TIFF's (or BigTIFF's) first image directory: {tag: value}."""
     order = "<" if bytes(view[:2]) == b"II" else ">"
     big = view[2] == 0x2B or view[3] == 0x2B
     n = len(view)
@@ -157,21 +185,20 @@ def _tiff_size(view: memoryview) -> tuple[int, int] | None:
             (count,) = struct.unpack(order + "H", view[ifd:ifd + 2])
             start, entry, value_at = ifd + 2, 12, 8
     except struct.error:
-        return None
+        return {}
     found: dict[int, int] = {}
     for k in range(min(int(count), 4096)):
         at = start + entry * k
         if at + entry > n:
             break
         tag, kind = struct.unpack(order + "HH", view[at:at + 4])
-        if tag in (256, 257):
+        if tag in wanted:
             fmt = {3: "H", 4: "I", 16: "Q"}.get(int(kind)) if big else {3: "H", 4: "I"}.get(int(kind))
             if fmt is None:
-                return None
-            (found[tag],) = struct.unpack_from(order + fmt, view, at + value_at)
-    if 256 in found and 257 in found:
-        return int(found[256]), int(found[257])
-    return None
+                return {}
+            (value,) = struct.unpack_from(order + fmt, view, at + value_at)
+            found[tag] = int(value)
+    return found
 
 
 def _hdr_size(head: bytes) -> tuple[int, int] | None:

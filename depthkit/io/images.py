@@ -28,6 +28,10 @@ def _check_file(path: Path, what: str) -> None:
 
 #: OpenCV's own decoding limit (CV_IO_MAX_IMAGE_PIXELS): a larger image decodes to nothing.
 OPENCV_MAX_PIXELS = 1 << 30
+#: A TIFF tile may hold the image's pixels or MAX_TILE_SIDE² (whichever is more): OpenCV allocates a whole tile
+#: to decode it (up to 1 GB), however small the image (`depthkit.io.image_header.tiff_tile_size`).
+MAX_TILE_SIDE = 2048
+MAX_TILE_PIXELS = MAX_TILE_SIDE * MAX_TILE_SIDE
 
 
 def _imread(path: Path, what: str, expected: str,
@@ -44,7 +48,7 @@ def _imread(path: Path, what: str, expected: str,
     """
     import cv2
 
-    from depthkit.io.image_header import header_size
+    from depthkit.io.image_header import header_size, tiff_tile_size
     from depthkit.io.native import native_stderr
     from depthkit.io.text import read_bytes
 
@@ -62,6 +66,12 @@ def _imread(path: Path, what: str, expected: str,
         if w * h > OPENCV_MAX_PIXELS:
             raise DataError(f"{path}: the {what} is {w}x{h} ({w * h / 1e6:.0f} megapixels), above the "
                             f"{OPENCV_MAX_PIXELS / 1e6:.0f} megapixels OpenCV decodes; shrink it first")
+        tile = tiff_tile_size(buf.data)
+        if tile is not None and tile[0] * tile[1] > max(w * h, MAX_TILE_PIXELS):
+            tw, th = tile
+            raise DataError(f"{path}: the {what} is a {w}x{h} TIFF stored in {tw}x{th} tiles ({tw * th / 1e6:.0f} "
+                            f"megapixels each, which OpenCV decodes whole); expected tiles of at most {MAX_TILE_SIDE}x"
+                            f"{MAX_TILE_SIDE} pixels (or of no more pixels than the image): re-save it untiled")
     img = None
     with native_stderr() as chatter:
         try:

@@ -207,3 +207,53 @@ def test_kitti_rgb_is_checked_against_a_stated_size_before_decoding(tmp_path):
     rgb.write_bytes(_png_claiming(40_000, 30_000, np.uint8))
     with pytest.raises(DataError, match=rf"^{rgb}: RGB image is 40000x30000 but the intrinsics are for {W}x{H}$"):
         open_dataset(tmp_path)[0]
+
+
+# -- 5. tiled TIFFs ----------------------------------------------------------------------------------------------
+def _tiled_tiff(pixels: np.ndarray, tile: tuple[int, int], claim: tuple[int, int] | None = None) -> bytes:
+    """An uncompressed little-endian uint16 TIFF of `pixels` in tiles of `tile` (w, h); `claim` patches the
+    TileWidth/TileLength tags to another tile size (the tile data stays as written)."""
+    import struct
+
+    h, w = pixels.shape
+    tw, th = tile
+    across, down = -(-w // tw), -(-h // th)
+    padded = np.zeros((down * th, across * tw), "<u2")
+    padded[:h, :w] = pixels
+    tiles = [padded[r * th:(r + 1) * th, c * tw:(c + 1) * tw].tobytes() for r in range(down) for c in range(across)]
+    n = len(tiles)
+    tags = [(256, 4, 1, w), (257, 4, 1, h), (258, 3, 1, 16), (259, 3, 1, 1), (262, 3, 1, 1), (277, 3, 1, 1),
+            (322, 4, 1, (claim or tile)[0]), (323, 4, 1, (claim or tile)[1]), (324, 4, n, None), (325, 4, n, None)]
+    ifd_size = 2 + 12 * len(tags) + 4
+    arrays_at = 8 + ifd_size
+    data_at = arrays_at + 8 * n
+    offsets = [data_at + sum(len(t) for t in tiles[:i]) for i in range(n)]
+    arrays = {324: offsets, 325: [len(t) for t in tiles]}
+    ifd = struct.pack("<H", len(tags))
+    for i, (tag, kind, count, value) in enumerate(tags):
+        if value is None:  # a LONG array: inline when it fits 4 bytes, else after the IFD
+            value = arrays[tag][0] if count == 1 else arrays_at + 4 * n * (i - 8)
+        ifd += struct.pack("<HHII", tag, kind, count, value) if kind == 4 else struct.pack("<HHIHH", tag, kind, count,
+                                                                                            value, 0)
+    ifd += b"\0\0\0\0"
+    body = b"".join(struct.pack(f"<{n}I", *arrays[t]) for t in (324, 325))
+    return b"II*\x00" + struct.pack("<I", 8) + ifd + body + b"".join(tiles)
+
+
+def test_a_tiled_tiff_reads_and_an_absurd_tile_is_refused_before_decoding(tmp_path):
+    from depthkit.io.image_header import header_size, tiff_tile_size
+    from depthkit.io.images import read_depth
+
+    pixels = (np.arange(30 * 40).reshape(30, 40) + 1000).astype(np.uint16)
+    good = _tiled_tiff(pixels, (16, 16))
+    assert header_size(good) == (40, 30) and tiff_tile_size(good) == (16, 16)
+    (tmp_path / "d.tif").write_bytes(good)
+    assert np.array_equal(read_depth(tmp_path / "d.tif", 1000), pixels / np.float32(1000))
+    (tmp_path / "one.tif").write_bytes(_tiled_tiff(pixels, (256, 256)))  # a tile larger than a small image: fine
+    assert np.array_equal(read_depth(tmp_path / "one.tif", 1000), pixels / np.float32(1000))
+    for tile in ((65536, 65536), (4096, 2064)):
+        (tmp_path / "big.tif").write_bytes(_tiled_tiff(pixels, (16, 16), claim=tile))
+        with pytest.raises(DataError, match=rf"big\.tif: the depth image is a 40x30 TIFF stored in {tile[0]}x{tile[1]} "
+                                            r"tiles \(\d+ megapixels each, which OpenCV decodes whole\); expected "
+                                            r"tiles of at most 2048x2048 pixels"):
+            read_depth(tmp_path / "big.tif", 1000)
