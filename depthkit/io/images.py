@@ -169,8 +169,10 @@ def parse_scale(scale: float | str | None, default: float = 1000.0, option: str 
     return float(value)
 
 
-def check_depth_range(depth: np.ndarray, source: str, max_depth: float | None, unit: str) -> None:
-    """DataError naming the deepest value above `max_depth` (metres), its pixel and how values became metres."""
+def check_depth_range(depth: np.ndarray, source: str, max_depth: float | None, unit: str,
+                      fix: Callable[[float], str] | None = None) -> None:
+    """DataError naming the deepest value above `max_depth` (metres), its pixel and how values became metres;
+    `fix(deepest)` says what to do instead (default: check the scale, or raise --max-depth)."""
     if max_depth is None:
         return
     if not (isinstance(max_depth, (int, float)) and math.isfinite(max_depth) and max_depth > 0):
@@ -178,8 +180,32 @@ def check_depth_range(depth: np.ndarray, source: str, max_depth: float | None, u
     if depth.size == 0 or not np.any(depth > max_depth):
         return
     v, u = np.unravel_index(int(np.argmax(depth)), depth.shape)
-    raise DataError(f"{source}: depth {float(depth[v, u]):.6g} m at pixel (u={u}, v={v}) is above --max-depth "
-                    f"{max_depth:g} m ({unit}); check the scale, or raise --max-depth")
+    deepest = float(depth[v, u])
+    todo = fix(deepest) if fix is not None else "check the scale, or raise --max-depth"
+    raise DataError(f"{source}: depth {deepest:.6g} m at pixel (u={u}, v={v}) is above --max-depth "
+                    f"{max_depth:g} m ({unit}); {todo}")
+
+
+def scale_fix(scale: float, max_depth: float, flag: str) -> Callable[[float], str]:
+    """`check_depth_range`'s `fix` for integers read as value / `scale`: the named scale that brings the deepest
+    value under `max_depth` (millimetres, then TUM's 1/5000 m), as the `flag` to pass.
+
+    >>> scale_fix(1.0, 1000.0, "--gt-scale")(99950.0)
+    'the values look like millimetres: pass --gt-scale 1000 (or mm)'
+    """
+    def fix(deepest: float) -> str:
+        stored = deepest * scale
+        for value, name, unit in ((1000.0, "mm", "millimetres"), (5000.0, "tum", "TUM's 1/5000 m")):
+            if value > scale and stored / value <= max_depth:
+                return f"the values look like {unit}: pass {flag} {value:g} (or {name})"
+        return f"pass the {flag} that makes stored value / scale = metres, or raise --max-depth"
+    return fix
+
+
+def float_npy_fix(flag: str) -> Callable[[float], str]:
+    """`check_depth_range`'s `fix` for a float .npy, which is read as metres whatever the scale setting says."""
+    return lambda deepest: (f"no {flag} applies to a float .npy: save it in metres (np.save(path, depth / 1000) "
+                            f"if it holds millimetres), or as integers with {flag} 1000; else raise --max-depth")
 
 
 def check_npy_size(data: bytes, path: str | Path) -> None:
@@ -242,14 +268,16 @@ def read_depth(path: str | Path, scale: float | str | None = None, what: str = "
             s = parse_scale(scale, option=scale_flag)
             metres = arr.astype(np.float64) / s
             unit = f"read as {arr.dtype} value / {s:g}, see {scale_flag}"
+            fix = None if max_depth is None else scale_fix(s, max_depth, scale_flag)
         else:
             metres = arr.astype(np.float64)
             unit = "float .npy values are metres"
+            fix = float_npy_fix(scale_flag)
         if not np.all(np.isfinite(metres)):
             raise DataError(f"{path}: {what} contains NaN or infinite values (use 0 for 'no value')")
         if np.any(metres < 0):
             raise DataError(f"{path}: {what} contains negative depth values")
-        check_depth_range(metres, str(path), max_depth, unit)
+        check_depth_range(metres, str(path), max_depth, unit, fix)
         return metres.astype(np.float32)
     img = _imread(path, f"{what} image", "a 16-bit PNG or .npy", check_size)
     kind = _format_of(path)
@@ -264,7 +292,8 @@ def read_depth(path: str | Path, scale: float | str | None = None, what: str = "
     s = parse_scale(scale, option=scale_flag)
     with np.errstate(over="ignore"):
         metres = img.astype(np.float32) / np.float32(s)
-    check_depth_range(metres, str(path), max_depth, f"read as PNG value / {s:g}, see {scale_flag}")
+    check_depth_range(metres, str(path), max_depth, f"read as PNG value / {s:g}, see {scale_flag}",
+                      None if max_depth is None else scale_fix(s, max_depth, scale_flag))
     return metres
 
 

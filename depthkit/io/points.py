@@ -188,7 +188,9 @@ def read_sparse(path: str | Path, shape: tuple[int, int], scale: float | str | N
         sparse = points_to_sparse(pts, shape, source=str(path), stats=stats)
         if points is not None:
             points.append(pts)
-        check_depth_range(sparse, str(path), max_depth, "point depths are metres")
+        check_depth_range(sparse, str(path), max_depth, "point depths are metres",
+                          lambda deepest: "no --sparse-scale applies to a point list: write its depths in metres "
+                                          "(divide millimetres by 1000), or raise --max-depth")
     else:
         def same_size(found: tuple[int, int]) -> None:  # before decoding, and after (a .npy has no header)
             if tuple(found) != tuple(shape):

@@ -257,3 +257,48 @@ def test_a_tiled_tiff_reads_and_an_absurd_tile_is_refused_before_decoding(tmp_pa
                                             r"tiles \(\d+ megapixels each, which OpenCV decodes whole\); expected "
                                             r"tiles of at most 2048x2048 pixels"):
             read_depth(tmp_path / "big.tif", 1000)
+
+
+# -- 6. depth in millimetres read as metres: the message says which setting to use -----------------------------------
+def test_depth_in_the_wrong_unit_names_the_setting_that_fixes_it(tmp_path):
+    import cv2
+
+    from depthkit.io.images import read_depth
+    from depthkit.io.points import read_sparse
+
+    mm = np.full((H, W), 100_000.0)  # 100 m in millimetres
+    np.save(tmp_path / "f.npy", mm.astype(np.float32))
+    np.save(tmp_path / "i.npy", mm.astype(np.uint32))
+    cv2.imwrite(str(tmp_path / "d.png"), np.full((H, W), 60_000, np.uint16))
+    (tmp_path / "s.csv").write_text("u,v,depth\n3,3,100000\n")
+    cases = [
+        (lambda: read_depth(tmp_path / "f.npy", None, max_depth=1000.0, scale_flag="--gt-scale"),
+         r"f\.npy: depth 100000 m at pixel \(u=0, v=0\) is above --max-depth 1000 m \(float \.npy values are metres\); "
+         r"no --gt-scale applies to a float \.npy: save it in metres \(np\.save\(path, depth / 1000\) if it holds "
+         r"millimetres\), or as integers with --gt-scale 1000; else raise --max-depth$"),
+        (lambda: read_depth(tmp_path / "i.npy", 1, max_depth=1000.0, scale_flag="--gt-scale"),
+         r"i\.npy: depth 100000 m .* \(read as uint32 value / 1, see --gt-scale\); the values look like millimetres: "
+         r"pass --gt-scale 1000 \(or mm\)$"),
+        (lambda: read_depth(tmp_path / "d.png", 10, max_depth=1000.0, scale_flag="--sparse-scale"),
+         r"d\.png: depth 6000 m .* \(read as PNG value / 10, see --sparse-scale\); the values look like millimetres: "
+         r"pass --sparse-scale 1000 \(or mm\)$"),
+        (lambda: read_depth(tmp_path / "d.png", 10, max_depth=50.0),  # 60 m as millimetres: above 50 m too
+         r"the values look like TUM's 1/5000 m: pass --sparse-scale 5000 \(or tum\)$"),
+        (lambda: read_sparse(tmp_path / "s.csv", (H, W), max_depth=1000.0),
+         r"s\.csv: depth 100000 m .* \(point depths are metres\); no --sparse-scale applies to a point list: write "
+         r"its depths in metres \(divide millimetres by 1000\), or raise --max-depth$"),
+    ]
+    for read, message in cases:
+        with pytest.raises(DataError, match=message):
+            read()
+
+
+def test_run_with_millimetre_npy_ground_truth_is_one_actionable_line(tmp_path):
+    _frame_files(tmp_path, K)
+    np.save(tmp_path / "gt.npy", np.full((H, W), 2500.0, np.float32))  # 2.5 m in millimetres
+    result = _run(tmp_path, "--gt", str(tmp_path / "gt.npy"), "--gt-scale", "1000")
+    assert result.exit_code == 1, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "gt.npy: depth 2500 m" in lines[0]
+    assert "no --gt-scale applies to a float .npy" in lines[0]
+    assert not (tmp_path / "out").exists()
