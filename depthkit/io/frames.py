@@ -9,7 +9,7 @@ import numpy as np
 from depthkit.camera import Intrinsics
 from depthkit.errors import DataError, UsageError
 from depthkit.frame import Frame
-from depthkit.io.images import DEFAULT_MAX_DEPTH, read_depth, read_labels, read_rgb, warn_exif_orientation
+from depthkit.io.images import DEFAULT_MAX_DEPTH, parse_scale, read_depth, read_labels, read_rgb, warn_exif_orientation
 from depthkit.io.points import points_to_sparse, read_sparse
 
 #: Default of `--max-pixels`: larger images are refused before any work (about 2560x1600).
@@ -44,7 +44,6 @@ def load_frame(
     full input size; sampler "dataset" keeps `sparse` (capped at `samples`). The
     settings go to `frame.aux["sampling"]`.
     """
-    from depthkit.io.images import parse_scale
     from depthkit.sampling import draw_samples, sampling_record
 
     for value, option in ((sparse_scale, "--sparse-scale"), (gt_scale, "--gt-scale")):
@@ -100,6 +99,10 @@ def load_frame(
         image, sp, gt_arr, lab, log["undistorted"] = undistort_inputs(image, sp, gt_arr, lab, k, lens[0],
                                                                       str(intrinsics), str(sparse),
                                                                       points=subpixel[0] if subpixel else None)
+    if sp is not None and gt_arr is not None:
+        ratio = warn_scale_disagreement(sp, gt_arr, str(sparse), str(gt), sparse_scale, gt_scale)
+        if ratio is not None:
+            log["scale_disagreement"] = round(ratio, 4)
     samples, seed = settings.pop("samples", None), int(settings.pop("seed", 0) or 0)
     noise = settings.pop("noise", None)
     if sampler != "dataset" or samples is not None:
@@ -136,6 +139,54 @@ def load_frame(
         frame.aux["sampling"] = sampling_record(sampler, samples, seed, **settings, noise=noise)
     warn_exif_orientation(rgb, orientation[0] if orientation else None)  # only once every input is read
     return frame
+
+
+#: `warn_scale_disagreement` speaks when the median ground truth ÷ sample ratio is outside 1/x … x.
+SCALE_WARN_RATIO = 1.25
+#: ... at this many shared pixels at least.
+SCALE_WARN_MIN_PIXELS = 10
+
+
+def _is_png_like(path: str) -> bool:
+    return Path(path).suffix.lower() not in (".npy", ".csv", ".json", ".txt")
+
+
+def warn_scale_disagreement(sparse: np.ndarray, gt: np.ndarray, sparse_path: str, gt_path: str,
+                            sparse_scale: float | str | None, gt_scale: float | str | None) -> float | None:
+    """The median gt ÷ sample ratio at the pixels both hold, with one warning line when it is far from 1; else None.
+
+    H×W metres both. A sensor agrees with its own ground truth to a few per cent (KITTI's velodyne_raw:
+    median 1.00), so a ratio past `SCALE_WARN_RATIO` is nearly always a depth PNG read at the wrong scale
+    (a KITTI PNG, 1/256 m, read as millimetres is ×3.9 off) — or samples in other units (an SfM model), where
+    the metrics mean nothing either. Where another named scale (`DEPTH_SCALES`) of one PNG makes them agree
+    within 3 %, the line names it. Only a warning: the completion itself is right in the samples' units.
+    """
+    import logging
+
+    from depthkit.io.images import DEPTH_SCALES
+
+    both = (sparse > 0) & (gt > 0)
+    if int(both.sum()) < SCALE_WARN_MIN_PIXELS:
+        return None
+    ratio = float(np.median(gt[both].astype(np.float64) / sparse[both]))
+    if 1 / SCALE_WARN_RATIO <= ratio <= SCALE_WARN_RATIO:
+        return None
+    fixes = []
+    for path, flag, current, implied in ((sparse_path, "--sparse-scale", sparse_scale, lambda a: a / ratio),
+                                         (gt_path, "--gt-scale", gt_scale, lambda a: a * ratio)):
+        if not _is_png_like(path):
+            continue
+        now = parse_scale(current)
+        want = implied(now)
+        for name, value in DEPTH_SCALES.items():
+            if value != now and abs(value / want - 1) < 0.03:
+                fixes.append(f"{flag} {name} ({value:g})")
+                break
+    hint = f"; {' or '.join(fixes)} would make them agree" if fixes else ""
+    logging.getLogger("depthkit").warning(
+        "%s vs %s: at the %d pixels both hold the ground truth is %.3g× the samples (median); their depth scales "
+        "disagree (check --sparse-scale and --gt-scale)%s", sparse_path, gt_path, int(both.sum()), ratio, hint)
+    return ratio
 
 
 def undistort_inputs(rgb: np.ndarray, sparse: np.ndarray | None, gt: np.ndarray | None, labels: np.ndarray | None,

@@ -59,3 +59,23 @@ def test_ground_truth_without_a_valid_pixel_is_refused(tmp_path) -> None:
     write_depth_png(files["gt"], np.zeros((30, 40), np.float32))
     with pytest.raises(DataError, match=r"gt\.png: holds no ground-truth depth \(every value is 0"):
         load_frame(**files)
+
+
+def test_samples_and_ground_truth_at_different_scales_get_one_warning(tmp_path, caplog) -> None:
+    import logging
+
+    files = frame_files(tmp_path)
+    sparse = np.zeros((30, 40), np.float32)
+    sparse[1::7, 1::7] = (2.0 + 0.02 * np.arange(40, dtype=np.float32))[1::7]
+    write_depth_png(tmp_path / "kitti.png", sparse, scale=256.0)  # a KITTI PNG (1/256 m) ...
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        f = load_frame(**{**files, "sparse": tmp_path / "kitti.png"})  # ... read as millimetres
+    lines = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(lines) == 1 and "kitti.png vs" in lines[0] and "3.91×" in lines[0]
+    assert "--sparse-scale kitti (256) would make them agree" in lines[0]
+    assert f.log["scale_disagreement"] == pytest.approx(1000 / 256, rel=1e-3)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        right = load_frame(**{**files, "sparse": tmp_path / "kitti.png"}, sparse_scale="kitti")
+        load_frame(**files)  # CSV metres against the mm PNG: they agree
+    assert not caplog.records and "scale_disagreement" not in right.log
