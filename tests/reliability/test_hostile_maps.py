@@ -1,0 +1,142 @@
+"""Hostile SLAM point maps, trajectories and scale options (`--sparse-map PLY --poses FILE`, `--scale-from poses`).
+
+Each case was a defect before: a PLY header whose vertex count Open3D allocated before reading (2e9 vertices:
+std::bad_alloc or the OOM killer), a `.pts` cut short that came back padded with uninitialised memory, an empty
+`--poses ""` that silently used the dataset's own poses, a map behind every camera reported as 'no ground truth',
+a straight camera path whose Sim(3) rolled the world about it, a 64-pixel splat that took a minute per frame.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from depthkit.cli.main import main
+from depthkit.errors import DataError
+from depthkit.pointmap import read_point_map, zbuffer
+
+W, H, F = 48, 36, 45.0
+XYZ = "property float x\nproperty float y\nproperty float z\n"
+
+
+def _depth(tx: float) -> np.ndarray:
+    """A wall at 2 m and a box at 1.5 m seen from a camera at x = tx (metres)."""
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    x, y = tx + 1.5 * (u - (W - 1) / 2) / F, 1.5 * (v - (H - 1) / 2) / F
+    return np.where((np.abs(x) < 0.25) & (np.abs(y) < 0.2), 1.5, 2.0)
+
+
+@pytest.fixture(scope="module")
+def seq(tmp_path_factory) -> Path:
+    """A 3-frame TUM sequence (camera moving along x) with groundtruth.txt; map.ply (its world points) beside it."""
+    from depthkit.io.images import write_depth_png, write_png
+
+    root = tmp_path_factory.mktemp("hostile-maps")
+    s = root / "seq"
+    (s / "rgb").mkdir(parents=True)
+    (s / "depth").mkdir()
+    lists: dict[str, list[str]] = {"rgb": [], "depth": [], "gt": []}
+    pts = []
+    for i in range(3):
+        t, tx = f"{100 + 0.1 * i:.6f}", 0.05 * i
+        d = _depth(tx)
+        write_png(s / "rgb" / f"{t}.png", np.dstack([(d * 100).astype(np.uint8)] * 3))
+        write_depth_png(s / "depth" / f"{t}.png", d, scale=5000.0)
+        lists["rgb"].append(f"{t} rgb/{t}.png")
+        lists["depth"].append(f"{t} depth/{t}.png")
+        lists["gt"].append(f"{t} {tx} 0 0 0 0 0 1")
+        u, v = np.meshgrid(np.arange(0, W, 3), np.arange(0, H, 3))
+        z = d[v, u]
+        pts.append(np.stack([tx + z * (u - (W - 1) / 2) / F, z * (v - (H - 1) / 2) / F, z], -1).reshape(-1, 3))
+    for key, name in (("rgb", "rgb.txt"), ("depth", "depth.txt"), ("gt", "groundtruth.txt")):
+        (s / name).write_text("\n".join(lists[key]) + "\n")
+    (s / "intrinsics.json").write_text(json.dumps({"fx": F, "fy": F, "cx": (W - 1) / 2, "cy": (H - 1) / 2,
+                                                   "width": W, "height": H}))
+    xyz = np.concatenate(pts)
+    _ply(root / "map.ply", xyz)
+    (root / "linear.yaml").write_text("stages:\n  - {stage: predict, plugin: linear}\n")
+    return s
+
+
+def _ply(path: Path, xyz: np.ndarray, count: int | None = None) -> Path:
+    path.write_bytes(f"ply\nformat binary_little_endian 1.0\nelement vertex {len(xyz) if count is None else count}\n"
+                     f"{XYZ}end_header\n".encode() + np.asarray(xyz, "<f4").tobytes())
+    return path
+
+
+def invoke(args):
+    return CliRunner().invoke(main, ["-q", *[str(a) for a in args]])
+
+
+def refused(args, code: int, *needles: str) -> str:
+    result = invoke(args)
+    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+    assert result.exit_code == code and len(lines) == 1, (result.exit_code, result.output)
+    assert lines[0].startswith("depthkit: error: ") and "internal error" not in lines[0]
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
+    return lines[0]
+
+
+def batch(seq: Path, out: Path, *extra) -> list:
+    return ["batch", seq.parent / "linear.yaml", "--dataset", seq, "--sampler", "dataset", "--no-meshes",
+            "--out", out, *extra]
+
+
+# -- point-map files ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name, text, needle", [
+    ("huge.ply", f"ply\nformat binary_little_endian 1.0\nelement vertex 1000000000000\n{XYZ}end_header\n"
+                 + "\0" * 36, "declares 1000000000000 vertices, at least 12000000000000 bytes of binary_little_endian "
+                              "data, but 36 bytes follow the header"),
+    ("huge-ascii.ply", f"ply\nformat ascii 1.0\nelement vertex 1000000000000\n{XYZ}end_header\n0 0 2\n",
+     "declares 1000000000000 vertices, at least 6000000000000 bytes of ascii data, but 6 bytes"),
+    ("faces.ply", f"ply\nformat ascii 1.0\nelement vertex 1\n{XYZ}element face 1000000000000\n"
+                  "property list uchar int vertex_indices\nend_header\n0 0 2\n", "1000000000000 'face' elements"),
+    ("word.ply", f"ply\nformat ascii 1.0\nelement vertex 1e9\n{XYZ}end_header\n0 0 2\n",
+     "element vertex has count '1e9', expected a whole number"),  # was read as 1 vertex
+    ("huge.pcd", "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1000000000000\n"
+                 "HEIGHT 1\nPOINTS 1000000000000\nDATA binary\n" + "\0" * 12,
+     "truncated or malformed PCD: its header declares 1000000000000 points"),
+    ("cut.pts", "3\n0 0 2\n1 1 2\n", "truncated .pts point cloud: its first line declares 3 points, 2 line(s)"),
+    ("nocount.pts", "0 0 2\n1 1 2\n", "its first line must be the point count, got '0 0 2'"),
+])
+def test_a_header_claiming_more_than_the_file_holds_is_refused_before_allocating(tmp_path, name, text, needle):
+    """Open3D resized its arrays to the declared count first: 2e9 vertices were std::bad_alloc (an 'out of memory'
+    exit, or the OOM killer with overcommit); the cut .pts came back with a third point of uninitialised memory."""
+    path = tmp_path / name
+    path.write_bytes(text.encode())
+    with pytest.raises(DataError, match=None) as err:
+        read_point_map(path)
+    assert str(err.value).startswith(f"{path}: ") and needle in str(err.value), str(err.value)
+
+
+def test_a_huge_vertex_claim_on_the_command_line_is_one_line_and_no_output(seq, tmp_path):
+    bad = _ply(tmp_path / "claim.ply", np.zeros((2, 3)), count=2_000_000_000)
+    refused(batch(seq, tmp_path / "out", "--sparse-map", bad, "--poses", seq / "groundtruth.txt"), 1,
+            f"{bad}: truncated or malformed PLY: its header declares 2000000000 vertices")
+    assert not (tmp_path / "out").exists()
+
+
+def test_nan_points_are_dropped_with_a_warning_and_an_all_nan_map_is_refused(tmp_path, caplog):
+    """A map with one NaN point (an organised cloud's invalid pixel) was refused whole; now noisy input is input."""
+    xyz = np.array([[0.0, 0.0, 2.0], [np.nan, 0.0, 2.0], [1.0, np.inf, 2.0], [0.5, 0.5, 2.0]])
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        got = read_point_map(_ply(tmp_path / "some.ply", xyz))
+    assert got.tolist() == [[0.0, 0.0, 2.0], [0.5, 0.5, 2.0]]
+    assert "some.ply: 2 of 4 point(s) with NaN or infinite coordinates dropped" in caplog.text
+    with pytest.raises(DataError, match=r"all.ply: all 2 point\(s\) have NaN or infinite coordinates"):
+        read_point_map(_ply(tmp_path / "all.ply", xyz[1:3]))
+
+
+def test_a_folder_as_the_map_is_named_a_folder(tmp_path):
+    (tmp_path / "x.ply").mkdir()
+    with pytest.raises(DataError, match=r"x.ply: the point map is a folder, not a file"):  # was "not found"
+        read_point_map(tmp_path / "x.ply")
+
+
+# -- trajectories ------------------------------------------------------------------------------------------------
