@@ -54,19 +54,37 @@ def _inside(u: np.ndarray, v: np.ndarray, z: np.ndarray, shape: tuple[int, int])
 
 def zbuffer(u: np.ndarray, v: np.ndarray, z: np.ndarray, shape: tuple[int, int],
             splat_radius: int = SPLAT_RADIUS) -> np.ndarray:
-    """H×W float64 nearest depth of the points' discs of `splat_radius` pixels (inf where none)."""
+    """H×W float64 nearest depth of the points' discs of `splat_radius` pixels (inf where none).
+
+    The disc is the usual rasterised circle, offsets with dx² + dy² ≤ r² + r. Many points or a
+    large radius take another route with the same result: the nearest depth per pixel first, then
+    per row offset dy a 1-D running minimum of the disc's half-width there (time ~ (2r+1)·H·W, not
+    N·(2r+1)², which at r = 64 took seconds per frame).
+    """
     h, w = shape
     ok, ui, vi = _inside(u, v, z, shape)
     ui, vi, zz = ui[ok], vi[ok], np.asarray(z, np.float64)[ok]
     buf = np.full(h * w, np.inf)
     r = int(splat_radius)
-    for dy in range(-r, r + 1):
-        for dx in range(-r, r + 1):
-            if dx * dx + dy * dy > r * r + r:  # a disc (r² + r: the usual rasterised circle)
+    offsets = [(dx, dy) for dy in range(-r, r + 1) for dx in range(-r, r + 1) if dx * dx + dy * dy <= r * r + r]
+    if len(zz) * len(offsets) > 4 * (2 * r + 1) * h * w:
+        from scipy.ndimage import minimum_filter1d
+
+        np.minimum.at(buf, vi * w + ui, zz)
+        nearest = buf.reshape(h, w)
+        out = np.full((h, w), np.inf)
+        for dy in range(-r, r + 1):
+            half = int(np.floor(np.sqrt(r * r + r - dy * dy)))
+            lo, hi = max(0, -dy), min(h, h - dy)  # rows y of the output whose source row y + dy is inside
+            if lo >= hi:
                 continue
-            x, y = ui + dx, vi + dy
-            m = (x >= 0) & (x < w) & (y >= 0) & (y < h)
-            np.minimum.at(buf, y[m] * w + x[m], zz[m])
+            rows = minimum_filter1d(nearest[lo + dy:hi + dy], 2 * half + 1, axis=1, mode="constant", cval=np.inf)
+            np.minimum(out[lo:hi], rows, out=out[lo:hi])
+        return out
+    for dx, dy in offsets:
+        x, y = ui + dx, vi + dy
+        m = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+        np.minimum.at(buf, y[m] * w + x[m], zz[m])
     return buf.reshape(h, w)
 
 

@@ -140,3 +140,23 @@ def test_a_folder_as_the_map_is_named_a_folder(tmp_path):
 
 
 # -- trajectories ------------------------------------------------------------------------------------------------
+def test_a_large_splat_radius_is_exact_and_fast():
+    """At --splat-radius 64 the z-buffer looped over the disc's 13,000 offsets per point: 55 s for 200k points."""
+    rng = np.random.default_rng(0)
+    n, shape = 400, (30, 40)
+    u, v, z = rng.uniform(-3, 43, n), rng.uniform(-3, 33, n), rng.uniform(1, 3, n)
+    for r in (0, 3, 9):  # the per-point route (few points) and the row-filter route (a large disc) agree exactly
+        ref = np.full(shape, np.inf)
+        for ui, vi, zi in zip(np.rint(u).astype(int), np.rint(v).astype(int), z, strict=True):
+            if 0 <= ui < shape[1] and 0 <= vi < shape[0]:
+                yy, xx = np.mgrid[0:shape[0], 0:shape[1]]
+                disc = (xx - ui) ** 2 + (yy - vi) ** 2 <= r * r + r
+                ref[disc] = np.minimum(ref[disc], zi)
+        assert np.array_equal(zbuffer(u, v, z, shape, r), ref), r
+    m = 200_000
+    t = time.perf_counter()
+    buf = zbuffer(rng.uniform(0, 304, m), rng.uniform(0, 228, m), rng.uniform(1, 3, m), (228, 304), 64)
+    assert time.perf_counter() - t < 10 and np.isfinite(buf).all()
+
+
+# -- scale ---------------------------------------------------------------------------------------------------------
