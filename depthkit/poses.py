@@ -177,9 +177,15 @@ def _read_text(path: Path, what: str) -> str:
     if not path.is_file():
         raise DataError(f"{path}: {what} path is not a file")
     try:
-        return path.read_bytes().decode("utf-8-sig")  # a UTF-8 byte-order mark is fine, as for every text input
-    except (OSError, UnicodeDecodeError) as err:
-        raise DataError(f"{path}: cannot read {what} ({err.__class__.__name__})") from None
+        data = path.read_bytes()
+    except OSError as err:
+        raise DataError(f"{path}: cannot read {what} ({err.strerror or err.__class__.__name__})") from None
+    try:
+        return data.decode("utf-8-sig")  # a UTF-8 byte-order mark is fine, as for every text input
+    except UnicodeDecodeError as err:
+        line = data[:err.start].count(b"\n") + 1
+        raise DataError(f"{path}:{line}: {what} is not UTF-8 text (byte {err.start}: "
+                        f"{data[err.start:err.start + 1]!r})") from None
 
 
 def _numbers(line: str) -> list[str]:
@@ -303,6 +309,8 @@ def read_o3d_json(path: str | Path) -> Trajectory:
         raise DataError(f"{path}:{err.lineno}: not valid JSON ({err.msg})") from None
     except RecursionError:
         raise DataError(f"{path}: JSON nested too deeply") from None
+    except ValueError:  # an integer of more than sys.get_int_max_str_digits() (4300) digits
+        raise DataError(f"{path}: holds a number too long to read (over 4300 digits)") from None
     params = data.get("parameters") if isinstance(data, dict) else None
     if not isinstance(params, list) or not params:
         raise DataError(f"{path}: expected an Open3D PinholeCameraTrajectory with a non-empty 'parameters' list")

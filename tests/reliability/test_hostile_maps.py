@@ -140,6 +140,18 @@ def test_a_folder_as_the_map_is_named_a_folder(tmp_path):
 
 
 # -- trajectories ------------------------------------------------------------------------------------------------
+def test_unreadable_trajectory_text_names_the_file_and_line(seq, tmp_path):
+    huge = tmp_path / "huge.json"  # was 'internal error (ValueError: Exceeds the limit (4300 digits) ...)'
+    huge.write_text('{"parameters": [{"extrinsic": [' + "1" * 5000 + ",0,0,0,0,1,0,0,0,0,1,0,0,0,0,1]}]}")
+    latin = tmp_path / "latin.txt"  # was 'cannot read trajectory file (UnicodeDecodeError)'
+    latin.write_bytes(b"100.0 0 0 0 0 0 0 1\n# caf\xe9\n100.1 0.05 0 0 0 0 0 1\n")
+    for path, needle in ((huge, f"{huge}: holds a number too long to read"),
+                         (latin, f"{latin}:2: trajectory file is not UTF-8 text (byte 25")):
+        refused(batch(seq, tmp_path / "out", "--sparse-map", seq.parent / "map.ply", "--poses", path), 1, needle)
+    assert not (tmp_path / "out").exists()
+
+
+# -- visibility ----------------------------------------------------------------------------------------------------
 def test_a_large_splat_radius_is_exact_and_fast():
     """At --splat-radius 64 the z-buffer looped over the disc's 13,000 offsets per point: 55 s for 200k points."""
     rng = np.random.default_rng(0)
