@@ -135,7 +135,7 @@ def open_source_dataset(dataset: str, protocol: str = "auto", limit: int | None 
     if sparse_map is not None:
         from depthkit.datasets.pointmap import with_point_map
 
-        ds = with_point_map(ds, sparse_map, map_poses or "dataset", spec, splat_radius)
+        ds = with_point_map(ds, sparse_map, "dataset" if map_poses is None else map_poses, spec, splat_radius)
     return ds
 
 

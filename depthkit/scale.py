@@ -66,7 +66,7 @@ class ScaleSpec:
         head, *rest = list(scale_from)
         if head == "gt" and not rest:
             return cls("gt")
-        if head == "poses" and len(rest) == 1 and rest[0]:
+        if head == "poses" and len(rest) == 1 and str(rest[0]).strip():
             return cls("poses", trajectory=str(rest[0]))
         raise UsageError(f"--scale-from: expected 'gt' or 'poses FILE', got {' '.join(scale_from)!r}")
 

@@ -92,6 +92,11 @@ def with_point_map(dataset: Dataset, map_path: str | Path, poses: str | Path = "
         raise UsageError(f"--sparse-map: {dataset.root} is a COLMAP model; use --all-points to project all its points")
     if isinstance(splat_radius, bool) or not isinstance(splat_radius, int) or not 0 <= splat_radius <= 64:
         raise UsageError(f"--splat-radius: expected an integer number of pixels in 0..64, got {splat_radius!r}")
+    if not str(map_path).strip():
+        raise UsageError("--sparse-map: empty path; expected a PLY point cloud of world points")
+    if not str(poses).strip():  # an unset shell variable: not the dataset's own poses in silence
+        raise UsageError("--poses: empty path; expected the map's trajectory (TUM .txt, Open3D .log/.json, a COLMAP "
+                         "model) or 'dataset'")
     map_path = Path(map_path)
     xyz = read_point_map(map_path)
     names, stamps = dataset.names, dataset.timestamps

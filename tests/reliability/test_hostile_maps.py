@@ -140,6 +140,23 @@ def test_a_folder_as_the_map_is_named_a_folder(tmp_path):
 
 
 # -- trajectories ------------------------------------------------------------------------------------------------
+def test_an_empty_poses_or_map_is_refused_not_read_as_dataset(seq, tmp_path):
+    """`--poses "$TRAJ"` with TRAJ unset ran with the sequence's own poses, rc 0; '--poses " "' said ': not found';
+    `--sparse-map ""` said '.: the point map is a folder'."""
+    refused(batch(seq, tmp_path / "out", "--sparse-map", "", "--poses", seq / "groundtruth.txt"), 2,
+            "--sparse-map: empty path")
+    for blank in ("", " "):
+        for command in ("batch", "fuse"):
+            args = batch(seq, tmp_path / "out", "--sparse-map", seq.parent / "map.ply", "--poses", blank)
+            if command == "fuse":
+                args = ["fuse", seq.parent / "linear.yaml", "--dataset", seq, "--sampler", "dataset",
+                        "--sparse-map", seq.parent / "map.ply", "--poses", blank, "--out", tmp_path / "out"]
+            refused(args, 2, "--poses: empty path")
+    refused(batch(seq, tmp_path / "out", "--sparse-map", seq.parent / "map.ply", "--poses", seq / "groundtruth.txt",
+                  "--scale-from", "poses", " "), 2, "--scale-from: expected 'gt' or 'poses FILE'")
+    assert not (tmp_path / "out").exists()
+
+
 def test_unreadable_trajectory_text_names_the_file_and_line(seq, tmp_path):
     huge = tmp_path / "huge.json"  # was 'internal error (ValueError: Exceeds the limit (4300 digits) ...)'
     huge.write_text('{"parameters": [{"extrinsic": [' + "1" * 5000 + ",0,0,0,0,1,0,0,0,0,1,0,0,0,0,1]}]}")
