@@ -73,6 +73,14 @@ class MapLoader:
             raise DataError(f"{self.trajectory}: no pose for frame {rec.name}")
         sample = self.inner(rec.inner)
         sparse = self.samples(sample, rec.pose)
+        source = sample.source
+        if not sparse.any():  # say why: the sampler's 'holds no samples' names only the source (the frame's image)
+            pu, pv, pz = project_world(self.xyz, rec.pose, sample.intrinsics)
+            front = np.isfinite(pz) & (pz > 0)
+            h, w = sample.shape
+            inside = front & (pu >= -0.5) & (pu < w - 0.5) & (pv >= -0.5) & (pv < h - 0.5)
+            source = (f"{rec.map_file} from frame {rec.name} ({int(inside.sum())} of its {len(pz)} points inside the "
+                      f"{w}x{h} image, {int(front.sum())} in front of the camera: check the frame's pose)")
         far = ~np.isfinite(sparse) | (sparse > DEFAULT_MAX_DEPTH)
         if far.any():  # a wrong unit or --scale: refused here, as every sparse reader does, not deep in the outputs
             v, u = (int(a[0]) for a in np.nonzero(far))
@@ -82,7 +90,7 @@ class MapLoader:
                             f"v={v}), above {DEFAULT_MAX_DEPTH:g} m (map units x scale {self.similarity.s:.4g}); check "
                             "the map's units or --scale")
         return dataclasses.replace(sample, sparse=sparse, pose=rec.pose.copy(), sparse_hints={},
-                                   scale=dict(self.similarity.record))
+                                   scale=dict(self.similarity.record), source=source)
 
 
 def with_point_map(dataset: Dataset, map_path: str | Path, poses: str | Path = "dataset",
@@ -115,8 +123,10 @@ def with_point_map(dataset: Dataset, map_path: str | Path, poses: str | Path = "
     loader = MapLoader(dataset._load, xyz, source, Similarity(), int(splat_radius))
     records = [MapRecord(n, r.scene, getattr(r, "timestamp", None), p, map_path, r)
                for n, r, p in zip(names, dataset._records, given, strict=True)]
+    posed = [r.pose for r in records if r.pose is not None]
+    _check_in_front(xyz, posed, map_path, source)
     sim = _resolve(scale or ScaleSpec(), records, loader, dataset, source)
-    check_scene_depth(_median_depth(xyz, [r.pose for r in records if r.pose is not None]), sim, str(map_path))
+    check_scene_depth(_median_depth(xyz, posed), sim, str(map_path))
     loader.xyz = sim.points(xyz)
     loader.similarity = sim
     records = [dataclasses.replace(r, pose=None if r.pose is None else sim.pose(r.pose)) for r in records]
@@ -129,11 +139,33 @@ def with_point_map(dataset: Dataset, map_path: str | Path, poses: str | Path = "
 
 
 def _median_depth(xyz: np.ndarray, poses: list[np.ndarray], frames: int = 5) -> float:
-    """Median z-depth (map units) of the map points in front of the first `frames` posed cameras (0: none)."""
-    z = [((xyz - p[:3, 3]) @ p[:3, :3])[:, 2] for p in poses[:frames]]
-    z = [d[d > 0] for d in z]
+    """Median z-depth (map units) of the map points in front of the first `frames` posed cameras that have any in
+    front (0: none)."""
+    z: list[np.ndarray] = []
+    for p in poses:
+        d = ((xyz - p[:3, 3]) @ p[:3, :3])[:, 2]
+        if np.any(d > 0):
+            z.append(d[d > 0])
+        if len(z) == frames:
+            break
     alld = np.concatenate(z) if z else np.zeros(0)
     return float(np.median(alld)) if alld.size else 0.0
+
+
+def _check_in_front(xyz: np.ndarray, poses: list[np.ndarray], map_path: Path, source: str) -> None:
+    """A DataError when no map point lies in front of any posed camera: every frame would fail, each with the same
+    reason (a trajectory in another frame or convention, world-to-camera poses, a map of another scene)."""
+    if not poses:
+        return
+    stride = max(1, len(xyz) // 20_000)
+    for pts in (xyz[::stride], xyz) if stride > 1 else (xyz,):  # a subsample first; all points only when it sees none
+        for p in poses:
+            for k in range(0, len(pts), 1 << 18):
+                if np.any(((pts[k:k + (1 << 18)] - p[:3, 3]) @ p[:3, 2]) > 0):
+                    return
+    raise DataError(f"{map_path}: none of its {len(xyz)} points lies in front of any of the {len(poses)} camera(s) "
+                    f"posed by {source}: expected camera-to-world poses in the map's frame (is the trajectory "
+                    f"world-to-camera, or of another map?)")
 
 
 def _resolve(spec: ScaleSpec, records: list[MapRecord], loader: MapLoader, dataset: Dataset, source: str) -> Similarity:

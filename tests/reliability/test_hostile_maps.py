@@ -169,6 +169,31 @@ def test_unreadable_trajectory_text_names_the_file_and_line(seq, tmp_path):
 
 
 # -- visibility ----------------------------------------------------------------------------------------------------
+def test_a_map_behind_every_camera_is_refused_before_any_work(seq, tmp_path):
+    """Every frame failed with 'the sparse input of rgb/....png holds no samples' (naming the image, not the map);
+    with --scale-from gt it was '--scale-from gt: SEQ has no ground-truth depth', a sequence that has it."""
+    behind = _ply(tmp_path / "behind.ply", [[0.0, 0.0, -2.0], [0.3, 0.1, -1.0], [0.0, 0.0, 0.0]])
+    for extra in ([], ["--scale-from", "gt"]):
+        refused(batch(seq, tmp_path / "out", "--sparse-map", behind, "--poses", seq / "groundtruth.txt", *extra), 1,
+                f"{behind}: none of its 3 points lies in front of any of the 3 camera(s) posed by "
+                f"{seq / 'groundtruth.txt'}", "world-to-camera")
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_frame_that_sees_no_map_point_fails_with_the_reason(seq, tmp_path):
+    """One point in front of every camera but inside only the first frame's image: the other frames fail, and
+    failures.csv says which map and pose, not that the frame's RGB image 'holds no samples'."""
+    import csv
+
+    corner = _ply(tmp_path / "corner.ply", [[-1.04, -0.75, 2.0]] * 5)
+    result = invoke(batch(seq, tmp_path / "out", "--sparse-map", corner, "--poses", seq / "groundtruth.txt"))
+    assert result.exit_code == 1 and "2 of 3 frames failed" in result.stderr, result.output
+    rows = list(csv.DictReader((tmp_path / "out" / "failures.csv").read_text().splitlines()))
+    assert [r["frame"] for r in rows] == ["100.100000", "100.200000"]
+    assert (f"{corner} from frame 100.100000 (0 of its 5 points inside the 48x36 image, 5 in front of the camera: "
+            f"check the frame's pose) holds no samples") in rows[0]["reason"]
+
+
 def test_a_large_splat_radius_is_exact_and_fast():
     """At --splat-radius 64 the z-buffer looped over the disc's 13,000 offsets per point: 55 s for 200k points."""
     rng = np.random.default_rng(0)
