@@ -12,7 +12,8 @@ frame's metrics carry under `scale`:
 - `poses` (`--scale-from poses FILE`): the Sim(3) (Umeyama) fit of the model's camera centres to
   a metric trajectory (a COLMAP model's by image name, else by time stamp, else in order); R and t
   also move the model into the trajectory's world; record adds `trajectory`, `matched`,
-  `residual_m`, `metric_spread_m`, `baseline_ratio` and `conditioning`.
+  `residual_m`, `metric_spread_m`, `baseline_ratio`, `conditioning` and `rotation` (what set R:
+  the centres, or, when they lie on a line, the cameras' orientations).
 
 A Sim(3) fit of camera centres is ill-conditioned when the cameras barely move compared with
 the scene (a camera that mostly rotates, as TUM `rpy`): the centres' spread is then of the
@@ -117,12 +118,65 @@ def align_similarity(source: np.ndarray, target: np.ndarray) -> tuple[float, np.
     return s, r, md - s * r @ ms
 
 
-def fit_trajectory(centres: np.ndarray, metric: np.ndarray, scene_depth: float, source: str) -> Similarity:
-    """The Sim(3) of model camera centres (N×3) onto metric ones, with its conditioning (see the module docstring)."""
+#: Camera centres whose second principal spread is below this share of their first lie on a line (a camera driven
+#: straight): their Sim(3) leaves the roll about that line undetermined, so the cameras' orientations settle it.
+COLLINEAR_RATIO = 0.02
+
+
+def _line_rotation(a: np.ndarray, b: np.ndarray, model_rot: np.ndarray, metric_rot: np.ndarray) -> np.ndarray:
+    """The rotation R of centred collinear centres `a` onto `b` (N×3): the mean of the orientations' metric·modelᵀ
+    (chordal), turned the least so that it maps the model's line direction onto the metric one."""
+    m = np.einsum("nij,nkj->ik", metric_rot, model_rot)  # Σ R_metric R_modelᵀ
+    u, _, vt = np.linalg.svd(m)
+    r = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt)) or 1.0]) @ vt
+    da = np.linalg.svd(a, full_matrices=False)[2][0]
+    db = b.T @ (a @ da)  # the metric direction, signed as the model's
+    norm = float(np.linalg.norm(db))
+    if norm <= 0:
+        return r
+    x, y = r @ da, db / norm
+    axis, c = np.cross(x, y), float(np.clip(x @ y, -1.0, 1.0))
+    sn = float(np.linalg.norm(axis))
+    if sn < 1e-12:
+        if c > 0:
+            return r
+        axis = np.cross(x, [1.0, 0.0, 0.0] if abs(x[0]) < 0.9 else [0.0, 1.0, 0.0])
+        sn = float(np.linalg.norm(axis))
+    k = axis / sn
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    turn = np.eye(3) + sn * kx + (1.0 - c) * kx @ kx  # Rodrigues: x onto y
+    return turn @ r
+
+
+def fit_trajectory(centres: np.ndarray, metric: np.ndarray, scene_depth: float, source: str,
+                   rotations: tuple[np.ndarray, np.ndarray] | None = None) -> Similarity:
+    """The Sim(3) of model camera centres (N×3) onto metric ones, with its conditioning (see the module docstring).
+
+    `rotations` (model, metric camera-to-world rotations, N×3×3 each) settle the roll about the line when the centres
+    lie on one (`COLLINEAR_RATIO`); the record's `rotation` says which was used.
+    """
     if len(centres) < 3:
         raise DataError(f"--scale-from poses: {source} matches only {len(centres)} of the model's cameras; "
                         f"a Sim(3) fit needs at least 3")
-    s, r, t = align_similarity(centres, metric)
+    centres, metric = np.asarray(centres, np.float64), np.asarray(metric, np.float64)
+    a = centres - centres.mean(axis=0)
+    sv = np.linalg.svd(a, compute_uv=False)
+    if not sv[0] > 1e-12 * max(1.0, float(np.max(np.abs(centres)))):
+        raise DataError(f"--scale-from poses: the model's camera centres at the {len(centres)} frames matched to "
+                        f"{source} all coincide (the model's trajectory does not move), so a Sim(3) fit gives no "
+                        f"scale; use --scale S or --scale-from gt")
+    collinear = sv[1] < COLLINEAR_RATIO * sv[0]
+    how = "camera centres"
+    if collinear and rotations is not None:
+        r = _line_rotation(a, metric - metric.mean(axis=0), np.asarray(rotations[0], np.float64),
+                           np.asarray(rotations[1], np.float64))
+        s = float(np.sum((a @ r.T) * (metric - metric.mean(axis=0)))) / float(np.sum(a ** 2))
+        t = metric.mean(axis=0) - s * r @ centres.mean(axis=0)
+        how = "camera orientations (the centres lie on a line)"
+    else:
+        s, r, t = align_similarity(centres, metric)
+        if collinear:
+            how = "camera centres (on a line: the roll about it is undetermined)"
     moved = s * centres @ r.T + t
     residual = float(np.sqrt(np.mean(np.sum((moved - metric) ** 2, axis=1))))
     spread_metric = float(np.sqrt(np.mean(np.sum((metric - metric.mean(axis=0)) ** 2, axis=1))))
@@ -144,7 +198,7 @@ def fit_trajectory(centres: np.ndarray, metric: np.ndarray, scene_depth: float, 
                     "--scale-from gt or --scale", source, s, "; ".join(why))
     record = {"mode": "poses", "factor": s, "trajectory": source, "matched": int(len(centres)),
               "residual_m": residual, "metric_spread_m": spread_metric, "baseline_ratio": baseline,
-              "conditioning": conditioning}
+              "conditioning": conditioning, "rotation": how}
     return Similarity(s, r, t, record)
 
 

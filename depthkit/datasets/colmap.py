@@ -551,7 +551,8 @@ def resolve_scale(spec: ScaleSpec, records: list[ColmapRecord], loader: ColmapLo
     metric = traj.poses[idx[ok], :3, 3]
     depths = np.concatenate([r.observed[:, 2] for r in records]) if records else np.zeros(0)
     depth = float(np.median(depths)) if depths.size else 0.0
-    return fit_trajectory(centres, metric, depth, str(spec.trajectory))
+    rotations = (np.array([records[i].pose[:3, :3] for i in ok]), traj.poses[idx[ok], :3, :3])
+    return fit_trajectory(centres, metric, depth, str(spec.trajectory), rotations)
 
 
 def write_sfm_meta(root: Path, data: dict[str, Any]) -> Path:

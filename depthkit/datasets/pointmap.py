@@ -187,4 +187,5 @@ def _resolve(spec: ScaleSpec, records: list[MapRecord], loader: MapLoader, datas
     centres = np.array([posed[i].pose[:3, 3] for i in ok])  # type: ignore[index]
     metric = traj.poses[idx[ok], :3, 3]
     depth = float(np.median(np.linalg.norm(loader.xyz - np.median(centres, axis=0), axis=1))) if len(ok) else 0.0
-    return fit_trajectory(centres, metric, depth, str(spec.trajectory))
+    rotations = (np.array([posed[i].pose[:3, :3] for i in ok]), traj.poses[idx[ok], :3, :3])  # type: ignore[index]
+    return fit_trajectory(centres, metric, depth, str(spec.trajectory), rotations)

@@ -214,3 +214,37 @@ def test_a_large_splat_radius_is_exact_and_fast():
 
 
 # -- scale ---------------------------------------------------------------------------------------------------------
+def test_scale_from_a_straight_path_keeps_the_metric_world(seq, tmp_path):
+    """The cameras move along a line: Umeyama's rotation about it is free, and the map and poses came out rolled
+    about that line in a world that was not the metric trajectory's (the samples were right, the world was not)."""
+    from scipy.spatial.transform import Rotation
+
+    from depthkit.datasets import open_dataset
+    from depthkit.datasets.pointmap import with_point_map
+    from depthkit.poses import Trajectory, read_tum, write_tum
+    from depthkit.scale import ScaleSpec
+
+    gt = read_tum(seq / "groundtruth.txt")
+    world = np.eye(4)
+    world[:3, :3] = Rotation.from_rotvec([0.4, 1.1, -0.7]).as_matrix()
+    world[:3, 3] = [1.0, 2.0, 3.0]
+    metric = np.array([world @ np.diag([2.0, 2.0, 2.0, 1.0]) @ p @ np.diag([0.5, 0.5, 0.5, 1.0]) for p in gt.poses])
+    write_tum(tmp_path / "metric.txt", Trajectory(metric, gt.timestamps))
+    ds = with_point_map(open_dataset(seq), seq.parent / "map.ply", seq / "groundtruth.txt",
+                        ScaleSpec.parse(None, ["poses", str(tmp_path / "metric.txt")]))
+    assert ds.meta["scale"]["factor"] == pytest.approx(2.0, rel=1e-5)
+    assert ds.meta["scale"]["rotation"].startswith("camera orientations")
+    for sample, want in zip(ds, metric, strict=True):
+        np.testing.assert_allclose(sample.pose, want, atol=1e-5)
+    plain = with_point_map(open_dataset(seq), seq.parent / "map.ply", seq / "groundtruth.txt")
+    np.testing.assert_allclose(ds[1].sparse, plain[1].sparse * 2.0, rtol=1e-5)
+
+
+def test_scale_from_poses_with_a_still_model_trajectory_names_it(seq, tmp_path):
+    still = tmp_path / "still.txt"  # was 'scale: the model's camera centres all coincide' (no file, no way out)
+    still.write_text("".join(f"{100 + 0.1 * i:.6f} 0 0 0 0 0 0 1\n" for i in range(3)))
+    refused(batch(seq, tmp_path / "out", "--sparse-map", seq.parent / "map.ply", "--poses", still, "--scale-from",
+                  "poses", seq / "groundtruth.txt"), 1,
+            f"the model's camera centres at the 3 frames matched to {seq / 'groundtruth.txt'} all coincide",
+            "--scale S")
+    assert not (tmp_path / "out").exists()
