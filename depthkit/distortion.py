@@ -118,14 +118,25 @@ def check_coefficients(k: Intrinsics, coeffs: np.ndarray, source: str, field: st
         xy, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), k.matrix, coeffs)
     xy = xy.reshape(-1, 2)
     xy = np.where(np.isfinite(xy), xy, -1e6)
-    x, y = xy[:, 0].reshape(u.shape), xy[:, 1].reshape(u.shape)
-    inside = float(np.mean((x >= -0.5) & (x <= k.width - 0.5) & (y >= -0.5) & (y <= k.height - 0.5)))
-    forward = min(float(np.mean(np.diff(x, axis=1) > 0)), float(np.mean(np.diff(y, axis=0) > 0)))
-    if inside < MIN_DISTORTION_SHARE or forward < MIN_DISTORTION_SHARE:
-        why = (f"only {inside:.1%} of the undistorted view lands inside the image" if inside < MIN_DISTORTION_SHARE
-               else f"the distortion folds over {1 - forward:.0%} of the view (not invertible)")
+    why = warp_failure(xy[:, 0].reshape(u.shape), xy[:, 1].reshape(u.shape), k.width, k.height)
+    if why:
         raise DataError(f"{source}: field '{field}' ({', '.join(f'{c:g}' for c in coeffs)}) cannot be undistorted: "
                         f"{why}; check the calibration")
+
+
+def warp_failure(x: np.ndarray, y: np.ndarray, width: int, height: int) -> str | None:
+    """Why a distortion no lens has fails, or None: x, y (G×G) are the distorted pixels of a grid of undistorted ones.
+
+    Less than `MIN_DISTORTION_SHARE` of them inside the width × height image, or the warp running backwards
+    (folding over) on more than 1 − that share of the grid.
+    """
+    inside = float(np.mean((x >= -0.5) & (x <= width - 0.5) & (y >= -0.5) & (y <= height - 0.5)))
+    forward = min(float(np.mean(np.diff(x, axis=1) > 0)), float(np.mean(np.diff(y, axis=0) > 0)))
+    if inside < MIN_DISTORTION_SHARE:
+        return f"only {inside:.1%} of the undistorted view lands inside the image"
+    if forward < MIN_DISTORTION_SHARE:
+        return f"the distortion folds over {1 - forward:.0%} of the view (not invertible)"
+    return None
 
 
 def undistort_image(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], nearest: bool) -> np.ndarray:

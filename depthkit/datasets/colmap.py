@@ -51,7 +51,7 @@ from depthkit.colmap_model import (
 )
 from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol
 from depthkit.datasets.layout import IMAGE_SUFFIXES, list_files
-from depthkit.distortion import DISTORTION_GRID, MIN_DISTORTION_SHARE
+from depthkit.distortion import DISTORTION_GRID, warp_failure
 from depthkit.errors import DataError, UsageError
 from depthkit.pointmap import SPLAT_RADIUS, TOLERANCE, project_world, rasterize_samples, visible
 from depthkit.scale import (
@@ -334,12 +334,8 @@ def check_distortion(setup: CameraSetup) -> None:
     k, d = setup.intrinsics, setup.distorted
     u, v = np.meshgrid(np.linspace(0, k.width - 1, DISTORTION_GRID), np.linspace(0, k.height - 1, DISTORTION_GRID))
     xy = _distorted_pixels(setup, u.ravel(), v.ravel())
-    x, y = xy[:, 0].reshape(u.shape), xy[:, 1].reshape(u.shape)
-    inside = float(np.mean((x >= -0.5) & (x <= d.width - 0.5) & (y >= -0.5) & (y <= d.height - 0.5)))
-    forward = min(float(np.mean(np.diff(x, axis=1) > 0)), float(np.mean(np.diff(y, axis=0) > 0)))
-    if inside < MIN_DISTORTION_SHARE or forward < MIN_DISTORTION_SHARE:
-        why = (f"only {inside:.1%} of the undistorted view lands inside the image" if inside < MIN_DISTORTION_SHARE
-               else f"the distortion folds over {1 - forward:.0%} of the view (not invertible)")
+    why = warp_failure(xy[:, 0].reshape(u.shape), xy[:, 1].reshape(u.shape), d.width, d.height)
+    if why:
         raise DataError(f"parameters {list(d.params)} cannot be undistorted: {why}; check the camera's calibration")
 
 

@@ -6,23 +6,13 @@ ignored, a corrupt mesh that crashed Open3D (SIGSEGV), a tampered folder shown a
 from __future__ import annotations
 
 import hashlib
-import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 from click.testing import CliRunner
+from moving_box import write_sequence
 
 from depthkit.cli.main import main
-
-W, H, F = 48, 36, 45.0
-
-
-def _depth(tx: float) -> np.ndarray:
-    """A wall at 2 m and a box at 1.5 m seen from a camera at x = tx (metres)."""
-    u, v = np.meshgrid(np.arange(W), np.arange(H))
-    x, y = tx + 1.5 * (u - (W - 1) / 2) / F, 1.5 * (v - (H - 1) / 2) / F
-    return np.where((np.abs(x) < 0.25) & (np.abs(y) < 0.2), 1.5, 2.0)
 
 
 @pytest.fixture(scope="module")
@@ -30,32 +20,9 @@ def seq(tmp_path_factory) -> Path:
     """A 3-frame TUM sequence with ground-truth poses, and map.ply (its world points) beside it."""
     import open3d as o3d
 
-    from depthkit.io.images import write_depth_png, write_png
-
     root = tmp_path_factory.mktemp("hostile-fuse")
-    s = root / "seq"
-    (s / "rgb").mkdir(parents=True)
-    (s / "depth").mkdir()
-    lists = {"rgb": [], "depth": [], "gt": []}
-    pts = []
-    for i in range(3):
-        t, tx = f"{100 + 0.1 * i:.6f}", 0.05 * i
-        d = _depth(tx)
-        write_png(s / "rgb" / f"{t}.png", np.dstack([(d * 100).astype(np.uint8)] * 3))
-        write_depth_png(s / "depth" / f"{t}.png", d, scale=5000.0)
-        lists["rgb"].append(f"{t} rgb/{t}.png")
-        lists["depth"].append(f"{t} depth/{t}.png")
-        lists["gt"].append(f"{t} {tx} 0 0 0 0 0 1")
-        u, v = np.meshgrid(np.arange(0, W, 3), np.arange(0, H, 3))
-        z = d[v, u]
-        pts.append(np.stack([tx + z * (u - (W - 1) / 2) / F, z * (v - (H - 1) / 2) / F, z], -1).reshape(-1, 3))
-    (s / "rgb.txt").write_text("\n".join(lists["rgb"]) + "\n")
-    (s / "depth.txt").write_text("\n".join(lists["depth"]) + "\n")
-    (s / "groundtruth.txt").write_text("\n".join(lists["gt"]) + "\n")
-    (s / "intrinsics.json").write_text(json.dumps({"fx": F, "fy": F, "cx": (W - 1) / 2, "cy": (H - 1) / 2,
-                                                   "width": W, "height": H}))
-    o3d.io.write_point_cloud(str(root / "map.ply"), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(
-        np.concatenate(pts))))
+    s, xyz = write_sequence(root)
+    o3d.io.write_point_cloud(str(root / "map.ply"), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz)))
     (root / "linear.yaml").write_text("stages:\n  - {stage: predict, plugin: linear}\n")
     return s
 

@@ -7,7 +7,6 @@ a straight camera path whose Sim(3) rolled the world about it, a 64-pixel splat 
 """
 from __future__ import annotations
 
-import json
 import logging
 import time
 from pathlib import Path
@@ -15,49 +14,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from moving_box import write_sequence
 
 from depthkit.cli.main import main
 from depthkit.errors import DataError
 from depthkit.pointmap import read_point_map, zbuffer
 
-W, H, F = 48, 36, 45.0
 XYZ = "property float x\nproperty float y\nproperty float z\n"
 
-
-def _depth(tx: float) -> np.ndarray:
-    """A wall at 2 m and a box at 1.5 m seen from a camera at x = tx (metres)."""
-    u, v = np.meshgrid(np.arange(W), np.arange(H))
-    x, y = tx + 1.5 * (u - (W - 1) / 2) / F, 1.5 * (v - (H - 1) / 2) / F
-    return np.where((np.abs(x) < 0.25) & (np.abs(y) < 0.2), 1.5, 2.0)
 
 
 @pytest.fixture(scope="module")
 def seq(tmp_path_factory) -> Path:
     """A 3-frame TUM sequence (camera moving along x) with groundtruth.txt; map.ply (its world points) beside it."""
-    from depthkit.io.images import write_depth_png, write_png
-
     root = tmp_path_factory.mktemp("hostile-maps")
-    s = root / "seq"
-    (s / "rgb").mkdir(parents=True)
-    (s / "depth").mkdir()
-    lists: dict[str, list[str]] = {"rgb": [], "depth": [], "gt": []}
-    pts = []
-    for i in range(3):
-        t, tx = f"{100 + 0.1 * i:.6f}", 0.05 * i
-        d = _depth(tx)
-        write_png(s / "rgb" / f"{t}.png", np.dstack([(d * 100).astype(np.uint8)] * 3))
-        write_depth_png(s / "depth" / f"{t}.png", d, scale=5000.0)
-        lists["rgb"].append(f"{t} rgb/{t}.png")
-        lists["depth"].append(f"{t} depth/{t}.png")
-        lists["gt"].append(f"{t} {tx} 0 0 0 0 0 1")
-        u, v = np.meshgrid(np.arange(0, W, 3), np.arange(0, H, 3))
-        z = d[v, u]
-        pts.append(np.stack([tx + z * (u - (W - 1) / 2) / F, z * (v - (H - 1) / 2) / F, z], -1).reshape(-1, 3))
-    for key, name in (("rgb", "rgb.txt"), ("depth", "depth.txt"), ("gt", "groundtruth.txt")):
-        (s / name).write_text("\n".join(lists[key]) + "\n")
-    (s / "intrinsics.json").write_text(json.dumps({"fx": F, "fy": F, "cx": (W - 1) / 2, "cy": (H - 1) / 2,
-                                                   "width": W, "height": H}))
-    xyz = np.concatenate(pts)
+    s, xyz = write_sequence(root)
     _ply(root / "map.ply", xyz)
     (root / "linear.yaml").write_text("stages:\n  - {stage: predict, plugin: linear}\n")
     return s
