@@ -23,6 +23,7 @@ import numpy as np
 
 from depthkit.camera import Intrinsics
 from depthkit.errors import DataError
+from depthkit.io.geomfiles import check_header, ply_header
 from depthkit.io.native import native_stderr
 
 #: Default splat radius (pixels) and relative depth tolerance of the visibility test.
@@ -129,145 +130,6 @@ def rasterize_samples(u: np.ndarray, v: np.ndarray, z: np.ndarray, shape: tuple[
     return sparse.reshape(h, w), hints
 
 
-#: Bytes of each PLY scalar type (the names of the PLY 1.0 specification and their sized aliases).
-PLY_TYPE_BYTES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
-                  "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
-
-
-def _ply_header(path: Path) -> tuple[int | None, set[str]]:
-    """(the vertex count a PLY header declares, its vertex element's property names): read from its `element vertex N`
-    and `property TYPE NAME` lines, not from a comment; (None, set()) without a vertex element.
-
-    A count that is no whole number, or more elements than the bytes after the header can hold (a truncated file, or
-    a corrupt header whose count Open3D would allocate before reading: 2e9 vertices are 48 GB), is a DataError: the
-    size check comes before any allocation.
-    """
-    count: int | None = None
-    props: set[str] = set()
-    elements: list[tuple[str, int, list[tuple[int, bool]]]] = []  # (name, count, [(bytes, is_list)])
-    fmt = None
-    current = None
-    ended = False
-    with path.open("rb") as fh:
-        for _ in range(100_000):  # header lines; a header without end_header is Open3D's to refuse
-            line = fh.readline(4096)
-            if not line:
-                break
-            if line.strip() == b"end_header":
-                ended = True
-                break
-            words = line.split()
-            if len(words) >= 2 and words[0] == b"format":
-                fmt = words[1].decode("ascii", "replace")
-            elif len(words) == 3 and words[0] == b"element":
-                current = words[1]
-                name = current.decode("ascii", "replace")
-                if not words[2].isdigit():
-                    raise DataError(f"{path}: malformed PLY header: element {name} has count "
-                                    f"{words[2].decode('ascii', 'replace')!r}, expected a whole number")
-                elements.append((name, int(words[2]), []))
-                if current == b"vertex":
-                    count = int(words[2])
-            elif len(words) >= 3 and words[0] == b"property" and elements:
-                is_list = words[1] == b"list"
-                size = PLY_TYPE_BYTES.get(words[2 if is_list else 1].decode("ascii", "replace"), 1)
-                elements[-1][2].append((size, is_list))
-                if current == b"vertex":
-                    props.add(words[-1].decode("ascii", "replace"))
-        body = path.stat().st_size - fh.tell()
-    if ended and fmt is not None:
-        binary = fmt.startswith("binary")
-        need = 0
-        for name, n, fields in elements:
-            # the least one element can take: binary, each scalar's bytes (a list: its count, empty); ascii, one
-            # character and one separator per value
-            per = sum(size for size, _ in fields) if binary else 2 * len(fields)
-            need += n * per
-            if need > body + 1:
-                what = f"{n} vertices" if name == "vertex" else f"{n} '{name}' elements"
-                raise DataError(f"{path}: truncated or malformed PLY: its header declares {what}, at least {need} "
-                                f"bytes of {fmt} data, but {max(body, 0)} bytes follow the header")
-    return count, props
-
-
-def _pcd_header(path: Path) -> None:
-    """A DataError when a PCD header declares more points than the bytes after it can hold (checked before Open3D
-    allocates them)."""
-    fields: dict[str, list[bytes]] = {}
-    with path.open("rb") as fh:
-        for _ in range(64):
-            line = fh.readline(65536)
-            if not line:
-                return  # no DATA line: Open3D's to refuse
-            words = line.split()
-            if not words or words[0].startswith(b"#"):
-                continue
-            key = words[0].decode("ascii", "replace").upper()
-            fields[key] = words[1:]
-            if key == "DATA":
-                break
-        else:
-            return
-        body = path.stat().st_size - fh.tell()
-        head = fh.read(8)
-
-    def ints(key: str) -> list[int] | None:
-        vals = fields.get(key)
-        return [int(v) for v in vals] if vals and all(v.isdigit() for v in vals) else None
-
-    points = ints("POINTS")
-    width, height = ints("WIDTH"), ints("HEIGHT")
-    if points is None and width and height:
-        points = [width[0] * height[0]]
-    if points is None or len(points) != 1:
-        raise DataError(f"{path}: malformed PCD header: POINTS (or WIDTH x HEIGHT) must be a whole number, got "
-                        f"{b' '.join(fields.get('POINTS', [])).decode('ascii', 'replace')!r}")
-    n = points[0]
-    sizes, counts = ints("SIZE") or [], ints("COUNT") or [1] * len(fields.get("FIELDS", []))
-    row = sum(s * c for s, c in zip(sizes, counts, strict=False)) if sizes else 4 * len(fields.get("FIELDS", []))
-    mode = (fields.get("DATA") or [b"ascii"])[0].decode("ascii", "replace").lower()
-    if mode == "binary_compressed":
-        if len(head) < 8:
-            need, have = 8, body
-        else:
-            compressed, raw = int.from_bytes(head[:4], "little"), int.from_bytes(head[4:], "little")
-            if raw != n * row:
-                raise DataError(f"{path}: malformed PCD: its header declares {n} points ({n * row} bytes), its "
-                                f"compressed data holds {raw} bytes")
-            need, have = compressed + 8, body
-    else:
-        need, have = n * (row if mode == "binary" else 2 * sum(counts)), body + 1
-    if need > have:
-        raise DataError(f"{path}: truncated or malformed PCD: its header declares {n} points, at least {need} bytes "
-                        f"of {mode} data, but {max(body, 0)} bytes follow the header")
-
-
-def _pts_header(path: Path) -> None:
-    """A DataError unless a .pts file starts with its point count and holds at least that many lines after it (Open3D
-    fills the points it does not find with uninitialised memory)."""
-    with path.open("rb") as fh:
-        first = fh.readline(4096)
-        while first and not first.strip():
-            first = fh.readline(4096)
-        words = first.split()
-        if len(words) != 1 or not words[0].isdigit():
-            raise DataError(f"{path}: not a .pts point cloud: its first line must be the point count, got "
-                            f"{first.strip()[:60].decode('ascii', 'replace')!r}")
-        n = int(words[0])
-        lines, carry = 0, b""
-        while lines < n:
-            chunk = fh.read(1 << 20)
-            if not chunk:
-                lines += 1 if carry.strip() else 0
-                break
-            parts = (carry + chunk).split(b"\n")
-            carry = parts.pop()
-            lines += sum(1 for part in parts if part.strip())
-    if lines < n:
-        raise DataError(f"{path}: truncated .pts point cloud: its first line declares {n} points, {lines} line(s) "
-                        f"follow")
-
-
 #: Point-cloud formats Open3D reads, by suffix.
 POINT_CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts")
 
@@ -291,11 +153,8 @@ def read_point_map(path: str | Path) -> np.ndarray:
     is_ply = p.suffix.lower() == ".ply"
     if is_ply and head[:3] != b"ply":
         raise DataError(f"{p}: not a PLY file (it does not start with 'ply')")
-    declared, props = _ply_header(p) if is_ply else (None, set())
-    if p.suffix.lower() == ".pcd":
-        _pcd_header(p)
-    if p.suffix.lower() == ".pts":
-        _pts_header(p)
+    declared, props = ply_header(p) if is_ply else (None, set())
+    check_header(p)  # .pcd, .pts: the counts their headers declare against the bytes that follow
     if declared == 0:
         raise DataError(f"{p}: the point map holds no points (its PLY header declares 0 vertices)")
     missing = [c for c in "xyz" if c not in props]

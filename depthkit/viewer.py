@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from depthkit.errors import DataError, UsageError
+from depthkit.io.geomfiles import check_header
 from depthkit.io.native import native_stderr
 
 
@@ -36,6 +37,7 @@ def _read_ply(path: Path, reader: Any, part: str, what: str) -> Any:
     DataError when the geometry has no `part` ("triangles", "points"); passed on otherwise."""
     if path.is_dir():
         raise DataError(f"{path}: is a folder, not a {what} (PLY file)")
+    check_header(path)  # the counts its header declares, before Open3D allocates them (1e9 vertices: 22 GB)
     with native_stderr() as chatter:
         geometry = reader(str(path))
     # RPly (on fd 2) stopped early, e.g. at a header that promises more than the file holds: Open3D keeps what it

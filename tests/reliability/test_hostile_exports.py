@@ -55,11 +55,13 @@ def one_line(result, code: int, needle: str) -> None:
 
 
 def test_a_ply_that_promises_more_faces_than_it_holds_is_refused(tmp_path) -> None:
-    """RPly stops at the end of the file and Open3D keeps the faces it had read, with two warnings."""
+    """Refused from its header, before Open3D reads it (RPly stopped at the end of the file and Open3D kept the faces
+    it had read, with two warnings; a binary one of 1e9 vertices allocated 22 GB first)."""
     out = mesh_folder(tmp_path / "out", faces=10**9)
-    with pytest.raises(DataError, match=r"object_1\.ply: a truncated or corrupt PLY \(Open3D read 1 triangles"):
+    with pytest.raises(DataError, match=r"object_1\.ply: truncated or malformed PLY: its header declares 1000000000 "
+                                        r"'face' elements"):
         folder_geometries(out)
-    one_line(view(str(out)), 1, "truncated or corrupt PLY")
+    one_line(view(str(out)), 1, "truncated or malformed PLY")
     assert not (out / "preview.png").exists()
 
 
