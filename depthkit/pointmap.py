@@ -23,8 +23,8 @@ import numpy as np
 
 from depthkit.camera import Intrinsics
 from depthkit.errors import DataError
-from depthkit.io.geomfiles import check_header, ply_header
-from depthkit.io.native import native_stderr
+from depthkit.io.geomfiles import TEXT_POINT_COLUMNS, check_header, ply_header, read_text_points
+from depthkit.io.native import Captured, native_stderr
 
 #: Default splat radius (pixels) and relative depth tolerance of the visibility test.
 SPLAT_RADIUS = 4
@@ -130,12 +130,13 @@ def rasterize_samples(u: np.ndarray, v: np.ndarray, z: np.ndarray, shape: tuple[
     return sparse.reshape(h, w), hints
 
 
-#: Point-cloud formats Open3D reads, by suffix.
+#: Point-cloud formats depthkit reads, by suffix (the text ones with `depthkit.io.geomfiles.read_text_points`, the
+#: others with Open3D).
 POINT_CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts")
 
 
 def read_point_map(path: str | Path) -> np.ndarray:
-    """N×3 float64 world points of a point-cloud file (PLY, PCD, XYZ: what Open3D reads); one-line errors."""
+    """N×3 float64 world points of a point-cloud file (`POINT_CLOUD_SUFFIXES`); one-line errors."""
     import open3d as o3d
 
     p = Path(path)
@@ -154,16 +155,22 @@ def read_point_map(path: str | Path) -> np.ndarray:
     if is_ply and head[:3] != b"ply":
         raise DataError(f"{p}: not a PLY file (it does not start with 'ply')")
     declared, props = ply_header(p) if is_ply else (None, set())
-    check_header(p)  # .pcd, .pts: the counts their headers declare against the bytes that follow
+    text = p.suffix.lower() in TEXT_POINT_COLUMNS  # parsed here: Open3D skips the lines it cannot parse, silently
+    if not text:
+        check_header(p)  # .pcd: the counts its header declares against the bytes that follow
     if declared == 0:
         raise DataError(f"{p}: the point map holds no points (its PLY header declares 0 vertices)")
     missing = [c for c in "xyz" if c not in props]
     if declared is not None and missing:
         raise DataError(f"{p}: its PLY vertices have no {', '.join(missing)} coordinate (properties: "
                         f"{', '.join(sorted(props)) or 'none'}); expected world points with x, y, z")
-    with native_stderr() as chatter, o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        cloud = o3d.io.read_point_cloud(str(p))
-    xyz = np.asarray(cloud.points, dtype=np.float64)
+    if text:
+        chatter = Captured()  # nothing native runs: nothing to replay
+        xyz = read_text_points(p)
+    else:
+        with native_stderr() as chatter, o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+            cloud = o3d.io.read_point_cloud(str(p))
+        xyz = np.asarray(cloud.points, dtype=np.float64)
     # RPly stops at the first value it cannot parse (a truncated file, a word, 'inf') and says so on stderr
     if declared is not None and ("RPly" in chatter.text or len(xyz) != declared):
         raise DataError(f"{p}: truncated or malformed PLY: its header declares {declared} vertices, "

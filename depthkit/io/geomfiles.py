@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from depthkit.errors import DataError
 
 #: Bytes of each PLY scalar type (the names of the PLY 1.0 specification and their sized aliases).
@@ -211,3 +213,112 @@ def check_header(path: str | Path) -> None:
         check(path)
     except OSError as err:
         raise DataError(f"{path}: cannot read the file ({err.__class__.__name__})") from None
+
+
+#: Text point formats depthkit parses itself (Open3D skips a line it cannot parse, silently, and fills a .pts row it
+#: cannot parse with NaN or leftovers): the numbers each row must start with.
+TEXT_POINT_COLUMNS = {".xyz": (3, "x y z"), ".xyzn": (6, "x y z nx ny nz"), ".xyzrgb": (6, "x y z r g b"),
+                      ".pts": (3, "x y z [intensity] [r g b]")}
+_COMMENTS = (b"#", b"//")  # a comment line (CloudCompare writes a '//X Y Z' header)
+_CHUNK = 1 << 22  # bytes of lines parsed at once
+
+
+def _numbers(line: bytes) -> list[float] | None:
+    try:
+        return [float(w) for w in line.split()]
+    except ValueError:
+        return None
+
+
+def _scan_rows(path: Path, lines: list[bytes], lineno: int, suffix: str, rows: int,
+               declared: int | None) -> tuple[np.ndarray, int | None, int]:
+    """(the rows of `lines` as N×3, the points declared after them, the scans they start): line by line, the slow
+    path of a chunk numpy could not parse: a DataError names its first malformed line (`lineno` lines came before
+    it); a .pts count where the scans before it end starts a further scan."""
+    need, layout = TEXT_POINT_COLUMNS[suffix]
+    kept: list[list[float]] = []
+    scans = 0
+    for k, line in enumerate(lines):
+        text = line
+        for mark in _COMMENTS:  # as numpy does: a comment runs to the end of its line
+            text = text.split(mark, 1)[0]
+        text = text.strip()
+        if not text:
+            continue
+        vals = _numbers(text)
+        if vals is not None and len(vals) >= need:
+            kept.append(vals[:3])
+            continue
+        where = f"{path}: line {lineno + k + 1}"
+        detail = text[:60].decode("ascii", "replace")
+        if suffix == ".pts" and declared is not None and text.isdigit():
+            if rows + len(kept) == declared:
+                declared += int(text)
+                scans += 1
+                continue
+            if rows + len(kept) < declared:
+                raise DataError(f"{where}: a point count ({detail}) where the scan before it still lacks "
+                                f"{declared - rows - len(kept)} of its points")
+        raise DataError(f"{where}: expected {need} numbers ({layout}), got {detail!r}")
+    return np.asarray(kept, np.float64).reshape(-1, 3), declared, scans
+
+
+def read_text_points(path: str | Path) -> np.ndarray:
+    """N×3 float64 points (the first three numbers of each row) of an .xyz, .xyzn, .xyzrgb or .pts file.
+
+    Blank lines and lines starting with '#' or '//' are skipped; every other line must start with the format's
+    numbers (`TEXT_POINT_COLUMNS`; more columns are ignored), else a DataError names the file, the line and what it
+    holds. A .pts file starts with its point count (one number per scan: a file of several scans holds a count
+    before each), and must hold exactly that many rows. NaN/infinite coordinates are returned as they are.
+    """
+    import warnings
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    need = TEXT_POINT_COLUMNS[suffix][0]
+    pts = suffix == ".pts"
+    block: np.ndarray | None
+    blocks: list[np.ndarray] = []
+    rows = 0
+    declared: int | None = None  # .pts: the points its counts declare so far
+    lineno = 0
+    scans = 1
+    with path.open("rb") as fh:
+        if pts:
+            while True:
+                first = fh.readline(4096)
+                lineno += 1
+                if not first or first.strip():
+                    break
+            words = first.split()
+            if len(words) != 1 or not words[0].isdigit():
+                raise DataError(f"{path}: not a .pts point cloud: its first line must be the point count, got "
+                                f"{first.strip()[:60].decode('ascii', 'replace')!r}")
+            declared = int(words[0])
+        while True:
+            lines = fh.readlines(_CHUNK)
+            if not lines:
+                break
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # an empty chunk (comments only)
+                    block = np.loadtxt(lines, dtype=np.float64, comments=("#", "//"), usecols=range(3), ndmin=2,
+                                       encoding="latin1")
+                if need > 3 and len(block):  # the columns after x y z must be there too, and numbers
+                    np.loadtxt(lines, dtype=np.float64, comments=("#", "//"), usecols=range(3, need), ndmin=2,
+                               encoding="latin1")
+            except ValueError:  # find the line, and (.pts) the count of a further scan
+                block = None
+            if block is None:
+                block, declared, more = _scan_rows(path, lines, lineno, suffix, rows, declared)
+                scans += more
+            blocks.append(block)
+            rows += len(block)
+            lineno += len(lines)
+            if declared is not None and rows > declared:
+                break
+    if declared is not None and rows != declared:
+        counts = "its first line declares" if scans == 1 else f"the counts of its {scans} scans declare"
+        raise DataError(f"{path}: {'truncated' if rows < declared else 'malformed'} .pts point cloud: {counts} "
+                        f"{declared} points, {'more' if rows > declared else rows} row(s) follow")
+    return np.concatenate(blocks) if blocks else np.zeros((0, 3))

@@ -100,3 +100,48 @@ def test_the_shared_header_check_passes_files_that_hold_what_they_declare(tmp_pa
     ascii_stl.write_text("solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\n"
                          "endloop\nendfacet\nendsolid x\n")
     check_header(ascii_stl)
+
+
+# -- text point maps (.xyz, .xyzn, .xyzrgb, .pts): parsed by depthkit, a malformed row is refused ------------------
+@pytest.mark.parametrize("name, text, needle", [
+    ("m.xyz", "0 0 2\n1 1\n1 1 2\n", "line 2: expected 3 numbers (x y z), got '1 1'"),  # was skipped: 2 points
+    ("m.xyz", "0 0 2\nabc\n", "line 2: expected 3 numbers (x y z), got 'abc'"),
+    ("m.xyz", "1,2,3\n", "line 1: expected 3 numbers (x y z), got '1,2,3'"),  # was 'holds no points'
+    ("m.xyzn", "0 0 2 0 0 1\n1 1 2\n", "line 2: expected 6 numbers (x y z nx ny nz), got '1 1 2'"),
+    ("m.xyzrgb", "0 0 2 0 0 x\n", "line 1: expected 6 numbers (x y z r g b), got '0 0 2 0 0 x'"),
+    ("m.pts", "2\n0 0 2\nfoo\n1 1 2\n", "line 3: expected 3 numbers"),  # was a NaN point, dropped as 'NaN'
+    ("m.pts", "2\n0 0 2\n3\n1 1 2\n", "line 3: a point count (3) where the scan before it still lacks 1"),
+    ("m.pts", "1\n0 0 2\n1 1 2\n", "malformed .pts point cloud: its first line declares 1 points, more row(s)"),
+    ("m.pts", f"{TERA}\n0 0 2\n", f"truncated .pts point cloud: its first line declares {TERA} points, 1 row(s)"),
+])
+def test_a_malformed_row_of_a_text_point_map_names_the_file_and_line(tmp_path, name, text, needle) -> None:
+    from depthkit.pointmap import read_point_map
+
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(DataError) as err:
+        read_point_map(path)
+    assert str(err.value) == f"{path}: {needle}" or str(err.value).startswith(f"{path}: {needle}"), str(err.value)
+
+
+def test_text_point_maps_read_what_open3d_reads_from_well_formed_files(tmp_path, caplog) -> None:
+    import logging
+
+    import open3d as o3d
+
+    from depthkit.pointmap import read_point_map
+
+    rng = np.random.default_rng(0)
+    xyz = rng.uniform(-3, 3, (500, 3))
+    for suffix, extra in ((".xyz", 0), (".xyzn", 3), (".xyzrgb", 3)):
+        path = tmp_path / f"m{suffix}"
+        np.savetxt(path, np.c_[xyz, rng.uniform(0, 1, (500, extra))], fmt="%.9g")
+        got = read_point_map(path)
+        assert np.array_equal(got, np.asarray(o3d.io.read_point_cloud(str(path)).points))
+        assert np.allclose(got, xyz, atol=1e-8)
+    (tmp_path / "c.xyz").write_text("//X Y Z\n# comment\n\n0 0 2 9\n1 1 2\nnan 0 1\n")
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        assert read_point_map(tmp_path / "c.xyz").tolist() == [[0, 0, 2], [1, 1, 2]]
+    assert "1 of 3 point(s) with NaN or infinite coordinates dropped" in caplog.text
+    (tmp_path / "two.pts").write_text("2\n0 0 2 5\n1 1 2 5\n1\n5 5 5 5\n")  # two scans, each with its count
+    assert read_point_map(tmp_path / "two.pts").tolist() == [[0, 0, 2], [1, 1, 2], [5, 5, 5]]

@@ -102,7 +102,7 @@ def batch(seq: Path, out: Path, *extra) -> list:
     ("huge.pcd", "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1000000000000\n"
                  "HEIGHT 1\nPOINTS 1000000000000\nDATA binary\n" + "\0" * 12,
      "truncated or malformed PCD: its header declares 1000000000000 points"),
-    ("cut.pts", "3\n0 0 2\n1 1 2\n", "truncated .pts point cloud: its first line declares 3 points, 2 line(s)"),
+    ("cut.pts", "3\n0 0 2\n1 1 2\n", "truncated .pts point cloud: its first line declares 3 points, 2 row(s) follow"),
     ("nocount.pts", "0 0 2\n1 1 2\n", "its first line must be the point count, got '0 0 2'"),
 ])
 def test_a_header_claiming_more_than_the_file_holds_is_refused_before_allocating(tmp_path, name, text, needle):
