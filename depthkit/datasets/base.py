@@ -349,7 +349,9 @@ def check_frame_size(dataset: Dataset, max_pixels: int | None) -> None:
     """A DataError before any work when a frame has more than `max_pixels` pixels (as `depthkit run --max-pixels`).
 
     The first frame that loads stands for the dataset's size; memory and time grow with the pixels of every
-    frame (a mesh pipeline about `depthkit.io.frames.GB_PER_MEGAPIXEL` GB per megapixel and worker).
+    frame (a mesh pipeline about `depthkit.io.frames.GB_PER_MEGAPIXEL` GB per megapixel and worker). Each frame's
+    size is first read from its RGB header (`frame_size_from_header`, the protocol's crop applied): a small PNG
+    stating 30000x30000 is refused in milliseconds, not after its 2.7 GB are decoded.
     """
     from depthkit.io.frames import BASE_GB, GB_PER_MEGAPIXEL
 
@@ -357,15 +359,52 @@ def check_frame_size(dataset: Dataset, max_pixels: int | None) -> None:
         return
     if isinstance(max_pixels, bool) or not isinstance(max_pixels, (int, np.integer)) or max_pixels < 4:
         raise UsageError(f"--max-pixels: must be an integer of at least 4 (2x2), got {max_pixels!r}")
-    sample = first_sample(dataset)
+
+    def refuse(source: str, w: int, h: int) -> DataError:
+        mp = h * w / 1e6
+        return DataError(f"{source}: the frames are {w}x{h} = {mp:.3g} megapixels, above --max-pixels {max_pixels} (a "
+                         f"mesh pipeline needs about {BASE_GB + GB_PER_MEGAPIXEL * mp:.1f} GB of memory and ~10 s per "
+                         f"megapixel, per frame and worker); pass --max-pixels {h * w} to run them as they are")
+
+    def before_load(index: int) -> None:  # the size its RGB header states, cropped as the loader would, first
+        size = frame_size_from_header(dataset, index)
+        if size is not None and size[0] * size[1] > max_pixels:
+            raise refuse(size[2], size[0], size[1])
+
+    sample = first_sample(dataset, before_load)
     h, w = sample.shape
-    if h * w <= max_pixels:
-        return
-    mp = h * w / 1e6
-    raise DataError(f"{sample.source or sample.name}: the frames are {w}x{h} = {mp:.3g} megapixels, above --max-pixels "
-                    f"{max_pixels} (a mesh pipeline needs about {BASE_GB + GB_PER_MEGAPIXEL * mp:.1f} GB of memory "
-                    f"and ~10 s per megapixel, per frame and worker); pass --max-pixels {h * w} to run them as they "
-                    f"are")
+    if h * w > max_pixels:
+        raise refuse(sample.source or sample.name, w, h)
+
+
+def frame_size_from_header(dataset: Dataset, index: int) -> tuple[int, int, str] | None:
+    """(width, height, file) of frame `index` at least as its loader will make it, without decoding it: a COLMAP
+    frame's from its camera, any other from its RGB file's header with the protocol's crop (`protocol_size`); None
+    when unknown (no RGB file, a header `depthkit.io.image_header` does not parse)."""
+    from depthkit.datasets.transforms import protocol_size
+    from depthkit.io.image_header import header_size
+
+    rec = dataset._records[int(index)]
+    while getattr(rec, "inner", None) is not None:  # a wrapping record (a point map's)
+        rec = rec.inner
+    rgb = getattr(rec, "rgb", None)
+    if not isinstance(rgb, Path):
+        return None
+    cameras = getattr(dataset._load, "cameras", None)
+    if dataset.kind == "colmap" and isinstance(cameras, dict) and getattr(rec, "camera_id", None) in cameras:
+        k = getattr(cameras[rec.camera_id], "intrinsics", None)  # the (undistorted) pinhole frame it makes
+        if k is not None and k.width and k.height:
+            return int(k.width), int(k.height), str(rgb)
+        return None
+    try:
+        with rgb.open("rb") as fh:
+            stated = header_size(fh.read(1 << 20))  # a JPEG's EXIF may put its frame header far in
+    except OSError:
+        return None  # the loader's to report
+    if stated is None:
+        return None
+    w, h = protocol_size(dataset.protocol, *stated)
+    return w, h, str(rgb)
 
 
 def check_ground_truth(dataset: Dataset) -> None:
@@ -394,17 +433,20 @@ def check_ground_truth(dataset: Dataset) -> None:
 _FIRST: tuple[Dataset, Sample] | None = None
 
 
-def first_sample(dataset: Dataset) -> Sample:
+def first_sample(dataset: Dataset, before_load: Callable[[int], None] | None = None) -> Sample:
     """The first frame that loads (one that fails is the runner's to record); the first error when none does.
 
     The checks before a run (frame size, sample count, sampler input, fields) each ask: the last
-    dataset's answer is kept, so the frame is read once, not once per check.
+    dataset's answer is kept, so the frame is read once, not once per check. `before_load(i)` is called
+    before frame i is read (a check that may refuse it from its headers); not when the answer is kept.
     """
     global _FIRST
     if _FIRST is not None and _FIRST[0] is dataset:
         return _FIRST[1]
     first: DataError | None = None
     for i in range(len(dataset)):
+        if before_load is not None:
+            before_load(i)
         try:
             sample = dataset[i]
         except DataError as err:

@@ -162,6 +162,23 @@ def kitti_crop(
             intrinsics.cropped(x0, y0, cw, ch))
 
 
+def protocol_size(protocol: str, width: int, height: int) -> tuple[int, int]:
+    """(width, height) of the smallest frame `apply_protocol` can make of a `width`×`height` image (whatever the
+    dataset: NYU-like or not), for a size check before the image is decoded.
+
+    >>> protocol_size("kitti", 30000, 30000), protocol_size("kitti", 100, 50), protocol_size("auto", 640, 480)
+    ((1216, 352), (100, 50), (304, 228))
+    >>> protocol_size("none", 640, 480)
+    (640, 480)
+    """
+    if protocol == "kitti":
+        fits = width >= KITTI_CROP_SIZE[0] and height >= KITTI_CROP_SIZE[1]
+        return KITTI_CROP_SIZE if fits else (width, height)  # a frame it does not fit is the loader's to refuse
+    if protocol != "none" and (width, height) in (MA_INPUT_SIZE, MA_RESIZED_SIZE):
+        return MA_CROP_SIZE
+    return width, height
+
+
 def protocol_sparse(protocol: str, nyu_like: bool, sparse: np.ndarray | None) -> np.ndarray | None:
     """A given sparse map (H×W metres) through the same protocol as its frame (see `apply_protocol`).
 

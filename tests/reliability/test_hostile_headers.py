@@ -145,3 +145,69 @@ def test_text_point_maps_read_what_open3d_reads_from_well_formed_files(tmp_path,
     assert "1 of 3 point(s) with NaN or infinite coordinates dropped" in caplog.text
     (tmp_path / "two.pts").write_text("2\n0 0 2 5\n1 1 2 5\n1\n5 5 5 5\n")  # two scans, each with its count
     assert read_point_map(tmp_path / "two.pts").tolist() == [[0, 0, 2], [1, 1, 2], [5, 5, 5]]
+
+
+# -- datasets: --max-pixels reads the first frame's RGB header before decoding it -------------------------------
+def _kitti(root: Path, w: int, h: int, rgb: bytes | None = None) -> Path:
+    """A KITTI depth-completion folder of one w x h frame whose intrinsics.json states no size (the image's header
+    gives it); `rgb` replaces the image's bytes."""
+    import cv2
+
+    name = "2011_09_26_drive_0002_sync_{}_0000000005_image_02.png"
+    images = {"image": np.full((h, w, 3), 80, np.uint8), "groundtruth_depth": np.full((h, w), 2560, np.uint16)}
+    for d, img in images.items():
+        (root / d).mkdir(parents=True)
+        (root / d / name.format(d)).write_bytes(cv2.imencode(".png", img)[1].tobytes())
+    if rgb is not None:
+        (root / "image" / name.format("image")).write_bytes(rgb)
+    (root / "intrinsics.json").write_text(json.dumps({"fx": 700.0, "fy": 700.0, "cx": w / 2, "cy": h - 100.0}))
+    return root / "image" / name.format("image")
+
+
+def _png_claiming(w: int, h: int) -> bytes:
+    """A 4x4 RGB PNG whose IHDR (CRC fixed) states w x h: only a header check can report that size."""
+    import struct
+    import zlib
+
+    import cv2
+
+    data = bytearray(cv2.imencode(".png", np.zeros((4, 4, 3), np.uint8))[1].tobytes())
+    struct.pack_into(">II", data, 16, w, h)
+    struct.pack_into(">I", data, 29, zlib.crc32(bytes(data[12:29])))
+    return bytes(data)
+
+
+def test_max_pixels_refuses_a_dataset_frame_by_its_rgb_header_before_decoding(tmp_path) -> None:
+    """Was: the first frame decoded first (a real 20000x15000 PNG of 2 MB: 23 s and 3.9 GB before the same
+    refusal; this 100-byte one: 'not a readable RGB image', the size never said)."""
+    from depthkit.datasets import open_dataset
+    from depthkit.datasets.base import check_frame_size
+
+    rgb = _kitti(tmp_path / "ds", 40, 30, _png_claiming(30_000, 30_000))
+    t0 = time.perf_counter()
+    with pytest.raises(DataError) as err:
+        check_frame_size(open_dataset(tmp_path / "ds"), 4_000_000)
+    assert time.perf_counter() - t0 < 1
+    assert str(err.value).startswith(f"{rgb}: the frames are 30000x30000 = 900 megapixels, above --max-pixels "
+                                     "4000000 (a mesh pipeline needs about"), str(err.value)
+    assert str(err.value).endswith("pass --max-pixels 900000000 to run them as they are")
+    (tmp_path / "lin.yaml").write_text("stages:\n  - {stage: predict, plugin: linear}\n")
+    result = CliRunner().invoke(main, ["-q", "evaluate", str(tmp_path / "lin.yaml"), "--dataset", str(tmp_path / "ds"),
+                                       "--out", str(tmp_path / "out")])
+    one_line(result, 1, f"{rgb}: the frames are 30000x30000 = 900 megapixels, above --max-pixels")
+    assert not (tmp_path / "out").exists()
+
+
+def test_max_pixels_compares_the_kitti_crop_not_the_image_header(tmp_path) -> None:
+    """A 2000x1000 frame is above --max-pixels 1000000, its 1216x352 KITTI crop is not."""
+    from depthkit.datasets import open_dataset
+    from depthkit.datasets.base import check_frame_size
+
+    rgb = _kitti(tmp_path / "ds", 2000, 1000)
+    with pytest.raises(DataError, match=r"the frames are 2000x1000 = 2 megapixels, above --max-pixels 1000000"):
+        check_frame_size(open_dataset(tmp_path / "ds"), 1_000_000)
+    ds = open_dataset(tmp_path / "ds", protocol="kitti")
+    check_frame_size(ds, 1_000_000)
+    with pytest.raises(DataError, match=rf"^{rgb}: the frames are 1216x352 = 0.428 megapixels, above --max-pixels "
+                                        "428031 "):
+        check_frame_size(open_dataset(tmp_path / "ds", protocol="kitti"), 428_031)
