@@ -65,16 +65,29 @@ class H5Record:
     path: Path
 
 
-def read_h5_frame(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(rgb H×W×3 uint8, depth H×W float32 metres) from one Ma et al. .h5 file."""
+def read_h5_frame(path: Path, size: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(rgb H×W×3 uint8, depth H×W float32 metres) from one Ma et al. .h5 file.
+
+    `size` (width, height): the frame size expected, checked on the datasets' declared shapes before they are read
+    (a 2 KB file may declare 3×30000×30000 of fill values: 10 GB once read)."""
     import h5py
 
     try:
         with h5py.File(path, "r") as fh:
-            missing = [k for k in ("rgb", "depth") if k not in fh]
+            missing = [k for k in ("rgb", "depth") if not isinstance(fh.get(k), h5py.Dataset)]
             if missing:
                 raise DataError(f"{path}: missing dataset(s) {', '.join(missing)} (expected rgb 3x480x640 uint8, depth "
                                 "480x640 float32)")
+            shape = tuple(fh["rgb"].shape)
+            if len(shape) != 3 or 3 not in (shape[0], shape[2]):
+                raise DataError(f"{path}: rgb must be 3xHxW (or HxWx3), got shape {shape}")
+            if size is not None and size[::-1] not in (shape[1:], shape[:2]):
+                hw = shape[1:] if shape[0] == 3 else shape[:2]
+                raise DataError(f"{path}: image is {hw[1]}x{hw[0]} (rgb {'x'.join(map(str, shape))}), expected NYU "
+                                f"{size[0]}x{size[1]}")
+            if size is not None and tuple(fh["depth"].shape) != size[::-1]:
+                raise DataError(f"{path}: depth must be {size[0]}x{size[1]} matching rgb, got shape "
+                                f"{tuple(fh['depth'].shape)}")
             rgb = np.asarray(fh["rgb"])
             depth = np.asarray(fh["depth"])
     except OSError as err:
@@ -104,8 +117,8 @@ class H5Loader:
 
     def __call__(self, rec: H5Record) -> Sample:
         depth: np.ndarray | None
-        rgb, depth = read_h5_frame(rec.path)
         k = self.intrinsics
+        rgb, depth = read_h5_frame(rec.path, (k.width, k.height))
         if (rgb.shape[1], rgb.shape[0]) != (k.width, k.height):
             raise DataError(f"{rec.path}: image is {rgb.shape[1]}x{rgb.shape[0]}, expected NYU {k.width}x{k.height}")
         rgb, depth, _, k = apply_protocol(self.protocol, True, rgb, depth, None, k, name=str(rec.path))

@@ -211,3 +211,26 @@ def test_max_pixels_compares_the_kitti_crop_not_the_image_header(tmp_path) -> No
     with pytest.raises(DataError, match=rf"^{rgb}: the frames are 1216x352 = 0.428 megapixels, above --max-pixels "
                                         "428031 "):
         check_frame_size(open_dataset(tmp_path / "ds", protocol="kitti"), 428_031)
+
+
+def test_an_h5_frame_declaring_a_huge_image_is_refused_before_reading(tmp_path) -> None:
+    """A 2 KB .h5 whose chunked rgb/depth datasets declare 3x30000x30000 (never written: fill values) was read
+    whole first: 27 s and 9.9 GB before 'image is 30000x30000, expected NYU 640x480'."""
+    import h5py
+
+    from depthkit.datasets import open_dataset
+
+    path = tmp_path / "huge.h5"
+    with h5py.File(path, "w") as f:
+        f.create_dataset("rgb", shape=(3, 30_000, 30_000), dtype="u1", chunks=(1, 256, 256))
+        f.create_dataset("depth", shape=(30_000, 30_000), dtype="f4", chunks=(256, 256))
+    assert path.stat().st_size < 10_000
+    t0 = time.perf_counter()
+    with pytest.raises(DataError, match=rf"^{path}: image is 30000x30000 \(rgb 3x30000x30000\), expected NYU 640x480$"):
+        open_dataset(path)[0]
+    with h5py.File(path, "w") as f:
+        f.create_dataset("rgb", shape=(3, 480, 640), dtype="u1")
+        f.create_dataset("depth", shape=(30_000, 30_000), dtype="f4", chunks=(256, 256))
+    with pytest.raises(DataError, match=r"huge\.h5: depth must be 640x480 matching rgb, got shape \(30000, 30000\)$"):
+        open_dataset(path)[0]
+    assert time.perf_counter() - t0 < 2
