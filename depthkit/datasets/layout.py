@@ -10,6 +10,7 @@ import numpy as np
 
 from depthkit.camera import Intrinsics
 from depthkit.errors import DataError
+from depthkit.io.configfile import brief
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
@@ -81,10 +82,16 @@ def frame_intrinsics(meta: dict[str, Any], name: str, root: Path) -> tuple[Intri
 
 
 def optional_intrinsics(meta: dict[str, Any], key: str, root: Path) -> Intrinsics | None:
-    """An extra intrinsics block such as `ma_et_al_eval`, or None when absent."""
+    """An extra intrinsics block such as `ma_et_al_eval`, or None when absent (or null).
+
+    Anything but a JSON object there is a DataError naming the key (a list or a number was ignored silently).
+    """
     block = meta.get(key)
-    if not isinstance(block, dict):
+    if block is None:
         return None
+    if not isinstance(block, dict):
+        raise DataError(f"{root / 'intrinsics.json'}: '{key}' must be an object with fx, fy, cx, cy, width, height, "
+                        f"got {brief(block)}")
     return Intrinsics.from_dict(block, source=f"{root / 'intrinsics.json'} {key}")
 
 

@@ -192,6 +192,18 @@ def test_odd_intrinsics_json(tmp_path):
         open_dataset(tmp_path)
 
 
+@pytest.mark.parametrize("value", [[], 3, "304x228", [0, 0, 10, 10]])
+def test_a_published_intrinsics_block_that_is_not_an_object_is_refused(tmp_path, value):
+    _generic(tmp_path)
+    meta = tmp_path / "intrinsics.json"
+    k = json.loads(meta.read_text())
+    meta.write_text(json.dumps({**k, "ma_et_al_eval": None}))  # null: as if absent
+    assert open_dataset(tmp_path)[0].intrinsics.fx == 30.0
+    meta.write_text(json.dumps({**k, "ma_et_al_eval": value}))  # was ignored silently
+    with pytest.raises(DataError, match=r"intrinsics\.json: 'ma_et_al_eval' must be an object with fx"):
+        open_dataset(tmp_path)
+
+
 def test_frames_csv_frame_given_as_a_file_name(tmp_path):
     _generic(tmp_path)
     (tmp_path / "frames.csv").write_text("frame,scene\na.png,kitchen\nb.jpg,bath\n")
