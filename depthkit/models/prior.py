@@ -145,7 +145,10 @@ def compute_prior(plugins: list[Any], rgb: np.ndarray, sparse: np.ndarray, intri
 
     h, w = sparse.shape
     if intrinsics is None or (intrinsics.height, intrinsics.width) != (h, w):
-        intrinsics = Intrinsics(fx=float(w), fy=float(w), cx=w / 2.0, cy=h / 2.0, width=w, height=h)
+        # a placeholder camera (f = the longer side, ~53 degrees): `Intrinsics` refuses f below 1/1000 of the
+        # longer side, so f = w failed a tall image (3x4000: fx=3) and a valid frame died in the prior
+        f = float(max(w, h))
+        intrinsics = Intrinsics(fx=f, fy=f, cx=w / 2.0, cy=h / 2.0, width=w, height=h)
     frame = Frame(rgb=np.ascontiguousarray(rgb), sparse=np.asarray(sparse, np.float32), intrinsics=intrinsics)
     for plugin in plugins:
         plugin(frame)

@@ -1,0 +1,37 @@
+"""Valid but extreme inputs: each test is a case that once gave a wrong result or failed on good input.
+
+Tiny, long-thin and tall images, label ids beyond what a 16-bit PNG holds, very few samples.
+Every test runs in-process on small arrays (the file takes a few CPU-seconds).
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+import depthkit
+from depthkit.metrics import compute_metrics
+
+
+def _strip(w: int, h: int, n: int = 20, seed: int = 0):
+    """A plane along a long strip (depth 1..3 m along its length), flat grey, `n` exact samples."""
+    yy, xx = np.mgrid[0:h, 0:w]
+    t = (xx if w >= h else yy) / (max(w, h) - 1)
+    gt = (1.0 + 2.0 * t).astype(np.float32)
+    idx = np.random.default_rng(seed).choice(w * h, n, replace=False)
+    sparse = np.zeros((h, w), np.float32)
+    sparse.flat[idx] = gt.flat[idx]
+    return np.full((h, w, 3), 128, np.uint8), sparse, gt
+
+
+def test_a_prior_on_a_tall_image_gets_a_valid_placeholder_camera():
+    # compute_prior's stand-in camera had f = width: 1 px on a 1x1500 image, below Intrinsics' floor of
+    # 1/1000 of the longer side, so predict.ednet (prior-fed) died with "focal length fx=1 px is outside the
+    # sane range 1.5..1.5e+06" on a frame whose own camera was fine
+    from depthkit.models.prior import build_prior, compute_prior
+
+    rgb, sparse, gt = _strip(1, 1500, n=15)
+    prior = compute_prior(build_prior([{"stage": "predict", "plugin": "linear", "params": {}}]), rgb, sparse)
+    assert prior.shape == (1500, 1) and np.all(np.isfinite(prior)) and prior.min() > 0
+    assert compute_metrics(prior, gt)["mae"] < 0.1  # a nearest-sample fill along the column
