@@ -133,7 +133,11 @@ class GeodesicKernel:
                   barrier: float = 1.5, iterations: int = 2) -> GeodesicKernel:
         """The kernel `guided_plane_fit` uses for an H×W×3 uint8 `rgb` holding `n_samples` samples."""
         h, w = shape
-        sigma_s = spacing * np.sqrt(h * w / max(n_samples, 1))
+        n = max(n_samples, 1)
+        # the mean spacing of N samples over the image: √(H·W/N) in 2-D; on a strip narrower than that (fewer
+        # samples than its aspect ratio, e.g. 20 on 4000×3) they can only spread along it, max(H, W)/N apart (the
+        # two agree where N equals the aspect ratio); √(H·W/N) there left each sample without kernel neighbours
+        sigma_s = spacing * max(np.sqrt(h * w / n), max(h, w) / n)
         bars = barrier_steps(labels, edges)
         if sigma_r is None:
             sigma_r = default_sigma_r(bars is not None)

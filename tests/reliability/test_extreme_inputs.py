@@ -35,3 +35,26 @@ def test_a_prior_on_a_tall_image_gets_a_valid_placeholder_camera():
     prior = compute_prior(build_prior([{"stage": "predict", "plugin": "linear", "params": {}}]), rgb, sparse)
     assert prior.shape == (1500, 1) and np.all(np.isfinite(prior)) and prior.min() > 0
     assert compute_metrics(prior, gt)["mae"] < 0.1  # a nearest-sample fill along the column
+
+
+def test_kernel_spacing_on_a_strip_follows_the_strip():
+    from depthkit.propagation import GeodesicKernel
+
+    rgb = np.full((3, 4000, 3), 128, np.uint8)
+    # 20 samples on 4000x3 lie ~200 px apart along the strip; sqrt(H*W/N) = 24.5 px left them without neighbours
+    assert GeodesicKernel.for_image(rgb, (3, 4000), 20).sigma_s == pytest.approx(200.0)
+    assert GeodesicKernel.for_image(rgb.transpose(1, 0, 2), (4000, 3), 20).sigma_s == pytest.approx(200.0)
+    # ordinary frames keep sqrt(H*W/N) exactly (the benchmarks' kernel)
+    grey = np.full((228, 304, 3), 128, np.uint8)
+    assert GeodesicKernel.for_image(grey, (228, 304), 200).sigma_s == np.sqrt(228 * 304 / 200)
+
+
+@pytest.mark.parametrize("size", [(4000, 3), (3, 4000)])
+def test_a_long_strip_is_completed_as_well_as_its_samples_allow(size):
+    w, h = size
+    rgb, sparse, gt = _strip(w, h)
+    result = depthkit.complete(rgb, sparse, {"fx": 3600.0, "fy": 3600.0, "cx": w / 2, "cy": h / 2}, "nyu", gt=gt)
+    assert result.frame.log["samples"]["rejected"] == 0
+    mae = compute_metrics(result.depth, gt)["mae"]
+    assert mae < 0.01, mae  # was 0.021 (4000x3) and 0.013 (3x4000) with the 2-D spacing; linear: 0.008 / 0.005
+    assert np.all(np.isfinite(result.depth)) and result.depth.min() >= 1.0 - 1e-6 and result.depth.max() <= 3.0 + 1e-6
