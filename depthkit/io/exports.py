@@ -181,14 +181,15 @@ def write_sparse_csv(out: Path, frame: Frame) -> Path:
 
 
 def write_reference_inputs(out: Path, frame: Frame) -> list[Path]:
-    """`gt.npy` (float32 metres) and `gt_labels.png` (uint16): the ground truth and reference labels, as used."""
-    from depthkit.io.images import write_npy, write_png
+    """`gt.npy` (float32 metres) and `gt_labels.png` (uint16; `gt_labels.npy` int32 for ids above 65535): the
+    ground truth and reference labels, as used."""
+    from depthkit.io.images import write_labels, write_npy
 
     written = []
     if frame.gt is not None:
         written.append(write_npy(out / "gt.npy", np.asarray(frame.gt, dtype=np.float32)))
     if frame.gt_labels is not None:
-        written.append(write_png(out / "gt_labels.png", np.clip(frame.gt_labels, 0, 65535).astype(np.uint16)))
+        written.append(write_labels(out, "gt_labels", frame.gt_labels))
     return written
 
 
@@ -198,11 +199,13 @@ def rerun_inputs(frame: Frame) -> dict[str, Any]:
     `gt_scale` (or `sparse_scale` without ground truth) carries the frame's depth-PNG scale: the files
     here are metres (`.npy`, CSV), so the scale only sets the convention `depth.png` is written in.
     """
+    from depthkit.io.images import PNG_LABEL_MAX
+
     inputs: dict[str, Any] = {"rgb": "rgb.png", "sparse": "sparse.csv", "intrinsics": "intrinsics.json"}
     if frame.gt is not None:
         inputs["gt"] = "gt.npy"
     if frame.gt_labels is not None:
-        inputs["labels"] = "gt_labels.png"
+        inputs["labels"] = "gt_labels.png" if int(frame.gt_labels.max(initial=0)) <= PNG_LABEL_MAX else "gt_labels.npy"
     scale = frame.aux.get("depth_png_scale")
     if scale and float(scale) != DEFAULT_PNG_SCALE:
         inputs["gt_scale" if frame.gt is not None else "sparse_scale"] = float(scale)

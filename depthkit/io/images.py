@@ -318,6 +318,8 @@ def read_labels(path: str | Path, check_size: Callable[[tuple[int, int]], None] 
     `check_size((h, w))` sees the header's size before decoding (see `_imread`).
     """
     path = Path(path)
+    if path.suffix.lower() == ".npy":
+        return _read_label_npy(path, check_size)
     img = _imread(path, "label image", "an 8/16-bit PNG", check_size)
     kind = _format_of(path)
     if kind != "PNG":
@@ -333,6 +335,58 @@ def read_labels(path: str | Path, check_size: Callable[[tuple[int, int]], None] 
     if img.dtype not in (np.uint8, np.uint16):
         raise DataError(f"{path}: label image must be 8- or 16-bit integers, got {img.dtype}")
     return img.astype(np.int32)
+
+
+def _read_label_npy(path: Path, check_size: Callable[[tuple[int, int]], None] | None) -> np.ndarray:
+    """H×W int32 labels from an integer .npy (what `write_labels` writes for ids above 65535)."""
+    import io
+
+    from depthkit.io.text import read_bytes
+
+    _check_file(path, "label image")
+    data = read_bytes(path, "label image")
+    check_npy_size(data, path)
+    try:
+        arr = np.load(io.BytesIO(data), allow_pickle=False)
+    except (ValueError, OSError, EOFError) as err:
+        raise DataError(f"{path}: not a readable .npy array ({err.__class__.__name__})") from None
+    if not isinstance(arr, np.ndarray):
+        raise DataError(f"{path}: is a .npz archive (np.savez), not a .npy array; save the labels with np.save")
+    if arr.ndim != 2:
+        raise DataError(f"{path}: label .npy must be H×W, got shape {arr.shape}")
+    if arr.dtype == np.bool_ or not np.issubdtype(arr.dtype, np.integer):
+        raise DataError(f"{path}: label .npy must hold integer ids, got dtype {arr.dtype}")
+    if check_size is not None:
+        check_size(arr.shape)
+    if arr.size and int(arr.min()) < 0:
+        raise DataError(f"{path}: labels must be ≥ 0 (0 = no object), got {int(arr.min())}")
+    if arr.size and int(arr.max()) > np.iinfo(np.int32).max:
+        raise DataError(f"{path}: label {int(arr.max())} is above {np.iinfo(np.int32).max} (labels are int32 "
+                        "object ids)")
+    return arr.astype(np.int32)
+
+
+#: The largest id a label PNG (16-bit grey) holds.
+PNG_LABEL_MAX = 65535
+
+
+def write_labels(folder: str | Path, stem: str, labels: np.ndarray) -> Path:
+    """`stem`.png (uint16) of an H×W label image, or `stem`.npy (int32) when an id is above 65535.
+
+    A 16-bit PNG cannot hold larger ids: clipping them merged every such object into id 65535
+    (a label per pixel of a 320×240 frame has 76,800), so that labels.png disagreed with the
+    objects' PLYs and a rerun from the folder found other objects. One warning line says so.
+    """
+    a = np.asarray(labels)
+    top = int(a.max()) if a.size else 0
+    if top <= PNG_LABEL_MAX:
+        return write_png(Path(folder) / f"{stem}.png", a.astype(np.uint16))
+    import logging
+
+    logging.getLogger("depthkit").warning(
+        "%s: label ids go up to %d, above %d (the most a 16-bit PNG holds): wrote %s.npy (int32) in place of "
+        "%s.png", stem, top, PNG_LABEL_MAX, stem, stem)
+    return write_npy(Path(folder) / f"{stem}.npy", a.astype(np.int32))
 
 
 def write_png(path: str | Path, image: np.ndarray) -> Path:

@@ -32,7 +32,7 @@ import numpy as np
 from depthkit.errors import DataError
 from depthkit.frame import Frame
 from depthkit.io.atomic import write_json
-from depthkit.io.images import write_npy, write_png
+from depthkit.io.images import write_labels, write_npy, write_png
 from depthkit.io.meshes import merge_meshes, object_filename, write_mesh
 from depthkit.metrics import compute_metrics
 
@@ -228,7 +228,7 @@ def _write_all(frame: Frame, out: Path, meshes: bool, png_scale: float | None = 
     for name, image in images.items():
         written.append(write_png(out / name, image))
     if frame.labels is not None:
-        written.append(write_png(out / "labels.png", np.clip(frame.labels, 0, 65535).astype(np.uint16)))
+        written.append(write_labels(out, "labels", frame.labels))
         written.append(write_json(out / "labels.json", label_names_json(frame), indent=1))
     written.append(exports.write_intrinsics_json(out, frame))
     written.append(exports.write_rgb(out, frame))

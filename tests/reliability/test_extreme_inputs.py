@@ -58,3 +58,44 @@ def test_a_long_strip_is_completed_as_well_as_its_samples_allow(size):
     mae = compute_metrics(result.depth, gt)["mae"]
     assert mae < 0.01, mae  # was 0.021 (4000x3) and 0.013 (3x4000) with the 2-D spacing; linear: 0.008 / 0.005
     assert np.all(np.isfinite(result.depth)) and result.depth.min() >= 1.0 - 1e-6 and result.depth.max() <= 3.0 + 1e-6
+
+
+def test_label_ids_above_65535_survive_the_output_folder(tmp_path, caplog):
+    from depthkit.io.images import read_labels
+    from depthkit.io.outputs import write_outputs
+
+    rgb, sparse, _ = _strip(48, 32, n=60)
+    labels = np.ones((32, 48), np.int32)
+    labels[8:20, 10:30] = 70000
+    labels[:6, :6] = 80000
+    result = depthkit.complete(rgb, sparse, {"fx": 40.0, "fy": 40.0, "cx": 24.0, "cy": 16.0}, "room", labels=labels)
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        write_outputs(result.frame, tmp_path / "out", kind="run", config={})
+    out = tmp_path / "out"
+    # a uint16 PNG clipped both to 65535: one object in labels.png and in a rerun, three PLYs beside it
+    assert not (out / "labels.png").exists() and not (out / "gt_labels.png").exists()
+    for name in ("labels.npy", "gt_labels.npy"):
+        assert set(np.unique(read_labels(out / name)).tolist()) == {1, 70000, 80000}
+    assert caplog.text.count("above 65535") == 2
+    assert "labels: gt_labels.npy" in (out / "pipeline.yaml").read_text()
+    assert {p.name.split("_")[1].split(".")[0] for p in (out / "objects").glob("*.ply")} == {"1", "70000", "80000"}
+
+
+def test_label_ids_up_to_65535_stay_a_png(tmp_path):
+    from depthkit.io.images import read_labels, write_labels
+
+    labels = np.array([[0, 1], [65535, 7]], np.int32)
+    path = write_labels(tmp_path, "labels", labels)
+    assert path.name == "labels.png" and np.array_equal(read_labels(path), labels)
+
+
+def test_a_label_npy_is_checked_like_a_label_png(tmp_path):
+    from depthkit.errors import DataError
+    from depthkit.io.images import read_labels
+
+    np.save(tmp_path / "f.npy", np.ones((2, 2), np.float32))
+    np.save(tmp_path / "neg.npy", -np.ones((2, 2), np.int32))
+    with pytest.raises(DataError, match="integer ids"):
+        read_labels(tmp_path / "f.npy")
+    with pytest.raises(DataError, match="≥ 0"):
+        read_labels(tmp_path / "neg.npy")
