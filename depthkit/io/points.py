@@ -18,6 +18,8 @@ def points_to_sparse(points: np.ndarray, shape: tuple[int, int], source: str = "
                      stats: dict | None = None, warn: bool = True) -> np.ndarray:
     """H×W float32 map from N×3 (u, v, depth metres); u, v are rounded to the nearest pixel.
 
+    The image spans -0.5..W-0.5 and -0.5..H-0.5 (pixel centres are integers), borders included.
+
     Points outside the image or with depth ≤ 0 are errors. Points that round to
     one pixel are averaged; `stats["duplicates"]` (when given) receives how many
     points were merged into another, and (with `warn`) a warning is logged.
@@ -29,9 +31,11 @@ def points_to_sparse(points: np.ndarray, shape: tuple[int, int], source: str = "
     if not np.all(np.isfinite(pts)):
         i = int(np.flatnonzero(~np.all(np.isfinite(pts), axis=1))[0])
         raise DataError(f"{source}: point {i + 1} holds NaN or infinite values")
-    uf, vf = np.rint(pts[:, 0]), np.rint(pts[:, 1])
+    # pixel centres are integers, so the image spans -0.5..W-0.5: a point on either border is inside (rint's
+    # half-to-even sent u = -0.5 to pixel 0 but u = W-0.5 to W, outside)
+    uf, vf = np.clip(np.rint(pts[:, 0]), 0, w - 1), np.clip(np.rint(pts[:, 1]), 0, h - 1)
     d = pts[:, 2]
-    outside = (uf < 0) | (uf >= w) | (vf < 0) | (vf >= h)
+    outside = (pts[:, 0] < -0.5) | (pts[:, 0] > w - 0.5) | (pts[:, 1] < -0.5) | (pts[:, 1] > h - 0.5)
     if outside.any():
         i = int(np.flatnonzero(outside)[0])
         raise DataError(f"{source}: point {i + 1} at (u={pts[i, 0]:g}, v={pts[i, 1]:g}) lies outside the {w}x{h} image")

@@ -99,3 +99,16 @@ def test_a_label_npy_is_checked_like_a_label_png(tmp_path):
         read_labels(tmp_path / "f.npy")
     with pytest.raises(DataError, match="≥ 0"):
         read_labels(tmp_path / "neg.npy")
+
+
+def test_sub_pixel_points_on_either_image_border_are_inside():
+    from depthkit.errors import DataError
+    from depthkit.io.points import points_to_sparse
+
+    # the image spans -0.5..W-0.5; u = -0.5 was kept (pixel 0) but u = W-0.5 refused as outside (rint: W)
+    pts = np.array([[-0.5, 0, 1.0], [5.5, 0, 2.0], [-0.49, 3.5, 3.0], [5.49, 3.49, 4.0], [2, -0.5, 5.0]])
+    m = points_to_sparse(pts, (4, 6))
+    assert (m[0, 0], m[0, 5], m[3, 0], m[3, 5], m[0, 2]) == (1.0, 2.0, 3.0, 4.0, 5.0)
+    for bad in ([6.0, 0, 1.0], [-0.51, 0, 1.0], [0, 3.51, 1.0]):
+        with pytest.raises(DataError, match="lies outside the 6x4 image"):
+            points_to_sparse(np.array([bad]), (4, 6))
