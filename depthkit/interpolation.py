@@ -61,8 +61,13 @@ def linear_fill(u: np.ndarray, v: np.ndarray, z: np.ndarray, shape: tuple[int, i
     return out
 
 
-def linear_fill_at(u: np.ndarray, v: np.ndarray, z: np.ndarray, qu: np.ndarray, qv: np.ndarray) -> np.ndarray:
+def linear_fill_at(u: np.ndarray, v: np.ndarray, z: np.ndarray, qu: np.ndarray, qv: np.ndarray,
+                   triangulations: dict | None = None) -> np.ndarray:
     """`linear_fill` of (u, v, z) evaluated at the M query pixels (qu, qv) only: M float64.
+
+    `triangulations` (a dict the caller keeps): the Delaunay triangulation of each point set is kept there
+    and reused by later calls on the same (u, v) with other values (the same result, bit for bit; building
+    one and its barycentric transforms is most of the time on dense samples: ~2 s for 38,400 points).
 
     >>> linear_fill_at(np.array([0, 2, 0, 2]), np.array([0, 0, 2, 2]), np.array([1., 1., 3., 3.]),
     ...                np.array([1, 5]), np.array([1, 0])).tolist()
@@ -78,7 +83,15 @@ def linear_fill_at(u: np.ndarray, v: np.ndarray, z: np.ndarray, qu: np.ndarray, 
     z = np.asarray(z, dtype=np.float64)
     vals = np.full(len(query), np.nan)
     if len(z) >= 3 and _spans_plane(pts):
-        vals = LinearNDInterpolator(pts, z)(query)
+        if triangulations is None:
+            vals = LinearNDInterpolator(pts, z)(query)
+        else:
+            from scipy.spatial import Delaunay
+
+            key = pts.tobytes()
+            if key not in triangulations:
+                triangulations[key] = Delaunay(pts)
+            vals = LinearNDInterpolator(triangulations[key], z)(query)
     miss = np.isnan(vals)
     if miss.any():
         _, idx = cKDTree(pts).query(query[miss])

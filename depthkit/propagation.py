@@ -322,13 +322,15 @@ ADAPT_CANDIDATES: tuple[tuple[float, bool], ...] = ((1.0, True), (0.5, False), (
 
 
 def correction_errors(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth: np.ndarray,
-                      weight: np.ndarray, ridge: float, seed: int = 0, inverse: bool = False) -> np.ndarray:
+                      weight: np.ndarray, ridge: float, seed: int = 0, inverse: bool = False,
+                      triangulations: dict | None = None) -> np.ndarray:
     """N × len(`SHARE_CANDIDATES`): each sample's 2-fold cross-validated absolute error (metres, times its weight).
 
     The samples are split into two seeded halves; each half is fitted with `kernel` and
     corrected by λ times the linear interpolation of its residuals r = z − fit(z), and
     predicts the other half, for every λ of `SHARE_CANDIDATES`. With `inverse` the planes and
-    the correction are fitted to 1/z; the errors are still in metres.
+    the correction are fitted to 1/z; the errors are still in metres. `triangulations`: a dict shared
+    by calls on the same samples, which then triangulate each half once (`linear_fill_at`).
     """
     from depthkit.interpolation import linear_fill_at
 
@@ -349,7 +351,7 @@ def correction_errors(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray
         m = f[:, 9 * k:9 * k + 9]
         plane = _solve_planes(m[None], u[None], v[None], ridge)[0]
         r = depth[fit_sel] - plane[fit_sel]
-        c = linear_fill_at(cols[fit_sel], rows[fit_sel], r, cols[test_sel], rows[test_sel])
+        c = linear_fill_at(cols[fit_sel], rows[fit_sel], r, cols[test_sel], rows[test_sel], triangulations)
         fits = [plane[test_sel] + lam * c for lam in SHARE_CANDIDATES]
         if inverse:
             fits = [1.0 / np.maximum(q, 1e-9) for q in fits]
@@ -405,12 +407,13 @@ def choose_fit(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth
     """
     if depth.size < 16:
         return FitChoice(kernel, 1.0)
-    errs = correction_errors(kernel, rows, cols, depth, weight, ridge)
+    tris: dict = {}  # every candidate splits the same samples into the same halves: triangulate each once
+    errs = correction_errors(kernel, rows, cols, depth, weight, ridge, triangulations=tris)
     share, err, se = share_from_errors(errs)
     base = errs[:, SHARE_CANDIDATES.index(share)]
     best, bound = FitChoice(kernel, share), err
     for k, inverse in alternatives:
-        e = correction_errors(k, rows, cols, depth, weight, ridge, inverse=inverse)
+        e = correction_errors(k, rows, cols, depth, weight, ridge, inverse=inverse, triangulations=tris)
         j = int(np.argmin(e.mean(0)))
         mean = float(e[:, j].mean())
         if mean < min(bound, err - float(np.std(e[:, j] - base)) / np.sqrt(len(base))):
@@ -419,7 +422,7 @@ def choose_fit(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth
     if share < 1.0:
         for i, make in enumerate(smoother, 1):
             k = make()
-            mean_all = correction_errors(k, rows, cols, depth, weight, ridge).mean(0)
+            mean_all = correction_errors(k, rows, cols, depth, weight, ridge, triangulations=tris).mean(0)
             j = int(np.argmin(mean_all))
             if mean_all[j] < bound:
                 best, bound = FitChoice(k, float(SHARE_CANDIDATES[j]), False, i), float(mean_all[j])

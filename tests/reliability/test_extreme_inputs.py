@@ -112,3 +112,26 @@ def test_sub_pixel_points_on_either_image_border_are_inside():
     for bad in ([6.0, 0, 1.0], [-0.51, 0, 1.0], [0, 3.51, 1.0]):
         with pytest.raises(DataError, match="lies outside the 6x4 image"):
             points_to_sparse(np.array([bad]), (4, 6))
+
+
+def test_dense_samples_triangulate_each_cross_validation_half_once():
+    # every pixel a sample (320x240): choose_fit's 7 candidates each re-triangulated both halves of 38,400
+    # samples (16 Delaunay builds, 35 of the frame's 42 s); now the halves are triangulated once, same numbers
+    from depthkit.interpolation import linear_fill_at
+    from depthkit.propagation import GeodesicKernel, correction_errors
+
+    rng = np.random.default_rng(0)
+    h, w = 24, 32
+    rows, cols = (a.ravel() for a in np.mgrid[0:h, 0:w])
+    depth = 1.0 + 0.01 * cols + 0.02 * rows + 0.001 * rng.random(rows.size)
+    kernel = GeodesicKernel.for_image(np.full((h, w, 3), 128, np.uint8), (h, w), rows.size)
+    tris: dict = {}
+    weight = np.ones(rows.size)
+    for inverse in (False, True):
+        plain = correction_errors(kernel, rows, cols, depth, weight, 0.05, inverse=inverse)
+        shared = correction_errors(kernel, rows, cols, depth, weight, 0.05, inverse=inverse, triangulations=tris)
+        assert np.array_equal(plain, shared)
+    assert len(tris) == 2
+    u, v = cols[::3], rows[::3]
+    assert np.array_equal(linear_fill_at(u, v, depth[::3], cols, rows),
+                          linear_fill_at(u, v, depth[::3], cols, rows, {}))
