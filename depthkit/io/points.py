@@ -52,9 +52,18 @@ def points_to_sparse(points: np.ndarray, shape: tuple[int, int], source: str = "
         sums = np.bincount(inverse, weights=d, minlength=uniq.size)
         out.flat[uniq] = (sums / counts).astype(np.float32)
         merged = int(flat.size - uniq.size)
+        # the widest disagreement on one pixel: a mean of 1 m and 3.9 m is a depth neither point had
+        lo = np.full(uniq.size, np.inf)
+        hi = np.zeros(uniq.size)
+        np.minimum.at(lo, inverse, d)
+        np.maximum.at(hi, inverse, d)
+        worst = int(np.argmax(hi / lo))
+        spread = (f"; the widest, {lo[worst]:.4g} .. {hi[worst]:.4g} m at (u={int(uniq[worst] % w)}, "
+                  f"v={int(uniq[worst] // w)}), became {sums[worst] / counts[worst]:.4g} m"
+                  if hi[worst] > lo[worst] * 1.05 else "")
         logging.getLogger("depthkit").log(logging.WARNING if warn else logging.INFO,
-            "%s: %d point(s) fell on a pixel another point already had; averaged (%d pixels hold samples)",
-            source, merged, uniq.size)
+            "%s: %d point(s) fell on a pixel another point already had; averaged (%d pixels hold samples)%s",
+            source, merged, uniq.size, spread)
     if stats is not None:
         stats["duplicates"] = int(flat.size - uniq.size)
     return out

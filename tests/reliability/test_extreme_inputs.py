@@ -135,3 +135,18 @@ def test_dense_samples_triangulate_each_cross_validation_half_once():
     u, v = cols[::3], rows[::3]
     assert np.array_equal(linear_fill_at(u, v, depth[::3], cols, rows),
                           linear_fill_at(u, v, depth[::3], cols, rows, {}))
+
+
+def test_conflicting_points_on_one_pixel_are_averaged_and_the_warning_says_how_far_apart(caplog):
+    from depthkit.io.points import points_to_sparse
+
+    pts = np.array([[3, 1, 3.878], [3.2, 0.9, 1.0], [0, 0, 2.0], [0.1, 0, 2.02]])
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        m = points_to_sparse(pts, (2, 5), "s.csv")
+    assert m[1, 3] == pytest.approx(2.439) and m[0, 0] == pytest.approx(2.01)  # averaged, as before
+    assert caplog.text.count("fell on a pixel") == 1
+    assert "the widest, 1 .. 3.878 m at (u=3, v=1), became 2.439 m" in caplog.text
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        points_to_sparse(pts[2:], (2, 5), "s.csv")  # 2 % apart: noise, not a conflict
+    assert "fell on a pixel" in caplog.text and "widest" not in caplog.text
