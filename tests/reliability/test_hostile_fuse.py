@@ -9,8 +9,9 @@ import hashlib
 from pathlib import Path
 
 import pytest
+from cli_result import one_line
 from click.testing import CliRunner
-from moving_box import write_sequence
+from tiny_inputs import write_sequence
 
 from depthkit.cli.main import main
 
@@ -28,13 +29,7 @@ def seq(tmp_path_factory) -> Path:
 
 
 def refused(args, code: int, *needles: str) -> str:
-    result = CliRunner().invoke(main, ["-q", *[str(a) for a in args]])
-    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
-    assert result.exit_code == code and len(lines) == 1, (result.exit_code, result.output)
-    assert lines[0].startswith("depthkit: error: ") and "internal error" not in lines[0]
-    for needle in needles:
-        assert needle in lines[0], (needle, lines[0])
-    return lines[0]
+    return one_line(CliRunner().invoke(main, ["-q", *[str(a) for a in args]]), code, *needles)
 
 
 def digest(folder: Path) -> dict[str, str]:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_result import one_line
 from click.testing import CliRunner
 
 from depthkit.cli.main import main
@@ -25,13 +26,6 @@ HUGE_FACES = (f"ply\nformat ascii 1.0\nelement vertex 3\n{XYZ}element face {TERA
               "0 0 1\n1 0 1\n0 1 1\n3 0 1 2\n").encode()
 
 
-def one_line(result, code: int, *needles: str) -> str:
-    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
-    assert result.exit_code == code and len(lines) == 1, (result.exit_code, result.output)
-    assert lines[0].startswith("depthkit: error: ") and "internal error" not in lines[0]
-    for needle in needles:
-        assert needle in lines[0], (needle, lines[0])
-    return lines[0]
 
 
 def out_folder(folder: Path) -> Path:

@@ -13,8 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_result import one_line
 from click.testing import CliRunner
-from moving_box import write_sequence
+from tiny_inputs import write_sequence
 
 from depthkit.cli.main import main
 from depthkit.errors import DataError
@@ -45,13 +46,7 @@ def invoke(args):
 
 
 def refused(args, code: int, *needles: str) -> str:
-    result = invoke(args)
-    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
-    assert result.exit_code == code and len(lines) == 1, (result.exit_code, result.output)
-    assert lines[0].startswith("depthkit: error: ") and "internal error" not in lines[0]
-    for needle in needles:
-        assert needle in lines[0], (needle, lines[0])
-    return lines[0]
+    return one_line(CliRunner().invoke(main, ["-q", *[str(a) for a in args]]), code, *needles)
 
 
 def batch(seq: Path, out: Path, *extra) -> list:

@@ -13,9 +13,9 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 from click.testing import CliRunner
+from tiny_inputs import write_gradient_frames
 
 from depthkit.cli.main import main
 from depthkit.errors import DataError, UsageError
@@ -26,19 +26,8 @@ W, H = 48, 36
 @pytest.fixture(scope="module")
 def frames(tmp_path_factory) -> Path:
     """Three frames of tilted planes (rgb/, depth/ in mm, intrinsics.json) and linear.yaml beside them."""
-    from depthkit.io.images import write_depth_png, write_png
-
     root = tmp_path_factory.mktemp("hostile-resume")
-    ds = root / "frames"
-    (ds / "rgb").mkdir(parents=True)
-    (ds / "depth").mkdir()
-    v, u = np.mgrid[0:H, 0:W]
-    for i in range(3):
-        write_png(ds / "rgb" / f"{i:04d}.png",
-                  np.stack([(u * 5 + 40 * i) % 256, (v * 7) % 256, np.full_like(u, 90)], -1).astype(np.uint8))
-        write_depth_png(ds / "depth" / f"{i:04d}.png", (1.5 + 0.2 * i + 0.01 * u + 0.005 * v).astype(np.float32))
-    (ds / "intrinsics.json").write_text(json.dumps({"fx": 40.0, "fy": 40.0, "cx": W / 2 - 0.5, "cy": H / 2 - 0.5,
-                                                    "width": W, "height": H, "depth_scale": 1000.0}))
+    ds = write_gradient_frames(root / "frames", 3, W, H)
     (root / "linear.yaml").write_text("stages:\n  - {stage: predict, plugin: linear}\n")
     return ds
 

@@ -27,6 +27,7 @@ import pytest
 import torch
 import yaml
 from click.testing import CliRunner
+from tiny_inputs import write_gradient_frames
 
 from depthkit.cli.main import main
 
@@ -39,18 +40,7 @@ CONFIG = {"model": {"name": "ednet", "variant": 32, "base_width": 4}, "loss": "l
 @pytest.fixture(scope="module")
 def data(tmp_path_factory) -> Path:
     """Four 48x36 frames of tilted planes (rgb/, depth/ in mm, intrinsics.json)."""
-    from depthkit.io.images import write_depth_png, write_png
-
-    ds = tmp_path_factory.mktemp("hostile-train") / "frames"
-    (ds / "rgb").mkdir(parents=True)
-    (ds / "depth").mkdir()
-    v, u = np.mgrid[0:H, 0:W]
-    for i in range(4):
-        write_png(ds / "rgb" / f"{i:04d}.png",
-                  np.stack([(u * 5 + 40 * i) % 256, (v * 7) % 256, np.full_like(u, 90)], -1).astype(np.uint8))
-        write_depth_png(ds / "depth" / f"{i:04d}.png", (1.5 + 0.2 * i + 0.01 * u + 0.005 * v).astype(np.float32))
-    (ds / "intrinsics.json").write_text(json.dumps({"fx": 40.0, "fy": 40.0, "cx": W / 2 - 0.5, "cy": H / 2 - 0.5,
-                                                    "width": W, "height": H, "depth_scale": 1000.0}))
+    ds = write_gradient_frames(tmp_path_factory.mktemp("hostile-train") / "frames", 4, W, H)
     return ds
 
 

@@ -1,4 +1,4 @@
-"""A tiny TUM sequence for the fusion / point-map hostile tests: a box at 1.5 m before a wall at 2 m, 3 frames."""
+"""Tiny inputs the hostile tests share: a 3-frame TUM sequence (a box before a wall), a gradient frame folder."""
 from __future__ import annotations
 
 import json
@@ -44,3 +44,19 @@ def write_sequence(root: Path, frames: int = 3) -> tuple[Path, np.ndarray]:
     (s / "intrinsics.json").write_text(json.dumps({"fx": F, "fy": F, "cx": (W - 1) / 2, "cy": (H - 1) / 2,
                                                    "width": W, "height": H}))
     return s, np.concatenate(pts)
+
+
+def write_gradient_frames(ds: Path, count: int, w: int = 48, h: int = 36) -> Path:
+    """`ds` as a frame folder of `count` w×h frames: coloured gradients, tilted-plane depth 1.5 m + 0.2 m per frame."""
+    from depthkit.io.images import write_depth_png, write_png
+
+    (ds / "rgb").mkdir(parents=True)
+    (ds / "depth").mkdir()
+    v, u = np.mgrid[0:h, 0:w]
+    for i in range(count):
+        write_png(ds / "rgb" / f"{i:04d}.png",
+                  np.stack([(u * 5 + 40 * i) % 256, (v * 7) % 256, np.full_like(u, 90)], -1).astype(np.uint8))
+        write_depth_png(ds / "depth" / f"{i:04d}.png", (1.5 + 0.2 * i + 0.01 * u + 0.005 * v).astype(np.float32))
+    (ds / "intrinsics.json").write_text(json.dumps({"fx": 40.0, "fy": 40.0, "cx": w / 2 - 0.5, "cy": h / 2 - 0.5,
+                                                    "width": w, "height": h, "depth_scale": 1000.0}))
+    return ds
