@@ -321,6 +321,7 @@ def sample_reliability(
         lone &= p > 0
         right = (1.0 - eps) * LONE_RIGHT * p
         w = np.where(lone, np.maximum(w, right / (right + (1.0 - (1.0 - eps) * p) * LONE_WRONG)), w)
+    lone &= w >= 0.5  # the lone samples that are trusted after all (`lone_kept` of the frame log)
     return Reliability(rows, cols, z, w, pred, resid, scale, eps, {"rounds": max(1, rounds), "lone": int(lone.sum()),
                                                                     "spread": round(mad, 4),
                                                                     "hidden": int(hidden.sum())})

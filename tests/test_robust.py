@@ -133,6 +133,27 @@ def test_too_few_samples_to_check_are_trusted_with_one_warning(room, caplog):
     assert rel.rejected == 0 and frame.log["samples"]["count"] == 3
 
 
+def test_lone_kept_counts_only_the_lone_samples_that_stay_trusted(room):
+    exact, _ = room
+    f = exact.frame
+    from depthkit.frame import Frame
+    from depthkit.robust import frame_reliability
+
+    v, u = np.nonzero(f.sparse > 0)
+    labels = f.labels.copy()
+    labels[max(v[10] - 1, 0):v[10] + 2, max(u[10] - 1, 0):u[10] + 2] = labels.max() + 1  # a segment of one sample
+    found = {}
+    for name, every in (("clean", 0), ("noisy", 4)):  # noisy: every 4th sample planted wrong besides
+        wrong = _plant(f.sparse, every)[0] if every else f.sparse.copy()
+        wrong[v[10], u[10]] = f.sparse[v[10], u[10]] * 1.6  # the lone sample, contradicted by its neighbours
+        frame = Frame(rgb=f.rgb, sparse=wrong, intrinsics=f.intrinsics, name="room")
+        rel = frame_reliability(frame, labels=labels)
+        found[name] = (float(rel.weight[np.flatnonzero((rel.rows == v[10]) & (rel.cols == u[10]))[0]]),
+                       frame.log["samples"]["lone_kept"])
+    assert found["clean"][0] >= 0.5 and found["clean"][1] == 1  # alone on a clean frame: kept, and counted
+    assert found["noisy"][0] < 0.5 and found["noisy"][1] == 0  # among many wrong ones: not kept, not counted (was 1)
+
+
 def test_confidence_grows_with_the_error(room):
     exact, gt = room
     conf, err = exact.frame.confidence, np.abs(exact.depth - gt)

@@ -123,9 +123,11 @@ def match_stems(rgb: dict[str, Path], depth: dict[str, Path], folder: Path) -> l
 def read_scenes(root: Path) -> dict[str, str]:
     """{frame name: scene} from frames.csv's `frame` and `scene` columns ({} when absent).
 
-    A UTF-8 byte-order mark, CRLF line ends, spaces around the cells and a tab-separated
-    file (a header with tabs and no comma) are read as the plain CSV they stand for; a frame
-    given as an image file name (`0001.png`) is the frame of that stem.
+    A UTF-8 byte-order mark, CRLF line ends, spaces around the cells and a tab- or
+    semicolon-separated file (a header with tabs or semicolons and no comma, as spreadsheets in
+    many locales write it) are read as the plain CSV they stand for; a frame given as an image
+    file name (`0001.png`) is the frame of that stem. A frame listed twice with two different
+    scenes is a DataError naming the line (which one was meant cannot be told).
     """
     path = root / "frames.csv"
     if not path.is_file():
@@ -134,7 +136,9 @@ def read_scenes(root: Path) -> dict[str, str]:
         with open(path, newline="", encoding="utf-8-sig") as fh:
             header = fh.readline()
             fh.seek(0)
-            delimiter = "\t" if "\t" in header and "," not in header else ","
+            delimiter = ","
+            if "," not in header:
+                delimiter = "\t" if "\t" in header else ";" if ";" in header else ","
             reader = csv.reader(fh, delimiter=delimiter)
             fields = [f.strip() for f in next(reader, [])]
             if "frame" not in fields or "scene" not in fields:
@@ -147,6 +151,9 @@ def read_scenes(root: Path) -> dict[str, str]:
                 if Path(frame).suffix.lower() in IMAGE_SUFFIXES:  # "0001.png" names frame 0001
                     frame = Path(frame).stem
                 if frame and scene:
+                    if scenes.get(frame, scene) != scene:
+                        raise DataError(f"{path}: line {reader.line_num}: frame {frame!r} is listed again with "
+                                        f"another scene ({scenes[frame]!r}, then {scene!r}); list each frame once")
                     scenes[frame] = scene
             return scenes
     except (OSError, UnicodeDecodeError, csv.Error) as err:

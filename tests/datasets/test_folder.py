@@ -169,6 +169,8 @@ def test_missing_intrinsics_json(tmp_path):
     b"\xef\xbb\xbfframe,scene\r\na,kitchen\r\nb,bath\r\n",  # a spreadsheet's BOM and CRLF
     b"frame, scene, note\na, kitchen, x\nb , bath\n",  # spaces around the cells, a short row
     b"frame\tscene\na\tkitchen\nb\tbath\n",  # tab-separated
+    b"frame;scene\na;kitchen\nb;bath\n",  # semicolons, as a spreadsheet in many locales saves it
+    b"frame,scene\na,kitchen\na,kitchen\nb,bath\n",  # a frame listed twice with the same scene
 ])
 def test_frames_csv_scenes_from_odd_but_readable_files(tmp_path, text):
     _generic(tmp_path)
@@ -201,6 +203,14 @@ def test_a_published_intrinsics_block_that_is_not_an_object_is_refused(tmp_path,
     assert open_dataset(tmp_path)[0].intrinsics.fx == 30.0
     meta.write_text(json.dumps({**k, "ma_et_al_eval": value}))  # was ignored silently
     with pytest.raises(DataError, match=r"intrinsics\.json: 'ma_et_al_eval' must be an object with fx"):
+        open_dataset(tmp_path)
+
+
+def test_frames_csv_frame_listed_with_two_scenes_is_refused(tmp_path):
+    _generic(tmp_path)
+    (tmp_path / "frames.csv").write_text("frame,scene\na,kitchen\nb,bath\na,office\n")
+    with pytest.raises(DataError, match=r"frames\.csv: line 4: frame 'a' is listed again with another scene "
+                                        r"\('kitchen', then 'office'\)"):
         open_dataset(tmp_path)
 
 
