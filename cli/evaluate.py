@@ -211,7 +211,8 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
     if samples is None and sampler in ("random", "keypoints"):
         samples = 200
     # the first frame that loads stands for the dataset: a broken frame 0 is recorded in failures.csv, as any other
-    if samples is None and sampler is None and len(ds) and first_sample(ds).sparse is None:
+    if samples is None and sampler is None and len(ds) and first_sample(ds).sparse is None \
+            and first_sample(ds).sparse_error is None:  # a frame whose own file is unreadable fails alone
         import logging
 
         samples = 200  # as evaluate: a dataset without its own sparse input gets 200 random ground-truth samples

@@ -45,6 +45,15 @@ def sample_seed(seed: int, name: str) -> int:
     return int(np.random.SeedSequence([crc, int(seed) & 0xFFFFFFFFFFFFFFFF]).generate_state(1)[0])
 
 
+def read_own_sparse(read: Callable[[], np.ndarray | None]) -> tuple[np.ndarray | None, str | None]:
+    """(sparse, None) from `read()`, or (None, its DataError's text): a frame's own sparse file that cannot be read
+    fails the frame only where its samples are used (`Sample.sparse_error`), not under a sampler drawing from gt."""
+    try:
+        return read(), None
+    except DataError as err:
+        return None, str(err)
+
+
 @dataclass
 class Sample:
     """One frame of a dataset, loaded from disk.
@@ -84,6 +93,9 @@ class Sample:
     depth_png_scale: float | None = None
     sparse_hints: dict[str, np.ndarray] = field(default_factory=dict)
     scale: dict[str, Any] | None = None
+    #: why the frame's own sparse file could not be read (`read_own_sparse`), or None: the error is raised only
+    #: when the samples are the dataset's own; a sampler drawing from gt goes on, with one warning line
+    sparse_error: str | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -121,6 +133,13 @@ class Sample:
             samples = 200 if sampler in ("random", "keypoints") else None
         if samples is not None and (isinstance(samples, bool) or not isinstance(samples, (int, np.integer))):
             raise UsageError(f"samples: expected a positive integer or None, got {samples!r}")
+        if self.sparse_error is not None:
+            if sampler == "dataset" or (sampler == "random" and samples is None):
+                raise DataError(self.sparse_error)
+            import logging
+
+            logging.getLogger("depthkit").warning("%s (not needed: --sampler %s draws the samples from the ground "
+                                                  "truth)", self.sparse_error, sampler)
         if sampler == "random" and samples is None:
             if self.sparse is None:
                 raise DataError(f"{self.name}: this dataset gives no sparse input; pass a number of samples to draw "
@@ -307,7 +326,7 @@ def check_sampler_input(dataset: Dataset, sampling: dict[str, Any]) -> None:
     sampler = sampling.get("sampler") or "random"
     wants = sampler == "dataset" or (sampler == "random" and sampling.get("samples", 200) is None)
     check_sample_count(dataset, sampling)
-    if wants and len(dataset) and first_sample(dataset).sparse is None:
+    if wants and len(dataset) and first_sample(dataset).sparse is None and first_sample(dataset).sparse_error is None:
         raise DataError(f"--sampler dataset: {dataset.root} has no sparse input of its own (expected velodyne_raw/ or "
                         "sparse/; batch uses it unless --samples is given); use --samples N or --sampler random, lidar "
                         "or keypoints")

@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol
+from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol, read_own_sparse
 from depthkit.datasets.layout import (
     check_dataset_depth,
     check_size,
@@ -156,7 +156,7 @@ class FolderLoader:
             check_size(rec.labels, labels.shape, k, "label image")
             if self.label40:
                 labels = np.where(labels == 255, 0, labels + 1).astype(np.int32)
-        sparse = self.read_sparse(rec, k)
+        sparse, sparse_error = read_own_sparse(lambda: self.read_sparse(rec, k))
         # published 304×228 intrinsics belong to the top-level camera only
         eval_k, crop_k = (None, None) if per_frame else (self.eval_k, self.crop_k)
         rgb, gt, labels, k = apply_protocol(self.protocol, self.nyu_like, rgb, gt, labels, k, eval_k, crop_k,
@@ -164,7 +164,7 @@ class FolderLoader:
         sparse = protocol_sparse(self.protocol, self.nyu_like, sparse)
         return Sample(name=rec.name, rgb=rgb, gt=gt, intrinsics=k, scene=rec.scene, gt_labels=labels,
                       label_names=dict(self.names) if labels is not None else {}, source=str(rec.rgb),
-                      sparse=sparse, dataset=self.kind, depth_png_scale=self.scale)
+                      sparse=sparse, dataset=self.kind, depth_png_scale=self.scale, sparse_error=sparse_error)
 
 
 def _sparse_files(root: Path, stems: list[str]) -> dict[str, Path]:

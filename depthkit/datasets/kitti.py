@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from depthkit.camera import Intrinsics
-from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol
+from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol, read_own_sparse
 from depthkit.datasets.layout import (
     check_dataset_depth,
     check_size,
@@ -166,13 +166,20 @@ class KittiLoader:
         gt = read_depth(rec.gt, self.scale, what="ground truth", check_size=header_check(rec.gt, k, "ground truth"))
         gt = check_dataset_depth(gt, rec.gt, self.scale, source)
         check_size(rec.gt, gt.shape, k, "ground truth")
-        sparse = None
-        if rec.sparse is not None:
+
+        def own_sparse() -> np.ndarray | None:
+            if rec.sparse is None:
+                return None
             sparse = read_depth(rec.sparse, self.scale, what="velodyne_raw",
                                 check_size=header_check(rec.sparse, k, "velodyne_raw"))
             sparse = check_dataset_depth(sparse, rec.sparse, self.scale, source)
             check_size(rec.sparse, sparse.shape, k, "velodyne_raw")
-        return kitti_sample(rec, rgb, gt, sparse, k, self.protocol, self.scale)
+            return sparse
+
+        sparse, sparse_error = read_own_sparse(own_sparse)
+        sample = kitti_sample(rec, rgb, gt, sparse, k, self.protocol, self.scale)
+        sample.sparse_error = sparse_error
+        return sample
 
 
 def _first_dir(root: Path, names: tuple[str, ...]) -> Path | None:
@@ -299,16 +306,24 @@ class KittiTreeLoader:
         from depthkit.io.images import read_depth
 
         rgb, k = read_sized_rgb(rec.rgb, lambda w, h: read_cam_to_cam(rec.calib, rec.camera, w, h))
-        gt = sparse = None
+        gt = None
         if rec.gt is not None:
             gt = read_depth(rec.gt, KITTI_DEPTH_SCALE, what="ground truth",
                             check_size=header_check(rec.gt, k, "ground truth"))
             check_size(rec.gt, gt.shape, k, "ground truth")
-        if rec.sparse is not None:
+
+        def own_sparse() -> np.ndarray | None:
+            if rec.sparse is None:
+                return None
             sparse = read_depth(rec.sparse, KITTI_DEPTH_SCALE, what="velodyne_raw",
                                 check_size=header_check(rec.sparse, k, "velodyne_raw"))
             check_size(rec.sparse, sparse.shape, k, "velodyne_raw")
-        return kitti_sample(rec, rgb, gt, sparse, k, self.protocol)
+            return sparse
+
+        sparse, sparse_error = read_own_sparse(own_sparse)
+        sample = kitti_sample(rec, rgb, gt, sparse, k, self.protocol)
+        sample.sparse_error = sparse_error
+        return sample
 
 
 def open_kitti_tree(path: str | Path, protocol: str = "auto", limit: int | None = None,

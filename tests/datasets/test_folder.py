@@ -214,6 +214,25 @@ def test_frames_csv_frame_listed_with_two_scenes_is_refused(tmp_path):
         open_dataset(tmp_path)
 
 
+def test_an_unreadable_sparse_file_fails_its_frame_only_where_its_samples_are_used(tmp_path, caplog):
+    import logging
+
+    _generic(tmp_path)
+    (tmp_path / "sparse").mkdir()
+    (tmp_path / "sparse" / "a.csv").write_text("u,v,depth\n1,2,3,4\n")  # not three numbers
+    (tmp_path / "sparse" / "b.csv").write_text("u,v,depth\n1,2,1.5\n")
+    ds = open_dataset(tmp_path)
+    a = ds[0]  # loads: the error waits for a use of the file
+    with pytest.raises(DataError, match=r"sparse/a\.csv: line 2 must hold three numbers"):
+        a.to_frame(sampler="dataset", samples=None)
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        frame = a.to_frame(50, 0)  # random samples from gt: the frame goes on, and says why the file is not used
+    assert int((frame.sparse > 0).sum()) == 50
+    lines = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(lines) == 1 and "a.csv" in lines[0] and "not needed: --sampler random" in lines[0]
+    assert ds[1].to_frame(sampler="dataset", samples=None).sparse.astype(bool).sum() == 1
+
+
 def test_frames_csv_frame_given_as_a_file_name(tmp_path):
     _generic(tmp_path)
     (tmp_path / "frames.csv").write_text("frame,scene\na.png,kitchen\nb.jpg,bath\n")
