@@ -196,8 +196,10 @@ def test_kitti_depth_files_are_size_checked_on_their_headers(tmp_path):
         open_dataset(tmp_path)[0]
     gt.write_bytes(good)
     velo.write_bytes(_png_claiming(30_000, 20_000))
+    sample = open_dataset(tmp_path)[0]  # the frame's own samples fail it only where they are used
+    assert sample.sparse is None
     with pytest.raises(DataError, match=rf"^{velo}: velodyne_raw is 30000x20000 but the intrinsics are for {W}x{H}$"):
-        open_dataset(tmp_path)[0]
+        sample.to_frame(sampler="dataset")
 
 
 def test_kitti_rgb_is_checked_against_a_stated_size_before_decoding(tmp_path):
