@@ -283,7 +283,7 @@ def _frames_source(root: Path, every: int, limit: int | None, scene: str | None)
 
     rgb = list_files(root / "rgb")
     depth = list_files(root / "depth", (".png", ".npy")) if (root / "depth").is_dir() else {}
-    scenes = read_scenes(root)
+    scenes = read_scenes(root, rgb)
     stems = sorted(rgb)
     if scene is not None:
         stems = [s for s in stems if scenes.get(s) == scene]

@@ -195,7 +195,7 @@ def open_folder(path: str | Path, protocol: str = "auto", limit: int | None = No
     label_dir = next((d for d in LABEL_DIRS if (root / d).is_dir()), None)
     labels = list_files(root / label_dir, (".png",)) if label_dir else {}
     sparse = _sparse_files(root, stems)
-    scenes = read_scenes(root)
+    scenes = read_scenes(root, stems)
     records = [FolderRecord(s, scenes.get(s), rgb[s], depth[s], labels.get(s), sparse.get(s)) for s in stems]
     records = apply_limit(records, limit)
     return Dataset(root, "folder", records, FolderLoader(root, meta, protocol, label_dir), protocol)

@@ -209,7 +209,7 @@ def open_kitti(path: str | Path, protocol: str = "auto", limit: int | None = Non
     calib_dir = _first_dir(root, ("intrinsics", "calib"))
     calib = _by_key(list_files(calib_dir, (".txt",))) if calib_dir else {}
     meta = read_meta(root, required=not calib)
-    scenes = read_scenes(root)
+    scenes = read_scenes(root, [rgb_keys[k].stem for k in keys])
     records = []
     for key in keys:
         name = rgb_keys[key].stem

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -120,8 +122,12 @@ def match_stems(rgb: dict[str, Path], depth: dict[str, Path], folder: Path) -> l
     return sorted(rgb)
 
 
-def read_scenes(root: Path) -> dict[str, str]:
+def read_scenes(root: Path, frames: Iterable[str] | None = None) -> dict[str, str]:
     """{frame name: scene} from frames.csv's `frame` and `scene` columns ({} when absent).
+
+    With `frames` (the names the folder holds), rows naming a frame that is not among them get one warning
+    line with their count and the first one's line: a typo there would leave its frame without a scene,
+    and out of a `--scene` selection, with no word.
 
     A UTF-8 byte-order mark, CRLF line ends, spaces around the cells and a tab- or
     semicolon-separated file (a header with tabs or semicolons and no comma, as spreadsheets in
@@ -145,6 +151,7 @@ def read_scenes(root: Path) -> dict[str, str]:
                 return {}
             i, j = fields.index("frame"), fields.index("scene")
             scenes: dict[str, str] = {}
+            lines: dict[str, int] = {}
             for row in reader:
                 frame = row[i].strip() if i < len(row) else ""
                 scene = row[j].strip() if j < len(row) else ""
@@ -155,9 +162,16 @@ def read_scenes(root: Path) -> dict[str, str]:
                         raise DataError(f"{path}: line {reader.line_num}: frame {frame!r} is listed again with "
                                         f"another scene ({scenes[frame]!r}, then {scene!r}); list each frame once")
                     scenes[frame] = scene
-            return scenes
+                    lines.setdefault(frame, reader.line_num)
     except (OSError, UnicodeDecodeError, csv.Error) as err:
         raise DataError(f"{path}: cannot read frames.csv ({err.__class__.__name__})") from None
+    if frames is not None:
+        unknown = sorted(set(scenes) - set(frames), key=lines.__getitem__)
+        if unknown:
+            logging.getLogger("depthkit").warning(
+                "%s: %d listed frame(s) are not frames of this folder and are ignored; the first, %r at line %d, "
+                "matches no image by name", path, len(unknown), unknown[0], lines[unknown[0]])
+    return scenes
 
 
 #: Deepest ground truth a dataset may hold (metres, as `depthkit run --max-depth`): beyond it the depth scale is wrong.

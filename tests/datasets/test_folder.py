@@ -214,6 +214,24 @@ def test_frames_csv_frame_listed_with_two_scenes_is_refused(tmp_path):
         open_dataset(tmp_path)
 
 
+def test_frames_csv_rows_naming_no_frame_of_the_folder_get_one_warning(tmp_path, caplog):
+    import logging
+
+    _generic(tmp_path)
+    (tmp_path / "frames.csv").write_text("frame,scene\na,kitchen\nb,bath\n")
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        open_dataset(tmp_path)
+    assert [r for r in caplog.records if r.levelno >= logging.WARNING] == []  # every row names a frame: no word
+    (tmp_path / "frames.csv").write_text("frame,scene\na,kitchen\nbb,bath\nzz,bath\n")  # a typo for b, and one more
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        ds = open_dataset(tmp_path)
+    assert [s.scene for s in ds] == ["kitchen", None]  # b has no scene: its row named "bb"
+    lines = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    assert len(lines) == 1 and lines[0].endswith("frames.csv: 2 listed frame(s) are not frames of this folder and are "
+                                                 "ignored; the first, 'bb' at line 3, matches no image by name")
+
+
 def test_an_unreadable_sparse_file_fails_its_frame_only_where_its_samples_are_used(tmp_path, caplog):
     import logging
 
