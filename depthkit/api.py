@@ -21,7 +21,7 @@ import numpy as np
 
 from depthkit.arrays import is_pil, plain_array
 from depthkit.camera import Intrinsics
-from depthkit.errors import DataError, UsageError
+from depthkit.errors import DataError, DepthkitError, UsageError
 from depthkit.frame import Frame, check_labels
 
 
@@ -83,8 +83,27 @@ class Completion:
         if unknown:
             raise UsageError(f"save: unknown keyword argument {unknown[0]!r} (keywords: overwrite, meshes, "
                              f"{', '.join(SAVE_FILES)})")
-        return write_outputs(self.frame, out_dir, meshes=meshes, overwrite=overwrite, kind="run", inputs=self.inputs,
-                             config={"pipeline": self.pipeline.resolved_data(), "api": "depthkit.complete"}, **files)
+        try:
+            return write_outputs(self.frame, out_dir, meshes=meshes, overwrite=overwrite, kind="run",
+                                 inputs=self.inputs,
+                                 config={"pipeline": self.pipeline.resolved_data(), "api": "depthkit.complete"},
+                                 **files)
+        except DepthkitError as err:  # the writers speak the CLI's options; a caller passed keywords
+            raise type(err)(api_wording(str(err))) from None
+
+
+def api_wording(message: str) -> str:
+    """`message` with the CLI options of `Completion.save`'s keywords spelled as the keywords.
+
+    >>> api_wording("frame f: depth.png: ... pass --depth-png-scale 256 (KITTI, up to 256 m)")
+    'frame f: depth.png: ... pass depth_png_scale=256 (KITTI, up to 256 m)'
+    >>> api_wording("--color-max: expected a positive number of metres, got 'a'")
+    "color_max: expected a positive number of metres, got 'a'"
+    """
+    message = message.replace("pass --depth-png-scale ", "pass depth_png_scale=")
+    for option, keyword in (("--depth-png-scale", "depth_png_scale"), ("--color-max", "color_max")):
+        message = message.replace(option, keyword)
+    return message
 
 
 #: The `files` keywords of `Completion.save` (`depthkit.io.outputs.write_frame_files`'s).

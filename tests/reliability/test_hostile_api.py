@@ -147,8 +147,10 @@ def test_save_argument_kinds(tmp_path) -> None:
         r.save(5)
     with pytest.raises(UsageError, match="^save: unknown keyword argument 'depth_png_scalee'"):  # was a TypeError
         r.save(tmp_path / "o", depth_png_scalee=3)
-    with pytest.raises(UsageError, match="^--color-max: expected a positive number of metres, got 'a'"):
-        r.save(tmp_path / "o", color_max="a")
+    with pytest.raises(UsageError, match="^color_max: expected a positive number of metres, got 'a'"):
+        r.save(tmp_path / "o", color_max="a")  # the keyword, not the CLI's --color-max
+    with pytest.raises(DataError, match=r"every depth \(up to .* m\) rounds to 0 .*; pass depth_png_scale=1000 \(mm"):
+        r.save(tmp_path / "o", depth_png_scale=1e-9)
     assert not (tmp_path / "o").exists()
 
 
