@@ -41,7 +41,6 @@ import numpy as np
 from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol, read_own_sparse
 from depthkit.datasets.layout import (
     check_dataset_depth,
-    check_size,
     depth_scale,
     frame_intrinsics,
     header_check,
@@ -145,15 +144,12 @@ class FolderLoader:
 
         k, per_frame = frame_intrinsics(self.meta, rec.name, self.root)
         rgb = read_rgb(rec.rgb, header_check(rec.rgb, k, "RGB image"))
-        check_size(rec.rgb, rgb.shape, k, "RGB image")
         gt: np.ndarray | None
         depth = read_depth(rec.depth, self.scale, check_size=header_check(rec.depth, k, "depth image"))
         gt = check_dataset_depth(depth, rec.depth, self.scale, self.scale_source)
-        check_size(rec.depth, gt.shape, k, "depth image")
         labels = None
         if rec.labels is not None:
             labels = read_labels(rec.labels, header_check(rec.labels, k, "label image"))
-            check_size(rec.labels, labels.shape, k, "label image")
             if self.label40:
                 labels = np.where(labels == 255, 0, labels + 1).astype(np.int32)
         sparse, sparse_error = read_own_sparse(lambda: self.read_sparse(rec, k))

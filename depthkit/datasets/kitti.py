@@ -103,16 +103,15 @@ def read_sized_rgb(path: Path, intrinsics_of: Callable[[int, int], Intrinsics]) 
 
     The intrinsics are made from the size the image's header states and checked against it before it is
     decoded (a stated width/height that differs, or a calibration no camera of that size has, fails in a
-    second); the ground truth and LiDAR are then checked against them before they are decoded."""
+    second), and against the decoded size after; the ground truth and LiDAR are then checked against them
+    before they are decoded."""
     from depthkit.io.images import read_rgb
 
     def check(shape: tuple[int, int]) -> None:
         check_size(path, shape, intrinsics_of(shape[1], shape[0]), "RGB image")
 
     rgb = read_rgb(path, check)
-    k = intrinsics_of(rgb.shape[1], rgb.shape[0])
-    check_size(path, rgb.shape, k, "RGB image")
-    return rgb, k
+    return rgb, intrinsics_of(rgb.shape[1], rgb.shape[0])
 
 
 @dataclass(frozen=True)
@@ -165,16 +164,13 @@ class KittiLoader:
         source = str(self.root / "intrinsics.json") if "depth_scale" in self.meta else "KITTI (256)"
         gt = read_depth(rec.gt, self.scale, what="ground truth", check_size=header_check(rec.gt, k, "ground truth"))
         gt = check_dataset_depth(gt, rec.gt, self.scale, source)
-        check_size(rec.gt, gt.shape, k, "ground truth")
 
         def own_sparse() -> np.ndarray | None:
             if rec.sparse is None:
                 return None
             sparse = read_depth(rec.sparse, self.scale, what="velodyne_raw",
                                 check_size=header_check(rec.sparse, k, "velodyne_raw"))
-            sparse = check_dataset_depth(sparse, rec.sparse, self.scale, source)
-            check_size(rec.sparse, sparse.shape, k, "velodyne_raw")
-            return sparse
+            return check_dataset_depth(sparse, rec.sparse, self.scale, source)
 
         sparse, sparse_error = read_own_sparse(own_sparse)
         sample = kitti_sample(rec, rgb, gt, sparse, k, self.protocol, self.scale)
@@ -310,15 +306,12 @@ class KittiTreeLoader:
         if rec.gt is not None:
             gt = read_depth(rec.gt, KITTI_DEPTH_SCALE, what="ground truth",
                             check_size=header_check(rec.gt, k, "ground truth"))
-            check_size(rec.gt, gt.shape, k, "ground truth")
 
         def own_sparse() -> np.ndarray | None:
             if rec.sparse is None:
                 return None
-            sparse = read_depth(rec.sparse, KITTI_DEPTH_SCALE, what="velodyne_raw",
-                                check_size=header_check(rec.sparse, k, "velodyne_raw"))
-            check_size(rec.sparse, sparse.shape, k, "velodyne_raw")
-            return sparse
+            return read_depth(rec.sparse, KITTI_DEPTH_SCALE, what="velodyne_raw",
+                              check_size=header_check(rec.sparse, k, "velodyne_raw"))
 
         sparse, sparse_error = read_own_sparse(own_sparse)
         sample = kitti_sample(rec, rgb, gt, sparse, k, self.protocol)

@@ -39,7 +39,7 @@ import numpy as np
 
 from depthkit.camera import Intrinsics
 from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol
-from depthkit.datasets.layout import check_dataset_depth, check_size, depth_scale, header_check, read_meta
+from depthkit.datasets.layout import check_dataset_depth, depth_scale, header_check, read_meta
 from depthkit.errors import DataError, UsageError
 from depthkit.io.text import read_text
 
@@ -218,11 +218,9 @@ class TumLoader:
         from depthkit.io.images import read_depth, read_rgb
 
         rgb = read_rgb(rec.rgb, header_check(rec.rgb, self.intrinsics, "RGB image"))
-        check_size(rec.rgb, rgb.shape, self.intrinsics, "RGB image")
         depth_check = header_check(rec.depth, self.intrinsics, "depth image")
         gt = check_dataset_depth(read_depth(rec.depth, self.scale, check_size=depth_check), rec.depth, self.scale,
                                  self.scale_source)
-        check_size(rec.depth, gt.shape, self.intrinsics, "depth image")
         pose = None if rec.pose is None else rec.pose.copy()
         return Sample(name=rec.name, rgb=rgb, gt=gt, intrinsics=self.intrinsics, scene=rec.scene,
                       source=str(rec.rgb), pose=pose, timestamp=rec.timestamp, dataset="tum",

@@ -75,7 +75,7 @@ def load_frame(
                          points=subpixel if lens else None)
     elif gt is None:
         raise UsageError(f"--sampler {sampler}: needs --gt (the samples are drawn from ground truth)")
-    def same_size(path: str | Path, what: str):  # checked on the header before decoding, and on the array
+    def same_size(path: str | Path, what: str):  # the readers check the header before decoding, and the array
         def check(found: tuple[int, int]) -> None:
             if tuple(found) != (h0, w0):
                 raise DataError(f"{path}: {what} size {found[1]}x{found[0]} does not match the RGB image {w0}x{h0}")
@@ -86,14 +86,12 @@ def load_frame(
         gt_same = same_size(gt, "ground-truth")
         gt_arr = read_depth(gt, gt_scale, what="ground-truth depth", max_depth=max_depth, scale_flag="--gt-scale",
                             check_size=gt_same)
-        gt_same(gt_arr.shape)
         if not (gt_arr > 0).any():  # metrics, error.png and gt-drawn samples would all be silently missing
             raise DataError(f"{gt}: holds no ground-truth depth (every value is 0, which means 'no value')")
     lab = None
     if labels is not None:
         lab_same = same_size(labels, "label")
         lab = read_labels(labels, check_size=lab_same)
-        lab_same(lab.shape)
     log: dict = {}
     if lens:
         image, sp, gt_arr, lab, log["undistorted"] = undistort_inputs(image, sp, gt_arr, lab, k, lens[0],

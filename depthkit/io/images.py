@@ -42,9 +42,10 @@ def _imread(path: Path, what: str, expected: str,
     The bytes are read by Python (`read_bytes`) and decoded by `cv2.imdecode`, so
     any path works (OpenCV's own `imread` crashes on a path that is not valid
     UTF-8); libpng/libjpeg messages of a failed decode never reach stderr.
-    `check_size((h, w))` sees the size the PNG/JPEG header states before anything is
-    decoded (it raises to refuse an image too large to work on). `on_bytes(path, data)` sees the
-    file's bytes before decoding.
+    `check_size((h, w))` sees the size the header states before anything is decoded (it raises
+    to refuse an image too large to work on, or of another size than expected), and the decoded
+    image's size after (a header `depthkit.io.image_header` does not parse is checked then), so
+    a caller needs no check of its own. `on_bytes(path, data)` sees the file's bytes before decoding.
     """
     import cv2
 
@@ -80,6 +81,8 @@ def _imread(path: Path, what: str, expected: str,
             img = None
     if img is None:
         raise DataError(f"{path}: not a readable {what} (expected {expected})")
+    if check_size is not None:
+        check_size(img.shape[:2])
     chatter.replay()
     return img
 
@@ -112,9 +115,10 @@ def read_rgb(path: str | Path, check_size: Callable[[tuple[int, int]], None] | N
              orientation: list[int | None] | None = None) -> np.ndarray:
     """H×W×3 uint8 RGB from a PNG/JPEG (grey images are expanded, alpha dropped), pixels as stored.
 
-    `check_size((h, w))`: called with the header's size before decoding (see `_imread`). A JPEG's
-    EXIF orientation is not applied (see `warn_exif_orientation`); it is appended to `orientation`
-    when that list is given (the caller warns once its other inputs are read), else logged here.
+    `check_size((h, w))`: called with the header's size before decoding and the image's after (see
+    `_imread`). A JPEG's EXIF orientation is not applied (see `warn_exif_orientation`); it is appended
+    to `orientation` when that list is given (the caller warns once its other inputs are read), else
+    logged here.
     """
     import cv2
 
@@ -231,6 +235,28 @@ def check_npy_size(data: bytes, path: str | Path) -> None:
                         f"({need:,} bytes), but {max(have, 0):,} bytes follow it")
 
 
+def _load_npy(path: Path, what: str, check_size: Callable[[tuple[int, int]], None] | None) -> np.ndarray:
+    """The H×W array of a .npy file, with one-line errors: its header's size checked against the bytes before
+    np.load allocates it (`check_npy_size`), a .npz or a non-2-D array refused, then `check_size((h, w))`."""
+    import io
+
+    from depthkit.io.text import read_bytes
+
+    data = read_bytes(path, what)
+    check_npy_size(data, path)
+    try:
+        arr = np.load(io.BytesIO(data), allow_pickle=False)
+    except (ValueError, OSError, EOFError) as err:
+        raise DataError(f"{path}: not a readable .npy array ({err.__class__.__name__})") from None
+    if not isinstance(arr, np.ndarray):  # np.load gives an NpzFile for a zip archive
+        raise DataError(f"{path}: is a .npz archive (np.savez), not a .npy array; save the {what} with np.save")
+    if arr.ndim != 2:
+        raise DataError(f"{path}: {what} .npy must be H×W, got shape {arr.shape}")
+    if check_size is not None:
+        check_size(arr.shape)
+    return arr
+
+
 def read_depth(path: str | Path, scale: float | str | None = None, what: str = "depth",
                max_depth: float | None = None, scale_flag: str = "--sparse-scale",
                check_size: Callable[[tuple[int, int]], None] | None = None) -> np.ndarray:
@@ -240,25 +266,12 @@ def read_depth(path: str | Path, scale: float | str | None = None, what: str = "
     scale = metres). NaN in a .npy is refused; use 0 for "no value". With
     `max_depth` (metres), a larger depth is an error naming the value, pixel and
     scale (`scale_flag` is the option named in messages). `check_size((h, w))` sees an
-    image's header size before it is decoded (see `_imread`).
+    image's header size before it is decoded and the array's size after (see `_imread`).
     """
     path = Path(path)
     _check_file(path, what)
     if path.suffix.lower() == ".npy":
-        import io
-
-        from depthkit.io.text import read_bytes
-
-        data = read_bytes(path, what)
-        check_npy_size(data, path)
-        try:
-            arr = np.load(io.BytesIO(data), allow_pickle=False)
-        except (ValueError, OSError, EOFError) as err:
-            raise DataError(f"{path}: not a readable .npy array ({err.__class__.__name__})") from None
-        if not isinstance(arr, np.ndarray):  # np.load gives an NpzFile for a zip archive
-            raise DataError(f"{path}: is a .npz archive (np.savez), not a .npy array; save the {what} with np.save")
-        if arr.ndim != 2:
-            raise DataError(f"{path}: {what} .npy must be H×W, got shape {arr.shape}")
+        arr = _load_npy(path, what, check_size)
         if arr.dtype == np.bool_ or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
             raise DataError(f"{path}: {what} .npy must hold numbers, got dtype {arr.dtype}")
         if np.issubdtype(arr.dtype, np.integer):
@@ -315,7 +328,7 @@ def read_labels(path: str | Path, check_size: Callable[[tuple[int, int]], None] 
     """H×W int32 label image from an 8- or 16-bit single-channel PNG (0 = no object).
 
     Any other format is refused (a JPEG's ringing makes extra objects at every border).
-    `check_size((h, w))` sees the header's size before decoding (see `_imread`).
+    `check_size((h, w))` sees the header's size before decoding and the image's after (see `_imread`).
     """
     path = Path(path)
     if path.suffix.lower() == ".npy":
@@ -339,25 +352,10 @@ def read_labels(path: str | Path, check_size: Callable[[tuple[int, int]], None] 
 
 def _read_label_npy(path: Path, check_size: Callable[[tuple[int, int]], None] | None) -> np.ndarray:
     """H×W int32 labels from an integer .npy (what `write_labels` writes for ids above 65535)."""
-    import io
-
-    from depthkit.io.text import read_bytes
-
     _check_file(path, "label image")
-    data = read_bytes(path, "label image")
-    check_npy_size(data, path)
-    try:
-        arr = np.load(io.BytesIO(data), allow_pickle=False)
-    except (ValueError, OSError, EOFError) as err:
-        raise DataError(f"{path}: not a readable .npy array ({err.__class__.__name__})") from None
-    if not isinstance(arr, np.ndarray):
-        raise DataError(f"{path}: is a .npz archive (np.savez), not a .npy array; save the labels with np.save")
-    if arr.ndim != 2:
-        raise DataError(f"{path}: label .npy must be H×W, got shape {arr.shape}")
+    arr = _load_npy(path, "label image", check_size)
     if arr.dtype == np.bool_ or not np.issubdtype(arr.dtype, np.integer):
         raise DataError(f"{path}: label .npy must hold integer ids, got dtype {arr.dtype}")
-    if check_size is not None:
-        check_size(arr.shape)
     if arr.size and int(arr.min()) < 0:
         raise DataError(f"{path}: labels must be ≥ 0 (0 = no object), got {int(arr.min())}")
     if arr.size and int(arr.max()) > np.iinfo(np.int32).max:

@@ -205,14 +205,13 @@ def read_sparse(path: str | Path, shape: tuple[int, int], scale: float | str | N
                           lambda deepest: "no --sparse-scale applies to a point list: write its depths in metres "
                                           "(divide millimetres by 1000), or raise --max-depth")
     else:
-        def same_size(found: tuple[int, int]) -> None:  # before decoding, and after (a .npy has no header)
+        def same_size(found: tuple[int, int]) -> None:  # read_depth checks the header, then the array
             if tuple(found) != tuple(shape):
                 raise DataError(f"{path}: sparse depth size {found[1]}x{found[0]} does not match the RGB "
                                 f"image {shape[1]}x{shape[0]}")
 
         sparse = read_depth(path, scale, what="sparse depth", max_depth=max_depth, scale_flag="--sparse-scale",
                             check_size=same_size)
-        same_size(sparse.shape)
     if not np.any(sparse > 0):
         raise DataError(f"{path}: holds no sparse depth samples (every value is 0)")
     return sparse
