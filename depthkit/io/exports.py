@@ -89,25 +89,35 @@ def fitting_scale(top: float) -> str:
     return f"{np.floor(fit / step) * step:.2g} or less"
 
 
+def _positive(depth: np.ndarray) -> np.ndarray:
+    """The finite depths above 0 (metres, float64) of a map: those depth.png must hold."""
+    d = np.asarray(depth, dtype=np.float64)
+    return d[np.isfinite(d) & (d > 0)]
+
+
+def _all_zero(where: str, scale: float, top: float, what: str) -> str | None:
+    """The message when every depth up to `top` metres rounds to 0 (= no depth) in depth.png at `scale`, else None."""
+    if not (top > 0 and np.rint(top * scale) < 1):
+        return None
+    return (f"{where}: depth.png would hold 0 (no depth) at every pixel: a PNG step is {1 / scale:.3g} m and {what} "
+            f"reach {top:.3g} m; pass --depth-png-scale {fitting_scale(top)}")
+
+
 def check_scale_before_run(frame: Frame, requested: float | None = None) -> None:
     """Before the pipeline runs: the frame's samples (which the completed depth passes through) must fit
     `depth.png` at its scale; a `--depth-png-scale` that cannot hold them is a UsageError naming it."""
     scale = depth_png_scale(frame, requested)
-    valid = frame.sparse[np.isfinite(frame.sparse) & (frame.sparse > 0)]
+    valid = _positive(frame.sparse)
     top = float(valid.max()) if valid.size else 0.0
-    if top > 0 and np.rint(top * scale) < 1:  # every depth.png value would round to 0 (= no depth)
-        where = f"--depth-png-scale {scale:g}" if requested is not None else \
-            f"frame {frame.name}: depth PNG scale {scale:g}"
-        error = UsageError if requested is not None else DataError
-        raise error(f"{where}: depth.png would hold 0 (no depth) at every pixel: a PNG step is {1 / scale:.3g} m and "
-                    f"the samples reach {top:.3g} m; pass --depth-png-scale {fitting_scale(top)}")
-    if np.rint(top * scale) <= UINT16_MAX:
-        return
-    where = f"--depth-png-scale {scale:g}" if requested is not None else \
-        f"frame {frame.name}: depth PNG scale {scale:g}"
+    where = (f"--depth-png-scale {scale:g}" if requested is not None
+             else f"frame {frame.name}: depth PNG scale {scale:g}")
     error = UsageError if requested is not None else DataError
-    raise error(f"{where}: depth.png holds at most {UINT16_MAX / scale:.4g} m at this scale, but the samples reach "
-                f"{top:.3f} m; pass --depth-png-scale {fitting_scale(top)}")
+    zero = _all_zero(where, scale, top, "the samples")
+    if zero:
+        raise error(zero)
+    if np.rint(top * scale) > UINT16_MAX:
+        raise error(f"{where}: depth.png holds at most {UINT16_MAX / scale:.4g} m at this scale, but the samples "
+                    f"reach {top:.3f} m; pass --depth-png-scale {fitting_scale(top)}")
 
 
 def check_scale_for_dataset(sample: Any, requested: float | None) -> None:
@@ -120,13 +130,11 @@ def check_scale_for_dataset(sample: Any, requested: float | None) -> None:
     if reference is None:
         return
     scale = check_png_scale(requested)
-    d = np.asarray(reference, dtype=np.float64)
-    valid = d[np.isfinite(d) & (d > 0)]
+    valid = _positive(reference)
     top = float(valid.max()) if valid.size else 0.0
-    if top > 0 and np.rint(top * scale) < 1:
-        raise UsageError(f"--depth-png-scale {scale:g}: depth.png would hold 0 (no depth) at every pixel: a PNG step "
-                         f"is {1 / scale:.3g} m and the depths reach {top:.3g} m; pass --depth-png-scale "
-                         f"{fitting_scale(top)}")
+    zero = _all_zero(f"--depth-png-scale {scale:g}", scale, top, "the depths")
+    if zero:
+        raise UsageError(zero)
     if valid.size and np.rint(valid.min() * scale) > UINT16_MAX:  # even the nearest depth does not fit
         raise UsageError(f"--depth-png-scale {scale:g}: depth.png holds at most {UINT16_MAX / scale:.4g} m at this "
                          f"scale, but even the nearest depth is {valid.min():.3g} m; pass --depth-png-scale "

@@ -13,6 +13,7 @@ any allocation. Every place that hands a user's mesh or point file to Open3D cal
 from __future__ import annotations
 
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -131,18 +132,27 @@ def pcd_header(path: Path) -> None:
                         f"of {mode} data, but {max(body, 0)} bytes follow the header")
 
 
+def _pts_count(fh: BinaryIO, path: Path) -> tuple[int, int]:
+    """(the point count a .pts file starts with, the lines read up to it: blank lines before it are skipped); a
+    DataError when its first line is no count."""
+    lines = 0
+    while True:
+        first = fh.readline(4096)
+        lines += 1
+        if not first or first.strip():
+            break
+    words = first.split()
+    if len(words) != 1 or not words[0].isdigit():
+        raise DataError(f"{path}: not a .pts point cloud: its first line must be the point count, got "
+                        f"{first.strip()[:60].decode('ascii', 'replace')!r}")
+    return int(words[0]), lines
+
+
 def pts_header(path: Path) -> None:
     """A DataError unless a .pts file starts with its point count and holds at least that many lines after it (Open3D
     fills the points it does not find with uninitialised memory)."""
     with path.open("rb") as fh:
-        first = fh.readline(4096)
-        while first and not first.strip():
-            first = fh.readline(4096)
-        words = first.split()
-        if len(words) != 1 or not words[0].isdigit():
-            raise DataError(f"{path}: not a .pts point cloud: its first line must be the point count, got "
-                            f"{first.strip()[:60].decode('ascii', 'replace')!r}")
-        n = int(words[0])
+        n, _ = _pts_count(fh, path)
         lines, carry = 0, b""
         while lines < n:
             chunk = fh.read(1 << 20)
@@ -285,16 +295,7 @@ def read_text_points(path: str | Path) -> np.ndarray:
     scans = 1
     with path.open("rb") as fh:
         if pts:
-            while True:
-                first = fh.readline(4096)
-                lineno += 1
-                if not first or first.strip():
-                    break
-            words = first.split()
-            if len(words) != 1 or not words[0].isdigit():
-                raise DataError(f"{path}: not a .pts point cloud: its first line must be the point count, got "
-                                f"{first.strip()[:60].decode('ascii', 'replace')!r}")
-            declared = int(words[0])
+            declared, lineno = _pts_count(fh, path)
         while True:
             lines = fh.readlines(_CHUNK)
             if not lines:
