@@ -109,8 +109,13 @@ def _shape(t: Any) -> str:
 def load_weights(model: Any, state_dict: dict[str, Any], path: str | Path) -> None:
     """Load `state_dict` into `model` (strict); a one-line `DataError` naming `path` and the first tensor that
     is missing, unexpected, not a tensor, of another shape, or NaN / infinite."""
-    name = getattr(model, "spec", {}).get("name", "model")
     check_weights(model, state_dict, path)
+    _load_checked(model, state_dict, path)
+
+
+def _load_checked(model: Any, state_dict: dict[str, Any], path: str | Path) -> None:
+    """`model.load_state_dict(state_dict)` after `check_weights` passed (torch's own refusal still one line)."""
+    name = getattr(model, "spec", {}).get("name", "model")
     try:
         model.load_state_dict(state_dict, strict=True)
     except (RuntimeError, TypeError, ValueError) as err:
@@ -168,6 +173,6 @@ def load_model(path: str | Path, expect: str | None = None, device: str = "cpu")
     # 30 GB network was an out-of-memory kill
     check_weights(shell, data["state_dict"], path)
     model = DepthCompletionNet(data["spec"])
-    load_weights(model, data["state_dict"], path)
+    _load_checked(model, data["state_dict"], path)  # checked on the shell above: the same names and shapes
     info = {k: v for k, v in data.items() if k not in ("state_dict", "training_state")}
     return model.to(device).eval(), info
