@@ -123,6 +123,14 @@ def _load_checked(model: Any, state_dict: dict[str, Any], path: str | Path) -> N
         raise DataError(f"checkpoint {path}: weights do not fit its '{name}' architecture ({first})") from None
 
 
+def first_non_finite(state_dict: dict[str, Any]) -> str | None:
+    """The name of the first floating-point tensor of `state_dict` holding NaN or ±inf, else None."""
+    import torch
+
+    return next((str(k) for k, v in state_dict.items()
+                 if isinstance(v, torch.Tensor) and v.is_floating_point() and not bool(torch.isfinite(v).all())), None)
+
+
 def check_weights(model: Any, state_dict: dict[str, Any], path: str | Path) -> None:
     """The checks of `load_weights` without loading; `model` may live on the meta device (shapes only)."""
     import torch
@@ -149,8 +157,7 @@ def check_weights(model: Any, state_dict: dict[str, Any], path: str | Path) -> N
     if problem:
         raise DataError(f"checkpoint {path}: weights do not fit its '{name}' architecture ({problem}; was it "
                         "written for another model or width?)")
-    bad = next((k for k, v in state_dict.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())),
-               None)
+    bad = first_non_finite(state_dict)
     if bad is not None:
         raise DataError(f"checkpoint {path}: holds NaN or infinite weights ({bad}); it comes from a diverged "
                         "training run")

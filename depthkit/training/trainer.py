@@ -161,13 +161,9 @@ def _restore(path: Path, what: str, load: Any, state: Any) -> None:
 
 def _non_finite_weight(model: Any) -> str | None:
     """The name of the first parameter or buffer of `model` holding NaN or ±inf, else None."""
-    import torch
+    from depthkit.models.checkpoint import first_non_finite
 
-    net = getattr(model, "module", model)
-    for name, t in net.state_dict().items():
-        if t.is_floating_point() and not bool(torch.isfinite(t).all()):
-            return str(name)
-    return None
+    return first_non_finite(getattr(model, "module", model).state_dict())
 
 
 def _too_small_for_batchnorm(err: ValueError, images: int, size: list[int], what: str) -> Exception:
