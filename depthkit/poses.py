@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from depthkit.errors import DataError
+from depthkit.io.text import read_text
 
 #: Largest |RᵀR − I| entry accepted as a rotation (matrices printed with 4–6 decimals pass).
 RIGID_TOLERANCE = 1e-3
@@ -171,23 +172,6 @@ def invert(pose: np.ndarray) -> np.ndarray:
 
 
 # -- text parsing helpers ----------------------------------------------------------
-def _read_text(path: Path, what: str) -> str:
-    if not path.exists():
-        raise DataError(f"{path}: {what} not found")
-    if not path.is_file():
-        raise DataError(f"{path}: {what} path is not a file")
-    try:
-        data = path.read_bytes()
-    except OSError as err:
-        raise DataError(f"{path}: cannot read {what} ({err.strerror or err.__class__.__name__})") from None
-    try:
-        return data.decode("utf-8-sig")  # a UTF-8 byte-order mark is fine, as for every text input
-    except UnicodeDecodeError as err:
-        line = data[:err.start].count(b"\n") + 1
-        raise DataError(f"{path}:{line}: {what} is not UTF-8 text (byte {err.start}: "
-                        f"{data[err.start:err.start + 1]!r})") from None
-
-
 def _numbers(line: str) -> list[str]:
     """Fields of a line split on spaces, tabs or commas (as TUM's tools do)."""
     return [f for f in re.split(r"[\s,]+", line.strip()) if f]
@@ -207,7 +191,7 @@ def _floats(fields: list[str], where: str, expected: str) -> list[float]:
 def read_tum(path: str | Path) -> Trajectory:
     """Read a TUM trajectory (`timestamp tx ty tz qx qy qz qw` per line); sorted by timestamp."""
     path = Path(path)
-    text = _read_text(path, "trajectory file")
+    text = read_text(path, "trajectory")
     stamps: list[float] = []
     poses: list[np.ndarray] = []
     lines: list[int] = []
@@ -262,7 +246,7 @@ def write_tum(path: str | Path, trajectory: Trajectory, comment: str | None = No
 def read_log(path: str | Path) -> Trajectory:
     """Read an Open3D / Redwood `.log` trajectory: per pose a metadata line and 4 matrix rows."""
     path = Path(path)
-    text = _read_text(path, "trajectory file")
+    text = read_text(path, "trajectory")
     rows = [(n, _numbers(line)) for n, line in enumerate(text.splitlines(), 1) if line.strip()]
     if not rows:
         raise DataError(f"{path}: no poses found (expected a line 'id id frame' and 4 rows of 4 numbers per pose)")
@@ -302,7 +286,7 @@ def write_log(path: str | Path, trajectory: Trajectory) -> Path:
 def read_o3d_json(path: str | Path) -> Trajectory:
     """Read Open3D's `PinholeCameraTrajectory` JSON (extrinsics world-to-camera, column-major)."""
     path = Path(path)
-    text = _read_text(path, "trajectory file")
+    text = read_text(path, "trajectory")
     try:
         data = json.loads(text)
     except json.JSONDecodeError as err:

@@ -25,8 +25,10 @@ def read_text(path: str | Path, what: str, error: type[Exception] = DataError, m
     data = read_bytes(path, what, error, max_bytes)
     try:
         return data.decode("utf-8-sig")
-    except UnicodeDecodeError as err:
-        raise error(f"{path}: {what} file is not UTF-8 text (byte {err.start})") from None
+    except UnicodeDecodeError as err:  # the line, and the byte: a Latin-1 'é' in a comment, or a binary file
+        line = data[:err.start].count(b"\n") + 1
+        raise error(f"{path}:{line}: {what} file is not UTF-8 text (byte {err.start}: "
+                    f"{data[err.start:err.start + 1]!r})") from None
 
 
 def read_bytes(path: str | Path, what: str, error: type[Exception] = DataError, max_bytes: int | None = None) -> bytes:
