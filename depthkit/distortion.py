@@ -178,8 +178,8 @@ def undistort_sparse(sparse: np.ndarray, k: Intrinsics, coeffs: np.ndarray,
 
         pts = np.asarray(points, np.float64).reshape(-1, 3)
         moved = undistort_pixels(pts[:, :2], k, coeffs)
-        ui, vi = np.rint(moved[:, 0]), np.rint(moved[:, 1])
-        inside = (ui >= 0) & (ui < shape[1]) & (vi >= 0) & (vi < shape[0])
+        mu, mv = moved[:, 0], moved[:, 1]  # the image spans -0.5..W-0.5, borders included, as `points_to_sparse`
+        inside = (mu >= -0.5) & (mu <= shape[1] - 0.5) & (mv >= -0.5) & (mv <= shape[0] - 0.5)
         if not inside.any():
             return np.zeros(shape, np.float32), int(inside.size)
         kept = np.column_stack([moved[inside], pts[inside, 2]])
