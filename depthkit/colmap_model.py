@@ -172,14 +172,7 @@ def read_model(folder: str | Path) -> ColmapModel:
     if fmt == "bin":
         check_binary_model(folder)
     pycolmap = require_pycolmap()
-    try:
-        rec = pycolmap.Reconstruction()
-        rec.read(str(folder))
-    except Exception as err:  # noqa: BLE001 - pycolmap raises RuntimeError/ValueError with a C++ message
-        text = str(err).strip().splitlines()[-1] if str(err).strip() else type(err).__name__
-        files = ", ".join(f"{stem}.{fmt}" for stem in MODEL_FILES)
-        raise DataError(f"{folder}: cannot read the COLMAP model ({files}: {text[:160]}); expected the files as COLMAP "
-                        f"writes them (one cut short or edited by hand?)") from None
+    rec = _reconstruction(pycolmap, folder, fmt)
     cameras = {int(cid): CameraInfo(int(cid), str(c.model_name), int(c.width), int(c.height),
                                     tuple(float(p) for p in c.params)) for cid, c in rec.cameras.items()}
     n = rec.num_points3D()
@@ -193,12 +186,15 @@ def read_model(folder: str | Path) -> ColmapModel:
         ids[i], xyz[i], track[i], error[i], rgb[i] = pid, p.xyz, p.track.length(), p.error, p.color
         viewers.append(np.array([e.image_id for e in p.track.elements], dtype=np.int64))
     images = []
+    listing = folder / f"images.{fmt}"
     for iid, im in sorted(rec.images.items()):
+        name = _image_name(im, int(iid), listing)
         pose = None
         if im.has_pose:
-            pose = _cam_from_world(im.cam_from_world(), f"{folder / f'images.{fmt}'}: image {iid} ({im.name})")
+            where = f"{listing}: image {iid} ({name})"
+            pose = _cam_from_world(im.cam_from_world(), where)
         obs = np.array([p.point3D_id for p in im.points2D if p.has_point3D()], dtype=np.int64)
-        images.append(ImageInfo(int(iid), str(im.name), int(im.camera_id), pose, obs))
+        images.append(ImageInfo(int(iid), name, int(im.camera_id), pose, obs))
     bad = np.flatnonzero(~np.all(np.isfinite(xyz), axis=1))
     if bad.size:
         raise DataError(f"{folder / f'points3D.{fmt}'}: 3-D point {int(ids[bad[0]])} has NaN or infinite coordinates "
@@ -206,6 +202,36 @@ def read_model(folder: str | Path) -> ColmapModel:
     centres = {im.id: camera_centre(im.cam_from_world) for im in images if im.cam_from_world is not None}
     return ColmapModel(folder, cameras, images, ids, xyz, track, error, rgb,
                        triangulation_angles(xyz, viewers, centres))
+
+
+def _reconstruction(pycolmap: Any, folder: Path, fmt: str) -> Any:
+    """The pycolmap Reconstruction of the `fmt` ("bin" or "txt") files of `folder`; a one-line DataError naming them."""
+    try:
+        rec = pycolmap.Reconstruction()
+        (rec.read_binary if fmt == "bin" else rec.read_text)(str(folder))
+    except Exception as err:  # noqa: BLE001 - pycolmap raises RuntimeError/ValueError with a C++ message
+        text = str(err).strip().splitlines()[-1] if str(err).strip() else type(err).__name__
+        files = ", ".join(f"{stem}.{fmt}" for stem in MODEL_FILES)
+        raise DataError(f"{folder}: cannot read the COLMAP model ({files}: {text[:160]}); expected the files as COLMAP "
+                        f"writes them (one cut short or edited by hand?)") from None
+    return rec
+
+
+def _image_name(image: Any, iid: int, listing: Path) -> str:
+    """The name of a pycolmap Image; a DataError naming `listing` for a name that is not UTF-8 or names no file."""
+    import posixpath
+
+    try:
+        name = str(image.name)
+    except UnicodeDecodeError as err:  # pybind11 decodes COLMAP's std::string as UTF-8
+        raw = err.object
+        raise DataError(f"{listing}: image {iid}: its name {raw!r} is not UTF-8 text (byte {err.start}: "
+                        f"{raw[err.start:err.start + 1]!r}); rename the image file and the model's image "
+                        f"to a UTF-8 name") from None
+    if posixpath.normpath(name.replace("\\", "/")) == ".":
+        raise DataError(f"{listing}: image {iid} is named {name!r}, which names no file; expected the image's path "
+                        f"relative to the image folder (e.g. 'frame0001.png')")
+    return name
 
 
 def _cam_from_world(rigid: Any, where: str) -> np.ndarray:
