@@ -187,13 +187,20 @@ def read_model(folder: str | Path) -> ColmapModel:
         viewers.append(np.array([e.image_id for e in p.track.elements], dtype=np.int64))
     images = []
     listing = folder / f"images.{fmt}"
+    frames = folder / f"frames.{fmt}"  # COLMAP 4: an image's pose is its frame's (images.* poses are not read)
     for iid, im in sorted(rec.images.items()):
         name = _image_name(im, int(iid), listing)
         pose = None
         if im.has_pose:
-            where = f"{listing}: image {iid} ({name})"
+            where = (f"{frames}: the frame of image {iid} ({name})" if frames.is_file() else
+                     f"{listing}: image {iid} ({name})")
             pose = _cam_from_world(im.cam_from_world(), where)
         obs = np.array([p.point3D_id for p in im.points2D if p.has_point3D()], dtype=np.int64)
+        unknown = obs[~np.isin(obs, ids)]
+        if unknown.size:  # pycolmap keeps them; `ColmapModel.rows` would give them another point's row
+            raise DataError(f"{listing}: image {iid} ({name}) observes 3-D point {int(unknown[0])}, which "
+                            f"points3D.{fmt} does not hold ({unknown.size} such observation(s)); expected every "
+                            f"POINT3D_ID of an image to be a point of the model (-1 for none)")
         images.append(ImageInfo(int(iid), name, int(im.camera_id), pose, obs))
     bad = np.flatnonzero(~np.all(np.isfinite(xyz), axis=1))
     if bad.size:

@@ -1,11 +1,14 @@
 """Hostile COLMAP models (binary and text) read through `batch --dataset MODEL` and `open_dataset`.
 
 Each case was a defect before: an image name that is not UTF-8 was 'internal error (UnicodeDecodeError)', an empty
-or '.' name 'internal error (ValueError: PosixPath('.') has an empty name)'.
+or '.' name 'internal error (ValueError: PosixPath('.') has an empty name)'; an image observing a 3-D point id that
+points3D does not hold was given another point's depth with exit 0; a bad pose in COLMAP 4's frames.bin was blamed on
+images.bin.
 """
 from __future__ import annotations
 
 import shutil
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +20,7 @@ from cli_result import one_line  # noqa: E402
 from click.testing import CliRunner  # noqa: E402
 
 from depthkit.cli.main import main  # noqa: E402
-from depthkit.colmap_model import CameraInfo, ImageInfo, write_text_model  # noqa: E402
+from depthkit.colmap_model import CameraInfo, ImageInfo, read_model, write_text_model  # noqa: E402
 from depthkit.datasets import open_dataset  # noqa: E402
 from depthkit.errors import DataError  # noqa: E402
 
@@ -101,3 +104,54 @@ def test_a_name_that_names_no_file_is_refused(model, kind, old, new, shown):
         open_dataset(root)
     assert str(err.value).startswith(f"{listing}: image 2 is named {shown}, which names no file; expected the "
                                      f"image's path relative to the image folder"), str(err.value)
+
+
+# -- observations ---------------------------------------------------------------------------------------------------
+def _observe_missing_point(sparse: Path) -> None:
+    """Image 1 (f0.png) gets one more 2-D point, observing 3-D point 99, which points3D.txt does not hold."""
+    lines = (sparse / "images.txt").read_text().splitlines()
+    data = [i for i, ln in enumerate(lines) if ln and not ln.startswith("#")]
+    lines[data[1]] += " 30.5 20.5 99"
+    (sparse / "images.txt").write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize("kind", ["text", "bin"])
+def test_an_observation_of_a_point_the_model_lacks_is_refused(built, model, tmp_path, kind):
+    """pycolmap keeps such a 2-D point's POINT3D_ID; `ColmapModel.rows` then found the row of the nearest id (the last
+    point), so frame f0 was given a sample of a point it never observed, exit 0."""
+    root = model("text")
+    _observe_missing_point(root / "sparse" / "0")
+    if kind == "bin":  # pycolmap writes the same dangling id into images.bin
+        rec = pycolmap.Reconstruction(str(root / "sparse" / "0"))
+        for p in (root / "sparse" / "0").iterdir():
+            p.unlink()
+        rec.write_binary(str(root / "sparse" / "0"))
+    suffix = "bin" if kind == "bin" else "txt"
+    one_line(batch(built, root, tmp_path / "out"), 1,
+             f"{root / 'sparse' / '0' / f'images.{suffix}'}: image 1 (f0.png) observes 3-D point 99, which "
+             f"points3D.{suffix} does not hold (1 such observation(s))")
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_model_as_written_gives_each_frame_its_own_observations(model):
+    """The control for the case above: f0 observes the 4 points, each sample at its own projection and depth."""
+    ds = open_dataset(model("bin"))
+    sample = ds[0]
+    assert sample.name == "f0" and np.count_nonzero(sample.sparse) == 4
+    assert np.allclose(np.sort(sample.sparse[sample.sparse > 0]), np.sort(XYZ[:, 2]), atol=1e-6)
+
+
+# -- poses ----------------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("quat, norm", [((0.0, 0.0, 0.0, 0.0), "norm 0"), ((float("nan"), 0.0, 0.0, 0.0), "norm nan")])
+def test_a_bad_pose_in_frames_bin_names_frames_bin(model, quat, norm):
+    """COLMAP 4 reads an image's pose from its frame (frames.bin: count, frame id, rig id, QW QX QY QZ, ...); the
+    message named images.bin, whose pose COLMAP does not read."""
+    root = model("bin")
+    frames = root / "sparse" / "0" / "frames.bin"
+    data = bytearray(frames.read_bytes())
+    struct.pack_into("<4d", data, 16, *quat)
+    frames.write_bytes(bytes(data))
+    with pytest.raises(DataError) as err:
+        read_model(root / "sparse" / "0")
+    assert str(err.value).startswith(f"{frames}: the frame of image 1 (f0.png): the rotation quaternion (QW QX QY QZ) "
+                                     f"[{quat[0]}, 0.0, 0.0, 0.0] has {norm}"), str(err.value)
