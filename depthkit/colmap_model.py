@@ -206,6 +206,11 @@ def read_model(folder: str | Path) -> ColmapModel:
     if bad.size:
         raise DataError(f"{folder / f'points3D.{fmt}'}: 3-D point {int(ids[bad[0]])} has NaN or infinite coordinates "
                         f"({bad.size} such point(s))")
+    if fmt == "bin" and all((folder / f"{stem}.txt").is_file() for stem in MODEL_FILES):
+        differs = _disagreement(rec, _reconstruction(pycolmap, folder, "txt"), folder)
+        if differs:
+            raise DataError(f"{folder}: holds the model twice, as .bin and as .txt files, and they disagree "
+                            f"({differs}); COLMAP reads the .bin files: delete the set that is out of date")
     centres = {im.id: camera_centre(im.cam_from_world) for im in images if im.cam_from_world is not None}
     return ColmapModel(folder, cameras, images, ids, xyz, track, error, rgb,
                        triangulation_angles(xyz, viewers, centres))
@@ -222,6 +227,39 @@ def _reconstruction(pycolmap: Any, folder: Path, fmt: str) -> Any:
         raise DataError(f"{folder}: cannot read the COLMAP model ({files}: {text[:160]}); expected the files as COLMAP "
                         f"writes them (one cut short or edited by hand?)") from None
     return rec
+
+
+def _disagreement(binary: Any, text: Any, folder: Path) -> str | None:
+    """What differs between the .bin and the .txt files of one model folder (None: they hold the same model, as
+    `colmap model_converter` writes them: cameras, image names and poses, 3-D points to 1e-6)."""
+    def close(a: Any, b: Any) -> bool:
+        a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+        return a.shape == b.shape and bool(np.allclose(a, b, rtol=1e-6, atol=1e-6))
+
+    for what, a, b in (("camera", binary.cameras, text.cameras), ("image", binary.images, text.images),
+                       ("3-D point", binary.points3D, text.points3D)):
+        if len(a) != len(b):
+            return f"{len(a)} {what}(s) in the .bin files, {len(b)} in the .txt files"
+        if set(a) != set(b):
+            return f"{what} {min(set(a) ^ set(b))} is in only one of them"
+    for cid, c in binary.cameras.items():
+        t = text.cameras[cid]
+        if (c.model_name, c.width, c.height) != (t.model_name, t.width, t.height) or not close(c.params, t.params):
+            return (f"camera {cid}: {c.model_name} {c.width}x{c.height} {[float(p) for p in c.params]} in "
+                    f"cameras.bin, {t.model_name} {t.width}x{t.height} {[float(p) for p in t.params]} in cameras.txt")
+    for iid, im in binary.images.items():
+        t = text.images[iid]
+        name, other = _image_name(im, iid, folder / "images.bin"), _image_name(t, iid, folder / "images.txt")
+        if (name, im.camera_id, im.has_pose) != (other, t.camera_id, t.has_pose) or (
+                im.has_pose and not close(im.cam_from_world().matrix(), t.cam_from_world().matrix())):
+            return f"image {iid}: {name!r} in images.bin, {other!r} in images.txt, camera, pose or registration differ"
+    ids = sorted(binary.points3D)
+    a = np.array([binary.points3D[i].xyz for i in ids]).reshape(-1, 3)
+    b = np.array([text.points3D[i].xyz for i in ids]).reshape(-1, 3)
+    if not close(a, b):
+        i = int(np.argmax(np.abs(a - b).max(axis=1)))
+        return f"3-D point {ids[i]}: {a[i].tolist()} in points3D.bin, {b[i].tolist()} in points3D.txt"
+    return None
 
 
 def _image_name(image: Any, iid: int, listing: Path) -> str:

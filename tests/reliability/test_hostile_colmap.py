@@ -3,7 +3,8 @@
 Each case was a defect before: an image name that is not UTF-8 was 'internal error (UnicodeDecodeError)', an empty
 or '.' name 'internal error (ValueError: PosixPath('.') has an empty name)'; an image observing a 3-D point id that
 points3D does not hold was given another point's depth with exit 0; a bad pose in COLMAP 4's frames.bin was blamed on
-images.bin.
+images.bin; a folder holding the model as .bin and as .txt files that disagree was read from the .bin files with
+exit 0 (the .txt edits silently ignored).
 """
 from __future__ import annotations
 
@@ -155,3 +156,28 @@ def test_a_bad_pose_in_frames_bin_names_frames_bin(model, quat, norm):
         read_model(root / "sparse" / "0")
     assert str(err.value).startswith(f"{frames}: the frame of image 1 (f0.png): the rotation quaternion (QW QX QY QZ) "
                                      f"[{quat[0]}, 0.0, 0.0, 0.0] has {norm}"), str(err.value)
+
+
+# -- a model held twice ---------------------------------------------------------------------------------------------
+def test_bin_and_txt_files_that_disagree_are_refused_and_the_same_model_twice_is_read(built, model, tmp_path):
+    """Both sets (`colmap model_converter` into the model's own folder): the .bin files were read and a .txt edited
+    since was ignored, exit 0. Now they must hold the same model."""
+    root = model("bin")
+    sparse = root / "sparse" / "0"
+    pycolmap.Reconstruction(str(sparse)).write_text(str(sparse))
+    assert read_model(sparse).cameras[1].params == (F, F, W / 2, H / 2)  # the same model twice: fine
+    _replace(sparse / "cameras.txt", f"{W} {H} 40".encode(), f"{W} {H} 20".encode())
+    before = _contents(root)
+    one_line(batch(built, root, tmp_path / "out"), 1,
+             f"{sparse}: holds the model twice, as .bin and as .txt files, and they disagree (camera 1: PINHOLE 48x36 "
+             f"[40.0, 40.0, 24.0, 18.0] in cameras.bin, PINHOLE 48x36 [20.0, 40.0, 24.0, 18.0] in cameras.txt); "
+             f"COLMAP reads the .bin files")
+    assert not (tmp_path / "out").exists() and _contents(root) == before
+    (sparse / "cameras.txt").write_text((sparse / "cameras.txt").read_text().replace(f"{W} {H} 20", f"{W} {H} 40"))
+    lines = (sparse / "points3D.txt").read_text().splitlines()
+    row = next(i for i, ln in enumerate(lines) if ln.startswith("4 "))
+    lines[row] = " ".join(["4", "0.5", *lines[row].split()[2:]])
+    (sparse / "points3D.txt").write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataError, match=r"and they disagree \(3-D point 4: \[0.1, -0.2, 2.2\] in points3D.bin, "
+                                        r"\[0.5, -0.2, 2.2\] in points3D.txt\)"):
+        read_model(sparse)
