@@ -454,9 +454,13 @@ def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = No
                                     float(stamp) if stamp is not None else None, observed))
     if not records:
         raise DataError(f"{folder}: the COLMAP model has no registered image")
-    names = [r.name for r in records]
-    if len(set(names)) != len(names):
-        raise DataError(f"{folder}: two images give the same frame name (names must differ by more than the suffix)")
+    first: dict[str, ColmapRecord] = {}
+    for r in records:
+        if r.name in first:
+            a, b = first[r.name].rgb.relative_to(images_dir).as_posix(), r.rgb.relative_to(images_dir).as_posix()
+            raise DataError(f"{folder}: two images give the frame name {r.name!r} ({a!r} and {b!r}); image names must "
+                            f"differ by more than the suffix")
+        first[r.name] = r
     skipped = _unregistered(images_dir, model)
     if skipped:
         shown = ", ".join(skipped[:5]) + (", ..." if len(skipped) > 5 else "")

@@ -3,8 +3,8 @@
 Each case was a defect before: an image name that is not UTF-8 was 'internal error (UnicodeDecodeError)', an empty
 or '.' name 'internal error (ValueError: PosixPath('.') has an empty name)'; an image observing a 3-D point id that
 points3D does not hold was given another point's depth with exit 0; a bad pose in COLMAP 4's frames.bin was blamed on
-images.bin; a folder holding the model as .bin and as .txt files that disagree was read from the .bin files with
-exit 0 (the .txt edits silently ignored).
+images.bin; two images of one frame name were not named; a folder holding the model as .bin and as .txt files that
+disagree was read from the .bin files with exit 0 (the .txt edits silently ignored).
 """
 from __future__ import annotations
 
@@ -105,6 +105,18 @@ def test_a_name_that_names_no_file_is_refused(model, kind, old, new, shown):
         open_dataset(root)
     assert str(err.value).startswith(f"{listing}: image 2 is named {shown}, which names no file; expected the "
                                      f"image's path relative to the image folder"), str(err.value)
+
+
+@pytest.mark.parametrize("kind, old, new, names", [("bin", b"f1.png\0", b"f0.png\0", "('f0.png' and 'f0.png')"),
+                                                   ("text", b" f1.png\n", b" f0.jpg\n", "('f0.jpg' and 'f0.png')")])
+def test_two_images_of_one_frame_name_are_named(model, kind, old, new, names):
+    """Said only 'two images give the same frame name', not which: now the frame and both image names."""
+    root = model(kind)
+    _replace(root / "sparse" / "0" / f"images.{'bin' if kind == 'bin' else 'txt'}", old, new)
+    with pytest.raises(DataError) as err:
+        open_dataset(root)
+    assert str(err.value) == (f"{root / 'sparse' / '0'}: two images give the frame name 'f0' {names}; image names "
+                              f"must differ by more than the suffix")
 
 
 # -- observations ---------------------------------------------------------------------------------------------------
