@@ -176,6 +176,21 @@ def read_list(path: Path) -> tuple[list[float], list[str], list[Path], list[str]
     return stamps, names, files, header
 
 
+def check_one_file_per_stamp(path: Path, stamps: list[float], names: list[str], files: list[Path]) -> None:
+    """A DataError naming the list and the time stamp when one time stamp is listed with two different files.
+
+    Association pairs by time alone, so either file could be the frame's (the first of two depth files at one
+    stamp was taken, silently giving a frame another frame's depth); a line repeated as it is does no harm.
+    """
+    seen: dict[float, int] = {}
+    for i, t in enumerate(stamps):
+        j = seen.setdefault(t, i)
+        if j != i and files[j] != files[i]:
+            raise DataError(f"{path}: time stamp {names[i]} is listed twice, with {files[j].name} and "
+                            f"{files[i].name}; which file is the frame at that time cannot be told (list each time "
+                            f"stamp once)")
+
+
 def camera_name(root: Path, header: list[str]) -> str | None:
     """'freiburg1'/'freiburg2'/'freiburg3' from the folder name (as given, or the folder a symbolic link
     points to) or the rgb.txt header, else None."""
@@ -258,7 +273,8 @@ def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
     listed = association_file(root)
     if (rgb_txt.is_file() and depth_txt.is_file()) or listed is None:
         rgb_t, rgb_names, rgb_files, header = read_list(rgb_txt)
-        depth_t, _, depth_files, _ = read_list(depth_txt)
+        depth_t, depth_names, depth_files, _ = read_list(depth_txt)
+        check_one_file_per_stamp(depth_txt, depth_t, depth_names, depth_files)  # rgb.txt: check_unique_names
         k, scale = _resolve_intrinsics(root, header, intrinsics, rgb_txt)
         pairs = associate(rgb_t, depth_t, max_difference)
         if not pairs:

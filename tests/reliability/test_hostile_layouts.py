@@ -1,0 +1,58 @@
+"""Hostile dataset layouts at the command line (CliRunner, in process): each case was accepted silently with a wrong
+result, or refused with a line that blamed the wrong file, before.
+
+Every dataset is built here, a few pixels large; a refusal is one line naming the file, exit 1, no --out left and
+the inputs unchanged. A frame that is bad inside a good dataset is recorded in failures.csv, as `batch` does.
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from cli_result import one_line
+from click.testing import CliRunner
+from tiny_inputs import write_gradient_frames, write_sequence
+
+from depthkit.cli.main import main
+from depthkit.datasets import open_dataset
+
+DRIVE = "2011_09_26_drive_0002_sync"
+
+
+def digest(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): hashlib.sha1(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def evaluate(tmp_path: Path, dataset: Path, *extra: str):
+    (tmp_path / "linear.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    args = ["-q", "evaluate", tmp_path / "linear.yaml", "--dataset", dataset, "--out", tmp_path / "out", *extra]
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def refused(tmp_path: Path, dataset: Path, *needles: str) -> str:
+    """The one line of an `evaluate` that is refused with exit 1, which leaves no --out and the inputs as they were."""
+    before = digest(dataset)
+    line = one_line(evaluate(tmp_path, dataset), 1, *needles)
+    assert not (tmp_path / "out").exists() and digest(dataset) == before
+    return line
+
+
+# -- TUM ---------------------------------------------------------------------------------------------
+def test_a_depth_time_stamp_listed_with_two_files_is_refused(tmp_path):
+    """depth.txt naming two files at one time stamp: frame 100.0 was scored against frame 100.2's depth (the first
+    of the two), exit 0."""
+    seq, _ = write_sequence(tmp_path / "data")
+    lines = (seq / "depth.txt").read_text().splitlines()
+    (seq / "depth.txt").write_text("\n".join(["100.000000 depth/100.200000.png", *lines]) + "\n")
+    refused(tmp_path, seq, f"{seq / 'depth.txt'}: time stamp 100.000000 is listed twice, with 100.200000.png and "
+                           "100.000000.png; which file is the frame at that time cannot be told")
+    (seq / "depth.txt").write_text("\n".join([*lines, lines[0]]) + "\n")  # a line repeated as it is: harmless
+    assert [f.name for f in (open_dataset(seq).files(i)[1] for i in range(3))] == [
+        "100.000000.png", "100.100000.png", "100.200000.png"]
