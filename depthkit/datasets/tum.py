@@ -30,6 +30,7 @@ lens distortion coefficients (`TUM_CAMERAS`); the images are used as stored
 from __future__ import annotations
 
 import logging
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -291,7 +292,7 @@ def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
     stamps = [rgb_t[i] for i, _ in pairs]
     poses: list[np.ndarray | None] = [None] * len(pairs)
     gt_path = root / "groundtruth.txt"
-    if gt_path.is_file():
+    if os.path.lexists(gt_path):  # a folder or a broken link there is read_text's one line, not "no poses" silently
         traj = read_tum(gt_path)
         assert traj.timestamps is not None  # a TUM trajectory always has them
         idx = nearest(stamps, traj.timestamps, max_difference)

@@ -56,3 +56,17 @@ def test_a_depth_time_stamp_listed_with_two_files_is_refused(tmp_path):
     (seq / "depth.txt").write_text("\n".join([*lines, lines[0]]) + "\n")  # a line repeated as it is: harmless
     assert [f.name for f in (open_dataset(seq).files(i)[1] for i in range(3))] == [
         "100.000000.png", "100.100000.png", "100.200000.png"]
+
+
+@pytest.mark.parametrize("kind", ["folder", "broken link"])
+def test_a_groundtruth_txt_that_is_no_file_is_refused(tmp_path, kind):
+    """A groundtruth.txt that is a folder or a broken link was skipped: the sequence ran without its poses, exit 0."""
+    seq, _ = write_sequence(tmp_path / "data")
+    (seq / "groundtruth.txt").unlink()
+    if kind == "folder":
+        (seq / "groundtruth.txt").mkdir()
+        refused(tmp_path, seq, f"{seq / 'groundtruth.txt'}: trajectory path is a folder, not a file")
+    else:
+        (seq / "groundtruth.txt").symlink_to(tmp_path / "gone.txt")
+        refused(tmp_path, seq, f"{seq / 'groundtruth.txt'}: trajectory file is a broken symbolic link (to "
+                               f"{tmp_path / 'gone.txt'}, which does not exist)")
