@@ -23,8 +23,8 @@ Open3D's reconstruction-dataset layout is read the same way:
                   intrinsic_matrix); optional depth_scale (also read from a config.json beside it,
                   as Open3D's reconstruction system takes it), else Open3D's default 1000
 
-Colour and depth files are matched by stem; in the Open3D layout, when the stems
-differ but the counts agree, they are paired in sorted order as Open3D's
+Colour and depth files are matched by stem; in the Open3D layout, when no stem
+is shared but the counts agree, they are paired in sorted order as Open3D's
 reconstruction system pairs them. Label and sparse files are optional per frame.
 A frame without a depth file (or the reverse) is a DataError naming the first
 unmatched file.
@@ -229,8 +229,12 @@ def open3d_meta(root: Path) -> tuple[dict[str, Any], float]:
 
 def _pair_in_order(color: dict[str, Path], depth: dict[str, Path],
                    root: Path) -> tuple[list[str], dict[str, Path], dict[str, Path]]:
-    """Stems shared by color/ and depth/; when none match but the counts agree, pair them in sorted order."""
-    if set(color) != set(depth) and len(color) == len(depth) and color:
+    """Stems shared by color/ and depth/; when none match but the counts agree, pair them in sorted order.
+
+    When some stems match, the others are unmatched files (a DataError naming the first): paired in sorted
+    order, a frame missing from depth/ beside an extra depth file shifted every later frame onto the next
+    frame's depth, silently."""
+    if not set(color) & set(depth) and len(color) == len(depth) and color:
         names = sorted(color)
         depth_sorted = [depth[s] for s in sorted(depth)]
         return names, color, dict(zip(names, depth_sorted, strict=True))

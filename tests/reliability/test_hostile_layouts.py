@@ -70,3 +70,28 @@ def test_a_groundtruth_txt_that_is_no_file_is_refused(tmp_path, kind):
         (seq / "groundtruth.txt").symlink_to(tmp_path / "gone.txt")
         refused(tmp_path, seq, f"{seq / 'groundtruth.txt'}: trajectory file is a broken symbolic link (to "
                                f"{tmp_path / 'gone.txt'}, which does not exist)")
+
+
+# -- Open3D layout -------------------------------------------------------------------------------------
+def _open3d(root: Path, depth_stems: tuple[str, ...]) -> Path:
+    from depthkit.io.images import write_depth_png, write_png
+
+    (root / "color").mkdir(parents=True)
+    (root / "depth").mkdir()
+    for i in range(3):
+        write_png(root / "color" / f"{i:06d}.png", np.full((12, 16, 3), 40 * i, np.uint8))
+    for i, stem in enumerate(depth_stems):
+        write_depth_png(root / "depth" / f"{stem}.png", np.full((12, 16), 1.0 + i, np.float32))
+    (root / "camera_intrinsic.json").write_text(json.dumps(
+        {"width": 16, "height": 12, "intrinsic_matrix": [20.0, 0, 0, 0, 20.0, 0, 7.5, 5.5, 1]}))
+    return root
+
+
+def test_open3d_pairs_in_order_only_when_no_name_is_shared(tmp_path):
+    """color/ 0..2 beside depth/ 0, 2, 3 (frame 1's depth missing, an extra one): paired in sorted order, frame 1
+    took frame 2's depth and frame 2 the extra one's, exit 0."""
+    data = _open3d(tmp_path / "data", ("000000", "000002", "000003"))
+    refused(tmp_path, data, f"{data / 'color' / '000001.png'}: has no matching depth file with the same name",
+            "(2 unmatched file(s))")
+    other = _open3d(tmp_path / "other", ("d0", "d1", "d2"))  # no name shared: Open3D's pairing in order, as before
+    assert [float(s.gt[0, 0]) for s in open_dataset(other)] == [1.0, 2.0, 3.0]
