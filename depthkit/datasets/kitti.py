@@ -93,9 +93,22 @@ def read_calib_txt(path: Path, width: int, height: int) -> Intrinsics:
 
 def _camera_matrix(values: list[float], width: int, height: int, source: str) -> Intrinsics:
     """Intrinsics from a row-major 3x3 K or 3x4 P; bad values (NaN, fx <= 0, ...) are DataErrors naming `source`."""
-    m = np.asarray(values).reshape(3, -1)
+    m = check_pinhole(values, source)
     return Intrinsics.from_dict({"fx": float(m[0, 0]), "fy": float(m[1, 1]), "cx": float(m[0, 2]), "cy": float(m[1, 2]),
                                  "width": width, "height": height}, source=source)
+
+
+def check_pinhole(values: list[float], source: str) -> np.ndarray:
+    """The 3x3 or 3x4 row-major matrix of `values` (a K or a P_rect), or a DataError naming `source` unless its
+    left 3x3 block is a pinhole camera matrix: last row (0, 0, 1), no skew. A transposed K (cx, cy in the last
+    row) was read as a principal point of (0, 0), and a skew was dropped, silently."""
+    from depthkit.camera import _check_camera_matrix
+
+    m = np.asarray(values, dtype=np.float64).reshape(3, -1)
+    what = "K (9 numbers, row-major)" if m.shape[1] == 3 else "P_rect (12 numbers, row-major)"
+    entries = "2 and 4" if m.shape[1] == 3 else "2 and 5"
+    _check_camera_matrix(m[:, :3], source, what, entries)
+    return m
 
 
 def read_sized_rgb(path: Path, intrinsics_of: Callable[[int, int], Intrinsics]) -> tuple[np.ndarray, Intrinsics]:
@@ -373,7 +386,7 @@ def open_kitti_tree(path: str | Path, protocol: str = "auto", limit: int | None 
             raise DataError(f"{base}: no calib_cam_to_cam.txt for drive {drive} (expected "
                             f"{drive[:10]}/calib_cam_to_cam.txt beside the raw data)")
         if (calib, camera) not in checked:  # a broken calibration breaks every frame of the camera: say so now
-            p_rect(calib, camera)
+            check_pinhole(p_rect(calib, camera), f"{calib} P_rect_{camera}")
             checked.add((calib, camera))
         rgb = image_dir / f"{stem}.png"
         if not rgb.is_file():

@@ -95,3 +95,62 @@ def test_open3d_pairs_in_order_only_when_no_name_is_shared(tmp_path):
             "(2 unmatched file(s))")
     other = _open3d(tmp_path / "other", ("d0", "d1", "d2"))  # no name shared: Open3D's pairing in order, as before
     assert [float(s.gt[0, 0]) for s in open_dataset(other)] == [1.0, 2.0, 3.0]
+
+
+# -- KITTI -----------------------------------------------------------------------------------------------
+def _kitti_dc(root: Path, calib: str = "50.0 0 30.5 0 51.0 10.25 0 0 1\n") -> Path:
+    """A val_selection_cropped copy of two 60x20 frames with per-frame K files."""
+    rng = np.random.default_rng(0)
+    for d in ("image", "velodyne_raw", "groundtruth_depth", "intrinsics"):
+        (root / d).mkdir(parents=True)
+    for frame in ("0000000005_image_02", "0000000006_image_02"):
+        cv2.imwrite(str(root / "image" / f"{DRIVE}_image_{frame}.png"), rng.integers(0, 255, (20, 60, 3), np.uint8))
+        gt = rng.integers(256, 60 * 256, (20, 60)).astype(np.uint16)
+        cv2.imwrite(str(root / "groundtruth_depth" / f"{DRIVE}_groundtruth_depth_{frame}.png"), gt)
+        velo = np.where(rng.random((20, 60)) < 0.2, gt, 0).astype(np.uint16)
+        cv2.imwrite(str(root / "velodyne_raw" / f"{DRIVE}_velodyne_raw_{frame}.png"), velo)
+        (root / "intrinsics" / f"{DRIVE}_image_{frame}.txt").write_text(calib)
+    return root
+
+
+def test_a_transposed_kitti_camera_matrix_is_refused(tmp_path):
+    """K written column-major (cx, cy in the last row): read as a principal point of (0, 0), scored, exit 0."""
+    data = _kitti_dc(tmp_path / "data", calib="50.0 0 0 0 51.0 0 30.5 10.25 1\n")
+    refused(tmp_path, data, f"{data / 'intrinsics' / f'{DRIVE}_image_0000000005_image_02.txt'}: K (9 numbers, "
+                            "row-major) must have the last row (0, 0, 1) of a camera matrix, got (30.5, 10.25, 1)")
+
+
+def test_a_kitti_camera_matrix_with_skew_fails_its_frame_only(tmp_path):
+    """A skew in one frame's K was dropped (the frame scored with another camera); now that frame is recorded in
+    failures.csv and the others run, as any frame that does not load."""
+    data = _kitti_dc(tmp_path / "data")
+    bad = data / "intrinsics" / f"{DRIVE}_image_0000000006_image_02.txt"
+    bad.write_text("50.0 5 30.5 0 51.0 10.25 0 0 1\n")
+    one_line(evaluate(tmp_path, data, "--sampler", "dataset"), 1, "1 of 2 frames failed")
+    with open(tmp_path / "out" / "failures.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [(r["frame"], r["stage"]) for r in rows] == [(f"{DRIVE}_image_0000000006_image_02", "load")]
+    assert rows[0]["reason"] == f"{bad}: K (9 numbers, row-major) entries 2 and 4 (skew) must be 0, got 5 and 0"
+
+
+CAM_TO_CAM = ("P_rect_02: 7.215377e+01 0.000000e+00 3.095593e+01 4.485728e+01 0.000000e+00 7.215377e+01 "
+              "1.128540e+01 2.163791e-01 0.000000e+00 0.000000e+00 {last} 2.745884e-03\n")
+
+
+def test_a_kitti_p_rect_that_is_no_camera_matrix_is_refused_at_open(tmp_path):
+    """P_rect_02 with the third row (0, 0, 0, t): accepted and scored, exit 0; now refused before any frame (the
+    calibration of every frame of the camera)."""
+    root = tmp_path / "data"
+    rng = np.random.default_rng(0)
+    gt_dir = root / "data_depth_annotated" / "val" / DRIVE / "proj_depth" / "groundtruth" / "image_02"
+    rgb_dir = root / "raw" / DRIVE[:10] / DRIVE / "image_02" / "data"
+    for d in (gt_dir, rgb_dir):
+        d.mkdir(parents=True)
+    cv2.imwrite(str(gt_dir / "0000000005.png"), rng.integers(256, 60 * 256, (24, 64)).astype(np.uint16))
+    cv2.imwrite(str(rgb_dir / "0000000005.png"), rng.integers(0, 255, (24, 64, 3), np.uint8))
+    calib = root / "raw" / DRIVE[:10] / "calib_cam_to_cam.txt"
+    calib.write_text(CAM_TO_CAM.format(last="1.000000e+00"))
+    assert open_dataset(root)[0].intrinsics.fx == 72.15377
+    calib.write_text(CAM_TO_CAM.format(last="0.000000e+00"))
+    refused(tmp_path, root, f"{calib} P_rect_02: P_rect (12 numbers, row-major) must have the last row (0, 0, 1) "
+                            "of a camera matrix, got (0, 0, 0)")
