@@ -4,6 +4,7 @@ from __future__ import annotations
 import csv
 import json
 import logging
+import os
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -98,10 +99,22 @@ def optional_intrinsics(meta: dict[str, Any], key: str, root: Path) -> Intrinsic
 
 
 def list_files(folder: Path, suffixes: tuple[str, ...] = IMAGE_SUFFIXES) -> dict[str, Path]:
-    """{stem: path} of the files in `folder` with one of `suffixes` (case-insensitive), sorted by stem."""
+    """{stem: path} of the files in `folder` with one of `suffixes` (case-insensitive), sorted by stem.
+
+    An entry named like one of them that is no readable file (a symbolic link to a folder, a broken or looping
+    link, a folder) is a DataError naming it: skipped, it left its frame "without a matching file" in the other
+    folder, a message that blamed the file that was there.
+    """
+    from depthkit.io.paths import file_problem
+
     found: dict[str, Path] = {}
     for p in sorted(folder.iterdir()):
-        if p.is_file() and p.suffix.lower() in suffixes and not p.name.startswith("."):
+        if p.suffix.lower() in suffixes and not p.name.startswith(".") and not p.is_file():
+            problem = file_problem(p) or "is not a regular file"
+            if p.is_symlink() and p.is_dir():
+                problem = f"is a symbolic link to the folder {os.readlink(p)}, not a file"
+            raise DataError(f"{p}: {problem}; expected a {'/'.join(s.lstrip('.') for s in suffixes)} file")
+        if p.suffix.lower() in suffixes and not p.name.startswith("."):
             if p.stem in found:
                 raise DataError(f"{p}: two files share the stem {p.stem!r} ({found[p.stem].name} and {p.name})")
             found[p.stem] = p

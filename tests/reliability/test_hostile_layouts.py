@@ -154,3 +154,20 @@ def test_a_kitti_p_rect_that_is_no_camera_matrix_is_refused_at_open(tmp_path):
     calib.write_text(CAM_TO_CAM.format(last="0.000000e+00"))
     refused(tmp_path, root, f"{calib} P_rect_02: P_rect (12 numbers, row-major) must have the last row (0, 0, 1) "
                             "of a camera matrix, got (0, 0, 0)")
+
+
+# -- frame folders ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("kind", ["link to a folder", "broken link", "link loop"])
+def test_an_image_entry_that_is_no_file_is_named(tmp_path, kind):
+    """rgb/0001.png a symbolic link to a folder, a broken link or a loop: it was skipped, and the line blamed
+    depth/0001.png for "no matching RGB file"."""
+    data = write_gradient_frames(tmp_path / "data", 3)
+    entry = data / "rgb" / "0001.png"
+    entry.unlink()
+    target = {"link to a folder": data / "depth", "broken link": tmp_path / "gone.png", "link loop": entry}[kind]
+    entry.symlink_to(target)
+    problem = {"link to a folder": f"is a symbolic link to the folder {data / 'depth'}, not a file",
+               "broken link": f"is a broken symbolic link (to {tmp_path / 'gone.png'}, which does not exist)",
+               "link loop": "is a symbolic link loop (it never reaches a file)"}[kind]
+    line = refused(tmp_path, data, f"{entry}: {problem}; expected a png/jpg/jpeg file")
+    assert "depth/0001.png" not in line and os.path.islink(entry)
