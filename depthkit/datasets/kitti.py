@@ -269,26 +269,32 @@ def read_cam_to_cam(path: Path, camera: str, width: int, height: int) -> Intrins
 
 def p_rect(path: Path, camera: str) -> list[float]:
     """The 12 numbers of the P_rect_0X row of calib_cam_to_cam.txt; DataErrors naming the file and the row for a
-    missing row, other than 12 numbers, or NaN / non-positive focal lengths."""
+    missing row, other than 12 numbers, NaN / non-positive focal lengths, or a second row of other numbers (the
+    first was used, silently)."""
     key = f"P_rect_{camera}"
     try:
         lines = path.read_text(encoding="utf-8-sig").splitlines()
     except (OSError, UnicodeDecodeError) as err:
         raise DataError(f"{path}: cannot read calibration ({err.__class__.__name__})") from None
-    for line in (raw.strip() for raw in lines):
-        if line.startswith(key + ":"):
-            try:
-                values = [float(x) for x in line.split(":", 1)[1].split()]
-            except ValueError:
-                values = []
-            if len(values) != 12:
-                raise DataError(f"{path}: {key} must hold 12 numbers (3x4 row-major), got "
-                                f"{line.split(':', 1)[1].strip()[:60]!r}")
-            if not all(np.isfinite(values)) or not (values[0] > 0 and values[5] > 0):
-                raise DataError(f"{path}: {key} must be a camera matrix with finite numbers and positive focal "
-                                f"lengths (entries 1 and 6), got {line.split(':', 1)[1].strip()[:60]!r}")
-            return values
-    raise DataError(f"{path}: no {key} line (expected KITTI's calib_cam_to_cam.txt)")
+    rows = [(n, line.split(":", 1)[1].strip()) for n, line in enumerate((raw.strip() for raw in lines), 1)
+            if line.startswith(key + ":")]
+    if not rows:
+        raise DataError(f"{path}: no {key} line (expected KITTI's calib_cam_to_cam.txt)")
+    first, text = rows[0]
+    for n, other in rows[1:]:
+        if other.split() != text.split():
+            raise DataError(f"{path}:{n}: a second {key} line with other numbers than line {first}'s; which is the "
+                            "camera's cannot be told (keep one)")
+    try:
+        values = [float(x) for x in text.split()]
+    except ValueError:
+        values = []
+    if len(values) != 12:
+        raise DataError(f"{path}: {key} must hold 12 numbers (3x4 row-major), got {text[:60]!r}")
+    if not all(np.isfinite(values)) or not (values[0] > 0 and values[5] > 0):
+        raise DataError(f"{path}: {key} must be a camera matrix with finite numbers and positive focal "
+                        f"lengths (entries 1 and 6), got {text[:60]!r}")
+    return values
 
 
 def _find_raw(root: Path, split_dirs: list[Path], drive: str, camera: str) -> tuple[Path | None, Path | None]:

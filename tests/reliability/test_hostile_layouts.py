@@ -137,10 +137,8 @@ CAM_TO_CAM = ("P_rect_02: 7.215377e+01 0.000000e+00 3.095593e+01 4.485728e+01 0.
               "1.128540e+01 2.163791e-01 0.000000e+00 0.000000e+00 {last} 2.745884e-03\n")
 
 
-def test_a_kitti_p_rect_that_is_no_camera_matrix_is_refused_at_open(tmp_path):
-    """P_rect_02 with the third row (0, 0, 0, t): accepted and scored, exit 0; now refused before any frame (the
-    calibration of every frame of the camera)."""
-    root = tmp_path / "data"
+def _kitti_tree(root: Path) -> Path:
+    """The official trees of one 64x24 frame of image_02 (ground truth only); returns its calib_cam_to_cam.txt."""
     rng = np.random.default_rng(0)
     gt_dir = root / "data_depth_annotated" / "val" / DRIVE / "proj_depth" / "groundtruth" / "image_02"
     rgb_dir = root / "raw" / DRIVE[:10] / DRIVE / "image_02" / "data"
@@ -151,9 +149,27 @@ def test_a_kitti_p_rect_that_is_no_camera_matrix_is_refused_at_open(tmp_path):
     calib = root / "raw" / DRIVE[:10] / "calib_cam_to_cam.txt"
     calib.write_text(CAM_TO_CAM.format(last="1.000000e+00"))
     assert open_dataset(root)[0].intrinsics.fx == 72.15377
+    return calib
+
+
+def test_a_kitti_p_rect_that_is_no_camera_matrix_is_refused_at_open(tmp_path):
+    """P_rect_02 with the third row (0, 0, 0, t): accepted and scored, exit 0; now refused before any frame (the
+    calibration of every frame of the camera)."""
+    calib = _kitti_tree(tmp_path / "data")
     calib.write_text(CAM_TO_CAM.format(last="0.000000e+00"))
-    refused(tmp_path, root, f"{calib} P_rect_02: P_rect (12 numbers, row-major) must have the last row (0, 0, 1) "
-                            "of a camera matrix, got (0, 0, 0)")
+    refused(tmp_path, tmp_path / "data", f"{calib} P_rect_02: P_rect (12 numbers, row-major) must have the last "
+                                         "row (0, 0, 1) of a camera matrix, got (0, 0, 0)")
+
+
+def test_a_second_p_rect_line_with_other_numbers_is_refused(tmp_path):
+    """Two P_rect_02 lines (an edited copy appended): the first was used, silently; the same line twice is fine."""
+    calib = _kitti_tree(tmp_path / "data")
+    calib.write_text(CAM_TO_CAM.format(last="1.000000e+00") * 2)
+    assert open_dataset(tmp_path / "data")[0].intrinsics.fx == 72.15377
+    calib.write_text(CAM_TO_CAM.format(last="1.000000e+00") + CAM_TO_CAM.format(last="1.000000e+00").replace(
+        "7.215377e+01", "9.0e+01"))
+    refused(tmp_path, tmp_path / "data", f"{calib}:2: a second P_rect_02 line with other numbers than line 1's; "
+                                         "which is the camera's cannot be told (keep one)")
 
 
 # -- frame folders ---------------------------------------------------------------------------------------
