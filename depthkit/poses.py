@@ -23,6 +23,7 @@ Every bad input is a `DataError` naming the file and line.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import re
 from collections.abc import Iterable, Sequence
@@ -34,6 +35,8 @@ import numpy as np
 
 from depthkit.errors import DataError
 from depthkit.io.text import read_text
+
+log = logging.getLogger("depthkit")
 
 #: Largest |RᵀR − I| entry accepted as a rotation (matrices printed with 4–6 decimals pass).
 RIGID_TOLERANCE = 1e-3
@@ -409,6 +412,51 @@ def nearest(stamps: Iterable[float], reference: np.ndarray, max_difference: floa
     return np.where(np.abs(ref[pick] - s) < max_difference, pick, -1).astype(np.int64)
 
 
+#: Time units a trajectory may be in besides seconds (ORB-SLAM3, EuRoC write nanoseconds): (power of ten, name).
+TIME_UNITS: tuple[tuple[int, str], ...] = ((9, "nanoseconds"), (6, "microseconds"), (3, "milliseconds"))
+
+
+def time_unit(stamps: Sequence[float], reference: np.ndarray,
+              max_difference: float = MAX_TIME_DIFFERENCE) -> tuple[int, str] | None:
+    """The unit of `reference` (a trajectory's time stamps) when they match none of the frames' `stamps` (seconds)
+    as seconds but every one of them read in one of `TIME_UNITS`; else None.
+
+    >>> time_unit([100.0, 100.5], np.array([100.0e9, 100.5e9]))
+    (9, 'nanoseconds')
+    >>> time_unit([100.0, 100.5], np.array([100.0, 100.5])) is None
+    True
+    """
+    ref = np.asarray(reference, dtype=np.float64)
+    if ref.size == 0 or len(stamps) == 0:
+        return None
+    for power, name in TIME_UNITS:
+        if (nearest(stamps, ref / 10.0 ** power, max_difference) >= 0).all():
+            return power, name
+    return None
+
+
+def match_stamps(stamps: Sequence[float], trajectory: Trajectory,
+                 max_difference: float = MAX_TIME_DIFFERENCE) -> tuple[np.ndarray, np.ndarray]:
+    """(index of each frame's pose in `trajectory` or −1, the trajectory's time stamps in seconds) for frames at
+    `stamps` (seconds): `nearest`, with the trajectory's stamps read in another unit (`time_unit`, one warning
+    line) when as seconds they match no frame."""
+    assert trajectory.timestamps is not None
+    ref = trajectory.timestamps
+    idx = nearest(stamps, ref, max_difference)
+    unit = time_unit(stamps, ref, max_difference) if (idx < 0).all() else None
+    if unit is not None:
+        ref = ref / 10.0 ** unit[0]
+        idx = nearest(stamps, ref, max_difference)
+        log.warning("%s: its time stamps are in %s (%.6g …), the frames' in seconds (%.6g …); read as %s",
+                    trajectory.source, unit[1], trajectory.timestamps[0], stamps[0], unit[1])
+    return idx, ref
+
+
+def _stamp(t: float) -> str:
+    """A time stamp for a message: microseconds for ordinary ones, 6 digits for absurd ones (1e300 s)."""
+    return f"{t:.6f}" if abs(t) < 1e12 else f"{t:.6g}"
+
+
 def poses_for_frames(trajectory: Trajectory, frame_names: Sequence[str], timestamps: Sequence[float | None] | None,
                      max_difference: float = MAX_TIME_DIFFERENCE) -> np.ndarray:
     """N×4×4 poses of `frame_names` from `trajectory`: by timestamp when both sides have them, else by order.
@@ -421,12 +469,14 @@ def poses_for_frames(trajectory: Trajectory, frame_names: Sequence[str], timesta
     have_stamps = timestamps is not None and all(t is not None for t in timestamps)
     if trajectory.timestamps is not None and timestamps is not None and have_stamps:
         stamps = [float(t) for t in timestamps if t is not None]  # all given (have_stamps)
-        idx = nearest(stamps, trajectory.timestamps, max_difference)
+        idx, ref = match_stamps(stamps, trajectory, max_difference)
         missing = np.flatnonzero(idx < 0)
         if missing.size:
             i = int(missing[0])
             raise DataError(f"{trajectory.source}: no pose within {max_difference * 1000:.0f} ms of frame "
-                            f"{frame_names[i]} (t = {stamps[i]:.6f}); {missing.size} of {n} frame(s) unmatched")
+                            f"{frame_names[i]} (t = {_stamp(stamps[i])}); {missing.size} of {n} frame(s) unmatched"
+                            + (f" (the trajectory's time stamps run {_stamp(float(ref.min()))} … "
+                               f"{_stamp(float(ref.max()))})" if missing.size == n and ref.size else ""))
         return trajectory.poses[idx]
     if len(trajectory) < n:
         raise DataError(f"{trajectory.source}: {len(trajectory)} pose(s) for {n} frames "

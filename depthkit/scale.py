@@ -232,7 +232,7 @@ def match_poses(names: Sequence[str], stamps: Sequence[float | None], trajectory
     are used when every frame and the trajectory have them (≤ 20 ms, TUM's rule); otherwise
     frame i takes pose i. No frame matched is a DataError naming the file.
     """
-    from depthkit.poses import MAX_TIME_DIFFERENCE, nearest
+    from depthkit.poses import match_stamps
 
     traj, traj_names = read_poses(trajectory_path)
     if traj_names is not None:
@@ -240,7 +240,7 @@ def match_poses(names: Sequence[str], stamps: Sequence[float | None], trajectory
         idx = np.array([where.get(n, -1) for n in names], dtype=np.int64)
         how = "by image name"
     elif traj.timestamps is not None and stamps and all(t is not None for t in stamps):
-        idx = nearest([float(t) for t in stamps], traj.timestamps, MAX_TIME_DIFFERENCE)  # type: ignore[arg-type]
+        idx = match_stamps([float(t) for t in stamps], traj)[0]  # type: ignore[arg-type]
         how = "by time stamp (within 20 ms)"
     else:
         idx = np.where(np.arange(len(names)) < len(traj), np.arange(len(names)), -1)

@@ -116,6 +116,30 @@ def test_poses_for_frames_by_time_and_by_order(tmp_path):
         P.poses_for_frames(short, ["a", "b", "c"], None)
 
 
+@pytest.mark.parametrize("power, unit", [(9, "nanoseconds"), (6, "microseconds"), (3, "milliseconds")])
+def test_a_trajectory_in_another_time_unit_is_read_in_it_with_one_warning(power, unit, caplog):
+    poses = _random_poses(5)
+    seconds = 1403636579.7 + np.arange(5) * 0.05  # EuRoC-like stamps; ORB-SLAM3 writes them in nanoseconds
+    traj = P.Trajectory(poses, seconds * 10.0 ** power, "orbslam.txt")
+    with caplog.at_level("WARNING", logger="depthkit"):
+        got = P.poses_for_frames(traj, ["a", "b"], [seconds[1] + 0.004, seconds[3]])
+    assert np.array_equal(got, poses[[1, 3]])
+    assert [r.getMessage() for r in caplog.records if unit in r.getMessage()] == [
+        f"orbslam.txt: its time stamps are in {unit} ({traj.timestamps[0]:.6g} …), the frames' in seconds "
+        f"({seconds[1] + 0.004:.6g} …); read as {unit}"]
+
+
+def test_a_trajectory_matching_no_frame_in_any_unit_says_where_its_stamps_run(caplog):
+    traj = P.Trajectory(_random_poses(3), np.array([5.0, 6.0, 7.0]), "gt.txt")
+    with caplog.at_level("WARNING", logger="depthkit"), pytest.raises(
+            DataError, match=r"^gt.txt: no pose within 20 ms of frame a \(t = 100.000000\); 2 of 2 frame\(s\) "
+                             r"unmatched \(the trajectory's time stamps run 5.000000 … 7.000000\)$"):
+        P.poses_for_frames(traj, ["a", "b"], [100.0, 101.0])
+    assert not caplog.records  # no unit guessed
+    huge = P.Trajectory(_random_poses(1), np.array([1e300]), "gt.txt")
+    with pytest.raises(DataError, match=r"\(t = 1.5e\+300\).*run 1e\+300 … 1e\+300\)$"):
+        P.poses_for_frames(huge, ["a"], [1e300 * 1.5])
+
 def test_ate_is_invariant_to_a_rigid_change_of_world():
     poses = _random_poses(10, seed=2)
     world = _random_poses(1, seed=9)[0]
