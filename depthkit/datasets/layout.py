@@ -199,8 +199,20 @@ def check_dataset_depth(depth: np.ndarray, path: Path, scale: float | None, scal
     v, u = np.unravel_index(int(np.argmax(depth)), depth.shape)
     how = (f"stored value / {scale:g}, the depth_scale of {scale_source}; the scale is wrong (1000 for millimetres, "
            "5000 for TUM, 256 for KITTI)") if scale else f"{scale_source} must hold metres"
+    if scale and _float_npy(path):  # read as metres whatever the depth_scale says: the scale is not to blame
+        how = "a float .npy is read as metres, the depth_scale does not apply to it; save metres, or integers"
     raise DataError(f"{path}: depth {float(depth[v, u]):.6g} m at pixel (u={u}, v={v}) is above "
                     f"{MAX_DATASET_DEPTH:g} m ({how})")
+
+
+def _float_npy(path: Path) -> bool:
+    """Whether `path` is a .npy of floats (its header only)."""
+    if path.suffix.lower() != ".npy":
+        return False
+    try:
+        return bool(np.issubdtype(np.load(path, mmap_mode="r", allow_pickle=False).dtype, np.floating))
+    except (OSError, ValueError):
+        return False
 
 
 def check_size(path: Path, shape: tuple[int, ...], k: Intrinsics, what: str) -> None:

@@ -187,3 +187,19 @@ def test_an_image_entry_that_is_no_file_is_named(tmp_path, kind):
                "link loop": "is a symbolic link loop (it never reaches a file)"}[kind]
     line = refused(tmp_path, data, f"{entry}: {problem}; expected a png/jpg/jpeg file")
     assert "depth/0001.png" not in line and os.path.islink(entry)
+
+
+# -- frame folders -----------------------------------------------------------------------------------------
+def test_a_float_npy_depth_above_1000_m_does_not_blame_the_depth_scale(tmp_path):
+    """A float .npy is read as metres whatever depth_scale says; its frame's reason blamed intrinsics.json's
+    depth_scale."""
+    data = write_gradient_frames(tmp_path / "data", 2)
+    (data / "depth" / "0001.png").unlink()
+    np.save(data / "depth" / "0001.npy", np.full((36, 48), 1500.0, np.float32))  # millimetres saved as floats
+    one_line(evaluate(tmp_path, data), 1, "1 of 2 frames failed")
+    with open(tmp_path / "out" / "failures.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [(r["frame"], r["stage"]) for r in rows] == [("0001", "load")]
+    assert rows[0]["reason"] == (f"{data / 'depth' / '0001.npy'}: depth 1500 m at pixel (u=0, v=0) is above 1000 m "
+                                 "(a float .npy is read as metres, the depth_scale does not apply to it; save "
+                                 "metres, or integers)")
