@@ -6,6 +6,7 @@ opening a 1000-frame folder reads no image.
 """
 from __future__ import annotations
 
+import os
 import zlib
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -494,6 +495,9 @@ def apply_limit(records: list, limit: int | None) -> list:
     return records if limit is None else records[: int(limit)]
 
 
+#: The list files a layout is recognised by, and what each lists (for the message when one is no file).
+LISTS = {"rgb.txt": "TUM sequence's list of RGB images", "depth.txt": "TUM sequence's list of depth images",
+         "frames.csv": "frame folder's frame-to-scene list"}
 LAYOUTS = (
     "rgb.txt + depth.txt or associations.txt (TUM RGB-D sequence), "
     "rgb/ and depth/ (NYU-style or generic frame folder), color/ and depth/ (Open3D), *.h5 files (Ma et al. NYU), "
@@ -524,7 +528,12 @@ def detect_layout(path: Path, search_h5: bool = True) -> str:
         _refuse_inside_dataset(path, "a file")
         raise DataError(f"{path}: not a dataset: expected a folder ({LAYOUTS}) or one .h5 file")
     from depthkit.datasets.tum import association_file
+    from depthkit.io.paths import file_problem
 
+    for name in ("rgb.txt", "depth.txt", "frames.csv"):  # named like a layout's list, but no file to read
+        problem = file_problem(path / name) if os.path.lexists(path / name) else None
+        if problem:
+            raise DataError(f"{path / name}: {problem}; expected the {LISTS[name]} as a text file")
     if (path / "rgb.txt").is_file() and (path / "depth.txt").is_file():
         return "tum"
     from depthkit.datasets.colmap import is_colmap

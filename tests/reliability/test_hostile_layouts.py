@@ -203,3 +203,13 @@ def test_a_float_npy_depth_above_1000_m_does_not_blame_the_depth_scale(tmp_path)
     assert rows[0]["reason"] == (f"{data / 'depth' / '0001.npy'}: depth 1500 m at pixel (u=0, v=0) is above 1000 m "
                                  "(a float .npy is read as metres, the depth_scale does not apply to it; save "
                                  "metres, or integers)")
+
+
+@pytest.mark.parametrize("name, what", [("rgb.txt", "TUM sequence's list of RGB images"),
+                                        ("frames.csv", "frame folder's frame-to-scene list")])
+def test_a_layout_list_that_is_a_folder_is_named(tmp_path, name, what):
+    """rgb.txt as a folder made the folder a plain frame folder ("intrinsics.json ... depth_scale"); a frames.csv
+    folder was ignored, so --scene then failed with a line that did not name it."""
+    data = write_gradient_frames(tmp_path / "data", 2)
+    (data / name).mkdir()
+    refused(tmp_path, data, f"{data / name}: is a folder, not a file; expected the {what} as a text file")
