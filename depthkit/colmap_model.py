@@ -196,7 +196,7 @@ def read_model(folder: str | Path) -> ColmapModel:
                      f"{listing}: image {iid} ({name})")
             pose = _cam_from_world(im.cam_from_world(), where)
         obs = np.array([p.point3D_id for p in im.points2D if p.has_point3D()], dtype=np.int64)
-        unknown = obs[~np.isin(obs, ids)]
+        unknown = obs[~np.isin(obs, ids)] if ids.size else obs[:0]  # no points at all: the dataset says so
         if unknown.size:  # pycolmap keeps them; `ColmapModel.rows` would give them another point's row
             raise DataError(f"{listing}: image {iid} ({name}) observes 3-D point {int(unknown[0])}, which "
                             f"points3D.{fmt} does not hold ({unknown.size} such observation(s)); expected every "
