@@ -189,20 +189,27 @@ def read_scenes(root: Path, frames: Iterable[str] | None = None) -> dict[str, st
 
 #: Deepest ground truth a dataset may hold (metres, as `depthkit run --max-depth`): beyond it the depth scale is wrong.
 MAX_DATASET_DEPTH = 1000.0
+#: A frame whose deepest depth is shallower (metres) has a wrong depth scale: no scene of a depth camera or LiDAR is
+#: under a millimetre deep (a depth_scale of 1e9 read millimetre PNGs as micrometres, and was scored).
+MIN_SCENE_DEPTH = 1e-3
 
 
 def check_dataset_depth(depth: np.ndarray, path: Path, scale: float | None, scale_source: str) -> np.ndarray:
-    """`depth` (H×W metres) unless a value lies above `MAX_DATASET_DEPTH`: then a DataError naming the file, the
-    pixel and where the scale came from (`scale_source`; `scale` None for float metres, e.g. an .h5 file)."""
-    if depth.size == 0 or not float(np.max(depth)) > MAX_DATASET_DEPTH:
+    """`depth` (H×W metres) unless a value lies above `MAX_DATASET_DEPTH`, or every value is under `MIN_SCENE_DEPTH`
+    (0 = none is not counted): then a DataError naming the file, the pixel and where the scale came from
+    (`scale_source`; `scale` None for float metres, e.g. an .h5 file)."""
+    deepest = float(np.max(depth)) if depth.size else 0.0
+    if not (deepest > MAX_DATASET_DEPTH or 0.0 < deepest < MIN_SCENE_DEPTH):
         return depth
     v, u = np.unravel_index(int(np.argmax(depth)), depth.shape)
     how = (f"stored value / {scale:g}, the depth_scale of {scale_source}; the scale is wrong (1000 for millimetres, "
            "5000 for TUM, 256 for KITTI)") if scale else f"{scale_source} must hold metres"
     if scale and _float_npy(path):  # read as metres whatever the depth_scale says: the scale is not to blame
         how = "a float .npy is read as metres, the depth_scale does not apply to it; save metres, or integers"
-    raise DataError(f"{path}: depth {float(depth[v, u]):.6g} m at pixel (u={u}, v={v}) is above "
-                    f"{MAX_DATASET_DEPTH:g} m ({how})")
+    if deepest < MIN_SCENE_DEPTH:
+        raise DataError(f"{path}: the deepest depth is {deepest:.3g} m, at pixel (u={u}, v={v}): no scene is under "
+                        f"{MIN_SCENE_DEPTH * 1000:g} mm deep ({how})")
+    raise DataError(f"{path}: depth {deepest:.6g} m at pixel (u={u}, v={v}) is above {MAX_DATASET_DEPTH:g} m ({how})")
 
 
 def _float_npy(path: Path) -> bool:

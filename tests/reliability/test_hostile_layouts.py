@@ -213,3 +213,14 @@ def test_a_layout_list_that_is_a_folder_is_named(tmp_path, name, what):
     data = write_gradient_frames(tmp_path / "data", 2)
     (data / name).mkdir()
     refused(tmp_path, data, f"{data / name}: is a folder, not a file; expected the {what} as a text file")
+
+
+def test_a_depth_scale_that_makes_every_depth_micrometres_is_refused(tmp_path):
+    """depth_scale 1e9 read the millimetre PNGs as micrometres, and the frames were scored, exit 0."""
+    data = write_gradient_frames(tmp_path / "data", 1)
+    meta = json.loads((data / "intrinsics.json").read_text())
+    (data / "intrinsics.json").write_text(json.dumps(dict(meta, depth_scale=1e9)))
+    depth = data / "depth" / "0000.png"
+    refused(tmp_path, data, f"{depth}: the deepest depth is 2.15e-06 m, at pixel (u=47, v=35): no scene is under 1 mm "
+            f"deep (stored value / 1e+09, the depth_scale of {data / 'intrinsics.json'}; the scale is wrong (1000 "
+            "for millimetres, 5000 for TUM, 256 for KITTI))")
