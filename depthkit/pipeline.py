@@ -66,15 +66,16 @@ def parse_value(raw: str) -> Any:
     """
     import yaml
 
-    from depthkit.io.configfile import check_expansion
+    from depthkit.io.configfile import check_expansion, safe_loader
 
     if not raw.strip():
         return ""
+    where = f"value {raw[:40]!r}"
     try:
-        value = yaml.safe_load(raw)
+        value = yaml.load(raw, Loader=safe_loader(where))  # noqa: S506 - a SafeLoader subclass (010 is ten, 1:30 text)
     except (yaml.YAMLError, RecursionError, ValueError):
         return raw
-    check_expansion(value, f"value {raw[:40]!r}")
+    check_expansion(value, where)
     return value
 
 

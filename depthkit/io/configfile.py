@@ -38,7 +38,7 @@ def read_config_text(path: str | Path, what: str) -> str:
     return read_text(path, what, UsageError, max_bytes=MAX_BYTES)
 
 
-def _loader(where: str):
+def safe_loader(where: str):
     import yaml
 
     class Loader(yaml.SafeLoader):
@@ -60,6 +60,23 @@ def _loader(where: str):
                                          f"{key_node.start_mark.line + 1} (each key may appear once)")
             return super().construct_mapping(node, deep)
 
+        def construct_yaml_int(self, node: Any) -> Any:
+            """YAML 1.2's reading of YAML 1.1's surprises: `010` is ten (1.1: octal eight), `1:30` is text (1.1:
+            base 60, ninety); a parameter typed as `step: 010` or `--set edge.sigma=1:30` must not change value."""
+            text = str(self.construct_scalar(node)).replace("_", "")
+            if ":" in text:
+                return self.construct_scalar(node)
+            digits = text.lstrip("+-")
+            if len(digits) > 1 and digits.startswith("0") and digits.isdigit():
+                return int(text, 10)
+            return super().construct_yaml_int(node)
+
+        def construct_yaml_float(self, node: Any) -> Any:
+            value = self.construct_scalar(node)
+            return value if ":" in str(value) else super().construct_yaml_float(node)
+
+    Loader.add_constructor("tag:yaml.org,2002:int", Loader.construct_yaml_int)
+    Loader.add_constructor("tag:yaml.org,2002:float", Loader.construct_yaml_float)
     return Loader
 
 
@@ -70,7 +87,7 @@ def load_yaml(text: str, where: str) -> Any:
     if text.count("[") + text.count("{") > MAX_FLOW_DEPTH and flow_depth(text) > MAX_FLOW_DEPTH:
         raise UsageError(f"{where}: nested too deeply (more than {MAX_FLOW_DEPTH} levels of [ ] or {{ }})")
     try:
-        data = yaml.load(text, Loader=_loader(where))  # noqa: S506 - a SafeLoader subclass
+        data = yaml.load(text, Loader=safe_loader(where))  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         at = f" at line {mark.line + 1}" if mark is not None else ""
