@@ -39,7 +39,7 @@ DEPTH_FIELDS: frozenset[str] = frozenset({"depth", "depth_pred"})
 #: Most stages a pipeline may have: real ones have up to ten; each stage costs milliseconds per frame even when it does
 #: nothing, so a generated 20000-stage file ran for minutes on a 320x240 frame.
 MAX_STAGES = 256
-INPUT_KEYS = ("rgb", "sparse", "intrinsics", "gt", "labels", "depth_scale", "sparse_scale", "gt_scale")
+INPUT_KEYS = ("rgb", "sparse", "intrinsics", "gt", "labels", "sparse_scale", "gt_scale")
 
 
 @dataclass
@@ -159,8 +159,9 @@ class Pipeline:
                 raise UsageError(f"{source}: 'inputs' must be a mapping of {', '.join(INPUT_KEYS)}")
             bad = set(inputs) - set(INPUT_KEYS)
             if bad:
-                raise UsageError(f"{source}: unknown input(s) {', '.join(sorted(bad))} (expected "
-                                 f"{', '.join(INPUT_KEYS)})")
+                hint = ("; the scale of a depth PNG input is sparse_scale or gt_scale" if "depth_scale" in bad else "")
+                raise UsageError(f"{source}: unknown input(s) {', '.join(sorted(map(str, bad)))} (expected "
+                                 f"{', '.join(INPUT_KEYS)}){hint}")
             for key, value in inputs.items():
                 _check_input(key, value, source)
             data = data.get("stages")
@@ -339,8 +340,12 @@ def _stage_from_entry(entry: Any, index: int, source: str) -> StageSpec:
             from depthkit.io.configfile import brief
 
             raise UsageError(f"{where}: 'type' must look like 'stage.plugin', got {brief(kind)}")
-        entry.setdefault("stage", kind.split(".", 1)[0])
-        entry.setdefault("plugin", kind.split(".", 1)[1])
+        for key, part in zip(("stage", "plugin"), kind.split(".", 1), strict=True):
+            if key in entry and entry[key] != part:
+                from depthkit.io.configfile import brief
+
+                raise UsageError(f"{where}: 'type' {kind} and '{key}' {brief(entry[key])} disagree; give one of them")
+            entry[key] = part
     stage, plugin = entry.pop("stage", None), entry.pop("plugin", None)
     for key, value in (("stage", stage), ("plugin", plugin)):
         if value is not None and not isinstance(value, str):
@@ -352,12 +357,20 @@ def _stage_from_entry(entry: Any, index: int, source: str) -> StageSpec:
     registry(stage)  # unknown stage kind -> helpful UsageError
     if not isinstance(plugin, str) or not plugin:
         raise UsageError(f"{where} ({stage}): missing 'plugin'")
-    params = entry.pop("params", None) or {}
+    params = entry.pop("params", None)
+    if params is None:
+        params = {}
     if not isinstance(params, dict):
-        raise UsageError(f"{where} ({stage}.{plugin}): 'params' must be a mapping")
+        from depthkit.io.configfile import brief
+
+        raise UsageError(f"{where} ({stage}.{plugin}): 'params' must be a mapping of parameter names to values, got "
+                         f"{brief(params)}")
     params = dict(params)
     # PDAL style: parameters may sit beside stage/plugin
     for key in list(entry):
+        if key in params:
+            raise UsageError(f"{where} ({stage}.{plugin}): parameter '{key}' is given twice, in 'params' and beside "
+                             "it; give it once")
         params[key] = entry.pop(key)
     for key in params:
         if not isinstance(key, str):
@@ -376,6 +389,9 @@ def _check_input(key: str, value: Any, source: str) -> None:
         if isinstance(value, bool) or not isinstance(value, (str, int, float)):
             raise UsageError(f"{source}: input '{key}' must be a number or a scale name (nyu, mm, tum, kitti), got "
                              f"{brief(value)}")
+        from depthkit.io.images import parse_scale
+
+        parse_scale(value, option=f"{source}: input '{key}'")
     elif not isinstance(value, str) or not value.strip():
         raise UsageError(f"{source}: input '{key}' must be a file path (text), got {brief(value)}")
 
