@@ -194,7 +194,10 @@ class Pipeline:
 
         Values are parsed as YAML scalars, so `20`, `0.5`, `true` and `smoothed` all work.
         """
-        given: dict[str, tuple[str, Any]] = {}  # stage[.plugin].param -> (text, value): a conflicting repeat is refused
+        # (stage index, param) -> (text, value): a conflicting repeat is refused, whether it names the stage as
+        # STAGE.PARAM or STAGE.PLUGIN.PARAM
+        given: dict[tuple[int, str], tuple[str, Any]] = {}
+        dropped: dict[tuple[int, str], tuple[str, str]] = {}  # set before a swap of its stage: (its text, the swap's)
         for text in overrides:
             if "=" not in text:
                 raise UsageError(f"--set {text!r}: expected STAGE.PARAM=VALUE (e.g. deform.iterations=20) or "
@@ -203,13 +206,14 @@ class Pipeline:
             parts = key.strip().split(".")
             value = parse_value(raw)
             if len(parts) == 1:
-                matches = [s for s in self.stages if s.stage == parts[0]]
+                matches = [i for i, s in enumerate(self.stages) if s.stage == parts[0]]
                 if not matches:
                     raise UsageError(f"--set {text!r}: the pipeline has no '{parts[0]}' stage (stages: "
                                      f"{', '.join(s.stage for s in self.stages)})")
-                for s in matches:
-                    s.plugin, s.params = str(value), {}
-                given = {k: v for k, v in given.items() if k.split(".")[0] != parts[0]}  # a swap starts afresh
+                for i in matches:
+                    self.stages[i].plugin, self.stages[i].params = str(value), {}
+                for target in [t for t in given if t[0] in matches]:  # a swap starts afresh
+                    dropped[target] = (given.pop(target)[0], text)
                 continue
             if len(parts) == 2:
                 stage, param, plugin = parts[0], parts[1], None
@@ -217,18 +221,25 @@ class Pipeline:
                 stage, plugin, param = parts
             else:
                 raise UsageError(f"--set {text!r}: expected STAGE.PARAM=VALUE")
-            target = key.strip()
-            if target in given and given[target][1] != value:
-                raise UsageError(f"--set {given[target][0]!r} and --set {text!r} set the same parameter to different "
-                                 "values; give it once")
-            given[target] = (text, value)
-            matches = [s for s in self.stages if s.stage == stage and (plugin is None or s.plugin == plugin)]
-            if not matches:
+            indices = [i for i, s in enumerate(self.stages)
+                       if s.stage == stage and (plugin is None or s.plugin == plugin)]
+            if not indices:
                 raise UsageError(f"--set {text!r}: the pipeline has no "
                                  f"'{stage if plugin is None else stage + '.' + plugin}' stage (stages: "
                                  f"{', '.join(s.key for s in self.stages)})")
-            for s in matches:
+            for i in indices:
+                target = (i, param)
+                if target in given and given[target][1] != value:
+                    raise UsageError(f"--set {given[target][0]!r} and --set {text!r} set the same parameter to "
+                                     "different values; give it once")
+                given[target] = (text, value)
+                dropped.pop(target, None)
+                s = self.stages[i]
                 s.params[param] = parse_param(s.stage, s.plugin, param, raw)
+        if dropped:
+            earlier, swap = next(iter(dropped.values()))
+            raise UsageError(f"--set {earlier!r} comes before --set {swap!r}, which starts that stage afresh with the "
+                             "new plugin's defaults; give the parameter after the swap")
 
     # -- validation -----------------------------------------------------------
     def build(self, available: Iterable[str] = BASE_FIELDS) -> list[Plugin]:
