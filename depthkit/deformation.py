@@ -52,6 +52,18 @@ ARAP_PARAMS = (
 )
 
 
+def check_arap_params(params: dict, where: str) -> None:
+    """`UsageError` for an ARAP parameter that would have no effect: `smoothed_alpha` other than its default with the
+    spokes energy (Open3D reads it for the smoothed energy only)."""
+    default = next(p.default for p in ARAP_PARAMS if p.name == "smoothed_alpha")
+    if params["energy"] != "smoothed" and params["smoothed_alpha"] != default:
+        from depthkit.errors import UsageError
+
+        raise UsageError(f"{where}: parameter 'smoothed_alpha' ({params['smoothed_alpha']}) applies to energy: "
+                         f"smoothed only, and energy is {params['energy']}; set energy: smoothed, or leave "
+                         "smoothed_alpha out")
+
+
 def arap_options(plugin) -> dict:
     """The shared ARAP keyword arguments of a deform plugin's parameters."""
     return {k: plugin[k] for k in ("iterations", "energy", "smoothed_alpha", "align", "on_rays")}

@@ -168,11 +168,15 @@ class Plugin:
         `params` are the resolved parameter values, `available` the frame fields the
         inputs and earlier stages provide. The default refuses a file parameter
         (named `path`, `checkpoint`, `model`, `weights` or ending in `_file`/`_path`)
-        whose file does not exist or is a folder; values holding the `{name}` template are left to `run`.
+        whose file does not exist or is a folder, or that is empty text where "none" is null (an `optional` one);
+        values holding the `{name}` template are left to `run`.
         Override (and call super) to add a plugin's own conditions; raise `UsageError`.
         """
         where = cls.qualified_name()
+        optional = {p.name for p in cls.params if p.optional}
         for key, value in params.items():
+            if is_file_param(key) and key in optional and isinstance(value, str) and not value.strip():
+                raise UsageError(f"{where}: parameter '{key}' is empty; name a file, or leave it out (null) for none")
             if not is_file_param(key) or not isinstance(value, str) or not value or "{name}" in value:
                 continue
             if not os.path.exists(value):

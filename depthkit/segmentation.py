@@ -174,6 +174,16 @@ def _int_keys(data, where: str) -> dict[int, str]:
     return out
 
 
+def check_min_size(params: dict, where: str) -> None:
+    """`UsageError` for a `min_size` above 1 without `components` (it drops small connected components only)."""
+    if params["min_size"] != 1 and not params["components"]:
+        from depthkit.errors import UsageError
+
+        raise UsageError(f"{where}: parameter 'min_size' ({params['min_size']}) applies with components: true only "
+                         "(it drops connected components smaller than that); set components: true, or leave min_size "
+                         "out")
+
+
 def objects_from_classes(classes: np.ndarray, class_names: dict[int, str], components: bool,
                          min_size: int = 1) -> tuple[np.ndarray, dict[int, str]]:
     """Object ids and their names from a class image (0 = none).

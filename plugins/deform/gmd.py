@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from depthkit.deformation import ARAP_PARAMS, DeformStats, arap_options, gmd_vertices
+from depthkit.deformation import ARAP_PARAMS, DeformStats, arap_options, check_arap_params, gmd_vertices
 from depthkit.errors import DataError
 from depthkit.frame import Frame
 from depthkit.meshing import cut_by_labels, to_open3d_mesh
@@ -34,6 +34,10 @@ class GlobalMeshDeformation(Plugin):
         Param("robust", bool, True, "anchor only on trusted samples (frame.sample_weight ≥ 0.5, estimated by "
               "depthkit.robust when no earlier stage did)"),
     )
+
+    @classmethod
+    def check_params(cls, params) -> None:
+        check_arap_params(params, cls.qualified_name())
 
     def run(self, frame: Frame) -> None:
         if frame.depth_pred is None:

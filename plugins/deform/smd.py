@@ -55,6 +55,7 @@ from depthkit.deformation import (
     DeformStats,
     RatioField,
     arap_options,
+    check_arap_params,
     context_agrees,
     deform_packed,
     gmd_ratio,
@@ -96,6 +97,10 @@ class SemanticMeshDeformation(Plugin):
               "depthkit.robust when no earlier stage did): ARAP never pulls a mesh onto a sample the others "
               "contradict"),
     )
+
+    @classmethod
+    def check_params(cls, params) -> None:
+        check_arap_params(params, cls.qualified_name())
 
     def run(self, frame: Frame) -> None:
         opts = arap_options(self)

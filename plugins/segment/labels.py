@@ -35,9 +35,10 @@ class LabelImage(Plugin):
 
     @classmethod
     def check_params(cls, params) -> None:
-        from depthkit.segmentation import parse_label_names
+        from depthkit.segmentation import check_min_size, parse_label_names
 
         parse_label_names(params.get("names"), None, cls.qualified_name())
+        check_min_size(params, cls.qualified_name())
 
     @classmethod
     def check(cls, params, available) -> None:

@@ -174,11 +174,21 @@ class TorchModel(Plugin):
 
     @classmethod
     def check_params(cls, params) -> None:
-        from depthkit.segmentation import parse_label_names
+        from depthkit.segmentation import check_min_size, parse_label_names
 
         where = cls.qualified_name()
         if not params.get("path"):
             raise UsageError(f"{where}: parameter 'path' is required (a TorchScript or weights file)")
+        check_min_size(params, where)
+        default = next(p.default for p in cls.params if p.name == "num_classes")
+        if params.get("arch") is None and params["num_classes"] != default:
+            raise UsageError(f"{where}: parameter 'num_classes' ({params['num_classes']}) applies with arch only (a "
+                             "TorchScript network has its own classes); set arch, or leave num_classes out")
+        if params.get("arch") is not None and params.get("background") is not None \
+                and params["background"] >= params["num_classes"]:
+            raise UsageError(f"{where}: parameter 'background' ({params['background']}) is not a class of the "
+                             f"network: classes are 0 to {params['num_classes'] - 1} (num_classes "
+                             f"{params['num_classes']})")
         cls._norm(params, where)
         parse_label_names(params.get("names"), None, where)
         from depthkit.models.device import check_device_name
