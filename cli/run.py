@@ -175,7 +175,8 @@ def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], o
 @click.pass_context
 @reports_errors
 def validate_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], extra: tuple[str, ...]) -> None:
-    """Check PIPELINE without running it: plugins exist, parameters are known and typed, every stage's needs are met."""
+    """Check PIPELINE without running it: plugins exist, parameters are known and typed, every stage's needs are met,
+    the plugins' own files (checkpoint, label image, prediction file) are readable."""
     from depthkit.errors import DataError
     from depthkit.io.paths import file_problem
 
@@ -189,6 +190,11 @@ def validate_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ..
     for name in extra:
         inputs[name] = True
     plugins = pipe.validate(available_fields(inputs))
+    from depthkit.plugin import plugin_code
+
+    for plugin in plugins:  # the plugins' own files (a checkpoint, a label image), as batch and evaluate read them
+        with plugin_code(type(plugin), "check_files"):
+            plugin.check_files()
     for i, plugin in enumerate(plugins, start=1):
         params = ", ".join(f"{k}={v!r}" for k, v in plugin.params_values.items())
         click.echo(f"{i}. {plugin.qualified_name()}({params})")
