@@ -39,7 +39,7 @@ DEPTH_FIELDS: frozenset[str] = frozenset({"depth", "depth_pred"})
 #: Most stages a pipeline may have: real ones have up to ten; each stage costs milliseconds per frame even when it does
 #: nothing, so a generated 20000-stage file ran for minutes on a 320x240 frame.
 MAX_STAGES = 256
-INPUT_KEYS = ("rgb", "sparse", "intrinsics", "gt", "labels", "depth_scale", "sparse_scale", "gt_scale")
+INPUT_KEYS = ("rgb", "sparse", "intrinsics", "gt", "labels", "sparse_scale", "gt_scale")
 
 
 @dataclass
@@ -66,15 +66,16 @@ def parse_value(raw: str) -> Any:
     """
     import yaml
 
-    from depthkit.io.configfile import check_expansion
+    from depthkit.io.configfile import check_expansion, safe_loader
 
     if not raw.strip():
         return ""
+    where = f"value {raw[:40]!r}"
     try:
-        value = yaml.safe_load(raw)
+        value = yaml.load(raw, Loader=safe_loader(where))  # noqa: S506 - a SafeLoader subclass (010 is ten, 1:30 text)
     except (yaml.YAMLError, RecursionError, ValueError):
         return raw
-    check_expansion(value, f"value {raw[:40]!r}")
+    check_expansion(value, where)
     return value
 
 
@@ -158,8 +159,9 @@ class Pipeline:
                 raise UsageError(f"{source}: 'inputs' must be a mapping of {', '.join(INPUT_KEYS)}")
             bad = set(inputs) - set(INPUT_KEYS)
             if bad:
-                raise UsageError(f"{source}: unknown input(s) {', '.join(sorted(bad))} (expected "
-                                 f"{', '.join(INPUT_KEYS)})")
+                hint = ("; the scale of a depth PNG input is sparse_scale or gt_scale" if "depth_scale" in bad else "")
+                raise UsageError(f"{source}: unknown input(s) {', '.join(sorted(map(str, bad)))} (expected "
+                                 f"{', '.join(INPUT_KEYS)}){hint}")
             for key, value in inputs.items():
                 _check_input(key, value, source)
             data = data.get("stages")
@@ -192,7 +194,10 @@ class Pipeline:
 
         Values are parsed as YAML scalars, so `20`, `0.5`, `true` and `smoothed` all work.
         """
-        given: dict[str, tuple[str, Any]] = {}  # stage[.plugin].param -> (text, value): a conflicting repeat is refused
+        # (stage index, param) -> (text, value): a conflicting repeat is refused, whether it names the stage as
+        # STAGE.PARAM or STAGE.PLUGIN.PARAM
+        given: dict[tuple[int, str], tuple[str, Any]] = {}
+        dropped: dict[tuple[int, str], tuple[str, str]] = {}  # set before a swap of its stage: (its text, the swap's)
         for text in overrides:
             if "=" not in text:
                 raise UsageError(f"--set {text!r}: expected STAGE.PARAM=VALUE (e.g. deform.iterations=20) or "
@@ -201,13 +206,14 @@ class Pipeline:
             parts = key.strip().split(".")
             value = parse_value(raw)
             if len(parts) == 1:
-                matches = [s for s in self.stages if s.stage == parts[0]]
+                matches = [i for i, s in enumerate(self.stages) if s.stage == parts[0]]
                 if not matches:
                     raise UsageError(f"--set {text!r}: the pipeline has no '{parts[0]}' stage (stages: "
                                      f"{', '.join(s.stage for s in self.stages)})")
-                for s in matches:
-                    s.plugin, s.params = str(value), {}
-                given = {k: v for k, v in given.items() if k.split(".")[0] != parts[0]}  # a swap starts afresh
+                for i in matches:
+                    self.stages[i].plugin, self.stages[i].params = str(value), {}
+                for target in [t for t in given if t[0] in matches]:  # a swap starts afresh
+                    dropped[target] = (given.pop(target)[0], text)
                 continue
             if len(parts) == 2:
                 stage, param, plugin = parts[0], parts[1], None
@@ -215,18 +221,25 @@ class Pipeline:
                 stage, plugin, param = parts
             else:
                 raise UsageError(f"--set {text!r}: expected STAGE.PARAM=VALUE")
-            target = key.strip()
-            if target in given and given[target][1] != value:
-                raise UsageError(f"--set {given[target][0]!r} and --set {text!r} set the same parameter to different "
-                                 "values; give it once")
-            given[target] = (text, value)
-            matches = [s for s in self.stages if s.stage == stage and (plugin is None or s.plugin == plugin)]
-            if not matches:
+            indices = [i for i, s in enumerate(self.stages)
+                       if s.stage == stage and (plugin is None or s.plugin == plugin)]
+            if not indices:
                 raise UsageError(f"--set {text!r}: the pipeline has no "
                                  f"'{stage if plugin is None else stage + '.' + plugin}' stage (stages: "
                                  f"{', '.join(s.key for s in self.stages)})")
-            for s in matches:
+            for i in indices:
+                target = (i, param)
+                if target in given and given[target][1] != value:
+                    raise UsageError(f"--set {given[target][0]!r} and --set {text!r} set the same parameter to "
+                                     "different values; give it once")
+                given[target] = (text, value)
+                dropped.pop(target, None)
+                s = self.stages[i]
                 s.params[param] = parse_param(s.stage, s.plugin, param, raw)
+        if dropped:
+            earlier, swap = next(iter(dropped.values()))
+            raise UsageError(f"--set {earlier!r} comes before --set {swap!r}, which starts that stage afresh with the "
+                             "new plugin's defaults; give the parameter after the swap")
 
     # -- validation -----------------------------------------------------------
     def build(self, available: Iterable[str] = BASE_FIELDS) -> list[Plugin]:
@@ -338,8 +351,12 @@ def _stage_from_entry(entry: Any, index: int, source: str) -> StageSpec:
             from depthkit.io.configfile import brief
 
             raise UsageError(f"{where}: 'type' must look like 'stage.plugin', got {brief(kind)}")
-        entry.setdefault("stage", kind.split(".", 1)[0])
-        entry.setdefault("plugin", kind.split(".", 1)[1])
+        for key, part in zip(("stage", "plugin"), kind.split(".", 1), strict=True):
+            if key in entry and entry[key] != part:
+                from depthkit.io.configfile import brief
+
+                raise UsageError(f"{where}: 'type' {kind} and '{key}' {brief(entry[key])} disagree; give one of them")
+            entry[key] = part
     stage, plugin = entry.pop("stage", None), entry.pop("plugin", None)
     for key, value in (("stage", stage), ("plugin", plugin)):
         if value is not None and not isinstance(value, str):
@@ -351,12 +368,20 @@ def _stage_from_entry(entry: Any, index: int, source: str) -> StageSpec:
     registry(stage)  # unknown stage kind -> helpful UsageError
     if not isinstance(plugin, str) or not plugin:
         raise UsageError(f"{where} ({stage}): missing 'plugin'")
-    params = entry.pop("params", None) or {}
+    params = entry.pop("params", None)
+    if params is None:
+        params = {}
     if not isinstance(params, dict):
-        raise UsageError(f"{where} ({stage}.{plugin}): 'params' must be a mapping")
+        from depthkit.io.configfile import brief
+
+        raise UsageError(f"{where} ({stage}.{plugin}): 'params' must be a mapping of parameter names to values, got "
+                         f"{brief(params)}")
     params = dict(params)
     # PDAL style: parameters may sit beside stage/plugin
     for key in list(entry):
+        if key in params:
+            raise UsageError(f"{where} ({stage}.{plugin}): parameter '{key}' is given twice, in 'params' and beside "
+                             "it; give it once")
         params[key] = entry.pop(key)
     for key in params:
         if not isinstance(key, str):
@@ -375,6 +400,9 @@ def _check_input(key: str, value: Any, source: str) -> None:
         if isinstance(value, bool) or not isinstance(value, (str, int, float)):
             raise UsageError(f"{source}: input '{key}' must be a number or a scale name (nyu, mm, tum, kitti), got "
                              f"{brief(value)}")
+        from depthkit.io.images import parse_scale
+
+        parse_scale(value, option=f"{source}: input '{key}'")
     elif not isinstance(value, str) or not value.strip():
         raise UsageError(f"{source}: input '{key}' must be a file path (text), got {brief(value)}")
 
