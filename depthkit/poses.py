@@ -10,7 +10,7 @@ File formats (read and written):
 | format | suffix | content |
 |---|---|---|
 | TUM RGB-D | `.txt`, `.tum` | `timestamp tx ty tz qx qy qz qw` lines (camera-to-world, unit quaternion), `#` comments |
-| Open3D log | `.log` | per pose `id id frame`, then the 4×4 camera-to-world matrix in 4 rows |
+| Open3D log | `.log` | per pose `i i n` (i = 0, 1, 2, … in order), then the 4×4 camera-to-world matrix in 4 rows |
 | Open3D JSON | `.json` | `PinholeCameraTrajectory`: `parameters[i].extrinsic` world-to-camera, 16 column-major |
 
 `associate` pairs two timestamp lists as TUM's `associate.py` does (every pair
@@ -247,10 +247,16 @@ def write_tum(path: str | Path, trajectory: Trajectory, comment: str | None = No
 
 # -- Open3D .log -------------------------------------------------------------------------
 def read_log(path: str | Path) -> Trajectory:
-    """Read an Open3D / Redwood `.log` trajectory: per pose a metadata line and 4 matrix rows."""
+    """Read an Open3D / Redwood `.log` trajectory: per pose a metadata line `i i n` and 4 matrix rows.
+
+    The poses are matched to frames in order, so the ids must run 0, 1, 2, ...: one that skips (the poses of
+    every K-th frame, numbered as frames) or a pair `i j n` (a registration log) is a DataError naming the
+    line. Lines starting with `#` are comments, as Open3D's reader takes them.
+    """
     path = Path(path)
     text = read_text(path, "trajectory")
-    rows = [(n, _numbers(line)) for n, line in enumerate(text.splitlines(), 1) if line.strip()]
+    rows = [(n, _numbers(line)) for n, line in enumerate(text.splitlines(), 1)
+            if line.strip() and not line.lstrip().startswith("#")]  # '#' comments, as Open3D's reader skips them
     if not rows:
         raise DataError(f"{path}: no poses found (expected a line 'id id frame' and 4 rows of 4 numbers per pose)")
     if len(rows) % 5:
@@ -263,7 +269,14 @@ def read_log(path: str | Path) -> Trajectory:
         if len(meta) != 3:
             raise DataError(f"{path}:{n0}: expected a metadata line of 3 integers 'id id frame', got {len(meta)} "
                             "field(s)")
-        _floats(meta, f"{path}:{n0}", "3 integers 'id id frame'")
+        ids = _floats(meta, f"{path}:{n0}", "3 integers 'id id frame'")
+        if ids[0] != ids[1]:  # a registration log (odometry, loop closures) holds transforms between frame pairs
+            raise DataError(f"{path}:{n0}: metadata '{' '.join(meta)}' relates two frames ({meta[0]} and {meta[1]}): "
+                            f"a log of pairwise registrations, not a trajectory (expected 'i i n' per pose)")
+        if ids[0] != len(poses):  # matched to the frames in order: an id that skips would shift every later pose
+            raise DataError(f"{path}:{n0}: pose id {meta[0]} where id {len(poses)} was expected; the poses of a .log "
+                            f"are matched to the frames in order, so their ids must run 0, 1, 2, ... (one pose per "
+                            f"frame); give every frame its pose, or a TUM .txt with time stamps")
         m = []
         for n, fields in rows[i + 1:i + 5]:
             if len(fields) != 4:
