@@ -55,9 +55,19 @@ class FusionSettings:
                             self.min_views)
 
     def check(self) -> FusionSettings:
-        """UsageError naming the first setting out of range (the TSDF's, then `max_angle_deg`)."""
+        """UsageError naming the first setting out of range or of a wrong kind (the TSDF's, then `max_angle_deg`,
+        the object settings and the two switches)."""
+        from depthkit.errors import UsageError
+
         self.tsdf().check()
         check_max_angle(self.max_angle_deg)
+        for name, value, low in (("object_stride", self.object_stride, 1),
+                                 ("min_object_triangles", self.min_object_triangles, 0)):
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < low:
+                raise UsageError(f"{name}: expected an integer of at least {low}, got {value!r}")
+        for name, flag in (("objects", self.objects), ("confidence_weight", self.confidence_weight)):
+            if not isinstance(flag, (bool, np.bool_)):  # "no" or 0.0 would be read as on / off
+                raise UsageError(f"{name}: expected True or False, got {flag!r}")
         return self
 
     def to_dict(self) -> dict[str, Any]:

@@ -80,9 +80,14 @@ class TSDFSettings:
         if self.depth_max < self.voxel:  # nothing nearer than one voxel can be fused: a run that ends in nothing
             raise UsageError(f"--depth-max {self.depth_max:g}: less than one --voxel ({self.voxel:g}); no surface "
                              f"could be fused (give a --depth-max of metres, e.g. 3)")
-        if not self.trunc_voxels > 0:
-            raise UsageError(f"trunc_voxels: expected a positive number of voxels, got {self.trunc_voxels!r}")
-        if self.block_resolution not in (4, 8, 16, 32):
+        trunc = self.trunc_voxels
+        if isinstance(trunc, (bool, np.bool_)) or not isinstance(trunc, (int, float, np.integer, np.floating)) \
+                or not (np.isfinite(trunc) and trunc >= 1):  # thinner: most voxels behind the surface are missed
+            raise UsageError(f"trunc_voxels: expected a finite number of voxels, at least 1 (a truncation band "
+                             f"thinner than one voxel leaves holes), got {trunc!r}")
+        if isinstance(self.block_resolution, (bool, np.bool_)) or not isinstance(self.block_resolution,
+                                                                                 (int, np.integer)) \
+                or self.block_resolution not in (4, 8, 16, 32):
             raise UsageError(f"block_resolution: expected 4, 8, 16 or 32, got {self.block_resolution!r}")
         if (isinstance(self.max_blocks, bool) or not isinstance(self.max_blocks, (int, np.integer))
                 or self.max_blocks < 1):
