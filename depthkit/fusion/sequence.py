@@ -347,7 +347,8 @@ def _load_pipeline(pipeline: Any):
 
 
 def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, every: int = 1,
-         poses: str | Path = "dataset", voxel: float = 0.01, depth_max: float = 3.0, samples: int | None = 200,
+         poses: str | Path = "dataset", voxel: float | None = None, depth_max: float | None = None,
+         samples: int | None = 200,
          seed: int = 0, sampling: dict[str, Any] | None = None, settings: FusionSettings | None = None,
          odometry: OdometrySettings | None = None, backend: str = "local", jobs: int | str = 1,
          ray_address: str | None = None, progress: bool = False, overwrite: bool = False,
@@ -356,8 +357,10 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
 
     `pipeline`: a `Pipeline`, a pipeline file, a shipped pipeline name or a list of stages;
     `dataset`: a `Dataset` or a folder for `open_dataset`; `sampling` overrides `samples`/`seed`
-    with any `Sample.to_frame` keywords. With `out_dir` the output folder is written (checked
-    before any work, swapped in whole at the end).
+    with any `Sample.to_frame` keywords. `voxel` (default 0.01 m) and `depth_max` (default 3 m)
+    set the usual `FusionSettings`; with `settings` they are set there, not here (given both, a
+    UsageError). With `out_dir` the output folder is written (checked before any work, swapped in
+    whole at the end).
     """
     from depthkit.datasets import open_dataset
     from depthkit.datasets.base import protected_inputs
@@ -369,13 +372,19 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
     jobs = parse_jobs(jobs)  # refused as the command line refuses them, before any work
     check_backend(backend, ray_address)
     _check_kinds(out_dir, poses, sampling, settings, odometry)
+    given = [name for name, value in (("voxel", voxel), ("depth_max", depth_max)) if value is not None]
+    if settings is not None and given:  # the settings' own would be used: the keyword silently ignored
+        raise UsageError(f"{'= and '.join(given)}=: given with settings=, which has its own; set "
+                         f"{' and '.join(given)} in the FusionSettings")
     pipe = _load_pipeline(pipeline)
     ds = dataset if hasattr(dataset, "subset") else open_dataset(dataset)
     if len(ds) == 0:
         raise DataError(f"{getattr(ds, 'root', dataset)}: the dataset holds no frames")
     sel = ds.subset(range(0, len(ds), every))
     if settings is None:
-        settings = FusionSettings(voxel=voxel, depth_max=depth_max)
+        defaults = FusionSettings()
+        settings = FusionSettings(voxel=defaults.voxel if voxel is None else voxel,
+                                  depth_max=defaults.depth_max if depth_max is None else depth_max)
     settings.check()
     pose_list = given_poses(poses, ds, every)
     samp = {"samples": samples, "seed": seed, **(sampling or {})}
