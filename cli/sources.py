@@ -121,7 +121,8 @@ def open_source_dataset(dataset: str, protocol: str = "auto", limit: int | None 
 
     is_colmap = detect_layout(path) == "colmap"
     if not is_colmap and sparse_map is None and (colmap or spec.mode != "model"):
-        flags = [f"--{k.replace('_', '-')}" for k in colmap if k != "points"] or ["--scale"]
+        scale_flag = "--scale-from" if scale_from is not None else "--scale"  # the one given (a ScaleSpec of either)
+        flags = [scale_flag if k == "scale" else f"--{k.replace('_', '-')}" for k in colmap if k != "points"]
         if "points" in colmap:
             flags.append("--min-track-length/--min-tri-angle/--max-reprojection-error")
         raise UsageError(f"{', '.join(flags)}: for a COLMAP model or a --sparse-map only; {path} is not a COLMAP model")
