@@ -198,6 +198,8 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
     """
     if out is not None and not isinstance(out, (str, os.PathLike)):
         raise UsageError(f"{option}: expected a folder path (str or Path), got {type(out).__name__}")
+    if not isinstance(overwrite, bool):  # overwrite="no" is true: it replaced a folder of the user's files
+        raise UsageError(f"overwrite: expected True or False, got {overwrite!r}")
     text = "" if out is None else os.fspath(out)
     if not text.strip():
         raise UsageError(f"{option}: empty path; give the folder to write to")
