@@ -140,3 +140,14 @@ def test_fusion_settings_out_of_range_or_of_a_wrong_kind_are_refused(seq, kw, ma
         FusionSettings(**kw).check()
     with pytest.raises(UsageError, match=match):  # before any frame is completed
         depthkit.fuse(seq.parent / "linear.yaml", seq, settings=FusionSettings(**kw))
+
+
+def test_overwrite_of_a_wrong_kind_is_refused_and_the_folder_kept(seq, tmp_path):
+    """fuse(out, overwrite="no"): "no" is true, so a folder of the user's files was replaced by the fusion."""
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("mine")
+    for value in ("no", 0, None):
+        with pytest.raises(UsageError, match=f"^overwrite: expected True or False, got {value!r}$"):
+            depthkit.fuse(seq.parent / "linear.yaml", seq, mine, overwrite=value)
+    assert [p.name for p in mine.iterdir()] == ["notes.txt"]
