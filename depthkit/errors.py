@@ -36,7 +36,7 @@ def cause_line(err: BaseException) -> str:
 
     A multi-line message keeps the line that states the cause: its last `SomeError: ...` line
     where it holds one (TorchScript and other interpreters put their own traceback first and
-    the error last), else its first line.
+    the error last), else its first line; a line longer than `MAX_CAUSE` characters is cut there.
 
     >>> cause_line(ValueError("bad shape"))
     'ValueError: bad shape'
@@ -45,8 +45,15 @@ def cause_line(err: BaseException) -> str:
     """
     import re
 
-    lines = [line.strip() for line in str(err).strip().splitlines() if line.strip()]
+    try:
+        text = str(err)
+    except Exception as inner:  # noqa: BLE001 - a plugin's exception whose __str__ itself fails
+        return f"{type(err).__name__}, whose message cannot be shown ({type(inner).__name__} in its __str__)"
+    lines = [line.strip() for line in text.strip().splitlines() if line.strip()]
     stated = [line for line in lines if re.match(r"^[A-Za-z_][\w.]*(Error|Exception): \S", line)]
-    if stated:
-        return stated[-1]
-    return f"{type(err).__name__}: {lines[0]}" if lines else type(err).__name__
+    line = stated[-1] if stated else f"{type(err).__name__}: {lines[0]}" if lines else type(err).__name__
+    return line if len(line) <= MAX_CAUSE else line[:MAX_CAUSE - 1] + "…"
+
+
+#: Most characters of a cause `cause_line` keeps (a 1 MB message is one line of a terminal, not a megabyte).
+MAX_CAUSE = 300
