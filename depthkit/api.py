@@ -385,7 +385,8 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
             lab = plain_array(labels, "labels", "an H×W integer label map or a PNG path", fill=0)
             if lab.dtype == np.bool_:  # a mask: object 1 where True
                 lab = lab.astype(np.int32)
-        lab = check_labels(lab, "labels", (h, w))  # named as the caller's argument, not the frame's field
+        # named as the caller's argument, not the frame's field; a copy: a stage never writes into the caller's array
+        lab = check_labels(lab, "labels", (h, w)).copy()
     undistorted = None
     if lens:
         from depthkit.io.frames import undistort_inputs

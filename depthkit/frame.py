@@ -214,8 +214,9 @@ _MESH_OUTPUTS = ("clouds", "meshes", "meshes_deformed")
 def check_outputs(frame: Frame, fields: tuple[str, ...]) -> None:
     """After a stage ran: each field it declares in `provides` holds a valid value, so a plugin's garbage (NaN or
     negative depth, a map of the wrong size or dtype, an all-zero prediction, float labels) is one line naming the
-    field here, not a crash or a silent garbage map later. Lists become arrays and boolean masks int32 labels;
-    valid arrays are left as they are. Raises `DataError` naming the field.
+    field here, not a crash or a silent garbage map later; so are a mesh or cloud with no vertices, NaN vertices or
+    triangles past its vertices. Lists and torch tensors become arrays, depth maps float32 (a read-only one copied)
+    and boolean masks int32 labels. Raises `DataError` naming the field.
     """
     shape = frame.shape
     for name in fields:
@@ -225,20 +226,19 @@ def check_outputs(frame: Frame, fields: tuple[str, ...]) -> None:
                 raise DataError(f"{name}: not written, though the stage declares that it provides it")
             continue
         if name in _DEPTH_OUTPUTS:
-            if not isinstance(value, np.ndarray):
-                value = np.asarray(value, dtype=np.float32) if isinstance(value, (list, tuple)) else value
-                setattr(frame, name, check_depth(value, name, shape))
-            else:
-                check_depth(value, name, shape)
-            if name != "confidence" and not np.any(np.asarray(value) > 0):
+            if isinstance(value, (list, tuple)):
+                value = np.asarray(value, dtype=np.float32)
+            a = check_depth(_plain(value, name), name, shape)  # float32, as the table above promises
+            setattr(frame, name, a if a.flags.writeable else a.copy())  # a read-only map broke in-place writers
+            if name != "confidence" and not np.any(a > 0):
                 raise DataError(f"{name}: every pixel is 0 (no depth anywhere)")
         elif name in ("labels", "object_ids", "gt_labels"):
-            a = np.asarray(value)
+            a = _plain(value, name)
             if a.dtype == np.bool_:
                 a = a.astype(np.int32)
             setattr(frame, name, check_labels(a, name, shape))
         elif name in ("edges", "sample_weight"):
-            a = np.asarray(value)
+            a = _plain(value, name)
             if a.ndim != 2 or a.shape != shape:
                 raise DataError(f"{name}: expected an H×W map of the image size {shape[1]}x{shape[0]}, got shape "
                                 f"{a.shape}")
@@ -246,6 +246,8 @@ def check_outputs(frame: Frame, fields: tuple[str, ...]) -> None:
                 raise DataError(f"{name}: expected a boolean or numeric map, got dtype {a.dtype}")
             if name == "sample_weight":
                 frame.set_sample_weight(a)
+            else:
+                frame.edges = a
         elif name == "label_names":
             if not isinstance(value, dict) or not all(
                     isinstance(k, (int, np.integer)) and not isinstance(k, bool) and isinstance(v, str)
@@ -254,6 +256,54 @@ def check_outputs(frame: Frame, fields: tuple[str, ...]) -> None:
                                 f"{type(value).__name__}")
         elif name in _MESH_OUTPUTS:
             _check_geometries(name, value)
+
+
+def _plain(value: Any, name: str) -> np.ndarray:
+    """A stage's output map as a plain ndarray: a torch tensor detached (with grad or not), a masked array's masked
+    pixels 0 (no value), a subclass such as np.matrix or a memory map as its base ndarray (copied when it is read-only
+    and not float32 already, by the checks)."""
+    from depthkit.arrays import plain_array
+
+    a = plain_array(value, name, "an H×W map of the image size", fill=0)
+    return np.asarray(a)
+
+
+class FieldSnapshot:
+    """What a stage must leave as it found it: every field it does not provide (`provides`), taken before its run.
+
+    `check` after the run raises `DataError` for a field the stage replaced (a NaN `depth` written by a predict
+    plugin that declares only `depth_pred` was the result, unchecked) or changed in place (the caller's arrays, and
+    what the next stage reads). `label_names` goes with `labels` (`Frame.set_labels` writes both).
+    """
+
+    def __init__(self, frame: Frame, provides: tuple[str, ...]) -> None:
+        free = set(provides) | ({"label_names"} if "labels" in provides else set())
+        self.values: dict[str, Any] = {}
+        self.copies: dict[str, Any] = {}
+        for name in FRAME_FIELDS:
+            if name in free:
+                continue
+            value = getattr(frame, name)
+            self.values[name] = value
+            if isinstance(value, np.ndarray):
+                self.copies[name] = value.copy()
+            elif isinstance(value, dict):
+                self.copies[name] = [(k, id(v)) for k, v in value.items()]
+
+    def check(self, frame: Frame) -> None:
+        for name, value in self.values.items():
+            now = getattr(frame, name)
+            if now is not value:
+                raise DataError(f"wrote {name}, which it does not declare in `provides`; a stage leaves the fields it "
+                                "does not provide as they are")
+            copy = self.copies.get(name)
+            if copy is None:
+                continue
+            same = (np.array_equal(now, copy) if isinstance(now, np.ndarray)
+                    else [(k, id(v)) for k, v in now.items()] == copy)
+            if not same:
+                raise DataError(f"changed {name} in place, which it does not declare in `provides`; a stage leaves "
+                                "the fields it does not provide as they are")
 
 
 def _check_geometries(name: str, value: Any) -> None:
@@ -271,3 +321,17 @@ def _check_geometries(name: str, value: Any) -> None:
     for key, geometry in value.items():
         if not isinstance(geometry, expected):
             raise DataError(f"{name}: object {key} is a {type(geometry).__name__}, expected an Open3D {kind}")
+        points = np.asarray(geometry.points if name == "clouds" else geometry.vertices)
+        if not len(points):
+            raise DataError(f"{name}: object {key} has no {'points' if name == 'clouds' else 'vertices'} (leave an "
+                            "object out rather than give it an empty one)")
+        if not np.all(np.isfinite(points)):
+            bad = int(np.count_nonzero(~np.isfinite(points).all(axis=1)))
+            raise DataError(f"{name}: object {key} has NaN or infinite coordinates at {bad} of its {len(points)} "
+                            f"{'points' if name == 'clouds' else 'vertices'}")
+        if name != "clouds" and len(geometry.triangles):
+            tri = np.asarray(geometry.triangles)
+            worst = int(tri.min()) if tri.min() < 0 else int(tri.max())
+            if worst < 0 or worst >= len(points):
+                raise DataError(f"{name}: object {key} has a triangle indexing vertex {worst}, outside its "
+                                f"{len(points)} vertices")

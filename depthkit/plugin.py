@@ -20,9 +20,11 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+import numpy as np
+
 from depthkit import signals
 from depthkit.errors import DataError, DepthkitError, UsageError, cause_line
-from depthkit.frame import Frame, check_outputs
+from depthkit.frame import FieldSnapshot, Frame, check_outputs
 
 _TYPE_NAMES = {int: "int", float: "float", bool: "bool", str: "str", list: "list", dict: "dict"}
 
@@ -225,13 +227,29 @@ class Plugin:
 
     def __call__(self, frame: Frame) -> Frame:
         """`check_params`, run, check what it wrote (`depthkit.frame.check_outputs`), then record in
-        `frame.aux["provenance"]` which stage (with which parameters) wrote each provided field."""
+        `frame.aux["provenance"]` which stage (with which parameters) wrote each provided field.
+
+        A third-party plugin must also leave the rest as it found it: a field it does not provide neither replaced
+        nor changed in place (`depthkit.frame.FieldSnapshot`), the working folder unchanged; numpy's error settings
+        (`np.seterr`) are restored after any plugin's run."""
         cls = type(self)
         with plugin_code(cls, "check_params"):
             cls.check_params(self.params_values)
-        with plugin_code(cls, "run"):
-            self.run(frame)
+        before = FieldSnapshot(frame, self.provides) if is_third_party(cls) else None
+        folder = _cwd()
         try:
+            with plugin_code(cls, "run"), np.errstate():  # np.seterr in a plugin is undone: it broke later stages
+                self.run(frame)
+        finally:
+            moved = _cwd()
+            if folder is not None and moved != folder:
+                os.chdir(folder)
+        try:
+            if folder is not None and moved != folder:
+                raise DataError(f"changed the working folder (to {moved}); a stage must leave it as it is (relative "
+                                "paths of the later stages and frames would name other files)")
+            if before is not None:
+                before.check(frame)
             check_outputs(frame, self.provides)
         except DataError as err:
             raise DataError(f"{describe(cls)}: {err}") from None
@@ -240,6 +258,14 @@ class Plugin:
         for name in self.provides:
             provenance[name] = record
         return frame
+
+
+def _cwd() -> str | None:
+    """The current folder, or None where it is gone (deleted under the process)."""
+    try:
+        return os.getcwd()
+    except OSError:
+        return None
 
 
 def is_third_party(cls: type[Plugin]) -> bool:
@@ -258,13 +284,14 @@ def plugin_code(cls: type[Plugin], what: str) -> Iterator[None]:
     is not a `DepthkitError` (a bug, `sys.exit`) becomes one `DataError` line naming the plugin and its module.
 
     A built-in plugin's bug stays a bug (the CLI reports it as an internal error); running out of memory and
-    interrupts pass unchanged.
+    interrupts pass unchanged. Any other `BaseException` a plugin raises (`GeneratorExit`, a class of its own) is
+    its bug too.
     """
     try:
         yield
     except (DepthkitError, MemoryError):
         raise
-    except (Exception, SystemExit, KeyboardInterrupt) as err:
+    except BaseException as err:
         if not is_third_party(cls) or (isinstance(err, KeyboardInterrupt) and not signals.raised_by_code(err)):
             raise
         cause = (f"SystemExit({err.code!r})" if isinstance(err, SystemExit) else
