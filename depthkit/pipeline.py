@@ -19,6 +19,7 @@ runs a pipeline (run, load … export, batch, evaluate, fuse) call it, so what
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import time
@@ -279,7 +280,7 @@ class Pipeline:
     # -- running --------------------------------------------------------------
     def run(self, frame: Frame, plugins: list[Plugin] | None = None, progress: bool = False) -> Frame:
         """Run every stage on `frame` in order (after every stage's `check_frame`), then its confidence
-        (`depthkit.confidence.frame_confidence`).
+        (`depthkit.confidence.frame_confidence`). What the stages print goes to stderr.
 
         Per-stage seconds go to `frame.log["seconds"]`.
         """
@@ -287,15 +288,16 @@ class Pipeline:
             plugins = self.build(frame.available())
         timings = frame.log.setdefault("seconds", {})
         frame.aux["pipeline"] = self.resolved_data()
-        for plugin in plugins:  # every stage's files and frame conditions before the first stage runs
-            with plugin_code(type(plugin), "check_frame"):
-                plugin.check_frame(frame)
-        for plugin in plugins:
-            t0 = time.perf_counter()
-            if progress:
-                print(f"depthkit: {frame.name}: {plugin.qualified_name()} ...", file=sys.stderr, flush=True)
-            plugin(frame)
-            timings[plugin.qualified_name()] = round(time.perf_counter() - t0, 4)
+        with contextlib.redirect_stdout(sys.stderr):  # what a plugin prints: stdout carries only a command's results
+            for plugin in plugins:  # every stage's files and frame conditions before the first stage runs
+                with plugin_code(type(plugin), "check_frame"):
+                    plugin.check_frame(frame)
+            for plugin in plugins:
+                t0 = time.perf_counter()
+                if progress:
+                    print(f"depthkit: {frame.name}: {plugin.qualified_name()} ...", file=sys.stderr, flush=True)
+                plugin(frame)
+                timings[plugin.qualified_name()] = round(time.perf_counter() - t0, 4)
         if frame.result_depth() is not None:
             from depthkit.confidence import frame_confidence
 
