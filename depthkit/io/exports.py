@@ -154,13 +154,33 @@ def color_range(frame: Frame, depth: np.ndarray, color_max: float | None = None)
     valid = depth[np.isfinite(depth) & (depth > 0)]
     if valid.size == 0:
         return 1.0, "no valid depth"
-    return max(float(np.percentile(valid, 99)), 1e-3), "99th percentile of the depth"
+    return max(robust_top(valid), 1e-3), "99th percentile of the depth"
+
+
+def robust_top(values: np.ndarray) -> float:
+    """The 99th percentile of `values` taken as one of them (numpy's "lower" method): in a frame of fewer than
+    100 pixels the interpolated percentile lies most of the way to the largest value, so one extreme pixel
+    would set the whole colour range and leave every other pixel one colour.
+
+    >>> robust_top(np.array([2.0] * 24 + [900.0])), round(float(np.percentile([2.0] * 24 + [900.0], 99)), 2)
+    (2.0, 684.48)
+    """
+    return float(np.percentile(values, 99, method="lower"))
+
+
+def tidy_range(value: float) -> float:
+    """A colour-map end rounded to 4 significant digits (for a stable metrics.json), never to 0.
+
+    >>> tidy_range(2.0999999), tidy_range(1e-05), tidy_range(1e-06), tidy_range(80.0)
+    (2.1, 1e-05, 1e-06, 80.0)
+    """
+    return float(f"{value:.4g}")
 
 
 def error_range(error: np.ndarray, valid: np.ndarray) -> float:
-    """Upper end of the error colour map (metres): the 99th percentile of |error| over `valid`."""
+    """Upper end of the error colour map (metres): the 99th percentile of |error| over `valid` (`robust_top`)."""
     e = np.abs(error[valid])
-    return max(float(np.percentile(e, 99)), 1e-6) if e.size else 1e-6
+    return max(robust_top(e), 1e-6) if e.size else 1e-6
 
 
 def write_intrinsics_json(out: Path, frame: Frame) -> Path:
@@ -326,7 +346,7 @@ def map_images(frame: Frame, depth: np.ndarray, png_scale: float | None = None, 
         check_fits(frame.depth_pred, scale, frame.name, "depth_pred.png")
     images: dict[str, np.ndarray] = {"depth.png": depth_png_array(depth, scale)}
     hi, source = color_range(frame, depth, color_max)
-    hi = round(hi, 4)
+    hi = tidy_range(hi)
     colored = colorize_depth(depth, 0.0, hi)
     images["depth_color.png"] = colored
     images["depth_colorbar.png"] = colorbar_image(0.0, hi, "turbo", "depth (m)")
@@ -338,7 +358,7 @@ def map_images(frame: Frame, depth: np.ndarray, png_scale: float | None = None, 
         maps["depth_pred_color.png"] = dict(maps["depth_color.png"])
     if frame.gt is not None and np.any(frame.gt > 0):
         valid = frame.gt > 0
-        emax = round(error_range(depth - frame.gt, valid), 5)
+        emax = tidy_range(error_range(depth - frame.gt, valid))
         images["error.png"] = colorize_error(depth - frame.gt, valid, emax)
         images["error_colorbar.png"] = colorbar_image(0.0, emax, "inferno", "|error| (m)")
         maps["error.png"] = {"colormap": "inferno", "min_m": 0.0, "max_m": emax, "range": "99th percentile of |error|",
@@ -348,7 +368,7 @@ def map_images(frame: Frame, depth: np.ndarray, png_scale: float | None = None, 
         if "error.png" in maps:  # the same scale as the error map, so the two can be compared by eye
             cmax, how = maps["error.png"]["max_m"], "error.png's range (99th percentile of |error|)"
         else:
-            cmax, how = round(error_range(conf, np.ones(conf.shape, dtype=bool)), 5), "99th percentile"
+            cmax, how = tidy_range(error_range(conf, np.ones(conf.shape, dtype=bool))), "99th percentile"
         images["confidence.png"] = colorize_error(conf, np.ones(conf.shape, dtype=bool), cmax)
         images["confidence_colorbar.png"] = colorbar_image(0.0, cmax, "inferno", "expected |error| (m)")
         maps["confidence.png"] = {"colormap": "inferno", "min_m": 0.0, "max_m": cmax, "range": how,

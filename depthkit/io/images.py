@@ -436,8 +436,9 @@ def colorize_depth(depth: np.ndarray, vmin: float | None = None, vmax: float | N
     out = np.zeros(d.shape + (3,), dtype=np.uint8)
     if not valid.any():
         return out
-    lo = float(np.percentile(d[valid], 1)) if vmin is None else vmin
-    hi = float(np.percentile(d[valid], 99)) if vmax is None else vmax
+    lo = float(np.percentile(d[valid], 1, method="higher")) if vmin is None else vmin  # one of the depths: a lone
+    # extreme pixel of a small map does not set the range (`depthkit.io.exports.robust_top`)
+    hi = float(np.percentile(d[valid], 99, method="lower")) if vmax is None else vmax
     hi = max(hi, lo + 1e-6)
     t = np.clip((d - lo) / (hi - lo), 0, 1)
     t8 = (t * 255).astype(np.uint8)
@@ -454,7 +455,7 @@ def colorize_error(error: np.ndarray, valid: np.ndarray, vmax: float | None = No
     out = np.zeros(e.shape + (3,), dtype=np.uint8)
     if not valid.any():
         return out
-    hi = float(np.percentile(e[valid], 99)) if vmax is None else vmax
+    hi = float(np.percentile(e[valid], 99, method="lower")) if vmax is None else vmax
     hi = max(hi, 1e-6)
     t8 = (np.clip(e / hi, 0, 1) * 255).astype(np.uint8)
     colored = cv2.applyColorMap(t8, cv2.COLORMAP_INFERNO)[:, :, ::-1]

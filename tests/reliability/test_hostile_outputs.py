@@ -1,0 +1,99 @@
+"""Hostile cases of what `run`, `evaluate` and `batch` compute and write (metrics, summaries, images, manifests): each
+case was accepted with a wrong or misleading output and exit 0 before (the docstring of each test says how).
+
+Every dataset or frame is built here, a few pixels large; every JSON file is read with a strict parser.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+from click.testing import CliRunner
+
+from depthkit.cli.main import main
+from depthkit.io.images import write_png
+
+
+def cli(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def strict_json(path: Path):
+    """`path` parsed as RFC 8259 JSON (NaN / Infinity refused), with no value that was written as null for it."""
+    def refuse(constant: str):
+        raise ValueError(f"{path}: {constant}")
+
+    data = json.loads(path.read_text(), parse_constant=refuse)
+    assert not (isinstance(data, dict) and "not_finite" in data), (path, data.get("not_finite"))
+    return data
+
+
+def every_json(folder: Path) -> None:
+    for path in folder.rglob("*.json"):
+        strict_json(path)
+
+
+def colours(path: Path) -> int:
+    """How many distinct colours the PNG at `path` holds."""
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    return len(np.unique(img.reshape(-1, 3), axis=0))
+
+
+def one_frame(folder: Path, gt: np.ndarray, pred: np.ndarray | None = None) -> list[str]:
+    """A frame of `gt`'s size (rgb, sparse = every 2nd gt pixel, intrinsics, gt; `pred` as a predict.file
+    prediction) in `folder`; returns the `run` arguments before --out."""
+    h, w = gt.shape
+    folder.mkdir(parents=True, exist_ok=True)
+    v, u = np.mgrid[0:h, 0:w]
+    write_png(folder / "rgb.png", np.stack([(u * 5) % 256, (v * 7) % 256, np.full_like(u, 90)], -1).astype(np.uint8))
+    np.save(folder / "gt.npy", gt.astype(np.float32))
+    sparse = np.zeros_like(gt, dtype=np.float32)
+    sparse[::2, ::2] = gt[::2, ::2]
+    np.save(folder / "sparse.npy", sparse)
+    (folder / "intrinsics.json").write_text(json.dumps({"fx": 40.0, "fy": 40.0, "cx": w / 2 - 0.5, "cy": h / 2 - 0.5,
+                                                        "width": w, "height": h}))
+    if pred is None:
+        (folder / "p.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    else:
+        np.save(folder / "pred.npy", pred.astype(np.float32))
+        (folder / "p.yaml").write_text(f"- {{stage: predict, plugin: file, params: {{path: '{folder}/pred.npy'}}}}\n")
+    return ["-q", "run", folder / "p.yaml", "--rgb", folder / "rgb.png", "--sparse", folder / "sparse.npy",
+            "--intrinsics", folder / "intrinsics.json", "--gt", folder / "gt.npy", "--no-meshes", "--no-preview"]
+
+
+def tilted(h: int = 12, w: int = 16) -> np.ndarray:
+    v, u = np.mgrid[0:h, 0:w]
+    return (1.5 + 0.02 * u + 0.01 * v).astype(np.float32)
+
+
+# -- colour maps --------------------------------------------------------------------------------------
+def test_a_tiny_color_max_is_recorded_as_given_not_rounded_to_zero(tmp_path):
+    """--color-max 0.00001: metrics.json said the depth colour map ran 0..0 m (the range rounded to 4 decimals), and
+    so did the legend; an exact prediction's error map was recorded as 0..0 m too (its 1 µm floor rounded away)."""
+    gt = tilted()
+    out = tmp_path / "out"
+    result = cli(*one_frame(tmp_path / "in", gt, pred=gt), "--color-max", "0.00001", "--out", out)
+    assert result.exit_code == 0, result.output
+    maps = strict_json(out / "metrics.json")["color_maps"]
+    assert maps["depth_color.png"]["max_m"] == 1e-05 and maps["depth_color.png"]["range"] == "--color-max"
+    assert maps["error.png"]["max_m"] == 1e-06 and maps["confidence.png"]["max_m"] == 1e-06
+    every_json(out)
+
+
+def test_one_extreme_pixel_of_a_small_frame_does_not_make_its_colour_maps_one_colour(tmp_path):
+    """A 5x5 prediction with one pixel at 900 m: the 99th percentile, interpolated between the two largest of 25
+    values, put the depth colour range at 684 m (every other pixel the same blue) and the error map's at 684 m (every
+    other pixel black); now the range is one of the values (the second largest here)."""
+    v, u = np.mgrid[0:5, 0:5]
+    gt = (2.0 + 0.05 * u + 0.01 * v).astype(np.float32)
+    pred = gt + 0.01 * (u - 2)
+    pred[2, 2] = 900.0
+    out = tmp_path / "out"
+    result = cli(*one_frame(tmp_path / "in", gt, pred), "--depth-png-scale", "50", "--out", out)
+    assert result.exit_code == 0, result.output
+    maps = strict_json(out / "metrics.json")["color_maps"]
+    assert maps["depth_color.png"]["max_m"] == round(float(np.sort(pred.ravel())[-2]), 4)
+    assert maps["error.png"]["max_m"] == round(float(np.sort(np.abs(pred - gt).ravel())[-2]), 4)
+    assert colours(out / "depth_color.png") >= 20 and colours(out / "error.png") >= 4
