@@ -126,7 +126,7 @@ def frame_dir(task: str, name: str) -> str:
 def _read_back(spec: RunSpec, folder: Path, index: int, name: str) -> FrameOutcome | None:
     """A skipped (resumed) frame's outcome, read from its folder; None when it must run again."""
     path = folder / frame_dir(spec.task, name)
-    if not is_current(path, "frame", spec.frame_config(), spec.dataset.files(index)):
+    if not is_current(path, "frame", spec.frame_config(), spec.frame_inputs(index)):
         return None
     if spec.task == "batch":  # a file that is not what a finished frame writes: run the frame again
         metrics = read_json(path / "metrics.json")
@@ -177,7 +177,7 @@ def _write_record(spec: RunSpec, root: Path, out: FrameOutcome) -> None:
             (folder / name).write_bytes(data)
         out.files = None
         write_json(folder / TIMINGS, out.timings)
-        write_manifest(folder, "frame", spec.dataset.files(out.index), spec.frame_config())
+        write_manifest(folder, "frame", spec.frame_inputs(out.index), spec.frame_config())
         final = root / frame_dir(spec.task, out.name)
         final.parent.mkdir(parents=True, exist_ok=True)
         commit_frame(folder, final)

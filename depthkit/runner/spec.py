@@ -77,6 +77,20 @@ class RunSpec:
     def names(self) -> list[str]:
         return list(self.dataset.names)
 
+    def frame_inputs(self, index: int) -> list[Any]:
+        """The files frame `index` is made from (recorded in its manifest; compared by `--resume`): the dataset's
+        (`Dataset.files`) and every file a stage's parameter names, `{name}` being the frame's name (a prediction
+        file, a checkpoint, a label image), so a frame is run again when one of them changed."""
+        import os
+
+        files = list(self.dataset.files(index))
+        name = self.dataset.names[index]
+        for stage in self.pipeline:
+            for value in (stage.get("params") or {}).values():
+                if isinstance(value, str) and value and os.path.isfile(value.replace("{name}", name)):
+                    files.append(value.replace("{name}", name))
+        return files
+
     def frame_config(self) -> dict[str, Any]:
         """What decides a frame's results (recorded in each frame's manifest; compared by `--resume`).
 

@@ -190,7 +190,7 @@ class FrameWorker:
 
         folder = self._frame_dir
         assert folder is not None  # set by the batch frame's `assembling` block
-        row = assemble_frame(frame, folder, self.spec, self.spec.dataset.files(out.index))
+        row = assemble_frame(frame, folder, self.spec, self.spec.frame_inputs(out.index))
         if self.out_dir is None:
             return row, pack_folder(folder)
         commit_frame(folder, self.out_dir / out.name)

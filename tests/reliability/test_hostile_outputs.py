@@ -10,7 +10,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 from click.testing import CliRunner
+from tiny_inputs import write_gradient_frames
 
 from depthkit.cli.main import main
 from depthkit.io.images import write_png
@@ -97,3 +99,32 @@ def test_one_extreme_pixel_of_a_small_frame_does_not_make_its_colour_maps_one_co
     assert maps["depth_color.png"]["max_m"] == round(float(np.sort(pred.ravel())[-2]), 4)
     assert maps["error.png"]["max_m"] == round(float(np.sort(np.abs(pred - gt).ravel())[-2]), 4)
     assert colours(out / "depth_color.png") >= 20 and colours(out / "error.png") >= 4
+
+
+# -- resume -------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("command", ["evaluate", "batch"])
+def test_resume_runs_again_a_frame_whose_prediction_file_changed(tmp_path, command):
+    """predict.file with `path: preds/{name}.npy`: after one prediction file was replaced, --resume kept the frame's
+    old results (MAE 0 against a prediction now 3 m off), exit 0: a frame's manifest recorded only the dataset's
+    files. Now it records every file a stage's parameter names too."""
+    ds = write_gradient_frames(tmp_path / "ds", 2)
+    (tmp_path / "preds").mkdir()
+    v, u = np.mgrid[0:36, 0:48]
+    for i in range(2):
+        np.save(tmp_path / "preds" / f"{i:04d}.npy", (1.5 + 0.2 * i + 0.01 * u + 0.005 * v).astype(np.float32))
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text(f"- {{stage: predict, plugin: file, params: {{path: '{tmp_path}/preds/{{name}}.npy'}}}}\n")
+    out = tmp_path / "out"
+    args = ["-q", command, pipe, "--dataset", ds, "--out", out, *(["--no-meshes"] if command == "batch" else [])]
+
+    def maes() -> list[float]:
+        summary = strict_json(out / "summary.json")
+        return [round(row["mae"], 3) for row in summary["per_frame"]]
+
+    assert cli(*args).exit_code == 0 and maes() == [0.0, 0.0]
+    np.save(tmp_path / "preds" / "0001.npy", np.full((36, 48), 5.0, np.float32))
+    result = cli(*args, "--resume")
+    assert result.exit_code == 0, result.output
+    assert maes()[0] == 0.0 and maes()[1] == pytest.approx(2.98, abs=0.01)
+    assert strict_json(out / "timings.json")["skipped"] == 1
+    every_json(out)
