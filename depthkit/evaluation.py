@@ -63,11 +63,12 @@ def is_kitti(frame: Any) -> bool:
 
 
 def summarise(records: list[dict[str, Any]], failed: list[str], provenance: dict[str, Any],
-              first_failure: str = "") -> dict[str, Any]:
+              first_failure: str = "", not_run: Sequence[str] = ()) -> dict[str, Any]:
     """The summary (summary.json) of the records of the frames that ran, in dataset order.
 
     With no record nothing is kept (so no failures.csv either): the error names `first_failure`
-    ("frame NAME at STAGE: reason").
+    ("frame NAME at STAGE: reason"). `not_run`: the frames a stopped run (`--on-error stop`) did not reach,
+    which the means leave out as they leave out the failed ones.
     """
     if not records:
         raise DataError(f"evaluate: no frame ran ({len(failed)} failed"
@@ -85,6 +86,7 @@ def summarise(records: list[dict[str, Any]], failed: list[str], provenance: dict
         "samples": sampling.get("samples"),
         "seed": sampling.get("seed"),
         "failed": list(failed),
+        "not_run": list(not_run),
         **mean_metrics(rows),
         "pooled": pooled.result(),
         **extra,
@@ -135,8 +137,10 @@ def run_evaluation(pipeline: Pipeline, dataset: Sequence[Any], sampling: dict[st
     def report(folder: Path | None, rep: Any, provenance: dict[str, Any]) -> dict[str, Any]:
         records = [o.record for o in rep.ok]
         first = rep.failed[0] if rep.failed else None
+        ran = {o.name for o in rep.outcomes}
         summary = summarise(records, [o.name for o in rep.failed], provenance,
-                            f"frame {first.name} at {first.stage}: {first.reason}" if first else "")
+                            f"frame {first.name} at {first.stage}: {first.reason}" if first else "",
+                            [n for n in spec.names if n not in ran])
         if folder is not None:
             write_report(summary, records, folder)
         return summary
@@ -179,6 +183,8 @@ def write_report(summary: dict[str, Any], records: list[dict[str, Any]], out: Pa
     paths = [write_csv(out / "per_frame.csv", ["frame", *METRIC_NAMES, "samples", *kitti_cols], rows)]
     stages = " → ".join(f"{s['stage']}.{s['plugin']}" for s in summary["pipeline"])
     failed = f", {len(summary['failed'])} failed (see failures.csv)" if summary["failed"] else ""
+    if summary.get("not_run"):
+        failed += f", {len(summary['not_run'])} not run (the run stopped)"
     sampling = summary.get("sampling") or {}
     how = ", ".join(f"{k} {v}" for k, v in sampling.items() if k not in ("samples", "seed") and v is not None)
     units = "; the KITTI devkit table in its own units (mm, 1/km)" if summary.get("kitti") else ""

@@ -131,7 +131,10 @@ def write_stopped(folder: RunFolder, spec: RunSpec, report: RunReport, reporter:
         reporter(folder.work, report, prov)
     except DataError:  # nothing finished to summarise (evaluate): say what ran and what failed
         write_json(folder.work / "summary.json", {**prov, "frames": len(spec.names), "completed": 0,
-                                                  "failed": [o.name for o in report.failed], "metrics": None,
+                                                  "failed": [o.name for o in report.failed],
+                                                  "not_run": [n for n in spec.names
+                                                              if n not in {o.name for o in report.outcomes}],
+                                                  "metrics": None,
                                                   "timings": TIMINGS})
     write_common(folder.work, spec, report)
     write_run_manifest(folder.work, spec.task, inputs, config, [frame_dir(spec.task, o.name) for o in report.ok],
@@ -155,10 +158,15 @@ def batch_reporter(spec: RunSpec) -> Reporter:
     def report(folder: Path | None, rep: RunReport, prov: dict[str, Any]) -> dict[str, Any]:
         rows = cast("list[dict[str, Any]]", [o.record for o in rep.ok])  # every completed frame has its record
         measured = [r for r in rows if all(k in r for k in METRIC_NAMES)]
+        ran = {o.name for o in rep.outcomes}
+        # `metrics` is the mean over the `measured` frames: a completed frame without valid ground truth has no
+        # metrics, and is named in `not_measured` rather than left out of the mean unsaid
         summary = {**prov, "frames": len(spec.names), "completed": len(rows), "failed": [o.name for o in rep.failed],
-                   "meshes": spec.meshes, "simplify": spec.simplify,
-                   "metrics": mean_metrics(measured) if measured else None, "timings": "timings.json",
-                   "per_frame": rows}
+                   "not_run": [n for n in spec.names if n not in ran], "meshes": spec.meshes,
+                   "simplify": spec.simplify, "metrics": mean_metrics(measured) if measured else None,
+                   "measured": len(measured),
+                   "not_measured": [r["frame"] for r in rows if not all(k in r for k in METRIC_NAMES)],
+                   "timings": "timings.json", "per_frame": rows}
         if folder is not None:
             from depthkit.evaluation import write_csv
 

@@ -128,3 +128,54 @@ def test_resume_runs_again_a_frame_whose_prediction_file_changed(tmp_path, comma
     assert maes()[0] == 0.0 and maes()[1] == pytest.approx(2.98, abs=0.01)
     assert strict_json(out / "timings.json")["skipped"] == 1
     every_json(out)
+
+
+# -- summaries ----------------------------------------------------------------------------------------
+def with_own_sparse(ds: Path, count: int) -> Path:
+    """`ds` (`write_gradient_frames`) given a sparse/ folder of its own (every 4th pixel of its depth, .npy metres)."""
+    (ds / "sparse").mkdir()
+    v, u = np.mgrid[0:36, 0:48]
+    for i in range(count):
+        d = (1.5 + 0.2 * i + 0.01 * u + 0.005 * v).astype(np.float32)
+        s = np.zeros_like(d)
+        s[::4, ::4] = d[::4, ::4]
+        np.save(ds / "sparse" / f"{i:04d}.npy", s)
+    return ds
+
+
+def test_batch_says_which_frames_its_mean_metrics_leave_out(tmp_path):
+    """A frame whose ground truth is 0 everywhere (its own sparse input given): summary.json's `metrics` were the mean
+    over the other two frames, with `frames: 3, completed: 3, failed: []` and nothing saying one was left out."""
+    from depthkit.io.images import write_depth_png
+
+    ds = with_own_sparse(write_gradient_frames(tmp_path / "ds", 3), 3)
+    write_depth_png(ds / "depth" / "0001.png", np.zeros((36, 48), np.float32))
+    (tmp_path / "p.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    out = tmp_path / "out"
+    result = cli("-q", "batch", tmp_path / "p.yaml", "--dataset", ds, "--out", out, "--no-meshes")
+    assert result.exit_code == 0, result.output
+    summary = strict_json(out / "summary.json")
+    assert (summary["completed"], summary["measured"], summary["not_measured"]) == (3, 2, ["0001"])
+    rows = {r["frame"]: r for r in summary["per_frame"]}
+    assert summary["metrics"]["mae"] == pytest.approx((rows["0000"]["mae"] + rows["0002"]["mae"]) / 2)
+    assert "mae" not in rows["0001"] and strict_json(out / "0001" / "metrics.json")["metrics"] == {}
+    every_json(out)
+
+
+@pytest.mark.parametrize("command", ["evaluate", "batch"])
+def test_a_stopped_runs_summary_names_the_frames_it_did_not_reach(tmp_path, command):
+    """--on-error stop at frame 0001 of 3: evaluate's summary.json said `frames: 1, failed: [0001]` and nothing of
+    frame 0002, whose absence from the means went unsaid; now `not_run` lists it (and summary.md says so)."""
+    ds = with_own_sparse(write_gradient_frames(tmp_path / "ds", 3), 3)
+    (ds / "sparse" / "0001.npy").write_bytes(b"not an array")
+    (tmp_path / "p.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    out = tmp_path / "out"
+    extra = ["--no-meshes"] if command == "batch" else ["--sampler", "dataset"]
+    result = cli("-q", command, tmp_path / "p.yaml", "--dataset", ds, "--out", out, "--on-error", "stop", *extra)
+    assert result.exit_code == 1 and "stopped: --on-error stop" in result.stderr
+    summary = strict_json(out / "summary.json")
+    assert summary["failed"] == ["0001"] and summary["not_run"] == ["0002"]
+    assert [r["frame"] for r in summary["per_frame"]] == ["0000"]
+    if command == "evaluate":
+        assert "1 frames, 1 failed (see failures.csv), 1 not run (the run stopped)" in (out / "summary.md").read_text()
+    every_json(out)
