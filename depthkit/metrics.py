@@ -24,16 +24,17 @@ def _valid_pairs(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = Non
     gt = np.asarray(gt, dtype=np.float64)
     if pred.shape != gt.shape:
         raise DataError(f"metrics: prediction shape {pred.shape} does not match ground truth {gt.shape}")
-    valid = gt > 0
+    valid = np.isfinite(gt) & (gt > 0)  # as `kitti_metrics`: an infinite gt is no measurement
     if mask is not None:
         valid &= np.asarray(mask, dtype=bool)
-    return pred[valid], gt[valid]
+    p = pred[valid]
+    return np.where(np.isfinite(p), p, 0.0), gt[valid]  # a NaN/inf prediction is a hole: an error, like ≤ 0
 
 
 def compute_metrics(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None) -> dict[str, float]:
-    """RMSE, MAE (m), REL, δ1–δ3 (fractions), iRMSE, iMAE (1/km) over pixels with gt > 0 (and `mask`).
+    """RMSE, MAE (m), REL, δ1–δ3 (fractions), iRMSE, iMAE (1/km) over pixels with a finite gt > 0 (and `mask`).
 
-    Predictions ≤ 0 count as errors against gt (their ratio is infinite for δ and
+    Predictions ≤ 0 or not finite (read as 0) count as errors against gt (their ratio is infinite for δ and
     they and ground truth below 1 mm are clamped to 1 mm for the inverse metrics).
     """
     p, g = _valid_pairs(pred, gt, mask)

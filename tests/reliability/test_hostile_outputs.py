@@ -179,3 +179,18 @@ def test_a_stopped_runs_summary_names_the_frames_it_did_not_reach(tmp_path, comm
     if command == "evaluate":
         assert "1 frames, 1 failed (see failures.csv), 1 not run (the run stopped)" in (out / "summary.md").read_text()
     every_json(out)
+
+
+# -- metrics ------------------------------------------------------------------------------------------
+def test_metrics_of_a_nan_prediction_or_an_infinite_gt_are_numbers():
+    """compute_metrics: a NaN prediction at a gt pixel made RMSE, MAE, REL, iRMSE and iMAE NaN (written as null), and
+    an infinite gt pixel counted as valid (NaN REL); now a non-finite prediction is a hole (an error, as ≤ 0 is) and
+    an infinite gt is no measurement, as in kitti_metrics."""
+    from depthkit.metrics import compute_metrics
+
+    gt = np.array([[1.0, 2.0], [np.inf, 2.0]])
+    pred = np.array([[np.nan, 2.0], [1.0, 2.0]])
+    m = compute_metrics(pred, gt)
+    assert all(np.isfinite(v) for v in m.values())
+    assert m == compute_metrics(np.array([[0.0, 2.0], [1.0, 2.0]]), np.array([[1.0, 2.0], [0.0, 2.0]]))
+    assert (m["mae"], m["delta1"]) == (pytest.approx(1 / 3), pytest.approx(2 / 3))
