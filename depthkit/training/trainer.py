@@ -68,13 +68,16 @@ def weights_checksum(model: Any) -> float:
 
 
 def evaluate_batches(model: Any, loader: Any, device: str) -> dict[str, float]:
-    """Per-image mean metrics (depthkit.metrics) of `model` over a loader of batches."""
+    """Per-image mean metrics (depthkit.metrics) of `model` over a loader of batches; mae and rmse NaN when the model
+    gives a non-finite depth anywhere (`compute_metrics` scores such a pixel as a hole, and the trainer must see
+    that the weights overflow float32)."""
     import torch
 
     from depthkit.metrics import compute_metrics, mean_metrics
     from depthkit.training.data import batch_inputs
 
     rows = []
+    finite = True
     net = getattr(model, "module", model)
     net.eval()
     with torch.no_grad():
@@ -83,7 +86,9 @@ def evaluate_batches(model: Any, loader: Any, device: str) -> dict[str, float]:
             pred = net(rgb, sparse, prior, aux=aux).clamp(min=0).cpu().numpy()
             gt = batch["gt"].numpy()
             rows += [compute_metrics(p[0], g[0]) for p, g in zip(pred, gt, strict=True) if np.any(g[0] > 0)]
-    return mean_metrics(rows) if rows else {}
+            finite = finite and bool(np.all(np.isfinite(pred)))
+    out = mean_metrics(rows) if rows else {}
+    return out if finite or not out else {**out, "mae": float("nan"), "rmse": float("nan")}
 
 
 class _MetricsLog:
