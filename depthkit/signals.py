@@ -32,6 +32,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -60,6 +61,7 @@ class _State:
     depth = 0  # nesting of handle_signals blocks in the main thread
     signum: int | None = None  # the signal the current (or last) outermost block saw
     raised = False  # its Interrupted is on the way up: later signals are ignored
+    swallowing = False  # a hook is arming the redelivery of a swallowed Interrupted (`_swallowed`)
 
 
 _state = _State()
@@ -150,10 +152,17 @@ def _swallowed(err: BaseException | None) -> bool:
     signum = _signal_of(err)
     if signum is None:
         return False
-    _state.raised = False  # it never got out: the next delivery raises again
     timer = threading.Timer(REDELIVER_SECONDS, _send_again, (signum,))
     timer.daemon = True
-    timer.start()
+    # `raised` stays True while the timer starts: `start` waits for the new thread, and a signal that came in that
+    # wait (the timer's own, on a loaded machine) raised inside this hook, where Python drops it, and with `raised`
+    # then True no delivery came again: the interruption was lost
+    _state.swallowing = True
+    try:
+        timer.start()
+    finally:
+        _state.swallowing = False
+        _state.raised = False  # it never got out: the next delivery raises again
     return True
 
 
@@ -180,6 +189,8 @@ def _redeliver_printed(previous: Any) -> Any:
 
 
 def _send_again(signum: int) -> None:
+    while _state.depth and _state.swallowing:  # the hook that armed this timer has not finished arming it
+        time.sleep(REDELIVER_SECONDS)
     if _state.depth and not _state.raised:  # the block is still open and nothing is on its way up
         os.kill(os.getpid(), signum)
 

@@ -206,3 +206,42 @@ def test_a_keyboard_interrupt_without_a_signal_is_codes_own() -> None:
             for _ in range(100):  # the handler runs between bytecodes
                 pass
         assert not raised_by_code(KeyboardInterrupt())  # a signal came: a plain one may be its echo
+
+
+def test_a_signal_that_comes_while_the_redelivery_is_armed_is_not_lost(monkeypatch, capfd) -> None:
+    """`Timer.start` waits for its thread; on a loaded machine the timer's own signal came in that wait, raised inside
+    the unraisable hook (where Python drops it) and left `raised` set, so no delivery came again: the run went on.
+    Here the timer's start sends the signal itself, the worst timing, every time."""
+    import ctypes
+    import threading
+    import time
+
+    import depthkit.signals as signals_module
+
+    class LateStart(threading.Timer):
+        def start(self) -> None:
+            os.kill(os.getpid(), signal.SIGTERM)  # delivered in the main thread inside this hook
+            spin()
+            super().start()
+
+    monkeypatch.setattr(signals_module.threading, "Timer", LateStart)
+    libc = ctypes.CDLL(None)
+    compare = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_int))
+    sent = []
+
+    def first_compare(a, b):
+        if not sent:
+            sent.append(True)
+            os.kill(os.getpid(), signal.SIGTERM)
+            spin()  # Interrupted raised here, inside C's qsort: ctypes swallows it
+        return a[0] - b[0]
+
+    values = (ctypes.c_int * 8)(*range(8, 0, -1))
+    callback = compare(first_compare)
+    with pytest.raises(Interrupted):
+        with handle_signals():
+            libc.qsort(values, len(values), ctypes.sizeof(ctypes.c_int), callback)
+            deadline = time.perf_counter() + 10
+            while time.perf_counter() < deadline:
+                time.sleep(0.001)
+    assert "Exception ignored" not in capfd.readouterr().err
