@@ -227,6 +227,12 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
                          f"write to a folder below it")
     if real_out in (_real(os.path.expanduser("~")), os.path.abspath(os.sep)):
         raise UsageError(f"{option} {shown}: refusing to replace {'your home folder' if real_out != os.sep else '/'}")
+    busy = busy_writer(real_out)
+    if busy is not None:
+        folder, pid = busy
+        where = "is the folder" if folder == Path(real_out) else f"lies inside {_show(folder)}, a folder"
+        raise UsageError(f"{option} {shown}: {where} another depthkit process (pid {pid}) is writing; wait for it "
+                         f"to finish, or choose another folder")
     path = Path(text)
     check_writable_place(text, option)
     if os.path.isdir(text):
@@ -254,6 +260,34 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
             if not os.access(dirpath, os.W_OK | os.X_OK | os.R_OK):
                 raise UsageError(f"{option} {shown}: cannot replace it: {_show(dirpath)} is not writable")
     return path
+
+
+def busy_writer(path: str | os.PathLike) -> tuple[Path, int] | None:
+    """The folder at or above `path` that another running depthkit process is writing, with that process's pid,
+    else None: a batch/evaluate run folder (its `.depthkit-work` names its owner), a folder `depthkit train` holds
+    (`.depthkit-lock`), or a staging folder (its name holds the pid). A run that replaced such a folder, or wrote
+    inside it, took the outputs from under a command that then said it had written them."""
+    from depthkit.runner.folder import running_owner
+
+    here = Path(os.path.abspath(path))
+    for folder in (here, *here.parents):
+        pid = running_owner(folder)
+        if pid < 0:
+            pid = _pid_in_file(folder / LOCK_NAME)
+        if pid < 0 and (m := re.search(f"(?:{re.escape(STAGING_TAG)}|{re.escape(OLD_TAG)})(\\d+)-", folder.name)):
+            pid = int(m.group(1))
+        if pid > 0 and pid != os.getpid() and pid_alive(pid):
+            return folder, pid
+    return None
+
+
+def _pid_in_file(path: Path) -> int:
+    """The pid a `.depthkit-lock` holds (-1: none there, or unreadable)."""
+    try:
+        with open(path, "rb") as fh:
+            return int(fh.read(32).split()[0])
+    except (OSError, ValueError, IndexError):
+        return -1
 
 
 # -- stale folders of killed runs -----------------------------------------------

@@ -140,6 +140,11 @@ def _owner_pid(folder: Path) -> int:
     return pid
 
 
+def running_owner(folder: Path) -> int:
+    """The pid of the process writing the run folder `folder` (its `.depthkit-work/.depthkit-owner`), else -1."""
+    return _owner_pid(Path(folder) / WORK_DIR)
+
+
 class RunFolder:
     """The output folder of one multi-frame run; `work` is where this run writes.
 
