@@ -175,8 +175,16 @@ class FrameCache:
         extra = {} if labels is None else {"labels": labels}
         if item.confidence is not None:
             extra["confidence"] = np.asarray(item.confidence, dtype=np.float16)  # millimetre steps near 0, plenty
-        # numpy's stub lets the **arrays fill allow_pickle (a bool), so mypy rejects any ndarray given that way
-        np.savez(path, depth=d, rgb=item.rgb, **extra)  # type: ignore[arg-type]
+        failed = None
+        try:
+            # numpy's stub lets the **arrays fill allow_pickle (a bool), so mypy rejects any ndarray given that way
+            np.savez(path, depth=d, rgb=item.rgb, **extra)  # type: ignore[arg-type]
+        except OSError as err:
+            failed = err.strerror or str(err)
+        if failed is not None:  # raised outside the except: a full temporary folder is not a full --out
+            raise DataError(f"{self._dir.name}: cannot keep frame {item.name} in the temporary folder ({failed}); "
+                            f"fuse --poses estimate keeps every frame there until the pose graph is optimised: "
+                            f"set TMPDIR to a folder with more space")
         # samples not needed after tracking
         self.items.append((FrameInput(item.name, np.zeros(0), np.zeros(0), item.intrinsics, None, item.label_names,
                                       item.timestamp, item.index, item.seconds), path))
@@ -226,41 +234,46 @@ def fuse_stream(frames: Iterable[FrameInput | dict[str, str]], poses: list[np.nd
         skipped.append({"frame": name, "reason": reason})
         log.warning("fuse: frame %s skipped: %s", name, reason)
 
-    for n, item in enumerate(frames):
-        if isinstance(item, dict):
-            skip(item["name"], item["reason"])
-            bar.step(item["name"], "skipped")
-            continue
-        times = {"complete_s": round(float(item.seconds), 4)}
-        if poses is None:
-            if tracker is None:
-                tracker = RGBDOdometry(item.intrinsics, odometry)
-            t0 = time.perf_counter()
-            pose, info = tracker.track(item.name, item.rgb, item.depth, item.sparse)
-            times["odometry_s"] = round(time.perf_counter() - t0, 4)
-            if pose is None:
-                skip(item.name, f"odometry failed against frame {info.get('against')}: {info.get('reason')}")
-                frame_times[item.name] = times
-                bar.step(item.name, "skipped")
+    try:
+        for n, item in enumerate(frames):
+            if isinstance(item, dict):
+                skip(item["name"], item["reason"])
+                bar.step(item["name"], "skipped")
                 continue
-        else:
-            pose = poses[n]
-            if pose is None:
-                skip(item.name, "no pose for this frame in the given poses")
-                bar.step(item.name, "skipped")
-                continue
-        used_names.append(item.name)
-        used_stamps.append(item.timestamp if item.timestamp is not None else float(item.index))
-        used_poses.append(np.asarray(pose, dtype=np.float64))
+            times = {"complete_s": round(float(item.seconds), 4)}
+            if poses is None:
+                if tracker is None:
+                    tracker = RGBDOdometry(item.intrinsics, odometry)
+                t0 = time.perf_counter()
+                pose, info = tracker.track(item.name, item.rgb, item.depth, item.sparse)
+                times["odometry_s"] = round(time.perf_counter() - t0, 4)
+                if pose is None:
+                    skip(item.name, f"odometry failed against frame {info.get('against')}: {info.get('reason')}")
+                    frame_times[item.name] = times
+                    bar.step(item.name, "skipped")
+                    continue
+            else:
+                pose = poses[n]
+                if pose is None:
+                    skip(item.name, "no pose for this frame in the given poses")
+                    bar.step(item.name, "skipped")
+                    continue
+            used_names.append(item.name)
+            used_stamps.append(item.timestamp if item.timestamp is not None else float(item.index))
+            used_poses.append(np.asarray(pose, dtype=np.float64))
+            if cached is not None:
+                cached.add(item)  # integrated after the pose graph is optimised
+            else:
+                t0 = time.perf_counter()
+                fusion.add(item.depth, item.rgb, item.intrinsics, pose, item.labels, item.label_names, item.name,
+                           confidence=item.confidence)
+                times["integrate_s"] = round(time.perf_counter() - t0, 4)
+            frame_times[item.name] = times
+            bar.step(item.name)
+    except BaseException:  # a failure or a signal: the frames parked so far go (os._exit skips their clean-up)
         if cached is not None:
-            cached.add(item)  # integrated after the pose graph is optimised
-        else:
-            t0 = time.perf_counter()
-            fusion.add(item.depth, item.rgb, item.intrinsics, pose, item.labels, item.label_names, item.name,
-                       confidence=item.confidence)
-            times["integrate_s"] = round(time.perf_counter() - t0, 4)
-        frame_times[item.name] = times
-        bar.step(item.name)
+            cached.close()
+        raise
     if not used_names:
         if cached is not None:
             cached.close()
