@@ -212,6 +212,11 @@ def main(ctx: click.Context, verbose: int, quiet: bool) -> None:
     """
     level = logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
     logging.basicConfig(level=level, format="depthkit: %(message)s", stream=sys.stderr)
+    from depthkit import IGNORED_ENV
+
+    for var, value in IGNORED_ENV.items():
+        logging.getLogger("depthkit").warning("%s=%r is not a number of threads (a positive whole number, e.g. 4): "
+                                              "ignored, OpenMP uses its default", var, value)
     if verbose == 0:  # library warnings (numpy RuntimeWarning, …) are noise to a user; -v shows them
         import warnings
 

@@ -15,6 +15,19 @@ import os as _os
 # variable yourself before importing depthkit to override. Must run before numpy is imported.
 _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+
+def _thread_counts(value: str) -> bool:
+    """True for what OpenMP accepts as OMP_NUM_THREADS: positive whole numbers, comma separated (`4` or `4,2`)."""
+    return all(p.strip().isascii() and p.strip().isdigit() and int(p) > 0 for p in value.split(","))
+
+
+#: Environment variables depthkit removed at import because their libraries would only complain about them
+#: (the command line says so in one warning line). OMP_NUM_THREADS=0, -1 or abc: libgomp, loaded by torch and
+#: Open3D, printed "libgomp: Invalid value for environment variable OMP_NUM_THREADS" and used its default.
+IGNORED_ENV: dict[str, str] = {}
+if not _thread_counts(_os.environ.get("OMP_NUM_THREADS", "1")):
+    IGNORED_ENV["OMP_NUM_THREADS"] = _os.environ.pop("OMP_NUM_THREADS")
+
 __version__ = "0.1.0"
 
 #: Public names, imported on first use (PEP 562) so that `import depthkit.cli.main` stays light:
