@@ -220,11 +220,17 @@ def pooled_cdf(errors: list[dict[str, Any]], points: int = 2000) -> tuple[np.nda
 
 def write_cdf_png(path: Path, errors: list[dict[str, Any]], summary: dict[str, Any]) -> Path:
     """PNG of the cumulative distribution of absolute errors (m) over all valid pixels."""
+    import logging
     import os
     import sys
 
     if "matplotlib" not in sys.modules:  # a file is drawn: Agg, whatever MPLBACKEND says (an unknown one fails import)
         os.environ["MPLBACKEND"] = "Agg"
+        # An unwritable HOME (or MPLCONFIGDIR): matplotlib makes a temporary config folder and says so in two
+        # warnings, which came out as "depthkit: mkdir -p failed …" lines; one PNG needs no cache.
+        mpl_log = logging.getLogger("matplotlib")
+        if mpl_log.level == logging.NOTSET:
+            mpl_log.setLevel(logging.ERROR)
     import matplotlib
 
     matplotlib.use("Agg")
