@@ -44,4 +44,4 @@ def show_command(name: str) -> None:
     if path is None:
         raise CommandError(f"unknown shipped pipeline '{name}'; shipped: {', '.join(found)}", 2)
     click.echo(str(path), err=True)
-    click.echo(path.read_text(), nl=False)
+    click.echo(path.read_text(encoding="utf-8"), nl=False)

@@ -133,7 +133,7 @@ def parse_label_names(names: dict | None = None, names_file: str | None = None,
     if names_file:
         path = Path(names_file)
         try:
-            data = json.loads(path.read_text())
+            data = json.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise DataError(f"{where}: label-name file {path} not found") from None
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:

@@ -42,7 +42,7 @@ def catalogue() -> list[dict[str, Any]]:
 
     out = []
     for path in sorted(shipped_root().glob("*.yaml")):
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
         try:
             kind = _kind(yaml.safe_load(text))
         except yaml.YAMLError:

@@ -243,7 +243,7 @@ def folder_summary(out: str | Path) -> str:
     if not path.is_file():
         return str(out)
     try:
-        m = json.loads(path.read_text())
+        m = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError, RecursionError):  # ValueError: not JSON or not UTF-8; RecursionError: too deep
         return str(out)
     if not isinstance(m, dict):
