@@ -162,7 +162,18 @@ def parse_noise(spec: str | NoiseSpec | None) -> NoiseSpec:
 
 
 def _model_rng(seed: int, index: int) -> np.random.Generator:
-    return np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x6E6F6973, index])  # "nois"
+    """The generator of model `index`: one stream per (seed, index), for every integer seed.
+
+    Seeds 0 .. 2**32 - 1 keep their entropy (seed, "nois", index); a larger or a negative seed adds its high bits
+    (nonzero, so never a smaller seed's stream: SeedSequence reads a missing word as 0), negative ones under
+    their own tag: 2**32 + 1 and -1 no longer draw the noise of 1 and 2**32 - 1.
+    """
+    seed = int(seed)
+    if 0 <= seed <= 0xFFFFFFFF:
+        return np.random.default_rng([seed, 0x6E6F6973, index])  # "nois"
+    magnitude = -seed if seed < 0 else seed
+    tag = 0x6E6F6974 if seed < 0 else 0x6E6F6973  # "noit": a negative seed's streams
+    return np.random.default_rng([magnitude & 0xFFFFFFFF, tag, index, (magnitude >> 32) + 1])
 
 
 def _floor(d: np.ndarray, noisy: np.ndarray) -> np.ndarray:

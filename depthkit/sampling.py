@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from depthkit.camera import Intrinsics
 from depthkit.errors import DataError, UsageError
 
 #: Sampler names accepted by `draw_samples` and `--sampler`.
@@ -33,7 +34,15 @@ DETECTORS: tuple[str, ...] = ("fast", "orb")
 
 
 def _check_gt(gt: np.ndarray) -> np.ndarray:
-    gt = np.asarray(gt, dtype=np.float32)
+    from depthkit.arrays import plain_array
+
+    if isinstance(gt, (str, bytes)) or hasattr(gt, "__fspath__"):
+        raise DataError(f"sampling: expected an H×W ground-truth array of metres, got {type(gt).__name__} (read a "
+                        "file with depthkit.io.images.read_depth first)")
+    a = plain_array(gt, "sampling", "an H×W ground-truth array of metres", fill=0.0)
+    if a.dtype.kind not in "iuf":
+        raise DataError(f"sampling: expected an H×W ground-truth array of metres (numbers), got dtype {a.dtype}")
+    gt = a.astype(np.float32)
     if gt.ndim != 2:
         raise DataError(f"sampling: expected an H×W ground truth, got shape {gt.shape}")
     return gt
@@ -42,8 +51,20 @@ def _check_gt(gt: np.ndarray) -> np.ndarray:
 def _valid(gt: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
     ok = (gt > 0) & np.isfinite(gt)
     if valid is not None:
-        ok &= np.asarray(valid, dtype=bool)
+        mask = np.asarray(valid) if not isinstance(valid, (str, bytes)) else None
+        if mask is None or mask.shape != gt.shape or mask.dtype.kind not in "biuf":
+            got = f"shape {mask.shape}" if mask is not None else type(valid).__name__
+            raise UsageError(f"valid: expected an H×W mask of the ground truth's size {gt.shape[1]}x{gt.shape[0]}, "
+                             f"got {got}")
+        ok &= mask.astype(bool)
     return ok
+
+
+def _check_seed(seed: Any) -> int:
+    """`seed` as a Python int: an integer ≥ 0 (numpy's generators take no negative seed), never a bool or None."""
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise UsageError(f"seed: expected an integer ≥ 0, got {seed!r}")
+    return int(seed)
 
 
 def _check_count(n: Any, what: str = "samples") -> int:
@@ -76,8 +97,8 @@ def sample_sparse(gt: np.ndarray, n: int, seed: int = 0, valid: np.ndarray | Non
     7
     """
     gt = _check_gt(gt)
-    if n <= 0:
-        raise DataError(f"sampling: the number of samples must be positive, got {n}")
+    n = _check_count(n)
+    seed = _check_seed(seed)
     idx = np.flatnonzero(_valid(gt, valid))
     if idx.size < n:
         raise DataError(f"sampling: asked for {n} samples but the ground truth has only {idx.size} valid pixels")
@@ -96,6 +117,7 @@ def sample_dataset(sparse: np.ndarray | None, samples: int | None = None, seed: 
         raise DataError(f"--sampler dataset: {source} has no sparse input of its own "
                         "(expected velodyne_raw/ or sparse/); use --sampler random, lidar or keypoints")
     sparse = _check_gt(sparse)
+    seed = _check_seed(seed)
     idx = np.flatnonzero(_valid(sparse, None))
     if idx.size == 0:
         raise DataError(f"--sampler dataset: the sparse input of {source} holds no samples (every value is 0)")
@@ -116,7 +138,12 @@ def lidar_beam_angles(beams: int, elevation: tuple[float, float] = HDL64_ELEVATI
     beams = _check_count(beams, "beams")
     if beams > MAX_BEAMS:
         raise UsageError(f"beams: expected a number of LiDAR beams in 1..{MAX_BEAMS}, got {beams}")
-    lo, hi = (float(elevation[0]), float(elevation[1]))
+    try:
+        if isinstance(elevation, (str, bytes)) or len(elevation) != 2:
+            raise TypeError
+        lo, hi = (float(elevation[0]), float(elevation[1]))
+    except (TypeError, ValueError):
+        raise UsageError(f"elevation: expected (LOW, HIGH) degrees, got {elevation!r}") from None
     if not (math.isfinite(lo) and math.isfinite(hi)) or not -90.0 < lo < hi < 90.0:
         raise UsageError(f"elevation: expected LOW,HIGH degrees with -90 < LOW < HIGH < 90, got {elevation!r}")
     if beams == 1:
@@ -148,6 +175,13 @@ def sample_lidar(
     """
     gt = _check_gt(gt)
     h, w = gt.shape
+    seed = _check_seed(seed)
+    if not isinstance(intrinsics, Intrinsics):
+        if intrinsics is None:
+            raise UsageError("intrinsics: the lidar sampler needs the camera intrinsics, got None")
+        from depthkit.api import as_intrinsics
+
+        intrinsics = as_intrinsics(intrinsics, (w, h))
     if (intrinsics.width, intrinsics.height) != (w, h):
         raise DataError(f"sampling: intrinsics are for {intrinsics.width}x{intrinsics.height}, ground truth is {w}x{h}")
     if isinstance(azimuth_step, bool) or not isinstance(azimuth_step, (int, float)) or not 0 < azimuth_step < 10:
@@ -249,7 +283,12 @@ def sample_keypoints(
     import cv2
 
     gt = _check_gt(gt)
+    seed = _check_seed(seed)
+    if rgb is None or isinstance(rgb, (str, bytes)) or hasattr(rgb, "__fspath__"):
+        raise UsageError(f"rgb: expected an H×W×3 uint8 image array, got {type(rgb).__name__}")
     rgb = np.asarray(rgb)
+    if rgb.ndim not in (2, 3) or rgb.dtype.kind not in "iu":
+        raise DataError(f"rgb: expected an H×W×3 uint8 image array, got shape {rgb.shape} of dtype {rgb.dtype}")
     if rgb.shape[:2] != gt.shape:
         raise DataError(f"sampling: RGB {rgb.shape[1]}x{rgb.shape[0]} and ground truth {gt.shape[1]}x{gt.shape[0]} "
                         "differ in size")

@@ -43,7 +43,10 @@ def sample_seed(seed: int, name: str) -> int:
     (True, True)
     """
     crc = zlib.crc32(str(name).encode("utf-8"))
-    return int(np.random.SeedSequence([crc, int(seed) & 0xFFFFFFFFFFFFFFFF]).generate_state(1)[0])
+    seed = int(seed)
+    # a seed of 2**64 or more as itself (it was cut to its low 64 bits: 2**64 gave seed 0's samples)
+    entropy = seed if seed > 0xFFFFFFFFFFFFFFFF else seed & 0xFFFFFFFFFFFFFFFF
+    return int(np.random.SeedSequence([crc, entropy]).generate_state(1)[0])
 
 
 def read_own_sparse(read: Callable[[], np.ndarray | None]) -> tuple[np.ndarray | None, str | None]:

@@ -1,0 +1,98 @@
+"""The public Python API beyond `depthkit.complete`'s arrays: samplers, noise seeds, Pipeline, the registry,
+Intrinsics, datasets, metrics and `Completion.save`, called with the wrong kinds and values a user really passes.
+Each is one UsageError/DataError naming the argument (never a numpy/Python internal exception, never a silent
+wrong result), and the caller's objects stay as they were."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from depthkit.camera import Intrinsics
+from depthkit.errors import DataError, UsageError
+from depthkit.noise import apply_noise
+from depthkit.sampling import draw_samples, sample_keypoints, sample_lidar, sample_sparse
+
+H, W = 24, 32
+K = Intrinsics(40.0, 40.0, 15.5, 11.5, W, H)
+_V, _U = np.mgrid[0:H, 0:W]
+GT = (2.0 + 0.02 * _U + 0.01 * _V).astype(np.float32)
+RGB = np.dstack([_U * 8, _V * 10, np.full_like(_U, 90)]).astype(np.uint8)
+SP = np.zeros((H, W), np.float32)
+SP[::5, ::6] = GT[::5, ::6]
+LIN = [{"stage": "predict", "plugin": "linear"}]
+
+
+# -- samplers ------------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize(("kw", "error", "match"), [
+    ({"n": 2.5}, UsageError, r"^samples: expected a positive integer, got 2.5$"),  # was numpy's TypeError
+    ({"n": "5"}, UsageError, r"^samples: expected a positive integer, got '5'$"),  # was '<=' TypeError
+    ({"n": True}, UsageError, r"^samples: expected a positive integer, got True$"),
+    ({"n": None}, UsageError, r"^samples: expected a positive integer, got None$"),
+    ({"seed": -1}, UsageError, r"^seed: expected an integer ≥ 0, got -1$"),  # was numpy's ValueError
+    ({"seed": 1.5}, UsageError, r"^seed: expected an integer ≥ 0, got 1.5$"),  # was SeedSequence's TypeError
+    ({"seed": None}, UsageError, r"^seed: expected an integer ≥ 0, got None$"),  # was fresh entropy: not seeded
+    ({"seed": True}, UsageError, r"^seed: expected an integer ≥ 0, got True$"),
+    ({"valid": np.ones((3, 3))}, UsageError, r"^valid: expected an H×W mask .* 32x24, got shape \(3, 3\)$"),
+    ({"valid": "x"}, UsageError, r"^valid: expected an H×W mask .*, got str$"),  # was every pixel valid
+    ({"gt": "depth.png"}, DataError, r"^sampling: expected an H×W ground-truth array of metres, got str"),
+])
+def test_sample_sparse_checks_its_arguments(kw, error, match) -> None:
+    args = {"gt": GT, "n": 5, **kw}
+    with pytest.raises(error, match=match):
+        sample_sparse(args.pop("gt"), args.pop("n"), **args)
+
+
+def test_sample_sparse_numpy_counts_and_seeds_are_the_int_ones() -> None:
+    ref = sample_sparse(GT, 5, seed=7)
+    assert np.array_equal(sample_sparse(GT, np.int64(5), seed=np.uint64(7)), ref)
+    assert np.array_equal(sample_sparse(GT.tolist(), 5, seed=7), ref)
+    assert np.array_equal(sample_sparse(GT, 5, seed=2**70), sample_sparse(GT, 5, seed=2**70))
+
+
+def test_draw_samples_refuses_bad_seeds_and_intrinsics() -> None:
+    for sampler in ("random", "dataset", "lidar"):  # were numpy's "expected non-negative integer"
+        with pytest.raises(UsageError, match=r"^seed: expected an integer ≥ 0, got -3$"):
+            draw_samples(sampler, GT, rgb=RGB, intrinsics=K, given=SP, samples=5, seed=-3)
+    by_k = sample_lidar(GT, K, beams=8)
+    assert np.array_equal(sample_lidar(GT, K.matrix, beams=8), by_k)  # a 3x3 K: was AttributeError 'width'
+    assert np.array_equal(sample_lidar(GT, K.to_dict(), beams=8), by_k)
+    with pytest.raises(DataError, match="^x: intrinsics file not found"):
+        sample_lidar(GT, "x")
+    with pytest.raises(UsageError, match=r"^elevation: expected \(LOW, HIGH\) degrees, got 'x'$"):  # was float('x')
+        sample_lidar(GT, K, elevation="x")
+
+
+@pytest.mark.parametrize(("rgb", "error", "match"), [
+    ("rgb.png", UsageError, "^rgb: expected an H×W×3 uint8 image array, got str$"),  # was IndexError
+    (None, UsageError, "^rgb: expected an H×W×3 uint8 image array, got NoneType$"),
+    (RGB / 255.0, DataError, r"^rgb: expected an H×W×3 uint8 image array, got shape \(24, 32, 3\) of dtype float64$"),
+])
+def test_sample_keypoints_checks_the_image(rgb, error, match) -> None:  # float 0..1 was cast to 0: "no corner"
+    with pytest.raises(error, match=match):
+        sample_keypoints(rgb, GT, 5)
+
+
+def test_sample_keypoints_checks_seed_and_mask() -> None:
+    with pytest.raises(UsageError, match=r"^seed: expected an integer ≥ 0, got 'a'$"):
+        sample_keypoints(RGB, GT, 5, seed="a")
+    with pytest.raises(UsageError, match=r"^valid: expected an H×W mask"):  # was a broadcast ValueError
+        sample_keypoints(RGB, GT, 5, valid=np.ones((2, 2)))
+
+
+# -- noise seeds ---------------------------------------------------------------------------------------------------
+def test_noise_seeds_beyond_32_bits_and_negative_ones_draw_their_own_noise() -> None:
+    def noisy(seed):
+        return apply_noise(SP, "relative:0.1", seed=seed)
+
+    assert not np.array_equal(noisy(1), noisy(2**32 + 1))  # were equal: the seed was cut to its low 32 bits
+    assert not np.array_equal(noisy(-1), noisy(2**32 - 1))
+    assert not np.array_equal(noisy(2**32), noisy(0))
+    assert np.array_equal(noisy(2**70), noisy(2**70)) and np.array_equal(noisy(-5), noisy(-5))
+    assert np.array_equal(noisy(np.int64(4)), noisy(4))
+
+
+def test_dataset_seeds_of_64_bits_and_more_are_distinct() -> None:
+    from depthkit.datasets.base import sample_seed
+
+    assert sample_seed(2**64, "f") != sample_seed(0, "f")  # was equal: cut to the low 64 bits
+    assert sample_seed(np.int64(5), "f") == sample_seed(5, "f")
