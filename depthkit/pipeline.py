@@ -51,6 +51,16 @@ class StageSpec:
     plugin: str
     params: dict[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        for name in ("stage", "plugin"):
+            if not isinstance(getattr(self, name), str):
+                raise UsageError(f"StageSpec: '{name}' must be a name (text), got {getattr(self, name)!r}")
+        if self.params is None:
+            self.params = {}
+        if not isinstance(self.params, dict):
+            raise UsageError(f"StageSpec {self.stage}.{self.plugin}: 'params' must be a dict of parameter names to "
+                             f"values, got {type(self.params).__name__}")
+
     @property
     def key(self) -> str:
         return f"{self.stage}.{self.plugin}"
@@ -102,10 +112,24 @@ class Pipeline:
     inputs: dict[str, str] = field(default_factory=dict)
     source: str = "<pipeline>"
 
+    def __post_init__(self) -> None:
+        if not isinstance(self.stages, list) or not all(isinstance(s, StageSpec) for s in self.stages):
+            got = type(self.stages).__name__ if not isinstance(self.stages, list) else \
+                f"a list holding {next(type(s).__name__ for s in self.stages if not isinstance(s, StageSpec))}"
+            raise UsageError(f"Pipeline: stages must be a list of StageSpec, got {got} (a list of "
+                             "{stage, plugin, params} dicts: Pipeline.from_data)")
+        if not isinstance(self.inputs, dict):
+            raise UsageError(f"Pipeline: inputs must be a dict, got {type(self.inputs).__name__}")
+
     # -- reading --------------------------------------------------------------
     @classmethod
     def from_file(cls, path: str | Path) -> Pipeline:
         """Read a pipeline file, or a shipped pipeline by name (`nyu`, `room`, …; see `depthkit.shipped`)."""
+        if isinstance(path, bytes):
+            path = os.fsdecode(path)
+        if not isinstance(path, (str, os.PathLike)):
+            raise UsageError(f"pipeline: expected a pipeline file path or a shipped pipeline's name (str or Path), got "
+                             f"{type(path).__name__}")
         typed, path = str(path), Path(path)  # typed: './nyu' or 'nyu/' names a local path, never a shipped one
         if not path.exists() and os.path.lexists(path):  # a broken or looping symbolic link: say so
             from depthkit.io.paths import describe_missing
@@ -195,6 +219,27 @@ class Pipeline:
 
         Values are parsed as YAML scalars, so `20`, `0.5`, `true` and `smoothed` all work.
         """
+        if isinstance(overrides, (str, bytes, dict)) or not isinstance(overrides, Iterable):
+            hint = f" (pass [{overrides!r}])" if isinstance(overrides, str) else \
+                f" (pass [{', '.join(repr(f'{k}={v}') for k, v in list(overrides.items())[:2])}])" \
+                if isinstance(overrides, dict) and overrides else ""
+            raise UsageError(f"overrides: expected a list of 'STAGE.PARAM=VALUE' or 'STAGE=PLUGIN' texts, got "
+                             f"{type(overrides).__name__}{hint}")
+        overrides = list(overrides)
+        for text in overrides:
+            if not isinstance(text, str):
+                raise UsageError(f"overrides: expected 'STAGE.PARAM=VALUE' or 'STAGE=PLUGIN' texts, got "
+                                 f"{type(text).__name__} {text!r}")
+        import copy
+
+        original = copy.deepcopy(self.stages)  # a refused override leaves the pipeline as it was
+        try:
+            self._apply_overrides(overrides)
+        except BaseException:
+            self.stages = original
+            raise
+
+    def _apply_overrides(self, overrides: list[str]) -> None:
         # (stage index, param) -> (text, value): a conflicting repeat is refused, whether it names the stage as
         # STAGE.PARAM or STAGE.PLUGIN.PARAM
         given: dict[tuple[int, str], tuple[str, Any]] = {}
@@ -248,7 +293,12 @@ class Pipeline:
         if len(self.stages) > MAX_STAGES:
             raise UsageError(f"{self.source}: {len(self.stages)} stages; a pipeline has at most {MAX_STAGES} (a stage "
                              "repeated by mistake, or a generated file?)")
-        have = set(available) | BASE_FIELDS
+        fields = None if isinstance(available, (str, bytes)) or not isinstance(available, Iterable) \
+            else list(available)
+        if fields is None or not all(isinstance(f, str) for f in fields):
+            raise UsageError(f"available: expected frame field names (a set or list of str such as "
+                             f"{{'rgb', 'sparse', 'gt'}}), got {available!r}")
+        have = set(fields) | BASE_FIELDS
         plugins: list[Plugin] = []
         for i, spec in enumerate(self.stages, start=1):
             cls = get(spec.stage, spec.plugin)
@@ -284,10 +334,22 @@ class Pipeline:
 
         Per-stage seconds go to `frame.log["seconds"]`.
         """
+        if not isinstance(frame, Frame):
+            raise UsageError(f"frame: expected a depthkit.frame.Frame, got {type(frame).__name__} (a dataset sample: "
+                             "sample.to_frame())")
         if plugins is None:
             plugins = self.build(frame.available())
+            record = self.resolved_data()
+        else:
+            if isinstance(plugins, Plugin) or not isinstance(plugins, (list, tuple)) \
+                    or not all(isinstance(p, Plugin) for p in plugins):
+                raise UsageError(f"plugins: expected the list of plugins Pipeline.build returns, got "
+                                 f"{type(plugins).__name__}")
+            # what runs is these plugins, whatever the stages say now (changed after build): recorded as they are
+            record = [{"stage": p.stage, "plugin": p.name,
+                       "params": {q.name: _plain(p.params_values[q.name]) for q in type(p).params}} for p in plugins]
         timings = frame.log.setdefault("seconds", {})
-        frame.aux["pipeline"] = self.resolved_data()
+        frame.aux["pipeline"] = record
         with contextlib.redirect_stdout(sys.stderr):  # what a plugin prints: stdout carries only a command's results
             for plugin in plugins:  # every stage's files and frame conditions before the first stage runs
                 with plugin_code(type(plugin), "check_frame"):

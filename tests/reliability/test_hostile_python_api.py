@@ -96,3 +96,78 @@ def test_dataset_seeds_of_64_bits_and_more_are_distinct() -> None:
 
     assert sample_seed(2**64, "f") != sample_seed(0, "f")  # was equal: cut to the low 64 bits
     assert sample_seed(np.int64(5), "f") == sample_seed(5, "f")
+
+
+# -- Pipeline ------------------------------------------------------------------------------------------------------
+def _pipe():
+    from depthkit.pipeline import Pipeline
+
+    return Pipeline.from_data(LIN)
+
+
+@pytest.mark.parametrize(("overrides", "match"), [
+    ("predict.robust=false", r"^overrides: .* got str \(pass \['predict.robust=false'\]\)$"),  # was "--set 'p'"
+    ({"predict.robust": False}, r"^overrides: .* got dict \(pass \['predict.robust=False'\]\)$"),
+    ([5], r"^overrides: expected 'STAGE.PARAM=VALUE' or 'STAGE=PLUGIN' texts, got int 5$"),  # was a TypeError
+    (None, r"^overrides: .* got NoneType$"),
+])
+def test_apply_overrides_refuses_what_is_no_list_of_texts(overrides, match) -> None:
+    with pytest.raises(UsageError, match=match):
+        _pipe().apply_overrides(overrides)
+
+
+def test_a_refused_override_leaves_the_pipeline_as_it_was() -> None:
+    pipe = _pipe()
+    with pytest.raises(UsageError, match="no 'segment' stage"):
+        pipe.apply_overrides(["predict=nearest", "predict.robust=false", "segment.scale=1"])
+    assert pipe.to_data() == [{"stage": "predict", "plugin": "linear", "params": {}}]  # was predict.nearest
+
+
+def test_pipeline_constructors_check_their_kinds() -> None:
+    from depthkit.pipeline import Pipeline, StageSpec
+
+    with pytest.raises(UsageError, match=r"^Pipeline: stages must be a list of StageSpec, got a list holding dict "
+                                         r"\(.*Pipeline.from_data\)$"):  # was AttributeError 'stage' at build
+        Pipeline(LIN)
+    with pytest.raises(UsageError, match="^Pipeline: stages must be a list of StageSpec, got str"):
+        Pipeline("nyu")
+    with pytest.raises(UsageError, match="^StageSpec: 'stage' must be a name \\(text\\), got 5$"):
+        StageSpec(5, "linear")
+    with pytest.raises(UsageError, match="^StageSpec predict.linear: 'params' must be a dict .*, got list$"):
+        StageSpec("predict", "linear", [1])
+    assert Pipeline([StageSpec("predict", "linear", None)]).build()  # params None: was "** must be a mapping"
+
+
+def test_from_file_path_kinds() -> None:
+    from depthkit.pipeline import Pipeline
+
+    assert Pipeline.from_file(b"nyu").to_data() == Pipeline.from_file("nyu").to_data()  # bytes: was a TypeError
+    for bad in (None, 3):
+        with pytest.raises(UsageError, match="^pipeline: expected a pipeline file path or a shipped pipeline's name"):
+            Pipeline.from_file(bad)
+
+
+def test_build_and_run_check_their_arguments() -> None:
+    from depthkit.frame import Frame
+
+    with pytest.raises(UsageError, match=r"^available: expected frame field names .*, got 'gt'$"):  # was set('gt')
+        _pipe().build("gt")
+    with pytest.raises(UsageError, match="^available: .*, got None$"):
+        _pipe().build(None)
+    with pytest.raises(UsageError, match=r"^frame: expected a depthkit.frame.Frame, got dict"):  # AttributeError
+        _pipe().run({"rgb": RGB})
+    frame = Frame(rgb=RGB, sparse=SP, intrinsics=K)
+    with pytest.raises(UsageError, match="^plugins: expected the list of plugins Pipeline.build returns, got str$"):
+        _pipe().run(frame, "predict.linear")
+
+
+def test_run_records_the_plugins_that_ran_not_the_stages_changed_after_build() -> None:
+    from depthkit.frame import Frame
+
+    pipe = _pipe()
+    plugins = pipe.build()
+    pipe.stages[0].plugin = "nearest"
+    frame = pipe.run(Frame(rgb=RGB, sparse=SP, intrinsics=K), plugins)
+    assert frame.aux["pipeline"] == [{"stage": "predict", "plugin": "linear", "params": {"robust": True}}]  # nearest
+    other = Frame(rgb=RGB[:12, :16].copy(), sparse=SP[:12, :16].copy(), intrinsics=K.cropped(0, 0, 16, 12))
+    assert pipe.run(other, plugins).depth_pred.shape == (12, 16)  # plugins built once serve frames of any size
