@@ -56,6 +56,11 @@ class Registry:
         if bad:  # a typo here would otherwise surface as "requires X, which nothing provides"
             raise TypeError(f"{cls.__name__}: unknown frame field(s) {', '.join(bad)} in requires/provides")
         _check_declared_params(cls, f"{self.stage}.{cls.name}")
+        other = next((s for s, reg in REGISTRIES.items()
+                      if s != self.stage and reg._plugins.get(cls.name) is cls), None)
+        if other is not None:  # its `stage` would say the last one: qualified_name and records named the wrong stage
+            raise ValueError(f"{cls.__name__} is registered as a {other} plugin already; one class is one stage's "
+                             f"plugin (subclass it to register it for {self.stage})")
         cls.stage = self.stage
         existing = self._plugins.get(cls.name)
         if (existing is not None and existing is not cls
@@ -67,6 +72,9 @@ class Registry:
 
     def get(self, name: str) -> type[Plugin]:
         load_plugins()
+        if not isinstance(name, str):
+            raise UsageError(f"plugin name: expected the name of a {self.stage} plugin (text), got {name!r}; "
+                             f"installed: {', '.join(sorted(self._plugins)) or 'none'}")
         try:
             return self._plugins[name]
         except KeyError:
@@ -83,6 +91,7 @@ class Registry:
             ) from None
 
     def names(self, pattern: str | None = None) -> list[str]:
+        _check_pattern(pattern)
         load_plugins()
         names = sorted(self._plugins)
         return [n for n in names if pattern is None or fnmatch.fnmatch(n, pattern)
@@ -90,7 +99,12 @@ class Registry:
 
     def __contains__(self, name: str) -> bool:
         load_plugins()
-        return name in self._plugins
+        return isinstance(name, str) and name in self._plugins
+
+
+def _check_pattern(pattern: str | None) -> None:
+    if pattern is not None and not isinstance(pattern, str):
+        raise UsageError(f"pattern: expected a shell wildcard such as 'deform.*' (text) or None, got {pattern!r}")
 
 
 def _check_declared_params(cls: type[Plugin], where: str) -> None:
@@ -126,13 +140,15 @@ _loaded = False
 
 def register(stage: str) -> Callable[[P], P]:
     """Class decorator: `@register("deform")` adds the plugin to that stage's registry."""
-    if stage not in REGISTRIES:
-        raise ValueError(f"unknown stage kind '{stage}'; stages: {', '.join(STAGES)}")
+    if not isinstance(stage, str) or stage not in REGISTRIES:
+        raise ValueError(f"unknown stage kind {stage!r}; stages: {', '.join(STAGES)}")
     return REGISTRIES[stage].register
 
 
 def registry(stage: str) -> Registry:
     """The registry of one stage kind, with a helpful error for a wrong kind."""
+    if not isinstance(stage, str):
+        raise UsageError(f"stage: expected a stage name (text), got {stage!r}; stages: {', '.join(STAGES)}")
     try:
         return REGISTRIES[stage]
     except KeyError:
@@ -210,6 +226,7 @@ def warn_failed(reports: list[tuple[str, str]]) -> None:
 def list_plugins(pattern: str | None = None) -> list[type[Plugin]]:
     """All installed plugin classes, stage order then name; `pattern` is a shell wildcard
     matched against `name` and `stage.name` (e.g. `"deform.*"`, `"*linear*"`)."""
+    _check_pattern(pattern)
     load_plugins()
     out: list[type[Plugin]] = []
     for stage in STAGES:

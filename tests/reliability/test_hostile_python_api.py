@@ -171,3 +171,38 @@ def test_run_records_the_plugins_that_ran_not_the_stages_changed_after_build() -
     assert frame.aux["pipeline"] == [{"stage": "predict", "plugin": "linear", "params": {"robust": True}}]  # nearest
     other = Frame(rgb=RGB[:12, :16].copy(), sparse=SP[:12, :16].copy(), intrinsics=K.cropped(0, 0, 16, 12))
     assert pipe.run(other, plugins).depth_pred.shape == (12, 16)  # plugins built once serve frames of any size
+
+
+# -- registry ------------------------------------------------------------------------------------------------------
+def test_registry_lookups_refuse_what_is_no_name() -> None:
+    from depthkit.registry import get, list_plugins, registry
+
+    for name in (None, 5):  # were difflib's TypeErrors
+        with pytest.raises(UsageError, match=r"^plugin name: expected the name of a predict plugin \(text\), got "
+                                             r".*; installed: .*\blinear\b"):
+            get("predict", name)
+    with pytest.raises(UsageError, match=r"^stage: expected a stage name \(text\), got \['predict'\]; stages: "):
+        registry(["predict"])  # was "unhashable type: 'list'"
+    with pytest.raises(UsageError, match="^pattern: expected a shell wildcard .*, got 5$"):  # was fnmatch's
+        list_plugins(5)
+    assert ["linear"] not in registry("predict") and 5 not in registry("predict")
+
+
+def test_one_plugin_class_is_one_stages_plugin() -> None:
+    from depthkit.plugin import Plugin
+    from depthkit.registry import REGISTRIES, register
+
+    class Twice(Plugin):
+        name = "hostile-twice"
+        provides = ("depth_pred",)
+
+    register("predict")(Twice)
+    try:
+        with pytest.raises(ValueError, match="^Twice is registered as a predict plugin already"):
+            register("edge")(Twice)  # was accepted: Twice.stage became 'edge' while predict's registry held it
+        assert Twice.stage == "predict" and "hostile-twice" not in REGISTRIES["edge"]._plugins
+        assert register("predict")(Twice) is Twice  # the same class again (a re-import) stays fine
+        with pytest.raises(ValueError, match=r"^unknown stage kind \['predict'\]"):  # was "unhashable type"
+            register(["predict"])
+    finally:
+        REGISTRIES["predict"]._plugins.pop("hostile-twice", None)
