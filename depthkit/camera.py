@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from depthkit.errors import DataError
+from depthkit.errors import DataError, UsageError
 
 #: Focal lengths must lie within 1/FOCAL_RATIO .. FOCAL_RATIO times the image's longer side (pixels).
 FOCAL_RATIO = 1000
@@ -88,6 +89,10 @@ class Intrinsics:
 
     def scaled(self, factor: float) -> Intrinsics:
         """Intrinsics of the image resized by `factor` (pixel-centre convention kept)."""
+        if isinstance(factor, (bool, np.bool_)) or not isinstance(factor, (int, float, np.integer, np.floating)) \
+                or not math.isfinite(factor) or factor <= 0:
+            raise UsageError(f"factor: expected a positive finite number, got {factor!r}")
+        factor = float(factor)
         return Intrinsics(
             fx=self.fx * factor,
             fy=self.fy * factor,
@@ -99,7 +104,10 @@ class Intrinsics:
 
     def cropped(self, x0: int, y0: int, width: int, height: int) -> Intrinsics:
         """Intrinsics of the crop whose top-left pixel is (x0, y0)."""
-        return Intrinsics(self.fx, self.fy, self.cx - x0, self.cy - y0, int(width), int(height))
+        for name, value in (("x0", x0), ("y0", y0), ("width", width), ("height", height)):
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+                raise UsageError(f"{name}: expected a whole number of pixels, got {value!r}")
+        return Intrinsics(self.fx, self.fy, self.cx - int(x0), self.cy - int(y0), int(width), int(height))
 
     # -- Open3D ---------------------------------------------------------------
     def to_open3d(self):
@@ -110,6 +118,9 @@ class Intrinsics:
 
     @classmethod
     def from_open3d(cls, intrinsic) -> Intrinsics:
+        if not all(hasattr(intrinsic, a) for a in ("intrinsic_matrix", "width", "height")):
+            raise UsageError(f"intrinsic: expected an open3d.camera.PinholeCameraIntrinsic, got "
+                             f"{type(intrinsic).__name__}")
         k = np.asarray(intrinsic.intrinsic_matrix, dtype=float)
         return cls(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]), int(intrinsic.width),
                    int(intrinsic.height))
@@ -189,6 +200,10 @@ class Intrinsics:
         """`from_dict` of a JSON file (`distortion`: see there)."""
         from depthkit.io.text import read_text
 
+        if isinstance(path, bytes):
+            path = os.fsdecode(path)
+        if not isinstance(path, (str, os.PathLike)):
+            raise UsageError(f"path: expected an intrinsics JSON file path (str or Path), got {type(path).__name__}")
         path = Path(path)
         text = read_text(path, "intrinsics")
         try:
@@ -278,6 +293,8 @@ def _open3d_matrix(m: Any, source: str) -> np.ndarray:
 
 
 def _as_float(value: Any, source: str, field: str) -> float:
+    if isinstance(value, (np.integer, np.floating)):  # a dict built in Python from numpy values
+        value = value.item()
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise DataError(f"{source}: field '{field}' must be a number, got {value!r}")
     try:
@@ -288,6 +305,8 @@ def _as_float(value: Any, source: str, field: str) -> float:
 
 
 def _as_int(value: Any, source: str, field: str) -> int:
+    if isinstance(value, (np.integer, np.floating)):
+        value = value.item()
     if isinstance(value, float) and value.is_integer():
         value = int(value)
     if isinstance(value, bool) or not isinstance(value, int):

@@ -206,3 +206,33 @@ def test_one_plugin_class_is_one_stages_plugin() -> None:
             register(["predict"])
     finally:
         REGISTRIES["predict"]._plugins.pop("hostile-twice", None)
+
+
+# -- Intrinsics ----------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("factor", ["2", float("nan"), float("inf"), 0, -1, True, None])
+def test_scaled_refuses_a_factor_that_is_no_positive_number(factor) -> None:  # were TypeError/ValueError/Overflow
+    with pytest.raises(UsageError, match=r"^factor: expected a positive finite number, got "):
+        K.scaled(factor)
+
+
+def test_cropped_takes_whole_pixels_only() -> None:
+    with pytest.raises(UsageError, match=r"^width: expected a whole number of pixels, got 10.7$"):  # was cut to 10
+        K.cropped(0, 0, 10.7, 10)
+    with pytest.raises(UsageError, match=r"^x0: expected a whole number of pixels, got 'a'$"):  # was a TypeError
+        K.cropped("a", 0, 10, 10)
+    assert K.cropped(np.int64(2), 1, np.int32(20), 20) == Intrinsics(40.0, 40.0, 13.5, 10.5, 20, 20)
+    assert K.scaled(np.float32(0.5)) == K.scaled(0.5)
+
+
+def test_intrinsics_readers_take_numpy_values_and_refuse_odd_paths(tmp_path) -> None:
+    plain = {"fx": 40.0, "fy": 40.0, "cx": 15.5, "cy": 11.5, "width": W, "height": H}
+    numpy = {k: (np.float32(v) if isinstance(v, float) else np.int64(v)) for k, v in plain.items()}
+    assert Intrinsics.from_dict(numpy) == K  # was "field 'width' must be an integer, got np.int64(32)"
+    import json
+
+    (tmp_path / "k.json").write_text(json.dumps(plain))
+    assert Intrinsics.from_json(bytes(tmp_path / "k.json")) == K  # a bytes path: was pathlib's TypeError
+    with pytest.raises(UsageError, match="^path: expected an intrinsics JSON file path .*, got NoneType$"):
+        Intrinsics.from_json(None)
+    with pytest.raises(UsageError, match="^intrinsic: expected an open3d.camera.PinholeCameraIntrinsic, got dict$"):
+        Intrinsics.from_open3d(plain)  # was AttributeError 'intrinsic_matrix'
