@@ -58,7 +58,7 @@ def read_own_sparse(read: Callable[[], np.ndarray | None]) -> tuple[np.ndarray |
         return None, str(err)
 
 
-@dataclass
+@dataclass(eq=False)  # two samples are equal when they are one object: `==` of their arrays is no bool
 class Sample:
     """One frame of a dataset, loaded from disk.
 
@@ -223,10 +223,17 @@ class Dataset(Sequence):
     def __getitem__(self, index):
         if isinstance(index, slice):
             return self.subset(range(len(self))[index])
-        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
-            raise TypeError(f"dataset indices must be integers or slices, not {type(index).__name__}")
+        import operator
+
+        try:
+            if isinstance(index, (bool, np.bool_)):
+                raise TypeError
+            i = operator.index(index)  # an int, a numpy integer or a 0-d integer array
+        except TypeError:
+            hint = " (a frame's name: ds[ds.index(name)])" if isinstance(index, str) else \
+                " (several frames: ds.subset(indices))" if isinstance(index, (list, tuple, np.ndarray)) else ""
+            raise TypeError(f"dataset indices must be integers or slices, not {type(index).__name__}{hint}") from None
         n = len(self._records)
-        i = int(index)
         if not -n <= i < n:
             raise IndexError(f"frame index {i} out of range for a dataset of {n} frames")
         return self._load(self._records[i])
@@ -234,6 +241,26 @@ class Dataset(Sequence):
     def __iter__(self) -> Iterator[Sample]:
         for record in self._records:
             yield self._load(record)
+
+    def __contains__(self, item: object) -> bool:
+        """Whether a frame of this name (or the name of this `Sample`) is in the dataset; nothing is loaded."""
+        name = item.name if isinstance(item, Sample) else item
+        return isinstance(name, str) and name in self.names
+
+    def _position(self, index: Any, what: str) -> int:
+        """`index` as a position in 0..len-1 (negative counts from the end), or a UsageError naming `what`."""
+        import operator
+
+        n = len(self._records)
+        try:
+            if isinstance(index, (bool, np.bool_, str, bytes)):
+                raise TypeError
+            i = operator.index(index)
+        except TypeError:
+            raise UsageError(f"{what}: expected frame positions (integers), got {index!r}") from None
+        if not -n <= i < n:
+            raise UsageError(f"{what}: frame position {i} is out of range for a dataset of {n} frames")
+        return i % n
 
     def __repr__(self) -> str:
         return f"Dataset({str(self.root)!r}, kind={self.kind!r}, protocol={self.protocol!r}, frames={len(self)})"
@@ -263,7 +290,7 @@ class Dataset(Sequence):
         """The files frame `index` is read from (its record's paths, plus the folder's intrinsics.json)."""
         import dataclasses
 
-        rec = self._records[int(index)]
+        rec = self._records[self._position(index, "index")]
         paths: list[Path] = []
         while dataclasses.is_dataclass(rec):  # a wrapping record (e.g. a point map's) holds the reader's as `inner`
             paths += [v for v in (getattr(rec, f.name) for f in dataclasses.fields(rec)) if isinstance(v, Path)]
@@ -305,11 +332,16 @@ class Dataset(Sequence):
 
     def subset(self, indices) -> Dataset:
         """A dataset holding the frames at `indices` (in that order)."""
-        records = [self._records[int(i)] for i in indices]
+        if isinstance(indices, (str, bytes, dict)) or not hasattr(indices, "__iter__"):
+            raise UsageError(f"indices: expected a list or range of frame positions, got {type(indices).__name__}")
+        records = [self._records[self._position(i, "indices")] for i in indices]
         return Dataset(self.root, self.kind, records, self._load, self.protocol, self.meta)
 
     def by_scene(self, scenes) -> Dataset:
         """The frames whose scene is in `scenes` (for scene-wise train/validation splits)."""
+        if isinstance(scenes, (str, bytes)) or not hasattr(scenes, "__iter__"):
+            hint = f" (one scene: [{scenes!r}])" if isinstance(scenes, str) else ""
+            raise UsageError(f"scenes: expected a list of scene ids, got {type(scenes).__name__}{hint}")
         wanted = set(scenes)
         return self.subset([i for i, r in enumerate(self._records) if r.scene in wanted])
 
@@ -597,10 +629,23 @@ def open_dataset(path: str | Path, protocol: str = "auto", limit: int | None = N
     """
     check_protocol(protocol)
     check_limit(limit)
+    unknown = sorted(set(colmap) - set(COLMAP_KEYWORDS))
+    if unknown:  # a typo such as limt=2 was "limt: only apply to a COLMAP model"
+        import difflib
+
+        keywords = ["path", "protocol", "limit", "intrinsics", *COLMAP_KEYWORDS]
+        close = difflib.get_close_matches(unknown[0], keywords, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise UsageError(f"open_dataset: unknown keyword argument {unknown[0]!r}{hint} (keywords: protocol, limit, "
+                         f"intrinsics; for a COLMAP model: {', '.join(COLMAP_KEYWORDS)})")
     if not isinstance(path, (str, Path)):
         raise UsageError(f"path: expected a dataset folder or .h5 file (str or Path), got {type(path).__name__}")
     intrinsics = _intrinsics_override(intrinsics)
     return check_unique_names(_open_layout(Path(path), protocol, limit, intrinsics, colmap))
+
+
+#: `open_dataset`'s keywords for `depthkit.datasets.colmap.open_colmap`.
+COLMAP_KEYWORDS = ("gt", "gt_scale", "scale", "all_points", "splat_radius", "points")
 
 
 def _intrinsics_override(intrinsics: Any) -> Intrinsics | str | Path | None:

@@ -236,3 +236,49 @@ def test_intrinsics_readers_take_numpy_values_and_refuse_odd_paths(tmp_path) -> 
         Intrinsics.from_json(None)
     with pytest.raises(UsageError, match="^intrinsic: expected an open3d.camera.PinholeCameraIntrinsic, got dict$"):
         Intrinsics.from_open3d(plain)  # was AttributeError 'intrinsic_matrix'
+
+
+# -- datasets ------------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def frames(tmp_path_factory):
+    from tiny_inputs import write_gradient_frames
+
+    from depthkit.datasets import open_dataset
+
+    return open_dataset(write_gradient_frames(tmp_path_factory.mktemp("ds") / "ds", 4))
+
+
+def test_membership_and_sample_equality_are_bools(frames) -> None:
+    sample = frames[0]
+    assert "0001" in frames and "zz" not in frames and 1 not in frames  # was the ValueError of `==` on arrays
+    assert sample in frames
+    assert sample == sample and sample != frames[0]  # two loads are two samples: `==` was "truth value ambiguous"
+
+
+def test_positions_of_subset_files_and_getitem(frames) -> None:
+    assert frames[np.array(1)].name == "0001"  # a 0-d integer array: was "not ndarray"
+    assert frames[::-2].names == ["0003", "0001"] and frames.subset(np.arange(2)).names == ["0000", "0001"]
+    for call, match in ((lambda: frames.subset([9]), "^indices: frame position 9 is out of range for a dataset of 4 "
+                                                     "frames$"),  # was list's IndexError
+                        (lambda: frames.subset([1.7]), r"^indices: expected frame positions \(integers\), got 1.7$"),
+                        (lambda: frames.subset("01"), "^indices: expected a list or range of frame positions, got "
+                                                      "str$"),  # was frames 0 and 1
+                        (lambda: frames.files(10), "^index: frame position 10 is out of range"),
+                        (lambda: frames.files("a"), r"^index: expected frame positions \(integers\), got 'a'$"),
+                        (lambda: frames.by_scene("s1"), r"^scenes: expected a list of scene ids, got str \(one scene: "
+                                                        r"\['s1'\]\)$")):  # by letter: silently no frame
+        with pytest.raises(UsageError, match=match):
+            call()
+    with pytest.raises(TypeError, match=r"not str \(a frame's name: ds\[ds.index\(name\)\]\)$"):
+        frames["0000"]
+    with pytest.raises(IndexError, match="^frame index -5 out of range for a dataset of 4 frames$"):
+        frames[-5]
+
+
+def test_open_dataset_names_a_mistyped_keyword(frames) -> None:
+    from depthkit.datasets import open_dataset
+
+    with pytest.raises(UsageError, match=r"^open_dataset: unknown keyword argument 'limt'; did you mean 'limit'\?"):
+        open_dataset(frames.root, limt=2)  # was "limt: only apply to a COLMAP model"
+    with pytest.raises(UsageError, match="^splat_radius: only apply to a COLMAP model"):
+        open_dataset(frames.root, splat_radius=2)
