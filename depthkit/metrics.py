@@ -11,6 +11,7 @@ figure over all pixels of all images.
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 
@@ -19,14 +20,32 @@ from depthkit.errors import DataError
 METRIC_NAMES: tuple[str, ...] = ("rmse", "mae", "rel", "delta1", "delta2", "delta3", "irmse", "imae")
 
 
+def _depth_array(value: Any, what: str) -> np.ndarray:
+    """`value` (numpy, torch, nested lists; a masked entry is 0: no depth) as float64, or one DataError naming `what`:
+    a path, text, or an array of booleans, complex numbers or objects is no depth map."""
+    from depthkit.arrays import plain_array
+
+    if isinstance(value, (str, bytes)) or hasattr(value, "__fspath__"):
+        raise DataError(f"metrics: the {what} must be a depth array of metres, got {type(value).__name__} (read a "
+                        "file with depthkit.io.images.read_depth first)")
+    a = plain_array(value, f"metrics: the {what}", "a depth array of metres", fill=0.0)
+    if a.dtype.kind not in "iuf":  # a boolean map was 0/1 metres, a complex one lost its imaginary part with a warning
+        raise DataError(f"metrics: the {what} must be a depth array of metres (numbers), got dtype {a.dtype}")
+    return a.astype(np.float64)
+
+
 def _valid_pairs(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    pred = np.asarray(pred, dtype=np.float64)
-    gt = np.asarray(gt, dtype=np.float64)
+    pred = _depth_array(pred, "prediction")
+    gt = _depth_array(gt, "ground truth")
     if pred.shape != gt.shape:
         raise DataError(f"metrics: prediction shape {pred.shape} does not match ground truth {gt.shape}")
     valid = np.isfinite(gt) & (gt > 0)  # as `kitti_metrics`: an infinite gt is no measurement
     if mask is not None:
-        valid &= np.asarray(mask, dtype=bool)
+        m = None if isinstance(mask, (str, bytes)) else np.asarray(mask)
+        if m is None or m.shape != gt.shape or m.dtype.kind not in "biuf":
+            got = type(mask).__name__ if m is None else f"shape {m.shape} of dtype {m.dtype}"
+            raise DataError(f"metrics: mask must be a boolean array of the ground truth's shape {gt.shape}, got {got}")
+        valid &= m.astype(bool)
     p = pred[valid]
     return np.where(np.isfinite(p), p, 0.0), gt[valid]  # a NaN/inf prediction is a hole: an error, like ≤ 0
 
@@ -186,8 +205,8 @@ def kitti_metrics(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
     >>> round(m["mae_mm"], 3), round(m["rmse_mm"], 3), round(m["imae_1km"], 3), round(m["sq_rel"], 4)
     (1000.0, 1414.214, 125.0, 0.125)
     """
-    pred = np.asarray(pred, dtype=np.float64)
-    gt = np.asarray(gt, dtype=np.float64)
+    pred = _depth_array(pred, "prediction")
+    gt = _depth_array(gt, "ground truth")
     if pred.shape != gt.shape:
         raise DataError(f"metrics: prediction shape {pred.shape} does not match ground truth {gt.shape}")
     mask = np.isfinite(gt) & (gt > 0)

@@ -282,3 +282,33 @@ def test_open_dataset_names_a_mistyped_keyword(frames) -> None:
         open_dataset(frames.root, limt=2)  # was "limt: only apply to a COLMAP model"
     with pytest.raises(UsageError, match="^splat_radius: only apply to a COLMAP model"):
         open_dataset(frames.root, splat_radius=2)
+
+
+# -- metrics -------------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize(("args", "match"), [
+    (("pred.png", GT), r"^metrics: the prediction must be a depth array of metres, got str \(read a file"),  # float()
+    ((GT > 2, GT), r"^metrics: the prediction must be a depth array of metres \(numbers\), got dtype bool$"),  # 0/1 m
+    ((GT + 0j, GT), r"^metrics: .*, got dtype complex64$"),  # was a ComplexWarning and the real part
+    ((GT, None), r"^metrics: the ground truth must be a depth array of metres \(numbers\), got dtype object$"),
+])
+def test_metrics_refuse_what_is_no_depth_array(args, match) -> None:
+    from depthkit.metrics import compute_metrics, kitti_metrics
+
+    for metric in (compute_metrics, kitti_metrics):
+        with pytest.raises(DataError, match=match):
+            metric(*args)
+
+
+def test_metrics_mask_must_be_an_array_of_the_images_shape() -> None:
+    from depthkit.metrics import compute_metrics
+
+    pred = GT + 0.1
+    with pytest.raises(DataError, match=r"^metrics: mask must be a boolean array of the ground truth's shape "
+                                        r"\(24, 32\), got str$"):  # was every pixel kept
+        compute_metrics(pred, GT, "left")
+    with pytest.raises(DataError, match=r"got shape \(3, 3\) of dtype bool$"):  # was a broadcast ValueError
+        compute_metrics(pred, GT, np.ones((3, 3), bool))
+    assert compute_metrics(pred, GT, _U < 16) == compute_metrics(pred[:, :16], GT[:, :16])
+    import torch
+
+    assert compute_metrics(torch.tensor(pred), GT) == compute_metrics(pred, GT)
