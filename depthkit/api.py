@@ -79,12 +79,14 @@ class Completion:
         """
         from depthkit.io.outputs import write_outputs
 
+        if not isinstance(meshes, (bool, np.bool_)):  # meshes="no" is true: the meshes were written
+            raise UsageError(f"meshes: expected True or False, got {meshes!r}")
         unknown = sorted(set(files) - set(SAVE_FILES))
         if unknown:
             raise UsageError(f"save: unknown keyword argument {unknown[0]!r} (keywords: overwrite, meshes, "
                              f"{', '.join(SAVE_FILES)})")
         try:
-            return write_outputs(self.frame, out_dir, meshes=meshes, overwrite=overwrite, kind="run",
+            return write_outputs(self.frame, out_dir, meshes=bool(meshes), overwrite=overwrite, kind="run",
                                  inputs=self.inputs,
                                  config={"pipeline": self.pipeline.resolved_data(), "api": "depthkit.complete"},
                                  **files)

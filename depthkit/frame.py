@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from depthkit.camera import Intrinsics
-from depthkit.errors import DataError
+from depthkit.errors import DataError, UsageError
 
 #: Names a plugin may list in `requires` / `provides`.
 FRAME_FIELDS: tuple[str, ...] = (
@@ -182,6 +182,8 @@ class Frame:
 
     def has(self, name: str) -> bool:
         """True when field `name` holds a value (a non-empty dict for the mesh fields)."""
+        if not isinstance(name, str):
+            raise UsageError(f"field: expected a frame field name (text) such as 'depth_pred', got {name!r}")
         value = getattr(self, name, None)
         if isinstance(value, dict):
             return len(value) > 0

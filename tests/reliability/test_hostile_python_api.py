@@ -312,3 +312,16 @@ def test_metrics_mask_must_be_an_array_of_the_images_shape() -> None:
     import torch
 
     assert compute_metrics(torch.tensor(pred), GT) == compute_metrics(pred, GT)
+
+
+# -- Completion and Frame ------------------------------------------------------------------------------------------
+def test_save_meshes_takes_true_or_false_and_a_frame_field_is_text(tmp_path) -> None:
+    import depthkit
+
+    r = depthkit.complete(RGB, SP, K, LIN)
+    with pytest.raises(UsageError, match="^meshes: expected True or False, got 'no'$"):  # was true: meshes written
+        r.save(tmp_path / "o", meshes="no")
+    assert not (tmp_path / "o").exists()
+    assert len(r.save(tmp_path / "o", meshes=np.bool_(False))) > 0
+    with pytest.raises(UsageError, match="^field: expected a frame field name"):  # was getattr's TypeError
+        r.frame.has(5)
