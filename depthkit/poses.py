@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from depthkit.errors import DataError
+from depthkit.errors import DataError, UsageError
 from depthkit.io.text import read_text
 
 log = logging.getLogger("depthkit")
@@ -60,9 +60,26 @@ class Trajectory:
     source: str = "trajectory"
 
     def __post_init__(self) -> None:
-        self.poses = np.asarray(self.poses, dtype=np.float64).reshape(-1, 4, 4)
+        try:
+            poses = np.asarray(self.poses, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise DataError(f"{self.source}: poses must be 4x4 matrices of numbers, got {type(self.poses).__name__}") \
+                from None
+        if not (poses.shape == (16,) or poses.ndim == 2 and poses.shape[1] == 16 or poses.shape[-2:] == (4, 4)
+                and poses.ndim in (2, 3)):
+            raise DataError(f"{self.source}: poses must be N×4×4 (or one 4×4, or N×16) camera-to-world matrices, got "
+                            f"shape {poses.shape}")
+        self.poses = poses.reshape(-1, 4, 4)
+        bad = ~np.isfinite(self.poses).all(axis=(1, 2))
+        if bad.any():
+            raise DataError(f"{self.source}: pose {int(np.argmax(bad))} holds NaN or infinite values")
         if self.timestamps is not None:
-            self.timestamps = np.asarray(self.timestamps, dtype=np.float64).reshape(-1)
+            try:
+                self.timestamps = np.asarray(self.timestamps, dtype=np.float64).reshape(-1)
+            except (TypeError, ValueError):
+                raise DataError(f"{self.source}: timestamps must be numbers (seconds)") from None
+            if not np.isfinite(self.timestamps).all():
+                raise DataError(f"{self.source}: timestamps hold NaN or infinite values")
             if len(self.timestamps) != len(self.poses):
                 raise DataError(f"{self.source}: {len(self.timestamps)} timestamps for {len(self.poses)} poses")
 
@@ -75,6 +92,28 @@ class Trajectory:
         return self.poses[:, :3, 3].copy()
 
 
+def _path(path: Any) -> Path:
+    """A trajectory file's path from a str, a Path or bytes; any other kind is a UsageError."""
+    import os
+
+    if isinstance(path, bytes):
+        path = os.fsdecode(path)
+    if not isinstance(path, (str, os.PathLike)):
+        raise UsageError(f"path: expected a trajectory file path (str or Path), got {type(path).__name__}")
+    return Path(path)
+
+
+def _writable(trajectory: Any) -> Trajectory:
+    """`trajectory` when it is a `Trajectory` of rigid poses: a writer would turn any other matrix into a wrong
+    rotation (a TUM quaternion of a non-rotation) without a word."""
+    if not isinstance(trajectory, Trajectory):
+        raise UsageError(f"trajectory: expected a depthkit.poses.Trajectory, got {type(trajectory).__name__} "
+                         "(poses: Trajectory(poses, timestamps))")
+    for i, pose in enumerate(trajectory.poses):
+        check_rigid(pose, f"{trajectory.source}: pose {i}")
+    return trajectory
+
+
 # -- rigid transforms ------------------------------------------------------------
 def check_rigid(matrix: Any, where: str = "pose", tolerance: float = RIGID_TOLERANCE) -> np.ndarray:
     """A 4×4 float64 rigid transform, or a DataError naming `where` ("file:line").
@@ -84,7 +123,10 @@ def check_rigid(matrix: Any, where: str = "pose", tolerance: float = RIGID_TOLER
     returned matrix has its rotation re-orthonormalised (nearest rotation, SVD),
     so products of many poses stay rigid.
     """
-    m = np.asarray(matrix, dtype=np.float64)
+    try:
+        m = np.asarray(matrix, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise DataError(f"{where}: expected a 4x4 matrix of numbers, got {type(matrix).__name__}") from None
     if m.shape != (4, 4):
         raise DataError(f"{where}: expected a 4x4 matrix, got shape {m.shape}")
     if not np.all(np.isfinite(m)):
@@ -118,7 +160,12 @@ def check_translation(t: Sequence[float] | np.ndarray, where: str = "pose") -> N
 
 def quaternion_to_matrix(q: Sequence[float] | np.ndarray, where: str = "quaternion") -> np.ndarray:
     """3×3 rotation of a quaternion (qx, qy, qz, qw); normalised; DataError if ‖q‖ is far from 1."""
-    q = np.asarray(q, dtype=np.float64)
+    try:
+        q = np.asarray(q, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise DataError(f"{where}: expected 4 numbers (qx qy qz qw), got {type(q).__name__}") from None
+    if q.shape != (4,):
+        raise DataError(f"{where}: expected 4 numbers (qx qy qz qw), got shape {q.shape}")
     norm = float(np.linalg.norm(q))
     if not math.isfinite(norm) or abs(norm - 1.0) > QUATERNION_TOLERANCE:
         raise DataError(f"{where}: not a rotation: quaternion (qx qy qz qw) has norm {norm:.4g}, expected 1")
@@ -167,6 +214,7 @@ def pose_from_tum(values: Sequence[float], where: str = "pose") -> np.ndarray:
 
 def invert(pose: np.ndarray) -> np.ndarray:
     """Inverse of a rigid 4×4 transform (Rᵀ, −Rᵀt)."""
+    pose = _matrices(pose, "pose", (4, 4))
     r, t = pose[:3, :3], pose[:3, 3]
     out = np.eye(4)
     out[:3, :3] = r.T
@@ -193,7 +241,7 @@ def _floats(fields: list[str], where: str, expected: str) -> list[float]:
 # -- TUM ---------------------------------------------------------------------------------
 def read_tum(path: str | Path) -> Trajectory:
     """Read a TUM trajectory (`timestamp tx ty tz qx qy qz qw` per line); sorted by timestamp."""
-    path = Path(path)
+    path = _path(path)
     text = read_text(path, "trajectory")
     stamps: list[float] = []
     poses: list[np.ndarray] = []
@@ -226,6 +274,7 @@ def read_tum(path: str | Path) -> Trajectory:
 
 def tum_lines(trajectory: Trajectory) -> list[str]:
     """TUM lines (timestamp 6 decimals, translation 6, quaternion 9); missing timestamps become the index."""
+    trajectory = _writable(trajectory)
     stamps = trajectory.timestamps if trajectory.timestamps is not None else np.arange(len(trajectory), dtype=float)
     lines = []
     for t, pose in zip(stamps, trajectory.poses, strict=True):
@@ -239,6 +288,7 @@ def write_tum(path: str | Path, trajectory: Trajectory, comment: str | None = No
     """Write `trajectory` in TUM format (atomically)."""
     from depthkit.io.atomic import write_text_atomic
 
+    path = _path(path)
     head = ["# timestamp tx ty tz qx qy qz qw (camera-to-world, metres)"]
     if comment:
         head.insert(0, "# " + comment.replace("\n", " "))
@@ -253,7 +303,7 @@ def read_log(path: str | Path) -> Trajectory:
     every K-th frame, numbered as frames) or a pair `i j n` (a registration log) is a DataError naming the
     line. Lines starting with `#` are comments, as Open3D's reader takes them.
     """
-    path = Path(path)
+    path = _path(path)
     text = read_text(path, "trajectory")
     rows = [(n, _numbers(line)) for n, line in enumerate(text.splitlines(), 1)
             if line.strip() and not line.lstrip().startswith("#")]  # '#' comments, as Open3D's reader skips them
@@ -290,6 +340,7 @@ def write_log(path: str | Path, trajectory: Trajectory) -> Path:
     """Write an Open3D `.log` trajectory (camera-to-world, 10 significant digits)."""
     from depthkit.io.atomic import write_text_atomic
 
+    path, trajectory = _path(path), _writable(trajectory)
     n = len(trajectory)
     lines = []
     for i, pose in enumerate(trajectory.poses):
@@ -301,7 +352,7 @@ def write_log(path: str | Path, trajectory: Trajectory) -> Path:
 # -- Open3D PinholeCameraTrajectory JSON ---------------------------------------------------
 def read_o3d_json(path: str | Path) -> Trajectory:
     """Read Open3D's `PinholeCameraTrajectory` JSON (extrinsics world-to-camera, column-major)."""
-    path = Path(path)
+    path = _path(path)
     text = read_text(path, "trajectory")
     try:
         data = json.loads(text)
@@ -334,6 +385,7 @@ def write_o3d_json(path: str | Path, trajectory: Trajectory, intrinsics=None) ->
     pose."""
     from depthkit.io.atomic import write_json
 
+    path, trajectory = _path(path), _writable(trajectory)
     if intrinsics is not None:
         intr = intrinsics.to_open3d_json()
     else:  # Open3D requires an intrinsic block; a 1x1 placeholder camera marks "unknown"
@@ -347,7 +399,7 @@ def write_o3d_json(path: str | Path, trajectory: Trajectory, intrinsics=None) ->
 # -- any format ----------------------------------------------------------------------------
 def trajectory_format(path: str | Path) -> str:
     """'tum', 'log' or 'json' from the file suffix; DataError naming the file otherwise."""
-    suffix = Path(path).suffix.lower()
+    suffix = _path(path).suffix.lower()
     for fmt, suffixes in FORMATS.items():
         if suffix in suffixes:
             return fmt
@@ -519,14 +571,26 @@ def ate(estimate: np.ndarray, reference: np.ndarray) -> dict[str, float]:
     Returns rmse, mean, median, max of the camera-centre distances (TUM's
     evaluate_ate.py statistics) and the frame count.
     """
-    e = np.asarray(estimate, dtype=np.float64)[:, :3, 3]
-    r = np.asarray(reference, dtype=np.float64)[:, :3, 3]
+    e = _matrices(estimate, "ate: estimate", (-1, 4, 4))[:, :3, 3]
+    r = _matrices(reference, "ate: reference", (-1, 4, 4))[:, :3, 3]
     if len(e) != len(r) or len(e) == 0:
         raise DataError(f"ate: {len(e)} estimated and {len(r)} reference poses; need the same non-zero number")
     t = align_rigid(e, r) if len(e) >= 3 else np.eye(4)
     err = np.linalg.norm((e @ t[:3, :3].T + t[:3, 3]) - r, axis=1)
     return {"rmse": float(np.sqrt(np.mean(err ** 2))), "mean": float(err.mean()), "median": float(np.median(err)),
             "max": float(err.max()), "frames": int(len(err))}
+
+
+def _matrices(value: Any, what: str, shape: tuple[int, ...]) -> np.ndarray:
+    """`value` as float64 of `shape` (-1: any count), or one DataError naming `what`."""
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise DataError(f"{what}: expected numbers, got {type(value).__name__}") from None
+    if a.ndim != len(shape) or any(n not in (-1, m) for n, m in zip(shape, a.shape, strict=True)):
+        want = "×".join("N" if n == -1 else str(n) for n in shape)
+        raise DataError(f"{what}: expected {want} matrices, got shape {a.shape}")
+    return a
 
 
 def relative_to_first(poses: np.ndarray) -> np.ndarray:

@@ -325,3 +325,40 @@ def test_save_meshes_takes_true_or_false_and_a_frame_field_is_text(tmp_path) -> 
     assert len(r.save(tmp_path / "o", meshes=np.bool_(False))) > 0
     with pytest.raises(UsageError, match="^field: expected a frame field name"):  # was getattr's TypeError
         r.frame.has(5)
+
+
+# -- poses ---------------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize(("poses", "stamps", "match"), [
+    (np.zeros((3, 3)), None, r"^trajectory: poses must be N×4×4 .*, got shape \(3, 3\)$"),  # was reshape's ValueError
+    ("poses.txt", None, "^trajectory: poses must be 4x4 matrices of numbers, got str$"),
+    (np.full((2, 4, 4), np.nan), None, "^trajectory: pose 0 holds NaN or infinite values$"),  # was accepted
+    ([np.eye(4)], ["a"], r"^trajectory: timestamps must be numbers \(seconds\)$"),
+    ([np.eye(4)], [np.nan], "^trajectory: timestamps hold NaN or infinite values$"),  # written as 'nan'
+])
+def test_trajectory_checks_its_poses_and_timestamps(poses, stamps, match) -> None:
+    from depthkit.poses import Trajectory
+
+    with pytest.raises(DataError, match=match):
+        Trajectory(poses, stamps)
+
+
+def test_trajectory_files_refuse_odd_paths_and_non_rigid_poses(tmp_path) -> None:
+    from depthkit.poses import Trajectory, ate, invert, quaternion_to_matrix, read_trajectory, write_trajectory
+
+    with pytest.raises(UsageError, match=r"^path: expected a trajectory file path \(str or Path\), got NoneType$"):
+        read_trajectory(None)  # was pathlib's TypeError
+    traj = Trajectory(np.stack([np.eye(4)] * 2), [1.0, 2.0])
+    written = write_trajectory(bytes(tmp_path / "t.txt"), traj)  # a bytes path: was pathlib's TypeError
+    assert np.allclose(read_trajectory(written).poses, traj.poses)
+    with pytest.raises(UsageError, match="^trajectory: expected a depthkit.poses.Trajectory, got ndarray"):
+        write_trajectory(tmp_path / "a.txt", traj.poses)  # was AttributeError 'timestamps'
+    for suffix in (".txt", ".log", ".json"):  # a non-rotation was written as a wrong quaternion / matrix
+        with pytest.raises(DataError, match="^trajectory: pose 0: not a rigid transform"):
+            write_trajectory(tmp_path / f"n{suffix}", Trajectory(np.full((1, 4, 4), 2.0)))
+    assert not list(tmp_path.glob("n.*")) and not (tmp_path / "a.txt").exists()
+    with pytest.raises(DataError, match=r"^pose: expected 4×4 matrices, got shape \(3, 3\)$"):  # was IndexError
+        invert(np.eye(3))
+    with pytest.raises(DataError, match=r"^ate: estimate: expected N×4×4 matrices, got shape \(3, 3\)$"):
+        ate(np.zeros((3, 3)), np.zeros((3, 3)))
+    with pytest.raises(DataError, match=r"^quaternion: expected 4 numbers \(qx qy qz qw\), got shape \(3,\)$"):
+        quaternion_to_matrix([0, 0, 1])  # was "not enough values to unpack"
