@@ -48,6 +48,8 @@ class Param:
 
     def coerce(self, value: Any, where: str) -> Any:
         """Convert `value` to this parameter's type or raise `UsageError` naming `where`."""
+        if isinstance(value, (np.generic, np.ndarray)):  # np.bool_(False), a 0-d array, an array for a list: as
+            value = value.tolist()  # Python values (np.False_ was "must be a bool" while np.int64 was taken)
         if value is None:
             if self.optional:
                 return None

@@ -362,3 +362,16 @@ def test_trajectory_files_refuse_odd_paths_and_non_rigid_poses(tmp_path) -> None
         ate(np.zeros((3, 3)), np.zeros((3, 3)))
     with pytest.raises(DataError, match=r"^quaternion: expected 4 numbers \(qx qy qz qw\), got shape \(3,\)$"):
         quaternion_to_matrix([0, 0, 1])  # was "not enough values to unpack"
+
+
+def test_numpy_parameter_values_are_their_python_values() -> None:
+    from depthkit.pipeline import Pipeline
+
+    def built(**params):
+        return Pipeline.from_data([{"stage": "predict", "plugin": "linear", "params": params}]).build()[0]
+
+    for value in (np.bool_(False), np.array(False)):  # were "must be a bool" (np.int64 for an int was taken)
+        plugin = built(robust=value)
+        assert plugin.params_values == {"robust": False} and type(plugin.params_values["robust"]) is bool
+    with pytest.raises(UsageError, match="^predict.linear: parameter 'robust' must be a bool, got 1$"):
+        built(robust=np.int64(1))
