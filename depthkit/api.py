@@ -46,6 +46,15 @@ class Completion:
     confidence: np.ndarray | None = field(init=False)
 
     def __post_init__(self) -> None:
+        from depthkit.pipeline import Pipeline
+
+        if not isinstance(self.frame, Frame):
+            raise UsageError(f"Completion: frame must be a depthkit.frame.Frame, got {type(self.frame).__name__}")
+        if not isinstance(self.pipeline, Pipeline):  # save() records it: was AttributeError 'resolved_data' there
+            raise UsageError(f"Completion: pipeline must be the depthkit.pipeline.Pipeline that ran, got "
+                             f"{type(self.pipeline).__name__}")
+        if not isinstance(self.inputs, list) or not all(isinstance(f, (str, Path)) for f in self.inputs):
+            raise UsageError("Completion: inputs must be a list of the file paths the frame was read from")
         depth = self.frame.result_depth()
         if depth is None:
             raise DataError("complete: the pipeline produced no depth map (add a predict or rasterize stage)")

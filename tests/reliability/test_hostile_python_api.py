@@ -375,3 +375,15 @@ def test_numpy_parameter_values_are_their_python_values() -> None:
         assert plugin.params_values == {"robust": False} and type(plugin.params_values["robust"]) is bool
     with pytest.raises(UsageError, match="^predict.linear: parameter 'robust' must be a bool, got 1$"):
         built(robust=np.int64(1))
+
+
+def test_completion_checks_what_it_is_built_from() -> None:
+    import depthkit
+
+    r = depthkit.complete(RGB, SP, K, LIN)
+    with pytest.raises(UsageError, match="^Completion: frame must be a depthkit.frame.Frame, got NoneType$"):
+        depthkit.Completion(None, r.pipeline)  # was AttributeError 'result_depth'
+    with pytest.raises(UsageError, match="^Completion: pipeline must be the depthkit.pipeline.Pipeline that ran, got "
+                                         "list$"):  # was AttributeError 'resolved_data' in save()
+        depthkit.Completion(r.frame, LIN)
+    assert np.array_equal(depthkit.Completion(r.frame, r.pipeline).depth, r.depth)
