@@ -288,13 +288,14 @@ def as_pipeline(pipeline: Any, overrides: dict[str, Any]):
 
     if isinstance(pipeline, Pipeline):
         pipe = copy.deepcopy(pipeline)
-    elif isinstance(pipeline, (str, Path)):
+    elif isinstance(pipeline, (str, Path, bytes)):
         pipe = Pipeline.from_file(pipeline)
     else:
         pipe = Pipeline.from_data(pipeline, source="pipeline")
     from depthkit.registry import STAGES
 
     texts = []
+    keywords: dict[str, str] = {}  # each --set text -> the keyword argument it came from, for messages
     for stage, value in overrides.items():
         if stage not in STAGES:
             import difflib
@@ -317,12 +318,20 @@ def as_pipeline(pipeline: Any, overrides: dict[str, Any]):
                     texts.append(f"{stage}.{k}={json.dumps(v, default=plain)}")
                 except ValueError:  # a list or dict that contains itself
                     raise UsageError(f"{stage}=: parameter {k!r} holds a value that contains itself") from None
+                keywords[texts[-1]] = f"{stage}={{{k!r}: ...}}"
         elif isinstance(value, str):
             texts.append(f"{stage}={value}")
+            keywords[texts[-1]] = f"{stage}={value!r}"
         else:
             raise UsageError(f"{stage}=: expected a plugin name (str) or a dict of parameters, got "
                              f"{type(value).__name__}")
-    pipe.apply_overrides(texts)
+    try:
+        pipe.apply_overrides(texts)
+    except UsageError as err:  # the keyword arguments, not the command line's --set texts built from them
+        message = str(err)
+        for text, keyword in keywords.items():
+            message = message.replace(f"--set {text!r}", keyword)
+        raise UsageError(message) from None
     return pipe
 
 
@@ -357,6 +366,15 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
     """
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise UsageError(f"seed: expected an integer, got {seed!r}")
+    if not isinstance(progress, (bool, np.bool_)):  # progress="no" is true: it printed every stage
+        raise UsageError(f"progress: expected True or False, got {progress!r}")
+    if not isinstance(name, str) or not name.strip():
+        raise UsageError(f"name: expected the frame's name (a non-empty text), got {name!r}")
+    for scale, arg, value in (("sparse_scale", "sparse", sparse), ("gt_scale", "gt", gt)):
+        given = sparse_scale if scale == "sparse_scale" else gt_scale
+        if given is not None and value is not None and not isinstance(value, (str, Path)):
+            raise UsageError(f"{scale}: only applies to a depth PNG file; {arg} is an array, whose values are read as "
+                             f"metres (divide it by the scale first), got {scale}={given!r}")  # was ignored
     pipe = as_pipeline(pipeline, overrides)
     image = as_rgb(rgb, max_pixels)
     if image.ndim != 3:

@@ -387,3 +387,28 @@ def test_completion_checks_what_it_is_built_from() -> None:
                                          "list$"):  # was AttributeError 'resolved_data' in save()
         depthkit.Completion(r.frame, LIN)
     assert np.array_equal(depthkit.Completion(r.frame, r.pipeline).depth, r.depth)
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"progress": "no"}, "^progress: expected True or False, got 'no'$"),  # was true: every stage printed
+    ({"name": 5}, r"^name: expected the frame's name \(a non-empty text\), got 5$"),
+    ({"name": None}, r"^name: expected the frame's name \(a non-empty text\), got None$"),
+    ({"sparse_scale": 1000}, "^sparse_scale: only applies to a depth PNG file; sparse is an array, whose values are "
+                             r"read as metres \(divide it by the scale first\), got sparse_scale=1000$"),  # ignored
+    ({"gt": GT, "gt_scale": "nyu"}, "^gt_scale: only applies to a depth PNG file; gt is an array"),
+    ({"deform": {"iterations": 3}}, r"^deform=\{'iterations': \.\.\.\}: the pipeline has no 'deform' stage "
+                                    r"\(stages: predict.linear\)$"),  # was "--set 'deform.iterations=3': ..."
+    ({"segment": "labels"}, "^segment='labels': the pipeline has no 'segment' stage"),
+])
+def test_complete_keywords_are_checked_and_named_as_keywords(kw, match) -> None:
+    import depthkit
+
+    with pytest.raises(UsageError, match=match):
+        depthkit.complete(RGB, SP, K, LIN, **kw)
+
+
+def test_complete_takes_a_bytes_pipeline_path() -> None:
+    import depthkit
+
+    by_name = depthkit.complete(RGB, SP, K, "nyu", predict="linear")
+    assert np.array_equal(depthkit.complete(RGB, SP, K, b"nyu", predict="linear").depth, by_name.depth)  # "list"
