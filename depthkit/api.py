@@ -438,6 +438,6 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
     if noise is not None and parse_noise(noise):
         frame.aux["sampling"] = {"sampler": "dataset", "samples": None, "seed": int(seed),
                                  "noise": parse_noise(noise).text}
-    pipe.run(frame, progress=progress)
+    pipe.run(frame, progress=bool(progress))
     files = [str(v) for v in (rgb, sparse, intrinsics, gt, labels, pipe.source) if isinstance(v, (str, Path))]
     return Completion(frame, pipe, inputs=[f for f in files if Path(f).is_file()])

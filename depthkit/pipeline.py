@@ -334,6 +334,8 @@ class Pipeline:
 
         Per-stage seconds go to `frame.log["seconds"]`.
         """
+        if not isinstance(progress, bool):  # progress="no" is true: it printed every stage
+            raise UsageError(f"progress: expected True or False, got {progress!r}")
         if not isinstance(frame, Frame):
             raise UsageError(f"frame: expected a depthkit.frame.Frame, got {type(frame).__name__} (a dataset sample: "
                              "sample.to_frame())")

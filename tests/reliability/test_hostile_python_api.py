@@ -159,6 +159,8 @@ def test_build_and_run_check_their_arguments() -> None:
     frame = Frame(rgb=RGB, sparse=SP, intrinsics=K)
     with pytest.raises(UsageError, match="^plugins: expected the list of plugins Pipeline.build returns, got str$"):
         _pipe().run(frame, "predict.linear")
+    with pytest.raises(UsageError, match="^progress: expected True or False, got 'no'$"):  # printed every stage
+        _pipe().run(frame, progress="no")
 
 
 def test_run_records_the_plugins_that_ran_not_the_stages_changed_after_build() -> None:
