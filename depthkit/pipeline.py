@@ -347,9 +347,14 @@ class Pipeline:
                     or not all(isinstance(p, Plugin) for p in plugins):
                 raise UsageError(f"plugins: expected the list of plugins Pipeline.build returns, got "
                                  f"{type(plugins).__name__}")
-            # what runs is these plugins, whatever the stages say now (changed after build): recorded as they are
-            record = [{"stage": p.stage, "plugin": p.name,
-                       "params": {q.name: _plain(p.params_values[q.name]) for q in type(p).params}} for p in plugins]
+            record = self.resolved_data()
+            for p in plugins:  # stages changed after build: the record would name plugins that did not run
+                ran = {"stage": p.stage, "plugin": p.name,
+                       "params": {q.name: _plain(p.params_values[q.name]) for q in type(p).params}}
+                if ran not in record:
+                    raise UsageError(f"{self.source}: plugin {p.qualified_name()} (with these parameters) is no "
+                                     f"stage of this pipeline now (stages: {', '.join(s.key for s in self.stages)}); "
+                                     "the pipeline changed after build: build it again")
         timings = frame.log.setdefault("seconds", {})
         frame.aux["pipeline"] = record
         with contextlib.redirect_stdout(sys.stderr):  # what a plugin prints: stdout carries only a command's results

@@ -163,16 +163,24 @@ def test_build_and_run_check_their_arguments() -> None:
         _pipe().run(frame, progress="no")
 
 
-def test_run_records_the_plugins_that_ran_not_the_stages_changed_after_build() -> None:
+def test_run_refuses_plugins_of_stages_changed_after_build() -> None:
     from depthkit.frame import Frame
 
     pipe = _pipe()
     plugins = pipe.build()
-    pipe.stages[0].plugin = "nearest"
-    frame = pipe.run(Frame(rgb=RGB, sparse=SP, intrinsics=K), plugins)
-    assert frame.aux["pipeline"] == [{"stage": "predict", "plugin": "linear", "params": {"robust": True}}]  # nearest
     other = Frame(rgb=RGB[:12, :16].copy(), sparse=SP[:12, :16].copy(), intrinsics=K.cropped(0, 0, 16, 12))
     assert pipe.run(other, plugins).depth_pred.shape == (12, 16)  # plugins built once serve frames of any size
+    pipe.stages[0].plugin = "nearest"
+    frame = Frame(rgb=RGB, sparse=SP, intrinsics=K)
+    with pytest.raises(UsageError, match=r"^<pipeline>: plugin predict.linear \(with these parameters\) is no stage "
+                                         r"of this pipeline now \(stages: predict.nearest\); the pipeline changed "
+                                         "after build: build it again$"):  # linear ran, recorded as predict.nearest
+        pipe.run(frame, plugins)
+    assert frame.depth_pred is None
+    pipe.stages[0].plugin = "linear"
+    pipe.stages[0].params = {"robust": False}
+    with pytest.raises(UsageError, match="is no stage of this pipeline now"):  # the same plugin, other parameters
+        pipe.run(frame, plugins)
 
 
 # -- registry ------------------------------------------------------------------------------------------------------
