@@ -12,7 +12,8 @@ depth in metres, ε ~ N(0, 1) and U a uniform draw, each model does:
   get d' = d·F with F drawn uniformly from `OUTLIER_FACTORS` (a wrong match, a multipath return);
 - `quantize:q` (q > 0 in metres, default 0.01): d' = q·round(d/q), a sensor's depth step (never below
   q; a step above every sample's depth, which would make them all q, is a `UsageError`);
-- `parallax:h` (metres, default 0.1) or `parallax:dx:dy:dz`: the samples are what a range sensor
+- `parallax:h` (metres, default 0.1) or `parallax:dx:dy:dz`, first in the list and only once (it
+  resamples from the ground truth, so a model before it would be discarded): the samples are what a range sensor
   h metres above the camera, or at O = (dx, dy, dz) in the camera frame (x right, y down,
   z forward), sees: background bleeds onto the foreground beside occlusion edges, as KITTI's
   LiDAR does.
@@ -29,7 +30,8 @@ the hidden layer so land on foreground pixels with a background depth.
 Depths never turn non-positive: d' is clipped to at least `MIN_FRACTION`·d. Every model draws
 from its own generator, seeded by (seed, the model's position in the list), so adding a model
 at the end leaves the earlier draws alone, and the same (sparse, spec, seed) always gives the
-same result.
+same result. Parameters are ASCII decimal numbers (`0.05`, `5e-2`; not `0_05` or other scripts'
+digits), and `NoiseSpec.text` writes each as the exact value applied.
 
 >>> spec = parse_noise("relative:0.05,outliers:0.1")
 >>> spec.text
@@ -101,7 +103,9 @@ class NoiseSpec:
 
 
 def _fmt(x: float) -> str:
-    return f"{x:g}"
+    """`x` short (`:g`) when that reads back as `x`, else in full: the recorded text is the value applied."""
+    short = f"{x:g}"
+    return short if float(short) == x else repr(float(x))
 
 
 def _check(name: str, value: float, ok: Callable[[float], bool], expected: str) -> float:
@@ -117,6 +121,9 @@ def _parse_model(part: str) -> NoiseModel:
         raise UsageError(f"--noise: unknown model {name!r} "
                          f"(expected {', '.join(MODELS)}, e.g. relative:0.05,outliers:0.05)")
     try:
+        # ASCII decimals only: float() also reads "1_0" as 10 and Arabic-Indic "١" as 1
+        if any(not r.strip().isascii() or "_" in r for r in raw):
+            raise ValueError
         values = [float(r) for r in raw]
     except ValueError:
         raise UsageError(f"--noise {name}: parameters must be numbers, got {':'.join(raw)!r}") from None
@@ -158,7 +165,13 @@ def parse_noise(spec: str | NoiseSpec | None) -> NoiseSpec:
         raise UsageError(f"--noise: {len(parts)} models, at most {MAX_MODELS} (each is applied in turn)")
     if any(not p.strip() for p in parts):
         raise UsageError(f"--noise: empty model in {spec!r} (models are separated by single commas)")
-    return NoiseSpec(tuple(_parse_model(p) for p in parts))
+    models = tuple(_parse_model(p) for p in parts)
+    later = [i for i, m in enumerate(models) if m.name == "parallax" and i > 0]
+    if later:
+        raise UsageError(f"--noise: parallax must be the first model, and only once (it is model {later[0] + 1} in "
+                         f"{text!r}): it resamples the samples from the ground truth, which would discard the models "
+                         "before it")
+    return NoiseSpec(models)
 
 
 def _model_rng(seed: int, index: int) -> np.random.Generator:
