@@ -117,7 +117,8 @@ def _report_failures(failed: list[str], total: int, out_dir: str) -> None:
 @click.option("--samples", type=int, default=None,
               help="Sparse samples per frame: drawn from valid ground truth (random, keypoints: default 200) or the "
                    "most to keep (lidar, dataset: default all).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Sampling seed.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Sampling seed (a whole number ≥ 0).")
 @sampler_options()
 @_protocol
 @_limit
@@ -174,7 +175,8 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
               help="Draw N samples from ground truth (default: the dataset's own sparse input, or 200 random "
                    "samples when it has none; with --sampler, random/keypoints default 200, lidar/dataset keep all "
                    "unless given).")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Sampling seed (a whole number ≥ 0).")
 @sampler_options()
 @_protocol
 @_limit

@@ -131,8 +131,9 @@ class Sample:
         from depthkit.sampling import draw_samples, sampling_record
 
         noise = sampler_options.pop("noise", None)
-        if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
-            raise UsageError(f"seed: expected an integer, got {seed!r}")
+        # a negative seed is refused (sample_seed read -1 as 2**64 - 1: the same samples, under another seed)
+        if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise UsageError(f"seed: expected an integer ≥ 0, got {seed!r}")
         if samples is DEFAULT_SAMPLES:
             samples = 200 if sampler in ("random", "keypoints") else None
         if samples is not None and (isinstance(samples, bool) or not isinstance(samples, (int, np.integer))):

@@ -13,9 +13,11 @@ import numpy as np
 import pytest
 from cli_result import one_line
 from click.testing import CliRunner
+from tiny_inputs import write_gradient_frames
 
 from depthkit.camera import Intrinsics
 from depthkit.cli.main import main
+from depthkit.datasets import open_dataset
 from depthkit.errors import UsageError
 from depthkit.noise import apply_noise, parse_noise
 
@@ -78,3 +80,19 @@ def test_parallax_after_another_model_is_one_line_at_the_command_line(tmp_path):
     one_line(run_room(tmp_path, "--samples", "40", "--noise", "relative:0.05,parallax:0.1"), 2,
              "--noise: parallax must be the first model")
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("command", ["evaluate", "batch"])
+def test_a_negative_seed_is_refused_by_evaluate_and_batch(tmp_path, command):
+    """evaluate/batch --seed -1 ran, exit 0, recording seed -1, with the samples of seed 2**64 - 1 (the per-frame seed
+    read -1 as its low 64 bits); run --seed -1 and the Python API refuse it."""
+    ds = write_gradient_frames(tmp_path / "ds", 1, 12, 9)
+    (tmp_path / "linear.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    res = CliRunner().invoke(main, ["-q", command, str(tmp_path / "linear.yaml"), "--dataset", str(ds), "--samples",
+                                    "5", "--seed", "-1", "--out", str(tmp_path / "out")])
+    one_line(res, 2, "--seed", "-1 is not in the range x>=0")
+    assert not (tmp_path / "out").exists()
+    sample = open_dataset(ds)[0]
+    with pytest.raises(UsageError, match=r"^seed: expected an integer ≥ 0, got -1$"):
+        sample.to_frame(samples=5, seed=-1)
+    assert sample.to_frame(samples=5, seed=2**64 - 1).aux["sampling"]["seed"] == 2**64 - 1
