@@ -96,3 +96,11 @@ def test_a_negative_seed_is_refused_by_evaluate_and_batch(tmp_path, command):
     with pytest.raises(UsageError, match=r"^seed: expected an integer ≥ 0, got -1$"):
         sample.to_frame(samples=5, seed=-1)
     assert sample.to_frame(samples=5, seed=2**64 - 1).aux["sampling"]["seed"] == 2**64 - 1
+
+
+def test_run_refuses_a_seed_that_seeds_nothing(tmp_path):
+    """run --seed 7 with the pipeline's own sparse input (no --sampler, --samples or --noise): exit 0, the seed
+    ignored and recorded nowhere (metrics.json sampling: null)."""
+    one_line(run_room(tmp_path, "--seed", "7"), 2,
+             "--seed 7: seeds --sampler, --samples or --noise, and none was given")
+    assert not (tmp_path / "out").exists()
