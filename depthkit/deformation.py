@@ -117,14 +117,23 @@ def vertex_components(n_vertices: int, triangles: np.ndarray) -> np.ndarray:
     return triangle_components(int(n_vertices), t)
 
 
-def collapsed(before: np.ndarray, after: np.ndarray) -> np.ndarray:
+def collapsed(before: np.ndarray, after: np.ndarray, anchor_ratio: np.ndarray | None = None) -> np.ndarray:
     """(V,) bool: vertices that are not finite or whose depth left [0.1, 10] × their depth before.
 
-    That is how Open3D's silent collapse shows (vertices drifting to the origin).
+    That is how Open3D's silent collapse shows (vertices drifting to the origin). `anchor_ratio`
+    (the anchors' target/start depth ratios) widens the window to [0.1 × the smallest, 10 × the
+    largest]: anchors that ask for 20× the depth (a prediction in the wrong unit) are met, not a collapse.
     """
+    lo, hi = 0.1, 10.0
+    if anchor_ratio is not None and np.size(anchor_ratio):
+        with np.errstate(invalid="ignore"):
+            r = np.asarray(anchor_ratio, dtype=np.float64)
+            r = r[np.isfinite(r) & (r > 0)]
+        if r.size:
+            lo, hi = 0.1 * min(1.0, float(r.min())), 10.0 * max(1.0, float(r.max()))
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = after[:, 2] / before[:, 2]
-        bad = ~np.isfinite(after).all(axis=1) | ~(ratio >= 0.1) | ~(ratio <= 10.0)
+        bad = ~np.isfinite(after).all(axis=1) | ~(ratio >= lo) | ~(ratio <= hi)
     return bad
 
 
@@ -365,7 +374,9 @@ def _arap_solve(vertices: np.ndarray, triangles: np.ndarray, a_idx: np.ndarray, 
         return None
     finally:
         stats.arap_seconds += time.perf_counter() - t0
-    bad = collapsed(vertices, new)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        wanted = np.asarray(a_pos)[:, 2] / vertices[a_idx, 2]
+    bad = collapsed(vertices, new, wanted)
     if bad.any():
         stats.collapsed_vertices += int(bad.sum())
         stats.components_failed += 1
@@ -503,7 +514,9 @@ def _coarse_arap(vertices: np.ndarray, comp: np.ndarray, comps: np.ndarray, anch
         out[lone[fl]] += disp_c[jl[fl]]
     a_ok = ok[a_comp]
     out[anchor_idx[a_ok]] = anchor_pos[a_ok]
-    bad = collapsed(vertices[targets], out[targets])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        wanted = np.asarray(anchor_pos)[:, 2] / vertices[anchor_idx, 2]
+    bad = collapsed(vertices[targets], out[targets], wanted)
     stats.collapsed_vertices += int(bad.sum())
     failed[np.unique(comp[targets[bad]])] = True
     failed &= ok
