@@ -123,7 +123,7 @@ class Pipeline:
 
     # -- reading --------------------------------------------------------------
     @classmethod
-    def from_file(cls, path: str | Path) -> Pipeline:
+    def from_file(cls, path: str | Path | bytes) -> Pipeline:
         """Read a pipeline file, or a shipped pipeline by name (`nyu`, `room`, …; see `depthkit.shipped`)."""
         if isinstance(path, bytes):
             path = os.fsdecode(path)

@@ -313,7 +313,7 @@ def read_log(path: str | Path) -> Trajectory:
         n, _ = rows[-1]
         raise DataError(f"{path}:{n}: incomplete pose: {len(rows) % 5} line(s) after the last full pose "
                         f"(expected a line 'id id frame' and 4 rows of 4 numbers per pose)")
-    poses = []
+    poses: list[np.ndarray] = []
     for i in range(0, len(rows), 5):
         n0, meta = rows[i]
         if len(meta) != 3:

@@ -229,8 +229,8 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
         raise UsageError(f"{option} {shown}: refusing to replace {'your home folder' if real_out != os.sep else '/'}")
     busy = busy_writer(real_out)
     if busy is not None:
-        folder, pid = busy
-        where = "is the folder" if folder == Path(real_out) else f"lies inside {_show(folder)}, a folder"
+        busy_folder, pid = busy
+        where = "is the folder" if busy_folder == Path(real_out) else f"lies inside {_show(busy_folder)}, a folder"
         raise UsageError(f"{option} {shown}: {where} another depthkit process (pid {pid}) is writing; wait for it "
                          f"to finish, or choose another folder")
     path = Path(text)
