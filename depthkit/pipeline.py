@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+import threading
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -357,7 +358,7 @@ class Pipeline:
                                      "the pipeline changed after build: build it again")
         timings = frame.log.setdefault("seconds", {})
         frame.aux["pipeline"] = record
-        with contextlib.redirect_stdout(sys.stderr):  # what a plugin prints: stdout carries only a command's results
+        with stages_print_to_stderr():  # what a plugin prints: stdout carries only a command's results
             for plugin in plugins:  # every stage's files and frame conditions before the first stage runs
                 with plugin_code(type(plugin), "check_frame"):
                     plugin.check_frame(frame)
@@ -389,6 +390,53 @@ def _beside(base: Path, value: Any) -> Any:
     if Path(value).exists() or not (base / value).exists():
         return value
     return str((base / value).resolve())
+
+
+class _StageStdout:
+    """`sys.stdout` while some thread runs stages: that thread's writes go to `sys.stderr`, every other thread's to
+    the stream it replaced (a command's results, a caller's own prints)."""
+
+    def __init__(self, real: Any) -> None:
+        self.real = real
+
+    def _target(self) -> Any:
+        return sys.stderr if getattr(_STAGE_THREADS, "depth", 0) else self.real
+
+    def write(self, text: str) -> int:
+        return self._target().write(text)
+
+    def flush(self) -> None:
+        self._target().flush()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._target(), name)
+
+
+_STAGE_THREADS = threading.local()  # .depth: how many Pipeline.run calls this thread is inside
+_STDOUT_LOCK = threading.Lock()
+_stdout_users = 0
+
+
+@contextlib.contextmanager
+def stages_print_to_stderr() -> Any:
+    """Send what this thread prints to stderr for the block. Unlike `contextlib.redirect_stdout` (one process-wide
+    swap), runs in other threads neither have their prints moved nor, ending in another order, leave `sys.stdout`
+    pointing at stderr for good."""
+    global _stdout_users
+    with _STDOUT_LOCK:
+        if _stdout_users == 0 or not isinstance(sys.stdout, _StageStdout):
+            sys.stdout = _StageStdout(sys.stdout)
+        router = sys.stdout
+        _stdout_users += 1
+    _STAGE_THREADS.depth = getattr(_STAGE_THREADS, "depth", 0) + 1
+    try:
+        yield
+    finally:
+        _STAGE_THREADS.depth -= 1
+        with _STDOUT_LOCK:
+            _stdout_users -= 1
+            if _stdout_users == 0 and sys.stdout is router:
+                sys.stdout = router.real
 
 
 def _plain(value: Any) -> Any:

@@ -140,3 +140,48 @@ def test_a_stage_file_is_checked_before_the_first_stage_runs(tmp_path) -> None:
     np.save(good, np.full((20, 30), 2.0, np.float32))
     out = Pipeline.from_data([{"stage": "predict", "plugin": "file", "params": {"path": str(good)}}]).run(small_frame())
     assert float(out.depth_pred.mean()) == pytest.approx(2.0)
+
+
+def test_stage_prints_go_to_stderr_per_thread(capsys) -> None:
+    """Pipeline.run moves what its own thread prints to stderr; runs in threads that end in another order than they
+    began leave sys.stdout as it was, and another thread's prints (a command's results) stay on stdout."""
+    import sys
+    import threading
+
+    from depthkit.pipeline import stages_print_to_stderr
+
+    original = sys.stdout
+    a_in, b_in, a_out = threading.Event(), threading.Event(), threading.Event()
+
+    def a() -> None:
+        with stages_print_to_stderr():
+            print("stage A")
+            a_in.set()
+            b_in.wait(5)
+        a_out.set()
+
+    def b() -> None:
+        a_in.wait(5)
+        with stages_print_to_stderr():
+            b_in.set()
+            a_out.wait(5)
+            print("stage B")
+            print_from_main.set()
+            main_done.wait(5)
+
+    print_from_main, main_done = threading.Event(), threading.Event()
+    threads = [threading.Thread(target=a), threading.Thread(target=b)]
+    for t in threads:
+        t.start()
+    print_from_main.wait(5)
+    print("result")  # the main thread, while B still runs its stages
+    main_done.set()
+    for t in threads:
+        t.join(5)
+    assert sys.stdout is original
+    out, err = capsys.readouterr()
+    assert out == "result\n"
+    assert err == "stage A\nstage B\n"
+    pipe = Pipeline.from_data([{"stage": "predict", "plugin": "linear"}])
+    pipe.run(small_frame())
+    assert sys.stdout is original
