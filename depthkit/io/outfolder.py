@@ -282,10 +282,22 @@ def busy_writer(path: str | os.PathLike) -> tuple[Path, int] | None:
 
 
 def _pid_in_file(path: Path) -> int:
-    """The pid a `.depthkit-lock` holds (-1: none there, or unreadable)."""
+    """The pid of the process holding the `.depthkit-lock` at `path` (-1: none there, unreadable, or no longer
+    held). The flock is asked, not only the pid: a killed `train` leaves the file behind, and its pid may belong to
+    an unrelated process by now."""
+    import fcntl
+
     try:
         with open(path, "rb") as fh:
-            return int(fh.read(32).split()[0])
+            pid = int(fh.read(32).split()[0])
+            if pid == os.getpid():
+                return pid
+            try:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return pid  # held
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+            return -1  # stale: nobody holds it
     except (OSError, ValueError, IndexError):
         return -1
 

@@ -304,3 +304,28 @@ def test_a_signal_while_the_manifest_hashes_the_files_discards_the_staging(tmp_p
         signal.signal(signal.SIGTERM, previous)
     assert staging_left(tmp_path) == []
     assert tree_hash(tmp_path) == before
+
+
+def test_busy_writer_asks_the_train_lock_not_only_its_pid(tmp_path) -> None:
+    """A killed `train` leaves `.depthkit-lock` behind; once its pid belongs to an unrelated live process, a folder
+    inside the training folder is still free (the flock is released). A held lock keeps it busy."""
+    import sys
+
+    folder = tmp_path / "train"
+    folder.mkdir()
+    lock = folder / outfolder.LOCK_NAME
+    lock.write_text(f"{os.getppid()}\n")  # a live process that holds no lock: the killed run's reused pid
+    assert outfolder.busy_writer(folder / "eval") is None
+    check_output_folder(folder / "eval")
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import fcntl, os, sys, time; fd = os.open(sys.argv[1], os.O_RDWR); "
+         "fcntl.flock(fd, fcntl.LOCK_EX); os.ftruncate(fd, 0); os.write(fd, f'{os.getpid()}\\n'.encode()); "
+         "print('held', flush=True); time.sleep(60)", str(lock)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout is not None and holder.stdout.readline() == "held\n"
+        assert outfolder.busy_writer(folder / "eval") == (folder, holder.pid)
+        with pytest.raises(UsageError, match=f"another depthkit process \\(pid {holder.pid}\\)"):
+            check_output_folder(folder / "eval")
+    finally:
+        holder.kill()
+        holder.wait()
