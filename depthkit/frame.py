@@ -301,7 +301,7 @@ class FieldSnapshot:
             copy = self.copies.get(name)
             if copy is None:
                 continue
-            same = (np.array_equal(now, copy) if isinstance(now, np.ndarray)
+            same = (np.array_equal(now, copy, equal_nan=now.dtype.kind in "fc") if isinstance(now, np.ndarray)
                     else [(k, id(v)) for k, v in now.items()] == copy)
             if not same:
                 raise DataError(f"changed {name} in place, which it does not declare in `provides`; a stage leaves "

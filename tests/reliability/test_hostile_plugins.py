@@ -165,6 +165,16 @@ def test_a_plugin_changing_an_input_in_place_is_refused_and_the_callers_arrays_s
     assert np.array_equal(labels, np.ones((H, W), np.int32))  # gt_labels was the caller's own labels array
 
 
+def test_a_nan_in_a_float_map_a_stage_left_alone_is_not_taken_for_a_change(plugin) -> None:
+    """NaN is not equal to itself: a float edges map holding NaN made every later third-party stage 'change edges in
+    place'."""
+    edges = np.zeros((H, W), np.float32)
+    edges[0, 0] = np.nan
+    stages = [{"stage": "edge", "plugin": plugin("edge", lambda f: setattr(f, "edges", edges.copy()), ("edges",))},
+              {"stage": "predict", "plugin": plugin("predict", _linear, ("depth_pred",))}]
+    assert np.allclose(complete(stages).depth, 2.0, atol=1e-4)
+
+
 @pytest.mark.parametrize(("field", "value"), [("depth", np.full((H, W), np.nan, np.float32)),
                                               ("sparse", np.full((H, W), -1.0, np.float32))])
 def test_a_plugin_writing_a_field_it_does_not_declare_is_refused(plugin, field, value) -> None:
