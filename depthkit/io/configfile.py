@@ -16,6 +16,7 @@ depthkit.errors.UsageError: p.yaml: duplicate key 'a' at line 2 (each key may ap
 """
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -77,6 +78,8 @@ def safe_loader(where: str):
 
     Loader.add_constructor("tag:yaml.org,2002:int", Loader.construct_yaml_int)
     Loader.add_constructor("tag:yaml.org,2002:float", Loader.construct_yaml_float)
+    # YAML 1.1 reads `010` as an octal int but `08`/`09` as text: a leading-zero decimal is an int either way
+    Loader.add_implicit_resolver("tag:yaml.org,2002:int", re.compile(r"^[-+]?0[0-9_]+$"), list("-+0"))
     return Loader
 
 
