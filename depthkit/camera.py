@@ -24,6 +24,10 @@ from depthkit.errors import DataError, UsageError
 FOCAL_RATIO = 1000
 #: Largest image width or height (pixels) intrinsics may state: OpenCV decodes at most 2^30 pixels.
 MAX_SIDE = 1 << 30
+#: What an intrinsics file that is no JSON at all is told: the forms `Intrinsics.from_json` reads.
+NOT_JSON_HINT = ("an intrinsics file is JSON: {fx, fy, cx, cy, width, height}, Open3D's PinholeCameraIntrinsic JSON, "
+                 "or a K / camera_matrix with width and height; a COLMAP cameras.txt, KITTI calib or YAML file is not "
+                 "read: write its fx, fy, cx, cy, width, height as JSON")
 
 
 @dataclass(frozen=True)
@@ -206,10 +210,20 @@ class Intrinsics:
             raise UsageError(f"path: expected an intrinsics JSON file path (str or Path), got {type(path).__name__}")
         path = Path(path)
         text = read_text(path, "intrinsics")
+
+        def pairs(items: list) -> dict:  # json keeps the last of two equal keys: {"fx": 40, "fx": 400} ran with 400
+            out: dict = {}
+            for key, value in items:
+                if key in out:
+                    raise DataError(f"{path}: duplicate key {key[:40]!r} (each key may appear once)")
+                out[key] = value
+            return out
+
         try:
-            data = json.loads(text)
+            data = json.loads(text, object_pairs_hook=pairs)
         except json.JSONDecodeError as err:
-            raise DataError(f"{path}: not valid JSON ({err.msg} at line {err.lineno})") from None
+            hint = "" if text.lstrip()[:1] in ("{", "[") else f" ({NOT_JSON_HINT})"
+            raise DataError(f"{path}: not valid JSON ({err.msg} at line {err.lineno}){hint}") from None
         except ValueError:  # an integer of more than sys.get_int_max_str_digits() (4300) digits
             raise DataError(f"{path}: holds a number too long to read (over 4300 digits)") from None
         except RecursionError:

@@ -1,0 +1,96 @@
+"""Hostile intrinsics files for `depthkit run` (CliRunner, in process): each case ran with a silently wrong camera, or
+was refused with a line that did not say what is read, before.
+
+Every frame is 48x36 and built here; a refusal is one line naming the file, exit 1, no --out left and the inputs
+unchanged. Cases already pinned elsewhere (NaN, 1e400, a list, strings, booleans, a size that disagrees with the RGB,
+fisheye models, k1 = 1e6) are not repeated.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from cli_result import one_line
+from click.testing import CliRunner
+
+from depthkit.cli.main import main
+
+W, H = 48, 36
+PINHOLE = {"fx": 40.0, "fy": 40.0, "cx": 23.5, "cy": 17.5, "width": W, "height": H}
+
+
+def frame(tmp_path: Path, intrinsics: str, name: str = "k.json") -> Path:
+    """A 48x36 frame (rgb.png, sparse.png: 2 m every 6 px) with the intrinsics file `name` holding `intrinsics`."""
+    rgb = np.zeros((H, W, 3), np.uint8)
+    rgb[..., 0] = np.arange(W) * 5
+    rgb[..., 1] = np.arange(H)[:, None] * 7
+    cv2.imwrite(str(tmp_path / "rgb.png"), rgb)
+    sparse = np.zeros((H, W), np.uint16)
+    sparse[::6, ::6] = 2000
+    cv2.imwrite(str(tmp_path / "sparse.png"), sparse)
+    (tmp_path / "linear.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    (tmp_path / name).write_text(intrinsics)
+    return tmp_path / name
+
+
+def run(tmp_path: Path, k: Path):
+    args = ["-q", "run", tmp_path / "linear.yaml", "--rgb", tmp_path / "rgb.png", "--sparse", tmp_path / "sparse.png",
+            "--intrinsics", k, "--out", tmp_path / "out"]
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def digest(folder: Path) -> dict[str, str]:
+    return {p.name: hashlib.sha1(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir()) if p.is_file()}
+
+
+def refused(tmp_path: Path, k: Path, *needles: str) -> str:
+    before = digest(tmp_path)
+    line = one_line(run(tmp_path, k), 1, f"{k}: ", *needles)
+    assert not (tmp_path / "out").exists() and digest(tmp_path) == before
+    return line
+
+
+def written(tmp_path: Path, k: Path) -> dict:
+    result = run(tmp_path, k)
+    assert result.exit_code == 0, result.output
+    return json.loads((tmp_path / "out" / "intrinsics.json").read_text())
+
+
+# -- duplicate keys ---------------------------------------------------------------------------------
+def test_a_key_given_twice_is_refused(tmp_path):
+    """{"fx": 40, "fx": 400, ...}: Python's json keeps the last, so the frame ran with fx = 400, exit 0."""
+    k = frame(tmp_path, '{"fx": 40, "fx": 400, "fy": 40, "cx": 23.5, "cy": 17.5, "width": 48, "height": 36}')
+    assert refused(tmp_path, k) == f"depthkit: error: {k}: duplicate key 'fx' (each key may appear once)"
+
+
+def test_a_nested_open3d_camera_given_twice_is_refused(tmp_path):
+    """Two "intrinsic" blocks of Open3D's PinholeCameraParameters: the second (fx = 80) was used, exit 0."""
+    blocks = [json.dumps({"width": W, "height": H, "intrinsic_matrix": [f, 0, 0, 0, f, 0, 23.5, 17.5, 1]})
+              for f in (40, 80)]
+    k = frame(tmp_path, f'{{"intrinsic": {blocks[0]}, "intrinsic": {blocks[1]}}}')
+    refused(tmp_path, k, "duplicate key 'intrinsic' (each key may appear once)")
+
+
+# -- files that are no JSON -------------------------------------------------------------------------
+@pytest.mark.parametrize("name, text", [
+    ("cameras.txt", "# Camera list with one line of data per camera:\n1 PINHOLE 48 36 40 40 23.5 17.5\n"),  # COLMAP
+    ("calib.txt", "P0: 40 0 23.5 0 0 40 17.5 0 0 0 1 0\n"),  # KITTI
+    ("k.yaml", "fx: 40\nfy: 40\ncx: 23.5\ncy: 17.5\nwidth: 48\nheight: 36\n"),
+])
+def test_a_file_in_another_format_is_told_which_formats_are_read(tmp_path, name, text):
+    """A COLMAP cameras.txt, KITTI calib or YAML file: 'not valid JSON (Expecting value at line 1)', which did not
+    say that only JSON is read, nor in which forms."""
+    k = frame(tmp_path, text, name)
+    line = refused(tmp_path, k, "not valid JSON (Expecting value at line 1) (an intrinsics file is JSON: "
+                                "{fx, fy, cx, cy, width, height}, Open3D's PinholeCameraIntrinsic JSON")
+    assert "a COLMAP cameras.txt, KITTI calib or YAML file is not read" in line
+
+
+def test_broken_json_keeps_its_short_message(tmp_path):
+    k = frame(tmp_path, json.dumps(PINHOLE)[:-1] + ",}")  # a trailing comma
+    assert refused(tmp_path, k) == (f"depthkit: error: {k}: not valid JSON (Expecting property name enclosed in "
+                                    "double quotes at line 1)")
