@@ -145,12 +145,15 @@ class Intrinsics:
         a pinhole camera) are a one-line DataError, unless `distortion` is a list: then (field,
         coefficients) is appended to it, for a caller that undistorts the frame.
         """
-        from depthkit.distortion import read_coefficients, refuse
+        from depthkit.distortion import check_agree, read_coefficients, refuse
 
         k = cls._pinhole_from_dict(data, source)
         found = read_coefficients(data, source)
-        if found is None and isinstance(data.get("intrinsic"), dict):
-            found = read_coefficients(data["intrinsic"], source)
+        if isinstance(data.get("intrinsic"), dict):  # Open3D's PinholeCameraParameters may hold them inside
+            inner = read_coefficients(data["intrinsic"], source)
+            if found is not None and inner is not None:
+                check_agree([(f"field '{found[0]}'", found), (f"field 'intrinsic.{inner[0]}'", inner)], source)
+            found = found or inner
         if found is not None:
             if distortion is None:
                 raise refuse(source, *found, reader="this input")

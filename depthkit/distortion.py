@@ -2,7 +2,8 @@
 
 An intrinsics file may give OpenCV's distortion coefficients (k1, k2, p1, p2[, k3[, k4, k5, k6[, s1..s4[, τx, τy]]]],
 the radial-tangential "plumb_bob" / "rational_polynomial" model) as a list under one of `LIST_KEYS` or as
-separate `k1` … `k6`, `p1`, `p2` fields. All-zero coefficients are a pinhole camera. Otherwise the frame is
+separate `k1` … `k6`, `p1`, `p2` fields; given in more than one of these spellings, they must agree (else a
+one-line DataError names both). All-zero coefficients are a pinhole camera. Otherwise the frame is
 undistorted onto the pinhole camera of the SAME fx, fy, cx, cy and size (OpenCV's `undistort` with
 newCameraMatrix = K): the RGB image is resampled bilinearly (`cv2.initUndistortRectifyMap` + `cv2.remap`),
 ground truth and labels by nearest neighbour (0 where the undistorted view leaves the image), and every
@@ -61,6 +62,9 @@ def read_coefficients(data: dict[str, Any], source: str) -> tuple[str, np.ndarra
         if model_key == "distortion_model" or has_coefficients or any(word in name for word in NOT_PINHOLE):
             raise DataError(f"{source}: field '{model_key}' is {model!r}; depthkit undoes OpenCV's radial-tangential "
                             f"distortion (plumb_bob, rational_polynomial) only: undistort the images first")
+    spellings = [k for k in LIST_KEYS if k in data]
+    if len(spellings) > 1 or (spellings and any(k in data for k in NAMED_KEYS)):
+        _check_one_spelling(data, source, spellings)  # the first was used, the others ignored
     if key is not None:
         values = data[key]
         if isinstance(values, dict) and isinstance(values.get("data"), list):  # OpenCV FileStorage's matrix
@@ -83,6 +87,32 @@ def read_coefficients(data: dict[str, Any], source: str) -> tuple[str, np.ndarra
             raise DataError(f"{source}: field '{name}' must be a finite distortion coefficient, got {x!r}")
     coeffs = np.asarray(values, dtype=np.float64)
     return None if not np.any(coeffs) else (key, coeffs)
+
+
+def _check_one_spelling(data: dict[str, Any], source: str, spellings: list[str]) -> None:
+    """DataError when the coefficients are given twice (two lists, or a list and `k1` … fields) and differ."""
+    given = [(f"field '{k}'", read_coefficients({k: data[k]}, source)) for k in spellings]
+    named = {k: data[k] for k in NAMED_KEYS if k in data}
+    if named:
+        where = f"field '{next(iter(named))}'" if len(named) == 1 else f"fields {', '.join(map(repr, named))}"
+        given.append((where, read_coefficients(named, source)))
+    check_agree(given, source)
+
+
+def check_agree(given: list[tuple[str, tuple[str, np.ndarray] | None]], source: str) -> None:
+    """DataError naming both when two statements (where, `read_coefficients` result) of one lens differ."""
+    def padded(found: tuple[str, np.ndarray] | None) -> np.ndarray:
+        return np.zeros(max(LENGTHS)) if found is None else np.pad(found[1], (0, max(LENGTHS) - found[1].size))
+
+    def shown(found: tuple[str, np.ndarray] | None) -> str:
+        return "all zero" if found is None else ", ".join(f"{c:g}" for c in found[1])
+
+    first, values = given[0]
+    for where, other in given[1:]:
+        if not np.array_equal(padded(values), padded(other)):
+            verb = "give" if where.startswith("fields ") else "gives"
+            raise DataError(f"{source}: {first} gives distortion ({shown(values)}) but {where} {verb} "
+                            f"({shown(other)}); keep one of them, or make them agree")
 
 
 def _finite(x: int | float) -> bool:

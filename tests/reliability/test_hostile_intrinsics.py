@@ -94,3 +94,50 @@ def test_broken_json_keeps_its_short_message(tmp_path):
     k = frame(tmp_path, json.dumps(PINHOLE)[:-1] + ",}")  # a trailing comma
     assert refused(tmp_path, k) == (f"depthkit: error: {k}: not valid JSON (Expecting property name enclosed in "
                                     "double quotes at line 1)")
+
+
+# -- distortion given twice ---------------------------------------------------------------------------
+@pytest.mark.parametrize("extra, needle", [
+    ({"dist_coeffs": [0.1, 0, 0, 0], "k1": 0.2},
+     "field 'dist_coeffs' gives distortion (0.1, 0, 0, 0) but field 'k1' gives (0.2, 0, 0, 0, 0)"),
+    ({"dist_coeffs": [0.1, 0, 0, 0], "D": [0.2, 0, 0, 0]},
+     "field 'dist_coeffs' gives distortion (0.1, 0, 0, 0) but field 'D' gives (0.2, 0, 0, 0)"),
+    ({"dist_coeffs": [0, 0, 0, 0], "k1": 0.01, "p2": 0.001},  # an all-zero list made the frame a pinhole one
+     "field 'dist_coeffs' gives distortion (all zero) but fields 'k1', 'p2' give (0.01, 0, 0, 0.001, 0)"),
+])
+def test_distortion_given_in_two_spellings_that_differ_is_refused(tmp_path, extra, needle):
+    """The first spelling (LIST_KEYS order, then k1 …) was used and the other silently ignored, exit 0."""
+    k = frame(tmp_path, json.dumps({**PINHOLE, **extra}))
+    refused(tmp_path, k, needle, "; keep one of them, or make them agree")
+
+
+def test_distortion_inside_open3d_parameters_that_differs_from_the_top_level_is_refused(tmp_path):
+    """Open3D's {"intrinsic": {..., "D": ...}} beside a top-level dist_coeffs: the inner one was ignored."""
+    inner = {"width": W, "height": H, "intrinsic_matrix": [40, 0, 0, 0, 40, 0, 23.5, 17.5, 1], "D": [0.01, 0, 0, 0]}
+    k = frame(tmp_path, json.dumps({"intrinsic": inner, "dist_coeffs": [0.02, 0, 0, 0]}))
+    refused(tmp_path, k, "field 'dist_coeffs' gives distortion (0.02, 0, 0, 0) but field 'intrinsic.D' gives "
+                         "(0.01, 0, 0, 0)")
+
+
+def test_distortion_given_twice_alike_runs_as_once(tmp_path):
+    """Two spellings that agree (a 4- and a 5-coefficient list, a list and k1) are one lens: it is undone once."""
+    (tmp_path / "a").mkdir()
+    once = written(tmp_path / "a", frame(tmp_path / "a", json.dumps({**PINHOLE, "dist_coeffs": [0.01, 0, 0, 0]})))
+    depth_once = np.load(tmp_path / "a" / "out" / "depth.npy")
+    for i, extra in enumerate(({"dist_coeffs": [0.01, 0, 0, 0], "D": [0.01, 0, 0, 0, 0]},
+                               {"dist_coeffs": [0.01, 0, 0, 0], "k1": 0.01})):
+        folder = tmp_path / f"b{i}"
+        folder.mkdir()
+        assert written(folder, frame(folder, json.dumps({**PINHOLE, **extra}))) == once
+        assert np.array_equal(np.load(folder / "out" / "depth.npy"), depth_once)
+
+
+def test_all_zero_distortion_is_a_pinhole_camera(tmp_path):
+    """All-zero coefficients (14 of them, and as k1 … k6) change nothing: the same depth as no coefficients."""
+    depths = []
+    for i, extra in enumerate(({}, {"dist_coeffs": [0.0] * 14}, {"k1": 0, "k2": 0.0, "p1": 0, "k6": 0})):
+        folder = tmp_path / str(i)
+        folder.mkdir()
+        assert written(folder, frame(folder, json.dumps({**PINHOLE, **extra})))["fx"] == 40.0
+        depths.append(np.load(folder / "out" / "depth.npy"))
+    assert np.array_equal(depths[0], depths[1]) and np.array_equal(depths[0], depths[2])
