@@ -148,6 +148,7 @@ class Intrinsics:
         from depthkit.distortion import check_agree, read_coefficients, refuse
 
         k = cls._pinhole_from_dict(data, source)
+        _check_millimetres(k, data, source)
         found = read_coefficients(data, source)
         if isinstance(data.get("intrinsic"), dict):  # Open3D's PinholeCameraParameters may hold them inside
             inner = read_coefficients(data["intrinsic"], source)
@@ -232,6 +233,31 @@ class Intrinsics:
         except RecursionError:
             raise DataError(f"{path}: JSON nested too deeply") from None
         return cls.from_dict(data, source=str(path), distortion=distortion)
+
+
+#: Fields that give the focal length and the sensor size in millimetres (a camera database's, EXIF's).
+MM_FOCAL = ("focal_length_mm", "focal_mm", "f_mm")
+MM_SENSOR = (("fx", "width", ("sensor_width_mm", "sensor_width")),
+             ("fy", "height", ("sensor_height_mm", "sensor_height")))
+
+
+def _check_millimetres(k: Intrinsics, data: dict, source: str) -> None:
+    """DataError when a focal length and sensor size in mm beside fx / fy say another number of pixels (fx given in mm).
+
+    fx = focal_mm · width / sensor_width_mm; within 1 % they agree (a sensor size is rounded)."""
+    name = next((key for key in MM_FOCAL if _finite(data.get(key))), None)
+    if name is None:
+        return
+    focal = data[name]
+    for axis, side, keys in MM_SENSOR:
+        sensor = next((key for key in keys if _finite(data.get(key)) and data[key] > 0), None)
+        if sensor is None:
+            continue
+        want = focal * getattr(k, side) / data[sensor]
+        if not math.isclose(getattr(k, axis), want, rel_tol=0.01):
+            raise DataError(f"{source}: {axis}={getattr(k, axis):g} px disagrees with {name}={focal:g} and "
+                            f"{sensor}={data[sensor]:g} ({want:.6g} px on a {getattr(k, side)} px {side}); fx, fy, cx, "
+                            f"cy are read in pixels, not millimetres")
 
 
 def _finite(x: Any) -> bool:

@@ -141,3 +141,16 @@ def test_all_zero_distortion_is_a_pinhole_camera(tmp_path):
         assert written(folder, frame(folder, json.dumps({**PINHOLE, **extra})))["fx"] == 40.0
         depths.append(np.load(folder / "out" / "depth.npy"))
     assert np.array_equal(depths[0], depths[1]) and np.array_equal(depths[0], depths[2])
+
+
+# -- units --------------------------------------------------------------------------------------------
+def test_a_focal_length_in_millimetres_is_refused_where_the_sensor_size_says_so(tmp_path):
+    """fx = fy = 4 beside focal_length_mm 4 and a 6.4 x 4.8 mm sensor: fx was read as 4 px (a 161-degree view
+    instead of 77), exit 0."""
+    mm = {"focal_length_mm": 4.0, "sensor_width_mm": 6.4, "sensor_height_mm": 4.8}
+    k = frame(tmp_path, json.dumps({**PINHOLE, "fx": 4.0, "fy": 4.0, **mm}))
+    assert refused(tmp_path, k) == (f"depthkit: error: {k}: fx=4 px disagrees with focal_length_mm=4 and "
+                                    "sensor_width_mm=6.4 (30 px on a 48 px width); fx, fy, cx, cy are read in "
+                                    "pixels, not millimetres")
+    k.write_text(json.dumps({**PINHOLE, "fx": 30.0, "fy": 30.2, **mm}))  # pixels that agree within 1 %: read as given
+    assert written(tmp_path, k)["fy"] == 30.2
