@@ -24,6 +24,10 @@ from depthkit.errors import DataError, UsageError
 FOCAL_RATIO = 1000
 #: Largest image width or height (pixels) intrinsics may state: OpenCV decodes at most 2^30 pixels.
 MAX_SIDE = 1 << 30
+#: What an intrinsics file that is no JSON at all is told: the forms `Intrinsics.from_json` reads.
+NOT_JSON_HINT = ("an intrinsics file is JSON: {fx, fy, cx, cy, width, height}, Open3D's PinholeCameraIntrinsic JSON, "
+                 "or a K / camera_matrix with width and height; a COLMAP cameras.txt, KITTI calib or YAML file is not "
+                 "read: write its fx, fy, cx, cy, width, height as JSON")
 
 
 @dataclass(frozen=True)
@@ -141,12 +145,16 @@ class Intrinsics:
         a pinhole camera) are a one-line DataError, unless `distortion` is a list: then (field,
         coefficients) is appended to it, for a caller that undistorts the frame.
         """
-        from depthkit.distortion import read_coefficients, refuse
+        from depthkit.distortion import check_agree, read_coefficients, refuse
 
         k = cls._pinhole_from_dict(data, source)
+        _check_millimetres(k, data, source)
         found = read_coefficients(data, source)
-        if found is None and isinstance(data.get("intrinsic"), dict):
-            found = read_coefficients(data["intrinsic"], source)
+        if isinstance(data.get("intrinsic"), dict):  # Open3D's PinholeCameraParameters may hold them inside
+            inner = read_coefficients(data["intrinsic"], source)
+            if found is not None and inner is not None:
+                check_agree([(f"field '{found[0]}'", found), (f"field 'intrinsic.{inner[0]}'", inner)], source)
+            found = found or inner
         if found is not None:
             if distortion is None:
                 raise refuse(source, *found, reader="this input")
@@ -206,15 +214,50 @@ class Intrinsics:
             raise UsageError(f"path: expected an intrinsics JSON file path (str or Path), got {type(path).__name__}")
         path = Path(path)
         text = read_text(path, "intrinsics")
+
+        def pairs(items: list) -> dict:  # json keeps the last of two equal keys: {"fx": 40, "fx": 400} ran with 400
+            out: dict = {}
+            for key, value in items:
+                if key in out:
+                    raise DataError(f"{path}: duplicate key {key[:40]!r} (each key may appear once)")
+                out[key] = value
+            return out
+
         try:
-            data = json.loads(text)
+            data = json.loads(text, object_pairs_hook=pairs)
         except json.JSONDecodeError as err:
-            raise DataError(f"{path}: not valid JSON ({err.msg} at line {err.lineno})") from None
+            hint = "" if text.lstrip()[:1] in ("{", "[") else f" ({NOT_JSON_HINT})"
+            raise DataError(f"{path}: not valid JSON ({err.msg} at line {err.lineno}){hint}") from None
         except ValueError:  # an integer of more than sys.get_int_max_str_digits() (4300) digits
             raise DataError(f"{path}: holds a number too long to read (over 4300 digits)") from None
         except RecursionError:
             raise DataError(f"{path}: JSON nested too deeply") from None
         return cls.from_dict(data, source=str(path), distortion=distortion)
+
+
+#: Fields that give the focal length and the sensor size in millimetres (a camera database's, EXIF's).
+MM_FOCAL = ("focal_length_mm", "focal_mm", "f_mm")
+MM_SENSOR = (("fx", "width", ("sensor_width_mm", "sensor_width")),
+             ("fy", "height", ("sensor_height_mm", "sensor_height")))
+
+
+def _check_millimetres(k: Intrinsics, data: dict, source: str) -> None:
+    """DataError when a focal length and sensor size in mm beside fx / fy say another number of pixels (fx given in mm).
+
+    fx = focal_mm · width / sensor_width_mm; within 1 % they agree (a sensor size is rounded)."""
+    name = next((key for key in MM_FOCAL if _finite(data.get(key))), None)
+    if name is None:
+        return
+    focal = data[name]
+    for axis, side, keys in MM_SENSOR:
+        sensor = next((key for key in keys if _finite(data.get(key)) and data[key] > 0), None)
+        if sensor is None:
+            continue
+        want = focal * getattr(k, side) / data[sensor]
+        if not math.isclose(getattr(k, axis), want, rel_tol=0.01):
+            raise DataError(f"{source}: {axis}={getattr(k, axis):g} px disagrees with {name}={focal:g} and "
+                            f"{sensor}={data[sensor]:g} ({want:.6g} px on a {getattr(k, side)} px {side}); fx, fy, cx, "
+                            f"cy are read in pixels, not millimetres")
 
 
 def _finite(x: Any) -> bool:
