@@ -244,7 +244,9 @@ MM_SENSOR = (("fx", "width", ("sensor_width_mm", "sensor_width")),
 def _check_millimetres(k: Intrinsics, data: dict, source: str) -> None:
     """DataError when a focal length and sensor size in mm beside fx / fy say another number of pixels (fx given in mm).
 
-    fx = focal_mm · width / sensor_width_mm; within 1 % they agree (a sensor size is rounded)."""
+    fx = focal_mm · width / sensor_width_mm. Within a factor of 2 they agree: a calibrated fx differs from the
+    nominal focal length by a few %, a sensor size is rounded and a cropped image keeps its fx; millimetres read as
+    pixels are off by the pixels per millimetre (~100×)."""
     name = next((key for key in MM_FOCAL if _finite(data.get(key))), None)
     if name is None:
         return
@@ -254,7 +256,7 @@ def _check_millimetres(k: Intrinsics, data: dict, source: str) -> None:
         if sensor is None:
             continue
         want = focal * getattr(k, side) / data[sensor]
-        if not math.isclose(getattr(k, axis), want, rel_tol=0.01):
+        if not 0.5 <= getattr(k, axis) / want <= 2.0:
             raise DataError(f"{source}: {axis}={getattr(k, axis):g} px disagrees with {name}={focal:g} and "
                             f"{sensor}={data[sensor]:g} ({want:.6g} px on a {getattr(k, side)} px {side}); fx, fy, cx, "
                             f"cy are read in pixels, not millimetres")

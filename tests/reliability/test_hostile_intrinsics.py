@@ -152,5 +152,8 @@ def test_a_focal_length_in_millimetres_is_refused_where_the_sensor_size_says_so(
     assert refused(tmp_path, k) == (f"depthkit: error: {k}: fx=4 px disagrees with focal_length_mm=4 and "
                                     "sensor_width_mm=6.4 (30 px on a 48 px width); fx, fy, cx, cy are read in "
                                     "pixels, not millimetres")
-    k.write_text(json.dumps({**PINHOLE, "fx": 30.0, "fy": 30.2, **mm}))  # pixels that agree within 1 %: read as given
+    k.write_text(json.dumps({**PINHOLE, "fx": 30.0, "fy": 30.2, **mm}))  # pixels that agree: read as given
     assert written(tmp_path, k)["fy"] == 30.2
+    # a calibrated fx 10 % off the nominal focal length, or a cropped image (its fx kept): within a factor of 2
+    k.write_text(json.dumps({**PINHOLE, "fx": 33.0, "fy": 45.0, **mm}))
+    assert written(tmp_path, k)["fx"] == 33.0
