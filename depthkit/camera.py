@@ -214,17 +214,10 @@ class Intrinsics:
             raise UsageError(f"path: expected an intrinsics JSON file path (str or Path), got {type(path).__name__}")
         path = Path(path)
         text = read_text(path, "intrinsics")
-
-        def pairs(items: list) -> dict:  # json keeps the last of two equal keys: {"fx": 40, "fx": 400} ran with 400
-            out: dict = {}
-            for key, value in items:
-                if key in out:
-                    raise DataError(f"{path}: duplicate key {key[:40]!r} (each key may appear once)")
-                out[key] = value
-            return out
+        from depthkit.io.configfile import unique_keys
 
         try:
-            data = json.loads(text, object_pairs_hook=pairs)
+            data = json.loads(text, object_pairs_hook=unique_keys(str(path), DataError))
         except json.JSONDecodeError as err:
             hint = "" if text.lstrip()[:1] in ("{", "[") else f" ({NOT_JSON_HINT})"
             raise DataError(f"{path}: not valid JSON ({err.msg} at line {err.lineno}){hint}") from None

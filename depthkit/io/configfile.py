@@ -17,6 +17,7 @@ depthkit.errors.UsageError: p.yaml: duplicate key 'a' at line 2 (each key may ap
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -130,20 +131,25 @@ def _value_error(err: ValueError, where: str) -> str:
     return f"{where}: {str(err).splitlines()[0][:120]}"
 
 
-def load_json(text: str, where: str) -> Any:
-    """`text` parsed as JSON, refusing duplicate keys and too-deep nesting in one line."""
-    import json
-
+def unique_keys(where: str, error: type[Exception] = UsageError) -> Callable[[list], dict]:
+    """A `json.loads` `object_pairs_hook` that raises `error` naming `where` for a key given twice (json keeps the
+    last one silently: `{"fx": 40, "fx": 400}` was read as 400)."""
     def pairs(items: list) -> dict:
         out: dict = {}
         for key, value in items:
             if key in out:
-                raise UsageError(f"{where}: duplicate key {brief(key)} (each key may appear once)")
+                raise error(f"{where}: duplicate key {brief(key)} (each key may appear once)")
             out[key] = value
         return out
+    return pairs
+
+
+def load_json(text: str, where: str) -> Any:
+    """`text` parsed as JSON, refusing duplicate keys and too-deep nesting in one line."""
+    import json
 
     try:
-        data = json.loads(text, object_pairs_hook=pairs)
+        data = json.loads(text, object_pairs_hook=unique_keys(where))
     except json.JSONDecodeError as err:
         raise UsageError(f"{where}: not valid JSON ({err.msg} at line {err.lineno})") from None
     except RecursionError:
