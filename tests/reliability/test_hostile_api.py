@@ -6,6 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from api_frame import GT, LIN, RGB, SP, H, K, W
+from api_frame import U as _U
 from PIL import Image
 
 import depthkit
@@ -13,15 +15,6 @@ from depthkit.camera import Intrinsics
 from depthkit.datasets import open_dataset
 from depthkit.errors import DataError, UsageError
 from depthkit.noise import apply_noise
-
-H, W = 24, 32
-K = Intrinsics(40.0, 40.0, 15.5, 11.5, W, H)
-_V, _U = np.mgrid[0:H, 0:W]
-GT = (2.0 + 0.02 * _U + 0.01 * _V).astype(np.float32)
-RGB = np.dstack([_U * 8, _V * 10, np.full_like(_U, 90)]).astype(np.uint8)
-SP = np.zeros((H, W), np.float32)
-SP[::5, ::6] = GT[::5, ::6]
-LIN = [{"stage": "predict", "plugin": "linear"}]
 
 
 def _depth(rgb=RGB, sparse=SP, k=K, **kw) -> np.ndarray:
