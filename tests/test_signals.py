@@ -33,13 +33,12 @@ def spin() -> None:
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_signal_raises_interrupted_and_finally_runs(signum) -> None:
     cleaned = []
-    with pytest.raises(Interrupted) as info:
-        with handle_signals():
-            try:
-                os.kill(os.getpid(), signum)
-                spin()
-            finally:
-                cleaned.append(True)
+    with pytest.raises(Interrupted) as info, handle_signals():
+        try:
+            os.kill(os.getpid(), signum)
+            spin()
+        finally:
+            cleaned.append(True)
     assert cleaned == [True] and info.value.signum == signum and info.value.exit_code == 128 + signum
     assert received() == signum
     assert signal.getsignal(signal.SIGTERM) is not None  # old handlers restored
@@ -47,13 +46,30 @@ def test_signal_raises_interrupted_and_finally_runs(signum) -> None:
 
 def test_blocked_signal_arrives_after_the_critical_section() -> None:
     order = []
-    with pytest.raises(Interrupted):
-        with handle_signals():
-            with signals_blocked():
-                os.kill(os.getpid(), signal.SIGTERM)
-                order.append("critical section finished")
-            order.append("not reached")
+    with pytest.raises(Interrupted), handle_signals():
+        with signals_blocked():
+            os.kill(os.getpid(), signal.SIGTERM)
+            order.append("critical section finished")
+        order.append("not reached")
     assert order == ["critical section finished"]
+
+
+def interrupted_inside_qsort(compare_fn, n: int, wait_s: float) -> None:
+    """Sort n ints with C's qsort calling the Python `compare_fn` (as llvmlite's ctypes callbacks run Python inside
+    native code), inside `handle_signals`, then wait up to `wait_s` for the signal to come back: Interrupted must
+    come out."""
+    import ctypes
+    import time
+
+    libc = ctypes.CDLL(None)
+    compare = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_int))
+    values = (ctypes.c_int * n)(*range(n, 0, -1))
+    callback = compare(compare_fn)
+    with pytest.raises(Interrupted), handle_signals():
+        libc.qsort(values, len(values), ctypes.sizeof(ctypes.c_int), callback)
+        deadline = time.perf_counter() + wait_s
+        while time.perf_counter() < deadline:  # the signal comes back after qsort returned
+            time.sleep(0.001)
 
 
 def test_a_signal_swallowed_by_a_native_callback_is_sent_again(capfd) -> None:
@@ -61,11 +77,8 @@ def test_a_signal_swallowed_by_a_native_callback_is_sent_again(capfd) -> None:
 
     (The callback itself is cut short, as any interruption cuts work short; the run unwinds anyway.)
     """
-    import ctypes
     import time
 
-    libc = ctypes.CDLL(None)
-    compare = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_int))
     sent = []
 
     def slow_compare(a, b):  # Python code running inside C's qsort, like a ctypes callback of llvmlite
@@ -77,14 +90,7 @@ def test_a_signal_swallowed_by_a_native_callback_is_sent_again(capfd) -> None:
             pass
         return a[0] - b[0]
 
-    values = (ctypes.c_int * 40)(*range(40, 0, -1))
-    callback = compare(slow_compare)
-    with pytest.raises(Interrupted):
-        with handle_signals():
-            libc.qsort(values, len(values), ctypes.sizeof(ctypes.c_int), callback)
-            deadline = time.perf_counter() + 5
-            while time.perf_counter() < deadline:  # the signal comes back after qsort returned
-                time.sleep(0.001)
+    interrupted_inside_qsort(slow_compare, 40, 5)
     assert "Exception ignored" not in capfd.readouterr().err  # and the interruption still came
 
 
@@ -97,22 +103,21 @@ def test_an_import_error_the_signal_caused_and_native_code_reported_is_quiet(cap
     import time
     from types import SimpleNamespace
 
-    with pytest.raises(Interrupted) as info:
-        with handle_signals():
+    with pytest.raises(Interrupted) as info, handle_signals():
+        try:
             try:
-                try:
-                    raise Interrupted(signal.SIGTERM)
-                except Interrupted:
-                    raise ImportError("partially initialised module")  # noqa: B904 (the context is the point)
-            except ImportError as err:
-                if report == "printed":
-                    sys.excepthook(type(err), err, err.__traceback__)
-                else:
-                    sys.unraisablehook(SimpleNamespace(exc_type=type(err), exc_value=err,
-                                                       exc_traceback=err.__traceback__, err_msg=None, object=None))
-            deadline = time.perf_counter() + 5
-            while time.perf_counter() < deadline:
-                time.sleep(0.001)
+                raise Interrupted(signal.SIGTERM)
+            except Interrupted:
+                raise ImportError("partially initialised module")  # noqa: B904 (the context is the point)
+        except ImportError as err:
+            if report == "printed":
+                sys.excepthook(type(err), err, err.__traceback__)
+            else:
+                sys.unraisablehook(SimpleNamespace(exc_type=type(err), exc_value=err,
+                                                   exc_traceback=err.__traceback__, err_msg=None, object=None))
+        deadline = time.perf_counter() + 5
+        while time.perf_counter() < deadline:
+            time.sleep(0.001)
     assert info.value.signum == signal.SIGTERM
     assert capfd.readouterr().err == ""
 
@@ -130,28 +135,26 @@ def test_debris_of_an_interruption_reported_by_native_code_is_quiet(monkeypatch)
         sys.unraisablehook(SimpleNamespace(exc_type=type(err), exc_value=err, exc_traceback=None,
                                            err_msg="Exception ignored in", object=None))
 
-    with pytest.raises(Interrupted):
-        with handle_signals():
-            report(AttributeError("before any signal"))
-            try:
-                os.kill(os.getpid(), signal.SIGTERM)
-                spin()
-            finally:
-                report(AttributeError("'_ObjectCacheRef' object has no attribute '_ptr'"))
+    with pytest.raises(Interrupted), handle_signals():
+        report(AttributeError("before any signal"))
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            spin()
+        finally:
+            report(AttributeError("'_ObjectCacheRef' object has no attribute '_ptr'"))
     assert reported == ["before any signal"]
 
 
 def test_a_second_signal_during_the_clean_up_is_ignored() -> None:
     cleaned = []
-    with pytest.raises(Interrupted) as info:
-        with handle_signals():
-            try:
-                os.kill(os.getpid(), signal.SIGINT)
-                spin()
-            finally:
-                os.kill(os.getpid(), signal.SIGTERM)  # e.g. a second Ctrl-C, or a supervisor's SIGTERM
-                spin()
-                cleaned.append(True)
+    with pytest.raises(Interrupted) as info, handle_signals():
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            spin()
+        finally:
+            os.kill(os.getpid(), signal.SIGTERM)  # e.g. a second Ctrl-C, or a supervisor's SIGTERM
+            spin()
+            cleaned.append(True)
     assert cleaned == [True] and info.value.signum == signal.SIGINT
 
 
@@ -212,9 +215,7 @@ def test_a_signal_that_comes_while_the_redelivery_is_armed_is_not_lost(monkeypat
     """`Timer.start` waits for its thread; on a loaded machine the timer's own signal came in that wait, raised inside
     the unraisable hook (where Python drops it) and left `raised` set, so no delivery came again: the run went on.
     Here the timer's start sends the signal itself, the worst timing, every time."""
-    import ctypes
     import threading
-    import time
 
     import depthkit.signals as signals_module
 
@@ -225,8 +226,6 @@ def test_a_signal_that_comes_while_the_redelivery_is_armed_is_not_lost(monkeypat
             super().start()
 
     monkeypatch.setattr(signals_module.threading, "Timer", LateStart)
-    libc = ctypes.CDLL(None)
-    compare = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_int))
     sent = []
 
     def first_compare(a, b):
@@ -236,12 +235,5 @@ def test_a_signal_that_comes_while_the_redelivery_is_armed_is_not_lost(monkeypat
             spin()  # Interrupted raised here, inside C's qsort: ctypes swallows it
         return a[0] - b[0]
 
-    values = (ctypes.c_int * 8)(*range(8, 0, -1))
-    callback = compare(first_compare)
-    with pytest.raises(Interrupted):
-        with handle_signals():
-            libc.qsort(values, len(values), ctypes.sizeof(ctypes.c_int), callback)
-            deadline = time.perf_counter() + 10
-            while time.perf_counter() < deadline:
-                time.sleep(0.001)
+    interrupted_inside_qsort(first_compare, 8, 10)
     assert "Exception ignored" not in capfd.readouterr().err
