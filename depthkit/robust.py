@@ -11,8 +11,10 @@ seen behind a foreground object. `sample_reliability` gives every sample a weigh
    the same edge-aware local plane fit the guided predictor uses (`GeodesicKernel`; the
    sample's own weight at its pixel, `GeodesicKernel.self_weights`, is taken out of the
    filtered moments, so this is exact leave-one-out at the cost of one fit), weighted by the
-   current reliabilities. r = log(z / ẑ) is its residual.
-2. **Scale.** s = max(MAD(r over trusted samples)·1.4826, `MIN_SCALE`)·(1 + β·g) with g =
+   current reliabilities; in z and in 1/z, with and without slope damping, and ẑ is the fit
+   nearest the sample (the predictor can follow any of them). r = log(z / ẑ) is its residual.
+2. **Scale.** s = max(MAD(r₀ over trusted samples)·1.4826, `MIN_SCALE`)·(1 + β·g), r₀ the residual
+   against the damped fit in z (the nearest of four would flatter the scale), with g =
    max(0, log(median support / support)): a sample whose neighbours carry little kernel
    weight (across a segment boundary, far away) is predicted less well, so its residual
    counts for less (β = `SUPPORT_BETA`).
@@ -157,18 +159,36 @@ class SamplePlacement:
 
 
 def leave_one_out(kernel: Any, at: SamplePlacement, depth: np.ndarray, weight: np.ndarray,
-                  ridge: float) -> tuple[np.ndarray, np.ndarray]:
-    """(ẑ, support): each sample's plane-fit depth from all the others (N metres) and their kernel mass (N).
+                  ridge: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(ẑ, support, ẑ_damped): each sample's depth predicted from all the others (N metres), their kernel mass (N),
+    and the slope-damped plane fit in z alone (N metres), whose residuals set the frame's residual scale.
 
+    ẑ is whichever of four plane fits lies nearest the sample: in z and in 1/z, each with the slope damping
+    `ridge` and without. The predictor can take either depth space (`adapt`) and follows a steep slope
+    exactly, so a sample is judged by the best surface its neighbours describe: a surface receding ×25
+    across the frame put its near samples 5-15 % off the damped fit in z (its neighbours lie on the deep
+    side), and a receding plane, linear in 1/z, is curved in z. A wrong sample is off all four.
     `kernel` a `GeodesicKernel`, `at` the samples' placement on it; `weight` N ≥ 0.
     """
     from depthkit.propagation import _plane_moments, _solve_planes
 
     own = _plane_moments(weight[:, None], depth[:, None], at.u[:, None], at.v[:, None])[:, 0]   # N×9
+    own = np.concatenate([own, own[:, :3] / depth[:, None]], 1)                               # N×12: + 1/z moments
     m = kernel.filter(at.image(kernel, own)).astype(np.float64)[at.rows, at.cols]             # self included
     m = m - at.self_weight[:, None] * own
-    pred = _solve_planes(m[None], at.u[None], at.v[None], ridge)[0]
-    return pred, np.maximum(m[:, 0], 0.0)
+    in_z, in_inverse = m[None, :, :9], np.concatenate([m[:, :6], m[:, 9:]], 1)[None]
+    damped = _solve_planes(in_z, at.u[None], at.v[None], ridge)[0]
+    pred, off = damped, np.abs(np.log(depth / np.maximum(damped, 1e-300)))
+    for r in sorted({0.0, ridge}):
+        q = _solve_planes(in_inverse, at.u[None], at.v[None], r)[0]
+        fits = [np.where(q > 0, 1.0 / np.where(q > 0, q, 1.0), np.nan)]
+        if r != ridge:
+            fits.append(_solve_planes(in_z, at.u[None], at.v[None], r)[0])
+        for fit in fits:
+            ok = np.isfinite(fit) & (fit > 0)
+            fit_off = np.where(ok, np.abs(np.log(depth / np.where(ok, fit, 1.0))), np.inf)
+            pred, off = np.where(fit_off < off, fit, pred), np.minimum(fit_off, off)
+    return pred, np.maximum(m[:, 0], 0.0), damped
 
 
 def consensus_share(kernel: Any, at: SamplePlacement, depth: np.ndarray, weight: np.ndarray,
@@ -296,11 +316,13 @@ def sample_reliability(
     resid = np.zeros(n)
     scale = np.full(n, MIN_SCALE)
     for it in range(max(1, rounds)):
-        pred, support = leave_one_out(work, at, z, w, ridge)
+        pred, support, damped = leave_one_out(work, at, z, w, ridge)
         pred = np.maximum(pred, 1e-3 * float(z.min()))
         resid = np.log(z / pred)
         good = w >= 0.5
-        base = resid[good] if good.sum() >= 8 else resid
+        # the scale comes from the damped fit in z alone: the nearest of four fits would flatter every sample
+        spread = np.log(z / np.maximum(damped, 1e-3 * float(z.min())))
+        base = spread[good] if good.sum() >= 8 else spread
         mad = max(1.4826 * float(np.median(np.abs(base))), MIN_SCALE)
         ref = float(np.median(support))
         gap = np.maximum(0.0, np.log(max(ref, 1e-12) / np.maximum(support, 1e-12)))

@@ -204,3 +204,33 @@ def test_fewer_than_eight_samples_are_trusted_whatever_their_prior_but_zero():
     rel = sample_reliability(rgb, sp, prior=prior)
     trusted = dict(zip(zip(rel.rows.tolist(), rel.cols.tolist()), rel.trusted.tolist()))
     assert trusted == {(5, 5): True, (12, 18): False, (20, 30): True}
+
+
+@pytest.mark.parametrize("shape", [(24, 32), (48, 64), (120, 160), (240, 320)])
+@pytest.mark.parametrize("ratio", [25.0, 125.0])
+@pytest.mark.parametrize("space", ["z", "inverse"])
+def test_exact_samples_on_a_steep_depth_ramp_are_all_trusted(shape, ratio, space):
+    """A surface receding ×25 or ×125 across the frame, z linear in u or a plane (1/z linear in v, a floor):
+    the slope-damped leave-one-out fit in z predicts the near samples too deep (their neighbours lie on
+    the deep side) and cannot follow 1/z's curvature. Before, 3-26 of 60-200 exact samples were rejected."""
+    h, w = shape
+    if space == "z":
+        z = np.tile(0.1 * (1.0 + (ratio - 1.0) * np.arange(w) / (w - 1)), (h, 1))
+    else:
+        z = np.tile((0.5 / (1.0 + (ratio - 1.0) * np.arange(h) / (h - 1)))[:, None], (1, w))
+    sp = np.zeros(shape, np.float32)
+    pick = np.random.default_rng(0).choice(h * w, 60 if h < 100 else 200, replace=False)
+    sp.flat[pick] = z.flat[pick]
+    rel = sample_reliability(np.full((h, w, 3), 128, np.uint8), sp)
+    assert rel.rejected == 0
+
+
+def test_a_wrong_sample_on_a_steep_ramp_is_still_rejected():
+    h, w = 48, 64
+    z = np.tile(0.1 * (1.0 + 24.0 * np.arange(w) / (w - 1)), (h, 1))
+    sp = np.zeros((h, w), np.float32)
+    sp[3::6, 2::6] = z[3::6, 2::6]
+    sp[27, 32] *= 1.6                                          # one mismatch in the middle of the ramp
+    rel = sample_reliability(np.full((h, w, 3), 128, np.uint8), sp)
+    assert rel.rejected == 1
+    assert not rel.trusted[(rel.rows == 27) & (rel.cols == 32)].any()
