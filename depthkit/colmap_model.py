@@ -18,6 +18,7 @@ UsageError with the install hint. `write_text_model` needs no pycolmap.
 """
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,11 +29,16 @@ import numpy as np
 from depthkit.camera import Intrinsics
 from depthkit.errors import DataError, UsageError
 
+log = logging.getLogger("depthkit")
+
 #: The three files of a model (each `.bin` or `.txt`).
 MODEL_FILES = ("cameras", "images", "points3D")
 #: Camera models that are a pinhole camera as they are.
 PINHOLE_MODELS = ("PINHOLE", "SIMPLE_PINHOLE")
 INSTALL_HINT = "pip install 'depthkit[colmap]'"
+#: A pose quaternion whose norm is off 1 by more than this is normalised with a warning (COLMAP writes 17 digits;
+#: one typed with 4 decimals is off by less than 1e-3).
+UNIT_TOLERANCE = 1e-3
 
 
 def require_pycolmap(what: str = "reading a COLMAP model") -> Any:
@@ -165,14 +171,18 @@ def model_format(folder: Path) -> str:
 def read_model(folder: str | Path) -> ColmapModel:
     """Read a COLMAP model folder (binary or text) into a `ColmapModel`; one-line errors for bad input."""
     from depthkit.colmap_binary import check_binary_model
+    from depthkit.colmap_text import check_text_model
 
     folder = Path(folder)
     points_file(folder)
     fmt = model_format(folder)
+    both = fmt == "bin" and all((folder / f"{stem}.txt").is_file() for stem in MODEL_FILES)
     if fmt == "bin":
         check_binary_model(folder)
+        _say_which(folder, both)
+    bom = check_text_model(folder).bom if fmt == "txt" or both else []
     pycolmap = require_pycolmap()
-    rec = _reconstruction(pycolmap, folder, fmt)
+    rec = _reconstruction(pycolmap, folder, fmt, bom)
     cameras = {int(cid): CameraInfo(int(cid), str(c.model_name), int(c.width), int(c.height),
                                     tuple(float(p) for p in c.params)) for cid, c in rec.cameras.items()}
     n = rec.num_points3D()
@@ -186,6 +196,7 @@ def read_model(folder: str | Path) -> ColmapModel:
         ids[i], xyz[i], track[i], error[i], rgb[i] = pid, p.xyz, p.track.length(), p.error, p.color
         viewers.append(np.array([e.image_id for e in p.track.elements], dtype=np.int64))
     images = []
+    unnormalised: list[str] = []
     listing = folder / f"images.{fmt}"
     frames = folder / f"frames.{fmt}"  # COLMAP 4: an image's pose is its frame's (images.* poses are not read)
     for iid, im in sorted(rec.images.items()):
@@ -195,6 +206,9 @@ def read_model(folder: str | Path) -> ColmapModel:
             where = (f"{frames}: the frame of image {iid} ({name})" if frames.is_file() else
                      f"{listing}: image {iid} ({name})")
             pose = _cam_from_world(im.cam_from_world(), where)
+            norm = float(np.linalg.norm(im.cam_from_world().rotation.quat))
+            if abs(norm - 1.0) > UNIT_TOLERANCE:
+                unnormalised.append(f"{where}: norm {norm:.4g}")
         obs = np.array([p.point3D_id for p in im.points2D if p.has_point3D()], dtype=np.int64)
         unknown = obs[~np.isin(obs, ids)] if ids.size else obs[:0]  # no points at all: the dataset says so
         if unknown.size:  # pycolmap keeps them; `ColmapModel.rows` would give them another point's row
@@ -206,8 +220,12 @@ def read_model(folder: str | Path) -> ColmapModel:
     if bad.size:
         raise DataError(f"{folder / f'points3D.{fmt}'}: 3-D point {int(ids[bad[0]])} has NaN or infinite coordinates "
                         f"({bad.size} such point(s))")
-    if fmt == "bin" and all((folder / f"{stem}.txt").is_file() for stem in MODEL_FILES):
-        differs = _disagreement(rec, _reconstruction(pycolmap, folder, "txt"), folder)
+    _check_spread(folder / f"points3D.{fmt}", ids, xyz)
+    if unnormalised:
+        log.warning("%s%s: the rotation quaternion (QW QX QY QZ) is not of unit norm; normalised, as COLMAP does",
+                    unnormalised[0], f" (and {len(unnormalised) - 1} more image(s))" if len(unnormalised) > 1 else "")
+    if both:
+        differs = _disagreement(rec, _reconstruction(pycolmap, folder, "txt", bom), folder)
         if differs:
             raise DataError(f"{folder}: holds the model twice, as .bin and as .txt files, and they disagree "
                             f"({differs}); COLMAP reads the .bin files: delete the set that is out of date")
@@ -216,11 +234,47 @@ def read_model(folder: str | Path) -> ColmapModel:
                        triangulation_angles(xyz, viewers, centres))
 
 
-def _reconstruction(pycolmap: Any, folder: Path, fmt: str) -> Any:
-    """The pycolmap Reconstruction of the `fmt` ("bin" or "txt") files of `folder`; a one-line DataError naming them."""
+def _say_which(folder: Path, both: bool) -> None:
+    """One log line for a binary model with text files beside it: COLMAP reads the .bin files."""
+    stray = [f"{stem}.txt" for stem in (*MODEL_FILES, "rigs", "frames") if (folder / f"{stem}.txt").is_file()]
+    if both:
+        log.info("%s: holds the model as .bin and as .txt files; reading the .bin files, as COLMAP does (the .txt "
+                 "files must hold the same model)", folder)
+    elif stray:
+        log.warning("%s: reading the binary model (.bin files), as COLMAP does; %s beside it %s ignored (not a "
+                    "whole text model)", folder, ", ".join(stray), "is" if len(stray) == 1 else "are")
+
+
+def _check_spread(path: Path, ids: np.ndarray, xyz: np.ndarray) -> None:
+    """A DataError for a model of two or more 3-D points that all lie at one position (no scene has that)."""
+    if len(xyz) >= 2 and not np.ptp(xyz, axis=0).any():
+        raise DataError(f"{path}: all {len(xyz)} 3-D points lie at one position {xyz[0].tolist()} (3-D points "
+                        f"{int(ids[0])} to {int(ids[-1])}); expected the points of a scene (did the writer fill in "
+                        f"one value?)")
+
+
+def _reconstruction(pycolmap: Any, folder: Path, fmt: str, bom: Sequence[str] = ()) -> Any:
+    """The pycolmap Reconstruction of the `fmt` ("bin" or "txt") files of `folder`; a one-line DataError naming them.
+
+    Text files named in `bom` start with a UTF-8 byte-order mark, which COLMAP reads as part of the first line:
+    pycolmap is given copies without it (in a temporary folder; the user's files stay as they are)."""
+    if fmt == "txt" and bom:
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="depthkit-colmap-") as tmp:
+            for stem in (*MODEL_FILES, "rigs", "frames"):
+                src = folder / f"{stem}.txt"
+                if src.is_file():
+                    data = src.read_bytes()
+                    (Path(tmp) / src.name).write_bytes(data[3:] if src.name in bom else data)
+            return _read_reconstruction(pycolmap, Path(tmp), folder, fmt)
+    return _read_reconstruction(pycolmap, folder, folder, fmt)
+
+
+def _read_reconstruction(pycolmap: Any, source: Path, folder: Path, fmt: str) -> Any:
     try:
         rec = pycolmap.Reconstruction()
-        (rec.read_binary if fmt == "bin" else rec.read_text)(str(folder))
+        (rec.read_binary if fmt == "bin" else rec.read_text)(str(source))
     except Exception as err:  # noqa: BLE001 - pycolmap raises RuntimeError/ValueError with a C++ message
         text = str(err).strip().splitlines()[-1] if str(err).strip() else type(err).__name__
         files = ", ".join(f"{stem}.{fmt}" for stem in MODEL_FILES)

@@ -423,6 +423,10 @@ def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = No
     if len(model.xyz) == 0:
         raise DataError(f"{pts}: the COLMAP model holds no 3-D points, so no image has depth samples (expected "
                         f"a model after mapping, with points3D)")
+    if not all_points and not any(im.point_ids.size for im in model.images if im.registered):
+        raise DataError(f"{folder}: no registered image of the COLMAP model observes a 3-D point (their POINTS2D in "
+                        f"images.{model_format(folder)} are empty or -1), so no frame has depth samples; expected a "
+                        f"model after triangulation (or --all-points, to project every point into every frame)")
     cameras = {cid: camera_setup(cam, folder) for cid, cam in model.cameras.items()
                if any(im.camera_id == cid and im.registered for im in model.images)}
     gt_dir = Path(gt) if gt is not None else base / "depth"
