@@ -32,14 +32,12 @@ from typing import NoReturn
 
 import numpy as np
 
-from depthkit.colmap_binary import CAMERA_MODELS
+from depthkit.colmap_binary import CAMERA_MODELS, POINT_ID_LIMIT
 from depthkit.errors import DataError
 
 BOM = b"\xef\xbb\xbf"
 #: COLMAP's invalid camera / image id (uint32 max); valid ones are below it.
 MAX_ID = 2**32 - 2
-#: POINT3D_IDs are below this (COLMAP's are uint64; depthkit keeps them as int64).
-POINT_ID_LIMIT = 10**18
 
 _FLOAT = rb"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?"
 _UINT = rb"\d{1,18}"

@@ -4,6 +4,7 @@ from __future__ import annotations
 import shutil
 import struct
 import time
+from collections.abc import Callable
 
 import pytest
 
@@ -83,3 +84,57 @@ def test_an_unknown_camera_model_id(model):
     path.write_bytes(bytes(data))
     with pytest.raises(DataError, match=r"camera record 1 of 1 has camera model id 99"):
         check_binary_model(model)
+
+
+# -- ids (pycolmap refused these with 'Check failed: images_.emplace(...)', 'Image with ID 9 does not exist' or
+# 'vector::_M_range_check: __n (which is 17) >= this->size()', naming no file or record) ---------------------------
+def _second_image(data: bytes) -> int:
+    """The offset of the second record of images.bin (count; id, 7 doubles, camera id, name, 2-D points)."""
+    off = data.index(b"\0", 8 + 4 + 56 + 4) + 1
+    return off + 8 + 24 * struct.unpack_from("<Q", data, off)[0]
+
+
+def _first_track(data: bytes) -> int:
+    """The offset of the first track element of points3D.bin (count; id, xyz, rgb, error, track length)."""
+    return 8 + 8 + 24 + 3 + 8 + 8
+
+
+def _dup_camera(data: bytes) -> bytes:
+    return struct.pack("<Q", 2) + data[8:] + data[8:]
+
+
+def _patch(fmt: str, offset: Callable[[bytes], int], value: int) -> Callable[[bytes], bytes]:
+    def edit(data: bytes) -> bytes:
+        out = bytearray(data)
+        struct.pack_into(fmt, out, offset(data), value)
+        return bytes(out)
+    return edit
+
+
+IDS = {
+    "camera twice": ("cameras", _dup_camera, r"cameras\.bin: camera record 2 of 2 has CAMERA_ID 1, as record 1 has; "
+                     r"expected each CAMERA_ID once"),
+    "image twice": ("images", _patch("<I", _second_image, 1), r"images\.bin: image record 2 of 2 has IMAGE_ID 1, as "
+                    r"record 1 has"),
+    "unknown camera": ("images", _patch("<I", lambda d: 8 + 4 + 56, 7), r"images\.bin: image record 1 \(IMAGE_ID 1\) "
+                       r"names CAMERA_ID 7, which cameras\.bin does not hold"),
+    "point twice": ("points3D", _patch("<Q", lambda d: 8 + 51 + 16, 1), r"points3D\.bin: 3-D point record 2 of 4 has "
+                    r"POINT3D_ID 1, as record 1 has"),
+    "point id 2^63": ("points3D", _patch("<Q", lambda d: 8, 2**63 + 5), r"points3D\.bin: 3-D point record 1 of 4 has "
+                      r"POINT3D_ID 9223372036854775813; expected an id below 10\^18"),
+    "track of image 9": ("points3D", _patch("<I", _first_track, 9), r"points3D\.bin: 3-D point record 1 \(POINT3D_ID "
+                         r"1\): its track names IMAGE_ID 9, which images\.bin does not hold"),
+    "POINT2D_IDX 17": ("points3D", _patch("<I", lambda d: _first_track(d) + 4, 17), r"its track names 2-D point 17 of "
+                       r"image 1, which has 4 2-D point\(s\) in images\.bin; expected an index 0 to 3"),
+    "another point's 2-D point": ("points3D", _patch("<I", lambda d: _first_track(d) + 4, 1), r"its track names 2-D "
+                                  r"point 1 of image 1, which observes 3-D point 2 in images\.bin"),
+}
+
+
+@pytest.mark.parametrize("case", list(IDS))
+def test_an_id_listed_twice_or_naming_nothing_is_named_by_file_and_record(model, case):
+    stem, damage, message = IDS[case]
+    path = model / f"{stem}.bin"
+    path.write_bytes(damage(path.read_bytes()))
+    with pytest.raises(DataError, match=message):
+        read_model(model)
