@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from depthkit.camera import Intrinsics
+from depthkit.colmap_text import BOM
 from depthkit.errors import DataError, UsageError
 
 log = logging.getLogger("depthkit")
@@ -180,9 +181,10 @@ def read_model(folder: str | Path) -> ColmapModel:
     if fmt == "bin":
         check_binary_model(folder)
         _say_which(folder, both)
-    bom = check_text_model(folder).bom if fmt == "txt" or both else []
+    if fmt == "txt" or both:
+        check_text_model(folder)
     pycolmap = require_pycolmap()
-    rec = _reconstruction(pycolmap, folder, fmt, bom)
+    rec = _reconstruction(pycolmap, folder, fmt)
     cameras = {int(cid): CameraInfo(int(cid), str(c.model_name), int(c.width), int(c.height),
                                     tuple(float(p) for p in c.params)) for cid, c in rec.cameras.items()}
     n = rec.num_points3D()
@@ -225,7 +227,7 @@ def read_model(folder: str | Path) -> ColmapModel:
         log.warning("%s%s: the rotation quaternion (QW QX QY QZ) is not of unit norm; normalised, as COLMAP does",
                     unnormalised[0], f" (and {len(unnormalised) - 1} more image(s))" if len(unnormalised) > 1 else "")
     if both:
-        differs = _disagreement(rec, _reconstruction(pycolmap, folder, "txt", bom), folder)
+        differs = _disagreement(rec, _reconstruction(pycolmap, folder, "txt"), folder)
         if differs:
             raise DataError(f"{folder}: holds the model twice, as .bin and as .txt files, and they disagree "
                             f"({differs}); COLMAP reads the .bin files: delete the set that is out of date")
@@ -253,22 +255,27 @@ def _check_spread(path: Path, ids: np.ndarray, xyz: np.ndarray) -> None:
                         f"one value?)")
 
 
-def _reconstruction(pycolmap: Any, folder: Path, fmt: str, bom: Sequence[str] = ()) -> Any:
+def _reconstruction(pycolmap: Any, folder: Path, fmt: str) -> Any:
     """The pycolmap Reconstruction of the `fmt` ("bin" or "txt") files of `folder`; a one-line DataError naming them.
 
-    Text files named in `bom` start with a UTF-8 byte-order mark, which COLMAP reads as part of the first line:
-    pycolmap is given copies without it (in a temporary folder; the user's files stay as they are)."""
-    if fmt == "txt" and bom:
+    Text files that start with a UTF-8 byte-order mark, which COLMAP reads as part of the first line, are given to
+    pycolmap as copies without it (in a temporary folder; the user's files stay as they are)."""
+    texts = [folder / f"{stem}.txt" for stem in (*MODEL_FILES, "rigs", "frames")] if fmt == "txt" else []
+    texts = [p for p in texts if p.is_file()]
+    if any(_starts_with_bom(p) for p in texts):
         import tempfile
 
         with tempfile.TemporaryDirectory(prefix="depthkit-colmap-") as tmp:
-            for stem in (*MODEL_FILES, "rigs", "frames"):
-                src = folder / f"{stem}.txt"
-                if src.is_file():
-                    data = src.read_bytes()
-                    (Path(tmp) / src.name).write_bytes(data[3:] if src.name in bom else data)
+            for src in texts:
+                data = src.read_bytes()
+                (Path(tmp) / src.name).write_bytes(data[len(BOM):] if data.startswith(BOM) else data)
             return _read_reconstruction(pycolmap, Path(tmp), folder, fmt)
     return _read_reconstruction(pycolmap, folder, folder, fmt)
+
+
+def _starts_with_bom(path: Path) -> bool:
+    with open(path, "rb") as f:
+        return f.read(len(BOM)) == BOM
 
 
 def _read_reconstruction(pycolmap: Any, source: Path, folder: Path, fmt: str) -> Any:

@@ -23,7 +23,6 @@ read to its end); the line-by-line look that names the wrong field runs only onc
 """
 from __future__ import annotations
 
-import difflib
 import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -123,6 +122,8 @@ def _cameras(path: Path, model: TextModel) -> None:
         cid = int(_value(where, "CAMERA_ID", "id", tokens[0]))
         name = tokens[1].decode("utf-8", "replace")
         if name not in CAMERA_MODELS:
+            import difflib
+
             close = difflib.get_close_matches(name.upper(), list(CAMERA_MODELS), n=1)
             hint = f"; did you mean {close[0]}?" if close else ""
             raise DataError(f"{where}: expected MODEL as a COLMAP camera model (PINHOLE, SIMPLE_RADIAL, OPENCV, ...: "

@@ -262,11 +262,26 @@ def camera_setup(camera: CameraInfo, model: Path) -> CameraSetup:
                         f"pixels per side")
     if not all(np.isfinite(camera.params)):
         raise DataError(f"{where}: parameters {list(camera.params)} hold NaN or infinite values")
+    _check_principal_point(camera, where)
     try:
         return _camera_setup(camera, model)
     except DataError as err:
         text = str(err)
         raise DataError(text if text.startswith(str(model)) else f"{where}: {text}") from None
+
+
+def _check_principal_point(camera: CameraInfo, where: str) -> None:
+    """A DataError for a principal point outside the camera's own image (checked before undistortion, whose
+    pinhole camera is another size: the message named that one)."""
+    from depthkit.colmap_binary import CAMERA_MODELS
+
+    names = CAMERA_MODELS.get(camera.model, (0, ()))[1]
+    if "cx" not in names or len(camera.params) != len(names):
+        return
+    cx, cy = camera.params[names.index("cx")], camera.params[names.index("cy")]
+    if not (0.0 <= cx <= camera.width and 0.0 <= cy <= camera.height):
+        raise DataError(f"{where}: principal point (cx, cy) = ({cx:g}, {cy:g}) lies outside the "
+                        f"{camera.width}x{camera.height} image; expected it inside, near the image centre")
 
 
 def _camera_setup(camera: CameraInfo, model: Path) -> CameraSetup:

@@ -222,6 +222,9 @@ def test_a_text_model_as_pycolmap_writes_it_passes(root, tmp_path):
     model = check_text_model(out)
     assert sorted(model.cameras) == [1] and sorted(model.images) == [1, 2]
     _same_model(read_model(out), read_model(root / "sparse" / "0"))
+    for path in out.iterdir():  # a BOM in rigs.txt or frames.txt too (an editor that adds one to every file)
+        path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
+    _same_model(read_model(out), read_model(root / "sparse" / "0"))
 
 
 def test_colmaps_own_table_of_camera_models_is_the_checks():
@@ -277,6 +280,14 @@ def test_a_model_in_which_no_image_observes_a_point_is_refused(root):
     (sparse / "points3D.txt").write_text("1 0.0 0.0 2.0 128 128 128 0.0\n2 0.1 0.0 2.0 128 128 128 0.0\n")
     with pytest.raises(DataError, match=r"sparse/0: no registered image of the COLMAP model observes a 3-D point "
                                         r"\(their POINTS2D in images.txt are empty or -1\)"):
+        open_dataset(root)
+
+
+def test_a_distorted_cameras_principal_point_outside_its_image_names_that_image(root):
+    """Said 'principal point (649.5, 4.0) lies outside the 13x9 image': the camera pycolmap undistorts it to."""
+    sub("cameras", b"PINHOLE 48 36 40.0 40.0 24.0 18.0", b"OPENCV 48 36 40 40 2400 18 0.01 0 0 0")(root / "sparse" / "0")
+    with pytest.raises(DataError, match=r"cameras.txt: camera 1 \(OPENCV 48x36\): principal point \(cx, cy\) = "
+                                        r"\(2400, 18\) lies outside the 48x36 image"):
         open_dataset(root)
 
 
