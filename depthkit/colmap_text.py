@@ -4,12 +4,14 @@ COLMAP's text reader takes numbers with C++ `>>`, which stops at the first chara
 trailing `60.0xyz` or `4x` is read as 60.0 or 4, an odd token left at the end of a track or a name cut at its first
 space is dropped, a colour of 300 wraps to 44, and what it does refuse is a `Check failed` that names no file or
 line. `check_text_model` reads the three files as COLMAP writes them and refuses anything else in one line,
-`FILE:LINE: what was expected, got 'token'`:
+`FILE:LINE: what was expected, got 'token'` (a token that is not UTF-8 is shown as bytes):
 
 - cameras.txt: `CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]`, as many PARAMS as the model has (`CAMERA_MODELS`);
 - images.txt: two lines per image, `IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME` (the NAME cannot hold a space)
   and then, on the very next line, `POINTS2D[]` as (X, Y, POINT3D_ID) triples (an empty line for none);
 - points3D.txt: `POINT3D_ID X Y Z R G B ERROR TRACK[]` as (IMAGE_ID, POINT2D_IDX) pairs;
+- COLMAP 4's rigs.txt and frames.txt where present (pycolmap writes them): their fields in order, a frame's
+  RIG_ID a rig, a CAMERA sensor a camera, a frame's CAMERA DATA_ID an image;
 - numbers in decimal ASCII (`1`, `-0.5`, `2.`, `.5`, `1e-3`), finite; IDs and indices whole, in COLMAP's range;
 - IDs unique per file; an image's CAMERA_ID a camera of cameras.txt; a track's IMAGE_ID an image of images.txt,
   its POINT2D_IDX one of that image's 2-D points, which observes this point (or no point: -1, which COLMAP fills).
@@ -51,6 +53,7 @@ _KINDS: dict[str, tuple[re.Pattern[bytes], str, int | None, int | None]] = {
     "index": (re.compile(_UINT), f"an integer 0 to {MAX_ID}", 0, MAX_ID),
     "size": (re.compile(_UINT), "a whole number of pixels", 0, POINT_ID_LIMIT - 1),
     "color": (re.compile(_UINT), "an integer 0 to 255", 0, 255),
+    "flag": (re.compile(_UINT), "0 or 1", 0, 1),
     "float": (re.compile(_FLOAT), "a finite decimal number", None, None),
 }
 _POSE = ("IMAGE_ID", "QW", "QX", "QY", "QZ", "TX", "TY", "TZ", "CAMERA_ID")
@@ -69,7 +72,11 @@ class TextModel:
 
 
 def _shown(token: bytes) -> str:
-    return repr(token.decode("utf-8", "backslashreplace"))
+    """`token` quoted for a message: as text, or as bytes when it is not UTF-8."""
+    try:
+        return repr(token.decode("utf-8"))
+    except UnicodeDecodeError:
+        return repr(token)
 
 
 def _read(path: Path, model: TextModel) -> bytes:
@@ -357,6 +364,87 @@ def _check_tracks(path: Path, lines: np.ndarray, pid: np.ndarray, track: np.ndar
                         f"{images.name}; expected the two files to agree, got '{track[e, 0]} {track[e, 1]}'")
 
 
+# -- rigs.txt and frames.txt (COLMAP 4) ----------------------------------------------------------------------------
+class _Walk:
+    """The fields of one rigs.txt / frames.txt line, taken in order; a DataError naming the line for a wrong one."""
+
+    def __init__(self, where: str, line: bytes):
+        self.where, self.tokens, self.at = where, line.split(), 0
+
+    def take(self, name: str, kind: str) -> int:
+        if self.at >= len(self.tokens):
+            raise DataError(f"{self.where}: expected {name}, got the end of the line after {self.at} field(s)")
+        self.at += 1
+        value = _value(self.where, name, kind, self.tokens[self.at - 1])
+        return int(value) if kind != "float" else 0
+
+    def sensor(self, name: str, cameras: dict[int, int]) -> tuple[bytes, int]:
+        """(SENSOR_TYPE, SENSOR_ID); a CAMERA one must be a camera of cameras.txt."""
+        if self.at >= len(self.tokens) or self.tokens[self.at] not in (b"CAMERA", b"IMU"):
+            got = _shown(self.tokens[self.at]) if self.at < len(self.tokens) else "the end of the line"
+            raise DataError(f"{self.where}: expected {name} TYPE as CAMERA or IMU, got {got}")
+        kind = self.tokens[self.at]
+        self.at += 1
+        ident = self.take(f"{name} ID", "id")
+        if kind == b"CAMERA" and ident not in cameras:
+            raise DataError(f"{self.where}: {name} CAMERA {ident} is not a camera of cameras.txt; expected a camera "
+                            f"of the model, got '{ident}'")
+        return kind, ident
+
+    def pose(self, name: str) -> None:
+        for part in ("QW", "QX", "QY", "QZ", "TX", "TY", "TZ"):
+            self.take(f"{part} of {name}", "float")
+
+    def done(self) -> None:
+        if self.at < len(self.tokens):
+            raise DataError(f"{self.where}: expected the end of the line after {self.at} field(s), got "
+                            f"{_shown(self.tokens[self.at])} ({len(self.tokens) - self.at} more)")
+
+
+def _unique(where: str, what: str, ident: int, seen: dict[int, int], line: int) -> None:
+    if ident in seen:
+        raise DataError(f"{where}: {what} {ident} is listed twice (also on line {seen[ident]}); expected each "
+                        f"{what.upper().replace(' ', '_')}_ID once, got '{ident}'")
+    seen[ident] = line
+
+
+def _rigs(path: Path, model: TextModel) -> dict[int, int]:
+    """rigs.txt: RIG_ID NUM_SENSORS [REF_SENSOR_TYPE REF_SENSOR_ID] then (TYPE ID HAS_POSE [7 numbers]) per sensor."""
+    rigs: dict[int, int] = {}
+    for n, line in _data(_lines(path, model)):
+        walk = _Walk(f"{path}:{n}", line)
+        _unique(walk.where, "rig", walk.take("RIG_ID", "id"), rigs, n)
+        sensors = walk.take("NUM_SENSORS", "index")
+        if sensors:
+            walk.sensor("REF_SENSOR", model.cameras)
+        for k in range(1, sensors):
+            walk.sensor(f"sensor {k}", model.cameras)
+            if walk.take(f"HAS_POSE of sensor {k} (0 or 1)", "flag"):
+                walk.pose(f"sensor {k}")
+        walk.done()
+    return rigs
+
+
+def _frames(path: Path, model: TextModel, rigs: dict[int, int] | None) -> None:
+    """frames.txt: FRAME_ID RIG_ID QW QX QY QZ TX TY TZ NUM_DATA_IDS then (SENSOR_TYPE SENSOR_ID DATA_ID) per id."""
+    frames: dict[int, int] = {}
+    for n, line in _data(_lines(path, model)):
+        walk = _Walk(f"{path}:{n}", line)
+        _unique(walk.where, "frame", walk.take("FRAME_ID", "id"), frames, n)
+        rig = walk.take("RIG_ID", "id")
+        if rigs is not None and rig not in rigs:
+            raise DataError(f"{walk.where}: RIG_ID {rig} is not a rig of rigs.txt; expected a rig of the model, got "
+                            f"'{rig}'")
+        walk.pose("RIG_FROM_WORLD")
+        for k in range(walk.take("NUM_DATA_IDS", "index")):
+            kind, _ = walk.sensor(f"data id {k}: SENSOR", model.cameras)
+            image = walk.take(f"DATA_ID of data id {k}", "id")
+            if kind == b"CAMERA" and image not in model.images:
+                raise DataError(f"{walk.where}: data id {k} names image {image}, which images.txt does not hold; "
+                                f"expected an IMAGE_ID of the model, got '{image}'")
+        walk.done()
+
+
 def check_text_model(folder: str | Path) -> TextModel:
     """A one-line DataError (`FILE:LINE: ...`) for the first line of the text model in `folder` that COLMAP would
     misread or refuse; what the check learnt otherwise."""
@@ -366,4 +454,7 @@ def check_text_model(folder: str | Path) -> TextModel:
     _cameras(cameras, model)
     observed = _images(images, model, cameras)
     _points(points, model, images, observed)
+    rigs = _rigs(folder / "rigs.txt", model) if (folder / "rigs.txt").is_file() else None
+    if (folder / "frames.txt").is_file():
+        _frames(folder / "frames.txt", model, rigs)
     return model

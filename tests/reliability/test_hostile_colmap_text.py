@@ -318,3 +318,39 @@ def test_which_files_of_a_folder_with_bin_and_txt_are_read_is_said(root, caplog)
     assert [r.getMessage() for r in caplog.records] == [
         f"{sparse}: reading the binary model (.bin files), as COLMAP does; cameras.txt beside it is ignored (not a "
         f"whole text model)"]
+
+
+# -- COLMAP 4's rigs.txt and frames.txt (pycolmap writes both) --------------------------------------------------------
+FRAME1 = b"1 1 1 0 0 0 -0 0 0 1 CAMERA 1 1"
+RIGS_FRAMES = {
+    "QW 1abc": ("frames", FRAME1, FRAME1.replace(b"1 1 1 0", b"1 1 1abc 0"), "frames.txt:4: expected QW of "
+                "RIG_FROM_WORLD as a finite decimal number, got '1abc'"),
+    "a data id cut short": ("frames", FRAME1, FRAME1[:-2], "frames.txt:4: expected DATA_ID of data id 0, got the end "
+                            "of the line after 12 field(s)"),
+    "an unknown image": ("frames", FRAME1, FRAME1[:-1] + b"7", "frames.txt:4: data id 0 names image 7, which "
+                         "images.txt does not hold"),
+    "an unknown rig": ("frames", FRAME1, b"1 9" + FRAME1[3:], "frames.txt:4: RIG_ID 9 is not a rig of rigs.txt"),
+    "a frame twice": ("frames", FRAME1 + b"\n2 ", FRAME1 + b"\n1 ", "frames.txt:5: frame 1 is listed twice (also on "
+                      "line 4); expected each FRAME_ID once"),
+    "a field left over": ("frames", FRAME1, FRAME1 + b" 5", "frames.txt:4: expected the end of the line after 13 "
+                          "field(s), got '5'"),
+    "a sensor id x": ("rigs", b"1 1 CAMERA 1", b"1 1 CAMERA x", "rigs.txt:4: expected REF_SENSOR ID as an integer 0 "
+                      "to 4294967294, got 'x'"),
+    "an unknown camera": ("rigs", b"1 1 CAMERA 1", b"1 1 CAMERA 5", "rigs.txt:4: REF_SENSOR CAMERA 5 is not a camera "
+                          "of cameras.txt"),
+    "a sensor type LIDAR": ("rigs", b"1 1 CAMERA 1", b"1 1 LIDAR 1", "rigs.txt:4: expected REF_SENSOR TYPE as CAMERA "
+                            "or IMU, got 'LIDAR'"),
+}
+
+
+@pytest.mark.parametrize("case", list(RIGS_FRAMES))
+def test_a_rigs_or_frames_line_colmap_would_refuse_is_named(root, tmp_path, case):
+    """Were 'Check failed: line_stream >> rig_from_world.rotation().w() >> ...' or 'unordered_map::at'."""
+    stem, old, new, message = RIGS_FRAMES[case]
+    out = tmp_path / "pycolmap"
+    out.mkdir()
+    pycolmap.Reconstruction(str(root / "sparse" / "0")).write_text(str(out))
+    sub(stem, old, new)(out)
+    with pytest.raises(DataError) as err:
+        read_model(out)
+    assert str(err.value).startswith(f"{out}/{message}"), str(err.value)
