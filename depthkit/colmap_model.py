@@ -180,7 +180,6 @@ def read_model(folder: str | Path) -> ColmapModel:
     both = fmt == "bin" and all((folder / f"{stem}.txt").is_file() for stem in MODEL_FILES)
     if fmt == "bin":
         check_binary_model(folder)
-        _say_which(folder, both)
     if fmt == "txt" or both:
         check_text_model(folder)
     pycolmap = require_pycolmap()
@@ -210,7 +209,7 @@ def read_model(folder: str | Path) -> ColmapModel:
             pose = _cam_from_world(im.cam_from_world(), where)
             norm = float(np.linalg.norm(im.cam_from_world().rotation.quat))
             if abs(norm - 1.0) > UNIT_TOLERANCE:
-                unnormalised.append(f"{where}: norm {norm:.4g}")
+                unnormalised.append(f"{where}: the rotation quaternion (QW QX QY QZ) has norm {norm:.4g}, not 1")
         obs = np.array([p.point3D_id for p in im.points2D if p.has_point3D()], dtype=np.int64)
         unknown = obs[~np.isin(obs, ids)] if ids.size else obs[:0]  # no points at all: the dataset says so
         if unknown.size:  # pycolmap keeps them; `ColmapModel.rows` would give them another point's row
@@ -223,14 +222,16 @@ def read_model(folder: str | Path) -> ColmapModel:
         raise DataError(f"{folder / f'points3D.{fmt}'}: 3-D point {int(ids[bad[0]])} has NaN or infinite coordinates "
                         f"({bad.size} such point(s))")
     _check_spread(folder / f"points3D.{fmt}", ids, xyz)
-    if unnormalised:
-        log.warning("%s%s: the rotation quaternion (QW QX QY QZ) is not of unit norm; normalised, as COLMAP does",
-                    unnormalised[0], f" (and {len(unnormalised) - 1} more image(s))" if len(unnormalised) > 1 else "")
     if both:
         differs = _disagreement(rec, _reconstruction(pycolmap, folder, "txt"), folder)
         if differs:
             raise DataError(f"{folder}: holds the model twice, as .bin and as .txt files, and they disagree "
                             f"({differs}); COLMAP reads the .bin files: delete the set that is out of date")
+    if fmt == "bin":  # the log lines once the model is read, so that an error stays the only line
+        _say_which(folder, both)
+    if unnormalised:
+        more = f" ({len(unnormalised) - 1} more image(s) too)" if len(unnormalised) > 1 else ""
+        log.warning("%s%s; normalised, as COLMAP does", unnormalised[0], more)
     centres = {im.id: camera_centre(im.cam_from_world) for im in images if im.cam_from_world is not None}
     return ColmapModel(folder, cameras, images, ids, xyz, track, error, rgb,
                        triangulation_angles(xyz, viewers, centres))

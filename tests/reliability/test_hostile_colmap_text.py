@@ -299,8 +299,8 @@ def test_a_non_unit_quaternion_is_normalised_with_one_warning(root, caplog):
         model = read_model(sparse)
     assert np.allclose(model.images[0].cam_from_world[:3, :3], np.eye(3))
     warned = [r.getMessage() for r in caplog.records if "quaternion" in r.getMessage()]
-    assert warned == [f"{sparse / 'images.txt'}: image 1 (f0.png): norm 2: the rotation quaternion (QW QX QY QZ) is "
-                      f"not of unit norm; normalised, as COLMAP does"]
+    assert warned == [f"{sparse / 'images.txt'}: image 1 (f0.png): the rotation quaternion (QW QX QY QZ) has norm 2, "
+                      f"not 1; normalised, as COLMAP does"]
 
 
 def test_which_files_of_a_folder_with_bin_and_txt_are_read_is_said(root, caplog):
