@@ -23,8 +23,8 @@ from depthkit.errors import DataError
 
 #: COLMAP's "no 3-D point" POINT3D_ID of a 2-D point (uint64 max).
 INVALID_POINT = 2**64 - 1
-#: POINT3D_IDs are below this (COLMAP's are uint64; depthkit keeps them as int64).
-POINT_ID_LIMIT = 10**18
+#: POINT3D_IDs are below this (COLMAP's are uint64, numbered from 1; below 2^53 a float64 holds them exactly).
+POINT_ID_LIMIT = 2**53
 _NONE = np.zeros(0, np.uint64)
 
 #: COLMAP 4's camera models: name -> (`pycolmap.CameraModelId`, the names of its PARAMS, `Camera.params_info`).
@@ -165,7 +165,7 @@ def _points(r: _Reader, found: _Found) -> None:
         r.pos += 8 * k
         if pid >= POINT_ID_LIMIT:
             raise DataError(f"{r.path}: 3-D point record {i + 1} of {n} has POINT3D_ID {pid}; expected an id below "
-                            f"10^18 (COLMAP numbers its points from 1; garbage or another format?)")
+                            f"2^53 (COLMAP numbers its points from 1; garbage or another format?)")
         if pid in found.points:
             r.what = f"3-D point record {i + 1} of {n}"
             _twice(r, "POINT3D_ID", pid, found.points)

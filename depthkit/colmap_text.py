@@ -48,8 +48,8 @@ _NOT_NUMERIC = re.compile(rb"[^0-9eE.+\-\s]")
 _NOT_WHOLE = re.compile(rb"[.eE+]")
 _KINDS: dict[str, tuple[re.Pattern[bytes], str, int | None, int | None]] = {
     "id": (re.compile(_UINT), f"an integer 0 to {MAX_ID}", 0, MAX_ID),
-    "point": (re.compile(_UINT), "a whole number below 10^18", 0, POINT_ID_LIMIT - 1),
-    "ref": (re.compile(_REF), "-1 (no point) or a POINT3D_ID (a whole number below 10^18)", -1, POINT_ID_LIMIT - 1),
+    "point": (re.compile(_UINT), "a whole number below 2^53", 0, POINT_ID_LIMIT - 1),
+    "ref": (re.compile(_REF), "-1 (no point) or a POINT3D_ID (a whole number below 2^53)", -1, POINT_ID_LIMIT - 1),
     "index": (re.compile(_UINT), f"an integer 0 to {MAX_ID}", 0, MAX_ID),
     "size": (re.compile(_UINT), "a whole number of pixels", 0, POINT_ID_LIMIT - 1),
     "color": (re.compile(_UINT), "an integer 0 to 255", 0, 255),
@@ -176,9 +176,7 @@ def _points2d(where: str, line: bytes, iid: int) -> np.ndarray:
     bad = np.flatnonzero(~np.isfinite(values[:, :2]).all(axis=1) | (refs < -1) | (refs >= POINT_ID_LIMIT))
     if bad.size:
         _bad_points2d(where, tokens[3 * int(bad[0]):3 * int(bad[0]) + 3], iid, int(bad[0]))
-    if np.all(np.abs(refs) < 2**53):
-        return refs.astype(np.int64)
-    return np.array([int(t) for t in tokens[2::3]], dtype=np.int64)  # beyond float64's whole numbers
+    return refs.astype(np.int64)  # exact: below POINT_ID_LIMIT
 
 
 def _bad_points2d(where: str, tokens: list[bytes], iid: int, first: int = 0) -> NoReturn:
@@ -308,8 +306,7 @@ def _points(path: Path, model: TextModel, images: Path, observed: dict[int, np.n
     if bad.size:
         fault(int(rows[bad[0]]))
     lines = rows + 1
-    pid = head[:, 0].astype(np.int64) if np.all(head[:, 0] < 2**53) else np.array(
-        [int(data.split(b"\n")[r].split()[0]) for r in rows], dtype=np.int64)
+    pid = head[:, 0].astype(np.int64)  # exact: below POINT_ID_LIMIT
     _check_unique(path, lines, pid)
     lengths = (n - 8) // 2
     track = values[field >= 8].reshape(-1, 2)

@@ -121,7 +121,7 @@ IDS = {
     "point twice": ("points3D", _patch("<Q", lambda d: 8 + 51 + 16, 1), r"points3D\.bin: 3-D point record 2 of 4 has "
                     r"POINT3D_ID 1, as record 1 has"),
     "point id 2^63": ("points3D", _patch("<Q", lambda d: 8, 2**63 + 5), r"points3D\.bin: 3-D point record 1 of 4 has "
-                      r"POINT3D_ID 9223372036854775813; expected an id below 10\^18"),
+                      r"POINT3D_ID 9223372036854775813; expected an id below 2\^53"),
     "track of image 9": ("points3D", _patch("<I", _first_track, 9), r"points3D\.bin: 3-D point record 1 \(POINT3D_ID "
                          r"1\): its track names IMAGE_ID 9, which images\.bin does not hold"),
     "POINT2D_IDX 17": ("points3D", _patch("<I", lambda d: _first_track(d) + 4, 17), r"its track names 2-D point 17 of "

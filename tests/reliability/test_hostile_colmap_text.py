@@ -122,10 +122,10 @@ CASES = {
                                "expected 10 fields, IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME, got 9"),
     "POINT3D_ID 4x (was read as 4)": (sub("images", OBS1, OBS1 + b"x"), "images.txt:5: expected POINT3D_ID of 2-D "
                                       "point 3 of image 1 as -1 (no point) or a POINT3D_ID (a whole number below "
-                                      "10^18), got '4x'"),
+                                      "2^53), got '4x'"),
     "POINT3D_ID 4.0 (was read as 4)": (sub("images", OBS1, OBS1 + b".0"), "got '4.0'"),
     "POINT3D_ID -2": (sub("images", OBS1, OBS1[:-1] + b"-2"), "images.txt:5: expected POINT3D_ID of 2-D point 3 "
-                      "of image 1 as -1 (no point) or a POINT3D_ID (a whole number below 10^18), got '-2'"),
+                      "of image 1 as -1 (no point) or a POINT3D_ID (a whole number below 2^53), got '-2'"),
     "POINTS2D not in triples": (sub("images", OBS1, OBS1[:-2]), "images.txt:5: expected the POINTS2D line of image "
                                 "1 as (X, Y, POINT3D_ID) triples, got 11 numbers (the last triple lacks 1: "
                                 "'25.818181818181817 14.363636363636363')"),
