@@ -28,6 +28,7 @@ from __future__ import annotations
 import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import NoReturn
 
@@ -240,15 +241,16 @@ def _point_line(where: str, line: bytes, strict: bool = True) -> None:
                     f"{where}: expected POINT3D_ID X Y Z R G B ERROR TRACK[], got {_shown(line[:120])}")
 
 
-def _table(chars: bytes) -> np.ndarray:
-    out = np.zeros(256, bool)
-    out[list(chars)] = True
+def _classes() -> np.ndarray:
+    """Each byte's class: 0 none a number holds, 1 whitespace, 2 a digit, 3 a sign, point or exponent."""
+    out = np.zeros(256, np.uint8)
+    out[list(b" \t\n\r\v\f")] = 1
+    out[list(b"0123456789")] = 2
+    out[list(b"eE.+-")] = 3
     return out
 
 
-_SPACE = _table(b" \t\n\r\v\f")
-_NUMERIC = _table(b"0123456789eE.+- \t\n\r\v\f")
-_FRACTION = _table(b"eE.+-")
+_CLASS = _classes()
 _COMMENT = re.compile(rb"(?m)^[ \t\r\v\f]*#.*$")
 
 
@@ -262,58 +264,80 @@ def _point_fault(path: Path, data: bytes, lines: Sequence[int]) -> NoReturn:
                     f"{_shown(text[line].strip()[:120])}")
 
 
+@dataclass
+class _Tokens:
+    """The whitespace-separated tokens of a file: byte offset and 0-based line of each, the lines that hold any
+    (`rows`) and how many each holds (`count`)."""
+
+    starts: np.ndarray
+    line_of: np.ndarray
+    rows: np.ndarray
+    count: np.ndarray
+
+    @cached_property
+    def first(self) -> np.ndarray:
+        """The index of the first token of each of `rows`."""
+        return np.cumsum(self.count) - self.count
+
+    @cached_property
+    def field(self) -> np.ndarray:
+        """Each token's place on its line (0 = the first field)."""
+        return np.arange(len(self.starts)) - np.repeat(self.first, self.count)
+
+
+def _tokens(space: np.ndarray, newlines: np.ndarray) -> _Tokens:
+    starts = np.flatnonzero(~space & np.concatenate([[True], space[:-1]])[:len(space)])
+    line_of = np.searchsorted(newlines, starts)
+    counts = np.bincount(line_of, minlength=len(newlines) + 1)
+    rows = np.flatnonzero(counts)
+    return _Tokens(starts, line_of, rows, counts[rows])
+
+
+def _syntax_fault(cls: np.ndarray, newlines: np.ndarray, tok: _Tokens) -> int:
+    """The 0-based line of the first points3D.txt line that is short, holds a byte no number has, or a sign, point
+    or exponent in a whole-number field; -1 for none. `cls` is each byte's `_CLASS`."""
+    short = np.flatnonzero((tok.count < 8) | (tok.count % 2 == 1))
+    if short.size:
+        return int(tok.rows[short[0]])
+    odd = np.flatnonzero(cls == 0)
+    if odd.size:
+        return int(np.searchsorted(newlines, odd[0]))
+    fraction = np.maximum.reduceat(cls == 3, tok.starts)  # per token: holds a sign, point or exponent
+    whole = np.flatnonzero(fraction & ~np.isin(tok.field, (1, 2, 3, 7)))  # X Y Z ERROR may hold them
+    return int(tok.line_of[whole[0]]) if whole.size else -1
+
+
 def _points(path: Path, model: TextModel, images: Path, observed: dict[int, np.ndarray]) -> None:
     """points3D.txt, checked in numpy passes over the whole file; a line by line look for the message of a fault."""
     data = _read(path, model)
-
-    def fault(*lines: int) -> NoReturn:
-        _point_fault(path, data, lines)
-
     blob = _COMMENT.sub(b"", data) if b"#" in data else data  # comments blanked: the line numbers stay
-    raw = np.frombuffer(blob, np.uint8)
-    if not raw.size:
+    cls = _CLASS[np.frombuffer(blob, np.uint8)]
+    newlines = np.flatnonzero(np.frombuffer(blob, np.uint8) == 10)
+    tok = _tokens(cls == 1, newlines)
+    if not tok.rows.size:
         return
-    starts = np.flatnonzero(~_SPACE[raw] & np.concatenate([[True], _SPACE[raw[:-1]]]))
-    newlines = np.flatnonzero(raw == 10)
-    line_of = np.searchsorted(newlines, starts)  # 0-based line of each token
-    counts = np.bincount(line_of, minlength=len(newlines) + 1)
-    rows = np.flatnonzero(counts)
-    if not rows.size:
-        return
-
-    n = counts[rows]
-    short = np.flatnonzero((n < 8) | (n % 2 == 1))
-    if short.size:
-        fault(int(rows[short[0]]))
-    odd = np.flatnonzero(~_NUMERIC[raw])
-    if odd.size:
-        fault(int(np.searchsorted(newlines, odd[0])))
-    first = np.cumsum(n) - n  # the first token of each data line
-    field = np.arange(len(starts)) - np.repeat(first, n)
-    fraction = np.searchsorted(starts, np.flatnonzero(_FRACTION[raw]), side="right") - 1
-    whole = fraction[~np.isin(field[fraction], (1, 2, 3, 7))]  # a sign, point or exponent in a whole number
-    if whole.size:
-        fault(int(line_of[whole[0]]))
+    line = _syntax_fault(cls, newlines, tok)
+    if line >= 0:
+        _point_fault(path, data, [line])
     try:
         values = np.fromstring(blob, sep=" ")
     except ValueError:
         values = np.zeros(0)
-    if values.size != len(starts):
-        fault(*rows.tolist())
-    head = values[first[:, None] + np.arange(8)]
+    if values.size != len(tok.starts):  # a token numpy could not read to its end
+        _point_fault(path, data, tok.rows.tolist())
+    head = values[tok.first[:, None] + np.arange(8)]
     bad = np.flatnonzero((head[:, 0] >= POINT_ID_LIMIT) | ~np.isfinite(head[:, [1, 2, 3, 7]]).all(axis=1) |
                          (head[:, 4:7] > 255).any(axis=1))
     if bad.size:
-        fault(int(rows[bad[0]]))
-    lines = rows + 1
+        _point_fault(path, data, [int(tok.rows[bad[0]])])
     pid = head[:, 0].astype(np.int64)  # exact: below POINT_ID_LIMIT
-    _check_unique(path, lines, pid)
-    lengths = (n - 8) // 2
-    track = values[field >= 8].reshape(-1, 2)
+    _check_unique(path, tok.rows + 1, pid)
+    lengths = (tok.count - 8) // 2
+    track = values[tok.field >= 8].reshape(-1, 2)
     over = np.flatnonzero((track > MAX_ID).any(axis=1))
     if over.size:
-        fault(int(rows[np.repeat(np.arange(len(rows)), lengths)[over[0]]]))
-    _check_tracks(path, lines, pid, track.astype(np.int64), lengths, images, observed)
+        _point_fault(path, data, [int(tok.rows[np.repeat(np.arange(len(tok.rows)), lengths)[over[0]]])])
+    _check_tracks(path, tok.rows + 1, pid, track.astype(np.int64), lengths, images, observed)
 
 
 def _check_unique(path: Path, lines: np.ndarray, pid: np.ndarray) -> None:

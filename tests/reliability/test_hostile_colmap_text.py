@@ -263,6 +263,15 @@ def test_a_100k_point_points3d_txt_is_checked_in_linear_time(tmp_path):
 
 
 # -- models no scene has ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("content", [b"", b"  \n\n# no points\n"])
+def test_an_empty_points3d_txt_is_a_model_without_points(root, content):
+    """An empty file (0 bytes or only blank and comment lines) is a model that holds no points, as COLMAP reads it."""
+    (root / "sparse" / "0" / "points3D.txt").write_bytes(content)
+    (root / "sparse" / "0" / "images.txt").write_text("1 1 0 0 0 0 0 0 1 f0.png\n\n")
+    with pytest.raises(DataError, match=r"points3D.txt: the COLMAP model holds no 3-D points"):
+        open_dataset(root)
+
+
 def test_points_that_all_coincide_are_refused(root):
     """Was read with exit 0: every frame got one sample, at the same point."""
     sparse = root / "sparse" / "0"
