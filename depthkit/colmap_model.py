@@ -267,9 +267,14 @@ def _reconstruction(pycolmap: Any, folder: Path, fmt: str) -> Any:
         import tempfile
 
         with tempfile.TemporaryDirectory(prefix="depthkit-colmap-") as tmp:
-            for src in texts:
-                data = src.read_bytes()
-                (Path(tmp) / src.name).write_bytes(data[len(BOM):] if data.startswith(BOM) else data)
+            try:
+                for src in texts:
+                    data = src.read_bytes()
+                    (Path(tmp) / src.name).write_bytes(data[len(BOM):] if data.startswith(BOM) else data)
+            except OSError as err:
+                raise DataError(f"{folder}: its text files start with a UTF-8 byte-order mark, which COLMAP cannot "
+                                f"read, and copying them without it into {tmp} failed ({err.strerror or err}); "
+                                f"remove the mark (the first 3 bytes) or free space there") from None
             return _read_reconstruction(pycolmap, Path(tmp), folder, fmt)
     return _read_reconstruction(pycolmap, folder, folder, fmt)
 

@@ -17,11 +17,12 @@ line. `check_text_model` reads the three files as COLMAP writes them and refuses
   its POINT2D_IDX one of that image's 2-D points, which observes this point (or no point: -1, which COLMAP fills).
 
 What COLMAP accepts is accepted: `#` comments, blank lines, CRLF line ends, trailing whitespace, runs of spaces or
-tabs between fields; a UTF-8 byte-order mark, which COLMAP does not skip, is reported (`TextModel.bom`) so that
-the reader can hand pycolmap the files without it. The check is linear: cameras.txt and the pose lines line by
-line, each POINTS2D line and the whole of points3D.txt in numpy passes (numpy's parser refuses a token it cannot
-read to its end); the line-by-line look that names the wrong field runs only once something is wrong. A
-100k-point points3D.txt takes about as long as pycolmap's own read of it, a fraction of a second.
+tabs between fields; a UTF-8 byte-order mark, which COLMAP does not skip, is skipped here and reported
+(`TextModel.bom`), and `depthkit.colmap_model` hands pycolmap copies without it. The check is linear:
+cameras.txt and the pose lines line by line, each POINTS2D line and the whole of points3D.txt in numpy passes
+(numpy's parser refuses a token it cannot read to its end); the line-by-line look that names the wrong field
+runs only once something is wrong. A 100k-point points3D.txt takes about as long as pycolmap's own read of it,
+a fraction of a second.
 """
 from __future__ import annotations
 
