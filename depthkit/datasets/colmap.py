@@ -262,11 +262,26 @@ def camera_setup(camera: CameraInfo, model: Path) -> CameraSetup:
                         f"pixels per side")
     if not all(np.isfinite(camera.params)):
         raise DataError(f"{where}: parameters {list(camera.params)} hold NaN or infinite values")
+    _check_principal_point(camera, where)
     try:
         return _camera_setup(camera, model)
     except DataError as err:
         text = str(err)
         raise DataError(text if text.startswith(str(model)) else f"{where}: {text}") from None
+
+
+def _check_principal_point(camera: CameraInfo, where: str) -> None:
+    """A DataError for a principal point outside the camera's own image (checked before undistortion, whose
+    pinhole camera is another size: the message named that one)."""
+    from depthkit.colmap_binary import CAMERA_MODELS
+
+    names = CAMERA_MODELS.get(camera.model, (0, ()))[1]
+    if "cx" not in names or len(camera.params) != len(names):
+        return
+    cx, cy = camera.params[names.index("cx")], camera.params[names.index("cy")]
+    if not (0.0 <= cx <= camera.width and 0.0 <= cy <= camera.height):
+        raise DataError(f"{where}: principal point (cx, cy) = ({cx:g}, {cy:g}) lies outside the "
+                        f"{camera.width}x{camera.height} image; expected it inside, near the image centre")
 
 
 def _camera_setup(camera: CameraInfo, model: Path) -> CameraSetup:
@@ -423,6 +438,10 @@ def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = No
     if len(model.xyz) == 0:
         raise DataError(f"{pts}: the COLMAP model holds no 3-D points, so no image has depth samples (expected "
                         f"a model after mapping, with points3D)")
+    if not all_points and not any(im.point_ids.size for im in model.images if im.registered):
+        raise DataError(f"{folder}: no registered image of the COLMAP model observes a 3-D point (their POINTS2D in "
+                        f"images.{model_format(folder)} are empty or -1), so no frame has depth samples; expected a "
+                        f"model after triangulation (or --all-points, to project every point into every frame)")
     cameras = {cid: camera_setup(cam, folder) for cid, cam in model.cameras.items()
                if any(im.camera_id == cid and im.registered for im in model.images)}
     gt_dir = Path(gt) if gt is not None else base / "depth"
