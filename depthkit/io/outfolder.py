@@ -41,6 +41,7 @@ from depthkit.signals import signals_blocked
 
 STAGING_TAG = ".depthkit-staging-"
 OLD_TAG = ".depthkit-old-"
+CLAIM_TAG = ".depthkit-claim"
 #: Folders this process has swapped into place, in order (so an interruption after the last one can say so).
 COMMITTED: list[Path] = []
 _STALE = re.compile(r"^\.depthkit-(staging|old)-\d+-[0-9a-f]{8}$")
@@ -72,8 +73,9 @@ def hidden_stem(name: str) -> str:
 
 
 def is_staging_name(name: str) -> bool:
-    """True for the hidden names depthkit gives staging / superseded folders (`.<out>.depthkit-staging-…`)."""
-    return name.startswith(".") and (STAGING_TAG in name or OLD_TAG in name)
+    """True for the hidden names depthkit gives staging / superseded folders (`.<out>.depthkit-staging-…`) and
+    claim files (`.<out>.depthkit-claim`)."""
+    return name.startswith(".") and (STAGING_TAG in name or OLD_TAG in name or name.endswith(CLAIM_TAG))
 
 
 # -- checks --------------------------------------------------------------------
@@ -231,8 +233,8 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
     if busy is not None:
         busy_folder, pid = busy
         where = "is the folder" if busy_folder == Path(real_out) else f"lies inside {_show(busy_folder)}, a folder"
-        raise UsageError(f"{option} {shown}: {where} another depthkit process (pid {pid}) is writing; wait for it "
-                         f"to finish, or choose another folder")
+        raise DataError(f"{option} {shown}: {where} another depthkit process (pid {pid}) is writing; wait for it "
+                        f"to finish, or choose another folder")
     path = Path(text)
     check_writable_place(text, option)
     if os.path.isdir(text):
@@ -264,14 +266,17 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
 
 def busy_writer(path: str | os.PathLike) -> tuple[Path, int] | None:
     """The folder at or above `path` that another running depthkit process is writing, with that process's pid,
-    else None: a batch/evaluate run folder (its `.depthkit-work` names its owner), a folder `depthkit train` holds
+    else None: a folder a run has claimed (`claim_folder`), a batch/evaluate run folder (its `.depthkit-work` names
+    its owner), a folder `depthkit train` holds
     (`.depthkit-lock`), or a staging folder (its name holds the pid). A run that replaced such a folder, or wrote
     inside it, took the outputs from under a command that then said it had written them."""
-    from depthkit.runner.folder import running_owner
+    from depthkit.runner.folder import owner_in, running_owner
 
     here = Path(os.path.abspath(path))
     for folder in (here, *here.parents):
-        pid = running_owner(folder)
+        pid = owner_in(claim_path(folder)) if folder != folder.parent else -1  # read, never locked: see claim_folder
+        if pid < 0 or pid == os.getpid():
+            pid = running_owner(folder)
         if pid < 0:
             pid = _pid_in_file(folder / LOCK_NAME)
         if pid < 0 and (m := re.search(f"(?:{re.escape(STAGING_TAG)}|{re.escape(OLD_TAG)})(\\d+)-", folder.name)):
@@ -342,6 +347,115 @@ def folder_lock(folder: str | os.PathLike, what: str) -> Iterator[None]:
         with contextlib.suppress(OSError):
             path.unlink()
         os.close(fd)
+
+
+# -- one run per output folder -------------------------------------------------------
+#: The claims this process holds: {real target: [fd of its claim file, holders, parents the claim created]}.
+_CLAIMS: dict[Path, list[Any]] = {}
+
+
+def claim_path(target: str | os.PathLike) -> Path:
+    """The claim file of the output folder `target`: `.<name>.depthkit-claim` beside it (so it stays in place
+    while a staged run swaps `target` as a whole)."""
+    here = Path(os.path.abspath(os.fspath(target)))
+    return here.parent / f".{hidden_stem(here.name)}{CLAIM_TAG}"
+
+
+def claim_folder(target: str | os.PathLike, shown: str) -> None:
+    """Claim the output folder `target` for this process until `release_folder` (or the process ends, however).
+
+    An exclusive, non-blocking `flock` on `claim_path(target)`, so of any number of runs that start at once
+    exactly one gets it, and a killed run's claim is free again (the kernel drops it with the process).
+    The claim file holds the winner's pid; a loser is a one-line DataError (exit 1: the folder is busy, no option
+    is wrong), `shown` naming the folder.
+    Re-entrant within a process (a run folder that stages its rerun claims it twice). Missing parent
+    folders are made (and removed on release when still empty).
+    """
+    import fcntl
+
+    key = Path(os.path.realpath(os.fspath(target)))
+    if key in _CLAIMS:
+        _CLAIMS[key][1] += 1
+        return
+    created = _make_parents(key.parent)
+    path = claim_path(key)
+    while True:
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        except OSError as err:
+            _remove_empty(created)
+            raise DataError(f"{shown}: cannot write beside it ({_show(path)}: {err.strerror or err})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            pid = _claim_pid(fd)
+            os.close(fd)
+            _remove_empty(created)
+            who = f"pid {pid}" if pid > 0 else "pid not yet written"
+            raise DataError(f"{shown}: another depthkit process ({who}) is writing this folder; wait for it to "
+                            f"finish, or choose another folder") from None
+        try:  # the holder may have finished (and removed the file) between our open and our flock: try again
+            if os.path.samestat(os.fstat(fd), os.stat(path)):
+                break
+        except FileNotFoundError:
+            pass
+        os.close(fd)
+    from depthkit.runner.folder import owner_line
+
+    os.ftruncate(fd, 0)
+    os.write(fd, owner_line().encode())
+    _CLAIMS[key] = [fd, 1, created]
+
+
+def release_folder(target: str | os.PathLike) -> None:
+    """Give back one hold of `claim_folder(target)`; the last one removes the claim file (still holding it, so
+    no other run can take a file that is about to go) and then lets go. Nothing when this process holds none."""
+    key = Path(os.path.realpath(os.fspath(target)))
+    held = _CLAIMS.get(key)
+    if held is None:
+        return
+    held[1] -= 1
+    if held[1] > 0:
+        return
+    del _CLAIMS[key]
+    with contextlib.suppress(OSError):
+        claim_path(key).unlink()
+    os.close(held[0])
+    _remove_empty(held[2])
+
+
+def _claim_pid(fd: int) -> int:
+    """The pid in a claim file another process holds (it writes it just after taking it: wait up to 1 s)."""
+    deadline = time.monotonic() + 1.0
+    while True:
+        try:
+            return int(os.pread(fd, 32, 0).split()[0])
+        except (OSError, ValueError, IndexError):
+            if time.monotonic() > deadline:
+                return -1
+            time.sleep(0.01)
+
+
+def _make_parents(folder: Path) -> list[Path]:
+    """Make `folder` and its missing parents; returns those made, deepest first."""
+    made: list[Path] = []
+    p = folder
+    while not os.path.lexists(p) and p != p.parent:
+        made.append(p)
+        p = p.parent
+    with contextlib.suppress(OSError):  # a place that cannot be written is said when the claim file is made
+        for d in reversed(made):
+            d.mkdir(exist_ok=True)
+    return made
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    """Remove the folders (deepest first) while they are empty."""
+    for d in folders:
+        try:
+            d.rmdir()
+        except OSError:
+            break
 
 
 def _tag_pid(name: str, tag: str) -> int:
@@ -491,7 +605,7 @@ class StagedFolder:
     """
 
     def __init__(self, target: str | os.PathLike, kind: str = "run", inputs: Iterable[Any] | Mapping[str, Any] = (),
-                 config: Mapping[str, Any] | None = None, manifest: bool = True) -> None:
+                 config: Mapping[str, Any] | None = None, manifest: bool = True, shown: str | None = None) -> None:
         target = os.fspath(target)
         if os.path.islink(target) and os.path.isdir(target):
             target = os.path.realpath(target)  # keep the user's link; replace what it points to
@@ -500,8 +614,10 @@ class StagedFolder:
         self.inputs = inputs if isinstance(inputs, Mapping) else list(inputs)
         self.config: dict[str, Any] = dict(config or {})
         self.manifest = manifest
+        self.shown = shown or _show(self.target)
         self._path: Path | None = None
         self._created: list[Path] = []
+        self._claimed = False
         self.committed = False
 
     @property
@@ -515,6 +631,8 @@ class StagedFolder:
         """Create missing parents and the staging folder (raises DataError when that fails)."""
         if self._path is not None:
             return self
+        claim_folder(self.target, self.shown)  # one run per output folder, from here until commit or discard
+        self._claimed = True
         missing = []
         p = self.target.parent
         while not p.exists() and p != p.parent:
@@ -567,7 +685,13 @@ class StagedFolder:
             self._created = []
             if old is not None:
                 shutil.rmtree(old, ignore_errors=True)
+            self._release()
         return self.target
+
+    def _release(self) -> None:
+        if self._claimed:
+            self._claimed = False
+            release_folder(self.target)
 
     def _swap(self, staging: Path) -> Path | None:
         """Put `staging` at `target`; returns where the previous contents now lie (to be removed)."""
@@ -600,6 +724,7 @@ class StagedFolder:
             except OSError:
                 break
         self._created = []
+        self._release()
 
     def __enter__(self) -> StagedFolder:
         return self.open()
@@ -651,7 +776,7 @@ def prepare_output(out: str | os.PathLike | None, kind: str = "run", inputs: Ite
     trees = [t for t in trees if t is not None and os.fspath(t) != ""]
     path = check_output_folder(out, inputs, trees, overwrite=overwrite, option=option)
     recover_stale(path)
-    return StagedFolder(path, kind=kind, inputs=inputs, config=config)
+    return StagedFolder(path, kind=kind, inputs=inputs, config=config, shown=f"{option} {_show(path)}")
 
 
 def stage_subfolder(parent: str | os.PathLike, name: str, kind: str = "frame", inputs: Iterable[Any] = (),

@@ -128,10 +128,15 @@ def owner_line() -> str:
 
 
 def _owner_pid(folder: Path) -> int:
-    """The pid in `folder/.depthkit-owner` while that process still runs, else -1 (none, unreadable, or the
+    """The pid in `folder/.depthkit-owner` (see `owner_in`)."""
+    return owner_in(folder / OWNER)
+
+
+def owner_in(path: Path) -> int:
+    """The pid in the `owner_line` file `path` while that process still runs, else -1 (none, unreadable, or the
     pid now belongs to a process that started at another time: the writer was killed and its pid reused)."""
     try:
-        fields = (folder / OWNER).read_text().split()
+        fields = path.read_text().split()
         pid = int(fields[0])
     except (OSError, ValueError, IndexError):
         return -1
@@ -169,10 +174,24 @@ class RunFolder:
         self.work: Path = self.out
         self.mode = ""
         self.created = False
+        self.claimed = False
         self.staged: Any = None
 
     # -- opening ---------------------------------------------------------------------
     def open(self, config: dict[str, Any], inputs: dict[str, Any]) -> Path:
+        """Claim `--out` (see `depthkit.io.outfolder.claim_folder`: of runs that start at once, one wins; the
+        claim lasts until `finish` or `abort`), pick the mode and prepare `work`; returns `work`."""
+        from depthkit.io.outfolder import claim_folder
+
+        claim_folder(self.out, f"--out {self.given}")
+        self.claimed = True
+        try:
+            return self._open(config, inputs)
+        except BaseException:
+            self.abort()
+            raise
+
+    def _open(self, config: dict[str, Any], inputs: dict[str, Any]) -> Path:
         from depthkit.io.outfolder import StagedFolder, check_output_folder, pid_alive, recover_stale
 
         out = self.out
@@ -182,7 +201,7 @@ class RunFolder:
             shutil.rmtree(work, ignore_errors=True)  # a killed run's half-assembled frames
         busy = _owner_pid(work)
         if busy != os.getpid() and pid_alive(busy):
-            raise UsageError(f"--out {self.given}: another depthkit process (pid {busy}) is writing this folder")
+            raise DataError(f"--out {self.given}: another depthkit process (pid {busy}) is writing this folder")
         check_output_folder(self.given, self.files, self.trees, overwrite=self.overwrite)
         man = read_manifest(out) if out.is_dir() else None
         if out.is_dir() and any(out.iterdir()):
@@ -227,6 +246,15 @@ class RunFolder:
                 self.staged.commit()
                 self.work = self.out
             self.mode = "done"
+            self.release()
+
+    def release(self) -> None:
+        """Give up the claim on `--out` (once; see `open`)."""
+        from depthkit.io.outfolder import release_folder
+
+        if self.claimed:
+            self.claimed = False
+            release_folder(self.out)
 
     def explain(self, exc: BaseException) -> NoSpaceError | None:
         """A one-line error for a run-level write that failed for want of space (call before `abort`), else None."""
@@ -242,7 +270,10 @@ class RunFolder:
         return NoSpaceError(f"--out {self.given}: no space left on the device while writing it{what}")
 
     def abort(self) -> None:
-        """After an error or a signal: drop a staging folder; a fresh/resumed folder stays partial."""
+        """After an error or a signal: drop a staging folder; a fresh/resumed folder stays partial. Then the claim
+        is released; an abort after that touches nothing (the folder may be another run's by then)."""
+        if not self.claimed:
+            return
         if self.mode == "staged" and self.staged is not None:
             self.staged.discard()
         elif self.mode in ("fresh", "resume"):
@@ -252,6 +283,7 @@ class RunFolder:
                 if self.created:
                     self.out.rmdir()
                 self.mode = "nothing"
+        self.release()
 
     def drop_stale_frames(self, frame_dirs: list[str]) -> None:
         """A resumed run: remove the frame folders of frames this run no longer has (e.g. a smaller --limit),

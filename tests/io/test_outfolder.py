@@ -324,7 +324,7 @@ def test_busy_writer_asks_the_train_lock_not_only_its_pid(tmp_path) -> None:
     try:
         assert holder.stdout is not None and holder.stdout.readline() == "held\n"
         assert outfolder.busy_writer(folder / "eval") == (folder, holder.pid)
-        with pytest.raises(UsageError, match=f"another depthkit process \\(pid {holder.pid}\\)"):
+        with pytest.raises(DataError, match=f"another depthkit process \\(pid {holder.pid}\\)"):
             check_output_folder(folder / "eval")
     finally:
         holder.kill()

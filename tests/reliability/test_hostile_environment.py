@@ -80,11 +80,11 @@ def test_a_run_into_the_folder_a_batch_is_writing_is_refused(inputs, tmp_path):
         try:
             frames_before = sorted(p.name for p in out.iterdir())
             pid = f"another depthkit process (pid {batch.pid}) is writing"
-            refused(depthkit(*run_args(inputs, out)), 2, f"--out {out}: is the folder {pid}")
-            refused(depthkit(*run_args(inputs, out / "0000")), 2, f"--out {out / '0000'}: lies inside {out}", pid)
-            refused(depthkit(*run_args(inputs, out / ".depthkit-work" / "x")), 2, pid)
+            refused(depthkit(*run_args(inputs, out)), 1, f"--out {out}: is the folder {pid}")
+            refused(depthkit(*run_args(inputs, out / "0000")), 1, f"--out {out / '0000'}: lies inside {out}", pid)
+            refused(depthkit(*run_args(inputs, out / ".depthkit-work" / "x")), 1, pid)
             refused(depthkit("-q", "evaluate", inputs / "linear.yaml", "--dataset", inputs / "in" / "data",
-                             "--out", out / "ev"), 2, f"--out {out / 'ev'}: lies inside {out}", pid)
+                             "--out", out / "ev"), 1, f"--out {out / 'ev'}: lies inside {out}", pid)
             assert sorted(p.name for p in out.iterdir()) == frames_before
         finally:
             os.kill(batch.pid, signal.SIGCONT)

@@ -139,7 +139,7 @@ def test_a_dead_writers_pid_reused_by_another_process_does_not_lock_the_folder(f
     owner = out / ".depthkit-work" / ".depthkit-owner"
     owner.write_text(f"1 {process_start(1)}\n")  # pid 1 runs, and started then: a live writer
     code, err = cli(*command("batch", frames, out, "--resume"))
-    assert code == 2 and "another depthkit process (pid 1) is writing this folder" in err
+    assert code == 1 and "another depthkit process (pid 1) is writing this folder" in err
     owner.write_text("1 1\n")  # pid 1 runs, but started at another time: the writer was killed, its pid reused
     assert cli(*command("batch", frames, out, "--resume")) == (0, "")
     assert digest(out) == digest(clean["batch"])
