@@ -105,6 +105,7 @@ def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = 
                 if folder.mode in ("fresh", "resume") and err.report is not None:
                     write_stopped(folder, spec, err.report, reporter, config, inputs)
                 raise
+            folder.check_in_place([frame_dir(spec.task, o.name) for o in report.ok])
             summary = reporter(folder.work, report, provenance(spec, report))
             write_common(folder.work, spec, report)
             check()
@@ -148,6 +149,8 @@ def _kept(folder: RunFolder, out_dir: str | Path) -> str:
         return f"{out_dir} was left as it was"
     if folder.mode in ("fresh", "resume"):
         return f"the finished frames stay in {out_dir} (marked partial); rerun with --resume to continue"
+    if folder.mode == "lost":
+        return f"what is at {out_dir} now was left as it is"
     return "nothing was written" if folder.mode != "nothing" else f"nothing was written to {out_dir}"
 
 

@@ -80,7 +80,7 @@ def assembling(root: Path | None, name: str) -> Iterator[Path]:
         tmp = Path(tempfile.mkdtemp(prefix=f"depthkit-{hidden_stem(name)}.{os.getpid()}."))
     else:
         work = Path(root) / WORK_DIR
-        work.mkdir(parents=True, exist_ok=True)
+        work.mkdir(exist_ok=True)  # not its parents: a run folder deleted under the run is not made again
         tmp = Path(tempfile.mkdtemp(prefix=f"{hidden_stem(name)}.{os.getpid()}.", dir=work))  # ≤ 255 bytes
     try:
         yield tmp / "frame"
@@ -150,6 +150,14 @@ def running_owner(folder: Path) -> int:
     return _owner_pid(Path(folder) / WORK_DIR)
 
 
+def _entries(folder: Path) -> list[Path]:
+    """What `folder` holds ([] when it cannot be listed)."""
+    try:
+        return list(folder.iterdir())
+    except OSError:
+        return []
+
+
 class RunFolder:
     """The output folder of one multi-frame run; `work` is where this run writes.
 
@@ -175,6 +183,7 @@ class RunFolder:
         self.mode = ""
         self.created = False
         self.claimed = False
+        self._held: int | None = None  # an open fd of `work` once open: its inode cannot be reused while held
         self.staged: Any = None
 
     # -- opening ---------------------------------------------------------------------
@@ -224,6 +233,7 @@ class RunFolder:
             (self.work / WORK_DIR).mkdir(exist_ok=True)
             (self.work / WORK_DIR / OWNER).write_text(owner_line())
             write_manifest_data(self.work, make_manifest(self.kind, {}, inputs, config, complete=False))
+            self._held = os.open(self.work, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
         except (OSError, DataError) as err:  # atomic writes raise DataError (naming their file) from the OSError
             self.abort()
             cause = err if isinstance(err, OSError) else err.__cause__
@@ -232,10 +242,35 @@ class RunFolder:
         return self.work
 
     # -- closing ---------------------------------------------------------------------
+    def in_place(self) -> bool:
+        """True while `work` is still the folder `open` prepared (not deleted, renamed or replaced under the run)."""
+        if self._held is None:
+            return True
+        try:
+            return os.path.samestat(os.fstat(self._held), os.stat(self.work))
+        except OSError:
+            return False
+
+    def check_in_place(self, frame_dirs: Iterable[str] = ()) -> None:
+        """A one-line DataError when `work` was deleted, moved or replaced while the run was writing it, or one of
+        `frame_dirs` (frames this run finished) is gone: the run would otherwise write the rest into a new folder,
+        or report frames that are no longer there, and call the folder complete."""
+        if not self.in_place():
+            where = "the folder" if self.staged is None else "the staging folder beside it"
+            raise DataError(f"--out {self.given}: {where} was deleted or replaced while this run was writing it; "
+                            f"the run stopped (run it again)")
+        gone = [d for d in frame_dirs if not (self.work / d / MANIFEST).is_file()]
+        if gone:
+            more = f" and {len(gone) - 1} more" if len(gone) > 1 else ""
+            again = "rerun with --resume to write them again" if self.staged is None else "run it again"
+            raise DataError(f"--out {self.given}: the frame folder {gone[0]}{more}, written by this run, was deleted "
+                            f"while the run went on; {again}")
+
     def finish(self, config: dict[str, Any], inputs: dict[str, Any], frame_dirs: Iterable[str]) -> None:
         """Write the complete manifest (last) and, for a staged run, swap the folder in."""
         from depthkit.signals import signals_blocked
 
+        self.check_in_place()
         shutil.rmtree(self.work / WORK_DIR, ignore_errors=True)
         frame_dirs = list(frame_dirs)
         if self.mode == "resume":
@@ -252,6 +287,9 @@ class RunFolder:
         """Give up the claim on `--out` (once; see `open`)."""
         from depthkit.io.outfolder import release_folder
 
+        if self._held is not None:
+            os.close(self._held)
+            self._held = None
         if self.claimed:
             self.claimed = False
             release_folder(self.out)
@@ -274,11 +312,13 @@ class RunFolder:
         is released; an abort after that touches nothing (the folder may be another run's by then)."""
         if not self.claimed:
             return
-        if self.mode == "staged" and self.staged is not None:
+        if not self.in_place():  # deleted or replaced under the run: what is there now is not this run's
+            self.mode = "lost"
+        elif self.mode == "staged" and self.staged is not None:
             self.staged.discard()
         elif self.mode in ("fresh", "resume"):
             shutil.rmtree(self.work / WORK_DIR, ignore_errors=True)
-            if self.mode == "fresh" and {p.name for p in self.out.iterdir()} <= {MANIFEST}:
+            if self.mode == "fresh" and {p.name for p in _entries(self.out)} <= {MANIFEST}:
                 (self.out / MANIFEST).unlink(missing_ok=True)  # nothing finished: leave no trace
                 if self.created:
                     self.out.rmdir()

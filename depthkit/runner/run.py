@@ -237,6 +237,7 @@ def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "loca
             for out in stream:
                 check()
                 if root is not None and folder is not None:
+                    folder.check_in_place()
                     _store(spec, folder, out)
                 outcomes[out.index] = out
                 bar.step(out.status, out.name)

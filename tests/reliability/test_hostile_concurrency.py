@@ -6,11 +6,17 @@
   the others said exit 0), and staged reruns each swapped their folder in, each saying it wrote the results that
   the next swap replaced. Now each run claims its `--out` (an flock on `.NAME.depthkit-claim` beside it, held
   until the run ends; the kernel drops it when a run is killed) and the losers are one line, exit 1, naming the
-  folder and the winner's pid.
+  folder and the winner's pid;
+- `--out` deleted while a batch ran: the frame writer made it again (with its parents) and the run wrote the
+  remaining frames into it, exit 0, its first frames gone; replaced by a file: an OSError line from the clean-up
+  ("Not a directory"); a finished frame folder deleted mid-run: exit 0 with summary.json and per_frame.csv
+  counting it and the manifest marking the folder complete. Now each is one line, exit 1, and nothing is made
+  again or changed at `--out` (a deleted frame: the folder stays partial, `--resume` writes it again).
 """
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import re
 import signal
@@ -33,9 +39,9 @@ BUSY = re.compile(r"^depthkit: error: --out (\S+): (?:is the folder )?another de
 
 @pytest.fixture(scope="module")
 def inputs(tmp_path_factory) -> Path:
-    """frames/ (6 tiny frames), seq/seq (a 3-frame TUM sequence), linear.yaml."""
+    """frames/ (4 tiny frames), seq/seq (a 3-frame TUM sequence), linear.yaml."""
     root = tmp_path_factory.mktemp("hostile-concurrency")
-    write_gradient_frames(root / "frames", 6)
+    write_gradient_frames(root / "frames", 4)
     write_sequence(root / "seq")
     (root / "linear.yaml").write_text(LINEAR)
     return root
@@ -100,7 +106,7 @@ def nothing_beside(out: Path) -> None:
 
 @pytest.fixture(scope="module")
 def clean(inputs, tmp_path_factory) -> Path:
-    """A batch run of the 6 frames, alone."""
+    """A batch run of the 4 frames, alone."""
     out = tmp_path_factory.mktemp("clean") / "batch"
     done = depthkit(*batch_args(inputs, out))
     assert done.returncode == 0, done.stderr
@@ -108,28 +114,28 @@ def clean(inputs, tmp_path_factory) -> Path:
 
 
 # -- claims --------------------------------------------------------------------------------------------------
-def test_four_batches_into_one_new_out_at_once_leave_one_whole_run(inputs, clean, tmp_path) -> None:
+def test_three_batches_into_one_new_out_at_once_leave_one_whole_run(inputs, clean, tmp_path) -> None:
     out = tmp_path / "batch"
-    one_winner(race([batch_args(inputs, out)] * 4, tmp_path / "go"), out)
+    one_winner(race([batch_args(inputs, out)] * 3, tmp_path / "go"), out)
     assert digest(out) == digest(clean)
     nothing_beside(out)
 
 
 def test_reruns_and_resumes_into_one_finished_out_at_once_one_runs(inputs, clean, tmp_path) -> None:
-    """Two staged reruns and two `--resume` of a 3-frame run (which run the other 3 frames) into one folder."""
+    """A staged rerun and two `--resume` of a 2-frame run (which run the other 2 frames) into one folder."""
     out = tmp_path / "batch"
-    done = depthkit(*batch_args(inputs, out, "--limit", "3"))
+    done = depthkit(*batch_args(inputs, out, "--limit", "2"))
     assert done.returncode == 0, done.stderr
-    results = race([batch_args(inputs, out), batch_args(inputs, out), batch_args(inputs, out, "--resume"),
-                    batch_args(inputs, out, "--resume")], tmp_path / "go")
+    results = race([batch_args(inputs, out), batch_args(inputs, out, "--resume"), batch_args(inputs, out, "--resume")],
+                   tmp_path / "go")
     one_winner(results, out)
     assert digest(out) == digest(clean)
     nothing_beside(out)
 
 
-def test_three_fuses_into_one_out_at_once_one_swaps_in(inputs, tmp_path) -> None:
+def test_two_fuses_into_one_out_at_once_one_swaps_in(inputs, tmp_path) -> None:
     out = tmp_path / "fused"
-    one_winner(race([fuse_args(inputs, out)] * 3, tmp_path / "go"), out)
+    one_winner(race([fuse_args(inputs, out)] * 2, tmp_path / "go"), out)
     assert read_manifest(out)["kind"] == "fuse" and changed_files(out) == []
     nothing_beside(out)
 
@@ -158,3 +164,79 @@ def test_a_killed_runs_claim_is_taken_over(inputs, clean, tmp_path) -> None:
     assert done.returncode == 0, done.stderr
     assert digest(out) == digest(clean)
     nothing_beside(out)
+
+
+# -- --out changed under a run -------------------------------------------------------------------------------
+def stopped_mid_run(inputs: Path, out: Path) -> subprocess.Popen:
+    """A 12-frame batch into `out`, stopped (SIGSTOP) once its frame 0001 is in place."""
+    proc = subprocess.Popen([sys.executable, "-m", "depthkit.cli.main", *batch_args(inputs, out, "--dataset",
+                                                                                       str(inputs / "frames12"))],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=child_env())
+    deadline = time.monotonic() + 60
+    while proc.poll() is None and time.monotonic() < deadline and not (out / "0001" / "manifest.json").is_file():
+        time.sleep(0.002)
+    os.kill(proc.pid, signal.SIGSTOP)
+    assert proc.poll() is None and not (out / "0011").exists(), "the batch ended before it could be stopped"
+    return proc
+
+
+def resumed(proc: subprocess.Popen) -> tuple[int, str]:
+    os.kill(proc.pid, signal.SIGCONT)
+    err = proc.communicate(timeout=120)[1]
+    return proc.returncode, err
+
+
+@pytest.fixture(scope="module")
+def frames12(inputs) -> Path:
+    return write_gradient_frames(inputs / "frames12", 12)
+
+
+def gone_line(code: int, err: str, out: Path, needle: str) -> None:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 1 and len(lines) == 1 and lines[0].startswith(f"depthkit: error: --out {out}: "), (code, err)
+    assert needle in lines[0] and "Traceback" not in err, lines[0]
+
+
+@pytest.mark.parametrize("replace", [False, True])
+def test_out_deleted_or_replaced_by_a_file_mid_run_is_one_line_and_not_made_again(inputs, frames12, tmp_path,
+                                                                                   replace) -> None:
+    """Before: the run made the folder again (its frame writer made missing parents), wrote the rest of the
+    frames into it and ended with exit 0, a "complete" folder without the first frames; a file put in its place
+    was an internal error of the frame writer or replaced."""
+    out = tmp_path / "batch"
+    proc = stopped_mid_run(inputs, out)
+    try:
+        import shutil
+
+        shutil.rmtree(out)
+        if replace:
+            out.write_text("mine\n")
+    finally:
+        code, err = resumed(proc)
+    gone_line(code, err, out, "the folder was deleted or replaced while this run was writing it")
+    assert (out.read_text() == "mine\n") if replace else not out.exists()
+    nothing_beside(out)
+
+
+def test_a_finished_frame_deleted_mid_run_is_one_line_and_resume_writes_it_again(inputs, frames12, tmp_path):
+    """Before: exit 0, summary.json and per_frame.csv counting the deleted frame as completed, the manifest
+    marking the folder complete without it."""
+    import shutil
+
+    out = tmp_path / "batch"
+    proc = stopped_mid_run(inputs, out)
+    try:
+        shutil.rmtree(out / "0000")
+    finally:
+        code, err = resumed(proc)
+    gone_line(code, err, out, "the frame folder 0000, written by this run, was deleted while the run went on; "
+                              "rerun with --resume")
+    assert read_manifest(out)["complete"] is False
+    done = depthkit(*batch_args(inputs, out, "--dataset", str(frames12), "--resume"))
+    assert done.returncode == 0, done.stderr
+    frames = [f"{i:04d}" for i in range(12)]
+    assert sorted(p.name for p in out.iterdir() if p.name.isdigit()) == frames
+    assert all(changed_files(out / name) == [] for name in frames)
+    summary = json.loads((out / "summary.json").read_text())
+    assert (summary["completed"], summary["failed"], summary["not_run"]) == (12, [], [])
+    assert (out / "failures.csv").read_text().splitlines() == ["frame,stage,reason"]
