@@ -189,6 +189,10 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
 @click.option("--write-from", type=click.Choice(["workers", "driver"]), default="workers", show_default=True,
               help="Who writes the frame folders: the workers (--out on a shared filesystem) or the driver (workers "
                    "send the files back).")
+@click.option("--frame-timeout", type=float, default=None, metavar="SECONDS",
+              help="Stop a frame still running after SECONDS (--backend local; frames then run in worker "
+                   "processes, even with --jobs 1): its worker is replaced, the frame recorded in failures.csv "
+                   "(stage timeout), the batch goes on. Default: no limit.")
 @sparse_source_options()
 @click.pass_context
 @reports_errors
@@ -196,15 +200,17 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
 def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevation, detector, noise, protocol, limit,
                   max_pixels, overrides, out_dir, no_meshes, simplify_ratio, target_faces, min_piece_faces,
                   depth_png_scale, color_max, point_clouds, jobs, backend, ray_address, on_error, resume, overwrite,
-                  write_from, **source) -> None:
+                  write_from, frame_timeout, **source) -> None:
     """Run PIPELINE on every frame of --dataset; each frame's outputs go to --out/<frame>/."""
     from depthkit.cli.run import load_pipeline
     from depthkit.datasets.base import check_frame_size, check_sampler_input, first_sample
     from depthkit.io.exports import check_scale_for_dataset
     from depthkit.runner.batch import run_batch
+    from depthkit.runner.run import check_frame_timeout
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
     n_jobs = _jobs(jobs)
+    check_frame_timeout(frame_timeout, backend)
     _check_backend(backend, ray_address)
     simplify = simplify_settings(simplify_ratio, target_faces, min_piece_faces)
     pipe = load_pipeline(pipeline, overrides)
@@ -230,6 +236,6 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
     summary, _ = run_batch(
         pipe, ds, sampling, out_dir, meshes=not no_meshes, simplify=simplify, outputs=outputs,
         progress=not quiet, backend=backend, jobs=n_jobs, ray_address=ray_address, on_error=on_error, resume=resume,
-        overwrite=overwrite, protected=[pipe.source], write_from=write_from)
+        overwrite=overwrite, protected=[pipe.source], write_from=write_from, frame_timeout=frame_timeout)
     click.echo(str(out_dir))
     _report_failures(summary["failed"], len(ds), out_dir)

@@ -69,7 +69,8 @@ def run_config(spec: RunSpec) -> dict[str, Any]:
 def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = None, backend: str = "local",
                 jobs: int | str = 1, ray_address: str | None = None, on_error: str = "skip", resume: bool = False,
                 overwrite: bool = False, protected: Sequence[str | Path] = (), progress: bool = True,
-                label: str = "run", write_from: str = "workers") -> tuple[dict[str, Any], RunReport]:
+                label: str = "run", write_from: str = "workers",
+                frame_timeout: float | None = None) -> tuple[dict[str, Any], RunReport]:
     """Run `spec` (into `out_dir` when given) and write the report; returns `(summary, report)`.
 
     `reporter(folder, report, provenance)` builds the summary and writes the task's own files.
@@ -78,14 +79,15 @@ def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = 
     The exception then carries `note` (what was kept) for the one-line message.
     """
     from depthkit.runner.local import parse_jobs
-    from depthkit.runner.run import check_backend, check_options
+    from depthkit.runner.run import check_backend, check_frame_timeout, check_options
 
     check_options(on_error, write_from)  # all before anything is written to out_dir
     jobs = parse_jobs(jobs)
     check_backend(backend, ray_address)
+    check_frame_timeout(frame_timeout, backend)
     if out_dir is None:
         report = execute(spec, None, backend=backend, jobs=jobs, ray_address=ray_address, on_error=on_error,
-                         progress=progress, label=label, write_from=write_from)
+                         progress=progress, label=label, write_from=write_from, frame_timeout=frame_timeout)
         return reporter(None, report, provenance(spec, report)), report
     root = getattr(spec.dataset, "root", None)
     from depthkit.datasets.base import protected_inputs
@@ -100,7 +102,7 @@ def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = 
             folder.open(config, inputs)
             try:
                 report = execute(spec, folder, backend=backend, jobs=jobs, ray_address=ray_address, on_error=on_error,
-                                 progress=progress, label=label, write_from=write_from)
+                                 progress=progress, label=label, write_from=write_from, frame_timeout=frame_timeout)
             except FrameFailed as err:
                 if folder.mode in ("fresh", "resume") and err.report is not None:
                     write_stopped(folder, spec, err.report, reporter, config, inputs)
@@ -205,7 +207,7 @@ def run_batch(pipeline: Any, dataset: Any, sampling: dict[str, Any] | None, out_
 
     `outputs`: the extra `write_outputs` keywords (depth_png_scale, color_max, point_clouds).
     `run` takes `run_dataset`'s options (backend, jobs, ray_address, on_error, resume, overwrite,
-    protected, progress, write_from).
+    protected, progress, write_from, frame_timeout).
     """
     if len(dataset) == 0:
         raise DataError("batch: the dataset holds no frames")

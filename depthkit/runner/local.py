@@ -6,7 +6,9 @@ is loaded once per worker), pins itself to one BLAS/torch thread, ignores SIGINT
 and runs the frames the driver hands it, one at a time, over its own pipe. The driver
 knows which frame each worker holds, so a worker that dies (killed, out of memory, a
 native crash) has its frame **re-run** on a fresh worker, up to `retries` times; after that
-the frame is recorded as failed at stage "worker" and the run goes on.
+the frame is recorded as failed at stage "worker" and the run goes on. With `frame_timeout`, a frame
+still running after that many seconds has its worker killed and replaced, and is recorded as failed
+at stage "timeout" (not re-run: a frame that hangs would hang again); the run goes on.
 """
 from __future__ import annotations
 
@@ -108,6 +110,7 @@ class _Proc:
         self.index: int | None = None
         self.attempt = 0
         self.ready = False
+        self.since = 0.0  # when the frame it holds was handed to it (time.monotonic)
 
 
 class PoolBackend:
@@ -115,8 +118,10 @@ class PoolBackend:
 
     name = "local"
 
-    def __init__(self, spec: RunSpec, out_dir: Path | None, jobs: int, retries: int = 2) -> None:
+    def __init__(self, spec: RunSpec, out_dir: Path | None, jobs: int, retries: int = 2,
+                 frame_timeout: float | None = None) -> None:
         self.spec, self.out_dir, self.jobs, self.retries = spec, out_dir, jobs, retries
+        self.frame_timeout = frame_timeout
         self.peak_rss_mb: dict[str, float] = {}
         self.restarts = 0
         t0 = time.perf_counter()
@@ -152,10 +157,15 @@ class PoolBackend:
             for p in self.procs:
                 if p.index is None and queue and order[queue[0][0]] < low + limit:
                     p.index, p.attempt = queue.popleft()
+                    p.since = time.monotonic()
                     p.conn.send(p.index)
             busy = [p for p in self.procs if p.index is not None]
-            ready = wait([p.conn for p in busy] + [p.process.sentinel for p in busy])
+            ready = wait([p.conn for p in busy] + [p.process.sentinel for p in busy], timeout=self._wait_for(busy))
             for p in busy:
+                if p.conn not in ready and p.process.sentinel not in ready and self._overdue(p):
+                    unfinished.discard(p.index)
+                    yield self._stop_overdue(p)
+                    continue
                 if p.conn in ready and p.conn.poll():
                     try:
                         kind, out = p.conn.recv()
@@ -181,6 +191,26 @@ class PoolBackend:
                         yield FrameOutcome(index=index, name=self.spec.dataset.names[index], status="failed",
                                            stage="worker", reason=f"the worker process died (exit code {code}) "
                                            f"on {attempt} attempt(s)", attempts=attempt)
+
+    def _wait_for(self, busy: list[_Proc]) -> float | None:
+        """Seconds until the first busy worker's frame passes `frame_timeout` (None: no limit)."""
+        if self.frame_timeout is None or not busy:
+            return None
+        return max(0.0, min(p.since for p in busy) + self.frame_timeout - time.monotonic())
+
+    def _overdue(self, p: _Proc) -> bool:
+        return self.frame_timeout is not None and time.monotonic() - p.since >= self.frame_timeout
+
+    def _stop_overdue(self, p: _Proc) -> FrameOutcome:
+        """Kill the worker whose frame passed `frame_timeout`, start a fresh one; the frame's failed outcome."""
+        index, attempt = p.index, p.attempt
+        assert index is not None
+        p.process.kill()
+        p.process.join(timeout=5)
+        self._replace(p)
+        return FrameOutcome(index=index, name=self.spec.dataset.names[index], status="failed", stage="timeout",
+                            reason=f"still running after --frame-timeout {self.frame_timeout:g} s: its worker "
+                                   f"was stopped and replaced", attempts=attempt)
 
     def _replace(self, p: _Proc) -> None:
         """Start a fresh worker in place of a dead one."""

@@ -91,31 +91,47 @@ def _s(n: int) -> str:
 
 
 def make_backend(spec: RunSpec, out_dir: Path | None, backend: str = "local", jobs: int | str = 1,
-                 ray_address: str | None = None, retries: int = 2, frames: int | None = None) -> Any:
+                 ray_address: str | None = None, retries: int = 2, frames: int | None = None,
+                 frame_timeout: float | None = None) -> Any:
     """Start the workers of `backend` ("local": in-process for jobs=1, else a process pool; "ray").
 
     `jobs` is capped by `usable_jobs` at the `frames` to run (default: all of the spec's) and the
     usable cores; a local Ray (no `ray_address`) gets that many CPUs (`jobs=1`: as many as that cap
-    allows), a running cluster all of its own, with no more warm workers than frames.
+    allows), a running cluster all of its own, with no more warm workers than frames. `frame_timeout`
+    (local only) runs even one job in a worker process, so a frame over the limit can be stopped.
     """
     from depthkit.runner.local import cpu_count, parse_jobs
 
     jobs = parse_jobs(jobs)
     check_backend(backend, ray_address)
     frames = len(spec.names) if frames is None else frames
+    check_frame_timeout(frame_timeout, backend)
     if backend == "ray":
         from depthkit.runner.ray_backend import RayBackend
 
         cpus = usable_jobs(jobs, frames) if jobs > 1 else max(1, min(cpu_count(), frames))
         return RayBackend(spec, out_dir, address=ray_address, num_cpus=cpus, retries=retries, max_jobs=frames)
     jobs = usable_jobs(jobs, frames)
-    if jobs <= 1:
+    if jobs <= 1 and frame_timeout is None:
         from depthkit.runner.local import SerialBackend
 
         return SerialBackend(spec, out_dir)
     from depthkit.runner.local import PoolBackend
 
-    return PoolBackend(spec, out_dir, jobs, retries=retries)
+    return PoolBackend(spec, out_dir, jobs, retries=retries, frame_timeout=frame_timeout)
+
+
+def check_frame_timeout(seconds: float | None, backend: str = "local") -> None:
+    """UsageError for a `--frame-timeout` that is not a finite number of seconds > 0, or one with Ray."""
+    import math
+
+    if seconds is None:
+        return
+    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not math.isfinite(seconds) \
+            or seconds <= 0:
+        raise UsageError(f"--frame-timeout: expected a number of seconds > 0, got {seconds!r}")
+    if backend != "local":
+        raise UsageError("--frame-timeout: only with --backend local (a Ray task is not stopped mid-frame)")
 
 
 def frame_dir(task: str, name: str) -> str:
@@ -193,13 +209,14 @@ def check_options(on_error: str = "skip", write_from: str = "workers") -> None:
 
 def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "local", jobs: int | str = 1,
             ray_address: str | None = None, on_error: str = "skip", retries: int = 2, progress: bool = True,
-            label: str = "run", write_from: str = "workers") -> RunReport:
+            label: str = "run", write_from: str = "workers", frame_timeout: float | None = None) -> RunReport:
     """Run every frame of `spec`; with `folder` (already opened), frames are written into `folder.work`.
 
     `on_error`: "skip" records a failed frame and goes on, "stop" raises `FrameFailed` at the
     first one. `write_from`: "workers" (they write batch frames into the folder, which must
     then be on a filesystem every worker sees) or "driver" (workers return the files).
-    SIGINT/SIGTERM raise `depthkit.signals.Interrupted` after the workers are stopped.
+    SIGINT/SIGTERM raise `depthkit.signals.Interrupted` after the workers are stopped. `frame_timeout`:
+    seconds a frame may run before its worker is replaced and the frame recorded as failed (local backend).
     """
     from depthkit.progress import RunProgress
     from depthkit.runner.local import parse_jobs
@@ -229,7 +246,8 @@ def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "loca
     try:
         with handle_signals():
             if todo:
-                engine = make_backend(spec, worker_out, backend, jobs, ray_address, retries, frames=len(todo))
+                engine = make_backend(spec, worker_out, backend, jobs, ray_address, retries, frames=len(todo),
+                                      frame_timeout=frame_timeout)
                 startup = engine.startup_seconds
             bar.start()
             t_run = time.perf_counter()
