@@ -1,4 +1,5 @@
-"""Concurrent and interrupted runs into one `--out`, with real processes: each case was a defect before.
+"""Concurrent and interrupted runs into one `--out`, with real processes. The SIGTERM-then-`--resume` case (two
+workers, a fresh folder) held before and is pinned here; each other case was a defect before:
 
 - two or more `batch` (or `evaluate`, `fuse`, `run`) started into the same `--out` in the same instant all
   passed the folder's owner check: fresh runs interleaved their frames in one folder (one failed with "Directory
@@ -167,10 +168,10 @@ def test_a_killed_runs_claim_is_taken_over(inputs, clean, tmp_path) -> None:
 
 
 # -- --out changed under a run -------------------------------------------------------------------------------
-def stopped_mid_run(inputs: Path, out: Path) -> subprocess.Popen:
+def stopped_mid_run(inputs: Path, out: Path, *extra: str) -> subprocess.Popen:
     """A 12-frame batch into `out`, stopped (SIGSTOP) once its frame 0001 is in place."""
-    proc = subprocess.Popen([sys.executable, "-m", "depthkit.cli.main", *batch_args(inputs, out, "--dataset",
-                                                                                       str(inputs / "frames12"))],
+    args = batch_args(inputs, out, "--dataset", str(inputs / "frames12"), *extra)
+    proc = subprocess.Popen([sys.executable, "-m", "depthkit.cli.main", *args],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=child_env())
     deadline = time.monotonic() + 60
     while proc.poll() is None and time.monotonic() < deadline and not (out / "0001" / "manifest.json").is_file():
@@ -240,3 +241,30 @@ def test_a_finished_frame_deleted_mid_run_is_one_line_and_resume_writes_it_again
     summary = json.loads((out / "summary.json").read_text())
     assert (summary["completed"], summary["failed"], summary["not_run"]) == (12, [], [])
     assert (out / "failures.csv").read_text().splitlines() == ["frame,stage,reason"]
+
+
+def test_sigterm_mid_batch_with_two_workers_is_one_line_and_resume_finishes_it(inputs, frames12, tmp_path):
+    """A fresh folder stopped by SIGTERM keeps its finished frames, marked partial; `--resume` runs only the rest
+    and the folder then holds every frame once, with failures.csv and summary.json agreeing."""
+    out = tmp_path / "batch"
+    proc = stopped_mid_run(inputs, out, "--jobs", "2")
+    os.kill(proc.pid, signal.SIGTERM)  # delivered once it runs again
+    code, err = resumed(proc)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 143 and len(lines) == 1, (code, err)
+    assert lines[0] == (f"depthkit: error: interrupted by SIGTERM; the finished frames stay in {out} (marked "
+                        f"partial); rerun with --resume to continue")
+    assert read_manifest(out)["complete"] is False and not (out / ".depthkit-work").exists()
+    kept = {p.parent.name: p.stat().st_mtime_ns for p in out.glob("*/manifest.json")}
+    assert kept and len(kept) < 12
+    done = depthkit(*batch_args(inputs, out, "--dataset", str(frames12), "--resume", "--jobs", "2"))
+    assert done.returncode == 0, done.stderr
+    assert {p.parent.name: p.stat().st_mtime_ns for p in out.glob("*/manifest.json") if p.parent.name in kept} == kept
+    frames = [f"{i:04d}" for i in range(12)]
+    assert sorted(p.name for p in out.iterdir() if p.name.isdigit()) == frames
+    summary = json.loads((out / "summary.json").read_text())
+    assert (summary["completed"], summary["failed"], summary["not_run"]) == (12, [], [])
+    assert [r["frame"] for r in summary["per_frame"]] == frames
+    assert (out / "failures.csv").read_text().splitlines() == ["frame,stage,reason"]
+    assert json.loads((out / "timings.json").read_text())["skipped"] == len(kept)
+    nothing_beside(out)
