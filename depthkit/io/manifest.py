@@ -265,7 +265,7 @@ def unknown_files(folder: str | Path) -> list[str]:
     """Files under `folder` that no manifest (of their folder or an enclosing one inside `folder`) lists.
 
     `manifest.json` files that are valid, and `timings.json` beside one, count as known.
-    Hidden depthkit staging folders are skipped (see `depthkit.io.outfolder`).
+    Hidden depthkit staging folders and claim files are skipped (see `depthkit.io.outfolder`).
     """
     from depthkit.io.outfolder import is_staging_name
 
@@ -283,6 +283,6 @@ def unknown_files(folder: str | Path) -> list[str]:
                 known.add((rel_dir / TIMINGS).as_posix())
         for name in sorted(filenames):
             rel = (rel_dir / name).as_posix()
-            if rel not in known:
+            if rel not in known and not is_staging_name(name):  # a killed run's claim file is depthkit's too
                 unknown.append(rel)
     return unknown

@@ -329,3 +329,38 @@ def test_busy_writer_asks_the_train_lock_not_only_its_pid(tmp_path) -> None:
     finally:
         holder.kill()
         holder.wait()
+
+
+def test_a_claim_is_exclusive_reentrant_and_a_killed_holders_claim_is_free(tmp_path) -> None:
+    """`claim_folder`: a second process is refused (DataError naming the folder and the holder's pid) while the
+    first holds it, the holder may claim again (a staged rerun), and the claim file that kill -9 leaves behind
+    is free and is no file "depthkit did not write" in the folder around it."""
+    import signal
+    import sys
+
+    target = tmp_path / "parent" / "out"
+    code = ("import sys, time; from depthkit.io.outfolder import claim_folder; claim_folder(sys.argv[1], 'OUT'); "
+            "print('held', flush=True); time.sleep(60)")
+    holder = subprocess.Popen([sys.executable, "-c", code, str(target)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout is not None and holder.stdout.readline() == "held\n"
+        claim = outfolder.claim_path(target)
+        assert claim == tmp_path / "parent" / ".out.depthkit-claim" and claim.is_file()
+        with pytest.raises(DataError, match=f"^OUT: another depthkit process \\(pid {holder.pid}\\) is writing"):
+            outfolder.claim_folder(target, "OUT")
+        assert outfolder.busy_writer(target / "sub") == (target, holder.pid)
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait(timeout=30)
+    assert claim.is_file() and outfolder.busy_writer(target) is None
+    assert unknown_files(tmp_path / "parent") == []
+    outfolder.claim_folder(target, "OUT")
+    outfolder.claim_folder(target, "OUT")  # re-entrant
+    outfolder.release_folder(target)
+    assert claim.is_file()
+    outfolder.release_folder(target)
+    assert not claim.exists() and list((tmp_path / "parent").iterdir()) == []
+    fresh = tmp_path / "new" / "deeper" / "out"
+    outfolder.claim_folder(fresh, "OUT")
+    outfolder.release_folder(fresh)
+    assert not (tmp_path / "new").exists()  # the parents it made, removed again (nothing was written there)
