@@ -235,6 +235,10 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
         where = "is the folder" if busy_folder == Path(real_out) else f"lies inside {_show(busy_folder)}, a folder"
         raise DataError(f"{option} {shown}: {where} another depthkit process (pid {pid}) is writing; wait for it "
                         f"to finish, or choose another folder")
+    inner = busy_inside(real_out) if os.path.isdir(real_out) else None
+    if inner is not None:  # replacing (or resuming) the folder would take that run's folder from under it
+        raise DataError(f"{option} {shown}: holds {_show(inner[0])}, a folder another depthkit process (pid "
+                        f"{inner[1]}) is writing; wait for it to finish, or choose another folder")
     path = Path(text)
     check_writable_place(text, option)
     if os.path.isdir(text):
@@ -283,6 +287,21 @@ def busy_writer(path: str | os.PathLike) -> tuple[Path, int] | None:
             pid = int(m.group(1))
         if pid > 0 and pid != os.getpid() and pid_alive(pid):
             return folder, pid
+    return None
+
+
+def busy_inside(folder: str | os.PathLike) -> tuple[Path, int] | None:
+    """A folder below `folder` that another running depthkit process has claimed (`claim_folder`), with that
+    process's pid, else None. Links are not followed."""
+    from depthkit.runner.folder import owner_in
+
+    for dirpath, dirnames, filenames in os.walk(os.fspath(folder)):
+        dirnames[:] = [d for d in dirnames if not os.path.islink(os.path.join(dirpath, d))]
+        for name in filenames:
+            if name.startswith(".") and name.endswith(CLAIM_TAG):
+                pid = owner_in(Path(dirpath) / name)
+                if pid > 0 and pid != os.getpid() and pid_alive(pid):
+                    return Path(dirpath) / name[1:-len(CLAIM_TAG)], pid
     return None
 
 

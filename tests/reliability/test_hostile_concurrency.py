@@ -12,7 +12,8 @@ workers, a fresh folder) held before and is pinned here; each other case was a d
   remaining frames into it, exit 0, its first frames gone; replaced by a file: an OSError line from the clean-up
   ("Not a directory"); a finished frame folder deleted mid-run: exit 0 with summary.json and per_frame.csv
   counting it and the manifest marking the folder complete. Now each is one line, exit 1, and nothing is made
-  again or changed at `--out` (a deleted frame: the folder stays partial, `--resume` writes it again).
+  again or changed at `--out` (a deleted frame: the folder stays partial, `--resume` writes it again);
+- `batch --out P --overwrite` (or `--resume`) while another batch wrote P/sub replaced (or resumed) P under it.
 """
 from __future__ import annotations
 
@@ -268,3 +269,27 @@ def test_sigterm_mid_batch_with_two_workers_is_one_line_and_resume_finishes_it(i
     assert (out / "failures.csv").read_text().splitlines() == ["frame,stage,reason"]
     assert json.loads((out / "timings.json").read_text())["skipped"] == len(kept)
     nothing_beside(out)
+
+
+def test_a_folder_holding_one_another_run_is_writing_is_not_replaced(inputs, clean, frames12, tmp_path) -> None:
+    """Before: `batch --out P --overwrite` (or `--resume`) while a batch wrote P/sub replaced P as a whole (or
+    resumed it), taking P/sub from under the running batch; only the checks of folders at or above --out
+    asked who was writing. Now a folder that holds a claimed one is refused in one line, exit 1."""
+    import shutil
+
+    top = tmp_path / "top"
+    shutil.copytree(clean, top)
+    before = digest(top)
+    proc = stopped_mid_run(inputs, top / "sub")
+    try:
+        for extra in ("--overwrite", "--resume"):
+            done = depthkit(*batch_args(inputs, top, extra))
+            lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
+            assert done.returncode == 1 and lines == [
+                f"depthkit: error: --out {top}: holds {top / 'sub'}, a folder another depthkit process (pid "
+                f"{proc.pid}) is writing; wait for it to finish, or choose another folder"], done.stderr
+    finally:
+        code, err = resumed(proc)
+    assert code == 0, err
+    assert {k: v for k, v in digest(top).items() if not k.startswith("sub/")} == before
+    assert read_manifest(top / "sub")["complete"] is True
