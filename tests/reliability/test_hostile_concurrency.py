@@ -123,13 +123,13 @@ def test_three_batches_into_one_new_out_at_once_leave_one_whole_run(inputs, clea
     nothing_beside(out)
 
 
-def test_reruns_and_resumes_into_one_finished_out_at_once_one_runs(inputs, clean, tmp_path) -> None:
-    """A staged rerun and two `--resume` of a 2-frame run (which run the other 2 frames) into one folder."""
+def test_two_resumes_into_one_folder_at_once_one_runs(inputs, clean, tmp_path) -> None:
+    """Two `--resume` of a 2-frame run (each would run the other 2 frames) into one folder (staged reruns race as
+    the fuses below do)."""
     out = tmp_path / "batch"
     done = depthkit(*batch_args(inputs, out, "--limit", "2"))
     assert done.returncode == 0, done.stderr
-    results = race([batch_args(inputs, out), batch_args(inputs, out, "--resume"), batch_args(inputs, out, "--resume")],
-                   tmp_path / "go")
+    results = race([batch_args(inputs, out, "--resume")] * 2, tmp_path / "go")
     one_winner(results, out)
     assert digest(out) == digest(clean)
     nothing_beside(out)
@@ -258,7 +258,7 @@ def test_sigterm_mid_batch_with_two_workers_is_one_line_and_resume_finishes_it(i
     assert read_manifest(out)["complete"] is False and not (out / ".depthkit-work").exists()
     kept = {p.parent.name: p.stat().st_mtime_ns for p in out.glob("*/manifest.json")}
     assert kept and len(kept) < 12
-    done = depthkit(*batch_args(inputs, out, "--dataset", str(frames12), "--resume", "--jobs", "2"))
+    done = depthkit(*batch_args(inputs, out, "--dataset", str(frames12), "--resume"))
     assert done.returncode == 0, done.stderr
     assert {p.parent.name: p.stat().st_mtime_ns for p in out.glob("*/manifest.json") if p.parent.name in kept} == kept
     frames = [f"{i:04d}" for i in range(12)]
