@@ -80,7 +80,7 @@ def assembling(root: Path | None, name: str) -> Iterator[Path]:
         tmp = Path(tempfile.mkdtemp(prefix=f"depthkit-{hidden_stem(name)}.{os.getpid()}."))
     else:
         work = Path(root) / WORK_DIR
-        work.mkdir(parents=True, exist_ok=True)
+        work.mkdir(exist_ok=True)  # not its parents: a run folder deleted under the run is not made again
         tmp = Path(tempfile.mkdtemp(prefix=f"{hidden_stem(name)}.{os.getpid()}.", dir=work))  # ≤ 255 bytes
     try:
         yield tmp / "frame"
@@ -128,10 +128,15 @@ def owner_line() -> str:
 
 
 def _owner_pid(folder: Path) -> int:
-    """The pid in `folder/.depthkit-owner` while that process still runs, else -1 (none, unreadable, or the
+    """The pid in `folder/.depthkit-owner` (see `owner_in`)."""
+    return owner_in(folder / OWNER)
+
+
+def owner_in(path: Path) -> int:
+    """The pid in the `owner_line` file `path` while that process still runs, else -1 (none, unreadable, or the
     pid now belongs to a process that started at another time: the writer was killed and its pid reused)."""
     try:
-        fields = (folder / OWNER).read_text().split()
+        fields = path.read_text().split()
         pid = int(fields[0])
     except (OSError, ValueError, IndexError):
         return -1
@@ -143,6 +148,14 @@ def _owner_pid(folder: Path) -> int:
 def running_owner(folder: Path) -> int:
     """The pid of the process writing the run folder `folder` (its `.depthkit-work/.depthkit-owner`), else -1."""
     return _owner_pid(Path(folder) / WORK_DIR)
+
+
+def _entries(folder: Path) -> list[Path]:
+    """What `folder` holds ([] when it cannot be listed)."""
+    try:
+        return list(folder.iterdir())
+    except OSError:
+        return []
 
 
 class RunFolder:
@@ -169,10 +182,25 @@ class RunFolder:
         self.work: Path = self.out
         self.mode = ""
         self.created = False
+        self.claimed = False
+        self._held: int | None = None  # an open fd of `work` once open: its inode cannot be reused while held
         self.staged: Any = None
 
     # -- opening ---------------------------------------------------------------------
     def open(self, config: dict[str, Any], inputs: dict[str, Any]) -> Path:
+        """Claim `--out` (see `depthkit.io.outfolder.claim_folder`: of runs that start at once, one wins; the
+        claim lasts until `finish` or `abort`), pick the mode and prepare `work`; returns `work`."""
+        from depthkit.io.outfolder import claim_folder
+
+        claim_folder(self.out, f"--out {self.given}")
+        self.claimed = True
+        try:
+            return self._open(config, inputs)
+        except BaseException:
+            self.abort()
+            raise
+
+    def _open(self, config: dict[str, Any], inputs: dict[str, Any]) -> Path:
         from depthkit.io.outfolder import StagedFolder, check_output_folder, pid_alive, recover_stale
 
         out = self.out
@@ -182,7 +210,7 @@ class RunFolder:
             shutil.rmtree(work, ignore_errors=True)  # a killed run's half-assembled frames
         busy = _owner_pid(work)
         if busy != os.getpid() and pid_alive(busy):
-            raise UsageError(f"--out {self.given}: another depthkit process (pid {busy}) is writing this folder")
+            raise DataError(f"--out {self.given}: another depthkit process (pid {busy}) is writing this folder")
         check_output_folder(self.given, self.files, self.trees, overwrite=self.overwrite)
         man = read_manifest(out) if out.is_dir() else None
         if out.is_dir() and any(out.iterdir()):
@@ -205,6 +233,7 @@ class RunFolder:
             (self.work / WORK_DIR).mkdir(exist_ok=True)
             (self.work / WORK_DIR / OWNER).write_text(owner_line())
             write_manifest_data(self.work, make_manifest(self.kind, {}, inputs, config, complete=False))
+            self._held = os.open(self.work, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
         except (OSError, DataError) as err:  # atomic writes raise DataError (naming their file) from the OSError
             self.abort()
             cause = err if isinstance(err, OSError) else err.__cause__
@@ -213,10 +242,35 @@ class RunFolder:
         return self.work
 
     # -- closing ---------------------------------------------------------------------
+    def in_place(self) -> bool:
+        """True while `work` is still the folder `open` prepared (not deleted, renamed or replaced under the run)."""
+        if self._held is None:
+            return True
+        try:
+            return os.path.samestat(os.fstat(self._held), os.stat(self.work))
+        except OSError:
+            return False
+
+    def check_in_place(self, frame_dirs: Iterable[str] = ()) -> None:
+        """A one-line DataError when `work` was deleted, moved or replaced while the run was writing it, or one of
+        `frame_dirs` (frames this run finished) is gone: the run would otherwise write the rest into a new folder,
+        or report frames that are no longer there, and call the folder complete."""
+        if not self.in_place():
+            where = "the folder" if self.staged is None else "the staging folder beside it"
+            raise DataError(f"--out {self.given}: {where} was deleted or replaced while this run was writing it; "
+                            f"the run stopped (run it again)")
+        gone = [d for d in frame_dirs if not (self.work / d / MANIFEST).is_file()]
+        if gone:
+            more = f" and {len(gone) - 1} more" if len(gone) > 1 else ""
+            again = "rerun with --resume to write them again" if self.staged is None else "run it again"
+            raise DataError(f"--out {self.given}: the frame folder {gone[0]}{more}, written by this run, was deleted "
+                            f"while the run went on; {again}")
+
     def finish(self, config: dict[str, Any], inputs: dict[str, Any], frame_dirs: Iterable[str]) -> None:
         """Write the complete manifest (last) and, for a staged run, swap the folder in."""
         from depthkit.signals import signals_blocked
 
+        self.check_in_place()
         shutil.rmtree(self.work / WORK_DIR, ignore_errors=True)
         frame_dirs = list(frame_dirs)
         if self.mode == "resume":
@@ -227,6 +281,18 @@ class RunFolder:
                 self.staged.commit()
                 self.work = self.out
             self.mode = "done"
+            self.release()
+
+    def release(self) -> None:
+        """Give up the claim on `--out` (once; see `open`)."""
+        from depthkit.io.outfolder import release_folder
+
+        if self._held is not None:
+            os.close(self._held)
+            self._held = None
+        if self.claimed:
+            self.claimed = False
+            release_folder(self.out)
 
     def explain(self, exc: BaseException) -> NoSpaceError | None:
         """A one-line error for a run-level write that failed for want of space (call before `abort`), else None."""
@@ -242,16 +308,22 @@ class RunFolder:
         return NoSpaceError(f"--out {self.given}: no space left on the device while writing it{what}")
 
     def abort(self) -> None:
-        """After an error or a signal: drop a staging folder; a fresh/resumed folder stays partial."""
-        if self.mode == "staged" and self.staged is not None:
+        """After an error or a signal: drop a staging folder; a fresh/resumed folder stays partial. Then the claim
+        is released; an abort after that touches nothing (the folder may be another run's by then)."""
+        if not self.claimed:
+            return
+        if not self.in_place():  # deleted or replaced under the run: what is there now is not this run's
+            self.mode = "lost"
+        elif self.mode == "staged" and self.staged is not None:
             self.staged.discard()
         elif self.mode in ("fresh", "resume"):
             shutil.rmtree(self.work / WORK_DIR, ignore_errors=True)
-            if self.mode == "fresh" and {p.name for p in self.out.iterdir()} <= {MANIFEST}:
+            if self.mode == "fresh" and {p.name for p in _entries(self.out)} <= {MANIFEST}:
                 (self.out / MANIFEST).unlink(missing_ok=True)  # nothing finished: leave no trace
                 if self.created:
                     self.out.rmdir()
                 self.mode = "nothing"
+        self.release()
 
     def drop_stale_frames(self, frame_dirs: list[str]) -> None:
         """A resumed run: remove the frame folders of frames this run no longer has (e.g. a smaller --limit),
