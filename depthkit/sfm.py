@@ -364,8 +364,8 @@ def check_out(out: Path, source: SfmSource, config: dict[str, Any], resume: bool
     phase = state.get("phase")
     busy = state.get("pid")  # the run writing it (a killed run's pid is gone: --resume may take over)
     if phase != "done" and isinstance(busy, int) and busy != os.getpid() and pid_alive(busy):
-        raise UsageError(f"--out: another depthkit sfm (pid {busy}) is writing {out}; wait for it to finish, or "
-                         f"choose another --out")
+        raise DataError(f"--out: another depthkit sfm (pid {busy}) is writing {out}; wait for it to finish, or "
+                        f"choose another --out")
     if overwrite:
         _clear(out)
         return "prepare"
@@ -507,13 +507,27 @@ def _map(pycolmap: Any, out: Path, n_images: int, camera: CameraSpec | None, thr
 def run_sfm(source: SfmSource, out: str | Path, matcher: str | None = None, camera: str | None = None,
             resume: bool = False, overwrite: bool = False, progress: bool = True, threads: int | None = None,
             colmap_log: bool = False) -> SfmReport:
-    """Run the four phases into `out` (see the module docstring); returns the report."""
+    """Run the four phases into `out` (see the module docstring); returns the report.
+
+    `out` is claimed for the run (`depthkit.io.outfolder.claim_folder`): of two runs started into it at
+    once, one is refused in one line (exit 1) instead of both passing the state file's pid check."""
     from depthkit.colmap_model import require_pycolmap
-    from depthkit.colmap_process import ColmapStopped
-    from depthkit.signals import handle_signals
+    from depthkit.io.outfolder import claim_folder, release_folder
 
     pycolmap = require_pycolmap("depthkit sfm")
     out = Path(out)
+    claim_folder(out, f"--out {out}")
+    try:
+        return _run_claimed(pycolmap, source, out, matcher, camera, resume, overwrite, progress, threads, colmap_log)
+    finally:
+        release_folder(out)
+
+
+def _run_claimed(pycolmap: Any, source: SfmSource, out: Path, matcher: str | None, camera: str | None,
+                 resume: bool, overwrite: bool, progress: bool, threads: int | None, colmap_log: bool) -> SfmReport:
+    from depthkit.colmap_process import ColmapStopped
+    from depthkit.signals import handle_signals
+
     if len(source.images) < 2:
         raise DataError(f"{source.root}: sfm needs at least 2 images, found {len(source.images)} "
                         f"(PNG/JPEG files, or the frames of rgb.txt / frames.csv after --every/--limit)")

@@ -117,7 +117,7 @@ def test_a_folder_another_sfm_is_writing_is_refused_even_with_resume_or_overwrit
         (copy / "depthkit-sfm.json").write_text(json.dumps(state))
         for flag in ("--resume", "--overwrite"):
             r = invoke(["sfm", small_frames, "--out", copy, flag])
-            assert r.exit_code == 2 and f"another depthkit sfm (pid {writer.pid}) is writing" in r.stderr, r.stderr
+            assert r.exit_code == 1 and f"another depthkit sfm (pid {writer.pid}) is writing" in r.stderr, r.stderr
         assert (copy / "database.db").is_file()  # untouched
     finally:
         writer.kill()
@@ -317,3 +317,20 @@ def test_a_frame_folders_lens_distortion_goes_to_colmap(tmp_path):
     (tmp_path / "intrinsics.json").write_text(json.dumps({**k, "dist_coeffs": [0.1] + [0] * 11 + [0.01, 0]}))
     with pytest.raises(DataError, match=r"intrinsics.json: field 'dist_coeffs' has thin-prism or tilt coefficients"):
         list_source(tmp_path)
+
+
+def test_an_sfm_started_into_a_folder_another_run_has_claimed_is_refused_in_one_line(small_frames, tmp_path):
+    """Two sfm runs started at once both passed the state file's pid check (neither had written it yet):
+    the run now claims --out first, as batch/evaluate/fuse do, and the second is one line, exit 1."""
+    out = tmp_path / "model"
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from depthkit.io.outfolder import claim_folder;"
+                               f"claim_folder({str(out)!r}, 'x'); print('held', flush=True); time.sleep(60)"],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        r = invoke(["sfm", small_frames, "--out", out])
+        assert r.exit_code == 1 and f"(pid {holder.pid}) is writing this folder" in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and not out.exists()
+    finally:
+        holder.kill()
+        holder.wait()

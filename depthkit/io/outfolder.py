@@ -346,18 +346,27 @@ LOCK_NAME = ".depthkit-lock"
 @contextlib.contextmanager
 def folder_lock(folder: str | os.PathLike, what: str) -> Iterator[None]:
     """Hold an exclusive lock on `folder` (flock on `folder/.depthkit-lock`, released when the process ends,
-    however it ends) for the block; a second holder is a one-line UsageError naming `what` is writing there.
-    The lock file is removed afterwards."""
+    however it ends) for the block; a second holder is a one-line DataError (exit 1, as for a busy run folder)
+    naming `what` is writing there.
+    The lock file is removed afterwards (still held, so a process that opened it meanwhile finds it gone
+    after its own flock and tries again on a new file: two holders on two inodes never both go on)."""
     import fcntl
 
     path = Path(folder) / LOCK_NAME
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise DataError(f"{_show(folder)}: another {what} is writing this folder (it holds {LOCK_NAME}); wait "
+                            f"for it to finish, or choose another folder") from None
+        try:
+            if os.path.samestat(os.fstat(fd), os.stat(path)):
+                break
+        except FileNotFoundError:
+            pass
         os.close(fd)
-        raise UsageError(f"{_show(folder)}: another {what} is writing this folder (it holds {LOCK_NAME}); wait for "
-                         f"it to finish, or choose another folder") from None
     try:
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())

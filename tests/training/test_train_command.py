@@ -85,7 +85,7 @@ def test_a_run_folder_another_train_is_writing_is_refused(tmp_path):
     with folder_lock(run, "depthkit train"):
         for extra in ([], ["--resume"], ["--overwrite"]):
             r = _run([str(cfg), "--out", str(run), *extra])
-            assert r.exit_code == 2 and "another depthkit train is writing this folder" in r.output, r.output
+            assert r.exit_code == 1 and "another depthkit train is writing this folder" in r.output, r.output
             assert len(r.output.strip().splitlines()) == 1
     assert not (run / LOCK_NAME).exists()
     r = _run([str(cfg), "--out", str(run)])  # the lock is free: on to the next check (no such data)
