@@ -17,6 +17,7 @@ from typing import Any, cast
 from depthkit.errors import DataError
 from depthkit.io.atomic import write_json
 from depthkit.io.manifest import TIMINGS, input_entries
+from depthkit.io.namefold import check_frame_names
 from depthkit.runner.folder import RunFolder
 from depthkit.runner.run import FrameFailed, RunReport, execute, frame_dir
 from depthkit.runner.spec import RunSpec
@@ -62,6 +63,12 @@ def write_common(folder: Path, spec: RunSpec, report: RunReport, rows: list[dict
     write_json(folder / TIMINGS, report.execution)
 
 
+def first_file(dataset: Any, index: int) -> str:
+    """The first file frame `index` of `dataset` is read from, for a message (else "frame INDEX")."""
+    files = dataset.files(index) if hasattr(dataset, "files") else []
+    return str(files[0]) if files else f"frame {index}"
+
+
 def run_config(spec: RunSpec) -> dict[str, Any]:
     return {**spec.frame_config(), "dataset": str(getattr(spec.dataset, "root", "")), "frames": spec.names}
 
@@ -87,6 +94,7 @@ def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = 
         report = execute(spec, None, backend=backend, jobs=jobs, ray_address=ray_address, on_error=on_error,
                          progress=progress, label=label, write_from=write_from)
         return reporter(None, report, provenance(spec, report)), report
+    check_frame_names(spec.names, out_dir, lambda i: first_file(spec.dataset, i))  # before anything is written
     root = getattr(spec.dataset, "root", None)
     from depthkit.datasets.base import protected_inputs
 
