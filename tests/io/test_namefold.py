@@ -49,3 +49,12 @@ def test_fold_key_and_the_cheap_pre_check():
 def test_on_a_sensitive_file_system_names_differing_in_case_pass(tmp_path):
     check_frame_names(["Kitchen", "kitchen", NFC, NFD], tmp_path / "out", lambda i: f"f{i}")
     assert os.listdir(tmp_path) == []
+
+
+def test_on_an_insensitive_file_system_the_first_clash_is_one_error_naming_both_inputs(tmp_path, monkeypatch):
+    import depthkit.io.namefold as namefold
+
+    monkeypatch.setattr(namefold, "fs_folding", lambda where: INSENSITIVE)
+    with pytest.raises(DataError, match=r"^rgb/1\.png and rgb/2\.png: the frame names 'Hall' and 'hall' differ only "
+                                        r"in case, and --out .*out is on a case-insensitive file system"):
+        check_frame_names(["a", "Hall", "hall", NFC, NFD], tmp_path / "out", lambda i: f"rgb/{i}.png")
