@@ -1,8 +1,82 @@
-"""Progress lines on stderr for multi-frame or multi-step work (quiet with `enabled=False`)."""
+"""Progress lines on stderr for multi-frame or multi-step work (quiet with `enabled=False`).
+
+On a terminal the line is rewritten in place, each redraw fitted to the terminal's width (`COLUMNS`, else
+stderr's size, never below `MIN_COLUMNS`): a longer line wraps, and every redraw then scrolls. The bar
+shrinks first (and goes, on a very narrow terminal), then the end of the line is cut. `TERM=dumb` gets
+no escape sequence (the rest of an older, longer line is blanked with spaces). In a log file (no
+terminal) every line is written whole.
+"""
 from __future__ import annotations
 
+import os
 import sys
 import time
+import unicodedata
+
+#: The narrowest terminal a line is fitted to (a smaller or unknown width counts as this).
+MIN_COLUMNS = 20
+#: The bar's width where the terminal has room.
+BAR = 20
+
+
+def terminal_columns() -> int:
+    """Columns of the terminal stderr writes to: `COLUMNS` when a positive integer, else stderr's size, else 80;
+    at least `MIN_COLUMNS`."""
+    env = os.environ.get("COLUMNS", "").strip()
+    if env.isdigit() and int(env) > 0:
+        return max(int(env), MIN_COLUMNS)
+    try:
+        columns = os.get_terminal_size(sys.stderr.fileno()).columns
+    except (OSError, ValueError, AttributeError):
+        columns = 0
+    return max(columns or 80, MIN_COLUMNS)
+
+
+def _cells(ch: str) -> int:
+    """Terminal cells one character takes: 2 for wide (East Asian) ones, 0 for combining marks."""
+    if unicodedata.combining(ch):
+        return 0
+    return 2 if unicodedata.east_asian_width(ch) in ("W", "F") else 1
+
+
+def fit(line: str, columns: int) -> str:
+    """`line` cut to fewer than `columns` cells (the last column is left free, so the cursor never wraps)."""
+    room, used = columns - 1, 0
+    for i, ch in enumerate(line):
+        used += _cells(ch)
+        if used > room:
+            return line[:i]
+    return line
+
+
+def bar_text(done: int, total: int, width: int) -> str:
+    """`[####----]` of `width` cells inside the brackets."""
+    filled = int(width * done / max(total, 1))
+    return f"[{'#' * filled}{'-' * (width - filled)}]"
+
+
+def head(label: str, done: int, total: int, columns: int | None) -> str:
+    """`label: [####----] k/n` with the bar narrowed to at most half the room `columns` leaves (None: a log
+    file, the full bar), so what follows it still shows; without the bar where fewer than 4 cells would be left."""
+    count = f"{done}/{total}"
+    width = BAR if columns is None else min(BAR, (columns - 1 - len(f"{label}: [] {count}")) // 2)
+    return f"{label}: {bar_text(done, total, width)} {count}" if width >= 4 else f"{label}: {count}"
+
+
+class Redraw:
+    """Writes a rewritten progress line on a terminal: fitted, and clearing what an older line left."""
+
+    def __init__(self) -> None:
+        self.dumb = os.environ.get("TERM", "").strip().lower() == "dumb"
+        self.shown = 0
+
+    def write(self, line: str, columns: int, last: bool) -> None:
+        line = fit(line, columns)
+        # TERM=dumb: no escape sequence; the rest of a longer line is blanked with spaces
+        used = sum(map(_cells, line))
+        tail = " " * max(0, min(self.shown, columns - 1) - used) if self.dumb else "\033[K"
+        self.shown = used
+        print("\r" + line + tail, end="\n" if last else "", file=sys.stderr, flush=True)
 
 
 class Progress:
@@ -22,6 +96,7 @@ class Progress:
         self.done = 0
         self.t0 = time.perf_counter()
         self._tty = sys.stderr.isatty()
+        self._redraw = Redraw()
         self._last_quarter = -1
 
     def __enter__(self) -> Progress:
@@ -44,15 +119,12 @@ class Progress:
         elapsed = time.perf_counter() - self.t0
         per = elapsed / max(self.done, 1)
         eta = per * (self.total - self.done)
-        width = 20
-        filled = int(width * self.done / max(self.total, 1))
-        bar = "#" * filled + "-" * (width - filled)
-        parts = [f"{self.label}: [{bar}] {self.done}/{self.total}", name, f"{per:.2f} s/{self.unit}, eta {eta:.0f} s",
+        columns = terminal_columns() if self._tty else None
+        parts = [head(self.label, self.done, self.total, columns), name, f"{per:.2f} s/{self.unit}, eta {eta:.0f} s",
                  extra, *(f"{k} {v:.4g}" for k, v in stats.items())]
         line = " ".join(p for p in parts if p)
-        if self._tty:
-            end = "\n" if self.done >= self.total else ""
-            print("\r" + line, end=end, file=sys.stderr, flush=True)
+        if columns is not None:
+            self._redraw.write(line, columns, self.done >= self.total)
         else:
             print(line, file=sys.stderr, flush=True)
 
@@ -69,6 +141,7 @@ class RunProgress:
         self.counts = {"done": 0, "failed": 0, "skipped": 0}
         self.t0 = time.perf_counter()
         self._tty = sys.stderr.isatty()
+        self._redraw = Redraw()
         self._last = 0.0
 
     def start(self) -> None:
@@ -88,14 +161,13 @@ class RunProgress:
         ran = self.counts["done"] + self.counts["failed"]
         rate = ran / max(now - self.t0, 1e-9) if ran else 0.0
         eta = f"eta {(self.total - finished) / rate:.0f} s" if rate > 0 else "eta ?"
-        width = 20
-        filled = int(width * finished / max(self.total, 1))
         c = self.counts
-        line = (f"{self.label}: [{'#' * filled}{'-' * (width - filled)}] {finished}/{self.total}  "
+        columns = terminal_columns() if self._tty else None
+        line = (f"{head(self.label, finished, self.total, columns)}  "
                 f"done {c['done']}, failed {c['failed']}, skipped {c['skipped']}  {rate:.2f} frames/s, {eta}  "
                 f"{name}").rstrip()
-        if self._tty:
-            print("\r" + line + "\033[K", end="\n" if finished >= self.total else "", file=sys.stderr, flush=True)
+        if columns is not None:
+            self._redraw.write(line, columns, finished >= self.total)
         else:
             print(line, file=sys.stderr, flush=True)
 

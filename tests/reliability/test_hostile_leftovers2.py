@@ -97,3 +97,100 @@ def test_hidden_files_beside_the_frames_are_not_frames(tmp_path):
     result = batch(tmp_path)
     assert result.exit_code == 0, result.output
     assert [r.split(",")[0] for r in (tmp_path / "out" / "per_frame.csv").read_text().splitlines()[1:]] == ["Kitchen"]
+
+
+# -- 2. the progress line on narrow terminals ---------------------------------------------------------------------
+BARS = ("from depthkit.progress import RunProgress, Progress\n"
+        "import os\n"
+        "b = RunProgress(3, 'batch')\n"
+        "for n in ('Kitchen', 'a-very-long-frame-name-' * 4, '厨房厨房厨房厨房厨房厨房厨房厨房'):\n"
+        "    b._last = -1.0\n"  # every step is drawn (the 0.1 s throttle aside)
+        "    b.step('done', n)\n"
+        "p = Progress(2, 'epoch 1/2', unit='it')\n"
+        "p.step(loss=0.5)\n"
+        "os.environ['COLUMNS'] = os.environ.get('RESIZE', os.environ.get('COLUMNS', ''))\n"
+        "p.step(loss=0.25)\n")
+
+
+def on_terminal(columns: int, code: str = BARS, **env: str) -> str:
+    """What `code` writes on stderr when stderr is a real pseudo-terminal `columns` wide (stdout a pipe)."""
+    import fcntl
+    import os
+    import pty
+    import struct
+    import subprocess
+    import sys
+    import termios
+
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, columns, 0, 0))
+    child_env = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "TERM", "NO_COLOR")} | env
+    proc = subprocess.Popen([sys.executable, "-c", code], stderr=slave, stdout=subprocess.DEVNULL, env=child_env)
+    os.close(slave)
+    out = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # EIO: the child closed its end
+            break
+        if not chunk:
+            break
+        out += chunk
+    os.close(master)
+    assert proc.wait(timeout=60) == 0
+    return out.decode()
+
+
+def redraws(text: str) -> list[str]:
+    """Each drawn line of a terminal's output, escape sequences and line ends taken off."""
+    return [part.replace("\x1b[K", "").rstrip("\r\n") for part in text.replace("\r\n", "\r").split("\r") if part]
+
+
+def cells(line: str) -> int:
+    return sum(2 if unicodedata.east_asian_width(c) in ("W", "F") else 1 for c in line)
+
+
+@pytest.mark.parametrize("columns, env", [(20, {}), (33, {}), (200, {"COLUMNS": "25"}), (24, {"COLUMNS": "abc"}),
+                                          (24, {"COLUMNS": "0"})])
+def test_every_redraw_fits_the_terminal_width(columns, env):
+    width = int(env["COLUMNS"]) if env.get("COLUMNS", "").isdigit() and int(env["COLUMNS"]) else columns
+    lines = redraws(on_terminal(columns, **env))
+    assert len(lines) == 5 and all(0 < cells(line) < width for line in lines), lines
+    assert lines[0].startswith("batch: ") and "1/3" in lines[0] and "3/3" in lines[2]  # the count always shows
+
+
+def test_a_wide_terminal_keeps_the_whole_line_and_the_full_bar():
+    lines = redraws(on_terminal(300))
+    assert lines[0].startswith("batch: [######--------------] 1/3  done 1, failed 0, skipped 0") and \
+        lines[0].endswith("Kitchen")
+    assert lines[1].endswith("a-very-long-frame-name-" * 4) and lines[2].endswith("厨房" * 8)
+
+
+def test_a_terminal_narrowed_between_redraws_gets_the_narrower_line():
+    lines = redraws(on_terminal(80, RESIZE="22"))
+    assert cells(lines[3]) > 30 and 0 < cells(lines[4]) < 22, lines
+
+
+def test_term_dumb_gets_no_escape_sequence_and_a_shorter_line_blanks_the_rest():
+    text = on_terminal(130, TERM="dumb")
+    assert "\x1b" not in text
+    parts = text.replace("\r\n", "\r").split("\r")
+    assert all(cells(p) < 130 for p in parts)
+    assert any(p.endswith(" ") for p in parts)  # a shorter redraw after a longer one blanks what is left
+
+
+def test_no_color_and_a_plain_terminal_get_no_colour():
+    for env in ({"NO_COLOR": "1"}, {}):
+        text = on_terminal(60, **env)
+        assert "\x1b[" not in text.replace("\x1b[K", ""), text
+
+
+def test_piped_stderr_gets_whole_lines_without_carriage_returns():
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", BARS], capture_output=True, text=True, timeout=60,
+                          env={**__import__("os").environ, "COLUMNS": "20"})
+    lines = done.stderr.splitlines()
+    assert done.returncode == 0 and len(lines) == 5 and "\r" not in done.stderr and "\x1b" not in done.stderr
+    assert lines[0].startswith("batch: [######--------------] 1/3") and lines[1].endswith("a-very-long-frame-name-" * 4)
