@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from depthkit.camera_keys import missing_hint, warn_unknown_keys
 from depthkit.errors import DataError, UsageError
 
 #: Focal lengths must lie within 1/FOCAL_RATIO .. FOCAL_RATIO times the image's longer side (pixels).
@@ -138,16 +139,21 @@ class Intrinsics:
         return {"width": self.width, "height": self.height, "intrinsic_matrix": self.matrix.T.reshape(-1).tolist()}
 
     @classmethod
-    def from_dict(cls, data: Any, source: str = "intrinsics", distortion: list | None = None) -> Intrinsics:
+    def from_dict(cls, data: Any, source: str = "intrinsics", distortion: list | None = None,
+                  warn_unknown: bool = True) -> Intrinsics:
         """Read a plain {fx, fy, cx, cy, width, height} mapping or Open3D's intrinsic JSON.
 
         Lens distortion coefficients beside them (`depthkit.distortion.read_coefficients`; all zero is
         a pinhole camera) are a one-line DataError, unless `distortion` is a list: then (field,
-        coefficients) is appended to it, for a caller that undistorts the frame.
+        coefficients) is appended to it, for a caller that undistorts the frame. Keys it does not know
+        (`KNOWN_KEYS`) are ignored with one warning line naming them (`warn_unknown=False`: the caller
+        checked them already, as a dataset reader does once for its whole intrinsics.json).
         """
         from depthkit.distortion import check_agree, read_coefficients, refuse
 
         k = cls._pinhole_from_dict(data, source)
+        if warn_unknown:
+            warn_unknown_keys(data, source)
         _check_millimetres(k, data, source)
         found = read_coefficients(data, source)
         if isinstance(data.get("intrinsic"), dict):  # Open3D's PinholeCameraParameters may hold them inside
@@ -173,7 +179,7 @@ class Intrinsics:
                 missing = [k for k in ("fx", "fy", "cx", "cy", "width", "height") if k not in data]
                 if missing:
                     raise DataError(f"{source}: missing field(s) {', '.join(missing)} (expected fx, fy, cx, cy, width, "
-                                    "height)")
+                                    f"height){missing_hint(data, missing)}")
             skew = data.get("skew", 0)
             if skew != 0:
                 raise DataError(f"{source}: field 'skew' must be 0 (depthkit's pinhole camera has no skew), "
@@ -189,7 +195,8 @@ class Intrinsics:
                 holder = ("Open3D's intrinsics JSON holds width, height and intrinsic_matrix"
                           if matrices[0] == "intrinsic_matrix" else f"a {matrices[0]} camera matrix needs width and "
                           f"height beside it")
-                raise DataError(f"{source}: missing field(s) {', '.join(missing)} ({holder})")
+                hint = missing_hint(data, missing)
+                raise DataError(f"{source}: missing field(s) {', '.join(missing)} ({holder}){hint}")
             given = [(key, _matrix_values(data[key], source, key)) for key in matrices]
             given += [(f"field '{name}'", {name: _as_float(data[name], source, name)})
                       for name in ("fx", "fy", "cx", "cy") if name in data]
@@ -330,11 +337,22 @@ def _open3d_matrix(m: Any, source: str) -> np.ndarray:
     return k
 
 
+def _number_text_hint(value: Any) -> str:
+    """" (a number in quotes: write it without them)" for text such as "525.0", else ""."""
+    if not isinstance(value, str):
+        return ""
+    try:
+        float(value)
+    except ValueError:
+        return ""
+    return " (a number in quotes: write it without them)"
+
+
 def _as_float(value: Any, source: str, field: str) -> float:
     if isinstance(value, (np.integer, np.floating)):  # a dict built in Python from numpy values
         value = value.item()
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise DataError(f"{source}: field '{field}' must be a number, got {value!r}")
+        raise DataError(f"{source}: field '{field}' must be a number, got {value!r}{_number_text_hint(value)}")
     try:
         return float(value)
     except OverflowError:
@@ -348,7 +366,7 @@ def _as_int(value: Any, source: str, field: str) -> int:
     if isinstance(value, float) and value.is_integer():
         value = int(value)
     if isinstance(value, bool) or not isinstance(value, int):
-        raise DataError(f"{source}: field '{field}' must be an integer, got {value!r}")
+        raise DataError(f"{source}: field '{field}' must be an integer, got {value!r}{_number_text_hint(value)}")
     return value
 
 

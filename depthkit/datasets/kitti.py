@@ -164,7 +164,7 @@ class KittiLoader:
             data = self.meta
         if data is not None:
             data = {"width": width, "height": height, **data}
-            return Intrinsics.from_dict(data, source=str(self.root / "intrinsics.json"))
+            return Intrinsics.from_dict(data, source=str(self.root / "intrinsics.json"), warn_unknown=False)
         if rec.calib is not None:
             return read_calib_txt(rec.calib, width, height)
         raise DataError(f"{self.root}: no intrinsics for frame {rec.name!r} (expected intrinsics.json or "

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from depthkit.camera import Intrinsics
+from depthkit.camera_keys import warn_unknown_keys
 from depthkit.errors import DataError
 from depthkit.io.configfile import brief
 
@@ -26,7 +27,9 @@ def read_meta(root: Path, required: bool = True) -> dict[str, Any]:
             raise DataError(f"{root}: intrinsics.json not found (expected fx, fy, cx, cy, width, height, optional "
                             "depth_scale)")
         return {}
-    return read_json_object(path, "intrinsics", "fx, fy, cx, cy, width, height")
+    meta = read_json_object(path, "intrinsics", "fx, fy, cx, cy, width, height")
+    warn_unknown_keys(meta, str(path))  # once, here: the per-frame readers pass warn_unknown=False
+    return meta
 
 
 def read_json_object(path: Path, what: str, expected: str) -> dict[str, Any]:
@@ -77,11 +80,11 @@ def frame_intrinsics(meta: dict[str, Any], name: str, root: Path) -> tuple[Intri
     source = str(root / "intrinsics.json")
     frames = meta.get("frames")
     if isinstance(frames, dict) and name in frames:
-        return Intrinsics.from_dict(frames[name], source=f"{source} frames.{name}"), True
+        return Intrinsics.from_dict(frames[name], source=f"{source} frames.{name}", warn_unknown=False), True
     if not has_intrinsics(meta):
         raise DataError(f"{source}: no intrinsics for frame {name!r} (expected fx, fy, cx, cy, width, height, or "
                         f"frames.{name})")
-    return Intrinsics.from_dict(meta, source=source), False
+    return Intrinsics.from_dict(meta, source=source, warn_unknown=False), False
 
 
 def optional_intrinsics(meta: dict[str, Any], key: str, root: Path) -> Intrinsics | None:
@@ -95,7 +98,7 @@ def optional_intrinsics(meta: dict[str, Any], key: str, root: Path) -> Intrinsic
     if not isinstance(block, dict):
         raise DataError(f"{root / 'intrinsics.json'}: '{key}' must be an object with fx, fy, cx, cy, width, height, "
                         f"got {brief(block)}")
-    return Intrinsics.from_dict(block, source=f"{root / 'intrinsics.json'} {key}")
+    return Intrinsics.from_dict(block, source=f"{root / 'intrinsics.json'} {key}", warn_unknown=False)
 
 
 def list_files(folder: Path, suffixes: tuple[str, ...] = IMAGE_SUFFIXES) -> dict[str, Path]:

@@ -252,7 +252,7 @@ def _resolve_intrinsics(root: Path, header: list[str], intrinsics: Intrinsics | 
     if intrinsics is not None:
         return Intrinsics.from_json(intrinsics), scale
     if meta:
-        return Intrinsics.from_dict(meta, source=str(root / "intrinsics.json")), scale
+        return Intrinsics.from_dict(meta, source=str(root / "intrinsics.json"), warn_unknown=False), scale
     camera = camera_name(root, header)
     if camera is None:
         raise DataError(f"{listing}: cannot tell the TUM camera: neither the folder name nor the header "

@@ -194,3 +194,125 @@ def test_piped_stderr_gets_whole_lines_without_carriage_returns():
     lines = done.stderr.splitlines()
     assert done.returncode == 0 and len(lines) == 5 and "\r" not in done.stderr and "\x1b" not in done.stderr
     assert lines[0].startswith("batch: [######--------------] 1/3") and lines[1].endswith("a-very-long-frame-name-" * 4)
+
+
+# -- 3. intrinsics keys depthkit does not know ----------------------------------------------------------------------
+K = {"fx": 40.0, "fy": 40.0, "cx": 23.5, "cy": 17.5, "width": 48, "height": 36}
+
+
+def frame_run(tmp_path: Path, intrinsics: dict, caplog) -> tuple[object, list[str]]:
+    """`depthkit run` on a 48x36 frame with `intrinsics` as k.json: (result, the depthkit warnings logged)."""
+    import logging
+
+    import numpy as np
+
+    from depthkit.io.images import write_png
+
+    write_png(tmp_path / "rgb.png", np.full((36, 48, 3), 90, np.uint8))
+    (tmp_path / "s.csv").write_text("u,v,depth\n3,3,2\n40,30,2.5\n10,25,1.5\n")
+    (tmp_path / "k.json").write_text(json.dumps(intrinsics))
+    (tmp_path / "p.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    args = ["run", str(tmp_path / "p.yaml"), "--rgb", str(tmp_path / "rgb.png"), "--sparse", str(tmp_path / "s.csv"),
+            "--intrinsics", str(tmp_path / "k.json"), "--out", str(tmp_path / "out")]
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        result = CliRunner().invoke(main, args, catch_exceptions=False)
+    return result, [r.getMessage() for r in caplog.records if "intrinsics key" in r.getMessage()]
+
+
+@pytest.mark.parametrize("extra, named", [
+    ({"widht": 640}, "'widht' (did you mean 'width'?)"),
+    ({"distorsion": [0.1, 0.0, 0.0, 0.0, 0.0]}, "'distorsion' (did you mean 'distortion'?)"),
+    ({"FX": 40.0}, "'FX' (did you mean 'fx'?)"),
+    ({"ppx": 23.5, "serial": "0815"}, "keys 'ppx' (did you mean 'cx'?), 'serial'"),
+])
+def test_an_unknown_key_is_read_with_one_warning_naming_the_file_and_a_suggestion(tmp_path, caplog, extra, named):
+    result, warnings = frame_run(tmp_path, {**K, **extra}, caplog)
+    assert result.exit_code == 0, result.output
+    assert warnings == [f"{tmp_path / 'k.json'}: ignoring the unknown intrinsics {'' if ',' in named else 'key '}"
+                        f"{named}"], warnings
+    assert (tmp_path / "out" / "depth.npy").is_file()
+
+
+@pytest.mark.parametrize("data, needles", [
+    ({**K, "width": None} | {"widht": 48}, ["field 'width' must be an integer"]),  # given, but null: as before
+    ({k: v for k, v in K.items() if k != "width"} | {"widht": 48},
+     ["missing field(s) width (expected fx, fy, cx, cy, width, height); did you mean 'width' for 'widht'?"]),
+    ({k.upper(): v for k, v in K.items()}, ["missing field(s) fx, fy, cx, cy, width, height",
+                                             "did you mean 'fx' for 'FX', 'fy' for 'FY'"]),
+    ({"camera": K}, ["the object 'camera' holds fx, fy, cx, cy, width, height, but depthkit reads them at the top"]),
+    ({**K, "fx": "40.0"}, ["field 'fx' must be a number, got '40.0' (a number in quotes: write it without them)"]),
+    ({**K, "width": "48"}, ["field 'width' must be an integer, got '48' (a number in quotes"]),
+    ({k: v for k, v in K.items() if k not in ("cx", "cy")} | {"ppx": 23.5, "ppy": 17.5},
+     ["did you mean 'cx' for 'ppx', 'cy' for 'ppy'?"]),
+    ({"K": [[40, 0, 23.5], [0, 40, 17.5], [0, 0, 1]], "Width": 48, "height": 36},
+     ["missing field(s) width (a K camera matrix needs width and height beside it)",
+      "; did you mean 'width' for 'Width'?"]),
+])
+def test_a_misspelled_required_key_stays_an_error_and_now_says_which_key_was_meant(tmp_path, caplog, data, needles):
+    result, warnings = frame_run(tmp_path, data, caplog)
+    one_line(result, 1, str(tmp_path / "k.json"), *needles)
+    assert warnings == [] and not (tmp_path / "out").exists()
+
+
+def test_the_shipped_and_published_intrinsics_files_read_without_a_warning(caplog):
+    """samples/ and every intrinsics.json under the shared data (notes, crops, a second camera, the lens of the
+    RGB camera, per-frame blocks with their source): all documented keys, none warned about."""
+    import logging
+
+    from conftest import DATA, REPO
+
+    from depthkit.camera import Intrinsics
+    from depthkit.datasets.layout import has_intrinsics, read_meta
+
+    files = sorted(REPO.glob("samples/**/intrinsics.json")) + sorted(DATA.glob("*/intrinsics.json"))
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        for path in files:
+            meta = read_meta(path.parent)
+            if has_intrinsics(meta):
+                Intrinsics.from_json(path)
+            for block in (meta.get("frames") or {}).values():
+                Intrinsics.from_dict(block, str(path))
+    assert [r.getMessage() for r in caplog.records] == []
+    assert len(files) >= 1 + (5 if DATA.is_dir() else 0)
+
+
+def test_open3d_and_depthkit_written_intrinsics_read_without_a_warning(tmp_path, caplog):
+    import logging
+
+    import numpy as np
+    import open3d as o3d
+
+    from depthkit.camera import Intrinsics
+
+    k = Intrinsics(**K)
+    params = o3d.camera.PinholeCameraParameters()
+    params.intrinsic, params.extrinsic = k.to_open3d(), np.eye(4)
+    o3d.io.write_pinhole_camera_parameters(str(tmp_path / "params.json"), params)
+    o3d.io.write_pinhole_camera_intrinsic(str(tmp_path / "o3d.json"), k.to_open3d())
+    result, warnings = frame_run(tmp_path, K, caplog)
+    assert result.exit_code == 0 and warnings == []
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        for name in ("params.json", "o3d.json", "out/intrinsics.json"):
+            assert Intrinsics.from_json(tmp_path / name) == k, name
+    assert [r.getMessage() for r in caplog.records] == []
+
+
+def test_a_dataset_intrinsics_json_warns_once_for_the_whole_run(tmp_path):
+    """A typo at the top and in a per-frame block: one line when the dataset is opened, not one per frame (nor per
+    worker)."""
+    import os
+    import subprocess
+    import sys
+
+    ds = named_frames(tmp_path, "0000", "0001")
+    meta = json.loads((ds / "intrinsics.json").read_text())
+    frame = {k: meta[k] for k in K} | {"fxx": 1}
+    (ds / "intrinsics.json").write_text(json.dumps({**meta, "depht_unit": "mm", "frames": {"0001": frame}}))
+    done = subprocess.run([sys.executable, "-m", "depthkit.cli.main", "batch", str(tmp_path / "p.yaml"), "--dataset",
+                           str(ds), "--samples", "20", "--no-meshes", "--jobs", "2", "--out", str(tmp_path / "out")],
+                          capture_output=True, text=True, timeout=120, env={**os.environ, "COLUMNS": "80"})
+    assert done.returncode == 0, done.stderr
+    warned = [line for line in done.stderr.splitlines() if "intrinsics key" in line]
+    assert warned == [f"depthkit: {ds / 'intrinsics.json'}: ignoring the unknown intrinsics keys 'depht_unit' (did you "
+                      f"mean 'depth_unit'?), 'frames.0001.fxx' (did you mean 'fx'?)"], done.stderr
