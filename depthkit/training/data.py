@@ -70,6 +70,25 @@ def split_by_scene(keys: list[tuple[str, str | None]], val_scenes: Sequence[str]
     return train, val
 
 
+def edge_key(sample: Any) -> str:
+    """12 hex digits of the frame's exact name, size and pixels: the edge cache's key.
+
+    By name alone, a frame of another dataset sharing the cache (both have a `0001`), a frame whose files
+    changed, or `kitchen` after `Kitchen` on a case-insensitive file system was served the other's edges.
+    """
+    from depthkit.training.priors import frame_checksum
+
+    text = json.dumps([str(sample.name), list(np.shape(sample.gt)), frame_checksum(sample)])
+    return hashlib.sha1(text.encode("utf-8", "surrogatepass")).hexdigest()[:12]
+
+
+def edge_file_name(name: str, key: str) -> str:
+    """`<name>.<key>.npy`, the name cut (`hidden_stem`) so that the file name fits 255 bytes, "/" as "_"."""
+    from depthkit.io.outfolder import hidden_stem
+
+    return f"{hidden_stem(str(name).replace('/', '_'))}.{key}.npy"
+
+
 class EdgeCache:
     """Semantic edges per frame from the configured segment and edge plugins, computed once.
 
@@ -88,22 +107,22 @@ class EdgeCache:
 
     def edges(self, sample: Any) -> np.ndarray:
         """H×W bool semantic edges of `sample` (its RGB → segment → edge)."""
-        hit = self.memory.get(sample.name)
-        if hit is None and self.folder is not None:
-            path = self.folder / f"{sample.name}.npy"
-            if path.is_file():
-                hit = (np.load(path), sample.gt.shape)
+        key = edge_key(sample)
+        hit = self.memory.get(key)
+        path = self.folder / edge_file_name(sample.name, key) if self.folder is not None else None
+        if hit is None and path is not None and path.is_file():
+            hit = (np.load(path), sample.gt.shape)
         if hit is not None:
             packed, shape = hit
             return np.unpackbits(packed)[: shape[0] * shape[1]].reshape(shape).astype(bool)
         edges = self.compute(sample)
         packed = np.packbits(edges.ravel())
-        self.memory[sample.name] = (packed, edges.shape)
-        if self.folder is not None:
+        self.memory[key] = (packed, edges.shape)
+        if path is not None:
             from depthkit.io.atomic import atomic_path
 
-            self.folder.mkdir(parents=True, exist_ok=True)
-            with atomic_path(self.folder / f"{sample.name}.npy") as tmp:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with atomic_path(path) as tmp:
                 np.save(tmp, packed)
         return edges
 

@@ -67,3 +67,26 @@ def test_training_patches_cut_every_array_alike_and_validation_keeps_the_whole_c
     assert FrameBatches(ds, [0], cfg, False, None, uses_prior=True)[0]["gt"].shape == (1, 32, 48)
     with pytest.raises(UsageError, match="patch"):
         config_from_dict({"crop": [48, 32], "patch": [64, 16]})
+
+
+def test_the_edge_cache_keys_a_frame_by_its_name_and_its_pixels(tmp_path):
+    """Two datasets sharing a cache folder both have a `0001`; `Kitchen` and `kitchen` are one file name on a
+    case-insensitive file system: by name alone the second was served the first's edges. A 251-byte name fits."""
+    from depthkit.datasets.base import Sample
+    from depthkit.training.data import EdgeCache
+
+    ds = SyntheticDataset(2, width=60, height=40)
+    a, b = ds[0], ds[1]
+    settings = {"segment": "felzenszwalb", "edge": "canny"}
+    want_a, want_b = EdgeCache(settings).compute(a), EdgeCache(settings).compute(b)
+    assert not np.array_equal(want_a, want_b)
+    cache = EdgeCache(settings, tmp_path)
+    as_named = [Sample(name, s.rgb, s.gt, s.intrinsics) for name, s in (("0001", a), ("0001", b), ("Kitchen", a),
+                                                                         ("kitchen", b), ("é" * 125 + "k", b))]
+    got = [cache.edges(s) for s in as_named]
+    wanted = [want_a, want_b, want_a, want_b, want_b]
+    assert [np.array_equal(g, w) for g, w in zip(got, wanted, strict=True)] == [True] * 5
+    files = sorted(p.name for p in cache.folder.iterdir())  # type: ignore[union-attr]
+    assert len(files) == 5 and len({f.casefold() for f in files}) == 5 and all(len(f.encode()) <= 255 for f in files)
+    again = EdgeCache(settings, tmp_path)  # a new run reads them back from disk, each its own
+    assert all(np.array_equal(again.edges(s), g) for s, g in zip(as_named, got, strict=True))
