@@ -29,6 +29,8 @@ DATASET_KEYS = frozenset({
     "ma_et_al_crop", "source_resolution", "kitti_dc_benchmark_crop", "principal_point_convention",
     "distortion_rgb", "depth_quantisation_mm", "source_of_intrinsics",
 })
+#: Keys of a dataset's intrinsics.json that hold a second camera (read by the readers, or documented).
+CAMERA_BLOCKS = ("ma_et_al_eval", "ma_et_al_crop", "source_resolution")
 #: Free text for people: never read, never warned about (nor any key ending in one of them, `scale_note`).
 NOTE_KEYS = ("note", "notes", "comment", "comments", "description", "name", "camera_name", "source")
 #: Other tools' names of a camera field (RealSense's ppx / ppy, ROS's image_width), for the suggestion.
@@ -50,7 +52,7 @@ def suggestion(key: str, choices: Iterable[str] = ()) -> str | None:
     >>> suggestion("widht"), suggestion("FX"), suggestion("ppx"), suggestion("xyz")
     ('width', 'fx', 'cx', None)
     """
-    pool = sorted(choices) or sorted(CAMERA_KEYS | DATASET_KEYS)
+    pool = sorted(choices) or sorted(CAMERA_KEYS | DATASET_KEYS | set(NOTE_KEYS))
     lower = {k.lower(): k for k in pool}
     if key.lower() in lower:
         return lower[key.lower()]
@@ -68,14 +70,18 @@ def _named(key: str, leaf: str) -> str:
 
 def unknown_keys(data: Any, prefix: str = "") -> list[str]:
     """The keys of mapping `data` depthkit neither reads nor documents, shown with a suggestion; an Open3D
-    `intrinsic` block and a dataset's `frames.NAME` blocks are looked into."""
+    `intrinsic` block, a dataset's second cameras (`CAMERA_BLOCKS`) and `frames.NAME` blocks are looked into."""
     if not isinstance(data, dict):
         return []
     found = [_named(prefix + str(k), str(k)) for k in data if not is_known(str(k))]
     if isinstance(data.get("intrinsic"), dict):
         found += unknown_keys(data["intrinsic"], f"{prefix}intrinsic.")
+    if prefix:
+        return found
+    for key in CAMERA_BLOCKS:
+        found += unknown_keys(data[key], f"{key}.") if isinstance(data.get(key), dict) else []
     frames = data.get("frames")
-    if not prefix and isinstance(frames, dict):
+    if isinstance(frames, dict):
         for name, block in frames.items():
             found += unknown_keys(block, f"frames.{name}.") if isinstance(block, dict) else []
     return found

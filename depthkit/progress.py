@@ -39,6 +39,16 @@ def _cells(ch: str) -> int:
     return 2 if unicodedata.east_asian_width(ch) in ("W", "F") else 1
 
 
+def encodable(line: str) -> str:
+    """`line` as stderr's encoding can write it: a character it has not (a frame name on LANG=C) as its `\\u...`
+    escape, measured as written (and never a UnicodeEncodeError under PYTHONIOENCODING=ascii:strict)."""
+    encoding = getattr(sys.stderr, "encoding", None) or "utf-8"
+    try:
+        return line.encode(encoding, "backslashreplace").decode(encoding, "replace")
+    except LookupError:
+        return line
+
+
 def fit(line: str, columns: int) -> str:
     """`line` cut to fewer than `columns` cells (the last column is left free, so the cursor never wraps)."""
     room, used = columns - 1, 0
@@ -71,7 +81,7 @@ class Redraw:
         self.shown = 0
 
     def write(self, line: str, columns: int, last: bool) -> None:
-        line = fit(line, columns)
+        line = fit(encodable(line), columns)
         # TERM=dumb: no escape sequence; the rest of a longer line is blanked with spaces
         used = sum(map(_cells, line))
         tail = " " * max(0, min(self.shown, columns - 1) - used) if self.dumb else "\033[K"
@@ -126,7 +136,7 @@ class Progress:
         if columns is not None:
             self._redraw.write(line, columns, self.done >= self.total)
         else:
-            print(line, file=sys.stderr, flush=True)
+            print(encodable(line), file=sys.stderr, flush=True)
 
 
 class RunProgress:
@@ -169,7 +179,7 @@ class RunProgress:
         if columns is not None:
             self._redraw.write(line, columns, finished >= self.total)
         else:
-            print(line, file=sys.stderr, flush=True)
+            print(encodable(line), file=sys.stderr, flush=True)
 
     def close(self) -> None:
         """End a rewritten line that did not reach the total (an interrupted run)."""

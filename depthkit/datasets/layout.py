@@ -124,6 +124,20 @@ def list_files(folder: Path, suffixes: tuple[str, ...] = IMAGE_SUFFIXES) -> dict
     return found
 
 
+def near_name(stem: str, files: dict[str, Path]) -> str:
+    """"; X differs from it only in case" (or "only in its Unicode normalisation", NFC / NFD) for a file of
+    `files` whose stem is `stem` spelled otherwise, else ""."""
+    from depthkit.io.namefold import Folding, fold_key
+
+    for how, folding in (("in its Unicode normalisation (NFC / NFD)", Folding(normalisation=True)),
+                         ("in case", Folding(case=True, normalisation=True))):
+        match = next((p for s, p in files.items() if s != stem and fold_key(s, folding) == fold_key(stem, folding)),
+                     None)
+        if match is not None:
+            return f"; {match} differs from it only {how}: name both files alike"
+    return ""
+
+
 def match_stems(rgb: dict[str, Path], depth: dict[str, Path], folder: Path) -> list[str]:
     """Stems present in both; a file in only one of them is a DataError naming the first such file."""
     only_rgb = sorted(set(rgb) - set(depth))
@@ -132,7 +146,9 @@ def match_stems(rgb: dict[str, Path], depth: dict[str, Path], folder: Path) -> l
         first = rgb[only_rgb[0]] if only_rgb else depth[only_depth[0]]
         n = len(only_rgb) + len(only_depth)
         other = "depth" if only_rgb else "RGB"
-        raise DataError(f"{first}: has no matching {other} file with the same name in {folder} ({n} unmatched file(s))")
+        near = near_name(first.stem, depth if only_rgb else rgb)
+        raise DataError(f"{first}: has no matching {other} file with the same name in {folder} ({n} unmatched "
+                        f"file(s)){near}")
     if not rgb:
         raise DataError(f"{folder}: no images found in rgb/ (expected .png or .jpg files)")
     return sorted(rgb)

@@ -316,3 +316,58 @@ def test_a_dataset_intrinsics_json_warns_once_for_the_whole_run(tmp_path):
     warned = [line for line in done.stderr.splitlines() if "intrinsics key" in line]
     assert warned == [f"depthkit: {ds / 'intrinsics.json'}: ignoring the unknown intrinsics keys 'depht_unit' (did you "
                       f"mean 'depth_unit'?), 'frames.0001.fxx' (did you mean 'fx'?)"], done.stderr
+
+
+# -- sweep: around the three ------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("depth_stem, how", [("kitchen", "in case"), (NFD, "in its Unicode normalisation (NFC / NFD)")])
+def test_an_rgb_and_a_depth_file_named_alike_but_not_equal_are_named_in_the_refusal(tmp_path, depth_stem, how):
+    ds = named_frames(tmp_path, "Kitchen" if how == "in case" else NFC)
+    (next((ds / "depth").iterdir())).rename(ds / "depth" / f"{depth_stem}.png")
+    one_line(batch(tmp_path), 1, "has no matching depth file with the same name",
+             f"; {ds / 'depth' / (depth_stem + '.png')} differs from it only {how}: name both files alike")
+
+
+@pytest.mark.parametrize("encoding", ["ascii:strict", "latin-1"])
+def test_a_frame_name_stderr_cannot_encode_is_escaped_and_measured_as_written(encoding):
+    """LANG=C-like stderr: a CJK frame name was a UnicodeEncodeError traceback under ascii:strict (the escapes
+    the terminal gets are what the line is fitted by)."""
+    import os
+    import subprocess
+    import sys
+
+    lines = redraws(on_terminal(120, PYTHONIOENCODING=encoding))
+    assert len(lines) == 5 and all(len(line) < 120 for line in lines) and "\\u53a8\\u623f" in lines[2], lines
+    piped = subprocess.run([sys.executable, "-c", BARS], capture_output=True, timeout=60,
+                           env={**os.environ, "PYTHONIOENCODING": encoding})
+    assert piped.returncode == 0 and b"\\u53a8\\u623f" * 8 in piped.stderr, piped.stderr[-300:]
+
+
+@pytest.mark.parametrize("data, warned", [
+    ({**K, " fx": 40.0}, "key ' fx' (did you mean 'fx'?)"),
+    ({"intrinsic": {**K, "hieght": 36}}, "key 'intrinsic.hieght' (did you mean 'height'?)"),
+    ({**K, 7: "x"}, "key '7'"),
+    ({**K, **{f"extra{i}": i for i in range(1000)}},
+     "keys 'extra0', 'extra1', 'extra2', 'extra3', 'extra4' and 995 more"),
+])
+def test_odd_unknown_keys_are_named_in_one_short_line(caplog, data, warned):
+    import logging
+
+    from depthkit.camera import Intrinsics
+
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        assert Intrinsics.from_dict(data, "k.json") == Intrinsics(**K)
+    assert [r.getMessage() for r in caplog.records] == [f"k.json: ignoring the unknown intrinsics {warned}"]
+
+
+def test_a_typo_in_a_datasets_second_camera_is_warned_about_when_opened(tmp_path, caplog):
+    import logging
+
+    from depthkit.datasets import open_dataset
+
+    ds = named_frames(tmp_path, "0000")
+    meta = json.loads((ds / "intrinsics.json").read_text())
+    (ds / "intrinsics.json").write_text(json.dumps({**meta, "ma_et_al_crop": {**K, "nots": "x"}}))
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        assert open_dataset(ds)[0].name == "0000"
+    assert [r.getMessage() for r in caplog.records] == [
+        f"{ds / 'intrinsics.json'}: ignoring the unknown intrinsics key 'ma_et_al_crop.nots' (did you mean 'notes'?)"]
