@@ -311,7 +311,8 @@ def _row_matrix(m: Any, source: str, key: str) -> np.ndarray:
         raise DataError(f"{source}: {key} must be a 3x3 camera matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]")
     for i, x in enumerate(flat):
         if not _finite(x):
-            raise DataError(f"{source}: {key}[{i // 3}][{i % 3}] must be a finite number, got {x!r}")
+            raise DataError(f"{source}: {key}[{i // 3}][{i % 3}] must be a finite number, got "
+                            f"{x!r}{_number_text_hint(x)}")
     k = np.asarray(flat, dtype=float).reshape(3, 3)
     _check_camera_matrix(k, source, key, "[0][1] and [1][0]")
     return k
@@ -324,7 +325,7 @@ def _open3d_matrix(m: Any, source: str) -> np.ndarray:
                         f"{type(m).__name__ if not isinstance(m, list) else f'{len(m)} entries'}")
     for i, x in enumerate(m):
         if not _finite(x):
-            raise DataError(f"{source}: intrinsic_matrix[{i}] must be a finite number, got {x!r}")
+            raise DataError(f"{source}: intrinsic_matrix[{i}] must be a finite number, got {x!r}{_number_text_hint(x)}")
     k = np.asarray(m, dtype=float).reshape(3, 3).T
     if k[2, 0] != 0 or k[2, 1] != 0 or k[2, 2] != 1:
         if k[0, 2] == 0 and k[1, 2] == 0 and k[2, 2] == 1:

@@ -151,9 +151,9 @@ def cells(line: str) -> int:
 
 
 @pytest.mark.parametrize("columns, env", [(20, {}), (33, {}), (200, {"COLUMNS": "25"}), (24, {"COLUMNS": "abc"}),
-                                          (24, {"COLUMNS": "0"})])
+                                          (24, {"COLUMNS": "0"}), (0, {})])  # 0: a console that tells no size
 def test_every_redraw_fits_the_terminal_width(columns, env):
-    width = int(env["COLUMNS"]) if env.get("COLUMNS", "").isdigit() and int(env["COLUMNS"]) else columns
+    width = int(env["COLUMNS"]) if env.get("COLUMNS", "").isdigit() and int(env["COLUMNS"]) else columns or 80
     lines = redraws(on_terminal(columns, **env))
     assert len(lines) == 5 and all(0 < cells(line) < width for line in lines), lines
     assert lines[0].startswith("batch: ") and "1/3" in lines[0] and "3/3" in lines[2]  # the count always shows
@@ -242,6 +242,10 @@ def test_an_unknown_key_is_read_with_one_warning_naming_the_file_and_a_suggestio
     ({"camera": K}, ["the object 'camera' holds fx, fy, cx, cy, width, height, but depthkit reads them at the top"]),
     ({**K, "fx": "40.0"}, ["field 'fx' must be a number, got '40.0' (a number in quotes: write it without them)"]),
     ({**K, "width": "48"}, ["field 'width' must be an integer, got '48' (a number in quotes"]),
+    ({"K": [["40", 0, 23.5], [0, 40, 17.5], [0, 0, 1]], "width": 48, "height": 36},
+     ["K[0][0] must be a finite number, got '40' (a number in quotes: write it without them)"]),
+    ({"intrinsic_matrix": [40, 0, 0, 0, 40, 0, "23.5", 17.5, 1], "width": 48, "height": 36},
+     ["intrinsic_matrix[6] must be a finite number, got '23.5' (a number in quotes"]),
     ({k: v for k, v in K.items() if k not in ("cx", "cy")} | {"ppx": 23.5, "ppy": 17.5},
      ["did you mean 'cx' for 'ppx', 'cy' for 'ppy'?"]),
     ({"K": [[40, 0, 23.5], [0, 40, 17.5], [0, 0, 1]], "Width": 48, "height": 36},
