@@ -337,6 +337,22 @@ def _clear(out: Path) -> None:
             p.unlink()
 
 
+def check_image_names(source: SfmSource, out: Path) -> None:
+    """A one-line DataError for two images of one name in OUT/images (COLMAP knows an image by its name): one file
+    name in two folders of a TUM list, or names that differ only in case or NFC / NFD spelling where `out`'s file
+    system takes them for one. The second link was skipped, so COLMAP saw only the first image, silently."""
+    from depthkit.io.namefold import check_frame_names
+
+    seen: dict[str, SourceImage] = {}
+    for im in source.images:
+        first = seen.setdefault(im.name, im)
+        if first is not im:
+            raise DataError(f"{first.path} and {im.path}: both would be the image {im.name!r} in {out / 'images'} "
+                            f"(COLMAP knows an image by its file name); rename one of them")
+    check_frame_names([im.name for im in source.images], out, lambda i: source.images[i].path,
+                      clash=f"their links in {out / 'images'} would be one and COLMAP would see only one of them")
+
+
 def check_out(out: Path, source: SfmSource, config: dict[str, Any], resume: bool, overwrite: bool) -> str:
     """The phase to start from ("prepare" for a fresh run); a one-line UsageError for a folder it must not touch."""
     src = source.root.absolute()
@@ -348,6 +364,7 @@ def check_out(out: Path, source: SfmSource, config: dict[str, Any], resume: bool
     from depthkit.io.outfolder import check_writable_place, pid_alive
 
     check_writable_place(out)
+    check_image_names(source, out)
     if not out.exists() or not any(out.iterdir()):
         return "prepare"
     state = read_state(out)

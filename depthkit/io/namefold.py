@@ -96,18 +96,23 @@ def name_clash(names: Sequence[str], folding: Folding) -> tuple[int, int] | None
     return None
 
 
-def clash_message(first: str, second: str, a: str, b: str, out: str, folding: Folding) -> str:
+#: What a clash would do, for the message (a run's frame folders; `depthkit sfm`'s links in OUT/images).
+FOLDERS_CLASH = "their output folders would be one and one frame's outputs would replace the other's"
+
+
+def clash_message(first: str, second: str, a: str, b: str, out: str, folding: Folding,
+                  clash: str = FOLDERS_CLASH) -> str:
     """The one line refusing frames `a` and `b` (read from `first` and `second`) on `--out out`."""
     by_case = fold_key(a, Folding(normalisation=folding.normalisation)) != \
         fold_key(b, Folding(normalisation=folding.normalisation))
     how = ("differ only in case, and --out {out} is on a case-insensitive file system" if by_case else
            "differ only in their Unicode normalisation (NFC / NFD), and --out {out} is on a file system that "
            "ignores it").format(out=out)
-    return (f"{first} and {second}: the frame names {a!r} and {b!r} {how}, where their output folders would be "
-            f"one and one frame's outputs would replace the other's; rename one of them")
+    return f"{first} and {second}: the frame names {a!r} and {b!r} {how}, where {clash}; rename one of them"
 
 
-def check_frame_names(names: Sequence[str], out: str | os.PathLike, source: Callable[[int], str]) -> None:
+def check_frame_names(names: Sequence[str], out: str | os.PathLike, source: Callable[[int], str],
+                      clash: str = FOLDERS_CLASH) -> None:
     """A one-line DataError when two frame names would give one output folder in `out`'s file system.
 
     `source(i)` names frame i's input for the message. The file system is probed only when two names
@@ -119,4 +124,4 @@ def check_frame_names(names: Sequence[str], out: str | os.PathLike, source: Call
     pair = name_clash(names, folding)
     if pair is not None:
         i, j = pair
-        raise DataError(clash_message(source(i), source(j), names[i], names[j], os.fspath(out), folding))
+        raise DataError(clash_message(source(i), source(j), names[i], names[j], os.fspath(out), folding, clash))

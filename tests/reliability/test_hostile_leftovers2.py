@@ -375,3 +375,30 @@ def test_a_typo_in_a_datasets_second_camera_is_warned_about_when_opened(tmp_path
         assert open_dataset(ds)[0].name == "0000"
     assert [r.getMessage() for r in caplog.records] == [
         f"{ds / 'intrinsics.json'}: ignoring the unknown intrinsics key 'ma_et_al_crop.nots' (did you mean 'notes'?)"]
+
+
+def sfm(args: list[str]):
+    return CliRunner().invoke(main, ["sfm", *args], catch_exceptions=False)
+
+
+def test_sfm_refuses_two_listed_images_of_one_file_name_before_colmap_runs(tmp_path):
+    """A TUM list naming rgb/1.png and rgb2/1.png: the second link in OUT/images was skipped, so COLMAP saw only
+    the first image."""
+    from tiny_inputs import write_sequence
+
+    seq, _ = write_sequence(tmp_path, 2)
+    (seq / "rgb2").mkdir()
+    stamps = [line.split()[0] for line in (seq / "rgb.txt").read_text().splitlines()]
+    (seq / "rgb" / f"{stamps[1]}.png").rename(seq / "rgb2" / f"{stamps[0]}.png")
+    (seq / "rgb.txt").write_text(f"{stamps[0]} rgb/{stamps[0]}.png\n{stamps[1]} rgb2/{stamps[0]}.png\n")
+    one_line(sfm([str(seq), "--out", str(tmp_path / "model")]), 1, f"both would be the image '{stamps[0]}.png' in "
+             f"{tmp_path / 'model' / 'images'} (COLMAP knows an image by its file name); rename one of them")
+    assert not (tmp_path / "model").exists()
+
+
+def test_sfm_refuses_images_differing_in_case_on_a_case_insensitive_out(tmp_path, insensitive):
+    ds = named_frames(tmp_path, "Kitchen", "kitchen")
+    one_line(sfm([str(ds / "rgb"), "--out", str(tmp_path / "model")]), 1,
+             f"{ds / 'rgb' / 'Kitchen.png'} and {ds / 'rgb' / 'kitchen.png'}: the frame names 'Kitchen.png' and "
+             f"'kitchen.png' differ only in case", "COLMAP would see only one of them")
+    assert not (tmp_path / "model").exists()
