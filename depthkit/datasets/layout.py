@@ -198,12 +198,23 @@ def read_scenes(root: Path, frames: Iterable[str] | None = None) -> dict[str, st
     except (OSError, UnicodeDecodeError, csv.Error) as err:
         raise DataError(f"{path}: cannot read frames.csv ({err.__class__.__name__})") from None
     if frames is not None:
-        unknown = sorted(set(scenes) - set(frames), key=lines.__getitem__)
+        names = set(frames)
+        unknown = sorted(set(scenes) - names, key=lines.__getitem__)
         if unknown:
+            near = near_frame(unknown[0], names)
             logging.getLogger("depthkit").warning(
                 "%s: %d listed frame(s) are not frames of this folder and are ignored; the first, %r at line %d, "
-                "matches no image by name", path, len(unknown), unknown[0], lines[unknown[0]])
+                "matches no image by name%s", path, len(unknown), unknown[0], lines[unknown[0]], near)
     return scenes
+
+
+def near_frame(name: str, frames: Iterable[str]) -> str:
+    """" (the frame 'X' differs from it only in case or NFC / NFD spelling)" for such a frame of `frames`, else ""."""
+    from depthkit.io.namefold import Folding, fold_key
+
+    key = fold_key(name, Folding(case=True, normalisation=True))
+    match = next((f for f in sorted(frames) if fold_key(f, Folding(case=True, normalisation=True)) == key), None)
+    return f" (the frame {match!r} differs from it only in case or NFC / NFD spelling)" if match else ""
 
 
 #: Deepest ground truth a dataset may hold (metres, as `depthkit run --max-depth`): beyond it the depth scale is wrong.

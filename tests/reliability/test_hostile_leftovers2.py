@@ -402,3 +402,17 @@ def test_sfm_refuses_images_differing_in_case_on_a_case_insensitive_out(tmp_path
              f"{ds / 'rgb' / 'Kitchen.png'} and {ds / 'rgb' / 'kitchen.png'}: the frame names 'Kitchen.png' and "
              f"'kitchen.png' differ only in case", "COLMAP would see only one of them")
     assert not (tmp_path / "model").exists()
+
+
+def test_a_frames_csv_row_naming_a_frame_in_another_case_says_which_frame_it_meant(tmp_path, caplog):
+    import logging
+
+    from depthkit.datasets.layout import read_scenes
+
+    ds = named_frames(tmp_path, "Kitchen", NFC)
+    (ds / "frames.csv").write_text(f"frame,scene\nkitchen,a\n{NFD}.png,b\n")
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        assert read_scenes(ds, ["Kitchen", NFC]) == {"kitchen": "a", NFD: "b"}
+    assert [r.getMessage() for r in caplog.records] == [
+        f"{ds / 'frames.csv'}: 2 listed frame(s) are not frames of this folder and are ignored; the first, 'kitchen' "
+        "at line 2, matches no image by name (the frame 'Kitchen' differs from it only in case or NFC / NFD spelling)"]
