@@ -416,3 +416,25 @@ def test_a_frames_csv_row_naming_a_frame_in_another_case_says_which_frame_it_mea
     assert [r.getMessage() for r in caplog.records] == [
         f"{ds / 'frames.csv'}: 2 listed frame(s) are not frames of this folder and are ignored; the first, 'kitchen' "
         "at line 2, matches no image by name (the frame 'Kitchen' differs from it only in case or NFC / NFD spelling)"]
+
+
+def test_undecodable_names_that_differ_only_in_case_are_refused_in_one_readable_line(tmp_path, insensitive):
+    import os
+
+    lower, upper = os.fsdecode(b"k\xff"), os.fsdecode(b"K\xff")
+    named_frames(tmp_path, upper, lower)
+    line = one_line(batch(tmp_path), 1, "differ only in case")
+    assert "\\xff" in line and not (tmp_path / "out").exists()
+
+
+def test_an_api_dict_with_an_unknown_key_warns_like_a_file(caplog):
+    import logging
+
+    from depthkit.api import as_intrinsics
+    from depthkit.camera import Intrinsics
+
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        k = as_intrinsics({"fx": 40.0, "fy": 40.0, "cx": 23.5, "cy": 17.5, "widht": 48}, (48, 36))
+    assert k == Intrinsics(**K)
+    assert [r.getMessage() for r in caplog.records] == [
+        "intrinsics: ignoring the unknown intrinsics key 'widht' (did you mean 'width'?)"]
