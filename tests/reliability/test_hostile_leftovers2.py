@@ -262,13 +262,14 @@ def test_the_shipped_and_published_intrinsics_files_read_without_a_warning(caplo
     """samples/ and every intrinsics.json under the shared data (notes, crops, a second camera, the lens of the
     RGB camera, per-frame blocks with their source): all documented keys, none warned about."""
     import logging
-
-    from conftest import DATA, REPO
+    import os
 
     from depthkit.camera import Intrinsics
     from depthkit.datasets.layout import has_intrinsics, read_meta
 
-    files = sorted(REPO.glob("samples/**/intrinsics.json")) + sorted(DATA.glob("*/intrinsics.json"))
+    repo = Path(__file__).resolve().parents[2]
+    data = Path(os.environ.get("DEPTHKIT_DATA", repo.parent / "shared" / "data"))  # as tests/conftest.py's DATA
+    files = sorted(repo.glob("samples/**/intrinsics.json")) + sorted(data.glob("*/intrinsics.json"))
     with caplog.at_level(logging.WARNING, logger="depthkit"):
         for path in files:
             meta = read_meta(path.parent)
@@ -277,7 +278,7 @@ def test_the_shipped_and_published_intrinsics_files_read_without_a_warning(caplo
             for block in (meta.get("frames") or {}).values():
                 Intrinsics.from_dict(block, str(path))
     assert [r.getMessage() for r in caplog.records] == []
-    assert len(files) >= 1 + (5 if DATA.is_dir() else 0)
+    assert len(files) >= 1 + (5 if data.is_dir() else 0)
 
 
 def test_open3d_and_depthkit_written_intrinsics_read_without_a_warning(tmp_path, caplog):
