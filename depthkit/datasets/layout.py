@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from depthkit.camera import Intrinsics
+from depthkit.camera_keys import warn_unknown_keys
 from depthkit.errors import DataError
 from depthkit.io.configfile import brief
 
@@ -26,7 +27,9 @@ def read_meta(root: Path, required: bool = True) -> dict[str, Any]:
             raise DataError(f"{root}: intrinsics.json not found (expected fx, fy, cx, cy, width, height, optional "
                             "depth_scale)")
         return {}
-    return read_json_object(path, "intrinsics", "fx, fy, cx, cy, width, height")
+    meta = read_json_object(path, "intrinsics", "fx, fy, cx, cy, width, height")
+    warn_unknown_keys(meta, str(path))  # once, here: the per-frame readers pass warn_unknown=False
+    return meta
 
 
 def read_json_object(path: Path, what: str, expected: str) -> dict[str, Any]:
@@ -77,11 +80,11 @@ def frame_intrinsics(meta: dict[str, Any], name: str, root: Path) -> tuple[Intri
     source = str(root / "intrinsics.json")
     frames = meta.get("frames")
     if isinstance(frames, dict) and name in frames:
-        return Intrinsics.from_dict(frames[name], source=f"{source} frames.{name}"), True
+        return Intrinsics.from_dict(frames[name], source=f"{source} frames.{name}", warn_unknown=False), True
     if not has_intrinsics(meta):
         raise DataError(f"{source}: no intrinsics for frame {name!r} (expected fx, fy, cx, cy, width, height, or "
                         f"frames.{name})")
-    return Intrinsics.from_dict(meta, source=source), False
+    return Intrinsics.from_dict(meta, source=source, warn_unknown=False), False
 
 
 def optional_intrinsics(meta: dict[str, Any], key: str, root: Path) -> Intrinsics | None:
@@ -95,7 +98,7 @@ def optional_intrinsics(meta: dict[str, Any], key: str, root: Path) -> Intrinsic
     if not isinstance(block, dict):
         raise DataError(f"{root / 'intrinsics.json'}: '{key}' must be an object with fx, fy, cx, cy, width, height, "
                         f"got {brief(block)}")
-    return Intrinsics.from_dict(block, source=f"{root / 'intrinsics.json'} {key}")
+    return Intrinsics.from_dict(block, source=f"{root / 'intrinsics.json'} {key}", warn_unknown=False)
 
 
 def list_files(folder: Path, suffixes: tuple[str, ...] = IMAGE_SUFFIXES) -> dict[str, Path]:
@@ -121,6 +124,20 @@ def list_files(folder: Path, suffixes: tuple[str, ...] = IMAGE_SUFFIXES) -> dict
     return found
 
 
+def near_name(stem: str, files: dict[str, Path]) -> str:
+    """"; X differs from it only in case" (or "only in its Unicode normalisation", NFC / NFD) for a file of
+    `files` whose stem is `stem` spelled otherwise, else ""."""
+    from depthkit.io.namefold import Folding, fold_key
+
+    for how, folding in (("in its Unicode normalisation (NFC / NFD)", Folding(normalisation=True)),
+                         ("in case", Folding(case=True, normalisation=True))):
+        match = next((p for s, p in files.items() if s != stem and fold_key(s, folding) == fold_key(stem, folding)),
+                     None)
+        if match is not None:
+            return f"; {match} differs from it only {how}: name both files alike"
+    return ""
+
+
 def match_stems(rgb: dict[str, Path], depth: dict[str, Path], folder: Path) -> list[str]:
     """Stems present in both; a file in only one of them is a DataError naming the first such file."""
     only_rgb = sorted(set(rgb) - set(depth))
@@ -129,7 +146,9 @@ def match_stems(rgb: dict[str, Path], depth: dict[str, Path], folder: Path) -> l
         first = rgb[only_rgb[0]] if only_rgb else depth[only_depth[0]]
         n = len(only_rgb) + len(only_depth)
         other = "depth" if only_rgb else "RGB"
-        raise DataError(f"{first}: has no matching {other} file with the same name in {folder} ({n} unmatched file(s))")
+        near = near_name(first.stem, depth if only_rgb else rgb)
+        raise DataError(f"{first}: has no matching {other} file with the same name in {folder} ({n} unmatched "
+                        f"file(s)){near}")
     if not rgb:
         raise DataError(f"{folder}: no images found in rgb/ (expected .png or .jpg files)")
     return sorted(rgb)
@@ -179,12 +198,23 @@ def read_scenes(root: Path, frames: Iterable[str] | None = None) -> dict[str, st
     except (OSError, UnicodeDecodeError, csv.Error) as err:
         raise DataError(f"{path}: cannot read frames.csv ({err.__class__.__name__})") from None
     if frames is not None:
-        unknown = sorted(set(scenes) - set(frames), key=lines.__getitem__)
+        names = set(frames)
+        unknown = sorted(set(scenes) - names, key=lines.__getitem__)
         if unknown:
+            near = near_frame(unknown[0], names)
             logging.getLogger("depthkit").warning(
                 "%s: %d listed frame(s) are not frames of this folder and are ignored; the first, %r at line %d, "
-                "matches no image by name", path, len(unknown), unknown[0], lines[unknown[0]])
+                "matches no image by name%s", path, len(unknown), unknown[0], lines[unknown[0]], near)
     return scenes
+
+
+def near_frame(name: str, frames: Iterable[str]) -> str:
+    """" (the frame 'X' differs from it only in case or NFC / NFD spelling)" for such a frame of `frames`, else ""."""
+    from depthkit.io.namefold import Folding, fold_key
+
+    key = fold_key(name, Folding(case=True, normalisation=True))
+    match = next((f for f in sorted(frames) if fold_key(f, Folding(case=True, normalisation=True)) == key), None)
+    return f" (the frame {match!r} differs from it only in case or NFC / NFD spelling)" if match else ""
 
 
 #: Deepest ground truth a dataset may hold (metres, as `depthkit run --max-depth`): beyond it the depth scale is wrong.
