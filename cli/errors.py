@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import os
+import re
 import sys
 from collections.abc import Callable
 from typing import Any
@@ -27,6 +28,7 @@ from depthkit.cli.streams import (
     stdout_failure,
 )
 from depthkit.errors import DepthkitError
+from depthkit.io.configfile import number_hint
 
 #: click >= 8.2 raises this for a bare group (`depthkit`) where older click printed the help and exited 0.
 NO_ARGS_IS_HELP: tuple[type[BaseException], ...] = tuple(
@@ -95,6 +97,34 @@ def print_error(message: str, prefix: str = "depthkit: error: ") -> None:
         pass
 
 
+#: click.Path's "Directory 'x' is a file." (a folder was expected) and "File 'x' is a directory."
+_CLICK_KIND = re.compile(r"\b(?:Directory|File) (?P<path>'.*') is (?P<kind>a file|a directory)")
+_CLICK_NUMBER = re.compile(r"'(?P<value>[^']*)' is not a valid (?P<kind>integer|float)( range)?")
+
+
+def plain_message(err: click.UsageError) -> str:
+    """click's message for `err` in plain words: "'1e3' is not a valid integer range" says "is not a whole number"
+    with advice on how to write it; an unknown option named like a command (`depthkit run P --validate`) names
+    that command."""
+    message = err.format_message().rstrip(".")
+    if isinstance(err, click.NoSuchOption) and err.ctx is not None:
+        from depthkit.cli.main import COMMANDS, HELP
+
+        name = err.option_name.lstrip("-")
+        if name in COMMANDS and name != err.ctx.info_name:
+            what = HELP[name].rstrip(".")
+            return (f"No such option '{err.option_name}' of '{err.ctx.command_path}'; '{name}' is a command of its "
+                    f"own, to {what[:1].lower()}{what[1:]}: depthkit {name} …")
+    message = _CLICK_KIND.sub(lambda m: f"{m['path']} is " + ("a file, not a folder" if m["kind"] == "a file" else
+                                                              "a folder, not a file"), message)
+    found = _CLICK_NUMBER.search(message)
+    if found:
+        whole = found["kind"] == "integer"
+        plain = f"'{found['value']}' is not {'a whole number' if whole else 'a number'}"
+        message = message.replace(found.group(0), plain + number_hint(found["value"], whole))
+    return message
+
+
 def _usage_hint(err: click.UsageError) -> str:
     ctx = err.ctx
     if ctx is None:
@@ -140,7 +170,7 @@ def run_guarded(invoke: Callable[[], Any]) -> int:
             if isinstance(err, NO_ARGS_IS_HELP) and err.ctx is not None:  # bare `depthkit` (click >= 8.2 raises)
                 click.echo(err.ctx.get_help())  # the help, as `depthkit --help` prints it (not squashed into an error)
                 return 0
-            print_error(err.format_message().rstrip(".") + _usage_hint(err))
+            print_error(plain_message(err) + _usage_hint(err))
             return 2
         except click.ClickException as err:
             if (signum := signals.received()) and not isinstance(err, CommandError):

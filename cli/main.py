@@ -4,11 +4,36 @@ from __future__ import annotations
 import contextlib
 import importlib
 import logging
+import os
+import signal
 import sys
 
-import click
+#: The line an interruption before any work prints (the same as `depthkit.cli.errors.interrupted`'s).
+EARLY_STOP = "interrupted by {}; unfinished outputs were discarded, existing ones left as they were"
 
-from depthkit import __version__
+
+def _stop_early(signum: int, _frame: object) -> None:
+    """SIGINT/SIGTERM while the command line still imports (click, the subcommand's module): nothing was written
+    yet, so one line and 128 + signum (Python's own handler printed a KeyboardInterrupt traceback here)."""
+    with contextlib.suppress(OSError):
+        os.write(2, f"depthkit: error: {EARLY_STOP.format(signal.Signals(signum).name)}\n".encode())
+    os._exit(128 + signum)
+
+
+def catch_early_signals() -> None:
+    """Install `_stop_early` for SIGINT and SIGTERM unless a signal is ignored (`nohup`, `cmd &` in a script:
+    it stays ignored) or already caught by someone else. `LazyGroup.__call__` replaces it within milliseconds."""
+    for s in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(s) in (signal.default_int_handler, signal.SIG_DFL):
+            signal.signal(s, _stop_early)
+
+
+if __name__ == "__main__" or os.path.basename(sys.argv[0]) == "depthkit":  # the program, not an import of it
+    catch_early_signals()
+
+import click  # noqa: E402 - after the handlers: importing click and the subcommand takes a noticeable moment
+
+from depthkit import __version__  # noqa: E402
 
 
 def _flush() -> None:
@@ -73,6 +98,13 @@ def _value_options(command: click.Command | None) -> set[str]:
     return names
 
 
+def _option_names(command: click.Command) -> set[str]:
+    """Every option name of `command` and, for a group (`load`'s chain), of its subcommands."""
+    commands = [command] + (list(command.commands.values()) if isinstance(command, click.Group) else [])
+    return {name for cmd in commands for p in cmd.params if isinstance(p, click.Option)
+            for name in p.opts + p.secondary_opts}
+
+
 class LazyGroup(click.Group):
     """A group that imports a subcommand's module only when that subcommand runs.
 
@@ -105,6 +137,10 @@ class LazyGroup(click.Group):
         """The group's own options (`--help`, `--version` print here) with an EPIPE carried past click too."""
         try:
             return super().make_context(info_name, args, parent=parent, **extra)
+        except KeyboardInterrupt as err:  # while parsing imports the subcommand's module; click would print a
+            from depthkit.cli.errors import Stopped  # blank line before our one
+
+            raise Stopped(getattr(err, "signum", 2), getattr(err, "note", "")) from None
         except OSError as err:
             raise _past_click(err) from None
 
@@ -159,7 +195,33 @@ class LazyGroup(click.Group):
             formatter.write_dl(rows)
 
     def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
-        return super().parse_args(ctx, self.hoist_global_flags(ctx, list(args)))
+        try:
+            return super().parse_args(ctx, self.hoist_global_flags(ctx, list(args)))
+        except click.NoSuchOption as err:
+            hint = self.misplaced_option(ctx, args, err.option_name)
+            if hint is None:
+                raise
+            raise click.UsageError(hint, ctx) from None
+
+    def misplaced_option(self, ctx: click.Context, args: list[str], option: str) -> str | None:
+        """The message for an option of the subcommand given before it (`depthkit --out DIR run …`, where click
+        suggested a group option such as '--quiet'), or None when `option` is no option of that subcommand."""
+        name = next((a for a in args if a in COMMANDS), None)
+        owners = [n for n in ([name] if name else COMMANDS) if option in self._options_of(ctx, n)]
+        if not owners:
+            return None
+        if name is None:
+            return f"'{option}' is an option of a command ({', '.join(owners)}), not of depthkit itself: give the " \
+                   f"command first (depthkit {owners[0]} … {option} …)"
+        return f"'{option}' is an option of 'depthkit {name}': give it after the command (depthkit {name} … {option} …)"
+
+    def _options_of(self, ctx: click.Context, name: str) -> set[str]:
+        """The option names of the subcommand `name` (none when it cannot be imported)."""
+        try:
+            command = self.get_command(ctx, name)
+        except click.ClickException:
+            return set()
+        return _option_names(command) if command is not None else set()
 
     def hoist_global_flags(self, ctx: click.Context, args: list[str]) -> list[str]:
         """`depthkit run … -q` as `depthkit -q run …`: -q/-v/-vv/--quiet/--verbose after the subcommand move before it.

@@ -54,7 +54,7 @@ class Param:
             if self.optional:
                 return None
             raise UsageError(f"{where}: parameter '{self.name}' needs a {self.type_name}, got null")
-        from depthkit.io.configfile import brief
+        from depthkit.io.configfile import brief, number_hint
 
         t = self.type
         out: Any
@@ -97,7 +97,10 @@ class Param:
                 out = t(value)
         except (TypeError, ValueError, OverflowError):
             shown = brief(value)
-            raise UsageError(f"{where}: parameter '{self.name}' must be a {self.type_name}, got {shown}") from None
+            hint = number_hint(value, t is int) if t in (int, float) and isinstance(value, str) else ""
+            article = "an" if self.type_name[:1] in "aeiou" else "a"
+            raise UsageError(f"{where}: parameter '{self.name}' must be {article} {self.type_name}, got {shown}"
+                             f"{hint}") from None
         if self.choices is not None and out not in self.choices:
             raise UsageError(f"{where}: parameter '{self.name}' must be one of {', '.join(map(str, self.choices))}; "
                              f"got {brief(out)}")

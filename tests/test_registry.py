@@ -72,7 +72,7 @@ def test_params_validation() -> None:
         P(iterations=0)
     with pytest.raises(UsageError, match="must be one of spokes, smoothed"):
         P(energy="cotan")
-    with pytest.raises(UsageError, match="must be a int"):
+    with pytest.raises(UsageError, match="must be an int"):
         P(iterations=2.5)
     with pytest.raises(UsageError, match="did you mean 'iterations'"):
         P(iteration=3)

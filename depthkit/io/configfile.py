@@ -16,6 +16,7 @@ depthkit.errors.UsageError: p.yaml: duplicate key 'a' at line 2 (each key may ap
 """
 from __future__ import annotations
 
+import contextlib
 import re
 from collections.abc import Callable
 from pathlib import Path
@@ -192,6 +193,22 @@ def check_expansion(data: Any, where: str, limit: int = MAX_VALUES) -> None:
     if total > limit:
         raise UsageError(f"{where}: holds more than {limit} values (each use of a YAML alias counted: an alias bomb "
                          "expands so); a config is a few hundred values")
+
+
+def number_hint(value: str, whole: bool) -> str:
+    """" (write a decimal point: 1.5)"-style advice for a number written another way (`1,5`, `1e3` for a whole
+    number, `0x10`), or ""."""
+    text = value.strip()
+    with contextlib.suppress(ValueError):
+        if "," in text:
+            return " (one whole number, without commas)" if whole else \
+                f" (write a decimal point, not a comma: {float(text.replace(',', '.')):g})"
+        if text.lower().startswith(("0x", "0o", "0b", "-0x")):
+            return f" (write it in decimal digits: {int(text, 0)})"
+        number = float(text)
+        if whole and number.is_integer():
+            return f" (write it in plain digits: {int(number)})"
+    return ""
 
 
 def brief(value: Any, limit: int = 60) -> str:
