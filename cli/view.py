@@ -60,7 +60,7 @@ def keeps_preview(out: str, target: Path, size: tuple[int, int] | None) -> bool:
 
 
 @click.command("view")
-@click.argument("out", type=click.Path(file_okay=False, path_type=str))
+@click.argument("out", type=click.Path(path_type=str))
 @click.option("--save", "save", type=click.Path(dir_okay=False, path_type=str), default=None,
               help="Write the software-rendered preview here (default: OUT/preview.png when the folder has none).")
 @click.option("--no-window", is_flag=True, help="Do not open a window even when a display exists; draw the preview.")
@@ -68,7 +68,8 @@ def keeps_preview(out: str, target: Path, size: tuple[int, int] | None) -> bool:
 @click.pass_context
 @reports_errors
 def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool, size: str) -> None:
-    """Look at the output folder OUT (written by depthkit run or batch)."""
+    """Look at the output folder OUT (written by depthkit run, batch or fuse), or at one PLY mesh or point cloud
+    (without a display, --save PNG draws it)."""
     from depthkit.errors import UsageError
     from depthkit.viewer import (
         folder_geometries,
@@ -102,6 +103,10 @@ def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool
                              "batch to get frame folders to view")
         click.echo(f"depthkit: {folder_summary(out)}: no mesh, point cloud or depth map to show", err=True)
         return
+    if Path(out).is_file() and save is None and (no_window or not has_display()):
+        why = "--no-window was given" if no_window else "there is no display (DISPLAY is not set)"
+        raise UsageError(f"{out}: {why}, and a single PLY file has no output folder to draw preview.png into; "
+                         f"give --save FILE.png to draw it offscreen")
     if has_display() and not no_window and save is None:
         # the window runs in a child process: a display that cannot take an OpenGL window fails there, not here
         code = "import sys; from depthkit.viewer import show_window; show_window(sys.argv[1])"

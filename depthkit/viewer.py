@@ -3,8 +3,8 @@
 `folder_geometries(out)` reads what `depthkit run` / `batch` / `fuse` wrote: the per-object
 meshes (`objects/*.ply`), else the whole scene (`scene.ply`), else the per-object point clouds
 (`points/*.ply`), else the depth map (`depth.npy` + `rgb.png` + `intrinsics.json`) as one grid
-mesh. A fused folder's world-frame meshes are brought into its first camera's frame
-(`trajectory.txt`), so every preview looks from near the camera. `show_window` opens
+mesh; given one PLY file, that mesh or point cloud. A fused folder's world-frame meshes are brought into
+its first camera's frame (`trajectory.txt`), so every preview looks from near the camera. `show_window` opens
 Open3D's `O3DVisualizer` (`open3d.visualization.draw`) with one named geometry per
 object, each toggled by its check box in the scene panel. `write_preview` draws the
 same geometries with `depthkit.render` (no GPU, no display needed).
@@ -27,6 +27,8 @@ def folder_intrinsics(out: Path):
     from depthkit.camera import Intrinsics
 
     path = out / "intrinsics.json"
+    if out.is_file():  # a PLY file: no camera
+        return None
     if path.exists() and not path.is_file():
         raise DataError(f"{path}: is a folder (or another non-file), not the camera's intrinsics JSON depthkit writes")
     return Intrinsics.from_json(path) if path.is_file() else None
@@ -79,8 +81,11 @@ def folder_geometries(out: str | Path) -> list[tuple[str, Any]]:
     import open3d as o3d
 
     out = Path(out)
+    if out.is_file():
+        return file_geometries(out)
     if not out.is_dir():
-        raise UsageError(f"{out}: output folder not found")
+        what = "not a folder or a file" if out.exists() else "not found"
+        raise UsageError(f"{out}: {what} (expected a depthkit output folder or a PLY file)")
     meshes = sorted((out / "objects").glob("*.ply")) if (out / "objects").is_dir() else []
     if not meshes and (out / "scene.ply").is_file():
         meshes = [out / "scene.ply"]
@@ -109,8 +114,10 @@ def folder_geometries(out: str | Path) -> list[tuple[str, Any]]:
                 raise DataError(f"{lost}: listed in {out / 'manifest.json'} but {now} now: the folder was changed "
                                 "after depthkit wrote it; rerun the command that made it")
             return []  # depthkit wrote it and it holds nothing to draw (e.g. a fusion that produced no surface)
+        plys = sorted(p.name for p in out.glob("*.ply") if p.is_file())
+        also = f"; it holds {len(plys)} PLY files: view one, e.g. depthkit view {out / plys[0]}" if plys else ""
         raise UsageError(f"{out}: not a depthkit output folder (expected objects/*.ply, or depth.npy, rgb.png and "
-                         "intrinsics.json)")
+                         f"intrinsics.json){also}")
     from depthkit.io.image_header import header_size
     from depthkit.io.images import read_depth, read_rgb
     from depthkit.render import grid_mesh
@@ -131,6 +138,38 @@ def folder_geometries(out: str | Path) -> list[tuple[str, Any]]:
         raise DataError(f"{depth_path}: holds no depth (every pixel is 0), so there is nothing to draw; depthkit "
                         "never writes such a map: rerun the command that made the folder")
     return [("depth", grid_mesh(depth, rgb, k, step=max(1, depth.shape[1] // 320)))]
+
+
+#: The most bytes of a PLY header read to tell a mesh from a point cloud.
+_HEADER_MAX = 1 << 16
+
+
+def ply_faces(path: Path) -> int:
+    """The face count a PLY file's header declares (0 for a point cloud); a DataError for an empty file or one
+    that is no PLY (the first line is not `ply`)."""
+    with open(path, "rb") as fh:
+        head = fh.read(_HEADER_MAX)
+    if not head:
+        raise DataError(f"{path}: is empty, not a PLY file")
+    if head.split(b"\n", 1)[0].strip() != b"ply":
+        raise UsageError(f"{path}: not a PLY file (its first line is not 'ply'); depthkit view draws an output "
+                        "folder or a PLY mesh or point cloud")
+    for line in head.split(b"end_header", 1)[0].splitlines():
+        words = line.split()
+        if words[:2] == [b"element", b"face"] and len(words) == 3 and words[2].isdigit():
+            return int(words[2])
+    return 0
+
+
+def file_geometries(path: Path) -> list[tuple[str, Any]]:
+    """[(stem, geometry)] of one PLY file: a mesh when its header declares faces, else a point cloud."""
+    import open3d as o3d
+
+    if ply_faces(path) > 0:
+        mesh = _read_ply(path, o3d.io.read_triangle_mesh, "triangles", "triangle mesh")
+        mesh.compute_vertex_normals()
+        return [(path.stem, mesh)]
+    return [(path.stem, _read_ply(path, o3d.io.read_point_cloud, "points", "point cloud"))]
 
 
 def _lost_geometry(out: Path) -> Path | None:

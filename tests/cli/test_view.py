@@ -43,7 +43,7 @@ def test_view_without_display_draws_the_preview(tmp_path, plane_frame, monkeypat
 
 def test_view_bad_folder_is_one_line(tmp_path) -> None:
     result = CliRunner().invoke(main, ["view", str(tmp_path / "nope")])
-    assert result.exit_code == 2 and result.stderr.strip().count("\n") == 0 and "output folder not found" in result.stderr
+    assert result.exit_code == 2 and result.stderr.strip().count("\n") == 0 and "not found (expected a depthkit output folder or a PLY file)" in result.stderr
     (tmp_path / "empty").mkdir()
     result = CliRunner().invoke(main, ["view", str(tmp_path / "empty")])
     assert result.exit_code == 2 and "not a depthkit output folder" in result.stderr

@@ -7,6 +7,9 @@
 - numbers written another way: `--max-side 1e3` was "'1e3' is not a valid integer range", `--set
   deform.iterations=1,5` "must be a int"; now plain words and how to write it (`1000`, a decimal point);
 - `--out FILE`: "Directory 'FILE' is a file" (click's words);
+- `depthkit view FILE.ply` (a mesh or point cloud, the first thing a user tries on scene.ply): "Invalid value for
+  'OUT': Directory 'FILE.ply' is a file" whatever the file held; a folder of PLYs said only "not a depthkit output
+  folder".
 """
 from __future__ import annotations
 
@@ -14,6 +17,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from cases import child_env, write_frame
 from cli_result import one_line
@@ -125,3 +129,62 @@ def test_out_naming_a_file_says_so_in_plain_words(inputs, tmp_path):
     (tmp_path / "afile").write_text("mine")
     one_line(cli(*frame_args(inputs, tmp_path / "afile")), 2, "'--out':", "afile' is a file, not a folder")
     assert (tmp_path / "afile").read_text() == "mine"
+
+
+# -- depthkit view on what a new user points it at ------------------------------------------------------------
+@pytest.fixture(scope="module")
+def plys(tmp_path_factory) -> Path:
+    """mesh.ply (a box), points.ply (50 points) and files that are no PLY, in one folder."""
+    import open3d as o3d
+
+    root = tmp_path_factory.mktemp("plys")
+    mesh = o3d.geometry.TriangleMesh.create_box(0.5, 0.4, 0.3).translate((-0.25, -0.2, 2.0))
+    mesh.paint_uniform_color((0.8, 0.3, 0.2))
+    assert o3d.io.write_triangle_mesh(str(root / "mesh.ply"), mesh)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.random.default_rng(0).random((50, 3)) + (0, 0, 2)))
+    assert o3d.io.write_point_cloud(str(root / "points.ply"), cloud)
+    (root / "empty.ply").write_bytes(b"")
+    (root / "notes.ply").write_text("not a mesh\n")
+    (root / "photo.png").write_bytes(b"\x89PNG\r\n\x1a\n")
+    (root / "cut.ply").write_bytes((root / "mesh.ply").read_bytes()[:300])
+    return root
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir()) if p.is_file()}
+
+
+HEADLESS = {"DISPLAY": "", "WAYLAND_DISPLAY": ""}
+
+
+@pytest.mark.parametrize(("name", "code", "needle"), [
+    ("missing.ply", 2, "missing.ply: not found (expected a depthkit output folder or a PLY file)"),
+    ("empty.ply", 1, "empty.ply: is empty, not a PLY file"),
+    ("notes.ply", 2, "notes.ply: not a PLY file (its first line is not 'ply')"),
+    ("photo.png", 2, "photo.png: not a PLY file"),
+    ("cut.ply", 1, "cut.ply: truncated or malformed PLY"),
+])
+def test_view_of_a_bad_file_is_one_line(plys, tmp_path, name, code, needle):
+    before = snapshot(plys)
+    one_line(cli("view", plys / name, "--save", tmp_path / "p.png", env=HEADLESS), code, needle)
+    assert snapshot(plys) == before and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("name", ["mesh.ply", "points.ply"])
+def test_view_of_a_ply_file_draws_it_offscreen_or_says_why(plys, tmp_path, name):
+    import cv2
+
+    before = snapshot(plys)
+    one_line(cli("view", plys / name, env=HEADLESS), 2, "there is no display (DISPLAY is not set)",
+             "give --save FILE.png to draw it offscreen")
+    one_line(cli("view", plys / name, "--no-window", env={"DISPLAY": ":0"}), 2, "--no-window was given")
+    result = cli("-q", "view", plys / name, "--save", tmp_path / "p.png", "--size", "80x60", env=HEADLESS)
+    assert result.exit_code == 0 and result.stdout.strip() == str(tmp_path / "p.png"), result.output
+    image = cv2.imread(str(tmp_path / "p.png"))
+    assert image.shape == (60, 80, 3) and (image.min(axis=2) < 200).any()  # something drawn on the white
+    assert snapshot(plys) == before
+
+
+def test_view_of_a_folder_of_plys_names_one_to_view(plys, tmp_path):
+    line = one_line(cli("view", plys, env=HEADLESS), 2, "not a depthkit output folder")
+    assert "PLY files: view one, e.g. depthkit view " in line
