@@ -187,7 +187,8 @@ def list_source(path: str | Path, every: int = 1, limit: int | None = None, scen
 
     root = Path(path)
     if not root.is_dir():
-        raise DataError(f"{root}: image folder not found")
+        what = "is a file, not a folder of images" if root.exists() else "image folder not found"
+        raise DataError(f"{root}: {what}")
     from depthkit.datasets.tum import association_file
 
     if (root / "rgb.txt").is_file() or association_file(root) is not None:

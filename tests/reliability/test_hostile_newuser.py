@@ -1,4 +1,5 @@
-"""A new user's first day, through the real command line (one child process each): each case was a defect before.
+"""A new user's first day through the command line (in process; a child process where a signal is the point): each
+case was a defect before (the numbers with spaces stay accepted).
 
 - Ctrl-C while the command line still imported click (the first few hundred ms): a KeyboardInterrupt traceback;
   while it imported the subcommand's module: a blank stderr line before the one line;
@@ -7,6 +8,7 @@
 - numbers written another way: `--max-side 1e3` was "'1e3' is not a valid integer range", `--set
   deform.iterations=1,5` "must be a int"; now plain words and how to write it (`1000`, a decimal point);
 - `--out FILE`: "Directory 'FILE' is a file" (click's words);
+- `depthkit sfm FILE`: "image folder not found" for a file that is there;
 - `depthkit view FILE.ply` (a mesh or point cloud, the first thing a user tries on scene.ply): "Invalid value for
   'OUT': Directory 'FILE.ply' is a file" whatever the file held; a folder of PLYs said only "not a depthkit output
   folder".
@@ -188,3 +190,11 @@ def test_view_of_a_ply_file_draws_it_offscreen_or_says_why(plys, tmp_path, name)
 def test_view_of_a_folder_of_plys_names_one_to_view(plys, tmp_path):
     line = one_line(cli("view", plys, env=HEADLESS), 2, "not a depthkit output folder")
     assert "PLY files: view one, e.g. depthkit view " in line
+
+
+def test_sfm_on_a_file_says_it_is_a_file(tmp_path):
+    """`depthkit sfm VIDEO.mp4 --out M` (a file where a folder of images goes) said "image folder not found"."""
+    (tmp_path / "clip.mp4").write_bytes(b"\x00\x00\x00\x18ftypmp42")
+    one_line(cli("sfm", tmp_path / "clip.mp4", "--out", tmp_path / "model"), 1,
+             "clip.mp4: is a file, not a folder of images")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["clip.mp4"]
