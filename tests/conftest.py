@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("DEPTHKIT_DATA", REPO.parent / "shared" / "data"))
+#: DEPTHKIT_DATA made absolute (a relative one is read from the folder pytest started in: tests run commands in
+#: other folders); empty is unset.
+DATA = Path(os.environ.get("DEPTHKIT_DATA") or REPO.parent / "shared" / "data").absolute()
 
 
 def data_dir(name: str) -> Path:

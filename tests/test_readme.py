@@ -34,7 +34,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 README = REPO / "README.md"
-DATA = Path(os.environ.get("DEPTHKIT_DATA", REPO.parent / "shared" / "data"))
+DATA = Path(os.environ.get("DEPTHKIT_DATA") or REPO.parent / "shared" / "data").absolute()  # as tests/conftest.py
 MARKER = re.compile(r"<!--\s*readme-test:\s*(\w+)\s*(.*?)\s*-->")
 LIMITED = {"evaluate", "batch", "fuse"}
 
@@ -114,8 +114,11 @@ def rewrite(words: list[str]) -> list[str] | str:
         return "setup and pytest are what .ci/run runs"
     if any("../shared/data" in w for w in words):
         if not DATA.is_dir():
-            return f"needs the real data ({DATA} is absent)"
+            return f"needs the real data ({DATA} is {'not a folder' if DATA.exists() else 'absent'})"
         words = [w.replace("../shared/data", str(DATA)) for w in words]
+        absent = [w for w in words if w.startswith(str(DATA)) and not Path(w).exists()]
+        if absent:  # DEPTHKIT_DATA names a folder without this data set (an empty one, say)
+            return f"needs the real data ({absent[0]} is absent; DEPTHKIT_DATA names the folder holding it)"
     if head in ("depthkit", ".venv/bin/depthkit"):
         sub = next((w for w in words[1:] if not w.startswith("-")), "")
         return cli() + (limited(words[1:], frame_cap(sub, words)) if sub in LIMITED else words[1:])
@@ -213,3 +216,47 @@ def test_readme_command(cmd: Command, workspace: Path, tmp_path: Path) -> None:
     if argv[-1] == "--help" and "--help" not in cmd.text:  # a benchmark: its options must exist
         for opt in re.findall(r"(?<!\S)(--[a-z][a-z0-9-]*)", cmd.text.split("#")[0]):
             assert opt in done.stdout, f"README line {cmd.line}: {opt} is not an option of {argv[1]}"
+
+
+def files_named(paragraph: str) -> set[str]:
+    """The file and folder names in backticks of `paragraph` (`objects/object_<id>[_<name>].ply` as `objects/`)."""
+    names = set()
+    for word in re.findall(r"`([^`\s]+)`", paragraph):
+        if "/" in word.rstrip("/") and not word.startswith("out/"):
+            word = word.split("/", 1)[0] + "/"
+        if re.fullmatch(r"[\w.-]+\.(png|npy|json|yaml|csv|ply)|[\w-]+/", word):
+            names.add(word)
+    return names
+
+
+@pytest.mark.slow
+def test_readme_names_every_file_the_main_job_writes(tmp_path: Path) -> None:
+    """"The run writes to `out/room/`: …" names each file and folder `depthkit run samples/room.yaml` writes, and
+    no other (confidence_colorbar.png and error_colorbar.png were missing)."""
+    text = README.read_text()
+    start = text.index("The run writes to `out/room/`:")
+    named = files_named(text[start:text.index("\n\n", start)])
+    out = tmp_path / "room"
+    done = subprocess.run(cli() + ["-q", "run", str(REPO / "samples" / "room.yaml"), "--out", str(out)],
+                          capture_output=True, text=True, env=child_env(), timeout=300)
+    assert done.returncode == 0, done.stderr
+    written = {p.name + ("/" if p.is_dir() else "") for p in out.iterdir()}
+    assert written == named, (sorted(written - named), sorted(named - written))
+
+
+def test_a_data_folder_without_the_data_set_skips_its_commands(tmp_path: Path, monkeypatch) -> None:
+    """DEPTHKIT_DATA naming an empty folder (or a file) skips a README command that needs the data, with the reason;
+    a relative or empty DEPTHKIT_DATA is made absolute (commands run in another folder: they failed)."""
+    monkeypatch.setattr(sys.modules[__name__], "DATA", tmp_path)
+    why = rewrite(["depthkit", "evaluate", "nyu", "--dataset", "../shared/data/nyu_depth_v2", "--out", "out/x"])
+    assert why == f"needs the real data ({tmp_path / 'nyu_depth_v2'} is absent; DEPTHKIT_DATA names the folder " \
+                  "holding it)"
+    (tmp_path / "file").write_text("x")
+    monkeypatch.setattr(sys.modules[__name__], "DATA", tmp_path / "file")
+    assert "is not a folder" in rewrite(["depthkit", "batch", "nyu", "--dataset", "../shared/data/nyu_depth_v2"])
+    for value, expected in (("rel/data", tmp_path / "rel" / "data"), ("", REPO.parent / "shared" / "data")):
+        code = "import sys; sys.path[:0] = [sys.argv[1]]; import test_readme, conftest; " \
+               "print(test_readme.DATA); print(conftest.DATA)"
+        done = subprocess.run([sys.executable, "-c", code, str(REPO / "tests")], capture_output=True, text=True,
+                              cwd=tmp_path, env={**os.environ, "DEPTHKIT_DATA": value}, timeout=120)
+        assert done.stdout.split() == [str(expected)] * 2, done.stderr

@@ -18,7 +18,7 @@ from depthkit.datasets import open_dataset  # noqa: E402
 from depthkit.errors import DataError  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("DEPTHKIT_DATA", REPO.parent / "shared" / "data"))
+DATA = Path(os.environ.get("DEPTHKIT_DATA") or REPO.parent / "shared" / "data").absolute()  # as tests/conftest.py
 
 LINEAR = "- {stage: predict, plugin: linear}\n"
 

@@ -62,7 +62,7 @@ def ray_session():
 @pytest.fixture(scope="module")
 def six():
     repo = Path(__file__).resolve().parents[2]
-    nyu = Path(os.environ.get("DEPTHKIT_DATA", repo.parent / "shared" / "data")) / "nyu_depth_v2"
+    nyu = Path(os.environ.get("DEPTHKIT_DATA") or repo.parent / "shared" / "data").absolute() / "nyu_depth_v2"
     if not nyu.is_dir():
         pytest.skip(f"real data folder {nyu} is absent (set DEPTHKIT_DATA)")
     return open_dataset(nyu, limit=6)
