@@ -102,19 +102,37 @@ _CLICK_KIND = re.compile(r"\b(?:Directory|File) (?P<path>'.*') is (?P<kind>a fil
 _CLICK_NUMBER = re.compile(r"'(?P<value>[^']*)' is not a valid (?P<kind>integer|float)( range)?")
 
 
+def unknown_option(err: click.NoSuchOption) -> str | None:
+    """The message for an option a subcommand does not have when it names a command (`depthkit run P --validate`)
+    or is another command's option (`depthkit run P --jobs 2`, where click suggested '--beams'), else None."""
+    ctx = err.ctx
+    if ctx is None or ctx.parent is None:  # the group's own options: see LazyGroup.misplaced_option
+        return None
+    from depthkit.cli.main import COMMANDS, HELP
+
+    root, option = ctx.find_root(), err.option_name
+    here = ctx.command_path.split()[1:2]
+    name = option.lstrip("-")
+    if name in COMMANDS and [name] != here:
+        what = HELP[name].rstrip(".")
+        return (f"No such option '{option}' of '{ctx.command_path}'; '{name}' is a command of its own, to "
+                f"{what[:1].lower()}{what[1:]}: depthkit {name} …")
+    options_of = getattr(root.command, "options_of", None)
+    if options_of is None:
+        return None
+    owners = [n for n in COMMANDS if [n] != here and option in options_of(root, n)]
+    if not owners:
+        return None
+    return f"No such option '{option}' of '{ctx.command_path}'; it is an option of depthkit {', '.join(owners)}"
+
+
 def plain_message(err: click.UsageError) -> str:
     """click's message for `err` in plain words: "'1e3' is not a valid integer range" says "is not a whole number"
     with advice on how to write it; an unknown option named like a command (`depthkit run P --validate`) names
     that command."""
     message = err.format_message().rstrip(".")
-    if isinstance(err, click.NoSuchOption) and err.ctx is not None:
-        from depthkit.cli.main import COMMANDS, HELP
-
-        name = err.option_name.lstrip("-")
-        if name in COMMANDS and name != err.ctx.info_name:
-            what = HELP[name].rstrip(".")
-            return (f"No such option '{err.option_name}' of '{err.ctx.command_path}'; '{name}' is a command of its "
-                    f"own, to {what[:1].lower()}{what[1:]}: depthkit {name} …")
+    if isinstance(err, click.NoSuchOption) and (plain := unknown_option(err)):
+        return plain
     message = _CLICK_KIND.sub(lambda m: f"{m['path']} is " + ("a file, not a folder" if m["kind"] == "a file" else
                                                               "a folder, not a file"), message)
     found = _CLICK_NUMBER.search(message)

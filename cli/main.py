@@ -207,7 +207,7 @@ class LazyGroup(click.Group):
         """The message for an option of the subcommand given before it (`depthkit --out DIR run …`, where click
         suggested a group option such as '--quiet'), or None when `option` is no option of that subcommand."""
         name = next((a for a in args if a in COMMANDS), None)
-        owners = [n for n in ([name] if name else COMMANDS) if option in self._options_of(ctx, n)]
+        owners = [n for n in ([name] if name else COMMANDS) if option in self.options_of(ctx, n)]
         if not owners:
             return None
         if name is None:
@@ -215,7 +215,7 @@ class LazyGroup(click.Group):
                    f"command first (depthkit {owners[0]} … {option} …)"
         return f"'{option}' is an option of 'depthkit {name}': give it after the command (depthkit {name} … {option} …)"
 
-    def _options_of(self, ctx: click.Context, name: str) -> set[str]:
+    def options_of(self, ctx: click.Context, name: str) -> set[str]:
         """The option names of the subcommand `name` (none when it cannot be imported)."""
         try:
             command = self.get_command(ctx, name)

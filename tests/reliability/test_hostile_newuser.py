@@ -4,7 +4,8 @@ case was a defect before (the numbers with spaces stay accepted).
 - Ctrl-C while the command line still imported click (the first few hundred ms): a KeyboardInterrupt traceback;
   while it imported the subcommand's module: a blank stderr line before the one line;
 - `depthkit --out DIR run P`: "No such option '--out'. Did you mean '--quiet'?"; `depthkit run P --validate`:
-  "Did you mean '--max-side'?" (validate is a command);
+  "Did you mean '--max-side'?" (validate is a command); `run P --jobs 2`: "Did you mean one of: '--beams',
+  '--noise'?" (an option of evaluate, batch and fuse);
 - numbers written another way: `--max-side 1e3` was "'1e3' is not a valid integer range", `--set
   deform.iterations=1,5` "must be a int"; now plain words and how to write it (`1000`, a decimal point);
 - `--out FILE`: "Directory 'FILE' is a file" (click's words);
@@ -103,6 +104,16 @@ def test_an_option_of_the_command_given_before_it_says_where_it_goes(inputs, tmp
 def test_an_option_named_like_a_command_names_the_command(inputs, tmp_path, option):
     line = one_line(cli(*frame_args(inputs, tmp_path / "o"), option), 2, f"No such option '{option}' of 'depthkit run'")
     assert f"'{option[2:]}' is a command of its own" in line and f"depthkit {option[2:]} …" in line
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(("extra", "needle"), [
+    (("--jobs", "2"), "No such option '--jobs' of 'depthkit run'; it is an option of depthkit evaluate, batch, fuse"),
+    (("--dataset", "d"), "it is an option of depthkit evaluate, batch, fuse"),
+])
+def test_another_commands_option_names_that_command(inputs, tmp_path, extra, needle):
+    """click suggested '--beams' / '--noise' for `run … --jobs 2`."""
+    one_line(cli(*frame_args(inputs, tmp_path / "o"), *extra), 2, needle)
     assert list(tmp_path.iterdir()) == []
 
 
