@@ -18,9 +18,12 @@ left running.
 """
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import re
 import socket
+import sys
 import time
 import uuid
 from collections.abc import Iterator
@@ -197,6 +200,29 @@ def probe_address(address: str, timeout: float = CONNECT_TIMEOUT, shown: str | N
     _PROBED.add(address)
 
 
+#: A C++ log line of Ray's at INFO level, which Ray prints on the driver's stderr whatever `logging_level` says, e.g.
+#: "[2026-12-24 23:02:18,452 I 5416 5416] authentication_token_loader.cc:421: Generated new authentication token and
+#: saved to ~/.ray/auth_token" on a user's first Ray run: noise among depthkit's own lines.
+_RAY_INFO = re.compile(r"^\[\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d+ I \d+ \d+\] ")
+
+
+@contextlib.contextmanager
+def without_ray_info() -> Iterator[None]:
+    """Run the block (`ray.init`) with stderr captured, and pass on every line but Ray's INFO lines."""
+    from depthkit.io.native import native_stderr
+
+    chatter = None
+    try:
+        with native_stderr((2,)) as chatter:
+            yield
+    finally:
+        if chatter is not None:
+            kept = "".join(ln for ln in chatter.err.splitlines(keepends=True) if not _RAY_INFO.match(ln))
+            with contextlib.suppress(OSError, ValueError):
+                sys.stderr.write(kept)
+                sys.stderr.flush()
+
+
 class RayBackend:
     """Frames as Ray tasks; outcomes in completion order."""
 
@@ -217,13 +243,15 @@ class RayBackend:
             if address:
                 probe_address(address, shown=shown_address(address, given))
                 try:
-                    ray.init(address=address, **kwargs)
+                    with without_ray_info():
+                        ray.init(address=address, **kwargs)
                 except (ConnectionError, RuntimeError, TimeoutError, ValueError) as err:
                     raise DataError(f"{shown_address(address, given)}: cannot connect to a Ray cluster there "
                                     f"({str(err).splitlines()[0][:160]})") from None
             else:
                 # "local": a new local Ray, never a `ray start` cluster Ray would find on this machine by itself
-                ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 1, **kwargs)
+                with without_ray_info():
+                    ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 1, **kwargs)
             self.owns_session = True
         self.address = address or "local"
         self.init_seconds = time.perf_counter() - t0

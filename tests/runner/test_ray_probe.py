@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import socket
 import subprocess
 import sys
@@ -17,7 +18,7 @@ import time
 import pytest
 
 from depthkit.errors import DataError, UsageError
-from depthkit.runner.ray_backend import gcs_answers, http2_greeting, parse_address, probe_address
+from depthkit.runner.ray_backend import gcs_answers, http2_greeting, parse_address, probe_address, without_ray_info
 from depthkit.runner.run import usable_jobs
 
 
@@ -121,3 +122,19 @@ def test_jobs_are_capped_at_frames_and_cores(caplog):
     with caplog.at_level(logging.WARNING, logger="depthkit"):
         assert usable_jobs(1, 4, cores=2) == 1 and usable_jobs(2, 4, cores=2) == 2
     assert caplog.records == []
+
+
+def test_ray_info_lines_on_stderr_are_dropped_and_the_rest_kept(capfd) -> None:
+    """A user's first Ray run printed Ray's C++ INFO line "[… I pid pid] authentication_token_loader.cc:421: Generated
+    new authentication token …" among depthkit's lines (fd 2, from ray.init); other lines are passed on."""
+    with without_ray_info():
+        os.write(2, b"[2026-12-24 23:02:18,452 I 5416 5416] authentication_token_loader.cc:421: Generated new "
+                    b"authentication token and saved to /root/.ray/auth_token\n")
+        os.write(2, b"[2026-12-24 23:02:19,001 W 5416 5416] gcs_client.cc:1: a warning stays\n")
+        os.write(2, b"ray: something the user must see\n")
+    assert capfd.readouterr().err == ("[2026-12-24 23:02:19,001 W 5416 5416] gcs_client.cc:1: a warning stays\n"
+                                      "ray: something the user must see\n")
+    with pytest.raises(RuntimeError), without_ray_info():  # what a failing ray.init printed is kept too
+        os.write(2, b"ray.init failed: why\n")
+        raise RuntimeError("ray.init")
+    assert capfd.readouterr().err == "ray.init failed: why\n"
