@@ -265,7 +265,7 @@ S = "@bad.csv"
 CASES: list[Case] = [
     # RGB
     Case("rgb-missing", R(rgb="@nope.png"), 1, "RGB image file not found", what="RGB file missing"),
-    Case("rgb-folder", R(rgb="@."), 2, "is a directory", what="RGB path is a folder"),
+    Case("rgb-folder", R(rgb="@."), 2, "is a folder, not a file", what="RGB path is a folder"),
     Case("rgb-empty", R(rgb="@e.png"), 1, "empty", text("e.png", b""), "RGB file empty"),
     Case("rgb-garbage", R(rgb="@g.png"), 1, "not a readable RGB image", text("g.png", b"no png here" * 9), "RGB bytes not an image"),
     Case("rgb-truncated", R(rgb="@cut.png"), 1, "not a readable RGB image", truncated_png, "RGB PNG cut in half (libpng chatter)"),
