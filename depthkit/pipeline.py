@@ -149,7 +149,8 @@ class Pipeline:
                 if any(e["kind"] == "training" and e["name"] == stem for e in entries):
                     raise UsageError(f"{path}: is a shipped training config, not a pipeline: depthkit train {stem} "
                                      f"(shipped pipelines: {names})")
-                raise UsageError(f"{path}: pipeline file not found (nor a shipped pipeline: {names})")
+                near = _near_miss(path) or _near_shipped(stem, [e["name"] for e in entries if e["kind"] == "pipeline"])
+                raise UsageError(f"{path}: pipeline file not found (nor a shipped pipeline: {names}){near}")
             path, shipped = shipped, None
         if path.is_dir():
             raise UsageError(f"{path}: is a folder; expected a pipeline file (YAML or JSON list of stages) or a "
@@ -452,6 +453,28 @@ def _plain(value: Any) -> Any:
         return item()
     return str(value)
 
+
+
+def _near_shipped(typed: str, names: list[str]) -> str:
+    """"; did you mean the shipped pipeline 'room'?" for a name a letter off a shipped one, else ""."""
+    import difflib
+
+    close = difflib.get_close_matches(typed, names, n=1, cutoff=0.75) if "/" not in typed else []
+    return f"; did you mean the shipped '{close[0]}'?" if close else ""
+
+
+def _near_miss(path: Path) -> str:
+    """"; did you mean samples/room.yaml?" for a pipeline path that names a file beside it under another spelling
+    (`.yml` for `.yaml`, a letter off: difflib's closest name in the same folder), else ""."""
+    import difflib
+
+    folder = path.parent if str(path.parent) else Path(".")
+    try:
+        names = [p.name for p in folder.iterdir() if p.suffix.lower() in (".yaml", ".yml", ".json") and p.is_file()]
+    except OSError:
+        return ""
+    close = difflib.get_close_matches(path.name, names, n=1, cutoff=0.75)
+    return f"; did you mean {folder / close[0]}?" if close else ""
 
 def _parse(text: str, path: Path) -> Any:
     from depthkit.io.configfile import load_json, load_yaml

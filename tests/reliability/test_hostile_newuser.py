@@ -10,6 +10,7 @@ case was a defect before (the numbers with spaces stay accepted).
   deform.iterations=1,5` "must be a int"; now plain words and how to write it (`1000`, a decimal point);
 - `--out FILE`: "Directory 'FILE' is a file" (click's words);
 - `depthkit sfm FILE`: "image folder not found" for a file that is there;
+- `depthkit run samples/room.yml` (or `roomm`): "pipeline file not found" without the name meant;
 - `depthkit view FILE.ply` (a mesh or point cloud, the first thing a user tries on scene.ply): "Invalid value for
   'OUT': Directory 'FILE.ply' is a file" whatever the file held; a folder of PLYs said only "not a depthkit output
   folder".
@@ -209,3 +210,20 @@ def test_sfm_on_a_file_says_it_is_a_file(tmp_path):
     one_line(cli("sfm", tmp_path / "clip.mp4", "--out", tmp_path / "model"), 1,
              "clip.mp4: is a file, not a folder of images")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["clip.mp4"]
+
+
+@pytest.mark.parametrize(("typed", "needle"), [
+    ("samples/room.yml", "; did you mean samples/room.yaml?"),
+    ("samples/nyu-object.yaml", "; did you mean samples/nyu-objects.yaml?"),
+    ("roomm", "; did you mean the shipped 'room'?"),
+])
+def test_a_pipeline_path_a_letter_off_names_the_one_meant(typed, needle, monkeypatch):
+    """`samples/room.yml` (or `roomm`) said only "pipeline file not found (nor a shipped pipeline: …)"."""
+    monkeypatch.chdir(Path(__file__).resolve().parents[2])  # the checkout: samples/ beside
+    line = one_line(cli("validate", typed), 2, f"{typed}: pipeline file not found (nor a shipped pipeline: ")
+    assert line.endswith(needle), line
+
+
+def test_a_pipeline_path_near_nothing_suggests_nothing(tmp_path):
+    line = one_line(cli("validate", tmp_path / "xyz.yaml"), 2, "pipeline file not found")
+    assert "did you mean" not in line
