@@ -117,6 +117,13 @@ def unknown_option(err: click.NoSuchOption) -> str | None:
         what = HELP[name].rstrip(".")
         return (f"No such option '{option}' of '{ctx.command_path}'; '{name}' is a command of its own, to "
                 f"{what[:1].lower()}{what[1:]}: depthkit {name} …")
+    group = ctx.parent.command if ctx.parent.parent is not None else None  # `load`'s chain: export holds --out
+    if isinstance(group, click.Group):
+        siblings = [n for n, c in group.commands.items() if c is not ctx.command
+                    and any(option in p.opts for p in c.params if isinstance(p, click.Option))]
+        if siblings:
+            return (f"No such option '{option}' of '{ctx.command_path}'; it is an option of "
+                    f"'{ctx.parent.command_path} {siblings[0]}'")
     options_of = getattr(root.command, "options_of", None)
     if options_of is None:
         return None

@@ -227,3 +227,12 @@ def test_a_pipeline_path_a_letter_off_names_the_one_meant(typed, needle, monkeyp
 def test_a_pipeline_path_near_nothing_suggests_nothing(tmp_path):
     line = one_line(cli("validate", tmp_path / "xyz.yaml"), 2, "pipeline file not found")
     assert "did you mean" not in line
+
+
+def test_an_option_of_the_chain_s_export_given_to_a_stage_names_export(inputs, tmp_path):
+    """`depthkit load … predict --plugin linear --out DIR export` suggested the options of run, evaluate, …"""
+    args = ["load", "--rgb", inputs / "rgb.png", "--sparse", inputs / "sparse.csv", "--intrinsics", inputs / "k.json",
+            "predict", "--plugin", "linear", "--out", tmp_path / "o", "export"]
+    one_line(cli(*args), 2, "No such option '--out' of 'depthkit load predict'; it is an option of "
+                            "'depthkit load export'")
+    assert list(tmp_path.iterdir()) == []
