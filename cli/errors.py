@@ -102,6 +102,23 @@ _CLICK_KIND = re.compile(r"\b(?:Directory|File) (?P<path>'.*') is (?P<kind>a fil
 _CLICK_NUMBER = re.compile(r"'(?P<value>[^']*)' is not a valid (?P<kind>integer|float)( range)?")
 
 
+#: click.IntRange's "0 is not in the range x>=1".
+_CLICK_RANGE = re.compile(r"(?P<value>\S+) is not in the range (?P<range>\S+)")
+
+
+def plain_range(text: str) -> str:
+    """click's range ("x>=1", "0<=x<=1", "x<5") in words ("at least 1", "from 0 to 1", "less than 5")."""
+    words = {">=": "at least", ">": "more than", "<=": "at most", "<": "less than"}
+    both = re.fullmatch(r"(\S+?)(<=?)x(<=?)(\S+)", text)
+    if both:
+        lo, hi = both[1], both[4]
+        if both[2] == both[3] == "<=":
+            return f"from {lo} to {hi}"
+        return f"{'at least' if both[2] == '<=' else 'more than'} {lo} and {words[both[3]]} {hi}"
+    one = re.fullmatch(r"x(>=|>|<=|<)(\S+)", text)
+    return f"{words[one[1]]} {one[2]}" if one else text
+
+
 def unknown_option(err: click.NoSuchOption) -> str | None:
     """The message for an option a subcommand does not have when it names a command (`depthkit run P --validate`)
     or is another command's option (`depthkit run P --jobs 2`, where click suggested '--beams'), else None."""
@@ -142,6 +159,7 @@ def plain_message(err: click.UsageError) -> str:
         return plain
     message = _CLICK_KIND.sub(lambda m: f"{m['path']} is " + ("a file, not a folder" if m["kind"] == "a file" else
                                                               "a folder, not a file"), message)
+    message = _CLICK_RANGE.sub(lambda m: f"{m['value']} is out of range: expected {plain_range(m['range'])}", message)
     found = _CLICK_NUMBER.search(message)
     if found:
         whole = found["kind"] == "integer"

@@ -7,7 +7,8 @@ case was a defect before (the numbers with spaces stay accepted).
   "Did you mean '--max-side'?" (validate is a command); `run P --jobs 2`: "Did you mean one of: '--beams',
   '--noise'?" (an option of evaluate, batch and fuse);
 - numbers written another way: `--max-side 1e3` was "'1e3' is not a valid integer range", `--set
-  deform.iterations=1,5` "must be a int"; now plain words and how to write it (`1000`, a decimal point);
+  deform.iterations=1,5` "must be a int", `--simplify 2` "2.0 is not in the range 0<x<=1"; now plain words
+  and how to write it (`1000`, a decimal point);
 - `--out FILE`: "Directory 'FILE' is a file" (click's words);
 - `depthkit sfm FILE`: "image folder not found" for a file that is there;
 - `depthkit run samples/room.yml` (or `roomm`): "pipeline file not found" without the name meant;
@@ -124,6 +125,8 @@ def test_another_commands_option_names_that_command(inputs, tmp_path, extra, nee
     (("--max-side", "1,5"), "'1,5' is not a whole number (one whole number, without commas)"),
     (("--max-depth", "1,5"), "'1,5' is not a number (write a decimal point, not a comma: 1.5)"),
     (("--max-depth", "far"), "Invalid value for '--max-depth': 'far' is not a number"),
+    (("--simplify", "2"), "'--simplify': 2.0 is out of range: expected more than 0 and at most 1"),
+    (("--min-piece-faces", "-1"), "-1 is out of range: expected from 0 to 2147483647"),
     (("--set", "deform.iterations=1,5"), "parameter 'iterations' must be an int, got '1,5' (one whole number"),
     (("--set", "deform.iterations=1e3"), "must be an int, got '1e3' (write it in plain digits: 1000)"),
     (("--set", "deform.smoothed_alpha=0,5"), "must be a float, got '0,5' (write a decimal point, not a comma: 0.5)"),
