@@ -90,7 +90,7 @@ def test_a_negative_seed_is_refused_by_evaluate_and_batch(tmp_path, command):
     (tmp_path / "linear.yaml").write_text("- {stage: predict, plugin: linear}\n")
     res = CliRunner().invoke(main, ["-q", command, str(tmp_path / "linear.yaml"), "--dataset", str(ds), "--samples",
                                     "5", "--seed", "-1", "--out", str(tmp_path / "out")])
-    one_line(res, 2, "--seed", "-1 is not in the range x>=0")
+    one_line(res, 2, "--seed", "-1 is out of range: expected at least 0")
     assert not (tmp_path / "out").exists()
     sample = open_dataset(ds)[0]
     with pytest.raises(UsageError, match=r"^seed: expected an integer ≥ 0, got -1$"):
