@@ -113,6 +113,9 @@ def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool
         shown = subprocess.run([sys.executable, "-c", code, out], capture_output=True, text=True)
         if shown.returncode == 0:
             return
+        if Path(out).is_file():
+            raise UsageError(f"{out}: no Open3D window on this display, and a single PLY file has no output folder "
+                             f"to draw preview.png into; give --save FILE.png to draw it offscreen")
         if not quiet:
             click.echo("depthkit: no Open3D window on this display; drawing preview.png instead", err=True)
     target = Path(save) if save is not None else Path(out) / "preview.png"

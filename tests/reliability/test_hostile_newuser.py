@@ -239,3 +239,12 @@ def test_an_option_of_the_chain_s_export_given_to_a_stage_names_export(inputs, t
     one_line(cli(*args), 2, "No such option '--out' of 'depthkit load predict'; it is an option of "
                             "'depthkit load export'")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_view_of_a_ply_file_on_a_display_without_a_window_says_why(plys):
+    """DISPLAY names no X server (a stale ssh -X): the window failed and the preview went to FILE.ply/preview.png,
+    "cannot write it (File exists)"."""
+    before = snapshot(plys)
+    one_line(cli("view", plys / "points.ply", env={"DISPLAY": ":987", "WAYLAND_DISPLAY": ""}), 2,
+             "points.ply: no Open3D window on this display", "give --save FILE.png")
+    assert snapshot(plys) == before
