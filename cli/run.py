@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import sys
 import time
+from typing import Any
 
 import click
 
@@ -42,6 +43,23 @@ def available_fields(inputs: dict) -> set[str]:
 
 
 INPUT_ROLES = ("rgb", "sparse", "intrinsics", "gt", "labels")
+
+
+def check_pipeline_inputs(pipeline: str, inputs: dict[str, Any], given: dict[str, Any] | None = None) -> None:
+    """A one-line DataError for a file of the pipeline's `inputs` (a role not `given` on the command line) that
+    cannot be read. A copy of a shipped pipeline (`depthkit pipelines show room > my.yaml`) names its inputs
+    relative to its own folder, so the message says where they were looked for."""
+    from depthkit.errors import DataError
+    from depthkit.io.paths import file_problem
+
+    for role in INPUT_ROLES:
+        path = inputs.get(role)
+        if not path or (given or {}).get(role) is not None:
+            continue
+        problem = file_problem(path)
+        if problem:
+            raise DataError(f"{pipeline}: input '{role}': {path} {problem} (a pipeline's inputs are relative to its "
+                            f"own folder; --{role} FILE overrides it)")
 
 
 def input_files(inputs: dict, resolved: list[dict], pipeline_file: str | None = None) -> dict[str, str]:
@@ -153,6 +171,8 @@ def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], o
                          f"--gt); drop one, or use --sampler dataset --samples N to keep at most N of --sparse")
     outputs = output_settings(depth_png_scale, color_max, point_clouds, no_preview)
     pipe = load_pipeline(pipeline, overrides)
+    drawn = {"sparse": "drawn"} if sampling and sampling["sampler"] != "dataset" else {}  # replaces the file's
+    check_pipeline_inputs(pipeline, dict(pipe.inputs), {**inputs, **drawn})
     merged = merged_inputs(inputs, pipe.inputs)
     written, frame = run_frame(pipe, merged, out_dir, quiet, meshes=not no_meshes, simplify=simplify,
                                overwrite=overwrite, pipeline_file=pipe.source, sampling=sampling, outputs=outputs)
@@ -182,16 +202,9 @@ def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], o
 def validate_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], extra: tuple[str, ...]) -> None:
     """Check PIPELINE without running it: plugins exist, parameters are known and typed, every stage's needs are met,
     the plugins' own files (checkpoint, label image, prediction file) are readable."""
-    from depthkit.errors import DataError
-    from depthkit.io.paths import file_problem
-
     pipe = load_pipeline(pipeline, overrides)
     inputs = dict(pipe.inputs)
-    for role in INPUT_ROLES:
-        path = inputs.get(role)
-        problem = file_problem(path) if path else None
-        if problem:
-            raise DataError(f"{pipeline}: input '{role}': {path} {problem}")
+    check_pipeline_inputs(pipeline, inputs)
     for name in extra:
         inputs[name] = True
     plugins = pipe.validate(available_fields(inputs))

@@ -248,3 +248,15 @@ def test_view_of_a_ply_file_on_a_display_without_a_window_says_why(plys):
     one_line(cli("view", plys / "points.ply", env={"DISPLAY": ":987", "WAYLAND_DISPLAY": ""}), 2,
              "points.ply: no Open3D window on this display", "give --save FILE.png")
     assert snapshot(plys) == before
+
+
+def test_a_copy_of_a_shipped_pipeline_says_where_its_inputs_were_looked_for(tmp_path):
+    """`depthkit pipelines show room > my.yaml; depthkit run my.yaml --out o`: "…/room/rgb.png: RGB image file not
+    found", a path the user never typed; now the pipeline, the input and that its inputs are relative to it."""
+    shown = cli("pipelines", "show", "room")
+    assert shown.exit_code == 0, shown.output
+    (tmp_path / "my.yaml").write_text(shown.stdout)
+    for args in (["-q", "run", tmp_path / "my.yaml", "--out", tmp_path / "o"], ["validate", tmp_path / "my.yaml"]):
+        one_line(cli(*args), 1, "my.yaml: input 'rgb': ", "room/rgb.png not found (a pipeline's inputs are relative to "
+                 "its own folder; --rgb FILE overrides it)")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["my.yaml"]
