@@ -7,7 +7,14 @@ from depthkit.cli.errors import CommandError, reports_errors
 from depthkit.cli.plugins import ShowByName
 
 
-@click.group("pipelines", cls=ShowByName, invoke_without_command=True)
+def shipped_exists(name: str) -> bool:
+    """Whether `name` is a shipped pipeline or training config."""
+    from depthkit.shipped import catalogue
+
+    return any(e["name"] == name.removesuffix(".yaml") for e in catalogue())
+
+
+@click.group("pipelines", cls=ShowByName, invoke_without_command=True, entry_exists=shipped_exists)
 @click.pass_context
 def pipelines_group(ctx: click.Context) -> None:
     """The pipelines shipped with depthkit; use a name wherever a pipeline file goes (depthkit run nyu ...).

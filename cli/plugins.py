@@ -1,6 +1,9 @@
 """`depthkit plugins list [PATTERN]` and `depthkit plugins show NAME`."""
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import click
 
 from depthkit.cli.errors import CommandError, reports_errors
@@ -10,13 +13,35 @@ class ShowByName(click.Group):
     """A group whose bare call lists (`depthkit plugins`) and whose `NAME` in place of a subcommand shows that
     entry (`depthkit plugins linear` = `depthkit plugins show linear`)."""
 
+    def __init__(self, *args: Any, entry_exists: Callable[[str], bool] | None = None, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.entry_exists = entry_exists
+
     def resolve_command(self, ctx: click.Context, args: list[str]):
         if args and args[0] not in self.commands and not args[0].startswith("-"):
+            self.refuse_misspelled(ctx, args[0])
             return "show", self.commands["show"], args
         return super().resolve_command(ctx, args)
 
+    def refuse_misspelled(self, ctx: click.Context, name: str) -> None:
+        """A one-line usage error for a subcommand a letter off (`plugins lst`, `pipelines shw room`, which showed
+        'lst' or said "Got unexpected extra argument (room)") when no entry is called `name`."""
+        import difflib
 
-@click.group("plugins", cls=ShowByName, invoke_without_command=True)
+        close = difflib.get_close_matches(name, list(self.commands), n=1, cutoff=0.6)
+        if close and not (self.entry_exists is not None and self.entry_exists(name)):
+            ctx.fail(f"No such command '{name}'. Did you mean '{close[0]}'? Commands: {', '.join(self.commands)}, or "
+                     f"a name to show it")
+
+
+def plugin_exists(name: str) -> bool:
+    """Whether `name` (stage.name or a plugin's name) is an installed plugin."""
+    from depthkit.registry import list_plugins
+
+    return any(name in (p.name, f"{p.stage}.{p.name}") for p in list_plugins())
+
+
+@click.group("plugins", cls=ShowByName, invoke_without_command=True, entry_exists=plugin_exists)
 @click.pass_context
 def plugins_group(ctx: click.Context) -> None:
     """Installed stage plugins (built-in and third-party, via the `depthkit.plugins` entry points).

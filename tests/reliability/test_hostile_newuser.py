@@ -12,6 +12,7 @@ case was a defect before (the numbers with spaces stay accepted).
 - `--out FILE`: "Directory 'FILE' is a file" (click's words);
 - `depthkit sfm FILE`: "image folder not found" for a file that is there;
 - `depthkit run samples/room.yml` (or `roomm`): "pipeline file not found" without the name meant;
+- `depthkit plugins lst`: "unknown plugin 'lst'"; `depthkit pipelines shw room`: "Got unexpected extra argument (room)";
 - `depthkit view FILE.ply` (a mesh or point cloud, the first thing a user tries on scene.ply): "Invalid value for
   'OUT': Directory 'FILE.ply' is a file" whatever the file held; a folder of PLYs said only "not a depthkit output
   folder".
@@ -260,3 +261,19 @@ def test_a_copy_of_a_shipped_pipeline_says_where_its_inputs_were_looked_for(tmp_
         one_line(cli(*args), 1, "my.yaml: input 'rgb': ", "room/rgb.png not found (a pipeline's inputs are relative to "
                  "its own folder; --rgb FILE overrides it)")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["my.yaml"]
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (("plugins", "lst"), "No such command 'lst'. Did you mean 'list'?"),
+    (("plugins", "shwo", "smd"), "No such command 'shwo'. Did you mean 'show'?"),
+    (("pipelines", "shw", "room"), "No such command 'shw'. Did you mean 'show'?"),
+])
+def test_a_subcommand_of_plugins_or_pipelines_a_letter_off_is_named(args, needle):
+    """`plugins lst` said "unknown plugin 'lst'", `pipelines shw room` "Got unexpected extra argument (room)"."""
+    one_line(cli(*args), 2, needle)
+
+
+def test_a_name_in_place_of_the_subcommand_still_shows_it():
+    for args, first in ((("plugins", "smd"), "deform.smd"), (("pipelines", "room"), "# The main job")):
+        result = cli(*args)
+        assert result.exit_code == 0 and result.stdout.startswith(first), result.output
