@@ -28,7 +28,15 @@ def catch_early_signals() -> None:
             signal.signal(s, _stop_early)
 
 
-if __name__ == "__main__" or os.path.basename(sys.argv[0]) == "depthkit":  # the program, not an import of it
+def _is_the_program() -> bool:
+    """True when this module starts the command line: run as `python -m depthkit.cli.main`, or imported by the
+    `depthkit` console script as the process's main module. Not in a pool worker, which imports that script as
+    `__mp_main__` (with the driver's argv) while its own main module is `depthkit.runner.child`."""
+    main_file = getattr(sys.modules.get("__main__"), "__file__", None) or ""
+    return __name__ == "__main__" or os.path.basename(main_file) == "depthkit"
+
+
+if _is_the_program():
     catch_early_signals()
 
 import click  # noqa: E402 - after the handlers: importing click and the subcommand takes a noticeable moment

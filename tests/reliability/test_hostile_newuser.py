@@ -2,7 +2,8 @@
 case was a defect before (the numbers with spaces stay accepted).
 
 - Ctrl-C while the command line still imported click (the first few hundred ms): a KeyboardInterrupt traceback;
-  while it imported the subcommand's module: a blank stderr line before the one line;
+  while it imported the subcommand's module: a blank stderr line before the one line (and the handler that fixes
+  it must stay out of the pool's workers, which import the console script);
 - `depthkit --out DIR run P`: "No such option '--out'. Did you mean '--quiet'?"; `depthkit run P --validate`:
   "Did you mean '--max-side'?" (validate is a command); `run P --jobs 2`: "Did you mean one of: '--beams',
   '--noise'?" (an option of evaluate, batch and fuse);
@@ -28,6 +29,7 @@ import pytest
 from cases import child_env, write_frame
 from cli_result import one_line
 from click.testing import CliRunner
+from tiny_inputs import write_gradient_frames
 
 from depthkit.cli.main import main
 
@@ -88,6 +90,34 @@ def test_ctrl_c_while_the_command_line_imports_is_one_line(inputs, tmp_path, mod
     assert done.returncode == 130 and done.stderr.count("\n") == 1, (done.returncode, done.stderr)
     assert done.stderr.startswith("depthkit: error: interrupted by SIGINT"), done.stderr
     assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.usefixtures("sigint_default")
+@pytest.mark.skipif(not (Path(sys.executable).parent / "depthkit").is_file(), reason="needs the console script")
+def test_ctrl_c_of_a_pool_run_through_the_console_script_is_one_line(tmp_path):
+    """The pool's workers import the console script (spawn's main module): they must not take the command line's
+    early handlers, or the driver's SIGTERM to a worker printed "interrupted by SIGTERM" beside the one line."""
+    import signal
+    import time
+
+    write_gradient_frames(tmp_path / "ds", 60)
+    (tmp_path / "linear.yaml").write_text("- {stage: predict, plugin: guided}\n")
+    proc = subprocess.Popen([str(Path(sys.executable).parent / "depthkit"), "evaluate", str(tmp_path / "linear.yaml"),
+                             "--dataset", str(tmp_path / "ds"), "--samples", "20", "--jobs", "2", "--out",
+                             str(tmp_path / "out")], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            env=child_env())
+    assert proc.stderr is not None
+    lines = []
+    for line in proc.stderr:  # the first progress line: both workers are up and running frames
+        lines.append(line)
+        if line.startswith("evaluate: ["):
+            break
+    time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    rest = proc.stderr.read()
+    assert proc.wait(60) == 130
+    errors = [ln for ln in (lines + rest.splitlines()) if ln.startswith("depthkit: error:")]
+    assert len(errors) == 1 and "interrupted by SIGINT" in errors[0], lines + [rest]
 
 
 # -- options in the wrong place, numbers written another way --------------------------------------------------
