@@ -126,6 +126,7 @@ def check_writable_place(out: str | os.PathLike, option: str = "--out") -> None:
     nearest existing parent) is not a folder or cannot be written (permissions, a read-only file system)."""
     text = os.fspath(out)
     check_name_lengths(text, option)
+    check_unexpanded_home(text, option)
     if os.path.lexists(text) and not os.path.isdir(text):
         raise UsageError(f"{option} {_show(text)}: exists and is not a folder{_link_note(text)}")
     check_writable_parent(text, option)
@@ -181,6 +182,18 @@ def check_writable_parent(path: str | os.PathLike, option: str, inside: bool = F
         raise UsageError(f"{option} {shown}: cannot write in {_show(ancestor)} (a read-only file system)")
     if not os.access(ancestor, os.W_OK | os.X_OK):
         raise UsageError(f"{option} {shown}: cannot write in {_show(ancestor)} (permission denied)")
+
+
+def check_unexpanded_home(text: str, option: str) -> None:
+    """A one-line UsageError for a path that starts with a `~` nobody expanded (`--out=~/runs/a`: a shell expands
+    `~` only at the start of a word, not after `=`), which would make a folder named `~` in the current folder;
+    one that exists here already is taken as meant."""
+    head = text.split("/", 1)[0]
+    if not head.startswith("~") or os.path.isdir(head):
+        return
+    raise UsageError(f"{option} {_show(text)}: starts with '~', which was not expanded to a home folder (a shell "
+                     f"expands it only at the start of a word, not after '='): write '{option} {_show(text)}' with a "
+                     f"space, or the full path")
 
 
 def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os.PathLike | None] = (),

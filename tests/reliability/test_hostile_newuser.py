@@ -14,6 +14,8 @@ case was a defect before (the numbers with spaces stay accepted).
 - `depthkit sfm FILE`: "image folder not found" for a file that is there;
 - `depthkit run samples/room.yml` (or `roomm`): "pipeline file not found" without the name meant;
 - `depthkit plugins lst`: "unknown plugin 'lst'"; `depthkit pipelines shw room`: "Got unexpected extra argument (room)";
+- `--out=~/runs/a` (no shell expands ~ after =): a folder named ~ in the current folder; `batch` on a dataset
+  without samples printed its notice before refusing --out (two lines);
 - `depthkit view FILE.ply` (a mesh or point cloud, the first thing a user tries on scene.ply): "Invalid value for
   'OUT': Directory 'FILE.ply' is a file" whatever the file held; a folder of PLYs said only "not a depthkit output
   folder".
@@ -307,3 +309,27 @@ def test_a_name_in_place_of_the_subcommand_still_shows_it():
     for args, first in ((("plugins", "smd"), "deform.smd"), (("pipelines", "room"), "# The main job")):
         result = cli(*args)
         assert result.exit_code == 0 and result.stdout.startswith(first), result.output
+
+
+def test_an_out_starting_with_an_unexpanded_tilde_is_refused(inputs, tmp_path, monkeypatch):
+    """`--out=~/runs/a` (bash expands ~ only at the start of a word, not after '='): a folder named '~' appeared in
+    the current folder; a folder '~' that is there already is taken as meant."""
+    monkeypatch.chdir(tmp_path)
+    one_line(cli(*frame_args(inputs, "PLACEHOLDER")[:-2], "--out=~/runs/a"), 2,
+             "--out ~/runs/a: starts with '~', which was not expanded to a home folder")
+    assert list(tmp_path.iterdir()) == []
+    (tmp_path / "~").mkdir()
+    assert cli("-q", *frame_args(inputs, "PLACEHOLDER")[:-2], "--out=~/runs/a").exit_code == 0
+    assert (tmp_path / "~" / "runs" / "a" / "depth.npy").is_file()
+
+
+def test_a_refused_batch_out_is_the_only_line(tmp_path):
+    """`batch` on a dataset without sparse input printed its notice ("drawing 200 random samples per frame") before
+    refusing --out: two lines."""
+    write_gradient_frames(tmp_path / "ds", 2)
+    (tmp_path / "linear.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("mine")
+    refused(depthkit("batch", tmp_path / "linear.yaml", "--dataset", tmp_path / "ds", "--out", tmp_path / "mine"), 2,
+            "folder holds files depthkit did not write (notes.txt)")
+    assert [p.name for p in (tmp_path / "mine").iterdir()] == ["notes.txt"]
