@@ -212,6 +212,10 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
     check_frame_size(ds, max_pixels)
     if samples is None and sampler in ("random", "keypoints"):
         samples = 200
+    from depthkit.io.outfolder import check_output_folder
+
+    # a part of run_batch's check, before the notice below: a refused --out is the command's only line
+    check_output_folder(out_dir, [pipe.source], overwrite=overwrite)
     # the first frame that loads stands for the dataset: a broken frame 0 is recorded in failures.csv, as any other
     if samples is None and sampler is None and len(ds) and first_sample(ds).sparse is None \
             and first_sample(ds).sparse_error is None:  # a frame whose own file is unreadable fails alone
