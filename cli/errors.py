@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import os
+import re
 import sys
 from collections.abc import Callable
 from typing import Any
@@ -27,6 +28,7 @@ from depthkit.cli.streams import (
     stdout_failure,
 )
 from depthkit.errors import DepthkitError
+from depthkit.io.configfile import number_hint
 
 #: click >= 8.2 raises this for a bare group (`depthkit`) where older click printed the help and exited 0.
 NO_ARGS_IS_HELP: tuple[type[BaseException], ...] = tuple(
@@ -95,6 +97,77 @@ def print_error(message: str, prefix: str = "depthkit: error: ") -> None:
         pass
 
 
+#: click.Path's "Directory 'x' is a file." (a folder was expected) and "File 'x' is a directory."
+_CLICK_KIND = re.compile(r"\b(?:Directory|File) (?P<path>'.*') is (?P<kind>a file|a directory)")
+_CLICK_NUMBER = re.compile(r"'(?P<value>[^']*)' is not a valid (?P<kind>integer|float)( range)?")
+
+
+#: click.IntRange's "0 is not in the range x>=1".
+_CLICK_RANGE = re.compile(r"(?P<value>\S+) is not in the range (?P<range>\S+)")
+
+
+def plain_range(text: str) -> str:
+    """click's range ("x>=1", "0<=x<=1", "x<5") in words ("at least 1", "from 0 to 1", "less than 5")."""
+    words = {">=": "at least", ">": "more than", "<=": "at most", "<": "less than"}
+    both = re.fullmatch(r"(\S+?)(<=?)x(<=?)(\S+)", text)
+    if both:
+        lo, hi = both[1], both[4]
+        if both[2] == both[3] == "<=":
+            return f"from {lo} to {hi}"
+        return f"{'at least' if both[2] == '<=' else 'more than'} {lo} and {words[both[3]]} {hi}"
+    one = re.fullmatch(r"x(>=|>|<=|<)(\S+)", text)
+    return f"{words[one[1]]} {one[2]}" if one else text
+
+
+def unknown_option(err: click.NoSuchOption) -> str | None:
+    """The message for an option a subcommand does not have when it names a command (`depthkit run P --validate`)
+    or is another command's option (`depthkit run P --jobs 2`, where click suggested '--beams'), else None."""
+    ctx = err.ctx
+    if ctx is None or ctx.parent is None:  # the group's own options: see LazyGroup.misplaced_option
+        return None
+    from depthkit.cli.main import COMMANDS, HELP
+
+    root, option = ctx.find_root(), err.option_name
+    here = ctx.command_path.split()[1:2]
+    name = option.lstrip("-")
+    if name in COMMANDS and [name] != here:
+        what = HELP[name].rstrip(".")
+        return (f"No such option '{option}' of '{ctx.command_path}'; '{name}' is a command of its own, to "
+                f"{what[:1].lower()}{what[1:]}: depthkit {name} …")
+    group = ctx.parent.command if ctx.parent.parent is not None else None  # `load`'s chain: export holds --out
+    if isinstance(group, click.Group):
+        siblings = [n for n, c in group.commands.items() if c is not ctx.command
+                    and any(option in p.opts for p in c.params if isinstance(p, click.Option))]
+        if siblings:
+            return (f"No such option '{option}' of '{ctx.command_path}'; it is an option of "
+                    f"'{ctx.parent.command_path} {siblings[0]}'")
+    options_of = getattr(root.command, "options_of", None)
+    if options_of is None:
+        return None
+    owners = [n for n in COMMANDS if [n] != here and option in options_of(root, n)]
+    if not owners:
+        return None
+    return f"No such option '{option}' of '{ctx.command_path}'; it is an option of depthkit {', '.join(owners)}"
+
+
+def plain_message(err: click.UsageError) -> str:
+    """click's message for `err` in plain words: "'1e3' is not a valid integer range" says "is not a whole number"
+    with advice on how to write it; an unknown option named like a command (`depthkit run P --validate`) names
+    that command."""
+    message = err.format_message().rstrip(".")
+    if isinstance(err, click.NoSuchOption) and (plain := unknown_option(err)):
+        return plain
+    message = _CLICK_KIND.sub(lambda m: f"{m['path']} is " + ("a file, not a folder" if m["kind"] == "a file" else
+                                                              "a folder, not a file"), message)
+    message = _CLICK_RANGE.sub(lambda m: f"{m['value']} is out of range: expected {plain_range(m['range'])}", message)
+    found = _CLICK_NUMBER.search(message)
+    if found:
+        whole = found["kind"] == "integer"
+        plain = f"'{found['value']}' is not {'a whole number' if whole else 'a number'}"
+        message = message.replace(found.group(0), plain + number_hint(found["value"], whole))
+    return message
+
+
 def _usage_hint(err: click.UsageError) -> str:
     ctx = err.ctx
     if ctx is None:
@@ -140,7 +213,7 @@ def run_guarded(invoke: Callable[[], Any]) -> int:
             if isinstance(err, NO_ARGS_IS_HELP) and err.ctx is not None:  # bare `depthkit` (click >= 8.2 raises)
                 click.echo(err.ctx.get_help())  # the help, as `depthkit --help` prints it (not squashed into an error)
                 return 0
-            print_error(err.format_message().rstrip(".") + _usage_hint(err))
+            print_error(plain_message(err) + _usage_hint(err))
             return 2
         except click.ClickException as err:
             if (signum := signals.received()) and not isinstance(err, CommandError):
