@@ -8,6 +8,7 @@ from a pixel knows it through a (V,) int64 flat pixel index array (`v·W + u`), 
 """
 from __future__ import annotations
 
+import atexit
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,6 +55,10 @@ class RaycastHits:
 
 
 _RAYS: dict = {}
+# Emptied before the interpreter tears down: a tensor still alive when Open3D's own memory statistics are
+# destroyed was reported as a leak, and the process exited 1 after a successful run (a script calling
+# depthkit.complete with the EDNet pipeline did).
+atexit.register(_RAYS.clear)
 
 
 def pixel_rays(intrinsics: Intrinsics):

@@ -99,3 +99,17 @@ def test_hostile_arrays_are_one_error_before_any_work() -> None:
         depthkit.complete(rgb, sp, K, lin, predict={"robust": object()})
     guided = [{"stage": "predict", "plugin": "guided"}]
     assert depthkit.complete(rgb, sp, K, guided, predict={"iterations": np.int64(1)}).depth.shape == (24, 32)
+
+
+def test_a_script_that_completes_through_open3d_raycasting_exits_0():
+    """The pixel-ray cache (`depthkit.geometry._RAYS`) held Open3D tensors until the interpreter tore down:
+    Open3D then reported them as a leak ("Memory Statistics" on stderr) and the script exited 1 after a
+    successful `depthkit.complete` with the EDNet + SMD pipeline."""
+    import subprocess
+    import sys
+
+    code = ("import depthkit\nfrom depthkit.shipped import shipped_root\nR = shipped_root() / 'room'\n"
+            "depthkit.complete(R / 'rgb.png', R / 'sparse.csv', R / 'intrinsics.json', pipeline='nyu-ednet')\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "Memory Statistics" not in done.stderr
