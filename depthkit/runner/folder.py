@@ -60,8 +60,29 @@ def assemble_frame(frame: Any, folder: Path, spec: Any, inputs: Iterable[Path]) 
     return batch_row(metrics)
 
 
+#: The private folders `assembling` made, by path: an open fd of each (its inode cannot be reused while held).
+_ASSEMBLING: dict[str, int] = {}
+
+
+def _made_again(tmp: Path) -> bool:
+    """True when `tmp`, made by `assembling`, is no longer that folder: the run's folder was deleted under the
+    run, and the frame writer (which makes its folder's parents) made the path again."""
+    fd = _ASSEMBLING.get(str(tmp))
+    if fd is None:
+        return False
+    try:
+        return not os.path.samestat(os.fstat(fd), os.stat(tmp))
+    except OSError:
+        return True
+
+
 def commit_frame(folder: Path, final: Path) -> None:
-    """Move an assembled frame folder to `final` in one rename (an older `final` is removed first)."""
+    """Move an assembled frame folder to `final` in one rename (an older `final` is removed first).
+
+    A DataError instead when the run's folder was deleted while the frame was being written (its private
+    folder is not the one `assembling` made): the frame is not put into a folder that is not the run's."""
+    if _made_again(folder.parent):
+        raise DataError(f"{final.parent}: the folder was deleted or replaced while this run was writing it")
     if final.is_symlink() or final.is_file():
         final.unlink()
     elif final.exists():
@@ -82,6 +103,7 @@ def assembling(root: Path | None, name: str) -> Iterator[Path]:
         work = Path(root) / WORK_DIR
         work.mkdir(exist_ok=True)  # not its parents: a run folder deleted under the run is not made again
         tmp = Path(tempfile.mkdtemp(prefix=f"{hidden_stem(name)}.{os.getpid()}.", dir=work))  # ≤ 255 bytes
+        _ASSEMBLING[str(tmp)] = os.open(tmp, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
     try:
         yield tmp / "frame"
     except Exception as err:
@@ -94,7 +116,15 @@ def assembling(root: Path | None, name: str) -> Iterator[Path]:
         what = f" ({full.replace(str(tmp / 'frame'), shown)})" if full else ""
         raise NoSpaceError(f"{shown}: no space left on the device while writing it{what}") from None
     finally:
+        again = _made_again(tmp)
         shutil.rmtree(tmp, ignore_errors=True)
+        fd = _ASSEMBLING.pop(str(tmp), None)
+        if fd is not None:
+            os.close(fd)
+        if again and root is not None:  # what the writer made again of the deleted run folder: empty, removed
+            for made in (Path(root) / WORK_DIR, Path(root)):
+                with contextlib.suppress(OSError):
+                    made.rmdir()
 
 
 def pack_folder(folder: Path) -> dict[str, bytes]:
