@@ -203,6 +203,9 @@ class LazyGroup(click.Group):
             formatter.write_dl(rows)
 
     def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        twice = self.repeated_option(ctx, list(args))
+        if twice is not None:
+            raise click.UsageError(twice, ctx)
         try:
             return super().parse_args(ctx, self.hoist_global_flags(ctx, list(args)))
         except click.NoSuchOption as err:
@@ -230,6 +233,41 @@ class LazyGroup(click.Group):
         except click.ClickException:
             return set()
         return _option_names(command) if command is not None else set()
+
+    def repeated_option(self, ctx: click.Context, args: list[str]) -> str | None:
+        """The message for a value option of the subcommand given twice (`run … --out a … --out b`: click keeps
+        the last one without a word), or None. Options that take several values (`--set`) may repeat; `load`'s
+        chain, whose commands share option names, is not checked."""
+        i = next((n for n, a in enumerate(args) if not a.startswith("-")), None)
+        if i is None or args[i] not in COMMANDS:
+            return None
+        try:
+            command = self.get_command(ctx, args[i])
+        except click.ClickException:
+            return None
+        if command is None or isinstance(command, click.Group):
+            return None
+        single = {name: p for p in command.params if isinstance(p, click.Option) and not p.multiple
+                  and not p.is_flag and not p.count and p.nargs == 1 for name in p.opts}
+        seen: dict[str, tuple[str, str]] = {}
+        n = i + 1
+        while n < len(args):
+            token = args[n]
+            if token == "--":
+                break
+            name, _, inline = token.partition("=") if token.startswith("--") else (token, "", "")
+            param = single.get(name)
+            if param is not None:
+                value = inline if "=" in token else (args[n + 1] if n + 1 < len(args) else "")
+                n += 1 if "=" in token else 2
+                first = seen.get(str(param.name))
+                if first is not None:
+                    return (f"{name} given twice ({first[0]} {first[1]!r}, then {name} {value!r}): depthkit would take "
+                            f"the last one silently; give it once")
+                seen[str(param.name)] = (name, value)
+                continue
+            n += 1 + (token in _value_options(command) and "=" not in token)
+        return None
 
     def hoist_global_flags(self, ctx: click.Context, args: list[str]) -> list[str]:
         """`depthkit run … -q` as `depthkit -q run …`: -q/-v/-vv/--quiet/--verbose after the subcommand move before it.

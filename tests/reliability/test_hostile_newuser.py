@@ -333,3 +333,18 @@ def test_a_refused_batch_out_is_the_only_line(tmp_path):
     refused(depthkit("batch", tmp_path / "linear.yaml", "--dataset", tmp_path / "ds", "--out", tmp_path / "mine"), 2,
             "folder holds files depthkit did not write (notes.txt)")
     assert [p.name for p in (tmp_path / "mine").iterdir()] == ["notes.txt"]
+
+
+@pytest.mark.parametrize("second", [["--out", "b"], ["--out=b"]])
+def test_a_value_option_given_twice_is_refused_instead_of_taking_the_last(inputs, tmp_path, second):
+    """`run … --out a … --out b` wrote to b without a word (click keeps the last value)."""
+    args = [*frame_args(inputs, tmp_path / "a"), *[s.replace("b", str(tmp_path / "b")) for s in second]]
+    one_line(cli(*args), 2, "--out given twice (--out", "then --out", "give it once")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_options_that_take_several_values_may_repeat(inputs, tmp_path):
+    out = tmp_path / "o"
+    done = cli(*frame_args(inputs, out), "--set", "predict.robust=false", "--set", "predict.robust=false", "-q")
+    assert done.exit_code == 0, done.output
+    assert (out / "depth.npy").is_file()
