@@ -49,8 +49,8 @@ def inputs(tmp_path_factory) -> Path:
     return root
 
 
-def batch_args(inputs: Path, out: Path, *extra: str) -> list[str]:
-    return ["-q", "batch", str(inputs / "linear.yaml"), "--dataset", str(inputs / "frames"), "--out", str(out),
+def batch_args(inputs: Path, out: Path, *extra: str, dataset: str = "frames") -> list[str]:
+    return ["-q", "batch", str(inputs / "linear.yaml"), "--dataset", str(inputs / dataset), "--out", str(out),
             "--no-meshes", *extra]
 
 
@@ -171,7 +171,7 @@ def test_a_killed_runs_claim_is_taken_over(inputs, clean, tmp_path) -> None:
 # -- --out changed under a run -------------------------------------------------------------------------------
 def stopped_mid_run(inputs: Path, out: Path, *extra: str) -> subprocess.Popen:
     """A 12-frame batch into `out`, stopped (SIGSTOP) once its frame 0001 is in place."""
-    args = batch_args(inputs, out, "--dataset", str(inputs / "frames12"), *extra)
+    args = batch_args(inputs, out, *extra, dataset="frames12")
     proc = subprocess.Popen([sys.executable, "-m", "depthkit.cli.main", *args],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=child_env())
     deadline = time.monotonic() + 60
@@ -234,7 +234,7 @@ def test_a_finished_frame_deleted_mid_run_is_one_line_and_resume_writes_it_again
     gone_line(code, err, out, "the frame folder 0000, written by this run, was deleted while the run went on; "
                               "rerun with --resume")
     assert read_manifest(out)["complete"] is False
-    done = depthkit(*batch_args(inputs, out, "--dataset", str(frames12), "--resume"))
+    done = depthkit(*batch_args(inputs, out, "--resume", dataset="frames12"))
     assert done.returncode == 0, done.stderr
     frames = [f"{i:04d}" for i in range(12)]
     assert sorted(p.name for p in out.iterdir() if p.name.isdigit()) == frames
@@ -258,7 +258,7 @@ def test_sigterm_mid_batch_with_two_workers_is_one_line_and_resume_finishes_it(i
     assert read_manifest(out)["complete"] is False and not (out / ".depthkit-work").exists()
     kept = {p.parent.name: p.stat().st_mtime_ns for p in out.glob("*/manifest.json")}
     assert kept and len(kept) < 12
-    done = depthkit(*batch_args(inputs, out, "--dataset", str(frames12), "--resume"))
+    done = depthkit(*batch_args(inputs, out, "--resume", dataset="frames12"))
     assert done.returncode == 0, done.stderr
     assert {p.parent.name: p.stat().st_mtime_ns for p in out.glob("*/manifest.json") if p.parent.name in kept} == kept
     frames = [f"{i:04d}" for i in range(12)]
