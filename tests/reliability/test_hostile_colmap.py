@@ -19,36 +19,20 @@ pycolmap = pytest.importorskip("pycolmap")
 
 from cli_result import one_line  # noqa: E402
 from click.testing import CliRunner  # noqa: E402
+from colmap_frame import XYZ, F, H, W, write_two_image_model  # noqa: E402
 
 from depthkit.cli.main import main  # noqa: E402
-from depthkit.colmap_model import CameraInfo, ImageInfo, read_model, write_text_model  # noqa: E402
+from depthkit.colmap_model import read_model  # noqa: E402
 from depthkit.datasets import open_dataset  # noqa: E402
 from depthkit.errors import DataError  # noqa: E402
-
-W, H, F = 48, 36, 40.0
-XYZ = np.array([[0.0, 0.0, 2.0], [0.2, 0.1, 2.5], [-0.3, 0.2, 3.0], [0.1, -0.2, 2.2]])
 
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory) -> Path:
     """text/ and bin/: images/ (2 frames) and sparse/0 of a 2-image, 4-point model (binary: COLMAP 4's five files)."""
-    from depthkit.io.images import write_png
-
     root = tmp_path_factory.mktemp("hostile-colmap")
-    images, observations = [], []
-    for i, tx in enumerate((0.0, 0.1)):
-        w2c = np.eye(4)
-        w2c[0, 3] = -tx
-        cam = XYZ + w2c[:3, 3]
-        uv = F * cam[:, :2] / cam[:, 2:] + [W / 2, H / 2]
-        observations.append(np.column_stack([uv, np.arange(len(XYZ))]))
-        images.append(ImageInfo(i + 1, f"f{i}.png", 1, w2c))
     text = root / "text"
-    write_text_model(text / "sparse" / "0", [CameraInfo(1, "PINHOLE", W, H, (F, F, W / 2, H / 2))], images, XYZ,
-                     observations)
-    (text / "images").mkdir()
-    for i in range(2):
-        write_png(text / "images" / f"f{i}.png", np.full((H, W, 3), 60 + 40 * i, np.uint8))
+    write_two_image_model(text)
     binary = root / "bin"
     shutil.copytree(text, binary)
     shutil.rmtree(binary / "sparse" / "0")

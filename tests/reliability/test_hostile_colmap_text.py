@@ -23,16 +23,15 @@ pycolmap = pytest.importorskip("pycolmap")
 
 from cli_result import one_line  # noqa: E402
 from click.testing import CliRunner  # noqa: E402
+from colmap_frame import write_two_image_model  # noqa: E402
 
 from depthkit.cli.main import main  # noqa: E402
 from depthkit.colmap_binary import CAMERA_MODELS  # noqa: E402
-from depthkit.colmap_model import CameraInfo, ImageInfo, read_model, write_text_model  # noqa: E402
+from depthkit.colmap_model import read_model  # noqa: E402
 from depthkit.colmap_text import check_text_model  # noqa: E402
 from depthkit.datasets import open_dataset  # noqa: E402
 from depthkit.errors import DataError  # noqa: E402
 
-W, H, F = 48, 36, 40.0
-XYZ = np.array([[0.0, 0.0, 2.0], [0.2, 0.1, 2.5], [-0.3, 0.2, 3.0], [0.1, -0.2, 2.2]])
 POSE1 = b"1 1.0 0.0 0.0 0.0 -0.0 0.0 0.0 1 f0.png"
 OBS1 = b"24.0 18.0 1 27.2 19.6 2 20.0 20.666666666666668 3 25.818181818181817 14.363636363636363 4"
 
@@ -40,23 +39,9 @@ OBS1 = b"24.0 18.0 1 27.2 19.6 2 20.0 20.666666666666668 3 25.818181818181817 14
 @pytest.fixture(scope="module")
 def built(tmp_path_factory) -> Path:
     """images/ (2 frames) and sparse/0 (text: cameras.txt line 3, images.txt lines 4-7, points3D.txt lines 3-6)."""
-    from depthkit.io.images import write_png
-
     root = tmp_path_factory.mktemp("hostile-colmap-text")
-    images, observations = [], []
-    for i, tx in enumerate((0.0, 0.1)):
-        w2c = np.eye(4)
-        w2c[0, 3] = -tx
-        cam = XYZ + w2c[:3, 3]
-        uv = F * cam[:, :2] / cam[:, 2:] + [W / 2, H / 2]
-        observations.append(np.column_stack([uv, np.arange(len(XYZ))]))
-        images.append(ImageInfo(i + 1, f"f{i}.png", 1, w2c))
     model = root / "m"
-    write_text_model(model / "sparse" / "0", [CameraInfo(1, "PINHOLE", W, H, (F, F, W / 2, H / 2))], images, XYZ,
-                     observations)
-    (model / "images").mkdir()
-    for i in range(2):
-        write_png(model / "images" / f"f{i}.png", np.full((H, W, 3), 60 + 40 * i, np.uint8))
+    write_two_image_model(model)
     (root / "linear.yaml").write_text("stages:\n  - {stage: predict, plugin: linear}\n")
     assert (model / "sparse" / "0" / "images.txt").read_bytes().splitlines()[3:5] == [POSE1, OBS1]
     return root

@@ -22,27 +22,12 @@ from pathlib import Path
 
 import pytest
 from cases import child_env, write_frame
+from cli_result import depthkit, refused
 from tiny_inputs import write_gradient_frames, write_sequence
 
 from depthkit.io.manifest import changed_files, read_manifest
 
 LINEAR = "- {stage: predict, plugin: linear}\n"
-
-
-def depthkit(*args: str | Path, env: dict[str, str] | None = None, cwd: Path | None = None,
-             timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "depthkit.cli.main", *map(str, args)], capture_output=True,
-                          text=True, env={**child_env(), **(env or {})}, cwd=cwd, timeout=timeout)
-
-
-def refused(done: subprocess.CompletedProcess, code: int, *needles: str) -> str:
-    """The one stderr line of a refused command: exit `code`, "depthkit: error: ", no traceback, each needle."""
-    lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
-    assert done.returncode == code and len(lines) == 1, (done.returncode, done.stderr)
-    assert lines[0].startswith("depthkit: error: ") and "internal error" not in lines[0], lines[0]
-    for needle in needles:
-        assert needle in lines[0], (needle, lines[0])
-    return lines[0]
 
 
 @pytest.fixture(scope="module")
