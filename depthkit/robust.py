@@ -36,8 +36,9 @@ seen behind a foreground object. `sample_reliability` gives every sample a weigh
    sample is the only witness of that segment's depth; nothing inside the segment contradicts
    it. Its weight becomes at least the posterior (1−ε)·a / ((1−ε)·a + ε·b), with a =
    `LONE_RIGHT` the share of right samples found alone and contradicted so, and b =
-   `LONE_WRONG` the share of wrong ones: a frame whose samples look clean (ε small) keeps
-   them, a frame with many wrong samples does not.
+   `LONE_WRONG` the share of wrong ones, and ε here the share of the *other* samples that are
+   not trusted (`lone_prior_share`): a frame whose samples look clean keeps them, a frame with
+   many wrong samples does not.
 
 `trusted` = w ≥ 0.5. The constants were set on the 34 curated NYU-Depth-v2 test frames at
 200 samples (exact, 5 % and 10 % outliers, `benchmarks/robustness.py`); they are unitless.
@@ -260,6 +261,24 @@ def occluded_samples(rows: np.ndarray, cols: np.ndarray, depth: np.ndarray, gap:
     return (bits >= 3) & (dist[:, -1] <= VISIBILITY_MAX_SPACING)
 
 
+def lone_prior_share(weight: np.ndarray, lone: np.ndarray, live: np.ndarray, fallback: float) -> float:
+    """The share of wrong samples that the lone-sample rule takes as its prior: the share of the *other*
+    live samples (not lone, prior > 0) that are not trusted, within `OUTLIER_SHARE_RANGE`.
+
+    The mixture's ε (the mean of 1 − w) also counts every sample's small doubt: on real sensor depth,
+    whose residuals have heavier tails than a Gaussian, 200 exact samples leave ε at 2–4 % with one or
+    two rejected, which is past the ε ≈ 2.9 % at which a lone sample's posterior falls under 1/2, so
+    the only sample of a far window or a thin object was dropped. The lone samples, whose rightness is
+    the question, do not vote on it. N-arrays `weight`, `lone`, `live`; `fallback` when no other
+    sample is live.
+    """
+    others = live & ~lone
+    if not others.any():
+        return fallback
+    lo, hi = OUTLIER_SHARE_RANGE
+    return float(np.clip(np.mean(weight[others] < 0.5), lo, hi))
+
+
 def sample_reliability(
     rgb: np.ndarray,
     sparse: np.ndarray,
@@ -341,6 +360,7 @@ def sample_reliability(
         seg = np.asarray(labels)[rows, cols]
         lone = (w < 0.5) & ~np.isin(seg, np.unique(seg[w >= 0.5]))
         lone &= p > 0
+        eps = lone_prior_share(w, lone, p > 0, eps)
         right = (1.0 - eps) * LONE_RIGHT * p
         w = np.where(lone, np.maximum(w, right / (right + (1.0 - (1.0 - eps) * p) * LONE_WRONG)), w)
     lone &= w >= 0.5  # the lone samples that are trusted after all (`lone_kept` of the frame log)

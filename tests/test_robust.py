@@ -234,3 +234,47 @@ def test_a_wrong_sample_on_a_steep_ramp_is_still_rejected():
     rel = sample_reliability(np.full((h, w, 3), 128, np.uint8), sp)
     assert rel.rejected == 1
     assert not rel.trusted[(rel.rows == 27) & (rel.cols == 32)].any()
+
+
+def _wall_with_a_far_window(seed: int, spread: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A 96×128 grey wall at 2-2.5 m sampled every 8 px with Laplace-tailed relative error `spread` (real
+    sensor depth has heavier tails than a Gaussian), and a blue window 9.5 m away, its own segment, that
+    holds one exact sample at (16, 28): (rgb, sparse, labels)."""
+    rng = np.random.default_rng(seed)
+    h, w = 96, 128
+    rgb = np.full((h, w, 3), 140, np.uint8)
+    rgb[10:24, 20:38] = (60, 90, 200)
+    labels = np.zeros((h, w), np.int32)
+    labels[10:24, 20:38] = 1
+    depth = np.full((h, w), 2.0) + np.linspace(0.0, 0.5, w)[None]
+    ys, xs = (a.ravel() for a in np.mgrid[3:h:8, 3:w:8])
+    on_wall = labels[ys, xs] == 0
+    ys, xs = ys[on_wall], xs[on_wall]
+    sp = np.zeros((h, w), np.float32)
+    sp[ys, xs] = depth[ys, xs] * (1.0 + rng.laplace(0.0, spread, ys.size))
+    sp[16, 28] = 9.5
+    return rgb, sp, labels
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_only_sample_of_a_far_window_is_kept_beside_heavy_tailed_sensor_error(seed):
+    """The lone-sample rule's prior is the share of the *other* samples rejected. It was the mixture's ε
+    (the mean doubt, 4-6 % here with 2-5 samples rejected), and the window's one sample, 9.5 m among
+    2 m samples, was dropped on 3 of these 5 draws (on a real NYU raw-depth frame that cost 45 % MAE)."""
+    rgb, sp, labels = _wall_with_a_far_window(seed, 0.05)
+    rel = sample_reliability(rgb, sp, labels=labels)
+    assert rel.trusted[(rel.rows == 16) & (rel.cols == 28)].all()
+
+
+def test_the_lone_prior_is_the_share_of_the_other_samples_rejected():
+    from depthkit.robust import OUTLIER_SHARE_RANGE, lone_prior_share
+
+    w = np.r_[np.full(97, 0.9), 0.2, 0.3, 0.1]
+    lone = np.zeros(100, bool)
+    lone[-1] = True
+    live = np.ones(100, bool)
+    assert lone_prior_share(w, lone, live, 0.5) == pytest.approx(2 / 99)       # the lone one does not vote
+    assert lone_prior_share(np.full(100, 0.99), lone, live, 0.5) == OUTLIER_SHARE_RANGE[0]
+    live[:] = False
+    live[-1] = True
+    assert lone_prior_share(w, lone, live, 0.25) == 0.25                    # no other live sample
