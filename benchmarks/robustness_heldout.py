@@ -27,6 +27,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import depthkit  # noqa: E402,F401  (first: it keeps OpenBLAS single-threaded before numpy loads)
 import numpy as np  # noqa: E402
 from robustness import CONDITIONS, PIPELINES, REPO, TARGETS, build, outlier_scores, run_frame  # noqa: E402
 
