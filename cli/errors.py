@@ -28,7 +28,7 @@ from depthkit.cli.streams import (
     stdout_failure,
 )
 from depthkit.errors import DepthkitError
-from depthkit.io.configfile import number_hint
+from depthkit.numbers import number_hint
 
 #: click >= 8.2 raises this for a bare group (`depthkit`) where older click printed the help and exited 0.
 NO_ARGS_IS_HELP: tuple[type[BaseException], ...] = tuple(

@@ -13,6 +13,10 @@ import click
 
 from depthkit.cli.errors import CommandError, reports_errors
 from depthkit.cli.options import (
+    NUMBER,
+    SEED,
+    WHOLE,
+    Whole,
     mesh_options,
     out_option,
     output_options,
@@ -33,9 +37,9 @@ _protocol = click.option("--protocol", type=click.Choice(["auto", "ma", "kitti",
                          show_default=True,
                          help="ma: Ma et al. NYU crop to 304x228 (auto applies it to 640x480 and 320x240 NYU frames); "
                               "kitti: the KITTI benchmark's bottom-centre 1216x352 crop; none: as stored.")
-_limit = click.option("--limit", type=click.IntRange(min=1), default=None, help="Use only the first N frames.")
+_limit = click.option("--limit", type=Whole(min=1), default=None, help="Use only the first N frames.")
 max_pixels_option = click.option(
-    "--max-pixels", type=click.IntRange(min=4), default=DEFAULT_MAX_PIXELS, show_default=True,
+    "--max-pixels", type=Whole(min=4), default=DEFAULT_MAX_PIXELS, show_default=True,
     help="Refuse a dataset whose frames are larger, before any work (memory and time grow with the pixels).")
 
 
@@ -114,11 +118,11 @@ def _report_failures(failed: list[str], total: int, out_dir: str) -> None:
 @click.command("evaluate")
 @pipeline_argument
 @_dataset
-@click.option("--samples", type=int, default=None,
+@click.option("--samples", type=WHOLE, default=None,
               help="Sparse samples per frame: drawn from valid ground truth (random, keypoints: default 200) or the "
                    "most to keep (lidar, dataset: default all).")
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
-              help="Sampling seed (a whole number ≥ 0).")
+@click.option("--seed", type=SEED, default=0, show_default=True,
+              help="Sampling seed (a whole number ≥ 0, of any size).")
 @sampler_options()
 @_protocol
 @_limit
@@ -171,12 +175,12 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
 @click.command("batch")
 @pipeline_argument
 @_dataset
-@click.option("--samples", type=int, default=None,
+@click.option("--samples", type=WHOLE, default=None,
               help="Draw N samples from ground truth (default: the dataset's own sparse input, or 200 random "
                    "samples when it has none; with --sampler, random/keypoints default 200, lidar/dataset keep all "
                    "unless given).")
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
-              help="Sampling seed (a whole number ≥ 0).")
+@click.option("--seed", type=SEED, default=0, show_default=True,
+              help="Sampling seed (a whole number ≥ 0, of any size).")
 @sampler_options()
 @_protocol
 @_limit
@@ -189,7 +193,7 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
 @click.option("--write-from", type=click.Choice(["workers", "driver"]), default="workers", show_default=True,
               help="Who writes the frame folders: the workers (--out on a shared filesystem) or the driver (workers "
                    "send the files back).")
-@click.option("--frame-timeout", type=float, default=None, metavar="SECONDS",
+@click.option("--frame-timeout", type=NUMBER, default=None, metavar="SECONDS",
               help="Stop a frame still running after SECONDS (--backend local; frames then run in worker "
                    "processes, even with --jobs 1): its worker is replaced, the frame recorded in failures.csv "
                    "(stage timeout), the batch goes on. Default: no limit.")

@@ -7,7 +7,16 @@ import click
 
 from depthkit.cli.errors import reports_errors
 from depthkit.cli.evaluate import _check_backend, _jobs, _run, max_pixels_option
-from depthkit.cli.options import out_option, pipeline_argument, sampler_options, sampling_settings, set_option
+from depthkit.cli.options import (
+    NUMBER,
+    WHOLE,
+    Whole,
+    out_option,
+    pipeline_argument,
+    sampler_options,
+    sampling_settings,
+    set_option,
+)
 from depthkit.cli.sources import check_source_sampling, open_source_dataset, sparse_source_options
 
 
@@ -16,10 +25,10 @@ from depthkit.cli.sources import check_source_sampling, open_source_dataset, spa
 @click.option("--dataset", required=True, type=click.Path(path_type=str),
               help="A sequence: TUM RGB-D folder (rgb.txt + depth.txt or associations.txt, groundtruth.txt) or an "
                    "ordered frame folder.")
-@click.option("--every", type=int, default=1, show_default=True, help="Fuse every K-th frame.")
-@click.option("--voxel", type=float, default=0.01, show_default=True,
+@click.option("--every", type=WHOLE, default=1, show_default=True, help="Fuse every K-th frame.")
+@click.option("--voxel", type=NUMBER, default=0.01, show_default=True,
               help="TSDF voxel size (metres, 0.001 to 1).")
-@click.option("--depth-max", type=float, default=3.0, show_default=True,
+@click.option("--depth-max", type=NUMBER, default=3.0, show_default=True,
               help="Fuse depth up to this distance (metres).")
 @click.option("--poses", default="dataset", show_default=True, metavar="dataset|estimate|FILE",
               help="Camera poses: the dataset's own (TUM groundtruth.txt), estimated by RGB-D odometry on the "
@@ -29,17 +38,17 @@ from depthkit.cli.sources import check_source_sampling, open_source_dataset, spa
 @sampler_options(with_count=True)
 @click.option("--scene", default=None,
               help="Use only the frames of this scene (frames.csv 'scene', e.g. an NYU training scene).")
-@click.option("--limit", type=click.IntRange(min=1), default=None,
+@click.option("--limit", type=Whole(min=1), default=None,
               help="Use only the first N frames (of --scene when given; before --every).")
 @click.option("--intrinsics", type=click.Path(dir_okay=False, path_type=str), default=None,
               help="Intrinsics JSON overriding a TUM sequence's published camera.")
 @max_pixels_option
-@click.option("--max-blocks", type=int, default=200_000, show_default=True,
+@click.option("--max-blocks", type=WHOLE, default=200_000, show_default=True,
               help="Voxel-block budget of the TSDF (8^3 voxels, 6 KiB each): more is an error.")
-@click.option("--max-angle", type=float, default=75.0, show_default=True,
+@click.option("--max-angle", type=NUMBER, default=75.0, show_default=True,
               help="Fuse only pixels whose surface is seen within this angle of the viewing ray (degrees, above 0 "
                    "and at most 90; 90 = all).")
-@click.option("--min-views", type=int, default=2, show_default=True,
+@click.option("--min-views", type=WHOLE, default=2, show_default=True,
               help="Keep surfaces seen in at least this many fused frames (capped by the frames fused).")
 @click.option("--no-objects", is_flag=True, help="Fuse the scene only, no per-object meshes.")
 @click.option("--no-confidence-weight", is_flag=True,

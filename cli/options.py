@@ -12,6 +12,63 @@ from depthkit.io.images import DEFAULT_MAX_DEPTH
 _path = click.Path(dir_okay=False, path_type=str)
 
 
+class Whole(click.IntRange):
+    """A whole-number option in ASCII decimal digits (`depthkit.numbers`; click's int() also reads `1_000`, `５`
+    and `٣`), optionally bounded as `click.IntRange`."""
+
+    name = "integer"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        if isinstance(value, str):
+            from depthkit.numbers import number_hint, parse_number
+
+            number = parse_number(value, whole=True)
+            if number is None:
+                self.fail(f"{_shown(value)} is not a whole number{number_hint(value, True)}", param, ctx)
+            value = number
+        return super().convert(value, param, ctx)
+
+    def __repr__(self) -> str:
+        return f"Whole({self._describe_range()})" if self.min is not None or self.max is not None else "Whole"
+
+
+class Number(click.FloatRange):
+    """A finite number option in ASCII decimal notation (`1.5`, `.5`, `1e-3`; not `nan`, `inf`, `1e309`, `1_0`,
+    `0,5`, `５`), optionally bounded as `click.FloatRange`."""
+
+    name = "float"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        import math
+
+        if isinstance(value, str):
+            from depthkit.numbers import number_hint, parse_number
+
+            number = parse_number(value, whole=False)
+            if number is None:
+                self.fail(f"{_shown(value)} is not a number{number_hint(value, False)}", param, ctx)
+            if not math.isfinite(number):
+                self.fail(f"{_shown(value)} is not a finite number (it is {number} as a float)", param, ctx)
+            value = number
+        return super().convert(value, param, ctx)
+
+    def __repr__(self) -> str:
+        return f"Number({self._describe_range()})" if self.min is not None or self.max is not None else "Number"
+
+
+def _shown(value: str) -> str:
+    """`value` quoted for a message, cut to 40 characters."""
+    return repr(value) if len(value) <= 40 else repr(value[:39] + "…")
+
+
+#: An unbounded whole number / finite number option (for `type=`: click's own int / float read `1_000` and `５`).
+WHOLE = Whole()
+NUMBER = Number()
+#: --seed: any whole number ≥ 0, as the Python API's `seed` (numpy's generators take any size; only a training
+#: config's `seed` stops at 2**63 - 1, for torch.manual_seed).
+SEED = Whole(min=0)
+
+
 def input_options(required: bool = False) -> Callable[[Callable], Callable]:
     """--rgb/--sparse/--intrinsics/--gt/--labels plus depth PNG scales."""
 
@@ -29,12 +86,12 @@ def input_options(required: bool = False) -> Callable[[Callable], Callable]:
             click.option("--sparse-scale", default=None,
                          help="Depth PNG scale of --sparse: number or nyu|tum|kitti (default 1000 = mm)."),
             click.option("--gt-scale", default=None, help="Depth PNG scale of --gt (default 1000 = mm)."),
-            click.option("--max-depth", type=float, default=DEFAULT_MAX_DEPTH, show_default=True,
+            click.option("--max-depth", type=NUMBER, default=DEFAULT_MAX_DEPTH, show_default=True,
                          help="Refuse sparse / ground-truth depths above this many metres (a wrong scale, usually)."),
-            click.option("--max-pixels", type=click.IntRange(min=4), default=DEFAULT_MAX_PIXELS, show_default=True,
+            click.option("--max-pixels", type=Whole(min=4), default=DEFAULT_MAX_PIXELS, show_default=True,
                          help="Refuse larger images before any work (memory and time grow with the pixels; "
                               "at least 4 = 2x2)."),
-            click.option("--max-side", type=click.IntRange(min=2), default=None,
+            click.option("--max-side", type=Whole(min=2), default=None,
                          help="Shrink every input so the longer image side is at most this many pixels."),
         ]
         for opt in reversed(opts):
@@ -50,7 +107,8 @@ pipeline_argument = click.argument("pipeline", type=click.Path(path_type=str))
 
 set_option = click.option(
     "--set", "overrides", multiple=True, metavar="STAGE.PARAM=VALUE",
-    help="Override a parameter (e.g. deform.iterations=20) or swap a plugin (e.g. predict=nearest). Repeatable.",
+    help="Override a parameter (e.g. deform.iterations=20) or swap a plugin (e.g. predict=nearest). Repeatable. "
+         "VALUE is read as YAML (20, 0.5, true, [1, 2]); numbers in decimal digits (0x10, 1_000 are text).",
 )
 
 out_option = click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=str),
@@ -82,11 +140,11 @@ def mesh_options(fn: Callable) -> Callable:
     """--no-meshes and the pymeshlab clean-up/decimation of exported meshes."""
     opts = [
         click.option("--no-meshes", is_flag=True, help="Do not write PLY files."),
-        click.option("--simplify", "simplify_ratio", type=click.FloatRange(0, 1, min_open=True), default=None,
+        click.option("--simplify", "simplify_ratio", type=Number(0, 1, min_open=True), default=None,
                      help="Decimate exported meshes to this fraction of their faces (quadric edge collapse)."),
-        click.option("--target-faces", type=click.IntRange(min=1, max=2**31 - 1), default=None,
+        click.option("--target-faces", type=Whole(min=1, max=2**31 - 1), default=None,
                      help="Decimate each exported mesh to N faces."),
-        click.option("--min-piece-faces", type=click.IntRange(min=0, max=2**31 - 1), default=0,
+        click.option("--min-piece-faces", type=Whole(min=0, max=2**31 - 1), default=0,
                      help="Remove isolated mesh pieces with fewer faces than this before export."),
     ]
     for opt in reversed(opts):
@@ -119,7 +177,7 @@ def sampler_options(with_count: bool = False) -> Callable[[Callable], Callable]:
                          help="Where the sparse input comes from: random ground-truth pixels (default), the dataset's "
                               "own (KITTI velodyne_raw, sparse/), a simulated spinning LiDAR, or image corners "
                               "(FAST/ORB)."),
-            click.option("--beams", type=int, default=None, help="lidar: number of beams (default 64)."),
+            click.option("--beams", type=WHOLE, default=None, help="lidar: number of beams (default 64)."),
             click.option("--elevation", default=None, metavar="LOW,HIGH",
                          help="lidar: elevation span of the beams in degrees (default -24.9,2 as KITTI's HDL-64E)."),
             click.option("--detector", type=click.Choice(["fast", "orb"]), default=None,
@@ -131,11 +189,11 @@ def sampler_options(with_count: bool = False) -> Callable[[Callable], Callable]:
         ]
         if with_count:
             opts += [
-                click.option("--samples", type=int, default=None,
+                click.option("--samples", type=WHOLE, default=None,
                              help="Samples to draw (random/keypoints, default 200) or the most to keep "
                                   "(lidar/dataset)."),
-                click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
-                             help="Sampling seed (a whole number ≥ 0)."),
+                click.option("--seed", type=SEED, default=0, show_default=True,
+                             help="Sampling seed (a whole number ≥ 0, of any size)."),
             ]
         for opt in reversed(opts):
             fn = opt(fn)
@@ -182,12 +240,12 @@ def sampling_settings(sampler: str | None, beams: int | None = None, elevation: 
 def parse_elevation(text: str) -> tuple[float, float]:
     """`LOW,HIGH` degrees → (low, high); a one-line UsageError naming --elevation otherwise."""
     from depthkit.errors import UsageError
+    from depthkit.numbers import parse_number
 
-    parts = [p.strip() for p in str(text).replace(":", ",").split(",")]
-    try:
-        lo, hi = (float(p) for p in parts)
-    except ValueError:
-        raise UsageError(f"--elevation: expected LOW,HIGH in degrees (e.g. -24.9,2), got {text!r}") from None
+    parts = [parse_number(p, whole=False) for p in str(text).replace(":", ",").split(",")]
+    if len(parts) != 2 or None in parts:
+        raise UsageError(f"--elevation: expected LOW,HIGH in degrees (e.g. -24.9,2), got {text!r}")
+    lo, hi = (float(p) for p in parts if p is not None)
     if not -90 < lo < hi < 90:
         raise UsageError(f"--elevation: expected -90 < LOW < HIGH < 90 degrees, got {text!r}")
     return lo, hi
@@ -198,10 +256,10 @@ def output_options(preview: bool = False, point_clouds: bool = True) -> Callable
 
     def decorate(fn: Callable) -> Callable:
         opts = [
-            click.option("--depth-png-scale", type=float, default=None,
+            click.option("--depth-png-scale", type=NUMBER, default=None,
                          help="depth.png = metres x SCALE (default: the dataset's convention, KITTI 256, TUM 5000, "
                               "else 1000 = mm)."),
-            click.option("--color-max", type=float, default=None,
+            click.option("--color-max", type=NUMBER, default=None,
                          help="Depth colour maps span 0..M metres (default: NYU 10, KITTI 80, else the 99th "
                               "percentile)."),
         ]

@@ -4,6 +4,7 @@ from __future__ import annotations
 import click
 
 from depthkit.cli.errors import reports_errors
+from depthkit.cli.options import WHOLE, Whole
 
 
 @click.command("sfm")
@@ -16,8 +17,8 @@ from depthkit.cli.errors import reports_errors
 @click.option("--camera", default=None, metavar="MODEL[:PARAMS]",
               help="Known intrinsics, e.g. PINHOLE:fx,fy,cx,cy (principal point as in intrinsics.json: pixel centres "
                    "at integers); default: the sequence's own camera, else estimated (SIMPLE_RADIAL).")
-@click.option("--every", type=int, default=1, show_default=True, help="Use every K-th image.")
-@click.option("--limit", type=click.IntRange(min=1), default=None, help="Use only the first N images (before --every).")
+@click.option("--every", type=WHOLE, default=1, show_default=True, help="Use every K-th image.")
+@click.option("--limit", type=Whole(min=1), default=None, help="Use only the first N images (before --every).")
 @click.option("--scene", default=None, help="A frame folder's scene (frames.csv 'scene').")
 @click.option("--resume", is_flag=True, help="Continue a half-written run in --out after its last finished phase.")
 @click.option("--overwrite", is_flag=True, help="Start again in an --out that holds an sfm run (finished or not).")

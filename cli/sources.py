@@ -13,6 +13,7 @@ from typing import Any
 import click
 import numpy as np
 
+from depthkit.cli.options import NUMBER, WHOLE
 from depthkit.datasets.colmap import MIN_TRACK_LENGTH, MIN_TRI_ANGLE
 from depthkit.pointmap import SPLAT_RADIUS
 
@@ -51,7 +52,7 @@ def sparse_source_options(poses: bool = True) -> Callable[[Callable], Callable]:
             click.option("--gt-scale", default=None,
                          help="COLMAP model: depth PNG scale of the ground truth (a number, or mm = 1000, "
                               "tum = 5000)."),
-            click.option("--scale", "scale", type=float, default=None,
+            click.option("--scale", "scale", type=NUMBER, default=None,
                          help="Sparse model (COLMAP, point map): metres per model unit (default: model units)."),
             click.option("--scale-from", "scale_from", cls=GreedyScaleFrom, type=click.UNPROCESSED, default=None,
                          metavar="gt|poses FILE",
@@ -60,17 +61,17 @@ def sparse_source_options(poses: bool = True) -> Callable[[Callable], Callable]:
             click.option("--all-points", is_flag=True,
                          help="COLMAP model: samples from every model point that passes the visibility test, not only "
                               "the image's own observations."),
-            click.option("--min-track-length", type=int, default=None, metavar="N",
+            click.option("--min-track-length", type=WHOLE, default=None, metavar="N",
                          help=f"COLMAP model: only points seen by at least N images become samples (default "
                               f"{MIN_TRACK_LENGTH}, at most half the registered images; 0: every point)."),
-            click.option("--min-tri-angle", type=float, default=MIN_TRI_ANGLE, show_default=True, metavar="DEG",
+            click.option("--min-tri-angle", type=NUMBER, default=MIN_TRI_ANGLE, show_default=True, metavar="DEG",
                          help="COLMAP model: only points triangulated under at least DEG degrees become samples."),
-            click.option("--max-reprojection-error", type=float, default=None, metavar="PX",
+            click.option("--max-reprojection-error", type=NUMBER, default=None, metavar="PX",
                          help="COLMAP model: only points with a mean reprojection error of at most PX pixels "
                               "(default: any)."),
             click.option("--sparse-map", type=click.Path(dir_okay=False, path_type=str), default=None,
                          help="A SLAM map: world point cloud (PLY) projected into every frame (with its trajectory)."),
-            click.option("--splat-radius", type=int, default=None,
+            click.option("--splat-radius", type=WHOLE, default=None,
                          help=f"Point map / --all-points: z-buffer splat radius in pixels of the visibility test "
                               f"(default {SPLAT_RADIUS})."),
         ]

@@ -81,10 +81,12 @@ def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool
     )
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
-    try:
-        width, height = (int(v) for v in size.lower().split("x"))
-    except ValueError:
-        raise UsageError(f"--size: expected WxH in pixels (e.g. 400x300), got {size!r}") from None
+    from depthkit.numbers import parse_number
+
+    sides = [parse_number(v, whole=True) for v in size.lower().split("x")]
+    if len(sides) != 2 or None in sides:
+        raise UsageError(f"--size: expected WxH in whole pixels (e.g. 400x300), got {size!r}")
+    width, height = (int(v) for v in sides if v is not None)
     if not (16 <= width <= 4096 and 16 <= height <= 4096):
         raise UsageError(f"--size: each side must be 16..4096 pixels, got {size!r}")
     if save is not None:

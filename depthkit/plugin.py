@@ -54,7 +54,8 @@ class Param:
             if self.optional:
                 return None
             raise UsageError(f"{where}: parameter '{self.name}' needs a {self.type_name}, got null")
-        from depthkit.io.configfile import brief, number_hint
+        from depthkit.io.configfile import brief
+        from depthkit.numbers import number_hint
 
         t = self.type
         out: Any
@@ -74,11 +75,11 @@ class Param:
                         raise ValueError
                     out = int(value)
                 else:
-                    out = int(value)
+                    out = _decimal(value, whole=True)
             elif t is float:
                 if isinstance(value, bool):
                     raise ValueError
-                out = float(value)
+                out = _decimal(value, whole=False)
                 if not math.isfinite(out):
                     raise UsageError(f"{where}: parameter '{self.name}' must be a finite number, got {brief(value)}")
             elif t is str:
@@ -109,6 +110,19 @@ class Param:
         if self.maximum is not None and out > self.maximum:
             raise UsageError(f"{where}: parameter '{self.name}' must be ≤ {self.maximum}, got {brief(out)}")
         return out
+
+
+def _decimal(value: Any, whole: bool) -> Any:
+    """`int(value)` / `float(value)`, a text read by `depthkit.numbers` (ASCII decimal: `int()` alone reads
+    `1_000`, `５` and `٣`); ValueError otherwise."""
+    if isinstance(value, str):
+        from depthkit.numbers import parse_number
+
+        number = parse_number(value, whole)
+        if number is None:
+            raise ValueError(value)
+        return number
+    return int(value) if whole else float(value)
 
 
 FILE_PARAMS = frozenset({"path", "checkpoint", "model", "weights"})

@@ -125,11 +125,14 @@ class CameraSpec:
         names = CAMERA_MODELS[model]
         if not rest.strip():
             return cls(model)
-        try:
-            values = [float(v) for v in rest.split(",")]
-        except ValueError:
-            raise UsageError(f"--camera: {model} parameters must be numbers ({','.join(names)}), "
-                             f"got {rest!r}") from None
+        from depthkit.numbers import number_hint, parse_number
+
+        parsed = [parse_number(v, whole=False) for v in rest.split(",")]
+        values = [v for v in parsed if v is not None]
+        if len(values) != len(parsed):
+            bad = next(v for v, p in zip(rest.split(","), parsed, strict=True) if p is None)
+            raise UsageError(f"--camera: {model} parameters must be decimal numbers ({','.join(names)}), "
+                             f"got {rest!r}{number_hint(bad, False)}")
         if len(values) != len(names) or not all(v == v and abs(v) != float("inf") for v in values):
             raise UsageError(f"--camera: {model} takes {len(names)} finite numbers ({','.join(names)}), got {rest!r}")
         focal = [v for n, v in zip(names, values, strict=True) if n in ("f", "fx", "fy")]

@@ -16,13 +16,13 @@ depthkit.errors.UsageError: p.yaml: duplicate key 'a' at line 2 (each key may ap
 """
 from __future__ import annotations
 
-import contextlib
 import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from depthkit.errors import UsageError
+from depthkit.numbers import number_hint  # noqa: F401 - its old home (imported from here before)
 
 #: Largest config file read (bytes): a pipeline or training config is a few kB.
 MAX_BYTES = 4 * 1024 * 1024
@@ -64,19 +64,18 @@ def safe_loader(where: str):
             return super().construct_mapping(node, deep)
 
         def construct_yaml_int(self, node: Any) -> Any:
-            """YAML 1.2's reading of YAML 1.1's surprises: `010` is ten (1.1: octal eight), `1:30` is text (1.1:
-            base 60, ninety); a parameter typed as `step: 010` or `--set edge.sigma=1:30` must not change value."""
-            text = str(self.construct_scalar(node)).replace("_", "")
-            if ":" in text:
-                return self.construct_scalar(node)
-            digits = text.lstrip("+-")
-            if len(digits) > 1 and digits.startswith("0") and digits.isdigit():
-                return int(text, 10)
-            return super().construct_yaml_int(node)
+            """A whole number only in decimal digits (`depthkit.numbers`), as JSON and the command line read it:
+            YAML 1.1's `010` is ten (1.1: octal eight); `0x10`, `0b11`, `1_000` and `1:30` (1.1: base 60) stay
+            the text they are, which a number parameter refuses with advice and a text parameter keeps."""
+            from depthkit.numbers import WHOLE
+
+            text = str(self.construct_scalar(node))
+            return int(text, 10) if WHOLE.fullmatch(text) else text
 
         def construct_yaml_float(self, node: Any) -> Any:
+            """`1.5`, `1.0e+3`, `.inf`, `.nan` as YAML reads them; `1_000.5` and `1:30.5` (1.1: base 60) as text."""
             value = self.construct_scalar(node)
-            return value if ":" in str(value) else super().construct_yaml_float(node)
+            return value if ":" in str(value) or "_" in str(value) else super().construct_yaml_float(node)
 
     Loader.add_constructor("tag:yaml.org,2002:int", Loader.construct_yaml_int)
     Loader.add_constructor("tag:yaml.org,2002:float", Loader.construct_yaml_float)
@@ -193,22 +192,6 @@ def check_expansion(data: Any, where: str, limit: int = MAX_VALUES) -> None:
     if total > limit:
         raise UsageError(f"{where}: holds more than {limit} values (each use of a YAML alias counted: an alias bomb "
                          "expands so); a config is a few hundred values")
-
-
-def number_hint(value: str, whole: bool) -> str:
-    """" (write a decimal point: 1.5)"-style advice for a number written another way (`1,5`, `1e3` for a whole
-    number, `0x10`), or ""."""
-    text = value.strip()
-    with contextlib.suppress(ValueError):
-        if "," in text:
-            return " (one whole number, without commas)" if whole else \
-                f" (write a decimal point, not a comma: {float(text.replace(',', '.')):g})"
-        if text.lower().startswith(("0x", "0o", "0b", "-0x")):
-            return f" (write it in decimal digits: {int(text, 0)})"
-        number = float(text)
-        if whole and number.is_integer():
-            return f" (write it in plain digits: {int(number)})"
-    return ""
 
 
 def brief(value: Any, limit: int = 60) -> str:

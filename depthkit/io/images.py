@@ -163,10 +163,12 @@ def parse_scale(scale: float | str | None, default: float = 1000.0, option: str 
         key = scale.strip().lower()
         if key in DEPTH_SCALES:
             return DEPTH_SCALES[key]
-        try:
-            value = float(key)
-        except ValueError:
-            raise UsageError(f"{option}: {expected}, got {scale!r}") from None
+        from depthkit.numbers import number_hint, parse_number
+
+        number = parse_number(key, whole=False)
+        if number is None:
+            raise UsageError(f"{option}: {expected}, got {scale!r}{number_hint(key, False)}")
+        value = number
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
             or not np.isfinite(value) or value <= 0:
         raise UsageError(f"{option}: {expected}, got {scale!r}")

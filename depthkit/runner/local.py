@@ -44,13 +44,15 @@ def parse_jobs(value: str | int) -> int:
     text = str(value).strip().lower()
     if text == "auto":
         return cpu_count()
-    try:
-        n = int(text)
-    except ValueError:
-        raise UsageError(f"--jobs: expected a positive whole number or 'auto', got {value!r}") from None
+    from depthkit.numbers import number_hint, parse_number
+
+    n = value if isinstance(value, int) and not isinstance(value, bool) else parse_number(text, whole=True)
+    if n is None:
+        hint = number_hint(text, True) if isinstance(value, str) else ""
+        raise UsageError(f"--jobs: expected a positive whole number or 'auto', got {value!r}{hint}")
     if n < 1:
         raise UsageError(f"--jobs: expected a positive whole number or 'auto', got {value!r}")
-    return n
+    return int(n)
 
 
 class SerialBackend:

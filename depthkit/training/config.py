@@ -100,7 +100,7 @@ MAX_EPOCHS = 10_000
 #: Fields read as numbers when written 1e-3 (see `_exponent_number`).
 _FLOAT_FIELDS = ("lr", "momentum", "weight_decay", "lr_gamma", "alpha", "val_fraction", "max_minutes",
                  "confidence_weight")
-_EXPONENT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+_EXPONENT = re.compile(r"[-+]?([0-9]+\.?[0-9]*|\.[0-9]+)[eE][-+]?[0-9]+")  # ASCII: \d also takes "１"
 
 
 def _exponent_number(value: Any) -> Any:

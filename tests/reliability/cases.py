@@ -512,7 +512,7 @@ SPARSE_CASES: list[Case] = [
          colmap_model(camera=f"1 EQUIRECTANGULAR {W} {H} {W} {H}"), "a camera model that cannot be undistorted"),
     Case("colmap-scale-zero", EV("model", "--scale", "0"), 2, "--scale: expected a positive number", colmap_model(),
          "--scale 0"),
-    Case("colmap-scale-nan", EV("model", "--scale", "nan"), 2, "--scale: expected a positive number", colmap_model(),
+    Case("colmap-scale-nan", EV("model", "--scale", "nan"), 2, "'--scale': 'nan' is not a number", colmap_model(),
          "--scale NaN"),
     Case("colmap-scale-negative", EV("model", "--scale=-2"), 2, "--scale: expected a positive number", colmap_model(),
          "--scale -2"),

@@ -154,10 +154,12 @@ def test_validate_reads_the_plugins_own_files_as_run_does(frame, tmp_path, text,
 
 # -- YAML 1.1's surprising numbers -----------------------------------------------------------------------------------
 def test_a_leading_zero_is_decimal_and_base_60_is_text(frame, tmp_path):
-    """`step: 010` was 8 (YAML 1.1 octal) and `sigma=1:30` was 90.0 (base 60), exit 0; hex stays hex."""
-    assert (parse_value("010"), parse_value("-010"), parse_value("1:30"), parse_value("0x10")) == (10, -10, "1:30", 16)
+    """`step: 010` was 8 (YAML 1.1 octal) and `sigma=1:30` was 90.0 (base 60), exit 0; hex and `_` are text (a
+    number is decimal digits, see test_hostile_numbers.py)."""
+    assert (parse_value("010"), parse_value("-010"), parse_value("1:30"), parse_value("0x10")) == (
+        10, -10, "1:30", "0x10")
     assert (parse_value("08"), parse_value("09"), parse_value("+0_9"), parse_value("0"), parse_value("0.5")) == (
-        8, 9, 9, 0, 0.5)  # 08 and 09 were text (not YAML 1.1 octal), while 010 is ten
+        8, 9, "+0_9", 0, 0.5)  # 08 and 09 were text (not YAML 1.1 octal), while 010 is ten
     pipe = tmp_path / "p.yaml"
     pipe.write_text(MESH.replace("{type: triangulate.grid}", "{type: triangulate.grid, step: 010}"))
     assert "triangulate.grid(step=10, max_jump=0.0)" in resolved(pipe)
