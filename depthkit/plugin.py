@@ -61,8 +61,9 @@ class Param:
         out: Any
         try:
             if t is bool:
-                if isinstance(value, str) and value.lower() in ("true", "yes", "on", "1", "false", "no", "off", "0"):
-                    out = value.lower() in ("true", "yes", "on", "1")
+                # YAML's words for true and false, also as JSON text; not 1 / 0, which are numbers in every form
+                if isinstance(value, str) and value.strip().lower() in ("true", "yes", "on", "false", "no", "off"):
+                    out = value.strip().lower() in ("true", "yes", "on")
                 elif isinstance(value, bool):
                     out = value
                 else:
