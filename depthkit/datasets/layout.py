@@ -4,6 +4,7 @@ from __future__ import annotations
 import csv
 import json
 import logging
+import math
 import os
 from collections.abc import Iterable
 from pathlib import Path
@@ -61,8 +62,8 @@ def depth_scale(meta: dict[str, Any], root: Path, default: float | None = None, 
                             "1000 for millimetres, 5000 for TUM, 256 for KITTI)")
         return float(default)
     scale = meta["depth_scale"]
-    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not scale > 0:
-        raise DataError(f"{path}: depth_scale must be a positive number, got {scale!r}")
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (math.isfinite(scale) and scale > 0):
+        raise DataError(f"{path}: depth_scale must be a positive number, got {scale!r}")  # inf: JSON's 1e400
     return float(scale)
 
 
