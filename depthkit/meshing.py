@@ -412,6 +412,14 @@ def store_meshes(frame, meshes: dict, mesh_pixels: dict, method: str) -> None:
         "points_without_vertex": int(points - sum(len(p) for p in mesh_pixels.values())),
         "triangles": int(sum(len(m.triangles) for m in meshes.values())),
     }
+    if frame.clouds and not any(len(m.triangles) for m in meshes.values()):
+        import logging
+
+        h, w = frame.shape
+        logging.getLogger("depthkit").warning(
+            "%s: triangulate.%s made no triangle for any of the %d object(s) of this %dx%d frame (a frame shrunk "
+            "too far by --max-side, or a lattice step too coarse for its objects); the outputs have no meshes",
+            frame.name, method, len(frame.clouds), w, h)
 
 
 def cut_by_labels(arrays: MeshArrays, labels: np.ndarray | None) -> dict[int, MeshArrays]:
