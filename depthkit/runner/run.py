@@ -121,15 +121,20 @@ def make_backend(spec: RunSpec, out_dir: Path | None, backend: str = "local", jo
     return PoolBackend(spec, out_dir, jobs, retries=retries, frame_timeout=frame_timeout)
 
 
+#: Longest `--frame-timeout` (seconds): a week. 1e30 s was an internal OverflowError (a C time of the wait).
+MAX_FRAME_TIMEOUT = 7 * 24 * 3600
+
+
 def check_frame_timeout(seconds: float | None, backend: str = "local") -> None:
-    """UsageError for a `--frame-timeout` that is not a finite number of seconds > 0, or one with Ray."""
+    """UsageError for a `--frame-timeout` that is not a number of seconds in (0, a week], or one with Ray."""
     import math
 
     if seconds is None:
         return
     if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not math.isfinite(seconds) \
-            or seconds <= 0:
-        raise UsageError(f"--frame-timeout: expected a number of seconds > 0, got {seconds!r}")
+            or not 0 < seconds <= MAX_FRAME_TIMEOUT:
+        raise UsageError(f"--frame-timeout: expected a number of seconds > 0 and at most {MAX_FRAME_TIMEOUT} (a "
+                         f"week), got {seconds!r}")
     if backend != "local":
         raise UsageError("--frame-timeout: only with --backend local (a Ray task is not stopped mid-frame)")
 
