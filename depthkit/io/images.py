@@ -305,8 +305,11 @@ def read_depth(path: str | Path, scale: float | str | None = None, what: str = "
     if img.dtype != np.uint16:
         raise DataError(f"{path}: {what} PNG must be uint16 (value/scale = metres), got {img.dtype}")
     s = parse_scale(scale, option=scale_flag)
-    with np.errstate(over="ignore"):
-        metres = img.astype(np.float32) / np.float32(s)
+    with np.errstate(over="ignore"):  # in float64: np.float32(1e-300) is 0, and every empty pixel was 0 / 0 = NaN m
+        metres = (img.astype(np.float64) / s).astype(np.float32)
+    if np.any(metres[img > 0] == 0):
+        raise DataError(f"{path}: {what} PNG values / {s:g} are below the smallest float32 metres (0 = no value): "
+                        f"the scale is wrong (see {scale_flag}; 1000 for millimetres, 5000 for TUM, 256 for KITTI)")
     check_depth_range(metres, str(path), max_depth, f"read as PNG value / {s:g}, see {scale_flag}",
                       None if max_depth is None else scale_fix(s, max_depth, scale_flag))
     return metres
