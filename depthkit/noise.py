@@ -118,15 +118,16 @@ def _parse_model(part: str) -> NoiseModel:
     name, *raw = part.strip().split(":")
     name = name.strip().lower()
     if name not in MODELS:
+        comma = " (',' separates models: write a decimal point, e.g. relative:0.05)" if name.isdigit() else ""
         raise UsageError(f"--noise: unknown model {name!r} "
-                         f"(expected {', '.join(MODELS)}, e.g. relative:0.05,outliers:0.05)")
-    try:
-        # ASCII decimals only: float() also reads "1_0" as 10 and Arabic-Indic "١" as 1
-        if any(not r.strip().isascii() or "_" in r for r in raw):
-            raise ValueError
-        values = [float(r) for r in raw]
-    except ValueError:
-        raise UsageError(f"--noise {name}: parameters must be numbers, got {':'.join(raw)!r}") from None
+                         f"(expected {', '.join(MODELS)}, e.g. relative:0.05,outliers:0.05){comma}")
+    from depthkit.numbers import parse_number
+
+    # ASCII decimals only (depthkit.numbers): float() also reads "1_0" as 10 and Arabic-Indic "١" as 1
+    parsed = [parse_number(r, whole=False) for r in raw]
+    values = [float(v) for v in parsed if v is not None]
+    if len(values) != len(raw):
+        raise UsageError(f"--noise {name}: parameters must be numbers, got {':'.join(raw)!r}")
     n_ok, default, checks = _SIGNATURES[name]
     if len(values) not in n_ok:
         want = " or ".join(str(n) for n in n_ok)

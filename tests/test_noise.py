@@ -80,7 +80,7 @@ def test_parse_gives_one_line_errors_and_a_canonical_text():
     assert parse_noise("outliers").text == "outliers:0.05"
     assert not parse_noise("none") and not parse_noise("")
     for bad, needle in (("foo:1", "unknown model 'foo'"), ("relative:-0.1", "expected a number ≥ 0"),
-                        ("relative:nan", "expected a number ≥ 0"), ("outliers:1", "fraction in [0, 1)"),
+                        ("relative:nan", "must be numbers, got 'nan'"), ("outliers:1", "fraction in [0, 1)"),
                         ("quantize:0", "number > 0"), ("relative:a", "must be numbers"),
                         ("relative:0.1:2", "takes 0 or 1 parameter"), ("relative:0.1,,outliers", "empty model")):
         with pytest.raises(UsageError) as err:

@@ -401,7 +401,8 @@ CASES: list[Case] = [
     # noise models (issue 21): one line, exit 2, nothing written
     Case("noise-unknown", R(noise="foo:1"), 2, "unknown model 'foo'", what="--noise: unknown model"),
     Case("noise-negative", R(noise="relative:-0.1"), 2, "expected a number ≥ 0", what="--noise: negative σ"),
-    Case("noise-nan", R(noise="relative:nan"), 2, "expected a number ≥ 0", what="--noise: NaN σ"),
+    Case("noise-nan", R(noise="relative:nan"), 2, "--noise relative: parameters must be numbers, got 'nan'",
+         what="--noise: NaN σ"),
     Case("noise-fraction", R(noise="outliers:1"), 2, "fraction in [0, 1)", what="--noise: outlier fraction ≥ 1"),
     Case("noise-empty-model", R(noise="relative:0.1,,outliers"), 2, "empty model", what="--noise: empty model"),
     Case("noise-parallax-no-gt", R(noise="parallax:0.1"), 2, "needs the dense ground truth",
