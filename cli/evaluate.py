@@ -196,7 +196,7 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
 @click.option("--frame-timeout", type=NUMBER, default=None, metavar="SECONDS",
               help="Stop a frame still running after SECONDS (--backend local; frames then run in worker "
                    "processes, even with --jobs 1): its worker is replaced, the frame recorded in failures.csv "
-                   "(stage timeout), the batch goes on. Default: no limit.")
+                   "(stage timeout), the batch goes on. At most 604800 (a week). Default: no limit.")
 @sparse_source_options()
 @click.pass_context
 @reports_errors

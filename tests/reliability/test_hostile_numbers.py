@@ -53,6 +53,7 @@ def expand(root: Path, out: Path, argv: list[str]) -> list[str]:
 RUN = ["run", "IN/linear.yaml", "--rgb", "IN/rgb.png", "--sparse", "IN/sparse.csv", "--intrinsics", "IN/k.json"]
 GT = ["run", "IN/linear.yaml", "--rgb", "IN/rgb.png", "--intrinsics", "IN/k.json", "--gt", "IN/gt.png"]
 MESH_RUN = ["run", "IN/m.yaml", "--rgb", "IN/rgb.png", "--sparse", "IN/sparse.csv", "--intrinsics", "IN/k.json"]
+SPARSE_PNG = ["run", "IN/linear.yaml", "--rgb", "IN/rgb.png", "--sparse", "IN/sparse.png", "--intrinsics", "IN/k.json"]
 BATCH = ["batch", "IN/linear.yaml", "--dataset", "IN/data", "--samples", "20", "--no-meshes"]
 FUSE = ["fuse", "IN/linear.yaml", "--dataset", "SEQ"]
 
@@ -86,15 +87,28 @@ REFUSED = [
     (RUN + ["--simplify", "inf"], 2, "'--simplify': 'inf' is not a number"),
     (RUN + ["--depth-png-scale", "\uff15"], 2, "'--depth-png-scale': '\uff15' is not a number"),
     (BATCH + ["--frame-timeout", "1_0"], 2, "'--frame-timeout': '1_0' is not a number"),
+    # ... and 1e30 seconds was an internal error (OverflowError: timestamp too large to convert to C _PyTime_t)
+    (BATCH + ["--frame-timeout", "1e30"], 2, "--frame-timeout: expected a number of seconds > 0 and at most 604800 "
+                                            "(a week), got 1e+30"),
     (FUSE + ["--voxel", "0x1"], 2, "'--voxel': '0x1' is not a number (write it in decimal digits: 1)"),
     # options whose text holds numbers, read by hand with int()/float()
     (RUN + ["--sparse-scale", "1_000"], 2, "--sparse-scale: expected a depth scale", "got '1_000' (write it "
                                            "without '_': 1000)"),
     (RUN + ["--sparse-scale", "\uff15000"], 2, "--sparse-scale: expected a depth scale", "ASCII digits: 5000"),
+    # a scale whose float32 is 0: every empty pixel of sparse.png was 'depth nan m at pixel (u=0, v=0) ...'
+    (SPARSE_PNG + ["--sparse-scale", "1e-300"], 1, "sparse.png: depth inf m at pixel (u=3, v=2) is above --max-depth"),
+    # ... or whose depths are below float32's least: 'holds no ground-truth depth (every value is 0)'
+    (GT + ["--samples", "20", "--gt-scale", "1e300"], 1, "gt.png: ground-truth depth PNG values / 1e+300 are below the "
+                                                         "smallest float32 metres (0 = no value): the scale is wrong "
+                                                         "(see --gt-scale;"),
     (BATCH + ["--jobs", "\uff12"], 2, "--jobs: expected a positive whole number or 'auto', got '\uff12' (write it "
                                       "in ASCII digits: 2)"),
     (BATCH + ["--jobs", "1_0"], 2, "--jobs: expected a positive whole number or 'auto', got '1_0'"),
     (BATCH + ["--jobs", "0"], 2, "--jobs: expected a positive whole number or 'auto', got '0'"),
+    (GT + ["--samples", "20", "--noise", "relative:0,05"], 2, "--noise: unknown model '05'", "(',' separates models: "
+                                                              "write a decimal point, e.g. relative:0.05)"),
+    (GT + ["--samples", "20", "--noise", "relative:infinity"], 2, "--noise relative: parameters must be numbers, got "
+                                                                  "'infinity'"),
     (GT + ["--sampler", "lidar", "--elevation", "-10,1_0"], 2, "--elevation: expected LOW,HIGH in degrees"),
     (GT + ["--sampler", "lidar", "--elevation", "-10,\u0663"], 2, "--elevation: expected LOW,HIGH in degrees"),
     (GT + ["--sampler", "lidar", "--elevation", "5,-10"], 2, "--elevation: expected -90 < LOW < HIGH < 90"),
