@@ -58,7 +58,8 @@ for _stage in STAGES:
 def export_command(out_dir: str, overwrite: bool, no_meshes: bool, simplify_ratio, target_faces, min_piece_faces,
                    depth_png_scale, color_max, point_clouds, no_preview):
     """End the chain: write depth maps, per-object PLYs and metrics.json to --out."""
-    return ("export", out_dir, no_meshes, simplify_settings(simplify_ratio, target_faces, min_piece_faces), overwrite,
+    simplify = simplify_settings(simplify_ratio, target_faces, min_piece_faces, no_meshes)
+    return ("export", out_dir, no_meshes, simplify, overwrite,
             output_settings(depth_png_scale, color_max, point_clouds, no_preview))
 
 

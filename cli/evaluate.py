@@ -216,7 +216,7 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
     n_jobs = _jobs(jobs)
     check_frame_timeout(frame_timeout, backend)
     _check_backend(backend, ray_address)
-    simplify = simplify_settings(simplify_ratio, target_faces, min_piece_faces)
+    simplify = simplify_settings(simplify_ratio, target_faces, min_piece_faces, no_meshes)
     pipe = load_pipeline(pipeline, overrides)
     ds = open_source_dataset(dataset, protocol=protocol, limit=limit, **source)
     check_frame_size(ds, max_pixels)

@@ -153,10 +153,15 @@ def mesh_options(fn: Callable) -> Callable:
 
 
 def simplify_settings(simplify_ratio: float | None, target_faces: int | None,
-                      min_piece_faces: int) -> dict[str, Any] | None:
+                      min_piece_faces: int, no_meshes: bool = False) -> dict[str, Any] | None:
     """The `simplify` argument of `write_outputs`, or None when nothing was asked for."""
     if simplify_ratio is not None and target_faces is not None:
         raise click.UsageError("give --simplify or --target-faces, not both")
+    given = [flag for flag, value in (("--simplify", simplify_ratio), ("--target-faces", target_faces),
+                                      ("--min-piece-faces", min_piece_faces or None)) if value is not None]
+    if no_meshes and given:  # they were ignored without a word
+        raise click.UsageError(f"{given[0]}: shapes the exported meshes, and --no-meshes writes none; give one of "
+                               "them")
     if simplify_ratio is not None and simplify_ratio != simplify_ratio:  # NaN passes click's range check
         raise click.UsageError(f"--simplify: expected a fraction of the faces in (0, 1], got {simplify_ratio}")
     if simplify_ratio is None and target_faces is None and not min_piece_faces:

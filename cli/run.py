@@ -153,7 +153,7 @@ def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], o
     perturbs the samples after that (seeded by --seed; parallax needs --gt).
     """
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
-    simplify = simplify_settings(simplify_ratio, target_faces, min_piece_faces)
+    simplify = simplify_settings(simplify_ratio, target_faces, min_piece_faces, no_meshes)
     chosen = any(v is not None for v in (sampler, beams, elevation, detector, samples))
     sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed, noise) if chosen else None
     if noise is not None and not chosen:  # noise on the given --sparse (or the pipeline's sparse input)

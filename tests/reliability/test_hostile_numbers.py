@@ -118,6 +118,13 @@ REFUSED = [
      "--camera: PINHOLE parameters must be decimal numbers (fx,fy,cx,cy)", "(write it without '_': 23.5)"),
     (["sfm", "IN/data", "--out", "OUT", "--camera", "PINHOLE:\uff14\uff10,40,23.5,17.5"], 2,
      "--camera: PINHOLE parameters must be decimal numbers", "(write it in ASCII digits: 40)"),
+    # values valid alone, not together: --no-meshes made --simplify / --target-faces / --min-piece-faces no-ops
+    (MESH_RUN + ["--no-meshes", "--simplify", "0.5"], 2, "--simplify: shapes the exported meshes, and --no-meshes "
+                                                         "writes none; give one of them"),
+    (BATCH + ["--target-faces", "100"], 2, "--target-faces: shapes the exported meshes, and --no-meshes writes none"),
+    (["load", "--rgb", "IN/rgb.png", "--sparse", "IN/sparse.csv", "--intrinsics", "IN/k.json", "predict", "--plugin",
+      "linear", "export", "--out", "OUT", "--no-meshes", "--min-piece-faces", "3"], 2,
+     "--min-piece-faces: shapes the exported meshes, and --no-meshes writes none"),
     # --set: YAML 1.1 read 0x10 as 16, 0b11 as 3 and 1_0 as 10; Python's int() read '５'
     (MESH_RUN + ["--set", "deform.iterations=0x10"], 2, "deform.smd: parameter 'iterations' must be an int, got "
                                                         "'0x10' (write it in decimal digits: 16)"),
