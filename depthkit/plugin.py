@@ -54,14 +54,16 @@ class Param:
             if self.optional:
                 return None
             raise UsageError(f"{where}: parameter '{self.name}' needs a {self.type_name}, got null")
-        from depthkit.io.configfile import brief, number_hint
+        from depthkit.io.configfile import brief
+        from depthkit.numbers import number_hint
 
         t = self.type
         out: Any
         try:
             if t is bool:
-                if isinstance(value, str) and value.lower() in ("true", "yes", "on", "1", "false", "no", "off", "0"):
-                    out = value.lower() in ("true", "yes", "on", "1")
+                # YAML's words for true and false, also as JSON text; not 1 / 0, which are numbers in every form
+                if isinstance(value, str) and value.strip().lower() in ("true", "yes", "on", "false", "no", "off"):
+                    out = value.strip().lower() in ("true", "yes", "on")
                 elif isinstance(value, bool):
                     out = value
                 else:
@@ -74,11 +76,11 @@ class Param:
                         raise ValueError
                     out = int(value)
                 else:
-                    out = int(value)
+                    out = _decimal(value, whole=True)
             elif t is float:
                 if isinstance(value, bool):
                     raise ValueError
-                out = float(value)
+                out = _decimal(value, whole=False)
                 if not math.isfinite(out):
                     raise UsageError(f"{where}: parameter '{self.name}' must be a finite number, got {brief(value)}")
             elif t is str:
@@ -109,6 +111,19 @@ class Param:
         if self.maximum is not None and out > self.maximum:
             raise UsageError(f"{where}: parameter '{self.name}' must be ≤ {self.maximum}, got {brief(out)}")
         return out
+
+
+def _decimal(value: Any, whole: bool) -> Any:
+    """`int(value)` / `float(value)`, a text read by `depthkit.numbers` (ASCII decimal: `int()` alone reads
+    `1_000`, `５` and `٣`); ValueError otherwise."""
+    if isinstance(value, str):
+        from depthkit.numbers import parse_number
+
+        number = parse_number(value, whole)
+        if number is None:
+            raise ValueError(value)
+        return number
+    return int(value) if whole else float(value)
 
 
 FILE_PARAMS = frozenset({"path", "checkpoint", "model", "weights"})

@@ -401,7 +401,8 @@ CASES: list[Case] = [
     # noise models (issue 21): one line, exit 2, nothing written
     Case("noise-unknown", R(noise="foo:1"), 2, "unknown model 'foo'", what="--noise: unknown model"),
     Case("noise-negative", R(noise="relative:-0.1"), 2, "expected a number ≥ 0", what="--noise: negative σ"),
-    Case("noise-nan", R(noise="relative:nan"), 2, "expected a number ≥ 0", what="--noise: NaN σ"),
+    Case("noise-nan", R(noise="relative:nan"), 2, "--noise relative: parameters must be numbers, got 'nan'",
+         what="--noise: NaN σ"),
     Case("noise-fraction", R(noise="outliers:1"), 2, "fraction in [0, 1)", what="--noise: outlier fraction ≥ 1"),
     Case("noise-empty-model", R(noise="relative:0.1,,outliers"), 2, "empty model", what="--noise: empty model"),
     Case("noise-parallax-no-gt", R(noise="parallax:0.1"), 2, "needs the dense ground truth",
@@ -512,7 +513,7 @@ SPARSE_CASES: list[Case] = [
          colmap_model(camera=f"1 EQUIRECTANGULAR {W} {H} {W} {H}"), "a camera model that cannot be undistorted"),
     Case("colmap-scale-zero", EV("model", "--scale", "0"), 2, "--scale: expected a positive number", colmap_model(),
          "--scale 0"),
-    Case("colmap-scale-nan", EV("model", "--scale", "nan"), 2, "--scale: expected a positive number", colmap_model(),
+    Case("colmap-scale-nan", EV("model", "--scale", "nan"), 2, "'--scale': 'nan' is not a number", colmap_model(),
          "--scale NaN"),
     Case("colmap-scale-negative", EV("model", "--scale=-2"), 2, "--scale: expected a positive number", colmap_model(),
          "--scale -2"),
