@@ -532,8 +532,13 @@ def apply_limit(records: list, limit: int | None) -> list:
 
 
 #: The list files a layout is recognised by, and what each lists (for the message when one is no file).
-LISTS = {"rgb.txt": "TUM sequence's list of RGB images", "depth.txt": "TUM sequence's list of depth images",
-         "frames.csv": "frame folder's frame-to-scene list"}
+LISTS = {"rgb.txt": "TUM sequence's list of RGB images as a text file",
+         "depth.txt": "TUM sequence's list of depth images as a text file",
+         "frames.csv": "frame folder's frame-to-scene list as a text file",
+         "associations.txt": "TUM sequence's associate.py list as a text file",
+         "associate.txt": "TUM sequence's associate.py list as a text file",
+         "intrinsics.json": "dataset's camera intrinsics as a JSON file",
+         "camera_intrinsic.json": "Open3D dataset's camera intrinsics as a JSON file"}
 LAYOUTS = (
     "rgb.txt + depth.txt or associations.txt (TUM RGB-D sequence), "
     "rgb/ and depth/ (NYU-style or generic frame folder), color/ and depth/ (Open3D), *.h5 files (Ma et al. NYU), "
@@ -564,12 +569,12 @@ def detect_layout(path: Path, search_h5: bool = True) -> str:
         _refuse_inside_dataset(path, "a file")
         raise DataError(f"{path}: not a dataset: expected a folder ({LAYOUTS}) or one .h5 file")
     from depthkit.datasets.tum import association_file
-    from depthkit.io.paths import file_problem
+    from depthkit.io.paths import entry_problem
 
-    for name in ("rgb.txt", "depth.txt", "frames.csv"):  # named like a layout's list, but no file to read
-        problem = file_problem(path / name) if os.path.lexists(path / name) else None
+    for name in LISTS:  # named like a layout's list or camera file, but no file to read (a FIFO: never one)
+        problem = entry_problem(path / name) if os.path.lexists(path / name) else None
         if problem:
-            raise DataError(f"{path / name}: {problem}; expected the {LISTS[name]} as a text file")
+            raise DataError(f"{path / name}: {problem}; expected the {LISTS[name]}")
     if (path / "rgb.txt").is_file() and (path / "depth.txt").is_file():
         return "tum"
     from depthkit.datasets.colmap import is_colmap

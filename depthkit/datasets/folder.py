@@ -97,8 +97,10 @@ def label_names(root: Path, meta: dict[str, Any], label_dir: str | None) -> dict
     if label_dir == "label40":
         return {i + 1: n for i, n in enumerate(NYU40_CLASSES)}
     if label_dir == "labels":
+        from depthkit.io.paths import present
+
         path = root / "labels.json"
-        if path.is_file():
+        if present(path, "the label names as a JSON file"):
             try:
                 data = json.loads(path.read_text(encoding="utf-8"))
             except (OSError, json.JSONDecodeError, UnicodeDecodeError) as err:
@@ -218,7 +220,9 @@ def open3d_meta(root: Path) -> tuple[dict[str, Any], float]:
     k = Intrinsics.from_dict(data, source=str(path))
     scale_src: tuple[dict[str, Any], Path] | None = (data, path) if "depth_scale" in data else None
     config = root / "config.json"
-    if scale_src is None and config.is_file():
+    from depthkit.io.paths import present
+
+    if scale_src is None and present(config, "Open3D's reconstruction config as a JSON file"):
         cfg = read_json_object(config, "the reconstruction config",
                                "Open3D reconstruction settings such as depth_scale")
         if "depth_scale" in cfg:

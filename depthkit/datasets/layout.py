@@ -21,8 +21,10 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 def read_meta(root: Path, required: bool = True) -> dict[str, Any]:
     """The parsed `intrinsics.json` of a dataset folder ({} when absent and not required)."""
+    from depthkit.io.paths import present
+
     path = root / "intrinsics.json"
-    if not path.is_file():
+    if not present(path, "the dataset's camera intrinsics as a JSON file"):
         if required:
             raise DataError(f"{root}: intrinsics.json not found (expected fx, fy, cx, cy, width, height, optional "
                             "depth_scale)")
@@ -108,12 +110,12 @@ def list_files(folder: Path, suffixes: tuple[str, ...] = IMAGE_SUFFIXES) -> dict
     link, a folder) is a DataError naming it: skipped, it left its frame "without a matching file" in the other
     folder, a message that blamed the file that was there.
     """
-    from depthkit.io.paths import file_problem
+    from depthkit.io.paths import entry_problem
 
     found: dict[str, Path] = {}
     for p in sorted(folder.iterdir()):
         if p.suffix.lower() in suffixes and not p.name.startswith(".") and not p.is_file():
-            problem = file_problem(p) or "is not a regular file"
+            problem = entry_problem(p) or "is not a regular file"
             if p.is_symlink() and p.is_dir():
                 problem = f"is a symbolic link to the folder {os.readlink(p)}, not a file"
             raise DataError(f"{p}: {problem}; expected a {'/'.join(s.lstrip('.') for s in suffixes)} file")
@@ -167,8 +169,10 @@ def read_scenes(root: Path, frames: Iterable[str] | None = None) -> dict[str, st
     file name (`0001.png`) is the frame of that stem. A frame listed twice with two different
     scenes is a DataError naming the line (which one was meant cannot be told).
     """
+    from depthkit.io.paths import present
+
     path = root / "frames.csv"
-    if not path.is_file():
+    if not present(path, "the frame folder's frame-to-scene list as a text file"):
         return {}
     try:
         with open(path, newline="", encoding="utf-8-sig") as fh:

@@ -120,12 +120,7 @@ def read_associations(path: Path) -> tuple[list[float], list[str], list[Path], l
             fields = fields[2:] + fields[:2]
         files = []
         for name in (fields[1], fields[3]):
-            file = path.parent / name
-            if not file.is_file() and "\\" in name:
-                file = path.parent / name.replace("\\", "/")
-            if not file.is_file():
-                raise DataError(f"{file}: listed in {path}:{lineno} but not found")
-            files.append(file)
+            files.append(listed_file(path, name, lineno))
         first = used.setdefault(files[1], lineno)
         if first != lineno:
             raise DataError(f"{path}:{lineno}: depth file {fields[3]} is already paired on line {first} "
@@ -135,6 +130,23 @@ def read_associations(path: Path) -> tuple[list[float], list[str], list[Path], l
         rgb_files.append(files[0])
         depth_files.append(files[1])
     return stamps, names, rgb_files, depth_files
+
+
+def listed_file(path: Path, name: str, lineno: int) -> Path:
+    """The file `name` that line `lineno` of the list `path` names (a list written on Windows: rgb\\1.png is
+    rgb/1.png); a DataError naming it and the line when it is missing or no regular file (a named pipe there
+    was "not found")."""
+    from depthkit.io.paths import entry_problem
+
+    file = path.parent / name
+    if not file.is_file() and "\\" in name:
+        file = path.parent / name.replace("\\", "/")
+    problem = entry_problem(file)
+    if problem == "not found":
+        raise DataError(f"{file}: listed in {path}:{lineno} but not found")
+    if problem is not None:
+        raise DataError(f"{file}: listed in {path}:{lineno} but {problem}")
+    return file
 
 
 def read_list(path: Path) -> tuple[list[float], list[str], list[Path], list[str]]:
@@ -164,11 +176,7 @@ def read_list(path: Path) -> tuple[list[float], list[str], list[Path], list[str]
                 raise ValueError
         except ValueError:
             raise DataError(f"{path}:{lineno}: expected 'timestamp filename', got {stripped[:60]!r}") from None
-        file = path.parent / fields[1]
-        if not file.is_file() and "\\" in fields[1]:  # a list written on Windows: rgb\\1.png is rgb/1.png
-            file = path.parent / fields[1].replace("\\", "/")
-        if not file.is_file():
-            raise DataError(f"{file}: listed in {path}:{lineno} but not found")
+        file = listed_file(path, fields[1], lineno)
         stamps.append(t)
         names.append(fields[0])
         files.append(file)

@@ -1,8 +1,10 @@
-"""Why an input path cannot be read as a file, in words: missing, a broken or looping symbolic link, a folder."""
+"""Why an input path cannot be read as a file, in words: missing, a broken or looping symbolic link, a folder, and
+(for a file found inside a dataset folder) a named pipe, socket or device."""
 from __future__ import annotations
 
 import errno
 import os
+import stat
 from pathlib import Path
 
 
@@ -34,3 +36,54 @@ def describe_missing(path: str | os.PathLike, what: str) -> str:
     if problem == "not found":
         return f"{shown}: {what} file not found"
     return f"{shown}: {what} file {problem}"
+
+
+def special_kind(path: str | os.PathLike) -> str | None:
+    """'a named pipe (FIFO)', 'a socket' or 'a device' for such a path (links followed), else None.
+
+    >>> special_kind("/dev/null")
+    'a device'
+    """
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return None
+    if stat.S_ISFIFO(mode):
+        return "a named pipe (FIFO)"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    return None
+
+
+def entry_problem(path: str | os.PathLike) -> str | None:
+    """`file_problem`, and also a named pipe, socket or device: what is wrong with a file found inside a dataset
+    folder, where only a regular file can be meant (a FIFO there would block its reader, and `is_file()` is
+    False for it, so it was taken for no file at all). A file named on the command line may be a pipe
+    (`<(...)`): `depthkit.io.text.read_bytes` reads those.
+
+    >>> entry_problem("/dev/null")
+    'is a device, not a regular file'
+    """
+    problem = file_problem(path)
+    if problem is not None:
+        return problem
+    kind = special_kind(path)
+    return None if kind is None else f"is {kind}, not a regular file"
+
+
+def present(path: Path, what: str) -> bool:
+    """Whether a dataset's optional file `path` is there: False when nothing has that name, True for a regular file.
+
+    Anything else by that name (a folder, a named pipe, a socket, a device, a broken or looping link) is a
+    DataError naming it and `what` was expected: read as "absent", the file was skipped without a word.
+    """
+    from depthkit.errors import DataError
+
+    if not os.path.lexists(path):
+        return False
+    problem = entry_problem(path)
+    if problem is not None:
+        raise DataError(f"{path}: {problem}; expected {what}")
+    return True
