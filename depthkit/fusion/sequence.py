@@ -191,7 +191,7 @@ class FrameCache:
 
     def __iter__(self) -> Iterator[FrameInput]:
         for meta, path in self.items:
-            with np.load(path) as data:
+            with np.load(path, allow_pickle=False) as data:
                 d = data["depth"]
                 depth = d.astype(np.float32) / 5000.0 if d.dtype == np.uint16 else d
                 labels = data["labels"].astype(np.int32) if "labels" in data.files else None

@@ -215,7 +215,8 @@ def float_npy_fix(flag: str) -> Callable[[float], str]:
 def check_npy_size(data: bytes, path: str | Path) -> None:
     """DataError when the header of the .npy bytes `data` promises more array bytes than follow it: np.load
     would allocate what the header says first (a 36-byte header of shape (10**7, 10**5) is 4 TB: a
-    MemoryError) and find the data short only then. Bytes that are no .npy are left to np.load."""
+    MemoryError) and find the data short only then. An array of Python objects (a pickle) is refused by its
+    header, never unpickled. Bytes that are no .npy are left to np.load."""
     import io
 
     fmt = np.lib.format
@@ -226,8 +227,9 @@ def check_npy_size(data: bytes, path: str | Path) -> None:
         shape, _, dtype = reader(fh)
     except (ValueError, OSError, EOFError, TypeError, SyntaxError):
         return
-    if dtype.hasobject:
-        return
+    if dtype.hasobject:  # np.load(allow_pickle=False) would refuse it too, as "ValueError" only
+        raise DataError(f"{path}: not a readable .npy array: it holds Python objects (dtype {dtype}), a pickle, "
+                        "which depthkit never loads (unpickling can run code); save a numeric array")
     need = int(np.prod(shape, dtype=object)) * dtype.itemsize
     have = len(data) - fh.tell()
     if need > have:
@@ -272,9 +274,9 @@ def read_depth(path: str | Path, scale: float | str | None = None, what: str = "
     _check_file(path, what)
     if path.suffix.lower() == ".npy":
         arr = _load_npy(path, what, check_size)
-        if arr.dtype == np.bool_ or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
-            raise DataError(f"{path}: {what} .npy must hold numbers, got dtype {arr.dtype}")
-        if np.issubdtype(arr.dtype, np.integer):
+        if arr.dtype.kind not in "iuf":  # not bool, complex, or timedelta64 (numpy counts it an integer)
+            raise DataError(f"{path}: {what} .npy must hold numbers (integers or floats), got dtype {arr.dtype}")
+        if arr.dtype.kind in "iu":
             if scale is None:
                 raise DataError(f"{path}: {what} .npy holds integers ({arr.dtype}): give their scale, e.g. "
                                  f"{scale_flag} 1000 for millimetres (a float .npy is read as metres)")
@@ -354,7 +356,7 @@ def _read_label_npy(path: Path, check_size: Callable[[tuple[int, int]], None] | 
     """H×W int32 labels from an integer .npy (what `write_labels` writes for ids above 65535)."""
     _check_file(path, "label image")
     arr = _load_npy(path, "label image", check_size)
-    if arr.dtype == np.bool_ or not np.issubdtype(arr.dtype, np.integer):
+    if arr.dtype.kind not in "iu":  # not bool, or timedelta64 (numpy counts it an integer)
         raise DataError(f"{path}: label .npy must hold integer ids, got dtype {arr.dtype}")
     if arr.size and int(arr.min()) < 0:
         raise DataError(f"{path}: labels must be ≥ 0 (0 = no object), got {int(arr.min())}")

@@ -89,6 +89,26 @@ def edge_file_name(name: str, key: str) -> str:
     return f"{hidden_stem(str(name).replace('/', '_'))}.{key}.npy"
 
 
+def read_packed_edges(path: Path, shape: tuple[int, int]) -> tuple[np.ndarray, tuple[int, int]] | None:
+    """(packed bits, `shape`) of an edge-cache file, or None (and one warning: it is computed again and replaced)
+    when the file is damaged or foreign: cut short, not a .npy, a pickle, or bits for another frame size. Such a
+    file (the cache folder may be shared) was a ValueError from np.load or reshape that ended the training."""
+    import logging
+
+    need = (int(np.prod(shape)) + 7) // 8
+    try:
+        packed = np.load(path, allow_pickle=False)
+        if isinstance(packed, np.ndarray) and packed.dtype == np.uint8 and packed.shape == (need,):
+            return packed, shape
+        if not isinstance(packed, np.ndarray):  # a .npz archive: an open zip file
+            packed.close()
+        why = "holds no packed edges of this frame's size"
+    except (OSError, ValueError, EOFError) as err:
+        why = f"is not a readable .npy ({err.__class__.__name__})"
+    logging.getLogger("depthkit").warning("%s: edge-cache file %s; computing the edges again", path, why)
+    return None
+
+
 class EdgeCache:
     """Semantic edges per frame from the configured segment and edge plugins, computed once.
 
@@ -111,7 +131,7 @@ class EdgeCache:
         hit = self.memory.get(key)
         path = self.folder / edge_file_name(sample.name, key) if self.folder is not None else None
         if hit is None and path is not None and path.is_file():
-            hit = (np.load(path), sample.gt.shape)
+            hit = read_packed_edges(path, sample.gt.shape)
         if hit is not None:
             packed, shape = hit
             return np.unpackbits(packed)[: shape[0] * shape[1]].reshape(shape).astype(bool)

@@ -8,16 +8,21 @@ transparent pixels keep their stored colours; an animated GIF/PNG/WebP or a mult
 """
 from __future__ import annotations
 
+import io
+import logging
 import os
 import socket
 from pathlib import Path
 
+import numpy as np
 import pytest
 from cli_result import one_line
 from click.testing import CliRunner
 from tiny_inputs import write_gradient_frames, write_sequence
 
 from depthkit.cli.main import main
+from depthkit.errors import DataError
+from depthkit.io.images import read_depth, read_labels
 
 H, W = 36, 48
 
@@ -100,3 +105,66 @@ def test_hidden_and_desktop_files_among_the_frames_are_ignored(tmp_path):
     result = evaluate(tmp_path, data)
     assert result.exit_code == 0, result.output
     assert sorted(p.name for p in (tmp_path / "out" / "frames").iterdir()) == ["0000", "0001"]
+
+
+# -- .npy depth: dtypes ---------------------------------------------------------------------------------------
+def _npy(path: Path, array: np.ndarray, **kw) -> Path:
+    np.save(path, array, **kw)
+    return path
+
+
+def test_an_object_npy_is_refused_by_its_header_and_never_unpickled(tmp_path):
+    """A pickled array was 'not a readable .npy array (ValueError)': now it says what the file holds and why."""
+    for name, read in (("s.npy", lambda p: read_depth(p)), ("l.npy", read_labels)):
+        bad = _npy(tmp_path / name, np.array([[1, {"a": 1}]], dtype=object), allow_pickle=True)
+        with pytest.raises(DataError, match=rf"{name}: not a readable \.npy array: it holds Python objects "
+                                            r"\(dtype object\), a pickle, which depthkit never loads"):
+            read(bad)
+
+
+@pytest.mark.parametrize("dtype", ["m8[ms]", "c8", "?", "M8[s]"])
+def test_an_npy_of_no_real_numbers_is_refused(tmp_path, dtype):
+    """timedelta64 millimetres were read as integer depths (numpy counts timedelta64 an integer type), exit 0."""
+    arr = np.full((H, W), 1500).astype(dtype)
+    with pytest.raises(DataError, match=r"d\.npy: depth \.npy must hold numbers \(integers or floats\), got dtype "):
+        read_depth(_npy(tmp_path / "d.npy", arr), scale=1000)
+    if dtype.startswith("m"):
+        with pytest.raises(DataError, match=r"l\.npy: label \.npy must hold integer ids, got dtype timedelta64"):
+            read_labels(_npy(tmp_path / "l.npy", arr))
+
+
+def test_npy_byte_orders_layouts_and_widths_read_the_same_metres(tmp_path):
+    ref = np.random.default_rng(0).uniform(0.5, 4.0, (H, W)).astype(np.float32)
+    for name, arr in (("be.npy", ref.astype(">f4")), ("fortran.npy", np.asfortranarray(ref)),
+                      ("f64.npy", ref.astype(np.float64)), ("long.npy", ref.astype(np.longdouble))):
+        assert np.array_equal(read_depth(_npy(tmp_path / name, arr)), ref), name
+    half = read_depth(_npy(tmp_path / "f16.npy", ref.astype(np.float16)))
+    assert np.allclose(half, ref, rtol=1e-3)
+    mm = np.round(ref * 1000).astype(">u2")
+    assert np.allclose(read_depth(_npy(tmp_path / "mm.npy", mm), scale=1000), mm / 1000.0)
+
+
+# -- the training edge cache ------------------------------------------------------------------------------------
+def test_a_damaged_edge_cache_file_is_computed_again(tmp_path, caplog):
+    """A cut, foreign, pickled or wrong-size file in the (shareable) edge cache ended training with a ValueError
+    from np.load or reshape; now one warning, the edges computed again and the file replaced."""
+    from depthkit.training.data import EdgeCache
+    from depthkit.training.synthetic import SyntheticDataset
+
+    sample = SyntheticDataset(1, width=40, height=30)[0]
+    settings = {"segment": "felzenszwalb", "edge": "canny"}
+    cache = EdgeCache(settings, tmp_path)
+    want = cache.edges(sample)
+    (path,) = cache.folder.iterdir()  # type: ignore[union-attr]
+    good = path.read_bytes()
+    pickled = io.BytesIO()
+    np.save(pickled, np.array([None, 1], dtype=object), allow_pickle=True)
+    small = io.BytesIO()
+    np.save(small, np.zeros(3, np.uint8))
+    for damaged in (good[:100], b"", b"hello", pickled.getvalue(), small.getvalue()):
+        path.write_bytes(damaged)
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="depthkit"):
+            assert np.array_equal(EdgeCache(settings, tmp_path).edges(sample), want)
+        assert [r.getMessage().split(": edge-cache file ")[0] for r in caplog.records] == [str(path)]
+        assert path.read_bytes() == good
