@@ -110,7 +110,10 @@ def folder_geometries(out: str | Path) -> list[tuple[str, Any]]:
         if is_depthkit_folder(out):
             lost = _lost_geometry(out)
             if lost is not None:
-                now = "a folder" if lost.is_dir() else "missing"
+                from depthkit.io.paths import special_kind
+
+                kind = special_kind(lost)
+                now = "a folder" if lost.is_dir() else kind if kind is not None else "missing"
                 raise DataError(f"{lost}: listed in {out / 'manifest.json'} but {now} now: the folder was changed "
                                 "after depthkit wrote it; rerun the command that made it")
             return []  # depthkit wrote it and it holds nothing to draw (e.g. a fusion that produced no surface)

@@ -18,6 +18,7 @@ from typing import BinaryIO
 import numpy as np
 
 from depthkit.errors import DataError
+from depthkit.io.paths import special_kind
 
 #: Bytes of each PLY scalar type (the names of the PLY 1.0 specification and their sized aliases).
 PLY_TYPE_BYTES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
@@ -30,17 +31,21 @@ def ply_header(path: Path) -> tuple[int | None, set[str]]:
 
     A count that is no whole number, or more elements than the bytes after the header can hold (a truncated file, or
     a corrupt header whose count Open3D would allocate before reading: 2e9 vertices are 48 GB), is a DataError: the
-    size check comes before any allocation.
+    size check comes before any allocation. In an ASCII PLY each line of an element without list properties must
+    hold one value per property (`_check_ascii_rows`).
     """
     count: int | None = None
     props: set[str] = set()
     elements: list[tuple[str, int, list[tuple[int, bool]]]] = []  # (name, count, [(bytes, is_list)])
+    names: list[list[str]] = []  # each element's property names
     fmt = None
     current = None
     ended = False
+    header_lines = 0
     with path.open("rb") as fh:
         for _ in range(100_000):  # header lines; a header without end_header is Open3D's to refuse
             line = fh.readline(4096)
+            header_lines += 1
             if not line:
                 break
             if line.strip() == b"end_header":
@@ -56,15 +61,19 @@ def ply_header(path: Path) -> tuple[int | None, set[str]]:
                     raise DataError(f"{path}: malformed PLY header: element {name} has count "
                                     f"{words[2].decode('ascii', 'replace')!r}, expected a whole number")
                 elements.append((name, int(words[2]), []))
+                names.append([])
                 if current == b"vertex":
                     count = int(words[2])
             elif len(words) >= 3 and words[0] == b"property" and elements:
                 is_list = words[1] == b"list"
                 size = PLY_TYPE_BYTES.get(words[2 if is_list else 1].decode("ascii", "replace"), 1)
                 elements[-1][2].append((size, is_list))
+                names[-1].append(words[-1].decode("ascii", "replace"))
                 if current == b"vertex":
                     props.add(words[-1].decode("ascii", "replace"))
         body = path.stat().st_size - fh.tell()
+        if ended and fmt == "ascii":
+            _check_ascii_rows(fh, path, elements, names, header_lines)
     if ended and fmt is not None:
         binary = fmt.startswith("binary")
         need = 0
@@ -78,6 +87,32 @@ def ply_header(path: Path) -> tuple[int | None, set[str]]:
                 raise DataError(f"{path}: truncated or malformed PLY: its header declares {what}, at least {need} "
                                 f"bytes of {fmt} data, but {max(body, 0)} bytes follow the header")
     return count, props
+
+
+def _check_ascii_rows(fh: BinaryIO, path: Path, elements: list[tuple[str, int, list[tuple[int, bool]]]],
+                      names: list[list[str]], lineno: int) -> None:
+    """A DataError naming the first line of an ASCII PLY's elements (read from `fh`, just after the header) whose
+    count of values is not its element's count of properties. Open3D's reader (RPly) takes the values as one
+    stream: a vertex line of 5 values under 3 properties shifted every later vertex by 2 values, and the map was
+    read as other points, without a word. Elements with a list property (faces) vary in length: the check ends
+    at the first one (each instance is still one line). `lineno`: the header's lines."""
+    for (name, count, fields), props in zip(elements, names, strict=True):
+        if any(is_list for _, is_list in fields):
+            return
+        done = 0
+        while done < count:
+            line = fh.readline()
+            if not line:
+                return  # cut short: the size check, or Open3D, says so
+            lineno += 1
+            values = line.split()
+            if not values:
+                continue
+            if len(values) != len(props):
+                raise DataError(f"{path}: malformed ASCII PLY: line {lineno} ({name} {done}) holds {len(values)} "
+                                f"value(s), but the header declares {len(props)} {name} properties "
+                                f"({' '.join(props)}); one line per {name}, one value per property")
+            done += 1
 
 
 def pcd_header(path: Path) -> None:
@@ -216,6 +251,9 @@ def check_header(path: str | Path) -> None:
     """Refuse (DataError) a mesh or point file whose header declares more elements than its bytes can hold, before
     any reader allocates them; a file of another suffix, or without such a header, passes."""
     path = Path(path)
+    kind = special_kind(path)
+    if kind is not None:  # its header would be read here, and Open3D would open it again: a FIFO blocked for ever
+        raise DataError(f"{path}: is {kind}, not a regular file; meshes and point clouds are read from files")
     check = _CHECKS.get(path.suffix.lower())
     if check is None:
         return

@@ -165,10 +165,16 @@ def write_run_manifest(folder: str | Path, kind: str, inputs: Mapping[str, Any],
 
 
 def read_manifest(folder: str | Path) -> dict[str, Any] | None:
-    """The parsed manifest of `folder`, or None when it is absent or not a valid depthkit manifest."""
+    """The parsed manifest of `folder`, or None when it is absent or not a valid depthkit manifest.
+
+    A manifest.json that is no regular file (a named pipe: reading it waited for a writer for ever, in
+    every command that looks at an --out folder) is none depthkit wrote: None, unread.
+    """
     from depthkit.io.jsonio import loads
 
     path = Path(folder) / MANIFEST
+    if not path.is_file():
+        return None
     try:
         data = loads(path.read_bytes())
     except (OSError, ValueError, RecursionError):  # RecursionError: JSON nested deeper than Python's stack

@@ -77,10 +77,13 @@ def _read_bytes(path: Path, fifo: bool, max_bytes: int | None) -> bytes:
 
 
 def read_json(path: str | Path) -> Any | None:
-    """The JSON in `path`, or None when it is missing or unreadable (for files depthkit wrote itself:
-    `depthkit.io.jsonio.loads` undoes the writer's escapes)."""
+    """The JSON in `path`, or None when it is missing, unreadable or no regular file (for files depthkit wrote
+    itself: `depthkit.io.jsonio.loads` undoes the writer's escapes; a named pipe put in their place is not
+    waited on)."""
     from depthkit.io.jsonio import loads
 
+    if not Path(path).is_file():
+        return None
     try:
         return loads(Path(path).read_bytes())
     except (OSError, ValueError, UnicodeDecodeError, RecursionError):

@@ -144,6 +144,44 @@ def test_npy_byte_orders_layouts_and_widths_read_the_same_metres(tmp_path):
     assert np.allclose(read_depth(_npy(tmp_path / "mm.npy", mm), scale=1000), mm / 1000.0)
 
 
+# -- ASCII PLY point maps -------------------------------------------------------------------------------------
+XYZ = "property float x\nproperty float y\nproperty float z\n"
+
+
+def test_an_ascii_ply_line_with_more_values_than_properties_is_refused(tmp_path):
+    """'0 0 2 9 9' under three properties: Open3D reads the values as one stream, so the map came back as
+    (0 0 2), (9 9 0.5), (0.1 2.5 -0.3): other points, silently."""
+    from depthkit.pointmap import read_point_map
+
+    bad = tmp_path / "m.ply"
+    bad.write_text(f"ply\nformat ascii 1.0\nelement vertex 3\n{XYZ}end_header\n0 0 2 9 9\n0.5 0.1 2.5\n"
+                   "-0.3 0.2 1.5\n")
+    with pytest.raises(DataError, match=r"m\.ply: malformed ASCII PLY: line 8 \(vertex 0\) holds 5 value\(s\), but "
+                                        r"the header declares 3 vertex properties \(x y z\)"):
+        read_point_map(bad)
+    good = tmp_path / "g.ply"  # CRLF, a blank line, faces after the vertices
+    good.write_bytes((f"ply\nformat ascii 1.0\nelement vertex 3\n{XYZ}element face 1\n"
+                      "property list uchar int vertex_indices\nend_header\n0 0 2\n\n0.5 0.1 2.5\n-0.3 0.2 1.5\n"
+                      "3 0 1 2\n").replace("\n", "\r\n").encode())
+    assert np.allclose(read_point_map(good), [[0, 0, 2], [0.5, 0.1, 2.5], [-0.3, 0.2, 1.5]])
+
+
+def test_open3ds_own_ascii_ply_files_pass_the_row_check(tmp_path):
+    import open3d as o3d
+
+    from depthkit.io.geomfiles import check_header
+
+    mesh = o3d.geometry.TriangleMesh.create_box()
+    mesh.compute_vertex_normals()
+    mesh.paint_uniform_color([1.0, 0.0, 0.0])
+    assert o3d.io.write_triangle_mesh(str(tmp_path / "box.ply"), mesh, write_ascii=True)
+    cloud = o3d.geometry.PointCloud(mesh.vertices)
+    cloud.normals, cloud.colors = mesh.vertex_normals, mesh.vertex_colors
+    assert o3d.io.write_point_cloud(str(tmp_path / "cloud.ply"), cloud, write_ascii=True)
+    check_header(tmp_path / "box.ply")
+    check_header(tmp_path / "cloud.ply")
+
+
 # -- the training edge cache ------------------------------------------------------------------------------------
 def test_a_damaged_edge_cache_file_is_computed_again(tmp_path, caplog):
     """A cut, foreign, pickled or wrong-size file in the (shareable) edge cache ended training with a ValueError
@@ -168,3 +206,50 @@ def test_a_damaged_edge_cache_file_is_computed_again(tmp_path, caplog):
             assert np.array_equal(EdgeCache(settings, tmp_path).edges(sample), want)
         assert [r.getMessage().split(": edge-cache file ")[0] for r in caplog.records] == [str(path)]
         assert path.read_bytes() == good
+
+
+# -- named pipes inside output folders ----------------------------------------------------------------------------
+def _run_folder(folder: Path) -> Path:
+    from depthkit.io.images import write_png
+    from depthkit.io.manifest import write_manifest
+
+    folder.mkdir(parents=True)
+    np.save(folder / "depth.npy", np.full((6, 8), 2.0, np.float32))
+    write_png(folder / "rgb.png", np.full((6, 8, 3), 90, np.uint8))
+    (folder / "intrinsics.json").write_text('{"fx": 8.0, "fy": 8.0, "cx": 3.5, "cy": 2.5, "width": 8, "height": 6}')
+    write_manifest(folder, "run")
+    return folder
+
+
+@pytest.mark.parametrize("rel", ["objects/object_1.ply", "points/object_1.ply"])
+def test_view_refuses_a_fifo_mesh_instead_of_waiting_for_it(tmp_path, rel):
+    """objects/object_1.ply a named pipe: `depthkit view` waited for a writer for ever (the header check opened
+    it); now one line, nothing drawn."""
+    out = _run_folder(tmp_path / "out")
+    (out / rel).parent.mkdir()
+    os.mkfifo(out / rel)
+    result = CliRunner().invoke(main, ["view", "--no-window", str(out)])
+    one_line(result, 1, f"{out / rel}: is a named pipe (FIFO), not a regular file")
+    assert not (out / "preview.png").exists()
+
+
+def test_a_fifo_manifest_is_no_manifest_and_is_not_waited_on(tmp_path):
+    """OUT/manifest.json a named pipe: every command that looks at --out (here `run`) read it and waited for ever;
+    now the folder is not one depthkit wrote, as for any foreign file, and the pipe is left as it was."""
+    from depthkit.io.manifest import read_manifest
+
+    out = tmp_path / "out"
+    out.mkdir()
+    os.mkfifo(out / "manifest.json")
+    assert read_manifest(out) is None
+    from depthkit.io.images import write_png
+
+    write_png(tmp_path / "rgb.png", np.full((H, W, 3), 90, np.uint8))
+    (tmp_path / "s.csv").write_text("u,v,depth\n3,3,2\n20,20,2.5\n40,30,3\n")
+    (tmp_path / "k.json").write_text('{"fx": 40, "fy": 40, "cx": 23.5, "cy": 17.5, "width": 48, "height": 36}')
+    (tmp_path / "p.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    result = CliRunner().invoke(main, ["-q", "run", str(tmp_path / "p.yaml"), "--rgb", str(tmp_path / "rgb.png"),
+                                       "--sparse", str(tmp_path / "s.csv"), "--intrinsics", str(tmp_path / "k.json"),
+                                       "--out", str(out)])
+    one_line(result, 2, f"--out {out}: folder holds files depthkit did not write (manifest.json)")
+    assert [p.name for p in out.iterdir()] == ["manifest.json"] and (out / "manifest.json").is_fifo()
