@@ -137,6 +137,9 @@ def check_rigid(matrix: Any, where: str = "pose", tolerance: float = RIGID_TOLER
     r = m[:3, :3]
     dev = float(np.max(np.abs(r.T @ r - np.eye(3))))
     det = float(np.linalg.det(r))
+    if dev <= tolerance and det < 0:  # orthonormal, but a mirror: "not orthonormal (max ... = 0)" said otherwise
+        raise DataError(f"{where}: not a rigid transform: the rotation block is orthonormal but a reflection "
+                        f"(det = {det:.4g}): one axis is mirrored (a left-handed frame), not a camera pose")
     if dev > tolerance or det < 0:
         raise DataError(f"{where}: not a rigid transform: the rotation is not orthonormal "
                         f"(max |RᵀR − I| = {dev:.3g}, det = {det:.4g})")
@@ -229,7 +232,11 @@ def _numbers(line: str) -> list[str]:
 
 
 def _floats(fields: list[str], where: str, expected: str) -> list[float]:
+    """The numbers `fields` spell; a DataError at `where` for one that is no decimal number as a trajectory writer
+    spells it: Python's float() also reads '1_00.5' (as 100.5) and digits of other scripts, which no tool writes."""
     try:
+        if not all(f.isascii() and "_" not in f for f in fields):
+            raise ValueError
         values = [float(f) for f in fields]
     except ValueError:
         raise DataError(f"{where}: expected {expected}, got {' '.join(fields)[:60]!r}") from None

@@ -182,6 +182,29 @@ def test_open3ds_own_ascii_ply_files_pass_the_row_check(tmp_path):
     check_header(tmp_path / "cloud.ply")
 
 
+# -- trajectories -----------------------------------------------------------------------------------------------
+def test_a_trajectory_number_with_an_underscore_is_refused(tmp_path):
+    """'1_00.5' was read as 100.5 (Python's float() takes digit separators), the CSV reader already refused it."""
+    from depthkit.poses import read_trajectory
+
+    (tmp_path / "t.txt").write_text("100.0 0 0 0 0 0 0 1\n1_00.5 0 0 0 0 0 0 1\n")
+    with pytest.raises(DataError, match=r"t\.txt:2: expected 8 numbers 'timestamp tx ty tz qx qy qz qw', got "
+                                        r"'1_00.5 0 0 0 0 0 0 1'"):
+        read_trajectory(tmp_path / "t.txt")
+    (tmp_path / "ok.txt").write_bytes(b"# t x\r\n100.0\t0,0 0 0 0 0 1\r\n")  # CRLF, tabs and commas: TUM's tools
+    assert read_trajectory(tmp_path / "ok.txt").timestamps.tolist() == [100.0]
+
+
+def test_a_mirrored_pose_is_called_a_reflection(tmp_path):
+    """diag(-1, 1, 1) was 'the rotation is not orthonormal (max |RᵀR − I| = 0, det = -1)': orthonormal it is."""
+    from depthkit.poses import read_trajectory
+
+    (tmp_path / "t.log").write_text("0 0 1\n-1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")
+    with pytest.raises(DataError, match=r"t\.log:2: not a rigid transform: the rotation block is orthonormal but a "
+                                        r"reflection \(det = -1\)"):
+        read_trajectory(tmp_path / "t.log")
+
+
 # -- the training edge cache ------------------------------------------------------------------------------------
 def test_a_damaged_edge_cache_file_is_computed_again(tmp_path, caplog):
     """A cut, foreign, pickled or wrong-size file in the (shareable) edge cache ended training with a ValueError
