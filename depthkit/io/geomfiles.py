@@ -31,8 +31,9 @@ def ply_header(path: Path) -> tuple[int | None, set[str]]:
 
     A count that is no whole number, or more elements than the bytes after the header can hold (a truncated file, or
     a corrupt header whose count Open3D would allocate before reading: 2e9 vertices are 48 GB), is a DataError: the
-    size check comes before any allocation. In an ASCII PLY each line of an element without list properties must
-    hold one value per property (`_check_ascii_rows`).
+    size check comes before any allocation; so is a binary PLY without list properties whose data is longer than
+    its header says (Open3D read the first bytes as the points and ignored the rest). In an ASCII PLY each line
+    of an element without list properties must hold one value per property (`_check_ascii_rows`).
     """
     count: int | None = None
     props: set[str] = set()
@@ -86,6 +87,14 @@ def ply_header(path: Path) -> tuple[int | None, set[str]]:
                 what = f"{n} vertices" if name == "vertex" else f"{n} '{name}' elements"
                 raise DataError(f"{path}: truncated or malformed PLY: its header declares {what}, at least {need} "
                                 f"bytes of {fmt} data, but {max(body, 0)} bytes follow the header")
+        fixed = binary and all(not is_list for _, _, fields in elements for _, is_list in fields)
+        if fixed and body > need + 2:  # a line end after the data is harmless; more is data the header misdescribes
+            declared = ", ".join(f"{n} vertices" if name == "vertex" else f"{n} '{name}' elements"
+                                 for name, n, _ in elements)
+            raise DataError(f"{path}: malformed PLY: its header declares {declared} of exactly {need} bytes of {fmt} "
+                            f"data, but {body} bytes follow the header: the header does not describe the data (a "
+                            "property type of another size, e.g. doubles declared float, or a wrong count), and its "
+                            "points would be read as others")
     return count, props
 
 
@@ -133,7 +142,8 @@ def pcd_header(path: Path) -> None:
                 break
         else:
             return
-        body = path.stat().st_size - fh.tell()
+        start = fh.tell()
+        body = path.stat().st_size - start
         head = fh.read(8)
 
     def ints(key: str) -> list[int] | None:
@@ -165,6 +175,36 @@ def pcd_header(path: Path) -> None:
     if need > have:
         raise DataError(f"{path}: truncated or malformed PCD: its header declares {n} points, at least {need} bytes "
                         f"of {mode} data, but {max(body, 0)} bytes follow the header")
+    if mode == "ascii":
+        _check_pcd_rows(path, start, n, sum(counts), b" ".join(fields.get("FIELDS", [])).decode("ascii", "replace"))
+
+
+def _check_pcd_rows(path: Path, start: int, points: int, values: int, names: str) -> None:
+    """A DataError naming the first line of an ASCII PCD's data (from byte `start`) that is not `values` numbers,
+    or a count of lines other than `points`. Open3D skipped a short line and left its point uninitialised memory
+    (a line '0 0' gave a point (2e-312, 7e-310, 1.5)), and read a word as 0, without a word."""
+    rows = 0
+    with path.open("rb") as fh:
+        fh.seek(start)
+        lineno = _lines_before(path, start)
+        for line in fh:
+            lineno += 1
+            words = line.split()
+            if not words:
+                continue
+            if len(words) != values or _numbers(line) is None:
+                got = line.strip()[:60].decode("ascii", "replace")
+                raise DataError(f"{path}: malformed PCD: line {lineno} holds {got!r}, expected {values} numbers "
+                                f"({names})")
+            rows += 1
+    if rows != points:
+        raise DataError(f"{path}: malformed PCD: its header declares {points} points, but {rows} data line(s) follow")
+
+
+def _lines_before(path: Path, offset: int) -> int:
+    """The number of lines in the first `offset` bytes of `path` (a header: small)."""
+    with path.open("rb") as fh:
+        return fh.read(offset).count(b"\n")
 
 
 def _pts_count(fh: BinaryIO, path: Path) -> tuple[int, int]:

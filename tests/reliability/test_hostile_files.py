@@ -276,3 +276,51 @@ def test_a_fifo_manifest_is_no_manifest_and_is_not_waited_on(tmp_path):
                                        "--out", str(out)])
     one_line(result, 2, f"--out {out}: folder holds files depthkit did not write (manifest.json)")
     assert [p.name for p in out.iterdir()] == ["manifest.json"] and (out / "manifest.json").is_fifo()
+
+
+def test_a_binary_ply_longer_than_its_header_says_is_refused(tmp_path):
+    """Doubles under a header of floats: Open3D read the first 36 bytes as three float points, other points than
+    the file holds, and ignored the rest, silently. A line end after the data is still accepted."""
+    from depthkit.pointmap import read_point_map
+
+    xyz = np.array([[0, 0, 2], [0.5, 0.1, 2.5], [-0.3, 0.2, 1.5]])
+    head = f"ply\nformat binary_little_endian 1.0\nelement vertex 3\n{XYZ}end_header\n".encode()
+    (tmp_path / "d.ply").write_bytes(head + xyz.astype("<f8").tobytes())
+    with pytest.raises(DataError, match=r"d\.ply: malformed PLY: its header declares 3 vertices of exactly 36 bytes "
+                                        r"of binary_little_endian data, but 72 bytes follow the header"):
+        read_point_map(tmp_path / "d.ply")
+    (tmp_path / "ok.ply").write_bytes(head + xyz.astype("<f4").tobytes() + b"\r\n")
+    assert np.allclose(read_point_map(tmp_path / "ok.ply"), xyz)
+
+
+PCD = "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 3\nHEIGHT 1\nPOINTS 3\nDATA ascii\n"
+
+
+@pytest.mark.parametrize("rows, needle", [
+    ("0 0\n0.5 0.1 2.5\n-0.3 0.2 1.5\n", "line 10 holds '0 0', expected 3 numbers (x y z)"),
+    ("0 0 2\nfoo 1 1\n-0.3 0.2 1.5\n", "line 11 holds 'foo 1 1', expected 3 numbers (x y z)"),
+    ("0 0 2\n0.5 0.1 2.5\n-0.3 0.2 1.5\n1 1 1\n", "its header declares 3 points, but 4 data line(s) follow"),
+])
+def test_an_ascii_pcd_row_that_is_not_its_fields_is_refused(tmp_path, rows, needle):
+    """A short row was skipped and the last point came back as uninitialised memory ((2e-312, 7e-310, 1.5)); a word
+    was read as 0. Silently, both."""
+    from depthkit.pointmap import read_point_map
+
+    (tmp_path / "m.pcd").write_text(PCD + rows)
+    with pytest.raises(DataError, match=None) as err:
+        read_point_map(tmp_path / "m.pcd")
+    assert str(err.value) == f"{tmp_path / 'm.pcd'}: malformed PCD: {needle}"
+    (tmp_path / "ok.pcd").write_text(PCD + "nan nan nan\r\n0.5 0.1 2.5\n\n-0.3 0.2 1.5\n")  # NaN: dropped, warned
+    assert np.allclose(read_point_map(tmp_path / "ok.pcd"), [[0.5, 0.1, 2.5], [-0.3, 0.2, 1.5]])
+
+
+def test_open3ds_own_ascii_pcd_passes_the_row_check(tmp_path):
+    import open3d as o3d
+
+    from depthkit.io.geomfiles import check_header
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.random.default_rng(0).uniform(0, 1, (50, 3))))
+    cloud.colors = cloud.points
+    cloud.estimate_normals()
+    assert o3d.io.write_point_cloud(str(tmp_path / "c.pcd"), cloud, write_ascii=True)
+    check_header(tmp_path / "c.pcd")
