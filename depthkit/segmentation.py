@@ -124,20 +124,24 @@ def parse_label_names(names: dict | None = None, names_file: str | None = None,
     with one entry holding `classes` (as NYU's intrinsics.json `label13`).
     Raises `UsageError` naming `where` for malformed input.
     """
-    import json
     from pathlib import Path
 
-    from depthkit.errors import DataError
+    from depthkit.errors import DataError, UsageError
+    from depthkit.io.configfile import MAX_BYTES, load_json
+    from depthkit.io.text import read_text
 
     out: dict[int, str] = {}
     if names_file:
         path = Path(names_file)
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise DataError(f"{where}: label-name file {path} not found") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-            raise DataError(f"{where}: {path} is not a readable JSON file ({err.__class__.__name__})") from None
+        try:  # read_text: a named pipe nothing writes to is refused (open() waited for ever), a BOM dropped
+            text = read_text(path, "label-name", DataError, max_bytes=MAX_BYTES)
+        except DataError as err:
+            raise DataError(f"{where}: {err}") from None
+        try:  # a 5000-digit number or JSON nested 100000 deep was an internal error (ValueError, RecursionError)
+            data = load_json(text, str(path))
+        except UsageError as err:
+            detail = str(err).removeprefix(f"{path}: ")
+            raise DataError(f"{where}: {path} is not a readable JSON file ({detail})") from None
         if isinstance(data, dict) and isinstance(data.get("classes"), dict):
             data = data["classes"]
         elif isinstance(data, dict):

@@ -324,3 +324,29 @@ def test_open3ds_own_ascii_pcd_passes_the_row_check(tmp_path):
     cloud.estimate_normals()
     assert o3d.io.write_point_cloud(str(tmp_path / "c.pcd"), cloud, write_ascii=True)
     check_header(tmp_path / "c.pcd")
+
+
+# -- label-name files ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("kind, needle", [
+    ("fifo", "names.json: label-name file is a named pipe (FIFO) that nothing writes to"),
+    ("digits", "names.json is not a readable JSON file (holds an integer too long to read (more than 4300 digits))"),
+    ("deep", "names.json is not a readable JSON file (nested too deeply)"),
+    ("twice", "names.json is not a readable JSON file (duplicate key '1' (each key may appear once))"),
+])
+def test_a_hostile_label_name_file_is_one_line(tmp_path, kind, needle):
+    """segment.labels names_file: a FIFO was waited on for ever; a 5000-digit id or JSON nested 100000 deep was an
+    internal error (ValueError, RecursionError); a class listed twice kept the last name silently."""
+    from depthkit.segmentation import parse_label_names
+
+    path = tmp_path / "names.json"
+    if kind == "fifo":
+        os.mkfifo(path)
+    else:
+        path.write_text({"digits": '{"1": ' + "9" * 5000 + "}", "deep": "[" * 100_000 + "]" * 100_000,
+                         "twice": '{"1": "bed", "1": "chair"}'}[kind])
+    with pytest.raises(DataError, match=None) as err:
+        parse_label_names(None, str(path), "segment.labels")
+    assert str(err.value).startswith("segment.labels: ") and needle in str(err.value), str(err.value)
+    path.unlink()
+    path.write_text('\ufeff{"1": "bed", "2": "chair"}')  # a BOM (Windows editors) was 'not a readable JSON file'
+    assert parse_label_names(None, str(path), "segment.labels") == {1: "bed", 2: "chair"}
