@@ -101,10 +101,7 @@ def label_names(root: Path, meta: dict[str, Any], label_dir: str | None) -> dict
 
         path = root / "labels.json"
         if present(path, "the label names as a JSON file"):
-            try:
-                data = json.loads(path.read_text(encoding="utf-8"))
-            except (OSError, json.JSONDecodeError, UnicodeDecodeError) as err:
-                raise DataError(f"{path}: cannot read label names ({err.__class__.__name__})") from None
+            data = read_json_object(path, "label names", 'class id -> name, or {"classes": {...}}')
             return _names_from(data.get("classes", data) if isinstance(data, dict) else None, str(path))
     return {}
 

@@ -35,15 +35,21 @@ def read_meta(root: Path, required: bool = True) -> dict[str, Any]:
 
 
 def read_json_object(path: Path, what: str, expected: str) -> dict[str, Any]:
-    """A JSON object from `path`; one-line DataErrors naming the file for unreadable, invalid or non-object JSON."""
+    """A JSON object from `path`; one-line DataErrors naming the file for unreadable, invalid or non-object JSON.
+
+    Read as every text input is (`depthkit.io.text.read_text`: a BOM dropped, a named pipe or device refused, not
+    waited on); JSON nested too deeply to parse was an internal error (RecursionError)."""
+    from depthkit.io.text import read_text
+
+    text = read_text(path, what)
     try:
-        data = json.loads(path.read_text(encoding="utf-8-sig"))  # a BOM (Windows editors) is not JSON's
-    except (OSError, UnicodeDecodeError) as err:
-        raise DataError(f"{path}: cannot read {what} ({err.__class__.__name__})") from None
+        data = json.loads(text)
     except json.JSONDecodeError as err:
         raise DataError(f"{path}: not valid JSON ({err.msg} at line {err.lineno})") from None
     except ValueError:  # an integer of more than sys.get_int_max_str_digits() (4300) digits
         raise DataError(f"{path}: holds a number too long to read (over 4300 digits)") from None
+    except RecursionError:
+        raise DataError(f"{path}: JSON nested too deeply") from None
     if not isinstance(data, dict):
         raise DataError(f"{path}: expected a JSON object with {expected}")
     return data

@@ -350,3 +350,10 @@ def test_a_hostile_label_name_file_is_one_line(tmp_path, kind, needle):
     path.unlink()
     path.write_text('\ufeff{"1": "bed", "2": "chair"}')  # a BOM (Windows editors) was 'not a readable JSON file'
     assert parse_label_names(None, str(path), "segment.labels") == {1: "bed", 2: "chair"}
+
+
+def test_a_dataset_json_nested_too_deeply_is_one_line(tmp_path):
+    """A frame folder's intrinsics.json (or labels.json) nested 100000 deep was an internal error (RecursionError)."""
+    data = write_gradient_frames(tmp_path / "data", 1)
+    (data / "intrinsics.json").write_text("[" * 100_000 + "]" * 100_000)
+    refused(tmp_path, data, f"{data / 'intrinsics.json'}: JSON nested too deeply")
