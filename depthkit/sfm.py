@@ -314,7 +314,7 @@ def read_state(out: Path) -> dict[str, Any] | None:
         return None
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+    except (OSError, ValueError, RecursionError):  # not JSON or UTF-8, a 5000-digit number, nested too deeply
         return None
     return data if isinstance(data, dict) else None
 

@@ -272,7 +272,7 @@ def read_depth(path: str | Path, scale: float | str | None = None, what: str = "
     """
     path = Path(path)
     _check_file(path, what)
-    if path.suffix.lower() == ".npy":
+    if path.suffix.lower() in (".npy", ".npz"):  # a .npz: named for what it is, not "no image"
         arr = _load_npy(path, what, check_size)
         if arr.dtype.kind not in "iuf":  # not bool, complex, or timedelta64 (numpy counts it an integer)
             raise DataError(f"{path}: {what} .npy must hold numbers (integers or floats), got dtype {arr.dtype}")
@@ -333,7 +333,7 @@ def read_labels(path: str | Path, check_size: Callable[[tuple[int, int]], None] 
     `check_size((h, w))` sees the header's size before decoding and the image's after (see `_imread`).
     """
     path = Path(path)
-    if path.suffix.lower() == ".npy":
+    if path.suffix.lower() in (".npy", ".npz"):
         return _read_label_npy(path, check_size)
     img = _imread(path, "label image", "an 8/16-bit PNG", check_size)
     kind = _format_of(path)

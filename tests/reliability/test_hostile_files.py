@@ -357,3 +357,27 @@ def test_a_dataset_json_nested_too_deeply_is_one_line(tmp_path):
     data = write_gradient_frames(tmp_path / "data", 1)
     (data / "intrinsics.json").write_text("[" * 100_000 + "]" * 100_000)
     refused(tmp_path, data, f"{data / 'intrinsics.json'}: JSON nested too deeply")
+
+
+def test_a_hostile_sfm_state_file_is_no_state(tmp_path):
+    """sfm's own depthkit-sfm.json, replaced by a 5000-digit number or JSON nested 100000 deep: ValueError /
+    RecursionError out of `read_state` (an internal error); now it is a folder sfm did not write."""
+    from depthkit.sfm import STATE_FILE, read_state
+
+    for text in ('{"phase": ' + "9" * 5000 + "}", "[" * 100_000 + "]" * 100_000):
+        (tmp_path / STATE_FILE).write_text(text)
+        assert read_state(tmp_path) is None
+    (tmp_path / STATE_FILE).write_text('{"phase": "done"}')
+    assert read_state(tmp_path) == {"phase": "done"}
+
+
+def test_an_npz_given_as_depth_or_labels_is_named_an_archive(tmp_path):
+    """x.npz as --sparse / --gt / --labels went to the image decoder: 'not a readable sparse depth image (expected
+    a 16-bit PNG or .npy)', whatever it held (one array, several, none)."""
+    for arrays in ({"a": np.ones((H, W), np.float32)}, {"a": np.ones(2), "b": np.ones(2)}, {}):
+        np.savez(tmp_path / "d.npz", **arrays)
+        with pytest.raises(DataError, match=r"d\.npz: is a \.npz archive \(np\.savez\), not a \.npy array; save the "
+                                            "depth with np.save"):
+            read_depth(tmp_path / "d.npz")
+        with pytest.raises(DataError, match=r"d\.npz: is a \.npz archive"):
+            read_labels(tmp_path / "d.npz")
