@@ -234,9 +234,13 @@ class ColmapLoader:
 
     def __call__(self, rec: ColmapRecord) -> Sample:
         from depthkit.io.images import read_rgb
+        from depthkit.io.paths import entry_problem
 
-        if not rec.rgb.is_file():
+        problem = entry_problem(rec.rgb)  # a named pipe there was "not found on disk"
+        if problem == "not found":
             raise DataError(f"{rec.rgb}: listed in the COLMAP model {rec.points.parent} but not found on disk")
+        if problem is not None:
+            raise DataError(f"{rec.rgb}: listed in the COLMAP model {rec.points.parent} but {problem}")
         rgb = read_rgb(rec.rgb)
         self._size_check(rec.rgb, rgb.shape, rec, "the image")
         rgb = self._warp(rgb, rec.camera_id, nearest=False)
@@ -359,8 +363,10 @@ def _read_sfm_meta(root: Path) -> dict[str, Any]:
     """`depthkit-sfm.json` beside images/ ({} without one), its `images` and `depth_scale` checked (DataError)."""
     import math
 
+    from depthkit.io.paths import present
+
     path = root / SFM_META
-    if not path.is_file():
+    if not present(path, "depthkit sfm's metadata as a JSON file"):
         return {}
     from depthkit.datasets.layout import read_json_object
 

@@ -307,7 +307,9 @@ def _find_raw(root: Path, split_dirs: list[Path], drive: str, camera: str) -> tu
         images += [base / date / drive / f"image_{camera}" / "data", base / drive / f"image_{camera}" / "data"]
         calibs += [base / date / "calib_cam_to_cam.txt", base / drive / "calib_cam_to_cam.txt"]
     image = next((p for p in images if p.is_dir()), None)
-    calib = next((p for p in calibs if p.is_file()), None)
+    from depthkit.io.paths import present
+
+    calib = next((p for p in calibs if present(p, "KITTI's calib_cam_to_cam.txt as a text file")), None)
     return image, calib
 
 

@@ -253,7 +253,9 @@ def _load_npy(path: Path, what: str, check_size: Callable[[tuple[int, int]], Non
     if not isinstance(arr, np.ndarray):  # np.load gives an NpzFile for a zip archive
         raise DataError(f"{path}: is a .npz archive (np.savez), not a .npy array; save the {what} with np.save")
     if arr.ndim != 2:
-        raise DataError(f"{path}: {what} .npy must be H×W, got shape {arr.shape}")
+        single = arr.ndim == 3 and 1 in (arr.shape[0], arr.shape[2])  # H×W×1 or 1×H×W: a network's output, as is
+        hint = "; save it as H×W (np.save(path, array.squeeze()))" if single else ""
+        raise DataError(f"{path}: {what} .npy must be H×W, got shape {arr.shape}{hint}")
     if check_size is not None:
         check_size(arr.shape)
     return arr

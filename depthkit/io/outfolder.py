@@ -31,6 +31,7 @@ import os
 import re
 import secrets
 import shutil
+import stat
 import time
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
@@ -321,9 +322,11 @@ def busy_inside(folder: str | os.PathLike) -> tuple[Path, int] | None:
 def _pid_in_file(path: Path) -> int:
     """The pid of the process holding the `.depthkit-lock` at `path` (-1: none there, unreadable, or no longer
     held). The flock is asked, not only the pid: a killed `train` leaves the file behind, and its pid may belong to
-    an unrelated process by now."""
+    an unrelated process by now. A named pipe by that name is none (opening it waited for a writer for ever)."""
     import fcntl
 
+    if not path.is_file():
+        return -1
     try:
         with open(path, "rb") as fh:
             pid = int(fh.read(32).split()[0])
@@ -426,6 +429,14 @@ def claim_folder(target: str | os.PathLike, shown: str) -> None:
         except OSError as err:
             _remove_empty(created)
             raise DataError(f"{shown}: cannot write beside it ({_show(path)}: {err.strerror or err})") from None
+        if not stat.S_ISREG(os.fstat(fd).st_mode):  # a named pipe there: ftruncate said "Invalid argument", no more
+            from depthkit.io.paths import special_kind
+
+            kind = special_kind(path) or "no regular file"
+            os.close(fd)
+            _remove_empty(created)
+            raise DataError(f"{shown}: cannot claim it: {_show(path)} is {kind}, not the claim file depthkit writes "
+                            "there; remove it")
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:

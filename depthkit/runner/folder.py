@@ -164,7 +164,11 @@ def _owner_pid(folder: Path) -> int:
 
 def owner_in(path: Path) -> int:
     """The pid in the `owner_line` file `path` while that process still runs, else -1 (none, unreadable, or the
-    pid now belongs to a process that started at another time: the writer was killed and its pid reused)."""
+    pid now belongs to a process that started at another time: the writer was killed and its pid reused). A
+    named pipe by that name is none depthkit wrote (reading it waited for ever, in every command whose --out lay
+    below it)."""
+    if not path.is_file():
+        return -1
     try:
         fields = path.read_text().split()
         pid = int(fields[0])

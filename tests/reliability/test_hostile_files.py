@@ -265,15 +265,7 @@ def test_a_fifo_manifest_is_no_manifest_and_is_not_waited_on(tmp_path):
     out.mkdir()
     os.mkfifo(out / "manifest.json")
     assert read_manifest(out) is None
-    from depthkit.io.images import write_png
-
-    write_png(tmp_path / "rgb.png", np.full((H, W, 3), 90, np.uint8))
-    (tmp_path / "s.csv").write_text("u,v,depth\n3,3,2\n20,20,2.5\n40,30,3\n")
-    (tmp_path / "k.json").write_text('{"fx": 40, "fy": 40, "cx": 23.5, "cy": 17.5, "width": 48, "height": 36}')
-    (tmp_path / "p.yaml").write_text("- {stage: predict, plugin: linear}\n")
-    result = CliRunner().invoke(main, ["-q", "run", str(tmp_path / "p.yaml"), "--rgb", str(tmp_path / "rgb.png"),
-                                       "--sparse", str(tmp_path / "s.csv"), "--intrinsics", str(tmp_path / "k.json"),
-                                       "--out", str(out)])
+    result = CliRunner().invoke(main, _run_args(tmp_path, out))
     one_line(result, 2, f"--out {out}: folder holds files depthkit did not write (manifest.json)")
     assert [p.name for p in out.iterdir()] == ["manifest.json"] and (out / "manifest.json").is_fifo()
 
@@ -381,3 +373,54 @@ def test_an_npz_given_as_depth_or_labels_is_named_an_archive(tmp_path):
             read_depth(tmp_path / "d.npz")
         with pytest.raises(DataError, match=r"d\.npz: is a \.npz archive"):
             read_labels(tmp_path / "d.npz")
+
+
+def _run_args(tmp_path: Path, out: Path) -> list[str]:
+    from depthkit.io.images import write_png
+
+    write_png(tmp_path / "rgb.png", np.full((H, W, 3), 90, np.uint8))
+    (tmp_path / "s.csv").write_text("u,v,depth\n3,3,2\n20,20,2.5\n40,30,3\n")
+    (tmp_path / "k.json").write_text('{"fx": 40, "fy": 40, "cx": 23.5, "cy": 17.5, "width": 48, "height": 36}')
+    (tmp_path / "p.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    return ["-q", "run", str(tmp_path / "p.yaml"), "--rgb", str(tmp_path / "rgb.png"), "--sparse",
+            str(tmp_path / "s.csv"), "--intrinsics", str(tmp_path / "k.json"), "--out", str(out)]
+
+
+def test_a_fifo_named_like_a_lock_or_claim_file_beside_out_is_not_waited_on(tmp_path):
+    """A named pipe `.depthkit-lock` in a folder above --out: every command writing below it opened it to read a
+    pid and waited for ever. One named `.out.depthkit-claim` beside --out: 'depthkit: error: Invalid argument'."""
+    os.mkfifo(tmp_path / ".depthkit-lock")
+    out = tmp_path / "out"
+    result = CliRunner().invoke(main, _run_args(tmp_path, out))
+    assert result.exit_code == 0, result.output
+    assert (out / "depth.npy").is_file() and (tmp_path / ".depthkit-lock").is_fifo()
+    os.mkfifo(tmp_path / ".again.depthkit-claim")
+    result = CliRunner().invoke(main, _run_args(tmp_path, tmp_path / "again"))
+    one_line(result, 1, f"--out {tmp_path / 'again'}: cannot claim it: {tmp_path / '.again.depthkit-claim'} is a "
+                        "named pipe (FIFO), not the claim file depthkit writes there; remove it")
+    assert not (tmp_path / "again").exists()
+
+
+def test_a_colmap_image_that_is_a_fifo_is_named_so(tmp_path):
+    """images/f1.png a named pipe: the frame failed with 'listed in the COLMAP model ... but not found on disk'."""
+    from colmap_frame import write_two_image_model
+
+    from depthkit.datasets import open_dataset
+
+    write_two_image_model(tmp_path / "m")
+    special(tmp_path / "m" / "images" / "f1.png", "fifo")
+    ds = open_dataset(tmp_path / "m")
+    assert ds[0].rgb.shape == (H, W, 3)
+    with pytest.raises(DataError, match=r"f1\.png: listed in the COLMAP model .* but is a named pipe \(FIFO\), not a "
+                                        "regular file"):
+        ds[1]
+
+
+@pytest.mark.parametrize("shape, hint", [((H, W, 1), True), ((1, H, W), True), ((H, W, 3), False), ((), False)])
+def test_an_npy_of_another_rank_says_its_shape(tmp_path, shape, hint):
+    """H×W×1 (a network's output saved as it is) is refused as before, now with the squeeze that makes it H×W."""
+    arr = np.full(shape, 2.0, np.float32)
+    with pytest.raises(DataError, match=None) as err:
+        read_depth(_npy(tmp_path / "d.npy", arr))
+    assert str(err.value).startswith(f"{tmp_path / 'd.npy'}: depth .npy must be H×W, got shape {arr.shape}")
+    assert ("np.save(path, array.squeeze())" in str(err.value)) == hint
