@@ -212,11 +212,8 @@ def float_npy_fix(flag: str) -> Callable[[float], str]:
                             f"if it holds millimetres), or as integers with {flag} 1000; else raise --max-depth")
 
 
-def check_npy_size(data: bytes, path: str | Path) -> None:
-    """DataError when the header of the .npy bytes `data` promises more array bytes than follow it: np.load
-    would allocate what the header says first (a 36-byte header of shape (10**7, 10**5) is 4 TB: a
-    MemoryError) and find the data short only then. An array of Python objects (a pickle) is refused by its
-    header, never unpickled. Bytes that are no .npy are left to np.load."""
+def npy_header(data: bytes) -> tuple[tuple[int, ...], np.dtype, int] | None:
+    """(shape, dtype, header bytes) the .npy bytes `data` start with, or None when they start with no .npy header."""
     import io
 
     fmt = np.lib.format
@@ -226,14 +223,26 @@ def check_npy_size(data: bytes, path: str | Path) -> None:
         reader = fmt.read_array_header_1_0 if major == 1 else fmt.read_array_header_2_0
         shape, _, dtype = reader(fh)
     except (ValueError, OSError, EOFError, TypeError, SyntaxError):
+        return None
+    return tuple(shape), dtype, fh.tell()
+
+
+def check_npy_size(data: bytes, path: str | Path) -> None:
+    """DataError when the header of the .npy bytes `data` promises more array bytes than follow it: np.load
+    would allocate what the header says first (a 36-byte header of shape (10**7, 10**5) is 4 TB: a
+    MemoryError) and find the data short only then. An array of Python objects (a pickle) is refused by its
+    header, never unpickled. Bytes that are no .npy are left to np.load."""
+    found = npy_header(data)
+    if found is None:
         return
+    shape, dtype, start = found
     if dtype.hasobject:  # np.load(allow_pickle=False) would refuse it too, as "ValueError" only
         raise DataError(f"{path}: not a readable .npy array: it holds Python objects (dtype {dtype}), a pickle, "
                         "which depthkit never loads (unpickling can run code); save a numeric array")
     need = int(np.prod(shape, dtype=object)) * dtype.itemsize
-    have = len(data) - fh.tell()
+    have = len(data) - start
     if need > have:
-        raise DataError(f"{path}: a truncated or corrupt .npy: its header says shape {tuple(shape)} of {dtype} "
+        raise DataError(f"{path}: a truncated or corrupt .npy: its header says shape {shape} of {dtype} "
                         f"({need:,} bytes), but {max(have, 0):,} bytes follow it")
 
 
@@ -244,6 +253,14 @@ def _load_npy(path: Path, what: str, check_size: Callable[[tuple[int, int]], Non
 
     from depthkit.io.text import read_bytes
 
+    if check_size is not None and path.is_file():  # the size its header states, before the body is read: a
+        with open(path, "rb") as fh:  # 2 GB array of another size was read (twice over) before it was refused
+            head = fh.read(1 << 16)
+        found = npy_header(head)
+        if found is not None and found[1].hasobject:
+            check_npy_size(head, path)  # a pickle is named a pickle first
+        if found is not None and len(found[0]) == 2:
+            check_size((found[0][0], found[0][1]))
     data = read_bytes(path, what)
     check_npy_size(data, path)
     try:

@@ -424,3 +424,23 @@ def test_an_npy_of_another_rank_says_its_shape(tmp_path, shape, hint):
         read_depth(_npy(tmp_path / "d.npy", arr))
     assert str(err.value).startswith(f"{tmp_path / 'd.npy'}: depth .npy must be H×W, got shape {arr.shape}")
     assert ("np.save(path, array.squeeze())" in str(err.value)) == hint
+
+
+def test_a_large_npy_of_another_size_is_refused_by_its_header_before_it_is_read(tmp_path):
+    """A 2 GB float32 .npy (sparse on disk here) given as a 48x36 frame's samples was read whole, and copied, before
+    'size 25000x20000 does not match': now its header's shape is checked first, in milliseconds."""
+    import time
+
+    path = tmp_path / "big.npy"
+    with open(path, "wb") as fh:
+        np.lib.format.write_array_header_1_0(fh, {"descr": "<f4", "fortran_order": False, "shape": (20_000, 25_000)})
+        fh.truncate(fh.tell() + 20_000 * 25_000 * 4)
+    t0 = time.perf_counter()
+
+    def same_size(shape: tuple[int, int]) -> None:
+        if shape != (H, W):
+            raise DataError(f"{path}: sparse depth size {shape[1]}x{shape[0]} does not match the RGB image {W}x{H}")
+
+    with pytest.raises(DataError, match=r"big\.npy: sparse depth size 25000x20000 does not match the RGB image 48x36"):
+        read_depth(path, check_size=same_size)
+    assert time.perf_counter() - t0 < 2
