@@ -171,9 +171,10 @@ def read_manifest(folder: str | Path) -> dict[str, Any] | None:
     every command that looks at an --out folder) is none depthkit wrote: None, unread.
     """
     from depthkit.io.jsonio import loads
+    from depthkit.io.paths import is_regular
 
     path = Path(folder) / MANIFEST
-    if not path.is_file():
+    if not is_regular(path):
         return None
     try:
         data = loads(path.read_bytes())

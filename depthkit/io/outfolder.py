@@ -325,7 +325,9 @@ def _pid_in_file(path: Path) -> int:
     an unrelated process by now. A named pipe by that name is none (opening it waited for a writer for ever)."""
     import fcntl
 
-    if not path.is_file():
+    from depthkit.io.paths import is_regular
+
+    if not is_regular(path):
         return -1
     try:
         with open(path, "rb") as fh:

@@ -38,6 +38,19 @@ def describe_missing(path: str | os.PathLike, what: str) -> str:
     return f"{shown}: {what} file {problem}"
 
 
+def is_regular(path: str | os.PathLike) -> bool:
+    """Whether `path` is a regular file (links followed); False, never an error, for anything else or a name the
+    system refuses (too long, not permitted), where `Path.is_file()` raises.
+
+    >>> is_regular("/dev/null"), is_regular("/no/such/file"), is_regular("x" * 300)
+    (False, False, False)
+    """
+    try:
+        return stat.S_ISREG(os.stat(path).st_mode)
+    except (OSError, ValueError):
+        return False
+
+
 def special_kind(path: str | os.PathLike) -> str | None:
     """'a named pipe (FIFO)', 'a socket' or 'a device' for such a path (links followed), else None.
 

@@ -81,8 +81,9 @@ def read_json(path: str | Path) -> Any | None:
     itself: `depthkit.io.jsonio.loads` undoes the writer's escapes; a named pipe put in their place is not
     waited on)."""
     from depthkit.io.jsonio import loads
+    from depthkit.io.paths import is_regular
 
-    if not Path(path).is_file():
+    if not is_regular(path):
         return None
     try:
         return loads(Path(path).read_bytes())

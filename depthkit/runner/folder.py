@@ -167,7 +167,9 @@ def owner_in(path: Path) -> int:
     pid now belongs to a process that started at another time: the writer was killed and its pid reused). A
     named pipe by that name is none depthkit wrote (reading it waited for ever, in every command whose --out lay
     below it)."""
-    if not path.is_file():
+    from depthkit.io.paths import is_regular
+
+    if not is_regular(path):
         return -1
     try:
         fields = path.read_text().split()
