@@ -10,7 +10,7 @@ MODULES = [
     "depthkit.camera", "depthkit.frame", "depthkit.metrics", "depthkit.sampling", "depthkit.plugin",
     "depthkit.registry", "depthkit.io.meshes", "depthkit.io.frames", "depthkit.plugins.predict.linear",
     "depthkit.poses", "depthkit.training.synthetic_rooms", "depthkit.hints", "depthkit.errors",
-    "depthkit.io.configfile", "depthkit.api", "depthkit.camera_keys", "depthkit.io.namefold",
+    "depthkit.io.configfile", "depthkit.api", "depthkit.camera_keys", "depthkit.io.namefold", "depthkit.io.paths",
 ]
 
 
