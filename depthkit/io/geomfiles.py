@@ -18,6 +18,7 @@ from typing import BinaryIO
 import numpy as np
 
 from depthkit.errors import DataError
+from depthkit.io.paths import special_kind
 
 #: Bytes of each PLY scalar type (the names of the PLY 1.0 specification and their sized aliases).
 PLY_TYPE_BYTES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
@@ -30,17 +31,22 @@ def ply_header(path: Path) -> tuple[int | None, set[str]]:
 
     A count that is no whole number, or more elements than the bytes after the header can hold (a truncated file, or
     a corrupt header whose count Open3D would allocate before reading: 2e9 vertices are 48 GB), is a DataError: the
-    size check comes before any allocation.
+    size check comes before any allocation; so is a binary PLY without list properties whose data is longer than
+    its header says (Open3D read the first bytes as the points and ignored the rest). In an ASCII PLY each line
+    of an element without list properties must hold one value per property (`_check_ascii_rows`).
     """
     count: int | None = None
     props: set[str] = set()
     elements: list[tuple[str, int, list[tuple[int, bool]]]] = []  # (name, count, [(bytes, is_list)])
+    names: list[list[str]] = []  # each element's property names
     fmt = None
     current = None
     ended = False
+    header_lines = 0
     with path.open("rb") as fh:
         for _ in range(100_000):  # header lines; a header without end_header is Open3D's to refuse
             line = fh.readline(4096)
+            header_lines += 1
             if not line:
                 break
             if line.strip() == b"end_header":
@@ -56,15 +62,19 @@ def ply_header(path: Path) -> tuple[int | None, set[str]]:
                     raise DataError(f"{path}: malformed PLY header: element {name} has count "
                                     f"{words[2].decode('ascii', 'replace')!r}, expected a whole number")
                 elements.append((name, int(words[2]), []))
+                names.append([])
                 if current == b"vertex":
                     count = int(words[2])
             elif len(words) >= 3 and words[0] == b"property" and elements:
                 is_list = words[1] == b"list"
                 size = PLY_TYPE_BYTES.get(words[2 if is_list else 1].decode("ascii", "replace"), 1)
                 elements[-1][2].append((size, is_list))
+                names[-1].append(words[-1].decode("ascii", "replace"))
                 if current == b"vertex":
                     props.add(words[-1].decode("ascii", "replace"))
         body = path.stat().st_size - fh.tell()
+        if ended and fmt == "ascii":
+            _check_ascii_rows(fh, path, elements, names, header_lines)
     if ended and fmt is not None:
         binary = fmt.startswith("binary")
         need = 0
@@ -77,7 +87,41 @@ def ply_header(path: Path) -> tuple[int | None, set[str]]:
                 what = f"{n} vertices" if name == "vertex" else f"{n} '{name}' elements"
                 raise DataError(f"{path}: truncated or malformed PLY: its header declares {what}, at least {need} "
                                 f"bytes of {fmt} data, but {max(body, 0)} bytes follow the header")
+        fixed = binary and all(not is_list for _, _, fields in elements for _, is_list in fields)
+        if fixed and body > need + 2:  # a line end after the data is harmless; more is data the header misdescribes
+            declared = ", ".join(f"{n} vertices" if name == "vertex" else f"{n} '{name}' elements"
+                                 for name, n, _ in elements)
+            raise DataError(f"{path}: malformed PLY: its header declares {declared} of exactly {need} bytes of {fmt} "
+                            f"data, but {body} bytes follow the header: the header does not describe the data (a "
+                            "property type of another size, e.g. doubles declared float, or a wrong count), and its "
+                            "points would be read as others")
     return count, props
+
+
+def _check_ascii_rows(fh: BinaryIO, path: Path, elements: list[tuple[str, int, list[tuple[int, bool]]]],
+                      names: list[list[str]], lineno: int) -> None:
+    """A DataError naming the first line of an ASCII PLY's elements (read from `fh`, just after the header) whose
+    count of values is not its element's count of properties. Open3D's reader (RPly) takes the values as one
+    stream: a vertex line of 5 values under 3 properties shifted every later vertex by 2 values, and the map was
+    read as other points, without a word. Elements with a list property (faces) vary in length: the check ends
+    at the first one (each instance is still one line). `lineno`: the header's lines."""
+    for (name, count, fields), props in zip(elements, names, strict=True):
+        if any(is_list for _, is_list in fields):
+            return
+        done = 0
+        while done < count:
+            line = fh.readline()
+            if not line:
+                return  # cut short: the size check, or Open3D, says so
+            lineno += 1
+            values = line.split()
+            if not values:
+                continue
+            if len(values) != len(props):
+                raise DataError(f"{path}: malformed ASCII PLY: line {lineno} ({name} {done}) holds {len(values)} "
+                                f"value(s), but the header declares {len(props)} {name} properties "
+                                f"({' '.join(props)}); one line per {name}, one value per property")
+            done += 1
 
 
 def pcd_header(path: Path) -> None:
@@ -98,7 +142,8 @@ def pcd_header(path: Path) -> None:
                 break
         else:
             return
-        body = path.stat().st_size - fh.tell()
+        start = fh.tell()
+        body = path.stat().st_size - start
         head = fh.read(8)
 
     def ints(key: str) -> list[int] | None:
@@ -130,6 +175,36 @@ def pcd_header(path: Path) -> None:
     if need > have:
         raise DataError(f"{path}: truncated or malformed PCD: its header declares {n} points, at least {need} bytes "
                         f"of {mode} data, but {max(body, 0)} bytes follow the header")
+    if mode == "ascii":
+        _check_pcd_rows(path, start, n, sum(counts), b" ".join(fields.get("FIELDS", [])).decode("ascii", "replace"))
+
+
+def _check_pcd_rows(path: Path, start: int, points: int, values: int, names: str) -> None:
+    """A DataError naming the first line of an ASCII PCD's data (from byte `start`) that is not `values` numbers,
+    or a count of lines other than `points`. Open3D skipped a short line and left its point uninitialised memory
+    (a line '0 0' gave a point (2e-312, 7e-310, 1.5)), and read a word as 0, without a word."""
+    rows = 0
+    with path.open("rb") as fh:
+        fh.seek(start)
+        lineno = _lines_before(path, start)
+        for line in fh:
+            lineno += 1
+            words = line.split()
+            if not words:
+                continue
+            if len(words) != values or _numbers(line) is None:
+                got = line.strip()[:60].decode("ascii", "replace")
+                raise DataError(f"{path}: malformed PCD: line {lineno} holds {got!r}, expected {values} numbers "
+                                f"({names})")
+            rows += 1
+    if rows != points:
+        raise DataError(f"{path}: malformed PCD: its header declares {points} points, but {rows} data line(s) follow")
+
+
+def _lines_before(path: Path, offset: int) -> int:
+    """The number of lines in the first `offset` bytes of `path` (a header: small)."""
+    with path.open("rb") as fh:
+        return fh.read(offset).count(b"\n")
 
 
 def _pts_count(fh: BinaryIO, path: Path) -> tuple[int, int]:
@@ -216,6 +291,9 @@ def check_header(path: str | Path) -> None:
     """Refuse (DataError) a mesh or point file whose header declares more elements than its bytes can hold, before
     any reader allocates them; a file of another suffix, or without such a header, passes."""
     path = Path(path)
+    kind = special_kind(path)
+    if kind is not None:  # its header would be read here, and Open3D would open it again: a FIFO blocked for ever
+        raise DataError(f"{path}: is {kind}, not a regular file; meshes and point clouds are read from files")
     check = _CHECKS.get(path.suffix.lower())
     if check is None:
         return

@@ -214,10 +214,8 @@ def float_npy_fix(flag: str) -> Callable[[float], str]:
                             f"if it holds millimetres), or as integers with {flag} 1000; else raise --max-depth")
 
 
-def check_npy_size(data: bytes, path: str | Path) -> None:
-    """DataError when the header of the .npy bytes `data` promises more array bytes than follow it: np.load
-    would allocate what the header says first (a 36-byte header of shape (10**7, 10**5) is 4 TB: a
-    MemoryError) and find the data short only then. Bytes that are no .npy are left to np.load."""
+def npy_header(data: bytes) -> tuple[tuple[int, ...], np.dtype, int] | None:
+    """(shape, dtype, header bytes) the .npy bytes `data` start with, or None when they start with no .npy header."""
     import io
 
     fmt = np.lib.format
@@ -227,13 +225,26 @@ def check_npy_size(data: bytes, path: str | Path) -> None:
         reader = fmt.read_array_header_1_0 if major == 1 else fmt.read_array_header_2_0
         shape, _, dtype = reader(fh)
     except (ValueError, OSError, EOFError, TypeError, SyntaxError):
+        return None
+    return tuple(shape), dtype, fh.tell()
+
+
+def check_npy_size(data: bytes, path: str | Path) -> None:
+    """DataError when the header of the .npy bytes `data` promises more array bytes than follow it: np.load
+    would allocate what the header says first (a 36-byte header of shape (10**7, 10**5) is 4 TB: a
+    MemoryError) and find the data short only then. An array of Python objects (a pickle) is refused by its
+    header, never unpickled. Bytes that are no .npy are left to np.load."""
+    found = npy_header(data)
+    if found is None:
         return
-    if dtype.hasobject:
-        return
+    shape, dtype, start = found
+    if dtype.hasobject:  # np.load(allow_pickle=False) would refuse it too, as "ValueError" only
+        raise DataError(f"{path}: not a readable .npy array: it holds Python objects (dtype {dtype}), a pickle, "
+                        "which depthkit never loads (unpickling can run code); save a numeric array")
     need = int(np.prod(shape, dtype=object)) * dtype.itemsize
-    have = len(data) - fh.tell()
+    have = len(data) - start
     if need > have:
-        raise DataError(f"{path}: a truncated or corrupt .npy: its header says shape {tuple(shape)} of {dtype} "
+        raise DataError(f"{path}: a truncated or corrupt .npy: its header says shape {shape} of {dtype} "
                         f"({need:,} bytes), but {max(have, 0):,} bytes follow it")
 
 
@@ -244,6 +255,14 @@ def _load_npy(path: Path, what: str, check_size: Callable[[tuple[int, int]], Non
 
     from depthkit.io.text import read_bytes
 
+    if check_size is not None and path.is_file():  # the size its header states, before the body is read: a
+        with open(path, "rb") as fh:  # 2 GB array of another size was read (twice over) before it was refused
+            head = fh.read(1 << 16)
+        found = npy_header(head)
+        if found is not None and found[1].hasobject:
+            check_npy_size(head, path)  # a pickle is named a pickle first
+        if found is not None and len(found[0]) == 2:
+            check_size((found[0][0], found[0][1]))
     data = read_bytes(path, what)
     check_npy_size(data, path)
     try:
@@ -253,7 +272,9 @@ def _load_npy(path: Path, what: str, check_size: Callable[[tuple[int, int]], Non
     if not isinstance(arr, np.ndarray):  # np.load gives an NpzFile for a zip archive
         raise DataError(f"{path}: is a .npz archive (np.savez), not a .npy array; save the {what} with np.save")
     if arr.ndim != 2:
-        raise DataError(f"{path}: {what} .npy must be H×W, got shape {arr.shape}")
+        single = arr.ndim == 3 and 1 in (arr.shape[0], arr.shape[2])  # H×W×1 or 1×H×W: a network's output, as is
+        hint = "; save it as H×W (np.save(path, array.squeeze()))" if single else ""
+        raise DataError(f"{path}: {what} .npy must be H×W, got shape {arr.shape}{hint}")
     if check_size is not None:
         check_size(arr.shape)
     return arr
@@ -272,11 +293,11 @@ def read_depth(path: str | Path, scale: float | str | None = None, what: str = "
     """
     path = Path(path)
     _check_file(path, what)
-    if path.suffix.lower() == ".npy":
+    if path.suffix.lower() in (".npy", ".npz"):  # a .npz: named for what it is, not "no image"
         arr = _load_npy(path, what, check_size)
-        if arr.dtype == np.bool_ or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
-            raise DataError(f"{path}: {what} .npy must hold numbers, got dtype {arr.dtype}")
-        if np.issubdtype(arr.dtype, np.integer):
+        if arr.dtype.kind not in "iuf":  # not bool, complex, or timedelta64 (numpy counts it an integer)
+            raise DataError(f"{path}: {what} .npy must hold numbers (integers or floats), got dtype {arr.dtype}")
+        if arr.dtype.kind in "iu":
             if scale is None:
                 raise DataError(f"{path}: {what} .npy holds integers ({arr.dtype}): give their scale, e.g. "
                                  f"{scale_flag} 1000 for millimetres (a float .npy is read as metres)")
@@ -336,7 +357,7 @@ def read_labels(path: str | Path, check_size: Callable[[tuple[int, int]], None] 
     `check_size((h, w))` sees the header's size before decoding and the image's after (see `_imread`).
     """
     path = Path(path)
-    if path.suffix.lower() == ".npy":
+    if path.suffix.lower() in (".npy", ".npz"):
         return _read_label_npy(path, check_size)
     img = _imread(path, "label image", "an 8/16-bit PNG", check_size)
     kind = _format_of(path)
@@ -359,7 +380,7 @@ def _read_label_npy(path: Path, check_size: Callable[[tuple[int, int]], None] | 
     """H×W int32 labels from an integer .npy (what `write_labels` writes for ids above 65535)."""
     _check_file(path, "label image")
     arr = _load_npy(path, "label image", check_size)
-    if arr.dtype == np.bool_ or not np.issubdtype(arr.dtype, np.integer):
+    if arr.dtype.kind not in "iu":  # not bool, or timedelta64 (numpy counts it an integer)
         raise DataError(f"{path}: label .npy must hold integer ids, got dtype {arr.dtype}")
     if arr.size and int(arr.min()) < 0:
         raise DataError(f"{path}: labels must be ≥ 0 (0 = no object), got {int(arr.min())}")
