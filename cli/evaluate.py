@@ -218,9 +218,10 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
     check_frame_size(ds, max_pixels)
     if samples is None and sampler in ("random", "keypoints"):
         samples = 200
-    from depthkit.io.outfolder import check_output_folder
+    from depthkit.io.outfolder import check_name_lengths, check_output_folder
     from depthkit.runner.worker import WORK_DIR
 
+    check_name_lengths(out_dir, "--out")  # first: a name no file system takes makes the stat below an OSError
     # a part of run_batch's check, before the notice below: a refused --out is the command's only line. A folder
     # holding a run's work folder is left to run_batch, which first clears a killed run's leftovers from it
     if not (Path(out_dir) / WORK_DIR).exists():

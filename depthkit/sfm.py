@@ -530,10 +530,11 @@ def run_sfm(source: SfmSource, out: str | Path, matcher: str | None = None, came
     `out` is claimed for the run (`depthkit.io.outfolder.claim_folder`): of two runs started into it at
     once, one is refused in one line (exit 1) instead of both passing the state file's pid check."""
     from depthkit.colmap_model import require_pycolmap
-    from depthkit.io.outfolder import claim_folder, release_folder
+    from depthkit.io.outfolder import check_name_lengths, claim_folder, release_folder
 
     pycolmap = require_pycolmap("depthkit sfm")
     out = Path(out)
+    check_name_lengths(out, "--out")  # first: a name no file system takes makes the claim's stat an OSError
     claim_folder(out, f"--out {out}")
     try:
         return _run_claimed(pycolmap, source, out, matcher, camera, resume, overwrite, progress, threads, colmap_log)

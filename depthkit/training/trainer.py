@@ -243,8 +243,9 @@ def check_previous_run(out: Path, resume: bool | str | Path, overwrite: bool) ->
     """A `UsageError` when `out` holds a previous run and neither `resume` nor `overwrite` says what to do with it."""
     if resume and overwrite:
         raise UsageError("--resume and --overwrite: choose one (continue the run in the folder, or replace it)")
-    from depthkit.io.outfolder import check_writable_parent
+    from depthkit.io.outfolder import check_name_lengths, check_writable_parent
 
+    check_name_lengths(out, "out_dir")  # first: a name no file system takes makes every stat of it an OSError
     if out.exists() and not out.is_dir():
         raise UsageError(f"out_dir {out}: exists and is not a folder")
     check_writable_parent(out, "out_dir", inside=True)  # the checkpoints go into it

@@ -1,0 +1,91 @@
+"""A hostile environment and output location (limits, streams, the first milliseconds): each case was a defect
+before.
+
+- `batch --out NAME` with a name over 255 bytes (or a path past PATH_MAX): "NAME/.depthkit-work: File name too
+  long", exit 1, where `run` and `evaluate` named the limit (exit 2); `train --out` and `sfm --out` gave the bare
+  "NAME: File name too long" too;
+- `evaluate` whose report could not be written (`ulimit -f`: the kernel's EFBIG; a full disk the same) kept its
+  finished frames "for --resume", but also the report files written before the failure, which its manifest did not
+  list: `--resume` refused the folder ("holds files depthkit did not write (per_frame.csv and 1 more)"), and the
+  error line did not say the frames were kept;
+- `view` of a run whose frame name is no valid UTF-8 (a Latin-1 folder name; any non-ASCII name under LC_ALL=C
+  without UTF-8 mode) said "depthkit: path_bytes_b64:Y2Fm6Q==: 48x36, …" (metrics.json read with plain `json`);
+- Ctrl-C while `depthkit.cli.main` imported `logging` (10-15 ms before its early handler was in): a
+  KeyboardInterrupt traceback; now the handler comes first and only os/signal/sys precede it.
+"""
+from __future__ import annotations
+
+import os
+import resource
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from cases import child_env, write_frame
+from cli_result import one_line, refused
+from click.testing import CliRunner
+from tiny_inputs import write_gradient_frames
+
+from depthkit.cli.main import main
+from depthkit.io.manifest import changed_files, read_manifest, unknown_files
+
+LINEAR = "- {stage: predict, plugin: linear}\n"
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory) -> Path:
+    """in/ (one frame, linear.yaml, a training config in/t.yaml over in/data), frames/ (a 4-frame dataset)."""
+    root = tmp_path_factory.mktemp("envio")
+    write_frame(root / "in")
+    write_gradient_frames(root / "frames", 4)
+    return root
+
+
+def cli(*args: str | Path):
+    return CliRunner().invoke(main, [str(a) for a in args], prog_name="depthkit")
+
+
+def run_args(root: Path, out: Path | str) -> list[str | Path]:
+    inp = root / "in"
+    return ["run", inp / "linear.yaml", "--rgb", inp / "rgb.png", "--sparse", inp / "sparse.csv",
+            "--intrinsics", inp / "k.json", "--out", out]
+
+
+def limited(limit_bytes: int):
+    """A preexec_fn: the child may write no file larger than `limit_bytes` (`ulimit -f`)."""
+    return lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, resource.RLIM_INFINITY))
+
+
+def depthkit_limited(args: list[str | Path], limit_bytes: int, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "depthkit.cli.main", *map(str, args)], capture_output=True,
+                          text=True, env=child_env(), cwd=cwd, timeout=120, preexec_fn=limited(limit_bytes))
+
+
+# -- names and paths too long ------------------------------------------------------------------------------
+def too_long(tmp_path: Path, kind: str) -> tuple[Path, str]:
+    """(an --out no file system takes, the words of its refusal): a 256-byte name, or a path past PATH_MAX."""
+    if kind == "name":
+        return tmp_path / ("n" * 256), "the name nnnnnnnnnnnnnnnnnnnnnnnn... is 256 bytes; a file or folder name " \
+                                       "may be at most 255"
+    return tmp_path.joinpath(*["p" * 200] * 21), "would pass the system's limit of"
+
+
+@pytest.mark.parametrize("kind", ["name", "path"])
+@pytest.mark.parametrize("command", ["batch", "train", "sfm"])
+def test_an_out_too_long_is_one_line_naming_the_limit(inputs, tmp_path, command, kind):
+    out, words = too_long(tmp_path, kind)
+    if command == "batch":
+        args: list[str | Path] = ["-q", "batch", inputs / "in" / "linear.yaml", "--dataset", inputs / "frames"]
+    elif command == "train":
+        args = ["-q", "train", inputs / "in" / "t.yaml"]
+    else:
+        pytest.importorskip("pycolmap")
+        args = ["-q", "sfm", inputs / "frames" / "rgb"]
+    where = "out_dir" if command == "train" else "--out"
+    one_line(cli(*args, "--out", out), 2, f"{where} {str(out)[:40]}", words)
+    assert list(tmp_path.iterdir()) == []
+
+
