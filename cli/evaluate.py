@@ -78,7 +78,8 @@ def _check_backend(backend: str, ray_address: str | None) -> None:
 
 
 def says_what_stays(fn: Callable) -> Callable:
-    """`--on-error stop`: the one line also says what stays in --out (the runner's `note`).
+    """`--on-error stop`, a full disk, a write that failed: the one line also says what stays in --out (the
+    runner's `note`).
 
     SIGINT/SIGTERM need nothing here: `depthkit.cli.errors.run_guarded` prints the
     interruption with the same note (exit 130/143).
@@ -93,7 +94,8 @@ def says_what_stays(fn: Callable) -> Callable:
             return fn(*args, **kwargs)
         except DepthkitError as err:
             note = getattr(err, "note", "")
-            if note and ("stopped" in str(err) or isinstance(err, NoSpaceError)):
+            # a write that failed (a file-size limit, EIO) says what stays too, as a full disk does
+            if note and ("stopped" in str(err) or "cannot write" in str(err) or isinstance(err, NoSpaceError)):
                 raise CommandError(f"{err}; {note}", err.exit_code) from None
             raise
 

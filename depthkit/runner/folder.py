@@ -39,6 +39,9 @@ from depthkit.io.text import read_json
 from depthkit.runner.worker import WORK_DIR
 
 OWNER = ".depthkit-owner"
+#: The run-level files `batch` and `evaluate` write beside their frames once the frames are done (the reporter's
+#: and `write_common`'s); the folder's manifest lists them only when the run got that far.
+REPORT_FILES = ("per_frame.csv", "failures.csv", "summary.md", "summary.json", "cdf.png", "pipeline.yaml")
 
 
 # -- one frame's folder ----------------------------------------------------------
@@ -348,12 +351,25 @@ class RunFolder:
             self.staged.discard()
         elif self.mode in ("fresh", "resume"):
             shutil.rmtree(self.work / WORK_DIR, ignore_errors=True)
+            self.drop_unlisted_reports()
             if self.mode == "fresh" and {p.name for p in _entries(self.out)} <= {MANIFEST}:
                 (self.out / MANIFEST).unlink(missing_ok=True)  # nothing finished: leave no trace
                 if self.created:
                     self.out.rmdir()
                 self.mode = "nothing"
         self.release()
+
+    def drop_unlisted_reports(self) -> None:
+        """A fresh or resumed folder left partial: remove the report files the run wrote before it failed (a full
+        disk, a file-size limit, a signal while writing them) that its manifest does not list, so `--resume`
+        does not refuse them as files depthkit did not write."""
+        man = read_manifest(self.work)
+        listed = set(man["files"]) if man is not None else set()
+        for name in REPORT_FILES:
+            path = self.work / name
+            if name not in listed and path.is_file() and not path.is_symlink():
+                with contextlib.suppress(OSError):
+                    path.unlink()
 
     def drop_stale_frames(self, frame_dirs: list[str]) -> None:
         """A resumed run: remove the frame folders of frames this run no longer has (e.g. a smaller --limit),

@@ -89,3 +89,29 @@ def test_an_out_too_long_is_one_line_naming_the_limit(inputs, tmp_path, command,
     assert list(tmp_path.iterdir()) == []
 
 
+# -- a file-size limit (ulimit -f) -------------------------------------------------------------------------
+def test_a_run_past_the_file_size_limit_is_one_line_and_leaves_nothing(inputs, tmp_path):
+    """SIGXFSZ (ignored by Python) must not kill the run: the write fails with EFBIG, named, nothing staged."""
+    out = tmp_path / "out"
+    done = depthkit_limited(["-q", *run_args(inputs, out)], 8 * 1024)
+    refused(done, 1, str(out), "(File too large)")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_evaluate_whose_report_hits_the_file_size_limit_keeps_its_frames_for_resume(inputs, tmp_path):
+    """The frames' files are small, the report's cdf.png is not: the failure comes after every frame is done."""
+    out = tmp_path / "ev"
+    args: list[str | Path] = ["-q", "evaluate", inputs / "in" / "linear.yaml", "--dataset", inputs / "frames",
+                              "--out", out]
+    refused(depthkit_limited(args, 8 * 1024), 1, "cdf.png: cannot write it (File too large)",
+            f"the finished frames stay in {out} (marked partial); rerun with --resume to continue")
+    assert sorted(p.name for p in out.iterdir()) == ["frames", "manifest.json"]
+    assert read_manifest(out)["complete"] is False  # type: ignore[index]
+    resumed = cli(*args, "--resume")
+    assert resumed.exit_code == 0, resumed.output
+    manifest = read_manifest(out)
+    assert manifest is not None and manifest["complete"] is True and unknown_files(out) == []
+    assert {"cdf.png", "summary.json", "per_frame.csv", "summary.md"} <= {p.name for p in out.iterdir()}
+    assert "skipped" in (out / "timings.json").read_text() and '"skipped": 4' in (out / "timings.json").read_text()
+
+
