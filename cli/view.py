@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from depthkit.cli.errors import reports_errors
+from depthkit.cli.errors import one_line, reports_errors
 
 
 def check_save_target(save: str) -> None:
@@ -101,7 +101,7 @@ def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool
             raise UsageError(f"{out}: is an evaluate folder: metrics and (with --save-images) PNG images per frame, "
                              "no mesh or depth map with its camera to draw; open the PNGs directly, or run depthkit "
                              "batch to get frame folders to view")
-        click.echo(f"depthkit: {folder_summary(out)}: no mesh, point cloud or depth map to show", err=True)
+        click.echo(one_line(f"depthkit: {folder_summary(out)}: no mesh, point cloud or depth map to show"), err=True)
         return
     if Path(out).is_file() and save is None and (no_window or not has_display()):
         why = "--no-window was given" if no_window else "there is no display (DISPLAY is not set)"
@@ -126,8 +126,8 @@ def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool
     if save is None and target.exists() and keeps_preview(out, target, (width, height) if sized else None):
         click.echo(str(target))
         if not quiet:
-            click.echo(f"depthkit: {folder_summary(out)}; {len(names)} geometries; preview already in {target} "
-                       "(--save PATH draws another)", err=True)
+            click.echo(one_line(f"depthkit: {folder_summary(out)}; {len(names)} geometries; preview already in "
+                                f"{target} (--save PATH draws another)"), err=True)
         return
     write_preview(out, target, width, height)
     if save is None or target.resolve() == (Path(out) / "preview.png").resolve():
@@ -137,4 +137,4 @@ def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool
         add_files(out, ["preview.png"])
     click.echo(str(target))
     if not quiet:
-        click.echo(f"depthkit: {folder_summary(out)}; drew {len(names)} geometries into {target}", err=True)
+        click.echo(one_line(f"depthkit: {folder_summary(out)}; drew {len(names)} geometries into {target}"), err=True)

@@ -11,7 +11,6 @@ same geometries with `depthkit.render` (no GPU, no display needed).
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -281,8 +280,10 @@ def folder_summary(out: str | Path) -> str:
     path = Path(out) / "metrics.json"
     if not path.is_file():
         return str(out)
-    try:
-        m = json.loads(path.read_text(encoding="utf-8"))
+    from depthkit.io.jsonio import loads
+
+    try:  # depthkit's reader: a frame name that is no valid UTF-8 was written as "path_bytes_b64:…"
+        m = loads(path.read_bytes())
     except (OSError, ValueError, RecursionError):  # ValueError: not JSON or not UTF-8; RecursionError: too deep
         return str(out)
     if not isinstance(m, dict):

@@ -115,3 +115,16 @@ def test_evaluate_whose_report_hits_the_file_size_limit_keeps_its_frames_for_res
     assert "skipped" in (out / "timings.json").read_text() and '"skipped": 4' in (out / "timings.json").read_text()
 
 
+# -- a name that is no valid UTF-8 -------------------------------------------------------------------------
+def test_view_names_a_frame_whose_name_is_not_utf8_by_its_bytes(inputs, tmp_path):
+    folder = tmp_path / os.fsdecode(b"caf\xe9")
+    write_frame(folder)
+    out = tmp_path / "out"
+    assert cli("-q", "run", folder / "linear.yaml", "--rgb", folder / "rgb.png", "--sparse",
+               folder / "sparse.csv", "--intrinsics", folder / "k.json", "--out", out).exit_code == 0
+    result = cli("view", out)
+    assert result.exit_code == 0, result.output
+    assert result.stderr.startswith("depthkit: caf\\xe9: 48x36, "), result.stderr
+    assert "path_bytes_b64" not in result.stderr
+
+
