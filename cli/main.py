@@ -2,8 +2,6 @@
 from __future__ import annotations
 
 import contextlib
-import importlib
-import logging
 import os
 import signal
 import sys
@@ -39,7 +37,12 @@ def _is_the_program() -> bool:
 if _is_the_program():
     catch_early_signals()
 
-import click  # noqa: E402 - after the handlers: importing click and the subcommand takes a noticeable moment
+# Everything else after the handlers: logging alone (traceback, linecache, tokenize, threading) took 10-15 ms, a
+# window in which Ctrl-C printed a KeyboardInterrupt traceback; contextlib, os, signal and sys are there already.
+import importlib  # noqa: E402
+import logging  # noqa: E402
+
+import click  # noqa: E402 - importing click and the subcommand takes a noticeable moment
 
 from depthkit import __version__  # noqa: E402
 

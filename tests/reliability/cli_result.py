@@ -33,3 +33,20 @@ def refused(done: subprocess.CompletedProcess, code: int, *needles: str) -> str:
     for needle in needles:
         assert needle in lines[0], (needle, lines[0])
     return lines[0]
+
+
+#: The child: the command line run as a program (`python -m depthkit.cli.main ARGS`), with a real SIGINT sent to
+#: itself at the moment the module named by argv[1] is first imported.
+SIGINT_AT_IMPORT = """
+import os, runpy, signal, sys
+target = sys.argv.pop(1)
+class Trap:
+    def find_spec(self, name, path=None, target_=None):
+        if name == target:
+            sys.meta_path.remove(self)
+            os.kill(os.getpid(), signal.SIGINT)
+        return None
+sys.meta_path.insert(0, Trap())
+sys.argv[0] = "depthkit"
+runpy.run_module("depthkit.cli.main", run_name="__main__")
+"""

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import pytest
 from cases import child_env, write_frame
-from cli_result import one_line, refused
+from cli_result import SIGINT_AT_IMPORT, one_line, refused
 from click.testing import CliRunner
 from tiny_inputs import write_gradient_frames
 
@@ -128,3 +128,47 @@ def test_view_names_a_frame_whose_name_is_not_utf8_by_its_bytes(inputs, tmp_path
     assert "path_bytes_b64" not in result.stderr
 
 
+# -- Ctrl-C in the first milliseconds ----------------------------------------------------------------------
+@pytest.mark.usefixtures("sigint_default")
+def test_ctrl_c_while_the_command_line_imports_logging_is_one_line(inputs, tmp_path):
+    """`logging` was imported before the early handler: a real SIGINT then was a KeyboardInterrupt traceback."""
+    out = tmp_path / "out"
+    done = subprocess.run([sys.executable, "-c", SIGINT_AT_IMPORT, "logging", "-q",
+                           *map(str, run_args(inputs, out))],
+                          capture_output=True, text=True, env=child_env(), timeout=120)
+    assert done.returncode == 130 and done.stderr.count("\n") == 1, (done.returncode, done.stderr)
+    assert done.stderr.startswith("depthkit: error: interrupted by SIGINT"), done.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def catches_sigterm(pid: int) -> bool:
+    """True once the process catches SIGTERM: depthkit's early handler is in (Python itself never catches it)."""
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            line = next(ln for ln in fh if ln.startswith("SigCgt:"))
+    except (OSError, StopIteration):
+        return False
+    return bool(int(line.split()[1], 16) & (1 << (signal.SIGTERM - 1)))
+
+
+@pytest.mark.usefixtures("sigint_default")
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux /proc to see the handler")
+@pytest.mark.parametrize("delay", [0.0, 0.005, 0.02, 0.05, 0.1])
+def test_ctrl_c_in_the_first_moments_of_run_is_one_line(inputs, tmp_path, delay):
+    """A real SIGINT `delay` s after the early handler is in (while click, the subcommand and the stages load)."""
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "depthkit.cli.main", "-q", *map(str, run_args(inputs, out))],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=child_env())
+    deadline = time.monotonic() + 60
+    while proc.poll() is None and not catches_sigterm(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.0005)
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    if proc.returncode == 0:  # the run was quicker than the delay: it finished whole
+        assert read_manifest(out) is not None and changed_files(out) == []
+        return
+    assert proc.returncode == 130 and len(lines) == 1 and "Traceback" not in err, (proc.returncode, err)
+    assert lines[0].startswith("depthkit: error: interrupted by SIGINT"), err
+    assert list(tmp_path.iterdir()) == []

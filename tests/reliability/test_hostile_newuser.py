@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from cases import child_env, write_frame
-from cli_result import depthkit, one_line, refused
+from cli_result import SIGINT_AT_IMPORT, depthkit, one_line, refused
 from click.testing import CliRunner
 from tiny_inputs import write_gradient_frames
 
@@ -50,23 +50,6 @@ def frame_args(inputs: Path, out: Path, pipeline: str = "linear.yaml") -> list[s
 
 
 # -- Ctrl-C in the first second ------------------------------------------------------------------------------
-#: The child: the command line run as a program (`python -m depthkit.cli.main ARGS`), with a real SIGINT sent to
-#: itself at the moment the module named by argv[1] is first imported.
-SIGINT_AT_IMPORT = """
-import os, runpy, signal, sys
-target = sys.argv.pop(1)
-class Trap:
-    def find_spec(self, name, path=None, target_=None):
-        if name == target:
-            sys.meta_path.remove(self)
-            os.kill(os.getpid(), signal.SIGINT)
-        return None
-sys.meta_path.insert(0, Trap())
-sys.argv[0] = "depthkit"
-runpy.run_module("depthkit.cli.main", run_name="__main__")
-"""
-
-
 @pytest.mark.usefixtures("sigint_default")
 @pytest.mark.parametrize("module", ["click", "depthkit.cli.run"])
 def test_ctrl_c_while_the_command_line_imports_is_one_line(inputs, tmp_path, module):
