@@ -186,6 +186,20 @@ def flush_stdout() -> str | None:
     return None
 
 
+#: The one line of a command whose current folder was removed (before it started, or while it ran).
+CWD_GONE = "the current folder no longer exists (it was removed after this shell entered it); cd to a folder that " \
+           "exists and run the command again"
+
+
+def cwd_gone() -> bool:
+    """True when the current folder was removed (`os.getcwd()` fails, though "." still stats)."""
+    try:
+        os.getcwd()
+    except OSError:
+        return True
+    return False
+
+
 def cwd_failure(err: BaseException) -> str | None:
     """The one line for an OSError that a removed current folder caused, or None.
 
@@ -194,9 +208,4 @@ def cwd_failure(err: BaseException) -> str | None:
     """
     if not isinstance(err, FileNotFoundError) or err.filename is not None:
         return None
-    try:
-        os.getcwd()
-    except OSError:
-        return "the current folder no longer exists (it was removed after this shell entered it); cd to a folder " \
-               "that exists and run the command again"
-    return None
+    return CWD_GONE if cwd_gone() else None

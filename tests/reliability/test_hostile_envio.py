@@ -128,6 +128,33 @@ def test_view_names_a_frame_whose_name_is_not_utf8_by_its_bytes(inputs, tmp_path
     assert "path_bytes_b64" not in result.stderr
 
 
+# -- a current folder that was removed ---------------------------------------------------------------------
+def in_a_removed_folder(args: list[str | Path], folder: Path) -> subprocess.CompletedProcess:
+    """`depthkit ARGS` started in `folder`, which is removed before depthkit runs (the shell's `cd X; rm -r X`)."""
+    folder.mkdir()
+    return subprocess.run([sys.executable, "-m", "depthkit.cli.main", *map(str, args)], capture_output=True,
+                          text=True, env=child_env(), cwd=folder, timeout=120, preexec_fn=lambda: os.rmdir(folder))
+
+
+@pytest.mark.parametrize("command", ["view", "train", "run"])
+def test_a_removed_current_folder_is_one_line_even_with_absolute_paths(inputs, tmp_path, command):
+    """`view OUT` (and anything that loads torch or Open3D) ended in "Intel oneMKL FATAL ERROR: Cannot load
+    …/libOpen3D.so", exit 2: MKL cannot start without a current folder."""
+    out = tmp_path / "out"
+    if command == "view":
+        assert cli("-q", *run_args(inputs, out)).exit_code == 0
+        args: list[str | Path] = ["view", out, "--save", tmp_path / "p.png"]
+    elif command == "train":
+        args = ["-q", "train", inputs / "in" / "t.yaml", "--out", tmp_path / "t"]
+    else:
+        args = ["-q", *run_args(inputs, out)]
+    before = sorted(p.name for p in tmp_path.iterdir())
+    refused(in_a_removed_folder(args, tmp_path / "gone"), 1, "the current folder no longer exists")
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+    help_text = in_a_removed_folder(["run", "--help"], tmp_path / "gone")
+    assert help_text.returncode == 0 and help_text.stdout.startswith("Usage: depthkit run"), help_text.stderr
+
+
 # -- Ctrl-C in the first milliseconds ----------------------------------------------------------------------
 @pytest.mark.usefixtures("sigint_default")
 def test_ctrl_c_while_the_command_line_imports_logging_is_one_line(inputs, tmp_path):
