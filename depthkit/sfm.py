@@ -362,9 +362,10 @@ def check_out(out: Path, source: SfmSource, config: dict[str, Any], resume: bool
         raise UsageError(f"--out: {out} lies inside the input folder {source.root}; choose a folder outside it")
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} is a file, not a folder")
-    from depthkit.io.outfolder import check_writable_place, pid_alive
+    from depthkit.io.outfolder import check_writable_parent, check_writable_place, pid_alive
 
     check_writable_place(out)
+    check_writable_parent(out, "--out", inside=True)  # the model is written into it (a read-only mount, say)
     check_image_names(source, out)
     if not out.exists() or not any(out.iterdir()):
         return "prepare"
@@ -530,11 +531,12 @@ def run_sfm(source: SfmSource, out: str | Path, matcher: str | None = None, came
     `out` is claimed for the run (`depthkit.io.outfolder.claim_folder`): of two runs started into it at
     once, one is refused in one line (exit 1) instead of both passing the state file's pid check."""
     from depthkit.colmap_model import require_pycolmap
-    from depthkit.io.outfolder import check_name_lengths, claim_folder, release_folder
+    from depthkit.io.outfolder import check_name_lengths, check_writable_parent, claim_folder, release_folder
 
     pycolmap = require_pycolmap("depthkit sfm")
     out = Path(out)
     check_name_lengths(out, "--out")  # first: a name no file system takes makes the claim's stat an OSError
+    check_writable_parent(out, "--out")  # the claim file goes beside `out`: a read-only place is a usage error
     claim_folder(out, f"--out {out}")
     try:
         return _run_claimed(pycolmap, source, out, matcher, camera, resume, overwrite, progress, threads, colmap_log)

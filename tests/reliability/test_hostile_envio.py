@@ -89,6 +89,19 @@ def test_an_out_too_long_is_one_line_naming_the_limit(inputs, tmp_path, command,
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("inside", [False, True])
+def test_sfm_into_a_read_only_file_system_is_a_usage_error(inputs, tmp_path, small_disk, inside):
+    """`sfm --out RO/model` was "cannot write beside it (RO/.model.depthkit-claim: Read-only file system)", exit 1
+    (every other command: "cannot write in RO (a read-only file system)", exit 2); `--out RO` itself went on to the
+    space check ("about 8 MiB may be needed …, 1.0 MiB are free there")."""
+    pytest.importorskip("pycolmap")
+    ro = small_disk("1m", read_only=True)
+    out = ro if inside else ro / "model"
+    one_line(cli("-q", "sfm", inputs / "frames" / "rgb", "--out", out), 2,
+             f"--out {out}: cannot write in {ro} (a read-only file system)")
+    assert list(ro.iterdir()) == []
+
+
 # -- a file-size limit (ulimit -f) -------------------------------------------------------------------------
 def test_a_run_past_the_file_size_limit_is_one_line_and_leaves_nothing(inputs, tmp_path):
     """SIGXFSZ (ignored by Python) must not kill the run: the write fails with EFBIG, named, nothing staged."""
