@@ -388,6 +388,40 @@ def check_sample_count(dataset: Dataset, sampling: dict[str, Any]) -> None:
                          "pixels with valid ground truth")
 
 
+def layout_folders(kind: str) -> tuple[str, ...]:
+    """The sub-folders of a dataset's root that its layout reads frames from when they are there (or that would
+    make `detect_layout` take the folder for another layout: groundtruth/ beside rgb/ is KITTI's)."""
+    if kind == "folder":
+        from depthkit.datasets.folder import LABEL_DIRS
+
+        return ("rgb", "depth", "depth_raw", "sparse", *LABEL_DIRS, "groundtruth", "groundtruth_depth")
+    # a COLMAP model: images/ is searched for images the model did not register (a run's PNGs there were listed)
+    return {"open3d": ("color", "depth", "rgb"), "colmap": ("images", "sparse")}.get(kind, ())
+
+
+def check_out_outside_layout(dataset: Any, out_dir: str | Path) -> None:
+    """A one-line UsageError for an `--out` inside the dataset that lies in (or is) one of the folders its layout
+    reads (`layout_folders`): `batch --out DS/sparse` made DS/sparse, which every later run read as the dataset's
+    own sparse input ("DS/sparse: has no sparse file for frame '0000'"), and `--out DS/depth/x.png` a folder taken
+    for a depth file. A folder there holding other files is left to `check_output_folder`'s own refusal."""
+    from depthkit.io.manifest import unknown_files
+
+    root = getattr(dataset, "root", None)
+    names = layout_folders(str(getattr(dataset, "kind", "")))
+    if root is None or not names:
+        return
+    real_root, real_out = os.path.realpath(root), os.path.realpath(os.path.abspath(out_dir))
+    if not real_out.startswith(real_root.rstrip(os.sep) + os.sep):
+        return
+    first = Path(os.path.relpath(real_out, real_root)).parts[0]
+    if first not in names or (os.path.isdir(real_out) and unknown_files(real_out)):
+        return
+    where = "is" if real_out == os.path.join(real_root, first) else "lies in"
+    raise UsageError(f"--out {out_dir}: {where} {Path(root) / first}, a folder the dataset's layout reads frames from "
+                     f"({', '.join(n + '/' for n in names)}); a run written there would be read as part of the "
+                     f"dataset by the next one: write to another folder (e.g. {Path(root) / 'results'})")
+
+
 def protected_inputs(dataset: Any, out_dir: str | Path) -> tuple[list, list]:
     """(files, folders) besides the dataset's root that an `--out` must not replace: its `input_paths` (a point
     map, a trajectory, a --gt folder) and, when `out_dir` exists already, the folders frames are read from
@@ -395,6 +429,7 @@ def protected_inputs(dataset: Any, out_dir: str | Path) -> tuple[list, list]:
     from depthkit.io.outfolder import check_name_lengths
 
     check_name_lengths(out_dir, "--out")  # first: a name no file system takes makes every stat of it an OSError
+    check_out_outside_layout(dataset, out_dir)
     files, trees = getattr(dataset, "input_paths", ([], []))
     if hasattr(dataset, "outside_files") and Path(out_dir).exists():
         files = [*files, *dataset.outside_files()]

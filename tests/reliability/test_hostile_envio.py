@@ -1,15 +1,22 @@
-"""A hostile environment and output location (limits, streams, the first milliseconds): each case was a defect
-before.
+"""A hostile environment and output location (limits, mounts, the current folder, the first milliseconds): each
+case was a defect before.
 
 - `batch --out NAME` with a name over 255 bytes (or a path past PATH_MAX): "NAME/.depthkit-work: File name too
   long", exit 1, where `run` and `evaluate` named the limit (exit 2); `train --out` and `sfm --out` gave the bare
   "NAME: File name too long" too;
+- `sfm --out` on a read-only file system: "cannot write beside it (….depthkit-claim: …)", exit 1 (every other
+  command: "cannot write in RO (a read-only file system)", exit 2);
+- `batch --dataset DS --out DS/sparse` (or DS/depth/x.png) ran, and its output was read as part of DS by every later
+  command: "DS/sparse: has no sparse file for frame '0000'", its own --resume included; in a COLMAP model's
+  images/, the run's PNGs became "unregistered images" of the model;
 - `evaluate` whose report could not be written (`ulimit -f`: the kernel's EFBIG; a full disk the same) kept its
   finished frames "for --resume", but also the report files written before the failure, which its manifest did not
   list: `--resume` refused the folder ("holds files depthkit did not write (per_frame.csv and 1 more)"), and the
   error line did not say the frames were kept;
 - `view` of a run whose frame name is no valid UTF-8 (a Latin-1 folder name; any non-ASCII name under LC_ALL=C
   without UTF-8 mode) said "depthkit: path_bytes_b64:Y2Fm6Q==: 48x36, …" (metrics.json read with plain `json`);
+- a current folder removed under the shell: `view` and `train` (whatever loads torch or Open3D) ended in "Intel
+  oneMKL FATAL ERROR: Cannot load …/libOpen3D.so", exit 2, even with absolute paths;
 - Ctrl-C while `depthkit.cli.main` imported `logging` (10-15 ms before its early handler was in): a
   KeyboardInterrupt traceback; now the handler comes first and only os/signal/sys precede it.
 """
@@ -100,6 +107,36 @@ def test_sfm_into_a_read_only_file_system_is_a_usage_error(inputs, tmp_path, sma
     one_line(cli("-q", "sfm", inputs / "frames" / "rgb", "--out", out), 2,
              f"--out {out}: cannot write in {ro} (a read-only file system)")
     assert list(ro.iterdir()) == []
+
+
+# -- an --out inside the dataset ---------------------------------------------------------------------------
+@pytest.mark.parametrize(("layout", "inside"), [("folder", "sparse"), ("folder", "depth/0009.png"),
+                                                ("colmap", "images/out")])
+def test_an_out_in_a_folder_the_dataset_layout_reads_is_refused(inputs, tmp_path, layout, inside):
+    """`batch --dataset DS --out DS/sparse` ran, and made DS/sparse: every later command on DS (its own --resume
+    too) was "DS/sparse: has no sparse file for frame '0000'"; `--out DS/depth/0009.png` made a folder that the
+    next run took for a depth file ("is a folder, not a file"); a COLMAP model's `--out DS/images/out`: every later
+    run listed the run's 12 PNGs as unregistered images of the model (and --resume ran every frame again, the
+    dataset having changed). A folder beside them (DS/results) stays fine."""
+    import shutil
+
+    from colmap_frame import write_two_image_model
+
+    ds = tmp_path / "ds"
+    if layout == "folder":
+        shutil.copytree(inputs / "frames", ds)
+    else:
+        write_two_image_model(ds)
+    before = sorted(str(p.relative_to(ds)) for p in ds.rglob("*"))
+    args = ["-q", "batch", inputs / "in" / "linear.yaml", "--dataset", ds, "--no-meshes"]
+    first = inside.split("/")[0]
+    one_line(cli(*args, "--out", ds / inside), 2, f"--out {ds / inside}: ", f"{ds / first}, a folder the dataset's "
+             "layout reads frames from", "write to another folder")
+    assert sorted(str(p.relative_to(ds)) for p in ds.rglob("*")) == before
+    assert cli(*args, "--out", ds / "results").exit_code == 0
+    again = cli(*args, "--out", ds / "results", "--resume")
+    assert again.exit_code == 0, again.output
+    assert '"skipped": ' + ("4" if layout == "folder" else "2") in (ds / "results" / "timings.json").read_text()
 
 
 # -- a file-size limit (ulimit -f) -------------------------------------------------------------------------
