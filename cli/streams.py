@@ -79,9 +79,24 @@ def name_stdout_failures() -> None:
     if type(out) is not io.TextIOWrapper or out.closed:
         return
     out.flush()
-    encoding, errors, line_buffering = out.encoding, out.errors, out.line_buffering
+    encoding, errors, line_buffering = _not_ascii(out.encoding), out.errors, out.line_buffering
     sys.stdout = _NamedFailures(out.detach(), encoding=encoding, errors=errors, line_buffering=line_buffering,
                                 write_through=False)
+
+
+def _not_ascii(encoding: str) -> str:
+    """`encoding`, or UTF-8 for ASCII (a C/POSIX locale without Python's UTF-8 mode: LC_ALL=C PYTHONUTF8=0).
+
+    click takes an ASCII stream for a misconfigured one and wraps it again as UTF-8 with errors="replace": a path
+    printed on stdout (`out=$(depthkit batch …)`) lost its non-ASCII letters and undecodable bytes to '?'. UTF-8
+    with the stream's own surrogateescape gives the path's bytes back as they were, as Python's UTF-8 mode does in
+    that locale by default (PEP 540)."""
+    import codecs
+
+    try:
+        return "utf-8" if codecs.lookup(encoding).name == "ascii" else encoding
+    except LookupError:
+        return encoding
 
 
 class _LosesFailedMessages(io.TextIOWrapper):
@@ -127,7 +142,7 @@ def tolerate_stderr_failures() -> None:
         return
     with contextlib.suppress(OSError):
         err.flush()
-    encoding, errors, line_buffering = err.encoding, err.errors, err.line_buffering
+    encoding, errors, line_buffering = _not_ascii(err.encoding), err.errors, err.line_buffering
     sys.stderr = _LosesFailedMessages(err.detach(), encoding=encoding, errors=errors, line_buffering=line_buffering,
                                       write_through=True)
 

@@ -15,6 +15,8 @@ case was a defect before.
   error line did not say the frames were kept;
 - `view` of a run whose frame name is no valid UTF-8 (a Latin-1 folder name; any non-ASCII name under LC_ALL=C
   without UTF-8 mode) said "depthkit: path_bytes_b64:Y2Fm6Q==: 48x36, …" (metrics.json read with plain `json`);
+- LC_ALL=C PYTHONUTF8=0: `batch` printed its --out "ü/bätch" on stdout as "??/b??tch"; error lines showed "ü" as
+  "\\xfc";
 - a current folder removed under the shell: `view` and `train` (whatever loads torch or Open3D) ended in "Intel
   oneMKL FATAL ERROR: Cannot load …/libOpen3D.so", exit 2, even with absolute paths;
 - Ctrl-C while `depthkit.cli.main` imported `logging` (10-15 ms before its early handler was in): a
@@ -176,6 +178,28 @@ def test_view_names_a_frame_whose_name_is_not_utf8_by_its_bytes(inputs, tmp_path
     assert result.exit_code == 0, result.output
     assert result.stderr.startswith("depthkit: caf\\xe9: 48x36, "), result.stderr
     assert "path_bytes_b64" not in result.stderr
+
+
+def test_paths_on_stdout_under_a_c_locale_without_utf8_mode_keep_their_bytes(inputs, tmp_path):
+    """LC_ALL=C PYTHONUTF8=0: `batch` printed its --out "ü/bätch" as "??/b??tch" (click re-wrapped the ASCII
+    stdout as UTF-8 with errors="replace"), so `out=$(depthkit batch …)` named no folder; an error line showed
+    "ü" as "\\xfc"."""
+    import shutil
+
+    folder = tmp_path / "ü"
+    shutil.copytree(inputs / "frames", folder / "främes")
+    env = {**child_env(), "LC_ALL": "C", "LANG": "C", "PYTHONUTF8": "0"}
+    for out in (folder / "bätch", tmp_path / os.fsdecode(b"caf\xe9")):
+        done = subprocess.run([sys.executable, "-m", "depthkit.cli.main", "-q", "batch", inputs / "in" / "linear.yaml",
+                               "--dataset", folder / "främes", "--out", out, "--no-meshes"], capture_output=True,
+                              env=env, timeout=120)
+        assert done.returncode == 0 and done.stdout == os.fsencode(out) + b"\n", (done.stdout, done.stderr)
+        assert read_manifest(out) is not None
+    missing = subprocess.run([sys.executable, "-m", "depthkit.cli.main", "-q", *run_args(inputs, tmp_path / "o")[:2],
+                              "--rgb", folder / "nope.png", *run_args(inputs, tmp_path / "o")[4:]],
+                             capture_output=True, env=env, timeout=120)
+    assert missing.returncode == 1 and missing.stderr.startswith(b"depthkit: error: ")
+    assert os.fsencode(folder / "nope.png") in missing.stderr, missing.stderr
 
 
 # -- a current folder that was removed ---------------------------------------------------------------------
