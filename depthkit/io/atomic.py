@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import tempfile
 from collections.abc import Callable, Iterator
@@ -46,10 +47,28 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
             raise DataError(f"{path}: writing produced no data")
         os.replace(tmp_path, path)
     except OSError as err:  # e.g. ENOSPC at write or close, which names no file; chained for the errno
-        raise DataError(f"{path}: cannot write it ({err.strerror or err})") from err
+        why = err.strerror or str(err)
+        if err.errno == errno.EFBIG and (limit := size_limit_reached(tmp_path)):
+            why = f"{why}: {limit}"
+        raise DataError(f"{path}: cannot write it ({why})") from err
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+def size_limit_reached(tmp: str | Path) -> str:
+    """"reached the file-size limit of N bytes (ulimit -f)" when one is set and the file at `tmp` reached it, else
+    "" (for writers that say nothing of EFBIG: torch's "unexpected pos 64 vs 0", RPly's "Failed writing y …")."""
+    import resource
+
+    soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if soft == resource.RLIM_INFINITY:
+        return ""
+    try:
+        size = os.stat(tmp).st_size
+    except OSError:
+        return ""
+    return f"reached the file-size limit of {soft} bytes (ulimit -f)" if size >= soft else ""
 
 
 def write_atomic(path: str | Path, writer: Callable[[Path], object]) -> Path:

@@ -5,7 +5,7 @@ import re
 from pathlib import Path
 
 from depthkit.errors import DataError
-from depthkit.io.atomic import atomic_path
+from depthkit.io.atomic import atomic_path, size_limit_reached
 from depthkit.io.native import native_stderr
 
 #: The most characters of an object's label in its file name.
@@ -40,7 +40,8 @@ def write_mesh(path: str | Path, mesh) -> Path:
                                             write_vertex_normals=mesh.has_vertex_normals(),
                                             write_vertex_colors=mesh.has_vertex_colors(), print_progress=False)
         if not ok or write_failed(chatter):
-            raise DataError(f"{path}: Open3D could not write the mesh ({chatter_line(chatter)})")
+            why = size_limit_reached(tmp) or chatter_line(chatter)
+            raise DataError(f"{path}: Open3D could not write the mesh ({why})")
     chatter.replay()
     return path
 
@@ -54,7 +55,8 @@ def write_point_cloud(path: str | Path, cloud) -> Path:
         with native_stderr() as chatter:
             ok = o3d.io.write_point_cloud(str(tmp), cloud, write_ascii=False, compressed=False, print_progress=False)
         if not ok or write_failed(chatter):
-            raise DataError(f"{path}: Open3D could not write the point cloud ({chatter_line(chatter)})")
+            why = size_limit_reached(tmp) or chatter_line(chatter)
+            raise DataError(f"{path}: Open3D could not write the point cloud ({why})")
     chatter.replay()
     return path
 

@@ -32,7 +32,7 @@ def save_checkpoint(path: str | Path, model: Any, *, epoch: int = 0, metrics: di
     import torch
 
     from depthkit import __version__
-    from depthkit.io.atomic import atomic_path
+    from depthkit.io.atomic import atomic_path, size_limit_reached
 
     net = getattr(model, "module", model)
     payload = {
@@ -49,7 +49,8 @@ def save_checkpoint(path: str | Path, model: Any, *, epoch: int = 0, metrics: di
             from depthkit.io.outfolder import out_of_space
 
             full = out_of_space(OSError(str(err)), Path(tmp).parent)  # a short write, no errno
-            why = "no space left on the device" if full is not None else str(err).splitlines()[0][:160]
+            why = "no space left on the device" if full is not None else \
+                size_limit_reached(tmp) or str(err).splitlines()[0][:160]
             raise DataError(f"{path}: cannot write the checkpoint ({why})") from err
     return Path(path)
 

@@ -9,6 +9,8 @@ case was a defect before.
 - `batch --dataset DS --out DS/sparse` (or DS/depth/x.png) ran, and its output was read as part of DS by every later
   command: "DS/sparse: has no sparse file for frame '0000'", its own --resume included; in a COLMAP model's
   images/, the run's PNGs became "unregistered images" of the model;
+- a file-size limit (`ulimit -f`) said "File too large" at best; Open3D's PLY writer "RPly: Failed writing y of
+  vertex 321", torch's checkpoint "unexpected pos 64 vs 0": now each names the limit;
 - `evaluate` whose report could not be written (`ulimit -f`: the kernel's EFBIG; a full disk the same) kept its
   finished frames "for --resume", but also the report files written before the failure, which its manifest did not
   list: `--resume` refused the folder ("holds files depthkit did not write (per_frame.csv and 1 more)"), and the
@@ -146,8 +148,26 @@ def test_a_run_past_the_file_size_limit_is_one_line_and_leaves_nothing(inputs, t
     """SIGXFSZ (ignored by Python) must not kill the run: the write fails with EFBIG, named, nothing staged."""
     out = tmp_path / "out"
     done = depthkit_limited(["-q", *run_args(inputs, out)], 8 * 1024)
-    refused(done, 1, str(out), "(File too large)")
+    refused(done, 1, str(out), "(File too large: reached the file-size limit of 8192 bytes (ulimit -f))")
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("command", ["fuse", "train"])
+def test_a_writer_without_an_errno_names_the_file_size_limit(inputs, tmp_path, command):
+    """Open3D's PLY writer said "RPly: Failed writing y of vertex 321 (binary output: double)", torch's checkpoint
+    "[enforce fail at inline_container.cc:672] . unexpected pos 64 vs 0": nothing about the limit that stopped them."""
+    from tiny_inputs import write_sequence
+
+    if command == "fuse":
+        seq, _ = write_sequence(tmp_path / "in")
+        args: list[str | Path] = ["-q", "fuse", inputs / "in" / "linear.yaml", "--dataset", seq, "--out",
+                                  tmp_path / "out"]
+        what = f"{tmp_path / 'out' / 'scene.ply'}: Open3D could not write the mesh"
+    else:
+        args = ["-q", "train", inputs / "in" / "t.yaml", "--out", tmp_path / "out"]
+        what = "last.pt: cannot write the checkpoint"
+    refused(depthkit_limited(args, 20 * 1024), 1, what, "(reached the file-size limit of 20480 bytes (ulimit -f))")
+    assert not (tmp_path / "out").exists()
 
 
 def test_evaluate_whose_report_hits_the_file_size_limit_keeps_its_frames_for_resume(inputs, tmp_path):
@@ -155,7 +175,7 @@ def test_evaluate_whose_report_hits_the_file_size_limit_keeps_its_frames_for_res
     out = tmp_path / "ev"
     args: list[str | Path] = ["-q", "evaluate", inputs / "in" / "linear.yaml", "--dataset", inputs / "frames",
                               "--out", out]
-    refused(depthkit_limited(args, 8 * 1024), 1, "cdf.png: cannot write it (File too large)",
+    refused(depthkit_limited(args, 8 * 1024), 1, "cdf.png: cannot write it (File too large: reached the file-size",
             f"the finished frames stay in {out} (marked partial); rerun with --resume to continue")
     assert sorted(p.name for p in out.iterdir()) == ["frames", "manifest.json"]
     assert read_manifest(out)["complete"] is False  # type: ignore[index]
