@@ -381,8 +381,11 @@ def folder_lock(folder: str | os.PathLike, what: str) -> Iterator[None]:
             pass
         os.close(fd)
     try:
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()}\n".encode())
+        try:
+            os.ftruncate(fd, 0)
+            os.write(fd, f"{os.getpid()}\n".encode())
+        except OSError as err:  # a full disk: the bare "No space left on device" named no folder
+            raise DataError(f"{_show(folder)}: cannot write there ({_show(path)}: {err.strerror or err})") from err
         yield
     finally:
         with contextlib.suppress(OSError):
@@ -443,8 +446,15 @@ def claim_folder(target: str | os.PathLike, shown: str) -> None:
         os.close(fd)
     from depthkit.runner.folder import owner_line
 
-    os.ftruncate(fd, 0)
-    os.write(fd, owner_line().encode())
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, owner_line().encode())
+    except OSError as err:  # a full disk: the file was made (an inode) but holds no pid; it must not stay behind
+        with contextlib.suppress(OSError):
+            os.unlink(path)
+        os.close(fd)
+        _remove_empty(created)
+        raise DataError(f"{shown}: cannot write beside it ({_show(path)}: {err.strerror or err})") from err
     _CLAIMS[key] = [fd, 1, created]
 
 

@@ -337,8 +337,10 @@ class RunFolder:
         full = out_of_space(exc, self.work)
         if full is None:
             return None
-        what = f" ({full.replace(str(self.work), str(self.given))})" if full else ""
-        return NoSpaceError(f"--out {self.given}: no space left on the device while writing it{what}")
+        head = f"--out {self.given}: "
+        full = full.replace(str(self.work), str(self.given)).removeprefix(head)  # open()'s own line names --out too
+        what = f" ({full})" if full else ""
+        return NoSpaceError(f"{head}no space left on the device while writing it{what}")
 
     def abort(self) -> None:
         """After an error or a signal: drop a staging folder; a fresh/resumed folder stays partial. Then the claim

@@ -11,6 +11,8 @@ case was a defect before.
   images/, the run's PNGs became "unregistered images" of the model;
 - a file-size limit (`ulimit -f`) said "File too large" at best; Open3D's PLY writer "RPly: Failed writing y of
   vertex 321", torch's checkpoint "unexpected pos 64 vs 0": now each names the limit;
+- a full disk: `run`, `batch`, `evaluate`, `fuse`, `sfm` left their claim file (`.OUT.depthkit-claim`) behind,
+  `evaluate` named --out twice, `train` said only "No space left on device";
 - `evaluate` whose report could not be written (`ulimit -f`: the kernel's EFBIG; a full disk the same) kept its
   finished frames "for --resume", but also the report files written before the failure, which its manifest did not
   list: `--resume` refused the folder ("holds files depthkit did not write (per_frame.csv and 1 more)"), and the
@@ -68,6 +70,11 @@ def run_args(root: Path, out: Path | str) -> list[str | Path]:
 def limited(limit_bytes: int):
     """A preexec_fn: the child may write no file larger than `limit_bytes` (`ulimit -f`)."""
     return lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, resource.RLIM_INFINITY))
+
+
+def cli_child(args: list[str | Path]) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "depthkit.cli.main", *map(str, args)], capture_output=True,
+                          text=True, env=child_env(), timeout=120)
 
 
 def depthkit_limited(args: list[str | Path], limit_bytes: int, cwd: Path | None = None) -> subprocess.CompletedProcess:
@@ -185,6 +192,44 @@ def test_evaluate_whose_report_hits_the_file_size_limit_keeps_its_frames_for_res
     assert manifest is not None and manifest["complete"] is True and unknown_files(out) == []
     assert {"cdf.png", "summary.json", "per_frame.csv", "summary.md"} <= {p.name for p in out.iterdir()}
     assert "skipped" in (out / "timings.json").read_text() and '"skipped": 4' in (out / "timings.json").read_text()
+
+
+def fill(disk: Path) -> None:
+    """Fill the file system at `disk` to the last byte (a file there, written until ENOSPC)."""
+    import errno
+
+    with open(disk / "filler", "wb", buffering=0) as fh:
+        try:
+            while True:
+                fh.write(b"x" * 4096)
+        except OSError as err:
+            assert err.errno == errno.ENOSPC, err
+
+
+@pytest.mark.parametrize("command", ["run", "evaluate", "fuse", "train"])
+def test_a_full_disk_is_one_line_naming_out_once_and_leaves_nothing(inputs, tmp_path, small_disk, command):
+    """A disk with no byte left: `run`, `batch`/`evaluate`, `fuse` and `sfm` left their claim file
+    (`.OUT.depthkit-claim`, made but its pid not written) behind; `evaluate` named --out twice ("--out D/e: no space
+    left … (--out D/e: cannot write there (…))"); `train` said only "No space left on device"."""
+    from tiny_inputs import write_sequence
+
+    disk = small_disk("64k")
+    fill(disk)
+    out = disk / "out"
+    if command == "run":
+        args, needle = ["-q", *run_args(inputs, out)], f"--out {out}: cannot write beside it"
+    elif command == "evaluate":
+        args = ["-q", "evaluate", inputs / "in" / "linear.yaml", "--dataset", inputs / "frames", "--out", out]
+        needle = f"--out {out}: no space left on the device while writing it"
+    elif command == "fuse":
+        seq, _ = write_sequence(tmp_path / "in")
+        args = ["-q", "fuse", inputs / "in" / "linear.yaml", "--dataset", seq, "--out", out]
+        needle = f"--out {out}: cannot write beside it"
+    else:
+        args, needle = ["-q", "train", inputs / "in" / "t.yaml", "--out", out], f"{out}: cannot write there"
+    line = refused(cli_child(args), 1, needle, "No space left on device")
+    assert line.count(str(out)) <= 2 and line.count("--out") <= 1, line
+    assert sorted(p.name for p in disk.iterdir()) == ["filler"]
 
 
 # -- a name that is no valid UTF-8 -------------------------------------------------------------------------
