@@ -19,7 +19,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from depthkit.errors import UsageError
+from depthkit.errors import DataError, UsageError
 from depthkit.runner.spec import RunSpec
 from depthkit.runner.worker import FrameOutcome, FrameWorker
 
@@ -113,6 +113,20 @@ class _Proc:
         self.since = 0.0  # when the frame it holds was handed to it (time.monotonic)
 
 
+def too_many_files(err: OSError, jobs: int) -> str | None:
+    """The one line for starting `jobs` workers past the open-file limit (EMFILE/ENFILE: "Too many open files",
+    naming nothing), else None."""
+    import errno
+    import resource
+
+    if err.errno not in (errno.EMFILE, errno.ENFILE):
+        return None
+    soft = resource.getrlimit(resource.RLIMIT_NOFILE)[0]
+    limit = f" (this process may hold {soft}: ulimit -n)" if err.errno == errno.EMFILE else " (the system's limit)"
+    return f"--jobs {jobs}: cannot start the worker processes: too many open files{limit}; give fewer --jobs or " \
+           f"raise the limit"
+
+
 class PoolBackend:
     """N local worker processes (`depthkit.runner.child`), frames handed out one at a time."""
 
@@ -125,12 +139,16 @@ class PoolBackend:
         self.peak_rss_mb: dict[str, float] = {}
         self.restarts = 0
         t0 = time.perf_counter()
-        self.procs = [_Proc(spec, out_dir) for _ in range(jobs)]
+        self.procs: list[_Proc] = []
         try:
+            for _ in range(jobs):
+                self.procs.append(_Proc(spec, out_dir))
             for p in self.procs:
                 self._wait_ready(p)
-        except BaseException:
+        except BaseException as err:
             self.close()
+            if isinstance(err, OSError) and (why := too_many_files(err, jobs)):
+                raise DataError(why) from None
             raise
         self.startup_seconds = time.perf_counter() - t0
 

@@ -13,6 +13,7 @@ case was a defect before.
   vertex 321", torch's checkpoint "unexpected pos 64 vs 0": now each names the limit;
 - a full disk: `run`, `batch`, `evaluate`, `fuse`, `sfm` left their claim file (`.OUT.depthkit-claim`) behind,
   `evaluate` named --out twice, `train` said only "No space left on device";
+- `batch --jobs 2` past the open-file limit (`ulimit -n 12`): "depthkit: error: Too many open files";
 - `evaluate` whose report could not be written (`ulimit -f`: the kernel's EFBIG; a full disk the same) kept its
   finished frames "for --resume", but also the report files written before the failure, which its manifest did not
   list: `--resume` refused the folder ("holds files depthkit did not write (per_frame.csv and 1 more)"), and the
@@ -230,6 +231,21 @@ def test_a_full_disk_is_one_line_naming_out_once_and_leaves_nothing(inputs, tmp_
     line = refused(cli_child(args), 1, needle, "No space left on device")
     assert line.count(str(out)) <= 2 and line.count("--out") <= 1, line
     assert sorted(p.name for p in disk.iterdir()) == ["filler"]
+
+
+def test_workers_past_the_open_file_limit_are_one_line_naming_it(inputs, tmp_path):
+    """`ulimit -n 12; depthkit batch … --jobs 2`: "depthkit: error: Too many open files", nothing named."""
+    out = tmp_path / "out"
+
+    def few_files() -> None:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (12, resource.getrlimit(resource.RLIMIT_NOFILE)[1]))
+
+    done = subprocess.run([sys.executable, "-m", "depthkit.cli.main", "-q", "batch", inputs / "in" / "linear.yaml",
+                           "--dataset", inputs / "frames", "--out", out, "--jobs", "2", "--no-meshes"],
+                          capture_output=True, text=True, env=child_env(), timeout=120, preexec_fn=few_files)
+    refused(done, 1, "--jobs 2: cannot start the worker processes: too many open files (this process may hold 12: "
+            "ulimit -n); give fewer --jobs")
+    assert list(tmp_path.iterdir()) == []
 
 
 # -- a name that is no valid UTF-8 -------------------------------------------------------------------------
