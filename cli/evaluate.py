@@ -82,7 +82,8 @@ def _check_backend(backend: str, ray_address: str | None) -> None:
 
 
 def says_what_stays(fn: Callable) -> Callable:
-    """`--on-error stop`: the one line also says what stays in --out (the runner's `note`).
+    """`--on-error stop`, a full disk, a write that failed: the one line also says what stays in --out (the
+    runner's `note`).
 
     SIGINT/SIGTERM need nothing here: `depthkit.cli.errors.run_guarded` prints the
     interruption with the same note (exit 130/143).
@@ -97,7 +98,8 @@ def says_what_stays(fn: Callable) -> Callable:
             return fn(*args, **kwargs)
         except DepthkitError as err:
             note = getattr(err, "note", "")
-            if note and ("stopped" in str(err) or isinstance(err, NoSpaceError)):
+            # a write that failed (a file-size limit, EIO) says what stays too, as a full disk does
+            if note and ("stopped" in str(err) or "cannot write" in str(err) or isinstance(err, NoSpaceError)):
                 raise CommandError(f"{err}; {note}", err.exit_code) from None
             raise
 
@@ -222,9 +224,10 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
     check_frame_size(ds, max_pixels)
     if samples is None and sampler in ("random", "keypoints"):
         samples = 200
-    from depthkit.io.outfolder import check_output_folder
+    from depthkit.io.outfolder import check_name_lengths, check_output_folder
     from depthkit.runner.worker import WORK_DIR
 
+    check_name_lengths(out_dir, "--out")  # first: a name no file system takes makes the stat below an OSError
     # a part of run_batch's check, before the notice below: a refused --out is the command's only line. A folder
     # holding a run's work folder is left to run_batch, which first clears a killed run's leftovers from it
     if not (Path(out_dir) / WORK_DIR).exists():

@@ -2,8 +2,6 @@
 from __future__ import annotations
 
 import contextlib
-import importlib
-import logging
 import os
 import signal
 import sys
@@ -39,7 +37,12 @@ def _is_the_program() -> bool:
 if _is_the_program():
     catch_early_signals()
 
-import click  # noqa: E402 - after the handlers: importing click and the subcommand takes a noticeable moment
+# Everything else after the handlers: logging alone (traceback, linecache, tokenize, threading) took 10-15 ms, a
+# window in which Ctrl-C printed a KeyboardInterrupt traceback; contextlib, os, signal and sys are there already.
+import importlib  # noqa: E402
+import logging  # noqa: E402
+
+import click  # noqa: E402 - importing click and the subcommand takes a noticeable moment
 
 from depthkit import __version__  # noqa: E402
 
@@ -304,6 +307,13 @@ class LazyGroup(click.Group):
             close = difflib.get_close_matches(name, list(COMMANDS), n=1)
             hint = f" Did you mean '{close[0]}'?" if close else ""
             ctx.fail(f"No such command '{name}'.{hint} Commands: {', '.join(COMMANDS)}.")
+        if name in COMMANDS and not {"-h", "--help"} & set(args[1:]):
+            from depthkit.cli.streams import CWD_GONE, cwd_gone
+
+            if cwd_gone():  # torch's and Open3D's MKL end the process at import without it ("Intel oneMKL FATAL
+                from depthkit.cli.errors import CommandError  # ERROR: Cannot load …", exit 2)
+
+                raise CommandError(CWD_GONE, 1)
         return super().resolve_command(ctx, args)
 
 
