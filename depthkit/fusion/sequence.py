@@ -394,6 +394,10 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
     if len(ds) == 0:
         raise DataError(f"{getattr(ds, 'root', dataset)}: the dataset holds no frames")
     sel = ds.subset(range(0, len(ds), every))
+    if len(sel) == 1 < len(ds):
+        logging.getLogger("depthkit").warning(
+            "--every %d on %d frames fuses frame %s alone: a scene from one view (take --every %d or less to fuse "
+            "two or more)", every, len(ds), getattr(sel[0], "name", 0), len(ds) - 1)
     if settings is None:
         defaults = FusionSettings()
         settings = FusionSettings(voxel=defaults.voxel if voxel is None else voxel,

@@ -151,3 +151,13 @@ def test_overwrite_of_a_wrong_kind_is_refused_and_the_folder_kept(seq, tmp_path)
         with pytest.raises(UsageError, match=f"^overwrite: expected True or False, got {value!r}$"):
             depthkit.fuse(seq.parent / "linear.yaml", seq, mine, overwrite=value)
     assert [p.name for p in mine.iterdir()] == ["notes.txt"]
+
+
+def test_every_past_the_sequence_fuses_one_frame_and_says_so(seq, tmp_path, caplog):
+    """--every 5 on 3 frames fused frame 0 alone without a word (a scene from one view)."""
+    r = CliRunner().invoke(main, [str(a) for a in ["fuse", seq.parent / "linear.yaml", "--dataset", seq,
+                                                   "--every", "5", "--out", tmp_path / "out"]])
+    assert r.exit_code == 0, r.output
+    assert r.stdout.startswith("fused 1 frame")
+    warned = [x.getMessage() for x in caplog.records if "--every 5 on 3 frames" in x.getMessage()]
+    assert len(warned) == 1 and "--every 2 or less" in warned[0] and "\n" not in warned[0]
