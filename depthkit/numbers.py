@@ -67,3 +67,17 @@ def number_hint(value: str, whole: bool) -> str:
         if whole and number.is_integer() and not is_decimal(text, whole):
             return f" (write it in plain digits: {int(number)})"
     return ""
+
+
+def decimal_float(text: str) -> float:
+    """`float(text)` for files read field by field (timestamps, calibration numbers): ValueError unless `text` is
+    spelled as `is_decimal` allows (`1_00.5`, `٣` and `nan` raise where `float()` reads them), so a reader's own
+    "expected …, got …" line names the field.
+
+    >>> decimal_float("1305031102.175304"), decimal_float("9.786977e+02")
+    (1305031102.175304, 978.6977)
+    """
+    number = parse_number(text, whole=False)
+    if number is None:
+        raise ValueError(f"not a decimal number: {text!r}")
+    return float(number)

@@ -54,6 +54,7 @@ from depthkit.datasets.layout import (
     read_scenes,
 )
 from depthkit.errors import DataError, UsageError
+from depthkit.numbers import decimal_float
 
 #: KITTI's depth PNG convention: metres = value / 256 (0 = invalid).
 KITTI_DEPTH_SCALE = 256.0
@@ -83,7 +84,7 @@ def read_calib_txt(path: Path, width: int, height: int) -> Intrinsics:
         raise DataError(f"{path}: cannot read calibration ({err.__class__.__name__})") from None
     text = re.sub(r"^[A-Za-z_0-9]+:", " ", text, flags=re.M)  # drop "P_rect_02:"-style prefixes
     try:
-        values = [float(x) for x in text.split()]
+        values = [decimal_float(x) for x in text.split()]
     except ValueError:
         raise DataError(f"{path}: calibration must be 9 (K) or 12 (P_rect) numbers") from None
     if len(values) not in (9, 12):
@@ -286,7 +287,7 @@ def p_rect(path: Path, camera: str) -> list[float]:
             raise DataError(f"{path}:{n}: a second {key} line with other numbers than line {first}'s; which is the "
                             "camera's cannot be told (keep one)")
     try:
-        values = [float(x) for x in text.split()]
+        values = [decimal_float(x) for x in text.split()]
     except ValueError:
         values = []
     if len(values) != 12:

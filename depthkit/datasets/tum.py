@@ -43,6 +43,7 @@ from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol
 from depthkit.datasets.layout import check_dataset_depth, depth_scale, header_check, read_meta
 from depthkit.errors import DataError, UsageError
 from depthkit.io.text import read_text
+from depthkit.numbers import decimal_float
 
 log = logging.getLogger("depthkit")
 
@@ -95,7 +96,7 @@ def read_associations(path: Path) -> tuple[list[float], list[str], list[Path], l
             continue
         fields = re.split(r"[\s,]+", stripped)
         try:
-            if len(fields) != 4 or not all(np.isfinite(float(fields[k])) for k in (0, 2)):
+            if len(fields) != 4 or not all(np.isfinite(decimal_float(fields[k])) for k in (0, 2)):
                 raise ValueError
         except ValueError:
             raise DataError(f"{path}:{lineno}: expected 'rgb_timestamp rgb_file depth_timestamp depth_file', "
@@ -125,7 +126,7 @@ def read_associations(path: Path) -> tuple[list[float], list[str], list[Path], l
         if first != lineno:
             raise DataError(f"{path}:{lineno}: depth file {fields[3]} is already paired on line {first} "
                             "(associate.py pairs each depth frame once)")
-        stamps.append(float(fields[0]))
+        stamps.append(decimal_float(fields[0]))
         names.append(fields[0])
         rgb_files.append(files[0])
         depth_files.append(files[1])
@@ -171,7 +172,7 @@ def read_list(path: Path) -> tuple[list[float], list[str], list[Path], list[str]
         try:
             if len(fields) != 2:
                 raise ValueError
-            t = float(fields[0])
+            t = decimal_float(fields[0])
             if not np.isfinite(t):
                 raise ValueError
         except ValueError:

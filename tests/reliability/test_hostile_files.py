@@ -444,3 +444,19 @@ def test_a_large_npy_of_another_size_is_refused_by_its_header_before_it_is_read(
     with pytest.raises(DataError, match=r"big\.npy: sparse depth size 25000x20000 does not match the RGB image 48x36"):
         read_depth(path, check_size=same_size)
     assert time.perf_counter() - t0 < 2
+
+
+def test_a_tum_list_timestamp_or_a_kitti_calibration_number_with_an_underscore_is_refused(tmp_path):
+    """rgb.txt's '1_00.000000' was read as timestamp 100 (Python's float() takes digit separators) and a KITTI
+    calibration's '7_21.5' as 721.5; now the reader's own line names the file (and the line)."""
+    from depthkit.datasets.kitti import read_calib_txt
+
+    seq, _ = write_sequence(tmp_path / "a")
+    rgb = seq / "rgb.txt"
+    rgb.write_text(rgb.read_text().replace("100.000000 rgb", "1_00.000000 rgb", 1))
+    refused(tmp_path, seq, f"{rgb}:1: expected 'timestamp filename', got '1_00.000000 rgb/100.000000.png'")
+    (tmp_path / "calib.txt").write_text("7_21.5 0 609.6 0 721.5 172.9 0 0 1\n")
+    with pytest.raises(DataError, match=r"calib\.txt: calibration must be 9 \(K\) or 12 \(P_rect\) numbers"):
+        read_calib_txt(tmp_path / "calib.txt", 1242, 375)
+    (tmp_path / "calib.txt").write_text("7.215377e+02 0 609.6 0 721.5 172.9 0 0 1\n")
+    assert read_calib_txt(tmp_path / "calib.txt", 1242, 375).fx == pytest.approx(721.5377)
