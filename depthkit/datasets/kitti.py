@@ -54,7 +54,7 @@ from depthkit.datasets.layout import (
     read_scenes,
 )
 from depthkit.errors import DataError, UsageError
-from depthkit.numbers import decimal_float
+from depthkit.numbers import decimal_float, parse_number
 
 #: KITTI's depth PNG convention: metres = value / 256 (0 = invalid).
 KITTI_DEPTH_SCALE = 256.0
@@ -83,10 +83,10 @@ def read_calib_txt(path: Path, width: int, height: int) -> Intrinsics:
     except (OSError, UnicodeDecodeError) as err:
         raise DataError(f"{path}: cannot read calibration ({err.__class__.__name__})") from None
     text = re.sub(r"^[A-Za-z_0-9]+:", " ", text, flags=re.M)  # drop "P_rect_02:"-style prefixes
-    try:
-        values = [decimal_float(x) for x in text.split()]
-    except ValueError:
-        raise DataError(f"{path}: calibration must be 9 (K) or 12 (P_rect) numbers") from None
+    bad = [x for x in text.split() if parse_number(x, whole=False) is None or not np.isfinite(float(x))]
+    if bad:
+        raise DataError(f"{path}: calibration must be 9 (K) or 12 (P_rect) finite decimal numbers, got {bad[0]!r}")
+    values = [decimal_float(x) for x in text.split()]
     if len(values) not in (9, 12):
         raise DataError(f"{path}: calibration must be 9 (K) or 12 (P_rect) numbers, got {len(values)}")
     return _camera_matrix(values, width, height, str(path))

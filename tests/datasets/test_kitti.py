@@ -159,7 +159,8 @@ def test_calibration_bad_values_name_the_file_and_bom_or_indent_is_read(tmp_path
     _dc_layout(tmp_path)
     calib = next((tmp_path / "intrinsics").iterdir())
     calib.write_text("nan 0 30.5 0 51.0 10.25 0 0 1\n")
-    with pytest.raises(DataError, match=rf"{calib.name}: intrinsics\.fx: expected a finite number"):
+    with pytest.raises(DataError, match=rf"{calib.name}: calibration must be 9 \(K\) or 12 \(P_rect\) finite decimal "
+                                        "numbers, got 'nan'"):
         open_dataset(tmp_path)[0]
     tree = tmp_path / "tree"
     drive, _ = _official_tree(tree, velodyne=False, frames=("0000000005",), cameras=("02",))
