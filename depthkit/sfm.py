@@ -192,8 +192,9 @@ def list_source(path: str | Path, every: int = 1, limit: int | None = None, scen
     if not root.is_dir():
         what = "is a file, not a folder of images" if root.exists() else "image folder not found"
         raise DataError(f"{root}: {what}")
-    from depthkit.datasets.tum import association_file
+    from depthkit.datasets.tum import association_file, check_side_files
 
+    check_side_files(root)  # a named pipe there is refused, neither waited on nor taken for no list
     if (root / "rgb.txt").is_file() or association_file(root) is not None:
         if scene is not None:
             raise UsageError(f"--scene: {root} is a TUM sequence (one scene)")

@@ -80,6 +80,26 @@ def association_file(path: Path) -> Path | None:
     return None
 
 
+#: The files of a TUM sequence depthkit reads, and what each is expected to be.
+SIDE_FILES = {"rgb.txt": "the TUM sequence's list of RGB images as a text file",
+              "depth.txt": "the TUM sequence's list of depth images as a text file",
+              "associations.txt": "the TUM sequence's associate.py list as a text file",
+              "associate.txt": "the TUM sequence's associate.py list as a text file",
+              "groundtruth.txt": "the TUM sequence's ground-truth trajectory as a text file"}
+
+
+def check_side_files(root: Path) -> None:
+    """A DataError when one of the sequence's `SIDE_FILES` is a named pipe, socket or device, before any is opened:
+    only a regular file can be meant there, and a pipe that a writer holds open was waited on (`read_text` reads
+    pipes, for the ones named on the command line)."""
+    from depthkit.io.paths import special_kind
+
+    for name, what in SIDE_FILES.items():
+        kind = special_kind(root / name)
+        if kind is not None:
+            raise DataError(f"{root / name}: is {kind}, not a regular file; expected {what}")
+
+
 def read_associations(path: Path) -> tuple[list[float], list[str], list[Path], list[Path]]:
     """(RGB timestamps, their text, RGB files, depth files) of an `associate.py` list, one pair per line.
 
@@ -279,6 +299,7 @@ def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
     if protocol == "ma":
         raise UsageError(f"{root}: protocol 'ma' is for NYU frames; TUM sequences are used as stored (use auto or "
                          "none)")
+    check_side_files(root)
     rgb_txt, depth_txt = root / "rgb.txt", root / "depth.txt"
     listed = association_file(root)
     if (rgb_txt.is_file() and depth_txt.is_file()) or listed is None:
