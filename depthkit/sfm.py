@@ -7,8 +7,9 @@
 Input (`list_source`): a plain image folder (PNG/JPEG, sorted by name), a TUM RGB-D sequence
 (`rgb.txt`; its depth paired by time stamp, its published camera with its lens distortion,
 `tum_camera`), or a frame folder
-(`rgb/` + `frames.csv`, `--scene` picks one scene; `intrinsics.json` gives the camera and
-`depth_scale`). `every`/`limit` thin the list (the first `limit` frames, then every K-th).
+(`rgb/` with `frames.csv` or `depth/`, as `batch` reads it: images from `rgb/` in name order, depth paired
+by name; `--scene` picks one scene of `frames.csv`; `intrinsics.json` gives the camera and `depth_scale`).
+`every`/`limit` thin the list (the first `limit` frames, then every K-th).
 
 Phases, each reported on stderr with its seconds:
 1. **prepare**: `OUT/images/` holds a symbolic link per image to the original (no copy), and
@@ -199,13 +200,25 @@ def list_source(path: str | Path, every: int = 1, limit: int | None = None, scen
         if scene is not None:
             raise UsageError(f"--scene: {root} is a TUM sequence (one scene)")
         return _tum_source(root, every, limit)
-    if (root / "frames.csv").is_file() and (root / "rgb").is_dir():
+    if is_frame_folder(root):
         return _frames_source(root, every, limit, scene)
     if scene is not None:
         raise UsageError(f"--scene: {root} has no frames.csv to take scenes from")
     files = list_files(root, IMAGE_SUFFIXES)
     images = [SourceImage(p.name, str(p.absolute())) for p in files.values()]
     return SfmSource(root, "images", _thin(images, every, limit))
+
+
+def is_frame_folder(root: Path) -> bool:
+    """Whether `root` is a frame folder as `batch` reads it: `rgb/` with `frames.csv`, or with `depth/` (or
+    `depth_raw/`) beside it, or `rgb/` and no image at the top level (images are then taken from `rgb/`)."""
+    from depthkit.datasets.layout import IMAGE_SUFFIXES
+
+    if not (root / "rgb").is_dir():
+        return False
+    if os.path.lexists(root / "frames.csv") or (root / "depth").is_dir() or (root / "depth_raw").is_dir():
+        return True
+    return not any(p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".") for p in root.iterdir())
 
 
 def _tum_source(root: Path, every: int, limit: int | None) -> SfmSource:
@@ -290,6 +303,8 @@ def _frames_source(root: Path, every: int, limit: int | None, scene: str | None)
     depth = list_files(root / "depth", (".png", ".npy")) if (root / "depth").is_dir() else {}
     scenes = read_scenes(root, rgb)
     stems = sorted(rgb)
+    if scene is not None and not os.path.lexists(root / "frames.csv"):
+        raise UsageError(f"--scene: {root} has no frames.csv to take scenes from")
     if scene is not None:
         stems = [s for s in stems if scenes.get(s) == scene]
         if not stems:
@@ -555,7 +570,7 @@ def _run_claimed(pycolmap: Any, source: SfmSource, out: Path, matcher: str | Non
 
     if len(source.images) < 2:
         raise DataError(f"{source.root}: sfm needs at least 2 images, found {len(source.images)} "
-                        f"(PNG/JPEG files, or the frames of rgb.txt / frames.csv after --every/--limit)")
+                        f"(PNG/JPEG files, or the frames of rgb.txt / rgb/ after --every/--limit)")
     cam_text = camera or source.camera
     cam = CameraSpec.parse(cam_text) if cam_text else None
     how = choose_matcher(source, matcher)

@@ -23,6 +23,38 @@ def cli(*args: str | Path):
     return CliRunner().invoke(main, [str(a) for a in args])
 
 
+# -- 1. sfm on a frame folder without frames.csv ------------------------------------------------------------------
+def test_sfm_reads_a_frame_folder_without_frames_csv_from_rgb_in_name_order(tmp_path):
+    """`rgb/` + `depth/` + intrinsics.json (what `batch` reads): "needs at least 2 images, found 0" before."""
+    from depthkit.sfm import list_source
+
+    ds = write_gradient_frames(tmp_path / "ds", 3)
+    (ds / "rgb" / "._0001.png").write_bytes(b"\x00\x05\x16\x07 AppleDouble")
+    source = list_source(ds)
+    assert source.kind == "frames" and [i.name for i in source.images] == ["0000.png", "0001.png", "0002.png"]
+    assert [Path(i.depth).name for i in source.images if i.depth] == ["0000.png", "0001.png", "0002.png"]
+    assert source.camera == "PINHOLE:40.0,40.0,23.5,17.5" and source.depth_scale == 1000.0
+    assert [i.name for i in list_source(ds, every=2).images] == ["0000.png", "0002.png"]
+
+
+def test_sfm_reads_rgb_alone_when_the_top_level_holds_no_image(tmp_path):
+    from depthkit.sfm import list_source
+
+    ds = write_gradient_frames(tmp_path / "ds", 2)
+    for p in (ds / "depth").iterdir():
+        p.unlink()
+    (ds / "depth").rmdir()
+    assert [i.name for i in list_source(ds).images] == ["0000.png", "0001.png"]
+
+
+def test_sfm_on_a_frame_folder_counts_its_frames_and_scene_needs_frames_csv(tmp_path):
+    ds = write_gradient_frames(tmp_path / "ds", 3)
+    out = tmp_path / "out"
+    refused(depthkit("sfm", ds, "--limit", "1", "--out", out), 1, "sfm needs at least 2 images, found 1")
+    one_line(cli("sfm", ds, "--scene", "kitchen", "--out", out), 2, f"--scene: {ds} has no frames.csv")
+    assert not out.exists()
+
+
 # -- 6. a TUM side file that is a named pipe a writer holds open -----------------------------------------------
 @pytest.fixture
 def held_fifo():
