@@ -83,7 +83,10 @@ def folder_geometries(out: str | Path) -> list[tuple[str, Any]]:
     if out.is_file():
         return file_geometries(out)
     if not out.is_dir():
-        what = "not a folder or a file" if out.exists() else "not found"
+        from depthkit.io.paths import file_problem, special_kind
+
+        kind = special_kind(out)
+        what = f"is {kind}, not a folder or a file" if kind else file_problem(out) or "not a folder or a file"
         raise UsageError(f"{out}: {what} (expected a depthkit output folder or a PLY file)")
     meshes = sorted((out / "objects").glob("*.ply")) if (out / "objects").is_dir() else []
     if not meshes and (out / "scene.ply").is_file():

@@ -55,6 +55,17 @@ def test_sfm_on_a_frame_folder_counts_its_frames_and_scene_needs_frames_csv(tmp_
     assert not out.exists()
 
 
+# -- 2. view of a named pipe ------------------------------------------------------------------------------------
+def test_view_names_a_named_pipe_and_a_broken_link(tmp_path):
+    fifo = tmp_path / "scene.ply"
+    os.mkfifo(fifo)
+    one_line(cli("view", fifo), 2, f"{fifo}: is a named pipe (FIFO), not a folder or a file")
+    link = tmp_path / "out"
+    link.symlink_to(tmp_path / "gone")
+    one_line(cli("view", link), 2, f"{link}: is a broken symbolic link (to {tmp_path / 'gone'}")
+    one_line(cli("view", tmp_path / "nope"), 2, f"{tmp_path / 'nope'}: not found")
+
+
 # -- 6. a TUM side file that is a named pipe a writer holds open -----------------------------------------------
 @pytest.fixture
 def held_fifo():
