@@ -407,10 +407,19 @@ def _gt_files(gt: Path | None) -> dict[str, Path]:
     return list_files(gt, DEPTH_SUFFIXES)
 
 
+def _hidden(rel: Path) -> bool:
+    """Whether a path inside images/ is hidden: macOS's AppleDouble `._x.png`, `.DS_Store`, a `.thumbnails/` folder
+    (as the frame-folder reader skips them, `depthkit.datasets.layout.list_files`)."""
+    return any(part.startswith(".") for part in rel.parts)
+
+
 def _unregistered(images_dir: Path, model: ColmapModel) -> list[str]:
+    """The images of the model that are not registered, and the images in images/ it does not list (hidden files
+    aside: `_hidden`)."""
     registered = {im.name for im in model.images if im.registered}
-    on_disk = sorted(p.relative_to(images_dir).as_posix() for p in images_dir.rglob("*")
-                     if p.suffix.lower() in IMAGE_SUFFIXES and (p.is_file() or p.is_symlink()))
+    on_disk = sorted(rel.as_posix() for rel in (p.relative_to(images_dir) for p in images_dir.rglob("*"))
+                     if rel.suffix.lower() in IMAGE_SUFFIXES and not _hidden(rel)
+                     and ((images_dir / rel).is_file() or (images_dir / rel).is_symlink()))
     listed_only = [im.name for im in model.images if not im.registered]
     return sorted(set(listed_only) | {n for n in on_disk if n not in registered})
 

@@ -66,6 +66,24 @@ def test_view_names_a_named_pipe_and_a_broken_link(tmp_path):
     one_line(cli("view", tmp_path / "nope"), 2, f"{tmp_path / 'nope'}: not found")
 
 
+# -- 3. hidden files in a COLMAP model's images/ -------------------------------------------------------------------
+def test_hidden_and_appledouble_files_in_colmap_images_are_not_unregistered_images(tmp_path, caplog):
+    from depthkit.datasets import open_dataset
+
+    write_two_image_model(tmp_path)
+    images = tmp_path / "images"
+    (images / "._f0.png").write_bytes(b"\x00\x05\x16\x07 AppleDouble")
+    (images / ".DS_Store").write_bytes(b"\x00\x00\x00\x01Bud1")
+    (images / ".thumbnails").mkdir()
+    (images / ".thumbnails" / "f0.png").write_bytes(b"a thumbnail")
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        ds = open_dataset(tmp_path)
+    assert ds.meta["unregistered"] == [] and len(ds) == 2
+    assert not [r for r in caplog.records if "not registered" in r.getMessage()]
+    (images / "extra.png").write_bytes((images / "f0.png").read_bytes())
+    assert open_dataset(tmp_path).meta["unregistered"] == ["extra.png"]
+
+
 # -- 6. a TUM side file that is a named pipe a writer holds open -----------------------------------------------
 @pytest.fixture
 def held_fifo():
