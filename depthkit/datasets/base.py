@@ -42,7 +42,7 @@ def sample_seed(seed: int, name: str) -> int:
     >>> sample_seed(0, "0001") == sample_seed(0, "0001"), sample_seed(0, "0001") != sample_seed(1, "0001")
     (True, True)
     """
-    crc = zlib.crc32(str(name).encode("utf-8"))
+    crc = zlib.crc32(str(name).encode("utf-8", "surrogateescape"))  # a name that is not UTF-8: its file name's bytes
     seed = int(seed)
     # a seed of 2**64 or more as itself (it was cut to its low 64 bits: 2**64 gave seed 0's samples)
     entropy = seed if seed > 0xFFFFFFFFFFFFFFFF else seed & 0xFFFFFFFFFFFFFFFF

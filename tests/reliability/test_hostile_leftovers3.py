@@ -84,6 +84,16 @@ def test_hidden_and_appledouble_files_in_colmap_images_are_not_unregistered_imag
     assert open_dataset(tmp_path).meta["unregistered"] == ["extra.png"]
 
 
+# -- 4. a frame name that is not UTF-8 ----------------------------------------------------------------------------------
+def test_a_frame_name_that_is_not_utf8_has_a_sample_seed():
+    """The frame "caf\\xe9" failed at load ("UnicodeEncodeError: … surrogates not allowed" in failures.csv): its
+    seed is now the crc32 of its file name's bytes (a UTF-8 name's seed is as before)."""
+    from depthkit.datasets.base import sample_seed
+
+    assert sample_seed(0, LATIN) == sample_seed(0, LATIN) != sample_seed(0, "cafe")
+    assert sample_seed(0, "café") == 477753201  # the value before: a UTF-8 name keeps its samples
+
+
 # -- 6. a TUM side file that is a named pipe a writer holds open -----------------------------------------------
 @pytest.fixture
 def held_fifo():
