@@ -85,8 +85,9 @@ def reports_errors(fn: Callable) -> Callable:
 
 def one_line(message: str) -> str:
     """`message` on one line, with bytes of a non-UTF-8 path shown as \\xNN."""
-    text = " ".join(str(message).splitlines()).strip()
-    return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+    from depthkit.io.paths import shown
+
+    return shown(" ".join(str(message).splitlines()).strip())
 
 
 def print_error(message: str, prefix: str = "depthkit: error: ") -> None:

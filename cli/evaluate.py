@@ -11,7 +11,7 @@ from typing import Any
 
 import click
 
-from depthkit.cli.errors import CommandError, reports_errors
+from depthkit.cli.errors import CommandError, one_line, reports_errors
 from depthkit.cli.options import (
     NUMBER,
     SEED,
@@ -170,7 +170,7 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
         protected=[pipe.source], save_images=save_images, outputs=outputs)
     click.echo(markdown_table(summary, report.execution.get("seconds_per_frame")))
     if not quiet:
-        click.echo(f"depthkit: wrote {Path(out_dir) / 'summary.json'}", err=True)
+        click.echo(f"depthkit: wrote {one_line(str(Path(out_dir) / 'summary.json'))}", err=True)
     _report_failures(summary["failed"], len(ds), out_dir)
 
 

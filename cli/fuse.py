@@ -5,7 +5,7 @@ from pathlib import Path
 
 import click
 
-from depthkit.cli.errors import reports_errors
+from depthkit.cli.errors import one_line, reports_errors
 from depthkit.cli.evaluate import _check_backend, _jobs, _run, max_pixels_option
 from depthkit.cli.options import (
     NUMBER,
@@ -123,4 +123,4 @@ def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_cl
         line += f"; ATE {m['pose_error']['ate_m']['rmse'] * 100:.1f} cm"
     click.echo(line)
     if not quiet:
-        click.echo(f"depthkit: wrote {Path(out_dir) / 'scene.ply'}", err=True)
+        click.echo(f"depthkit: wrote {one_line(str(Path(out_dir) / 'scene.ply'))}", err=True)

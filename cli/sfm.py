@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from depthkit.cli.errors import reports_errors
+from depthkit.cli.errors import one_line, reports_errors
 from depthkit.cli.options import WHOLE, Whole
 
 
@@ -41,4 +41,4 @@ def sfm_command(ctx, images, out_dir, matcher, camera, every, limit, scene, resu
     report = run_sfm(source, out_dir, matcher=matcher, camera=camera, resume=resume, overwrite=overwrite,
                      progress=not quiet, colmap_log=verbose > 1)
     click.echo(f"registered {report.registered}/{report.images} images, {report.points} points "
-               f"({report.observations_per_image:.0f} per image): {out_dir}")
+               f"({report.observations_per_image:.0f} per image): {one_line(out_dir)}")

@@ -108,13 +108,15 @@ class _LosesFailedMessages(io.TextIOWrapper):
     """
 
     def write(self, text: str) -> int:
+        from depthkit.io.paths import shown
+
         try:
-            return super().write(text)
+            super().write(shown(text))  # every line a person reads: a path's undecodable bytes as \\xNN
         except OSError as err:
             if err.errno in GONE:
                 raise
             self._drop()
-            return len(text)
+        return len(text)
 
     def flush(self) -> None:
         try:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from depthkit.cli.errors import reports_errors
+from depthkit.cli.errors import one_line, reports_errors
 from depthkit.cli.options import sampler_options, sampling_settings
 
 
@@ -98,9 +98,10 @@ def train_command(config: str, resume: bool, resume_from: str | None, overwrite:
     if result.get("finished_before"):
         done = result["last_epoch"]
         asked = f"all {done} epoch(s)" if cfg.epochs == done else f"{done} epoch(s), more than the {cfg.epochs}"
-        click.echo(f"depthkit: {result['out_dir']}: the run had already trained {asked} of the config; "
+        click.echo(f"depthkit: {one_line(result['out_dir'])}: the run had already trained {asked} of the config; "
                    f"nothing to do (raise epochs, e.g. --set epochs={done + 5}, to train on)", err=True)
         return
     best = result.get("best") or {}
     shown = ", ".join(f"{k} {best[k]:.4f}" for k in ("val_mae", "val_rmse") if k in best)
-    click.echo(f"trained {result['last_epoch']} epoch(s); best {shown or 'n/a'}; checkpoints in {result['out_dir']}")
+    click.echo(f"trained {result['last_epoch']} epoch(s); best {shown or 'n/a'}; "
+               f"checkpoints in {one_line(result['out_dir'])}")

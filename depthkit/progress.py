@@ -42,7 +42,10 @@ def _cells(ch: str) -> int:
 def encodable(line: str) -> str:
     """`line` as stderr's encoding can write it: a character it has not (a frame name on LANG=C) as its `\\u...`
     escape, measured as written (and never a UnicodeEncodeError under PYTHONIOENCODING=ascii:strict)."""
+    from depthkit.io.paths import shown
+
     encoding = getattr(sys.stderr, "encoding", None) or "utf-8"
+    line = shown(line)  # a name's undecodable bytes as \\xNN, as the error lines show them (not \\udcNN)
     try:
         return line.encode(encoding, "backslashreplace").decode(encoding, "replace")
     except LookupError:

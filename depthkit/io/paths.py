@@ -4,8 +4,28 @@ from __future__ import annotations
 
 import errno
 import os
+import re
 import stat
 from pathlib import Path
+
+
+def shown(text: str | os.PathLike) -> str:
+    """`text` (a path, or a message naming one) for a line a person reads: the bytes of a name that is not UTF-8
+    (Python's surrogate escapes, U+DC80..U+DCFF) as `\\xNN`, as the error lines show them, not as `\\udcNN`.
+
+    >>> shown(os.fsdecode(b"caf\\xe9/out")), shown("\\udcc3\\udcbc")
+    ('caf\\\\xe9/out', 'ü')
+    """
+    return _ESCAPED.sub(_as_bytes, os.fspath(text))
+
+
+#: Runs of Python's surrogate escapes of the bytes 0x80..0xFF (other lone surrogates are no byte: left as they are).
+_ESCAPED = re.compile("[\udc80-\udcff]+")
+
+
+def _as_bytes(run: re.Match) -> str:
+    """A run of escaped bytes decoded as UTF-8 where it is (a C locale escapes a valid 'ü' too), else as \\xNN."""
+    return bytes(ord(ch) - 0xDC00 for ch in run.group()).decode("utf-8", "backslashreplace")
 
 
 def file_problem(path: str | os.PathLike) -> str | None:

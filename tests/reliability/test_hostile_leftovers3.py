@@ -84,7 +84,7 @@ def test_hidden_and_appledouble_files_in_colmap_images_are_not_unregistered_imag
     assert open_dataset(tmp_path).meta["unregistered"] == ["extra.png"]
 
 
-# -- 4. a frame name that is not UTF-8 ----------------------------------------------------------------------------------
+# -- 4. undecodable path bytes on the progress and summary lines --------------------------------------------------
 def test_a_frame_name_that_is_not_utf8_has_a_sample_seed():
     """The frame "caf\\xe9" failed at load ("UnicodeEncodeError: … surrogates not allowed" in failures.csv): its
     seed is now the crc32 of its file name's bytes (a UTF-8 name's seed is as before)."""
@@ -92,6 +92,35 @@ def test_a_frame_name_that_is_not_utf8_has_a_sample_seed():
 
     assert sample_seed(0, LATIN) == sample_seed(0, LATIN) != sample_seed(0, "cafe")
     assert sample_seed(0, "café") == 477753201  # the value before: a UTF-8 name keeps its samples
+
+
+def test_progress_lines_show_a_frame_name_s_bytes_as_the_error_lines_do():
+    from depthkit.progress import encodable
+
+    assert encodable(f"batch: 1/1  {LATIN}") == "batch: 1/1  caf\\xe9"
+
+
+def test_summary_warning_and_progress_lines_show_undecodable_bytes_as_xnn(tmp_path):
+    """"depthkit: wrote …/caf\\udce9/summary.json" (and the progress lines, the warnings): now caf\\xe9 everywhere."""
+    root = tmp_path / LATIN
+    ds = write_gradient_frames(root / "ds", 2)
+    for sub in ("rgb", "depth"):
+        (ds / sub / "0001.png").rename(ds / sub / f"{LATIN}.png")
+    (root / "p.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    done = depthkit("evaluate", root / "p.yaml", "--dataset", ds, "--samples", "20", "--out", root / "ev")
+    assert done.returncode == 0, done.stderr
+    assert "\\udc" not in done.stderr and "depthkit: wrote " + str(tmp_path) + "/caf\\xe9/ev/summary.json" \
+        in done.stderr, done.stderr
+    assert "  caf\\xe9\n" in done.stderr, done.stderr  # the progress line of the frame named caf\xe9
+    seq, _ = write_sequence(root)
+    gt = seq / "groundtruth.txt"
+    gt.write_text("\n".join(gt.read_text().splitlines()[:2]) + "\n")  # the third frame has no pose
+    (root / "linear.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    done = depthkit("fuse", root / "linear.yaml", "--dataset", seq, "--out", root / "f")
+    assert done.returncode == 0, done.stderr
+    assert "\\udc" not in done.stderr, done.stderr
+    assert f"{tmp_path}/caf\\xe9/seq/groundtruth.txt: 1 of 3 frames have no ground-truth pose" in done.stderr
+    assert f"depthkit: wrote {tmp_path}/caf\\xe9/f/scene.ply" in done.stderr, done.stderr
 
 
 # -- 6. a TUM side file that is a named pipe a writer holds open -----------------------------------------------
