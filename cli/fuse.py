@@ -49,7 +49,8 @@ from depthkit.cli.sources import check_source_sampling, open_source_dataset, spa
               help="Fuse only pixels whose surface is seen within this angle of the viewing ray (degrees, above 0 "
                    "and at most 90; 90 = all).")
 @click.option("--min-views", type=WHOLE, default=2, show_default=True,
-              help="Keep surfaces seen in at least this many fused frames (capped by the frames fused).")
+              help="Keep surfaces seen in at least this many fused frames (capped by the frames fused, with a "
+                   "warning above 2).")
 @click.option("--no-objects", is_flag=True, help="Fuse the scene only, no per-object meshes.")
 @click.option("--no-confidence-weight", is_flag=True,
               help="Integrate every fused pixel once, not by its confidence (expected error).")

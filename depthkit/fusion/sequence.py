@@ -204,6 +204,16 @@ class FrameCache:
 
 
 # -- the fusion loop -----------------------------------------------------------------------------------
+def warn_min_views(min_views: int, fused: int) -> None:
+    """One warning line when `min_views` is more than the frames fused: it is capped by them (a surface seen in
+    every fused frame is kept), so the asked-for count can never be met. The default (2) is capped quietly: one
+    frame still gives its surface."""
+    if min_views > max(fused, FusionSettings.min_views):
+        log.warning("--min-views %d is more than the %d fused frame%s, so it can never be met: surfaces seen in every "
+                    "fused frame are kept (give --min-views %d or less, or fuse more frames)", min_views, fused,
+                    "" if fused == 1 else "s", fused)
+
+
 def fuse_stream(frames: Iterable[FrameInput | dict[str, str]], poses: list[np.ndarray | None] | None,
                 settings: FusionSettings | None = None, odometry: OdometrySettings | None = None,
                 progress: bool = False, total: int | None = None) -> FuseResult:
@@ -279,6 +289,7 @@ def fuse_stream(frames: Iterable[FrameInput | dict[str, str]], poses: list[np.nd
             cached.close()
         first = f": {skipped[0]['frame']}: {skipped[0]['reason']}" if skipped else ""
         raise DataError(f"fuse: no frame could be fused ({len(skipped)} skipped{first})")
+    warn_min_views(settings.min_views, len(used_names))
     poses_arr = np.asarray(used_poses)
     optimise_s = 0.0
     if cached is not None:

@@ -123,6 +123,40 @@ def test_summary_warning_and_progress_lines_show_undecodable_bytes_as_xnn(tmp_pa
     assert f"depthkit: wrote {tmp_path}/caf\\xe9/f/scene.ply" in done.stderr, done.stderr
 
 
+# -- 5. a --min-views that can never be met -------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def seq(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("leftovers3-fuse")
+    s, _ = write_sequence(root)
+    (root / "linear.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    return s
+
+
+def fuse(seq: Path, out: Path, *extra: str):
+    return cli("fuse", seq.parent / "linear.yaml", "--dataset", seq, *extra, "--out", out)
+
+
+def min_views_warnings(caplog) -> list[str]:
+    return [r.getMessage() for r in caplog.records if "--min-views" in r.getMessage()]
+
+
+def test_min_views_above_the_fused_frames_is_one_warning(seq, tmp_path, caplog):
+    """--min-views 4 on 3 frames fused them as --min-views 3 (capped by the frames fused) without a word."""
+    r = fuse(seq, tmp_path / "out", "--min-views", "4")
+    assert r.exit_code == 0, r.output
+    assert r.stdout.startswith("fused 3 frames") and "0 triangles" not in r.stdout
+    warned = min_views_warnings(caplog)
+    assert len(warned) == 1 and "\n" not in warned[0], warned
+    assert warned[0].startswith("--min-views 4 is more than the 3 fused frames, so it can never be met")
+    assert "--min-views 3 or less" in warned[0]
+
+
+def test_min_views_the_fused_frames_can_meet_and_the_default_on_one_frame_are_quiet(seq, tmp_path, caplog):
+    assert fuse(seq, tmp_path / "a", "--min-views", "3").exit_code == 0
+    assert fuse(seq, tmp_path / "b", "--every", "5").exit_code == 0  # one frame, the default 2: capped quietly
+    assert min_views_warnings(caplog) == []
+
+
 # -- 6. a TUM side file that is a named pipe a writer holds open -----------------------------------------------
 @pytest.fixture
 def held_fifo():
