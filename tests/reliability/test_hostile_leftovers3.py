@@ -3,6 +3,7 @@ pipe, hidden files in a COLMAP model's images/, undecodable path bytes on the pr
 `--min-views` that can never be met, and a TUM side file that is a named pipe a writer holds open."""
 from __future__ import annotations
 
+import importlib.util
 import logging
 import os
 from pathlib import Path
@@ -17,6 +18,8 @@ from depthkit.cli.main import main
 from depthkit.errors import DataError
 
 LATIN = os.fsdecode(b"caf\xe9")  # a name that is not UTF-8 (legal on Linux)
+#: `depthkit sfm` needs the optional pycolmap (the `colmap` extra) before it reads its input.
+needs_pycolmap = pytest.mark.skipif(importlib.util.find_spec("pycolmap") is None, reason="pycolmap not installed")
 
 
 def cli(*args: str | Path):
@@ -47,6 +50,7 @@ def test_sfm_reads_rgb_alone_when_the_top_level_holds_no_image(tmp_path):
     assert [i.name for i in list_source(ds).images] == ["0000.png", "0001.png"]
 
 
+@needs_pycolmap
 def test_sfm_on_a_frame_folder_counts_its_frames_and_scene_needs_frames_csv(tmp_path):
     ds = write_gradient_frames(tmp_path / "ds", 3)
     out = tmp_path / "out"
@@ -174,7 +178,7 @@ def held_fifo():
         os.close(fd)
 
 
-@pytest.mark.parametrize("command", ["batch", "fuse", "sfm"])
+@pytest.mark.parametrize("command", ["batch", "fuse", pytest.param("sfm", marks=needs_pycolmap)])
 def test_a_held_groundtruth_fifo_is_refused_before_it_is_opened(tmp_path, held_fifo, command):
     """`batch`/`fuse` waited for the writer of a FIFO groundtruth.txt to finish (for ever, if it never did)."""
     seq, _ = write_sequence(tmp_path)
