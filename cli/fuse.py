@@ -5,7 +5,7 @@ from pathlib import Path
 
 import click
 
-from depthkit.cli.errors import reports_errors
+from depthkit.cli.errors import one_line, reports_errors
 from depthkit.cli.evaluate import _check_backend, _jobs, _run, max_pixels_option
 from depthkit.cli.options import (
     NUMBER,
@@ -49,7 +49,8 @@ from depthkit.cli.sources import check_source_sampling, open_source_dataset, spa
               help="Fuse only pixels whose surface is seen within this angle of the viewing ray (degrees, above 0 "
                    "and at most 90; 90 = all).")
 @click.option("--min-views", type=WHOLE, default=2, show_default=True,
-              help="Keep surfaces seen in at least this many fused frames (capped by the frames fused).")
+              help="Keep surfaces seen in at least this many fused frames (capped by the frames fused, with a "
+                   "warning above 2).")
 @click.option("--no-objects", is_flag=True, help="Fuse the scene only, no per-object meshes.")
 @click.option("--no-confidence-weight", is_flag=True,
               help="Integrate every fused pixel once, not by its confidence (expected error).")
@@ -123,4 +124,4 @@ def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_cl
         line += f"; ATE {m['pose_error']['ate_m']['rmse'] * 100:.1f} cm"
     click.echo(line)
     if not quiet:
-        click.echo(f"depthkit: wrote {Path(out_dir) / 'scene.ply'}", err=True)
+        click.echo(f"depthkit: wrote {one_line(str(Path(out_dir) / 'scene.ply'))}", err=True)
