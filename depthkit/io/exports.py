@@ -309,11 +309,15 @@ def point_clouds(frame: Frame, depth: np.ndarray) -> dict[int, Any]:
     ids = object_map(frame)
     pts = backproject(depth, frame.intrinsics)
     valid = np.isfinite(depth) & (depth > 0)
-    clouds = {}
-    for oid in np.unique(ids[valid]).tolist():
-        m = valid & (ids == oid)
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[m]))
-        pc.colors = o3d.utility.Vector3dVector(frame.rgb[m].astype(np.float64) / 255.0)
+    # one stable sort groups the pixels by object (row-major within each): a mask per object was a pass over the
+    # whole image each, quadratic in the object count (22,500 small segments: minutes)
+    ids, xyz, rgb = ids[valid], pts[valid], frame.rgb[valid]
+    order = np.argsort(ids, kind="stable")
+    found, starts = np.unique(ids[order], return_index=True)
+    clouds: dict[int, Any] = {}
+    for oid, rows in zip(found.tolist(), np.split(order, starts[1:]) if found.size else [], strict=True):
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz[rows]))
+        pc.colors = o3d.utility.Vector3dVector(rgb[rows].astype(np.float64) / 255.0)
         clouds[int(oid)] = pc
     return clouds
 
