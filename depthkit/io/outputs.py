@@ -36,6 +36,11 @@ from depthkit.io.images import write_labels, write_npy, write_png
 from depthkit.io.meshes import merge_meshes, object_filename, write_mesh
 from depthkit.metrics import compute_metrics
 
+#: Most objects a frame writes per-object PLY files for (objects/, objects_original/, points/): each file costs
+#: about a millisecond and a few KiB, so a segmentation of 4×4-pixel segments (250,000 objects at 4 megapixels)
+#: wrote half a million files for ten minutes; above this a frame is refused before any file is written.
+MAX_OBJECT_FILES = 10_000
+
 
 def _jsonable(value: Any) -> Any:
     if isinstance(value, dict):
@@ -205,10 +210,25 @@ def write_frame_files(frame: Frame, folder: str | Path, meshes: bool = True, sim
     """
     if meshes and simplify and any(v for v in simplify.values()):
         simplify_final_meshes(frame, simplify)
+    check_object_files(frame, meshes, point_clouds)
     folder = Path(folder)
     written = _write_all(frame, folder, meshes, depth_png_scale, color_max, point_clouds, preview)
     written.append(write_json(folder / "timings.json", _jsonable(timings_report(frame))))
     return written
+
+
+def check_object_files(frame: Frame, meshes: bool, point_clouds: bool) -> None:
+    """DataError when `frame` would write per-object PLY files for more than `MAX_OBJECT_FILES` objects."""
+    from depthkit.io.exports import object_map
+
+    what, count, fix = "", 0, ""
+    if meshes and len(frame.meshes_deformed or frame.meshes) > MAX_OBJECT_FILES:
+        what, count, fix = "meshes", len(frame.meshes_deformed or frame.meshes), "pass --no-meshes"
+    elif point_clouds:
+        what, count, fix = "point clouds", int(np.unique(object_map(frame)).size), "leave out --point-clouds"
+    if count > MAX_OBJECT_FILES:
+        raise DataError(f"{frame.name}: {count:,} objects have {what}, above the {MAX_OBJECT_FILES:,} a frame writes "
+                        f"one PLY file each for; merge the small segments (e.g. a larger segment min_size), or {fix}")
 
 
 def _write_all(frame: Frame, out: Path, meshes: bool, png_scale: float | None = None, color_max: float | None = None,

@@ -10,9 +10,17 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
+from api_frame import RGB, SP, H, K, W
+from cli_result import one_line
+from click.testing import CliRunner
 
 import depthkit
+from depthkit.cli.main import main
+from depthkit.errors import DataError
+from depthkit.io import outputs
 from depthkit.io.exports import point_clouds
+from depthkit.io.images import write_depth_png, write_labels, write_png
 
 MESH = [{"stage": "segment", "plugin": "labels"}, {"stage": "predict", "plugin": "linear"},
         {"stage": "project", "plugin": "pinhole"}, {"stage": "triangulate", "plugin": "grid"}]
@@ -26,6 +34,43 @@ def blocks(h: int, w: int, side: int) -> np.ndarray:
 
 def tree(folder: Path) -> list[str]:
     return sorted(str(p.relative_to(folder)) for p in folder.rglob("*"))
+
+
+def test_more_objects_than_a_frame_writes_files_for_is_refused_before_any_file(tmp_path, monkeypatch):
+    """4×4-pixel segments gave one PLY per object in objects/ and objects_original/ (22,500 at 600×600: 45,000 files,
+    193 MB, 40 of the run's 56 s; 250,000 at 4 MP); above MAX_OBJECT_FILES the frame is refused in one line."""
+    labels = blocks(H, W, 4)  # 48 objects
+    result = depthkit.complete(RGB, SP, K, MESH, labels=labels)
+    assert len(result.meshes) == 48
+    monkeypatch.setattr(outputs, "MAX_OBJECT_FILES", 40)
+    with pytest.raises(DataError, match="48 objects have meshes, above the 40 a frame writes one PLY file each for; "
+                                        "merge the small segments .* or pass --no-meshes"):
+        result.save(tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+    result.save(tmp_path / "depth", meshes=False)  # the depth alone is written
+    assert not (tmp_path / "depth" / "objects").exists() and (tmp_path / "depth" / "depth.npy").is_file()
+
+
+def test_the_cli_refuses_too_many_objects_in_one_line_and_writes_nothing(tmp_path, monkeypatch):
+    inp = tmp_path / "in"
+    inp.mkdir()
+    write_png(inp / "rgb.png", RGB)
+    write_depth_png(inp / "sparse.png", SP, scale=1000.0)
+    write_labels(inp, "labels", blocks(H, W, 4))
+    (inp / "k.json").write_text(f'{{"fx": 40, "fy": 40, "cx": 15.5, "cy": 11.5, "width": {W}, "height": {H}}}')
+    (inp / "p.yaml").write_text("stages:\n" + "".join(f"  - {{stage: {s['stage']}, plugin: {s['plugin']}}}\n"
+                                                      for s in MESH))
+    before = tree(tmp_path)
+    monkeypatch.setattr(outputs, "MAX_OBJECT_FILES", 40)
+    args = ["-q", "run", str(inp / "p.yaml"), "--rgb", str(inp / "rgb.png"), "--sparse", str(inp / "sparse.png"),
+            "--intrinsics", str(inp / "k.json"), "--labels", str(inp / "labels.png"), "--out", str(tmp_path / "out")]
+    one_line(CliRunner().invoke(main, args), 1, "error: in: 48 objects have meshes, above the 40", "--no-meshes")
+    one_line(CliRunner().invoke(main, [*args, "--no-meshes", "--point-clouds"]), 1,
+             "48 objects have point clouds", "leave out --point-clouds")
+    assert tree(tmp_path) == before
+    done = CliRunner().invoke(main, [*args, "--no-meshes"])
+    assert done.exit_code == 0, done.output
+    assert (tmp_path / "out" / "depth.npy").is_file() and not (tmp_path / "out" / "objects").exists()
 
 
 def test_point_clouds_of_many_objects_take_one_pass_and_hold_the_same_points():
