@@ -375,8 +375,8 @@ def frame_reliability(frame: Any, *, labels: np.ndarray | None = None, edges: np
     """`sample_reliability` of a `Frame`'s samples, stored as `frame.sample_weight` and logged.
 
     `frame.log["samples"]` gets the counts (`rejected`, `outlier_share`, `hidden`, `lone_kept`)
-    and `spread` (the robust scale of the leave-one-out residuals); when more than half the
-    samples are rejected, or they scatter by more than `SCATTER_WARN` (so that nothing can be
+    and `spread` (the robust scale of the leave-one-out residuals); when half the samples or more
+    are rejected, or they scatter by more than `SCATTER_WARN` (so that nothing can be
     told apart), one warning line says so, and the frame completes from what is trusted. An
     earlier stage's `frame.sample_weight` is used as the prior, else the dataset's
     `frame.aux["sparse_hints"]` through `depthkit.hints.prior_weights` (SfM models).
@@ -403,7 +403,7 @@ def frame_reliability(frame: Any, *, labels: np.ndarray | None = None, edges: np
             "%s: only %d sparse sample%s: too few to check one against the others (%d or more), so %s trusted as "
             "given and the depth away from %s is a coarse extrapolation", frame.name, n, "" if n == 1 else "s",
             MIN_CHECKED, "it is" if n == 1 else "all are", "it" if n == 1 else "them")
-    elif rel.rejected * 2 > n:
+    elif rel.rejected * 2 >= n:  # exactly half (a 0.5 m / 50 m checkerboard) was silent
         logging.getLogger("depthkit").warning(
             "%s: %d of %d sparse samples disagree with the others and are not trusted; completing from the %d "
             "left (check the sensor or its depth scale)", frame.name, rel.rejected, n, n - rel.rejected)

@@ -6,6 +6,7 @@ a word. Every test runs in process on small frames (the whole file takes a few C
 """
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
@@ -99,3 +100,19 @@ def test_point_clouds_of_many_objects_take_one_pass_and_hold_the_same_points():
         assert np.array_equal(np.asarray(clouds[oid].colors), rgb[m] / 255.0), oid
     assert len(clouds[3776].points) == 3  # the block holding the invalid pixel (50, 50)
     assert point_clouds(frame, np.zeros_like(depth)) == {}  # no valid pixel: no cloud
+
+
+def test_a_checkerboard_of_near_and_far_samples_warns_that_half_were_dropped(caplog):
+    """0.5 m / 50 m on alternate pixels, every pixel a sample: the 864 far ones are hidden behind the near ones and
+    rejected, exactly half, which the `more than half` rule let through silently; the depth is the near plane."""
+    h, w = 36, 48
+    v, u = np.mgrid[0:h, 0:w]
+    sparse = np.where((u + v) % 2 == 0, 0.5, 50.0).astype(np.float32)
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        result = depthkit.complete(np.full((h, w, 3), 128, np.uint8), sparse,
+                                   {"fx": 48.0, "fy": 48.0, "cx": 24.0, "cy": 18.0}, "nyu")
+    assert result.frame.log["samples"]["rejected"] == 864
+    lines = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    assert lines == [f"{result.frame.name}: 864 of 1728 sparse samples disagree with the others and are not trusted; "
+                     "completing from the 864 left (check the sensor or its depth scale)"], lines
+    assert np.allclose(result.depth, 0.5, atol=1e-3)
