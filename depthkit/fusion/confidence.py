@@ -77,7 +77,9 @@ def integration_weights(expected_error: np.ndarray, truncation: float, levels: i
 def fusion_depth(depth: np.ndarray, intrinsics: Intrinsics, depth_max: float,
                  max_angle_deg: float | None = MAX_ANGLE_DEG) -> np.ndarray:
     """H×W float32 depth with 0 wherever the pixel is not fused: beyond `depth_max` or seen too edge-on."""
-    d = np.where((depth > 0) & (depth <= depth_max), depth, 0.0).astype(np.float32)
+    # a depth_max past float32's range (1e300) is no limit: compared as given, numpy warned of an overflow per frame
+    limit = np.float32(min(float(depth_max), float(np.finfo(np.float32).max)))
+    d = np.where((depth > 0) & (depth <= limit), depth, 0.0).astype(np.float32)
     if max_angle_deg is None or max_angle_deg >= 90:
         return d
     keep = view_angle_cosine(d, intrinsics) >= np.cos(np.radians(max_angle_deg))

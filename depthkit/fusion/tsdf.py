@@ -220,7 +220,7 @@ class TSDFVolume:
         o3d, o3c = self._o3d, self._o3c
         s = self.settings
         depth = np.ascontiguousarray(depth, dtype=np.float32)
-        valid = (depth > 0) & (depth <= s.depth_max)
+        valid = (depth > 0) & (depth <= np.float32(min(float(s.depth_max), float(np.finfo(np.float32).max))))
         if not valid[::TOUCH_STRIDE, ::TOUCH_STRIDE].any():
             return False  # Open3D would abort ("No block is touched"): these pixels allocate no block
         d = o3d.t.geometry.Image(o3c.Tensor(depth))

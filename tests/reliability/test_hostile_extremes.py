@@ -116,3 +116,20 @@ def test_a_checkerboard_of_near_and_far_samples_warns_that_half_were_dropped(cap
     assert lines == [f"{result.frame.name}: 864 of 1728 sparse samples disagree with the others and are not trusted; "
                      "completing from the 864 left (check the sensor or its depth scale)"], lines
     assert np.allclose(result.depth, 0.5, atol=1e-3)
+
+
+def test_a_depth_max_past_float32_fuses_as_no_limit_without_numpy_warnings(tmp_path):
+    """depth_max=1e300 (valid: finite, positive) was compared with the float32 depth as given: two multi-line numpy
+    'overflow encountered in cast' RuntimeWarnings per frame on stderr; the scene is the one of 1e6 m."""
+    import warnings
+
+    from tiny_inputs import write_sequence
+
+    seq, _ = write_sequence(tmp_path)
+    linear = [{"stage": "predict", "plugin": "linear"}]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        far = depthkit.fuse(linear, seq, depth_max=1e300)
+    near = depthkit.fuse(linear, seq, depth_max=1e6)
+    assert len(far.scene.triangles) == len(near.scene.triangles) > 1000
+    assert np.array_equal(np.asarray(far.scene.vertices), np.asarray(near.scene.vertices))
