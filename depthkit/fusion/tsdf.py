@@ -228,9 +228,36 @@ class TSDFVolume:
         k = o3c.Tensor(intrinsics.matrix)
         ext = o3c.Tensor(invert(np.asarray(pose, dtype=np.float64)))
         blocks = self.grid.compute_unique_block_coordinates(d, k, ext, 1.0, float(s.depth_max), float(s.trunc_voxels))
+        if self._stride_leaves_gaps(depth[valid], intrinsics):
+            blocks = self._every_pixel_blocks(blocks, depth, valid, intrinsics, pose)
         self._reserve(blocks, name)
         self.grid.integrate(blocks, d, c, k, k, ext, 1.0, float(s.depth_max), float(s.trunc_voxels))
         return True
+
+    def _stride_leaves_gaps(self, depths: np.ndarray, intrinsics: Intrinsics) -> bool:
+        """Whether Open3D's block allocation, from every `TOUCH_STRIDE`-th pixel, leaves holes between its blocks.
+
+        Where the sampled points lie farther apart (at the frame's median depth) than a block's side (a coarse
+        frame, a fine voxel), the blocks are islands: a 48×36 frame at f = 45 px fused at 1 cm voxels covered a
+        fifth of what it saw, at 5 mm the frames shared no block and the scene came out empty.
+        """
+        s = self.settings
+        gap = TOUCH_STRIDE * float(np.median(depths)) / min(intrinsics.fx, intrinsics.fy)
+        return gap > s.voxel * s.block_resolution
+
+    def _every_pixel_blocks(self, blocks, depth: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
+                            pose: np.ndarray):
+        """`blocks` and the blocks around the world point of every valid pixel (unique block coordinates)."""
+        from depthkit.camera import backproject
+
+        o3c = self._o3c
+        pts = backproject(depth, intrinsics)[valid]
+        pose = np.asarray(pose, dtype=np.float64)
+        world = pts @ pose[:3, :3].T + pose[:3, 3]
+        cloud = self._o3d.t.geometry.PointCloud(o3c.Tensor(world.astype(np.float32)))
+        more = self.grid.compute_unique_block_coordinates(cloud, float(self.settings.trunc_voxels))
+        both = np.unique(np.concatenate([blocks.cpu().numpy(), more.cpu().numpy()]), axis=0)
+        return o3c.Tensor(np.ascontiguousarray(both, dtype=np.int32))
 
     # -- extraction -----------------------------------------------------------------------------
     def weight_threshold(self, min_views: int | None = None) -> float:

@@ -133,3 +133,23 @@ def test_a_depth_max_past_float32_fuses_as_no_limit_without_numpy_warnings(tmp_p
     near = depthkit.fuse(linear, seq, depth_max=1e6)
     assert len(far.scene.triangles) == len(near.scene.triangles) > 1000
     assert np.array_equal(np.asarray(far.scene.vertices), np.asarray(near.scene.vertices))
+
+
+def test_a_voxel_finer_than_the_frames_pixels_fuses_their_whole_surface(tmp_path):
+    """48×36 frames at f = 45 px (4.4 cm a pixel at 2 m) fused at --voxel 0.005: Open3D allocates voxel blocks
+    around every 4th pixel only (17.6 cm apart), and 4 cm blocks with a 4 cm band left islands that no two frames
+    shared: "the fused scene is empty: no surface was seen in 2 of the 3 fused frames". Where the stride leaves such
+    gaps, the blocks of every valid pixel are added; the wall and the box come out whole."""
+    from scipy.spatial import cKDTree
+    from tiny_inputs import write_sequence
+
+    seq, points = write_sequence(tmp_path)
+    scene = depthkit.fuse([{"stage": "predict", "plugin": "linear"}], seq, voxel=0.005).scene
+    vertices = np.asarray(scene.vertices)
+    assert len(scene.triangles) > 100_000
+    on_surface = np.minimum(np.abs(vertices[:, 2] - 2.0), np.abs(vertices[:, 2] - 1.5)) < 0.01
+    assert on_surface.mean() > 0.95, on_surface.mean()
+    # the wall above and below the box, seen by all 3 frames (the box's completed edges are blurred, so left out)
+    inner = points[(np.abs(points[:, 0] - 0.05) < 0.75) & (np.abs(points[:, 1]) < 0.5) & (np.abs(points[:, 1]) > 0.3)]
+    gap, _ = cKDTree(vertices).query(inner)
+    assert np.mean(gap < 0.02) > 0.9, np.mean(gap < 0.02)  # the seen surface is covered, not islands of it
