@@ -349,9 +349,17 @@ def _number_text_hint(value: Any) -> str:
     return " (a number in quotes: write it without them)"
 
 
+def _scalar(value: Any) -> Any:
+    """A numpy scalar, a 0-d numpy array or a 0-d torch tensor (a dict built in Python from computed values) as
+    the Python number it holds; anything else as it is."""
+    if isinstance(value, (np.integer, np.floating)) or (
+            hasattr(value, "item") and getattr(value, "shape", None) is not None and tuple(value.shape) == ()):
+        return value.item()
+    return value
+
+
 def _as_float(value: Any, source: str, field: str) -> float:
-    if isinstance(value, (np.integer, np.floating)):  # a dict built in Python from numpy values
-        value = value.item()
+    value = _scalar(value)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise DataError(f"{source}: field '{field}' must be a number, got {value!r}{_number_text_hint(value)}")
     try:
@@ -362,8 +370,7 @@ def _as_float(value: Any, source: str, field: str) -> float:
 
 
 def _as_int(value: Any, source: str, field: str) -> int:
-    if isinstance(value, (np.integer, np.floating)):
-        value = value.item()
+    value = _scalar(value)
     if isinstance(value, float) and value.is_integer():
         value = int(value)
     if isinstance(value, bool) or not isinstance(value, int):

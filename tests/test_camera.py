@@ -88,3 +88,16 @@ def test_an_integer_too_large_for_a_float_is_one_data_error():
 
     with pytest.raises(DataError, match=r"intrinsics.fx: .* about 400 digits"):
         Intrinsics(10**400, 40, 20, 15, 40, 30)
+
+
+def test_zero_dimensional_arrays_and_tensors_are_numbers_but_a_one_element_array_is_not() -> None:
+    """A dict built in Python from computed values: a 0-d torch tensor was 'must be a number, got tensor(40.)'
+    while a numpy scalar passed; a bool tensor is still no number, a 1-element array still not a scalar."""
+    import torch
+
+    k = Intrinsics.from_dict({"fx": torch.tensor(40.0), "fy": np.array(41.0), "cx": np.float32(24), "cy": 18,
+                              "width": torch.tensor(48), "height": np.array(36)})
+    assert (k.fx, k.fy, k.cx, k.width, k.height) == (40.0, 41.0, 24.0, 48, 36)
+    for bad in (torch.tensor([40.0]), torch.tensor(True), np.array([40.0])):
+        with pytest.raises(DataError, match="field 'fx' must be a number"):
+            Intrinsics.from_dict({"fx": bad, "fy": 40, "cx": 24, "cy": 18, "width": 48, "height": 36})
