@@ -33,7 +33,7 @@ import secrets
 import shutil
 import stat
 import time
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -361,6 +361,36 @@ def pid_alive(pid: int) -> bool:
 LOCK_NAME = ".depthkit-lock"
 
 
+def _lock_current(path: Path, check: Callable[[int], None] | None = None) -> tuple[int, bool]:
+    """Open `path` (made if missing) and take an exclusive, non-blocking flock on it: (fd, True) once this process
+    holds the lock on the file that is at `path` now, (fd, False) when another process holds it (the caller may
+    read the fd, then closes it). A holder removes its lock file while still holding it, so a file locked after
+    that is no longer the one at `path`: then it is opened and locked again (two holders on two inodes never both
+    go on). `check(fd)` looks at every freshly opened file before the flock; what it raises goes up, the fd
+    closed. OSError of the open goes up.
+    """
+    import fcntl
+
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        if check is not None:
+            try:
+                check(fd)
+            except BaseException:
+                os.close(fd)
+                raise
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            return fd, False
+        try:
+            if os.path.samestat(os.fstat(fd), os.stat(path)):
+                return fd, True
+        except FileNotFoundError:
+            pass
+        os.close(fd)
+
+
 @contextlib.contextmanager
 def folder_lock(folder: str | os.PathLike, what: str) -> Iterator[None]:
     """Hold an exclusive lock on `folder` (flock on `folder/.depthkit-lock`, released when the process ends,
@@ -368,23 +398,12 @@ def folder_lock(folder: str | os.PathLike, what: str) -> Iterator[None]:
     naming `what` is writing there.
     The lock file is removed afterwards (still held, so a process that opened it meanwhile finds it gone
     after its own flock and tries again on a new file: two holders on two inodes never both go on)."""
-    import fcntl
-
     path = Path(folder) / LOCK_NAME
-    while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(fd)
-            raise DataError(f"{_show(folder)}: another {what} is writing this folder (it holds {LOCK_NAME}); wait "
-                            f"for it to finish, or choose another folder") from None
-        try:
-            if os.path.samestat(os.fstat(fd), os.stat(path)):
-                break
-        except FileNotFoundError:
-            pass
+    fd, mine = _lock_current(path)
+    if not mine:
         os.close(fd)
+        raise DataError(f"{_show(folder)}: another {what} is writing this folder (it holds {LOCK_NAME}); wait "
+                        f"for it to finish, or choose another folder")
     try:
         try:
             os.ftruncate(fd, 0)
@@ -420,43 +439,36 @@ def claim_folder(target: str | os.PathLike, shown: str) -> None:
     Re-entrant within a process (a run folder that stages its rerun claims it twice). Missing parent
     folders are made (and removed on release when still empty).
     """
-    import fcntl
-
     key = Path(os.path.realpath(os.fspath(target)))
     if key in _CLAIMS:
         _CLAIMS[key][1] += 1
         return
     created = _make_parents(key.parent)
     path = claim_path(key)
-    while True:
-        try:
-            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
-        except OSError as err:
-            _remove_empty(created)
-            raise DataError(f"{shown}: cannot write beside it ({_show(path)}: {err.strerror or err})") from None
-        if not stat.S_ISREG(os.fstat(fd).st_mode):  # a named pipe there: ftruncate said "Invalid argument", no more
+
+    def regular(fd: int) -> None:  # a named pipe there: ftruncate said "Invalid argument", no more
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
             from depthkit.io.paths import special_kind
 
             kind = special_kind(path) or "no regular file"
-            os.close(fd)
-            _remove_empty(created)
             raise DataError(f"{shown}: cannot claim it: {_show(path)} is {kind}, not the claim file depthkit writes "
                             "there; remove it")
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            pid = _claim_pid(fd)
-            os.close(fd)
-            _remove_empty(created)
-            who = f"pid {pid}" if pid > 0 else "pid not yet written"
-            raise DataError(f"{shown}: another depthkit process ({who}) is writing this folder; wait for it to "
-                            f"finish, or choose another folder") from None
-        try:  # the holder may have finished (and removed the file) between our open and our flock: try again
-            if os.path.samestat(os.fstat(fd), os.stat(path)):
-                break
-        except FileNotFoundError:
-            pass
+
+    try:
+        fd, mine = _lock_current(path, regular)
+    except OSError as err:
+        _remove_empty(created)
+        raise DataError(f"{shown}: cannot write beside it ({_show(path)}: {err.strerror or err})") from None
+    except DataError:
+        _remove_empty(created)
+        raise
+    if not mine:
+        pid = _claim_pid(fd)
         os.close(fd)
+        _remove_empty(created)
+        who = f"pid {pid}" if pid > 0 else "pid not yet written"
+        raise DataError(f"{shown}: another depthkit process ({who}) is writing this folder; wait for it to "
+                        f"finish, or choose another folder")
     from depthkit.runner.folder import owner_line
 
     try:
