@@ -19,14 +19,7 @@ class Whole(click.IntRange):
     name = "integer"
 
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
-        if isinstance(value, str):
-            from depthkit.numbers import number_hint, parse_number
-
-            number = parse_number(value, whole=True)
-            if number is None:
-                self.fail(f"{_shown(value)} is not a whole number{number_hint(value, True)}", param, ctx)
-            value = number
-        return super().convert(value, param, ctx)
+        return super().convert(_decimal(self, value, True, param, ctx), param, ctx)
 
     def __repr__(self) -> str:
         return f"Whole({self._describe_range()})" if self.min is not None or self.max is not None else "Whole"
@@ -39,21 +32,28 @@ class Number(click.FloatRange):
     name = "float"
 
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
-        import math
-
-        if isinstance(value, str):
-            from depthkit.numbers import number_hint, parse_number
-
-            number = parse_number(value, whole=False)
-            if number is None:
-                self.fail(f"{_shown(value)} is not a number{number_hint(value, False)}", param, ctx)
-            if not math.isfinite(number):
-                self.fail(f"{_shown(value)} is not a finite number (it is {number} as a float)", param, ctx)
-            value = number
-        return super().convert(value, param, ctx)
+        return super().convert(_decimal(self, value, False, param, ctx), param, ctx)
 
     def __repr__(self) -> str:
         return f"Number({self._describe_range()})" if self.min is not None or self.max is not None else "Number"
+
+
+def _decimal(kind: click.ParamType, value: Any, whole: bool, param: click.Parameter | None,
+             ctx: click.Context | None) -> Any:
+    """Text `value` as the int (`whole`) or finite float `depthkit.numbers` reads, else `kind`'s one-line failure;
+    a value that is not text (a default) as it is."""
+    if not isinstance(value, str):
+        return value
+    import math
+
+    from depthkit.numbers import number_hint, parse_number
+
+    number = parse_number(value, whole=whole)
+    if number is None:
+        kind.fail(f"{_shown(value)} is not a {'whole ' if whole else ''}number{number_hint(value, whole)}", param, ctx)
+    if not math.isfinite(number):
+        kind.fail(f"{_shown(value)} is not a finite number (it is {number} as a float)", param, ctx)
+    return number
 
 
 def _shown(value: str) -> str:
