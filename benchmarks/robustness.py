@@ -171,6 +171,19 @@ def kitti_suite(data: Path, limit: int | None, progress: bool) -> dict | None:
             "samples": rejected}
 
 
+def metric_cells(row: dict, names: list[str] | tuple[str, ...], label: str, exact: dict) -> list[str]:
+    """One table row's "MAE / RMSE" cells, one per pipeline of `names`; the default's with its ratios to `exact`
+    (the default's exact-sample metrics) on every row but the exact one."""
+    cells = []
+    for name in names:
+        m = row[name]
+        cell = f"{m['mae']:.4f} / {m['rmse']:.4f}"
+        if name == "default" and label != "exact":
+            cell += f" (×{m['mae'] / exact['mae']:.2f} / ×{m['rmse'] / exact['rmse']:.2f})"
+        cells.append(cell)
+    return cells
+
+
 def markdown(res: dict) -> str:
     nyu = res["nyu"]
     names = list(PIPELINES)
@@ -178,13 +191,7 @@ def markdown(res: dict) -> str:
              "| input | " + " | ".join(names) + " | PNCNN (issue 21) |", "|---" * (len(names) + 2) + "|"]
     exact = nyu["rows"]["exact"]["default"]
     for label, row in nyu["rows"].items():
-        cells = []
-        for name in names:
-            m = row[name]
-            cell = f"{m['mae']:.4f} / {m['rmse']:.4f}"
-            if name == "default" and label != "exact":
-                cell += f" (×{m['mae'] / exact['mae']:.2f} / ×{m['rmse'] / exact['rmse']:.2f})"
-            cells.append(cell)
+        cells = metric_cells(row, names, label, exact)
         peer = PNCNN.get(label)
         cells.append(f"{peer[0]:.4f} / {peer[1]:.4f}" if peer else "–")
         lines.append(f"| {label} | " + " | ".join(cells) + " |")

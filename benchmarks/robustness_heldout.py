@@ -29,7 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import depthkit  # noqa: E402,F401  (first: it keeps OpenBLAS single-threaded before numpy loads)
 import numpy as np  # noqa: E402
-from robustness import CONDITIONS, PIPELINES, REPO, TARGETS, build, outlier_scores, run_frame  # noqa: E402
+from robustness import (  # noqa: E402
+    CONDITIONS, PIPELINES, REPO, TARGETS, build, metric_cells, outlier_scores, run_frame)
 
 from depthkit.datasets import open_dataset  # noqa: E402
 from depthkit.errors import DepthkitError  # noqa: E402
@@ -101,13 +102,7 @@ def markdown(res: dict) -> str:
                   "| input | " + " | ".join(NAMES) + " | default: rejected / frame | outliers caught |",
                   "|---|" + "---|" * (len(NAMES) + 2)]
         for row, r in st["rows"].items():
-            cells = []
-            for name in NAMES:
-                m = r[name]
-                cell = f"{m['mae']:.4f} / {m['rmse']:.4f}"
-                if name == "default" and row != "exact":
-                    cell += f" (×{m['mae'] / exact['mae']:.2f} / ×{m['rmse'] / exact['rmse']:.2f})"
-                cells.append(cell)
+            cells = metric_cells(r, NAMES, row, exact)
             d = r["default"]
             caught = f"{100 * d['recall']:.0f} %" if "recall" in d else "–"
             lines.append(f"| {row} | " + " | ".join(cells) + f" | {d['samples_rejected']:.1f} | {caught} |")
