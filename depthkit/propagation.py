@@ -315,6 +315,11 @@ SHARE_CANDIDATES: tuple[float, ...] = tuple(np.round(np.linspace(0.0, 1.0, 11), 
 SMOOTH_CANDIDATES: tuple[tuple[float, float], ...] = ((2.0, 3.0), (3.0, 3.0), (4.0, 6.0))
 
 
+#: Seeded 2-fold splits whose errors `choose_fit` averages per sample (`correction_errors`): with one, which half a
+#: sample fell in could flip a frame's choice of fit (clustered keypoints, noisy samples).
+CV_REPEATS = 4
+
+
 #: Alternatives every frame tries with `adapt`, as (σ_s factor, inverse): planes in inverse depth on the frame's
 #: kernel (a scene plane is linear in 1/z across the image, not in z), and a kernel half as wide in depth and in
 #: inverse depth (dense samples resolve finer structure than the mean spacing).
@@ -323,15 +328,25 @@ ADAPT_CANDIDATES: tuple[tuple[float, bool], ...] = ((1.0, True), (0.5, False), (
 
 def correction_errors(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth: np.ndarray,
                       weight: np.ndarray, ridge: float, seed: int = 0, inverse: bool = False,
-                      triangulations: dict | None = None) -> np.ndarray:
+                      triangulations: dict | None = None, repeats: int = 1) -> np.ndarray:
     """N × len(`SHARE_CANDIDATES`): each sample's 2-fold cross-validated absolute error (metres, times its weight).
 
     The samples are split into two seeded halves; each half is fitted with `kernel` and
     corrected by λ times the linear interpolation of its residuals r = z − fit(z), and
     predicts the other half, for every λ of `SHARE_CANDIDATES`. With `inverse` the planes and
-    the correction are fitted to 1/z; the errors are still in metres. `triangulations`: a dict shared
-    by calls on the same samples, which then triangulate each half once (`linear_fill_at`).
+    the correction are fitted to 1/z; the errors are still in metres. `repeats` > 1 averages each
+    sample's errors over that many splits (seeds `seed`, `seed` + 1, ...): one split's luck no longer
+    decides a choice. `triangulations`: a dict shared by calls on the same samples, which then
+    triangulate each half once (`linear_fill_at`).
     """
+    return np.mean([_split_errors(kernel, rows, cols, depth, weight, ridge, seed + k, inverse, triangulations)
+                    for k in range(max(1, repeats))], 0)
+
+
+def _split_errors(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth: np.ndarray,
+                  weight: np.ndarray, ridge: float, seed: int, inverse: bool,
+                  triangulations: dict | None) -> np.ndarray:
+    """N × len(`SHARE_CANDIDATES`) errors of one seeded 2-fold split (see `correction_errors`), in sample order."""
     from depthkit.interpolation import linear_fill_at
 
     truth = depth
@@ -355,8 +370,11 @@ def correction_errors(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray
         fits = [plane[test_sel] + lam * c for lam in SHARE_CANDIDATES]
         if inverse:
             fits = [1.0 / np.maximum(q, 1e-9) for q in fits]
-        errors.append(np.stack([weight[test_sel] * np.abs(truth[test_sel] - q) for q in fits], 1))
-    return np.concatenate(errors)
+        errors.append((test_sel, np.stack([weight[test_sel] * np.abs(truth[test_sel] - q) for q in fits], 1)))
+    out = np.empty((n, len(SHARE_CANDIDATES)))
+    for test_sel, e in errors:
+        out[test_sel] = e
+    return out
 
 
 def share_from_errors(err: np.ndarray) -> tuple[float, float, float]:
@@ -389,7 +407,8 @@ class FitChoice:
 def choose_fit(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth: np.ndarray, weight: np.ndarray,
                ridge: float, smoother: Sequence[Callable[[], GeodesicKernel]] = (),
                alternatives: Sequence[tuple[GeodesicKernel, bool]] = ()) -> FitChoice:
-    """The fit with the least 2-fold cross-validated error at the samples (`correction_errors`).
+    """The fit with the least 2-fold cross-validated error at the samples (`correction_errors`, each
+    sample's error averaged over `CV_REPEATS` splits).
 
     The frame's own `kernel` in depth, with its `share_from_errors` λ, is the default. The
     `alternatives` ((kernel, inverse), e.g. from `ADAPT_CANDIDATES`) are tried on every frame and
@@ -408,12 +427,14 @@ def choose_fit(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth
     if depth.size < 16:
         return FitChoice(kernel, 1.0)
     tris: dict = {}  # every candidate splits the same samples into the same halves: triangulate each once
-    errs = correction_errors(kernel, rows, cols, depth, weight, ridge, triangulations=tris)
+    errors = partial(correction_errors, rows=rows, cols=cols, depth=depth, weight=weight, ridge=ridge,
+                     repeats=CV_REPEATS, triangulations=tris)
+    errs = errors(kernel)
     share, err, se = share_from_errors(errs)
     base = errs[:, SHARE_CANDIDATES.index(share)]
     best, bound = FitChoice(kernel, share), err
     for k, inverse in alternatives:
-        e = correction_errors(k, rows, cols, depth, weight, ridge, inverse=inverse, triangulations=tris)
+        e = errors(k, inverse=inverse)
         j = int(np.argmin(e.mean(0)))
         mean = float(e[:, j].mean())
         if mean < min(bound, err - float(np.std(e[:, j] - base)) / np.sqrt(len(base))):
@@ -422,7 +443,7 @@ def choose_fit(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth
     if share < 1.0:
         for i, make in enumerate(smoother, 1):
             k = make()
-            mean_all = correction_errors(k, rows, cols, depth, weight, ridge, triangulations=tris).mean(0)
+            mean_all = errors(k).mean(0)
             j = int(np.argmin(mean_all))
             if mean_all[j] < bound:
                 best, bound = FitChoice(k, float(SHARE_CANDIDATES[j]), False, i), float(mean_all[j])
