@@ -315,9 +315,13 @@ SHARE_CANDIDATES: tuple[float, ...] = tuple(np.round(np.linspace(0.0, 1.0, 11), 
 SMOOTH_CANDIDATES: tuple[tuple[float, float], ...] = ((2.0, 3.0), (3.0, 3.0), (4.0, 6.0))
 
 
-#: Seeded 2-fold splits whose errors `choose_fit` averages per sample (`correction_errors`): with one, which half a
-#: sample fell in could flip a frame's choice of fit (clustered keypoints, noisy samples).
+#: Seeded 2-fold splits whose errors `choose_fit` averages per sample (`correction_errors`), at most: with one, which
+#: half a sample fell in could flip a frame's choice of fit (clustered keypoints, noisy samples).
 CV_REPEATS = 4
+#: With N samples `choose_fit` uses round(CV_SPLIT_SAMPLES / N) splits (1 to `CV_REPEATS`): a mean error over more
+#: samples depends less on the split (at 2,000 random NYU samples, 4 splits moved no row by more than 0.6 %), and
+#: every split costs a filter pass per candidate fit (dense LiDAR gets one).
+CV_SPLIT_SAMPLES = 2000
 
 
 #: Alternatives every frame tries with `adapt`, as (σ_s factor, inverse): planes in inverse depth on the frame's
@@ -408,7 +412,7 @@ def choose_fit(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth
                ridge: float, smoother: Sequence[Callable[[], GeodesicKernel]] = (),
                alternatives: Sequence[tuple[GeodesicKernel, bool]] = ()) -> FitChoice:
     """The fit with the least 2-fold cross-validated error at the samples (`correction_errors`, each
-    sample's error averaged over `CV_REPEATS` splits).
+    sample's error averaged over up to `CV_REPEATS` splits, fewer for many samples: `CV_SPLIT_SAMPLES`).
 
     The frame's own `kernel` in depth, with its `share_from_errors` λ, is the default. The
     `alternatives` ((kernel, inverse), e.g. from `ADAPT_CANDIDATES`) are tried on every frame and
@@ -427,8 +431,9 @@ def choose_fit(kernel: GeodesicKernel, rows: np.ndarray, cols: np.ndarray, depth
     if depth.size < 16:
         return FitChoice(kernel, 1.0)
     tris: dict = {}  # every candidate splits the same samples into the same halves: triangulate each once
+    repeats = min(CV_REPEATS, max(1, round(CV_SPLIT_SAMPLES / depth.size)))
     errors = partial(correction_errors, rows=rows, cols=cols, depth=depth, weight=weight, ridge=ridge,
-                     repeats=CV_REPEATS, triangulations=tris)
+                     repeats=repeats, triangulations=tris)
     errs = errors(kernel)
     share, err, se = share_from_errors(errs)
     base = errs[:, SHARE_CANDIDATES.index(share)]
