@@ -153,6 +153,26 @@ def test_inverse_depth_cross_validation_sees_perspective():
     assert inverse.mean(0).min() < 1e-4 < 0.01 * in_depth.mean(0).min()   # float32 filtering: ~1e-6 relative
 
 
+def test_cross_validation_errors_are_in_sample_order_and_repeats_average_the_splits():
+    from depthkit.propagation import GeodesicKernel, correction_errors
+
+    rng = np.random.default_rng(7)
+    h, w = 40, 60
+    rows, cols = rng.integers(0, h, 120), rng.integers(0, w, 120)
+    keep = np.unique(rows * w + cols, return_index=True)[1]
+    rows, cols = rows[keep], cols[keep]
+    z = 2.0 + 0.01 * cols + 0.02 * rows                              # one plane, fitted exactly by every fit
+    bad = 17
+    z[bad] *= 1.6                                                     # one wrong sample
+    kernel = GeodesicKernel.for_image(np.zeros((h, w, 3), np.uint8), (h, w), z.size)
+    splits = [correction_errors(kernel, rows, cols, z, np.ones(z.size), 0.0, seed=k) for k in range(3)]
+    for e in splits:   # row i is sample i's error, whichever half it fell in
+        assert int(np.argmax(e[:, 0])) == bad
+    np.testing.assert_allclose(correction_errors(kernel, rows, cols, z, np.ones(z.size), 0.0, repeats=3),
+                               np.mean(splits, 0))
+    assert not np.allclose(splits[0], splits[1])                      # the seeds split differently
+
+
 def test_adapt_takes_inverse_depth_on_a_perspective_plane_and_stays_exact():
     rng = np.random.default_rng(6)
     depth = _ground_plane()
