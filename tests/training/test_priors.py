@@ -13,7 +13,10 @@ from depthkit.training.data import FrameBatches
 from depthkit.training.priors import PriorCache, draw_count
 from depthkit.training.synthetic import SyntheticDataset
 
-GUIDED = [{"stage": "segment", "plugin": "felzenszwalb"}, {"stage": "predict", "plugin": "guided", "params": {"use": "labels"}}]
+# `shrink: false` keeps the exact correction at 1, so the prior passes through its samples and the tests can tell
+# which samples a prior was computed with (the default's cross-validated share may take less on 10-40 samples)
+GUIDED = [{"stage": "segment", "plugin": "felzenszwalb"},
+          {"stage": "predict", "plugin": "guided", "params": {"use": "labels", "shrink": False}}]
 
 
 def _cache(folder, stages=GUIDED, **kw):
