@@ -38,6 +38,7 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -246,6 +247,24 @@ def figure(res: dict, path: Path) -> None:
     fig.savefig(path)
 
 
+def run_report(prog: str, compute: Callable[[], dict], to_markdown: Callable[[dict], str],
+               json_path: Path | None) -> dict | None:
+    """The benchmarks' common ending: compiled kernels on, `compute()`, its Markdown on stdout and its JSON at
+    `json_path`. A `DepthkitError` (a missing or bad dataset) prints one line, `prog: error: ...`, and gives None."""
+    from depthkit.kernels import use_compiled
+
+    use_compiled(True)
+    try:
+        res = compute()
+    except DepthkitError as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return None
+    print(to_markdown(res))
+    if json_path:
+        json_path.write_text(json.dumps(res, indent=1) + "\n")
+    return res
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", type=Path, default=Path(os.environ.get("DEPTHKIT_DATA", REPO.parent / "shared" / "data")))
@@ -261,18 +280,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.limit is not None and args.limit <= 0:
         print(f"robustness: error: --limit: expected a positive number of frames, got {args.limit}", file=sys.stderr)
         return 2
-    from depthkit.kernels import use_compiled
-
-    use_compiled(True)
-    try:
-        res = {"nyu": nyu_suite(args.data, args.limit, not args.quiet)}
-        res["kitti"] = kitti_suite(args.data, args.limit, not args.quiet)
-    except DepthkitError as err:
-        print(f"robustness: error: {err}", file=sys.stderr)
+    res = run_report("robustness", lambda: {"nyu": nyu_suite(args.data, args.limit, not args.quiet),
+                                            "kitti": kitti_suite(args.data, args.limit, not args.quiet)},
+                     markdown, args.json)
+    if res is None:
         return 1
-    print(markdown(res))
-    if args.json:
-        args.json.write_text(json.dumps(res, indent=1) + "\n")
     if args.figure:
         figure(res, args.figure)
     return 0

@@ -15,7 +15,6 @@ NYU training scenes (`robustness_heldout.py`'s `nyu train` set, which chose noth
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
@@ -24,11 +23,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import depthkit  # noqa: E402,F401  (first: it keeps OpenBLAS single-threaded before numpy loads)
 import numpy as np  # noqa: E402
-from robustness import PIPELINES, REPO, build, run_frame  # noqa: E402
+from robustness import PIPELINES, REPO, build, run_frame, run_report  # noqa: E402
 from robustness_heldout import spread  # noqa: E402
 
 from depthkit.datasets import open_dataset  # noqa: E402
-from depthkit.errors import DepthkitError  # noqa: E402
+from depthkit.errors import DataError  # noqa: E402
 from depthkit.metrics import compute_metrics, mean_metrics  # noqa: E402
 from depthkit.progress import Progress  # noqa: E402
 
@@ -110,25 +109,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.limit is not None and args.limit <= 0:
         print(f"robustness_density: error: --limit: expected a positive number, got {args.limit}", file=sys.stderr)
         return 2
-    from depthkit.kernels import use_compiled
-
-    use_compiled(True)
-    try:
+    def compute() -> dict:
         sets = density_sets(args.data, args.limit)
         if not sets:
-            print(f"robustness_density: error: {args.data}: neither nyu_depth_v2 nor nyu_depth_v2_train is there "
-                  "(set --data or DEPTHKIT_DATA)", file=sys.stderr)
-            return 1
+            raise DataError(f"{args.data}: neither nyu_depth_v2 nor nyu_depth_v2_train is there "
+                            "(set --data or DEPTHKIT_DATA)")
         built = {name: build(*PIPELINES[name]) for name in NAMES}
-        res = {label: {"frames": len(s), "counts": run_counts(s, built, args.counts, label, not args.quiet)}
-               for label, s in sets.items()}
-    except DepthkitError as err:
-        print(f"robustness_density: error: {err}", file=sys.stderr)
-        return 1
-    print(markdown(res))
-    if args.json:
-        args.json.write_text(json.dumps(res, indent=1) + "\n")
-    return 0
+        return {label: {"frames": len(s), "counts": run_counts(s, built, args.counts, label, not args.quiet)}
+                for label, s in sets.items()}
+
+    return 0 if run_report("robustness_density", compute, markdown, args.json) is not None else 1
 
 
 if __name__ == "__main__":

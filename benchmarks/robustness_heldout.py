@@ -20,7 +20,6 @@ Prints Markdown on stdout, progress on stderr; `--json PATH` writes every number
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
@@ -30,10 +29,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import depthkit  # noqa: E402,F401  (first: it keeps OpenBLAS single-threaded before numpy loads)
 import numpy as np  # noqa: E402
 from robustness import (  # noqa: E402
-    CONDITIONS, PIPELINES, REPO, TARGETS, build, metric_cells, outlier_scores, run_frame)
+    CONDITIONS, PIPELINES, REPO, TARGETS, build, metric_cells, outlier_scores, run_frame, run_report)
 
 from depthkit.datasets import open_dataset  # noqa: E402
-from depthkit.errors import DepthkitError  # noqa: E402
+from depthkit.errors import DataError  # noqa: E402
 from depthkit.metrics import compute_metrics, mean_metrics  # noqa: E402
 from depthkit.progress import Progress  # noqa: E402
 
@@ -127,24 +126,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"robustness_heldout: error: --per-scene: expected a positive number, got {args.per_scene}",
               file=sys.stderr)
         return 2
-    from depthkit.kernels import use_compiled
-
-    use_compiled(True)
-    try:
+    def compute() -> dict:
         sets = held_out_sets(args.data, args.per_scene)
         if not sets:
-            print(f"robustness_heldout: error: {args.data}: none of nyu_depth_v2_train, nyu_depth_v2_rawdepth, "
-                  "tum_rgbd is there (set --data or DEPTHKIT_DATA)", file=sys.stderr)
-            return 1
+            raise DataError(f"{args.data}: none of nyu_depth_v2_train, nyu_depth_v2_rawdepth, tum_rgbd is there "
+                            "(set --data or DEPTHKIT_DATA)")
         built = {name: build(*PIPELINES[name]) for name in NAMES}
-        res = {label: run_set(samples, built, label, not args.quiet) for label, samples in sets.items()}
-    except DepthkitError as err:
-        print(f"robustness_heldout: error: {err}", file=sys.stderr)
-        return 1
-    print(markdown(res))
-    if args.json:
-        args.json.write_text(json.dumps(res, indent=1) + "\n")
-    return 0
+        return {label: run_set(samples, built, label, not args.quiet) for label, samples in sets.items()}
+
+    return 0 if run_report("robustness_heldout", compute, markdown, args.json) is not None else 1
 
 
 if __name__ == "__main__":
