@@ -21,6 +21,10 @@ class Whole(click.IntRange):
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
         return super().convert(_decimal(self, value, True, param, ctx), param, ctx)
 
+    def _describe_range(self) -> str:
+        """click's range text for --help ('x>=1'); none when unbounded (click's own would print 'x<=None')."""
+        return super()._describe_range() if self.min is not None or self.max is not None else ""
+
     def __repr__(self) -> str:
         return f"Whole({self._describe_range()})" if self.min is not None or self.max is not None else "Whole"
 
@@ -33,6 +37,10 @@ class Number(click.FloatRange):
 
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
         return super().convert(_decimal(self, value, False, param, ctx), param, ctx)
+
+    def _describe_range(self) -> str:
+        """click's range text for --help ('x>=1'); none when unbounded (click's own would print 'x<=None')."""
+        return super()._describe_range() if self.min is not None or self.max is not None else ""
 
     def __repr__(self) -> str:
         return f"Number({self._describe_range()})" if self.min is not None or self.max is not None else "Number"

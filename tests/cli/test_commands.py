@@ -21,6 +21,15 @@ def test_version_and_help() -> None:
     assert result.exit_code == 0 and "evaluate" in result.output and "plugins" in result.output
 
 
+def test_every_help_page_states_only_real_ranges() -> None:
+    """An unbounded number option has no range in --help (click's own range text printed 'x<=None' there)."""
+    for name in main.commands:
+        shown = invoke([name, "--help"])
+        assert shown.exit_code == 0, name
+        assert "None" not in shown.output, name
+    assert "[x>=1]" in invoke(["sfm", "--help"]).output  # a bounded one keeps its range
+
+
 def test_plugins_list_pattern_and_show() -> None:
     result = invoke(["plugins", "list", "predict.*"])
     assert result.exit_code == 0
