@@ -198,8 +198,8 @@ def _match(pycolmap: Any, job: dict[str, Any], say: Callable[[str], None]) -> No
     options.num_threads = job["threads"]
     options.guided_matching = True  # a second, epipolar-guided pass (COLMAP's quality option)
     verification = pycolmap.TwoViewGeometryOptions()
-    # seeded, yet pycolmap 4.2.1's verification still differs by about 1 inlier in 35,000 between runs, and on a
-    # rotation-heavy sequence that changes the model (TUM rpy, 34 images: 28 to 34 registered over 8 runs)
+    # seeded; on a given database matching is reproducible on any number of threads (what changed from run to run was
+    # the image ids of a multi-threaded extraction: `depthkit.sfm.EXTRACT_THREADS`)
     verification.ransac.random_seed = 0
     if job["matcher"] == "sequential":
         pairing = pycolmap.SequentialPairingOptions()

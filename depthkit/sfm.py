@@ -24,11 +24,12 @@ Phases, each reported on stderr with its seconds:
 
 Quality: extraction uses DSP-SIFT (`domain_size_pooling`) and matching a guided second pass, COLMAP's own
 quality options. On the 34 TUM fr1/rpy frames (every 3rd) they registered 34/34 images with 584 observations
-per image in 117 s, against 31/34, 220 per image and 39 s with plain SIFT (one run each: the model is not
-bit-reproducible, see `depthkit.colmap_process._match`). A given camera stays fixed in bundle adjustment,
-distortion included (COLMAP's check that distortion parameters stay under `max_extra_param` is for estimated
-ones and is widened for it). Each pycolmap phase runs in a child process (`depthkit.colmap_process`): COLMAP
-ends its process when one of its checks fails, and there that is one line, not a native stack trace.
+per image in 117 s, against 31/34, 220 per image and 39 s with plain SIFT. The database and the model are
+bit-identical from run to run (extraction and mapping on one thread, `EXTRACT_THREADS`). A given camera stays
+fixed in bundle adjustment, distortion included (COLMAP's check that distortion parameters stay under
+`max_extra_param` is for estimated ones and is widened for it). Each pycolmap phase runs in a child process
+(`depthkit.colmap_process`): COLMAP ends its process when one of its checks fails, and there that is one line, not
+a native stack trace.
 
 `OUT` is then what COLMAP writes (`images/`, `sparse/0/`, `database.db`): its GUI opens it
 (File > Import model: `sparse/0`, image path `images`), and `depthkit --dataset OUT` reads it
@@ -504,12 +505,21 @@ def _prepare(out: Path, source: SfmSource) -> None:
                 os.symlink(im.depth, d)
 
 
+#: Threads of the extraction and mapping phases (matching takes every core). pycolmap numbers the images in the order
+#: its extraction threads finish them, so on more than one thread the image ids, and with them the pairs' matches, their
+#: verified inliers and the model, changed from run to run (TUM fr1/rpy every 3rd: 28 to 34 images registered over 8
+#: runs); bundle adjustment on more than one thread sums in the order its threads finish, and on a busy machine the
+#: poses changed in their last digits. On one thread each, the database and the model are bit-identical from run to
+#: run (`benchmarks/sfm.md`, "Run to run"), for about 10 s more on 34 images at 640×480.
+EXTRACT_THREADS = MAP_THREADS = 1
+
+
 def _extract(out: Path, source: SfmSource, camera: CameraSpec | None, threads: int, progress: bool,
              colmap_log: bool) -> None:
     from depthkit.colmap_process import run_phase
 
-    job = {"database": str(out / "database.db"), "images": str(out / "images"), "threads": threads,
-           "names": [im.name for im in source.images], "chunk": EXTRACT_CHUNK,
+    job = {"database": str(out / "database.db"), "images": str(out / "images"),
+           "threads": min(threads, EXTRACT_THREADS), "names": [im.name for im in source.images], "chunk": EXTRACT_CHUNK,
            "single_camera": bool(source.sequence or camera is not None),
            "camera_model": camera.model if camera is not None else None,
            "camera_params": camera.reader_params() if camera is not None and camera.params else None}
@@ -532,7 +542,7 @@ def _map(pycolmap: Any, out: Path, n_images: int, camera: CameraSpec | None, thr
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir()
     job: dict[str, Any] = {"database": str(out / "database.db"), "images": str(out / "images"), "models": str(work),
-                           "threads": threads, "n_images": n_images, "fixed_camera": False}
+                           "threads": min(threads, MAP_THREADS), "n_images": n_images, "fixed_camera": False}
     if camera is not None and camera.params:
         job.update(fixed_camera=True, max_extra_param=max([1.0] + [abs(p) * 2 for p in camera.params[4:]]))
     run_phase("map", job, lambda text: _say(progress, text), colmap_log)

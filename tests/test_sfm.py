@@ -77,6 +77,31 @@ def test_sfm_writes_colmaps_layout(model):
     assert np.count_nonzero(ds[0].sparse) > 30
 
 
+def test_the_same_images_give_the_same_model_bit_for_bit(model, small_frames, tmp_path):
+    """Extraction on one thread numbers the images in input order (on two, in the order the threads finished them,
+    and the matches and the model changed from run to run); matching and mapping on every core stay reproducible."""
+    import sqlite3
+
+    again = tmp_path / "again"
+    r = invoke(["-q", "sfm", small_frames, "--out", again])
+    assert r.exit_code == 0, r.output
+
+    def tables(folder: Path) -> list:
+        db = sqlite3.connect(folder / "database.db")
+        try:
+            return [db.execute(f"SELECT * FROM {t} ORDER BY 1").fetchall()
+                    for t in ("images", "keypoints", "matches", "two_view_geometries")]
+        finally:
+            db.close()
+
+    first, second = tables(model), tables(again)
+    assert [row[1] for row in first[0]] == sorted(row[1] for row in first[0])  # ids in name order
+    for t in range(4):
+        assert first[t] == second[t], t
+    for name in ("cameras.bin", "images.bin", "points3D.bin"):
+        assert (again / "sparse" / "0" / name).read_bytes() == (model / "sparse" / "0" / name).read_bytes(), name
+
+
 def test_rerun_refused_and_resume_is_a_no_op(model, small_frames):
     r = invoke(["sfm", small_frames, "--out", model])
     assert r.exit_code == 2 and "already holds a finished SfM model" in r.stderr
