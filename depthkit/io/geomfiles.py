@@ -53,6 +53,8 @@ def ply_header(path: Path) -> tuple[int | None, set[str]]:
                 ended = True
                 break
             words = line.split()
+            if words[:1] in ([b"comment"], [b"obj_info"]):
+                _check_comment(path, line, words[0], header_lines)
             if len(words) >= 2 and words[0] == b"format":
                 fmt = words[1].decode("ascii", "replace")
             elif len(words) == 3 and words[0] == b"element":
@@ -96,6 +98,22 @@ def ply_header(path: Path) -> tuple[int | None, set[str]]:
                             "property type of another size, e.g. doubles declared float, or a wrong count), and its "
                             "points would be read as others")
     return count, props
+
+
+#: Longest text of a PLY header's `comment` or `obj_info` line Open3D's reader (RPly, its LINESIZE of 1024) takes: a
+#: longer one failed an assertion there and aborted the process (SIGABRT, no message).
+PLY_COMMENT_LIMIT = 1023
+
+
+def _check_comment(path: Path, line: bytes, keyword: bytes, lineno: int) -> None:
+    """A DataError naming a `comment` / `obj_info` header line whose text (after the keyword and one separator, up
+    to the line feed: a CR counts) is longer than `PLY_COMMENT_LIMIT` bytes, before Open3D reads the file."""
+    text = line.lstrip()[len(keyword) + 1:]
+    text = text[:-1] if text.endswith(b"\n") else text
+    if len(text) > PLY_COMMENT_LIMIT:
+        what = f"{len(text)} bytes" if len(line) < 4096 else "over 4 KB"
+        raise DataError(f"{path}: PLY header line {lineno}: its {keyword.decode()} text is {what} long; Open3D's PLY "
+                        f"reader takes at most {PLY_COMMENT_LIMIT} (shorten or remove that line)")
 
 
 def _check_ascii_rows(fh: BinaryIO, path: Path, elements: list[tuple[str, int, list[tuple[int, bool]]]],

@@ -1,0 +1,72 @@
+"""Hostile files for the dataset readers, round 37: each case was a defect before (the docstring of each test says
+how), through the command line in process (CliRunner); a refusal is one line naming the file, no --out left and
+the inputs unchanged.
+
+- a PLY point map (`--sparse-map`) whose header holds a `comment` or `obj_info` line of 1024 bytes or more: Open3D's
+  PLY reader (RPly) failed an assertion and aborted the whole process (SIGABRT, exit 134, not a word on stderr).
+"""
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from cli_result import one_line
+from click.testing import CliRunner
+from tiny_inputs import write_sequence
+
+from depthkit.cli.main import main
+
+XYZ = "property float x\nproperty float y\nproperty float z\n"
+
+
+def digest(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): hashlib.sha1(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def invoke(tmp_path: Path, *args):
+    (tmp_path / "linear.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    return CliRunner().invoke(main, ["-q", *[str(a) for a in args]])
+
+
+def refused(tmp_path: Path, inputs: Path, code: int, args: list, *needles: str) -> str:
+    """The one line of a command refused with exit `code`, which leaves no --out and `inputs` as they were."""
+    before = digest(inputs)
+    line = one_line(invoke(tmp_path, *args), code, *needles)
+    assert not (tmp_path / "out").exists() and digest(inputs) == before
+    return line
+
+
+def map_batch(tmp_path: Path, seq: Path, ply: Path) -> list:
+    return ["batch", tmp_path / "linear.yaml", "--dataset", seq, "--sampler", "dataset", "--no-meshes",
+            "--sparse-map", ply, "--poses", seq / "groundtruth.txt", "--out", tmp_path / "out"]
+
+
+def evaluate(tmp_path: Path, dataset: Path, *extra) -> list:
+    return ["evaluate", tmp_path / "linear.yaml", "--dataset", dataset, "--out", tmp_path / "out", *extra]
+
+
+# -- PLY point maps ----------------------------------------------------------------------------------------------
+def _ascii_ply(path: Path, xyz: np.ndarray, header_extra: bytes = b"", eol: bytes = b"\n") -> Path:
+    head = b"ply" + eol + b"format ascii 1.0" + eol + header_extra + f"element vertex {len(xyz)}".encode() + eol
+    head += XYZ.replace("\n", eol.decode()).encode() + b"end_header" + eol
+    path.write_bytes(head + "".join(f"{x:.6f} {y:.6f} {z:.6f}{eol.decode()}" for x, y, z in xyz).encode())
+    return path
+
+
+@pytest.mark.parametrize("keyword, eol, length", [("comment", b"\n", 1024), ("obj_info", b"\n", 5000),
+                                                  ("comment", b"\r\n", 1023)])
+def test_a_ply_header_comment_open3d_cannot_hold_is_one_line_not_an_abort(tmp_path, keyword, eol, length):
+    """A comment of 1024 bytes (a CR counts) in map.ply's header: `batch --sparse-map` died of SIGABRT in Open3D's
+    RPly (`assert(strlen(comment) < LINESIZE)`), no line, exit 134. One byte shorter is read as before."""
+    seq, xyz = write_sequence(tmp_path / "data")
+    line = f"{keyword} ".encode() + b"x" * length + eol
+    ply = _ascii_ply(tmp_path / "data" / "map.ply", xyz, line, eol)
+    size = f"{length + len(eol) - 1} bytes" if length < 4000 else "over 4 KB"
+    refused(tmp_path, tmp_path / "data", 1, map_batch(tmp_path, seq, ply),
+            f"{ply}: PLY header line 3: its {keyword} text is {size} long; Open3D's PLY reader takes at most 1023")
+    short = f"{keyword} ".encode() + b"x" * (1023 - len(eol) + 1) + eol
+    _ascii_ply(ply, xyz, short, eol)
+    assert invoke(tmp_path, *map_batch(tmp_path, seq, ply)).exit_code == 0
