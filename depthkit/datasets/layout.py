@@ -172,42 +172,52 @@ def read_scenes(root: Path, frames: Iterable[str] | None = None) -> dict[str, st
 
     A UTF-8 byte-order mark, CRLF line ends, spaces around the cells and a tab- or
     semicolon-separated file (a header with tabs or semicolons and no comma, as spreadsheets in
-    many locales write it) are read as the plain CSV they stand for; a frame given as an image
-    file name (`0001.png`) is the frame of that stem. A frame listed twice with two different
-    scenes is a DataError naming the line (which one was meant cannot be told).
+    many locales write it) are read as the plain CSV they stand for, and so are the column names in
+    any case (`Frame,Scene`); a frame given as an image file name (`0001.png`) is the frame of that
+    stem. A frame listed twice with two different scenes, a row that is no CSV (a quote left open
+    swallowed the rest of the file as one scene), a field over csv's size limit or a file that is
+    not UTF-8 is a DataError naming the line.
     """
     from depthkit.io.paths import present
 
     path = root / "frames.csv"
     if not present(path, "the frame folder's frame-to-scene list as a text file"):
         return {}
+    import io
+
+    from depthkit.io.text import read_text
+
+    text = read_text(path, "frame-to-scene list")  # not UTF-8: the line and the byte, as every text input
+    header = text.split("\n", 1)[0]
+    delimiter = ","
+    if "," not in header:
+        delimiter = "\t" if "\t" in header else ";" if ";" in header else ","
+    # strict: an unclosed quote was read to the end of the file, as one frame's scene
+    reader = csv.reader(io.StringIO(text, newline=""), delimiter=delimiter, strict=True)
+    scenes: dict[str, str] = {}
+    lines: dict[str, int] = {}
+    start = 1  # the line the row being read starts on (a quoted cell may span lines)
     try:
-        with open(path, newline="", encoding="utf-8-sig") as fh:
-            header = fh.readline()
-            fh.seek(0)
-            delimiter = ","
-            if "," not in header:
-                delimiter = "\t" if "\t" in header else ";" if ";" in header else ","
-            reader = csv.reader(fh, delimiter=delimiter)
-            fields = [f.strip() for f in next(reader, [])]
-            if "frame" not in fields or "scene" not in fields:
-                return {}
-            i, j = fields.index("frame"), fields.index("scene")
-            scenes: dict[str, str] = {}
-            lines: dict[str, int] = {}
-            for row in reader:
-                frame = row[i].strip() if i < len(row) else ""
-                scene = row[j].strip() if j < len(row) else ""
-                if Path(frame).suffix.lower() in IMAGE_SUFFIXES:  # "0001.png" names frame 0001
-                    frame = Path(frame).stem
-                if frame and scene:
-                    if scenes.get(frame, scene) != scene:
-                        raise DataError(f"{path}: line {reader.line_num}: frame {frame!r} is listed again with "
-                                        f"another scene ({scenes[frame]!r}, then {scene!r}); list each frame once")
-                    scenes[frame] = scene
-                    lines.setdefault(frame, reader.line_num)
-    except (OSError, UnicodeDecodeError, csv.Error) as err:
-        raise DataError(f"{path}: cannot read frames.csv ({err.__class__.__name__})") from None
+        fields = [f.strip().lower() for f in next(reader, [])]  # "Frame,Scene" as a spreadsheet writes it
+        if "frame" not in fields or "scene" not in fields:
+            return {}
+        i, j = fields.index("frame"), fields.index("scene")
+        start = reader.line_num + 1
+        for row in reader:
+            start = reader.line_num + 1
+            frame = row[i].strip() if i < len(row) else ""
+            scene = row[j].strip() if j < len(row) else ""
+            if Path(frame).suffix.lower() in IMAGE_SUFFIXES:  # "0001.png" names frame 0001
+                frame = Path(frame).stem
+            if frame and scene:
+                if scenes.get(frame, scene) != scene:
+                    raise DataError(f"{path}: line {reader.line_num}: frame {frame!r} is listed again with "
+                                    f"another scene ({scenes[frame]!r}, then {scene!r}); list each frame once")
+                scenes[frame] = scene
+                lines.setdefault(frame, reader.line_num)
+    except csv.Error as err:
+        why = "a quote opened on it is never closed" if "end of data" in str(err) else str(err)
+        raise DataError(f"{path}: line {start}: not a CSV row ({why}); expected 'frame,scene' rows") from None
     if frames is not None:
         names = set(frames)
         unknown = sorted(set(scenes) - names, key=lines.__getitem__)

@@ -3,7 +3,10 @@ how), through the command line in process (CliRunner); a refusal is one line nam
 the inputs unchanged.
 
 - a PLY point map (`--sparse-map`) whose header holds a `comment` or `obj_info` line of 1024 bytes or more: Open3D's
-  PLY reader (RPly) failed an assertion and aborted the whole process (SIGABRT, exit 134, not a word on stderr).
+  PLY reader (RPly) failed an assertion and aborted the whole process (SIGABRT, exit 134, not a word on stderr);
+- a frames.csv with an unclosed quote gave its frame the rest of the file as its scene (the later frames none),
+  exit 0; a header `Frame,Scene` was read as no scene column at all, silently; a field over csv's limit was "cannot
+  read frames.csv (Error)" and a Latin-1 or UTF-16 file "(UnicodeDecodeError)", naming neither line nor byte.
 """
 from __future__ import annotations
 
@@ -14,7 +17,7 @@ import numpy as np
 import pytest
 from cli_result import one_line
 from click.testing import CliRunner
-from tiny_inputs import write_sequence
+from tiny_inputs import write_gradient_frames, write_sequence
 
 from depthkit.cli.main import main
 
@@ -70,3 +73,35 @@ def test_a_ply_header_comment_open3d_cannot_hold_is_one_line_not_an_abort(tmp_pa
     short = f"{keyword} ".encode() + b"x" * (1023 - len(eol) + 1) + eol
     _ascii_ply(ply, xyz, short, eol)
     assert invoke(tmp_path, *map_batch(tmp_path, seq, ply)).exit_code == 0
+
+
+# -- frames.csv ---------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("body, needle", [
+    (b'frame,scene\n0000,"kitchen\n0001,bath\n', "line 2: not a CSV row (a quote opened on it is never closed)"),
+    (b'frame,scene\n0000,"kitchen"x\n0001,bath\n', "line 2: not a CSV row (',' expected after '\"')"),
+    (b"frame,scene\n0000,bath\n0001," + b"k" * 200_000 + b"\n", "line 3: not a CSV row (field larger than field "
+                                                               "limit (131072))"),
+    (b"frame,scene\n0000,caf\xe9\n0001,bath\n", ":2: frame-to-scene list file is not UTF-8 text (byte 20: "
+                                                 "b'\\xe9')"),
+    ("frame,scene\n0000,a\n".encode("utf-16"), ":1: frame-to-scene list file is not UTF-8 text (byte 0: "
+                                                "b'\\xff')"),
+])
+def test_a_frames_csv_that_is_no_csv_is_one_line_naming_the_line(tmp_path, body, needle):
+    """An unclosed quote read the rest of the file as frame 0000's scene ('kitchen\\n0001,bath') and left 0001
+    without one, exit 0 (a quote followed by text was joined to it); a 200 kB scene was "cannot read frames.csv
+    (Error)", a Latin-1 or UTF-16 file "(UnicodeDecodeError)"."""
+    data = write_gradient_frames(tmp_path / "data", 2)
+    (data / "frames.csv").write_bytes(body)
+    refused(tmp_path, data, 1, evaluate(tmp_path, data), f"{data / 'frames.csv'}", needle)
+
+
+def test_frames_csv_column_names_in_any_case_and_quoted_multi_line_cells_are_read(tmp_path):
+    """`Frame,Scene` (as a spreadsheet capitalises it) gave every frame no scene, silently; a quoted cell holding a
+    comma, or closed on a later line, is CSV and is read as such."""
+    from depthkit.datasets import open_dataset
+
+    data = write_gradient_frames(tmp_path / "data", 2)
+    (data / "frames.csv").write_bytes(b'\xef\xbb\xbf"Frame";"SCENE"\r\n0000;"kitchen, left"\r\n"0001";"bath\r\n'
+                                      b'room"\r\n')
+    assert [s.scene for s in open_dataset(data)] == ["kitchen, left", "bath\r\nroom"]
+    assert invoke(tmp_path, *evaluate(tmp_path, data)).exit_code == 0
