@@ -23,7 +23,13 @@ import numpy as np
 
 from depthkit.camera import Intrinsics
 from depthkit.errors import DataError
-from depthkit.io.geomfiles import TEXT_POINT_COLUMNS, check_header, ply_header, read_text_points
+from depthkit.io.geomfiles import (
+    TEXT_POINT_COLUMNS,
+    check_header,
+    ply_header,
+    read_ply_xyz_in_any_order,
+    read_text_points,
+)
 from depthkit.io.native import Captured, native_stderr
 
 #: Default splat radius (pixels) and relative depth tolerance of the visibility test.
@@ -164,9 +170,10 @@ def read_point_map(path: str | Path) -> np.ndarray:
     if declared is not None and missing:
         raise DataError(f"{p}: its PLY vertices have no {', '.join(missing)} coordinate (properties: "
                         f"{', '.join(sorted(props)) or 'none'}); expected world points with x, y, z")
-    if text:
+    reordered = read_ply_xyz_in_any_order(p) if is_ply else None  # z before x or y: Open3D misreads them
+    if text or reordered is not None:
         chatter = Captured()  # nothing native runs: nothing to replay
-        xyz = read_text_points(p)
+        xyz = read_text_points(p) if reordered is None else reordered
     else:
         with native_stderr() as chatter, o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
             cloud = o3d.io.read_point_cloud(str(p))

@@ -419,3 +419,65 @@ def read_text_points(path: str | Path) -> np.ndarray:
         raise DataError(f"{path}: {'truncated' if rows < declared else 'malformed'} .pts point cloud: {counts} "
                         f"{declared} points, {'more' if rows > declared else rows} row(s) follow")
     return np.concatenate(blocks) if blocks else np.zeros((0, 3))
+
+
+#: numpy kinds of the PLY scalar types (`PLY_TYPE_BYTES`).
+_PLY_KINDS = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2", "ushort": "u2",
+              "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4", "float": "f4",
+              "float32": "f4", "double": "f8", "float64": "f8"}
+#: Vertex properties Open3D's PLY reader fills by index, moving to the next vertex on the third (z, nz).
+_OPEN3D_TRIPLES = (("x", "y", "z"), ("nx", "ny", "nz"))
+
+
+def read_ply_xyz_in_any_order(path: Path) -> np.ndarray | None:
+    """N×3 float64 x, y, z of a PLY whose vertex properties Open3D cannot read in their order, else None.
+
+    Open3D's reader moves to the next vertex when it has read `z` (or `nz`): with `z` before `x` or `y` (a file
+    written `z x y`, or normals `nz ny nx`) it filled each vertex from two and stopped at the last one ("RPly:
+    Aborted by user"), refusing a valid file. Such a file is read here, when no element before its vertices and
+    none of their properties is a list (the header's counts were checked by `ply_header`); None otherwise too."""
+    elements: list[tuple[str, int, list[tuple[str, str]]]] = []  # (name, count, [(kind, name)]), kind "list": a list
+    fmt = ""
+    with path.open("rb") as fh:
+        for _ in range(100_000):
+            line = fh.readline(4096)
+            if not line or line.strip() == b"end_header":
+                break
+            words = line.decode("ascii", "replace").split()
+            if len(words) >= 2 and words[0] == "format":
+                fmt = words[1]
+            elif len(words) == 3 and words[0] == "element" and words[2].isdigit():
+                elements.append((words[1], int(words[2]), []))
+            elif len(words) >= 3 and words[0] == "property" and elements:
+                elements[-1][2].append(("list" if words[1] == "list" else _PLY_KINDS.get(words[1], "?"), words[-1]))
+        start = fh.tell()
+    names = [n for e in elements if e[0] == "vertex" for _, n in e[2]]
+    if not all(p in names for p in "xyz") or not any(
+            t[2] in names and names.index(t[2]) < max(names.index(p) for p in t[:2] if p in names)
+            for t in _OPEN3D_TRIPLES if any(p in names for p in t[:2])):
+        return None
+    before = elements[:[e[0] for e in elements].index("vertex") + 1]
+    if any(kind in ("list", "?") for _, _, props in before for kind, _ in props):
+        return None
+    count, props = before[-1][1], before[-1][2]
+    if fmt == "ascii":
+        skip = sum(n for _, n, _ in before[:-1])
+        with path.open("rb") as fh:
+            fh.seek(start)
+            rows = [line.split() for line in fh if line.strip()][skip:skip + count]
+        try:
+            table = np.array(rows, dtype=np.float64).reshape(count, len(props))
+        except ValueError:
+            return None  # a value that is no number, or rows of another length: Open3D's (or the row check's) to say
+        cols = [table[:, names.index(p)] for p in "xyz"]
+    elif fmt in ("binary_little_endian", "binary_big_endian"):
+        order = "<" if fmt == "binary_little_endian" else ">"
+        offset = start + sum(n * sum(int(k[1]) for k, _ in p) for _, n, p in before[:-1])
+        dtype = np.dtype([(f"p{i}", order + kind) for i, (kind, _) in enumerate(props)])
+        records = np.fromfile(path, dtype=dtype, count=count, offset=offset)
+        if len(records) != count:
+            return None
+        cols = [records[f"p{names.index(p)}"].astype(np.float64) for p in "xyz"]
+    else:
+        return None
+    return np.stack(cols, axis=1)

@@ -4,6 +4,8 @@ the inputs unchanged.
 
 - a PLY point map (`--sparse-map`) whose header holds a `comment` or `obj_info` line of 1024 bytes or more: Open3D's
   PLY reader (RPly) failed an assertion and aborted the whole process (SIGABRT, exit 134, not a word on stderr);
+- a valid PLY point map whose vertex properties put `z` before `x` or `y` (`z x y`, or normals `nz ny nx`) was
+  refused as "truncated or malformed PLY: ... RPly: Aborted by user" (Open3D moves to the next vertex at `z`);
 - a frames.csv with an unclosed quote gave its frame the rest of the file as its scene (the later frames none),
   exit 0; a header `Frame,Scene` was read as no scene column at all, silently; a field over csv's limit was "cannot
   read frames.csv (Error)" and a Latin-1 or UTF-16 file "(UnicodeDecodeError)", naming neither line nor byte.
@@ -73,6 +75,35 @@ def test_a_ply_header_comment_open3d_cannot_hold_is_one_line_not_an_abort(tmp_pa
     short = f"{keyword} ".encode() + b"x" * (1023 - len(eol) + 1) + eol
     _ascii_ply(ply, xyz, short, eol)
     assert invoke(tmp_path, *map_batch(tmp_path, seq, ply)).exit_code == 0
+
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_big_endian"])
+@pytest.mark.parametrize("order", [("z", "x", "y"), ("x", "z", "y"), ("x", "y", "z", "nz", "ny", "nx")])
+def test_a_ply_map_with_its_coordinates_in_another_order_is_read_as_written(tmp_path, fmt, order):
+    """`z x y` (or normals `nz ny nx`): "truncated or malformed PLY: its header declares N vertices, RPly: Aborted
+    by user", exit 1, for a file that is valid PLY; now its points are read by name, and the batch runs."""
+    from depthkit.pointmap import read_point_map
+
+    seq, xyz = write_sequence(tmp_path / "data")
+    values = {"x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2], "nx": 0 * xyz[:, 0], "ny": 0 * xyz[:, 0],
+              "nz": 1 + 0 * xyz[:, 0]}
+    head = (f"ply\nformat {fmt} 1.0\ncomment an element before the vertices\nelement camera 1\nproperty double f\n"
+            f"element vertex {len(xyz)}\n" + "".join(f"property float {p}\n" for p in order)
+            + "element face 0\nproperty list uchar int vertex_indices\nend_header\n").encode()
+    if fmt == "ascii":
+        body = ("40.0\n" + "".join(" ".join(f"{values[p][i]:.6f}" for p in order) + "\n"
+                                   for i in range(len(xyz)))).encode()
+    else:
+        table = np.zeros(len(xyz), [(p, ">f4") for p in order])
+        for p in order:
+            table[p] = values[p]
+        body = np.array([40.0], ">f8").tobytes() + table.tobytes()
+    ply = tmp_path / "data" / "map.ply"
+    ply.write_bytes(head + body)
+    assert np.allclose(read_point_map(ply), xyz, atol=1e-5)
+    before = digest(tmp_path / "data")
+    assert invoke(tmp_path, *map_batch(tmp_path, seq, ply)).exit_code == 0
+    assert digest(tmp_path / "data") == before
 
 
 # -- frames.csv ---------------------------------------------------------------------------------------------------
