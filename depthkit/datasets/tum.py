@@ -292,7 +292,7 @@ def _resolve_intrinsics(root: Path, header: list[str], intrinsics: Intrinsics | 
 def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
              intrinsics: Intrinsics | str | Path | None = None, max_difference: float = MAX_DIFFERENCE) -> Dataset:
     """Open a native TUM RGB-D sequence folder (see the module docstring); nothing is loaded yet."""
-    from depthkit.poses import associate, nearest, read_tum
+    from depthkit.poses import associate, match_stamps, read_tum
 
     check_protocol(protocol)
     root = Path(path)
@@ -325,7 +325,7 @@ def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
     if os.path.lexists(gt_path):  # a folder or a broken link there is read_text's one line, not "no poses" silently
         traj = read_tum(gt_path)
         assert traj.timestamps is not None  # a TUM trajectory always has them
-        idx = nearest(stamps, traj.timestamps, max_difference)
+        idx, _ = match_stamps(stamps, traj, max_difference)  # in ns (or µs, ms): read so, with one warning
         if not np.any(idx >= 0):
             raise DataError(f"{gt_path}: no pose lies within {max_difference * 1000:.0f} ms of any frame "
                             f"(frames {stamps[0]:.3f}..{stamps[-1]:.3f} s, poses "

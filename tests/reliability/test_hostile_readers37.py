@@ -6,6 +6,8 @@ the inputs unchanged.
   PLY reader (RPly) failed an assertion and aborted the whole process (SIGABRT, exit 134, not a word on stderr);
 - a valid PLY point map whose vertex properties put `z` before `x` or `y` (`z x y`, or normals `nz ny nx`) was
   refused as "truncated or malformed PLY: ... RPly: Aborted by user" (Open3D moves to the next vertex at `z`);
+- a TUM sequence whose groundtruth.txt holds its time stamps in nanoseconds (as `--poses FILE` already reads them)
+  was refused: "no pose lies within 20 ms of any frame (... poses 100000000000.000..100200000000.000 s)";
 - a frames.csv with an unclosed quote gave its frame the rest of the file as its scene (the later frames none),
   exit 0; a header `Frame,Scene` was read as no scene column at all, silently; a field over csv's limit was "cannot
   read frames.csv (Error)" and a Latin-1 or UTF-16 file "(UnicodeDecodeError)", naming neither line nor byte.
@@ -13,6 +15,7 @@ the inputs unchanged.
 from __future__ import annotations
 
 import hashlib
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -136,3 +139,23 @@ def test_frames_csv_column_names_in_any_case_and_quoted_multi_line_cells_are_rea
                                       b'room"\r\n')
     assert [s.scene for s in open_dataset(data)] == ["kitchen, left", "bath\r\nroom"]
     assert invoke(tmp_path, *evaluate(tmp_path, data)).exit_code == 0
+
+
+# -- TUM ground truth -----------------------------------------------------------------------------------------------
+def test_a_tum_groundtruth_in_nanoseconds_is_read_as_poses_files_are(tmp_path, caplog):
+    """groundtruth.txt in nanoseconds: exit 1, "no pose lies within 20 ms of any frame"; `--poses FILE` read the same
+    file with one warning. Now the sequence does too; seconds that match no frame are still refused."""
+    from depthkit.datasets import open_dataset
+
+    seq, _ = write_sequence(tmp_path / "data")
+    gt = seq / "groundtruth.txt"
+    gt.write_text("".join(f"{100_000_000_000 + 100_000_000 * i} {0.05 * i} 0 0 0 0 0 1\n" for i in range(3)))
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        result = invoke(tmp_path, *evaluate(tmp_path, seq))
+    assert result.exit_code == 0, result.output
+    assert f"{gt}: its time stamps are in nanoseconds" in caplog.text
+    assert [float(s.pose[0, 3]) for s in open_dataset(seq)] == [0.0, 0.05, 0.1]
+    gt.write_text("".join(f"{500 + 0.1 * i} {0.05 * i} 0 0 0 0 0 1\n" for i in range(3)))
+    (tmp_path / "again").mkdir()
+    refused(tmp_path / "again", seq, 1, evaluate(tmp_path / "again", seq), f"{gt}: no pose lies within 20 ms of any "
+                                                                          "frame")
