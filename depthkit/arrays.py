@@ -23,7 +23,7 @@ def plain_array(value: Any, name: str, expected: str, fill: float | None = None)
     pixels (palette images as RGB/RGBA), a masked array with its masked entries set to `fill` (None: the data
     underneath). A ragged nested list is a UsageError naming `name` and `expected`."""
     if is_tensor(value):
-        value = value.detach().cpu().numpy()
+        value = _tensor_array(value, name, expected)
     if is_pil(value):
         if value.mode in ("P", "PA", "CMYK", "YCbCr", "LAB", "HSV"):
             value = value.convert("RGBA" if "A" in value.mode or "transparency" in value.info else "RGB")
@@ -34,3 +34,26 @@ def plain_array(value: Any, name: str, expected: str, fill: float | None = None)
         return np.asarray(value)
     except ValueError:  # nested lists of different lengths
         raise UsageError(f"{name}: expected {expected}, got a ragged nested list (rows of different lengths)") from None
+
+
+def _tensor_array(tensor: Any, name: str, expected: str) -> np.ndarray:
+    """A torch tensor's values as numpy: detached, on the CPU, dense (a sparse-layout tensor's zeros filled in), and
+    a float type numpy lacks (bfloat16, float8) as float32. Was torch's "TypeError: Got unsupported ScalarType
+    BFloat16" (or "can't convert Sparse layout tensor to numpy") from inside `complete`."""
+    t = tensor.detach()
+    if str(getattr(t, "device", "cpu")) == "meta":
+        raise UsageError(f"{name}: expected {expected}, got a torch tensor on the meta device (it holds no values)")
+    if str(getattr(t, "layout", "torch.strided")) != "torch.strided":
+        try:
+            t = t.to_dense()
+        except (RuntimeError, TypeError, NotImplementedError):
+            raise UsageError(f"{name}: expected {expected}, got a torch tensor of layout {t.layout} that does not "
+                             "convert to a dense one") from None
+    t = t.cpu()
+    try:
+        return t.numpy()
+    except TypeError:  # a dtype numpy has no counterpart for
+        if t.is_floating_point():
+            return t.float().numpy()
+        raise UsageError(f"{name}: expected {expected}, got a torch tensor of dtype {t.dtype}, which numpy cannot "
+                         "hold; convert it first (e.g. tensor.float() or tensor.int())") from None

@@ -80,8 +80,10 @@ def read_points(path: str | Path) -> np.ndarray:
     path = Path(path)
     text = read_text(path, "sparse point")
     if path.suffix.lower() == ".json":
-        try:
-            data = json.loads(text)
+        from depthkit.io.configfile import unique_keys
+
+        try:  # a key given twice ({"u": 1, "u": 40, ...}) was read as its last value, silently
+            data = json.loads(text, object_pairs_hook=unique_keys(str(path), DataError))
         except json.JSONDecodeError as err:
             raise DataError(f"{path}: not valid JSON ({err.msg} at line {err.lineno})") from None
         except ValueError:  # an integer of more than sys.get_int_max_str_digits() (4300) digits
@@ -127,6 +129,10 @@ def read_points(path: str | Path) -> np.ndarray:
             raise DataError(f"{path}: line {lineno} has an empty cell; it must hold three numbers u,v,depth, "
                             f"got {line.strip()[:80]!r}")
         if header_allowed and cells and not _is_number(cells[0]):
+            if len(cells) == 1 and (separator := _other_separator(cells[0])):
+                # '1;2;3' was "header must be u,v,depth, got '1;2;3'": a row of numbers, not a header
+                raise DataError(f"{path}: line {lineno} holds numbers separated by {separator}, not commas; a point "
+                                f"list is comma-separated: u,v,depth (got {line.strip()[:80]!r})")
             names = [c.lower() for c in cells]
             if names[:3] not in (["u", "v", "depth"], ["u", "v", "z"], ["x", "y", "depth"]):
                 raise DataError(f"{path}: header must be u,v,depth, got {','.join(cells)!r}")
@@ -137,6 +143,20 @@ def read_points(path: str | Path) -> np.ndarray:
             raise DataError(f"{path}: line {lineno} must hold three numbers u,v,depth, got {line.strip()[:80]!r}")
         rows.append([float(c) for c in cells])
     return np.asarray(rows, dtype=np.float64).reshape(-1, 3)
+
+
+def _other_separator(cell: str) -> str | None:
+    """How the numbers of `cell` (one CSV cell) are separated when it is a row of numbers written with semicolons,
+    tabs or spaces in place of commas ('semicolons', 'tabs', 'spaces'), else None.
+
+    >>> _other_separator("1;2;3"), _other_separator("1\t2\t3"), _other_separator("1 2 3"), _other_separator("u v")
+    ('semicolons', 'tabs', 'spaces', None)
+    """
+    for char, name in ((";", "semicolons"), ("\t", "tabs"), (" ", "spaces")):
+        parts = [c for c in cell.split(char) if c.strip()] if char == " " else [c.strip() for c in cell.split(char)]
+        if len(parts) > 1 and all(_is_number(c.strip()) for c in parts):
+            return name
+    return None
 
 
 def _is_number(text: str) -> bool:
