@@ -17,6 +17,7 @@ from depthkit.cli.options import (
     SEED,
     WHOLE,
     Whole,
+    check_mesh_options,
     mesh_options,
     out_option,
     output_options,
@@ -220,6 +221,10 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
     _check_backend(backend, ray_address)
     simplify = simplify_settings(simplify_ratio, target_faces, min_piece_faces, no_meshes)
     pipe = load_pipeline(pipeline, overrides)
+    if simplify and not no_meshes:
+        from depthkit.registry import get
+
+        check_mesh_options([(s.key, tuple(get(s.stage, s.plugin).provides)) for s in pipe.stages], simplify)
     ds = open_source_dataset(dataset, protocol=protocol, limit=limit, **source)
     check_frame_size(ds, max_pixels)
     if samples is None and sampler in ("random", "keypoints"):

@@ -177,6 +177,19 @@ def simplify_settings(simplify_ratio: float | None, target_faces: int | None,
     return {"ratio": simplify_ratio, "target_faces": target_faces, "min_component_faces": min_piece_faces}
 
 
+def check_mesh_options(stages: list[tuple[str, tuple[str, ...]]], simplify: dict[str, Any] | None) -> None:
+    """A usage error for --simplify, --target-faces or --min-piece-faces when no stage of the pipeline makes meshes
+    (`stages`: each stage's qualified name and the fields it provides). They were ignored: exit 0 and "meshes 0 -> 0
+    faces"."""
+    if not simplify or any({"meshes", "meshes_deformed"} & set(provides) for _, provides in stages):
+        return
+    given = next(flag for flag, key in (("--simplify", "ratio"), ("--target-faces", "target_faces"),
+                                        ("--min-piece-faces", "min_component_faces")) if simplify.get(key))
+    raise click.UsageError(f"{given}: shapes the exported meshes, and no stage of the pipeline makes any (stages: "
+                           f"{', '.join(name for name, _ in stages)}); drop {given}, or add triangulate and deform "
+                           "stages")
+
+
 def sampler_options(with_count: bool = False) -> Callable[[Callable], Callable]:
     """--sampler, --beams, --elevation, --detector (and --samples/--seed when `with_count`).
 

@@ -10,6 +10,7 @@ import click
 from depthkit.cli.errors import CommandError, one_line, reports_errors
 from depthkit.cli.options import (
     LIMIT_KEYS,
+    check_mesh_options,
     input_options,
     merged_inputs,
     mesh_options,
@@ -100,6 +101,7 @@ def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True
         raise CommandError(f"missing input(s): {', '.join('--' + m for m in missing)} (give them on the command line "
                            "or in the pipeline's 'inputs')", 2)
     plugins = pipe.validate(available_fields(inputs))
+    check_mesh_options([(p.qualified_name(), tuple(p.provides)) for p in plugins], simplify if meshes else None)
     resolved = pipe.resolved_data()
     files = input_files(inputs, resolved, pipeline_file)
     config = {
