@@ -95,13 +95,33 @@ def load_yaml(text: str, where: str) -> Any:
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         at = f" at line {mark.line + 1}" if mark is not None else ""
-        raise UsageError(f"{where}: not valid YAML{at}") from None
+        raise UsageError(f"{where}: not valid YAML{at}{_yaml_hint(err)}") from None
     except RecursionError:
         raise UsageError(f"{where}: nested too deeply") from None
     except ValueError as err:  # int() of thousands of digits
         raise UsageError(_value_error(err, where)) from None
     check_expansion(data, where)
     return data
+
+
+def _yaml_hint(err: Exception) -> str:
+    """Why PyYAML refused a file, for the two mistakes its words do not make plain: a tab where YAML wants spaces (was
+    only "not valid YAML at line 2") and a second document after `---`.
+
+    >>> import yaml
+    >>> try:
+    ...     yaml.safe_load("stages:\\n\\t- {stage: predict}\\n")
+    ... except yaml.YAMLError as err:
+    ...     _yaml_hint(err)
+    ', column 1: a tab character where YAML takes only spaces'
+    """
+    problem, mark = str(getattr(err, "problem", "") or ""), getattr(err, "problem_mark", None)
+    column = f", column {mark.column + 1}" if mark is not None else ""
+    if "'\\t'" in problem:
+        return f"{column}: a tab character where YAML takes only spaces"
+    if "another document" in problem:
+        return ": a second document after '---' (a config file is one document)"
+    return ""
 
 
 def flow_depth(text: str) -> int:
