@@ -92,7 +92,7 @@ def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True
     from depthkit.io.manifest import input_key
     from depthkit.io.native import native_stderr
     from depthkit.io.outfolder import prepare_output
-    from depthkit.io.outputs import write_frame_files
+    from depthkit.io.outputs import check_object_count, write_frame_files
 
     drawn = sampling is not None and bool(sampling) and sampling.get("sampler") not in (None, "dataset")
     needed = ("rgb", "intrinsics") if drawn else ("rgb", "sparse", "intrinsics")
@@ -123,7 +123,8 @@ def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True
         check_scale_before_run(frame, (outputs or {}).get("depth_png_scale"))  # not after the whole pipeline
         t0 = time.perf_counter()
         with native_stderr(fds=(1,)) as chatter:  # Open3D warns on stdout: shown on success, dropped on an error
-            pipe.run(frame, plugins, progress=not quiet)
+            pipe.run(frame, plugins, progress=not quiet,
+                     after_stage=lambda f: check_object_count(f, meshes, simplify))  # not after every stage ran
         chatter.replay()
         frame.log["seconds_total"] = round(time.perf_counter() - t0, 4)
         written = write_frame_files(frame, staged.path, meshes=meshes, simplify=simplify, **(outputs or {}))

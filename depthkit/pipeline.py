@@ -24,7 +24,7 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -330,14 +330,19 @@ class Pipeline:
         return plugins
 
     # -- running --------------------------------------------------------------
-    def run(self, frame: Frame, plugins: list[Plugin] | None = None, progress: bool = False) -> Frame:
+    def run(self, frame: Frame, plugins: list[Plugin] | None = None, progress: bool = False,
+            after_stage: Callable[[Frame], None] | None = None) -> Frame:
         """Run every stage on `frame` in order (after every stage's `check_frame`), then its confidence
         (`depthkit.confidence.frame_confidence`). What the stages print goes to stderr.
 
-        Per-stage seconds go to `frame.log["seconds"]`.
+        Per-stage seconds go to `frame.log["seconds"]`. `after_stage(frame)` (optional) is called after each stage:
+        a caller's check that can refuse the frame as soon as a stage made it refusable (e.g. more meshes than
+        its output writes, `depthkit.io.outputs.check_object_count`), not after the remaining stages.
         """
         if not isinstance(progress, bool):  # progress="no" is true: it printed every stage
             raise UsageError(f"progress: expected True or False, got {progress!r}")
+        if after_stage is not None and not callable(after_stage):
+            raise UsageError(f"after_stage: expected a function of the frame or None, got {type(after_stage).__name__}")
         if not isinstance(frame, Frame):
             raise UsageError(f"frame: expected a depthkit.frame.Frame, got {type(frame).__name__} (a dataset sample: "
                              "sample.to_frame())")
@@ -369,6 +374,8 @@ class Pipeline:
                     print(f"depthkit: {frame.name}: {plugin.qualified_name()} ...", file=sys.stderr, flush=True)
                 plugin(frame)
                 timings[plugin.qualified_name()] = round(time.perf_counter() - t0, 4)
+                if after_stage is not None:
+                    after_stage(frame)
         if frame.result_depth() is not None:
             from depthkit.confidence import frame_confidence
 

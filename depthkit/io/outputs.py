@@ -231,6 +231,16 @@ def check_object_files(frame: Frame, meshes: bool, point_clouds: bool) -> None:
                         f"one PLY file each for; merge the small segments (e.g. a larger segment min_size), or {fix}")
 
 
+def check_object_count(frame: Frame, meshes: bool, simplify: dict[str, Any] | None = None) -> None:
+    """`check_object_files`' refusal of too many meshes as soon as a stage has made them (`Pipeline.run`'s
+    `after_stage`): triangulation gives each object its mesh, so more than `MAX_OBJECT_FILES` of them is refused
+    there, before deform, rasterize and confidence worked on every one (about half a 22,500-segment frame's time).
+    The count is exact by then; only --min-piece-faces (`min_component_faces`) can still drop objects, so with it
+    the check waits for the export."""
+    if meshes and not (simplify or {}).get("min_component_faces") and (frame.meshes_deformed or frame.meshes):
+        check_object_files(frame, True, False)
+
+
 def _write_all(frame: Frame, out: Path, meshes: bool, png_scale: float | None = None, color_max: float | None = None,
                point_clouds: bool = False, preview: bool = False) -> list[Path]:
     from depthkit.io import exports

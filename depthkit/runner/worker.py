@@ -145,6 +145,10 @@ class FrameWorker:
                 for plugin in self.plugins:
                     stage = plugin.qualified_name()
                     self.pipeline.run(frame, [plugin])
+                    if self.spec.task == "batch":  # too many meshes to write: refused before the later stages
+                        from depthkit.io.outputs import check_object_count
+
+                        check_object_count(frame, self.spec.meshes, self.spec.simplify)
                 stage = self.spec.task
                 self._finish(frame, out)
         except MemoryError:
