@@ -227,8 +227,12 @@ def read_sparse(path: str | Path, shape: tuple[int, int], scale: float | str | N
     else:
         def same_size(found: tuple[int, int]) -> None:  # read_depth checks the header, then the array
             if tuple(found) != tuple(shape):
+                # an N×3 array of points was "size 3xN does not match": say how a point list is read
+                points_hint = (f"; an N×3 .npy of (u, v, depth) points is no depth map: write the points as CSV "
+                               f"(u,v,depth) or the {shape[1]}x{shape[0]} map of metres as .npy"
+                               if path.suffix.lower() == ".npy" and found[1] == 3 else "")
                 raise DataError(f"{path}: sparse depth size {found[1]}x{found[0]} does not match the RGB "
-                                f"image {shape[1]}x{shape[0]}")
+                                f"image {shape[1]}x{shape[0]}{points_hint}")
 
         sparse = read_depth(path, scale, what="sparse depth", max_depth=max_depth, scale_flag="--sparse-scale",
                             check_size=same_size)
