@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from depthkit.arrays import is_pil, plain_array
+from depthkit.arrays import is_pil, metres_float32, plain_array
 from depthkit.camera import Intrinsics
 from depthkit.errors import DataError, DepthkitError, UsageError
 from depthkit.frame import Frame, check_labels
@@ -267,7 +267,7 @@ def as_sparse(sparse: Any, shape: tuple[int, int], scale: float | str | None = N
     a = plain.astype(np.float64)
     if a.ndim == 2 and a.shape == tuple(shape):
         _check_max_depth(a, "sparse", max_depth)
-        return a.astype(np.float32)
+        return metres_float32(a, "sparse")
     if a.ndim == 2 and a.shape[1] == 3:
         _check_max_depth(a[:, 2], "sparse", max_depth)
         from depthkit.io.points import points_to_sparse
@@ -401,7 +401,7 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
                 raise UsageError(f"gt: expected an H×W depth map of metres or a file, got "
                                  f"{type(gt).__name__}") from None
             _check_max_depth(gt64, "gt", max_depth)
-            gt_arr = gt64.astype(np.float32)
+            gt_arr = metres_float32(gt64, "gt")
         _check_max_depth(gt_arr, "gt", max_depth)
     lab = None
     if labels is not None:

@@ -5,7 +5,10 @@ from typing import Any
 
 import numpy as np
 
-from depthkit.errors import UsageError
+from depthkit.errors import DataError, UsageError
+
+F32_MAX = float(np.finfo(np.float32).max)
+F32_TINY = float(np.finfo(np.float32).tiny)
 
 
 def is_pil(value: Any) -> bool:
@@ -57,3 +60,22 @@ def _tensor_array(tensor: Any, name: str, expected: str) -> np.ndarray:
             return t.float().numpy()
         raise UsageError(f"{name}: expected {expected}, got a torch tensor of dtype {t.dtype}, which numpy cannot "
                          "hold; convert it first (e.g. tensor.float() or tensor.int())") from None
+
+
+def metres_float32(values: np.ndarray, source: str, what: str = "depth") -> np.ndarray:
+    """`values` (metres) as float32, a finite value float32 cannot hold being a DataError naming `source`.
+
+    Was: 1e40 m became inf in the cast (numpy's "RuntimeWarning: overflow encountered in cast", then "NaN or
+    infinite" about a finite value), 2e-300 m became 0 ("every value is 0", untrue). NaN and inf pass as they are
+    (the caller's own check names them)."""
+    a = np.asarray(values, dtype=np.float64)
+    mag = np.abs(a[np.isfinite(a) & (a != 0)])
+    if mag.size:
+        big, small = float(mag.max()), float(mag.min())
+        if big > F32_MAX:
+            raise DataError(f"{source}: {what} {big:.6g} m is beyond what float32 depth maps hold ({F32_MAX:.3g} m); "
+                            "values are metres: check the unit")
+        if small < F32_TINY:
+            raise DataError(f"{source}: {what} {small:.6g} m is below the smallest depth float32 holds "
+                            f"({F32_TINY:.3g} m) and would read as 0 (no value); values are metres: check the unit")
+    return a.astype(np.float32)

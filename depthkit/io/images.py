@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from depthkit.arrays import metres_float32
 from depthkit.errors import DataError, UsageError
 from depthkit.io.atomic import write_atomic
 
@@ -314,7 +315,7 @@ def read_depth(path: str | Path, scale: float | str | None = None, what: str = "
         if np.any(metres < 0):
             raise DataError(f"{path}: {what} contains negative depth values")
         check_depth_range(metres, str(path), max_depth, unit, fix)
-        return metres.astype(np.float32)
+        return metres_float32(metres, str(path), what)
     img = _imread(path, f"{what} image", "a 16-bit PNG or .npy", check_size)
     kind = _format_of(path)
     if kind != "PNG" and (img.ndim != 2 or img.dtype != np.uint16):  # e.g. a float TIFF of metres

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from depthkit.arrays import metres_float32
 from depthkit.errors import DataError
 from depthkit.io.images import check_depth_range, read_depth
 
@@ -43,6 +44,7 @@ def points_to_sparse(points: np.ndarray, shape: tuple[int, int], source: str = "
     if np.any(d <= 0):
         i = int(np.flatnonzero(d <= 0)[0])
         raise DataError(f"{source}: point {i + 1} has depth {d[i]:g}; depths must be positive metres")
+    metres_float32(d, source)  # a depth float32 cannot hold: not inf or 0 in the map
     flat = v * w + u
     uniq, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
     out = np.zeros((h, w), dtype=np.float32)
