@@ -318,6 +318,10 @@ def output_settings(depth_png_scale: float | None = None, color_max: float | Non
                          f"256 = KITTI, 5000 = TUM), got {depth_png_scale:g}")
     if color_max is not None and not (math.isfinite(color_max) and color_max > 0):
         raise UsageError(f"--color-max: expected a positive number of metres, got {color_max:g}")
+    if color_max is not None:
+        from depthkit.io.exports import check_color_max
+
+        check_color_max(color_max)
     out: dict[str, Any] = {"depth_png_scale": depth_png_scale, "color_max": color_max, "point_clouds": point_clouds}
     if no_preview is not None:
         out["preview"] = not no_preview

@@ -141,12 +141,24 @@ def check_scale_for_dataset(sample: Any, requested: float | None) -> None:
                          f"{fitting_scale(top)}")
 
 
+#: The shortest colour range (metres) taken: 1 µm, the floor of the error map's range (an exact prediction).
+COLOR_MAX_MIN = 1e-6
+
+
+def check_color_max(color_max: float) -> None:
+    """UsageError for a `--color-max` under 1 µm: 1e-300 m was taken and made every depth map one colour (exit 0)."""
+    if color_max < COLOR_MAX_MIN:
+        raise UsageError(f"--color-max: expected at least {COLOR_MAX_MIN:g} m (1 µm), got {color_max:g}; the "
+                         "colour maps span 0..M metres, so a smaller M paints every depth the same colour")
+
+
 def color_range(frame: Frame, depth: np.ndarray, color_max: float | None = None) -> tuple[float, str]:
     """(upper end of the depth colour map in metres, where it came from)."""
     if color_max is not None:
         if (isinstance(color_max, (bool, np.bool_)) or not isinstance(color_max, (int, float, np.integer, np.floating))
                 or not np.isfinite(color_max) or color_max <= 0):
             raise UsageError(f"--color-max: expected a positive number of metres, got {color_max!r}")
+        check_color_max(float(color_max))
         return float(color_max), "--color-max"
     kind = str(frame.aux.get("dataset") or "")
     if kind in COLOR_MAX_DEFAULTS:
