@@ -49,6 +49,16 @@ def show_command(name: str) -> None:
     found = {e["name"]: e["path"] for e in catalogue()}
     path = found.get(name[:-5] if name.endswith(".yaml") else name)
     if path is None:
-        raise CommandError(f"unknown shipped pipeline '{name}'; shipped: {', '.join(found)}", 2)
+        import os
+
+        shipped = f"shipped: {', '.join(found)}"
+        # a path was "unknown shipped pipeline", as if no file were there: say what show takes, what reads a file
+        if os.sep in name or (os.altsep and os.altsep in name) or os.path.lexists(name) \
+                or name.lower().endswith((".yml", ".json")):
+            there = "a file" if os.path.isfile(name) else ("a folder" if os.path.isdir(name) else "no file there")
+            raise CommandError(f"'{name}' is a path ({there}), not a shipped pipeline name; `pipelines show` prints "
+                               f"a shipped one ({shipped}); for a pipeline file use `depthkit validate FILE` or "
+                               "`depthkit run FILE`", 2)
+        raise CommandError(f"unknown shipped pipeline '{name}'; {shipped}", 2)
     click.echo(str(path), err=True)
     click.echo(path.read_text(encoding="utf-8"), nl=False)

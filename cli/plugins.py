@@ -77,6 +77,11 @@ def find_plugin(name: str):
         stage, plugin = name.split(".", 1)
         if stage in STAGES:
             return get(stage, plugin)
+    if name in STAGES:  # was "unknown plugin 'predict'" and every plugin of every stage
+        of_stage = [p.qualified_name() for p in list_plugins() if p.qualified_name().startswith(name + ".")]
+        example = of_stage[0] if of_stage else f"{name}.NAME"
+        raise CommandError(f"'{name}' is a stage, not a plugin; its plugins: {', '.join(of_stage) or 'none'}; show "
+                           f"one with `depthkit plugins show {example}`", 2)
     matches = [p for p in list_plugins() if p.name == name]
     if len(matches) == 1:
         return matches[0]
