@@ -97,10 +97,22 @@ def _run_chain(ctx: click.Context, steps: list, **_inputs) -> None:
     root = ctx.find_root()
     quiet = bool(root.obj and root.obj.get("quiet"))
     inputs = ctx.obj["inputs"]
-    written, frame = run_frame(Pipeline(specs, source="command line"), inputs, out_dir, quiet,
-                               meshes=not no_meshes, simplify=simplify, overwrite=overwrite, outputs=outputs)
+    try:
+        written, frame = run_frame(Pipeline(specs, source="command line"), inputs, out_dir, quiet,
+                                   meshes=not no_meshes, simplify=simplify, overwrite=overwrite, outputs=outputs)
+    except click.UsageError as err:
+        _point_to_export_help(err, ctx)
+        raise
     if not quiet:
         click.echo(f"depthkit: wrote {len(written)} files to {one_line(out_dir)}", err=True)
     if root.obj and root.obj.get("verbose"):
         for path in written:
             click.echo(str(path))
+
+
+def _point_to_export_help(err: click.UsageError, ctx: click.Context) -> None:
+    """An error about one of export's options (`--simplify` on a pipeline without meshes), raised once the chain
+    runs, said "(see 'depthkit load --help')", whose help has no such option: point it at export's help."""
+    flags = [opt for param in export_command.params if isinstance(param, click.Option) for opt in param.opts]
+    if err.ctx in (None, ctx) and any(err.message.startswith(flag + ":") for flag in flags):
+        err.ctx = click.Context(export_command, info_name="export", parent=ctx)
