@@ -39,8 +39,27 @@ def _read_ply(path: Path, reader: Any, part: str, what: str) -> Any:
     if path.is_dir():
         raise DataError(f"{path}: is a folder, not a {what} (PLY file)")
     check_header(path)  # the counts its header declares, before Open3D allocates them (1e9 vertices: 22 GB)
+    from depthkit.io.geomfiles import ply_header, ply_in_open3d_order
+
+    if ply_header(path)[0] == 0:  # was "not a readable point cloud (… Read PLY failed: number of vertex <= 0.)"
+        raise DataError(f"{path}: an empty PLY (its header declares 0 vertices), so there is no {what} to draw")
+
+    reordered = ply_in_open3d_order(path)  # z before x or y: valid, but "RPly: Aborted by user" from Open3D
     with native_stderr() as chatter:
-        geometry = reader(str(path))
+        if reordered is None:
+            geometry = reader(str(path))
+        else:
+            import tempfile
+
+            try:
+                with tempfile.TemporaryDirectory(prefix="depthkit-view-") as tmp:
+                    copy = Path(tmp) / "reordered.ply"
+                    copy.write_bytes(reordered)
+                    geometry = reader(str(copy))
+            except OSError as err:
+                raise DataError(f"{path}: its vertices hold z before x or y, which Open3D reads only as x, y, z, and "
+                                f"the reordered copy could not be written to the temporary folder "
+                                f"({err.strerror or err})") from None
     # RPly (on fd 2) stopped early, e.g. at a header that promises more than the file holds: Open3D keeps what it
     # had read and warns "Read PLY failed" (through Python's stdout, which a test runner may hold instead of fd 1)
     failed = any(line.startswith("RPly:") or "Read PLY failed" in line for line in chatter.lines())

@@ -481,3 +481,86 @@ def read_ply_xyz_in_any_order(path: Path) -> np.ndarray | None:
     else:
         return None
     return np.stack(cols, axis=1)
+
+
+def _open3d_order(names: list[str]) -> list[int] | None:
+    """The indices of vertex properties `names` in an order Open3D reads (each of x y z, nx ny nz in that order, in
+    the places the triple held); None when the order is already one Open3D reads."""
+    order = list(range(len(names)))
+    for triple in _OPEN3D_TRIPLES:
+        slots = sorted(names.index(p) for p in triple if p in names)
+        members = [names.index(p) for p in triple if p in names]
+        for slot, member in zip(slots, members, strict=True):
+            order[slot] = member
+    return None if order == list(range(len(names))) else order
+
+
+def ply_in_open3d_order(path: Path) -> bytes | None:
+    """The bytes of PLY `path` with its vertex properties put in the order Open3D's reader takes, else None.
+
+    A mesh (or point cloud) PLY whose vertices are written `z x y` (or normals `nz ny nx`) is valid, but Open3D moves
+    to the next vertex at `z` and fails ("RPly: Aborted by user"); see `read_ply_xyz_in_any_order`. The vertex
+    records are rewritten with the same values in x, y, z order; the faces and every other element are kept as
+    they are. None too when no element before the vertices, and no vertex property, is a list (then the vertex
+    records are no fixed layout) or the file is shorter than its header says."""
+    head: list[bytes] = []
+    elements: list[tuple[str, int, list[tuple[str, str]]]] = []
+    fmt = ""
+    with path.open("rb") as fh:
+        for _ in range(100_000):
+            line = fh.readline(4096)
+            if not line:
+                return None
+            head.append(line)
+            if line.strip() == b"end_header":
+                break
+            words = line.decode("ascii", "replace").split()
+            if len(words) >= 2 and words[0] == "format":
+                fmt = words[1]
+            elif len(words) == 3 and words[0] == "element" and words[2].isdigit():
+                elements.append((words[1], int(words[2]), []))
+            elif len(words) >= 3 and words[0] == "property" and elements:
+                elements[-1][2].append(("list" if words[1] == "list" else _PLY_KINDS.get(words[1], "?"), words[-1]))
+        else:
+            return None
+        start = fh.tell()
+    kinds = [e[0] for e in elements]
+    if "vertex" not in kinds:
+        return None
+    before = elements[:kinds.index("vertex") + 1]
+    count, props = before[-1][1], before[-1][2]
+    names = [n for _, n in props]
+    order = _open3d_order(names) if all(p in names for p in "xyz") else None
+    if order is None or any(kind in ("list", "?") for _, _, ps in before for kind, _ in ps):
+        return None
+    # the header: the vertex element's property lines in the new order
+    lines = [i for i, ln in enumerate(head) if ln.split()[:1] == [b"element"]]
+    first = lines[kinds.index("vertex")] + 1
+    prop_lines = head[first:first + len(props)]
+    head[first:first + len(props)] = [prop_lines[i] for i in order]
+    data = path.read_bytes()[start:]
+    if fmt == "ascii":
+        rows = data.split(b"\n")
+        skip = sum(n for _, n, _ in before[:-1])
+        body = [i for i, row in enumerate(rows) if row.strip()]
+        if len(body) < skip + count:
+            return None
+        for i in body[skip:skip + count]:
+            values = rows[i].split()
+            if len(values) != len(props):
+                return None
+            rows[i] = b" ".join(values[j] for j in order)
+        return b"".join(head) + b"\n".join(rows)
+    if fmt not in ("binary_little_endian", "binary_big_endian"):
+        return None
+    endian = "<" if fmt == "binary_little_endian" else ">"
+    offset = sum(n * sum(int(k[1]) for k, _ in p) for _, n, p in before[:-1])
+    dtype = np.dtype([(f"p{i}", endian + kind) for i, (kind, _) in enumerate(props)])
+    if len(data) < offset + count * dtype.itemsize:
+        return None
+    records = np.frombuffer(data, dtype=dtype, count=count, offset=offset)
+    moved = np.empty(count, np.dtype([(f"p{j}", endian + props[j][0]) for j in order]))
+    for j in order:
+        moved[f"p{j}"] = records[f"p{j}"]
+    end = offset + count * dtype.itemsize
+    return b"".join(head) + data[:offset] + moved.tobytes() + data[end:]
