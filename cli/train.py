@@ -96,10 +96,13 @@ def train_command(config: str, resume: bool, resume_from: str | None, overwrite:
     if result.get("rank", 0) != 0:  # under torchrun only rank 0 reports
         return
     if result.get("finished_before"):
+        # --resume-from CKPT --out NEW left NEW behind, empty, and named it as the run that had trained
+        _remove_if_empty(made)
         done = result["last_epoch"]
         asked = f"all {done} epoch(s)" if cfg.epochs == done else f"{done} epoch(s), more than the {cfg.epochs}"
-        click.echo(f"depthkit: {one_line(result['out_dir'])}: the run had already trained {asked} of the config; "
-                   f"nothing to do (raise epochs, e.g. --set epochs={done + 5}, to train on)", err=True)
+        run = f"checkpoint {one_line(resume_from)}" if resume_from else one_line(result["out_dir"])
+        click.echo(f"depthkit: {run}: the run had already trained {asked} of the config; nothing to do, nothing "
+                   f"written (raise epochs, e.g. --set epochs={done + 5}, to train on)", err=True)
         return
     best = result.get("best") or {}
     shown = ", ".join(f"{k} {best[k]:.4f}" for k in ("val_mae", "val_rmse") if k in best)
