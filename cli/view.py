@@ -19,6 +19,8 @@ def check_save_target(save: str) -> None:
     from depthkit.io.outfolder import check_name_lengths
 
     check_name_lengths(save, "--save")  # first: a name that long makes every stat below an OSError
+    if not save.strip():  # was "--save : is a folder" (Path('') is the current folder)
+        raise UsageError(f"--save {save!r}: an empty file name; give the PNG file to write, e.g. --save preview.png")
     target = Path(save)
     if target.is_dir():
         raise UsageError(f"--save {save}: is a folder; give the PNG file to write")
