@@ -558,10 +558,14 @@ def run_sfm(source: SfmSource, out: str | Path, matcher: str | None = None, came
     """Run the four phases into `out` (see the module docstring); returns the report.
 
     `out` is claimed for the run (`depthkit.io.outfolder.claim_folder`): of two runs started into it at
-    once, one is refused in one line (exit 1) instead of both passing the state file's pid check."""
+    once, one is refused in one line (exit 1) instead of both passing the state file's pid check. `threads`: the
+    matching phase's threads (None or 0: every core this process may use; extraction and mapping take at most
+    `EXTRACT_THREADS` / `MAP_THREADS`, so that the model is reproducible)."""
     from depthkit.colmap_model import require_pycolmap
     from depthkit.io.outfolder import check_name_lengths, check_writable_parent, claim_folder, release_folder
 
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 0):
+        raise UsageError(f"threads: expected a whole number of threads (0 or None: every core), got {threads!r}")
     pycolmap = require_pycolmap("depthkit sfm")
     out = Path(out)
     check_name_lengths(out, "--out")  # first: a name no file system takes makes the claim's stat an OSError

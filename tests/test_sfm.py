@@ -359,3 +359,13 @@ def test_an_sfm_started_into_a_folder_another_run_has_claimed_is_refused_in_one_
     finally:
         holder.kill()
         holder.wait()
+
+
+@pytest.mark.parametrize("threads", ["2", -1, True, 1.5])
+def test_a_bad_thread_count_is_one_usage_error_before_any_write(small_frames, tmp_path, threads):
+    from depthkit.errors import UsageError
+    from depthkit.sfm import list_source, run_sfm
+
+    with pytest.raises(UsageError, match="^threads: expected a whole number of threads"):
+        run_sfm(list_source(small_frames), tmp_path / "m", threads=threads, progress=False)
+    assert not (tmp_path / "m").exists() and list(tmp_path.iterdir()) == []
