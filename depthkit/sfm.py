@@ -8,7 +8,9 @@ Input (`list_source`): a plain image folder (PNG/JPEG, sorted by name), a TUM RG
 (`rgb.txt`; its depth paired by time stamp, its published camera with its lens distortion,
 `tum_camera`), or a frame folder
 (`rgb/` with `frames.csv` or `depth/`, as `batch` reads it: images from `rgb/` in name order, depth paired
-by name; `--scene` picks one scene of `frames.csv`; `intrinsics.json` gives the camera and `depth_scale`).
+by name; `--scene` picks one scene of `frames.csv`; `intrinsics.json` gives the camera and `depth_scale`), or an
+Open3D reconstruction-system folder (`color/` with `depth/` or `camera_intrinsic.json`, as the Open3D dataset reader
+reads it: images from `color/` in name order, depth paired by name, the camera from `camera_intrinsic.json`).
 `every`/`limit` thin the list (the first `limit` frames, then every K-th).
 
 Phases, each reported on stderr with its seconds:
@@ -102,7 +104,7 @@ class SfmSource:
     """What `list_source` found: the images, the camera they come with (or None) and the depth PNG scale."""
 
     root: Path
-    kind: str  # "images", "tum" or "frames"
+    kind: str  # "images", "tum", "frames" or "open3d"
     images: list[SourceImage]
     camera: str | None = None  # "PINHOLE:fx,fy,cx,cy" in depthkit's pixel convention
     depth_scale: float | None = None
@@ -203,6 +205,10 @@ def list_source(path: str | Path, every: int = 1, limit: int | None = None, scen
         return _tum_source(root, every, limit)
     if is_frame_folder(root):
         return _frames_source(root, every, limit, scene)
+    if is_open3d_folder(root):
+        if scene is not None:
+            raise UsageError(f"--scene: {root} is an Open3D dataset (one scene, no frames.csv)")
+        return _open3d_source(root, every, limit)
     if scene is not None:
         raise UsageError(f"--scene: {root} has no frames.csv to take scenes from")
     files = list_files(root, IMAGE_SUFFIXES)
@@ -220,6 +226,41 @@ def is_frame_folder(root: Path) -> bool:
     if os.path.lexists(root / "frames.csv") or (root / "depth").is_dir() or (root / "depth_raw").is_dir():
         return True
     return not any(p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".") for p in root.iterdir())
+
+
+def is_open3d_folder(root: Path) -> bool:
+    """Whether `root` is an Open3D reconstruction-system folder: `color/` with `depth/` or `camera_intrinsic.json`
+    beside it, or `color/` and no image at the top level (images are then taken from `color/`)."""
+    from depthkit.datasets.layout import IMAGE_SUFFIXES
+
+    if not (root / "color").is_dir():
+        return False
+    if (root / "depth").is_dir() or os.path.lexists(root / "camera_intrinsic.json"):
+        return True
+    return not any(p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".") for p in root.iterdir())
+
+
+def _open3d_source(root: Path, every: int, limit: int | None) -> SfmSource:
+    """Images from `color/` in name order, depth from `depth/` paired by name (in sorted order when no name is
+    shared and the counts agree, as the Open3D reader pairs them), the camera from camera_intrinsic.json (none:
+    estimated) and the depth scale as the Open3D reader takes it (camera_intrinsic.json, config.json, else 1000)."""
+    from depthkit.datasets.folder import open3d_depth_scale, open3d_meta
+    from depthkit.datasets.layout import list_files
+
+    color = list_files(root / "color")
+    depth = list_files(root / "depth", (".png",)) if (root / "depth").is_dir() else {}
+    stems = sorted(color)
+    if depth and not set(color) & set(depth) and len(color) == len(depth):
+        depth = dict(zip(stems, (depth[s] for s in sorted(depth)), strict=True))
+    if os.path.lexists(root / "camera_intrinsic.json"):
+        meta, scale = open3d_meta(root)
+        camera: str | None = f"PINHOLE:{meta['fx']},{meta['fy']},{meta['cx']},{meta['cy']}"
+    else:
+        camera, scale = None, open3d_depth_scale(root)
+    images = [SourceImage(color[s].name, str(color[s].absolute()), None,
+                          str(depth[s].absolute()) if s in depth else None) for s in stems]
+    return SfmSource(root, "open3d", _thin(images, every, limit), camera,
+                     scale if any(i.depth for i in images) else None, sequence=True)
 
 
 def _tum_source(root: Path, every: int, limit: int | None) -> SfmSource:
@@ -584,7 +625,7 @@ def _run_claimed(pycolmap: Any, source: SfmSource, out: Path, matcher: str | Non
 
     if len(source.images) < 2:
         raise DataError(f"{source.root}: sfm needs at least 2 images, found {len(source.images)} "
-                        f"(PNG/JPEG files, or the frames of rgb.txt / rgb/ after --every/--limit)")
+                        f"(PNG/JPEG files, or the frames of rgb.txt / rgb/ / color/ after --every/--limit)")
     cam_text = camera or source.camera
     cam = CameraSpec.parse(cam_text) if cam_text else None
     how = choose_matcher(source, matcher)

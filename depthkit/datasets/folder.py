@@ -215,7 +215,15 @@ def open3d_meta(root: Path) -> tuple[dict[str, Any], float]:
         raise DataError(f"{path}: intrinsic_matrix must be a flat list of 9 numbers (column-major 3x3), got "
                         f"{json.dumps(m)[:60]}")
     k = Intrinsics.from_dict(data, source=str(path))
-    scale_src: tuple[dict[str, Any], Path] | None = (data, path) if "depth_scale" in data else None
+    return k.to_dict(), open3d_depth_scale(root, data)
+
+
+def open3d_depth_scale(root: Path, intrinsic: dict[str, Any] | None = None) -> float:
+    """The depth scale of an Open3D layout folder: `depth_scale` of its camera_intrinsic.json (`intrinsic`, parsed),
+    else of a config.json beside it, else Open3D's default 1000."""
+    path = root / "camera_intrinsic.json"
+    scale_src: tuple[dict[str, Any], Path] | None = (intrinsic, path) if intrinsic and "depth_scale" in intrinsic \
+        else None
     config = root / "config.json"
     from depthkit.io.paths import present
 
@@ -224,8 +232,7 @@ def open3d_meta(root: Path) -> tuple[dict[str, Any], float]:
                                "Open3D reconstruction settings such as depth_scale")
         if "depth_scale" in cfg:
             scale_src = (cfg, config)
-    scale = OPEN3D_DEPTH_SCALE if scale_src is None else depth_scale(scale_src[0], root, source=scale_src[1])
-    return k.to_dict(), scale
+    return OPEN3D_DEPTH_SCALE if scale_src is None else depth_scale(scale_src[0], root, source=scale_src[1])
 
 
 def _pair_in_order(color: dict[str, Path], depth: dict[str, Path],

@@ -1,0 +1,72 @@
+"""Hostile layouts and files for the dataset readers, `sfm` and the Python API, round 38: each case was a defect
+before (the docstring of each test says how); a refusal is one line naming the file or field, no --out left and the
+inputs unchanged.
+
+- `depthkit sfm` on an Open3D reconstruction-system folder (`color/`, `depth/`, `camera_intrinsic.json`) found no
+  image ("sfm needs at least 2 images, found 0"): `list_source` now reads it as the Open3D dataset reader does;
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+from cli_result import one_line
+from click.testing import CliRunner
+from tiny_inputs import write_gradient_frames
+
+from depthkit.cli.main import main
+
+
+def digest(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): hashlib.sha1(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def invoke(tmp_path: Path, *args):
+    (tmp_path / "linear.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    return CliRunner().invoke(main, ["-q", *[str(a) for a in args]])
+
+
+def refused(tmp_path: Path, inputs: Path, code: int, args: list, *needles: str) -> str:
+    """The one line of a command refused with exit `code`, which leaves no --out and `inputs` as they were."""
+    before = digest(inputs)
+    line = one_line(invoke(tmp_path, *args), code, *needles)
+    assert not (tmp_path / "out").exists() and digest(inputs) == before
+    return line
+
+
+def open3d_folder(root: Path, count: int = 3, intrinsic: bool = True) -> Path:
+    """`root` as an Open3D reconstruction-system folder: color/, depth/ and (`intrinsic`) camera_intrinsic.json."""
+    write_gradient_frames(root, count)
+    (root / "rgb").rename(root / "color")
+    (root / "intrinsics.json").unlink()
+    if intrinsic:
+        (root / "camera_intrinsic.json").write_text(json.dumps(
+            {"width": 48, "height": 36, "intrinsic_matrix": [40.0, 0, 0, 0, 41.0, 0, 23.5, 17.5, 1]}))
+    return root
+
+
+# -- sfm on an Open3D folder --------------------------------------------------------------------------------------
+def test_sfm_reads_an_open3d_reconstruction_folder(tmp_path):
+    """`list_source` on color/ + depth/ + camera_intrinsic.json found no image (it looked for rgb/ or top-level
+    images): `depthkit sfm` said "needs at least 2 images, found 0". It now lists color/ in name order with depth
+    paired by name, the camera of camera_intrinsic.json and Open3D's depth scale (config.json's, else 1000)."""
+    from depthkit.datasets import open_dataset
+    from depthkit.sfm import CameraSpec, list_source
+
+    root = open3d_folder(tmp_path / "o3d")
+    source = list_source(root)
+    assert (source.kind, source.sequence, source.depth_scale) == ("open3d", True, 1000.0)
+    assert [i.name for i in source.images] == ["0000.png", "0001.png", "0002.png"]
+    assert [Path(i.depth).name for i in source.images] == ["0000.png", "0001.png", "0002.png"]  # type: ignore[arg-type]
+    k = open_dataset(root)[0].intrinsics  # the camera the Open3D reader reads, in COLMAP's convention
+    assert CameraSpec.parse(source.camera).params == (k.fx, k.fy, k.cx + 0.5, k.cy + 0.5)  # type: ignore[arg-type]
+    (root / "config.json").write_text('{"depth_scale": 5000}')
+    assert list_source(root, every=2).depth_scale == 5000.0 and len(list_source(root, every=2).images) == 2
+    (root / "camera_intrinsic.json").unlink()  # no camera file: COLMAP estimates the camera
+    assert list_source(root).camera is None
+    for p in sorted((root / "depth").iterdir()):  # no name shared, counts equal: paired in order, as the reader does
+        p.rename(p.with_name("d" + p.name))
+    assert [Path(i.depth).name for i in list_source(root).images] == ["d0000.png", "d0001.png", "d0002.png"]  # type: ignore[arg-type]
+    refused(tmp_path, root, 2, ["sfm", root, "--scene", "a", "--out", tmp_path / "out"], "--scene", "Open3D")
