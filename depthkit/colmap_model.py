@@ -141,6 +141,42 @@ def model_folder(root: Path) -> Path | None:
     return None
 
 
+def _entry_problem(folder: Path) -> str | None:
+    """A model file of `folder` (cameras, images, points3D .bin/.txt) that is there but no regular file (a folder,
+    a named pipe, a broken link), named with what is wrong; None when there is none."""
+    import os
+
+    from depthkit.io.paths import entry_problem
+
+    for stem in MODEL_FILES:
+        for suffix in (".bin", ".txt"):
+            p = folder / f"{stem}{suffix}"
+            problem = entry_problem(p) if os.path.lexists(p) else None
+            if problem:
+                return f"{p}: {problem}; expected the COLMAP model's {stem} file"
+    return None
+
+
+def model_problem(root: Path) -> str | None:
+    """What is wrong with the model of a folder laid out as COLMAP's (`images/` beside `sparse/`) that `model_folder`
+    found none in: an empty `sparse/0` (or `sparse/`), a model file that is a folder or no regular file, a missing
+    cameras or images file. None for a folder without that layout."""
+    if not (root / "images").is_dir() or not (root / "sparse").is_dir():
+        return None
+    folder = root / "sparse" / "0" if (root / "sparse" / "0").is_dir() else root / "sparse"
+    problem = _entry_problem(folder)
+    if problem:
+        return problem
+    names = sorted(p.name for p in folder.iterdir() if not p.name.startswith("."))
+    if not names:
+        return (f"{folder}: the COLMAP model folder is empty (expected cameras, images and points3D as .bin or .txt; "
+                f"did the mapping register any image?)")
+    missing = [stem for stem in ("cameras", "images") if _has(folder, stem) is None]
+    shown = ", ".join(names[:6]) + (f", … ({len(names)} entries)" if len(names) > 6 else "")
+    return (f"{folder}: no COLMAP model: {' and '.join(f'{m}.bin/.txt' for m in missing)} missing (it holds "
+            f"{shown}; expected cameras, images and points3D as .bin or .txt)")
+
+
 def image_folder(root: Path, model: Path) -> Path | None:
     """The image folder of a layout: `images/` of the root (COLMAP's layout), else beside the model."""
     for cand in (root / "images", model / "images", model.parent / "images", model.parent.parent / "images"):
@@ -152,6 +188,9 @@ def image_folder(root: Path, model: Path) -> Path | None:
 def points_file(model: Path) -> Path:
     """`points3D.bin` / `.txt` of a model folder, or a DataError naming the folder."""
     found = _has(model, "points3D")
+    problem = _entry_problem(model) if found is None else None
+    if problem:
+        raise DataError(problem)
     if found is None:
         raise DataError(f"{model}: COLMAP model without points3D.bin or points3D.txt (the sparse points are the "
                         f"samples; export the whole model)")

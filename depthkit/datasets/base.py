@@ -639,6 +639,11 @@ def detect_layout(path: Path, search_h5: bool = True) -> str:
 
     if search_h5 and h5_files(path, first=True):
         return "nyu_h5"
+    from depthkit.colmap_model import model_problem
+
+    problem = model_problem(path)  # images/ + sparse/ whose model is empty or damaged: not "expected … sparse/0/"
+    if problem:
+        raise DataError(problem)
     if search_h5:  # a sub-folder of a dataset (its rgb/, a KITTI drive): name the dataset to give instead
         _refuse_inside_dataset(path, "a folder")
     raise DataError(f"{path}: not a dataset folder: expected {LAYOUTS}")

@@ -4,6 +4,9 @@ inputs unchanged.
 
 - `depthkit sfm` on an Open3D reconstruction-system folder (`color/`, `depth/`, `camera_intrinsic.json`) found no
   image ("sfm needs at least 2 images, found 0"): `list_source` now reads it as the Open3D dataset reader does;
+- a COLMAP folder (`images/` + `sparse/0/`) whose model folder is empty, or whose cameras.bin is a folder, was "not a
+  dataset folder: expected … images/ + sparse/0/ (a COLMAP model)", the very layout given; a points3D.txt folder was
+  "without points3D.bin or points3D.txt": the line now says what is wrong in sparse/0;
 """
 from __future__ import annotations
 
@@ -11,6 +14,7 @@ import hashlib
 import json
 from pathlib import Path
 
+import pytest
 from cli_result import one_line
 from click.testing import CliRunner
 from tiny_inputs import write_gradient_frames
@@ -70,3 +74,35 @@ def test_sfm_reads_an_open3d_reconstruction_folder(tmp_path):
         p.rename(p.with_name("d" + p.name))
     assert [Path(i.depth).name for i in list_source(root).images] == ["d0000.png", "d0001.png", "d0002.png"]  # type: ignore[arg-type]
     refused(tmp_path, root, 2, ["sfm", root, "--scene", "a", "--out", tmp_path / "out"], "--scene", "Open3D")
+
+
+# -- a COLMAP folder whose sparse/0 holds no model ----------------------------------------------------------------
+@pytest.mark.parametrize("damage, needle", [
+    ("empty", "sparse/0: the COLMAP model folder is empty"),
+    ("cameras.bin", "sparse/0/cameras.bin: is a folder, not a file; expected the COLMAP model's cameras file"),
+    ("points3D.txt", "sparse/0/points3D.txt: is a folder, not a file; expected the COLMAP model's points3D file"),
+    ("partial", "sparse/0: no COLMAP model: cameras.bin/.txt missing (it holds images.txt, project.ini"),
+])
+def test_a_colmap_folder_whose_model_is_empty_or_a_folder_says_what_is_wrong_in_sparse_0(tmp_path, damage, needle):
+    """images/ + sparse/0/ with an empty sparse/0, or cameras.bin a folder, was refused as "not a dataset folder:
+    expected … images/ + sparse/0/ (a COLMAP model)", the very layout given; points3D.txt a folder (cameras and
+    images files there) was "COLMAP model without points3D.bin or points3D.txt". The line now names what is wrong."""
+    from colmap_frame import write_two_image_model
+
+    root = tmp_path / "model"
+    write_two_image_model(root)
+    model = root / "sparse" / "0"
+    if damage == "empty":
+        for p in model.iterdir():
+            p.unlink()
+    elif damage == "partial":
+        (model / "cameras.txt").unlink()
+        (model / "points3D.txt").unlink()
+        (model / "project.ini").write_text("[General]\n")
+    else:
+        stem = damage.split(".")[0]
+        (model / f"{stem}.txt").unlink()
+        (model / damage).mkdir()
+    line = refused(tmp_path, root, 1, ["batch", tmp_path / "linear.yaml", "--dataset", root, "--no-meshes",
+                                       "--out", tmp_path / "out"], needle)
+    assert "not a dataset folder" not in line
