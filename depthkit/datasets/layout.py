@@ -188,6 +188,9 @@ def read_scenes(root: Path, frames: Iterable[str] | None = None) -> dict[str, st
     from depthkit.io.text import read_text
 
     text = read_text(path, "frame-to-scene list")  # not UTF-8: the line and the byte, as every text input
+    from depthkit.io.text import refuse_nul
+
+    refuse_nul(text, path, "'frame,scene' rows")  # csv keeps a NUL in the scene name, silently
     header = text.split("\n", 1)[0]
     delimiter = ","
     if "," not in header:

@@ -31,6 +31,25 @@ def read_text(path: str | Path, what: str, error: type[Exception] = DataError, m
                     f"{data[err.start:err.start + 1]!r})") from None
 
 
+def refuse_nul(text: str, path: str | Path, expected: str, error: type[Exception] = DataError) -> None:
+    """`error(one line)` naming the line and column of the first NUL character of `text`, read from `path`.
+
+    Python's csv reader (3.11 on) and str.split keep a NUL inside a field: a name holding one matches no
+    other name, and shows in no terminal. Many NULs (every other character) are UTF-16 text without a BOM.
+
+    >>> refuse_nul("0001,a\\x00", "frames.csv", "'frame,scene' rows")
+    Traceback (most recent call last):
+    depthkit.errors.DataError: frames.csv: line 1: a NUL byte (column 7); expected plain text ('frame,scene' rows)
+    """
+    at = text.find("\x00")
+    if at < 0:
+        return
+    line = text.count("\n", 0, at) + 1
+    column = at - (text.rfind("\n", 0, at) + 1) + 1
+    utf16 = " (UTF-16 text? save it as UTF-8)" if text.count("\x00") * 3 > len(text) else ""
+    raise error(f"{path}: line {line}: a NUL byte (column {column}); expected plain text ({expected}){utf16}")
+
+
 def read_bytes(path: str | Path, what: str, error: type[Exception] = DataError, max_bytes: int | None = None) -> bytes:
     """The bytes of `path`; `error(one line)` when it cannot be read.
 

@@ -106,3 +106,20 @@ def test_a_colmap_folder_whose_model_is_empty_or_a_folder_says_what_is_wrong_in_
     line = refused(tmp_path, root, 1, ["batch", tmp_path / "linear.yaml", "--dataset", root, "--no-meshes",
                                        "--out", tmp_path / "out"], needle)
     assert "not a dataset folder" not in line
+
+
+# -- frames.csv with a NUL byte -----------------------------------------------------------------------------------
+@pytest.mark.parametrize("data, where", [
+    (b"frame,scene\n0000,a\x00b\n0001,a\n", "line 2: a NUL byte (column 7)"),
+    ("frame,scene\n0000,a\n".encode("utf-16-le"), "line 1: a NUL byte (column 2)")])
+def test_a_nul_byte_in_frames_csv_is_one_line_naming_the_line(tmp_path, data, where):
+    """Python's csv keeps a NUL in its field: scene 'a\\x00b' was taken as is (exit 0; `--scene a` then left the
+    frame out, a terminal shows 'ab'), and UTF-16 text without a BOM was read as scene names full of NULs."""
+    ds = write_gradient_frames(tmp_path / "ds", 2)
+    (ds / "frames.csv").write_bytes(data)
+    line = refused(tmp_path, ds, 1, ["sfm", ds, "--scene", "a", "--out", tmp_path / "out"],
+                   f"{ds / 'frames.csv'}: {where}; expected plain text ('frame,scene' rows)")
+    assert ("UTF-16 text? save it as UTF-8" in line) == data.startswith(b"f\x00")
+    one_line(invoke(tmp_path, "batch", tmp_path / "linear.yaml", "--dataset", ds, "--no-meshes",
+                    "--out", tmp_path / "out"), 1, where)
+    assert not (tmp_path / "out").exists()
