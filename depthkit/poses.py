@@ -206,6 +206,19 @@ def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
     return -q if q[3] < 0 else q
 
 
+def read_w_first(pose: np.ndarray) -> np.ndarray:
+    """The pose a TUM line stood for if its quaternion was written `qw qx qy qz` (w first) and read as TUM's
+    `qx qy qz qw`: the same translation, the quaternion's components rotated back (for a hint, never applied).
+
+    >>> read_w_first(pose_from_tum([0, 0, 0, 1, 0, 0, 0])).round(6).tolist()[0]  # "1 0 0 0": the identity
+    [1.0, 0.0, 0.0, 0.0]
+    """
+    out = np.array(pose, dtype=np.float64)
+    x, y, z, w = matrix_to_quaternion(out[:3, :3])
+    out[:3, :3] = quaternion_to_matrix([y, z, w, x])
+    return out
+
+
 def pose_from_tum(values: Sequence[float], where: str = "pose") -> np.ndarray:
     """4×4 camera-to-world pose of TUM's `tx ty tz qx qy qz qw`."""
     m = np.eye(4)

@@ -124,7 +124,8 @@ def with_point_map(dataset: Dataset, map_path: str | Path, poses: str | Path = "
     records = [MapRecord(n, r.scene, getattr(r, "timestamp", None), p, map_path, r)
                for n, r, p in zip(names, dataset._records, given, strict=True)]
     posed = [r.pose for r in records if r.pose is not None]
-    _check_in_front(xyz, posed, map_path, source)
+    tum = dataset.kind == "tum" if str(poses) == "dataset" else Path(poses).suffix.lower() == ".txt"
+    _check_in_front(xyz, posed, map_path, source, tum)
     sim = _resolve(scale or ScaleSpec(), records, loader, dataset, source)
     check_scene_depth(_median_depth(xyz, posed), sim, str(map_path))
     loader.xyz = sim.points(xyz)
@@ -152,20 +153,34 @@ def _median_depth(xyz: np.ndarray, poses: list[np.ndarray], frames: int = 5) -> 
     return float(np.median(alld)) if alld.size else 0.0
 
 
-def _check_in_front(xyz: np.ndarray, poses: list[np.ndarray], map_path: Path, source: str) -> None:
-    """A DataError when no map point lies in front of any posed camera: every frame would fail, each with the same
-    reason (a trajectory in another frame or convention, world-to-camera poses, a map of another scene)."""
-    if not poses:
-        return
+def _sees_any(xyz: np.ndarray, pose: np.ndarray) -> bool:
+    """Whether some point of `xyz` lies in front of the camera-to-world `pose` (a subsample first)."""
     stride = max(1, len(xyz) // 20_000)
-    for pts in (xyz[::stride], xyz) if stride > 1 else (xyz,):  # a subsample first; all points only when it sees none
-        for p in poses:
-            for k in range(0, len(pts), 1 << 18):
-                if np.any(((pts[k:k + (1 << 18)] - p[:3, 3]) @ p[:3, 2]) > 0):
-                    return
+    for pts in (xyz[::stride], xyz) if stride > 1 else (xyz,):  # all points only when the subsample sees none
+        for k in range(0, len(pts), 1 << 18):
+            if np.any(((pts[k:k + (1 << 18)] - pose[:3, 3]) @ pose[:3, 2]) > 0):
+                return True
+    return False
+
+
+def _check_in_front(xyz: np.ndarray, poses: list[np.ndarray], map_path: Path, source: str, tum: bool = False) -> None:
+    """A DataError when no map point lies in front of any posed camera: every frame would fail, each with the same
+    reason (a trajectory in another frame or convention, world-to-camera poses, a map of another scene).
+
+    `tum`: the poses were read from a TUM file; when its quaternions read w first (`qw qx qy qz`, as Eigen and
+    many SLAM tools print them) put map points in front of every camera, the line says so (nothing is changed)."""
+    if not poses or any(_sees_any(xyz, p) for p in poses):
+        return
+    hint = ""
+    if tum:
+        from depthkit.poses import read_w_first
+
+        if all(_sees_any(xyz, read_w_first(p)) for p in poses):
+            hint = ("; if its quaternions are written w first (qw qx qy qz), reorder them: read that way every camera "
+                    "sees the map, and TUM's order is qx qy qz qw")
     raise DataError(f"{map_path}: none of its {len(xyz)} points lies in front of any of the {len(poses)} camera(s) "
                     f"posed by {source}: expected camera-to-world poses in the map's frame (is the trajectory "
-                    f"world-to-camera, or of another map?)")
+                    f"world-to-camera, or of another map?){hint}")
 
 
 def _resolve(spec: ScaleSpec, records: list[MapRecord], loader: MapLoader, dataset: Dataset, source: str) -> Similarity:

@@ -123,3 +123,39 @@ def test_a_nul_byte_in_frames_csv_is_one_line_naming_the_line(tmp_path, data, wh
     one_line(invoke(tmp_path, "batch", tmp_path / "linear.yaml", "--dataset", ds, "--no-meshes",
                     "--out", tmp_path / "out"), 1, where)
     assert not (tmp_path / "out").exists()
+
+
+# -- a TUM trajectory with its quaternions written w first --------------------------------------------------------
+def _w_first(seq: Path, name: str) -> Path:
+    """seq/`name`: groundtruth.txt with each quaternion written `qw qx qy qz`."""
+    rows = [ln.split() for ln in (seq / "groundtruth.txt").read_text().splitlines() if ln.strip()]
+    (seq / name).write_text("".join(" ".join([*r[:4], r[7], *r[4:7]]) + "\n" for r in rows))
+    return seq / name
+
+
+def _map_ply(path: Path, xyz) -> Path:
+    path.write_text(f"ply\nformat ascii 1.0\nelement vertex {len(xyz)}\nproperty float x\nproperty float y\n"
+                    "property float z\nend_header\n" + "".join(f"{x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in xyz))
+    return path
+
+
+@pytest.mark.parametrize("given", ["--poses FILE", "groundtruth.txt"])
+def test_a_tum_trajectory_written_w_first_is_refused_with_the_hint(tmp_path, given):
+    """`qw qx qy qz` (identity "1 0 0 0") reads as a half turn about x: refused only as "none of its points lies in
+    front of any camera … (is the trajectory world-to-camera, or of another map?)". Read w first every camera sees the
+    map, and the line now says so; the file is not reordered silently. A trajectory that fits has no hint."""
+    from tiny_inputs import write_sequence
+
+    seq, xyz = write_sequence(tmp_path / "data")
+    ply = _map_ply(tmp_path / "data" / "map.ply", xyz)
+    traj = _w_first(seq, "groundtruth.txt" if given == "groundtruth.txt" else "wfirst.txt")
+    args = ["batch", tmp_path / "linear.yaml", "--dataset", seq, "--sampler", "dataset", "--no-meshes",
+            "--sparse-map", ply, *(["--poses", traj] if given == "--poses FILE" else []), "--out", tmp_path / "out"]
+    refused(tmp_path, tmp_path / "data", 1, args, f"{ply}: none of its {len(xyz)} points lies in front",
+            "if its quaternions are written w first (qw qx qy qz), reorder them")
+    if given == "--poses FILE":
+        right = [*args[:-4], "--poses", seq / "groundtruth.txt", "--out", tmp_path / "out"]
+        _map_ply(ply, xyz * [1, 1, -1])  # a map behind the (right) cameras: read w first they see it no better
+        assert "w first" not in refused(tmp_path, tmp_path / "data", 1, right, "none of its")
+        _map_ply(ply, xyz)
+        assert invoke(tmp_path, *right).exit_code == 0
