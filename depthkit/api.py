@@ -94,6 +94,10 @@ class Completion:
         if unknown:
             raise UsageError(f"save: unknown keyword argument {unknown[0]!r} (keywords: overwrite, meshes, "
                              f"{', '.join(SAVE_FILES)})")
+        from depthkit.io.paths import check_resolvable, import_native_without_cwd
+
+        check_resolvable(out_dir, "out_dir")
+        import_native_without_cwd()
         try:
             return write_outputs(self.frame, out_dir, meshes=bool(meshes), overwrite=overwrite, kind="run",
                                  inputs=self.inputs,
@@ -375,6 +379,11 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
         if given is not None and value is not None and not isinstance(value, (str, Path)):
             raise UsageError(f"{scale}: only applies to a depth PNG file; {arg} is an array, whose values are read as "
                              f"metres (divide it by the scale first), got {scale}={given!r}")  # was ignored
+    from depthkit.io.paths import check_resolvable, import_native_without_cwd
+
+    import_native_without_cwd()  # the current folder removed: Open3D's and torch's MKL would end the process
+    for arg, value in (("rgb", rgb), ("sparse", sparse), ("intrinsics", intrinsics), ("gt", gt), ("labels", labels)):
+        check_resolvable(value, arg)  # the current folder removed: not "rgb.png: RGB image file not found"
     pipe = as_pipeline(pipeline, overrides)
     image = as_rgb(rgb, max_pixels)
     if image.ndim != 3:

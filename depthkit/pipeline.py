@@ -141,6 +141,9 @@ class Pipeline:
         shipped = find_shipped(typed)
         if not path.exists() or (path.is_dir() and shipped is not None):  # a folder nyu/ does not hide `nyu`
             if shipped is None:
+                from depthkit.io.paths import check_resolvable
+
+                check_resolvable(typed, "pipeline", UsageError)
                 from depthkit.shipped import catalogue
 
                 entries = catalogue()

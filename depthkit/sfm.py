@@ -191,7 +191,9 @@ def _thin(items: list, every: int, limit: int | None) -> list:
 def list_source(path: str | Path, every: int = 1, limit: int | None = None, scene: str | None = None) -> SfmSource:
     """The images of a plain folder, a TUM sequence or a frame folder (see the module docstring)."""
     from depthkit.datasets.layout import IMAGE_SUFFIXES, list_files
+    from depthkit.io.paths import check_resolvable
 
+    check_resolvable(path, "the image folder")
     root = Path(path)
     if not root.is_dir():
         what = "is a file, not a folder of images" if root.exists() else "image folder not found"
@@ -604,9 +606,11 @@ def run_sfm(source: SfmSource, out: str | Path, matcher: str | None = None, came
     `EXTRACT_THREADS` / `MAP_THREADS`, so that the model is reproducible)."""
     from depthkit.colmap_model import require_pycolmap
     from depthkit.io.outfolder import check_name_lengths, check_writable_parent, claim_folder, release_folder
+    from depthkit.io.paths import check_resolvable
 
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 0):
         raise UsageError(f"threads: expected a whole number of threads (0 or None: every core), got {threads!r}")
+    check_resolvable(out, "out")
     pycolmap = require_pycolmap("depthkit sfm")
     out = Path(out)
     check_name_lengths(out, "--out")  # first: a name no file system takes makes the claim's stat an OSError

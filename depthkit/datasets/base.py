@@ -686,6 +686,11 @@ def open_dataset(path: str | Path, protocol: str = "auto", limit: int | None = N
                          f"intrinsics; for a COLMAP model: {', '.join(COLMAP_KEYWORDS)})")
     if not isinstance(path, (str, Path)):
         raise UsageError(f"path: expected a dataset folder or .h5 file (str or Path), got {type(path).__name__}")
+    from depthkit.io.paths import check_resolvable, import_native_without_cwd
+
+    import_native_without_cwd()  # the current folder removed: Open3D's and torch's MKL would end the process
+    for arg, value in (("path", path), ("intrinsics", intrinsics), ("gt", colmap.get("gt"))):
+        check_resolvable(value, arg)  # the current folder removed: not "ds: dataset folder not found"
     intrinsics = _intrinsics_override(intrinsics)
     return check_unique_names(_open_layout(Path(path), protocol, limit, intrinsics, colmap))
 

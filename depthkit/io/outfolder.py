@@ -219,10 +219,14 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
     text = "" if out is None else os.fspath(out)
     if not text.strip():
         raise UsageError(f"{option}: empty path; give the folder to write to")
+    from depthkit.io.paths import check_resolvable, cwd_gone
+
+    check_resolvable(text, option)  # the current folder removed: a relative --out cannot be placed
+    gone = cwd_gone()  # then a relative input or tree (read before the folder went) cannot be placed either
     shown = _show(text)
     real_out = _real(text)
     for f in inputs:
-        if f is None or os.fspath(f) == "":
+        if f is None or os.fspath(f) == "" or (gone and not os.path.isabs(os.fspath(f))):
             continue
         folder = _real(os.path.dirname(os.path.abspath(os.fspath(f))))
         if _inside(folder, real_out) or _inside(_real(f), real_out):
@@ -230,14 +234,14 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
                              f"write to another folder")
     inside_tree = None
     for t in trees:
-        if t is None or os.fspath(t) == "":
+        if t is None or os.fspath(t) == "" or (gone and not os.path.isabs(os.fspath(t))):
             continue
         real_t = _real(t)
         if _inside(real_t, real_out):
             raise UsageError(f"{option} {shown}: would replace the input folder {_show(t)}; write to another folder")
         if _inside(real_out, real_t):
             inside_tree = t
-    cwd = _real(os.getcwd()) if os.path.isdir(".") else None
+    cwd = None if gone else _real(os.getcwd())
     if cwd is not None and _inside(cwd, real_out):
         raise UsageError(f"{option} {shown}: is the current folder or holds it, and would be replaced as a whole; "
                          f"write to a folder below it")

@@ -28,6 +28,72 @@ def _as_bytes(run: re.Match) -> str:
     return bytes(ord(ch) - 0xDC00 for ch in run.group()).decode("utf-8", "backslashreplace")
 
 
+def cwd_gone() -> bool:
+    """True when the current folder was removed: `os.getcwd()` fails, so no relative path can be resolved."""
+    try:
+        os.getcwd()
+    except OSError:
+        return True
+    return False
+
+
+#: Libraries whose Intel oneMKL ends the whole process at import when the current folder was removed ("Intel oneMKL
+#: FATAL ERROR: Cannot load …/libOpen3D.so", no exception): `import_native_without_cwd` loads them first.
+NATIVE_MODULES = ("open3d", "torch")
+
+
+def import_native_without_cwd() -> None:
+    """When the current folder was removed, import `NATIVE_MODULES` (those installed and not yet loaded) from `/`
+    and return to the removed folder (an open descriptor of it): the Python API then works on absolute paths, as
+    with a current folder, where loading Open3D or torch would end the process. Nothing is done otherwise."""
+    import importlib.util
+    import sys
+
+    todo = [m for m in NATIVE_MODULES if m not in sys.modules]
+    if not todo or not cwd_gone():
+        return
+    try:
+        here = os.open(".", os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.chdir(os.sep)
+        for name in todo:
+            try:
+                if importlib.util.find_spec(name) is not None:
+                    importlib.import_module(name)
+            except ImportError:  # a broken install: reported where it is used, as with a current folder
+                pass
+    finally:
+        os.fchdir(here)
+        os.close(here)
+
+
+def unresolvable(path: object, what: str) -> str | None:
+    """The one line for a relative `path` (str, bytes or PathLike; anything else: None) given while the current
+    folder no longer exists, else None. Every relative name then reads as "not found", though the file may well be
+    there: the line says why, and that an absolute path still works."""
+    if not isinstance(path, (str, bytes, os.PathLike)):
+        return None
+    try:
+        text = os.fsdecode(path)
+    except TypeError:
+        return None
+    if not text or os.path.isabs(text) or not cwd_gone():
+        return None
+    return (f"{shown(text)}: {what} is a relative path, but the current folder no longer exists (it was removed "
+            f"after this process entered it); give an absolute path or change to a folder that exists")
+
+
+def check_resolvable(path: object, what: str, error: type[Exception] | None = None) -> None:
+    """`error` (DataError) with `unresolvable`'s line for a relative path while the current folder is gone."""
+    line = unresolvable(path, what)
+    if line is not None:
+        from depthkit.errors import DataError
+
+        raise (error or DataError)(line)
+
+
 def file_problem(path: str | os.PathLike) -> str | None:
     """None for a readable regular file's path, else what is wrong with it (for a one-line message).
 
@@ -54,6 +120,9 @@ def describe_missing(path: str | os.PathLike, what: str) -> str:
     problem = file_problem(path) or "not found"
     shown = os.fspath(path)
     if problem == "not found":
+        gone = unresolvable(path, f"the {what} file")
+        if gone is not None:
+            return gone
         return f"{shown}: {what} file not found"
     return f"{shown}: {what} file {problem}"
 

@@ -159,3 +159,59 @@ def test_a_tum_trajectory_written_w_first_is_refused_with_the_hint(tmp_path, giv
         assert "w first" not in refused(tmp_path, tmp_path / "data", 1, right, "none of its")
         _map_ply(ply, xyz)
         assert invoke(tmp_path, *right).exit_code == 0
+
+
+# -- the Python API in a process whose current folder was removed -------------------------------------------------
+IN_A_REMOVED_FOLDER = """
+import os, sys
+gone, ds, out = sys.argv[1:4]
+os.mkdir(gone); os.chdir(gone); os.rmdir(gone)
+import depthkit
+from depthkit.sfm import list_source
+stages = [{"stage": "predict", "plugin": "linear"}, {"stage": "project", "plugin": "pinhole"},
+          {"stage": "triangulate", "plugin": "grid"}]
+calls = {
+    "complete": lambda: depthkit.complete("rgb/0000.png", ds + "/depth/0000.png", ds + "/intrinsics.json", stages),
+    "pipeline": lambda: depthkit.complete(ds + "/rgb/0000.png", ds + "/depth/0000.png", ds + "/intrinsics.json",
+                                          "mine.yaml"),
+    "open_dataset": lambda: depthkit.open_dataset("ds"),
+    "list_source": lambda: list_source("ds"),
+    "save": lambda: result.save("out"),
+}
+result = depthkit.complete(ds + "/rgb/0000.png", ds + "/depth/0000.png", ds + "/intrinsics.json", stages)
+assert len(result.meshes) == 1 and len(depthkit.open_dataset(ds)) == 2
+for name, call in calls.items():
+    try:
+        call()
+    except depthkit.DepthkitError as err:
+        print(name, type(err).__name__, err)
+result.save(out)
+print("saved", sorted(os.listdir(out))[:2])
+"""
+
+
+def test_the_python_api_in_a_removed_current_folder(tmp_path):
+    """With the current folder removed (`os.getcwd()` fails), a relative path was "rgb.png: RGB image file not found"
+    ("ds: dataset folder not found", …) though the file may be there, and with absolute paths a mesh pipeline ended
+    the whole process in Open3D's MKL ("Intel oneMKL FATAL ERROR: Cannot load …/libOpen3D.so", exit 2) while
+    `save(ABSOLUTE)` was a FileNotFoundError from check_output_folder. A relative path is now one depthkit error
+    naming it and the removed folder; absolute paths work (meshes, open_dataset, save)."""
+    import subprocess
+    import sys
+
+    from cases import child_env
+
+    ds = write_gradient_frames(tmp_path / "ds", 2)
+    before = digest(ds)
+    done = subprocess.run([sys.executable, "-c", IN_A_REMOVED_FOLDER, str(tmp_path / "gone"), str(ds),
+                           str(tmp_path / "out")], capture_output=True, text=True, env=child_env(), timeout=120)
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    tail = "is a relative path, but the current folder no longer exists"
+    assert [ln.split(tail)[0] + tail for ln in lines[:-1]] == [
+        f"complete DataError rgb/0000.png: rgb {tail}", f"pipeline UsageError mine.yaml: pipeline {tail}",
+        f"open_dataset DataError ds: path {tail}", f"list_source DataError ds: the image folder {tail}",
+        f"save DataError out: out_dir {tail}"]
+    assert all(ln.endswith("give an absolute path or change to a folder that exists") for ln in lines[:-1])
+    assert lines[-1] == "saved ['confidence.npy', 'confidence.png']" and digest(ds) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds", "out"]
