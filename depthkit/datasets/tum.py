@@ -42,7 +42,7 @@ from depthkit.camera import Intrinsics
 from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol
 from depthkit.datasets.layout import check_dataset_depth, depth_scale, header_check, read_meta
 from depthkit.errors import DataError, UsageError
-from depthkit.io.text import read_text
+from depthkit.io.text import read_text, refuse_nul
 from depthkit.numbers import decimal_float
 
 log = logging.getLogger("depthkit")
@@ -109,6 +109,7 @@ def read_associations(path: Path) -> tuple[list[float], list[str], list[Path], l
     file and line.
     """
     text = read_text(path, "TUM association list")
+    refuse_nul(text, path, "'rgb_timestamp rgb_file depth_timestamp depth_file' lines")  # was an internal error
     rows: list[tuple[int, list[str]]] = []
     for lineno, line in enumerate(text.splitlines(), 1):
         stripped = line.strip()
@@ -177,6 +178,7 @@ def read_list(path: Path) -> tuple[list[float], list[str], list[Path], list[str]
     exist, is a DataError naming the file and line.
     """
     text = read_text(path, "TUM list")  # one reader for every text input: BOM, FIFO, folder, not UTF-8
+    refuse_nul(text, path, "'timestamp filename' lines")  # a NUL in a file name was an internal error
     stamps: list[float] = []
     names: list[str] = []
     files: list[Path] = []

@@ -125,6 +125,28 @@ def test_a_nul_byte_in_frames_csv_is_one_line_naming_the_line(tmp_path, data, wh
     assert not (tmp_path / "out").exists()
 
 
+
+@pytest.mark.parametrize("listing", ["rgb.txt", "depth.txt", "associations.txt"])
+def test_a_nul_byte_in_a_tum_list_is_one_line_not_an_internal_error(tmp_path, listing):
+    """A NUL in a file name of rgb.txt, depth.txt or associations.txt reached os.stat: "internal error (ValueError:
+    embedded null byte)". It is now refused in one line naming the list, the line and the column."""
+    from tiny_inputs import write_sequence
+
+    seq, _ = write_sequence(tmp_path / "data")
+    if listing == "associations.txt":
+        (seq / "depth.txt").unlink()
+        (seq / "rgb.txt").unlink()
+        (seq / listing).write_text("100.000000 rgb/100.000000.png 100.000000 depth/100.000000.png\n"
+                                   "100.100000 rgb/100.100000.png\x00 100.100000 depth/100.100000.png\n")
+        column = 30
+    else:
+        rows = (seq / listing).read_text().splitlines()
+        (seq / listing).write_text("\n".join([rows[0], rows[1] + "\x00", *rows[2:]]) + "\n")
+        column = len(rows[1]) + 1
+    refused(tmp_path, tmp_path / "data", 1, ["batch", tmp_path / "linear.yaml", "--dataset", seq, "--no-meshes",
+                                             "--out", tmp_path / "out"],
+            f"{seq / listing}: line 2: a NUL byte (column {column}); expected plain text")
+
 # -- a TUM trajectory with its quaternions written w first --------------------------------------------------------
 def _w_first(seq: Path, name: str) -> Path:
     """seq/`name`: groundtruth.txt with each quaternion written `qw qx qy qz`."""
