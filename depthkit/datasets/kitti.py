@@ -272,15 +272,19 @@ def p_rect(path: Path, camera: str) -> list[float]:
     """The 12 numbers of the P_rect_0X row of calib_cam_to_cam.txt; DataErrors naming the file and the row for a
     missing row, other than 12 numbers, NaN / non-positive focal lengths, or a second row of other numbers (the
     first was used, silently)."""
+    from depthkit.io.text import read_text
+
     key = f"P_rect_{camera}"
-    try:
-        lines = path.read_text(encoding="utf-8-sig").splitlines()
-    except (OSError, UnicodeDecodeError) as err:
-        raise DataError(f"{path}: cannot read calibration ({err.__class__.__name__})") from None
-    rows = [(n, line.split(":", 1)[1].strip()) for n, line in enumerate((raw.strip() for raw in lines), 1)
-            if line.startswith(key + ":")]
+    lines = read_text(path, "KITTI calibration").splitlines()  # not UTF-8: the line and the byte, not the type
+    keyed = [(n, *line.split(":", 1)) for n, line in enumerate((raw.strip() for raw in lines), 1) if ":" in line]
+    rows = [(n, value.strip()) for n, name, value in keyed if name.strip() == key]  # "P_rect_02 : …" too
     if not rows:
-        raise DataError(f"{path}: no {key} line (expected KITTI's calib_cam_to_cam.txt)")
+        names = list(dict.fromkeys(name.strip() for _, name, _ in keyed))
+        held = (f"; it holds {', '.join(names[:6])}{', …' if len(names) > 6 else ''}" if names else
+                "; it holds no 'KEY: numbers' line")
+        other = " (P2/P3: the KITTI object or odometry calib.txt, not the raw data's calib_cam_to_cam.txt)" \
+            if {"P2", "P3"} & set(names) else ""
+        raise DataError(f"{path}: no {key} line (expected KITTI's calib_cam_to_cam.txt){held}{other}")
     first, text = rows[0]
     for n, other in rows[1:]:
         if other.split() != text.split():

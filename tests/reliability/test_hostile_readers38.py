@@ -237,3 +237,45 @@ def test_the_python_api_in_a_removed_current_folder(tmp_path):
     assert all(ln.endswith("give an absolute path or change to a folder that exists") for ln in lines[:-1])
     assert lines[-1] == "saved ['confidence.npy', 'confidence.png']" and digest(ds) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ds", "out"]
+
+
+# -- KITTI's calib_cam_to_cam.txt ---------------------------------------------------------------------------------
+DRIVE = "2011_09_26_drive_0002_sync"
+P_RECT = "7.215377e+01 0 3.2e+01 0 0 7.215377e+01 1.2e+01 0 0 0 1 0"
+
+
+def _kitti_tree(root: Path) -> Path:
+    """The official trees of one 64x24 frame of image_02 (ground truth only); returns its calib_cam_to_cam.txt."""
+    import numpy as np
+
+    from depthkit.io.images import write_depth_png, write_png
+
+    gt_dir = root / "data_depth_annotated" / "val" / DRIVE / "proj_depth" / "groundtruth" / "image_02"
+    rgb_dir = root / "raw" / DRIVE[:10] / DRIVE / "image_02" / "data"
+    for d in (gt_dir, rgb_dir):
+        d.mkdir(parents=True)
+    write_depth_png(gt_dir / "0000000005.png", np.full((24, 64), 10.0, np.float32), scale=256.0)
+    write_png(rgb_dir / "0000000005.png", np.full((24, 64, 3), 90, np.uint8))
+    return root / "raw" / DRIVE[:10] / "calib_cam_to_cam.txt"
+
+
+@pytest.mark.parametrize("text, needle", [
+    (b"calib_time: 09-Jan-2012\nP2: " + P_RECT.encode() + b"\nP3: " + P_RECT.encode() + b"\n",
+     "no P_rect_02 line (expected KITTI's calib_cam_to_cam.txt); it holds calib_time, P2, P3 (P2/P3: the KITTI "
+     "object or odometry calib.txt"),
+    (b"K_02: 72 0 32 0 72 12 0 0 1\n", "no P_rect_02 line (expected KITTI's calib_cam_to_cam.txt); it holds K_02"),
+    (b"calib_time: 09-Jan-2012 \xe9\nP_rect_02: " + P_RECT.encode() + b"\n",
+     "calib_cam_to_cam.txt:1: KITTI calibration file is not UTF-8 text (byte 24: b'\\xe9')"),
+])
+def test_a_kitti_calibration_with_other_keys_or_bytes_names_them(tmp_path, text, needle):
+    """A calib_cam_to_cam.txt without P_rect_02 was "no P_rect_02 line" whatever it held (the object benchmark's
+    P2/P3, only K_02), a Latin-1 byte "cannot read calibration (UnicodeDecodeError)"; the line now lists the keys it
+    holds (and says what P2/P3 come from), or the line and byte. `P_rect_02 : …` (a space before the colon) is read."""
+    from depthkit.datasets import open_dataset
+
+    calib = _kitti_tree(tmp_path / "data")
+    calib.write_bytes(text)
+    refused(tmp_path, tmp_path / "data", 1, ["batch", tmp_path / "linear.yaml", "--dataset", tmp_path / "data",
+                                             "--no-meshes", "--out", tmp_path / "out"], needle)
+    calib.write_text(f"P_rect_02 : {P_RECT}\n")
+    assert open_dataset(tmp_path / "data")[0].intrinsics.fx == 72.15377
