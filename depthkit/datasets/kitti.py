@@ -276,7 +276,8 @@ def p_rect(path: Path, camera: str) -> list[float]:
 
     key = f"P_rect_{camera}"
     lines = read_text(path, "KITTI calibration").splitlines()  # not UTF-8: the line and the byte, not the type
-    keyed = [(n, *line.split(":", 1)) for n, line in enumerate((raw.strip() for raw in lines), 1) if ":" in line]
+    keyed = [(n, line.partition(":")[0], line.partition(":")[2])
+             for n, line in enumerate((raw.strip() for raw in lines), 1) if ":" in line]
     rows = [(n, value.strip()) for n, name, value in keyed if name.strip() == key]  # "P_rect_02 : …" too
     if not rows:
         names = list(dict.fromkeys(name.strip() for _, name, _ in keyed))
