@@ -107,15 +107,36 @@ def sample_sparse(gt: np.ndarray, n: int, seed: int = 0, valid: np.ndarray | Non
     return _sparse_at(gt, chosen)
 
 
+#: What a dataset kind's own sparse input is, for the line when it has none: (what is missing, a way to get samples
+#: other than a sampler). A TUM or Open3D sequence never has one: its samples come from a point map or a sampler.
+_OWN_SPARSE: dict[str, tuple[str, str]] = {
+    "tum": ("a TUM RGB-D sequence holds dense depth only",
+            "project a point map with --sparse-map MAP.ply (posed by its groundtruth.txt, or --poses FILE), or "),
+    "open3d": ("an Open3D dataset holds dense depth only",
+               "project a point map with --sparse-map MAP.ply --poses TRAJECTORY, or "),
+    "nyu": ("expected a sparse/ folder beside rgb/; NYU frames hold dense depth only", ""),
+    "folder": ("expected a sparse/ folder beside rgb/", ""),
+    "kitti": ("expected velodyne_raw/, KITTI's projected LiDAR", ""),
+}
+
+
+def own_sparse_hint(kind: str | None) -> tuple[str, str]:
+    """(why, remedy) for a dataset of `kind` without a sparse input of its own: the parenthesis of the refusal and
+    what to do before "use --sampler random, lidar or keypoints" (empty, or ending in ", or ")."""
+    return _OWN_SPARSE.get(str(kind or ""), ("expected velodyne_raw/ or sparse/", ""))
+
+
 def sample_dataset(sparse: np.ndarray | None, samples: int | None = None, seed: int = 0,
-                   source: str = "dataset") -> np.ndarray:
+                   source: str = "dataset", kind: str | None = None) -> np.ndarray:
     """The dataset's own sparse input (H×W metres), or `samples` of its points drawn at random (seeded).
 
-    `sparse` None (the dataset has no sparse input) is a DataError naming `source`.
+    `sparse` None (the dataset has no sparse input) is a DataError naming `source` and what a dataset of `kind`
+    ("tum", "kitti", "folder", …) would need.
     """
     if sparse is None:
-        raise DataError(f"--sampler dataset: {source} has no sparse input of its own "
-                        "(expected velodyne_raw/ or sparse/); use --sampler random, lidar or keypoints")
+        why, remedy = own_sparse_hint(kind)
+        raise DataError(f"--sampler dataset: {source} has no sparse input of its own ({why}); "
+                        f"{remedy}use --sampler random, lidar or keypoints")
     sparse = _check_gt(sparse)
     seed = _check_seed(seed)
     idx = np.flatnonzero(_valid(sparse, None))
@@ -340,14 +361,16 @@ def draw_samples(
     samples: int | None = None,
     seed: int = 0,
     source: str = "frame",
+    kind: str | None = None,
     **options: Any,
 ) -> np.ndarray:
     """Run sampler `sampler` (one of `SAMPLERS`) on one frame's arrays; H×W float32 metres.
 
     `samples`: the count for `random` (default 200) and `keypoints` (default 200),
     a cap for `lidar` and `dataset` (default: all). `given` is the dataset's own
-    sparse input (for `dataset`). `options`: `beams`, `elevation`, `azimuth_step`
-    (lidar), `detector` (keypoints). An option another sampler takes is a UsageError.
+    sparse input (for `dataset`; `kind` the dataset kind, for the line when there is none).
+    `options`: `beams`, `elevation`, `azimuth_step` (lidar), `detector` (keypoints).
+    An option another sampler takes is a UsageError.
     """
     allowed = {"random": set(), "dataset": set(), "lidar": {"beams", "elevation", "azimuth_step"},
                "keypoints": {"detector"}}
@@ -359,7 +382,7 @@ def draw_samples(
                          f"{', '.join('--' + e.replace('_', '-') for e in sorted(extra))}")
     opts = {k: v for k, v in options.items() if v is not None}
     if sampler == "dataset":
-        return sample_dataset(given, samples, seed=seed, source=source)
+        return sample_dataset(given, samples, seed=seed, source=source, kind=kind)
     if gt is None:
         raise UsageError(f"--sampler {sampler}: needs ground-truth depth (the samples are drawn from it)")
     if sampler == "random":

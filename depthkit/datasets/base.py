@@ -152,7 +152,7 @@ class Sample:
             sampler = "dataset"
         sparse = draw_samples(sampler, self.gt, rgb=self.rgb, intrinsics=self.intrinsics, given=self.sparse,
                               samples=None if samples is None else int(samples), seed=sample_seed(seed, self.name),
-                              source=self.source or self.name, **sampler_options)
+                              source=self.source or self.name, kind=self.dataset, **sampler_options)
         noise_info: dict[str, Any] = {}
         if noise:
             from depthkit.noise import apply_noise, parse_noise
@@ -364,9 +364,11 @@ def check_sampler_input(dataset: Dataset, sampling: dict[str, Any]) -> None:
     wants = sampler == "dataset" or (sampler == "random" and sampling.get("samples", 200) is None)
     check_sample_count(dataset, sampling)
     if wants and len(dataset) and first_sample(dataset).sparse is None and first_sample(dataset).sparse_error is None:
-        raise DataError(f"--sampler dataset: {dataset.root} has no sparse input of its own (expected velodyne_raw/ or "
-                        "sparse/; batch uses it unless --samples is given); use --samples N or --sampler random, lidar "
-                        "or keypoints")
+        from depthkit.sampling import own_sparse_hint
+
+        why, remedy = own_sparse_hint(first_sample(dataset).dataset or dataset.kind)
+        raise DataError(f"--sampler dataset: {dataset.root} has no sparse input of its own ({why}; batch uses it "
+                        f"unless --samples is given); {remedy}use --samples N or --sampler random, lidar or keypoints")
 
 
 def check_sample_count(dataset: Dataset, sampling: dict[str, Any]) -> None:
