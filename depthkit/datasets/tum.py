@@ -9,7 +9,8 @@ A folder without rgb.txt/depth.txt but with the `associations.txt` (or
 `associate.txt`) that TUM's `associate.py rgb.txt depth.txt` writes
 (`rgb_stamp rgb_file depth_stamp depth_file` per line, as ORB-SLAM and other
 SLAM tools take) is read from that list instead: its pairs are used as given
-(in time order), each depth file at most once. A list written as
+(in time order), each depth file at most once; pairs further apart than 20 ms
+(associate.py's default) are read with one warning. A list written as
 `associate.py depth.txt rgb.txt` (depth first) is recognised by its folders.
 
 Each RGB frame is paired with a depth frame by time stamp as TUM's
@@ -137,6 +138,7 @@ def read_associations(path: Path) -> tuple[list[float], list[str], list[Path], l
     rgb_files: list[Path] = []
     depth_files: list[Path] = []
     used: dict[Path, int] = {}
+    gaps: list[tuple[float, int]] = []  # |depth stamp - RGB stamp| and line
     for lineno, fields in rows:
         if depth_first:
             fields = fields[2:] + fields[:2]
@@ -148,10 +150,24 @@ def read_associations(path: Path) -> tuple[list[float], list[str], list[Path], l
             raise DataError(f"{path}:{lineno}: depth file {fields[3]} is already paired on line {first} "
                             "(associate.py pairs each depth frame once)")
         stamps.append(decimal_float(fields[0]))
+        gaps.append((abs(decimal_float(fields[2]) - stamps[-1]), lineno))
         names.append(fields[0])
         rgb_files.append(files[0])
         depth_files.append(files[1])
+    warn_far_pairs(path, gaps)
     return stamps, names, rgb_files, depth_files
+
+
+def warn_far_pairs(path: Path, gaps: list[tuple[float, int]]) -> None:
+    """One warning when pairs of an association list lie further apart in time than `MAX_DIFFERENCE` (associate.py's
+    default): how many, and the largest gap with its line. A warning, not a refusal: associate.py's
+    `--max_difference` and `--offset` write such pairs on purpose (a depth stream shifted in time)."""
+    far = [(gap, lineno) for gap, lineno in gaps if gap > MAX_DIFFERENCE + 1e-9]
+    if far:
+        gap, lineno = max(far)
+        log.warning("%s: %d of %d pairs are more than %.0f ms apart (largest %.3f s, line %d); TUM's associate.py "
+                    "pairs within %.0f ms, and a depth frame from another moment is another view: check the list",
+                    path, len(far), len(gaps), MAX_DIFFERENCE * 1000, gap, lineno, MAX_DIFFERENCE * 1000)
 
 
 def listed_file(path: Path, name: str, lineno: int) -> Path:

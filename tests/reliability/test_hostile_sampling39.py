@@ -5,10 +5,13 @@ API; a refusal is one line naming the option, file or argument, no --out left an
 - `--sampler dataset` on a TUM sequence (or any dataset without its own sparse input): the line said "expected
   velodyne_raw/ or sparse/", folders a TUM sequence never has; it now says what fits the dataset kind (for TUM: a
   point map with --sparse-map, posed by groundtruth.txt or --poses);
+- a hand-written TUM `associations.txt` pairing RGB and depth 5 s apart (associate.py pairs within 20 ms) was read
+  without a word: it is now read with one warning (how many pairs, the largest gap and its line);
 """
 from __future__ import annotations
 
 import hashlib
+import logging
 from pathlib import Path
 
 import pytest
@@ -58,3 +61,25 @@ def test_sampler_dataset_on_a_tum_sequence_names_the_point_map_not_velodyne(tmp_
     with pytest.raises(DataError, match=r"^--sampler dataset: .* \(a TUM RGB-D sequence holds dense depth only\); "
                                         r"project a point map with --sparse-map"):
         open_dataset(seq)[0].to_frame(sampler="dataset")
+
+
+# -- (2) associations.txt pairs far apart in time -----------------------------------------------------------------
+def test_an_association_list_of_far_apart_pairs_is_read_with_one_warning(tmp_path, caplog):
+    """RGB and depth stamps 5 s apart were paired without a word (associate.py pairs within 0.02 s); a warning, not a
+    refusal, since associate.py's --max_difference and --offset write such lists on purpose."""
+    seq, _ = write_sequence(tmp_path, 3)
+    rgb = [ln.split() for ln in (seq / "rgb.txt").read_text().splitlines()]
+    (seq / "rgb.txt").unlink()
+    (seq / "depth.txt").unlink()
+    rows = [f"{t} {f} {float(t) + (5.0 if i == 1 else 0.015 * i):.6f} depth/{t}.png" for i, (t, f) in enumerate(rgb)]
+    (seq / "associations.txt").write_text("\n".join(rows) + "\n")
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        ds = open_dataset(seq)
+    assert len(ds) == 3
+    far = [r.getMessage() for r in caplog.records if "apart" in r.getMessage()]
+    assert len(far) == 1 and "2 of 3 pairs are more than 20 ms apart (largest 5.000 s, line 2)" in far[0], far
+    caplog.clear()
+    (seq / "associations.txt").write_text("\n".join(f"{t} {f} {t} depth/{t}.png" for t, f in rgb) + "\n")
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        open_dataset(seq)
+    assert "apart" not in caplog.text
