@@ -10,7 +10,9 @@ Input (`list_source`): a plain image folder (PNG/JPEG, sorted by name), a TUM RG
 (`rgb/` with `frames.csv` or `depth/`, as `batch` reads it: images from `rgb/` in name order, depth paired
 by name; `--scene` picks one scene of `frames.csv`; `intrinsics.json` gives the camera and `depth_scale`), or an
 Open3D reconstruction-system folder (`color/` with `depth/` or `camera_intrinsic.json`, as the Open3D dataset reader
-reads it: images from `color/` in name order, depth paired by name, the camera from `camera_intrinsic.json`).
+reads it: images from `color/` in name order, depth paired by name, the camera from `camera_intrinsic.json`), or a
+COLMAP folder (`images/` with or without `sparse/0/`, no image at the top: the images of `images/`; its model is not
+used, `--dataset FOLDER` reads that).
 `every`/`limit` thin the list (the first `limit` frames, then every K-th).
 
 Phases, each reported on stderr with its seconds:
@@ -104,7 +106,7 @@ class SfmSource:
     """What `list_source` found: the images, the camera they come with (or None) and the depth PNG scale."""
 
     root: Path
-    kind: str  # "images", "tum", "frames" or "open3d"
+    kind: str  # "images", "tum", "frames", "open3d" or "colmap" (a COLMAP folder's images/)
     images: list[SourceImage]
     camera: str | None = None  # "PINHOLE:fx,fy,cx,cy" in depthkit's pixel convention
     depth_scale: float | None = None
@@ -213,6 +215,14 @@ def list_source(path: str | Path, every: int = 1, limit: int | None = None, scen
         return _open3d_source(root, every, limit)
     if scene is not None:
         raise UsageError(f"--scene: {root} has no frames.csv to take scenes from")
+    if is_colmap_folder(root):
+        # images/ (+ sparse/0/), COLMAP's project layout: its images are the input (the model, if any, is not used;
+        # `--dataset FOLDER` reads it as it is); "found 0 images" before
+        logging.getLogger("depthkit").info("%s: a COLMAP folder; reading its images/ (to use its model as it is: "
+                                           "--dataset %s)", root, root)
+        files = list_files(root / "images", IMAGE_SUFFIXES)
+        images = [SourceImage(p.name, str(p.absolute())) for p in files.values()]
+        return SfmSource(root, "colmap", _thin(images, every, limit))
     files = list_files(root, IMAGE_SUFFIXES)
     images = [SourceImage(p.name, str(p.absolute())) for p in files.values()]
     return SfmSource(root, "images", _thin(images, every, limit))
@@ -227,6 +237,16 @@ def is_frame_folder(root: Path) -> bool:
         return False
     if os.path.lexists(root / "frames.csv") or (root / "depth").is_dir() or (root / "depth_raw").is_dir():
         return True
+    return not any(p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".") for p in root.iterdir())
+
+
+def is_colmap_folder(root: Path) -> bool:
+    """Whether `root` is a COLMAP project folder: `images/` and no image at the top level (`sparse/` beside it or
+    not yet)."""
+    from depthkit.datasets.layout import IMAGE_SUFFIXES
+
+    if not (root / "images").is_dir():
+        return False
     return not any(p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".") for p in root.iterdir())
 
 
@@ -629,7 +649,7 @@ def _run_claimed(pycolmap: Any, source: SfmSource, out: Path, matcher: str | Non
 
     if len(source.images) < 2:
         raise DataError(f"{source.root}: sfm needs at least 2 images, found {len(source.images)} "
-                        f"(PNG/JPEG files, or the frames of rgb.txt / rgb/ / color/ after --every/--limit)")
+                        f"(PNG/JPEG files, or the frames of rgb.txt / rgb/ / color/ / images/ after --every/--limit)")
     cam_text = camera or source.camera
     cam = CameraSpec.parse(cam_text) if cam_text else None
     how = choose_matcher(source, matcher)

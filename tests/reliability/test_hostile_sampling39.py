@@ -7,6 +7,7 @@ API; a refusal is one line naming the option, file or argument, no --out left an
   point map with --sparse-map, posed by groundtruth.txt or --poses);
 - a hand-written TUM `associations.txt` pairing RGB and depth 5 s apart (associate.py pairs within 20 ms) was read
   without a word: it is now read with one warning (how many pairs, the largest gap and its line);
+- `depthkit sfm` on a COLMAP folder (`images/` + `sparse/0/`) said "found 0 images": it now reads its `images/`;
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from pathlib import Path
 import pytest
 from cli_result import one_line
 from click.testing import CliRunner
+from colmap_frame import write_two_image_model
 from tiny_inputs import write_gradient_frames, write_sequence
 
 from depthkit.cli.main import main
@@ -83,3 +85,19 @@ def test_an_association_list_of_far_apart_pairs_is_read_with_one_warning(tmp_pat
     with caplog.at_level(logging.WARNING, logger="depthkit"):
         open_dataset(seq)
     assert "apart" not in caplog.text
+
+
+# -- (3) sfm on a COLMAP folder ----------------------------------------------------------------------------------
+def test_sfm_reads_the_images_of_a_colmap_folder(tmp_path):
+    """`depthkit sfm` on images/ + sparse/0/ was "sfm needs at least 2 images, found 0": it looked at the top level
+    only. It now takes images/ (the model is not used). The two flat grey images then reach mapping, which registers
+    nothing: one line, no --out left."""
+    from depthkit.sfm import list_source
+
+    root = tmp_path / "colmap"
+    root.mkdir()
+    write_two_image_model(root)
+    source = list_source(root)
+    assert source.kind == "colmap" and [i.name for i in source.images] == ["f0.png", "f1.png"]
+    refused(tmp_path, root, 1, ["sfm", root, "--out", tmp_path / "out"], "mapping registered no image",
+            "phase map: 2 images")
