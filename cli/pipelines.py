@@ -52,6 +52,19 @@ def show_command(name: str) -> None:
         import os
 
         shipped = f"shipped: {', '.join(found)}"
+        # room.yml, ROOM, samples/room.json, rom: the shipped name it stands for was not said
+        stem = os.path.basename(name.rstrip("/" + (os.altsep or "")))
+        for suffix in (".yaml", ".yml", ".json"):
+            if stem.lower().endswith(suffix):
+                stem = stem[: -len(suffix)]
+        import difflib
+
+        near = [n for n in found if n == stem.lower()] or difflib.get_close_matches(stem.lower(), list(found), 1, 0.75)
+        if near and not os.path.lexists(name):
+            mean = f"did you mean '{near[0]}' (`depthkit pipelines show {near[0]}`)? {shipped}"
+            if stem != name:
+                raise CommandError(f"'{name}' is a path (no file there), not a shipped pipeline name; {mean}", 2)
+            raise CommandError(f"unknown shipped pipeline '{name}'; {mean}", 2)
         # a path was "unknown shipped pipeline", as if no file were there: say what show takes, what reads a file
         if os.sep in name or (os.altsep and os.altsep in name) or os.path.lexists(name) \
                 or name.lower().endswith((".yml", ".json")):

@@ -8,6 +8,8 @@ API; a refusal is one line naming the option, file or argument, no --out left an
 - a hand-written TUM `associations.txt` pairing RGB and depth 5 s apart (associate.py pairs within 20 ms) was read
   without a word: it is now read with one warning (how many pairs, the largest gap and its line);
 - `depthkit sfm` on a COLMAP folder (`images/` + `sparse/0/`) said "found 0 images": it now reads its `images/`;
+- `pipelines show room.yml` (no such file, another extension), `ROOM` or `rom`: the line listed the shipped names
+  but did not say which one was meant; it now suggests `room`;
 """
 from __future__ import annotations
 
@@ -101,3 +103,20 @@ def test_sfm_reads_the_images_of_a_colmap_folder(tmp_path):
     assert source.kind == "colmap" and [i.name for i in source.images] == ["f0.png", "f1.png"]
     refused(tmp_path, root, 1, ["sfm", root, "--out", tmp_path / "out"], "mapping registered no image",
             "phase map: 2 images")
+
+
+# -- (4) pipelines show: the shipped name meant -------------------------------------------------------------------
+@pytest.mark.parametrize(("name", "start"), [
+    ("room.yml", "'room.yml' is a path (no file there), not a shipped pipeline name; did you mean 'room'"),
+    ("nyu-objects.JSON", "'nyu-objects.JSON' is a path (no file there), not a shipped pipeline name; did you mean "
+                         "'nyu-objects'"),
+    ("ROOM", "unknown shipped pipeline 'ROOM'; did you mean 'room' (`depthkit pipelines show room`)?"),
+    ("rom", "unknown shipped pipeline 'rom'; did you mean 'room'"),
+])
+def test_pipelines_show_suggests_the_shipped_name(tmp_path, monkeypatch, name, start):
+    """Was "'room.yml' is a path (no file there) …" or "unknown shipped pipeline 'ROOM'" with every shipped name
+    and no word on the one meant."""
+    monkeypatch.chdir(tmp_path)
+    line = one_line(CliRunner().invoke(main, ["-q", "pipelines", "show", name]), 2, start)
+    assert line.endswith("nyu-objects, nyu, room")
+    assert "did you mean" not in one_line(CliRunner().invoke(main, ["-q", "pipelines", "show", "xyz"]), 2)
