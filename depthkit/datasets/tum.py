@@ -26,7 +26,7 @@ JSON path), an `intrinsics.json` in the folder, else TUM's published colour
 calibration of the camera the sequence name gives (`freiburg1`/`fr1`, 2 or 3,
 from the folder name or the rgb.txt header). The published values come with
 lens distortion coefficients (`TUM_CAMERAS`); the images are used as stored
-(TUM's own tools do the same). Frames are never cropped (protocol "ma" is refused).
+(TUM's own tools do the same). Frames are never cropped (protocols "ma" and "kitti" are refused).
 """
 from __future__ import annotations
 
@@ -317,6 +317,9 @@ def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
     if protocol == "ma":
         raise UsageError(f"{root}: protocol 'ma' is for NYU frames; TUM sequences are used as stored (use auto or "
                          "none)")
+    if protocol == "kitti":  # was taken and never applied: 640x480 frames, exit 0, as if cropped
+        raise UsageError(f"{root}: protocol 'kitti' is the KITTI 1216x352 crop; TUM sequences are used as stored "
+                         "(use auto or none)")
     check_side_files(root)
     rgb_txt, depth_txt = root / "rgb.txt", root / "depth.txt"
     listed = association_file(root)

@@ -10,6 +10,7 @@ API; a refusal is one line naming the option, file or argument, no --out left an
 - `depthkit sfm` on a COLMAP folder (`images/` + `sparse/0/`) said "found 0 images": it now reads its `images/`;
 - `pipelines show room.yml` (no such file, another extension), `ROOM` or `rom`: the line listed the shipped names
   but did not say which one was meant; it now suggests `room`;
+- `--protocol kitti` on a TUM sequence was taken and never applied (640x480 frames, exit 0): refused as 'ma' is;
 """
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ from tiny_inputs import write_gradient_frames, write_sequence
 
 from depthkit.cli.main import main
 from depthkit.datasets import open_dataset
-from depthkit.errors import DataError
+from depthkit.errors import DataError, UsageError
 
 
 def digest(folder: Path) -> dict[str, str]:
@@ -120,3 +121,14 @@ def test_pipelines_show_suggests_the_shipped_name(tmp_path, monkeypatch, name, s
     line = one_line(CliRunner().invoke(main, ["-q", "pipelines", "show", name]), 2, start)
     assert line.endswith("nyu-objects, nyu, room")
     assert "did you mean" not in one_line(CliRunner().invoke(main, ["-q", "pipelines", "show", "xyz"]), 2)
+
+
+# -- protocols ---------------------------------------------------------------------------------------------------
+def test_protocol_kitti_on_a_tum_sequence_is_refused(tmp_path):
+    """Was accepted, exit 0, with the frames at their own size: the KITTI crop was never applied (open_tum refused
+    'ma' only)."""
+    seq, _ = write_sequence(tmp_path)
+    refused(tmp_path, seq, 2, batch(tmp_path, seq, "--samples", "5", "--protocol", "kitti"),
+            "protocol 'kitti' is the KITTI 1216x352 crop; TUM sequences are used as stored (use auto or none)")
+    with pytest.raises(UsageError, match=r"protocol 'kitti' is the KITTI 1216x352 crop"):
+        open_dataset(seq, protocol="kitti")
