@@ -146,12 +146,20 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
     """Run PIPELINE over --dataset; write per_frame.csv, summary.md, cdf.png and summary.json to --out."""
     from depthkit.cli.run import load_pipeline
     from depthkit.datasets.base import check_frame_size, check_ground_truth, check_sampler_input, first_sample
+    from depthkit.errors import UsageError
     from depthkit.evaluation import markdown_table, run_evaluation
     from depthkit.io.exports import check_scale_for_dataset
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
     n_jobs = _jobs(jobs)
     _check_backend(backend, ray_address)
+    output_settings(depth_png_scale, color_max)  # a bad value is named first
+    given = [flag for flag, value in (("--depth-png-scale", depth_png_scale), ("--color-max", color_max))
+             if value is not None]
+    if given and not save_images:  # was ignored, exit 0: evaluate writes no depth PNG or colour map without it
+        raise UsageError(f"{', '.join(given)}: set{'s' if len(given) == 1 else ''} the per-frame images of "
+                         "--save-images, and evaluate writes none without it; add --save-images or drop "
+                         f"{'it' if len(given) == 1 else 'them'}")
     pipe = load_pipeline(pipeline, overrides)
     ds = open_source_dataset(dataset, protocol=protocol, limit=limit, **source)
     check_frame_size(ds, max_pixels)

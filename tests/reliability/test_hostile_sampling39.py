@@ -11,6 +11,8 @@ API; a refusal is one line naming the option, file or argument, no --out left an
 - `pipelines show room.yml` (no such file, another extension), `ROOM` or `rom`: the line listed the shipped names
   but did not say which one was meant; it now suggests `room`;
 - `--protocol kitti` on a TUM sequence was taken and never applied (640x480 frames, exit 0): refused as 'ma' is;
+- `evaluate --depth-png-scale S` or `--color-max M` without `--save-images`: ignored, exit 0 (evaluate writes no
+  depth PNG or colour map then): refused, exit 2;
 """
 from __future__ import annotations
 
@@ -132,3 +134,17 @@ def test_protocol_kitti_on_a_tum_sequence_is_refused(tmp_path):
             "protocol 'kitti' is the KITTI 1216x352 crop; TUM sequences are used as stored (use auto or none)")
     with pytest.raises(UsageError, match=r"protocol 'kitti' is the KITTI 1216x352 crop"):
         open_dataset(seq, protocol="kitti")
+
+
+# -- evaluate: image options without --save-images ---------------------------------------------------------------
+@pytest.mark.parametrize(("extra", "start"), [
+    (["--depth-png-scale", "256"], "--depth-png-scale: sets the per-frame images of --save-images"),
+    (["--color-max", "5", "--depth-png-scale", "256"], "--depth-png-scale, --color-max: set the per-frame images"),
+    (["--color-max", "0"], "--color-max: expected a positive number of metres, got 0"),
+])
+def test_evaluate_image_options_without_save_images_are_refused(tmp_path, extra, start):
+    """--depth-png-scale and --color-max were taken and ignored by evaluate without --save-images (exit 0, the
+    summary as without them); a bad value is still named first."""
+    ds = write_gradient_frames(tmp_path / "ds", 2)
+    refused(tmp_path, ds, 2, ["evaluate", tmp_path / "linear.yaml", "--dataset", ds, "--samples", "5",
+                              "--out", tmp_path / "out", *extra], "depthkit: error: " + start)
