@@ -370,6 +370,8 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
     """
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise UsageError(f"seed: expected an integer, got {seed!r}")
+    if seed < 0:  # -1 was taken (--seed refuses it; numpy's generators take no negative seed)
+        raise UsageError(f"seed: expected an integer ≥ 0, got {seed!r}")
     if not isinstance(progress, (bool, np.bool_)):  # progress="no" is true: it printed every stage
         raise UsageError(f"progress: expected True or False, got {progress!r}")
     if not isinstance(name, str) or not name.strip():

@@ -43,7 +43,7 @@ def _check_gt(gt: np.ndarray) -> np.ndarray:
     if a.dtype.kind not in "iuf":
         raise DataError(f"sampling: expected an H×W ground-truth array of metres (numbers), got dtype {a.dtype}")
     gt = a.astype(np.float32)
-    if gt.ndim != 2:
+    if gt.ndim != 2 or gt.size == 0:  # 0×0 reached OpenCV's cvtColor assertion in sample_keypoints
         raise DataError(f"sampling: expected an H×W ground truth, got shape {gt.shape}")
     return gt
 
@@ -146,6 +146,9 @@ def sample_dataset(sparse: np.ndarray | None, samples: int | None = None, seed: 
     return _sparse_at(sparse, _keep_at_most(idx, cap, np.random.default_rng(seed)))
 
 
+#: Finest azimuth step of `sample_lidar` (degrees; the HDL-64E's is 0.08): finer adds azimuths, not pixels.
+MIN_AZIMUTH_STEP_DEG = 0.001
+
 #: Most LiDAR beams (scanners have 16 to 128; more rows than any image has is a typo, and a billion hangs).
 MAX_BEAMS = 4096
 
@@ -205,8 +208,10 @@ def sample_lidar(
         intrinsics = as_intrinsics(intrinsics, (w, h))
     if (intrinsics.width, intrinsics.height) != (w, h):
         raise DataError(f"sampling: intrinsics are for {intrinsics.width}x{intrinsics.height}, ground truth is {w}x{h}")
-    if isinstance(azimuth_step, bool) or not isinstance(azimuth_step, (int, float)) or not 0 < azimuth_step < 10:
-        raise UsageError(f"azimuth_step: expected degrees in (0, 10), got {azimuth_step!r}")
+    # 1e-300 was numpy's "ValueError: Maximum allowed size exceeded" (an array of 1e302 azimuths)
+    if isinstance(azimuth_step, bool) or not isinstance(azimuth_step, (int, float)) \
+            or not MIN_AZIMUTH_STEP_DEG <= azimuth_step < 10:
+        raise UsageError(f"azimuth_step: expected degrees in [{MIN_AZIMUTH_STEP_DEG:g}, 10), got {azimuth_step!r}")
     theta = lidar_beam_angles(beams, elevation)
     rng = np.random.default_rng(seed)
     step = math.radians(float(azimuth_step))
@@ -308,15 +313,22 @@ def sample_keypoints(
     if rgb is None or isinstance(rgb, (str, bytes)) or hasattr(rgb, "__fspath__"):
         raise UsageError(f"rgb: expected an H×W×3 uint8 image array, got {type(rgb).__name__}")
     rgb = np.asarray(rgb)
-    if rgb.ndim not in (2, 3) or rgb.dtype.kind not in "iu":
+    if rgb.ndim == 3 and rgb.shape[2] == 1:  # H×W×1 grey: OpenCV's cvtColor refused it ("Bad number of channels")
+        rgb = rgb[:, :, 0]
+    if rgb.ndim not in (2, 3) or rgb.dtype.kind not in "iu" or (rgb.ndim == 3 and rgb.shape[2] not in (3, 4)):
         raise DataError(f"rgb: expected an H×W×3 uint8 image array, got shape {rgb.shape} of dtype {rgb.dtype}")
+    if rgb.dtype != np.uint8 and rgb.size and (int(rgb.min()) < 0 or int(rgb.max()) > 255):
+        # uint16 values were cast to uint8 modulo 256: corners of a wrapped image
+        raise DataError(f"rgb: expected an H×W×3 uint8 image array (0..255), got {rgb.dtype} values "
+                        f"{int(rgb.min())}..{int(rgb.max())}")
     if rgb.shape[:2] != gt.shape:
         raise DataError(f"sampling: RGB {rgb.shape[1]}x{rgb.shape[0]} and ground truth {gt.shape[1]}x{gt.shape[0]} "
                         "differ in size")
     n = _check_count(samples)
     if detector not in DETECTORS:
         raise UsageError(f"detector: expected one of {', '.join(DETECTORS)}, got {detector!r}")
-    gray = rgb if rgb.ndim == 2 else cv2.cvtColor(np.ascontiguousarray(rgb, dtype=np.uint8), cv2.COLOR_RGB2GRAY)
+    rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
+    gray = rgb if rgb.ndim == 2 else cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
     h, w = gt.shape
     ok = _valid(gt, valid)
     if int(ok.sum()) < n:

@@ -13,6 +13,9 @@ API; a refusal is one line naming the option, file or argument, no --out left an
 - `--protocol kitti` on a TUM sequence was taken and never applied (640x480 frames, exit 0): refused as 'ma' is;
 - `evaluate --depth-png-scale S` or `--color-max M` without `--save-images`: ignored, exit 0 (evaluate writes no
   depth PNG or colour map then): refused, exit 2;
+- Python API: `sample_keypoints` of an H×W×1 image or a 0×0 ground truth was OpenCV's "Bad number of channels" /
+  "!_src.empty()" error, of a uint16 image its values modulo 256; `sample_lidar(azimuth_step=1e-300)` numpy's
+  "Maximum allowed size exceeded"; `depthkit.complete(seed=-1)` was taken where --seed refuses it.
 """
 from __future__ import annotations
 
@@ -20,12 +23,15 @@ import hashlib
 import logging
 from pathlib import Path
 
+import numpy as np
 import pytest
+from api_frame import LIN, RGB, SP, H, K, W
 from cli_result import one_line
 from click.testing import CliRunner
 from colmap_frame import write_two_image_model
 from tiny_inputs import write_gradient_frames, write_sequence
 
+import depthkit
 from depthkit.cli.main import main
 from depthkit.datasets import open_dataset
 from depthkit.errors import DataError, UsageError
@@ -148,3 +154,22 @@ def test_evaluate_image_options_without_save_images_are_refused(tmp_path, extra,
     ds = write_gradient_frames(tmp_path / "ds", 2)
     refused(tmp_path, ds, 2, ["evaluate", tmp_path / "linear.yaml", "--dataset", ds, "--samples", "5",
                               "--out", tmp_path / "out", *extra], "depthkit: error: " + start)
+
+
+# -- Python API twins ----------------------------------------------------------------------------------------------
+def test_api_sampler_arrays_and_settings_are_named():
+    """Each was a raw exception (OpenCV's cv2.error, numpy's ValueError) or a silently wrong result before."""
+    from depthkit.sampling import sample_keypoints, sample_lidar
+
+    gt = np.full((H, W), 2.0, np.float32)
+    grey = np.random.default_rng(0).integers(0, 256, (H, W, 1)).astype(np.uint8)  # H×W×1 noise: FAST corners
+    assert np.count_nonzero(sample_keypoints(grey, gt, 5)) == 5
+    with pytest.raises(DataError, match=r"^rgb: expected an H×W×3 uint8 image array \(0\.\.255\), got uint16 values "
+                                        r"60000\.\.60000$"):
+        sample_keypoints(np.full((H, W, 3), 60000, np.uint16), gt, 5)
+    with pytest.raises(DataError, match=r"^sampling: expected an H×W ground truth, got shape \(0, 0\)$"):
+        sample_keypoints(np.zeros((0, 0, 3), np.uint8), np.zeros((0, 0)), 1)
+    with pytest.raises(UsageError, match=r"^azimuth_step: expected degrees in \[0\.001, 10\), got 1e-300$"):
+        sample_lidar(gt, K, azimuth_step=1e-300)
+    with pytest.raises(UsageError, match=r"^seed: expected an integer ≥ 0, got -1$"):
+        depthkit.complete(RGB, SP, K, LIN, seed=-1, noise="outliers:0.1")
