@@ -464,7 +464,7 @@ def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = No
         raise DataError(f"{gt_dir}: ground-truth folder not found (--gt expects a folder of depth images named as "
                         f"the images)")
     depth_files = _gt_files(gt_dir)
-    depth_scale = parse_scale(gt_scale) if gt_scale is not None else (
+    depth_scale = parse_scale(gt_scale, option="--gt-scale") if gt_scale is not None else (
         float(meta["depth_scale"]) if meta.get("depth_scale") is not None else None)
     stamps = {e.get("name"): e.get("timestamp") for e in meta.get("images", []) if isinstance(e, dict)}
     kept = points.mask(model)

@@ -13,6 +13,8 @@ API; a refusal is one line naming the option, file or argument, no --out left an
 - `--protocol kitti` on a TUM sequence was taken and never applied (640x480 frames, exit 0): refused as 'ma' is;
 - `evaluate --depth-png-scale S` or `--color-max M` without `--save-images`: ignored, exit 0 (evaluate writes no
   depth PNG or colour map then): refused, exit 2;
+- `evaluate --dataset COLMAP --gt DIR --gt-scale 0` (nan, -1): "depth PNG: expected a depth scale", naming no
+  option: the line now starts "--gt-scale:";
 - Python API: `sample_keypoints` of an H×W×1 image or a 0×0 ground truth was OpenCV's "Bad number of channels" /
   "!_src.empty()" error, of a uint16 image its values modulo 256; `sample_lidar(azimuth_step=1e-300)` numpy's
   "Maximum allowed size exceeded"; `depthkit.complete(seed=-1)` was taken where --seed refuses it.
@@ -173,3 +175,20 @@ def test_api_sampler_arrays_and_settings_are_named():
         sample_lidar(gt, K, azimuth_step=1e-300)
     with pytest.raises(UsageError, match=r"^seed: expected an integer ≥ 0, got -1$"):
         depthkit.complete(RGB, SP, K, LIN, seed=-1, noise="outliers:0.1")
+
+
+# -- evaluate --gt-scale on a COLMAP model ------------------------------------------------------------------------
+@pytest.mark.parametrize("value", ["0", "nan", "-1"])
+def test_a_bad_gt_scale_for_a_colmap_model_names_the_option(tmp_path, value):
+    """Was "depth PNG: expected a depth scale: …", naming neither --gt-scale nor the value's owner."""
+    from depthkit.io.images import write_depth_png
+
+    root = tmp_path / "colmap"
+    root.mkdir()
+    write_two_image_model(root)
+    (root / "gt").mkdir()
+    for name in ("f0", "f1"):
+        write_depth_png(root / "gt" / f"{name}.png", np.full((36, 48), 2.5, np.float32))
+    refused(tmp_path, root, 2, ["evaluate", tmp_path / "linear.yaml", "--dataset", root, "--gt", root / "gt",
+                                "--gt-scale", value, "--out", tmp_path / "out"],
+            "depthkit: error: --gt-scale: expected a depth scale: a positive number or one of", f"got '{value}'")
