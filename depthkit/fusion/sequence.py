@@ -92,7 +92,9 @@ class FuseResult:
     def save(self, out_dir: str | Path, overwrite: bool = False) -> Path:
         """Write the output folder (staged and swapped in whole; see `depthkit.io.outfolder`)."""
         from depthkit.io.outfolder import prepare_output
+        from depthkit.io.paths import check_resolvable
 
+        check_resolvable(out_dir, "out_dir")  # the current folder removed: not an OSError from os.path.abspath
         with prepare_output(out_dir, kind="fuse", overwrite=overwrite, config=self.metrics.get("config", {})) as staged:
             write_fused(self, staged.path)
         return staged.target
@@ -389,13 +391,18 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
     from depthkit.datasets import open_dataset
     from depthkit.datasets.base import protected_inputs
     from depthkit.io.outfolder import prepare_output
+    from depthkit.io.paths import check_resolvable, import_native_without_cwd
     from depthkit.runner.local import parse_jobs
     from depthkit.runner.run import check_backend
 
+    import_native_without_cwd()  # the current folder removed: Open3D's and torch's MKL would end the process
     every = check_every(every)
     jobs = parse_jobs(jobs)  # refused as the command line refuses them, before any work
     check_backend(backend, ray_address)
     _check_kinds(out_dir, poses, sampling, settings, odometry)
+    for arg, value in (("dataset", None if hasattr(dataset, "subset") else dataset), ("out_dir", out_dir),
+                       ("poses", None if poses in POSE_MODES else poses)):
+        check_resolvable(value, arg)  # the current folder removed: not an OSError from os.path.abspath
     given = [name for name, value in (("voxel", voxel), ("depth_max", depth_max)) if value is not None]
     if settings is not None and given:  # the settings' own would be used: the keyword silently ignored
         raise UsageError(f"{'= and '.join(given)}=: given with settings=, which has its own; set "

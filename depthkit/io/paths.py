@@ -2,10 +2,12 @@
 (for a file found inside a dataset folder) a named pipe, socket or device."""
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import re
 import stat
+from collections.abc import Iterator
 from pathlib import Path
 
 
@@ -64,6 +66,27 @@ def import_native_without_cwd() -> None:
                     importlib.import_module(name)
             except ImportError:  # a broken install: reported where it is used, as with a current folder
                 pass
+    finally:
+        os.fchdir(here)
+        os.close(here)
+
+
+@contextlib.contextmanager
+def root_while_cwd_gone() -> Iterator[None]:
+    """Inside, the current folder is `/` when it was removed (else nothing changes), and the removed folder again
+    afterwards (an open descriptor of it): for what calls `os.getcwd()` and cannot do without it, such as starting
+    a worker process (multiprocessing's preparation data records the working folder: a FileNotFoundError)."""
+    if not cwd_gone():
+        yield
+        return
+    try:
+        here = os.open(".", os.O_RDONLY)
+    except OSError:
+        yield
+        return
+    try:
+        os.chdir(os.sep)
+        yield
     finally:
         os.fchdir(here)
         os.close(here)

@@ -30,22 +30,26 @@ class ChildProcess:
         from multiprocessing import spawn
         from multiprocessing.connection import Connection
 
+        from depthkit.io.paths import root_while_cwd_gone
+
         ours, theirs = socket.socketpair()
         ended_r, ended_w = os.pipe()  # the child holds the write end: EOF here once it has ended
-        try:
-            self.popen = subprocess.Popen([sys.executable, "-m", "depthkit.runner.child", str(theirs.fileno())],
-                                          pass_fds=(theirs.fileno(), ended_w), stdin=subprocess.DEVNULL,
-                                          start_new_session=True)
-        except BaseException:
-            ours.close()
-            os.close(ended_r)
-            raise
-        finally:
-            theirs.close()
-            os.close(ended_w)
-        self.conn = Connection(ours.detach())
-        self.sentinel = ended_r
-        data = spawn.get_preparation_data("depthkit-worker")
+        # the current folder removed: the child starts in / (spawn's preparation data reads os.getcwd())
+        with root_while_cwd_gone():
+            try:
+                self.popen = subprocess.Popen([sys.executable, "-m", "depthkit.runner.child", str(theirs.fileno())],
+                                              pass_fds=(theirs.fileno(), ended_w), stdin=subprocess.DEVNULL,
+                                              start_new_session=True)
+            except BaseException:
+                ours.close()
+                os.close(ended_r)
+                raise
+            finally:
+                theirs.close()
+                os.close(ended_w)
+            self.conn = Connection(ours.detach())
+            self.sentinel = ended_r
+            data = spawn.get_preparation_data("depthkit-worker")
         data["authkey"] = bytes(data["authkey"])  # an AuthenticationString pickles only inside Process.start
         self.conn.send(data)
         self.conn.send((target, args))

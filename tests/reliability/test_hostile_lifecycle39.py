@@ -1,0 +1,76 @@
+"""Hostile lifecycles of runs (round 39): `fuse` in a process whose current folder was removed, `batch --resume`
+into a folder holding entries depthkit did not write, and repeated runs. Each case was a defect before (the
+docstring of each test says how); real runs, no mocks. A refusal is one line (or one `depthkit.errors` exception)
+naming the argument, file or folder, nothing is left at --out and the inputs are unchanged.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from cases import child_env, tree_hash
+from tiny_inputs import write_sequence
+
+LIN = "stages:\n  - {stage: predict, plugin: linear}\n"
+
+
+@pytest.fixture(scope="module")
+def seq(tmp_path_factory) -> Path:
+    """A 3-frame TUM sequence (camera 5 cm apart along x) and linear.yaml beside it."""
+    root = tmp_path_factory.mktemp("lifecycle39")
+    s, _ = write_sequence(root)
+    (root / "linear.yaml").write_text(LIN)
+    return s
+
+
+# -- depthkit.fuse with the current folder removed ------------------------------------------------------------------
+FUSE_IN_A_REMOVED_FOLDER = """
+import os, sys
+gone, seq, out = sys.argv[1:4]
+import depthkit
+ds = depthkit.open_dataset(seq)  # opened before the folder goes: Open3D and torch are not loaded yet
+assert "open3d" not in sys.modules
+os.mkdir(gone); os.chdir(gone); os.rmdir(gone)
+LIN = [{"stage": "predict", "plugin": "linear"}]
+calls = {
+    "dataset": lambda: depthkit.fuse(LIN, "seq", out + "-a"),
+    "out_dir": lambda: depthkit.fuse(LIN, ds, "out"),
+    "poses": lambda: depthkit.fuse(LIN, ds, out + "-b", poses="traj.txt"),
+}
+for name, call in calls.items():
+    try:
+        call()
+        print(name, "no error")
+    except depthkit.DepthkitError as err:
+        print(name, type(err).__name__, err)
+result = depthkit.fuse(LIN, ds, out, jobs=2)  # absolute paths, worker processes: as with a current folder
+try:
+    result.save("again")
+except depthkit.DepthkitError as err:
+    print("save", type(err).__name__, err)
+print("fused", sorted(os.listdir(out)))
+"""
+
+
+def test_fuse_in_a_removed_current_folder(seq, tmp_path):
+    """With the current folder removed, `depthkit.fuse(PIPE, DATASET, ABSOLUTE_OUT)` ended the whole process in
+    Open3D's MKL ("Intel oneMKL FATAL ERROR: Cannot load …/libOpen3D.so", exit 2) when the dataset was opened
+    before; with `jobs=2` it was a FileNotFoundError traceback from multiprocessing (spawn reads os.getcwd()); a
+    relative out_dir was a FileNotFoundError from os.path.abspath, and `FuseResult.save("rel")` too. A relative
+    dataset, out_dir or poses path is now one DataError naming the argument and the removed folder; absolute paths
+    work (worker processes start in /)."""
+    before = tree_hash(seq.parent)
+    done = subprocess.run([sys.executable, "-c", FUSE_IN_A_REMOVED_FOLDER, str(tmp_path / "gone"), str(seq),
+                           str(tmp_path / "out")], capture_output=True, text=True, env=child_env(), timeout=240)
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    tail = "is a relative path, but the current folder no longer exists"
+    assert [ln.split(tail)[0] + tail for ln in lines[:-1]] == [
+        f"dataset DataError seq: dataset {tail}", f"out_dir DataError out: out_dir {tail}",
+        f"poses DataError traj.txt: poses {tail}", f"save DataError again: out_dir {tail}"], lines
+    assert "scene.ply" in lines[-1] and "manifest.json" in lines[-1], lines[-1]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"] and tree_hash(seq.parent) == before
+    assert "Traceback" not in done.stderr and "FATAL" not in done.stderr, done.stderr
