@@ -272,7 +272,9 @@ def unknown_files(folder: str | Path) -> list[str]:
     """Files under `folder` that no manifest (of their folder or an enclosing one inside `folder`) lists.
 
     `manifest.json` files that are valid, and `timings.json` beside one, count as known.
-    Hidden depthkit staging folders and claim files are skipped (see `depthkit.io.outfolder`).
+    Hidden depthkit staging folders and claim files are skipped (see `depthkit.io.outfolder`). A symbolic link
+    to a folder (never followed) and an empty folder are none depthkit writes either: listed with a trailing `/`
+    (they were passed over, and `--resume` left them in a folder it called complete).
     """
     from depthkit.io.outfolder import is_staging_name
 
@@ -282,6 +284,12 @@ def unknown_files(folder: str | Path) -> list[str]:
     for dirpath, dirnames, filenames in os.walk(root):
         dirnames[:] = sorted(d for d in dirnames if not is_staging_name(d))
         rel_dir = Path(dirpath).relative_to(root)
+        if rel_dir != Path(".") and not dirnames and not filenames:
+            unknown.append(f"{rel_dir.as_posix()}/")  # an empty folder
+        for name in list(dirnames):
+            if os.path.islink(os.path.join(dirpath, name)):  # os.walk lists it, never enters it
+                dirnames.remove(name)
+                unknown.append(f"{(rel_dir / name).as_posix()}/")
         if MANIFEST in filenames:
             m = read_manifest(dirpath)
             if m is not None:

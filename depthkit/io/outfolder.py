@@ -271,19 +271,36 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
         if not overwrite:
             unknown = unknown_files(text)
             if unknown:
-                more = f" and {len(unknown) - 1} more" if len(unknown) > 1 else ""
+                first = _entry_shown(text, unknown[0])
+                more = f"{',' if first != _show(unknown[0]) else ''} and {len(unknown) - 1} more" \
+                    if len(unknown) > 1 else ""
                 flag = "--overwrite" if option.startswith("--") else "overwrite=True"
                 broken = _broken_manifest(text)
                 why = (f"; {_show(broken)} is not a valid depthkit manifest, so they cannot be told from yours"
                        if broken is not None else "")
                 raise UsageError(f"{option} {shown}: folder holds files depthkit did not write "
-                                 f"({_show(unknown[0])}{more}){why}; "
+                                 f"({first}{more}){why}; "
                                  f"pass {flag} to replace it, or choose another folder")
         for dirpath, dirnames, _files in os.walk(text):
             dirnames[:] = [d for d in dirnames if not os.path.islink(os.path.join(dirpath, d))]
             if not os.access(dirpath, os.W_OK | os.X_OK | os.R_OK):
                 raise UsageError(f"{option} {shown}: cannot replace it: {_show(dirpath)} is not writable")
     return path
+
+
+def _entry_shown(folder: str, rel: str) -> str:
+    """`rel` (an entry `unknown_files` found in `folder`) for a refusal line, with what it is when it is no regular
+    file: a symbolic link (and where it points: never followed) or an empty folder."""
+    path = os.path.join(folder, rel.rstrip("/"))
+    if os.path.islink(path):
+        try:
+            target = _show(os.readlink(path))
+        except OSError:
+            target = "?"
+        return f"{_show(rel.rstrip('/'))}, a symbolic link to {target}, not followed"
+    if rel.endswith("/"):
+        return f"{_show(rel)}, an empty folder"
+    return _show(rel)
 
 
 def busy_writer(path: str | os.PathLike) -> tuple[Path, int] | None:

@@ -401,3 +401,6 @@ class RunFolder:
         path = self.work / name
         if path.is_dir() and not path.is_symlink():
             shutil.rmtree(path, ignore_errors=True)
+            if path.parent != self.work:  # evaluate's frames/ left empty: no folder depthkit leaves (unknown_files)
+                with contextlib.suppress(OSError):
+                    path.parent.rmdir()

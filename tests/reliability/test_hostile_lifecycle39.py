@@ -5,7 +5,6 @@ naming the argument, file or folder, nothing is left at --out and the inputs are
 """
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -74,3 +73,50 @@ def test_fuse_in_a_removed_current_folder(seq, tmp_path):
     assert "scene.ply" in lines[-1] and "manifest.json" in lines[-1], lines[-1]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"] and tree_hash(seq.parent) == before
     assert "Traceback" not in done.stderr and "FATAL" not in done.stderr, done.stderr
+
+
+# -- batch --resume into a folder holding an empty folder or a symbolic link depthkit did not write ----------------
+@pytest.fixture(scope="module")
+def batch_out(seq, tmp_path_factory) -> Path:
+    """A finished batch folder of the 3 frames (linear pipeline)."""
+    out = tmp_path_factory.mktemp("lifecycle39-batch") / "out"
+    done = depthkit_cli("-q", "batch", seq.parent / "linear.yaml", "--dataset", seq, "--out", out)
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+def depthkit_cli(*args: object) -> subprocess.CompletedProcess:
+    from click.testing import CliRunner
+
+    from depthkit.cli.main import main
+
+    result = CliRunner().invoke(main, [str(a) for a in args])
+    return subprocess.CompletedProcess(args, result.exit_code, result.stdout, result.stderr)
+
+
+@pytest.mark.parametrize("kind", ["link to a folder", "empty folder"])
+def test_resume_refuses_an_entry_depthkit_did_not_write(seq, batch_out, tmp_path, kind):
+    """`batch --resume --out OUT` with `OUT/0004 -> /tmp/…` (a link to a folder) or an empty `OUT/mine/` exited 0,
+    left it there and wrote a manifest calling the folder complete (a stray regular file was refused): os.walk
+    passes over both. Now each is refused in the same one line, exit 2, naming it (and the link's target, which is
+    never entered), and nothing under OUT or the target changes; --overwrite still replaces the folder."""
+    from cli_result import refused
+
+    target = tmp_path / "target"
+    target.mkdir()
+    (target / "keep.txt").write_text("mine\n")
+    entry = batch_out / ("0004" if kind.startswith("link") else "mine")
+    if kind.startswith("link"):
+        entry.symlink_to(target)
+    else:
+        entry.mkdir()
+    try:
+        before, kept = tree_hash(batch_out), tree_hash(target)
+        done = depthkit_cli("-q", "batch", seq.parent / "linear.yaml", "--dataset", seq, "--out", batch_out,
+                            "--resume")
+        shown = f"0004, a symbolic link to {target}, not followed" if kind.startswith("link") else \
+            "mine/, an empty folder"
+        refused(done, 2, f"--out {batch_out}: folder holds files depthkit did not write ({shown})", "--overwrite")
+        assert tree_hash(batch_out) == before and tree_hash(target) == kept
+    finally:
+        entry.unlink() if entry.is_symlink() else entry.rmdir()
