@@ -115,6 +115,22 @@ class TSDFSettings:
         return self.block_bytes * int(self.max_blocks)
 
 
+def tie_break(v: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """N×6: per vertex, the smallest (by value) positions of the other two corners of a triangle it is in, in
+    winding order (inf for a vertex in none). Marching cubes puts several vertices at one position where the
+    surface passes through a voxel corner (one per edge); sorted by position alone, their order (and so the
+    triangles' indices) followed Open3D's varying block order, and two identical fusions wrote different files."""
+    signature = np.full((len(v), 6), np.inf)
+    if len(t) == 0:
+        return signature
+    corners = np.concatenate([t[:, [0, 1, 2]], t[:, [1, 2, 0]], t[:, [2, 0, 1]]])
+    key = np.concatenate([v[corners[:, 1]], v[corners[:, 2]]], axis=1)
+    o = np.lexsort((*key.T[::-1], corners[:, 0]))
+    first = o[np.unique(corners[o, 0], return_index=True)[1]]
+    signature[corners[first, 0]] = key[first]
+    return signature
+
+
 def canonical_mesh(mesh):
     """The same mesh with vertices sorted by position and triangles sorted (winding kept).
 
@@ -128,7 +144,7 @@ def canonical_mesh(mesh):
     t = np.asarray(mesh.triangles, dtype=np.int64)
     if len(v) == 0:
         return mesh
-    order = np.lexsort((v[:, 2], v[:, 1], v[:, 0]))
+    order = np.lexsort((*tie_break(v, t).T[::-1], v[:, 2], v[:, 1], v[:, 0]))
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
     t = rank[t]

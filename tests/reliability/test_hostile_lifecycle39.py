@@ -120,3 +120,20 @@ def test_resume_refuses_an_entry_depthkit_did_not_write(seq, batch_out, tmp_path
         assert tree_hash(batch_out) == before and tree_hash(target) == kept
     finally:
         entry.unlink() if entry.is_symlink() else entry.rmdir()
+
+
+# -- the same fusion twice --------------------------------------------------------------------------------------------
+def test_fuse_twice_and_with_two_jobs_is_byte_identical(seq, tmp_path):
+    """`depthkit fuse` run twice (or with --jobs 2) wrote a different scene.ply (and preview.png, manifest.json):
+    marching cubes puts several vertices at one position where the surface passes through a voxel corner, and
+    sorted by position alone their order followed Open3D's varying block order. Only timings.json differs now."""
+    from cli_result import depthkit
+
+    outs = [tmp_path / name for name in ("a", "b", "jobs2")]
+    for out, jobs in zip(outs, ("1", "1", "2"), strict=True):
+        done = depthkit("-q", "fuse", seq.parent / "linear.yaml", "--dataset", seq, "--out", out, "--jobs", jobs)
+        assert done.returncode == 0, done.stderr
+    first = {k: h for k, h in tree_hash(outs[0]).items() if k != "timings.json"}
+    assert "scene.ply" in first
+    for out in outs[1:]:
+        assert {k: h for k, h in tree_hash(out).items() if k != "timings.json"} == first, out
