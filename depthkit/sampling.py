@@ -175,6 +175,34 @@ def lidar_beam_angles(beams: int, elevation: tuple[float, float] = HDL64_ELEVATI
     return np.radians(np.linspace(hi, lo, beams))
 
 
+def check_lidar_view(intrinsics: Intrinsics, beams: int = 64,
+                     elevation: tuple[float, float] = HDL64_ELEVATION_DEG, where: str = "the camera") -> None:
+    """A UsageError naming --elevation when no beam of the LiDAR falls on the image, whatever the frame.
+
+    A beam at elevation θ lands on row cy − fy·tan θ / cos φ, nearest the image's centre row at azimuth φ = 0:
+    when its row at φ = 0 is outside the image, every row of the beam is. So
+    the check depends only on the camera and the elevations (never refuses a pattern that would hit a pixel);
+    before it every frame of a batch failed one by one with "the LiDAR hits no valid ground-truth pixel".
+    """
+    theta = lidar_beam_angles(beams, elevation)
+    h, fy, cy = intrinsics.height, intrinsics.fy, intrinsics.cy
+    rows = cy - fy * np.tan(theta)
+    if np.any((rows >= -0.5) & (rows < h - 0.5)):
+        return
+    top = math.degrees(math.atan((cy + 0.5) / fy))
+    bottom = -math.degrees(math.atan((h - 0.5 - cy) / fy))
+    lo, hi = float(elevation[0]), float(elevation[1])
+    span = f"{lo:g},{hi:g}"
+    seen = f"the elevations {where} sees ({bottom:.1f}..{top:.1f} degrees, its vertical field of view)"
+    if hi < bottom or lo > top:
+        why = f"lies outside {seen}; give LOW,HIGH degrees that overlap them (the default is " \
+              f"{HDL64_ELEVATION_DEG[0]:g},{HDL64_ELEVATION_DEG[1]:g})"
+    else:
+        why = (f"overlaps {seen}, but none of its {beams} beam{'s' if beams != 1 else ''} falls inside them; "
+               "give more --beams or a narrower span")
+    raise UsageError(f"--elevation {span}: no LiDAR beam falls on the image: the span {why}")
+
+
 def sample_lidar(
     gt: np.ndarray,
     intrinsics: Any,

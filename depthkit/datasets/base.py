@@ -357,12 +357,21 @@ class Dataset(Sequence):
 def check_sampler_input(dataset: Dataset, sampling: dict[str, Any]) -> None:
     """A DataError before any work when the sampling needs the dataset's own sparse input and it has none.
 
-    That is `sampler: dataset`, or "random" without a number of samples (batch's default).
-    The first frame stands for the dataset (a dataset either has a sparse input or not).
+    That is `sampler: dataset`, or "random" without a number of samples (batch's default). A UsageError
+    naming --elevation when "lidar"'s beams all miss the image (`check_lidar_view`: every frame failed one by
+    one). The first frame stands for the dataset (a dataset either has a sparse input or not; its camera).
     """
     sampler = sampling.get("sampler") or "random"
     wants = sampler == "dataset" or (sampler == "random" and sampling.get("samples", 200) is None)
     check_sample_count(dataset, sampling)
+    if sampler == "lidar" and len(dataset):
+        from depthkit.sampling import HDL64_ELEVATION_DEG, check_lidar_view
+
+        sample = first_sample(dataset)
+        if sample.intrinsics is not None:
+            lo, hi = sampling.get("elevation") or HDL64_ELEVATION_DEG
+            check_lidar_view(sample.intrinsics, sampling.get("beams", 64), (float(lo), float(hi)),
+                             f"the camera of frame {sample.name} of {dataset.root}")
     if wants and len(dataset) and first_sample(dataset).sparse is None and first_sample(dataset).sparse_error is None:
         from depthkit.sampling import own_sparse_hint
 

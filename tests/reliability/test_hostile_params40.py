@@ -1,0 +1,62 @@
+"""Hostile sampler pre-checks, COLMAP ground-truth options and all-failed runs (round 40): each case was a defect
+before (the docstring of each test says how), through the command line in process (CliRunner); a refusal is one
+line naming the option, no --out left and the inputs unchanged.
+
+- `--sampler lidar --elevation 80,89` (a span the camera never sees): every frame of a batch/evaluate failed one
+  by one and --out held only failures.csv and a summary; refused before any work, naming --elevation and the
+  elevations the camera sees;
+"""
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import pytest
+from cli_result import one_line
+from click.testing import CliRunner
+from tiny_inputs import write_gradient_frames
+
+from depthkit.cli.main import main
+
+
+def digest(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): hashlib.sha1(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def invoke(tmp_path: Path, *args):
+    (tmp_path / "linear.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    return CliRunner().invoke(main, ["-q", *[str(a) for a in args]])
+
+
+def refused(tmp_path: Path, inputs: Path, code: int, args: list, *needles: str) -> str:
+    """The one line of a command refused with exit `code`, which leaves no --out and `inputs` as they were."""
+    before = digest(inputs)
+    line = one_line(invoke(tmp_path, *args), code, *needles)
+    assert not (tmp_path / "out").exists() and digest(inputs) == before
+    return line
+
+
+# -- (1) a LiDAR elevation span the camera never sees ------------------------------------------------------------
+@pytest.mark.parametrize("command", ["batch", "evaluate"])
+@pytest.mark.parametrize("elevation", ["80,89", "-89,-80"])
+def test_a_lidar_elevation_outside_the_image_is_refused_before_any_frame(tmp_path, command, elevation):
+    """Was every frame failing alone ("the 64-beam LiDAR hits no valid ground-truth pixel"), exit 1, --out left
+    holding failures.csv and a summary only."""
+    ds = write_gradient_frames(tmp_path / "ds", 2)
+    extra = ["--no-meshes"] if command == "batch" else []
+    refused(tmp_path, ds, 2, [command, tmp_path / "linear.yaml", "--dataset", ds, *extra, "--out", tmp_path / "out",
+                              "--sampler", "lidar", "--elevation", elevation],
+            f"--elevation {elevation}: no LiDAR beam falls on the image", "the camera of frame 0000",
+            "sees (-24.2..24.2 degrees", "the default is -24.9,2")
+
+
+def test_lidar_beams_that_straddle_the_image_are_refused_and_a_seen_span_runs(tmp_path):
+    """Two beams at -80 and +80 degrees both miss a 48-degree view: refused naming --beams; one beam (at 0) runs."""
+    ds = write_gradient_frames(tmp_path / "ds", 2)
+    args = ["batch", tmp_path / "linear.yaml", "--dataset", ds, "--no-meshes", "--out", tmp_path / "out",
+            "--sampler", "lidar", "--elevation", "-80,80"]
+    refused(tmp_path, ds, 2, [*args, "--beams", "2"], "none of its 2 beams falls inside them", "more --beams")
+    result = invoke(tmp_path, *args, "--beams", "1")
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "out" / "0001").is_dir()
