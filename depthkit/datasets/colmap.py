@@ -464,6 +464,10 @@ def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = No
         raise DataError(f"{gt_dir}: ground-truth folder not found (--gt expects a folder of depth images named as "
                         f"the images)")
     depth_files = _gt_files(gt_dir)
+    if gt is None and gt_scale is not None and not depth_files:  # was "--sampler random: ... no ground truth"
+        raise UsageError(f"--gt-scale: sets the depth scale of the ground truth (--gt DIR, or the model's own "
+                         f"{gt_dir}), and no --gt was given and {gt_dir} holds no depth image; add --gt DIR or drop "
+                         f"--gt-scale")
     depth_scale = parse_scale(gt_scale, option="--gt-scale") if gt_scale is not None else (
         float(meta["depth_scale"]) if meta.get("depth_scale") is not None else None)
     stamps = {e.get("name"): e.get("timestamp") for e in meta.get("images", []) if isinstance(e, dict)}

@@ -5,6 +5,8 @@ line naming the option, no --out left and the inputs unchanged.
 - `--sampler lidar --elevation 80,89` (a span the camera never sees): every frame of a batch/evaluate failed one
   by one and --out held only failures.csv and a summary; refused before any work, naming --elevation and the
   elevations the camera sees;
+- `--gt-scale` without `--gt` on a COLMAP model with no depth/ folder: the line said "--sampler random: ... has no
+  ground-truth depth to draw samples from"; it now says --gt-scale needs --gt;
 """
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ from pathlib import Path
 import pytest
 from cli_result import one_line
 from click.testing import CliRunner
+from colmap_frame import write_two_image_model
 from tiny_inputs import write_gradient_frames
 
 from depthkit.cli.main import main
@@ -60,3 +63,19 @@ def test_lidar_beams_that_straddle_the_image_are_refused_and_a_seen_span_runs(tm
     result = invoke(tmp_path, *args, "--beams", "1")
     assert result.exit_code == 0, result.output
     assert (tmp_path / "out" / "0001").is_dir()
+
+
+# -- (2) --gt-scale without --gt on a COLMAP model ---------------------------------------------------------------
+@pytest.mark.parametrize("command", ["batch", "evaluate"])
+def test_gt_scale_without_gt_on_a_colmap_model_says_it_needs_gt(tmp_path, command):
+    """Was "--sampler random: ... has no ground-truth depth to draw samples from; use --sampler dataset", naming
+    neither --gt-scale nor --gt."""
+    root = tmp_path / "colmap"
+    root.mkdir()
+    write_two_image_model(root)
+    extra = ["--no-meshes"] if command == "batch" else []
+    line = refused(tmp_path, root, 2, [command, tmp_path / "linear.yaml", "--dataset", root, *extra, "--gt-scale",
+                                       "1000", "--out", tmp_path / "out"],
+                   "depthkit: error: --gt-scale: sets the depth scale of the ground truth", "no --gt was given",
+                   "add --gt DIR or drop --gt-scale")
+    assert "--sampler" not in line
