@@ -113,9 +113,24 @@ def _run(ctx: click.Context, fn: Callable[[], Any], out_dir: str) -> Any:
 
 
 def _report_failures(failed: list[str], total: int, out_dir: str) -> None:
-    if failed:
-        shown = ", ".join(failed[:5]) + (", ..." if len(failed) > 5 else "")
-        raise CommandError(f"{len(failed)} of {total} frames failed ({shown}); see {Path(out_dir) / 'failures.csv'}", 1)
+    """Exit 1 when a frame failed; the line says when none succeeded (and their one reason, when they share it:
+    flat images under --sampler keypoints), where `--out` holds only failures.csv and the summary."""
+    if not failed:
+        return
+    shown = ", ".join(failed[:5]) + (", ..." if len(failed) > 5 else "")
+    report = Path(out_dir) / "failures.csv"
+    if len(failed) < total:
+        raise CommandError(f"{len(failed)} of {total} frames failed ({shown}); see {report}", 1)
+    import csv
+
+    reasons: set[tuple[str, str]] = set()
+    try:
+        with open(report, newline="", encoding="utf-8") as fh:
+            reasons = {(row.get("stage") or "", row.get("reason") or "") for row in csv.DictReader(fh)}
+    except (OSError, ValueError, csv.Error):
+        pass
+    same = f", all at {next(iter(reasons))[0]}: {next(iter(reasons))[1]}" if len(reasons) == 1 else ""
+    raise CommandError(f"no frame succeeded: all {total} frames failed ({shown}){one_line(same)}; see {report}", 1)
 
 
 @click.command("evaluate")

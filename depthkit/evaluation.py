@@ -71,7 +71,7 @@ def summarise(records: list[dict[str, Any]], failed: list[str], provenance: dict
     which the means leave out as they leave out the failed ones.
     """
     if not records:
-        raise DataError(f"evaluate: no frame ran ({len(failed)} failed"
+        raise DataError(f"evaluate: no frame succeeded ({len(failed)} failed"
                         + (f"; {first_failure})" if first_failure else ")"))
     rows = [r["row"] for r in records]
     pooled = PooledMetrics()

@@ -7,12 +7,17 @@ line naming the option, no --out left and the inputs unchanged.
   elevations the camera sees;
 - `--gt-scale` without `--gt` on a COLMAP model with no depth/ folder: the line said "--sampler random: ... has no
   ground-truth depth to draw samples from"; it now says --gt-scale needs --gt;
+- a batch whose every frame fails for one reason (keypoints on flat grey images): the last line was "3 of 3
+  frames failed (...)"; --out keeps the failure report (failures.csv, summary.json, exit 1) and the line now says
+  no frame succeeded and gives the shared reason; evaluate, which keeps nothing then, says "no frame succeeded".
 """
 from __future__ import annotations
 
+import csv
 import hashlib
 from pathlib import Path
 
+import numpy as np
 import pytest
 from cli_result import one_line
 from click.testing import CliRunner
@@ -20,6 +25,7 @@ from colmap_frame import write_two_image_model
 from tiny_inputs import write_gradient_frames
 
 from depthkit.cli.main import main
+from depthkit.io.images import write_png
 
 
 def digest(folder: Path) -> dict[str, str]:
@@ -79,3 +85,23 @@ def test_gt_scale_without_gt_on_a_colmap_model_says_it_needs_gt(tmp_path, comman
                    "depthkit: error: --gt-scale: sets the depth scale of the ground truth", "no --gt was given",
                    "add --gt DIR or drop --gt-scale")
     assert "--sampler" not in line
+
+
+# -- (3) every frame fails for one reason -------------------------------------------------------------------------
+def test_a_batch_where_no_frame_succeeds_keeps_the_report_and_says_so(tmp_path):
+    """Was "3 of 3 frames failed (0000, 0001, 0002); see OUT/failures.csv", as for a batch that mostly ran."""
+    ds = write_gradient_frames(tmp_path / "ds", 3)
+    for image in (ds / "rgb").iterdir():
+        write_png(image, np.full((36, 48, 3), 128, np.uint8))  # flat grey: no FAST corner
+    before, out = digest(ds), tmp_path / "out"
+    common = [tmp_path / "linear.yaml", "--dataset", ds, "--sampler", "keypoints", "--out", out]
+    line = one_line(invoke(tmp_path, "batch", *common, "--no-meshes"), 1,
+                    "depthkit: error: no frame succeeded: all 3 frames failed (0000, 0001, 0002), all at load: "
+                    "sampling: no FAST corner of the image has valid depth", f"see {out / 'failures.csv'}")
+    assert line.endswith(f"see {out / 'failures.csv'}") and digest(ds) == before
+    with open(out / "failures.csv") as fh:  # the failure report stays: it is the record of what went wrong
+        assert [r["frame"] for r in csv.DictReader(fh)] == ["0000", "0001", "0002"]
+    assert not any(p.is_dir() for p in out.iterdir())
+    one_line(invoke(tmp_path, "evaluate", *common[:-1], tmp_path / "ev"), 1,
+             "evaluate: no frame succeeded (3 failed; frame 0000 at load: sampling: no FAST corner")
+    assert not (tmp_path / "ev").exists()

@@ -316,7 +316,9 @@ def test_batch_keeps_stdout_clean_and_records_a_broken_plugin_per_frame(plugin, 
     assert result.stdout == f"{out}\n"  # the plugin's print went to stdout, before the folder batch prints
     lines = [line for line in result.stderr.splitlines() if line.strip()]
     assert result.exit_code == 1 and lines == ["hello from a plugin"] * 2 + [
-        f"depthkit: error: 2 of 2 frames failed (0000, 0001); see {out / 'failures.csv'}"], result.stderr
+        "depthkit: error: no frame succeeded: all 2 frames failed (0000, 0001), all at predict.mine: predict.mine "
+        f"({__name__}): wrote depth, which it does not declare in `provides`; a stage leaves the fields it does not "
+        f"provide as they are; see {out / 'failures.csv'}"], result.stderr
     with open(out / "failures.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert [r["frame"] for r in rows] == ["0000", "0001"]
