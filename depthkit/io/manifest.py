@@ -268,13 +268,20 @@ def is_current(folder: str | Path, kind: str, config: Mapping[str, Any], inputs:
             and not inputs_changed(man, inputs) and files_intact(folder, man["files"]))
 
 
+def _listed_below(known: set[str], rel: str) -> bool:
+    """True when a known path lies inside the folder `rel` (relative, posix)."""
+    prefix = rel + "/"
+    return any(k.startswith(prefix) for k in known)
+
+
 def unknown_files(folder: str | Path) -> list[str]:
     """Files under `folder` that no manifest (of their folder or an enclosing one inside `folder`) lists.
 
     `manifest.json` files that are valid, and `timings.json` beside one, count as known.
     Hidden depthkit staging folders and claim files are skipped (see `depthkit.io.outfolder`). A symbolic link
     to a folder (never followed) and an empty folder are none depthkit writes either: listed with a trailing `/`
-    (they were passed over, and `--resume` left them in a folder it called complete).
+    (they were passed over, and `--resume` left them in a folder it called complete). An empty folder an
+    enclosing manifest lists files in (a run's frame folder, emptied) is depthkit's: `--resume` writes it again.
     """
     from depthkit.io.outfolder import is_staging_name
 
@@ -284,8 +291,8 @@ def unknown_files(folder: str | Path) -> list[str]:
     for dirpath, dirnames, filenames in os.walk(root):
         dirnames[:] = sorted(d for d in dirnames if not is_staging_name(d))
         rel_dir = Path(dirpath).relative_to(root)
-        if rel_dir != Path(".") and not dirnames and not filenames:
-            unknown.append(f"{rel_dir.as_posix()}/")  # an empty folder
+        if rel_dir != Path(".") and not dirnames and not filenames and not _listed_below(known, rel_dir.as_posix()):
+            unknown.append(f"{rel_dir.as_posix()}/")  # an empty folder (not one an enclosing manifest lists files in)
         for name in list(dirnames):
             if os.path.islink(os.path.join(dirpath, name)):  # os.walk lists it, never enters it
                 dirnames.remove(name)
