@@ -132,7 +132,8 @@ def tie_break(v: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def canonical_mesh(mesh):
-    """The same mesh with vertices sorted by position and triangles sorted (winding kept).
+    """The same mesh with vertices sorted by position and triangles sorted (winding kept), welded (`weld`) and
+    with unit normals.
 
     Open3D's parallel hash map hands blocks out in a varying order, so the raw
     extraction lists the same vertices in a different order from run to run;
@@ -151,13 +152,48 @@ def canonical_mesh(mesh):
     shift = np.argmin(t, axis=1)  # rotate each triangle to start at its smallest index: same winding
     t = np.take_along_axis(t, (shift[:, None] + np.arange(3)) % 3, axis=1)
     t = t[np.lexsort((t[:, 2], t[:, 1], t[:, 0]))]
-    out = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v[order]),
+    keep, t = weld(v[order], t)
+    out = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v[order][keep]),
                                     o3d.utility.Vector3iVector(t.astype(np.int32)))
     if mesh.has_vertex_colors():
-        out.vertex_colors = o3d.utility.Vector3dVector(np.asarray(mesh.vertex_colors)[order])
+        out.vertex_colors = o3d.utility.Vector3dVector(np.asarray(mesh.vertex_colors)[order][keep])
     if mesh.has_vertex_normals():
-        out.vertex_normals = o3d.utility.Vector3dVector(np.asarray(mesh.vertex_normals)[order])
+        n = np.asarray(mesh.vertex_normals)[order][keep]
+        length = np.linalg.norm(n, axis=1, keepdims=True)
+        # Open3D interpolates the voxels' unit gradients along each edge and does not normalise again (lengths
+        # 0.998 came out): a unit normal, or +z where the gradient vanished
+        n = np.where(length > 0, n / np.where(length > 0, length, 1.0), [0.0, 0.0, 1.0])
+        out.vertex_normals = o3d.utility.Vector3dVector(n)
     return out
+
+
+def weld(v: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices to keep, triangles re-indexed) of a mesh whose vertices `v` are sorted by position.
+
+    Marching cubes puts one vertex per edge where the surface passes through a voxel corner, so several vertices
+    share a position and the triangles between them have zero area (1,104 of 53,072 in a 3-frame fusion), which
+    other tools count as broken faces. Vertices at one position become the first of them; triangles left with a
+    repeated vertex or zero area, and repeated triangles (same vertices, either winding), are dropped; vertices no
+    triangle uses then go. Triangles stay sorted.
+    """
+    if len(v) == 0:
+        return np.zeros(0, np.int64), t
+    first = np.ones(len(v), bool)
+    first[1:] = np.any(v[1:] != v[:-1], axis=1)
+    t = (np.cumsum(first) - 1)[t]
+    pos = v[first]
+    area2 = np.linalg.norm(np.cross(pos[t[:, 1]] - pos[t[:, 0]], pos[t[:, 2]] - pos[t[:, 0]]), axis=1)
+    ok = (t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 0] != t[:, 2]) & (area2 > 0)
+    t = t[ok]
+    _, once = np.unique(np.sort(t, axis=1), axis=0, return_index=True)
+    t = t[np.sort(once)]
+    used = np.zeros(len(pos), bool)
+    used[t.ravel()] = True
+    t = (np.cumsum(used) - 1)[t]
+    shift = np.argmin(t, axis=1)
+    t = np.take_along_axis(t, (shift[:, None] + np.arange(3)) % 3, axis=1)
+    t = t[np.lexsort((t[:, 2], t[:, 1], t[:, 0]))]
+    return np.flatnonzero(first)[used], t
 
 
 class TSDFVolume:
