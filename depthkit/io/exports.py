@@ -10,7 +10,8 @@
   pointing at the files above in this folder (and a plugin's file parameters made absolute), so
   `depthkit run OUT/pipeline.yaml --out OTHER` repeats the run: the same depth, meshes and metrics;
 - depth PNG scale: the dataset's convention (KITTI 256, TUM 5000, else 1000) or the one asked
-  for; a depth that does not fit in uint16 at that scale is an error naming the frame;
+  for; a depth that does not fit in uint16 at that scale is an error naming the frame; a positive depth under
+  half a step is stored as 1, not as 0 (= no depth);
 - colour maps: a fixed depth range (`color_max`, else per dataset: NYU 10 m, KITTI 80 m, else the
   99th percentile), colour-bar legends `depth_colorbar.png` / `error_colorbar.png`, and the
   ranges recorded in `metrics.json` (`color_maps`);
@@ -398,9 +399,17 @@ def map_images(frame: Frame, depth: np.ndarray, png_scale: float | None = None, 
 
 
 def depth_png_array(depth: np.ndarray, scale: float) -> np.ndarray:
-    """H×W uint16 of `depth` (metres) × `scale`, rounded; invalid (≤ 0, NaN) → 0. Callers check the range first."""
+    """H×W uint16 of `depth` (metres) × `scale`, rounded; invalid (≤ 0, NaN) → 0. Callers check the range first.
+
+    A positive depth under half a PNG step is stored as 1 (the nearest depth the PNG can hold), never 0: 0 means
+    "no depth", and samples from 1 mm to 10 km at scale 7 left 43 valid pixels of depth.npy invalid in depth.png.
+
+    >>> depth_png_array(np.array([0.0004, 0.0, -1.0, np.nan, 0.0016]), 1000.0).tolist()
+    [1, 0, 0, 0, 2]
+    """
     d = np.nan_to_num(np.asarray(depth, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
-    return np.round(np.maximum(d, 0.0) * scale).astype(np.uint16)
+    stored = np.round(np.maximum(d, 0.0) * scale)
+    return np.where((d > 0) & (stored < 1), 1.0, stored).astype(np.uint16)
 
 
 def png_bytes(image: np.ndarray) -> bytes:
