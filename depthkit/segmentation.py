@@ -160,15 +160,25 @@ def _int_keys(data, where: str) -> dict[int, str]:
     if not isinstance(data, dict):
         raise UsageError(f"{where}: expected a mapping of class id -> name")
     out: dict[int, str] = {}
+    spelled: dict[int, object] = {}
     from depthkit.io.configfile import brief
+    from depthkit.numbers import parse_number
 
     for key, value in data.items():
         try:
             if isinstance(key, bool) or (isinstance(key, float) and not key.is_integer()):
                 raise ValueError
-            cid = int(key)
+            # text in decimal digits only: int() read '1_0' as 10 and '٣' as 3
+            number = parse_number(key, whole=True) if isinstance(key, str) else int(key)
+            if number is None:
+                raise ValueError
+            cid = int(number)
         except (TypeError, ValueError, OverflowError):
             raise UsageError(f"{where}: class id {brief(key)} is not an integer") from None
+        if cid in spelled:  # {1: a, '1': b} kept the last name silently
+            raise UsageError(f"{where}: class id {cid} is given twice ({brief(spelled[cid])} and {brief(key)}); "
+                             "give each class one name")
+        spelled[cid] = key
         if cid < 0:
             raise UsageError(f"{where}: class id {cid} is negative (class ids and label values are ≥ 0)")
         if isinstance(value, bool) or not isinstance(value, (str, int, float)) \
