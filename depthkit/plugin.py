@@ -53,7 +53,8 @@ class Param:
         if value is None:
             if self.optional:
                 return None
-            raise UsageError(f"{where}: parameter '{self.name}' needs a {self.type_name}, got null")
+            article = "an" if self.type_name[:1] in "aeiou" else "a"  # "needs a int" read wrong
+            raise UsageError(f"{where}: parameter '{self.name}' needs {article} {self.type_name}, got null")
         from depthkit.io.configfile import brief
         from depthkit.numbers import number_hint
 

@@ -9,7 +9,8 @@ unknown -p keys) found the rest refused in one line or run to the end.
 
 - `segment.labels` `names: {1: floor, "1": wall}`: one class named twice (an int and a text key) kept the last
   name silently; refused, naming the class and both spellings. `names: {"1_0": x}` was class 10 (Python's int()
-  reads '1_0' and '٣'); a text class id is now decimal digits only.
+  reads '1_0' and '٣'); a text class id is now decimal digits only;
+- `deform.iterations=null`: the line said "needs a int"; it says "needs an int".
 """
 from __future__ import annotations
 
@@ -52,3 +53,7 @@ def test_a_text_class_id_is_decimal_digits_only(tmp_path):
     """'1_0' was class 10 (int() reads underscores), so a typo named another class."""
     refused(tmp_path, "validate", ['segment.names={"1_0": box}'], 2, "class id '1_0' is not an integer")
 
+
+def test_an_int_parameter_given_null_says_an_int(tmp_path):
+    """The line said "parameter 'iterations' needs a int, got null"."""
+    refused(tmp_path, "run", ["deform.iterations=null"], 2, "deform.smd: parameter 'iterations' needs an int, got null")
