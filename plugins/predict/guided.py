@@ -73,6 +73,14 @@ class GuidedPredictor(Plugin):
             if params["use"] == wanted and wanted not in available:
                 raise UsageError(f"{cls.qualified_name()}: use={wanted} needs {wanted}, which no earlier stage "
                                  f"provides (add a {stage} stage before it, or use: auto)")
+        # a value that would change nothing was taken silently (as deform's smoothed_alpha with spokes is refused)
+        default = {p.name: p.default for p in cls.params}
+        for name, applies, needed, fix in (("barrier", params["use"] != "none", "barriers (use: auto, labels or "
+                                            "edges)", "use: auto"),
+                                           ("edge_fill", params["exact"], "exact: true", "exact: true")):
+            if not applies and params[name] != default[name]:
+                raise UsageError(f"{cls.qualified_name()}: parameter '{name}' ({params[name]}) applies with {needed} "
+                                 f"only; set {fix}, or leave {name} out")
 
     def run(self, frame: Frame) -> None:
         from depthkit.propagation import guided_plane_fit

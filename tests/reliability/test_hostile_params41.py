@@ -10,7 +10,10 @@ unknown -p keys) found the rest refused in one line or run to the end.
 - `segment.labels` `names: {1: floor, "1": wall}`: one class named twice (an int and a text key) kept the last
   name silently; refused, naming the class and both spellings. `names: {"1_0": x}` was class 10 (Python's int()
   reads '1_0' and '٣'); a text class id is now decimal digits only;
-- `deform.iterations=null`: the line said "needs a int"; it says "needs an int".
+- `deform.iterations=null`: the line said "needs a int"; it says "needs an int";
+- `predict.guided` `use: none` with `barrier: 3`, and `exact: false` with `edge_fill: 0.9`: validate and run took
+  a value that changes nothing (no barrier without labels/edges; edge_fill spreads the exact correction only);
+  refused, as deform's smoothed_alpha with the spokes energy is.
 """
 from __future__ import annotations
 
@@ -57,3 +60,15 @@ def test_a_text_class_id_is_decimal_digits_only(tmp_path):
 def test_an_int_parameter_given_null_says_an_int(tmp_path):
     """The line said "parameter 'iterations' needs a int, got null"."""
     refused(tmp_path, "run", ["deform.iterations=null"], 2, "deform.smd: parameter 'iterations' needs an int, got null")
+
+
+@pytest.mark.parametrize("command", ["validate", "run"])
+@pytest.mark.parametrize(("sets", "needle"), [
+    (["predict.use=none", "predict.barrier=3"],
+     "predict.guided: parameter 'barrier' (3.0) applies with barriers (use: auto, labels or edges) only"),
+    (["predict.exact=false", "predict.edge_fill=0.9"],
+     "predict.guided: parameter 'edge_fill' (0.9) applies with exact: true only"),
+])
+def test_a_guided_parameter_that_would_change_nothing_is_refused(tmp_path, command, sets, needle):
+    """Was exit 0: the value was read and never used, the map the same as without it."""
+    refused(tmp_path, command, sets, 2, needle)
