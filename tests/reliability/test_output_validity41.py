@@ -18,7 +18,7 @@ import pytest
 from click.testing import CliRunner
 
 from depthkit.cli.main import main
-from tests.reliability.tiny_inputs import write_sequence
+from tiny_inputs import write_sequence
 
 
 def mesh_problems(path: Path) -> list[str]:
