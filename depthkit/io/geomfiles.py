@@ -429,20 +429,21 @@ _PLY_KINDS = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short":
 _OPEN3D_TRIPLES = (("x", "y", "z"), ("nx", "ny", "nz"))
 
 
-def read_ply_xyz_in_any_order(path: Path) -> np.ndarray | None:
-    """N×3 float64 x, y, z of a PLY whose vertex properties Open3D cannot read in their order, else None.
+def _ply_layout(path: Path) -> tuple[list[bytes], list[tuple[str, int, list[tuple[str, str]]]], str, int] | None:
+    """(header lines, elements, format, offset of the body) of PLY `path`; None without an `end_header` line.
 
-    Open3D's reader moves to the next vertex when it has read `z` (or `nz`): with `z` before `x` or `y` (a file
-    written `z x y`, or normals `nz ny nx`) it filled each vertex from two and stopped at the last one ("RPly:
-    Aborted by user"), refusing a valid file. Such a file is read here, when no element before its vertices and
-    none of their properties is a list (the header's counts were checked by `ply_header`); None otherwise too."""
-    elements: list[tuple[str, int, list[tuple[str, str]]]] = []  # (name, count, [(kind, name)]), kind "list": a list
+    Each element is (name, count, [(kind, name)]): kind a numpy type code of `_PLY_KINDS`, "list", or "?"."""
+    head: list[bytes] = []
+    elements: list[tuple[str, int, list[tuple[str, str]]]] = []
     fmt = ""
     with path.open("rb") as fh:
         for _ in range(100_000):
             line = fh.readline(4096)
-            if not line or line.strip() == b"end_header":
-                break
+            if not line:
+                return None
+            head.append(line)
+            if line.strip() == b"end_header":
+                return head, elements, fmt, fh.tell()
             words = line.decode("ascii", "replace").split()
             if len(words) >= 2 and words[0] == "format":
                 fmt = words[1]
@@ -450,7 +451,20 @@ def read_ply_xyz_in_any_order(path: Path) -> np.ndarray | None:
                 elements.append((words[1], int(words[2]), []))
             elif len(words) >= 3 and words[0] == "property" and elements:
                 elements[-1][2].append(("list" if words[1] == "list" else _PLY_KINDS.get(words[1], "?"), words[-1]))
-        start = fh.tell()
+    return None
+
+
+def read_ply_xyz_in_any_order(path: Path) -> np.ndarray | None:
+    """N×3 float64 x, y, z of a PLY whose vertex properties Open3D cannot read in their order, else None.
+
+    Open3D's reader moves to the next vertex when it has read `z` (or `nz`): with `z` before `x` or `y` (a file
+    written `z x y`, or normals `nz ny nx`) it filled each vertex from two and stopped at the last one ("RPly:
+    Aborted by user"), refusing a valid file. Such a file is read here, when no element before its vertices and
+    none of their properties is a list (the header's counts were checked by `ply_header`); None otherwise too."""
+    layout = _ply_layout(path)
+    if layout is None:
+        return None
+    _, elements, fmt, start = layout
     names = [n for e in elements if e[0] == "vertex" for _, n in e[2]]
     if not all(p in names for p in "xyz") or not any(
             t[2] in names and names.index(t[2]) < max(names.index(p) for p in t[:2] if p in names)
@@ -503,27 +517,10 @@ def ply_in_open3d_order(path: Path) -> bytes | None:
     records are rewritten with the same values in x, y, z order; the faces and every other element are kept as
     they are. None too when no element before the vertices, and no vertex property, is a list (then the vertex
     records are no fixed layout) or the file is shorter than its header says."""
-    head: list[bytes] = []
-    elements: list[tuple[str, int, list[tuple[str, str]]]] = []
-    fmt = ""
-    with path.open("rb") as fh:
-        for _ in range(100_000):
-            line = fh.readline(4096)
-            if not line:
-                return None
-            head.append(line)
-            if line.strip() == b"end_header":
-                break
-            words = line.decode("ascii", "replace").split()
-            if len(words) >= 2 and words[0] == "format":
-                fmt = words[1]
-            elif len(words) == 3 and words[0] == "element" and words[2].isdigit():
-                elements.append((words[1], int(words[2]), []))
-            elif len(words) >= 3 and words[0] == "property" and elements:
-                elements[-1][2].append(("list" if words[1] == "list" else _PLY_KINDS.get(words[1], "?"), words[-1]))
-        else:
-            return None
-        start = fh.tell()
+    layout = _ply_layout(path)
+    if layout is None:
+        return None
+    head, elements, fmt, start = layout
     kinds = [e[0] for e in elements]
     if "vertex" not in kinds:
         return None
