@@ -21,13 +21,13 @@ API; a refusal is one line naming the option, file or argument, no --out left an
 """
 from __future__ import annotations
 
-import hashlib
 import logging
 from pathlib import Path
 
 import numpy as np
 import pytest
 from api_frame import LIN, RGB, SP, H, K, W
+from cli_frames import refused
 from cli_result import one_line
 from click.testing import CliRunner
 from colmap_frame import write_two_image_model
@@ -37,24 +37,6 @@ import depthkit
 from depthkit.cli.main import main
 from depthkit.datasets import open_dataset
 from depthkit.errors import DataError, UsageError
-
-
-def digest(folder: Path) -> dict[str, str]:
-    return {str(p.relative_to(folder)): hashlib.sha1(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
-
-
-def invoke(tmp_path: Path, *args):
-    (tmp_path / "linear.yaml").write_text("- {stage: predict, plugin: linear}\n")
-    return CliRunner().invoke(main, ["-q", *[str(a) for a in args]])
-
-
-def refused(tmp_path: Path, inputs: Path, code: int, args: list, *needles: str) -> str:
-    """The one line of a command refused with exit `code`, which leaves no --out and `inputs` as they were."""
-    before = digest(inputs)
-    line = one_line(invoke(tmp_path, *args), code, *needles)
-    assert not (tmp_path / "out").exists() and digest(inputs) == before
-    return line
 
 
 def batch(tmp_path: Path, dataset: Path, *extra) -> list:
