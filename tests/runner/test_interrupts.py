@@ -31,17 +31,17 @@ def staging(out: Path) -> list[Path]:
     return [p for p in out.parent.glob(f".{out.name}.*") if "staging" in p.name or "old" in p.name]
 
 
-def one_trial(args: tuple[int, str, Path, Path, Path, dict[str, str], dict[str, str], float]) -> str:
+def one_trial(args: tuple[int, str, Path, Path, Path, dict[str, str], dict[str, str], float, int]) -> str:
     """Rerun into a finished folder, signal it at a random moment; '' when everything held, else what broke
     ('stopped' when the signal stopped the run and the old folder is untouched)."""
-    seed, sig, pipe, data, root, before, clean, window = args
+    seed, sig, pipe, data, root, before, clean, window, trials = args
     rng = random.Random(seed)
     out = root / f"out{seed}"
     proc = subprocess.Popen(batch_cmd(pipe, data, out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     t0 = time.monotonic()
     while not staging(out) and proc.poll() is None and time.monotonic() - t0 < 60:
         time.sleep(0.002)  # the run is under way once its staging folder exists
-    time.sleep(rng.uniform(0.0, window))
+    time.sleep(window * (seed + rng.random()) / trials)  # stratified: trial k signals in the k-th slice of the window
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT if sig == "INT" else signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
@@ -82,7 +82,7 @@ def test_signals_at_random_moments_leave_the_previous_folder_as_it_was(tmp_path,
     for seed in range(12):  # 20 until the suite neared 10 minutes on 2 cores
         out = tmp_path / f"out{seed}"
         subprocess.run(["cp", "-a", str(ref), str(out)], check=True)
-        trials.append((seed, sig, pipe, nyu_dir, tmp_path, tree(out), clean, window))
+        trials.append((seed, sig, pipe, nyu_dir, tmp_path, tree(out), clean, window, 12))
     with ThreadPoolExecutor(2) as pool:
         outcomes = list(pool.map(one_trial, trials))
     problems = [p for p in outcomes if p not in ("", "stopped")]
