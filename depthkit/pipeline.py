@@ -305,6 +305,7 @@ class Pipeline:
                              f"{{'rgb', 'sparse', 'gt'}}), got {available!r}")
         have = set(fields) | BASE_FIELDS
         plugins: list[Plugin] = []
+        had: list[frozenset[str]] = []  # the fields each stage found on the frame
         for i, spec in enumerate(self.stages, start=1):
             cls = get(spec.stage, spec.plugin)
             with plugin_code(cls, "__init__"):
@@ -313,15 +314,60 @@ class Pipeline:
                 cls.check(plugin.params_values, frozenset(have))
             missing = [f for f in cls.requires if f not in have]
             if missing:
+                later = self._later_provider(i, missing)
+                if later:
+                    raise UsageError(f"{self.source}: stage {i} ({spec.key}) requires {', '.join(missing)}, which "
+                                     f"only the later {later} provides; stages run in the order listed: put it before "
+                                     f"stage {i}")
                 providers = _providers_of(missing)
                 hint = f" (add a stage that provides it, e.g. {providers})" if providers else ""
                 raise UsageError(
                     f"{self.source}: stage {i} ({spec.key}) requires {', '.join(missing)}, "
                     f"which no earlier stage or input provides{hint}"
                 )
+            had.append(frozenset(have))
             have.update(cls.provides)
             plugins.append(plugin)
+        self._check_order(plugins, had)
         return plugins
+
+    def _later_provider(self, index: int, fields: list[str]) -> str:
+        """"stage K (stage.plugin)" for the first stage after stage `index` (1-based) providing one of `fields`."""
+        for k, spec in enumerate(self.stages[index:], start=index + 1):
+            try:
+                provides = get(spec.stage, spec.plugin).provides
+            except UsageError:  # refused, with its hints, when the loop reaches it
+                return ""
+            if set(fields) & set(provides):
+                return f"stage {k} ({spec.key})"
+        return ""
+
+    def _check_order(self, plugins: list[Plugin], had: list[frozenset[str]]) -> None:
+        """Refuse a stage placed after one that reads its output: `predict.guided` (barriers: auto) then
+        `segment.felzenszwalb` ran without the segments; `predict.guided` then `edge.canny` made edges nothing read.
+
+        Stage i providing field f comes too late when an earlier stage j reads f (`Plugin.reads`: required or
+        used when present) and found no f on the frame, unless stage i depends on stage j's output (directly or
+        through stages between: `segment.objects` after the predictor whose depth it measures). A stage whose
+        output no stage reads (`predict.linear` then `segment.slic`, for labels.png) is accepted: it is a result.
+        """
+        reads = [set(type(p).reads(p.params_values, have)) for p, have in zip(plugins, had, strict=True)]
+        depends: list[set[int]] = []  # the earlier stages each stage's inputs came from, transitively
+        for i, wanted in enumerate(reads):
+            deps: set[int] = set()
+            for f in wanted:
+                source = next((k for k in range(i - 1, -1, -1) if f in plugins[k].provides), None)
+                if source is not None:
+                    deps |= {source} | depends[source]
+            depends.append(deps)
+        for i, plugin in enumerate(plugins):
+            for j in range(i):
+                late = [f for f in plugin.provides if f in reads[j] and f not in had[j]]
+                if late and j not in depends[i]:
+                    raise UsageError(
+                        f"{self.source}: stage {i + 1} ({plugin.qualified_name()}) provides {', '.join(late)}, which "
+                        f"the earlier stage {j + 1} ({plugins[j].qualified_name()}) reads; stages run in the order "
+                        f"listed: put the {plugin.stage} stage before stage {j + 1}")
 
     def validate(self, available: Iterable[str] = BASE_FIELDS) -> list[Plugin]:
         """`build`, plus what every run that writes a result needs: a stage that produces a depth map."""

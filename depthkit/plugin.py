@@ -144,6 +144,10 @@ class Plugin:
     requires: ClassVar[tuple[str, ...]] = ()
     #: Frame fields this plugin writes.
     provides: ClassVar[tuple[str, ...]] = ()
+    #: Frame fields this plugin reads when an earlier stage provided them, and runs without otherwise (a
+    #: predictor's barriers, a segmenter's depth): `Pipeline.build` refuses a stage providing one of them placed
+    #: after this one, since this one never saw it. Override `reads` where a parameter decides.
+    uses: ClassVar[tuple[str, ...]] = ()
     params: ClassVar[tuple[Param, ...]] = ()
     #: Heavy modules `run` imports on first use (Open3D, torch, scikit-image, ...). `warm_up` imports
     #: them; a long-running worker calls it once at start-up, so no frame pays them.
@@ -155,6 +159,12 @@ class Plugin:
     @classmethod
     def qualified_name(cls) -> str:
         return f"{cls.stage}.{cls.name}"
+
+    @classmethod
+    def reads(cls, params: dict[str, Any], available: frozenset[str]) -> tuple[str, ...]:
+        """The frame fields this plugin reads with these resolved parameters when the inputs and earlier stages
+        provide `available`: `requires`, then `uses`."""
+        return tuple(dict.fromkeys(cls.requires + cls.uses))
 
     @classmethod
     def summary(cls) -> str:

@@ -74,6 +74,7 @@ class CheckpointPredictor(Plugin):
     architecture: ClassVar[str] = ""
     requires = ("rgb", "sparse")
     provides = ("depth_pred",)
+    uses = ("depth_pred",)  # an earlier predictor's map is the prior of a model trained with one
     params = (
         Param("checkpoint", str, "",
               "checkpoint file written by `depthkit train` (architecture and normalisation inside)"),

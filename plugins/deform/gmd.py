@@ -29,6 +29,7 @@ class GlobalMeshDeformation(Plugin):
     name = "gmd"
     requires = ("depth_pred",)
     provides = ("meshes", "meshes_deformed")
+    uses = ("labels",)  # the whole-frame mesh is cut into the segments' objects
     lazy_imports = ("open3d", "depthkit.deformation", "depthkit.meshing")
     params = ARAP_PARAMS + (
         Param("robust", bool, True, "anchor only on trusted samples (frame.sample_weight ≥ 0.5, estimated by "

@@ -77,6 +77,7 @@ class SemanticMeshDeformation(Plugin):
     name = "smd"
     requires = ("meshes",)
     provides = ("meshes_deformed",)
+    uses = ("depth_pred",)  # the whole-frame field that aligns each object before its ARAP
     lazy_imports = ("open3d", "depthkit.deformation", "depthkit.meshing")
     params = tuple(p for p in ARAP_PARAMS if p.name != "align") + (
         Param("align", str, "auto", "start of each object's ARAP: auto (field or own_field, whichever predicts "

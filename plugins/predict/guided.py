@@ -24,6 +24,8 @@ Logs `frame.log["guided"]` = {"sigma_s": pixels, "ridge": the slope damping used
 """
 from __future__ import annotations
 
+from typing import Any
+
 from depthkit.errors import DataError
 from depthkit.frame import Frame
 from depthkit.plugin import Param, Plugin
@@ -69,10 +71,10 @@ class GuidedPredictor(Plugin):
         super().check(params, available)
         from depthkit.errors import UsageError
 
-        for wanted, stage in (("labels", "segment"), ("edges", "edge")):
+        for wanted, stage in (("labels", "a segment"), ("edges", "an edge")):
             if params["use"] == wanted and wanted not in available:
                 raise UsageError(f"{cls.qualified_name()}: use={wanted} needs {wanted}, which no earlier stage "
-                                 f"provides (add a {stage} stage before it, or use: auto)")
+                                 f"provides (add {stage} stage before it, or use: auto)")
         # a value that would change nothing was taken silently (as deform's smoothed_alpha with spokes is refused)
         default = {p.name: p.default for p in cls.params}
         for name, applies, needed, fix in (("barrier", params["use"] != "none", "barriers (use: auto, labels or "
@@ -82,6 +84,12 @@ class GuidedPredictor(Plugin):
                 raise UsageError(f"{cls.qualified_name()}: parameter '{name}' ({params[name]}) applies with {needed} "
                                  f"only; set {fix}, or leave {name} out")
 
+    @classmethod
+    def reads(cls, params: dict[str, Any], available: frozenset[str]) -> tuple[str, ...]:
+        """The barriers `use` names; auto reads labels, and edges only where no earlier stage gave labels."""
+        auto = ("labels",) if "labels" in available else ("labels", "edges")
+        return cls.requires + {"auto": auto, "labels": ("labels",), "edges": ("edges",), "none": ()}[params["use"]]
+
     def run(self, frame: Frame) -> None:
         from depthkit.propagation import guided_plane_fit
         from depthkit.robust import frame_reliability
@@ -89,9 +97,9 @@ class GuidedPredictor(Plugin):
         use = self["use"]
         labels = frame.labels if use in ("auto", "labels") else None
         edges = frame.edges if (use == "edges" or (use == "auto" and labels is None)) else None
-        for wanted, have, stage in (("labels", labels, "segment"), ("edges", edges, "edge")):
+        for wanted, have, stage in (("labels", labels, "a segment"), ("edges", edges, "an edge")):
             if use == wanted and have is None:
-                raise DataError(f"predict.guided: use={wanted} but the frame has no {wanted} (add a {stage} stage)")
+                raise DataError(f"predict.guided: use={wanted} but the frame has no {wanted} (add {stage} stage)")
         shape = dict(spacing=self["spacing"], sigma_r=self["sigma_r"], iterations=self["iterations"], labels=labels,
                      edges=edges, barrier=self["barrier"])
         if self["robust"]:

@@ -45,6 +45,7 @@ class PinholeProjector(Plugin):
     name = "pinhole"
     requires = ("depth_pred",)
     provides = ("clouds",)
+    uses = ("labels",)  # one cloud per segment when there are labels
     lazy_imports = ("open3d",)
     params = (
         Param("background", str, "object", "label-0 pixels: 'object' (their own object, id 0) or 'none' (no points)",

@@ -37,6 +37,7 @@ class RaycastRasterizer(Plugin):
     name = "raycast"
     requires = ("meshes_deformed",)
     provides = ("depth", "object_ids")
+    uses = ("depth_pred",)  # the detail between vertices and the fallback of the misses
     lazy_imports = ("open3d", "depthkit.geometry", "depthkit.meshing")
     params = (Param("fallback", str, "vertices", "pixels no ray hits: vertices (own deformed vertex, then "
                     "corrected prediction), prediction or zero", choices=FALLBACKS),

@@ -30,6 +30,7 @@ class GeometricSegmenter(Plugin):
     name = "geometric"
     requires = ("rgb", "sparse", "intrinsics")
     provides = ("labels",)
+    uses = ("depth_pred",)  # geometry from the prediction when there is one, else from the samples
     lazy_imports = ("skimage.segmentation", "depthkit.segmentation", "depthkit.propagation")
     params = (
         Param("scale", float, 200.0, "Felzenszwalb scale of the colour over-segmentation", minimum=1e-6),

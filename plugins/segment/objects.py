@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import sys
 from dataclasses import fields
+from typing import Any
 
 import numpy as np
 
@@ -48,6 +49,11 @@ class ObjectSegmenter(Plugin):
         Param("depth", str, "auto", "geometry from: auto (depth_pred when present, else guided), guided",
               choices=("auto", "guided")),
     ) + _criteria_params()
+
+    @classmethod
+    def reads(cls, params: dict[str, Any], available: frozenset[str]) -> tuple[str, ...]:
+        """depth: auto measures the geometry on an earlier stage's depth_pred when there is one."""
+        return cls.requires + (("depth_pred",) if params["depth"] == "auto" else ())
 
     def run(self, frame: Frame) -> None:
         from depthkit.objects import segment_objects

@@ -1,0 +1,122 @@
+"""Hostile pipeline files and command-line chains (round 42), through the command line in process (CliRunner): each
+case was a defect before (the docstring of each test says how); a refusal is one line naming the file or the
+stage and what was expected, with no --out left and the inputs unchanged.
+
+- a stage placed after a stage that reads its output (`predict.guided` then `segment.felzenszwalb` or
+  `edge.rgb-canny`, `project.pinhole` then `segment`): validate, run and the load … export chain took it, and the
+  earlier stage ran without what the later one provides (guided without barriers, one cloud for the whole frame);
+  refused, naming both stages and the order. A required field that only a later stage provides (`triangulate`
+  before `project`) said "no earlier stage or input provides" and suggested the very stage already in the file; it
+  now names that later stage and says to put it first. Still accepted: a stage whose output no stage reads
+  (`predict.linear` then `segment.slic`, for labels.png), a stage that reads the earlier one's output
+  (`segment.objects` measuring `predict.guided`'s depth, samples/nyu-objects.yaml; `segment.objects` first and
+  `predict.guided use: labels` after it), and `predict.guided use: none` before a segment stage.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from cli_frames import digest, invoke
+from cli_result import one_line
+
+ROOM = Path(__file__).resolve().parents[2] / "samples" / "room"
+INPUTS = ["--rgb", ROOM / "rgb.png", "--sparse", ROOM / "sparse.csv", "--intrinsics", ROOM / "intrinsics.json"]
+
+
+def pipeline(tmp_path: Path, text: str, name: str = "p.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def refused(tmp_path: Path, args: list, code: int, *needles: str) -> str:
+    """The one line of a refused command, which leaves no --out and the room inputs as they were."""
+    before = digest(ROOM)
+    line = one_line(invoke(tmp_path, *args), code, *needles)
+    assert not (tmp_path / "out").exists() and digest(ROOM) == before
+    return line
+
+
+def ran(tmp_path: Path, args: list) -> Path:
+    result = invoke(tmp_path, *args)
+    assert result.exit_code == 0, result.output
+    return tmp_path / "out"
+
+
+# -- (1) a stage after the stage that reads its output ---------------------------------------------------------
+LATE = [
+    ("- {stage: predict, plugin: guided}\n- {stage: segment, plugin: felzenszwalb}\n",
+     "stage 2 (segment.felzenszwalb) provides labels, which the earlier stage 1 (predict.guided) reads",
+     "put the segment stage before stage 1"),
+    ("- {stage: predict, plugin: guided}\n- {stage: edge, plugin: rgb-canny}\n",
+     "stage 2 (edge.rgb-canny) provides edges, which the earlier stage 1 (predict.guided) reads",
+     "put the edge stage before stage 1"),
+    ("- {stage: predict, plugin: linear}\n- {stage: deform, plugin: gmd}\n- {stage: segment, plugin: slic}\n"
+     "- {stage: rasterize, plugin: vertices}\n",
+     "stage 3 (segment.slic) provides labels, which the earlier stage 2 (deform.gmd) reads", "before stage 2"),
+    ("- {stage: predict, plugin: linear}\n- {stage: project, plugin: pinhole}\n- {stage: segment, plugin: slic}\n"
+     "- {stage: triangulate, plugin: grid}\n- {stage: deform, plugin: none}\n- {stage: rasterize, plugin: vertices}\n",
+     "stage 3 (segment.slic) provides labels, which the earlier stage 2 (project.pinhole) reads", "before stage 2"),
+]
+
+
+@pytest.mark.parametrize("command", ["validate", "run"])
+@pytest.mark.parametrize(("text", "said", "order"), LATE)
+def test_a_stage_after_the_stage_that_reads_its_output_is_refused(tmp_path, command, text, said, order):
+    """Was exit 0: validate passed, run wrote a result of the earlier stage without the later one's output."""
+    path = pipeline(tmp_path, text)
+    out = ["--out", tmp_path / "out", *INPUTS] if command == "run" else []
+    line = refused(tmp_path, [command, path, *out], 2, f"{path}: {said}", "stages run in the order listed", order)
+    assert "Traceback" not in line
+
+
+def test_a_chain_with_segment_after_predict_is_refused(tmp_path):
+    """Was exit 0: `load … predict --plugin guided segment --plugin felzenszwalb export` wrote guided's depth
+    without barriers (and labels.png from segments that guided never saw)."""
+    refused(tmp_path, ["load", *INPUTS, "predict", "--plugin", "guided", "segment", "--plugin", "felzenszwalb",
+                       "export", "--out", tmp_path / "out"], 2,
+            "command line: stage 2 (segment.felzenszwalb) provides labels, which the earlier stage 1 (predict.guided)")
+
+
+def test_a_required_field_only_a_later_stage_provides_names_that_stage(tmp_path):
+    """Was "stage 3 (triangulate.grid) requires clouds, which no earlier stage or input provides (add a stage that
+    provides it, e.g. project.pinhole)", with project.pinhole already stage 4."""
+    path = pipeline(tmp_path, "- {stage: segment, plugin: slic}\n- {stage: predict, plugin: linear}\n"
+                              "- {stage: triangulate, plugin: grid}\n- {stage: project, plugin: pinhole}\n"
+                              "- {stage: deform, plugin: none}\n- {stage: rasterize, plugin: vertices}\n")
+    line = refused(tmp_path, ["run", path, "--out", tmp_path / "out", *INPUTS], 2,
+                   "stage 3 (triangulate.grid) requires clouds, which only the later stage 4 (project.pinhole) "
+                   "provides", "put it before stage 3")
+    assert "add a stage" not in line
+
+
+def test_guided_use_edges_before_its_edge_stage_says_an_edge_stage(tmp_path):
+    """predict.guided's own check (use: edges, no edges yet) said "add a edge stage before it"."""
+    path = pipeline(tmp_path, "- {stage: predict, plugin: guided, params: {use: edges}}\n"
+                              "- {stage: edge, plugin: rgb-canny}\n")
+    refused(tmp_path, ["validate", path], 2, "use=edges needs edges", "(add an edge stage before it")
+
+
+@pytest.mark.parametrize("text", [
+    # guided reads the labels (auto prefers them); the edges after it are read by no stage
+    "- {stage: segment, plugin: slic}\n- {stage: predict, plugin: guided}\n- {stage: edge, plugin: canny}\n",
+    # segment.objects measures guided's depth (samples/nyu-objects.yaml's order)
+    "- {stage: predict, plugin: guided}\n- {stage: segment, plugin: objects}\n",
+    # and the other way round: guided's barriers are the object segments
+    "- {stage: segment, plugin: objects}\n- {stage: predict, plugin: guided, params: {use: labels}}\n",
+    # guided without barriers, segments for labels.png
+    "- {stage: predict, plugin: guided, params: {use: none}}\n- {stage: segment, plugin: slic}\n",
+    # a segment stage that reads nothing of linear's and that nothing after it reads: labels.png
+    "- {stage: predict, plugin: linear}\n- {stage: segment, plugin: slic}\n",
+])
+def test_an_order_a_stage_reads_through_is_accepted(tmp_path, text):
+    result = invoke(tmp_path, "validate", pipeline(tmp_path, text))
+    assert result.exit_code == 0, result.output
+
+
+def test_a_segment_stage_after_linear_writes_its_labels(tmp_path):
+    """The accepted order runs: predict.linear reads no labels, so segment.slic after it is a result (labels.png)."""
+    path = pipeline(tmp_path, "- {stage: predict, plugin: linear}\n- {stage: segment, plugin: slic}\n")
+    out = ran(tmp_path, ["run", path, "--out", tmp_path / "out", "--no-meshes", *INPUTS])
+    assert (out / "labels.png").is_file() and (out / "depth.png").is_file()
