@@ -256,18 +256,26 @@ class Pipeline:
             key, raw = text.split("=", 1)
             parts = key.strip().split(".")
             value = parse_value(raw)
-            if len(parts) == 1:
-                matches = [i for i, s in enumerate(self.stages) if s.stage == parts[0]]
+            if self._is_swap(parts):
+                matches = [i for i, s in enumerate(self.stages) if s.stage == parts[0]
+                           and (len(parts) == 1 or s.plugin == parts[1])]
                 if not matches:
                     raise UsageError(f"--set {text!r}: the pipeline has no '{parts[0]}' stage (stages: "
                                      f"{', '.join(s.stage for s in self.stages)})")
+                kinds = sorted({self.stages[i].plugin for i in matches})
+                if len(kinds) > 1:  # `predict=linear` on guided -> ednet made both predictors linear
+                    keys = ", ".join(self.stages[i].key for i in matches)
+                    raise UsageError(f"--set {text!r}: the pipeline has {len(matches)} {parts[0]} stages ({keys}); "
+                                     f"name the one to swap: --set {parts[0]}.{kinds[0]}={raw.strip()}")
+                name = value if isinstance(value, str) else raw.strip()  # str(value) made `null` 'None'
                 for i in matches:
-                    self.stages[i].plugin, self.stages[i].params = str(value), {}
+                    self.stages[i].plugin, self.stages[i].params = name, {}
                 for target in [t for t in given if t[0] in matches]:  # a swap starts afresh
                     dropped[target] = (given.pop(target)[0], text)
                 continue
             if len(parts) == 2:
                 stage, param, plugin = parts[0], parts[1], None
+                self._check_shared_param(text, stage, param)
             elif len(parts) == 3:
                 stage, plugin, param = parts
             else:
@@ -291,6 +299,40 @@ class Pipeline:
             earlier, swap = next(iter(dropped.values()))
             raise UsageError(f"--set {earlier!r} comes before --set {swap!r}, which starts that stage afresh with the "
                              "new plugin's defaults; give the parameter after the swap")
+
+    def _is_swap(self, parts: list[str]) -> bool:
+        """True for the dotted parts of a `--set` key that swaps a plugin: `STAGE`, or `STAGE.PLUGIN` naming one of
+        the pipeline's stages by its plugin (and no parameter of that plugin); False for a parameter's key."""
+        if len(parts) == 1:
+            return True
+        if len(parts) != 2:
+            return False
+        for s in self.stages:
+            if s.stage == parts[0] and s.plugin == parts[1]:
+                try:
+                    declared = {p.name for p in get(s.stage, s.plugin).params}
+                except UsageError:  # an unknown plugin: refused, with its hints, when the pipeline is built
+                    declared = set()
+                return parts[1] not in declared
+        return False
+
+    def _check_shared_param(self, text: str, stage: str, param: str) -> None:
+        """`STAGE.PARAM=VALUE` where several `STAGE` stages run different plugins and only some declare PARAM:
+        refused, naming the `STAGE.PLUGIN.PARAM` forms (it said that the others' plugin had no such parameter)."""
+        having, lacking = [], []
+        for s in self.stages:
+            if s.stage != stage:
+                continue
+            try:
+                declared = {p.name for p in get(s.stage, s.plugin).params}
+            except UsageError:
+                return
+            (having if param in declared else lacking).append(s.plugin)
+        if having and lacking:
+            forms = " or ".join(f"--set {stage}.{p}.{param}=..." for p in dict.fromkeys(having))
+            raise UsageError(f"--set {text!r}: only {', '.join(f'{stage}.{p}' for p in dict.fromkeys(having))} of "
+                             f"the pipeline's {len(having) + len(lacking)} {stage} stages has '{param}'; name it: "
+                             f"{forms}")
 
     # -- validation -----------------------------------------------------------
     def build(self, available: Iterable[str] = BASE_FIELDS) -> list[Plugin]:

@@ -11,6 +11,12 @@ stage and what was expected, with no --out left and the inputs unchanged.
   (`predict.linear` then `segment.slic`, for labels.png), a stage that reads the earlier one's output
   (`segment.objects` measuring `predict.guided`'s depth, samples/nyu-objects.yaml; `segment.objects` first and
   `predict.guided use: labels` after it), and `predict.guided use: none` before a segment stage.
+- `--set predict=linear` on a pipeline with two predict stages (samples/nyu-ednet.yaml: guided, then ednet) swapped
+  both to predict.linear without a word; refused, naming the stages and the new `--set predict.ednet=linear` that
+  swaps one. `--set predict.spacing=2` there said "predict.ednet: unknown parameter 'spacing'"; it names the stage
+  that has it and the `--set predict.guided.spacing=...` form;
+- `--set segment=null` / `--set segment={a: 1}` said "unknown segment plugin 'None'" / "'{'a': 1}'" (the YAML
+  value's Python text); the name is the text as typed.
 """
 from __future__ import annotations
 
@@ -120,3 +126,27 @@ def test_a_segment_stage_after_linear_writes_its_labels(tmp_path):
     path = pipeline(tmp_path, "- {stage: predict, plugin: linear}\n- {stage: segment, plugin: slic}\n")
     out = ran(tmp_path, ["run", path, "--out", tmp_path / "out", "--no-meshes", *INPUTS])
     assert (out / "labels.png").is_file() and (out / "depth.png").is_file()
+
+
+# -- (2) --set on a pipeline with two stages of one kind -------------------------------------------------------
+def test_a_swap_of_a_stage_kind_that_appears_twice_is_refused_and_one_can_be_named(tmp_path):
+    """Was exit 0 with predict.guided and predict.ednet both replaced by predict.linear."""
+    refused(tmp_path, ["validate", "nyu-ednet", "--set", "predict=linear"], 2,
+            "--set 'predict=linear': the pipeline has 2 predict stages (predict.guided, predict.ednet)",
+            "name the one to swap: --set predict.ednet=linear")
+    result = invoke(tmp_path, "validate", "nyu-ednet", "--set", "predict.ednet=linear")
+    assert result.exit_code == 0, result.output
+    assert "2. predict.guided(" in result.stdout and "3. predict.linear(" in result.stdout
+
+
+def test_a_parameter_of_one_of_two_stages_names_that_stage(tmp_path):
+    """Was "predict.ednet: unknown parameter 'spacing' (accepted: checkpoint, device)"."""
+    refused(tmp_path, ["run", "nyu-ednet", *INPUTS, "--out", tmp_path / "out", "--set", "predict.spacing=2"], 2,
+            "--set 'predict.spacing=2': only predict.guided of the pipeline's 2 predict stages has 'spacing'",
+            "--set predict.guided.spacing=...")
+
+
+@pytest.mark.parametrize(("value", "shown"), [("null", "'null'"), ("{a: 1}", "'{a: 1}'"), ("[slic]", "'[slic]'")])
+def test_a_swapped_plugin_name_is_shown_as_typed(tmp_path, value, shown):
+    """Was "unknown segment plugin 'None'" (and "'{'a': 1}'", "'['slic']'")."""
+    refused(tmp_path, ["validate", "nyu", "--set", f"segment={value}"], 2, f"unknown segment plugin {shown}")
