@@ -49,9 +49,10 @@ def safe_loader(where: str):
 
         def construct_mapping(self, node: Any, deep: bool = False) -> Any:
             if isinstance(node, yaml.MappingNode):
-                self.flatten_mapping(node)
                 seen: set[Any] = set()
-                for key_node, _ in node.value:
+                # the mapping's own keys: a merged one (`<<: *base`) that a key written here overrides is YAML's
+                # override, no duplicate (flatten_mapping puts the merged keys first, so the written one wins)
+                for key_node, _ in [(k, v) for k, v in node.value if k.tag != "tag:yaml.org,2002:merge"]:
                     key = self.construct_object(key_node, deep=True)
                     try:
                         duplicate = key in seen
@@ -61,6 +62,7 @@ def safe_loader(where: str):
                     if duplicate:
                         raise UsageError(f"{where}: duplicate key {brief(key)} at line "
                                          f"{key_node.start_mark.line + 1} (each key may appear once)")
+                self.flatten_mapping(node)
             return super().construct_mapping(node, deep)
 
         def construct_yaml_int(self, node: Any) -> Any:

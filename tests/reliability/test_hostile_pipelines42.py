@@ -16,7 +16,10 @@ stage and what was expected, with no --out left and the inputs unchanged.
   swaps one. `--set predict.spacing=2` there said "predict.ednet: unknown parameter 'spacing'"; it names the stage
   that has it and the `--set predict.guided.spacing=...` form;
 - `--set segment=null` / `--set segment={a: 1}` said "unknown segment plugin 'None'" / "'{'a': 1}'" (the YAML
-  value's Python text); the name is the text as typed.
+  value's Python text); the name is the text as typed;
+- a YAML merge key overridden in the same mapping (`- {<<: *base, spacing: 3}`, YAML's way to reuse a stage with
+  one parameter changed) was refused as "duplicate key 'spacing'"; the mapping's own keys override the merged
+  ones, as YAML says; a key written twice in the mapping itself is still refused.
 """
 from __future__ import annotations
 
@@ -150,3 +153,16 @@ def test_a_parameter_of_one_of_two_stages_names_that_stage(tmp_path):
 def test_a_swapped_plugin_name_is_shown_as_typed(tmp_path, value, shown):
     """Was "unknown segment plugin 'None'" (and "'{'a': 1}'", "'['slic']'")."""
     refused(tmp_path, ["validate", "nyu", "--set", f"segment={value}"], 2, f"unknown segment plugin {shown}")
+
+
+# -- (3) YAML merge keys ---------------------------------------------------------------------------------------
+def test_a_merged_stage_with_one_parameter_overridden_is_read_as_yaml_says(tmp_path):
+    """Was "p.yaml: duplicate key 'spacing' at line 2 (each key may appear once)", exit 2."""
+    path = pipeline(tmp_path, "- &base {type: predict.guided, spacing: 2, iterations: 3}\n"
+                              "- {<<: *base, spacing: 3}\n")
+    result = invoke(tmp_path, "validate", path)
+    assert result.exit_code == 0, result.output
+    assert "2. predict.guided(spacing=3.0, iterations=3," in result.stdout
+    twice = pipeline(tmp_path, "- &base {type: predict.guided, spacing: 2}\n- {<<: *base, spacing: 3, spacing: 4}\n",
+                     "twice.yaml")
+    refused(tmp_path, ["validate", twice], 2, f"{twice}: duplicate key 'spacing' at line 2")
