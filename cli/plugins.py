@@ -20,6 +20,9 @@ class ShowByName(click.Group):
     def resolve_command(self, ctx: click.Context, args: list[str]):
         if args and args[0] not in self.commands and not args[0].startswith("-"):
             self.refuse_misspelled(ctx, args[0])
+            if len(args) > 1 and not args[1].startswith("-") and not (self.entry_exists and self.entry_exists(args[0])):
+                # `pipelines copy nyu` said "Got unexpected extra argument (nyu)", naming neither 'copy' nor the cause
+                ctx.fail(f"No such command '{args[0]}'. Commands: {', '.join(self.commands)}, or a name to show it")
             return "show", self.commands["show"], args
         return super().resolve_command(ctx, args)
 
@@ -113,6 +116,9 @@ def show_command(name: str) -> None:
     click.echo("")
     click.echo(f"requires: {', '.join(cls.requires) or '-'}")
     click.echo(f"provides: {', '.join(cls.provides) or '-'}")
+    uses = _uses(cls)
+    if uses:
+        click.echo(f"uses when an earlier stage provides it: {', '.join(uses)}")
     click.echo("parameters:" if cls.params else "parameters: none")
     for p in cls.params:
         extra = []
@@ -124,3 +130,13 @@ def show_command(name: str) -> None:
             extra.append(f"≤ {p.maximum}")
         more = f" ({'; '.join(extra)})" if extra else ""
         click.echo(f"  {p.name} ({p.type_name}, default {p.default!r}): {p.doc}{more}")
+
+
+def _uses(cls: Any) -> list[str]:
+    """The fields `cls` reads, with its default parameters, beyond `requires` (`Plugin.reads`): what a stage placed
+    before it must provide for it to see them."""
+    try:
+        reads = cls.reads(cls.validate_params({}), frozenset())
+    except Exception:  # noqa: BLE001 - a third-party plugin's reads: the listing shows what it can
+        return list(getattr(cls, "uses", ()))
+    return [f for f in reads if f not in cls.requires]

@@ -19,7 +19,11 @@ stage and what was expected, with no --out left and the inputs unchanged.
   value's Python text); the name is the text as typed;
 - a YAML merge key overridden in the same mapping (`- {<<: *base, spacing: 3}`, YAML's way to reuse a stage with
   one parameter changed) was refused as "duplicate key 'spacing'"; the mapping's own keys override the merged
-  ones, as YAML says; a key written twice in the mapping itself is still refused.
+  ones, as YAML says; a key written twice in the mapping itself is still refused;
+- `depthkit pipelines copy nyu` (no such subcommand, then an argument) said "Got unexpected extra argument (nyu)
+  (see 'depthkit pipelines show --help')", naming neither 'copy' nor the cause; it says no such command 'copy'.
+  `depthkit plugins show predict.guided` listed requires and provides only; it also lists the fields a plugin reads
+  when an earlier stage provides them (labels, edges), the ones the stage-order check above is about.
 """
 from __future__ import annotations
 
@@ -166,3 +170,18 @@ def test_a_merged_stage_with_one_parameter_overridden_is_read_as_yaml_says(tmp_p
     twice = pipeline(tmp_path, "- &base {type: predict.guided, spacing: 2}\n- {<<: *base, spacing: 3, spacing: 4}\n",
                      "twice.yaml")
     refused(tmp_path, ["validate", twice], 2, f"{twice}: duplicate key 'spacing' at line 2")
+
+
+# -- (4) the listing commands ----------------------------------------------------------------------------------
+@pytest.mark.parametrize("group", ["pipelines", "plugins"])
+def test_an_unknown_subcommand_with_an_argument_is_named(tmp_path, group):
+    """Was "Got unexpected extra argument (nyu) (see 'depthkit pipelines show --help')"."""
+    refused(tmp_path, [group, "copy", "nyu"], 2, "No such command 'copy'", "Commands: list, show")
+    one_line(invoke(tmp_path, group, "nyu" if group == "pipelines" else "linear", "extra"), 2,
+             "unexpected extra argument (extra)")
+
+
+def test_plugins_show_lists_the_fields_a_plugin_reads_when_present(tmp_path):
+    shown = invoke(tmp_path, "plugins", "show", "predict.guided")
+    assert shown.exit_code == 0 and "uses when an earlier stage provides it: labels, edges" in shown.stdout
+    assert "uses when" not in invoke(tmp_path, "plugins", "show", "predict.linear").stdout
