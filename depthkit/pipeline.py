@@ -181,7 +181,13 @@ class Pipeline:
         if isinstance(data, dict):
             unknown = set(data) - {"stages", "inputs", "name", "description"}
             if unknown:
-                hint = "; it looks like a training config: depthkit train FILE" if "model" in unknown else ""
+                hint = ""
+                if "model" in unknown:
+                    hint = "; it looks like a training config: depthkit train FILE"
+                elif "pipeline" in unknown:
+                    hint = "; the list of stages goes under 'stages', where PDAL says 'pipeline'"
+                elif unknown & {"stage", "plugin", "type"}:
+                    hint = "; a pipeline of one stage is still a list: - {stage: ..., plugin: ...}"
                 raise UsageError(f"{source}: unknown top-level key(s) {', '.join(sorted(unknown))} (expected stages, "
                                  f"inputs){hint}")
             inputs = data.get("inputs") or {}
@@ -583,7 +589,9 @@ def _parse(text: str, path: Path) -> Any:
 def _stage_from_entry(entry: Any, index: int, source: str) -> StageSpec:
     where = f"{source}: stage {index}"
     if not isinstance(entry, dict):
-        raise UsageError(f"{where}: expected a mapping with 'stage' and 'plugin', got {type(entry).__name__}")
+        hint = f" {entry!r} (write {{\"type\": \"{entry}\"}})" if isinstance(entry, str) and "." in entry.strip(".") \
+            and len(entry) <= 60 and entry.isprintable() else ""
+        raise UsageError(f"{where}: expected a mapping with 'stage' and 'plugin', got {type(entry).__name__}{hint}")
     entry = dict(entry)
     if "type" in entry:
         kind = entry.pop("type")

@@ -23,7 +23,10 @@ stage and what was expected, with no --out left and the inputs unchanged.
 - `depthkit pipelines copy nyu` (no such subcommand, then an argument) said "Got unexpected extra argument (nyu)
   (see 'depthkit pipelines show --help')", naming neither 'copy' nor the cause; it says no such command 'copy'.
   `depthkit plugins show predict.guided` listed requires and provides only; it also lists the fields a plugin reads
-  when an earlier stage provides them (labels, edges), the ones the stage-order check above is about.
+  when an earlier stage provides them (labels, edges), the ones the stage-order check above is about;
+- a PDAL file (`{"pipeline": [...]}`), one stage written as the whole file (`{stage: predict, plugin: linear}`) and
+  a stage written as text (`- predict.linear`) were refused without saying what to write ("unknown top-level
+  key(s) pipeline", "… got str"); the line now says where the stages go / how to write the entry.
 """
 from __future__ import annotations
 
@@ -185,3 +188,21 @@ def test_plugins_show_lists_the_fields_a_plugin_reads_when_present(tmp_path):
     shown = invoke(tmp_path, "plugins", "show", "predict.guided")
     assert shown.exit_code == 0 and "uses when an earlier stage provides it: labels, edges" in shown.stdout
     assert "uses when" not in invoke(tmp_path, "plugins", "show", "predict.linear").stdout
+
+
+# -- (5) the shape of a pipeline file --------------------------------------------------------------------------
+@pytest.mark.parametrize(("name", "text", "said"), [
+    ("pdal.json", '{"pipeline": [{"type": "predict.linear"}]}',
+     "unknown top-level key(s) pipeline (expected stages, inputs); the list of stages goes under 'stages'"),
+    ("one.yaml", "{stage: predict, plugin: linear}\n",
+     "unknown top-level key(s) plugin, stage (expected stages, inputs); a pipeline of one stage is still a list"),
+    ("text.yaml", "- predict.linear\n",
+     """stage 1: expected a mapping with 'stage' and 'plugin', got str 'predict.linear' (write {"type": """
+     """"predict.linear"})"""),
+])
+def test_a_pipeline_file_of_another_shape_says_what_to_write(tmp_path, name, text, said):
+    """Was the same line without the part after ';' / 'got str'."""
+    path = pipeline(tmp_path, text, name)
+    refused(tmp_path, ["run", path, *INPUTS, "--out", tmp_path / "out"], 2, f"{path}: {said}")
+    fixed = pipeline(tmp_path, '[{"type": "predict.linear"}]', "fixed.json")  # what the line says to write
+    assert invoke(tmp_path, "validate", fixed).exit_code == 0
