@@ -397,7 +397,8 @@ class Pipeline:
         Stage i providing field f comes too late when an earlier stage j reads f (`Plugin.reads`: required or
         used when present) and found no f on the frame, unless stage i depends on stage j's output (directly or
         through stages between: `segment.objects` after the predictor whose depth it measures). A stage whose
-        output no stage reads (`predict.linear` then `segment.slic`, for labels.png) is accepted: it is a result.
+        output no stage reads (`predict.linear` then `segment.slic`, for labels.png) is accepted: it is a result;
+        so is a field of j's `either_order` (`segment.geometric` then `predict.linear`: geometry from the samples).
         """
         reads = [set(type(p).reads(p.params_values, have)) for p, have in zip(plugins, had, strict=True)]
         depends: list[set[int]] = []  # the earlier stages each stage's inputs came from, transitively
@@ -410,7 +411,8 @@ class Pipeline:
             depends.append(deps)
         for i, plugin in enumerate(plugins):
             for j in range(i):
-                late = [f for f in plugin.provides if f in reads[j] and f not in had[j]]
+                late = [f for f in plugin.provides
+                        if f in reads[j] and f not in had[j] and f not in type(plugins[j]).either_order]
                 if late and j not in depends[i]:
                     raise UsageError(
                         f"{self.source}: stage {i + 1} ({plugin.qualified_name()}) provides {', '.join(late)}, which "

@@ -148,6 +148,9 @@ class Plugin:
     #: predictor's barriers, a segmenter's depth): `Pipeline.build` refuses a stage providing one of them placed
     #: after this one, since this one never saw it. Override `reads` where a parameter decides.
     uses: ClassVar[tuple[str, ...]] = ()
+    #: Fields this plugin reads when present that a stage after it may provide as well, by design (a segmenter
+    #: measures depth_pred when a predictor ran first, the samples when it runs first): the order check skips them.
+    either_order: ClassVar[tuple[str, ...]] = ()
     params: ClassVar[tuple[Param, ...]] = ()
     #: Heavy modules `run` imports on first use (Open3D, torch, scikit-image, ...). `warm_up` imports
     #: them; a long-running worker calls it once at start-up, so no frame pays them.

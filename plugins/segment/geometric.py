@@ -31,6 +31,7 @@ class GeometricSegmenter(Plugin):
     requires = ("rgb", "sparse", "intrinsics")
     provides = ("labels",)
     uses = ("depth_pred",)  # geometry from the prediction when there is one, else from the samples
+    either_order = ("depth_pred",)  # segment first (the samples' geometry) is as meant as predict first
     lazy_imports = ("skimage.segmentation", "depthkit.segmentation", "depthkit.propagation")
     params = (
         Param("scale", float, 200.0, "Felzenszwalb scale of the colour over-segmentation", minimum=1e-6),

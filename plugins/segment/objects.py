@@ -44,6 +44,7 @@ class ObjectSegmenter(Plugin):
     name = "objects"
     requires = ("rgb", "sparse", "intrinsics")
     provides = ("labels", "label_names")
+    either_order = ("depth_pred",)  # segment first (geometry from guided) is as meant as predict first
     lazy_imports = ("depthkit.objects",)
     params = (
         Param("depth", str, "auto", "geometry from: auto (depth_pred when present, else guided), guided",

@@ -71,6 +71,9 @@ LATE = [
     ("- {stage: predict, plugin: linear}\n- {stage: deform, plugin: gmd}\n- {stage: segment, plugin: slic}\n"
      "- {stage: rasterize, plugin: vertices}\n",
      "stage 3 (segment.slic) provides labels, which the earlier stage 2 (deform.gmd) reads", "before stage 2"),
+    # segment.objects with depth: guided reads no depth_pred, so nothing keeps it after guided
+    ("- {stage: predict, plugin: guided}\n- {stage: segment, plugin: objects, params: {depth: guided}}\n",
+     "stage 2 (segment.objects) provides labels, which the earlier stage 1 (predict.guided) reads", "before stage 1"),
     ("- {stage: predict, plugin: linear}\n- {stage: project, plugin: pinhole}\n- {stage: segment, plugin: slic}\n"
      "- {stage: triangulate, plugin: grid}\n- {stage: deform, plugin: none}\n- {stage: rasterize, plugin: vertices}\n",
      "stage 3 (segment.slic) provides labels, which the earlier stage 2 (project.pinhole) reads", "before stage 2"),
@@ -123,6 +126,10 @@ def test_guided_use_edges_before_its_edge_stage_says_an_edge_stage(tmp_path):
     "- {stage: segment, plugin: objects}\n- {stage: predict, plugin: guided, params: {use: labels}}\n",
     # guided without barriers, segments for labels.png
     "- {stage: predict, plugin: guided, params: {use: none}}\n- {stage: segment, plugin: slic}\n",
+    # a segmenter that measures depth_pred when a predictor ran first runs first as well (the samples' geometry):
+    # benchmarks/nyu_accuracy.py's "linear [geometric]"
+    "- {stage: segment, plugin: geometric}\n- {stage: predict, plugin: linear}\n",
+    "- {stage: segment, plugin: objects}\n- {stage: predict, plugin: linear}\n",
     # a segment stage that reads nothing of linear's and that nothing after it reads: labels.png
     "- {stage: predict, plugin: linear}\n- {stage: segment, plugin: slic}\n",
 ])
