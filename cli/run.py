@@ -220,5 +220,5 @@ def validate_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ..
         params = ", ".join(f"{k}={v!r}" for k, v in plugin.params_values.items())
         click.echo(f"{i}. {plugin.qualified_name()}({params})")
     if not (ctx.obj and ctx.obj.get("quiet")):
-        click.echo(f"{pipeline}: valid ({len(plugins)} stages)", err=True)
+        click.echo(f"{pipeline}: valid ({len(plugins)} stage{'' if len(plugins) == 1 else 's'})", err=True)
     sys.stdout.flush()

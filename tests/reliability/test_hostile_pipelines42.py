@@ -26,7 +26,8 @@ stage and what was expected, with no --out left and the inputs unchanged.
   when an earlier stage provides them (labels, edges), the ones the stage-order check above is about;
 - a PDAL file (`{"pipeline": [...]}`), one stage written as the whole file (`{stage: predict, plugin: linear}`) and
   a stage written as text (`- predict.linear`) were refused without saying what to write ("unknown top-level
-  key(s) pipeline", "… got str"); the line now says where the stages go / how to write the entry.
+  key(s) pipeline", "… got str"); the line now says where the stages go / how to write the entry;
+- `depthkit validate` of a one-stage pipeline said "valid (1 stages)"; it says "valid (1 stage)".
 """
 from __future__ import annotations
 
@@ -35,6 +36,9 @@ from pathlib import Path
 import pytest
 from cli_frames import digest, invoke
 from cli_result import one_line
+from click.testing import CliRunner
+
+from depthkit.cli.main import main
 
 ROOM = Path(__file__).resolve().parents[2] / "samples" / "room"
 INPUTS = ["--rgb", ROOM / "rgb.png", "--sparse", ROOM / "sparse.csv", "--intrinsics", ROOM / "intrinsics.json"]
@@ -213,3 +217,10 @@ def test_a_pipeline_file_of_another_shape_says_what_to_write(tmp_path, name, tex
     refused(tmp_path, ["run", path, *INPUTS, "--out", tmp_path / "out"], 2, f"{path}: {said}")
     fixed = pipeline(tmp_path, '[{"type": "predict.linear"}]', "fixed.json")  # what the line says to write
     assert invoke(tmp_path, "validate", fixed).exit_code == 0
+
+
+def test_validate_counts_one_stage_in_the_singular(tmp_path):
+    """Was "p.yaml: valid (1 stages)"."""
+    path = pipeline(tmp_path, "- {stage: predict, plugin: linear}\n")
+    result = CliRunner().invoke(main, ["validate", str(path)])
+    assert result.exit_code == 0 and result.stderr.strip() == f"{path}: valid (1 stage)", result.output
