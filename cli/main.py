@@ -116,6 +116,36 @@ def _option_names(command: click.Command) -> set[str]:
             for name in p.opts + p.secondary_opts}
 
 
+def _repeated_in(command: click.Command, args: list[str], start: int, stop: set[str]) -> tuple[str | None, int]:
+    """(the message for a single-value option of `command` given twice in `args[start:]`, or None; the index where
+    the scan stopped: the end, `--`, or a token that is no option value and is named in `stop`, a chain's next
+    command)."""
+    single = {name: p for p in command.params if isinstance(p, click.Option) and not p.multiple
+              and not p.is_flag and not p.count and p.nargs == 1 for name in p.opts}
+    takes_value = _value_options(command) if not stop else {
+        name for p in command.params if isinstance(p, click.Option) and not p.is_flag and not p.count
+        for name in p.opts + p.secondary_opts}
+    seen: dict[str, tuple[str, str]] = {}
+    n = start
+    while n < len(args):
+        token = args[n]
+        if token == "--" or token in stop:
+            break
+        name, _, inline = token.partition("=") if token.startswith("--") else (token, "", "")
+        param = single.get(name)
+        if param is not None:
+            value = inline if "=" in token else (args[n + 1] if n + 1 < len(args) else "")
+            n += 1 if "=" in token else 2
+            first = seen.get(str(param.name))
+            if first is not None:
+                return (f"{name} given twice ({first[0]} {first[1]!r}, then {name} {value!r}): depthkit would take "
+                        f"the last one silently; give it once"), n
+            seen[str(param.name)] = (name, value)
+            continue
+        n += 1 + (token in takes_value and "=" not in token)
+    return None, n
+
+
 class LazyGroup(click.Group):
     """A group that imports a subcommand's module only when that subcommand runs.
 
@@ -239,8 +269,9 @@ class LazyGroup(click.Group):
 
     def repeated_option(self, ctx: click.Context, args: list[str]) -> str | None:
         """The message for a value option of the subcommand given twice (`run … --out a … --out b`: click keeps
-        the last one without a word), or None. Options that take several values (`--set`) may repeat; `load`'s
-        chain, whose commands share option names, is not checked."""
+        the last one without a word), or None. Options that take several values (`--set`) may repeat. In `load`'s
+        chain each command's options are checked on their own (two `export --out` in one chain are refused by the
+        chain; `load --rgb a --rgb b` and `export --out a --out b` were taken silently)."""
         i = next((n for n, a in enumerate(args) if not a.startswith("-")), None)
         if i is None or args[i] not in COMMANDS:
             return None
@@ -248,28 +279,16 @@ class LazyGroup(click.Group):
             command = self.get_command(ctx, args[i])
         except click.ClickException:
             return None
-        if command is None or isinstance(command, click.Group):
+        if command is None or (isinstance(command, click.Group) and not command.chain):
             return None
-        single = {name: p for p in command.params if isinstance(p, click.Option) and not p.multiple
-                  and not p.is_flag and not p.count and p.nargs == 1 for name in p.opts}
-        seen: dict[str, tuple[str, str]] = {}
-        n = i + 1
-        while n < len(args):
-            token = args[n]
-            if token == "--":
-                break
-            name, _, inline = token.partition("=") if token.startswith("--") else (token, "", "")
-            param = single.get(name)
-            if param is not None:
-                value = inline if "=" in token else (args[n + 1] if n + 1 < len(args) else "")
-                n += 1 if "=" in token else 2
-                first = seen.get(str(param.name))
-                if first is not None:
-                    return (f"{name} given twice ({first[0]} {first[1]!r}, then {name} {value!r}): depthkit would take "
-                            f"the last one silently; give it once")
-                seen[str(param.name)] = (name, value)
-                continue
-            n += 1 + (token in _value_options(command) and "=" not in token)
+        steps = command.commands if isinstance(command, click.Group) else {}
+        n, current = i + 1, command
+        while current is not None:
+            message, n = _repeated_in(current, args, n, set(steps))
+            if message is not None:
+                return message
+            current = steps.get(args[n]) if n < len(args) else None
+            n += 1
         return None
 
     def hoist_global_flags(self, ctx: click.Context, args: list[str]) -> list[str]:

@@ -27,7 +27,10 @@ stage and what was expected, with no --out left and the inputs unchanged.
 - a PDAL file (`{"pipeline": [...]}`), one stage written as the whole file (`{stage: predict, plugin: linear}`) and
   a stage written as text (`- predict.linear`) were refused without saying what to write ("unknown top-level
   key(s) pipeline", "… got str"); the line now says where the stages go / how to write the entry;
-- `depthkit validate` of a one-stage pipeline said "valid (1 stages)"; it says "valid (1 stage)".
+- `depthkit validate` of a one-stage pipeline said "valid (1 stages)"; it says "valid (1 stage)";
+- in the load chain a value option given twice (`load --rgb a.png --rgb b.png …`, `export --out a --out b`) was
+  taken silently, the last one winning (the RGB of b.png, the folder b), which every other command refuses; the
+  chain's commands are checked one by one, as `run … --out a --out b` is.
 """
 from __future__ import annotations
 
@@ -224,3 +227,28 @@ def test_validate_counts_one_stage_in_the_singular(tmp_path):
     path = pipeline(tmp_path, "- {stage: predict, plugin: linear}\n")
     result = CliRunner().invoke(main, ["validate", str(path)])
     assert result.exit_code == 0 and result.stderr.strip() == f"{path}: valid (1 stage)", result.output
+
+
+# -- (6) a value option twice in the load chain ----------------------------------------------------------------
+@pytest.mark.parametrize(("where", "twice"), [
+    ("load", ["--rgb", str(ROOM / "depth.png")]),
+    ("export", ["--out", "b"]),
+    ("export", ["--out=b"]),
+    ("export", ["--simplify", "0.4", "--simplify", "0.5"]),
+])
+def test_a_value_option_twice_in_the_chain_is_refused(tmp_path, where, twice):
+    """Was exit 0, the last value taken without a word (b.png read as the RGB image, the results in b/)."""
+    head = ["load", *INPUTS, *(twice if where == "load" else [])]
+    tail = ["export", "--out", tmp_path / "out", *(twice if where == "export" else [])]
+    name = twice[0].split("=")[0]
+    refused(tmp_path, [*head, "predict", "--plugin", "linear", *tail], 2, f"{name} given twice",
+            "depthkit would take the last one silently")
+    assert not (tmp_path / "b").exists() and not Path("b").exists()
+
+
+def test_the_chain_still_takes_repeatable_options_and_option_values_named_like_commands(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # --out predict: a folder named like a chain command
+    result = invoke(tmp_path, "load", *INPUTS, "segment", "--plugin", "slic", "-p", "n_segments=20", "-p",
+                    "compactness=10", "predict", "--plugin", "linear", "export", "--out", "predict", "--no-meshes")
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "predict" / "labels.png").is_file()
