@@ -170,10 +170,17 @@ def parse_scale(scale: float | str | None, default: float = 1000.0, option: str 
         if number is None:
             raise UsageError(f"{option}: {expected}, got {scale!r}{number_hint(key, False)}")
         value = number
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-            or not np.isfinite(value) or value <= 0:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise UsageError(f"{option}: {expected}, got {scale!r}")
-    return float(value)
+    try:
+        number = float(value)
+    except OverflowError:  # a 400-digit int (a pipeline file's input): np.isfinite raised TypeError on it
+        number = math.inf
+    if not math.isfinite(number) or number <= 0:
+        from depthkit.io.configfile import brief
+
+        raise UsageError(f"{option}: {expected}, got {brief(scale)}")
+    return number
 
 
 def check_depth_range(depth: np.ndarray, source: str, max_depth: float | None, unit: str,

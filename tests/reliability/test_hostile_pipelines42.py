@@ -30,7 +30,9 @@ stage and what was expected, with no --out left and the inputs unchanged.
 - `depthkit validate` of a one-stage pipeline said "valid (1 stages)"; it says "valid (1 stage)";
 - in the load chain a value option given twice (`load --rgb a.png --rgb b.png …`, `export --out a --out b`) was
   taken silently, the last one winning (the RGB of b.png, the folder b), which every other command refuses; the
-  chain's commands are checked one by one, as `run … --out a --out b` is.
+  chain's commands are checked one by one, as `run … --out a --out b` is;
+- a pipeline file's `inputs: {sparse_scale: 999…9}` (a 400-digit integer) was "internal error (TypeError: ufunc
+  'isfinite' not supported …)"; refused as any other non-finite scale, the number shortened.
 """
 from __future__ import annotations
 
@@ -252,3 +254,13 @@ def test_the_chain_still_takes_repeatable_options_and_option_values_named_like_c
                     "compactness=10", "predict", "--plugin", "linear", "export", "--out", "predict", "--no-meshes")
     assert result.exit_code == 0, result.output
     assert (tmp_path / "predict" / "labels.png").is_file()
+
+
+# -- (7) a huge integer as a pipeline input's scale ------------------------------------------------------------
+@pytest.mark.parametrize("key", ["sparse_scale", "gt_scale"])
+def test_a_huge_integer_input_scale_is_refused_in_one_line(tmp_path, key):
+    """Was "internal error (TypeError: ufunc 'isfinite' not supported for the input types …)", exit 1."""
+    path = pipeline(tmp_path, f"inputs: {{{key}: {'9' * 400}}}\nstages: [{{type: predict.linear}}]\n")
+    line = refused(tmp_path, ["run", path, *INPUTS, "--out", tmp_path / "out"], 2,
+                   f"{path}: input '{key}': expected a depth scale: a positive number", "got 9999")
+    assert len(line) < 400
