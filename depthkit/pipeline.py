@@ -565,7 +565,12 @@ def _near_shipped(typed: str, names: list[str]) -> str:
     """"; did you mean the shipped pipeline 'room'?" for a name a letter off a shipped one, else ""."""
     import difflib
 
-    close = difflib.get_close_matches(typed, names, n=1, cutoff=0.75) if "/" not in typed else []
+    # ROOM, room.yml, samples/room.yaml: the stem, in lower case, without a pipeline file's suffix
+    stem = os.path.basename(typed.rstrip("/" + (os.altsep or ""))).lower()
+    for suffix in (".yaml", ".yml", ".json"):
+        stem = stem.removesuffix(suffix)
+    exact = [n for n in names if n == stem]
+    close = exact or (difflib.get_close_matches(stem, names, n=1, cutoff=0.75) if "/" not in typed else [])
     return f"; did you mean the shipped '{close[0]}'?" if close else ""
 
 

@@ -32,7 +32,10 @@ stage and what was expected, with no --out left and the inputs unchanged.
   taken silently, the last one winning (the RGB of b.png, the folder b), which every other command refuses; the
   chain's commands are checked one by one, as `run … --out a --out b` is;
 - a pipeline file's `inputs: {sparse_scale: 999…9}` (a 400-digit integer) was "internal error (TypeError: ufunc
-  'isfinite' not supported …)"; refused as any other non-finite scale, the number shortened.
+  'isfinite' not supported …)"; refused as any other non-finite scale, the number shortened;
+- a shipped pipeline's name in capitals or as a file name that is not there (`ROOM`, `room.yml`, `NYU.JSON`,
+  `samples/room.yaml` outside the checkout) said only "pipeline file not found (nor a shipped pipeline: …)"
+  (`Room` got "did you mean the shipped 'room'?"); they name the shipped pipeline too.
 """
 from __future__ import annotations
 
@@ -264,3 +267,13 @@ def test_a_huge_integer_input_scale_is_refused_in_one_line(tmp_path, key):
     line = refused(tmp_path, ["run", path, *INPUTS, "--out", tmp_path / "out"], 2,
                    f"{path}: input '{key}': expected a depth scale: a positive number", "got 9999")
     assert len(line) < 400
+
+
+# -- (8) a shipped name typed another way ----------------------------------------------------------------------
+@pytest.mark.parametrize(("typed", "meant"), [("ROOM", "room"), ("room.yml", "room"), ("NYU.JSON", "nyu"),
+                                               ("samples/room.yaml", "room"), ("nyu_objects", "nyu-objects")])
+def test_a_shipped_name_typed_another_way_names_it(tmp_path, monkeypatch, typed, meant):
+    """Was "… pipeline file not found (nor a shipped pipeline: …)" with no hint (`Room` had one)."""
+    monkeypatch.chdir(tmp_path)
+    line = refused(tmp_path, ["validate", typed], 2, "pipeline file not found (nor a shipped pipeline: ")
+    assert line.endswith(f"; did you mean the shipped '{meant}'?"), line
