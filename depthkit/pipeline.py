@@ -620,7 +620,14 @@ def _stage_from_entry(entry: Any, index: int, source: str) -> StageSpec:
             raise UsageError(f"{where}: '{key}' must be a name (text), got {brief(value)}")
     if not isinstance(stage, str) or not stage:
         raise UsageError(f"{where}: missing 'stage' (one of {', '.join(STAGES)})")
-    registry(stage)  # unknown stage kind -> helpful UsageError
+    try:
+        registry(stage)  # unknown stage kind -> helpful UsageError
+    except UsageError as err:  # the line named neither the file nor the entry
+        hint = {"export": "; the results go to --out DIR (depthkit run FILE --out DIR); a pipeline file has no "
+                          "export stage",
+                "load": "; the input files go under 'inputs' or --rgb/--sparse/--intrinsics; a pipeline file has no "
+                        "load stage"}
+        raise UsageError(f"{where}: {err}{hint.get(stage, '')}") from None
     if not isinstance(plugin, str) or not plugin:
         raise UsageError(f"{where} ({stage}): missing 'plugin'")
     params = entry.pop("params", None)

@@ -35,7 +35,10 @@ stage and what was expected, with no --out left and the inputs unchanged.
   'isfinite' not supported …)"; refused as any other non-finite scale, the number shortened;
 - a shipped pipeline's name in capitals or as a file name that is not there (`ROOM`, `room.yml`, `NYU.JSON`,
   `samples/room.yaml` outside the checkout) said only "pipeline file not found (nor a shipped pipeline: …)"
-  (`Room` got "did you mean the shipped 'room'?"); they name the shipped pipeline too.
+  (`Room` got "did you mean the shipped 'room'?"); they name the shipped pipeline too;
+- an unknown stage in a pipeline file (`{stage: export, out: results}`, the chain's last command written as a
+  stage) said "unknown stage 'export'; stages: …" naming neither the file nor the entry; it names both, and for
+  export / load says where the output folder and the inputs go instead.
 """
 from __future__ import annotations
 
@@ -277,3 +280,15 @@ def test_a_shipped_name_typed_another_way_names_it(tmp_path, monkeypatch, typed,
     monkeypatch.chdir(tmp_path)
     line = refused(tmp_path, ["validate", typed], 2, "pipeline file not found (nor a shipped pipeline: ")
     assert line.endswith(f"; did you mean the shipped '{meant}'?"), line
+
+
+# -- (9) an unknown stage in a file ----------------------------------------------------------------------------
+@pytest.mark.parametrize(("entry", "tail"), [
+    ("{stage: export, out: results}", "; the results go to --out DIR (depthkit run FILE --out DIR)"),
+    ("{type: load.rgb}", "; the input files go under 'inputs' or --rgb/--sparse/--intrinsics"),
+    ("{stage: predikt, plugin: linear}", "; did you mean 'predict'?"),
+])
+def test_an_unknown_stage_in_a_file_names_the_file_and_the_entry(tmp_path, entry, tail):
+    """Was "unknown stage 'export'; stages: segment, edge, …" (no file, no entry, no way on)."""
+    path = pipeline(tmp_path, f"- {{type: predict.linear}}\n- {entry}\n")
+    refused(tmp_path, ["run", path, *INPUTS, "--out", tmp_path / "out"], 2, f"{path}: stage 2: unknown stage '", tail)
