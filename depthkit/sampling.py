@@ -313,6 +313,10 @@ def detect_corners(gray: np.ndarray, detector: str = "fast",
     return x, y, resp
 
 
+class NoCornersError(DataError):
+    """`sample_keypoints` found no corner on valid depth: the image is textureless (flat or smoothly shaded)."""
+
+
 def sample_keypoints(
     rgb: np.ndarray,
     gt: np.ndarray,
@@ -370,7 +374,8 @@ def sample_keypoints(
         if x.size >= n:
             break
     if x.size == 0:
-        raise DataError(f"sampling: no {detector.upper()} corner of the image has valid depth")
+        raise NoCornersError(f"sampling: no {detector.upper()} corner of the image has valid depth (a flat or "
+                             "smoothly shaded image has none)")
     flat = y * w + x
     flat, first = np.unique(flat, return_index=True)  # ORB may report one pixel at several pyramid levels
     x, y, resp = x[first], y[first], resp[first]
@@ -402,6 +407,7 @@ def draw_samples(
     seed: int = 0,
     source: str = "frame",
     kind: str | None = None,
+    image: str | None = None,
     **options: Any,
 ) -> np.ndarray:
     """Run sampler `sampler` (one of `SAMPLERS`) on one frame's arrays; H×W float32 metres.
@@ -410,7 +416,8 @@ def draw_samples(
     a cap for `lidar` and `dataset` (default: all). `given` is the dataset's own
     sparse input (for `dataset`; `kind` the dataset kind, for the line when there is none).
     `options`: `beams`, `elevation`, `azimuth_step` (lidar), `detector` (keypoints).
-    An option another sampler takes is a UsageError.
+    An option another sampler takes is a UsageError. `image` names the RGB file in the line for an image without
+    corners (`keypoints`; a dataset's frame is named by its report instead).
     """
     allowed = {"random": set(), "dataset": set(), "lidar": {"beams", "elevation", "azimuth_step"},
                "keypoints": {"detector"}}
@@ -433,7 +440,12 @@ def draw_samples(
         return sample_lidar(gt, intrinsics, samples=samples, seed=seed, **opts)
     if rgb is None:
         raise UsageError("--sampler keypoints: needs the RGB image")
-    return sample_keypoints(rgb, gt, 200 if samples is None else samples, seed=seed, **opts)
+    try:
+        return sample_keypoints(rgb, gt, 200 if samples is None else samples, seed=seed, **opts)
+    except NoCornersError as err:  # was "sampling: no FAST corner ...": no option named, no way out given
+        where = f"{image}: " if image else ""
+        raise NoCornersError(f"{where}--sampler keypoints: {str(err).removeprefix('sampling: ')}; draw the samples "
+                             "with --sampler random or lidar instead") from None
 
 
 def sampling_record(sampler: str = "random", samples: int | None = None, seed: int = 0,

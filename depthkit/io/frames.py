@@ -108,7 +108,7 @@ def load_frame(
         assert drawn_from is not None  # --gt was read, or --sparse for the dataset sampler
         sp = draw_samples(sampler, drawn_from, rgb=image, intrinsics=k,
                           given=sp if sampler == "dataset" else None, samples=samples, seed=seed,
-                          source=str(sparse or gt), **settings)
+                          source=str(sparse or gt), image=str(rgb), **settings)
     assert sp is not None  # read from --sparse or drawn above
     noise_info: dict = {}
     if noise:

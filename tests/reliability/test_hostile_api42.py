@@ -5,6 +5,9 @@ a refusal is one line naming the parameter, option or argument, no --out left an
 - `segment.slic` `n_segments=10**9` (or more superpixels than the image has room for): exit 0 with one object per
   pixel, no mesh and `objects: 0`; refused, at validate above 1,000,000 and at run above one per 4 pixels of the
   image, naming the image size and the most it takes;
+- `--sampler keypoints` on a flat image: "sampling: no FAST corner of the image has valid depth", naming neither
+  the sampler nor the RGB file, and no way out; `run` now names the RGB file, every command the sampler and what
+  to use instead (batch/evaluate name the frame in their report, as before).
 """
 from __future__ import annotations
 
@@ -12,10 +15,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_frames import digest, invoke, refused
 from cli_result import one_line
 from click.testing import CliRunner
+from tiny_inputs import write_gradient_frames
 
 from depthkit.cli.main import main
+from depthkit.io.images import write_png
 
 ROOM = Path(__file__).resolve().parents[2] / "samples" / "room.yaml"
 
@@ -50,3 +56,37 @@ def test_slic_at_the_most_superpixels_runs():
 
     with pytest.raises(DataError, match=r"'n_segments' \(193\) asks for superpixels of under 4 pixels in the 32x24"):
         depthkit.complete(RGB, SP, K, pipeline=[{**stages[0], "params": {"n_segments": 193}}, *LIN])
+
+
+# -- (2) keypoints on a flat image ---------------------------------------------------------------------------------
+def test_keypoints_on_a_flat_image_name_the_file_the_sampler_and_a_way_out(tmp_path):
+    """`run` said "sampling: no FAST corner of the image has valid depth" (no file, no option, no remedy)."""
+    ds = write_gradient_frames(tmp_path / "ds", 1)
+    rgb = ds / "rgb" / "0000.png"
+    write_png(rgb, np.full((36, 48, 3), 128, np.uint8))
+    refused(tmp_path, ds, 1, ["run", tmp_path / "linear.yaml", "--rgb", rgb, "--gt", ds / "depth" / "0000.png",
+                              "--intrinsics", ds / "intrinsics.json", "--sampler", "keypoints", "--out",
+                              tmp_path / "out"],
+            f"depthkit: error: {rgb}: --sampler keypoints: no FAST corner of the image has valid depth (a flat or "
+            "smoothly shaded image has none); draw the samples with --sampler random or lidar instead")
+
+
+@pytest.mark.parametrize("command", ["batch", "evaluate"])
+def test_keypoints_on_one_flat_frame_of_a_dataset_fail_that_frame_with_the_same_reason(tmp_path, command):
+    """The report's reason was the bare "sampling: no FAST corner ..."; the other frames still run."""
+    import csv
+
+    ds = write_gradient_frames(tmp_path / "ds", 2)
+    write_png(ds / "rgb" / "0001.png", np.full((36, 48, 3), 128, np.uint8))
+    rng = np.random.default_rng(0)
+    write_png(ds / "rgb" / "0000.png", rng.integers(0, 256, (36, 48, 3), dtype=np.uint8))  # texture: corners
+    before, out = digest(ds), tmp_path / "out"
+    extra = ["--no-meshes"] if command == "batch" else []
+    result = invoke(tmp_path, command, tmp_path / "linear.yaml", "--dataset", ds, "--sampler", "keypoints",
+                    "--samples", "20", *extra, "--out", out)
+    one_line(result, 1, "1 of 2 frames failed (0001)", f"see {out / 'failures.csv'}")
+    with open(out / "failures.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [(r["frame"], r["stage"]) for r in rows] == [("0001", "load")]
+    assert rows[0]["reason"].startswith("--sampler keypoints: no FAST corner of the image has valid depth")
+    assert "--sampler random or lidar" in rows[0]["reason"] and digest(ds) == before

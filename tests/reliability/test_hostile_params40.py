@@ -76,11 +76,11 @@ def test_a_batch_where_no_frame_succeeds_keeps_the_report_and_says_so(tmp_path):
     common = [tmp_path / "linear.yaml", "--dataset", ds, "--sampler", "keypoints", "--out", out]
     line = one_line(invoke(tmp_path, "batch", *common, "--no-meshes"), 1,
                     "depthkit: error: no frame succeeded: all 3 frames failed (0000, 0001, 0002), all at load: "
-                    "sampling: no FAST corner of the image has valid depth", f"see {out / 'failures.csv'}")
+                    "--sampler keypoints: no FAST corner of the image has valid depth", f"see {out / 'failures.csv'}")
     assert line.endswith(f"see {out / 'failures.csv'}") and digest(ds) == before
     with open(out / "failures.csv") as fh:  # the failure report stays: it is the record of what went wrong
         assert [r["frame"] for r in csv.DictReader(fh)] == ["0000", "0001", "0002"]
     assert not any(p.is_dir() for p in out.iterdir())
     one_line(invoke(tmp_path, "evaluate", *common[:-1], tmp_path / "ev"), 1,
-             "evaluate: no frame succeeded (3 failed; frame 0000 at load: sampling: no FAST corner")
+             "evaluate: no frame succeeded (3 failed; frame 0000 at load: --sampler keypoints: no FAST corner")
     assert not (tmp_path / "ev").exists()
