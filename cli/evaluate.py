@@ -259,6 +259,10 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
     # a part of run_batch's check, before the notice below: a refused --out is the command's only line. A folder
     # holding a run's work folder is left to run_batch, which first clears a killed run's leftovers from it
     if not (Path(out_dir) / WORK_DIR).exists():
+        if resume:
+            from depthkit.runner.folder import check_resumable
+
+            check_resumable(Path(out_dir), out_dir)
         check_output_folder(out_dir, [pipe.source], overwrite=overwrite)
     # the first frame that loads stands for the dataset: a broken frame 0 is recorded in failures.csv, as any other
     if samples is None and sampler is None and len(ds) and first_sample(ds).sparse is None \

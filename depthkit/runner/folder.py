@@ -197,6 +197,23 @@ def _entries(folder: Path) -> list[Path]:
         return []
 
 
+def check_resumable(out: Path, given: str | os.PathLike) -> None:
+    """`--resume` into `out` (named `given` in the line) that holds files but no manifest.json (deleted by hand,
+    mid-way or after): a UsageError. It said "folder holds files depthkit did not write" (of its own report files),
+    or, with frame folders only, ran every frame again, staged, without a word."""
+    from depthkit.io.manifest import unknown_files
+    from depthkit.io.outfolder import is_staging_name
+
+    if not out.is_dir() or (out / MANIFEST).exists():
+        return  # none yet (a fresh run), or a manifest: resumed, or a broken one refused by check_output_folder
+    if not any(not is_staging_name(e.name) and e.name != WORK_DIR for e in _entries(out)):
+        return  # empty: a fresh run
+    again = "again without --resume" + (" with --overwrite" if unknown_files(out) else "")
+    raise UsageError(f"--resume: --out {given} holds no {MANIFEST} (deleted?), so there is no run to continue and "
+                     f"its frames cannot be told to be this run's; run it {again} to write every frame afresh, or "
+                     "choose another folder")
+
+
 class RunFolder:
     """The output folder of one multi-frame run; `work` is where this run writes.
 
@@ -250,6 +267,8 @@ class RunFolder:
         busy = _owner_pid(work)
         if busy != os.getpid() and pid_alive(busy):
             raise DataError(f"--out {self.given}: another depthkit process (pid {busy}) is writing this folder")
+        if self.resume:
+            check_resumable(out, self.given)
         check_output_folder(self.given, self.files, self.trees, overwrite=self.overwrite)
         man = read_manifest(out) if out.is_dir() else None
         if out.is_dir() and any(out.iterdir()):

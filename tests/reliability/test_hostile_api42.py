@@ -7,7 +7,10 @@ a refusal is one line naming the parameter, option or argument, no --out left an
   image, naming the image size and the most it takes;
 - `--sampler keypoints` on a flat image: "sampling: no FAST corner of the image has valid depth", naming neither
   the sampler nor the RGB file, and no way out; `run` now names the RGB file, every command the sampler and what
-  to use instead (batch/evaluate name the frame in their report, as before).
+  to use instead (batch/evaluate name the frame in their report, as before);
+- `--resume` into a run folder whose manifest.json was deleted: "folder holds files depthkit did not write" (of
+  the run's own reports), or, with its frame folders only, every frame run again without a word (skipped 0);
+  refused in one line saying the manifest is gone and how to run it afresh, the folder unchanged.
 """
 from __future__ import annotations
 
@@ -90,3 +93,27 @@ def test_keypoints_on_one_flat_frame_of_a_dataset_fail_that_frame_with_the_same_
     assert [(r["frame"], r["stage"]) for r in rows] == [("0001", "load")]
     assert rows[0]["reason"].startswith("--sampler keypoints: no FAST corner of the image has valid depth")
     assert "--sampler random or lidar" in rows[0]["reason"] and digest(ds) == before
+
+
+# -- (3) --resume after manifest.json was deleted ------------------------------------------------------------------
+@pytest.mark.parametrize("command", ["batch", "evaluate"])
+@pytest.mark.parametrize("reports", [True, False])
+def test_resume_without_the_run_manifest_says_it_is_gone(tmp_path, command, reports):
+    """Was "folder holds files depthkit did not write (failures.csv and 4 more)" with the reports, and exit 0 with
+    every frame run again (nothing skipped) with the frame folders alone."""
+    ds = write_gradient_frames(tmp_path / "ds", 2)
+    out = tmp_path / "out"
+    common = [command, tmp_path / "linear.yaml", "--dataset", ds, "--samples", "30", "--out", out,
+              *(["--no-meshes"] if command == "batch" else [])]
+    assert invoke(tmp_path, *common, "--limit", "1").exit_code == 0
+    (out / "manifest.json").unlink()
+    if not reports:
+        for p in out.iterdir():
+            if p.is_file():
+                p.unlink()
+    before = digest(out)
+    again = "again without --resume with --overwrite" if reports else "again without --resume to"
+    one_line(invoke(tmp_path, *common, "--resume"), 2,
+             f"depthkit: error: --resume: --out {out} holds no manifest.json (deleted?), so there is no run to "
+             f"continue", again)
+    assert digest(out) == before
