@@ -55,12 +55,16 @@ class GuidedPredictor(Plugin):
         Param("exact", bool, True, "add the linear interpolation of the trusted samples' residuals"),
         Param("clamp", bool, True, "clamp to the range of the trusted samples"),
         Param("robust", bool, True, "estimate each sample's reliability and do not follow the untrusted ones"),
-        Param("shrink", bool, True, "scale the exact correction by the cross-validated share of signal in the "
-              "residuals (noisy samples are smoothed, exact ones still passed through)"),
-        Param("smooth", bool, True, "with shrink, frames whose samples look noisy also try wider kernels, chosen "
-              "by the same cross-validation"),
-        Param("adapt", bool, True, "with shrink, every frame also tries inverse-depth planes and a kernel half as "
-              "wide, kept where cross-validation finds them better by more than a standard error"),
+        # shrink, smooth and adapt default to None, "on where it applies" (see `switches`): true is refused where it
+        # could change nothing, false is always taken
+        Param("shrink", bool, None, "with exact, scale the exact correction by the cross-validated share of signal "
+              "in the residuals (noisy samples are smoothed, exact ones still passed through); default: on with "
+              "exact", optional=True),
+        Param("smooth", bool, None, "with shrink, frames whose samples look noisy also try wider kernels, chosen "
+              "by the same cross-validation; default: on with shrink", optional=True),
+        Param("adapt", bool, None, "with shrink, every frame also tries inverse-depth planes and a kernel half as "
+              "wide, kept where cross-validation finds them better by more than a standard error; default: on "
+              "with shrink", optional=True),
         Param("edge_fill", float, 0.5, "the exact correction first spreads the residuals edge-aware with the kernel "
               "narrowed by this factor, then interpolates what is left linearly (0 = linear only)", minimum=0.0,
               maximum=1.0),
@@ -90,6 +94,26 @@ class GuidedPredictor(Plugin):
         auto = ("labels",) if "labels" in available else ("labels", "edges")
         return cls.requires + {"auto": auto, "labels": ("labels",), "edges": ("edges",), "none": ()}[params["use"]]
 
+    @classmethod
+    def check_params(cls, params) -> None:
+        """shrink: true with exact: false, and smooth/adapt: true with shrink off, were taken and never used (the
+        fit is the same without them): refused, as barrier with use: none is by `check`."""
+        from depthkit.errors import UsageError
+
+        shrink = params["exact"] and params["shrink"] is not False
+        for name, applies, needed in (("shrink", params["exact"], "exact: true"),
+                                      ("smooth", shrink, "shrink (and exact: true)"),
+                                      ("adapt", shrink, "shrink (and exact: true)")):
+            if params[name] is True and not applies:
+                raise UsageError(f"{cls.qualified_name()}: parameter '{name}' (true) applies with {needed} only; "
+                                 f"leave {name} out (it is on wherever it applies), or set {name}: false")
+
+    def switches(self) -> dict[str, bool]:
+        """shrink, smooth and adapt as they apply: None (the default) is on where its condition holds (`check`)."""
+        shrink = bool(self["exact"]) and self["shrink"] is not False
+        return {"shrink": shrink, "smooth": shrink and self["smooth"] is not False,
+                "adapt": shrink and self["adapt"] is not False}
+
     def run(self, frame: Frame) -> None:
         from depthkit.propagation import guided_plane_fit
         from depthkit.robust import frame_reliability
@@ -107,7 +131,7 @@ class GuidedPredictor(Plugin):
         info: dict = {}
         pred = guided_plane_fit(
             frame.rgb, frame.sparse, ridge=self["ridge"], exact=self["exact"], clamp=self["clamp"],
-            weights=frame.sample_weight, shrink=self["shrink"], smooth=self["smooth"], adapt=self["adapt"],
+            weights=frame.sample_weight, **self.switches(),
             edge_fill=self["edge_fill"], spread=True, info=info, **shape,
         )
         frame.set_depth_pred(pred)

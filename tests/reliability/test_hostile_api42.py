@@ -10,7 +10,11 @@ a refusal is one line naming the parameter, option or argument, no --out left an
   to use instead (batch/evaluate name the frame in their report, as before);
 - `--resume` into a run folder whose manifest.json was deleted: "folder holds files depthkit did not write" (of
   the run's own reports), or, with its frame folders only, every frame run again without a word (skipped 0);
-  refused in one line saying the manifest is gone and how to run it afresh, the folder unchanged.
+  refused in one line saying the manifest is gone and how to run it afresh, the folder unchanged;
+- `predict.guided` `smooth: true` or `adapt: true` with `shrink: false` (and `shrink: true` with `exact: false`):
+  taken, the map the same as without them (both work only inside shrink's cross-validation, shrink only on the
+  exact correction); their default is now null, "on wherever it applies" (the same maps), and an explicit true
+  where it cannot apply is refused at validate, at run and by the plugin called on its own.
 """
 from __future__ import annotations
 
@@ -117,3 +121,40 @@ def test_resume_without_the_run_manifest_says_it_is_gone(tmp_path, command, repo
              f"depthkit: error: --resume: --out {out} holds no manifest.json (deleted?), so there is no run to "
              f"continue", again)
     assert digest(out) == before
+
+
+# -- (4) predict.guided switches that cannot apply -----------------------------------------------------------------
+@pytest.mark.parametrize("command", ["validate", "run"])
+@pytest.mark.parametrize(("sets", "needle"), [
+    (["predict.shrink=false", "predict.smooth=true"], "parameter 'smooth' (true) applies with shrink (and exact: "
+     "true) only; leave smooth out (it is on wherever it applies), or set smooth: false"),
+    (["predict.shrink=false", "predict.adapt=true"], "parameter 'adapt' (true) applies with shrink"),
+    (["predict.exact=false", "predict.adapt=true"], "parameter 'adapt' (true) applies with shrink"),
+    (["predict.exact=false", "predict.shrink=true"], "parameter 'shrink' (true) applies with exact: true only"),
+])
+def test_a_guided_switch_that_cannot_apply_is_refused(tmp_path, command, sets, needle):
+    """Was exit 0: adapt/smooth run only inside shrink's cross-validation, which shrink: false skips."""
+    args = ["-q", command, str(ROOM), *[a for s in sets for a in ("--set", s)]]
+    if command == "run":
+        args += ["--out", str(tmp_path / "out")]
+    one_line(CliRunner().invoke(main, args), 2, f"predict.guided: {needle}")
+    assert not (tmp_path / "out").exists()
+
+
+def test_guided_switches_off_or_left_out_run_and_give_the_maps_they_gave():
+    """shrink: false alone (the common use) still runs; the defaults give the maps smooth/adapt: true gave."""
+    from api_frame import RGB, SP, K
+
+    import depthkit
+    from depthkit.errors import UsageError
+    from depthkit.registry import get
+
+    guided = [{"stage": "predict", "plugin": "guided"}]
+    default = depthkit.complete(RGB, SP, K, pipeline=guided).depth
+    on = depthkit.complete(RGB, SP, K, pipeline=guided, predict={"shrink": True, "smooth": True, "adapt": True})
+    assert np.array_equal(default, on.depth)
+    off = depthkit.complete(RGB, SP, K, pipeline=guided, predict={"shrink": False})
+    assert np.array_equal(off.depth, depthkit.complete(RGB, SP, K, pipeline=guided, predict={
+        "shrink": False, "smooth": False, "adapt": False}).depth)
+    with pytest.raises(UsageError, match="parameter 'adapt' \\(true\\) applies with shrink"):
+        get("predict", "guided")(shrink=False, adapt=True)(on.frame)  # the plugin on its own refuses it too
