@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from depthkit.errors import DataError
 from depthkit.frame import Frame
 from depthkit.plugin import Param, Plugin
 from depthkit.registry import register
@@ -28,23 +27,26 @@ class Slic(Plugin):
         Param("sigma", float, 1.0, "Gaussian pre-smoothing (pixels)", minimum=0.0, maximum=100.0),
     )
 
-    def check_frame(self, frame: Frame) -> None:
-        """More superpixels than the image has room for: one object per pixel was returned without a word."""
+    def segments_for(self, frame: Frame) -> int:
+        """`n_segments`, at most one superpixel per `MIN_SEGMENT_PIXELS` pixels of the frame (one warning line
+        when that is fewer): more gave one object per pixel (no mesh) without a word."""
         h, w = frame.shape
         most = max(1, h * w // MIN_SEGMENT_PIXELS)
-        if self["n_segments"] > most:
-            raise DataError(f"{self.qualified_name()}: parameter 'n_segments' ({self['n_segments']}) asks for "
-                            f"superpixels of under {MIN_SEGMENT_PIXELS} pixels in the {w}x{h} image; use at most "
-                            f"{most}")
+        if self["n_segments"] <= most:
+            return self["n_segments"]
+        import logging
+
+        logging.getLogger("depthkit").warning(
+            "%s: %s: n_segments=%d asks for superpixels of under %d pixels in the %dx%d image; using %d",
+            frame.name, self.qualified_name(), self["n_segments"], MIN_SEGMENT_PIXELS, w, h, most)
+        return most
 
     def run(self, frame: Frame) -> None:
         from skimage.segmentation import slic
 
         from depthkit.segmentation import relabel_sequential
 
-        self.check_frame(frame)  # a plugin called on its own checks too
-
-        seg = slic(frame.rgb, n_segments=self["n_segments"], compactness=self["compactness"], sigma=self["sigma"],
+        seg = slic(frame.rgb, n_segments=self.segments_for(frame), compactness=self["compactness"], sigma=self["sigma"],
                    start_label=1, enforce_connectivity=True)
         labels = relabel_sequential(np.asarray(seg, dtype=np.int64))
         frame.set_labels(labels)

@@ -3,8 +3,8 @@ before (the docstring of each test says how), through the command line in proces
 a refusal is one line naming the parameter, option or argument, no --out left and the inputs unchanged.
 
 - `segment.slic` `n_segments=10**9` (or more superpixels than the image has room for): exit 0 with one object per
-  pixel, no mesh and `objects: 0`; refused, at validate above 1,000,000 and at run above one per 4 pixels of the
-  image, naming the image size and the most it takes;
+  pixel, no mesh and `objects: 0`; refused at validate above 1,000,000, and clamped at run to one superpixel per
+  4 pixels of the image, with one warning line naming the image size and the count used;
 - `--sampler keypoints` on a flat image: "sampling: no FAST corner of the image has valid depth", naming neither
   the sampler nor the RGB file, and no way out; `run` now names the RGB file, every command the sampler and what
   to use instead (batch/evaluate name the frame in their report, as before);
@@ -41,28 +41,26 @@ def test_slic_n_segments_beyond_any_image_is_refused_at_validate(tmp_path):
     assert "segment.slic: parameter 'n_segments' must be ≤ 1000000, got 1000000000" in line
 
 
-def test_slic_n_segments_beyond_the_image_is_refused_before_any_work(tmp_path):
-    """Was exit 0 with `log.segments` = 76800 (every pixel its own object) and `objects: 0`."""
-    args = ["-q", "run", str(ROOM), "--set", "segment=slic", "--set", "segment.n_segments=100000",
-            "--out", str(tmp_path / "out")]
-    one_line(CliRunner().invoke(main, args), 1, "segment.slic: parameter 'n_segments' (100000) asks for superpixels "
-             "of under 4 pixels in the 320x240 image; use at most 19200")
-    assert not (tmp_path / "out").exists()
+def test_slic_n_segments_beyond_the_image_is_clamped_with_one_warning(caplog):
+    """Was `log.segments` = 768 of a 32x24 image (every pixel its own object) without a word; now at most one
+    superpixel per 4 pixels, said in one warning line (the default 300 on a small image included)."""
+    import logging
 
-
-def test_slic_at_the_most_superpixels_runs():
-    """One superpixel per 4 pixels is the limit, and is taken."""
     from api_frame import LIN, RGB, SP, K
 
     import depthkit
 
-    stages = [{"stage": "segment", "plugin": "slic", "params": {"n_segments": 32 * 24 // 4}}, *LIN]
-    result = depthkit.complete(RGB, SP, K, pipeline=stages)
-    assert 1 < result.frame.log["segments"] <= 32 * 24 and np.all(np.isfinite(result.depth))
-    from depthkit.errors import DataError
-
-    with pytest.raises(DataError, match=r"'n_segments' \(193\) asks for superpixels of under 4 pixels in the 32x24"):
-        depthkit.complete(RGB, SP, K, pipeline=[{**stages[0], "params": {"n_segments": 193}}, *LIN])
+    stages = [{"stage": "segment", "plugin": "slic", "params": {"n_segments": 100000}}, *LIN]
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        result = depthkit.complete(RGB, SP, K, pipeline=stages)
+    lines = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    assert lines == ["frame: segment.slic: n_segments=100000 asks for superpixels of under 4 pixels in the 32x24 "
+                     "image; using 192"], lines
+    assert 1 < result.frame.log["segments"] <= 192 + 20 and np.all(np.isfinite(result.depth))
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="depthkit"):  # at the limit: as asked, no line
+        depthkit.complete(RGB, SP, K, pipeline=[{**stages[0], "params": {"n_segments": 192}}, *LIN])
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
 
 
 # -- (2) keypoints on a flat image ---------------------------------------------------------------------------------
