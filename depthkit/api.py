@@ -215,6 +215,16 @@ def _check_max_depth(values: np.ndarray, name: str, max_depth: float | None) -> 
                         "are metres); check the unit, or pass a larger max_depth")
 
 
+def check_float_map(values: np.ndarray, name: str, scale: str) -> None:
+    """DataError for an H×W depth map of integers: its unit is unknown (a uint16 sensor map is millimetres or
+    1/5000 m), and it was read as whole metres, 600 mm as 600 m, under `max_depth` (an integer .npy file is refused
+    the same way until its scale is given)."""
+    if values.dtype.kind in "iu":
+        raise DataError(f"{name}: an H×W map of integers ({values.dtype}) has no unit, and array values are read as "
+                        f"metres; pass it as float metres (e.g. {name} / 1000.0 for millimetres), or its depth PNG "
+                        f"file with {scale}")
+
+
 def as_intrinsics(intrinsics: Any, size: tuple[int, int], distortion: list | None = None) -> Intrinsics:
     """`Intrinsics` from itself, an Open3D PinholeCameraIntrinsic, a JSON path, a dict, or a 3×3 K (with `size` =
     (W, H)). A JSON file's or a dict's lens distortion: see `Intrinsics.from_dict` (`distortion`)."""
@@ -270,6 +280,7 @@ def as_sparse(sparse: Any, shape: tuple[int, int], scale: float | str | None = N
         raise UsageError(f"sparse: expected {expected} (numbers), got an array of dtype {plain.dtype}")
     a = plain.astype(np.float64)
     if a.ndim == 2 and a.shape == tuple(shape):
+        check_float_map(plain, "sparse", "sparse_scale")
         _check_max_depth(a, "sparse", max_depth)
         return metres_float32(a, "sparse")
     if a.ndim == 2 and a.shape[1] == 3:
@@ -352,8 +363,8 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
 
     - `rgb`: H×W×3 uint8 array or an image path; float 0..1, other integers 0..255, uint16, grey H×W,
       RGBA, torch tensors (channels last) and PIL images are accepted (see `as_rgb`);
-    - `sparse`: H×W array in metres (0 = no sample), an N×3 `(u, v, depth)` array, or a path
-      (depth PNG at `sparse_scale`, `.npy` metres, CSV/JSON points);
+    - `sparse`: H×W float array in metres (0 = no sample; an integer map, of no unit, is refused), an N×3
+      `(u, v, depth)` array, or a path (depth PNG at `sparse_scale`, `.npy` metres, CSV/JSON points);
     - `intrinsics`: `Intrinsics`, an Open3D `PinholeCameraIntrinsic`, a 3×3 K (the size is taken
       from `rgb`; or pass `(K, (width, height))`), a dict, or a JSON path;
     - `pipeline`: a shipped name (`nyu`, `nyu-ednet`, `room`), a file, a `Pipeline` or a list of stages;
@@ -407,6 +418,7 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
                 gt_plain = plain_array(gt, "gt", "an H×W depth map of metres or a file", fill=0.0)
                 if gt_plain.dtype == np.bool_:
                     raise UsageError("gt: expected an H×W depth map of metres or a file, got a boolean array")
+                check_float_map(gt_plain, "gt", "gt_scale")
                 gt64 = gt_plain.astype(np.float64)
             except (TypeError, ValueError):
                 raise UsageError(f"gt: expected an H×W depth map of metres or a file, got "

@@ -14,7 +14,11 @@ a refusal is one line naming the parameter, option or argument, no --out left an
 - `predict.guided` `smooth: true` or `adapt: true` with `shrink: false` (and `shrink: true` with `exact: false`):
   taken, the map the same as without them (both work only inside shrink's cross-validation, shrink only on the
   exact correction); their default is now null, "on wherever it applies" (the same maps), and an explicit true
-  where it cannot apply is refused at validate, at run and by the plugin called on its own.
+  where it cannot apply is refused at validate, at run and by the plugin called on its own;
+- `depthkit.complete` with an integer H×W `sparse` or `gt` map (a uint16 sensor map, millimetres): read as whole
+  metres, 600 mm as 600 m under max_depth, with no word (an integer .npy file is refused until its scale is
+  given, and sparse_scale is refused for arrays); refused, naming the argument, the dtype and the fix. Integer
+  N×3 point arrays (whole pixel u, v) are still taken.
 """
 from __future__ import annotations
 
@@ -156,3 +160,35 @@ def test_guided_switches_off_or_left_out_run_and_give_the_maps_they_gave():
         "shrink": False, "smooth": False, "adapt": False}).depth)
     with pytest.raises(UsageError, match="parameter 'adapt' \\(true\\) applies with shrink"):
         get("predict", "guided")(shrink=False, adapt=True)(on.frame)  # the plugin on its own refuses it too
+
+
+# -- (5) integer depth maps given to the Python API ----------------------------------------------------------------
+@pytest.mark.parametrize("arg", ["sparse", "gt"])
+@pytest.mark.parametrize("dtype", [np.uint16, np.int32])
+def test_complete_refuses_an_integer_depth_map_with_no_unit(arg, dtype):
+    """Was taken: `sparse` of 600..840 (millimetres at 0.3 m scale) gave a map of 600..840 m, exit 0."""
+    from api_frame import GT, LIN, RGB, SP, K
+
+    import depthkit
+    from depthkit.errors import DataError
+
+    given = ((SP if arg == "sparse" else GT) * 300).astype(dtype)
+    kept = given.copy()
+    kw = {"sparse": SP, "gt": None, arg: given}
+    with pytest.raises(DataError) as err:
+        depthkit.complete(RGB, kw["sparse"], K, LIN, gt=kw["gt"])
+    assert str(err.value) == (f"{arg}: an H×W map of integers ({np.dtype(dtype)}) has no unit, and array values are "
+                              f"read as metres; pass it as float metres (e.g. {arg} / 1000.0 for millimetres), or "
+                              f"its depth PNG file with {arg}_scale")
+    assert np.array_equal(given, kept)
+
+
+def test_complete_still_takes_integer_point_lists():
+    """N×3 (u, v, depth) points of whole pixels and metres stay valid."""
+    from api_frame import LIN, RGB, K
+
+    import depthkit
+
+    pts = np.array([[3, 3, 2], [20, 5, 3], [10, 18, 2], [30, 20, 3]])
+    result = depthkit.complete(RGB, pts, K, LIN)
+    assert result.depth[3, 3] == 2.0 and result.depth[5, 20] == 3.0
