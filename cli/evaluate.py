@@ -129,8 +129,9 @@ def _report_failures(failed: list[str], total: int, out_dir: str) -> None:
             reasons = {(row.get("stage") or "", row.get("reason") or "") for row in csv.DictReader(fh)}
     except (OSError, ValueError, csv.Error):
         pass
-    same = f", all at {next(iter(reasons))[0]}: {next(iter(reasons))[1]}" if len(reasons) == 1 else ""
-    raise CommandError(f"no frame succeeded: all {total} frames failed ({shown}){one_line(same)}; see {report}", 1)
+    every, at = (f"all {total} frames", "all at") if total > 1 else ("the only frame", "at")  # was "all 1 frames"
+    same = f", {at} {next(iter(reasons))[0]}: {next(iter(reasons))[1]}" if len(reasons) == 1 else ""
+    raise CommandError(f"no frame succeeded: {every} failed ({shown}){one_line(same)}; see {report}", 1)
 
 
 @click.command("evaluate")

@@ -18,7 +18,9 @@ a refusal is one line naming the parameter, option or argument, no --out left an
 - `depthkit.complete` with an integer H×W `sparse` or `gt` map (a uint16 sensor map, millimetres): read as whole
   metres, 600 mm as 600 m under max_depth, with no word (an integer .npy file is refused until its scale is
   given, and sparse_scale is refused for arrays); refused, naming the argument, the dtype and the fix. Integer
-  N×3 point arrays (whole pixel u, v) are still taken.
+  N×3 point arrays (whole pixel u, v) are still taken;
+- a one-frame batch whose frame fails: "no frame succeeded: all 1 frames failed (0000), all at load: ..."; it
+  says "the only frame failed (0000), at load: ...".
 """
 from __future__ import annotations
 
@@ -192,3 +194,13 @@ def test_complete_still_takes_integer_point_lists():
     pts = np.array([[3, 3, 2], [20, 5, 3], [10, 18, 2], [30, 20, 3]])
     result = depthkit.complete(RGB, pts, K, LIN)
     assert result.depth[3, 3] == 2.0 and result.depth[5, 20] == 3.0
+
+
+# -- (6) a one-frame batch that fails ------------------------------------------------------------------------------
+def test_a_one_frame_batch_that_fails_says_the_only_frame(tmp_path):
+    """Was "no frame succeeded: all 1 frames failed (0000), all at load: ..."."""
+    ds = write_gradient_frames(tmp_path / "ds", 1)
+    line = one_line(invoke(tmp_path, "batch", tmp_path / "linear.yaml", "--dataset", ds, "--sampler", "keypoints",
+                           "--no-meshes", "--out", tmp_path / "out"), 1,
+                    "depthkit: error: no frame succeeded: the only frame failed (0000), at load: --sampler keypoints:")
+    assert "all 1 frames" not in line
