@@ -94,12 +94,18 @@ class Completion:
         if unknown:
             raise UsageError(f"save: unknown keyword argument {unknown[0]!r} (keywords: overwrite, meshes, "
                              f"{', '.join(SAVE_FILES)})")
+        check_save_files(files, bool(meshes))
         from depthkit.io.paths import check_resolvable, import_native_without_cwd
 
         check_resolvable(out_dir, "out_dir")
         import_native_without_cwd()
+        import copy
+
+        # simplify replaces the frame's meshes and logs it: on a copy (a second save simplified the simplified ones)
+        frame = copy.copy(self.frame)
+        frame.log = dict(self.frame.log)
         try:
-            return write_outputs(self.frame, out_dir, meshes=bool(meshes), overwrite=overwrite, kind="run",
+            return write_outputs(frame, out_dir, meshes=bool(meshes), overwrite=overwrite, kind="run",
                                  inputs=self.inputs,
                                  config={"pipeline": self.pipeline.resolved_data(), "api": "depthkit.complete"},
                                  **files)
@@ -123,6 +129,42 @@ def api_wording(message: str) -> str:
 
 #: The `files` keywords of `Completion.save` (`depthkit.io.outputs.write_frame_files`'s).
 SAVE_FILES = ("depth_png_scale", "color_max", "point_clouds", "preview", "simplify")
+#: The keys of `Completion.save`'s `simplify` (`--simplify`, `--target-faces`, `--min-piece-faces`).
+SIMPLIFY_KEYS = ("ratio", "target_faces", "min_component_faces")
+
+
+def check_save_files(files: dict[str, Any], meshes: bool) -> None:
+    """UsageError for a `Completion.save` keyword of the wrong kind: `point_clouds`/`preview` not True or False
+    ("no" was true: the files were written), `simplify` not None or a dict of `SIMPLIFY_KEYS` with the values the
+    command line takes (5 was an AttributeError, {"ratio": "0.5"} a TypeError; {"ratio": 0}, an unknown key and
+    simplify with meshes=False were ignored)."""
+    for key in ("point_clouds", "preview"):
+        if key in files and not isinstance(files[key], (bool, np.bool_)):
+            raise UsageError(f"{key}: expected True or False, got {files[key]!r}")
+    simplify = files.get("simplify")
+    if simplify is None:
+        return
+    shown = ", ".join(SIMPLIFY_KEYS)
+    if not isinstance(simplify, dict):
+        raise UsageError(f"simplify: expected None or a dict of {shown}, got {type(simplify).__name__}")
+    unknown = sorted(map(str, set(simplify) - set(SIMPLIFY_KEYS)))
+    if unknown:
+        raise UsageError(f"simplify: unknown key {unknown[0]!r} (keys: {shown})")
+    wanted = {"ratio": (0.0, "a fraction of the faces in (0, 1]"),
+              "target_faces": (1, "a whole number of faces in 1..2147483647"),
+              "min_component_faces": (0, "a whole number of faces in 0..2147483647")}
+    for key, value in simplify.items():
+        if value is None:
+            continue
+        low, want = wanted[key]
+        kinds = (int, float, np.integer, np.floating) if key == "ratio" else (int, np.integer)
+        if (isinstance(value, (bool, np.bool_)) or not isinstance(value, kinds) or not value >= low  # NaN too
+                or value > (1 if key == "ratio" else 2**31 - 1) or (key == "ratio" and value == 0)):
+            raise UsageError(f"simplify: {key!r} expected {want}, got {value!r}")
+    if simplify.get("ratio") is not None and simplify.get("target_faces") is not None:
+        raise UsageError("simplify: give 'ratio' or 'target_faces', not both")
+    if not meshes and any(simplify.get(k) for k in SIMPLIFY_KEYS):
+        raise UsageError("simplify: shapes the exported meshes, and meshes=False writes none; give one of them")
 
 
 def _required(value: Any, name: str, expected: str) -> None:

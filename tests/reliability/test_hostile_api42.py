@@ -20,7 +20,12 @@ a refusal is one line naming the parameter, option or argument, no --out left an
   given, and sparse_scale is refused for arrays); refused, naming the argument, the dtype and the fix. Integer
   N×3 point arrays (whole pixel u, v) are still taken;
 - a one-frame batch whose frame fails: "no frame succeeded: all 1 frames failed (0000), all at load: ..."; it
-  says "the only frame failed (0000), at load: ...".
+  says "the only frame failed (0000), at load: ...";
+- `Completion.save(simplify=...)` simplified the result's own frame: a second save simplified the simplified meshes
+  (159 → 79 → 41 faces) and `result.meshes` no longer matched `result.frame`; `simplify=5` was an AttributeError,
+  `{"ratio": "0.5"}` a TypeError, `{"ratio": 0}`, `{"bogus": 1}`, `{"target_faces": 1.5}` and simplify with
+  meshes=False were ignored; `point_clouds="no"` and `preview=2` were true. Each is one UsageError now, and save
+  leaves the result as it was.
 """
 from __future__ import annotations
 
@@ -204,3 +209,52 @@ def test_a_one_frame_batch_that_fails_says_the_only_frame(tmp_path):
                            "--no-meshes", "--out", tmp_path / "out"), 1,
                     "depthkit: error: no frame succeeded: the only frame failed (0000), at load: --sampler keypoints:")
     assert "all 1 frames" not in line
+
+
+# -- (7) Completion.save keywords ------------------------------------------------------------------------------------
+MESHED = [{"stage": "segment", "plugin": "slic", "params": {"n_segments": 2}}, {"stage": "predict", "plugin": "linear"},
+          {"type": "project.pinhole"}, {"stage": "triangulate", "plugin": "grid"},
+          {"stage": "deform", "plugin": "smd", "params": {"iterations": 2}},
+          {"stage": "rasterize", "plugin": "raycast"}]
+
+
+def test_save_with_simplify_leaves_the_result_as_it_was(tmp_path):
+    """A second save(simplify={"ratio": 0.5}) wrote meshes of a quarter of the faces: the first had replaced them."""
+    import open3d as o3d
+    from api_frame import RGB, SP, K
+
+    import depthkit
+
+    result = depthkit.complete(RGB, SP, K, pipeline=MESHED)
+    faces = {oid: len(m.triangles) for oid, m in result.frame.meshes_deformed.items()}
+    log = dict(result.frame.log)
+    written = [result.save(tmp_path / name, simplify={"ratio": 0.5}) for name in ("a", "b")]
+    assert {oid: len(m.triangles) for oid, m in result.frame.meshes_deformed.items()} == faces
+    assert result.frame.log == log
+    plys = [sorted(len(o3d.io.read_triangle_mesh(str(p)).triangles) for p in w if p.suffix == ".ply"
+                   and p.parent.name == "objects") for w in written]
+    assert plys[0] == plys[1] and plys[0] and sum(plys[0]) < sum(faces.values())
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"simplify": 5}, "simplify: expected None or a dict of ratio, target_faces, min_component_faces, got int"),
+    ({"simplify": {"ratio": "0.5"}}, "simplify: 'ratio' expected a fraction of the faces in (0, 1], got '0.5'"),
+    ({"simplify": {"ratio": 0}}, "simplify: 'ratio' expected a fraction of the faces in (0, 1], got 0"),
+    ({"simplify": {"bogus": 1}}, "simplify: unknown key 'bogus' (keys: ratio, target_faces, min_component_faces)"),
+    ({"simplify": {"target_faces": 1.5}}, "simplify: 'target_faces' expected a whole number of faces in 1..2147483647"),
+    ({"simplify": {"ratio": 0.5}, "meshes": False}, "simplify: shapes the exported meshes, and meshes=False writes"),
+    ({"point_clouds": "no"}, "point_clouds: expected True or False, got 'no'"),
+    ({"preview": 2}, "preview: expected True or False, got 2"),
+])
+def test_save_keywords_of_the_wrong_kind_are_one_usage_error(tmp_path, kw, match):
+    """Were an AttributeError or TypeError from inside the writers, or taken (ignored, or "no" as true)."""
+    from api_frame import RGB, SP, K
+
+    import depthkit
+    from depthkit.errors import UsageError
+
+    result = depthkit.complete(RGB, SP, K, pipeline=MESHED)
+    with pytest.raises(UsageError) as err:
+        result.save(tmp_path / "out", **kw)
+    assert str(err.value).startswith(match) and "\n" not in str(err.value)
+    assert not (tmp_path / "out").exists()
