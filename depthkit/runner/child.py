@@ -109,15 +109,23 @@ def main() -> None:
 
     conn = Connection(int(sys.argv[1]))
     try:
-        spawn.prepare(conn.recv())
+        data = conn.recv()
         target, args = conn.recv()
-        module, _, name = target.partition(":")
-        run = getattr(importlib.import_module(module), name)
     except (EOFError, OSError):  # the driver went away, or stopped, while this child started: nothing to say
         sys.exit(1)
+    try:
+        spawn.prepare(data)
+        module, _, name = target.partition(":")
+        run = getattr(importlib.import_module(module), name)
     except Exception as err:  # noqa: BLE001 - one line for the driver, which reports it
+        # an OSError here is the child's own (was taken for "the driver went away": "died while starting (exit code
+        # None)"), e.g. `python -` whose main module '<stdin>' spawn re-imports as a file
+        main_path = data.get("init_main_from_path") if isinstance(err, OSError) else None
+        why = (f"it re-imports the main module {main_path}, which is no file it can read "
+               f"({err.strerror or type(err).__name__}); run the code from a script file, or with one job"
+               if main_path else f"{type(err).__name__}: {err}")
         with contextlib.suppress(OSError):
-            conn.send(("error", f"a worker could not start: {type(err).__name__}: {err}"))
+            conn.send(("error", f"a worker could not start: {why}"))
         sys.exit(1)
     try:
         run(conn, *args)

@@ -25,7 +25,10 @@ a refusal is one line naming the parameter, option or argument, no --out left an
   (159 → 79 → 41 faces) and `result.meshes` no longer matched `result.frame`; `simplify=5` was an AttributeError,
   `{"ratio": "0.5"}` a TypeError, `{"ratio": 0}`, `{"bogus": 1}`, `{"target_faces": 1.5}` and simplify with
   meshes=False were ignored; `point_clouds="no"` and `preview=2` were true. Each is one UsageError now, and save
-  leaves the result as it was.
+  leaves the result as it was;
+- `depthkit.fuse(..., jobs=2)` (and any multi-worker run) from `python -`: "--jobs: a worker process died while
+  starting (exit code None)"; the worker could not re-import the main module '<stdin>' and its OSError was taken
+  for "the driver went away", so it ended without a word. The line now says why and what to do.
 """
 from __future__ import annotations
 
@@ -36,7 +39,7 @@ import pytest
 from cli_frames import digest, invoke, refused
 from cli_result import one_line
 from click.testing import CliRunner
-from tiny_inputs import write_gradient_frames
+from tiny_inputs import write_gradient_frames, write_sequence
 
 from depthkit.cli.main import main
 from depthkit.io.images import write_png
@@ -258,3 +261,24 @@ def test_save_keywords_of_the_wrong_kind_are_one_usage_error(tmp_path, kw, match
         result.save(tmp_path / "out", **kw)
     assert str(err.value).startswith(match) and "\n" not in str(err.value)
     assert not (tmp_path / "out").exists()
+
+
+# -- (8) workers started from `python -` ---------------------------------------------------------------------------
+def test_workers_started_from_stdin_say_why_they_cannot_start(tmp_path):
+    """Was "UsageError --jobs: a worker process died while starting (exit code None)"."""
+    import subprocess
+    import sys
+
+    from cases import child_env
+
+    seq, _ = write_sequence(tmp_path, 2)
+    code = ("import depthkit\n"
+            "try:\n"
+            f"    depthkit.fuse([{{'stage': 'predict', 'plugin': 'linear'}}], {str(seq)!r}, jobs=2)\n"
+            "except depthkit.UsageError as err:\n"
+            "    print('UsageError:', err)\n")
+    done = subprocess.run([sys.executable, "-"], input=code, capture_output=True, text=True, env=child_env(),
+                          cwd=tmp_path, timeout=120)
+    assert done.stdout.strip() == (f"UsageError: a worker could not start: it re-imports the main module "
+                                   f"{tmp_path / '<stdin>'}, which is no file it can read (No such file or "
+                                   "directory); run the code from a script file, or with one job"), done
