@@ -396,6 +396,22 @@ def sample_keypoints(
     return _sparse_at(gt, np.sort(flat[pick]))
 
 
+#: The options each sampler of `draw_samples` takes.
+SAMPLER_OPTIONS: dict[str, frozenset[str]] = {
+    "random": frozenset(), "dataset": frozenset(), "lidar": frozenset({"beams", "elevation", "azimuth_step"}),
+    "keypoints": frozenset({"detector"})}
+
+
+def check_sampler_options(sampler: Any, options: dict[str, Any]) -> None:
+    """UsageError for a sampler that is none of `SAMPLERS`, or an option (not None) that it does not take."""
+    if not isinstance(sampler, str) or sampler not in SAMPLER_OPTIONS:
+        raise UsageError(f"--sampler: expected one of {', '.join(SAMPLERS)}, got {sampler!r}")
+    extra = {k for k, v in options.items() if v is not None} - SAMPLER_OPTIONS[sampler]
+    if extra:
+        raise UsageError(f"--sampler {sampler}: does not take "
+                         f"{', '.join('--' + str(e).replace('_', '-') for e in sorted(map(str, extra)))}")
+
+
 def draw_samples(
     sampler: str,
     gt: np.ndarray | None,
@@ -419,14 +435,7 @@ def draw_samples(
     An option another sampler takes is a UsageError. `image` names the RGB file in the line for an image without
     corners (`keypoints`; a dataset's frame is named by its report instead).
     """
-    allowed = {"random": set(), "dataset": set(), "lidar": {"beams", "elevation", "azimuth_step"},
-               "keypoints": {"detector"}}
-    if sampler not in allowed:
-        raise UsageError(f"--sampler: expected one of {', '.join(SAMPLERS)}, got {sampler!r}")
-    extra = {k for k, v in options.items() if v is not None} - allowed[sampler]
-    if extra:
-        raise UsageError(f"--sampler {sampler}: does not take "
-                         f"{', '.join('--' + e.replace('_', '-') for e in sorted(extra))}")
+    check_sampler_options(sampler, options)
     opts = {k: v for k, v in options.items() if v is not None}
     if sampler == "dataset":
         return sample_dataset(given, samples, seed=seed, source=source, kind=kind)

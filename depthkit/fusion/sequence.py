@@ -400,6 +400,8 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
     jobs = parse_jobs(jobs)  # refused as the command line refuses them, before any work
     check_backend(backend, ray_address)
     _check_kinds(out_dir, poses, sampling, settings, odometry)
+    samp = {"samples": samples, "seed": seed, **(sampling or {})}
+    _check_sampling(samp, progress)
     for arg, value in (("dataset", None if hasattr(dataset, "subset") else dataset), ("out_dir", out_dir),
                        ("poses", None if poses in POSE_MODES else poses)):
         check_resolvable(value, arg)  # the current folder removed: not an OSError from os.path.abspath
@@ -422,7 +424,6 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
                                   depth_max=defaults.depth_max if depth_max is None else depth_max)
     settings.check()
     pose_list = given_poses(poses, ds, every)
-    samp = {"samples": samples, "seed": seed, **(sampling or {})}
     config = {"pipeline": pipe.resolved_data(), "dataset": str(Path(str(ds.root)).absolute()), "every": every,
               "poses": str(poses), "sampling": samp, "fusion": settings.to_dict(),
               "odometry": (odometry or OdometrySettings()).to_dict() if pose_list is None else None}
@@ -450,6 +451,28 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
             staged.abandon(err)
         raise
     return result
+
+
+#: The keywords of `Sample.to_frame` that `fuse`'s `samples`, `seed` and `sampling` give.
+TO_FRAME_KEYS = ("samples", "seed", "sampler", "noise", "beams", "elevation", "azimuth_step", "detector")
+
+
+def _check_sampling(samp: dict[str, Any], progress: Any) -> None:
+    """UsageError, before any work, for `progress` not True or False ("no" was true) and a sampling setting that
+    every frame would refuse (seed=-1, an unknown key, an option of another sampler): was one frame skipped after
+    another, then "DataError: fuse: no frame could be fused"."""
+    if not isinstance(progress, (bool, np.bool_)):
+        raise UsageError(f"progress: expected True or False, got {progress!r}")
+    unknown = sorted(map(str, set(samp) - set(TO_FRAME_KEYS)))
+    if unknown:
+        raise UsageError(f"sampling: unknown keyword {unknown[0]!r} (Sample.to_frame takes {', '.join(TO_FRAME_KEYS)})")
+    seed = samp.get("seed", 0)
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise UsageError(f"seed: expected an integer ≥ 0, got {seed!r}")
+    from depthkit.sampling import check_sampler_options
+
+    check_sampler_options(samp.get("sampler", "random"),
+                          {k: v for k, v in samp.items() if k not in ("samples", "seed", "sampler", "noise")})
 
 
 def _check_kinds(out_dir: Any, poses: Any, sampling: Any, settings: Any, odometry: Any) -> None:

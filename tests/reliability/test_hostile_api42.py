@@ -28,7 +28,10 @@ a refusal is one line naming the parameter, option or argument, no --out left an
   leaves the result as it was;
 - `depthkit.fuse(..., jobs=2)` (and any multi-worker run) from `python -`: "--jobs: a worker process died while
   starting (exit code None)"; the worker could not re-import the main module '<stdin>' and its OSError was taken
-  for "the driver went away", so it ended without a word. The line now says why and what to do.
+  for "the driver went away", so it ended without a word. The line now says why and what to do;
+- `depthkit.fuse(seed=-1)`, `sampling={"bogus": 1}` or `sampling={"detector": "orb"}` (random sampler): every frame
+  was skipped one by one, then "DataError: fuse: no frame could be fused (3 skipped: ...)"; `progress="no"` was
+  true (progress bars printed). Each is one UsageError before any work now.
 """
 from __future__ import annotations
 
@@ -282,3 +285,24 @@ def test_workers_started_from_stdin_say_why_they_cannot_start(tmp_path):
     assert done.stdout.strip() == (f"UsageError: a worker could not start: it re-imports the main module "
                                    f"{tmp_path / '<stdin>'}, which is no file it can read (No such file or "
                                    "directory); run the code from a script file, or with one job"), done
+
+
+# -- (9) depthkit.fuse sampling keywords ----------------------------------------------------------------------------
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"seed": -1}, "seed: expected an integer ≥ 0, got -1"),
+    ({"sampling": {"seed": -1}}, "seed: expected an integer ≥ 0, got -1"),
+    ({"sampling": {"bogus": 1}}, "sampling: unknown keyword 'bogus' (Sample.to_frame takes samples, seed, sampler"),
+    ({"sampling": {"detector": "orb"}}, "--sampler random: does not take --detector"),
+    ({"progress": "no"}, "progress: expected True or False, got 'no'"),
+])
+def test_fuse_refuses_sampling_every_frame_would_refuse_before_any_work(tmp_path, kw, match):
+    """Were a warning per frame ("fuse: frame ... skipped: completion failed in load: ...") and then a DataError."""
+    import depthkit
+    from depthkit.errors import UsageError
+
+    seq, _ = write_sequence(tmp_path, 3)
+    before = digest(seq)
+    with pytest.raises(UsageError) as err:
+        depthkit.fuse([{"stage": "predict", "plugin": "linear"}], seq, tmp_path / "out", **kw)
+    assert str(err.value).startswith(match), str(err.value)
+    assert not (tmp_path / "out").exists() and digest(seq) == before
