@@ -120,8 +120,12 @@ def api_wording(message: str) -> str:
     'frame f: depth.png: ... pass depth_png_scale=256 (KITTI, up to 256 m)'
     >>> api_wording("--color-max: expected a positive number of metres, got 'a'")
     "color_max: expected a positive number of metres, got 'a'"
+    >>> api_wording("segment.labels: needs a label image: give --labels (or 'labels' in the pipeline's inputs), or")
+    'segment.labels: needs a label image: pass labels= (a label map or PNG path), or'
     """
     message = message.replace("pass --depth-png-scale ", "pass depth_png_scale=")
+    message = message.replace("give --labels (or 'labels' in the pipeline's inputs)",
+                              "pass labels= (a label map or PNG path)")  # complete
     for option, keyword in (("--depth-png-scale", "depth_png_scale"), ("--color-max", "color_max")):
         message = message.replace(option, keyword)
     return message
@@ -503,6 +507,12 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
     if noise is not None and parse_noise(noise):
         frame.aux["sampling"] = {"sampler": "dataset", "samples": None, "seed": int(seed),
                                  "noise": parse_noise(noise).text}
-    pipe.run(frame, progress=bool(progress))
+    try:
+        pipe.run(frame, progress=bool(progress))
+    except UsageError as err:  # a stage's line that names the command line's --labels: the keyword here
+        worded = api_wording(str(err))
+        if worded == str(err):
+            raise
+        raise UsageError(worded) from None
     files = [str(v) for v in (rgb, sparse, intrinsics, gt, labels, pipe.source) if isinstance(v, (str, Path))]
     return Completion(frame, pipe, inputs=[f for f in files if Path(f).is_file()])

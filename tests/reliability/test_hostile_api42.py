@@ -31,7 +31,9 @@ a refusal is one line naming the parameter, option or argument, no --out left an
   for "the driver went away", so it ended without a word. The line now says why and what to do;
 - `depthkit.fuse(seed=-1)`, `sampling={"bogus": 1}` or `sampling={"detector": "orb"}` (random sampler): every frame
   was skipped one by one, then "DataError: fuse: no frame could be fused (3 skipped: ...)"; `progress="no"` was
-  true (progress bars printed). Each is one UsageError before any work now.
+  true (progress bars printed). Each is one UsageError before any work now;
+- `depthkit.complete(..., "room")` without `labels`: the line told the Python caller to "give --labels (or 'labels'
+  in the pipeline's inputs)"; it says "pass labels= (a label map or PNG path)".
 """
 from __future__ import annotations
 
@@ -306,3 +308,17 @@ def test_fuse_refuses_sampling_every_frame_would_refuse_before_any_work(tmp_path
         depthkit.fuse([{"stage": "predict", "plugin": "linear"}], seq, tmp_path / "out", **kw)
     assert str(err.value).startswith(match), str(err.value)
     assert not (tmp_path / "out").exists() and digest(seq) == before
+
+
+# -- (10) a stage's line in the API's words ------------------------------------------------------------------------
+def test_complete_without_labels_for_segment_labels_names_the_keyword():
+    """Was "segment.labels: needs a label image: give --labels (or 'labels' in the pipeline's inputs), or ..."."""
+    from api_frame import RGB, SP, K
+
+    import depthkit
+    from depthkit.errors import UsageError
+
+    with pytest.raises(UsageError) as err:
+        depthkit.complete(RGB, SP, K, "room")
+    assert str(err.value) == ("segment.labels: needs a label image: pass labels= (a label map or PNG path), or set "
+                              "its 'path' parameter")
