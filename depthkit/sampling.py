@@ -257,6 +257,11 @@ def sample_lidar(
     flat = np.unique(vi[inside].astype(np.int64) * w + ui[inside].astype(np.int64))
     ok = _valid(gt, valid)
     flat = flat[ok.flat[flat]]
+    if not inside.any():  # the camera's view, not its ground truth, is the reason: say so (a frame's DataError)
+        try:
+            check_lidar_view(intrinsics, beams, elevation)
+        except UsageError as err:
+            raise DataError(f"sampling: {err}") from None
     if flat.size == 0:
         raise DataError(f"sampling: the {beams}-beam LiDAR hits no valid ground-truth pixel "
                         f"(elevation {elevation[0]}..{elevation[1]} degrees)")

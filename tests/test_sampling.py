@@ -75,8 +75,10 @@ def test_lidar_bad_options() -> None:
         sample_lidar(gt, K, beams=0)
     with pytest.raises(UsageError, match="elevation"):
         lidar_beam_angles(8, (5.0, -5.0))
-    with pytest.raises(DataError, match="hits no valid"):
+    with pytest.raises(DataError, match="no LiDAR beam falls on the image"):  # the view, not the ground truth
         sample_lidar(gt, K, beams=4, elevation=(60.0, 80.0))
+    with pytest.raises(DataError, match="hits no valid"):
+        sample_lidar(np.zeros_like(gt), K, beams=4)
 
 
 def _boxes() -> tuple[np.ndarray, list[tuple[int, int]]]:

@@ -358,26 +358,71 @@ def check_sampler_input(dataset: Dataset, sampling: dict[str, Any]) -> None:
     """A DataError before any work when the sampling needs the dataset's own sparse input and it has none.
 
     That is `sampler: dataset`, or "random" without a number of samples (batch's default). A UsageError
-    naming --elevation when "lidar"'s beams all miss the image (`check_lidar_view`: every frame failed one by
-    one). The first frame stands for the dataset (a dataset either has a sparse input or not; its camera).
+    naming --elevation when "lidar"'s beams all miss the image of a camera of the dataset (`check_lidar_cameras`).
+    The first frame stands for the dataset's sparse input (a dataset either has one or not).
     """
     sampler = sampling.get("sampler") or "random"
     wants = sampler == "dataset" or (sampler == "random" and sampling.get("samples", 200) is None)
     check_sample_count(dataset, sampling)
-    if sampler == "lidar" and len(dataset):
-        from depthkit.sampling import HDL64_ELEVATION_DEG, check_lidar_view
-
-        sample = first_sample(dataset)
-        if sample.intrinsics is not None:
-            lo, hi = sampling.get("elevation") or HDL64_ELEVATION_DEG
-            check_lidar_view(sample.intrinsics, sampling.get("beams", 64), (float(lo), float(hi)),
-                             f"the camera of frame {sample.name} of {dataset.root}")
+    check_lidar_cameras(dataset, sampling)
     if wants and len(dataset) and first_sample(dataset).sparse is None and first_sample(dataset).sparse_error is None:
         from depthkit.sampling import own_sparse_hint
 
         why, remedy = own_sparse_hint(first_sample(dataset).dataset or dataset.kind)
         raise DataError(f"--sampler dataset: {dataset.root} has no sparse input of its own ({why}; batch uses it "
                         f"unless --samples is given); {remedy}use --samples N or --sampler random, lidar or keypoints")
+
+
+def check_lidar_cameras(dataset: Dataset, sampling: dict[str, Any]) -> None:
+    """A UsageError naming --elevation, before any work, when "lidar"'s beams all miss the image of any camera of
+    `dataset` (`depthkit.sampling.check_lidar_view`); nothing for another sampler.
+
+    One frame per distinct camera (`camera_key`) is checked, not only the first: a first frame of another camera
+    refused a whole dataset whose other frames the beams hit, and frames of a later camera they miss each failed
+    with "the LiDAR hits no valid ground-truth pixel", which blamed the ground truth. A frame that does not load is
+    skipped (the runner records it).
+    """
+    if (sampling.get("sampler") or "random") != "lidar" or not len(dataset):
+        return
+    from depthkit.sampling import HDL64_ELEVATION_DEG, check_lidar_view
+
+    lo, hi = sampling.get("elevation") or HDL64_ELEVATION_DEG
+    seen: set[Any] = set()
+    for i in range(len(dataset)):
+        key = camera_key(dataset, i)
+        if key in seen:
+            continue
+        seen.add(key)
+        try:
+            sample = first_sample(dataset) if not i else dataset[i]
+        except DataError:
+            continue
+        if sample.intrinsics is not None:
+            check_lidar_view(sample.intrinsics, sampling.get("beams", 64), (float(lo), float(hi)),
+                             f"the camera of frame {sample.name} of {dataset.root}")
+
+
+def camera_key(dataset: Dataset, index: int) -> Any:
+    """What decides frame `index`'s camera, read without decoding an image: its COLMAP camera, its entry under
+    `frames` of intrinsics.json, its calibration file's text and (for a layout whose intrinsics take their size
+    from the image: KITTI's) the size its RGB header states. Frames with equal keys share a camera."""
+    rec = dataset._records[int(index)]
+    while getattr(rec, "inner", None) is not None:  # a wrapping record (a point map's)
+        rec = rec.inner
+    loader = dataset._load
+    while getattr(loader, "inner", None) is not None:
+        loader = loader.inner
+    frames = getattr(loader, "meta", {}).get("frames") if isinstance(getattr(loader, "meta", None), dict) else None
+    entry = repr(frames.get(rec.name)) if isinstance(frames, dict) else None
+    calib = getattr(rec, "calib", None)
+    text, size = None, None
+    if isinstance(calib, Path):
+        try:
+            text = calib.read_bytes()[:1 << 16]
+        except OSError:
+            text = str(calib)  # the loader's to report
+        size = frame_size_from_header(dataset, index)
+    return getattr(rec, "camera_id", None), entry, text, getattr(rec, "camera", None), size
 
 
 def check_sample_count(dataset: Dataset, sampling: dict[str, Any]) -> None:

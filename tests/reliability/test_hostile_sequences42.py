@@ -1,0 +1,63 @@
+"""Hostile sequence and map workflows (round 42): `fuse`, `evaluate`/`batch` on datasets whose frames differ, in
+process (CliRunner) with real runs, no mocks. Each case was a defect before (the docstring of each test says how);
+a refusal is one line naming the option or file and what was expected, no --out is left and the inputs are
+unchanged.
+
+- `--sampler lidar --elevation` on a dataset whose frames have their own cameras (intrinsics.json `frames`): only
+  the first frame's camera was checked, so a first frame of another camera refused the whole dataset while a
+  later camera the beams miss let its frames fail one by one ("the LiDAR hits no valid ground-truth pixel", which
+  blamed the ground truth); every distinct camera is now checked before any work, and a frame that still meets
+  it (the Python API) says the span misses its view.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from cli_frames import invoke, refused
+from tiny_inputs import write_gradient_frames
+
+
+# -- (1) the LiDAR view check, one camera per frame ---------------------------------------------------------------
+def _frames_with_a_camera(tmp_path: Path, odd: str) -> Path:
+    """Three gradient frames; frame `odd` has its own camera, its principal point on the top row (1.4 degrees up)."""
+    ds = write_gradient_frames(tmp_path / "ds", 3)
+    meta = json.loads((ds / "intrinsics.json").read_text())
+    meta["frames"] = {odd: {**{k: meta[k] for k in ("fx", "fy", "cx", "width", "height")}, "cy": 0.5}}
+    (ds / "intrinsics.json").write_text(json.dumps(meta))
+    return ds
+
+
+@pytest.mark.parametrize("command", ["batch", "evaluate"])
+@pytest.mark.parametrize("odd", ["0000", "0002"])
+def test_every_camera_of_a_dataset_is_checked_for_the_lidar_elevations(tmp_path, command, odd):
+    """Frame 0002's camera: was exit 1, its frame failed after the run with "hits no valid ground-truth pixel".
+    Frame 0000's: was refused naming frame 0000 (as now), but only because it came first."""
+    ds = _frames_with_a_camera(tmp_path, odd)
+    extra = ["--no-meshes"] if command == "batch" else []
+    refused(tmp_path, ds, 2, [command, tmp_path / "linear.yaml", "--dataset", ds, *extra, "--out", tmp_path / "out",
+                              "--sampler", "lidar", "--elevation", "5,10"],
+            "--elevation 5,10: no LiDAR beam falls on the image", f"the camera of frame {odd} of {ds}",
+            "sees (-41.2..1.4 degrees")
+
+
+def test_elevations_every_camera_sees_run_on_all_frames(tmp_path):
+    ds = _frames_with_a_camera(tmp_path, "0001")
+    result = invoke(tmp_path, "evaluate", tmp_path / "linear.yaml", "--dataset", ds, "--sampler", "lidar",
+                    "--elevation", "-20,0", "--out", tmp_path / "out")
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["frames"] == 3 and summary["failed"] == []
+
+
+def test_a_frame_whose_view_the_beams_miss_says_so_not_ground_truth():
+    """The Python API (no pre-check): was "the 64-beam LiDAR hits no valid ground-truth pixel" on all-valid depth."""
+    from depthkit.camera import Intrinsics
+    from depthkit.errors import DataError
+    from depthkit.sampling import sample_lidar
+
+    k = Intrinsics(fx=40.0, fy=40.0, cx=23.5, cy=0.5, width=48, height=36)
+    with pytest.raises(DataError, match=r"--elevation 5,10: no LiDAR beam falls on the image: the span lies outside"):
+        sample_lidar(np.ones((36, 48), np.float32), k, elevation=(5.0, 10.0))
