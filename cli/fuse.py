@@ -72,7 +72,7 @@ def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_cl
     """Complete every K-th frame of --dataset with PIPELINE and fuse them: scene.ply, objects/, trajectory.txt,
     metrics.json."""
     from depthkit.cli.run import load_pipeline
-    from depthkit.datasets.base import check_frame_size, check_sample_count
+    from depthkit.datasets.base import check_frame_size, check_lidar_cameras, check_sample_count
     from depthkit.errors import UsageError
     from depthkit.fusion import FusionSettings, fuse
     from depthkit.fusion.confidence import check_max_angle
@@ -111,6 +111,7 @@ def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_cl
         ds = ds[:limit] if limit else ds
     check_frame_size(ds, max_pixels)
     check_sample_count(ds, sampling)  # more random samples than a frame has pixels: every frame would fail
+    check_lidar_cameras(ds, sampling)  # beams that miss a camera's image: its frames would fail
     odometry = OdometrySettings(loop_closure=loop_closure)
     result = _run(ctx, lambda: fuse(pipe, ds, out_dir, every=every, poses=poses, sampling=sampling,
                                     settings=settings, odometry=odometry, backend=backend, jobs=n_jobs,

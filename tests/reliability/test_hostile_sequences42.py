@@ -7,7 +7,11 @@ unchanged.
   the first frame's camera was checked, so a first frame of another camera refused the whole dataset while a
   later camera the beams miss let its frames fail one by one ("the LiDAR hits no valid ground-truth pixel", which
   blamed the ground truth); every distinct camera is now checked before any work, and a frame that still meets
-  it (the Python API) says the span misses its view.
+  it (the Python API) says the span misses its view;
+- `fuse --sampler lidar --elevation 30,40`: fuse ran no such check; every frame failed after the work, exit 1;
+  now refused up front, exit 2, as batch/evaluate;
+- (a guard, fine before) `evaluate` where every frame fails removes only an --out it created: a folder the user
+  made (empty, or theirs with --overwrite) or an earlier run stays as it was.
 """
 from __future__ import annotations
 
@@ -16,8 +20,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cli_frames import invoke, refused
-from tiny_inputs import write_gradient_frames
+from cli_frames import digest, invoke, refused
+from cli_result import one_line
+from tiny_inputs import write_gradient_frames, write_sequence
+
+from depthkit.io.images import write_png
 
 
 # -- (1) the LiDAR view check, one camera per frame ---------------------------------------------------------------
@@ -61,3 +68,40 @@ def test_a_frame_whose_view_the_beams_miss_says_so_not_ground_truth():
     k = Intrinsics(fx=40.0, fy=40.0, cx=23.5, cy=0.5, width=48, height=36)
     with pytest.raises(DataError, match=r"--elevation 5,10: no LiDAR beam falls on the image: the span lies outside"):
         sample_lidar(np.ones((36, 48), np.float32), k, elevation=(5.0, 10.0))
+
+
+def test_fuse_refuses_lidar_elevations_its_camera_never_sees_before_any_work(tmp_path):
+    """Was exit 1 after completing every frame: "fuse: no frame could be fused (3 skipped: ... hits no valid
+    ground-truth pixel)"."""
+    seq, _ = write_sequence(tmp_path)
+    refused(tmp_path, seq, 2, ["fuse", tmp_path / "linear.yaml", "--dataset", seq, "--out", tmp_path / "out",
+                               "--sampler", "lidar", "--elevation", "30,40"],
+            "--elevation 30,40: no LiDAR beam falls on the image", "the camera of frame 100.000000")
+
+
+# -- (2) evaluate where every frame fails: only an --out it created goes ------------------------------------------
+@pytest.mark.parametrize("state", ["absent", "nested", "empty", "earlier-run", "users-overwrite"])
+def test_an_evaluate_where_no_frame_succeeds_leaves_a_folder_it_did_not_create(tmp_path, state):
+    ds = write_gradient_frames(tmp_path / "ds", 2)
+    for image in (ds / "rgb").iterdir():
+        write_png(image, np.full((36, 48, 3), 128, np.uint8))  # flat grey: no FAST corner, every frame fails
+    out = tmp_path / ("a/b/out" if state == "nested" else "out")
+    extra: list[str] = []
+    if state == "empty":
+        out.mkdir()
+    elif state == "users-overwrite":
+        out.mkdir()
+        (out / "notes.txt").write_text("mine\n")
+        extra = ["--overwrite"]
+    elif state == "earlier-run":
+        good = write_gradient_frames(tmp_path / "good", 2)
+        done = invoke(tmp_path, "evaluate", tmp_path / "linear.yaml", "--dataset", good, "--out", out)
+        assert done.exit_code == 0, done.output
+    before, inputs = digest(out) if out.is_dir() else None, digest(ds)
+    one_line(invoke(tmp_path, "evaluate", tmp_path / "linear.yaml", "--dataset", ds, "--sampler", "keypoints",
+                    "--out", out, *extra), 1, "evaluate: no frame succeeded (2 failed")
+    assert digest(ds) == inputs
+    if before is None:
+        assert not out.exists() and not (tmp_path / "a").exists()
+    else:
+        assert out.is_dir() and digest(out) == before
