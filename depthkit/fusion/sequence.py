@@ -314,7 +314,7 @@ def fuse_stream(frames: Iterable[FrameInput | dict[str, str]], poses: list[np.nd
         views = min(s.min_views, len(used_names))
         raise DataError(f"fuse: the fused scene is empty: no surface was seen in {views} of "
                         f"the {len(used_names)} fused frames within --depth-max {s.depth_max:g} m{angle} "
-                        f"(at --voxel {s.voxel:g} m)")
+                        f"(at --voxel {s.voxel:g} m){_apart_hint(poses_arr, s.depth_max, views)}")
     objects = fusion.object_meshes(scene)
     extract_s = time.perf_counter() - t0
     wall = time.perf_counter() - t_start
@@ -335,6 +335,23 @@ def fuse_stream(frames: Iterable[FrameInput | dict[str, str]], poses: list[np.nd
                "frames_per_s": round(len(used_names) / wall, 4) if wall > 0 else None,
                "seconds_per_frame": round(wall / max(1, len(frame_times)), 4)}
     return FuseResult(scene, objects, used_names, used_stamps, poses_arr, skipped, metrics, timings)
+
+
+def _apart_hint(poses: np.ndarray, depth_max: float, views: int) -> str:
+    """"; the cameras are at least D m apart ..." when no two camera centres lie within 2 × `depth_max` of each
+    other: then no point is within `depth_max` of two cameras, and `views` >= 2 can never be met (a trajectory in
+    millimetres, or in a SLAM system's own units, read as metres). Else ""."""
+    if views < 2 or len(poses) < 2:
+        return ""
+    from scipy.spatial import cKDTree
+
+    centres = np.asarray(poses, dtype=np.float64)[:, :3, 3]
+    nearest = float(cKDTree(centres).query(centres, k=2)[0][:, 1].min())
+    if not nearest > 2 * depth_max:
+        return ""
+    return (f"; the cameras are at least {nearest:.3g} m apart, more than twice --depth-max, so no surface can be "
+            f"seen from {views} of them: are the poses' positions in metres (not millimetres or a SLAM map's "
+            f"own units)?")
 
 
 # -- completion through the runner ------------------------------------------------------------------------

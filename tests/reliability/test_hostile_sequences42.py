@@ -10,6 +10,10 @@ unchanged.
   it (the Python API) says the span misses its view;
 - `fuse --sampler lidar --elevation 30,40`: fuse ran no such check; every frame failed after the work, exit 1;
   now refused up front, exit 2, as batch/evaluate;
+- `fuse --poses` with positions in millimetres (cameras 50 m apart, depth 2 m): "the fused scene is empty: no
+  surface was seen in 2 of the 3 fused frames within --depth-max 3 m ..." pointed at --depth-max and the viewing
+  angle; when no two cameras lie within twice --depth-max the line now says so and asks whether the poses are
+  metres;
 - (a guard, fine before) `evaluate` where every frame fails removes only an --out it created: a folder the user
   made (empty, or theirs with --overwrite) or an earlier run stays as it was.
 """
@@ -105,3 +109,17 @@ def test_an_evaluate_where_no_frame_succeeds_leaves_a_folder_it_did_not_create(t
         assert not out.exists() and not (tmp_path / "a").exists()
     else:
         assert out.is_dir() and digest(out) == before
+
+
+# -- (3) a trajectory in millimetres -----------------------------------------------------------------------------
+def test_a_trajectory_in_millimetres_is_named_as_the_likely_reason_of_an_empty_scene(tmp_path):
+    """Was only "the fused scene is empty: no surface was seen in 2 of the 3 fused frames within --depth-max 3 m
+    ...", which pointed at --depth-max and the viewing angle, not at cameras 50 m apart."""
+    seq, _ = write_sequence(tmp_path)
+    mm = tmp_path / "mm.txt"
+    mm.write_text("".join(f"{100 + 0.1 * i:.6f} {50.0 * i} 0 0 0 0 0 1\n" for i in range(3)))
+    refused(tmp_path, seq, 1, ["fuse", tmp_path / "linear.yaml", "--dataset", seq, "--poses", mm, "--no-objects",
+                               "--out", tmp_path / "out"],
+            "the fused scene is empty", "the cameras are at least 50 m apart, more than twice --depth-max",
+            "are the poses' positions in metres")
+
