@@ -28,7 +28,7 @@ from depthkit.cli.options import (
     set_option,
     simplify_settings,
 )
-from depthkit.cli.sources import check_source_sampling, open_source_dataset, sparse_source_options
+from depthkit.cli.sources import check_source_sampling, map_sampler, open_source_dataset, sparse_source_options
 from depthkit.io.frames import DEFAULT_MAX_PIXELS
 
 _dataset = click.option("--dataset", required=True, type=click.Path(path_type=str),
@@ -168,6 +168,7 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
     n_jobs = _jobs(jobs)
+    sampler = map_sampler(sampler, source)  # --sparse-map: its points are the samples
     _check_backend(backend, ray_address)
     output_settings(depth_png_scale, color_max)  # a bad value is named first
     given = [flag for flag, value in (("--depth-png-scale", depth_png_scale), ("--color-max", color_max))
@@ -241,6 +242,7 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
     n_jobs = _jobs(jobs)
+    sampler = map_sampler(sampler, source)  # --sparse-map: its points are the samples
     check_frame_timeout(frame_timeout, backend)
     _check_backend(backend, ray_address)
     simplify = simplify_settings(simplify_ratio, target_faces, min_piece_faces, no_meshes)

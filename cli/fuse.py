@@ -17,7 +17,7 @@ from depthkit.cli.options import (
     sampling_settings,
     set_option,
 )
-from depthkit.cli.sources import check_source_sampling, open_source_dataset, sparse_source_options
+from depthkit.cli.sources import check_source_sampling, map_sampler, open_source_dataset, sparse_source_options
 
 
 @click.command("fuse")
@@ -81,6 +81,7 @@ def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_cl
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
     check_every(every)
+    sampler = map_sampler(sampler, source)  # --sparse-map: its points are the samples
     if poses != "estimate" and ctx.get_parameter_source("loop_closure") is click.core.ParameterSource.COMMANDLINE:
         flag = "--loop-closure" if loop_closure else "--no-loop-closure"
         raise UsageError(f"{flag}: for --poses estimate only (the odometry's pose graph); with --poses {poses} the "

@@ -141,6 +141,23 @@ def open_source_dataset(dataset: str, protocol: str = "auto", limit: int | None 
     return ds
 
 
+def map_sampler(sampler: str | None, source: dict[str, Any]) -> str | None:
+    """The sampler of a command given `source` (its sparse-source options): with --sparse-map, "dataset" (the map's
+    visible points are the frames' samples), also when no --sampler is given; else `sampler` as given.
+
+    Before, evaluate's and fuse's default (200 random ground-truth samples) and `--samples N` alone left the map's
+    points unused without a word; an explicit --sampler that draws from the ground truth would too, so it is
+    a UsageError.
+    """
+    from depthkit.errors import UsageError
+
+    if not source.get("sparse_map") or sampler in (None, "dataset"):
+        return "dataset" if source.get("sparse_map") else sampler
+    raise UsageError(f"--sampler {sampler}: draws the samples from the ground truth, so the points of --sparse-map "
+                     f"would go unused; drop --sampler (with --sparse-map the samples are the map's visible points: "
+                     f"--sampler dataset) or drop --sparse-map")
+
+
 def check_source_sampling(ds: Any, sampling: dict[str, Any]) -> None:
     """A sparse model without ground truth gives only its own samples: a hint instead of 'no valid pixels'."""
     from depthkit.datasets.base import first_sample

@@ -14,6 +14,9 @@ unchanged.
   surface was seen in 2 of the 3 fused frames within --depth-max 3 m ..." pointed at --depth-max and the viewing
   angle; when no two cameras lie within twice --depth-max the line now says so and asks whether the poses are
   metres;
+- `evaluate`/`fuse --sparse-map MAP` without `--sampler dataset` drew 200 random ground-truth samples per frame,
+  the map's points unused without a word (`batch --samples N` too); a map's points are now the samples by
+  default (`--samples N` keeps at most N), and a `--sampler` that draws from the ground truth is refused;
 - (a guard, fine before) `evaluate` where every frame fails removes only an --out it created: a folder the user
   made (empty, or theirs with --overwrite) or an earlier run stays as it was.
 """
@@ -123,3 +126,44 @@ def test_a_trajectory_in_millimetres_is_named_as_the_likely_reason_of_an_empty_s
             "the fused scene is empty", "the cameras are at least 50 m apart, more than twice --depth-max",
             "are the poses' positions in metres")
 
+
+# -- (4) --sparse-map with a sampler that draws from the ground truth ---------------------------------------------
+def _map(tmp_path: Path) -> tuple[Path, Path]:
+    import open3d as o3d
+
+    seq, xyz = write_sequence(tmp_path / "data")
+    ply = tmp_path / "data" / "map.ply"
+    o3d.io.write_point_cloud(str(ply), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz)))
+    return seq, ply
+
+
+@pytest.mark.parametrize("command", ["evaluate", "fuse"])
+def test_a_sparse_map_gives_the_samples_without_sampler_dataset(tmp_path, command):
+    """Was 200 random ground-truth samples per frame, the map's points unused without a word (fuse took only its
+    poses; evaluate nothing at all from it)."""
+    seq, ply = _map(tmp_path)
+    extra = ["--no-objects"] if command == "fuse" else []
+    result = invoke(tmp_path, command, tmp_path / "linear.yaml", "--dataset", seq, "--sparse-map", ply, *extra,
+                    "--out", tmp_path / "out")
+    assert result.exit_code == 0, result.output
+    config = json.loads((tmp_path / "out" / "manifest.json").read_text())["config"]
+    assert config["sampling"]["sampler"] == "dataset" and config["sampling"]["samples"] is None
+
+
+@pytest.mark.parametrize("command", ["batch", "evaluate", "fuse"])
+def test_a_sparse_map_with_a_sampler_that_ignores_it_is_refused(tmp_path, command):
+    """Was exit 0 with random ground-truth samples, the map's points unused."""
+    seq, ply = _map(tmp_path)
+    refused(tmp_path, tmp_path / "data", 2, [command, tmp_path / "linear.yaml", "--dataset", seq, "--sparse-map", ply,
+                                             "--sampler", "random", "--out", tmp_path / "out"],
+            "--sampler random: draws the samples from the ground truth, so the points of --sparse-map would go unused")
+
+
+def test_samples_alone_with_a_sparse_map_keeps_at_most_that_many_map_points(tmp_path):
+    """`batch --sparse-map MAP --samples 20` drew 20 random ground-truth samples; now at most 20 of the map's."""
+    seq, ply = _map(tmp_path)
+    result = invoke(tmp_path, "batch", tmp_path / "linear.yaml", "--dataset", seq, "--sparse-map", ply, "--samples",
+                    "20", "--no-meshes", "--out", tmp_path / "out")
+    assert result.exit_code == 0, result.output
+    config = json.loads((tmp_path / "out" / "manifest.json").read_text())["config"]
+    assert config["sampling"]["sampler"] == "dataset" and config["sampling"]["samples"] == 20
