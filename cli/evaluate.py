@@ -28,7 +28,13 @@ from depthkit.cli.options import (
     set_option,
     simplify_settings,
 )
-from depthkit.cli.sources import check_source_sampling, map_sampler, open_source_dataset, sparse_source_options
+from depthkit.cli.sources import (
+    check_source_sampling,
+    map_sampler,
+    open_source_dataset,
+    sparse_source_options,
+    warn_model_units,
+)
 from depthkit.io.frames import DEFAULT_MAX_PIXELS
 
 _dataset = click.option("--dataset", required=True, type=click.Path(path_type=str),
@@ -195,6 +201,7 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
         jobs=n_jobs, ray_address=ray_address, on_error=on_error, resume=resume, overwrite=overwrite,
         protected=[pipe.source], save_images=save_images, outputs=outputs)
     click.echo(markdown_table(summary, report.execution.get("seconds_per_frame")))
+    warn_model_units(ds, sampling)  # after the run: a refusal before it stays the command's only line
     if not quiet:
         click.echo(f"depthkit: wrote {one_line(str(Path(out_dir) / 'summary.json'))}", err=True)
     _report_failures(summary["failed"], len(ds), out_dir)
@@ -287,4 +294,5 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
         progress=not quiet, backend=backend, jobs=n_jobs, ray_address=ray_address, on_error=on_error, resume=resume,
         overwrite=overwrite, protected=[pipe.source], write_from=write_from, frame_timeout=frame_timeout)
     click.echo(str(out_dir))
+    warn_model_units(ds, sampling)  # after the run, as evaluate
     _report_failures(summary["failed"], len(ds), out_dir)

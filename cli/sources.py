@@ -158,6 +158,46 @@ def map_sampler(sampler: str | None, source: dict[str, Any]) -> str | None:
                      f"--sampler dataset) or drop --sparse-map")
 
 
+#: Beyond this factor (either way) between a sparse model's samples and the ground truth at their pixels, the model's
+#: units are not metres (`warn_model_units`).
+UNITS_OFF = 2.0
+
+
+def warn_model_units(ds: Any, sampling: dict[str, Any]) -> None:
+    """One warning when a sparse model in model units (no --scale, --scale-from) gives the samples and those of its
+    first frame are a median more than `UNITS_OFF` times off the ground truth at their pixels.
+
+    Before, evaluate scored SfM depths (e.g. 130 model units) against metric ground truth without a word: MAE
+    129 m, delta1 0. Drawn samples (--sampler random, ...) come from the ground truth: nothing to say then.
+    """
+    from depthkit.datasets.base import first_sample
+
+    scale = ds.meta.get("scale")
+    if not isinstance(scale, dict) or scale.get("mode") != "model" or sampling.get("sampler") != "dataset" \
+            or not len(ds):
+        return
+    from depthkit.errors import DataError
+
+    try:
+        sample = first_sample(ds)
+    except DataError:  # no frame loads: the run's own report says so
+        return
+    if sample.sparse is None or sample.gt is None:
+        return
+    both = (sample.sparse > 0) & (sample.gt > 0)
+    if not both.any():
+        return
+    ratio = float(np.median(sample.sparse[both] / sample.gt[both]))
+    if 1.0 / UNITS_OFF <= ratio <= UNITS_OFF:
+        return
+    import logging
+
+    logging.getLogger("depthkit").warning(
+        "%s is in model units (no --scale): the samples of frame %s are a median %.3g times its ground truth at "
+        "their pixels, so the depths and their scores are not in metres; pass --scale-from gt, --scale S or "
+        "--scale-from poses FILE", ds.meta.get("model") or ds.root, sample.name, ratio)
+
+
 def check_source_sampling(ds: Any, sampling: dict[str, Any]) -> None:
     """A sparse model without ground truth gives only its own samples: a hint instead of 'no valid pixels'."""
     from depthkit.datasets.base import first_sample

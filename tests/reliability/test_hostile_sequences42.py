@@ -17,6 +17,9 @@ unchanged.
 - `evaluate`/`fuse --sparse-map MAP` without `--sampler dataset` drew 200 random ground-truth samples per frame,
   the map's points unused without a word (`batch --samples N` too); a map's points are now the samples by
   default (`--samples N` keeps at most N), and a `--sampler` that draws from the ground truth is refused;
+- `evaluate --dataset MODEL --sampler dataset` with a COLMAP model in model units (SfM depths ~100 times the metric
+  ground truth): scored without a word (MAE 129 m, delta1 0 on TUM fr1/rpy); a warning now says the depths are
+  not metres and names --scale-from gt, --scale, --scale-from poses (batch too; none when the units fit);
 - (a guard, fine before) `evaluate` where every frame fails removes only an --out it created: a folder the user
   made (empty, or theirs with --overwrite) or an earlier run stays as it was.
 """
@@ -167,3 +170,26 @@ def test_samples_alone_with_a_sparse_map_keeps_at_most_that_many_map_points(tmp_
     assert result.exit_code == 0, result.output
     config = json.loads((tmp_path / "out" / "manifest.json").read_text())["config"]
     assert config["sampling"]["sampler"] == "dataset" and config["sampling"]["samples"] == 20
+
+
+# -- (5) a COLMAP model in model units scored against metric ground truth -----------------------------------------
+@pytest.mark.parametrize("scale, warned", [([], True), (["--scale", "0.01"], False), (["--scale-from", "gt"], False)])
+def test_evaluate_warns_when_model_units_are_not_the_ground_truths_metres(tmp_path, caplog, scale, warned):
+    """Was exit 0 without a word, scoring depths of 2-3 model units against 2-3 cm of ground truth (delta1 0)."""
+    from colmap_frame import H, W, write_two_image_model
+
+    root = tmp_path / "model"
+    root.mkdir()
+    write_two_image_model(root)
+    (root / "depth").mkdir()
+    for i in range(2):  # the scene 100 times smaller than the model says: the model's unit is a centimetre
+        np.save(root / "depth" / f"f{i}.npy", np.full((H, W), 0.025, np.float32))
+    with caplog.at_level("WARNING", logger="depthkit"):
+        result = invoke(tmp_path, "evaluate", tmp_path / "linear.yaml", "--dataset", root, "--sampler", "dataset",
+                        *scale, "--out", tmp_path / "out")
+    assert result.exit_code == 0, result.output
+    said = [r.getMessage() for r in caplog.records if "model units (no --scale)" in r.getMessage()]
+    if warned:
+        assert len(said) == 1 and "the samples of frame f0 are a median" in said[0] and "--scale-from gt" in said[0]
+    else:
+        assert not said
