@@ -239,6 +239,16 @@ def check_one_file_per_stamp(path: Path, stamps: list[float], names: list[str], 
                             f"stamp once)")
 
 
+def drop_repeated_lines(stamps: list[float], names: list[str], files: list[Path]) \
+        -> tuple[list[float], list[str], list[Path]]:
+    """The list without a line repeated as it is (its time stamp and file again; `check_one_file_per_stamp` refuses
+    one stamp with two files). Association pairs each depth once, so a repeated rgb.txt line was "1 of N RGB frames
+    have no depth within 20 ms and are skipped", of a frame that had its depth."""
+    seen: set[float] = set()
+    keep = [i for i, t in enumerate(stamps) if not (t in seen or seen.add(t))]
+    return [stamps[i] for i in keep], [names[i] for i in keep], [files[i] for i in keep]
+
+
 def camera_name(root: Path, header: list[str]) -> str | None:
     """'freiburg1'/'freiburg2'/'freiburg3' from the folder name (as given, or the folder a symbolic link
     points to) or the rgb.txt header, else None."""
@@ -326,7 +336,10 @@ def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
     if (rgb_txt.is_file() and depth_txt.is_file()) or listed is None:
         rgb_t, rgb_names, rgb_files, header = read_list(rgb_txt)
         depth_t, depth_names, depth_files, _ = read_list(depth_txt)
-        check_one_file_per_stamp(depth_txt, depth_t, depth_names, depth_files)  # rgb.txt: check_unique_names
+        check_one_file_per_stamp(rgb_txt, rgb_t, rgb_names, rgb_files)
+        check_one_file_per_stamp(depth_txt, depth_t, depth_names, depth_files)
+        rgb_t, rgb_names, rgb_files = drop_repeated_lines(rgb_t, rgb_names, rgb_files)
+        depth_t, depth_names, depth_files = drop_repeated_lines(depth_t, depth_names, depth_files)
         k, scale = _resolve_intrinsics(root, header, intrinsics, rgb_txt)
         pairs = associate(rgb_t, depth_t, max_difference)
         if not pairs:

@@ -20,6 +20,9 @@ unchanged.
 - `evaluate --dataset MODEL --sampler dataset` with a COLMAP model in model units (SfM depths ~100 times the metric
   ground truth): scored without a word (MAE 129 m, delta1 0 on TUM fr1/rpy); a warning now says the depths are
   not metres and names --scale-from gt, --scale, --scale-from poses (batch too; none when the units fit);
+- rgb.txt listing one time stamp twice: a repeated line warned "1 of 4 RGB frames have no depth within 20 ms and
+  are skipped" (of a frame that had its depth); the same stamp with another file kept one of the two under that
+  warning. A repeated line is now one frame, two files at one stamp are refused naming both;
 - (a guard, fine before) `evaluate` where every frame fails removes only an --out it created: a folder the user
   made (empty, or theirs with --overwrite) or an earlier run stays as it was.
 """
@@ -193,3 +196,21 @@ def test_evaluate_warns_when_model_units_are_not_the_ground_truths_metres(tmp_pa
         assert len(said) == 1 and "the samples of frame f0 are a median" in said[0] and "--scale-from gt" in said[0]
     else:
         assert not said
+
+
+# -- (6) a time stamp repeated in rgb.txt -------------------------------------------------------------------------
+def test_an_rgb_line_repeated_is_one_frame_and_one_stamp_with_two_files_is_refused(tmp_path, caplog):
+    """A repeated line warned "1 of 4 RGB frames have no depth within 20 ms and are skipped" (its depth was taken by
+    the first copy); one stamp with two files kept one of them, under the same wrong warning."""
+    seq, _ = write_sequence(tmp_path)
+    lines = (seq / "rgb.txt").read_text().splitlines()
+    (seq / "rgb.txt").write_text("\n".join([*lines, lines[1]]) + "\n")
+    from depthkit.datasets import open_dataset
+
+    with caplog.at_level("WARNING", logger="depthkit"):
+        assert open_dataset(seq).names == ["100.000000", "100.100000", "100.200000"]
+    assert not [r for r in caplog.records if "no depth" in r.getMessage()]
+    (seq / "rgb" / "other.png").write_bytes((seq / "rgb" / "100.100000.png").read_bytes())
+    (seq / "rgb.txt").write_text("\n".join([*lines, "100.100000 rgb/other.png"]) + "\n")
+    refused(tmp_path, seq, 1, ["fuse", tmp_path / "linear.yaml", "--dataset", seq, "--out", tmp_path / "out"],
+            f"{seq / 'rgb.txt'}: time stamp 100.100000 is listed twice, with 100.100000.png and other.png")
