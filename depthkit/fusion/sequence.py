@@ -234,6 +234,7 @@ def fuse_stream(frames: Iterable[FrameInput | dict[str, str]], poses: list[np.nd
     used_names: list[str] = []
     used_stamps: list[float] = []
     used_poses: list[np.ndarray] = []
+    medians: list[float] = []  # each fused frame's median depth, for the empty scene's line
     frame_times: dict[str, dict[str, float]] = {}
     if poses is None and odometry is None:
         odometry = OdometrySettings()
@@ -273,6 +274,9 @@ def fuse_stream(frames: Iterable[FrameInput | dict[str, str]], poses: list[np.nd
             used_names.append(item.name)
             used_stamps.append(item.timestamp if item.timestamp is not None else float(item.index))
             used_poses.append(np.asarray(pose, dtype=np.float64))
+            valid = np.asarray(item.depth)[np.asarray(item.depth) > 0]
+            if valid.size:
+                medians.append(float(np.median(valid)))
             if cached is not None:
                 cached.add(item)  # integrated after the pose graph is optimised
             else:
@@ -314,7 +318,8 @@ def fuse_stream(frames: Iterable[FrameInput | dict[str, str]], poses: list[np.nd
         views = min(s.min_views, len(used_names))
         raise DataError(f"fuse: the fused scene is empty: no surface was seen in {views} of "
                         f"the {len(used_names)} fused frames within --depth-max {s.depth_max:g} m{angle} "
-                        f"(at --voxel {s.voxel:g} m){_apart_hint(poses_arr, s.depth_max, views)}")
+                        f"(at --voxel {s.voxel:g} m){_far_hint(medians, s.depth_max)}"
+                        f"{_apart_hint(poses_arr, s.depth_max, views)}")
     objects = fusion.object_meshes(scene)
     extract_s = time.perf_counter() - t0
     wall = time.perf_counter() - t_start
@@ -335,6 +340,15 @@ def fuse_stream(frames: Iterable[FrameInput | dict[str, str]], poses: list[np.nd
                "frames_per_s": round(len(used_names) / wall, 4) if wall > 0 else None,
                "seconds_per_frame": round(wall / max(1, len(frame_times)), 4)}
     return FuseResult(scene, objects, used_names, used_stamps, poses_arr, skipped, metrics, timings)
+
+
+def _far_hint(medians: list[float], depth_max: float) -> str:
+    """"; the fused frames' depths have a median of D ..." when it lies beyond `depth_max` (a sparse model fused
+    without --scale: its depths, and --depth-max with them, are in model units), else ""."""
+    if not medians or not float(np.median(medians)) > depth_max:
+        return ""
+    return (f"; the fused frames' depths have a median of {float(np.median(medians)):.3g}, beyond --depth-max "
+            f"{depth_max:g} (raise --depth-max; a sparse model without --scale or --scale-from is in model units)")
 
 
 def _apart_hint(poses: np.ndarray, depth_max: float, views: int) -> str:

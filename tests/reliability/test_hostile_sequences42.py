@@ -13,7 +13,8 @@ unchanged.
 - `fuse --poses` with positions in millimetres (cameras 50 m apart, depth 2 m): "the fused scene is empty: no
   surface was seen in 2 of the 3 fused frames within --depth-max 3 m ..." pointed at --depth-max and the viewing
   angle; when no two cameras lie within twice --depth-max the line now says so and asks whether the poses are
-  metres;
+  metres; and when the fused frames' median depth lies beyond --depth-max (a COLMAP model fused in model
+  units: depths ~125 at --depth-max 3) it gives that median;
 - `evaluate`/`fuse --sparse-map MAP` without `--sampler dataset` drew 200 random ground-truth samples per frame,
   the map's points unused without a word (`batch --samples N` too); a map's points are now the samples by
   default (`--samples N` keeps at most N), and a `--sampler` that draws from the ground truth is refused;
@@ -214,3 +215,13 @@ def test_an_rgb_line_repeated_is_one_frame_and_one_stamp_with_two_files_is_refus
     (seq / "rgb.txt").write_text("\n".join([*lines, "100.100000 rgb/other.png"]) + "\n")
     refused(tmp_path, seq, 1, ["fuse", tmp_path / "linear.yaml", "--dataset", seq, "--out", tmp_path / "out"],
             f"{seq / 'rgb.txt'}: time stamp 100.100000 is listed twice, with 100.100000.png and other.png")
+
+
+def test_an_empty_scene_of_depths_beyond_depth_max_gives_their_median(tmp_path):
+    """A sequence fused at --depth-max 0.5 (its depths 1.5-2 m; a COLMAP model in model units is the common case):
+    the line named --depth-max but not that every depth lay beyond it."""
+    seq, _ = write_sequence(tmp_path)
+    refused(tmp_path, seq, 1, ["fuse", tmp_path / "linear.yaml", "--dataset", seq, "--depth-max", "0.5", "--no-objects",
+                               "--out", tmp_path / "out"],
+            "the fused scene is empty", "the fused frames' depths have a median of 2, beyond --depth-max 0.5 (raise "
+            "--depth-max; a sparse model without --scale or --scale-from is in model units)")
