@@ -658,6 +658,11 @@ def detect_layout(path: Path, search_h5: bool = True) -> str:
         if path.suffix.lower() in (".h5", ".hdf5"):
             return "nyu_h5"
         _refuse_inside_dataset(path, "a file")
+        from depthkit.pointmap import POINT_CLOUD_SUFFIXES
+
+        if path.suffix.lower() in POINT_CLOUD_SUFFIXES:  # a SLAM map: the frames come from elsewhere
+            raise DataError(f"{path}: not a dataset but a point cloud; a SLAM map gives the samples of a sequence's "
+                            f"frames: --dataset SEQUENCE --sparse-map {path.name} --poses TRAJECTORY")
         raise DataError(f"{path}: not a dataset: expected a folder ({LAYOUTS}) or one .h5 file")
     from depthkit.datasets.tum import association_file
     from depthkit.io.paths import entry_problem

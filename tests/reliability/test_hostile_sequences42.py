@@ -24,6 +24,8 @@ unchanged.
 - rgb.txt listing one time stamp twice: a repeated line warned "1 of 4 RGB frames have no depth within 20 ms and
   are skipped" (of a frame that had its depth); the same stamp with another file kept one of the two under that
   warning. A repeated line is now one frame, two files at one stamp are refused naming both;
+- a point cloud (the SLAM map) given as --dataset: the line listed the eight dataset layouts; it now says it is a
+  point cloud and shows `--dataset SEQUENCE --sparse-map MAP --poses TRAJECTORY`;
 - (a guard, fine before) `evaluate` where every frame fails removes only an --out it created: a folder the user
   made (empty, or theirs with --overwrite) or an earlier run stays as it was.
 """
@@ -225,3 +227,14 @@ def test_an_empty_scene_of_depths_beyond_depth_max_gives_their_median(tmp_path):
                                "--out", tmp_path / "out"],
             "the fused scene is empty", "the fused frames' depths have a median of 2, beyond --depth-max 0.5 (raise "
             "--depth-max; a sparse model without --scale or --scale-from is in model units)")
+
+
+# -- (7) a SLAM map given as the dataset --------------------------------------------------------------------------
+@pytest.mark.parametrize("command", ["batch", "evaluate", "fuse"])
+def test_a_point_cloud_as_the_dataset_points_at_sparse_map(tmp_path, command):
+    """Was "not a dataset: expected a folder (rgb.txt + depth.txt ... a COLMAP model) or one .h5 file": the list of
+    eight layouts, none of them what the user had."""
+    seq, ply = _map(tmp_path)
+    refused(tmp_path, tmp_path / "data", 1, [command, tmp_path / "linear.yaml", "--dataset", ply,
+                                             "--out", tmp_path / "out"],
+            f"{ply}: not a dataset but a point cloud", "--dataset SEQUENCE --sparse-map map.ply --poses TRAJECTORY")
