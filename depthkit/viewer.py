@@ -138,6 +138,16 @@ def folder_geometries(out: str | Path) -> list[tuple[str, Any]]:
                 raise DataError(f"{lost}: listed in {out / 'manifest.json'} but {now} now: the folder was changed "
                                 "after depthkit wrote it; rerun the command that made it")
             return []  # depthkit wrote it and it holds nothing to draw (e.g. a fusion that produced no surface)
+        from depthkit.colmap_model import model_folder
+        from depthkit.sfm import STATE_FILE
+
+        if (out / STATE_FILE).is_file() and model_folder(out) is None:
+            raise UsageError(f"{out}: a depthkit sfm run that has written no model yet (half-written, or "
+                             f"stopped); finish it with depthkit sfm IMAGES --out {out} --resume")
+        if model_folder(out) is not None:  # was "not a depthkit output folder", of the folder depthkit sfm wrote
+            raise UsageError(f"{out}: a COLMAP model (as depthkit sfm writes), not an output folder view draws; "
+                             f"complete and fuse it first (depthkit fuse PIPELINE --dataset MODEL --sampler dataset "
+                             f"--scale-from gt or --scale S --out DIR), then view DIR")
         plys = sorted(p.name for p in out.glob("*.ply") if p.is_file())
         also = f"; it holds {len(plys)} PLY files: view one, e.g. depthkit view {out / plys[0]}" if plys else ""
         raise UsageError(f"{out}: not a depthkit output folder (expected objects/*.ply, or depth.npy, rgb.png and "

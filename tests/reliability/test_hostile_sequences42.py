@@ -26,6 +26,8 @@ unchanged.
   warning. A repeated line is now one frame, two files at one stamp are refused naming both;
 - a point cloud (the SLAM map) given as --dataset: the line listed the eight dataset layouts; it now says it is a
   point cloud and shows `--dataset SEQUENCE --sparse-map MAP --poses TRAJECTORY`;
+- `view` of a COLMAP model (what `depthkit sfm` writes) or of a half-written sfm folder: "not a depthkit output
+  folder (expected objects/*.ply, ...)"; it now names the model and the fuse to run, or the sfm --resume;
 - (a guard, fine before) `evaluate` where every frame fails removes only an --out it created: a folder the user
   made (empty, or theirs with --overwrite) or an earlier run stays as it was.
 """
@@ -238,3 +240,25 @@ def test_a_point_cloud_as_the_dataset_points_at_sparse_map(tmp_path, command):
     refused(tmp_path, tmp_path / "data", 1, [command, tmp_path / "linear.yaml", "--dataset", ply,
                                              "--out", tmp_path / "out"],
             f"{ply}: not a dataset but a point cloud", "--dataset SEQUENCE --sparse-map map.ply --poses TRAJECTORY")
+
+
+# -- (8) view of a COLMAP model, or of a half-written sfm folder --------------------------------------------------
+@pytest.mark.parametrize("where", ["root", "sparse/0", "half-written"])
+def test_view_of_an_sfm_folder_says_what_it_is_and_what_to_run(tmp_path, where):
+    """Was "not a depthkit output folder (expected objects/*.ply, or depth.npy, rgb.png and intrinsics.json)" of the
+    folder depthkit sfm wrote."""
+    from colmap_frame import write_two_image_model
+
+    root = tmp_path / "model"
+    root.mkdir()
+    if where == "half-written":
+        (root / "images").mkdir()
+        (root / "depthkit-sfm.json").write_text('{"phase": "extract"}')
+        needles = [f"{root}: a depthkit sfm run that has written no model yet", f"--out {root} --resume"]
+    else:
+        write_two_image_model(root)
+        needles = ["a COLMAP model (as depthkit sfm writes)", "depthkit fuse PIPELINE --dataset MODEL"]
+    target = root if where != "sparse/0" else root / "sparse" / "0"
+    before = digest(root)
+    one_line(invoke(tmp_path, "view", "--no-window", target), 2, *needles)
+    assert digest(root) == before
