@@ -409,13 +409,14 @@ def camera_key(dataset: Dataset, index: int) -> Any:
     rec = dataset._records[int(index)]
     while getattr(rec, "inner", None) is not None:  # a wrapping record (a point map's)
         rec = rec.inner
-    loader = dataset._load
-    while getattr(loader, "inner", None) is not None:
+    loader: Any = dataset._load
+    while getattr(loader, "inner", None) is not None:  # a wrapping loader (a point map's)
         loader = loader.inner
     frames = getattr(loader, "meta", {}).get("frames") if isinstance(getattr(loader, "meta", None), dict) else None
     entry = repr(frames.get(rec.name)) if isinstance(frames, dict) else None
     calib = getattr(rec, "calib", None)
-    text, size = None, None
+    text: bytes | str | None = None
+    size = None
     if isinstance(calib, Path):
         try:
             text = calib.read_bytes()[:1 << 16]

@@ -244,8 +244,8 @@ def drop_repeated_lines(stamps: list[float], names: list[str], files: list[Path]
     """The list without a line repeated as it is (its time stamp and file again; `check_one_file_per_stamp` refuses
     one stamp with two files). Association pairs each depth once, so a repeated rgb.txt line was "1 of N RGB frames
     have no depth within 20 ms and are skipped", of a frame that had its depth."""
-    seen: set[float] = set()
-    keep = [i for i, t in enumerate(stamps) if not (t in seen or seen.add(t))]
+    first = {t: i for i, t in reversed(list(enumerate(stamps)))}  # each stamp's first line
+    keep = sorted(first.values())
     return [stamps[i] for i in keep], [names[i] for i in keep], [files[i] for i in keep]
 
 
