@@ -471,7 +471,10 @@ def check_out(out: Path, source: SfmSource, config: dict[str, Any], resume: bool
     if overwrite:
         _clear(out)
         return "prepare"
-    if phase == "done" and resume and state.get("config") == config:
+    old = state.get("config")
+    if isinstance(old, dict) and "files" not in old:  # a state written before the images' stamps were kept
+        config = {k: v for k, v in config.items() if k != "files"}
+    if phase == "done" and resume and old == config:
         return "done"
     if phase == "done":
         report = state.get("report")
@@ -483,7 +486,15 @@ def check_out(out: Path, source: SfmSource, config: dict[str, Any], resume: bool
         last = "none" if phase in (None, "started") else phase
         raise UsageError(f"--out: {out} holds a half-written sfm run (last finished phase: {last}); "
                          f"rerun with --resume to continue it, or --overwrite to start again")
-    if state.get("config") != config:
+    if isinstance(old, dict) and isinstance(old.get("files"), list) \
+            and {**old, "files": None} == {**config, "files": None}:
+        then, now = old["files"], config["files"]
+        changed = [im.path for i, im in enumerate(source.images) if i >= len(then) or then[i] != now[i]]
+        if changed:
+            more = f" (and {len(changed) - 1} more)" if len(changed) > 1 else ""
+            raise UsageError(f"--resume: {changed[0]}{more} changed since {out} was started (its size or modification "
+                             f"time): the run's features are of the old image; use --overwrite to start again")
+    if old != config:
         raise UsageError(f"--resume: {out} was started with other images or options; use --overwrite to start again")
     return PHASES[PHASES.index(phase) + 1] if phase in PHASES[:-1] else "prepare"
 
@@ -642,6 +653,21 @@ def run_sfm(source: SfmSource, out: str | Path, matcher: str | None = None, came
         release_folder(out)
 
 
+def image_stamps(source: SfmSource) -> list[list[int] | None]:
+    """[size, mtime_ns] of each image (None where it cannot be stat'ed: `check_images` names it), kept in the run's
+    state: an image replaced or edited in place between a stopped run and `--resume` made the resumed phases use
+    the features of the old one without a word; now the resume is refused as "started with other images"."""
+    stamps: list[list[int] | None] = []
+    for im in source.images:
+        try:
+            st = os.stat(im.path)
+        except OSError:
+            stamps.append(None)
+            continue
+        stamps.append([st.st_size, st.st_mtime_ns])
+    return stamps
+
+
 def _run_claimed(pycolmap: Any, source: SfmSource, out: Path, matcher: str | None, camera: str | None,
                  resume: bool, overwrite: bool, progress: bool, threads: int | None, colmap_log: bool) -> SfmReport:
     from depthkit.colmap_process import ColmapStopped
@@ -654,7 +680,7 @@ def _run_claimed(pycolmap: Any, source: SfmSource, out: Path, matcher: str | Non
     cam = CameraSpec.parse(cam_text) if cam_text else None
     how = choose_matcher(source, matcher)
     config = {"source": str(source.root.absolute()), "kind": source.kind, "images": [asdict(i) for i in source.images],
-              "matcher": how, "camera": cam_text}
+              "matcher": how, "camera": cam_text, "files": image_stamps(source)}
     start = check_out(out, source, config, resume, overwrite)
     if start == "done":
         report = _stored_report(out)

@@ -28,6 +28,9 @@ unchanged.
   point cloud and shows `--dataset SEQUENCE --sparse-map MAP --poses TRAJECTORY`;
 - `view` of a COLMAP model (what `depthkit sfm` writes) or of a half-written sfm folder: "not a depthkit output
   folder (expected objects/*.ply, ...)"; it now names the model and the fuse to run, or the sfm --resume;
+- `sfm --resume` after an input image was replaced or edited: the resumed phases used the features of the old
+  image without a word (the run's state held only the images' names and paths); each image's size and
+  modification time are now kept, and a changed one is named;
 - (a guard, fine before) `evaluate` where every frame fails removes only an --out it created: a folder the user
   made (empty, or theirs with --overwrite) or an earlier run stays as it was.
 """
@@ -262,3 +265,31 @@ def test_view_of_an_sfm_folder_says_what_it_is_and_what_to_run(tmp_path, where):
     before = digest(root)
     one_line(invoke(tmp_path, "view", "--no-window", target), 2, *needles)
     assert digest(root) == before
+
+
+# -- (9) sfm --resume after an image changed ----------------------------------------------------------------------
+def test_sfm_resume_refuses_an_image_changed_since_the_run_started(tmp_path, tum_dir):
+    """Was exit 0: the resumed phases used the features extracted from the old image, without a word."""
+    import cv2
+
+    from depthkit.colmap_model import require_pycolmap
+
+    require_pycolmap("the test")
+    images = tmp_path / "imgs"
+    images.mkdir()
+    for i, path in enumerate(sorted((tum_dir / "rgb").glob("*.png"))[60:69:3]):
+        small = cv2.resize(cv2.imread(str(path)), (320, 240), interpolation=cv2.INTER_AREA)
+        cv2.imwrite(str(images / f"{i}.png"), small)
+    model = tmp_path / "model"
+    done = invoke(tmp_path, "sfm", images, "--out", model)
+    assert done.exit_code == 0, done.output
+    state = json.loads((model / "depthkit-sfm.json").read_text())
+    state["phase"] = "match"  # as a run stopped while mapping leaves it
+    state.pop("report")
+    (model / "depthkit-sfm.json").write_text(json.dumps(state))
+    (images / "1.png").write_bytes((images / "2.png").read_bytes())  # replaced between the stop and --resume
+    before = digest(model)
+    one_line(invoke(tmp_path, "sfm", images, "--out", model, "--resume"), 2,
+             f"--resume: {images / '1.png'} changed since {model} was started (its size or modification time)",
+             "use --overwrite to start again")
+    assert digest(model) == before
