@@ -393,13 +393,27 @@ def check_lidar_cameras(dataset: Dataset, sampling: dict[str, Any]) -> None:
         if key in seen:
             continue
         seen.add(key)
-        try:
-            sample = first_sample(dataset) if not i else dataset[i]
-        except DataError:
-            continue
-        if sample.intrinsics is not None:
-            check_lidar_view(sample.intrinsics, sampling.get("beams", 64), (float(lo), float(hi)),
-                             f"the camera of frame {sample.name} of {dataset.root}")
+        k, name = _stated_camera(dataset, i), dataset._records[i].name
+        if k is None:
+            try:
+                sample = first_sample(dataset) if not i else dataset[i]
+            except DataError:
+                continue
+            k, name = sample.intrinsics, sample.name
+        if k is not None:
+            check_lidar_view(k, sampling.get("beams", 64), (float(lo), float(hi)),
+                             f"the camera of frame {name} of {dataset.root}")
+
+
+def _stated_camera(dataset: Dataset, index: int) -> Intrinsics | None:
+    """Frame `index`'s intrinsics when the dataset states them without a frame being read (a COLMAP model's camera:
+    an image folder's model has one per image), else None."""
+    cameras = getattr(dataset._load, "cameras", None)
+    camera_id = getattr(dataset._records[int(index)], "camera_id", None)
+    if dataset.kind == "colmap" and isinstance(cameras, dict) and camera_id in cameras:
+        k = getattr(cameras[camera_id], "intrinsics", None)
+        return k if isinstance(k, Intrinsics) else None
+    return None
 
 
 def camera_key(dataset: Dataset, index: int) -> Any:

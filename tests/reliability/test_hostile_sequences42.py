@@ -7,7 +7,8 @@ unchanged.
   the first frame's camera was checked, so a first frame of another camera refused the whole dataset while a
   later camera the beams miss let its frames fail one by one ("the LiDAR hits no valid ground-truth pixel", which
   blamed the ground truth); every distinct camera is now checked before any work, and a frame that still meets
-  it (the Python API) says the span misses its view;
+  it (the Python API) says the span misses its view; a COLMAP model's cameras (one per image, as sfm makes of a
+  photo folder) are read from the model, no frame loaded;
 - `fuse --sampler lidar --elevation 30,40`: fuse ran no such check; every frame failed after the work, exit 1;
   now refused up front, exit 2, as batch/evaluate;
 - `fuse --poses` with positions in millimetres (cameras 50 m apart, depth 2 m): "the fused scene is empty: no
@@ -293,3 +294,30 @@ def test_sfm_resume_refuses_an_image_changed_since_the_run_started(tmp_path, tum
              f"--resume: {images / '1.png'} changed since {model} was started (its size or modification time)",
              "use --overwrite to start again")
     assert digest(model) == before
+
+
+def test_a_colmap_models_second_camera_is_checked_for_the_lidar_elevations(tmp_path):
+    """A model with a camera per image (as sfm makes of a photo folder): only image 1's camera was checked, and image
+    2's frame failed after the run ("hits no valid ground-truth pixel")."""
+    from colmap_frame import XYZ, F, H, W
+
+    from depthkit.colmap_model import CameraInfo, ImageInfo, write_text_model
+
+    root = tmp_path / "model"
+    (root / "images").mkdir(parents=True)
+    (root / "depth").mkdir()
+    cams = [CameraInfo(1, "PINHOLE", W, H, (F, F, W / 2, H / 2)), CameraInfo(2, "PINHOLE", W, H, (F, F, W / 2, 1.0))]
+    images, observations = [], []
+    for i, cam in enumerate(cams):
+        w2c = np.eye(4)
+        w2c[0, 3] = -0.1 * i
+        at = XYZ + w2c[:3, 3]
+        uv = F * at[:, :2] / at[:, 2:] + [cam.params[2], cam.params[3]]
+        observations.append(np.column_stack([uv, np.arange(len(XYZ))]))
+        images.append(ImageInfo(i + 1, f"f{i}.png", cam.id, w2c))
+        write_png(root / "images" / f"f{i}.png", np.full((H, W, 3), 90, np.uint8))
+        np.save(root / "depth" / f"f{i}.npy", np.full((H, W), 2.0, np.float32))
+    write_text_model(root / "sparse" / "0", cams, images, XYZ, observations)
+    refused(tmp_path, root, 2, ["evaluate", tmp_path / "linear.yaml", "--dataset", root, "--sampler", "lidar",
+                                "--elevation", "5,10", "--out", tmp_path / "out"],
+            "--elevation 5,10: no LiDAR beam falls on the image", f"the camera of frame f1 of {root}")
