@@ -290,6 +290,8 @@ def _tum_source(root: Path, every: int, limit: int | None) -> SfmSource:
         TUM_DEPTH_SCALE,
         _resolve_intrinsics,
         association_file,
+        check_one_file_per_stamp,
+        drop_repeated_lines,
         read_associations,
         read_list,
     )
@@ -300,8 +302,12 @@ def _tum_source(root: Path, every: int, limit: int | None) -> SfmSource:
     if (root / "rgb.txt").is_file() and ((root / "depth.txt").is_file() or listed is None):
         listing = root / "rgb.txt"
         stamps, names, files, header = read_list(listing)
+        check_one_file_per_stamp(listing, stamps, names, files)  # as open_tum: a line repeated as it is counts once
+        stamps, names, files = drop_repeated_lines(stamps, names, files)
         if (root / "depth.txt").is_file():
-            d_stamps, _, d_files, _ = read_list(root / "depth.txt")
+            d_stamps, d_names, d_files, _ = read_list(root / "depth.txt")
+            check_one_file_per_stamp(root / "depth.txt", d_stamps, d_names, d_files)
+            d_stamps, d_names, d_files = drop_repeated_lines(d_stamps, d_names, d_files)
             depth_for = {i: str(d_files[j].absolute()) for i, j in associate(stamps, d_stamps)}
     else:
         assert listed is not None

@@ -24,7 +24,8 @@ unchanged.
   not metres and names --scale-from gt, --scale, --scale-from poses (batch too; none when the units fit);
 - rgb.txt listing one time stamp twice: a repeated line warned "1 of 4 RGB frames have no depth within 20 ms and
   are skipped" (of a frame that had its depth); the same stamp with another file kept one of the two under that
-  warning. A repeated line is now one frame, two files at one stamp are refused naming both;
+  warning. A repeated line is now one frame, two files at one stamp are refused naming both (`sfm` of the
+  sequence too: it refused a repeated line as two files to rename, and took two files at one stamp);
 - a point cloud (the SLAM map) given as --dataset: the line listed the eight dataset layouts; it now says it is a
   point cloud and shows `--dataset SEQUENCE --sparse-map MAP --poses TRAJECTORY`;
 - `view` of a COLMAP model (what `depthkit sfm` writes) or of a half-written sfm folder: "not a depthkit output
@@ -321,3 +322,18 @@ def test_a_colmap_models_second_camera_is_checked_for_the_lidar_elevations(tmp_p
     refused(tmp_path, root, 2, ["evaluate", tmp_path / "linear.yaml", "--dataset", root, "--sampler", "lidar",
                                 "--elevation", "5,10", "--out", tmp_path / "out"],
             "--elevation 5,10: no LiDAR beam falls on the image", f"the camera of frame f1 of {root}")
+
+
+def test_sfm_reads_rgb_txt_as_open_tum_does(tmp_path):
+    """A repeated rgb.txt line was refused as "X and X: both would be the image ...; rename one of them" (one file);
+    one stamp with two files went on to COLMAP, a sequence every other command refuses."""
+    from depthkit.sfm import list_source
+
+    seq, _ = write_sequence(tmp_path)
+    lines = (seq / "rgb.txt").read_text().splitlines()
+    (seq / "rgb.txt").write_text("\n".join([*lines, lines[1]]) + "\n")
+    assert [im.name for im in list_source(seq).images] == ["100.000000.png", "100.100000.png", "100.200000.png"]
+    (seq / "rgb" / "other.png").write_bytes((seq / "rgb" / "100.100000.png").read_bytes())
+    (seq / "rgb.txt").write_text("\n".join([*lines, "100.100000 rgb/other.png"]) + "\n")
+    refused(tmp_path, seq, 1, ["sfm", seq, "--out", tmp_path / "out"],
+            f"{seq / 'rgb.txt'}: time stamp 100.100000 is listed twice, with 100.100000.png and other.png")
