@@ -70,7 +70,8 @@ def sparse_source_options(poses: bool = True) -> Callable[[Callable], Callable]:
                          help="COLMAP model: only points with a mean reprojection error of at most PX pixels "
                               "(default: any)."),
             click.option("--sparse-map", type=click.Path(dir_okay=False, path_type=str), default=None,
-                         help="A SLAM map: world point cloud (PLY) projected into every frame (with its trajectory)."),
+                         help="A SLAM map: world point cloud (PLY) projected into every frame (with its trajectory); "
+                              "its visible points are the samples (--sampler dataset, the default with a map)."),
             click.option("--splat-radius", type=WHOLE, default=None,
                          help=f"Point map / --all-points: z-buffer splat radius in pixels of the visibility test "
                               f"(default {SPLAT_RADIUS})."),
