@@ -422,11 +422,12 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
     from depthkit.datasets import open_dataset
     from depthkit.datasets.base import protected_inputs
     from depthkit.io.outfolder import prepare_output
-    from depthkit.io.paths import check_resolvable, import_native_without_cwd
+    from depthkit.io.paths import check_resolvable, import_native_without_cwd, path_list
     from depthkit.runner.local import parse_jobs
     from depthkit.runner.run import check_backend
 
     import_native_without_cwd()  # the current folder removed: Open3D's and torch's MKL would end the process
+    protected = path_list(protected, "protected")
     every = check_every(every)
     jobs = parse_jobs(jobs)  # refused as the command line refuses them, before any work
     check_backend(backend, ray_address)

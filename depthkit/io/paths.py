@@ -212,3 +212,14 @@ def present(path: Path, what: str) -> bool:
     if problem is not None:
         raise DataError(f"{path}: {problem}; expected {what}")
     return True
+
+
+def path_list(value: object, name: str) -> list[str | Path]:
+    """`value` as a list of paths: one path (str, bytes or PathLike) is a list of one, a list or tuple of them is
+    itself; anything else is a UsageError naming `name` (a text was iterated as one path per character)."""
+    from depthkit.errors import UsageError
+
+    items = [value] if isinstance(value, (str, bytes, os.PathLike)) else value
+    if not isinstance(items, (list, tuple)) or not all(isinstance(p, (str, bytes, os.PathLike)) for p in items):
+        raise UsageError(f"{name}=: expected a path or a list of paths, got {type(value).__name__} {value!r:.60}")
+    return [p if isinstance(p, str) else Path(os.fsdecode(p)) for p in items]

@@ -85,10 +85,12 @@ def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = 
     was); a fresh or resumed folder keeps its finished frames, marked partial, for `--resume`.
     The exception then carries `note` (what was kept) for the one-line message.
     """
+    from depthkit.io.paths import path_list
     from depthkit.runner.local import parse_jobs
     from depthkit.runner.run import check_backend, check_frame_timeout, check_options
 
     check_options(on_error, write_from)  # all before anything is written to out_dir
+    protected = path_list(protected, "protected")
     jobs = parse_jobs(jobs)
     check_backend(backend, ray_address)
     check_frame_timeout(frame_timeout, backend)

@@ -33,7 +33,9 @@ a refusal is one line naming the parameter, option or argument, no --out left an
   was skipped one by one, then "DataError: fuse: no frame could be fused (3 skipped: ...)"; `progress="no"` was
   true (progress bars printed). Each is one UsageError before any work now;
 - `depthkit.complete(..., "room")` without `labels`: the line told the Python caller to "give --labels (or 'labels'
-  in the pipeline's inputs)"; it says "pass labels= (a label map or PNG path)".
+  in the pipeline's inputs)"; it says "pass labels= (a label map or PNG path)";
+- `depthkit.fuse` / `evaluate` `protected="…/pipe.yaml"` (one path as text) was iterated one character at a time,
+  so the file was not protected; one path is a list of one now, and anything but paths is one UsageError.
 """
 from __future__ import annotations
 
@@ -322,3 +324,42 @@ def test_complete_without_labels_for_segment_labels_names_the_keyword():
         depthkit.complete(RGB, SP, K, "room")
     assert str(err.value) == ("segment.labels: needs a label image: pass labels= (a label map or PNG path), or set "
                               "its 'path' parameter")
+
+
+# -- (11) protected= as one path -------------------------------------------------------------------------------------
+@pytest.mark.parametrize("call", ["fuse", "evaluate"])
+def test_one_protected_path_given_as_text_is_protected(tmp_path, call):
+    """Was a text iterated as one path per character ('/', 't', 'm', ...): a pipeline file inside --out, named by
+    protected='…/out/pipe.yaml', was not protected, and --overwrite replaced the folder holding it."""
+    import depthkit
+    from depthkit.datasets import open_dataset
+    from depthkit.errors import UsageError
+    from depthkit.evaluation import evaluate
+    from depthkit.pipeline import Pipeline
+
+    seq, _ = write_sequence(tmp_path, 3)
+    out = tmp_path / "out"
+    out.mkdir()
+    pipe = out / "pipe.yaml"
+    pipe.write_text("- {stage: predict, plugin: linear}\n")
+    before = digest(tmp_path)
+    with pytest.raises(UsageError) as err:
+        if call == "fuse":
+            depthkit.fuse(str(pipe), seq, out, overwrite=True, protected=str(pipe))
+        else:
+            evaluate(Pipeline.from_file(pipe), open_dataset(seq), out_dir=out, overwrite=True, protected=str(pipe),
+                     progress=False)
+    assert "pipe.yaml" in str(err.value), str(err.value)
+    assert digest(tmp_path) == before
+
+
+@pytest.mark.parametrize("bad", [3, ["a.yaml", 3], {"a.yaml"}])
+def test_protected_of_another_kind_is_one_usage_error(tmp_path, bad):
+    """Were not checked: an int, a set or a list holding a number gave no UsageError before the run."""
+    import depthkit
+    from depthkit.errors import UsageError
+
+    seq, _ = write_sequence(tmp_path, 3)
+    with pytest.raises(UsageError, match="protected=: expected a path or a list of paths"):
+        depthkit.fuse([{"stage": "predict", "plugin": "linear"}], seq, tmp_path / "out", protected=bad)
+    assert not (tmp_path / "out").exists()
