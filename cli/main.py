@@ -282,7 +282,8 @@ class LazyGroup(click.Group):
         if command is None or (isinstance(command, click.Group) and not command.chain):
             return None
         steps = command.commands if isinstance(command, click.Group) else {}
-        n, current = i + 1, command
+        n = i + 1
+        current: click.Command | None = command
         while current is not None:
             message, n = _repeated_in(current, args, n, set(steps))
             if message is not None:

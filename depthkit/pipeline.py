@@ -325,7 +325,8 @@ class Pipeline:
     def _check_shared_param(self, text: str, stage: str, param: str) -> None:
         """`STAGE.PARAM=VALUE` where several `STAGE` stages run different plugins and only some declare PARAM:
         refused, naming the `STAGE.PLUGIN.PARAM` forms (it said that the others' plugin had no such parameter)."""
-        having, lacking = [], []
+        having: list[str] = []
+        lacking: list[str] = []
         for s in self.stages:
             if s.stage != stage:
                 continue
@@ -623,11 +624,11 @@ def _stage_from_entry(entry: Any, index: int, source: str) -> StageSpec:
     try:
         registry(stage)  # unknown stage kind -> helpful UsageError
     except UsageError as err:  # the line named neither the file nor the entry
-        hint = {"export": "; the results go to --out DIR (depthkit run FILE --out DIR); a pipeline file has no "
+        hints = {"export": "; the results go to --out DIR (depthkit run FILE --out DIR); a pipeline file has no "
                           "export stage",
                 "load": "; the input files go under 'inputs' or --rgb/--sparse/--intrinsics; a pipeline file has no "
                         "load stage"}
-        raise UsageError(f"{where}: {err}{hint.get(stage, '')}") from None
+        raise UsageError(f"{where}: {err}{hints.get(stage, '')}") from None
     if not isinstance(plugin, str) or not plugin:
         raise UsageError(f"{where} ({stage}): missing 'plugin'")
     params = entry.pop("params", None)

@@ -122,7 +122,8 @@ def main() -> None:
         # None)"), e.g. `python -` whose main module '<stdin>' spawn re-imports as a file
         main_path = data.get("init_main_from_path") if isinstance(err, OSError) else None
         why = (f"it re-imports the main module {main_path}, which is no file it can read "
-               f"({err.strerror or type(err).__name__}); run the code from a script file, or with one job"
+               f"({getattr(err, 'strerror', None) or type(err).__name__}); run the code from a script file, "
+               f"or with one job"
                if main_path else f"{type(err).__name__}: {err}")
         with contextlib.suppress(OSError):
             conn.send(("error", f"a worker could not start: {why}"))

@@ -129,9 +129,10 @@ class GuidedPredictor(Plugin):
         if self["robust"]:
             frame_reliability(frame, **shape)
         info: dict = {}
+        on = self.switches()
         pred = guided_plane_fit(
             frame.rgb, frame.sparse, ridge=self["ridge"], exact=self["exact"], clamp=self["clamp"],
-            weights=frame.sample_weight, **self.switches(),
+            weights=frame.sample_weight, shrink=on["shrink"], smooth=on["smooth"], adapt=on["adapt"],
             edge_fill=self["edge_fill"], spread=True, info=info, **shape,
         )
         frame.set_depth_pred(pred)
