@@ -70,7 +70,7 @@ def speed_table(repeats: int = 5) -> list[dict]:
         model = DepthCompletionNet(spec).eval()
         models.append((label, model, ones if model.uses_prior else None))
     with torch.no_grad():
-        for label, model, prior in models:
+        for _label, model, prior in models:
             for _ in range(2):
                 model(rgb, sparse, prior)
         for _ in range(repeats):

@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {split} | {name} | {s[name + ':mae']:.4f} | {s[name + ':rmse']:.4f} | "
                   f"{s[name + ':mae'] / s['guided:mae']:.3f} | {s[name + ':rmse'] / s['guided:rmse']:.3f} |")
     print("\n| feature | a (weight of L − G) | b (weight of N − G) |\n|---|---|---|")
-    for k, a, b in zip(FEATURES, params[0], params[1]):
+    for k, a, b in zip(FEATURES, params[0], params[1], strict=True):
         print(f"| {k} | {a:+.4f} | {b:+.4f} |")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1) + "\n")

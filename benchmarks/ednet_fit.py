@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         mae, rmse = statistics.mean(v[0] for v in vals), statistics.mean(v[1] for v in vals)
         rows.append({"split": split, "method": label, "frames": len(vals), "mae": mae, "rmse": rmse,
                      "mae_ratio": mae / statistics.mean(v[0] for v in base),
-                     "better_frames": sum(v[0] < b[0] for v, b in zip(vals, base))})
+                     "better_frames": sum(v[0] < b[0] for v, b in zip(vals, base, strict=True))})
     print(f"\n{args.config}: per-image means, metres\n")
     print("| split | method | frames | MAE | RMSE | MAE / prior | frames better than the prior |\n|---|---|---|---|---|---|---|")
     for r in rows:

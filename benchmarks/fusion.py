@@ -83,7 +83,7 @@ def say(*parts) -> None:
 def fuse_with(frames: list[FrameInput], poses, settings: FusionSettings):
     fusion = SceneFusion(settings)
     t0 = time.perf_counter()
-    for f, p in zip(frames, poses):
+    for f, p in zip(frames, poses, strict=True):
         if p is not None:
             fusion.add(f.depth, f.rgb, f.intrinsics, p, f.labels, f.label_names, f.name, confidence=f.confidence)
     return fusion, (time.perf_counter() - t0) / max(1, len(frames))
@@ -153,7 +153,7 @@ def run_dataset(label: str, ds, ref_poses, rows: list[str], samples: int, settin
             say(f"[{label}] warning: {sum(p is None for p in est)} reference frames not tracked")
         ref_poses = np.array([p if p is not None else np.full((4, 4), np.nan) for p in est])
     keep = [bool(np.all(np.isfinite(p))) for p in ref_poses]
-    gt_list = [p if k else None for p, k in zip(ref_poses, keep)]
+    gt_list = [p if k else None for p, k in zip(ref_poses, keep, strict=True)]
     ref_fusion, _ = fuse_with(sensor, gt_list, settings)
     ref_mesh = ref_fusion.scene_mesh()
     say(f"[{label}] reference: {len(ref_mesh.triangles)} triangles")

@@ -65,7 +65,7 @@ def build(spec) -> Pipeline:
     return Pipeline.from_file(spec) if isinstance(spec, str) else Pipeline.from_data(spec, source="benchmark")
 
 
-def frame_for(sample, options: dict) -> "depthkit.Frame":
+def frame_for(sample, options: dict) -> depthkit.Frame:
     opts = dict(options)
     density = opts.pop("density", None)
     if density is not None:

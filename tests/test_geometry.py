@@ -197,7 +197,7 @@ def test_alignment_fits_scale_and_offset():
 def test_ratio_field_passes_near_samples_and_is_one_without_any():
     f = ratio_field(np.array([2, 20]), np.array([3, 10]), np.array([1.1, 0.9]), (24, 32))
     assert f[3, 2] == pytest.approx(1.1, abs=1e-3) and f[10, 20] == pytest.approx(0.9, abs=1e-3)
-    assert 0.9 <= f.min() and f.max() <= 1.1
+    assert f.min() >= 0.9 and f.max() <= 1.1
     assert np.all(ratio_field(np.array([]), np.array([]), np.array([]), (4, 4)) == 1)
 
 
@@ -286,7 +286,7 @@ def per_object_raycast(meshes, k, flags=None, reference=None):
     flagged = np.zeros(t.shape, bool)
     ratio = np.zeros(t.shape, np.float32)
     g, prim, uv = ans["geometry_ids"].numpy(), ans["primitive_ids"].numpy(), ans["primitive_uvs"].numpy()
-    for y, x in zip(*np.nonzero(hit)):
+    for y, x in zip(*np.nonzero(hit), strict=True):
         oid = gid[int(g[y, x])]
         tri = np.asarray(meshes[oid].triangles)[prim[y, x]]
         ids[y, x] = oid

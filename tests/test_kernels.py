@@ -200,7 +200,7 @@ def test_a_small_frame_never_imports_numba_and_a_large_one_does():
 
 def test_stable_order_twins_give_numpys_stable_argsort():
     rng = np.random.default_rng(5)
-    for trial in range(30):
+    for _ in range(30):
         n = int(rng.integers(0, 400))
         values = rng.integers(0, int(rng.integers(1, 50)), n) * int(rng.choice([1, 7]))
         ref = np.argsort(values, kind="stable")

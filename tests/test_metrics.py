@@ -4,7 +4,9 @@ import numpy as np
 import pytest
 
 from depthkit.errors import DataError
-from depthkit.metrics import PooledMetrics, compute_metrics, mean_metrics
+from depthkit.metrics import (
+    PooledMetrics, compute_metrics, interpolate_background, kitti_markdown, kitti_metrics, mean_kitti, mean_metrics,
+)
 
 
 def test_hand_computed_example() -> None:
@@ -39,7 +41,6 @@ def test_errors() -> None:
 
 
 # -- the KITTI devkit metrics ---------------------------------------------------------------------
-from depthkit.metrics import interpolate_background, kitti_markdown, kitti_metrics, mean_kitti
 
 
 def test_kitti_devkit_metrics_hand_computed() -> None:

@@ -50,7 +50,9 @@ def test_label_barrier_separates_identical_colours():
     sp[5::10, 35:56:10] = 4.0
     no_bar = guided_plane_fit(rgb, sp, ridge=1.0)
     bar = guided_plane_fit(rgb, sp, ridge=1.0, labels=labels, barrier=5.0)
-    err = lambda d: np.abs(d[:, 27:29] - 1.0).mean() + np.abs(d[:, 31:33] - 4.0).mean()
+    def err(d):
+        return np.abs(d[:, 27:29] - 1.0).mean() + np.abs(d[:, 31:33] - 4.0).mean()
+
     assert err(bar) < 0.5 * err(no_bar)
 
 

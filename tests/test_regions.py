@@ -49,7 +49,9 @@ def test_planes_face_the_camera():
 def test_greedy_merging_stops_at_the_limit_and_the_count():
     labels = np.repeat(np.arange(1, 5)[None], 5, 0).repeat(5, 1)
     g = _graph(labels, np.full(labels.shape, 2.0))
-    cost = lambda graph, a, b: graph.colour_distance(a, b) / 15.0  # neighbours differ by 10 L units
+    def cost(graph, a, b):
+        return graph.colour_distance(a, b) / 15.0  # neighbours differ by 10 L units
+
     assert g.merge_greedy(cost, limit=1.0, max_merges=2) == 2 and len(g.regions()) == 2
     g2 = _graph(labels, np.full(labels.shape, 2.0))
     assert g2.merge_greedy(lambda graph, a, b: graph.colour_distance(a, b) / 5.0) == 0

@@ -202,7 +202,7 @@ def test_fewer_than_eight_samples_are_trusted_whatever_their_prior_but_zero():
     prior = np.zeros((30, 40), np.float32)
     prior[5, 5], prior[20, 30], prior[12, 18] = 0.1, 0.06, 0.0
     rel = sample_reliability(rgb, sp, prior=prior)
-    trusted = dict(zip(zip(rel.rows.tolist(), rel.cols.tolist()), rel.trusted.tolist()))
+    trusted = dict(zip(zip(rel.rows.tolist(), rel.cols.tolist(), strict=True), rel.trusted.tolist(), strict=True))
     assert trusted == {(5, 5): True, (12, 18): False, (20, 30): True}
 
 

@@ -1,10 +1,15 @@
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
-from depthkit.errors import DataError
-from depthkit.sampling import sample_sparse
+from depthkit.camera import Intrinsics
+from depthkit.errors import DataError, UsageError
+from depthkit.sampling import (
+    draw_samples, lidar_beam_angles, sample_dataset, sample_keypoints, sample_lidar, sample_sparse,
+)
 
 
 def test_exactly_n_from_valid_pixels_and_repeatable() -> None:
@@ -24,14 +29,6 @@ def test_too_few_valid_pixels() -> None:
 
 
 # -- lidar, keypoints, dataset samplers ---------------------------------------------------------------
-import math
-
-from depthkit.camera import Intrinsics
-from depthkit.errors import UsageError
-from depthkit.sampling import (
-    draw_samples, lidar_beam_angles, sample_dataset, sample_keypoints, sample_lidar,
-)
-
 K = Intrinsics(200.0, 200.0, 160.0, 60.0, 321, 121)
 
 
@@ -116,7 +113,7 @@ def test_keypoints_spread_and_cap() -> None:
     v, u = np.nonzero(s)
     assert u.size == 40
     # one per grid cell first: 40 cells of ~17 px, so the samples cover most of the 8x6 cell grid
-    assert len({(a // 17, b // 17) for a, b in zip(u, v)}) >= 30
+    assert len({(a // 17, b // 17) for a, b in zip(u, v, strict=True)}) >= 30
     with pytest.raises(DataError, match="no FAST corner"):
         sample_keypoints(np.zeros((20, 20, 3), np.uint8), np.ones((20, 20), np.float32), 10)
 

@@ -103,7 +103,7 @@ def test_evaluate_bad_dataset(tmp_path) -> None:
     empty.mkdir()
     result = invoke(["evaluate", str(pipe), "--dataset", str(empty), "--out", str(tmp_path / "o")])
     assert result.exit_code == 1 and str(empty) in result.stderr
-    assert len([l for l in result.stderr.splitlines() if l.strip()]) == 1
+    assert len([line for line in result.stderr.splitlines() if line.strip()]) == 1
     assert not (tmp_path / "o").exists()
 
 
@@ -127,7 +127,7 @@ def test_run_simplifies_exported_meshes(tmp_path, samples_dir) -> None:
     report = json.loads((out / "metrics.json").read_text())["log"]["mesh_simplification"]
     assert report["faces_after"] <= 0.12 * report["faces_before"]
     assert 0 < report["hausdorff_max"] < 0.05  # a decimated room stays within a few centimetres
-    for oid, rep in report["objects"].items():
+    for rep in report["objects"].values():
         assert rep["faces_after"] < rep["faces_before"]
     ply = next((out / "objects").glob("object_1_*.ply"))
     mesh = o3d.io.read_triangle_mesh(str(ply))

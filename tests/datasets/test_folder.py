@@ -138,7 +138,7 @@ def test_generic_folder_png_and_jpg(tmp_path):
     assert ds.names == ["a", "b"]
     b = ds[1]
     assert b.rgb.shape == (30, 40, 3) and b.gt_labels is None and b.scene is None
-    assert 0.5 <= b.gt.min() and b.gt.max() < 3.0
+    assert b.gt.min() >= 0.5 and b.gt.max() < 3.0
     assert b.to_frame(50, 0).sparse.astype(bool).sum() == 50
 
 

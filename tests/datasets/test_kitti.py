@@ -9,6 +9,7 @@ import pytest
 
 from depthkit.camera import Intrinsics
 from depthkit.datasets import open_dataset
+from depthkit.datasets.transforms import KITTI_CROP_SIZE, kitti_crop_offset
 from depthkit.errors import DataError, UsageError
 
 
@@ -66,7 +67,6 @@ def test_kitti_refuses_the_nyu_protocol(tmp_path):
 
 
 # -- the KITTI benchmark crop and the official trees ---------------------------------------------------
-from depthkit.datasets.transforms import KITTI_CROP_SIZE, kitti_crop_offset
 
 
 def test_kitti_crop_on_the_real_frames(kitti_dir):

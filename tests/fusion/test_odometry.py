@@ -16,7 +16,7 @@ def test_orbit_is_tracked_to_a_centimetre():
     truth = np.array([f["pose"] for f in frames])
     est = np.einsum("ij,njk->nik", truth[0], np.array(poses))  # the tracker's world is the first camera
     assert ate(est, truth)["rmse"] < 0.02
-    assert max(rotation_angle_deg(invert(a) @ b) for a, b in zip(est, truth)) < 1.0
+    assert max(rotation_angle_deg(invert(a) @ b) for a, b in zip(est, truth, strict=True)) < 1.0
 
 
 def test_a_frame_that_cannot_be_tracked_is_reported_not_jumped():

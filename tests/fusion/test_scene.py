@@ -41,7 +41,7 @@ def test_orbit_with_exact_poses_fuses_to_the_room_within_a_voxel(orbit, orbit_na
     objects = fusion.object_meshes(mesh)
     truth = room_meshes()
     by_name = {}
-    for gid, (name, part) in objects.items():
+    for name, part in objects.values():
         by_name.setdefault(name, []).append(part)
     assert sorted(by_name) == ["box", "cylinder", "floor", "sphere", "wall"]
     (sphere,) = by_name["sphere"]

@@ -192,17 +192,15 @@ def test_refuses_unwritable_places_before_work(tmp_path) -> None:
 def test_failure_leaves_previous_contents_byte_identical(tmp_path, error) -> None:
     out = write_run(tmp_path / "out", {"depth.png": "old", "objects/o.ply": "mesh"})
     before = tree_hash(tmp_path)
-    with pytest.raises(type(error)):
-        with prepare_output(out) as staged:
-            (staged.path / "depth.png").write_text("new")
-            raise error
+    with pytest.raises(type(error)), prepare_output(out) as staged:
+        (staged.path / "depth.png").write_text("new")
+        raise error
     assert tree_hash(tmp_path) == before
 
 
 def test_failure_on_a_fresh_path_leaves_nothing(tmp_path) -> None:
-    with pytest.raises(DataError):
-        with prepare_output(tmp_path / "a" / "b" / "out"):
-            raise DataError("boom")
+    with pytest.raises(DataError), prepare_output(tmp_path / "a" / "b" / "out"):
+        raise DataError("boom")
     assert list(tmp_path.iterdir()) == []  # the parents it created are gone too
 
 
@@ -258,10 +256,9 @@ def test_subfolder_is_written_atomically_inside_a_run_folder(tmp_path) -> None:
     with stage_subfolder(run, "0001", inputs=[], config={"seed": 1}) as sub:
         (sub.path / "depth.png").write_text("a")
     assert read_manifest(run / "0001")["kind"] == "frame"
-    with pytest.raises(DataError):
-        with stage_subfolder(run, "0001") as sub:
-            (sub.path / "depth.png").write_text("b")
-            raise DataError("frame failed")
+    with pytest.raises(DataError), stage_subfolder(run, "0001") as sub:
+        (sub.path / "depth.png").write_text("b")
+        raise DataError("frame failed")
     assert (run / "0001" / "depth.png").read_text() == "a"
     assert sorted(p.name for p in run.iterdir()) == ["0001"]
     with pytest.raises(UsageError):
@@ -277,8 +274,8 @@ def test_symlinked_out_keeps_the_link(tmp_path) -> None:
 
 
 def test_staged_folder_path_needs_open(tmp_path) -> None:
-    with pytest.raises(RuntimeError):
-        StagedFolder(tmp_path / "x").path
+    with pytest.raises(RuntimeError, match="before open"):
+        _ = StagedFolder(tmp_path / "x").path
     assert json.loads((write_run(tmp_path / "y", {}) / MANIFEST).read_text())["files"] == {}
 
 
@@ -294,12 +291,10 @@ def test_a_signal_while_the_manifest_hashes_the_files_discards_the_staging(tmp_p
     before = tree_hash(tmp_path)
     previous = signal.signal(signal.SIGTERM, signal.SIG_DFL)
     try:
-        with pytest.raises(Interrupted):
-            with handle_signals():
-                with prepare_output(out) as staged:
-                    with open(staged.path / "big.bin", "wb") as fh:
-                        fh.truncate(256 * 2**20)  # sparse: no disk, but hashing reads 256 MiB of zeros
-                    threading.Timer(0.05, os.kill, (os.getpid(), signal.SIGTERM)).start()
+        with pytest.raises(Interrupted), handle_signals(), prepare_output(out) as staged:
+            with open(staged.path / "big.bin", "wb") as fh:
+                fh.truncate(256 * 2**20)  # sparse: no disk, but hashing reads 256 MiB of zeros
+            threading.Timer(0.05, os.kill, (os.getpid(), signal.SIGTERM)).start()
     finally:
         signal.signal(signal.SIGTERM, previous)
     assert staging_left(tmp_path) == []

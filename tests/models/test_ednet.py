@@ -36,7 +36,7 @@ def test_parameters_grow_with_phi_and_phi_scales_depth_width_resolution():
     assert (d, w, r) == pytest.approx((1.44, 1.21, 1.3225))
     net = EDNet(32, phi=2, base_width=8)
     assert net.resolution == pytest.approx(1.3225)
-    assert all(b >= b0 for b, b0 in zip(net.stage_blocks, EDNET_BLOCKS[32]))
+    assert all(b >= b0 for b, b0 in zip(net.stage_blocks, EDNET_BLOCKS[32], strict=True))
     with torch.no_grad():  # the internal resize by r still returns the input size
         assert net.eval()(torch.rand(1, 4, 31, 45)).shape == (1, 1, 31, 45)
 

@@ -17,7 +17,7 @@ def test_pieces_hold_every_triangle_and_cover_the_frame():
     inner = np.s_[1:-1, 1:-1]
     assert frame.log["rasterize"]["covered"] >= (H - 2) * (W - 2)
     assert np.abs(frame.depth - depth)[inner].mean() < 0.5 * np.abs(frame.depth_pred - depth)[inner].mean()
-    for oid, mesh in frame.meshes_deformed.items():
+    for mesh in frame.meshes_deformed.values():
         assert mesh.has_vertex_colors()
 
 

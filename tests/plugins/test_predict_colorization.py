@@ -22,6 +22,6 @@ def test_soft_samples_and_uniform_image():
     sp = np.zeros((8, 8), np.float32)
     sp[1, 1], sp[6, 6] = 1.0, 2.0
     d = colorize_fill(np.zeros((8, 8, 3), np.uint8), sp, alpha=1.0)
-    assert 1.0 <= d.min() and d.max() <= 2.0 and d[1, 1] < d[6, 6]
+    assert d.min() >= 1.0 and d.max() <= 2.0 and d[1, 1] < d[6, 6]
     with pytest.raises(DataError):
         colorize_fill(np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4)))

@@ -28,7 +28,7 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -785,7 +785,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         template = make_template(Path(tmp) / "template")
         for label, python in pythons.items():
-            def one(i_case):
+            def one(i_case, label=label, python=python):
                 i, case = i_case
                 try:
                     env = prepare(Path(tmp) / f"{label}-{i}", template, case)

@@ -36,7 +36,8 @@ def test_batch_records_a_broken_first_frame_and_goes_on(tmp_path):
     out = tmp_path / "out"
     result = _invoke(["batch", tmp_path / "p.yaml", "--dataset", data, "--out", out, "--no-meshes"])
     assert result.exit_code == 1 and "1 of 2 frames failed (0000)" in result.stderr, result.output
-    rows = list(csv.DictReader(open(out / "failures.csv")))
+    with open(out / "failures.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
     assert [r["frame"] for r in rows] == ["0000"] and "uint16" in rows[0]["reason"]
     assert (out / "0001" / "depth.png").is_file() and not (out / "0000").exists()
 

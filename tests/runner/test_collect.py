@@ -22,7 +22,7 @@ def test_serial_and_pool_give_the_same_frames_in_dataset_order(nyu_dir) -> None:
     serial = list(iter_frames(spec))
     pooled = list(iter_frames(spec, jobs=2))
     assert [r.name for r in serial] == [r.name for r in pooled] == spec.dataset.names
-    for a, b in zip(serial, pooled):
+    for a, b in zip(serial, pooled, strict=True):
         assert a.ok and b.ok
         assert a.depth.shape == a.rgb.shape[:2] and a.depth.dtype == np.float32
         assert np.array_equal(a.depth, b.depth) and np.array_equal(a.rgb, b.rgb)
