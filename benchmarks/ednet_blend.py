@@ -29,6 +29,7 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 import depthkit  # noqa: E402,F401  (first: it keeps OpenBLAS single-threaded before numpy loads)
 
+# isort: split
 from ednet_oracle import CHAINS  # noqa: E402
 
 FEATURES = ["1", "d", "d^2", "log(n/200)", "|L-G|/m", "|N-G|/m"]
@@ -37,9 +38,8 @@ FEATURES = ["1", "d", "d^2", "log(n/200)", "|L-G|/m", "|N-G|/m"]
 def frame_arrays(item, samples: int, seed: int) -> dict:
     """G, L, N, gt (H×W metres) and the feature stack F (6×H×W) of one frame."""
     import numpy as np
-    from scipy.ndimage import distance_transform_edt
-
     from ednet import ChainRunner
+    from scipy.ndimage import distance_transform_edt
 
     runner = ChainRunner(item.to_frame(samples=samples, seed=seed))
     out = {}

@@ -34,6 +34,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import depthkit  # noqa: E402,F401  (first: it keeps OpenBLAS single-threaded before numpy loads)
+
+# isort: split
 import numpy as np  # noqa: E402
 
 #: Per-pixel features (all but the colour ones are ratios or normalised distances, so scale-free).

@@ -131,7 +131,6 @@ def _fit_through_trainer(args: argparse.Namespace, sub, n: int, augmented: bool 
                          name: str | None = None, extra: dict | None = None) -> dict:
     import numpy as np
     import torch
-
     from ednet_fit import cached_inputs
 
     from depthkit.models.checkpoint import load_model

@@ -46,11 +46,17 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import depthkit  # noqa: E402,F401  (first: it keeps OpenBLAS single-threaded before numpy loads)
+
+# isort: split
 import numpy as np  # noqa: E402
 
 from depthkit.pipeline import Pipeline  # noqa: E402
 from depthkit.segment_scores import (  # noqa: E402
-    covering, discontinuity_triangles, mesh_pieces, name_confusion, reference_objects,
+    covering,
+    discontinuity_triangles,
+    mesh_pieces,
+    name_confusion,
+    reference_objects,
 )
 
 #: The frames the thresholds of depthkit.objects were chosen on (by inspection), the first 12 curated frames.
@@ -202,10 +208,9 @@ def run_segmenters(dataset, samples: int, seed: int) -> dict[str, list[dict]]:
 
 def mesh_quality(frame) -> dict:
     """Objects with a mesh, one-piece share among image-connected objects, discontinuity triangles."""
+    from depthkit.geometry import mesh_pixels
     from depthkit.regions import discontinuity_step
     from depthkit.segmentation import split_components
-
-    from depthkit.geometry import mesh_pixels
 
     meshes = frame.meshes_deformed or frame.meshes
     key = "deformed_mesh_pixels" if frame.meshes_deformed else "mesh_pixels"

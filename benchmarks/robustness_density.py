@@ -22,6 +22,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import depthkit  # noqa: E402,F401  (first: it keeps OpenBLAS single-threaded before numpy loads)
+
+# isort: split
 import numpy as np  # noqa: E402
 from robustness import PIPELINES, REPO, build, run_frame, run_report  # noqa: E402
 from robustness_heldout import spread  # noqa: E402

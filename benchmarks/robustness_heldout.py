@@ -27,9 +27,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import depthkit  # noqa: E402,F401  (first: it keeps OpenBLAS single-threaded before numpy loads)
+
+# isort: split
 import numpy as np  # noqa: E402
-from robustness import (  # noqa: E402
-    CONDITIONS, PIPELINES, REPO, TARGETS, build, metric_cells, outlier_scores, run_frame, run_report)
+from robustness import CONDITIONS, PIPELINES, REPO, TARGETS, build, metric_cells, outlier_scores, run_frame, run_report  # noqa: E402
 
 from depthkit.datasets import open_dataset  # noqa: E402
 from depthkit.errors import DataError  # noqa: E402

@@ -43,10 +43,12 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 import depthkit  # noqa: E402,F401  (first: it keeps OpenBLAS single-threaded before numpy loads)
+
+# isort: split
+import fusion as fusion_bench  # noqa: E402  (benchmarks/fusion.py: its fusion, F-score and reference poses)
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
-import fusion as fusion_bench  # noqa: E402  (benchmarks/fusion.py: its fusion, F-score and reference poses)
 from depthkit.datasets.base import Dataset  # noqa: E402
 from depthkit.datasets.colmap import PointFilter, open_colmap  # noqa: E402
 from depthkit.fusion.scene import FusionSettings  # noqa: E402

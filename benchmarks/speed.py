@@ -202,6 +202,7 @@ def worker(root: str) -> int:
     """Serve (command, ...) requests pickled on stdin with the code at `root`; answers pickled on stdout."""
     _isolate(Path(root))
     import depthkit  # noqa: F401  (OpenBLAS single-threaded before numpy does work)
+    # isort: split
     import importlib.util
 
     mode = os.environ.get("DEPTHKIT_SPEED_KERNELS", "auto")
@@ -556,7 +557,8 @@ def main(argv: list[str] | None = None) -> int:
         return worker(args.worker)
     os.environ.setdefault("OMP_NUM_THREADS", "1")  # as in the worker: the same torch kernels on both sides
     sys.path.insert(0, str(REPO))
-    import depthkit  # noqa: F401
+    import depthkit  # noqa: F401  (first, before torch loads numpy)
+    # isort: split
     import torch
 
     from depthkit import kernels

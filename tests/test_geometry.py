@@ -5,8 +5,14 @@ import numpy as np
 import pytest
 
 from depthkit.camera import Intrinsics, backproject
-from depthkit.deformation import (apply_alignment, arap_by_component, collapsed, fit_alignment, ratio_field,
-                                  vertex_components)
+from depthkit.deformation import (
+    apply_alignment,
+    arap_by_component,
+    collapsed,
+    fit_alignment,
+    ratio_field,
+    vertex_components,
+)
 from depthkit.geometry import raycast_depth, splat_vertices
 from depthkit.meshing import delaunay_triangles, grid_triangles, object_map, to_open3d_mesh
 

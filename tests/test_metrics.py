@@ -5,7 +5,13 @@ import pytest
 
 from depthkit.errors import DataError
 from depthkit.metrics import (
-    PooledMetrics, compute_metrics, interpolate_background, kitti_markdown, kitti_metrics, mean_kitti, mean_metrics,
+    PooledMetrics,
+    compute_metrics,
+    interpolate_background,
+    kitti_markdown,
+    kitti_metrics,
+    mean_kitti,
+    mean_metrics,
 )
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 import importlib
 import subprocess
 import sys
-
 from pathlib import Path
 
 from depthkit.registry import list_plugins

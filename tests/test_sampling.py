@@ -8,7 +8,12 @@ import pytest
 from depthkit.camera import Intrinsics
 from depthkit.errors import DataError, UsageError
 from depthkit.sampling import (
-    draw_samples, lidar_beam_angles, sample_dataset, sample_keypoints, sample_lidar, sample_sparse,
+    draw_samples,
+    lidar_beam_angles,
+    sample_dataset,
+    sample_keypoints,
+    sample_lidar,
+    sample_sparse,
 )
 
 

@@ -3,9 +3,17 @@ import pytest
 
 from depthkit.camera import Intrinsics, backproject
 from depthkit.errors import DataError, UsageError
-from depthkit.segmentation import (label_boundaries, merge_coplanar, merge_small, objects_from_classes,
-                                   parse_label_names, relabel_sequential, segment_planes, split_at_jumps,
-                                   split_components)
+from depthkit.segmentation import (
+    label_boundaries,
+    merge_coplanar,
+    merge_small,
+    objects_from_classes,
+    parse_label_names,
+    relabel_sequential,
+    segment_planes,
+    split_at_jumps,
+    split_components,
+)
 
 
 def test_relabel_sequential_keeps_zero_and_order():

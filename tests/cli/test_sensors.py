@@ -8,9 +8,9 @@ import shutil
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from test_bad_input import assert_one_line_error, run_args  # tests/cli is on sys.path (pytest rootdir-relative import)
 
 from depthkit.cli.main import main
-from test_bad_input import assert_one_line_error, run_args  # tests/cli is on sys.path (pytest rootdir-relative import)
 
 
 def invoke(args: list[str]):

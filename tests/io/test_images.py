@@ -5,7 +5,15 @@ import numpy as np
 import pytest
 
 from depthkit.errors import DataError, UsageError
-from depthkit.io.images import colorize_depth, parse_scale, read_depth, read_labels, read_rgb, write_depth_png, write_png
+from depthkit.io.images import (
+    colorize_depth,
+    parse_scale,
+    read_depth,
+    read_labels,
+    read_rgb,
+    write_depth_png,
+    write_png,
+)
 
 
 def test_depth_png_scales_round_trip(tmp_path) -> None:

@@ -4,8 +4,15 @@ from __future__ import annotations
 import json
 import os
 
-from depthkit.io.manifest import (build_manifest, changed_files, dumps, inputs_changed, is_depthkit_folder,
-                                  read_manifest, write_manifest)
+from depthkit.io.manifest import (
+    build_manifest,
+    changed_files,
+    dumps,
+    inputs_changed,
+    is_depthkit_folder,
+    read_manifest,
+    write_manifest,
+)
 
 
 def test_manifest_round_trip_and_verification(tmp_path) -> None:

@@ -12,8 +12,7 @@ import pytest
 from depthkit.errors import DataError, UsageError
 from depthkit.io import outfolder
 from depthkit.io.manifest import MANIFEST, read_manifest, unknown_files
-from depthkit.io.outfolder import (StagedFolder, check_output_folder, prepare_output, recover_stale,
-                                   stage_subfolder)
+from depthkit.io.outfolder import StagedFolder, check_output_folder, prepare_output, recover_stale, stage_subfolder
 
 
 def tree_hash(root: Path) -> dict[str, str]:

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import numpy as np
-
 from smd_scene import H, W, run, scene
 
 GMD = (("deform", "gmd", {}), ("rasterize", "raycast", {}))

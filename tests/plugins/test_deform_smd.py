@@ -3,10 +3,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from smd_scene import CHAIN, H, W, run, scene
 
 from depthkit.deformation import collapsed
 from depthkit.errors import DataError, UsageError
-from smd_scene import CHAIN, H, W, run, scene
 
 SMD = lambda **p: (("project", "pinhole", {}), ("triangulate", "grid", {}), ("deform", "smd", p),  # noqa: E731
                    ("rasterize", "raycast", {}))

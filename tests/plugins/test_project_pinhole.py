@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from smd_scene import H, K, W, run, scene
 
 

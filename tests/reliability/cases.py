@@ -25,10 +25,10 @@ import os
 import shutil
 import subprocess
 import sys
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from collections.abc import Callable
 
 import numpy as np
 
@@ -564,9 +564,9 @@ def nonutf8_out_and_inputs(env: Env) -> None:
 
 def _out_is(expected_absent: tuple[str, ...] = (), expected_present: tuple[str, ...] = ("depth.png",), out=None):
     def check(env: Env, result: Result | None = None) -> None:
-        from depthkit.io.manifest import changed_files, read_manifest
-
         from runner_cases import strict_json_problems
+
+        from depthkit.io.manifest import changed_files, read_manifest
 
         folder = env.out if out is None else out(env)
         assert read_manifest(folder) is not None and changed_files(folder) == [], "the new output is not complete"
@@ -762,8 +762,8 @@ def main() -> None:
     ap.add_argument("--json", help="write the results here")
     ap.add_argument("--only", default="", help="only the cases whose id starts with one of these (comma-separated)")
     a = ap.parse_args()
-    from cases_cli import API_CASES, describe_api, run_api
     import runner_cases  # the runner, fuse and JSON cases (imports this module: loaded only here)
+    from cases_cli import API_CASES, describe_api, run_api
 
     pythons = {"now": sys.executable}
     if a.before:

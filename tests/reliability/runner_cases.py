@@ -29,7 +29,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
 from cases import NONUTF8, Case, Env, H, W, child_env, tree_hash
 
 _CACHE: dict[str, Path] = {}

@@ -12,7 +12,6 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 
 import pytest
-
 from cases import (
     Case,
     Env,
@@ -22,8 +21,8 @@ from cases import (
     every_case,
     make_template,
     prepare,
-    run_args,
     run_accepted,
+    run_args,
     run_case,
 )
 from cases_cli import API_CASES, run_api

@@ -6,7 +6,6 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 
 import pytest
-
 from cases import child_env, tree_hash
 
 pytestmark = pytest.mark.slow

@@ -22,7 +22,6 @@ import pytest
 from cli_frames import digest, invoke, refused
 from tiny_inputs import write_gradient_frames, write_sequence
 
-
 XYZ = "property float x\nproperty float y\nproperty float z\n"
 
 

@@ -19,7 +19,6 @@ from cli_result import one_line
 from tiny_inputs import write_gradient_frames
 
 
-
 def open3d_folder(root: Path, count: int = 3, intrinsic: bool = True) -> Path:
     """`root` as an Open3D reconstruction-system folder: color/, depth/ and (`intrinsic`) camera_intrinsic.json."""
     write_gradient_frames(root, count)

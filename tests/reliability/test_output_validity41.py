@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from tiny_inputs import write_sequence
 
 from depthkit.cli.main import main
-from tiny_inputs import write_sequence
 
 
 def mesh_problems(path: Path) -> list[str]:

@@ -9,7 +9,6 @@ from __future__ import annotations
 from concurrent.futures import ThreadPoolExecutor
 
 import pytest
-
 from cases import Env, Result, assert_accepted, assert_refused, make_template, prepare, run_accepted, run_case
 from runner_cases import BAD_CASES, GOOD_CASES, SCENARIOS, Listener
 

@@ -23,8 +23,8 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
-
 from cases import Env, child_env, run_args, tree_hash, write_frame
+
 from depthkit.io.manifest import changed_files, read_manifest
 
 TRIALS = 12

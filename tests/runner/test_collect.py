@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from depthkit.datasets import open_dataset
+from depthkit.errors import UsageError
 from depthkit.pipeline import Pipeline
 from depthkit.runner import RunSpec, iter_frames, parse_jobs
-from depthkit.errors import UsageError
 
 
 def _spec(nyu_dir, limit=3, stages=None):
