@@ -42,8 +42,9 @@ def test_arrays_and_files_give_the_same_result(tmp_path) -> None:
 
 def test_meshes_save_and_point_cloud(tmp_path) -> None:
     rgb, pts, _ = _scene(tmp_path)
-    stages = [{"stage": "segment", "plugin": "slic", "params": {"n_segments": 2}}, {"stage": "predict", "plugin": "linear"},
-              {"type": "project.pinhole"}, {"stage": "triangulate", "plugin": "grid"}, {"stage": "deform", "plugin": "smd"},
+    stages = [{"stage": "segment", "plugin": "slic", "params": {"n_segments": 2}},
+              {"stage": "predict", "plugin": "linear"}, {"type": "project.pinhole"},
+              {"stage": "triangulate", "plugin": "grid"}, {"stage": "deform", "plugin": "smd"},
               {"stage": "rasterize", "plugin": "raycast"}]
     r = depthkit.complete(rgb.astype(np.float32) / 255.0, pts, K, pipeline=stages, deform={"iterations": 2},
                           gt=tmp_path / "gt.png")

@@ -32,7 +32,8 @@ def test_backproject_matches_open3d_create_from_depth_image() -> None:
         o3d.geometry.Image(depth), k.to_open3d(), depth_scale=1.0, depth_trunc=1e6, project_valid_depth_only=False)
     assert np.allclose(np.asarray(cloud.points), ours, atol=1e-5)
     uu, vv, zz = project(ours, k)
-    assert np.allclose(uu, u.ravel(), atol=1e-6) and np.allclose(vv, v.ravel(), atol=1e-6) and np.allclose(zz, depth.ravel())
+    assert (np.allclose(uu, u.ravel(), atol=1e-6) and np.allclose(vv, v.ravel(), atol=1e-6)
+            and np.allclose(zz, depth.ravel()))
 
 
 def test_raycast_rays_pass_through_pixel_centres() -> None:

@@ -23,8 +23,9 @@ FULL_CHAIN = """
 
 def test_readme_main_job_on_samples(tmp_path, samples_dir) -> None:
     out = tmp_path / "room"
-    result = CliRunner().invoke(main, ["-q", "run", str(samples_dir / "room.yaml"), "--set", "deform.iterations=3", "--out", str(out)],
-                                catch_exceptions=False)
+    result = CliRunner().invoke(main,
+                                ["-q", "run", str(samples_dir / "room.yaml"), "--set", "deform.iterations=3", "--out",
+                                 str(out)], catch_exceptions=False)
     assert result.exit_code == 0, result.output
     depth = read_depth(out / "depth.png")
     gt = read_depth(samples_dir / "room" / "depth.png")
@@ -43,8 +44,9 @@ def test_full_chain_on_a_real_nyu_frame(tmp_path, nyu_dir) -> None:
     pipe = tmp_path / "chain.yaml"
     pipe.write_text(FULL_CHAIN)
     out = tmp_path / "batch"
-    result = CliRunner().invoke(main, ["-q", "batch", str(pipe), "--dataset", str(nyu_dir), "--samples", "200", "--limit", "1", "--out", str(out)],
-                                catch_exceptions=False)
+    result = CliRunner().invoke(main,
+                                ["-q", "batch", str(pipe), "--dataset", str(nyu_dir), "--samples", "200", "--limit",
+                                 "1", "--out", str(out)], catch_exceptions=False)
     assert result.exit_code == 0, result.output
     frame_dir = next(out.iterdir())
     depth = np.load(frame_dir / "depth.npy")

@@ -31,9 +31,10 @@ def idw_points(rng, h, w, n, kind):
     return rng.integers(0, 5, n).astype(float) * 3, rng.integers(0, 4, n).astype(float) * 3  # repeated points
 
 
-@pytest.mark.parametrize("h, w, n, k, kind", [(23, 31, 40, 8, "pixels"), (23, 31, 40, 8, "float"), (17, 9, 5, 5, "pixels"),
-                                              (40, 12, 1, 1, "float"), (30, 30, 300, 8, "pixels"),
-                                              (20, 25, 30, 8, "lattice"), (1, 1, 1, 1, "pixels")])
+@pytest.mark.parametrize("h, w, n, k, kind",
+                         [(23, 31, 40, 8, "pixels"), (23, 31, 40, 8, "float"), (17, 9, 5, 5, "pixels"),
+                          (40, 12, 1, 1, "float"), (30, 30, 300, 8, "pixels"),
+                          (20, 25, 30, 8, "lattice"), (1, 1, 1, 1, "pixels")])
 def test_idw_log_field_is_the_exact_k_nearest_weighted_mean(h, w, n, k, kind):
     rng = np.random.default_rng(n + k)
     pu, pv = idw_points(rng, h, w, n, kind)

@@ -25,9 +25,11 @@ CASES = [
       {"stage": "predict", "plugin": "linear"}], ("edge", "sigma", 1e308)),
     ([{"stage": "edge", "plugin": "rgb-canny", "params": {"blur": 100.0}}, {"stage": "predict", "plugin": "linear"}],
      ("edge", "blur", 1e30)),
-    ([{"stage": "predict", "plugin": "guided", "params": {"spacing": 10.0, "ridge": 1e6}}], ("predict", "spacing", 100.0)),
+    ([{"stage": "predict", "plugin": "guided", "params": {"spacing": 10.0, "ridge": 1e6}}],
+     ("predict", "spacing", 100.0)),
     ([{"stage": "segment", "plugin": "felzenszwalb"}, {"stage": "predict", "plugin": "guided"}, *MESH[:2],
-      {"stage": "deform", "plugin": "smd", "params": {"snap_radius": 1000.0}}, MESH[3]], ("deform", "snap_radius", 1e308)),
+      {"stage": "deform", "plugin": "smd", "params": {"snap_radius": 1000.0}}, MESH[3]],
+     ("deform", "snap_radius", 1e308)),
 ]
 
 

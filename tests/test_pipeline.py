@@ -29,7 +29,8 @@ def test_list_and_mapping_forms(tmp_path) -> None:
 
 
 def test_overrides() -> None:
-    pipe = Pipeline.from_data([{"stage": "segment", "plugin": "felzenszwalb"}, {"stage": "predict", "plugin": "linear"}])
+    pipe = Pipeline.from_data([{"stage": "segment", "plugin": "felzenszwalb"},
+                               {"stage": "predict", "plugin": "linear"}])
     pipe.apply_overrides(["segment.scale=300", "predict=nearest"])
     assert pipe.stages[0].params == {"scale": 300}
     assert pipe.stages[1].plugin == "nearest"
@@ -77,7 +78,8 @@ def test_data_free_plugin_checks_run_at_build(tmp_path) -> None:
     with pytest.raises(UsageError, match="segment.labels: needs a label image: give --labels"):
         labels.build()
     labels.build({"rgb", "sparse", "intrinsics", "gt_labels"})
-    missing = Pipeline.from_data([{"stage": "segment", "plugin": "labels", "params": {"path": str(tmp_path / "no.png")}}])
+    missing = Pipeline.from_data([{"stage": "segment", "plugin": "labels",
+                                   "params": {"path": str(tmp_path / "no.png")}}])
     with pytest.raises(UsageError, match="parameter 'path': file .*no.png not found"):
         missing.build()
 

@@ -178,7 +178,8 @@ def _synopsis(cmd: Command) -> None:
     for w in words:
         opt = w.strip("[]").split("=")[0]
         if re.fullmatch(r"--[a-z][a-z0-9-]*|-[a-z]", opt):
-            assert re.search(rf"(^|[\s,/]){re.escape(opt)}\b", text, re.M), f"{opt} is not an option of depthkit {' '.join(path)}"
+            assert re.search(rf"(^|[\s,/]){re.escape(opt)}\b", text, re.M), \
+                f"{opt} is not an option of depthkit {' '.join(path)}"
 
 
 HEAVY = ("run", "load", "evaluate", "batch", "fuse", "train", "view")

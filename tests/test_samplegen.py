@@ -11,7 +11,8 @@ from depthkit.io.images import read_depth, read_labels, read_rgb
 from depthkit.io.points import read_points
 from depthkit.samplegen import make_room_scene
 
-FILES = ("rgb.png", "depth.png", "labels.png", "labels.json", "intrinsics.json", "sparse.csv", "sparse.png", "scene.json")
+FILES = ("rgb.png", "depth.png", "labels.png", "labels.json", "intrinsics.json", "sparse.csv", "sparse.png",
+         "scene.json")
 
 
 @pytest.fixture(scope="module")

@@ -29,7 +29,8 @@ def test_name_confusion_ignores_unlabelled_pixels():
 
 def test_mesh_pieces_and_discontinuity_triangles():
     verts = np.array([[0, 0, 1.0], [1, 0, 1.0], [0, 1, 1.0], [5, 5, 2.0], [6, 5, 2.0], [5, 6, 3.0]])
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(verts), o3d.utility.Vector3iVector([[0, 1, 2], [3, 4, 5]]))
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(verts),
+                                     o3d.utility.Vector3iVector([[0, 1, 2], [3, 4, 5]]))
     assert mesh_pieces(mesh) == 2
     pixels = np.array([0, 1, 10, 55, 56, 65])        # a 10-pixel-wide image
     assert discontinuity_triangles(mesh, pixels, 10, 0.05) == 1   # 3 m vs 2 m over one pixel

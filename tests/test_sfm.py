@@ -1,4 +1,5 @@
-"""`depthkit sfm` for real (pycolmap, CPU) on six small TUM frames, then the model as a dataset: registers, completes, fuses."""
+"""`depthkit sfm` for real (pycolmap, CPU) on six small TUM frames, then the model as a dataset: registers,
+completes, fuses."""
 from __future__ import annotations
 
 import json
@@ -70,7 +71,8 @@ def test_sfm_writes_colmaps_layout(model):
     assert sorted(p.name for p in (model / "images").iterdir())[0] == "f060.png"
     assert (model / "images" / "f060.png").is_symlink() and (model / "depth" / "f060.npy").is_symlink()
     state = json.loads((model / "depthkit-sfm.json").read_text())
-    assert state["phase"] == "done" and state["report"]["registered"] == 6 and state["report"]["matcher"] == "exhaustive"
+    assert state["phase"] == "done"
+    assert state["report"]["registered"] == 6 and state["report"]["matcher"] == "exhaustive"
     assert set(state["seconds"]) == {"prepare", "extract", "match", "map"}
     ds = open_dataset(model)
     assert len(ds) == 6 and ds[0].intrinsics.fx == pytest.approx(517.3 / 2)
@@ -162,8 +164,8 @@ def test_evaluate_and_fuse_from_the_model(model, tmp_path):
     record = json.loads(next((tmp_path / "ev" / "frames").glob("*/record.json")).read_text())
     assert record["scale"]["mode"] == "gt"
     factor = summary["dataset"]["scale"]["factor"]
-    r = invoke(["-q", "fuse", tmp_path / "linear.yaml", "--dataset", model, "--sampler", "dataset", "--poses", "dataset",
-                "--scale", factor, "--voxel", "0.03", "--min-views", "1", "--out", tmp_path / "fused"])
+    r = invoke(["-q", "fuse", tmp_path / "linear.yaml", "--dataset", model, "--sampler", "dataset", "--poses",
+                "dataset", "--scale", factor, "--voxel", "0.03", "--min-views", "1", "--out", tmp_path / "fused"])
     assert r.exit_code == 0, r.output
     metrics = json.loads((tmp_path / "fused" / "metrics.json").read_text())
     assert metrics["frames"]["fused"] == 6 and metrics["scene"]["triangles"] > 1000
@@ -242,7 +244,8 @@ def test_without_pycolmap_one_line_hint(small_frames, tmp_path):
                            str(tmp_path / "m")], capture_output=True, text=True, env=env, timeout=120)
     assert done.returncode == 2
     lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
-    assert lines == ["depthkit: error: depthkit sfm needs pycolmap, which is not installed: pip install 'depthkit[colmap]'"]
+    assert lines == ["depthkit: error: depthkit sfm needs pycolmap, which is not installed: pip install "
+                     "'depthkit[colmap]'"]
     assert not (tmp_path / "m").exists()
 
 

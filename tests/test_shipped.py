@@ -49,7 +49,8 @@ def test_installed_wheel_finds_the_pipelines_by_name(tmp_path) -> None:
     subprocess.run(pip + ["wheel", "--no-deps", "--no-build-isolation", "-w", str(tmp_path / "dist"), str(src)],
                    check=True, capture_output=True)
     wheel = next((tmp_path / "dist").glob("depthkit-*.whl"))
-    subprocess.run(pip + ["install", "--no-deps", "--target", str(tmp_path / "site"), str(wheel)], check=True, capture_output=True)
+    subprocess.run(pip + ["install", "--no-deps", "--target", str(tmp_path / "site"), str(wheel)], check=True,
+                   capture_output=True)
     code = ("import depthkit, depthkit.shipped as s\n"
             "from depthkit.pipeline import Pipeline\n"
             "from depthkit.models.inference import SHIPPED_EDNET\n"
@@ -57,7 +58,8 @@ def test_installed_wheel_finds_the_pipelines_by_name(tmp_path) -> None:
             "print(depthkit.__file__, sorted(s.shipped_pipelines()), SHIPPED_EDNET.is_file(),\n"
             "      all(__import__('os').path.isfile(v) for k, v in p.inputs.items() if not k.endswith('_scale')))\n")
     env = {**os.environ, "PYTHONPATH": str(tmp_path / "site")}
-    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, check=True, capture_output=True, text=True).stdout
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, check=True, capture_output=True,
+                         text=True).stdout
     assert out.startswith(str(tmp_path / "site" / "depthkit" / "__init__.py"))
     assert "['nyu', 'nyu-ednet', 'nyu-objects', 'room'] True True" in out
     listed = subprocess.run([sys.executable, "-m", "depthkit.cli.main", "pipelines", "list"], cwd=tmp_path, env=env,

@@ -30,8 +30,10 @@ def make_plane_frame(folder: Path, width: int = 64, height: int = 48, n: int = 6
     write_depth_png(paths["sparse_png"], sparse)
     write_png(paths["labels"], labels)
     vs, us = np.nonzero(sparse)
-    paths["sparse"].write_text("u,v,depth\n" + "".join(f"{a},{b},{sparse[b, a]:.4f}\n" for a, b in zip(us, vs, strict=True)))
-    paths["intrinsics"].write_text(json.dumps({"fx": 60.0, "fy": 60.0, "cx": width / 2 - 0.5, "cy": height / 2 - 0.5, "width": width, "height": height}))
+    paths["sparse"].write_text("u,v,depth\n"
+                               + "".join(f"{a},{b},{sparse[b, a]:.4f}\n" for a, b in zip(us, vs, strict=True)))
+    paths["intrinsics"].write_text(json.dumps({"fx": 60.0, "fy": 60.0, "cx": width / 2 - 0.5, "cy": height / 2 - 0.5,
+                                               "width": width, "height": height}))
     return paths
 
 

@@ -58,7 +58,8 @@ def test_unreadable_rgb(tmp_path, plane_frame, linear_pipeline) -> None:
     bad = tmp_path / "bad.png"
     bad.write_bytes(b"not a png at all")
     out = tmp_path / "out"
-    assert_one_line_error(invoke(run_args(linear_pipeline, plane_frame, out, rgb=bad)), 1, str(bad), "not a readable RGB image")
+    assert_one_line_error(invoke(run_args(linear_pipeline, plane_frame, out, rgb=bad)), 1, str(bad),
+                          "not a readable RGB image")
     assert not out.exists()
 
 
@@ -74,7 +75,8 @@ def test_size_mismatch(tmp_path, plane_frame, linear_pipeline) -> None:
     bad = tmp_path / "small.png"
     cv2.imwrite(str(bad), np.full((10, 12), 3000, np.uint16))
     out = tmp_path / "out"
-    assert_one_line_error(invoke(run_args(linear_pipeline, plane_frame, out, sparse=bad)), 1, str(bad), "does not match")
+    assert_one_line_error(invoke(run_args(linear_pipeline, plane_frame, out, sparse=bad)), 1, str(bad),
+                          "does not match")
     gt_bad = invoke(run_args(linear_pipeline, plane_frame, out, gt=bad))
     assert_one_line_error(gt_bad, 1, str(bad), "does not match")
     assert not out.exists()
@@ -95,7 +97,8 @@ def test_intrinsics_outside_image(tmp_path, plane_frame, linear_pipeline) -> Non
     assert_one_line_error(invoke(run_args(linear_pipeline, plane_frame, out, intrinsics=bad)), 1, str(bad), "outside")
     wrong_size = tmp_path / "k2.json"
     wrong_size.write_text(json.dumps({"fx": 60, "fy": 60, "cx": 30, "cy": 20, "width": 640, "height": 480}))
-    assert_one_line_error(invoke(run_args(linear_pipeline, plane_frame, out, intrinsics=wrong_size)), 1, str(wrong_size), "640x480")
+    assert_one_line_error(invoke(run_args(linear_pipeline, plane_frame, out, intrinsics=wrong_size)), 1,
+                          str(wrong_size), "640x480")
     missing_field = tmp_path / "k3.json"
     missing_field.write_text(json.dumps({"fx": 60, "fy": 60, "width": 64, "height": 48}))
     assert_one_line_error(invoke(run_args(linear_pipeline, plane_frame, out, intrinsics=missing_field)), 1, "cx, cy")
@@ -117,10 +120,12 @@ def test_zero_sparse_samples(tmp_path, plane_frame, linear_pipeline) -> None:
     bad = tmp_path / "empty.png"
     cv2.imwrite(str(bad), np.zeros((48, 64), np.uint16))
     out = tmp_path / "out"
-    assert_one_line_error(invoke(run_args(linear_pipeline, plane_frame, out, sparse=bad)), 1, str(bad), "no sparse depth samples")
+    assert_one_line_error(invoke(run_args(linear_pipeline, plane_frame, out, sparse=bad)), 1, str(bad),
+                          "no sparse depth samples")
     csv = tmp_path / "empty.csv"
     csv.write_text("u,v,depth\n")
-    assert_one_line_error(invoke(run_args(linear_pipeline, plane_frame, out, sparse=csv)), 1, str(csv), "no sparse points")
+    assert_one_line_error(invoke(run_args(linear_pipeline, plane_frame, out, sparse=csv)), 1, str(csv),
+                          "no sparse points")
     assert not out.exists()
 
 
@@ -128,7 +133,8 @@ def test_sparse_point_outside_image(tmp_path, plane_frame, linear_pipeline) -> N
     csv = tmp_path / "pts.csv"
     csv.write_text("u,v,depth\n3,4,2.0\n100,4,2.0\n")
     out = tmp_path / "out"
-    assert_one_line_error(invoke(run_args(linear_pipeline, plane_frame, out, sparse=csv)), 1, str(csv), "point 2", "outside")
+    assert_one_line_error(invoke(run_args(linear_pipeline, plane_frame, out, sparse=csv)), 1, str(csv), "point 2",
+                          "outside")
 
 
 def test_unknown_plugin(tmp_path, plane_frame) -> None:
@@ -156,7 +162,8 @@ def test_unknown_parameter(tmp_path, plane_frame, linear_pipeline) -> None:
 
 def test_wrong_parameter_type(tmp_path, plane_frame) -> None:
     pipe = tmp_path / "p.yaml"
-    pipe.write_text("- {stage: segment, plugin: felzenszwalb, params: {scale: many}}\n- {stage: predict, plugin: linear}\n")
+    pipe.write_text("- {stage: segment, plugin: felzenszwalb, params: {scale: many}}\n"
+                    "- {stage: predict, plugin: linear}\n")
     assert_one_line_error(invoke(["validate", str(pipe)]), 2, "segment.felzenszwalb", "'scale'", "many")
 
 

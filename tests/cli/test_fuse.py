@@ -39,7 +39,8 @@ def test_fuse_writes_scene_trajectory_and_metrics(tmp_path, tum_dir, linear):
     result = invoke(["-q", "fuse", linear, "--dataset", tum_dir, *FAST, "--out", out])
     assert result.exit_code == 0, result.output
     assert "fused 2 frames (0 skipped)" in result.output
-    for name in ("scene.ply", "trajectory.txt", "metrics.json", "timings.json", "pipeline.yaml", "labels.json", "manifest.json"):
+    for name in ("scene.ply", "trajectory.txt", "metrics.json", "timings.json", "pipeline.yaml", "labels.json",
+                 "manifest.json"):
         assert (out / name).is_file(), name
     assert json.loads((out / "manifest.json").read_text())["kind"] == "fuse"
     ds = open_dataset(tum_dir)
@@ -55,7 +56,8 @@ def test_fuse_writes_scene_trajectory_and_metrics(tmp_path, tum_dir, linear):
     assert (tmp_path / "view.png").stat().st_size > 1000
     # the written trajectory is a valid --poses FILE for the same frames
     out2 = tmp_path / "again"
-    result = invoke(["-q", "fuse", linear, "--dataset", tum_dir, *FAST, "--poses", out / "trajectory.txt", "--out", out2])
+    result = invoke(["-q", "fuse", linear, "--dataset", tum_dir, *FAST, "--poses", out / "trajectory.txt", "--out",
+                     out2])
     assert result.exit_code == 0, result.output
     again = json.loads((out2 / "metrics.json").read_text())["scene"]["triangles"]
     assert abs(again - metrics["scene"]["triangles"]) < 0.01 * again

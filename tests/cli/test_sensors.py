@@ -25,7 +25,8 @@ def test_run_draws_lidar_samples_from_gt(tmp_path, plane_frame, linear_pipeline)
     result = invoke(args)
     assert result.exit_code == 0, result.output
     report = json.loads((out / "metrics.json").read_text())
-    assert report["sampling"] == {"sampler": "lidar", "samples": None, "seed": 0, "beams": 16, "elevation": [-20.0, 10.0]}
+    assert report["sampling"] == {"sampler": "lidar", "samples": None, "seed": 0, "beams": 16,
+                                  "elevation": [-20.0, 10.0]}
     pts = np.loadtxt(out / "sparse.csv", delimiter=",", skiprows=1)
     assert pts.shape[0] == report["samples"] > 16
     assert len(np.unique(pts[pts[:, 0] == 31, 1])) <= 16  # the column next to the principal point: one row per beam

@@ -44,7 +44,8 @@ def install_fake_distribution(site: Path, dist: str, module: str, source: str, e
 def _depthkit(args: list[str], site: Path, cwd: Path) -> subprocess.CompletedProcess:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(site) + os.pathsep + env.get("PYTHONPATH", "")
-    return subprocess.run([sys.executable, "-m", "depthkit.cli.main", *args], capture_output=True, text=True, env=env, cwd=cwd, timeout=300)
+    return subprocess.run([sys.executable, "-m", "depthkit.cli.main", *args], capture_output=True, text=True, env=env,
+                          cwd=cwd, timeout=300)
 
 
 def test_entry_point_plugin_replaces_builtin(tmp_path: Path, plane_frame, linear_pipeline) -> None:
@@ -57,8 +58,8 @@ def test_entry_point_plugin_replaces_builtin(tmp_path: Path, plane_frame, linear
 
     out = tmp_path / "out"
     args = ["run", str(linear_pipeline), "--rgb", str(plane_frame["rgb"]), "--sparse", str(plane_frame["sparse"]),
-            "--intrinsics", str(plane_frame["intrinsics"]), "--set", "predict=median-fill", "--set", "predict.offset=0.5",
-            "--out", str(out), "--no-meshes"]
+            "--intrinsics", str(plane_frame["intrinsics"]), "--set", "predict=median-fill", "--set",
+            "predict.offset=0.5", "--out", str(out), "--no-meshes"]
     result = _depthkit(args, site, tmp_path)
     assert result.returncode == 0, result.stderr
     depth = np.load(out / "depth.npy")
@@ -71,14 +72,16 @@ def test_entry_point_plugin_replaces_builtin(tmp_path: Path, plane_frame, linear
 def test_broken_third_party_plugin_is_reported_and_others_work(tmp_path: Path, plane_frame, linear_pipeline) -> None:
     site = tmp_path / "site"
     site.mkdir()
-    install_fake_distribution(site, "depthkit_broken", "depthkit_broken", "raise ImportError('needs libfoo')\n", "broken")
+    install_fake_distribution(site, "depthkit_broken", "depthkit_broken", "raise ImportError('needs libfoo')\n",
+                              "broken")
     listed = _depthkit(["plugins", "list"], site, tmp_path)
     assert listed.returncode == 0
     assert "broken" in listed.stderr and "needs libfoo" in listed.stderr
     assert "predict.linear" in listed.stdout
     out = tmp_path / "out"
-    result = _depthkit(["run", str(linear_pipeline), "--rgb", str(plane_frame["rgb"]), "--sparse", str(plane_frame["sparse"]),
-                        "--intrinsics", str(plane_frame["intrinsics"]), "--out", str(out), "--no-meshes"], site, tmp_path)
+    result = _depthkit(["run", str(linear_pipeline), "--rgb", str(plane_frame["rgb"]), "--sparse",
+                        str(plane_frame["sparse"]), "--intrinsics", str(plane_frame["intrinsics"]), "--out", str(out),
+                        "--no-meshes"], site, tmp_path)
     assert result.returncode == 0, result.stderr
     assert (out / "depth.png").is_file()
     unknown = _depthkit(["run", str(linear_pipeline), "--set", "predict=median-fil", "--rgb", str(plane_frame["rgb"]),

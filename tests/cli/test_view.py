@@ -13,8 +13,10 @@ from depthkit.viewer import folder_geometries
 
 def test_view_without_display_draws_the_preview(tmp_path, plane_frame, monkeypatch) -> None:
     pipeline = tmp_path / "mesh.yaml"
-    pipeline.write_text("- {stage: segment, plugin: labels}\n- {stage: predict, plugin: linear}\n- {type: project.pinhole}\n"
-                        "- {stage: triangulate, plugin: grid}\n- {stage: deform, plugin: none}\n- {stage: rasterize, plugin: raycast}\n")
+    pipeline.write_text("- {stage: segment, plugin: labels}\n- {stage: predict, plugin: linear}\n"
+                        "- {type: project.pinhole}\n"
+                        "- {stage: triangulate, plugin: grid}\n- {stage: deform, plugin: none}\n"
+                        "- {stage: rasterize, plugin: raycast}\n")
     out = tmp_path / "out"
     args = ["-q", "run", str(pipeline), "--rgb", str(plane_frame["rgb"]), "--sparse", str(plane_frame["sparse"]),
             "--intrinsics", str(plane_frame["intrinsics"]), "--labels", str(plane_frame["labels"]), "--out", str(out),
@@ -33,8 +35,8 @@ def test_view_without_display_draws_the_preview(tmp_path, plane_frame, monkeypat
     assert (tmp_path / "p.png").is_file()
     # an output folder without meshes: the depth map as a grid mesh
     flat = tmp_path / "flat"
-    args = ["-q", "run", str(tmp_path / "lin.yaml"), "--rgb", str(plane_frame["rgb"]), "--sparse", str(plane_frame["sparse"]),
-            "--intrinsics", str(plane_frame["intrinsics"]), "--out", str(flat)]
+    args = ["-q", "run", str(tmp_path / "lin.yaml"), "--rgb", str(plane_frame["rgb"]), "--sparse",
+            str(plane_frame["sparse"]), "--intrinsics", str(plane_frame["intrinsics"]), "--out", str(flat)]
     (tmp_path / "lin.yaml").write_text("- {stage: predict, plugin: linear}\n")
     assert CliRunner().invoke(main, args).exit_code == 0
     assert (flat / "preview.png").is_file() and [n for n, _ in folder_geometries(flat)] == ["depth"]
@@ -43,7 +45,8 @@ def test_view_without_display_draws_the_preview(tmp_path, plane_frame, monkeypat
 
 def test_view_bad_folder_is_one_line(tmp_path) -> None:
     result = CliRunner().invoke(main, ["view", str(tmp_path / "nope")])
-    assert result.exit_code == 2 and result.stderr.strip().count("\n") == 0 and "not found (expected a depthkit output folder or a PLY file)" in result.stderr
+    assert result.exit_code == 2 and result.stderr.strip().count("\n") == 0
+    assert "not found (expected a depthkit output folder or a PLY file)" in result.stderr
     (tmp_path / "empty").mkdir()
     result = CliRunner().invoke(main, ["view", str(tmp_path / "empty")])
     assert result.exit_code == 2 and "not a depthkit output folder" in result.stderr
@@ -76,5 +79,7 @@ def test_save_never_replaces_a_run_output_a_device_or_a_fifo(tmp_path, plane_fra
         result = CliRunner().invoke(main, ["-q", "view", str(out), "--no-window", "--save", str(target)])
         assert result.exit_code == 2 and needle in result.stderr and result.stderr.count("\n") == 1, result.stderr
         assert (target.read_bytes() if target.is_file() else None) == before
-    assert CliRunner().invoke(main, ["-q", "view", str(out), "--no-window", "--save", str(out / "preview.png")]).exit_code == 0
+    assert CliRunner().invoke(main,
+                              ["-q", "view", str(out), "--no-window", "--save",
+                               str(out / "preview.png")]).exit_code == 0
     assert changed_files(out) == []  # saved over its own preview.png: still listed in the manifest

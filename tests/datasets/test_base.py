@@ -52,7 +52,8 @@ def test_bad_protocol_and_limit(tmp_path):
         open_dataset(tmp_path, protocol="nyu")
     (tmp_path / "rgb").mkdir()
     (tmp_path / "depth").mkdir()
-    (tmp_path / "intrinsics.json").write_text('{"fx": 1, "fy": 1, "cx": 1, "cy": 1, "width": 2, "height": 2, "depth_scale": 1000}')
+    (tmp_path / "intrinsics.json").write_text('{"fx": 1, "fy": 1, "cx": 1, "cy": 1, "width": 2, "height": 2, '
+                                              '"depth_scale": 1000}')
     with pytest.raises(UsageError, match="limit"):
         open_dataset(tmp_path, limit=0)
 

@@ -125,7 +125,8 @@ def _generic(tmp_path, stems_rgb=("a", "b"), stems_depth=("a", "b"), w=40, h=30)
     (tmp_path / "depth").mkdir()
     rng = np.random.default_rng(0)
     for i, s in enumerate(stems_rgb):
-        cv2.imwrite(str(tmp_path / "rgb" / f"{s}.{'jpg' if i % 2 else 'png'}"), rng.integers(0, 255, (h, w, 3), dtype=np.uint8))
+        cv2.imwrite(str(tmp_path / "rgb" / f"{s}.{'jpg' if i % 2 else 'png'}"),
+                    rng.integers(0, 255, (h, w, 3), dtype=np.uint8))
     for s in stems_depth:
         cv2.imwrite(str(tmp_path / "depth" / f"{s}.png"), rng.integers(500, 3000, (h, w)).astype(np.uint16))
     k = {"fx": 30.0, "fy": 30.0, "cx": w / 2, "cy": h / 2, "width": w, "height": h, "depth_scale": 1000.0}
@@ -152,7 +153,8 @@ def test_unmatched_files_name_the_first_one(tmp_path):
 
 def test_image_size_must_match_intrinsics(tmp_path):
     _generic(tmp_path)
-    (tmp_path / "intrinsics.json").write_text(json.dumps({"fx": 30.0, "fy": 30.0, "cx": 10.0, "cy": 10.0, "width": 20, "height": 20, "depth_scale": 1000}))
+    (tmp_path / "intrinsics.json").write_text(json.dumps({"fx": 30.0, "fy": 30.0, "cx": 10.0, "cy": 10.0, "width": 20,
+                                                          "height": 20, "depth_scale": 1000}))
     ds = open_dataset(tmp_path)
     with pytest.raises(DataError, match="a.png"):
         ds[0]

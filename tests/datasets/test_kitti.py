@@ -94,12 +94,15 @@ def test_kitti_crop_refuses_small_frames_and_crops_velodyne(tmp_path):
 
 
 # KITTI's calib_cam_to_cam.txt format (values scaled to the 64x24 test images)
-CAM_TO_CAM = ("calib_time: 09-Jan-2012 13:57:47\nS_rect_02: 6.4e+01 2.4e+01\nP_rect_02: 7.215377e+01 0.000000e+00 3.095593e+01 4.485728e+01 "
-              "0.000000e+00 7.215377e+01 1.128540e+01 2.163791e-01 0.000000e+00 0.000000e+00 1.000000e+00 2.745884e-03\n"
+CAM_TO_CAM = ("calib_time: 09-Jan-2012 13:57:47\nS_rect_02: 6.4e+01 2.4e+01\n"
+              "P_rect_02: 7.215377e+01 0.000000e+00 3.095593e+01 4.485728e+01 "
+              "0.000000e+00 7.215377e+01 1.128540e+01 2.163791e-01 0.000000e+00 0.000000e+00 "
+              "1.000000e+00 2.745884e-03\n"
               "P_rect_03: 7.0e+01 0 3.0e+01 -3.4e+01 0 7.1e+01 1.2e+01 2.3e+00 0 0 1 3.7e-03\n")
 
 
-def _official_tree(root, w=64, h=24, frames=("0000000005", "0000000006"), cameras=("02", "03"), raw="raw", velodyne=True):
+def _official_tree(root, w=64, h=24, frames=("0000000005", "0000000006"), cameras=("02", "03"), raw="raw",
+                   velodyne=True):
     """data_depth_annotated/ + data_depth_velodyne/ (val) + raw/<date>/<drive>/image_0X/data + calib, tiny images."""
     rng = np.random.default_rng(1)
     drive = "2011_09_26_drive_0002_sync"
@@ -109,7 +112,8 @@ def _official_tree(root, w=64, h=24, frames=("0000000005", "0000000006"), camera
             gt = rng.integers(256, 80 * 256, (h, w)).astype(np.uint16)
             gt[rng.random((h, w)) < 0.6] = 0
             velo = np.where(rng.random((h, w)) < 0.1, gt, 0).astype(np.uint16)
-            for tree, kind, img in (("data_depth_annotated", "groundtruth", gt), ("data_depth_velodyne", "velodyne_raw", velo)):
+            for tree, kind, img in (("data_depth_annotated", "groundtruth", gt),
+                                    ("data_depth_velodyne", "velodyne_raw", velo)):
                 if kind == "velodyne_raw" and not velodyne:
                     continue
                 d = root / tree / "val" / drive / "proj_depth" / kind / f"image_{cam}"
@@ -142,7 +146,8 @@ def test_official_trees_load_with_velodyne_and_calibration(tmp_path):
 def test_official_trees_bad_input(tmp_path):
     _official_tree(tmp_path, raw="kitti_raw")
     drive = "2011_09_26_drive_0002_sync"
-    (tmp_path / "data_depth_velodyne" / "val" / drive / "proj_depth" / "velodyne_raw" / "image_02" / "0000000006.png").unlink()
+    (tmp_path / "data_depth_velodyne" / "val" / drive / "proj_depth" / "velodyne_raw" / "image_02"
+     / "0000000006.png").unlink()
     with pytest.raises(DataError, match=r"0000000006\.png: has no matching velodyne_raw file"):
         open_dataset(tmp_path)
     other = tmp_path / "other"

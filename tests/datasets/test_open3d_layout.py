@@ -15,7 +15,8 @@ from depthkit.errors import DataError
 
 
 def test_open3d_layout_on_real_tum_frames(tmp_path, tum_frames_dir):
-    """The real TUM frames laid out as Open3D's reconstruction system reads them; depth matches Open3D's own RGBD reading."""
+    """The real TUM frames laid out as Open3D's reconstruction system reads them; depth matches Open3D's own RGBD
+    reading."""
     src = tum_frames_dir
     root = tmp_path / "o3d"
     (root / "color").mkdir(parents=True)
@@ -61,8 +62,11 @@ def test_open3d_layout_default_scale_and_pairing_in_order(tmp_path):
 
 
 def test_camera_intrinsic_of_the_wrong_shape(tmp_path):
-    root = _o3d_layout(tmp_path, intrinsic={"width": 16, "height": 12, "intrinsic_matrix": [[20, 0, 7.5], [0, 20, 5.5], [0, 0, 1]]})
-    with pytest.raises(DataError, match=r"camera_intrinsic\.json: intrinsic_matrix must be a flat list of 9 numbers") as err:
+    root = _o3d_layout(tmp_path,
+                       intrinsic={"width": 16, "height": 12,
+                                  "intrinsic_matrix": [[20, 0, 7.5], [0, 20, 5.5], [0, 0, 1]]})
+    with pytest.raises(DataError,
+                       match=r"camera_intrinsic\.json: intrinsic_matrix must be a flat list of 9 numbers") as err:
         open_dataset(root)
     assert "\n" not in str(err.value)
 
@@ -72,7 +76,8 @@ def test_frame_folder_without_depth_scale_names_the_file_and_key(tmp_path):
     (tmp_path / "depth").mkdir()
     cv2.imwrite(str(tmp_path / "rgb" / "a.png"), np.zeros((4, 4, 3), np.uint8))
     cv2.imwrite(str(tmp_path / "depth" / "a.png"), np.full((4, 4), 1000, np.uint16))
-    (tmp_path / "intrinsics.json").write_text(json.dumps({"fx": 4.0, "fy": 4.0, "cx": 2.0, "cy": 2.0, "width": 4, "height": 4}))
+    (tmp_path / "intrinsics.json").write_text(json.dumps({"fx": 4.0, "fy": 4.0, "cx": 2.0, "cy": 2.0, "width": 4,
+                                                          "height": 4}))
     with pytest.raises(DataError, match=r"intrinsics\.json: no 'depth_scale' key"):
         open_dataset(tmp_path)
 
@@ -84,7 +89,8 @@ def test_sparse_folder_is_the_dataset_sampler(tmp_path):
     cv2.imwrite(str(tmp_path / "rgb" / "a.png"), np.zeros((8, 10, 3), np.uint8))
     cv2.imwrite(str(tmp_path / "depth" / "a.png"), np.full((8, 10), 2000, np.uint16))
     (tmp_path / "sparse" / "a.csv").write_text("u,v,depth\n1,2,1.9\n7,5,2.1\n")
-    (tmp_path / "intrinsics.json").write_text(json.dumps({"fx": 9.0, "fy": 9.0, "cx": 4.5, "cy": 3.5, "width": 10, "height": 8,
+    (tmp_path / "intrinsics.json").write_text(json.dumps({"fx": 9.0, "fy": 9.0, "cx": 4.5, "cy": 3.5, "width": 10,
+                                                          "height": 8,
                                                          "depth_scale": 1000}))
     s = open_dataset(tmp_path)[0]
     assert s.sparse[2, 1] == pytest.approx(1.9) and int(np.count_nonzero(s.sparse)) == 2

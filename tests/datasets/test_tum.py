@@ -116,7 +116,8 @@ def test_two_frames_with_one_time_stamp_and_files_outside_the_folder(tum_dir, tm
     stamp, name = rgb[-1].split()
     shutil.copy(seq / name, seq / "rgb" / "copy.png")
     (seq / "rgb.txt").write_text("\n".join(rgb + [f"{stamp} rgb/copy.png"]) + "\n")
-    (seq / "depth.txt").write_text("\n".join(depth + [f"{float(depth[-1].split()[0]) + 0.001:.6f} {depth[-1].split()[1]}"])
+    (seq / "depth.txt").write_text("\n".join(depth + [f"{float(depth[-1].split()[0]) + 0.001:.6f} "
+                                                      f"{depth[-1].split()[1]}"])
                                    + "\n")
     with pytest.raises(DataError, match=rf"rgb\.txt: time stamp {stamp} is listed twice, with .* and copy\.png"):
         open_dataset(seq)

@@ -55,7 +55,8 @@ def test_fusion_is_deterministic(orbit):
         for i, f in enumerate(orbit[:3]):
             fusion.add(f["depth"], f["rgb"], f["intrinsics"], f["pose"], name=str(i))
         m = fusion.scene_mesh()
-        return np.asarray(m.vertices).tobytes() + np.asarray(m.triangles).tobytes() + np.asarray(m.vertex_colors).tobytes()
+        return (np.asarray(m.vertices).tobytes() + np.asarray(m.triangles).tobytes()
+                + np.asarray(m.vertex_colors).tobytes())
 
     assert run() == run()
 

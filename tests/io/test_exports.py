@@ -31,7 +31,9 @@ def test_kitti_depth_above_65m_round_trips_at_scale_256(kitti_dir, tmp_path):
     report = json.loads((out / "metrics.json").read_text())
     assert report["depth_png_scale"] == 256.0
     assert report["color_maps"]["depth_color.png"]["max_m"] == 80.0  # the KITTI default range
-    with pytest.raises(DataError, match=r"^frame 0000000005: depth.png: .* do not fit a uint16 PNG at scale 1000 .* --depth-png-scale 256"):
+    with pytest.raises(DataError,
+                       match=r"^frame 0000000005: depth.png: .* do not fit a uint16 PNG at scale 1000 .* "
+                             r"--depth-png-scale 256"):
         write_outputs(frame, tmp_path / "mm", meshes=False, depth_png_scale=1000)
     assert not (tmp_path / "mm").exists()
 
@@ -59,7 +61,8 @@ def test_consumable_files_and_colour_maps(tmp_path):
     assert (k.width, k.height) == (32, 24) and np.allclose(k.intrinsic_matrix, f.intrinsics.matrix)
     assert np.array_equal(cv2.imread(str(out / "rgb.png"))[:, :, ::-1], f.rgb)
     pts = np.loadtxt(out / "sparse.csv", delimiter=",", skiprows=1)
-    assert pts.shape[0] == np.count_nonzero(f.sparse) and np.allclose(f.sparse[pts[:, 1].astype(int), pts[:, 0].astype(int)], pts[:, 2])
+    assert pts.shape[0] == np.count_nonzero(f.sparse)
+    assert np.allclose(f.sparse[pts[:, 1].astype(int), pts[:, 0].astype(int)], pts[:, 2])
     report = json.loads((out / "metrics.json").read_text())
     maps = report["color_maps"]
     assert maps["depth_color.png"] == {"colormap": "turbo", "min_m": 0.0, "max_m": 10.0, "range": "nyu default",
@@ -87,10 +90,12 @@ def test_color_max_and_png_scale_options(tmp_path):
 
 
 def test_output_folder_alone_rebuilds_the_meshes(samples_dir, tmp_path):
-    """Open3D RGBDImage + point cloud from rgb.png, depth.png and intrinsics.json only: on the exported mesh vertices (≤ 1 mm)."""
+    """Open3D RGBDImage + point cloud from rgb.png, depth.png and intrinsics.json only: on the exported mesh
+    vertices (≤ 1 mm)."""
     out = tmp_path / "room"
     result = CliRunner().invoke(main, ["-q", "run", str(samples_dir / "room.yaml"), "--out", str(out), "--no-preview",
-                                       "--set", "deform=none", "--set", "triangulate.step=1", "--set", "predict=linear"])
+                                       "--set", "deform=none", "--set", "triangulate.step=1", "--set",
+                                       "predict=linear"])
     assert result.exit_code == 0, result.output
     scale = json.loads((out / "metrics.json").read_text())["depth_png_scale"]
     k = o3d.io.read_pinhole_camera_intrinsic(str(out / "intrinsics.json"))

@@ -20,7 +20,8 @@ def frame_files(tmp_path, w=40, h=30):
     write_png(tmp_path / "labels.png", np.where(u < w // 2, 1, 2).astype(np.uint16))
     pts = [(x, y, float(gt[y, x])) for y in range(1, h, 7) for x in range(1, w, 7)]
     (tmp_path / "s.csv").write_text("u,v,depth\n" + "".join(f"{a},{b},{d}\n" for a, b, d in pts))
-    (tmp_path / "k.json").write_text(json.dumps({"fx": 30.0, "fy": 30.0, "cx": 19.5, "cy": 14.5, "width": w, "height": h}))
+    (tmp_path / "k.json").write_text(json.dumps({"fx": 30.0, "fy": 30.0, "cx": 19.5, "cy": 14.5, "width": w,
+                                                 "height": h}))
     return {"rgb": tmp_path / "rgb.png", "sparse": tmp_path / "s.csv", "intrinsics": tmp_path / "k.json",
             "gt": tmp_path / "gt.png", "labels": tmp_path / "labels.png"}
 

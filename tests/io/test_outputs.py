@@ -17,7 +17,8 @@ def frame_with_meshes() -> Frame:
     rgb = np.full((12, 16, 3), 100, np.uint8)
     sparse = np.zeros((12, 16), np.float32)
     sparse[3, 4] = 2.0
-    f = Frame(rgb=rgb, sparse=sparse, intrinsics=Intrinsics(20.0, 20.0, 7.5, 5.5, 16, 12), gt=np.full((12, 16), 2.0, np.float32))
+    f = Frame(rgb=rgb, sparse=sparse, intrinsics=Intrinsics(20.0, 20.0, 7.5, 5.5, 16, 12),
+              gt=np.full((12, 16), 2.0, np.float32))
     f.depth_pred = np.full((12, 16), 2.1, np.float32)
     f.depth = np.full((12, 16), 2.0, np.float32)
     box = o3d.geometry.TriangleMesh.create_box()
@@ -39,7 +40,8 @@ def test_writes_everything(tmp_path) -> None:
     report = json.loads((out / "metrics.json").read_text())
     assert report["metrics"]["final"]["mae"] == pytest.approx(0.0, abs=1e-6)
     assert report["metrics"]["prediction"]["mae"] == pytest.approx(0.1, abs=1e-5)
-    assert (out / "scene.ply").read_bytes()[:3] == b"ply" and b"binary_little_endian" in (out / "scene.ply").read_bytes()[:200]
+    head = (out / "scene.ply").read_bytes()[:200]
+    assert head[:3] == b"ply" and b"binary_little_endian" in head
     manifest = json.loads((out / "manifest.json").read_text())
     assert set(manifest["files"]) == names - {"timings.json"}
 

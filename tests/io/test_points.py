@@ -12,7 +12,8 @@ from depthkit.io.points import read_points, read_sparse, write_points_csv
 def test_csv_and_json_forms_agree(tmp_path) -> None:
     (tmp_path / "a.csv").write_text("u,v,depth\n1,2,3.5\n4.4,0,1.25\n")
     (tmp_path / "b.json").write_text(json.dumps([[1, 2, 3.5], [4.4, 0, 1.25]]))
-    (tmp_path / "c.json").write_text(json.dumps({"points": [{"u": 1, "v": 2, "depth": 3.5}, {"u": 4.4, "v": 0, "depth": 1.25}]}))
+    (tmp_path / "c.json").write_text(json.dumps({"points": [{"u": 1, "v": 2, "depth": 3.5},
+                                                            {"u": 4.4, "v": 0, "depth": 1.25}]}))
     maps = [read_sparse(tmp_path / n, (3, 6)) for n in ("a.csv", "b.json", "c.json")]
     for m in maps:
         assert m[2, 1] == 3.5 and m[0, 4] == 1.25 and int((m > 0).sum()) == 2
@@ -69,6 +70,8 @@ def test_bad_lines_are_named_by_their_line_number(tmp_path) -> None:
 
 def test_depth_range_names_value_pixel_and_scale(tmp_path) -> None:
     (tmp_path / "far.csv").write_text("u,v,depth\n1,2,3\n4,1,1e30\n")
-    with pytest.raises(DataError, match=r"depth 1e\+30 m at pixel \(u=4, v=1\) is above --max-depth 1000 m \(point depths are metres\)"):
+    with pytest.raises(DataError,
+                       match=r"depth 1e\+30 m at pixel \(u=4, v=1\) is above --max-depth 1000 m \(point "
+                             r"depths are metres\)"):
         read_sparse(tmp_path / "far.csv", (3, 6), max_depth=1000.0)
     assert read_sparse(tmp_path / "far.csv", (3, 6), max_depth=None)[1, 4] > 1e29

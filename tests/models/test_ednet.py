@@ -84,7 +84,8 @@ def test_residual_model_starts_at_the_prior():
 def test_median_normalisation_makes_the_model_scale_equivariant():
     """depth_scale: median — multiplying every depth by k multiplies the output by k."""
     torch.manual_seed(0)
-    spec = {"name": "ednet", "base_width": 8, "in_channels": 5, "residual": True, "normalisation": {"depth_scale": "median"}}
+    spec = {"name": "ednet", "base_width": 8, "in_channels": 5, "residual": True,
+            "normalisation": {"depth_scale": "median"}}
     model = DepthCompletionNet(spec).eval()
     torch.nn.init.normal_(model.net.head.weight, std=0.01)  # a non-trivial correction
     rgb, sparse, prior = torch.rand(2, 3, 40, 50), torch.zeros(2, 1, 40, 50), torch.rand(2, 1, 40, 50) * 3 + 1

@@ -28,7 +28,8 @@ def _frame(h=45, w=61, seed=0):
 @pytest.fixture
 def checkpoints(tmp_path):
     torch.manual_seed(0)
-    ed = save_checkpoint(tmp_path / "ed.pt", DepthCompletionNet({"name": "ednet", "base_width": 4, "in_channels": 5, "residual": True}))
+    ed = save_checkpoint(tmp_path / "ed.pt",
+                         DepthCompletionNet({"name": "ednet", "base_width": 4, "in_channels": 5, "residual": True}))
     ma = save_checkpoint(tmp_path / "ma.pt", DepthCompletionNet({"name": "ma", "layers": 18}))
     return ed, ma
 
@@ -90,13 +91,15 @@ def test_shipped_model_was_trained_by_the_shipped_config():
         assert stored["config"][key] == getattr(cfg, key), key
 
 
-GUIDED_PRIOR = [{"stage": "segment", "plugin": "felzenszwalb"}, {"stage": "predict", "plugin": "guided", "params": {"use": "labels"}}]
+GUIDED_PRIOR = [{"stage": "segment", "plugin": "felzenszwalb"},
+                {"stage": "predict", "plugin": "guided", "params": {"use": "labels"}}]
 
 
 @pytest.fixture
 def guided_checkpoint(tmp_path):
     torch.manual_seed(0)
-    spec = {"name": "ednet", "base_width": 4, "in_channels": 5, "residual": True, "confidence": True, "prior": GUIDED_PRIOR}
+    spec = {"name": "ednet", "base_width": 4, "in_channels": 5, "residual": True, "confidence": True,
+            "prior": GUIDED_PRIOR}
     return save_checkpoint(tmp_path / "guided.pt", DepthCompletionNet(spec))
 
 
@@ -108,7 +111,8 @@ def _pipeline(*stages):
 
 def test_a_model_takes_the_prior_the_pipeline_feeds_it_and_refuses_another(guided_checkpoint):
     ed = {"stage": "predict", "plugin": "ednet", "params": {"checkpoint": str(guided_checkpoint), "device": "cpu"}}
-    seg, guided = {"stage": "segment", "plugin": "felzenszwalb"}, {"stage": "predict", "plugin": "guided", "params": {"use": "labels"}}
+    seg = {"stage": "segment", "plugin": "felzenszwalb"}
+    guided = {"stage": "predict", "plugin": "guided", "params": {"use": "labels"}}
     fed = _pipeline(seg, guided, ed).run(_frame())
     alone = _pipeline(seg, guided).run(_frame())
     # an untrained residual model returns its prior: the guided prediction the pipeline fed it

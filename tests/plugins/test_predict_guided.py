@@ -10,7 +10,8 @@ def test_guided_beats_linear_on_a_real_frame(nyu_dir):
 
     s = open_dataset(nyu_dir, limit=2)[1]
     frame = s.to_frame(samples=200, seed=0)
-    Pipeline.from_data([{"stage": "segment", "plugin": "felzenszwalb"}, {"stage": "predict", "plugin": "guided"}]).run(frame)
+    Pipeline.from_data([{"stage": "segment", "plugin": "felzenszwalb"},
+                        {"stage": "predict", "plugin": "guided"}]).run(frame)
     u, v, z = frame.sample_pixels
     lin = compute_metrics(linear_fill(u, v, z, frame.shape), frame.gt)
     ours = compute_metrics(frame.depth_pred, frame.gt)

@@ -45,8 +45,8 @@ def test_pixels_without_vertex_take_the_deform_stages_correction():
     lab = labels.copy()
     lab[25, 5] = 7  # a one-pixel object: no triangle, no vertex
     frame.set_labels(lab)
-    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {"step": 1}), ("deform", "smd", {"sampleless": "field"}),
-        ("rasterize", "raycast", {}))
+    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {"step": 1}),
+        ("deform", "smd", {"sampleless": "field"}), ("rasterize", "raycast", {}))
     ratio = np.asarray(frame.aux["correction_ratio"])
     assert frame.depth[25, 5] == pytest.approx(frame.depth_pred[25, 5] * ratio[25, 5], rel=1e-5)
     assert abs(frame.depth[25, 5] - depth[25, 5]) < 0.5 * abs(frame.depth_pred[25, 5] - depth[25, 5])

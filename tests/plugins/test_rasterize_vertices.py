@@ -7,8 +7,8 @@ from smd_scene import W, run, scene
 
 def test_vertex_depths_land_on_their_own_pixels():
     frame, depth, labels = scene(scale=1.08)
-    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {"step": 1}), ("deform", "smd", {"sampleless": "keep"}),
-        ("rasterize", "vertices", {"fallback": "zero"}))
+    run(frame, ("project", "pinhole", {}), ("triangulate", "grid", {"step": 1}),
+        ("deform", "smd", {"sampleless": "keep"}), ("rasterize", "vertices", {"fallback": "zero"}))
     for oid, mesh in frame.meshes_deformed.items():
         pix = frame.aux["deformed_mesh_pixels"][oid]
         assert np.allclose(frame.depth.ravel()[pix], np.asarray(mesh.vertices)[:, 2], atol=1e-6)

@@ -47,7 +47,8 @@ def test_torchscript_network_gives_argmax_plus_one(tmp_path, rng):
     f = make_frame(rgb=rgb)
     get("segment", "torch-model")(path=str(path), names={0: "a", 1: "b", 2: "c", 3: "d"})(f)
     x = torch.from_numpy(rgb).permute(2, 0, 1)[None].float() / 255
-    x = (x - torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)) / torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
+    x = ((x - torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1))
+         / torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1))
     with torch.no_grad():
         ref = torch.nn.functional.interpolate(net(x)["out"], size=(24, 32), mode="bilinear", align_corners=False)
     expect = ref[0].argmax(0).numpy() + 1

@@ -12,8 +12,8 @@ by the command.
 
 Run as a script to print the Markdown table "before → now" of the issue note, e.g.
     python tests/reliability/cases.py --before /path/to/old/venv/bin/python --json out/cases.json
-(see `before_now.md` for the committed table; `--before` is any interpreter with an older depthkit installed; cases it runs for more
-than `--timeout` seconds are reported as such). The table also holds the runner, fuse and JSON
+(see `before_now.md` for the committed table; `--before` is any interpreter with an older depthkit installed;
+cases it runs for more than `--timeout` seconds are reported as such). The table also holds the runner, fuse and JSON
 cases of `runner_cases.py` (Ray address probe, fused objects, --jobs cap, --on-error stop, strict
 JSON), the scenarios among them as one verdict per interpreter.
 """
@@ -119,14 +119,16 @@ def write_dataset(folder: Path, frames: int = 4) -> None:
     (folder / "depth").mkdir(exist_ok=True)
     v, u = np.mgrid[0:H, 0:W]
     for i in range(frames):
-        write_png(folder / "rgb" / f"{i:04d}.png", np.dstack([u * 5 % 256, v * 7 % 256, np.full_like(u, 40 * i)]).astype(np.uint8))
+        write_png(folder / "rgb" / f"{i:04d}.png",
+                  np.dstack([u * 5 % 256, v * 7 % 256, np.full_like(u, 40 * i)]).astype(np.uint8))
         write_depth_png(folder / "depth" / f"{i:04d}.png", (2.0 + 0.01 * u + 0.005 * v + 0.1 * i).astype(np.float32))
     (folder / "intrinsics.json").write_text(json.dumps({"fx": 40.0, "fy": 40.0, "cx": W / 2 - 0.5, "cy": H / 2 - 0.5,
                                                         "width": W, "height": H, "depth_scale": 1000}))
 
 
 #: A training run of a few seconds on `in/data` (one batch, no validation); `data` is relative to the config.
-TRAIN_CONFIG = ("data: data\nmodel: {name: ednet, base_width: 4}\nloss: l1\nedges: null\ncrop: [32, 24]\nbatch_size: 2\n"
+TRAIN_CONFIG = ("data: data\nmodel: {name: ednet, base_width: 4}\nloss: l1\nedges: null\ncrop: [32, 24]\n"
+                "batch_size: 2\n"
                 "epochs: 1\nmax_batches: 1\nval_fraction: 0.0\nprogress: false\ndevice: cpu\nsamples: 20\n"
                 "val_samples: 20\naugment: false\n")
 
@@ -188,7 +190,8 @@ def tiny_frame(env: Env) -> None:
     from depthkit.io.images import write_png
 
     write_png(env.inp / "one.png", np.full((1, 1, 3), 9, np.uint8))
-    (env.inp / "one_k.json").write_text(json.dumps({"fx": 1.0, "fy": 1.0, "cx": 0.0, "cy": 0.0, "width": 1, "height": 1}))
+    (env.inp / "one_k.json").write_text(json.dumps({"fx": 1.0, "fy": 1.0, "cx": 0.0, "cy": 0.0, "width": 1,
+                                                    "height": 1}))
     (env.inp / "one.csv").write_text("u,v,depth\n0,0,2\n")
 
 
@@ -267,14 +270,19 @@ CASES: list[Case] = [
     Case("rgb-missing", R(rgb="@nope.png"), 1, "RGB image file not found", what="RGB file missing"),
     Case("rgb-folder", R(rgb="@."), 2, "is a folder, not a file", what="RGB path is a folder"),
     Case("rgb-empty", R(rgb="@e.png"), 1, "empty", text("e.png", b""), "RGB file empty"),
-    Case("rgb-garbage", R(rgb="@g.png"), 1, "not a readable RGB image", text("g.png", b"no png here" * 9), "RGB bytes not an image"),
-    Case("rgb-truncated", R(rgb="@cut.png"), 1, "not a readable RGB image", truncated_png, "RGB PNG cut in half (libpng chatter)"),
-    Case("rgb-npy", R(rgb="@rgb.npy"), 1, "not a readable RGB image", npy("rgb.npy", np.zeros((H, W, 3), np.uint8)), "RGB given as a .npy"),
-    Case("rgb-1x1", R(rgb="@one.png", intrinsics="@one_k.json", sparse="@one.csv"), 1, "at least 2x2", tiny_frame, "1x1 image (numpy warnings)"),
+    Case("rgb-garbage", R(rgb="@g.png"), 1, "not a readable RGB image", text("g.png", b"no png here" * 9),
+         "RGB bytes not an image"),
+    Case("rgb-truncated", R(rgb="@cut.png"), 1, "not a readable RGB image", truncated_png,
+         "RGB PNG cut in half (libpng chatter)"),
+    Case("rgb-npy", R(rgb="@rgb.npy"), 1, "not a readable RGB image", npy("rgb.npy", np.zeros((H, W, 3), np.uint8)),
+         "RGB given as a .npy"),
+    Case("rgb-1x1", R(rgb="@one.png", intrinsics="@one_k.json", sparse="@one.csv"), 1, "at least 2x2", tiny_frame,
+         "1x1 image (numpy warnings)"),
     Case("rgb-huge", R(rgb="@huge.png", intrinsics="@huge_k.json", sparse="@huge.csv"), 1, "--max-pixels", huge_frame,
          "4000x3000 image"),
-    Case("rgb-nonutf8-path", lambda e: run_args(e, rgb=str(e.inp / NONUTF8 / "rgb.png"), intrinsics=str(e.inp / NONUTF8 / "k.json"),
-                                                sparse=str(e.inp / NONUTF8 / "bad.csv")), 1, "NaN", nonutf8_inputs,
+    Case("rgb-nonutf8-path",
+         lambda e: run_args(e, rgb=str(e.inp / NONUTF8 / "rgb.png"), intrinsics=str(e.inp / NONUTF8 / "k.json"),
+                            sparse=str(e.inp / NONUTF8 / "bad.csv")), 1, "NaN", nonutf8_inputs,
          "inputs in a non-UTF-8 folder (+ a NaN sample)"),
     # sparse CSV / JSON
     Case("sparse-missing", R(sparse="@nope.csv"), 1, "not found", what="sparse file missing"),
@@ -285,79 +293,122 @@ CASES: list[Case] = [
     Case("csv-inf", R(sparse=S), 1, "infinite", text("bad.csv", "u,v,depth\n1,2,inf\n"), "CSV inf depth"),
     Case("csv-negative", R(sparse=S), 1, "positive", text("bad.csv", "u,v,depth\n1,2,-3\n"), "CSV negative depth"),
     Case("csv-zero", R(sparse=S), 1, "positive", text("bad.csv", "u,v,depth\n1,2,0\n"), "CSV zero depth"),
-    Case("csv-outside", R(sparse=S), 1, "outside", text("bad.csv", "u,v,depth\n1,2,3\n100,2,3\n"), "CSV point outside the image"),
+    Case("csv-outside", R(sparse=S), 1, "outside", text("bad.csv", "u,v,depth\n1,2,3\n100,2,3\n"),
+         "CSV point outside the image"),
     Case("csv-empty", R(sparse=S), 1, "no sparse points", text("bad.csv", "u,v,depth\n"), "CSV header only"),
-    Case("csv-1e30", R(sparse=S), 1, "--max-depth", text("bad.csv", "u,v,depth\n1,2,3\n5,5,1e30\n"), "CSV depth 1e30 m"),
+    Case("csv-1e30", R(sparse=S), 1, "--max-depth", text("bad.csv", "u,v,depth\n1,2,3\n5,5,1e30\n"),
+         "CSV depth 1e30 m"),
     Case("csv-binary", R(sparse=S), 1, "not UTF-8", text("bad.csv", bytes(range(128, 256)) * 4), "CSV binary bytes"),
     Case("csv-nul", R(sparse=S), 1, "bad.csv", text("bad.csv", "u,v,depth\n1,\x002,3\n"), "CSV with a NUL byte"),
-    Case("json-invalid", R(sparse="@bad.json"), 1, "not valid JSON", text("bad.json", "[[1, 2, 3]"), "JSON points cut off"),
-    Case("json-dict", R(sparse="@bad.json"), 1, "expected a list", text("bad.json", '{"pts": []}'), "JSON points without 'points'"),
-    Case("json-strings", R(sparse="@bad.json"), 1, "three numbers", text("bad.json", '[["1", "2", "3"]]'), "JSON point of strings"),
-    Case("json-huge-int", R(sparse="@bad.json"), 1, "too large", text("bad.json", "[[1, 2, " + "9" * 400 + "]]"), "JSON 400-digit depth"),
-    Case("json-deep", R(sparse="@bad.json"), 1, "nested too deeply", text("bad.json", "[" * 100000 + "]" * 100000), "JSON nested 100000 deep"),
-    Case("json-keys", R(sparse="@bad.json"), 1, "needs keys", text("bad.json", '[{"x": 1, "y": 2}]'), "JSON objects without u, v"),
+    Case("json-invalid", R(sparse="@bad.json"), 1, "not valid JSON", text("bad.json", "[[1, 2, 3]"),
+         "JSON points cut off"),
+    Case("json-dict", R(sparse="@bad.json"), 1, "expected a list", text("bad.json", '{"pts": []}'),
+         "JSON points without 'points'"),
+    Case("json-strings", R(sparse="@bad.json"), 1, "three numbers", text("bad.json", '[["1", "2", "3"]]'),
+         "JSON point of strings"),
+    Case("json-huge-int", R(sparse="@bad.json"), 1, "too large", text("bad.json", "[[1, 2, " + "9" * 400 + "]]"),
+         "JSON 400-digit depth"),
+    Case("json-deep", R(sparse="@bad.json"), 1, "nested too deeply", text("bad.json", "[" * 100000 + "]" * 100000),
+         "JSON nested 100000 deep"),
+    Case("json-keys", R(sparse="@bad.json"), 1, "needs keys", text("bad.json", '[{"x": 1, "y": 2}]'),
+         "JSON objects without u, v"),
     # sparse PNG / NPY
-    Case("png-uint8", R(sparse="@s8.png"), 1, "uint16", png("s8.png", np.full((H, W), 3, np.uint8)), "sparse PNG 8-bit"),
-    Case("png-size", R(sparse="@small.png"), 1, "does not match", png("small.png", np.full((10, 12), 3000, np.uint16)), "sparse PNG wrong size"),
-    Case("png-zero", R(sparse="@z.png"), 1, "no sparse depth samples", png("z.png", np.zeros((H, W), np.uint16)), "sparse PNG all zero"),
-    Case("png-rgb", R(sparse="@c.png"), 1, "single-channel", png("c.png", np.zeros((H, W, 3), np.uint8)), "sparse PNG colour"),
+    Case("png-uint8", R(sparse="@s8.png"), 1, "uint16", png("s8.png", np.full((H, W), 3, np.uint8)),
+         "sparse PNG 8-bit"),
+    Case("png-size", R(sparse="@small.png"), 1, "does not match", png("small.png", np.full((10, 12), 3000, np.uint16)),
+         "sparse PNG wrong size"),
+    Case("png-zero", R(sparse="@z.png"), 1, "no sparse depth samples", png("z.png", np.zeros((H, W), np.uint16)),
+         "sparse PNG all zero"),
+    Case("png-rgb", R(sparse="@c.png"), 1, "single-channel", png("c.png", np.zeros((H, W, 3), np.uint8)),
+         "sparse PNG colour"),
     Case("scale-tiny", R(sparse="@sparse.png", sparse_scale="1e-30"), 1, "--max-depth", what="--sparse-scale 1e-30"),
     Case("scale-zero", R(sparse="@sparse.png", sparse_scale="0"), 2, "positive", what="--sparse-scale 0"),
-    Case("scale-word", R(sparse="@sparse.png", sparse_scale="metres"), 2, "--sparse-scale: expected a depth scale", what="--sparse-scale metres"),
+    Case("scale-word", R(sparse="@sparse.png", sparse_scale="metres"), 2, "--sparse-scale: expected a depth scale",
+         what="--sparse-scale metres"),
     Case("scale-nan", R(sparse="@sparse.png", sparse_scale="nan"), 2, "positive", what="--sparse-scale nan"),
     Case("npy-nan", R(sparse="@bad.npy"), 1, "NaN", npy("bad.npy", sparse_depths(np.nan)), ".npy with NaN"),
-    Case("npy-negative", R(sparse="@bad.npy"), 1, "negative", npy("bad.npy", sparse_depths(-1.0)), ".npy with a negative depth"),
-    Case("npy-3d", R(sparse="@bad.npy"), 1, "H×W", npy("bad.npy", np.ones((H, W, 2), np.float32)), ".npy of shape HxWx2"),
-    Case("npy-int-mm", R(sparse="@bad.npy"), 1, "holds integers", npy("bad.npy", (sparse_depths(3.0) * 1000).astype(np.int64)),
-         "int64 .npy in millimetres, no scale"),
-    Case("npy-object", R(sparse="@bad.npy"), 1, "not a readable .npy", npy("bad.npy", np.array([{"a": 1}], dtype=object)), ".npy of Python objects"),
-    Case("npy-corrupt", R(sparse="@bad.npy"), 1, "not a readable .npy", text("bad.npy", b"\x93NUMPY\x01\x00garbage"), ".npy header garbage"),
-    Case("npy-bool", R(sparse="@bad.npy"), 1, "must hold numbers", npy("bad.npy", np.ones((H, W), bool)), ".npy of booleans"),
+    Case("npy-negative", R(sparse="@bad.npy"), 1, "negative", npy("bad.npy", sparse_depths(-1.0)),
+         ".npy with a negative depth"),
+    Case("npy-3d", R(sparse="@bad.npy"), 1, "H×W", npy("bad.npy", np.ones((H, W, 2), np.float32)),
+         ".npy of shape HxWx2"),
+    Case("npy-int-mm", R(sparse="@bad.npy"), 1, "holds integers",
+         npy("bad.npy", (sparse_depths(3.0) * 1000).astype(np.int64)), "int64 .npy in millimetres, no scale"),
+    Case("npy-object", R(sparse="@bad.npy"), 1, "not a readable .npy",
+         npy("bad.npy", np.array([{"a": 1}], dtype=object)), ".npy of Python objects"),
+    Case("npy-corrupt", R(sparse="@bad.npy"), 1, "not a readable .npy", text("bad.npy", b"\x93NUMPY\x01\x00garbage"),
+         ".npy header garbage"),
+    Case("npy-bool", R(sparse="@bad.npy"), 1, "must hold numbers", npy("bad.npy", np.ones((H, W), bool)),
+         ".npy of booleans"),
     Case("npy-far", R(sparse="@bad.npy"), 1, "--max-depth", npy("bad.npy", sparse_depths(5000.0)), ".npy depth 5000 m"),
     # intrinsics
     Case("k-missing", R(intrinsics="@nope.json"), 1, "not found", what="intrinsics file missing"),
-    Case("k-invalid", R(intrinsics="@bad.json"), 1, "not valid JSON", text("bad.json", "{fx: 1"), "intrinsics not JSON"),
+    Case("k-invalid", R(intrinsics="@bad.json"), 1, "not valid JSON", text("bad.json", "{fx: 1"),
+         "intrinsics not JSON"),
     Case("k-list", R(intrinsics="@bad.json"), 1, "JSON object", text("bad.json", "[1, 2]"), "intrinsics a JSON list"),
     Case("k-no-cx", R(intrinsics="@bad.json"), 1, "cx", text("bad.json", k_json(cx=None)), "intrinsics without cx"),
-    Case("k-negative-fx", R(intrinsics="@bad.json"), 1, "focal", text("bad.json", k_json(fx=-40.0)), "intrinsics fx < 0"),
-    Case("k-outside", R(intrinsics="@bad.json"), 1, "outside", text("bad.json", k_json(cx=500.0)), "principal point outside"),
-    Case("k-size", R(intrinsics="@bad.json"), 1, "640x480", text("bad.json", k_json(width=640, height=480)), "intrinsics for 640x480"),
-    Case("k-width-float", R(intrinsics="@bad.json"), 1, "width", text("bad.json", k_json(width=48.5)), "intrinsics width 48.5"),
-    Case("k-fx-string", R(intrinsics="@bad.json"), 1, "fx", text("bad.json", k_json(fx="40")), "intrinsics fx a string"),
-    Case("k-nan", R(intrinsics="@bad.json"), 1, "finite", text("bad.json", k_json().replace("40.0", "NaN", 1)), "intrinsics fx NaN"),
+    Case("k-negative-fx", R(intrinsics="@bad.json"), 1, "focal", text("bad.json", k_json(fx=-40.0)),
+         "intrinsics fx < 0"),
+    Case("k-outside", R(intrinsics="@bad.json"), 1, "outside", text("bad.json", k_json(cx=500.0)),
+         "principal point outside"),
+    Case("k-size", R(intrinsics="@bad.json"), 1, "640x480", text("bad.json", k_json(width=640, height=480)),
+         "intrinsics for 640x480"),
+    Case("k-width-float", R(intrinsics="@bad.json"), 1, "width", text("bad.json", k_json(width=48.5)),
+         "intrinsics width 48.5"),
+    Case("k-fx-string", R(intrinsics="@bad.json"), 1, "fx", text("bad.json", k_json(fx="40")),
+         "intrinsics fx a string"),
+    Case("k-nan", R(intrinsics="@bad.json"), 1, "finite", text("bad.json", k_json().replace("40.0", "NaN", 1)),
+         "intrinsics fx NaN"),
     Case("k-o3d-string", R(intrinsics="@bad.json"), 1, "intrinsic_matrix[6]",
          text("bad.json", open3d_k([40, 0, 0, 0, 40, 0, "23.5", 17.5, 1])), "Open3D matrix with a string"),
     Case("k-o3d-row-major", R(intrinsics="@bad.json"), 1, "row-major",
          text("bad.json", open3d_k([40, 0, 23.5, 0, 40, 17.5, 0, 0, 1])), "Open3D matrix row-major"),
-    Case("k-o3d-short", R(intrinsics="@bad.json"), 1, "9 numbers", text("bad.json", open3d_k([40, 0, 0])), "Open3D matrix of 3"),
+    Case("k-o3d-short", R(intrinsics="@bad.json"), 1, "9 numbers", text("bad.json", open3d_k([40, 0, 0])),
+         "Open3D matrix of 3"),
     # ground truth, labels
-    Case("gt-size", R(gt="@small.png"), 1, "does not match", png("small.png", np.full((10, 12), 3000, np.uint16)), "ground truth wrong size"),
+    Case("gt-size", R(gt="@small.png"), 1, "does not match", png("small.png", np.full((10, 12), 3000, np.uint16)),
+         "ground truth wrong size"),
     Case("gt-uint8", R(gt="@g8.png"), 1, "uint16", png("g8.png", np.full((H, W), 3, np.uint8)), "ground truth 8-bit"),
     Case("gt-scale", R(gt="@gt.png", gt_scale="1e-9"), 1, "--max-depth", what="--gt-scale 1e-9"),
-    Case("labels-size", R(labels="@l.png"), 1, "label size", png("l.png", np.ones((10, 12), np.uint8)), "labels wrong size"),
-    Case("labels-rgb", R(labels="@l.png"), 1, "single-channel", png("l.png", np.ones((H, W, 3), np.uint8)), "labels colour PNG"),
+    Case("labels-size", R(labels="@l.png"), 1, "label size", png("l.png", np.ones((10, 12), np.uint8)),
+         "labels wrong size"),
+    Case("labels-rgb", R(labels="@l.png"), 1, "single-channel", png("l.png", np.ones((H, W, 3), np.uint8)),
+         "labels colour PNG"),
     # pipeline files and parameters
     Case("pipe-missing", R(pipeline="@nope.yaml"), 2, "pipeline file not found", what="pipeline file missing"),
-    Case("pipe-yaml", R(pipeline="@p.yaml"), 2, "not valid YAML", text("p.yaml", "- {stage: predict, plugin: [linear\n"), "pipeline not YAML"),
+    Case("pipe-yaml", R(pipeline="@p.yaml"), 2, "not valid YAML",
+         text("p.yaml", "- {stage: predict, plugin: [linear\n"), "pipeline not YAML"),
     Case("pipe-binary", R(pipeline="@p.yaml"), 2, "p.yaml", text("p.yaml", bytes(range(256))), "pipeline binary bytes"),
     Case("pipe-empty", R(pipeline="@p.yaml"), 2, "non-empty list", text("p.yaml", "[]\n"), "pipeline empty list"),
-    Case("pipe-stage", R(pipeline="@p.yaml"), 2, "unknown stage 'predikt'", text("p.yaml", "- {stage: predikt, plugin: linear}\n"), "unknown stage"),
-    Case("pipe-plugin", R(pipeline="@p.yaml"), 2, "unknown predict plugin", text("p.yaml", "- {stage: predict, plugin: lineer}\n"), "unknown plugin"),
-    Case("pipe-param", R(pipeline="@p.yaml"), 2, "unknown parameter", text("p.yaml", "- {stage: predict, plugin: guided, params: {spacin: 2}}\n"), "unknown parameter"),
-    Case("pipe-type", R(pipeline="@p.yaml"), 2, "must be a float", text("p.yaml", "- {stage: predict, plugin: guided, params: {spacing: wide}}\n"), "parameter of the wrong type"),
-    Case("pipe-nan", R(pipeline="@p.yaml"), 2, "finite", text("p.yaml", "- {stage: predict, plugin: guided, params: {spacing: .nan}}\n"), "parameter .nan"),
-    Case("pipe-inf", R(pipeline="@p.yaml"), 2, "finite", text("p.yaml", "- {stage: predict, plugin: guided, params: {spacing: .inf}}\n"), "parameter .inf"),
-    Case("pipe-flow", R(pipeline="@p.yaml"), 2, "requires labels", text("p.yaml", "- {stage: edge, plugin: canny}\n- {stage: predict, plugin: linear}\n"),
+    Case("pipe-stage", R(pipeline="@p.yaml"), 2, "unknown stage 'predikt'",
+         text("p.yaml", "- {stage: predikt, plugin: linear}\n"), "unknown stage"),
+    Case("pipe-plugin", R(pipeline="@p.yaml"), 2, "unknown predict plugin",
+         text("p.yaml", "- {stage: predict, plugin: lineer}\n"), "unknown plugin"),
+    Case("pipe-param", R(pipeline="@p.yaml"), 2, "unknown parameter",
+         text("p.yaml", "- {stage: predict, plugin: guided, params: {spacin: 2}}\n"), "unknown parameter"),
+    Case("pipe-type", R(pipeline="@p.yaml"), 2, "must be a float",
+         text("p.yaml", "- {stage: predict, plugin: guided, params: {spacing: wide}}\n"),
+         "parameter of the wrong type"),
+    Case("pipe-nan", R(pipeline="@p.yaml"), 2, "finite",
+         text("p.yaml", "- {stage: predict, plugin: guided, params: {spacing: .nan}}\n"), "parameter .nan"),
+    Case("pipe-inf", R(pipeline="@p.yaml"), 2, "finite",
+         text("p.yaml", "- {stage: predict, plugin: guided, params: {spacing: .inf}}\n"), "parameter .inf"),
+    Case("pipe-flow", R(pipeline="@p.yaml"), 2, "requires labels",
+         text("p.yaml", "- {stage: edge, plugin: canny}\n- {stage: predict, plugin: linear}\n"),
          "stage input nothing provides"),
-    Case("pipe-labels", R(pipeline="@p.yaml"), 2, "needs a label image", text("p.yaml", "- {stage: segment, plugin: labels}\n- {stage: predict, plugin: linear}\n"),
+    Case("pipe-labels", R(pipeline="@p.yaml"), 2, "needs a label image",
+         text("p.yaml", "- {stage: segment, plugin: labels}\n- {stage: predict, plugin: linear}\n"),
          "segment.labels without --labels"),
-    Case("pipe-file-param", R(pipeline="@p.yaml"), 2, "file nope.npy not found", text("p.yaml", "- {stage: predict, plugin: file, params: {path: nope.npy}}\n"),
+    Case("pipe-file-param", R(pipeline="@p.yaml"), 2, "file nope.npy not found",
+         text("p.yaml", "- {stage: predict, plugin: file, params: {path: nope.npy}}\n"),
          "predict.file on a missing file"),
-    Case("pipe-top-key", R(pipeline="@p.yaml"), 2, "unknown top-level key", text("p.yaml", "stagez: []\n"), "unknown top-level key"),
-    Case("pipe-inputs", R(pipeline="@p.yaml"), 2, "'inputs' must be a mapping", text("p.yaml", "inputs: [a]\nstages: [{type: predict.linear}]\n"),
-         "'inputs' a list"),
-    Case("set-malformed", lambda e: run_args(e) + ["--set", "predict"], 2, "expected STAGE.PARAM=VALUE", what="--set without ="),
-    Case("set-stage", lambda e: run_args(e) + ["--set", "deform.iterations=3"], 2, "no 'deform' stage", what="--set on an absent stage"),
+    Case("pipe-top-key", R(pipeline="@p.yaml"), 2, "unknown top-level key", text("p.yaml", "stagez: []\n"),
+         "unknown top-level key"),
+    Case("pipe-inputs", R(pipeline="@p.yaml"), 2, "'inputs' must be a mapping",
+         text("p.yaml", "inputs: [a]\nstages: [{type: predict.linear}]\n"), "'inputs' a list"),
+    Case("set-malformed", lambda e: run_args(e) + ["--set", "predict"], 2, "expected STAGE.PARAM=VALUE",
+         what="--set without ="),
+    Case("set-stage", lambda e: run_args(e) + ["--set", "deform.iterations=3"], 2, "no 'deform' stage",
+         what="--set on an absent stage"),
     # the command line itself
     Case("cli-no-out", lambda e: run_args(e)[:-2], 2, "Missing option '--out'", what="no --out"),
     Case("cli-no-pipeline", lambda e: ["run"], 2, "Missing argument 'PIPELINE'", what="no pipeline argument"),
@@ -365,39 +416,46 @@ CASES: list[Case] = [
     Case("cli-command", lambda e: ["rn"], 2, "Did you mean 'run'", what="unknown command"),
     Case("cli-max-side", lambda e: run_args(e) + ["--max-side", "1"], 2, "--max-side", what="--max-side 1"),
     Case("cli-max-depth", lambda e: run_args(e) + ["--max-depth", "-1"], 2, "--max-depth", what="--max-depth -1"),
-    Case("chain-no-export", lambda e: ["load", "--rgb", e.p("rgb.png"), "--sparse", e.p("sparse.csv"), "--intrinsics", e.p("k.json"),
-                                       "predict", "--plugin", "linear"], 2, "export --out", what="chain without export"),
-    Case("chain-smd", lambda e: ["load", "--rgb", e.p("rgb.png"), "--sparse", e.p("sparse.csv"), "--intrinsics", e.p("k.json"),
-                                 "segment", "--plugin", "felzenszwalb", "predict", "--plugin", "linear", "deform", "--plugin", "smd",
-                                 "export", "--out", str(e.out)], 2, "requires meshes", what="chain deform.smd without meshes"),
+    Case("chain-no-export",
+         lambda e: ["load", "--rgb", e.p("rgb.png"), "--sparse", e.p("sparse.csv"), "--intrinsics", e.p("k.json"),
+                    "predict", "--plugin", "linear"], 2, "export --out", what="chain without export"),
+    Case("chain-smd",
+         lambda e: ["load", "--rgb", e.p("rgb.png"), "--sparse", e.p("sparse.csv"), "--intrinsics", e.p("k.json"),
+                    "segment", "--plugin", "felzenszwalb", "predict", "--plugin", "linear", "deform", "--plugin", "smd",
+                    "export", "--out", str(e.out)], 2, "requires meshes", what="chain deform.smd without meshes"),
     # the output folder
     Case("out-empty", R(out=""), 2, "empty path", what='--out ""', cwd=""),
     Case("out-input-folder", lambda e: run_args(e, out=str(e.inp)), 2, "would replace the folder holding the input",
          what="--out = the inputs' folder"),
     Case("out-above-inputs", lambda e: run_args(e, out=str(e.root)), 2, "would replace the folder holding the input",
          what="--out = a folder above the inputs"),
-    Case("out-is-file", lambda e: run_args(e, out=str(e.root / "afile")), 2, "is a file", out_file, "--out an existing file"),
-    Case("out-under-file", lambda e: run_args(e, out=str(e.root / "afile" / "sub")), 2, "is a file", out_file, "--out FILE/sub"),
+    Case("out-is-file", lambda e: run_args(e, out=str(e.root / "afile")), 2, "is a file", out_file,
+         "--out an existing file"),
+    Case("out-under-file", lambda e: run_args(e, out=str(e.root / "afile" / "sub")), 2, "is a file", out_file,
+         "--out FILE/sub"),
     Case("out-cwd", lambda e: run_args(e, out=".") + ["--overwrite"], 2, "current folder", foreign_out,
          '--out . --overwrite in a folder of photos', cwd="photos"),
-    Case("out-foreign", lambda e: run_args(e, out=str(e.root / "photos")), 2, "did not write", foreign_out, "--out a folder of photos"),
-    Case("out-readonly-parent", lambda e: run_args(e, out=str(e.root / "ro" / "out")), 2, "cannot write", readonly_parent,
-         "--out in a read-only folder", teardown=undo_readonly),
-    Case("out-readonly-objects", lambda e: run_args(e, pipeline=e.p("mesh.yaml"), labels=e.p("labels.png")), 2, "not writable",
-         readonly_objects, "--out with a read-only objects/", teardown=undo_readonly),
+    Case("out-foreign", lambda e: run_args(e, out=str(e.root / "photos")), 2, "did not write", foreign_out,
+         "--out a folder of photos"),
+    Case("out-readonly-parent", lambda e: run_args(e, out=str(e.root / "ro" / "out")), 2, "cannot write",
+         readonly_parent, "--out in a read-only folder", teardown=undo_readonly),
+    Case("out-readonly-objects", lambda e: run_args(e, pipeline=e.p("mesh.yaml"), labels=e.p("labels.png")), 2,
+         "not writable", readonly_objects, "--out with a read-only objects/", teardown=undo_readonly),
     Case("out-nonutf8", lambda e: run_args(e, out=str(e.root / NONUTF8), sparse=e.p("bad.csv")), 1, "NaN",
          text("bad.csv", "u,v,depth\n1,1,nan\n"), "--out on a non-UTF-8 path (+ a NaN sample)"),
     # other commands
     Case("validate-labels", lambda e: ["validate", e.p("p.yaml")], 2, "needs a label image",
-         text("p.yaml", "- {stage: segment, plugin: labels}\n- {stage: predict, plugin: linear}\n"), "validate: segment.labels, no labels"),
+         text("p.yaml", "- {stage: segment, plugin: labels}\n- {stage: predict, plugin: linear}\n"),
+         "validate: segment.labels, no labels"),
     Case("validate-input", lambda e: ["validate", e.p("p.yaml")], 1, "not found",
-         text("p.yaml", "inputs: {rgb: nope.png}\nstages: [{type: predict.linear}]\n"), "validate: pipeline input missing"),
+         text("p.yaml", "inputs: {rgb: nope.png}\nstages: [{type: predict.linear}]\n"),
+         "validate: pipeline input missing"),
     Case("train-config", lambda e: ["train", e.p("t.yaml"), "--out", str(e.root / "runs" / "t")], 2, "epochs",
          text("t.yaml", "data: nowhere\nepochs: -1\nmodel: {name: ednet}\n"), "train: epochs -1", cwd=""),
     Case("train-missing", lambda e: ["train", e.p("nope.yaml")], 2, "nope.yaml", what="train: config missing"),
     Case("train-no-data", lambda e: ["train", str(REPO / "samples" / "nyu-ednet-train.yaml"), "--set", "data=nowhere",
-                                     "--out", str(e.root / "runs" / "x")], 1, "nowhere", what="train: data folder missing",
-         cwd=""),
+                                     "--out", str(e.root / "runs" / "x")], 1, "nowhere",
+         what="train: data folder missing", cwd=""),
     # noise models (issue 21): one line, exit 2, nothing written
     Case("noise-unknown", R(noise="foo:1"), 2, "unknown model 'foo'", what="--noise: unknown model"),
     Case("noise-negative", R(noise="relative:-0.1"), 2, "expected a number ≥ 0", what="--noise: negative σ"),
@@ -484,7 +542,8 @@ def half_written_sfm(env: Env) -> None:
 def empty_points3d(env: Env) -> None:
     """in/model/ as `colmap_model()`, with a points3D.txt that holds no point."""
     colmap_model()(env)
-    (env.inp / "model" / "sparse" / "0" / "points3D.txt").write_text("# 3D point list with one line of data per point:\n")
+    (env.inp / "model" / "sparse" / "0" / "points3D.txt").write_text(
+        "# 3D point list with one line of data per point:\n")
 
 
 def truncated_map(env: Env) -> None:
@@ -523,8 +582,8 @@ SPARSE_CASES: list[Case] = [
          "--scale-from gt on a model without depth"),
     Case("colmap-min-tri-angle-bad", EV("model", "--min-tri-angle", "200"), 2, "--min-tri-angle: expected degrees",
          colmap_model(), "--min-tri-angle out of range"),
-    Case("colmap-min-track-negative", EV("model", "--min-track-length=-1"), 2, "--min-track-length: expected an integer",
-         colmap_model(), "--min-track-length below 0"),
+    Case("colmap-min-track-negative", EV("model", "--min-track-length=-1"), 2,
+         "--min-track-length: expected an integer", colmap_model(), "--min-track-length below 0"),
     Case("point-filter-on-plain-dataset", EV("seq", "--min-track-length", "3"), 2, "COLMAP model", frame_sequence,
          "a point filter on a dataset that is no sparse model"),
     Case("map-empty-ply", EV("seq", "--sparse-map", "@empty.ply"), 1, "holds no points", frame_sequence,
@@ -548,8 +607,9 @@ SPARSE_CASES: list[Case] = [
          "registered no image (phase map", flat_images, "sfm where mapping registers nothing"),
     Case("sfm-half-written", lambda e: ["-q", "sfm", e.p("flat"), "--out", str(e.root / "model")], 2, "half-written",
          half_written_sfm, "sfm into a half-written --out"),
-    Case("sfm-bad-camera", lambda e: ["-q", "sfm", e.p("flat"), "--camera", "PINHOLE:1,2", "--out", str(e.root / "new")],
-         2, "--camera: PINHOLE takes 4", flat_images, "sfm --camera with the wrong count"),
+    Case("sfm-bad-camera",
+         lambda e: ["-q", "sfm", e.p("flat"), "--camera", "PINHOLE:1,2", "--out", str(e.root / "new")], 2,
+         "--camera: PINHOLE takes 4", flat_images, "sfm --camera with the wrong count"),
 ]
 
 CASES += SPARSE_CASES
@@ -582,19 +642,26 @@ def _out_is(expected_absent: tuple[str, ...] = (), expected_present: tuple[str, 
 #: output complete (its manifest verifies), the inputs unchanged, no staging folder left. The check
 #: gets the case folder and the command's `Result`.
 GOOD_CASES: list[tuple[Case, Callable[..., None]]] = [
-    (Case("ok-csv-bom", R(sparse=S), 0, "", text("bad.csv", b"\xef\xbb\xbfu,v,depth\r\n5,5,2.0\r\n20,10,2.5\r\n30,25,2.4\r\n"),
-          "CSV with a UTF-8 BOM"), _out_is()),
-    (Case("ok-duplicates", R(sparse=S), 0, "averaged", text("bad.csv", "u,v,depth\n5,5,2.0\n5.2,4.9,2.2\n20,10,2.5\n30,25,2.4\n"),
-          "two samples on one pixel"), _out_is()),
-    (Case("ok-nonutf8", lambda e: run_args(e, rgb=str(e.inp / NONUTF8 / "rgb.png"), intrinsics=str(e.inp / NONUTF8 / "k.json"),
-                                           sparse=str(e.inp / NONUTF8 / "sparse.csv"), out=str(e.root / NONUTF8)),
-          0, "", nonutf8_out_and_inputs, "inputs and --out on non-UTF-8 paths"), _out_is(out=lambda e: e.root / NONUTF8)),
+    (Case("ok-csv-bom", R(sparse=S), 0, "",
+          text("bad.csv", b"\xef\xbb\xbfu,v,depth\r\n5,5,2.0\r\n20,10,2.5\r\n30,25,2.4\r\n"), "CSV with a UTF-8 BOM"),
+     _out_is()),
+    (Case("ok-duplicates", R(sparse=S), 0, "averaged",
+          text("bad.csv", "u,v,depth\n5,5,2.0\n5.2,4.9,2.2\n20,10,2.5\n30,25,2.4\n"), "two samples on one pixel"),
+     _out_is()),
+    (Case("ok-nonutf8",
+          lambda e: run_args(e, rgb=str(e.inp / NONUTF8 / "rgb.png"), intrinsics=str(e.inp / NONUTF8 / "k.json"),
+                             sparse=str(e.inp / NONUTF8 / "sparse.csv"), out=str(e.root / NONUTF8)),
+          0, "", nonutf8_out_and_inputs, "inputs and --out on non-UTF-8 paths"),
+     _out_is(out=lambda e: e.root / NONUTF8)),
     (Case("ok-rerun-no-stale", R(), 0, "", None, "predict-only rerun into a full mesh run's folder"),
      _out_is(expected_absent=("objects", "scene.ply", "error.png", "objects_original"))),
     (Case("ok-overwrite", lambda e: run_args(e, out=str(e.root / "photos")) + ["--overwrite"], 0, "", foreign_out,
-          "--overwrite on a folder of photos"), _out_is(expected_absent=("holiday.jpg",), out=lambda e: e.root / "photos")),
-    (Case("ok-max-side", lambda e: run_args(e, rgb=e.p("huge.png"), intrinsics=e.p("huge_k.json"), sparse=e.p("huge.csv"))
-          + ["--max-side", "400"], 0, "", huge_frame, "4000x3000 image with --max-side 400"), _out_is()),
+          "--overwrite on a folder of photos"),
+     _out_is(expected_absent=("holiday.jpg",), out=lambda e: e.root / "photos")),
+    (Case("ok-max-side",
+          lambda e: run_args(e, rgb=e.p("huge.png"), intrinsics=e.p("huge_k.json"),
+                             sparse=e.p("huge.csv")) + ["--max-side", "400"], 0, "", huge_frame,
+          "4000x3000 image with --max-side 400"), _out_is()),
 ]
 
 
@@ -621,8 +688,8 @@ def make_template(root: Path, python: str = sys.executable) -> Path:
     env = Env(root)
     earlier = [run_args(env, str(root / "in" / "mesh.yaml"), labels=str(root / "in" / "labels.png")),
                ["train", env.p("t.yaml"), "--out", str(root / "runs" / "t")],
-               ["batch", env.p("linear.yaml"), "--dataset", env.p("data"), "--samples", "20", "--limit", "2", "--no-meshes",
-                "--out", str(root / "b")]]
+               ["batch", env.p("linear.yaml"), "--dataset", env.p("data"), "--samples", "20", "--limit", "2",
+                "--no-meshes", "--out", str(root / "b")]]
     for args in earlier:
         done = subprocess.run([python, "-m", "depthkit.cli.main", "-q", *args], capture_output=True, env=child_env(),
                               timeout=120, cwd=root)
@@ -657,10 +724,11 @@ def run_case(case: Case, env: Env, python: str = sys.executable, timeout: float 
 
     cwd = env.root / case.cwd
     if case.prelude is not None:
-        done = subprocess.run([python, "-m", "depthkit.cli.main", "-q", *case.prelude(env)], capture_output=True, cwd=cwd,
-                              env=child_env(), timeout=timeout)
+        done = subprocess.run([python, "-m", "depthkit.cli.main", "-q", *case.prelude(env)], capture_output=True,
+                              cwd=cwd, env=child_env(), timeout=timeout)
         if done.returncode != 0:
-            return Result(done.returncode, "prelude failed: " + done.stderr.decode("utf-8", "replace"), "", [], 0.0, True)
+            return Result(done.returncode, "prelude failed: " + done.stderr.decode("utf-8", "replace"), "", [], 0.0,
+                          True)
     before = tree_hash(env.root)
     t0 = time.perf_counter()
     try:
@@ -802,7 +870,8 @@ def main() -> None:
                     rows[case.id][label] = describe(r, a.timeout) + note
                     rows[case.id][label + "_line"] = first
                     raw[case.id][label] = {"code": r.code, "lines": len(r.lines), "traceback": "Traceback" in r.stderr,
-                                           "changed": r.changed[:10], "first_line": first, "seconds": round(r.seconds, 2)}
+                                           "changed": r.changed[:10], "first_line": first,
+                                           "seconds": round(r.seconds, 2)}
                     print(f"{label} {case.id}: {rows[case.id][label]}", file=sys.stderr)
             runner_cases.Listener.stop_all()
             for sc in scenarios:  # one at a time: each runs its own commands side by side
@@ -823,7 +892,8 @@ def main() -> None:
     print("|---|---|" + "---|" * (len(cols) + len(said)))
     whats = [(c.id, c.what or c.id) for c in every] + [(cid, f"API: {what}") for cid, what, _, _ in api_cases]
     for cid, what in whats:
-        cells = [rows[cid].get(c, "") for c in cols] + [rows[cid].get(c + "_line", "").replace("|", "\\|") for c in said]
+        cells = ([rows[cid].get(c, "") for c in cols]
+                 + [rows[cid].get(c + "_line", "").replace("|", "\\|") for c in said])
         print(f"| {cid} | {what} | " + " | ".join(cells) + " |")
     for sc in scenarios:
         print(f"| {sc.id} | {sc.what} | " + " | ".join(rows[sc.id].get(c, "") for c in cols) + " |" + " |" * len(said))

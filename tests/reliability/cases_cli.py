@@ -112,7 +112,8 @@ def stdout_lists_files(env: Env, result: Result | None = None) -> None:
 def sampled(count: int, folder: str = "b") -> Callable[[Env, Result | None], None]:
     def check(env: Env, result: Result | None = None) -> None:
         summary = json.loads((env.root / folder / "summary.json").read_text())
-        assert summary["sampling"]["sampler"] == "random" and summary["sampling"]["samples"] == count, summary["sampling"]
+        sampling = summary["sampling"]
+        assert sampling["sampler"] == "random" and sampling["samples"] == count, sampling
         for frame in ("0000", "0001"):
             assert json.loads((env.root / folder / frame / "metrics.json").read_text())["samples"] == count
     return check
@@ -172,87 +173,112 @@ P = "@p.yaml"
 SEGMENT_ONLY = "- {stage: segment, plugin: felzenszwalb}\n"
 CLI_CASES: list[Case] = [
     # defect 3: train replaced a previous run silently
-    Case("train-previous-run", train_run(), 2, "holds a previous training run", what="train into a folder with a run (no --resume)"),
+    Case("train-previous-run", train_run(), 2, "holds a previous training run",
+         what="train into a folder with a run (no --resume)"),
     # defect 7: an explicit --sparse was ignored with --sampler
-    Case("sparse-and-sampler", R(gt="@gt.png", sampler="random"), 2, "both set the sparse input", what="--sparse with --sampler random"),
-    Case("sparse-and-samples", R(gt="@gt.png", samples="50"), 2, "both set the sparse input", what="--sparse with --samples (random)"),
+    Case("sparse-and-sampler", R(gt="@gt.png", sampler="random"), 2, "both set the sparse input",
+         what="--sparse with --sampler random"),
+    Case("sparse-and-samples", R(gt="@gt.png", samples="50"), 2, "both set the sparse input",
+         what="--sparse with --samples (random)"),
     # defect 8: a JPEG label image was accepted
     Case("labels-jpeg", R(pipeline="@mesh.yaml", labels="@l.jpg"), 1, "must be a PNG", jpeg_labels, "labels as a JPEG"),
     # defect 9: validate passed what run always refuses
-    Case("validate-no-depth", lambda e: ["validate", e.p("p.yaml")], 2, "no stage produces a depth map", text("p.yaml", SEGMENT_ONLY),
-         "validate: no depth-producing stage"),
-    Case("run-no-depth", R(pipeline=P), 2, "no stage produces a depth map", text("p.yaml", SEGMENT_ONLY), "run: no depth-producing stage"),
+    Case("validate-no-depth", lambda e: ["validate", e.p("p.yaml")], 2, "no stage produces a depth map",
+         text("p.yaml", SEGMENT_ONLY), "validate: no depth-producing stage"),
+    Case("run-no-depth", R(pipeline=P), 2, "no stage produces a depth map", text("p.yaml", SEGMENT_ONLY),
+         "run: no depth-producing stage"),
     Case("validate-file-no-path", lambda e: ["validate", e.p("p.yaml")], 2, "'path' is required",
          text("p.yaml", "- {stage: predict, plugin: file}\n"), "validate: predict.file without path"),
     Case("validate-file-scale", lambda e: ["validate", e.p("p.yaml")], 2, "parameter 'scale'",
-         text("p.yaml", "- {stage: predict, plugin: file, params: {path: gt.png, scale: metres}}\n"), "validate: predict.file scale 'metres'"),
+         text("p.yaml", "- {stage: predict, plugin: file, params: {path: gt.png, scale: metres}}\n"),
+         "validate: predict.file scale 'metres'"),
     Case("validate-canny-order", lambda e: ["validate", e.p("p.yaml")], 2, "must not exceed",
-         text("p.yaml", "- {stage: edge, plugin: rgb-canny, params: {low: 0.9, high: 0.2}}\n" + "- {stage: predict, plugin: linear}\n"),
+         text("p.yaml", "- {stage: edge, plugin: rgb-canny, params: {low: 0.9, high: 0.2}}\n"
+                        + "- {stage: predict, plugin: linear}\n"),
          "validate: rgb-canny low > high"),
     Case("validate-label-names", lambda e: ["validate", e.p("p.yaml"), "--with", "labels"], 2, "must be text",
-         text("p.yaml", "- {stage: segment, plugin: labels, params: {names: {1: [a]}}}\n- {stage: predict, plugin: linear}\n"),
+         text("p.yaml",
+              "- {stage: segment, plugin: labels, params: {names: {1: [a]}}}\n- {stage: predict, plugin: linear}\n"),
          "validate: label name {1: [a]}"),
     Case("labels-names-list", R(pipeline=P, labels="@labels.png"), 2, "must be text",
-         text("p.yaml", "- {stage: segment, plugin: labels, params: {names: {1: [a]}}}\n- {stage: predict, plugin: linear}\n"),
+         text("p.yaml",
+              "- {stage: segment, plugin: labels, params: {names: {1: [a]}}}\n- {stage: predict, plugin: linear}\n"),
          "run: label name {1: [a]}"),
     # defect 11: keypoints returned fewer samples than asked, silently
     Case("keypoints-too-many", R(rgb="@kp.png", sparse=None, gt="@gt.png", sampler="keypoints", samples="100000"), 1,
          "valid pixels", textured_rgb, "--sampler keypoints --samples 100000"),
     # defect 12: misleading messages
-    Case("tum-no-depth-txt", lambda e: ["batch", e.p("linear.yaml"), "--dataset", e.p("tum"), "--samples", "20", "--out", str(e.root / "b")],
-         1, "depth.txt is missing", half_tum, "TUM folder without depth.txt"),
+    Case("tum-no-depth-txt",
+         lambda e: ["batch", e.p("linear.yaml"), "--dataset", e.p("tum"), "--samples", "20", "--out",
+                    str(e.root / "b")], 1, "depth.txt is missing", half_tum, "TUM folder without depth.txt"),
     Case("cli-max-pixels-1", lambda e: run_args(e) + ["--max-pixels", "1"], 2, "--max-pixels", what="--max-pixels 1"),
     Case("rgb-symlink-loop", R(rgb="@loop.png"), 1, "symbolic link loop", symlink_loop, "RGB path a symlink loop"),
-    Case("train-lr-nan", lambda e: ["train", e.p("tnan.yaml"), "--out", str(e.root / "runs" / "n")], 2, "lr must be a finite",
-         config("tnan.yaml", "lr: .nan\n"), "train: lr .nan", cwd=""),
+    Case("train-lr-nan", lambda e: ["train", e.p("tnan.yaml"), "--out", str(e.root / "runs" / "n")], 2,
+         "lr must be a finite", config("tnan.yaml", "lr: .nan\n"), "train: lr .nan", cwd=""),
     # found by a sweep of the training keys: int()'s ValueError, and OpenCV's out-of-memory error
-    Case("train-seed-word", lambda e: ["train", e.p("t.yaml"), "--set", "seed=abc", "--out", str(e.root / "runs" / "s")], 2,
+    Case("train-seed-word",
+         lambda e: ["train", e.p("t.yaml"), "--set", "seed=abc", "--out", str(e.root / "runs" / "s")], 2,
          "seed must be an integer", None, "train --set seed=abc", cwd=""),
     Case("train-crop-huge", lambda e: ["train", e.p("t.yaml"), "--set", "crop=[99999,99999]", "--out",
                                        str(e.root / "runs" / "c")], 2, "each 8..4096", None, "train: crop 99999×99999",
          cwd=""),
     Case("k-o3d-no-width", R(intrinsics="@bad.json"), 1, "missing field(s) width",
-         text("bad.json", json.dumps({"height": H, "intrinsic_matrix": [40, 0, 0, 0, 40, 0, 23.5, 17.5, 1]})), "Open3D intrinsics without width"),
-    Case("json-no-depth", R(sparse="@bad.json"), 1, "has no depth", text("bad.json", '[{"u": 209, "v": 0}]'), "JSON point without depth"),
-    Case("view-save-readonly", lambda e: ["view", str(e.out), "--no-window", "--save", str(e.root / "ro" / "p.png")], 2, "cannot write in",
-         readonly_parent, "view --save into a read-only folder", teardown=undo_readonly),
-    Case("png-scale-1e9", lambda e: run_args(e) + ["--depth-png-scale", "1e9"], 2, "--depth-png-scale 1000", what="--depth-png-scale 1e9"),
+         text("bad.json", json.dumps({"height": H, "intrinsic_matrix": [40, 0, 0, 0, 40, 0, 23.5, 17.5, 1]})),
+         "Open3D intrinsics without width"),
+    Case("json-no-depth", R(sparse="@bad.json"), 1, "has no depth", text("bad.json", '[{"u": 209, "v": 0}]'),
+         "JSON point without depth"),
+    Case("view-save-readonly", lambda e: ["view", str(e.out), "--no-window", "--save", str(e.root / "ro" / "p.png")], 2,
+         "cannot write in", readonly_parent, "view --save into a read-only folder", teardown=undo_readonly),
+    Case("png-scale-1e9", lambda e: run_args(e) + ["--depth-png-scale", "1e9"], 2, "--depth-png-scale 1000",
+         what="--depth-png-scale 1e9"),
     Case("gt-scale-word", R(gt="@gt.png", gt_scale="metres"), 2, "--gt-scale", what="--gt-scale metres"),
-    Case("k-fx-1e300", R(intrinsics="@bad.json"), 1, "sane range", text("bad.json", k_json(fx=1e300)), "intrinsics fx 1e300"),
+    Case("k-fx-1e300", R(intrinsics="@bad.json"), 1, "sane range", text("bad.json", k_json(fx=1e300)),
+         "intrinsics fx 1e300"),
     # usability
-    Case("view-batch-root", lambda e: ["view", str(e.root / "b"), "--no-window"], 2, "view a frame", what="view on a batch run folder"),
-    Case("out-inside-dataset-foreign", lambda e: ["batch", e.p("linear.yaml"), "--dataset", e.p("data"), "--samples", "20",
-                                                  "--out", e.p("data/rgb"), "--overwrite"], 2, "even --overwrite",
+    Case("view-batch-root", lambda e: ["view", str(e.root / "b"), "--no-window"], 2, "view a frame",
+         what="view on a batch run folder"),
+    Case("out-inside-dataset-foreign",
+         lambda e: ["batch", e.p("linear.yaml"), "--dataset", e.p("data"), "--samples", "20",
+                    "--out", e.p("data/rgb"), "--overwrite"], 2, "even --overwrite",
          what="batch --out the dataset's rgb/ --overwrite"),
 ]
 
 CLI_GOOD_CASES: list[tuple[Case, Callable[[Env, Result | None], None]]] = [
     # defect 3
-    (Case("ok-train-overwrite", lambda e: train_run()(e) + ["--overwrite"], 0, "", None, "train --overwrite on a previous run"),
+    (Case("ok-train-overwrite", lambda e: train_run()(e) + ["--overwrite"], 0, "", None,
+          "train --overwrite on a previous run"),
      replaced("runs/t")),
     # defect 6: an output folder's pipeline.yaml re-runs, with the same depth
-    (Case("ok-rerun-pipeline-yaml", lambda e: ["run", str(e.root / "first" / "pipeline.yaml"), "--out", str(e.root / "second")], 0, "",
-          None, "run OUT/pipeline.yaml (labels + gt)", prelude=mesh_run("first")), same_depth("first", "second")),
+    (Case("ok-rerun-pipeline-yaml",
+          lambda e: ["run", str(e.root / "first" / "pipeline.yaml"), "--out", str(e.root / "second")], 0, "", None,
+          "run OUT/pipeline.yaml (labels + gt)", prelude=mesh_run("first")), same_depth("first", "second")),
     # defect 11: fewer corners than asked: one warning line, the count recorded
-    (Case("ok-keypoints-fewer", R(rgb="@kp.png", sparse=None, gt="@gt.png", sampler="keypoints", samples="150", out="@../kp"), 0,
-          "corners have valid depth", textured_rgb, "--sampler keypoints --samples 150 (few corners)"), fewer_keypoints),
+    (Case("ok-keypoints-fewer",
+          R(rgb="@kp.png", sparse=None, gt="@gt.png", sampler="keypoints", samples="150", out="@../kp"), 0,
+          "corners have valid depth", textured_rgb, "--sampler keypoints --samples 150 (few corners)"),
+     fewer_keypoints),
     # usability
-    (Case("ok-quiet-after", lambda e: run_args(e, out=str(e.root / "q")) + ["-q"], 0, "", None, "-q after the subcommand"),
+    (Case("ok-quiet-after", lambda e: run_args(e, out=str(e.root / "q")) + ["-q"], 0, "", None,
+          "-q after the subcommand"),
      stderr_is_empty),
-    (Case("ok-verbose-after", lambda e: run_args(e, out=str(e.root / "v")) + ["-v"], 0, "", None, "-v after the subcommand"),
+    (Case("ok-verbose-after", lambda e: run_args(e, out=str(e.root / "v")) + ["-v"], 0, "", None,
+          "-v after the subcommand"),
      stdout_lists_files),
-    (Case("ok-batch-default-samples", lambda e: ["batch", e.p("linear.yaml"), "--dataset", e.p("data"), "--limit", "2", "--no-meshes",
-                                                 "--out", str(e.root / "b2")], 0, "no sparse input of its own", None,
+    (Case("ok-batch-default-samples",
+          lambda e: ["batch", e.p("linear.yaml"), "--dataset", e.p("data"), "--limit", "2", "--no-meshes",
+                     "--out", str(e.root / "b2")], 0, "no sparse input of its own", None,
           "batch on a dataset without sparse input, no --samples"), sampled(200, "b2")),
-    (Case("ok-out-inside-dataset", lambda e: ["batch", e.p("linear.yaml"), "--dataset", str(e.root / "ds"), "--samples", "20",
-                                              "--limit", "2", "--no-meshes", "--out", str(e.root / "ds" / "results")], 0, "",
+    (Case("ok-out-inside-dataset",
+          lambda e: ["batch", e.p("linear.yaml"), "--dataset", str(e.root / "ds"), "--samples", "20",
+                     "--limit", "2", "--no-meshes", "--out", str(e.root / "ds" / "results")], 0, "",
           second_dataset, "batch --out inside the dataset folder"), inside_dataset),
     (Case("ok-train-resume-finished", lambda e: train_run()(e) + ["--resume"], 0, "already trained all 1 epoch", None,
           "train --resume on a finished run", unchanged=True), no_check),
     (Case("ok-set-deform-swap", lambda e: run_args(e, e.p("mesh.yaml"), out=str(e.root / "g"), labels=e.p("labels.png"))
           + ["--set", "deform=gmd"], 0, "", None, "--set deform=gmd on smd with iterations 2"), gmd_defaults),
-    (Case("ok-train-relative-out", lambda e: ["train", e.p("trel.yaml")], 0, "", config("trel.yaml", "out_dir: runs/rel\n"),
-          "train: out_dir relative to the current folder", cwd=""), checkpoints_in("runs/rel")),
+    (Case("ok-train-relative-out", lambda e: ["train", e.p("trel.yaml")], 0, "",
+          config("trel.yaml", "out_dir: runs/rel\n"), "train: out_dir relative to the current folder", cwd=""),
+     checkpoints_in("runs/rel")),
 ]
 
 
@@ -260,17 +286,21 @@ CLI_GOOD_CASES: list[tuple[Case, Callable[[Env, Result | None], None]]] = [
 #: (id, what, statement using IN (the case's in/ folder) and ROOT, expected text of the UsageError)
 API_CASES: list[tuple[str, str, str, str]] = [
     ("api-mistyped-keyword", "complete(..., max_sidee=5)",
-     "depthkit.complete(IN + '/rgb.png', IN + '/sparse.csv', IN + '/k.json', pipeline=IN + '/linear.yaml', max_sidee=5)",
+     "depthkit.complete(IN + '/rgb.png', IN + '/sparse.csv', IN + '/k.json', pipeline=IN + '/linear.yaml', "
+     "max_sidee=5)",
      "unknown keyword argument 'max_sidee'"),
-    ("api-rgb-none", "complete(None, ...)", "depthkit.complete(None, IN + '/sparse.csv', IN + '/k.json')", "rgb: required"),
+    ("api-rgb-none", "complete(None, ...)", "depthkit.complete(None, IN + '/sparse.csv', IN + '/k.json')",
+     "rgb: required"),
     ("api-save-inputs-folder", "Completion.save(the inputs' folder)",
      "depthkit.complete(IN + '/rgb.png', IN + '/sparse.csv', IN + '/k.json', pipeline=IN + '/linear.yaml').save(IN)",
      "would replace the folder holding the input"),
     ("api-save-inputs-overwrite", "Completion.save(the inputs' folder, overwrite=True)",
-     "depthkit.complete(IN + '/rgb.png', IN + '/sparse.csv', IN + '/k.json', pipeline=IN + '/linear.yaml').save(IN, overwrite=True)",
+     "depthkit.complete(IN + '/rgb.png', IN + '/sparse.csv', IN + '/k.json', pipeline=IN + '/linear.yaml')"
+     ".save(IN, overwrite=True)",
      "would replace the folder holding the input"),
     ("api-save-foreign", "Completion.save(a folder of photos)",
-     "depthkit.complete(IN + '/rgb.png', IN + '/sparse.csv', IN + '/k.json', pipeline=IN + '/linear.yaml').save(ROOT + '/photos')",
+     "depthkit.complete(IN + '/rgb.png', IN + '/sparse.csv', IN + '/k.json', pipeline=IN + '/linear.yaml')"
+     ".save(ROOT + '/photos')",
      "pass overwrite=True"),
 ]
 
@@ -289,8 +319,8 @@ def run_api(statement: str, env: Env, python: str = sys.executable, timeout: flo
     done = subprocess.run([python, "-c", code], capture_output=True, env=child_env(), timeout=timeout, cwd=env.root)
     after = tree_hash(env.root)
     changed = sorted(k for k in set(before) | set(after) if before.get(k) != after.get(k))
-    return Result(done.returncode, done.stderr.decode("utf-8", "replace"), done.stdout.decode("utf-8", "replace"), changed,
-                  time.perf_counter() - t0)
+    return Result(done.returncode, done.stderr.decode("utf-8", "replace"), done.stdout.decode("utf-8", "replace"),
+                  changed, time.perf_counter() - t0)
 
 
 def describe_api(r: Result) -> str:

@@ -91,4 +91,5 @@ def test_error_path_does_not_import_open3d_or_torch(template, tmp_path) -> None:
                           text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert done.returncode == 1 and "NaN" in done.stderr
     imported = {line.split("|")[-1].strip() for line in done.stderr.splitlines() if line.startswith("import time:")}
-    assert not imported & {"open3d", "torch", "ray", "pymeshlab"}, sorted(imported & {"open3d", "torch", "ray", "pymeshlab"})
+    assert not imported & {"open3d", "torch", "ray", "pymeshlab"}, \
+        sorted(imported & {"open3d", "torch", "ray", "pymeshlab"})

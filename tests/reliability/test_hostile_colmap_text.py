@@ -279,7 +279,8 @@ def test_a_model_in_which_no_image_observes_a_point_is_refused(root):
 
 def test_a_distorted_cameras_principal_point_outside_its_image_names_that_image(root):
     """Said 'principal point (649.5, 4.0) lies outside the 13x9 image': the camera pycolmap undistorts it to."""
-    sub("cameras", b"PINHOLE 48 36 40.0 40.0 24.0 18.0", b"OPENCV 48 36 40 40 2400 18 0.01 0 0 0")(root / "sparse" / "0")
+    sub("cameras", b"PINHOLE 48 36 40.0 40.0 24.0 18.0",
+        b"OPENCV 48 36 40 40 2400 18 0.01 0 0 0")(root / "sparse" / "0")
     with pytest.raises(DataError, match=r"cameras.txt: camera 1 \(OPENCV 48x36\): principal point \(cx, cy\) = "
                                         r"\(2400, 18\) lies outside the 48x36 image"):
         open_dataset(root)

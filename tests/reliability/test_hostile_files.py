@@ -456,7 +456,9 @@ def test_a_tum_list_timestamp_or_a_kitti_calibration_number_with_an_underscore_i
     rgb.write_text(rgb.read_text().replace("100.000000 rgb", "1_00.000000 rgb", 1))
     refused(tmp_path, seq, f"{rgb}:1: expected 'timestamp filename', got '1_00.000000 rgb/100.000000.png'")
     (tmp_path / "calib.txt").write_text("7_21.5 0 609.6 0 721.5 172.9 0 0 1\n")
-    with pytest.raises(DataError, match=r"calib\.txt: calibration must be 9 \(K\) or 12 \(P_rect\) finite decimal numbers, got '7_21\.5'"):
+    with pytest.raises(DataError,
+                       match=r"calib\.txt: calibration must be 9 \(K\) or 12 \(P_rect\) finite decimal "
+                             r"numbers, got '7_21\.5'"):
         read_calib_txt(tmp_path / "calib.txt", 1242, 375)
     (tmp_path / "calib.txt").write_text("7.215377e+02 0 609.6 0 721.5 172.9 0 0 1\n")
     assert read_calib_txt(tmp_path / "calib.txt", 1242, 375).fx == pytest.approx(721.5377)

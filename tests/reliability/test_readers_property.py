@@ -25,7 +25,9 @@ SHAPE = (6, 8)
 
 numbers = st.one_of(st.integers(-10**6, 10**6), st.integers(), st.floats(allow_nan=True, allow_infinity=True))
 scalars = st.one_of(st.none(), st.booleans(), numbers, st.text(max_size=8))
-json_values = st.recursive(scalars, lambda inner: st.lists(inner, max_size=5) | st.dictionaries(st.text(max_size=6), inner, max_size=5),
+json_values = st.recursive(scalars,
+                           lambda inner: (st.lists(inner, max_size=5)
+                                          | st.dictionaries(st.text(max_size=6), inner, max_size=5)),
                            max_leaves=20)
 
 
@@ -53,8 +55,9 @@ def check_sparse(result) -> None:
 
 
 # -- points: CSV ---------------------------------------------------------------------------
-cell = st.one_of(numbers.map(str), st.sampled_from(["u", "v", "depth", "nan", "inf", "-0", "1e999", "", " ", '"', "#", "\x00",
-                                                     "\ufeff", "3,4", "2.5"]), st.text(max_size=5))
+cell = st.one_of(numbers.map(str),
+                 st.sampled_from(["u", "v", "depth", "nan", "inf", "-0", "1e999", "", " ", '"', "#", "\x00",
+                                   "\ufeff", "3,4", "2.5"]), st.text(max_size=5))
 csv_text = st.lists(st.lists(cell, max_size=5).map(",".join), max_size=8).map("\n".join)
 
 
@@ -71,8 +74,10 @@ def test_points_csv(data: bytes, suffix: str) -> None:
 
 # -- points: JSON --------------------------------------------------------------------------
 triples = st.lists(st.lists(numbers, min_size=3, max_size=3), max_size=6)
-point_dicts = st.lists(st.fixed_dictionaries({"u": numbers, "v": numbers}, optional={"depth": scalars, "z": numbers}), max_size=5)
-json_points = st.one_of(json_values, triples, point_dicts, triples.map(lambda p: {"points": p}), point_dicts.map(lambda p: {"points": p}))
+point_dicts = st.lists(st.fixed_dictionaries({"u": numbers, "v": numbers}, optional={"depth": scalars, "z": numbers}),
+                       max_size=5)
+json_points = st.one_of(json_values, triples, point_dicts, triples.map(lambda p: {"points": p}),
+                        point_dicts.map(lambda p: {"points": p}))
 
 
 @SETTINGS
@@ -157,14 +162,15 @@ def test_depth_npy(data: bytes, scale, max_depth) -> None:
 
 
 # -- pipeline YAML -------------------------------------------------------------------------
-names = st.sampled_from(["segment", "edge", "predict", "project", "triangulate", "deform", "rasterize", "linear", "guided",
-                         "labels", "canny", "felzenszwalb", "smd", "grid", "pinhole", "raycast", "nope", "predict.linear", ""])
+names = st.sampled_from(["segment", "edge", "predict", "project", "triangulate", "deform", "rasterize", "linear",
+                         "guided", "labels", "canny", "felzenszwalb", "smd", "grid", "pinhole", "raycast", "nope",
+                         "predict.linear", ""])
+param_names = st.sampled_from(["spacing", "scale", "iterations", "path", "x", "sigma"])
 stage_entries = st.fixed_dictionaries({}, optional={"stage": names, "plugin": names, "type": names,
-                                                   "params": st.dictionaries(st.sampled_from(["spacing", "scale", "iterations",
-                                                                                               "path", "x", "sigma"]),
-                                                                             scalars, max_size=3)})
-pipelines = st.one_of(st.lists(stage_entries, max_size=4), st.fixed_dictionaries({"stages": st.lists(stage_entries, max_size=3)},
-                                                                                optional={"inputs": json_values, "name": scalars}),
+                                                   "params": st.dictionaries(param_names, scalars, max_size=3)})
+pipelines = st.one_of(st.lists(stage_entries, max_size=4),
+                      st.fixed_dictionaries({"stages": st.lists(stage_entries, max_size=3)},
+                                           optional={"inputs": json_values, "name": scalars}),
                       json_values)
 
 
@@ -173,7 +179,8 @@ def _yaml(data) -> str:
 
 
 @SETTINGS
-@given(st.one_of(pipelines.map(_yaml), st.binary(max_size=200), st.text(max_size=80)), st.sampled_from([".yaml", ".json"]))
+@given(st.one_of(pipelines.map(_yaml), st.binary(max_size=200), st.text(max_size=80)),
+       st.sampled_from([".yaml", ".json"]))
 def test_pipeline_file(data, suffix: str) -> None:
     path = write("p" + suffix, data)
     pipe = attempt(Pipeline.from_file, path)

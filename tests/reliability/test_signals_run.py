@@ -3,12 +3,12 @@ and `--out` either exactly as before or the complete new run (a signal after the
 
 Timing: calibration (two runs side by side, as the trials run; the shorter) measures how long
 `run` takes once its signal handlers are in (the moment is read from /proc/PID/status, so
-interpreter start-up, which no Python program can guard, is not mistaken for depthkit). The 12 moments per signal are stratified over that span
-(one random moment in each twelfth, seeded; 20 until the suite neared 10 minutes on 2 cores), so start-up, loading, the lazy `import open3d`,
-every stage, the PLY writes and the swap are all hit; SIGINT and SIGTERM trials of one stratum
-run side by side. The machine is shared and its load changes by the minute: a trial whose run
-ended before its moment came (quicker than the calibration) is run again with the moment at the
-same fraction of that run's own length (at most twice).
+interpreter start-up, which no Python program can guard, is not mistaken for depthkit). The 12 moments per signal
+are stratified over that span (one random moment in each twelfth, seeded; 20 until the suite neared 10 minutes on
+2 cores), so start-up, loading, the lazy `import open3d`, every stage, the PLY writes and the swap are all hit;
+SIGINT and SIGTERM trials of one stratum run side by side. The machine is shared and its load changes by the
+minute: a trial whose run ended before its moment came (quicker than the calibration) is run again with the
+moment at the same fraction of that run's own length (at most twice).
 """
 from __future__ import annotations
 
@@ -29,7 +29,8 @@ from depthkit.io.manifest import changed_files, read_manifest
 
 TRIALS = 12
 pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("sigint_default"),
-              pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux /proc to see the handlers")]
+              pytest.mark.skipif(not Path("/proc/self/status").exists(),
+                                 reason="needs Linux /proc to see the handlers")]
 
 
 def handlers_installed(pid: int) -> bool:
@@ -151,9 +152,11 @@ def test_kill_9_leaves_the_old_folder_and_the_next_run_clears_its_staging(setup)
     folder = root / "killed"
     shutil.copytree(previous, folder / "out")
     old = tree_hash(folder / "out")
-    p = subprocess.Popen(command(root, folder / "out"), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=child_env())
+    p = subprocess.Popen(command(root, folder / "out"), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                         env=child_env())
     deadline = time.perf_counter() + 60
-    while p.poll() is None and not [e for e in os.listdir(folder) if ".depthkit-staging-" in e] and time.perf_counter() < deadline:
+    while (p.poll() is None and not [e for e in os.listdir(folder) if ".depthkit-staging-" in e]
+           and time.perf_counter() < deadline):
         time.sleep(0.002)
     p.kill()
     p.wait()

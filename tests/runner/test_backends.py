@@ -125,7 +125,8 @@ def test_a_worker_killed_mid_run_has_its_frame_rerun(six, reference, tmp_path, b
     killed: list[int] = []
     watcher = threading.Thread(target=_kill_a_worker_mid_frame, args=(out, killed))
     watcher.start()
-    summary, report = run_batch(Pipeline.from_data(MESH), six[:4], SAMPLING, out, progress=False, backend=backend, jobs=2)
+    summary, report = run_batch(Pipeline.from_data(MESH), six[:4], SAMPLING, out, progress=False, backend=backend,
+                                jobs=2)
     watcher.join()
     assert killed, "no worker was killed"
     assert summary["failed"] == [] and summary["completed"] == 4
@@ -144,13 +145,15 @@ def test_resume_across_backends(six, reference, tmp_path, ray_session) -> None:
     first = {p.parent.name: p.stat().st_mtime_ns for p in (out / "frames").glob("*/record.json")}
     summary, report = run_evaluation(pipe, six, SAMPLING, out_dir=out, progress=False, resume=True)
     assert report.execution["skipped"] == 3 and report.execution["ran"] == 3
-    assert {p.parent.name: p.stat().st_mtime_ns for p in (out / "frames").glob("*/record.json") if p.parent.name in first} == first
+    assert {p.parent.name: p.stat().st_mtime_ns for p in (out / "frames").glob("*/record.json")
+            if p.parent.name in first} == first
     clean = tmp_path / "eval-clean"
     run_evaluation(pipe, six, SAMPLING, out_dir=clean, progress=False)
     assert tree(out) == tree(clean)  # same backend (local, jobs 1) at the end: byte-identical but timings
     # batch: a partial folder from the local pool, resumed on Ray
     part = tmp_path / "batch"
     run_batch(Pipeline.from_data(MESH), six[:2], SAMPLING, part, progress=False, jobs=2)
-    summary, report = run_batch(Pipeline.from_data(MESH), six, SAMPLING, part, progress=False, backend="ray", resume=True)
+    summary, report = run_batch(Pipeline.from_data(MESH), six, SAMPLING, part, progress=False, backend="ray",
+                                resume=True)
     assert report.execution["skipped"] == 2
     assert results(part) == results(reference)

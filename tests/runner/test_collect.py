@@ -13,8 +13,9 @@ from depthkit.runner import RunSpec, iter_frames, parse_jobs
 def _spec(nyu_dir, limit=3, stages=None):
     ds = open_dataset(nyu_dir, limit=limit)
     pipe = Pipeline.from_data(stages or [{"stage": "predict", "plugin": "linear"}])
-    return RunSpec(ds, pipe.resolved_data(), {"samples": 100, "seed": 0}, available=("gt", "intrinsics", "rgb", "sparse"),
-                   task="collect", collect=("depth", "rgb", "intrinsics", "aux"))
+    return RunSpec(ds, pipe.resolved_data(), {"samples": 100, "seed": 0},
+                   available=("gt", "intrinsics", "rgb", "sparse"), task="collect",
+                   collect=("depth", "rgb", "intrinsics", "aux"))
 
 
 def test_serial_and_pool_give_the_same_frames_in_dataset_order(nyu_dir) -> None:

@@ -85,15 +85,18 @@ def test_a_bad_frame_is_recorded_and_the_others_complete(small_nyu, linear, tmp_
 def test_resume_recomputes_a_frame_whose_input_changed_or_whose_pipeline_differs(small_nyu, linear, tmp_path) -> None:
     shutil.copy(small_nyu / "rgb" / "0001.png", small_nyu / "rgb" / "0009.png")  # a readable 0009
     out = tmp_path / "b"
-    assert invoke(["-q", "batch", str(linear), "--dataset", str(small_nyu), "--samples", "50", "--out", str(out)]).exit_code == 0
+    assert invoke(["-q", "batch", str(linear), "--dataset", str(small_nyu), "--samples", "50", "--out",
+                   str(out)]).exit_code == 0
     mtimes = {n: (out / n / "depth.png").stat().st_mtime_ns for n in FRAMES}
     time.sleep(0.01)
     os.utime(small_nyu / "depth" / "0002.png")  # an input touched: 0002 runs again
-    again = invoke(["-q", "batch", str(linear), "--dataset", str(small_nyu), "--samples", "50", "--out", str(out), "--resume"])
+    again = invoke(["-q", "batch", str(linear), "--dataset", str(small_nyu), "--samples", "50", "--out", str(out),
+                    "--resume"])
     assert again.exit_code == 0
     now = {n: (out / n / "depth.png").stat().st_mtime_ns for n in FRAMES}
     assert [n for n in FRAMES if now[n] != mtimes[n]] == ["0002"]
-    other = invoke(["-q", "batch", str(linear), "--dataset", str(small_nyu), "--samples", "60", "--out", str(out), "--resume"])
+    other = invoke(["-q", "batch", str(linear), "--dataset", str(small_nyu), "--samples", "60", "--out", str(out),
+                    "--resume"])
     assert other.exit_code == 0
     assert json.loads((out / "0001" / "metrics.json").read_text())["samples"] == 60  # other sampling: all rerun
 

@@ -52,12 +52,15 @@ def one_trial(args: tuple[int, str, Path, Path, Path, dict[str, str], dict[str, 
         return f"trial {seed} {sig}: staging left: {staging(out)}"
     if tree(out) == before:  # stopped in time: the old folder is untouched and the exit code says why
         expected = 130 if sig == "INT" else 143
-        return "stopped" if proc.returncode == expected else f"trial {seed} {sig}: exit code {proc.returncode}, stderr {err!r}"
+        if proc.returncode == expected:
+            return "stopped"
+        return f"trial {seed} {sig}: exit code {proc.returncode}, stderr {err!r}"
     if tree(out, ("timings.json",)) == clean:  # the swap had happened: the new run is whole
         return "" if proc.returncode in (0, 130, 143, -2, -15) else f"trial {seed}: exit code {proc.returncode}"
     now = tree(out)
     diff = sorted(k for k in set(now) | set(before) if now.get(k) != before.get(k))
-    return f"trial {seed} {sig}: --out is neither the old folder nor the new run (rc {proc.returncode}, {err!r}, differs: {diff[:6]})"
+    return (f"trial {seed} {sig}: --out is neither the old folder nor the new run "
+            f"(rc {proc.returncode}, {err!r}, differs: {diff[:6]})")
 
 
 @pytest.fixture(scope="module")
@@ -101,7 +104,8 @@ def test_kill_9_then_resume_equals_a_clean_run(tmp_path, nyu_dir) -> None:
     out = tmp_path / "killed"
     proc = subprocess.Popen(batch_cmd(pipe, nyu_dir, out, "--jobs", "2", limit=4), stderr=subprocess.PIPE)
     t0 = time.monotonic()
-    while not any((out / n / "manifest.json").is_file() for n in ("0001", "0002", "0009")) and time.monotonic() - t0 < 60:
+    while (not any((out / n / "manifest.json").is_file() for n in ("0001", "0002", "0009"))
+           and time.monotonic() - t0 < 60):
         time.sleep(0.005)
     proc.kill()  # SIGKILL to the driver only: its workers die with it (PR_SET_PDEATHSIG)
     proc.wait(timeout=30)

@@ -58,8 +58,8 @@ def test_batches_use_the_configured_sampler():
 
 def test_training_patches_cut_every_array_alike_and_validation_keeps_the_whole_crop():
     ds = SyntheticDataset(2, width=60, height=40)
-    cfg = config_from_dict({"crop": [48, 32], "patch": [24, 16], "samples": 60, "loss": "l1", "edges": None, "prior_draws": 0,
-                            "model": {"name": "ednet", "in_channels": 5, "residual": True}})
+    cfg = config_from_dict({"crop": [48, 32], "patch": [24, 16], "samples": 60, "loss": "l1", "edges": None,
+                            "prior_draws": 0, "model": {"name": "ednet", "in_channels": 5, "residual": True}})
     item = FrameBatches(ds, [0], cfg, True, None, uses_prior=True)[0]
     assert {k: tuple(v.shape[-2:]) for k, v in item.items()} == {k: (16, 24) for k in item}
     mask = item["sparse"][0].numpy() > 0

@@ -35,7 +35,8 @@ def test_alpha_one_is_plain_l1_and_gradients_flow():
 
 
 def test_make_loss():
-    assert float(make_loss("edge_l1", 10.0)(PRED, GT, EDGES)) == pytest.approx(float(edge_weighted_l1(PRED, GT, EDGES, 10.0)))
+    assert (float(make_loss("edge_l1", 10.0)(PRED, GT, EDGES))
+            == pytest.approx(float(edge_weighted_l1(PRED, GT, EDGES, 10.0))))
     assert float(make_loss("l2")(PRED, GT, None)) == pytest.approx(float(masked_l2(PRED, GT)))
     with pytest.raises(UsageError):
         make_loss("huber")

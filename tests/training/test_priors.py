@@ -33,7 +33,8 @@ def test_cache_is_keyed_by_predictor_parameters_and_sample_draw(tmp_path):
     again = _cache(tmp_path)
     assert again.folder == a.folder and again.build(data, [0, 1], []) == 0
     # another parameter of the predictor (or another predictor): another key, computed afresh
-    other = _cache(tmp_path, [GUIDED[0], {"stage": "predict", "plugin": "guided", "params": {"use": "labels", "spacing": 2.0}}])
+    other = _cache(tmp_path,
+                   [GUIDED[0], {"stage": "predict", "plugin": "guided", "params": {"use": "labels", "spacing": 2.0}}])
     linear = _cache(tmp_path, ["predict.linear"])
     assert len({a.folder, other.folder, linear.folder}) == 3
     assert other.build(data, [0], []) == 3
@@ -51,7 +52,8 @@ def test_a_cache_file_built_with_other_parameters_is_rebuilt_not_reused(tmp_path
     data = SyntheticDataset(1, width=60, height=40)
     sample = data[0]
     good = _cache(tmp_path / "a")
-    other = _cache(tmp_path / "b", [GUIDED[0], {"stage": "predict", "plugin": "guided", "params": {"use": "labels", "spacing": 2.0}}])
+    other = _cache(tmp_path / "b",
+                   [GUIDED[0], {"stage": "predict", "plugin": "guided", "params": {"use": "labels", "spacing": 2.0}}])
     expected = good.entry(sample, 0).prior
     wrong = other.entry(sample, 0).prior
     # a file written with other parameters ends up where this cache looks (copied, renamed folder...)

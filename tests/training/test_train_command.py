@@ -20,7 +20,8 @@ def test_unknown_key_is_one_line_exit_2(tmp_path):
     cfg.write_text("data: x\nepoch: 3\n")
     r = _run([str(cfg)])
     assert r.exit_code == 2
-    assert "unknown key 'epoch'" in r.output and "did you mean 'epochs'" in r.output and len(r.output.strip().splitlines()) == 1
+    assert "unknown key 'epoch'" in r.output and "did you mean 'epochs'" in r.output
+    assert len(r.output.strip().splitlines()) == 1
 
 
 def test_override_that_is_not_yaml_is_one_line_exit_2(tmp_path):
@@ -52,7 +53,8 @@ def test_unmatched_dataset_folder_names_the_file(tmp_path):
     cv2.imwrite(str(root / "rgb" / "a.png"), np.zeros((8, 8, 3), np.uint8))
     cv2.imwrite(str(root / "rgb" / "b.png"), np.zeros((8, 8, 3), np.uint8))
     cv2.imwrite(str(root / "depth" / "a.png"), np.ones((8, 8), np.uint16))
-    (root / "intrinsics.json").write_text(json.dumps({"fx": 8.0, "fy": 8.0, "cx": 4.0, "cy": 4.0, "width": 8, "height": 8, "depth_scale": 1000}))
+    (root / "intrinsics.json").write_text(json.dumps({"fx": 8.0, "fy": 8.0, "cx": 4.0, "cy": 4.0, "width": 8,
+                                                      "height": 8, "depth_scale": 1000}))
     cfg = tmp_path / "c.yaml"
     cfg.write_text(yaml.safe_dump({"data": str(root), "out_dir": str(tmp_path / "run")}))
     r = _run([str(cfg)])

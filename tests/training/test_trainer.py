@@ -145,8 +145,10 @@ def test_residual_model_fits_real_frames_at_the_shipped_lr(nyu_train_dir):
 
 def test_guided_prior_confidence_model_trains_from_the_shared_prior_cache(tmp_path):
     """A prior-fed model fills the cache once (K draws per frame + validation) and a second run reuses it."""
-    prior = [{"stage": "segment", "plugin": "felzenszwalb"}, {"stage": "predict", "plugin": "guided", "params": {"use": "labels"}}]
-    model = {**TINY, "in_channels": 5, "residual": True, "confidence": True, "prior": prior, "normalisation": {"depth_scale": "median"}}
+    prior = [{"stage": "segment", "plugin": "felzenszwalb"},
+             {"stage": "predict", "plugin": "guided", "params": {"use": "labels"}}]
+    model = {**TINY, "in_channels": 5, "residual": True, "confidence": True, "prior": prior,
+             "normalisation": {"depth_scale": "median"}}
     data = SyntheticDataset(6, width=56, height=40)
     cfg = _cfg(tmp_path, epochs=2, model=model, samples=[10, 40], samples_dist="log", prior_draws=2,
                prior_cache=str(tmp_path / "cache"), loss_space="relative", confidence_weight=0.1, lr=1e-3)
