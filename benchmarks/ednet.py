@@ -51,7 +51,8 @@ SPEED_SPECS = [
     ("EDNet-32, φ=0, base width 16, 5 ch, confidence (shipped)",
      {"name": "ednet", "variant": 32, "base_width": 16, "in_channels": 5, "residual": True, "confidence": True}),
     ("Ma ResNet-18", {"name": "ma", "layers": 18}),
-    ("Ma ResNet-18, 5 ch, confidence", {"name": "ma", "layers": 18, "in_channels": 5, "residual": True, "confidence": True}),
+    ("Ma ResNet-18, 5 ch, confidence",
+     {"name": "ma", "layers": 18, "in_channels": 5, "residual": True, "confidence": True}),
     ("Ma ResNet-50", {"name": "ma", "layers": 50}),
 ]
 
@@ -78,7 +79,8 @@ def speed_table(repeats: int = 5) -> list[dict]:
                 t0 = time.perf_counter()
                 model(rgb, sparse, prior)
                 times.setdefault(label, []).append(1000 * (time.perf_counter() - t0))
-    rows = [{"model": label, "spec": model.spec, "parameters": count_parameters(model), "cpu_ms": statistics.median(times[label])}
+    rows = [{"model": label, "spec": model.spec, "parameters": count_parameters(model),
+             "cpu_ms": statistics.median(times[label])}
             for label, model, _ in models]
     for r in rows:
         print(f"speed: {r['model']}: {r['parameters']:,} parameters, {r['cpu_ms']:.0f} ms", file=sys.stderr)
@@ -138,14 +140,17 @@ def open_frames(args: argparse.Namespace):
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default=str(REPO.parent / "shared" / "data" / "nyu_depth_v2"), help="test frames (NYU folder)")
+    ap.add_argument("--data", default=str(REPO.parent / "shared" / "data" / "nyu_depth_v2"),
+                    help="test frames (NYU folder)")
     ap.add_argument("--val-data", default=str(REPO.parent / "shared" / "data" / "nyu_depth_v2_train"),
                     help="training folder whose office_0011 frames --val scores")
-    ap.add_argument("--val", action="store_true", help=f"score the validation scene ({VAL_FRAMES} frames of {VAL_SCENE})")
+    ap.add_argument("--val", action="store_true",
+                    help=f"score the validation scene ({VAL_FRAMES} frames of {VAL_SCENE})")
     ap.add_argument("--samples", type=int, nargs="+", default=[50, 100, 200, 500], help="sparse sample counts")
     ap.add_argument("--seed", type=int, default=0, help="sampling seed")
     ap.add_argument("--limit", type=int, default=None, help="first N frames only")
-    ap.add_argument("--checkpoint", action="append", default=[], metavar="LABEL=PATH", help="a trained model (repeatable)")
+    ap.add_argument("--checkpoint", action="append", default=[], metavar="LABEL=PATH",
+                    help="a trained model (repeatable)")
     ap.add_argument("--no-smd", action="store_true", help="skip the SMD columns")
     ap.add_argument("--speed", action="store_true", help="add the parameter / CPU-time table")
     ap.add_argument("--json", default=None, help="write every figure to this JSON file")
@@ -191,7 +196,8 @@ def main(argv: list[str] | None = None) -> int:
     where = f"{VAL_SCENE} (validation scene, {len(frames)} frames)" if args.val else f"{len(frames)} NYU test frames"
     print(f"\n{where}, seed {args.seed}, per-image means; s/frame is the whole chain's wall time\n")
     smd_head = "" if args.no_smd else " + SMD: MAE | + SMD: RMSE |"
-    print(f"| samples | method | MAE | RMSE |{smd_head} s/frame |\n|---|---|---|---|{'' if args.no_smd else '---|---|'}---|")
+    print(f"| samples | method | MAE | RMSE |{smd_head} s/frame |\n"
+          f"|---|---|---|---|{'' if args.no_smd else '---|---|'}---|")
     for r in out["rows"]:
         smd = "" if args.no_smd else f" {r['smd_mae']:.4f} | {r['smd_rmse']:.4f} |"
         s = r["smd_seconds_per_frame"] if not args.no_smd else r["seconds_per_frame"]

@@ -109,7 +109,8 @@ def score(frames: list[dict], params) -> dict[str, float]:
         for name, pred in (("guided", arr["guided"]), ("linear", arr["linear"]), ("learned blend", blend(params, arr))):
             e = pred[valid] - arr["gt"][valid]
             rows[name].append((float(np.abs(e).mean()), float(np.sqrt((e * e).mean()))))
-    return {f"{k}:{m}": statistics.mean(v[i] for v in vals) for k, vals in rows.items() for i, m in enumerate(("mae", "rmse"))}
+    return {f"{k}:{m}": statistics.mean(v[i] for v in vals)
+            for k, vals in rows.items() for i, m in enumerate(("mae", "rmse"))}
 
 
 def load(frames, label: str, samples_of, seed_of) -> list[dict]:
@@ -146,16 +147,20 @@ def main(argv: list[str] | None = None) -> int:
     val_idx = [i for i, s in enumerate(ds.scenes) if s == "office_0011"]
     pick = np.linspace(0, len(train_idx) - 1, args.train_frames).round().astype(int)
     counts = [50, 100, 200, 500]
-    train = load(ds.subset([train_idx[i] for i in pick]), "blend train frames", lambda i: counts[i % 4], lambda i: 1000 + i)
+    train = load(ds.subset([train_idx[i] for i in pick]), "blend train frames", lambda i: counts[i % 4],
+                 lambda i: 1000 + i)
     vpick = np.linspace(0, len(val_idx) - 1, 60).round().astype(int)
-    val = load(ds.subset([val_idx[i] for i in vpick]), "blend validation frames", lambda i: args.samples, lambda i: args.seed)
+    val = load(ds.subset([val_idx[i] for i in vpick]), "blend validation frames", lambda i: args.samples,
+               lambda i: args.seed)
     params = fit(train, seed=args.seed)
     result = {"features": FEATURES, "a": params[0].tolist(), "b": params[1].tolist(), "train_frames": len(train),
               "samples": args.samples, "seed": args.seed, "validation": score(val, params)}
     if not args.no_test:
-        test = load(open_dataset(args.data, protocol="auto"), "blend test frames", lambda i: args.samples, lambda i: args.seed)
+        test = load(open_dataset(args.data, protocol="auto"), "blend test frames", lambda i: args.samples,
+                    lambda i: args.seed)
         result["test"] = score(test, params)
-    print(f"\nlearned blend, fitted on {len(train)} training-scene frames; {args.samples} samples, seed {args.seed}, per-image means\n")
+    print(f"\nlearned blend, fitted on {len(train)} training-scene frames; {args.samples} samples, seed {args.seed}, "
+          "per-image means\n")
     print("| split | method | MAE | RMSE | MAE / guided | RMSE / guided |\n|---|---|---|---|---|---|")
     for split in ("validation", "test"):
         if split not in result:

@@ -1,7 +1,8 @@
 """Is there a correction of the guided prior to learn from 3 training scenes? A per-pixel boosted-tree probe (issue 14).
 
     .venv/bin/python -m pip install scikit-learn   # this probe only; not a depthkit dependency
-    .venv/bin/python benchmarks/ednet_boosted.py CONFIG [--draws 2] [--pixels 1000] [--limit N] [--json PATH] [--no-test] [--by-scenes]
+    .venv/bin/python benchmarks/ednet_boosted.py CONFIG [--draws 2] [--pixels 1000] [--limit N] [--json PATH] \\
+        [--no-test] [--by-scenes]
 
 CONFIG is a training config (`samples/nyu-ednet-aux-train.yaml`): its data, scene-wise split,
 validation frames and prior cache (felzenszwalb → guided, K cached draws per training frame) are used.
@@ -123,7 +124,8 @@ def mlp_curve(x: np.ndarray, y: np.ndarray, val: list[tuple], epochs: int, seed:
             loss.backward()
             opt.step()
         out.append({"epoch": epoch + 1, **scores(correct, val)})
-        print(f"ednet_boosted: MLP epoch {epoch + 1}: validation MAE ×{out[-1]['mae_ratio']:.4f}", file=sys.stderr, flush=True)
+        print(f"ednet_boosted: MLP epoch {epoch + 1}: validation MAE ×{out[-1]['mae_ratio']:.4f}", file=sys.stderr,
+              flush=True)
     return out
 
 
@@ -157,10 +159,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--draws", type=int, default=2, help="cached draws per training frame (default 2)")
     ap.add_argument("--pixels", type=int, default=1000, help="random valid pixels per draw (default 1000)")
     ap.add_argument("--mlp-epochs", type=int, default=4)
-    ap.add_argument("--limit", type=int, default=None, help="at most N training and N validation frames (evenly spaced)")
+    ap.add_argument("--limit", type=int, default=None,
+                    help="at most N training and N validation frames (evenly spaced)")
     ap.add_argument("--test-data", default=None, help="curated NYU frames (default $DEPTHKIT_DATA/nyu_depth_v2)")
     ap.add_argument("--no-test", action="store_true", help="validation only")
-    ap.add_argument("--by-scenes", action="store_true", help="refit on every subset of the training scenes (equal rows)")
+    ap.add_argument("--by-scenes", action="store_true",
+                    help="refit on every subset of the training scenes (equal rows)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     try:
@@ -218,7 +222,8 @@ def _run(args: argparse.Namespace) -> int:
             row_scenes += [str(keys[index][1])] * len(pick)
             ys.append(np.log(gt.ravel()[pick] / np.maximum(prior.ravel()[pick], 1e-3)))
         if (n + 1) % 100 == 0 or n + 1 == len(train_idx):
-            print(f"ednet_boosted: features of {n + 1}/{len(train_idx)} training frames {time.perf_counter() - t0:.0f} s",
+            print(f"ednet_boosted: features of {n + 1}/{len(train_idx)} training frames "
+                  f"{time.perf_counter() - t0:.0f} s",
                   file=sys.stderr, flush=True)
     x, y = np.concatenate(xs), np.clip(np.concatenate(ys), -1.0, 1.0)
     val = []
@@ -236,7 +241,8 @@ def _run(args: argparse.Namespace) -> int:
         row = {"learning_rate": lr, "trees": trees, "leaves": leaves, "min_leaf": leaf,
                "seconds": round(time.perf_counter() - t, 1), **scores(model.predict, val)}
         result["trees"].append(row)
-        print(f"ednet_boosted: trees {lr}/{trees}/{leaves}/{leaf}: validation MAE ×{row['mae_ratio']:.4f}", file=sys.stderr, flush=True)
+        print(f"ednet_boosted: trees {lr}/{trees}/{leaves}/{leaf}: validation MAE ×{row['mae_ratio']:.4f}",
+              file=sys.stderr, flush=True)
         if best is None or row["mae"] < best["mae"]:
             best, best_model = row, model
     result["chosen"] = {k: best[k] for k in ("learning_rate", "trees", "leaves", "min_leaf")}
@@ -249,7 +255,8 @@ def _run(args: argparse.Namespace) -> int:
         from depthkit.datasets import open_dataset
         from depthkit.pipeline import Pipeline
 
-        data = args.test_data or str(Path(os.environ.get("DEPTHKIT_DATA", REPO.parent / "shared" / "data")) / "nyu_depth_v2")
+        data = args.test_data or str(Path(os.environ.get("DEPTHKIT_DATA", REPO.parent / "shared" / "data"))
+                                     / "nyu_depth_v2")
         pipe = Pipeline.from_file(REPO / "samples" / "nyu.yaml")
         built, frames = None, []
         for item in open_dataset(data):
@@ -268,12 +275,14 @@ def _run(args: argparse.Namespace) -> int:
         print(f"| trees: lr {r['learning_rate']}, {r['trees']} trees, {r['leaves']} leaves, leaf ≥ {r['min_leaf']} | "
               f"{r['mae']:.5f} ({r['mae_ratio']:.4f}) | {r['rmse']:.4f} ({r['rmse_ratio']:.4f}) |")
     for r in result["mlp"]:
-        print(f"| MLP, epoch {r['epoch']} | {r['mae']:.5f} ({r['mae_ratio']:.4f}) | {r['rmse']:.4f} ({r['rmse_ratio']:.4f}) |")
+        print(f"| MLP, epoch {r['epoch']} | {r['mae']:.5f} ({r['mae_ratio']:.4f}) | {r['rmse']:.4f} "
+              f"({r['rmse_ratio']:.4f}) |")
     if "by_scenes" in result:
         print(f"\n| training scenes ({result['by_scenes'][0]['rows']:,} rows each) | validation MAE (× prior) | "
               "validation RMSE (× prior) |\n|---|---|---|")
         for r in result["by_scenes"]:
-            print(f"| {', '.join(r['scenes'])} | {r['mae']:.5f} ({r['mae_ratio']:.4f}) | {r['rmse']:.4f} ({r['rmse_ratio']:.4f}) |")
+            print(f"| {', '.join(r['scenes'])} | {r['mae']:.5f} ({r['mae_ratio']:.4f}) | {r['rmse']:.4f} "
+                  f"({r['rmse_ratio']:.4f}) |")
         for k in sorted({len(r["scenes"]) for r in result["by_scenes"]}):
             mean = np.mean([r["mae_ratio"] for r in result["by_scenes"] if len(r["scenes"]) == k])
             print(f"\n{k} scene(s): mean validation MAE ×{mean:.4f}", end="")

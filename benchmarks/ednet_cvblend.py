@@ -37,7 +37,8 @@ TAUS = (0.0, 0.25, 0.5, 1.0)
 SETS = {"gl": ("guided", "linear"), "gln": ("guided", "linear", "nearest")}
 
 
-GUIDED = [{"stage": "segment", "plugin": "felzenszwalb"}, {"stage": "predict", "plugin": "guided", "params": {"use": "labels"}}]
+GUIDED = [{"stage": "segment", "plugin": "felzenszwalb"},
+          {"stage": "predict", "plugin": "guided", "params": {"use": "labels"}}]
 _PLUGINS: list = []
 
 
@@ -89,7 +90,8 @@ def frame_rows(frame, folds: int, seed: int, settings) -> dict[str, tuple[float,
 
     rows = {"guided alone": score(full["guided"]), "linear alone": score(full["linear"])}
     spacing = np.sqrt(sparse.size / len(z))
-    maps = {s: {c: spread(v, u, errors[c], sparse.shape, s * spacing) for c in errors} for s in {s for s, _, _ in settings}}
+    maps = {s: {c: spread(v, u, errors[c], sparse.shape, s * spacing) for c in errors}
+            for s in {s for s, _, _ in settings}}
     for s, t, name in settings:
         cands = SETS[name]
         e = np.stack([maps[s][c] for c in cands])
@@ -106,7 +108,8 @@ def frame_rows(frame, folds: int, seed: int, settings) -> dict[str, tuple[float,
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default=str(REPO.parent / "shared" / "data" / "nyu_depth_v2"), help="test frames (NYU folder)")
+    ap.add_argument("--data", default=str(REPO.parent / "shared" / "data" / "nyu_depth_v2"),
+                    help="test frames (NYU folder)")
     ap.add_argument("--val-data", default=str(REPO.parent / "shared" / "data" / "nyu_depth_v2_train"))
     ap.add_argument("--val", action="store_true", help="score the validation scene (60 frames of office_0011)")
     ap.add_argument("--samples", type=int, default=200)
@@ -135,7 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     base = statistics.mean(p["guided alone"][0] for p in per)
     base_rmse = statistics.mean(p["guided alone"][1] for p in per)
     split = "validation scene office_0011" if args.val else "test"
-    print(f"\n{len(frames)} frames ({split}), {args.samples} samples, seed {args.seed}, {args.folds} folds, per-image means\n")
+    print(f"\n{len(frames)} frames ({split}), {args.samples} samples, seed {args.seed}, {args.folds} folds, "
+          "per-image means\n")
     print("| method | MAE | RMSE | MAE / guided | RMSE / guided |\n|---|---|---|---|---|")
     rows = []
     for key in per[0]:

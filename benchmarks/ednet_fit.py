@@ -25,7 +25,8 @@ import depthkit  # noqa: E402,F401  (first: it keeps OpenBLAS single-threaded be
 
 
 def cached_inputs(cache, sample, crop, draw):
-    """(rgb 1×3×H×W, sparse, prior 1×1×H×W tensors, gt H×W, prior H×W) of `sample`'s cached draw `draw` (None = validation)."""
+    """(rgb 1×3×H×W, sparse, prior 1×1×H×W tensors, gt H×W, prior H×W) of `sample`'s cached draw `draw`
+    (None = validation)."""
     import numpy as np
     import torch
 
@@ -92,12 +93,15 @@ def main(argv: list[str] | None = None) -> int:
                      "mae_ratio": mae / statistics.mean(v[0] for v in base),
                      "better_frames": sum(v[0] < b[0] for v, b in zip(vals, base, strict=True))})
     print(f"\n{args.config}: per-image means, metres\n")
-    print("| split | method | frames | MAE | RMSE | MAE / prior | frames better than the prior |\n|---|---|---|---|---|---|---|")
+    print("| split | method | frames | MAE | RMSE | MAE / prior | frames better than the prior |\n"
+          "|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['split']} | {r['method']} | {r['frames']} | {r['mae']:.4f} | {r['rmse']:.4f} | {r['mae_ratio']:.4f} | "
+        print(f"| {r['split']} | {r['method']} | {r['frames']} | {r['mae']:.4f} | {r['rmse']:.4f} | "
+              f"{r['mae_ratio']:.4f} | "
               f"{r['better_frames'] if r['method'] != 'prior alone' else '–'} |")
     if args.json:
-        Path(args.json).write_text(json.dumps({"config": args.config, "checkpoints": args.checkpoint, "rows": rows}, indent=1) + "\n")
+        Path(args.json).write_text(json.dumps({"config": args.config, "checkpoints": args.checkpoint, "rows": rows},
+                                              indent=1) + "\n")
     return 0
 
 

@@ -49,7 +49,8 @@ def frame_errors(preds: dict, gt) -> dict[str, float]:
         rows[f"blend w={w}"] = np.abs(w * signed["guided"] + (1 - w) * signed["linear"])
     rows["oracle per image (guided | linear)"] = min((err["guided"], err["linear"]), key=lambda e: float(e.mean()))
     rows["oracle per pixel (guided | linear)"] = np.minimum(err["guided"], err["linear"])
-    rows["oracle per pixel (guided | linear | nearest)"] = np.minimum.reduce([err["guided"], err["linear"], err["nearest"]])
+    rows["oracle per pixel (guided | linear | nearest)"] = np.minimum.reduce([err["guided"], err["linear"],
+                                                                              err["nearest"]])
     out = {}
     for k, e in rows.items():
         out[f"{k}:mae"] = float(e.mean())
@@ -66,7 +67,8 @@ def frame_errors(preds: dict, gt) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default=str(REPO.parent / "shared" / "data" / "nyu_depth_v2"), help="test frames (NYU folder)")
+    ap.add_argument("--data", default=str(REPO.parent / "shared" / "data" / "nyu_depth_v2"),
+                    help="test frames (NYU folder)")
     ap.add_argument("--val-data", default=str(REPO.parent / "shared" / "data" / "nyu_depth_v2_train"),
                     help="training folder whose office_0011 frames --val scores")
     ap.add_argument("--val", action="store_true", help="score the validation scene (60 frames of office_0011)")
@@ -99,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     print("| method | MAE | RMSE | MAE / guided |\n|---|---|---|---|")
     names = [k[:-4] for k in mean if k.endswith(":mae")]
     for k in names:
-        print(f"| {k} | {mean[k + ':mae']:.4f} | {mean[k + ':rmse']:.4f} | {mean[k + ':mae'] / mean['guided:mae']:.3f} |")
+        print(f"| {k} | {mean[k + ':mae']:.4f} | {mean[k + ':rmse']:.4f} | "
+              f"{mean[k + ':mae'] / mean['guided:mae']:.3f} |")
     print("\n| guided error spread | value |\n|---|---|")
     for k, v in mean.items():
         if ":" not in k:

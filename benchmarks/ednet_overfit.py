@@ -34,7 +34,8 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 import depthkit  # noqa: E402,F401  (first: it keeps OpenBLAS single-threaded before numpy loads)
 
-PRIOR = [{"stage": "segment", "plugin": "felzenszwalb"}, {"stage": "predict", "plugin": "guided", "params": {"use": "labels"}}]
+PRIOR = [{"stage": "segment", "plugin": "felzenszwalb"},
+         {"stage": "predict", "plugin": "guided", "params": {"use": "labels"}}]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -43,7 +44,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=150)
     ap.add_argument("--trainer-frames", type=int, default=0,
                     help="also fit this many training frames through the trainer itself (0 = skip)")
-    ap.add_argument("--config", default=str(REPO / "samples" / "nyu-ednet-train.yaml"), help="config for --trainer-frames")
+    ap.add_argument("--config", default=str(REPO / "samples" / "nyu-ednet-train.yaml"),
+                    help="config for --trainer-frames")
     ap.add_argument("--out", default="runs/overfit-trainer", help="out_dir prefix for --trainer-frames")
     ap.add_argument("--skip-direct", action="store_true", help="only the --trainer-frames fit")
     ap.add_argument("--isolate", action="store_true", help="--trainer-frames: one variant per augmentation component")
@@ -75,15 +77,18 @@ def main(argv: list[str] | None = None) -> int:
             prior_l1, fitted = fit_fixed_batch(DepthCompletionNet(spec), batch, args.steps, lr)
             rows.append({"confidence": confidence, "lr": lr, "steps": args.steps, "prior_l1": prior_l1,
                          "fitted_l1": fitted, "ratio": fitted / prior_l1, "seconds": time.perf_counter() - t0})
-            print(f"overfit: confidence={confidence} lr={lr}: {prior_l1:.4f} -> {fitted:.4f}", file=sys.stderr, flush=True)
+            print(f"overfit: confidence={confidence} lr={lr}: {prior_l1:.4f} -> {fitted:.4f}", file=sys.stderr,
+                  flush=True)
     print(f"\n4 training frames, 152x112, 100 samples, {args.steps} full-batch steps, L1 in metres\n")
     print("| confidence blend | Adam lr | prior L1 | fitted L1 | fitted / prior |\n|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['confidence']} | {r['lr']:g} | {r['prior_l1']:.4f} | {r['fitted_l1']:.4f} | {r['ratio']:.3f} |")
     trainer_rows = through_trainer(args) if args.trainer_frames else []
     if trainer_rows:
-        print(f"\n{args.trainer_frames} frames of the training scenes fitted by `depthkit.training.train` ({args.config}: "
-              f"prior cache, mixed samples; batch = all frames, {args.steps} steps), scored on each frame's cached draw 0\n")
+        print(f"\n{args.trainer_frames} frames of the training scenes fitted by `depthkit.training.train` "
+              f"({args.config}: "
+              f"prior cache, mixed samples; batch = all frames, {args.steps} steps), scored on each frame's "
+              "cached draw 0\n")
         print("| model | prior MAE | fitted MAE | fitted / prior |\n|---|---|---|---|")
         for r in trainer_rows:
             print(f"| {r['model']} | {r['prior_mae']:.4f} | {r['fitted_mae']:.4f} | {r['ratio']:.3f} |")
@@ -112,7 +117,8 @@ def through_trainer(args: argparse.Namespace) -> list[dict]:
     return rows
 
 
-_NO_AUG = {"scale": [1.0, 1.0], "rotation_deg": 0.0, "brightness": 0.0, "contrast": 0.0, "saturation": 0.0, "flip_p": 0.0}
+_NO_AUG = {"scale": [1.0, 1.0], "rotation_deg": 0.0, "brightness": 0.0, "contrast": 0.0, "saturation": 0.0,
+           "flip_p": 0.0}
 #: --isolate: the fixed draw (no augmentation, whole crops, one cached draw) plus one component at a time.
 ISOLATE: dict[str, dict] = {
     "fixed (augment: false, patch: null, prior_draws: 1)": {"augment": False, "patch": None, "prior_draws": 1},

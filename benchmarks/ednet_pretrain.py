@@ -59,7 +59,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-batches", type=int, default=25)
     ap.add_argument("--head", default="residual", choices=("residual", "blend"))
     ap.add_argument("--out", default="runs/pretrain", help="folder of the three runs and the rooms' prior cache")
-    ap.add_argument("--limit", type=int, default=None, help="a quick run: N rooms, one batch an epoch, N validation frames")
+    ap.add_argument("--limit", type=int, default=None,
+                    help="a quick run: N rooms, one batch an epoch, N validation frames")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
 
@@ -93,10 +94,13 @@ def _run(args: argparse.Namespace) -> int:
     rows["rooms: pre-trained"] = {k: pre["best"][k] for k in ("val_mae", "val_rmse")} | {"epoch": pre["best"]["epoch"]}
     rows["held-out scene: prior alone"] = prior_scores(base, None)
     tuned = train({**base, "out_dir": str(out / "tuned"), "epochs": args.epochs, "init": pre["best_path"]})
-    rows["held-out scene: pre-trained, fine-tuned"] = {k: tuned["best"][k] for k in ("val_mae", "val_rmse")} | {"epoch": tuned["best"]["epoch"]}
+    rows["held-out scene: pre-trained, fine-tuned"] = ({k: tuned["best"][k] for k in ("val_mae", "val_rmse")}
+                                                       | {"epoch": tuned["best"]["epoch"]})
     scratch = train({**base, "out_dir": str(out / "scratch"), "epochs": args.epochs})
-    rows["held-out scene: from scratch"] = {k: scratch["best"][k] for k in ("val_mae", "val_rmse")} | {"epoch": scratch["best"]["epoch"]}
-    print(f"## Synthetic pre-training ({len(rooms)} rooms × {args.pretrain_epochs} epochs, then {args.epochs} epochs on "
+    rows["held-out scene: from scratch"] = ({k: scratch["best"][k] for k in ("val_mae", "val_rmse")}
+                                            | {"epoch": scratch["best"]["epoch"]})
+    print(f"## Synthetic pre-training ({len(rooms)} rooms × {args.pretrain_epochs} epochs, then "
+          f"{args.epochs} epochs on "
           f"{base.get('data')}; head {args.head}; best epoch by validation MAE)\n")
     print("| run | validation MAE | validation RMSE | best epoch |\n|---|---|---|---|")
     for name, r in rows.items():

@@ -123,7 +123,8 @@ def aligned(est: list, ref: np.ndarray) -> list:
 
 
 def score(mesh, ref_mesh) -> dict:
-    return {k: {m: round(v[m], 4) for m in ("precision", "recall", "fscore")} for k, v in fscore(mesh, ref_mesh).items()}
+    return {k: {m: round(v[m], 4) for m in ("precision", "recall", "fscore")}
+            for k, v in fscore(mesh, ref_mesh).items()}
 
 
 def sensor_frames(ds, which: str = "gt") -> list[FrameInput]:
@@ -165,7 +166,8 @@ def run_dataset(label: str, ds, ref_poses, rows: list[str], samples: int, settin
             est, spf, summ = estimate(sensor, loop, settings.depth_max)
             fig = pose_figures(est, ref_poses)
             fu, _ = fuse_with(sensor, aligned(est, ref_poses), settings)
-            results.append({"dataset": label, "pipeline": "sensor depth", "poses": "estimate" + (" + loops" if loop else ""),
+            results.append({"dataset": label, "pipeline": "sensor depth",
+                            "poses": "estimate" + (" + loops" if loop else ""),
                             **{"score": score(fu.scene_mesh(), ref_mesh)}, **fig, "ate_still_m": still,
                             "complete_s": 0.0, "fuse_s": spf, "loop_edges": summ["loop_edges"]})
             say(f"[{label}] sensor depth estimate loop={loop}: ATE {fig['ate_m']:.4f}")
@@ -191,7 +193,8 @@ def run_dataset(label: str, ds, ref_poses, rows: list[str], samples: int, settin
                 results.append({"dataset": label, "pipeline": name, "poses": "estimate" + (" + loops" if loop else ""),
                                 "score": score(fu2.scene_mesh(), ref_mesh), **fig, "ate_still_m": still,
                                 "complete_s": c_s, "fuse_s": o_s + f2_s, "loop_edges": summ["loop_edges"]})
-                say(f"[{label}] {name} / estimate loop={loop}: ATE {fig['ate_m']:.4f} F@5 {results[-1]['score']['5cm']['fscore']:.3f}")
+                say(f"[{label}] {name} / estimate loop={loop}: ATE {fig['ate_m']:.4f} F@5 "
+                    f"{results[-1]['score']['5cm']['fscore']:.3f}")
     if noise:  # the same rows from noisy samples (same seeds), ground-truth / reference poses
         for name in rows:
             say(f"[{label}] completing {len(ds)} frames with {name}, --noise {noise}")
@@ -239,14 +242,16 @@ def markdown(results: list[dict]) -> str:
         s5, s10 = r["score"]["5cm"], r["score"]["10cm"]
         ate_s = f"{r['ate_m'] * 100:.1f} ({r['ate_still_m'] * 100:.1f})" if "ate_m" in r else "–"
         rot = f"{r['rot_step_median_deg']:.2f}" if "rot_step_median_deg" in r else "–"
-        lines.append(f"| {r['dataset']} | {r['pipeline']} | {r['poses']} | {s5['precision']:.3f} | {s5['recall']:.3f} | "
+        lines.append(f"| {r['dataset']} | {r['pipeline']} | {r['poses']} | {s5['precision']:.3f} | "
+                     f"{s5['recall']:.3f} | "
                      f"**{s5['fscore']:.3f}** | {s10['precision']:.3f} | {s10['recall']:.3f} | {s10['fscore']:.3f} | "
                      f"{ate_s} | {rot} | {r['complete_s']:.2f} | {r['fuse_s']:.2f} |")
     abl = [r for r in results if "variant" in r]
     if abl:
         lines += ["", "| data | fusion setting (default pipeline) | F@5cm | F@10cm |", "|---|---|---|---|"]
         for r in abl:
-            lines.append(f"| {r['dataset']} | {r['variant']} | {r['score']['5cm']['fscore']:.3f} | {r['score']['10cm']['fscore']:.3f} |")
+            lines.append(f"| {r['dataset']} | {r['variant']} | {r['score']['5cm']['fscore']:.3f} | "
+                         f"{r['score']['10cm']['fscore']:.3f} |")
     return "\n".join(lines)
 
 
@@ -292,7 +297,8 @@ def main() -> None:
     ap.add_argument("--no-estimate", action="store_true", help="ground-truth / reference poses only")
     ap.add_argument("--noise", default=None, help="also every row from samples with this depthkit.noise spec")
     ap.add_argument("--ablation", action="store_true")
-    ap.add_argument("--preview", type=Path, default=None, help="PNG of the fused TUM scene and objects (default pipeline)")
+    ap.add_argument("--preview", type=Path, default=None,
+                    help="PNG of the fused TUM scene and objects (default pipeline)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--merge", type=Path, nargs="+", default=None, help="print one table from earlier --json files")
     ap.add_argument("--memory", type=int, default=0, metavar="N",
@@ -319,7 +325,8 @@ def main() -> None:
         rows.sort(key=lambda r: (r["dataset"] != "TUM fr1/rpy", "variant" in r, order.get(r["pipeline"], 99)))
         print(markdown(rows))
         if args.json:
-            args.json.write_text(json.dumps({"merged_from": [str(p) for p in args.merge], "rows": rows}, indent=1) + "\n")
+            args.json.write_text(json.dumps({"merged_from": [str(p) for p in args.merge], "rows": rows},
+                                            indent=1) + "\n")
         return
     rows = [r for r in args.rows.split(",") if r]
     skip = set(args.skip.split(","))

@@ -126,7 +126,8 @@ def run_grid(dataset, samples: int, seed: int, configs: list[tuple[str, Pipeline
             pipe.run(frame, built[name])
             total[name] += time.perf_counter() - t0
             cpu[name] += time.process_time() - c0
-            seg_pred[name] += sum(s for k, s in frame.log["seconds"].items() if k.split(".")[0] in ("segment", "edge", "predict"))
+            seg_pred[name] += sum(s for k, s in frame.log["seconds"].items()
+                                  if k.split(".")[0] in ("segment", "edge", "predict"))
             pred = frame.result_depth()
             m = compute_metrics(pred, frame.gt)
             per[name].append(m)
@@ -152,13 +153,15 @@ def run_grid(dataset, samples: int, seed: int, configs: list[tuple[str, Pipeline
 
 
 def markdown(rows: list[dict]) -> str:
-    head = ("| config | N | seed | MAE | RMSE | REL | δ1 | pooled MAE | pooled RMSE | seg+pred s/frame | x linear | total s/frame | total CPU s/frame |\n"
+    head = ("| config | N | seed | MAE | RMSE | REL | δ1 | pooled MAE | pooled RMSE | seg+pred s/frame | x linear | "
+            "total s/frame | total CPU s/frame |\n"
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         p = r["pooled"]
         ratio = f"{r['x_linear']:.1f}" if "x_linear" in r else ""
-        lines.append(f"| {r['config']} | {r['samples']} | {r['seed']} | {r['mae']:.4f} | {r['rmse']:.4f} | {r['rel']:.4f} | "
+        lines.append(f"| {r['config']} | {r['samples']} | {r['seed']} | {r['mae']:.4f} | {r['rmse']:.4f} | "
+                     f"{r['rel']:.4f} | "
                      f"{r['delta1']:.4f} | {p['mae']:.4f} | {p['rmse']:.4f} | {r['seg_pred_seconds']:.3f} | {ratio} | "
                      f"{r['seconds']:.3f} | {r['cpu_seconds']:.3f} |")
     return "\n".join(lines)

@@ -119,7 +119,8 @@ def summarise(rows: list[dict], named: bool) -> dict:
     return out
 
 
-def run_interleaved(dataset, pipes: dict[str, Pipeline], samples: int, seed: int, score, what: str) -> dict[str, list[dict]]:
+def run_interleaved(dataset, pipes: dict[str, Pipeline], samples: int, seed: int, score,
+                    what: str) -> dict[str, list[dict]]:
     """Every pipeline on every frame, frame by frame side by side (shared machine load); rows of `score(frame)`.
 
     One warm-up run per pipeline on the first frame (imports, caches) is neither timed nor scored.
@@ -139,8 +140,8 @@ def run_interleaved(dataset, pipes: dict[str, Pipeline], samples: int, seed: int
             seconds = time.perf_counter() - t
             stages = frame.log.get("seconds", {})
             segment = [v for k, v in stages.items() if k.startswith("segment.")]
-            rows[name].append({"frame": item.name, "seconds": seconds, "segment_seconds": segment[-1] if segment else 0.0,
-                               **score(name, frame)})
+            rows[name].append({"frame": item.name, "seconds": seconds,
+                               "segment_seconds": segment[-1] if segment else 0.0, **score(name, frame)})
         print(f"objects: {what}, frame {i + 1}/{len(dataset)} ({item.name}) {time.perf_counter() - t0:.0f} s",
               file=sys.stderr, flush=True)
     return rows
@@ -201,8 +202,8 @@ def run_segmenters(dataset, samples: int, seed: int) -> dict[str, list[dict]]:
         return row
 
     pipes = {name: Pipeline.from_data(stages, source=name) for name, stages in SEGMENTERS.items()}
-    pipes = {**{k: v for k, v in pipes.items() if k != "ground truth"}, "objects on the true depth (oracle)": OnTrueDepth(),
-             "ground truth": pipes["ground truth"]}
+    pipes = {**{k: v for k, v in pipes.items() if k != "ground truth"},
+             "objects on the true depth (oracle)": OnTrueDepth(), "ground truth": pipes["ground truth"]}
     return run_interleaved(dataset, pipes, samples, seed, score, "segmenters")
 
 
@@ -357,7 +358,8 @@ def markdown_segments(summary: dict[str, dict[str, dict]]) -> str:
     lines = []
     for subset, rows in summary.items():
         lines += [f"\n**{subset}**\n",
-                  "| segmenter | covering | median segments (GT) | ×GT | floor P / R | wall P / R | ceiling P / R | s/frame |",
+                  "| segmenter | covering | median segments (GT) | ×GT | floor P / R | wall P / R | ceiling P "
+                  "/ R | s/frame |",
                   "|---|---|---|---|---|---|---|---|"]
         for name, s in rows.items():
             lines.append(

@@ -1,4 +1,5 @@
-"""Noisy sparse input: what wrong and noisy samples do to each completion, and how well confidence ranks errors (issue 21).
+"""Noisy sparse input: what wrong and noisy samples do to each completion, and how well confidence ranks errors
+(issue 21).
 
     .venv/bin/python benchmarks/robustness.py [--data ../shared/data] [--limit N] [--json PATH] [--figure PNG]
 
@@ -206,8 +207,8 @@ def markdown(res: dict) -> str:
         ok = m["mae"] <= tm * exact["mae"] and m["rmse"] <= tr * exact["rmse"]
         lines.append(f"- {label}: MAE ×{m['mae'] / exact['mae']:.3f} (≤ {tm}), RMSE ×{m['rmse'] / exact['rmse']:.3f} "
                      f"(≤ {tr}): {'met' if ok else 'not met'}")
-    lines += ["", "Confidence of the default (expected absolute error, `depthkit.confidence`) and sample rejection:", "",
-              "| input | AUSE (MAE) | MAE cut by removing 10 % | oracle cut | samples rejected / frame | "
+    lines += ["", "Confidence of the default (expected absolute error, `depthkit.confidence`) and sample rejection:",
+              "", "| input | AUSE (MAE) | MAE cut by removing 10 % | oracle cut | samples rejected / frame | "
               "planted outliers rejected | rejected that were planted |", "|---|---|---|---|---|---|---|"]
     for label, row in nyu["rows"].items():
         d = row["default"]

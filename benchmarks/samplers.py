@@ -21,7 +21,8 @@ Seeds: `sample_seed(0, frame)` per frame (as `depthkit evaluate`). Prints a Mark
 on stdout and progress on stderr; `--json PATH` writes every row. `--limit N` uses the
 first N frames of each dataset. The CPU column is this process's CPU seconds per frame
 for the whole pipeline (less load-dependent than wall time on the shared machine), after
-one untimed warm-up pass over the first frame (lazy imports; compiled kernels load there when a frame is large enough to use them).
+one untimed warm-up pass over the first frame (lazy imports; compiled kernels load there when a frame is
+large enough to use them).
 """
 from __future__ import annotations
 
@@ -101,9 +102,11 @@ def run_suite(name: str, data: Path, limit: int | None, progress: bool) -> list[
     ds = open_dataset(data / folder, protocol=protocol, limit=limit)
     pipes = {label: build(spec) for label, spec in PIPELINES.items()}
     cells = [(s_label, s_opts, p_label) for s_label, s_opts in samplers for p_label in pipes]
-    acc: dict[tuple[str, str], dict] = {(s, p): {"rows": [], "kitti": [], "cpu": [], "wall": [], "samples": []} for s, _, p in cells}
+    acc: dict[tuple[str, str], dict] = {(s, p): {"rows": [], "kitti": [], "cpu": [], "wall": [], "samples": []}
+                                        for s, _, p in cells}
     plugins: dict[str, list] = {}
-    run_frame_cells(ds[0], cells, pipes, plugins, {k: {kk: [] for kk in v} for k, v in acc.items()}, units)  # warm-up (JIT)
+    # warm-up (JIT)
+    run_frame_cells(ds[0], cells, pipes, plugins, {k: {kk: [] for kk in v} for k, v in acc.items()}, units)
     with Progress(len(ds), f"samplers {name}", enabled=progress) as bar:
         for sample in ds:
             run_frame_cells(sample, cells, pipes, plugins, acc, units)
@@ -126,14 +129,17 @@ def markdown(rows: list[dict]) -> str:
     nyu = [r for r in rows if r["dataset"] == "NYU"]
     if nyu:
         lines += [f"NYU-Depth-v2, {nyu[0]['frames']} frames, 304x228, per-image means (metres)", "",
-                  "| sampler | pipeline | samples | MAE | RMSE | REL | δ1 | CPU s/frame |", "|---|---|---|---|---|---|---|---|"]
+                  "| sampler | pipeline | samples | MAE | RMSE | REL | δ1 | CPU s/frame |",
+                  "|---|---|---|---|---|---|---|---|"]
         lines += [f"| {r['sampler']} | {r['pipeline']} | {r['samples_mean']:.0f} | {r['mae']:.4f} | {r['rmse']:.4f} | "
                   f"{r['rel']:.4f} | {r['delta1']:.4f} | {r['cpu_s_per_frame']:.3f} |" for r in nyu]
     kitti = [r for r in rows if r["dataset"] == "KITTI"]
     if kitti:
-        lines += ["", f"KITTI, {kitti[0]['frames']} frames, 1216x352 (--protocol kitti), simulated input, devkit units, "
+        lines += ["",
+                  f"KITTI, {kitti[0]['frames']} frames, 1216x352 (--protocol kitti), simulated input, devkit units, "
                   "per-image means", "",
-                  "| sampler | pipeline | samples | MAE (mm) | RMSE (mm) | iMAE (1/km) | iRMSE (1/km) | SILog | CPU s/frame |",
+                  "| sampler | pipeline | samples | MAE (mm) | RMSE (mm) | iMAE (1/km) | iRMSE (1/km) | SILog "
+                  "| CPU s/frame |",
                   "|---|---|---|---|---|---|---|---|---|"]
         lines += [f"| {r['sampler']} | {r['pipeline']} | {r['samples_mean']:.0f} | {r['kitti']['mae_mm']:.1f} | "
                   f"{r['kitti']['rmse_mm']:.1f} | {r['kitti']['imae_1km']:.3f} | {r['kitti']['irmse_1km']:.3f} | "

@@ -216,8 +216,9 @@ def run_sequence(label: str, source, work: Path, ref_traj, settings: FusionSetti
     say(f"[{label}] sfm on {len(source.images)} images -> {model}")
     t0 = time.perf_counter()
     rep = run_sfm(source, model, overwrite=True, progress=True)
-    out["sfm"] = {**{k: rep.to_dict()[k] for k in ("registered", "points", "observations_per_image", "mean_track_length",
-                                                   "mean_reprojection_error", "matcher", "camera", "models")},
+    out["sfm"] = {**{k: rep.to_dict()[k] for k in ("registered", "points", "observations_per_image",
+                                                   "mean_track_length", "mean_reprojection_error", "matcher", "camera",
+                                                   "models")},
                   "seconds": rep.seconds, "wall_s": time.perf_counter() - t0}
     ds = open_colmap(model, scale=ScaleSpec("gt"))
     every = open_colmap(model, scale=ScaleSpec("gt"), points=PointFilter.none())
@@ -287,7 +288,8 @@ def markdown(rows: list[dict]) -> str:
         poses = (f"{sp['factor']:.4g} ({sp['conditioning'].split(':')[0]})" if "factor" in sp else "–")
         sec = r["sfm"]["seconds"]
         lines.append(f"| {r['dataset']} | {r['images']} | {r['sfm']['registered']} | {r['sfm']['points']} | "
-                     f"{r['sfm']['observations_per_image']:.0f} | {sec.get('extract', 0):.0f} | {sec.get('match', 0):.0f} | "
+                     f"{r['sfm']['observations_per_image']:.0f} | {sec.get('extract', 0):.0f} | "
+                     f"{sec.get('match', 0):.0f} | "
                      f"{sec.get('map', 0):.0f} | {r['scale_gt']['factor']:.4g} | {poses} |")
     lines += ["", "Point depth error, median / p90 / share over 10 %:", "",
               "| sequence | every point, one scale | every point, per-frame scale | kept, one scale | kept, per-frame "
@@ -375,7 +377,8 @@ def main() -> None:
     md = markdown(rows)
     print(f"# SfM points as the sparse input ({time.perf_counter() - t0:.0f} s)\n\n{md}")
     if args.json:
-        args.json.write_text(json.dumps({"args": {k: str(v) for k, v in vars(args).items()}, "rows": rows}, indent=1) + "\n")
+        args.json.write_text(json.dumps({"args": {k: str(v) for k, v in vars(args).items()}, "rows": rows},
+                                        indent=1) + "\n")
 
 
 if __name__ == "__main__":

@@ -303,7 +303,8 @@ def main(argv: list[str] | None = None) -> int:
         el = time.perf_counter() - t_start
         log(f"smd benchmark: {done}/{len(ds)} frames, {el:.0f} s elapsed, ~{el / done * (len(ds) - done):.0f} s left")
 
-    out_md = [f"## SMD vs GMD: {len(ds)} NYU frames, {args.samples} samples, seed {args.seed} (per-image means, metres)", ""]
+    out_md = [f"## SMD vs GMD: {len(ds)} NYU frames, {args.samples} samples, seed {args.seed} "
+              "(per-image means, metres)", ""]
     for pred, by_mask in results.items():
         for mname, rows in by_mask.items():
             out_md += [table(f"predictor {pred}, masks {mname}", rows, timing.get(f"{pred}/{mname}", {})), ""]

@@ -21,8 +21,9 @@ Sections:
    640×480 (`protocol none`, 500 samples). Frame after frame, every pipeline runs in turn,
    so they share the machine's load; ratios come from the same run. At 640×480 (8 frames) each
    (frame, pipeline, code) runs `--repeat-large` times (default 2) back to back and the least
-   CPU time counts, as `timeit` takes the minimum (runs over 3 s, the paper path, once): on 8 frames one disturbed run moved a
-   pipeline's mean by up to 10 % (two identical segment + predict fronts measured 0.593 and 0.655 s).
+   CPU time counts, as `timeit` takes the minimum (runs over 3 s, the paper path, once): on 8 frames one
+   disturbed run moved a pipeline's mean by up to 10 % (two identical segment + predict fronts measured 0.593
+   and 0.655 s).
 2. Before/after: the same pipelines on the *old code* (`--baseline REF`, default the main
    commit before issue 13's work), extracted with `git archive` into a temporary folder and
    run in a worker process that takes the same frames in turn with this one (interleaved:
@@ -501,7 +502,8 @@ def growth_tables(g: dict) -> str:
             cells = [f"{by[v]['cpu']:.3f}" if v in by else "–" for v in values]
             kinds = [k for k in STAGE_ORDER if k in by[xs[0]]["stages"]]
             per = ", ".join(f"{k} {slope(x_for_slope, [by[v]['stages'].get(k, 0.0) for v in xs]):.2f}" for k in kinds)
-            lines.append(f"| {name} | " + " | ".join(cells) + f" | {slope(x_for_slope, [by[v]['cpu'] for v in xs]):.2f} | {per} |")
+            lines.append(f"| {name} | " + " | ".join(cells)
+                         + f" | {slope(x_for_slope, [by[v]['cpu'] for v in xs]):.2f} | {per} |")
         lines.append("")
     return "\n".join(lines)
 

@@ -9,8 +9,9 @@ once for the whole benchmark), taken in turns in one process tree so the machine
 all three alike. Reported per run: frames/s once started (frames ÷ seconds after the workers
 are ready; lazy imports and model loads in each worker's first frame count here), start-up
 seconds (worker processes up and plugins built; for Ray the Ray start is reported once, apart,
-and Ray keeps its worker processes between runs as a long-lived cluster does), peak RSS of the busiest worker (MiB), speed-up over `--jobs 1`, and
-whether every frame's metrics equal `--jobs 1`'s (they must: results are backend-independent).
+and Ray keeps its worker processes between runs as a long-lived cluster does), peak RSS of the busiest worker
+(MiB), speed-up over `--jobs 1`, and whether every frame's metrics equal `--jobs 1`'s (they must: results are
+backend-independent).
 
     .venv/bin/python benchmarks/throughput.py --startup --limit 16 --json benchmarks/throughput_startup.json
 
@@ -32,7 +33,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("DEPTHKIT_DATA", REPO.parent / "shared" / "data"))
 MESH_TAIL = [{"stage": "project", "plugin": "pinhole"}, {"stage": "triangulate", "plugin": "grid"},
-             {"stage": "deform", "plugin": "smd", "params": {"iterations": 10}}, {"stage": "rasterize", "plugin": "raycast"}]
+             {"stage": "deform", "plugin": "smd", "params": {"iterations": 10}},
+             {"stage": "rasterize", "plugin": "raycast"}]
 
 
 def pipelines() -> dict[str, tuple[list[dict], str]]:
@@ -82,7 +84,8 @@ def main(argv: list[str] | None = None) -> int:
             continue
         ds = open_dataset(args.data, protocol=protocol, limit=args.limit)
         # warm the driver's imports (torch, Open3D, scikit-image) so jobs 1 does not pay them in its first frame
-        run_evaluation(Pipeline.from_data(stages), ds[:1], {"samples": args.samples, "seed": 0}, progress=False, keep_errors=False)
+        run_evaluation(Pipeline.from_data(stages), ds[:1], {"samples": args.samples, "seed": 0}, progress=False,
+                       keep_errors=False)
         ref = None
         for label, opts in configs:
             print(f"throughput: {name}, {label}, {len(ds)} frames", file=sys.stderr, flush=True)
@@ -108,17 +111,21 @@ def main(argv: list[str] | None = None) -> int:
         r["vs_local_pool"] = r["frames_per_second"] / pool[r["pipeline"]] if r["config"].startswith("ray") else None
     load = os.getloadavg()
     print(f"\n{args.limit} NYU frames, {args.samples} samples, seed 0; machine: {os.cpu_count()} cores, "
-          f"load average {load[0]:.1f} at the end" + (f"; local Ray start {ray_init:.1f} s (once)" if ray_init else "") + "\n")
-    print("| pipeline | backend | frames/s | × jobs 1 | Ray ÷ pool | start-up s | s/frame | peak RSS/worker MiB | same as jobs 1 |")
+          f"load average {load[0]:.1f} at the end"
+          + (f"; local Ray start {ray_init:.1f} s (once)" if ray_init else "") + "\n")
+    print("| pipeline | backend | frames/s | × jobs 1 | Ray ÷ pool | start-up s | s/frame | peak RSS/worker MiB | "
+          "same as jobs 1 |")
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         vs = f"{r['vs_local_pool']:.2f}" if r["vs_local_pool"] else ""
-        print(f"| {r['pipeline']} | {r['config']} | {r['frames_per_second']:.3f} | {r['speedup_vs_jobs_1']:.2f} | {vs} | "
+        print(f"| {r['pipeline']} | {r['config']} | {r['frames_per_second']:.3f} | "
+              f"{r['speedup_vs_jobs_1']:.2f} | {vs} | "
               f"{r['startup_seconds']:.1f} | {r['seconds_per_frame']:.3f} | {r['peak_rss_mb']:.0f} | "
               f"{'yes' if r['identical_to_jobs_1'] else 'NO'} |")
     if args.json:
-        Path(args.json).write_text(json.dumps({"limit": args.limit, "samples": args.samples, "ray_init_seconds": ray_init,
-                                               "load_average_end": load, "rows": rows}, indent=2) + "\n")
+        Path(args.json).write_text(json.dumps({"limit": args.limit, "samples": args.samples,
+                                               "ray_init_seconds": ray_init, "load_average_end": load, "rows": rows},
+                                              indent=2) + "\n")
     return 0 if all(r["identical_to_jobs_1"] for r in rows) else 1
 
 
