@@ -232,6 +232,8 @@ def delaunay_triangles(objects: np.ndarray, depth: np.ndarray, max_edge: float =
     z = np.asarray(depth, dtype=np.float64).ravel()
     flat = objects.ravel()
     valid = np.flatnonzero(flat >= 0)
+    if valid.size == 0:  # no pixel of any object (np.split would give one empty run for no id)
+        return {}
     order = np.argsort(flat[valid], kind="stable")
     valid = valid[order]
     ids, starts = np.unique(flat[valid], return_index=True)
