@@ -9,7 +9,8 @@ A checkpoint is a `torch.save`d dict, loadable with `weights_only=True` (no pick
 Checkpoints load within the same depthkit minor version (0.1.x reads 0.1.y); anything else —
 a missing or corrupt file, another format, another version, another architecture than the one
 asked for, weights that do not fit the spec (the first missing, unexpected or differently shaped
-tensor is named), NaN or infinite weights (a diverged run) — is a one-line `DataError` naming the file.
+tensor is named, and so is a floating-point weight stored as integers, booleans or complex numbers), NaN or
+infinite weights (a diverged run), negative BatchNorm variances — is a one-line `DataError` naming the file.
 """
 from __future__ import annotations
 
@@ -107,6 +108,11 @@ def _shape(t: Any) -> str:
     return "x".join(map(str, getattr(t, "shape", ()))) or "scalar"
 
 
+def _dtype(t: Any) -> str:
+    """'float32' for a torch.float32 tensor."""
+    return str(t.dtype).removeprefix("torch.")
+
+
 def load_weights(model: Any, state_dict: dict[str, Any], path: str | Path) -> None:
     """Load `state_dict` into `model` (strict); a one-line `DataError` naming `path` and the first tensor that
     is missing, unexpected, not a tensor, of another shape, or NaN / infinite."""
@@ -158,10 +164,21 @@ def check_weights(model: Any, state_dict: dict[str, Any], path: str | Path) -> N
     if problem:
         raise DataError(f"checkpoint {path}: weights do not fit its '{name}' architecture ({problem}; was it "
                         "written for another model or width?)")
+    # load_state_dict casts silently: integer or boolean weights would be truncated, complex ones lose a part
+    cast = next((k for k, mine in own.items() if mine.is_floating_point() and isinstance(state_dict[k], torch.Tensor)
+                 and not state_dict[k].is_floating_point()), None)
+    if cast is not None:
+        raise DataError(f"checkpoint {path}: {cast} is stored as {_dtype(state_dict[cast])}, not as floating-point "
+                        f"numbers ({_dtype(own[cast])} in the '{name}' architecture); the file was altered or damaged")
     bad = first_non_finite(state_dict)
     if bad is not None:
         raise DataError(f"checkpoint {path}: holds NaN or infinite weights ({bad}); it comes from a diverged "
                         "training run")
+    negative = next((str(k) for k, v in state_dict.items() if str(k).endswith("running_var")
+                     and isinstance(v, torch.Tensor) and bool((v < 0).any())), None)
+    if negative is not None:  # BatchNorm takes its square root: every prediction would be NaN
+        raise DataError(f"checkpoint {path}: {negative} holds negative variances, which no training run writes; "
+                        "the file is damaged")
 
 
 def load_model(path: str | Path, expect: str | None = None, device: str = "cpu") -> tuple[Any, dict[str, Any]]:
@@ -172,7 +189,11 @@ def load_model(path: str | Path, expect: str | None = None, device: str = "cpu")
     data = read_checkpoint(path)
     name = data["spec"].get("name")
     if expect is not None and name != expect:
-        raise DataError(f"checkpoint {path}: holds a '{name}' model, not '{expect}' (use predict.{name} for it)")
+        from depthkit.models.net import ARCH_DEFAULTS
+
+        use = f"use predict.{name} for it" if name in ARCH_DEFAULTS else \
+            f"depthkit knows {', '.join(ARCH_DEFAULTS)} only"
+        raise DataError(f"checkpoint {path}: holds a {str(name)[:40]!r} model, not '{expect}' ({use})")
     try:
         shell = meta_model(data["spec"])
     except UsageError as err:

@@ -125,6 +125,13 @@ class CheckpointPredictor(Plugin):
             prior = frame.depth_pred
         # the trusted samples only, when an earlier (robust) stage weighed them (frame.sample_weight)
         parts = predict_parts(model, frame.rgb, frame.trusted_sparse, device, prior)
+        bad = int(np.count_nonzero(~np.isfinite(parts["depth"])))
+        if bad:  # finite weights can still overflow float32 on an input: name the checkpoint, not depth_pred
+            from depthkit.errors import DataError
+
+            raise DataError(f"{self.qualified_name()}: checkpoint {path}: the network's prediction holds {bad} NaN "
+                            f"or infinite value(s) on frame {frame.name} (its weights overflow float32 on this "
+                            "input); retrain it or use another checkpoint")
         frame.set_depth_pred(parts["depth"])
         if "confidence" in parts:
             frame.aux[f"{self.name}_confidence"] = parts["confidence"]
