@@ -4,7 +4,9 @@
 metres; scale is a number or nyu/mm/tum/kitti). `{name}` in the path is
 replaced by the frame name, so one pipeline can evaluate a folder of
 predictions over a dataset. Zeros are "no value": kept as 0, or filled from
-the nearest valid pixel with `fill: true`.
+the nearest valid pixel with `fill: true`. A prediction deeper than `max_depth`
+(default 1000 m, as `--max-depth` for the samples) is refused: a .npy in
+millimetres, or a PNG read at the wrong `scale`, usually.
 """
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ import numpy as np
 
 from depthkit.errors import DataError
 from depthkit.frame import Frame
+from depthkit.io.images import DEFAULT_MAX_DEPTH
 from depthkit.plugin import Param, Plugin
 from depthkit.registry import register
 
@@ -27,6 +30,8 @@ class FilePredictor(Plugin):
         Param("path", str, "", "prediction file (.npy metres or 16-bit PNG); '{name}' = frame name"),
         Param("scale", str, "1000", "PNG value / scale = metres (number or nyu, mm, tum, kitti)"),
         Param("fill", bool, False, "fill zero (invalid) pixels from the nearest valid pixel"),
+        Param("max_depth", float, DEFAULT_MAX_DEPTH, "refuse a prediction deeper than this many metres (a wrong "
+              "unit or scale, usually)", minimum=0.001),
     )
 
     @classmethod
@@ -46,7 +51,22 @@ class FilePredictor(Plugin):
         if "{name}" not in self["path"]:
             from depthkit.io.images import read_depth
 
-            read_depth(self["path"], scale=self["scale"], what="prediction")
+            self._check_range(self["path"], read_depth(self["path"], scale=self["scale"], what="prediction"))
+
+    def _check_range(self, path: str, depth: np.ndarray) -> None:
+        """A `DataError` naming `path` when it holds no depth, or a depth above `max_depth` (a wrong unit)."""
+        where = self.qualified_name()
+        if not (depth > 0).any():
+            raise DataError(f"{where}: {path} holds no depth (every pixel is 0 = no value)"
+                            + (", nothing to fill from" if self["fill"] else ""))
+        deepest = float(depth.max())
+        if deepest > self["max_depth"]:
+            v, u = np.unravel_index(int(np.argmax(depth)), depth.shape)
+            how = "a float .npy holds metres, an integer one value / 'scale'" if str(path).lower().endswith(".npy") \
+                else f"read as PNG value / {self['scale']}, see parameter 'scale'"
+            raise DataError(f"{where}: {path}: depth {deepest:.6g} m at pixel (u={u}, v={v}) is above max_depth "
+                            f"{self['max_depth']:g} m ({how}); check its unit (millimetres?) or scale, or raise "
+                            "max_depth")
 
     def check_frame(self, frame: Frame) -> None:
         """Read and check the frame's prediction file before any stage runs (`run` uses what was read)."""
@@ -64,19 +84,15 @@ class FilePredictor(Plugin):
         if depth.shape != frame.shape:
             raise DataError(f"{self.qualified_name()}: {path} is {depth.shape[1]}x{depth.shape[0]}, "
                             f"the image is {frame.shape[1]}x{frame.shape[0]}")
-        if self["fill"] and not (depth > 0).any():
-            raise DataError(f"{self.qualified_name()}: {path} holds no valid (non-zero) depth to fill from")
+        self._check_range(path, depth)
         self._held = ((path, id(frame)), depth)
         return path, depth
 
     def run(self, frame: Frame) -> None:
-        where = self.qualified_name()
         path, depth = self._read(frame)
         self._held = None
         if self["fill"]:
-            valid = depth > 0
-            if not valid.any():
-                raise DataError(f"{where}: {path} holds no valid (non-zero) depth to fill from")
+            valid = depth > 0  # some pixel is valid: checked by _read
             if not valid.all():
                 from depthkit.interpolation import nearest_fill
 

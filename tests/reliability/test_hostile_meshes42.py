@@ -12,7 +12,12 @@ and what was wrong, with no --out left and the inputs unchanged.
 - finite weights that overflow float32 on the frame gave "depth_pred: contains N NaN or infinite value(s)", naming
   no checkpoint; the line names predict.ednet's checkpoint and the frame;
 - a checkpoint of a model depthkit does not know (`spec.name: unet`) said "use predict.unet for it", a plugin that
-  does not exist; it names the architectures depthkit has.
+  does not exist; it names the architectures depthkit has;
+- `predict.file` of a float .npy in millimetres, or a millimetre PNG read at `scale: 1`: the prediction was taken
+  as 2407 m (--max-depth bounds the samples only) and the run failed on "depth.png: ... do not fit a uint16 PNG;
+  pass --depth-png-scale 27.2 or less" (exit 0 with it, every depth 1000 times too deep); predict.file has a
+  `max_depth` (default 1000 m, like --max-depth) and refuses such a file in one line naming it, at validate too.
+  A prediction of zeros only said "predict.file: depth_pred: every pixel is 0"; it names the file.
 """
 from __future__ import annotations
 
@@ -129,3 +134,51 @@ def test_weights_that_overflow_on_the_frame_name_the_checkpoint(checkpoint, tmp_
                                         r"or infinite value\(s\) on frame frame"):
         depthkit.complete(RGB, SP, K, [{"stage": "predict", "plugin": "ednet",
                                         "params": {"checkpoint": str(bad), "device": "cpu"}}])
+
+
+# -- (3) predict.file in the wrong unit ----------------------------------------------------------------------------
+def millimetre_npy(path: Path, gt: np.ndarray) -> None:
+    np.save(path, (gt * 1000).astype(np.float32))
+
+
+def millimetre_png_read_at_scale_1(path: Path, gt: np.ndarray) -> None:
+    import cv2
+
+    cv2.imwrite(str(path), np.round(gt * 1000).astype(np.uint16))
+
+
+@pytest.mark.parametrize(("name", "write", "params", "needle"), [
+    ("mm.npy", millimetre_npy, "", "is above max_depth 1000 m (a float .npy holds metres"),
+    ("pred.png", millimetre_png_read_at_scale_1, ", scale: 1",
+     "is above max_depth 1000 m (read as PNG value / 1, see parameter 'scale')"),
+])
+def test_a_prediction_file_deeper_than_max_depth_is_refused_naming_it(frame, tmp_path, name, write, params, needle):
+    """Was exit 1 on "frame in: depth.png: 1728 pixel(s) up to 2407.000 m do not fit a uint16 PNG at scale 1000 ...;
+    pass --depth-png-scale 27.2 or less", naming neither the prediction nor its unit (and exit 0 with that option,
+    every depth 1000 times too deep); --max-depth bounds the samples only."""
+    import cv2
+
+    gt = cv2.imread(str(frame / "gt.png"), cv2.IMREAD_UNCHANGED) / 1000.0
+    pred = tmp_path / name
+    write(pred, gt)
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text(f"- {{stage: predict, plugin: file, path: '{pred}'{params}}}\n")
+    before = digest(frame), pred.read_bytes()
+    line = one_line(run(frame, pipe, tmp_path / "out", "--no-meshes"), 1, f"predict.file: {pred}: depth 2", needle,
+                    "check its unit (millimetres?) or scale, or raise max_depth")
+    assert one_line(CliRunner().invoke(main, ["-q", "validate", str(pipe)]), 1) == line
+    assert not (tmp_path / "out").exists() and (digest(frame), pred.read_bytes()) == before
+    done = run(frame, pipe, tmp_path / "out", "--no-meshes", "--set", "predict.max_depth=5000",
+               "--depth-png-scale", "10")
+    assert done.exit_code == 0, done.output  # a deep scene on purpose: max_depth raised
+    assert np.allclose(np.load(tmp_path / "out" / "depth.npy"), gt * 1000, rtol=1e-3)
+
+
+def test_a_prediction_file_of_zeros_names_the_file(frame, tmp_path):
+    """Was "predict.file: depth_pred: every pixel is 0 (no depth anywhere)"."""
+    pred = tmp_path / "zero.npy"
+    np.save(pred, np.zeros((36, 48), np.float32))
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text(f"- {{stage: predict, plugin: file, path: '{pred}'}}\n")
+    one_line(run(frame, pipe, tmp_path / "out"), 1, f"predict.file: {pred} holds no depth (every pixel is 0")
+    assert not (tmp_path / "out").exists()
