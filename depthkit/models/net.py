@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import math
 from typing import Any
 
 import torch
@@ -53,6 +54,8 @@ ARCH_DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 
+#: Largest `normalisation.depth_scale` (metres): far beyond any scene, and the float32 output stays finite.
+MAX_DEPTH_SCALE = 1e6
 #: Widest EDNet stem (channels): the shipped model has 32; 100000 asked torch for 40 GB.
 MAX_BASE_WIDTH = 1024
 
@@ -88,9 +91,18 @@ def normalise_spec(spec: dict[str, Any], where: str = "model") -> dict[str, Any]
             value = norm
         out[key] = value
     scale = out["normalisation"]["depth_scale"]
-    if scale != "median" and (isinstance(scale, bool) or not isinstance(scale, (int, float)) or scale <= 0):
-        raise UsageError(f"{where}.normalisation: depth_scale must be a positive number of metres or 'median', got "
-                         f"{scale!r}")
+    # NaN passed `scale <= 0` and gave NaN predictions; past 1e6 m the float32 output overflows
+    if scale != "median" and (isinstance(scale, bool) or not isinstance(scale, (int, float))
+                              or not 0 < scale <= MAX_DEPTH_SCALE):
+        raise UsageError(f"{where}.normalisation: depth_scale must be a positive number of metres up to "
+                         f"{MAX_DEPTH_SCALE:g}, or 'median', got {scale!r}")
+    for key in ("rgb_mean", "rgb_std"):  # a list of another length was torch's RuntimeError building the buffer
+        value = out["normalisation"][key]
+        if not (isinstance(value, (list, tuple)) and len(value) == 3 and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                and (key == "rgb_mean" or x > 0) for x in value)):
+            what = "three finite numbers (R, G, B)" + (", each above 0" if key == "rgb_std" else "")
+            raise UsageError(f"{where}.normalisation: {key} must be {what}, got {value!r}")
     for key in ("residual", "confidence"):
         if not isinstance(out[key], bool):
             raise UsageError(f"{where}: {key} must be true or false, got {out[key]!r}")

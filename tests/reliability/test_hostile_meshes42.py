@@ -17,7 +17,11 @@ and what was wrong, with no --out left and the inputs unchanged.
   as 2407 m (--max-depth bounds the samples only) and the run failed on "depth.png: ... do not fit a uint16 PNG;
   pass --depth-png-scale 27.2 or less" (exit 0 with it, every depth 1000 times too deep); predict.file has a
   `max_depth` (default 1000 m, like --max-depth) and refuses such a file in one line naming it, at validate too.
-  A prediction of zeros only said "predict.file: depth_pred: every pixel is 0"; it names the file.
+  A prediction of zeros only said "predict.file: depth_pred: every pixel is 0"; it names the file;
+- a model spec's `normalisation` (in a checkpoint or a train config) with `depth_scale: .nan` (or 1e300) passed
+  the `<= 0` check: every prediction NaN, and `depthkit train` said "training diverged ...; lower lr"; `rgb_std`
+  of two numbers was "internal error (RuntimeError: shape '[1, 3, 1, 1]' is invalid for input of size 2)", and
+  zeros, NaN or inf there were taken. Each is refused naming the key (a checkpoint's spec: the file too).
 """
 from __future__ import annotations
 
@@ -182,3 +186,44 @@ def test_a_prediction_file_of_zeros_names_the_file(frame, tmp_path):
     pipe.write_text(f"- {{stage: predict, plugin: file, path: '{pred}'}}\n")
     one_line(run(frame, pipe, tmp_path / "out"), 1, f"predict.file: {pred} holds no depth (every pixel is 0")
     assert not (tmp_path / "out").exists()
+
+
+# -- (4) a model spec's normalisation --------------------------------------------------------------------------
+NORMALISATIONS = [
+    ({"depth_scale": float("nan")}, "depth_scale must be a positive number of metres up to 1e+06, or 'median', got "
+                                    "nan"),
+    ({"depth_scale": 1e300}, "depth_scale must be a positive number of metres up to 1e+06"),
+    ({"rgb_std": [1, 1]}, "rgb_std must be three finite numbers (R, G, B), each above 0, got [1, 1]"),
+    ({"rgb_std": [0.2, 0.0, 0.2]}, "rgb_std must be three finite numbers (R, G, B), each above 0"),
+    ({"rgb_mean": [0.5, float("inf"), 0.5]}, "rgb_mean must be three finite numbers (R, G, B), got [0.5, inf, 0.5]"),
+]
+
+
+@pytest.mark.parametrize(("norm", "needle"), NORMALISATIONS)
+def test_a_checkpoint_spec_with_a_bad_normalisation_is_refused(frame, checkpoint, tmp_path, norm, needle):
+    """Was NaN predictions ("depth_pred: contains 1728 NaN or infinite value(s)") for depth_scale NaN or 1e300, an
+    internal error for rgb_std of two numbers; the weights' rgb_* buffers hid zeros and inf."""
+    bad = edited(checkpoint, tmp_path, lambda d: d["spec"]["normalisation"].update(norm))
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text(f"- {{stage: predict, plugin: ednet, checkpoint: '{bad}', device: cpu}}\n")
+    one_line(run(frame, pipe, tmp_path / "out"), 1, f"checkpoint {bad}: invalid model spec (model.normalisation: ",
+             needle)
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(("norm", "needle"), NORMALISATIONS[::2])
+def test_a_train_config_with_a_bad_normalisation_is_refused_before_any_work(tmp_path, norm, needle):
+    """Was "training diverged at epoch 1, step 1 of 1: the loss is nan; ... lower lr" (depth_scale NaN) and an
+    internal error (rgb_std of two numbers)."""
+    import yaml
+    from tiny_inputs import write_gradient_frames
+
+    data = write_gradient_frames(tmp_path / "frames", 2)
+    config = tmp_path / "t.yaml"
+    config.write_text(yaml.safe_dump({"data": str(data), "model": {"name": "ednet", "base_width": 4,
+                                                                   "normalisation": norm},
+                                      "crop": [48, 32], "epochs": 1, "device": "cpu", "progress": False}))
+    out = tmp_path / "run"
+    one_line(CliRunner().invoke(main, ["-q", "train", str(config), "--out", str(out)]), 2,
+             f"{config}: model.normalisation: ", needle)
+    assert not out.exists()
