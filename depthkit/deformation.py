@@ -5,7 +5,9 @@ Open3D's `TriangleMesh.deform_as_rigid_as_possible` fails silently in two ways
 towards the origin, and degenerate input makes the factorisation throw. So
 `arap_by_component` splits a mesh into connected components, deforms only those
 holding an anchor (each on its own), keeps the rest, checks every result for
-NaN or collapsed vertices and reverts a component that has any.
+NaN or collapsed vertices and reverts a component that has any. ARAP keeps metric
+size, so a component whose anchors ask for a much smaller depth crumples; it is
+solved once more from its start scaled along the rays by the anchors' median ratio.
 
 Anchors are vertices whose pixel holds a sparse sample; the anchor target is the
 vertex moved along its own camera ray to the sample depth (X · z_sample / z).
@@ -354,9 +356,9 @@ def _energy(name: str):
             "smoothed": o3d.geometry.DeformAsRigidAsPossibleEnergy.Smoothed}[name]
 
 
-def _arap_solve(vertices: np.ndarray, triangles: np.ndarray, a_idx: np.ndarray, a_pos: np.ndarray, iterations: int,
-                energy: str, smoothed_alpha: float, stats: DeformStats) -> np.ndarray | None:
-    """One Open3D ARAP call on a connected mesh (local indices); None when it failed or collapsed."""
+def _arap_call(vertices: np.ndarray, triangles: np.ndarray, a_idx: np.ndarray, a_pos: np.ndarray, iterations: int,
+               energy: str, smoothed_alpha: float, stats: DeformStats) -> np.ndarray | None:
+    """One Open3D ARAP call on a connected mesh (local indices): its V×3 result; None (noted) when Open3D throws."""
     import open3d as o3d
 
     mesh = o3d.geometry.TriangleMesh()
@@ -367,22 +369,43 @@ def _arap_solve(vertices: np.ndarray, triangles: np.ndarray, a_idx: np.ndarray, 
         result = mesh.deform_as_rigid_as_possible(o3d.utility.IntVector(a_idx.astype(np.int32).tolist()),
                                                   o3d.utility.Vector3dVector(a_pos), int(iterations),
                                                   energy=_energy(energy), smoothed_alpha=float(smoothed_alpha))
-        new = np.asarray(result.vertices)
+        return np.asarray(result.vertices)
     except RuntimeError as err:
-        stats.components_failed += 1
         stats.notes.append(f"ARAP failed on a {len(vertices)}-vertex component: {str(err).splitlines()[0]}")
         return None
     finally:
         stats.arap_seconds += time.perf_counter() - t0
+
+
+def _arap_solve(vertices: np.ndarray, triangles: np.ndarray, a_idx: np.ndarray, a_pos: np.ndarray, iterations: int,
+                energy: str, smoothed_alpha: float, stats: DeformStats) -> np.ndarray | None:
+    """ARAP of a connected mesh (local indices) onto its anchors; None when it failed or collapsed.
+
+    ARAP keeps metric size, so anchors that ask for a much shallower mesh (a prediction 20 times too deep) crumple
+    it, vertices passing behind the camera; such a component is solved once more from its start scaled along the
+    rays by the anchors' median depth ratio (the mesh's own shape at the depth they ask for).
+    """
     with np.errstate(invalid="ignore", divide="ignore"):
         wanted = np.asarray(a_pos)[:, 2] / vertices[a_idx, 2]
-    bad = collapsed(vertices, new, wanted)
-    if bad.any():
-        stats.collapsed_vertices += int(bad.sum())
+    new = _arap_call(vertices, triangles, a_idx, a_pos, iterations, energy, smoothed_alpha, stats)
+    if new is None:
         stats.components_failed += 1
-        stats.notes.append(f"ARAP collapsed {int(bad.sum())} of {len(vertices)} vertices; component kept")
         return None
-    return new
+    bad = collapsed(vertices, new, wanted)
+    if not bad.any():
+        return new
+    usable = wanted[np.isfinite(wanted) & (wanted > 0)]
+    scale = float(np.median(usable)) if usable.size else 1.0
+    if scale != 1.0:
+        again = _arap_call(vertices * scale, triangles, a_idx, a_pos, iterations, energy, smoothed_alpha, stats)
+        if again is not None and not collapsed(vertices, again, wanted).any():
+            stats.notes.append(f"ARAP crumpled a {len(vertices)}-vertex component; solved again from its start "
+                               f"scaled x{scale:.3g} along the rays")
+            return again
+    stats.collapsed_vertices += int(bad.sum())
+    stats.components_failed += 1
+    stats.notes.append(f"ARAP collapsed {int(bad.sum())} of {len(vertices)} vertices; component kept")
+    return None
 
 
 #: A component is deformed on a coarse sub-lattice only when it has more vertices than this.

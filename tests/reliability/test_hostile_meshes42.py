@@ -21,7 +21,12 @@ and what was wrong, with no --out left and the inputs unchanged.
 - a model spec's `normalisation` (in a checkpoint or a train config) with `depth_scale: .nan` (or 1e300) passed
   the `<= 0` check: every prediction NaN, and `depthkit train` said "training diverged ...; lower lr"; `rgb_std`
   of two numbers was "internal error (RuntimeError: shape '[1, 3, 1, 1]' is invalid for input of size 2)", and
-  zeros, NaN or inf there were taken. Each is refused naming the key (a checkpoint's spec: the file too).
+  zeros, NaN or inf there were taken. Each is refused naming the key (a checkpoint's spec: the file too);
+- a prediction 20 to 1000 times too deep met by exact samples (`deform.gmd` as it comes, `deform.smd` with the
+  paper's `align: none`): ARAP keeps metric size, so pulling the mesh 20 times nearer crumpled it (vertices behind
+  the camera), the component was reverted as collapsed and the depth was the prediction, 19 times off at every
+  sample, exit 0 without a word (round 41 fixed the opposite, a prediction too shallow). Such a component is
+  solved again from its start scaled along the rays by the anchors' median ratio: every sample met.
 """
 from __future__ import annotations
 
@@ -227,3 +232,24 @@ def test_a_train_config_with_a_bad_normalisation_is_refused_before_any_work(tmp_
     one_line(CliRunner().invoke(main, ["-q", "train", str(config), "--out", str(out)]), 2,
              f"{config}: model.normalisation: ", needle)
     assert not out.exists()
+
+
+# -- (5) a prediction far too deep ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("factor", [20.0, 250.0])
+@pytest.mark.parametrize("deform", ["{type: deform.gmd}",
+                                    "{type: deform.smd, align: none, sampleless: keep, robust: false}"])
+def test_samples_asking_for_a_twentieth_of_the_predicted_depth_are_met(frame, tmp_path, factor, deform):
+    """Was exit 0 with the prediction as the depth (rel. error 19 / 249 at every pixel, samples included): the
+    ARAP result was taken for a collapse and reverted."""
+    import cv2
+
+    gt = cv2.imread(str(frame / "gt.png"), cv2.IMREAD_UNCHANGED) / 1000.0
+    np.save(tmp_path / "deep.npy", (gt * factor).astype(np.float32))
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text(f"- {{type: segment.labels}}\n- {{type: predict.file, path: '{tmp_path / 'deep.npy'}'}}\n"
+                    f"- {{type: project.pinhole}}\n- {{type: triangulate.grid, step: 1}}\n- {deform}\n"
+                    "- {type: rasterize.raycast}\n")
+    done = run(frame, pipe, tmp_path / "out", "--labels", str(frame / "labels.png"), "--depth-png-scale", "50")
+    assert done.exit_code == 0, done.output
+    depth = np.load(tmp_path / "out" / "depth.npy")
+    assert np.isfinite(depth).all() and (np.abs(depth - gt) / gt).max() < 0.01
