@@ -14,6 +14,7 @@ infinite weights (a diverged run), negative BatchNorm variances — is a one-lin
 """
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -88,10 +89,14 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
                         f"({err.__class__.__name__})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise DataError(f"checkpoint {path}: not a depthkit checkpoint (no '{FORMAT}' header)")
-    if data.get("format_version") != FORMAT_VERSION:
+    if isinstance(data.get("format_version"), bool) or data.get("format_version") != FORMAT_VERSION:
         raise DataError(f"checkpoint {path}: format version {data.get('format_version')!r}, this depthkit reads "
                         f"version {FORMAT_VERSION}")
-    written = str(data.get("depthkit_version", "?"))
+    written = data.get("depthkit_version")
+    if not isinstance(written, str) or not re.fullmatch(r"\d+\.\d+(\.\S*)?", written):
+        # was "written by depthkit None, ...; retrain or use depthkit None"
+        raise DataError(f"checkpoint {path}: 'depthkit_version' must be the version that wrote it (text such as "
+                        f"{__version__}), got {str(written)[:40]!r}; the file was altered or damaged")
     if _minor(written) != _minor(__version__):
         raise DataError(f"checkpoint {path}: written by depthkit {written}, this is depthkit {__version__} "
                         "(checkpoints load within the same minor version); retrain or use depthkit "

@@ -26,7 +26,9 @@ and what was wrong, with no --out left and the inputs unchanged.
   paper's `align: none`): ARAP keeps metric size, so pulling the mesh 20 times nearer crumpled it (vertices behind
   the camera), the component was reverted as collapsed and the depth was the prediction, 19 times off at every
   sample, exit 0 without a word (round 41 fixed the opposite, a prediction too shallow). Such a component is
-  solved again from its start scaled along the rays by the anchors' median ratio: every sample met.
+  solved again from its start scaled along the rays by the anchors' median ratio: every sample met;
+- a checkpoint without a depthkit version (None, or a number) said "written by depthkit None, ...; retrain or use
+  depthkit None"; `format_version: true` was taken for version 1. Both are refused as altered files.
 """
 from __future__ import annotations
 
@@ -253,3 +255,22 @@ def test_samples_asking_for_a_twentieth_of_the_predicted_depth_are_met(frame, tm
     assert done.exit_code == 0, done.output
     depth = np.load(tmp_path / "out" / "depth.npy")
     assert np.isfinite(depth).all() and (np.abs(depth - gt) / gt).max() < 0.01
+
+
+# -- (6) a checkpoint's version fields -----------------------------------------------------------------------------
+@pytest.mark.parametrize(("edit", "needle"), [
+    (lambda d: d.update(depthkit_version=None), "'depthkit_version' must be the version that wrote it (text such as "
+                                                "0.1.0), got 'None'; the file was altered or damaged"),
+    (lambda d: d.update(depthkit_version=0.1), "'depthkit_version' must be the version that wrote it"),
+    (lambda d: d.pop("depthkit_version"), "'depthkit_version' must be the version that wrote it"),
+    (lambda d: d.update(format_version=True), "format version True, this depthkit reads version 1"),
+])
+def test_a_checkpoint_with_a_broken_version_field_is_refused(checkpoint, tmp_path, edit, needle):
+    """Was "written by depthkit None, this is depthkit 0.1.0 ...; retrain or use depthkit None" (and True as 1)."""
+    from depthkit.models.checkpoint import read_checkpoint
+
+    bad = edited(checkpoint, tmp_path, edit)
+    with pytest.raises(DataError) as err:
+        read_checkpoint(bad)
+    assert str(err.value).startswith(f"checkpoint {bad}: ") and needle in str(err.value)
+    assert "depthkit None" not in str(err.value)
