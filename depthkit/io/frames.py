@@ -288,14 +288,35 @@ def resize_inputs(rgb: np.ndarray, sparse: np.ndarray, gt: np.ndarray | None, la
     v, u = np.nonzero(sparse > 0)
     pts = np.stack([(u + 0.5) * sx - 0.5, (v + 0.5) * sy - 0.5, sparse[v, u]], axis=1)
     sp2 = points_to_sparse(pts, (h, w), source=source, warn=False)
-    rows = np.clip(np.floor((np.arange(h) + 0.5) / sy).astype(np.int64), 0, h0 - 1)
-    cols = np.clip(np.floor((np.arange(w) + 0.5) / sx).astype(np.int64), 0, w0 - 1)
-    gt2 = None if gt is None else np.ascontiguousarray(gt[rows][:, cols])
-    lab2 = None if labels is None else np.ascontiguousarray(labels[rows][:, cols])
+    gt2 = None if gt is None else resize_nearest(gt, shape)
+    lab2 = None if labels is None else resize_nearest(labels, shape)
     cx = min(max((k.cx + 0.5) * sx - 0.5, 0.0), float(w))
     cy = min(max((k.cy + 0.5) * sy - 0.5, 0.0), float(h))
     k2 = Intrinsics(k.fx * sx, k.fy * sy, cx, cy, w, h)
     return rgb2, sp2, gt2, lab2, k2
+
+
+def resize_nearest(array: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """H0×W0 `array` at `shape` (H, W): each pixel takes the input pixel holding its centre (depth, labels)."""
+    h0, w0 = array.shape[:2]
+    h, w = shape
+    rows = np.clip(np.floor((np.arange(h) + 0.5) * h0 / h).astype(np.int64), 0, h0 - 1)
+    cols = np.clip(np.floor((np.arange(w) + 0.5) * w0 / w).astype(np.int64), 0, w0 - 1)
+    return np.ascontiguousarray(array[rows][:, cols])
+
+
+def at_frame_size(array: np.ndarray, resized: dict | None, shape: tuple[int, int]) -> np.ndarray:
+    """`array` resized nearest to `shape` (H, W) when it has the size the inputs had before `--max-side` shrank
+    them (`resized`: a frame's `log["resized"]`, {"from": [W0, H0], "to": [W, H]}); else `array` as it is."""
+    if resized and tuple(array.shape[:2]) == (resized["from"][1], resized["from"][0]) \
+            and tuple(array.shape[:2]) != tuple(shape):
+        return resize_nearest(array, shape)
+    return array
+
+
+def resized_note(resized: dict | None) -> str:
+    """' (48x36 before --max-side)' for a frame's `log["resized"]`, '' when it was not shrunk (for messages)."""
+    return f" ({resized['from'][0]}x{resized['from'][1]} before --max-side)" if resized else ""
 
 
 def frame_name(rgb: str | Path) -> str:

@@ -80,10 +80,14 @@ class FilePredictor(Plugin):
         held = getattr(self, "_held", None)
         if held is not None and held[0] == (path, id(frame)):
             return path, held[1]
-        depth = read_depth(path, scale=self["scale"], what="prediction")
+        from depthkit.io.frames import at_frame_size, resized_note
+
+        # a prediction of the input size follows --max-side (nearest: no depth mixed across an edge)
+        depth = at_frame_size(read_depth(path, scale=self["scale"], what="prediction"), frame.log.get("resized"),
+                              frame.shape)
         if depth.shape != frame.shape:
             raise DataError(f"{self.qualified_name()}: {path} is {depth.shape[1]}x{depth.shape[0]}, "
-                            f"the image is {frame.shape[1]}x{frame.shape[0]}")
+                            f"the image is {frame.shape[1]}x{frame.shape[0]}{resized_note(frame.log.get('resized'))}")
         self._check_range(path, depth)
         self._held = ((path, id(frame)), depth)
         return path, depth

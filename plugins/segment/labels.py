@@ -74,12 +74,15 @@ class LabelImage(Plugin):
         names = parse_label_names(self["names"], self["names_file"], where)
         classes = None
         if self["path"] is not None:
+            from depthkit.io.frames import at_frame_size, resized_note
             from depthkit.io.images import read_labels
 
-            classes = read_labels(self["path"])
+            # a label image of the input size follows --max-side, as --labels does
+            classes = at_frame_size(read_labels(self["path"]), frame.log.get("resized"), frame.shape)
             if classes.shape != frame.shape:
+                note = resized_note(frame.log.get("resized"))
                 raise DataError(f"{where}: {self['path']} is {classes.shape[1]}x{classes.shape[0]}, "
-                                f"the image is {frame.shape[1]}x{frame.shape[0]}")
+                                f"the image is {frame.shape[1]}x{frame.shape[0]}{note}")
         self._held = (id(frame), names, classes)
         return names, classes
 

@@ -28,7 +28,11 @@ and what was wrong, with no --out left and the inputs unchanged.
   sample, exit 0 without a word (round 41 fixed the opposite, a prediction too shallow). Such a component is
   solved again from its start scaled along the rays by the anchors' median ratio: every sample met;
 - a checkpoint without a depthkit version (None, or a number) said "written by depthkit None, ...; retrain or use
-  depthkit None"; `format_version: true` was taken for version 1. Both are refused as altered files.
+  depthkit None"; `format_version: true` was taken for version 1. Both are refused as altered files;
+- `run --max-side` shrinks the RGB, samples, ground truth and --labels, but a `predict.file` prediction or a
+  `segment.labels path:` image of the input size was refused: "predict.file: pred.npy is 48x36, the image is
+  24x18" (the user's image is 48x36). They are shrunk the same way (nearest); a file of another size still is
+  refused, the line saying the size before --max-side.
 """
 from __future__ import annotations
 
@@ -274,3 +278,28 @@ def test_a_checkpoint_with_a_broken_version_field_is_refused(checkpoint, tmp_pat
         read_checkpoint(bad)
     assert str(err.value).startswith(f"checkpoint {bad}: ") and needle in str(err.value)
     assert "depthkit None" not in str(err.value)
+
+
+# -- (7) --max-side and the plugins' own files ------------------------------------------------------------------------
+def test_a_prediction_and_a_label_image_of_the_input_size_follow_max_side(frame, tmp_path):
+    """Were "predict.file: pred.npy is 48x36, the image is 24x18" and "segment.labels: labels.png is 48x36, ...",
+    exit 1, though --labels of the same file is shrunk with the image."""
+    import cv2
+
+    gt = cv2.imread(str(frame / "gt.png"), cv2.IMREAD_UNCHANGED) / 1000.0
+    np.save(tmp_path / "pred.npy", gt.astype(np.float32))
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text(f"- {{type: segment.labels, path: '{frame / 'labels.png'}'}}\n"
+                    f"- {{type: predict.file, path: '{tmp_path / 'pred.npy'}'}}\n"
+                    "- {type: project.pinhole}\n- {type: triangulate.grid}\n- {type: deform.smd}\n"
+                    "- {type: rasterize.raycast}\n")
+    done = run(frame, pipe, tmp_path / "out", "--max-side", "24")
+    assert done.exit_code == 0, done.output
+    depth = np.load(tmp_path / "out" / "depth.npy")
+    assert depth.shape == (18, 24) and np.isfinite(depth).all()
+    assert np.abs(depth - gt[1::2, 1::2]).max() < 0.02  # the plane, at the shrunk pixels' centres
+    assert len(list((tmp_path / "out" / "objects").glob("*.ply"))) == 2  # the two label halves
+    np.save(tmp_path / "pred.npy", np.ones((20, 30), np.float32))
+    one_line(run(frame, pipe, tmp_path / "out2", "--max-side", "24"), 1,
+             f"predict.file: {tmp_path / 'pred.npy'} is 30x20, the image is 24x18 (48x36 before --max-side)")
+    assert not (tmp_path / "out2").exists()
