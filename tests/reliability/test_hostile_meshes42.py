@@ -32,7 +32,9 @@ and what was wrong, with no --out left and the inputs unchanged.
 - `run --max-side` shrinks the RGB, samples, ground truth and --labels, but a `predict.file` prediction or a
   `segment.labels path:` image of the input size was refused: "predict.file: pred.npy is 48x36, the image is
   24x18" (the user's image is 48x36). They are shrunk the same way (nearest); a file of another size still is
-  refused, the line saying the size before --max-side.
+  refused, the line saying the size before --max-side;
+- `checkpoint: ~/models/x.pt` (or predict.file's `path`) in a pipeline file said "file ~/models/x.pt not found",
+  the file being there: no shell expands the '~'. The line says so and gives the full path.
 """
 from __future__ import annotations
 
@@ -303,3 +305,17 @@ def test_a_prediction_and_a_label_image_of_the_input_size_follow_max_side(frame,
     one_line(run(frame, pipe, tmp_path / "out2", "--max-side", "24"), 1,
              f"predict.file: {tmp_path / 'pred.npy'} is 30x20, the image is 24x18 (48x36 before --max-side)")
     assert not (tmp_path / "out2").exists()
+
+
+# -- (8) a '~' in a plugin's file parameter --------------------------------------------------------------------------
+@pytest.mark.parametrize("param", ["{stage: predict, plugin: ednet, checkpoint: ~/m/x.pt, device: cpu}",
+                                   "{stage: predict, plugin: file, path: ~/m/x.pt}"])
+def test_a_home_relative_file_parameter_says_that_no_shell_expanded_it(tmp_path, monkeypatch, param):
+    """Was "parameter 'checkpoint': file ~/m/x.pt not found", the file being there."""
+    monkeypatch.setenv("HOME", str(tmp_path))
+    (tmp_path / "m").mkdir()
+    (tmp_path / "m" / "x.pt").write_bytes(b"x")
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text(f"- {param}\n")
+    one_line(CliRunner().invoke(main, ["-q", "validate", str(pipe)]), 2, "file ~/m/x.pt not found ('~' is not "
+             f"expanded in a pipeline file or --set; write {tmp_path / 'm' / 'x.pt'})")
