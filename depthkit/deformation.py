@@ -31,6 +31,7 @@ Optional steps, each measured in `benchmarks/smd.py`:
 """
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, field
 
@@ -93,6 +94,16 @@ class DeformStats:
                      "anchors", "arap_seconds"):
             setattr(self, name, getattr(self, name) + getattr(other, name))
         self.notes.extend(other.notes)
+
+    def warn_failed(self, where: str) -> None:
+        """One warning line (`where`: e.g. "FRAME: deform.smd") when anchored components were kept as predicted
+        because ARAP failed or collapsed on them: the depth there does not meet the samples, and the notes alone
+        went to metrics.json, so a run said nothing."""
+        if self.components_failed:
+            why = [n for n in self.notes if "failed" in n or "collapsed" in n]
+            logging.getLogger("depthkit").warning(
+                "%s: %d anchored mesh component(s) kept as predicted, not moved onto their samples (%s)", where,
+                self.components_failed, why[-1] if why else "ARAP failed or collapsed")
 
     def to_dict(self) -> dict:
         out = {k: getattr(self, k) for k in ("meshes", "meshes_with_anchors", "components", "components_deformed",

@@ -69,6 +69,7 @@ class GlobalMeshDeformation(Plugin):
         if not frame.meshes:
             frame.meshes = original
             frame.aux["mesh_pixels"] = dict(pixels)
+        stats.warn_failed(f"{frame.name}: {self.qualified_name()}")
         log = stats.to_dict()
         log["pieces"] = len(pieces)
         frame.log["deform"] = log

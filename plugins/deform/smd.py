@@ -163,6 +163,7 @@ class SemanticMeshDeformation(Plugin):
             frame.aux["kept_vertices"] = kept
         else:
             frame.aux.pop("kept_vertices", None)
+        stats.warn_failed(f"{frame.name}: {self.qualified_name()}")
         log = stats.to_dict()
         log["meshes_unchanged"] = untouched
         log["field_seconds"] = round(t_field, 4)

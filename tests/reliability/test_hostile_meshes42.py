@@ -34,7 +34,9 @@ and what was wrong, with no --out left and the inputs unchanged.
   24x18" (the user's image is 48x36). They are shrunk the same way (nearest); a file of another size still is
   refused, the line saying the size before --max-side;
 - `checkpoint: ~/models/x.pt` (or predict.file's `path`) in a pipeline file said "file ~/models/x.pt not found",
-  the file being there: no shell expands the '~'. The line says so and gives the full path.
+  the file being there: no shell expands the '~'. The line says so and gives the full path;
+- a mesh component ARAP failed or collapsed on was kept as predicted with a note in metrics.json only; deform.smd
+  and deform.gmd now say it in one warning line per frame.
 """
 from __future__ import annotations
 
@@ -319,3 +321,32 @@ def test_a_home_relative_file_parameter_says_that_no_shell_expanded_it(tmp_path,
     pipe.write_text(f"- {param}\n")
     one_line(CliRunner().invoke(main, ["-q", "validate", str(pipe)]), 2, "file ~/m/x.pt not found ('~' is not "
              f"expanded in a pipeline file or --set; write {tmp_path / 'm' / 'x.pt'})")
+
+
+# -- (9) a component ARAP leaves where it was is said on stderr --------------------------------------------------------
+def test_a_component_kept_as_predicted_is_one_warning_line(caplog):
+    """Was silent: the note "ARAP collapsed ...; component kept" went to metrics.json only, and the run's depth there
+    was the prediction, not the samples'. An anchor behind the camera (no solve can meet it) stands for any such
+    component; a component that is met says nothing."""
+    import logging
+
+    from depthkit.deformation import DeformStats, arap_by_component
+
+    n = 12
+    u, v = np.meshgrid(np.arange(n, dtype=float), np.arange(n, dtype=float))
+    vertices = np.stack([u.ravel() * 0.1 - 0.5, v.ravel() * 0.1 - 0.5, np.ones(n * n)], 1)
+    cells = [(r * n + c) for r in range(n - 1) for c in range(n - 1)]
+    triangles = np.array([t for i in cells for t in ([i, i + 1, i + n], [i + 1, i + n + 1, i + n])])
+    anchors = np.array([0, n * n - 1])
+    for depth, failed in ((0.5, 0), (-1.0, 1)):
+        caplog.clear()
+        targets = vertices[anchors].copy()
+        targets[0, 2] = depth
+        stats = DeformStats()
+        arap_by_component(vertices, triangles, anchors, targets, stats=stats)
+        with caplog.at_level(logging.WARNING, logger="depthkit"):
+            stats.warn_failed("f: deform.smd")
+        lines = [r.getMessage() for r in caplog.records]
+        assert stats.components_failed == failed and len(lines) == failed, lines
+    assert lines[0].startswith("f: deform.smd: 1 anchored mesh component(s) kept as predicted, not moved onto their "
+                               "samples (ARAP collapsed ")
