@@ -318,9 +318,9 @@ def _check_plain_fields(cfg: TrainConfig, where: str) -> None:
         if (value is None and not optional) or (value is not None and (not isinstance(value, str) or not value)):
             kind = "a folder path" if key not in ("protocol", "device") else "a name"
             raise UsageError(f"{where}: {key} must be {kind} (text){' or null' if optional else ''}, got {value!r}")
-    from depthkit.models.device import check_device_name
+    from depthkit.models.device import resolve_device
 
-    check_device_name(cfg.device, f"{where}: device")
+    resolve_device(cfg.device, f"{where}: device")  # the name, and CUDA there when asked for (the line names the file)
     for key in ("samples", "val_samples"):
         counts = getattr(cfg, key)
         if any(c > MAX_SAMPLES for c in (counts if isinstance(counts, list) else [counts])):

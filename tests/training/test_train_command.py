@@ -42,6 +42,7 @@ def test_cuda_request_without_cuda(tmp_path):
     cfg.write_text("data: x\n")
     r = _run([str(cfg), "--device", "cuda"])
     assert r.exit_code == 2 and "CUDA is not available" in r.output and len(r.output.strip().splitlines()) == 1
+    assert f"{cfg}: device: 'cuda' requested" in r.output  # the line names the config, as 'mps' does
 
 
 def test_unmatched_dataset_folder_names_the_file(tmp_path):
