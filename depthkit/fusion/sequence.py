@@ -218,8 +218,9 @@ def warn_min_views(min_views: int, fused: int) -> None:
 
 def fuse_stream(frames: Iterable[FrameInput | dict[str, str]], poses: list[np.ndarray | None] | None,
                 settings: FusionSettings | None = None, odometry: OdometrySettings | None = None,
-                progress: bool = False, total: int | None = None) -> FuseResult:
+                progress: bool = False, total: int | None = None, unit: str = "m") -> FuseResult:
     """Fuse completed frames in order. `poses`: one per frame (None = skip), or None to estimate them.
+    `unit`: how the messages name the depths' unit ("model units" for a sparse model fused without a scale).
 
     An item may be a dict {"name", "reason"} for a frame that could not be completed: it is
     recorded as skipped.
@@ -317,9 +318,9 @@ def fuse_stream(frames: Iterable[FrameInput | dict[str, str]], poses: list[np.nd
         angle = f" and within {s.max_angle_deg:g}° of the viewing ray" if s.max_angle_deg is not None else ""
         views = min(s.min_views, len(used_names))
         raise DataError(f"fuse: the fused scene is empty: no surface was seen in {views} of "
-                        f"the {len(used_names)} fused frames within --depth-max {s.depth_max:g} m{angle} "
-                        f"(at --voxel {s.voxel:g} m){_far_hint(medians, s.depth_max)}"
-                        f"{_apart_hint(poses_arr, s.depth_max, views)}")
+                        f"the {len(used_names)} fused frames within --depth-max {s.depth_max:g} {unit}{angle} "
+                        f"(at --voxel {s.voxel:g} {unit}){_far_hint(medians, s.depth_max)}"
+                        f"{_apart_hint(poses_arr, s.depth_max, views, unit)}")
     objects = fusion.object_meshes(scene)
     extract_s = time.perf_counter() - t0
     wall = time.perf_counter() - t_start
@@ -351,7 +352,7 @@ def _far_hint(medians: list[float], depth_max: float) -> str:
             f"{depth_max:g} (raise --depth-max; a sparse model without --scale or --scale-from is in model units)")
 
 
-def _apart_hint(poses: np.ndarray, depth_max: float, views: int) -> str:
+def _apart_hint(poses: np.ndarray, depth_max: float, views: int, unit: str = "m") -> str:
     """"; the cameras are at least D m apart ..." when no two camera centres lie within 2 × `depth_max` of each
     other: then no point is within `depth_max` of two cameras, and `views` >= 2 can never be met (a trajectory in
     millimetres, or in a SLAM system's own units, read as metres). Else ""."""
@@ -363,7 +364,7 @@ def _apart_hint(poses: np.ndarray, depth_max: float, views: int) -> str:
     nearest = float(cKDTree(centres).query(centres, k=2)[0][:, 1].min())
     if not nearest > 2 * depth_max:
         return ""
-    return (f"; the cameras are at least {nearest:.3g} m apart, more than twice --depth-max, so no surface can be "
+    return (f"; the cameras are at least {nearest:.3g} {unit} apart, more than twice --depth-max, so no surface can be "
             f"seen from {views} of them: are the poses' positions in metres (not millimetres or a SLAM map's "
             f"own units)?")
 
@@ -471,7 +472,8 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
         staged.open()
     try:
         stream = completed_frames(pipe, sel, samp, backend, jobs, ray_address, progress)
-        result = fuse_stream(stream, pose_list, settings, odometry, progress=False, total=len(sel))
+        unit = "model units" if (config.get("scale") or {}).get("mode") == "model" else "m"
+        result = fuse_stream(stream, pose_list, settings, odometry, progress=False, total=len(sel), unit=unit)
         result.pipeline = pipe.resolved_data()
         result.metrics["config"] = config
         add_pose_error(result, sel, pose_list is None or poses != "dataset")

@@ -34,7 +34,9 @@ unchanged.
   image without a word (the run's state held only the images' names and paths); each image's size and
   modification time are now kept, and a changed one is named;
 - (a guard, fine before) `evaluate` where every frame fails removes only an --out it created: a folder the user
-  made (empty, or theirs with --overwrite) or an earlier run stays as it was.
+  made (empty, or theirs with --overwrite) or an earlier run stays as it was;
+- `fuse` of a COLMAP model without a scale whose scene is empty said "--depth-max 0.5 m (at --voxel 0.01 m)": those
+  are model units there, and the line says so.
 """
 from __future__ import annotations
 
@@ -337,3 +339,17 @@ def test_sfm_reads_rgb_txt_as_open_tum_does(tmp_path):
     (seq / "rgb.txt").write_text("\n".join([*lines, "100.100000 rgb/other.png"]) + "\n")
     refused(tmp_path, seq, 1, ["sfm", seq, "--out", tmp_path / "out"],
             f"{seq / 'rgb.txt'}: time stamp 100.100000 is listed twice, with 100.100000.png and other.png")
+
+
+def test_an_empty_scene_of_a_model_in_model_units_says_model_units(tmp_path):
+    """The empty-scene line said "--depth-max 0.5 m (at --voxel 0.01 m)" of a COLMAP model fused without a scale,
+    whose --depth-max and --voxel are in model units; a metric sequence keeps its metres (test above)."""
+    from colmap_frame import write_two_image_model
+
+    root = tmp_path / "model"
+    root.mkdir()
+    write_two_image_model(root)
+    line = refused(tmp_path, root, 1, ["fuse", tmp_path / "linear.yaml", "--dataset", root, "--sampler", "dataset",
+                                       "--depth-max", "0.5", "--no-objects", "--out", tmp_path / "out"],
+                   "the fused scene is empty")
+    assert "--depth-max 0.5 model units" in line and "--voxel 0.01 model units" in line and " m)" not in line, line
