@@ -212,11 +212,27 @@ def test_readme_command(cmd: Command, workspace: Path, tmp_path: Path) -> None:
         argv = rewrite(shlex.split(cmd.text, comments=True))
     if isinstance(argv, str):
         pytest.skip(f"README line {cmd.line}: {argv}")
+    made = _made_by_a_skipped_command(argv, workspace)
+    if made:
+        pytest.skip(f"README line {cmd.line}: reads {made}, which a README command that needs the real data writes "
+                    f"({DATA} is absent)")
     done = subprocess.run(argv, cwd=workspace, capture_output=True, text=True, env=child_env(), timeout=300)
     assert done.returncode == 0, f"README line {cmd.line}: {cmd.text}\nexit {done.returncode}\n{done.stderr[-3000:]}"
     if argv[-1] == "--help" and "--help" not in cmd.text:  # a benchmark: its options must exist
         for opt in re.findall(r"(?<!\S)(--[a-z][a-z0-9-]*)", cmd.text.split("#")[0]):
             assert opt in done.stdout, f"README line {cmd.line}: {opt} is not an option of {argv[1]}"
+
+
+def _made_by_a_skipped_command(argv: list[str], workspace: Path) -> str | None:
+    """The `out/…` input of a command (a word not after --out or --save) that is absent because the real data is, so the
+    command that writes it was skipped (`depthkit view out/tum-fused` after a fuse of the TUM sequence); else None.
+    With the data present a missing input still fails the command."""
+    if DATA.is_dir():
+        return None
+    for before, word in zip(["", *argv[:-1]], argv, strict=True):
+        if word.startswith("out/") and before not in ("--out", "--save") and not (workspace / word).exists():
+            return word
+    return None
 
 
 def files_named(paragraph: str) -> set[str]:
