@@ -106,8 +106,8 @@ def read_associations(path: Path) -> tuple[list[float], list[str], list[Path], l
 
     Lines are `rgb_stamp rgb_file depth_stamp depth_file`; when every line's first file lies in a
     `depth` folder and its second in an `rgb` folder (`associate.py depth.txt rgb.txt`), the two are
-    swapped. A malformed line, a missing file or a depth file paired twice is a DataError naming the
-    file and line.
+    swapped. A line repeated as it is counts once; a malformed line, a missing file or a depth file paired with
+    two RGB frames is a DataError naming the file and line.
     """
     text = read_text(path, "TUM association list")
     refuse_nul(text, path, "'rgb_timestamp rgb_file depth_timestamp depth_file' lines")  # was an internal error
@@ -138,10 +138,14 @@ def read_associations(path: Path) -> tuple[list[float], list[str], list[Path], l
     rgb_files: list[Path] = []
     depth_files: list[Path] = []
     used: dict[Path, int] = {}
+    seen: set[tuple[str, ...]] = set()
     gaps: list[tuple[float, int]] = []  # |depth stamp - RGB stamp| and line
     for lineno, fields in rows:
         if depth_first:
             fields = fields[2:] + fields[:2]
+        if tuple(fields) in seen:  # a line repeated as it is counts once, as in rgb.txt and depth.txt
+            continue
+        seen.add(tuple(fields))
         files = []
         for name in (fields[1], fields[3]):
             files.append(listed_file(path, name, lineno))

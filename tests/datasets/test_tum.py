@@ -160,6 +160,17 @@ def test_an_associations_list_alone_reads_as_the_native_lists(tum_dir, tmp_path,
     assert a.intrinsics.fx == 517.3  # freiburg1 from the folder name
 
 
+def test_an_associations_line_repeated_as_it_is_counts_once(tum_dir, tmp_path):
+    """Was "depth file ... is already paired on line 2", where rgb.txt and depth.txt take a repeated line once."""
+    seq = _associations_only(tum_dir, tmp_path)
+    for lst in ("rgb.txt", "depth.txt"):
+        (seq / lst).unlink()
+    names = open_dataset(seq).names
+    lines = (seq / "associations.txt").read_text().splitlines()
+    (seq / "associations.txt").write_text("\n".join([*lines, lines[-1]]) + "\n")
+    assert open_dataset(seq).names == names
+
+
 def test_a_broken_associations_list_names_the_file_and_line(tum_dir, tmp_path):
     seq = _associations_only(tum_dir, tmp_path)
     for lst in ("rgb.txt", "depth.txt"):
