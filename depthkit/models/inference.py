@@ -9,6 +9,7 @@ frames reads the checkpoint once.
 """
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -68,6 +69,20 @@ def predict_parts(model: Any, rgb: np.ndarray, sparse: np.ndarray, device: str =
     return out
 
 
+#: A learned prediction whose median ratio to the samples (at their pixels) lies beyond this factor either way
+#: gets one warning line: the network takes the samples as input, so a trained one meets them within a few per cent.
+SAMPLE_RATIO_WARN = 2.0
+
+
+def prediction_to_samples(pred: np.ndarray, sparse: np.ndarray) -> float | None:
+    """Median of prediction / sample depth over the H×W `sparse` map's samples (0 = none) where the prediction is
+    positive; None without any."""
+    at = (sparse > 0) & (pred > 0)
+    if not at.any():
+        return None
+    return float(np.median(pred[at] / sparse[at]))
+
+
 class CheckpointPredictor(Plugin):
     """Base of the checkpoint-driven predict plugins; subclasses set `name` and `architecture`."""
 
@@ -125,14 +140,23 @@ class CheckpointPredictor(Plugin):
             prior = frame.depth_pred
         # the trusted samples only, when an earlier (robust) stage weighed them (frame.sample_weight)
         parts = predict_parts(model, frame.rgb, frame.trusted_sparse, device, prior)
-        bad = int(np.count_nonzero(~np.isfinite(parts["depth"])))
-        if bad:  # finite weights can still overflow float32 on an input: name the checkpoint, not depth_pred
-            from depthkit.errors import DataError
+        for part, what in (("depth", "prediction"), ("confidence", "confidence map")):
+            bad = int(np.count_nonzero(~np.isfinite(parts[part]))) if part in parts else 0
+            if bad:  # finite weights can still overflow float32 on an input: name the checkpoint, not depth_pred
+                from depthkit.errors import DataError
 
-            raise DataError(f"{self.qualified_name()}: checkpoint {path}: the network's prediction holds {bad} NaN "
-                            f"or infinite value(s) on frame {frame.name} (its weights overflow float32 on this "
-                            "input); retrain it or use another checkpoint")
+                raise DataError(f"{self.qualified_name()}: checkpoint {path}: the network's {what} holds {bad} NaN "
+                                f"or infinite value(s) on frame {frame.name} (its weights overflow float32 on this "
+                                "input); retrain it or use another checkpoint")
         frame.set_depth_pred(parts["depth"])
+        ratio = prediction_to_samples(np.asarray(parts["depth"]), frame.trusted_sparse)
+        if ratio is not None:
+            frame.log[f"{self.name}_sample_ratio"] = round(ratio, 4)
+            if not 1 / SAMPLE_RATIO_WARN <= ratio <= SAMPLE_RATIO_WARN:
+                logging.getLogger("depthkit").warning(
+                    "%s: %s: checkpoint %s: the network's depth is a median %.3g times the samples' at their pixels "
+                    "(a model trained on other scenes, in another depth unit or too briefly?); only the stages "
+                    "after it that fit the samples correct that", frame.name, self.qualified_name(), path, ratio)
         if "confidence" in parts:
             frame.aux[f"{self.name}_confidence"] = parts["confidence"]
         frame.log[f"{self.name}_checkpoint"] = str(path)

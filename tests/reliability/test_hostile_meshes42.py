@@ -36,7 +36,9 @@ and what was wrong, with no --out left and the inputs unchanged.
 - `checkpoint: ~/models/x.pt` (or predict.file's `path`) in a pipeline file said "file ~/models/x.pt not found",
   the file being there: no shell expands the '~'. The line says so and gives the full path;
 - a mesh component ARAP failed or collapsed on was kept as predicted with a note in metrics.json only; deform.smd
-  and deform.gmd now say it in one warning line per frame.
+  and deform.gmd now say it in one warning line per frame;
+- a learned predictor's depth a median 4x off the samples at their own pixels (an untrained checkpoint) went on
+  without a word; the ratio is in metrics.json, and beyond 2x either way it is one warning line.
 """
 from __future__ import annotations
 
@@ -350,3 +352,20 @@ def test_a_component_kept_as_predicted_is_one_warning_line(caplog):
         assert stats.components_failed == failed and len(lines) == failed, lines
     assert lines[0].startswith("f: deform.smd: 1 anchored mesh component(s) kept as predicted, not moved onto their "
                                "samples (ARAP collapsed ")
+
+
+# -- (10) a network whose depth is far off the samples -----------------------------------------------------------------
+def test_an_untrained_network_far_off_the_samples_is_one_warning_line(frame, checkpoint, tmp_path, caplog):
+    """Was silent: an untrained (or badly trained) network's depth, a median many times the samples' at their own
+    pixels, went on through the mesh path without a word (a tiny model's 62 m on NYU became 472 m). The ratio is
+    in metrics.json; beyond 2x either way it is one warning line naming the checkpoint."""
+    import json
+
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text(f"- {{type: predict.ednet, checkpoint: '{checkpoint}'}}\n")
+    with caplog.at_level("WARNING", logger="depthkit"):
+        done = run(frame, pipe, tmp_path / "out")
+    assert done.exit_code == 0, done.output
+    ratio = json.loads((tmp_path / "out" / "metrics.json").read_text())["log"]["ednet_sample_ratio"]
+    said = [r.getMessage() for r in caplog.records if "times the samples' at their pixels" in r.getMessage()]
+    assert not 0.5 <= ratio <= 2.0 and len(said) == 1 and f"checkpoint {checkpoint}" in said[0], (ratio, said)
