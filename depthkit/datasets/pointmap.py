@@ -126,6 +126,7 @@ def with_point_map(dataset: Dataset, map_path: str | Path, poses: str | Path = "
     posed = [r.pose for r in records if r.pose is not None]
     tum = dataset.kind == "tum" if str(poses) == "dataset" else Path(poses).suffix.lower() == ".txt"
     _check_in_front(xyz, posed, map_path, source, tum)
+    _check_near(xyz, posed, map_path, source)
     sim = _resolve(scale or ScaleSpec(), records, loader, dataset, source)
     check_scene_depth(_median_depth(xyz, posed), sim, str(map_path))
     loader.xyz = sim.points(xyz)
@@ -181,6 +182,28 @@ def _check_in_front(xyz: np.ndarray, poses: list[np.ndarray], map_path: Path, so
     raise DataError(f"{map_path}: none of its {len(xyz)} points lies in front of any of the {len(poses)} camera(s) "
                     f"posed by {source}: expected camera-to-world poses in the map's frame (is the trajectory "
                     f"world-to-camera, or of another map?){hint}")
+
+
+#: Half the posed cameras farther from the map's centre than this many times its size: the trajectory is in
+#: other units than the map (a SLAM map in metres, its poses in millimetres), and most frames would see a dot.
+FAR_FROM_MAP = 10.0
+
+
+def _check_near(xyz: np.ndarray, poses: list[np.ndarray], map_path: Path, source: str) -> None:
+    """A DataError when the median posed camera lies more than `FAR_FROM_MAP` times the map's size (the diagonal of
+    its 1st-99th percentile box) from the map's centre: every such frame would fail on its own, saying only that it
+    sees no map point. A map seen from its own trajectory has its cameras among or near its points."""
+    if not poses or len(xyz) < 2:
+        return
+    lo, hi = np.percentile(xyz, [1.0, 99.0], axis=0)
+    size = float(np.linalg.norm(hi - lo))
+    if not size > 0:
+        return
+    far = float(np.median([np.linalg.norm(p[:3, 3] - (lo + hi) / 2) for p in poses]))
+    if far > FAR_FROM_MAP * size:
+        raise DataError(f"{map_path}: the cameras posed by {source} are a median {far:.3g} from the map's centre, "
+                        f"{far / size:.0f} times the map's size ({size:.3g}): expected a trajectory in the map's "
+                        f"units and frame (are its positions in millimetres, or of another map?)")
 
 
 def _resolve(spec: ScaleSpec, records: list[MapRecord], loader: MapLoader, dataset: Dataset, source: str) -> Similarity:

@@ -3,7 +3,8 @@
 Each case was a defect before: a PLY header whose vertex count Open3D allocated before reading (2e9 vertices:
 std::bad_alloc or the OOM killer), a `.pts` cut short that came back padded with uninitialised memory, an empty
 `--poses ""` that silently used the dataset's own poses, a map behind every camera reported as 'no ground truth',
-a straight camera path whose Sim(3) rolled the world about it, a 64-pixel splat that took a minute per frame.
+a straight camera path whose Sim(3) rolled the world about it, a 64-pixel splat that took a minute per frame, a
+trajectory in millimetres beside a map in metres that failed every frame but the first on its own.
 """
 from __future__ import annotations
 
@@ -214,3 +215,19 @@ def test_scale_from_poses_with_a_still_model_trajectory_names_it(seq, tmp_path):
             f"the model's camera centres at the 3 frames matched to {seq / 'groundtruth.txt'} all coincide",
             "--scale S")
     assert not (tmp_path / "out").exists()
+
+
+def test_a_trajectory_in_millimetres_beside_a_map_in_metres_is_refused_before_any_work(seq, tmp_path):
+    """Every frame but the first failed on its own ("... 0 of its N points inside the image ...: check the frame's
+    pose"): the poses' positions were in millimetres, the map in metres. Refused up front, naming the map, the
+    trajectory and the likely unit."""
+    rows = [line.split() for line in (seq / "groundtruth.txt").read_text().splitlines()
+            if line.strip() and not line.startswith("#")]
+    mm = tmp_path / "mm.txt"
+    mm.write_text("".join(f"{r[0]} {float(r[1]) * 1000} {float(r[2]) * 1000} {float(r[3]) * 1000} "
+                          f"{' '.join(r[4:])}\n" for r in rows))
+    refused(batch(seq, tmp_path / "out", "--sparse-map", seq.parent / "map.ply", "--poses", mm), 1,
+            f"{seq.parent / 'map.ply'}: the cameras posed by {mm} are a median", "are its positions in millimetres")
+    assert not (tmp_path / "out").exists()
+    assert invoke(batch(seq, tmp_path / "ok", "--sparse-map", seq.parent / "map.ply", "--poses",
+                        seq / "groundtruth.txt")).exit_code == 0
