@@ -129,6 +129,11 @@ class Frame:
                 f"intrinsics: image size {self.intrinsics.width}x{self.intrinsics.height} does not match "
                 f"the RGB image {shape[1]}x{shape[0]}"
             )
+        for name in ("sparse", "gt"):  # read as metres: 600 (a uint16 millimetre map) was 600 m without a word
+            kind = np.asarray(getattr(self, name)).dtype if getattr(self, name) is not None else None
+            if kind is not None and kind.kind in "iu":
+                raise DataError(f"{name}: an H×W map of integers ({kind}) has no unit, and a Frame reads depth maps "
+                                f"as metres; pass float metres (e.g. {name} / 1000.0 for millimetres)")
         self.sparse = check_depth(self.sparse, "sparse", shape)
         if not np.any(self.sparse > 0):
             raise DataError("sparse: no depth samples (every pixel is 0)")

@@ -35,7 +35,8 @@ a refusal is one line naming the parameter, option or argument, no --out left an
 - `depthkit.complete(..., "room")` without `labels`: the line told the Python caller to "give --labels (or 'labels'
   in the pipeline's inputs)"; it says "pass labels= (a label map or PNG path)";
 - `depthkit.fuse` / `evaluate` `protected="…/pipe.yaml"` (one path as text) was iterated one character at a time,
-  so the file was not protected; one path is a list of one now, and anything but paths is one UsageError.
+  so the file was not protected; one path is a list of one now, and anything but paths is one UsageError;
+- `Frame(sparse=<uint16 map>)` (or `gt=`) built by hand read 600 mm as 600 m, as `complete()` did; refused.
 """
 from __future__ import annotations
 
@@ -363,3 +364,21 @@ def test_protected_of_another_kind_is_one_usage_error(tmp_path, bad):
     with pytest.raises(UsageError, match="protected=: expected a path or a list of paths"):
         depthkit.fuse([{"stage": "predict", "plugin": "linear"}], seq, tmp_path / "out", protected=bad)
     assert not (tmp_path / "out").exists()
+
+
+# -- (12) a Frame built by hand from an integer map ------------------------------------------------------------------
+@pytest.mark.parametrize("field", ["sparse", "gt"])
+def test_a_frame_of_an_integer_depth_map_is_refused(field):
+    """Was a Frame whose 600 (a uint16 millimetre map) was 600 m, as complete() took it before (case 5)."""
+    from api_frame import RGB, SP, K
+
+    from depthkit.errors import DataError
+    from depthkit.frame import Frame
+
+    k = K
+    maps = {"sparse": np.asarray(SP, np.float32), "gt": None}
+    maps[field] = (np.asarray(SP) * 1000).astype(np.uint16)
+    with pytest.raises(DataError, match=rf"^{field}: an H×W map of integers \(uint16\) has no unit"):
+        Frame(rgb=RGB, intrinsics=k, **maps)
+    maps[field] = maps[field] / 1000.0
+    assert Frame(rgb=RGB, intrinsics=k, **maps).sparse.dtype == np.float32
