@@ -181,6 +181,9 @@ def _int_keys(data, where: str) -> dict[int, str]:
         spelled[cid] = key
         if cid < 0:
             raise UsageError(f"{where}: class id {cid} is negative (class ids and label values are ≥ 0)")
+        if cid > 2**31 - 1:  # no label image holds it (labels are int32): the name could never be used
+            raise UsageError(f"{where}: class id {brief(key)} is above 2147483647, the largest label value (labels "
+                             "are int32)")
         if isinstance(value, bool) or not isinstance(value, (str, int, float)) \
                 or (isinstance(value, str) and not value.strip()):
             raise UsageError(f"{where}: the name of class {cid} must be text, got {brief(value)}")

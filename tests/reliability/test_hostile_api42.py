@@ -36,7 +36,8 @@ a refusal is one line naming the parameter, option or argument, no --out left an
   in the pipeline's inputs)"; it says "pass labels= (a label map or PNG path)";
 - `depthkit.fuse` / `evaluate` `protected="…/pipe.yaml"` (one path as text) was iterated one character at a time,
   so the file was not protected; one path is a list of one now, and anything but paths is one UsageError;
-- `Frame(sparse=<uint16 map>)` (or `gt=`) built by hand read 600 mm as 600 m, as `complete()` did; refused.
+- `Frame(sparse=<uint16 map>)` (or `gt=`) built by hand read 600 mm as 600 m, as `complete()` did; refused;
+- `segment.labels` `names: {99999999999: x}`: a class id no int32 label image holds was taken; refused.
 """
 from __future__ import annotations
 
@@ -382,3 +383,14 @@ def test_a_frame_of_an_integer_depth_map_is_refused(field):
         Frame(rgb=RGB, intrinsics=k, **maps)
     maps[field] = maps[field] / 1000.0
     assert Frame(rgb=RGB, intrinsics=k, **maps).sparse.dtype == np.float32
+
+
+# -- (13) a class name no label image can hold ----------------------------------------------------------------------
+def test_a_class_id_above_int32_is_refused_at_validate(tmp_path):
+    """`segment.labels` `names: {99999999999: x}` was taken: labels are int32, so the name could never be used."""
+    line = one_line(CliRunner().invoke(main, ["-q", "validate", str(ROOM), "--set",
+                                              "segment.names={99999999999: box}"]), 2)
+    assert line.endswith("segment.labels: names: class id 99999999999 is above 2147483647, the largest label value "
+                         "(labels are int32)"), line
+    assert CliRunner().invoke(main, ["-q", "validate", str(ROOM), "--set", "segment.names={2147483647: box}"]) \
+        .exit_code == 0
