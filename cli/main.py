@@ -328,7 +328,8 @@ class LazyGroup(click.Group):
             hint = f" Did you mean '{close[0]}'?" if close else ""
             ctx.fail(f"No such command '{name}'.{hint} Commands: {', '.join(COMMANDS)}.")
         if name in COMMANDS and not {"-h", "--help"} & set(args[1:]):
-            from depthkit.cli.streams import CWD_GONE, cwd_gone
+            from depthkit.cli.streams import CWD_GONE
+            from depthkit.io.paths import cwd_gone
 
             if cwd_gone():  # torch's and Open3D's MKL end the process at import without it ("Intel oneMKL FATAL
                 from depthkit.cli.errors import CommandError  # ERROR: Cannot load …", exit 2)

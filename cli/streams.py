@@ -13,6 +13,8 @@ import io
 import os
 import sys
 
+from depthkit.io.paths import cwd_gone
+
 #: errnos that mean "the reader went away": the conventional quiet exit, no message.
 GONE = frozenset({errno.EPIPE, errno.ECONNRESET})
 
@@ -206,15 +208,6 @@ def flush_stdout() -> str | None:
 #: The one line of a command whose current folder was removed (before it started, or while it ran).
 CWD_GONE = "the current folder no longer exists (it was removed after this shell entered it); cd to a folder that " \
            "exists and run the command again"
-
-
-def cwd_gone() -> bool:
-    """True when the current folder was removed (`os.getcwd()` fails, though "." still stats)."""
-    try:
-        os.getcwd()
-    except OSError:
-        return True
-    return False
 
 
 def cwd_failure(err: BaseException) -> str | None:
