@@ -705,6 +705,24 @@ def child_env() -> dict[str, str]:
     return env
 
 
+#: The end of the one line every API call gives for a relative path after its current folder was removed.
+CWD_GONE_TAIL = "is a relative path, but the current folder no longer exists"
+
+
+def in_a_removed_folder(script: str, gone: Path, *args: Path, timeout: float) -> tuple[list[str], str]:
+    """Run `script` (python -c; it enters `gone`, removes it, then prints one line per call) with `gone` and
+    `args`; asserts exit 0. Returns (the printed lines, stderr)."""
+    done = subprocess.run([sys.executable, "-c", script, str(gone), *map(str, args)], capture_output=True,
+                          text=True, env=child_env(), timeout=timeout)
+    assert done.returncode == 0, done.stderr
+    return done.stdout.splitlines(), done.stderr
+
+
+def up_to_cwd_gone(lines: list[str]) -> list[str]:
+    """Each line cut after `CWD_GONE_TAIL` (what follows names the fix)."""
+    return [ln.split(CWD_GONE_TAIL)[0] + CWD_GONE_TAIL for ln in lines]
+
+
 @dataclass
 class Result:
     code: int | None

@@ -6,11 +6,10 @@ naming the argument, file or folder, nothing is left at --out and the inputs are
 from __future__ import annotations
 
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-from cases import child_env, tree_hash
+from cases import CWD_GONE_TAIL, in_a_removed_folder, tree_hash, up_to_cwd_gone
 from tiny_inputs import write_sequence
 
 LIN = "stages:\n  - {stage: predict, plugin: linear}\n"
@@ -62,17 +61,15 @@ def test_fuse_in_a_removed_current_folder(seq, tmp_path):
     dataset, out_dir or poses path is now one DataError naming the argument and the removed folder; absolute paths
     work (worker processes start in /)."""
     before = tree_hash(seq.parent)
-    done = subprocess.run([sys.executable, "-c", FUSE_IN_A_REMOVED_FOLDER, str(tmp_path / "gone"), str(seq),
-                           str(tmp_path / "out")], capture_output=True, text=True, env=child_env(), timeout=240)
-    assert done.returncode == 0, done.stderr
-    lines = done.stdout.splitlines()
-    tail = "is a relative path, but the current folder no longer exists"
-    assert [ln.split(tail)[0] + tail for ln in lines[:-1]] == [
+    lines, stderr = in_a_removed_folder(FUSE_IN_A_REMOVED_FOLDER, tmp_path / "gone", seq, tmp_path / "out",
+                                        timeout=240)
+    tail = CWD_GONE_TAIL
+    assert up_to_cwd_gone(lines[:-1]) == [
         f"dataset DataError seq: dataset {tail}", f"out_dir DataError out: out_dir {tail}",
         f"poses DataError traj.txt: poses {tail}", f"save DataError again: out_dir {tail}"], lines
     assert "scene.ply" in lines[-1] and "manifest.json" in lines[-1], lines[-1]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"] and tree_hash(seq.parent) == before
-    assert "Traceback" not in done.stderr and "FATAL" not in done.stderr, done.stderr
+    assert "Traceback" not in stderr and "FATAL" not in stderr, stderr
 
 
 # -- batch --resume into a folder holding an empty folder or a symbolic link depthkit did not write ----------------

@@ -197,19 +197,13 @@ def test_the_python_api_in_a_removed_current_folder(tmp_path):
     the whole process in Open3D's MKL ("Intel oneMKL FATAL ERROR: Cannot load …/libOpen3D.so", exit 2) while
     `save(ABSOLUTE)` was a FileNotFoundError from check_output_folder. A relative path is now one depthkit error
     naming it and the removed folder; absolute paths work (meshes, open_dataset, save)."""
-    import subprocess
-    import sys
-
-    from cases import child_env
+    from cases import CWD_GONE_TAIL as tail
+    from cases import in_a_removed_folder, up_to_cwd_gone
 
     ds = write_gradient_frames(tmp_path / "ds", 2)
     before = digest(ds)
-    done = subprocess.run([sys.executable, "-c", IN_A_REMOVED_FOLDER, str(tmp_path / "gone"), str(ds),
-                           str(tmp_path / "out")], capture_output=True, text=True, env=child_env(), timeout=120)
-    assert done.returncode == 0, done.stderr
-    lines = done.stdout.splitlines()
-    tail = "is a relative path, but the current folder no longer exists"
-    assert [ln.split(tail)[0] + tail for ln in lines[:-1]] == [
+    lines, _ = in_a_removed_folder(IN_A_REMOVED_FOLDER, tmp_path / "gone", ds, tmp_path / "out", timeout=120)
+    assert up_to_cwd_gone(lines[:-1]) == [
         f"complete DataError rgb/0000.png: rgb {tail}", f"pipeline UsageError mine.yaml: pipeline {tail}",
         f"open_dataset DataError ds: path {tail}", f"list_source DataError ds: the image folder {tail}",
         f"save DataError out: out_dir {tail}"]
