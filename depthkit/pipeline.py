@@ -315,11 +315,7 @@ class Pipeline:
             return False
         for s in self.stages:
             if s.stage == parts[0] and s.plugin == parts[1]:
-                try:
-                    declared = {p.name for p in get(s.stage, s.plugin).params}
-                except UsageError:  # an unknown plugin: refused, with its hints, when the pipeline is built
-                    declared = set()
-                return parts[1] not in declared
+                return parts[1] not in (_declared(s) or set())
         return False
 
     def _check_shared_param(self, text: str, stage: str, param: str) -> None:
@@ -330,9 +326,8 @@ class Pipeline:
         for s in self.stages:
             if s.stage != stage:
                 continue
-            try:
-                declared = {p.name for p in get(s.stage, s.plugin).params}
-            except UsageError:
+            declared = _declared(s)
+            if declared is None:
                 return
             (having if param in declared else lacking).append(s.plugin)
         if having and lacking:
@@ -560,6 +555,15 @@ def _plain(value: Any) -> Any:
         return item()
     return str(value)
 
+
+
+def _declared(spec: StageSpec) -> set[str] | None:
+    """The parameter names of `spec`'s plugin; None for an unknown plugin (refused, with its hints, when the
+    pipeline is built)."""
+    try:
+        return {p.name for p in get(spec.stage, spec.plugin).params}
+    except UsageError:
+        return None
 
 
 def _near_shipped(typed: str, names: list[str]) -> str:
