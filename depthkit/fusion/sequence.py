@@ -275,7 +275,8 @@ def fuse_stream(frames: Iterable[FrameInput | dict[str, str]], poses: list[np.nd
             used_names.append(item.name)
             used_stamps.append(item.timestamp if item.timestamp is not None else float(item.index))
             used_poses.append(np.asarray(pose, dtype=np.float64))
-            valid = np.asarray(item.depth)[np.asarray(item.depth) > 0]
+            depth = np.asarray(item.depth)[::4, ::4]  # a hint's median: every 16th pixel is enough
+            valid = depth[depth > 0]
             if valid.size:
                 medians.append(float(np.median(valid)))
             if cached is not None:
