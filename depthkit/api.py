@@ -22,7 +22,7 @@ import numpy as np
 from depthkit.arrays import is_pil, metres_float32, plain_array
 from depthkit.camera import Intrinsics
 from depthkit.errors import DataError, DepthkitError, UsageError
-from depthkit.frame import Frame, check_labels
+from depthkit.frame import Frame, check_float_depth, check_labels
 
 
 @dataclass
@@ -262,13 +262,8 @@ def _check_max_depth(values: np.ndarray, name: str, max_depth: float | None) -> 
 
 
 def check_float_map(values: np.ndarray, name: str, scale: str) -> None:
-    """DataError for an H×W depth map of integers: its unit is unknown (a uint16 sensor map is millimetres or
-    1/5000 m), and it was read as whole metres, 600 mm as 600 m, under `max_depth` (an integer .npy file is refused
-    the same way until its scale is given)."""
-    if values.dtype.kind in "iu":
-        raise DataError(f"{name}: an H×W map of integers ({values.dtype}) has no unit, and array values are read as "
-                        f"metres; pass it as float metres (e.g. {name} / 1000.0 for millimetres), or its depth PNG "
-                        f"file with {scale}")
+    """`depthkit.frame.check_float_depth` with the API's other way out: the depth PNG file with `scale`."""
+    check_float_depth(values, name, f", or its depth PNG file with {scale}")
 
 
 def as_intrinsics(intrinsics: Any, size: tuple[int, int], distortion: list | None = None) -> Intrinsics:

@@ -67,6 +67,15 @@ def check_depth(array: Any, field_name: str, shape: tuple[int, int] | None = Non
     return a
 
 
+def check_float_depth(values: np.ndarray, name: str, other_way: str = "") -> None:
+    """DataError for an H×W depth map of integers: its unit is unknown (a uint16 sensor map is millimetres or
+    1/5000 m), and depth maps are read as metres, so 600 mm became 600 m without a word. `other_way`: more of the
+    line (", or ...")."""
+    if values.dtype.kind in "iu":
+        raise DataError(f"{name}: an H×W map of integers ({values.dtype}) has no unit, and array values are read "
+                        f"as metres; pass it as float metres (e.g. {name} / 1000.0 for millimetres){other_way}")
+
+
 def check_rgb(array: Any, field_name: str = "rgb") -> np.ndarray:
     """Validate an RGB image: H×W×3 uint8."""
     a = np.asarray(array)
@@ -130,10 +139,8 @@ class Frame:
                 f"the RGB image {shape[1]}x{shape[0]}"
             )
         for name in ("sparse", "gt"):  # read as metres: 600 (a uint16 millimetre map) was 600 m without a word
-            kind = np.asarray(getattr(self, name)).dtype if getattr(self, name) is not None else None
-            if kind is not None and kind.kind in "iu":
-                raise DataError(f"{name}: an H×W map of integers ({kind}) has no unit, and a Frame reads depth maps "
-                                f"as metres; pass float metres (e.g. {name} / 1000.0 for millimetres)")
+            if getattr(self, name) is not None:
+                check_float_depth(np.asarray(getattr(self, name)), name)
         self.sparse = check_depth(self.sparse, "sparse", shape)
         if not np.any(self.sparse > 0):
             raise DataError("sparse: no depth samples (every pixel is 0)")
