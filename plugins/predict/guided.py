@@ -55,7 +55,7 @@ class GuidedPredictor(Plugin):
         Param("exact", bool, True, "add the linear interpolation of the trusted samples' residuals"),
         Param("clamp", bool, True, "clamp to the range of the trusted samples"),
         Param("robust", bool, True, "estimate each sample's reliability and do not follow the untrusted ones"),
-        # shrink, smooth and adapt default to None, "on where it applies" (see `switches`): true is refused where it
+        # shrink, smooth and adapt default to None, "on where it applies" (see `switches_of`): true is refused where it
         # could change nothing, false is always taken
         Param("shrink", bool, None, "with exact, scale the exact correction by the cross-validated share of signal "
               "in the residuals (noisy samples are smoothed, exact ones still passed through); default: on with "
@@ -79,14 +79,6 @@ class GuidedPredictor(Plugin):
             if params["use"] == wanted and wanted not in available:
                 raise UsageError(f"{cls.qualified_name()}: use={wanted} needs {wanted}, which no earlier stage "
                                  f"provides (add {stage} stage before it, or use: auto)")
-        # a value that would change nothing was taken silently (as deform's smoothed_alpha with spokes is refused)
-        default = {p.name: p.default for p in cls.params}
-        for name, applies, needed, fix in (("barrier", params["use"] != "none", "barriers (use: auto, labels or "
-                                            "edges)", "use: auto"),
-                                           ("edge_fill", params["exact"], "exact: true", "exact: true")):
-            if not applies and params[name] != default[name]:
-                raise UsageError(f"{cls.qualified_name()}: parameter '{name}' ({params[name]}) applies with {needed} "
-                                 f"only; set {fix}, or leave {name} out")
 
     @classmethod
     def reads(cls, params: dict[str, Any], available: frozenset[str]) -> tuple[str, ...]:
@@ -96,11 +88,19 @@ class GuidedPredictor(Plugin):
 
     @classmethod
     def check_params(cls, params) -> None:
-        """shrink: true with exact: false, and smooth/adapt: true with shrink off, were taken and never used (the
-        fit is the same without them): refused, as barrier with use: none is by `check`."""
+        """A value that changes nothing was taken silently (as deform's smoothed_alpha with spokes is refused):
+        barrier without barriers, edge_fill without the exact correction, shrink: true with exact: false and
+        smooth/adapt: true with shrink off (they act only inside shrink's cross-validation)."""
         from depthkit.errors import UsageError
 
-        shrink = params["exact"] and params["shrink"] is not False
+        default = {p.name: p.default for p in cls.params}
+        for name, applies, needed, fix in (("barrier", params["use"] != "none", "barriers (use: auto, labels or "
+                                            "edges)", "use: auto"),
+                                           ("edge_fill", params["exact"], "exact: true", "exact: true")):
+            if not applies and params[name] != default[name]:
+                raise UsageError(f"{cls.qualified_name()}: parameter '{name}' ({params[name]}) applies with {needed} "
+                                 f"only; set {fix}, or leave {name} out")
+        shrink = cls.switches_of(params)["shrink"]
         for name, applies, needed in (("shrink", params["exact"], "exact: true"),
                                       ("smooth", shrink, "shrink (and exact: true)"),
                                       ("adapt", shrink, "shrink (and exact: true)")):
@@ -108,11 +108,12 @@ class GuidedPredictor(Plugin):
                 raise UsageError(f"{cls.qualified_name()}: parameter '{name}' (true) applies with {needed} only; "
                                  f"leave {name} out (it is on wherever it applies), or set {name}: false")
 
-    def switches(self) -> dict[str, bool]:
-        """shrink, smooth and adapt as they apply: None (the default) is on where its condition holds (`check`)."""
-        shrink = bool(self["exact"]) and self["shrink"] is not False
-        return {"shrink": shrink, "smooth": shrink and self["smooth"] is not False,
-                "adapt": shrink and self["adapt"] is not False}
+    @staticmethod
+    def switches_of(params: dict[str, Any]) -> dict[str, bool]:
+        """shrink, smooth and adapt as they apply: None (the default) is on where its condition holds."""
+        shrink = bool(params["exact"]) and params["shrink"] is not False
+        return {"shrink": shrink, "smooth": shrink and params["smooth"] is not False,
+                "adapt": shrink and params["adapt"] is not False}
 
     def run(self, frame: Frame) -> None:
         from depthkit.propagation import guided_plane_fit
@@ -129,7 +130,7 @@ class GuidedPredictor(Plugin):
         if self["robust"]:
             frame_reliability(frame, **shape)
         info: dict = {}
-        on = self.switches()
+        on = self.switches_of(self.params_values)
         pred = guided_plane_fit(
             frame.rgb, frame.sparse, ridge=self["ridge"], exact=self["exact"], clamp=self["clamp"],
             weights=frame.sample_weight, shrink=on["shrink"], smooth=on["smooth"], adapt=on["adapt"],
