@@ -185,11 +185,10 @@ def warn_model_units(ds: Any, sampling: dict[str, Any]) -> None:
         return
     if sample.sparse is None or sample.gt is None:
         return
-    both = (sample.sparse > 0) & (sample.gt > 0)
-    if not both.any():
-        return
-    ratio = float(np.median(sample.sparse[both] / sample.gt[both]))
-    if 1.0 / UNITS_OFF <= ratio <= UNITS_OFF:
+    from depthkit.arrays import median_ratio
+
+    ratio = median_ratio(sample.sparse, sample.gt)
+    if ratio is None or 1.0 / UNITS_OFF <= ratio <= UNITS_OFF:
         return
     import logging
 

@@ -79,3 +79,17 @@ def metres_float32(values: np.ndarray, source: str, what: str = "depth") -> np.n
             raise DataError(f"{source}: {what} {small:.6g} m is below the smallest depth float32 holds "
                             f"({F32_TINY:.3g} m) and would read as 0 (no value); values are metres: check the unit")
     return a.astype(np.float32)
+
+
+def median_ratio(num: np.ndarray, den: np.ndarray, min_pixels: int = 1) -> float | None:
+    """Median of `num` / `den` (two H×W depth maps, 0 = none) over the pixels where both hold a depth; None where
+    fewer than `min_pixels` do. How far two depths of one frame disagree in scale (samples against ground truth,
+    a prediction against the samples).
+
+    >>> median_ratio(np.array([[2.0, 0.0], [4.0, 6.0]]), np.array([[1.0, 1.0], [2.0, 0.0]]))
+    2.0
+    """
+    both = (num > 0) & (den > 0)
+    if int(both.sum()) < max(1, min_pixels):
+        return None
+    return float(np.median(num[both].astype(np.float64) / den[both]))

@@ -161,13 +161,11 @@ def warn_scale_disagreement(sparse: np.ndarray, gt: np.ndarray, sparse_path: str
     """
     import logging
 
+    from depthkit.arrays import median_ratio
     from depthkit.io.images import DEPTH_SCALES
 
-    both = (sparse > 0) & (gt > 0)
-    if int(both.sum()) < SCALE_WARN_MIN_PIXELS:
-        return None
-    ratio = float(np.median(gt[both].astype(np.float64) / sparse[both]))
-    if 1 / SCALE_WARN_RATIO <= ratio <= SCALE_WARN_RATIO:
+    ratio = median_ratio(gt, sparse, SCALE_WARN_MIN_PIXELS)
+    if ratio is None or 1 / SCALE_WARN_RATIO <= ratio <= SCALE_WARN_RATIO:
         return None
     fixes = []
     for path, flag, current, implied in ((sparse_path, "--sparse-scale", sparse_scale, lambda a: a / ratio),
@@ -183,7 +181,8 @@ def warn_scale_disagreement(sparse: np.ndarray, gt: np.ndarray, sparse_path: str
     hint = f"; {' or '.join(fixes)} would make them agree" if fixes else ""
     logging.getLogger("depthkit").warning(
         "%s vs %s: at the %d pixels both hold the ground truth is %.3g× the samples (median); their depth scales "
-        "disagree (check --sparse-scale and --gt-scale)%s", sparse_path, gt_path, int(both.sum()), ratio, hint)
+        "disagree (check --sparse-scale and --gt-scale)%s", sparse_path, gt_path,
+        int(((sparse > 0) & (gt > 0)).sum()), ratio, hint)
     return ratio
 
 

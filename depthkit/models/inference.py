@@ -15,6 +15,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from depthkit.arrays import median_ratio
 from depthkit.frame import Frame
 from depthkit.plugin import Param, Plugin
 from depthkit.shipped import shipped_root
@@ -72,15 +73,6 @@ def predict_parts(model: Any, rgb: np.ndarray, sparse: np.ndarray, device: str =
 #: A learned prediction whose median ratio to the samples (at their pixels) lies beyond this factor either way
 #: gets one warning line: the network takes the samples as input, so a trained one meets them within a few per cent.
 SAMPLE_RATIO_WARN = 2.0
-
-
-def prediction_to_samples(pred: np.ndarray, sparse: np.ndarray) -> float | None:
-    """Median of prediction / sample depth over the H×W `sparse` map's samples (0 = none) where the prediction is
-    positive; None without any."""
-    at = (sparse > 0) & (pred > 0)
-    if not at.any():
-        return None
-    return float(np.median(pred[at] / sparse[at]))
 
 
 class CheckpointPredictor(Plugin):
@@ -149,7 +141,7 @@ class CheckpointPredictor(Plugin):
                                 f"or infinite value(s) on frame {frame.name} (its weights overflow float32 on this "
                                 "input); retrain it or use another checkpoint")
         frame.set_depth_pred(parts["depth"])
-        ratio = prediction_to_samples(np.asarray(parts["depth"]), frame.trusted_sparse)
+        ratio = median_ratio(np.asarray(parts["depth"]), frame.trusted_sparse)
         if ratio is not None:
             frame.log[f"{self.name}_sample_ratio"] = round(ratio, 4)
             if not 1 / SAMPLE_RATIO_WARN <= ratio <= SAMPLE_RATIO_WARN:
