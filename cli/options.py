@@ -59,7 +59,7 @@ def _decimal(kind: click.ParamType, value: Any, whole: bool, param: click.Parame
     number = parse_number(value, whole=whole)
     if number is None:
         kind.fail(f"{_shown(value)} is not a {'whole ' if whole else ''}number{number_hint(value, whole)}", param, ctx)
-    if not math.isfinite(number):
+    if not whole and not math.isfinite(number):  # an int of any size is exact (isfinite overflowed above 1e308)
         kind.fail(f"{_shown(value)} is not a finite number (it is {number} as a float)", param, ctx)
     return number
 
