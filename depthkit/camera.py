@@ -73,10 +73,12 @@ class Intrinsics:
                 raise DataError(f"intrinsics: focal length {name}={value:g} px is outside the sane range "
                                 f"{low:.3g}..{high:.3g} px for a {self.width}x{self.height} image (1/{FOCAL_RATIO} to "
                                 f"{FOCAL_RATIO} times its longer side: a field of view between 0.06 and 179.8 degrees)")
-        if not (0.0 <= self.cx <= self.width and 0.0 <= self.cy <= self.height):
+        # pixel centres at whole coordinates: the image spans -0.5 .. W - 0.5 (a crop at the principal point's
+        # column has cx = -0.5, which [0, W] refused); up to W is kept for files written with pixel corners at 0
+        if not (-0.5 <= self.cx <= self.width and -0.5 <= self.cy <= self.height):
             raise DataError(
                 f"intrinsics: principal point ({self.cx}, {self.cy}) lies outside the "
-                f"{self.width}x{self.height} image"
+                f"{self.width}x{self.height} image (expected cx in -0.5..{self.width}, cy in -0.5..{self.height})"
             )
 
     # -- matrices -------------------------------------------------------------
