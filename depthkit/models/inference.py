@@ -50,7 +50,8 @@ def predict_depth(model: Any, rgb: np.ndarray, sparse: np.ndarray, device: str =
 
 def predict_parts(model: Any, rgb: np.ndarray, sparse: np.ndarray, device: str = "cpu",
                   prior: np.ndarray | None = None) -> dict[str, np.ndarray]:
-    """{"depth"} and, for confidence models, {"confidence"}: H×W float32 arrays (see `predict_depth`)."""
+    """{"depth"}, for prior-fed models {"prior"} (the one it corrected) and, for confidence models, {"confidence"}:
+    H×W float32 arrays (see `predict_depth`)."""
     import torch
 
     prior_t = None
@@ -65,9 +66,35 @@ def predict_parts(model: Any, rgb: np.ndarray, sparse: np.ndarray, device: str =
     with torch.no_grad():
         parts = model.forward_parts(x, s, prior_t, model.aux_for(s))
     out = {"depth": parts["depth"].clamp(min=0)[0, 0].float().cpu().numpy()}
+    if prior is not None:
+        out["prior"] = np.asarray(prior, np.float32)
     if "confidence" in parts:
         out["confidence"] = parts["confidence"][0, 0].float().cpu().numpy()
     return out
+
+
+def keep_prior_where_lost(parts: dict[str, np.ndarray], where: str) -> np.ndarray:
+    """The network's depth of `parts` (`predict_parts`), with the prior kept at pixels where the prior has depth and
+    the network's is 0 (a correction deeper than the depth itself, clamped: samples spanning 1 mm to 100 m turned
+    half the near object into pixels of no depth, holes in the dense map and its meshes, without a word).
+
+    One warning line, starting with `where`, says how many pixels kept the prior, or have no depth at all.
+    """
+    depth = parts["depth"]
+    lost = depth <= 0
+    if not lost.any():
+        return depth
+    prior = parts.get("prior")
+    kept = lost & (prior > 0) if prior is not None else np.zeros_like(lost)
+    if prior is not None and kept.any():
+        depth = np.where(kept, prior, depth).astype(np.float32)
+    left = int(np.count_nonzero(lost & ~kept))
+    fate = "they have no depth" if not kept.any() else \
+        "they keep the prior's depth" + (f" ({left} without one have no depth)" if left else "")
+    logging.getLogger("depthkit").warning(
+        "%s: the network's depth is 0 or below at %d of %d pixels (a correction larger than the depth there: "
+        "samples spanning orders of magnitude?); %s", where, int(lost.sum()), lost.size, fate)
+    return depth
 
 
 #: A learned prediction whose median ratio to the samples (at their pixels) lies beyond this factor either way
@@ -140,8 +167,8 @@ class CheckpointPredictor(Plugin):
                 raise DataError(f"{self.qualified_name()}: checkpoint {path}: the network's {what} holds {bad} NaN "
                                 f"or infinite value(s) on frame {frame.name} (its weights overflow float32 on this "
                                 "input); retrain it or use another checkpoint")
-        frame.set_depth_pred(parts["depth"])
-        ratio = median_ratio(np.asarray(parts["depth"]), frame.trusted_sparse)
+        frame.set_depth_pred(keep_prior_where_lost(parts, f"{frame.name}: {self.qualified_name()}: checkpoint {path}"))
+        ratio = median_ratio(np.asarray(frame.depth_pred), frame.trusted_sparse)
         if ratio is not None:
             frame.log[f"{self.name}_sample_ratio"] = round(ratio, 4)
             if not 1 / SAMPLE_RATIO_WARN <= ratio <= SAMPLE_RATIO_WARN:
