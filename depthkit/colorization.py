@@ -25,7 +25,7 @@ _OFFSETS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)
 
 
 def toolbox_weights(grey: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(weights 8×H×W, valid 8×H×W) of each pixel's 8 neighbours, rows summing to 1."""
+    """(weights 8×H×W, valid 8×H×W) of each pixel's 8 neighbours, rows summing to 1 (0 without a neighbour)."""
     h, w = grey.shape
     pad = np.pad(grey, 1, mode="edge")
     nb = np.stack([pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] for dy, dx in _OFFSETS])
@@ -46,7 +46,8 @@ def toolbox_weights(grey: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     closest = np.where(valid, d2, np.inf).min(0)
     csig = np.maximum(np.maximum(0.6 * var, -closest / np.log(0.01)), 2e-6)
     wt = np.exp(-d2 / csig) * valid
-    return wt / wt.sum(0), valid
+    total = wt.sum(0)  # 0 only at a pixel without neighbours (a 1x1 image): no weights, not 0/0 with a warning
+    return np.divide(wt, total, out=np.zeros_like(wt), where=total > 0), valid
 
 
 def colorize_fill(rgb: np.ndarray, sparse: np.ndarray, alpha: float = 1.0) -> np.ndarray:
