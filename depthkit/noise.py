@@ -341,10 +341,10 @@ def apply_noise(
             continue
         mask = out > 0
         d = out[mask].astype(np.float64)
-        if model.name == "relative":
-            d = add_relative(d, model.params[0], rng)
-        elif model.name == "stereo":
-            d = add_stereo(d, model.params[0], rng)
+        if model.name in ("relative", "stereo"):
+            with np.errstate(over="ignore", invalid="ignore"):  # overflow is refused below, not warned of
+                d = (add_relative if model.name == "relative" else add_stereo)(d, model.params[0], rng)
+            _check_finite(d, spec, index)
         elif model.name == "outliers":
             d, hit = add_outliers(d, model.params[0], rng)
             flat = np.flatnonzero(mask)
@@ -361,6 +361,16 @@ def apply_noise(
     return out
 
 
+def _check_finite(d: np.ndarray, spec: NoiseSpec, index: int) -> None:
+    """UsageError naming `--noise` when model `index` took a depth past float32's range (chained stereo models
+    square the depth each time: the line said "sparse: contains 4 NaN or infinite value(s)", naming the input)."""
+    if d.size and not (np.all(np.isfinite(d)) and float(d.max()) <= FLOAT32_MAX):
+        raise UsageError(f"--noise {spec.text}: model {index + 1} ({spec.models[index].text}) takes sample depths "
+                         f"beyond {FLOAT32_MAX:.3g} m (no float32 depth); give smaller parameters or fewer models")
+
+
+#: The deepest depth a float32 map holds (metres).
+FLOAT32_MAX = float(np.finfo(np.float32).max)
 _NOTED: set[str] = set()
 
 
