@@ -40,7 +40,8 @@ seen behind a foreground object. `sample_reliability` gives every sample a weigh
    not trusted (`lone_prior_share`): a frame whose samples look clean keeps them, a frame with
    many wrong samples does not.
 
-`trusted` = w ≥ 0.5. The constants were set on the 34 curated NYU-Depth-v2 test frames at
+`trusted` = w ≥ 0.5. When no sample ends trusted there is no majority to call the others wrong: every one
+not known to be bad (hidden, or of prior 0) gets w = 0.5 and is used as given (`info["untold"]`). The constants were set on the 34 curated NYU-Depth-v2 test frames at
 200 samples (exact, 5 % and 10 % outliers, `benchmarks/robustness.py`); they are unitless.
 
 >>> rgb = np.full((30, 40, 3), 128, np.uint8)
@@ -364,9 +365,14 @@ def sample_reliability(
         right = (1.0 - eps) * LONE_RIGHT * p
         w = np.where(lone, np.maximum(w, right / (right + (1.0 - (1.0 - eps) * p) * LONE_WRONG)), w)
     lone &= w >= 0.5  # the lone samples that are trusted after all (`lone_kept` of the frame log)
+    # none trusted: no majority to call the others wrong (samples log-uniform over 1 µm .. 1 km rejected all 8, and
+    # the predictor failed on "no trusted sparse samples"); all but the known-bad are used as given
+    untold = not np.any(w >= 0.5) and bool(np.any(p > 0))
+    if untold:
+        w = np.where(p > 0, 0.5, 0.0)
     return Reliability(rows, cols, z, w, pred, resid, scale, eps, {"rounds": max(1, rounds), "lone": int(lone.sum()),
                                                                     "spread": round(mad, 4),
-                                                                    "hidden": int(hidden.sum())})
+                                                                    "hidden": int(hidden.sum()), "untold": untold})
 
 
 def frame_reliability(frame: Any, *, labels: np.ndarray | None = None, edges: np.ndarray | None = None,
@@ -403,6 +409,12 @@ def frame_reliability(frame: Any, *, labels: np.ndarray | None = None, edges: np
             "%s: only %d sparse sample%s: too few to check one against the others (%d or more), so %s trusted as "
             "given and the depth away from %s is a coarse extrapolation", frame.name, n, "" if n == 1 else "s",
             MIN_CHECKED, "it is" if n == 1 else "all are", "it" if n == 1 else "them")
+    elif rel.info.get("untold"):  # "8 of 8 ... disagree with the others; completing from the 0 left", then a failure
+        logging.getLogger("depthkit").warning(
+            "%s: none of the %d sparse samples agrees with the others (they scatter by %.0f %% about their "
+            "neighbours' fit), so none can be told wrong; %s used as given (check the sensor or its depth scale)",
+            frame.name, n, 100 * spread, f"all {n} are" if rel.rejected == 0 else
+            f"the {n - rel.rejected} not known to be wrong (hidden, or of prior 0) are")
     elif rel.rejected * 2 >= n:  # exactly half (a 0.5 m / 50 m checkerboard) was silent
         logging.getLogger("depthkit").warning(
             "%s: %d of %d sparse samples disagree with the others and are not trusted; completing from the %d "

@@ -17,6 +17,10 @@ refusal is one line naming the option, no --out left and the inputs unchanged.
 - `predict.colorization` on a 1x1 image (`depthkit.complete`, or `evaluate --set predict=colorization` on 1x1
   frames): numpy's "RuntimeWarning: invalid value encountered in divide" on stderr (a pixel without neighbours got
   0/0 weights); no warning now, the depth is the sample's;
+- samples no two of which agree (8 drawn log-uniformly over 1 µm .. 1 km): the robust check rejected all 8 with
+  "8 of 8 sparse samples disagree with the others and are not trusted; completing from the 0 left", then the
+  predictor failed with "guided: no trusted sparse samples to propagate" (two lines, no way out); with no majority
+  to call the others wrong, all are used as given now, with one warning line saying so;
 - `--noise stereo:10,...` chained ten times (or `noise=` in `complete`): the squared depths overflowed to inf/NaN and
   the line was "sparse: contains 4 NaN or infinite value(s)" (naming the user's input, which was fine), after
   numpy's overflow warnings in the Python API; one line naming `--noise` and the model that overflowed, exit 2.
@@ -168,3 +172,43 @@ def test_run_refuses_overflowing_noise_in_one_line(tmp_path):
     line = one_line(invoke(tmp_path, *run_args(tmp_path, inp, "--samples", "50", "--noise", STEREO10)), 2,
                     f"--noise {STEREO10}: model ", "(stereo:10) takes sample depths beyond")
     assert "sparse" not in line and not (tmp_path / "out").exists() and digest(inp) == before
+
+
+# -- (6) samples no two of which agree -------------------------------------------------------------------------------
+#: The 40x30 colour gradient the scattered samples lie on.
+GRADIENT = np.dstack([(U[:30, :40] * 8) % 256, (V[:30, :40] * 10) % 256, np.full((30, 40), 90)]).astype(np.uint8)
+
+
+def scattered(n: int) -> np.ndarray:
+    """30x40 sparse map of `n` samples log-uniform over 1 µm .. 1 km (seed 2: the robust check trusts none)."""
+    rng = np.random.default_rng(2)
+    sparse = np.zeros((30, 40), np.float32)
+    pixels = rng.choice(1200, n, replace=False)
+    sparse.flat[pixels] = np.exp(rng.uniform(np.log(1e-6), np.log(1e3), n))
+    return sparse
+
+
+@pytest.mark.parametrize("n", [8, 20])
+def test_samples_none_of_which_agree_are_used_as_given(n, caplog):
+    """Was "n of n sparse samples disagree ...; completing from the 0 left", then "guided: no trusted sparse
+    samples to propagate"."""
+    sparse = scattered(n)
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        result = depthkit.complete(GRADIENT, sparse, Intrinsics(40.0, 40.0, 19.5, 14.5, 40, 30), "nyu")
+    assert np.all(np.isfinite(result.depth)) and np.all(result.depth > 0)
+    assert result.frame.log["samples"]["rejected"] == 0
+    lines = [m for m in caplog.messages if "sparse samples" in m]
+    assert len(lines) == 1 and lines[0].startswith(f"frame: none of the {n} sparse samples agrees with the others ")
+    assert lines[0].endswith(f"so none can be told wrong; all {n} are used as given (check the sensor or its depth "
+                             "scale)"), lines
+
+
+def test_samples_known_to_be_wrong_stay_rejected_when_none_agree():
+    from depthkit.robust import sample_reliability
+
+    sparse = scattered(8)
+    prior = np.ones(sparse.shape, np.float32)
+    prior[np.nonzero(sparse)[0][0], np.nonzero(sparse)[1][0]] = 0.0  # one known bad (an SfM point of prior 0)
+    rel = sample_reliability(GRADIENT, sparse, prior=prior)
+    assert rel.info["untold"] and rel.rejected == 1 and rel.weight[0] == 0.0 and np.all(rel.weight[1:] == 0.5)
+    assert sample_reliability(GRADIENT, sparse).weight.tolist() == [0.5] * 8
