@@ -41,8 +41,9 @@ seen behind a foreground object. `sample_reliability` gives every sample a weigh
    many wrong samples does not.
 
 `trusted` = w ≥ 0.5. When no sample ends trusted there is no majority to call the others wrong: every one
-not known to be bad (hidden, or of prior 0) gets w = 0.5 and is used as given (`info["untold"]`). The constants were set on the 34 curated NYU-Depth-v2 test frames at
-200 samples (exact, 5 % and 10 % outliers, `benchmarks/robustness.py`); they are unitless.
+not known to be bad (hidden, or of prior 0) gets w = 0.5 and is used as given (`info["untold"]`). The constants
+were set on the 34 curated NYU-Depth-v2 test frames at 200 samples (exact, 5 % and 10 % outliers,
+`benchmarks/robustness.py`); they are unitless.
 
 >>> rgb = np.full((30, 40, 3), 128, np.uint8)
 >>> sp = np.zeros((30, 40), np.float32)
