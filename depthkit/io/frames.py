@@ -289,8 +289,8 @@ def resize_inputs(rgb: np.ndarray, sparse: np.ndarray, gt: np.ndarray | None, la
     sp2 = points_to_sparse(pts, (h, w), source=source, warn=False)
     gt2 = None if gt is None else resize_nearest(gt, shape)
     lab2 = None if labels is None else resize_nearest(labels, shape)
-    cx = min(max((k.cx + 0.5) * sx - 0.5, 0.0), float(w))
-    cy = min(max((k.cy + 0.5) * sy - 0.5, 0.0), float(h))
+    cx = min(max((k.cx + 0.5) * sx - 0.5, -0.5), float(w))  # Intrinsics' range: -0.5 (pixel 0's edge) .. W
+    cy = min(max((k.cy + 0.5) * sy - 0.5, -0.5), float(h))
     k2 = Intrinsics(k.fx * sx, k.fy * sy, cx, cy, w, h)
     return rgb2, sp2, gt2, lab2, k2
 

@@ -9,7 +9,7 @@ refusal is one line naming the option, no --out left and the inputs unchanged.
 - intrinsics with the principal point on the image's left or top border (cx or cy = -0.5, where pixel 0 starts in
   the pixel-centre convention: the right half of a frame cropped at cx = 319.5 has cx = -0.5): refused as "lies
   outside the 48x36 image", while cx = W, half a pixel beyond the right border, was taken; -0.5 .. W is taken now
-  and the line for a point outside says that range;
+  and the line for a point outside says that range (and `--max-side` keeps -0.5, where it clamped to 0);
 - `predict.ednet` (and `samples/nyu-ednet.yaml`) on samples 1 mm and 100 m deep: the network's correction, scaled
   by the sample median, went below the near depth and was clamped to 0, so 607 of 1728 pixels of the "dense" map had
   no depth (holes in the meshes and the final depth), without a word; those pixels keep the prior's depth now, with
@@ -95,11 +95,14 @@ def test_a_principal_point_beyond_the_border_is_refused_with_the_range(cx, cy):
         Intrinsics(40.0, 40.0, cx, cy, W, H)
 
 
-def test_run_takes_a_frame_cropped_at_its_principal_point(tmp_path):
-    inp = write_frame(tmp_path / "in", cx=-0.5)
-    done = invoke(tmp_path, *run_args(tmp_path, inp, "--samples", "60"))
+@pytest.mark.parametrize(("shrink", "cx", "cy"), [((), -0.5, H - 0.5), (("--max-side", "24"), -0.5, H / 2 - 0.5)])
+def test_run_takes_a_frame_cropped_at_its_principal_point(tmp_path, shrink, cx, cy):
+    """--max-side kept a principal point at -0.5 only by clamping it to 0 (half a pixel off) when -0.5 was refused."""
+    inp = write_frame(tmp_path / "in", cx=-0.5, cy=H - 0.5)
+    done = invoke(tmp_path, *run_args(tmp_path, inp, "--samples", "60", *shrink))
     assert done.exit_code == 0, done.output
-    assert json.loads((tmp_path / "out" / "intrinsics.json").read_text())["cx"] == -0.5
+    k = json.loads((tmp_path / "out" / "intrinsics.json").read_text())
+    assert (k["cx"], k["cy"]) == (cx, cy)
 
 
 # -- (3) a learned correction deeper than the depth -----------------------------------------------------------------
