@@ -401,6 +401,8 @@ def sample_keypoints(
     return _sparse_at(gt, np.sort(flat[pick]))
 
 
+#: The sample count of `random` and `keypoints` when none is given (`--samples`).
+DEFAULT_SAMPLES = 200
 #: The options each sampler of `draw_samples` takes.
 SAMPLER_OPTIONS: dict[str, frozenset[str]] = {
     "random": frozenset(), "dataset": frozenset(), "lidar": frozenset({"beams", "elevation", "azimuth_step"}),
@@ -446,8 +448,14 @@ def draw_samples(
         return sample_dataset(given, samples, seed=seed, source=source, kind=kind)
     if gt is None:
         raise UsageError(f"--sampler {sampler}: needs ground-truth depth (the samples are drawn from it)")
+    if samples is None and sampler in ("random", "keypoints"):
+        valid = int(np.count_nonzero(_valid(_check_gt(gt), None)))
+        if valid < DEFAULT_SAMPLES:  # was "sampling: asked for 200 samples ...": the caller asked for none
+            raise DataError(f"--samples: the default of {DEFAULT_SAMPLES} samples is more than the {valid} pixels "
+                            f"with valid ground truth of {source}; pass --samples {valid} or fewer")
+        samples = DEFAULT_SAMPLES
     if sampler == "random":
-        return sample_sparse(gt, 200 if samples is None else _check_count(samples), seed=seed)
+        return sample_sparse(gt, _check_count(samples), seed=seed)
     if sampler == "lidar":
         if intrinsics is None:
             raise UsageError("--sampler lidar: needs the camera intrinsics")
@@ -455,7 +463,7 @@ def draw_samples(
     if rgb is None:
         raise UsageError("--sampler keypoints: needs the RGB image")
     try:
-        return sample_keypoints(rgb, gt, 200 if samples is None else samples, seed=seed, **opts)
+        return sample_keypoints(rgb, gt, samples, seed=seed, **opts)
     except NoCornersError as err:  # was "sampling: no FAST corner ...": no option named, no way out given
         where = f"{image}: " if image else ""
         raise NoCornersError(f"{where}--sampler keypoints: {str(err).removeprefix('sampling: ')}; draw the samples "

@@ -21,6 +21,9 @@ refusal is one line naming the option, no --out left and the inputs unchanged.
   "8 of 8 sparse samples disagree with the others and are not trusted; completing from the 0 left", then the
   predictor failed with "guided: no trusted sparse samples to propagate" (two lines, no way out); with no majority
   to call the others wrong, all are used as given now, with one warning line saying so;
+- `run --sampler random` (or `keypoints`, or `--samples` left out with --gt) on a frame of fewer than 200 pixels
+  with valid ground truth: "sampling: asked for 200 samples but the ground truth has only 9 valid pixels", though
+  nobody asked for 200 and no option was named; the line names `--samples`, its default and the count that fits;
 - `--noise stereo:10,...` chained ten times (or `noise=` in `complete`): the squared depths overflowed to inf/NaN and
   the line was "sparse: contains 4 NaN or infinite value(s)" (naming the user's input, which was fine), after
   numpy's overflow warnings in the Python API; one line naming `--noise` and the model that overflowed, exit 2.
@@ -215,3 +218,19 @@ def test_samples_known_to_be_wrong_stay_rejected_when_none_agree():
     rel = sample_reliability(GRADIENT, sparse, prior=prior)
     assert rel.info["untold"] and rel.rejected == 1 and rel.weight[0] == 0.0 and np.all(rel.weight[1:] == 0.5)
     assert sample_reliability(GRADIENT, sparse).weight.tolist() == [0.5] * 8
+
+
+# -- (7) the default sample count on a frame smaller than it ---------------------------------------------------------
+@pytest.mark.parametrize("sampler", ["random", "keypoints"])
+def test_the_default_sample_count_on_a_small_frame_names_samples(tmp_path, sampler):
+    """Was "sampling: asked for 200 samples but the ground truth has only 9 valid pixels"."""
+    inp = tmp_path / "in"
+    inp.mkdir()
+    write_png(inp / "rgb.png", RGB[:3, :3])
+    np.save(inp / "gt.npy", GT[:3, :3])
+    (inp / "k.json").write_text(json.dumps({"fx": 3.0, "fy": 3.0, "cx": 1.0, "cy": 1.0, "width": 3, "height": 3}))
+    args = run_args(tmp_path, inp, "--sampler", sampler)
+    refused(tmp_path, inp, 1, args, f"--samples: the default of 200 samples is more than the 9 pixels with valid "
+                                    f"ground truth of {inp / 'gt.npy'}; pass --samples 9 or fewer")
+    done = invoke(tmp_path, *run_args(tmp_path, inp, "--samples", "9"))
+    assert done.exit_code == 0, done.output
