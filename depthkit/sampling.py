@@ -463,6 +463,7 @@ def draw_samples(
     if rgb is None:
         raise UsageError("--sampler keypoints: needs the RGB image")
     try:
+        assert samples is not None  # the default is filled in above
         return sample_keypoints(rgb, gt, samples, seed=seed, **opts)
     except NoCornersError as err:  # was "sampling: no FAST corner ...": no option named, no way out given
         where = f"{image}: " if image else ""
