@@ -21,7 +21,7 @@ refusal is one line naming the option, no --out left and the inputs unchanged.
   "8 of 8 sparse samples disagree with the others and are not trusted; completing from the 0 left", then the
   predictor failed with "guided: no trusted sparse samples to propagate" (two lines, no way out); with no majority
   to call the others wrong, all are used as given now, with one warning line saying so;
-- `run --sampler random` (or `keypoints`, or `--samples` left out with --gt) on a frame of fewer than 200 pixels
+- `run --sampler random` (or `keypoints`) with no `--samples`, on a frame of fewer than 200 pixels
   with valid ground truth: "sampling: asked for 200 samples but the ground truth has only 9 valid pixels", though
   nobody asked for 200 and no option was named; the line names `--samples`, its default and the count that fits;
 - `--noise stereo:10,...` chained ten times (or `noise=` in `complete`): the squared depths overflowed to inf/NaN and
