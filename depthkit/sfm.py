@@ -111,6 +111,7 @@ class SfmSource:
     camera: str | None = None  # "PINHOLE:fx,fy,cx,cy" in depthkit's pixel convention
     depth_scale: float | None = None
     sequence: bool = False
+    left_out: str = ""  # "; …" naming the image files and subfolders a photo folder's listing skips (`left_out`)
 
 
 @dataclass
@@ -192,7 +193,6 @@ def _thin(items: list, every: int, limit: int | None) -> list:
 
 def list_source(path: str | Path, every: int = 1, limit: int | None = None, scene: str | None = None) -> SfmSource:
     """The images of a plain folder, a TUM sequence or a frame folder (see the module docstring)."""
-    from depthkit.datasets.layout import IMAGE_SUFFIXES, list_files
     from depthkit.io.paths import check_resolvable
 
     check_resolvable(path, "the image folder")
@@ -220,12 +220,60 @@ def list_source(path: str | Path, every: int = 1, limit: int | None = None, scen
         # `--dataset FOLDER` reads it as it is); "found 0 images" before
         logging.getLogger("depthkit").info("%s: a COLMAP folder; reading its images/ (to use its model as it is: "
                                            "--dataset %s)", root, root)
-        files = list_files(root / "images", IMAGE_SUFFIXES)
-        images = [SourceImage(p.name, str(p.absolute())) for p in files.values()]
-        return SfmSource(root, "colmap", _thin(images, every, limit))
-    files = list_files(root, IMAGE_SUFFIXES)
-    images = [SourceImage(p.name, str(p.absolute())) for p in files.values()]
-    return SfmSource(root, "images", _thin(images, every, limit))
+        return _photo_source(root, root / "images", "colmap", every, limit)
+    return _photo_source(root, root, "images", every, limit)
+
+
+#: Image formats a photo folder may hold that sfm does not read (COLMAP would, but the model's frames are read as
+#: PNG/JPEG): such files were skipped without a word.
+OTHER_IMAGE_SUFFIXES = (".bmp", ".tif", ".tiff", ".webp", ".gif", ".heic", ".heif", ".avif", ".jp2", ".ppm", ".pgm",
+                        ".exr", ".dng", ".cr2", ".cr3", ".nef", ".arw", ".orf", ".rw2", ".raf")
+
+
+def _photo_source(root: Path, folder: Path, kind: str, every: int, limit: int | None) -> SfmSource:
+    """The PNG/JPEG files of `folder` (a photo folder, or a COLMAP folder's images/), sorted by name; what it skips
+    (`left_out`) is one warning, or part of the "needs at least 2 images" line when too few are left."""
+    from depthkit.datasets.layout import IMAGE_SUFFIXES, list_files
+
+    files = list_files(folder, IMAGE_SUFFIXES)
+    images = _thin([SourceImage(p.name, str(p.absolute())) for p in files.values()], every, limit)
+    note = left_out(folder)
+    if note and len(images) >= 2:
+        log.warning("sfm: %s: %s", folder, note[2:])
+    return SfmSource(root, kind, images, left_out=note)
+
+
+def _holds_images(folder: Path, suffixes: tuple[str, ...]) -> bool:
+    try:
+        return any(q.suffix.lower() in suffixes and not q.name.startswith(".") for q in folder.iterdir())
+    except OSError:  # unreadable: nothing to say about it
+        return False
+
+
+def left_out(folder: Path) -> str:
+    """"; …" naming what a photo folder holds that sfm skips: files of another image format (`OTHER_IMAGE_SUFFIXES`)
+    and subfolders that hold PNG/JPEG files (sfm reads one folder, COLMAP's would be nested names); "" for none."""
+    from depthkit.datasets.layout import IMAGE_SUFFIXES
+
+    def shown(names: list[str]) -> str:
+        return ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
+
+    others, subfolders = [], []
+    for p in sorted(folder.iterdir()):
+        if p.name.startswith("."):
+            continue
+        if p.suffix.lower() in OTHER_IMAGE_SUFFIXES and p.is_file():
+            others.append(p.name)
+        elif p.is_dir() and _holds_images(p, IMAGE_SUFFIXES):
+            subfolders.append(p.name + "/")
+    note = ""
+    if others:
+        note += (f"; {len(others)} image file(s) of another format are left out ({shown(others)}): sfm reads PNG and "
+                 f"JPEG, convert them")
+    if subfolders:
+        note += (f"; the images in the subfolder(s) {shown(subfolders)} are left out: sfm reads the images of one "
+                 f"folder, not of its subfolders (give each folder, or gather the images in one)")
+    return note
 
 
 def is_frame_folder(root: Path) -> bool:
@@ -445,13 +493,12 @@ def check_image_names(source: SfmSource, out: Path) -> None:
 
 def check_out(out: Path, source: SfmSource, config: dict[str, Any], resume: bool, overwrite: bool) -> str:
     """The phase to start from ("prepare" for a fresh run); a one-line UsageError for a folder it must not touch."""
-    src = source.root.absolute()
-    o = out.absolute()
-    if o == src or src in o.parents:
+    from depthkit.io.outfolder import check_writable_parent, check_writable_place, lies_inside, pid_alive
+
+    if lies_inside(out, source.root):  # resolved: through a link to the folder the model was written into it
         raise UsageError(f"--out: {out} lies inside the input folder {source.root}; choose a folder outside it")
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} is a file, not a folder")
-    from depthkit.io.outfolder import check_writable_parent, check_writable_place, pid_alive
 
     check_writable_place(out)
     check_writable_parent(out, "--out", inside=True)  # the model is written into it (a read-only mount, say)
@@ -681,7 +728,8 @@ def _run_claimed(pycolmap: Any, source: SfmSource, out: Path, matcher: str | Non
 
     if len(source.images) < 2:
         raise DataError(f"{source.root}: sfm needs at least 2 images, found {len(source.images)} "
-                        f"(PNG/JPEG files, or the frames of rgb.txt / rgb/ / color/ / images/ after --every/--limit)")
+                        f"(PNG/JPEG files, or the frames of rgb.txt / rgb/ / color/ / images/ after --every/--limit)"
+                        f"{source.left_out}")
     cam_text = camera or source.camera
     cam = CameraSpec.parse(cam_text) if cam_text else None
     how = choose_matcher(source, matcher)

@@ -104,6 +104,12 @@ def _inside(child: str, parent: str) -> bool:
     return child == parent or child.startswith(parent.rstrip(os.sep) + os.sep)
 
 
+def lies_inside(child: str | os.PathLike, parent: str | os.PathLike) -> bool:
+    """Whether `child` is `parent` or lies below it, symbolic links and `..` resolved (a link to the input folder,
+    or `x/../input/sub`, is inside it)."""
+    return _inside(_real(child), _real(parent))
+
+
 def _show(path: str | os.PathLike) -> str:
     """A path for a message: undecodable bytes shown as \\xNN."""
     return os.fsencode(path).decode("utf-8", "backslashreplace")
