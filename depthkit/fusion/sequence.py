@@ -458,6 +458,7 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
                                   depth_max=defaults.depth_max if depth_max is None else depth_max)
     settings.check()
     pose_list = given_poses(poses, ds, every)
+    check_pose_units(ds, samp, poses)
     config = {"pipeline": pipe.resolved_data(), "dataset": str(Path(str(ds.root)).absolute()), "every": every,
               "poses": str(poses), "sampling": samp, "fusion": settings.to_dict(),
               "odometry": (odometry or OdometrySettings()).to_dict() if pose_list is None else None}
@@ -486,6 +487,22 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
             staged.abandon(err)
         raise
     return result
+
+
+def check_pose_units(ds: Any, samp: dict[str, Any], poses: Any) -> None:
+    """A UsageError for a sparse model in model units (no --scale) fused with its own poses from samples drawn from
+    the ground truth (metres): each frame's depth then came out in metres and its pose in model units, and the
+    frames did not fit together ("the fused scene is empty ... within --depth-max 3 model units", or a wrong scene
+    where the units happen to be near metres)."""
+    scale = getattr(ds, "meta", {}).get("scale")
+    sampler = samp.get("sampler") or "random"
+    if not isinstance(scale, dict) or scale.get("mode") != "model" or sampler == "dataset" \
+            or not (isinstance(poses, str) and poses == "dataset"):
+        return
+    raise UsageError(f"--sampler {sampler}: draws the samples, and so the depths, from the ground truth in metres, "
+                     f"but the poses of {ds.meta.get('model') or ds.root} are in model units (no --scale); pass "
+                     f"--scale-from gt (or --scale S, --scale-from poses FILE), or --sampler dataset for the model's "
+                     f"own points")
 
 
 #: The keywords of `Sample.to_frame` that `fuse`'s `samples`, `seed` and `sampling` give.
