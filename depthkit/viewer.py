@@ -41,8 +41,15 @@ def _read_ply(path: Path, reader: Any, part: str, what: str) -> Any:
     check_header(path)  # the counts its header declares, before Open3D allocates them (1e9 vertices: 22 GB)
     from depthkit.io.geomfiles import ply_header, ply_in_open3d_order
 
-    if ply_header(path)[0] == 0:  # was "not a readable point cloud (… Read PLY failed: number of vertex <= 0.)"
+    count, props = ply_header(path)
+    if count == 0:  # was "not a readable point cloud (… Read PLY failed: number of vertex <= 0.)"
         raise DataError(f"{path}: an empty PLY (its header declares 0 vertices), so there is no {what} to draw")
+    if count is None:  # a PLY of other elements only (a camera, faces alone): "… number of vertex <= 0." too
+        raise DataError(f"{path}: a PLY without a vertex element, so there is no {what} to draw")
+    if not {"x", "y", "z"} <= props:  # vertices of colours only, say: the same Open3D line
+        missing = ", ".join(sorted({"x", "y", "z"} - props))
+        raise DataError(f"{path}: its vertices have no {missing} coordinate (their properties: "
+                        f"{', '.join(sorted(props)) or 'none'}), so there is no {what} to draw")
 
     reordered = ply_in_open3d_order(path)  # z before x or y: valid, but "RPly: Aborted by user" from Open3D
     with native_stderr() as chatter:
@@ -246,7 +253,25 @@ def write_preview(out: str | Path, path: str | Path, width: int = 400, height: i
         if isinstance(geom, o3d.geometry.PointCloud):
             geom = points_as_mesh(geom)
         meshes.append(geom)
+    if out.is_file():
+        in_front(meshes)
     return write_png(path, preview_image(meshes, folder_intrinsics(out), width=width, height=height))
+
+
+def in_front(meshes: list[Any]) -> None:
+    """Move meshes of no known camera (one PLY file) in front of the preview's camera, in place, when some vertex
+    lies at z <= 0: the preview looks down +z from the origin and drops what lies behind it, so a mesh about the
+    origin or in the z = 0 plane (most meshes made elsewhere; a fused scene.ply in world coordinates) was drawn
+    as a blank picture, exit 0. Meshes wholly in front (depthkit's camera-frame objects) are left as they are."""
+    verts = [np.asarray(m.vertices) for m in meshes if len(m.vertices)]
+    if not verts or np.concatenate(verts)[:, 2].min() > 0:
+        return
+    xyz = np.concatenate(verts)
+    lo, hi = xyz.min(axis=0), xyz.max(axis=0)
+    extent = max(float(np.linalg.norm(hi - lo)), 1e-6)
+    shift = np.array([0.0, 0.0, 2.0 * extent]) - (lo + hi) / 2.0  # the centre 2 diagonals ahead: all stays in front
+    for m in meshes:
+        m.translate(shift)
 
 
 def points_as_mesh(cloud):
