@@ -225,12 +225,16 @@ def check_scene_depth(median_model_depth: float, sim: Similarity, source: str) -
     raise (UsageError if mode == "given" else DataError)(f"--scale: {text}" if mode == "given" else text)
 
 
-def match_poses(names: Sequence[str], stamps: Sequence[float | None], trajectory_path: str | Path) -> np.ndarray:
+def match_poses(names: Sequence[str], stamps: Sequence[float | None], trajectory_path: str | Path,
+                one_each: str | None = None) -> np.ndarray:
     """For each frame the index of its pose in the trajectory (−1: none): by name, time stamp, else in order.
 
     A COLMAP model's poses are matched by frame name (image name without suffix). Time stamps
     are used when every frame and the trajectory have them (≤ 20 ms, TUM's rule); otherwise
-    frame i takes pose i. No frame matched is a DataError naming the file.
+    frame i takes pose i. No frame matched is a DataError naming the file. `one_each` (what the frames are, for
+    the message): in order, the trajectory must hold exactly one pose per frame, else a DataError; a trajectory of
+    a whole TUM sequence (2000 poses) matched in order to a photo model's 6 images took its first 6 poses, and
+    `--scale-from poses` scaled the model by them without a word beyond "ill-conditioned".
     """
     from depthkit.poses import match_stamps
 
@@ -245,6 +249,10 @@ def match_poses(names: Sequence[str], stamps: Sequence[float | None], trajectory
     else:
         idx = np.where(np.arange(len(names)) < len(traj), np.arange(len(names)), -1)
         how = "in order"
+        if one_each is not None and len(traj) != len(names):
+            why = "the frames have no time stamps" if traj.timestamps is not None else "it has no time stamps"
+            raise DataError(f"{trajectory_path}: {len(traj)} pose(s), matched in order ({why}): expected one per "
+                            f"{one_each} ({len(names)}, {names[0]}..{names[-1]}), or a COLMAP model of them")
     if not np.any(idx >= 0):
         raise DataError(f"{trajectory_path}: the trajectory matches no frame {how} "
                         f"(frames {names[0]}..{names[-1]}, {len(traj)} poses)")

@@ -582,7 +582,8 @@ def resolve_scale(spec: ScaleSpec, records: list[ColmapRecord], loader: ColmapLo
             gt_d.append(loader.read_gt(rec))
         return scale_from_gt(model_d, gt_d, source)
     assert spec.trajectory is not None  # mode "poses" (ScaleSpec.parse)
-    idx = match_poses([r.name for r in records], [r.timestamp for r in records], spec.trajectory)
+    idx = match_poses([r.name for r in records], [r.timestamp for r in records], spec.trajectory,
+                      one_each="registered image of the model, in name order")
     traj, _ = read_poses(spec.trajectory)
     ok = np.flatnonzero(idx >= 0)
     centres = np.array([records[i].pose[:3, 3] for i in ok])
