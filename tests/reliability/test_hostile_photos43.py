@@ -1,0 +1,220 @@
+"""A first-time user from photos to meshes (round 43): `sfm` on hostile photo folders, `fuse` of the model it writes,
+`view` of what was written and of hostile PLY files, in process (CliRunner) or through the Python API, with real
+pycolmap/Open3D and no mocks. Each case was a defect before (the docstring of each test says how); a refusal is one
+line naming the option or file and what was expected, no --out is left and the inputs are unchanged.
+
+- `sfm PHOTOS --out LINK/model` where LINK is a symbolic link to PHOTOS (or `--out x/../PHOTOS/model`): the check
+  that --out lies outside the input compared the paths as written, so the model was written into the photo folder;
+  it is refused now, exit 2, the links and `..` resolved;
+- a photo folder whose images are partly BMP/TIFF/WebP/HEIC (or in subfolders, as a camera's day folders): those
+  were skipped without a word ("mapping registered no image (phase map: 2 images, …)" of a folder of 5 photos, or
+  "found 0 images" of a folder of day folders); one warning now names the files and subfolders left out, and the
+  "needs at least 2 images" line names them too;
+- `fuse PIPE --dataset MODEL` of a model in model units with ground truth (the default `--sampler random`, or
+  keypoints/lidar) and its own poses: the depths were drawn from the metric ground truth while the poses were in
+  model units, so the frames did not fit together ("the fused scene is empty: ... within --depth-max 3 model
+  units", or a wrong scene where the units happened to be near metres); refused before any work, exit 2, naming
+  --sampler and --scale-from gt / --scale / --sampler dataset;
+- `view MESH.ply --save P.png` of a mesh that does not lie in front of a camera at the origin (a triangle in the
+  z = 0 plane, a sphere about the origin, a fused scene.ply in world coordinates): a blank white preview (or half
+  the sphere), exit 0, "drew 1 geometries"; a single PLY with a vertex at z <= 0 is now moved in front of the
+  preview's camera;
+- `view` of a PLY without a vertex element (a camera element, faces only) or whose vertices have no x, y, z (colours
+  only): "not a readable point cloud (Open3D read no points: [Open3D WARNING] Read PLY failed: number of vertex <=
+  0.)", for a file that declares 2 vertices; the line now says what the file lacks;
+- `--scale-from poses TRAJ` of a model without time stamps (a photo folder's, a frame folder's) against a
+  trajectory of another length (a whole TUM groundtruth.txt of 2742 poses for 6 images): matched in order, the 6
+  images took the first 6 poses and the model was scaled by them (evaluate: MAE 1.03 m, delta1 0) under an
+  "ill-conditioned" warning only; refused, exit 1, naming the file and both counts.
+"""
+from __future__ import annotations
+
+import importlib.util
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+from cli_frames import digest, invoke, refused
+from cli_result import one_line
+from colmap_frame import write_two_image_model
+
+from depthkit.io.images import write_png
+
+needs_pycolmap = pytest.mark.skipif(importlib.util.find_spec("pycolmap") is None, reason="pycolmap not installed")
+
+PLY_HEAD = "ply\nformat ascii 1.0\n"
+XYZ = "property float x\nproperty float y\nproperty float z\n"
+FACE = "element face 1\nproperty list uchar int vertex_indices\n"
+
+
+def _photos(root: Path, count: int = 3, suffix: str = ".png") -> Path:
+    """`count` random 64x48 photos in `root` (made)."""
+    root.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(0)
+    for i in range(count):
+        write_png(root / f"p{i}{suffix}", rng.integers(0, 255, (48, 64, 3), dtype=np.uint8))
+    return root
+
+
+# -- (1) --out inside the photos through a link ---------------------------------------------------------------------
+@needs_pycolmap
+@pytest.mark.parametrize("how", ["link", "dotdot"])
+def test_an_out_inside_the_photo_folder_through_a_link_or_dotdot_is_refused(tmp_path, how):
+    """Was: the model (images/, sparse/, database.db) written into the photo folder, exit 0."""
+    photos = _photos(tmp_path / "photos")
+    if how == "link":
+        (tmp_path / "link").symlink_to(photos)
+        out = tmp_path / "link" / "model"
+    else:
+        out = tmp_path / "elsewhere" / ".." / "photos" / "model"
+    before = digest(photos)
+    line = one_line(invoke(tmp_path, "sfm", photos, "--out", out), 2)
+    assert f"--out: {out} lies inside the input folder {photos}" in line
+    assert digest(photos) == before and sorted(p.name for p in photos.iterdir()) == ["p0.png", "p1.png", "p2.png"]
+
+
+# -- (2) image files sfm skips -----------------------------------------------------------------------------------
+def test_photos_of_other_formats_and_in_subfolders_are_named_when_left_out(tmp_path, caplog):
+    """Was: p3.bmp, p4.tif and day2/ skipped without a word."""
+    import cv2
+
+    from depthkit.sfm import list_source
+
+    photos = _photos(tmp_path / "photos")
+    for name in ("p3.bmp", "p4.tif"):
+        assert cv2.imwrite(str(photos / name), np.zeros((48, 64, 3), np.uint8))
+    _photos(photos / "day2", 2)
+    (photos / "notes.txt").write_text("not an image")
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        source = list_source(photos)
+    assert [im.name for im in source.images] == ["p0.png", "p1.png", "p2.png"]
+    said = [r.getMessage() for r in caplog.records]
+    assert len(said) == 1, said
+    assert "2 image file(s) of another format are left out (p3.bmp, p4.tif): sfm reads PNG and JPEG" in said[0]
+    assert "the images in the subfolder(s) day2/ are left out" in said[0] and "notes.txt" not in said[0]
+
+
+def test_a_folder_of_day_folders_says_where_the_photos_are(tmp_path):
+    """Was: "sfm needs at least 2 images, found 0 (PNG/JPEG files, …)" of a folder of two folders of photos."""
+    photos = tmp_path / "photos"
+    _photos(photos / "day1", 2)
+    _photos(photos / "day2", 2, ".jpg")
+    refused(tmp_path, photos, 1, ["sfm", photos, "--out", tmp_path / "out"],
+            "sfm needs at least 2 images, found 0", "the images in the subfolder(s) day1/, day2/ are left out: sfm "
+            "reads the images of one folder, not of its subfolders")
+
+
+def test_a_photo_folder_with_nothing_left_out_says_nothing(tmp_path, caplog):
+    from depthkit.sfm import list_source
+
+    photos = _photos(tmp_path / "photos")
+    (photos / "empty").mkdir()
+    (photos / ".thumbs").mkdir()
+    _photos(photos / ".thumbs", 1)
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        assert len(list_source(photos).images) == 3
+    assert not caplog.records
+
+
+# -- (3) fuse of a model in model units from metric samples --------------------------------------------------------
+def _model_with_ground_truth(root: Path) -> Path:
+    write_two_image_model(root)
+    (root / "depth").mkdir()
+    for i in range(2):
+        np.save(root / "depth" / f"f{i}.npy", np.full((36, 48), 2.0, np.float32))
+    return root
+
+
+@pytest.mark.parametrize("sampler", [None, "keypoints"])
+def test_fuse_of_a_model_in_model_units_from_ground_truth_samples_is_refused(tmp_path, sampler):
+    """Was: completed and fused, then "the fused scene is empty: … within --depth-max 3 model units" (exit 1), or a
+    scene of metric depths placed by model-unit poses."""
+    model = _model_with_ground_truth(tmp_path / "model")
+    extra = ["--sampler", sampler] if sampler else []
+    refused(tmp_path, model, 2, ["fuse", tmp_path / "linear.yaml", "--dataset", model, *extra, "--out",
+                                 tmp_path / "out"],
+            f"--sampler {sampler or 'random'}: draws the samples, and so the depths, from the ground truth in metres",
+            "are in model units (no --scale); pass --scale-from gt")
+
+
+def test_the_python_fuse_refuses_it_too_and_a_scale_lets_it_run(tmp_path):
+    import depthkit
+    from depthkit.datasets import open_dataset
+    from depthkit.errors import UsageError
+    from depthkit.fusion import FusionSettings
+    from depthkit.scale import ScaleSpec
+
+    model = _model_with_ground_truth(tmp_path / "model")
+    linear = [{"stage": "predict", "plugin": "linear"}]
+    with pytest.raises(UsageError, match="are in model units"):
+        depthkit.fuse(linear, model, samples=20)
+    result = depthkit.fuse(linear, open_dataset(model, scale=ScaleSpec("given", 1.0)), samples=20,
+                           settings=FusionSettings(min_views=1))
+    assert result.metrics["frames"]["fused"] == 2
+
+
+# -- (4) view of a PLY that does not lie in front of the camera ----------------------------------------------------
+@pytest.mark.parametrize("z", ["0", "-2"])
+def test_view_of_a_mesh_at_or_behind_the_origin_draws_it(tmp_path, z):
+    """Was: a blank white preview, exit 0, "drew 1 geometries"."""
+    import cv2
+
+    ply = tmp_path / "tri.ply"
+    ply.write_text(PLY_HEAD + "element vertex 3\n" + XYZ + FACE + "end_header\n"
+                   f"0 0 {z}\n1 0 {z}\n0 1 {z}\n3 0 1 2\n")
+    before = ply.read_bytes()
+    r = invoke(tmp_path, "view", ply, "--save", tmp_path / "p.png")
+    assert r.exit_code == 0, r.output
+    img = cv2.imread(str(tmp_path / "p.png"))
+    assert (img < 250).any(axis=2).mean() > 0.1 and ply.read_bytes() == before
+
+
+def test_view_of_a_mesh_in_front_of_the_camera_is_drawn_as_before(tmp_path):
+    """depthkit's own camera-frame meshes keep their view (the same picture as the folder's preview)."""
+    import open3d as o3d
+
+    from depthkit.render import preview_image
+    from depthkit.viewer import file_geometries, in_front
+
+    ply = tmp_path / "box.ply"
+    box = o3d.geometry.TriangleMesh.create_box(1.0, 1.0, 1.0).translate((-0.5, -0.5, 2.0))
+    assert o3d.io.write_triangle_mesh(str(ply), box)
+    meshes = [g for _, g in file_geometries(ply)]
+    want = preview_image(meshes)
+    in_front(meshes)
+    assert np.array_equal(preview_image(meshes), want)
+
+
+# -- (5) PLY files with no vertex element, or no coordinates ------------------------------------------------------
+@pytest.mark.parametrize("body, said", [
+    ("element camera 1\nproperty float fx\nend_header\n1.0\n", "a PLY without a vertex element"),
+    (FACE + "end_header\n3 0 1 2\n", "a PLY without a vertex element"),
+    ("element vertex 2\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n1 2 3\n4 5 6\n",
+     "its vertices have no x, y, z coordinate (their properties: blue, green, red)"),
+])
+def test_view_of_a_ply_without_vertex_coordinates_says_what_it_lacks(tmp_path, body, said):
+    """Was: "not a readable point cloud (Open3D read no points: [Open3D WARNING] Read PLY failed: number of vertex
+    <= 0.)"."""
+    ply = tmp_path / "odd.ply"
+    ply.write_text(PLY_HEAD + body)
+    line = one_line(invoke(tmp_path, "view", ply, "--save", tmp_path / "p.png"), 1, f"{ply}: {said}")
+    assert "Open3D" not in line and not (tmp_path / "p.png").exists()
+
+
+# -- (6) --scale-from poses matched in order to a trajectory of another length ------------------------------------
+@pytest.mark.parametrize("extra", [1, -1])
+def test_scale_from_poses_in_order_needs_one_pose_per_registered_image(tmp_path, extra):
+    """Was: frame i took pose i of whatever the trajectory held, and the model was scaled by that fit."""
+    from depthkit.poses import Trajectory, write_tum
+
+    model = _model_with_ground_truth(tmp_path / "model")
+    poses = np.repeat(np.eye(4)[None], 2 + extra, axis=0)
+    poses[:, 0, 3] = 0.2 * np.arange(2 + extra)
+    traj = tmp_path / "metric.txt"
+    write_tum(traj, Trajectory(poses, np.arange(2 + extra, dtype=float) + 100.0))
+    refused(tmp_path, model, 1, ["evaluate", tmp_path / "linear.yaml", "--dataset", model, "--sampler", "dataset",
+                                 "--scale-from", "poses", traj, "--out", tmp_path / "out"],
+            f"{traj}: {2 + extra} pose(s), matched in order (the frames have no time stamps): expected one per "
+            f"registered image of the model, in name order (2, f0..f1)")
+
