@@ -740,6 +740,8 @@ def _run_claimed(pycolmap: Any, source: SfmSource, out: Path, matcher: str | Non
         report = _stored_report(out)
         _say(progress, f"{out} already holds this model ({report.registered}/{report.images} images registered)")
         return report
+    if how == "sequential" and start == "prepare":
+        warn_text_order(source)
     fresh = start == "prepare" and not out.exists()
     threads = threads or len(os.sched_getaffinity(0))
     pycolmap.logging.minloglevel = 0 if colmap_log else 3
@@ -801,6 +803,24 @@ def _run_claimed(pycolmap: Any, source: SfmSource, out: Path, matcher: str | Non
     _say(progress, f"registered {report.registered}/{report.images} images, {report.points} points, "
                    f"{report.observations_per_image:.0f} observations per image -> {out / 'sparse' / '0'}")
     return report
+
+
+def warn_text_order(source: SfmSource) -> None:
+    """One warning when the images, in name order as text, are not in the order of the numbers in their names
+    (frame_10.png before frame_2.png): sequential matching pairs each image with its next ones in the list, so
+    frames of a video named without zero padding were matched with frames far apart in time, without a word."""
+    import re
+
+    def numbers(name: str) -> list[tuple[int, str]]:
+        return [(int(part), "") if i % 2 else (-1, part) for i, part in enumerate(re.split(r"(\d+)", name))]
+
+    names = [im.name for im in source.images]
+    if source.kind == "tum" or names == sorted(names, key=numbers):
+        return
+    first = next((i for i in range(len(names) - 1) if numbers(names[i]) > numbers(names[i + 1])), 0)
+    log.warning("sfm: the images are taken in name order as text (%s before %s), and sequential matching pairs each "
+                "with its next ones in that order: name them with zero-padded numbers (frame_0002.png), or give "
+                "--matcher exhaustive", names[first], names[first + 1])
 
 
 def _stored_report(out: Path) -> SfmReport:

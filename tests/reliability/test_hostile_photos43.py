@@ -25,7 +25,10 @@ line naming the option or file and what was expected, no --out is left and the i
 - `--scale-from poses TRAJ` of a model without time stamps (a photo folder's, a frame folder's) against a
   trajectory of another length (a whole TUM groundtruth.txt of 2742 poses for 6 images): matched in order, the 6
   images took the first 6 poses and the model was scaled by them (evaluate: MAE 1.03 m, delta1 0) under an
-  "ill-conditioned" warning only; refused, exit 1, naming the file and both counts.
+  "ill-conditioned" warning only; refused, exit 1, naming the file and both counts;
+- `sfm FRAMES --matcher sequential` (the default beyond 60 images) of video frames named without zero padding
+  (f1.png, f6.png, f11.png, …): taken in name order as text (f1, f11, f16, f21, f6), so each frame was matched with
+  frames far apart in time, without a word; one warning names the first pair out of order and the fix.
 """
 from __future__ import annotations
 
@@ -218,3 +221,25 @@ def test_scale_from_poses_in_order_needs_one_pose_per_registered_image(tmp_path,
             f"{traj}: {2 + extra} pose(s), matched in order (the frames have no time stamps): expected one per "
             f"registered image of the model, in name order (2, f0..f1)")
 
+
+
+# -- (7) sequential matching of frames whose names sort otherwise as text ------------------------------------------
+@pytest.mark.parametrize("names, said", [
+    (["f1.png", "f6.png", "f11.png", "f16.png"], "(f16.png before f6.png)"),
+    (["f01.png", "f06.png", "f11.png", "f16.png"], None),
+    (["a.png", "b.png", "c10.png", "d2.png"], None),
+])
+def test_sequential_matching_of_unpadded_frame_numbers_is_one_warning(tmp_path, caplog, names, said):
+    from depthkit.sfm import list_source, warn_text_order
+
+    photos = tmp_path / "frames"
+    photos.mkdir()
+    for name in names:
+        write_png(photos / name, np.zeros((48, 64, 3), np.uint8))
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        warn_text_order(list_source(photos))
+    lines = [r.getMessage() for r in caplog.records]
+    if said is None:
+        assert not lines
+    else:
+        assert len(lines) == 1 and said in lines[0] and "zero-padded numbers" in lines[0], lines
