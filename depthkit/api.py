@@ -428,11 +428,14 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
         raise UsageError(f"progress: expected True or False, got {progress!r}")
     if not isinstance(name, str) or not name.strip():
         raise UsageError(f"name: expected the frame's name (a non-empty text), got {name!r}")
+    from depthkit.io.images import check_scale_applies
+
     for scale, arg, value in (("sparse_scale", "sparse", sparse), ("gt_scale", "gt", gt)):
         given = sparse_scale if scale == "sparse_scale" else gt_scale
         if given is not None and value is not None and not isinstance(value, (str, Path)):
             raise UsageError(f"{scale}: only applies to a depth PNG file; {arg} is an array, whose values are read as "
                              f"metres (divide it by the scale first), got {scale}={given!r}")  # was ignored
+        check_scale_applies(value, given, scale)
     from depthkit.io.paths import check_resolvable, import_native_without_cwd
 
     import_native_without_cwd()  # the current folder removed: Open3D's and torch's MKL would end the process

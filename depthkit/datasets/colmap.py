@@ -53,6 +53,7 @@ from depthkit.datasets.base import Dataset, Sample, apply_limit, check_protocol
 from depthkit.datasets.layout import IMAGE_SUFFIXES, list_files
 from depthkit.distortion import DISTORTION_GRID, warp_failure
 from depthkit.errors import DataError, UsageError
+from depthkit.io.images import is_float_npy
 from depthkit.pointmap import SPLAT_RADIUS, TOLERANCE, project_world, rasterize_samples, visible
 from depthkit.scale import (
     ScaleSpec,
@@ -468,6 +469,9 @@ def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = No
         raise UsageError(f"--gt-scale: sets the depth scale of the ground truth (--gt DIR, or the model's own "
                          f"{gt_dir}), and no --gt was given and {gt_dir} holds no depth image; add --gt DIR or drop "
                          f"--gt-scale")
+    if gt_scale is not None and depth_files and all(is_float_npy(p) for p in depth_files.values()):
+        raise UsageError(f"--gt-scale: sets the scale of depth PNGs (and integer .npy), and the ground truth in "
+                         f"{gt_dir} is float .npy, read as metres; drop --gt-scale")  # was ignored without a word
     depth_scale = parse_scale(gt_scale, option="--gt-scale") if gt_scale is not None else (
         float(meta["depth_scale"]) if meta.get("depth_scale") is not None else None)
     stamps = {e.get("name"): e.get("timestamp") for e in meta.get("images", []) if isinstance(e, dict)}

@@ -9,7 +9,15 @@ import numpy as np
 from depthkit.camera import Intrinsics
 from depthkit.errors import DataError, UsageError
 from depthkit.frame import Frame
-from depthkit.io.images import DEFAULT_MAX_DEPTH, parse_scale, read_depth, read_labels, read_rgb, warn_exif_orientation
+from depthkit.io.images import (
+    DEFAULT_MAX_DEPTH,
+    check_scale_applies,
+    parse_scale,
+    read_depth,
+    read_labels,
+    read_rgb,
+    warn_exif_orientation,
+)
 from depthkit.io.points import points_to_sparse, read_sparse
 
 #: Default of `--max-pixels`: larger images are refused before any work (about 2560x1600).
@@ -46,8 +54,9 @@ def load_frame(
     """
     from depthkit.sampling import draw_samples, sampling_record
 
-    for value, option in ((sparse_scale, "--sparse-scale"), (gt_scale, "--gt-scale")):
+    for value, path, option in ((sparse_scale, sparse, "--sparse-scale"), (gt_scale, gt, "--gt-scale")):
         parse_scale(value, option=option)  # a bad setting is a usage error, before any file is read
+        check_scale_applies(path, value, option)
     def refuse_too_large(shape: tuple[int, int]) -> None:  # before decoding: a huge image fails in a second
         resized, f = resized_shape(shape, max_side)
         check_image_size(resized, str(rgb), max_pixels, resized=f is not None)

@@ -222,6 +222,28 @@ def float_npy_fix(flag: str) -> Callable[[float], str]:
                             f"if it holds millimetres), or as integers with {flag} 1000; else raise --max-depth")
 
 
+def is_float_npy(path: str | Path) -> bool:
+    """Whether `path` is a .npy file whose header states a floating-point dtype (read as metres: no depth scale
+    applies to it); False for anything else, or a file that cannot be read (its reader names the problem)."""
+    path = Path(path)
+    if path.suffix.lower() != ".npy" or not path.is_file():
+        return False
+    try:
+        with open(path, "rb") as fh:
+            found = npy_header(fh.read(1 << 16))
+    except OSError:
+        return False
+    return found is not None and found[1].kind == "f"
+
+
+def check_scale_applies(path: object, scale: float | str | None, option: str) -> None:
+    """A one-line UsageError when a depth scale `option` is given for a float .npy `path`, which is read as metres
+    whatever the scale (`--gt-scale 1000` beside a float gt.npy was ignored without a word)."""
+    if scale is not None and isinstance(path, (str, Path)) and is_float_npy(path):
+        raise UsageError(f"{option}: only applies to a depth PNG or an integer .npy; {path} is a float .npy, read as "
+                         f"metres (divide it by the scale and save it again, or drop {option}), got {scale!r}")
+
+
 def npy_header(data: bytes) -> tuple[tuple[int, ...], np.dtype, int] | None:
     """(shape, dtype, header bytes) the .npy bytes `data` start with, or None when they start with no .npy header."""
     import io

@@ -298,9 +298,15 @@ def test_depth_in_the_wrong_unit_names_the_setting_that_fixes_it(tmp_path):
 def test_run_with_millimetre_npy_ground_truth_is_one_actionable_line(tmp_path):
     _frame_files(tmp_path, K)
     np.save(tmp_path / "gt.npy", np.full((H, W), 2500.0, np.float32))  # 2.5 m in millimetres
-    result = _run(tmp_path, "--gt", str(tmp_path / "gt.npy"), "--gt-scale", "1000")
+    result = _run(tmp_path, "--gt", str(tmp_path / "gt.npy"))
     assert result.exit_code == 1, result.output
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "gt.npy: depth 2500 m" in lines[0]
     assert "no --gt-scale applies to a float .npy" in lines[0]
+    assert not (tmp_path / "out").exists()
+    # with --gt-scale 1000 (round 43): refused as a scale that does not apply, before the depths are read
+    result = _run(tmp_path, "--gt", str(tmp_path / "gt.npy"), "--gt-scale", "1000")
+    lines = result.stderr.strip().splitlines()
+    assert result.exit_code == 2 and len(lines) == 1, result.output
+    assert "--gt-scale: only applies to a depth PNG or an integer .npy" in lines[0] and "gt.npy is a float" in lines[0]
     assert not (tmp_path / "out").exists()
