@@ -99,6 +99,8 @@ def open_source_dataset(dataset: str, protocol: str = "auto", limit: int | None 
     from depthkit.errors import UsageError
     from depthkit.scale import ScaleSpec
 
+    if not str(dataset).strip():  # an unset shell variable: '' was the current folder, read as the dataset
+        raise UsageError("--dataset: empty path; give the dataset folder (or .h5 file)")
     path = Path(dataset).absolute()
     spec = ScaleSpec.parse(scale, scale_from)
     if splat_radius is not None and not (all_points or sparse_map is not None):

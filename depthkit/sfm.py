@@ -195,6 +195,8 @@ def list_source(path: str | Path, every: int = 1, limit: int | None = None, scen
     """The images of a plain folder, a TUM sequence or a frame folder (see the module docstring)."""
     from depthkit.io.paths import check_resolvable
 
+    if not str(path).strip():  # an unset shell variable: '' was the current folder, its photos taken in silence
+        raise UsageError("IMAGES: empty path; give the folder of photos (or frames) to reconstruct")
     check_resolvable(path, "the image folder")
     root = Path(path)
     if not root.is_dir():
@@ -694,6 +696,8 @@ def run_sfm(source: SfmSource, out: str | Path, matcher: str | None = None, came
 
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 0):
         raise UsageError(f"threads: expected a whole number of threads (0 or None: every core), got {threads!r}")
+    if not str(out).strip():  # '' was the current folder and ' ' a folder named so, as no other command takes them
+        raise UsageError("--out: empty path; give the folder to write to")
     check_resolvable(out, "out")
     pycolmap = require_pycolmap("depthkit sfm")
     out = Path(out)

@@ -762,6 +762,8 @@ def open_dataset(path: str | Path, protocol: str = "auto", limit: int | None = N
                          f"intrinsics; for a COLMAP model: {', '.join(COLMAP_KEYWORDS)})")
     if not isinstance(path, (str, Path)):
         raise UsageError(f"path: expected a dataset folder or .h5 file (str or Path), got {type(path).__name__}")
+    if not str(path).strip():  # '' was the current folder
+        raise UsageError("path: empty; give the dataset folder (or .h5 file)")
     from depthkit.io.paths import check_resolvable, import_native_without_cwd
 
     import_native_without_cwd()  # the current folder removed: Open3D's and torch's MKL would end the process

@@ -28,12 +28,21 @@ line naming the option or file and what was expected, no --out is left and the i
   "ill-conditioned" warning only; refused, exit 1, naming the file and both counts;
 - `sfm FRAMES --matcher sequential` (the default beyond 60 images) of video frames named without zero padding
   (f1.png, f6.png, f11.png, …): taken in name order as text (f1, f11, f16, f21, f6), so each frame was matched with
-  frames far apart in time, without a word; one warning names the first pair out of order and the fix.
+  frames far apart in time, without a word; one warning names the first pair out of order and the fix;
+- `--gt-scale 1000` for a model whose depth/ holds float .npy (what `sfm` of a frame folder links), and `run --gt
+  GT.npy --gt-scale 1000` / `--sparse S.npy --sparse-scale 1000` (`depthkit.complete(..., sparse_scale=)` too):
+  the scale was ignored without a word (a float .npy is metres); refused, exit 2, naming the option and the file
+  (a float .npy in millimetres with --gt-scale 1000 was refused at its depth range, exit 1; now here, exit 2);
+- an empty path from an unset shell variable: `sfm "" --out M` took the current folder's photos (here refused as
+  "--out: M lies inside the input folder ."), `sfm P --out ""` said "--out: . is not empty", `sfm P --out " "`
+  wrote the model into a folder named " ", and `evaluate`/`fuse`/`batch --dataset ""` read the current folder as
+  the dataset ("/cwd: not a dataset folder" elsewhere); each is "empty path", exit 2, as every other --out.
 """
 from __future__ import annotations
 
 import importlib.util
 import logging
+import os
 from pathlib import Path
 
 import numpy as np
@@ -243,3 +252,78 @@ def test_sequential_matching_of_unpadded_frame_numbers_is_one_warning(tmp_path, 
         assert not lines
     else:
         assert len(lines) == 1 and said in lines[0] and "zero-padded numbers" in lines[0], lines
+
+
+# -- (8) a depth scale beside float .npy depth ---------------------------------------------------------------------
+def test_gt_scale_for_a_models_float_npy_ground_truth_is_refused(tmp_path):
+    """Was: evaluated as without --gt-scale, exit 0."""
+    model = _model_with_ground_truth(tmp_path / "model")
+    refused(tmp_path, model, 2, ["evaluate", tmp_path / "linear.yaml", "--dataset", model, "--sampler", "dataset",
+                                 "--gt-scale", "1000", "--out", tmp_path / "out"],
+            "--gt-scale: sets the scale of depth PNGs (and integer .npy), and the ground truth in "
+            f"{model / 'depth'} is float .npy, read as metres; drop --gt-scale")
+
+
+@pytest.mark.parametrize("flag", ["--gt-scale", "--sparse-scale"])
+def test_a_scale_for_a_float_npy_given_to_run_is_refused(tmp_path, flag):
+    """Was: run as without the scale, exit 0."""
+    import json
+
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    write_png(inputs / "rgb.png", np.zeros((36, 48, 3), np.uint8))
+    depth = np.full((36, 48), 2.0, np.float32)
+    np.save(inputs / "d.npy", depth)
+    np.save(inputs / "s.npy", np.where(np.arange(48)[None, :] % 8 == 0, depth, 0).astype(np.float32))
+    (inputs / "k.json").write_text(json.dumps({"fx": 40, "fy": 40, "cx": 24, "cy": 18, "width": 48, "height": 36}))
+    args = ["run", tmp_path / "linear.yaml", "--rgb", inputs / "rgb.png", "--sparse", inputs / "s.npy", "--gt",
+            inputs / "d.npy", "--intrinsics", inputs / "k.json", "--out", tmp_path / "out"]
+    shown = inputs / ("d.npy" if flag == "--gt-scale" else "s.npy")
+    refused(tmp_path, inputs, 2, [*args, flag, "1000"],
+            f"{flag}: only applies to a depth PNG or an integer .npy; {shown} is a float .npy, read as metres")
+    assert invoke(tmp_path, *args).exit_code == 0  # without the scale: as before
+
+
+def test_the_python_complete_refuses_a_scale_for_a_float_npy(tmp_path):
+    import json
+
+    import depthkit
+    from depthkit.errors import UsageError
+
+    write_png(tmp_path / "rgb.png", np.zeros((36, 48, 3), np.uint8))
+    np.save(tmp_path / "s.npy", np.full((36, 48), 2.0, np.float32))
+    (tmp_path / "k.json").write_text(json.dumps({"fx": 40, "fy": 40, "cx": 24, "cy": 18, "width": 48, "height": 36}))
+    with pytest.raises(UsageError, match=r"^sparse_scale: only applies to a depth PNG or an integer \.npy; .*s\.npy "
+                                         r"is a float \.npy"):
+        depthkit.complete(tmp_path / "rgb.png", tmp_path / "s.npy", tmp_path / "k.json",
+                          [{"stage": "predict", "plugin": "linear"}], sparse_scale=1000)
+
+
+# -- (9) empty paths ----------------------------------------------------------------------------------------------
+@needs_pycolmap
+@pytest.mark.parametrize("images, out, said", [
+    ("", "out", "IMAGES: empty path; give the folder of photos"),
+    (" ", "out", "IMAGES: empty path; give the folder of photos"),
+    ("photos", "", "--out: empty path; give the folder to write to"),
+    ("photos", " ", "--out: empty path; give the folder to write to"),
+])
+def test_sfm_of_an_empty_path_is_refused(tmp_path, monkeypatch, images, out, said):
+    _photos(tmp_path / "photos")
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "linear.yaml").write_text("- {stage: predict, plugin: linear}\n")  # what invoke writes
+    before = sorted(os.listdir(tmp_path))
+    one_line(invoke(tmp_path, "sfm", images, "--out", out), 2, said)
+    assert sorted(os.listdir(tmp_path)) == before
+
+
+@pytest.mark.parametrize("command", ["evaluate", "fuse", "batch"])
+def test_an_empty_dataset_path_is_refused_not_read_as_the_current_folder(tmp_path, monkeypatch, command):
+    from depthkit.datasets import open_dataset
+    from depthkit.errors import UsageError
+
+    model = _model_with_ground_truth(tmp_path / "model")
+    monkeypatch.chdir(model)  # the current folder is a dataset: it was read as --dataset ""
+    refused(tmp_path, model, 2, [command, tmp_path / "linear.yaml", "--dataset", "", "--sampler", "dataset",
+                                 "--out", tmp_path / "out"], "--dataset: empty path; give the dataset folder")
+    with pytest.raises(UsageError, match="^path: empty"):
+        open_dataset("")
