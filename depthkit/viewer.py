@@ -39,7 +39,7 @@ def _read_ply(path: Path, reader: Any, part: str, what: str) -> Any:
     if path.is_dir():
         raise DataError(f"{path}: is a folder, not a {what} (PLY file)")
     check_header(path)  # the counts its header declares, before Open3D allocates them (1e9 vertices: 22 GB)
-    from depthkit.io.geomfiles import ply_header, ply_in_open3d_order
+    from depthkit.io.geomfiles import check_face_sizes, ply_header, ply_in_open3d_order
 
     count, props = ply_header(path)
     if count == 0:  # was "not a readable point cloud (… Read PLY failed: number of vertex <= 0.)"
@@ -51,6 +51,8 @@ def _read_ply(path: Path, reader: Any, part: str, what: str) -> Any:
         raise DataError(f"{path}: its vertices have no {missing} coordinate (their properties: "
                         f"{', '.join(sorted(props)) or 'none'}), so there is no {what} to draw")
 
+    if part == "triangles":
+        check_face_sizes(path)  # a face of 0 vertices: SIGSEGV in Open3D's reader
     reordered = ply_in_open3d_order(path)  # z before x or y: valid, but "RPly: Aborted by user" from Open3D
     with native_stderr() as chatter:
         if reordered is None:

@@ -561,3 +561,74 @@ def ply_in_open3d_order(path: Path) -> bytes | None:
         moved[f"p{j}"] = records[f"p{j}"]
     end = offset + count * dtype.itemsize
     return b"".join(head) + data[:offset] + moved.tobytes() + data[end:]
+
+
+def check_face_sizes(path: Path) -> None:
+    """A DataError naming the first face of PLY mesh `path` that lists fewer than 3 vertices, before Open3D reads it:
+    a face of 0 vertices crashed its reader (SIGSEGV, `depthkit view` ended with no message) and one of 1 or 2 came
+    back as a triangle of repeated or made-up vertices. Read for a face element after fixed-size elements, its
+    vertex list first (the usual layout); others are passed on as they are."""
+    layout = _ply_layout(path)
+    if layout is None:
+        return
+    head, elements, fmt, start = layout
+    names = [e[0] for e in elements]
+    if "face" not in names:
+        return
+    at = names.index("face")
+    before, (_, faces, props) = elements[:at], elements[at]
+    if not props or props[0][0] != "list" or any(k in ("list", "?") for _, _, p in before for k, _ in p) \
+            or any(k in ("list", "?") for k, _ in props[1:]):
+        return
+    counts = _face_counts(path, head, fmt, start, before, faces, props)
+    short = np.zeros(0, np.int64) if counts is None else np.flatnonzero(counts < 3)
+    if counts is not None and short.size:
+        k = int(short[0])
+        raise DataError(f"{path}: face {k} lists {int(counts[k])} vertex(es), a face needs at least 3 (a corrupt PLY)")
+
+
+def _face_counts(path: Path, head: list[bytes], fmt: str, start: int, before: list, faces: int,
+                 props: list[tuple[str, str]]) -> np.ndarray | None:
+    """The vertex count of each face (see `check_face_sizes`), None for a layout it does not read."""
+    if fmt == "ascii":
+        skip = sum(n for _, n, _ in before)
+        counts = []
+        with path.open("rb") as fh:
+            fh.seek(start)
+            for line in fh:
+                if not line.strip():
+                    continue
+                if skip:
+                    skip -= 1
+                    continue
+                word = line.split()[0]
+                counts.append(int(word) if word.isdigit() else 3)  # not a count: Open3D's to refuse
+                if len(counts) == faces:
+                    break
+        return np.array(counts, np.int64)
+    if fmt not in ("binary_little_endian", "binary_big_endian"):
+        return None
+    words = next(ln.split() for ln in reversed(head) if ln.split()[:2] == [b"property", b"list"])
+    kinds = [_PLY_KINDS.get(w.decode("ascii", "replace")) for w in words[2:4]]
+    if None in kinds:
+        return None
+    order = "<" if fmt == "binary_little_endian" else ">"
+    count_t, index_t = np.dtype(order + str(kinds[0])), np.dtype(order + str(kinds[1]))
+    rest = sum(np.dtype(k).itemsize for k, _ in props[1:])
+    offset = start + sum(n * sum(np.dtype(k).itemsize for k, _ in p) for _, n, p in before)
+    data = np.fromfile(path, dtype=np.uint8, offset=offset)
+    tri = count_t.itemsize + 3 * index_t.itemsize + rest  # every face a triangle: one vectorised look
+    if data.size >= faces * tri:
+        counts = data[:faces * tri].reshape(faces, tri)[:, :count_t.itemsize].copy().view(count_t).ravel()
+        if np.all(counts == 3):
+            return counts.astype(np.int64)
+    found, pos = [], 0
+    for _ in range(faces):
+        if pos + count_t.itemsize > data.size:
+            break  # cut short: the size check, or Open3D, says so
+        c = int(data[pos:pos + count_t.itemsize].view(count_t)[0])
+        found.append(c)
+        if c < 3:
+            break
+        pos += count_t.itemsize + c * index_t.itemsize + rest
+    return np.array(found, np.int64)

@@ -36,7 +36,10 @@ line naming the option or file and what was expected, no --out is left and the i
 - an empty path from an unset shell variable: `sfm "" --out M` took the current folder's photos (here refused as
   "--out: M lies inside the input folder ."), `sfm P --out ""` said "--out: . is not empty", `sfm P --out " "`
   wrote the model into a folder named " ", and `evaluate`/`fuse`/`batch --dataset ""` read the current folder as
-  the dataset ("/cwd: not a dataset folder" elsewhere); each is "empty path", exit 2, as every other --out.
+  the dataset ("/cwd: not a dataset folder" elsewhere); each is "empty path", exit 2, as every other --out;
+- `view MESH.ply` of a PLY whose face lists 0 vertices: Open3D's reader crashed (SIGSEGV, exit 139, no message); a
+  face of 1 or 2 vertices was drawn as a triangle of repeated vertices. Refused in one line naming the face
+  (ASCII and binary; quads and faces with more properties are read as before).
 """
 from __future__ import annotations
 
@@ -327,3 +330,42 @@ def test_an_empty_dataset_path_is_refused_not_read_as_the_current_folder(tmp_pat
                                  "--out", tmp_path / "out"], "--dataset: empty path; give the dataset folder")
     with pytest.raises(UsageError, match="^path: empty"):
         open_dataset("")
+
+
+# -- (10) faces of fewer than 3 vertices ---------------------------------------------------------------------------
+def _binary_mesh(path: Path, faces: list[list[int]], colour: bool = False) -> Path:
+    import struct
+
+    extra = "property uchar red\n" if colour else ""
+    head = (f"ply\nformat binary_little_endian 1.0\nelement vertex 3\n{XYZ}element face {len(faces)}\n"
+            f"property list uchar int vertex_indices\n{extra}end_header\n").encode()
+    body = struct.pack("<9f", 0, 0, 1, 1, 0, 1, 0, 1, 1)
+    for f in faces:
+        body += struct.pack(f"<B{len(f)}i", len(f), *f) + (b"\x09" if colour else b"")
+    path.write_bytes(head + body)
+    return path
+
+
+@pytest.mark.parametrize("kind, faces, said", [
+    ("ascii", "3 0 1 2\n0\n", "face 1 lists 0 vertex(es)"),
+    ("ascii", "2 0 1\n", "face 0 lists 2 vertex(es)"),
+    ("binary", [[0, 1, 2], []], "face 1 lists 0 vertex(es)"),
+    ("colour", [[0, 1]], "face 0 lists 2 vertex(es)"),
+])
+def test_view_of_a_face_of_fewer_than_three_vertices_is_refused(tmp_path, kind, faces, said):
+    """Was: SIGSEGV in Open3D's PLY reader (a face of 0), or a triangle of a repeated vertex drawn (1, 2)."""
+    ply = tmp_path / "m.ply"
+    if kind == "ascii":
+        ply.write_text(PLY_HEAD + f"element vertex 3\n{XYZ}element face {faces.count(chr(10))}\n"
+                       "property list uchar int vertex_indices\nend_header\n0 0 1\n1 0 1\n0 1 1\n" + faces)
+    else:
+        _binary_mesh(ply, faces, colour=kind == "colour")
+    one_line(invoke(tmp_path, "view", ply, "--save", tmp_path / "p.png"), 1,
+             f"{ply}: {said}, a face needs at least 3 (a corrupt PLY)")
+    assert not (tmp_path / "p.png").exists()
+
+
+def test_view_of_quads_and_coloured_triangles_still_draws(tmp_path):
+    for name, faces, colour in (("quad.ply", [[0, 1, 2, 0]], False), ("col.ply", [[0, 1, 2], [2, 1, 0]], True)):
+        r = invoke(tmp_path, "view", _binary_mesh(tmp_path / name, faces, colour), "--save", tmp_path / "p.png")
+        assert r.exit_code == 0, r.output
