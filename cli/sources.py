@@ -185,7 +185,15 @@ def warn_model_units(ds: Any, sampling: dict[str, Any]) -> None:
         sample = first_sample(ds)
     except DataError:  # no frame loads: the run's own report says so
         return
-    if sample.sparse is None or sample.gt is None:
+    if sample.sparse is None:
+        return
+    if sample.gt is None or not np.any(sample.gt > 0):  # batch of a photo model: nothing says the unit otherwise
+        import logging
+
+        logging.getLogger("depthkit").warning(
+            "%s is in model units (no --scale) and has no ground truth: the depths, depth.png and meshes written are "
+            "in model units, not metres; pass --scale S (metres per model unit) or --scale-from poses FILE",
+            ds.meta.get("model") or ds.root)
         return
     from depthkit.arrays import median_ratio
 

@@ -51,19 +51,32 @@ def depth_png_scale(frame: Frame, requested: float | None = None) -> float:
     return float(frame.aux.get("depth_png_scale") or DEFAULT_PNG_SCALE)
 
 
-def check_fits(depth: np.ndarray, scale: float, frame_name: str, what: str = "depth.png") -> None:
-    """DataError naming the frame when `depth` (metres) × `scale` exceeds uint16; nothing is ever clipped."""
+def check_fits(depth: np.ndarray, scale: float, frame_name: str, what: str = "depth.png", note: str = "") -> None:
+    """DataError naming the frame when `depth` (metres) × `scale` exceeds uint16; nothing is ever clipped. `note`
+    ends the line (`units_note`)."""
     d = np.asarray(depth, dtype=np.float64)
     finite = d[np.isfinite(d)]
     top = float(finite.max()) if finite.size else 0.0
     if top > 0 and np.rint(top * scale) < 1:  # 0 = "no depth" at every pixel: the PNG would say nothing
         raise DataError(f"frame {frame_name}: {what}: every depth (up to {top:.3g} m) rounds to 0 = no depth at "
                         f"scale {scale:g} (a PNG step of {1 / scale:.3g} m); pass --depth-png-scale "
-                        f"{fitting_scale(top)}")
+                        f"{fitting_scale(top)}{note}")
     if np.rint(top * scale) > UINT16_MAX:
         n = int(np.count_nonzero(np.rint(d * scale) > UINT16_MAX))
         raise DataError(f"frame {frame_name}: {what}: {n} pixel(s) up to {top:.3f} m do not fit a uint16 PNG at scale "
-                        f"{scale:g} (max {UINT16_MAX / scale:.3f} m); pass --depth-png-scale {fitting_scale(top)}")
+                        f"{scale:g} (max {UINT16_MAX / scale:.3f} m); pass --depth-png-scale {fitting_scale(top)}"
+                        f"{note}")
+
+
+def units_note(frame: Frame) -> str:
+    """"; those are model units, …" for a frame of a sparse model read without a scale (`frame.aux["scale"]`),
+    else "": a photo model's depths (~110 model units) failed every frame of a batch "up to 111.816 m do not fit
+    …; pass --depth-png-scale 256", as if they were metres."""
+    scale = frame.aux.get("scale")
+    if not isinstance(scale, dict) or scale.get("mode") != "model":
+        return ""
+    return ("; those are model units, not metres (a sparse model without --scale): pass --scale S (metres per model "
+            "unit) or --scale-from gt / poses FILE")
 
 
 def fitting_scale(top: float) -> str:
@@ -358,9 +371,9 @@ def map_images(frame: Frame, depth: np.ndarray, png_scale: float | None = None, 
 
     scale = depth_png_scale(frame, png_scale)
     with_pred = prediction and frame.depth is not None and frame.depth_pred is not None
-    check_fits(depth, scale, frame.name, "depth.png")
+    check_fits(depth, scale, frame.name, "depth.png", units_note(frame))
     if with_pred and frame.depth_pred is not None:
-        check_fits(frame.depth_pred, scale, frame.name, "depth_pred.png")
+        check_fits(frame.depth_pred, scale, frame.name, "depth_pred.png", units_note(frame))
     images: dict[str, np.ndarray] = {"depth.png": depth_png_array(depth, scale)}
     hi, source = color_range(frame, depth, color_max)
     hi = tidy_range(hi)

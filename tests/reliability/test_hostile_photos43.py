@@ -39,7 +39,11 @@ line naming the option or file and what was expected, no --out is left and the i
   the dataset ("/cwd: not a dataset folder" elsewhere); each is "empty path", exit 2, as every other --out;
 - `view MESH.ply` of a PLY whose face lists 0 vertices: Open3D's reader crashed (SIGSEGV, exit 139, no message); a
   face of 1 or 2 vertices was drawn as a triangle of repeated vertices. Refused in one line naming the face
-  (ASCII and binary; quads and faces with more properties are read as before).
+  (ASCII and binary; quads and faces with more properties are read as before);
+- `batch PIPE --dataset MODEL --sampler dataset` of a photo model (no ground truth, no --scale): its depths in model
+  units were written as metres without a word (depth.png = model units x 1000), and where they passed 65.5 every
+  frame failed "up to 111.816 m do not fit a uint16 PNG …; pass --depth-png-scale 256"; a warning now says the
+  outputs are in model units, and the failure line says those are model units and names --scale.
 """
 from __future__ import annotations
 
@@ -369,3 +373,31 @@ def test_view_of_quads_and_coloured_triangles_still_draws(tmp_path):
     for name, faces, colour in (("quad.ply", [[0, 1, 2, 0]], False), ("col.ply", [[0, 1, 2], [2, 1, 0]], True)):
         r = invoke(tmp_path, "view", _binary_mesh(tmp_path / name, faces, colour), "--save", tmp_path / "p.png")
         assert r.exit_code == 0, r.output
+
+
+# -- (11) batch of a photo model in model units ---------------------------------------------------------------------
+def test_batch_of_a_model_without_ground_truth_says_its_outputs_are_in_model_units(tmp_path, caplog):
+    """Was: exit 0 without a word, depth.png holding model units x 1000 as millimetres."""
+    model = tmp_path / "model"
+    write_two_image_model(model)
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        r = invoke(tmp_path, "batch", tmp_path / "linear.yaml", "--dataset", model, "--sampler", "dataset", "--out",
+                   tmp_path / "out")
+    assert r.exit_code == 0, r.output
+    said = [rec.getMessage() for rec in caplog.records if "model units" in rec.getMessage()]
+    assert len(said) == 1 and "is in model units (no --scale) and has no ground truth: the depths, depth.png and " \
+                              "meshes written are in model units, not metres" in said[0]
+
+
+def test_a_depth_png_failure_of_a_model_in_model_units_says_so(tmp_path):
+    """Was: "… up to 250.000 m do not fit a uint16 PNG at scale 1000 …; pass --depth-png-scale 256" of model units."""
+    from depthkit.datasets import open_dataset
+    from depthkit.errors import DataError
+    from depthkit.io.exports import map_images
+
+    model = tmp_path / "model"
+    write_two_image_model(model, unit=100.0)  # depths 200 to 300 model units
+    frame = open_dataset(model)[0].to_frame(sampler="dataset")
+    with pytest.raises(DataError, match=r"do not fit a uint16 PNG .*; those are model units, not metres \(a sparse "
+                                        r"model without --scale\): pass --scale S"):
+        map_images(frame, np.full((36, 48), 230.0, np.float32))
