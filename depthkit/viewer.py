@@ -270,7 +270,7 @@ def in_front(meshes: list[Any]) -> None:
         return
     xyz = np.concatenate(verts)
     lo, hi = xyz.min(axis=0), xyz.max(axis=0)
-    extent = max(float(np.linalg.norm(hi - lo)), 1e-6)
+    extent = max(float(np.linalg.norm(hi - lo)), 1e-2)  # a mesh of one point: still 2 cm ahead
     shift = np.array([0.0, 0.0, 2.0 * extent]) - (lo + hi) / 2.0  # the centre 2 diagonals ahead: all stays in front
     for m in meshes:
         m.translate(shift)

@@ -189,6 +189,16 @@ def test_view_of_a_mesh_at_or_behind_the_origin_draws_it(tmp_path, z):
     assert (img < 250).any(axis=2).mean() > 0.1 and ply.read_bytes() == before
 
 
+def test_view_of_a_mesh_collapsed_to_the_origin_draws_its_point(tmp_path):
+    """Was: blank (its one location at z = 0, behind the preview's near limit)."""
+    import cv2
+
+    ply = tmp_path / "dot.ply"
+    ply.write_text(PLY_HEAD + "element vertex 3\n" + XYZ + FACE + "end_header\n0 0 0\n0 0 0\n0 0 0\n3 0 1 2\n")
+    assert invoke(tmp_path, "view", ply, "--save", tmp_path / "p.png").exit_code == 0
+    assert (cv2.imread(str(tmp_path / "p.png")) < 250).any(axis=2).sum() >= 1
+
+
 def test_view_of_a_mesh_in_front_of_the_camera_is_drawn_as_before(tmp_path):
     """depthkit's own camera-frame meshes keep their view (the same picture as the folder's preview)."""
     import open3d as o3d
