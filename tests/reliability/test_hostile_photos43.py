@@ -18,7 +18,7 @@ line naming the option or file and what was expected, no --out is left and the i
 - `view MESH.ply --save P.png` of a mesh that does not lie in front of a camera at the origin (a triangle in the
   z = 0 plane, a sphere about the origin, a fused scene.ply in world coordinates): a blank white preview (or half
   the sphere), exit 0, "drew 1 geometries"; a single PLY with a vertex at z <= 0 is now moved in front of the
-  preview's camera;
+  preview's camera (a mesh collapsed to one point at the origin too: at least 2 cm ahead);
 - `view` of a PLY without a vertex element (a camera element, faces only) or whose vertices have no x, y, z (colours
   only): "not a readable point cloud (Open3D read no points: [Open3D WARNING] Read PLY failed: number of vertex <=
   0.)", for a file that declares 2 vertices; the line now says what the file lacks;
