@@ -256,6 +256,7 @@ def left_out(folder: Path) -> str:
     """"; …" naming what a photo folder holds that sfm skips: files of another image format (`OTHER_IMAGE_SUFFIXES`)
     and subfolders that hold PNG/JPEG files (sfm reads one folder, COLMAP's would be nested names); "" for none."""
     from depthkit.datasets.layout import IMAGE_SUFFIXES
+    from depthkit.io.outfolder import lies_inside
 
     def shown(names: list[str]) -> str:
         return ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
@@ -266,7 +267,7 @@ def left_out(folder: Path) -> str:
             continue
         if p.suffix.lower() in OTHER_IMAGE_SUFFIXES and p.is_file():
             others.append(p.name)
-        elif p.is_dir() and _holds_images(p, IMAGE_SUFFIXES):
+        elif p.is_dir() and not lies_inside(folder, p) and _holds_images(p, IMAGE_SUFFIXES):  # not a link up
             subfolders.append(p.name + "/")
     note = ""
     if others:

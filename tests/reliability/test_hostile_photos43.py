@@ -131,6 +131,7 @@ def test_a_photo_folder_with_nothing_left_out_says_nothing(tmp_path, caplog):
     (photos / "empty").mkdir()
     (photos / ".thumbs").mkdir()
     _photos(photos / ".thumbs", 1)
+    (photos / "self").symlink_to(".")  # a link to the folder itself holds its own photos: nothing left out
     with caplog.at_level(logging.WARNING, logger="depthkit"):
         assert len(list_source(photos).images) == 3
     assert not caplog.records
