@@ -428,14 +428,14 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
         raise UsageError(f"progress: expected True or False, got {progress!r}")
     if not isinstance(name, str) or not name.strip():
         raise UsageError(f"name: expected the frame's name (a non-empty text), got {name!r}")
-    from depthkit.io.images import check_scale_applies
-
     for scale, arg, value in (("sparse_scale", "sparse", sparse), ("gt_scale", "gt", gt)):
         given = sparse_scale if scale == "sparse_scale" else gt_scale
         if given is not None and value is not None and not isinstance(value, (str, Path)):
             raise UsageError(f"{scale}: only applies to a depth PNG file; {arg} is an array, whose values are read as "
                              f"metres (divide it by the scale first), got {scale}={given!r}")  # was ignored
-        check_scale_applies(value, given, scale)
+    from depthkit.io.frames import check_gt_depth, check_scales_apply, warn_scale_disagreement
+
+    check_scales_apply(sparse, sparse_scale, gt, gt_scale, flags=("sparse_scale", "gt_scale"))
     from depthkit.io.paths import check_resolvable, import_native_without_cwd
 
     import_native_without_cwd()  # the current folder removed: Open3D's and torch's MKL would end the process
@@ -470,6 +470,7 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
             _check_max_depth(gt64, "gt", max_depth)
             gt_arr = metres_float32(gt64, "gt")
         _check_max_depth(gt_arr, "gt", max_depth)
+        check_gt_depth(gt_arr, str(gt) if isinstance(gt, (str, Path)) else "gt")  # was taken: no metrics, no word
     lab = None
     if labels is not None:
         if isinstance(labels, (str, Path)):
@@ -491,6 +492,11 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
         Frame(rgb=image, sparse=sp, intrinsics=k, gt=gt_arr, gt_labels=lab, name=name)  # sizes checked before remap
         image, sp, gt_arr, lab, undistorted = undistort_inputs(image, sp, gt_arr, lab, k, lens[0], source, "sparse",
                                                                points=subpixel[0] if subpixel else None)
+    scale_ratio = None
+    if gt_arr is not None:  # as `depthkit run` warns: metrics of a ground truth read at the wrong scale mean nothing
+        paths = [str(v) if isinstance(v, (str, Path)) else None for v in (sparse, gt)]  # None: an array
+        scale_ratio = warn_scale_disagreement(sp, gt_arr, paths[0], paths[1], sparse_scale, gt_scale,
+                                              flags=("sparse_scale", "gt_scale"))
     if noise is not None:
         from depthkit.noise import apply_noise, parse_noise
 
@@ -502,6 +508,8 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
     frame = Frame(rgb=image, sparse=sp, intrinsics=k, gt=gt_arr, gt_labels=lab, name=name)
     if undistorted is not None:
         frame.log["undistorted"] = undistorted
+    if scale_ratio is not None:
+        frame.log["scale_disagreement"] = round(scale_ratio, 4)
     if noise is not None and parse_noise(noise):
         frame.aux["sampling"] = {"sampler": "dataset", "samples": None, "seed": int(seed),
                                  "noise": parse_noise(noise).text}

@@ -11,7 +11,6 @@ from depthkit.errors import DataError, UsageError
 from depthkit.frame import Frame
 from depthkit.io.images import (
     DEFAULT_MAX_DEPTH,
-    check_scale_applies,
     parse_scale,
     read_depth,
     read_labels,
@@ -54,9 +53,9 @@ def load_frame(
     """
     from depthkit.sampling import draw_samples, sampling_record
 
-    for value, path, option in ((sparse_scale, sparse, "--sparse-scale"), (gt_scale, gt, "--gt-scale")):
+    for value, option in ((sparse_scale, "--sparse-scale"), (gt_scale, "--gt-scale")):
         parse_scale(value, option=option)  # a bad setting is a usage error, before any file is read
-        check_scale_applies(path, value, option)
+    check_scales_apply(sparse, sparse_scale, gt, gt_scale)
     def refuse_too_large(shape: tuple[int, int]) -> None:  # before decoding: a huge image fails in a second
         resized, f = resized_shape(shape, max_side)
         check_image_size(resized, str(rgb), max_pixels, resized=f is not None)
@@ -95,8 +94,7 @@ def load_frame(
         gt_same = same_size(gt, "ground-truth")
         gt_arr = read_depth(gt, gt_scale, what="ground-truth depth", max_depth=max_depth, scale_flag="--gt-scale",
                             check_size=gt_same)
-        if not (gt_arr > 0).any():  # metrics, error.png and gt-drawn samples would all be silently missing
-            raise DataError(f"{gt}: holds no ground-truth depth (every value is 0, which means 'no value')")
+        check_gt_depth(gt_arr, str(gt))
     lab = None
     if labels is not None:
         lab_same = same_size(labels, "label")
@@ -148,18 +146,52 @@ def load_frame(
     return frame
 
 
+def check_gt_depth(gt: np.ndarray, source: str) -> None:
+    """DataError when a ground-truth map holds no depth: metrics, error.png and gt-drawn samples would all be
+    silently missing."""
+    if not (gt > 0).any():
+        raise DataError(f"{source}: holds no ground-truth depth (every value is 0, which means 'no value')")
+
+
+def check_scales_apply(sparse: Any, sparse_scale: float | str | None, gt: Any, gt_scale: float | str | None,
+                       flags: tuple[str, str] = ("--sparse-scale", "--gt-scale")) -> None:
+    """UsageError for a depth scale given with a file it does not apply to, a point list or a float .npy (both
+    metres): it was ignored without a word (a .npy of centimetres with --sparse-scale 100 read as 150 m).
+    `flags`: the names of the two settings (the API's keywords)."""
+    from depthkit.io.images import is_float_npy
+    from depthkit.io.points import is_point_list
+
+    for path, scale, flag, role in ((sparse, sparse_scale, flags[0], "sparse"), (gt, gt_scale, flags[1], "gt")):
+        if scale is None or not isinstance(path, (str, Path)):
+            continue
+        if role == "sparse" and is_point_list(path):
+            what = "a point list, whose depths are metres"
+        elif is_float_npy(Path(path)):
+            what = "a float .npy, whose values are metres"
+        else:
+            continue
+        got = f"{flag} {scale}" if flag.startswith("--") else f"{flag}={scale!r}"
+        raise UsageError(f"{flag}: only applies to a depth PNG or an integer .npy; {path} is {what} (drop {flag}, "
+                         f"or save the depths in metres), got {got}")
+
+
 #: `warn_scale_disagreement` speaks when the median ground truth ÷ sample ratio is outside 1/x … x.
 SCALE_WARN_RATIO = 1.25
 #: ... at this many shared pixels at least.
 SCALE_WARN_MIN_PIXELS = 10
 
 
-def _is_png_like(path: str) -> bool:
-    return Path(path).suffix.lower() not in (".npy", ".csv", ".json", ".txt")
+def _takes_scale(path: str | None) -> bool:
+    """Whether the depth file `path` is read at a depth scale (a PNG, an integer .npy; None: an array)."""
+    from depthkit.io.images import is_float_npy
+    from depthkit.io.points import is_point_list
+
+    return path is not None and Path(path).is_file() and not is_point_list(path) and not is_float_npy(Path(path))
 
 
-def warn_scale_disagreement(sparse: np.ndarray, gt: np.ndarray, sparse_path: str, gt_path: str,
-                            sparse_scale: float | str | None, gt_scale: float | str | None) -> float | None:
+def warn_scale_disagreement(sparse: np.ndarray, gt: np.ndarray, sparse_path: str | None, gt_path: str | None,
+                            sparse_scale: float | str | None, gt_scale: float | str | None,
+                            flags: tuple[str, str] = ("--sparse-scale", "--gt-scale")) -> float | None:
     """The median gt ÷ sample ratio at the pixels both hold, with one warning line when it is far from 1; else None.
 
     H×W metres both. A sensor agrees with its own ground truth to a few per cent (KITTI's velodyne_raw:
@@ -167,6 +199,7 @@ def warn_scale_disagreement(sparse: np.ndarray, gt: np.ndarray, sparse_path: str
     (a KITTI PNG, 1/256 m, read as millimetres is ×3.9 off) — or samples in other units (an SfM model), where
     the metrics mean nothing either. Where another named scale (`DEPTH_SCALES`) of one PNG makes them agree
     within 3 %, the line names it. Only a warning: the completion itself is right in the samples' units.
+    A path None is an array (the API's; named by its argument). `flags`: the names of the two scale settings.
     """
     import logging
 
@@ -177,21 +210,21 @@ def warn_scale_disagreement(sparse: np.ndarray, gt: np.ndarray, sparse_path: str
     if ratio is None or 1 / SCALE_WARN_RATIO <= ratio <= SCALE_WARN_RATIO:
         return None
     fixes = []
-    for path, flag, current, implied in ((sparse_path, "--sparse-scale", sparse_scale, lambda a: a / ratio),
-                                         (gt_path, "--gt-scale", gt_scale, lambda a: a * ratio)):
-        if not _is_png_like(path):
+    for path, flag, current, implied in ((sparse_path, flags[0], sparse_scale, lambda a: a / ratio),
+                                         (gt_path, flags[1], gt_scale, lambda a: a * ratio)):
+        if not _takes_scale(path):
             continue
         now = parse_scale(current)
         want = implied(now)
         for name, value in DEPTH_SCALES.items():
             if value != now and abs(value / want - 1) < 0.03:
-                fixes.append(f"{flag} {name} ({value:g})")
+                fixes.append(f"{flag} {name} ({value:g})" if flag.startswith("--") else f"{flag}={name!r} ({value:g})")
                 break
     hint = f"; {' or '.join(fixes)} would make them agree" if fixes else ""
     logging.getLogger("depthkit").warning(
         "%s vs %s: at the %d pixels both hold the ground truth is %.3g× the samples (median); their depth scales "
-        "disagree (check --sparse-scale and --gt-scale)%s", sparse_path, gt_path,
-        int(((sparse > 0) & (gt > 0)).sum()), ratio, hint)
+        "disagree (check %s and %s)%s", sparse_path or "sparse", gt_path or "gt",
+        int(((sparse > 0) & (gt > 0)).sum()), ratio, flags[0], flags[1], hint)
     return ratio
 
 

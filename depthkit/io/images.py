@@ -236,14 +236,6 @@ def is_float_npy(path: str | Path) -> bool:
     return found is not None and found[1].kind == "f"
 
 
-def check_scale_applies(path: object, scale: float | str | None, option: str) -> None:
-    """A one-line UsageError when a depth scale `option` is given for a float .npy `path`, which is read as metres
-    whatever the scale (`--gt-scale 1000` beside a float gt.npy was ignored without a word)."""
-    if scale is not None and isinstance(path, (str, Path)) and is_float_npy(path):
-        raise UsageError(f"{option}: only applies to a depth PNG or an integer .npy; {path} is a float .npy, read as "
-                         f"metres (divide it by the scale and save it again, or drop {option}), got {scale!r}")
-
-
 def npy_header(data: bytes) -> tuple[tuple[int, ...], np.dtype, int] | None:
     """(shape, dtype, header bytes) the .npy bytes `data` start with, or None when they start with no .npy header."""
     import io
@@ -294,6 +286,8 @@ def _load_npy(path: Path, what: str, check_size: Callable[[tuple[int, int]], Non
         if found is not None and len(found[0]) == 2:
             check_size((found[0][0], found[0][1]))
     data = read_bytes(path, what)
+    if not data:  # was "not a readable .npy array (EOFError)"
+        raise DataError(f"{path}: the {what} file is empty (expected a .npy array)")
     check_npy_size(data, path)
     try:
         arr = np.load(io.BytesIO(data), allow_pickle=False)
@@ -323,7 +317,7 @@ def read_depth(path: str | Path, scale: float | str | None = None, what: str = "
     """
     path = Path(path)
     _check_file(path, what)
-    if path.suffix.lower() in (".npy", ".npz"):  # a .npz: named for what it is, not "no image"
+    if is_numpy_file(path):  # a .npz: named for what it is, not "no image"
         arr = _load_npy(path, what, check_size)
         if arr.dtype.kind not in "iuf":  # not bool, complex, or timedelta64 (numpy counts it an integer)
             raise DataError(f"{path}: {what} .npy must hold numbers (integers or floats), got dtype {arr.dtype}")
@@ -380,6 +374,47 @@ def _format_of(path: Path) -> str:
     return next((name for magic, name in _SIGNATURES if head.startswith(magic)), "another format")
 
 
+#: The first bytes of a .npy array (`np.save`) and of a zip archive (`np.savez`).
+NPY_MAGIC, ZIP_MAGIC = b"\x93NUMPY", b"PK\x03\x04"
+
+
+def file_head(path: Path, size: int = 16) -> bytes:
+    """The first `size` bytes of a regular file; b"" for anything else (a named pipe is never opened: it may
+    never end) or a file that cannot be read (its reader says why)."""
+    try:
+        if not path.is_file():
+            return b""
+        with open(path, "rb") as fh:
+            return fh.read(size)
+    except OSError:
+        return b""
+
+
+def is_numpy_file(path: Path) -> bool:
+    """Whether a depth or label file is a .npy / .npz by its bytes, else by its name: a .npy named .png is read as
+    the array it is, a PNG named .npy as the image (both were "not readable")."""
+    head = file_head(path)
+    if head.startswith((NPY_MAGIC, ZIP_MAGIC)):
+        return True
+    if head and looks_like_image(head):
+        return False
+    return path.suffix.lower() in (".npy", ".npz")
+
+
+def is_float_npy(path: Path) -> bool:
+    """Whether `path` is a .npy of floats, by its header: read as metres whatever a depth scale says."""
+    head = file_head(path, 1 << 16)
+    found = npy_header(head) if head.startswith(NPY_MAGIC) else None
+    return found is not None and found[1].kind == "f"
+
+
+def looks_like_image(head: bytes) -> bool:
+    """Whether `head` (a file's first bytes) starts like an image format OpenCV decodes."""
+    from depthkit.io.image_header import header_size
+
+    return any(head.startswith(magic) for magic, _ in _SIGNATURES) or header_size(head) is not None
+
+
 def read_labels(path: str | Path, check_size: Callable[[tuple[int, int]], None] | None = None) -> np.ndarray:
     """H×W int32 label image from an 8- or 16-bit single-channel PNG (0 = no object).
 
@@ -387,23 +422,36 @@ def read_labels(path: str | Path, check_size: Callable[[tuple[int, int]], None] 
     `check_size((h, w))` sees the header's size before decoding and the image's after (see `_imread`).
     """
     path = Path(path)
-    if path.suffix.lower() in (".npy", ".npz"):
+    if is_numpy_file(path):
         return _read_label_npy(path, check_size)
     img = _imread(path, "label image", "an 8/16-bit PNG", check_size)
     kind = _format_of(path)
     if kind != "PNG":
         raise DataError(f"{path}: label image must be a PNG (lossless), got {kind}: lossy or resampled labels "
                         f"invent ids at object borders; save the labels as an 8/16-bit PNG")
+    bits, colour = _png_depth_and_colour(path)
     if img.ndim != 2:
-        with open(path, "rb") as fh:
-            head = fh.read(26)
-        if len(head) == 26 and head[12:16] == b"IHDR" and head[25] == 3:  # PNG colour type 3: indexed
+        if colour == 3:  # PNG colour type 3: indexed
             raise DataError(f"{path}: label image is a palette (indexed-colour) PNG, whose colours OpenCV reads, not "
                             f"its indices; save the label ids as a single-channel 8/16-bit grey PNG")
         raise DataError(f"{path}: label image must be single-channel, got shape {img.shape}")
     if img.dtype not in (np.uint8, np.uint16):
         raise DataError(f"{path}: label image must be 8- or 16-bit integers, got {img.dtype}")
+    top = (1 << bits) - 1
+    if colour == 0 and bits < 8 and img.size and int(img.max()) > top:
+        # libpng widens a 1/2/4-bit grey PNG to 8 bits by scaling (id 1 of a 4-bit PNG read as 17): the ids stored
+        # are the values divided back, as a 1/2/4-bit label PNG (a mask, a few classes) means them
+        img = img // (255 // top)
     return img.astype(np.int32)
+
+
+def _png_depth_and_colour(path: Path) -> tuple[int, int]:
+    """(bit depth, colour type) from a PNG file's IHDR; (8, -1) when it has none (e.g. a truncated file)."""
+    with open(path, "rb") as fh:
+        head = fh.read(26)
+    if len(head) == 26 and head[12:16] == b"IHDR":
+        return head[24], head[25]
+    return 8, -1
 
 
 def _read_label_npy(path: Path, check_size: Callable[[tuple[int, int]], None] | None) -> np.ndarray:

@@ -12,7 +12,7 @@ import numpy as np
 
 from depthkit.arrays import metres_float32
 from depthkit.errors import DataError
-from depthkit.io.images import check_depth_range, read_depth
+from depthkit.io.images import check_depth_range, is_numpy_file, read_depth
 
 
 def points_to_sparse(points: np.ndarray, shape: tuple[int, int], source: str = "sparse",
@@ -81,7 +81,7 @@ def read_points(path: str | Path) -> np.ndarray:
 
     path = Path(path)
     text = read_text(path, "sparse point")
-    if path.suffix.lower() == ".json":
+    if path.suffix.lower() == ".json" or text.lstrip()[:1] in ("[", "{"):  # a JSON list named .txt is JSON
         from depthkit.io.configfile import unique_keys
 
         try:  # a key given twice ({"u": 1, "u": 40, ...}) was read as its last value, silently
@@ -218,7 +218,7 @@ def read_sparse(path: str | Path, shape: tuple[int, int], scale: float | str | N
     for a caller that moves the samples before rounding them (lens undistortion).
     """
     path = Path(path)
-    if path.suffix.lower() in (".csv", ".json", ".txt"):
+    if is_point_list(path):
         pts = read_points(path)
         sparse = points_to_sparse(pts, shape, source=str(path), stats=stats)
         if points is not None:
@@ -232,7 +232,7 @@ def read_sparse(path: str | Path, shape: tuple[int, int], scale: float | str | N
                 # an N×3 array of points was "size 3xN does not match": say how a point list is read
                 points_hint = (f"; an N×3 .npy of (u, v, depth) points is no depth map: write the points as CSV "
                                f"(u,v,depth) or the {shape[1]}x{shape[0]} map of metres as .npy"
-                               if path.suffix.lower() == ".npy" and found[1] == 3 else "")
+                               if found[1] == 3 and is_numpy_file(path) else "")
                 raise DataError(f"{path}: sparse depth size {found[1]}x{found[0]} does not match the RGB "
                                 f"image {shape[1]}x{shape[0]}{points_hint}")
 
@@ -241,6 +241,30 @@ def read_sparse(path: str | Path, shape: tuple[int, int], scale: float | str | N
     if not np.any(sparse > 0):
         raise DataError(f"{path}: holds no sparse depth samples (every value is 0)")
     return sparse
+
+
+#: The names of a point list's files (`is_point_list`).
+POINT_SUFFIXES = (".csv", ".json", ".txt")
+
+
+def is_point_list(path: str | Path) -> bool:
+    """Whether a sparse input file is a CSV/JSON point list, by its bytes first: a .npy or an image named .csv is
+    read as what it is, and a text file of another name (`points.xyz`, none) as a point list; else by its name."""
+    import codecs
+
+    from depthkit.io.images import NPY_MAGIC, ZIP_MAGIC, file_head, looks_like_image
+
+    path = Path(path)
+    head = file_head(path, 512)
+    if head.startswith((NPY_MAGIC, ZIP_MAGIC)) or looks_like_image(head):
+        return False
+    if path.suffix.lower() in POINT_SUFFIXES or not head or b"\x00" in head:
+        return path.suffix.lower() in POINT_SUFFIXES
+    try:  # the first bytes as UTF-8 text (a character cut at the end is no error)
+        codecs.getincrementaldecoder("utf-8")().decode(head, final=False)
+    except UnicodeDecodeError:
+        return False
+    return True
 
 
 def sparse_to_points(sparse: np.ndarray) -> np.ndarray:

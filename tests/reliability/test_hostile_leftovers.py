@@ -304,9 +304,7 @@ def test_run_with_millimetre_npy_ground_truth_is_one_actionable_line(tmp_path):
     assert len(lines) == 1 and "gt.npy: depth 2500 m" in lines[0]
     assert "no --gt-scale applies to a float .npy" in lines[0]
     assert not (tmp_path / "out").exists()
-    # with --gt-scale 1000 (round 43): refused as a scale that does not apply, before the depths are read
+    # with --gt-scale 1000 (which a float .npy never took: 1.5 m of millimetres read as 1500 m, or 150 cm as 150 m
+    # under --max-depth, silently), the scale itself is refused first (test_hostile_formats43.py)
     result = _run(tmp_path, "--gt", str(tmp_path / "gt.npy"), "--gt-scale", "1000")
-    lines = result.stderr.strip().splitlines()
-    assert result.exit_code == 2 and len(lines) == 1, result.output
-    assert "--gt-scale: only applies to a depth PNG or an integer .npy" in lines[0] and "gt.npy is a float" in lines[0]
-    assert not (tmp_path / "out").exists()
+    assert result.exit_code == 2 and "--gt-scale: only applies to a depth PNG or an integer .npy" in result.stderr
