@@ -100,6 +100,9 @@ class Sample:
     #: why the frame's own sparse file could not be read (`read_own_sparse`), or None: the error is raised only
     #: when the samples are the dataset's own; a sampler drawing from gt goes on, with one warning line
     sparse_error: str | None = None
+    #: one warning line about the frame's own sparse input (its scale disagrees with the ground truth), said
+    #: only where its samples are used
+    sparse_note: str | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -150,6 +153,10 @@ class Sample:
                 raise DataError(f"{self.name}: this dataset gives no sparse input; pass a number of samples to draw "
                                 "from gt")
             sampler = "dataset"
+        if self.sparse_note is not None and sampler == "dataset":
+            import logging
+
+            logging.getLogger("depthkit").warning("%s", self.sparse_note)
         sparse = draw_samples(sampler, self.gt, rgb=self.rgb, intrinsics=self.intrinsics, given=self.sparse,
                               samples=None if samples is None else int(samples), seed=sample_seed(seed, self.name),
                               source=self.source or self.name, kind=self.dataset, **sampler_options)

@@ -6,14 +6,14 @@ Layout (every file of one frame shares its stem, e.g. `rgb/0001.png`, `depth/000
     depth/        uint16 PNG depth, metres = value / depth_scale (or depth_raw/ when there is no depth/)
     label13/      optional uint16 PNG NYU 13-class labels (0 = unlabelled), names from intrinsics.json label13.classes
     label40/      optional uint16 PNG NYU-40 ids 0..39 with 255 = ignore; read as id + 1 (0 = unlabelled)
-    labels/       optional uint16 PNG object/class ids (0 = none), names from labels.json ({"id": "name"})
+    labels/       optional uint16 PNG (or int .npy) object/class ids (0 = none), names from labels.json ({"id": "name"})
     intrinsics.json  fx, fy, cx, cy, width, height, depth_scale (required: stored value / depth_scale = metres);
                      optional "frames": {stem: {fx, fy, cx, cy, width, height}} per-frame intrinsics;
                      optional "ma_et_al_eval" / "ma_et_al_crop": the published 304×228 intrinsics
     frames.csv    optional; a `scene` column gives Sample.scene
 
     sparse/       optional sparse input per frame (-> Sample.sparse, `--sampler dataset`): uint16 PNG at
-                  depth_scale, .npy metres, or a .csv/.json list of (u, v, depth) points
+                  depth_scale, .npy metres, or a .csv/.json/.txt list of (u, v, depth) points
 
 Open3D's reconstruction-dataset layout is read the same way:
 
@@ -53,6 +53,7 @@ from depthkit.datasets.layout import (
 )
 from depthkit.datasets.transforms import apply_protocol, protocol_sparse
 from depthkit.errors import DataError
+from depthkit.io.points import POINT_SUFFIXES
 
 #: NYU-Depth-v2 40-class names (Gupta et al.), id 1..40 after the +1 shift of label40/.
 NYU40_CLASSES: tuple[str, ...] = (
@@ -152,6 +153,7 @@ class FolderLoader:
             if self.label40:
                 labels = np.where(labels == 255, 0, labels + 1).astype(np.int32)
         sparse, sparse_error = read_own_sparse(lambda: self.read_sparse(rec, k))
+        note = None if sparse is None or gt is None else self.scale_note(rec, sparse, gt)
         # published 304×228 intrinsics belong to the top-level camera only
         eval_k, crop_k = (None, None) if per_frame else (self.eval_k, self.crop_k)
         rgb, gt, labels, k = apply_protocol(self.protocol, self.nyu_like, rgb, gt, labels, k, eval_k, crop_k,
@@ -159,14 +161,29 @@ class FolderLoader:
         sparse = protocol_sparse(self.protocol, self.nyu_like, sparse)
         return Sample(name=rec.name, rgb=rgb, gt=gt, intrinsics=k, scene=rec.scene, gt_labels=labels,
                       label_names=dict(self.names) if labels is not None else {}, source=str(rec.rgb),
-                      sparse=sparse, dataset=self.kind, depth_png_scale=self.scale, sparse_error=sparse_error)
+                      sparse=sparse, dataset=self.kind, depth_png_scale=self.scale, sparse_error=sparse_error,
+                      sparse_note=note)
+
+    def scale_note(self, rec: FolderRecord, sparse: np.ndarray, gt: np.ndarray) -> str | None:
+        """The warning line when the frame's sparse/ file and its depth file disagree on the scale (a sparse PNG
+        stored at another scale than depth_scale: every metric of its samples off, without a word), else None."""
+        from depthkit.arrays import median_ratio
+        from depthkit.io.frames import SCALE_WARN_MIN_PIXELS, SCALE_WARN_RATIO
+
+        ratio = median_ratio(gt, sparse, SCALE_WARN_MIN_PIXELS)
+        if ratio is None or 1 / SCALE_WARN_RATIO <= ratio <= SCALE_WARN_RATIO:
+            return None
+        return (f"{rec.sparse} vs {rec.depth}: at the {int(((sparse > 0) & (gt > 0)).sum())} pixels both hold the "
+                f"ground truth is {ratio:.3g}× the samples (median); a sparse PNG is read at the depth_scale "
+                f"{self.scale:g} of {self.scale_source} as the depth PNG is (a point list or a float .npy as metres): "
+                f"store the samples at that scale")
 
 
 def _sparse_files(root: Path, stems: list[str]) -> dict[str, Path]:
     folder = root / "sparse"
     if not folder.is_dir():
         return {}
-    found = list_files(folder, (".png", ".npy", ".csv", ".json"))
+    found = list_files(folder, (".png", ".npy", *POINT_SUFFIXES))  # the files `read_sparse` reads
     missing = [s for s in stems if s not in found]
     if missing:
         raise DataError(f"{folder}: has no sparse file for frame {missing[0]!r} ({len(missing)} frame(s) without one)")
@@ -186,9 +203,9 @@ def open_folder(path: str | Path, protocol: str = "auto", limit: int | None = No
             raise DataError(f"{root}: not a frame folder: {folder.name}/ is missing (expected rgb/ and depth/)")
     meta = read_meta(root)
     rgb, depth = list_files(rgb_dir), list_files(d_dir, (".png", ".npy"))
-    stems = match_stems(rgb, depth, root)
+    stems = match_stems(rgb, depth, root, folders=(rgb_dir, d_dir))
     label_dir = next((d for d in LABEL_DIRS if (root / d).is_dir()), None)
-    labels = list_files(root / label_dir, (".png",)) if label_dir else {}
+    labels = list_files(root / label_dir, (".png", ".npy")) if label_dir else {}  # .npy: ids above 65535
     sparse = _sparse_files(root, stems)
     scenes = read_scenes(root, stems)
     records = [FolderRecord(s, scenes.get(s), rgb[s], depth[s], labels.get(s), sparse.get(s)) for s in stems]

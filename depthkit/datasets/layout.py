@@ -16,6 +16,7 @@ from depthkit.camera import Intrinsics
 from depthkit.camera_keys import warn_unknown_keys
 from depthkit.errors import DataError
 from depthkit.io.configfile import brief
+from depthkit.io.images import is_float_npy
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
@@ -147,8 +148,12 @@ def near_name(stem: str, files: dict[str, Path]) -> str:
     return ""
 
 
-def match_stems(rgb: dict[str, Path], depth: dict[str, Path], folder: Path) -> list[str]:
-    """Stems present in both; a file in only one of them is a DataError naming the first such file."""
+def match_stems(rgb: dict[str, Path], depth: dict[str, Path], folder: Path,
+                folders: tuple[Path, Path] | None = None) -> list[str]:
+    """Stems present in both; a file in only one of them is a DataError naming the first such file.
+
+    `folders` (the RGB and depth folders): the message names a file of the missing stem there that is not read
+    (rgb/0000.tif beside depth/0000.png), which the message blamed on the file that was there."""
     only_rgb = sorted(set(rgb) - set(depth))
     only_depth = sorted(set(depth) - set(rgb))
     if only_rgb or only_depth:
@@ -156,11 +161,23 @@ def match_stems(rgb: dict[str, Path], depth: dict[str, Path], folder: Path) -> l
         n = len(only_rgb) + len(only_depth)
         other = "depth" if only_rgb else "RGB"
         near = near_name(first.stem, depth if only_rgb else rgb)
+        if folders is not None and not near:
+            near = _unread_name(first.stem, folders[0 if only_depth else 1])
         raise DataError(f"{first}: has no matching {other} file with the same name in {folder} ({n} unmatched "
                         f"file(s)){near}")
     if not rgb:
         raise DataError(f"{folder}: no images found in rgb/ (expected .png or .jpg files)")
     return sorted(rgb)
+
+
+def _unread_name(stem: str, folder: Path) -> str:
+    """"; X has that name, but is not a file of the kinds read there" for a file of `folder` named `stem`.* (a
+    file list skipped it for its suffix), else ""."""
+    try:
+        match = next((p for p in sorted(folder.iterdir()) if p.stem == stem and p.is_file()), None)
+    except OSError:
+        return ""
+    return f"; {match} has that name, but a {match.suffix or 'suffix-less'} file is not read there" if match else ""
 
 
 def read_scenes(root: Path, frames: Iterable[str] | None = None) -> dict[str, str]:
@@ -258,22 +275,12 @@ def check_dataset_depth(depth: np.ndarray, path: Path, scale: float | None, scal
     v, u = np.unravel_index(int(np.argmax(depth)), depth.shape)
     how = (f"stored value / {scale:g}, the depth_scale of {scale_source}; the scale is wrong (1000 for millimetres, "
            "5000 for TUM, 256 for KITTI)") if scale else f"{scale_source} must hold metres"
-    if scale and _float_npy(path):  # read as metres whatever the depth_scale says: the scale is not to blame
+    if scale and is_float_npy(path):  # read as metres whatever the depth_scale says: the scale is not to blame
         how = "a float .npy is read as metres, the depth_scale does not apply to it; save metres, or integers"
     if deepest < MIN_SCENE_DEPTH:
         raise DataError(f"{path}: the deepest depth is {deepest:.3g} m, at pixel (u={u}, v={v}): no scene is under "
                         f"{MIN_SCENE_DEPTH * 1000:g} mm deep ({how})")
     raise DataError(f"{path}: depth {deepest:.6g} m at pixel (u={u}, v={v}) is above {MAX_DATASET_DEPTH:g} m ({how})")
-
-
-def _float_npy(path: Path) -> bool:
-    """Whether `path` is a .npy of floats (its header only)."""
-    if path.suffix.lower() != ".npy":
-        return False
-    try:
-        return bool(np.issubdtype(np.load(path, mmap_mode="r", allow_pickle=False).dtype, np.floating))
-    except (OSError, ValueError):
-        return False
 
 
 def check_size(path: Path, shape: tuple[int, ...], k: Intrinsics, what: str) -> None:
