@@ -11,7 +11,7 @@ MODULES = [
     "depthkit.registry", "depthkit.io.meshes", "depthkit.io.frames", "depthkit.plugins.predict.linear",
     "depthkit.poses", "depthkit.training.synthetic_rooms", "depthkit.hints", "depthkit.errors",
     "depthkit.io.configfile", "depthkit.api", "depthkit.camera_keys", "depthkit.io.namefold", "depthkit.numbers",
-    "depthkit.io.paths",
+    "depthkit.io.paths", "depthkit.io.points",
 ]
 
 

@@ -131,13 +131,20 @@ def read_points(path: str | Path) -> np.ndarray:
             raise DataError(f"{path}: line {lineno} has an empty cell; it must hold three numbers u,v,depth, "
                             f"got {line.strip()[:80]!r}")
         if header_allowed and cells and not _is_number(cells[0]):
+            if len(cells) == 1 and (separator := _other_separator(cells[0], header=True)):
+                raise DataError(f"{path}: header must be u,v,depth, got {cells[0]!r}: its names are separated by "
+                                f"{separator}, and a point list is comma-separated")
             if len(cells) == 1 and (separator := _other_separator(cells[0])):
                 # '1;2;3' was "header must be u,v,depth, got '1;2;3'": a row of numbers, not a header
                 raise DataError(f"{path}: line {lineno} holds numbers separated by {separator}, not commas; a point "
                                 f"list is comma-separated: u,v,depth (got {line.strip()[:80]!r})")
             names = [c.lower() for c in cells]
-            if names[:3] not in (["u", "v", "depth"], ["u", "v", "z"], ["x", "y", "depth"]):
+            if names[:3] not in _HEADERS:
                 raise DataError(f"{path}: header must be u,v,depth, got {','.join(cells)!r}")
+            if len(names) > 3:  # taken, and then every row of its columns refused as "must hold three numbers"
+                raise DataError(f"{path}: line {lineno}: the header names {len(names)} columns, "
+                                f"{','.join(cells)!r}; a point list holds three, u,v,depth: drop "
+                                f"{', '.join(repr(c) for c in cells[3:])}")
             header_allowed = False
             continue
         header_allowed = False
@@ -147,16 +154,21 @@ def read_points(path: str | Path) -> np.ndarray:
     return np.asarray(rows, dtype=np.float64).reshape(-1, 3)
 
 
-def _other_separator(cell: str) -> str | None:
+def _other_separator(cell: str, header: bool = False) -> str | None:
     """How the numbers of `cell` (one CSV cell) are separated when it is a row of numbers written with semicolons,
-    tabs or spaces in place of commas ('semicolons', 'tabs', 'spaces'), else None.
+    tabs or spaces in place of commas ('semicolons', 'tabs', 'spaces'), else None. `header`: whether `cell` is a
+    point list's header so written (`u v depth`) instead.
 
-    >>> _other_separator("1;2;3"), _other_separator("1\t2\t3"), _other_separator("1 2 3"), _other_separator("u v")
+    >>> _other_separator("1;2;3"), _other_separator("1\\t2\\t3"), _other_separator("1 2 3"), _other_separator("u v")
     ('semicolons', 'tabs', 'spaces', None)
+    >>> _other_separator("u v depth", header=True), _other_separator("U;V;Z", header=True)
+    ('spaces', 'semicolons')
     """
     for char, name in ((";", "semicolons"), ("\t", "tabs"), (" ", "spaces")):
         parts = [c for c in cell.split(char) if c.strip()] if char == " " else [c.strip() for c in cell.split(char)]
-        if len(parts) > 1 and all(_is_number(c.strip()) for c in parts):
+        if header and [c.strip().lower() for c in parts] in _HEADERS:
+            return name
+        if not header and len(parts) > 1 and all(_is_number(c.strip()) for c in parts):
             return name
     return None
 

@@ -20,7 +20,12 @@ one line naming the file or option, no --out left and the inputs unchanged.
   the line now names rgb/0000.tif and that a .tif is not read there;
 - `depthkit.complete(gt=<all zeros>)`: taken, with no metrics and no word (`run --gt` refuses it); refused now;
 - `depthkit.complete(gt="gt.png", gt_scale="kitti")` of millimetres: silently 3.9× off, every metric meaningless
-  (`run` warns that the scales disagree and which would agree); the same one warning line, in keyword names.
+  (`run` warns that the scales disagree and which would agree); the same one warning line, in keyword names;
+- a frame folder whose sparse/ PNGs are stored at another scale than its depth_scale (5000 beside 1000): `batch
+  --sampler dataset` exit 0 with an MAE of 7.7 m and no word; one warning line per frame where its samples are used;
+- a point list whose header names a fourth column (`u,v,depth,conf`): the header was taken and then every row
+  refused ("line 2 must hold three numbers"); refused at the header, naming the column to drop. A header separated
+  by spaces, tabs or semicolons (`u v depth`) says so, as a row of numbers so separated already did.
 """
 from __future__ import annotations
 
@@ -287,3 +292,23 @@ def test_an_nx3_npy_named_png_still_gets_the_point_list_hint(tmp_path):
     (tmp_path / "pts.png").write_bytes((tmp_path / "pts.npy").read_bytes())
     with pytest.raises(DataError, match=r"pts\.png: sparse depth size 3x5 .* an N×3 \.npy of \(u, v, depth\) points"):
         read_sparse(tmp_path / "pts.png", (H, W))
+
+
+# -- (7) a point list's header ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("text, message", [
+    ("u,v,depth,conf\n1,2,1.5,0.9\n", "line 1: the header names 4 columns, 'u,v,depth,conf'; a point list holds "
+                                      "three, u,v,depth: drop 'conf'"),
+    ("u v depth\n1 2 1.5\n", "header must be u,v,depth, got 'u v depth': its names are separated by spaces, and a "
+                             "point list is comma-separated"),
+    ("U\tV\tZ\n1\t2\t1.5\n", "header must be u,v,depth, got 'U\\tV\\tZ': its names are separated by tabs"),
+    ("u;v;depth\n1;2;1.5\n", "header must be u,v,depth, got 'u;v;depth': its names are separated by semicolons"),
+])
+def test_a_point_list_header_of_other_columns_or_separators_says_so(tmp_path, text, message):
+    """A header with a fourth column was taken and then every row refused ("line 2 must hold three numbers"); a
+    header separated by spaces, tabs or semicolons was "header must be u,v,depth, got 'u v depth'", no more."""
+    (tmp_path / "p.txt").write_text(text)
+    with pytest.raises(DataError) as refusal:
+        read_sparse(tmp_path / "p.txt", (H, W))
+    assert str(refusal.value).startswith(f"{tmp_path / 'p.txt'}: {message}"), str(refusal.value)
+    (tmp_path / "p.txt").write_text("u,v,depth,\n1,2,1.5\n")  # a trailing comma is no column
+    assert read_sparse(tmp_path / "p.txt", (H, W))[2, 1] == pytest.approx(1.5)
