@@ -205,12 +205,12 @@ class ColmapLoader:
 
     def read_gt(self, rec: ColmapRecord) -> np.ndarray:
         """H×W float32 metres of the frame's ground truth in the (undistorted) camera; zeros without one."""
-        from depthkit.io.images import read_depth
+        from depthkit.io.images import is_numpy_file, read_depth
 
         k = self.cameras[rec.camera_id].intrinsics
         if rec.depth is None:
             return np.zeros((k.height, k.width), np.float32)
-        if rec.depth.suffix.lower() != ".npy" and self.depth_scale is None:
+        if self.depth_scale is None and not is_numpy_file(rec.depth):  # by its bytes, as read_depth reads it
             raise DataError(f"{rec.depth}: no depth PNG scale for the ground truth (stored value / scale = metres): "
                             f"give --gt-scale (1000 = mm, tum = 5000) or a depth_scale in {SFM_META}")
         gt = read_depth(rec.depth, self.depth_scale, what="ground-truth depth", scale_flag="--gt-scale")
@@ -470,8 +470,8 @@ def open_colmap(path: str | Path, protocol: str = "auto", limit: int | None = No
                          f"{gt_dir}), and no --gt was given and {gt_dir} holds no depth image; add --gt DIR or drop "
                          f"--gt-scale")
     if gt_scale is not None and depth_files and all(is_float_npy(p) for p in depth_files.values()):
-        raise UsageError(f"--gt-scale: sets the scale of depth PNGs (and integer .npy), and the ground truth in "
-                         f"{gt_dir} is float .npy, read as metres; drop --gt-scale")  # was ignored without a word
+        raise UsageError(f"--gt-scale: only applies to depth PNGs or integer .npy; every ground-truth file in {gt_dir} "
+                         f"is a float .npy, whose values are metres (drop --gt-scale), got --gt-scale {gt_scale}")
     depth_scale = parse_scale(gt_scale, option="--gt-scale") if gt_scale is not None else (
         float(meta["depth_scale"]) if meta.get("depth_scale") is not None else None)
     stamps = {e.get("name"): e.get("timestamp") for e in meta.get("images", []) if isinstance(e, dict)}

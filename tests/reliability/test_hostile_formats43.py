@@ -18,6 +18,8 @@ one line naming the file or option, no --out left and the inputs unchanged.
   --labels", an option batch does not have; both are read now;
 - a frame folder whose rgb/ holds .tif images: "depth/0000.png: has no matching RGB file", blaming the depth file;
   the line now names rgb/0000.tif and that a .tif is not read there;
+- `evaluate --dataset MODEL --gt DIR --gt-scale S` where DIR holds float .npy metres: the scale ignored, exit 0;
+  refused as the same usage error;
 - `depthkit.complete(gt=<all zeros>)`: taken, with no metrics and no word (`run --gt` refuses it); refused now;
 - `depthkit.complete(gt="gt.png", gt_scale="kitti")` of millimetres: silently 3.9× off, every metric meaningless
   (`run` warns that the scales disagree and which would agree); the same one warning line, in keyword names;
@@ -312,3 +314,20 @@ def test_a_point_list_header_of_other_columns_or_separators_says_so(tmp_path, te
     assert str(refusal.value).startswith(f"{tmp_path / 'p.txt'}: {message}"), str(refusal.value)
     (tmp_path / "p.txt").write_text("u,v,depth,\n1,2,1.5\n")  # a trailing comma is no column
     assert read_sparse(tmp_path / "p.txt", (H, W))[2, 1] == pytest.approx(1.5)
+
+
+# -- (8) a COLMAP model's ground truth of float .npy with --gt-scale -------------------------------------------------
+def test_gt_scale_beside_a_colmap_ground_truth_of_float_npy_is_refused(tmp_path):
+    """Was exit 0, --gt-scale ignored: every ground-truth file a float .npy of metres."""
+    from colmap_frame import write_two_image_model
+
+    model, gt = tmp_path / "data" / "model", tmp_path / "data" / "gt"
+    model.mkdir(parents=True)
+    gt.mkdir()
+    write_two_image_model(model)
+    for i in range(2):
+        np.save(gt / f"f{i}.npy", np.full((H, W), 2.0, np.float32))
+    refused(tmp_path, tmp_path / "data", 2, ["evaluate", tmp_path / "linear.yaml", "--dataset", model, "--gt", gt,
+                                    "--gt-scale", "1000", "--out", tmp_path / "out"],
+            f"depthkit: error: --gt-scale: only applies to depth PNGs or integer .npy; every ground-truth file in {gt} "
+            "is a float .npy, whose values are metres (drop --gt-scale), got --gt-scale 1000")
