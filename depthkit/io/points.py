@@ -92,7 +92,9 @@ def read_points(path: str | Path) -> np.ndarray:
             raise DataError(f"{path}: holds a number too long to read (over 4300 digits)") from None
         except RecursionError:
             raise DataError(f"{path}: JSON nested too deeply") from None
+        unread: dict[str, None] = {}  # keys depthkit does not read, in the order met ({"units": "mm"} was ignored)
         if isinstance(data, dict):
+            unread.update(dict.fromkeys(f"'{k}'" for k in data if k != "points"))
             data = data.get("points")
         if not isinstance(data, list):
             raise DataError(f"{path}: expected a list of [u, v, depth] points (or {{\"points\": [...]}})")
@@ -103,6 +105,9 @@ def read_points(path: str | Path) -> np.ndarray:
                 missing += [] if "depth" in item or "z" in item else ["depth"]
                 if missing:
                     raise DataError(f"{path}: point {i} needs keys u, v, depth (or z); it has no {', '.join(missing)}")
+                if "depth" in item and "z" in item:
+                    raise DataError(f"{path}: point {i} has both 'depth' and 'z'; give one of them")
+                unread.update(dict.fromkeys(f"'{k}' of a point" for k in item if k not in ("u", "v", "depth", "z")))
                 item = [item["u"], item["v"], item["depth"] if "depth" in item else item["z"]]
             if not isinstance(item, (list, tuple)) or len(item) != 3 or not all(
                     isinstance(x, (int, float)) and not isinstance(x, bool) for x in item):
@@ -111,6 +116,12 @@ def read_points(path: str | Path) -> np.ndarray:
                 rows.append([float(x) for x in item])
             except OverflowError:
                 raise DataError(f"{path}: point {i} holds a number too large for a depth or pixel") from None
+        if unread:
+            keys = list(unread)
+            logging.getLogger("depthkit").warning(
+                "%s: ignoring the key%s %s%s: a point list is read from u, v and depth (or z) alone, depths in "
+                "metres", path, "s" if len(keys) > 1 else "", ", ".join(keys[:5]),
+                f" and {len(keys) - 5} more" if len(keys) > 5 else "")
         return np.asarray(rows, dtype=np.float64).reshape(-1, 3)
     fast = _plain_rows(text) if len(text) > FAST_CSV_BYTES else None
     if fast is not None:
@@ -127,6 +138,10 @@ def read_points(path: str | Path) -> np.ndarray:
         cells = [c.strip() for c in row]
         while cells and cells[-1] == "":  # a trailing comma
             cells.pop()
+        if header_allowed and cells[:1] == [""] and [c.lower() for c in cells[1:4]] in _HEADERS:
+            raise DataError(f"{path}: line {lineno}: the header's first column has no name, a pandas index (write "
+                            f"the file with to_csv(index=False)); a point list holds three columns, u,v,depth, got "
+                            f"{line.strip()[:80]!r}")
         if "" in cells:
             raise DataError(f"{path}: line {lineno} has an empty cell; it must hold three numbers u,v,depth, "
                             f"got {line.strip()[:80]!r}")

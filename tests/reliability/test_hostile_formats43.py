@@ -27,7 +27,10 @@ one line naming the file or option, no --out left and the inputs unchanged.
   --sampler dataset` exit 0 with an MAE of 7.7 m and no word; one warning line per frame where its samples are used;
 - a point list whose header names a fourth column (`u,v,depth,conf`): the header was taken and then every row
   refused ("line 2 must hold three numbers"); refused at the header, naming the column to drop. A header separated
-  by spaces, tabs or semicolons (`u v depth`) says so, as a row of numbers so separated already did.
+  by spaces, tabs or semicolons (`u v depth`) says so, as a row of numbers so separated already did; a pandas
+  `to_csv` index column (`,u,v,depth`) was "line 1 has an empty cell; it must hold three numbers"; it is named;
+- a JSON point list's other keys (`{"points": [...], "units": "mm"}`, a point's `conf`) were ignored without a word:
+  one warning line names them; a point of both `depth` and `z` was read at its depth, and is refused.
 """
 from __future__ import annotations
 
@@ -304,6 +307,8 @@ def test_an_nx3_npy_named_png_still_gets_the_point_list_hint(tmp_path):
                              "point list is comma-separated"),
     ("U\tV\tZ\n1\t2\t1.5\n", "header must be u,v,depth, got 'U\\tV\\tZ': its names are separated by tabs"),
     ("u;v;depth\n1;2;1.5\n", "header must be u,v,depth, got 'u;v;depth': its names are separated by semicolons"),
+    (",u,v,depth\n0,1,2,1.5\n", "line 1: the header's first column has no name, a pandas index (write the file with "
+                                "to_csv(index=False)); a point list holds three columns, u,v,depth"),
 ])
 def test_a_point_list_header_of_other_columns_or_separators_says_so(tmp_path, text, message):
     """A header with a fourth column was taken and then every row refused ("line 2 must hold three numbers"); a
@@ -331,3 +336,27 @@ def test_gt_scale_beside_a_colmap_ground_truth_of_float_npy_is_refused(tmp_path)
                                     "--gt-scale", "1000", "--out", tmp_path / "out"],
             f"depthkit: error: --gt-scale: only applies to depth PNGs or integer .npy; every ground-truth file in {gt} "
             "is a float .npy, whose values are metres (drop --gt-scale), got --gt-scale 1000")
+
+
+# -- (9) the keys of a JSON point list that are not read --------------------------------------------------------------
+def test_the_keys_a_json_point_list_holds_beside_its_points_are_named(tmp_path, caplog):
+    """`{"points": [...], "units": "mm"}` or a point's "conf" were ignored without a word (600 mm read as 600 m);
+    a point of both "depth" and "z" was read at its "depth"."""
+    (tmp_path / "a.json").write_text(json.dumps({"points": [[1, 2, 1.5], [5, 5, 1.6]], "units": "mm"}))
+    (tmp_path / "b.json").write_text(json.dumps([{"u": 1, "v": 2, "depth": 1.5, "conf": 0.3}]))
+    (tmp_path / "c.json").write_text(json.dumps([{"u": 1, "v": 2, "depth": 1.5, "z": 0.3}]))
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        assert read_sparse(tmp_path / "a.json", (H, W))[2, 1] == pytest.approx(1.5)
+        assert read_sparse(tmp_path / "b.json", (H, W))[2, 1] == pytest.approx(1.5)
+    assert [r.getMessage() for r in caplog.records] == [
+        f"{tmp_path / 'a.json'}: ignoring the key 'units': a point list is read from u, v and depth (or z) alone, "
+        "depths in metres",
+        f"{tmp_path / 'b.json'}: ignoring the key 'conf' of a point: a point list is read from u, v and depth (or z) "
+        "alone, depths in metres"]
+    with pytest.raises(DataError, match=r"c\.json: point 1 has both 'depth' and 'z'; give one of them$"):
+        read_sparse(tmp_path / "c.json", (H, W))
+    caplog.clear()
+    (tmp_path / "d.json").write_text(json.dumps({"points": [{"u": 1, "v": 2, "z": 1.5}]}))
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        read_sparse(tmp_path / "d.json", (H, W))
+    assert not caplog.records
