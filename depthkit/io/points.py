@@ -14,6 +14,9 @@ from depthkit.arrays import metres_float32
 from depthkit.errors import DataError
 from depthkit.io.images import check_depth_range, is_numpy_file, read_depth
 
+#: `points_to_sparse` refuses this many points or more that all lie within u, v = 0..1 (normalised coordinates).
+NORMALISED_MIN_POINTS = 8
+
 
 def points_to_sparse(points: np.ndarray, shape: tuple[int, int], source: str = "sparse",
                      stats: dict | None = None, warn: bool = True) -> np.ndarray:
@@ -40,6 +43,10 @@ def points_to_sparse(points: np.ndarray, shape: tuple[int, int], source: str = "
     if outside.any():
         i = int(np.flatnonzero(outside)[0])
         raise DataError(f"{source}: point {i + 1} at (u={pts[i, 0]:g}, v={pts[i, 1]:g}) lies outside the {w}x{h} image")
+    if warn and pts.shape[0] >= NORMALISED_MIN_POINTS and max(h, w) > 2 and np.all(np.abs(pts[:, :2] - 0.5) <= 0.5):
+        # was taken: every point averaged into the 4 top-left pixels, with a warning about duplicates only
+        raise DataError(f"{source}: all {pts.shape[0]} points lie within u, v = 0..1, normalised image coordinates? "
+                        f"a point list holds pixels (u = x × {w}, v = y × {h}; pixel centres are whole numbers)")
     u, v = uf.astype(np.int64), vf.astype(np.int64)
     if np.any(d <= 0):
         i = int(np.flatnonzero(d <= 0)[0])

@@ -30,7 +30,9 @@ one line naming the file or option, no --out left and the inputs unchanged.
   by spaces, tabs or semicolons (`u v depth`) says so, as a row of numbers so separated already did; a pandas
   `to_csv` index column (`,u,v,depth`) was "line 1 has an empty cell; it must hold three numbers"; it is named;
 - a JSON point list's other keys (`{"points": [...], "units": "mm"}`, a point's `conf`) were ignored without a word:
-  one warning line names them; a point of both `depth` and `z` was read at its depth, and is refused.
+  one warning line names them; a point of both `depth` and `z` was read at its depth, and is refused;
+- a point list (or N×3 array) of 8 or more points all within u, v = 0..1 (normalised coordinates): averaged into
+  the 4 top-left pixels, exit 0 with a warning about duplicates; refused, saying how pixels are written.
 """
 from __future__ import annotations
 
@@ -360,3 +362,16 @@ def test_the_keys_a_json_point_list_holds_beside_its_points_are_named(tmp_path, 
     with caplog.at_level(logging.WARNING, logger="depthkit"):
         read_sparse(tmp_path / "d.json", (H, W))
     assert not caplog.records
+
+
+# -- (10) normalised coordinates -------------------------------------------------------------------------------------
+def test_a_point_list_of_normalised_coordinates_is_refused(tmp_path):
+    """50 points of u, v in 0..1 were averaged into the 4 top-left pixels, exit 0 (a warning about duplicates)."""
+    inp = write_frame(tmp_path / "in")
+    uv = np.random.default_rng(1).random((50, 2))
+    (inp / "n.csv").write_text("u,v,depth\n" + "".join(f"{a:.4f},{b:.4f},1.5\n" for a, b in uv))
+    refused(tmp_path, inp, 1, run_args(tmp_path, inp, "--sparse", inp / "n.csv"),
+            f"depthkit: error: {inp / 'n.csv'}: all 50 points lie within u, v = 0..1, normalised image coordinates? a "
+            f"point list holds pixels (u = x × {W}, v = y × {H}; pixel centres are whole numbers)")
+    (inp / "few.csv").write_text("u,v,depth\n0,0,1.5\n1,0,1.5\n0,1,1.6\n1,1,1.7\n")  # four corner pixels: taken
+    assert np.count_nonzero(read_sparse(inp / "few.csv", (H, W))) == 4
