@@ -35,9 +35,10 @@ def points_to_sparse(points: np.ndarray, shape: tuple[int, int], source: str = "
     if not np.all(np.isfinite(pts)):
         i = int(np.flatnonzero(~np.all(np.isfinite(pts), axis=1))[0])
         raise DataError(f"{source}: point {i + 1} holds NaN or infinite values")
-    # pixel centres are integers, so the image spans -0.5..W-0.5: a point on either border is inside (rint's
-    # half-to-even sent u = -0.5 to pixel 0 but u = W-0.5 to W, outside)
-    uf, vf = np.clip(np.rint(pts[:, 0]), 0, w - 1), np.clip(np.rint(pts[:, 1]), 0, h - 1)
+    # pixel centres are integers, so the image spans -0.5..W-0.5: a point on either border is inside. A point
+    # half-way between two pixels goes to the higher one: rint's half-to-even sent 10.5, 11.5, 12.5, 13.5 (a row of
+    # samples written at pixel centres + 0.5) to pixels 10, 12, 12, 14, merging two and leaving 11 and 13 empty
+    uf, vf = np.clip(np.floor(pts[:, 0] + 0.5), 0, w - 1), np.clip(np.floor(pts[:, 1] + 0.5), 0, h - 1)
     d = pts[:, 2]
     outside = (pts[:, 0] < -0.5) | (pts[:, 0] > w - 0.5) | (pts[:, 1] < -0.5) | (pts[:, 1] > h - 0.5)
     if outside.any():

@@ -32,7 +32,9 @@ one line naming the file or option, no --out left and the inputs unchanged.
 - a JSON point list's other keys (`{"points": [...], "units": "mm"}`, a point's `conf`) were ignored without a word:
   one warning line names them; a point of both `depth` and `z` was read at its depth, and is refused;
 - a point list (or N×3 array) of 8 or more points all within u, v = 0..1 (normalised coordinates): averaged into
-  the 4 top-left pixels, exit 0 with a warning about duplicates; refused, saying how pixels are written.
+  the 4 top-left pixels, exit 0 with a warning about duplicates; refused, saying how pixels are written;
+- points half-way between two pixels (10.5, 11.5, 12.5, 13.5) were rounded half-to-even to 10, 12, 12, 14 (two
+  merged, two pixels empty); each goes to the pixel above it now (11, 12, 13, 14).
 """
 from __future__ import annotations
 
@@ -375,3 +377,17 @@ def test_a_point_list_of_normalised_coordinates_is_refused(tmp_path):
             f"point list holds pixels (u = x × {W}, v = y × {H}; pixel centres are whole numbers)")
     (inp / "few.csv").write_text("u,v,depth\n0,0,1.5\n1,0,1.5\n0,1,1.6\n1,1,1.7\n")  # four corner pixels: taken
     assert np.count_nonzero(read_sparse(inp / "few.csv", (H, W))) == 4
+
+
+# -- (11) points half-way between two pixels -------------------------------------------------------------------------
+def test_points_half_way_between_pixels_go_one_way(tmp_path):
+    """u = 10.5, 11.5, 12.5, 13.5 (pixel centres written + 0.5) went to pixels 10, 12, 12, 14 (half-to-even): two
+    merged, 11 and 13 empty, with a warning about duplicates only; each goes to the pixel above it now."""
+    (tmp_path / "h.csv").write_text("u,v,depth\n" + "".join(f"{u + 0.5},5,{1.5 + 0.1 * i}\n"
+                                                            for i, u in enumerate(range(10, 14))))
+    row = read_sparse(tmp_path / "h.csv", (H, W))[5]
+    assert np.nonzero(row)[0].tolist() == [11, 12, 13, 14]
+    assert np.allclose(row[11:15], [1.5, 1.6, 1.7, 1.8])
+    (tmp_path / "b.csv").write_text(f"u,v,depth\n-0.5,-0.5,1.5\n{W - 0.5},{H - 0.5},1.6\n")  # both borders: inside
+    edge = read_sparse(tmp_path / "b.csv", (H, W))
+    assert edge[0, 0] == pytest.approx(1.5) and edge[H - 1, W - 1] == pytest.approx(1.6)
