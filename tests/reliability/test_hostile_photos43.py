@@ -278,8 +278,8 @@ def test_gt_scale_for_a_models_float_npy_ground_truth_is_refused(tmp_path):
     model = _model_with_ground_truth(tmp_path / "model")
     refused(tmp_path, model, 2, ["evaluate", tmp_path / "linear.yaml", "--dataset", model, "--sampler", "dataset",
                                  "--gt-scale", "1000", "--out", tmp_path / "out"],
-            "--gt-scale: sets the scale of depth PNGs (and integer .npy), and the ground truth in "
-            f"{model / 'depth'} is float .npy, read as metres; drop --gt-scale")
+            "--gt-scale: only applies to depth PNGs or integer .npy; every ground-truth file in "
+            f"{model / 'depth'} is a float .npy, whose values are metres (drop --gt-scale)")
 
 
 @pytest.mark.parametrize("flag", ["--gt-scale", "--sparse-scale"])
@@ -298,7 +298,7 @@ def test_a_scale_for_a_float_npy_given_to_run_is_refused(tmp_path, flag):
             inputs / "d.npy", "--intrinsics", inputs / "k.json", "--out", tmp_path / "out"]
     shown = inputs / ("d.npy" if flag == "--gt-scale" else "s.npy")
     refused(tmp_path, inputs, 2, [*args, flag, "1000"],
-            f"{flag}: only applies to a depth PNG or an integer .npy; {shown} is a float .npy, read as metres")
+            f"{flag}: only applies to a depth PNG or an integer .npy; {shown} is a float .npy, whose values are metres")
     assert invoke(tmp_path, *args).exit_code == 0  # without the scale: as before
 
 
