@@ -116,10 +116,23 @@ def _option_names(command: click.Command) -> set[str]:
             for name in p.opts + p.secondary_opts}
 
 
+def _is_option_name(token: str, command: click.Command) -> bool:
+    """Whether `token` is one of `command`'s option names, the group's -q/-v (-vv…) or --help."""
+    return token in GLOBAL_FLAGS or token in ("-h", "--help") or token in _option_names(command) \
+        or (token.startswith("-v") and set(token[1:]) == {"v"})
+
+
+def _option_as_value(name: str, value: str) -> str:
+    """The message for option `name` whose value was left out, so that the option `value` after it would be taken
+    as its value (`--out --overwrite` wrote a folder called '--overwrite', exit 0)."""
+    return f"{name} is followed by the option {value}, not by its value: give {name} VALUE (a value that starts " \
+           f"with '-' as {name}={value})"
+
+
 def _repeated_in(command: click.Command, args: list[str], start: int, stop: set[str]) -> tuple[str | None, int]:
-    """(the message for a single-value option of `command` given twice in `args[start:]`, or None; the index where
-    the scan stopped: the end, `--`, or a token that is no option value and is named in `stop`, a chain's next
-    command)."""
+    """(the message for a single-value option of `command` given twice in `args[start:]`, or for a value option
+    followed by an option name instead of its value, or None; the index where the scan stopped: the end, `--`, or
+    a token that is no option value and is named in `stop`, a chain's next command)."""
     single = {name: p for p in command.params if isinstance(p, click.Option) and not p.multiple
               and not p.is_flag and not p.count and p.nargs == 1 for name in p.opts}
     takes_value = _value_options(command) if not stop else {
@@ -131,6 +144,8 @@ def _repeated_in(command: click.Command, args: list[str], start: int, stop: set[
         token = args[n]
         if token == "--" or token in stop:
             break
+        if token in takes_value and n + 1 < len(args) and _is_option_name(args[n + 1], command):
+            return _option_as_value(token, args[n + 1]), n
         name, _, inline = token.partition("=") if token.startswith("--") else (token, "", "")
         param = single.get(name)
         if param is not None:
@@ -237,8 +252,10 @@ class LazyGroup(click.Group):
 
     def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
         twice = self.repeated_option(ctx, list(args))
-        if twice is not None:
-            raise click.UsageError(twice, ctx)
+        if twice is not None:  # the hint names the subcommand's --help, where its options are
+            name = next(a for a in args if not a.startswith("-"))
+            command = self.get_command(ctx, name)
+            raise click.UsageError(twice, click.Context(command, info_name=name, parent=ctx) if command else ctx)
         try:
             return super().parse_args(ctx, self.hoist_global_flags(ctx, list(args)))
         except click.NoSuchOption as err:
@@ -271,7 +288,8 @@ class LazyGroup(click.Group):
         """The message for a value option of the subcommand given twice (`run … --out a … --out b`: click keeps
         the last one without a word), or None. Options that take several values (`--set`) may repeat. In `load`'s
         chain each command's options are checked on their own (two `export --out` in one chain are refused by the
-        chain; `load --rgb a --rgb b` and `export --out a --out b` were taken silently)."""
+        chain; `load --rgb a --rgb b` and `export --out a --out b` were taken silently). A value option followed by
+        an option name instead of its value (`--out --overwrite`) is refused too."""
         i = next((n for n, a in enumerate(args) if not a.startswith("-")), None)
         if i is None or args[i] not in COMMANDS:
             return None
