@@ -19,7 +19,34 @@ def _parse_override(text: str) -> tuple[str, object]:
     if "=" not in text:
         raise UsageError(f"--set: expected KEY=VALUE, got {text!r}")
     key, value = text.split("=", 1)
+    if not key.strip():  # was "CONFIG: unknown key ''", blaming the file
+        raise UsageError(f"--set {text!r}: expected KEY=VALUE (the KEY is empty)")
     return key.strip(), parse_value(value)
+
+
+def _parse_overrides(overrides: tuple[str, ...]) -> dict[str, object]:
+    """The --set texts as {key: value}; a key set twice to different values is a UsageError (the last one won)."""
+    from depthkit.errors import UsageError
+
+    values: dict[str, object] = {}
+    texts: dict[str, str] = {}
+    for text in overrides:
+        key, value = _parse_override(text)
+        if key in values and values[key] != value:
+            raise UsageError(f"--set {texts[key]!r} and --set {text!r} set the same key to different values; give "
+                             "it once")
+        values[key], texts[key] = value, text
+    return values
+
+
+def _set_by_option(values: dict[str, object], key: str, value: object, flag: str) -> None:
+    """`values[key] = value` for the option `flag`; a --set of that key to another value is a UsageError (the
+    option won without a word: `--set out_dir=a --out b` trained into b)."""
+    from depthkit.errors import UsageError
+
+    if key in values and values[key] != value:
+        raise UsageError(f"{flag} and --set {key}={values[key]!r} both set the config's {key}; give one of them")
+    values[key] = value
 
 
 def _missing_folders(path: Path) -> list[Path]:
@@ -73,18 +100,20 @@ def train_command(config: str, resume: bool, resume_from: str | None, overwrite:
     from depthkit.training.config import load_config
     from depthkit.training.trainer import check_previous_run, train
 
-    values = dict(_parse_override(o) for o in overrides)
+    values = _parse_overrides(overrides)
     if any(v is not None for v in (sampler, beams, elevation, detector)):
         chosen = sampling_settings(sampler, beams, elevation, detector)
-        values["sampler"] = {k: v for k, v in chosen.items() if k not in ("samples", "seed")}
+        flag = next(f for f, v in (("--sampler", sampler), ("--beams", beams), ("--elevation", elevation),
+                                   ("--detector", detector)) if v is not None)
+        _set_by_option(values, "sampler", {k: v for k, v in chosen.items() if k not in ("samples", "seed")}, flag)
     if noise is not None:
         from depthkit.noise import parse_noise
 
-        values["noise"] = parse_noise(noise).text or None
+        _set_by_option(values, "noise", parse_noise(noise).text or None, f"--noise {noise}")
     if out_dir is not None:
-        values["out_dir"] = out_dir
+        _set_by_option(values, "out_dir", out_dir, f"--out {one_line(out_dir)}")
     if device is not None:
-        values["device"] = device
+        _set_by_option(values, "device", device, f"--device {device}")
     cfg = load_config(config, values)
     check_previous_run(cfg.out_path, resume_from or resume, overwrite)  # before torch is imported
     made = _missing_folders(cfg.out_path)
