@@ -26,12 +26,20 @@ def catch_early_signals() -> None:
             signal.signal(s, _stop_early)
 
 
+#: The modules that run the command line as `python -m MODULE` (besides this one).
+PROGRAM_MODULES = ("depthkit.__main__", "depthkit.training.__main__")
+
+
 def _is_the_program() -> bool:
-    """True when this module starts the command line: run as `python -m depthkit.cli.main`, or imported by the
-    `depthkit` console script as the process's main module. Not in a pool worker, which imports that script as
-    `__mp_main__` (with the driver's argv) while its own main module is `depthkit.runner.child`."""
-    main_file = getattr(sys.modules.get("__main__"), "__file__", None) or ""
-    return __name__ == "__main__" or os.path.basename(main_file) == "depthkit"
+    """True when this module starts the command line: run as `python -m depthkit.cli.main` (or `python -m
+    depthkit`, `python -m depthkit.training`), or imported by the `depthkit` console script as the process's main
+    module. Not in a pool worker, which imports that script as `__mp_main__` (with the driver's argv) while its own
+    main module is `depthkit.runner.child`, nor in a spawned worker, whose main module is named `__mp_main__`."""
+    main = sys.modules.get("__main__")
+    main_file = getattr(main, "__file__", None) or ""
+    spec = getattr(getattr(main, "__spec__", None), "name", "")
+    return __name__ == "__main__" or os.path.basename(main_file) == "depthkit" \
+        or (getattr(main, "__name__", "") == "__main__" and spec in PROGRAM_MODULES)
 
 
 if _is_the_program():
