@@ -60,9 +60,14 @@ def plugins_group(ctx: click.Context) -> None:
 @reports_errors
 def list_command(pattern: str | None) -> None:
     """List plugins as stage.name; PATTERN is a wildcard such as 'deform.*' or '*linear*'."""
-    from depthkit.registry import FAILED, list_plugins
+    from depthkit.registry import FAILED, STAGES, list_plugins
 
+    if pattern is not None and not pattern.strip():  # listed nothing, exit 0
+        raise CommandError(f"PATTERN {pattern!r} is empty: give a wildcard such as 'deform.*', or none to list every "
+                           "plugin", 2)
     found = list_plugins(pattern)
+    if not found and pattern in STAGES:  # `plugins list predict` said "no plugin matches 'predict'": its plugins
+        found = list_plugins(f"{pattern}.*")
     if not found and pattern:
         raise CommandError(f"no plugin matches '{pattern}' (try 'depthkit plugins list' for all)", 1)
     width = max((len(p.qualified_name()) for p in found), default=10)

@@ -1,0 +1,168 @@
+"""The command-line surface and its environment (round 43): options, subcommands, `python -m`, through the command
+line in process (CliRunner) or as a child process: each case was a defect before (the docstring of each test says
+how); a refusal is one line naming the option or argument, with no --out left and the inputs unchanged.
+
+- a value option whose value was left out, so that the next option became its value: `run … --out --overwrite`
+  (or `--out --help`, `export --out -q`) wrote the results to a folder called '--overwrite', exit 0; `--rgb
+  --sparse S.png` said "Got unexpected extra argument (S.png)", `batch --dataset --out D` "Missing option
+  '--out'", `fuse --poses --overwrite` "unknown trajectory format"; refused, naming the option and the option
+  that followed it (`--out=--x`, a value written with '=', is still taken as typed). The "given twice" line of
+  every subcommand pointed at `depthkit --help`; it points at the subcommand's help, where the option is;
+- `train --set epochs=1 --set epochs=2`: the last one won without a word (run's --set refuses it); `--set
+  out_dir=a --out b` trained into b, `--set device=cuda --device cpu`, `--set noise=… --noise …`, `--set
+  sampler=… --sampler …` the same, the option winning; `--set =3` said "CONFIG: unknown key ''", blaming the
+  file. Refused, naming both;
+- `python -m depthkit` said "No module named depthkit.__main__"; `python -m depthkit.training` (the torchrun
+  entry) printed click's three-line usage block ("Error: Missing argument 'CONFIG'"), took no -q, and a Ctrl-C
+  while it imported was a KeyboardInterrupt traceback. Both run the `depthkit` command line now;
+- `depthkit plugins list ''` (an empty PATTERN, an unset shell variable) printed nothing, exit 0; `plugins list
+  predict` (a stage's name) said "no plugin matches 'predict'"; the first is refused, the second lists the
+  stage's plugins.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from cli_frames import digest, invoke
+from cli_result import SIGINT_AT_IMPORT, one_line
+from cli_result import refused as refused_child
+
+from depthkit.cli.main import main  # noqa: F401 - the command line under test, imported as the tests' CliRunner does
+
+ROOM = Path(__file__).resolve().parents[2] / "samples" / "room"
+INPUTS = ["--rgb", ROOM / "rgb.png", "--sparse", ROOM / "sparse.csv", "--intrinsics", ROOM / "intrinsics.json"]
+
+
+def refused(tmp_path: Path, args: list, code: int, *needles: str) -> str:
+    """The one line of a refused command, which leaves no --out, nothing new in the current folder and the room
+    inputs as they were."""
+    before, here = digest(ROOM), set(os.listdir(".")) - {"linear.yaml"}
+    line = one_line(invoke(tmp_path, *args), code, *needles)
+    assert not (tmp_path / "out").exists() and digest(ROOM) == before
+    assert set(os.listdir(".")) - {"linear.yaml"} == here
+    return line
+
+
+def child(*args: str, cwd: Path | None = None, script: str | None = None) -> subprocess.CompletedProcess:
+    """`python -m ARGS` (or `python -c SCRIPT ARGS`) in a child process."""
+    from cases import child_env
+
+    head = ["-c", script] if script is not None else ["-m"]
+    return subprocess.run([sys.executable, *head, *args], capture_output=True, text=True, env=child_env(), cwd=cwd,
+                          timeout=120)
+
+
+# -- (1) a value option followed by another option ---------------------------------------------------------------
+@pytest.mark.parametrize(("args", "option", "following"), [
+    (["run", "{linear}", *INPUTS, "--out", "--overwrite"], "--out", "--overwrite"),
+    (["run", "{linear}", *INPUTS, "--out", "--help"], "--out", "--help"),
+    (["run", "{linear}", "--rgb", "--sparse", ROOM / "sparse.csv", "--out", "{out}"], "--rgb", "--sparse"),
+    (["batch", "{linear}", "--dataset", "--out", "{out}"], "--dataset", "--out"),
+    (["fuse", "{linear}", "--dataset", ROOM, "--out", "{out}", "--poses", "--overwrite"], "--poses", "--overwrite"),
+    (["validate", "{linear}", "--set", "--with", "gt"], "--set", "--with"),
+    (["load", *INPUTS, "predict", "--plugin", "linear", "export", "--out", "-q"], "--out", "-q"),
+    (["load", *INPUTS, "predict", "--plugin", "-p", "x=1", "export", "--out", "{out}"], "--plugin", "-p"),
+])
+def test_a_value_option_followed_by_an_option_is_refused(tmp_path, monkeypatch, args, option, following):
+    """Was a folder named '--overwrite' (or '--help', '-q') with the results, exit 0, or a line about something
+    else ("Got unexpected extra argument (…/sparse.csv)", "Missing option '--out'")."""
+    monkeypatch.chdir(tmp_path)
+    fill = {"{linear}": str(tmp_path / "linear.yaml"), "{out}": str(tmp_path / "out")}
+    line = refused(tmp_path, [fill.get(str(a), a) for a in args], 2,
+                   f"{option} is followed by the option {following}, not by its value",
+                   f"{option}={following}", f" {args[0]} --help')")
+    assert not Path(following).exists(), line
+
+
+def test_a_value_written_with_equals_is_still_taken_as_typed(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    result = invoke(tmp_path, "run", tmp_path / "linear.yaml", *INPUTS, "--no-meshes", "--out=-results")
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "-results" / "depth.png").is_file()
+
+
+def test_an_option_given_twice_points_at_the_subcommands_help(tmp_path):
+    """Was "(see 'depthkit --help')", whose help does not list --out."""
+    refused(tmp_path, ["run", tmp_path / "linear.yaml", *INPUTS, "--out", tmp_path / "out", "--out", tmp_path / "b"],
+            2, "--out given twice", " run --help')")
+
+
+# -- (2) train's --set against itself and against the options ------------------------------------------------------
+@pytest.fixture
+def config(tmp_path) -> Path:
+    path = tmp_path / "t.yaml"
+    path.write_text(yaml.safe_dump({"data": str(tmp_path / "frames"), "model": {"name": "ednet", "variant": 32},
+                                    "epochs": 1, "device": "cpu", "out_dir": str(tmp_path / "out")}))
+    return path
+
+
+@pytest.mark.parametrize(("extra", "needles"), [
+    (["--set", "epochs=1", "--set", "epochs=2"], ["--set 'epochs=1' and --set 'epochs=2' set the same key"]),
+    (["--set", "out_dir={b}", "--out", "{out}"], ["--out {out} and --set out_dir=", "both set the config's out_dir"]),
+    (["--set", "device=cuda", "--device", "cpu"], ["--device cpu and --set device='cuda'", "config's device"]),
+    (["--set", "noise=relative:0.05", "--noise", "outliers:0.1"], ["--noise outliers:0.1 and --set noise="]),
+    (["--set", "sampler=lidar", "--sampler", "lidar", "--beams", "16"],
+     ["--sampler and --set sampler='lidar'", "config's sampler"]),
+    (["--set", "=3"], ["--set '=3': expected KEY=VALUE (the KEY is empty)"]),
+])
+def test_train_set_that_disagrees_with_itself_or_an_option_is_refused(tmp_path, config, extra, needles):
+    """Was exit 0 with the last --set (or the option) taken without a word; `--set =3` blamed the config file."""
+    fill = {"{b}": str(tmp_path / "b"), "{out}": str(tmp_path / "out")}
+    args = [fill.get(a, a) for a in extra]
+    one_line(invoke(tmp_path, "train", config, *args), 2, *[n.format(**{k[1:-1]: v for k, v in fill.items()})
+                                                          for n in needles])
+    assert not (tmp_path / "out").exists() and not (tmp_path / "b").exists()
+
+
+def test_train_set_given_twice_alike_is_taken(tmp_path, config):
+    """The same value twice is no conflict (as run's --set): the line is about the missing data folder."""
+    one_line(invoke(tmp_path, "train", config, "--set", "epochs=2", "--set", "epochs=2"), 1, "frames")
+
+
+# -- (3) python -m depthkit, python -m depthkit.training ---------------------------------------------------------
+def test_python_m_depthkit_runs_the_command_line(tmp_path):
+    """Was "No module named depthkit.__main__; 'depthkit' is a package and cannot be directly executed"."""
+    done = child("depthkit", "--version", cwd=tmp_path)
+    assert done.returncode == 0 and done.stdout.strip() == "depthkit, version 0.1.0" and not done.stderr
+    refused_child(child("depthkit", "run", cwd=tmp_path), 2, "Missing argument 'PIPELINE'")
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    ([], "Missing argument 'CONFIG' (see 'depthkit train --help')"),
+    (["x.yaml", "--bogus"], "No such option '--bogus'"),
+    (["-q", "x.yaml"], "x.yaml: no such training config file"),
+])
+def test_python_m_depthkit_training_says_a_mistake_in_one_line(tmp_path, args, needle):
+    """Was click's usage block: "Usage: python -m depthkit.training …", "Try … --help", "Error: …" (and -q was
+    "No such option '-q'")."""
+    refused_child(child("depthkit.training", *args, cwd=tmp_path), 2, needle)
+
+
+@pytest.mark.parametrize("module", ["depthkit", "depthkit.training"])
+def test_ctrl_c_while_python_m_imports_is_one_line(tmp_path, module):
+    """Was a KeyboardInterrupt traceback (the early handler was only installed for the console script and
+    `python -m depthkit.cli.main`)."""
+    script = SIGINT_AT_IMPORT.replace('runpy.run_module("depthkit.cli.main", run_name="__main__")',
+                                      f'runpy.run_module("{module}", run_name="__main__", alter_sys=True)')
+    assert script != SIGINT_AT_IMPORT
+    done = child("click", "x.yaml", cwd=tmp_path, script=script)
+    refused_child(done, 130, "interrupted by SIGINT")
+
+
+# -- (4) plugins list PATTERN ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("pattern", ["", " "])
+def test_plugins_list_with_an_empty_pattern_is_refused(tmp_path, pattern):
+    """Was no output at all, exit 0."""
+    refused(tmp_path, ["plugins", "list", pattern], 2, f"PATTERN {pattern!r} is empty")
+
+
+def test_plugins_list_of_a_stage_lists_its_plugins(tmp_path):
+    """Was "no plugin matches 'deform'", exit 1."""
+    result = invoke(tmp_path, "plugins", "list", "deform")
+    assert result.exit_code == 0, result.output
+    assert [line.split()[0] for line in result.stdout.splitlines()] == ["deform.gmd", "deform.none", "deform.smd"]
