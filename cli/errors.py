@@ -248,13 +248,19 @@ def run_guarded(invoke: Callable[[], Any]) -> int:
                 where = f"{err.filename}: " if err.filename else ""
                 print_error(f"{where}{err.strerror or err}")
                 return 1
-            if os.environ.get("DEPTHKIT_DEBUG"):
+            if debug_wanted():
                 import traceback
 
                 traceback.print_exc()
             print_error(f"internal error ({err.__class__.__name__}: {err}); "
                         f"please report it (DEPTHKIT_DEBUG=1 shows the traceback)")
             return 1
+
+
+def debug_wanted() -> bool:
+    """Whether DEPTHKIT_DEBUG asks for a bug's traceback: any value but empty, 0, false, no or off (`DEPTHKIT_DEBUG=0`
+    printed it too)."""
+    return os.environ.get("DEPTHKIT_DEBUG", "").strip().lower() not in ("", "0", "false", "no", "off")
 
 
 def interrupted(signum: int, note: str = "") -> int:
