@@ -35,6 +35,7 @@ Output folder (`save`, kind "fuse" in manifest.json):
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -132,6 +133,12 @@ def given_poses(poses: str | Path, dataset: Any, every: int = 1) -> list[np.ndar
                 for p, n in zip(found, sel.names, strict=True)]
     if not str(poses).strip():
         raise UsageError("--poses: empty path; give dataset, estimate or a trajectory file")
+    if not Path(poses).suffix and not os.path.lexists(poses):  # `--poses Estimate` was "unknown trajectory format"
+        import difflib
+
+        near = difflib.get_close_matches(str(poses).lower(), ["dataset", "estimate"], 1, 0.6)
+        raise UsageError(f"--poses {poses}: expected dataset, estimate or a trajectory file (TUM .txt, Open3D .log or "
+                         f"Open3D .json), and no file is there" + (f"; did you mean '{near[0]}'?" if near else ""))
     if Path(poses).is_dir():
         from depthkit.colmap_model import model_folder
 

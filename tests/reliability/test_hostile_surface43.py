@@ -17,7 +17,10 @@ how); a refusal is one line naming the option or argument, with no --out left an
   while it imported was a KeyboardInterrupt traceback. Both run the `depthkit` command line now;
 - `depthkit plugins list ''` (an empty PATTERN, an unset shell variable) printed nothing, exit 0; `plugins list
   predict` (a stage's name) said "no plugin matches 'predict'"; the first is refused, the second lists the
-  stage's plugins.
+  stage's plugins;
+- `DEPTHKIT_DEBUG=0` (or false, no, off) printed a bug's traceback, as `DEPTHKIT_DEBUG=1` does; it is off now;
+- `fuse --poses Estimate` (or `Dataset`, `estimat`: no such file) said "Estimate: unknown trajectory format '(no
+  suffix)'", naming neither --poses nor the words it takes; it names both, and the word meant.
 """
 from __future__ import annotations
 
@@ -31,6 +34,7 @@ import yaml
 from cli_frames import digest, invoke
 from cli_result import SIGINT_AT_IMPORT, one_line
 from cli_result import refused as refused_child
+from tiny_inputs import write_sequence
 
 from depthkit.cli.main import main  # noqa: F401 - the command line under test, imported as the tests' CliRunner does
 
@@ -166,3 +170,35 @@ def test_plugins_list_of_a_stage_lists_its_plugins(tmp_path):
     result = invoke(tmp_path, "plugins", "list", "deform")
     assert result.exit_code == 0, result.output
     assert [line.split()[0] for line in result.stdout.splitlines()] == ["deform.gmd", "deform.none", "deform.smd"]
+
+
+# -- (5) DEPTHKIT_DEBUG=0 ------------------------------------------------------------------------------------------
+@pytest.mark.parametrize(("value", "traceback"), [("0", False), ("off", False), (" False ", False), ("", False),
+                                                  ("1", True), ("yes", True)])
+def test_depthkit_debug_0_prints_no_traceback(tmp_path, monkeypatch, value, traceback):
+    """`DEPTHKIT_DEBUG=0` printed the traceback of an internal error (any value that was set did)."""
+    import depthkit.cli.plugins
+
+    def bug(name: str):
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(depthkit.cli.plugins, "find_plugin", bug)
+    monkeypatch.setenv("DEPTHKIT_DEBUG", value)
+    result = invoke(tmp_path, "plugins", "show", "linear")
+    assert result.exit_code == 1
+    assert ("Traceback (most recent call last)" in result.stderr) is traceback, result.stderr
+    assert result.stderr.splitlines()[-1] == ("depthkit: error: internal error (ZeroDivisionError: a bug); please "
+                                              "report it (DEPTHKIT_DEBUG=1 shows the traceback)")
+
+
+# -- (6) fuse --poses WORD --------------------------------------------------------------------------------------
+@pytest.mark.parametrize(("poses", "meant"), [("Estimate", "estimate"), ("DATASET", "dataset"), ("estimat", "estimate"),
+                                              ("odometry", None)])
+def test_fuse_poses_word_that_is_no_file_is_named(tmp_path, monkeypatch, poses, meant):
+    """Was "Estimate: unknown trajectory format '(no suffix)': expected .txt (TUM), …", exit 1."""
+    monkeypatch.chdir(tmp_path)
+    seq, _ = write_sequence(tmp_path, 2)
+    line = refused(tmp_path, ["fuse", tmp_path / "linear.yaml", "--dataset", seq, "--poses", poses, "--out",
+                              tmp_path / "out"], 2, f"--poses {poses}: expected dataset, estimate or a trajectory file",
+                   "no file is there")
+    assert (f"did you mean '{meant}'?" in line) if meant else ("did you mean" not in line)
