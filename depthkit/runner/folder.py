@@ -246,8 +246,10 @@ class RunFolder:
     def open(self, config: dict[str, Any], inputs: dict[str, Any]) -> Path:
         """Claim `--out` (see `depthkit.io.outfolder.claim_folder`: of runs that start at once, one wins; the
         claim lasts until `finish` or `abort`), pick the mode and prepare `work`; returns `work`."""
-        from depthkit.io.outfolder import claim_folder
+        from depthkit.io.outfolder import check_writable_parent, claim_folder
 
+        # the claim file goes beside --out: a read-only place was "cannot write beside it (….depthkit-claim: …)", exit 1
+        check_writable_parent(self.given, "--out")
         claim_folder(self.out, f"--out {self.given}")
         self.claimed = True
         try:

@@ -20,7 +20,10 @@ how); a refusal is one line naming the option or argument, with no --out left an
   stage's plugins;
 - `DEPTHKIT_DEBUG=0` (or false, no, off) printed a bug's traceback, as `DEPTHKIT_DEBUG=1` does; it is off now;
 - `fuse --poses Estimate` (or `Dataset`, `estimat`: no such file) said "Estimate: unknown trajectory format '(no
-  suffix)'", naming neither --poses nor the words it takes; it names both, and the word meant.
+  suffix)'", naming neither --poses nor the words it takes; it names both, and the word meant;
+- `evaluate --out RO/e` in a read-only file system (a relative --out in a read-only current folder): "cannot write
+  beside it (RO/.e.depthkit-claim: Read-only file system)", exit 1, where every other command says "cannot write in
+  RO (a read-only file system)", exit 2; it says that now.
 """
 from __future__ import annotations
 
@@ -34,7 +37,7 @@ import yaml
 from cli_frames import digest, invoke
 from cli_result import SIGINT_AT_IMPORT, one_line
 from cli_result import refused as refused_child
-from tiny_inputs import write_sequence
+from tiny_inputs import write_gradient_frames, write_sequence
 
 from depthkit.cli.main import main  # noqa: F401 - the command line under test, imported as the tests' CliRunner does
 
@@ -202,3 +205,17 @@ def test_fuse_poses_word_that_is_no_file_is_named(tmp_path, monkeypatch, poses, 
                               tmp_path / "out"], 2, f"--poses {poses}: expected dataset, estimate or a trajectory file",
                    "no file is there")
     assert (f"did you mean '{meant}'?" in line) if meant else ("did you mean" not in line)
+
+
+# -- (7) evaluate into a read-only file system ---------------------------------------------------------------------
+@pytest.mark.parametrize("relative", [False, True])
+def test_evaluate_into_a_read_only_file_system_is_a_usage_error(tmp_path, monkeypatch, small_disk, relative):
+    """Was "--out e: cannot write beside it (…/.e.depthkit-claim: Read-only file system)", exit 1."""
+    ro = small_disk("1m", read_only=True)
+    ds = write_gradient_frames(tmp_path / "frames", 1)
+    if relative:
+        monkeypatch.chdir(ro)
+    out = "e" if relative else str(ro / "e")
+    one_line(invoke(tmp_path, "evaluate", tmp_path / "linear.yaml", "--dataset", ds, "--out", out), 2,
+             f"--out {out}: cannot write in {ro} (a read-only file system)")
+    assert list(ro.iterdir()) == []
