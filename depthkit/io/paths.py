@@ -15,19 +15,29 @@ def shown(text: str | os.PathLike) -> str:
     """`text` (a path, or a message naming one) for a line a person reads: the bytes of a name that is not UTF-8
     (Python's surrogate escapes, U+DC80..U+DCFF) as `\\xNN`, as the error lines show them, not as `\\udcNN`.
 
-    >>> shown(os.fsdecode(b"caf\\xe9/out")), shown("\\udcc3\\udcbc")
-    ('caf\\\\xe9/out', 'ü')
+    A value quoted with repr() in a message (`got '\\udcff'`) shows its escapes the same way (`got '\\xff'`).
+
+    >>> shown(os.fsdecode(b"caf\\xe9/out")), shown("\\udcc3\\udcbc"), shown(repr(os.fsdecode(b"\\xff")))
+    ('caf\\\\xe9/out', 'ü', "'\\\\xff'")
     """
-    return _ESCAPED.sub(_as_bytes, os.fspath(text))
+    return _REPR_ESCAPED.sub(_repr_as_bytes, _ESCAPED.sub(_as_bytes, os.fspath(text)))
 
 
 #: Runs of Python's surrogate escapes of the bytes 0x80..0xFF (other lone surrogates are no byte: left as they are).
 _ESCAPED = re.compile("[\udc80-\udcff]+")
+#: The same runs as repr() writes them (`\\udcff`), not after a backslash of its own (repr's `\\\\udcff` is text).
+_REPR_ESCAPED = re.compile(r"(?<!\\)(?:\\udc[89a-f][0-9a-f])+")
 
 
 def _as_bytes(run: re.Match) -> str:
     """A run of escaped bytes decoded as UTF-8 where it is (a C locale escapes a valid 'ü' too), else as \\xNN."""
     return bytes(ord(ch) - 0xDC00 for ch in run.group()).decode("utf-8", "backslashreplace")
+
+
+def _repr_as_bytes(run: re.Match) -> str:
+    """A run of repr()'s `\\udcNN` escapes as `_as_bytes` shows the bytes."""
+    return bytes(int(run.group()[i + 4:i + 6], 16) for i in range(0, len(run.group()), 6)).decode(
+        "utf-8", "backslashreplace")
 
 
 def cwd_gone() -> bool:

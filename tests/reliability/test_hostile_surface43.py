@@ -23,7 +23,9 @@ how); a refusal is one line naming the option or argument, with no --out left an
   suffix)'", naming neither --poses nor the words it takes; it names both, and the word meant;
 - `evaluate --out RO/e` in a read-only file system (a relative --out in a read-only current folder): "cannot write
   beside it (RO/.e.depthkit-claim: Read-only file system)", exit 1, where every other command says "cannot write in
-  RO (a read-only file system)", exit 2; it says that now.
+  RO (a read-only file system)", exit 2; it says that now;
+- a value that is no valid UTF-8 (`--jobs $'\\xff'`, `--set predict.robust=$'\\xff'`, `--noise …`), quoted in the
+  line: "got '\\udcff'" (Python's repr of its surrogate escape); it shows the byte as every path does, '\\xff'.
 """
 from __future__ import annotations
 
@@ -219,3 +221,17 @@ def test_evaluate_into_a_read_only_file_system_is_a_usage_error(tmp_path, monkey
     one_line(invoke(tmp_path, "evaluate", tmp_path / "linear.yaml", "--dataset", ds, "--out", out), 2,
              f"--out {out}: cannot write in {ro} (a read-only file system)")
     assert list(ro.iterdir()) == []
+
+
+# -- (8) a value that is no UTF-8, quoted in the line ----------------------------------------------------------
+@pytest.mark.parametrize(("args", "said"), [
+    (["batch", "{linear}", "--dataset", ".", "--out", "{out}", "--jobs", b"\xff"], "--jobs: expected a positive whole "
+     "number or 'auto', got '\\xff'"),
+    (["validate", "{linear}", "--set", b"predict.robust=\xff"], "parameter 'robust' must be a bool, got '\\xff'"),
+    (["batch", "{linear}", "--dataset", ".", "--out", "{out}", "--jobs", b"caf\xc3\xa9"], "got 'caf\u00e9'"),
+])
+def test_a_value_that_is_no_utf8_is_shown_as_its_bytes(tmp_path, args, said):
+    """Was "got '\\udcff'" (and "got 'caf\\udcc3\\udca9'" where the locale was not UTF-8)."""
+    fill = {"{linear}": str(tmp_path / "linear.yaml"), "{out}": str(tmp_path / "out")}
+    line = refused(tmp_path, [os.fsdecode(a) if isinstance(a, bytes) else fill.get(a, a) for a in args], 2, said)
+    assert "udc" not in line
