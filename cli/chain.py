@@ -84,8 +84,9 @@ def _run_chain(ctx: click.Context, steps: list, **_inputs) -> None:
             key, raw = text.split("=", 1)
             key = key.strip()
             value = parse_param(stage, plugin, key, raw)
-            if not key:
-                raise CommandError(f"{stage} -p {text!r}: expected KEY=VALUE (the KEY is empty)", 2)
+            if not key:  # `-p=robust=false`: click gives a short option's value as all that follows the -p
+                how = f"; -p{text} is read as -p {text!r}: write -p {raw.strip()}" if "=" in raw else ""
+                raise CommandError(f"{stage} -p {text!r}: expected KEY=VALUE (the KEY is empty){how}", 2)
             if key in values and values[key] != value:
                 raise CommandError(f"{stage} --plugin {plugin}: -p {key} is given twice ({values[key]!r} and "
                                    f"{value!r}); give it once", 2)

@@ -25,7 +25,9 @@ how); a refusal is one line naming the option or argument, with no --out left an
   beside it (RO/.e.depthkit-claim: Read-only file system)", exit 1, where every other command says "cannot write in
   RO (a read-only file system)", exit 2; it says that now;
 - a value that is no valid UTF-8 (`--jobs $'\\xff'`, `--set predict.robust=$'\\xff'`, `--noise …`), quoted in the
-  line: "got '\\udcff'" (Python's repr of its surrogate escape); it shows the byte as every path does, '\\xff'.
+  line: "got '\\udcff'" (Python's repr of its surrogate escape); it shows the byte as every path does, '\\xff';
+- `load … predict --plugin linear -p=robust=false` (the `--opt=value` form on the short -p): "-p '=robust=false':
+  expected KEY=VALUE (the KEY is empty)"; the line now says how click read it and what to write.
 """
 from __future__ import annotations
 
@@ -235,3 +237,11 @@ def test_a_value_that_is_no_utf8_is_shown_as_its_bytes(tmp_path, args, said):
     fill = {"{linear}": str(tmp_path / "linear.yaml"), "{out}": str(tmp_path / "out")}
     line = refused(tmp_path, [os.fsdecode(a) if isinstance(a, bytes) else fill.get(a, a) for a in args], 2, said)
     assert "udc" not in line
+
+
+# -- (9) -p=KEY=VALUE in the chain --------------------------------------------------------------------------------
+def test_chain_short_param_written_with_equals_says_how_it_was_read(tmp_path):
+    """Was only "predict -p '=robust=false': expected KEY=VALUE (the KEY is empty)"."""
+    refused(tmp_path, ["load", *INPUTS, "predict", "--plugin", "linear", "-p=robust=false", "export", "--out",
+                       tmp_path / "out"], 2, "the KEY is empty", "-p=robust=false is read as -p '=robust=false': "
+                                                                 "write -p robust=false")
