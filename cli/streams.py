@@ -82,8 +82,31 @@ def name_stdout_failures() -> None:
         return
     out.flush()
     encoding, errors, line_buffering = _not_ascii(out.encoding), out.errors, out.line_buffering
+    if errors in ("strict", "surrogateescape"):  # not one chosen by hand (PYTHONIOENCODING=latin-1:replace)
+        errors = _register_unencodable()
     sys.stdout = _NamedFailures(out.detach(), encoding=encoding, errors=errors, line_buffering=line_buffering,
                                 write_through=False)
+
+
+def _unencodable(err: UnicodeError) -> tuple[str | bytes, int]:
+    """The encoding error handler of standard output: a path's escaped bytes (U+DC80..U+DCFF) as those bytes, as
+    surrogateescape writes them; any other character the encoding lacks (`≥` in `--help` and `plugins show` under
+    a Latin-1 locale, PYTHONIOENCODING=latin-1) as its `\\u…` escape, where it was an internal error
+    (UnicodeEncodeError) after the command had done its work."""
+    if not isinstance(err, UnicodeEncodeError):
+        raise err
+    chunk = err.object[err.start:err.end]
+    if all("\udc80" <= ch <= "\udcff" for ch in chunk):
+        return bytes(ord(ch) - 0xDC00 for ch in chunk), err.end
+    return chunk.encode("ascii", "backslashreplace").decode("ascii"), err.end
+
+
+def _register_unencodable() -> str:
+    """The name `_unencodable` is registered under (with `codecs.register_error`)."""
+    import codecs
+
+    codecs.register_error("depthkit-stdout", _unencodable)
+    return "depthkit-stdout"
 
 
 def _not_ascii(encoding: str) -> str:

@@ -27,7 +27,11 @@ how); a refusal is one line naming the option or argument, with no --out left an
 - a value that is no valid UTF-8 (`--jobs $'\\xff'`, `--set predict.robust=$'\\xff'`, `--noise …`), quoted in the
   line: "got '\\udcff'" (Python's repr of its surrogate escape); it shows the byte as every path does, '\\xff';
 - `load … predict --plugin linear -p=robust=false` (the `--opt=value` form on the short -p): "-p '=robust=false':
-  expected KEY=VALUE (the KEY is empty)"; the line now says how click read it and what to write.
+  expected KEY=VALUE (the KEY is empty)"; the line now says how click read it and what to write;
+- standard output in an encoding without '≥' (a Latin-1 locale, PYTHONIOENCODING=latin-1 or cp1252): `depthkit run
+  --help` and `depthkit plugins show deform.smd` were "internal error (UnicodeEncodeError: 'latin-1' codec can't
+  encode character '\\u2265' …)", exit 1, and `batch --out $'o\\xff'` the same after the whole batch had run; the
+  character is written as its \\u escape and a path's bytes as they are.
 """
 from __future__ import annotations
 
@@ -38,8 +42,9 @@ from pathlib import Path
 
 import pytest
 import yaml
+from cases import child_env
 from cli_frames import digest, invoke
-from cli_result import SIGINT_AT_IMPORT, one_line
+from cli_result import SIGINT_AT_IMPORT, depthkit, one_line
 from cli_result import refused as refused_child
 from tiny_inputs import write_gradient_frames, write_sequence
 
@@ -61,8 +66,6 @@ def refused(tmp_path: Path, args: list, code: int, *needles: str) -> str:
 
 def child(*args: str, cwd: Path | None = None, script: str | None = None) -> subprocess.CompletedProcess:
     """`python -m ARGS` (or `python -c SCRIPT ARGS`) in a child process."""
-    from cases import child_env
-
     head = ["-c", script] if script is not None else ["-m"]
     return subprocess.run([sys.executable, *head, *args], capture_output=True, text=True, env=child_env(), cwd=cwd,
                           timeout=120)
@@ -245,3 +248,26 @@ def test_chain_short_param_written_with_equals_says_how_it_was_read(tmp_path):
     refused(tmp_path, ["load", *INPUTS, "predict", "--plugin", "linear", "-p=robust=false", "export", "--out",
                        tmp_path / "out"], 2, "the KEY is empty", "-p=robust=false is read as -p '=robust=false': "
                                                                  "write -p robust=false")
+
+
+# -- (10) standard output in Latin-1 --------------------------------------------------------------------------
+@pytest.mark.parametrize(("args", "said"), [
+    (["run", "--help"], "(a whole number \\u2265 0"),
+    (["plugins", "show", "deform.smd"], "ARAP iterations (\\u2265 1; \\u2264 1000)"),
+])
+@pytest.mark.parametrize("encoding", ["latin-1", "cp1252"])
+def test_help_on_a_latin1_stdout_is_written(tmp_path, args, said, encoding):
+    """Was "internal error (UnicodeEncodeError: 'latin-1' codec can't encode character '\\u2265' …)", exit 1."""
+    done = depthkit(*args, env={"PYTHONIOENCODING": encoding}, cwd=tmp_path)
+    assert done.returncode == 0 and not done.stderr and said in done.stdout, (done.returncode, done.stderr)
+
+
+def test_a_non_utf8_out_on_a_latin1_stdout_is_printed_as_its_bytes(tmp_path):
+    """`batch` prints --out on stdout: was the internal error above after every frame had been written."""
+    ds = write_gradient_frames(tmp_path / "frames", 1)
+    (tmp_path / "linear.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    out = os.fsdecode(b"o\xff")
+    done = subprocess.run([sys.executable, "-m", "depthkit.cli.main", "-q", "batch", "linear.yaml", "--dataset", ds,
+                           "--samples", "10", "--no-meshes", "--out", out], capture_output=True, cwd=tmp_path,
+                          env={**child_env(), "PYTHONIOENCODING": "latin-1"}, timeout=120)
+    assert done.returncode == 0 and done.stdout == b"o\xff\n" and not done.stderr, done.stderr
