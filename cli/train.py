@@ -4,6 +4,7 @@ Multi-process: `torchrun --nproc_per_node N -m depthkit.training CONFIG.yaml` (g
 """
 from __future__ import annotations
 
+import shlex
 from pathlib import Path
 
 import click
@@ -24,8 +25,9 @@ def _parse_override(text: str) -> tuple[str, object]:
     return key.strip(), parse_value(value)
 
 
-def _parse_overrides(overrides: tuple[str, ...]) -> dict[str, object]:
-    """The --set texts as {key: value}; a key set twice to different values is a UsageError (the last one won)."""
+def _parse_overrides(overrides: tuple[str, ...]) -> tuple[dict[str, object], dict[str, str]]:
+    """The --set texts as ({key: value}, {key: "--set TEXT"}); a key set twice to different values is a
+    UsageError (the last one won)."""
     from depthkit.errors import UsageError
 
     values: dict[str, object] = {}
@@ -33,20 +35,19 @@ def _parse_overrides(overrides: tuple[str, ...]) -> dict[str, object]:
     for text in overrides:
         key, value = _parse_override(text)
         if key in values and values[key] != value:
-            raise UsageError(f"--set {texts[key]!r} and --set {text!r} set the same key to different values; give "
-                             "it once")
-        values[key], texts[key] = value, text
-    return values
+            raise UsageError(f"{texts[key]} and --set {text!r} set the same key to different values; give it once")
+        values[key], texts[key] = value, f"--set {text!r}"
+    return values, texts
 
 
-def _set_by_option(values: dict[str, object], key: str, value: object, flag: str) -> None:
-    """`values[key] = value` for the option `flag`; a --set of that key to another value is a UsageError (the
-    option won without a word: `--set out_dir=a --out b` trained into b)."""
+def _set_by_option(values: dict[str, object], given: dict[str, str], key: str, value: object, flag: str) -> None:
+    """`values[key] = value` for the option `flag` (`given[key] = flag`); a --set of that key to another value is a
+    UsageError (the option won without a word: `--set out_dir=a --out b` trained into b)."""
     from depthkit.errors import UsageError
 
     if key in values and values[key] != value:
         raise UsageError(f"{flag} and --set {key}={values[key]!r} both set the config's {key}; give one of them")
-    values[key] = value
+    values[key], given[key] = value, flag
 
 
 def _missing_folders(path: Path) -> list[Path]:
@@ -100,21 +101,22 @@ def train_command(config: str, resume: bool, resume_from: str | None, overwrite:
     from depthkit.training.config import load_config
     from depthkit.training.trainer import check_previous_run, train
 
-    values = _parse_overrides(overrides)
+    values, given = _parse_overrides(overrides)
     if any(v is not None for v in (sampler, beams, elevation, detector)):
         chosen = sampling_settings(sampler, beams, elevation, detector)
         flag = next(f for f, v in (("--sampler", sampler), ("--beams", beams), ("--elevation", elevation),
                                    ("--detector", detector)) if v is not None)
-        _set_by_option(values, "sampler", {k: v for k, v in chosen.items() if k not in ("samples", "seed")}, flag)
+        spec = {k: v for k, v in chosen.items() if k not in ("samples", "seed")}
+        _set_by_option(values, given, "sampler", spec, flag)
     if noise is not None:
         from depthkit.noise import parse_noise
 
-        _set_by_option(values, "noise", parse_noise(noise).text or None, f"--noise {noise}")
+        _set_by_option(values, given, "noise", parse_noise(noise).text or None, f"--noise {shlex.quote(noise)}")
     if out_dir is not None:
-        _set_by_option(values, "out_dir", out_dir, f"--out {one_line(out_dir)}")
+        _set_by_option(values, given, "out_dir", out_dir, f"--out {shlex.quote(one_line(out_dir))}")
     if device is not None:
-        _set_by_option(values, "device", device, f"--device {device}")
-    cfg = load_config(config, values)
+        _set_by_option(values, given, "device", device, f"--device {shlex.quote(device)}")
+    cfg = load_config(config, values, given)
     check_previous_run(cfg.out_path, resume_from or resume, overwrite)  # before torch is imported
     made = _missing_folders(cfg.out_path)
     try:

@@ -382,8 +382,10 @@ def shipped_hint(name: str) -> str:
     return f" (nor a shipped training config: {configs})" if configs else ""
 
 
-def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> TrainConfig:
-    """Read a YAML training config; `overrides` (e.g. from the command line) win over the file."""
+def load_config(path: str | Path, overrides: dict[str, Any] | None = None,
+                given: dict[str, str] | None = None) -> TrainConfig:
+    """Read a YAML training config; `overrides` (e.g. from the command line) win over the file. `given` names how
+    an override was given (`{"device": "--device CUDA"}`): a refused value names that, not the file."""
     from depthkit.io.configfile import load_yaml, read_config_text
     from depthkit.io.paths import file_problem
 
@@ -398,7 +400,19 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Tr
     if not isinstance(values, dict):
         raise UsageError(f"{path}: expected a mapping of training settings")
     values.update(overrides or {})
-    return config_from_dict(values, str(path), base=path.parent)
+    try:
+        return config_from_dict(values, str(path), base=path.parent)
+    except UsageError as err:
+        raise _named_as_given(err, str(path), given or {}) from None
+
+
+def _named_as_given(err: UsageError, where: str, given: dict[str, str]) -> UsageError:
+    """`err` ("CONFIG: KEY …") as "OPTION: KEY …" when KEY came from the command line (`given`): `train --device
+    CUDA` said "CONFIG: device: expected auto, cpu, …", blaming a file that does not say CUDA."""
+    text = str(err)
+    found = re.match(r"(?:unknown key ')?([\w.]+)", text[len(where) + 2:]) if text.startswith(f"{where}: ") else None
+    label = given.get(found.group(1)) if found else None
+    return UsageError(f"{label}: {text[len(where) + 2:]}") if label else err
 
 
 def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:

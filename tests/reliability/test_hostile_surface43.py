@@ -11,7 +11,9 @@ how); a refusal is one line naming the option or argument, with no --out left an
 - `train --set epochs=1 --set epochs=2`: the last one won without a word (run's --set refuses it); `--set
   out_dir=a --out b` trained into b, `--set device=cuda --device cpu`, `--set noise=… --noise …`, `--set
   sampler=… --sampler …` the same, the option winning; `--set =3` said "CONFIG: unknown key ''", blaming the
-  file. Refused, naming both;
+  file. Refused, naming both. A refused value given on the command line (`--device CUDA`, `--set epochs=abc`,
+  `--set bogus=1`) was blamed on the config file ("t.yaml: device: expected auto, cpu, …, got 'CUDA'"); the line
+  names the option;
 - `python -m depthkit` said "No module named depthkit.__main__"; `python -m depthkit.training` (the torchrun
   entry) printed click's three-line usage block ("Error: Missing argument 'CONFIG'"), took no -q, and a Ctrl-C
   while it imported was a KeyboardInterrupt traceback. Both run the `depthkit` command line now;
@@ -131,6 +133,18 @@ def test_train_set_that_disagrees_with_itself_or_an_option_is_refused(tmp_path, 
     one_line(invoke(tmp_path, "train", config, *args), 2, *[n.format(**{k[1:-1]: v for k, v in fill.items()})
                                                           for n in needles])
     assert not (tmp_path / "out").exists() and not (tmp_path / "b").exists()
+
+
+@pytest.mark.parametrize(("extra", "said"), [
+    (["--device", "CUDA"], "--device CUDA: device: expected auto, cpu, cuda or cuda:N, got 'CUDA'"),
+    (["--device", ""], "--device '': device must be a name"),
+    (["--set", "epochs=abc"], "--set 'epochs=abc': epochs must be a positive integer, got 'abc'"),
+    (["--set", "bogus=1"], "--set 'bogus=1': unknown key 'bogus'"),
+])
+def test_train_value_refused_from_the_command_line_names_the_option(tmp_path, config, extra, said):
+    """Was "…/t.yaml: device: expected …, got 'CUDA'" (the file says cpu)."""
+    line = one_line(invoke(tmp_path, "train", config, *extra), 2, said)
+    assert "t.yaml" not in line
 
 
 def test_train_set_given_twice_alike_is_taken(tmp_path, config):
