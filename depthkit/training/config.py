@@ -397,6 +397,11 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None,
         raise UsageError(f"{path}: no such training config file{shipped_hint(str(path))}" if problem == "not found"
                          else f"{path}: training config file {problem}")
     values = load_yaml(read_config_text(path, "training config"), str(path)) or {}
+    stages = values if isinstance(values, list) else values.get("stages") if isinstance(values, dict) else None
+    if isinstance(stages, list) and all(isinstance(s, dict) and ("stage" in s or "type" in s) for s in stages):
+        # was "unknown key 'inputs'; did you mean 'init'?" or "expected a mapping of training settings"
+        raise UsageError(f"{path}: is a pipeline file (a list of stages), not a training config: depthkit run "
+                         f"{path} (or depthkit validate {path})")
     if not isinstance(values, dict):
         raise UsageError(f"{path}: expected a mapping of training settings")
     values.update(overrides or {})

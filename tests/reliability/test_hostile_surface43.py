@@ -13,7 +13,9 @@ how); a refusal is one line naming the option or argument, with no --out left an
   sampler=… --sampler …` the same, the option winning; `--set =3` said "CONFIG: unknown key ''", blaming the
   file. Refused, naming both. A refused value given on the command line (`--device CUDA`, `--set epochs=abc`,
   `--set bogus=1`) was blamed on the config file ("t.yaml: device: expected auto, cpu, …, got 'CUDA'"); the line
-  names the option;
+  names the option. `depthkit train PIPELINE.yaml` (samples/room.yaml) said "unknown key 'inputs'; did you mean
+  'init'?" (a list of stages: "expected a mapping of training settings"); it says it is a pipeline file and how to
+  run it, as `depthkit run CONFIG.yaml` says the reverse;
 - `python -m depthkit` said "No module named depthkit.__main__"; `python -m depthkit.training` (the torchrun
   entry) printed click's three-line usage block ("Error: Missing argument 'CONFIG'"), took no -q, and a Ctrl-C
   while it imported was a KeyboardInterrupt traceback. Both run the `depthkit` command line now;
@@ -145,6 +147,14 @@ def test_train_value_refused_from_the_command_line_names_the_option(tmp_path, co
     """Was "…/t.yaml: device: expected …, got 'CUDA'" (the file says cpu)."""
     line = one_line(invoke(tmp_path, "train", config, *extra), 2, said)
     assert "t.yaml" not in line
+
+
+@pytest.mark.parametrize("pipeline", ["room", "linear"])
+def test_train_of_a_pipeline_file_says_it_is_one(tmp_path, pipeline):
+    """Was "…/room.yaml: unknown key 'inputs'; did you mean 'init'?" (a list: "expected a mapping …")."""
+    path = ROOM.parent / "room.yaml" if pipeline == "room" else tmp_path / "linear.yaml"
+    one_line(invoke(tmp_path, "train", path), 2, f"{path}: is a pipeline file (a list of stages), not a training "
+                                                 f"config: depthkit run {path}")
 
 
 def test_train_set_given_twice_alike_is_taken(tmp_path, config):
