@@ -41,9 +41,10 @@ def list_command(show_all: bool) -> None:
 
 @pipelines_group.command("show")
 @click.argument("name")
+@click.pass_context
 @reports_errors
-def show_command(name: str) -> None:
-    """Print a shipped pipeline's file (its path on stderr)."""
+def show_command(ctx: click.Context, name: str) -> None:
+    """Print a shipped pipeline's file (its path on stderr, unless -q)."""
     from depthkit.shipped import catalogue
 
     found = {e["name"]: e["path"] for e in catalogue()}
@@ -73,5 +74,7 @@ def show_command(name: str) -> None:
                                f"a shipped one ({shipped}); for a pipeline file use `depthkit validate FILE` or "
                                "`depthkit run FILE`", 2)
         raise CommandError(f"unknown shipped pipeline '{name}'; {shipped}", 2)
-    click.echo(str(path), err=True)
+    root = ctx.find_root().obj or {}
+    if not root.get("quiet"):  # -q: only errors on stderr (the path was printed all the same)
+        click.echo(str(path), err=True)
     click.echo(path.read_text(encoding="utf-8"), nl=False)

@@ -35,7 +35,9 @@ how); a refusal is one line naming the option or argument, with no --out left an
 - standard output in an encoding without '≥' (a Latin-1 locale, PYTHONIOENCODING=latin-1 or cp1252): `depthkit run
   --help` and `depthkit plugins show deform.smd` were "internal error (UnicodeEncodeError: 'latin-1' codec can't
   encode character '\\u2265' …)", exit 1, and `batch --out $'o\\xff'` the same after the whole batch had run; the
-  character is written as its \\u escape and a path's bytes as they are.
+  character is written as its \\u escape and a path's bytes as they are;
+- `depthkit -q pipelines show room` printed the file's path on stderr (every other command prints only errors
+  there under -q); the path is left out with -q.
 """
 from __future__ import annotations
 
@@ -50,9 +52,10 @@ from cases import child_env
 from cli_frames import digest, invoke
 from cli_result import SIGINT_AT_IMPORT, depthkit, one_line
 from cli_result import refused as refused_child
+from click.testing import CliRunner
 from tiny_inputs import write_gradient_frames, write_sequence
 
-from depthkit.cli.main import main  # noqa: F401 - the command line under test, imported as the tests' CliRunner does
+from depthkit.cli.main import main
 
 ROOM = Path(__file__).resolve().parents[2] / "samples" / "room"
 INPUTS = ["--rgb", ROOM / "rgb.png", "--sparse", ROOM / "sparse.csv", "--intrinsics", ROOM / "intrinsics.json"]
@@ -295,3 +298,14 @@ def test_a_non_utf8_out_on_a_latin1_stdout_is_printed_as_its_bytes(tmp_path):
                            "--samples", "10", "--no-meshes", "--out", out], capture_output=True, cwd=tmp_path,
                           env={**child_env(), "PYTHONIOENCODING": "latin-1"}, timeout=120)
     assert done.returncode == 0 and done.stdout == b"o\xff\n" and not done.stderr, done.stderr
+
+
+# -- (11) -q pipelines show --------------------------------------------------------------------------------------
+@pytest.mark.parametrize("args", [["pipelines", "show", "room"], ["pipelines", "room"], ["pipelines", "show", "room",
+                                                                                          "-q"]])
+def test_quiet_pipelines_show_prints_only_the_file(tmp_path, args):
+    """Was the path of samples/room.yaml on stderr, -q or not."""
+    result = invoke(tmp_path, *args)  # invoke gives -q first
+    assert result.exit_code == 0 and result.stderr == "" and result.stdout.startswith("# The main job"), result.stderr
+    loud = CliRunner().invoke(main, args[:3] if args[-1] == "-q" else args)
+    assert loud.exit_code == 0 and loud.stderr.strip().endswith("room.yaml")
