@@ -124,10 +124,14 @@ def _option_names(command: click.Command) -> set[str]:
             for name in p.opts + p.secondary_opts}
 
 
+def _is_global_flag(token: str) -> bool:
+    """Whether `token` is the group's -q/-v/--quiet/--verbose, or several of its short ones at once (-vv, -qv)."""
+    return token in GLOBAL_FLAGS or (len(token) > 1 and token[0] == "-" and set(token[1:]) <= {"q", "v"})
+
+
 def _is_option_name(token: str, command: click.Command) -> bool:
     """Whether `token` is one of `command`'s option names, the group's -q/-v (-vv…) or --help."""
-    return token in GLOBAL_FLAGS or token in ("-h", "--help") or token in _option_names(command) \
-        or (token.startswith("-v") and set(token[1:]) == {"v"})
+    return _is_global_flag(token) or token in ("-h", "--help") or token in _option_names(command)
 
 
 def _option_as_value(name: str, value: str) -> str:
@@ -319,9 +323,10 @@ class LazyGroup(click.Group):
         return None
 
     def hoist_global_flags(self, ctx: click.Context, args: list[str]) -> list[str]:
-        """`depthkit run … -q` as `depthkit -q run …`: -q/-v/-vv/--quiet/--verbose after the subcommand move before it.
+        """`depthkit run … -q` as `depthkit -q run …`: -q, -v, -vv, -qv, --quiet, --verbose after the command go first.
 
-        A token that is the value of one of the subcommand's options (`--out -q`) or follows `--` stays.
+        A token that follows `--` stays (one after an option that takes a value, `--out -q`, was refused first:
+        see `_repeated_in`).
         """
         i = next((n for n, a in enumerate(args) if not a.startswith("-")), None)
         if i is None or args[i] not in COMMANDS:
@@ -339,7 +344,7 @@ class LazyGroup(click.Group):
                 skip = False
             elif token in takes_value:
                 skip = True
-            elif token in GLOBAL_FLAGS or (token.startswith("-v") and set(token[1:]) == {"v"}):
+            elif _is_global_flag(token):  # -qv too (was "No such option '-q'")
                 hoisted.append(token)
                 continue
             kept.append(token)

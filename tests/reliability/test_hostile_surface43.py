@@ -37,7 +37,9 @@ how); a refusal is one line naming the option or argument, with no --out left an
   encode character '\\u2265' …)", exit 1, and `batch --out $'o\\xff'` the same after the whole batch had run; the
   character is written as its \\u escape and a path's bytes as they are;
 - `depthkit -q pipelines show room` printed the file's path on stderr (every other command prints only errors
-  there under -q); the path is left out with -q.
+  there under -q); the path is left out with -q;
+- `depthkit run … -qv` (the group's short flags together, after the command) said "No such option '-q'", where
+  `-q -v` there and `-qv` before the command are taken; it is taken too.
 """
 from __future__ import annotations
 
@@ -309,3 +311,12 @@ def test_quiet_pipelines_show_prints_only_the_file(tmp_path, args):
     assert result.exit_code == 0 and result.stderr == "" and result.stdout.startswith("# The main job"), result.stderr
     loud = CliRunner().invoke(main, args[:3] if args[-1] == "-q" else args)
     assert loud.exit_code == 0 and loud.stderr.strip().endswith("room.yaml")
+
+
+# -- (12) -qv after the subcommand -------------------------------------------------------------------------------
+@pytest.mark.parametrize("flags", ["-qv", "-vq"])
+def test_combined_short_flags_after_the_command_are_taken(tmp_path, flags):
+    """Was "No such option '-q'" (or '-v'), exit 2."""
+    result = CliRunner().invoke(main, ["validate", str(ROOM.parent / "room.yaml"), flags])
+    assert result.exit_code == 0 and result.stderr == "", result.output
+    assert result.stdout.startswith("1. segment.labels(")
