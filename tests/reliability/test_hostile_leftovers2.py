@@ -268,7 +268,8 @@ def test_the_shipped_and_published_intrinsics_files_read_without_a_warning(caplo
     from depthkit.datasets.layout import has_intrinsics, read_meta
 
     repo = Path(__file__).resolve().parents[2]
-    data = Path(os.environ.get("DEPTHKIT_DATA", repo.parent / "shared" / "data"))  # as tests/conftest.py's DATA
+    # as tests/conftest.py's DATA: an empty DEPTHKIT_DATA is the default (it was '.', and the count below failed)
+    data = Path(os.environ.get("DEPTHKIT_DATA") or repo.parent / "shared" / "data").absolute()
     files = sorted(repo.glob("samples/**/intrinsics.json")) + sorted(data.glob("*/intrinsics.json"))
     with caplog.at_level(logging.WARNING, logger="depthkit"):
         for path in files:
