@@ -18,6 +18,10 @@ class ShowByName(click.Group):
         self.entry_exists = entry_exists
 
     def resolve_command(self, ctx: click.Context, args: list[str]):
+        listing = self.commands.get("list")
+        if args and is_wildcard(args[0]) and listing is not None \
+                and any(isinstance(p, click.Argument) for p in listing.params):
+            return "list", listing, args  # `plugins 'deform.*'` showed "unknown deform plugin '*'"
         if args and args[0] not in self.commands and not args[0].startswith("-"):
             self.refuse_misspelled(ctx, args[0])
             if len(args) > 1 and not args[1].startswith("-") and not (self.entry_exists and self.entry_exists(args[0])):
@@ -35,6 +39,11 @@ class ShowByName(click.Group):
         if close and not (self.entry_exists is not None and self.entry_exists(name)):
             ctx.fail(f"No such command '{name}'. Did you mean '{close[0]}'? Commands: {', '.join(self.commands)}, or "
                      f"a name to show it")
+
+
+def is_wildcard(text: str) -> bool:
+    """Whether `text` is a shell wildcard (holds *, ? or [) rather than one name."""
+    return any(ch in text for ch in "*?[")
 
 
 def plugin_exists(name: str) -> bool:
@@ -81,6 +90,9 @@ def find_plugin(name: str):
     """Resolve `stage.name` or a bare `name` (must be unique across stages)."""
     from depthkit.registry import STAGES, get, list_plugins
 
+    if is_wildcard(name):  # was "unknown predict plugin '*'"
+        raise CommandError(f"'{name}' is a wildcard, and show shows one plugin: list the plugins it matches with "
+                           f"`depthkit plugins list '{name}'`", 2)
     if "." in name:
         stage, plugin = name.split(".", 1)
         if stage in STAGES:

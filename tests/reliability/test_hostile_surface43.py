@@ -21,7 +21,8 @@ how); a refusal is one line naming the option or argument, with no --out left an
   while it imported was a KeyboardInterrupt traceback. Both run the `depthkit` command line now;
 - `depthkit plugins list ''` (an empty PATTERN, an unset shell variable) printed nothing, exit 0; `plugins list
   predict` (a stage's name) said "no plugin matches 'predict'"; the first is refused, the second lists the
-  stage's plugins;
+  stage's plugins. `depthkit plugins 'deform.*'` (a wildcard where a name goes) and `plugins show 'deform.*'` said
+  "unknown deform plugin '*'"; the first lists the plugins it matches, the second says to use `plugins list`;
 - `DEPTHKIT_DEBUG=0` (or false, no, off) printed a bug's traceback, as `DEPTHKIT_DEBUG=1` does; it is off now;
 - `fuse --poses Estimate` (or `Dataset`, `estimat`: no such file) said "Estimate: unknown trajectory format '(no
   suffix)'", naming neither --poses nor the words it takes; it names both, and the word meant;
@@ -202,6 +203,15 @@ def test_ctrl_c_while_python_m_imports_is_one_line(tmp_path, module):
 def test_plugins_list_with_an_empty_pattern_is_refused(tmp_path, pattern):
     """Was no output at all, exit 0."""
     refused(tmp_path, ["plugins", "list", pattern], 2, f"PATTERN {pattern!r} is empty")
+
+
+def test_plugins_with_a_wildcard_lists_and_show_says_to_list(tmp_path):
+    """Both were "unknown deform plugin '*'", exit 2."""
+    result = invoke(tmp_path, "plugins", "deform.*")
+    assert result.exit_code == 0, result.output
+    assert [line.split()[0] for line in result.stdout.splitlines()] == ["deform.gmd", "deform.none", "deform.smd"]
+    refused(tmp_path, ["plugins", "show", "deform.*"], 2, "'deform.*' is a wildcard, and show shows one plugin",
+            "depthkit plugins list 'deform.*'")
 
 
 def test_plugins_list_of_a_stage_lists_its_plugins(tmp_path):
