@@ -42,7 +42,8 @@ def test_cuda_request_without_cuda(tmp_path):
     cfg.write_text("data: x\n")
     r = _run([str(cfg), "--device", "cuda"])
     assert r.exit_code == 2 and "CUDA is not available" in r.output and len(r.output.strip().splitlines()) == 1
-    assert f"{cfg}: device: 'cuda' requested" in r.output  # the line names the config, as 'mps' does
+    # the line names where 'cuda' came from: --device (the config says nothing of it), as 'mps' in a config names it
+    assert "--device cuda: device: 'cuda' requested" in r.output and str(cfg) not in r.output
 
 
 def test_unmatched_dataset_folder_names_the_file(tmp_path):
