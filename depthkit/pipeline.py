@@ -255,6 +255,7 @@ class Pipeline:
         # STAGE.PARAM or STAGE.PLUGIN.PARAM
         given: dict[tuple[int, str], tuple[str, Any]] = {}
         dropped: dict[tuple[int, str], tuple[str, str]] = {}  # set before a swap of its stage: (its text, the swap's)
+        swapped: dict[int, tuple[str, Any]] = {}  # stage index -> (the swap's text, the plugin name)
         for text in overrides:
             if "=" not in text:
                 raise UsageError(f"--set {text!r}: expected STAGE.PARAM=VALUE (e.g. deform.iterations=20) or "
@@ -274,6 +275,11 @@ class Pipeline:
                     raise UsageError(f"--set {text!r}: the pipeline has {len(matches)} {parts[0]} stages ({keys}); "
                                      f"name the one to swap: --set {parts[0]}.{kinds[0]}={raw.strip()}")
                 name = value if isinstance(value, str) else raw.strip()  # str(value) made `null` 'None'
+                for i in matches:  # `--set predict=linear --set predict=nearest`: the last one won
+                    if i in swapped and swapped[i][1] != name:
+                        raise UsageError(f"--set {swapped[i][0]!r} and --set {text!r} swap the same stage to "
+                                         "different plugins; give one")
+                    swapped[i] = (text, name)
                 for i in matches:
                     self.stages[i].plugin, self.stages[i].params = name, {}
                 for target in [t for t in given if t[0] in matches]:  # a swap starts afresh

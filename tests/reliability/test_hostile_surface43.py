@@ -16,6 +16,9 @@ how); a refusal is one line naming the option or argument, with no --out left an
   names the option. `depthkit train PIPELINE.yaml` (samples/room.yaml) said "unknown key 'inputs'; did you mean
   'init'?" (a list of stages: "expected a mapping of training settings"); it says it is a pipeline file and how to
   run it, as `depthkit run CONFIG.yaml` says the reverse;
+- `--set predict=linear --set predict=nearest` (one stage swapped twice, to different plugins): the last swap
+  won without a word, where one parameter set twice is refused; refused, naming both (the same swap twice stays
+  taken);
 - `python -m depthkit` said "No module named depthkit.__main__"; `python -m depthkit.training` (the torchrun
   entry) printed click's three-line usage block ("Error: Missing argument 'CONFIG'"), took no -q, and a Ctrl-C
   while it imported was a KeyboardInterrupt traceback. Both run the `depthkit` command line now;
@@ -166,6 +169,25 @@ def test_train_of_a_pipeline_file_says_it_is_one(tmp_path, pipeline):
 def test_train_set_given_twice_alike_is_taken(tmp_path, config):
     """The same value twice is no conflict (as run's --set): the line is about the missing data folder."""
     one_line(invoke(tmp_path, "train", config, "--set", "epochs=2", "--set", "epochs=2"), 1, "frames")
+
+
+# -- (2b) --set swapping one stage twice ------------------------------------------------------------------------
+@pytest.mark.parametrize(("command", "swaps"), [
+    ("validate", ["predict=nearest", "predict=linear"]),
+    ("run", ["predict=nearest", "predict.nearest=linear"]),
+])
+def test_set_swapping_one_stage_to_two_plugins_is_refused(tmp_path, command, swaps):
+    """Was exit 0 with the last plugin (predict.linear) and no word."""
+    extra = [*INPUTS, "--out", tmp_path / "out"] if command == "run" else []
+    sets = [a for swap in swaps for a in ("--set", swap)]
+    refused(tmp_path, [command, tmp_path / "linear.yaml", *extra, *sets], 2,
+            f"--set '{swaps[0]}' and --set '{swaps[1]}' swap the same stage to different plugins")
+
+
+def test_set_with_the_same_swap_twice_is_taken(tmp_path):
+    result = invoke(tmp_path, "validate", tmp_path / "linear.yaml", "--set", "predict=nearest", "--set",
+                    "predict=nearest")
+    assert result.exit_code == 0 and result.stdout.startswith("1. predict.nearest("), result.output
 
 
 # -- (3) python -m depthkit, python -m depthkit.training ---------------------------------------------------------
