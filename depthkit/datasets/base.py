@@ -488,7 +488,7 @@ def check_out_outside_layout(dataset: Any, out_dir: str | Path) -> None:
     names = layout_folders(str(getattr(dataset, "kind", "")))
     if root is None or not names:
         return
-    real_root, real_out = os.path.realpath(root), os.path.realpath(os.path.abspath(out_dir))
+    real_root, real_out = os.path.realpath(root), os.path.realpath(out_dir)
     if not real_out.startswith(real_root.rstrip(os.sep) + os.sep):
         return
     first = Path(os.path.relpath(real_out, real_root)).parts[0]

@@ -81,7 +81,43 @@ def is_staging_name(name: str) -> bool:
 
 # -- checks --------------------------------------------------------------------
 def _real(path: str | os.PathLike) -> str:
-    return os.path.realpath(os.path.abspath(os.fspath(path)))
+    """`path` absolute with every symbolic link resolved, as the kernel resolves it (`L/../x` lies beside L's
+    target; `os.path.abspath` first would cut `L/..` as text and name `./x`)."""
+    return os.path.realpath(os.fspath(path))
+
+
+def physical(path: str | os.PathLike) -> Path:
+    """`path` absolute as the kernel resolves it, the last name kept as given (a link `--out` stays the link).
+
+    Every link before the last name is followed, so `L/../x` is beside the target of the link L, where
+    `mkdir L/../x` makes it; `os.path.abspath` cuts `L/..` as text and gave `./x`, a folder the user did not
+    name, whose checks then guarded the wrong place. Folders still to be made are appended as named; a broken
+    or looping link on the way (or `..` below a folder still to be made) leaves the path as `abspath` gives it,
+    for the checks to say what is wrong.
+
+    >>> import tempfile
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     os.mkdir(f"{tmp}/a"); os.symlink(f"{tmp}/a", f"{tmp}/L")
+    ...     physical(f"{tmp}/L/../new/x/") == Path(os.path.realpath(tmp), "new", "x")
+    True
+    """
+    text = os.fspath(path)
+    head, name = os.path.split(text.rstrip(os.sep) or text)
+    if name in (os.curdir, os.pardir):
+        head, name = text, ""
+    here = head or os.curdir
+    missing: list[str] = []
+    while True:
+        try:
+            base = os.path.realpath(here, strict=True)
+            break
+        except OSError:
+            here, part = os.path.split(here.rstrip(os.sep) or here)
+            if not part or part == os.pardir or os.path.lexists(os.path.join(here or os.curdir, part)):
+                return Path(os.path.abspath(text))
+            missing.insert(0, part)
+            here = here or os.curdir
+    return Path(base, *missing, name) if name else Path(base, *missing)
 
 
 def _broken_manifest(folder: str) -> Path | None:
@@ -124,7 +160,7 @@ def _read_only(path: str | os.PathLike) -> bool:
 
 def nearest_existing(path: str | os.PathLike) -> Path:
     """`path` (absolute) or its nearest ancestor that exists: where a folder for it would be made."""
-    here = Path(os.path.abspath(os.fspath(path)))
+    here = physical(path)
     while not os.path.lexists(here) and here != here.parent:
         here = here.parent
     return here
@@ -182,7 +218,7 @@ def check_writable_parent(path: str | os.PathLike, option: str, inside: bool = F
     written (permissions, a read-only file system). For files and folders alike."""
     text = os.fspath(path)
     shown = _show(text)
-    here = Path(os.path.abspath(text))
+    here = physical(text)
     ancestor = nearest_existing(here if inside and here.is_dir() else here.parent)
     if not os.path.isdir(ancestor):
         what = _link_note(ancestor).strip(" ()") or "a file"
@@ -234,7 +270,7 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
     for f in inputs:
         if f is None or os.fspath(f) == "" or (gone and not os.path.isabs(os.fspath(f))):
             continue
-        folder = _real(os.path.dirname(os.path.abspath(os.fspath(f))))
+        folder = _real(os.path.dirname(os.fspath(f)) or os.curdir)
         if _inside(folder, real_out) or _inside(_real(f), real_out):
             raise UsageError(f"{option} {shown}: would replace the folder holding the input {_show(f)}; "
                              f"write to another folder")
@@ -273,14 +309,14 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
             if unknown:
                 raise UsageError(f"{option} {shown}: lies inside the input folder {_show(inside_tree)} and holds files "
                                  f"depthkit did not write ({_show(unknown[0])}), which may be the input's; even "
-                                 f"--overwrite does not replace it there: write to a new folder")
+                                 f"{_overwrite_flag(option)} does not replace it there: write to a new folder")
         if not overwrite:
             unknown = unknown_files(text)
             if unknown:
                 first = _entry_shown(text, unknown[0])
                 more = f"{',' if first != _show(unknown[0]) else ''} and {len(unknown) - 1} more" \
                     if len(unknown) > 1 else ""
-                flag = "--overwrite" if option.startswith("--") else "overwrite=True"
+                flag = _overwrite_flag(option)
                 broken = _broken_manifest(text)
                 why = (f"; {_show(broken)} is not a valid depthkit manifest, so they cannot be told from yours"
                        if broken is not None else "")
@@ -292,6 +328,12 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
             if not os.access(dirpath, os.W_OK | os.X_OK | os.R_OK):
                 raise UsageError(f"{option} {shown}: cannot replace it: {_show(dirpath)} is not writable")
     return path
+
+
+def _overwrite_flag(option: str) -> str:
+    """How the caller that named its folder `option` asks for a replacement: `--overwrite`, or `overwrite=True`
+    (a Python keyword)."""
+    return "--overwrite" if option.startswith("--") else "overwrite=True"
 
 
 def _entry_shown(folder: str, rel: str) -> str:
@@ -317,7 +359,7 @@ def busy_writer(path: str | os.PathLike) -> tuple[Path, int] | None:
     inside it, took the outputs from under a command that then said it had written them."""
     from depthkit.runner.folder import owner_in, running_owner
 
-    here = Path(os.path.abspath(path))
+    here = physical(path)
     for folder in (here, *here.parents):
         pid = owner_in(claim_path(folder)) if folder != folder.parent else -1  # read, never locked: see claim_folder
         if pid < 0 or pid == os.getpid():
@@ -452,7 +494,7 @@ _CLAIMS: dict[Path, list[Any]] = {}
 def claim_path(target: str | os.PathLike) -> Path:
     """The claim file of the output folder `target`: `.<name>.depthkit-claim` beside it (so it stays in place
     while a staged run swaps `target` as a whole)."""
-    here = Path(os.path.abspath(os.fspath(target)))
+    here = physical(target)
     return here.parent / f".{hidden_stem(here.name)}{CLAIM_TAG}"
 
 
@@ -576,7 +618,7 @@ def recover_stale(target: str | os.PathLike) -> list[Path]:
     (`.<name>.depthkit-old-<pid>-…`, left only when a run died between the two
     renames of the fallback swap) is put back when `target` is missing, else removed.
     """
-    target = Path(os.path.abspath(os.fspath(target)))
+    target = physical(target)
     parent, name = target.parent, hidden_stem(target.name)
     done: list[Path] = []
     try:
@@ -712,7 +754,7 @@ class StagedFolder:
         target = os.fspath(target)
         if os.path.islink(target) and os.path.isdir(target):
             target = os.path.realpath(target)  # keep the user's link; replace what it points to
-        self.target = Path(os.path.abspath(target))
+        self.target = physical(target)
         self.kind = kind
         self.inputs = inputs if isinstance(inputs, Mapping) else list(inputs)
         self.config: dict[str, Any] = dict(config or {})

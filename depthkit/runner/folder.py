@@ -231,7 +231,9 @@ class RunFolder:
         self.overwrite = overwrite
         if str(out).strip() == "":
             raise UsageError("--out: empty path; give the folder to write to")
-        self.out = Path(out).absolute()
+        from depthkit.io.outfolder import physical
+
+        self.out = physical(out)  # `L/../x` where the kernel puts it, as the checks of --out see it
         self.given = out
         self.files = [p for p in protected_files if p]
         self.trees = [p for p in protected_trees if p]
