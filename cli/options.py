@@ -181,13 +181,17 @@ def check_mesh_options(stages: list[tuple[str, tuple[str, ...]]], simplify: dict
     """A usage error for --simplify, --target-faces or --min-piece-faces when no stage of the pipeline makes meshes
     (`stages`: each stage's qualified name and the fields it provides). They were ignored: exit 0 and "meshes 0 -> 0
     faces"."""
-    if not simplify or any({"meshes", "meshes_deformed"} & set(provides) for _, provides in stages):
+    from depthkit.errors import UsageError
+    from depthkit.io.outputs import check_meshes_made
+
+    if not simplify:
         return
     given = next(flag for flag, key in (("--simplify", "ratio"), ("--target-faces", "target_faces"),
                                         ("--min-piece-faces", "min_component_faces")) if simplify.get(key))
-    raise click.UsageError(f"{given}: shapes the exported meshes, and no stage of the pipeline makes any (stages: "
-                           f"{', '.join(name for name, _ in stages)}); drop {given}, or add triangulate and deform "
-                           "stages")
+    try:
+        check_meshes_made(stages, given)
+    except UsageError as err:  # click's kind: its line points at the command's --help
+        raise click.UsageError(str(err)) from None
 
 
 def sampler_options(with_count: bool = False) -> Callable[[Callable], Callable]:

@@ -95,6 +95,7 @@ class Completion:
             raise UsageError(f"save: unknown keyword argument {unknown[0]!r} (keywords: overwrite, meshes, "
                              f"{', '.join(SAVE_FILES)})")
         check_save_files(files, bool(meshes))
+        check_save_meshes(files.get("simplify"), self.pipeline)
         from depthkit.io.paths import check_resolvable, import_native_without_cwd
 
         check_resolvable(out_dir, "out_dir")
@@ -169,6 +170,17 @@ def check_save_files(files: dict[str, Any], meshes: bool) -> None:
         raise UsageError("simplify: give 'ratio' or 'target_faces', not both")
     if not meshes and any(simplify.get(k) for k in SIMPLIFY_KEYS):
         raise UsageError("simplify: shapes the exported meshes, and meshes=False writes none; give one of them")
+
+
+def check_save_meshes(simplify: dict[str, Any] | None, pipeline: Any) -> None:
+    """UsageError for a `simplify` asked of a pipeline that makes no mesh (`--simplify` there is refused): it was
+    ignored, the folder written and metrics.json said "faces_before: 0, faces_after: 0"."""
+    from depthkit.io.outputs import check_meshes_made
+    from depthkit.registry import get
+
+    if simplify and any(simplify.get(k) for k in SIMPLIFY_KEYS):
+        check_meshes_made([(f"{s.stage}.{s.plugin}", tuple(get(s.stage, s.plugin).provides))
+                           for s in pipeline.stages], "simplify")
 
 
 def _required(value: Any, name: str, expected: str) -> None:

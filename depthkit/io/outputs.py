@@ -24,6 +24,7 @@ Files:
 """
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -103,6 +104,26 @@ def object_list(frame: Frame, meshes: bool = True) -> list[dict[str, Any]]:
             "faces": 0 if mesh is None else len(mesh.triangles),
         })
     return out
+
+
+#: The frame fields that hold meshes (`--simplify`, `--target-faces` and `--min-piece-faces` shape them).
+MESH_FIELDS = frozenset({"meshes", "meshes_deformed"})
+
+
+def makes_meshes(provides: Iterable[Iterable[str]]) -> bool:
+    """Whether a pipeline whose stages provide these fields (one iterable per stage) makes meshes to export."""
+    return any(MESH_FIELDS & set(fields) for fields in provides)
+
+
+def check_meshes_made(stages: list[tuple[str, tuple[str, ...]]], what: str) -> None:
+    """A UsageError naming `what` (an option that shapes the exported meshes) when no stage makes meshes
+    (`stages`: each stage's qualified name and the fields it provides): it would be ignored."""
+    if makes_meshes(provides for _, provides in stages):
+        return
+    from depthkit.errors import UsageError
+
+    raise UsageError(f"{what}: shapes the exported meshes, and no stage of the pipeline makes any (stages: "
+                     f"{', '.join(name for name, _ in stages)}); drop {what}, or add triangulate and deform stages")
 
 
 def simplify_final_meshes(frame: Frame, simplify: dict[str, Any]) -> dict[str, Any]:
