@@ -91,12 +91,20 @@ class FuseResult:
         return {"metrics": self.metrics, "timings": self.timings}
 
     def save(self, out_dir: str | Path, overwrite: bool = False) -> Path:
-        """Write the output folder (staged and swapped in whole; see `depthkit.io.outfolder`)."""
+        """Write the output folder (staged and swapped in whole; see `depthkit.io.outfolder`). The dataset `fuse`
+        read and its trajectory file are refused as `out_dir` (or inside it), even with `overwrite`, as `fuse`'s own
+        `out_dir` is: `overwrite=True` replaced the dataset folder with the fused scene."""
+        import os
+
         from depthkit.io.outfolder import prepare_output
         from depthkit.io.paths import check_resolvable
 
         check_resolvable(out_dir, "out_dir")  # the current folder removed: not an OSError from os.path.abspath
-        with prepare_output(out_dir, kind="fuse", overwrite=overwrite, config=self.metrics.get("config", {})) as staged:
+        config = self.metrics.get("config", {})
+        trees = [config["dataset"]] if config.get("dataset") else []
+        inputs = [config["poses"]] if config.get("poses") and os.path.isfile(str(config["poses"])) else []
+        with prepare_output(out_dir, kind="fuse", inputs=inputs, trees=trees, overwrite=overwrite, config=config,
+                            option="out_dir") as staged:
             write_fused(self, staged.path)
         return staged.target
 
