@@ -247,11 +247,12 @@ def write_reference_inputs(out: Path, frame: Frame) -> list[Path]:
     return written
 
 
-def rerun_inputs(frame: Frame) -> dict[str, Any]:
+def rerun_inputs(frame: Frame, png_scale: float | None = None) -> dict[str, Any]:
     """The `inputs` of an output folder's `pipeline.yaml`: this folder's files, and the depth-PNG convention.
 
-    `gt_scale` (or `sparse_scale` without ground truth) carries the frame's depth-PNG scale: the files
-    here are metres (`.npy`, CSV), so the scale only sets the convention `depth.png` is written in.
+    `gt_scale` (or `sparse_scale` without ground truth) carries the scale `depth.png` was written at (`png_scale`,
+    else the frame's convention): the files here are metres (`.npy`, CSV), so the scale only sets the convention
+    the rerun's `depth.png` is written in. A `--depth-png-scale 256` run's rerun wrote millimetres.
     """
     from depthkit.io.images import PNG_LABEL_MAX
 
@@ -260,7 +261,7 @@ def rerun_inputs(frame: Frame) -> dict[str, Any]:
         inputs["gt"] = "gt.npy"
     if frame.gt_labels is not None:
         inputs["labels"] = "gt_labels.png" if int(frame.gt_labels.max(initial=0)) <= PNG_LABEL_MAX else "gt_labels.npy"
-    scale = frame.aux.get("depth_png_scale")
+    scale = png_scale if png_scale is not None else frame.aux.get("depth_png_scale")
     if scale and float(scale) != DEFAULT_PNG_SCALE:
         inputs["gt_scale" if frame.gt is not None else "sparse_scale"] = float(scale)
     return inputs
@@ -281,15 +282,15 @@ def absolute_file_params(stages: list[dict[str, Any]], name: str) -> list[dict[s
     return [{**stage, "params": {k: file_of(v) for k, v in stage.get("params", {}).items()}} for stage in stages]
 
 
-def write_pipeline_yaml(out: Path, frame: Frame) -> Path | None:
+def write_pipeline_yaml(out: Path, frame: Frame, png_scale: float | None = None) -> Path | None:
     """`pipeline.yaml`: the resolved pipeline `Pipeline.run` left in `frame.aux["pipeline"]`, inputs = this folder's
-    files."""
+    files (and `png_scale`, the scale depth.png was written at: see `rerun_inputs`)."""
     import yaml
 
     stages = frame.aux.get("pipeline")
     if not stages:
         return None
-    inputs = rerun_inputs(frame)
+    inputs = rerun_inputs(frame, png_scale)
     data = {"inputs": inputs, "stages": absolute_file_params(stages, frame.name)}
     names = ", ".join(v for k, v in inputs.items() if not k.endswith("_scale"))
     head = (f"# depthkit: the resolved pipeline of frame {frame.name} (every parameter, defaults included).\n"

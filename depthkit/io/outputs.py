@@ -285,7 +285,7 @@ def _write_all(frame: Frame, out: Path, meshes: bool, png_scale: float | None = 
     written.append(exports.write_rgb(out, frame))
     written.append(exports.write_sparse_csv(out, frame))
     written.extend(exports.write_reference_inputs(out, frame))
-    pipeline_yaml = exports.write_pipeline_yaml(out, frame)
+    pipeline_yaml = exports.write_pipeline_yaml(out, frame, scale)
     if pipeline_yaml is not None:
         written.append(pipeline_yaml)
     if point_clouds:
