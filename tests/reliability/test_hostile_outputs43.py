@@ -1,0 +1,146 @@
+"""Hostile output places and export options (round 43): what depthkit writes and where, through the command line in
+process (CliRunner) and the Python API; each case was a defect before (the docstring of each test says how). A
+refusal is one line naming the option or argument, with no output folder left and the inputs unchanged.
+
+- `--out L/../x` where L is a symbolic link to a folder: the run wrote `./x` (the text `L/..` cut away, as
+  `os.path.abspath` does), where `mkdir L/../x` makes `x` beside L's target; its checks looked at `./x` too, so
+  inputs read as `--rgb L/../inp/rgb.png` (the kernel reads them in L's target's parent) did not protect their
+  folder: `--out <that folder> --overwrite` replaced the user's inputs with the outputs (exit 0), and `batch
+  --out L/../x` failed with "cannot write there (.../manifest.json: No such file or directory)". Every output
+  path is now taken as the kernel resolves it: the run writes beside L's target, the inputs' folder is refused;
+- `Completion.save(simplify={"ratio": 0.5})` on a pipeline that makes no mesh: taken, the folder written and
+  metrics.json said "faces_before: 0, faces_after: 0" (`--simplify` there is refused); one UsageError naming
+  simplify and the stages, as the command line says it;
+- `FuseResult.save(dataset_folder, overwrite=True)` (the result of `depthkit.fuse(pipe, dataset)`): the fused
+  sequence's own folder was replaced by the fused scene (its RGB, depth and trajectory lost), and the line
+  without overwrite said "--out ...: pass --overwrite". The dataset (and a trajectory file it read) is refused as
+  `out_dir` or inside it, as `fuse(..., out_dir)` refuses it, in the API's words (`out_dir`, `overwrite=True`);
+- `run --depth-png-scale 256`, then `run OUT/pipeline.yaml --out OTHER` ("repeats the run"): the rerun's depth.png
+  was in millimetres, four times the numbers of the first, without a word; pipeline.yaml's inputs carry the scale
+  depth.png was written at (as they carried a dataset's own convention), so the two depth.png are the same.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from cli_frames import digest, invoke
+from cli_result import one_line
+from tiny_inputs import write_gradient_frames, write_sequence
+
+W, H = 32, 24
+
+
+def _frame(folder: Path) -> Path:
+    """rgb.png, sparse.csv (every 4th pixel of a tilted plane 2 m away) and k.json in `folder`."""
+    from depthkit.io.images import write_png
+
+    folder.mkdir(parents=True)
+    v, u = np.mgrid[0:H, 0:W]
+    write_png(folder / "rgb.png", np.dstack([u * 8, v * 10, np.full_like(u, 90)]).astype(np.uint8))
+    rows = [f"{x},{y},{2.0 + 0.01 * x + 0.005 * y:.4f}" for y in range(0, H, 4) for x in range(0, W, 4)]
+    (folder / "sparse.csv").write_text("u,v,depth\n" + "\n".join(rows) + "\n")
+    (folder / "k.json").write_text(json.dumps({"fx": 40.0, "fy": 40.0, "cx": (W - 1) / 2, "cy": (H - 1) / 2,
+                                               "width": W, "height": H}))
+    return folder
+
+
+def _inputs(folder: str) -> list[str]:
+    return ["--rgb", f"{folder}/rgb.png", "--sparse", f"{folder}/sparse.csv", "--intrinsics", f"{folder}/k.json"]
+
+
+# -- (1) `..` after a symbolic link -----------------------------------------------------------------------------------
+@pytest.fixture
+def linked(tmp_path, monkeypatch):
+    """tmp_path/phys/data/{deep, inp (a frame)} and tmp_path/L -> phys/data/deep; the current folder is tmp_path."""
+    data = tmp_path / "phys" / "data"
+    (data / "deep").mkdir(parents=True)
+    _frame(data / "inp")
+    (tmp_path / "L").symlink_to(data / "deep")
+    monkeypatch.chdir(tmp_path)
+    return data
+
+
+def test_an_out_with_dot_dot_after_a_link_is_written_where_the_kernel_puts_it(tmp_path, linked):
+    """Was written to ./x, a folder the user never named (`mkdir L/../x` makes phys/data/x)."""
+    result = invoke(tmp_path, "run", tmp_path / "linear.yaml", *_inputs("L/../inp"), "--out", "L/../x")
+    assert result.exit_code == 0, result.output
+    assert (linked / "x" / "depth.npy").is_file() and not (tmp_path / "x").exists()
+
+
+def test_inputs_read_through_dot_dot_after_a_link_protect_their_folder(tmp_path, linked):
+    """Was exit 0 with --overwrite: the input folder phys/data/inp replaced by the outputs (k.json lost)."""
+    before = digest(linked / "inp")
+    line = one_line(invoke(tmp_path, "run", tmp_path / "linear.yaml", *_inputs("L/../inp"), "--out",
+                           linked / "inp", "--overwrite"), 2, "would replace the folder holding the input")
+    assert "L/../inp/rgb.png" in line and digest(linked / "inp") == before
+
+
+def test_batch_into_an_out_with_dot_dot_after_a_link_runs(tmp_path, linked):
+    """Was "--out L/../b: cannot write there (.../L/../b/manifest.json: cannot write it (No such file or
+    directory))", exit 1."""
+    write_gradient_frames(tmp_path / "ds", 2)
+    args = ["batch", tmp_path / "linear.yaml", "--dataset", tmp_path / "ds", "--out", "L/../b"]
+    result = invoke(tmp_path, *args)
+    assert result.exit_code == 0, result.output
+    assert (linked / "b" / "0001" / "depth.npy").is_file() and not (tmp_path / "b").exists()
+    assert invoke(tmp_path, *args, "--resume").exit_code == 0  # the folder it wrote is the one it continues
+
+
+# -- (2) Completion.save(simplify=...) on a pipeline without meshes ---------------------------------------------------
+def test_save_refuses_simplify_when_the_pipeline_makes_no_mesh(tmp_path):
+    """Was taken: the folder written, metrics.json `mesh_simplification` 0 -> 0 faces."""
+    from api_frame import LIN, RGB, SP, K
+
+    import depthkit
+    from depthkit.errors import UsageError
+
+    result = depthkit.complete(RGB, SP, K, pipeline=LIN)
+    for simplify in ({"ratio": 0.5}, {"target_faces": 10}, {"min_component_faces": 3}):
+        with pytest.raises(UsageError, match=r"^simplify: shapes the exported meshes, and no stage of the pipeline "
+                                             r"makes any \(stages: predict.linear\)"):
+            result.save(tmp_path / "out", simplify=simplify)
+        assert not (tmp_path / "out").exists()
+    assert (tmp_path / "out") in [p.parent for p in result.save(tmp_path / "out", simplify={"ratio": None})]
+
+
+# -- (3) FuseResult.save into the dataset it fused --------------------------------------------------------------------
+def test_a_fused_result_is_never_saved_over_its_dataset(tmp_path):
+    """Was: save(seq, overwrite=True) replaced the sequence folder with the fused scene; save(seq) said "--out"."""
+    import depthkit
+    from depthkit.errors import UsageError
+    from depthkit.fusion import FusionSettings
+
+    seq, _ = write_sequence(tmp_path)
+    before = digest(seq)
+    result = depthkit.fuse([{"stage": "predict", "plugin": "linear"}], seq, settings=FusionSettings(min_views=1),
+                           progress=False)
+    for target, overwrite, needle in ((seq, True, "would replace the input folder"),
+                                      (seq, False, "would replace the input folder"),
+                                      (tmp_path, True, "would replace the input folder"),
+                                      (seq / "rgb", True, "even overwrite=True does not replace it there")):
+        with pytest.raises(UsageError, match=f"^out_dir {target}: ") as err:
+            result.save(target, overwrite=overwrite)
+        assert needle in str(err.value) and "--" not in str(err.value)
+    assert digest(seq) == before and sorted(os.listdir(tmp_path)) == ["seq"]
+    assert (result.save(tmp_path / "fused") / "scene.ply").is_file()
+
+
+# -- (4) pipeline.yaml of a run with --depth-png-scale ---------------------------------------------------------------
+def test_the_rerun_of_pipeline_yaml_writes_depth_png_at_the_scale_of_the_run(tmp_path):
+    """`run --depth-png-scale 256` then `run OUT/pipeline.yaml`: the rerun's depth.png was in millimetres (its
+    metrics.json said depth_png_scale 1000), not the 1/256 m of the run it repeats."""
+    import cv2
+
+    _frame(tmp_path / "in")
+    first = invoke(tmp_path, "run", tmp_path / "linear.yaml", *_inputs(str(tmp_path / "in")), "--out",
+                   tmp_path / "a", "--depth-png-scale", "256")
+    assert first.exit_code == 0, first.output
+    again = invoke(tmp_path, "run", tmp_path / "a" / "pipeline.yaml", "--out", tmp_path / "b")
+    assert again.exit_code == 0, again.output
+    png = [cv2.imread(str(tmp_path / d / "depth.png"), cv2.IMREAD_UNCHANGED) for d in "ab"]
+    assert np.array_equal(png[0], png[1]) and 500 < png[0].max() < 650  # 2.0 .. 2.4 m x 256, not mm
+    assert json.loads((tmp_path / "b" / "metrics.json").read_text())["depth_png_scale"] == 256.0
