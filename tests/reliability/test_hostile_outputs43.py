@@ -17,7 +17,10 @@ refusal is one line naming the option or argument, with no output folder left an
   `out_dir` or inside it, as `fuse(..., out_dir)` refuses it, in the API's words (`out_dir`, `overwrite=True`);
 - `run --depth-png-scale 256`, then `run OUT/pipeline.yaml --out OTHER` ("repeats the run"): the rerun's depth.png
   was in millimetres, four times the numbers of the first, without a word; pipeline.yaml's inputs carry the scale
-  depth.png was written at (as they carried a dataset's own convention), so the two depth.png are the same.
+  depth.png was written at (as they carried a dataset's own convention), so the two depth.png are the same;
+- a frame named "n<newline>l" (a file name may hold any byte but / and NUL) broke batch's progress line in two, in a
+  log file too, and an ESC in a name reached the terminal as an escape sequence; control characters of the line
+  are shown as their escapes (`n\\nl`), so every progress line is whole.
 """
 from __future__ import annotations
 
@@ -144,3 +147,23 @@ def test_the_rerun_of_pipeline_yaml_writes_depth_png_at_the_scale_of_the_run(tmp
     png = [cv2.imread(str(tmp_path / d / "depth.png"), cv2.IMREAD_UNCHANGED) for d in "ab"]
     assert np.array_equal(png[0], png[1]) and 500 < png[0].max() < 650  # 2.0 .. 2.4 m x 256, not mm
     assert json.loads((tmp_path / "b" / "metrics.json").read_text())["depth_png_scale"] == 256.0
+
+
+# -- (5) a frame name with control characters on the progress line ----------------------------------------------------
+def test_a_frame_name_with_a_newline_or_escape_keeps_each_progress_line_whole(tmp_path):
+    """A frame "n<newline>l" printed "batch: [...] 2/3 ... n" and a line "l" (and an ESC reached the terminal)."""
+    from click.testing import CliRunner
+
+    from depthkit.cli.main import main
+
+    ds = write_gradient_frames(tmp_path / "ds", 2)
+    for sub in ("rgb", "depth"):
+        (ds / sub / "0001.png").rename(ds / sub / "n\nl\x1b[2J.png")
+    (tmp_path / "linear.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    result = CliRunner().invoke(main, ["batch", str(tmp_path / "linear.yaml"), "--dataset", str(ds), "--out",
+                                       str(tmp_path / "out"), "--no-meshes"])
+    assert result.exit_code == 0, result.output
+    lines = result.stderr.splitlines()
+    assert all(ln.startswith(("batch: ", "depthkit: ")) for ln in lines), lines
+    assert any(ln.endswith("  n\\nl\\x1b[2J") for ln in lines) and "\x1b" not in result.stderr
+    assert (tmp_path / "out" / "n\nl\x1b[2J" / "depth.npy").is_file()
