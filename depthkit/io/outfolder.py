@@ -232,10 +232,14 @@ def check_writable_parent(path: str | os.PathLike, option: str, inside: bool = F
 def check_unexpanded_home(text: str, option: str) -> None:
     """A one-line UsageError for a path that starts with a `~` nobody expanded (`--out=~/runs/a`: a shell expands
     `~` only at the start of a word, not after `=`), which would make a folder named `~` in the current folder;
-    one that exists here already is taken as meant."""
+    one that exists here already is taken as meant. A Python caller (an `option` that is no `--flag`) is told to
+    expand it: "write '--out ~/x' with a space" named a shell the caller never used."""
     head = text.split("/", 1)[0]
     if not head.startswith("~") or os.path.isdir(head):
         return
+    if not option.startswith("--"):
+        raise UsageError(f"{option} {_show(text)}: starts with '~', which Python does not expand to a home folder; "
+                         f"pass os.path.expanduser({_show(text)!r}), or the full path")
     raise UsageError(f"{option} {_show(text)}: starts with '~', which was not expanded to a home folder (a shell "
                      f"expands it only at the start of a word, not after '='): write '{option} {_show(text)}' with a "
                      f"space, or the full path")
@@ -261,8 +265,10 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
     text = "" if out is None else os.fspath(out)
     if not text.strip():
         raise UsageError(f"{option}: empty path; give the folder to write to")
-    from depthkit.io.paths import check_resolvable, cwd_gone
+    from depthkit.io.paths import NUL_PROBLEM, check_resolvable, cwd_gone, has_nul
 
+    if has_nul(text):  # every system call refuses it: it was "ValueError: embedded null byte"
+        raise UsageError(f"{option} {text!r}: {NUL_PROBLEM}")
     check_resolvable(text, option)  # the current folder removed: a relative --out cannot be placed
     gone = cwd_gone()  # then a relative input or tree (read before the folder went) cannot be placed either
     shown = _show(text)

@@ -127,12 +127,24 @@ def check_resolvable(path: object, what: str, error: type[Exception] | None = No
         raise (error or DataError)(line)
 
 
+#: What a path holding a NUL byte is (every system call refuses it: Python raised "ValueError: embedded null byte").
+NUL_PROBLEM = "holds a NUL byte (\\x00), which no file or folder name can hold"
+
+
+def has_nul(path: str | bytes | os.PathLike) -> bool:
+    """True when `path` holds a NUL byte (a Python caller's string; a command line cannot pass one)."""
+    text = os.fspath(path)
+    return (b"\0" if isinstance(text, bytes) else "\0") in text
+
+
 def file_problem(path: str | os.PathLike) -> str | None:
     """None for a readable regular file's path, else what is wrong with it (for a one-line message).
 
-    >>> file_problem("/no/such/file")
-    'not found'
+    >>> file_problem("/no/such/file"), file_problem("a\\0b")
+    ('not found', 'holds a NUL byte (\\\\x00), which no file or folder name can hold')
     """
+    if has_nul(path):
+        return NUL_PROBLEM
     try:
         os.stat(path)
     except FileNotFoundError:

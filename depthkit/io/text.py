@@ -57,6 +57,10 @@ def read_bytes(path: str | Path, what: str, error: type[Exception] = DataError, 
     waited on); a device (/dev/zero, a disk) is refused: reading it may never end.
     `max_bytes`: a longer file is refused (only that much is read).
     """
+    from depthkit.io.paths import NUL_PROBLEM, has_nul
+
+    if has_nul(path):
+        raise error(f"{os.fspath(path)!r}: {what} path {NUL_PROBLEM}")
     path = Path(path)
     try:
         mode = os.stat(path).st_mode

@@ -20,7 +20,11 @@ refusal is one line naming the option or argument, with no output folder left an
   depth.png was written at (as they carried a dataset's own convention), so the two depth.png are the same;
 - a frame named "n<newline>l" (a file name may hold any byte but / and NUL) broke batch's progress line in two, in a
   log file too, and an ESC in a name reached the terminal as an escape sequence; control characters of the line
-  are shown as their escapes (`n\\nl`), so every progress line is whole.
+  are shown as their escapes (`n\\nl`), so every progress line is whole;
+- a path holding a NUL byte from a Python caller (`save("o\\0ut")`, `fuse(..., out_dir)`, `complete("rgb\\0.png")`,
+  a trajectory file): "ValueError: embedded null byte" from inside os.stat; one DataError/UsageError naming it;
+- `Completion.save("~/x")`: "write 'output folder ~/x' with a space", a shell's advice; it says to pass
+  os.path.expanduser('~/x').
 """
 from __future__ import annotations
 
@@ -167,3 +171,39 @@ def test_a_frame_name_with_a_newline_or_escape_keeps_each_progress_line_whole(tm
     assert all(ln.startswith(("batch: ", "depthkit: ")) for ln in lines), lines
     assert any(ln.endswith("  n\\nl\\x1b[2J") for ln in lines) and "\x1b" not in result.stderr
     assert (tmp_path / "out" / "n\nl\x1b[2J" / "depth.npy").is_file()
+
+
+# -- (6) a Python caller's output folder: a NUL byte, an unexpanded '~' ------------------------------------------------
+@pytest.mark.parametrize("call", ["save", "fuse", "rgb"])
+def test_a_path_with_a_nul_byte_is_one_error_naming_it(tmp_path, monkeypatch, call):
+    """Was "ValueError: embedded null byte" from os.stat / os.path.realpath (save, fuse's out_dir, complete's rgb)."""
+    from api_frame import LIN, RGB, SP, K
+
+    import depthkit
+    from depthkit.errors import DepthkitError
+
+    monkeypatch.chdir(tmp_path)
+    _frame(tmp_path / "in")
+    with pytest.raises(DepthkitError, match=r"holds a NUL byte \(\\x00\), which no file or folder name can hold"):
+        if call == "save":
+            depthkit.complete(RGB, SP, K, pipeline=LIN).save("o\0ut")
+        elif call == "fuse":
+            depthkit.fuse(LIN, write_sequence(tmp_path)[0], "o\0ut", progress=False)
+        else:
+            depthkit.complete("in/rgb\0.png", "in/sparse.csv", "in/k.json", pipeline=LIN)
+    assert sorted(os.listdir(tmp_path)) == (["in", "seq"] if call == "fuse" else ["in"])
+
+
+def test_save_to_an_unexpanded_home_folder_tells_python_how_to_expand_it(tmp_path, monkeypatch):
+    """Was "...(a shell expands it only at the start of a word, not after '='): write 'output folder ~/x' with a
+    space", advice for a shell the Python caller never used."""
+    from api_frame import LIN, RGB, SP, K
+
+    import depthkit
+    from depthkit.errors import UsageError
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(UsageError, match=r"^output folder ~/x: starts with '~', which Python does not expand to a "
+                                         r"home folder; pass os.path.expanduser\('~/x'\), or the full path$"):
+        depthkit.complete(RGB, SP, K, pipeline=LIN).save("~/x")
+    assert not os.listdir(tmp_path)
