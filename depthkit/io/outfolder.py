@@ -779,9 +779,14 @@ class StagedFolder:
         return self._path
 
     def open(self) -> StagedFolder:
-        """Create missing parents and the staging folder (raises DataError when that fails)."""
+        """Create missing parents and the staging folder (raises DataError when that fails; UsageError for a
+        `target` that is a mount point, which no rename can replace)."""
         if self._path is not None:
             return self
+        if os.path.ismount(self.target):  # the swap failed at the end: "Device or resource busy", the work lost
+            raise UsageError(f"{self.shown}: is a mount point, which cannot be replaced as a whole (the new outputs "
+                             f"are made beside it and renamed into its place); write to a folder inside it, e.g. "
+                             f"{_show(self.target / 'run')}")
         claim_folder(self.target, self.shown)  # one run per output folder, from here until commit or discard
         self._claimed = True
         missing = []

@@ -286,7 +286,8 @@ class RunFolder:
             self.mode = "fresh"
         try:
             if self.mode == "staged":
-                self.staged = StagedFolder(out, kind=self.kind, manifest=False)  # known to abort() before it exists
+                self.staged = StagedFolder(out, kind=self.kind, manifest=False,  # known to abort() before it exists
+                                           shown=f"--out {self.given}")
                 self.work = self.staged.open().path
             else:
                 self.created = not out.exists()

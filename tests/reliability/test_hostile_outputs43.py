@@ -24,7 +24,11 @@ refusal is one line naming the option or argument, with no output folder left an
 - a path holding a NUL byte from a Python caller (`save("o\\0ut")`, `fuse(..., out_dir)`, `complete("rgb\\0.png")`,
   a trajectory file): "ValueError: embedded null byte" from inside os.stat; one DataError/UsageError naming it;
 - `Completion.save("~/x")`: "write 'output folder ~/x' with a space", a shell's advice; it says to pass
-  os.path.expanduser('~/x').
+  os.path.expanduser('~/x');
+- `--out` a mount point (a docker volume `-v ...:/out`, a mounted disk): `run` ran the whole pipeline, then "cannot
+  move the new outputs into place (Device or resource busy)", exit 1, and a `batch` rerun there failed so after
+  every frame (no rename replaces a mount point). Refused in one line before any work, naming a folder inside it;
+  a fresh `batch` still writes into it in place. (Skipped where no tmpfs can be mounted.)
 """
 from __future__ import annotations
 
@@ -207,3 +211,39 @@ def test_save_to_an_unexpanded_home_folder_tells_python_how_to_expand_it(tmp_pat
                                          r"home folder; pass os.path.expanduser\('~/x'\), or the full path$"):
         depthkit.complete(RGB, SP, K, pipeline=LIN).save("~/x")
     assert not os.listdir(tmp_path)
+
+
+# -- (7) --out a mount point --------------------------------------------------------------------------------------
+@pytest.fixture
+def mount_point(tmp_path):
+    """tmp_path/mnt with a small tmpfs mounted on it (skipped where this process may not mount one)."""
+    import subprocess
+
+    mnt = tmp_path / "mnt"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=8m", "tmpfs", str(mnt)], capture_output=True).returncode:
+        pytest.skip("cannot mount a tmpfs here (needs root)")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", str(mnt)], capture_output=True)
+
+
+def test_an_out_that_is_a_mount_point_is_refused_before_the_work(tmp_path, mount_point):
+    """`run --out /out` (a docker volume, a mounted disk) ran the whole pipeline, then "cannot move the new outputs
+    into place (Device or resource busy)", exit 1; a batch rerun there failed so after every frame. Refused in one
+    line before any work, naming a folder inside it; a fresh batch still writes into it in place."""
+    _frame(tmp_path / "in")
+    run = ["run", tmp_path / "linear.yaml", *_inputs(str(tmp_path / "in"))]
+    one_line(invoke(tmp_path, *run, "--out", mount_point), 2, f"--out {mount_point}: is a mount point",
+             f"write to a folder inside it, e.g. {mount_point}/run")
+    assert not os.listdir(mount_point)
+    write_gradient_frames(tmp_path / "ds", 2)
+    batch = ["batch", tmp_path / "linear.yaml", "--dataset", tmp_path / "ds", "--no-meshes", "--out", mount_point]
+    assert invoke(tmp_path, *batch).exit_code == 0  # fresh: written in place, as before
+    assert (mount_point / "0001" / "depth.npy").is_file()
+    before = digest(mount_point)
+    one_line(invoke(tmp_path, *batch), 2, "is a mount point")  # a rerun is staged beside it
+    assert digest(mount_point) == before
+    assert invoke(tmp_path, *run, "--out", mount_point / "run").exit_code == 0
+    assert not [p for p in os.listdir(tmp_path) if "depthkit" in p]
