@@ -18,7 +18,7 @@ from depthkit.errors import DataError
 from depthkit.io.atomic import write_json
 from depthkit.io.manifest import TIMINGS, input_entries
 from depthkit.io.namefold import check_frame_names
-from depthkit.runner.folder import RunFolder
+from depthkit.runner.folder import RunFolder, check_report_names
 from depthkit.runner.run import FrameFailed, RunReport, execute, frame_dir
 from depthkit.runner.spec import RunSpec
 from depthkit.runner.worker import WORK_DIR
@@ -99,6 +99,8 @@ def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = 
                          progress=progress, label=label, write_from=write_from, frame_timeout=frame_timeout)
         return reporter(None, report, provenance(spec, report)), report
     check_frame_names(spec.names, out_dir, lambda i: first_file(spec.dataset, i))  # before anything is written
+    if spec.task == "batch":  # its frame folders sit beside the run's own files
+        check_report_names(spec.names, lambda i: first_file(spec.dataset, i))
     root = getattr(spec.dataset, "root", None)
     from depthkit.datasets.base import protected_inputs
 

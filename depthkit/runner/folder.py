@@ -21,13 +21,14 @@ import contextlib
 import os
 import shutil
 import tempfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 from depthkit.errors import DataError, NoSpaceError, UsageError
 from depthkit.io.manifest import (
     MANIFEST,
+    TIMINGS,
     make_manifest,
     read_manifest,
     write_manifest,
@@ -42,6 +43,19 @@ OWNER = ".depthkit-owner"
 #: The run-level files `batch` and `evaluate` write beside their frames once the frames are done (the reporter's
 #: and `write_common`'s); the folder's manifest lists them only when the run got that far.
 REPORT_FILES = ("per_frame.csv", "failures.csv", "summary.md", "summary.json", "cdf.png", "pipeline.yaml")
+
+
+def check_report_names(names: Sequence[str], source: Callable[[int], str]) -> None:
+    """A one-line DataError, before anything is written, for a `batch` frame whose folder (`OUT/NAME`) would take
+    the place of a file the run writes beside its frames (`summary.json`, `manifest.json`, ...): every frame ran,
+    then "OUT/per_frame.csv: exists and is not a regular file ... not replaced" left a folder with no manifest.
+    `source(i)` names frame i's input file."""
+    taken = {*REPORT_FILES, MANIFEST, TIMINGS, WORK_DIR}
+    for i, name in enumerate(names):
+        if name in taken:
+            raise DataError(f"{source(i)}: frame '{name}' would be written to the folder OUT/{name}, the name of a "
+                            f"file batch writes beside its frames ({', '.join(sorted(taken))}); rename the frame's "
+                            "files")
 
 
 # -- one frame's folder ----------------------------------------------------------

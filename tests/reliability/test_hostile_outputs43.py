@@ -28,7 +28,10 @@ refusal is one line naming the option or argument, with no output folder left an
 - `--out` a mount point (a docker volume `-v ...:/out`, a mounted disk): `run` ran the whole pipeline, then "cannot
   move the new outputs into place (Device or resource busy)", exit 1, and a `batch` rerun there failed so after
   every frame (no rename replaces a mount point). Refused in one line before any work, naming a folder inside it;
-  a fresh `batch` still writes into it in place. (Skipped where no tmpfs can be mounted.)
+  a fresh `batch` still writes into it in place (skipped where no tmpfs can be mounted);
+- a `batch` dataset with a frame named `summary.json`, `manifest.json`, `per_frame.csv` (any file the run folder
+  holds beside its frames): every frame ran, then "OUT/per_frame.csv: exists and is not a regular file ... not
+  replaced", exit 1, a folder of frames with no manifest left; refused before any frame, naming the frame's file.
 """
 from __future__ import annotations
 
@@ -247,3 +250,20 @@ def test_an_out_that_is_a_mount_point_is_refused_before_the_work(tmp_path, mount
     assert digest(mount_point) == before
     assert invoke(tmp_path, *run, "--out", mount_point / "run").exit_code == 0
     assert not [p for p in os.listdir(tmp_path) if "depthkit" in p]
+
+
+# -- (8) a batch frame named like a file of the run folder -------------------------------------------------------------
+@pytest.mark.parametrize("name", ["summary.json", "manifest.json", "per_frame.csv"])
+def test_a_batch_frame_named_like_a_run_file_is_refused_before_any_frame(tmp_path, name):
+    """Every frame ran, then "OUT/per_frame.csv: exists and is not a regular file ... not replaced", exit 1, and the
+    folder was left with the frames and no manifest (a frame "manifest.json" took the manifest's place)."""
+    ds = write_gradient_frames(tmp_path / "ds", 2)
+    for sub in ("rgb", "depth"):
+        (ds / sub / "0001.png").rename(ds / sub / f"{name}.png")
+    before = digest(ds)
+    one_line(invoke(tmp_path, "batch", tmp_path / "linear.yaml", "--dataset", ds, "--out", tmp_path / "out"), 1,
+             f"{ds}/rgb/{name}.png: frame '{name}' would be written to the folder OUT/{name}",
+             "rename the frame's files")
+    assert not (tmp_path / "out").exists() and digest(ds) == before
+    assert invoke(tmp_path, "evaluate", tmp_path / "linear.yaml", "--dataset", ds, "--out",
+                  tmp_path / "ev").exit_code == 0  # its frames live in frames/NAME
