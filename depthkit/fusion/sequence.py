@@ -546,8 +546,10 @@ def _check_kinds(out_dir: Any, poses: Any, sampling: Any, settings: Any, odometr
     """One UsageError naming the `fuse` argument of a wrong kind (a Python caller's), before any work."""
     import os
 
-    if out_dir is not None and not isinstance(out_dir, (str, os.PathLike)):
-        raise UsageError(f"out_dir: expected a folder path (str or Path) or None, got {type(out_dir).__name__}")
+    from depthkit.io.outfolder import is_text_path, path_kind
+
+    if out_dir is not None and not is_text_path(out_dir):
+        raise UsageError(f"out_dir: expected a folder path (str or Path) or None, got {path_kind(out_dir)}")
     if not isinstance(poses, (str, os.PathLike)):
         raise UsageError(f"poses: expected {' or '.join(map(repr, POSE_MODES))} or a trajectory file path, got "
                          f"{type(poses).__name__}")

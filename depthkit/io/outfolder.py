@@ -245,6 +245,21 @@ def check_unexpanded_home(text: str, option: str) -> None:
                      f"space, or the full path")
 
 
+def is_text_path(value: object) -> bool:
+    """True for a str, or an `os.PathLike` whose path is a str (one giving bytes was a TypeError deep inside)."""
+    if isinstance(value, str):
+        return True
+    try:
+        return isinstance(value, os.PathLike) and isinstance(os.fspath(value), str)
+    except TypeError:
+        return False
+
+
+def path_kind(value: object) -> str:
+    """What `value`, no text path, is: its type, or "a path-like object giving bytes"."""
+    return "a path-like object giving bytes" if isinstance(value, os.PathLike) else type(value).__name__
+
+
 def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os.PathLike | None] = (),
                         trees: Iterable[str | os.PathLike | None] = (), overwrite: bool = False,
                         option: str = "--out") -> Path:
@@ -258,8 +273,8 @@ def check_output_folder(out: str | os.PathLike | None, inputs: Iterable[str | os
     `overwrite`). `out` may not be (or hold) the current folder, nor be the home folder or
     `/`, even with `overwrite`. Raises `UsageError` naming `option`.
     """
-    if out is not None and not isinstance(out, (str, os.PathLike)):
-        raise UsageError(f"{option}: expected a folder path (str or Path), got {type(out).__name__}")
+    if out is not None and not is_text_path(out):
+        raise UsageError(f"{option}: expected a folder path (str or Path), got {path_kind(out)}")
     if not isinstance(overwrite, bool):  # overwrite="no" is true: it replaced a folder of the user's files
         raise UsageError(f"overwrite: expected True or False, got {overwrite!r}")
     text = "" if out is None else os.fspath(out)

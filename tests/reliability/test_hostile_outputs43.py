@@ -31,7 +31,9 @@ refusal is one line naming the option or argument, with no output folder left an
   a fresh `batch` still writes into it in place (skipped where no tmpfs can be mounted);
 - a `batch` dataset with a frame named `summary.json`, `manifest.json`, `per_frame.csv` (any file the run folder
   holds beside its frames): every frame ran, then "OUT/per_frame.csv: exists and is not a regular file ... not
-  replaced", exit 1, a folder of frames with no manifest left; refused before any frame, naming the frame's file.
+  replaced", exit 1, a folder of frames with no manifest left; refused before any frame, naming the frame's file;
+- `save(p)` / `fuse(..., p)` with an os.PathLike `p` whose path is bytes: a TypeError from inside the checks; one
+  UsageError, as for a bytes path.
 """
 from __future__ import annotations
 
@@ -267,3 +269,29 @@ def test_a_batch_frame_named_like_a_run_file_is_refused_before_any_frame(tmp_pat
     assert not (tmp_path / "out").exists() and digest(ds) == before
     assert invoke(tmp_path, "evaluate", tmp_path / "linear.yaml", "--dataset", ds, "--out",
                   tmp_path / "ev").exit_code == 0  # its frames live in frames/NAME
+
+
+class _BytesPath:
+    """An os.PathLike whose path is bytes (os.fspath gives b"out")."""
+
+    def __fspath__(self) -> bytes:
+        return b"out"
+
+
+@pytest.mark.parametrize("call", ["save", "fuse"])
+def test_an_output_folder_path_like_giving_bytes_is_one_usage_error(tmp_path, monkeypatch, call):
+    """Was "TypeError: a bytes-like object is required, not 'str'" (save) or "argument should be a str object or an
+    os.PathLike object returning str" (fuse), from inside the checks."""
+    from api_frame import LIN, RGB, SP, K
+
+    import depthkit
+    from depthkit.errors import UsageError
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(UsageError, match="expected a folder path \\(str or Path\\).*, got a path-like object giving "
+                                         "bytes$"):
+        if call == "save":
+            depthkit.complete(RGB, SP, K, pipeline=LIN).save(_BytesPath())
+        else:
+            depthkit.fuse(LIN, write_sequence(tmp_path)[0], _BytesPath(), progress=False)
+    assert not (tmp_path / "out").exists()
