@@ -532,5 +532,9 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
         if worded == str(err):
             raise
         raise UsageError(worded) from None
+    from depthkit.io.outfolder import physical
+
     files = [str(v) for v in (rgb, sparse, intrinsics, gt, labels, pipe.source) if isinstance(v, (str, Path))]
-    return Completion(frame, pipe, inputs=[f for f in files if Path(f).is_file()])
+    # absolute now: after an os.chdir a relative input named another folder, and save(its folder, overwrite=True)
+    # replaced the inputs
+    return Completion(frame, pipe, inputs=[str(physical(f)) for f in files if Path(f).is_file()])

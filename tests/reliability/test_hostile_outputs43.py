@@ -33,7 +33,10 @@ refusal is one line naming the option or argument, with no output folder left an
   holds beside its frames): every frame ran, then "OUT/per_frame.csv: exists and is not a regular file ... not
   replaced", exit 1, a folder of frames with no manifest left; refused before any frame, naming the frame's file;
 - `save(p)` / `fuse(..., p)` with an os.PathLike `p` whose path is bytes: a TypeError from inside the checks; one
-  UsageError, as for a bytes path.
+  UsageError, as for a bytes path;
+- `complete("in/rgb.png", ...)`, then `os.chdir(elsewhere)`, then `save(<abs>/in, overwrite=True)`: the result kept
+  its input paths relative, which then named elsewhere/in, so the user's input folder was replaced (exit 0); the
+  result keeps them absolute (as the kernel resolved them when they were read).
 """
 from __future__ import annotations
 
@@ -295,3 +298,21 @@ def test_an_output_folder_path_like_giving_bytes_is_one_usage_error(tmp_path, mo
         else:
             depthkit.fuse(LIN, write_sequence(tmp_path)[0], _BytesPath(), progress=False)
     assert not (tmp_path / "out").exists()
+
+
+def test_save_after_a_chdir_still_protects_the_folder_of_relative_inputs(tmp_path, monkeypatch):
+    """complete("in/rgb.png", ...), os.chdir(elsewhere), save(<tmp>/in, overwrite=True): the relative inputs now named
+    elsewhere/in, so the user's input folder was replaced by the outputs (k.json lost), exit 0."""
+    import depthkit
+    from depthkit.errors import UsageError
+
+    monkeypatch.chdir(tmp_path)
+    _frame(tmp_path / "in")
+    (tmp_path / "elsewhere").mkdir()
+    before = digest(tmp_path / "in")
+    result = depthkit.complete("in/rgb.png", "in/sparse.csv", "in/k.json",
+                               pipeline=[{"stage": "predict", "plugin": "linear"}])
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    with pytest.raises(UsageError, match=f"would replace the folder holding the input {tmp_path}/in/rgb.png"):
+        result.save(tmp_path / "in", overwrite=True)
+    assert digest(tmp_path / "in") == before
