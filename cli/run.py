@@ -64,16 +64,19 @@ def check_pipeline_inputs(pipeline: str, inputs: dict[str, Any], given: dict[str
 
 
 def input_files(inputs: dict, resolved: list[dict], pipeline_file: str | None = None) -> dict[str, str]:
-    """Every file the run reads, by role: the inputs, the pipeline file, and plugin parameters naming a file."""
-    import os
+    """Every file the run reads, by role: the inputs, the pipeline file, and plugin parameters naming a file (a
+    `{name}` template read with the frame's name: predict.file's `preds/{name}.npy`, whose folder `--out preds
+    --overwrite` replaced)."""
+    from depthkit.io.frames import frame_name
+    from depthkit.pipeline import stage_files
 
     files = {role: inputs[role] for role in INPUT_ROLES if inputs.get(role)}
     if pipeline_file:
         files["pipeline"] = pipeline_file
-    for i, stage in enumerate(resolved, start=1):
-        for key, value in stage["params"].items():
-            if isinstance(value, str) and value and os.path.isfile(value):
-                files[f"stage {i} ({stage['stage']}.{stage['plugin']}).{key}"] = value
+    name = frame_name(inputs["rgb"]) if inputs.get("rgb") else ""
+    for i, key, path in stage_files(resolved, name):
+        stage = resolved[i - 1]
+        files[f"stage {i} ({stage['stage']}.{stage['plugin']}).{key}"] = path
     return files
 
 

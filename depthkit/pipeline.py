@@ -486,6 +486,28 @@ class Pipeline:
         return frame
 
 
+def stage_files(stages: list[dict[str, Any]], name: str) -> list[tuple[int, str, str]]:
+    """(stage position from 1, parameter, file) for every text parameter of the resolved `stages` that names an
+    existing file, `{name}` read as the frame's name `name` (predict.file's `preds/{name}.npy`): the files a run
+    reads besides its inputs, which its output folder may not replace."""
+    import os
+
+    found = []
+    for i, stage in enumerate(stages, start=1):
+        for key, value in (stage.get("params") or {}).items():
+            if isinstance(value, str) and value and os.path.isfile(value.replace("{name}", name)):
+                found.append((i, str(key), value.replace("{name}", name)))
+    return found
+
+
+def stage_inputs(stages: list[dict[str, Any]], names: list[str]) -> list[str]:
+    """Every file a stage's parameter names for any of the frames `names` (`stage_files`), once each: what a
+    dataset run's output folder may not hold (`batch --out preds --overwrite` replaced the predictions it read)."""
+    templated = any("{name}" in str(v) for stage in stages for v in (stage.get("params") or {}).values())
+    return list(dict.fromkeys(path for name in (names if templated else names[:1] or [""])
+                              for _, _, path in stage_files(stages, name)))
+
+
 def _beside(base: Path, value: Any) -> Any:
     """A relative file parameter of a pipeline file: as written (the current folder) when it is there, else the file
     beside the pipeline file, as its `inputs` are (for a `{name}` template: the template's folder)."""

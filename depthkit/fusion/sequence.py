@@ -482,8 +482,10 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
     staged = None
     if out_dir is not None:
         files, trees = protected_inputs(sel, out_dir)  # a subset keeps the dataset's meta (its input paths)
-        inputs = [p for p in [*protected, *files, poses if pose_list is not None and poses not in POSE_MODES else None]
-                  if p]
+        from depthkit.pipeline import stage_inputs
+
+        inputs = [p for p in [*protected, *files, poses if pose_list is not None and poses not in POSE_MODES else None,
+                              *stage_inputs(config["pipeline"], list(sel.names))] if p]
         staged = prepare_output(out_dir, kind="fuse", inputs=inputs, trees=[ds.root, *trees], overwrite=overwrite,
                                 config=config)
         staged.open()

@@ -106,7 +106,8 @@ def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = 
 
     files, trees = protected_inputs(spec.dataset, out_dir)
     folder = RunFolder(out_dir, spec.task, resume=resume, overwrite=overwrite,
-                       protected_files=[*protected, *files], protected_trees=([root] if root else []) + trees)
+                       protected_files=[*protected, *files, *spec.stage_inputs()],
+                       protected_trees=([root] if root else []) + trees)
     config = run_config(spec)
     inputs = input_entries([Path(root) / "intrinsics.json"]) if root else {}
     with handle_signals():

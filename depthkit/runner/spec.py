@@ -81,15 +81,16 @@ class RunSpec:
         """The files frame `index` is made from (recorded in its manifest; compared by `--resume`): the dataset's
         (`Dataset.files`) and every file a stage's parameter names, `{name}` being the frame's name (a prediction
         file, a checkpoint, a label image), so a frame is run again when one of them changed."""
-        import os
+        from depthkit.pipeline import stage_files
 
         files = list(self.dataset.files(index))
-        name = self.dataset.names[index]
-        for stage in self.pipeline:
-            for value in (stage.get("params") or {}).values():
-                if isinstance(value, str) and value and os.path.isfile(value.replace("{name}", name)):
-                    files.append(value.replace("{name}", name))
-        return files
+        return files + [path for _, _, path in stage_files(self.pipeline, self.dataset.names[index])]
+
+    def stage_inputs(self) -> list[str]:
+        """Every file a stage's parameter names for any frame (`depthkit.pipeline.stage_inputs`)."""
+        from depthkit.pipeline import stage_inputs
+
+        return stage_inputs(self.pipeline, self.names)
 
     def frame_config(self) -> dict[str, Any]:
         """What decides a frame's results (recorded in each frame's manifest; compared by `--resume`).

@@ -36,7 +36,10 @@ refusal is one line naming the option or argument, with no output folder left an
   UsageError, as for a bytes path;
 - `complete("in/rgb.png", ...)`, then `os.chdir(elsewhere)`, then `save(<abs>/in, overwrite=True)`: the result kept
   its input paths relative, which then named elsewhere/in, so the user's input folder was replaced (exit 0); the
-  result keeps them absolute (as the kernel resolved them when they were read).
+  result keeps them absolute (as the kernel resolved them when they were read);
+- `predict.file` with `path: preds/{name}.npy` and `run`/`batch`/`fuse --out preds --overwrite`: exit 0, the
+  predictions folder replaced by the outputs; a `{name}` template's files are the run's inputs too (read with each
+  frame's name), so their folder is refused as --out, as a plain file parameter's is.
 """
 from __future__ import annotations
 
@@ -316,3 +319,26 @@ def test_save_after_a_chdir_still_protects_the_folder_of_relative_inputs(tmp_pat
     with pytest.raises(UsageError, match=f"would replace the folder holding the input {tmp_path}/in/rgb.png"):
         result.save(tmp_path / "in", overwrite=True)
     assert digest(tmp_path / "in") == before
+
+
+# -- (9) the folder of a `{name}` file a stage reads -----------------------------------------------------------------
+@pytest.mark.parametrize("command", ["run", "batch"])
+def test_the_folder_of_a_predict_file_name_template_is_never_replaced(tmp_path, command):
+    """predict.file `path: preds/{name}.npy` with `--out preds --overwrite`: exit 0, the predictions folder replaced
+    by the outputs (every other prediction lost); the template's files were not taken for inputs."""
+    preds = tmp_path / "preds"
+    preds.mkdir()
+    names = ["in"] if command == "run" else ["0000", "0001"]
+    for name in names:
+        np.save(preds / f"{name}.npy", np.full((H, W) if command == "run" else (36, 48), 2.0, np.float32))
+    np.save(preds / "other.npy", np.zeros(3))
+    (tmp_path / "pf.yaml").write_text(f"- {{stage: predict, plugin: file, params: {{path: '{preds}/{{name}}.npy'}}}}\n")
+    if command == "run":
+        args = ["run", tmp_path / "pf.yaml", *_inputs(str(_frame(tmp_path / "in")))]
+    else:
+        args = ["batch", tmp_path / "pf.yaml", "--dataset", write_gradient_frames(tmp_path / "ds", 2)]
+    before = digest(preds)
+    one_line(invoke(tmp_path, *args, "--out", preds, "--overwrite"), 2,
+             f"--out {preds}: would replace the folder holding the input {preds}/{names[0]}.npy")
+    assert digest(preds) == before
+    assert invoke(tmp_path, *args, "--out", tmp_path / "out").exit_code == 0
