@@ -533,8 +533,10 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
             raise
         raise UsageError(worded) from None
     from depthkit.io.outfolder import physical
+    from depthkit.pipeline import stage_files
 
     files = [str(v) for v in (rgb, sparse, intrinsics, gt, labels, pipe.source) if isinstance(v, (str, Path))]
+    files += [path for _, _, path in stage_files(pipe.resolved_data(), frame.name)]  # a prediction, a checkpoint
     # absolute now: after an os.chdir a relative input named another folder, and save(its folder, overwrite=True)
     # replaced the inputs
     return Completion(frame, pipe, inputs=[str(physical(f)) for f in files if Path(f).is_file()])

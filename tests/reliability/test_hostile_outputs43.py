@@ -39,7 +39,9 @@ refusal is one line naming the option or argument, with no output folder left an
   result keeps them absolute (as the kernel resolved them when they were read);
 - `predict.file` with `path: preds/{name}.npy` and `run`/`batch`/`fuse --out preds --overwrite`: exit 0, the
   predictions folder replaced by the outputs; a `{name}` template's files are the run's inputs too (read with each
-  frame's name), so their folder is refused as --out, as a plain file parameter's is.
+  frame's name), so their folder is refused as --out, as a plain file parameter's is; `Completion.save` knew
+  only the RGB, samples, camera and pipeline files, so `save(preds, overwrite=True)` replaced a predict.file
+  prediction's folder: the files a stage read are its inputs too.
 """
 from __future__ import annotations
 
@@ -342,3 +344,23 @@ def test_the_folder_of_a_predict_file_name_template_is_never_replaced(tmp_path, 
              f"--out {preds}: would replace the folder holding the input {preds}/{names[0]}.npy")
     assert digest(preds) == before
     assert invoke(tmp_path, *args, "--out", tmp_path / "out").exit_code == 0
+
+
+def test_save_never_replaces_the_folder_of_a_file_a_stage_read(tmp_path):
+    """complete(pipeline=[predict.file path: preds/p.npy]).save(preds, overwrite=True) replaced the predictions: the
+    result knew the RGB, samples, camera and pipeline files only."""
+    from api_frame import RGB, SP, K
+
+    import depthkit
+    from depthkit.errors import UsageError
+
+    preds = tmp_path / "preds"
+    preds.mkdir()
+    np.save(preds / "p.npy", np.full(RGB.shape[:2], 2.0, np.float32))
+    np.save(preds / "other.npy", np.zeros(3))
+    before = digest(preds)
+    result = depthkit.complete(RGB, SP, K, pipeline=[{"stage": "predict", "plugin": "file",
+                                                      "params": {"path": str(preds / "p.npy")}}])
+    with pytest.raises(UsageError, match=f"would replace the folder holding the input {preds}/p.npy"):
+        result.save(preds, overwrite=True)
+    assert digest(preds) == before
