@@ -14,16 +14,20 @@ SLUG_MAX = 64
 
 def object_filename(object_id: int, label: str | None = None, suffix: str = "") -> str:
     """`object_<id>[_<label>]<suffix>.ply` with the label reduced to [a-z0-9-] and cut to `SLUG_MAX` characters
-    (a file name may be 255 bytes; the id keeps names apart).
+    (a file name may be 255 bytes; the id keeps names apart). Accented letters keep their base letter ("café"
+    was "caf"); a label of no Latin letter or digit at all gives no slug.
 
-    >>> object_filename(3, "TV stand")
-    'object_3_tv-stand.ply'
+    >>> object_filename(3, "TV stand"), object_filename(4, "Café"), object_filename(5, "椅子")
+    ('object_3_tv-stand.ply', 'object_4_cafe.ply', 'object_5.ply')
     >>> len(object_filename(1, "a" * 300, "_original"))
     86
     """
+    import unicodedata
+
     name = f"object_{int(object_id)}"
     if label:
-        slug = re.sub(r"[^a-z0-9]+", "-", str(label).lower()).strip("-")[:SLUG_MAX].strip("-")
+        plain = unicodedata.normalize("NFKD", str(label)).encode("ascii", "ignore").decode("ascii")
+        slug = re.sub(r"[^a-z0-9]+", "-", plain.lower()).strip("-")[:SLUG_MAX].strip("-")
         if slug:
             name += f"_{slug}"
     return f"{name}{suffix}.ply"

@@ -41,7 +41,9 @@ refusal is one line naming the option or argument, with no output folder left an
   predictions folder replaced by the outputs; a `{name}` template's files are the run's inputs too (read with each
   frame's name), so their folder is refused as --out, as a plain file parameter's is; `Completion.save` knew
   only the RGB, samples, camera and pipeline files, so `save(preds, overwrite=True)` replaced a predict.file
-  prediction's folder: the files a stage read are its inputs too.
+  prediction's folder: the files a stage read are its inputs too;
+- an object named "Café" or "Crème brûlée" got `objects/object_1_caf.ply`, `object_2_cr-me-br-l-e.ply` (every
+  accented letter cut out of the name); accents are dropped, the letters kept (`object_1_cafe.ply`).
 """
 from __future__ import annotations
 
@@ -364,3 +366,21 @@ def test_save_never_replaces_the_folder_of_a_file_a_stage_read(tmp_path):
     with pytest.raises(UsageError, match=f"would replace the folder holding the input {preds}/p.npy"):
         result.save(preds, overwrite=True)
     assert digest(preds) == before
+
+
+# -- (10) accented object names in the PLY file names ----------------------------------------------------------------
+def test_an_accented_object_name_keeps_its_letters_in_the_ply_name(tmp_path):
+    """`names: {1: Café, 2: Crème brûlée}` wrote objects/object_1_caf.ply and object_2_cr-me-br-l-e.ply."""
+    from api_frame import RGB, SP, K, U
+
+    import depthkit
+
+    labels = np.where(U < 16, 1, 2).astype(np.int32)
+    stages = [{"stage": "segment", "plugin": "labels", "params": {"names": {1: "Café", 2: "Crème brûlée"}}},
+              {"stage": "predict", "plugin": "linear"}, {"stage": "project", "plugin": "pinhole"},
+              {"stage": "triangulate", "plugin": "grid"}, {"stage": "deform", "plugin": "none"},
+              {"stage": "rasterize", "plugin": "raycast"}]
+    result = depthkit.complete(RGB, SP, K, pipeline=stages, labels=labels)
+    result.save(tmp_path / "out")
+    assert sorted(os.listdir(tmp_path / "out" / "objects")) == ["object_1_cafe.ply", "object_2_creme-brulee.ply"]
+    assert json.loads((tmp_path / "out" / "labels.json").read_text()) == {"1": "Café", "2": "Crème brûlée"}
