@@ -222,20 +222,6 @@ def float_npy_fix(flag: str) -> Callable[[float], str]:
                             f"if it holds millimetres), or as integers with {flag} 1000; else raise --max-depth")
 
 
-def is_float_npy(path: str | Path) -> bool:
-    """Whether `path` is a .npy file whose header states a floating-point dtype (read as metres: no depth scale
-    applies to it); False for anything else, or a file that cannot be read (its reader names the problem)."""
-    path = Path(path)
-    if path.suffix.lower() != ".npy" or not path.is_file():
-        return False
-    try:
-        with open(path, "rb") as fh:
-            found = npy_header(fh.read(1 << 16))
-    except OSError:
-        return False
-    return found is not None and found[1].kind == "f"
-
-
 def npy_header(data: bytes) -> tuple[tuple[int, ...], np.dtype, int] | None:
     """(shape, dtype, header bytes) the .npy bytes `data` start with, or None when they start with no .npy header."""
     import io
