@@ -175,8 +175,12 @@ def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], o
         given = f"--sampler {sampler}" if sampler else "--samples"
         raise UsageError(f"--sparse {inputs['sparse']} and {given} both set the sparse input ({given} draws it from "
                          f"--gt); drop one, or use --sampler dataset --samples N to keep at most N of --sparse")
-    outputs = output_settings(depth_png_scale, color_max, point_clouds, no_preview)
     pipe = load_pipeline(pipeline, overrides)
+    if depth_png_scale is None and pipe.inputs.get("depth_png_scale") is not None:  # a run folder's pipeline.yaml
+        from depthkit.io.images import parse_scale
+
+        depth_png_scale = parse_scale(pipe.inputs["depth_png_scale"], option=f"{pipeline}: inputs: depth_png_scale")
+    outputs = output_settings(depth_png_scale, color_max, point_clouds, no_preview)
     drawn = {"sparse": "drawn"} if sampling and sampling["sampler"] != "dataset" else {}  # replaces the file's
     check_pipeline_inputs(pipeline, dict(pipe.inputs), {**inputs, **drawn})
     merged = merged_inputs(inputs, pipe.inputs)

@@ -41,7 +41,7 @@ DEPTH_FIELDS: frozenset[str] = frozenset({"depth", "depth_pred"})
 #: Most stages a pipeline may have: real ones have up to ten; each stage costs milliseconds per frame even when it does
 #: nothing, so a generated 20000-stage file ran for minutes on a 320x240 frame.
 MAX_STAGES = 256
-INPUT_KEYS = ("rgb", "sparse", "intrinsics", "gt", "labels", "sparse_scale", "gt_scale")
+INPUT_KEYS = ("rgb", "sparse", "intrinsics", "gt", "labels", "sparse_scale", "gt_scale", "depth_png_scale")
 
 
 @dataclass

@@ -40,10 +40,13 @@ def _read_ply(path: Path, reader: Any, part: str, what: str) -> Any:
         raise DataError(f"{path}: is a folder, not a {what} (PLY file)")
     check_header(path)  # the counts its header declares, before Open3D allocates them (1e9 vertices: 22 GB)
     from depthkit.io.geomfiles import check_face_sizes, ply_header, ply_in_open3d_order
+    from depthkit.io.images import file_head
 
     count, props = ply_header(path)
     if count == 0:  # was "not a readable point cloud (… Read PLY failed: number of vertex <= 0.)"
         raise DataError(f"{path}: an empty PLY (its header declares 0 vertices), so there is no {what} to draw")
+    if count is None and not file_head(path, 4).startswith(b"ply"):  # junk: "no vertex element" misled
+        raise DataError(f"{path}: not a readable {what}: not a PLY file (it does not start with 'ply')")
     if count is None:  # a PLY of other elements only (a camera, faces alone): "… number of vertex <= 0." too
         raise DataError(f"{path}: a PLY without a vertex element, so there is no {what} to draw")
     if not {"x", "y", "z"} <= props:  # vertices of colours only, say: the same Open3D line

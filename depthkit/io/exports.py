@@ -250,9 +250,9 @@ def write_reference_inputs(out: Path, frame: Frame) -> list[Path]:
 def rerun_inputs(frame: Frame, png_scale: float | None = None) -> dict[str, Any]:
     """The `inputs` of an output folder's `pipeline.yaml`: this folder's files, and the depth-PNG convention.
 
-    `gt_scale` (or `sparse_scale` without ground truth) carries the scale `depth.png` was written at (`png_scale`,
-    else the frame's convention): the files here are metres (`.npy`, CSV), so the scale only sets the convention
-    the rerun's `depth.png` is written in. A `--depth-png-scale 256` run's rerun wrote millimetres.
+    `depth_png_scale` carries the scale `depth.png` was written at (`png_scale`, else the frame's convention), the
+    default of the rerun's `--depth-png-scale`: the files here are metres (`.npy`, CSV), which no `sparse_scale` or
+    `gt_scale` applies to (refused). A `--depth-png-scale 256` run's rerun wrote millimetres.
     """
     from depthkit.io.images import PNG_LABEL_MAX
 
@@ -263,7 +263,7 @@ def rerun_inputs(frame: Frame, png_scale: float | None = None) -> dict[str, Any]
         inputs["labels"] = "gt_labels.png" if int(frame.gt_labels.max(initial=0)) <= PNG_LABEL_MAX else "gt_labels.npy"
     scale = png_scale if png_scale is not None else frame.aux.get("depth_png_scale")
     if scale and float(scale) != DEFAULT_PNG_SCALE:
-        inputs["gt_scale" if frame.gt is not None else "sparse_scale"] = float(scale)
+        inputs["depth_png_scale"] = float(scale)
     return inputs
 
 

@@ -17,7 +17,9 @@ refusal is one line naming the option or argument, with no output folder left an
   `out_dir` or inside it, as `fuse(..., out_dir)` refuses it, in the API's words (`out_dir`, `overwrite=True`);
 - `run --depth-png-scale 256`, then `run OUT/pipeline.yaml --out OTHER` ("repeats the run"): the rerun's depth.png
   was in millimetres, four times the numbers of the first, without a word; pipeline.yaml's inputs carry the scale
-  depth.png was written at (as they carried a dataset's own convention), so the two depth.png are the same;
+  depth.png was written at as `depth_png_scale` (the rerun's default --depth-png-scale), so the two depth.png are the
+  same. A dataset's own convention (a KITTI run, `--gt-scale 256`) was `gt_scale: 256` beside the float gt.npy,
+  which round 43 refuses (no scale applies to metres): that rerun failed; it is `depth_png_scale` too;
 - a frame named "n<newline>l" (a file name may hold any byte but / and NUL) broke batch's progress line in two, in a
   log file too, and an ESC in a name reached the terminal as an escape sequence; control characters of the line
   are shown as their escapes (`n\\nl`), so every progress line is whole;
@@ -53,7 +55,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cli_frames import digest, invoke
+from cli_frames import digest, invoke, refused
 from cli_result import one_line
 from tiny_inputs import write_gradient_frames, write_sequence
 
@@ -170,6 +172,32 @@ def test_the_rerun_of_pipeline_yaml_writes_depth_png_at_the_scale_of_the_run(tmp
     png = [cv2.imread(str(tmp_path / d / "depth.png"), cv2.IMREAD_UNCHANGED) for d in "ab"]
     assert np.array_equal(png[0], png[1]) and 500 < png[0].max() < 650  # 2.0 .. 2.4 m x 256, not mm
     assert json.loads((tmp_path / "b" / "metrics.json").read_text())["depth_png_scale"] == 256.0
+
+
+def test_the_rerun_of_a_kitti_style_run_keeps_its_depth_png_scale(tmp_path):
+    """A run whose ground truth is a 1/256 m PNG (`--gt-scale 256`, KITTI) wrote `gt_scale: 256` beside its float
+    gt.npy in pipeline.yaml, which a float .npy never takes (refused since round 43): the rerun failed. The scale is
+    now `inputs: depth_png_scale`, the rerun's default --depth-png-scale; a value there that is no scale is refused
+    naming the file."""
+    import cv2
+
+    from depthkit.io.images import write_png
+
+    folder = _frame(tmp_path / "in")
+    v, u = np.mgrid[0:H, 0:W]
+    write_png(folder / "gt.png", np.round((2.0 + 0.01 * u + 0.005 * v) * 256).astype(np.uint16))
+    first = invoke(tmp_path, "run", tmp_path / "linear.yaml", *_inputs(str(folder)), "--gt", folder / "gt.png",
+                   "--gt-scale", "256", "--out", tmp_path / "a")
+    assert first.exit_code == 0, first.output
+    text = (tmp_path / "a" / "pipeline.yaml").read_text()
+    assert "depth_png_scale: 256.0" in text and "gt_scale" not in text and "sparse_scale" not in text
+    again = invoke(tmp_path, "run", tmp_path / "a" / "pipeline.yaml", "--out", tmp_path / "b")
+    assert again.exit_code == 0, again.output
+    png = [cv2.imread(str(tmp_path / d / "depth.png"), cv2.IMREAD_UNCHANGED) for d in "ab"]
+    assert np.array_equal(png[0], png[1]) and 500 < png[0].max() < 650
+    (tmp_path / "a" / "bad.yaml").write_text(text.replace("depth_png_scale: 256.0", "depth_png_scale: -3"))
+    refused(tmp_path, folder, 2, ["run", tmp_path / "a" / "bad.yaml", "--out", tmp_path / "out"],
+            "bad.yaml: input 'depth_png_scale': expected a depth scale")
 
 
 # -- (5) a frame name with control characters on the progress line ----------------------------------------------------
