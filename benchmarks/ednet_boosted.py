@@ -255,7 +255,7 @@ def _run(args: argparse.Namespace) -> int:
         from depthkit.datasets import open_dataset
         from depthkit.pipeline import Pipeline
 
-        data = args.test_data or str(Path(os.environ.get("DEPTHKIT_DATA", REPO.parent / "shared" / "data"))
+        data = args.test_data or str(Path(os.environ.get("DEPTHKIT_DATA") or REPO.parent / "shared" / "data")
                                      / "nyu_depth_v2")
         pipe = Pipeline.from_file(REPO / "samples" / "nyu.yaml")
         built, frames = None, []

@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("DEPTHKIT_DATA", REPO.parent / "shared" / "data"))
+DATA = Path(os.environ.get("DEPTHKIT_DATA") or REPO.parent / "shared" / "data")
 
 
 class FrameActor:

@@ -270,7 +270,8 @@ def run_report(prog: str, compute: Callable[[], dict], to_markdown: Callable[[di
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--data", type=Path, default=Path(os.environ.get("DEPTHKIT_DATA", REPO.parent / "shared" / "data")))
+    ap.add_argument("--data", type=Path,
+                    default=Path(os.environ.get("DEPTHKIT_DATA") or REPO.parent / "shared" / "data"))
     ap.add_argument("--limit", type=int, default=None, help="first N frames of each dataset")
     ap.add_argument("--json", type=Path, default=None, help="write every number here")
     ap.add_argument("--figure", type=Path, default=None, help="write the sparsification curves here (PNG)")

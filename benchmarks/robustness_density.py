@@ -101,7 +101,8 @@ def _counts(text: str) -> list[int]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--data", type=Path, default=Path(os.environ.get("DEPTHKIT_DATA", REPO.parent / "shared" / "data")))
+    ap.add_argument("--data", type=Path,
+                    default=Path(os.environ.get("DEPTHKIT_DATA") or REPO.parent / "shared" / "data"))
     ap.add_argument("--counts", type=_counts, default=[50, 200, 500, 2000], help="samples per frame (default "
                     "50,200,500,2000)")
     ap.add_argument("--limit", type=int, default=None, help="first N frames of each set")

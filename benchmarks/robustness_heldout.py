@@ -118,7 +118,8 @@ def markdown(res: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--data", type=Path, default=Path(os.environ.get("DEPTHKIT_DATA", REPO.parent / "shared" / "data")))
+    ap.add_argument("--data", type=Path,
+                    default=Path(os.environ.get("DEPTHKIT_DATA") or REPO.parent / "shared" / "data"))
     ap.add_argument("--per-scene", type=int, default=10, help="frames per NYU training scene (default 10)")
     ap.add_argument("--json", type=Path, default=None, help="write every number here")
     ap.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")

@@ -149,7 +149,8 @@ def markdown(rows: list[dict]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--data", type=Path, default=Path(os.environ.get("DEPTHKIT_DATA", REPO.parent / "shared" / "data")))
+    ap.add_argument("--data", type=Path,
+                    default=Path(os.environ.get("DEPTHKIT_DATA") or REPO.parent / "shared" / "data"))
     ap.add_argument("--limit", type=int, default=None, help="only the first N frames of each dataset")
     ap.add_argument("--only", choices=sorted(SUITES), default=None, help="run one dataset")
     ap.add_argument("--json", type=Path, default=None, help="write every row here")
