@@ -188,7 +188,8 @@ def write_report(summary: dict[str, Any], records: list[dict[str, Any]], out: Pa
     sampling = summary.get("sampling") or {}
     how = ", ".join(f"{k} {v}" for k, v in sampling.items() if k not in ("samples", "seed") and v is not None)
     units = "; the KITTI devkit table in its own units (mm, 1/km)" if summary.get("kitti") else ""
-    md = (f"# depthkit evaluation\n\n{summary['frames']} frames{failed}, {summary['samples']} samples, seed "
+    frames = f"{summary['frames']} frame{'' if summary['frames'] == 1 else 's'}"  # was "1 frames"
+    md = (f"# depthkit evaluation\n\n{frames}{failed}, {summary['samples']} samples, seed "
           f"{summary['seed']}"
           f"{' (' + how + ')' if how else ''}\n\n"
           f"Pipeline: {stages}\n\n{markdown_table(summary)}\n\nDepths in metres; irmse/imae in 1/km{units}; "

@@ -177,7 +177,7 @@ def test_a_stopped_runs_summary_names_the_frames_it_did_not_reach(tmp_path, comm
     assert summary["failed"] == ["0001"] and summary["not_run"] == ["0002"]
     assert [r["frame"] for r in summary["per_frame"]] == ["0000"]
     if command == "evaluate":
-        assert "1 frames, 1 failed (see failures.csv), 1 not run (the run stopped)" in (out / "summary.md").read_text()
+        assert "1 frame, 1 failed (see failures.csv), 1 not run (the run stopped)" in (out / "summary.md").read_text()
     every_json(out)
 
 
