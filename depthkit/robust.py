@@ -88,6 +88,11 @@ SCATTER_WARN = 0.2
 MIN_CHECKED = 8
 #: Range of the estimated share of wrong samples.
 OUTLIER_SHARE_RANGE = (1e-3, 0.5)
+#: `agreeing_group`: rejected samples this many or more (and `GROUP_SHARE` of all), lying together and agreeing with
+#: each other, get one warning line: a surface the image does not show (a white box on a white wall) may be lost.
+GROUP_MIN = 5
+#: ... and at least this share of the frame's samples (dense LiDAR: a bled edge is many samples, not a surface).
+GROUP_SHARE = 0.02
 
 
 @dataclass
@@ -373,7 +378,45 @@ def sample_reliability(
         w = np.where(p > 0, 0.5, 0.0)
     return Reliability(rows, cols, z, w, pred, resid, scale, eps, {"rounds": max(1, rounds), "lone": int(lone.sum()),
                                                                     "spread": round(mad, 4),
-                                                                    "hidden": int(hidden.sum()), "untold": untold})
+                                                                    "hidden": int(hidden.sum()), "untold": untold,
+                                                                    "known_bad": p <= 0})
+
+
+def agreeing_group(rel: Reliability) -> tuple[int, float, float, float] | None:
+    """(count, row, column, depth in metres) of the largest group of rejected samples that lie together (each within
+    twice the frame's median sample spacing of another) and agree with each other (log depths within 3 residual
+    scales), when it holds `GROUP_MIN` samples and `GROUP_SHARE` of the frame's or more; else None.
+
+    Wrong samples are scattered one by one; many rejected samples that agree among themselves are more likely a
+    surface the colour does not separate from its surroundings, which the robust fit drops as a whole. Samples known
+    to be bad (hidden, prior 0: `info["known_bad"]`) are not counted.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    n = rel.depth.size
+    known_bad = rel.info.get("known_bad", np.zeros(n, dtype=bool))
+    idx = np.flatnonzero(~rel.trusted & ~known_bad)
+    if idx.size < max(GROUP_MIN, GROUP_SHARE * n):
+        return None
+    pts = np.column_stack([rel.rows, rel.cols]).astype(np.float64)
+    spacing = float(np.median(cKDTree(pts).query(pts, k=2)[0][:, 1]))
+    pairs = cKDTree(pts[idx]).query_pairs(r=2.0 * spacing, output_type="ndarray")
+    logz = np.log(rel.depth[idx])
+    tol = 3.0 * np.maximum(rel.scale[idx][pairs[:, 0]], rel.scale[idx][pairs[:, 1]]) if pairs.size else 0.0
+    pairs = pairs[np.abs(logz[pairs[:, 0]] - logz[pairs[:, 1]]) < tol] if pairs.size else pairs
+    if pairs.size == 0:
+        return None
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(idx.size, idx.size))
+    _, comp = connected_components(graph, directed=False)
+    sizes = np.bincount(comp)
+    big = int(np.argmax(sizes))
+    if sizes[big] < max(GROUP_MIN, GROUP_SHARE * n):
+        return None
+    members = idx[comp == big]
+    return (int(sizes[big]), float(np.median(rel.rows[members])), float(np.median(rel.cols[members])),
+            float(np.median(rel.depth[members])))
 
 
 def frame_reliability(frame: Any, *, labels: np.ndarray | None = None, edges: np.ndarray | None = None,
@@ -384,7 +427,9 @@ def frame_reliability(frame: Any, *, labels: np.ndarray | None = None, edges: np
     `frame.log["samples"]` gets the counts (`rejected`, `outlier_share`, `hidden`, `lone_kept`)
     and `spread` (the robust scale of the leave-one-out residuals); when half the samples or more
     are rejected, or they scatter by more than `SCATTER_WARN` (so that nothing can be
-    told apart), one warning line says so, and the frame completes from what is trusted. An
+    told apart), or many rejected samples agree with each other (`agreeing_group`: a surface the
+    colour does not set apart, dropped as a whole; `agreeing_rejected` in the log), one warning
+    line says so, and the frame completes from what is trusted. An
     earlier stage's `frame.sample_weight` is used as the prior, else the dataset's
     `frame.aux["sparse_hints"]` through `depthkit.hints.prior_weights` (SfM models).
     """
@@ -425,6 +470,13 @@ def frame_reliability(frame: Any, *, labels: np.ndarray | None = None, edges: np
             "%s: the sparse samples scatter by %.0f %% about their neighbours' fit (robust scale; exact input: ~1 %%), "
             "too much to tell right from wrong ones; the depth is a smoothed fit of all %d (check the sensor or its "
             "depth scale)", frame.name, 100 * spread, n)
+    elif (group := agreeing_group(rel)) is not None:  # a box the colour does not show was dropped without a word
+        count, row, col, depth = group
+        frame.log["samples"]["agreeing_rejected"] = count
+        logging.getLogger("depthkit").warning(
+            "%s: %d rejected sparse samples lie together about pixel (u %.0f, v %.0f) and agree with each other "
+            "(%.2f m), not with the samples around them: a surface the image does not set apart may be missing "
+            "from the depth (predict's robust: false trusts every sample)", frame.name, count, col, row, depth)
     return rel
 
 

@@ -278,3 +278,39 @@ def test_the_lone_prior_is_the_share_of_the_other_samples_rejected():
     live[:] = False
     live[-1] = True
     assert lone_prior_share(w, lone, live, 0.25) == 0.25                    # no other live sample
+
+
+def _wall_with_a_box(outliers: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A uniform grey 96×128 image; 200 exact samples of a wall at 3 m with a 1.5 m box the colour does not show
+    (`outliers` False), or of the wall alone with 10 % of them scattered ×0.5 / ×1.6 (`outliers` True)."""
+    rng = np.random.default_rng(0)
+    rgb = np.full((96, 128, 3), 128, np.uint8)
+    gt = np.full((96, 128), 3.0, np.float32)
+    if not outliers:
+        gt[30:60, 40:80] = 1.5
+    sp = np.zeros_like(gt)
+    idx = rng.choice(gt.size, 200, replace=False)
+    sp.flat[idx] = gt.flat[idx]
+    if outliers:
+        bad = idx[:20]
+        sp.flat[bad] *= np.where(np.arange(20) % 2 == 0, 0.5, 1.6).astype(np.float32)
+    return rgb, sp, gt
+
+
+def test_rejected_samples_that_agree_with_each_other_are_named_in_one_warning(caplog):
+    """A box the image does not set apart is rejected as a whole (its samples disagree with the wall around them);
+    that was silent (fewer than half rejected). One warning names the group; scattered outliers never form one."""
+    from depthkit.frame import Frame
+    from depthkit.robust import GROUP_MIN, agreeing_group, frame_reliability
+
+    rgb, sp, gt = _wall_with_a_box(outliers=False)
+    frame = Frame(rgb=rgb, sparse=sp, intrinsics=depthkit.Intrinsics(100.0, 100.0, 63.5, 47.5, 128, 96), name="box")
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        rel = frame_reliability(frame)
+    lines = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(lines) == 1 and "rejected sparse samples lie together" in lines[0] and "(1.50 m)" in lines[0], lines
+    count = frame.log["samples"]["agreeing_rejected"]
+    assert GROUP_MIN <= count <= int(((sp > 0) & (gt < 2)).sum())
+    rgb, sp, _ = _wall_with_a_box(outliers=True)
+    rel = sample_reliability(rgb, sp)
+    assert rel.rejected >= 15 and agreeing_group(rel) is None  # the planted ones, each on its own
