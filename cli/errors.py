@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import functools
+import logging
 import os
 import re
 import sys
@@ -84,10 +85,20 @@ def reports_errors(fn: Callable) -> Callable:
 
 
 def one_line(message: str) -> str:
-    """`message` on one line, with bytes of a non-UTF-8 path shown as \\xNN."""
-    from depthkit.io.paths import shown
+    """`message` on one line, with bytes of a non-UTF-8 path shown as \\xNN and a name's control characters (an ESC,
+    a carriage return) as their escapes."""
+    from depthkit.io.paths import shown, without_controls
 
-    return shown(" ".join(str(message).splitlines()).strip())
+    return without_controls(shown(" ".join(str(message).splitlines()).strip()))
+
+
+class OneLineFormatter(logging.Formatter):
+    """Log records (the warnings) as `one_line` writes an error: a frame or file name's newline broke a warning in
+    two, and its ESC reached the terminal. A record with a traceback (-vv) keeps its lines."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        text = super().format(record)
+        return text if record.exc_info or record.stack_info else one_line(text)
 
 
 def print_error(message: str, prefix: str = "depthkit: error: ") -> None:

@@ -381,7 +381,11 @@ def main(ctx: click.Context, verbose: int, quiet: bool) -> None:
     plugins chained by a pipeline file or on the command line.
     """
     level = logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
-    logging.basicConfig(level=level, format="depthkit: %(message)s", stream=sys.stderr)
+    from depthkit.cli.errors import OneLineFormatter
+
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(OneLineFormatter("depthkit: %(message)s"))
+    logging.basicConfig(level=level, handlers=[handler])
     from depthkit import IGNORED_ENV
 
     for var, value in IGNORED_ENV.items():

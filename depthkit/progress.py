@@ -9,7 +9,6 @@ terminal) every line is written whole.
 from __future__ import annotations
 
 import os
-import re
 import sys
 import time
 import unicodedata
@@ -40,19 +39,15 @@ def _cells(ch: str) -> int:
     return 2 if unicodedata.east_asian_width(ch) in ("W", "F") else 1
 
 
-#: C0 and C1 control characters (and DEL), which a frame name may hold and a progress line must not.
-_CONTROL = re.compile("[\x00-\x1f\x7f-\x9f]")
-
-
 def encodable(line: str) -> str:
     """`line` as stderr's encoding can write it: a character it has not (a frame name on LANG=C) as its `\\u...`
     escape, measured as written (and never a UnicodeEncodeError under PYTHONIOENCODING=ascii:strict)."""
-    from depthkit.io.paths import shown
+    from depthkit.io.paths import shown, without_controls
 
     encoding = getattr(sys.stderr, "encoding", None) or "utf-8"
     line = shown(line)  # a name's undecodable bytes as \\xNN, as the error lines show them (not \\udcNN)
     # a control character of a frame name (a newline, ESC) as its escape: "n\\nl" broke the line in two in a log
-    line = _CONTROL.sub(lambda m: repr(m.group())[1:-1], line)
+    line = without_controls(line)
     try:
         return line.encode(encoding, "backslashreplace").decode(encoding, "replace")
     except LookupError:

@@ -23,6 +23,18 @@ def shown(text: str | os.PathLike) -> str:
     return _REPR_ESCAPED.sub(_repr_as_bytes, _ESCAPED.sub(_as_bytes, os.fspath(text)))
 
 
+def without_controls(text: str) -> str:
+    r"""`text` with its C0 and C1 control characters (and DEL) as their escapes: a file or frame name may hold any
+    byte but / and NUL, and its newline broke a line in two, its ESC reached the terminal as an escape sequence.
+
+    >>> without_controls("n\nl \x1b[31mred")
+    'n\\nl \\x1b[31mred'
+    """
+    return _CONTROL.sub(lambda m: repr(m.group())[1:-1], text)
+
+
+#: C0 and C1 control characters (and DEL).
+_CONTROL = re.compile("[\x00-\x1f\x7f-\x9f]")
 #: Runs of Python's surrogate escapes of the bytes 0x80..0xFF (other lone surrogates are no byte: left as they are).
 _ESCAPED = re.compile("[\udc80-\udcff]+")
 #: The same runs as repr() writes them (`\\udcff`), not after a backslash of its own (repr's `\\\\udcff` is text).
