@@ -489,6 +489,7 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
         staged = prepare_output(out_dir, kind="fuse", inputs=inputs, trees=[ds.root, *trees], overwrite=overwrite,
                                 config=config)
         staged.open()
+    warn_trajectory_units(ds, samp, poses)  # after every refusal: a refused run's one line stays its only one
     try:
         stream = completed_frames(pipe, sel, samp, backend, jobs, ray_address, progress)
         unit = "model units" if (config.get("scale") or {}).get("mode") == "model" else "m"
@@ -520,6 +521,23 @@ def check_pose_units(ds: Any, samp: dict[str, Any], poses: Any) -> None:
                      f"but the poses of {ds.meta.get('model') or ds.root} are in model units (no --scale); pass "
                      f"--scale-from gt (or --scale S, --scale-from poses FILE), or --sampler dataset for the model's "
                      f"own points")
+
+
+def warn_trajectory_units(ds: Any, samp: dict[str, Any], poses: Any) -> None:
+    """One warning for a sparse model in model units (no --scale) whose own points are fused with a trajectory from
+    elsewhere (`--poses FILE`): the depths are in model units, and a trajectory of another source (a TUM
+    groundtruth.txt, a SLAM log) most likely in metres, so the frames were placed at one scale and built at another
+    without a word. `--scale-from poses FILE` fits the model to the trajectory."""
+    scale = getattr(ds, "meta", {}).get("scale")
+    if not isinstance(scale, dict) or scale.get("mode") != "model" or (samp.get("sampler") or "random") != "dataset" \
+            or not isinstance(poses, (str, os.PathLike)) or str(poses) in ("dataset", "estimate"):
+        return
+    import logging
+
+    logging.getLogger("depthkit").warning(
+        "%s is in model units (no --scale) and the poses come from %s: unless that trajectory is in the model's "
+        "units too, the frames are placed at one scale and their depths are another; pass --scale-from poses %s "
+        "to fit the model to it (or --scale S)", ds.meta.get("model") or ds.root, poses, poses)
 
 
 #: The keywords of `Sample.to_frame` that `fuse`'s `samples`, `seed` and `sampling` give.

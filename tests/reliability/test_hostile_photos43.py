@@ -43,7 +43,10 @@ line naming the option or file and what was expected, no --out is left and the i
 - `batch PIPE --dataset MODEL --sampler dataset` of a photo model (no ground truth, no --scale): its depths in model
   units were written as metres without a word (depth.png = model units x 1000), and where they passed 65.5 every
   frame failed "up to 111.816 m do not fit a uint16 PNG …; pass --depth-png-scale 256"; a warning now says the
-  outputs are in model units, and the failure line says those are model units and names --scale.
+  outputs are in model units, and the failure line says those are model units and names --scale;
+- `fuse --dataset MODEL --sampler dataset --poses FILE` without --scale (the model's own points, a trajectory from
+  elsewhere): depths in model units placed by poses most likely in metres, without a word; one warning names the
+  model, the trajectory and `--scale-from poses FILE` (`depthkit.fusion.sequence.warn_trajectory_units`).
 """
 from __future__ import annotations
 
@@ -412,3 +415,27 @@ def test_a_depth_png_failure_of_a_model_in_model_units_says_so(tmp_path):
     with pytest.raises(DataError, match=r"do not fit a uint16 PNG .*; those are model units, not metres \(a sparse "
                                         r"model without --scale\): pass --scale S"):
         map_images(frame, np.full((36, 48), 230.0, np.float32))
+
+
+@pytest.mark.parametrize("scale", [None, "1"])
+def test_fuse_of_a_models_own_points_with_a_trajectory_from_elsewhere_warns_of_the_units(tmp_path, scale, caplog):
+    """`fuse --dataset MODEL --sampler dataset --poses FILE` without --scale: the depths are in model units and a
+    trajectory from elsewhere most likely metres; the frames were placed at one scale and built at another without a
+    word. One warning names both and --scale-from poses FILE; with --scale there is nothing to say."""
+    from click.testing import CliRunner
+
+    from depthkit.cli.main import main
+
+    write_two_image_model(tmp_path / "model")
+    (tmp_path / "traj.txt").write_text("0.0 0 0 0 0 0 0 1\n1.0 0.1 0 0 0 0 0 1\n")
+    (tmp_path / "lin.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        CliRunner().invoke(main, ["fuse", str(tmp_path / "lin.yaml"), "--dataset", str(tmp_path / "model"),
+                                  "--sampler", "dataset", "--poses", str(tmp_path / "traj.txt"), "--out",
+                                  str(tmp_path / "out"), *(["--scale", scale] if scale else [])])
+    said = [r.getMessage() for r in caplog.records if "the poses come from" in r.getMessage()]
+    if scale:
+        assert not said, said
+    else:
+        assert len(said) == 1 and "is in model units (no --scale)" in said[0], said
+        assert f"pass --scale-from poses {tmp_path / 'traj.txt'}" in said[0]
