@@ -351,6 +351,11 @@ class LazyGroup(click.Group):
         return hoisted + kept
 
     def resolve_command(self, ctx: click.Context, args: list[str]):
+        if args and args[0] == "help":  # `depthkit help [COMMAND …]` is its --help (was "No such command 'help'")
+            if len(args) == 1:
+                click.echo(ctx.get_help())
+                ctx.exit(0)
+            args = [*args[1:], "--help"]
         name = args[0] if args else ""
         if name and name not in COMMANDS and not name.startswith("-"):
             import difflib

@@ -43,7 +43,8 @@ how); a refusal is one line naming the option or argument, with no --out left an
 - `depthkit -q pipelines show room` printed the file's path on stderr (every other command prints only errors
   there under -q); the path is left out with -q;
 - `depthkit run … -qv` (the group's short flags together, after the command) said "No such option '-q'", where
-  `-q -v` there and `-qv` before the command are taken; it is taken too.
+  `-q -v` there and `-qv` before the command are taken; it is taken too;
+- `depthkit help` / `depthkit help run` said "No such command 'help'"; they are `depthkit --help` / `run --help`.
 """
 from __future__ import annotations
 
@@ -352,3 +353,18 @@ def test_combined_short_flags_after_the_command_are_taken(tmp_path, flags):
     result = CliRunner().invoke(main, ["validate", str(ROOM.parent / "room.yaml"), flags])
     assert result.exit_code == 0 and result.stderr == "", result.output
     assert result.stdout.startswith("1. segment.labels(")
+
+
+def test_depthkit_help_is_the_help_of_depthkit_or_of_the_command_named():
+    """`depthkit help` and `depthkit help run` said "No such command 'help'" (exit 2): they print `depthkit --help`
+    and `depthkit run --help`; an unknown command after it is refused as before."""
+    from click.testing import CliRunner
+
+    from depthkit.cli.main import main
+
+    for args, head in ((["help"], "Usage: depthkit [OPTIONS] COMMAND"), (["help", "run"], "Usage: depthkit run "),
+                       (["help", "plugins", "list"], "Usage: depthkit plugins list ")):
+        result = CliRunner().invoke(main, args, prog_name="depthkit")
+        assert result.exit_code == 0 and result.output.startswith(head), (args, result.output)
+    result = CliRunner().invoke(main, ["help", "bogus"], prog_name="depthkit")
+    assert result.exit_code == 2 and "No such command 'bogus'" in result.output
