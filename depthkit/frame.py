@@ -302,7 +302,7 @@ class FieldSnapshot:
             if isinstance(value, np.ndarray):
                 self.copies[name] = value.copy()
             elif isinstance(value, dict):
-                self.copies[name] = [(k, id(v)) for k, v in value.items()]
+                self.copies[name] = _dict_print(value)
 
     def check(self, frame: Frame) -> None:
         for name, value in self.values.items():
@@ -314,10 +314,26 @@ class FieldSnapshot:
             if copy is None:
                 continue
             same = (np.array_equal(now, copy, equal_nan=now.dtype.kind in "fc") if isinstance(now, np.ndarray)
-                    else [(k, id(v)) for k, v in now.items()] == copy)
+                    else _same_prints(_dict_print(now), copy))
             if not same:
                 raise DataError(f"changed {name} in place, which it does not declare in `provides`; a stage leaves "
                                 "the fields it does not provide as they are")
+
+
+def _dict_print(value: dict) -> list[tuple[Any, int, list[np.ndarray]]]:
+    """Each entry's key, identity and, for an Open3D mesh or cloud, a copy of its points and triangles: a deform
+    plugin that moved the `meshes` it read in place went unnoticed."""
+    return [(k, id(v), [np.asarray(getattr(v, a)).copy() for a in ("vertices", "triangles", "points") if hasattr(v, a)])
+            for k, v in value.items()]
+
+
+def _same_prints(now: list[tuple[Any, int, list[np.ndarray]]], before: list[tuple[Any, int, list[np.ndarray]]]) -> bool:
+    """True where `_dict_print` of a mapping is as it was: the same keys and objects, their points unmoved."""
+    if [(k, i, len(a)) for k, i, a in now] != [(k, i, len(a)) for k, i, a in before]:
+        return False
+    pairs = [(x, y) for (_, _, arrays), (_, _, was) in zip(now, before, strict=True)
+             for x, y in zip(arrays, was, strict=True)]
+    return all(np.array_equal(x, y, equal_nan=True) for x, y in pairs)
 
 
 def _check_geometries(name: str, value: Any) -> None:
@@ -329,6 +345,10 @@ def _check_geometries(name: str, value: Any) -> None:
                         f"{type(value).__name__}")
     if not value:
         return
+    worst = min(value) if min(value) < 0 else max(value)
+    if worst < 0 or worst > np.iinfo(np.int32).max:  # -1 was blamed on rasterize (object_ids), 2**40 wrapped round
+        raise DataError(f"{name}: object id {int(worst)} is outside 0..{np.iinfo(np.int32).max} (object ids are "
+                        "int32 labels)")
     import open3d as o3d
 
     expected = o3d.geometry.PointCloud if name == "clouds" else o3d.geometry.TriangleMesh
