@@ -81,9 +81,23 @@ def list_command(pattern: str | None) -> None:
         raise CommandError(f"no plugin matches '{pattern}' (try 'depthkit plugins list' for all)", 1)
     width = max((len(p.qualified_name()) for p in found), default=10)
     for cls in found:
-        click.echo(f"{cls.qualified_name():<{width}}  {cls.summary()}")
+        click.echo(f"{cls.qualified_name():<{width}}  {_summary(cls)}")
     for key, reason in sorted(FAILED.items()):
         click.echo(f"failed to import {key}: {reason}", err=True)
+
+
+def _summary(cls: Any) -> str:
+    """`cls.summary()` on one line; a third-party override that raises or gives no text is shown as such, and the
+    listing goes on (it was an internal error that cut the list short)."""
+    from depthkit.errors import DepthkitError
+    from depthkit.plugin import plugin_code
+
+    try:
+        with plugin_code(cls, "summary"):
+            text = cls.summary()
+    except DepthkitError as err:
+        return f"({err})"
+    return " ".join(text.split()) if isinstance(text, str) else f"(summary() returned {type(text).__name__})"
 
 
 def find_plugin(name: str):
@@ -124,9 +138,11 @@ def find_plugin(name: str):
 @reports_errors
 def show_command(name: str) -> None:
     """Show one plugin (NAME as stage.name, or a unique name): docs, fields, parameters."""
+    from depthkit.plugin import docstring
+
     cls = find_plugin(name)
     click.echo(f"{cls.qualified_name()}  ({cls.__module__}.{cls.__name__})")
-    doc = (cls.__doc__ or "").strip()
+    doc = docstring(cls)
     if doc:
         click.echo("")
         click.echo(doc)

@@ -31,7 +31,7 @@ from typing import Any
 
 from depthkit.errors import UsageError
 from depthkit.frame import Frame
-from depthkit.plugin import Plugin, is_file_param, plugin_code
+from depthkit.plugin import Plugin, is_file_param, plugin_code, plugin_reads
 from depthkit.registry import STAGES, get, registry
 
 #: Fields every frame starts with.
@@ -402,7 +402,7 @@ class Pipeline:
         output no stage reads (`predict.linear` then `segment.slic`, for labels.png) is accepted: it is a result;
         so is a field of j's `either_order` (`segment.geometric` then `predict.linear`: geometry from the samples).
         """
-        reads = [set(type(p).reads(p.params_values, have)) for p, have in zip(plugins, had, strict=True)]
+        reads = [plugin_reads(p, have) for p, have in zip(plugins, had, strict=True)]
         depends: list[set[int]] = []  # the earlier stages each stage's inputs came from, transitively
         for i, wanted in enumerate(reads):
             deps: set[int] = set()

@@ -172,7 +172,7 @@ class Plugin:
     @classmethod
     def summary(cls) -> str:
         """First line of the class docstring."""
-        doc = (cls.__doc__ or "").strip()
+        doc = docstring(cls)
         return doc.splitlines()[0] if doc else ""
 
     @classmethod
@@ -304,6 +304,11 @@ def _cwd() -> str | None:
         return None
 
 
+def docstring(cls: type[Plugin]) -> str:
+    """The class docstring, stripped; '' where a plugin's `__doc__` is no text (`plugins show` crashed on 5)."""
+    return cls.__doc__.strip() if isinstance(cls.__doc__, str) else ""
+
+
 def is_third_party(cls: type[Plugin]) -> bool:
     """True for a plugin defined outside depthkit (an entry point of another package)."""
     return not cls.__module__.startswith("depthkit.")
@@ -314,17 +319,38 @@ def describe(cls: type[Plugin]) -> str:
     return f"{cls.qualified_name()} ({cls.__module__})" if is_third_party(cls) else cls.qualified_name()
 
 
+
+def plugin_reads(plugin: Plugin, available: frozenset[str]) -> set[str]:
+    """`Plugin.reads` of `plugin` with its parameters: a third-party override that raises or gives no frame field
+    names (None, a text, an unknown field) is one `DataError` line naming the plugin, not an internal error."""
+    from depthkit.frame import FRAME_FIELDS
+
+    cls = type(plugin)
+    with plugin_code(cls, "reads"):
+        fields = cls.reads(plugin.params_values, available)
+    names = list(fields) if isinstance(fields, (tuple, list, set, frozenset)) else None
+    if names is None or not all(isinstance(f, str) and f in FRAME_FIELDS for f in names):
+        shown = repr(fields) if len(repr(fields)) <= 80 else repr(fields)[:79] + "…"
+        raise DataError(f"{describe(cls)}: reads() returned {shown}, expected a tuple of frame field names")
+    return set(names)
+
 @contextmanager
 def plugin_code(cls: type[Plugin], what: str) -> Iterator[None]:
     """Around a call into a plugin's own code (`what`: run, check_frame, ...): a third-party plugin's exception that
     is not a `DepthkitError` (a bug, `sys.exit`) becomes one `DataError` line naming the plugin and its module.
 
-    A built-in plugin's bug stays a bug (the CLI reports it as an internal error); running out of memory and
-    interrupts pass unchanged. Any other `BaseException` a plugin raises (`GeneratorExit`, a class of its own) is
-    its bug too.
+    A third-party plugin's own `DataError` / `UsageError` ("bad checkpoint") gets the plugin's name in front (it
+    named no plugin). A built-in plugin's bug stays a bug (the CLI reports it as an internal error); running out of
+    memory and interrupts pass unchanged. Any other `BaseException` a plugin raises (`GeneratorExit`, a class of
+    its own) is its bug too.
     """
     try:
         yield
+    except (DataError, UsageError) as err:  # a third-party plugin's own one-line error, named as its error
+        if type(err) not in (DataError, UsageError) or not is_third_party(cls) \
+                or str(err).startswith(cls.qualified_name()):
+            raise
+        raise type(err)(f"{describe(cls)}: {err}") from err
     except (DepthkitError, MemoryError):
         raise
     except BaseException as err:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import difflib
 import fnmatch
+import math
 import re
 import sys
 from collections.abc import Callable
@@ -48,13 +49,14 @@ class Registry:
                             "typed as --plugin NAME and as stage.name)")
         from depthkit.frame import FRAME_FIELDS
 
-        for attr in ("requires", "provides"):
+        for attr in ("requires", "provides", "uses", "either_order"):
             value = getattr(cls, attr)
             if not isinstance(value, (tuple, list)) or not all(isinstance(f, str) for f in value):
                 raise TypeError(f"{cls.__name__}: `{attr}` must be a tuple of frame field names, got {value!r}")
-        bad = [f for f in (*cls.requires, *cls.provides) if f not in FRAME_FIELDS]
-        if bad:  # a typo here would otherwise surface as "requires X, which nothing provides"
-            raise TypeError(f"{cls.__name__}: unknown frame field(s) {', '.join(bad)} in requires/provides")
+        bad = [f for f in (*cls.requires, *cls.provides, *cls.uses, *cls.either_order) if f not in FRAME_FIELDS]
+        if bad:  # a typo here would otherwise surface as "requires X, which nothing provides" (in `uses`: never read)
+            raise TypeError(f"{cls.__name__}: unknown frame field(s) {', '.join(bad)} in "
+                            "requires/provides/uses/either_order")
         _check_declared_params(cls, f"{self.stage}.{cls.name}")
         other = next((s for s, reg in REGISTRIES.items()
                       if s != self.stage and reg._plugins.get(cls.name) is cls), None)
@@ -123,6 +125,11 @@ def _check_declared_params(cls: type[Plugin], where: str) -> None:
         if not isinstance(p.type, type):
             raise TypeError(f"{cls.__name__} ({where}): parameter '{p.name}': type must be a Python type such as "
                             f"float, got {p.type!r}")
+        bounds = [b for b in (p.minimum, p.maximum) if b is not None]
+        if not all(isinstance(b, (int, float)) and not isinstance(b, bool) and math.isfinite(b) for b in bounds) \
+                or (len(bounds) == 2 and bounds[0] > bounds[1]):  # a NaN bound refused nothing, without a word
+            raise TypeError(f"{cls.__name__} ({where}): parameter '{p.name}': minimum {p.minimum!r} and maximum "
+                            f"{p.maximum!r} must be finite numbers (or None), minimum ≤ maximum")
         if p.default is not None:
             try:
                 p.coerce(p.default, where)
