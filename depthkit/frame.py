@@ -220,7 +220,8 @@ class Frame:
 
 
 #: Fields a stage that declares it provides them must leave holding a value.
-REQUIRED_OUTPUTS: frozenset[str] = frozenset({"labels", "edges", "depth_pred", "depth"})
+REQUIRED_OUTPUTS: frozenset[str] = frozenset({"labels", "edges", "depth_pred", "depth", "rgb", "sparse",
+                                              "intrinsics"})
 _DEPTH_OUTPUTS = ("depth_pred", "depth", "confidence")
 _MESH_OUTPUTS = ("clouds", "meshes", "meshes_deformed")
 
@@ -270,6 +271,29 @@ def check_outputs(frame: Frame, fields: tuple[str, ...]) -> None:
                                 f"{type(value).__name__}")
         elif name in _MESH_OUTPUTS:
             _check_geometries(name, value)
+        else:
+            _check_input_output(frame, name, value)
+
+
+def _check_input_output(frame: Frame, name: str, value: Any) -> None:
+    """A stage that provides one of the inputs (`rgb`, `sparse`, `gt`, `intrinsics`): the same checks as the input
+    (a float or resized `rgb`, or `intrinsics` None, were internal errors in the next stage; NaN `sparse` and
+    negative `gt` were taken)."""
+    size = frame.sparse.shape if name == "rgb" else frame.shape
+    if name == "rgb":
+        a = check_rgb(_plain(value, name), name)
+        if a.shape[:2] != size:
+            raise DataError(f"rgb: size {a.shape[1]}x{a.shape[0]} does not match the frame size {size[1]}x{size[0]}")
+        frame.rgb = a
+    elif name in ("sparse", "gt"):
+        a = check_depth(_plain(value, name), name, size)
+        setattr(frame, name, a if a.flags.writeable else a.copy())
+    elif name == "intrinsics":
+        if not isinstance(value, Intrinsics):
+            raise DataError(f"intrinsics: expected a depthkit.camera.Intrinsics, got {type(value).__name__}")
+        if (value.height, value.width) != size:
+            raise DataError(f"intrinsics: size {value.width}x{value.height} does not match the image size "
+                            f"{size[1]}x{size[0]}")
 
 
 def _plain(value: Any, name: str) -> np.ndarray:

@@ -17,7 +17,10 @@ now one line naming the plugin and its module (`stage.name (module)`), never an 
   refused at registration now;
 - `plugins list` with a plugin whose `summary()` raised: an internal error that cut the listing short; `plugins
   show` of a plugin whose `__doc__` is no text (5): an internal error; the listing shows the plugin's failure in
-  its row, and `show` shows no doc.
+  its row, and `show` shows no doc;
+- a plugin that provides an input field: `intrinsics` None or a dict, a float or resized `rgb`, were internal
+  errors (AttributeError, IndexError) in the next stage; `intrinsics` of another image size a broadcast
+  ValueError; NaN `sparse` and negative `gt` were taken without a word. Each is checked as the input is now.
 """
 from __future__ import annotations
 
@@ -168,3 +171,32 @@ def test_validate_names_the_plugin_whose_reads_fails(plugin, tmp_path) -> None:
     (tmp_path / "p.yaml").write_text("- {stage: predict, plugin: mine}\n")
     one_line(CliRunner().invoke(main, ["-q", "validate", str(tmp_path / "p.yaml")]), 1,
              f"predict.{WHO}: reads failed (ZeroDivisionError: division by zero)")
+
+
+@pytest.mark.parametrize(("field", "value", "needle"), [
+    ("intrinsics", None, "intrinsics: not written, though the stage declares that it provides it"),
+    ("intrinsics", {"fx": 20.0}, "intrinsics: expected a depthkit.camera.Intrinsics, got dict"),
+    ("intrinsics", Intrinsics(20.0, 20.0, 15.5, 11.5, 2 * W, 2 * H),
+     "intrinsics: size 32x24 does not match the image size 16x12"),
+    ("rgb", np.zeros((H, W, 3), np.float32), "rgb: expected uint8 colour values, got dtype float32"),
+    ("rgb", np.zeros((2 * H, 2 * W, 3), np.uint8), "rgb: size 32x24 does not match the frame size 16x12"),
+    ("sparse", np.full((H, W), np.nan, np.float32), "sparse: contains 192 NaN or infinite value(s)"),
+    ("gt", np.full((H, W), -1.0, np.float32), "gt: contains 192 negative depth value(s)"),
+])
+def test_a_plugin_providing_an_input_field_is_checked_like_the_input(plugin, field, value, needle) -> None:
+    def run(self, f):
+        setattr(f, field, value)
+        _linear(self, f)
+
+    name = plugin("predict", ("depth_pred", field), run=run)
+    _refused([{"stage": "predict", "plugin": name}, *MESH, {"stage": "deform", "plugin": "none"}, RASTER],
+             f"predict.{WHO}: {needle}")
+
+
+def test_a_plugin_providing_valid_inputs_is_taken(plugin) -> None:
+    def run(self, f):
+        f.rgb, f.sparse = f.rgb[::-1].copy(), f.sparse * 1.0
+        _linear(self, f)
+
+    name = plugin("predict", ("depth_pred", "rgb", "sparse", "intrinsics"), run=run)
+    assert np.allclose(depthkit.complete(RGB, SP, K, [{"stage": "predict", "plugin": name}]).depth, 2.0, atol=1e-4)
