@@ -13,6 +13,7 @@ fields it provides.
 """
 from __future__ import annotations
 
+import copy
 import math
 import os
 from collections.abc import Iterable, Iterator, Sequence
@@ -193,8 +194,9 @@ class Plugin:
                 shown = key if isinstance(key, str) and len(key) <= 60 else brief(key)
                 raise UsageError(f"{where}: unknown parameter '{shown}' (accepted: {accepted}){hint}")
             out[key] = known[key].coerce(value, where)
-        for p in cls.params:
-            out.setdefault(p.name, p.default)
+        for p in cls.params:  # a copy: a plugin appending to its list default changed it for every later frame
+            if p.name not in out:
+                out[p.name] = copy.deepcopy(p.default) if isinstance(p.default, (list, dict)) else p.default
         return out
 
     @classmethod

@@ -20,7 +20,9 @@ now one line naming the plugin and its module (`stage.name (module)`), never an 
   its row, and `show` shows no doc;
 - a plugin that provides an input field: `intrinsics` None or a dict, a float or resized `rgb`, were internal
   errors (AttributeError, IndexError) in the next stage; `intrinsics` of another image size a broadcast
-  ValueError; NaN `sparse` and negative `gt` were taken without a word. Each is checked as the input is now.
+  ValueError; NaN `sparse` and negative `gt` were taken without a word. Each is checked as the input is now;
+- a `list` / `dict` parameter default was the class's own object in every instance: a plugin appending to it in
+  one frame changed the next frame's value and the declared default; each instance gets a copy now.
 """
 from __future__ import annotations
 
@@ -200,3 +202,19 @@ def test_a_plugin_providing_valid_inputs_is_taken(plugin) -> None:
 
     name = plugin("predict", ("depth_pred", "rgb", "sparse", "intrinsics"), run=run)
     assert np.allclose(depthkit.complete(RGB, SP, K, [{"stage": "predict", "plugin": name}]).depth, 2.0, atol=1e-4)
+
+
+def test_a_plugin_changing_its_list_default_changes_no_later_frame(plugin) -> None:
+    """`Param("k", list, [1])`: every instance got the class's own list, so `self["k"].append(9)` in one frame gave
+    the next frame (and the declared default) [1, 9]."""
+    seen = []
+
+    def run(self, f):
+        seen.append(list(self["k"]))
+        self["k"].append(9)
+        _linear(self, f)
+
+    name = plugin("predict", ("depth_pred",), run=run, params=(Param("k", list, [1], "ids"),))
+    for _ in range(2):
+        depthkit.complete(RGB, SP, K, [{"stage": "predict", "plugin": name}])
+    assert seen == [[1], [1]] and REGISTRIES["predict"]._plugins[name].params[0].default == [1]
