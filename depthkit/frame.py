@@ -328,20 +328,26 @@ class FieldSnapshot:
             elif isinstance(value, dict):
                 self.copies[name] = _dict_print(value)
 
-    def check(self, frame: Frame) -> None:
+    def changed(self, frame: Frame) -> str:
+        """'wrote NAME' / 'changed NAME in place' for the first field the stage replaced or changed, '' for none."""
         for name, value in self.values.items():
             now = getattr(frame, name)
             if now is not value:
-                raise DataError(f"wrote {name}, which it does not declare in `provides`; a stage leaves the fields it "
-                                "does not provide as they are")
+                return f"wrote {name}"
             copy = self.copies.get(name)
             if copy is None:
                 continue
             same = (np.array_equal(now, copy, equal_nan=now.dtype.kind in "fc") if isinstance(now, np.ndarray)
                     else _same_prints(_dict_print(now), copy))
             if not same:
-                raise DataError(f"changed {name} in place, which it does not declare in `provides`; a stage leaves "
-                                "the fields it does not provide as they are")
+                return f"changed {name} in place"
+        return ""
+
+    def check(self, frame: Frame) -> None:
+        what = self.changed(frame)
+        if what:
+            raise DataError(f"{what}, which it does not declare in `provides`; a stage leaves the fields it does not "
+                            "provide as they are")
 
 
 def _dict_print(value: dict) -> list[tuple[Any, int, list[np.ndarray]]]:

@@ -31,7 +31,7 @@ from typing import Any
 
 from depthkit.errors import UsageError
 from depthkit.frame import Frame
-from depthkit.plugin import Plugin, is_file_param, plugin_code, plugin_reads
+from depthkit.plugin import Plugin, is_file_param, plugin_code, plugin_reads, run_check_frame
 from depthkit.registry import STAGES, get, registry
 
 #: Fields every frame starts with.
@@ -467,8 +467,7 @@ class Pipeline:
         frame.aux["pipeline"] = record
         with stages_print_to_stderr():  # what a plugin prints: stdout carries only a command's results
             for plugin in plugins:  # every stage's files and frame conditions before the first stage runs
-                with plugin_code(type(plugin), "check_frame"):
-                    plugin.check_frame(frame)
+                run_check_frame(plugin, frame)
             for plugin in plugins:
                 t0 = time.perf_counter()
                 if progress:

@@ -322,6 +322,17 @@ def describe(cls: type[Plugin]) -> str:
 
 
 
+def run_check_frame(plugin: Plugin, frame: Frame) -> None:
+    """`plugin.check_frame(frame)`, which must change nothing: a third-party one that changed a field (the `rgb`
+    every stage reads) is one `DataError` line naming the plugin (the change went on into every stage)."""
+    cls = type(plugin)
+    before = FieldSnapshot(frame, ()) if is_third_party(cls) else None
+    with plugin_code(cls, "check_frame"):
+        plugin.check_frame(frame)
+    what = before.changed(frame) if before is not None else ""
+    if what:
+        raise DataError(f"{describe(cls)}: check_frame {what}; check_frame reads the frame and changes nothing")
+
 def plugin_reads(plugin: Plugin, available: frozenset[str]) -> set[str]:
     """`Plugin.reads` of `plugin` with its parameters: a third-party override that raises or gives no frame field
     names (None, a text, an unknown field) is one `DataError` line naming the plugin, not an internal error."""

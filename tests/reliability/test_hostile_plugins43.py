@@ -22,7 +22,9 @@ now one line naming the plugin and its module (`stage.name (module)`), never an 
   errors (AttributeError, IndexError) in the next stage; `intrinsics` of another image size a broadcast
   ValueError; NaN `sparse` and negative `gt` were taken without a word. Each is checked as the input is now;
 - a `list` / `dict` parameter default was the class's own object in every instance: a plugin appending to it in
-  one frame changed the next frame's value and the declared default; each instance gets a copy now.
+  one frame changed the next frame's value and the declared default; each instance gets a copy now;
+- a `check_frame` that changed `rgb` in place or replaced `sparse`: every stage got the change, without a word;
+  refused naming the plugin.
 """
 from __future__ import annotations
 
@@ -218,3 +220,15 @@ def test_a_plugin_changing_its_list_default_changes_no_later_frame(plugin) -> No
     for _ in range(2):
         depthkit.complete(RGB, SP, K, [{"stage": "predict", "plugin": name}])
     assert seen == [[1], [1]] and REGISTRIES["predict"]._plugins[name].params[0].default == [1]
+
+
+@pytest.mark.parametrize(("change", "needle"), [
+    (lambda f: f.rgb.__setitem__((0, 0), 0), "check_frame changed rgb in place"),
+    (lambda f: setattr(f, "sparse", f.sparse * 2), "check_frame wrote sparse"),
+])
+def test_a_check_frame_that_changes_the_frame_is_refused(plugin, change, needle) -> None:
+    """`check_frame` runs before any stage; one that changed `rgb` or replaced `sparse` fed every stage the change,
+    without a word."""
+    name = plugin("predict", ("depth_pred",), run=_linear, check_frame=lambda self, f: change(f))
+    _refused([{"stage": "predict", "plugin": name}],
+             f"predict.{WHO}: {needle}; check_frame reads the frame and changes nothing")
