@@ -189,17 +189,29 @@ def load_plugins(force: bool = False, warn: bool = True) -> dict[str, str]:
         key = f"{ep.name} ({ep.value})"
         try:
             with contextlib.redirect_stdout(sys.stderr):
-                ep.load()
+                reason = _unregistered(ep.load())
         except (Exception, SystemExit, KeyboardInterrupt) as err:  # a broken third-party plugin breaks no other
             if isinstance(err, KeyboardInterrupt) and not signals.raised_by_code(err):
                 raise  # a Ctrl-C (or, outside the CLI, one nobody can tell from it)
             reason = import_failure(err)
+        if reason:
             if key not in FAILED:
                 new.append((key, reason))
             FAILED[key] = reason
     if warn:
         warn_failed(new)
     return FAILED
+
+
+def _unregistered(loaded: object) -> str:
+    """Why an entry point `module:Class` naming a plugin class that no `@register` registered gives no plugin
+    ('' for a module, or a registered class): it was missing from every list without a word."""
+    if not (isinstance(loaded, type) and issubclass(loaded, Plugin)):
+        return ""
+    if any(reg._plugins.get(loaded.name) is loaded for reg in REGISTRIES.values()):
+        return ""
+    return (f"it names the class {loaded.__name__}, which is not registered: decorate it with "
+            "@register(\"<stage>\") (depthkit.registry)")
 
 
 def failed_note() -> str:

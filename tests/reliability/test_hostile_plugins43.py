@@ -24,9 +24,15 @@ now one line naming the plugin and its module (`stage.name (module)`), never an 
 - a `list` / `dict` parameter default was the class's own object in every instance: a plugin appending to it in
   one frame changed the next frame's value and the declared default; each instance gets a copy now;
 - a `check_frame` that changed `rgb` in place or replaced `sparse`: every stage got the change, without a word;
-  refused naming the plugin.
+  refused naming the plugin;
+- an entry point naming a plugin class (`fill = my_fill:Fill`) that no `@register` registered: the plugin was
+  missing from every list without a word; the import warning names the entry point and the fix.
 """
 from __future__ import annotations
+
+import os
+import subprocess
+import sys
 
 import numpy as np
 import open3d as o3d
@@ -232,3 +238,20 @@ def test_a_check_frame_that_changes_the_frame_is_refused(plugin, change, needle)
     name = plugin("predict", ("depth_pred",), run=_linear, check_frame=lambda self, f: change(f))
     _refused([{"stage": "predict", "plugin": name}],
              f"predict.{WHO}: {needle}; check_frame reads the frame and changes nothing")
+
+
+def test_an_entry_point_naming_an_unregistered_plugin_class_is_reported(tmp_path) -> None:
+    """`mine = "my_fill:Fill"` (a class, without `@register`): `plugins list` left it out, and `--set predict=fill`
+    said "unknown predict plugin" with no word on why; the import warning names the entry point and the fix."""
+    (tmp_path / "my_fill.py").write_text("from depthkit.plugin import Plugin\n\nclass Fill(Plugin):\n"
+                                         "    name = 'fill'\n    provides = ('depth_pred',)\n")
+    info = tmp_path / "my_fill-1.0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: my-fill\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text("[depthkit.plugins]\nfill = my_fill:Fill\n")
+    done = subprocess.run([sys.executable, "-m", "depthkit.cli.main", "plugins", "list", "predict.*"],
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path,
+                          env={**os.environ, "PYTHONPATH": str(tmp_path)})
+    assert done.returncode == 0 and "predict.linear" in done.stdout, done.stderr
+    assert ("depthkit: warning: plugin module fill (my_fill:Fill) failed to import: it names the class Fill, which "
+            'is not registered: decorate it with @register("<stage>") (depthkit.registry)') in done.stderr
