@@ -234,7 +234,8 @@ def check_outputs(frame: Frame, fields: tuple[str, ...]) -> None:
     and boolean masks int32 labels. Raises `DataError` naming the field.
     """
     shape = frame.shape
-    for name in fields:
+    with_names = ("label_names",) if "labels" in fields and "label_names" not in fields else ()  # set_labels writes it
+    for name in (*fields, *with_names):
         value = getattr(frame, name, None)
         if value is None:
             if name in REQUIRED_OUTPUTS:

@@ -274,6 +274,7 @@ class Plugin:
         with plugin_code(cls, "check_params"):
             cls.check_params(self.params_values)
         before = FieldSnapshot(frame, self.provides) if is_third_party(cls) else None
+        kept = _bookkeeping(frame)
         folder = _cwd()
         try:
             with plugin_code(cls, "run"), np.errstate():  # np.seterr in a plugin is undone: it broke later stages
@@ -288,6 +289,9 @@ class Plugin:
                                 "paths of the later stages and frames would name other files)")
             if before is not None:
                 before.check(frame)
+                if any(a is not b for a, b in zip(_bookkeeping(frame), kept, strict=True)):
+                    raise DataError("replaced frame.aux or frame.log, or depthkit's entries in them (pipeline, "
+                                    "provenance, seconds); a stage adds keys of its own only")
             check_outputs(frame, self.provides)
         except DataError as err:
             raise DataError(f"{describe(cls)}: {err}") from None
@@ -296,6 +300,18 @@ class Plugin:
         for name in self.provides:
             provenance[name] = record
         return frame
+
+
+def _bookkeeping(frame: Frame) -> tuple[Any, ...]:
+    """`frame.aux`, `frame.log` and depthkit's own entries in them: a plugin that set one to None made the next
+    stage's record an internal TypeError."""
+    aux = frame.aux if isinstance(frame.aux, dict) else {}
+    log = frame.log if isinstance(frame.log, dict) else {}
+    return (frame.aux, frame.log, aux.get("pipeline", _ABSENT), aux.get("provenance", _ABSENT),
+            log.get("seconds", _ABSENT))
+
+
+_ABSENT = object()
 
 
 def _cwd() -> str | None:

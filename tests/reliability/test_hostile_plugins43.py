@@ -26,7 +26,9 @@ now one line naming the plugin and its module (`stage.name (module)`), never an 
 - a `check_frame` that changed `rgb` in place or replaced `sparse`: every stage got the change, without a word;
   refused naming the plugin;
 - an entry point naming a plugin class (`fill = my_fill:Fill`) that no `@register` registered: the plugin was
-  missing from every list without a word; the import warning names the entry point and the fix.
+  missing from every list without a word; the import warning names the entry point and the fix;
+- a plugin setting `frame.aux["provenance"]` or `frame.log` to None: an internal TypeError when depthkit wrote the
+  stage's record; a segment plugin writing bad `label_names` next to its `labels`: taken unchecked. Both refused.
 """
 from __future__ import annotations
 
@@ -255,3 +257,28 @@ def test_an_entry_point_naming_an_unregistered_plugin_class_is_reported(tmp_path
     assert done.returncode == 0 and "predict.linear" in done.stdout, done.stderr
     assert ("depthkit: warning: plugin module fill (my_fill:Fill) failed to import: it names the class Fill, which "
             'is not registered: decorate it with @register("<stage>") (depthkit.registry)') in done.stderr
+
+
+def _labels_and(extra):
+    def run(self, f):
+        f.labels = np.ones(f.shape, np.int32)
+        extra(f)
+    return run
+
+
+@pytest.mark.parametrize(("extra", "needle"), [
+    (lambda f: f.aux.__setitem__("provenance", None), "replaced frame.aux or frame.log, or depthkit's entries"),
+    (lambda f: setattr(f, "log", None), "replaced frame.aux or frame.log, or depthkit's entries"),
+    (lambda f: setattr(f, "label_names", {1: 5}), "label_names: expected a mapping of label id (int) to class name"),
+])
+def test_a_segment_plugin_breaking_the_frames_records_is_refused(plugin, extra, needle) -> None:
+    """`frame.aux["provenance"] = None` or `frame.log = None`: an internal TypeError when the stage's record was
+    written; `label_names = {1: 5}` next to `labels` (which `set_labels` writes with them) was taken unchecked."""
+    name = plugin("segment", ("labels",), run=_labels_and(extra))
+    _refused([{"stage": "segment", "plugin": name}, LINEAR], f"segment.{WHO}: {needle}")
+
+
+def test_a_plugin_adding_its_own_aux_and_log_entries_is_taken(plugin) -> None:
+    name = plugin("segment", ("labels",), run=_labels_and(lambda f: (f.aux.update(mine=1), f.log.update(mine=2))))
+    r = depthkit.complete(RGB, SP, K, [{"stage": "segment", "plugin": name}, LINEAR])
+    assert r.frame.aux["mine"] == 1 and r.frame.log["mine"] == 2
