@@ -173,6 +173,14 @@ def write_csv(path: Path, fields: list[str], rows: list[dict[str, Any]]) -> Path
     return write_text_atomic(path, buf.getvalue())
 
 
+def run_words(summary: dict[str, Any]) -> tuple[str, str]:
+    """("N frame(s)", "S samples") of summary.md and the CDF title: "1 frame" (was "1 frames"), and "all samples" for
+    a sampler that keeps every point (--sampler dataset or lidar without --samples; was "None samples")."""
+    n, samples = summary["frames"], summary.get("samples")
+    return (f"{n} frame{'' if n == 1 else 's'}",
+            "all samples" if samples is None else f"{samples} sample{'' if samples == 1 else 's'}")
+
+
 def write_report(summary: dict[str, Any], records: list[dict[str, Any]], out: Path) -> list[Path]:
     """per_frame.csv, summary.md, cdf.png (CDF of absolute errors) and summary.json under `out`."""
     from depthkit.io.atomic import write_json
@@ -188,8 +196,8 @@ def write_report(summary: dict[str, Any], records: list[dict[str, Any]], out: Pa
     sampling = summary.get("sampling") or {}
     how = ", ".join(f"{k} {v}" for k, v in sampling.items() if k not in ("samples", "seed") and v is not None)
     units = "; the KITTI devkit table in its own units (mm, 1/km)" if summary.get("kitti") else ""
-    frames = f"{summary['frames']} frame{'' if summary['frames'] == 1 else 's'}"  # was "1 frames"
-    md = (f"# depthkit evaluation\n\n{frames}{failed}, {summary['samples']} samples, seed "
+    frames, samples = run_words(summary)
+    md = (f"# depthkit evaluation\n\n{frames}{failed}, {samples}, seed "
           f"{summary['seed']}"
           f"{' (' + how + ')' if how else ''}\n\n"
           f"Pipeline: {stages}\n\n{markdown_table(summary)}\n\nDepths in metres; irmse/imae in 1/km{units}; "
@@ -245,7 +253,8 @@ def write_cdf_png(path: Path, errors: list[dict[str, Any]], summary: dict[str, A
     ax.set_xlabel("absolute error |pred − gt| (m)")
     ax.set_ylabel("fraction of pixels")
     ax.grid(alpha=0.3)
-    ax.set_title(f"{summary['frames']} frames, {summary['samples']} samples: MAE {summary['mae']:.3f} m, RMSE "
+    frames, samples = run_words(summary)
+    ax.set_title(f"{frames}, {samples}: MAE {summary['mae']:.3f} m, RMSE "
                  f"{summary['rmse']:.3f} m", fontsize=8)
     fig.tight_layout()
 

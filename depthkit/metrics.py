@@ -209,6 +209,9 @@ def kitti_metrics(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
     gt = _depth_array(gt, "ground truth")
     if pred.shape != gt.shape:
         raise DataError(f"metrics: prediction shape {pred.shape} does not match ground truth {gt.shape}")
+    if pred.ndim != 2:  # was "ValueError: not enough values to unpack" from the row-wise hole filling
+        raise DataError(f"metrics: the KITTI devkit fills a prediction's holes row by row: an H×W map, got shape "
+                        f"{pred.shape}")
     mask = np.isfinite(gt) & (gt > 0)
     if not mask.any():
         raise DataError("metrics: no valid ground-truth pixels (gt > 0)")
@@ -267,11 +270,20 @@ def sparsification_curve(pred: np.ndarray, gt: np.ndarray, uncertainty: np.ndarr
     """
     if metric not in ("mae", "rmse"):
         raise ValueError(f"sparsification: metric must be mae or rmse, got {metric!r}")
-    valid = np.asarray(gt) > 0
-    err = np.abs(np.asarray(pred, np.float64)[valid] - np.asarray(gt, np.float64)[valid])
-    unc = np.asarray(uncertainty, np.float64)[valid]
-    if err.size == 0:
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:  # was an IndexError
+        raise ValueError(f"sparsification: steps must be a whole number ≥ 1, got {steps!r}")
+    unc_map = _depth_array(uncertainty, "uncertainty")
+    gt_map = _depth_array(gt, "ground truth")
+    if unc_map.shape != gt_map.shape:  # was an IndexError from the boolean mask
+        raise DataError(f"metrics: uncertainty shape {unc_map.shape} does not match ground truth {gt_map.shape}")
+    if np.isnan(unc_map).any():  # NaN sorted as the most trusted pixel, without a word
+        raise DataError("metrics: the uncertainty holds NaN values (give every pixel a number; inf = least trusted)")
+    # as `compute_metrics`: a NaN/inf/≤ 0 prediction is an error against gt (it made every curve 0 and cut10 1.0)
+    p, g = _valid_pairs(pred, gt_map)
+    if g.size == 0:
         raise DataError("metrics: no valid ground-truth pixels (gt > 0)")
+    unc = unc_map[np.isfinite(gt_map) & (gt_map > 0)]
+    err = np.abs(p - g)
     values = err if metric == "mae" else err * err
     curves = []
     for key in (unc, err):
