@@ -60,7 +60,7 @@ def _valid(gt: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
     return ok
 
 
-def _check_seed(seed: Any) -> int:
+def check_seed(seed: Any) -> int:
     """`seed` as a Python int: an integer ≥ 0 (numpy's generators take no negative seed), never a bool or None."""
     if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise UsageError(f"seed: expected an integer ≥ 0, got {seed!r}")
@@ -98,7 +98,7 @@ def sample_sparse(gt: np.ndarray, n: int, seed: int = 0, valid: np.ndarray | Non
     """
     gt = _check_gt(gt)
     n = _check_count(n)
-    seed = _check_seed(seed)
+    seed = check_seed(seed)
     idx = np.flatnonzero(_valid(gt, valid))
     if idx.size < n:
         raise DataError(f"sampling: asked for {n} samples but the ground truth has only {idx.size} valid pixels")
@@ -138,7 +138,7 @@ def sample_dataset(sparse: np.ndarray | None, samples: int | None = None, seed: 
         raise DataError(f"--sampler dataset: {source} has no sparse input of its own ({why}); "
                         f"{remedy}use --sampler random, lidar or keypoints")
     sparse = _check_gt(sparse)
-    seed = _check_seed(seed)
+    seed = check_seed(seed)
     idx = np.flatnonzero(_valid(sparse, None))
     if idx.size == 0:
         raise DataError(f"--sampler dataset: the sparse input of {source} holds no samples (every value is 0)")
@@ -227,7 +227,7 @@ def sample_lidar(
     """
     gt = _check_gt(gt)
     h, w = gt.shape
-    seed = _check_seed(seed)
+    seed = check_seed(seed)
     if not isinstance(intrinsics, Intrinsics):
         if intrinsics is None:
             raise UsageError("intrinsics: the lidar sampler needs the camera intrinsics, got None")
@@ -346,7 +346,7 @@ def sample_keypoints(
     import cv2
 
     gt = _check_gt(gt)
-    seed = _check_seed(seed)
+    seed = check_seed(seed)
     if rgb is None or isinstance(rgb, (str, bytes)) or hasattr(rgb, "__fspath__"):
         raise UsageError(f"rgb: expected an H×W×3 uint8 image array, got {type(rgb).__name__}")
     rgb = np.asarray(rgb)

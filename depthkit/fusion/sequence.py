@@ -553,10 +553,9 @@ def _check_sampling(samp: dict[str, Any], progress: Any) -> None:
     unknown = sorted(map(str, set(samp) - set(TO_FRAME_KEYS)))
     if unknown:
         raise UsageError(f"sampling: unknown keyword {unknown[0]!r} (Sample.to_frame takes {', '.join(TO_FRAME_KEYS)})")
-    seed = samp.get("seed", 0)
-    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise UsageError(f"seed: expected an integer ≥ 0, got {seed!r}")
-    from depthkit.sampling import check_sampler_options
+    from depthkit.sampling import check_sampler_options, check_seed
+
+    check_seed(samp.get("seed", 0))
 
     check_sampler_options(samp.get("sampler", "random"),
                           {k: v for k, v in samp.items() if k not in ("samples", "seed", "sampler", "noise")})

@@ -33,8 +33,9 @@ def normalise_sampling(sampling: dict[str, Any] | None) -> dict[str, Any]:
     samples = out["samples"]
     if samples is not None and (isinstance(samples, bool) or not isinstance(samples, int) or samples <= 0):
         raise UsageError(f"samples: expected a positive integer or None, got {samples!r}")
-    if isinstance(out["seed"], bool) or not isinstance(out["seed"], int):
-        raise UsageError(f"seed: expected an integer, got {out['seed']!r}")
+    from depthkit.sampling import check_seed
+
+    out["seed"] = check_seed(out["seed"])  # -1 was taken here, then every frame failed at load one by one
     return out
 
 

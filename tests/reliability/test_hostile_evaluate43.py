@@ -12,7 +12,11 @@ defect before (the docstring of each test says how).
 - `ause` / `sparsification_curve` with a NaN in the prediction: the NaN error made every curve 0, so AUSE read 0.0
   and cut10 1.0 (a perfect uncertainty) without a word; a NaN/inf/≤ 0 prediction is an error against gt there as
   in `compute_metrics`. An uncertainty of another shape or `steps=0` was an IndexError, a NaN uncertainty sorted as
-  the most trusted pixel: one DataError / ValueError naming the argument.
+  the most trusted pixel: one DataError / ValueError naming the argument;
+- `depthkit.evaluation.evaluate(pipe, ds, seed=-1)` (and `run_evaluation`, `batch`'s `run_batch`): every frame
+  failed at load one by one, then "DataError: evaluate: no frame succeeded (3 failed; ... seed: expected an integer
+  ≥ 0, got -1)"; one UsageError before any work, as `fuse(seed=-1)` (the same check, `depthkit.sampling.check_seed`).
+  A numpy integer seed (`np.int64(3)`) was refused as "expected an integer"; it is taken.
 """
 from __future__ import annotations
 
@@ -23,9 +27,11 @@ import pytest
 from cli_frames import invoke
 from tiny_inputs import write_gradient_frames
 
-from depthkit.errors import DataError
-from depthkit.evaluation import run_words
+from depthkit.datasets import open_dataset
+from depthkit.errors import DataError, UsageError
+from depthkit.evaluation import evaluate, run_words
 from depthkit.metrics import ause, compute_metrics, kitti_metrics, sparsification_curve
+from depthkit.pipeline import Pipeline
 
 
 def test_a_sampler_that_keeps_every_point_says_all_samples_not_none(tmp_path: Path) -> None:
@@ -73,3 +79,14 @@ def test_a_bad_uncertainty_or_steps_is_named() -> None:
         ause(gt, gt, np.full((2, 3), np.nan))
     with pytest.raises(ValueError, match="steps must be a whole number ≥ 1, got 0"):
         ause(gt, gt, np.ones((2, 3)), steps=0)
+
+
+def test_evaluate_refuses_a_negative_seed_before_any_frame_runs(tmp_path: Path) -> None:
+    ds = open_dataset(write_gradient_frames(tmp_path / "ds", 2))
+    (tmp_path / "linear.yaml").write_text("- {stage: predict, plugin: linear}\n")
+    pipe = Pipeline.from_file(tmp_path / "linear.yaml")
+    with pytest.raises(UsageError, match=r"^seed: expected an integer ≥ 0, got -1$"):
+        evaluate(pipe, ds, seed=-1, progress=False, out_dir=tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+    by_numpy = evaluate(pipe, ds, seed=np.int64(3), samples=20, progress=False)
+    assert by_numpy["seed"] == 3 and by_numpy["mae"] == evaluate(pipe, ds, seed=3, samples=20, progress=False)["mae"]
