@@ -60,6 +60,13 @@ def _valid(gt: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
     return ok
 
 
+def too_few_pixels(n: int, have: int) -> DataError:
+    """The error of a frame with fewer valid ground-truth pixels than `n` samples: "only 1 valid pixel" (was
+    "1 valid pixels"), "no valid pixel" (was "only 0 valid pixels")."""
+    has = "no valid pixel" if have == 0 else f"only {have} valid pixel{'' if have == 1 else 's'}"
+    return DataError(f"sampling: asked for {n} sample{'' if n == 1 else 's'} but the ground truth has {has}")
+
+
 def check_seed(seed: Any) -> int:
     """`seed` as a Python int: an integer ≥ 0 (numpy's generators take no negative seed), never a bool or None."""
     if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -101,7 +108,7 @@ def sample_sparse(gt: np.ndarray, n: int, seed: int = 0, valid: np.ndarray | Non
     seed = check_seed(seed)
     idx = np.flatnonzero(_valid(gt, valid))
     if idx.size < n:
-        raise DataError(f"sampling: asked for {n} samples but the ground truth has only {idx.size} valid pixels")
+        raise too_few_pixels(n, idx.size)
     rng = np.random.default_rng(seed)
     chosen = rng.choice(idx, size=n, replace=False)
     return _sparse_at(gt, chosen)
@@ -369,7 +376,7 @@ def sample_keypoints(
     h, w = gt.shape
     ok = _valid(gt, valid)
     if int(ok.sum()) < n:
-        raise DataError(f"sampling: asked for {n} samples but the ground truth has only {int(ok.sum())} valid pixels")
+        raise too_few_pixels(n, int(ok.sum()))
     x = y = resp = np.zeros(0)
     for threshold in (20, 10, 5, 2):
         x, y, resp = detect_corners(gray, detector, threshold)

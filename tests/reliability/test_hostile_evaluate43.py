@@ -16,7 +16,9 @@ defect before (the docstring of each test says how).
 - `depthkit.evaluation.evaluate(pipe, ds, seed=-1)` (and `run_evaluation`, `batch`'s `run_batch`): every frame
   failed at load one by one, then "DataError: evaluate: no frame succeeded (3 failed; ... seed: expected an integer
   ≥ 0, got -1)"; one UsageError before any work, as `fuse(seed=-1)` (the same check, `depthkit.sampling.check_seed`).
-  A numpy integer seed (`np.int64(3)`) was refused as "expected an integer"; it is taken.
+  A numpy integer seed (`np.int64(3)`) was refused as "expected an integer"; it is taken;
+- a frame whose ground truth covers one pixel (or none) in an evaluate run: failures.csv said "asked for 200 samples
+  but the ground truth has only 1 valid pixels" ("only 0 valid pixels"); "only 1 valid pixel", "no valid pixel".
 """
 from __future__ import annotations
 
@@ -90,3 +92,20 @@ def test_evaluate_refuses_a_negative_seed_before_any_frame_runs(tmp_path: Path) 
     assert not (tmp_path / "out").exists()
     by_numpy = evaluate(pipe, ds, seed=np.int64(3), samples=20, progress=False)
     assert by_numpy["seed"] == 3 and by_numpy["mae"] == evaluate(pipe, ds, seed=3, samples=20, progress=False)["mae"]
+
+
+def test_a_frame_with_one_or_no_ground_truth_pixel_is_reported_in_words(tmp_path: Path) -> None:
+    from depthkit.io.images import write_depth_png
+
+    ds = write_gradient_frames(tmp_path / "ds", 3)
+    one = np.zeros((36, 48), np.float32)
+    one[5, 5] = 2.0
+    write_depth_png(ds / "depth" / "0001.png", one)
+    write_depth_png(ds / "depth" / "0002.png", np.zeros((36, 48), np.float32))
+    result = invoke(tmp_path, "evaluate", tmp_path / "linear.yaml", "--dataset", ds, "--out", tmp_path / "out")
+    assert result.exit_code == 1 and "2 of 3 frames failed (0001, 0002)" in result.stderr
+    failures = (tmp_path / "out" / "failures.csv").read_text().splitlines()
+    assert failures[1:] == ["0001,load,sampling: asked for 200 samples but the ground truth has only 1 valid pixel",
+                            "0002,load,sampling: asked for 200 samples but the ground truth has no valid pixel"]
+    summary = (tmp_path / "out" / "summary.md").read_text()
+    assert "1 frame, 2 failed (see failures.csv), 200 samples, seed 0" in summary
