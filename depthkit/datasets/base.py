@@ -587,15 +587,21 @@ def check_ground_truth(dataset: Dataset) -> None:
     gt = first_sample(dataset).gt  # the first load error when no frame loads at all
     if gt is not None and np.any(gt > 0):
         return
+    unread: list[DataError] = []
     for i in range(len(dataset)):
         try:
             gt = dataset[i].gt
-        except DataError:
+        except DataError as err:
+            unread.append(err)
             continue
         if gt is not None and np.any(gt > 0):
             return
-    raise DataError(f"evaluate: {dataset.root} has no ground-truth depth to score against (a COLMAP model: a depth/ "
-                    f"folder beside images/, or --gt DIR); `depthkit batch` completes it without scoring")
+    # frames that did not load were left out without a word: "has no ground-truth depth" of a dataset whose other
+    # frames have it (a 64x48 frame under --protocol ma); the line says so, and that the crop left none
+    crop = f" inside the protocol '{dataset.protocol}' crop" if dataset.protocol not in ("none", "auto") else ""
+    why = (f"; {len(unread)} of {len(dataset)} frames did not load, the first: {unread[0]}" if unread else "")
+    raise DataError(f"evaluate: {dataset.root} has no ground-truth depth{crop} to score against (a COLMAP model: a "
+                    f"depth/ folder beside images/, or --gt DIR){why}; `depthkit batch` completes it without scoring")
 
 
 #: (dataset, its first sample) of the last `first_sample` call: the checks before a run each ask for it.

@@ -18,7 +18,11 @@ defect before (the docstring of each test says how).
   ≥ 0, got -1)"; one UsageError before any work, as `fuse(seed=-1)` (the same check, `depthkit.sampling.check_seed`).
   A numpy integer seed (`np.int64(3)`) was refused as "expected an integer"; it is taken;
 - a frame whose ground truth covers one pixel (or none) in an evaluate run: failures.csv said "asked for 200 samples
-  but the ground truth has only 1 valid pixels" ("only 0 valid pixels"); "only 1 valid pixel", "no valid pixel".
+  but the ground truth has only 1 valid pixels" ("only 0 valid pixels"); "only 1 valid pixel", "no valid pixel";
+- `evaluate --protocol ma` on a folder whose 320x240 frame has ground truth only outside the crop and whose other
+  frame (64x48, ground truth everywhere) does not load: "has no ground-truth depth to score against", the frame that
+  did not load left out without a word; the line says "inside the protocol 'ma' crop" and names the first frame
+  that did not load and why.
 """
 from __future__ import annotations
 
@@ -109,3 +113,20 @@ def test_a_frame_with_one_or_no_ground_truth_pixel_is_reported_in_words(tmp_path
                             "0002,load,sampling: asked for 200 samples but the ground truth has no valid pixel"]
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert "1 frame, 2 failed (see failures.csv), 200 samples, seed 0" in summary
+
+
+def test_no_ground_truth_inside_the_crop_names_the_crop_and_the_frames_that_did_not_load(tmp_path: Path) -> None:
+    from cli_frames import refused
+
+    from depthkit.io.images import write_depth_png, write_png
+
+    ds = write_gradient_frames(tmp_path / "ds", 2, 320, 240)
+    top = np.zeros((240, 320), np.float32)
+    top[:4] = 2.0  # cut away by the 304x228 centre crop
+    write_depth_png(ds / "depth" / "0000.png", top)
+    write_png(ds / "rgb" / "0001.png", np.zeros((48, 64, 3), np.uint8))
+    write_depth_png(ds / "depth" / "0001.png", np.ones((48, 64), np.float32))
+    refused(tmp_path, ds, 1, ["evaluate", tmp_path / "linear.yaml", "--dataset", ds, "--protocol", "ma", "--out",
+                              tmp_path / "out"],
+            "has no ground-truth depth inside the protocol 'ma' crop", "1 of 2 frames did not load, the first: ",
+            "0001.png: RGB image is 64x48")
