@@ -15,6 +15,7 @@ import fnmatch
 import math
 import re
 import sys
+import threading
 from collections.abc import Callable
 from importlib import metadata
 from typing import TypeVar
@@ -142,7 +143,11 @@ def _check_declared_params(cls: type[Plugin], where: str) -> None:
 REGISTRIES: dict[str, Registry] = {stage: Registry(stage) for stage in STAGES}
 #: Entry points that failed to import: "name (module)" -> one-line reason.
 FAILED: dict[str, str] = {}
-_loaded = False
+_loaded = False  # set when loading starts (a plugin module that asks again, while imported, gets no second load)
+_finished = False  # set when it ends: until then another thread waits on the lock
+#: Held while the entry points load: a second thread waits for them (it saw no plugin: "installed: none").
+#: Reentrant: a plugin module that looks a plugin up while it is imported gets the ones loaded so far.
+_LOADING = threading.RLock()
 
 
 def register(stage: str) -> Callable[[P], P]:
@@ -179,10 +184,26 @@ def load_plugins(force: bool = False, warn: bool = True) -> dict[str, str]:
     What a module prints while it is imported goes to stderr: stdout carries only a command's results.
     `warn=False` (a pool's worker process, whose driver has warned already) records the failures silently.
     """
-    global _loaded
-    if _loaded and not force:
+    if _finished and not force:
         return FAILED
+    with _LOADING:
+        return _load_entry_points(force, warn)
+
+
+def _load_entry_points(force: bool, warn: bool) -> dict[str, str]:
+    """`load_plugins`' work, under its lock."""
+    global _loaded, _finished
+    if _loaded and not force:
+        return FAILED  # another thread loaded them while this one waited (or a plugin module asked again)
     _loaded = True
+    try:
+        return _import_entry_points(warn)
+    finally:
+        _finished = True
+
+
+def _import_entry_points(warn: bool) -> dict[str, str]:
+    """Import each module of the entry-point group, recording the failures."""
     points = sorted(metadata.entry_points(group=ENTRY_POINT_GROUP), key=lambda ep: not ep.value.startswith("depthkit."))
     new: list[tuple[str, str]] = []
     for ep in points:
