@@ -19,6 +19,15 @@ MIN_COLUMNS = 20
 BAR = 20
 
 
+def stderr_is_tty() -> bool:
+    """Whether stderr is a terminal; False for a stream without `isatty` (a notebook's or a caller's own object,
+    which was an AttributeError at the first progress bar) or a closed one."""
+    try:
+        return bool(sys.stderr.isatty())
+    except (AttributeError, ValueError, OSError):
+        return False
+
+
 def terminal_columns() -> int:
     """Columns of the terminal stderr writes to: `COLUMNS` when a positive integer, else stderr's size, else 80;
     at least `MIN_COLUMNS`."""
@@ -110,7 +119,7 @@ class Progress:
         self.log_quarters = log_quarters
         self.done = 0
         self.t0 = time.perf_counter()
-        self._tty = sys.stderr.isatty()
+        self._tty = stderr_is_tty()
         self._redraw = Redraw()
         self._last_quarter = -1
 
@@ -155,7 +164,7 @@ class RunProgress:
         self.total, self.label, self.enabled = total, label, enabled
         self.counts = {"done": 0, "failed": 0, "skipped": 0}
         self.t0 = time.perf_counter()
-        self._tty = sys.stderr.isatty()
+        self._tty = stderr_is_tty()
         self._redraw = Redraw()
         self._last = 0.0
 
