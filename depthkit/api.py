@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from depthkit.arrays import is_pil, metres_float32, plain_array
+from depthkit.arrays import is_pil, metres_float32, plain_array, with_numpy_defaults
 from depthkit.camera import Intrinsics
 from depthkit.errors import DataError, DepthkitError, UsageError
 from depthkit.frame import Frame, check_float_depth, check_labels
@@ -79,6 +79,7 @@ class Completion:
             merged += cloud
         return merged
 
+    @with_numpy_defaults
     def save(self, out_dir: str | Path, overwrite: bool = False, meshes: bool = True, **files: Any) -> list[Path]:
         """Write the output folder `depthkit run` writes (depth PNG/NPY, colour maps, PLYs, intrinsics.json, …).
 
@@ -408,6 +409,7 @@ COMPLETE_KEYWORDS = ("pipeline", "gt", "labels", "sparse_scale", "gt_scale", "na
                      "max_depth", "max_pixels")
 
 
+@with_numpy_defaults
 def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, gt: Any = None, labels: Any = None,
              sparse_scale: float | str | None = None, gt_scale: float | str | None = None, name: str = "frame",
              noise: str | None = None, seed: int = 0, progress: bool = False, max_depth: float | None = 1000.0,

@@ -1,11 +1,31 @@
 """Plain numpy arrays from what a Python caller passes: torch tensors, PIL images, masked arrays, nested lists."""
 from __future__ import annotations
 
-from typing import Any
+import functools
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import numpy as np
 
 from depthkit.errors import DataError, UsageError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def numpy_defaults() -> np.errstate:
+    """numpy's default floating-point error handling, which depthkit's maths is written for, for one block: a caller's
+    `np.seterr(all="raise")` made an underflow nobody cares about (a float64 weight cast to float32) a
+    FloatingPointError. The caller's settings are back after the block (`np.errstate` is per thread)."""
+    return np.errstate(divide="warn", over="warn", under="ignore", invalid="warn")
+
+
+def with_numpy_defaults(func: F) -> F:
+    """`func` run under `numpy_defaults` (for the public entry points: `depthkit.complete`, `depthkit.fuse`)."""
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        with numpy_defaults():
+            return func(*args, **kwargs)
+    return wrapper  # type: ignore[return-value]
 
 F32_MAX = float(np.finfo(np.float32).max)
 F32_TINY = float(np.finfo(np.float32).tiny)

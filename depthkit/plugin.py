@@ -24,6 +24,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from depthkit import signals
+from depthkit.arrays import numpy_defaults
 from depthkit.errors import DataError, DepthkitError, UsageError, cause_line
 from depthkit.frame import FieldSnapshot, Frame, check_outputs
 
@@ -277,7 +278,7 @@ class Plugin:
         kept = _bookkeeping(frame)
         folder = _cwd()
         try:
-            with plugin_code(cls, "run"), np.errstate():  # np.seterr in a plugin is undone: it broke later stages
+            with plugin_code(cls, "run"), numpy_defaults():  # a plugin's np.seterr is undone; a caller's not used
                 self.run(frame)
         finally:
             moved = _cwd()

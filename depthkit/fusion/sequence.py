@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from depthkit.arrays import with_numpy_defaults
 from depthkit.errors import DataError, UsageError
 from depthkit.fusion.odometry import OdometrySettings
 from depthkit.fusion.scene import FusionSettings, SceneFusion
@@ -90,6 +91,7 @@ class FuseResult:
         (frames fused and skipped with their reasons, pose error, volume, objects; seconds)."""
         return {"metrics": self.metrics, "timings": self.timings}
 
+    @with_numpy_defaults
     def save(self, out_dir: str | Path, overwrite: bool = False) -> Path:
         """Write the output folder (staged and swapped in whole; see `depthkit.io.outfolder`). The dataset `fuse`
         read and its trajectory file are refused as `out_dir` (or inside it), even with `overwrite`, as `fuse`'s own
@@ -420,6 +422,7 @@ def _load_pipeline(pipeline: Any):
     return Pipeline.from_file(str(pipeline))
 
 
+@with_numpy_defaults
 def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, every: int = 1,
          poses: str | Path = "dataset", voxel: float | None = None, depth_max: float | None = None,
          samples: int | None = 200,
