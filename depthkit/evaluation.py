@@ -233,20 +233,27 @@ def write_cdf_png(path: Path, errors: list[dict[str, Any]], summary: dict[str, A
     import os
     import sys
 
-    if "matplotlib" not in sys.modules:  # a file is drawn: Agg, whatever MPLBACKEND says (an unknown one fails import)
+    if "matplotlib" not in sys.modules:  # MPLBACKEND unknown to matplotlib fails its import: Agg for the import only
+        caller = os.environ.get("MPLBACKEND")
         os.environ["MPLBACKEND"] = "Agg"
         # An unwritable HOME (or MPLCONFIGDIR): matplotlib makes a temporary config folder and says so in two
         # warnings, which came out as "depthkit: mkdir -p failed …" lines; one PNG needs no cache.
         mpl_log = logging.getLogger("matplotlib")
         if mpl_log.level == logging.NOTSET:
             mpl_log.setLevel(logging.ERROR)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+        try:
+            import matplotlib  # noqa: F401
+        finally:  # the caller's environment as it was
+            if caller is None:
+                os.environ.pop("MPLBACKEND", None)
+            else:
+                os.environ["MPLBACKEND"] = caller
+    # A Figure of its own, not pyplot's: matplotlib.use("Agg") switched a notebook's (a caller's) backend
+    from matplotlib.figure import Figure
 
     x, y = pooled_cdf(errors)
-    fig, ax = plt.subplots(figsize=(5, 3.6), dpi=110)
+    fig = Figure(figsize=(5, 3.6), dpi=110)
+    ax = fig.subplots()
     ax.plot(x, y, lw=1.8)
     ax.set_xlim(0, float(x[-1]))
     ax.set_ylim(0, 1)
@@ -261,8 +268,5 @@ def write_cdf_png(path: Path, errors: list[dict[str, Any]], summary: dict[str, A
     def _save(p: Path) -> None:
         fig.savefig(p, format="png", metadata={"Software": None})
 
-    try:
-        write_atomic(path, _save)
-    finally:
-        plt.close(fig)
+    write_atomic(path, _save)
     return path

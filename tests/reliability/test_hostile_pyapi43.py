@@ -11,7 +11,11 @@ Each case was a defect before (the docstring of each test says how); results mus
 - `np.seterr(all="raise")` set by the caller, then `complete(..., noise="outliers:0.1")`: FloatingPointError
   "underflow encountered in cast" (robust.py); `complete`, `fuse`, both `save`s and every plugin's run use numpy's
   default error handling now, the same depth as without the caller's setting, and the caller's setting is back
-  afterwards.
+  afterwards;
+- `depthkit.evaluation.evaluate(..., out_dir=...)` in a session whose matplotlib was in use (a notebook's
+  backend, here `svg`): its cdf.png called `matplotlib.use("Agg")`, which switched the caller's backend to Agg
+  (and set MPLBACKEND=Agg in the environment for good when matplotlib was not imported yet); it draws on a
+  Figure of its own now (the same PNG), the caller's backend and environment as they were.
 """
 from __future__ import annotations
 
@@ -112,3 +116,31 @@ def test_callers_np_seterr_raise_changes_no_result_and_stays_set(tmp_path):
     assert np.array_equal(np.load(tmp_path / "out" / "depth.npy"), ref)
     assert np.array_equal(np.asarray(fused.scene.vertices), ref_scene)
     assert (tmp_path / "fused" / "scene.ply").is_file()
+
+
+EVALUATE = """
+import os, sys
+sys.path.insert(0, sys.argv[1])
+from pathlib import Path
+import matplotlib
+matplotlib.use("svg")
+import matplotlib.pyplot as plt
+plt.figure()
+from tiny_inputs import write_gradient_frames
+from depthkit.datasets import open_dataset
+from depthkit.evaluation import evaluate
+from depthkit.pipeline import Pipeline
+ds = write_gradient_frames(Path(sys.argv[2]) / "ds", 2)
+evaluate(Pipeline.from_file(sys.argv[3]), open_dataset(ds), out_dir=Path(sys.argv[2]) / "ev", samples=50,
+         progress=False)
+print(matplotlib.get_backend(), plt.get_fignums(), os.environ.get("MPLBACKEND"),
+      (Path(sys.argv[2]) / "ev" / "cdf.png").stat().st_size > 1000)
+"""
+
+
+def test_evaluate_keeps_the_callers_matplotlib_backend(tmp_path):
+    """Before: "Agg [1] None True" (the caller's svg backend switched to Agg)."""
+    done = subprocess.run([sys.executable, "-c", EVALUATE, str(Path(__file__).parent), str(tmp_path),
+                           str(ROOT / "samples" / "nyu.yaml")], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip().splitlines()[-1] == "svg [1] None True", done.stdout + done.stderr[-2000:]
