@@ -25,7 +25,7 @@ from depthkit.errors import DataError, DepthkitError, UsageError
 from depthkit.frame import Frame, check_float_depth, check_labels
 
 
-@dataclass
+@dataclass(eq=False)  # identity: the generated == compared arrays, a ValueError for two results
 class Completion:
     """What `complete` returns: the finished frame and its main results.
 

@@ -104,7 +104,7 @@ def check_labels(array: Any, field_name: str, shape: tuple[int, int]) -> np.ndar
     return a.astype(np.int32, copy=False)
 
 
-@dataclass
+@dataclass(eq=False)  # identity: the generated == compared arrays, a ValueError for two frames
 class Frame:
     """One RGB image with its sparse depth and everything the stages derive from it."""
 

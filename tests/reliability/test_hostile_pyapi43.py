@@ -15,7 +15,10 @@ Each case was a defect before (the docstring of each test says how); results mus
 - `depthkit.evaluation.evaluate(..., out_dir=...)` in a session whose matplotlib was in use (a notebook's
   backend, here `svg`): its cdf.png called `matplotlib.use("Agg")`, which switched the caller's backend to Agg
   (and set MPLBACKEND=Agg in the environment for good when matplotlib was not imported yet); it draws on a
-  Figure of its own now (the same PNG), the caller's backend and environment as they were.
+  Figure of its own now (the same PNG), the caller's backend and environment as they were;
+- `result == other` for two `Completion`s (or two `Frame`s, or `frame in [other]`): ValueError "The truth value of
+  an array with more than one element is ambiguous" from the generated dataclass `==`; they compare by identity
+  now, as FuseResult's did already.
 """
 from __future__ import annotations
 
@@ -144,3 +147,13 @@ def test_evaluate_keeps_the_callers_matplotlib_backend(tmp_path):
                            str(ROOT / "samples" / "nyu.yaml")], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.strip().splitlines()[-1] == "svg [1] None True", done.stdout + done.stderr[-2000:]
+
+
+def test_two_completions_compare_by_identity():
+    """Before: ValueError "The truth value of an array ... is ambiguous" for `a == b` and `a.frame in [b.frame]`."""
+    rgb, sparse, k, _ = _frame()
+    a, b = depthkit.complete(rgb, sparse, k, predict="linear"), depthkit.complete(rgb, sparse, k, predict="linear")
+    same = a
+    assert a == same and (a == b) is False and a != b
+    assert a.frame in [b.frame, a.frame] and b.frame not in [a.frame]
+    assert len({a, b}) == 2
