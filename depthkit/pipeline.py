@@ -533,10 +533,13 @@ class _StageStdout:
         return sys.stderr if getattr(_STAGE_THREADS, "depth", 0) else self.real
 
     def write(self, text: str) -> int:
-        return self._target().write(text)
+        target = self._target()  # None: sys.stderr is None (pythonw, an embedding host), where the text goes nowhere
+        return len(text) if target is None else target.write(text)
 
     def flush(self) -> None:
-        self._target().flush()
+        target = self._target()
+        if target is not None:
+            target.flush()
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._target(), name)

@@ -18,7 +18,10 @@ Each case was a defect before (the docstring of each test says how); results mus
   Figure of its own now (the same PNG), the caller's backend and environment as they were;
 - `result == other` for two `Completion`s (or two `Frame`s, or `frame in [other]`): ValueError "The truth value of
   an array with more than one element is ambiguous" from the generated dataclass `==`; they compare by identity
-  now, as FuseResult's did already.
+  now, as FuseResult's did already;
+- `complete(..., progress=True)` with `sys.stderr = None` (pythonw, an embedding host): AttributeError "'NoneType'
+  object has no attribute 'write'" from the stage's stdout router at the first stage line; a stage's prints go
+  nowhere there now, and the depth equals the plain call's.
 """
 from __future__ import annotations
 
@@ -157,3 +160,13 @@ def test_two_completions_compare_by_identity():
     assert a == same and (a == b) is False and a != b
     assert a.frame in [b.frame, a.frame] and b.frame not in [a.frame]
     assert len({a, b}) == 2
+
+
+def test_complete_with_stderr_none_runs(monkeypatch):
+    """Before: AttributeError: 'NoneType' object has no attribute 'write' (depthkit.pipeline._StageStdout)."""
+    rgb, sparse, k, _ = _frame()
+    ref = depthkit.complete(rgb, sparse, k).depth
+    monkeypatch.setattr(sys, "stderr", None)
+    depth = depthkit.complete(rgb, sparse, k, progress=True).depth
+    monkeypatch.undo()
+    assert np.array_equal(depth, ref)
