@@ -234,15 +234,13 @@ OTHER_IMAGE_SUFFIXES = (".bmp", ".tif", ".tiff", ".webp", ".gif", ".heic", ".hei
 
 def _photo_source(root: Path, folder: Path, kind: str, every: int, limit: int | None) -> SfmSource:
     """The PNG/JPEG files of `folder` (a photo folder, or a COLMAP folder's images/), sorted by name; what it skips
-    (`left_out`) is one warning, or part of the "needs at least 2 images" line when too few are left."""
+    (`left_out`) is one warning once the run starts (`warn_before_work`), or part of the "needs at least 2 images"
+    line when too few are left."""
     from depthkit.datasets.layout import IMAGE_SUFFIXES, list_files
 
     files = list_files(folder, IMAGE_SUFFIXES)
     images = _thin([SourceImage(p.name, str(p.absolute())) for p in files.values()], every, limit)
-    note = left_out(folder)
-    if note and len(images) >= 2:
-        log.warning("sfm: %s: %s", folder, note[2:])
-    return SfmSource(root, kind, images, left_out=note)
+    return SfmSource(root, kind, images, left_out=left_out(folder))
 
 
 def _holds_images(folder: Path, suffixes: tuple[str, ...]) -> bool:
@@ -745,8 +743,6 @@ def _run_claimed(pycolmap: Any, source: SfmSource, out: Path, matcher: str | Non
         report = _stored_report(out)
         _say(progress, f"{out} already holds this model ({report.registered}/{report.images} images registered)")
         return report
-    if how == "sequential" and start == "prepare":
-        warn_text_order(source)
     fresh = start == "prepare" and not out.exists()
     threads = threads or len(os.sched_getaffinity(0))
     pycolmap.logging.minloglevel = 0 if colmap_log else 3
@@ -755,6 +751,8 @@ def _run_claimed(pycolmap: Any, source: SfmSource, out: Path, matcher: str | Non
     n = len(source.images)
     if start in ("prepare", "extract", "match"):
         check_space(out, n, check_images(source, cam), how)
+    if start == "prepare":  # after every refusal: a refused run's one line stays its only one
+        warn_before_work(source, how)
     phase = start
     with handle_signals():
         try:
@@ -808,6 +806,16 @@ def _run_claimed(pycolmap: Any, source: SfmSource, out: Path, matcher: str | Non
     _say(progress, f"registered {report.registered}/{report.images} images, {report.points} points, "
                    f"{report.observations_per_image:.0f} observations per image -> {out / 'sparse' / '0'}")
     return report
+
+
+def warn_before_work(source: SfmSource, how: str) -> None:
+    """The warnings of a fresh run: the files a photo folder's listing left out, and names out of number order
+    for sequential matching (`warn_text_order`)."""
+    if source.left_out:
+        folder = source.root / "images" if source.kind == "colmap" else source.root
+        log.warning("sfm: %s: %s", folder, source.left_out[2:])
+    if how == "sequential":
+        warn_text_order(source)
 
 
 def warn_text_order(source: SfmSource) -> None:

@@ -101,7 +101,7 @@ def test_photos_of_other_formats_and_in_subfolders_are_named_when_left_out(tmp_p
     """Was: p3.bmp, p4.tif and day2/ skipped without a word."""
     import cv2
 
-    from depthkit.sfm import list_source
+    from depthkit.sfm import list_source, warn_before_work
 
     photos = _photos(tmp_path / "photos")
     for name in ("p3.bmp", "p4.tif"):
@@ -110,6 +110,7 @@ def test_photos_of_other_formats_and_in_subfolders_are_named_when_left_out(tmp_p
     (photos / "notes.txt").write_text("not an image")
     with caplog.at_level(logging.WARNING, logger="depthkit"):
         source = list_source(photos)
+        warn_before_work(source, "exhaustive")  # when the run starts, after every refusal
     assert [im.name for im in source.images] == ["p0.png", "p1.png", "p2.png"]
     said = [r.getMessage() for r in caplog.records]
     assert len(said) == 1, said
@@ -127,8 +128,24 @@ def test_a_folder_of_day_folders_says_where_the_photos_are(tmp_path):
             "reads the images of one folder, not of its subfolders")
 
 
+def test_a_refused_sfm_of_a_folder_with_files_left_out_is_one_line(tmp_path, caplog):
+    """Was: the "left out" warning, then the refusal (--out inside the photos): two lines."""
+    import cv2
+    from click.testing import CliRunner
+
+    from depthkit.cli.main import main
+
+    photos = _photos(tmp_path / "photos")
+    assert cv2.imwrite(str(photos / "p3.bmp"), np.zeros((48, 64, 3), np.uint8))
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        result = CliRunner().invoke(main, ["sfm", str(photos), "--out", str(photos / "model")])
+    assert result.exit_code == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING], caplog.records
+    assert "lies inside the input folder" in result.stderr
+
+
 def test_a_photo_folder_with_nothing_left_out_says_nothing(tmp_path, caplog):
-    from depthkit.sfm import list_source
+    from depthkit.sfm import list_source, warn_before_work
 
     photos = _photos(tmp_path / "photos")
     (photos / "empty").mkdir()
@@ -137,6 +154,7 @@ def test_a_photo_folder_with_nothing_left_out_says_nothing(tmp_path, caplog):
     (photos / "self").symlink_to(".")  # a link to the folder itself holds its own photos: nothing left out
     with caplog.at_level(logging.WARNING, logger="depthkit"):
         assert len(list_source(photos).images) == 3
+        warn_before_work(list_source(photos), "exhaustive")
     assert not caplog.records
 
 
