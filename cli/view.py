@@ -141,4 +141,5 @@ def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool
         add_files(out, ["preview.png"])
     click.echo(str(target))
     if not quiet:
-        click.echo(one_line(f"depthkit: {folder_summary(out)}; drew {len(names)} geometries into {target}"), err=True)
+        drew = f"{len(names)} geometr{'y' if len(names) == 1 else 'ies'}"
+        click.echo(one_line(f"depthkit: {folder_summary(out)}; drew {drew} into {target}"), err=True)

@@ -16,9 +16,11 @@ from __future__ import annotations
 import copy
 import math
 import os
+import sys
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -324,8 +326,31 @@ def _cwd() -> str | None:
 
 
 def docstring(cls: type[Plugin]) -> str:
-    """The class docstring, stripped; '' where a plugin's `__doc__` is no text (`plugins show` crashed on 5)."""
-    return cls.__doc__.strip() if isinstance(cls.__doc__, str) else ""
+    """The class docstring, stripped; '' where a plugin's `__doc__` is no text (`plugins show` crashed on 5).
+
+    Under `python -OO` (PYTHONOPTIMIZE=2) every `__doc__` is None, and the plugin help was blank: the
+    docstring is then read from the class's source file (still '' where there is none).
+    """
+    if isinstance(cls.__doc__, str):
+        return cls.__doc__.strip()
+    if cls.__doc__ is None and sys.flags.optimize >= 2:
+        return _source_docstring(cls)
+    return ""
+
+
+def _source_docstring(cls: type) -> str:
+    """The docstring of `cls` as its source file spells it ('' where the file or the class cannot be read)."""
+    import ast
+    import inspect
+
+    try:
+        tree = ast.parse(Path(inspect.getsourcefile(cls) or "").read_text(encoding="utf-8"))
+    except (OSError, TypeError, ValueError, SyntaxError):
+        return ""
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ClassDef) and node.name == cls.__name__:
+            return (ast.get_docstring(node) or "").strip()
+    return ""
 
 
 def is_third_party(cls: type[Plugin]) -> bool:

@@ -256,7 +256,7 @@ def write_preview(out: str | Path, path: str | Path, width: int = 400, height: i
     meshes = []
     for _, geom in folder_geometries(out):
         if isinstance(geom, o3d.geometry.PointCloud):
-            geom = points_as_mesh(geom)
+            geom = points_as_mesh(preview_points(geom))
         meshes.append(geom)
     if out.is_file():
         in_front(meshes)
@@ -277,6 +277,21 @@ def in_front(meshes: list[Any]) -> None:
     shift = np.array([0.0, 0.0, 2.0 * extent]) - (lo + hi) / 2.0  # the centre 2 diagonals ahead: all stays in front
     for m in meshes:
         m.translate(shift)
+
+
+PREVIEW_MAX_POINTS = 1_000_000  # about 8 per pixel of a 400×300 preview
+
+
+def preview_points(cloud: Any, limit: int | None = None) -> Any:
+    """`cloud`, or every k-th of its points when it holds more than `limit` (default `PREVIEW_MAX_POINTS`;
+    k = ceil(n / limit)).
+
+    A preview panel has about 10^5 pixels: a 5 M-point cloud drawn whole took 3.9 GB and 52 s; every k-th point
+    (the file's order, so the same picture each time) covers the same pixels.
+    """
+    limit = PREVIEW_MAX_POINTS if limit is None else limit
+    n = len(cloud.points)
+    return cloud if n <= limit else cloud.uniform_down_sample(-(-n // limit))
 
 
 def points_as_mesh(cloud):

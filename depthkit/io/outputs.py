@@ -152,6 +152,15 @@ def simplify_final_meshes(frame: Frame, simplify: dict[str, Any]) -> dict[str, A
             f"--min-piece-faces {min_faces}: removed every piece of {len(emptied)} object(s) "
             f"({', '.join(map(str, emptied[:10]))}{', …' if len(emptied) > 10 else ''}); they get no PLY")
         meshes = {oid: mesh for oid, mesh in meshes.items() if oid not in emptied}
+    target = simplify.get("target_faces")
+    above = [r["faces_after"] for oid, r in reports.items() if oid in meshes and target is not None
+             and r["faces_after"] > target]
+    if above:  # quadric collapse keeps each mesh's boundary: --target-faces 1 stopped at about 200 without a word
+        import logging
+
+        logging.getLogger("depthkit").warning(
+            f"--target-faces {target}: {len(above)} of {len(meshes)} mesh(es) kept more faces (up to {max(above)}): "
+            f"the decimation keeps each object's outline")
     setattr(frame, field, meshes)
     before = sum(r["faces_before"] for r in reports.values())
     after = sum(r["faces_after"] for r in reports.values())

@@ -1,0 +1,88 @@
+"""Items left from round 43, each a defect before (round 44).
+
+- `depthkit view CLOUD.ply --save P` of a 5 M-point cloud took 3.9 GB and 52 s (every point became a triangle of
+  the software preview); a cloud of more than `PREVIEW_MAX_POINTS` is drawn from every k-th point (the file's
+  order), 0.98 GB and 19 s there, and the line says "1 geometry" (it said "1 geometries");
+- `--target-faces 1` (quadric collapse with the boundary kept) stopped at hundreds of faces per object without a
+  word; one warning says how many meshes kept more faces than asked, and the most;
+- under `python -OO` (PYTHONOPTIMIZE=2) every plugin's description was blank in `depthkit plugins` and
+  `plugins show` (the class `__doc__` is None there); it is read from the plugin's source file then.
+"""
+from __future__ import annotations
+
+import logging
+import subprocess
+import sys
+
+import numpy as np
+import open3d as o3d
+from click.testing import CliRunner
+
+import depthkit.viewer as viewer
+from depthkit.camera import Intrinsics
+from depthkit.cli.main import main
+from depthkit.frame import Frame
+from depthkit.io.outputs import simplify_final_meshes
+from depthkit.render import grid_mesh
+
+
+def _cloud(n: int) -> o3d.geometry.PointCloud:
+    rng = np.random.default_rng(0)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rng.uniform(-1, 1, (n, 3)) + [0, 0, 3]))
+    cloud.colors = o3d.utility.Vector3dVector(rng.uniform(0, 1, (n, 3)))
+    return cloud
+
+
+def test_preview_points_takes_every_kth_point_of_a_large_cloud():
+    cloud = _cloud(2500)
+    few = viewer.preview_points(cloud, limit=1000)
+    assert len(few.points) == 834  # every 3rd
+    np.testing.assert_array_equal(np.asarray(few.points)[:3], np.asarray(cloud.points)[[0, 3, 6]])
+    assert viewer.preview_points(cloud, limit=2500) is cloud
+
+
+def test_view_of_a_cloud_over_the_limit_draws_a_subsample(tmp_path, monkeypatch):
+    path = tmp_path / "cloud.ply"
+    o3d.io.write_point_cloud(str(path), _cloud(3000))
+    before = path.read_bytes()
+    monkeypatch.setattr(viewer, "PREVIEW_MAX_POINTS", 500)
+    drawn: list[int] = []
+    original = viewer.points_as_mesh
+    monkeypatch.setattr(viewer, "points_as_mesh", lambda c: (drawn.append(len(c.points)), original(c))[1])
+    result = CliRunner().invoke(main, ["view", str(path), "--save", str(tmp_path / "p.png")])
+    assert result.exit_code == 0, result.output
+    assert drawn == [500] and "drew 1 geometry into" in result.stderr
+    png = o3d.io.read_image(str(tmp_path / "p.png"))
+    assert np.asarray(png).min() < 255  # points drawn
+    assert path.read_bytes() == before
+
+
+def test_target_faces_below_what_the_outline_allows_is_said(caplog):
+    h, w = 36, 48
+    depth = np.full((h, w), 2.0) + np.linspace(0, 0.5, w)[None, :]
+    rgb = np.full((h, w, 3), 128, np.uint8)
+    k = Intrinsics(fx=50.0, fy=50.0, cx=w / 2, cy=h / 2, width=w, height=h)
+    sparse = np.zeros((h, w), np.float32)
+    sparse[::6, ::6] = depth[::6, ::6]
+    frame = Frame(rgb=rgb, sparse=sparse, intrinsics=k)
+    frame.meshes = {1: grid_mesh(depth, rgb, k), 2: grid_mesh(depth, rgb, k)}
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        report = simplify_final_meshes(frame, {"target_faces": 1})
+    kept = [r["faces_after"] for r in report["objects"].values()]
+    assert min(kept) > 1
+    lines = [r.getMessage() for r in caplog.records if "--target-faces" in r.getMessage()]
+    assert len(lines) == 1 and "2 of 2 mesh(es) kept more faces" in lines[0] and f"up to {max(kept)}" in lines[0]
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        simplify_final_meshes(frame, {"target_faces": 10_000})  # more than they have: nothing to say
+    assert not [r for r in caplog.records if "--target-faces" in r.getMessage()]
+
+
+def test_plugin_help_under_python_OO():
+    done = subprocess.run([sys.executable, "-OO", "-m", "depthkit.cli.main", "plugins", "show", "predict.guided"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "Edge-aware local plane fits" in done.stdout
+    listing = subprocess.run([sys.executable, "-OO", "-m", "depthkit.cli.main", "plugins"], capture_output=True,
+                             text=True, timeout=120)
+    assert "Felzenszwalb graph segmentation" in listing.stdout
