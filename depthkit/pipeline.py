@@ -32,6 +32,7 @@ from typing import Any
 from depthkit.errors import UsageError
 from depthkit.frame import Frame
 from depthkit.plugin import Plugin, is_file_param, plugin_code, plugin_reads, run_check_frame
+from depthkit.progress import eprint
 from depthkit.registry import STAGES, get, registry
 
 #: Fields every frame starts with.
@@ -471,7 +472,7 @@ class Pipeline:
             for plugin in plugins:
                 t0 = time.perf_counter()
                 if progress:
-                    print(f"depthkit: {frame.name}: {plugin.qualified_name()} ...", file=sys.stderr, flush=True)
+                    eprint(f"depthkit: {frame.name}: {plugin.qualified_name()} ...")
                 plugin(frame)
                 timings[plugin.qualified_name()] = round(time.perf_counter() - t0, 4)
                 if after_stage is not None:

@@ -19,6 +19,14 @@ MIN_COLUMNS = 20
 BAR = 20
 
 
+def eprint(text: str = "", end: str = "\n") -> None:
+    """`text` on stderr, flushed; nothing where `sys.stderr` is None (pythonw, an embedding host): `print(...,
+    file=sys.stderr)` writes to stdout there, so progress lines landed in a caller's captured output."""
+    stream = sys.stderr
+    if stream is not None:
+        print(text, end=end, file=stream, flush=True)
+
+
 def stderr_is_tty() -> bool:
     """Whether stderr is a terminal; False for a stream without `isatty` (a notebook's or a caller's own object,
     which was an AttributeError at the first progress bar) or a closed one."""
@@ -100,7 +108,7 @@ class Redraw:
         used = sum(map(_cells, line))
         tail = " " * max(0, min(self.shown, columns - 1) - used) if self.dumb else "\033[K"
         self.shown = used
-        print("\r" + line + tail, end="\n" if last else "", file=sys.stderr, flush=True)
+        eprint("\r" + line + tail, end="\n" if last else "")
 
 
 class Progress:
@@ -128,7 +136,7 @@ class Progress:
 
     def __exit__(self, *exc: object) -> None:
         if self.enabled and self._tty and self.done < self.total:  # interrupted: end the rewritten line
-            print(file=sys.stderr, flush=True)
+            eprint()
 
     def step(self, name: str = "", extra: str = "", **stats: float) -> None:
         """One unit done; `stats` (e.g. loss=0.3) are shown as `key value` after `extra`."""
@@ -150,7 +158,7 @@ class Progress:
         if columns is not None:
             self._redraw.write(line, columns, self.done >= self.total)
         else:
-            print(encodable(line), file=sys.stderr, flush=True)
+            eprint(encodable(line))
 
 
 class RunProgress:
@@ -193,9 +201,9 @@ class RunProgress:
         if columns is not None:
             self._redraw.write(line, columns, finished >= self.total)
         else:
-            print(encodable(line), file=sys.stderr, flush=True)
+            eprint(encodable(line))
 
     def close(self) -> None:
         """End a rewritten line that did not reach the total (an interrupted run)."""
         if self.enabled and self._tty and sum(self.counts.values()) < self.total:
-            print(file=sys.stderr, flush=True)
+            eprint()

@@ -23,6 +23,7 @@ from typing import TypeVar
 from depthkit import signals
 from depthkit.errors import UsageError
 from depthkit.plugin import Plugin
+from depthkit.progress import eprint
 
 #: The stage kinds, in pipeline order.
 STAGES: tuple[str, ...] = ("segment", "edge", "predict", "project", "triangulate", "deform", "rasterize")
@@ -257,10 +258,10 @@ def import_failure(err: BaseException) -> str:
 def warn_failed(reports: list[tuple[str, str]]) -> None:
     """One stderr warning line for the plugin modules that failed to import (`reports`: (module, reason) pairs)."""
     if len(reports) == 1:
-        print(f"depthkit: warning: plugin module {reports[0][0]} failed to import: {reports[0][1]}", file=sys.stderr)
+        eprint(f"depthkit: warning: plugin module {reports[0][0]} failed to import: {reports[0][1]}")
     elif reports:
         shown = "; ".join(f"{key}: {reason if len(reason) <= 120 else reason[:119] + '…'}" for key, reason in reports)
-        print(f"depthkit: warning: {len(reports)} plugin modules failed to import: {shown}", file=sys.stderr)
+        eprint(f"depthkit: warning: {len(reports)} plugin modules failed to import: {shown}")
 
 
 def list_plugins(pattern: str | None = None) -> list[type[Plugin]]:

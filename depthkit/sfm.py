@@ -615,9 +615,9 @@ def check_space(out: Path, n_images: int, pixels: int, matcher: str) -> None:
 
 def _say(progress: bool, text: str) -> None:
     if progress:
-        import sys
+        from depthkit.progress import eprint
 
-        print(f"sfm: {text}", file=sys.stderr, flush=True)
+        eprint(f"sfm: {text}")
 
 
 def _prepare(out: Path, source: SfmSource) -> None:

@@ -218,7 +218,7 @@ def without_ray_info() -> Iterator[None]:
     finally:
         if chatter is not None:
             kept = "".join(ln for ln in chatter.err.splitlines(keepends=True) if not _RAY_INFO.match(ln))
-            with contextlib.suppress(OSError, ValueError):
+            with contextlib.suppress(OSError, ValueError, AttributeError):  # AttributeError: sys.stderr is None
                 sys.stderr.write(kept)
                 sys.stderr.flush()
 

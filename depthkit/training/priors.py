@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import sys
 import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -32,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from depthkit.errors import DataError
+from depthkit.progress import eprint
 
 CACHE_VERSION = 1
 
@@ -130,8 +130,7 @@ class PriorCache:
                 return CachedDraw(float(f["scale"]), float(f["angle"]), sparse, prior)
         except Exception:  # another key, or a damaged / foreign file: rebuild it
             self.rebuilt += 1
-            print(f"depthkit train: prior cache {path} was built with other parameters or is damaged; rebuilding it",
-                  file=sys.stderr)
+            eprint(f"depthkit train: prior cache {path} was built with other parameters or is damaged; rebuilding it")
             return None
 
     # -- computing ----------------------------------------------------------------

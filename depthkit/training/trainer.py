@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import csv
 import math
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -22,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from depthkit.errors import DataError, UsageError
+from depthkit.progress import eprint
 from depthkit.training.config import TrainConfig, config_from_dict, config_to_dict, load_config
 
 METRIC_COLUMNS = ("epoch", "train_loss", "val_mae", "val_rmse", "val_rel", "val_delta1", "lr", "epoch_seconds",
@@ -383,7 +383,7 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
         _restore(path, "random-generator", torch.set_rng_state, ts["torch_rng"])
         changed = _resume_settings(opt, sched, cfg, state.get("config") or {})
         if changed and cfg.progress and dist.main:
-            print(f"depthkit train: resuming with the config's {changed}", file=sys.stderr)
+            eprint(f"depthkit train: resuming with the config's {changed}")
         start_epoch, best, rows = int(state["epoch"]), float(ts["best"]), list(ts["rows"])
         elapsed0 = float(ts.get("elapsed_seconds", 0.0))
     if dist.active:
@@ -401,8 +401,8 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
     log = _MetricsLog(out, rows)
     verbose = cfg.progress and dist.main
     if verbose:
-        print(f"depthkit train: {summary['model_parameters']:,} parameters, {len(train_idx)} training / {len(val_idx)} "
-              f"validation frames, {dist.world_size} process(es) on {device}", file=sys.stderr)
+        eprint(f"depthkit train: {summary['model_parameters']:,} parameters, {len(train_idx)} training / "
+               f"{len(val_idx)} validation frames, {dist.world_size} process(es) on {device}")
     started = time.perf_counter() - elapsed0
     last_epoch_seconds = 0.0
     result: dict[str, Any] = {"out_dir": str(out), "best_path": str(out / "best.pt"), "last_path": str(out / "last.pt")}
@@ -413,8 +413,8 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
             over = (time.perf_counter() - started + last_epoch_seconds) / 60.0 > cfg.max_minutes
             if broadcast_flag(dist, over):
                 if verbose:
-                    print(f"depthkit train: stopping before epoch {epoch + 1}: another epoch would pass max_minutes "
-                          f"{cfg.max_minutes}", file=sys.stderr)
+                    eprint(f"depthkit train: stopping before epoch {epoch + 1}: another epoch would pass max_minutes "
+                           f"{cfg.max_minutes}")
                 epoch -= 1
                 break
         t0 = time.perf_counter()
@@ -488,8 +488,7 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
             log.add(row, {**summary, "epochs_done": epoch + 1, "finished": epoch + 1 >= cfg.epochs})
             if verbose:
                 shown = " ".join(f"{k} {row[k]:.4f}" for k in ("train_loss", "val_mae", "val_rmse") if k in row)
-                print(f"depthkit train: epoch {epoch + 1}/{cfg.epochs} {shown} ({row['epoch_seconds']:.0f} s)",
-                      file=sys.stderr)
+                eprint(f"depthkit train: epoch {epoch + 1}/{cfg.epochs} {shown} ({row['epoch_seconds']:.0f} s)")
         barrier(dist)
         last_epoch_seconds = time.perf_counter() - t0  # training + validation + writing
     result["finished_before"] = bool(resume) and start_epoch >= cfg.epochs

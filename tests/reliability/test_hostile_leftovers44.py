@@ -6,7 +6,10 @@
 - `--target-faces 1` (quadric collapse with the boundary kept) stopped at hundreds of faces per object without a
   word; one warning says how many meshes kept more faces than asked, and the most;
 - under `python -OO` (PYTHONOPTIMIZE=2) every plugin's description was blank in `depthkit plugins` and
-  `plugins show` (the class `__doc__` is None there); it is read from the plugin's source file then.
+  `plugins show` (the class `__doc__` is None there); it is read from the plugin's source file then;
+- `depthkit.fuse(..., progress=True)` (and every other progress line, a stage line, `sfm`'s phases, `train`'s
+  epochs) with `sys.stderr = None` (pythonw, an embedding host): `print(..., file=sys.stderr)` is a print to
+  stdout there, so the lines landed in the caller's stdout; they go nowhere now (`depthkit.progress.eprint`).
 """
 from __future__ import annotations
 
@@ -17,7 +20,9 @@ import sys
 import numpy as np
 import open3d as o3d
 from click.testing import CliRunner
+from tiny_inputs import write_sequence
 
+import depthkit
 import depthkit.viewer as viewer
 from depthkit.camera import Intrinsics
 from depthkit.cli.main import main
@@ -86,3 +91,12 @@ def test_plugin_help_under_python_OO():
     listing = subprocess.run([sys.executable, "-OO", "-m", "depthkit.cli.main", "plugins"], capture_output=True,
                              text=True, timeout=120)
     assert "Felzenszwalb graph segmentation" in listing.stdout
+
+
+def test_fuse_progress_with_no_stderr_writes_nothing_to_stdout(tmp_path, monkeypatch, capsys):
+    root, _ = write_sequence(tmp_path / "seq", 3)
+    monkeypatch.setattr(sys, "stderr", None)
+    result = depthkit.fuse("nyu", root, progress=True)
+    monkeypatch.undo()
+    assert len(result.scene.vertices) > 0
+    assert capsys.readouterr().out == ""
