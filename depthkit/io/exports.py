@@ -159,11 +159,20 @@ def check_scale_for_dataset(sample: Any, requested: float | None) -> None:
 COLOR_MAX_MIN = 1e-6
 
 
+#: The longest colour range (metres) taken: 1000 km, a thousand times the deepest depth taken by default
+#: (`--max-depth` 1000 m); 1e300 was taken and painted every depth the first colour (exit 0).
+COLOR_MAX_MAX = 1e6
+
+
 def check_color_max(color_max: float) -> None:
-    """UsageError for a `--color-max` under 1 µm: 1e-300 m was taken and made every depth map one colour (exit 0)."""
+    """UsageError for a `--color-max` under 1 µm or over 1000 km: 1e-300 m (or 1e300) was taken and made every
+    depth map one colour (exit 0)."""
     if color_max < COLOR_MAX_MIN:
         raise UsageError(f"--color-max: expected at least {COLOR_MAX_MIN:g} m (1 µm), got {color_max:g}; the "
                          "colour maps span 0..M metres, so a smaller M paints every depth the same colour")
+    if color_max > COLOR_MAX_MAX:
+        raise UsageError(f"--color-max: expected at most {COLOR_MAX_MAX:g} m (1000 km), got {color_max:g}; the "
+                         "colour maps span 0..M metres, so a larger M paints every depth the same colour")
 
 
 def color_range(frame: Frame, depth: np.ndarray, color_max: float | None = None) -> tuple[float, str]:

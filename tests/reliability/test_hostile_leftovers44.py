@@ -9,13 +9,16 @@
   `plugins show` (the class `__doc__` is None there); it is read from the plugin's source file then;
 - `depthkit.fuse(..., progress=True)` (and every other progress line, a stage line, `sfm`'s phases, `train`'s
   epochs) with `sys.stderr = None` (pythonw, an embedding host): `print(..., file=sys.stderr)` is a print to
-  stdout there, so the lines landed in the caller's stdout; they go nowhere now (`depthkit.progress.eprint`).
+  stdout there, so the lines landed in the caller's stdout; they go nowhere now (`depthkit.progress.eprint`);
+- `--color-max 1e300` was taken (exit 0) and painted every depth map one colour; over 1e6 m (1000 km) is refused
+  in one line, as under 1 µm was.
 """
 from __future__ import annotations
 
 import logging
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import open3d as o3d
@@ -100,3 +103,12 @@ def test_fuse_progress_with_no_stderr_writes_nothing_to_stdout(tmp_path, monkeyp
     monkeypatch.undo()
     assert len(result.scene.vertices) > 0
     assert capsys.readouterr().out == ""
+
+
+def test_color_max_over_1000_km_is_refused(tmp_path):
+    from cli_frames import refused
+
+    samples = Path(__file__).resolve().parents[2] / "samples"
+    line = refused(tmp_path, samples / "room", 2, ["run", samples / "room.yaml", "--color-max", "1e300",
+                                                   "--out", tmp_path / "out"], "--color-max", "at most 1e+06 m")
+    assert "1e+300" in line
