@@ -510,15 +510,19 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
     return result
 
 
+def in_model_units(ds: Any) -> bool:
+    """Whether `ds` is a sparse model left in its own units (no --scale, no --scale-from)."""
+    scale = getattr(ds, "meta", {}).get("scale")
+    return isinstance(scale, dict) and scale.get("mode") == "model"
+
+
 def check_pose_units(ds: Any, samp: dict[str, Any], poses: Any) -> None:
     """A UsageError for a sparse model in model units (no --scale) fused with its own poses from samples drawn from
     the ground truth (metres): each frame's depth then came out in metres and its pose in model units, and the
     frames did not fit together ("the fused scene is empty ... within --depth-max 3 model units", or a wrong scene
     where the units happen to be near metres)."""
-    scale = getattr(ds, "meta", {}).get("scale")
     sampler = samp.get("sampler") or "random"
-    if not isinstance(scale, dict) or scale.get("mode") != "model" or sampler == "dataset" \
-            or not (isinstance(poses, str) and poses == "dataset"):
+    if not in_model_units(ds) or sampler == "dataset" or not (isinstance(poses, str) and poses == "dataset"):
         return
     raise UsageError(f"--sampler {sampler}: draws the samples, and so the depths, from the ground truth in metres, "
                      f"but the poses of {ds.meta.get('model') or ds.root} are in model units (no --scale); pass "
@@ -531,8 +535,7 @@ def warn_trajectory_units(ds: Any, samp: dict[str, Any], poses: Any) -> None:
     elsewhere (`--poses FILE`): the depths are in model units, and a trajectory of another source (a TUM
     groundtruth.txt, a SLAM log) most likely in metres, so the frames were placed at one scale and built at another
     without a word. `--scale-from poses FILE` fits the model to the trajectory."""
-    scale = getattr(ds, "meta", {}).get("scale")
-    if not isinstance(scale, dict) or scale.get("mode") != "model" or (samp.get("sampler") or "random") != "dataset" \
+    if not in_model_units(ds) or (samp.get("sampler") or "random") != "dataset" \
             or not isinstance(poses, (str, os.PathLike)) or str(poses) in ("dataset", "estimate"):
         return
     import logging
