@@ -822,15 +822,12 @@ def warn_text_order(source: SfmSource) -> None:
     """One warning when the images, in name order as text, are not in the order of the numbers in their names
     (frame_10.png before frame_2.png): sequential matching pairs each image with its next ones in the list, so
     frames of a video named without zero padding were matched with frames far apart in time, without a word."""
-    import re
-
-    def numbers(name: str) -> list[tuple[int, str]]:
-        return [(int(part), "") if i % 2 else (-1, part) for i, part in enumerate(re.split(r"(\d+)", name))]
+    from depthkit.io.namefold import number_order_break
 
     names = [im.name for im in source.images]
-    if source.kind == "tum" or names == sorted(names, key=numbers):
+    first = None if source.kind == "tum" else number_order_break(names)
+    if first is None:
         return
-    first = next((i for i in range(len(names) - 1) if numbers(names[i]) > numbers(names[i + 1])), 0)
     log.warning("sfm: the images are taken in name order as text (%s before %s), and sequential matching pairs each "
                 "with its next ones in that order: name them with zero-padded numbers (frame_0002.png), or give "
                 "--matcher exhaustive", names[first], names[first + 1])

@@ -219,6 +219,10 @@ class Dataset(Sequence):
         #: What a reader wants recorded about the whole dataset (JSON data: e.g. a COLMAP model's scale,
         #: its unregistered images); summary.json's `dataset` block and the resume key carry it.
         self.meta: dict[str, Any] = dict(meta or {})
+        #: Each frame's position in the dataset as it was opened, and that dataset's frame count: a subset (a scene,
+        #: every K-th frame, a slice) keeps them, so a trajectory matched in order gives each frame its own pose.
+        self.positions: list[int] = list(range(len(self._records)))
+        self.opened: int = len(self._records)
 
     def __len__(self) -> int:
         return len(self._records)
@@ -342,8 +346,10 @@ class Dataset(Sequence):
         """A dataset holding the frames at `indices` (in that order)."""
         if isinstance(indices, (str, bytes, dict)) or not hasattr(indices, "__iter__"):
             raise UsageError(f"indices: expected a list or range of frame positions, got {type(indices).__name__}")
-        records = [self._records[self._position(i, "indices")] for i in indices]
-        return Dataset(self.root, self.kind, records, self._load, self.protocol, self.meta)
+        at = [self._position(i, "indices") for i in indices]
+        out = Dataset(self.root, self.kind, [self._records[i] for i in at], self._load, self.protocol, self.meta)
+        out.positions, out.opened = [self.positions[i] for i in at], self.opened
+        return out
 
     def by_scene(self, scenes) -> Dataset:
         """The frames whose scene is in `scenes` (for scene-wise train/validation splits)."""

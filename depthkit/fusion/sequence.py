@@ -122,9 +122,7 @@ def given_poses(poses: str | Path, dataset: Any, every: int = 1) -> list[np.ndar
     """Per fused frame (every `every`-th of `dataset`): the pose to use (None = none known), or None for "estimate".
 
     A trajectory file is matched by time stamp when it and the frames have them (not a `.log`),
-    else in order: one pose per frame of `dataset` (frame i takes pose i, whichever frames are
-    fused) or, when it holds exactly one per fused frame, one per fused frame; a count between the
-    two (with `every` > 1) is ambiguous and refused, fewer than the fused frames too. A folder (a
+    else in order (`in_order`: one pose per frame of the dataset as opened, or one per fused frame). A folder (a
     COLMAP model: model units) is refused.
     """
     from depthkit.poses import check_rigid, poses_for_frames, read_trajectory
@@ -162,11 +160,27 @@ def given_poses(poses: str | Path, dataset: Any, every: int = 1) -> list[np.ndar
                and Path(poses).suffix.lower() != ".log")
     if by_time:
         return list(poses_for_frames(traj, sel.names, stamps))
-    if every > 1 and len(traj) >= len(dataset):  # one pose per frame of the sequence: take the fused frames' own
+    return in_order(traj, sel, every)
+
+
+def in_order(traj: Any, sel: Any, every: int) -> list[np.ndarray | None]:
+    """The poses of `traj` (no time stamps to match) for the fused frames `sel`, in order: one pose per frame of the
+    dataset as opened (`Dataset.positions`: frame i takes pose i, whichever frames a scene, a slice or `every` keep),
+    or exactly one per fused frame; a count between the two is ambiguous and refused. A `--scene`'s frames (or
+    `ds[2:]`) took the first poses of the sequence's trajectory, without a word."""
+    from depthkit.poses import poses_for_frames
+
+    opened = int(getattr(sel, "opened", len(sel)))
+    positions = list(getattr(sel, "positions", range(len(sel))))
+    if len(sel) < opened <= len(traj):  # one pose per frame of the sequence: take the fused frames' own
         return list(traj.poses[positions])
-    if every > 1 and len(traj) > len(sel):
+    if len(sel) < len(traj) < opened:
+        kept = f"with --every {every}" if every > 1 else "selected"
         raise DataError(f"{traj.source}: {len(traj)} pose(s), matched in order: expected one per frame of the "
-                        f"sequence ({len(dataset)}) or one per fused frame ({len(sel)} with --every {every})")
+                        f"sequence ({opened}) or one per fused frame ({len(sel)} {kept})")
+    if len(traj) > len(sel):
+        log.warning("%s: %d poses for the %d frames, matched in order: the frames take the first %d (are they of "
+                    "this sequence?)", traj.source, len(traj), len(sel), len(sel))
     return list(poses_for_frames(traj, sel.names, None))
 
 
@@ -398,6 +412,7 @@ def completed_frames(pipeline: Any, dataset: Any, sampling: dict[str, Any] | Non
     spec = RunSpec(dataset, pipeline.resolved_data(), sampling or {}, available=available_fields(pipeline, dataset),
                    task="collect", collect=("depth", "rgb", "sparse", "confidence", "labels", "label_names",
                                             "intrinsics", "aux"))
+    positions = list(getattr(dataset, "positions", range(len(dataset))))  # each frame's index in the dataset
     for i, res in enumerate(iter_frames(spec, backend=backend, jobs=jobs, ray_address=ray_address, progress=progress,
                                         label="complete")):
         if not res.ok:
@@ -408,7 +423,8 @@ def completed_frames(pipeline: Any, dataset: Any, sampling: dict[str, Any] | Non
             continue
         assert res.rgb is not None  # collected with every completed frame
         yield FrameInput(res.name, res.depth, res.rgb, res.intrinsics, res.labels, dict(res.label_names or {}),
-                         res.aux.get("timestamp"), i, float(res.timings.get("wall", 0.0)), res.sparse, res.confidence)
+                         res.aux.get("timestamp"), positions[i], float(res.timings.get("wall", 0.0)), res.sparse,
+                         res.confidence)
 
 
 def _load_pipeline(pipeline: Any):
@@ -493,6 +509,7 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
                                 config=config)
         staged.open()
     warn_trajectory_units(ds, samp, poses)  # after every refusal: a refused run's one line stays its only one
+    warn_name_order(sel, poses)
     try:
         stream = completed_frames(pipe, sel, samp, backend, jobs, ray_address, progress)
         unit = "model units" if (config.get("scale") or {}).get("mode") == "model" else "m"
@@ -544,6 +561,24 @@ def warn_trajectory_units(ds: Any, samp: dict[str, Any], poses: Any) -> None:
         "%s is in model units (no --scale) and the poses come from %s: unless that trajectory is in the model's "
         "units too, the frames are placed at one scale and their depths are another; pass --scale-from poses %s "
         "to fit the model to it (or --scale S)", ds.meta.get("model") or ds.root, poses, poses)
+
+
+def warn_name_order(sel: Any, poses: Any) -> None:
+    """One warning when frames without time stamps (a frame folder, an Open3D layout) are fused in an order their
+    names' numbers contradict (f_10 before f_2: a folder named without zero padding, read in name order as text)
+    while that order matters: `estimate` tracks each frame against the ones before, and a trajectory file is matched
+    to them in order. Frame f_10 took the pose of f_2, without a word."""
+    from depthkit.io.namefold import number_order_break
+
+    if isinstance(poses, str) and poses == "dataset" or any(t is not None for t in sel.timestamps):
+        return
+    names = list(sel.names)
+    first = number_order_break(names)
+    if first is None:
+        return
+    how = "tracks each frame against the ones before it" if poses == "estimate" else "is matched to them in that order"
+    log.warning("fuse: the frames are taken in name order as text (%s before %s), and --poses %s %s: name them "
+                "with zero-padded numbers (f_0002.png)", names[first], names[first + 1], poses, how)
 
 
 #: The keywords of `Sample.to_frame` that `fuse`'s `samples`, `seed` and `sampling` give.

@@ -125,3 +125,17 @@ def check_frame_names(names: Sequence[str], out: str | os.PathLike, source: Call
     if pair is not None:
         i, j = pair
         raise DataError(clash_message(source(i), source(j), names[i], names[j], os.fspath(out), folding, clash))
+
+
+def number_key(name: str) -> list[tuple[int, str]]:
+    """A sort key reading the digit runs of `name` as numbers (frame_2 before frame_10)."""
+    import re
+
+    return [(int(part), "") if i % 2 else (-1, part) for i, part in enumerate(re.split(r"(\d+)", name))]
+
+
+def number_order_break(names: Sequence[str]) -> int | None:
+    """The first i where `names[i]` comes after `names[i + 1]` in number order (frame_10 before frame_2: names
+    sorted as text, numbered without zero padding), or None when the names are in number order."""
+    keys = [number_key(n) for n in names]
+    return next((i for i in range(len(keys) - 1) if keys[i] > keys[i + 1]), None)

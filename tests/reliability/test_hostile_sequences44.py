@@ -1,0 +1,107 @@
+"""Hostile sequences, trajectories and `fuse` selections (round 44), through the CLI (CliRunner, in process) and the
+Python API, no mocks. Each case was a defect before (the docstring of each test says how):
+
+- `fuse --scene S --poses T.log` (or a trajectory without time stamps for a frame folder), T holding one pose per
+  frame of the folder: the scene's frames took the first poses of T in order (frames 0000 and 0002 of scene a took
+  the poses of 0000 and 0001), so the scene was fused at other frames' places without a word; `ds[2:]` and
+  `ds.subset(...)` of the Python API the same. A subset keeps each frame's position in the dataset as opened
+  (`Dataset.positions`, `Dataset.opened`), and each frame takes its own pose; a count between the scene's frames
+  and the folder's is refused as ambiguous (as --every's was);
+- a trajectory matched in order holding more poses than the frames (8 poses for 4 frames): the first 4 were taken
+  without a word; one warning line says so now;
+- `trajectory.txt` of a fuse of frames without time stamps: its "frame index" column was the frame's position
+  among the fused frames (0, 1 for frames 0000 and 0002 with --every 2 or --scene); it is the frame's index in the
+  dataset (0, 2), as the module docstring says;
+- a frame folder named without zero padding (f_1, f_2, f_10) fused with --poses estimate or a trajectory matched in
+  order: fused in name order as text (f_10 before f_2), so f_10 took f_2's pose (or was tracked from f_1), without
+  a word; one warning line now names the two frames (as `sfm`'s sequential matching warns; one helper,
+  `depthkit.io.namefold.number_order_break`).
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+from cli_frames import invoke
+from tiny_inputs import write_gradient_frames
+
+from depthkit.datasets import open_dataset
+from depthkit.errors import DataError
+from depthkit.fusion.sequence import given_poses, warn_name_order
+from depthkit.poses import Trajectory, read_tum, write_log
+
+
+def _scenes(tmp_path: Path) -> Path:
+    """Four gradient frames, scenes a, b, a, b (frames.csv)."""
+    ds = write_gradient_frames(tmp_path / "ds", 4)
+    (ds / "frames.csv").write_text("frame,scene\n0000,a\n0001,b\n0002,a\n0003,b\n")
+    return ds
+
+
+def _log(path: Path, xs: list[float]) -> Path:
+    poses = np.tile(np.eye(4), (len(xs), 1, 1))
+    poses[:, 0, 3] = xs
+    return write_log(path, Trajectory(poses))
+
+
+# -- (1) a subset's frames take their own poses of a trajectory matched in order ----------------------------------
+def test_a_scene_takes_its_own_frames_poses(tmp_path):
+    """Was: scene a (frames 0000, 0002) took poses 0 and 1 of the folder's .log; its own are 0 and 2."""
+    ds = open_dataset(_scenes(tmp_path))
+    traj = _log(tmp_path / "all.log", [0.0, 1.0, 2.0, 3.0])
+    assert [p[0, 3] for p in given_poses(traj, ds.by_scene(["a"]))] == [0.0, 2.0]
+    assert [p[0, 3] for p in given_poses(traj, ds.by_scene(["b"]))] == [1.0, 3.0]
+    assert [p[0, 3] for p in given_poses(traj, ds[2:])] == [2.0, 3.0]
+    assert [p[0, 3] for p in given_poses(traj, ds.by_scene(["b"]), every=2)] == [1.0]
+    # one pose per fused frame still works; a count between is ambiguous
+    assert [p[0, 3] for p in given_poses(_log(tmp_path / "two.log", [5.0, 6.0]), ds.by_scene(["a"]))] == [5.0, 6.0]
+    with pytest.raises(DataError, match=r"three.log: 3 pose\(s\), matched in order: expected one per frame of the "
+                                        r"sequence \(4\) or one per fused frame \(2 selected\)"):
+        given_poses(_log(tmp_path / "three.log", [0.0, 1.0, 2.0]), ds.by_scene(["a"]))
+
+
+def test_fuse_scene_writes_its_frames_poses_and_indices(tmp_path):
+    """Was: `fuse --scene a --poses all.log` fused frames 0000 and 0002 at x = 0 and 1 (poses 0 and 1), and
+    trajectory.txt gave them the indices 0 and 1; now x = 0 and 2, indices 0 and 2."""
+    ds = _scenes(tmp_path)
+    traj = _log(tmp_path / "all.log", [0.0, 0.01, 0.02, 0.03])
+    res = invoke(tmp_path, "fuse", tmp_path / "linear.yaml", "--dataset", ds, "--scene", "a", "--poses", traj,
+                 "--min-views", "1", "--no-objects", "--voxel", "0.05", "--out", tmp_path / "out")
+    assert res.exit_code == 0, res.output
+    written = read_tum(tmp_path / "out" / "trajectory.txt")
+    assert written.timestamps.tolist() == [0.0, 2.0]
+    assert written.poses[:, 0, 3].tolist() == pytest.approx([0.0, 0.02])
+
+
+def test_more_poses_than_frames_in_order_is_one_warning(tmp_path, caplog):
+    """Was: 8 poses for 4 frames, the first 4 taken without a word."""
+    ds = open_dataset(write_gradient_frames(tmp_path / "ds", 4))
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        got = given_poses(_log(tmp_path / "eight.log", [float(i) for i in range(8)]), ds)
+    assert [p[0, 3] for p in got] == [0.0, 1.0, 2.0, 3.0]
+    said = [r.getMessage() for r in caplog.records]
+    assert len(said) == 1 and "eight.log: 8 poses for the 4 frames, matched in order: the frames take the first 4" \
+        in said[0]
+
+
+# -- (2) frames out of number order ----------------------------------------------------------------------------
+@pytest.mark.parametrize("poses, said", [("estimate", "tracks each frame against the ones before it"),
+                                         ("t.log", "is matched to them in that order"), ("dataset", None)])
+def test_unpadded_frame_numbers_are_one_warning(tmp_path, caplog, poses, said):
+    """Was: f_10 fused between f_1 and f_2 (its pose f_2's), without a word."""
+    ds = write_gradient_frames(tmp_path / "ds", 3)
+    for sub in ("rgb", "depth"):
+        for p in sorted((ds / sub).iterdir()):
+            p.rename(p.with_name(f"f_{[1, 2, 10][int(p.stem)]}.png"))
+    opened = open_dataset(ds)
+    assert opened.names == ["f_1", "f_10", "f_2"]
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        warn_name_order(opened, poses)
+        warn_name_order(open_dataset(write_gradient_frames(tmp_path / "padded", 3)), poses)
+    lines = [r.getMessage() for r in caplog.records]
+    if said is None:
+        assert lines == []
+    else:
+        assert len(lines) == 1 and "(f_10 before f_2)" in lines[0] and said in lines[0], lines
