@@ -11,7 +11,8 @@ Poses (`poses=`):
 - "dataset": the sequence's own (a TUM groundtruth.txt); a frame without one is skipped;
 - "estimate": RGB-D odometry on the completed frames (`depthkit.fusion.odometry`);
 - a path: a trajectory file (`depthkit.poses`: TUM .txt, Open3D .log / .json). With time stamps on
-  both sides poses are matched by time (≤ 20 ms), otherwise in order to the fused frames.
+  both sides poses are matched by time (≤ 20 ms; a frame without one is skipped, with one warning),
+  otherwise in order (one pose per frame of the dataset, or per fused frame).
 
 The frames are completed by `depthkit.runner.iter_frames` (in-process, a local pool or Ray) and come
 back in dataset order, and are integrated in that order (so the fused objects and their ids are the same
@@ -125,7 +126,7 @@ def given_poses(poses: str | Path, dataset: Any, every: int = 1) -> list[np.ndar
     else in order (`in_order`: one pose per frame of the dataset as opened, or one per fused frame). A folder (a
     COLMAP model: model units) is refused.
     """
-    from depthkit.poses import check_rigid, poses_for_frames, read_trajectory
+    from depthkit.poses import check_rigid, read_trajectory
 
     every = check_every(every)
     positions = list(range(0, len(dataset), every))
@@ -159,8 +160,25 @@ def given_poses(poses: str | Path, dataset: Any, every: int = 1) -> list[np.ndar
     by_time = (traj.timestamps is not None and all(t is not None for t in stamps)
                and Path(poses).suffix.lower() != ".log")
     if by_time:
-        return list(poses_for_frames(traj, sel.names, stamps))
+        return by_stamp(traj, sel.names, stamps)
     return in_order(traj, sel, every)
+
+
+def by_stamp(traj: Any, names: Sequence[str], stamps: Sequence[float]) -> list[np.ndarray | None]:
+    """The pose of `traj` within 20 ms of each frame's time stamp, or None (the frame is skipped, with one warning,
+    as `--poses dataset` skips a frame its ground truth misses): a trajectory of some frames only (ORB-SLAM's
+    KeyFrameTrajectory.txt, a tracker that lost the camera for a while) was refused whole. None matched is a
+    DataError (`poses_for_frames`'s)."""
+    from depthkit.poses import MAX_TIME_DIFFERENCE, match_stamps, poses_for_frames
+
+    idx, _ = match_stamps(stamps, traj)
+    if not (idx >= 0).any():
+        return list(poses_for_frames(traj, names, stamps))
+    missing = np.flatnonzero(idx < 0)
+    if missing.size:
+        log.warning("%s: %d of %d frames have no pose within %.0f ms (the first: %s) and are skipped", traj.source,
+                    missing.size, len(idx), MAX_TIME_DIFFERENCE * 1000, names[int(missing[0])])
+    return [None if j < 0 else traj.poses[j] for j in idx]
 
 
 def in_order(traj: Any, sel: Any, every: int) -> list[np.ndarray | None]:

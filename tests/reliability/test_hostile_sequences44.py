@@ -15,7 +15,11 @@ Python API, no mocks. Each case was a defect before (the docstring of each test 
 - a frame folder named without zero padding (f_1, f_2, f_10) fused with --poses estimate or a trajectory matched in
   order: fused in name order as text (f_10 before f_2), so f_10 took f_2's pose (or was tracked from f_1), without
   a word; one warning line now names the two frames (as `sfm`'s sequential matching warns; one helper,
-  `depthkit.io.namefold.number_order_break`).
+  `depthkit.io.namefold.number_order_break`);
+- `fuse --poses T.txt` where T (with time stamps) has poses for some frames only (ORB-SLAM's
+  KeyFrameTrajectory.txt, a tracker that lost the camera): refused whole, "no pose within 20 ms of frame ...; 2 of
+  4 frame(s) unmatched", where `--poses dataset` skips a frame its ground truth misses; the frames without a pose
+  are skipped now (metrics.json says why), with one warning line; a trajectory matching no frame is still refused.
 """
 from __future__ import annotations
 
@@ -105,3 +109,23 @@ def test_unpadded_frame_numbers_are_one_warning(tmp_path, caplog, poses, said):
         assert lines == []
     else:
         assert len(lines) == 1 and "(f_10 before f_2)" in lines[0] and said in lines[0], lines
+
+
+# -- (3) a trajectory of some frames only ------------------------------------------------------------------------
+def test_a_key_frame_trajectory_fuses_the_frames_it_has(tmp_path, caplog):
+    """Was: DataError "no pose within 20 ms of frame 100.100000 ...; 2 of 4 frame(s) unmatched"."""
+    from tiny_inputs import write_sequence
+
+    seq, _ = write_sequence(tmp_path, frames=4)
+    lines = (seq / "groundtruth.txt").read_text().splitlines()
+    (tmp_path / "keys.txt").write_text(f"{lines[0]}\n{lines[2]}\n")
+    ds = open_dataset(seq)
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        got = given_poses(tmp_path / "keys.txt", ds)
+    assert [None if p is None else p[0, 3] for p in got] == [0.0, None, pytest.approx(0.1), None]
+    said = [r.getMessage() for r in caplog.records]
+    assert said == [f"{tmp_path / 'keys.txt'}: 2 of 4 frames have no pose within 20 ms (the first: 100.100000) and "
+                    f"are skipped"]
+    (tmp_path / "none.txt").write_text("5 0 0 0 0 0 0 1\n")
+    with pytest.raises(DataError, match=r"none.txt: no pose within 20 ms of frame 100.000000 .*4 of 4 frame\(s\)"):
+        given_poses(tmp_path / "none.txt", ds)
