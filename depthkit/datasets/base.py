@@ -400,6 +400,15 @@ def check_lidar_cameras(dataset: Dataset, sampling: dict[str, Any]) -> None:
     from depthkit.sampling import HDL64_ELEVATION_DEG, check_lidar_view
 
     lo, hi = sampling.get("elevation") or HDL64_ELEVATION_DEG
+    for name, k in distinct_cameras(dataset):
+        check_lidar_view(k, sampling.get("beams", 64), (float(lo), float(hi)),
+                         f"the camera of frame {name} of {dataset.root}")
+
+
+def distinct_cameras(dataset: Dataset) -> Iterator[tuple[str, Intrinsics]]:
+    """(frame name, intrinsics) of the first frame of each distinct camera (`camera_key`) of `dataset`, in order; a
+    frame is loaded only where the dataset does not state its camera (`_stated_camera`), and one that does not load
+    is passed over (the runner records it)."""
     seen: set[Any] = set()
     for i in range(len(dataset)):
         key = camera_key(dataset, i)
@@ -414,8 +423,7 @@ def check_lidar_cameras(dataset: Dataset, sampling: dict[str, Any]) -> None:
                 continue
             k, name = sample.intrinsics, sample.name
         if k is not None:
-            check_lidar_view(k, sampling.get("beams", 64), (float(lo), float(hi)),
-                             f"the camera of frame {name} of {dataset.root}")
+            yield name, k
 
 
 def _stated_camera(dataset: Dataset, index: int) -> Intrinsics | None:

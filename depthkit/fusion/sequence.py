@@ -510,6 +510,8 @@ def fuse(pipeline: Any, dataset: Any, out_dir: str | Path | None = None, *, ever
                                   depth_max=defaults.depth_max if depth_max is None else depth_max)
     settings.check()
     pose_list = given_poses(poses, ds, every)
+    if pose_list is None:
+        check_one_camera(sel)
     check_pose_units(ds, samp, poses)
     config = {"pipeline": pipe.resolved_data(), "dataset": str(Path(str(ds.root)).absolute()), "every": every,
               "poses": str(poses), "sampling": samp, "fusion": settings.to_dict(),
@@ -549,6 +551,30 @@ def in_model_units(ds: Any) -> bool:
     """Whether `ds` is a sparse model left in its own units (no --scale, no --scale-from)."""
     scale = getattr(ds, "meta", {}).get("scale")
     return isinstance(scale, dict) and scale.get("mode") == "model"
+
+
+def check_one_camera(sel: Any) -> None:
+    """A UsageError before any work when `--poses estimate` would track frames of more than one camera (a frame
+    folder's intrinsics.json `frames`, a COLMAP model's cameras): the odometry takes the first frame's camera for
+    every frame, so a frame of another size or focal length was tracked (and fused) through the wrong camera,
+    without a word."""
+    from depthkit.datasets.base import distinct_cameras
+
+    first: tuple[str, Any] | None = None
+    for name, k in distinct_cameras(sel):
+        if first is None:
+            first = (name, k)
+            continue
+        a, b = first[1], k
+        if (a.fx, a.fy, a.cx, a.cy, a.width, a.height) != (b.fx, b.fy, b.cx, b.cy, b.width, b.height):
+            raise UsageError(f"--poses estimate: frames {first[0]} and {name} have different cameras ({_camera(a)}; "
+                             f"{_camera(b)}), and the RGB-D odometry tracks the frames of one camera: fuse the frames "
+                             f"of one camera (--scene, --limit), or give their poses (--poses FILE)")
+
+
+def _camera(k: Any) -> str:
+    """A camera in a message: its size and focal length."""
+    return f"{k.width}x{k.height}, fx {k.fx:g}"
 
 
 def check_pose_units(ds: Any, samp: dict[str, Any], poses: Any) -> None:

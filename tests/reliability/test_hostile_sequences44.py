@@ -19,7 +19,11 @@ Python API, no mocks. Each case was a defect before (the docstring of each test 
 - `fuse --poses T.txt` where T (with time stamps) has poses for some frames only (ORB-SLAM's
   KeyFrameTrajectory.txt, a tracker that lost the camera): refused whole, "no pose within 20 ms of frame ...; 2 of
   4 frame(s) unmatched", where `--poses dataset` skips a frame its ground truth misses; the frames without a pose
-  are skipped now (metrics.json says why), with one warning line; a trajectory matching no frame is still refused.
+  are skipped now (metrics.json says why), with one warning line; a trajectory matching no frame is still refused;
+- `fuse --poses estimate` of a frame folder whose frames have their own cameras (intrinsics.json `frames`: one
+  frame at half the size): exit 0, every frame tracked through the first frame's camera (the odometry holds one);
+  refused before any work, exit 2, naming both frames and cameras (`depthkit.datasets.base.distinct_cameras`, the
+  LiDAR view check's loop, serves both); a `frames` entry equal to the folder's camera is one camera.
 """
 from __future__ import annotations
 
@@ -28,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cli_frames import invoke
+from cli_frames import invoke, refused
 from tiny_inputs import write_gradient_frames
 
 from depthkit.datasets import open_dataset
@@ -129,3 +133,28 @@ def test_a_key_frame_trajectory_fuses_the_frames_it_has(tmp_path, caplog):
     (tmp_path / "none.txt").write_text("5 0 0 0 0 0 0 1\n")
     with pytest.raises(DataError, match=r"none.txt: no pose within 20 ms of frame 100.000000 .*4 of 4 frame\(s\)"):
         given_poses(tmp_path / "none.txt", ds)
+
+
+# -- (4) odometry over frames of several cameras ------------------------------------------------------------------
+def _two_cameras(tmp_path: Path, same: bool) -> Path:
+    """Three gradient frames; frame 0001's own camera is the folder's (`same`) or one of twice the focal length."""
+    import json
+
+    ds = write_gradient_frames(tmp_path / "ds", 3)
+    meta = json.loads((ds / "intrinsics.json").read_text())
+    own = {k: meta[k] for k in ("fx", "fy", "cx", "cy", "width", "height")}
+    meta["frames"] = {"0001": own if same else {**own, "fx": 80.0, "fy": 80.0}}
+    (ds / "intrinsics.json").write_text(json.dumps(meta))
+    return ds
+
+
+def test_estimate_over_two_cameras_is_refused(tmp_path):
+    """Was: exit 0, frame 0001 (fx 80) tracked and fused through frame 0000's camera (fx 40)."""
+    from depthkit.fusion.sequence import check_one_camera
+
+    ds = _two_cameras(tmp_path, same=False)
+    refused(tmp_path, ds, 2, ["fuse", tmp_path / "linear.yaml", "--dataset", ds, "--poses", "estimate",
+                              "--out", tmp_path / "out"],
+            "--poses estimate: frames 0000 and 0001 have different cameras (48x36, fx 40; 48x36, fx 80)",
+            "--poses FILE")
+    check_one_camera(open_dataset(_two_cameras(tmp_path / "same", same=True)))  # one camera, stated twice
