@@ -148,10 +148,13 @@ def given_poses(poses: str | Path, dataset: Any, every: int = 1) -> list[np.ndar
         near = difflib.get_close_matches(str(poses).lower(), ["dataset", "estimate"], 1, 0.6)
         raise UsageError(f"--poses {poses}: expected dataset, estimate or a trajectory file (TUM .txt, Open3D .log or "
                          f"Open3D .json), and no file is there" + (f"; did you mean '{near[0]}'?" if near else ""))
-    if Path(poses).is_dir():
-        from depthkit.colmap_model import model_folder
+    from depthkit.colmap_model import MODEL_FILES, model_folder
 
+    parent = Path(poses).parent  # its images.txt was "expected 8 numbers 'timestamp tx ...', got 10"
+    model_file = Path(poses).stem in MODEL_FILES and Path(poses).is_file() and model_folder(parent) == parent
+    if Path(poses).is_dir() or model_file:
         what = "is a COLMAP model, in model units" if model_folder(Path(poses)) is not None else "is a folder"
+        what = f"is a file of the COLMAP model {parent}, in model units" if model_file else what
         raise UsageError(f"--poses {poses}: {what}; give a trajectory file (TUM .txt, Open3D .log or .json), or fuse "
                          f"the model itself (--dataset MODEL --poses dataset --scale S | --scale-from gt), or use "
                          f"the model as a --sparse-map's trajectory")

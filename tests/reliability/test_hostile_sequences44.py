@@ -23,7 +23,10 @@ Python API, no mocks. Each case was a defect before (the docstring of each test 
 - `fuse --poses estimate` of a frame folder whose frames have their own cameras (intrinsics.json `frames`: one
   frame at half the size): exit 0, every frame tracked through the first frame's camera (the odometry holds one);
   refused before any work, exit 2, naming both frames and cameras (`depthkit.datasets.base.distinct_cameras`, the
-  LiDAR view check's loop, serves both); a `frames` entry equal to the folder's camera is one camera.
+  LiDAR view check's loop, serves both); a `frames` entry equal to the folder's camera is one camera;
+- `fuse --poses MODEL/sparse/0/images.txt` (a COLMAP model's poses file): "images.txt:4: expected 8 numbers
+  'timestamp tx ty tz qx qy qz qw', got 10", read as a TUM file; refused as the model folder is (exit 2, model
+  units, what to give instead).
 """
 from __future__ import annotations
 
@@ -158,3 +161,18 @@ def test_estimate_over_two_cameras_is_refused(tmp_path):
             "--poses estimate: frames 0000 and 0001 have different cameras (48x36, fx 40; 48x36, fx 80)",
             "--poses FILE")
     check_one_camera(open_dataset(_two_cameras(tmp_path / "same", same=True)))  # one camera, stated twice
+
+
+# -- (5) a COLMAP model's images.txt as --poses ------------------------------------------------------------------
+def test_a_colmap_images_txt_as_poses_says_it_is_the_models(tmp_path):
+    """Was: exit 1, "images.txt:4: expected 8 numbers 'timestamp tx ty tz qx qy qz qw', got 10"."""
+    from colmap_frame import write_two_image_model
+    from tiny_inputs import write_sequence
+
+    seq, _ = write_sequence(tmp_path)
+    write_two_image_model(tmp_path / "m")
+    model = tmp_path / "m" / "sparse" / "0"
+    refused(tmp_path, seq, 2, ["fuse", tmp_path / "linear.yaml", "--dataset", seq, "--poses", model / "images.txt",
+                               "--out", tmp_path / "out"],
+            f"--poses {model / 'images.txt'}: is a file of the COLMAP model {model}, in model units",
+            "give a trajectory file")
