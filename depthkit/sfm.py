@@ -365,7 +365,7 @@ def _tum_source(root: Path, every: int, limit: int | None) -> SfmSource:
         order = sorted(range(len(stamps)), key=stamps.__getitem__)
         stamps, files, d_paths = [stamps[i] for i in order], [files[i] for i in order], [d_paths[i] for i in order]
         depth_for = {i: str(d.absolute()) for i, d in enumerate(d_paths)}
-    k, scale = _resolve_intrinsics(root, header, None, listing)
+    k, scale, _ = _resolve_intrinsics(root, header, None, listing)
     images = [SourceImage(f.name, str(f.absolute()), float(t), depth_for.get(i))
               for i, (t, f) in enumerate(zip(stamps, files, strict=True))]
     camera = tum_camera(root, header, k)

@@ -283,14 +283,16 @@ def check_dataset_depth(depth: np.ndarray, path: Path, scale: float | None, scal
     raise DataError(f"{path}: depth {deepest:.6g} m at pixel (u={u}, v={v}) is above {MAX_DATASET_DEPTH:g} m ({how})")
 
 
-def check_size(path: Path, shape: tuple[int, ...], k: Intrinsics, what: str) -> None:
-    """DataError when an image of `shape` does not match the intrinsics' size."""
+def check_size(path: Path, shape: tuple[int, ...], k: Intrinsics, what: str, source: str | None = None) -> None:
+    """DataError when an image of `shape` does not match the intrinsics' size; `source` names where the intrinsics
+    came from (an --intrinsics file, a published calibration) when the dataset's own file is not the obvious one."""
     h, w = shape[:2]
     if (w, h) != (k.width, k.height):
-        raise DataError(f"{path}: {what} is {w}x{h} but the intrinsics are for {k.width}x{k.height}")
+        of = f" of {source}" if source else ""
+        raise DataError(f"{path}: {what} is {w}x{h} but the intrinsics{of} are for {k.width}x{k.height}")
 
 
-def header_check(path: Path, k: Intrinsics, what: str):
+def header_check(path: Path, k: Intrinsics, what: str, source: str | None = None):
     """`check_size` of `path` as a reader's `check_size` callback: an image whose header states another size is
     refused before it is decoded (a huge one costs no memory)."""
-    return lambda shape: check_size(path, shape, k, what)
+    return lambda shape: check_size(path, shape, k, what, source)

@@ -286,16 +286,18 @@ class TumRecord:
 class TumLoader:
     """Reads one `TumRecord` into a `Sample` (picklable)."""
 
-    def __init__(self, intrinsics: Intrinsics, scale: float, scale_source: str = "TUM (5000)"):
+    def __init__(self, intrinsics: Intrinsics, scale: float, scale_source: str = "TUM (5000)",
+                 camera_source: str | None = None):
         self.intrinsics = intrinsics
         self.scale = scale
         self.scale_source = scale_source
+        self.camera_source = camera_source  # where the intrinsics came from, for a frame of another size
 
     def __call__(self, rec: TumRecord) -> Sample:
         from depthkit.io.images import read_depth, read_rgb
 
-        rgb = read_rgb(rec.rgb, header_check(rec.rgb, self.intrinsics, "RGB image"))
-        depth_check = header_check(rec.depth, self.intrinsics, "depth image")
+        rgb = read_rgb(rec.rgb, header_check(rec.rgb, self.intrinsics, "RGB image", self.camera_source))
+        depth_check = header_check(rec.depth, self.intrinsics, "depth image", self.camera_source)
         gt = check_dataset_depth(read_depth(rec.depth, self.scale, check_size=depth_check), rec.depth, self.scale,
                                  self.scale_source)
         pose = None if rec.pose is None else rec.pose.copy()
@@ -305,20 +307,22 @@ class TumLoader:
 
 
 def _resolve_intrinsics(root: Path, header: list[str], intrinsics: Intrinsics | str | Path | None,
-                        listing: Path) -> tuple[Intrinsics, float]:
+                        listing: Path) -> tuple[Intrinsics, float, str | None]:
+    """(intrinsics, depth scale, where the intrinsics came from)."""
     meta = read_meta(root, required=False)
     scale = depth_scale(meta, root, default=TUM_DEPTH_SCALE)
     if isinstance(intrinsics, Intrinsics):
-        return intrinsics, scale
+        return intrinsics, scale, None
     if intrinsics is not None:
-        return Intrinsics.from_json(intrinsics), scale
+        return Intrinsics.from_json(intrinsics), scale, str(intrinsics)
     if meta:
-        return Intrinsics.from_dict(meta, source=str(root / "intrinsics.json"), warn_unknown=False), scale
+        return (Intrinsics.from_dict(meta, source=str(root / "intrinsics.json"), warn_unknown=False), scale,
+                str(root / "intrinsics.json"))
     camera = camera_name(root, header)
     if camera is None:
         raise DataError(f"{listing}: cannot tell the TUM camera: neither the folder name nor the header "
                         f"names freiburg1/2/3; give the intrinsics (an intrinsics.json or --intrinsics)")
-    return tum_intrinsics(camera), scale
+    return tum_intrinsics(camera), scale, f"TUM's published {camera} calibration"
 
 
 def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
@@ -344,7 +348,7 @@ def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
         check_one_file_per_stamp(depth_txt, depth_t, depth_names, depth_files)
         rgb_t, rgb_names, rgb_files = drop_repeated_lines(rgb_t, rgb_names, rgb_files)
         depth_t, depth_names, depth_files = drop_repeated_lines(depth_t, depth_names, depth_files)
-        k, scale = _resolve_intrinsics(root, header, intrinsics, rgb_txt)
+        k, scale, camera = _resolve_intrinsics(root, header, intrinsics, rgb_txt)
         pairs = associate(rgb_t, depth_t, max_difference)
         if not pairs:
             raise DataError(f"{depth_txt}: no depth time stamp lies within {max_difference * 1000:.0f} ms of an RGB "
@@ -354,7 +358,7 @@ def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
                         rgb_txt, len(rgb_t) - len(pairs), len(rgb_t), max_difference * 1000)
     else:
         rgb_t, rgb_names, rgb_files, depth_files = read_associations(listed)
-        k, scale = _resolve_intrinsics(root, [], intrinsics, listed)
+        k, scale, camera = _resolve_intrinsics(root, [], intrinsics, listed)
         pairs = [(i, i) for i in range(len(rgb_t))]
     pairs.sort(key=lambda pair: rgb_t[pair[0]])  # time order, as the docstring promises, even for an unsorted rgb.txt
     stamps = [rgb_t[i] for i, _ in pairs]
@@ -378,4 +382,4 @@ def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
                for n, (i, j) in enumerate(pairs)]
     records = apply_limit(records, limit)
     source = "TUM (5000)" if scale == TUM_DEPTH_SCALE else str(root / "intrinsics.json")
-    return Dataset(root, "tum", records, TumLoader(k, scale, source), protocol)
+    return Dataset(root, "tum", records, TumLoader(k, scale, source, camera), protocol)

@@ -26,7 +26,10 @@ Python API, no mocks. Each case was a defect before (the docstring of each test 
   LiDAR view check's loop, serves both); a `frames` entry equal to the folder's camera is one camera;
 - `fuse --poses MODEL/sparse/0/images.txt` (a COLMAP model's poses file): "images.txt:4: expected 8 numbers
   'timestamp tx ty tz qx qy qz qw', got 10", read as a TUM file; refused as the model folder is (exit 2, model
-  units, what to give instead).
+  units, what to give instead);
+- `fuse --dataset SEQ --intrinsics K.json` with K of another size than the frames (or the published freiburg1
+  camera, 640x480, for a resized sequence): "RGB image is 48x36 but the intrinsics are for 64x48", naming neither
+  K.json nor the published calibration; the line names where the intrinsics came from.
 """
 from __future__ import annotations
 
@@ -176,3 +179,23 @@ def test_a_colmap_images_txt_as_poses_says_it_is_the_models(tmp_path):
                                "--out", tmp_path / "out"],
             f"--poses {model / 'images.txt'}: is a file of the COLMAP model {model}, in model units",
             "give a trajectory file")
+
+
+# -- (6) intrinsics of another size: where they came from ------------------------------------------------------
+def test_intrinsics_of_another_size_name_their_source(tmp_path):
+    """Was: "RGB image is 48x36 but the intrinsics are for 64x48" (which intrinsics?)."""
+    import json
+
+    from tiny_inputs import write_sequence
+
+    seq, _ = write_sequence(tmp_path)
+    k = tmp_path / "k.json"
+    k.write_text(json.dumps({"fx": 80.0, "fy": 80.0, "cx": 31.5, "cy": 23.5, "width": 64, "height": 48}))
+    refused(tmp_path, seq, 1, ["fuse", tmp_path / "linear.yaml", "--dataset", seq, "--intrinsics", k,
+                               "--out", tmp_path / "out"],
+            f"RGB image is 48x36 but the intrinsics of {k} are for 64x48")
+    (seq / "intrinsics.json").unlink()
+    (seq / "rgb.txt").write_text("# freiburg1 (a 48x36 copy)\n" + (seq / "rgb.txt").read_text())
+    with pytest.raises(DataError, match="RGB image is 48x36 but the intrinsics of TUM's published freiburg1 "
+                                        "calibration are for 640x480"):
+        open_dataset(seq)[0]
