@@ -304,12 +304,12 @@ def tum_lines(trajectory: Trajectory) -> list[str]:
     return lines
 
 
-def write_tum(path: str | Path, trajectory: Trajectory, comment: str | None = None) -> Path:
-    """Write `trajectory` in TUM format (atomically)."""
+def write_tum(path: str | Path, trajectory: Trajectory, comment: str | None = None, unit: str = "metres") -> Path:
+    """Write `trajectory` in TUM format (atomically); `unit` is what its header says the positions are in."""
     from depthkit.io.atomic import write_text_atomic
 
     path = _path(path)
-    head = ["# timestamp tx ty tz qx qy qz qw (camera-to-world, metres)"]
+    head = [f"# timestamp tx ty tz qx qy qz qw (camera-to-world, {unit})"]
     if comment:
         head.insert(0, "# " + comment.replace("\n", " "))
     return write_text_atomic(path, "\n".join(head + tum_lines(trajectory)) + "\n")

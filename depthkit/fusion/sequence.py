@@ -757,8 +757,11 @@ def write_fused(result: FuseResult, folder: str | Path) -> list[Path]:
     for gid, (name, mesh) in result.objects.items():
         written.append(write_mesh(out / "objects" / object_filename(gid, name), mesh))
     written.append(write_json(out / "labels.json", {str(k): v for k, (v, _) in result.objects.items()}, indent=1))
+    model = ((result.metrics.get("config") or {}).get("scale") or {}).get("mode") == "model"  # no --scale
     written.append(write_tum(out / "trajectory.txt", Trajectory(result.poses, np.asarray(result.timestamps)),
-                             comment="depthkit fuse: camera-to-world poses of the fused frames"))
+                             comment="depthkit fuse: camera-to-world poses of the fused frames",
+                             unit="model units, not metres: the model was fused without --scale" if model else
+                             "metres"))
     written.append(write_json(out / "metrics.json", _jsonable(result.metrics)))
     written.append(write_json(out / "timings.json", _jsonable(result.timings)))
     if result.pipeline is not None:

@@ -29,7 +29,9 @@ Python API, no mocks. Each case was a defect before (the docstring of each test 
   units, what to give instead);
 - `fuse --dataset SEQ --intrinsics K.json` with K of another size than the frames (or the published freiburg1
   camera, 640x480, for a resized sequence): "RGB image is 48x36 but the intrinsics are for 64x48", naming neither
-  K.json nor the published calibration; the line names where the intrinsics came from.
+  K.json nor the published calibration; the line names where the intrinsics came from;
+- `fuse --dataset MODEL --sampler dataset` of a COLMAP model without --scale: trajectory.txt's header said
+  "(camera-to-world, metres)" of positions in model units; it says model units now (metres with --scale).
 """
 from __future__ import annotations
 
@@ -199,3 +201,18 @@ def test_intrinsics_of_another_size_name_their_source(tmp_path):
     with pytest.raises(DataError, match="RGB image is 48x36 but the intrinsics of TUM's published freiburg1 "
                                         "calibration are for 640x480"):
         open_dataset(seq)[0]
+
+
+# -- (7) trajectory.txt's unit --------------------------------------------------------------------------------
+def test_trajectory_of_a_model_without_scale_says_model_units(tmp_path):
+    """Was: "# timestamp tx ty tz qx qy qz qw (camera-to-world, metres)" above positions in model units."""
+    from colmap_frame import write_two_image_model
+
+    write_two_image_model(tmp_path / "m")
+    for extra, unit in (((), "model units, not metres"), (("--scale", "2"), "metres)")):
+        out = tmp_path / ("out" + "".join(extra))
+        res = invoke(tmp_path, "fuse", tmp_path / "linear.yaml", "--dataset", tmp_path / "m", "--sampler", "dataset",
+                     "--min-views", "1", "--depth-max", "10", "--voxel", "0.05", "--no-objects", "--out", out, *extra)
+        assert res.exit_code == 0, res.output
+        header = (out / "trajectory.txt").read_text().splitlines()[1]
+        assert header.startswith("# timestamp tx ty tz qx qy qz qw (camera-to-world, ") and unit in header, header
