@@ -98,7 +98,10 @@ def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_cl
     pipe = load_pipeline(pipeline, overrides)
     if source.get("sparse_map") and poses not in ("dataset", "estimate"):
         source["map_poses"], poses = poses, "dataset"  # the map's trajectory, scaled with the map
-    ds = open_source_dataset(dataset, limit=None if scene else limit, intrinsics=intrinsics, **source)
+    # opened whole, then cut: a trajectory matched in order takes the kept frames' own poses (Dataset.positions);
+    # a point map's scale is fitted on the frames it is opened with, so it keeps --limit
+    first = limit if source.get("sparse_map") and scene is None else None
+    ds = open_source_dataset(dataset, limit=first, intrinsics=intrinsics, **source)
     check_source_sampling(ds, sampling)
     if scene is not None:
         known = sorted({s for s in ds.scenes if s is not None})
@@ -109,7 +112,7 @@ def fuse_command(ctx, pipeline, dataset, every, voxel, depth_max, poses, loop_cl
         if len(ds) == 0:
             shown = ", ".join(known[:5]) + (", ..." if len(known) > 5 else "")
             raise UsageError(f"--scene: {dataset} has no frames of scene {scene!r} (its scenes: {shown})")
-        ds = ds[:limit] if limit else ds
+    ds = ds[:limit] if limit else ds
     check_frame_size(ds, max_pixels)
     check_sample_count(ds, sampling)  # more random samples than a frame has pixels: every frame would fail
     check_lidar_cameras(ds, sampling)  # beams that miss a camera's image: its frames would fail

@@ -193,15 +193,17 @@ def in_order(traj: Any, sel: Any, every: int) -> list[np.ndarray | None]:
 
     opened = int(getattr(sel, "opened", len(sel)))
     positions = list(getattr(sel, "positions", range(len(sel))))
-    if len(sel) < opened <= len(traj):  # one pose per frame of the sequence: take the fused frames' own
+    prefix = positions == list(range(len(sel)))  # the first frames (--limit): both readings agree
+    if len(traj) > opened:
+        log.warning("%s: %d poses for the %d frames of the sequence, matched in order (frame i takes pose i; the "
+                    "last %d are not used): are they of this sequence?", traj.source, len(traj), opened,
+                    len(traj) - opened)
+    if len(sel) < len(traj) and (prefix or opened <= len(traj)):  # one pose per frame of the sequence
         return list(traj.poses[positions])
     if len(sel) < len(traj) < opened:
         kept = f"with --every {every}" if every > 1 else "selected"
         raise DataError(f"{traj.source}: {len(traj)} pose(s), matched in order: expected one per frame of the "
                         f"sequence ({opened}) or one per fused frame ({len(sel)} {kept})")
-    if len(traj) > len(sel):
-        log.warning("%s: %d poses for the %d frames, matched in order: the frames take the first %d (are they of "
-                    "this sequence?)", traj.source, len(traj), len(sel), len(sel))
     return list(poses_for_frames(traj, sel.names, None))
 
 

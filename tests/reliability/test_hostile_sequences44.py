@@ -8,7 +8,8 @@ Python API, no mocks. Each case was a defect before (the docstring of each test 
   (`Dataset.positions`, `Dataset.opened`), and each frame takes its own pose; a count between the scene's frames
   and the folder's is refused as ambiguous (as --every's was);
 - a trajectory matched in order holding more poses than the frames (8 poses for 4 frames): the first 4 were taken
-  without a word; one warning line says so now;
+  without a word; one warning line says so now (`fuse --limit N` opens the sequence whole and keeps its first N
+  frames, so a trajectory of the sequence is no "more poses" there, and any count from N up fits those frames);
 - `trajectory.txt` of a fuse of frames without time stamps: its "frame index" column was the frame's position
   among the fused frames (0, 1 for frames 0000 and 0002 with --every 2 or --scene); it is the frame's index in the
   dataset (0, 2), as the module docstring says;
@@ -98,8 +99,9 @@ def test_more_poses_than_frames_in_order_is_one_warning(tmp_path, caplog):
         got = given_poses(_log(tmp_path / "eight.log", [float(i) for i in range(8)]), ds)
     assert [p[0, 3] for p in got] == [0.0, 1.0, 2.0, 3.0]
     said = [r.getMessage() for r in caplog.records]
-    assert len(said) == 1 and "eight.log: 8 poses for the 4 frames, matched in order: the frames take the first 4" \
-        in said[0]
+    assert len(said) == 1 and said[0].endswith("eight.log: 8 poses for the 4 frames of the sequence, matched in "
+                                               "order (frame i takes pose i; the last 4 are not used): are they of "
+                                               "this sequence?")
 
 
 # -- (2) frames out of number order ----------------------------------------------------------------------------
@@ -216,3 +218,13 @@ def test_trajectory_of_a_model_without_scale_says_model_units(tmp_path):
         assert res.exit_code == 0, res.output
         header = (out / "trajectory.txt").read_text().splitlines()[1]
         assert header.startswith("# timestamp tx ty tz qx qy qz qw (camera-to-world, ") and unit in header, header
+
+
+def test_limit_keeps_the_first_frames_poses(tmp_path, caplog):
+    """--limit 2 of 4 frames: a trajectory of 2, 3 or 4 poses gives frames 0 and 1 poses 0 and 1, no warning."""
+    ds = open_dataset(write_gradient_frames(tmp_path / "ds", 4))
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        for n in (2, 3, 4):
+            got = given_poses(_log(tmp_path / f"p{n}.log", [float(i) for i in range(n)]), ds[:2])
+            assert [p[0, 3] for p in got] == [0.0, 1.0]
+    assert not caplog.records
