@@ -341,6 +341,7 @@ def _tum_source(root: Path, every: int, limit: int | None) -> SfmSource:
         association_file,
         check_one_file_per_stamp,
         drop_repeated_lines,
+        in_seconds,
         read_associations,
         read_list,
     )
@@ -353,15 +354,18 @@ def _tum_source(root: Path, every: int, limit: int | None) -> SfmSource:
         stamps, names, files, header = read_list(listing)
         check_one_file_per_stamp(listing, stamps, names, files)  # as open_tum: a line repeated as it is counts once
         stamps, names, files = drop_repeated_lines(stamps, names, files)
+        stamps = in_seconds(listing, stamps)  # nanoseconds (a ROS export) paired with no depth
         if (root / "depth.txt").is_file():
             d_stamps, d_names, d_files, _ = read_list(root / "depth.txt")
             check_one_file_per_stamp(root / "depth.txt", d_stamps, d_names, d_files)
             d_stamps, d_names, d_files = drop_repeated_lines(d_stamps, d_names, d_files)
+            d_stamps = in_seconds(root / "depth.txt", d_stamps)
             depth_for = {i: str(d_files[j].absolute()) for i, j in associate(stamps, d_stamps)}
     else:
         assert listed is not None
         listing, header = listed, []
         stamps, names, files, d_paths = read_associations(listed)
+        stamps = in_seconds(listed, stamps)
         order = sorted(range(len(stamps)), key=stamps.__getitem__)
         stamps, files, d_paths = [stamps[i] for i in order], [files[i] for i in order], [d_paths[i] for i in order]
         depth_for = {i: str(d.absolute()) for i, d in enumerate(d_paths)}

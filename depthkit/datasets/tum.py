@@ -325,6 +325,24 @@ def _resolve_intrinsics(root: Path, header: list[str], intrinsics: Intrinsics | 
     return tum_intrinsics(camera), scale, f"TUM's published {camera} calibration"
 
 
+#: Time stamps at or above this many seconds (the year 5138) are no seconds since the Unix epoch: a list in
+#: milliseconds, microseconds or nanoseconds (as ROS tools write them), by their size.
+MAX_EPOCH_SECONDS = 1e11
+
+
+def in_seconds(path: Path, stamps: list[float]) -> list[float]:
+    """`stamps` of the list `path` in seconds: as they are, or, when every one is too large to be seconds since the
+    Unix epoch (`MAX_EPOCH_SECONDS`), read in the unit their size gives (ns from 1e17, µs from 1e14, ms), with one
+    warning. In nanoseconds the lists paired nothing ("no depth time stamp lies within 20 ms", of stamps 3 ms apart).
+    """
+    if not stamps or min(stamps) < MAX_EPOCH_SECONDS:
+        return stamps
+    power, unit = next((p, u) for p, u in ((9, "nanoseconds"), (6, "microseconds"), (3, "milliseconds"))
+                       if min(stamps) >= MAX_EPOCH_SECONDS * 10.0 ** (p - 3))
+    log.warning("%s: its time stamps (%.6g ...) are too large for seconds; read as %s", path, stamps[0], unit)
+    return [t / 10.0 ** power for t in stamps]
+
+
 def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
              intrinsics: Intrinsics | str | Path | None = None, max_difference: float = MAX_DIFFERENCE) -> Dataset:
     """Open a native TUM RGB-D sequence folder (see the module docstring); nothing is loaded yet."""
@@ -349,6 +367,7 @@ def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
         rgb_t, rgb_names, rgb_files = drop_repeated_lines(rgb_t, rgb_names, rgb_files)
         depth_t, depth_names, depth_files = drop_repeated_lines(depth_t, depth_names, depth_files)
         k, scale, camera = _resolve_intrinsics(root, header, intrinsics, rgb_txt)
+        rgb_t, depth_t = in_seconds(rgb_txt, rgb_t), in_seconds(depth_txt, depth_t)
         pairs = associate(rgb_t, depth_t, max_difference)
         if not pairs:
             raise DataError(f"{depth_txt}: no depth time stamp lies within {max_difference * 1000:.0f} ms of an RGB "
@@ -358,6 +377,7 @@ def open_tum(path: str | Path, protocol: str = "auto", limit: int | None = None,
                         rgb_txt, len(rgb_t) - len(pairs), len(rgb_t), max_difference * 1000)
     else:
         rgb_t, rgb_names, rgb_files, depth_files = read_associations(listed)
+        rgb_t = in_seconds(listed, rgb_t)
         k, scale, camera = _resolve_intrinsics(root, [], intrinsics, listed)
         pairs = [(i, i) for i in range(len(rgb_t))]
     pairs.sort(key=lambda pair: rgb_t[pair[0]])  # time order, as the docstring promises, even for an unsorted rgb.txt

@@ -32,7 +32,11 @@ Python API, no mocks. Each case was a defect before (the docstring of each test 
   camera, 640x480, for a resized sequence): "RGB image is 48x36 but the intrinsics are for 64x48", naming neither
   K.json nor the published calibration; the line names where the intrinsics came from;
 - `fuse --dataset MODEL --sampler dataset` of a COLMAP model without --scale: trajectory.txt's header said
-  "(camera-to-world, metres)" of positions in model units; it says model units now (metres with --scale).
+  "(camera-to-world, metres)" of positions in model units; it says model units now (metres with --scale);
+- a TUM-layout sequence whose rgb.txt / depth.txt (or associations.txt) hold nanosecond time stamps (as ROS tools
+  write them, 1.3e18): refused, "no depth time stamp lies within 20 ms of an RGB time stamp", of stamps 3 ms
+  apart; stamps too large for seconds since the epoch (from 1e11 s, the year 5138) are read in the unit their
+  size gives (ns, µs, ms), one warning per list, and a groundtruth.txt in nanoseconds still matches.
 """
 from __future__ import annotations
 
@@ -228,3 +232,23 @@ def test_limit_keeps_the_first_frames_poses(tmp_path, caplog):
             got = given_poses(_log(tmp_path / f"p{n}.log", [float(i) for i in range(n)]), ds[:2])
             assert [p[0, 3] for p in got] == [0.0, 1.0]
     assert not caplog.records
+
+
+# -- (8) a TUM sequence in nanoseconds ---------------------------------------------------------------------------
+def test_a_sequence_in_nanoseconds_is_read_in_them(tmp_path, caplog):
+    """Was: DataError "no depth time stamp lies within 20 ms of an RGB time stamp" (3 ms apart, in ns)."""
+    from tiny_inputs import write_sequence
+
+    seq, _ = write_sequence(tmp_path, frames=3)
+    for name, offset in (("rgb.txt", 0.0), ("depth.txt", 3e-3), ("groundtruth.txt", 5e-3)):
+        rows = [line.split(" ", 1) for line in (seq / name).read_text().splitlines()]
+        (seq / name).write_text("".join(f"{round((float(t) + 1305031000 + offset) * 1e9)} {rest}\n"
+                                        for t, rest in rows))
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        ds = open_dataset(seq)
+    assert ds.names == ["1305031100000000000", "1305031100100000000", "1305031100200000000"]  # as written
+    assert ds.timestamps == pytest.approx([1305031100.0, 1305031100.1, 1305031100.2])
+    assert [p[0, 3] for p in ds.poses] == pytest.approx([0.0, 0.05, 0.1])
+    said = [r.getMessage() for r in caplog.records]
+    assert f"{seq / 'rgb.txt'}: its time stamps (1.30503e+18 ...) are too large for seconds; read as nanoseconds" \
+        in said, said
