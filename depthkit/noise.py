@@ -152,8 +152,8 @@ def parse_noise(spec: str | NoiseSpec | None) -> NoiseSpec:
     >>> parse_noise(None).text
     ''
     """
-    if isinstance(spec, NoiseSpec):
-        return spec
+    if isinstance(spec, NoiseSpec):  # built by hand: checked as its text is (relative:-5 or a 'bogus' model ran)
+        return parse_noise(_spec_text(spec))
     if spec is None:
         return NoiseSpec()
     if not isinstance(spec, str):
@@ -173,6 +173,15 @@ def parse_noise(spec: str | NoiseSpec | None) -> NoiseSpec:
                          f"{text!r}): it resamples the samples from the ground truth, which would discard the models "
                          "before it")
     return NoiseSpec(models)
+
+
+def _spec_text(spec: NoiseSpec) -> str:
+    """The text of a `NoiseSpec` built by hand, or one UsageError when its models are not `NoiseModel`s of numbers."""
+    try:
+        return spec.text
+    except (AttributeError, TypeError, ValueError):
+        raise UsageError(f"--noise: expected a NoiseSpec of NoiseModel(name, numbers) models, got "
+                         f"{spec.models!r}") from None
 
 
 def _model_rng(seed: int, index: int) -> np.random.Generator:
