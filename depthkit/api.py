@@ -412,8 +412,8 @@ COMPLETE_KEYWORDS = ("pipeline", "gt", "labels", "sparse_scale", "gt_scale", "na
 @with_numpy_defaults
 def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, gt: Any = None, labels: Any = None,
              sparse_scale: float | str | None = None, gt_scale: float | str | None = None, name: str = "frame",
-             noise: str | None = None, seed: int = 0, progress: bool = False, max_depth: float | None = 1000.0,
-             max_pixels: int | None = 4_000_000, **overrides: Any) -> Completion:
+             noise: str | None = None, seed: int | None = None, progress: bool = False,
+             max_depth: float | None = 1000.0, max_pixels: int | None = 4_000_000, **overrides: Any) -> Completion:
     """Complete one frame: dense metric depth (and per-object meshes) from RGB + sparse depth + a camera.
 
     - `rgb`: H×W×3 uint8 array or an image path; float 0..1, other integers 0..255, uint16, grey H×W,
@@ -425,8 +425,9 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
     - `pipeline`: a shipped name (`nyu`, `nyu-ednet`, `room`), a file, a `Pipeline` or a list of stages;
     - `overrides`: `STAGE="plugin"` swaps a plugin, `STAGE={"param": value}` sets parameters;
     - `gt`, `labels`: optional ground truth (metrics in `result.frame`) and reference labels (for `segment.labels`);
-    - `noise`: `depthkit.noise` models applied to the samples first, seeded by `seed` (e.g.
-      `"outliers:0.05"`; `parallax` needs `gt`), as `--noise` does;
+    - `noise`: `depthkit.noise` models applied to the samples first, seeded by `seed` (default 0; e.g.
+      `"outliers:0.05"`; `parallax` needs `gt`), as `--noise` does; a `seed` without noise seeds nothing and is
+      a UsageError, as `run --seed` without --noise is;
     - `max_depth` (metres) and `max_pixels`: as `--max-depth` and `--max-pixels`, a deeper sample or
       ground-truth value (a wrong unit, usually) and a larger image are refused before any work (None: no limit).
 
@@ -434,10 +435,16 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
     `meshes` and `save(dir)`. A keyword that is
     neither an argument above nor a stage name is a UsageError (before any file is read).
     """
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
         raise UsageError(f"seed: expected an integer, got {seed!r}")
-    if seed < 0:  # -1 was taken (--seed refuses it; numpy's generators take no negative seed)
+    if seed is not None and seed < 0:  # -1 was taken (--seed refuses it; numpy's generators take no negative seed)
         raise UsageError(f"seed: expected an integer ≥ 0, got {seed!r}")
+    from depthkit.noise import parse_noise
+
+    if seed is not None and not parse_noise(noise):  # seed=7 alone was taken and changed nothing
+        raise UsageError(f"seed={seed!r}: seeds the noise models only, and no noise was given (the sparse samples "
+                         "are used as given); drop seed, or pass noise='relative:0.05' (for example)")
+    seed = 0 if seed is None else int(seed)
     if not isinstance(progress, (bool, np.bool_)):  # progress="no" is true: it printed every stage
         raise UsageError(f"progress: expected True or False, got {progress!r}")
     if not isinstance(name, str) or not name.strip():
@@ -512,11 +519,11 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
         scale_ratio = warn_scale_disagreement(sp, gt_arr, paths[0], paths[1], sparse_scale, gt_scale,
                                               flags=("sparse_scale", "gt_scale"))
     if noise is not None:
-        from depthkit.noise import apply_noise, parse_noise
+        from depthkit.noise import apply_noise
 
         spec = parse_noise(noise)
         if spec:
-            sp = apply_noise(sp, spec, seed=int(seed), gt=gt_arr, intrinsics=k)
+            sp = apply_noise(sp, spec, seed=seed, gt=gt_arr, intrinsics=k)
             if not np.any(sp > 0):  # a parallax sensor that sees none of the sample pixels
                 raise DataError(f"noise={spec.text!r}: no sample is left")
     frame = Frame(rgb=image, sparse=sp, intrinsics=k, gt=gt_arr, gt_labels=lab, name=name)
@@ -525,7 +532,7 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
     if scale_ratio is not None:
         frame.log["scale_disagreement"] = round(scale_ratio, 4)
     if noise is not None and parse_noise(noise):
-        frame.aux["sampling"] = {"sampler": "dataset", "samples": None, "seed": int(seed),
+        frame.aux["sampling"] = {"sampler": "dataset", "samples": None, "seed": seed,
                                  "noise": parse_noise(noise).text}
     try:
         pipe.run(frame, progress=bool(progress))
