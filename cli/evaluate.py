@@ -18,6 +18,7 @@ from depthkit.cli.options import (
     WHOLE,
     Whole,
     check_mesh_options,
+    check_seed_used,
     mesh_options,
     out_option,
     output_options,
@@ -189,6 +190,7 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
     if samples is None and (sampler or "random") in ("random", "keypoints"):
         samples = 200
     sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed, noise)
+    check_seed_used(ctx, sampling)
     check_source_sampling(ds, sampling)
     check_sampler_input(ds, sampling)
     check_ground_truth(ds)
@@ -284,6 +286,7 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
                                               "from its ground truth (--samples N to choose, --sampler for another "
                                               "pattern)", dataset)
     sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed, noise)
+    check_seed_used(ctx, sampling)
     check_source_sampling(ds, sampling)
     check_sampler_input(ds, sampling)
     outputs = output_settings(depth_png_scale, color_max, point_clouds)

@@ -267,6 +267,23 @@ def sampling_settings(sampler: str | None, beams: int | None = None, elevation: 
     return out
 
 
+def check_seed_used(ctx: click.Context, sampling: dict[str, Any] | None) -> None:
+    """A UsageError for a --seed that seeds nothing: no sampling at all, or --sampler dataset (the samples as given)
+    without --samples or --noise (`--sampler dataset --seed 7` and `--noise none --seed 7` ran, the seed recorded and
+    changing nothing)."""
+    from depthkit.errors import UsageError
+
+    if ctx.get_parameter_source("seed") is click.core.ParameterSource.DEFAULT:
+        return
+    seed = ctx.params.get("seed")
+    if sampling is None:
+        raise UsageError(f"--seed {seed}: seeds --sampler, --samples or --noise, and none was given (the sparse input "
+                         "is used as given)")
+    if sampling.get("sampler") == "dataset" and sampling.get("samples") is None and not sampling.get("noise"):
+        raise UsageError(f"--seed {seed}: seeds --samples or --noise, and --sampler dataset uses the samples as given "
+                         "without them; drop --seed, or add --samples N (a seeded subset) or --noise")
+
+
 def parse_elevation(text: str) -> tuple[float, float]:
     """`LOW,HIGH` degrees → (low, high); a one-line UsageError naming --elevation otherwise."""
     from depthkit.errors import UsageError

@@ -11,6 +11,7 @@ from depthkit.cli.errors import CommandError, one_line, reports_errors
 from depthkit.cli.options import (
     LIMIT_KEYS,
     check_mesh_options,
+    check_seed_used,
     input_options,
     merged_inputs,
     mesh_options,
@@ -164,11 +165,9 @@ def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], o
     sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed, noise) if chosen else None
     if noise is not None and not chosen:  # noise on the given --sparse (or the pipeline's sparse input)
         sampling = sampling_settings("dataset", seed=seed, noise=noise)
-    if sampling is None and ctx.get_parameter_source("seed") is not click.core.ParameterSource.DEFAULT:
-        from depthkit.errors import UsageError
-
-        raise UsageError(f"--seed {seed}: seeds --sampler, --samples or --noise, and none was given (the sparse input "
-                         "is used as given)")
+        if "noise" not in sampling:  # --noise none: the sparse input as given, as without --noise
+            sampling = None
+    check_seed_used(ctx, sampling)
     if sampling and sampling["sampler"] != "dataset" and inputs.get("sparse"):
         from depthkit.errors import UsageError
 
