@@ -235,6 +235,33 @@ def _resume_settings(opt: Any, sched: Any, cfg: TrainConfig, saved: dict[str, An
     return ", ".join(changed)
 
 
+#: Sparse-input settings a resumed run must share with its checkpoint: the validation samples (and so best.pt's
+#: comparison of epochs) depend on them.
+SAME_ON_RESUME = ("noise", "sampler")
+
+
+def _check_same_samples(path: Path, cfg: TrainConfig, saved: dict[str, Any]) -> None:
+    """A UsageError when the config's `SAME_ON_RESUME` settings differ from those the checkpoint was trained with
+    (`--resume --noise outliers:0.5` on a relative:0.05 run went on without a word, validating the new epochs on
+    other samples than the old and recording the new noise for all of them)."""
+    for key in SAME_ON_RESUME:
+        if key not in saved or saved[key] == getattr(cfg, key):  # a checkpoint older than the key: nothing to compare
+            continue
+        was, now = (_setting_text(v) for v in (saved[key], getattr(cfg, key)))
+        raise UsageError(f"{key}: the run in {path} was trained with {key} {was}; --resume would go on with {now} "
+                         f"and compare its validation with epochs validated on other samples: give {key} {was}, or "
+                         f"fine-tune its weights with init: {path} without --resume")
+
+
+def _setting_text(value: Any) -> str:
+    """A `SAME_ON_RESUME` value in words: none, a noise text, or a sampler's settings (sampler random, beams 32)."""
+    if value is None:
+        return "none"
+    if isinstance(value, dict):
+        return ", ".join(f"{k} {v}" for k, v in value.items()) or "none"
+    return str(value)
+
+
 #: The files of a training run in its `out_dir` (what `check_previous_run` looks for).
 RUN_FILES = ("last.pt", "best.pt", "metrics.csv", "metrics.json")
 
@@ -378,6 +405,7 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
         if was is not None and was != cfg.optimizer:
             raise UsageError(f"optimizer: the run in {path} was trained with {was}; --resume continues it with {was} "
                              f"(to fine-tune its weights with {cfg.optimizer}, set init: {path} without --resume)")
+        _check_same_samples(path, cfg, state.get("config") or {})
         _restore(path, "optimiser", opt.load_state_dict, ts["optimizer"])
         _restore(path, "learning-rate schedule", sched.load_state_dict, ts["scheduler"])
         _restore(path, "random-generator", torch.set_rng_state, ts["torch_rng"])
