@@ -408,6 +408,22 @@ def note_real_input(spec: str | NoiseSpec) -> None:
             "already; the noise is added on top of theirs", text)
 
 
+def own_samples_noise(sampling: dict[str, Any]) -> str:
+    """The noise text of a run's `sampling` (`Sample.to_frame` keywords) when it adds noise to the dataset's own
+    samples (`--sampler dataset`, or the default sampler without `samples`, which takes them); else ''."""
+    own = sampling.get("sampler") == "dataset" or (sampling.get("sampler", "random") == "random"
+                                                   and sampling.get("samples") is None)
+    return parse_noise(sampling.get("noise")).text if own else ""
+
+
+def hush_real_input_note(sampling: dict[str, Any]) -> None:
+    """Count `note_real_input` as said for a run's `sampling` in this process: a run's workers (pool or Ray
+    processes) leave it to the driver, which says it once for the run (it came once per worker, unprefixed)."""
+    text = own_samples_noise(sampling)
+    if text:
+        _NOTED.add(text)
+
+
 def _nonneg(name: str, v: float) -> float:
     return _check(name, v, lambda x: 0 <= x <= MAX_SIGMA, f"a number ≥ 0 and at most {MAX_SIGMA:g}")
 

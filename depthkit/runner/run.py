@@ -100,12 +100,15 @@ def make_backend(spec: RunSpec, out_dir: Path | None, backend: str = "local", jo
     allows), a running cluster all of its own, with no more warm workers than frames. `frame_timeout`
     (local only) runs even one job in a worker process, so a frame over the limit can be stopped.
     """
+    from depthkit.noise import note_real_input, own_samples_noise
     from depthkit.runner.local import cpu_count, parse_jobs
 
     jobs = parse_jobs(jobs)
     check_backend(backend, ray_address)
     frames = len(spec.names) if frames is None else frames
     check_frame_timeout(frame_timeout, backend)
+    if own_samples_noise(spec.sampling):  # once for the run, here: the workers are hushed (FrameWorker)
+        note_real_input(own_samples_noise(spec.sampling))
     if backend == "ray":
         from depthkit.runner.ray_backend import RayBackend
 

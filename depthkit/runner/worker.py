@@ -115,6 +115,9 @@ class FrameWorker:
         self.spec = spec
         self.out_dir = Path(out_dir) if out_dir is not None else None
         load_plugins(warn=False)  # the driver has said which plugin modules failed to import: not once per worker
+        from depthkit.noise import hush_real_input_note
+
+        hush_real_input_note(spec.sampling)  # the driver says it (make_backend): not once per worker
         self.pipeline = Pipeline.from_data(spec.pipeline, source="<run>")
         self.plugins = self.pipeline.build(spec.available)
         for plugin in self.plugins:  # lazy imports (Open3D, torch, a model) now, not in the first frame

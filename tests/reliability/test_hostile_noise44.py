@@ -14,7 +14,9 @@ inputs unchanged.
   sampler and seed 0);
 - `train --resume --noise B` (or another --sampler) on a run trained with noise A went on without a word: the new
   epochs were validated on other samples than the old ones (best.pt compared the two) and metrics.json recorded noise
-  B for every epoch; now one line naming `noise` (or `sampler`), exit 2, the run folder unchanged.
+  B for every epoch; now one line naming `noise` (or `sampler`), exit 2, the run folder unchanged;
+- `batch --jobs 2 --sampler dataset --noise N` (noise on real samples: allowed, and said in one line) printed the
+  note once per worker process, bare (no "depthkit: ") and even under -q: now once, by the driver.
 """
 from __future__ import annotations
 
@@ -154,5 +156,27 @@ def test_train_resume_with_another_noise_or_sampler_is_refused(tmp_path):
     from depthkit.training.trainer import _check_same_samples
 
     saved = {"noise": "relative:0.05", "sampler": {"sampler": "random"}}
-    _check_same_samples(out / "last.pt", load_config(config, {"noise": "relative:5e-2"}, {"noise": "--noise relative:5e-2"}), saved)
+    same = load_config(config, {"noise": "relative:5e-2"}, {"noise": "--noise relative:5e-2"})
+    _check_same_samples(out / "last.pt", same, saved)  # the same noise, written otherwise: no refusal
     _check_same_samples(out / "last.pt", load_config(config), {})  # a checkpoint older than the check: no refusal
+
+
+# -- (5) the note on noise over real samples, once per run ---------------------------------------------------------
+def test_noise_on_the_datasets_own_samples_is_said_once_with_two_workers(tmp_path, capfd, caplog):
+    """--jobs 2 printed the note once per worker process, bare (no 'depthkit: ' prefix: Python's lastResort handler)
+    and even under -q; the driver now says it once, through depthkit's logging, and the workers are hushed."""
+    import logging
+    import shutil
+
+    ds = write_gradient_frames(tmp_path / "ds", 2)
+    shutil.copytree(ds / "depth", ds / "sparse")
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        done = invoke(tmp_path, "batch", tmp_path / "linear.yaml", "--dataset", ds, "--sampler", "dataset", "--noise",
+                      "relative:0.04", "--no-meshes", "--jobs", "2", "--out", tmp_path / "out")
+    assert done.exit_code == 0, done.output
+    assert "on the data's own samples" not in capfd.readouterr().err  # the workers' own stderr
+    said = [r.getMessage() for r in caplog.records if "on the data's own samples" in r.getMessage()]
+    assert said == ["--noise relative:0.04 on the data's own samples (--sampler dataset, or --sparse): they are real "
+                    "sensor input already; the noise is added on top of theirs"], said
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["sampling"]["noise"] == "relative:0.04" and summary["frames"] == 2, summary
