@@ -285,6 +285,8 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
         logging.getLogger("depthkit").warning("%s has no sparse input of its own: drawing 200 random samples per frame "
                                               "from its ground truth (--samples N to choose, --sampler for another "
                                               "pattern)", dataset)
+    elif samples is None and sampler is None and len(ds):
+        sampler = "dataset"  # the frames take the dataset's own samples: summary.json said sampler random
     sampling = sampling_settings(sampler, beams, elevation, detector, samples, seed, noise)
     check_seed_used(ctx, sampling)
     check_source_sampling(ds, sampling)

@@ -280,8 +280,9 @@ def check_seed_used(ctx: click.Context, sampling: dict[str, Any] | None) -> None
         raise UsageError(f"--seed {seed}: seeds --sampler, --samples or --noise, and none was given (the sparse input "
                          "is used as given)")
     if sampling.get("sampler") == "dataset" and sampling.get("samples") is None and not sampling.get("noise"):
-        raise UsageError(f"--seed {seed}: seeds --samples or --noise, and --sampler dataset uses the samples as given "
-                         "without them; drop --seed, or add --samples N (a seeded subset) or --noise")
+        raise UsageError(f"--seed {seed}: seeds --samples or --noise, and without them the samples given (--sparse, "
+                         "or the dataset's own: --sampler dataset) are used as they are; drop --seed, or add --samples "
+                         "N (a seeded subset) or --noise")
 
 
 def parse_elevation(text: str) -> tuple[float, float]:

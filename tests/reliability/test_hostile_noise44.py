@@ -16,7 +16,10 @@ inputs unchanged.
   epochs were validated on other samples than the old ones (best.pt compared the two) and metrics.json recorded noise
   B for every epoch; now one line naming `noise` (or `sampler`), exit 2, the run folder unchanged;
 - `batch --jobs 2 --sampler dataset --noise N` (noise on real samples: allowed, and said in one line) printed the
-  note once per worker process, bare (no "depthkit: ") and even under -q: now once, by the driver.
+  note once per worker process, bare (no "depthkit: ") and even under -q: now once, by the driver;
+- `batch` without --sampler/--samples on a dataset with its own samples (sparse/, velodyne_raw) recorded sampler
+  random in summary.json (the frames' metrics.json: dataset) and took a --seed that seeded nothing: it records
+  dataset, and --seed alone is refused as above.
 """
 from __future__ import annotations
 
@@ -101,7 +104,7 @@ def test_complete_refuses_a_seed_without_noise():
 # -- (3) a --seed that seeds nothing --------------------------------------------------------------------------------
 @pytest.mark.parametrize("extra,needle", [
     (["--noise", "none", "--seed", "7"], "--seed 7: seeds --sampler, --samples or --noise, and none was given"),
-    (["--sampler", "dataset", "--seed", "7"], "--seed 7: seeds --samples or --noise, and --sampler dataset uses"),
+    (["--sampler", "dataset", "--seed", "7"], "--seed 7: seeds --samples or --noise, and without them the samples"),
 ])
 def test_run_refuses_a_seed_that_seeds_nothing(tmp_path, frame, extra, needle):
     refused(tmp_path, frame, 2, run(tmp_path, frame, "--sparse", frame / "sparse.png", *extra), needle)
@@ -129,6 +132,21 @@ def test_batch_and_evaluate_refuse_a_seed_for_the_dataset_samples_as_given(tmp_p
     extra = ["--no-meshes"] if command == "batch" else []
     refused(tmp_path, ds, 2, [command, tmp_path / "linear.yaml", "--dataset", ds, "--sampler", "dataset", "--seed",
                               "3", "--out", tmp_path / "out", *extra], "--seed 3: seeds --samples or --noise")
+
+
+def test_batch_records_the_dataset_sampler_when_the_frames_take_the_datasets_own_samples(tmp_path):
+    """batch without --sampler or --samples on a dataset with sparse/: summary.json said sampler random (samples
+    null) while every frame's metrics.json said dataset; both say dataset now, and --seed alone is refused there."""
+    ds = write_gradient_frames(tmp_path / "ds", 1)
+    import shutil
+
+    shutil.copytree(ds / "depth", ds / "sparse")
+    args = ["batch", tmp_path / "linear.yaml", "--dataset", ds, "--no-meshes", "--out", tmp_path / "out"]
+    refused(tmp_path, ds, 2, [*args, "--seed", "3"], "--seed 3: seeds --samples or --noise")
+    assert invoke(tmp_path, *args).exit_code == 0
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())["sampling"]
+    frame = json.loads((tmp_path / "out" / "0000" / "metrics.json").read_text())["sampling"]
+    assert summary["sampler"] == frame["sampler"] == "dataset" and summary["samples"] is frame["samples"] is None
 
 
 # -- (4) train --resume with another noise or sampler ------------------------------------------------------------------
