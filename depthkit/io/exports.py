@@ -126,11 +126,13 @@ def check_scale_before_run(frame: Frame, requested: float | None = None) -> None
     where = (f"--depth-png-scale {scale:g}" if requested is not None
              else f"frame {frame.name}: depth PNG scale {scale:g}")
     error = UsageError if requested is not None else DataError
-    zero = _all_zero(where, scale, top, "the samples")
+    noise = (frame.aux.get("sampling") or {}).get("noise")  # the samples as --noise left them: say so
+    samples = f"the samples (after --noise {noise})" if noise else "the samples"
+    zero = _all_zero(where, scale, top, samples)
     if zero:
         raise error(zero)
     if np.rint(top * scale) > UINT16_MAX:
-        raise error(f"{where}: depth.png holds at most {UINT16_MAX / scale:.4g} m at this scale, but the samples "
+        raise error(f"{where}: depth.png holds at most {UINT16_MAX / scale:.4g} m at this scale, but {samples} "
                     f"reach {top:.3f} m; pass --depth-png-scale {fitting_scale(top)}")
 
 

@@ -17,6 +17,8 @@ inputs unchanged.
   B for every epoch; now one line naming `noise` (or `sampler`), exit 2, the run folder unchanged;
 - `batch --jobs 2 --sampler dataset --noise N` (noise on real samples: allowed, and said in one line) printed the
   note once per worker process, bare (no "depthkit: ") and even under -q: now once, by the driver;
+- `run --noise stereo:10` whose noisy samples overflow depth.png: "the samples reach 180 m", naming no --noise (the
+  cause): now "the samples (after --noise stereo:10) reach 180 m";
 - `batch` without --sampler/--samples on a dataset with its own samples (sparse/, velodyne_raw) recorded sampler
   random in summary.json (the frames' metrics.json: dataset) and took a --seed that seeded nothing: it records
   dataset, and --seed alone is refused as above.
@@ -147,6 +149,13 @@ def test_batch_records_the_dataset_sampler_when_the_frames_take_the_datasets_own
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())["sampling"]
     frame = json.loads((tmp_path / "out" / "0000" / "metrics.json").read_text())["sampling"]
     assert summary["sampler"] == frame["sampler"] == "dataset" and summary["samples"] is frame["samples"] is None
+
+
+def test_samples_that_noise_took_past_depth_png_say_it_was_the_noise(tmp_path, frame):
+    """stereo:10 took 4 m samples to 180 m; the line said "the samples reach 180.061 m", as of a sensor's input, and
+    named no --noise; it now says "the samples (after --noise stereo:10)"."""
+    refused(tmp_path, frame, 1, run(tmp_path, frame, "--samples", "20", "--noise", "stereo:10"),
+            "depth.png holds at most 65.53 m at this scale, but the samples (after --noise stereo:10) reach")
 
 
 # -- (4) train --resume with another noise or sampler ------------------------------------------------------------------
