@@ -138,7 +138,7 @@ def _parse_model(part: str) -> NoiseModel:
         checks(name, v)
     if name == "parallax" and len(values) == 1:
         values = [0.0, -values[0], 0.0]  # h metres above the camera (camera y points down)
-    return NoiseModel(name, tuple(values))
+    return NoiseModel(name, tuple(v + 0.0 for v in values))  # -0 as 0: parallax:0 was recorded as parallax:0:-0:0
 
 
 def parse_noise(spec: str | NoiseSpec | None) -> NoiseSpec:

@@ -6,6 +6,8 @@ inputs unchanged.
   `NoiseModel("relative", (-5.0,))` was applied (samples 28 m off on a 2 m plane), a `"bogus"` model ran as no noise
   and was recorded as `bogus:1`, `NoiseModel("parallax", (0.1,))` put the sensor at (0.1, 0.1, 0.1) m; a hand-built
   spec is now checked as its text is (the same one-line UsageErrors) and parallax's one height reads as documented;
+- `parallax:0` was recorded as `parallax:0:-0:0` and `relative:-0` as `relative:-0` (one setting, two texts in the
+  summaries and the resume key): a zero is recorded as 0;
 - `depthkit.complete(seed=7)` without `noise` was taken and seeded nothing (`run --seed 7` without --noise is refused):
   now a UsageError naming `seed`; seed=N with noise, and no seed at all, run as before;
 - `run --sparse F --noise none --seed 7`, `run --sparse F --sampler dataset --seed 7` and `evaluate/batch --sampler
@@ -85,6 +87,14 @@ def test_a_hand_built_parallax_height_is_a_height_above_the_camera():
     assert np.array_equal(by_hand, apply_noise(SP, "parallax:0.1", seed=0, gt=GT, intrinsics=K))
     assert not np.array_equal(by_hand, apply_noise(SP, "parallax:0.1:0.1:0.1", seed=0, gt=GT, intrinsics=K))
     assert parse_noise(parse_noise("relative:0.1,outliers")) == parse_noise("relative:0.1,outliers:0.05")
+
+
+def test_a_zero_parameter_is_recorded_as_zero_not_minus_zero():
+    """parallax:0 (a sensor at the camera) was recorded as parallax:0:-0:0 and relative:-0 as relative:-0: the same
+    setting under two texts, so summaries and the resume key told parallax:0 and parallax:0:0:0 apart."""
+    assert parse_noise("parallax:0").text == "parallax:0:0:0"
+    assert parse_noise("parallax:0") == parse_noise("parallax:0:0:0") == parse_noise("parallax:-0:0:-0")
+    assert parse_noise("relative:-0").text == "relative:0"
 
 
 # -- (2) complete(seed=...) without noise ----------------------------------------------------------------------------
