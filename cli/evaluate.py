@@ -80,6 +80,13 @@ def _jobs(jobs: str) -> int:
     return parse_jobs(jobs)
 
 
+def _check_folder_flags(resume: bool, overwrite: bool) -> None:
+    """`--resume` with `--overwrite`: refused before anything is read or written (`runner.run.check_folder_flags`)."""
+    from depthkit.runner.run import check_folder_flags
+
+    check_folder_flags(resume, overwrite)
+
+
 def _check_backend(backend: str, ray_address: str | None) -> None:
     if ray_address and backend != "ray":
         raise CommandError("--ray-address needs --backend ray", 2)
@@ -175,6 +182,7 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
     n_jobs = _jobs(jobs)
+    _check_folder_flags(resume, overwrite)
     sampler = map_sampler(sampler, source)  # --sparse-map: its points are the samples
     _check_backend(backend, ray_address)
     output_settings(depth_png_scale, color_max)  # a bad value is named first
@@ -251,6 +259,7 @@ def batch_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elevati
 
     quiet = bool(ctx.obj and ctx.obj.get("quiet"))
     n_jobs = _jobs(jobs)
+    _check_folder_flags(resume, overwrite)
     sampler = map_sampler(sampler, source)  # --sparse-map: its points are the samples
     check_frame_timeout(frame_timeout, backend)
     _check_backend(backend, ray_address)

@@ -87,9 +87,10 @@ def run_dataset(spec: RunSpec, reporter: Reporter, out_dir: str | Path | None = 
     """
     from depthkit.io.paths import path_list
     from depthkit.runner.local import parse_jobs
-    from depthkit.runner.run import check_backend, check_frame_timeout, check_options
+    from depthkit.runner.run import check_backend, check_folder_flags, check_frame_timeout, check_options
 
     check_options(on_error, write_from)  # all before anything is written to out_dir
+    check_folder_flags(resume, overwrite)
     protected = path_list(protected, "protected")
     jobs = parse_jobs(jobs)
     check_backend(backend, ray_address)

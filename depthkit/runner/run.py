@@ -215,6 +215,15 @@ def check_options(on_error: str = "skip", write_from: str = "workers") -> None:
         raise UsageError(f"write_from: expected workers or driver, got {write_from!r}")
 
 
+def check_folder_flags(resume: bool = False, overwrite: bool = False) -> None:
+    """UsageError for `--resume` with `--overwrite`: the run resumed in place and `--overwrite` did nothing (the
+    files depthkit did not write stayed, in a folder then marked complete), so they are refused together, as
+    `sfm` and `train` refuse them."""
+    if resume and overwrite:
+        raise UsageError("--resume and --overwrite: give one of them, not both (--resume continues the run in --out; "
+                         "--overwrite replaces a folder that holds files depthkit did not write)")
+
+
 def execute(spec: RunSpec, folder: RunFolder | None = None, backend: str = "local", jobs: int | str = 1,
             ray_address: str | None = None, on_error: str = "skip", retries: int = 2, progress: bool = True,
             label: str = "run", write_from: str = "workers", frame_timeout: float | None = None) -> RunReport:
