@@ -21,7 +21,7 @@ import contextlib
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -66,8 +66,10 @@ def batch_row(metrics: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
-def assemble_frame(frame: Any, folder: Path, spec: Any, inputs: Iterable[Path]) -> dict[str, Any]:
-    """Write `frame`'s outputs (and timings.json) and then its manifest into `folder`; returns its batch row."""
+def assemble_frame(frame: Any, folder: Path, spec: Any, inputs: Iterable[Path] | Mapping[str, Any]) -> dict[str, Any]:
+    """Write `frame`'s outputs (and timings.json) and then its manifest into `folder`; returns its batch row.
+
+    `inputs`: the frame's input files, or their entries as stat'ed when the frame started (`input_entries`)."""
     from depthkit.io.outputs import write_frame_files
 
     folder.mkdir(parents=True, exist_ok=True)

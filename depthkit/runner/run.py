@@ -201,7 +201,8 @@ def _write_record(spec: RunSpec, root: Path, out: FrameOutcome) -> None:
             (folder / name).write_bytes(data)
         out.files = None
         write_json(folder / TIMINGS, out.timings)
-        write_manifest(folder, "frame", spec.frame_inputs(out.index), spec.frame_config())
+        inputs = out.inputs if out.inputs is not None else spec.frame_inputs(out.index)  # as when it started
+        write_manifest(folder, "frame", inputs, spec.frame_config())
         final = root / frame_dir(spec.task, out.name)
         final.parent.mkdir(parents=True, exist_ok=True)
         commit_frame(folder, final)

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from depthkit.errors import NoSpaceError
+from depthkit.io.manifest import input_entries
 from depthkit.runner.spec import RunSpec
 
 #: Thread-count variables set to 1 in every worker (parallelism is across frames, never inside one).
@@ -94,6 +95,9 @@ class FrameOutcome:
     attempts: int = 1
     #: the frame failed because the output's file system is full: every later frame would fail too
     no_space: bool = False
+    #: the frame's input files as they were when it started (`input_entries`), for its manifest: stat'ed after
+    #: the run, a file edited while the frame ran was recorded as the new one, and `--resume` kept the old result
+    inputs: dict[str, Any] | None = None
 
 
 class FrameWorker:
@@ -144,6 +148,7 @@ class FrameWorker:
                     from depthkit.runner.folder import assembling
 
                     self._frame_dir = stack.enter_context(assembling(self.out_dir, name))
+                out.inputs = input_entries(self.spec.frame_inputs(index))  # before a byte of them is read
                 frame = self.spec.dataset[index].to_frame(**self.spec.sampling)
                 for plugin in self.plugins:
                     stage = plugin.qualified_name()
@@ -197,7 +202,7 @@ class FrameWorker:
 
         folder = self._frame_dir
         assert folder is not None  # set by the batch frame's `assembling` block
-        row = assemble_frame(frame, folder, self.spec, self.spec.frame_inputs(out.index))
+        row = assemble_frame(frame, folder, self.spec, out.inputs or {})
         if self.out_dir is None:
             return row, pack_folder(folder)
         commit_frame(folder, self.out_dir / out.name)
