@@ -4,7 +4,7 @@ Format (keys sorted, so two identical runs give byte-identical manifests)::
 
     {"depthkit": "0.1.0", "kind": "run" | "frame" | "batch" | "evaluate" | "fuse",
      "files": {"depth.png": {"sha256": "…", "bytes": 1234}, "objects/object_1.ply": {…}, …},
-     "inputs": {"/abs/path/rgb.png": {"bytes": 5678, "mtime_ns": 1712345678901234567}, …},
+     "inputs": {"/abs/path/rgb.png": {"bytes": 5678, "mtime_ns": 1712345678901234567, "ctime_ns": …}, …},
      "config": {…resolved pipeline, sampler, seed, output options…}}
 
 `files` lists every file under the folder (relative POSIX paths) except
@@ -46,9 +46,14 @@ def file_entry(path: str | Path) -> dict[str, Any]:
 
 
 def input_entry(path: str | Path) -> dict[str, Any]:
-    """`{"bytes": n, "mtime_ns": t}` of one input file (no hashing: inputs can be large)."""
+    """`{"bytes": n, "mtime_ns": t, "ctime_ns": c}` of one input file (no hashing: inputs can be large).
+
+    The ctime (the inode's change time, which no tool sets back) is there because size and mtime alone missed
+    a file replaced by one of its size and mtime: two frames' same-size files swapped with `mv`, a file
+    restored with `cp -p` or `touch -r`, files extracted from a tar or zip (whole-second mtimes): `--resume`
+    kept the old frame's results."""
     st = os.stat(path)
-    return {"bytes": st.st_size, "mtime_ns": st.st_mtime_ns}
+    return {"bytes": st.st_size, "mtime_ns": st.st_mtime_ns, "ctime_ns": st.st_ctime_ns}
 
 
 def input_key(path: str | Path) -> str:
@@ -120,7 +125,7 @@ def build_manifest(folder: str | Path, kind: str, inputs: Iterable[str | Path] |
                    config: Mapping[str, Any] | None = None, version: str | None = None) -> dict[str, Any]:
     """The manifest of `folder` as it is now: every file hashed except manifest.json and timings.json.
 
-    `inputs` is a list of input files (their size and mtime are recorded) or an
+    `inputs` is a list of input files (their size, mtime and ctime are recorded) or an
     already built `{path: entry}` mapping (e.g. carried over from frame manifests).
     """
     recorded = inputs if isinstance(inputs, Mapping) else input_entries(inputs)
@@ -262,7 +267,7 @@ def files_intact(folder: str | Path, files: Mapping[str, Mapping[str, Any]]) -> 
 
 def is_current(folder: str | Path, kind: str, config: Mapping[str, Any], inputs: Iterable[str | Path | None]) -> bool:
     """True when `folder` holds a complete folder of `kind` made with `config` from `inputs` as they are now
-    (the `--resume` test: every output at its recorded size and sha256; size and mtime of the inputs)."""
+    (the `--resume` test: every output at its recorded size and sha256; size, mtime and ctime of the inputs)."""
     man = read_manifest(folder)
     return (man is not None and man.get("kind") == kind and man.get("config") == plain(config)
             and not inputs_changed(man, inputs) and files_intact(folder, man["files"]))
