@@ -12,12 +12,13 @@ at stage "timeout" (not re-run: a frame that hangs would hang again); the run go
 """
 from __future__ import annotations
 
+import logging
 import os
 import time
 from collections import deque
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from depthkit.errors import DataError, UsageError
 from depthkit.runner.spec import RunSpec
@@ -77,22 +78,62 @@ class SerialBackend:
         pass
 
 
-def _pool_main(conn: Any, spec: RunSpec, out_dir: Path | None) -> None:
-    """A pool worker: build once, then run each index received until None or EOF."""
+class _DriverLog(logging.Handler):
+    """A pool worker's depthkit log records, sent to the driver as `("log", name, level, message)` (see
+    `driver_logging`). `send` is every message this worker sends, under the handler's lock (a stage's thread may
+    log while the main thread sends an outcome)."""
+
+    def __init__(self, conn: Any) -> None:
+        super().__init__()
+        self.conn = conn
+
+    def send(self, message: tuple[Any, ...]) -> None:
+        with self.lock:  # type: ignore[union-attr]  # created by Handler.__init__
+            self.conn.send(message)
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            self.send(("log", record.name, record.levelno, record.getMessage()))
+        except Exception:  # noqa: BLE001 - the driver gone or a message that does not pickle: as a lost line
+            self.handleError(record)
+
+
+def driver_logging() -> tuple[int, list[Any]]:
+    """What a pool worker needs to log as the driver does: the level of the `depthkit` logger and the `warnings`
+    filters. A worker logged to its own stderr through Python's last-resort handler: `-q` did not quieten its
+    warnings, they lacked the "depthkit: " prefix, and `-v` showed none of its INFO lines (with `--jobs 1`, all
+    as asked)."""
+    import warnings
+
+    return logging.getLogger("depthkit").getEffectiveLevel(), list(warnings.filters)
+
+
+def _pool_main(conn: Any, spec: RunSpec, out_dir: Path | None, logs: tuple[int, list[Any]] | None = None) -> None:
+    """A pool worker: build once, then run each index received until None or EOF; its depthkit log records go to
+    the driver (`driver_logging`: `logs`)."""
     import signal
+    import warnings
 
     from depthkit.runner.child import die_with_parent
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     die_with_parent(signal.SIGKILL)
+    channel = _DriverLog(conn)
+    if logs is not None:
+        warnings.resetwarnings()
+        cast("list[Any]", warnings.filters).extend(logs[1])  # the driver's, in its order
+        log = logging.getLogger("depthkit")
+        log.setLevel(logs[0])
+        log.addHandler(channel)
+        log.propagate = False
     try:
         worker = FrameWorker(spec, out_dir)
     except BaseException as err:  # noqa: BLE001 - reported to the driver in one line
         from depthkit.runner.worker import one_line
 
-        conn.send(("error", one_line(err)))
+        channel.send(("error", one_line(err)))
         return
-    conn.send(("ready", worker.startup_seconds))
+    channel.send(("ready", worker.startup_seconds))
     while True:
         try:
             index = conn.recv()
@@ -100,14 +141,24 @@ def _pool_main(conn: Any, spec: RunSpec, out_dir: Path | None) -> None:
             return
         if index is None:
             return
-        conn.send(("outcome", worker.process(index)))
+        channel.send(("outcome", worker.process(index)))
+
+
+def _relay(message: Any) -> bool:
+    """Log a worker's `("log", name, level, message)` in the driver (its handlers, its level); False for any
+    other message."""
+    if not (isinstance(message, tuple) and len(message) == 4 and message[0] == "log"):
+        return False
+    logging.getLogger(message[1]).log(message[2], "%s", message[3])
+    return True
 
 
 class _Proc:
     def __init__(self, spec: RunSpec, out_dir: Path | None) -> None:
         from depthkit.runner.child import ChildProcess
 
-        self.process = ChildProcess("depthkit.runner.local:_pool_main", spec, out_dir)  # a session of its own
+        # a session of its own; it logs through the driver
+        self.process = ChildProcess("depthkit.runner.local:_pool_main", spec, out_dir, driver_logging())
         self.conn = self.process.conn
         self.index: int | None = None
         self.attempt = 0
@@ -155,12 +206,16 @@ class PoolBackend:
         self.startup_seconds = time.perf_counter() - t0
 
     def _wait_ready(self, p: _Proc) -> None:
-        if not p.conn.poll(START_TIMEOUT):
-            raise UsageError(f"--jobs: a worker did not start within {START_TIMEOUT:.0f} s")
-        try:
-            msg = p.conn.recv()
-        except (EOFError, OSError):
-            raise UsageError(f"--jobs: a worker process died while starting (exit code {p.process.exitcode})") from None
+        deadline = time.monotonic() + START_TIMEOUT
+        msg: Any = None
+        while msg is None or _relay(msg):  # its log lines while it builds the plugins, then ready or error
+            if not p.conn.poll(max(0.0, deadline - time.monotonic())):
+                raise UsageError(f"--jobs: a worker did not start within {START_TIMEOUT:.0f} s")
+            try:
+                msg = p.conn.recv()
+            except (EOFError, OSError):
+                raise UsageError(f"--jobs: a worker process died while starting (exit code "
+                                 f"{p.process.exitcode})") from None
         if msg[0] == "error":
             raise UsageError(msg[1])
         p.ready = True
@@ -188,9 +243,15 @@ class PoolBackend:
                     continue
                 if p.conn in ready and p.conn.poll():
                     try:
-                        kind, out = p.conn.recv()
+                        message = p.conn.recv()
                     except (EOFError, OSError):
-                        kind, out = "dead", None
+                        message = ("dead", None)
+                    if _relay(message):  # a log line: the frame goes on (unless it is past --frame-timeout)
+                        if self._overdue(p):
+                            unfinished.discard(p.index)
+                            yield self._stop_overdue(p)
+                        continue
+                    kind, out = message
                     if kind == "outcome":
                         out.attempts = p.attempt
                         p.index = None
