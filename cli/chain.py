@@ -32,7 +32,8 @@ def load_group(ctx: click.Context, **inputs) -> None:
 
 
 def _stage_command(stage: str) -> click.Command:
-    @click.command(stage, help=f"Add a {stage} stage: --plugin NAME, -p KEY=VALUE.")
+    article = "an" if stage[0] in "aeiou" else "a"  # "Add a edge stage" was the help of `load edge`
+    @click.command(stage, help=f"Add {article} {stage} stage: --plugin NAME, -p KEY=VALUE.")
     @click.option("--plugin", "plugins", required=True, multiple=True,
                   help=f"{stage} plugin name (see 'depthkit plugins list {stage}.*').")
     @click.option("-p", "--param", "params", multiple=True, metavar="KEY=VALUE",

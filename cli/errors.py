@@ -79,9 +79,31 @@ def reports_errors(fn: Callable) -> Callable:
         except DepthkitError as err:
             raise CommandError(str(err), err.exit_code) from None
         except MemoryError:
-            raise CommandError("out of memory (try a smaller image, --max-side, or fewer frames)", 1) from None
+            raise CommandError(out_of_memory(click.get_current_context(silent=True)), 1) from None
 
     return wrapper
+
+
+def out_of_memory(ctx: click.Context | None) -> str:
+    """The line for a MemoryError in the command of `ctx`: its advice names only options that command has
+    (`--max-side` on run and load, fewer `--jobs` on the multi-frame commands; "out of memory (try a smaller
+    image, --max-side, ...)" named --max-side on evaluate, batch and fuse, which have none)."""
+    options: set[str] = set()
+    for command in ((ctx.command, *(c.command for c in _parents(ctx))) if ctx is not None else ()):
+        options.update(o for p in command.params if isinstance(p, click.Option) for o in p.opts)
+    advice = ["a smaller image"] + [a for opt, a in (("--max-side", "--max-side"), ("--jobs", "fewer --jobs"))
+                                    if opt in options]
+    return f"out of memory (try {', '.join(advice[:-1])} or {advice[-1]})" if len(advice) > 1 else \
+        "out of memory (try a smaller input)"
+
+
+def _parents(ctx: click.Context) -> list[click.Context]:
+    """The contexts above `ctx` below the root group (`load`'s, for a chained stage or export)."""
+    out, parent = [], ctx.parent
+    while parent is not None and parent.parent is not None:
+        out.append(parent)
+        parent = parent.parent
+    return out
 
 
 def one_line(message: str) -> str:
@@ -247,7 +269,7 @@ def run_guarded(invoke: Callable[[], Any]) -> int:
             print_error(f"{where}{broken.strerror or broken}")  # a pipe of the command's own (a worker's)
             return 1
         except MemoryError:
-            print_error("out of memory (try a smaller image, --max-side, or fewer frames)")
+            print_error(out_of_memory(None))
             return 1
         except BaseException as err:  # noqa: BLE001 - the promise is one line, never a traceback
             if signum := signals.received():  # e.g. ImportError of a native module cut by Ctrl-C

@@ -13,7 +13,9 @@ import click
 
 from depthkit.cli.errors import CommandError, one_line, reports_errors
 from depthkit.cli.options import (
+    BATCH_SAMPLER_DEFAULT,
     NUMBER,
+    SAMPLER_DEFAULT_MAP,
     SEED,
     WHOLE,
     Whole,
@@ -156,7 +158,7 @@ def _report_failures(failed: list[str], total: int, out_dir: str) -> None:
                    "most to keep (lidar, dataset: default all).")
 @click.option("--seed", type=SEED, default=0, show_default=True,
               help="Sampling seed (a whole number ≥ 0, of any size).")
-@sampler_options()
+@sampler_options(default=SAMPLER_DEFAULT_MAP)
 @_protocol
 @_limit
 @max_pixels_option
@@ -226,7 +228,7 @@ def evaluate_command(ctx, pipeline, dataset, samples, seed, sampler, beams, elev
                    "unless given).")
 @click.option("--seed", type=SEED, default=0, show_default=True,
               help="Sampling seed (a whole number ≥ 0, of any size).")
-@sampler_options()
+@sampler_options(default=BATCH_SAMPLER_DEFAULT)
 @_protocol
 @_limit
 @max_pixels_option

@@ -9,6 +9,7 @@ from depthkit.cli.errors import one_line, reports_errors
 from depthkit.cli.evaluate import _check_backend, _jobs, _run, max_pixels_option
 from depthkit.cli.options import (
     NUMBER,
+    SAMPLER_DEFAULT_MAP,
     WHOLE,
     Whole,
     out_option,
@@ -27,15 +28,15 @@ from depthkit.cli.sources import check_source_sampling, map_sampler, open_source
                    "ordered frame folder.")
 @click.option("--every", type=WHOLE, default=1, show_default=True, help="Fuse every K-th frame.")
 @click.option("--voxel", type=NUMBER, default=0.01, show_default=True,
-              help="TSDF voxel size (metres, 0.001 to 1).")
+              help="TSDF voxel size (metres, 0.001 to 1; model units for a sparse model without --scale).")
 @click.option("--depth-max", type=NUMBER, default=3.0, show_default=True,
-              help="Fuse depth up to this distance (metres).")
+              help="Fuse depth up to this distance (metres; model units for a sparse model without --scale).")
 @click.option("--poses", default="dataset", show_default=True, metavar="dataset|estimate|FILE",
               help="Camera poses: the dataset's own (TUM groundtruth.txt), estimated by RGB-D odometry on the "
                    "completed frames, or a trajectory file (TUM .txt, Open3D .log or PinholeCameraTrajectory .json).")
 @click.option("--loop-closure/--no-loop-closure", default=True, show_default=True,
               help="With --poses estimate: key frames, loop closures and a pose graph (else frame to frame only).")
-@sampler_options(with_count=True)
+@sampler_options(with_count=True, default=SAMPLER_DEFAULT_MAP)
 @click.option("--scene", default=None,
               help="Use only the frames of this scene (frames.csv 'scene', e.g. an NYU training scene).")
 @click.option("--limit", type=Whole(min=1), default=None,

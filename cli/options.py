@@ -194,8 +194,16 @@ def check_mesh_options(stages: list[tuple[str, tuple[str, ...]]], simplify: dict
         raise click.UsageError(str(err)) from None
 
 
-def sampler_options(with_count: bool = False) -> Callable[[Callable], Callable]:
-    """--sampler, --beams, --elevation, --detector (and --samples/--seed when `with_count`).
+#: What `--sampler` defaults to, per command (its --help says it: "random ... (default)" was wrong for batch, which
+#: uses a dataset's own sparse input, for train, which keeps its config's, and with --sparse-map).
+SAMPLER_DEFAULT = "random"
+SAMPLER_DEFAULT_MAP = "random; dataset with --sparse-map (its points)"
+BATCH_SAMPLER_DEFAULT = "dataset (its own sparse input, or a --sparse-map's points), random when it has none"
+
+
+def sampler_options(with_count: bool = False, default: str = SAMPLER_DEFAULT) -> Callable[[Callable], Callable]:
+    """--sampler, --beams, --elevation, --detector (and --samples/--seed when `with_count`); `default`: what the
+    command's --sampler help says it defaults to.
 
     The values reach the command as keyword arguments; `sampling_settings` turns
     them into the `sampling` dict that `Sample.to_frame(**sampling)` takes.
@@ -204,9 +212,9 @@ def sampler_options(with_count: bool = False) -> Callable[[Callable], Callable]:
     def decorate(fn: Callable) -> Callable:
         opts = [
             click.option("--sampler", type=click.Choice(["random", "dataset", "lidar", "keypoints"]), default=None,
-                         help="Where the sparse input comes from: random ground-truth pixels (default), the dataset's "
+                         help="Where the sparse input comes from: random ground-truth pixels, the dataset's "
                               "own (KITTI velodyne_raw, sparse/), a simulated spinning LiDAR, or image corners "
-                              "(FAST/ORB)."),
+                              f"(FAST/ORB). Default: {default}."),
             click.option("--beams", type=WHOLE, default=None, help="lidar: number of beams (default 64)."),
             click.option("--elevation", default=None, metavar="LOW,HIGH",
                          help="lidar: elevation span of the beams in degrees (default -24.9,2 as KITTI's HDL-64E)."),
@@ -313,7 +321,8 @@ def output_options(preview: bool = False, point_clouds: bool = True) -> Callable
         ]
         if point_clouds:
             opts.append(click.option("--point-clouds", is_flag=True,
-                                     help="Also write points/object_<id>.ply: per-object coloured point clouds."))
+                                     help="Also write points/object_<id>[_<name>].ply: per-object coloured point "
+                                          "clouds."))
         if preview:
             opts.append(click.option("--no-preview", is_flag=True,
                                      help="Do not draw preview.png (a software render of the meshes)."))

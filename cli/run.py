@@ -138,7 +138,7 @@ def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True
 @click.command("run")
 @pipeline_argument
 @input_options()
-@sampler_options(with_count=True)
+@sampler_options(with_count=True, default="--sparse (or the pipeline file's sparse input); random for --samples alone")
 @set_option
 @out_option
 @overwrite_option

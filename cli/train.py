@@ -87,7 +87,7 @@ def _remove_if_empty(folders: list[Path]) -> None:
 @click.option("--device", default=None, help="auto, cpu, cuda or cuda:N (overrides the config).")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
               help="Override a config key (YAML value), repeatable.")
-@sampler_options()
+@sampler_options(default="the config's sampler")
 @reports_errors
 def train_command(config: str, resume: bool, resume_from: str | None, overwrite: bool, out_dir: str | None,
                   device: str | None, overrides: tuple[str, ...], sampler: str | None, beams: int | None,

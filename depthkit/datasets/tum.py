@@ -321,7 +321,8 @@ def _resolve_intrinsics(root: Path, header: list[str], intrinsics: Intrinsics | 
     camera = camera_name(root, header)
     if camera is None:
         raise DataError(f"{listing}: cannot tell the TUM camera: neither the folder name nor the header "
-                        f"names freiburg1/2/3; give the intrinsics (an intrinsics.json or --intrinsics)")
+                        f"names freiburg1/2/3; give the intrinsics: an intrinsics.json in {root} (fx, fy, cx, cy, "
+                        f"width, height), or depthkit fuse's --intrinsics FILE")
     return tum_intrinsics(camera), scale, f"TUM's published {camera} calibration"
 
 

@@ -238,7 +238,7 @@ class TSDFVolume:
         if need > s.max_blocks:
             raise DataError(
                 f"frame {frame_name}: the TSDF needs {need} voxel blocks, over the budget of {s.max_blocks} "
-                f"({s.budget_bytes / 2**20:,.0f} MiB at {s.voxel * 100:g} cm voxels); raise max-blocks, "
+                f"({s.budget_bytes / 2**20:,.0f} MiB at {s.voxel * 100:g} cm voxels); raise --max-blocks, "
                 f"use a larger --voxel or a smaller --depth-max")
         if need > hm.capacity():
             hm.reserve(int(min(s.max_blocks, max(2 * hm.capacity(), need))))

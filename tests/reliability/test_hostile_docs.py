@@ -1,0 +1,267 @@
+"""The documentation as written (round 44): README.md, benchmarks/*.md, the model cards, the shipped pipelines'
+comments, every `--help` and every hint an error line gives, checked against the commands they name.
+
+- a MemoryError in `evaluate`, `batch` or `fuse` said "out of memory (try a smaller image, --max-side, or fewer
+  frames)": those commands have no --max-side; the advice names only options of the command that ran (--max-side
+  on run and load, fewer --jobs on the multi-frame commands, none elsewhere);
+- `batch --help` said --sampler defaults to "random ground-truth pixels (default)" while batch uses a dataset's own
+  sparse input (and its --samples help said so); `train`'s default is its config's sampler, and evaluate's and
+  fuse's is the map's points with --sparse-map; each --help now says its own command's default;
+- `fuse` over its voxel-block budget said "raise max-blocks", an option that does not exist; it says
+  "raise --max-blocks";
+- `evaluate` / `batch` on a TUM sequence whose camera cannot be told said "give the intrinsics (an intrinsics.json or
+  --intrinsics)": neither command has --intrinsics; the line names the intrinsics.json path to write (and that it
+  is `depthkit fuse` that takes --intrinsics);
+- `depthkit load --help` listed "Add a edge stage"; it is "Add an edge stage";
+- `--point-clouds`' help said it writes `points/object_<id>.ply`; the files are `points/object_<id>[_<name>].ply`;
+- `fuse --help` gave --voxel and --depth-max in metres only; with a sparse model without --scale they are in model
+  units (as the README says), and the help says so;
+- README's set-up line said `pip install -e '.[test,ray,lint]'` where scripts/setup.sh installs
+  `.[test,ray,colmap,lint]`; its "samples/room.yaml" block named 3 of the file's 7 objects (a copy-paste run
+  left boxes, sphere and cylinder unnamed); both now match the files they quote.
+
+Checked for every document (no defect left): each `depthkit ...` line's subcommand exists and each `--option` is
+an option of it (click introspection, README, benchmarks/*.md, the model cards, samples/*.yaml), each benchmark
+command's options exist in its script, and every `--option` an error or warning string of cli/, depthkit/ or
+plugins/ names is an option of some depthkit command.
+"""
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+import click
+import numpy as np
+import pytest
+import yaml
+from cli_frames import invoke
+from cli_result import one_line
+from click.testing import CliRunner
+from tiny_inputs import write_sequence
+
+from depthkit.cli.errors import out_of_memory, reports_errors
+from depthkit.cli.main import main
+
+ROOT = Path(__file__).resolve().parents[2]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "benchmarks").glob("*.md")), ROOT / "depthkit" / "models" / "README.md",
+        ROOT / "samples" / "models" / "README.md"]
+#: Options of other programs that depthkit's messages name (pip, torchrun).
+FOREIGN = {"--force-reinstall", "--nproc_per_node"}
+
+
+def _commands() -> dict[str, click.Command]:
+    """Every depthkit command by its path ("run", "plugins show", "load export")."""
+    out: dict[str, click.Command] = {}
+
+    def walk(group: click.Group, ctx: click.Context, path: list[str]) -> None:
+        for name in group.list_commands(ctx):
+            command = group.get_command(ctx, name)
+            assert command is not None, name
+            out[" ".join([*path, name])] = command
+            if isinstance(command, click.Group):
+                walk(command, click.Context(command, parent=ctx, info_name=name), [*path, name])
+
+    walk(main, click.Context(main, info_name="depthkit"), [])
+    return out
+
+
+COMMANDS = _commands()
+
+
+def _options(command: click.Command) -> set[str]:
+    return {o for p in command.params if isinstance(p, click.Option) for o in (*p.opts, *p.secondary_opts)}
+
+
+def _context(path: str) -> click.Context:
+    ctx = click.Context(main, info_name="depthkit")
+    for i in range(len(path.split())):
+        ctx = click.Context(COMMANDS[" ".join(path.split()[:i + 1])], parent=ctx, info_name=path.split()[i])
+    return ctx
+
+
+def test_out_of_memory_advice_names_only_options_of_the_command_that_ran():
+    """Before: "(try a smaller image, --max-side, or fewer frames)" from evaluate, batch and fuse too."""
+    for path in COMMANDS:
+        ctx = _context(path)
+        known = _options(ctx.command) | (_options(ctx.parent.command) if ctx.parent and ctx.parent.parent else set())
+        line = out_of_memory(ctx)
+        assert line.startswith("out of memory (try "), line
+        assert set(re.findall(r"--[a-z][a-z-]*", line)) <= known, (path, line)
+    assert "--max-side" in out_of_memory(_context("run")) and "--max-side" in out_of_memory(_context("load export"))
+    for path in ("evaluate", "batch", "fuse"):
+        assert out_of_memory(_context(path)) == "out of memory (try a smaller image or fewer --jobs)"
+
+
+def test_a_memory_error_in_a_command_is_its_own_one_line():
+    """The line a command's MemoryError gives (through `reports_errors`, as every command is wrapped)."""
+    @click.command()
+    @click.option("--jobs", default="1")
+    @reports_errors
+    def command(jobs):
+        raise MemoryError
+
+    done = CliRunner().invoke(command, ["--jobs", "2"])
+    assert done.exit_code == 1 and "out of memory (try a smaller image or fewer --jobs)" in done.output, done.output
+
+
+def _sampler_help(path: str) -> str:
+    option = next(p for p in COMMANDS[path].params if p.name == "sampler")
+    return " ".join(option.help.split())
+
+
+def test_each_sampler_help_states_its_own_commands_default():
+    """Before: every --sampler help said "random ground-truth pixels (default)", batch's and train's too."""
+    assert "Default: dataset (its own sparse input" in _sampler_help("batch")
+    assert "Default: the config's sampler" in _sampler_help("train")
+    for path in ("evaluate", "fuse"):
+        assert "Default: random; dataset with --sparse-map" in _sampler_help(path)
+    assert "random for --samples alone" in _sampler_help("run")
+    assert not any("(default)" in _sampler_help(p) for p in ("run", "evaluate", "batch", "fuse", "train"))
+
+
+def test_fuse_over_its_block_budget_names_the_max_blocks_option(tmp_path):
+    """Before: "... raise max-blocks, use a larger --voxel or a smaller --depth-max" (no such option)."""
+    seq, _ = write_sequence(tmp_path, frames=1)
+    line = one_line(invoke(tmp_path, "fuse", tmp_path / "linear.yaml", "--dataset", seq, "--max-blocks", "1",
+                           "--out", tmp_path / "out"), 1, "over the budget of 1", "raise --max-blocks,")
+    assert "--max-blocks" in _options(COMMANDS["fuse"]) and "raise max-blocks" not in line
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("command", ["evaluate", "batch"])
+def test_a_tum_sequence_without_its_camera_names_a_way_the_command_has(tmp_path, command):
+    """Before: "give the intrinsics (an intrinsics.json or --intrinsics)"; evaluate and batch have no --intrinsics."""
+    seq, _ = write_sequence(tmp_path, frames=2)
+    (seq / "intrinsics.json").unlink()
+    line = one_line(invoke(tmp_path, command, tmp_path / "linear.yaml", "--dataset", seq, "--out", tmp_path / "out"),
+                    1, "cannot tell the TUM camera", f"an intrinsics.json in {seq}", "depthkit fuse's --intrinsics")
+    assert "--intrinsics" not in _options(COMMANDS[command]) and "or --intrinsics)" not in line
+    assert not (tmp_path / "out").exists()
+
+
+def test_help_texts_say_what_the_commands_do(tmp_path):
+    """Before: "Add a edge stage"; `points/object_<id>.ply` for files named object_<id>_<name>.ply; --voxel and
+    --depth-max in "metres" only."""
+    listing = CliRunner().invoke(main, ["load", "--help"]).output
+    assert "Add an edge stage" in listing and "Add a edge" not in listing
+    clouds = next(p for p in COMMANDS["run"].params if p.name == "point_clouds")
+    assert "points/object_<id>[_<name>].ply" in clouds.help
+    for name in ("voxel", "depth_max"):
+        option = next(p for p in COMMANDS["fuse"].params if p.name == name)
+        assert "model units for a sparse model without --scale" in option.help, option.help
+    v, u = np.mgrid[0:24, 0:32]
+    rgb = np.stack([np.where(u < 16, 200, 40)] * 3, -1).astype(np.uint8)
+    from depthkit.io.images import write_png
+
+    write_png(tmp_path / "rgb.png", rgb)
+    (tmp_path / "s.csv").write_text("u,v,depth\n" + "".join(f"{x},{y},{1.5 + 0.01 * x}\n" for x in range(2, 32, 5)
+                                                          for y in range(2, 24, 5)))
+    (tmp_path / "k.json").write_text('{"fx": 30, "fy": 30, "cx": 15.5, "cy": 11.5, "width": 32, "height": 24}')
+    (tmp_path / "p.yaml").write_text("- {stage: segment, plugin: felzenszwalb}\n- {stage: predict, plugin: linear}\n")
+    done = invoke(tmp_path, "run", tmp_path / "p.yaml", "--rgb", tmp_path / "rgb.png", "--sparse", tmp_path / "s.csv",
+                  "--intrinsics", tmp_path / "k.json", "--point-clouds", "--no-preview", "--out", tmp_path / "out")
+    assert done.exit_code == 0, done.output
+    names = sorted(p.name for p in (tmp_path / "out" / "points").iterdir())
+    assert names and all(re.fullmatch(r"object_\d+(_\w+)?\.ply", n) for n in names), names
+
+
+def _readme() -> str:
+    return (ROOT / "README.md").read_text()
+
+
+def test_the_readmes_room_yaml_block_is_samples_room_yaml():
+    """Before: the block headed "# samples/room.yaml" named objects 1, 2 and 4 only (the file names all 7)."""
+    from depthkit.pipeline import Pipeline
+
+    block = re.search(r"```yaml\n(# samples/room\.yaml.*?)```", _readme(), re.S)
+    assert block, "README: no yaml block headed '# samples/room.yaml'"
+    shown = yaml.safe_load(block.group(1))
+    shipped = yaml.safe_load((ROOT / "samples" / "room.yaml").read_text())
+    assert shown["inputs"] == shipped["inputs"]
+    assert Pipeline.from_data(shown).resolved_data() == Pipeline.from_data(shipped).resolved_data()
+
+
+def test_the_readmes_setup_line_installs_what_setup_sh_installs():
+    """Before: "pip install -e '.[test,ray,lint]'" beside a setup.sh that installs '.[test,ray,colmap,lint]'."""
+    extras = re.search(r"pip install -q -e '(\.\[[a-z,]+\])'", (ROOT / "scripts" / "setup.sh").read_text()).group(1)
+    line = next(ln for ln in _readme().splitlines() if ln.startswith("bash scripts/setup.sh"))
+    assert f"pip install -e '{extras}'" in line, (extras, line)
+
+
+def _depthkit_lines(path: Path) -> list[tuple[int, list[str]]]:
+    """(line, words after `depthkit`) of every depthkit command a document shows: code lines, `inline` commands and
+    the pipelines' `# depthkit ...` comments; `\\` continuations joined, `[--opt]` brackets and `…` kept as words."""
+    text = re.sub(r"\\\n\s*", " ", path.read_text())  # a joined line keeps the number of its first line, about
+    out = []
+    for m in re.finditer(r"(?:^|[\s`$#(])(?:\.venv/bin/)?depthkit((?: -[qv])* [a-z]+[^`|\n]*)", text):
+        words = m.group(1).split("#")[0].replace("[", " ").replace("]", " ").replace("|", " ").split()
+        if words and words[0] in {p.split()[0] for p in COMMANDS}:
+            out.append((text.count("\n", 0, m.start(1)) + 1, words))
+    return out
+
+
+def _named_command(words: list[str]) -> tuple[str, list[str]]:
+    """(the command path, its words) of `depthkit WORDS`, past the global -q/-v."""
+    words = [w for w in words if w not in ("-q", "-v")]
+    path = words[0]
+    if len(words) > 1 and f"{path} {words[1]}" in COMMANDS:
+        path = f"{path} {words[1]}"
+    return path, words
+
+
+def test_every_depthkit_command_in_the_docs_has_its_options():
+    """Each `depthkit SUB ... --opt` of README.md, benchmarks/*.md, the model cards and samples/*.yaml: SUB exists and
+    --opt is an option of it (for `load`, of load or one of its stages; -q/-v/-h go anywhere)."""
+    documents = [*DOCS, *sorted((ROOT / "samples").glob("*.yaml"))]
+    seen = 0
+    for doc in documents:
+        for line, words in _depthkit_lines(doc):
+            path, words = _named_command(words)
+            known = _options(COMMANDS[path]) | {"-q", "-v", "-h", "--quiet", "--verbose", "--help"}
+            if path.split()[0] == "load":
+                known |= set().union(*(_options(c) for p, c in COMMANDS.items() if p.startswith("load")))
+            for word in words:
+                option = word.strip("(),;.:'\"").split("=")[0]
+                if re.fullmatch(r"--?[a-z][a-z0-9-]*", option):
+                    assert option in known, f"{doc.relative_to(ROOT)}:{line}: depthkit {path} has no {option}"
+            seen += 1
+    assert seen > 60, seen
+
+
+def test_every_benchmark_command_in_the_docs_has_its_options():
+    """`.venv/bin/python benchmarks/X.py --opt ...` in the docs: X.py exists and declares --opt (argparse)."""
+    seen = 0
+    for doc in DOCS:
+        text = re.sub(r"\\\n\s*", " ", doc.read_text())
+        for m in re.finditer(r"python (benchmarks/\w+\.py)([^\n`|]*)", text):
+            script = ROOT / m.group(1)
+            assert script.is_file(), f"{doc.name}: {m.group(1)} does not exist"
+            source = script.read_text()
+            for option in set(re.findall(r"(?<![\w-])(--[a-z][a-z0-9-]*)", m.group(2).split("#")[0])):
+                assert re.search(rf"['\"]{re.escape(option)}['\"]", source), f"{doc.name}: {m.group(1)} has no {option}"
+            seen += 1
+    assert seen > 20, seen
+
+
+def _message_strings(path: Path) -> list[tuple[int, str]]:
+    """(line, text) of the string constants of a module that are not docstrings (messages, help texts)."""
+    tree = ast.parse(path.read_text())
+    docstrings = {id(node.body[0].value) for node in ast.walk(tree)
+                  if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef))
+                  and ast.get_docstring(node, clean=False) is not None}
+    return [(node.lineno, node.value) for node in ast.walk(tree)
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in docstrings]
+
+
+def test_every_option_a_message_names_exists():
+    """Every `--option` in an error, warning or help string of cli/, depthkit/ and plugins/ is an option of a depthkit
+    command (or of pip / torchrun, which a hint may name); a hint naming `max-blocks` without its dashes is caught by
+    the fuse test above."""
+    known = set().union(*(_options(c) for c in COMMANDS.values())) | {"--help", "--version", "--verbose", "--quiet"}
+    sources = [*sorted((ROOT / "cli").glob("*.py")), *sorted((ROOT / "depthkit").rglob("*.py")),
+               *sorted((ROOT / "plugins").rglob("*.py"))]
+    unknown = [f"{path.relative_to(ROOT)}:{line}: {option}" for path in sources for line, text in _message_strings(path)
+               for option in re.findall(r"(?<![\w-])--[a-z][a-z0-9_-]*", text) if option not in known | FOREIGN]
+    assert not unknown, unknown
+
