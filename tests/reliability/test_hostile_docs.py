@@ -20,14 +20,16 @@ comments, every `--help` and every hint an error line gives, checked against the
   `.[test,ray,colmap,lint]`; its "samples/room.yaml" block named 3 of the file's 7 objects (a copy-paste run
   left boxes, sphere and cylinder unnamed); both now match the files they quote.
 
-Checked for every document (no defect left): each `depthkit ...` line's subcommand exists and each `--option` is
-an option of it (click introspection, README, benchmarks/*.md, the model cards, samples/*.yaml), each benchmark
-command's options exist in its script, and every `--option` an error or warning string of cli/, depthkit/ or
-plugins/ names is an option of some depthkit command.
+- samples/models/README.md's "depthkit evaluate samples/nyu-ednet.yaml --set predict.checkpoint=..." was refused as
+  written (that pipeline has two predict stages); it sets predict.ednet.checkpoint.
+
+Checked for every document: each `depthkit ...` line's subcommand exists and each `--option` is an option of it
+(click introspection; README, benchmarks/*.md, the model cards, samples/*.yaml), each `--set` fits the shipped
+pipeline or training config it is given with, each benchmark command's options exist in its script, and every
+`--option` that cli/, depthkit/ or plugins/ name is an option of some depthkit command.
 """
 from __future__ import annotations
 
-import ast
 import re
 from pathlib import Path
 
@@ -46,8 +48,9 @@ from depthkit.cli.main import main
 ROOT = Path(__file__).resolve().parents[2]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "benchmarks").glob("*.md")), ROOT / "depthkit" / "models" / "README.md",
         ROOT / "samples" / "models" / "README.md"]
-#: Options of other programs that depthkit's messages name (pip, torchrun).
-FOREIGN = {"--force-reinstall", "--nproc_per_node"}
+#: Options the sources name that are no depthkit command's: other programs' (pip, torchrun, TUM's associate.py) and
+#: the mistakes docstrings show (`depthkit run P --validate`, "an `option` that is no `--flag`").
+FOREIGN = {"--force-reinstall", "--nproc_per_node", "--max_difference", "--offset", "--validate", "--flag"}
 
 
 def _commands() -> dict[str, click.Command]:
@@ -229,6 +232,49 @@ def test_every_depthkit_command_in_the_docs_has_its_options():
     assert seen > 60, seen
 
 
+PIPELINE_COMMANDS = ("run", "validate", "evaluate", "batch", "fuse")
+
+
+def _accepted(doc: Path, line: int, load, *args) -> None:
+    """`load(*args)` raises no UsageError; else the test fails naming the document's line."""
+    from depthkit.errors import UsageError
+
+    try:
+        load(*args)
+    except UsageError as err:
+        pytest.fail(f"{doc.relative_to(ROOT)}:{line}: {err}")
+
+
+def test_every_set_in_the_docs_fits_the_pipeline_it_is_given_with():
+    """Before: samples/models/README.md's "depthkit evaluate samples/nyu-ednet.yaml --set predict.checkpoint=..." was
+    refused ("only predict.ednet of the pipeline's 2 predict stages has 'checkpoint'"): it is predict.ednet.checkpoint.
+    Each doc line running a shipped pipeline (a file of samples/ or a shipped name) takes its --set overrides, and
+    each `depthkit train CONFIG --set KEY=VALUE` line its config keys."""
+    from depthkit.cli.run import load_pipeline
+    from depthkit.cli.train import _parse_overrides
+    from depthkit.shipped import find_shipped
+    from depthkit.training.config import load_config
+
+    seen = 0
+    for doc in DOCS:
+        for line, words in _depthkit_lines(doc):
+            path, words = _named_command(words)
+            sets = [words[i + 1] for i, w in enumerate(words[:-1]) if w == "--set" and "=" in words[i + 1]
+                    and not set("'\"") & set(words[i + 1])]  # a quoted value spread over lines is not split here
+            if path == "train" and sets and (ROOT / words[1]).is_file():  # a config's keys (on this CPU: device cpu)
+                values, given = _parse_overrides(tuple(sets))
+                _accepted(doc, line, load_config, ROOT / words[1], {**values, "device": "cpu"}, given)
+                seen += 1
+            if path not in PIPELINE_COMMANDS or not sets or len(words) < 2:
+                continue
+            pipeline = find_shipped(words[1]) or (ROOT / words[1] if (ROOT / words[1]).is_file() else None)
+            if pipeline is None:  # a placeholder (PIPELINE.yaml) or a user's file
+                continue
+            _accepted(doc, line, load_pipeline, str(pipeline), tuple(sets))
+            seen += 1
+    assert seen >= 8, seen
+
+
 def test_every_benchmark_command_in_the_docs_has_its_options():
     """`.venv/bin/python benchmarks/X.py --opt ...` in the docs: X.py exists and declares --opt (argparse)."""
     seen = 0
@@ -244,24 +290,16 @@ def test_every_benchmark_command_in_the_docs_has_its_options():
     assert seen > 20, seen
 
 
-def _message_strings(path: Path) -> list[tuple[int, str]]:
-    """(line, text) of the string constants of a module that are not docstrings (messages, help texts)."""
-    tree = ast.parse(path.read_text())
-    docstrings = {id(node.body[0].value) for node in ast.walk(tree)
-                  if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef))
-                  and ast.get_docstring(node, clean=False) is not None}
-    return [(node.lineno, node.value) for node in ast.walk(tree)
-            if isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in docstrings]
-
-
-def test_every_option_a_message_names_exists():
-    """Every `--option` in an error, warning or help string of cli/, depthkit/ and plugins/ is an option of a depthkit
-    command (or of pip / torchrun, which a hint may name); a hint naming `max-blocks` without its dashes is caught by
-    the fuse test above."""
+def test_every_option_the_sources_name_exists():
+    """Every `--option` that cli/, depthkit/ and plugins/ name (in an error, warning, help text, docstring or
+    comment) is an option of a depthkit command, or one of `FOREIGN` (other programs' options, and the mistyped
+    options the docstrings show as examples); a hint naming `max-blocks` without its dashes is caught by the fuse
+    test above."""
     known = set().union(*(_options(c) for c in COMMANDS.values())) | {"--help", "--version", "--verbose", "--quiet"}
     sources = [*sorted((ROOT / "cli").glob("*.py")), *sorted((ROOT / "depthkit").rglob("*.py")),
                *sorted((ROOT / "plugins").rglob("*.py"))]
-    unknown = [f"{path.relative_to(ROOT)}:{line}: {option}" for path in sources for line, text in _message_strings(path)
-               for option in re.findall(r"(?<![\w-])--[a-z][a-z0-9_-]*", text) if option not in known | FOREIGN]
-    assert not unknown, unknown
+    named = {(path, option) for path in sources for option in re.findall(r"(?<![\w-])--[a-z][a-z0-9_-]*",
+                                                                          path.read_text())}
+    unknown = {f"{path.relative_to(ROOT)}: {option}" for path, option in named if option not in known | FOREIGN}
+    assert not unknown, sorted(unknown)
 
