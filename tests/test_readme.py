@@ -185,11 +185,21 @@ def _synopsis(cmd: Command) -> None:
 HEAVY = ("run", "load", "evaluate", "batch", "fuse", "train", "view")
 
 
-def _param(cmd: Command):
-    """Commands that run a pipeline take seconds each: marked slow (they still run in CI)."""
+def _heavy(cmd: Command) -> bool:
     words = cmd.text.split()
-    heavy = cmd.mode == "run" and cmd.lang == "bash" and any(w in HEAVY for w in words[1:3])
-    return pytest.param(cmd, id=cmd.id, marks=[pytest.mark.slow] if heavy else [])
+    return cmd.mode == "run" and cmd.lang == "bash" and any(w in HEAVY for w in words[1:3])
+
+
+#: The `out/…` folders the slow README commands write.
+SLOW_OUTPUTS = {m for c in COMMANDS if _heavy(c) for m in re.findall(r"--out (out/[\w./-]+)", c.text)}
+
+
+def _param(cmd: Command):
+    """Commands that run a pipeline take seconds each: marked slow (they still run in CI), and so is a command that
+    reads what one of them writes (the Python block on `out/room`: with `-m "not slow"` it failed: no folder)."""
+    reads = {o for o in SLOW_OUTPUTS if re.search(rf"{re.escape(o)}(?![\w-])", cmd.text)}
+    slow = _heavy(cmd) or cmd.mode == "run" and bool(reads)
+    return pytest.param(cmd, id=cmd.id, marks=[pytest.mark.slow] if slow else [])
 
 
 @pytest.mark.parametrize("cmd", [_param(c) for c in COMMANDS])
