@@ -20,6 +20,9 @@ comments, every `--help` and every hint an error line gives, checked against the
   `.[test,ray,colmap,lint]`; its "samples/room.yaml" block named 3 of the file's 7 objects (a copy-paste run
   left boxes, sphere and cylinder unnamed); both now match the files they quote.
 
+- README's example of a mistyped `complete()` keyword was `max_sidee=5`, a typo of `max_side`, which complete() does
+  not take ("did you mean 'max_depth'?"); the README lists the keywords complete() takes (checked against its
+  signature), says there is no max_side, and its typo is `max_depht`;
 - samples/models/README.md's "depthkit evaluate samples/nyu-ednet.yaml --set predict.checkpoint=..." was refused as
   written (that pipeline has two predict stages); it sets predict.ednet.checkpoint.
 
@@ -190,6 +193,26 @@ def test_the_readmes_setup_line_installs_what_setup_sh_installs():
     extras = re.search(r"pip install -q -e '(\.\[[a-z,]+\])'", (ROOT / "scripts" / "setup.sh").read_text()).group(1)
     line = next(ln for ln in _readme().splitlines() if ln.startswith("bash scripts/setup.sh"))
     assert f"pip install -e '{extras}'" in line, (extras, line)
+
+
+def test_the_readmes_complete_keywords_are_its_signatures():
+    """Before: README's example of a mistyped keyword was `max_sidee=5`, the typo of a `max_side` that complete()
+    does not have (it said "did you mean 'max_depth'?"); the README lists the keywords, and they are the
+    signature's."""
+    import inspect
+
+    import depthkit
+    from depthkit.errors import UsageError
+
+    text = " ".join(_readme()[_readme().index("`depthkit.complete(rgb, sparse, intrinsics"):].split("\n\n")[0].split())
+    listed = re.search(r"the other keywords are (.*?) \(", text).group(1)
+    named = re.findall(r"`(\w+)`", listed)
+    signature = [p for p in inspect.signature(depthkit.complete).parameters
+                 if p not in ("rgb", "sparse", "intrinsics", "pipeline", "overrides")]
+    assert named == signature, (named, signature)
+    typo = re.search(r"a typo such as `(\w+)=", text).group(1)
+    with pytest.raises(UsageError, match=rf"unknown keyword argument '{typo}'; did you mean '(\w+)'"):
+        depthkit.complete(np.zeros((4, 4, 3), np.uint8), np.ones((4, 4), np.float32), np.eye(3), **{typo: 5})
 
 
 def _depthkit_lines(path: Path) -> list[tuple[int, list[str]]]:
