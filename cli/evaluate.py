@@ -58,7 +58,8 @@ def run_options(fn: Callable) -> Callable:
     opts = [
         click.option("--jobs", default="1", show_default=True, metavar="N|auto",
                      help="Frames in parallel: N local worker processes (one thread each), auto = the cores available; "
-                          "with --backend ray and no --ray-address, the CPUs of the local Ray."),
+                          "with --backend ray and no --ray-address, the CPUs of the local Ray (there 1, the default, "
+                          "means every usable core)."),
         click.option("--backend", type=click.Choice(["local", "ray"]), default="local", show_default=True,
                      help="local processes, or Ray tasks (pip install 'depthkit[ray]')."),
         click.option("--ray-address", default=None, metavar="HOST:PORT",

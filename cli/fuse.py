@@ -56,7 +56,8 @@ from depthkit.cli.sources import check_source_sampling, map_sampler, open_source
 @click.option("--no-confidence-weight", is_flag=True,
               help="Integrate every fused pixel once, not by its confidence (expected error).")
 @click.option("--jobs", default="1", show_default=True, metavar="N|auto",
-              help="Frames completed in parallel (local processes).")
+              help="Frames completed in parallel: local processes, or with --backend ray the CPUs of the local Ray "
+                   "(there 1, the default, means every usable core).")
 @click.option("--backend", type=click.Choice(["local", "ray"]), default="local", show_default=True,
               help="Where frames are completed.")
 @click.option("--ray-address", default=None, metavar="HOST:PORT", help="A running Ray cluster (with --backend ray).")

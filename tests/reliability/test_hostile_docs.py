@@ -16,6 +16,8 @@ comments, every `--help` and every hint an error line gives, checked against the
 - `--point-clouds`' help said it writes `points/object_<id>.ply`; the files are `points/object_<id>[_<name>].ply`;
 - `fuse --help` gave --voxel and --depth-max in metres only; with a sparse model without --scale they are in model
   units (as the README says), and the help says so;
+- `--jobs` said "[default: 1]" and, with --backend ray, "the CPUs of the local Ray", but a local Ray gets every
+  usable core at --jobs 1 (fuse's help said "local processes" only); the helps and the README say so;
 - README's set-up line said `pip install -e '.[test,ray,lint]'` where scripts/setup.sh installs
   `.[test,ray,colmap,lint]`; its "samples/room.yaml" block named 3 of the file's 7 objects (a copy-paste run
   left boxes, sphere and cylinder unnamed); both now match the files they quote.
@@ -148,11 +150,14 @@ def test_a_tum_sequence_without_its_camera_names_a_way_the_command_has(tmp_path,
 
 def test_help_texts_say_what_the_commands_do(tmp_path):
     """Before: "Add a edge stage"; `points/object_<id>.ply` for files named object_<id>_<name>.ply; --voxel and
-    --depth-max in "metres" only."""
+    --depth-max in "metres" only; --jobs 1 (the default) under Ray unexplained."""
     listing = CliRunner().invoke(main, ["load", "--help"]).output
     assert "Add an edge stage" in listing and "Add a edge" not in listing
     clouds = next(p for p in COMMANDS["run"].params if p.name == "point_clouds")
     assert "points/object_<id>[_<name>].ply" in clouds.help
+    for path in ("evaluate", "batch", "fuse"):  # make_backend: jobs=1 with ray is every usable core
+        jobs = next(p for p in COMMANDS[path].params if p.name == "jobs")
+        assert jobs.default == "1" and "(there 1, the default, means every usable core)" in jobs.help, jobs.help
     for name in ("voxel", "depth_max"):
         option = next(p for p in COMMANDS["fuse"].params if p.name == name)
         assert "model units for a sparse model without --scale" in option.help, option.help
