@@ -29,7 +29,8 @@ comments, every `--help` and every hint an error line gives, checked against the
   written (that pipeline has two predict stages); it sets predict.ednet.checkpoint.
 
 Checked for every document: each `depthkit ...` line's subcommand exists and each `--option` is an option of it
-(click introspection; README, benchmarks/*.md, the model cards, samples/*.yaml), each `--set` fits the shipped
+(click introspection; README, benchmarks/*.md, the model cards, samples/*.yaml and the commands the sources'
+messages tell a user to run), each `--set` fits the shipped
 pipeline or training config it is given with, each benchmark command's options exist in its script, and every
 `--option` that cli/, depthkit/ or plugins/ name is an option of some depthkit command.
 """
@@ -241,10 +242,16 @@ def _named_command(words: list[str]) -> tuple[str, list[str]]:
     return path, words
 
 
+#: The mistakes cli/errors.py's docstrings show (`depthkit run P --validate`, `depthkit run P --jobs 2`).
+MISTAKES = {("run", "--validate"), ("run", "--jobs")}
+
+
 def test_every_depthkit_command_in_the_docs_has_its_options():
-    """Each `depthkit SUB ... --opt` of README.md, benchmarks/*.md, the model cards and samples/*.yaml: SUB exists and
-    --opt is an option of it (for `load`, of load or one of its stages; -q/-v/-h go anywhere)."""
-    documents = [*DOCS, *sorted((ROOT / "samples").glob("*.yaml"))]
+    """Each `depthkit SUB ... --opt` of README.md, benchmarks/*.md, the model cards, samples/*.yaml and the sources'
+    messages ("... depthkit view DIR", "(see 'depthkit load export --help')"): SUB exists and --opt is an option of it
+    (for `load`, of load or one of its stages; -q/-v/-h go anywhere)."""
+    documents = [*DOCS, *sorted((ROOT / "samples").glob("*.yaml")), *sorted((ROOT / "cli").glob("*.py")),
+                 *sorted((ROOT / "depthkit").rglob("*.py")), *sorted((ROOT / "plugins").rglob("*.py"))]
     seen = 0
     for doc in documents:
         for line, words in _depthkit_lines(doc):
@@ -253,11 +260,11 @@ def test_every_depthkit_command_in_the_docs_has_its_options():
             if path.split()[0] == "load":
                 known |= set().union(*(_options(c) for p, c in COMMANDS.items() if p.startswith("load")))
             for word in words:
-                option = word.strip("(),;.:'\"").split("=")[0]
-                if re.fullmatch(r"--?[a-z][a-z0-9-]*", option):
+                option = word.strip("(),;.:'\"`").split("=")[0]
+                if re.fullmatch(r"--?[a-z][a-z0-9-]*", option) and (path, option) not in MISTAKES:
                     assert option in known, f"{doc.relative_to(ROOT)}:{line}: depthkit {path} has no {option}"
             seen += 1
-    assert seen > 60, seen
+    assert seen > 100, seen
 
 
 PIPELINE_COMMANDS = ("run", "validate", "evaluate", "batch", "fuse")
