@@ -147,7 +147,9 @@ def merged_inputs(cli_values: dict[str, Any], defaults: dict[str, Any]) -> dict[
 def mesh_options(fn: Callable) -> Callable:
     """--no-meshes and the pymeshlab clean-up/decimation of exported meshes."""
     opts = [
-        click.option("--no-meshes", is_flag=True, help="Do not write PLY files."),
+        click.option("--no-meshes", is_flag=True,
+                     help="Do not write the mesh PLYs (objects/, objects_original/, scene.ply); --point-clouds still "
+                          "writes its points/."),
         click.option("--simplify", "simplify_ratio", type=Number(0, 1, min_open=True), default=None,
                      help="Decimate exported meshes to this fraction of their faces (quadric edge collapse)."),
         click.option("--target-faces", type=Whole(min=1, max=2**31 - 1), default=None,

@@ -14,6 +14,8 @@ comments, every `--help` and every hint an error line gives, checked against the
   is `depthkit fuse` that takes --intrinsics);
 - `depthkit load --help` listed "Add a edge stage"; it is "Add an edge stage";
 - `--point-clouds`' help said it writes `points/object_<id>.ply`; the files are `points/object_<id>[_<name>].ply`;
+- `--no-meshes` said "Do not write PLY files." while `--no-meshes --point-clouds` writes points/*.ply (as asked);
+  it says it leaves out the mesh PLYs (objects/, objects_original/, scene.ply) and that --point-clouds still writes;
 - `fuse --help` gave --voxel and --depth-max in metres only; with a sparse model without --scale they are in model
   units (as the README says), and the help says so;
 - `--jobs` said "[default: 1]" and, with --backend ray, "the CPUs of the local Ray", but a local Ray gets every
@@ -172,10 +174,14 @@ def test_help_texts_say_what_the_commands_do(tmp_path):
     (tmp_path / "k.json").write_text('{"fx": 30, "fy": 30, "cx": 15.5, "cy": 11.5, "width": 32, "height": 24}')
     (tmp_path / "p.yaml").write_text("- {stage: segment, plugin: felzenszwalb}\n- {stage: predict, plugin: linear}\n")
     done = invoke(tmp_path, "run", tmp_path / "p.yaml", "--rgb", tmp_path / "rgb.png", "--sparse", tmp_path / "s.csv",
-                  "--intrinsics", tmp_path / "k.json", "--point-clouds", "--no-preview", "--out", tmp_path / "out")
+                  "--intrinsics", tmp_path / "k.json", "--point-clouds", "--no-meshes", "--no-preview",
+                  "--out", tmp_path / "out")
     assert done.exit_code == 0, done.output
     names = sorted(p.name for p in (tmp_path / "out" / "points").iterdir())
     assert names and all(re.fullmatch(r"object_\d+(_\w+)?\.ply", n) for n in names), names
+    meshes = next(p for p in COMMANDS["run"].params if p.name == "no_meshes")  # "Do not write PLY files." was it
+    assert "--point-clouds still writes its points/" in " ".join(meshes.help.split())
+    assert not any((tmp_path / "out" / n).exists() for n in ("objects", "objects_original", "scene.ply"))
 
 
 def _readme() -> str:
