@@ -87,6 +87,19 @@ def sparse_source_options(poses: bool = True) -> Callable[[Callable], Callable]:
     return decorate
 
 
+def _colmap_only_flags(colmap: dict[str, Any], points: Any) -> str:
+    """The COLMAP-only options given ("--gt, --all-points"), named as typed: the point-filter ones each by its own
+    name (a refused --min-tri-angle was "--min-track-length/--min-tri-angle/--max-reprojection-error"), and not
+    --splat-radius, which --all-points sets (its own line says what it is for)."""
+    from depthkit.datasets.colmap import PointFilter
+
+    flags = [f"--{k.replace('_', '-')}" for k in colmap if k not in ("points", "splat_radius", "scale")]
+    default = PointFilter()
+    flags += [f"--{name.replace('_', '-')}" for name in ("min_track_length", "min_tri_angle", "max_reprojection_error")
+              if getattr(points, name) != getattr(default, name)]
+    return ", ".join(flags)
+
+
 def open_source_dataset(dataset: str, protocol: str = "auto", limit: int | None = None, intrinsics: str | None = None,
                         gt: str | None = None, gt_scale: str | None = None, scale: float | None = None,
                         scale_from: Any = None, all_points: bool = False, sparse_map: str | None = None,
@@ -125,17 +138,16 @@ def open_source_dataset(dataset: str, protocol: str = "auto", limit: int | None 
 
     is_colmap = detect_layout(path) == "colmap"
     if not is_colmap and sparse_map is None and (colmap or spec.mode != "model"):
+        # a --sparse-map takes a scale, not the COLMAP-only options: "--gt: for a COLMAP model or a --sparse-map" led
+        # to the refusal below
+        only = _colmap_only_flags(colmap, points)
+        if only:
+            raise UsageError(f"{only}: for a COLMAP model only; {path} is not a COLMAP model")
         scale_flag = "--scale-from" if scale_from is not None else "--scale"  # the one given (a ScaleSpec of either)
-        flags = [scale_flag if k == "scale" else f"--{k.replace('_', '-')}" for k in colmap if k != "points"]
-        if "points" in colmap:
-            flags.append("--min-track-length/--min-tri-angle/--max-reprojection-error")
-        raise UsageError(f"{', '.join(flags)}: for a COLMAP model or a --sparse-map only; {path} is not a COLMAP model")
+        raise UsageError(f"{scale_flag}: for a COLMAP model or a --sparse-map only; {path} is not a COLMAP model")
     if not is_colmap and sparse_map is not None and colmap:
-        flags = [f"--{k.replace('_', '-')}" for k in colmap if k not in ("points", "splat_radius")]
-        if "points" in colmap:
-            flags.append("--min-track-length/--min-tri-angle/--max-reprojection-error")
-        raise UsageError(f"{', '.join(flags)}: for a COLMAP model only; with --sparse-map the samples are the map's "
-                         f"visible points and the ground truth is {path}'s own")
+        raise UsageError(f"{_colmap_only_flags(colmap, points)}: for a COLMAP model only; with --sparse-map the "
+                         f"samples are the map's visible points and the ground truth is {path}'s own")
     ds = open_dataset(path, protocol=protocol, limit=limit, intrinsics=intrinsics, **(colmap if is_colmap else {}))
     if sparse_map is not None:
         from depthkit.datasets.pointmap import with_point_map

@@ -12,6 +12,10 @@ comments, every `--help` and every hint an error line gives, checked against the
 - `evaluate` / `batch` on a TUM sequence whose camera cannot be told said "give the intrinsics (an intrinsics.json or
   --intrinsics)": neither command has --intrinsics; the line names the intrinsics.json path to write (and that it
   is `depthkit fuse` that takes --intrinsics);
+- a COLMAP-only option (`--gt`, `--all-points`, a point filter) on a plain dataset said "for a COLMAP model or a
+  --sparse-map only", and with the --sparse-map it suggested it was refused ("for a COLMAP model only"); a point
+  filter named all three filter options, `--all-points` also `--splat-radius`; each line names the option given and
+  what takes it (--scale still: "a COLMAP model or a --sparse-map");
 - `depthkit load --help` listed "Add a edge stage"; it is "Add an edge stage";
 - `--point-clouds`' help said it writes `points/object_<id>.ply`; the files are `points/object_<id>[_<name>].ply`;
 - `--no-meshes` said "Do not write PLY files." while `--no-meshes --point-clouds` writes points/*.ply (as asked);
@@ -148,6 +152,23 @@ def test_a_tum_sequence_without_its_camera_names_a_way_the_command_has(tmp_path,
     line = one_line(invoke(tmp_path, command, tmp_path / "linear.yaml", "--dataset", seq, "--out", tmp_path / "out"),
                     1, "cannot tell the TUM camera", f"an intrinsics.json in {seq}", "depthkit fuse's --intrinsics")
     assert "--intrinsics" not in _options(COMMANDS[command]) and "or --intrinsics)" not in line
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(("extra", "line"), [
+    (["--gt", "DEPTH"], "--gt: for a COLMAP model only;"),  # was "--gt: for a COLMAP model or a --sparse-map only"
+    (["--min-tri-angle", "3"], "--min-tri-angle: for a COLMAP model only;"),  # "--min-track-length/--min-tri-...
+    (["--all-points"], "--all-points: for a COLMAP model only;"),  # was "--all-points, --splat-radius: ..."
+    (["--scale", "2"], "--scale: for a COLMAP model or a --sparse-map only;"),
+])
+def test_colmap_options_on_a_plain_dataset_name_what_takes_them(tmp_path, extra, line):
+    """Before: every COLMAP option on a plain dataset was "... for a COLMAP model or a --sparse-map only"; adding the
+    --sparse-map that hint names was then refused ("for a COLMAP model only"). A refused point filter named all three
+    filter options, --all-points also --splat-radius (not given). Each line names what was given and what takes it."""
+    seq, _ = write_sequence(tmp_path, frames=2)
+    extra = [str(seq / "depth") if w == "DEPTH" else w for w in extra]
+    one_line(invoke(tmp_path, "evaluate", tmp_path / "linear.yaml", "--dataset", seq, *extra, "--out",
+                    tmp_path / "out"), 2, f"depthkit: error: {line} {seq} is not a COLMAP model")
     assert not (tmp_path / "out").exists()
 
 

@@ -98,14 +98,15 @@ def test_a_consecutive_log_still_fuses(seq, tmp_path):
 
 
 # -- options refused as the option that was given ------------------------------------------------------------
-@pytest.mark.parametrize(("extra", "flags"), [
-    (["--scale-from", "gt"], "--scale-from"),  # was "--scale: for a COLMAP model ..."
-    (["--min-track-length", "3"], "--min-track-length/--min-tri-angle/--max-reprojection-error"),  # "--scale, ..."
-    (["--scale", "2"], "--scale"),
+@pytest.mark.parametrize(("extra", "flags", "takes"), [
+    (["--scale-from", "gt"], "--scale-from", "a COLMAP model or a --sparse-map"),  # was "--scale: for ..."
+    # was "--scale, ...", then "--min-track-length/--min-tri-angle/--max-reprojection-error: for a COLMAP model or a
+    # --sparse-map only" (a --sparse-map refuses it: COLMAP only)
+    (["--min-track-length", "3"], "--min-track-length", "a COLMAP model"),
+    (["--scale", "2"], "--scale", "a COLMAP model or a --sparse-map"),
 ])
-def test_sparse_model_options_on_a_sequence_name_the_option_given(seq, tmp_path, extra, flags):
-    line = refused(seq, tmp_path / "out", 2, extra, f"{flags}: for a COLMAP model or a --sparse-map only; {seq} is "
-                                                     "not a COLMAP model")
+def test_sparse_model_options_on_a_sequence_name_the_option_given(seq, tmp_path, extra, flags, takes):
+    line = refused(seq, tmp_path / "out", 2, extra, f"{flags}: for {takes} only; {seq} is not a COLMAP model")
     assert line.startswith(f"depthkit: error: {flags}:")
 
 
