@@ -38,7 +38,8 @@ Checked for every document: each `depthkit ...` line's subcommand exists and eac
 (click introspection; README, benchmarks/*.md, the model cards, samples/*.yaml and the commands the sources'
 messages tell a user to run), each `--set` fits the shipped
 pipeline or training config it is given with, each benchmark command's options exist in its script, and every
-`--option` that cli/, depthkit/ or plugins/ name is an option of some depthkit command.
+`--option` that cli/, depthkit/ or plugins/ name is an option of some depthkit command; every link and repository
+file the docs and messages name exists.
 """
 from __future__ import annotations
 
@@ -365,3 +366,22 @@ def test_every_option_the_sources_name_exists():
     unknown = {f"{path.relative_to(ROOT)}: {option}" for path, option in named if option not in known | FOREIGN}
     assert not unknown, sorted(unknown)
 
+
+
+#: Paths the sources name that are not in this checkout on purpose: an installed wheel's copy, a mistyped name.
+NOT_HERE = {"depthkit/pipelines/nyu.yaml", "samples/room.json"}
+
+
+def test_every_file_the_docs_and_messages_name_exists():
+    """Each relative Markdown link of the docs, and each repository file (samples/…, benchmarks/…, depthkit/…) that
+    the docs or the sources name, exists in the checkout."""
+    for doc in DOCS:
+        for link in re.findall(r"\]\(([^)#\s]+)", doc.read_text()):
+            assert link.startswith("http") or (doc.parent / link).exists(), f"{doc.relative_to(ROOT)}: {link}"
+    sources = [*DOCS, *sorted((ROOT / "cli").glob("*.py")), *sorted((ROOT / "depthkit").rglob("*.py")),
+               *sorted((ROOT / "plugins").rglob("*.py"))]
+    pattern = r"(?<![\w/.-])((?:samples|benchmarks|depthkit|docs|plugins|cli|scripts|tests)/[\w./-]+\." \
+              r"(?:md|py|yaml|pt|png|json|sh))"
+    named = {name for path in sources for name in re.findall(pattern, path.read_text())}
+    missing = sorted(n for n in named - NOT_HERE if not (ROOT / n).exists())
+    assert len(named) > 50 and not missing, missing
