@@ -70,8 +70,8 @@ def keeps_preview(out: str, target: Path, size: tuple[int, int] | None) -> bool:
 @click.pass_context
 @reports_errors
 def view_command(ctx: click.Context, out: str, save: str | None, no_window: bool, size: str) -> None:
-    """Look at the output folder OUT (written by depthkit run, batch or fuse), or at one PLY mesh or point cloud
-    (without a display, --save PNG draws it)."""
+    """Look at the output folder OUT (written by depthkit run, load ... export or fuse, or one frame folder of a
+    batch run), or at one PLY mesh or point cloud (without a display, --save PNG draws it)."""
     from depthkit.errors import UsageError
     from depthkit.viewer import (
         folder_geometries,

@@ -24,6 +24,9 @@ comments, every `--help` and every hint an error line gives, checked against the
   units (as the README says), and the help says so;
 - `--jobs` said "[default: 1]" and, with --backend ray, "the CPUs of the local Ray", but a local Ray gets every
   usable core at --jobs 1 (fuse's help said "local processes" only); the helps and the README say so;
+- `view --help` said it looks at a folder "written by depthkit run, batch or fuse" and the README that on a batch or
+  evaluate folder it names a frame folder to view: a batch run folder is refused naming one of its frame folders,
+  an evaluate folder is refused as holding nothing to draw; both now say so;
 - README's set-up line said `pip install -e '.[test,ray,lint]'` where scripts/setup.sh installs
   `.[test,ray,colmap,lint]`; its "samples/room.yaml" block named 3 of the file's 7 objects (a copy-paste run
   left boxes, sphere and cylinder unnamed); both now match the files they quote.
@@ -180,6 +183,7 @@ def test_help_texts_say_what_the_commands_do(tmp_path):
     assert "Add an edge stage" in listing and "Add a edge" not in listing
     clouds = next(p for p in COMMANDS["run"].params if p.name == "point_clouds")
     assert "points/object_<id>[_<name>].ply" in clouds.help
+    assert "one frame folder of a batch run" in " ".join(COMMANDS["view"].help.split())  # a batch folder is refused
     for path in ("evaluate", "batch", "fuse"):  # make_backend: jobs=1 with ray is every usable core
         jobs = next(p for p in COMMANDS[path].params if p.name == "jobs")
         assert jobs.default == "1" and "(there 1, the default, means every usable core)" in jobs.help, jobs.help
