@@ -258,8 +258,10 @@ def _depthkit_lines(path: Path) -> list[tuple[int, list[str]]]:
     the pipelines' `# depthkit ...` comments; `\\` continuations joined, `[--opt]` brackets and `…` kept as words."""
     text = re.sub(r"\\\n\s*", " ", path.read_text())  # a joined line keeps the number of its first line, about
     out = []
-    for m in re.finditer(r"(?:^|[\s`$#(])(?:\.venv/bin/)?depthkit((?: -[qv])* [a-z]+[^`|\n]*)", text):
+    for m in re.finditer(r"(?:^|[\s`$#(])(?:\.venv/bin/)?depthkit(?=((?: -[qv])* [a-z]+[^`|\n]*))", text):
         words = m.group(1).split("#")[0].replace("[", " ").replace("]", " ").replace("|", " ").split()
+        ends = [i for i, w in enumerate(words) if re.fullmatch(r"[(`'\"$]*(\.venv/bin/)?depthkit", w)]
+        words = words[:ends[0]] if ends else words  # the next command starts there
         if words and words[0] in {p.split()[0] for p in COMMANDS}:
             out.append((text.count("\n", 0, m.start(1)) + 1, words))
     return out
