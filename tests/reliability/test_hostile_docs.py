@@ -27,6 +27,7 @@ comments, every `--help` and every hint an error line gives, checked against the
 - `view --help` said it looks at a folder "written by depthkit run, batch or fuse" and the README that on a batch or
   evaluate folder it names a frame folder to view: a batch run folder is refused naming one of its frame folders,
   an evaluate folder is refused as holding nothing to draw; both now say so;
+- README gave fuse's default voxel-block budget as "200,000 blocks of 8³ voxels = 1.2 GiB": it is 1.1 GiB;
 - README's set-up line said `pip install -e '.[test,ray,lint]'` where scripts/setup.sh installs
   `.[test,ray,colmap,lint]`; its "samples/room.yaml" block named 3 of the file's 7 objects (a copy-paste run
   left boxes, sphere and cylinder unnamed); both now match the files they quote.
@@ -251,6 +252,16 @@ def test_the_readmes_complete_keywords_are_its_signatures():
     typo = re.search(r"a typo such as `(\w+)=", text).group(1)
     with pytest.raises(UsageError, match=rf"unknown keyword argument '{typo}'; did you mean '(\w+)'"):
         depthkit.complete(np.zeros((4, 4, 3), np.uint8), np.ones((4, 4), np.float32), np.eye(3), **{typo: 5})
+
+
+def test_the_readmes_voxel_block_budget_is_the_defaults():
+    """Before: "default 200,000 blocks of 8³ voxels = 1.2 GiB"; 200,000 × 6 KiB is 1.1 GiB (1.2 GB)."""
+    from depthkit.fusion.tsdf import TSDFSettings, _gib
+
+    text = " ".join(_readme().split())
+    blocks, size = re.search(r"`--max-blocks`, default ([\d,]+) blocks of 8³ voxels = ([\d.]+ GiB)", text).groups()
+    settings = TSDFSettings()
+    assert int(blocks.replace(",", "")) == settings.max_blocks and size == _gib(settings.budget_bytes), (blocks, size)
 
 
 def _depthkit_lines(path: Path) -> list[tuple[int, list[str]]]:
