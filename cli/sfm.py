@@ -12,8 +12,8 @@ from depthkit.cli.options import WHOLE, Whole
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=str),
               help="Model folder: images/ (links), sparse/0/, database.db, depthkit-sfm.json (COLMAP's layout).")
 @click.option("--matcher", type=click.Choice(["sequential", "exhaustive"]), default=None,
-              help="Feature matching: every pair (default up to 60 images) or each frame against its neighbours "
-                   "(default beyond: long videos).")
+              help="Feature matching: exhaustive = every pair (the default up to 60 images), sequential = each "
+                   "frame against its neighbours (the default beyond: long videos).")
 @click.option("--camera", default=None, metavar="MODEL[:PARAMS]",
               help="Known intrinsics, e.g. PINHOLE:fx,fy,cx,cy (principal point as in intrinsics.json: pixel centres "
                    "at integers); default: the sequence's own camera, else estimated (SIMPLE_RADIAL).")

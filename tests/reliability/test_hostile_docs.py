@@ -28,6 +28,8 @@ comments, every `--help` and every hint an error line gives, checked against the
   evaluate folder it names a frame folder to view: a batch run folder is refused naming one of its frame folders,
   an evaluate folder is refused as holding nothing to draw; both now say so;
 - README gave fuse's default voxel-block budget as "200,000 blocks of 8³ voxels = 1.2 GiB": it is 1.1 GiB;
+- `sfm --help` described --matcher [sequential|exhaustive] as "every pair ... or each frame against its neighbours"
+  without saying which is which (in the opposite order of the choices); it names each;
 - README's set-up line said `pip install -e '.[test,ray,lint]'` where scripts/setup.sh installs
   `.[test,ray,colmap,lint]`; its "samples/room.yaml" block named 3 of the file's 7 objects (a copy-paste run
   left boxes, sphere and cylinder unnamed); both now match the files they quote.
@@ -179,12 +181,16 @@ def test_colmap_options_on_a_plain_dataset_name_what_takes_them(tmp_path, extra,
 
 def test_help_texts_say_what_the_commands_do(tmp_path):
     """Before: "Add a edge stage"; `points/object_<id>.ply` for files named object_<id>_<name>.ply; --voxel and
-    --depth-max in "metres" only; --jobs 1 (the default) under Ray unexplained."""
+    --depth-max in "metres" only; --jobs 1 (the default) under Ray unexplained; --matcher's two choices unnamed."""
     listing = CliRunner().invoke(main, ["load", "--help"]).output
     assert "Add an edge stage" in listing and "Add a edge" not in listing
     clouds = next(p for p in COMMANDS["run"].params if p.name == "point_clouds")
     assert "points/object_<id>[_<name>].ply" in clouds.help
     assert "one frame folder of a batch run" in " ".join(COMMANDS["view"].help.split())  # a batch folder is refused
+    from depthkit.sfm import EXHAUSTIVE_UP_TO
+
+    matcher = " ".join(next(p for p in COMMANDS["sfm"].params if p.name == "matcher").help.split())
+    assert f"exhaustive = every pair (the default up to {EXHAUSTIVE_UP_TO} images), sequential = each" in matcher
     for path in ("evaluate", "batch", "fuse"):  # make_backend: jobs=1 with ray is every usable core
         jobs = next(p for p in COMMANDS[path].params if p.name == "jobs")
         assert jobs.default == "1" and "(there 1, the default, means every usable core)" in jobs.help, jobs.help
