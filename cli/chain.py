@@ -12,6 +12,7 @@ import click
 
 from depthkit.cli.errors import CommandError, one_line, reports_errors
 from depthkit.cli.options import (
+    FRAME_OUTPUT_DEFAULTS,
     input_options,
     mesh_options,
     output_options,
@@ -55,7 +56,7 @@ for _stage in STAGES:
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=str), help="Output folder.")
 @overwrite_option
 @mesh_options
-@output_options(preview=True)
+@output_options(preview=True, defaults=FRAME_OUTPUT_DEFAULTS)
 def export_command(out_dir: str, overwrite: bool, no_meshes: bool, simplify_ratio, target_faces, min_piece_faces,
                    depth_png_scale, color_max, point_clouds, no_preview):
     """End the chain: write depth maps, per-object PLYs and metrics.json to --out."""

@@ -309,17 +309,28 @@ def parse_elevation(text: str) -> tuple[float, float]:
     return lo, hi
 
 
-def output_options(preview: bool = False, point_clouds: bool = True) -> Callable[[Callable], Callable]:
-    """--depth-png-scale, --color-max, --point-clouds (and --no-preview when the command writes a preview)."""
+#: The defaults of --depth-png-scale and --color-max: a dataset's convention (batch, evaluate), or, for one frame
+#: (run, load ... export: no dataset kind), the inputs' PNG scale and the depth's 99th percentile ("NYU 10, KITTI 80"
+#: never applied there).
+DATASET_OUTPUT_DEFAULTS = ("the dataset's convention, KITTI 256, TUM 5000, else 1000 = mm",
+                           "NYU 10, KITTI 80, else the 99th percentile")
+FRAME_OUTPUT_DEFAULTS = ("--gt-scale (with --gt), else --sparse-scale, else 1000 = mm",
+                         "the 99th percentile of the depth")
+RUN_OUTPUT_DEFAULTS = ("the pipeline's inputs: depth_png_scale (a run folder's pipeline.yaml), else "
+                       + FRAME_OUTPUT_DEFAULTS[0], FRAME_OUTPUT_DEFAULTS[1])
+
+
+def output_options(preview: bool = False, point_clouds: bool = True,
+                   defaults: tuple[str, str] = DATASET_OUTPUT_DEFAULTS) -> Callable[[Callable], Callable]:
+    """--depth-png-scale, --color-max, --point-clouds (and --no-preview when the command writes a preview);
+    `defaults`: what the command's help says the first two default to."""
 
     def decorate(fn: Callable) -> Callable:
         opts = [
             click.option("--depth-png-scale", type=NUMBER, default=None,
-                         help="depth.png = metres x SCALE (default: the dataset's convention, KITTI 256, TUM 5000, "
-                              "else 1000 = mm)."),
+                         help=f"depth.png = metres x SCALE (default: {defaults[0]})."),
             click.option("--color-max", type=NUMBER, default=None,
-                         help="Depth colour maps span 0..M metres (default: NYU 10, KITTI 80, else the 99th "
-                              "percentile)."),
+                         help=f"Depth colour maps span 0..M metres (default: {defaults[1]})."),
         ]
         if point_clouds:
             opts.append(click.option("--point-clouds", is_flag=True,

@@ -10,6 +10,7 @@ import click
 from depthkit.cli.errors import CommandError, one_line, reports_errors
 from depthkit.cli.options import (
     LIMIT_KEYS,
+    RUN_OUTPUT_DEFAULTS,
     check_mesh_options,
     check_seed_used,
     input_options,
@@ -143,7 +144,7 @@ def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True
 @out_option
 @overwrite_option
 @mesh_options
-@output_options(preview=True)
+@output_options(preview=True, defaults=RUN_OUTPUT_DEFAULTS)
 @click.pass_context
 @reports_errors
 def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], out_dir: str, overwrite: bool,

@@ -20,6 +20,9 @@ comments, every `--help` and every hint an error line gives, checked against the
 - `--point-clouds`' help said it writes `points/object_<id>.ply`; the files are `points/object_<id>[_<name>].ply`;
 - `--no-meshes` said "Do not write PLY files." while `--no-meshes --point-clouds` writes points/*.ply (as asked);
   it says it leaves out the mesh PLYs (objects/, objects_original/, scene.ply) and that --point-clouds still writes;
+- `run --help` and `load export --help` gave --color-max's default as "NYU 10, KITTI 80, else the 99th percentile"
+  and --depth-png-scale's as "the dataset's convention": one frame has no dataset, its colour map spans the 99th
+  percentile and its depth.png takes --gt-scale / --sparse-scale (or a run folder's pipeline.yaml); they say so;
 - `fuse --help` gave --voxel and --depth-max in metres only; with a sparse model without --scale they are in model
   units (as the README says), and the help says so;
 - `--jobs` said "[default: 1]" and, with --backend ray, "the CPUs of the local Ray", but a local Ray gets every
@@ -215,6 +218,16 @@ def test_help_texts_say_what_the_commands_do(tmp_path):
     meshes = next(p for p in COMMANDS["run"].params if p.name == "no_meshes")  # "Do not write PLY files." was it
     assert "--point-clouds still writes its points/" in " ".join(meshes.help.split())
     assert not any((tmp_path / "out" / n).exists() for n in ("objects", "objects_original", "scene.ply"))
+    import json
+
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert metrics["color_maps"]["depth_color.png"]["range"] == "99th percentile of the depth"
+    assert metrics["depth_png_scale"] == 1000.0
+    for path in ("run", "load export"):  # one frame has no dataset kind: "NYU 10, KITTI 80" never applied there
+        helps = {p.name: " ".join(p.help.split()) for p in COMMANDS[path].params if isinstance(p, click.Option)}
+        assert helps["color_max"].endswith("(default: the 99th percentile of the depth).") and "NYU" not in helps[
+            "color_max"], helps["color_max"]
+        assert "--gt-scale (with --gt), else --sparse-scale, else 1000 = mm" in helps["depth_png_scale"]
 
 
 def _readme() -> str:
