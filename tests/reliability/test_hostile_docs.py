@@ -48,7 +48,7 @@ Checked for every document: each `depthkit ...` line's subcommand exists and eac
 messages tell a user to run), each `--set` fits the shipped
 pipeline or training config it is given with, each benchmark command's options exist in its script, and every
 `--option` that cli/, depthkit/ or plugins/ name is an option of some depthkit command; every link and repository
-file the docs and messages name exists.
+file the docs and messages name exists; README's plugin table lists the registered plugins.
 """
 from __future__ import annotations
 
@@ -281,6 +281,26 @@ def test_the_readmes_voxel_block_budget_is_the_defaults():
     blocks, size = re.search(r"`--max-blocks`, default ([\d,]+) blocks of 8³ voxels = ([\d.]+ GiB)", text).groups()
     settings = TSDFSettings()
     assert int(blocks.replace(",", "")) == settings.max_blocks and size == _gib(settings.budget_bytes), (blocks, size)
+
+
+def _outside_parentheses(text: str) -> str:
+    while re.search(r"\([^()]*\)", text):
+        text = re.sub(r"\([^()]*\)", "", text)
+    return text
+
+
+def test_the_readmes_plugin_table_lists_the_registered_plugins():
+    """README "Built-in plugins": each stage's row names exactly the plugins the registry has for it."""
+    from depthkit.registry import list_plugins
+
+    table = _readme()[_readme().index("## Built-in plugins"):]
+    rows = dict(re.findall(r"^\| (\w+) \| (.*) \|$", table[:table.index("\n\n", table.index("| stage |"))], re.M))
+    shown = {stage: set(re.findall(r"(?:^|, )`([\w-]+)`", _outside_parentheses(row))) for stage, row in rows.items()
+             if stage != "stage"}
+    registered: dict[str, set[str]] = {}
+    for plugin in list_plugins():
+        registered.setdefault(plugin.stage, set()).add(plugin.name)
+    assert shown == registered, (shown, registered)
 
 
 def _depthkit_lines(path: Path) -> list[tuple[int, list[str]]]:
