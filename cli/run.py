@@ -48,10 +48,12 @@ def available_fields(inputs: dict) -> set[str]:
 INPUT_ROLES = ("rgb", "sparse", "intrinsics", "gt", "labels")
 
 
-def check_pipeline_inputs(pipeline: str, inputs: dict[str, Any], given: dict[str, Any] | None = None) -> None:
+def check_pipeline_inputs(pipeline: str, inputs: dict[str, Any], given: dict[str, Any] | None = None,
+                          owner: str = "") -> None:
     """A one-line DataError for a file of the pipeline's `inputs` (a role not `given` on the command line) that
     cannot be read. A copy of a shipped pipeline (`depthkit pipelines show room > my.yaml`) names its inputs
-    relative to its own folder, so the message says where they were looked for."""
+    relative to its own folder, so the message says where they were looked for, and the option that overrides one
+    (`owner`: whose option it is, for a command that has none: validate said "--rgb FILE overrides it")."""
     from depthkit.errors import DataError
     from depthkit.io.paths import file_problem
 
@@ -62,7 +64,7 @@ def check_pipeline_inputs(pipeline: str, inputs: dict[str, Any], given: dict[str
         problem = file_problem(path)
         if problem:
             raise DataError(f"{pipeline}: input '{role}': {path} {problem} (a pipeline's inputs are relative to its "
-                            f"own folder; --{role} FILE overrides it)")
+                            f"own folder; {owner}--{role} FILE overrides it)")
 
 
 def input_files(inputs: dict, resolved: list[dict], pipeline_file: str | None = None) -> dict[str, str]:
@@ -214,7 +216,7 @@ def validate_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ..
     the plugins' own files (checkpoint, label image, prediction file) are readable."""
     pipe = load_pipeline(pipeline, overrides)
     inputs = dict(pipe.inputs)
-    check_pipeline_inputs(pipeline, inputs)
+    check_pipeline_inputs(pipeline, inputs, owner="depthkit run's ")
     for name in extra:
         inputs[name] = True
     plugins = pipe.validate(available_fields(inputs))

@@ -256,9 +256,10 @@ def test_a_copy_of_a_shipped_pipeline_says_where_its_inputs_were_looked_for(tmp_
     shown = cli("pipelines", "show", "room")
     assert shown.exit_code == 0, shown.output
     (tmp_path / "my.yaml").write_text(shown.stdout)
-    for args in (["-q", "run", tmp_path / "my.yaml", "--out", tmp_path / "o"], ["validate", tmp_path / "my.yaml"]):
+    for args, owner in ((["-q", "run", tmp_path / "my.yaml", "--out", tmp_path / "o"], ""),
+                        (["validate", tmp_path / "my.yaml"], "depthkit run's ")):  # validate has no --rgb
         one_line(cli(*args), 1, "my.yaml: input 'rgb': ", "room/rgb.png not found (a pipeline's inputs are relative to "
-                 "its own folder; --rgb FILE overrides it)")
+                 f"its own folder; {owner}--rgb FILE overrides it)")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["my.yaml"]
 
 
