@@ -661,8 +661,8 @@ def _stage_from_entry(entry: Any, index: int, source: str) -> StageSpec:
     except UsageError as err:  # the line named neither the file nor the entry
         hints = {"export": "; the results go to --out DIR (depthkit run FILE --out DIR); a pipeline file has no "
                           "export stage",
-                "load": "; the input files go under 'inputs' or --rgb/--sparse/--intrinsics; a pipeline file has no "
-                        "load stage"}
+                "load": "; the input files go under 'inputs' or depthkit run's --rgb/--sparse/--intrinsics; a "
+                        "pipeline file has no load stage"}
         raise UsageError(f"{where}: {err}{hints.get(stage, '')}") from None
     if not isinstance(plugin, str) or not plugin:
         raise UsageError(f"{where} ({stage}): missing 'plugin'")

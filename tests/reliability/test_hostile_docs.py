@@ -16,8 +16,9 @@ comments, every `--help` and every hint an error line gives, checked against the
   --sparse-map only", and with the --sparse-map it suggested it was refused ("for a COLMAP model only"); a point
   filter named all three filter options, `--all-points` also `--splat-radius`; each line names the option given and
   what takes it (--scale still: "a COLMAP model or a --sparse-map");
-- `depthkit validate` of a pipeline whose input file is missing said "--rgb FILE overrides it": validate has no
-  --rgb; it says "depthkit run's --rgb FILE overrides it";
+- `depthkit validate` of a pipeline whose input file is missing said "--rgb FILE overrides it", and of one with a
+  `load` stage "the input files go under 'inputs' or --rgb/--sparse/--intrinsics": validate (and batch, evaluate)
+  have no --rgb; both say it is depthkit run's;
 - `depthkit load --help` listed "Add a edge stage"; it is "Add an edge stage";
 - `--point-clouds`' help said it writes `points/object_<id>.ply`; the files are `points/object_<id>[_<name>].ply`;
 - `--no-meshes` said "Do not write PLY files." while `--no-meshes --point-clouds` writes points/*.ply (as asked);
@@ -185,12 +186,15 @@ def test_colmap_options_on_a_plain_dataset_name_what_takes_them(tmp_path, extra,
 
 
 def test_validate_names_the_option_of_the_command_that_has_it(tmp_path):
-    """Before: `depthkit validate` of a pipeline whose input is missing said "--rgb FILE overrides it"; validate has
-    no --rgb (run has)."""
+    """Before: `depthkit validate` of a pipeline whose input is missing said "--rgb FILE overrides it", and of one with
+    a load stage "... or --rgb/--sparse/--intrinsics"; validate has no --rgb (run has)."""
     (tmp_path / "p.yaml").write_text("inputs: {rgb: nope.png}\nstages:\n  - {stage: predict, plugin: linear}\n")
     line = one_line(invoke(tmp_path, "validate", tmp_path / "p.yaml"), 1, "p.yaml: input 'rgb': ",
                     "nope.png not found", "depthkit run's --rgb FILE overrides it)")
     assert "--rgb" not in _options(COMMANDS["validate"]) and "--rgb" in _options(COMMANDS["run"]), line
+    (tmp_path / "q.yaml").write_text("- {type: load.rgb}\n- {stage: predict, plugin: linear}\n")  # was "or --rgb/…"
+    one_line(invoke(tmp_path, "validate", tmp_path / "q.yaml"), 2, "unknown stage 'load'",
+             "the input files go under 'inputs' or depthkit run's --rgb/--sparse/--intrinsics")
 
 
 def test_help_texts_say_what_the_commands_do(tmp_path):

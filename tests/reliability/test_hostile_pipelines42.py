@@ -285,7 +285,7 @@ def test_a_shipped_name_typed_another_way_names_it(tmp_path, monkeypatch, typed,
 # -- (9) an unknown stage in a file ----------------------------------------------------------------------------
 @pytest.mark.parametrize(("entry", "tail"), [
     ("{stage: export, out: results}", "; the results go to --out DIR (depthkit run FILE --out DIR)"),
-    ("{type: load.rgb}", "; the input files go under 'inputs' or --rgb/--sparse/--intrinsics"),
+    ("{type: load.rgb}", "; the input files go under 'inputs' or depthkit run's --rgb/--sparse/--intrinsics"),
     ("{stage: predikt, plugin: linear}", "; did you mean 'predict'?"),
 ])
 def test_an_unknown_stage_in_a_file_names_the_file_and_the_entry(tmp_path, entry, tail):
