@@ -390,7 +390,7 @@ def test_every_set_in_the_docs_fits_the_pipeline_it_is_given_with():
     from depthkit.training.config import load_config
 
     seen = 0
-    for doc in DOCS:
+    for doc in [*DOCS, *sorted((ROOT / "samples").glob("*.yaml"))]:
         for line, words in _depthkit_lines(doc):
             path, words = _named_command(words)
             sets = [words[i + 1] for i, w in enumerate(words[:-1]) if w == "--set" and "=" in words[i + 1]
