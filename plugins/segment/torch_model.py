@@ -157,7 +157,8 @@ class TorchModel(Plugin):
     provides = ("labels",)
     lazy_imports = ("torch",)
     params = (
-        Param("path", str, "", "TorchScript file, or a state_dict file when 'arch' is given"),
+        Param("path", str, "", "TorchScript file, a torch.export program (.pt2), or a state_dict file when 'arch' "
+                                "is given"),
         Param("arch", str, None, "torchvision.models.segmentation builder (e.g. deeplabv3_resnet50)", optional=True),
         Param("num_classes", int, 21, "classes of the architecture (with arch)", minimum=1, maximum=MAX_CLASSES),
         Param("names", dict, None, "class index -> name", optional=True),

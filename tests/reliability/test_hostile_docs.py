@@ -36,6 +36,8 @@ comments, every `--help` and every hint an error line gives, checked against the
 - README gave fuse's default voxel-block budget as "200,000 blocks of 8³ voxels = 1.2 GiB": it is 1.1 GiB;
 - `sfm --help` described --matcher [sequential|exhaustive] as "every pair ... or each frame against its neighbours"
   without saying which is which (in the opposite order of the choices); it names each;
+- `depthkit plugins show segment.torch-model` gave `path` as "TorchScript file, or a state_dict file": it also
+  loads a torch.export program (.pt2), as the README and the plugin's docstring say;
 - README's set-up line said `pip install -e '.[test,ray,lint]'` where scripts/setup.sh installs
   `.[test,ray,colmap,lint]`; its "samples/room.yaml" block named 3 of the file's 7 objects (a copy-paste run
   left boxes, sphere and cylinder unnamed); both now match the files they quote.
@@ -205,7 +207,11 @@ def test_help_texts_say_what_the_commands_do(tmp_path):
     clouds = next(p for p in COMMANDS["run"].params if p.name == "point_clouds")
     assert "points/object_<id>[_<name>].ply" in clouds.help
     assert "one frame folder of a batch run" in " ".join(COMMANDS["view"].help.split())  # a batch folder is refused
+    from depthkit.registry import get
     from depthkit.sfm import EXHAUSTIVE_UP_TO
+
+    path = next(p for p in get("segment", "torch-model").params if p.name == "path")  # the README: "/ torch.export"
+    assert "torch.export program (.pt2)" in path.doc, path.doc
 
     matcher = " ".join(next(p for p in COMMANDS["sfm"].params if p.name == "matcher").help.split())
     assert f"exhaustive = every pair (the default up to {EXHAUSTIVE_UP_TO} images), sequential = each" in matcher
