@@ -40,8 +40,7 @@ comments, every `--help` and every hint an error line gives, checked against the
   loads a torch.export program (.pt2), as the README and the plugin's docstring say;
 - README's set-up line said `pip install -e '.[test,ray,lint]'` where scripts/setup.sh installs
   `.[test,ray,colmap,lint]`; its "samples/room.yaml" block named 3 of the file's 7 objects (a copy-paste run
-  left boxes, sphere and cylinder unnamed); both now match the files they quote.
-
+  left boxes, sphere and cylinder unnamed); both now match the files they quote;
 - README's example of a mistyped `complete()` keyword was `max_sidee=5`, a typo of `max_side`, which complete() does
   not take ("did you mean 'max_depth'?"); the README lists the keywords complete() takes (checked against its
   signature), says there is no max_side, and its typo is `max_depht`;
@@ -50,10 +49,10 @@ comments, every `--help` and every hint an error line gives, checked against the
 
 Checked for every document: each `depthkit ...` line's subcommand exists and each `--option` is an option of it
 (click introspection; README, benchmarks/*.md, the model cards, samples/*.yaml and the commands the sources'
-messages tell a user to run), each `--set` fits the shipped
-pipeline or training config it is given with, each benchmark command's options exist in its script, and every
-`--option` that cli/, depthkit/ or plugins/ name is an option of some depthkit command; every link and repository
-file the docs and messages name exists; README's plugin table lists the registered plugins.
+messages tell a user to run), each `--set` fits the shipped pipeline or training config it is given with, each
+benchmark command's options exist in its script, every `--option` that cli/, depthkit/ or plugins/ name is an
+option of some depthkit command, every link and repository file the docs and messages name exists, and README's
+plugin table lists the registered plugins.
 """
 from __future__ import annotations
 
