@@ -97,6 +97,12 @@ class Completion:
                              f"{', '.join(SAVE_FILES)})")
         check_save_files(files, bool(meshes))
         check_save_meshes(files.get("simplify"), self.pipeline)
+        written_at = self.pipeline.inputs.get("depth_png_scale")  # a run folder's pipeline.yaml, as `depthkit run`
+        if files.get("depth_png_scale") is None and written_at is not None:  # takes it (save wrote millimetres)
+            from depthkit.io.images import parse_scale
+
+            files["depth_png_scale"] = parse_scale(written_at, option=f"{self.pipeline.source}: inputs: "
+                                                                       "depth_png_scale")
         from depthkit.io.paths import check_resolvable, import_native_without_cwd
 
         check_resolvable(out_dir, "out_dir")
@@ -404,6 +410,36 @@ def as_pipeline(pipeline: Any, overrides: dict[str, Any]):
     return pipe
 
 
+def check_api_scales(sparse: Any, sparse_scale: float | str | None, gt: Any, gt_scale: float | str | None,
+                     origin: str = "") -> None:
+    """UsageError for a depth scale given with a `sparse` / `gt` it does not apply to (an array, a point list, a float
+    .npy: metres): it was ignored. `origin`: where the scales came from, when not the keyword arguments."""
+    from depthkit.io.frames import check_scales_apply
+
+    try:
+        for scale, arg, value, given in (("sparse_scale", "sparse", sparse, sparse_scale),
+                                         ("gt_scale", "gt", gt, gt_scale)):
+            if given is not None and value is not None and not isinstance(value, (str, Path)):
+                raise UsageError(f"{scale}: only applies to a depth PNG file; {arg} is an array, whose values are read "
+                                 f"as metres (divide it by the scale first), got {scale}={given!r}")  # was ignored
+        check_scales_apply(sparse, sparse_scale, gt, gt_scale, flags=("sparse_scale", "gt_scale"))
+    except UsageError as err:
+        if not origin:
+            raise
+        raise UsageError(f"{err} ({origin})") from None
+
+
+def pipeline_scales(pipe: Any, sparse: Any, sparse_scale: float | str | None, gt: Any,
+                    gt_scale: float | str | None) -> tuple[float | str | None, float | str | None]:
+    """`sparse_scale` and `gt_scale` of `complete`: the keyword, else the pipeline file's `inputs` (which `depthkit run`
+    applies to its --sparse and --gt; `complete` ignored them: a TUM depth PNG read as millimetres)."""
+    taken = {key: pipe.inputs.get(key) if given is None and value is not None else None
+             for key, value, given in (("sparse_scale", sparse, sparse_scale), ("gt_scale", gt, gt_scale))}
+    check_api_scales(sparse, taken["sparse_scale"], gt, taken["gt_scale"], origin=f"given in {pipe.source}'s inputs")
+    return (sparse_scale if taken["sparse_scale"] is None else taken["sparse_scale"],
+            gt_scale if taken["gt_scale"] is None else taken["gt_scale"])
+
+
 #: The keyword arguments of `complete` other than stage overrides (named in the message for a mistyped one).
 COMPLETE_KEYWORDS = ("pipeline", "gt", "labels", "sparse_scale", "gt_scale", "name", "noise", "seed", "progress",
                      "max_depth", "max_pixels")
@@ -449,20 +485,15 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
         raise UsageError(f"progress: expected True or False, got {progress!r}")
     if not isinstance(name, str) or not name.strip():
         raise UsageError(f"name: expected the frame's name (a non-empty text), got {name!r}")
-    for scale, arg, value in (("sparse_scale", "sparse", sparse), ("gt_scale", "gt", gt)):
-        given = sparse_scale if scale == "sparse_scale" else gt_scale
-        if given is not None and value is not None and not isinstance(value, (str, Path)):
-            raise UsageError(f"{scale}: only applies to a depth PNG file; {arg} is an array, whose values are read as "
-                             f"metres (divide it by the scale first), got {scale}={given!r}")  # was ignored
-    from depthkit.io.frames import check_gt_depth, check_scales_apply, warn_scale_disagreement
-
-    check_scales_apply(sparse, sparse_scale, gt, gt_scale, flags=("sparse_scale", "gt_scale"))
+    check_api_scales(sparse, sparse_scale, gt, gt_scale)
+    from depthkit.io.frames import check_gt_depth, warn_scale_disagreement
     from depthkit.io.paths import check_resolvable, import_native_without_cwd
 
     import_native_without_cwd()  # the current folder removed: Open3D's and torch's MKL would end the process
     for arg, value in (("rgb", rgb), ("sparse", sparse), ("intrinsics", intrinsics), ("gt", gt), ("labels", labels)):
         check_resolvable(value, arg)  # the current folder removed: not "rgb.png: RGB image file not found"
     pipe = as_pipeline(pipeline, overrides)
+    sparse_scale, gt_scale = pipeline_scales(pipe, sparse, sparse_scale, gt, gt_scale)
     image = as_rgb(rgb, max_pixels)
     if image.ndim != 3:
         raise UsageError(f"rgb: expected an H×W×3 colour image or a path, got shape {image.shape}")

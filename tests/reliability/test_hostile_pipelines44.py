@@ -1,0 +1,89 @@
+"""Hostile pipeline specs and run folders' pipeline.yaml (round 44): each case was a defect before; the docstring
+of each test says how.
+
+- `depthkit.complete(..., pipeline=FILE)` with the file's `inputs: {sparse_scale: 5000}` (or `gt_scale`): the
+  scale was ignored without a word, a TUM depth PNG read as millimetres (2.32 m for 0.464 m), where `depthkit run
+  FILE --sparse x.png` applies it; it is the default of the keyword now, and refused with an array or a point
+  list (metres) as the keyword is, naming the file. `Completion.save` of a run folder's pipeline.yaml written at
+  `--depth-png-scale 256` wrote depth.png in millimetres; it takes the folder's `depth_png_scale`, as `run` does.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from cases import write_frame
+from cli_frames import invoke
+
+import depthkit
+from depthkit.errors import UsageError
+
+
+@pytest.fixture(scope="module")
+def frame(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("pipes44") / "in"
+    write_frame(folder)
+    np.save(folder / "pred.npy", np.linspace(1.5, 2.5, 36 * 48, dtype=np.float32).reshape(36, 48))
+    return folder
+
+
+def inputs(frame: Path, sparse: str = "sparse.csv") -> list:
+    return ["--rgb", frame / "rgb.png", "--sparse", frame / sparse, "--intrinsics", frame / "k.json"]
+
+
+def ran(tmp_path: Path, *args) -> Path:
+    result = invoke(tmp_path, *args)
+    assert result.exit_code == 0, result.output
+    return Path(args[args.index("--out") + 1])
+
+
+# -- (1) complete() and a pipeline file's scales -------------------------------------------------------------------
+def test_complete_takes_a_pipeline_files_sparse_scale_as_run_does(frame, tmp_path) -> None:
+    """The file's sparse_scale was ignored by complete (2.32 m where run read 0.464 m)."""
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text("inputs: {sparse_scale: 5000}\nstages: [{type: predict.linear}]\n")
+    out = ran(tmp_path, "run", pipe, *inputs(frame, "sparse.png"), "--out", tmp_path / "out")
+    got = depthkit.complete(frame / "rgb.png", frame / "sparse.png", frame / "k.json", pipeline=pipe).depth
+    keyword = depthkit.complete(frame / "rgb.png", frame / "sparse.png", frame / "k.json",
+                                pipeline=[{"type": "predict.linear"}], sparse_scale=5000).depth
+    assert np.allclose(got, np.load(out / "depth.npy")) and np.allclose(got, keyword)
+    assert abs(float(np.median(got)) - 0.464) < 0.01
+    # the keyword still wins over the file
+    mm = depthkit.complete(frame / "rgb.png", frame / "sparse.png", frame / "k.json", pipeline=pipe, sparse_scale=1000)
+    assert abs(float(np.median(mm.depth)) - 2.32) < 0.05
+
+
+@pytest.mark.parametrize("sparse", ["csv", "array"])
+def test_a_pipeline_files_scale_with_metres_is_refused_naming_the_file(frame, tmp_path, sparse) -> None:
+    """A scale that applies to no depth PNG is refused as the keyword is, naming the pipeline file."""
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text("inputs: {sparse_scale: 5000}\nstages: [{type: predict.linear}]\n")
+    given = frame / "sparse.csv" if sparse == "csv" else np.zeros((36, 48), np.float32)
+    with pytest.raises(UsageError, match=r"sparse_scale: only applies to a depth PNG.*given in .*p\.yaml's inputs"):
+        depthkit.complete(frame / "rgb.png", given, frame / "k.json", pipeline=pipe)
+
+
+def test_complete_takes_a_pipeline_files_gt_scale(frame, tmp_path) -> None:
+    """gt_scale of the file was ignored too: the metrics compared against a ground truth read at 1000."""
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text("inputs: {gt_scale: 500}\nstages: [{type: predict.linear}]\n")
+    at_file = depthkit.complete(frame / "rgb.png", frame / "sparse.csv", frame / "k.json", pipeline=pipe,
+                                gt=frame / "gt.png").frame.gt
+    at_mm = depthkit.complete(frame / "rgb.png", frame / "sparse.csv", frame / "k.json", pipeline=pipe,
+                              gt=frame / "gt.png", gt_scale=1000).frame.gt
+    assert np.allclose(at_file, 2 * at_mm)
+
+
+def test_save_writes_depth_png_at_the_run_folders_scale(frame, tmp_path) -> None:
+    """save() of a `--depth-png-scale 256` folder's pipeline.yaml wrote depth.png at 1000 (run: 256)."""
+    from depthkit.io.images import read_depth
+
+    first = ran(tmp_path, "run", tmp_path / "linear.yaml", *inputs(frame), "--out", tmp_path / "o1",
+                "--depth-png-scale", "256")
+    result = depthkit.complete(first / "rgb.png", first / "sparse.csv", first / "intrinsics.json",
+                               pipeline=first / "pipeline.yaml")
+    result.save(tmp_path / "o2")
+    again = ran(tmp_path, "run", first / "pipeline.yaml", "--out", tmp_path / "o3")
+    for folder in (tmp_path / "o2", again):
+        assert np.allclose(read_depth(folder / "depth.png", 256), read_depth(first / "depth.png", 256))
