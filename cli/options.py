@@ -138,7 +138,7 @@ LIMIT_KEYS = ("max_depth", "max_pixels", "max_side")
 
 def merged_inputs(cli_values: dict[str, Any], defaults: dict[str, Any]) -> dict[str, Any]:
     """Command-line inputs win over a pipeline file's `inputs` section."""
-    keys = ("rgb", "sparse", "intrinsics", "gt", "labels", "sparse_scale", "gt_scale")
+    keys = ("rgb", "sparse", "intrinsics", "gt", "labels", "sparse_scale", "gt_scale", "original_size")
     out = {k: cli_values.get(k) if cli_values.get(k) is not None else defaults.get(k) for k in keys}
     out.update({k: cli_values[k] for k in LIMIT_KEYS if k in cli_values})
     return out

@@ -126,7 +126,8 @@ def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True
         frame = load_frame(inputs["rgb"], None if drawn else inputs["sparse"], inputs["intrinsics"],
                            gt=inputs.get("gt"),
                            labels=inputs.get("labels"), sparse_scale=inputs.get("sparse_scale"),
-                           gt_scale=inputs.get("gt_scale"), sampling=sampling, **limits)
+                           gt_scale=inputs.get("gt_scale"), sampling=sampling,
+                           original_size=inputs.get("original_size"), **limits)
         check_scale_before_run(frame, (outputs or {}).get("depth_png_scale"))  # not after the whole pipeline
         t0 = time.perf_counter()
         with native_stderr(fds=(1,)) as chatter:  # Open3D warns on stdout: shown on success, dropped on an error

@@ -42,7 +42,10 @@ DEPTH_FIELDS: frozenset[str] = frozenset({"depth", "depth_pred"})
 #: Most stages a pipeline may have: real ones have up to ten; each stage costs milliseconds per frame even when it does
 #: nothing, so a generated 20000-stage file ran for minutes on a 320x240 frame.
 MAX_STAGES = 256
-INPUT_KEYS = ("rgb", "sparse", "intrinsics", "gt", "labels", "sparse_scale", "gt_scale", "depth_png_scale")
+INPUT_KEYS = ("rgb", "sparse", "intrinsics", "gt", "labels", "sparse_scale", "gt_scale", "depth_png_scale",
+              "original_size")
+#: The `inputs` that name a file (relative to the pipeline file's folder); the others are settings.
+FILE_INPUTS = ("rgb", "sparse", "intrinsics", "gt", "labels")
 
 
 @dataclass
@@ -170,7 +173,7 @@ class Pipeline:
             raise UsageError(f"{err} (this local file hides the shipped pipeline '{path}', which is {shipped})") \
                 from None
         base = path.parent
-        pipe.inputs = {k: (v if k.endswith("_scale") else str((base / v).resolve()) if not Path(v).is_absolute() else v)
+        pipe.inputs = {k: (v if k not in FILE_INPUTS else str((base / v).resolve()) if not Path(v).is_absolute() else v)
                        for k, v in pipe.inputs.items()}
         for spec in pipe.stages:
             spec.params = {k: _beside(base, v) if is_file_param(k) else v for k, v in spec.params.items()}
@@ -691,10 +694,16 @@ def _stage_from_entry(entry: Any, index: int, source: str) -> StageSpec:
 
 
 def _check_input(key: str, value: Any, source: str) -> None:
-    """A pipeline's `inputs` entry: a file path (text) for a file role, a number or a name for a `*_scale`."""
+    """A pipeline's `inputs` entry: a file path (text) for a file role, a number or a name for a `*_scale`,
+    [width, height] for `original_size` (a run folder's pipeline.yaml after --max-side, see `load_frame`)."""
     from depthkit.io.configfile import brief
 
-    if key.endswith("_scale"):
+    if key == "original_size":
+        if not (isinstance(value, list) and len(value) == 2
+                and all(isinstance(n, int) and not isinstance(n, bool) and 2 <= n <= 10**6 for n in value)):
+            raise UsageError(f"{source}: input 'original_size' must be [width, height] in pixels (the image size "
+                             f"before --max-side shrank the inputs), got {brief(value)}")
+    elif key.endswith("_scale"):
         if isinstance(value, bool) or not isinstance(value, (str, int, float)):
             raise UsageError(f"{source}: input '{key}' must be a number or a scale name (nyu, mm, tum, kitti), got "
                              f"{brief(value)}")

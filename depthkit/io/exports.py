@@ -263,7 +263,8 @@ def rerun_inputs(frame: Frame, png_scale: float | None = None) -> dict[str, Any]
 
     `depth_png_scale` carries the scale `depth.png` was written at (`png_scale`, else the frame's convention), the
     default of the rerun's `--depth-png-scale`: the files here are metres (`.npy`, CSV), which no `sparse_scale` or
-    `gt_scale` applies to (refused). A `--depth-png-scale 256` run's rerun wrote millimetres.
+    `gt_scale` applies to (refused). A `--depth-png-scale 256` run's rerun wrote millimetres. `original_size`: the
+    image size before `--max-side` (the rerun shrinks a stage's file of that size, as this run did: it was refused).
     """
     from depthkit.io.images import PNG_LABEL_MAX
 
@@ -275,6 +276,8 @@ def rerun_inputs(frame: Frame, png_scale: float | None = None) -> dict[str, Any]
     scale = png_scale if png_scale is not None else frame.aux.get("depth_png_scale")
     if scale and float(scale) != DEFAULT_PNG_SCALE:
         inputs["depth_png_scale"] = float(scale)
+    if frame.log.get("resized"):  # a stage's file of the size before --max-side (predict.file) is shrunk again
+        inputs["original_size"] = [int(n) for n in frame.log["resized"]["from"]]
     return inputs
 
 
@@ -303,7 +306,7 @@ def write_pipeline_yaml(out: Path, frame: Frame, png_scale: float | None = None)
         return None
     inputs = rerun_inputs(frame, png_scale)
     data = {"inputs": inputs, "stages": absolute_file_params(stages, frame.name)}
-    names = ", ".join(v for k, v in inputs.items() if not k.endswith("_scale"))
+    names = ", ".join(v for v in inputs.values() if isinstance(v, str))
     head = (f"# depthkit: the resolved pipeline of frame {frame.name} (every parameter, defaults included).\n"
             f"# Inputs are this folder's {names}: depthkit run pipeline.yaml --out OTHER repeats the run\n")
     return write_text_atomic(out / "pipeline.yaml", head + yaml.safe_dump(data, sort_keys=False, allow_unicode=True))

@@ -39,6 +39,7 @@ def load_frame(
     max_pixels: int | None = DEFAULT_MAX_PIXELS,
     max_side: int | None = None,
     sampling: dict[str, Any] | None = None,
+    original_size: tuple[int, int] | list[int] | None = None,
 ) -> Frame:
     """Read and check every input; errors name the file and what was expected.
 
@@ -49,7 +50,9 @@ def load_frame(
     `sampling` (see `depthkit.sampling.draw_samples`: sampler, samples, seed and
     options) draws the sparse input from `gt` instead of reading `sparse`, at the
     full input size; sampler "dataset" keeps `sparse` (capped at `samples`). The
-    settings go to `frame.aux["sampling"]`.
+    settings go to `frame.aux["sampling"]`. `original_size` ([width, height]): the size the inputs had before an
+    earlier --max-side shrank them to these files (a run folder's pipeline.yaml): a stage's file of that size
+    (predict.file, segment.labels' path) is shrunk to the frame, as in that run.
     """
     from depthkit.sampling import draw_samples, sampling_record
 
@@ -131,6 +134,8 @@ def load_frame(
     if factor is not None:
         image, sp, gt_arr, lab, k = resize_inputs(image, sp, gt_arr, lab, k, (h, w), source=str(sparse))
         log["resized"] = {"from": [w0, h0], "to": [w, h]}
+    if original_size is not None and tuple(original_size) != (w, h):  # the rerun of a --max-side run's folder
+        log["resized"] = {"from": [int(n) for n in original_size], "to": [w, h]}
     if stats.get("duplicates"):
         log["sparse_duplicates_averaged"] = stats["duplicates"]
     frame = Frame(rgb=image, sparse=sp, intrinsics=k, gt=gt_arr, gt_labels=lab, name=name or frame_name(rgb))

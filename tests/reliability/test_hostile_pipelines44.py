@@ -5,7 +5,11 @@ of each test says how.
   scale was ignored without a word, a TUM depth PNG read as millimetres (2.32 m for 0.464 m), where `depthkit run
   FILE --sparse x.png` applies it; it is the default of the keyword now, and refused with an array or a point
   list (metres) as the keyword is, naming the file. `Completion.save` of a run folder's pipeline.yaml written at
-  `--depth-png-scale 256` wrote depth.png in millimetres; it takes the folder's `depth_png_scale`, as `run` does.
+  `--depth-png-scale 256` wrote depth.png in millimetres; it takes the folder's `depth_png_scale`, as `run` does;
+- `depthkit run OUT/pipeline.yaml --out OTHER` of a `--max-side` run whose pipeline reads a file of the input size
+  (`predict.file` path, `segment.labels` path) was refused ("pred.npy is 48x36, the image is 24x18"): the folder
+  holds the shrunk inputs, and nothing said they had been shrunk. pipeline.yaml records `original_size` now, and
+  the rerun shrinks such a file as the first run did (the same depth); a bad `original_size` is one line.
 """
 from __future__ import annotations
 
@@ -14,7 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from cases import write_frame
-from cli_frames import invoke
+from cli_frames import digest, invoke
+from cli_result import one_line
 
 import depthkit
 from depthkit.errors import UsageError
@@ -87,3 +92,37 @@ def test_save_writes_depth_png_at_the_run_folders_scale(frame, tmp_path) -> None
     again = ran(tmp_path, "run", first / "pipeline.yaml", "--out", tmp_path / "o3")
     for folder in (tmp_path / "o2", again):
         assert np.allclose(read_depth(folder / "depth.png", 256), read_depth(first / "depth.png", 256))
+
+
+# -- (2) a --max-side run's folder rerun with a stage file of the input size ---------------------------------------
+@pytest.mark.parametrize("stages", [
+    "- {type: predict.file, path: PRED}\n",
+    "- {type: segment.labels, path: LABELS}\n- {type: predict.guided}\n",
+])
+def test_rerun_of_a_max_side_folder_shrinks_a_stage_file_again(frame, tmp_path, stages) -> None:
+    """The rerun was refused: "predict.file: pred.npy is 48x36, the image is 24x18"."""
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text(stages.replace("PRED", str(frame / "pred.npy")).replace("LABELS", str(frame / "labels.png")))
+    first = ran(tmp_path, "run", pipe, *inputs(frame), "--out", tmp_path / "o1", "--max-side", "24")
+    assert "original_size:\n  - 48\n  - 36\n" in (first / "pipeline.yaml").read_text()
+    before = digest(first)
+    second = ran(tmp_path, "run", first / "pipeline.yaml", "--out", tmp_path / "o2")
+    third = ran(tmp_path, "run", second / "pipeline.yaml", "--out", tmp_path / "o3")
+    depth = np.load(first / "depth.npy")
+    assert depth.shape == (18, 24) and digest(first) == before
+    assert np.array_equal(depth, np.load(second / "depth.npy")) and np.array_equal(depth, np.load(third / "depth.npy"))
+
+
+def test_a_run_without_max_side_writes_no_original_size(frame, tmp_path) -> None:
+    first = ran(tmp_path, "run", tmp_path / "linear.yaml", *inputs(frame), "--out", tmp_path / "o1")
+    assert "original_size" not in (first / "pipeline.yaml").read_text()
+
+
+@pytest.mark.parametrize("value", ["48x36", "[48]", "[0, 36]", "[48.5, 36]", "[true, 36]", "{w: 48}"])
+def test_a_bad_original_size_is_one_line(frame, tmp_path, value) -> None:
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text(f"inputs: {{original_size: {value}}}\nstages: [{{type: predict.linear}}]\n")
+    before = digest(frame)
+    one_line(invoke(tmp_path, "validate", pipe), 2, "p.yaml: input 'original_size' must be [width, height]")
+    one_line(invoke(tmp_path, "run", pipe, *inputs(frame), "--out", tmp_path / "out"), 2, "original_size")
+    assert not (tmp_path / "out").exists() and digest(frame) == before
