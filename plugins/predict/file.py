@@ -51,7 +51,22 @@ class FilePredictor(Plugin):
         if "{name}" not in self["path"]:
             from depthkit.io.images import read_depth
 
+            self._check_scale_applies(self["path"])
             self._check_range(self["path"], read_depth(self["path"], scale=self["scale"], what="prediction"))
+
+    def _check_scale_applies(self, path: str) -> None:
+        """A `UsageError` for a `scale` other than the default given with a float .npy (metres, read as they are):
+        `scale: 5000` was ignored without a word."""
+        from pathlib import Path
+
+        from depthkit.errors import UsageError
+        from depthkit.io.images import is_float_npy, parse_scale
+
+        default = next(p.default for p in self.params if p.name == "scale")
+        if parse_scale(self["scale"]) != parse_scale(default) and Path(path).is_file() and is_float_npy(Path(path)):
+            raise UsageError(f"{self.qualified_name()}: parameter 'scale' ({self['scale']}) applies to a depth PNG or "
+                             f"an integer .npy; {path} is a float .npy, whose values are metres (drop 'scale', or "
+                             "save the depths in metres)")
 
     def _check_range(self, path: str, depth: np.ndarray) -> None:
         """A `DataError` naming `path` when it holds no depth, or a depth above `max_depth` (a wrong unit)."""
@@ -82,6 +97,7 @@ class FilePredictor(Plugin):
             return path, held[1]
         from depthkit.io.frames import at_frame_size, resized_note
 
+        self._check_scale_applies(path)
         # a prediction of the input size follows --max-side (nearest: no depth mixed across an edge)
         depth = at_frame_size(read_depth(path, scale=self["scale"], what="prediction"), frame.log.get("resized"),
                               frame.shape)

@@ -9,7 +9,11 @@ of each test says how.
 - `depthkit run OUT/pipeline.yaml --out OTHER` of a `--max-side` run whose pipeline reads a file of the input size
   (`predict.file` path, `segment.labels` path) was refused ("pred.npy is 48x36, the image is 24x18"): the folder
   holds the shrunk inputs, and nothing said they had been shrunk. pipeline.yaml records `original_size` now, and
-  the rerun shrinks such a file as the first run did (the same depth); a bad `original_size` is one line.
+  the rerun shrinks such a file as the first run did (the same depth); a bad `original_size` is one line;
+- `predict.file` with `scale: 5000` (or tum, 1) and a float .npy, whose values are metres: the scale was ignored
+  without a word (exit 0, the prediction as the file holds it), where --sparse-scale with a float .npy is refused;
+  refused now at validate and run, naming the parameter and the file. An integer .npy still takes the scale, and
+  the default scale (1000, mm) a float one.
 """
 from __future__ import annotations
 
@@ -126,3 +130,28 @@ def test_a_bad_original_size_is_one_line(frame, tmp_path, value) -> None:
     one_line(invoke(tmp_path, "validate", pipe), 2, "p.yaml: input 'original_size' must be [width, height]")
     one_line(invoke(tmp_path, "run", pipe, *inputs(frame), "--out", tmp_path / "out"), 2, "original_size")
     assert not (tmp_path / "out").exists() and digest(frame) == before
+
+
+# -- (3) predict.file's scale with a float .npy ------------------------------------------------------------------
+@pytest.mark.parametrize("scale", ["5000", "tum", "1"])
+def test_predict_file_scale_on_a_float_npy_is_refused(frame, tmp_path, scale) -> None:
+    """`scale: 5000` with a float .npy (metres) was ignored: exit 0, the prediction as the file holds it."""
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text(f"- {{type: predict.file, path: {frame / 'pred.npy'}, scale: '{scale}'}}\n")
+    before = digest(frame)
+    needles = ("predict.file: parameter 'scale'", "pred.npy is a float .npy, whose values are metres")
+    line = one_line(invoke(tmp_path, "validate", pipe), 2, *needles)
+    assert one_line(invoke(tmp_path, "run", pipe, *inputs(frame), "--out", tmp_path / "out"), 2) == line
+    assert not (tmp_path / "out").exists() and digest(frame) == before
+
+
+@pytest.mark.parametrize("scale, expected", [("1000", 2000 / 1000), ("mm", 2000 / 1000), ("5000", 2000 / 5000)])
+def test_predict_file_scale_still_reads_an_integer_npy_and_the_default_a_float_one(frame, tmp_path, scale,
+                                                                                   expected) -> None:
+    np.save(tmp_path / "int.npy", np.full((36, 48), 2000, np.int32))
+    got = depthkit.complete(frame / "rgb.png", frame / "sparse.csv", frame / "k.json", pipeline=[
+        {"type": "predict.file", "path": str(tmp_path / "int.npy"), "scale": scale}]).frame.depth_pred
+    assert np.allclose(got, expected)
+    metres = depthkit.complete(frame / "rgb.png", frame / "sparse.csv", frame / "k.json", pipeline=[
+        {"type": "predict.file", "path": str(frame / "pred.npy"), "scale": scale if scale != "5000" else "nyu"}])
+    assert np.allclose(metres.frame.depth_pred, np.load(frame / "pred.npy"))
