@@ -13,6 +13,7 @@ import click
 from depthkit.cli.errors import CommandError, one_line, reports_errors
 from depthkit.cli.options import (
     FRAME_OUTPUT_DEFAULTS,
+    check_scales_used,
     input_options,
     mesh_options,
     output_options,
@@ -100,6 +101,7 @@ def _run_chain(ctx: click.Context, steps: list, **_inputs) -> None:
     root = ctx.find_root()
     quiet = bool(root.obj and root.obj.get("quiet"))
     inputs = ctx.obj["inputs"]
+    check_scales_used(inputs, bool(inputs.get("gt")), pipeline=False)
     try:
         written, frame = run_frame(Pipeline(specs, source="command line"), inputs, out_dir, quiet,
                                    meshes=not no_meshes, simplify=simplify, overwrite=overwrite, outputs=outputs)

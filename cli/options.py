@@ -136,6 +136,22 @@ MAX_BEAMS = 4096
 LIMIT_KEYS = ("max_depth", "max_pixels", "max_side")
 
 
+def check_scales_used(cli_values: dict[str, Any], has_gt: bool, drawn: str | None = None,
+                      pipeline: bool = True) -> None:
+    """A usage error for --gt-scale with no ground truth (`has_gt`: --gt or, with `pipeline`, the file's gt input),
+    and for --sparse-scale when `drawn` (the option that draws the samples from --gt) replaces --sparse: the scale
+    was ignored without a word, exit 0."""
+    from depthkit.errors import UsageError
+
+    if cli_values.get("gt_scale") is not None and not has_gt:
+        nor = " (nor a 'gt' input in the pipeline file)" if pipeline else ""
+        raise UsageError(f"--gt-scale {cli_values['gt_scale']}: sets the depth scale of the ground truth, and no --gt "
+                         f"was given{nor}; give --gt, or drop --gt-scale")
+    if cli_values.get("sparse_scale") is not None and drawn:
+        raise UsageError(f"--sparse-scale {cli_values['sparse_scale']}: sets the depth scale of --sparse, and {drawn} "
+                         "draws the samples from --gt instead; drop --sparse-scale (the scale of --gt is --gt-scale)")
+
+
 def merged_inputs(cli_values: dict[str, Any], defaults: dict[str, Any]) -> dict[str, Any]:
     """Command-line inputs win over a pipeline file's `inputs` section."""
     keys = ("rgb", "sparse", "intrinsics", "gt", "labels", "sparse_scale", "gt_scale", "original_size")

@@ -12,6 +12,7 @@ from depthkit.cli.options import (
     LIMIT_KEYS,
     RUN_OUTPUT_DEFAULTS,
     check_mesh_options,
+    check_scales_used,
     check_seed_used,
     input_options,
     merged_inputs,
@@ -179,6 +180,9 @@ def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], o
         raise UsageError(f"--sparse {inputs['sparse']} and {given} both set the sparse input ({given} draws it from "
                          f"--gt); drop one, or use --sampler dataset --samples N to keep at most N of --sparse")
     pipe = load_pipeline(pipeline, overrides)
+    drawn_by = (f"--sampler {sampler}" if sampler else "--samples") if sampling and sampling["sampler"] != "dataset" \
+        else None
+    check_scales_used(inputs, bool(inputs.get("gt") or pipe.inputs.get("gt")), drawn_by)
     if depth_png_scale is None and pipe.inputs.get("depth_png_scale") is not None:  # a run folder's pipeline.yaml
         from depthkit.io.images import parse_scale
 

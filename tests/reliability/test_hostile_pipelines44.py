@@ -13,7 +13,10 @@ of each test says how.
 - `predict.file` with `scale: 5000` (or tum, 1) and a float .npy, whose values are metres: the scale was ignored
   without a word (exit 0, the prediction as the file holds it), where --sparse-scale with a float .npy is refused;
   refused now at validate and run, naming the parameter and the file. An integer .npy still takes the scale, and
-  the default scale (1000, mm) a float one.
+  the default scale (1000, mm) a float one;
+- `run --gt-scale 5000` with no --gt (nor a gt input in the pipeline file), `load ... --gt-scale 5000` with no --gt,
+  and `run --samples 20 --gt gt.png --sparse-scale 5000` (the samples drawn from --gt, in metres): the scale was
+  ignored without a word, exit 0; refused in one line naming the option and why, no --out left.
 """
 from __future__ import annotations
 
@@ -155,3 +158,35 @@ def test_predict_file_scale_still_reads_an_integer_npy_and_the_default_a_float_o
     metres = depthkit.complete(frame / "rgb.png", frame / "sparse.csv", frame / "k.json", pipeline=[
         {"type": "predict.file", "path": str(frame / "pred.npy"), "scale": scale if scale != "5000" else "nyu"}])
     assert np.allclose(metres.frame.depth_pred, np.load(frame / "pred.npy"))
+
+
+# -- (4) a depth scale option that applies to nothing --------------------------------------------------------------
+@pytest.mark.parametrize("args, needles", [
+    (["run", "LINEAR", "--sparse", "SPARSE", "--gt-scale", "5000"],
+     ("--gt-scale 5000: sets the depth scale of the ground truth, and no --gt was given (nor a 'gt' input",)),
+    (["load", "--sparse", "SPARSE", "--gt-scale", "tum", "predict", "--plugin", "linear", "export"],
+     ("--gt-scale tum: sets the depth scale of the ground truth, and no --gt was given; give --gt",)),
+    (["run", "LINEAR", "--gt", "GT", "--samples", "20", "--sparse-scale", "5000"],
+     ("--sparse-scale 5000: sets the depth scale of --sparse, and --samples draws the samples from --gt",)),
+    (["run", "LINEAR", "--gt", "GT", "--sampler", "lidar", "--sparse-scale", "5000"],
+     ("and --sampler lidar draws the samples",)),
+])
+def test_a_scale_option_that_applies_to_nothing_is_refused(frame, tmp_path, args, needles) -> None:
+    """Each was exit 0, the scale ignored."""
+    swap = {"LINEAR": tmp_path / "linear.yaml", "SPARSE": frame / "sparse.csv", "GT": frame / "gt.png"}
+    args = [swap.get(a, a) for a in args]
+    args[args.index("--sparse" if "--sparse" in args else "--gt"):0] = ["--rgb", frame / "rgb.png", "--intrinsics",
+                                                                           frame / "k.json"]
+    before = digest(frame)
+    one_line(invoke(tmp_path, *args, "--out", tmp_path / "out"), 2, *needles)
+    assert not (tmp_path / "out").exists() and digest(frame) == before
+
+
+def test_the_scale_options_with_what_they_apply_to_still_run(frame, tmp_path) -> None:
+    ran(tmp_path, "run", tmp_path / "linear.yaml", *inputs(frame), "--gt", frame / "gt.png", "--gt-scale", "1000",
+        "--out", tmp_path / "o1")
+    ran(tmp_path, "run", tmp_path / "linear.yaml", *inputs(frame, "sparse.png"), "--sampler", "dataset", "--samples",
+        "20", "--sparse-scale", "1000", "--out", tmp_path / "o2")
+    room = tmp_path / "p.yaml"  # the pipeline file's gt input takes the command line's --gt-scale
+    room.write_text(f"inputs: {{gt: {frame / 'gt.png'}}}\nstages: [{{type: predict.linear}}]\n")
+    ran(tmp_path, "run", room, *inputs(frame), "--gt-scale", "1000", "--out", tmp_path / "o3")
