@@ -191,6 +191,11 @@ def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], o
     drawn = {"sparse": "drawn"} if sampling and sampling["sampler"] != "dataset" else {}  # replaces the file's
     check_pipeline_inputs(pipeline, dict(pipe.inputs), {**inputs, **drawn})
     merged = merged_inputs(inputs, pipe.inputs)
+    from_file = {k: None if inputs.get(k) is not None else pipe.inputs.get(k) for k in ("sparse_scale", "gt_scale")}
+    from depthkit.api import check_api_scales  # the file's scale with a point list was "--sparse-scale: ..."
+
+    check_api_scales(None if drawn_by else merged["sparse"], from_file["sparse_scale"], merged["gt"],
+                     from_file["gt_scale"], origin=f"given in {pipe.source}'s inputs")
     written, frame = run_frame(pipe, merged, out_dir, quiet, meshes=not no_meshes, simplify=simplify,
                                overwrite=overwrite, pipeline_file=pipe.source, sampling=sampling, outputs=outputs)
     if not quiet:

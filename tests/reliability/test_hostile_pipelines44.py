@@ -16,7 +16,9 @@ of each test says how.
   the default scale (1000, mm) a float one;
 - `run --gt-scale 5000` with no --gt (nor a gt input in the pipeline file), `load ... --gt-scale 5000` with no --gt,
   and `run --samples 20 --gt gt.png --sparse-scale 5000` (the samples drawn from --gt, in metres): the scale was
-  ignored without a word, exit 0; refused in one line naming the option and why, no --out left.
+  ignored without a word, exit 0; refused in one line naming the option and why, no --out left. A pipeline file's
+  `inputs: {sparse_scale: 5000}` with `--sparse points.csv` (metres) was refused as "--sparse-scale: ...", an
+  option not given; the line names the file's input.
 """
 from __future__ import annotations
 
@@ -190,3 +192,16 @@ def test_the_scale_options_with_what_they_apply_to_still_run(frame, tmp_path) ->
     room = tmp_path / "p.yaml"  # the pipeline file's gt input takes the command line's --gt-scale
     room.write_text(f"inputs: {{gt: {frame / 'gt.png'}}}\nstages: [{{type: predict.linear}}]\n")
     ran(tmp_path, "run", room, *inputs(frame), "--gt-scale", "1000", "--out", tmp_path / "o3")
+
+
+@pytest.mark.parametrize("key, given", [("sparse_scale", "--sparse"), ("gt_scale", "--gt")])
+def test_a_pipeline_files_scale_with_a_metres_file_names_the_file(frame, tmp_path, key, given) -> None:
+    """Was "--sparse-scale: only applies to a depth PNG ...", naming an option the command line did not give."""
+    np.save(tmp_path / "metres.npy", np.full((36, 48), 2.0, np.float32))
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text(f"inputs: {{{key}: 5000}}\nstages: [{{type: predict.linear}}]\n")
+    args = [*inputs(frame), "--gt", tmp_path / "metres.npy"] if given == "--gt" else \
+        ["--rgb", frame / "rgb.png", "--sparse", tmp_path / "metres.npy", "--intrinsics", frame / "k.json"]
+    line = one_line(invoke(tmp_path, "run", pipe, *args, "--out", tmp_path / "out"), 2,
+                    f"{key}: only applies to a depth PNG", f"got {key}=5000 (given in {pipe}'s inputs)")
+    assert "--" not in line.split("(given in")[0] and not (tmp_path / "out").exists()
