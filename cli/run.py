@@ -68,6 +68,18 @@ def check_pipeline_inputs(pipeline: str, inputs: dict[str, Any], given: dict[str
                             f"own folder; {owner}--{role} FILE overrides it)")
 
 
+def check_file_scales(pipe, sparse: Any, gt: Any, given: dict[str, Any] | None = None) -> None:
+    """A pipeline file's `sparse_scale` / `gt_scale` (those the command line's `given` does not replace) with a
+    `sparse` / `gt` file of metres (a point list, a float .npy): refused naming the file's input (was
+    "--sparse-scale: ...", an option not given; `validate` passed it)."""
+    from depthkit.api import check_api_scales
+
+    given = given or {}
+    from_file = {k: None if given.get(k) is not None else pipe.inputs.get(k) for k in ("sparse_scale", "gt_scale")}
+    check_api_scales(sparse, from_file["sparse_scale"], gt, from_file["gt_scale"],
+                     origin=f"given in {pipe.source}'s inputs")
+
+
 def input_files(inputs: dict, resolved: list[dict], pipeline_file: str | None = None) -> dict[str, str]:
     """Every file the run reads, by role: the inputs, the pipeline file, and plugin parameters naming a file (a
     `{name}` template read with the frame's name: predict.file's `preds/{name}.npy`, whose folder `--out preds
@@ -191,11 +203,7 @@ def run_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ...], o
     drawn = {"sparse": "drawn"} if sampling and sampling["sampler"] != "dataset" else {}  # replaces the file's
     check_pipeline_inputs(pipeline, dict(pipe.inputs), {**inputs, **drawn})
     merged = merged_inputs(inputs, pipe.inputs)
-    from_file = {k: None if inputs.get(k) is not None else pipe.inputs.get(k) for k in ("sparse_scale", "gt_scale")}
-    from depthkit.api import check_api_scales  # the file's scale with a point list was "--sparse-scale: ..."
-
-    check_api_scales(None if drawn_by else merged["sparse"], from_file["sparse_scale"], merged["gt"],
-                     from_file["gt_scale"], origin=f"given in {pipe.source}'s inputs")
+    check_file_scales(pipe, None if drawn_by else merged["sparse"], merged["gt"], inputs)
     written, frame = run_frame(pipe, merged, out_dir, quiet, meshes=not no_meshes, simplify=simplify,
                                overwrite=overwrite, pipeline_file=pipe.source, sampling=sampling, outputs=outputs)
     if not quiet:
@@ -227,6 +235,7 @@ def validate_command(ctx: click.Context, pipeline: str, overrides: tuple[str, ..
     pipe = load_pipeline(pipeline, overrides)
     inputs = dict(pipe.inputs)
     check_pipeline_inputs(pipeline, inputs, owner="depthkit run's ")
+    check_file_scales(pipe, inputs.get("sparse"), inputs.get("gt"))
     for name in extra:
         inputs[name] = True
     plugins = pipe.validate(available_fields(inputs))

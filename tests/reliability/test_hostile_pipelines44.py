@@ -18,7 +18,8 @@ of each test says how.
   and `run --samples 20 --gt gt.png --sparse-scale 5000` (the samples drawn from --gt, in metres): the scale was
   ignored without a word, exit 0; refused in one line naming the option and why, no --out left. A pipeline file's
   `inputs: {sparse_scale: 5000}` with `--sparse points.csv` (metres) was refused as "--sparse-scale: ...", an
-  option not given; the line names the file's input.
+  option not given, and `validate` of a file whose own `inputs` held that pair passed it; the line names the
+  file's input, from `validate` and `run` alike.
 """
 from __future__ import annotations
 
@@ -205,3 +206,12 @@ def test_a_pipeline_files_scale_with_a_metres_file_names_the_file(frame, tmp_pat
     line = one_line(invoke(tmp_path, "run", pipe, *args, "--out", tmp_path / "out"), 2,
                     f"{key}: only applies to a depth PNG", f"got {key}=5000 (given in {pipe}'s inputs)")
     assert "--" not in line.split("(given in")[0] and not (tmp_path / "out").exists()
+
+
+def test_validate_refuses_a_pipeline_files_scale_with_its_own_metres_input(frame, tmp_path) -> None:
+    """validate passed a file whose inputs pair sparse: points.csv with sparse_scale: 5000, which run refuses."""
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text(f"inputs: {{rgb: {frame / 'rgb.png'}, sparse: {frame / 'sparse.csv'}, intrinsics: "
+                    f"{frame / 'k.json'}, sparse_scale: 5000}}\nstages: [{{type: predict.linear}}]\n")
+    line = one_line(invoke(tmp_path, "validate", pipe), 2, "sparse_scale: only applies", f"given in {pipe}'s inputs")
+    assert one_line(invoke(tmp_path, "run", pipe, "--out", tmp_path / "out"), 2) == line
