@@ -283,6 +283,11 @@ class Pipeline:
                     if i in swapped and swapped[i][1] != name:
                         raise UsageError(f"--set {swapped[i][0]!r} and --set {text!r} swap the same stage to "
                                          "different plugins; give one")
+                    spec = self.stages[i]
+                    if i not in swapped and spec.plugin == name and spec.params:  # dropped them without a word
+                        raise UsageError(f"--set {text!r}: stage {i + 1} runs {spec.key} already, with parameters "
+                                         f"({', '.join(sorted(spec.params))}) that a swap would drop for the "
+                                         "defaults; drop the swap, or set one of its parameters instead")
                     swapped[i] = (text, name)
                 for i in matches:
                     self.stages[i].plugin, self.stages[i].params = name, {}

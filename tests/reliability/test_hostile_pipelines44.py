@@ -19,7 +19,11 @@ of each test says how.
   ignored without a word, exit 0; refused in one line naming the option and why, no --out left. A pipeline file's
   `inputs: {sparse_scale: 5000}` with `--sparse points.csv` (metres) was refused as "--sparse-scale: ...", an
   option not given, and `validate` of a file whose own `inputs` held that pair passed it; the line names the
-  file's input, from `validate` and `run` alike.
+  file's input, from `validate` and `run` alike;
+- `--set segment=felzenszwalb` on samples/nyu.yaml (whose segment stage is felzenszwalb with scale 200, sigma 0.8,
+  min_size 50), `--set predict=guided` on a guided stage with `use: labels`: the "swap" to the plugin the stage
+  runs already dropped the file's parameters for the defaults without a word (use: auto, spacing 1); refused now
+  when it would drop any (a stage without parameters swaps as before), also as `complete(segment="...")`.
 """
 from __future__ import annotations
 
@@ -215,3 +219,26 @@ def test_validate_refuses_a_pipeline_files_scale_with_its_own_metres_input(frame
                     f"{frame / 'k.json'}, sparse_scale: 5000}}\nstages: [{{type: predict.linear}}]\n")
     line = one_line(invoke(tmp_path, "validate", pipe), 2, "sparse_scale: only applies", f"given in {pipe}'s inputs")
     assert one_line(invoke(tmp_path, "run", pipe, "--out", tmp_path / "out"), 2) == line
+
+
+# -- (5) a swap to the plugin the stage runs already -------------------------------------------------------------
+@pytest.mark.parametrize("pipe, swap, kept", [
+    ("nyu", "segment=felzenszwalb", "(min_size, scale, sigma)"),
+    ("GUIDED", "predict=guided", "(spacing, use)"),
+    ("GUIDED", "predict.guided=guided", "(spacing, use)"),
+])
+def test_a_swap_to_the_same_plugin_that_would_drop_its_parameters_is_refused(tmp_path, pipe, swap, kept) -> None:
+    """Was exit 0 with the stage's parameters from the file replaced by the defaults."""
+    guided = tmp_path / "g.yaml"
+    guided.write_text("- {type: segment.felzenszwalb}\n- {type: predict.guided, use: labels, spacing: 3}\n")
+    one_line(invoke(tmp_path, "validate", guided if pipe == "GUIDED" else pipe, "--set", swap), 2,
+             f"--set '{swap}': stage ", " already, with parameters " + kept + " that a swap would drop")
+
+
+def test_a_swap_to_the_same_plugin_without_parameters_and_a_real_swap_still_run(frame, tmp_path) -> None:
+    result = invoke(tmp_path, "validate", tmp_path / "linear.yaml", "--set", "predict=linear")
+    assert result.exit_code == 0 and "predict.linear(robust=True)" in result.stdout
+    result = invoke(tmp_path, "validate", "nyu", "--set", "segment=slic", "--set", "segment=slic")
+    assert result.exit_code == 0 and "segment.slic(" in result.stdout
+    with pytest.raises(UsageError, match=r"^segment='felzenszwalb': stage 1 runs segment\.felzenszwalb already"):
+        depthkit.complete(frame / "rgb.png", frame / "sparse.csv", frame / "k.json", segment="felzenszwalb")
