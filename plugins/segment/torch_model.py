@@ -117,8 +117,9 @@ def _only_aux_missing(net, state) -> bool:
     return bool(have) and all(k.startswith("aux_classifier.") for k in have ^ want)
 
 
-def class_map(output, shape: tuple[int, int], where: str) -> np.ndarray:
-    """H×W int class indices from a network output (scores 1×K×h×w or an integer class map)."""
+def class_map(output, shape: tuple[int, int], where: str, scored: list[int] | None = None) -> np.ndarray:
+    """H×W int class indices from a network output (scores 1×K×h×w or an integer class map); K is appended to
+    `scored` (when given) for scores."""
     import torch
 
     if isinstance(output, dict):
@@ -141,6 +142,8 @@ def class_map(output, shape: tuple[int, int], where: str) -> np.ndarray:
     if out.dim() != 4 or out.shape[0] != 1 or out.shape[1] < 1:
         raise DataError(f"{where}: expected class scores of shape 1×K×H×W, the network returned {tuple(out.shape)}")
     out = out.float()
+    if scored is not None:
+        scored.append(int(out.shape[1]))
     if not torch.isfinite(out).all():
         raise DataError(f"{where}: the network returned NaN or infinite scores")
     if tuple(out.shape[2:]) != (h, w):
@@ -226,7 +229,11 @@ class TorchModel(Plugin):
         except Exception as err:
             raise DataError(f"{where}: running the network on a 1×3×{frame.shape[0]}×{frame.shape[1]} image failed "
                             f"[{_one_line(err)}]") from None
-        classes = class_map(output, frame.shape, where)
+        scored: list[int] = []
+        classes = class_map(output, frame.shape, where, scored)
+        if scored and self["background"] is not None and self["background"] >= scored[0]:  # it changed nothing
+            raise DataError(f"{where}: parameter 'background' ({self['background']}) is not a class of the network: "
+                            f"it scores {scored[0]} classes (0 to {scored[0] - 1})")
         if classes.min() < 0:
             raise DataError(f"{where}: the network returned negative class indices")
         ids = classes.astype(np.int64) + 1

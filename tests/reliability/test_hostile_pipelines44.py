@@ -23,7 +23,10 @@ of each test says how.
 - `--set segment=felzenszwalb` on samples/nyu.yaml (whose segment stage is felzenszwalb with scale 200, sigma 0.8,
   min_size 50), `--set predict=guided` on a guided stage with `use: labels`: the "swap" to the plugin the stage
   runs already dropped the file's parameters for the defaults without a word (use: auto, spacing 1); refused now
-  when it would drop any (a stage without parameters swaps as before), also as `complete(segment="...")`.
+  when it would drop any (a stage without parameters swaps as before), also as `complete(segment="...")`;
+- `segment.torch-model` with `background: 2` and a TorchScript network scoring 2 classes (0, 1): taken, the
+  setting changing nothing (no pixel is class 2, nothing became background); refused when the network's scores
+  show it (exit 1, one line naming the parameter and the classes), no --out left.
 """
 from __future__ import annotations
 
@@ -242,3 +245,24 @@ def test_a_swap_to_the_same_plugin_without_parameters_and_a_real_swap_still_run(
     assert result.exit_code == 0 and "segment.slic(" in result.stdout
     with pytest.raises(UsageError, match=r"^segment='felzenszwalb': stage 1 runs segment\.felzenszwalb already"):
         depthkit.complete(frame / "rgb.png", frame / "sparse.csv", frame / "k.json", segment="felzenszwalb")
+
+
+# -- (6) segment.torch-model's background outside the network's classes -----------------------------------------
+@pytest.mark.filterwarnings("ignore:`torch.jit")
+def test_torch_model_background_that_is_no_class_of_the_network_is_refused(frame, tmp_path) -> None:
+    """Was exit 0, the background setting changing nothing."""
+    import torch
+
+    torch.manual_seed(0)
+    torch.jit.script(torch.nn.Conv2d(3, 2, 1)).save(str(tmp_path / "net.pt"))
+    pipe = tmp_path / "p.yaml"
+    for background, code in ((2, 1), (1, 0)):
+        pipe.write_text(f"- {{type: segment.torch-model, path: {tmp_path / 'net.pt'}, background: {background}}}\n"
+                        "- {type: predict.guided}\n")
+        result = invoke(tmp_path, "run", pipe, *inputs(frame), "--out", tmp_path / f"out{background}")
+        if code:
+            one_line(result, 1, "segment.torch-model: parameter 'background' (2) is not a class of the network: it "
+                                "scores 2 classes (0 to 1)")
+            assert not (tmp_path / "out2").exists()
+        else:
+            assert result.exit_code == 0, result.output
