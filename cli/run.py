@@ -56,7 +56,7 @@ def check_pipeline_inputs(pipeline: str, inputs: dict[str, Any], given: dict[str
     relative to its own folder, so the message says where they were looked for, and the option that overrides one
     (`owner`: whose option it is, for a command that has none: validate said "--rgb FILE overrides it")."""
     from depthkit.errors import DataError
-    from depthkit.io.paths import file_problem
+    from depthkit.io.paths import file_problem, tilde_note
 
     for role in INPUT_ROLES:
         path = inputs.get(role)
@@ -64,8 +64,8 @@ def check_pipeline_inputs(pipeline: str, inputs: dict[str, Any], given: dict[str
             continue
         problem = file_problem(path)
         if problem:
-            raise DataError(f"{pipeline}: input '{role}': {path} {problem} (a pipeline's inputs are relative to its "
-                            f"own folder; {owner}--{role} FILE overrides it)")
+            raise DataError(f"{pipeline}: input '{role}': {path} {problem}{tilde_note(path)} (a pipeline's inputs are "
+                            f"relative to its own folder; {owner}--{role} FILE overrides it)")
 
 
 def check_file_scales(pipe, sparse: Any, gt: Any, given: dict[str, Any] | None = None) -> None:

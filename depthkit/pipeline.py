@@ -173,8 +173,7 @@ class Pipeline:
             raise UsageError(f"{err} (this local file hides the shipped pipeline '{path}', which is {shipped})") \
                 from None
         base = path.parent
-        pipe.inputs = {k: (v if k not in FILE_INPUTS else str((base / v).resolve()) if not Path(v).is_absolute() else v)
-                       for k, v in pipe.inputs.items()}
+        pipe.inputs = {k: (v if k not in FILE_INPUTS else _input_beside(base, v)) for k, v in pipe.inputs.items()}
         for spec in pipe.stages:
             spec.params = {k: _beside(base, v) if is_file_param(k) else v for k, v in spec.params.items()}
         return pipe
@@ -514,6 +513,15 @@ def stage_inputs(stages: list[dict[str, Any]], names: list[str]) -> list[str]:
     templated = any("{name}" in str(v) for stage in stages for v in (stage.get("params") or {}).values())
     return list(dict.fromkeys(path for name in (names if templated else names[:1] or [""])
                               for _, _, path in stage_files(stages, name)))
+
+
+def _input_beside(base: Path, value: str) -> str:
+    """A file input of a pipeline file, relative to its folder; `~/x.png` with no such file there stays as typed,
+    so the line that refuses it says so (it named `FOLDER/~/x.png`)."""
+    if Path(value).is_absolute():
+        return value
+    found = str((base / value).resolve())
+    return value if value.startswith("~") and not os.path.lexists(found) and not os.path.lexists(value) else found
 
 
 def _beside(base: Path, value: Any) -> Any:

@@ -222,8 +222,9 @@ class Plugin:
                 continue
             if not os.path.exists(value):
                 hint = " (the only template in a path is {name}, the frame name)" if "{" in value else ""
-                if value.startswith("~") and os.path.exists(os.path.expanduser(value)):  # no shell read the value
-                    hint = f" ('~' is not expanded in a pipeline file or --set; write {os.path.expanduser(value)})"
+                from depthkit.io.paths import tilde_note
+
+                hint = tilde_note(value) or hint
                 raise UsageError(f"{where}: parameter '{key}': file {value} not found{hint}")
             if os.path.isdir(value):
                 raise UsageError(f"{where}: parameter '{key}': {value} is a folder, not a file")

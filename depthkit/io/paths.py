@@ -143,6 +143,14 @@ def check_resolvable(path: object, what: str, error: type[Exception] | None = No
 NUL_PROBLEM = "holds a NUL byte (\\x00), which no file or folder name can hold"
 
 
+def tilde_note(value: str) -> str:
+    """" ('~' is not expanded in a pipeline file or --set; write /home/me/x.png)" for a text starting with '~' whose
+    expansion exists (no shell read it), else ""."""
+    if value.startswith("~") and os.path.exists(os.path.expanduser(value)):
+        return f" ('~' is not expanded in a pipeline file or --set; write {os.path.expanduser(value)})"
+    return ""
+
+
 def has_nul(path: str | bytes | os.PathLike) -> bool:
     """True when `path` holds a NUL byte (a Python caller's string; a command line cannot pass one)."""
     text = os.fspath(path)

@@ -26,7 +26,10 @@ of each test says how.
   when it would drop any (a stage without parameters swaps as before), also as `complete(segment="...")`;
 - `segment.torch-model` with `background: 2` and a TorchScript network scoring 2 classes (0, 1): taken, the
   setting changing nothing (no pixel is class 2, nothing became background); refused when the network's scores
-  show it (exit 1, one line naming the parameter and the classes), no --out left.
+  show it (exit 1, one line naming the parameter and the classes), no --out left;
+- a pipeline file's `inputs: {rgb: ~/rgb.png}` (no shell expands it) said "input 'rgb': FOLDER/~/rgb.png not found",
+  a path nobody wrote, with no word about '~' (a plugin's `path: ~/x` says "'~' is not expanded ... write /home/...");
+  the line shows the path as typed and the same hint (one helper, depthkit.io.paths.tilde_note).
 """
 from __future__ import annotations
 
@@ -266,3 +269,18 @@ def test_torch_model_background_that_is_no_class_of_the_network_is_refused(frame
             assert not (tmp_path / "out2").exists()
         else:
             assert result.exit_code == 0, result.output
+
+
+# -- (7) '~' in a pipeline file's inputs ---------------------------------------------------------------------------
+def test_a_tilde_input_says_it_is_not_expanded(frame, tmp_path, monkeypatch) -> None:
+    """Was "input 'rgb': TMP/~/rgb.png not found (a pipeline's inputs are relative to its own folder ...)"."""
+    monkeypatch.setenv("HOME", str(frame))
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text(f"inputs: {{rgb: ~/rgb.png, sparse: {frame / 'sparse.csv'}, intrinsics: {frame / 'k.json'}}}\n"
+                    "stages: [{type: predict.linear}]\n")
+    needles = ("input 'rgb': ~/rgb.png not found ('~' is not expanded in a pipeline file or --set; write "
+               f"{frame / 'rgb.png'})",)
+    line = one_line(invoke(tmp_path, "validate", pipe), 1, *needles)
+    assert one_line(invoke(tmp_path, "run", pipe, "--out", tmp_path / "out"), 1) == line
+    assert not (tmp_path / "out").exists()
+    ran(tmp_path, "run", pipe, "--rgb", frame / "rgb.png", "--out", tmp_path / "o1")  # --rgb overrides it
