@@ -560,6 +560,9 @@ def complete(rgb: Any, sparse: Any, intrinsics: Any, pipeline: Any = "nyu", *, g
     frame = Frame(rgb=image, sparse=sp, intrinsics=k, gt=gt_arr, gt_labels=lab, name=name)
     if undistorted is not None:
         frame.log["undistorted"] = undistorted
+    from depthkit.io.frames import note_original_size
+
+    note_original_size(frame.log, pipe.inputs.get("original_size"), (w, h))  # as `depthkit run` reads it
     if scale_ratio is not None:
         frame.log["scale_disagreement"] = round(scale_ratio, 4)
     if noise is not None and parse_noise(noise):

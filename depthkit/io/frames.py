@@ -134,8 +134,7 @@ def load_frame(
     if factor is not None:
         image, sp, gt_arr, lab, k = resize_inputs(image, sp, gt_arr, lab, k, (h, w), source=str(sparse))
         log["resized"] = {"from": [w0, h0], "to": [w, h]}
-    if original_size is not None and tuple(original_size) != (w, h):  # the rerun of a --max-side run's folder
-        log["resized"] = {"from": [int(n) for n in original_size], "to": [w, h]}
+    note_original_size(log, original_size, (w, h))
     if stats.get("duplicates"):
         log["sparse_duplicates_averaged"] = stats["duplicates"]
     frame = Frame(rgb=image, sparse=sp, intrinsics=k, gt=gt_arr, gt_labels=lab, name=name or frame_name(rgb))
@@ -358,6 +357,13 @@ def at_frame_size(array: np.ndarray, resized: dict | None, shape: tuple[int, int
             and tuple(array.shape[:2]) != tuple(shape):
         return resize_nearest(array, shape)
     return array
+
+
+def note_original_size(log: dict, original_size: tuple[int, int] | list[int] | None, size: tuple[int, int]) -> None:
+    """`log["resized"]` for the rerun of a --max-side run's folder (its pipeline.yaml's `original_size` [W0, H0],
+    the frame `size` (W, H)): a stage's file of the original size is shrunk to the frame, as in that run."""
+    if original_size is not None and tuple(original_size) != tuple(size):
+        log["resized"] = {"from": [int(n) for n in original_size], "to": list(size)}
 
 
 def resized_note(resized: dict | None) -> str:

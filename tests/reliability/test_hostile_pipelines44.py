@@ -9,7 +9,8 @@ of each test says how.
 - `depthkit run OUT/pipeline.yaml --out OTHER` of a `--max-side` run whose pipeline reads a file of the input size
   (`predict.file` path, `segment.labels` path) was refused ("pred.npy is 48x36, the image is 24x18"): the folder
   holds the shrunk inputs, and nothing said they had been shrunk. pipeline.yaml records `original_size` now, and
-  the rerun shrinks such a file as the first run did (the same depth); a bad `original_size` is one line;
+  the rerun shrinks such a file as the first run did (the same depth), and so does `depthkit.complete` given that
+  pipeline.yaml and the folder's files; a bad `original_size` is one line;
 - `predict.file` with `scale: 5000` (or tum, 1) and a float .npy, whose values are metres: the scale was ignored
   without a word (exit 0, the prediction as the file holds it), where --sparse-scale with a float .npy is refused;
   refused now at validate and run, naming the parameter and the file. An integer .npy still takes the scale, and
@@ -131,6 +132,9 @@ def test_rerun_of_a_max_side_folder_shrinks_a_stage_file_again(frame, tmp_path, 
     depth = np.load(first / "depth.npy")
     assert depth.shape == (18, 24) and digest(first) == before
     assert np.array_equal(depth, np.load(second / "depth.npy")) and np.array_equal(depth, np.load(third / "depth.npy"))
+    api = depthkit.complete(first / "rgb.png", first / "sparse.csv", first / "intrinsics.json",
+                            pipeline=first / "pipeline.yaml").depth
+    assert np.array_equal(depth, api)
 
 
 def test_a_run_without_max_side_writes_no_original_size(frame, tmp_path) -> None:
