@@ -333,11 +333,16 @@ def colorbar_image(vmin: float, vmax: float, colormap: str, label: str, height: 
 
 
 def object_map(frame: Frame) -> np.ndarray:
-    """H×W int32 object id per pixel: the rasterizer's `object_ids`, else the segment `labels`, else 0."""
-    if frame.object_ids is not None:
-        return np.asarray(frame.object_ids, np.int32)
+    """H×W int32 object id per pixel: the segment `labels`, else the rasterizer's `object_ids`, else 0.
+
+    The labels come first: `object_ids` says which mesh a pixel's ray hit, 0 for a miss, so the pixels of an object
+    that got no mesh (one pixel, a one-pixel-wide line) went to a `points/object_0.ply` of no such object, and a
+    pixel whose ray hit a neighbour's mesh to the neighbour's cloud.
+    """
     if frame.labels is not None:
         return np.asarray(frame.labels, np.int32)
+    if frame.object_ids is not None:
+        return np.asarray(frame.object_ids, np.int32)
     return np.zeros(frame.shape, np.int32)
 
 
