@@ -367,6 +367,24 @@ def _same_prints(now: list[tuple[Any, int, list[np.ndarray]]], before: list[tupl
     return all(np.array_equal(x, y, equal_nan=True) for x, y in pairs)
 
 
+def _check_placement(name: str, key: Any, geometry: Any, points: np.ndarray) -> None:
+    """A DataError for an object wholly behind the camera (z ≤ 0 everywhere: every ray missed it, and its PLY lay
+    behind the camera, exit 0) or coloured outside 0..1 (Open3D clamped the PLY's colours with a warning per
+    file, or wrote NaN as 0)."""
+    noun = "points" if name == "clouds" else "vertices"
+    if np.all(points[:, 2] <= 0):
+        raise DataError(f"{name}: object {key} lies wholly behind the camera (z ≤ 0 at all {len(points)} {noun}); "
+                        "depthkit's camera frame is x right, y down, z forward (an OpenGL-style geometry looks "
+                        "down −z: flip its y and z)")
+    colours = np.asarray(geometry.colors if name == "clouds" else geometry.vertex_colors)
+    if len(colours):
+        with np.errstate(invalid="ignore"):
+            bad = int(np.count_nonzero(~np.all((colours >= 0) & (colours <= 1), axis=1)))
+        if bad:
+            raise DataError(f"{name}: object {key} has colours outside 0..1 (or NaN) at {bad} of its {len(points)} "
+                            f"{noun}; Open3D colours are floats from 0 to 1 (divide 8-bit colours by 255)")
+
+
 def _check_geometries(name: str, value: Any) -> None:
     """`clouds` / `meshes` / `meshes_deformed`: a mapping of object id (int) to an Open3D point cloud / mesh."""
     kind = "PointCloud" if name == "clouds" else "TriangleMesh"
@@ -394,6 +412,7 @@ def _check_geometries(name: str, value: Any) -> None:
             bad = int(np.count_nonzero(~np.isfinite(points).all(axis=1)))
             raise DataError(f"{name}: object {key} has NaN or infinite coordinates at {bad} of its {len(points)} "
                             f"{'points' if name == 'clouds' else 'vertices'}")
+        _check_placement(name, key, geometry, points)
         if name != "clouds" and len(geometry.triangles):
             tri = np.asarray(geometry.triangles)
             worst = int(tri.min()) if tri.min() < 0 else int(tri.max())
