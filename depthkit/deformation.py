@@ -567,6 +567,24 @@ def _coarse_arap(vertices: np.ndarray, comp: np.ndarray, comps: np.ndarray, anch
 MET_ULPS = 4.0
 
 
+def solvable_triangles(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """`triangles` without the degenerate ones (a repeated corner, or an area below 1e-12 of the longest edge's
+    square), which ARAP's cotangent weights cannot take: one of them in a third-party plugin's mesh made Open3D
+    throw "Failed to build solver" and the whole component was kept as predicted. depthkit's own meshes have none.
+
+    >>> solvable_triangles(np.array([[0, 0, 1.0], [1, 0, 1], [0, 1, 1], [2, 0, 1]]),
+    ...                    np.array([[0, 1, 2], [0, 0, 1], [0, 1, 3]])).tolist()
+    [[0, 1, 2]]
+    """
+    if not len(triangles):
+        return triangles
+    a, b, c = (vertices[triangles[:, i]] for i in range(3))
+    area2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    longest = np.max([((b - a) ** 2).sum(1), ((c - b) ** 2).sum(1), ((a - c) ** 2).sum(1)], axis=0)
+    keep = area2 > 1e-12 * longest
+    return triangles if keep.all() else triangles[keep]
+
+
 def arap_by_component(vertices: np.ndarray, triangles: np.ndarray, anchor_idx: np.ndarray, anchor_pos: np.ndarray,
                       iterations: int = 10, energy: str = "spokes", smoothed_alpha: float = 0.01,
                       stats: DeformStats | None = None, pixels: np.ndarray | None = None, width: int | None = None,
@@ -585,7 +603,7 @@ def arap_by_component(vertices: np.ndarray, triangles: np.ndarray, anchor_idx: n
     """
     stats = stats if stats is not None else DeformStats()
     vertices = np.asarray(vertices, dtype=np.float64)
-    triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    triangles = solvable_triangles(vertices, np.asarray(triangles, dtype=np.int64).reshape(-1, 3))
     out = vertices.copy()
     moved = np.zeros(len(vertices), dtype=bool)
     anchor_idx = np.asarray(anchor_idx, dtype=np.int64)

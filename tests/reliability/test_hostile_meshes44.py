@@ -10,7 +10,10 @@ was a defect before (the docstring of each test says how).
   camera, exit 0 without a word. Refused in one line naming the plugin, the field and the object;
 - such a plugin's vertex colours outside 0..1 (0..255 values not divided by 255, NaN): taken, and Open3D wrote
   the PLY with one "[Open3D WARNING] Write Ply clamped color value" line per file on stderr. Refused in one line
-  naming the plugin, the field and the object.
+  naming the plugin, the field and the object;
+- such a plugin's mesh holding one degenerate triangle (a repeated corner, zero area): Open3D's ARAP threw "Failed
+  to build solver (factorize)" and the whole object was kept as predicted, 9 % off its samples, with a warning
+  line. Degenerate triangles are left out of the solve (the mesh keeps them): the object meets its samples.
 """
 from __future__ import annotations
 
@@ -61,18 +64,20 @@ def test_every_labelled_object_gets_its_own_point_cloud(tmp_path, kind) -> None:
 
 
 # -- (2), (3) a plugin's mesh behind the camera or coloured outside 0..1 ------------------------------------------
-def _grid_mesh(frame, flip: bool = False, colours: float | None = None):
+def _grid_mesh(frame, flip: bool = False, colours: float | None = None, degenerate: bool = False,
+               scale: float = 1.0):
     from depthkit.camera import backproject
     from depthkit.meshing import grid_triangles, object_map, to_open3d_mesh
 
     arr = grid_triangles(object_map(None, frame.depth_pred), frame.depth_pred)[0]
-    pts = backproject(frame.depth_pred, frame.intrinsics).reshape(-1, 3)[arr.pixels]
+    pts = backproject(frame.depth_pred, frame.intrinsics).reshape(-1, 3)[arr.pixels] * scale
+    tri = np.vstack([arr.triangles, [[0, 0, 1]]]) if degenerate else arr.triangles  # a repeated corner
     if flip:
         pts = pts * np.array([1.0, -1.0, -1.0])
     cols = RGB.reshape(-1, 3)[arr.pixels] / 255.0
     if colours is not None:
         cols[: len(cols) // 2] = colours
-    return to_open3d_mesh(pts, arr.triangles, cols)
+    return to_open3d_mesh(pts, tri, cols)
 
 
 @pytest.fixture
@@ -120,3 +125,18 @@ def test_a_plugins_mesh_in_front_with_colours_in_range_is_taken(triangulator, tm
     mesh = o3d.io.read_triangle_mesh(str(tmp_path / "out" / "objects" / "object_1.ply"))
     assert len(mesh.vertices) == 432 and np.asarray(mesh.vertex_colors).max() <= 1.0
     assert np.all(np.isfinite(r.depth)) and float(np.abs(r.depth - GT).max()) < 0.05
+
+
+def test_one_degenerate_triangle_in_a_plugins_mesh_does_not_stop_arap(triangulator, caplog) -> None:
+    """Before: "deform.smd: 1 anchored mesh component(s) kept as predicted, not moved onto their samples (ARAP
+    failed on a 432-vertex component: ... Failed to build solver (factorize))", the depth 9 % off every sample."""
+    name = triangulator(degenerate=True, scale=1 / 1.1)  # the mesh 10 % nearer than the samples
+    stages = [{"stage": "predict", "plugin": "linear"}, {"stage": "triangulate", "plugin": name},
+              {"stage": "deform", "plugin": "smd", "params": {"coarse": 0.0}},
+              {"stage": "rasterize", "plugin": "raycast", "params": {"detail": "mesh"}}]
+    with caplog.at_level("WARNING", logger="depthkit"):
+        r = depthkit.complete(RGB, SP, K, stages)
+    assert not [rec for rec in caplog.records if "kept as predicted" in rec.getMessage()]
+    assert r.frame.log["deform"]["components_failed"] == 0
+    at = SP > 0
+    assert float(np.max(np.abs(r.depth[at] - SP[at]) / SP[at])) < 1e-4
