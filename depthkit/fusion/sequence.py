@@ -751,13 +751,16 @@ def write_fused(result: FuseResult, folder: str | Path) -> list[Path]:
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
     written = []
+    model = ((result.metrics.get("config") or {}).get("scale") or {}).get("mode") == "model"
+    frame = (f"depthkit fuse: units {'model units (a sparse model without --scale)' if model else 'metres'}; world "
+             "frame of trajectory.txt")
     if len(result.scene.triangles):
         from depthkit.io.images import write_png
 
-        written.append(write_mesh(out / "scene.ply", result.scene))
+        written.append(write_mesh(out / "scene.ply", result.scene, frame))
         written.append(write_png(out / "preview.png", fused_preview(result.scene, result.objects, result.poses)))
     for gid, (name, mesh) in result.objects.items():
-        written.append(write_mesh(out / "objects" / object_filename(gid, name), mesh))
+        written.append(write_mesh(out / "objects" / object_filename(gid, name), mesh, frame))
     written.append(write_json(out / "labels.json", {str(k): v for k, (v, _) in result.objects.items()}, indent=1))
     model = ((result.metrics.get("config") or {}).get("scale") or {}).get("mode") == "model"  # no --scale
     written.append(write_tum(out / "trajectory.txt", Trajectory(result.poses, np.asarray(result.timestamps)),

@@ -11,6 +11,9 @@ from depthkit.io.native import native_stderr
 #: The most characters of an object's label in its file name.
 SLUG_MAX = 64
 
+#: The PLY header comment of a frame's meshes and point clouds (`depthkit run`, `Completion.save`).
+CAMERA_FRAME = "depthkit: units metres; camera frame of the image (x right, y down, z forward, camera at the origin)"
+
 
 def object_filename(object_id: int, label: str | None = None, suffix: str = "") -> str:
     """`object_<id>[_<label>]<suffix>.ply` with the label reduced to [a-z0-9-] and cut to `SLUG_MAX` characters
@@ -33,8 +36,9 @@ def object_filename(object_id: int, label: str | None = None, suffix: str = "") 
     return f"{name}{suffix}.ply"
 
 
-def write_mesh(path: str | Path, mesh) -> Path:
-    """Write an `open3d.geometry.TriangleMesh` as binary PLY; Open3D's False return is an error."""
+def write_mesh(path: str | Path, mesh, comment: str = CAMERA_FRAME) -> Path:
+    """Write an `open3d.geometry.TriangleMesh` as binary PLY with `comment` (its units and frame) in the header;
+    Open3D's False return is an error."""
     import open3d as o3d
 
     path = Path(path)
@@ -46,12 +50,14 @@ def write_mesh(path: str | Path, mesh) -> Path:
         if not ok or write_failed(chatter):
             why = size_limit_reached(tmp) or chatter_line(chatter)
             raise DataError(f"{path}: Open3D could not write the mesh ({why})")
+        add_header_comment(tmp, comment)
     chatter.replay()
     return path
 
 
-def write_point_cloud(path: str | Path, cloud) -> Path:
-    """Write an `open3d.geometry.PointCloud` as binary PLY; Open3D's False return is an error."""
+def write_point_cloud(path: str | Path, cloud, comment: str = CAMERA_FRAME) -> Path:
+    """Write an `open3d.geometry.PointCloud` as binary PLY with `comment` in the header; Open3D's False return is an
+    error."""
     import open3d as o3d
 
     path = Path(path)
@@ -61,8 +67,19 @@ def write_point_cloud(path: str | Path, cloud) -> Path:
         if not ok or write_failed(chatter):
             why = size_limit_reached(tmp) or chatter_line(chatter)
             raise DataError(f"{path}: Open3D could not write the point cloud ({why})")
+        add_header_comment(tmp, comment)
     chatter.replay()
     return path
+
+
+def add_header_comment(path: Path, comment: str) -> None:
+    """Put `comment <comment>` after the `format` line of the PLY Open3D wrote at `path`: its header said nothing
+    of units or frame ("comment Created by Open3D" only), so a PLY opened elsewhere read as any unit."""
+    data = path.read_bytes()
+    line = data.find(b"\nformat ", 0, 64)
+    cut = data.find(b"\n", line + 1) + 1 if line >= 0 else 0
+    if cut > 0:
+        path.write_bytes(data[:cut] + b"comment " + comment.encode("ascii") + b"\n" + data[cut:])
 
 
 def write_failed(chatter) -> bool:

@@ -13,7 +13,8 @@ Files:
   `pipeline.yaml` (resolved), see `depthkit.io.exports`; `points/…ply` with `point_clouds`;
   `preview.png` (a software render of the meshes from a turned viewpoint) with `preview`;
 - `labels.png` (uint16 object ids) and `labels.json` ({"id": name} of the named ones) when a segmentation exists;
-- `objects/object_<id>[_<label>].ply`: one binary PLY per object (deformed when a deform stage ran),
+- `objects/object_<id>[_<label>].ply`: one binary PLY per object (metres, camera frame, as its header comment
+  says; deformed when a deform stage ran),
   `objects_original/…` the meshes before deformation, `scene.ply` all final meshes in one;
 - `metrics.json`: metrics against ground truth (when given), `object_list` (per object: id, name, pixels,
   samples, vertices, faces) and plugin logs, no timing;

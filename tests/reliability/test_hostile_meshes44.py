@@ -13,7 +13,12 @@ was a defect before (the docstring of each test says how).
   naming the plugin, the field and the object;
 - such a plugin's mesh holding one degenerate triangle (a repeated corner, zero area): Open3D's ARAP threw "Failed
   to build solver (factorize)" and the whole object was kept as predicted, 9 % off its samples, with a warning
-  line. Degenerate triangles are left out of the solve (the mesh keeps them): the object meets its samples.
+  line. Degenerate triangles are left out of the solve (the mesh keeps them): the object meets its samples;
+- every PLY depthkit wrote (objects/, objects_original/, points/, scene.ply, and fuse's) said nothing of its units
+  or frame ("comment Created by Open3D" only): opened elsewhere, metres read as any unit, and a fused scene in
+  model units (a sparse model without --scale) could not be told from one in metres. The header says it now
+  ("comment depthkit: units metres; camera frame of the image (x right, y down, z forward, ...)"; fuse: "units
+  metres" or "model units", "world frame of trajectory.txt").
 """
 from __future__ import annotations
 
@@ -24,6 +29,7 @@ import pytest
 import depthkit
 from depthkit.camera import Intrinsics
 from depthkit.errors import DataError
+from depthkit.io.meshes import CAMERA_FRAME
 from depthkit.plugin import Plugin
 from depthkit.registry import REGISTRIES
 
@@ -59,6 +65,8 @@ def test_every_labelled_object_gets_its_own_point_cloud(tmp_path, kind) -> None:
     ids, counts = np.unique(labels, return_counts=True)
     assert _clouds(tmp_path / "out") == {f"object_{i}.ply": int(n) for i, n in zip(ids, counts, strict=True)}
     if kind == "line_and_pixel":
+        for ply in sorted((tmp_path / "out").rglob("*.ply")):  # objects/, objects_original/, points/, scene.ply
+            assert ply.read_bytes().split(b"\n")[2] == b"comment " + CAMERA_FRAME.encode(), ply
         pts = np.asarray(o3d.io.read_point_cloud(str(tmp_path / "out" / "points" / "object_4.ply")).points)
         assert np.allclose(pts[:, 0] / pts[:, 2] * K.fx + K.cx, 15.0)  # the line's own pixels
 
