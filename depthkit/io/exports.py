@@ -68,12 +68,26 @@ def check_fits(depth: np.ndarray, scale: float, frame_name: str, what: str = "de
                         f"{note}")
 
 
+def in_model_units(frame: Frame) -> bool:
+    """Whether `frame` comes from a sparse model read without a scale (`frame.aux["scale"]`): its depths, meshes and
+    point clouds are in model units, not metres."""
+    scale = frame.aux.get("scale")
+    return isinstance(scale, dict) and scale.get("mode") == "model"
+
+
+def ply_comment(frame: Frame) -> str:
+    """The header comment of `frame`'s PLY files: their units (metres, or model units) and frame."""
+    from depthkit.io.meshes import CAMERA_FRAME
+
+    return CAMERA_FRAME.replace("units metres", "units model units (a sparse model without --scale)") \
+        if in_model_units(frame) else CAMERA_FRAME
+
+
 def units_note(frame: Frame) -> str:
     """"; those are model units, …" for a frame of a sparse model read without a scale (`frame.aux["scale"]`),
     else "": a photo model's depths (~110 model units) failed every frame of a batch "up to 111.816 m do not fit
     …; pass --depth-png-scale 256", as if they were metres."""
-    scale = frame.aux.get("scale")
-    if not isinstance(scale, dict) or scale.get("mode") != "model":
+    if not in_model_units(frame):
         return ""
     return ("; those are model units, not metres (a sparse model without --scale): pass --scale S (metres per model "
             "unit) or --scale-from gt / poses FILE")
@@ -372,7 +386,7 @@ def write_point_clouds(out: Path, frame: Frame, depth: np.ndarray) -> list[Path]
     """`points/object_<id>[_<label>].ply` (binary, coloured) for every object of the final depth."""
     from depthkit.io.meshes import object_filename, write_point_cloud
 
-    return [write_point_cloud(out / "points" / object_filename(oid, frame.label_names.get(oid)), pc)
+    return [write_point_cloud(out / "points" / object_filename(oid, frame.label_names.get(oid)), pc, ply_comment(frame))
             for oid, pc in sorted(point_clouds(frame, depth).items())]
 
 

@@ -302,15 +302,17 @@ def _write_all(frame: Frame, out: Path, meshes: bool, png_scale: float | None = 
         written.extend(exports.write_point_clouds(out, frame, final))
     final_meshes = frame.meshes_deformed or frame.meshes
     if meshes:
+        units = exports.ply_comment(frame)
         for oid, mesh in sorted(final_meshes.items()):
             name = object_filename(oid, frame.label_names.get(oid))
-            written.append(write_mesh(out / "objects" / name, mesh))
+            written.append(write_mesh(out / "objects" / name, mesh, units))
         if frame.meshes_deformed and frame.meshes:
             for oid, mesh in sorted(frame.meshes.items()):
                 name = object_filename(oid, frame.label_names.get(oid))
-                written.append(write_mesh(out / "objects_original" / name, mesh))
+                written.append(write_mesh(out / "objects_original" / name, mesh, units))
         if final_meshes:
-            written.append(write_mesh(out / "scene.ply", merge_meshes(final_meshes[k] for k in sorted(final_meshes))))
+            scene = merge_meshes(final_meshes[k] for k in sorted(final_meshes))
+            written.append(write_mesh(out / "scene.ply", scene, units))
     if preview:
         written.append(write_preview(out / "preview.png", frame, final))
     report = {

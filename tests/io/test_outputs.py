@@ -77,7 +77,7 @@ def test_rewrite_replaces_the_folder_and_refuses_foreign_ones(tmp_path) -> None:
 def test_failure_leaves_no_partial_output(tmp_path, monkeypatch) -> None:
     import depthkit.io.outputs as outputs
 
-    def failing(path, mesh):
+    def failing(path, mesh, *_):
         raise DataError(f"{path}: Open3D could not write the mesh")
 
     monkeypatch.setattr(outputs, "write_mesh", failing)  # simulate the disk failing half-way

@@ -148,3 +148,14 @@ def test_one_degenerate_triangle_in_a_plugins_mesh_does_not_stop_arap(triangulat
     assert r.frame.log["deform"]["components_failed"] == 0
     at = SP > 0
     assert float(np.max(np.abs(r.depth[at] - SP[at]) / SP[at])) < 1e-4
+
+
+def test_the_ply_header_of_a_frame_in_model_units_says_so(tmp_path) -> None:
+    """Before: no unit in the header; a frame of a sparse model read without --scale (`frame.aux["scale"]` mode
+    model, as `batch` on a COLMAP model gives) would have said metres once the header named one."""
+    r = depthkit.complete(RGB, SP, K, MESH, labels=np.where(_U < W // 2, 1, 2))
+    r.frame.aux["scale"] = {"mode": "model", "factor": 1.0}
+    r.save(tmp_path / "out", point_clouds=True)
+    for ply in ("objects/object_1.ply", "objects_original/object_2.ply", "points/object_1.ply", "scene.ply"):
+        comment = (tmp_path / "out" / ply).read_bytes().split(b"\n")[2].decode()
+        assert comment.startswith("comment depthkit: units model units (a sparse model without --scale); camera"), ply
