@@ -441,11 +441,14 @@ def _png_depth_and_colour(path: Path) -> tuple[int, int]:
 
 
 def _read_label_npy(path: Path, check_size: Callable[[tuple[int, int]], None] | None) -> np.ndarray:
-    """H×W int32 labels from an integer .npy (what `write_labels` writes for ids above 65535)."""
+    """H×W int32 labels from an integer .npy (what `write_labels` writes for ids above 65535) or a boolean mask."""
     _check_file(path, "label image")
     arr = _load_npy(path, "label image", check_size)
-    if arr.dtype.kind not in "iu":  # not bool, or timedelta64 (numpy counts it an integer)
-        raise DataError(f"{path}: label .npy must hold integer ids, got dtype {arr.dtype}")
+    if arr.dtype.kind == "b":  # a boolean mask (True = object 1), as `labels=` of the API and a plugin's take it
+        return arr.astype(np.int32)
+    if arr.dtype.kind not in "iu":  # not timedelta64 (numpy counts it an integer)
+        raise DataError(f"{path}: label .npy must hold integer ids, got dtype {arr.dtype} (or a boolean mask: "
+                        "True = object 1)")
     if arr.size and int(arr.min()) < 0:
         raise DataError(f"{path}: labels must be ≥ 0 (0 = no object), got {int(arr.min())}")
     if arr.size and int(arr.max()) > np.iinfo(np.int32).max:

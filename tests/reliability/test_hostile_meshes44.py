@@ -18,7 +18,11 @@ was a defect before (the docstring of each test says how).
   or frame ("comment Created by Open3D" only): opened elsewhere, metres read as any unit, and a fused scene in
   model units (a sparse model without --scale) could not be told from one in metres. The header says it now
   ("comment depthkit: units metres; camera frame of the image (x right, y down, z forward, ...)"; fuse: "units
-  metres" or "model units", "world frame of trajectory.txt").
+  metres" or "model units", "world frame of trajectory.txt"); a frame of a sparse model read without --scale
+  says "units model units";
+- `--labels mask.npy` (or `segment.labels` `path:`) holding a boolean mask: refused, "label .npy must hold integer
+  ids, got dtype bool", where `complete(labels=bool_array)` and a plugin's boolean labels are taken. Read as the
+  mask it is (True = object 1): the same objects as the 0/1 integer mask.
 """
 from __future__ import annotations
 
@@ -159,3 +163,26 @@ def test_the_ply_header_of_a_frame_in_model_units_says_so(tmp_path) -> None:
     for ply in ("objects/object_1.ply", "objects_original/object_2.ply", "points/object_1.ply", "scene.ply"):
         comment = (tmp_path / "out" / ply).read_bytes().split(b"\n")[2].decode()
         assert comment.startswith("comment depthkit: units model units (a sparse model without --scale); camera"), ply
+
+
+def test_a_boolean_label_npy_is_read_as_a_mask(tmp_path) -> None:
+    """Before: exit 1, "mask.npy: label .npy must hold integer ids, got dtype bool"."""
+    from cases import write_frame
+    from click.testing import CliRunner
+
+    from depthkit.cli.main import main
+
+    write_frame(tmp_path / "in")
+    (tmp_path / "mesh.yaml").write_text("".join(f"- {{stage: {s['stage']}, plugin: {s['plugin']}}}\n" for s in MESH))
+    mask = np.mgrid[0:36, 0:48][1] < 20
+    outs = {}
+    for kind, array in (("bool", mask), ("int", mask.astype(np.uint8))):
+        np.save(tmp_path / "in" / f"{kind}.npy", array)
+        inp = tmp_path / "in"
+        done = CliRunner().invoke(main, ["-q", "run", str(tmp_path / "mesh.yaml"), "--rgb", str(inp / "rgb.png"),
+                                         "--sparse", str(inp / "sparse.csv"), "--intrinsics", str(inp / "k.json"),
+                                         "--labels", str(inp / f"{kind}.npy"), "--out", str(tmp_path / kind)])
+        assert done.exit_code == 0, done.output
+        outs[kind] = (tmp_path / kind / "labels.png").read_bytes()
+    assert outs["bool"] == outs["int"]
+    assert sorted(p.name for p in (tmp_path / "bool" / "objects").glob("*.ply")) == ["object_0.ply", "object_1.ply"]
