@@ -69,6 +69,14 @@ class GlobalMeshDeformation(Plugin):
         if not frame.meshes:
             frame.meshes = original
             frame.aux["mesh_pixels"] = dict(pixels)
+        else:  # a project/triangulate pair before it ran for nothing, its settings unused: said once per frame
+            import logging
+
+            logging.getLogger("depthkit").warning(
+                "%s: deform.gmd deforms a whole-frame mesh of its own, built from depth_pred: the %d mesh(es) an "
+                "earlier stage made (triangulate) were not deformed and its settings change nothing GMD does (those "
+                "meshes are written as objects_original only); leave project and triangulate out before deform.gmd",
+                frame.name, len(frame.meshes))
         stats.warn_failed(f"{frame.name}: {self.qualified_name()}")
         log = stats.to_dict()
         log["pieces"] = len(pieces)

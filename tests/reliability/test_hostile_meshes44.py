@@ -22,7 +22,11 @@ was a defect before (the docstring of each test says how).
   says "units model units";
 - `--labels mask.npy` (or `segment.labels` `path:`) holding a boolean mask: refused, "label .npy must hold integer
   ids, got dtype bool", where `complete(labels=bool_array)` and a plugin's boolean labels are taken. Read as the
-  mask it is (True = object 1): the same objects as the 0/1 integer mask.
+  mask it is (True = object 1): the same objects as the 0/1 integer mask;
+- `project` + `triangulate` (any plugin, any settings) before `deform.gmd`: GMD builds and deforms a whole-frame
+  mesh of its own, so the triangulation was not deformed and its settings (`step`, `max_edge`) changed nothing it
+  does, its meshes written as objects_original only, exit 0 without a word. One warning line per frame says so
+  (the depth is as before).
 """
 from __future__ import annotations
 
@@ -186,3 +190,18 @@ def test_a_boolean_label_npy_is_read_as_a_mask(tmp_path) -> None:
         outs[kind] = (tmp_path / kind / "labels.png").read_bytes()
     assert outs["bool"] == outs["int"]
     assert sorted(p.name for p in (tmp_path / "bool" / "objects").glob("*.ply")) == ["object_0.ply", "object_1.ply"]
+
+
+def test_a_triangulation_before_gmd_is_said_to_be_unused(caplog) -> None:
+    """Before: no word; `triangulate.grid step: 3` and `step: 1` before deform.gmd gave the same deformed meshes."""
+    labels = np.where(_U < W // 2, 1, 2)
+    stages = [*MESH[:4], {"stage": "deform", "plugin": "gmd"}, MESH[5]]
+    with caplog.at_level("WARNING", logger="depthkit"):
+        r = depthkit.complete(RGB, SP, K, stages, labels=labels)
+    said = [rec.getMessage() for rec in caplog.records if "deform.gmd deforms a whole-frame mesh" in rec.getMessage()]
+    assert len(said) == 1 and "leave project and triangulate out before deform.gmd" in said[0]
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="depthkit"):
+        alone = depthkit.complete(RGB, SP, K, [MESH[0], MESH[1], *stages[4:]], labels=labels)
+    assert not [rec for rec in caplog.records if "deform.gmd" in rec.getMessage()]
+    assert float(np.abs(r.depth - alone.depth).max()) < 1e-5
