@@ -135,9 +135,14 @@ class FolderLoader:
         """The frame's own sparse input from sparse/ (metres, H×W), or None."""
         if rec.sparse is None:
             return None
-        from depthkit.io.points import read_sparse
+        from depthkit.io.points import is_point_list, read_sparse
 
-        return read_sparse(rec.sparse, (k.height, k.width), self.scale)
+        sparse = read_sparse(rec.sparse, (k.height, k.width), self.scale)
+        # millimetres in a CSV failed the frame at depth.png ("pass --depth-png-scale 28.6 or less"): the depth
+        # files' limit applies to the samples too, naming them and how they became metres
+        how = ("a point list is read as metres, the depth_scale does not apply to it; write its depths in metres"
+               if is_point_list(rec.sparse) else None)
+        return check_dataset_depth(sparse, rec.sparse, self.scale, self.scale_source, how=how)
 
     def __call__(self, rec: FolderRecord) -> Sample:
         from depthkit.io.images import read_depth, read_labels, read_rgb

@@ -265,18 +265,19 @@ MAX_DATASET_DEPTH = 1000.0
 MIN_SCENE_DEPTH = 1e-3
 
 
-def check_dataset_depth(depth: np.ndarray, path: Path, scale: float | None, scale_source: str) -> np.ndarray:
+def check_dataset_depth(depth: np.ndarray, path: Path, scale: float | None, scale_source: str,
+                        how: str | None = None) -> np.ndarray:
     """`depth` (H×W metres) unless a value lies above `MAX_DATASET_DEPTH`, or every value is under `MIN_SCENE_DEPTH`
     (0 = none is not counted): then a DataError naming the file, the pixel and where the scale came from
-    (`scale_source`; `scale` None for float metres, e.g. an .h5 file)."""
+    (`scale_source`; `scale` None for float metres, e.g. an .h5 file), or `how` the values became metres."""
     deepest = float(np.max(depth)) if depth.size else 0.0
     if not (deepest > MAX_DATASET_DEPTH or 0.0 < deepest < MIN_SCENE_DEPTH):
         return depth
     v, u = np.unravel_index(int(np.argmax(depth)), depth.shape)
-    how = (f"stored value / {scale:g}, the depth_scale of {scale_source}; the scale is wrong (1000 for millimetres, "
-           "5000 for TUM, 256 for KITTI)") if scale else f"{scale_source} must hold metres"
-    if scale and is_float_npy(path):  # read as metres whatever the depth_scale says: the scale is not to blame
+    if how is None and scale and is_float_npy(path):  # read as metres whatever the depth_scale says
         how = "a float .npy is read as metres, the depth_scale does not apply to it; save metres, or integers"
+    how = how or ((f"stored value / {scale:g}, the depth_scale of {scale_source}; the scale is wrong (1000 for "
+                   "millimetres, 5000 for TUM, 256 for KITTI)") if scale else f"{scale_source} must hold metres")
     if deepest < MIN_SCENE_DEPTH:
         raise DataError(f"{path}: the deepest depth is {deepest:.3g} m, at pixel (u={u}, v={v}): no scene is under "
                         f"{MIN_SCENE_DEPTH * 1000:g} mm deep ({how})")

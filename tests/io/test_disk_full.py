@@ -70,7 +70,8 @@ def test_a_data_error_on_a_nearly_full_disk_stays_itself(small_disk) -> None:
     assert out_of_space(OSError("69312 requested and 5088 written"), disk) == "69312 requested and 5088 written"
 
 
-@pytest.mark.parametrize("size,writer", [("300k", "requested and"), ("2m", "RPly")])
+# 2m: the disk fills at a PLY, in RPly's write or in the header's units comment written after it (io.meshes)
+@pytest.mark.parametrize("size,writer", [("300k", "requested and"), ("2m", ".ply")])
 def test_run_into_a_full_disk_says_so_and_leaves_nothing(small_disk, size: str, writer: str) -> None:
     disk = small_disk(size)
     done = depthkit("run", "samples/room.yaml", "--out", str(disk / "out"))

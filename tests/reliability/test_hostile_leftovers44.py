@@ -11,7 +11,11 @@
   epochs) with `sys.stderr = None` (pythonw, an embedding host): `print(..., file=sys.stderr)` is a print to
   stdout there, so the lines landed in the caller's stdout; they go nowhere now (`depthkit.progress.eprint`);
 - `--color-max 1e300` was taken (exit 0) and painted every depth map one colour; over 1e6 m (1000 km) is refused
-  in one line, as under 1 µm was.
+  in one line, as under 1 µm was;
+- a frame folder's `sparse/*.csv` in millimetres (a point list is metres): the frame failed at depth.png, "1728
+  pixel(s) up to 2085.000 m do not fit a uint16 PNG at scale 1000; pass --depth-png-scale 31.4 or less", an option
+  that was not to blame; the samples get the depth files' 1000 m limit, and the frame fails naming the CSV, the
+  pixel and that a point list is metres (a sampler drawing from the ground truth still runs the frame).
 """
 from __future__ import annotations
 
@@ -112,3 +116,24 @@ def test_color_max_over_1000_km_is_refused(tmp_path):
     line = refused(tmp_path, samples / "room", 2, ["run", samples / "room.yaml", "--color-max", "1e300",
                                                    "--out", tmp_path / "out"], "--color-max", "at most 1e+06 m")
     assert "1e+300" in line
+
+
+def test_a_frame_folders_millimetre_csv_names_the_csv(tmp_path):
+    import cv2
+    from cli_frames import invoke
+    from tiny_inputs import write_gradient_frames
+
+    ds = write_gradient_frames(tmp_path / "ds", 1)
+    depth = cv2.imread(str(ds / "depth" / "0000.png"), cv2.IMREAD_UNCHANGED)
+    (ds / "sparse").mkdir()
+    rows = [f"{u},{v},{depth[v, u]:.1f}" for v in range(2, depth.shape[0], 6) for u in range(2, depth.shape[1], 6)]
+    (ds / "sparse" / "0000.csv").write_text("u,v,depth\n" + "\n".join(rows) + "\n")  # millimetres
+    samples = Path(__file__).resolve().parents[2] / "samples"
+    result = invoke(tmp_path, "batch", samples / "nyu.yaml", "--dataset", ds, "--out", tmp_path / "out")
+    assert result.exit_code == 1
+    reason = (tmp_path / "out" / "failures.csv").read_text().splitlines()[1]
+    assert "sparse/0000.csv: depth" in reason and "is above 1000 m (a point list is read as metres" in reason
+    assert "--depth-png-scale" not in reason
+    drawn = invoke(tmp_path, "batch", samples / "nyu.yaml", "--dataset", ds, "--samples", "20", "--out",
+                   tmp_path / "out2")
+    assert drawn.exit_code == 0, drawn.output

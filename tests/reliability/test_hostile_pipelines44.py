@@ -285,6 +285,7 @@ def test_a_tilde_input_says_it_is_not_expanded(frame, tmp_path, monkeypatch) -> 
     needles = ("input 'rgb': ~/rgb.png not found ('~' is not expanded in a pipeline file or --set; write "
                f"{frame / 'rgb.png'})",)
     line = one_line(invoke(tmp_path, "validate", pipe), 1, *needles)
-    assert one_line(invoke(tmp_path, "run", pipe, "--out", tmp_path / "out"), 1) == line
+    assert "depthkit run's --rgb FILE overrides it" in line  # validate has no --rgb (test_hostile_docs)
+    assert one_line(invoke(tmp_path, "run", pipe, "--out", tmp_path / "out"), 1) == line.replace("depthkit run's ", "")
     assert not (tmp_path / "out").exists()
     ran(tmp_path, "run", pipe, "--rgb", frame / "rgb.png", "--out", tmp_path / "o1")  # --rgb overrides it
