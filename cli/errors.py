@@ -169,12 +169,8 @@ def unknown_option(err: click.NoSuchOption) -> str | None:
         return (f"No such option '{option}' of '{ctx.command_path}'; '{name}' is a command of its own, to "
                 f"{what[:1].lower()}{what[1:]}: depthkit {name} …")
     group = ctx.parent.command if ctx.parent.parent is not None else None  # `load`'s chain: export holds --out
-    if isinstance(group, click.Group):
-        siblings = [n for n, c in group.commands.items() if c is not ctx.command
-                    and any(option in p.opts for p in c.params if isinstance(p, click.Option))]
-        if siblings:
-            return (f"No such option '{option}' of '{ctx.command_path}'; it is an option of "
-                    f"'{ctx.parent.command_path} {siblings[0]}'")
+    if isinstance(group, click.Group) and (chained := _chain_option(ctx, group, option)):
+        return chained
     options_of = getattr(root.command, "options_of", None)
     if options_of is None:
         return None
@@ -182,6 +178,26 @@ def unknown_option(err: click.NoSuchOption) -> str | None:
     if not owners:
         return None
     return f"No such option '{option}' of '{ctx.command_path}'; it is an option of depthkit {', '.join(owners)}"
+
+
+def _has_option(command: click.Command, option: str) -> bool:
+    return any(option in p.opts + p.secondary_opts for p in command.params if isinstance(p, click.Option))
+
+
+def _chain_option(ctx: click.Context, group: click.Group, option: str) -> str | None:
+    """The message for an option given to the wrong step of `load`'s chain: one of `load`'s own (`--rgb` after a
+    stage said "it is an option of depthkit run"), of the stage steps (`-p` given to export named 'depthkit load
+    segment', whichever stage the user had) or of one other step (`--out` given to a stage: export's)."""
+    parent = ctx.parent.command_path if ctx.parent is not None else ""
+    here, path = f"No such option '{option}' of '{ctx.command_path}'", parent
+    if _has_option(group, option):
+        return f"{here}; it is an option of '{path}' itself: give it before the first step ({path} {option} … " \
+               f"predict …)"
+    siblings = [n for n, c in group.commands.items() if c is not ctx.command and _has_option(c, option)]
+    if len(siblings) > 1:
+        return f"{here}; it is an option of the steps {', '.join(siblings)}: give it after that step's name " \
+               f"({path} {siblings[0]} … {option} …)"
+    return f"{here}; it is an option of '{path} {siblings[0]}'" if siblings else None
 
 
 def plain_message(err: click.UsageError) -> str:

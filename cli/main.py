@@ -264,10 +264,14 @@ class LazyGroup(click.Group):
 
     def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
         twice = self.repeated_option(ctx, list(args))
-        if twice is not None:  # the hint names the subcommand's --help, where its options are
+        if twice is not None:  # the hint names the --help of the subcommand (or chain step) the option belongs to
+            message, step = twice
             name = next(a for a in args if not a.startswith("-"))
             command = self.get_command(ctx, name)
-            raise click.UsageError(twice, click.Context(command, info_name=name, parent=ctx) if command else ctx)
+            where = click.Context(command, info_name=name, parent=ctx) if command else ctx
+            if step is not None and isinstance(command, click.Group) and step in command.commands:
+                where = click.Context(command.commands[step], info_name=step, parent=where)
+            raise click.UsageError(message, where)
         try:
             return super().parse_args(ctx, self.hoist_global_flags(ctx, list(args)))
         except click.NoSuchOption as err:
@@ -296,12 +300,13 @@ class LazyGroup(click.Group):
             return set()
         return _option_names(command) if command is not None else set()
 
-    def repeated_option(self, ctx: click.Context, args: list[str]) -> str | None:
-        """The message for a value option of the subcommand given twice (`run … --out a … --out b`: click keeps
-        the last one without a word), or None. Options that take several values (`--set`) may repeat. In `load`'s
-        chain each command's options are checked on their own (two `export --out` in one chain are refused by the
-        chain; `load --rgb a --rgb b` and `export --out a --out b` were taken silently). A value option followed by
-        an option name instead of its value (`--out --overwrite`) is refused too."""
+    def repeated_option(self, ctx: click.Context, args: list[str]) -> tuple[str, str | None] | None:
+        """(the message for a value option of the subcommand given twice (`run … --out a … --out b`: click keeps
+        the last one without a word), the chain step it was given to or None), or None. Options that take several
+        values (`--set`) may repeat. In `load`'s chain each command's options are checked on their own (two `export
+        --out` in one chain are refused by the chain; `load --rgb a --rgb b` and `export --out a --out b` were taken
+        silently). A value option followed by an option name instead of its value (`--out --overwrite`) is refused
+        too."""
         i = next((n for n, a in enumerate(args) if not a.startswith("-")), None)
         if i is None or args[i] not in COMMANDS:
             return None
@@ -314,11 +319,13 @@ class LazyGroup(click.Group):
         steps = command.commands if isinstance(command, click.Group) else {}
         n = i + 1
         current: click.Command | None = command
+        step: str | None = None
         while current is not None:
             message, n = _repeated_in(current, args, n, set(steps))
             if message is not None:
-                return message
-            current = steps.get(args[n]) if n < len(args) else None
+                return message, step
+            step = args[n] if n < len(args) else None
+            current = steps.get(step) if step is not None else None
             n += 1
         return None
 

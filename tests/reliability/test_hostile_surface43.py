@@ -101,9 +101,10 @@ def test_a_value_option_followed_by_an_option_is_refused(tmp_path, monkeypatch, 
     else ("Got unexpected extra argument (…/sparse.csv)", "Missing option '--out'")."""
     monkeypatch.chdir(tmp_path)
     fill = {"{linear}": str(tmp_path / "linear.yaml"), "{out}": str(tmp_path / "out")}
+    helped = {"--out": "load export", "--plugin": "load predict"}[option] if args[0] == "load" else args[0]
     line = refused(tmp_path, [fill.get(str(a), a) for a in args], 2,
                    f"{option} is followed by the option {following}, not by its value",
-                   f"{option}={following}", f" {args[0]} --help')")
+                   f"{option}={following}", f" {helped} --help')")  # the chain step's help (test_hostile_chain44)
     assert not Path(following).exists(), line
 
 
