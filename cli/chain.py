@@ -104,7 +104,8 @@ def _run_chain(ctx: click.Context, steps: list, **_inputs) -> None:
     check_scales_used(inputs, bool(inputs.get("gt")), pipeline=False)
     try:
         written, frame = run_frame(Pipeline(specs, source="command line"), inputs, out_dir, quiet,
-                                   meshes=not no_meshes, simplify=simplify, overwrite=overwrite, outputs=outputs)
+                                   meshes=not no_meshes, simplify=simplify, overwrite=overwrite, outputs=outputs,
+                                   give_inputs="to 'depthkit load', before the first step")
     except click.UsageError as err:
         _point_to_export_help(err, ctx)
         raise

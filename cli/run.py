@@ -99,13 +99,13 @@ def input_files(inputs: dict, resolved: list[dict], pipeline_file: str | None = 
 
 def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True, simplify: dict | None = None,
               overwrite: bool = False, pipeline_file: str | None = None, sampling: dict | None = None,
-              outputs: dict | None = None):
+              outputs: dict | None = None, give_inputs: str = "on the command line or in the pipeline's 'inputs'"):
     """Validate, load, run and write one frame; `out_dir` changes only when every step succeeded.
 
     Returns (paths written, frame). The output folder is checked before any input is
     read (see `depthkit.io.outfolder.prepare_output`). `sampling` draws the sparse
     input from --gt (see `load_frame`); `outputs` are the extra `write_frame_files`
-    settings (depth PNG scale, colour range, point clouds, preview).
+    settings (depth PNG scale, colour range, point clouds, preview); `give_inputs` says where a missing input goes.
     """
     from depthkit.io.exports import check_scale_before_run
     from depthkit.io.frames import load_frame
@@ -118,8 +118,7 @@ def run_frame(pipe, inputs: dict, out_dir: str, quiet: bool, meshes: bool = True
     needed = ("rgb", "intrinsics") if drawn else ("rgb", "sparse", "intrinsics")
     missing = [k for k in needed if not inputs.get(k)]
     if missing:
-        raise CommandError(f"missing input(s): {', '.join('--' + m for m in missing)} (give them on the command line "
-                           "or in the pipeline's 'inputs')", 2)
+        raise CommandError(f"missing input(s): {', '.join('--' + m for m in missing)} (give them {give_inputs})", 2)
     plugins = pipe.validate(available_fields(inputs))
     check_mesh_options([(p.qualified_name(), tuple(p.provides)) for p in plugins], simplify if meshes else None)
     resolved = pipe.resolved_data()
