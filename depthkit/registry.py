@@ -83,16 +83,23 @@ class Registry:
             return self._plugins[name]
         except KeyError:
             installed = sorted(self._plugins)
-            close = difflib.get_close_matches(name, installed, n=1, cutoff=0.5)
-            hint = f"; did you mean '{close[0]}'?" if close else ""
-            elsewhere = [s for s in STAGES if s != self.stage and name in REGISTRIES[s]._plugins]
-            if elsewhere:
-                hint = f"; '{name}' is a {' and '.join(elsewhere)} plugin ({elsewhere[0]}.{name})"
             extra = failed_note()
             shown = name if len(name) <= 60 else name[:59] + "…"
-            raise UsageError(
-                f"unknown {self.stage} plugin '{shown}'; installed: {', '.join(installed) or 'none'}{hint}{extra}"
-            ) from None
+            raise UsageError(f"unknown {self.stage} plugin '{shown}'; installed: {', '.join(installed) or 'none'}"
+                             f"{self._hint(name)}{extra}") from None
+
+    def _hint(self, name: str) -> str:
+        """"; did you mean 'linear'?" for a misspelt, differently cased or stage-qualified name (`linaer`, `LINEAR`,
+        `predict.linear`), "; 'x' is a segment plugin (segment.x)" for another stage's (`x`, `segment.x`), else ""
+        (`LINEAR` and `segment.felzenszwalb` given as a predict plugin had no hint)."""
+        stage, dot, rest = name.strip().partition(".")
+        bare = rest if dot and stage in REGISTRIES else name.strip()
+        owners = [s for s in STAGES if s != self.stage and bare in REGISTRIES[s]._plugins]
+        if owners and stage != self.stage:
+            return f"; '{name}' is a {' and '.join(owners)} plugin ({owners[0]}.{bare})"
+        lower = {n.lower(): n for n in self._plugins}
+        close = difflib.get_close_matches(bare.lower(), list(lower), n=1, cutoff=0.5)
+        return f"; did you mean '{lower[close[0]]}'?" if close else ""
 
     def names(self, pattern: str | None = None) -> list[str]:
         _check_pattern(pattern)
