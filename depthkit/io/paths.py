@@ -144,10 +144,10 @@ NUL_PROBLEM = "holds a NUL byte (\\x00), which no file or folder name can hold"
 
 
 def tilde_note(value: str) -> str:
-    """" ('~' is not expanded in a pipeline file or --set; write /home/me/x.png)" for a text starting with '~' whose
+    """" ('~' is not expanded in a pipeline file, --set or -p; write /home/me/x.png)" for a text starting with '~' whose
     expansion exists (no shell read it), else ""."""
     if value.startswith("~") and os.path.exists(os.path.expanduser(value)):
-        return f" ('~' is not expanded in a pipeline file or --set; write {os.path.expanduser(value)})"
+        return f" ('~' is not expanded in a pipeline file, --set or -p; write {os.path.expanduser(value)})"
     return ""
 
 

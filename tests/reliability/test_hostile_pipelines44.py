@@ -282,7 +282,7 @@ def test_a_tilde_input_says_it_is_not_expanded(frame, tmp_path, monkeypatch) -> 
     pipe = tmp_path / "p.yaml"
     pipe.write_text(f"inputs: {{rgb: ~/rgb.png, sparse: {frame / 'sparse.csv'}, intrinsics: {frame / 'k.json'}}}\n"
                     "stages: [{type: predict.linear}]\n")
-    needles = ("input 'rgb': ~/rgb.png not found ('~' is not expanded in a pipeline file or --set; write "
+    needles = ("input 'rgb': ~/rgb.png not found ('~' is not expanded in a pipeline file, --set or -p; write "
                f"{frame / 'rgb.png'})",)
     line = one_line(invoke(tmp_path, "validate", pipe), 1, *needles)
     assert "depthkit run's --rgb FILE overrides it" in line  # validate has no --rgb (test_hostile_docs)
