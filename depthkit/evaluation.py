@@ -44,7 +44,8 @@ def frame_record(frame: Any, keep_errors: bool = True) -> dict[str, Any]:
     if pred is None:
         raise DataError("evaluate: the pipeline produced no depth map (add a predict or rasterize stage)")
     sums = pixel_sums(pred, frame.gt)
-    row = {"frame": frame.name, **metrics_from_sums(sums), "samples": int(np.count_nonzero(frame.sparse > 0))}
+    row = {"frame": frame.name, **metrics_from_sums(sums), "samples": int(np.count_nonzero(frame.sparse > 0)),
+           "gt_pixels": int(sums["n"])}  # the pixels scored: a frame's mean weighs as much on 1 pixel as on 10^5
     if is_kitti(frame):
         row["kitti"] = kitti_metrics(pred, frame.gt)
     record: dict[str, Any] = {"row": row, "sums": sums}
@@ -84,6 +85,7 @@ def summarise(records: list[dict[str, Any]], failed: list[str], provenance: dict
         **provenance,
         "frames": len(rows),
         "samples": sampling.get("samples"),
+        "samples_used": samples_used(rows),
         "seed": sampling.get("seed"),
         "failed": list(failed),
         "not_run": list(not_run),
@@ -93,6 +95,15 @@ def summarise(records: list[dict[str, Any]], failed: list[str], provenance: dict
         "timings": "timings.json",
         "per_frame": rows,
     }
+
+
+def samples_used(rows: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
+    """{"min", "max", "mean"} of the sparse samples the frames of `rows` had (a sampler may find fewer than asked:
+    keypoints on a plain image), or None without a row that counts them."""
+    counts = [int(r["samples"]) for r in rows if isinstance(r.get("samples"), int)]
+    if not counts:
+        return None
+    return {"min": min(counts), "max": max(counts), "mean": float(np.mean(counts))}
 
 
 def evaluate(
@@ -174,11 +185,16 @@ def write_csv(path: Path, fields: list[str], rows: list[dict[str, Any]]) -> Path
 
 
 def run_words(summary: dict[str, Any]) -> tuple[str, str]:
-    """("N frame(s)", "S samples") of summary.md and the CDF title: "1 frame" (was "1 frames"), and "all samples" for
-    a sampler that keeps every point (--sampler dataset or lidar without --samples; was "None samples")."""
+    """("N frame(s)", "S samples") of summary.md and the CDF title: "1 frame" (was "1 frames"), "all samples" for
+    a sampler that keeps every point (--sampler dataset or lidar without --samples; was "None samples"), and
+    "50 samples asked, 4–12 used" where a frame had fewer than asked (`samples_used`)."""
     n, samples = summary["frames"], summary.get("samples")
-    return (f"{n} frame{'' if n == 1 else 's'}",
-            "all samples" if samples is None else f"{samples} sample{'' if samples == 1 else 's'}")
+    used = summary.get("samples_used") or {}
+    asked = "all samples" if samples is None else f"{samples} sample{'' if samples == 1 else 's'}"
+    if samples is not None and used and used["min"] < samples:  # was the number asked, as if every frame had it
+        lo, hi = used["min"], min(used["max"], samples)
+        asked += f" asked, {lo}{'' if lo == hi else f'–{hi}'} used"
+    return f"{n} frame{'' if n == 1 else 's'}", asked
 
 
 def write_report(summary: dict[str, Any], records: list[dict[str, Any]], out: Path) -> list[Path]:
@@ -188,7 +204,7 @@ def write_report(summary: dict[str, Any], records: list[dict[str, Any]], out: Pa
     out.mkdir(parents=True, exist_ok=True)
     rows = [{**r, **{f"kitti_{k}": v for k, v in (r.get("kitti") or {}).items()}} for r in summary["per_frame"]]
     kitti_cols = [f"kitti_{k}" for k in KITTI_METRIC_NAMES] if summary.get("kitti") else []
-    paths = [write_csv(out / "per_frame.csv", ["frame", *METRIC_NAMES, "samples", *kitti_cols], rows)]
+    paths = [write_csv(out / "per_frame.csv", ["frame", *METRIC_NAMES, "samples", "gt_pixels", *kitti_cols], rows)]
     stages = " → ".join(f"{s['stage']}.{s['plugin']}" for s in summary["pipeline"])
     failed = f", {len(summary['failed'])} failed (see failures.csv)" if summary["failed"] else ""
     if summary.get("not_run"):

@@ -71,6 +71,14 @@ def frame_metrics(frame: Frame) -> dict[str, Any]:
     return out
 
 
+def scored_pixels(frame: Frame) -> int:
+    """How many pixels `frame_metrics` scores: those with a finite ground truth > 0 (0 without ground truth)."""
+    if frame.gt is None:
+        return 0
+    gt = np.asarray(frame.gt, dtype=np.float64)
+    return int(np.count_nonzero(np.isfinite(gt) & (gt > 0)))
+
+
 def label_names_json(frame: Frame) -> dict[str, str]:
     """`labels.json`: {"id": name} of the named objects present in `frame.labels` (ids as strings, sorted)."""
     if frame.labels is None:
@@ -323,6 +331,7 @@ def _write_all(frame: Frame, out: Path, meshes: bool, png_scale: float | None = 
         "objects": len(frame.meshes_deformed or frame.meshes),
         "object_list": object_list(frame, meshes),
         "metrics": frame_metrics(frame),
+        "gt_pixels": scored_pixels(frame),
         "depth_png_scale": scale,
         "color_maps": color_maps,
         "log": split_timings(frame.log)[0],

@@ -172,6 +172,7 @@ def _kept(folder: RunFolder, out_dir: str | Path) -> str:
 
 def batch_reporter(spec: RunSpec) -> Reporter:
     """Batch: per_frame.csv (frame, samples, objects, final metrics when ground truth exists) and summary.json."""
+    from depthkit.evaluation import samples_used
     from depthkit.metrics import METRIC_NAMES, mean_metrics
 
     def report(folder: Path | None, rep: RunReport, prov: dict[str, Any]) -> dict[str, Any]:
@@ -182,14 +183,15 @@ def batch_reporter(spec: RunSpec) -> Reporter:
         # metrics, and is named in `not_measured` rather than left out of the mean unsaid
         summary = {**prov, "frames": len(spec.names), "completed": len(rows), "failed": [o.name for o in rep.failed],
                    "not_run": [n for n in spec.names if n not in ran], "meshes": spec.meshes,
-                   "simplify": spec.simplify, "metrics": mean_metrics(measured) if measured else None,
+                   "simplify": spec.simplify, "samples_used": samples_used(rows),
+                   "metrics": mean_metrics(measured) if measured else None,
                    "measured": len(measured),
                    "not_measured": [r["frame"] for r in rows if not all(k in r for k in METRIC_NAMES)],
                    "timings": "timings.json", "per_frame": rows}
         if folder is not None:
             from depthkit.evaluation import write_csv
 
-            write_csv(folder / "per_frame.csv", ["frame", "samples", "objects", *METRIC_NAMES], rows)
+            write_csv(folder / "per_frame.csv", ["frame", "samples", "objects", *METRIC_NAMES, "gt_pixels"], rows)
             write_json(folder / "summary.json", summary)
         return summary
 

@@ -61,7 +61,8 @@ def check_report_names(names: Sequence[str], source: Callable[[int], str]) -> No
 # -- one frame's folder ----------------------------------------------------------
 def batch_row(metrics: dict[str, Any]) -> dict[str, Any]:
     """The per_frame.csv row of a batch frame, from its metrics.json."""
-    row = {"frame": metrics.get("frame"), "samples": metrics.get("samples"), "objects": metrics.get("objects")}
+    row = {"frame": metrics.get("frame"), "samples": metrics.get("samples"), "objects": metrics.get("objects"),
+           "gt_pixels": metrics.get("gt_pixels")}
     row.update((metrics.get("metrics") or {}).get("final") or {})
     return row
 
