@@ -60,11 +60,14 @@ def worker_id() -> str:
 
 
 def one_line(err: BaseException) -> str:
-    """An exception as one short line (a depthkit error's own message; else `Type: message`)."""
+    """An exception as one short line (a depthkit error's own message, its lines joined; else `Type: message`).
+
+    A depthkit error's message was cut at its first newline: a frame file whose name holds one left failures.csv
+    the path up to it ("/data/rgb/a"), without the cause."""
     from depthkit.errors import DepthkitError, cause_line
 
     if isinstance(err, DepthkitError):
-        text = str(err).strip().splitlines()[0] if str(err).strip() else ""
+        text = " ".join(line.strip() for line in str(err).splitlines() if line.strip())
     else:
         text = cause_line(err)
     return text if len(text) <= 300 else text[:297] + "..."
