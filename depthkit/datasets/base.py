@@ -614,8 +614,12 @@ def check_ground_truth(dataset: Dataset) -> None:
     # frames have it (a 64x48 frame under --protocol ma); the line says so, and that the crop left none
     crop = f" inside the protocol '{dataset.protocol}' crop" if dataset.protocol not in ("none", "auto") else ""
     why = (f"; {len(unread)} of {len(dataset)} frames did not load, the first: {unread[0]}" if unread else "")
-    raise DataError(f"evaluate: {dataset.root} has no ground-truth depth{crop} to score against (a COLMAP model: a "
-                    f"depth/ folder beside images/, or --gt DIR){why}; `depthkit batch` completes it without scoring")
+    # the COLMAP hint was given for every kind: a frame folder whose depth/ PNGs are all 0 was told to add a depth/
+    how = ("a COLMAP model: a depth/ folder beside images/, or --gt DIR" if dataset.kind == "colmap"
+           else f"{len(dataset) - len(unread)} of {len(dataset)} frames read, none with a depth above 0"
+           + (" inside it" if crop else ""))
+    raise DataError(f"evaluate: {dataset.root} has no ground-truth depth{crop} to score against ({how}){why}; "
+                    "`depthkit batch` completes it without scoring")
 
 
 #: (dataset, its first sample) of the last `first_sample` call: the checks before a run each ask for it.
