@@ -147,7 +147,8 @@ def write_stopped(folder: RunFolder, spec: RunSpec, report: RunReport, reporter:
     try:
         reporter(folder.work, report, prov)
     except DataError:  # nothing finished to summarise (evaluate): say what ran and what failed
-        write_json(folder.work / "summary.json", {**prov, "frames": len(spec.names), "completed": 0,
+        # `frames` counts the frames scored, as in every other evaluate summary.json (it said all of them, none scored)
+        write_json(folder.work / "summary.json", {**prov, "frames": 0, "completed": 0,
                                                   "failed": [o.name for o in report.failed],
                                                   "not_run": [n for n in spec.names
                                                               if n not in {o.name for o in report.outcomes}],

@@ -15,7 +15,10 @@ checked against what the frames had, through the command line in process (CliRun
   RGB image ...");
 - `evaluate` on a frame folder whose depth PNGs are all 0: "has no ground-truth depth to score against (a COLMAP
   model: a depth/ folder beside images/, or --gt DIR)", a hint for another kind of dataset; it says how many frames
-  were read and that none has a depth above 0 (a COLMAP model keeps its hint).
+  were read and that none has a depth above 0 (a COLMAP model keeps its hint);
+- `evaluate --on-error stop` whose first frame fails: summary.json said `"frames": 3` (with `"completed": 0`), where
+  every other evaluate summary.json counts the frames scored under `frames` (a reader took 3 frames as scored); it
+  says 0 now, the failed and not-run frames named as before.
 """
 from __future__ import annotations
 
@@ -108,3 +111,15 @@ def test_no_ground_truth_in_a_frame_folder_gets_no_colmap_hint(tmp_path: Path) -
                                      tmp_path / "out"],
                    "has no ground-truth depth to score against", "(2 of 2 frames read, none with a depth above 0)")
     assert "COLMAP" not in line and digest(ds) == before
+
+
+def test_a_stopped_evaluate_that_scored_nothing_counts_no_frame(tmp_path: Path) -> None:
+    ds = write_gradient_frames(tmp_path / "ds", 3, W, H)
+    (ds / "rgb" / "0000.png").write_bytes(b"not a png")
+    out = tmp_path / "out"
+    result = invoke(tmp_path, "evaluate", tmp_path / "linear.yaml", "--dataset", ds, "--samples", 20, "--out", out,
+                    "--on-error", "stop")
+    assert result.exit_code == 1
+    summary = json.loads((out / "summary.json").read_text())
+    assert (summary["frames"], summary["completed"], summary["metrics"]) == (0, 0, None)
+    assert (summary["failed"], summary["not_run"]) == (["0000"], ["0001", "0002"])
