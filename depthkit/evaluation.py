@@ -176,11 +176,17 @@ def markdown_table(summary: dict[str, Any], seconds_per_frame: float | None = No
 
 
 def write_csv(path: Path, fields: list[str], rows: list[dict[str, Any]]) -> Path:
+    """`rows` under `fields` as CSV (floats to 6 decimals, lines ending in \\n).
+
+    A row with a carriage return in a value (a frame file named `a\\rb.png`) is written with every field quoted:
+    with "\\n" as line end, csv's minimal quoting left the \\r bare and a reader split the row in two there."""
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore", lineterminator="\n")
+    quoted = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore", lineterminator="\n", quoting=csv.QUOTE_ALL)
     writer.writeheader()
     for row in rows:
-        writer.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in row.items()})
+        values = {k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in row.items()}
+        (quoted if any(isinstance(v, str) and "\r" in v for v in values.values()) else writer).writerow(values)
     return write_text_atomic(path, buf.getvalue())
 
 

@@ -16,6 +16,9 @@ checked against what the frames had, through the command line in process (CliRun
 - `evaluate` on a frame folder whose depth PNGs are all 0: "has no ground-truth depth to score against (a COLMAP
   model: a depth/ folder beside images/, or --gt DIR)", a hint for another kind of dataset; it says how many frames
   were read and that none has a depth above 0 (a COLMAP model keeps its hint);
+- a frame named with a carriage return (`a\\rb.png`): per_frame.csv and failures.csv wrote the name unquoted (csv's
+  minimal quoting with "\\n" line ends leaves a \\r bare), and a CSV reader split the row in two at it; such a row
+  is written quoted now and reads back as one row with the frame's name (evaluate and batch);
 - `evaluate --on-error stop` whose first frame fails: summary.json said `"frames": 3` (with `"completed": 0`), where
   every other evaluate summary.json counts the frames scored under `frames` (a reader took 3 frames as scored); it
   says 0 now, the failed and not-run frames named as before.
@@ -123,3 +126,18 @@ def test_a_stopped_evaluate_that_scored_nothing_counts_no_frame(tmp_path: Path) 
     summary = json.loads((out / "summary.json").read_text())
     assert (summary["frames"], summary["completed"], summary["metrics"]) == (0, 0, None)
     assert (summary["failed"], summary["not_run"]) == (["0000"], ["0001", "0002"])
+
+
+@pytest.mark.parametrize("task", ["evaluate", "batch"])
+def test_a_carriage_return_in_a_frame_name_keeps_its_csv_row_whole(tmp_path: Path, task: str) -> None:
+    ds = write_gradient_frames(tmp_path / "ds", 3, W, H)
+    for sub in ("rgb", "depth"):
+        (ds / sub / "0001.png").rename(ds / sub / "a\rb.png")
+        (ds / sub / "0002.png").rename(ds / sub / "c\rd.png")
+    (ds / "rgb" / "c\rd.png").write_bytes(b"not a png")
+    out = tmp_path / "out"
+    result = invoke(tmp_path, task, tmp_path / "linear.yaml", "--dataset", ds, "--samples", 20, "--out", out)
+    assert result.exit_code == 1
+    done = rows(out / "per_frame.csv")
+    assert [r["frame"] for r in done] == ["0000", "a\rb"] and float(done[1]["mae"]) >= 0
+    assert [(r["frame"], r["stage"]) for r in rows(out / "failures.csv")] == [("c\rd", "load")]
