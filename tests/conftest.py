@@ -116,3 +116,15 @@ def small_disk(tmp_path: Path) -> Iterator[Callable[[str], Path]]:
     yield make
     for where in mounted:
         subprocess.run(["umount", "-l", str(where)], capture_output=True)
+
+
+@pytest.fixture(scope="module")
+def ray_session():
+    """One local Ray (num_cpus=2, small object store, quiet) for the module's tests; skipped without Ray."""
+    ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'depthkit[ray]')")
+    from depthkit.runner.worker import THREAD_VARS
+
+    ray.init(num_cpus=2, object_store_memory=80 * 1024 * 1024, include_dashboard=False, log_to_driver=False,
+             logging_level="error", runtime_env={"env_vars": {v: "1" for v in THREAD_VARS}})
+    yield ray
+    ray.shutdown()

@@ -4,7 +4,9 @@ Each frame is one task (`num_cpus=1`, `max_retries` for a worker process that di
 Ray reuses its worker processes, and each process keeps one `FrameWorker` for the run
 (keyed by a run token), so plugins are built once per worker process, as in the local pool.
 A frame that fails in code comes back as a failed outcome (never retried); a task that
-still dies after its retries is recorded as failed at stage "worker".
+still dies after its retries is recorded as failed at stage "worker". A worker's depthkit log lines (a
+sampler's warning, a stage's INFO) come back with each task's result and are logged in the driver, at the
+driver's level and with its warnings filters, as the local pool's are (Ray's own stderr forwarding stays off).
 
 `address=None` starts a local Ray (all cores, or `num_cpus`); an address (`HOST:PORT` of a
 running cluster's head, `ray://HOST:PORT`, or `auto`) is probed first (`probe_address`: an HTTP/2
@@ -28,7 +30,7 @@ import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from depthkit.errors import DataError, UsageError
 from depthkit.runner.spec import RunSpec
@@ -93,23 +95,80 @@ def shown_address(address: str, given: str | None) -> str:
     return f"--ray-address {address}" if given else f"RAY_ADDRESS={address} (the environment's Ray address)"
 
 
+#: A depthkit log record as a Ray task returns it to the driver: (logger name, level, message).
+LogLine = tuple[str, int, str]
+
+
+class _KeptLog(logging.Handler):
+    """A Ray worker's depthkit log records of the task in progress, kept to go back to the driver with its result
+    (Ray's own forwarding of a worker's stderr is off: `log_to_driver=False`)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.lines: list[LogLine] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            self.lines.append((record.name, record.levelno, record.getMessage()))
+        except Exception:  # noqa: BLE001 - a message that does not format: as a lost line
+            self.handleError(record)
+
+    def take(self) -> list[LogLine]:
+        lines, self.lines = self.lines, []
+        return lines
+
+
+_KEPT = _KeptLog()
+
+
+def _log_as_driver(logs: tuple[int, list[Any]]) -> None:
+    """Log this worker process's depthkit records into `_KEPT`, at the driver's level and with its warnings filters
+    (`local.driver_logging`: `logs`)."""
+    import warnings
+
+    warnings.resetwarnings()
+    cast("list[Any]", warnings.filters).extend(logs[1])
+    log = logging.getLogger("depthkit")
+    log.setLevel(logs[0])
+    if _KEPT not in log.handlers:
+        log.addHandler(_KEPT)
+    log.propagate = False
+
+
 def _worker(token: str, box: list, out_dir: str | None) -> FrameWorker:
     worker = _WORKERS.get(token)
     if worker is None:
         import ray
 
         _WORKERS.clear()  # one run at a time per worker process
-        worker = FrameWorker(ray.get(box[0]), out_dir)
+        spec, logs = ray.get(box[0])
+        _log_as_driver(logs)
+        worker = FrameWorker(spec, out_dir)
         _WORKERS[token] = worker
     return worker
 
 
-def _warm(token: str, box: list, out_dir: str | None) -> float:
-    return _worker(token, box, out_dir).startup_seconds
+def _warm(token: str, box: list, out_dir: str | None) -> tuple[float, list[LogLine]]:
+    """Build this worker process's `FrameWorker`: its startup seconds and the log lines of building it."""
+    _KEPT.take()
+    try:
+        return _worker(token, box, out_dir).startup_seconds, _KEPT.take()
+    except BaseException:
+        _KEPT.take()
+        raise
 
 
-def _run(token: str, box: list, out_dir: str | None, index: int) -> FrameOutcome:
-    return _worker(token, box, out_dir).process(index)
+def _run(token: str, box: list, out_dir: str | None, index: int) -> tuple[FrameOutcome, list[LogLine]]:
+    """Frame `index`'s outcome and the depthkit log lines it logged, for the driver to emit."""
+    _KEPT.take()  # a line of an earlier task that died before it returned is not this frame's
+    out = _worker(token, box, out_dir).process(index)
+    return out, _KEPT.take()
+
+
+def _emit(lines: list[LogLine]) -> None:
+    """Log a Ray worker's depthkit lines in the driver (its handlers, its level)."""
+    for name, level, message in lines:
+        logging.getLogger(name).log(level, "%s", message)
 
 
 def parse_address(address: str, shown: str | None = None) -> tuple[str, str, int]:
@@ -259,15 +318,19 @@ class RayBackend:
         if max_jobs is not None:  # no more warm workers than frames
             self.jobs = max(1, min(self.jobs, int(max_jobs)))
         self.token = uuid.uuid4().hex
-        self.box = [ray.put(spec)]
+        from depthkit.runner.local import driver_logging
+
+        self.box = [ray.put((spec, driver_logging()))]
         self.out_dir = str(out_dir) if out_dir is not None else None
         self.spec = spec
         self.remote_run = ray.remote(num_cpus=1, max_retries=retries, retry_exceptions=False)(_run)
         warm = ray.remote(num_cpus=1, max_retries=retries)(_warm)
         try:
-            ray.get([warm.remote(self.token, self.box, self.out_dir) for _ in range(self.jobs)])
+            started = ray.get([warm.remote(self.token, self.box, self.out_dir) for _ in range(self.jobs)])
         except ray.exceptions.RayTaskError as err:
             raise UsageError(str(err.cause) if getattr(err, "cause", None) else str(err).splitlines()[0]) from None
+        for _, lines in started:
+            _emit(lines)
         self.startup_seconds = time.perf_counter() - t0
         self.peak_rss_mb: dict[str, float] = {}
 
@@ -290,7 +353,8 @@ class RayBackend:
                 index = pending.pop(ref)
                 unfinished.discard(index)
                 try:
-                    out = ray.get(ref)
+                    out, lines = ray.get(ref)
+                    _emit(lines)
                 except ray.exceptions.RayError as err:
                     text = str(err).strip().splitlines()
                     out = FrameOutcome(index=index, name=self.spec.dataset.names[index], status="failed",

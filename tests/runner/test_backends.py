@@ -49,17 +49,6 @@ def summary_without_backend(folder: Path) -> dict:
 
 
 @pytest.fixture(scope="module")
-def ray_session():
-    ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'depthkit[ray]')")
-    from depthkit.runner.worker import THREAD_VARS
-
-    ray.init(num_cpus=2, object_store_memory=80 * 1024 * 1024, include_dashboard=False, log_to_driver=False,
-             logging_level="error", runtime_env={"env_vars": {v: "1" for v in THREAD_VARS}})
-    yield ray
-    ray.shutdown()
-
-
-@pytest.fixture(scope="module")
 def six():
     repo = Path(__file__).resolve().parents[2]
     nyu = Path(os.environ.get("DEPTHKIT_DATA") or repo.parent / "shared" / "data").absolute() / "nyu_depth_v2"

@@ -1,0 +1,53 @@
+"""The Ray backend under hostile or unusual input (round 44). One local Ray (2 CPUs) serves the module.
+Each case was a defect before (the docstring of each test says how):
+
+- `--backend ray` (batch, evaluate, fuse) with a stage that warns in the worker (`--sampler keypoints` on frames with
+  few corners: "sampling: only 4 FAST corners have valid depth ..."): every worker line was lost, even without -q
+  (Ray ran with `log_to_driver=False`); each task now returns its depthkit log lines with its result and the driver
+  logs them at its own level: the warning once per frame without -q, nothing with -q (the local pool's behaviour).
+"""
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from depthkit.datasets import open_dataset
+from depthkit.evaluation import run_evaluation
+from depthkit.pipeline import Pipeline
+
+LINEAR = [{"stage": "predict", "plugin": "linear"}]
+CORNERS = "only 4 FAST corners have valid depth"
+
+
+def _few_corners(ds: Path, count: int = 2) -> Path:
+    """`ds` as a frame folder of flat grey 48×36 frames with one bright square (4 FAST corners), a wall at 2 m."""
+    from depthkit.io.images import write_depth_png, write_png
+
+    (ds / "rgb").mkdir(parents=True)
+    (ds / "depth").mkdir()
+    for i in range(count):
+        rgb = np.full((36, 48, 3), 120, np.uint8)
+        rgb[10:20, 15:25] = 250
+        write_png(ds / "rgb" / f"{i:04d}.png", rgb)
+        write_depth_png(ds / "depth" / f"{i:04d}.png", np.full((36, 48), 2.0, np.float32))
+    (ds / "intrinsics.json").write_text(json.dumps({"fx": 40.0, "fy": 40.0, "cx": 23.5, "cy": 17.5, "width": 48,
+                                                    "height": 36, "depth_scale": 1000.0}))
+    return ds
+
+
+def test_worker_warnings_reach_the_driver_at_its_level(ray_session, tmp_path, caplog) -> None:
+    """Before: no 'only 4 FAST corners' line at all with --backend ray; now one per frame, none at -q's level."""
+    data = open_dataset(_few_corners(tmp_path / "ds"))
+    sampling = {"sampler": "keypoints"}
+    for level, expected in ((logging.WARNING, 2), (logging.ERROR, 0)):
+        caplog.clear()
+        caplog.set_level(level, logger="depthkit")
+        summary, _ = run_evaluation(Pipeline.from_data(LINEAR), data, sampling, tmp_path / f"out{level}",
+                                    progress=False, backend="ray")
+        assert summary["backend"] == "ray" and not summary["failed"]
+        lines = [r for r in caplog.records if CORNERS in r.getMessage()]
+        assert len(lines) == expected, (level, [r.getMessage() for r in caplog.records])
+        assert all(r.name == "depthkit" and r.levelno == logging.WARNING for r in lines)
