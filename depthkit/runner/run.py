@@ -86,6 +86,16 @@ def usable_jobs(jobs: int, frames: int, cores: int | None = None) -> int:
     return n
 
 
+def note_cluster_jobs(jobs: int, address: str, given: str | None, running: int) -> None:
+    """One warning when `--jobs` above 1 meets a running Ray cluster, whose CPUs decide instead (it was ignored
+    without a word)."""
+    if jobs > 1:
+        from depthkit.runner.ray_backend import shown_address
+
+        log.warning("--jobs %d: ignored with a running Ray cluster (%s): its CPUs decide how many frames run at "
+                    "once (%d here)", jobs, shown_address(address, given), running)
+
+
 def _s(n: int) -> str:
     return "" if n == 1 else "s"
 
@@ -110,10 +120,14 @@ def make_backend(spec: RunSpec, out_dir: Path | None, backend: str = "local", jo
     if own_samples_noise(spec.sampling):  # once for the run, here: the workers are hushed (FrameWorker)
         note_real_input(own_samples_noise(spec.sampling))
     if backend == "ray":
-        from depthkit.runner.ray_backend import RayBackend
+        from depthkit.runner.ray_backend import RayBackend, env_address
 
+        if ray_address or env_address():
+            engine = RayBackend(spec, out_dir, address=ray_address, retries=retries, max_jobs=frames)
+            note_cluster_jobs(jobs, engine.address, ray_address, engine.jobs)
+            return engine
         cpus = usable_jobs(jobs, frames) if jobs > 1 else max(1, min(cpu_count(), frames))
-        return RayBackend(spec, out_dir, address=ray_address, num_cpus=cpus, retries=retries, max_jobs=frames)
+        return RayBackend(spec, out_dir, num_cpus=cpus, retries=retries, max_jobs=frames)
     jobs = usable_jobs(jobs, frames)
     if jobs <= 1 and frame_timeout is None:
         from depthkit.runner.local import SerialBackend

@@ -5,6 +5,8 @@ Each case was a defect before (the docstring of each test says how):
   few corners: "sampling: only 4 FAST corners have valid depth ..."): every worker line was lost, even without -q
   (Ray ran with `log_to_driver=False`); each task now returns its depthkit log lines with its result and the driver
   logs them at its own level: the warning once per frame without -q, nothing with -q (the local pool's behaviour).
+- `--jobs 3` with a running Ray cluster (`--ray-address`, or `RAY_ADDRESS`): ignored without a word (the cluster's
+  CPUs decide how many frames run at once); now one warning names --jobs, the address and the frames at once.
 """
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ import logging
 from pathlib import Path
 
 import numpy as np
+from tiny_inputs import write_gradient_frames
 
 from depthkit.datasets import open_dataset
 from depthkit.evaluation import run_evaluation
@@ -51,3 +54,17 @@ def test_worker_warnings_reach_the_driver_at_its_level(ray_session, tmp_path, ca
         lines = [r for r in caplog.records if CORNERS in r.getMessage()]
         assert len(lines) == expected, (level, [r.getMessage() for r in caplog.records])
         assert all(r.name == "depthkit" and r.levelno == logging.WARNING for r in lines)
+
+
+def test_jobs_with_a_running_cluster_is_named_as_ignored(ray_session, tmp_path, caplog) -> None:
+    """Before: `--jobs 3 --ray-address HOST:PORT` ran as many frames at once as the cluster has CPUs, the --jobs
+    ignored without a word; now one warning says so (the cluster here: this module's Ray, through its GCS)."""
+    address = ray_session.get_runtime_context().gcs_address
+    data = open_dataset(write_gradient_frames(tmp_path / "ds", 3))
+    caplog.set_level(logging.WARNING, logger="depthkit")
+    summary, _ = run_evaluation(Pipeline.from_data(LINEAR), data, {}, tmp_path / "out", progress=False,
+                                backend="ray", jobs=3, ray_address=address)
+    assert summary["frames"] == 3 and summary["jobs"] == 2 and not summary["failed"]
+    lines = [r.getMessage() for r in caplog.records if r.getMessage().startswith("--jobs 3: ignored")]
+    assert lines == [f"--jobs 3: ignored with a running Ray cluster (--ray-address {address}): its CPUs decide how "
+                     f"many frames run at once (2 here)"], [r.getMessage() for r in caplog.records]
