@@ -108,11 +108,24 @@ def driver_logging() -> tuple[int, list[Any]]:
     return logging.getLogger("depthkit").getEffectiveLevel(), list(warnings.filters)
 
 
+def log_as_driver(logs: tuple[int, list[Any]], handler: logging.Handler) -> None:
+    """This worker process's depthkit records to `handler` only, at the driver's level and with its warnings filters
+    (`driver_logging`: `logs`)."""
+    import warnings
+
+    warnings.resetwarnings()
+    cast("list[Any]", warnings.filters).extend(logs[1])  # the driver's, in its order
+    log = logging.getLogger("depthkit")
+    log.setLevel(logs[0])
+    if handler not in log.handlers:
+        log.addHandler(handler)
+    log.propagate = False
+
+
 def _pool_main(conn: Any, spec: RunSpec, out_dir: Path | None, logs: tuple[int, list[Any]] | None = None) -> None:
     """A pool worker: build once, then run each index received until None or EOF; its depthkit log records go to
     the driver (`driver_logging`: `logs`)."""
     import signal
-    import warnings
 
     from depthkit.runner.child import die_with_parent
 
@@ -120,12 +133,7 @@ def _pool_main(conn: Any, spec: RunSpec, out_dir: Path | None, logs: tuple[int, 
     die_with_parent(signal.SIGKILL)
     channel = _DriverLog(conn)
     if logs is not None:
-        warnings.resetwarnings()
-        cast("list[Any]", warnings.filters).extend(logs[1])  # the driver's, in its order
-        log = logging.getLogger("depthkit")
-        log.setLevel(logs[0])
-        log.addHandler(channel)
-        log.propagate = False
+        log_as_driver(logs, channel)
     try:
         worker = FrameWorker(spec, out_dir)
     except BaseException as err:  # noqa: BLE001 - reported to the driver in one line

@@ -30,9 +30,10 @@ import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 from depthkit.errors import DataError, UsageError
+from depthkit.runner.local import driver_logging, log_as_driver
 from depthkit.runner.spec import RunSpec
 from depthkit.runner.worker import THREAD_VARS, FrameOutcome, FrameWorker
 
@@ -121,20 +122,6 @@ class _KeptLog(logging.Handler):
 _KEPT = _KeptLog()
 
 
-def _log_as_driver(logs: tuple[int, list[Any]]) -> None:
-    """Log this worker process's depthkit records into `_KEPT`, at the driver's level and with its warnings filters
-    (`local.driver_logging`: `logs`)."""
-    import warnings
-
-    warnings.resetwarnings()
-    cast("list[Any]", warnings.filters).extend(logs[1])
-    log = logging.getLogger("depthkit")
-    log.setLevel(logs[0])
-    if _KEPT not in log.handlers:
-        log.addHandler(_KEPT)
-    log.propagate = False
-
-
 def _worker(token: str, box: list, out_dir: str | None) -> FrameWorker:
     worker = _WORKERS.get(token)
     if worker is None:
@@ -142,7 +129,7 @@ def _worker(token: str, box: list, out_dir: str | None) -> FrameWorker:
 
         _WORKERS.clear()  # one run at a time per worker process
         spec, logs = ray.get(box[0])
-        _log_as_driver(logs)
+        log_as_driver(logs, _KEPT)
         worker = FrameWorker(spec, out_dir)
         _WORKERS[token] = worker
     return worker
@@ -182,7 +169,7 @@ def parse_address(address: str, shown: str | None = None) -> tuple[str, str, int
         named = True
     except UnicodeError:
         named = False
-    if (scheme not in ("", "ray") or not sep or not port.isdigit() or not host or not named
+    if (scheme not in ("", "ray") or not sep or not (port.isascii() and port.isdigit()) or not host or not named
             or not 0 < int(port) < 65536):
         raise UsageError(f"{shown or f'--ray-address {address}'}: expected HOST:PORT, ray://HOST:PORT or auto")
     return scheme, host, int(port)
@@ -318,8 +305,6 @@ class RayBackend:
         if max_jobs is not None:  # no more warm workers than frames
             self.jobs = max(1, min(self.jobs, int(max_jobs)))
         self.token = uuid.uuid4().hex
-        from depthkit.runner.local import driver_logging
-
         self.box = [ray.put((spec, driver_logging()))]
         self.out_dir = str(out_dir) if out_dir is not None else None
         self.spec = spec

@@ -57,6 +57,9 @@ def check_backend(backend: str = "local", ray_address: str | None = None) -> Non
     """
     if backend not in BACKENDS:
         raise UsageError(f"--backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
+    if ray_address is not None and not isinstance(ray_address, str):  # the API: an int port, bytes
+        raise UsageError(f"--ray-address: expected HOST:PORT, ray://HOST:PORT or auto as a str, got "
+                         f"{type(ray_address).__name__} {ray_address!r}")
     if ray_address is not None and not ray_address.strip():
         raise UsageError("--ray-address: empty; give HOST:PORT, ray://HOST:PORT or auto (leave it out for a local Ray)")
     if ray_address and backend != "ray":

@@ -7,6 +7,10 @@ Each case was a defect before (the docstring of each test says how):
   logs them at its own level: the warning once per frame without -q, nothing with -q (the local pool's behaviour).
 - `--jobs 3` with a running Ray cluster (`--ray-address`, or `RAY_ADDRESS`): ignored without a word (the cluster's
   CPUs decide how many frames run at once); now one warning names --jobs, the address and the frames at once.
+- `ray_address=6379` (or bytes) through the Python API: AttributeError / TypeError; now a UsageError naming
+  --ray-address and the type it got;
+- `--ray-address 127.0.0.1:٣` (a port in non-ASCII digits): read as port 3 and probed there; now refused as no
+  HOST:PORT (exit 2).
 """
 from __future__ import annotations
 
@@ -15,9 +19,12 @@ import logging
 from pathlib import Path
 
 import numpy as np
+import pytest
+from cli_frames import refused
 from tiny_inputs import write_gradient_frames
 
 from depthkit.datasets import open_dataset
+from depthkit.errors import UsageError
 from depthkit.evaluation import run_evaluation
 from depthkit.pipeline import Pipeline
 
@@ -68,3 +75,24 @@ def test_jobs_with_a_running_cluster_is_named_as_ignored(ray_session, tmp_path, 
     lines = [r.getMessage() for r in caplog.records if r.getMessage().startswith("--jobs 3: ignored")]
     assert lines == [f"--jobs 3: ignored with a running Ray cluster (--ray-address {address}): its CPUs decide how "
                      f"many frames run at once (2 here)"], [r.getMessage() for r in caplog.records]
+
+
+@pytest.mark.parametrize("address", [6379, b"auto"])
+def test_a_ray_address_that_is_no_str_is_refused(tmp_path, address) -> None:
+    """Before: `run_evaluation(..., backend="ray", ray_address=6379)` was AttributeError "'int' object has no
+    attribute 'strip'" (bytes: TypeError); now a UsageError naming --ray-address and what it got, no --out."""
+    data = open_dataset(write_gradient_frames(tmp_path / "ds", 1))
+    with pytest.raises(UsageError, match=r"^--ray-address: expected HOST:PORT, ray://HOST:PORT or auto as a str, got "
+                                         + type(address).__name__):
+        run_evaluation(Pipeline.from_data(LINEAR), data, {}, tmp_path / "out", progress=False, backend="ray",
+                       ray_address=address)
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_port_in_other_digits_is_refused(tmp_path) -> None:
+    """Before: `--ray-address 127.0.0.1:٣` (an Arabic-Indic three) was read as port 3 and probed there ('Connection
+    refused', exit 1); now the usage line, exit 2, no --out."""
+    ds = write_gradient_frames(tmp_path / "ds", 1)
+    refused(tmp_path, ds, 2, ["evaluate", tmp_path / "linear.yaml", "--dataset", ds, "--out", tmp_path / "out",
+                              "--backend", "ray", "--ray-address", "127.0.0.1:\u0663"],
+            "--ray-address 127.0.0.1:\u0663: expected HOST:PORT")
