@@ -322,7 +322,7 @@ def test_a_home_relative_file_parameter_says_that_no_shell_expanded_it(tmp_path,
     pipe = tmp_path / "p.yaml"
     pipe.write_text(f"- {param}\n")
     one_line(CliRunner().invoke(main, ["-q", "validate", str(pipe)]), 2, "file ~/m/x.pt not found ('~' is not "
-             f"expanded in a pipeline file or --set; write {tmp_path / 'm' / 'x.pt'})")
+             f"expanded in a pipeline file, --set or -p; write {tmp_path / 'm' / 'x.pt'})")
 
 
 # -- (9) a component ARAP leaves where it was is said on stderr --------------------------------------------------------
