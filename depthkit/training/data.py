@@ -70,6 +70,16 @@ def split_by_scene(keys: list[tuple[str, str | None]], val_scenes: Sequence[str]
     return train, val
 
 
+def check_crop_fits(sample: Any, crop: Sequence[int]) -> None:
+    """A `UsageError` naming `crop` when it is wider or taller than `sample`'s frame: the crop was padded with black
+    pixels without ground truth, and the network trained and was validated on that padding without a word."""
+    h, w = np.shape(sample.rgb)[:2]
+    if crop[0] > w or crop[1] > h:
+        raise UsageError(f"crop [{crop[0]}, {crop[1]}]: larger than frame {sample.name} ({w}x{h}); the rest of "
+                         "each crop would be black padding without ground truth; set a crop within the frames, at "
+                         f"most [{w}, {h}]")
+
+
 def edge_key(sample: Any) -> str:
     """12 hex digits of the frame's exact name, size and pixels: the edge cache's key.
 
@@ -218,6 +228,7 @@ class FrameBatches:
 
         index = self.indices[i]
         sample = self.source[index]
+        check_crop_fits(sample, self.cfg.crop)
         rng = np.random.default_rng([self.cfg.seed, self.epoch if self.train else 0, index])
         edges = self.edge_cache.edges(sample) if self.edge_cache is not None else None
         gt = np.asarray(sample.gt, np.float32)

@@ -138,7 +138,9 @@ class PriorCache:
         """Warp, sample and run the prior stages for one (frame, draw); nothing is written."""
         from depthkit.datasets import sample_seed
         from depthkit.training.augment import Draw, apply_augmentation, draw_augmentation
+        from depthkit.training.data import check_crop_fits
 
+        check_crop_fits(sample, self.crop)
         gt = np.asarray(sample.gt, np.float32)
         given = getattr(sample, "sparse", None)
         if draw is None:

@@ -340,7 +340,7 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
     from depthkit.models.checkpoint import load_weights, save_checkpoint
     from depthkit.models.net import DepthCompletionNet, count_parameters
     from depthkit.progress import Progress
-    from depthkit.training.data import EdgeCache, FrameBatches, batch_inputs, item_keys, split_by_scene
+    from depthkit.training.data import EdgeCache, FrameBatches, batch_inputs, check_crop_fits, item_keys, split_by_scene
     from depthkit.training.ddp import barrier, broadcast_flag, init_from_env, shutdown
     from depthkit.training.losses import make_loss, training_loss
 
@@ -359,6 +359,7 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
         raise DataError(f"{cfg.data}: the dataset has no frames")
     train_idx, val_idx = split_by_scene(item_keys(source), cfg.val_scenes, cfg.val_fraction)
     val_idx = _evenly(val_idx, cfg.val_limit)
+    check_crop_fits(source[train_idx[0]], cfg.crop)  # before any cache is built: the others as each item loads
     needs_edges = cfg.loss == "edge_l1" and float(cfg.alpha) != 1.0  # α = 1 is plain L1: no edges needed
     edge_cache = (EdgeCache(cfg.edges, Path(cfg.edge_cache) if cfg.edge_cache else out / "edge_cache")
                   if needs_edges and cfg.edges is not None else None)  # edge_l1 configs have edges (config_from_dict)

@@ -1,0 +1,75 @@
+"""Hostile `depthkit train` configs and datasets (round 44), real tiny trainings (CliRunner and the Python API, 48x36
+frames, one epoch): each case was a defect before (the docstring of each test says how).
+
+- `crop` larger than the frames (the shipped 304x228 on 48x36 frames, or a crop fitting some frames of a dataset of
+  mixed sizes but not the others): exit 0, "trained 1 epoch(s); best val_mae 7.1": every crop was mostly black
+  padding without ground truth, the network trained and was validated on it without a word. Now one line naming
+  `crop`, the frame and its size, exit 2, no --out left and the dataset unchanged.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import yaml
+from cli_frames import digest
+from cli_result import one_line
+from click.testing import CliRunner
+from tiny_inputs import write_gradient_frames
+
+from depthkit.cli.main import main
+
+CONFIG = {"model": {"name": "ednet", "variant": 32, "base_width": 4}, "loss": "l1", "edges": None,
+          "crop": [48, 32], "samples": 30, "batch_size": 2, "epochs": 1, "optimizer": "sgd", "lr": 0.003,
+          "device": "cpu", "progress": False, "seed": 0, "threads": 1}
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> Path:
+    """Four 48x36 frames of tilted planes, each its own scene."""
+    return write_gradient_frames(tmp_path_factory.mktemp("train44") / "frames", 4)
+
+
+def _config(tmp_path: Path, data: Path, **extra: object) -> Path:
+    path = tmp_path / "train.yaml"
+    path.write_text(yaml.safe_dump({**CONFIG, "data": str(data), **extra}))
+    return path
+
+
+def cli(*args: object, quiet: bool = True):
+    return CliRunner().invoke(main, [*(["-q"] if quiet else []), *map(str, args)], catch_exceptions=False)
+
+
+def _mixed(tmp_path: Path, data: Path) -> Path:
+    """`data` with its first two frames replaced by 64x48 ones (per-frame intrinsics)."""
+    import shutil
+
+    mixed = tmp_path / "mixed"
+    shutil.copytree(data, mixed)
+    big = write_gradient_frames(tmp_path / "big", 2, 64, 48)
+    meta = json.loads((mixed / "intrinsics.json").read_text())
+    meta["frames"] = {}
+    for stem in ("0000", "0001"):
+        for kind in ("rgb", "depth"):
+            shutil.copy(big / kind / f"{stem}.png", mixed / kind / f"{stem}.png")
+        meta["frames"][stem] = {"fx": 40.0, "fy": 40.0, "cx": 31.5, "cy": 23.5, "width": 64, "height": 48}
+    (mixed / "intrinsics.json").write_text(json.dumps(meta))
+    return mixed
+
+
+@pytest.mark.parametrize("mixed", [False, True])
+def test_a_crop_larger_than_the_frames_is_refused(data, tmp_path, mixed) -> None:
+    """Was exit 0: the crops padded with black (no ground truth there) and trained on."""
+    ds = _mixed(tmp_path, data) if mixed else data
+    crop = [64, 48] if mixed else [304, 228]
+    before, out = digest(ds), tmp_path / "out"
+    line = one_line(cli("train", _config(tmp_path, ds, crop=crop), "--out", out), 2,
+                    f"crop [{crop[0]}, {crop[1]}]: larger than frame", "(48x36)", "at most [48, 36]")
+    assert not out.exists() and digest(ds) == before, line
+
+
+def test_a_mixed_size_dataset_trains_on_a_crop_within_every_frame(data, tmp_path) -> None:
+    out = tmp_path / "out"
+    assert cli("train", _config(tmp_path, _mixed(tmp_path, data)), "--out", out).exit_code == 0
+    assert json.loads((out / "metrics.json").read_text())["epochs"][0]["val_mae"] > 0
