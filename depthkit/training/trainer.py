@@ -297,6 +297,18 @@ def _check_cache_folders(cfg: TrainConfig) -> None:
         check_writable_parent(folder, key, inside=True)
 
 
+def _warn_no_validation(cfg: TrainConfig, frames: int) -> None:
+    """One warning that `val_fraction` held out nothing: every frame is of one scene, and a scene is never split
+    (a TUM sequence, a one-frame dataset); the run went on without validation and without a word, best.pt picked
+    by the training loss."""
+    import logging
+
+    logging.getLogger("depthkit").warning(
+        "val_fraction %g holds out no frame: the %d frame(s) of %s are one scene, and a scene is never split between "
+        "training and validation; training without validation (best.pt follows the training loss); set val_fraction: "
+        "0 to say so, or train on a dataset of several scenes", cfg.val_fraction, frames, cfg.data or "the dataset")
+
+
 def _make_folder(out: Path) -> None:
     """Create `out` (and its parents); an `OSError` (a pseudo file system such as /proc, a full or vanished disk)
     is one `UsageError` naming it."""
@@ -358,6 +370,8 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
     if len(source) == 0:
         raise DataError(f"{cfg.data}: the dataset has no frames")
     train_idx, val_idx = split_by_scene(item_keys(source), cfg.val_scenes, cfg.val_fraction)
+    if not val_idx and cfg.val_fraction > 0 and dist.main:
+        _warn_no_validation(cfg, len(train_idx))
     val_idx = _evenly(val_idx, cfg.val_limit)
     check_crop_fits(source[train_idx[0]], cfg.crop)  # before any cache is built: the others as each item loads
     needs_edges = cfg.loss == "edge_l1" and float(cfg.alpha) != 1.0  # α = 1 is plain L1: no edges needed

@@ -4,11 +4,15 @@ frames, one epoch): each case was a defect before (the docstring of each test sa
 - `crop` larger than the frames (the shipped 304x228 on 48x36 frames, or a crop fitting some frames of a dataset of
   mixed sizes but not the others): exit 0, "trained 1 epoch(s); best val_mae 7.1": every crop was mostly black
   padding without ground truth, the network trained and was validated on it without a word. Now one line naming
-  `crop`, the frame and its size, exit 2, no --out left and the dataset unchanged.
+  `crop`, the frame and its size, exit 2, no --out left and the dataset unchanged;
+- `val_fraction` 0.2 (the default) on a dataset of one scene (a TUM sequence, a one-frame folder): a scene is never
+  split, so nothing was held out; the run trained without validation ("best n/a", best.pt by the training loss)
+  without a word. Now one warning line says so and how to say it on purpose (val_fraction: 0), which stays silent.
 """
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import pytest
@@ -16,7 +20,7 @@ import yaml
 from cli_frames import digest
 from cli_result import one_line
 from click.testing import CliRunner
-from tiny_inputs import write_gradient_frames
+from tiny_inputs import write_gradient_frames, write_sequence
 
 from depthkit.cli.main import main
 
@@ -73,3 +77,27 @@ def test_a_mixed_size_dataset_trains_on_a_crop_within_every_frame(data, tmp_path
     out = tmp_path / "out"
     assert cli("train", _config(tmp_path, _mixed(tmp_path, data)), "--out", out).exit_code == 0
     assert json.loads((out / "metrics.json").read_text())["epochs"][0]["val_mae"] > 0
+
+
+def test_val_fraction_on_one_scene_says_nothing_was_held_out(tmp_path, caplog) -> None:
+    """Was silent: a TUM sequence (one scene) trained without validation, best.pt by the training loss."""
+    from depthkit.training.trainer import train
+
+    seq, _ = write_sequence(tmp_path, 4)
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        result = train({**CONFIG, "data": str(seq), "out_dir": str(tmp_path / "run")})
+    said = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(said) == 1 and "val_fraction 0.2 holds out no frame" in said[0] and "are one scene" in said[0], said
+    assert "set val_fraction: 0" in said[0] and result["last_epoch"] == 1
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        train({**CONFIG, "data": str(seq), "out_dir": str(tmp_path / "quiet"), "val_fraction": 0})
+    assert not [r for r in caplog.records if "val_fraction" in r.getMessage()]
+
+
+def test_the_cli_warns_once_for_a_one_frame_dataset(tmp_path, caplog) -> None:
+    ds = write_gradient_frames(tmp_path / "one", 1)
+    with caplog.at_level(logging.WARNING, logger="depthkit"):
+        res = cli("train", _config(tmp_path, ds), "--out", tmp_path / "out", quiet=False)
+    said = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert res.exit_code == 0 and len(said) == 1 and "the 1 frame(s) of" in said[0], (res.output, said)
