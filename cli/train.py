@@ -137,5 +137,7 @@ def train_command(config: str, resume: bool, resume_from: str | None, overwrite:
         return
     best = result.get("best") or {}
     shown = ", ".join(f"{k} {best[k]:.4f}" for k in ("val_mae", "val_rmse") if k in best)
-    click.echo(f"trained {result['last_epoch']} epoch(s); best {shown or 'n/a'}; "
+    stopped = (f" of {cfg.epochs} (stopped by {result['stopped']}: another epoch would pass it; raise it and "
+               "--resume to train on)" if result.get("stopped") else "")
+    click.echo(f"trained {result['last_epoch']} epoch(s){stopped}; best {shown or 'n/a'}; "
                f"checkpoints in {one_line(result['out_dir'])}")

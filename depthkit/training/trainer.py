@@ -459,6 +459,7 @@ def _train(cfg: TrainConfig, dataset: Any, resume: bool | str | Path, overwrite:
                     eprint(f"depthkit train: stopping before epoch {epoch + 1}: another epoch would pass max_minutes "
                            f"{cfg.max_minutes}")
                 epoch -= 1
+                result["stopped"] = f"max_minutes {cfg.max_minutes:g}"
                 break
         t0 = time.perf_counter()
         train_set.set_epoch(epoch)

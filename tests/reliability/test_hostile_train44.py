@@ -7,7 +7,10 @@ frames, one epoch): each case was a defect before (the docstring of each test sa
   `crop`, the frame and its size, exit 2, no --out left and the dataset unchanged;
 - `val_fraction` 0.2 (the default) on a dataset of one scene (a TUM sequence, a one-frame folder): a scene is never
   split, so nothing was held out; the run trained without validation ("best n/a", best.pt by the training loss)
-  without a word. Now one warning line says so and how to say it on purpose (val_fraction: 0), which stays silent.
+  without a word. Now one warning line says so and how to say it on purpose (val_fraction: 0), which stays silent;
+- `max_minutes` stopping a run before its last epoch, with `progress: false` (or -q): the only line was "trained 1
+  epoch(s); best …", as of a finished run of 1 epoch. It says "trained 1 epoch(s) of 3 (stopped by max_minutes …;
+  raise it and --resume to train on)" now, and `train()`'s result has `stopped`.
 """
 from __future__ import annotations
 
@@ -101,3 +104,14 @@ def test_the_cli_warns_once_for_a_one_frame_dataset(tmp_path, caplog) -> None:
         res = cli("train", _config(tmp_path, ds), "--out", tmp_path / "out", quiet=False)
     said = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
     assert res.exit_code == 0 and len(said) == 1 and "the 1 frame(s) of" in said[0], (res.output, said)
+
+
+def test_a_max_minutes_stop_is_said_in_the_summary_line(data, tmp_path) -> None:
+    """Was "trained 1 epoch(s); best …" for a config of 3 epochs cut by max_minutes."""
+    out = tmp_path / "out"
+    res = cli("train", _config(tmp_path, data, epochs=3, max_minutes=1e-7), "--out", out)
+    assert res.exit_code == 0 and "trained 1 epoch(s) of 3 (stopped by max_minutes 1e-07" in res.stdout, res.stdout
+    assert "--resume to train on" in res.stdout
+    assert json.loads((out / "metrics.json").read_text())["finished"] is False
+    full = cli("train", _config(tmp_path, data), "--out", tmp_path / "full")
+    assert full.stdout.startswith("trained 1 epoch(s); best") and "stopped" not in full.stdout
