@@ -118,9 +118,14 @@ def _matching_checkpoint(path: Path, spec: dict[str, Any], use: str) -> dict[str
     from depthkit.models.net import normalise_spec
 
     data = read_checkpoint(path)  # names the file when it is missing or damaged
-    if normalise_spec(data["spec"]) != spec:  # normalised: keys added since the checkpoint take their defaults
-        raise DataError(f"checkpoint {path}: its model spec differs from the config's 'model' ({use} needs the same "
-                        "architecture)")
+    saved = normalise_spec(data["spec"])  # normalised: keys added since the checkpoint take their defaults
+    if saved != spec:
+        keys = sorted((k for k in set(saved) | set(spec) if saved.get(k) != spec.get(k)),
+                      key=lambda k: (k != "name", k))  # the architecture's name first
+        shown = "; ".join(f"{k} {str(saved.get(k))[:60]} there, {str(spec.get(k))[:60]} in the config"
+                          for k in keys[:3])
+        raise DataError(f"checkpoint {path}: its model spec differs from the config's 'model' ({shown}); {use} needs "
+                        "the same architecture")
     return data
 
 

@@ -10,7 +10,10 @@ frames, one epoch): each case was a defect before (the docstring of each test sa
   without a word. Now one warning line says so and how to say it on purpose (val_fraction: 0), which stays silent;
 - `max_minutes` stopping a run before its last epoch, with `progress: false` (or -q): the only line was "trained 1
   epoch(s); best …", as of a finished run of 1 epoch. It says "trained 1 epoch(s) of 3 (stopped by max_minutes …;
-  raise it and --resume to train on)" now, and `train()`'s result has `stopped`.
+  raise it and --resume to train on)" now, and `train()`'s result has `stopped`;
+- `init:` (or --resume) from a checkpoint of the other model (Ma et al.'s ResNet for an EDNet config) or another
+  base_width: "its model spec differs from the config's 'model'", naming neither side. The line names the keys that
+  differ and both values ("name ma there, ednet in the config"; "base_width 4 there, 8 in the config").
 """
 from __future__ import annotations
 
@@ -115,3 +118,18 @@ def test_a_max_minutes_stop_is_said_in_the_summary_line(data, tmp_path) -> None:
     assert json.loads((out / "metrics.json").read_text())["finished"] is False
     full = cli("train", _config(tmp_path, data), "--out", tmp_path / "full")
     assert full.stdout.startswith("trained 1 epoch(s); best") and "stopped" not in full.stdout
+
+
+@pytest.mark.parametrize(("model", "said"), [
+    ({"name": "ma", "layers": 18}, "(name ednet there, ma in the config;"),
+    ({"name": "ednet", "variant": 32, "base_width": 8}, "(base_width 4 there, 8 in the config)"),
+])
+def test_init_from_another_architecture_names_what_differs(data, tmp_path, model, said) -> None:
+    """Was "its model spec differs from the config's 'model' (init needs the same architecture)" only."""
+    first = tmp_path / "first"
+    assert cli("train", _config(tmp_path, data), "--out", first).exit_code == 0
+    out = tmp_path / "out"
+    cfg = _config(tmp_path, data, model=model, init=str(first / "best.pt"))
+    one_line(cli("train", cfg, "--out", out), 1, f"checkpoint {first / 'best.pt'}: its model spec differs", said,
+             "init needs the same architecture")
+    assert not out.exists()
