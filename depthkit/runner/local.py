@@ -105,7 +105,11 @@ def driver_logging() -> tuple[int, list[Any]]:
     as asked)."""
     import warnings
 
-    return logging.getLogger("depthkit").getEffectiveLevel(), list(warnings.filters)
+    # each filter's category by name: a caller's own class (a notebook's __main__.MyWarning) does not unpickle in
+    # the worker, and its pool died while starting ("a worker process died while starting")
+    sent = [(action, message, (category.__module__, category.__qualname__) if isinstance(category, type)
+             else ("__main__", ""), module, lineno) for action, message, category, module, lineno in warnings.filters]
+    return logging.getLogger("depthkit").getEffectiveLevel(), sent
 
 
 def log_as_driver(logs: tuple[int, list[Any]], handler: logging.Handler) -> None:
@@ -114,12 +118,31 @@ def log_as_driver(logs: tuple[int, list[Any]], handler: logging.Handler) -> None
     import warnings
 
     warnings.resetwarnings()
-    cast("list[Any]", warnings.filters).extend(logs[1])  # the driver's, in its order
+    cast("list[Any]", warnings.filters).extend(_filters(logs[1]))  # the driver's, in its order
     log = logging.getLogger("depthkit")
     log.setLevel(logs[0])
     if handler not in log.handlers:
         log.addHandler(handler)
     log.propagate = False
+
+
+def _filters(sent: list[Any]) -> list[tuple[Any, ...]]:
+    """The driver's `warnings` filters (`driver_logging`) whose category this process can import; one on a class of
+    the driver's `__main__` (not this process's) is left out."""
+    import importlib
+
+    out = []
+    for action, message, (module_name, qualname), module, lineno in sent:
+        if module_name == "__main__":
+            continue
+        try:
+            category: Any = importlib.import_module(module_name)
+            for part in qualname.split("."):
+                category = getattr(category, part)
+        except (ImportError, AttributeError):
+            continue
+        out.append((action, message, category, module, lineno))
+    return out
 
 
 def _pool_main(conn: Any, spec: RunSpec, out_dir: Path | None, logs: tuple[int, list[Any]] | None = None) -> None:

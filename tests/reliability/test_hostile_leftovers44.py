@@ -15,7 +15,12 @@
 - a frame folder's `sparse/*.csv` in millimetres (a point list is metres): the frame failed at depth.png, "1728
   pixel(s) up to 2085.000 m do not fit a uint16 PNG at scale 1000; pass --depth-png-scale 31.4 or less", an option
   that was not to blame; the samples get the depth files' 1000 m limit, and the frame fails naming the CSV, the
-  pixel and that a point list is metres (a sampler drawing from the ground truth still runs the frame).
+  pixel and that a point list is metres (a sampler drawing from the ground truth still runs the frame);
+- (a regression of this round's pool logging, found in review) a caller's `warnings` filter on a warning class of
+  its own `__main__` (a notebook's, a script's), then `fuse(..., jobs=2)` or `batch --jobs 2` through the API: the
+  driver sent its filters to the workers by pickle, the class did not unpickle there, and the pool died while
+  starting ("--jobs: a worker process died while starting"); the filters go by category name now, and one of a
+  class the worker cannot import stays in the driver.
 """
 from __future__ import annotations
 
@@ -137,3 +142,21 @@ def test_a_frame_folders_millimetre_csv_names_the_csv(tmp_path):
     drawn = invoke(tmp_path, "batch", samples / "nyu.yaml", "--dataset", ds, "--samples", "20", "--out",
                    tmp_path / "out2")
     assert drawn.exit_code == 0, drawn.output
+
+
+def test_a_warning_filter_on_a_main_class_reaches_the_workers_without_it():
+    import pickle
+    import warnings
+
+    from depthkit.runner.local import driver_logging
+
+    mine = type("MyWarning", (UserWarning,), {"__module__": "__main__"})
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=mine)
+        warnings.filterwarnings("error", category=DeprecationWarning, module="x")
+        sent = pickle.dumps(driver_logging())
+    child = ("import pickle, sys; from depthkit.runner.local import _filters; level, sent = "
+             "pickle.loads(sys.stdin.buffer.read()); print([f[2].__name__ for f in _filters(sent)][:2])")
+    done = subprocess.run([sys.executable, "-c", child], input=sent, capture_output=True, timeout=120)
+    assert done.returncode == 0, done.stderr.decode()
+    assert "DeprecationWarning" in done.stdout.decode() and "MyWarning" not in done.stdout.decode()
