@@ -802,8 +802,9 @@ class StagedFolder:
             raise UsageError(f"{self.shown}: is a mount point, which cannot be replaced as a whole (the new outputs "
                              f"are made beside it and renamed into its place); write to a folder inside it, e.g. "
                              f"{_show(self.target / 'run')}")
-        claim_folder(self.target, self.shown)  # one run per output folder, from here until commit or discard
-        self._claimed = True
+        with signals_blocked():  # a Ctrl-C between the claim and its record left the claim file beside --out
+            claim_folder(self.target, self.shown)  # one run per output folder, from here until commit or discard
+            self._claimed = True
         missing = []
         p = self.target.parent
         while not p.exists() and p != p.parent:

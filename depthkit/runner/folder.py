@@ -269,8 +269,11 @@ class RunFolder:
 
         # the claim file goes beside --out: a read-only place was "cannot write beside it (….depthkit-claim: …)", exit 1
         check_writable_parent(self.given, "--out")
-        claim_folder(self.out, f"--out {self.given}")
-        self.claimed = True
+        from depthkit.signals import signals_blocked
+
+        with signals_blocked():  # a Ctrl-C between the claim and its record left the claim file beside --out
+            claim_folder(self.out, f"--out {self.given}")
+            self.claimed = True
         try:
             return self._open(config, inputs)
         except BaseException:
